@@ -1,0 +1,56 @@
+//! Micro-benchmarks of the runtime's per-release overhead: publish + receive over iceoryx2
+//! in one process, recording one cycle in the stats, and one executive cycle without the sleep.
+
+use criterion::{criterion_group, criterion_main, Criterion};
+use flightloop_runtime::bus::{Bus, Qos};
+use flightloop_runtime::clock::now_ns;
+use flightloop_runtime::config::Overrun;
+use flightloop_runtime::msg::Synthetic;
+use flightloop_runtime::periodic::{Executive, Schedule};
+use flightloop_runtime::stats::new_histogram;
+
+fn bench(c: &mut Criterion) {
+    flightloop_runtime::bus::quiet_iceoryx2();
+    let run = format!("crit{}", std::process::id());
+    let bus = Bus::new(&run, "bench").expect("bus");
+    let mut tx = bus.publisher::<Synthetic>("x", Qos::latest()).expect("pub");
+    let mut rx = bus
+        .subscriber::<Synthetic>("x", Qos::latest(), u64::MAX)
+        .expect("sub");
+    c.bench_function("publish+latest (state sample, one process)", |b| {
+        b.iter(|| {
+            tx.publish(Synthetic::default()).expect("publish");
+            rx.latest(now_ns()).expect("latest")
+        })
+    });
+    let mut h = new_histogram();
+    let mut v = 1u64;
+    c.bench_function("histogram record", |b| {
+        b.iter(|| {
+            v = v.wrapping_mul(6364136223846793005).wrapping_add(1);
+            h.saturating_record(v >> 44);
+        })
+    });
+    let mut ex = Executive::new(Schedule {
+        epoch_ns: 0,
+        phase_ns: 0,
+        period_ns: 1_000_000,
+        deadline_ns: 1_000_000,
+        end_ns: u64::MAX,
+        overrun: Overrun::Skip,
+    });
+    c.bench_function(
+        "executive cycle without sleep (clock reads + record)",
+        |b| {
+            b.iter(|| {
+                let r = now_ns();
+                let w = now_ns();
+                let d = now_ns();
+                ex.record(r.saturating_sub(20_000), w, d);
+            })
+        },
+    );
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);

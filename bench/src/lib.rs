@@ -1,0 +1,147 @@
+//! flightloop-bench: the loop-set benchmarks, each measured against a baseline in the same run.
+//!
+//! - `ipc`: two pinned processes ping-pong a sample through the flightloop bus, alternated
+//!   (A B C A B C ...) with the same ping-pong written directly on iceoryx2 (the baseline) and
+//!   over a Unix-domain socket (what a user would otherwise pick).
+//! - `wakeup`: the executive's wake-up lateness at 1 kHz on one core at FIFO 80, alternated
+//!   with cyclictest at the same settings when it is installed.
+//!
+//! Each prints a table and writes JSON. Criterion micro-benchmarks live in `benches/`.
+
+pub mod ipc;
+pub mod wakeup;
+
+use clap::Subcommand;
+use flightloop_runtime::stats::Percentiles;
+use serde::Serialize;
+use std::path::PathBuf;
+
+/// `flightloop bench ...`
+#[derive(Subcommand, Debug, Clone)]
+pub enum BenchCmd {
+    /// Round-trip latency: flightloop bus vs raw iceoryx2 vs a Unix-domain socket.
+    Ipc {
+        /// Round trips per repeat and transport.
+        #[arg(long, default_value_t = 20_000)]
+        samples: usize,
+        /// Repeats (each runs every transport once, interleaved).
+        #[arg(long, default_value_t = 3)]
+        repeats: usize,
+        /// Where the JSON goes.
+        #[arg(long, default_value = "bench-ipc.json")]
+        out: PathBuf,
+    },
+    /// Wake-up lateness of the executive vs cyclictest.
+    Wakeup {
+        /// Releases per repeat and tool.
+        #[arg(long, default_value_t = 10_000)]
+        loops: u64,
+        /// Repeats (interleaved).
+        #[arg(long, default_value_t = 2)]
+        repeats: usize,
+        /// Core to run on.
+        #[arg(long, default_value_t = 1)]
+        core: usize,
+        /// SCHED_FIFO priority.
+        #[arg(long, default_value_t = 80)]
+        priority: i32,
+        #[arg(long, default_value = "bench-wakeup.json")]
+        out: PathBuf,
+    },
+}
+
+/// Hidden peer processes of the benchmarks.
+#[derive(Subcommand, Debug, Clone)]
+pub enum PeerCmd {
+    /// The echo side of the IPC ping-pong.
+    Ipc {
+        /// bus, iceoryx2 or uds.
+        transport: String,
+        /// Run id / socket path.
+        id: String,
+        #[arg(long, default_value_t = 1)]
+        core: usize,
+    },
+}
+
+/// Runs a benchmark.
+pub fn run(cmd: BenchCmd) -> anyhow::Result<()> {
+    match cmd {
+        BenchCmd::Ipc {
+            samples,
+            repeats,
+            out,
+        } => ipc::run(samples, repeats, &out),
+        BenchCmd::Wakeup {
+            loops,
+            repeats,
+            core,
+            priority,
+            out,
+        } => wakeup::run(loops, repeats, core, priority, &out),
+    }
+}
+
+/// Runs a benchmark's peer.
+pub fn peer(cmd: PeerCmd) -> anyhow::Result<()> {
+    match cmd {
+        PeerCmd::Ipc {
+            transport,
+            id,
+            core,
+        } => ipc::peer(&transport, &id, core),
+    }
+}
+
+/// One measured series in a benchmark's JSON.
+#[derive(Debug, Clone, Serialize)]
+pub struct Series {
+    pub name: String,
+    /// Percentiles of each repeat [ns].
+    pub repeats: Vec<Percentiles>,
+    /// Percentiles over all repeats merged [ns].
+    pub all: Percentiles,
+}
+
+/// Machine facts written into every benchmark JSON.
+#[derive(Debug, Clone, Serialize)]
+pub struct Machine {
+    pub kernel: String,
+    pub cpus: usize,
+    pub model: String,
+}
+
+/// This machine.
+pub fn machine() -> Machine {
+    let kernel = std::fs::read_to_string("/proc/sys/kernel/osrelease")
+        .unwrap_or_default()
+        .trim()
+        .to_string();
+    let model = std::fs::read_to_string("/proc/cpuinfo")
+        .unwrap_or_default()
+        .lines()
+        .find(|l| l.starts_with("model name"))
+        .and_then(|l| l.split(':').nth(1))
+        .unwrap_or("")
+        .trim()
+        .to_string();
+    Machine {
+        kernel,
+        cpus: flightloop_runtime::rt::cpu_count(),
+        model,
+    }
+}
+
+/// Formats nanoseconds as microseconds with two decimals.
+pub fn us(ns: u64) -> String {
+    format!("{:.2}", ns as f64 / 1000.0)
+}
+
+/// Ratio a / b, NaN-safe for printing.
+pub fn ratio(a: u64, b: u64) -> f64 {
+    if b == 0 {
+        f64::NAN
+    } else {
+        a as f64 / b as f64
+    }
+}

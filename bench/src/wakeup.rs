@@ -1,0 +1,233 @@
+//! Wake-up lateness of the executive against cyclictest, same core, priority and interval.
+//!
+//! Repeats alternate: executive, cyclictest, executive, cyclictest, ... Both sleep with
+//! clock_nanosleep(TIMER_ABSTIME) at 1 kHz under SCHED_FIFO with mlockall; lateness is release
+//! to wake. cyclictest's histogram (`-h`, 1 us buckets) is parsed back into an HdrHistogram.
+
+use anyhow::{Context, Result};
+use flightloop_runtime::config::Overrun;
+use flightloop_runtime::periodic::{Executive, Schedule, Trigger};
+use flightloop_runtime::rt::{self, RtRequest};
+use flightloop_runtime::stats::{new_histogram, Percentiles};
+use hdrhistogram::Histogram;
+use serde::Serialize;
+use std::path::Path;
+use std::process::Command;
+
+use crate::{machine, ratio, us, Machine, Series};
+
+#[derive(Serialize)]
+struct WakeupResult {
+    bench: &'static str,
+    machine: Machine,
+    loops: u64,
+    core: usize,
+    priority: i32,
+    interval_us: u64,
+    series: Vec<Series>,
+    cyclictest: Option<String>,
+    ratio_p50: f64,
+    ratio_p99: f64,
+    rt_warnings: Vec<String>,
+    goal: &'static str,
+}
+
+fn executive_once(loops: u64, core: usize, priority: i32) -> Result<(Histogram<u64>, Vec<String>)> {
+    let h = std::thread::spawn(move || {
+        let (grant, _g) = rt::apply(&RtRequest {
+            core: Some(core),
+            fifo_priority: Some(priority),
+            mlockall: true,
+            prefault_stack_bytes: 64 * 1024,
+            timer_slack_1ns: true,
+            cpu_dma_latency: false,
+        });
+        let epoch = flightloop_runtime::clock::now_ns() + 10_000_000;
+        let period = 1_000_000;
+        let mut ex = Executive::new(Schedule {
+            epoch_ns: epoch,
+            phase_ns: 0,
+            period_ns: period,
+            deadline_ns: period,
+            end_ns: epoch + loops * period,
+            overrun: Overrun::Skip,
+        });
+        let _ = ex.run(&Trigger::Time, |_| Ok::<(), ()>(()), |_, _| {});
+        (ex.stats.wakeup_lateness.clone(), grant.warnings)
+    })
+    .join()
+    .map_err(|_| anyhow::anyhow!("executive thread panicked"))?;
+    Ok(h)
+}
+
+/// Parses cyclictest `-h` output: `%06d count` lines (1 us buckets) into a histogram [ns].
+/// Overflows (beyond the histogram range) are recorded at the max latency of the footer.
+pub fn parse_cyclictest_histogram(text: &str) -> Histogram<u64> {
+    let mut h = new_histogram();
+    let mut max_us = 0u64;
+    let mut overflows = 0u64;
+    for line in text.lines() {
+        let line = line.trim();
+        if let Some(rest) = line.strip_prefix("# Max Latencies:") {
+            max_us = rest
+                .split_whitespace()
+                .next()
+                .and_then(|v| v.parse().ok())
+                .unwrap_or(0);
+        } else if let Some(rest) = line.strip_prefix("# Histogram Overflows:") {
+            overflows = rest
+                .split_whitespace()
+                .next()
+                .and_then(|v| v.parse().ok())
+                .unwrap_or(0);
+        } else if !line.starts_with('#') {
+            let mut it = line.split_whitespace();
+            if let (Some(b), Some(c)) = (it.next(), it.next()) {
+                if let (Ok(b), Ok(c)) = (b.parse::<u64>(), c.parse::<u64>()) {
+                    if c > 0 {
+                        h.saturating_record_n(b * 1000 + 500, c);
+                    }
+                }
+            }
+        }
+    }
+    if overflows > 0 {
+        h.saturating_record_n(max_us * 1000, overflows);
+    }
+    h
+}
+
+fn cyclictest_once(exe: &str, loops: u64, core: usize, priority: i32) -> Result<Histogram<u64>> {
+    let out = Command::new(exe)
+        .args([
+            "-m",
+            "-p",
+            &priority.to_string(),
+            "-i",
+            "1000",
+            "-l",
+            &loops.to_string(),
+            "-q",
+            "-t1",
+            &format!("-a{core}"),
+            "-h",
+            "2000",
+        ])
+        .output()
+        .context("cannot run cyclictest")?;
+    Ok(parse_cyclictest_histogram(&String::from_utf8_lossy(
+        &out.stdout,
+    )))
+}
+
+fn find_cyclictest() -> Option<String> {
+    for p in [
+        "/usr/bin/cyclictest",
+        "/usr/local/bin/cyclictest",
+        "/usr/sbin/cyclictest",
+    ] {
+        if Path::new(p).exists() {
+            return Some(p.to_string());
+        }
+    }
+    None
+}
+
+/// Runs the wake-up benchmark and writes `out`.
+pub fn run(loops: u64, repeats: usize, core: usize, priority: i32, out: &Path) -> Result<()> {
+    let ct = find_cyclictest();
+    let mut ours = Series {
+        name: "executive".into(),
+        repeats: vec![],
+        all: Percentiles::default(),
+    };
+    let mut theirs = Series {
+        name: "cyclictest".into(),
+        repeats: vec![],
+        all: Percentiles::default(),
+    };
+    let mut ours_all = new_histogram();
+    let mut theirs_all = new_histogram();
+    let mut warnings = vec![];
+    for _ in 0..repeats {
+        let (h, w) = executive_once(loops, core, priority)?;
+        warnings.extend(w);
+        ours.repeats.push(Percentiles::of(&h));
+        ours_all.add(&h).map_err(|e| anyhow::anyhow!("{e:?}"))?;
+        if let Some(exe) = &ct {
+            let h = cyclictest_once(exe, loops, core, priority)?;
+            theirs.repeats.push(Percentiles::of(&h));
+            theirs_all.add(&h).map_err(|e| anyhow::anyhow!("{e:?}"))?;
+        }
+    }
+    ours.all = Percentiles::of(&ours_all);
+    theirs.all = Percentiles::of(&theirs_all);
+    warnings.sort();
+    warnings.dedup();
+    let result = WakeupResult {
+        bench: "wakeup",
+        machine: machine(),
+        loops,
+        core,
+        priority,
+        interval_us: 1000,
+        ratio_p50: ratio(ours.all.p50, theirs.all.p50),
+        ratio_p99: ratio(ours.all.p99, theirs.all.p99),
+        cyclictest: ct.clone(),
+        series: if ct.is_some() {
+            vec![ours, theirs]
+        } else {
+            vec![ours]
+        },
+        rt_warnings: warnings,
+        goal: "executive / cyclictest <= 1.1 at p50 and p99",
+    };
+    println!("Wake-up lateness at 1 kHz, core {core}, FIFO {priority}, {loops} releases x {repeats} repeats (interleaved)");
+    if ct.is_none() {
+        println!("cyclictest not found (apt-get install -y rt-tests): no baseline, no ratios");
+    }
+    println!("| tool | p50 us | p90 us | p99 us | p99.9 us | max us | p50 per repeat us |");
+    println!("|---|---|---|---|---|---|---|");
+    for s in &result.series {
+        let per: Vec<String> = s.repeats.iter().map(|p| us(p.p50)).collect();
+        println!(
+            "| {} | {} | {} | {} | {} | {} | {} |",
+            s.name,
+            us(s.all.p50),
+            us(s.all.p90),
+            us(s.all.p99),
+            us(s.all.p999),
+            us(s.all.max),
+            per.join(", ")
+        );
+    }
+    if ct.is_some() {
+        println!(
+            "executive / cyclictest: p50 {:.2}, p99 {:.2} (goal <= 1.1)",
+            result.ratio_p50, result.ratio_p99
+        );
+    }
+    for w in &result.rt_warnings {
+        println!("warning: {w}");
+    }
+    std::fs::write(out, serde_json::to_string_pretty(&result)?)?;
+    println!("wrote {}", out.display());
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn parses_cyclictest_histogram_output() {
+        let text = "# Histogram\n000000 000000\n000012 000003\n000020 000001\n# Total: 000000004\n# Min Latencies: 00012\n# Avg Latencies: 00014\n# Max Latencies: 03500\n# Histogram Overflows: 00001\n";
+        let h = parse_cyclictest_histogram(text);
+        assert_eq!(h.len(), 5);
+        // Bucket 12 us recorded at its centre, within the histogram's 0.1 %.
+        let p50 = h.value_at_quantile(0.5) as f64;
+        assert!((p50 - 12_500.0).abs() < 20.0, "{p50}");
+        // The overflow is recorded at the footer's max.
+        assert!((h.max() as f64 - 3_500_000.0).abs() < 3_500.0);
+    }
+}

@@ -1,0 +1,528 @@
+//! Typed topics over iceoryx2 shared memory.
+//!
+//! A topic is the iceoryx2 publish-subscribe service `flightloop/<run-id>/<topic>` carrying one
+//! [`Message`] type. Its [`Qos`] is a property of the topic, the same for every process of a run:
+//!
+//! - `Latest` (state-like topics): history 1 so a late joiner gets the last sample, buffer 1,
+//!   safe overflow (the newest sample replaces the unread one).
+//! - `Queue { depth }`: every sample is kept until read, up to `depth` (then the oldest goes).
+//! - `command`: at most one publisher (a stray process cannot command the vehicle).
+//! - `notify`: the publisher also signals an iceoryx2 event after each send, so a consumer
+//!   can be data-triggered.
+//!
+//! The publisher fills `seq`, `stamp_ns` and `source`; the subscriber returns the newest sample
+//! with its age and books sequence gaps, duplicates and reordering in its [`InputStats`].
+
+use core::time::Duration;
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::prelude::*;
+use iceoryx2::service::builder::publish_subscribe::{
+    PublishSubscribeOpenError, PublishSubscribeOpenOrCreateError,
+};
+use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
+use std::cell::{Cell, RefCell};
+use std::rc::Rc;
+
+use crate::clock::now_ns;
+use crate::msg::{source_id, Message, LAYOUT_VERSION};
+use crate::stats::InputStats;
+
+/// Most subscribers one topic admits (the scale benchmark uses 32).
+pub const MAX_SUBSCRIBERS: usize = 40;
+/// Most publishers a non-command topic admits.
+pub const MAX_PUBLISHERS: usize = 8;
+/// Most processes (iceoryx2 nodes) that may open one topic.
+pub const MAX_NODES: usize = 64;
+const LAYOUT_KEY: &str = "flightloop.layout";
+
+/// Delivery semantics of a topic.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Qos {
+    /// Samples kept for each subscriber (1 = latest value).
+    pub depth: usize,
+    /// At most one publisher.
+    pub command: bool,
+    /// Publishers signal an event after each sample (for data-triggered consumers).
+    pub notify: bool,
+}
+
+impl Qos {
+    /// Latest value: history 1, buffer 1, safe overflow.
+    pub const fn latest() -> Self {
+        Self {
+            depth: 1,
+            command: false,
+            notify: false,
+        }
+    }
+    /// Keep up to `depth` samples for each subscriber.
+    pub const fn queue(depth: usize) -> Self {
+        Self {
+            depth,
+            command: false,
+            notify: false,
+        }
+    }
+    /// This topic admits one publisher only.
+    pub const fn command(mut self) -> Self {
+        self.command = true;
+        self
+    }
+    /// Publishers signal an event after each sample.
+    pub const fn notify(mut self) -> Self {
+        self.notify = true;
+        self
+    }
+}
+
+/// Errors of the bus, each naming the topic and what to do.
+#[derive(Debug, thiserror::Error)]
+pub enum BusError {
+    #[error("topic name {name:?} is not a valid iceoryx2 service name (use letters, digits, '/', '_', '-', at most 200 characters)")]
+    BadName { name: String },
+    #[error("cannot create the iceoryx2 node {name:?}: {what}")]
+    Node { name: String, what: String },
+    #[error("topic {topic:?} already has its one publisher: it is a command topic, and a second publisher is refused so a stray process cannot command the vehicle")]
+    CommandTopicTaken { topic: String },
+    #[error("topic {topic:?} was created with another sample layout: this process carries {ours} (layout v{LAYOUT_VERSION}, {size} bytes); rebuild every process of the run from the same flightloop")]
+    LayoutMismatch {
+        topic: String,
+        ours: &'static str,
+        size: usize,
+    },
+    #[error("topic {topic:?} exists with other settings than {qos:?} (another run with the same id, or a config changed mid-run): {what}")]
+    QosMismatch {
+        topic: String,
+        qos: Qos,
+        what: String,
+    },
+    #[error("topic {topic:?}: iceoryx2 failed: {what}")]
+    Iceoryx { topic: String, what: String },
+}
+
+/// The service name of `topic` in run `run_id`.
+pub fn service_name(run_id: &str, topic: &str) -> String {
+    format!("flightloop/{run_id}/{topic}")
+}
+
+/// Removes the iceoryx2 resources of dead nodes (processes killed without cleanup).
+/// Returns (cleaned, failed). Call it before creating services.
+pub fn cleanup_dead_nodes() -> (u64, u64) {
+    let mut cleaned = 0;
+    let mut failed = 0;
+    let _ = Node::<ipc::Service>::list(Config::global_config(), |state| {
+        if let NodeState::<ipc::Service>::Dead(view) = state {
+            match view.try_remove_stale_resources() {
+                Ok(()) => cleaned += 1,
+                Err(_) => failed += 1,
+            }
+        }
+        CallbackProgression::Continue
+    });
+    (cleaned, failed)
+}
+
+/// Silences iceoryx2's own logging below errors (its warnings are ours to report).
+pub fn quiet_iceoryx2() {
+    set_log_level(LogLevel::Error);
+}
+
+/// One process's connection to a run's topics.
+pub struct Bus {
+    node: Node<ipc::Service>,
+    run_id: String,
+    source: u32,
+}
+
+impl Bus {
+    /// Joins run `run_id` as `name` (the loop name; also the `source` of its samples).
+    /// Cleans dead nodes' resources first.
+    pub fn new(run_id: &str, name: &str) -> Result<Self, BusError> {
+        cleanup_dead_nodes();
+        let node_name: NodeName = format!("flightloop/{run_id}/{name}")
+            .as_str()
+            .try_into()
+            .map_err(|_| BusError::BadName {
+                name: name.to_string(),
+            })?;
+        let node = NodeBuilder::new()
+            .name(&node_name)
+            // Loops handle SIGINT / SIGTERM themselves (see `periodic::stop_requested`).
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<ipc::Service>()
+            .map_err(|e| BusError::Node {
+                name: name.to_string(),
+                what: format!("{e:?}"),
+            })?;
+        Ok(Self {
+            node,
+            run_id: run_id.to_string(),
+            source: source_id(name),
+        })
+    }
+
+    /// The run id.
+    pub fn run_id(&self) -> &str {
+        &self.run_id
+    }
+
+    /// The `source` id stamped into published samples.
+    pub fn source(&self) -> u32 {
+        self.source
+    }
+
+    fn service<T: Message>(
+        &self,
+        topic: &str,
+        qos: Qos,
+    ) -> Result<PortFactory<ipc::Service, T, ()>, BusError> {
+        let name = service_name(&self.run_id, topic);
+        let sname: ServiceName = name.as_str().try_into().map_err(|_| BusError::BadName {
+            name: topic.to_string(),
+        })?;
+        let iox = |what: String| BusError::Iceoryx {
+            topic: topic.to_string(),
+            what,
+        };
+        let verifier = AttributeVerifier::new()
+            .require(
+                &LAYOUT_KEY.try_into().map_err(|e| iox(format!("{e:?}")))?,
+                &LAYOUT_VERSION
+                    .to_string()
+                    .as_str()
+                    .try_into()
+                    .map_err(|e| iox(format!("{e:?}")))?,
+            )
+            .map_err(|e| iox(format!("{e:?}")))?;
+        let depth = qos.depth.max(1);
+        self.node
+            .service_builder(&sname)
+            .publish_subscribe::<T>()
+            .history_size(depth)
+            .subscriber_max_buffer_size(depth)
+            .enable_safe_overflow(true)
+            .max_publishers(if qos.command { 1 } else { MAX_PUBLISHERS })
+            .max_subscribers(MAX_SUBSCRIBERS)
+            .max_nodes(MAX_NODES)
+            .open_or_create_with_attributes(&verifier)
+            .map_err(|e| self.open_error::<T>(topic, qos, e))
+    }
+
+    fn open_error<T: Message>(
+        &self,
+        topic: &str,
+        qos: Qos,
+        e: PublishSubscribeOpenOrCreateError,
+    ) -> BusError {
+        use PublishSubscribeOpenError as O;
+        match e {
+            PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(
+                O::IncompatibleTypes | O::IncompatibleAttributes,
+            ) => BusError::LayoutMismatch {
+                topic: topic.to_string(),
+                ours: T::NAME,
+                size: core::mem::size_of::<T>(),
+            },
+            PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(
+                o @ (O::DoesNotSupportRequestedMinBufferSize
+                | O::DoesNotSupportRequestedMinHistorySize
+                | O::DoesNotSupportRequestedAmountOfPublishers
+                | O::DoesNotSupportRequestedAmountOfSubscribers
+                | O::DoesNotSupportRequestedAmountOfNodes
+                | O::IncompatibleOverflowBehavior),
+            ) => BusError::QosMismatch {
+                topic: topic.to_string(),
+                qos,
+                what: format!("{o:?}"),
+            },
+            other => BusError::Iceoryx {
+                topic: topic.to_string(),
+                what: format!("{other:?}"),
+            },
+        }
+    }
+
+    fn event_service(
+        &self,
+        topic: &str,
+    ) -> Result<iceoryx2::service::port_factory::event::PortFactory<ipc::Service>, BusError> {
+        let name = service_name(&self.run_id, topic);
+        let sname: ServiceName = name.as_str().try_into().map_err(|_| BusError::BadName {
+            name: topic.to_string(),
+        })?;
+        self.node
+            .service_builder(&sname)
+            .event()
+            .max_notifiers(MAX_PUBLISHERS)
+            .max_listeners(MAX_SUBSCRIBERS)
+            .max_nodes(MAX_NODES)
+            .open_or_create()
+            .map_err(|e| BusError::Iceoryx {
+                topic: topic.to_string(),
+                what: format!("event service: {e:?}"),
+            })
+    }
+
+    /// A publisher of `T` on `topic`.
+    pub fn publisher<T: Message>(&self, topic: &str, qos: Qos) -> Result<Publisher<T>, BusError> {
+        let service = self.service::<T>(topic, qos)?;
+        let inner = service.publisher_builder().create().map_err(|e| {
+            use iceoryx2::port::publisher::PublisherCreateError as P;
+            match e {
+                P::ExceedsMaxSupportedPublishers if qos.command => BusError::CommandTopicTaken {
+                    topic: topic.to_string(),
+                },
+                other => BusError::Iceoryx {
+                    topic: topic.to_string(),
+                    what: format!("publisher: {other:?}"),
+                },
+            }
+        })?;
+        let notifier = if qos.notify {
+            let ev = self.event_service(topic)?;
+            Some(
+                ev.notifier_builder()
+                    .create()
+                    .map_err(|e| BusError::Iceoryx {
+                        topic: topic.to_string(),
+                        what: format!("notifier: {e:?}"),
+                    })?,
+            )
+        } else {
+            None
+        };
+        Ok(Publisher {
+            topic: topic.to_string(),
+            inner,
+            notifier,
+            _service: service,
+            seq: Rc::new(Cell::new(0)),
+            source: self.source,
+        })
+    }
+
+    /// A subscriber of `T` on `topic`. `max_age_ns` is the age above which a used sample
+    /// counts as stale.
+    pub fn subscriber<T: Message>(
+        &self,
+        topic: &str,
+        qos: Qos,
+        max_age_ns: u64,
+    ) -> Result<Subscriber<T>, BusError> {
+        let service = self.service::<T>(topic, qos)?;
+        let inner = service
+            .subscriber_builder()
+            .create()
+            .map_err(|e| BusError::Iceoryx {
+                topic: topic.to_string(),
+                what: format!("subscriber: {e:?}"),
+            })?;
+        Ok(Subscriber {
+            inner,
+            _service: service,
+            listener: None,
+            last: None,
+            max_age_ns,
+            stats: Rc::new(RefCell::new(InputStats::new(topic))),
+        })
+    }
+
+    /// A listener for the events of `topic` (data-triggered releases).
+    pub fn listener(&self, topic: &str) -> Result<Listener<ipc::Service>, BusError> {
+        let ev = self.event_service(topic)?;
+        ev.listener_builder()
+            .create()
+            .map_err(|e| BusError::Iceoryx {
+                topic: topic.to_string(),
+                what: format!("listener: {e:?}"),
+            })
+    }
+}
+
+/// Publishes `T` on one topic, filling the header's seq, stamp and source.
+pub struct Publisher<T: Message> {
+    topic: String,
+    inner: iceoryx2::port::publisher::Publisher<ipc::Service, T, ()>,
+    notifier: Option<Notifier<ipc::Service>>,
+    _service: PortFactory<ipc::Service, T, ()>,
+    seq: Rc<Cell<u64>>,
+    source: u32,
+}
+
+impl<T: Message> Publisher<T> {
+    /// Publishes `sample` stamped now. An `origin_ns` of 0 becomes the stamp (a new origin).
+    #[inline]
+    pub fn publish(&mut self, sample: T) -> Result<u64, BusError> {
+        self.publish_at(sample, now_ns())
+    }
+
+    /// Publishes `sample` stamped `stamp_ns` (sim time in lockstep). Returns its seq.
+    #[inline]
+    pub fn publish_at(&mut self, mut sample: T, stamp_ns: u64) -> Result<u64, BusError> {
+        let seq = self.seq.get() + 1;
+        self.seq.set(seq);
+        let h = sample.header_mut();
+        h.seq = seq;
+        h.stamp_ns = stamp_ns;
+        h.source = self.source;
+        if h.origin_ns == 0 {
+            h.origin_ns = stamp_ns;
+        }
+        self.send_raw(sample)?;
+        Ok(seq)
+    }
+
+    /// Sends `sample` exactly as given, header included (fault injection and replays).
+    #[inline]
+    pub fn send_raw(&mut self, sample: T) -> Result<(), BusError> {
+        let topic = &self.topic;
+        let loaned = self.inner.loan_uninit().map_err(|e| BusError::Iceoryx {
+            topic: topic.clone(),
+            what: format!("loan: {e:?}"),
+        })?;
+        loaned
+            .write_payload(sample)
+            .send()
+            .map_err(|e| BusError::Iceoryx {
+                topic: topic.clone(),
+                what: format!("send: {e:?}"),
+            })?;
+        if let Some(n) = &self.notifier {
+            n.notify().map_err(|e| BusError::Iceoryx {
+                topic: topic.clone(),
+                what: format!("notify: {e:?}"),
+            })?;
+        }
+        Ok(())
+    }
+
+    /// Sequence number of the last sample published (0 before the first).
+    pub fn last_seq(&self) -> u64 {
+        self.seq.get()
+    }
+
+    /// Shared handle on the sequence counter (the node reports it at exit).
+    pub fn seq_handle(&self) -> Rc<Cell<u64>> {
+        self.seq.clone()
+    }
+
+    /// The topic name.
+    pub fn topic(&self) -> &str {
+        &self.topic
+    }
+}
+
+/// A sample as a loop uses it.
+#[derive(Debug, Clone, Copy)]
+pub struct Received<T> {
+    /// The newest sample known.
+    pub sample: T,
+    /// now - stamp_ns at the read [ns].
+    pub age_ns: u64,
+    /// True when the sample arrived since the previous read.
+    pub fresh: bool,
+}
+
+/// Receives `T` from one topic.
+pub struct Subscriber<T: Message> {
+    inner: iceoryx2::port::subscriber::Subscriber<ipc::Service, T, ()>,
+    _service: PortFactory<ipc::Service, T, ()>,
+    listener: Option<Listener<ipc::Service>>,
+    last: Option<T>,
+    max_age_ns: u64,
+    stats: Rc<RefCell<InputStats>>,
+}
+
+impl<T: Message> Subscriber<T> {
+    #[inline]
+    fn receive_one(&mut self) -> Result<Option<T>, BusError> {
+        match self.inner.receive() {
+            Ok(Some(s)) => {
+                let v = *s.payload();
+                self.stats
+                    .borrow_mut()
+                    .observe(v.header().seq, v.header().stamp_ns);
+                self.last = Some(v);
+                Ok(Some(v))
+            }
+            Ok(None) => Ok(None),
+            Err(e) => Err(BusError::Iceoryx {
+                topic: self.stats.borrow().topic.clone(),
+                what: format!("receive: {e:?}"),
+            }),
+        }
+    }
+
+    /// The next unread sample in arrival order (queue topics), booked in the stats with its
+    /// age now.
+    #[inline]
+    pub fn recv(&mut self) -> Result<Option<T>, BusError> {
+        let v = self.receive_one()?;
+        if let Some(v) = &v {
+            let age_ns = now_ns().saturating_sub(v.header().stamp_ns);
+            self.book_age(age_ns);
+        }
+        Ok(v)
+    }
+
+    #[inline]
+    fn book_age(&mut self, age_ns: u64) {
+        let mut st = self.stats.borrow_mut();
+        st.age.saturating_record(age_ns);
+        if age_ns > self.max_age_ns {
+            st.stale += 1;
+        }
+    }
+
+    /// Drains what arrived and returns the newest sample known with its age at `now_ns`,
+    /// recording the age (and staleness) in the input's statistics. None before the first.
+    #[inline]
+    pub fn latest(&mut self, now_ns: u64) -> Result<Option<Received<T>>, BusError> {
+        let mut fresh = false;
+        while self.receive_one()?.is_some() {
+            fresh = true;
+        }
+        let Some(sample) = self.last else {
+            return Ok(None);
+        };
+        let age_ns = now_ns.saturating_sub(sample.header().stamp_ns);
+        self.book_age(age_ns);
+        if !fresh {
+            self.stats.borrow_mut().no_new_data += 1;
+        }
+        Ok(Some(Received {
+            sample,
+            age_ns,
+            fresh,
+        }))
+    }
+
+    /// True when an unread sample is waiting.
+    pub fn has_data(&self) -> bool {
+        self.inner.has_samples().unwrap_or(false)
+    }
+
+    /// Shared handle on the input's statistics (the node reports them at exit).
+    pub fn stats(&self) -> Rc<RefCell<InputStats>> {
+        self.stats.clone()
+    }
+
+    /// Makes this input the trigger of a data-triggered loop: `wait` blocks on its events.
+    pub fn attach_listener(&mut self, listener: Listener<ipc::Service>) {
+        self.listener = Some(listener);
+    }
+
+    /// Blocks until a sample is waiting or `timeout` passes; true when data is waiting.
+    /// Without a listener this polls once.
+    pub fn wait(&self, timeout: Duration) -> bool {
+        if self.has_data() {
+            return true;
+        }
+        if let Some(l) = &self.listener {
+            // Events only wake us; the data itself is read from the subscriber.
+            let _ = l.timed_wait(|_| {}, timeout);
+        }
+        self.has_data()
+    }
+}

@@ -1,0 +1,555 @@
+//! The TOML loop-set schema and its validation.
+//!
+//! A loop set names a run (`[run]`), optional topic settings (`[topic."name"]`) and the loops
+//! (`[[loop]]`). Validation collects every problem, each naming the field and the fix, e.g.
+//! `loop[2] "relay".rate_hz: 300 Hz does not divide the base rate 1000 Hz; use 500, 250, ...`.
+//! Loop kinds are not known here: the binary's registry passes their port declarations in.
+
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+
+use crate::bus::Qos;
+use crate::clock::NS_PER_S;
+
+/// A loop set, as written in TOML.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct LoopSet {
+    pub run: RunConfig,
+    /// Topic settings by topic name (optional; defaults are derived from the loops).
+    #[serde(default)]
+    pub topic: BTreeMap<String, TopicConfig>,
+    #[serde(rename = "loop")]
+    pub loops: Vec<LoopConfig>,
+}
+
+/// `[run]`: settings of the whole run.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct RunConfig {
+    /// Name of the loop set (shown in the report).
+    pub name: String,
+    /// How long the loops run [s].
+    pub duration_s: f64,
+    /// The base (plant) rate; every loop rate must divide it [Hz].
+    #[serde(default = "default_base_rate")]
+    pub base_rate_hz: u32,
+    /// Time from spawning the loops to the shared epoch (their set-up time) [ms].
+    #[serde(default = "default_startup_ms")]
+    pub startup_ms: u64,
+    /// Fail instead of warning when a real-time request is refused.
+    #[serde(default)]
+    pub require_rt: bool,
+    /// Lock memory (mlockall) in every loop process.
+    #[serde(default = "yes")]
+    pub mlockall: bool,
+    /// Hold /dev/cpu_dma_latency at 0 in every loop process.
+    #[serde(default)]
+    pub cpu_dma_latency: bool,
+    /// Use SCHED_FIFO (priorities rate-monotonic unless a loop sets `priority`).
+    #[serde(default = "yes")]
+    pub fifo: bool,
+}
+
+fn default_base_rate() -> u32 {
+    1000
+}
+fn default_startup_ms() -> u64 {
+    500
+}
+fn yes() -> bool {
+    true
+}
+
+/// `[topic."name"]`.
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct TopicConfig {
+    /// Samples kept per subscriber (1 = latest value).
+    pub depth: Option<usize>,
+    /// At most one publisher.
+    pub command: Option<bool>,
+}
+
+/// What to do when a release starts after the next one was due.
+#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "kebab-case")]
+pub enum Overrun {
+    /// Skip the releases that were missed and count them (the default).
+    #[default]
+    Skip,
+    /// Run the missed releases back to back.
+    CatchUp,
+}
+
+/// `[[loop]]`: one loop process.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct LoopConfig {
+    /// Unique name of the loop (its process, stats and files).
+    pub name: String,
+    /// Registered loop kind.
+    pub kind: String,
+    /// Release rate [Hz].
+    pub rate_hz: u32,
+    /// Core to pin to.
+    pub core: Option<usize>,
+    /// SCHED_FIFO priority 1..99 (default: rate-monotonic).
+    pub priority: Option<i32>,
+    /// Release offset from the epoch [us].
+    #[serde(default)]
+    pub phase_us: u64,
+    /// Deadline relative to the release [us] (default: the period).
+    pub deadline_us: Option<u64>,
+    #[serde(default)]
+    pub overrun: Overrun,
+    /// Wake on the arrival of this input port's samples instead of a timer.
+    pub trigger: Option<String>,
+    /// Input port -> topic (overrides the kind's defaults).
+    #[serde(default)]
+    pub inputs: BTreeMap<String, String>,
+    /// Output port -> topic (overrides the kind's defaults).
+    #[serde(default)]
+    pub outputs: BTreeMap<String, String>,
+    /// Age above which an input counts as stale [us] (default: 3 periods of its producer).
+    #[serde(default)]
+    pub max_age_us: BTreeMap<String, u64>,
+    /// Kind-specific parameters.
+    #[serde(default)]
+    pub params: toml::Table,
+}
+
+impl LoopConfig {
+    /// Period [ns].
+    pub fn period_ns(&self) -> u64 {
+        NS_PER_S / self.rate_hz.max(1) as u64
+    }
+    /// Deadline [ns].
+    pub fn deadline_ns(&self) -> u64 {
+        self.deadline_us
+            .map(|d| d * 1000)
+            .unwrap_or_else(|| self.period_ns())
+    }
+}
+
+/// A port a loop kind declares.
+#[derive(Debug, Clone, Copy)]
+pub struct PortDecl {
+    /// Port name, as used in `inputs` / `outputs`.
+    pub port: &'static str,
+    /// Topic used when the config does not remap the port.
+    pub default_topic: &'static str,
+    /// Output ports: the topic is a command topic (one publisher).
+    pub command: bool,
+    /// Queue depth the kind needs on this topic (1 = latest value).
+    pub depth: usize,
+}
+
+/// What the validator needs to know of a loop kind.
+#[derive(Debug, Clone)]
+pub struct KindInfo {
+    pub name: &'static str,
+    pub description: &'static str,
+    pub inputs: Vec<PortDecl>,
+    pub outputs: Vec<PortDecl>,
+}
+
+/// A config that failed validation: every problem, one per line.
+#[derive(Debug, thiserror::Error)]
+#[error("invalid loop set{}:\n  - {}", .source_name.as_ref().map(|s| format!(" {s}")).unwrap_or_default(), .problems.join("\n  - "))]
+pub struct ConfigError {
+    pub source_name: Option<String>,
+    pub problems: Vec<String>,
+}
+
+/// A topic as the run uses it: name, QoS, who publishes and who reads.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ResolvedTopic {
+    pub name: String,
+    pub qos: Qos,
+    /// (loop, port) pairs.
+    pub publishers: Vec<(String, String)>,
+    pub subscribers: Vec<(String, String)>,
+    /// Fastest publishing loop's period [ns].
+    pub producer_period_ns: u64,
+}
+
+/// A validated loop set with its topics resolved.
+#[derive(Debug, Clone)]
+pub struct Resolved {
+    pub set: LoopSet,
+    pub topics: BTreeMap<String, ResolvedTopic>,
+}
+
+impl Resolved {
+    /// Topic of `port` of `lp` (config override, else the kind default).
+    pub fn topic_of<'a>(lp: &'a LoopConfig, port: &PortDecl, input: bool) -> &'a str {
+        let map = if input { &lp.inputs } else { &lp.outputs };
+        map.get(port.port)
+            .map(String::as_str)
+            .unwrap_or(port.default_topic)
+    }
+
+    /// The loop named `name`.
+    pub fn loop_named(&self, name: &str) -> Option<&LoopConfig> {
+        self.set.loops.iter().find(|l| l.name == name)
+    }
+
+    /// SCHED_FIFO priority of `lp`: its own, or rate-monotonic (fastest rate 90, then 85, ...).
+    pub fn priority_of(&self, lp: &LoopConfig) -> Option<i32> {
+        if !self.set.run.fifo {
+            return None;
+        }
+        if lp.priority.is_some() {
+            return lp.priority;
+        }
+        let mut rates: Vec<u32> = self.set.loops.iter().map(|l| l.rate_hz).collect();
+        rates.sort_unstable_by(|a, b| b.cmp(a));
+        rates.dedup();
+        let rank = rates.iter().position(|&r| r == lp.rate_hz).unwrap_or(0) as i32;
+        Some((90 - 5 * rank).max(10))
+    }
+}
+
+/// Parses TOML text into a loop set (syntax and field names only).
+pub fn parse(text: &str, source_name: Option<&str>) -> Result<LoopSet, ConfigError> {
+    toml::from_str(text).map_err(|e| ConfigError {
+        source_name: source_name.map(str::to_string),
+        problems: vec![e.to_string().trim_end().to_string()],
+    })
+}
+
+/// Validates `set` against the known loop kinds and this machine's `cores`.
+pub fn validate(
+    set: LoopSet,
+    kinds: &[KindInfo],
+    cores: usize,
+    source_name: Option<&str>,
+) -> Result<Resolved, ConfigError> {
+    let mut p: Vec<String> = Vec::new();
+    let run = &set.run;
+    if !(run.duration_s.is_finite() && run.duration_s > 0.0) {
+        p.push(format!(
+            "run.duration_s: {} is not a positive number of seconds",
+            run.duration_s
+        ));
+    }
+    if run.base_rate_hz == 0 {
+        p.push("run.base_rate_hz: must be at least 1 Hz".into());
+    }
+    if set.loops.is_empty() {
+        p.push("loop: the set has no [[loop]] tables; add at least one".into());
+    }
+    let mut topics: BTreeMap<String, ResolvedTopic> = BTreeMap::new();
+    for (i, lp) in set.loops.iter().enumerate() {
+        let at = format!("loop[{i}] {:?}", lp.name);
+        if lp.name.is_empty()
+            || !lp
+                .name
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-')
+        {
+            p.push(format!(
+                "{at}.name: use letters, digits, '_' and '-' only (it names a process and files)"
+            ));
+        }
+        if set.loops[..i].iter().any(|o| o.name == lp.name) {
+            p.push(format!(
+                "{at}.name: another loop has this name; names must be unique"
+            ));
+        }
+        let kind = kinds.iter().find(|k| k.name == lp.kind);
+        if kind.is_none() {
+            let known: Vec<&str> = kinds.iter().map(|k| k.name).collect();
+            p.push(format!(
+                "{at}.kind: unknown loop kind {:?}; known kinds: {}",
+                lp.kind,
+                known.join(", ")
+            ));
+        }
+        if lp.rate_hz == 0 {
+            p.push(format!("{at}.rate_hz: must be at least 1 Hz"));
+        } else if run.base_rate_hz > 0 && !run.base_rate_hz.is_multiple_of(lp.rate_hz) {
+            let divisors: Vec<String> = (1..=run.base_rate_hz)
+                .rev()
+                .filter(|d| run.base_rate_hz.is_multiple_of(*d))
+                .take(6)
+                .map(|d| d.to_string())
+                .collect();
+            p.push(format!(
+                "{at}.rate_hz: {} Hz does not divide the base rate {} Hz; use one of {}, ...",
+                lp.rate_hz,
+                run.base_rate_hz,
+                divisors.join(", ")
+            ));
+        } else if lp.rate_hz > run.base_rate_hz {
+            p.push(format!(
+                "{at}.rate_hz: {} Hz is faster than the base rate {} Hz",
+                lp.rate_hz, run.base_rate_hz
+            ));
+        }
+        if let Some(c) = lp.core {
+            if c >= cores {
+                p.push(format!(
+                    "{at}.core: core {c} does not exist; this machine has {cores} cores (0..{})",
+                    cores.saturating_sub(1)
+                ));
+            }
+        }
+        if let Some(pr) = lp.priority {
+            if !(1..=99).contains(&pr) {
+                p.push(format!("{at}.priority: {pr} is outside SCHED_FIFO's 1..99"));
+            }
+        }
+        if lp.rate_hz > 0 && lp.phase_us * 1000 >= lp.period_ns() {
+            p.push(format!(
+                "{at}.phase_us: {} us is not shorter than the period {} us",
+                lp.phase_us,
+                lp.period_ns() / 1000
+            ));
+        }
+        if lp.deadline_us == Some(0) {
+            p.push(format!("{at}.deadline_us: must be positive"));
+        }
+        let Some(kind) = kind else { continue };
+        for port in lp.inputs.keys() {
+            if !kind.inputs.iter().any(|d| d.port == port) {
+                p.push(format!(
+                    "{at}.inputs.{port}: kind {:?} has no input port {port:?}; its inputs: {}",
+                    kind.name,
+                    port_list(&kind.inputs)
+                ));
+            }
+        }
+        for port in lp.outputs.keys() {
+            if !kind.outputs.iter().any(|d| d.port == port) {
+                p.push(format!(
+                    "{at}.outputs.{port}: kind {:?} has no output port {port:?}; its outputs: {}",
+                    kind.name,
+                    port_list(&kind.outputs)
+                ));
+            }
+        }
+        if let Some(t) = &lp.trigger {
+            if !kind.inputs.iter().any(|d| d.port == t) {
+                p.push(format!(
+                    "{at}.trigger: {t:?} is not an input port of kind {:?}; its inputs: {}",
+                    kind.name,
+                    port_list(&kind.inputs)
+                ));
+            }
+        }
+        for port in lp.max_age_us.keys() {
+            if !kind.inputs.iter().any(|d| d.port == port) {
+                p.push(format!("{at}.max_age_us.{port}: no such input port"));
+            }
+        }
+        for (decl, input) in kind
+            .inputs
+            .iter()
+            .map(|d| (d, true))
+            .chain(kind.outputs.iter().map(|d| (d, false)))
+        {
+            let name = Resolved::topic_of(lp, decl, input).to_string();
+            let t = topics.entry(name.clone()).or_insert_with(|| ResolvedTopic {
+                name,
+                qos: Qos::latest(),
+                publishers: vec![],
+                subscribers: vec![],
+                producer_period_ns: u64::MAX,
+            });
+            t.qos.depth = t.qos.depth.max(decl.depth);
+            let who = (lp.name.clone(), decl.port.to_string());
+            if input {
+                t.subscribers.push(who);
+                if lp.trigger.as_deref() == Some(decl.port) {
+                    t.qos.notify = true;
+                }
+            } else {
+                t.publishers.push(who);
+                t.qos.command |= decl.command;
+                t.producer_period_ns = t.producer_period_ns.min(lp.period_ns());
+            }
+        }
+    }
+    for (name, tc) in &set.topic {
+        match topics.get_mut(name) {
+            None => p.push(format!(
+                "topic.{name:?}: no loop publishes or reads this topic; remove it or fix the name"
+            )),
+            Some(t) => {
+                if let Some(d) = tc.depth {
+                    if d == 0 || d > 1024 {
+                        p.push(format!("topic.{name:?}.depth: {d} is outside 1..1024"));
+                    }
+                    t.qos.depth = d.max(t.qos.depth);
+                }
+                if let Some(c) = tc.command {
+                    t.qos.command = c || t.qos.command;
+                }
+            }
+        }
+    }
+    for t in topics.values() {
+        if t.qos.command && t.publishers.len() > 1 {
+            let who: Vec<String> = t.publishers.iter().map(|(l, _)| format!("{l:?}")).collect();
+            p.push(format!(
+                "topic {:?}: is a command topic with two publishers ({}); a command topic admits one, remap one loop's output",
+                t.name,
+                who.join(" and ")
+            ));
+        }
+        if t.publishers.is_empty() {
+            for (l, port) in &t.subscribers {
+                p.push(format!(
+                    "loop {l:?}.inputs.{port}: no loop publishes topic {:?}; add its producer or remap the port",
+                    t.name
+                ));
+            }
+        }
+    }
+    if p.is_empty() {
+        Ok(Resolved { set, topics })
+    } else {
+        Err(ConfigError {
+            source_name: source_name.map(str::to_string),
+            problems: p,
+        })
+    }
+}
+
+fn port_list(ports: &[PortDecl]) -> String {
+    if ports.is_empty() {
+        return "none".into();
+    }
+    ports.iter().map(|d| d.port).collect::<Vec<_>>().join(", ")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn kinds() -> Vec<KindInfo> {
+        vec![
+            KindInfo {
+                name: "src",
+                description: "",
+                inputs: vec![],
+                outputs: vec![PortDecl {
+                    port: "out",
+                    default_topic: "a",
+                    command: false,
+                    depth: 1,
+                }],
+            },
+            KindInfo {
+                name: "cmd",
+                description: "",
+                inputs: vec![PortDecl {
+                    port: "in",
+                    default_topic: "a",
+                    command: false,
+                    depth: 4,
+                }],
+                outputs: vec![PortDecl {
+                    port: "out",
+                    default_topic: "act",
+                    command: true,
+                    depth: 1,
+                }],
+            },
+        ]
+    }
+
+    const GOOD: &str = r#"
+        [run]
+        name = "t"
+        duration_s = 1.0
+        [[loop]]
+        name = "s"
+        kind = "src"
+        rate_hz = 1000
+        [[loop]]
+        name = "c"
+        kind = "cmd"
+        rate_hz = 500
+        trigger = "in"
+    "#;
+
+    #[test]
+    fn good_set_resolves_topics_and_priorities() {
+        let r = validate(parse(GOOD, None).unwrap(), &kinds(), 2, None).unwrap();
+        let a = &r.topics["a"];
+        assert_eq!(a.qos.depth, 4);
+        assert!(a.qos.notify && !a.qos.command);
+        assert_eq!(a.producer_period_ns, 1_000_000);
+        assert!(r.topics["act"].qos.command);
+        assert_eq!(r.priority_of(&r.set.loops[0]), Some(90));
+        assert_eq!(r.priority_of(&r.set.loops[1]), Some(85));
+    }
+
+    fn problems(text: &str) -> Vec<String> {
+        match parse(text, None).and_then(|s| validate(s, &kinds(), 2, None)) {
+            Ok(_) => panic!("accepted"),
+            Err(e) => e.problems,
+        }
+    }
+
+    #[test]
+    fn bad_sets_name_the_field() {
+        let p = problems(&GOOD.replace("kind = \"src\"", "kind = \"nope\""));
+        assert!(
+            p.iter().any(|m| m
+                .contains("loop[0] \"s\".kind: unknown loop kind \"nope\"; known kinds: src, cmd")),
+            "{p:?}"
+        );
+        let p = problems(&GOOD.replace("rate_hz = 500", "rate_hz = 300"));
+        assert!(
+            p.iter()
+                .any(|m| m.contains("rate_hz: 300 Hz does not divide the base rate 1000 Hz")),
+            "{p:?}"
+        );
+        let p = problems(&GOOD.replace("rate_hz = 500", "rate_hz = 500\ncore = 5"));
+        assert!(
+            p.iter()
+                .any(|m| m.contains("core 5 does not exist; this machine has 2 cores")),
+            "{p:?}"
+        );
+        let p = problems(&GOOD.replace("trigger = \"in\"", "trigger = \"x\""));
+        assert!(
+            p.iter()
+                .any(|m| m.contains("trigger: \"x\" is not an input port")),
+            "{p:?}"
+        );
+        let p = problems(&GOOD.replace("duration_s = 1.0", "duration_s = 1.0\ncolour = 3"));
+        assert!(
+            p.iter().any(|m| m.contains("unknown field `colour`")),
+            "{p:?}"
+        );
+    }
+
+    #[test]
+    fn two_publishers_on_a_command_topic_are_refused() {
+        let text = format!("{GOOD}\n[[loop]]\nname = \"c2\"\nkind = \"cmd\"\nrate_hz = 100\n");
+        let p = problems(&text);
+        assert!(
+            p.iter().any(|m| m.contains(
+                "topic \"act\": is a command topic with two publishers (\"c\" and \"c2\")"
+            )),
+            "{p:?}"
+        );
+    }
+
+    #[test]
+    fn an_input_without_producer_is_refused() {
+        let p = problems(&GOOD.replace(
+            "name = \"s\"\n        kind = \"src\"",
+            "name = \"s\"\n        kind = \"src\"\n        outputs = { out = \"b\" }",
+        ));
+        assert!(
+            p.iter()
+                .any(|m| m.contains("no loop publishes topic \"a\"")),
+            "{p:?}"
+        );
+    }
+}

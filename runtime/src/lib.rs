@@ -1,0 +1,19 @@
+//! flightloop-runtime: the generic real-time machinery of flightloop.
+//!
+//! Fixed-layout samples ([`msg`]), typed iceoryx2 topics ([`bus`]), monotonic time and
+//! real-time setup ([`clock`], [`rt`]), the fixed-rate executive ([`periodic`]), timing
+//! histograms ([`stats`]), the loop-set schema ([`config`]), the loop process ([`node`]), the
+//! supervisor that runs a loop set as pinned processes ([`supervisor`]) and its report
+//! ([`report`]). It knows nothing about flight: plants and control laws plug in as loop kinds.
+
+pub mod bus;
+pub mod clock;
+pub mod config;
+pub mod msg;
+pub mod node;
+pub mod periodic;
+pub mod report;
+pub mod rt;
+pub mod stats;
+pub mod supervisor;
+pub mod synthetic;

@@ -1,0 +1,433 @@
+//! The anatomy of a loop process: a law behind the [`Loop`] trait, its ports made by a
+//! [`NodeContext`], and [`run_node`], which sets up real time, runs the executive, publishes
+//! stats snapshots and leaves the loop's histograms and summary in the run directory.
+//!
+//! Writing a new loop kind means implementing [`Loop`] and a builder that asks the context for
+//! its inputs and outputs by port name; the runtime does the rest.
+
+use serde::de::DeserializeOwned;
+use std::cell::{Cell, RefCell};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::rc::Rc;
+
+use crate::bus::{Bus, BusError, Publisher, Qos, Subscriber};
+use crate::clock::now_ns;
+use crate::config::{KindInfo, LoopConfig, PortDecl, Resolved};
+use crate::msg::{Control, ControlKind, LoopStatsSnapshot, Message};
+use crate::periodic::{self, Executive, Exit, Release, Schedule, Trigger};
+use crate::rt::{self, RtRequest};
+use crate::stats::{self, InputStats, InputSummary, LoopSummary, OutputSummary, Percentiles};
+
+/// Topic of the control messages of a run.
+pub const CONTROL_TOPIC: &str = "control";
+/// How often a loop publishes its stats snapshot [ns].
+pub const SNAPSHOT_PERIOD_NS: u64 = 100_000_000;
+
+/// The stats topic of loop `name`.
+pub fn stats_topic(name: &str) -> String {
+    format!("stats/{name}")
+}
+
+/// A control law as the runtime runs it: one call per release, no I/O besides its ports,
+/// no allocation.
+pub trait Loop {
+    /// One release: read inputs, compute, publish outputs.
+    fn step(&mut self, rel: &Release) -> Result<(), NodeError>;
+    /// Law-specific counters for the summary (saturations, failsafes, ...).
+    fn counters(&self, _out: &mut BTreeMap<String, f64>) {}
+}
+
+/// Errors of a loop process.
+#[derive(Debug, thiserror::Error)]
+pub enum NodeError {
+    #[error(transparent)]
+    Bus(#[from] BusError),
+    #[error("loop {loop_name:?}: {what}")]
+    Setup { loop_name: String, what: String },
+    #[error("loop {loop_name:?}.params.{field}: {what}")]
+    Param {
+        loop_name: String,
+        field: String,
+        what: String,
+    },
+    #[error("loop {loop_name:?} requires real time (--require-rt) and was refused: {what}")]
+    RtRefused { loop_name: String, what: String },
+    #[error("loop {loop_name:?}: {what}")]
+    Law { loop_name: String, what: String },
+    #[error(transparent)]
+    Stats(#[from] stats::StatsFileError),
+}
+
+/// What a loop builder gets: the bus, its config, and port constructors.
+pub struct NodeContext<'a> {
+    pub bus: &'a Bus,
+    pub resolved: &'a Resolved,
+    pub lp: &'a LoopConfig,
+    pub kind: &'a KindInfo,
+    inputs: Vec<Rc<RefCell<InputStats>>>,
+    outputs: Vec<(String, Rc<Cell<u64>>)>,
+    trigger: Option<Trigger>,
+}
+
+impl<'a> NodeContext<'a> {
+    /// A context for loop `lp` of kind `kind`.
+    pub fn new(
+        bus: &'a Bus,
+        resolved: &'a Resolved,
+        lp: &'a LoopConfig,
+        kind: &'a KindInfo,
+    ) -> Self {
+        Self {
+            bus,
+            resolved,
+            lp,
+            kind,
+            inputs: vec![],
+            outputs: vec![],
+            trigger: None,
+        }
+    }
+
+    fn decl(&self, port: &str, input: bool) -> Result<(&'a PortDecl, String), NodeError> {
+        let list = if input {
+            &self.kind.inputs
+        } else {
+            &self.kind.outputs
+        };
+        let d = list
+            .iter()
+            .find(|d| d.port == port)
+            .ok_or_else(|| NodeError::Setup {
+                loop_name: self.lp.name.clone(),
+                what: format!(
+                    "kind {:?} asked for undeclared {} port {port:?}",
+                    self.kind.name,
+                    if input { "input" } else { "output" }
+                ),
+            })?;
+        Ok((d, Resolved::topic_of(self.lp, d, input).to_string()))
+    }
+
+    fn qos(&self, topic: &str) -> Qos {
+        self.resolved
+            .topics
+            .get(topic)
+            .map(|t| t.qos)
+            .unwrap_or(Qos::latest())
+    }
+
+    /// The subscriber of input `port`. If the loop is data-triggered on this port, the
+    /// executive waits on its events.
+    pub fn input<T: Message>(&mut self, port: &str) -> Result<Subscriber<T>, NodeError> {
+        let (_, topic) = self.decl(port, true)?;
+        let producer = self
+            .resolved
+            .topics
+            .get(&topic)
+            .map(|t| t.producer_period_ns)
+            .unwrap_or(u64::MAX / 4);
+        let max_age_ns = self
+            .lp
+            .max_age_us
+            .get(port)
+            .map(|us| us * 1000)
+            .unwrap_or(producer.saturating_mul(3));
+        let sub = self
+            .bus
+            .subscriber::<T>(&topic, self.qos(&topic), max_age_ns)?;
+        if self.lp.trigger.as_deref() == Some(port) {
+            self.trigger = Some(Trigger::Data {
+                listener: Box::new(self.bus.listener(&topic)?),
+                input: sub.stats(),
+            });
+        }
+        self.inputs.push(sub.stats());
+        Ok(sub)
+    }
+
+    /// The publisher of output `port`.
+    pub fn output<T: Message>(&mut self, port: &str) -> Result<Publisher<T>, NodeError> {
+        let (_, topic) = self.decl(port, false)?;
+        let p = self.bus.publisher::<T>(&topic, self.qos(&topic))?;
+        self.outputs.push((topic, p.seq_handle()));
+        Ok(p)
+    }
+
+    /// Parameter `key` of `[loop.params]`, or `default` when absent.
+    pub fn param<T: DeserializeOwned>(&self, key: &str, default: T) -> Result<T, NodeError> {
+        match self.lp.params.get(key) {
+            None => Ok(default),
+            Some(v) => v.clone().try_into().map_err(|e| NodeError::Param {
+                loop_name: self.lp.name.clone(),
+                field: key.to_string(),
+                what: format!("{e}"),
+            }),
+        }
+    }
+
+    /// Refuses parameters the kind does not know (a typo must not pass silently).
+    pub fn known_params(&self, known: &[&str]) -> Result<(), NodeError> {
+        for k in self.lp.params.keys() {
+            if !known.contains(&k.as_str()) {
+                return Err(NodeError::Param {
+                    loop_name: self.lp.name.clone(),
+                    field: k.clone(),
+                    what: format!(
+                        "kind {:?} has no such parameter; it takes: {}",
+                        self.kind.name,
+                        if known.is_empty() {
+                            "none".to_string()
+                        } else {
+                            known.join(", ")
+                        }
+                    ),
+                });
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Where and when a loop process runs.
+#[derive(Debug, Clone)]
+pub struct NodeSpec {
+    pub run_dir: PathBuf,
+    pub run_id: String,
+    pub loop_name: String,
+    pub epoch_ns: u64,
+    pub end_ns: u64,
+}
+
+/// Builds the law of a loop from its context.
+pub type Builder = fn(&mut NodeContext) -> Result<Box<dyn Loop>, NodeError>;
+
+/// Runs loop `spec.loop_name` of `resolved` to the end and leaves `<loop>.json` and
+/// `<loop>.hlog` in the run directory. Returns the summary.
+pub fn run_node(
+    resolved: &Resolved,
+    kind: &KindInfo,
+    build: Builder,
+    spec: &NodeSpec,
+) -> Result<LoopSummary, NodeError> {
+    periodic::install_stop_handler();
+    // SAFETY: plain prctl; the child dies with its supervisor instead of orphaning.
+    unsafe {
+        libc::prctl(
+            libc::PR_SET_PDEATHSIG,
+            libc::SIGTERM as libc::c_ulong,
+            0,
+            0,
+            0,
+        )
+    };
+    let lp = resolved
+        .loop_named(&spec.loop_name)
+        .ok_or_else(|| NodeError::Setup {
+            loop_name: spec.loop_name.clone(),
+            what: "no such loop in the run's config".into(),
+        })?;
+    let bus = Bus::new(&spec.run_id, &lp.name)?;
+    let mut ctx = NodeContext::new(&bus, resolved, lp, kind);
+    let mut law = build(&mut ctx)?;
+    let mut stats_pub =
+        bus.publisher::<LoopStatsSnapshot>(&stats_topic(&lp.name), Qos::latest())?;
+    let mut control = bus.subscriber::<Control>(CONTROL_TOPIC, Qos::queue(16), u64::MAX)?;
+    let trigger = ctx.trigger.take().unwrap_or(Trigger::Time);
+    let inputs = std::mem::take(&mut ctx.inputs);
+    let outputs = std::mem::take(&mut ctx.outputs);
+
+    let run = &resolved.set.run;
+    let (grant, _rt_guard) = rt::apply(&RtRequest {
+        core: lp.core,
+        fifo_priority: resolved.priority_of(lp),
+        mlockall: run.mlockall,
+        prefault_stack_bytes: 256 * 1024,
+        timer_slack_1ns: true,
+        cpu_dma_latency: run.cpu_dma_latency,
+    });
+    if run.require_rt && !grant.complete() {
+        return Err(NodeError::RtRefused {
+            loop_name: lp.name.clone(),
+            what: grant.warnings.join("; "),
+        });
+    }
+
+    let schedule = Schedule {
+        epoch_ns: spec.epoch_ns,
+        phase_ns: lp.phase_us * 1000,
+        period_ns: lp.period_ns(),
+        deadline_ns: lp.deadline_ns(),
+        end_ns: spec.end_ns,
+        overrun: lp.overrun,
+    };
+    let mut ex = Executive::new(schedule);
+    let start = now_ns();
+    ex.join_grid_at(start);
+    let late_start = ex.next_index();
+    let first_release = schedule.release_ns(late_start).max(start);
+    let mut next_snapshot = first_release + SNAPSHOT_PERIOD_NS;
+    let mut stop_cmd = false;
+    let mut snap = LoopStatsSnapshot::default();
+
+    let result = ex.run(
+        &trigger,
+        |rel| law.step(rel),
+        |rel, st| {
+            if rel.wake_ns < next_snapshot {
+                return;
+            }
+            next_snapshot += SNAPSHOT_PERIOD_NS;
+            fill_snapshot(&mut snap, st, &inputs);
+            // A failed snapshot is not worth stopping a control loop for.
+            let _ = stats_pub.publish(snap);
+            while let Ok(Some(c)) = control.recv() {
+                if c.control_kind() == ControlKind::Stop {
+                    stop_cmd = true;
+                    periodic::request_stop();
+                }
+            }
+        },
+    );
+    let end = now_ns();
+    let exit = match &result {
+        Ok(Exit::End) => "end".to_string(),
+        Ok(Exit::Stopped) if stop_cmd => "stop-command".to_string(),
+        Ok(Exit::Stopped) => "signal".to_string(),
+        Err(e) => format!("error: {e}"),
+    };
+    let trigger_name = match trigger {
+        Trigger::Time => "time",
+        Trigger::Data { .. } => "data",
+    };
+    ex.stats.skipped += late_start;
+    let st = &ex.stats;
+    let mut counters = BTreeMap::new();
+    law.counters(&mut counters);
+    counters.insert("late_start_releases".into(), late_start as f64);
+    let summary = LoopSummary {
+        name: lp.name.clone(),
+        kind: lp.kind.clone(),
+        pid: std::process::id(),
+        rate_hz: lp.rate_hz as f64,
+        period_ns: schedule.period_ns,
+        deadline_ns: schedule.deadline_ns,
+        trigger: trigger_name.into(),
+        expected_releases: schedule.due_releases(),
+        releases: st.releases,
+        skipped: st.skipped,
+        deadline_misses: st.deadline_misses,
+        active_s: end.saturating_sub(first_release) as f64 * 1e-9,
+        rt: grant,
+        exit,
+        wakeup_lateness_ns: Percentiles::of(&st.wakeup_lateness),
+        execution_ns: Percentiles::of(&st.execution),
+        response_ns: Percentiles::of(&st.response),
+        inputs: inputs.iter().map(|i| input_summary(&i.borrow())).collect(),
+        outputs: outputs
+            .iter()
+            .map(|(t, s)| OutputSummary {
+                topic: t.clone(),
+                published: s.get(),
+                last_seq: s.get(),
+            })
+            .collect(),
+        counters,
+    };
+    write_loop_files(&spec.run_dir, &summary, &ex, &inputs, spec)?;
+    result?;
+    Ok(summary)
+}
+
+fn fill_snapshot(
+    snap: &mut LoopStatsSnapshot,
+    st: &stats::LoopStats,
+    inputs: &[Rc<RefCell<InputStats>>],
+) {
+    let q = |h: &hdrhistogram::Histogram<u64>| {
+        if h.is_empty() {
+            [0; 3]
+        } else {
+            [h.value_at_quantile(0.5), h.value_at_quantile(0.99), h.max()]
+        }
+    };
+    snap.releases = st.releases;
+    snap.skipped = st.skipped;
+    snap.deadline_misses = st.deadline_misses;
+    snap.wakeup_lateness_ns = q(&st.wakeup_lateness);
+    snap.execution_ns = q(&st.execution);
+    snap.response_ns = q(&st.response);
+    snap.input_faults = [0; 4];
+    for i in inputs {
+        let i = i.borrow();
+        snap.input_faults[0] += i.gaps;
+        snap.input_faults[1] += i.duplicates;
+        snap.input_faults[2] += i.reordered;
+        snap.input_faults[3] += i.stale;
+    }
+}
+
+fn input_summary(i: &InputStats) -> InputSummary {
+    InputSummary {
+        topic: i.topic.clone(),
+        received: i.received,
+        gaps: i.gaps,
+        duplicates: i.duplicates,
+        reordered: i.reordered,
+        stale: i.stale,
+        no_new_data: i.no_new_data,
+        first_seq: i.first_seq,
+        last_seq: i.last_seq,
+        age_ns: Percentiles::of(&i.age),
+    }
+}
+
+/// Tag of the input-age histogram of `topic` in a loop's interval log.
+pub fn input_age_tag(topic: &str) -> String {
+    format!("input_age:{}", topic.replace([' ', ','], "_"))
+}
+
+fn write_loop_files(
+    dir: &Path,
+    summary: &LoopSummary,
+    ex: &Executive,
+    inputs: &[Rc<RefCell<InputStats>>],
+    spec: &NodeSpec,
+) -> Result<(), NodeError> {
+    let st = &ex.stats;
+    let borrowed: Vec<_> = inputs.iter().map(|i| i.borrow()).collect();
+    let tags: Vec<String> = borrowed.iter().map(|i| input_age_tag(&i.topic)).collect();
+    let mut hists: Vec<(&str, &hdrhistogram::Histogram<u64>)> = vec![
+        ("wakeup_lateness", &st.wakeup_lateness),
+        ("execution", &st.execution),
+        ("response", &st.response),
+    ];
+    for (t, i) in tags.iter().zip(&borrowed) {
+        hists.push((t.as_str(), &i.age));
+    }
+    let start_s = spec.epoch_ns as f64 * 1e-9;
+    let dur_s = spec.end_ns.saturating_sub(spec.epoch_ns) as f64 * 1e-9;
+    // Several instances of one loop (restarts) leave one log each; the pid keeps them apart.
+    let base = format!("{}.{}", summary.name, summary.pid);
+    stats::write_interval_log(
+        &dir.join(format!("{base}.hlog")),
+        &format!(
+            "flightloop loop {} ({}), times in ns, CLOCK_MONOTONIC seconds",
+            summary.name, summary.kind
+        ),
+        start_s,
+        dur_s,
+        &hists,
+    )?;
+    let json = serde_json::to_string_pretty(summary).map_err(|e| NodeError::Setup {
+        loop_name: summary.name.clone(),
+        what: format!("summary: {e}"),
+    })?;
+    let path = dir.join(format!("{base}.json"));
+    std::fs::write(&path, json).map_err(|source| {
+        NodeError::Stats(stats::StatsFileError::Write {
+            path: path.display().to_string(),
+            source,
+        })
+    })
+}

@@ -1,0 +1,351 @@
+//! The fixed-rate executive.
+//!
+//! Releases happen at `epoch + phase + n * period`, the same grid in every process of a run.
+//! Each cycle records wake-up lateness (release to wake), execution time (wake to the end of
+//! the step), response time (release to the end of the step, when the outputs are published)
+//! and deadline misses (response > deadline). When a release starts after the next one was due,
+//! policy `skip` drops the missed releases and counts them; `catch-up` runs them back to back.
+//!
+//! Data-triggered mode: instead of sleeping to a release time, the loop blocks on the events of
+//! its trigger input; the release time of a cycle is then the publish stamp of the newest
+//! trigger sample, so wake-up lateness is the hand-over cost (event wake-up included).
+
+use core::sync::atomic::{AtomicBool, Ordering};
+use core::time::Duration;
+use iceoryx2::port::listener::Listener;
+use iceoryx2::prelude::ipc;
+use std::cell::RefCell;
+use std::rc::Rc;
+
+use crate::clock::{now_ns, sleep_until};
+use crate::config::Overrun;
+use crate::stats::{InputStats, LoopStats};
+
+static STOP: AtomicBool = AtomicBool::new(false);
+
+/// True once SIGINT / SIGTERM arrived (see [`install_stop_handler`]).
+#[inline]
+pub fn stop_requested() -> bool {
+    STOP.load(Ordering::Relaxed)
+}
+
+/// Asks the executive of this process to stop after the current release.
+pub fn request_stop() {
+    STOP.store(true, Ordering::Relaxed);
+}
+
+extern "C" fn on_stop_signal(_: libc::c_int) {
+    STOP.store(true, Ordering::Relaxed);
+}
+
+/// Routes SIGINT and SIGTERM to [`stop_requested`] (async-signal-safe: one atomic store).
+pub fn install_stop_handler() {
+    // SAFETY: the handler only stores to an atomic; sigaction struct is zero-initialised.
+    unsafe {
+        let mut sa: libc::sigaction = core::mem::zeroed();
+        sa.sa_sigaction = on_stop_signal as *const () as usize;
+        libc::sigemptyset(&mut sa.sa_mask);
+        libc::sigaction(libc::SIGINT, &sa, core::ptr::null_mut());
+        libc::sigaction(libc::SIGTERM, &sa, core::ptr::null_mut());
+    }
+}
+
+/// When a loop is released.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Schedule {
+    /// Shared start of the run [ns, CLOCK_MONOTONIC].
+    pub epoch_ns: u64,
+    /// Offset of this loop's releases from the epoch [ns].
+    pub phase_ns: u64,
+    pub period_ns: u64,
+    pub deadline_ns: u64,
+    /// No release at or after this time [ns].
+    pub end_ns: u64,
+    pub overrun: Overrun,
+}
+
+impl Schedule {
+    /// Release time of release `n` [ns].
+    #[inline]
+    pub fn release_ns(&self, n: u64) -> u64 {
+        self.epoch_ns + self.phase_ns + n * self.period_ns
+    }
+
+    /// Releases due in [epoch, end) on this loop's grid.
+    pub fn due_releases(&self) -> u64 {
+        let first = self.epoch_ns + self.phase_ns;
+        if self.end_ns <= first {
+            0
+        } else {
+            (self.end_ns - first).div_ceil(self.period_ns)
+        }
+    }
+}
+
+/// One release as the step sees it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Release {
+    /// Index on the release grid (time-triggered) or count of releases (data-triggered).
+    pub index: u64,
+    /// Release time [ns].
+    pub release_ns: u64,
+    /// When the loop woke [ns].
+    pub wake_ns: u64,
+}
+
+/// How a loop is woken.
+pub enum Trigger {
+    /// On its release grid.
+    Time,
+    /// On the arrival of samples of one input: its event listener and its statistics (whose
+    /// `last_stamp_ns` gives the release time).
+    Data {
+        listener: Box<Listener<ipc::Service>>,
+        input: Rc<RefCell<InputStats>>,
+    },
+}
+
+/// Why the executive returned.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Exit {
+    /// The schedule's end was reached.
+    End,
+    /// A stop was requested (signal or control message).
+    Stopped,
+}
+
+/// Runs a step function on a schedule and keeps its timing statistics.
+pub struct Executive {
+    pub schedule: Schedule,
+    pub stats: LoopStats,
+    /// Next release index.
+    next: u64,
+}
+
+impl Executive {
+    /// An executive for `schedule`, first release at index 0.
+    pub fn new(schedule: Schedule) -> Self {
+        Self {
+            schedule,
+            stats: LoopStats::default(),
+            next: 0,
+        }
+    }
+
+    /// Starts from the first release not yet past (a loop that starts late, e.g. after a
+    /// restart, joins the grid instead of counting the releases it was not alive for).
+    pub fn join_grid_at(&mut self, now: u64) {
+        let first = self.schedule.release_ns(0);
+        if now > first {
+            self.next = (now - first).div_ceil(self.schedule.period_ns);
+        }
+    }
+
+    /// Index of the next release.
+    pub fn next_index(&self) -> u64 {
+        self.next
+    }
+
+    /// Runs releases until the end of the schedule or a stop request. `step` runs the law and
+    /// publishes its outputs; its error ends the run.
+    pub fn run<E>(
+        &mut self,
+        trigger: &Trigger,
+        mut step: impl FnMut(&Release) -> Result<(), E>,
+        mut after: impl FnMut(&Release, &LoopStats),
+    ) -> Result<Exit, E> {
+        loop {
+            let Some(rel) = (match trigger {
+                Trigger::Time => self.wait_time(),
+                Trigger::Data { listener, input } => self.wait_data(listener, input),
+            }) else {
+                return Ok(if stop_requested() {
+                    Exit::Stopped
+                } else {
+                    Exit::End
+                });
+            };
+            step(&rel)?;
+            let release_ns = match trigger {
+                Trigger::Time => rel.release_ns,
+                // The newest trigger sample the step consumed defines the release.
+                Trigger::Data { input, .. } => {
+                    let s = input.borrow().last_stamp_ns;
+                    if s == 0 || s > rel.wake_ns {
+                        rel.wake_ns
+                    } else {
+                        s
+                    }
+                }
+            };
+            let done = now_ns();
+            self.record(release_ns, rel.wake_ns, done);
+            let rel = Release { release_ns, ..rel };
+            after(&rel, &self.stats);
+            if stop_requested() {
+                return Ok(Exit::Stopped);
+            }
+        }
+    }
+
+    /// Books one cycle: lateness, execution, response and a deadline miss if any.
+    #[inline]
+    pub fn record(&mut self, release_ns: u64, wake_ns: u64, done_ns: u64) {
+        let st = &mut self.stats;
+        st.releases += 1;
+        st.wakeup_lateness
+            .saturating_record(wake_ns.saturating_sub(release_ns));
+        st.execution
+            .saturating_record(done_ns.saturating_sub(wake_ns));
+        let response = done_ns.saturating_sub(release_ns);
+        st.response.saturating_record(response);
+        if response > self.schedule.deadline_ns {
+            st.deadline_misses += 1;
+        }
+    }
+
+    /// Sleeps to the next release on the grid; None at the end or on a stop request.
+    #[inline]
+    fn wait_time(&mut self) -> Option<Release> {
+        let s = self.schedule;
+        let mut release = s.release_ns(self.next);
+        if s.overrun == Overrun::Skip && self.next > 0 {
+            let now = now_ns();
+            if now > release {
+                // Releases whose time has fully passed are skipped: join at the first one not
+                // yet due, unless we are within its period (then run it late, as cyclictest).
+                let behind = (now - release) / s.period_ns;
+                self.stats.skipped += behind;
+                self.next += behind;
+                release = s.release_ns(self.next);
+            }
+        }
+        if release >= s.end_ns || stop_requested() {
+            return None;
+        }
+        if !sleep_until(release, stop_requested) {
+            return None;
+        }
+        let wake_ns = now_ns();
+        let rel = Release {
+            index: self.next,
+            release_ns: release,
+            wake_ns,
+        };
+        self.next += 1;
+        Some(rel)
+    }
+
+    /// Blocks until the trigger input has data; None at the end or on a stop request.
+    fn wait_data(
+        &mut self,
+        listener: &Listener<ipc::Service>,
+        _input: &Rc<RefCell<InputStats>>,
+    ) -> Option<Release> {
+        loop {
+            let now = now_ns();
+            if now >= self.schedule.end_ns || stop_requested() {
+                return None;
+            }
+            let timeout = (self.schedule.end_ns - now).min(50_000_000);
+            let mut got = false;
+            let _ = listener.timed_wait(|_| got = true, Duration::from_nanos(timeout));
+            if got {
+                let wake_ns = now_ns();
+                let rel = Release {
+                    index: self.next,
+                    release_ns: wake_ns,
+                    wake_ns,
+                };
+                self.next += 1;
+                return Some(rel);
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn schedule(period_ns: u64, n: u64, overrun: Overrun) -> Schedule {
+        let epoch_ns = now_ns() + 1_000_000;
+        Schedule {
+            epoch_ns,
+            phase_ns: 0,
+            period_ns,
+            deadline_ns: period_ns,
+            end_ns: epoch_ns + n * period_ns,
+            overrun,
+        }
+    }
+
+    #[test]
+    fn releases_plus_skipped_equal_the_due_releases() {
+        let s = schedule(1_000_000, 50, Overrun::Skip);
+        let mut ex = Executive::new(s);
+        let mut indices = vec![];
+        let exit = ex
+            .run(
+                &Trigger::Time,
+                |r| {
+                    indices.push(r.index);
+                    // Overrun three periods once, at release 10.
+                    if r.index == 10 {
+                        crate::clock::spin_for(3_500_000);
+                    }
+                    Ok::<(), ()>(())
+                },
+                |_, _| {},
+            )
+            .unwrap();
+        assert_eq!(exit, Exit::End);
+        assert_eq!(ex.stats.releases + ex.stats.skipped, s.due_releases());
+        assert_eq!(s.due_releases(), 50);
+        // The overrun made at least the two releases fully inside it skip.
+        assert!(ex.stats.skipped >= 2, "{}", ex.stats.skipped);
+        assert!(ex.stats.deadline_misses >= 1);
+        // Release indices are strictly increasing: never run twice, never go back.
+        assert!(indices.windows(2).all(|w| w[0] < w[1]));
+    }
+
+    #[test]
+    fn catch_up_runs_every_release() {
+        let s = schedule(1_000_000, 30, Overrun::CatchUp);
+        let mut ex = Executive::new(s);
+        ex.run(
+            &Trigger::Time,
+            |r| {
+                if r.index == 5 {
+                    crate::clock::spin_for(3_000_000);
+                }
+                Ok::<(), ()>(())
+            },
+            |_, _| {},
+        )
+        .unwrap();
+        assert_eq!(ex.stats.releases, 30);
+        assert_eq!(ex.stats.skipped, 0);
+    }
+
+    #[test]
+    fn lateness_and_response_are_recorded_per_release() {
+        let s = schedule(500_000, 20, Overrun::Skip);
+        let mut ex = Executive::new(s);
+        ex.run(&Trigger::Time, |_| Ok::<(), ()>(()), |_, _| {})
+            .unwrap();
+        let st = &ex.stats;
+        assert_eq!(st.wakeup_lateness.len(), st.releases);
+        assert_eq!(st.response.len(), st.releases);
+        // response = lateness + execution for each release, so its max bounds theirs.
+        assert!(st.response.max() >= st.wakeup_lateness.max().min(st.execution.max()));
+    }
+
+    #[test]
+    fn join_grid_skips_the_past() {
+        let s = schedule(1_000_000, 100, Overrun::Skip);
+        let mut ex = Executive::new(s);
+        ex.join_grid_at(s.release_ns(0) + 10_500_000);
+        assert_eq!(ex.next_index(), 11);
+    }
+}

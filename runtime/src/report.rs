@@ -1,0 +1,376 @@
+//! The run report: per-loop timing merged from the loops' files, rendered as a terminal
+//! table, `report.md` and `report.json`.
+//!
+//! Each loop process leaves `<loop>.<pid>.json` (its summary) and `<loop>.<pid>.hlog` (its
+//! histograms). A loop that was restarted has several; the report sums their counts and
+//! merges their histograms, so percentiles are over every release of the run.
+
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::path::Path;
+
+use crate::config::Resolved;
+use crate::node::input_age_tag;
+use crate::rt::RtGrant;
+use crate::stats::{self, InputSummary, LoopSummary, Percentiles};
+use crate::supervisor::ProcessEvent;
+
+/// One loop in the report.
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+pub struct LoopReport {
+    pub name: String,
+    pub kind: String,
+    pub rate_hz: f64,
+    /// Releases executed per second of activity.
+    pub achieved_rate_hz: f64,
+    pub deadline_ns: u64,
+    pub trigger: String,
+    /// Processes that ran this loop (1 unless restarted).
+    pub instances: usize,
+    pub expected_releases: u64,
+    pub releases: u64,
+    pub skipped: u64,
+    pub deadline_misses: u64,
+    pub wakeup_lateness_ns: Percentiles,
+    pub execution_ns: Percentiles,
+    pub response_ns: Percentiles,
+    pub inputs: Vec<InputSummary>,
+    /// Real-time settings granted (of the last instance).
+    pub rt: RtGrant,
+    pub exit: String,
+    pub counters: BTreeMap<String, f64>,
+}
+
+/// The report of a run.
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+pub struct Report {
+    pub name: String,
+    pub run_id: String,
+    pub duration_s: f64,
+    pub interrupted: bool,
+    pub loops: Vec<LoopReport>,
+    pub process_events: Vec<ProcessEvent>,
+    /// Real-time requests that were refused, and loops that left no results.
+    pub warnings: Vec<String>,
+    /// True when every loop met every deadline, got every real-time request, and no process
+    /// failed.
+    pub deadlines_met: bool,
+}
+
+/// Error building the report.
+#[derive(Debug, thiserror::Error)]
+pub enum ReportError {
+    #[error(transparent)]
+    Stats(#[from] stats::StatsFileError),
+    #[error("{path}: {what}")]
+    Bad { path: String, what: String },
+}
+
+/// Reads the loops' files in `run_dir` and builds the report.
+pub fn build(
+    run_dir: &Path,
+    resolved: &Resolved,
+    events: &[ProcessEvent],
+    interrupted: bool,
+) -> Result<Report, ReportError> {
+    let mut per_loop: BTreeMap<String, Vec<(LoopSummary, std::path::PathBuf)>> = BTreeMap::new();
+    let entries = std::fs::read_dir(run_dir).map_err(|e| ReportError::Bad {
+        path: run_dir.display().to_string(),
+        what: e.to_string(),
+    })?;
+    for entry in entries.flatten() {
+        let path = entry.path();
+        let Some(fname) = path.file_name().and_then(|f| f.to_str()) else {
+            continue;
+        };
+        let Some(stem) = fname.strip_suffix(".json") else {
+            continue;
+        };
+        let Some((name, pid)) = stem.rsplit_once('.') else {
+            continue;
+        };
+        if pid.parse::<u32>().is_err() || resolved.loop_named(name).is_none() {
+            continue;
+        }
+        let text = std::fs::read_to_string(&path).map_err(|e| ReportError::Bad {
+            path: path.display().to_string(),
+            what: e.to_string(),
+        })?;
+        let s: LoopSummary = serde_json::from_str(&text).map_err(|e| ReportError::Bad {
+            path: path.display().to_string(),
+            what: e.to_string(),
+        })?;
+        per_loop
+            .entry(name.to_string())
+            .or_default()
+            .push((s, path.with_extension("hlog")));
+    }
+
+    let mut report = Report {
+        name: resolved.set.run.name.clone(),
+        run_id: crate::supervisor::run_id_of(run_dir),
+        duration_s: resolved.set.run.duration_s,
+        interrupted,
+        process_events: events.to_vec(),
+        ..Default::default()
+    };
+    for lp in &resolved.set.loops {
+        let Some(mut parts) = per_loop.remove(&lp.name) else {
+            report.warnings.push(format!(
+                "loop {:?} left no results (it did not start or was killed)",
+                lp.name
+            ));
+            report.loops.push(LoopReport {
+                name: lp.name.clone(),
+                kind: lp.kind.clone(),
+                rate_hz: lp.rate_hz as f64,
+                exit: "no results".into(),
+                ..Default::default()
+            });
+            continue;
+        };
+        parts.sort_by_key(|(s, _)| s.pid);
+        let mut merged: BTreeMap<String, hdrhistogram::Histogram<u64>> = BTreeMap::new();
+        for (_, hlog) in &parts {
+            for (tag, h) in stats::read_interval_log(hlog)? {
+                match merged.get_mut(&tag) {
+                    Some(acc) => acc.add(&h).map_err(|e| ReportError::Bad {
+                        path: hlog.display().to_string(),
+                        what: format!("{e:?}"),
+                    })?,
+                    None => {
+                        merged.insert(tag, h);
+                    }
+                }
+            }
+        }
+        let pct = |tag: &str| merged.get(tag).map(Percentiles::of).unwrap_or_default();
+        let last = &parts[parts.len() - 1].0;
+        let mut lr = LoopReport {
+            name: lp.name.clone(),
+            kind: lp.kind.clone(),
+            rate_hz: lp.rate_hz as f64,
+            deadline_ns: last.deadline_ns,
+            trigger: last.trigger.clone(),
+            instances: parts.len(),
+            wakeup_lateness_ns: pct("wakeup_lateness"),
+            execution_ns: pct("execution"),
+            response_ns: pct("response"),
+            rt: last.rt.clone(),
+            exit: last.exit.clone(),
+            ..Default::default()
+        };
+        let mut active_s = 0.0;
+        for (s, _) in &parts {
+            lr.releases += s.releases;
+            lr.skipped += s.skipped;
+            lr.deadline_misses += s.deadline_misses;
+            active_s += s.active_s;
+            for (k, v) in &s.counters {
+                *lr.counters.entry(k.clone()).or_insert(0.0) += v;
+            }
+        }
+        lr.expected_releases = last.expected_releases;
+        lr.achieved_rate_hz = if active_s > 0.0 {
+            lr.releases as f64 / active_s
+        } else {
+            0.0
+        };
+        // Inputs: counts summed over instances, age from the merged histogram.
+        for (s, _) in &parts {
+            for i in &s.inputs {
+                match lr.inputs.iter_mut().find(|x| x.topic == i.topic) {
+                    Some(x) => {
+                        x.received += i.received;
+                        x.gaps += i.gaps;
+                        x.duplicates += i.duplicates;
+                        x.reordered += i.reordered;
+                        x.stale += i.stale;
+                        x.no_new_data += i.no_new_data;
+                        x.last_seq = x.last_seq.max(i.last_seq);
+                    }
+                    None => lr.inputs.push(i.clone()),
+                }
+            }
+        }
+        for i in &mut lr.inputs {
+            if let Some(h) = merged.get(&input_age_tag(&i.topic)) {
+                i.age_ns = Percentiles::of(h);
+            }
+        }
+        for w in &last.rt.warnings {
+            report.warnings.push(format!(
+                "loop {:?}: real-time request refused: {w}",
+                lp.name
+            ));
+        }
+        report.loops.push(lr);
+    }
+    for e in events.iter().filter(|e| e.failure) {
+        report.warnings.push(format!(
+            "loop {:?} (pid {}) {} at t = {:.2} s",
+            e.loop_name, e.pid, e.what, e.t_s
+        ));
+    }
+    report.deadlines_met = report.warnings.is_empty()
+        && report
+            .loops
+            .iter()
+            .all(|l| l.deadline_misses == 0 && l.skipped == 0 && l.releases > 0);
+    Ok(report)
+}
+
+fn us(ns: u64) -> String {
+    let v = ns as f64 / 1000.0;
+    if v >= 1000.0 {
+        format!("{:.1}ms", v / 1000.0)
+    } else if v >= 100.0 {
+        format!("{v:.0}")
+    } else {
+        format!("{v:.1}")
+    }
+}
+
+fn rt_text(rt: &RtGrant) -> String {
+    let mut parts = vec![];
+    if let Some(c) = rt.core {
+        parts.push(format!("core {c}"));
+    }
+    if let Some(p) = rt.fifo_priority {
+        parts.push(format!("FIFO {p}"));
+    }
+    if rt.mlockall {
+        parts.push("mlock".into());
+    }
+    if rt.timer_slack_1ns {
+        parts.push("slack 1ns".into());
+    }
+    if rt.cpu_dma_latency {
+        parts.push("dma_lat 0".into());
+    }
+    if !rt.warnings.is_empty() {
+        parts.push(format!("{} refused", rt.warnings.len()));
+    }
+    parts.join(", ")
+}
+
+/// The per-loop table (markdown, also readable in a terminal). Times in microseconds.
+pub fn render_table(r: &Report) -> String {
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "| loop | rate Hz (achieved) | releases | skipped | misses | wake-up lateness p50 / p99 / p99.9 / max us | execution p50 / p99 / max us | response p50 / p99 / max us | input age p50 / p99 us | real time |"
+    );
+    let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|---|");
+    for l in &r.loops {
+        let w = &l.wakeup_lateness_ns;
+        let e = &l.execution_ns;
+        let rs = &l.response_ns;
+        let ages: Vec<String> = l
+            .inputs
+            .iter()
+            .map(|i| format!("{} / {}", us(i.age_ns.p50), us(i.age_ns.p99)))
+            .collect();
+        let _ = writeln!(
+            s,
+            "| {} | {} ({:.1}) | {} | {} | {} | {} / {} / {} / {} | {} / {} / {} | {} / {} / {} | {} | {} |",
+            l.name,
+            l.rate_hz,
+            l.achieved_rate_hz,
+            l.releases,
+            l.skipped,
+            l.deadline_misses,
+            us(w.p50),
+            us(w.p99),
+            us(w.p999),
+            us(w.max),
+            us(e.p50),
+            us(e.p99),
+            us(e.max),
+            us(rs.p50),
+            us(rs.p99),
+            us(rs.max),
+            if ages.is_empty() { "-".into() } else { ages.join("; ") },
+            rt_text(&l.rt)
+        );
+    }
+    s
+}
+
+/// The whole report as markdown.
+pub fn render_markdown(r: &Report) -> String {
+    let mut s = String::new();
+    let _ = writeln!(s, "# flightloop run {} ({})\n", r.run_id, r.name);
+    let _ = writeln!(
+        s,
+        "Duration {:.1} s{}. Verdict: **{}**.\n",
+        r.duration_s,
+        if r.interrupted { ", interrupted" } else { "" },
+        if r.deadlines_met {
+            "every deadline met, every real-time request granted"
+        } else {
+            "NOT all deadlines met or real-time requests granted (see below)"
+        }
+    );
+    s.push_str(&render_table(r));
+    let inputs: Vec<_> = r
+        .loops
+        .iter()
+        .flat_map(|l| l.inputs.iter().map(move |i| (l, i)))
+        .collect();
+    if !inputs.is_empty() {
+        let _ = writeln!(s, "\n## Inputs\n");
+        let _ = writeln!(s, "| loop | topic | received | seq gaps | duplicates | reordered | stale | age p50 / p99 / max us |");
+        let _ = writeln!(s, "|---|---|---|---|---|---|---|---|");
+        for (l, i) in inputs {
+            let _ = writeln!(
+                s,
+                "| {} | {} | {} | {} | {} | {} | {} | {} / {} / {} |",
+                l.name,
+                i.topic,
+                i.received,
+                i.gaps,
+                i.duplicates,
+                i.reordered,
+                i.stale,
+                us(i.age_ns.p50),
+                us(i.age_ns.p99),
+                us(i.age_ns.max)
+            );
+        }
+    }
+    if !r.warnings.is_empty() {
+        let _ = writeln!(s, "\n## Warnings\n");
+        for w in &r.warnings {
+            let _ = writeln!(s, "- {w}");
+        }
+    }
+    s
+}
+
+/// Writes report.json and report.md into `run_dir`.
+pub fn write(run_dir: &Path, r: &Report) -> Result<(), ReportError> {
+    let bad = |what: String| ReportError::Bad {
+        path: run_dir.display().to_string(),
+        what,
+    };
+    let json = serde_json::to_string_pretty(r).map_err(|e| bad(e.to_string()))?;
+    std::fs::write(run_dir.join("report.json"), json).map_err(|e| bad(e.to_string()))?;
+    std::fs::write(run_dir.join("report.md"), render_markdown(r))
+        .map_err(|e| bad(e.to_string()))?;
+    Ok(())
+}
+
+/// Reads a run directory's report.json.
+pub fn read(run_dir: &Path) -> Result<Report, ReportError> {
+    let path = run_dir.join("report.json");
+    let text = std::fs::read_to_string(&path).map_err(|e| ReportError::Bad {
+        path: path.display().to_string(),
+        what: e.to_string(),
+    })?;
+    serde_json::from_str(&text).map_err(|e| ReportError::Bad {
+        path: path.display().to_string(),
+        what: e.to_string(),
+    })
+}

@@ -1,0 +1,354 @@
+//! Timing statistics of a loop: preallocated HdrHistograms, snapshots, interval logs and the
+//! JSON summary each loop leaves in the run directory.
+//!
+//! Histograms hold nanoseconds from 1 ns to 60 s at 3 significant digits; values beyond the
+//! top are clamped (`saturating_record`), so recording never allocates or fails. At exit each
+//! loop writes `<loop>.hlog` (HdrHistogram interval log, V2 + deflate, one interval per metric
+//! covering the whole run, the metric name as the tag) and `<loop>.json` (the summary below).
+
+use base64::Engine;
+use hdrhistogram::serialization::interval_log::{
+    IntervalLogIterator, IntervalLogWriterBuilder, LogEntry, Tag,
+};
+use hdrhistogram::serialization::{Deserializer, V2DeflateSerializer};
+use hdrhistogram::Histogram;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use crate::rt::RtGrant;
+
+/// Highest value a histogram tracks [ns]: 60 s.
+pub const HIGHEST_NS: u64 = 60_000_000_000;
+
+/// A new empty nanosecond histogram (1 ns .. 60 s, 3 significant digits).
+pub fn new_histogram() -> Histogram<u64> {
+    // The bounds are constants that satisfy hdrhistogram's preconditions.
+    Histogram::new_with_bounds(1, HIGHEST_NS, 3).expect("constant histogram bounds are valid")
+}
+
+/// Per-loop timing histograms and counters, filled by the executive.
+pub struct LoopStats {
+    /// Release time to wake-up [ns] (what cyclictest measures).
+    pub wakeup_lateness: Histogram<u64>,
+    /// Wake-up to the end of the law's step [ns].
+    pub execution: Histogram<u64>,
+    /// Release time to outputs published [ns].
+    pub response: Histogram<u64>,
+    /// Releases executed.
+    pub releases: u64,
+    /// Releases skipped after overruns (policy `skip`).
+    pub skipped: u64,
+    /// Responses later than the deadline.
+    pub deadline_misses: u64,
+}
+
+impl Default for LoopStats {
+    fn default() -> Self {
+        Self {
+            wakeup_lateness: new_histogram(),
+            execution: new_histogram(),
+            response: new_histogram(),
+            releases: 0,
+            skipped: 0,
+            deadline_misses: 0,
+        }
+    }
+}
+
+/// Statistics of one input (a subscriber): age at use and sequence bookkeeping.
+pub struct InputStats {
+    /// Topic name.
+    pub topic: String,
+    /// Age of the sample when the loop used it: now - stamp_ns [ns].
+    pub age: Histogram<u64>,
+    /// Samples received.
+    pub received: u64,
+    /// Sequence numbers missing between consecutive samples (lost or superseded).
+    pub gaps: u64,
+    /// Samples whose seq equals the previous one.
+    pub duplicates: u64,
+    /// Samples whose seq is below the previous one.
+    pub reordered: u64,
+    /// Samples used while older than `max_age_ns`.
+    pub stale: u64,
+    /// Reads that found nothing newer than what the loop already had.
+    pub no_new_data: u64,
+    /// First and last sequence number seen (0 before the first).
+    pub first_seq: u64,
+    pub last_seq: u64,
+    /// Publish stamp of the newest sample received [ns].
+    pub last_stamp_ns: u64,
+}
+
+impl InputStats {
+    /// Empty statistics for `topic`.
+    pub fn new(topic: &str) -> Self {
+        Self {
+            topic: topic.to_string(),
+            age: new_histogram(),
+            received: 0,
+            gaps: 0,
+            duplicates: 0,
+            reordered: 0,
+            stale: 0,
+            no_new_data: 0,
+            first_seq: 0,
+            last_seq: 0,
+            last_stamp_ns: 0,
+        }
+    }
+
+    /// Books the sequence number and stamp of a newly received sample.
+    #[inline]
+    pub fn observe(&mut self, seq: u64, stamp_ns: u64) {
+        self.received += 1;
+        self.last_stamp_ns = self.last_stamp_ns.max(stamp_ns);
+        if self.first_seq == 0 {
+            self.first_seq = seq;
+        } else if seq == self.last_seq {
+            self.duplicates += 1;
+            return;
+        } else if seq < self.last_seq {
+            self.reordered += 1;
+            return;
+        } else {
+            self.gaps += seq - self.last_seq - 1;
+        }
+        self.last_seq = seq;
+    }
+}
+
+/// Percentiles of one histogram [ns].
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+pub struct Percentiles {
+    pub count: u64,
+    pub min: u64,
+    pub p50: u64,
+    pub p90: u64,
+    pub p99: u64,
+    pub p999: u64,
+    pub max: u64,
+    pub mean: f64,
+}
+
+impl Percentiles {
+    /// Percentiles of `h` (all zero when empty).
+    pub fn of(h: &Histogram<u64>) -> Self {
+        if h.is_empty() {
+            return Self::default();
+        }
+        Self {
+            count: h.len(),
+            min: h.min(),
+            p50: h.value_at_quantile(0.5),
+            p90: h.value_at_quantile(0.9),
+            p99: h.value_at_quantile(0.99),
+            p999: h.value_at_quantile(0.999),
+            max: h.max(),
+            mean: h.mean(),
+        }
+    }
+}
+
+/// Summary of one input in the loop's JSON file.
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+pub struct InputSummary {
+    pub topic: String,
+    pub received: u64,
+    pub gaps: u64,
+    pub duplicates: u64,
+    pub reordered: u64,
+    pub stale: u64,
+    pub no_new_data: u64,
+    pub first_seq: u64,
+    pub last_seq: u64,
+    pub age_ns: Percentiles,
+}
+
+/// Summary of one output.
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+pub struct OutputSummary {
+    pub topic: String,
+    /// Samples published.
+    pub published: u64,
+    /// Last sequence number published.
+    pub last_seq: u64,
+}
+
+/// What a loop process leaves in the run directory as `<loop>.json`.
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+pub struct LoopSummary {
+    pub name: String,
+    pub kind: String,
+    pub pid: u32,
+    pub rate_hz: f64,
+    pub period_ns: u64,
+    pub deadline_ns: u64,
+    /// `time` or `data` (data-triggered).
+    pub trigger: String,
+    /// Releases due between the first release and the end (executed + skipped).
+    pub expected_releases: u64,
+    pub releases: u64,
+    pub skipped: u64,
+    pub deadline_misses: u64,
+    /// Wall time from the first release to the end [s].
+    pub active_s: f64,
+    /// Real-time settings granted.
+    pub rt: RtGrant,
+    /// Why the loop stopped: `end`, `signal`, `stop-command`, or an error.
+    pub exit: String,
+    pub wakeup_lateness_ns: Percentiles,
+    pub execution_ns: Percentiles,
+    pub response_ns: Percentiles,
+    pub inputs: Vec<InputSummary>,
+    pub outputs: Vec<OutputSummary>,
+    /// Law-specific counters (saturations, failsafes, ...).
+    pub counters: BTreeMap<String, f64>,
+}
+
+/// Error writing or reading stats files.
+#[derive(Debug, thiserror::Error)]
+pub enum StatsFileError {
+    #[error("cannot write {path}: {source}")]
+    Write {
+        path: String,
+        source: std::io::Error,
+    },
+    #[error("cannot read {path}: {source}")]
+    Read {
+        path: String,
+        source: std::io::Error,
+    },
+    #[error("{path}: {what}")]
+    Format { path: String, what: String },
+}
+
+/// Writes tagged histograms as an HdrHistogram interval log (V2 + deflate).
+/// `start_s`/`duration_s` are seconds since the log's base time.
+pub fn write_interval_log(
+    path: &Path,
+    comment: &str,
+    start_s: f64,
+    duration_s: f64,
+    hists: &[(&str, &Histogram<u64>)],
+) -> Result<(), StatsFileError> {
+    let werr = |e: String| StatsFileError::Format {
+        path: path.display().to_string(),
+        what: e,
+    };
+    let mut buf = Vec::new();
+    let mut ser = V2DeflateSerializer::new();
+    {
+        let mut w = IntervalLogWriterBuilder::new()
+            .add_comment(comment)
+            .with_base_time(std::time::SystemTime::UNIX_EPOCH)
+            .with_max_value_divisor(1.0)
+            .begin_log_with(&mut buf, &mut ser)
+            .map_err(|e| werr(e.to_string()))?;
+        for (tag, h) in hists {
+            let tag = Tag::new(tag).ok_or_else(|| werr(format!("bad tag {tag:?}")))?;
+            w.write_histogram(
+                h,
+                std::time::Duration::from_secs_f64(start_s.max(0.0)),
+                std::time::Duration::from_secs_f64(duration_s.max(0.0)),
+                Some(tag),
+            )
+            .map_err(|e| werr(format!("{e:?}")))?;
+        }
+    }
+    std::fs::write(path, buf).map_err(|source| StatsFileError::Write {
+        path: path.display().to_string(),
+        source,
+    })
+}
+
+/// Reads an interval log back: tag -> the sum of all its intervals.
+pub fn read_interval_log(path: &Path) -> Result<BTreeMap<String, Histogram<u64>>, StatsFileError> {
+    let bytes = std::fs::read(path).map_err(|source| StatsFileError::Read {
+        path: path.display().to_string(),
+        source,
+    })?;
+    let ferr = |what: String| StatsFileError::Format {
+        path: path.display().to_string(),
+        what,
+    };
+    let mut out: BTreeMap<String, Histogram<u64>> = BTreeMap::new();
+    let mut de = Deserializer::new();
+    for entry in IntervalLogIterator::new(&bytes) {
+        let entry = entry.map_err(|e| ferr(format!("{e:?}")))?;
+        if let LogEntry::Interval(ilh) = entry {
+            let tag = ilh
+                .tag()
+                .map(|t| t.as_str().to_string())
+                .unwrap_or_default();
+            let raw = base64::engine::general_purpose::STANDARD
+                .decode(ilh.encoded_histogram())
+                .map_err(|e| ferr(format!("bad base64: {e}")))?;
+            let h: Histogram<u64> = de
+                .deserialize(&mut std::io::Cursor::new(raw))
+                .map_err(|e| ferr(format!("{e:?}")))?;
+            match out.get_mut(&tag) {
+                Some(acc) => acc.add(&h).map_err(|e| ferr(format!("{e:?}")))?,
+                None => {
+                    let mut acc = new_histogram();
+                    acc.add(&h).map_err(|e| ferr(format!("{e:?}")))?;
+                    out.insert(tag, acc);
+                }
+            }
+        }
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sequence_bookkeeping_counts_exactly() {
+        let mut s = InputStats::new("t");
+        for seq in [1, 2, 3, 7, 7, 5, 8, 20] {
+            s.observe(seq, seq * 10);
+        }
+        assert_eq!(s.received, 8);
+        assert_eq!(s.duplicates, 1);
+        assert_eq!(s.reordered, 1);
+        // 4,5,6 missing before 7; 9..19 missing before 20. 5 arrived late (reordered) but was
+        // already counted as a gap when 7 came: gaps count holes at the time they open.
+        assert_eq!(s.gaps, 3 + 11);
+        assert_eq!((s.first_seq, s.last_seq), (1, 20));
+        assert_eq!(s.last_stamp_ns, 200);
+    }
+
+    #[test]
+    fn interval_log_round_trips_and_merges() {
+        let dir = std::env::temp_dir().join(format!("fl-stats-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let mut a = new_histogram();
+        let mut b = new_histogram();
+        for v in 1..=1000u64 {
+            a.record(v * 1000).unwrap();
+            b.record(v * 7).unwrap();
+        }
+        let path = dir.join("x.hlog");
+        write_interval_log(
+            &path,
+            "test",
+            0.0,
+            1.0,
+            &[("alpha", &a), ("beta", &b), ("alpha", &a)],
+        )
+        .unwrap();
+        let text = std::fs::read_to_string(&path).unwrap();
+        assert!(text.contains("Tag=alpha"), "{text}");
+        let back = read_interval_log(&path).unwrap();
+        assert_eq!(back["alpha"].len(), 2000);
+        assert_eq!(back["beta"].len(), 1000);
+        // 3 significant digits: the median of 1..1000 us is 500 us within 0.1 %.
+        let p50 = back["alpha"].value_at_quantile(0.5) as f64;
+        assert!((p50 - 500_000.0).abs() <= 500.0, "{p50}");
+        assert_eq!(back["beta"].max(), b.max());
+        std::fs::remove_dir_all(&dir).ok();
+    }
+}

@@ -1,0 +1,292 @@
+//! The supervisor: runs a validated loop set as one pinned process per loop.
+//!
+//! It cleans dead nodes' iceoryx2 resources, creates the run directory, writes the resolved
+//! config there, sets the shared epoch, spawns every loop as `<exe> node NAME --run DIR
+//! --epoch-ns E --end-ns X`, watches the children, stops them all at the end or on Ctrl-C
+//! (SIGTERM, then SIGKILL after a grace period; children also die with the supervisor through
+//! PR_SET_PDEATHSIG), cleans up after killed children and builds the report.
+
+use std::os::unix::process::ExitStatusExt;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::Duration;
+
+use crate::bus;
+use crate::clock::{now_ns, NS_PER_S};
+use crate::config::Resolved;
+use crate::periodic;
+use crate::report::{self, Report};
+
+/// How long children get after the end before SIGTERM, and after SIGTERM before SIGKILL [ns].
+const GRACE_NS: u64 = 3 * NS_PER_S;
+
+/// Options of `flightloop run`.
+#[derive(Debug, Clone)]
+pub struct RunOptions {
+    /// The flightloop executable the children run.
+    pub exe: PathBuf,
+    /// Where run directories are created (`runs/`).
+    pub runs_root: PathBuf,
+    /// The config text as given (written into the run directory).
+    pub config_text: String,
+    /// Print progress lines.
+    pub verbose: bool,
+}
+
+/// Errors of the supervisor.
+#[derive(Debug, thiserror::Error)]
+pub enum SupervisorError {
+    #[error("cannot create the run directory {path}: {source}")]
+    RunDir {
+        path: String,
+        source: std::io::Error,
+    },
+    #[error("cannot start loop {loop_name:?} ({exe}): {source}")]
+    Spawn {
+        loop_name: String,
+        exe: String,
+        source: std::io::Error,
+    },
+    #[error("report: {0}")]
+    Report(String),
+}
+
+/// One child as the supervisor sees it.
+struct Watched {
+    name: String,
+    child: Child,
+    ended: Option<String>,
+}
+
+/// What happened to a child process.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize, PartialEq)]
+pub struct ProcessEvent {
+    pub loop_name: String,
+    pub pid: u32,
+    /// Seconds after the epoch.
+    pub t_s: f64,
+    pub what: String,
+    /// True when the process ended abnormally (signal, non-zero exit) before the end.
+    pub failure: bool,
+}
+
+/// A new run directory under `root`: `<UTC timestamp>`, suffixed if it exists.
+pub fn create_run_dir(root: &Path) -> Result<PathBuf, SupervisorError> {
+    let stamp = utc_stamp();
+    std::fs::create_dir_all(root).map_err(|source| SupervisorError::RunDir {
+        path: root.display().to_string(),
+        source,
+    })?;
+    for i in 0..1000 {
+        let name = if i == 0 {
+            stamp.clone()
+        } else {
+            format!("{stamp}-{i}")
+        };
+        let dir = root.join(name);
+        match std::fs::create_dir(&dir) {
+            Ok(()) => return Ok(dir),
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => continue,
+            Err(source) => {
+                return Err(SupervisorError::RunDir {
+                    path: dir.display().to_string(),
+                    source,
+                })
+            }
+        }
+    }
+    Err(SupervisorError::RunDir {
+        path: root.display().to_string(),
+        source: std::io::Error::other("too many runs with the same timestamp"),
+    })
+}
+
+fn utc_stamp() -> String {
+    // SAFETY: time and gmtime_r write into locals.
+    let mut tm: libc::tm = unsafe { core::mem::zeroed() };
+    unsafe {
+        let t = libc::time(core::ptr::null_mut());
+        libc::gmtime_r(&t, &mut tm);
+    }
+    format!(
+        "{:04}{:02}{:02}-{:02}{:02}{:02}",
+        tm.tm_year + 1900,
+        tm.tm_mon + 1,
+        tm.tm_mday,
+        tm.tm_hour,
+        tm.tm_min,
+        tm.tm_sec
+    )
+}
+
+/// The run id of a run directory: its name.
+pub fn run_id_of(run_dir: &Path) -> String {
+    run_dir
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "run".into())
+}
+
+/// Runs `resolved` to the end and returns its report (also written as report.json / .md).
+pub fn run(resolved: &Resolved, opts: &RunOptions) -> Result<(PathBuf, Report), SupervisorError> {
+    periodic::install_stop_handler();
+    let (cleaned, _) = bus::cleanup_dead_nodes();
+    let run_dir = create_run_dir(&opts.runs_root)?;
+    let run_id = run_id_of(&run_dir);
+    let io = |source| SupervisorError::RunDir {
+        path: run_dir.display().to_string(),
+        source,
+    };
+    std::fs::write(run_dir.join("config.toml"), &opts.config_text).map_err(io)?;
+    let set = &resolved.set;
+    let startup_ns = set.run.startup_ms * 1_000_000;
+    let duration_ns = (set.run.duration_s * 1e9) as u64;
+    let epoch_ns = now_ns() + startup_ns;
+    let end_ns = epoch_ns + duration_ns;
+    if opts.verbose {
+        eprintln!(
+            "flightloop: run {} ({}), {} loops, {:.1} s, directory {}",
+            run_id,
+            set.run.name,
+            set.loops.len(),
+            set.run.duration_s,
+            run_dir.display()
+        );
+        if cleaned > 0 {
+            eprintln!("flightloop: removed the shared memory of {cleaned} dead iceoryx2 nodes");
+        }
+    }
+
+    let mut children: Vec<Watched> = Vec::new();
+    for lp in &set.loops {
+        let spawned = Command::new(&opts.exe)
+            .arg("node")
+            .arg(&lp.name)
+            .arg("--run")
+            .arg(&run_dir)
+            .arg("--epoch-ns")
+            .arg(epoch_ns.to_string())
+            .arg("--end-ns")
+            .arg(end_ns.to_string())
+            .stdin(Stdio::null())
+            .spawn();
+        match spawned {
+            Ok(child) => children.push(Watched {
+                name: lp.name.clone(),
+                child,
+                ended: None,
+            }),
+            Err(source) => {
+                stop_all(&mut children);
+                return Err(SupervisorError::Spawn {
+                    loop_name: lp.name.clone(),
+                    exe: opts.exe.display().to_string(),
+                    source,
+                });
+            }
+        }
+    }
+    let pids: Vec<(String, u32)> = children
+        .iter()
+        .map(|c| (c.name.clone(), c.child.id()))
+        .collect();
+    let pids_json = serde_json::to_string_pretty(&pids).unwrap_or_default();
+    std::fs::write(run_dir.join("pids.json"), pids_json).map_err(io)?;
+
+    let mut events: Vec<ProcessEvent> = Vec::new();
+    let mut interrupted = false;
+    let mut term_sent_at: Option<u64> = None;
+    loop {
+        let now = now_ns();
+        for w in children.iter_mut().filter(|w| w.ended.is_none()) {
+            if let Ok(Some(status)) = w.child.try_wait() {
+                let early = now + NS_PER_S / 10 < end_ns;
+                let (what, failure) = match (status.code(), status.signal()) {
+                    (Some(0), _) => ("exited normally".to_string(), false),
+                    (Some(c), _) => (format!("exited with status {c}"), true),
+                    (None, Some(s)) => (
+                        format!("killed by signal {s} ({})", signal_name(s)),
+                        term_sent_at.is_none(),
+                    ),
+                    _ => ("ended".to_string(), true),
+                };
+                let failure = failure
+                    || (early
+                        && !interrupted
+                        && term_sent_at.is_none()
+                        && status.code() != Some(0));
+                if opts.verbose && failure {
+                    eprintln!(
+                        "flightloop: loop {:?} (pid {}) {what}",
+                        w.name,
+                        w.child.id()
+                    );
+                }
+                events.push(ProcessEvent {
+                    loop_name: w.name.clone(),
+                    pid: w.child.id(),
+                    t_s: (now as f64 - epoch_ns as f64) * 1e-9,
+                    what: what.clone(),
+                    failure,
+                });
+                w.ended = Some(what);
+            }
+        }
+        if children.iter().all(|w| w.ended.is_some()) {
+            break;
+        }
+        if periodic::stop_requested() && !interrupted {
+            interrupted = true;
+            if opts.verbose {
+                eprintln!("flightloop: interrupted, stopping the loops");
+            }
+            signal_all(&children, libc::SIGTERM);
+            term_sent_at = Some(now);
+        }
+        if term_sent_at.is_none() && now > end_ns + GRACE_NS {
+            signal_all(&children, libc::SIGTERM);
+            term_sent_at = Some(now);
+        }
+        if let Some(t) = term_sent_at {
+            if now > t + GRACE_NS {
+                signal_all(&children, libc::SIGKILL);
+            }
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    // Killed children leave their iceoryx2 resources behind.
+    bus::cleanup_dead_nodes();
+
+    let report = report::build(&run_dir, resolved, &events, interrupted)
+        .map_err(|e| SupervisorError::Report(e.to_string()))?;
+    report::write(&run_dir, &report).map_err(|e| SupervisorError::Report(e.to_string()))?;
+    Ok((run_dir, report))
+}
+
+fn signal_all(children: &[Watched], sig: libc::c_int) {
+    for w in children.iter().filter(|w| w.ended.is_none()) {
+        // SAFETY: kill on a pid we spawned and have not reaped.
+        unsafe { libc::kill(w.child.id() as libc::pid_t, sig) };
+    }
+}
+
+fn stop_all(children: &mut [Watched]) {
+    signal_all(children, libc::SIGKILL);
+    for w in children.iter_mut() {
+        let _ = w.child.wait();
+    }
+    bus::cleanup_dead_nodes();
+}
+
+/// Name of a signal number.
+pub fn signal_name(sig: i32) -> &'static str {
+    match sig {
+        libc::SIGKILL => "SIGKILL",
+        libc::SIGTERM => "SIGTERM",
+        libc::SIGINT => "SIGINT",
+        libc::SIGSEGV => "SIGSEGV",
+        libc::SIGABRT => "SIGABRT",
+        libc::SIGBUS => "SIGBUS",
+        _ => "signal",
+    }
+}

@@ -1,0 +1,214 @@
+//! flightloop: hard-rate flight-control loop sets on Linux, one pinned process per loop over
+//! iceoryx2 shared memory, with timing evidence.
+
+mod registry;
+
+use anyhow::{bail, Context, Result};
+use clap::{Parser, Subcommand};
+use flightloop_runtime::config::{self, Resolved};
+use flightloop_runtime::node::{self, NodeSpec};
+use flightloop_runtime::{bus, report, rt, supervisor};
+use std::path::PathBuf;
+
+/// The embedded default loop set (`flightloop run` without a config).
+const DEFAULT_CONFIG: &str = include_str!("../configs/synthetic.toml");
+
+#[derive(Parser)]
+#[command(
+    name = "flightloop",
+    version,
+    about = "Hard-rate flight-control loop sets on Linux, with timing evidence"
+)]
+struct Cli {
+    #[command(subcommand)]
+    cmd: Cmd,
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// Run a loop set (default: the embedded synthetic set) and report its timing.
+    Run {
+        /// The loop-set TOML file.
+        config: Option<PathBuf>,
+        /// Override run.duration_s [s].
+        #[arg(long)]
+        duration: Option<f64>,
+        /// Fail when a real-time request (pinning, FIFO, mlockall, ...) is refused.
+        #[arg(long)]
+        require_rt: bool,
+        /// Where run directories are created.
+        #[arg(long, default_value = "runs")]
+        runs_dir: PathBuf,
+        /// Print the report as JSON instead of the table.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Validate a loop set without running it.
+    Check {
+        /// The loop-set TOML file (default: the embedded set).
+        config: Option<PathBuf>,
+    },
+    /// List the registered loop kinds and their ports.
+    Kinds,
+    /// Re-render the report of a run directory.
+    Report {
+        run_dir: PathBuf,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Run one loop of a run (spawned by `run`; not for direct use).
+    #[command(hide = true)]
+    Node {
+        name: String,
+        #[arg(long)]
+        run: PathBuf,
+        #[arg(long)]
+        epoch_ns: u64,
+        #[arg(long)]
+        end_ns: u64,
+    },
+    /// Benchmarks: ipc, wakeup.
+    Bench {
+        #[command(subcommand)]
+        which: flightloop_bench::BenchCmd,
+    },
+    /// A benchmark's peer process (spawned by `bench`; not for direct use).
+    #[command(hide = true)]
+    BenchPeer {
+        #[command(subcommand)]
+        which: flightloop_bench::PeerCmd,
+    },
+}
+
+fn load(path: Option<&PathBuf>) -> Result<(Resolved, String)> {
+    let (text, name) = match path {
+        Some(p) => (
+            std::fs::read_to_string(p)
+                .with_context(|| format!("cannot read the loop set {}", p.display()))?,
+            p.display().to_string(),
+        ),
+        None => (
+            DEFAULT_CONFIG.to_string(),
+            "(embedded synthetic.toml)".to_string(),
+        ),
+    };
+    let set = config::parse(&text, Some(&name))?;
+    let resolved = config::validate(set, &registry::infos(), rt::cpu_count(), Some(&name))?;
+    Ok((resolved, name))
+}
+
+fn main() {
+    if let Err(e) = real_main() {
+        eprintln!("flightloop: {e:#}");
+        std::process::exit(2);
+    }
+}
+
+fn real_main() -> Result<()> {
+    bus::quiet_iceoryx2();
+    let cli = Cli::parse();
+    match cli.cmd {
+        Cmd::Run {
+            config,
+            duration,
+            require_rt,
+            runs_dir,
+            json,
+        } => {
+            let (mut resolved, _) = load(config.as_ref())?;
+            if let Some(d) = duration {
+                if !(d.is_finite() && d > 0.0) {
+                    bail!("--duration: {d} is not a positive number of seconds");
+                }
+                resolved.set.run.duration_s = d;
+            }
+            resolved.set.run.require_rt |= require_rt;
+            let opts = supervisor::RunOptions {
+                exe: std::env::current_exe().context("cannot find the flightloop executable")?,
+                runs_root: runs_dir,
+                config_text: toml::to_string(&resolved.set)
+                    .context("cannot serialise the resolved config")?,
+                verbose: !json,
+            };
+            let (run_dir, rep) = supervisor::run(&resolved, &opts)?;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&rep)?);
+            } else {
+                println!("{}", report::render_markdown(&rep));
+                println!("run directory: {}", run_dir.display());
+            }
+            if rep.process_events.iter().any(|e| e.failure) {
+                std::process::exit(1);
+            }
+        }
+        Cmd::Check { config } => {
+            let (resolved, name) = load(config.as_ref())?;
+            println!("{name}: valid, {} loops", resolved.set.loops.len());
+            for (t, topic) in &resolved.topics {
+                println!(
+                    "  topic {t}: depth {}{}{}, published by {:?}, read by {:?}",
+                    topic.qos.depth,
+                    if topic.qos.command { ", command" } else { "" },
+                    if topic.qos.notify { ", notify" } else { "" },
+                    topic.publishers.iter().map(|p| &p.0).collect::<Vec<_>>(),
+                    topic.subscribers.iter().map(|p| &p.0).collect::<Vec<_>>()
+                );
+            }
+        }
+        Cmd::Kinds => {
+            for (k, _) in registry::kinds() {
+                println!("{}: {}", k.name, k.description);
+                for p in &k.inputs {
+                    println!(
+                        "    input  {} (default topic {}, depth {})",
+                        p.port, p.default_topic, p.depth
+                    );
+                }
+                for p in &k.outputs {
+                    println!(
+                        "    output {} (default topic {}{})",
+                        p.port,
+                        p.default_topic,
+                        if p.command { ", command" } else { "" }
+                    );
+                }
+            }
+        }
+        Cmd::Report { run_dir, json } => {
+            let rep = report::read(&run_dir)?;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&rep)?);
+            } else {
+                println!("{}", report::render_markdown(&rep));
+            }
+        }
+        Cmd::Node {
+            name,
+            run,
+            epoch_ns,
+            end_ns,
+        } => {
+            let cfg_path = run.join("config.toml");
+            let text = std::fs::read_to_string(&cfg_path)
+                .with_context(|| format!("cannot read {}", cfg_path.display()))?;
+            let set = config::parse(&text, Some(&cfg_path.display().to_string()))?;
+            let resolved = config::validate(set, &registry::infos(), rt::cpu_count(), None)?;
+            let lp = resolved
+                .loop_named(&name)
+                .with_context(|| format!("no loop {name:?} in {}", cfg_path.display()))?;
+            let (kind, build) =
+                registry::find(&lp.kind).with_context(|| format!("unknown kind {:?}", lp.kind))?;
+            let spec = NodeSpec {
+                run_id: supervisor::run_id_of(&run),
+                run_dir: run,
+                loop_name: name,
+                epoch_ns,
+                end_ns,
+            };
+            node::run_node(&resolved, &kind, build, &spec)?;
+        }
+        Cmd::Bench { which } => flightloop_bench::run(which)?,
+        Cmd::BenchPeer { which } => flightloop_bench::peer(which)?,
+    }
+    Ok(())
+}
