@@ -3,6 +3,11 @@
 
 mod registry;
 
+/// Small blocks from a lock-free pool during releases, every other allocation counted (see
+/// `flightloop_runtime::alloc`).
+#[global_allocator]
+static ALLOC: flightloop_runtime::alloc::RtAllocator = flightloop_runtime::alloc::RtAllocator;
+
 use anyhow::{bail, Context, Result};
 use clap::{Parser, Subcommand};
 use flightloop_runtime::config::{self, Resolved};

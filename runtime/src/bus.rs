@@ -16,6 +16,7 @@
 use core::time::Duration;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
 use iceoryx2::service::builder::publish_subscribe::{
     PublishSubscribeOpenError, PublishSubscribeOpenOrCreateError,
@@ -121,6 +122,18 @@ pub fn cleanup_dead_nodes() -> (u64, u64) {
         CallbackProgression::Continue
     });
     (cleaned, failed)
+}
+
+/// Number of dead iceoryx2 nodes whose resources are still on this machine.
+pub fn dead_node_count() -> usize {
+    let mut n = 0;
+    let _ = Node::<ipc::Service>::list(Config::global_config(), |state| {
+        if matches!(state, NodeState::<ipc::Service>::Dead(_)) {
+            n += 1;
+        }
+        CallbackProgression::Continue
+    });
+    n
 }
 
 /// Silences iceoryx2's own logging below errors (its warnings are ours to report).
@@ -294,7 +307,7 @@ impl Bus {
         };
         Ok(Publisher {
             topic: topic.to_string(),
-            inner,
+            inner: Rc::new(inner),
             notifier,
             _service: service,
             seq: Rc::new(Cell::new(0)),
@@ -343,7 +356,7 @@ impl Bus {
 /// Publishes `T` on one topic, filling the header's seq, stamp and source.
 pub struct Publisher<T: Message> {
     topic: String,
-    inner: iceoryx2::port::publisher::Publisher<ipc::Service, T, ()>,
+    inner: Rc<iceoryx2::port::publisher::Publisher<ipc::Service, T, ()>>,
     notifier: Option<Notifier<ipc::Service>>,
     _service: PortFactory<ipc::Service, T, ()>,
     seq: Rc<Cell<u64>>,
@@ -402,6 +415,13 @@ impl<T: Message> Publisher<T> {
         self.seq.get()
     }
 
+    /// A handle that connects this publisher to the subscribers that exist now. A publisher
+    /// connects new subscribers at its next send, which allocates; loops connect before their
+    /// first release so that it happens outside the release phase.
+    pub fn connector(&self) -> Connector {
+        Connector(self.inner.clone())
+    }
+
     /// Shared handle on the sequence counter (the node reports it at exit).
     pub fn seq_handle(&self) -> Rc<Cell<u64>> {
         self.seq.clone()
@@ -410,6 +430,17 @@ impl<T: Message> Publisher<T> {
     /// The topic name.
     pub fn topic(&self) -> &str {
         &self.topic
+    }
+}
+
+/// Connects a publisher to the current subscribers (see [`Publisher::connector`]).
+#[derive(Clone)]
+pub struct Connector(Rc<dyn UpdateConnections>);
+
+impl Connector {
+    /// Connects now; errors are left for the next send to report.
+    pub fn connect(&self) {
+        let _ = self.0.update_connections();
     }
 }
 

@@ -6,6 +6,7 @@
 //! supervisor that runs a loop set as pinned processes ([`supervisor`]) and its report
 //! ([`report`]). It knows nothing about flight: plants and control laws plug in as loop kinds.
 
+pub mod alloc;
 pub mod bus;
 pub mod clock;
 pub mod config;

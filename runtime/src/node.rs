@@ -11,7 +11,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::rc::Rc;
 
-use crate::bus::{Bus, BusError, Publisher, Qos, Subscriber};
+use crate::bus::{Bus, BusError, Connector, Publisher, Qos, Subscriber};
 use crate::clock::now_ns;
 use crate::config::{KindInfo, LoopConfig, PortDecl, Resolved};
 use crate::msg::{Control, ControlKind, LoopStatsSnapshot, Message};
@@ -66,7 +66,7 @@ pub struct NodeContext<'a> {
     pub lp: &'a LoopConfig,
     pub kind: &'a KindInfo,
     inputs: Vec<Rc<RefCell<InputStats>>>,
-    outputs: Vec<(String, Rc<Cell<u64>>)>,
+    outputs: Vec<(String, Rc<Cell<u64>>, Connector)>,
     trigger: Option<Trigger>,
 }
 
@@ -150,7 +150,7 @@ impl<'a> NodeContext<'a> {
     pub fn output<T: Message>(&mut self, port: &str) -> Result<Publisher<T>, NodeError> {
         let (_, topic) = self.decl(port, false)?;
         let p = self.bus.publisher::<T>(&topic, self.qos(&topic))?;
-        self.outputs.push((topic, p.seq_handle()));
+        self.outputs.push((topic, p.seq_handle(), p.connector()));
         Ok(p)
     }
 
@@ -270,6 +270,16 @@ pub fn run_node(
     let mut stop_cmd = false;
     let mut snap = LoopStatsSnapshot::default();
 
+    // Every process of the run set up its ports during the start-up time; connect to their
+    // subscribers just before the first release, so that no release pays for it.
+    let connect_at = first_release.saturating_sub(2_000_000);
+    crate::clock::sleep_until(connect_at, periodic::stop_requested);
+    for (_, _, c) in &outputs {
+        c.connect();
+    }
+    stats_pub.connector().connect();
+    crate::alloc::enter_release_phase();
+    let (heap0, pool0) = crate::alloc::release_phase_counts();
     let result = ex.run(
         &trigger,
         |rel| law.step(rel),
@@ -289,6 +299,8 @@ pub fn run_node(
             }
         },
     );
+    crate::alloc::leave_release_phase();
+    let (heap1, pool1) = crate::alloc::release_phase_counts();
     let end = now_ns();
     let exit = match &result {
         Ok(Exit::End) => "end".to_string(),
@@ -305,6 +317,9 @@ pub fn run_node(
     let mut counters = BTreeMap::new();
     law.counters(&mut counters);
     counters.insert("late_start_releases".into(), late_start as f64);
+    // Meaningful when the process runs on `alloc::RtAllocator` (the flightloop binary does).
+    counters.insert("heap_allocs_in_releases".into(), (heap1 - heap0) as f64);
+    counters.insert("pool_allocs_in_releases".into(), (pool1 - pool0) as f64);
     let summary = LoopSummary {
         name: lp.name.clone(),
         kind: lp.kind.clone(),
@@ -326,7 +341,7 @@ pub fn run_node(
         inputs: inputs.iter().map(|i| input_summary(&i.borrow())).collect(),
         outputs: outputs
             .iter()
-            .map(|(t, s)| OutputSummary {
+            .map(|(t, s, _)| OutputSummary {
                 topic: t.clone(),
                 published: s.get(),
                 last_seq: s.get(),

@@ -1,0 +1,130 @@
+//! The bus over real iceoryx2 shared memory, inside one process with several nodes (each
+//! `Bus` is its own iceoryx2 node, as each loop process is).
+
+use flightloop_runtime::bus::{Bus, BusError, Qos};
+use flightloop_runtime::clock::now_ns;
+use flightloop_runtime::msg::{AttitudeSetpoint, Message, Synthetic, VehicleState};
+
+fn run_id(tag: &str) -> String {
+    format!("t{}-{tag}", std::process::id())
+}
+
+#[test]
+fn publisher_fills_the_header_and_latest_counts_superseded_samples_exactly() {
+    let id = run_id("latest");
+    let a = Bus::new(&id, "producer").unwrap();
+    let b = Bus::new(&id, "consumer").unwrap();
+    let mut tx = a.publisher::<VehicleState>("state", Qos::latest()).unwrap();
+    let mut rx = b.subscriber::<VehicleState>("state", Qos::latest(), 1_000_000_000).unwrap();
+    assert!(rx.latest(now_ns()).unwrap().is_none());
+    // 10 reads, each after 7 new samples: the latest-value topic keeps only the newest, so
+    // every read skips exactly 6 sequence numbers.
+    for read in 0..10u64 {
+        for _ in 0..7 {
+            let mut s = VehicleState::default();
+            s.sim_time_s = read as f64;
+            tx.publish(s).unwrap();
+        }
+        let r = rx.latest(now_ns()).unwrap().unwrap();
+        assert!(r.fresh);
+        assert_eq!(r.sample.header.seq, 7 * (read + 1));
+        assert_eq!(r.sample.header.source, a.source());
+        assert!(r.sample.header.stamp_ns > 0);
+        assert_eq!(r.sample.header.origin_ns, r.sample.header.stamp_ns);
+    }
+    // A read with nothing new returns the same sample, not fresh.
+    let again = rx.latest(now_ns()).unwrap().unwrap();
+    assert!(!again.fresh);
+    assert_eq!(again.sample.header.seq, 70);
+    let st = rx.stats();
+    let st = st.borrow();
+    assert_eq!(st.received, 10);
+    assert_eq!(st.first_seq, 7);
+    // Holes between 7, 14, ..., 70: 9 reads after the first, 6 missing each.
+    assert_eq!(st.gaps, 9 * 6);
+    assert_eq!((st.duplicates, st.reordered), (0, 0));
+    assert_eq!(st.no_new_data, 1);
+    assert_eq!(st.age.len(), 11);
+}
+
+#[test]
+fn queue_topic_delivers_every_sample_in_order_and_a_late_joiner_gets_history() {
+    let id = run_id("queue");
+    let a = Bus::new(&id, "p").unwrap();
+    let mut tx = a.publisher::<Synthetic>("q", Qos::queue(16)).unwrap();
+    for i in 0..5 {
+        let mut s = Synthetic::default();
+        s.values[0] = i as f64;
+        tx.publish(s).unwrap();
+    }
+    // Joined after the five samples: iceoryx2 hands the history over when the publisher
+    // next sends (it connects new subscribers then), so the sixth brings all six.
+    let b = Bus::new(&id, "c").unwrap();
+    let mut rx = b.subscriber::<Synthetic>("q", Qos::queue(16), u64::MAX).unwrap();
+    tx.publish(Synthetic::default()).unwrap();
+    let mut seqs = vec![];
+    while let Some(s) = rx.recv().unwrap() {
+        seqs.push(s.header.seq);
+    }
+    assert_eq!(seqs, vec![1, 2, 3, 4, 5, 6]);
+    assert_eq!(rx.stats().borrow().gaps, 0);
+}
+
+#[test]
+fn origin_is_propagated_when_set() {
+    let id = run_id("origin");
+    let a = Bus::new(&id, "p").unwrap();
+    let mut tx = a.publisher::<Synthetic>("o", Qos::latest()).unwrap();
+    let mut rx = a.subscriber::<Synthetic>("o", Qos::latest(), u64::MAX).unwrap();
+    let mut s = Synthetic::default();
+    s.header.origin_ns = 12345;
+    tx.publish(s).unwrap();
+    let r = rx.latest(now_ns()).unwrap().unwrap();
+    assert_eq!(r.sample.header.origin_ns, 12345);
+}
+
+#[test]
+fn a_second_publisher_on_a_command_topic_is_refused() {
+    let id = run_id("cmd");
+    let a = Bus::new(&id, "attitude").unwrap();
+    let stray = Bus::new(&id, "stray").unwrap();
+    let qos = Qos::latest().command();
+    let _first = a.publisher::<AttitudeSetpoint>("actuators", qos).unwrap();
+    let err = match stray.publisher::<AttitudeSetpoint>("actuators", qos) {
+        Ok(_) => panic!("second publisher accepted"),
+        Err(e) => e,
+    };
+    assert!(matches!(err, BusError::CommandTopicTaken { .. }), "{err:?}");
+    let msg = err.to_string();
+    assert!(msg.contains("\"actuators\"") && msg.contains("second publisher is refused"), "{msg}");
+    // A non-command topic admits several.
+    let _p1 = a.publisher::<AttitudeSetpoint>("free", Qos::latest()).unwrap();
+    let _p2 = stray.publisher::<AttitudeSetpoint>("free", Qos::latest()).unwrap();
+}
+
+#[test]
+fn a_peer_with_another_sample_type_is_refused_readably() {
+    let id = run_id("layout");
+    let a = Bus::new(&id, "a").unwrap();
+    let b = Bus::new(&id, "b").unwrap();
+    let _tx = a.publisher::<VehicleState>("state", Qos::latest()).unwrap();
+    let err = match b.subscriber::<Synthetic>("state", Qos::latest(), u64::MAX) {
+        Ok(_) => panic!("mismatching type accepted"),
+        Err(e) => e,
+    };
+    assert!(matches!(err, BusError::LayoutMismatch { .. }), "{err:?}");
+    let msg = err.to_string();
+    assert!(msg.contains(Synthetic::NAME) && msg.contains("rebuild every process"), "{msg}");
+}
+
+#[test]
+fn mismatching_qos_is_named() {
+    let id = run_id("qos");
+    let a = Bus::new(&id, "a").unwrap();
+    let _tx = a.publisher::<Synthetic>("t", Qos::latest()).unwrap();
+    let err = match a.subscriber::<Synthetic>("t", Qos::queue(8), u64::MAX) {
+        Ok(_) => panic!("deeper queue accepted on a latest-value topic"),
+        Err(e) => e,
+    };
+    assert!(matches!(err, BusError::QosMismatch { .. }), "{err:?}");
+}

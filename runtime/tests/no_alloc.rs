@@ -1,0 +1,160 @@
+//! Steady-state releases do not reach malloc: counting allocators around 1000 releases of a
+//! real loop process body (`run_node`: executive, iceoryx2 publish and receive, input
+//! bookkeeping, stats snapshots every 100 ms and control-topic polling).
+
+use flightloop_runtime::bus::{Publisher, Subscriber};
+use flightloop_runtime::clock::now_ns;
+use flightloop_runtime::config::{self, KindInfo, PortDecl};
+use flightloop_runtime::msg::Synthetic;
+use flightloop_runtime::node::{run_node, Loop, NodeContext, NodeError, NodeSpec};
+use flightloop_runtime::periodic::Release;
+use flightloop_runtime::alloc::{release_phase_counts, RtAllocator};
+use std::alloc::{GlobalAlloc, Layout};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+
+// The allocator the flightloop binary runs loops on; it counts what reaches malloc during
+// release phases. A second counter here, independent of it, counts every allocation call
+// in the measured window, pool-served or not.
+struct Counting;
+static COUNTING: AtomicBool = AtomicBool::new(false);
+static ALLOCS: AtomicU64 = AtomicU64::new(0);
+
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
+        if COUNTING.load(Ordering::Relaxed) {
+            ALLOCS.fetch_add(1, Ordering::Relaxed);
+        }
+        unsafe { RtAllocator.alloc(l) }
+    }
+    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
+        unsafe { RtAllocator.dealloc(p, l) }
+    }
+    unsafe fn realloc(&self, p: *mut u8, l: Layout, n: usize) -> *mut u8 {
+        if COUNTING.load(Ordering::Relaxed) {
+            ALLOCS.fetch_add(1, Ordering::Relaxed);
+        }
+        unsafe { RtAllocator.realloc(p, l, n) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+const WARMUP: u64 = 100;
+const COUNTED: u64 = 1000;
+
+struct SelfLoop {
+    out: Publisher<Synthetic>,
+    out2: Publisher<Synthetic>,
+    latest: Subscriber<Synthetic>,
+    queue: Subscriber<Synthetic>,
+    counted: u64,
+}
+
+impl Loop for SelfLoop {
+    fn step(&mut self, rel: &Release) -> Result<(), NodeError> {
+        // Skipped releases (host noise) may jump over an index: compare, do not match.
+        if rel.index >= WARMUP && self.counted == 0 {
+            COUNTING.store(true, Ordering::SeqCst);
+        }
+        if COUNTING.load(Ordering::Relaxed) {
+            self.counted += 1;
+        }
+        let mut s = Synthetic::default();
+        s.values[0] = rel.index as f64;
+        self.out.publish(s)?;
+        self.out2.publish(s)?;
+        let _ = self.latest.latest(now_ns())?;
+        while self.queue.recv()?.is_some() {}
+        if self.counted >= COUNTED {
+            COUNTING.store(false, Ordering::SeqCst);
+        }
+        Ok(())
+    }
+}
+
+fn build(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
+    Ok(Box::new(SelfLoop {
+        out: ctx.output("out")?,
+        out2: ctx.output("out2")?,
+        latest: ctx.input("latest")?,
+        queue: ctx.input("queue")?,
+        counted: 0,
+    }))
+}
+
+#[test]
+fn steady_state_releases_do_not_allocate() {
+    let kind = KindInfo {
+        name: "test.self",
+        description: "",
+        inputs: vec![
+            PortDecl {
+                port: "latest",
+                default_topic: "a",
+                command: false,
+                depth: 1,
+            },
+            PortDecl {
+                port: "queue",
+                default_topic: "b",
+                command: false,
+                depth: 8,
+            },
+        ],
+        outputs: vec![
+            PortDecl {
+                port: "out",
+                default_topic: "a",
+                command: false,
+                depth: 1,
+            },
+            PortDecl {
+                port: "out2",
+                default_topic: "b",
+                command: false,
+                depth: 1,
+            },
+        ],
+    };
+    let text = r#"
+        [run]
+        name = "noalloc"
+        duration_s = 1.5
+        fifo = false
+        mlockall = false
+        [[loop]]
+        name = "selfloop"
+        kind = "test.self"
+        rate_hz = 1000
+    "#;
+    let set = config::parse(text, None).unwrap();
+    let resolved = config::validate(set, std::slice::from_ref(&kind), 2, None).unwrap();
+    let dir = std::env::temp_dir().join(format!("fl-noalloc-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let epoch = now_ns() + 100_000_000;
+    let spec = NodeSpec {
+        run_dir: dir.clone(),
+        run_id: format!("noalloc{}", std::process::id()),
+        loop_name: "selfloop".into(),
+        epoch_ns: epoch,
+        end_ns: epoch + 1_500_000_000,
+    };
+    let summary = run_node(&resolved, &kind, build, &spec).unwrap();
+    assert!(!COUNTING.load(Ordering::SeqCst), "the counted window did not close");
+    // The window spanned 1000 releases (10 stats snapshots at 1 kHz).
+    assert!(summary.releases > WARMUP + COUNTED);
+    // The queue input really carried data through iceoryx2 during the window.
+    assert!(summary.inputs[1].received >= COUNTED);
+    // Nothing in the window reached malloc...
+    assert_eq!(summary.counters["heap_allocs_in_releases"], 0.0, "{:?}", summary.counters);
+    // ... while iceoryx2's loans did allocate: one 48-byte block per publish, two publishes
+    // per release plus one per stats snapshot (every 100 ms: 10 or 11 in a window of 1000
+    // releases at 1 kHz, more if host stalls stretch the window), all served by the pool.
+    let calls = ALLOCS.load(Ordering::SeqCst);
+    assert!(calls >= 2 * COUNTED && calls <= 2 * COUNTED + 30, "allocation calls in the window: {calls}");
+    let (heap, pool) = release_phase_counts();
+    assert_eq!(heap, 0);
+    assert!(pool >= calls);
+    std::fs::remove_dir_all(&dir).ok();
+}
