@@ -29,12 +29,14 @@ use crate::clock::now_ns;
 use crate::msg::{source_id, Message, LAYOUT_VERSION};
 use crate::stats::InputStats;
 
-/// Most subscribers one topic admits (the scale benchmark uses 32).
-pub const MAX_SUBSCRIBERS: usize = 40;
+/// Subscribers a topic admits unless its QoS says more. Port slots are not free: every send
+/// walks them, and 40 slots instead of 8 cost 0.25 us per round trip on this machine class
+/// (`flightloop bench ipc`), so the default is iceoryx2's own.
+pub const DEFAULT_MAX_SUBSCRIBERS: usize = 8;
 /// Most publishers a non-command topic admits.
-pub const MAX_PUBLISHERS: usize = 8;
+pub const MAX_PUBLISHERS: usize = 2;
 /// Most processes (iceoryx2 nodes) that may open one topic.
-pub const MAX_NODES: usize = 64;
+pub const MAX_NODES: usize = 20;
 const LAYOUT_KEY: &str = "flightloop.layout";
 
 /// Delivery semantics of a topic.
@@ -46,6 +48,8 @@ pub struct Qos {
     pub command: bool,
     /// Publishers signal an event after each sample (for data-triggered consumers).
     pub notify: bool,
+    /// Most subscribers the topic admits.
+    pub max_subscribers: usize,
 }
 
 impl Qos {
@@ -55,6 +59,7 @@ impl Qos {
             depth: 1,
             command: false,
             notify: false,
+            max_subscribers: DEFAULT_MAX_SUBSCRIBERS,
         }
     }
     /// Keep up to `depth` samples for each subscriber.
@@ -63,6 +68,7 @@ impl Qos {
             depth,
             command: false,
             notify: false,
+            max_subscribers: DEFAULT_MAX_SUBSCRIBERS,
         }
     }
     /// This topic admits one publisher only.
@@ -73,6 +79,11 @@ impl Qos {
     /// Publishers signal an event after each sample.
     pub const fn notify(mut self) -> Self {
         self.notify = true;
+        self
+    }
+    /// Admit up to `n` subscribers.
+    pub const fn max_subscribers(mut self, n: usize) -> Self {
+        self.max_subscribers = n;
         self
     }
 }
@@ -216,8 +227,8 @@ impl Bus {
             .subscriber_max_buffer_size(depth)
             .enable_safe_overflow(true)
             .max_publishers(if qos.command { 1 } else { MAX_PUBLISHERS })
-            .max_subscribers(MAX_SUBSCRIBERS)
-            .max_nodes(MAX_NODES)
+            .max_subscribers(qos.max_subscribers.max(1))
+            .max_nodes(MAX_NODES.max(qos.max_subscribers + MAX_PUBLISHERS + 2))
             .open_or_create_with_attributes(&verifier)
             .map_err(|e| self.open_error::<T>(topic, qos, e))
     }
@@ -268,7 +279,7 @@ impl Bus {
             .service_builder(&sname)
             .event()
             .max_notifiers(MAX_PUBLISHERS)
-            .max_listeners(MAX_SUBSCRIBERS)
+            .max_listeners(DEFAULT_MAX_SUBSCRIBERS)
             .max_nodes(MAX_NODES)
             .open_or_create()
             .map_err(|e| BusError::Iceoryx {
@@ -332,7 +343,7 @@ impl Bus {
                 what: format!("subscriber: {e:?}"),
             })?;
         Ok(Subscriber {
-            inner,
+            inner: Rc::new(inner),
             _service: service,
             listener: None,
             last: None,
@@ -433,7 +444,7 @@ impl<T: Message> Publisher<T> {
     }
 }
 
-/// Connects a publisher to the current subscribers (see [`Publisher::connector`]).
+/// Connects a port to its current peers (see [`Publisher::connector`]).
 #[derive(Clone)]
 pub struct Connector(Rc<dyn UpdateConnections>);
 
@@ -457,7 +468,7 @@ pub struct Received<T> {
 
 /// Receives `T` from one topic.
 pub struct Subscriber<T: Message> {
-    inner: iceoryx2::port::subscriber::Subscriber<ipc::Service, T, ()>,
+    inner: Rc<iceoryx2::port::subscriber::Subscriber<ipc::Service, T, ()>>,
     _service: PortFactory<ipc::Service, T, ()>,
     listener: Option<Listener<ipc::Service>>,
     last: Option<T>,
@@ -532,6 +543,12 @@ impl<T: Message> Subscriber<T> {
     /// True when an unread sample is waiting.
     pub fn has_data(&self) -> bool {
         self.inner.has_samples().unwrap_or(false)
+    }
+
+    /// A handle that connects this subscriber to the publishers that exist now (it would
+    /// otherwise map their memory at its next receive, inside a release).
+    pub fn connector(&self) -> Connector {
+        Connector(self.inner.clone())
     }
 
     /// Shared handle on the input's statistics (the node reports them at exit).

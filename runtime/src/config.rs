@@ -69,6 +69,8 @@ pub struct TopicConfig {
     pub depth: Option<usize>,
     /// At most one publisher.
     pub command: Option<bool>,
+    /// Most subscribers (default 8, or the loops reading it plus two for tools).
+    pub max_subscribers: Option<usize>,
 }
 
 /// What to do when a release starts after the next one was due.
@@ -387,8 +389,19 @@ pub fn validate(
                 if let Some(c) = tc.command {
                     t.qos.command = c || t.qos.command;
                 }
+                if let Some(m) = tc.max_subscribers {
+                    if m == 0 || m > 256 {
+                        p.push(format!(
+                            "topic.{name:?}.max_subscribers: {m} is outside 1..256"
+                        ));
+                    }
+                    t.qos.max_subscribers = m;
+                }
             }
         }
+    }
+    for t in topics.values_mut() {
+        t.qos.max_subscribers = t.qos.max_subscribers.max(t.subscribers.len() + 2);
     }
     for t in topics.values() {
         if t.qos.command && t.publishers.len() > 1 {

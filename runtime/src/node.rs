@@ -66,6 +66,7 @@ pub struct NodeContext<'a> {
     pub lp: &'a LoopConfig,
     pub kind: &'a KindInfo,
     inputs: Vec<Rc<RefCell<InputStats>>>,
+    input_connectors: Vec<Connector>,
     outputs: Vec<(String, Rc<Cell<u64>>, Connector)>,
     trigger: Option<Trigger>,
 }
@@ -84,6 +85,7 @@ impl<'a> NodeContext<'a> {
             lp,
             kind,
             inputs: vec![],
+            input_connectors: vec![],
             outputs: vec![],
             trigger: None,
         }
@@ -143,6 +145,7 @@ impl<'a> NodeContext<'a> {
             });
         }
         self.inputs.push(sub.stats());
+        self.input_connectors.push(sub.connector());
         Ok(sub)
     }
 
@@ -236,6 +239,7 @@ pub fn run_node(
     let trigger = ctx.trigger.take().unwrap_or(Trigger::Time);
     let inputs = std::mem::take(&mut ctx.inputs);
     let outputs = std::mem::take(&mut ctx.outputs);
+    let input_connectors = std::mem::take(&mut ctx.input_connectors);
 
     let run = &resolved.set.run;
     let (grant, _rt_guard) = rt::apply(&RtRequest {
@@ -277,7 +281,11 @@ pub fn run_node(
     for (_, _, c) in &outputs {
         c.connect();
     }
+    for c in &input_connectors {
+        c.connect();
+    }
     stats_pub.connector().connect();
+    control.connector().connect();
     crate::alloc::enter_release_phase();
     let (heap0, pool0) = crate::alloc::release_phase_counts();
     let result = ex.run(

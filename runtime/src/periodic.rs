@@ -214,7 +214,9 @@ impl Executive {
             if now > release {
                 // Releases whose time has fully passed are skipped: join at the first one not
                 // yet due, unless we are within its period (then run it late, as cyclictest).
-                let behind = (now - release) / s.period_ns;
+                // Never count releases beyond the end of the schedule.
+                let behind =
+                    ((now - release) / s.period_ns).min(s.due_releases().saturating_sub(self.next));
                 self.stats.skipped += behind;
                 self.next += behind;
                 release = s.release_ns(self.next);
@@ -339,6 +341,24 @@ mod tests {
         assert_eq!(st.response.len(), st.releases);
         // response = lateness + execution for each release, so its max bounds theirs.
         assert!(st.response.max() >= st.wakeup_lateness.max().min(st.execution.max()));
+    }
+
+    #[test]
+    fn an_overrun_at_the_end_does_not_count_releases_past_the_end() {
+        let s = schedule(1_000_000, 10, Overrun::Skip);
+        let mut ex = Executive::new(s);
+        ex.run(
+            &Trigger::Time,
+            |r| {
+                if r.index == 8 {
+                    crate::clock::spin_for(5_000_000);
+                }
+                Ok::<(), ()>(())
+            },
+            |_, _| {},
+        )
+        .unwrap();
+        assert_eq!(ex.stats.releases + ex.stats.skipped, 10);
     }
 
     #[test]

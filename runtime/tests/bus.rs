@@ -15,7 +15,9 @@ fn publisher_fills_the_header_and_latest_counts_superseded_samples_exactly() {
     let a = Bus::new(&id, "producer").unwrap();
     let b = Bus::new(&id, "consumer").unwrap();
     let mut tx = a.publisher::<VehicleState>("state", Qos::latest()).unwrap();
-    let mut rx = b.subscriber::<VehicleState>("state", Qos::latest(), 1_000_000_000).unwrap();
+    let mut rx = b
+        .subscriber::<VehicleState>("state", Qos::latest(), 1_000_000_000)
+        .unwrap();
     assert!(rx.latest(now_ns()).unwrap().is_none());
     // 10 reads, each after 7 new samples: the latest-value topic keeps only the newest, so
     // every read skips exactly 6 sequence numbers.
@@ -60,7 +62,9 @@ fn queue_topic_delivers_every_sample_in_order_and_a_late_joiner_gets_history() {
     // Joined after the five samples: iceoryx2 hands the history over when the publisher
     // next sends (it connects new subscribers then), so the sixth brings all six.
     let b = Bus::new(&id, "c").unwrap();
-    let mut rx = b.subscriber::<Synthetic>("q", Qos::queue(16), u64::MAX).unwrap();
+    let mut rx = b
+        .subscriber::<Synthetic>("q", Qos::queue(16), u64::MAX)
+        .unwrap();
     tx.publish(Synthetic::default()).unwrap();
     let mut seqs = vec![];
     while let Some(s) = rx.recv().unwrap() {
@@ -75,7 +79,9 @@ fn origin_is_propagated_when_set() {
     let id = run_id("origin");
     let a = Bus::new(&id, "p").unwrap();
     let mut tx = a.publisher::<Synthetic>("o", Qos::latest()).unwrap();
-    let mut rx = a.subscriber::<Synthetic>("o", Qos::latest(), u64::MAX).unwrap();
+    let mut rx = a
+        .subscriber::<Synthetic>("o", Qos::latest(), u64::MAX)
+        .unwrap();
     let mut s = Synthetic::default();
     s.header.origin_ns = 12345;
     tx.publish(s).unwrap();
@@ -96,10 +102,17 @@ fn a_second_publisher_on_a_command_topic_is_refused() {
     };
     assert!(matches!(err, BusError::CommandTopicTaken { .. }), "{err:?}");
     let msg = err.to_string();
-    assert!(msg.contains("\"actuators\"") && msg.contains("second publisher is refused"), "{msg}");
+    assert!(
+        msg.contains("\"actuators\"") && msg.contains("second publisher is refused"),
+        "{msg}"
+    );
     // A non-command topic admits several.
-    let _p1 = a.publisher::<AttitudeSetpoint>("free", Qos::latest()).unwrap();
-    let _p2 = stray.publisher::<AttitudeSetpoint>("free", Qos::latest()).unwrap();
+    let _p1 = a
+        .publisher::<AttitudeSetpoint>("free", Qos::latest())
+        .unwrap();
+    let _p2 = stray
+        .publisher::<AttitudeSetpoint>("free", Qos::latest())
+        .unwrap();
 }
 
 #[test]
@@ -114,7 +127,10 @@ fn a_peer_with_another_sample_type_is_refused_readably() {
     };
     assert!(matches!(err, BusError::LayoutMismatch { .. }), "{err:?}");
     let msg = err.to_string();
-    assert!(msg.contains(Synthetic::NAME) && msg.contains("rebuild every process"), "{msg}");
+    assert!(
+        msg.contains(Synthetic::NAME) && msg.contains("rebuild every process"),
+        "{msg}"
+    );
 }
 
 #[test]

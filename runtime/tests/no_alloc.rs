@@ -2,13 +2,13 @@
 //! real loop process body (`run_node`: executive, iceoryx2 publish and receive, input
 //! bookkeeping, stats snapshots every 100 ms and control-topic polling).
 
+use flightloop_runtime::alloc::{release_phase_counts, RtAllocator};
 use flightloop_runtime::bus::{Publisher, Subscriber};
 use flightloop_runtime::clock::now_ns;
 use flightloop_runtime::config::{self, KindInfo, PortDecl};
 use flightloop_runtime::msg::Synthetic;
 use flightloop_runtime::node::{run_node, Loop, NodeContext, NodeError, NodeSpec};
 use flightloop_runtime::periodic::Release;
-use flightloop_runtime::alloc::{release_phase_counts, RtAllocator};
 use std::alloc::{GlobalAlloc, Layout};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
@@ -141,18 +141,28 @@ fn steady_state_releases_do_not_allocate() {
         end_ns: epoch + 1_500_000_000,
     };
     let summary = run_node(&resolved, &kind, build, &spec).unwrap();
-    assert!(!COUNTING.load(Ordering::SeqCst), "the counted window did not close");
+    assert!(
+        !COUNTING.load(Ordering::SeqCst),
+        "the counted window did not close"
+    );
     // The window spanned 1000 releases (10 stats snapshots at 1 kHz).
     assert!(summary.releases > WARMUP + COUNTED);
     // The queue input really carried data through iceoryx2 during the window.
     assert!(summary.inputs[1].received >= COUNTED);
     // Nothing in the window reached malloc...
-    assert_eq!(summary.counters["heap_allocs_in_releases"], 0.0, "{:?}", summary.counters);
+    assert_eq!(
+        summary.counters["heap_allocs_in_releases"], 0.0,
+        "{:?}",
+        summary.counters
+    );
     // ... while iceoryx2's loans did allocate: one 48-byte block per publish, two publishes
     // per release plus one per stats snapshot (every 100 ms: 10 or 11 in a window of 1000
     // releases at 1 kHz, more if host stalls stretch the window), all served by the pool.
     let calls = ALLOCS.load(Ordering::SeqCst);
-    assert!(calls >= 2 * COUNTED && calls <= 2 * COUNTED + 30, "allocation calls in the window: {calls}");
+    assert!(
+        calls >= 2 * COUNTED && calls <= 2 * COUNTED + 30,
+        "allocation calls in the window: {calls}"
+    );
     let (heap, pool) = release_phase_counts();
     assert_eq!(heap, 0);
     assert!(pool >= calls);

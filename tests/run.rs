@@ -1,0 +1,318 @@
+//! Whole runs of the flightloop binary: real processes over real iceoryx2 shared memory.
+//! The tests of this file share the machine's two cores, so they run one at a time.
+
+use flightloop_runtime::report::Report;
+use flightloop_runtime::stats::LoopSummary;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use std::sync::Mutex;
+use std::time::{Duration, Instant};
+
+static SERIAL: Mutex<()> = Mutex::new(());
+
+fn exe() -> &'static str {
+    flightloop_runtime::bus::quiet_iceoryx2();
+    env!("CARGO_BIN_EXE_flightloop")
+}
+
+fn tmp(tag: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("fl-it-{}-{tag}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn only_run_dir(runs: &Path) -> PathBuf {
+    let dirs: Vec<PathBuf> = std::fs::read_dir(runs)
+        .unwrap()
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| p.is_dir())
+        .collect();
+    assert_eq!(dirs.len(), 1, "{dirs:?}");
+    dirs[0].clone()
+}
+
+fn summaries(run_dir: &Path, name: &str) -> Vec<LoopSummary> {
+    std::fs::read_dir(run_dir)
+        .unwrap()
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| {
+            let f = p.file_name().unwrap().to_string_lossy().to_string();
+            f.starts_with(&format!("{name}.")) && f.ends_with(".json")
+        })
+        .map(|p| serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap())
+        .collect()
+}
+
+fn run(args: &[&str]) -> Output {
+    Command::new(exe()).args(args).output().unwrap()
+}
+
+fn report_of(out: &Output) -> Report {
+    serde_json::from_slice(&out.stdout).unwrap_or_else(|e| {
+        panic!(
+            "no JSON report ({e}); stderr: {}",
+            String::from_utf8_lossy(&out.stderr)
+        )
+    })
+}
+
+#[test]
+fn synthetic_set_runs_and_counts_add_up() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let runs = tmp("synthetic");
+    let cfg = concat!(env!("CARGO_MANIFEST_DIR"), "/configs/synthetic.toml");
+    let out = run(&[
+        "run",
+        cfg,
+        "--duration",
+        "3",
+        "--runs-dir",
+        runs.to_str().unwrap(),
+        "--json",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let rep = report_of(&out);
+    let run_dir = only_run_dir(&runs);
+    for f in ["report.json", "report.md", "config.toml"] {
+        assert!(run_dir.join(f).exists(), "{f} missing");
+    }
+    assert_eq!(rep.loops.len(), 3);
+    for (name, rate) in [("producer", 1000u64), ("relay", 500), ("consumer", 100)] {
+        let l = rep.loops.iter().find(|l| l.name == name).unwrap();
+        // The grid has exactly duration x rate releases; each is executed or counted skipped.
+        assert_eq!(l.expected_releases, 3 * rate, "{name}");
+        assert_eq!(l.releases + l.skipped, l.expected_releases, "{name}");
+        assert!(l.releases > 0, "{name}");
+        assert_eq!(l.wakeup_lateness_ns.count, l.releases, "{name}");
+        assert_eq!(l.instances, 1);
+        assert_eq!(l.exit, "end");
+        // The release phase never reached malloc.
+        assert_eq!(l.counters["heap_allocs_in_releases"], 0.0, "{name}");
+        // Pinned where the config says (this machine has the cores the config names).
+        assert_eq!(l.rt.core, Some(if name == "producer" { 0 } else { 1 }));
+    }
+    // Sequence accounting, from the loops' own files.
+    let producer = &summaries(&run_dir, "producer")[0];
+    let relay = &summaries(&run_dir, "relay")[0];
+    let consumer = &summaries(&run_dir, "consumer")[0];
+    let published = producer.outputs[0].published;
+    assert_eq!(published, producer.releases, "one sample per release");
+    let input = &relay.inputs[0];
+    assert_eq!((input.duplicates, input.reordered), (0, 0));
+    // The relay's queue (64 deep) holds every sample across host stalls of up to 64 ms;
+    // whatever it missed is counted: seen + gaps spans first..last exactly.
+    assert_eq!(
+        input.first_seq, 1,
+        "the relay saw the producer's first sample"
+    );
+    assert_eq!(
+        input.received + input.gaps,
+        input.last_seq - input.first_seq + 1
+    );
+    assert!(input.last_seq <= published);
+    // Samples published after the relay's last read: at most a few periods' worth.
+    assert!(
+        published - input.last_seq <= 50,
+        "{} vs {}",
+        published,
+        input.last_seq
+    );
+    // The consumer reads the newest of a 500 Hz topic at 100 Hz: it sees a fraction and
+    // books the rest as gaps, exactly.
+    let c = &consumer.inputs[0];
+    assert_eq!((c.duplicates, c.reordered), (0, 0));
+    assert_eq!(c.received + c.gaps, c.last_seq - c.first_seq + 1);
+    assert!(
+        c.gaps > c.received,
+        "latest-value sampling skips most relay samples"
+    );
+    assert!(c.last_seq <= relay.outputs[0].published);
+    // The report re-renders from the run directory.
+    let again = run(&["report", run_dir.to_str().unwrap(), "--json"]);
+    assert!(again.status.success());
+    assert_eq!(report_of(&again), rep);
+}
+
+#[test]
+fn a_killed_child_is_reported_and_the_next_run_starts_cleanly() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let runs = tmp("kill");
+    let cfg = concat!(env!("CARGO_MANIFEST_DIR"), "/configs/synthetic.toml");
+    let child = Command::new(exe())
+        .args([
+            "run",
+            cfg,
+            "--duration",
+            "4",
+            "--runs-dir",
+            runs.to_str().unwrap(),
+            "--json",
+        ])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Wait for the supervisor to list its children, then SIGKILL the relay mid-run.
+    let start = Instant::now();
+    let pids_path = loop {
+        if let Ok(mut rd) = std::fs::read_dir(&runs) {
+            if let Some(Ok(e)) = rd.next() {
+                let p = e.path().join("pids.json");
+                if p.exists() {
+                    break p;
+                }
+            }
+        }
+        assert!(start.elapsed() < Duration::from_secs(20), "no pids.json");
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    std::thread::sleep(Duration::from_millis(2000));
+    let pids: Vec<(String, u32)> =
+        serde_json::from_str(&std::fs::read_to_string(&pids_path).unwrap()).unwrap();
+    let relay_pid = pids.iter().find(|(n, _)| n == "relay").unwrap().1;
+    unsafe { libc::kill(relay_pid as i32, libc::SIGKILL) };
+    let out = child.wait_with_output().unwrap();
+    // A failed loop makes the run fail.
+    assert_eq!(
+        out.status.code(),
+        Some(1),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let rep = report_of(&out);
+    let ev = rep
+        .process_events
+        .iter()
+        .find(|e| e.loop_name == "relay")
+        .unwrap();
+    assert!(ev.failure && ev.what.contains("SIGKILL"), "{ev:?}");
+    assert!(ev.t_s > 0.5 && ev.t_s < 4.0, "{ev:?}");
+    assert!(!rep.deadlines_met);
+    assert!(
+        rep.warnings
+            .iter()
+            .any(|w| w.contains("relay") && w.contains("SIGKILL")),
+        "{:?}",
+        rep.warnings
+    );
+    // The consumer lived on and saw its input go stale once the relay was gone.
+    let consumer = rep.loops.iter().find(|l| l.name == "consumer").unwrap();
+    assert_eq!(consumer.exit, "end");
+    assert!(consumer.inputs[0].stale > 0);
+    // The killed process's shared memory was cleaned: no dead node is left.
+    assert_eq!(flightloop_runtime::bus::dead_node_count(), 0);
+    // And the next run starts and ends cleanly.
+    let runs2 = tmp("after-kill");
+    let out = run(&[
+        "run",
+        cfg,
+        "--duration",
+        "1",
+        "--runs-dir",
+        runs2.to_str().unwrap(),
+        "--json",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let rep = report_of(&out);
+    assert!(rep.process_events.iter().all(|e| !e.failure));
+    assert!(rep.loops.iter().all(|l| l.releases > 0 && l.exit == "end"));
+}
+
+fn check_fails_with(config: &str, expected: &[&str]) {
+    let dir = tmp("bad");
+    let path = dir.join("bad.toml");
+    std::fs::write(&path, config).unwrap();
+    let out = run(&["check", path.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    for e in expected {
+        assert!(err.contains(e), "expected {e:?} in:\n{err}");
+    }
+    // `run` refuses the same config before spawning anything.
+    let out = run(&[
+        "run",
+        path.to_str().unwrap(),
+        "--runs-dir",
+        dir.join("runs").to_str().unwrap(),
+    ]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(
+        !dir.join("runs").exists(),
+        "a run directory was created for an invalid config"
+    );
+}
+
+const BASE: &str = "[run]\nname = \"bad\"\nduration_s = 1\n";
+
+#[test]
+fn invalid_configs_give_the_documented_errors() {
+    check_fails_with(
+        &format!("{BASE}[[loop]]\nname = \"a\"\nkind = \"warp.drive\"\nrate_hz = 100\n"),
+        &["loop[0] \"a\".kind: unknown loop kind \"warp.drive\"; known kinds: synthetic.producer"],
+    );
+    check_fails_with(
+        &format!("{BASE}[[loop]]\nname = \"a\"\nkind = \"synthetic.producer\"\nrate_hz = 100\ncore = 64\n"),
+        &["loop[0] \"a\".core: core 64 does not exist; this machine has"],
+    );
+    check_fails_with(
+        &format!("{BASE}[[loop]]\nname = \"a\"\nkind = \"synthetic.producer\"\nrate_hz = 300\n"),
+        &["rate_hz: 300 Hz does not divide the base rate 1000 Hz; use one of 1000, 500, 250"],
+    );
+    check_fails_with(
+        &format!("{BASE}[[loop]]\nname = \"a\"\nkind = \"synthetic.consumer\"\nrate_hz = 100\n"),
+        &["loop \"a\".inputs.in: no loop publishes topic \"synth/b\""],
+    );
+    check_fails_with(
+        &format!("{BASE}speed = 3\n[[loop]]\nname = \"a\"\nkind = \"synthetic.producer\"\nrate_hz = 100\n"),
+        &["unknown field `speed`"],
+    );
+    check_fails_with(
+        &format!("{BASE}[[loop]]\nname = \"a\"\nkind = \"synthetic.producer\"\nrate_hz = 100\n[[loop]]\nname = \"a\"\nkind = \"synthetic.producer\"\nrate_hz = 100\noutputs = {{ out = \"x\" }}\n"),
+        &["another loop has this name"],
+    );
+    check_fails_with(
+        &format!("{BASE}[[loop]]\nname = \"a\"\nkind = \"synthetic.producer\"\nrate_hz = 100\n[topic.\"synth/a\"]\ncommand = true\n[[loop]]\nname = \"b\"\nkind = \"synthetic.producer\"\nrate_hz = 100\n"),
+        &["topic \"synth/a\": is a command topic with two publishers (\"a\" and \"b\")"],
+    );
+}
+
+#[test]
+fn a_bad_loop_parameter_fails_the_loop_with_its_name() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tmp("param");
+    let path = dir.join("p.toml");
+    std::fs::write(
+        &path,
+        format!("{BASE}startup_ms = 200\n[[loop]]\nname = \"p\"\nkind = \"synthetic.producer\"\nrate_hz = 100\nparams = {{ wrk_us = 5 }}\n"),
+    )
+    .unwrap();
+    let out = run(&[
+        "run",
+        path.to_str().unwrap(),
+        "--runs-dir",
+        dir.join("runs").to_str().unwrap(),
+        "--json",
+    ]);
+    assert_eq!(out.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("loop \"p\".params.wrk_us: kind \"synthetic.producer\" has no such parameter; it takes: work_us"), "{err}");
+    let rep = report_of(&out);
+    assert!(
+        rep.warnings
+            .iter()
+            .any(|w| w.contains("\"p\"") && w.contains("exited with status 2")),
+        "{:?}",
+        rep.warnings
+    );
+}
