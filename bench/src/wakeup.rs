@@ -2,7 +2,9 @@
 //!
 //! Repeats alternate: executive, cyclictest, executive, cyclictest, ... Both sleep with
 //! clock_nanosleep(TIMER_ABSTIME) at 1 kHz under SCHED_FIFO with mlockall; lateness is release
-//! to wake. cyclictest's histogram (`-h`, 1 us buckets) is parsed back into an HdrHistogram.
+//! to wake, both with /dev/cpu_dma_latency held at 0 (cyclictest's default; without it the
+//! executive's p50 is about 60 us here against cyclictest's 22 us: idle-state exit latency,
+//! not the executive). cyclictest's histogram (`-h`, 1 us buckets) is parsed back into an HdrHistogram.
 
 use anyhow::{Context, Result};
 use flightloop_runtime::config::Overrun;
@@ -40,7 +42,8 @@ fn executive_once(loops: u64, core: usize, priority: i32) -> Result<(Histogram<u
             mlockall: true,
             prefault_stack_bytes: 64 * 1024,
             timer_slack_1ns: true,
-            cpu_dma_latency: false,
+            // cyclictest holds /dev/cpu_dma_latency at 0 unless told otherwise: same settings.
+            cpu_dma_latency: true,
         });
         let epoch = flightloop_runtime::clock::now_ns() + 10_000_000;
         let period = 1_000_000;

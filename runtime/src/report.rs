@@ -310,9 +310,23 @@ pub fn render_markdown(r: &Report) -> String {
         if r.deadlines_met {
             "every deadline met, every real-time request granted"
         } else {
-            "NOT all deadlines met or real-time requests granted (see below)"
+            "NOT all deadlines met or real-time requests granted"
         }
     );
+    for l in r.loops.iter().filter(|l| l.deadline_misses > 0 || l.skipped > 0) {
+        let _ = writeln!(
+            s,
+            "- {}: {} of {} releases missed the {} us deadline, {} releases skipped",
+            l.name,
+            l.deadline_misses,
+            l.releases,
+            l.deadline_ns / 1000,
+            l.skipped
+        );
+    }
+    if r.loops.iter().any(|l| l.deadline_misses > 0 || l.skipped > 0) {
+        s.push('\n');
+    }
     s.push_str(&render_table(r));
     let inputs: Vec<_> = r
         .loops
