@@ -316,3 +316,131 @@ fn a_bad_loop_parameter_fails_the_loop_with_its_name() {
         rep.warnings
     );
 }
+
+#[test]
+fn a_data_triggered_loop_wakes_on_its_input() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tmp("data");
+    let path = dir.join("d.toml");
+    let cfg = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/configs/synthetic.toml"
+    ))
+    .unwrap()
+    .replace(
+        "kind = \"synthetic.relay\"",
+        "kind = \"synthetic.relay\"\ntrigger = \"in\"",
+    );
+    std::fs::write(&path, cfg).unwrap();
+    let out = run(&[
+        "run",
+        path.to_str().unwrap(),
+        "--duration",
+        "2",
+        "--runs-dir",
+        dir.join("runs").to_str().unwrap(),
+        "--json",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let rep = report_of(&out);
+    let relay = rep.loops.iter().find(|l| l.name == "relay").unwrap();
+    let producer = rep.loops.iter().find(|l| l.name == "producer").unwrap();
+    assert_eq!(relay.trigger, "data");
+    assert_eq!(relay.skipped, 0);
+    // Woken by the producer's samples (events may coalesce), not by its 500 Hz grid: more
+    // releases than the grid would give, never more than samples published.
+    assert!(relay.releases > 1000, "{}", relay.releases);
+    assert!(relay.releases <= producer.releases);
+    let input = &relay.inputs[0];
+    assert_eq!(input.first_seq, 1);
+    assert_eq!(
+        input.received + input.gaps,
+        input.last_seq - input.first_seq + 1
+    );
+    // Lateness of a data-triggered release is the hand-over: publish stamp to wake-up.
+    assert_eq!(relay.wakeup_lateness_ns.count, relay.releases);
+}
+
+#[test]
+fn ctrl_c_stops_every_loop_and_stats_snapshots_flow_meanwhile() {
+    use flightloop_runtime::bus::{Bus, Qos};
+    use flightloop_runtime::msg::LoopStatsSnapshot;
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let runs = tmp("sigint");
+    let child = Command::new(exe())
+        .args([
+            "run",
+            "--duration",
+            "30",
+            "--runs-dir",
+            runs.to_str().unwrap(),
+            "--json",
+        ])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let start = Instant::now();
+    let run_dir = loop {
+        if let Some(Ok(e)) = std::fs::read_dir(&runs).ok().and_then(|mut r| r.next()) {
+            if e.path().join("pids.json").exists() {
+                break e.path();
+            }
+        }
+        assert!(start.elapsed() < Duration::from_secs(20), "no pids.json");
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let run_id = run_dir.file_name().unwrap().to_string_lossy().to_string();
+    let bus = Bus::new(&run_id, "observer").unwrap();
+    let mut stats = bus
+        .subscriber::<LoopStatsSnapshot>("stats/producer", Qos::latest(), u64::MAX)
+        .unwrap();
+    let mut seen: Vec<u64> = vec![];
+    while seen.len() < 3 && start.elapsed() < Duration::from_secs(20) {
+        if let Some(r) = stats.latest(flightloop_runtime::clock::now_ns()).unwrap() {
+            if r.fresh {
+                seen.push(r.sample.releases);
+            }
+        }
+        std::thread::sleep(Duration::from_millis(30));
+    }
+    assert!(seen.len() >= 3, "snapshots: {seen:?}");
+    assert!(seen.windows(2).all(|w| w[0] < w[1]), "{seen:?}");
+    drop(stats);
+    drop(bus);
+    let pids: Vec<(String, u32)> =
+        serde_json::from_str(&std::fs::read_to_string(run_dir.join("pids.json")).unwrap()).unwrap();
+    unsafe { libc::kill(child.id() as i32, libc::SIGINT) };
+    let out = child.wait_with_output().unwrap();
+    assert!(
+        start.elapsed() < Duration::from_secs(25),
+        "did not stop on SIGINT"
+    );
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let rep = report_of(&out);
+    assert!(rep.interrupted);
+    assert!(
+        rep.loops
+            .iter()
+            .all(|l| l.exit == "signal" && l.releases > 0),
+        "{:?}",
+        rep.loops
+    );
+    // No orphans: every child is gone.
+    for (_, pid) in pids {
+        assert_ne!(
+            unsafe { libc::kill(pid as i32, 0) },
+            0,
+            "child {pid} still alive"
+        );
+    }
+    assert_eq!(flightloop_runtime::bus::dead_node_count(), 0);
+}

@@ -320,7 +320,9 @@ pub fn run_node(
         Trigger::Time => "time",
         Trigger::Data { .. } => "data",
     };
-    ex.stats.skipped += late_start;
+    if trigger_name == "time" {
+        ex.stats.skipped += late_start;
+    }
     let st = &ex.stats;
     let mut counters = BTreeMap::new();
     law.counters(&mut counters);
@@ -336,7 +338,11 @@ pub fn run_node(
         period_ns: schedule.period_ns,
         deadline_ns: schedule.deadline_ns,
         trigger: trigger_name.into(),
-        expected_releases: schedule.due_releases(),
+        // A data-triggered loop has no release grid: it is released by its input.
+        expected_releases: match trigger_name {
+            "time" => schedule.due_releases(),
+            _ => st.releases,
+        },
         releases: st.releases,
         skipped: st.skipped,
         deadline_misses: st.deadline_misses,

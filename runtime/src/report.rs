@@ -313,7 +313,11 @@ pub fn render_markdown(r: &Report) -> String {
             "NOT all deadlines met or real-time requests granted"
         }
     );
-    for l in r.loops.iter().filter(|l| l.deadline_misses > 0 || l.skipped > 0) {
+    for l in r
+        .loops
+        .iter()
+        .filter(|l| l.deadline_misses > 0 || l.skipped > 0)
+    {
         let _ = writeln!(
             s,
             "- {}: {} of {} releases missed the {} us deadline, {} releases skipped",
@@ -324,7 +328,10 @@ pub fn render_markdown(r: &Report) -> String {
             l.skipped
         );
     }
-    if r.loops.iter().any(|l| l.deadline_misses > 0 || l.skipped > 0) {
+    if r.loops
+        .iter()
+        .any(|l| l.deadline_misses > 0 || l.skipped > 0)
+    {
         s.push('\n');
     }
     s.push_str(&render_table(r));
