@@ -1,0 +1,262 @@
+//! Vehicles: parameter files (`plant/vehicles/*.toml`), forces and moments, and the full
+//! state derivative. Two kinds: a fixed-wing airplane (the Aerosonde) and a quadrotor (x500).
+//!
+//! Inputs: fixed-wing `[delta_e, delta_a, delta_r, delta_t]` (surfaces [rad], throttle 0..1);
+//! quadrotor `[u0, u1, u2, u3]`, each motor's commanded speed as a fraction of its maximum.
+
+use glam::DVec3;
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+use crate::fixedwing::FixedWing;
+use crate::quadrotor::Quadrotor;
+use crate::rigid_body::{rigid_derivative, MassProps, State};
+
+/// Number of inputs of every vehicle.
+pub const N_IN: usize = 4;
+
+/// Air-mass motion at the vehicle (1.49-1.52).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct Wind {
+    /// Steady wind, NED [m/s].
+    pub steady_ned: DVec3,
+    /// Gust velocity in body axes [m/s].
+    pub gust_body: DVec3,
+    /// Gust rotation (p_g, q_g, r_g) [rad/s].
+    pub gust_rates: DVec3,
+}
+
+/// Airspeed quantities (1.49).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct Air {
+    /// Airspeed vector in body axes [m/s].
+    pub v_air: DVec3,
+    /// |v_air| [m/s].
+    pub va: f64,
+    /// Angle of attack [rad].
+    pub alpha: f64,
+    /// Sideslip [rad].
+    pub beta: f64,
+    /// Dynamic pressure rho Va^2 / 2 [Pa].
+    pub qbar: f64,
+}
+
+impl Air {
+    /// Airspeed of state `x` in `wind`: v_a = v_B - R_IB^T W_g - gust (1.49).
+    pub fn of(x: &State, wind: &Wind, rho: f64) -> Air {
+        let v_air = x.v - x.r_ib().transpose() * wind.steady_ned - wind.gust_body; // (1.49)
+        let va = v_air.length();
+        let alpha = v_air.z.atan2(v_air.x);
+        let beta = if va > 1e-9 {
+            (v_air.y / va).clamp(-1.0, 1.0).asin()
+        } else {
+            0.0
+        };
+        Air {
+            v_air,
+            va,
+            alpha,
+            beta,
+            qbar: 0.5 * rho * va * va,
+        }
+    }
+}
+
+/// Forces and moments in body axes, by origin.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct Breakdown {
+    pub f_aero: DVec3,
+    pub f_prop: DVec3,
+    pub f_grav: DVec3,
+    pub m_aero: DVec3,
+    pub m_prop: DVec3,
+    pub air: Air,
+}
+
+impl Breakdown {
+    /// Total force [N].
+    pub fn force(&self) -> DVec3 {
+        self.f_aero + self.f_prop + self.f_grav
+    }
+    /// Total moment [N m].
+    pub fn moment(&self) -> DVec3 {
+        self.m_aero + self.m_prop
+    }
+}
+
+/// Errors loading or using a vehicle.
+#[derive(Debug, thiserror::Error)]
+pub enum VehicleError {
+    #[error("unknown vehicle {0:?}: give aerosonde, x500 or the path of a vehicle TOML file")]
+    Unknown(String),
+    #[error("cannot read vehicle file {path}: {source}")]
+    Read {
+        path: String,
+        source: std::io::Error,
+    },
+    #[error("vehicle file {path}: {what}")]
+    Parse { path: String, what: String },
+}
+
+/// The vehicle files that ship with flightloop.
+pub const AEROSONDE_TOML: &str = include_str!("../vehicles/aerosonde.toml");
+/// See [`AEROSONDE_TOML`].
+pub const X500_TOML: &str = include_str!("../vehicles/x500.toml");
+
+/// A vehicle of either kind.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Vehicle {
+    FixedWing(FixedWing),
+    Quadrotor(Quadrotor),
+}
+
+#[derive(Deserialize)]
+struct KindOnly {
+    kind: String,
+}
+
+impl Vehicle {
+    /// Parses a vehicle file's text; `path` names it in errors.
+    pub fn from_toml(text: &str, path: &str) -> Result<Vehicle, VehicleError> {
+        let perr = |e: toml::de::Error| VehicleError::Parse {
+            path: path.to_string(),
+            what: e.to_string(),
+        };
+        let k: KindOnly = toml::from_str(text).map_err(perr)?;
+        match k.kind.as_str() {
+            "fixed-wing" => Ok(Vehicle::FixedWing(
+                FixedWing::new(toml::from_str(text).map_err(perr)?).map_err(|what| {
+                    VehicleError::Parse {
+                        path: path.to_string(),
+                        what,
+                    }
+                })?,
+            )),
+            "quadrotor" => Ok(Vehicle::Quadrotor(
+                Quadrotor::new(toml::from_str(text).map_err(perr)?).map_err(|what| {
+                    VehicleError::Parse {
+                        path: path.to_string(),
+                        what,
+                    }
+                })?,
+            )),
+            other => Err(VehicleError::Parse {
+                path: path.to_string(),
+                what: format!("kind: {other:?} is not \"fixed-wing\" or \"quadrotor\""),
+            }),
+        }
+    }
+
+    /// A shipped vehicle by name, or a vehicle file by path.
+    pub fn load(name_or_path: &str) -> Result<Vehicle, VehicleError> {
+        match name_or_path {
+            "aerosonde" => Vehicle::from_toml(AEROSONDE_TOML, "vehicles/aerosonde.toml"),
+            "x500" => Vehicle::from_toml(X500_TOML, "vehicles/x500.toml"),
+            p if Path::new(p).exists() => {
+                let text = std::fs::read_to_string(p).map_err(|source| VehicleError::Read {
+                    path: p.to_string(),
+                    source,
+                })?;
+                Vehicle::from_toml(&text, p)
+            }
+            other => Err(VehicleError::Unknown(other.to_string())),
+        }
+    }
+
+    /// Mass properties.
+    pub fn mass(&self) -> &MassProps {
+        match self {
+            Vehicle::FixedWing(v) => &v.mass,
+            Vehicle::Quadrotor(v) => &v.mass,
+        }
+    }
+
+    /// Gravity [m/s^2].
+    pub fn g(&self) -> f64 {
+        match self {
+            Vehicle::FixedWing(v) => v.p.mass.g,
+            Vehicle::Quadrotor(v) => v.p.mass.g,
+        }
+    }
+
+    /// Names of the four inputs.
+    pub fn input_names(&self) -> [&'static str; N_IN] {
+        match self {
+            Vehicle::FixedWing(_) => ["delta_e", "delta_a", "delta_r", "delta_t"],
+            Vehicle::Quadrotor(_) => ["u0", "u1", "u2", "u3"],
+        }
+    }
+
+    /// Forces and moments at state `x` with effective actuator values `u` in `wind`.
+    pub fn forces(&self, x: &State, u: &[f64; N_IN], wind: &Wind) -> Breakdown {
+        match self {
+            Vehicle::FixedWing(v) => v.forces(x, u, wind),
+            Vehicle::Quadrotor(v) => v.forces(x, u, wind),
+        }
+    }
+
+    /// Full state derivative for commanded inputs `cmd` (actuator dynamics included).
+    pub fn derivative(&self, x: &State, cmd: &[f64; N_IN], wind: &Wind) -> (State, Breakdown) {
+        let (u, act_dot) = match self {
+            Vehicle::FixedWing(v) => v.actuators(x, cmd),
+            Vehicle::Quadrotor(v) => v.actuators(x, cmd),
+        };
+        let b = self.forces(x, &u, wind);
+        let mut d = rigid_derivative(x, self.mass(), b.force(), b.moment());
+        d.act = act_dot;
+        (d, b)
+    }
+
+    /// Initial actuator states consistent with holding `cmd`.
+    pub fn settle_actuators(&self, x: &mut State, cmd: &[f64; N_IN]) {
+        match self {
+            Vehicle::FixedWing(v) => x.act = v.saturate(cmd),
+            Vehicle::Quadrotor(v) => {
+                for i in 0..N_IN {
+                    x.act[i] = cmd[i].clamp(0.0, 1.0) * v.p.rotors.max_rot_velocity;
+                }
+            }
+        }
+    }
+
+    /// Commands to apply when the command stream is lost.
+    pub fn failsafe(&self) -> [f64; N_IN] {
+        match self {
+            Vehicle::FixedWing(v) => {
+                let f = &v.p.failsafe;
+                [f.elevator, f.aileron, f.rudder, f.throttle]
+            }
+            Vehicle::Quadrotor(v) => [v.p.failsafe.motor; N_IN],
+        }
+    }
+}
+
+/// `[mass]` of a vehicle file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MassParams {
+    pub m: f64,
+    pub jx: f64,
+    pub jy: f64,
+    pub jz: f64,
+    pub jxz: f64,
+    pub g: f64,
+}
+
+impl MassParams {
+    /// Checks positivity and that the inertia is positive definite.
+    pub fn check(&self) -> Result<MassProps, String> {
+        if !(self.m > 0.0) || !(self.g > 0.0) {
+            return Err("mass.m and mass.g must be positive".into());
+        }
+        if !(self.jx > 0.0 && self.jy > 0.0 && self.jz > 0.0) || self.jx * self.jz <= self.jxz * self.jxz {
+            return Err("mass: the inertia [[jx, 0, -jxz], [0, jy, 0], [-jxz, 0, jz]] must be positive definite".into());
+        }
+        Ok(MassProps::new(self.m, self.jx, self.jy, self.jz, self.jxz))
+    }
+}
+
+/// Gravity in body axes, m g R_IB^T e3 (1.23).
+pub fn gravity_body(x: &State, m: f64, g: f64) -> DVec3 {
+    x.r_ib().transpose() * DVec3::new(0.0, 0.0, m * g) // (1.23)
+}
