@@ -1,6 +1,7 @@
 //! flightloop: hard-rate flight-control loop sets on Linux, one pinned process per loop over
 //! iceoryx2 shared memory, with timing evidence.
 
+mod plant_cli;
 mod registry;
 
 /// Small blocks from a lock-free pool during releases, every other allocation counted (see
@@ -71,6 +72,22 @@ enum Cmd {
         epoch_ns: u64,
         #[arg(long)]
         end_ns: u64,
+    },
+    /// The plant library: state derivatives, forces and moments.
+    Plant {
+        #[command(subcommand)]
+        which: plant_cli::PlantCmd,
+    },
+    /// Trim a vehicle: straight and level, climb, or a helical turn (hover for a quadrotor).
+    Trim(plant_cli::TrimArgs),
+    /// Linearise a vehicle at a trim: A, B, B_w, longitudinal and lateral models, modes, transfer functions.
+    Linearize(plant_cli::TrimArgs),
+    /// Mode analysis of a given A matrix (JSON nested arrays, or a file holding them).
+    Modes {
+        #[arg(long)]
+        a: String,
+        #[arg(long)]
+        json: bool,
     },
     /// Benchmarks: ipc, wakeup.
     Bench {
@@ -212,6 +229,10 @@ fn real_main() -> Result<()> {
             };
             node::run_node(&resolved, &kind, build, &spec)?;
         }
+        Cmd::Plant { which } => plant_cli::plant(which)?,
+        Cmd::Trim(a) => plant_cli::trim_cmd(a)?,
+        Cmd::Linearize(a) => plant_cli::linearize_cmd(a)?,
+        Cmd::Modes { a, json } => plant_cli::modes_cmd(&a, json)?,
         Cmd::Bench { which } => flightloop_bench::run(which)?,
         Cmd::BenchPeer { which } => flightloop_bench::peer(which)?,
     }

@@ -11,7 +11,7 @@ use serde::{Deserialize, Serialize};
 use std::f64::consts::PI;
 
 use crate::rigid_body::{MassProps, State, N_ACT};
-use crate::vehicle::{gravity_body, Air, Breakdown, MassParams, Wind, N_IN};
+use crate::vehicle::{gravity_body, positive, Air, Breakdown, MassParams, Wind, N_IN};
 
 /// `[aero]` of a fixed-wing vehicle file (coefficients per radian; rates nondimensionalised
 /// with b / 2Va or c / 2Va).
@@ -142,12 +142,21 @@ impl FixedWing {
     pub fn new(p: FixedWingParams) -> Result<Self, String> {
         let mass = p.mass.check()?;
         let a = &p.aero;
-        for (name, v) in [("aero.s", a.s), ("aero.b", a.b), ("aero.c", a.c), ("aero.rho", a.rho), ("aero.e", a.e)] {
-            if !(v > 0.0) {
+        for (name, v) in [
+            ("aero.s", a.s),
+            ("aero.b", a.b),
+            ("aero.c", a.c),
+            ("aero.rho", a.rho),
+            ("aero.e", a.e),
+        ] {
+            if !positive(v) {
                 return Err(format!("{name} must be positive (got {v})"));
             }
         }
-        if !(p.propulsion.d_prop > 0.0 && p.propulsion.kv_rpm_per_volt > 0.0 && p.propulsion.r_motor > 0.0) {
+        if !(p.propulsion.d_prop > 0.0
+            && p.propulsion.kv_rpm_per_volt > 0.0
+            && p.propulsion.r_motor > 0.0)
+        {
             return Err("propulsion: d_prop, kv_rpm_per_volt and r_motor must be positive".into());
         }
         if p.propulsion.c_q0 <= 0.0 {
@@ -257,7 +266,12 @@ impl FixedWing {
         let drag = qbar * a.s * (self.c_d(alpha) + a.c_d_q * kc * w.y + a.c_d_delta_e * de);
         let side = qbar
             * a.s
-            * (a.c_y_0 + a.c_y_beta * beta + a.c_y_p * kb * w.x + a.c_y_r * kb * w.z + a.c_y_delta_a * da + a.c_y_delta_r * dr);
+            * (a.c_y_0
+                + a.c_y_beta * beta
+                + a.c_y_p * kb * w.x
+                + a.c_y_r * kb * w.z
+                + a.c_y_delta_a * da
+                + a.c_y_delta_r * dr);
         // F_aero,B = R_BW (-D, Y, -L) (1.20-1.21).
         let (sa, ca) = alpha.sin_cos();
         let (sb, cb) = beta.sin_cos();
@@ -267,9 +281,25 @@ impl FixedWing {
             -sa * cb * drag + sa * sb * side - ca * lift,
         );
         let m_aero = DVec3::new(
-            qbar * a.s * a.b * (a.c_ell_0 + a.c_ell_beta * beta + a.c_ell_p * kb * w.x + a.c_ell_r * kb * w.z + a.c_ell_delta_a * da + a.c_ell_delta_r * dr),
-            qbar * a.s * a.c * (a.c_m_0 + a.c_m_alpha * alpha + a.c_m_q * kc * w.y + a.c_m_delta_e * de),
-            qbar * a.s * a.b * (a.c_n_0 + a.c_n_beta * beta + a.c_n_p * kb * w.x + a.c_n_r * kb * w.z + a.c_n_delta_a * da + a.c_n_delta_r * dr),
+            qbar * a.s
+                * a.b
+                * (a.c_ell_0
+                    + a.c_ell_beta * beta
+                    + a.c_ell_p * kb * w.x
+                    + a.c_ell_r * kb * w.z
+                    + a.c_ell_delta_a * da
+                    + a.c_ell_delta_r * dr),
+            qbar * a.s
+                * a.c
+                * (a.c_m_0 + a.c_m_alpha * alpha + a.c_m_q * kc * w.y + a.c_m_delta_e * de),
+            qbar * a.s
+                * a.b
+                * (a.c_n_0
+                    + a.c_n_beta * beta
+                    + a.c_n_p * kb * w.x
+                    + a.c_n_r * kb * w.z
+                    + a.c_n_delta_a * da
+                    + a.c_n_delta_r * dr),
         );
         let prop = self.propeller(va, dt);
         Breakdown {

@@ -70,8 +70,15 @@ impl Quadrotor {
     pub fn new(p: QuadrotorParams) -> Result<Self, String> {
         let mass = p.mass.check()?;
         let r = &p.rotors;
-        if !(r.motor_constant > 0.0 && r.max_rot_velocity > 0.0 && r.time_constant_up_s > 0.0 && r.time_constant_down_s > 0.0) {
-            return Err("rotors: motor_constant, max_rot_velocity and the time constants must be positive".into());
+        if !(r.motor_constant > 0.0
+            && r.max_rot_velocity > 0.0
+            && r.time_constant_up_s > 0.0
+            && r.time_constant_down_s > 0.0)
+        {
+            return Err(
+                "rotors: motor_constant, max_rot_velocity and the time constants must be positive"
+                    .into(),
+            );
         }
         let mut alloc = Matrix4::zeros();
         for i in 0..4 {
@@ -84,7 +91,12 @@ impl Quadrotor {
         let mixer = alloc
             .try_inverse()
             .ok_or("rotors: the rotor layout cannot produce independent thrust, roll, pitch and yaw (allocation matrix singular)")?;
-        Ok(Self { p, mass, alloc, mixer })
+        Ok(Self {
+            p,
+            mass,
+            alloc,
+            mixer,
+        })
     }
 
     /// Motor commands (fractions of max speed) for collective thrust `t` [N] and body torque
@@ -124,8 +136,8 @@ impl Quadrotor {
         let mut m = DVec3::ZERO;
         let in_plane = DVec3::new(air.v_air.x, air.v_air.y, 0.0);
         let mut f_drag = DVec3::ZERO;
-        for i in 0..N_IN {
-            let wi = w[i].max(0.0);
+        for (i, wi) in w.iter().enumerate() {
+            let wi = wi.max(0.0);
             let t = r.motor_constant * wi * wi;
             f.z -= t;
             m += DVec3::new(-r.y[i] * t, r.x[i] * t, r.dir[i] * r.moment_constant * t);

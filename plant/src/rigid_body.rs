@@ -114,10 +114,10 @@ impl MassProps {
 pub fn rigid_derivative(x: &State, mp: &MassProps, f: DVec3, m: DVec3) -> State {
     let r = x.r_ib();
     State {
-        p: r * x.v,                                         // (1.5)
-        v: f / mp.m - x.w.cross(x.v),                       // (1.1)-(1.2)
-        q: quat_derivative(x.q, x.w),                       // (1.10)
-        w: mp.j_inv * (m - x.w.cross(mp.j * x.w)),          // (1.3)-(1.4) with Jxz
+        p: r * x.v,                                // (1.5)
+        v: f / mp.m - x.w.cross(x.v),              // (1.1)-(1.2)
+        q: quat_derivative(x.q, x.w),              // (1.10)
+        w: mp.j_inv * (m - x.w.cross(mp.j * x.w)), // (1.3)-(1.4) with Jxz
         act: [0.0; N_ACT],
     }
 }
@@ -155,7 +155,9 @@ mod tests {
         let (h0, e0) = (h_i(&x), e(&x));
         let dt = 1e-3;
         for _ in 0..100_000 {
-            x = rk4(&x, dt, |s| rigid_derivative(s, &mp, DVec3::ZERO, DVec3::ZERO));
+            x = rk4(&x, dt, |s| {
+                rigid_derivative(s, &mp, DVec3::ZERO, DVec3::ZERO)
+            });
         }
         let dh = (h_i(&x) - h0).length() / h0.length();
         let de = (e(&x) - e0).abs() / e0;

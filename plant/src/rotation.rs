@@ -182,7 +182,9 @@ mod tests {
 
     /// A small deterministic generator for random attitudes.
     fn lcg(seed: &mut u64) -> f64 {
-        *seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        *seed = seed
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
         (*seed >> 11) as f64 / (1u64 << 53) as f64
     }
 
@@ -201,7 +203,8 @@ mod tests {
     fn rodrigues_quaternion_and_glam_agree() {
         let mut s = 7;
         for _ in 0..200 {
-            let axis = DVec3::new(lcg(&mut s) - 0.5, lcg(&mut s) - 0.5, lcg(&mut s) - 0.5).normalize();
+            let axis =
+                DVec3::new(lcg(&mut s) - 0.5, lcg(&mut s) - 0.5, lcg(&mut s) - 0.5).normalize();
             let th = (lcg(&mut s) - 0.5) * 6.0;
             let r = rodrigues(th, axis);
             let q = quat_from_axis_angle(th, axis);
@@ -217,7 +220,11 @@ mod tests {
     fn product_composes_rotations_and_q_minus_q_is_the_same() {
         let a = quat_from_axis_angle(0.7, DVec3::X);
         let b = quat_from_axis_angle(-1.1, DVec3::new(0.0, 0.6, 0.8));
-        assert!(close(quat_to_rot(quat_mul(a, b)), quat_to_rot(a) * quat_to_rot(b), 1e-12));
+        assert!(close(
+            quat_to_rot(quat_mul(a, b)),
+            quat_to_rot(a) * quat_to_rot(b),
+            1e-12
+        ));
         let neg = [-a[0], -a[1], -a[2], -a[3]];
         assert!(close(quat_to_rot(a), quat_to_rot(neg), 1e-15));
     }
@@ -248,7 +255,14 @@ mod tests {
             assert!(close(euler_to_rot(p2, t2, s2), r, 1e-7));
             assert!(close(euler_to_rot(p3, t3, s3), r, 1e-7));
             if (th.abs() - std::f64::consts::FRAC_PI_2).abs() > 1e-3 {
-                for (a, b) in [(p2, phi), (t2, th), (s2, psi), (p3, phi), (t3, th), (s3, psi)] {
+                for (a, b) in [
+                    (p2, phi),
+                    (t2, th),
+                    (s2, psi),
+                    (p3, phi),
+                    (t3, th),
+                    (s3, psi),
+                ] {
                     assert!((a - b).abs() < 1e-9, "{a} vs {b}");
                 }
             }
@@ -263,8 +277,18 @@ mod tests {
         let q = euler_to_quat(phi, th, psi);
         let dq = quat_derivative(q, w);
         let h = 1e-6;
-        let qp = quat_normalize([q[0] + h * dq[0], q[1] + h * dq[1], q[2] + h * dq[2], q[3] + h * dq[3]]);
-        let qm = quat_normalize([q[0] - h * dq[0], q[1] - h * dq[1], q[2] - h * dq[2], q[3] - h * dq[3]]);
+        let qp = quat_normalize([
+            q[0] + h * dq[0],
+            q[1] + h * dq[1],
+            q[2] + h * dq[2],
+            q[3] + h * dq[3],
+        ]);
+        let qm = quat_normalize([
+            q[0] - h * dq[0],
+            q[1] - h * dq[1],
+            q[2] - h * dq[2],
+            q[3] - h * dq[3],
+        ]);
         let (a1, b1, c1) = quat_to_euler(qp);
         let (a0, b0, c0) = quat_to_euler(qm);
         let num = DVec3::new(a1 - a0, b1 - b0, c1 - c0) / (2.0 * h);

@@ -118,7 +118,10 @@ fn newton<const N: usize>(
             t /= 2.0;
         }
     }
-    Err(format!("Newton did not converge (residual {:.3e} after 100 iterations)", r.norm()))
+    Err(format!(
+        "Newton did not converge (residual {:.3e} after 100 iterations)",
+        r.norm()
+    ))
 }
 
 fn accel(v: &Vehicle, x: &State, u: &[f64; N_IN]) -> SVector<f64, 6> {
@@ -129,11 +132,16 @@ fn accel(v: &Vehicle, x: &State, u: &[f64; N_IN]) -> SVector<f64, 6> {
 /// Trims `vehicle` for `req`.
 pub fn trim(vehicle: &Vehicle, req: &TrimRequest) -> Result<Trim, TrimError> {
     if !(req.va.is_finite() && req.va >= 0.0) {
-        return Err(TrimError::Request(format!("va = {} must be a non-negative speed", req.va)));
+        return Err(TrimError::Request(format!(
+            "va = {} must be a non-negative speed",
+            req.va
+        )));
     }
     if let Some(r) = req.radius {
         if !(r.is_finite() && r.abs() > 1.0) {
-            return Err(TrimError::Request(format!("radius {r} m: give |R| > 1 m, or no radius for a straight line")));
+            return Err(TrimError::Request(format!(
+                "radius {r} m: give |R| > 1 m, or no radius for a straight line"
+            )));
         }
     }
     match vehicle {
@@ -147,9 +155,16 @@ fn fixed_wing_state(va: f64, gamma: f64, psi_dot: f64, alpha: f64, phi: f64) -> 
     let (u, w) = (va * alpha.cos(), va * alpha.sin());
     // Climb rate from the kinematics: u sin(th) - w cos(ph) cos(th) = Va sin(gamma).
     let (a, b) = (u, w * phi.cos());
-    let theta = b.atan2(a) + (va * gamma.sin() / (a * a + b * b).sqrt()).clamp(-1.0, 1.0).asin();
+    let theta = b.atan2(a)
+        + (va * gamma.sin() / (a * a + b * b).sqrt())
+            .clamp(-1.0, 1.0)
+            .asin();
     // R_IB w_B = (0, 0, psi_dot): body rates of a vertical-axis helix.
-    let rates = DVec3::new(-theta.sin(), phi.sin() * theta.cos(), phi.cos() * theta.cos()) * psi_dot;
+    let rates = DVec3::new(
+        -theta.sin(),
+        phi.sin() * theta.cos(),
+        phi.cos() * theta.cos(),
+    ) * psi_dot;
     let x = State {
         v: DVec3::new(u, 0.0, w),
         q: euler_to_quat(phi, theta, 0.0),
@@ -170,7 +185,10 @@ fn trim_fixed_wing(v: &Vehicle, fw: &FixedWing, req: &TrimRequest) -> Result<Tri
         return Err(no("a fixed-wing airplane needs airspeed".into()));
     }
     let g = fw.p.mass.g;
-    let psi_dot = req.radius.map(|r| req.va * req.gamma.cos() / r).unwrap_or(0.0);
+    let psi_dot = req
+        .radius
+        .map(|r| req.va * req.gamma.cos() / r)
+        .unwrap_or(0.0);
     // Unknowns: alpha, phi, delta_e, delta_t, delta_a, delta_r (beta = 0, coordinated).
     let build = |z: &SVector<f64, 6>| {
         let (mut x, _) = fixed_wing_state(req.va, req.gamma, psi_dot, z[0], z[1]);
@@ -200,11 +218,17 @@ fn trim_fixed_wing(v: &Vehicle, fw: &FixedWing, req: &TrimRequest) -> Result<Tri
     let m = fw.p.actuators.max_deflection_rad;
     for (i, name) in ["delta_e", "delta_a", "delta_r"].iter().enumerate() {
         if u[i].abs() > m {
-            return Err(no(format!("{name} = {:.3} rad is beyond the +-{m} rad limit", u[i])));
+            return Err(no(format!(
+                "{name} = {:.3} rad is beyond the +-{m} rad limit",
+                u[i]
+            )));
         }
     }
     if !(0.0..=1.0).contains(&u[3]) {
-        return Err(no(format!("throttle delta_t = {:.3} is outside 0..1", u[3])));
+        return Err(no(format!(
+            "throttle delta_t = {:.3} is outside 0..1",
+            u[3]
+        )));
     }
     let check = accel(v, &x, &u).norm();
     let (phi, theta, _) = quat_to_euler(x.q);
@@ -231,10 +255,16 @@ fn trim_quadrotor(v: &Vehicle, q: &Quadrotor, req: &TrimRequest) -> Result<Trim,
         why,
     };
     if req.radius.is_some() {
-        return Err(TrimError::Request("quadrotor trims are hover or constant velocity; give no radius".into()));
+        return Err(TrimError::Request(
+            "quadrotor trims are hover or constant velocity; give no radius".into(),
+        ));
     }
     let (sg, cg) = req.gamma.sin_cos();
-    let v_ned = DVec3::new(req.va * cg * req.course.cos(), req.va * cg * req.course.sin(), -req.va * sg);
+    let v_ned = DVec3::new(
+        req.va * cg * req.course.cos(),
+        req.va * cg * req.course.sin(),
+        -req.va * sg,
+    );
     let wmax = q.p.rotors.max_rot_velocity;
     // Unknowns: phi, theta, common rotor speed as a fraction of max.
     let build = |z: &SVector<f64, 3>| {
@@ -260,7 +290,10 @@ fn trim_quadrotor(v: &Vehicle, q: &Quadrotor, req: &TrimRequest) -> Result<Trim,
     let z0 = SVector::<f64, 3>::new(0.0, 0.0, q.hover_speed() / wmax);
     let (z, residual, iterations) = newton(f3, z0, 1e-10).map_err(no)?;
     if !(0.0..=1.0).contains(&z[2]) {
-        return Err(no(format!("rotors would need {:.0} % of their maximum speed", z[2] * 100.0)));
+        return Err(no(format!(
+            "rotors would need {:.0} % of their maximum speed",
+            z[2] * 100.0
+        )));
     }
     let (x, u) = build(&z);
     let check = accel(v, &x, &u).norm();
@@ -287,7 +320,9 @@ mod tests {
     fn x500_hover_balances_weight() {
         let v = Vehicle::load("x500").unwrap();
         let t = trim(&v, &TrimRequest::level(0.0)).unwrap();
-        let Vehicle::Quadrotor(q) = &v else { unreachable!() };
+        let Vehicle::Quadrotor(q) = &v else {
+            unreachable!()
+        };
         let w = t.state.act[0];
         // Four rotors of k w^2 carry m g.
         let thrust = 4.0 * q.p.rotors.motor_constant * w * w;
@@ -312,23 +347,50 @@ mod tests {
         let v = Vehicle::load("aerosonde").unwrap();
         let level = trim(&v, &TrimRequest::level(25.0)).unwrap();
         assert!(level.residual < 1e-8, "{}", level.residual);
-        assert!(level.alpha > 0.0 && level.alpha < 0.15, "alpha {}", level.alpha);
+        assert!(
+            level.alpha > 0.0 && level.alpha < 0.15,
+            "alpha {}",
+            level.alpha
+        );
         // The propeller torque needs a little aileron, and beta = 0 then a bank of 1e-4 rad,
         // so theta = atan2(w cos(phi), u) equals alpha to within alpha phi^2 / 2.
         assert!(level.phi.abs() < 1e-3);
-        assert!((level.theta - level.alpha).abs() < 1e-6, "level: theta = alpha");
+        assert!(
+            (level.theta - level.alpha).abs() < 1e-6,
+            "level: theta = alpha"
+        );
         // Beard & McLain's mavsim trims the same model at Va = 25 m/s to alpha 0.0501 rad,
         // delta_e -0.1248 rad, delta_t 0.6768.
         assert!((level.alpha - 0.0501).abs() < 5e-4, "{}", level.alpha);
         assert!((level.input[0] + 0.1248).abs() < 1e-3, "{}", level.input[0]);
         assert!((level.input[3] - 0.6768).abs() < 1e-3, "{}", level.input[3]);
-        assert!(level.input[0] < 0.0, "elevator trailing edge up to hold the nose");
+        assert!(
+            level.input[0] < 0.0,
+            "elevator trailing edge up to hold the nose"
+        );
         assert!(level.input[3] > 0.2 && level.input[3] < 1.0);
-        let climb = trim(&v, &TrimRequest { gamma: 3f64.to_radians(), ..TrimRequest::level(25.0) }).unwrap();
-        assert!(climb.input[3] > level.input[3], "climbing takes more throttle");
+        let climb = trim(
+            &v,
+            &TrimRequest {
+                gamma: 3f64.to_radians(),
+                ..TrimRequest::level(25.0)
+            },
+        )
+        .unwrap();
+        assert!(
+            climb.input[3] > level.input[3],
+            "climbing takes more throttle"
+        );
         assert!((climb.theta - climb.alpha - climb.gamma).abs() < 1e-6);
         let r = 150.0;
-        let turn = trim(&v, &TrimRequest { radius: Some(r), ..TrimRequest::level(25.0) }).unwrap();
+        let turn = trim(
+            &v,
+            &TrimRequest {
+                radius: Some(r),
+                ..TrimRequest::level(25.0)
+            },
+        )
+        .unwrap();
         // A coordinated level turn banks by about atan(V^2 / (g R)).
         let expect = (25.0f64 * 25.0 / (9.81 * r)).atan();
         assert!((turn.phi - expect).abs() < 0.03, "{} vs {expect}", turn.phi);

@@ -212,8 +212,8 @@ impl Vehicle {
         match self {
             Vehicle::FixedWing(v) => x.act = v.saturate(cmd),
             Vehicle::Quadrotor(v) => {
-                for i in 0..N_IN {
-                    x.act[i] = cmd[i].clamp(0.0, 1.0) * v.p.rotors.max_rot_velocity;
+                for (a, c) in x.act.iter_mut().zip(cmd) {
+                    *a = c.clamp(0.0, 1.0) * v.p.rotors.max_rot_velocity;
                 }
             }
         }
@@ -246,14 +246,21 @@ pub struct MassParams {
 impl MassParams {
     /// Checks positivity and that the inertia is positive definite.
     pub fn check(&self) -> Result<MassProps, String> {
-        if !(self.m > 0.0) || !(self.g > 0.0) {
+        if !positive(self.m) || !positive(self.g) {
             return Err("mass.m and mass.g must be positive".into());
         }
-        if !(self.jx > 0.0 && self.jy > 0.0 && self.jz > 0.0) || self.jx * self.jz <= self.jxz * self.jxz {
+        if !(self.jx > 0.0 && self.jy > 0.0 && self.jz > 0.0)
+            || self.jx * self.jz <= self.jxz * self.jxz
+        {
             return Err("mass: the inertia [[jx, 0, -jxz], [0, jy, 0], [-jxz, 0, jz]] must be positive definite".into());
         }
         Ok(MassProps::new(self.m, self.jx, self.jy, self.jz, self.jxz))
     }
+}
+
+/// True for a finite number above zero (NaN is not positive).
+pub fn positive(v: f64) -> bool {
+    v.is_finite() && v > 0.0
 }
 
 /// Gravity in body axes, m g R_IB^T e3 (1.23).

@@ -1,0 +1,215 @@
+//! Whole-model checks of the plant: trims flown open loop, the linear model against the
+//! nonlinear one, and the Aerosonde's modes.
+
+use flightloop_plant::linear::{linearize, modes, transfer_functions, ModeSet};
+use flightloop_plant::rigid_body::{rk4, State};
+use flightloop_plant::rotation::quat_to_euler;
+use flightloop_plant::trim::{trim, TrimRequest};
+use flightloop_plant::{Vehicle, Wind};
+use nalgebra::{Complex, DMatrix, DVector};
+
+fn fly(
+    v: &Vehicle,
+    x0: &State,
+    seconds: f64,
+    input: impl Fn(f64) -> [f64; 4],
+    mut each: impl FnMut(f64, &State),
+) -> State {
+    let dt = 1e-3;
+    let mut x = *x0;
+    let n = (seconds / dt).round() as usize;
+    for k in 0..n {
+        let t = k as f64 * dt;
+        let u = input(t);
+        x = rk4(&x, dt, |s| v.derivative(s, &u, &Wind::default()).0);
+        each(t + dt, &x);
+    }
+    x
+}
+
+#[test]
+fn a_trimmed_aerosonde_flown_open_loop_stays_in_trim_for_10_s() {
+    let v = Vehicle::load("aerosonde").unwrap();
+    let t = trim(&v, &TrimRequest::level(25.0)).unwrap();
+    let lin = linearize(&v, &t);
+    let spiral = lin.lat_modes.iter().find(|m| m.name == "spiral").unwrap();
+    let mut worst: f64 = 0.0;
+    let end = fly(
+        &v,
+        &t.state,
+        10.0,
+        |_| t.input,
+        |_, x| {
+            let dv = (x.v - t.state.v).length();
+            let dw = (x.w - t.state.w).length();
+            worst = worst.max(dv).max(dw);
+        },
+    );
+    let (phi, theta, _) = quat_to_euler(end.q);
+    // The trim residual is below 1e-8 m/s^2; its effect over 10 s grows at most with the
+    // unstable spiral, e^(lambda 10 s), and through the lightly damped phugoid. A bound of
+    // 1e-3 m/s (rad/s) is many orders above that and far below any real departure.
+    let growth = (spiral.eigenvalue.0.max(0.0) * 10.0).exp();
+    assert!(worst < 1e-3 * growth, "max deviation {worst}");
+    assert!((phi - t.phi).abs() < 1e-3 && (theta - t.theta).abs() < 1e-3);
+    // Level flight: altitude held (NED down constant) to a millimetre.
+    assert!(end.p.z.abs() < 1e-2, "altitude change {}", end.p.z);
+    assert!((end.p.x - 250.0 * (t.theta - t.alpha).cos()).abs() < 0.1);
+}
+
+#[test]
+fn the_longitudinal_model_predicts_an_elevator_doublet() {
+    let v = Vehicle::load("aerosonde").unwrap();
+    let t = trim(&v, &TrimRequest::level(25.0)).unwrap();
+    let lin = linearize(&v, &t);
+    let a = lin.longitudinal.a();
+    let b = lin.longitudinal.b();
+    // Structure of (1.42): theta' = q at wings level.
+    for (j, want) in [0.0, 0.0, 1.0, 0.0].iter().enumerate() {
+        assert!((a[(3, j)] - want).abs() < 1e-6, "A[3][{j}] = {}", a[(3, j)]);
+    }
+    let amp = 0.01; // rad of elevator: small, so second-order terms are ~1 % of the response
+    let doublet = |t_s: f64| {
+        if t_s < 1.0 {
+            amp
+        } else if t_s < 2.0 {
+            -amp
+        } else {
+            0.0
+        }
+    };
+    let dt = 1e-3;
+    let mut xl = DVector::<f64>::zeros(4);
+    let mut peak: [f64; 4] = [0.0; 4];
+    let mut err: [f64; 4] = [0.0; 4];
+    let x0 = t.state;
+    let alpha0 = x0.v.z.atan2(x0.v.x);
+    let (_, th0, _) = quat_to_euler(x0.q);
+    fly(
+        &v,
+        &x0,
+        6.0,
+        |s| {
+            let mut u = t.input;
+            u[0] += doublet(s);
+            u
+        },
+        |s, x| {
+            // Linear model stepped alongside (RK4 with the input held over the step).
+            let du = DVector::from_vec(vec![0.0, doublet(s - dt)]);
+            let f = |x: &DVector<f64>| &a * x + &b * &du;
+            let k1 = f(&xl);
+            let k2 = f(&(&xl + &k1 * (dt / 2.0)));
+            let k3 = f(&(&xl + &k2 * (dt / 2.0)));
+            let k4 = f(&(&xl + &k3 * dt));
+            xl += (k1 + k2 * 2.0 + k3 * 2.0 + k4) * (dt / 6.0);
+            let (_, th, _) = quat_to_euler(x.q);
+            let nl = [
+                x.v.x - x0.v.x,
+                x.v.z.atan2(x.v.x) - alpha0,
+                x.w.y - x0.w.y,
+                th - th0,
+            ];
+            for i in 0..4 {
+                peak[i] = peak[i].max(nl[i].abs());
+                err[i] = err[i].max((nl[i] - xl[i]).abs());
+            }
+        },
+    );
+    for i in 0..4 {
+        assert!(peak[i] > 0.0);
+        // Within 5 % of the peak response: linearisation error is second order in a 1 %
+        // input, plus the central-difference Jacobian.
+        assert!(
+            err[i] < 0.05 * peak[i],
+            "state {i}: error {} vs peak {}",
+            err[i],
+            peak[i]
+        );
+    }
+}
+
+#[test]
+fn aerosonde_modes_at_25_m_s() {
+    let v = Vehicle::load("aerosonde").unwrap();
+    let t = trim(&v, &TrimRequest::level(25.0)).unwrap();
+    let lin = linearize(&v, &t);
+    let find = |ms: &[flightloop_plant::linear::Mode], n: &str| {
+        ms.iter()
+            .find(|m| m.name == n)
+            .cloned()
+            .unwrap_or_else(|| panic!("no {n} in {ms:?}"))
+    };
+    let sp = find(&lin.lon_modes, "short period");
+    let ph = find(&lin.lon_modes, "phugoid");
+    let roll = find(&lin.lat_modes, "roll");
+    let spiral = find(&lin.lat_modes, "spiral");
+    let dutch = find(&lin.lat_modes, "Dutch roll");
+    assert!(
+        sp.wn > 10.0 * ph.wn,
+        "short period {} vs phugoid {}",
+        sp.wn,
+        ph.wn
+    );
+    assert!(sp.stable && sp.zeta > 0.3, "{sp:?}");
+    // Roll: a fast, well damped real mode; spiral: slow, unstable or nearly neutral.
+    assert!(
+        roll.eigenvalue.1 == 0.0 && roll.eigenvalue.0 < -5.0,
+        "{roll:?}"
+    );
+    assert!(
+        spiral.eigenvalue.1 == 0.0 && spiral.eigenvalue.0 > -0.1,
+        "{spiral:?}"
+    );
+    assert!(roll.wn > 20.0 * spiral.wn);
+    assert!(dutch.eigenvalue.1 > 0.5 && dutch.stable, "{dutch:?}");
+}
+
+#[test]
+fn transfer_functions_equal_c_si_minus_a_inverse_b() {
+    let v = Vehicle::load("aerosonde").unwrap();
+    let t = trim(&v, &TrimRequest::level(25.0)).unwrap();
+    let lin = linearize(&v, &t);
+    let tfs = transfer_functions(&lin.longitudinal).unwrap();
+    assert_eq!(tfs.len(), 8);
+    let a = lin.longitudinal.a();
+    let b = lin.longitudinal.b();
+    let s = Complex::new(0.3, 2.0);
+    let ac = a.map(|x| Complex::new(x, 0.0));
+    let si = DMatrix::<Complex<f64>>::identity(4, 4) * s;
+    let inv = (si - ac).try_inverse().unwrap();
+    let eval = |p: &[f64]| p.iter().fold(Complex::new(0.0, 0.0), |acc, c| acc * s + c);
+    for tf in &tfs {
+        let i = lin
+            .longitudinal
+            .states
+            .iter()
+            .position(|n| *n == tf.output)
+            .unwrap();
+        let j = lin
+            .longitudinal
+            .inputs
+            .iter()
+            .position(|n| *n == tf.input)
+            .unwrap();
+        let direct: Complex<f64> = (0..4).map(|k| inv[(i, k)] * b[(k, j)]).sum();
+        let g = eval(&tf.num) / eval(&tf.den);
+        assert!(
+            (g - direct).norm() < 1e-8 * direct.norm().max(1e-6),
+            "{} / {}: {g} vs {direct}",
+            tf.output,
+            tf.input
+        );
+    }
+}
+
+#[test]
+fn modes_of_a_given_matrix() {
+    // Mass-spring-damper wn = 2, zeta = 0.1, plus a real pole at -3.
+    let a = DMatrix::from_row_slice(3, 3, &[0.0, 1.0, 0.0, -4.0, -0.4, 0.0, 0.0, 0.0, -3.0]);
+    let m = modes(&a, ModeSet::Any).unwrap();
+    let osc = m.iter().find(|m| m.name == "oscillatory").unwrap();
+    assert!((osc.wn - 2.0).abs() < 1e-12 && (osc.zeta - 0.1).abs() < 1e-12);
+    let real = m.iter().find(|m| m.name == "real").unwrap();
+    assert!((real.time_to_half_or_double_s.unwrap() - std::f64::consts::LN_2 / 3.0).abs() < 1e-12);
+}
