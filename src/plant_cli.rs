@@ -98,7 +98,7 @@ fn parse_state(v: &Value) -> Result<State> {
     };
     let q = [f("e0", 1.0)?, f("e1", 0.0)?, f("e2", 0.0)?, f("e3", 0.0)?];
     let n = q.iter().map(|c| c * c).sum::<f64>().sqrt();
-    if !(n > 1e-9) {
+    if !flightloop_plant::vehicle::positive(n - 1e-9) {
         bail!("--state: the quaternion e0..e3 is zero");
     }
     Ok(State {
