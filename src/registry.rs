@@ -6,8 +6,10 @@ use flightloop_runtime::node::Builder;
 
 /// All registered loop kinds.
 pub fn kinds() -> Vec<(KindInfo, Builder)> {
-    // The plant and the flight-stack laws register here as they land.
-    flightloop_runtime::synthetic::kinds()
+    // The flight-stack laws register here as they land.
+    let mut k = flightloop_runtime::synthetic::kinds();
+    k.extend(flightloop_plant::node::kinds());
+    k
 }
 
 /// The port declarations of every kind (what config validation needs).

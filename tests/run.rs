@@ -444,3 +444,42 @@ fn ctrl_c_stops_every_loop_and_stats_snapshots_flow_meanwhile() {
     }
     assert_eq!(flightloop_runtime::bus::dead_node_count(), 0);
 }
+
+#[test]
+fn the_plant_closes_a_loop_and_measures_end_to_end_latency() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let runs = tmp("plant");
+    let cfg = concat!(env!("CARGO_MANIFEST_DIR"), "/configs/plant-hover.toml");
+    let out = run(&[
+        "run",
+        cfg,
+        "--duration",
+        "2",
+        "--runs-dir",
+        runs.to_str().unwrap(),
+        "--json",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let rep = report_of(&out);
+    let plant = rep.loops.iter().find(|l| l.name == "plant").unwrap();
+    let hold = rep.loops.iter().find(|l| l.name == "hold").unwrap();
+    let e2e = &plant.histograms["end_to_end"];
+    // Every applied command has an end-to-end latency, and every command was applied once.
+    assert_eq!(e2e.count as f64, plant.counters["commands_applied"]);
+    assert!(e2e.count > 0);
+    assert_eq!(plant.counters["commands_rejected"], 0.0);
+    assert!(plant.counters["commands_applied"] <= hold.releases as f64);
+    // A command answers a state that is at least one plant step old when it is applied.
+    assert!(e2e.min > 0);
+    assert_eq!(plant.counters["heap_allocs_in_releases"], 0.0);
+    // Trim inputs hold the x500's hover (10 m) open loop over 2 s to well within a metre.
+    assert!(
+        (plant.counters["altitude_m"] - 10.0).abs() < 1.0,
+        "{:?}",
+        plant.counters
+    );
+}

@@ -5,14 +5,17 @@
 //! [`quadrotor`], [`vehicle`], 1.2.3), wind and Dryden gusts ([`wind`], 1.2.5), trim
 //! ([`trim`], 1.2.4.1), linearisation into the chapter's longitudinal and lateral models with
 //! mode analysis and transfer functions ([`linear`], 1.2.4), and the point-mass model
-//! ([`point_mass`], 1.53-1.59). It does not talk to other processes: the plant node does.
+//! ([`point_mass`], 1.53-1.59), sensors ([`sensors`]), and the plant node ([`node`]) that
+//! runs all of it as a loop process of the runtime.
 
 pub mod fixedwing;
 pub mod linear;
+pub mod node;
 pub mod point_mass;
 pub mod quadrotor;
 pub mod rigid_body;
 pub mod rotation;
+pub mod sensors;
 pub mod trim;
 pub mod vehicle;
 pub mod wind;

@@ -36,6 +36,11 @@ pub trait Loop {
     fn step(&mut self, rel: &Release) -> Result<(), NodeError>;
     /// Law-specific counters for the summary (saturations, failsafes, ...).
     fn counters(&self, _out: &mut BTreeMap<String, f64>) {}
+    /// Law-specific histograms [ns] (e.g. the plant's end-to-end latency), by metric name;
+    /// they go into the loop's interval log and summary like the executive's own.
+    fn histograms(&self) -> Vec<(&'static str, &hdrhistogram::Histogram<u64>)> {
+        vec![]
+    }
 }
 
 /// Errors of a loop process.
@@ -361,9 +366,21 @@ pub fn run_node(
                 last_seq: s.get(),
             })
             .collect(),
+        histograms: law
+            .histograms()
+            .iter()
+            .map(|(n, h)| (n.to_string(), Percentiles::of(h)))
+            .collect(),
         counters,
     };
-    write_loop_files(&spec.run_dir, &summary, &ex, &inputs, spec)?;
+    write_loop_files(
+        &spec.run_dir,
+        &summary,
+        &ex,
+        &inputs,
+        &law.histograms(),
+        spec,
+    )?;
     result?;
     Ok(summary)
 }
@@ -421,6 +438,7 @@ fn write_loop_files(
     summary: &LoopSummary,
     ex: &Executive,
     inputs: &[Rc<RefCell<InputStats>>],
+    extra: &[(&'static str, &hdrhistogram::Histogram<u64>)],
     spec: &NodeSpec,
 ) -> Result<(), NodeError> {
     let st = &ex.stats;
@@ -434,6 +452,7 @@ fn write_loop_files(
     for (t, i) in tags.iter().zip(&borrowed) {
         hists.push((t.as_str(), &i.age));
     }
+    hists.extend_from_slice(extra);
     let start_s = spec.epoch_ns as f64 * 1e-9;
     let dur_s = spec.end_ns.saturating_sub(spec.epoch_ns) as f64 * 1e-9;
     // Several instances of one loop (restarts) leave one log each; the pid keeps them apart.

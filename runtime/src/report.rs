@@ -39,6 +39,9 @@ pub struct LoopReport {
     /// Real-time settings granted (of the last instance).
     pub rt: RtGrant,
     pub exit: String,
+    /// Law-specific histograms merged over instances [ns].
+    #[serde(default)]
+    pub histograms: BTreeMap<String, Percentiles>,
     pub counters: BTreeMap<String, f64>,
 }
 
@@ -197,6 +200,11 @@ pub fn build(
         for i in &mut lr.inputs {
             if let Some(h) = merged.get(&input_age_tag(&i.topic)) {
                 i.age_ns = Percentiles::of(h);
+            }
+        }
+        for name in parts.iter().flat_map(|(s, _)| s.histograms.keys()) {
+            if let Some(h) = merged.get(name) {
+                lr.histograms.insert(name.clone(), Percentiles::of(h));
             }
         }
         for w in &last.rt.warnings {
@@ -358,6 +366,29 @@ pub fn render_markdown(r: &Report) -> String {
                 us(i.age_ns.p50),
                 us(i.age_ns.p99),
                 us(i.age_ns.max)
+            );
+        }
+    }
+    let extra: Vec<_> = r
+        .loops
+        .iter()
+        .flat_map(|l| l.histograms.iter().map(move |(n, p)| (l, n, p)))
+        .collect();
+    if !extra.is_empty() {
+        let _ = writeln!(s, "\n## Loop metrics\n");
+        let _ = writeln!(s, "| loop | metric | count | p50 / p99 / p99.9 / max us |");
+        let _ = writeln!(s, "|---|---|---|---|");
+        for (l, n, p) in extra {
+            let _ = writeln!(
+                s,
+                "| {} | {} | {} | {} / {} / {} / {} |",
+                l.name,
+                n,
+                p.count,
+                us(p.p50),
+                us(p.p99),
+                us(p.p999),
+                us(p.max)
             );
         }
     }

@@ -203,6 +203,9 @@ pub struct LoopSummary {
     pub response_ns: Percentiles,
     pub inputs: Vec<InputSummary>,
     pub outputs: Vec<OutputSummary>,
+    /// Law-specific histograms (e.g. end-to-end latency at the plant) [ns].
+    #[serde(default)]
+    pub histograms: BTreeMap<String, Percentiles>,
     /// Law-specific counters (saturations, failsafes, ...).
     pub counters: BTreeMap<String, f64>,
 }

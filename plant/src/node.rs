@@ -1,0 +1,363 @@
+//! The plant node: `flightloop node` of kind `plant`. At its rate it steps the vehicle (RK4,
+//! optional sub-steps) in wind, publishes the true state and the sensor readings (origin_ns =
+//! the sample's own time), reads the newest actuator command (with its age), holds the last
+//! good command for `hold_ms`, then applies the vehicle's failsafe, and records the
+//! end-to-end latency of every applied command from its origin_ns.
+//!
+//! Defence in depth: a command with a non-finite or out-of-range channel never reaches the
+//! actuators; it is counted and the last good command is held.
+//!
+//! Parameters (`[loop.params]`): `vehicle` (aerosonde, x500 or a file), `sensors` ("ideal" or
+//! "noisy"), `seed`, `wind_ned` [m/s], `turbulence` ("none", "light", "moderate"), `hold_ms`,
+//! `substeps`, `va` (initial trim speed), `altitude_m` (initial altitude).
+
+use glam::DVec3;
+use hdrhistogram::Histogram;
+use std::collections::BTreeMap;
+
+use flightloop_runtime::bus::{Publisher, Subscriber};
+use flightloop_runtime::clock::now_ns;
+use flightloop_runtime::config::{KindInfo, PortDecl};
+use flightloop_runtime::msg::{ActuatorCommand, Sensors, VehicleState, FLAG_VALID};
+use flightloop_runtime::node::{Builder, Loop, NodeContext, NodeError};
+use flightloop_runtime::periodic::Release;
+use flightloop_runtime::stats::new_histogram;
+
+use crate::rigid_body::{rk4, State};
+use crate::sensors::{SensorModel, SensorParams};
+use crate::trim::{trim, TrimRequest};
+use crate::vehicle::{Vehicle, N_IN};
+use crate::wind::{Dryden, WindModel};
+
+/// The plant kind and its builder.
+pub fn kinds() -> Vec<(KindInfo, Builder)> {
+    vec![(
+        KindInfo {
+            name: "plant",
+            description: "6-DOF vehicle (params: vehicle, sensors, seed, wind_ned, turbulence, hold_ms, substeps, va, altitude_m)",
+            inputs: vec![PortDecl {
+                port: "actuators",
+                default_topic: "actuators",
+                command: true,
+                depth: 1,
+            }],
+            outputs: vec![
+                PortDecl {
+                    port: "state",
+                    default_topic: "state",
+                    command: false,
+                    depth: 1,
+                },
+                PortDecl {
+                    port: "sensors",
+                    default_topic: "sensors",
+                    command: false,
+                    depth: 1,
+                },
+            ],
+        },
+        build as Builder,
+    ), (
+        KindInfo {
+            name: "trim-hold",
+            description: "commands the vehicle's trim inputs, one command per fresh state (params: vehicle, va)",
+            inputs: vec![PortDecl {
+                port: "state",
+                default_topic: "state",
+                command: false,
+                depth: 1,
+            }],
+            outputs: vec![PortDecl {
+                port: "actuators",
+                default_topic: "actuators",
+                command: true,
+                depth: 1,
+            }],
+        },
+        build_trim_hold as Builder,
+    )]
+}
+
+/// Holds the trim inputs open loop; the simplest closed chain for timing runs and tests.
+pub struct TrimHold {
+    input: [f64; N_IN],
+    state_in: Subscriber<VehicleState>,
+    out: Publisher<ActuatorCommand>,
+}
+
+fn build_trim_hold(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
+    ctx.known_params(&["vehicle", "va"])?;
+    let name: String = ctx.param("vehicle", "x500".to_string())?;
+    let vehicle = Vehicle::load(&name).map_err(|e| param_err(ctx, "vehicle", e.to_string()))?;
+    let va: f64 = ctx.param(
+        "va",
+        if matches!(vehicle, Vehicle::FixedWing(_)) {
+            25.0
+        } else {
+            0.0
+        },
+    )?;
+    let t =
+        trim(&vehicle, &TrimRequest::level(va)).map_err(|e| param_err(ctx, "va", e.to_string()))?;
+    Ok(Box::new(TrimHold {
+        input: t.input,
+        state_in: ctx.input("state")?,
+        out: ctx.output("actuators")?,
+    }))
+}
+
+impl Loop for TrimHold {
+    fn step(&mut self, _rel: &Release) -> Result<(), NodeError> {
+        if let Some(r) = self.state_in.latest(now_ns())? {
+            if r.fresh {
+                let mut c = ActuatorCommand::default();
+                c.header.origin_ns = r.sample.header.origin_ns;
+                c.header.tick = r.sample.header.tick;
+                c.channels[..N_IN].copy_from_slice(&self.input);
+                c.n_channels = N_IN as u32;
+                self.out.publish(c)?;
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The plant as a loop.
+pub struct PlantNode {
+    vehicle: Vehicle,
+    x: State,
+    wind: WindModel,
+    sensors: SensorModel,
+    cmd_in: Subscriber<ActuatorCommand>,
+    state_out: Publisher<VehicleState>,
+    sensors_out: Publisher<Sensors>,
+    dt: f64,
+    substeps: usize,
+    hold_ns: u64,
+    last_good: Option<([f64; N_IN], u64)>,
+    e2e: Histogram<u64>,
+    rejected: u64,
+    failsafe_releases: u64,
+    commands_applied: u64,
+}
+
+fn param_err(ctx: &NodeContext, field: &str, what: String) -> NodeError {
+    NodeError::Param {
+        loop_name: ctx.lp.name.clone(),
+        field: field.into(),
+        what,
+    }
+}
+
+fn build(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
+    ctx.known_params(&[
+        "vehicle",
+        "sensors",
+        "seed",
+        "wind_ned",
+        "turbulence",
+        "hold_ms",
+        "substeps",
+        "va",
+        "altitude_m",
+    ])?;
+    let name: String = ctx.param("vehicle", "x500".to_string())?;
+    let vehicle = Vehicle::load(&name).map_err(|e| param_err(ctx, "vehicle", e.to_string()))?;
+    let seed: u64 = ctx.param("seed", 1)?;
+    let wind_ned: [f64; 3] = ctx.param("wind_ned", [0.0; 3])?;
+    let turbulence = match ctx.param("turbulence", "none".to_string())?.as_str() {
+        "none" => Dryden::NONE,
+        "light" => Dryden::LIGHT,
+        "moderate" => Dryden::MODERATE,
+        other => {
+            return Err(param_err(
+                ctx,
+                "turbulence",
+                format!("{other:?}: use \"none\", \"light\" or \"moderate\""),
+            ))
+        }
+    };
+    let sensors = match ctx.param("sensors", "noisy".to_string())?.as_str() {
+        "ideal" => SensorParams {
+            ideal: true,
+            ..Default::default()
+        },
+        "noisy" => SensorParams::default(),
+        other => {
+            return Err(param_err(
+                ctx,
+                "sensors",
+                format!("{other:?}: use \"ideal\" or \"noisy\""),
+            ))
+        }
+    };
+    let hold_ms: f64 = ctx.param("hold_ms", 100.0)?;
+    let substeps: usize = ctx.param("substeps", 1)?;
+    if substeps == 0 || substeps > 100 {
+        return Err(param_err(
+            ctx,
+            "substeps",
+            format!("{substeps} is outside 1..100"),
+        ));
+    }
+    let is_fw = matches!(vehicle, Vehicle::FixedWing(_));
+    let va: f64 = ctx.param("va", if is_fw { 25.0 } else { 0.0 })?;
+    let altitude: f64 = ctx.param("altitude_m", if is_fw { 100.0 } else { 0.0 })?;
+    let t =
+        trim(&vehicle, &TrimRequest::level(va)).map_err(|e| param_err(ctx, "va", e.to_string()))?;
+    let mut x = t.state;
+    x.p.z = -altitude;
+    let span = match &vehicle {
+        Vehicle::FixedWing(f) => f.p.aero.b,
+        Vehicle::Quadrotor(_) => 0.5,
+    };
+    let dt = 1.0 / ctx.lp.rate_hz as f64;
+    Ok(Box::new(PlantNode {
+        wind: WindModel::new(DVec3::from_array(wind_ned), turbulence, span, seed),
+        sensors: SensorModel::new(sensors, seed.wrapping_add(1)),
+        cmd_in: ctx.input("actuators")?,
+        state_out: ctx.output("state")?,
+        sensors_out: ctx.output("sensors")?,
+        x,
+        last_good: Some((t.input, now_ns())),
+        vehicle,
+        dt,
+        substeps,
+        hold_ns: (hold_ms * 1e6) as u64,
+        e2e: new_histogram(),
+        rejected: 0,
+        failsafe_releases: 0,
+        commands_applied: 0,
+    }))
+}
+
+/// The inputs of command `c` if every used channel is finite and in range for `vehicle`
+/// (surfaces within +-1 rad, throttle and motor commands within 0..1); None otherwise.
+pub fn valid_command(vehicle: &Vehicle, c: &ActuatorCommand) -> Option<[f64; N_IN]> {
+    let u = [c.channels[0], c.channels[1], c.channels[2], c.channels[3]];
+    let ok = match vehicle {
+        Vehicle::FixedWing(_) => {
+            u[..3].iter().all(|d| d.is_finite() && d.abs() <= 1.0)
+                && u[3].is_finite()
+                && (0.0..=1.0).contains(&u[3])
+        }
+        Vehicle::Quadrotor(_) => u.iter().all(|d| d.is_finite() && (0.0..=1.0).contains(d)),
+    };
+    ok.then_some(u)
+}
+
+impl Loop for PlantNode {
+    fn step(&mut self, rel: &Release) -> Result<(), NodeError> {
+        let now = now_ns();
+        if let Some(r) = self.cmd_in.latest(now)? {
+            if r.fresh {
+                match valid_command(&self.vehicle, &r.sample) {
+                    Some(u) => {
+                        self.last_good = Some((u, now));
+                        self.commands_applied += 1;
+                        // Applied now: end-to-end from the sensor sample it descends from.
+                        self.e2e
+                            .saturating_record(now.saturating_sub(r.sample.header.origin_ns));
+                    }
+                    None => self.rejected += 1,
+                }
+            }
+        }
+        let u = match self.last_good {
+            Some((u, t)) if now.saturating_sub(t) <= self.hold_ns => u,
+            _ => {
+                self.failsafe_releases += 1;
+                self.vehicle.failsafe()
+            }
+        };
+        let h = self.dt / self.substeps as f64;
+        for _ in 0..self.substeps {
+            let air = crate::vehicle::Air::of(&self.x, &self.wind.wind(), 1.2);
+            let wind = self.wind.step(h, air.va);
+            let v = &self.vehicle;
+            self.x = rk4(&self.x, h, |s| v.derivative(s, &u, &wind).0);
+        }
+        if !self.x.is_finite() {
+            return Err(NodeError::Law {
+                loop_name: "plant".into(),
+                what: "the vehicle state became non-finite".into(),
+            });
+        }
+        let t_s = (rel.index + 1) as f64 * self.dt;
+        let wind = self.wind.wind();
+        let (_, b) = self.vehicle.derivative(&self.x, &u, &wind);
+        let f_spec = (b.force() - b.f_grav) / self.vehicle.mass().m;
+        let r = self.sensors.sample(t_s, self.dt, &self.x, f_spec, b.air.va);
+        let stamp = now_ns();
+        let mut st = VehicleState::default();
+        st.header.tick = rel.index + 1;
+        st.header.flags = FLAG_VALID;
+        st.header.origin_ns = stamp;
+        st.position_ned = self.x.p.to_array();
+        st.velocity_ned = self.x.velocity_ned().to_array();
+        st.attitude = self.x.q;
+        st.rates_body = self.x.w.to_array();
+        st.specific_force_body = f_spec.to_array();
+        st.sim_time_s = t_s;
+        self.state_out.publish_at(st, stamp)?;
+        let mut s = Sensors::default();
+        s.header.tick = rel.index + 1;
+        s.header.flags = FLAG_VALID;
+        s.header.origin_ns = stamp;
+        s.gyro = r.gyro.to_array();
+        s.accel = r.accel.to_array();
+        s.gps_position_ned = r.gps_position.to_array();
+        s.gps_velocity_ned = r.gps_velocity.to_array();
+        s.gps_valid = r.gps_new as u32;
+        s.gps_stamp_ns = if r.gps_new {
+            stamp.saturating_sub(((t_s - r.gps_time_s) * 1e9) as u64)
+        } else {
+            0
+        };
+        s.baro_alt_m = r.baro_alt;
+        s.baro_valid = 1;
+        s.mag = r.mag.to_array();
+        s.mag_valid = 1;
+        s.airspeed = r.airspeed;
+        s.airspeed_valid = matches!(self.vehicle, Vehicle::FixedWing(_)) as u32;
+        self.sensors_out.publish_at(s, stamp)?;
+        Ok(())
+    }
+
+    fn counters(&self, out: &mut BTreeMap<String, f64>) {
+        out.insert("commands_applied".into(), self.commands_applied as f64);
+        out.insert("commands_rejected".into(), self.rejected as f64);
+        out.insert("failsafe_releases".into(), self.failsafe_releases as f64);
+        out.insert("altitude_m".into(), -self.x.p.z);
+    }
+
+    fn histograms(&self) -> Vec<(&'static str, &Histogram<u64>)> {
+        vec![("end_to_end", &self.e2e)]
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn non_finite_or_out_of_range_commands_are_refused() {
+        let quad = Vehicle::load("x500").unwrap();
+        let fw = Vehicle::load("aerosonde").unwrap();
+        let mut c = ActuatorCommand::default();
+        c.channels[..4].copy_from_slice(&[0.5, 0.5, 0.5, 0.5]);
+        assert_eq!(valid_command(&quad, &c), Some([0.5; 4]));
+        for bad in [f64::NAN, f64::INFINITY, -0.1, 1.5] {
+            let mut b = c;
+            b.channels[2] = bad;
+            assert_eq!(valid_command(&quad, &b), None, "{bad}");
+        }
+        c.channels[..4].copy_from_slice(&[-0.1, 0.05, 0.0, 0.7]);
+        assert!(valid_command(&fw, &c).is_some());
+        c.channels[3] = 1.2;
+        assert!(valid_command(&fw, &c).is_none(), "throttle above 1");
+        c.channels[3] = 0.7;
+        c.channels[0] = f64::NEG_INFINITY;
+        assert!(valid_command(&fw, &c).is_none());
+    }
+}
