@@ -1,0 +1,100 @@
+//! Discretisation (chapter 1.3.2 and 1.3.4): zero-order hold through the matrix exponential of
+//! the augmented matrix [[A, B], [0, 0]] T, and Tustin / the generalised bilinear transform
+//! with optional prewarping, for state space; transfer functions convert through state space.
+
+use nalgebra::DMatrix;
+
+use super::linalg::expm;
+use super::{check_shape, check_square, DesignError, Result};
+
+/// A state-space system (continuous or discrete with sample time `dt`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Ss {
+    pub a: DMatrix<f64>,
+    pub b: DMatrix<f64>,
+    pub c: DMatrix<f64>,
+    pub d: DMatrix<f64>,
+    /// Sample time [s]; None for continuous.
+    pub dt: Option<f64>,
+}
+
+impl Ss {
+    /// Checks shapes: A n x n, B n x m, C p x n, D p x m.
+    pub fn new(
+        a: DMatrix<f64>,
+        b: DMatrix<f64>,
+        c: DMatrix<f64>,
+        d: DMatrix<f64>,
+        dt: Option<f64>,
+    ) -> Result<Ss> {
+        let n = check_square(&a, "A")?;
+        check_shape(&b, "B", n, b.ncols())?;
+        check_shape(&c, "C", c.nrows(), n)?;
+        check_shape(&d, "D", c.nrows(), b.ncols())?;
+        Ok(Ss { a, b, c, d, dt })
+    }
+}
+
+/// Method of `c2d`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Method {
+    Zoh,
+    /// Tustin, with an optional prewarp frequency [rad/s].
+    Tustin(Option<f64>),
+}
+
+/// Discretises a continuous system with sample time `t`.
+pub fn c2d(sys: &Ss, t: f64, method: Method) -> Result<Ss> {
+    if sys.dt.is_some() {
+        return Err(DesignError::Invalid(
+            "c2d: the system is already discrete".into(),
+        ));
+    }
+    if !(t.is_finite() && t > 0.0) {
+        return Err(DesignError::Invalid(format!(
+            "c2d: sample time {t} must be positive"
+        )));
+    }
+    let n = sys.a.nrows();
+    let m = sys.b.ncols();
+    match method {
+        Method::Zoh => {
+            let mut aug = DMatrix::zeros(n + m, n + m);
+            aug.view_mut((0, 0), (n, n)).copy_from(&(&sys.a * t));
+            aug.view_mut((0, n), (n, m)).copy_from(&(&sys.b * t));
+            let e = expm(&aug);
+            Ss::new(
+                e.view((0, 0), (n, n)).into_owned(),
+                e.view((0, n), (n, m)).into_owned(),
+                sys.c.clone(),
+                sys.d.clone(),
+                Some(t),
+            )
+        }
+        Method::Tustin(prewarp) => {
+            // With prewarping at w, T is replaced by 2 tan(w T / 2) / w in the transform.
+            let tt = match prewarp {
+                Some(w) if w > 0.0 => 2.0 * (w * t / 2.0).tan() / w,
+                _ => t,
+            };
+            let i = DMatrix::<f64>::identity(n, n);
+            let ima = &i - &sys.a * (tt / 2.0);
+            let lu = ima.clone().lu();
+            let ad = lu.solve(&(&i + &sys.a * (tt / 2.0))).ok_or_else(|| {
+                DesignError::Invalid("c2d tustin: I - A T / 2 is singular (a pole at 2 / T)".into())
+            })?;
+            let bd = lu.solve(&(&sys.b * tt)).ok_or_else(|| {
+                DesignError::Invalid("c2d tustin: I - A T / 2 is singular".into())
+            })?;
+            // C (I - A T/2)^-1 and D + C bd / 2, as scipy's bilinear transform.
+            let cd = ima
+                .transpose()
+                .lu()
+                .solve(&sys.c.transpose())
+                .ok_or_else(|| DesignError::Invalid("c2d tustin: I - A T / 2 is singular".into()))?
+                .transpose();
+            let dd = &sys.d + &sys.c * &bd * 0.5;
+            Ss::new(ad, bd, cd, dd, Some(t))
+        }
+    }
+}
