@@ -1,0 +1,306 @@
+//! Properties the math guarantees, on random stabilisable systems (a fixed-seed generator),
+//! and the refusals of bad input.
+
+use flightloop_loops::design::analysis::{freqresp_ss, margins, Tf};
+use flightloop_loops::design::c2d::Ss;
+use flightloop_loops::design::hinf::hinfnorm;
+use flightloop_loops::design::linalg::{eig, spectral_abscissa, spectral_radius};
+use flightloop_loops::design::lqr::{bryson, lqe, lqg, lqr, lqr_servo, reference_gain};
+use flightloop_loops::design::place::{acker, place};
+use flightloop_loops::design::riccati::{care, dare};
+use flightloop_loops::design::DesignError;
+use nalgebra::{Complex, DMatrix};
+
+struct Lcg(u64);
+impl Lcg {
+    fn next(&mut self) -> f64 {
+        self.0 = self
+            .0
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        ((self.0 >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
+    }
+    fn mat(&mut self, r: usize, c: usize) -> DMatrix<f64> {
+        DMatrix::from_fn(r, c, |_, _| self.next())
+    }
+}
+
+fn spd(g: &mut Lcg, n: usize) -> DMatrix<f64> {
+    let m = g.mat(n, n);
+    &m * m.transpose() + DMatrix::identity(n, n) * 0.1
+}
+
+#[test]
+fn riccati_solutions_of_random_systems_have_tiny_residuals_and_stabilise() {
+    let mut g = Lcg(1);
+    for trial in 0..60 {
+        let n = 2 + trial % 9;
+        let m = 1 + trial % 3;
+        let a = g.mat(n, n) * 2.0;
+        let b = g.mat(n, m);
+        let q = spd(&mut g, n);
+        let r = spd(&mut g, m);
+        let c = care(&a, &b, &q, &r).unwrap();
+        assert!(
+            c.residual < 1e-10,
+            "trial {trial}: CARE residual {:.2e}",
+            c.residual
+        );
+        let k = r.clone().lu().solve(&(b.transpose() * &c.x)).unwrap();
+        assert!(spectral_abscissa(&(&a - &b * &k)).unwrap() < 0.0);
+        let ad = &a * 0.6;
+        let d = dare(&ad, &b, &q, &r).unwrap();
+        assert!(
+            d.residual < 1e-10,
+            "trial {trial}: DARE residual {:.2e}",
+            d.residual
+        );
+        assert!(spectral_radius(&d.poles_matrix(&ad, &b, &r)).unwrap() < 1.0);
+    }
+}
+
+trait PolesMatrix {
+    fn poles_matrix(&self, a: &DMatrix<f64>, b: &DMatrix<f64>, r: &DMatrix<f64>) -> DMatrix<f64>;
+}
+impl PolesMatrix for flightloop_loops::design::riccati::Riccati {
+    fn poles_matrix(&self, a: &DMatrix<f64>, b: &DMatrix<f64>, r: &DMatrix<f64>) -> DMatrix<f64> {
+        let s = r + b.transpose() * &self.x * b;
+        let k = s.lu().solve(&(b.transpose() * &self.x * a)).unwrap();
+        a - b * k
+    }
+}
+
+fn sigma_max(sys: &Ss, w: f64) -> f64 {
+    freqresp_ss(sys, Complex::new(0.0, w))
+        .unwrap()
+        .svd(false, false)
+        .singular_values
+        .max()
+}
+
+#[test]
+fn hinf_norm_bounds_and_matches_a_refined_sweep() {
+    let mut g = Lcg(7);
+    for trial in 0..20 {
+        let n = 2 + trial % 6;
+        let mut a = g.mat(n, n) * 3.0;
+        let shift = spectral_abscissa(&a).unwrap() + 0.05 + 0.5 * (trial % 3) as f64;
+        a -= DMatrix::identity(n, n) * shift;
+        let sys = Ss::new(a, g.mat(n, 2), g.mat(2, n), g.mat(2, 2) * 0.1, None).unwrap();
+        let h = hinfnorm(&sys, 1e-12).unwrap();
+        // Dense sweep, then golden-section refinement around its best point.
+        let ws: Vec<f64> = (0..4000)
+            .map(|k| 10f64.powf(-3.0 + 7.0 * k as f64 / 3999.0))
+            .collect();
+        let (k, peak) = ws
+            .iter()
+            .enumerate()
+            .map(|(k, w)| (k, sigma_max(&sys, *w)))
+            .fold((0, 0.0), |b, x| if x.1 > b.1 { x } else { b });
+        assert!(
+            h.gamma >= peak * (1.0 - 1e-12),
+            "trial {trial}: norm {} below sweep peak {peak}",
+            h.gamma
+        );
+        let (mut lo, mut hi) = (
+            ws[k.saturating_sub(1)].ln(),
+            ws[(k + 1).min(ws.len() - 1)].ln(),
+        );
+        let gr = (5f64.sqrt() - 1.0) / 2.0;
+        for _ in 0..100 {
+            let (c, d) = (hi - gr * (hi - lo), lo + gr * (hi - lo));
+            if sigma_max(&sys, c.exp()) > sigma_max(&sys, d.exp()) {
+                hi = d;
+            } else {
+                lo = c;
+            }
+        }
+        let refined = sigma_max(&sys, (0.5 * (lo + hi)).exp())
+            .max(sigma_max(&sys, 0.0))
+            .max(sys.d.clone().svd(false, false).singular_values.max());
+        assert!(
+            (h.gamma / refined - 1.0).abs() < 1e-6,
+            "trial {trial}: {} vs refined {refined}",
+            h.gamma
+        );
+    }
+}
+
+#[test]
+fn lqr_has_the_guaranteed_margins() {
+    // SISO LQR: |1 + L(jw)| >= 1 (Kalman's inequality), so PM >= 60 deg (chapter 1.3.4.2).
+    let a = DMatrix::from_row_slice(3, 3, &[0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 2.0, -1.0, 0.5]);
+    let b = DMatrix::from_row_slice(3, 1, &[0.0, 0.0, 1.0]);
+    let d = lqr(
+        &a,
+        &b,
+        &DMatrix::identity(3, 3),
+        &DMatrix::from_element(1, 1, 0.1),
+    )
+    .unwrap();
+    let sys = Ss::new(
+        a.clone(),
+        b.clone(),
+        d.k.clone(),
+        DMatrix::zeros(1, 1),
+        None,
+    )
+    .unwrap();
+    let ws: Vec<f64> = (0..3000)
+        .map(|k| 10f64.powf(-3.0 + 6.0 * k as f64 / 2999.0))
+        .collect();
+    for w in ws {
+        let l = freqresp_ss(&sys, Complex::new(0.0, w)).unwrap()[(0, 0)];
+        assert!(
+            (l + 1.0).norm() >= 1.0 - 1e-9,
+            "|1 + L| = {} at {w}",
+            (l + 1.0).norm()
+        );
+    }
+}
+
+#[test]
+fn lqg_poles_are_the_union_of_regulator_and_estimator_poles() {
+    let a = DMatrix::from_row_slice(3, 3, &[0.0, 1.0, 0.0, -2.0, -0.3, 1.0, 0.0, 0.0, -1.0]);
+    let b = DMatrix::from_row_slice(3, 1, &[0.0, 0.0, 1.0]);
+    let c = DMatrix::from_row_slice(1, 3, &[1.0, 0.0, 0.0]);
+    let g = DMatrix::identity(3, 3);
+    let k = lqg(
+        &a,
+        &b,
+        &c,
+        &DMatrix::identity(3, 3),
+        &DMatrix::from_element(1, 1, 1.0),
+        &g,
+        &(DMatrix::identity(3, 3) * 0.1),
+        &DMatrix::from_element(1, 1, 0.01),
+    )
+    .unwrap();
+    let mut union = k.regulator_poles.clone();
+    union.extend(k.estimator_poles.iter().copied());
+    for p in &k.closed_loop_poles {
+        assert!(
+            union
+                .iter()
+                .any(|q| (p - q).norm() < 1e-7 * p.norm().max(1.0)),
+            "{p} not in the union"
+        );
+    }
+    assert_eq!(k.closed_loop_poles.len(), 6);
+    assert!(k.closed_loop_poles.iter().all(|p| p.re < 0.0));
+}
+
+#[test]
+fn servo_and_reference_gain_give_unit_dc_gain() {
+    // Short-period-like 2-state plant, output: the first state.
+    let a = DMatrix::from_row_slice(2, 2, &[-1.0, 1.0, -10.0, -2.0]);
+    let b = DMatrix::from_row_slice(2, 1, &[0.0, 5.0]);
+    let c = DMatrix::from_row_slice(1, 2, &[1.0, 0.0]);
+    let d = lqr(
+        &a,
+        &b,
+        &DMatrix::identity(2, 2),
+        &DMatrix::from_element(1, 1, 1.0),
+    )
+    .unwrap();
+    let n = reference_gain(&a, &b, &c, &d.k).unwrap();
+    // y_ss = -C (A - B K)^-1 B N r = r (1.80).
+    let acl = &a - &b * &d.k;
+    let dc = -(&c * acl.try_inverse().unwrap() * &b * &n);
+    assert!((dc[(0, 0)] - 1.0).abs() < 1e-12);
+    // Servo: with integral action the DC gain from r to y is exactly 1 (1.81-1.82).
+    let (k, ki, _) = lqr_servo(
+        &a,
+        &b,
+        &c,
+        &DMatrix::identity(3, 3),
+        &DMatrix::from_element(1, 1, 1.0),
+    )
+    .unwrap();
+    let mut acl = DMatrix::zeros(3, 3);
+    acl.view_mut((0, 0), (2, 2)).copy_from(&(&a - &b * &k));
+    acl.view_mut((0, 2), (2, 1)).copy_from(&(-(&b * &ki)));
+    acl.view_mut((2, 0), (1, 2)).copy_from(&(-&c));
+    let br = DMatrix::from_row_slice(3, 1, &[0.0, 0.0, 1.0]);
+    let cy = DMatrix::from_row_slice(1, 3, &[1.0, 0.0, 0.0]);
+    assert!(eig(&acl).unwrap().iter().all(|p| p.re < 0.0));
+    let dc = -(&cy * acl.try_inverse().unwrap() * &br);
+    assert!((dc[(0, 0)] - 1.0).abs() < 1e-12);
+}
+
+#[test]
+fn bryson_weights() {
+    let (q, r) = bryson(&[0.1, 2.0], &[0.5], None, None, 3.0).unwrap();
+    // alpha_i^2 = 1/2 each; beta^2 = 1.
+    assert!((q[(0, 0)] - 0.5 / 0.01).abs() < 1e-12 && (q[(1, 1)] - 0.5 / 4.0).abs() < 1e-12);
+    assert!((r[(0, 0)] - 3.0 / 0.25).abs() < 1e-12);
+    assert!(bryson(&[0.0], &[1.0], None, None, 1.0).is_err());
+}
+
+#[test]
+fn refusals_name_the_matrix_and_the_reason() {
+    let a = DMatrix::from_row_slice(2, 2, &[1.0, 0.0, 0.0, -1.0]);
+    let i2 = DMatrix::<f64>::identity(2, 2);
+    let r1 = DMatrix::from_element(1, 1, 1.0);
+    // Wrong shape.
+    let e = care(&a, &DMatrix::zeros(3, 1), &i2, &r1).unwrap_err();
+    assert!(
+        matches!(&e, DesignError::Shape { what, .. } if what == "B"),
+        "{e}"
+    );
+    assert!(e.to_string().contains("B: expected 2x1, got 3x1"), "{e}");
+    // The unstable mode at 1 is not reachable.
+    let b = DMatrix::from_row_slice(2, 1, &[0.0, 1.0]);
+    let e = lqr(&a, &b, &i2, &r1).unwrap_err();
+    assert!(matches!(e, DesignError::NotStabilisable { .. }), "{e}");
+    assert!(e.to_string().contains("mode at 1.000000"), "{e}");
+    // ... nor seen by the sensor.
+    let c = DMatrix::from_row_slice(1, 2, &[0.0, 1.0]);
+    let e = lqe(&a, &i2, &c, &i2, &r1).unwrap_err();
+    assert!(matches!(e, DesignError::NotDetectable { .. }), "{e}");
+    // R not positive definite.
+    let bb = DMatrix::from_row_slice(2, 1, &[1.0, 1.0]);
+    let e = lqr(&a, &bb, &i2, &DMatrix::from_element(1, 1, 0.0)).unwrap_err();
+    assert!(
+        matches!(&e, DesignError::NotPositiveDefinite { what, .. } if what == "R"),
+        "{e}"
+    );
+    let e = lqr(&a, &bb, &i2, &DMatrix::from_element(1, 1, -2.0)).unwrap_err();
+    assert!(e.to_string().contains("R is not positive definite"), "{e}");
+    // The norm of an unstable system.
+    let sys = Ss::new(a.clone(), bb.clone(), c.clone(), DMatrix::zeros(1, 1), None).unwrap();
+    let e = hinfnorm(&sys, 1e-9).unwrap_err();
+    assert!(matches!(e, DesignError::Unstable { .. }), "{e}");
+    // Placement: uncontrollable, repeated beyond rank(B), a pole without its conjugate.
+    let p2 = [Complex::new(-1.0, 0.0), Complex::new(-2.0, 0.0)];
+    assert!(matches!(
+        acker(&a, &b, &p2).unwrap_err(),
+        DesignError::NotControllable { rank: 1, n: 2 }
+    ));
+    let rep = [Complex::new(-1.0, 0.0), Complex::new(-1.0, 0.0)];
+    assert!(matches!(
+        place(&a, &bb, &rep).unwrap_err(),
+        DesignError::Poles(_)
+    ));
+    let lone = [Complex::new(-1.0, 1.0), Complex::new(-2.0, 0.0)];
+    assert!(acker(&a, &bb, &lone)
+        .unwrap_err()
+        .to_string()
+        .contains("has no conjugate"));
+    // A single-input request with several inputs.
+    assert!(acker(&a, &i2, &p2)
+        .unwrap_err()
+        .to_string()
+        .contains("Ackermann is single-input"));
+}
+
+#[test]
+fn margins_of_a_pure_integrator_with_lag() {
+    // L = 1 / (s (s + 1)): |L| = 1 at w^2 sqrt(w^2 + 1) = 1, PM = 90 - atan(w) deg, GM infinite.
+    let m = margins(&Tf::new(vec![1.0], vec![1.0, 1.0, 0.0]).unwrap());
+    let wc = ((5f64.sqrt() - 1.0) / 2.0).sqrt();
+    assert!((m.w_gc - wc).abs() < 1e-9);
+    assert!((m.pm_deg - (90.0 - wc.atan().to_degrees())).abs() < 1e-7);
+    assert!(m.gm.is_infinite());
+    assert!((m.delay_margin_s - m.pm_deg.to_radians() / wc).abs() < 1e-12);
+}
