@@ -304,3 +304,65 @@ fn margins_of_a_pure_integrator_with_lag() {
     assert!(m.gm.is_infinite());
     assert!((m.delay_margin_s - m.pm_deg.to_radians() / wc).abs() < 1e-12);
 }
+
+#[test]
+fn lead_design_gives_the_requested_phase_margin_at_the_crossover() {
+    use flightloop_loops::design::classical::{lag, lead};
+    // The chapter's example plant G = 200 / ((0.05 s + 1)^2 (10 s + 1)).
+    let den = flightloop_loops::design::analysis::polymul(&flightloop_loops::design::analysis::polymul(&[0.05, 1.0], &[0.05, 1.0]), &[10.0, 1.0]);
+    let g = Tf::new(vec![200.0], den).unwrap();
+    let c = lead(&g, 20.0, 45.0).unwrap();
+    let l = g.series(&c.tf());
+    let m = margins(&l);
+    assert!((m.w_gc - 20.0).abs() < 1e-6, "crossover {}", m.w_gc);
+    assert!((m.pm_deg - 45.0).abs() < 1e-6, "phase margin {}", m.pm_deg);
+    // Lag: unit gain at high frequency, kc at DC, zero a decade below crossover.
+    let lg = lag(30.0, 5.0).unwrap();
+    assert!((lg.tf().eval(Complex::new(0.0, 0.0)).re - 5.0).abs() < 1e-12);
+    assert!((lg.tf().eval(Complex::new(0.0, 1e6)).norm() - 1.0).abs() < 1e-5);
+    assert!((lg.z - 3.0).abs() < 1e-12);
+    assert!(lead(&g, 30.0, 150.0).is_err(), "150 deg cannot come from one lead");
+}
+
+#[test]
+fn discrete_pid_tracks_and_does_not_wind_up() {
+    use flightloop_loops::design::classical::{pid_tf, Pid};
+    // Plant y' = -y + u, PI control: the closed loop settles at r.
+    let mut pid = Pid::new(2.0, 1.0, 0.0, 0.01, 10.0, 5.0);
+    let (mut y, dt) = (0.0, 1e-3);
+    // Closed-loop poles -0.38 and -2.6: after 60 s the error is below e^-22.
+    for _ in 0..60_000 {
+        let u = pid.step(1.0, y, dt);
+        y += dt * (-y + u);
+    }
+    assert!((y - 1.0).abs() < 1e-6, "{y}");
+    // Saturated: the integrator stops growing (conditional integration) and stays bounded.
+    let mut pid = Pid::new(1.0, 10.0, 0.0, 0.01, 1e9, 0.5);
+    let mut i_max: f64 = 0.0;
+    for _ in 0..10_000 {
+        pid.step(100.0, 0.0, 1e-3);
+        i_max = i_max.max(pid.integral().abs());
+    }
+    assert!(i_max < 0.01, "integrator wound up to {i_max}");
+    // The transfer function: Kp + Ki/s + Kd s/(tf s + 1) at s = j.
+    let g = pid_tf(2.0, 3.0, 0.5, 0.1).unwrap();
+    let s = Complex::new(0.0, 1.0);
+    let want = Complex::new(2.0, 0.0) + 3.0 / s + s * 0.5 / (s * 0.1 + 1.0);
+    assert!((g.eval(s) - want).norm() < 1e-12);
+}
+
+#[test]
+fn tustin_and_zoh_of_a_first_order_lag() {
+    use flightloop_loops::design::c2d::Method;
+    use flightloop_loops::design::classical::c2d_tf;
+    let (a, t) = (2.0, 0.1);
+    let g = Tf::new(vec![a], vec![1.0, a]).unwrap();
+    // ZOH: (1 - e^-aT) / (z - e^-aT).
+    let z = c2d_tf(&g, t, Method::Zoh).unwrap();
+    let e = (-a * t).exp();
+    assert!((z.den[1] + e).abs() < 1e-12 && (z.num[z.num.len() - 1] - (1.0 - e)).abs() < 1e-12, "{z:?}");
+    // Tustin: a T (z + 1) / ((2 + a T) z + (a T - 2)), normalised.
+    let tu = c2d_tf(&g, t, Method::Tustin(None)).unwrap();
+    let k = 2.0 + a * t;
+    assert!((tu.num[0] - a * t / k).abs() < 1e-12 && (tu.den[1] - (a * t - 2.0) / k).abs() < 1e-12, "{tu:?}");
+}

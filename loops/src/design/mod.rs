@@ -6,6 +6,7 @@
 
 pub mod analysis;
 pub mod c2d;
+pub mod classical;
 pub mod hinf;
 pub mod linalg;
 pub mod lqr;
