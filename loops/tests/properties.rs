@@ -309,7 +309,10 @@ fn margins_of_a_pure_integrator_with_lag() {
 fn lead_design_gives_the_requested_phase_margin_at_the_crossover() {
     use flightloop_loops::design::classical::{lag, lead};
     // The chapter's example plant G = 200 / ((0.05 s + 1)^2 (10 s + 1)).
-    let den = flightloop_loops::design::analysis::polymul(&flightloop_loops::design::analysis::polymul(&[0.05, 1.0], &[0.05, 1.0]), &[10.0, 1.0]);
+    let den = flightloop_loops::design::analysis::polymul(
+        &flightloop_loops::design::analysis::polymul(&[0.05, 1.0], &[0.05, 1.0]),
+        &[10.0, 1.0],
+    );
     let g = Tf::new(vec![200.0], den).unwrap();
     let c = lead(&g, 20.0, 45.0).unwrap();
     let l = g.series(&c.tf());
@@ -321,7 +324,10 @@ fn lead_design_gives_the_requested_phase_margin_at_the_crossover() {
     assert!((lg.tf().eval(Complex::new(0.0, 0.0)).re - 5.0).abs() < 1e-12);
     assert!((lg.tf().eval(Complex::new(0.0, 1e6)).norm() - 1.0).abs() < 1e-5);
     assert!((lg.z - 3.0).abs() < 1e-12);
-    assert!(lead(&g, 30.0, 150.0).is_err(), "150 deg cannot come from one lead");
+    assert!(
+        lead(&g, 30.0, 150.0).is_err(),
+        "150 deg cannot come from one lead"
+    );
 }
 
 #[test]
@@ -360,9 +366,15 @@ fn tustin_and_zoh_of_a_first_order_lag() {
     // ZOH: (1 - e^-aT) / (z - e^-aT).
     let z = c2d_tf(&g, t, Method::Zoh).unwrap();
     let e = (-a * t).exp();
-    assert!((z.den[1] + e).abs() < 1e-12 && (z.num[z.num.len() - 1] - (1.0 - e)).abs() < 1e-12, "{z:?}");
+    assert!(
+        (z.den[1] + e).abs() < 1e-12 && (z.num[z.num.len() - 1] - (1.0 - e)).abs() < 1e-12,
+        "{z:?}"
+    );
     // Tustin: a T (z + 1) / ((2 + a T) z + (a T - 2)), normalised.
     let tu = c2d_tf(&g, t, Method::Tustin(None)).unwrap();
     let k = 2.0 + a * t;
-    assert!((tu.num[0] - a * t / k).abs() < 1e-12 && (tu.den[1] - (a * t - 2.0) / k).abs() < 1e-12, "{tu:?}");
+    assert!(
+        (tu.num[0] - a * t / k).abs() < 1e-12 && (tu.den[1] - (a * t - 2.0) / k).abs() < 1e-12,
+        "{tu:?}"
+    );
 }

@@ -5,7 +5,7 @@
 use nalgebra::DMatrix;
 
 use super::linalg::expm;
-use super::{check_shape, check_square, DesignError, Result};
+use super::{check_shape, DesignError, Result};
 
 /// A state-space system (continuous or discrete with sample time `dt`).
 #[derive(Debug, Clone, PartialEq)]
@@ -27,7 +27,8 @@ impl Ss {
         d: DMatrix<f64>,
         dt: Option<f64>,
     ) -> Result<Ss> {
-        let n = check_square(&a, "A")?;
+        let n = a.nrows();
+        check_shape(&a, "A", n, n)?;
         check_shape(&b, "B", n, b.ncols())?;
         check_shape(&c, "C", c.nrows(), n)?;
         check_shape(&d, "D", c.nrows(), b.ncols())?;

@@ -14,7 +14,9 @@ use super::{DesignError, Result};
 /// Gc = Kp + Ki / s + Kd s / (tf s + 1): PID with the derivative rolled off at 1 / tf (1.60).
 pub fn pid_tf(kp: f64, ki: f64, kd: f64, tf: f64) -> Result<Tf> {
     if ![kp, ki, kd, tf].iter().all(|v| v.is_finite()) || tf < 0.0 {
-        return Err(DesignError::Invalid("pid: gains must be finite and tf >= 0".into()));
+        return Err(DesignError::Invalid(
+            "pid: gains must be finite and tf >= 0".into(),
+        ));
     }
     if kd != 0.0 && tf == 0.0 {
         return Err(DesignError::Invalid("pid: a derivative needs a filter time constant tf > 0 (an ideal derivative is improper)".into()));
@@ -68,7 +70,11 @@ impl Pid {
             None => 0.0,
         };
         self.prev_y = Some(y);
-        self.d_state = if self.tf > 0.0 { (self.tf * self.d_state - dt * dy) / (self.tf + dt) } else { -dy };
+        self.d_state = if self.tf > 0.0 {
+            (self.tf * self.d_state - dt * dy) / (self.tf + dt)
+        } else {
+            -dy
+        };
         let unsat = self.kp * e + self.ki * (self.integral + e * dt) + self.kd * self.d_state;
         let u = unsat.clamp(-self.u_limit, self.u_limit);
         // Integrate only when not pushing further into saturation.
@@ -107,7 +113,9 @@ impl LeadLag {
 /// z = wc sqrt(alpha), p = wc / sqrt(alpha); Kc sets |Gc G(j wc)| = 1.
 pub fn lead(g: &Tf, wc: f64, pm_deg: f64) -> Result<LeadLag> {
     if !(wc.is_finite() && wc > 0.0) {
-        return Err(DesignError::Invalid(format!("lead: crossover {wc} rad/s must be positive")));
+        return Err(DesignError::Invalid(format!(
+            "lead: crossover {wc} rad/s must be positive"
+        )));
     }
     let gj = g.eval(Complex::new(0.0, wc));
     let mut arg = gj.arg().to_degrees();
@@ -134,10 +142,16 @@ pub fn lead(g: &Tf, wc: f64, pm_deg: f64) -> Result<LeadLag> {
 /// G_lag = (s + z) / (s + p), unit gain at high frequency.
 pub fn lag(wc: f64, kc_low: f64) -> Result<LeadLag> {
     if !(wc.is_finite() && wc > 0.0 && kc_low.is_finite() && kc_low > 1.0) {
-        return Err(DesignError::Invalid("lag: give wc > 0 and a low-frequency gain increase kc > 1".into()));
+        return Err(DesignError::Invalid(
+            "lag: give wc > 0 and a low-frequency gain increase kc > 1".into(),
+        ));
     }
     let z = wc / 10.0;
-    Ok(LeadLag { kc: 1.0, z, p: z / kc_low })
+    Ok(LeadLag {
+        kc: 1.0,
+        z,
+        p: z / kc_low,
+    })
 }
 
 /// Coefficients (highest first) of prod (s - r_k), real parts.
@@ -158,7 +172,9 @@ fn poly(roots: &[Complex<f64>]) -> Vec<f64> {
 /// + D den.
 pub fn ss2tf(sys: &Ss) -> Result<Tf> {
     if sys.b.ncols() != 1 || sys.c.nrows() != 1 {
-        return Err(DesignError::Invalid("ss2tf: single input and single output only".into()));
+        return Err(DesignError::Invalid(
+            "ss2tf: single input and single output only".into(),
+        ));
     }
     let den = poly(&eig(&sys.a)?);
     let abc: DMatrix<f64> = &sys.a - &sys.b * &sys.c;
@@ -184,7 +200,7 @@ pub fn c2d_tf(g: &Tf, t: f64, method: Method) -> Result<Tf> {
                 let mut out = vec![0.0; n + 1];
                 for (i, ci) in c.iter().enumerate() {
                     let pw = deg - i; // power of s
-                    // k^pw (z - 1)^pw (z + 1)^(n - pw)
+                                      // k^pw (z - 1)^pw (z + 1)^(n - pw)
                     let mut term = vec![ci * k.powi(pw as i32)];
                     for _ in 0..pw {
                         term = polymul(&term, &[1.0, -1.0]);
@@ -200,7 +216,10 @@ pub fn c2d_tf(g: &Tf, t: f64, method: Method) -> Result<Tf> {
             };
             let (num, den) = (sub(&g.num), sub(&g.den));
             let a0 = den[0];
-            Tf::new(num.iter().map(|x| x / a0).collect(), den.iter().map(|x| x / a0).collect())
+            Tf::new(
+                num.iter().map(|x| x / a0).collect(),
+                den.iter().map(|x| x / a0).collect(),
+            )
         }
         Method::Zoh => {
             let d = c2d(&g.to_ss()?, t, Method::Zoh)?;

@@ -8,13 +8,70 @@ use super::{DesignError, Result};
 /// Eigenvalues of a square matrix. nalgebra's plain `Schur::new` can loop forever on hard
 /// matrices, so this uses `try_new` with an iteration cap.
 pub fn eig(a: &DMatrix<f64>) -> Result<Vec<Complex<f64>>> {
-    let s =
-        nalgebra::linalg::Schur::try_new(a.clone(), f64::EPSILON, 100 * a.nrows().max(10) * 100)
-            .ok_or_else(|| DesignError::NoConvergence {
-                what: "the Schur decomposition".into(),
-                why: "the QR iteration hit its iteration cap".into(),
-            })?;
-    Ok(s.complex_eigenvalues().iter().copied().collect())
+    // Balance first (a diagonal similarity: same eigenvalues), which helps the QR iteration
+    // on badly scaled matrices such as Hamiltonians at small gamma.
+    // Scaled to unit size first (eigenvalues scale with it): tiny or huge entries otherwise
+    // stall the iteration's relative tests.
+    let scale = a.abs().max();
+    if scale == 0.0 || !scale.is_finite() {
+        if scale == 0.0 {
+            return Ok(vec![Complex::new(0.0, 0.0); a.nrows()]);
+        }
+        return Err(DesignError::Invalid(
+            "eigenvalues of a matrix with non-finite entries".into(),
+        ));
+    }
+    let b = balance(&(a / scale));
+    // nalgebra's eps bounds a negligible subdiagonal against its diagonal neighbours; at
+    // machine epsilon the iteration can stall on matrices with eigenvalues near zero.
+    let s = nalgebra::linalg::Schur::try_new(b, 1e-14, 10_000 * a.nrows().max(10)).ok_or_else(
+        || DesignError::NoConvergence {
+            what: "the Schur decomposition".into(),
+            why: "the QR iteration hit its iteration cap".into(),
+        },
+    )?;
+    Ok(s.complex_eigenvalues().iter().map(|l| l * scale).collect())
+}
+
+/// Parlett-Reinsch balancing: D^-1 A D with D diagonal powers of 2 equalising row and column
+/// norms.
+pub fn balance(a: &DMatrix<f64>) -> DMatrix<f64> {
+    let n = a.nrows();
+    let mut m = a.clone();
+    for _ in 0..100 {
+        let mut done = true;
+        for i in 0..n {
+            let c: f64 = (0..n).filter(|&k| k != i).map(|k| m[(k, i)].abs()).sum();
+            let r: f64 = (0..n).filter(|&k| k != i).map(|k| m[(i, k)].abs()).sum();
+            if c == 0.0 || r == 0.0 {
+                continue;
+            }
+            let mut f = 1.0;
+            let s = c + r;
+            let (mut c2, mut r2) = (c, r);
+            while c2 < r2 / 2.0 {
+                c2 *= 2.0;
+                r2 /= 2.0;
+                f *= 2.0;
+            }
+            while c2 >= r2 * 2.0 {
+                c2 /= 2.0;
+                r2 *= 2.0;
+                f /= 2.0;
+            }
+            if (c2 + r2) < 0.95 * s {
+                done = false;
+                for k in 0..n {
+                    m[(i, k)] /= f;
+                    m[(k, i)] *= f;
+                }
+            }
+        }
+        if done {
+            break;
+        }
+    }
+    m
 }
 
 /// Largest real part of the eigenvalues.

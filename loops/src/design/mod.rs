@@ -8,6 +8,7 @@ pub mod analysis;
 pub mod c2d;
 pub mod classical;
 pub mod hinf;
+pub mod hinfsyn;
 pub mod linalg;
 pub mod lqr;
 pub mod place;
