@@ -1,6 +1,7 @@
 //! flightloop: hard-rate flight-control loop sets on Linux, one pinned process per loop over
 //! iceoryx2 shared memory, with timing evidence.
 
+mod design_cli;
 mod plant_cli;
 mod registry;
 
@@ -86,6 +87,16 @@ enum Cmd {
     Modes {
         #[arg(long)]
         a: String,
+        #[arg(long)]
+        json: bool,
+    },
+    /// The control design toolkit (chapter 1.3) on JSON input.
+    #[command(after_help = design_cli::EXAMPLES)]
+    Design {
+        which: design_cli::DesignCmd,
+        /// The input JSON file, or - for standard input.
+        #[arg(long, default_value = "-")]
+        input: String,
         #[arg(long)]
         json: bool,
     },
@@ -233,6 +244,7 @@ fn real_main() -> Result<()> {
         Cmd::Trim(a) => plant_cli::trim_cmd(a)?,
         Cmd::Linearize(a) => plant_cli::linearize_cmd(a)?,
         Cmd::Modes { a, json } => plant_cli::modes_cmd(&a, json)?,
+        Cmd::Design { which, input, json } => design_cli::run(which, &input, json)?,
         Cmd::Bench { which } => flightloop_bench::run(which)?,
         Cmd::BenchPeer { which } => flightloop_bench::peer(which)?,
     }

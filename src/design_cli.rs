@@ -1,0 +1,459 @@
+//! `flightloop design <command> --input FILE|-`: the design toolkit on JSON input.
+//!
+//! Matrices are nested arrays (row by row), transfer functions `{"num": [...], "den": [...]}`
+//! (highest power first), poles `[[re, im], ...]` or plain numbers. Results use the chapter's
+//! symbols (K, P or X, L, N, poles, gamma, ...). `--json` prints JSON; otherwise a summary.
+
+use anyhow::{bail, Context, Result};
+use clap::ValueEnum;
+use flightloop_loops::design::analysis::{bode, logspace, margins, step, Tf};
+use flightloop_loops::design::c2d::{c2d, Method, Ss};
+use flightloop_loops::design::classical::{c2d_tf, lag, lead, pid_tf};
+use flightloop_loops::design::hinf::hinfnorm;
+use flightloop_loops::design::hinfsyn::{hinfsyn, mixsyn_plant, Plant};
+use flightloop_loops::design::lqr::{bryson, dlqe, dlqr, lqe, lqg, lqr, lqr_servo, reference_gain};
+use flightloop_loops::design::place::{
+    acker, acker_estimator, closed_loop_poles, ctrb, matrix_rank, obsv, place,
+};
+use flightloop_loops::design::riccati::{care, dare};
+use nalgebra::{Complex, DMatrix};
+use serde_json::{json, Map, Value};
+use std::io::Read;
+
+/// The design commands.
+#[derive(ValueEnum, Clone, Copy, Debug)]
+pub enum DesignCmd {
+    Care,
+    Dare,
+    Lqr,
+    Dlqr,
+    Lqe,
+    Dlqe,
+    Lqg,
+    Place,
+    Acker,
+    Ctrb,
+    Obsv,
+    Margins,
+    Bode,
+    Step,
+    Hinfnorm,
+    Hinfsyn,
+    Mixsyn,
+    C2d,
+    Leadlag,
+    Pid,
+}
+
+/// Help text with an example input per command.
+pub const EXAMPLES: &str = r#"Examples (echo the JSON into `flightloop design CMD --input -`):
+  care     {"A": [[0,1],[0,0]], "B": [[0],[1]], "Q": [[1,0],[0,1]], "R": [[1]]}             -> X, residual
+  dare     same keys as care, discrete A                                                  -> X
+  lqr      {"A": ..., "B": ..., "Q": ..., "R": ...}  or Bryson: "x_max": [...], "u_max": [...], "rho": 1
+           optional "C" for the reference gain N (1.80), "servo_C" for LQR-servo (1.81)   -> K, P, poles, N
+  dlqr     as lqr, discrete                                                               -> K, P, poles
+  lqe      {"A", "G", "C", "QN", "RN"}                                                     -> L, P, poles
+  dlqe     as lqe, discrete (predictor form)                                              -> L, P, poles
+  lqg      {"A", "B", "C", "Q", "R", "G", "QN", "RN"}                                      -> Ac, Bc, Cc, K, L, poles
+  place    {"A", "B", "poles": [[-1,0],[-2,0]]}                                            -> K, poles
+  acker    {"A", "B", "poles"} (or "C" instead of "B" for the estimator gain L, (1.85))    -> K or L
+  ctrb     {"A", "B"}     obsv {"A", "C"}                                                  -> matrix, rank
+  margins  {"num": [10], "den": [1,6,5,0]}                                                 -> gm, pm_deg, w_gc, w_pc, ||S||inf
+  bode     {"num", "den", "w": [..] (optional)}                                           -> w, mag, phase_deg
+  step     {"num", "den", "t_final": 10}                                                  -> rise, settling, overshoot
+  hinfnorm {"A", "B", "C", "D"}                                                            -> gamma, w_peak
+  hinfsyn  {"A", "B1", "B2", "C1", "C2", "D11", "D12", "D21", "D22"} or {"A","B","C","D","nmeas","ncon"}
+                                                                                          -> gamma, K (Ak, Bk, Ck, Dk)
+  mixsyn   {"G": {"num", "den"}, "Ws": {...}, "Wu": {...}}  (Figure 1.14)                  -> gamma, K
+  c2d      {"A", "B", "C", "D", "T": 0.01, "method": "zoh"|"tustin", "prewarp": w}  or {"num","den","T"}
+  leadlag  {"num", "den", "wc": 20, "pm_deg": 45}  (lead)  or  {"wc": 20, "kc_low": 5}  (lag)
+  pid      {"kp": 2, "ki": 1, "kd": 0.1, "tf": 0.01, "T": 0.001 (optional: Tustin c2d)}"#;
+
+fn mat(v: &Value, key: &str) -> Result<DMatrix<f64>> {
+    let x = v
+        .get(key)
+        .with_context(|| format!("input.{key}: missing (a matrix as nested arrays)"))?;
+    let rows: Vec<Vec<f64>> = match serde_json::from_value(x.clone()) {
+        Ok(r) => r,
+        Err(_) => match x.as_f64() {
+            Some(s) => vec![vec![s]],
+            None => bail!("input.{key}: not a matrix of numbers (give nested arrays, row by row)"),
+        },
+    };
+    let n = rows.len();
+    let m = rows.first().map(|r| r.len()).unwrap_or(0);
+    if let Some((i, r)) = rows.iter().enumerate().find(|(_, r)| r.len() != m) {
+        bail!(
+            "input.{key}: row {i} has {} entries, row 0 has {m}",
+            r.len()
+        );
+    }
+    Ok(DMatrix::from_fn(n, m, |i, j| rows[i][j]))
+}
+
+fn opt_mat(v: &Value, key: &str) -> Result<Option<DMatrix<f64>>> {
+    if v.get(key).is_some() {
+        Ok(Some(mat(v, key)?))
+    } else {
+        Ok(None)
+    }
+}
+
+fn num(v: &Value, key: &str) -> Result<f64> {
+    v.get(key)
+        .and_then(Value::as_f64)
+        .with_context(|| format!("input.{key}: missing or not a number"))
+}
+
+fn vecf(v: &Value, key: &str) -> Result<Vec<f64>> {
+    serde_json::from_value(
+        v.get(key)
+            .cloned()
+            .with_context(|| format!("input.{key}: missing"))?,
+    )
+    .with_context(|| format!("input.{key}: give an array of numbers"))
+}
+
+fn tf_of(v: &Value, what: &str) -> Result<Tf> {
+    let n: Vec<f64> = serde_json::from_value(
+        v.get("num")
+            .cloned()
+            .with_context(|| format!("{what}.num: missing"))?,
+    )
+    .with_context(|| format!("{what}.num: an array of numbers"))?;
+    let d: Vec<f64> = serde_json::from_value(
+        v.get("den")
+            .cloned()
+            .with_context(|| format!("{what}.den: missing"))?,
+    )
+    .with_context(|| format!("{what}.den: an array of numbers"))?;
+    Ok(Tf::new(n, d)?)
+}
+
+fn poles_of(v: &Value) -> Result<Vec<Complex<f64>>> {
+    let arr = v
+        .get("poles")
+        .and_then(Value::as_array)
+        .context("input.poles: missing (an array of [re, im] or numbers)")?;
+    arr.iter()
+        .enumerate()
+        .map(|(i, p)| {
+            if let Some(x) = p.as_f64() {
+                Ok(Complex::new(x, 0.0))
+            } else {
+                let z: [f64; 2] = serde_json::from_value(p.clone())
+                    .with_context(|| format!("input.poles[{i}]: a number or [re, im]"))?;
+                Ok(Complex::new(z[0], z[1]))
+            }
+        })
+        .collect()
+}
+
+fn jm(m: &DMatrix<f64>) -> Value {
+    json!((0..m.nrows())
+        .map(|i| m.row(i).iter().copied().collect::<Vec<_>>())
+        .collect::<Vec<_>>())
+}
+
+fn jp(p: &[Complex<f64>]) -> Value {
+    json!(p.iter().map(|z| [z.re, z.im]).collect::<Vec<_>>())
+}
+
+fn jf(x: f64) -> Value {
+    if x.is_finite() {
+        json!(x)
+    } else {
+        Value::Null
+    }
+}
+
+fn ss_json(s: &Ss) -> Value {
+    json!({"A": jm(&s.a), "B": jm(&s.b), "C": jm(&s.c), "D": jm(&s.d), "dt": s.dt})
+}
+
+fn read_input(path: &str) -> Result<Value> {
+    let text = if path == "-" {
+        let mut s = String::new();
+        std::io::stdin()
+            .read_to_string(&mut s)
+            .context("cannot read standard input")?;
+        s
+    } else {
+        std::fs::read_to_string(path).with_context(|| format!("cannot read {path}"))?
+    };
+    serde_json::from_str(&text).context("--input: not valid JSON")
+}
+
+fn weights(v: &Value, a: &DMatrix<f64>, b: &DMatrix<f64>) -> Result<(DMatrix<f64>, DMatrix<f64>)> {
+    if v.get("x_max").is_some() {
+        let xm = vecf(v, "x_max")?;
+        let um = vecf(v, "u_max")?;
+        if xm.len() != a.nrows() || um.len() != b.ncols() {
+            bail!(
+                "input.x_max / u_max: give {} and {} maxima",
+                a.nrows(),
+                b.ncols()
+            );
+        }
+        let alpha = v.get("alpha").map(|_| vecf(v, "alpha")).transpose()?;
+        let beta = v.get("beta").map(|_| vecf(v, "beta")).transpose()?;
+        let rho = v.get("rho").and_then(Value::as_f64).unwrap_or(1.0);
+        Ok(bryson(&xm, &um, alpha.as_deref(), beta.as_deref(), rho)?)
+    } else {
+        Ok((mat(v, "Q")?, mat(v, "R")?))
+    }
+}
+
+fn plant_of(v: &Value) -> Result<Plant> {
+    if v.get("B1").is_some() {
+        Ok(Plant::new(
+            mat(v, "A")?,
+            mat(v, "B1")?,
+            mat(v, "B2")?,
+            mat(v, "C1")?,
+            mat(v, "C2")?,
+            mat(v, "D11")?,
+            mat(v, "D12")?,
+            mat(v, "D21")?,
+            mat(v, "D22")?,
+        )?)
+    } else {
+        let sys = Ss::new(mat(v, "A")?, mat(v, "B")?, mat(v, "C")?, mat(v, "D")?, None)?;
+        Ok(Plant::from_partitioned(
+            &sys,
+            num(v, "nmeas")? as usize,
+            num(v, "ncon")? as usize,
+        )?)
+    }
+}
+
+fn hinfsyn_json(h: &flightloop_loops::design::hinfsyn::Hinfsyn) -> Value {
+    json!({"gamma": h.gamma, "gamma_opt": h.gamma_opt, "closed_loop_norm": h.closed_loop_norm,
+           "closed_loop_poles": jp(&h.closed_loop_poles), "K": ss_json(&h.k), "bisection_steps": h.bisection_steps})
+}
+
+/// Runs one design command on the JSON at `input`.
+pub fn run(cmd: DesignCmd, input: &str, json_out: bool) -> Result<()> {
+    let v = read_input(input)?;
+    let out = eval(cmd, &v)?;
+    if json_out {
+        println!("{}", serde_json::to_string_pretty(&out)?);
+    } else {
+        print_summary(&out);
+    }
+    Ok(())
+}
+
+/// Computes one command's result as JSON.
+pub fn eval(cmd: DesignCmd, v: &Value) -> Result<Value> {
+    Ok(match cmd {
+        DesignCmd::Care | DesignCmd::Dare => {
+            let (a, b, q, r) = (mat(v, "A")?, mat(v, "B")?, mat(v, "Q")?, mat(v, "R")?);
+            let s = if matches!(cmd, DesignCmd::Care) {
+                care(&a, &b, &q, &r)?
+            } else {
+                dare(&a, &b, &q, &r)?
+            };
+            json!({"X": jm(&s.x), "poles": jp(&s.poles), "residual": s.residual, "cond": jf(s.cond), "iterations": [s.iterations.0, s.iterations.1]})
+        }
+        DesignCmd::Lqr | DesignCmd::Dlqr => {
+            let (a, b) = (mat(v, "A")?, mat(v, "B")?);
+            let (q, r) = weights(v, &a, &b)?;
+            if let Some(cy) = opt_mat(v, "servo_C")? {
+                let qa = opt_mat(v, "Q_aug")?.unwrap_or_else(|| {
+                    let n = a.nrows() + cy.nrows();
+                    let mut m = DMatrix::identity(n, n);
+                    m.view_mut((0, 0), (a.nrows(), a.nrows())).copy_from(&q);
+                    m
+                });
+                let (k, ki, d) = lqr_servo(&a, &b, &cy, &qa, &r)?;
+                return Ok(
+                    json!({"K": jm(&k), "K_I": jm(&ki), "P": jm(&d.p), "poles": jp(&d.poles), "Q": jm(&qa), "R": jm(&r)}),
+                );
+            }
+            let d = if matches!(cmd, DesignCmd::Lqr) {
+                lqr(&a, &b, &q, &r)?
+            } else {
+                dlqr(&a, &b, &q, &r)?
+            };
+            let mut o = json!({"K": jm(&d.k), "P": jm(&d.p), "poles": jp(&d.poles), "residual": d.residual, "Q": jm(&q), "R": jm(&r)});
+            if let (Some(c), DesignCmd::Lqr) = (opt_mat(v, "C")?, cmd) {
+                o["N"] = jm(&reference_gain(&a, &b, &c, &d.k)?);
+            }
+            o
+        }
+        DesignCmd::Lqe | DesignCmd::Dlqe => {
+            let (a, g, c, qn, rn) = (
+                mat(v, "A")?,
+                mat(v, "G")?,
+                mat(v, "C")?,
+                mat(v, "QN")?,
+                mat(v, "RN")?,
+            );
+            let e = if matches!(cmd, DesignCmd::Lqe) {
+                lqe(&a, &g, &c, &qn, &rn)?
+            } else {
+                dlqe(&a, &g, &c, &qn, &rn)?
+            };
+            json!({"L": jm(&e.l), "P": jm(&e.p), "poles": jp(&e.poles), "residual": e.residual})
+        }
+        DesignCmd::Lqg => {
+            let k = lqg(
+                &mat(v, "A")?,
+                &mat(v, "B")?,
+                &mat(v, "C")?,
+                &mat(v, "Q")?,
+                &mat(v, "R")?,
+                &mat(v, "G")?,
+                &mat(v, "QN")?,
+                &mat(v, "RN")?,
+            )?;
+            json!({"Ac": jm(&k.ac), "Bc": jm(&k.bc), "Cc": jm(&k.cc), "K": jm(&k.k), "L": jm(&k.l),
+                   "closed_loop_poles": jp(&k.closed_loop_poles), "regulator_poles": jp(&k.regulator_poles), "estimator_poles": jp(&k.estimator_poles)})
+        }
+        DesignCmd::Place => {
+            let (a, b, p) = (mat(v, "A")?, mat(v, "B")?, poles_of(v)?);
+            let k = place(&a, &b, &p)?;
+            json!({"K": jm(&k), "poles": jp(&closed_loop_poles(&a, &b, &k)?)})
+        }
+        DesignCmd::Acker => {
+            let (a, p) = (mat(v, "A")?, poles_of(v)?);
+            match opt_mat(v, "C")? {
+                Some(c) if v.get("B").is_none() => {
+                    let l = acker_estimator(&a, &c, &p)?;
+                    json!({"L": jm(&l), "poles": jp(&flightloop_loops::design::linalg::eig(&(&a - &l * &c))?)})
+                }
+                _ => {
+                    let b = mat(v, "B")?;
+                    let k = acker(&a, &b, &p)?;
+                    json!({"K": jm(&k), "poles": jp(&closed_loop_poles(&a, &b, &k)?)})
+                }
+            }
+        }
+        DesignCmd::Ctrb => {
+            let m = ctrb(&mat(v, "A")?, &mat(v, "B")?)?;
+            json!({"Mc": jm(&m), "rank": matrix_rank(&m), "n": m.nrows(), "controllable": matrix_rank(&m) == m.nrows()})
+        }
+        DesignCmd::Obsv => {
+            let m = obsv(&mat(v, "A")?, &mat(v, "C")?)?;
+            json!({"Mo": jm(&m), "rank": matrix_rank(&m), "n": m.ncols(), "observable": matrix_rank(&m) == m.ncols()})
+        }
+        DesignCmd::Margins => {
+            let m = margins(&tf_of(v, "input")?);
+            json!({"gm": jf(m.gm), "gm_db": jf(20.0 * m.gm.log10()), "pm_deg": jf(m.pm_deg), "w_pc": jf(m.w_pc), "w_gc": jf(m.w_gc),
+                   "stability_margin": m.stability_margin, "peak_sensitivity": m.peak_sensitivity, "delay_margin_s": jf(m.delay_margin_s),
+                   "warning": if m.peak_sensitivity > 20.0 { json!("peak sensitivity above 20: a fragile design (chapter 1.3.4.3)") } else { Value::Null }})
+        }
+        DesignCmd::Bode => {
+            let g = tf_of(v, "input")?;
+            let w = if v.get("w").is_some() {
+                vecf(v, "w")?
+            } else {
+                logspace(-2.0, 3.0, 200)
+            };
+            let (mag, ph) = bode(&g, &w);
+            json!({"w": w, "mag": mag, "mag_db": mag.iter().map(|m| 20.0 * m.log10()).collect::<Vec<_>>(), "phase_deg": ph})
+        }
+        DesignCmd::Step => {
+            let t_final = v.get("t_final").and_then(Value::as_f64).unwrap_or(10.0);
+            let s = step(&tf_of(v, "input")?, t_final, 20_000)?;
+            json!({"rise_time": jf(s.rise_time), "settling_time": s.settling_time, "overshoot_pct": s.overshoot_pct,
+                   "final_value": s.final_value, "steady_state_error": s.steady_state_error})
+        }
+        DesignCmd::Hinfnorm => {
+            let sys = Ss::new(mat(v, "A")?, mat(v, "B")?, mat(v, "C")?, mat(v, "D")?, None)?;
+            let h = hinfnorm(&sys, 1e-10)?;
+            json!({"gamma": h.gamma, "w_peak": jf(h.w_peak), "iterations": h.iterations})
+        }
+        DesignCmd::Hinfsyn => hinfsyn_json(&hinfsyn(
+            &plant_of(v)?,
+            1e-7,
+            v.get("margin").and_then(Value::as_f64).unwrap_or(0.01),
+        )?),
+        DesignCmd::Mixsyn => {
+            let g = tf_of(v.get("G").context("input.G: missing")?, "G")?;
+            let ws = tf_of(v.get("Ws").context("input.Ws: missing")?, "Ws")?;
+            let wu = match v.get("Wu") {
+                Some(w) => tf_of(w, "Wu")?,
+                None => Tf::new(vec![1.0], vec![1.0])?,
+            };
+            hinfsyn_json(&hinfsyn(&mixsyn_plant(&g, &ws, &wu)?, 1e-7, 0.01)?)
+        }
+        DesignCmd::C2d => {
+            let t = num(v, "T")?;
+            let method = match v.get("method").and_then(Value::as_str).unwrap_or("zoh") {
+                "zoh" => Method::Zoh,
+                "tustin" => Method::Tustin(v.get("prewarp").and_then(Value::as_f64)),
+                other => bail!("input.method: {other:?}: use \"zoh\" or \"tustin\""),
+            };
+            if v.get("num").is_some() {
+                let d = c2d_tf(&tf_of(v, "input")?, t, method)?;
+                json!({"num": d.num, "den": d.den, "T": t})
+            } else {
+                ss_json(&c2d(
+                    &Ss::new(mat(v, "A")?, mat(v, "B")?, mat(v, "C")?, mat(v, "D")?, None)?,
+                    t,
+                    method,
+                )?)
+            }
+        }
+        DesignCmd::Leadlag => {
+            if v.get("kc_low").is_some() {
+                let l = lag(num(v, "wc")?, num(v, "kc_low")?)?;
+                json!({"kind": "lag", "Kc": l.kc, "z": l.z, "p": l.p, "num": l.tf().num, "den": l.tf().den})
+            } else {
+                let g = tf_of(v, "input")?;
+                let l = lead(&g, num(v, "wc")?, num(v, "pm_deg")?)?;
+                let m = margins(&g.series(&l.tf()));
+                json!({"kind": "lead", "Kc": l.kc, "z": l.z, "p": l.p, "num": l.tf().num, "den": l.tf().den,
+                       "achieved_pm_deg": jf(m.pm_deg), "achieved_w_gc": jf(m.w_gc)})
+            }
+        }
+        DesignCmd::Pid => {
+            let g = pid_tf(
+                num(v, "kp")?,
+                v.get("ki").and_then(Value::as_f64).unwrap_or(0.0),
+                v.get("kd").and_then(Value::as_f64).unwrap_or(0.0),
+                v.get("tf").and_then(Value::as_f64).unwrap_or(0.0),
+            )?;
+            let mut o = json!({"num": g.num, "den": g.den});
+            if let Some(t) = v.get("T").and_then(Value::as_f64) {
+                let d = c2d_tf(&g, t, Method::Tustin(None))?;
+                o["discrete"] = json!({"num": d.num, "den": d.den, "T": t, "method": "tustin"});
+            }
+            o
+        }
+    })
+}
+
+fn print_summary(v: &Value) {
+    let Some(obj) = v.as_object() else {
+        println!("{v}");
+        return;
+    };
+    let mut m: Map<String, Value> = obj.clone();
+    for (k, x) in m.iter_mut() {
+        match x {
+            Value::Array(rows) if rows.first().is_some_and(Value::is_array) && rows.len() <= 20 => {
+                println!("{k} =");
+                for r in rows.iter() {
+                    let cells: Vec<String> = r
+                        .as_array()
+                        .map(|c| {
+                            c.iter()
+                                .map(|e| {
+                                    e.as_f64()
+                                        .map(|f| format!("{f:12.6}"))
+                                        .unwrap_or_else(|| e.to_string())
+                                })
+                                .collect()
+                        })
+                        .unwrap_or_default();
+                    println!("  [{}]", cells.join(" "));
+                }
+            }
+            Value::Object(_) => println!("{k} = {}", serde_json::to_string(x).unwrap_or_default()),
+            _ => println!("{k} = {x}"),
+        }
+    }
+}
