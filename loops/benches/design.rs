@@ -1,1 +1,45 @@
-fn main() {}
+//! Criterion benchmarks of the design toolkit: CARE for n = 4, 8, 16, the H-infinity norm of
+//! an n = 10 system, hinfsyn of the chapter's mixed-sensitivity example.
+
+use criterion::{criterion_group, criterion_main, Criterion};
+use flightloop_loops::design::analysis::{polymul, Tf};
+use flightloop_loops::design::c2d::Ss;
+use flightloop_loops::design::hinf::hinfnorm;
+use flightloop_loops::design::hinfsyn::{hinfsyn, mixsyn_plant};
+use flightloop_loops::design::linalg::spectral_abscissa;
+use flightloop_loops::design::riccati::care;
+use nalgebra::DMatrix;
+
+fn rand(seed: &mut u64, r: usize, c: usize) -> DMatrix<f64> {
+    DMatrix::from_fn(r, c, |_, _| {
+        *seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        ((*seed >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
+    })
+}
+
+fn bench(c: &mut Criterion) {
+    let mut s = 5;
+    for n in [4, 8, 16] {
+        let a = rand(&mut s, n, n);
+        let b = rand(&mut s, n, 2);
+        let q = DMatrix::identity(n, n);
+        let r = DMatrix::identity(2, 2);
+        c.bench_function(&format!("care n={n}"), |bn| bn.iter(|| care(&a, &b, &q, &r).unwrap()));
+    }
+    let mut a = rand(&mut s, 10, 10) * 2.0;
+    let shift = spectral_abscissa(&a).unwrap() + 0.1;
+    a -= DMatrix::identity(10, 10) * shift;
+    let sys = Ss::new(a, rand(&mut s, 10, 2), rand(&mut s, 2, 10), DMatrix::zeros(2, 2), None).unwrap();
+    c.bench_function("hinfnorm n=10", |bn| bn.iter(|| hinfnorm(&sys, 1e-10).unwrap()));
+    let den = polymul(&polymul(&[0.05, 1.0], &[0.05, 1.0]), &[10.0, 1.0]);
+    let p = mixsyn_plant(
+        &Tf::new(vec![200.0], den).unwrap(),
+        &Tf::new(vec![1.0 / 1.5, 10.0], vec![1.0, 0.001]).unwrap(),
+        &Tf::new(vec![1.0], vec![1.0]).unwrap(),
+    )
+    .unwrap();
+    c.bench_function("hinfsyn chapter mixsyn", |bn| bn.iter(|| hinfsyn(&p, 1e-4, 0.01).unwrap()));
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);
