@@ -43,6 +43,9 @@ enum Cmd {
         /// Fail when a real-time request (pinning, FIFO, mlockall, ...) is refused.
         #[arg(long)]
         require_rt: bool,
+        /// Run in simulated time, as fast as the machine allows (deterministic).
+        #[arg(long)]
+        lockstep: bool,
         /// Where run directories are created.
         #[arg(long, default_value = "runs")]
         runs_dir: PathBuf,
@@ -145,10 +148,17 @@ fn real_main() -> Result<()> {
             config,
             duration,
             require_rt,
+            lockstep,
             runs_dir,
             json,
         } => {
-            let (mut resolved, _) = load(config.as_ref())?;
+            let (mut resolved, name) = load(config.as_ref())?;
+            if lockstep && !resolved.set.run.lockstep {
+                // Re-validate: lockstep changes topic depths and needs a master at the base rate.
+                let mut set = resolved.set.clone();
+                set.run.lockstep = true;
+                resolved = config::validate(set, &registry::infos(), rt::cpu_count(), Some(&name))?;
+            }
             if let Some(d) = duration {
                 if !(d.is_finite() && d > 0.0) {
                     bail!("--duration: {d} is not a positive number of seconds");

@@ -483,3 +483,68 @@ fn the_plant_closes_a_loop_and_measures_end_to_end_latency() {
         plant.counters
     );
 }
+
+fn trajectory(run_dir: &Path) -> String {
+    std::fs::read_to_string(run_dir.join("trajectory.csv")).unwrap()
+}
+
+#[test]
+fn lockstep_runs_are_identical_and_hand_over_in_exactly_one_tick() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let cfg = concat!(env!("CARGO_MANIFEST_DIR"), "/configs/plant-lockstep.toml");
+    let mut trajs = vec![];
+    for i in 0..2 {
+        let runs = tmp(&format!("lockstep{i}"));
+        let out = run(&["run", cfg, "--runs-dir", runs.to_str().unwrap(), "--json"]);
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let rep = report_of(&out);
+        assert!(rep.lockstep && !rep.deadlines_met);
+        let plant = rep.loops.iter().find(|l| l.name == "plant").unwrap();
+        let hold = rep.loops.iter().find(|l| l.name == "hold").unwrap();
+        // Every tick of 5 s at 1 kHz, every 250 Hz release: simulated time loses nothing.
+        assert_eq!((plant.releases, plant.skipped), (5000, 0));
+        assert_eq!((hold.releases, hold.skipped), (1250, 0));
+        // A command computed at tick k from state(k) is applied over [k, k+1): end-to-end is
+        // one plant period for every command (3 significant digits of the histogram).
+        let e2e = &plant.histograms["end_to_end"];
+        assert_eq!(
+            e2e.count as u64,
+            hold.releases - 1,
+            "the first release has no state yet"
+        );
+        assert!(
+            (e2e.min as f64 - 1e6).abs() <= 1e3 && (e2e.max as f64 - 1e6).abs() <= 1e3,
+            "{e2e:?}"
+        );
+        trajs.push(trajectory(&only_run_dir(&runs)));
+    }
+    assert_eq!(trajs[0], trajs[1], "two lockstep runs differ");
+    // The trajectory is not trivial: the PD climbs from 10 m toward 12 m in the wind.
+    let rows: Vec<Vec<f64>> = trajs[0]
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').map(|v| v.parse().unwrap()).collect())
+        .collect();
+    assert_eq!(rows.len(), 5000);
+    let alt_end = -rows.last().unwrap()[3];
+    assert!(alt_end > 11.0 && alt_end < 12.5, "{alt_end}");
+    assert!(rows.last().unwrap()[1] > 0.5, "the wind pushes it north");
+}
+
+#[test]
+fn lockstep_needs_a_master_at_the_base_rate() {
+    let dir = tmp("lsbad");
+    let path = dir.join("l.toml");
+    std::fs::write(
+        &path,
+        "[run]\nname = \"x\"\nduration_s = 1\nlockstep = true\nlockstep_master = \"slow\"\n[[loop]]\nname = \"slow\"\nkind = \"synthetic.producer\"\nrate_hz = 100\n",
+    )
+    .unwrap();
+    let out = run(&["check", path.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("run.lockstep_master: loop \"slow\" runs at 100 Hz; the master of simulated time must run at the base rate 1000 Hz"));
+}

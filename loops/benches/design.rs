@@ -12,7 +12,9 @@ use nalgebra::DMatrix;
 
 fn rand(seed: &mut u64, r: usize, c: usize) -> DMatrix<f64> {
     DMatrix::from_fn(r, c, |_, _| {
-        *seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        *seed = seed
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
         ((*seed >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
     })
 }
@@ -24,13 +26,24 @@ fn bench(c: &mut Criterion) {
         let b = rand(&mut s, n, 2);
         let q = DMatrix::identity(n, n);
         let r = DMatrix::identity(2, 2);
-        c.bench_function(&format!("care n={n}"), |bn| bn.iter(|| care(&a, &b, &q, &r).unwrap()));
+        c.bench_function(&format!("care n={n}"), |bn| {
+            bn.iter(|| care(&a, &b, &q, &r).unwrap())
+        });
     }
     let mut a = rand(&mut s, 10, 10) * 2.0;
     let shift = spectral_abscissa(&a).unwrap() + 0.1;
     a -= DMatrix::identity(10, 10) * shift;
-    let sys = Ss::new(a, rand(&mut s, 10, 2), rand(&mut s, 2, 10), DMatrix::zeros(2, 2), None).unwrap();
-    c.bench_function("hinfnorm n=10", |bn| bn.iter(|| hinfnorm(&sys, 1e-10).unwrap()));
+    let sys = Ss::new(
+        a,
+        rand(&mut s, 10, 2),
+        rand(&mut s, 2, 10),
+        DMatrix::zeros(2, 2),
+        None,
+    )
+    .unwrap();
+    c.bench_function("hinfnorm n=10", |bn| {
+        bn.iter(|| hinfnorm(&sys, 1e-10).unwrap())
+    });
     let den = polymul(&polymul(&[0.05, 1.0], &[0.05, 1.0]), &[10.0, 1.0]);
     let p = mixsyn_plant(
         &Tf::new(vec![200.0], den).unwrap(),
@@ -38,7 +51,9 @@ fn bench(c: &mut Criterion) {
         &Tf::new(vec![1.0], vec![1.0]).unwrap(),
     )
     .unwrap();
-    c.bench_function("hinfsyn chapter mixsyn", |bn| bn.iter(|| hinfsyn(&p, 1e-4, 0.01).unwrap()));
+    c.bench_function("hinfsyn chapter mixsyn", |bn| {
+        bn.iter(|| hinfsyn(&p, 1e-4, 0.01).unwrap())
+    });
 }
 
 criterion_group!(benches, bench);

@@ -16,8 +16,8 @@ use hdrhistogram::Histogram;
 use std::collections::BTreeMap;
 
 use flightloop_runtime::bus::{Publisher, Subscriber};
-use flightloop_runtime::clock::now_ns;
 use flightloop_runtime::config::{KindInfo, PortDecl};
+use flightloop_runtime::lockstep;
 use flightloop_runtime::msg::{ActuatorCommand, Sensors, VehicleState, FLAG_VALID};
 use flightloop_runtime::node::{Builder, Loop, NodeContext, NodeError};
 use flightloop_runtime::periodic::Release;
@@ -60,7 +60,7 @@ pub fn kinds() -> Vec<(KindInfo, Builder)> {
     ), (
         KindInfo {
             name: "trim-hold",
-            description: "commands the vehicle's trim inputs, one command per fresh state (params: vehicle, va)",
+            description: "commands the trim inputs plus an optional altitude PD, one command per fresh state (params: vehicle, va, alt_m, kp_alt, kd_alt)",
             inputs: vec![PortDecl {
                 port: "state",
                 default_topic: "state",
@@ -78,15 +78,20 @@ pub fn kinds() -> Vec<(KindInfo, Builder)> {
     )]
 }
 
-/// Holds the trim inputs open loop; the simplest closed chain for timing runs and tests.
+/// Holds the trim inputs, plus an optional altitude PD on the collective (quadrotor) or the
+/// throttle (fixed-wing): the simplest closed chain for timing runs and lockstep tests.
 pub struct TrimHold {
     input: [f64; N_IN],
+    quad: bool,
+    alt_m: f64,
+    kp: f64,
+    kd: f64,
     state_in: Subscriber<VehicleState>,
     out: Publisher<ActuatorCommand>,
 }
 
 fn build_trim_hold(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
-    ctx.known_params(&["vehicle", "va"])?;
+    ctx.known_params(&["vehicle", "va", "alt_m", "kp_alt", "kd_alt"])?;
     let name: String = ctx.param("vehicle", "x500".to_string())?;
     let vehicle = Vehicle::load(&name).map_err(|e| param_err(ctx, "vehicle", e.to_string()))?;
     let va: f64 = ctx.param(
@@ -101,6 +106,10 @@ fn build_trim_hold(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
         trim(&vehicle, &TrimRequest::level(va)).map_err(|e| param_err(ctx, "va", e.to_string()))?;
     Ok(Box::new(TrimHold {
         input: t.input,
+        quad: matches!(vehicle, Vehicle::Quadrotor(_)),
+        alt_m: ctx.param("alt_m", 0.0)?,
+        kp: ctx.param("kp_alt", 0.0)?,
+        kd: ctx.param("kd_alt", 0.0)?,
         state_in: ctx.input("state")?,
         out: ctx.output("actuators")?,
     }))
@@ -108,12 +117,23 @@ fn build_trim_hold(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
 
 impl Loop for TrimHold {
     fn step(&mut self, _rel: &Release) -> Result<(), NodeError> {
-        if let Some(r) = self.state_in.latest(now_ns())? {
+        if let Some(r) = self.state_in.latest(lockstep::time_ns())? {
             if r.fresh {
                 let mut c = ActuatorCommand::default();
                 c.header.origin_ns = r.sample.header.origin_ns;
                 c.header.tick = r.sample.header.tick;
                 c.channels[..N_IN].copy_from_slice(&self.input);
+                // Altitude PD: the error alt_m - (-pd) is positive below the target, and a
+                // positive vd (descending) asks for more thrust too.
+                let s = &r.sample;
+                let du = self.kp * (self.alt_m + s.position_ned[2]) + self.kd * s.velocity_ned[2];
+                if self.quad {
+                    for ch in c.channels[..N_IN].iter_mut() {
+                        *ch = (*ch + du).clamp(0.0, 1.0);
+                    }
+                } else {
+                    c.channels[3] = (c.channels[3] + du).clamp(0.0, 1.0);
+                }
                 c.n_channels = N_IN as u32;
                 self.out.publish(c)?;
             }
@@ -136,6 +156,9 @@ pub struct PlantNode {
     hold_ns: u64,
     last_good: Option<([f64; N_IN], u64)>,
     e2e: Histogram<u64>,
+    /// (t, position NED, velocity NED, quaternion, body rates) per step, preallocated.
+    log: Vec<[f64; 14]>,
+    log_dropped: u64,
     rejected: u64,
     failsafe_releases: u64,
     commands_applied: u64,
@@ -219,7 +242,12 @@ fn build(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
         state_out: ctx.output("state")?,
         sensors_out: ctx.output("sensors")?,
         x,
-        last_good: Some((t.input, now_ns())),
+        // Time 0: "since the first release" (the time base is not known before it).
+        last_good: Some((t.input, 0)),
+        log: Vec::with_capacity(
+            (ctx.resolved.set.run.duration_s * ctx.lp.rate_hz as f64) as usize + 16,
+        ),
+        log_dropped: 0,
         vehicle,
         dt,
         substeps,
@@ -248,7 +276,11 @@ pub fn valid_command(vehicle: &Vehicle, c: &ActuatorCommand) -> Option<[f64; N_I
 
 impl Loop for PlantNode {
     fn step(&mut self, rel: &Release) -> Result<(), NodeError> {
-        let now = now_ns();
+        // CLOCK_MONOTONIC, or simulated time in lockstep.
+        let now = lockstep::time_ns();
+        if let Some((_, t @ 0)) = &mut self.last_good {
+            *t = now;
+        }
         if let Some(r) = self.cmd_in.latest(now)? {
             if r.fresh {
                 match valid_command(&self.vehicle, &r.sample) {
@@ -288,7 +320,17 @@ impl Loop for PlantNode {
         let (_, b) = self.vehicle.derivative(&self.x, &u, &wind);
         let f_spec = (b.force() - b.f_grav) / self.vehicle.mass().m;
         let r = self.sensors.sample(t_s, self.dt, &self.x, f_spec, b.air.va);
-        let stamp = now_ns();
+        if self.log.len() < self.log.capacity() {
+            let v = self.x.velocity_ned();
+            let q = self.x.q;
+            self.log.push([
+                t_s, self.x.p.x, self.x.p.y, self.x.p.z, v.x, v.y, v.z, q[0], q[1], q[2], q[3],
+                self.x.w.x, self.x.w.y, self.x.w.z,
+            ]);
+        } else {
+            self.log_dropped += 1;
+        }
+        let stamp = lockstep::time_ns();
         let mut st = VehicleState::default();
         st.header.tick = rel.index + 1;
         st.header.flags = FLAG_VALID;
@@ -329,6 +371,21 @@ impl Loop for PlantNode {
         out.insert("commands_rejected".into(), self.rejected as f64);
         out.insert("failsafe_releases".into(), self.failsafe_releases as f64);
         out.insert("altitude_m".into(), -self.x.p.z);
+        out.insert("log_rows_dropped".into(), self.log_dropped as f64);
+    }
+
+    fn finish(&mut self, run_dir: &std::path::Path) -> Result<(), NodeError> {
+        use std::fmt::Write as _;
+        let mut s = String::from("t_s,pn,pe,pd,vn,ve,vd,q0,qx,qy,qz,p,q,r\n");
+        for row in &self.log {
+            let cells: Vec<String> = row.iter().map(|v| format!("{v:e}")).collect();
+            let _ = writeln!(s, "{}", cells.join(","));
+        }
+        let path = run_dir.join("trajectory.csv");
+        std::fs::write(&path, s).map_err(|e| NodeError::Law {
+            loop_name: "plant".into(),
+            what: format!("cannot write {}: {e}", path.display()),
+        })
     }
 
     fn histograms(&self) -> Vec<(&'static str, &Histogram<u64>)> {

@@ -25,7 +25,6 @@ use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
 use std::cell::{Cell, RefCell};
 use std::rc::Rc;
 
-use crate::clock::now_ns;
 use crate::msg::{source_id, Message, LAYOUT_VERSION};
 use crate::stats::InputStats;
 
@@ -50,6 +49,8 @@ pub struct Qos {
     pub notify: bool,
     /// Most subscribers the topic admits.
     pub max_subscribers: usize,
+    /// Most publishers a non-command topic admits.
+    pub max_publishers: usize,
 }
 
 impl Qos {
@@ -60,6 +61,7 @@ impl Qos {
             command: false,
             notify: false,
             max_subscribers: DEFAULT_MAX_SUBSCRIBERS,
+            max_publishers: MAX_PUBLISHERS,
         }
     }
     /// Keep up to `depth` samples for each subscriber.
@@ -69,6 +71,7 @@ impl Qos {
             command: false,
             notify: false,
             max_subscribers: DEFAULT_MAX_SUBSCRIBERS,
+            max_publishers: MAX_PUBLISHERS,
         }
     }
     /// This topic admits one publisher only.
@@ -79,6 +82,11 @@ impl Qos {
     /// Publishers signal an event after each sample.
     pub const fn notify(mut self) -> Self {
         self.notify = true;
+        self
+    }
+    /// Admit up to `n` publishers (non-command topics).
+    pub const fn max_publishers(mut self, n: usize) -> Self {
+        self.max_publishers = n;
         self
     }
     /// Admit up to `n` subscribers.
@@ -226,9 +234,13 @@ impl Bus {
             .history_size(depth)
             .subscriber_max_buffer_size(depth)
             .enable_safe_overflow(true)
-            .max_publishers(if qos.command { 1 } else { MAX_PUBLISHERS })
+            .max_publishers(if qos.command {
+                1
+            } else {
+                qos.max_publishers.max(1)
+            })
             .max_subscribers(qos.max_subscribers.max(1))
-            .max_nodes(MAX_NODES.max(qos.max_subscribers + MAX_PUBLISHERS + 2))
+            .max_nodes(MAX_NODES.max(qos.max_subscribers + qos.max_publishers + 2))
             .open_or_create_with_attributes(&verifier)
             .map_err(|e| self.open_error::<T>(topic, qos, e))
     }
@@ -278,7 +290,7 @@ impl Bus {
         self.node
             .service_builder(&sname)
             .event()
-            .max_notifiers(MAX_PUBLISHERS)
+            .max_notifiers(MAX_NODES)
             .max_listeners(DEFAULT_MAX_SUBSCRIBERS)
             .max_nodes(MAX_NODES)
             .open_or_create()
@@ -347,6 +359,8 @@ impl Bus {
             _service: service,
             listener: None,
             last: None,
+            held: [None; HELD],
+            gated: true,
             max_age_ns,
             stats: Rc::new(RefCell::new(InputStats::new(topic))),
         })
@@ -375,10 +389,11 @@ pub struct Publisher<T: Message> {
 }
 
 impl<T: Message> Publisher<T> {
-    /// Publishes `sample` stamped now. An `origin_ns` of 0 becomes the stamp (a new origin).
+    /// Publishes `sample` stamped now (simulated time and the current tick in lockstep). An
+    /// `origin_ns` of 0 becomes the stamp (a new origin).
     #[inline]
     pub fn publish(&mut self, sample: T) -> Result<u64, BusError> {
-        self.publish_at(sample, now_ns())
+        self.publish_at(sample, crate::lockstep::time_ns())
     }
 
     /// Publishes `sample` stamped `stamp_ns` (sim time in lockstep). Returns its seq.
@@ -390,6 +405,9 @@ impl<T: Message> Publisher<T> {
         h.seq = seq;
         h.stamp_ns = stamp_ns;
         h.source = self.source;
+        if crate::lockstep::active() {
+            h.tick = crate::lockstep::tick();
+        }
         if h.origin_ns == 0 {
             h.origin_ns = stamp_ns;
         }
@@ -444,6 +462,9 @@ impl<T: Message> Publisher<T> {
     }
 }
 
+/// Samples a lockstep subscriber can hold back (a producer is at most one tick ahead).
+const HELD: usize = 8;
+
 /// Connects a port to its current peers (see [`Publisher::connector`]).
 #[derive(Clone)]
 pub struct Connector(Rc<dyn UpdateConnections>);
@@ -472,13 +493,85 @@ pub struct Subscriber<T: Message> {
     _service: PortFactory<ipc::Service, T, ()>,
     listener: Option<Listener<ipc::Service>>,
     last: Option<T>,
+    /// Lockstep: samples received before they may be used (from the current tick).
+    held: [Option<T>; HELD],
+    /// Subject to lockstep visibility (false for the lockstep protocol's own topics).
+    gated: bool,
     max_age_ns: u64,
     stats: Rc<RefCell<InputStats>>,
 }
 
 impl<T: Message> Subscriber<T> {
+    /// The oldest held sample that has become visible.
+    #[inline]
+    fn take_held(&mut self) -> Option<T> {
+        let mut best: Option<usize> = None;
+        for (i, h) in self.held.iter().enumerate() {
+            if let Some(s) = h {
+                if crate::lockstep::visible(s.header())
+                    && best.is_none_or(|b| {
+                        self.held[b].is_some_and(|o| o.header().seq > s.header().seq)
+                    })
+                {
+                    best = Some(i);
+                }
+            }
+        }
+        best.and_then(|i| self.held[i].take())
+    }
+
+    /// Next usable sample: held ones first, then the transport; in lockstep, samples from the
+    /// current tick are held back until they may be used.
     #[inline]
     fn receive_one(&mut self) -> Result<Option<T>, BusError> {
+        if !crate::lockstep::active() || !self.gated {
+            return self.receive_raw();
+        }
+        if let Some(v) = self.take_held() {
+            self.last = Some(v);
+            return Ok(Some(v));
+        }
+        while let Some(v) = self.receive_raw_unbooked()? {
+            if crate::lockstep::visible(v.header()) {
+                self.book(&v);
+                return Ok(Some(v));
+            }
+            match self.held.iter_mut().find(|h| h.is_none()) {
+                Some(slot) => *slot = Some(v),
+                None => {
+                    return Err(BusError::Iceoryx {
+                        topic: self.stats.borrow().topic.clone(),
+                        what: "lockstep: more samples ahead of the current tick than can be held"
+                            .into(),
+                    })
+                }
+            }
+        }
+        Ok(None)
+    }
+
+    #[inline]
+    fn book(&mut self, v: &T) {
+        self.stats
+            .borrow_mut()
+            .observe(v.header().seq, v.header().stamp_ns);
+        self.last = Some(*v);
+    }
+
+    #[inline]
+    fn receive_raw_unbooked(&mut self) -> Result<Option<T>, BusError> {
+        match self.inner.receive() {
+            Ok(Some(s)) => Ok(Some(*s.payload())),
+            Ok(None) => Ok(None),
+            Err(e) => Err(BusError::Iceoryx {
+                topic: self.stats.borrow().topic.clone(),
+                what: format!("receive: {e:?}"),
+            }),
+        }
+    }
+
+    #[inline]
+    fn receive_raw(&mut self) -> Result<Option<T>, BusError> {
         match self.inner.receive() {
             Ok(Some(s)) => {
                 let v = *s.payload();
@@ -502,7 +595,7 @@ impl<T: Message> Subscriber<T> {
     pub fn recv(&mut self) -> Result<Option<T>, BusError> {
         let v = self.receive_one()?;
         if let Some(v) = &v {
-            let age_ns = now_ns().saturating_sub(v.header().stamp_ns);
+            let age_ns = crate::lockstep::time_ns().saturating_sub(v.header().stamp_ns);
             self.book_age(age_ns);
         }
         Ok(v)
@@ -549,6 +642,12 @@ impl<T: Message> Subscriber<T> {
     /// otherwise map their memory at its next receive, inside a release).
     pub fn connector(&self) -> Connector {
         Connector(self.inner.clone())
+    }
+
+    /// Exempts this subscriber from lockstep visibility (the protocol's own topics).
+    pub fn ungated(mut self) -> Self {
+        self.gated = false;
+        self
     }
 
     /// Shared handle on the input's statistics (the node reports them at exit).

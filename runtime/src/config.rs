@@ -49,6 +49,12 @@ pub struct RunConfig {
     /// Use SCHED_FIFO (priorities rate-monotonic unless a loop sets `priority`).
     #[serde(default = "yes")]
     pub fifo: bool,
+    /// Run in simulated time, as fast as the machine allows (DESIGN.md, "Time").
+    #[serde(default)]
+    pub lockstep: bool,
+    /// The loop that owns simulated time in lockstep (default: the first loop of kind
+    /// "plant", else the first loop). It must run at the base rate.
+    pub lockstep_master: Option<String>,
 }
 
 fn default_base_rate() -> u32 {
@@ -195,6 +201,20 @@ impl Resolved {
     /// The loop named `name`.
     pub fn loop_named(&self, name: &str) -> Option<&LoopConfig> {
         self.set.loops.iter().find(|l| l.name == name)
+    }
+
+    /// The lockstep master's name.
+    pub fn lockstep_master(&self) -> &str {
+        if let Some(m) = &self.set.run.lockstep_master {
+            return m;
+        }
+        self.set
+            .loops
+            .iter()
+            .find(|l| l.kind == "plant")
+            .or(self.set.loops.first())
+            .map(|l| l.name.as_str())
+            .unwrap_or("")
     }
 
     /// SCHED_FIFO priority of `lp`: its own, or rate-monotonic (fastest rate 90, then 85, ...).
@@ -402,6 +422,11 @@ pub fn validate(
     }
     for t in topics.values_mut() {
         t.qos.max_subscribers = t.qos.max_subscribers.max(t.subscribers.len() + 2);
+        // Lockstep: a reader at tick k needs the newest sample of an earlier tick while the
+        // producer's sample of tick k may already be there: keep two.
+        if set.run.lockstep {
+            t.qos.depth = t.qos.depth.max(2);
+        }
     }
     for t in topics.values() {
         if t.qos.command && t.publishers.len() > 1 {
@@ -422,7 +447,23 @@ pub fn validate(
         }
     }
     if p.is_empty() {
-        Ok(Resolved { set, topics })
+        let r = Resolved { set, topics };
+        if r.set.run.lockstep {
+            let m = r.lockstep_master().to_string();
+            match r.loop_named(&m) {
+                None => p.push(format!("run.lockstep_master: no loop is named {m:?}")),
+                Some(l) if l.rate_hz != r.set.run.base_rate_hz => p.push(format!(
+                    "run.lockstep_master: loop {m:?} runs at {} Hz; the master of simulated time must run at the base rate {} Hz",
+                    l.rate_hz, r.set.run.base_rate_hz
+                )),
+                Some(_) => return Ok(r),
+            }
+            return Err(ConfigError {
+                source_name: source_name.map(str::to_string),
+                problems: p,
+            });
+        }
+        Ok(r)
     } else {
         Err(ConfigError {
             source_name: source_name.map(str::to_string),

@@ -41,6 +41,11 @@ pub trait Loop {
     fn histograms(&self) -> Vec<(&'static str, &hdrhistogram::Histogram<u64>)> {
         vec![]
     }
+    /// Called once after the last release, outside the release phase: write logs into the
+    /// run directory.
+    fn finish(&mut self, _run_dir: &Path) -> Result<(), NodeError> {
+        Ok(())
+    }
 }
 
 /// Errors of a loop process.
@@ -242,6 +247,11 @@ pub fn run_node(
         bus.publisher::<LoopStatsSnapshot>(&stats_topic(&lp.name), Qos::latest())?;
     let mut control = bus.subscriber::<Control>(CONTROL_TOPIC, Qos::queue(16), u64::MAX)?;
     let trigger = ctx.trigger.take().unwrap_or(Trigger::Time);
+    let mut lockstep = if resolved.set.run.lockstep {
+        Some(LockstepPorts::new(&bus, resolved, lp)?)
+    } else {
+        None
+    };
     let inputs = std::mem::take(&mut ctx.inputs);
     let outputs = std::mem::take(&mut ctx.outputs);
     let input_connectors = std::mem::take(&mut ctx.input_connectors);
@@ -291,27 +301,30 @@ pub fn run_node(
     }
     stats_pub.connector().connect();
     control.connector().connect();
+    if let Some(ls) = &lockstep {
+        ls.connect();
+    }
     crate::alloc::enter_release_phase();
     let (heap0, pool0) = crate::alloc::release_phase_counts();
-    let result = ex.run(
-        &trigger,
-        |rel| law.step(rel),
-        |rel, st| {
-            if rel.wake_ns < next_snapshot {
-                return;
+    let mut after = |rel: &Release, st: &stats::LoopStats| {
+        if rel.wake_ns < next_snapshot {
+            return;
+        }
+        next_snapshot += SNAPSHOT_PERIOD_NS;
+        fill_snapshot(&mut snap, st, &inputs);
+        // A failed snapshot is not worth stopping a control loop for.
+        let _ = stats_pub.publish(snap);
+        while let Ok(Some(c)) = control.recv() {
+            if c.control_kind() == ControlKind::Stop {
+                stop_cmd = true;
+                periodic::request_stop();
             }
-            next_snapshot += SNAPSHOT_PERIOD_NS;
-            fill_snapshot(&mut snap, st, &inputs);
-            // A failed snapshot is not worth stopping a control loop for.
-            let _ = stats_pub.publish(snap);
-            while let Ok(Some(c)) = control.recv() {
-                if c.control_kind() == ControlKind::Stop {
-                    stop_cmd = true;
-                    periodic::request_stop();
-                }
-            }
-        },
-    );
+        }
+    };
+    let result = match lockstep.as_mut() {
+        None => ex.run(&trigger, |rel| law.step(rel), &mut after),
+        Some(ls) => drive_lockstep(&mut ex, ls, &mut *law, &mut after),
+    };
     crate::alloc::leave_release_phase();
     let (heap1, pool1) = crate::alloc::release_phase_counts();
     let end = now_ns();
@@ -321,9 +334,10 @@ pub fn run_node(
         Ok(Exit::Stopped) => "signal".to_string(),
         Err(e) => format!("error: {e}"),
     };
-    let trigger_name = match trigger {
-        Trigger::Time => "time",
-        Trigger::Data { .. } => "data",
+    let trigger_name = match (&trigger, lockstep.is_some()) {
+        (_, true) => "lockstep",
+        (Trigger::Time, _) => "time",
+        (Trigger::Data { .. }, _) => "data",
     };
     if trigger_name == "time" {
         ex.stats.skipped += late_start;
@@ -344,8 +358,9 @@ pub fn run_node(
         deadline_ns: schedule.deadline_ns,
         trigger: trigger_name.into(),
         // A data-triggered loop has no release grid: it is released by its input.
-        expected_releases: match trigger_name {
-            "time" => schedule.due_releases(),
+        expected_releases: match (trigger_name, &lockstep) {
+            ("time", _) => schedule.due_releases(),
+            (_, Some(ls)) => ls.due_releases(),
             _ => st.releases,
         },
         releases: st.releases,
@@ -381,8 +396,220 @@ pub fn run_node(
         &law.histograms(),
         spec,
     )?;
+    law.finish(&spec.run_dir)?;
     result?;
     Ok(summary)
+}
+
+/// The lockstep protocol's ports of one loop process.
+struct LockstepPorts {
+    master: bool,
+    /// base rate / this loop's rate.
+    divisor: u64,
+    base_period_ns: u64,
+    total_ticks: u64,
+    tick_pub: Option<Publisher<Control>>,
+    tick_sub: Option<Subscriber<Control>>,
+    ack_pub: Option<Publisher<Control>>,
+    ack_sub: Option<Subscriber<Control>>,
+    listener: iceoryx2::port::listener::Listener<iceoryx2::prelude::ipc::Service>,
+    /// Master: (source, divisor, ticks acknowledged) of every other loop.
+    followers: Vec<(u32, u64, u64)>,
+    names: Vec<String>,
+}
+
+impl LockstepPorts {
+    fn new(bus: &Bus, r: &Resolved, lp: &LoopConfig) -> Result<Self, NodeError> {
+        let master_name = r.lockstep_master();
+        let master = lp.name == master_name;
+        let n = r.set.loops.len();
+        let base = r.set.run.base_rate_hz as u64;
+        let tick_q = Qos::queue(1024).notify().max_subscribers(n + 2);
+        let ack_q = Qos::queue(1024).notify().max_publishers(n + 2);
+        crate::lockstep::enable(crate::msg::source_id(master_name), master);
+        let others: Vec<&LoopConfig> = r
+            .set
+            .loops
+            .iter()
+            .filter(|l| l.name != master_name)
+            .collect();
+        Ok(Self {
+            master,
+            divisor: base / lp.rate_hz.max(1) as u64,
+            base_period_ns: crate::clock::NS_PER_S / base,
+            total_ticks: (r.set.run.duration_s * base as f64).round() as u64,
+            tick_pub: if master {
+                Some(bus.publisher(crate::lockstep::TICK_TOPIC, tick_q)?)
+            } else {
+                None
+            },
+            tick_sub: if master {
+                None
+            } else {
+                Some(
+                    bus.subscriber(crate::lockstep::TICK_TOPIC, tick_q, u64::MAX)?
+                        .ungated(),
+                )
+            },
+            ack_pub: if master {
+                None
+            } else {
+                Some(bus.publisher(crate::lockstep::ACK_TOPIC, ack_q)?)
+            },
+            ack_sub: if master {
+                Some(
+                    bus.subscriber(crate::lockstep::ACK_TOPIC, ack_q, u64::MAX)?
+                        .ungated(),
+                )
+            } else {
+                None
+            },
+            listener: bus.listener(if master {
+                crate::lockstep::ACK_TOPIC
+            } else {
+                crate::lockstep::TICK_TOPIC
+            })?,
+            followers: others
+                .iter()
+                .map(|l| {
+                    (
+                        crate::msg::source_id(&l.name),
+                        base / l.rate_hz.max(1) as u64,
+                        0,
+                    )
+                })
+                .collect(),
+            names: others.iter().map(|l| l.name.clone()).collect(),
+        })
+    }
+
+    fn connect(&self) {
+        for c in [
+            self.tick_pub.as_ref().map(|p| p.connector()),
+            self.ack_pub.as_ref().map(|p| p.connector()),
+        ]
+        .into_iter()
+        .flatten()
+        {
+            c.connect();
+        }
+        for c in [
+            self.tick_sub.as_ref().map(|p| p.connector()),
+            self.ack_sub.as_ref().map(|p| p.connector()),
+        ]
+        .into_iter()
+        .flatten()
+        {
+            c.connect();
+        }
+    }
+
+    fn due_releases(&self) -> u64 {
+        self.total_ticks.div_ceil(self.divisor)
+    }
+
+    fn wait_event(&self) {
+        let _ = self
+            .listener
+            .timed_wait(|_| {}, core::time::Duration::from_millis(20));
+    }
+}
+
+/// How long the master waits for one tick's acknowledgements before giving up [ns].
+const LOCKSTEP_TIMEOUT_NS: u64 = 10_000_000_000;
+
+fn drive_lockstep(
+    ex: &mut Executive,
+    ls: &mut LockstepPorts,
+    law: &mut dyn Loop,
+    after: &mut dyn FnMut(&Release, &stats::LoopStats),
+) -> Result<Exit, NodeError> {
+    let dt = ls.base_period_ns;
+    if ls.master {
+        for k in 0..ls.total_ticks {
+            crate::lockstep::set_time(k, k * dt);
+            let tick_pub = ls.tick_pub.as_mut().expect("master has the tick publisher");
+            tick_pub.publish(Control::default())?;
+            let t0 = now_ns();
+            loop {
+                let ack_sub = ls.ack_sub.as_mut().expect("master has the ack subscriber");
+                while let Some(a) = ack_sub.recv()? {
+                    for f in ls.followers.iter_mut() {
+                        if f.0 == a.header.source {
+                            f.2 = f.2.max(a.header.tick + 1);
+                        }
+                    }
+                }
+                let pending = ls.followers.iter().position(|f| k % f.1 == 0 && f.2 <= k);
+                let Some(i) = pending else { break };
+                if periodic::stop_requested() {
+                    return Ok(Exit::Stopped);
+                }
+                if now_ns() - t0 > LOCKSTEP_TIMEOUT_NS {
+                    return Err(NodeError::Setup {
+                        loop_name: "lockstep".into(),
+                        what: format!(
+                            "loop {:?} did not finish tick {k} within 10 s (died or hung?)",
+                            ls.names[i]
+                        ),
+                    });
+                }
+                ls.wait_event();
+            }
+            // The master steps over [k, k+1): what it publishes belongs to tick k + 1.
+            crate::lockstep::set_time(k + 1, (k + 1) * dt);
+            let wake = now_ns();
+            let rel = Release {
+                index: k,
+                release_ns: (k + 1) * dt,
+                wake_ns: (k + 1) * dt,
+            };
+            law.step(&rel)?;
+            ex.record(wake, wake, now_ns());
+            after(&rel, &ex.stats);
+        }
+        let mut stop = Control {
+            kind: ControlKind::Stop as u32,
+            ..Default::default()
+        };
+        stop.header.tick = ls.total_ticks;
+        ls.tick_pub.as_mut().expect("master").publish(stop)?;
+        return Ok(Exit::End);
+    }
+    loop {
+        let tick_sub = ls
+            .tick_sub
+            .as_mut()
+            .expect("follower has the tick subscriber");
+        let Some(c) = tick_sub.recv()? else {
+            if periodic::stop_requested() {
+                return Ok(Exit::Stopped);
+            }
+            ls.wait_event();
+            continue;
+        };
+        if c.control_kind() == ControlKind::Stop {
+            return Ok(Exit::End);
+        }
+        let k = c.header.tick;
+        if k % ls.divisor != 0 {
+            continue;
+        }
+        crate::lockstep::set_time(k, k * dt);
+        let wake = now_ns();
+        let rel = Release {
+            index: k / ls.divisor,
+            release_ns: k * dt,
+            wake_ns: k * dt,
+        };
+        law.step(&rel)?;
+        ex.record(wake, wake, now_ns());
+        ls.ack_pub
+            .as_mut()
+            .expect("follower has the ack publisher")
+            .publish(Control::default())?;
+        after(&rel, &ex.stats);
+    }
 }
 
 fn fill_snapshot(

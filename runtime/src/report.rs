@@ -52,6 +52,9 @@ pub struct Report {
     pub run_id: String,
     pub duration_s: f64,
     pub interrupted: bool,
+    /// Simulated time: timing columns are wall-clock costs, not deadlines.
+    #[serde(default)]
+    pub lockstep: bool,
     pub loops: Vec<LoopReport>,
     pub process_events: Vec<ProcessEvent>,
     /// Real-time requests that were refused, and loops that left no results.
@@ -115,6 +118,7 @@ pub fn build(
         run_id: crate::supervisor::run_id_of(run_dir),
         duration_s: resolved.set.run.duration_s,
         interrupted,
+        lockstep: resolved.set.run.lockstep,
         process_events: events.to_vec(),
         ..Default::default()
     };
@@ -221,7 +225,8 @@ pub fn build(
             e.loop_name, e.pid, e.what, e.t_s
         ));
     }
-    report.deadlines_met = report.warnings.is_empty()
+    report.deadlines_met = !report.lockstep
+        && report.warnings.is_empty()
         && report
             .loops
             .iter()
@@ -315,7 +320,9 @@ pub fn render_markdown(r: &Report) -> String {
         "Duration {:.1} s{}. Verdict: **{}**.\n",
         r.duration_s,
         if r.interrupted { ", interrupted" } else { "" },
-        if r.deadlines_met {
+        if r.lockstep {
+            "lockstep (simulated time): deadlines are not evaluated; execution columns are wall-clock costs, achieved rate is simulated releases per wall second"
+        } else if r.deadlines_met {
             "every deadline met, every real-time request granted"
         } else {
             "NOT all deadlines met or real-time requests granted"

@@ -142,7 +142,19 @@ pub fn run(resolved: &Resolved, opts: &RunOptions) -> Result<(PathBuf, Report), 
     let startup_ns = set.run.startup_ms * 1_000_000;
     let duration_ns = (set.run.duration_s * 1e9) as u64;
     let epoch_ns = now_ns() + startup_ns;
-    let end_ns = epoch_ns + duration_ns;
+    // In lockstep the loops end when the master's simulated time is over; the wall clock
+    // only bounds how long the supervisor waits for that.
+    let lockstep = set.run.lockstep;
+    let end_ns = if lockstep {
+        u64::MAX / 4
+    } else {
+        epoch_ns + duration_ns
+    };
+    let wall_end_ns = if lockstep {
+        epoch_ns + (20 * duration_ns).max(30 * NS_PER_S)
+    } else {
+        end_ns
+    };
     if opts.verbose {
         eprintln!(
             "flightloop: run {} ({}), {} loops, {:.1} s, directory {}",
@@ -200,7 +212,7 @@ pub fn run(resolved: &Resolved, opts: &RunOptions) -> Result<(PathBuf, Report), 
         let now = now_ns();
         for w in children.iter_mut().filter(|w| w.ended.is_none()) {
             if let Ok(Some(status)) = w.child.try_wait() {
-                let early = now + NS_PER_S / 10 < end_ns;
+                let early = !lockstep && now + NS_PER_S / 10 < end_ns;
                 let (what, failure) = match (status.code(), status.signal()) {
                     (Some(0), _) => ("exited normally".to_string(), false),
                     (Some(c), _) => (format!("exited with status {c}"), true),
@@ -243,7 +255,7 @@ pub fn run(resolved: &Resolved, opts: &RunOptions) -> Result<(PathBuf, Report), 
             signal_all(&children, libc::SIGTERM);
             term_sent_at = Some(now);
         }
-        if term_sent_at.is_none() && now > end_ns + GRACE_NS {
+        if term_sent_at.is_none() && now > wall_end_ns + GRACE_NS {
             signal_all(&children, libc::SIGTERM);
             term_sent_at = Some(now);
         }

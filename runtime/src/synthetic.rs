@@ -13,7 +13,7 @@
 use std::collections::BTreeMap;
 
 use crate::bus::{Publisher, Subscriber};
-use crate::clock::{now_ns, spin_for};
+use crate::clock::spin_for;
 use crate::config::{KindInfo, PortDecl};
 use crate::msg::Synthetic;
 use crate::node::{Builder, Loop, NodeContext, NodeError};
@@ -162,9 +162,10 @@ fn build_consumer(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
 
 impl Loop for Consumer {
     fn step(&mut self, _rel: &Release) -> Result<(), NodeError> {
-        if let Some(r) = self.input.latest(now_ns())? {
+        let now = crate::lockstep::time_ns();
+        if let Some(r) = self.input.latest(now)? {
             if r.fresh {
-                let e2e = now_ns().saturating_sub(r.sample.header.origin_ns);
+                let e2e = now.saturating_sub(r.sample.header.origin_ns);
                 self.used += 1;
                 self.e2e_max_ns = self.e2e_max_ns.max(e2e);
                 self.e2e_sum_ns += e2e as f64;
