@@ -65,7 +65,8 @@ pub const EXAMPLES: &str = r#"Examples (echo the JSON into `flightloop design CM
   hinfsyn  {"A", "B1", "B2", "C1", "C2", "D11", "D12", "D21", "D22"} or {"A","B","C","D","nmeas","ncon"}
                                                                                           -> gamma, K (Ak, Bk, Ck, Dk)
   mixsyn   {"G": {"num", "den"}, "Ws": {...}, "Wu": {...}}  (Figure 1.14)                  -> gamma, K
-  c2d      {"A", "B", "C", "D", "T": 0.01, "method": "zoh"|"tustin", "prewarp": w}  or {"num","den","T"}
+  c2d      {"A", "B", "C", "D", "T": 0.01, "method": "zoh"|"tustin"|"gbt", "prewarp": w, "alpha": a}
+           or {"num", "den", "T", "method"}
   leadlag  {"num", "den", "wc": 20, "pm_deg": 45}  (lead)  or  {"wc": 20, "kc_low": 5}  (lag)
   pid      {"kp": 2, "ki": 1, "kd": 0.1, "tf": 0.01, "T": 0.001 (optional: Tustin c2d)}"#;
 
@@ -384,7 +385,10 @@ pub fn eval(cmd: DesignCmd, v: &Value) -> Result<Value> {
             let method = match v.get("method").and_then(Value::as_str).unwrap_or("zoh") {
                 "zoh" => Method::Zoh,
                 "tustin" => Method::Tustin(v.get("prewarp").and_then(Value::as_f64)),
-                other => bail!("input.method: {other:?}: use \"zoh\" or \"tustin\""),
+                "gbt" => Method::Gbt(num(v, "alpha")?),
+                other => bail!(
+                    "input.method: {other:?}: use \"zoh\", \"tustin\" or \"gbt\" (with \"alpha\")"
+                ),
             };
             if v.get("num").is_some() {
                 let d = c2d_tf(&tf_of(v, "input")?, t, method)?;

@@ -378,3 +378,57 @@ fn tustin_and_zoh_of_a_first_order_lag() {
         "{tu:?}"
     );
 }
+
+#[test]
+fn transfer_function_algebra() {
+    use flightloop_loops::design::analysis::{complementary_sensitivity, sensitivity};
+    let g = Tf::new(vec![1.0, 2.0], vec![1.0, 3.0, 2.0]).unwrap(); // (s + 2) / ((s + 1)(s + 2))
+    let mut z = g.zeros().unwrap();
+    z.sort_by(|a, b| a.re.total_cmp(&b.re));
+    assert!((z[0] - Complex::new(-2.0, 0.0)).norm() < 1e-12);
+    let mut p = g.poles().unwrap();
+    p.sort_by(|a, b| a.re.total_cmp(&b.re));
+    assert!((p[0] + 2.0).norm() < 1e-12 && (p[1] + 1.0).norm() < 1e-12);
+    assert!((g.dc_gain() - 1.0).abs() < 1e-15);
+    let h = Tf::new(vec![3.0], vec![1.0, 5.0]).unwrap();
+    let s = Complex::new(0.2, 1.3);
+    assert!((g.parallel(&h).eval(s) - (g.eval(s) + h.eval(s))).norm() < 1e-12);
+    assert!((g.feedback(&h).eval(s) - g.eval(s) / (1.0 + g.eval(s) * h.eval(s))).norm() < 1e-12);
+    // S + T = 1 at every frequency.
+    let (ss, tt) = (sensitivity(&g), complementary_sensitivity(&g));
+    for w in [0.01, 0.3, 2.0, 40.0] {
+        let jw = Complex::new(0.0, w);
+        assert!((ss.eval(jw) + tt.eval(jw) - 1.0).norm() < 1e-12);
+    }
+}
+
+#[test]
+fn covariance_propagation_converges_to_the_steady_state_filters() {
+    use flightloop_loops::design::lqr::{covariance_step, dcovariance_step, dlqe};
+    let a = DMatrix::from_row_slice(2, 2, &[0.0, 1.0, -2.0, -0.5]);
+    let g = DMatrix::from_row_slice(2, 1, &[0.0, 1.0]);
+    let c = DMatrix::from_row_slice(1, 2, &[1.0, 0.0]);
+    let (qn, rn) = (
+        DMatrix::from_element(1, 1, 0.5),
+        DMatrix::from_element(1, 1, 0.1),
+    );
+    let steady = lqe(&a, &g, &c, &qn, &rn).unwrap();
+    let gqg = &g * &qn * g.transpose();
+    let rinv = rn.clone().try_inverse().unwrap();
+    let mut p = DMatrix::identity(2, 2) * 5.0;
+    for _ in 0..40_000 {
+        p = covariance_step(&a, &gqg, &c, &rinv, &p, 1e-3);
+    }
+    assert!(
+        (&p - &steady.p).norm() < 1e-9 * steady.p.norm(),
+        "{p} vs {}",
+        steady.p
+    );
+    let ad = DMatrix::from_row_slice(2, 2, &[1.0, 0.01, -0.02, 0.995]);
+    let ds = dlqe(&ad, &g, &c, &qn, &rn).unwrap();
+    let mut p = DMatrix::identity(2, 2);
+    for _ in 0..20_000 {
+        p = dcovariance_step(&ad, &gqg, &c, &rn, &p).unwrap();
+    }
+    assert!((&p - &ds.p).norm() < 1e-9 * ds.p.norm());
+}

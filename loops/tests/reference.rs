@@ -7,7 +7,7 @@
 //! have condition numbers up to ~1e6 (the ill-conditioned CARE case), so solutions are
 //! compared to a relative 1e-8, and 1e-6 for that case.
 
-use flightloop_loops::design::analysis::{margins, step, Tf};
+use flightloop_loops::design::analysis::{bode, margins, step, Tf};
 use flightloop_loops::design::c2d::{c2d, Method, Ss};
 use flightloop_loops::design::hinf::hinfnorm;
 use flightloop_loops::design::lqr::{dlqe, dlqr, lqe, lqr};
@@ -208,7 +208,11 @@ fn discretisation_matches_scipy() {
         )
         .unwrap();
         let t = case["T"].as_f64().unwrap();
-        for (method, key) in [(Method::Zoh, "zoh"), (Method::Tustin(None), "tustin")] {
+        for (method, key) in [
+            (Method::Zoh, "zoh"),
+            (Method::Tustin(None), "tustin"),
+            (Method::Gbt(0.3), "gbt0.3"),
+        ] {
             let d = c2d(&sys, t, method).unwrap();
             for (got, k) in [(&d.a, "A"), (&d.b, "B"), (&d.c, "C"), (&d.d, "D")] {
                 let want = m(&case[key][k]);
@@ -245,6 +249,28 @@ fn margins_match_python_control() {
             mg.pm_deg
         );
         assert!((mg.w_gc / case["w_gc"].as_f64().unwrap() - 1.0).abs() < 1e-6);
+        // Bode data at the fixture's frequencies (phase compared modulo 360 deg).
+        let ws: Vec<f64> = serde_json::from_value(case["bode_w"].clone()).unwrap();
+        let mags: Vec<f64> = serde_json::from_value(case["bode_mag"].clone()).unwrap();
+        let phs: Vec<f64> = serde_json::from_value(case["bode_phase_deg"].clone()).unwrap();
+        let num2: Vec<f64> = serde_json::from_value(case["num"].clone()).unwrap();
+        let den2: Vec<f64> = serde_json::from_value(case["den"].clone()).unwrap();
+        let (mag, ph) = bode(&Tf::new(num2, den2).unwrap(), &ws);
+        for k in 0..ws.len() {
+            assert!(
+                (mag[k] / mags[k] - 1.0).abs() < 1e-12,
+                "{name}: |L| at {}",
+                ws[k]
+            );
+            let d = (ph[k] - phs[k]).rem_euclid(360.0);
+            assert!(
+                d.min(360.0 - d) < 1e-9,
+                "{name}: phase at {}: {} vs {}",
+                ws[k],
+                ph[k],
+                phs[k]
+            );
+        }
         let sm = case["stability_margin"].as_f64().unwrap();
         assert!(
             (mg.stability_margin / sm - 1.0).abs() < 1e-8,

@@ -57,6 +57,47 @@ impl Tf {
         }
     }
 
+    /// The sum of two transfer functions (parallel).
+    pub fn parallel(&self, o: &Tf) -> Tf {
+        Tf {
+            num: polyadd(&polymul(&self.num, &o.den), &polymul(&o.num, &self.den)),
+            den: polymul(&self.den, &o.den),
+        }
+    }
+
+    /// Negative feedback of `self` (forward) around `h`: G / (1 + G H).
+    pub fn feedback(&self, h: &Tf) -> Tf {
+        Tf {
+            num: polymul(&self.num, &h.den),
+            den: polyadd(&polymul(&self.den, &h.den), &polymul(&self.num, &h.num)),
+        }
+    }
+
+    /// Poles: roots of the denominator.
+    pub fn poles(&self) -> Result<Vec<Complex<f64>>> {
+        roots(&self.den)
+    }
+
+    /// Zeros: roots of the numerator.
+    pub fn zeros(&self) -> Result<Vec<Complex<f64>>> {
+        roots(&self.num)
+    }
+
+    /// G(0) (infinite for a pole at the origin).
+    pub fn dc_gain(&self) -> f64 {
+        let n = self.num.last().copied().unwrap_or(0.0);
+        let d = self.den.last().copied().unwrap_or(0.0);
+        if d == 0.0 {
+            if n == 0.0 {
+                f64::NAN
+            } else {
+                f64::INFINITY * n.signum()
+            }
+        } else {
+            n / d
+        }
+    }
+
     /// Controllable canonical state space.
     pub fn to_ss(&self) -> Result<Ss> {
         let n = self.den.len() - 1;
@@ -88,6 +129,52 @@ impl Tf {
         let c = DMatrix::from_fn(1, n, |_, j| num[j + 1] - d * den[j + 1]);
         Ss::new(a, b, c, DMatrix::from_element(1, 1, d), None)
     }
+}
+
+/// Sum of two polynomials (highest power first).
+pub fn polyadd(a: &[f64], b: &[f64]) -> Vec<f64> {
+    let n = a.len().max(b.len());
+    let pad = |p: &[f64]| -> Vec<f64> {
+        std::iter::repeat_n(0.0, n - p.len())
+            .chain(p.iter().copied())
+            .collect()
+    };
+    pad(a).iter().zip(pad(b)).map(|(x, y)| x + y).collect()
+}
+
+/// Roots of a polynomial (highest power first) as eigenvalues of its companion matrix.
+pub fn roots(p: &[f64]) -> Result<Vec<Complex<f64>>> {
+    let k = p.iter().position(|x| *x != 0.0).unwrap_or(p.len());
+    let p = &p[k..];
+    if p.len() <= 1 {
+        return Ok(vec![]);
+    }
+    let n = p.len() - 1;
+    let mut c = DMatrix::zeros(n, n);
+    for j in 0..n {
+        c[(0, j)] = -p[j + 1] / p[0];
+    }
+    for i in 1..n {
+        c[(i, i - 1)] = 1.0;
+    }
+    super::linalg::eig(&c)
+}
+
+/// Sensitivity S = 1 / (1 + L) of a loop L (1.3.1).
+pub fn sensitivity(l: &Tf) -> Tf {
+    Tf {
+        num: vec![1.0],
+        den: vec![1.0],
+    }
+    .feedback(l)
+}
+
+/// Complementary sensitivity T = L / (1 + L); S + T = 1.
+pub fn complementary_sensitivity(l: &Tf) -> Tf {
+    l.feedback(&Tf {
+        num: vec![1.0],
+        den: vec![1.0],
+    })
 }
 
 /// Polynomial product.

@@ -42,6 +42,9 @@ pub enum Method {
     Zoh,
     /// Tustin, with an optional prewarp frequency [rad/s].
     Tustin(Option<f64>),
+    /// Generalised bilinear transform with parameter alpha (0 forward Euler, 1/2 Tustin,
+    /// 1 backward Euler), as scipy's `cont2discrete(..., method="gbt", alpha=...)`.
+    Gbt(f64),
 }
 
 /// Discretises a continuous system with sample time `t`.
@@ -72,29 +75,39 @@ pub fn c2d(sys: &Ss, t: f64, method: Method) -> Result<Ss> {
                 Some(t),
             )
         }
-        Method::Tustin(prewarp) => {
+        Method::Tustin(_) | Method::Gbt(_) => {
             // With prewarping at w, T is replaced by 2 tan(w T / 2) / w in the transform.
-            let tt = match prewarp {
-                Some(w) if w > 0.0 => 2.0 * (w * t / 2.0).tan() / w,
-                _ => t,
+            let (tt, alpha) = match method {
+                Method::Tustin(Some(w)) if w > 0.0 => (2.0 * (w * t / 2.0).tan() / w, 0.5),
+                Method::Gbt(a) if (0.0..=1.0).contains(&a) => (t, a),
+                Method::Gbt(a) => {
+                    return Err(DesignError::Invalid(format!(
+                        "c2d gbt: alpha = {a} must be in 0..1"
+                    )))
+                }
+                _ => (t, 0.5),
             };
             let i = DMatrix::<f64>::identity(n, n);
-            let ima = &i - &sys.a * (tt / 2.0);
+            let ima = &i - &sys.a * (alpha * tt);
             let lu = ima.clone().lu();
-            let ad = lu.solve(&(&i + &sys.a * (tt / 2.0))).ok_or_else(|| {
-                DesignError::Invalid("c2d tustin: I - A T / 2 is singular (a pole at 2 / T)".into())
-            })?;
-            let bd = lu.solve(&(&sys.b * tt)).ok_or_else(|| {
-                DesignError::Invalid("c2d tustin: I - A T / 2 is singular".into())
-            })?;
-            // C (I - A T/2)^-1 and D + C bd / 2, as scipy's bilinear transform.
+            let ad = lu
+                .solve(&(&i + &sys.a * ((1.0 - alpha) * tt)))
+                .ok_or_else(|| {
+                    DesignError::Invalid(
+                        "c2d: I - alpha A T is singular (a pole at 1 / (alpha T))".into(),
+                    )
+                })?;
+            let bd = lu
+                .solve(&(&sys.b * tt))
+                .ok_or_else(|| DesignError::Invalid("c2d: I - alpha A T is singular".into()))?;
+            // C (I - alpha A T)^-1 and D + alpha C bd, as scipy's transform.
             let cd = ima
                 .transpose()
                 .lu()
                 .solve(&sys.c.transpose())
-                .ok_or_else(|| DesignError::Invalid("c2d tustin: I - A T / 2 is singular".into()))?
+                .ok_or_else(|| DesignError::Invalid("c2d: I - alpha A T is singular".into()))?
                 .transpose();
-            let dd = &sys.d + &sys.c * &bd * 0.5;
+            let dd = &sys.d + &sys.c * &bd * alpha;
             Ss::new(ad, bd, cd, dd, Some(t))
         }
     }

@@ -221,8 +221,8 @@ pub fn c2d_tf(g: &Tf, t: f64, method: Method) -> Result<Tf> {
                 den.iter().map(|x| x / a0).collect(),
             )
         }
-        Method::Zoh => {
-            let d = c2d(&g.to_ss()?, t, Method::Zoh)?;
+        Method::Zoh | Method::Gbt(_) => {
+            let d = c2d(&g.to_ss()?, t, method)?;
             ss2tf(&d)
         }
     }

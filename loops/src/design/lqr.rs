@@ -301,3 +301,43 @@ pub fn lqg(
         l,
     })
 }
+
+/// One step of the continuous covariance equation (1.87),
+/// Qe' = A Qe + Qe A' + B_w Rww B_w' - Qe C' Rvv^-1 C Qe, by RK4 over `dt` (the time-varying
+/// Kalman filter); it converges to `lqe`'s P.
+pub fn covariance_step(
+    a: &DMatrix<f64>,
+    bw_rww_bw: &DMatrix<f64>,
+    c: &DMatrix<f64>,
+    rvv_inv: &DMatrix<f64>,
+    qe: &DMatrix<f64>,
+    dt: f64,
+) -> DMatrix<f64> {
+    let f = |p: &DMatrix<f64>| {
+        a * p + p * a.transpose() + bw_rww_bw - p * c.transpose() * rvv_inv * c * p
+    };
+    let k1 = f(qe);
+    let k2 = f(&(qe + &k1 * (dt / 2.0)));
+    let k3 = f(&(qe + &k2 * (dt / 2.0)));
+    let k4 = f(&(qe + &k3 * dt));
+    let p = qe + (k1 + k2 * 2.0 + k3 * 2.0 + k4) * (dt / 6.0);
+    (&p + p.transpose()) * 0.5
+}
+
+/// The discrete Kalman filter's covariance recursion, predictor form:
+/// P+ = A P A' + G Q G' - A P C' (C P C' + R)^-1 C P A'; converges to `dlqe`'s P.
+pub fn dcovariance_step(
+    a: &DMatrix<f64>,
+    gqg: &DMatrix<f64>,
+    c: &DMatrix<f64>,
+    r: &DMatrix<f64>,
+    p: &DMatrix<f64>,
+) -> Result<DMatrix<f64>> {
+    let s = c * p * c.transpose() + r;
+    let k = s
+        .lu()
+        .solve(&(c * p * a.transpose()))
+        .ok_or_else(|| DesignError::Invalid("C P C' + R is singular".into()))?;
+    let pn = a * p * a.transpose() + gqg - a * p * c.transpose() * k;
+    Ok((&pn + pn.transpose()) * 0.5)
+}

@@ -151,7 +151,7 @@ pub fn place(a: &DMatrix<f64>, b: &DMatrix<f64>, poles: &[Complex<f64>]) -> Resu
         return Err(DesignError::NotControllable { rank: r, n });
     }
     if m == 1 {
-        return acker(a, b, poles);
+        return checked(a, b, acker(a, b, poles)?, poles);
     }
     // Deterministic directions: each column, then fixed mixtures of all.
     let mut candidates: Vec<DVector<f64>> = (0..m)
@@ -167,10 +167,35 @@ pub fn place(a: &DMatrix<f64>, b: &DMatrix<f64>, poles: &[Complex<f64>]) -> Resu
         if rank(&ctrb(a, &bv)?) == n {
             let k1 = acker(a, &bv, poles)?;
             let k = DMatrix::from_column_slice(m, 1, v.as_slice()) * k1;
-            return Ok(k);
+            return checked(a, b, k, poles);
         }
     }
     Err(DesignError::Poles("A is not cyclic for any tried input direction: this placement needs the Kautsky-Nichols-Van Dooren method, which is not implemented".into()))
+}
+
+/// Refuses a gain whose closed-loop poles miss the requested ones (numerical trouble: poles
+/// far from the open-loop ones on an ill-conditioned system).
+fn checked(
+    a: &DMatrix<f64>,
+    b: &DMatrix<f64>,
+    k: DMatrix<f64>,
+    poles: &[Complex<f64>],
+) -> Result<DMatrix<f64>> {
+    let got = eig(&(a - b * &k))?;
+    let scale = poles.iter().map(|p| p.norm()).fold(1.0, f64::max);
+    for p in poles {
+        let d = got
+            .iter()
+            .map(|g| (g - p).norm())
+            .fold(f64::INFINITY, f64::min);
+        if d > 1e-6 * scale {
+            return Err(DesignError::Poles(format!(
+                "the computed gain places a pole {d:.2e} away from {}{:+}j: the problem is too ill-conditioned for this method",
+                p.re, p.im
+            )));
+        }
+    }
+    Ok(k)
 }
 
 /// Closed-loop eigenvalues of A - B K.

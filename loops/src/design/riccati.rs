@@ -49,8 +49,9 @@ fn fmt_eig(l: Complex<f64>) -> String {
     }
 }
 
-/// PBH test: every eigenvalue of A that is not stable must be reachable through B.
-pub(crate) fn check_stabilisable(
+/// PBH test: every eigenvalue of A that is not stable must be reachable through B
+/// (`continuous`: Re >= 0 is not stable; discrete: |z| >= 1).
+pub fn check_stabilisable(
     a: &DMatrix<f64>,
     b: &DMatrix<f64>,
     bname: &str,
@@ -90,7 +91,7 @@ pub(crate) fn check_stabilisable(
 }
 
 /// PBH test for detectability of (A, C).
-pub(crate) fn check_detectable(
+pub fn check_detectable(
     a: &DMatrix<f64>,
     c: &DMatrix<f64>,
     cname: &str,
