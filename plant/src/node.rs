@@ -26,7 +26,7 @@ use flightloop_runtime::stats::new_histogram;
 use crate::rigid_body::{rk4, State};
 use crate::sensors::{SensorModel, SensorParams};
 use crate::trim::{trim, TrimRequest};
-use crate::vehicle::{Vehicle, N_IN};
+use crate::vehicle::{ActuatorFaults, Vehicle, N_IN};
 use crate::wind::{Dryden, WindModel};
 
 /// The plant kind and its builder.
@@ -159,6 +159,8 @@ pub struct PlantNode {
     /// (t, position NED, velocity NED, quaternion, body rates) per step, preallocated.
     log: Vec<[f64; 14]>,
     log_dropped: u64,
+    /// Actuator faults in effect (the fault layer sets them).
+    pub faults: ActuatorFaults,
     rejected: u64,
     failsafe_releases: u64,
     commands_applied: u64,
@@ -248,6 +250,7 @@ fn build(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
             (ctx.resolved.set.run.duration_s * ctx.lp.rate_hz as f64) as usize + 16,
         ),
         log_dropped: 0,
+        faults: ActuatorFaults::default(),
         vehicle,
         dt,
         substeps,
@@ -302,6 +305,7 @@ impl Loop for PlantNode {
                 self.vehicle.failsafe()
             }
         };
+        let u = self.faults.apply(&u);
         let h = self.dt / self.substeps as f64;
         for _ in 0..self.substeps {
             let air = crate::vehicle::Air::of(&self.x, &self.wind.wind(), 1.2);

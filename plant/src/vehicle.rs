@@ -231,6 +231,39 @@ impl Vehicle {
     }
 }
 
+/// Actuator faults (driven by the fault layer): a channel stuck at a value, or with lost
+/// effectiveness (its command scaled by a factor in 0..1).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ActuatorFaults {
+    pub stuck: [Option<f64>; N_IN],
+    pub effectiveness: [f64; N_IN],
+}
+
+impl Default for ActuatorFaults {
+    fn default() -> Self {
+        Self {
+            stuck: [None; N_IN],
+            effectiveness: [1.0; N_IN],
+        }
+    }
+}
+
+impl ActuatorFaults {
+    /// The commands the actuators actually receive.
+    pub fn apply(&self, cmd: &[f64; N_IN]) -> [f64; N_IN] {
+        let mut out = *cmd;
+        for i in 0..N_IN {
+            out[i] = self.stuck[i].unwrap_or(cmd[i] * self.effectiveness[i]);
+        }
+        out
+    }
+
+    /// True when no fault is active.
+    pub fn none(&self) -> bool {
+        *self == Self::default()
+    }
+}
+
 /// `[mass]` of a vehicle file.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -266,4 +299,41 @@ pub fn positive(v: f64) -> bool {
 /// Gravity in body axes, m g R_IB^T e3 (1.23).
 pub fn gravity_body(x: &State, m: f64, g: f64) -> DVec3 {
     x.r_ib().transpose() * DVec3::new(0.0, 0.0, m * g) // (1.23)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rigid_body::rk4;
+    use crate::trim::{trim, TrimRequest};
+
+    #[test]
+    fn a_stuck_motor_upsets_the_hover_and_lost_effectiveness_sinks_it() {
+        let v = Vehicle::load("x500").unwrap();
+        let t = trim(&v, &TrimRequest::level(0.0)).unwrap();
+        let fly = |faults: ActuatorFaults| {
+            let mut x = t.state;
+            let u = faults.apply(&t.input);
+            for _ in 0..500 {
+                x = rk4(&x, 1e-3, |s| v.derivative(s, &u, &Wind::default()).0);
+            }
+            x
+        };
+        let healthy = fly(ActuatorFaults::default());
+        assert!(healthy.w.length() < 1e-9 && healthy.p.z.abs() < 1e-9);
+        // Motor 0 (front right, CCW) stopped: the thrust at (+x, +y) is missing, so it rolls
+        // right (+p), pitches down (-q), and the missing CCW reaction yaws it left (-r).
+        let mut stuck = ActuatorFaults::default();
+        stuck.stuck[0] = Some(0.0);
+        let x = fly(stuck);
+        assert!(x.w.x > 0.1 && x.w.y < -0.1 && x.w.z < 0.0, "{:?}", x.w);
+        // Half effectiveness on all four: thrust (speed^2) drops to a quarter, it falls.
+        let weak = ActuatorFaults {
+            effectiveness: [0.5; N_IN],
+            ..Default::default()
+        };
+        let x = fly(weak);
+        assert!(x.p.z > 0.5, "descended {} m", x.p.z);
+        assert!(x.w.length() < 1e-9, "symmetric loss: no rotation");
+    }
 }
