@@ -4,6 +4,7 @@
 mod design_cli;
 mod plant_cli;
 mod registry;
+mod stack;
 
 /// Small blocks from a lock-free pool during releases, every other allocation counted (see
 /// `flightloop_runtime::alloc`).

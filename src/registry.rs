@@ -9,6 +9,7 @@ pub fn kinds() -> Vec<(KindInfo, Builder)> {
     // The flight-stack laws register here as they land.
     let mut k = flightloop_runtime::synthetic::kinds();
     k.extend(flightloop_plant::node::kinds());
+    k.extend(crate::stack::kinds());
     k
 }
 

@@ -548,3 +548,50 @@ fn lockstep_needs_a_master_at_the_base_rate() {
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("run.lockstep_master: loop \"slow\" runs at 100 Hz; the master of simulated time must run at the base rate 1000 Hz"));
 }
+
+#[test]
+fn the_quadrotor_mission_in_lockstep_reaches_every_waypoint() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let runs = tmp("quad");
+    let cfg = concat!(env!("CARGO_MANIFEST_DIR"), "/configs/quadrotor.toml");
+    let out = run(&[
+        "run",
+        cfg,
+        "--lockstep",
+        "--runs-dir",
+        runs.to_str().unwrap(),
+        "--json",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let rep = report_of(&out);
+    let pos = rep.loops.iter().find(|l| l.name == "position").unwrap();
+    let n = pos.counters["waypoints"] as usize;
+    assert_eq!(n, 5);
+    assert_eq!(
+        pos.counters["active_waypoint"] as usize,
+        n - 1,
+        "did not get to the last waypoint"
+    );
+    for i in 0..n {
+        let d = pos.counters[&format!("closest_m.{i:02}")];
+        assert!(d < 1.0, "waypoint {i}: closest approach {d} m");
+    }
+    // Ends hovering at the last waypoint (0, 0, -12): 12 m up, within a metre.
+    let plant = rep.loops.iter().find(|l| l.name == "plant").unwrap();
+    assert!(
+        (plant.counters["altitude_m"] - 12.0).abs() < 1.0,
+        "{:?}",
+        plant.counters
+    );
+    // Through three loops and the plant, every command still answers the state one tick old.
+    let e2e = &plant.histograms["end_to_end"];
+    assert!((e2e.max as f64 - 1e6).abs() <= 1e3, "{e2e:?}");
+    assert!(rep
+        .loops
+        .iter()
+        .all(|l| l.counters["heap_allocs_in_releases"] == 0.0));
+}

@@ -6,3 +6,4 @@
 //! control laws the loops fly with (`laws`) come with the flight-stack issue.
 
 pub mod design;
+pub mod laws;

@@ -33,6 +33,8 @@ static INIT: AtomicBool = AtomicBool::new(false);
 static IN_RELEASES: AtomicBool = AtomicBool::new(false);
 static HEAP_ALLOCS: AtomicU64 = AtomicU64::new(0);
 static POOL_ALLOCS: AtomicU64 = AtomicU64::new(0);
+/// FLIGHTLOOP_ALLOC_TRACE=1: print a backtrace of the first heap allocation in a release.
+static TRACE: AtomicBool = AtomicBool::new(false);
 
 fn block_ptr(i: usize) -> *mut u8 {
     POOL.0[i].0.get() as *mut u8
@@ -97,6 +99,10 @@ fn init_pool() {
 /// every other allocation is counted. Touches the pool so its pages are resident.
 pub fn enter_release_phase() {
     init_pool();
+    TRACE.store(
+        std::env::var_os("FLIGHTLOOP_ALLOC_TRACE").is_some(),
+        Ordering::SeqCst,
+    );
     IN_RELEASES.store(true, Ordering::SeqCst);
 }
 
@@ -127,6 +133,16 @@ unsafe impl GlobalAlloc for RtAllocator {
                 }
             }
             HEAP_ALLOCS.fetch_add(1, Ordering::Relaxed);
+            if TRACE.swap(false, Ordering::SeqCst) {
+                // Diagnostics only: leave the release phase while printing (it allocates).
+                IN_RELEASES.store(false, Ordering::SeqCst);
+                eprintln!(
+                    "heap allocation of {} bytes in a release:\n{}",
+                    l.size(),
+                    std::backtrace::Backtrace::force_capture()
+                );
+                IN_RELEASES.store(true, Ordering::SeqCst);
+            }
         }
         // SAFETY: forwarded with the caller's layout.
         unsafe { System.alloc(l) }

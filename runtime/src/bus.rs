@@ -317,14 +317,12 @@ impl Bus {
         })?;
         let notifier = if qos.notify {
             let ev = self.event_service(topic)?;
-            Some(
-                ev.notifier_builder()
-                    .create()
-                    .map_err(|e| BusError::Iceoryx {
-                        topic: topic.to_string(),
-                        what: format!("notifier: {e:?}"),
-                    })?,
-            )
+            Some(Rc::new(ev.notifier_builder().create().map_err(|e| {
+                BusError::Iceoryx {
+                    topic: topic.to_string(),
+                    what: format!("notifier: {e:?}"),
+                }
+            })?))
         } else {
             None
         };
@@ -382,7 +380,7 @@ impl Bus {
 pub struct Publisher<T: Message> {
     topic: String,
     inner: Rc<iceoryx2::port::publisher::Publisher<ipc::Service, T, ()>>,
-    notifier: Option<Notifier<ipc::Service>>,
+    notifier: Option<Rc<Notifier<ipc::Service>>>,
     _service: PortFactory<ipc::Service, T, ()>,
     seq: Rc<Cell<u64>>,
     source: u32,
@@ -448,7 +446,11 @@ impl<T: Message> Publisher<T> {
     /// connects new subscribers at its next send, which allocates; loops connect before their
     /// first release so that it happens outside the release phase.
     pub fn connector(&self) -> Connector {
-        Connector(self.inner.clone())
+        let mut ports: Vec<Rc<dyn UpdateConnections>> = vec![self.inner.clone()];
+        if let Some(n) = &self.notifier {
+            ports.push(n.clone());
+        }
+        Connector(ports)
     }
 
     /// Shared handle on the sequence counter (the node reports it at exit).
@@ -467,12 +469,14 @@ const HELD: usize = 8;
 
 /// Connects a port to its current peers (see [`Publisher::connector`]).
 #[derive(Clone)]
-pub struct Connector(Rc<dyn UpdateConnections>);
+pub struct Connector(Vec<Rc<dyn UpdateConnections>>);
 
 impl Connector {
     /// Connects now; errors are left for the next send to report.
     pub fn connect(&self) {
-        let _ = self.0.update_connections();
+        for p in &self.0 {
+            let _ = p.update_connections();
+        }
     }
 }
 
@@ -641,7 +645,7 @@ impl<T: Message> Subscriber<T> {
     /// A handle that connects this subscriber to the publishers that exist now (it would
     /// otherwise map their memory at its next receive, inside a release).
     pub fn connector(&self) -> Connector {
-        Connector(self.inner.clone())
+        Connector(vec![self.inner.clone()])
     }
 
     /// Exempts this subscriber from lockstep visibility (the protocol's own topics).

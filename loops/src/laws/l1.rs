@@ -1,0 +1,108 @@
+//! L1 pure-pursuit path following (chapter 1.4, (1.108)-(1.110)): the reference point is on
+//! the path at distance L1 ahead; a_cmd = 2 V^2 / L1 sin(eta), eta the angle from the velocity
+//! to the L1 line; bank phi_d = atan(a_cmd / g), saturated.
+
+use glam::DVec2;
+
+/// L1 guidance with its bank limit.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct L1 {
+    /// L1 distance [m].
+    pub l1: f64,
+    /// Bank limit [rad] (typically 15 deg).
+    pub bank_max: f64,
+    pub g: f64,
+}
+
+/// The guidance output.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct L1Output {
+    /// Lateral acceleration command [m/s^2], positive to the right.
+    pub a_cmd: f64,
+    /// Bank command [rad].
+    pub phi_d: f64,
+    pub eta: f64,
+    pub saturated: bool,
+}
+
+impl L1 {
+    /// Guidance toward reference point `r` from position `p` with ground velocity `v` (NE
+    /// plane).
+    #[inline]
+    pub fn to_point(&self, p: DVec2, v: DVec2, r: DVec2) -> L1Output {
+        let los = r - p;
+        let speed = v.length();
+        // Signed angle from v to the line of sight, positive when the point is to the right
+        // (NE axes: right of north is east).
+        let cross = v.x * los.y - v.y * los.x;
+        let eta = cross.atan2(v.dot(los));
+        let a_cmd = 2.0 * speed * speed / self.l1 * eta.sin(); // (1.108)
+        let phi = (a_cmd / self.g).atan(); // (1.110)
+        let phi_d = phi.clamp(-self.bank_max, self.bank_max);
+        L1Output {
+            a_cmd,
+            phi_d,
+            eta,
+            saturated: phi_d != phi,
+        }
+    }
+
+    /// The reference point on a circle (centre c, radius R, clockwise when `cw`): the
+    /// intersection of the circle with the L1 circle around p, ahead in the direction of travel.
+    pub fn circle_point(&self, p: DVec2, c: DVec2, radius: f64, cw: bool) -> DVec2 {
+        let d = (p - c).length().max(1e-9);
+        let u = (p - c) / d;
+        // Law of cosines: the point at angle +-beta from u on the circle at distance L1 from p.
+        let cosb =
+            ((d * d + radius * radius - self.l1 * self.l1) / (2.0 * d * radius)).clamp(-1.0, 1.0);
+        let b = cosb.acos();
+        let rot = |v: DVec2, a: f64| {
+            DVec2::new(v.x * a.cos() - v.y * a.sin(), v.x * a.sin() + v.y * a.cos())
+        };
+        // Clockwise seen from above in NE axes is increasing bearing: rotate u by +b.
+        c + rot(u, if cw { b } else { -b }) * radius
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn on_a_circle_sin_eta_is_l1_over_2r_and_a_cmd_is_v2_over_r() {
+        let g = L1 {
+            l1: 60.0,
+            bank_max: 1.5,
+            g: 9.81,
+        };
+        let (radius, v) = (200.0, 20.0);
+        // On the circle at the north point, flying east (clockwise seen from above).
+        let c = DVec2::ZERO;
+        let p = DVec2::new(radius, 0.0);
+        let vel = DVec2::new(0.0, v);
+        let r = g.circle_point(p, c, radius, true);
+        assert!(((r - p).length() - g.l1).abs() < 1e-9);
+        let o = g.to_point(p, vel, r);
+        assert!(
+            (o.eta.sin() - g.l1 / (2.0 * radius)).abs() < 1e-12,
+            "{}",
+            o.eta.sin()
+        );
+        assert!((o.a_cmd - v * v / radius).abs() < 1e-9, "{}", o.a_cmd);
+        assert!((o.phi_d - (v * v / radius / 9.81).atan()).abs() < 1e-12);
+    }
+
+    #[test]
+    fn bank_saturates_at_the_limit() {
+        let g = L1 {
+            l1: 30.0,
+            bank_max: 15f64.to_radians(),
+            g: 9.81,
+        };
+        // A point 90 deg to the right at full speed: far beyond 15 deg of bank.
+        let o = g.to_point(DVec2::ZERO, DVec2::new(25.0, 0.0), DVec2::new(0.0, 30.0));
+        assert!(o.saturated && (o.phi_d - 15f64.to_radians()).abs() < 1e-15);
+        let o = g.to_point(DVec2::ZERO, DVec2::new(25.0, 0.0), DVec2::new(0.0, -30.0));
+        assert!(o.saturated && (o.phi_d + 15f64.to_radians()).abs() < 1e-15);
+    }
+}

@@ -1,0 +1,121 @@
+//! Quadrotor position control: waypoints to velocity setpoints, with a speed limit (the
+//! reference handed inward is saturated) and waypoint switching on an acceptance radius.
+
+use glam::DVec3;
+
+/// Most waypoints a mission holds (fixed size: no allocation in the loop).
+pub const MAX_WAYPOINTS: usize = 32;
+
+/// The position loop.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Position {
+    /// Proportional gain [1/s].
+    pub kp: f64,
+    /// Horizontal / vertical speed limits [m/s].
+    pub v_max_xy: f64,
+    pub v_max_z: f64,
+    /// Distance at which a waypoint counts as reached [m].
+    pub accept_m: f64,
+    waypoints: [DVec3; MAX_WAYPOINTS],
+    n: usize,
+    active: usize,
+    /// Closest approach to each waypoint while it was the active one [m].
+    pub closest: [f64; MAX_WAYPOINTS],
+}
+
+impl Position {
+    /// A mission over `wps` (at most MAX_WAYPOINTS, NED).
+    pub fn new(
+        kp: f64,
+        v_max_xy: f64,
+        v_max_z: f64,
+        accept_m: f64,
+        wps: &[DVec3],
+    ) -> Result<Self, String> {
+        if wps.is_empty() || wps.len() > MAX_WAYPOINTS {
+            return Err(format!(
+                "give 1..{MAX_WAYPOINTS} waypoints, got {}",
+                wps.len()
+            ));
+        }
+        let mut w = [DVec3::ZERO; MAX_WAYPOINTS];
+        w[..wps.len()].copy_from_slice(wps);
+        Ok(Self {
+            kp,
+            v_max_xy,
+            v_max_z,
+            accept_m,
+            waypoints: w,
+            n: wps.len(),
+            active: 0,
+            closest: [f64::INFINITY; MAX_WAYPOINTS],
+        })
+    }
+
+    /// Index of the active waypoint.
+    pub fn active(&self) -> usize {
+        self.active
+    }
+
+    /// Number of waypoints.
+    pub fn len(&self) -> usize {
+        self.n
+    }
+
+    /// True with no waypoints (never: `new` refuses it).
+    pub fn is_empty(&self) -> bool {
+        self.n == 0
+    }
+
+    /// The active waypoint.
+    pub fn target(&self) -> DVec3 {
+        self.waypoints[self.active]
+    }
+
+    /// Velocity setpoint for position `p`; switches to the next waypoint when within the
+    /// acceptance radius (the last one is held).
+    #[inline]
+    pub fn step(&mut self, p: DVec3) -> DVec3 {
+        let d = (self.target() - p).length();
+        self.closest[self.active] = self.closest[self.active].min(d);
+        if d < self.accept_m && self.active + 1 < self.n {
+            self.active += 1;
+        }
+        let v = (self.target() - p) * self.kp;
+        let h = DVec3::new(v.x, v.y, 0.0);
+        let h = if h.length() > self.v_max_xy {
+            h * (self.v_max_xy / h.length())
+        } else {
+            h
+        };
+        DVec3::new(h.x, h.y, v.z.clamp(-self.v_max_z, self.v_max_z))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn speed_is_limited_and_waypoints_switch() {
+        let mut p = Position::new(
+            1.0,
+            2.0,
+            1.0,
+            0.5,
+            &[DVec3::new(10.0, 0.0, -5.0), DVec3::new(10.0, 10.0, -5.0)],
+        )
+        .unwrap();
+        let v = p.step(DVec3::ZERO);
+        assert!((DVec3::new(v.x, v.y, 0.0).length() - 2.0).abs() < 1e-12);
+        assert_eq!(v.z, -1.0);
+        p.step(DVec3::new(9.8, 0.0, -5.0));
+        assert_eq!(p.active(), 1);
+        assert!(p.closest[0] < 0.21);
+        // Waypoint 1 only counts from its first step as the active one.
+        assert!(p.closest[1].is_infinite());
+        p.step(DVec3::new(9.8, 0.0, -5.0));
+        assert!((p.closest[1] - DVec3::new(0.2, 10.0, 0.0).length()).abs() < 1e-12);
+        assert!(Position::new(1.0, 1.0, 1.0, 0.5, &[]).is_err());
+    }
+}

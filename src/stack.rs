@@ -1,0 +1,294 @@
+//! The quadrotor flight stack as loop kinds: position (waypoints to velocity setpoints),
+//! velocity (1.67-1.69, to attitude and thrust), attitude (1.62-1.66, to torques, then the
+//! vehicle's mixer to motor commands). The laws come from flightloop-loops, the vehicle's
+//! mass, inertia and mixer from flightloop-plant: the binary composes the two.
+//!
+//! Every node propagates origin_ns from the state sample it answers, so the plant measures
+//! sensor-to-actuator latency through the whole chain.
+
+use flightloop_loops::laws::attitude::{quat, Attitude, AttitudeLaw};
+use flightloop_loops::laws::position::Position;
+use flightloop_loops::laws::velocity::{Velocity, VelocityGains};
+use flightloop_plant::quadrotor::Quadrotor;
+use flightloop_plant::Vehicle;
+use flightloop_runtime::bus::{Publisher, Subscriber};
+use flightloop_runtime::config::{KindInfo, PortDecl};
+use flightloop_runtime::lockstep::time_ns;
+use flightloop_runtime::msg::{ActuatorCommand, AttitudeSetpoint, VehicleState, VelocitySetpoint};
+use flightloop_runtime::node::{Builder, Loop, NodeContext, NodeError};
+use flightloop_runtime::periodic::Release;
+use glam::{DQuat, DVec3};
+use std::collections::BTreeMap;
+
+fn port(port: &'static str, topic: &'static str, command: bool) -> PortDecl {
+    PortDecl {
+        port,
+        default_topic: topic,
+        command,
+        depth: 1,
+    }
+}
+
+/// The flight-stack kinds.
+pub fn kinds() -> Vec<(KindInfo, Builder)> {
+    vec![
+        (
+            KindInfo {
+                name: "quad.position",
+                description: "waypoints to velocity setpoints (params: waypoints, kp, v_max_xy, v_max_z, accept_m, yaw_deg)",
+                inputs: vec![port("state", "state", false)],
+                outputs: vec![port("velocity_sp", "velocity_sp", false)],
+            },
+            build_position as Builder,
+        ),
+        (
+            KindInfo {
+                name: "quad.velocity",
+                description: "velocity PI to attitude and thrust, (1.67-1.69) (params: vehicle, kp_xy, kp_z, ki_xy, ki_z, i_limit, tilt_max_deg, accel_z_max)",
+                inputs: vec![port("state", "state", false), port("velocity_sp", "velocity_sp", false)],
+                outputs: vec![port("attitude_sp", "attitude_sp", false)],
+            },
+            build_velocity as Builder,
+        ),
+        (
+            KindInfo {
+                name: "quad.attitude",
+                description: "quaternion attitude law (1.62-1.66) and the mixer (params: vehicle, law, wn, zeta, max_accel)",
+                inputs: vec![port("state", "state", false), port("attitude_sp", "attitude_sp", false)],
+                outputs: vec![port("actuators", "actuators", true)],
+            },
+            build_attitude as Builder,
+        ),
+    ]
+}
+
+fn perr(ctx: &NodeContext, field: &str, what: String) -> NodeError {
+    NodeError::Param {
+        loop_name: ctx.lp.name.clone(),
+        field: field.into(),
+        what,
+    }
+}
+
+fn quadrotor(ctx: &NodeContext) -> Result<Quadrotor, NodeError> {
+    let name: String = ctx.param("vehicle", "x500".to_string())?;
+    match Vehicle::load(&name).map_err(|e| perr(ctx, "vehicle", e.to_string()))? {
+        Vehicle::Quadrotor(q) => Ok(q),
+        Vehicle::FixedWing(_) => Err(perr(
+            ctx,
+            "vehicle",
+            format!("{name:?} is a fixed-wing; the quad.* loops need a quadrotor"),
+        )),
+    }
+}
+
+/// Waypoints to velocity setpoints.
+pub struct PositionNode {
+    law: Position,
+    yaw: f64,
+    state: Subscriber<VehicleState>,
+    out: Publisher<VelocitySetpoint>,
+}
+
+fn build_position(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
+    ctx.known_params(&[
+        "waypoints",
+        "kp",
+        "v_max_xy",
+        "v_max_z",
+        "accept_m",
+        "yaw_deg",
+    ])?;
+    let wps: Vec<[f64; 3]> = ctx.param("waypoints", vec![[0.0, 0.0, -10.0]])?;
+    let wps: Vec<DVec3> = wps.iter().map(|w| DVec3::from_array(*w)).collect();
+    let law = Position::new(
+        ctx.param("kp", 0.8)?,
+        ctx.param("v_max_xy", 3.0)?,
+        ctx.param("v_max_z", 1.5)?,
+        ctx.param("accept_m", 0.4)?,
+        &wps,
+    )
+    .map_err(|e| perr(ctx, "waypoints", e))?;
+    Ok(Box::new(PositionNode {
+        law,
+        yaw: ctx.param::<f64>("yaw_deg", 0.0)?.to_radians(),
+        state: ctx.input("state")?,
+        out: ctx.output("velocity_sp")?,
+    }))
+}
+
+impl Loop for PositionNode {
+    fn step(&mut self, _rel: &Release) -> Result<(), NodeError> {
+        let Some(s) = self.state.latest(time_ns())? else {
+            return Ok(());
+        };
+        let v = self.law.step(DVec3::from_array(s.sample.position_ned));
+        let mut sp = VelocitySetpoint::default();
+        sp.header.origin_ns = s.sample.header.origin_ns;
+        sp.velocity_ned = v.to_array();
+        sp.yaw = self.yaw;
+        self.out.publish(sp)?;
+        Ok(())
+    }
+
+    fn counters(&self, out: &mut BTreeMap<String, f64>) {
+        out.insert("active_waypoint".into(), self.law.active() as f64);
+        out.insert("waypoints".into(), self.law.len() as f64);
+        for i in 0..self.law.len() {
+            out.insert(format!("closest_m.{i:02}"), self.law.closest[i]);
+        }
+    }
+}
+
+/// Velocity PI to attitude and thrust.
+pub struct VelocityNode {
+    law: Velocity,
+    thrust_max: f64,
+    dt: f64,
+    state: Subscriber<VehicleState>,
+    sp: Subscriber<VelocitySetpoint>,
+    out: Publisher<AttitudeSetpoint>,
+    saturations: u64,
+}
+
+fn build_velocity(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
+    ctx.known_params(&[
+        "vehicle",
+        "kp_xy",
+        "kp_z",
+        "ki_xy",
+        "ki_z",
+        "i_limit",
+        "tilt_max_deg",
+        "accel_z_max",
+    ])?;
+    let q = quadrotor(ctx)?;
+    let g = VelocityGains {
+        kp_xy: ctx.param("kp_xy", 2.0)?,
+        kp_z: ctx.param("kp_z", 3.0)?,
+        ki_xy: ctx.param("ki_xy", 0.6)?,
+        ki_z: ctx.param("ki_z", 0.8)?,
+        i_limit: ctx.param("i_limit", 5.0)?,
+        tilt_max: ctx.param::<f64>("tilt_max_deg", 30.0)?.to_radians(),
+        accel_z_max: ctx.param("accel_z_max", 4.0)?,
+    };
+    let r = &q.p.rotors;
+    Ok(Box::new(VelocityNode {
+        law: Velocity::new(g, q.mass.m, q.p.mass.g),
+        thrust_max: 4.0 * r.motor_constant * r.max_rot_velocity * r.max_rot_velocity,
+        dt: 1.0 / ctx.lp.rate_hz as f64,
+        state: ctx.input("state")?,
+        sp: ctx.input("velocity_sp")?,
+        out: ctx.output("attitude_sp")?,
+        saturations: 0,
+    }))
+}
+
+impl Loop for VelocityNode {
+    fn step(&mut self, _rel: &Release) -> Result<(), NodeError> {
+        let now = time_ns();
+        let Some(s) = self.state.latest(now)? else {
+            return Ok(());
+        };
+        let (v_d, yaw) = match self.sp.latest(now)? {
+            Some(r) => (DVec3::from_array(r.sample.velocity_ned), r.sample.yaw),
+            None => (DVec3::ZERO, 0.0),
+        };
+        let c = self
+            .law
+            .step(v_d, DVec3::from_array(s.sample.velocity_ned), yaw, self.dt);
+        self.saturations += c.saturated as u64;
+        let mut sp = AttitudeSetpoint::default();
+        sp.header.origin_ns = s.sample.header.origin_ns;
+        sp.attitude = [c.q_d.w, c.q_d.x, c.q_d.y, c.q_d.z];
+        sp.thrust = (c.thrust / self.thrust_max).clamp(0.0, 1.0);
+        self.out.publish(sp)?;
+        Ok(())
+    }
+
+    fn counters(&self, out: &mut BTreeMap<String, f64>) {
+        out.insert("saturations".into(), self.saturations as f64);
+    }
+}
+
+/// Quaternion attitude law and the mixer.
+pub struct AttitudeNode {
+    law: Attitude,
+    quad: Quadrotor,
+    thrust_max: f64,
+    state: Subscriber<VehicleState>,
+    sp: Subscriber<AttitudeSetpoint>,
+    out: Publisher<ActuatorCommand>,
+    saturations: u64,
+}
+
+fn build_attitude(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
+    ctx.known_params(&["vehicle", "law", "wn", "zeta", "max_accel"])?;
+    let quad = quadrotor(ctx)?;
+    let law = match ctx.param("law", "angle".to_string())?.as_str() {
+        "sign" => AttitudeLaw::Sign,
+        "half" => AttitudeLaw::HalfScalar,
+        "angle" => AttitudeLaw::Angle,
+        other => {
+            return Err(perr(
+                ctx,
+                "law",
+                format!("{other:?}: use \"sign\" (1.64), \"half\" (1.65) or \"angle\" (1.66)"),
+            ))
+        }
+    };
+    let wn: f64 = ctx.param("wn", 12.0)?;
+    let zeta: f64 = ctx.param("zeta", 0.8)?;
+    // vec(q_e) ~ theta / 2: the gain on it is 2 wn^2 for a natural frequency wn in angle.
+    let kp = match law {
+        AttitudeLaw::Angle => wn * wn,
+        _ => 2.0 * wn * wn,
+    };
+    let r = &quad.p.rotors;
+    Ok(Box::new(AttitudeNode {
+        law: Attitude {
+            law,
+            kp: DVec3::splat(kp),
+            kd: DVec3::splat(2.0 * zeta * wn),
+            max_accel: DVec3::splat(ctx.param("max_accel", 60.0)?),
+        },
+        thrust_max: 4.0 * r.motor_constant * r.max_rot_velocity * r.max_rot_velocity,
+        quad,
+        state: ctx.input("state")?,
+        sp: ctx.input("attitude_sp")?,
+        out: ctx.output("actuators")?,
+        saturations: 0,
+    }))
+}
+
+impl Loop for AttitudeNode {
+    fn step(&mut self, _rel: &Release) -> Result<(), NodeError> {
+        let now = time_ns();
+        let Some(s) = self.state.latest(now)? else {
+            return Ok(());
+        };
+        let (q_d, thrust) = match self.sp.latest(now)? {
+            Some(r) => (quat(r.sample.attitude), r.sample.thrust * self.thrust_max),
+            None => (DQuat::IDENTITY, self.quad.mass.m * self.quad.p.mass.g),
+        };
+        let w = DVec3::from_array(s.sample.rates_body);
+        let (alpha, sat) = self.law.step(quat(s.sample.attitude), q_d, w, DVec3::ZERO);
+        self.saturations += sat as u64;
+        // Torque = J alpha + w x J w (the rigid body's gyroscopic term, (1.3)-(1.4)).
+        let j = self.quad.mass.j;
+        let tau = j * alpha + w.cross(j * w);
+        let u = self.quad.mix(thrust, tau);
+        let mut c = ActuatorCommand::default();
+        c.header.origin_ns = s.sample.header.origin_ns;
+        c.channels[..4].copy_from_slice(&u);
+        c.n_channels = 4;
+        c.torque_body = tau.to_array();
+        c.thrust = thrust;
+        self.out.publish(c)?;
+        Ok(())
+    }
+
+    fn counters(&self, out: &mut BTreeMap<String, f64>) {
+        out.insert("saturations".into(), self.saturations as f64);
+    }
+}
