@@ -18,8 +18,8 @@ use flightloop_runtime::node::{self, NodeSpec};
 use flightloop_runtime::{bus, report, rt, supervisor};
 use std::path::PathBuf;
 
-/// The embedded default loop set (`flightloop run` without a config).
-const DEFAULT_CONFIG: &str = include_str!("../configs/synthetic.toml");
+/// The embedded default loop set (`flightloop run` without a config): the quadrotor mission.
+const DEFAULT_CONFIG: &str = include_str!("../configs/quadrotor.toml");
 
 #[derive(Parser)]
 #[command(
@@ -34,7 +34,7 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Cmd {
-    /// Run a loop set (default: the embedded synthetic set) and report its timing.
+    /// Run a loop set (default: the embedded quadrotor mission) and report its timing.
     Run {
         /// The loop-set TOML file.
         config: Option<PathBuf>,
@@ -126,7 +126,7 @@ fn load(path: Option<&PathBuf>) -> Result<(Resolved, String)> {
         ),
         None => (
             DEFAULT_CONFIG.to_string(),
-            "(embedded synthetic.toml)".to_string(),
+            "(embedded quadrotor.toml)".to_string(),
         ),
     };
     let set = config::parse(&text, Some(&name))?;

@@ -397,7 +397,7 @@ fn ctrl_c_stops_every_loop_and_stats_snapshots_flow_meanwhile() {
     let run_id = run_dir.file_name().unwrap().to_string_lossy().to_string();
     let bus = Bus::new(&run_id, "observer").unwrap();
     let mut stats = bus
-        .subscriber::<LoopStatsSnapshot>("stats/producer", Qos::latest(), u64::MAX)
+        .subscriber::<LoopStatsSnapshot>("stats/plant", Qos::latest(), u64::MAX)
         .unwrap();
     let mut seen: Vec<u64> = vec![];
     while seen.len() < 3 && start.elapsed() < Duration::from_secs(20) {

@@ -345,6 +345,9 @@ pub fn run_node(
     let st = &ex.stats;
     let mut counters = BTreeMap::new();
     law.counters(&mut counters);
+    // JSON has no infinities: a counter that is not finite (e.g. "closest approach" to a
+    // waypoint never flown to) is left out.
+    counters.retain(|_, v| v.is_finite());
     counters.insert("late_start_releases".into(), late_start as f64);
     // Meaningful when the process runs on `alloc::RtAllocator` (the flightloop binary does).
     counters.insert("heap_allocs_in_releases".into(), (heap1 - heap0) as f64);
