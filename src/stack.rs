@@ -7,6 +7,7 @@
 //! sensor-to-actuator latency through the whole chain.
 
 use flightloop_loops::laws::attitude::{quat, Attitude, AttitudeLaw};
+use flightloop_loops::laws::estimator::{AttitudeFilter, NavFilter};
 use flightloop_loops::laws::position::Position;
 use flightloop_loops::laws::velocity::{Velocity, VelocityGains};
 use flightloop_plant::quadrotor::Quadrotor;
@@ -14,7 +15,9 @@ use flightloop_plant::Vehicle;
 use flightloop_runtime::bus::{Publisher, Subscriber};
 use flightloop_runtime::config::{KindInfo, PortDecl};
 use flightloop_runtime::lockstep::time_ns;
-use flightloop_runtime::msg::{ActuatorCommand, AttitudeSetpoint, VehicleState, VelocitySetpoint};
+use flightloop_runtime::msg::{
+    ActuatorCommand, AttitudeSetpoint, Sensors, VehicleState, VelocitySetpoint,
+};
 use flightloop_runtime::node::{Builder, Loop, NodeContext, NodeError};
 use flightloop_runtime::periodic::Release;
 use glam::{DQuat, DVec3};
@@ -49,6 +52,15 @@ pub fn kinds() -> Vec<(KindInfo, Builder)> {
                 outputs: vec![port("attitude_sp", "attitude_sp", false)],
             },
             build_velocity as Builder,
+        ),
+        (
+            KindInfo {
+                name: "estimator",
+                description: "complementary attitude filter and a Kalman filter for position / velocity from the sensors (params: kp_att, ki_att, mag_inclination_deg, sigma_a, sigma_p, sigma_v, p0)",
+                inputs: vec![port("sensors", "sensors", false)],
+                outputs: vec![port("estimate", "estimate", false)],
+            },
+            build_estimator as Builder,
         ),
         (
             KindInfo {
@@ -208,6 +220,92 @@ impl Loop for VelocityNode {
 
     fn counters(&self, out: &mut BTreeMap<String, f64>) {
         out.insert("saturations".into(), self.saturations as f64);
+    }
+}
+
+/// The navigation system: sensors to a state estimate.
+pub struct EstimatorNode {
+    att: AttitudeFilter,
+    nav: NavFilter,
+    g: f64,
+    dt: f64,
+    period_ns: u64,
+    sensors: Subscriber<Sensors>,
+    out: Publisher<VehicleState>,
+    fixes: u64,
+}
+
+fn build_estimator(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
+    ctx.known_params(&[
+        "kp_att",
+        "ki_att",
+        "mag_inclination_deg",
+        "sigma_a",
+        "sigma_p",
+        "sigma_v",
+        "p0",
+        "gps_period_s",
+    ])?;
+    let l = NavFilter::design(
+        ctx.param("gps_period_s", 0.1)?,
+        ctx.param("sigma_a", 0.5)?,
+        ctx.param("sigma_p", 0.3)?,
+        ctx.param("sigma_v", 0.05)?,
+    )
+    .map_err(|e| perr(ctx, "sigma_a", format!("the Kalman design failed: {e}")))?;
+    let p0: [f64; 3] = ctx.param("p0", [0.0, 0.0, -10.0])?;
+    let period_ns = flightloop_runtime::clock::NS_PER_S / ctx.lp.rate_hz as u64;
+    Ok(Box::new(EstimatorNode {
+        att: AttitudeFilter::new(
+            ctx.param("kp_att", 2.0)?,
+            ctx.param("ki_att", 0.5)?,
+            ctx.param::<f64>("mag_inclination_deg", 60.0)?.to_radians(),
+        ),
+        nav: NavFilter::new(l, DVec3::from_array(p0)),
+        g: 9.81,
+        dt: period_ns as f64 * 1e-9,
+        period_ns,
+        sensors: ctx.input("sensors")?,
+        out: ctx.output("estimate")?,
+        fixes: 0,
+    }))
+}
+
+impl Loop for EstimatorNode {
+    fn step(&mut self, _rel: &Release) -> Result<(), NodeError> {
+        let Some(r) = self.sensors.latest(time_ns())? else {
+            return Ok(());
+        };
+        let s = &r.sample;
+        let (gyro, accel) = (DVec3::from_array(s.gyro), DVec3::from_array(s.accel));
+        let q = self
+            .att
+            .step(gyro, accel, DVec3::from_array(s.mag), self.dt);
+        // Acceleration in NED: the specific force rotated out of the body, plus gravity.
+        self.nav
+            .predict(q * accel + DVec3::new(0.0, 0.0, self.g), self.dt);
+        if s.gps_valid != 0 {
+            let ago = s.header.stamp_ns.saturating_sub(s.gps_stamp_ns) / self.period_ns;
+            self.nav.correct(
+                DVec3::from_array(s.gps_position_ned),
+                DVec3::from_array(s.gps_velocity_ned),
+                ago as usize,
+            );
+            self.fixes += 1;
+        }
+        let mut e = VehicleState::default();
+        e.header.origin_ns = s.header.origin_ns;
+        e.position_ned = self.nav.position().to_array();
+        e.velocity_ned = self.nav.velocity().to_array();
+        e.attitude = [q.w, q.x, q.y, q.z];
+        e.rates_body = (gyro - self.att.bias).to_array();
+        e.specific_force_body = s.accel;
+        self.out.publish(e)?;
+        Ok(())
+    }
+
+    fn counters(&self, out: &mut BTreeMap<String, f64>) {
+        out.insert("gps_fixes".into(), self.fixes as f64);
     }
 }
 

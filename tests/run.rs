@@ -595,3 +595,56 @@ fn the_quadrotor_mission_in_lockstep_reaches_every_waypoint() {
         .iter()
         .all(|l| l.counters["heap_allocs_in_releases"] == 0.0));
 }
+
+#[test]
+fn the_mission_flown_on_the_estimate_passes_every_waypoint_in_truth() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let runs = tmp("quad-est");
+    let cfg = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/configs/quadrotor-estimator.toml"
+    );
+    let out = run(&[
+        "run",
+        cfg,
+        "--lockstep",
+        "--runs-dir",
+        runs.to_str().unwrap(),
+        "--json",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let rep = report_of(&out);
+    let est = rep.loops.iter().find(|l| l.name == "estimator").unwrap();
+    // 10 Hz GPS over 60 s (the first fix arrives after its 100 ms latency).
+    assert!(
+        (est.counters["gps_fixes"] - 599.0).abs() <= 2.0,
+        "{:?}",
+        est.counters
+    );
+    // The loops saw only the estimate; the truth is the plant's trajectory.
+    let traj = trajectory(&only_run_dir(&runs));
+    let rows: Vec<[f64; 3]> = traj
+        .lines()
+        .skip(1)
+        .map(|l| {
+            let v: Vec<f64> = l.split(',').take(4).map(|x| x.parse().unwrap()).collect();
+            [v[1], v[2], v[3]]
+        })
+        .collect();
+    for w in [
+        [10.0, 0.0, -10.0],
+        [10.0, 10.0, -15.0],
+        [0.0, 10.0, -15.0],
+        [0.0, 0.0, -12.0],
+    ] {
+        let d = rows
+            .iter()
+            .map(|p| ((p[0] - w[0]).powi(2) + (p[1] - w[1]).powi(2) + (p[2] - w[2]).powi(2)).sqrt())
+            .fold(f64::INFINITY, f64::min);
+        assert!(d < 1.0, "waypoint {w:?}: true closest approach {d} m");
+    }
+}

@@ -2,6 +2,7 @@
 //! fixed-size glam types. The nodes that wire them to topics live with the loop kinds.
 
 pub mod attitude;
+pub mod estimator;
 pub mod l1;
 pub mod position;
 pub mod velocity;
