@@ -55,6 +55,15 @@ pub fn kinds() -> Vec<(KindInfo, Builder)> {
         ),
         (
             KindInfo {
+                name: "probe.state",
+                description: "reads the newest state each release and does nothing else: its input-age histogram measures phase alignment",
+                inputs: vec![port("state", "state", false)],
+                outputs: vec![],
+            },
+            build_probe as Builder,
+        ),
+        (
+            KindInfo {
                 name: "estimator",
                 description: "complementary attitude filter and a Kalman filter for position / velocity from the sensors (params: kp_att, ki_att, mag_inclination_deg, sigma_a, sigma_p, sigma_v, p0)",
                 inputs: vec![port("sensors", "sensors", false)],
@@ -220,6 +229,25 @@ impl Loop for VelocityNode {
 
     fn counters(&self, out: &mut BTreeMap<String, f64>) {
         out.insert("saturations".into(), self.saturations as f64);
+    }
+}
+
+/// Reads the state (for input-age measurements).
+pub struct Probe {
+    state: Subscriber<VehicleState>,
+}
+
+fn build_probe(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
+    ctx.known_params(&[])?;
+    Ok(Box::new(Probe {
+        state: ctx.input("state")?,
+    }))
+}
+
+impl Loop for Probe {
+    fn step(&mut self, _rel: &Release) -> Result<(), NodeError> {
+        self.state.latest(time_ns())?;
+        Ok(())
     }
 }
 
