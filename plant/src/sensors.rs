@@ -1,6 +1,6 @@
 //! Sensors: gyro, accelerometer (specific force), GPS position / velocity at its own rate with
-//! latency, barometer, magnetometer and airspeed, each with white noise and (gyro, accel) a
-//! bias random walk, all from one seeded generator; ideal when configured so.
+//! latency, barometer, magnetometer and airspeed, each with white noise and a bias random
+//! walk (GPS: on position), all from one seeded generator; ideal when configured so.
 
 use glam::DVec3;
 use serde::{Deserialize, Serialize};
@@ -25,8 +25,16 @@ pub struct SensorParams {
     pub gps_pos_noise: f64,
     pub gps_vel_noise: f64,
     pub baro_noise: f64,
+    /// [m / sqrt(s)]
+    pub baro_bias_walk: f64,
     pub mag_noise: f64,
+    /// [1 / sqrt(s)] of the normalised field
+    pub mag_bias_walk: f64,
     pub airspeed_noise: f64,
+    /// [m/s / sqrt(s)]
+    pub airspeed_bias_walk: f64,
+    /// GPS position bias walk [m / sqrt(s)]
+    pub gps_bias_walk: f64,
     /// Magnetic inclination [deg] of the NED field (1, 0, tan(incl)) normalised.
     pub mag_inclination_deg: f64,
 }
@@ -44,8 +52,12 @@ impl Default for SensorParams {
             gps_pos_noise: 0.3,
             gps_vel_noise: 0.05,
             baro_noise: 0.2,
+            baro_bias_walk: 0.01,
             mag_noise: 0.005,
+            mag_bias_walk: 1e-4,
             airspeed_noise: 0.2,
+            airspeed_bias_walk: 0.005,
+            gps_bias_walk: 0.02,
             mag_inclination_deg: 60.0,
         }
     }
@@ -82,6 +94,10 @@ pub struct SensorModel {
     rng: Gaussian,
     gyro_bias: DVec3,
     accel_bias: DVec3,
+    mag_bias: DVec3,
+    gps_bias: DVec3,
+    baro_bias: f64,
+    airspeed_bias: f64,
     fixes: [Fix; 8],
     next_fix_s: f64,
     mag_ned: DVec3,
@@ -95,6 +111,10 @@ impl SensorModel {
             rng: Gaussian::new(seed),
             gyro_bias: DVec3::ZERO,
             accel_bias: DVec3::ZERO,
+            mag_bias: DVec3::ZERO,
+            gps_bias: DVec3::ZERO,
+            baro_bias: 0.0,
+            airspeed_bias: 0.0,
             fixes: [Fix::default(); 8],
             next_fix_s: 0.0,
             mag_ned: DVec3::new(inc.cos(), 0.0, inc.sin()),
@@ -117,6 +137,13 @@ impl SensorModel {
             let da = self.n3(self.p.accel_bias_walk * dt.sqrt());
             self.gyro_bias += dg;
             self.accel_bias += da;
+            let sq = dt.sqrt();
+            let dm = self.n3(self.p.mag_bias_walk * sq);
+            let dp = self.n3(self.p.gps_bias_walk * sq);
+            self.mag_bias += dm;
+            self.gps_bias += dp;
+            self.baro_bias += self.rng.normal() * self.p.baro_bias_walk * sq;
+            self.airspeed_bias += self.rng.normal() * self.p.airspeed_bias_walk * sq;
         }
         let gyro = x.w + self.gyro_bias + self.n3(k * self.p.gyro_noise);
         let accel = f_spec + self.accel_bias + self.n3(k * self.p.accel_noise);
@@ -124,7 +151,7 @@ impl SensorModel {
         let latency = if ideal { 0.0 } else { self.p.gps_latency_s };
         if t_s + 1e-12 >= self.next_fix_s {
             self.next_fix_s += 1.0 / self.p.gps_rate_hz.max(0.1);
-            let pos = x.p + self.n3(k * self.p.gps_pos_noise);
+            let pos = x.p + self.gps_bias + self.n3(k * self.p.gps_pos_noise);
             let vel = v_ned + self.n3(k * self.p.gps_vel_noise);
             if let Some(slot) = self.fixes.iter_mut().find(|f| !f.pending) {
                 *slot = Fix {
@@ -139,9 +166,11 @@ impl SensorModel {
         let mut out = Reading {
             gyro,
             accel,
-            baro_alt: -x.p.z + k * self.rng.normal() * self.p.baro_noise,
-            mag: (r_bi * self.mag_ned + self.n3(k * self.p.mag_noise)).normalize_or_zero(),
-            airspeed: (va + k * self.rng.normal() * self.p.airspeed_noise).max(0.0),
+            baro_alt: -x.p.z + self.baro_bias + k * self.rng.normal() * self.p.baro_noise,
+            mag: (r_bi * self.mag_ned + self.mag_bias + self.n3(k * self.p.mag_noise))
+                .normalize_or_zero(),
+            airspeed: (va + self.airspeed_bias + k * self.rng.normal() * self.p.airspeed_noise)
+                .max(0.0),
             ..Default::default()
         };
         // Deliver the newest fix that is due.
@@ -199,6 +228,28 @@ mod tests {
             }
         }
         assert_eq!(fixes, 10, "10 Hz over 1 s");
+    }
+
+    #[test]
+    fn noise_and_bias_walks_have_their_sizes() {
+        // Gyro at rest for 100 s: the white noise per sample is gyro_noise; the bias walks by
+        // about gyro_bias_walk sqrt(100 s) (a random walk's standard deviation).
+        let p = SensorParams::default();
+        let mut s = SensorModel::new(p, 5);
+        let x = State::default();
+        let n = 100_000;
+        let mut sq = 0.0;
+        for k in 0..n {
+            let r = s.sample(k as f64 * 1e-3, 1e-3, &x, DVec3::ZERO, 0.0);
+            sq += (r.gyro - s.gyro_bias).length_squared();
+        }
+        let white = (sq / (3.0 * n as f64)).sqrt();
+        assert!((white / p.gyro_noise - 1.0).abs() < 0.05, "white {white}");
+        let walk = s.gyro_bias.length() / 3f64.sqrt();
+        assert!(
+            walk > 0.1 * p.gyro_bias_walk * 10.0 && walk < 4.0 * p.gyro_bias_walk * 10.0,
+            "walk {walk}"
+        );
     }
 
     #[test]
