@@ -50,6 +50,17 @@ fn run(args: &[&str]) -> Output {
     Command::new(exe()).args(args).output().unwrap()
 }
 
+/// Runs flightloop, requires success and returns the JSON report.
+fn run_report(args: &[&str]) -> Report {
+    let out = run(args);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    report_of(&out)
+}
+
 fn report_of(out: &Output) -> Report {
     serde_json::from_slice(&out.stdout).unwrap_or_else(|e| {
         panic!(
@@ -64,7 +75,7 @@ fn synthetic_set_runs_and_counts_add_up() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let runs = tmp("synthetic");
     let cfg = concat!(env!("CARGO_MANIFEST_DIR"), "/configs/synthetic.toml");
-    let out = run(&[
+    let rep = run_report(&[
         "run",
         cfg,
         "--duration",
@@ -73,12 +84,6 @@ fn synthetic_set_runs_and_counts_add_up() {
         runs.to_str().unwrap(),
         "--json",
     ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let rep = report_of(&out);
     let run_dir = only_run_dir(&runs);
     for f in ["report.json", "report.md", "config.toml"] {
         assert!(run_dir.join(f).exists(), "{f} missing");
@@ -210,7 +215,7 @@ fn a_killed_child_is_reported_and_the_next_run_starts_cleanly() {
     assert_eq!(flightloop_runtime::bus::dead_node_count(), 0);
     // And the next run starts and ends cleanly.
     let runs2 = tmp("after-kill");
-    let out = run(&[
+    let rep = run_report(&[
         "run",
         cfg,
         "--duration",
@@ -219,12 +224,6 @@ fn a_killed_child_is_reported_and_the_next_run_starts_cleanly() {
         runs2.to_str().unwrap(),
         "--json",
     ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let rep = report_of(&out);
     assert!(rep.process_events.iter().all(|e| !e.failure));
     assert!(rep.loops.iter().all(|l| l.releases > 0 && l.exit == "end"));
 }
@@ -332,7 +331,7 @@ fn a_data_triggered_loop_wakes_on_its_input() {
         "kind = \"synthetic.relay\"\ntrigger = \"in\"",
     );
     std::fs::write(&path, cfg).unwrap();
-    let out = run(&[
+    let rep = run_report(&[
         "run",
         path.to_str().unwrap(),
         "--duration",
@@ -341,12 +340,6 @@ fn a_data_triggered_loop_wakes_on_its_input() {
         dir.join("runs").to_str().unwrap(),
         "--json",
     ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let rep = report_of(&out);
     let relay = rep.loops.iter().find(|l| l.name == "relay").unwrap();
     let producer = rep.loops.iter().find(|l| l.name == "producer").unwrap();
     assert_eq!(relay.trigger, "data");
@@ -450,7 +443,7 @@ fn the_plant_closes_a_loop_and_measures_end_to_end_latency() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let runs = tmp("plant");
     let cfg = concat!(env!("CARGO_MANIFEST_DIR"), "/configs/plant-hover.toml");
-    let out = run(&[
+    let rep = run_report(&[
         "run",
         cfg,
         "--duration",
@@ -459,12 +452,6 @@ fn the_plant_closes_a_loop_and_measures_end_to_end_latency() {
         runs.to_str().unwrap(),
         "--json",
     ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let rep = report_of(&out);
     let plant = rep.loops.iter().find(|l| l.name == "plant").unwrap();
     let hold = rep.loops.iter().find(|l| l.name == "hold").unwrap();
     let e2e = &plant.histograms["end_to_end"];
@@ -495,13 +482,7 @@ fn lockstep_runs_are_identical_and_hand_over_in_exactly_one_tick() {
     let mut trajs = vec![];
     for i in 0..2 {
         let runs = tmp(&format!("lockstep{i}"));
-        let out = run(&["run", cfg, "--runs-dir", runs.to_str().unwrap(), "--json"]);
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        let rep = report_of(&out);
+        let rep = run_report(&["run", cfg, "--runs-dir", runs.to_str().unwrap(), "--json"]);
         assert!(rep.lockstep && !rep.deadlines_met);
         let plant = rep.loops.iter().find(|l| l.name == "plant").unwrap();
         let hold = rep.loops.iter().find(|l| l.name == "hold").unwrap();
@@ -554,7 +535,7 @@ fn the_quadrotor_mission_in_lockstep_reaches_every_waypoint() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let runs = tmp("quad");
     let cfg = concat!(env!("CARGO_MANIFEST_DIR"), "/configs/quadrotor.toml");
-    let out = run(&[
+    let rep = run_report(&[
         "run",
         cfg,
         "--lockstep",
@@ -562,12 +543,6 @@ fn the_quadrotor_mission_in_lockstep_reaches_every_waypoint() {
         runs.to_str().unwrap(),
         "--json",
     ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let rep = report_of(&out);
     let pos = rep.loops.iter().find(|l| l.name == "position").unwrap();
     let n = pos.counters["waypoints"] as usize;
     assert_eq!(n, 5);
@@ -604,7 +579,7 @@ fn the_mission_flown_on_the_estimate_passes_every_waypoint_in_truth() {
         env!("CARGO_MANIFEST_DIR"),
         "/configs/quadrotor-estimator.toml"
     );
-    let out = run(&[
+    let rep = run_report(&[
         "run",
         cfg,
         "--lockstep",
@@ -612,12 +587,6 @@ fn the_mission_flown_on_the_estimate_passes_every_waypoint_in_truth() {
         runs.to_str().unwrap(),
         "--json",
     ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let rep = report_of(&out);
     let est = rep.loops.iter().find(|l| l.name == "estimator").unwrap();
     // 10 Hz GPS over 60 s (the first fix arrives after its 100 ms latency).
     assert!(

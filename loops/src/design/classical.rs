@@ -9,6 +9,7 @@ use std::f64::consts::PI;
 use super::analysis::{polymul, Tf};
 use super::c2d::{c2d, Method, Ss};
 use super::linalg::eig;
+use super::place::poly_from_poles;
 use super::{DesignError, Result};
 
 /// Gc = Kp + Ki / s + Kd s / (tf s + 1): PID with the derivative rolled off at 1 / tf (1.60).
@@ -154,20 +155,6 @@ pub fn lag(wc: f64, kc_low: f64) -> Result<LeadLag> {
     })
 }
 
-/// Coefficients (highest first) of prod (s - r_k), real parts.
-fn poly(roots: &[Complex<f64>]) -> Vec<f64> {
-    let mut c = vec![Complex::new(1.0, 0.0)];
-    for r in roots {
-        let mut n = vec![Complex::new(0.0, 0.0); c.len() + 1];
-        for (i, ci) in c.iter().enumerate() {
-            n[i] += ci;
-            n[i + 1] -= ci * r;
-        }
-        c = n;
-    }
-    c.iter().map(|z| z.re).collect()
-}
-
 /// SISO state space to transfer function: den = det(sI - A), num = det(sI - A + B C) - den
 /// + D den.
 pub fn ss2tf(sys: &Ss) -> Result<Tf> {
@@ -176,9 +163,9 @@ pub fn ss2tf(sys: &Ss) -> Result<Tf> {
             "ss2tf: single input and single output only".into(),
         ));
     }
-    let den = poly(&eig(&sys.a)?);
+    let den = poly_from_poles(&eig(&sys.a)?)?;
     let abc: DMatrix<f64> = &sys.a - &sys.b * &sys.c;
-    let p = poly(&eig(&abc)?);
+    let p = poly_from_poles(&eig(&abc)?)?;
     let d = sys.d[(0, 0)];
     let num: Vec<f64> = p.iter().zip(&den).map(|(x, y)| x - y + d * y).collect();
     Tf::new(num, den)

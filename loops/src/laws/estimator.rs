@@ -115,15 +115,7 @@ impl NavFilter {
             ax.p += ax.v * dt + 0.5 * ai * dt * dt;
             ax.v += ai * dt;
         }
-        let s = [
-            self.axes[0].p,
-            self.axes[1].p,
-            self.axes[2].p,
-            self.axes[0].v,
-            self.axes[1].v,
-            self.axes[2].v,
-        ];
-        self.history[self.head] = s;
+        self.history[self.head] = self.snapshot();
         self.head = (self.head + 1) % HISTORY;
         self.filled = (self.filled + 1).min(HISTORY);
     }
@@ -135,14 +127,7 @@ impl NavFilter {
         let then = if steps_ago < self.filled && steps_ago > 0 {
             self.history[(self.head + HISTORY - steps_ago) % HISTORY]
         } else {
-            [
-                self.axes[0].p,
-                self.axes[1].p,
-                self.axes[2].p,
-                self.axes[0].v,
-                self.axes[1].v,
-                self.axes[2].v,
-            ]
+            self.snapshot()
         };
         for i in 0..3 {
             let ax = &mut self.axes[i];
@@ -151,6 +136,11 @@ impl NavFilter {
             ax.p += d[0];
             ax.v += d[1];
         }
+    }
+
+    fn snapshot(&self) -> [f64; 6] {
+        let a = &self.axes;
+        [a[0].p, a[1].p, a[2].p, a[0].v, a[1].v, a[2].v]
     }
 
     pub fn position(&self) -> DVec3 {
