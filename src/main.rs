@@ -5,6 +5,7 @@ mod design_cli;
 mod plant_cli;
 mod registry;
 mod stack;
+mod stack_fw;
 
 /// Small blocks from a lock-free pool during releases, every other allocation counted (see
 /// `flightloop_runtime::alloc`).

@@ -10,6 +10,7 @@ pub fn kinds() -> Vec<(KindInfo, Builder)> {
     let mut k = flightloop_runtime::synthetic::kinds();
     k.extend(flightloop_plant::node::kinds());
     k.extend(crate::stack::kinds());
+    k.extend(crate::stack_fw::kinds());
     k
 }
 

@@ -617,3 +617,52 @@ fn the_mission_flown_on_the_estimate_passes_every_waypoint_in_truth() {
         assert!(d < 1.0, "waypoint {w:?}: true closest approach {d} m");
     }
 }
+
+#[test]
+fn the_fixed_wing_holds_the_300_m_circle_in_light_turbulence() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let runs = tmp("fw");
+    let cfg = concat!(env!("CARGO_MANIFEST_DIR"), "/configs/fixedwing.toml");
+    let rep = run_report(&[
+        "run",
+        cfg,
+        "--lockstep",
+        "--runs-dir",
+        runs.to_str().unwrap(),
+        "--json",
+    ]);
+    let guidance = rep.loops.iter().find(|l| l.name == "guidance").unwrap();
+    assert_eq!(
+        guidance.counters["on_circle"], 1.0,
+        "never reached the circle"
+    );
+    // Cross-track error on the circle (centre (300, 900), R 300 m) over the last 80 s
+    // (about one revolution at 25 m/s), and altitude held at 100 m.
+    let traj = trajectory(&only_run_dir(&runs));
+    let (mut sq, mut n, mut alt_sq) = (0.0, 0.0, 0.0);
+    for l in traj.lines().skip(1) {
+        let v: Vec<f64> = l.split(',').take(4).map(|x| x.parse().unwrap()).collect();
+        if v[0] > 100.0 {
+            let e = ((v[1] - 300.0).powi(2) + (v[2] - 900.0).powi(2)).sqrt() - 300.0;
+            sq += e * e;
+            alt_sq += (-v[3] - 100.0).powi(2);
+            n += 1.0;
+        }
+    }
+    let rms = (sq / n).sqrt();
+    assert!(n > 70_000.0);
+    assert!(rms < 2.0, "cross-track RMS {rms} m");
+    assert!(
+        (alt_sq / n).sqrt() < 3.0,
+        "altitude RMS {} m",
+        (alt_sq / n).sqrt()
+    );
+    assert_eq!(
+        rep.loops
+            .iter()
+            .find(|l| l.name == "plant")
+            .unwrap()
+            .counters["failsafe_releases"],
+        0.0
+    );
+}

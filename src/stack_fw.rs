@@ -1,0 +1,415 @@
+//! The fixed-wing flight stack as loop kinds (successive loop closure, Figure 1.13): guidance
+//! (L1 pure pursuit on lines and a loiter circle, (1.108)-(1.110)) hands airspeed, altitude
+//! and bank inward; the autopilot turns them into an attitude setpoint and throttle (altitude
+//! to pitch, airspeed to throttle, with the pitch limited to keep alpha below stall); the
+//! attitude loop runs the quaternion law (1.62-1.66) and maps the torque demand to the
+//! surfaces with the vehicle's control derivatives at the current dynamic pressure.
+
+use flightloop_loops::laws::attitude::{quat, Attitude, AttitudeLaw};
+use flightloop_loops::laws::l1::L1;
+use flightloop_plant::fixedwing::FixedWing;
+use flightloop_plant::rotation::{euler_to_quat, quat_to_euler};
+use flightloop_plant::trim::{trim, TrimRequest};
+use flightloop_plant::Vehicle;
+use flightloop_runtime::bus::{Publisher, Subscriber};
+use flightloop_runtime::config::{KindInfo, PortDecl};
+use flightloop_runtime::lockstep::time_ns;
+use flightloop_runtime::msg::{
+    ActuatorCommand, AttitudeSetpoint, Sensors, VehicleState, VelocitySetpoint,
+};
+use flightloop_runtime::node::{Builder, Loop, NodeContext, NodeError};
+use flightloop_runtime::periodic::Release;
+use glam::{DVec2, DVec3};
+use std::collections::BTreeMap;
+
+fn port(port: &'static str, topic: &'static str, command: bool) -> PortDecl {
+    PortDecl {
+        port,
+        default_topic: topic,
+        command,
+        depth: 1,
+    }
+}
+
+/// The fixed-wing kinds.
+pub fn kinds() -> Vec<(KindInfo, Builder)> {
+    vec![
+        (
+            KindInfo {
+                name: "fw.guidance",
+                description: "L1 guidance on waypoint lines then a loiter circle (params: waypoints, circle_center, radius_m, clockwise, l1_m, bank_max_deg, airspeed, altitude_m)",
+                inputs: vec![port("state", "state", false)],
+                outputs: vec![port("guidance_sp", "guidance_sp", false)],
+            },
+            build_guidance as Builder,
+        ),
+        (
+            KindInfo {
+                name: "fw.autopilot",
+                description: "altitude to pitch, airspeed to throttle, bank and coordinated yaw rate to an attitude setpoint (params: vehicle, va_trim, kp_h, ki_h, kd_h, kp_v, ki_v, pitch_min_deg, pitch_max_deg)",
+                inputs: vec![port("state", "state", false), port("sensors", "sensors", false), port("guidance_sp", "guidance_sp", false)],
+                outputs: vec![port("attitude_sp", "attitude_sp", false)],
+            },
+            build_autopilot as Builder,
+        ),
+        (
+            KindInfo {
+                name: "fw.attitude",
+                description: "quaternion attitude law (1.62-1.66) with integral action, torques to surfaces by the control derivatives (params: vehicle, va_trim, wn_roll, wn_pitch, wn_yaw, zeta, ki)",
+                inputs: vec![port("state", "state", false), port("sensors", "sensors", false), port("attitude_sp", "attitude_sp", false)],
+                outputs: vec![port("actuators", "actuators", true)],
+            },
+            build_attitude as Builder,
+        ),
+    ]
+}
+
+fn perr(ctx: &NodeContext, field: &str, what: String) -> NodeError {
+    NodeError::Param {
+        loop_name: ctx.lp.name.clone(),
+        field: field.into(),
+        what,
+    }
+}
+
+fn airplane(ctx: &NodeContext) -> Result<(Vehicle, FixedWing), NodeError> {
+    let name: String = ctx.param("vehicle", "aerosonde".to_string())?;
+    let v = Vehicle::load(&name).map_err(|e| perr(ctx, "vehicle", e.to_string()))?;
+    match &v {
+        Vehicle::FixedWing(f) => {
+            let f = f.clone();
+            Ok((v, f))
+        }
+        Vehicle::Quadrotor(_) => Err(perr(
+            ctx,
+            "vehicle",
+            format!("{name:?} is a quadrotor; the fw.* loops need a fixed-wing"),
+        )),
+    }
+}
+
+/// Most waypoints of a fixed-wing mission.
+const MAX_WP: usize = 16;
+
+/// L1 guidance: lines between waypoints, then a loiter circle.
+pub struct GuidanceNode {
+    l1: L1,
+    wps: [DVec2; MAX_WP],
+    n: usize,
+    seg: usize,
+    center: DVec2,
+    radius: f64,
+    cw: bool,
+    airspeed: f64,
+    altitude: f64,
+    state: Subscriber<VehicleState>,
+    out: Publisher<VelocitySetpoint>,
+    on_circle: bool,
+    saturations: u64,
+}
+
+fn build_guidance(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
+    ctx.known_params(&[
+        "waypoints",
+        "circle_center",
+        "radius_m",
+        "clockwise",
+        "l1_m",
+        "bank_max_deg",
+        "airspeed",
+        "altitude_m",
+    ])?;
+    let wps: Vec<[f64; 2]> = ctx.param("waypoints", vec![])?;
+    if wps.len() > MAX_WP {
+        return Err(perr(
+            ctx,
+            "waypoints",
+            format!("at most {MAX_WP} waypoints"),
+        ));
+    }
+    let mut w = [DVec2::ZERO; MAX_WP];
+    for (i, p) in wps.iter().enumerate() {
+        w[i] = DVec2::from_array(*p);
+    }
+    let radius: f64 = ctx.param("radius_m", 300.0)?;
+    let l1_m: f64 = ctx.param("l1_m", 100.0)?;
+    if !(l1_m > 0.0 && l1_m < 2.0 * radius) {
+        return Err(perr(
+            ctx,
+            "l1_m",
+            format!(
+                "{l1_m} m: L1 must be positive and below the circle's diameter {} m",
+                2.0 * radius
+            ),
+        ));
+    }
+    Ok(Box::new(GuidanceNode {
+        l1: L1 {
+            l1: l1_m,
+            bank_max: ctx.param::<f64>("bank_max_deg", 15.0)?.to_radians(),
+            g: 9.81,
+        },
+        wps: w,
+        n: wps.len(),
+        seg: 0,
+        center: DVec2::from_array(ctx.param("circle_center", [0.0, 0.0])?),
+        radius,
+        cw: ctx.param("clockwise", true)?,
+        airspeed: ctx.param("airspeed", 25.0)?,
+        altitude: ctx.param("altitude_m", 100.0)?,
+        state: ctx.input("state")?,
+        out: ctx.output("guidance_sp")?,
+        on_circle: wps.len() < 2,
+        saturations: 0,
+    }))
+}
+
+impl Loop for GuidanceNode {
+    fn step(&mut self, _rel: &Release) -> Result<(), NodeError> {
+        let Some(s) = self.state.latest(time_ns())? else {
+            return Ok(());
+        };
+        let p = DVec2::new(s.sample.position_ned[0], s.sample.position_ned[1]);
+        let v = DVec2::new(s.sample.velocity_ned[0], s.sample.velocity_ned[1]);
+        let r = if self.on_circle {
+            self.l1.circle_point(p, self.center, self.radius, self.cw)
+        } else {
+            let (a, b) = (self.wps[self.seg], self.wps[self.seg + 1]);
+            let d = (b - a).normalize_or_zero();
+            let t = (p - a).dot(d);
+            if t > (b - a).length() {
+                // Past the end of this line: the next one, or the circle.
+                if self.seg + 2 < self.n {
+                    self.seg += 1;
+                } else {
+                    self.on_circle = true;
+                }
+            }
+            let e = (p - a).perp_dot(d).abs();
+            let ahead = if e < self.l1.l1 {
+                (self.l1.l1 * self.l1.l1 - e * e).sqrt()
+            } else {
+                0.0
+            };
+            a + d * (t + ahead)
+        };
+        let o = self.l1.to_point(p, v, r);
+        self.saturations += o.saturated as u64;
+        let mut sp = VelocitySetpoint::default();
+        sp.header.origin_ns = s.sample.header.origin_ns;
+        sp.airspeed = self.airspeed;
+        sp.altitude_m = self.altitude;
+        sp.bank = o.phi_d;
+        self.out.publish(sp)?;
+        Ok(())
+    }
+
+    fn counters(&self, out: &mut BTreeMap<String, f64>) {
+        out.insert("on_circle".into(), self.on_circle as u8 as f64);
+        out.insert("segment".into(), self.seg as f64);
+        out.insert("bank_saturations".into(), self.saturations as f64);
+    }
+}
+
+/// Altitude, airspeed and bank to an attitude setpoint and throttle.
+pub struct AutopilotNode {
+    theta_trim: f64,
+    throttle_trim: f64,
+    kp_h: f64,
+    ki_h: f64,
+    kd_h: f64,
+    kp_v: f64,
+    ki_v: f64,
+    pitch_min: f64,
+    pitch_max: f64,
+    i_h: f64,
+    i_v: f64,
+    dt: f64,
+    state: Subscriber<VehicleState>,
+    sensors: Subscriber<Sensors>,
+    sp: Subscriber<VelocitySetpoint>,
+    out: Publisher<AttitudeSetpoint>,
+}
+
+fn build_autopilot(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
+    ctx.known_params(&[
+        "vehicle",
+        "va_trim",
+        "kp_h",
+        "ki_h",
+        "kd_h",
+        "kp_v",
+        "ki_v",
+        "pitch_min_deg",
+        "pitch_max_deg",
+    ])?;
+    let (v, _) = airplane(ctx)?;
+    let t = trim(&v, &TrimRequest::level(ctx.param("va_trim", 25.0)?))
+        .map_err(|e| perr(ctx, "va_trim", e.to_string()))?;
+    Ok(Box::new(AutopilotNode {
+        theta_trim: t.theta,
+        throttle_trim: t.input[3],
+        kp_h: ctx.param("kp_h", 0.02)?,
+        ki_h: ctx.param("ki_h", 0.002)?,
+        kd_h: ctx.param("kd_h", 0.03)?,
+        kp_v: ctx.param("kp_v", 0.08)?,
+        ki_v: ctx.param("ki_v", 0.02)?,
+        pitch_min: ctx.param::<f64>("pitch_min_deg", -15.0)?.to_radians(),
+        pitch_max: ctx.param::<f64>("pitch_max_deg", 20.0)?.to_radians(),
+        i_h: 0.0,
+        i_v: 0.0,
+        dt: 1.0 / ctx.lp.rate_hz as f64,
+        state: ctx.input("state")?,
+        sensors: ctx.input("sensors")?,
+        sp: ctx.input("guidance_sp")?,
+        out: ctx.output("attitude_sp")?,
+    }))
+}
+
+impl Loop for AutopilotNode {
+    fn step(&mut self, _rel: &Release) -> Result<(), NodeError> {
+        let now = time_ns();
+        let Some(s) = self.state.latest(now)? else {
+            return Ok(());
+        };
+        let Some(g) = self.sp.latest(now)? else {
+            return Ok(());
+        };
+        let va = match self.sensors.latest(now)? {
+            Some(r) if r.sample.airspeed_valid != 0 => r.sample.airspeed,
+            _ => DVec3::from_array(s.sample.velocity_ned).length(),
+        };
+        let g = g.sample;
+        let s = s.sample;
+        let h = -s.position_ned[2];
+        let h_dot = -s.velocity_ned[2];
+        let e_h = g.altitude_m - h;
+        let theta_u = self.theta_trim + self.kp_h * e_h + self.ki_h * self.i_h - self.kd_h * h_dot;
+        let theta_d = theta_u.clamp(self.pitch_min, self.pitch_max);
+        if theta_d == theta_u {
+            self.i_h = (self.i_h + e_h * self.dt).clamp(-200.0, 200.0);
+        }
+        let e_v = g.airspeed - va;
+        let thr_u = self.throttle_trim + self.kp_v * e_v + self.ki_v * self.i_v;
+        let thr = thr_u.clamp(0.0, 1.0);
+        if thr == thr_u {
+            self.i_v = (self.i_v + e_v * self.dt).clamp(-20.0, 20.0);
+        }
+        let (_, _, psi) = quat_to_euler(s.attitude);
+        let phi_d = g.bank;
+        // Coordinated turn: psi' = g tan(phi) / V, in body rates (R_IB w = (0, 0, psi')).
+        let psi_dot = 9.81 * phi_d.tan() / va.max(10.0);
+        let mut sp = AttitudeSetpoint::default();
+        sp.header.origin_ns = s.header.origin_ns;
+        sp.attitude = euler_to_quat(phi_d, theta_d, psi);
+        sp.rates_ff = [
+            -theta_d.sin() * psi_dot,
+            phi_d.sin() * theta_d.cos() * psi_dot,
+            phi_d.cos() * theta_d.cos() * psi_dot,
+        ];
+        sp.thrust = thr;
+        self.out.publish(sp)?;
+        Ok(())
+    }
+}
+
+/// The attitude law and the surface allocation.
+pub struct FwAttitudeNode {
+    law: Attitude,
+    fw: FixedWing,
+    ki: DVec3,
+    integral: DVec3,
+    dt: f64,
+    trim_de: f64,
+    state: Subscriber<VehicleState>,
+    sensors: Subscriber<Sensors>,
+    sp: Subscriber<AttitudeSetpoint>,
+    out: Publisher<ActuatorCommand>,
+    saturations: u64,
+}
+
+fn build_attitude(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
+    ctx.known_params(&[
+        "vehicle", "va_trim", "wn_roll", "wn_pitch", "wn_yaw", "zeta", "ki",
+    ])?;
+    let (v, fw) = airplane(ctx)?;
+    let t = trim(&v, &TrimRequest::level(ctx.param("va_trim", 25.0)?))
+        .map_err(|e| perr(ctx, "va_trim", e.to_string()))?;
+    let wn = DVec3::new(
+        ctx.param("wn_roll", 8.0)?,
+        ctx.param("wn_pitch", 8.0)?,
+        ctx.param("wn_yaw", 4.0)?,
+    );
+    let zeta: f64 = ctx.param("zeta", 0.8)?;
+    let ki: f64 = ctx.param("ki", 1.0)?;
+    Ok(Box::new(FwAttitudeNode {
+        law: Attitude {
+            law: AttitudeLaw::Angle,
+            kp: wn * wn,
+            kd: wn * 2.0 * zeta,
+            max_accel: DVec3::splat(200.0),
+        },
+        ki: wn * wn * ki,
+        integral: DVec3::ZERO,
+        dt: 1.0 / ctx.lp.rate_hz as f64,
+        trim_de: t.input[0],
+        fw,
+        state: ctx.input("state")?,
+        sensors: ctx.input("sensors")?,
+        sp: ctx.input("attitude_sp")?,
+        out: ctx.output("actuators")?,
+        saturations: 0,
+    }))
+}
+
+impl Loop for FwAttitudeNode {
+    fn step(&mut self, _rel: &Release) -> Result<(), NodeError> {
+        let now = time_ns();
+        let Some(s) = self.state.latest(now)? else {
+            return Ok(());
+        };
+        let Some(sp) = self.sp.latest(now)? else {
+            return Ok(());
+        };
+        let va = match self.sensors.latest(now)? {
+            Some(r) if r.sample.airspeed_valid != 0 => r.sample.airspeed,
+            _ => DVec3::from_array(s.sample.velocity_ned).length(),
+        }
+        .max(10.0);
+        let (s, sp) = (s.sample, sp.sample);
+        let q_a = quat(s.attitude);
+        let q_d = quat(sp.attitude);
+        let w = DVec3::from_array(s.rates_body);
+        let (mut alpha, sat) = self.law.step(q_a, q_d, w, DVec3::from_array(sp.rates_ff));
+        // Integral action on the attitude error against the airframe's own aerodynamic
+        // stiffness (C_m_alpha and friends), held while saturated.
+        let q_e = q_a.conjugate() * q_d;
+        let v_e = DVec3::new(q_e.x, q_e.y, q_e.z) * q_e.w.signum();
+        if !sat {
+            self.integral =
+                (self.integral + v_e * self.dt).clamp(DVec3::splat(-0.2), DVec3::splat(0.2));
+        }
+        alpha += self.ki * self.integral;
+        self.saturations += sat as u64;
+        let j = self.fw.mass.j;
+        let tau = j * alpha + w.cross(j * w);
+        // Surfaces from the control derivatives at the current dynamic pressure.
+        let a = &self.fw.p.aero;
+        let qbar = 0.5 * a.rho * va * va;
+        let m = self.fw.p.actuators.max_deflection_rad;
+        let de = (self.trim_de + tau.y / (qbar * a.s * a.c * a.c_m_delta_e)).clamp(-m, m);
+        let da = (tau.x / (qbar * a.s * a.b * a.c_ell_delta_a)).clamp(-m, m);
+        let dr = (tau.z / (qbar * a.s * a.b * a.c_n_delta_r)).clamp(-m, m);
+        let mut c = ActuatorCommand::default();
+        c.header.origin_ns = s.header.origin_ns;
+        c.channels[..4].copy_from_slice(&[de, da, dr, sp.thrust.clamp(0.0, 1.0)]);
+        c.n_channels = 4;
+        c.torque_body = tau.to_array();
+        self.out.publish(c)?;
+        Ok(())
+    }
+
+    fn counters(&self, out: &mut BTreeMap<String, f64>) {
+        out.insert("saturations".into(), self.saturations as f64);
+    }
+}
