@@ -61,6 +61,15 @@ pub fn kinds() -> Vec<(KindInfo, Builder)> {
             },
             build_attitude as Builder,
         ),
+        (
+            KindInfo {
+                name: "fw.lqr",
+                description: "longitudinal LQR-servo on airspeed and altitude (1.76-1.82, Bryson's rule), designed at start-up from the trim linearisation; lateral by the quaternion law (params: vehicle, va_trim, x_max, xi_max, u_max, rho, wn_roll, wn_yaw, zeta)",
+                inputs: vec![port("state", "state", false), port("sensors", "sensors", false), port("guidance_sp", "guidance_sp", false)],
+                outputs: vec![port("actuators", "actuators", true)],
+            },
+            build_lqr as Builder,
+        ),
     ]
 }
 
@@ -106,6 +115,8 @@ pub struct GuidanceNode {
     out: Publisher<VelocitySetpoint>,
     on_circle: bool,
     saturations: u64,
+    steps: [[f64; 3]; 4],
+    period_s: f64,
 }
 
 fn build_guidance(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
@@ -118,7 +129,15 @@ fn build_guidance(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
         "bank_max_deg",
         "airspeed",
         "altitude_m",
+        "steps",
     ])?;
+    // Optional reference steps: [t_s, d_airspeed, d_altitude] each.
+    let steps: Vec<[f64; 3]> = ctx.param("steps", vec![])?;
+    if steps.len() > 4 {
+        return Err(perr(ctx, "steps", "at most 4 steps".into()));
+    }
+    let mut st = [[f64::INFINITY, 0.0, 0.0]; 4];
+    st[..steps.len()].copy_from_slice(&steps);
     let wps: Vec<[f64; 2]> = ctx.param("waypoints", vec![])?;
     if wps.len() > MAX_WP {
         return Err(perr(
@@ -161,14 +180,25 @@ fn build_guidance(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
         out: ctx.output("guidance_sp")?,
         on_circle: wps.len() < 2,
         saturations: 0,
+        steps: st,
+        period_s: 1.0 / ctx.lp.rate_hz as f64,
     }))
 }
 
 impl Loop for GuidanceNode {
-    fn step(&mut self, _rel: &Release) -> Result<(), NodeError> {
+    fn step(&mut self, rel: &Release) -> Result<(), NodeError> {
         let Some(s) = self.state.latest(time_ns())? else {
             return Ok(());
         };
+        // Simulated or wall time since the first release [s].
+        let t_s = rel.index as f64 * self.period_s;
+        let (mut dva, mut dh) = (0.0, 0.0);
+        for st in &self.steps {
+            if t_s >= st[0] {
+                dva += st[1];
+                dh += st[2];
+            }
+        }
         let p = DVec2::new(s.sample.position_ned[0], s.sample.position_ned[1]);
         let v = DVec2::new(s.sample.velocity_ned[0], s.sample.velocity_ned[1]);
         let r = if self.on_circle {
@@ -197,8 +227,8 @@ impl Loop for GuidanceNode {
         self.saturations += o.saturated as u64;
         let mut sp = VelocitySetpoint::default();
         sp.header.origin_ns = s.sample.header.origin_ns;
-        sp.airspeed = self.airspeed;
-        sp.altitude_m = self.altitude;
+        sp.airspeed = self.airspeed + dva;
+        sp.altitude_m = self.altitude + dh;
         sp.bank = o.phi_d;
         self.out.publish(sp)?;
         Ok(())
@@ -406,6 +436,162 @@ impl Loop for FwAttitudeNode {
         c.n_channels = 4;
         c.torque_body = tau.to_array();
         self.out.publish(c)?;
+        Ok(())
+    }
+
+    fn counters(&self, out: &mut BTreeMap<String, f64>) {
+        out.insert("saturations".into(), self.saturations as f64);
+    }
+}
+
+/// Longitudinal LQR-servo (airspeed, altitude) with the lateral attitude law.
+pub struct LqrNode {
+    /// Gains on the deviations (u - V_ref, alpha - alpha0, q, theta - theta0, h - h_ref).
+    k: [[f64; 5]; 2],
+    /// Gains on the integrators of (V_ref - u, h_ref - h).
+    k_i: [[f64; 2]; 2],
+    x_i: [f64; 2],
+    alpha0: f64,
+    theta0: f64,
+    trim_dt: f64,
+    trim_de: f64,
+    lateral: Attitude,
+    fw: FixedWing,
+    dt: f64,
+    state: Subscriber<VehicleState>,
+    sensors: Subscriber<Sensors>,
+    sp: Subscriber<VelocitySetpoint>,
+    out: Publisher<ActuatorCommand>,
+    saturations: u64,
+}
+
+fn build_lqr(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
+    use flightloop_loops::design::lqr::{bryson, lqr_servo};
+    use nalgebra::DMatrix;
+    ctx.known_params(&[
+        "vehicle", "va_trim", "x_max", "xi_max", "u_max", "rho", "wn_roll", "wn_yaw", "zeta",
+    ])?;
+    let (v, fw) = airplane(ctx)?;
+    let va: f64 = ctx.param("va_trim", 25.0)?;
+    let t = trim(&v, &TrimRequest::level(va)).map_err(|e| perr(ctx, "va_trim", e.to_string()))?;
+    let lin = flightloop_plant::linear::linearize(&v, &t);
+    let a4 = lin.longitudinal.a();
+    let b4 = lin.longitudinal.b(); // inputs (delta_t, delta_e)
+                                   // Altitude appended: h' = U0 (theta - alpha) for small angles.
+    let mut a = DMatrix::zeros(5, 5);
+    a.view_mut((0, 0), (4, 4)).copy_from(&a4);
+    a[(4, 1)] = -va;
+    a[(4, 3)] = va;
+    let mut b = DMatrix::zeros(5, 2);
+    b.view_mut((0, 0), (4, 2)).copy_from(&b4);
+    let cy = DMatrix::from_row_slice(2, 5, &[1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]);
+    let x_max: Vec<f64> = ctx.param("x_max", vec![2.0, 0.1, 0.5, 0.2, 5.0])?;
+    let xi_max: Vec<f64> = ctx.param("xi_max", vec![5.0, 20.0])?;
+    let u_max: Vec<f64> = ctx.param("u_max", vec![0.3, 0.15])?;
+    let rho: f64 = ctx.param("rho", 1.0)?;
+    if x_max.len() != 5 || xi_max.len() != 2 || u_max.len() != 2 {
+        return Err(perr(ctx, "x_max", "give x_max for (u, alpha, q, theta, h), xi_max for the 2 integrators, u_max for (delta_t, delta_e)".into()));
+    }
+    let all: Vec<f64> = x_max.iter().chain(&xi_max).copied().collect();
+    let (q, r) =
+        bryson(&all, &u_max, None, None, rho).map_err(|e| perr(ctx, "x_max", e.to_string()))?;
+    let (k, ki, _) = lqr_servo(&a, &b, &cy, &q, &r)
+        .map_err(|e| perr(ctx, "x_max", format!("LQR-servo design failed: {e}")))?;
+    let wn_roll: f64 = ctx.param("wn_roll", 8.0)?;
+    let wn_yaw: f64 = ctx.param("wn_yaw", 4.0)?;
+    let zeta: f64 = ctx.param("zeta", 0.8)?;
+    let wn = DVec3::new(wn_roll, 0.0, wn_yaw);
+    Ok(Box::new(LqrNode {
+        k: [
+            [k[(0, 0)], k[(0, 1)], k[(0, 2)], k[(0, 3)], k[(0, 4)]],
+            [k[(1, 0)], k[(1, 1)], k[(1, 2)], k[(1, 3)], k[(1, 4)]],
+        ],
+        k_i: [[ki[(0, 0)], ki[(0, 1)]], [ki[(1, 0)], ki[(1, 1)]]],
+        x_i: [0.0; 2],
+        alpha0: t.alpha,
+        theta0: t.theta,
+        trim_dt: t.input[3],
+        trim_de: t.input[0],
+        lateral: Attitude {
+            law: AttitudeLaw::Angle,
+            kp: wn * wn,
+            kd: wn * 2.0 * zeta,
+            max_accel: DVec3::splat(200.0),
+        },
+        fw,
+        dt: 1.0 / ctx.lp.rate_hz as f64,
+        state: ctx.input("state")?,
+        sensors: ctx.input("sensors")?,
+        sp: ctx.input("guidance_sp")?,
+        out: ctx.output("actuators")?,
+        saturations: 0,
+    }))
+}
+
+impl Loop for LqrNode {
+    fn step(&mut self, _rel: &Release) -> Result<(), NodeError> {
+        let now = time_ns();
+        let Some(s) = self.state.latest(now)? else {
+            return Ok(());
+        };
+        let Some(g) = self.sp.latest(now)? else {
+            return Ok(());
+        };
+        let va = match self.sensors.latest(now)? {
+            Some(r) if r.sample.airspeed_valid != 0 => r.sample.airspeed,
+            _ => DVec3::from_array(s.sample.velocity_ned).length(),
+        }
+        .max(10.0);
+        let (s, g) = (s.sample, g.sample);
+        let q_a = quat(s.attitude);
+        let v_b = q_a.conjugate() * DVec3::from_array(s.velocity_ned);
+        let (phi, theta, psi) = quat_to_euler(s.attitude);
+        let w = DVec3::from_array(s.rates_body);
+        let h = -s.position_ned[2];
+        let x = [
+            va - g.airspeed,
+            v_b.z.atan2(v_b.x) - self.alpha0,
+            w.y,
+            theta - self.theta0,
+            h - g.altitude_m,
+        ];
+        // u = -K x - K_I x_I about the trim (1.82).
+        let mut u = [self.trim_dt, self.trim_de];
+        for (i, ui) in u.iter_mut().enumerate() {
+            *ui -= (0..5).map(|j| self.k[i][j] * x[j]).sum::<f64>()
+                + self.k_i[i][0] * self.x_i[0]
+                + self.k_i[i][1] * self.x_i[1];
+        }
+        let m = self.fw.p.actuators.max_deflection_rad;
+        let (dt_c, de_c) = (u[0].clamp(0.0, 1.0), u[1].clamp(-m, m));
+        let saturated = dt_c != u[0] || de_c != u[1];
+        self.saturations += saturated as u64;
+        if !saturated {
+            // x_I' = r - y (1.81): airspeed (the lon model's u, measured as Va) and altitude.
+            self.x_i[0] += (g.airspeed - va) * self.dt;
+            self.x_i[1] += (g.altitude_m - h) * self.dt;
+        }
+        // Lateral: bank to the guidance command at the current pitch and heading.
+        let q_d = quat(euler_to_quat(g.bank, theta, psi));
+        let psi_dot = 9.81 * g.bank.tan() / va;
+        let w_ff = DVec3::new(
+            -theta.sin() * psi_dot,
+            0.0,
+            phi.cos() * theta.cos() * psi_dot,
+        );
+        let (alpha, _) = self.lateral.step(q_a, q_d, w, w_ff);
+        let j = self.fw.mass.j;
+        let tau = j * alpha + w.cross(j * w);
+        let a = &self.fw.p.aero;
+        let qbar = 0.5 * a.rho * va * va;
+        let da = (tau.x / (qbar * a.s * a.b * a.c_ell_delta_a)).clamp(-m, m);
+        let dr = (tau.z / (qbar * a.s * a.b * a.c_n_delta_r)).clamp(-m, m);
+        let mut c = ActuatorCommand::default();
+        c.header.origin_ns = s.header.origin_ns;
+        c.channels[..4].copy_from_slice(&[de_c, da, dr, dt_c]);
+        c.n_channels = 4;
+        self.out.publish(c)?;
+        let _ = phi;
         Ok(())
     }
 

@@ -666,3 +666,42 @@ fn the_fixed_wing_holds_the_300_m_circle_in_light_turbulence() {
         0.0
     );
 }
+
+#[test]
+fn lqr_servo_tracks_altitude_and_airspeed_steps_with_zero_steady_state_error() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let runs = tmp("lqr");
+    let cfg = concat!(env!("CARGO_MANIFEST_DIR"), "/configs/fixedwing-lqr.toml");
+    run_report(&[
+        "run",
+        cfg,
+        "--lockstep",
+        "--runs-dir",
+        runs.to_str().unwrap(),
+        "--json",
+    ]);
+    let traj = trajectory(&only_run_dir(&runs));
+    let at = |t: f64| -> (f64, f64) {
+        let l = traj
+            .lines()
+            .skip(1)
+            .find(|l| l.split(',').next().unwrap().parse::<f64>().unwrap() >= t)
+            .unwrap();
+        let v: Vec<f64> = l.split(',').take(7).map(|x| x.parse().unwrap()).collect();
+        (-v[3], (v[4] * v[4] + v[5] * v[5] + v[6] * v[6]).sqrt())
+    };
+    // No wind: ground speed is airspeed. +10 m at 20 s, +2 m/s at 60 s; the integrators of
+    // the servo (1.81) leave no steady-state error (1 cm, 1 cm/s after 40 s of settling).
+    let (h, v) = at(59.0);
+    assert!(
+        (h - 110.0).abs() < 0.01 && (v - 25.0).abs() < 0.01,
+        "h {h} v {v}"
+    );
+    let (h, v) = at(99.9);
+    assert!(
+        (h - 110.0).abs() < 0.01 && (v - 27.0).abs() < 0.01,
+        "h {h} v {v}"
+    );
+    // It did move: mid-step the altitude is well past 105 m.
+    assert!(at(25.0).0 > 105.0);
+}
