@@ -70,6 +70,15 @@ pub fn kinds() -> Vec<(KindInfo, Builder)> {
             },
             build_lqr as Builder,
         ),
+        (
+            KindInfo {
+                name: "fw.lqg",
+                description: "fw.lqr with the state estimated by a Kalman filter from partial measurements (airspeed, altitude, pitch rate) (1.86-1.94) (params: those of fw.lqr, plus sigma_w, sigma_va, sigma_h, sigma_q)",
+                inputs: vec![port("state", "state", false), port("sensors", "sensors", false), port("guidance_sp", "guidance_sp", false)],
+                outputs: vec![port("actuators", "actuators", true)],
+            },
+            build_lqg as Builder,
+        ),
     ]
 }
 
@@ -463,14 +472,42 @@ pub struct LqrNode {
     sp: Subscriber<VelocitySetpoint>,
     out: Publisher<ActuatorCommand>,
     saturations: u64,
+    /// LQG: the Kalman filter on the deviations from trim.
+    kf: Option<Kalman>,
+    trim_va: f64,
+    trim_h: f64,
+}
+
+/// Continuous Kalman filter of the longitudinal model, stepped by Euler at the loop rate:
+/// xh' = A xh + B du + L (y - C xh) (1.83), y = (Va, h, q) deviations.
+pub struct Kalman {
+    a: nalgebra::SMatrix<f64, 5, 5>,
+    b: nalgebra::SMatrix<f64, 5, 2>,
+    c: nalgebra::SMatrix<f64, 3, 5>,
+    l: nalgebra::SMatrix<f64, 5, 3>,
+    xh: nalgebra::SVector<f64, 5>,
+    /// Largest real part of the designed estimator poles.
+    pole_max_re: f64,
+}
+
+fn build_lqg(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
+    build_servo(ctx, true)
 }
 
 fn build_lqr(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
+    build_servo(ctx, false)
+}
+
+fn build_servo(ctx: &mut NodeContext, lqg: bool) -> Result<Box<dyn Loop>, NodeError> {
     use flightloop_loops::design::lqr::{bryson, lqr_servo};
     use nalgebra::DMatrix;
-    ctx.known_params(&[
+    let mut known = vec![
         "vehicle", "va_trim", "x_max", "xi_max", "u_max", "rho", "wn_roll", "wn_yaw", "zeta",
-    ])?;
+    ];
+    if lqg {
+        known.extend(["sigma_w", "sigma_va", "sigma_h", "sigma_q"]);
+    }
+    ctx.known_params(&known)?;
     let (v, fw) = airplane(ctx)?;
     let va: f64 = ctx.param("va_trim", 25.0)?;
     let t = trim(&v, &TrimRequest::level(va)).map_err(|e| perr(ctx, "va_trim", e.to_string()))?;
@@ -497,6 +534,43 @@ fn build_lqr(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
         bryson(&all, &u_max, None, None, rho).map_err(|e| perr(ctx, "x_max", e.to_string()))?;
     let (k, ki, _) = lqr_servo(&a, &b, &cy, &q, &r)
         .map_err(|e| perr(ctx, "x_max", format!("LQR-servo design failed: {e}")))?;
+    let kf = if lqg {
+        use flightloop_loops::design::lqr::lqe;
+        // Measured: airspeed (the model's u), altitude and pitch rate; alpha and theta are not.
+        let c = DMatrix::from_row_slice(
+            3,
+            5,
+            &[
+                1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 1.0, 0.0, 0.0,
+            ],
+        );
+        let sw: f64 = ctx.param("sigma_w", 0.05)?;
+        let rn = DMatrix::from_diagonal(&nalgebra::DVector::from_vec(vec![
+            ctx.param::<f64>("sigma_va", 0.2)?.powi(2),
+            ctx.param::<f64>("sigma_h", 0.3)?.powi(2),
+            ctx.param::<f64>("sigma_q", 0.01)?.powi(2),
+        ]));
+        // Process noise on every state (model error and gusts).
+        let g = DMatrix::<f64>::identity(5, 5);
+        let qn = DMatrix::<f64>::identity(5, 5) * (sw * sw);
+        let e = lqe(&a, &g, &c, &qn, &rn)
+            .map_err(|e| perr(ctx, "sigma_w", format!("Kalman design failed: {e}")))?;
+        let pole_max_re = e
+            .poles
+            .iter()
+            .map(|p| p.re)
+            .fold(f64::NEG_INFINITY, f64::max);
+        Some(Kalman {
+            a: nalgebra::SMatrix::<f64, 5, 5>::from_fn(|i, j| a[(i, j)]),
+            b: nalgebra::SMatrix::<f64, 5, 2>::from_fn(|i, j| b[(i, j)]),
+            c: nalgebra::SMatrix::<f64, 3, 5>::from_fn(|i, j| c[(i, j)]),
+            l: nalgebra::SMatrix::<f64, 5, 3>::from_fn(|i, j| e.l[(i, j)]),
+            xh: nalgebra::SVector::<f64, 5>::zeros(),
+            pole_max_re,
+        })
+    } else {
+        None
+    };
     let wn_roll: f64 = ctx.param("wn_roll", 8.0)?;
     let wn_yaw: f64 = ctx.param("wn_yaw", 4.0)?;
     let zeta: f64 = ctx.param("zeta", 0.8)?;
@@ -525,6 +599,9 @@ fn build_lqr(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
         sp: ctx.input("guidance_sp")?,
         out: ctx.output("actuators")?,
         saturations: 0,
+        kf,
+        trim_va: va,
+        trim_h: -t.state.p.z,
     }))
 }
 
@@ -564,6 +641,14 @@ impl Loop for LqrNode {
         }
         let m = self.fw.p.actuators.max_deflection_rad;
         let (dt_c, de_c) = (u[0].clamp(0.0, 1.0), u[1].clamp(-m, m));
+        if let Some(kf) = &mut self.kf {
+            // Measurements as deviations from trim: airspeed, altitude (the estimator's h
+            // is relative to the trim altitude), pitch rate.
+            let y = nalgebra::Vector3::new(va - self.trim_va, h - self.trim_h, w.y);
+            let du = nalgebra::Vector2::new(dt_c - self.trim_dt, de_c - self.trim_de);
+            let dx = kf.a * kf.xh + kf.b * du + kf.l * (y - kf.c * kf.xh);
+            kf.xh += dx * self.dt;
+        }
         let saturated = dt_c != u[0] || de_c != u[1];
         self.saturations += saturated as u64;
         if !saturated {
@@ -591,11 +676,13 @@ impl Loop for LqrNode {
         c.channels[..4].copy_from_slice(&[de_c, da, dr, dt_c]);
         c.n_channels = 4;
         self.out.publish(c)?;
-        let _ = phi;
         Ok(())
     }
 
     fn counters(&self, out: &mut BTreeMap<String, f64>) {
         out.insert("saturations".into(), self.saturations as f64);
+        if let Some(kf) = &self.kf {
+            out.insert("estimator_pole_max_re".into(), kf.pole_max_re);
+        }
     }
 }

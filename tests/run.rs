@@ -705,3 +705,44 @@ fn lqr_servo_tracks_altitude_and_airspeed_steps_with_zero_steady_state_error() {
     // It did move: mid-step the altitude is well past 105 m.
     assert!(at(25.0).0 > 105.0);
 }
+
+#[test]
+fn lqg_from_partial_measurements_is_stable_and_tracks() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let runs = tmp("lqg");
+    let cfg = concat!(env!("CARGO_MANIFEST_DIR"), "/configs/fixedwing-lqg.toml");
+    let rep = run_report(&[
+        "run",
+        cfg,
+        "--lockstep",
+        "--runs-dir",
+        runs.to_str().unwrap(),
+        "--json",
+    ]);
+    let lqg = rep.loops.iter().find(|l| l.name == "lqg").unwrap();
+    assert!(
+        lqg.counters["estimator_pole_max_re"] < 0.0,
+        "{:?}",
+        lqg.counters
+    );
+    let traj = trajectory(&only_run_dir(&runs));
+    let last: Vec<f64> = traj
+        .lines()
+        .last()
+        .unwrap()
+        .split(',')
+        .take(7)
+        .map(|x| x.parse().unwrap())
+        .collect();
+    let v = (last[4] * last[4] + last[5] * last[5] + last[6] * last[6]).sqrt();
+    // Noisy sensors with bias walks: the servo holds what it measures, so the truth is within
+    // the airspeed sensor's bias (a few tenths of a m/s) and the baro-free altitude estimate.
+    assert!((-last[3] - 110.0).abs() < 0.5, "altitude {}", -last[3]);
+    assert!((v - 27.0).abs() < 0.5, "airspeed {v}");
+    let peak = traj
+        .lines()
+        .skip(1)
+        .map(|l| -l.split(',').nth(3).unwrap().parse::<f64>().unwrap())
+        .fold(0.0, f64::max);
+    assert!(peak < 115.0, "overshoot to {peak} m");
+}
