@@ -79,6 +79,15 @@ pub fn kinds() -> Vec<(KindInfo, Builder)> {
             },
             build_lqg as Builder,
         ),
+        (
+            KindInfo {
+                name: "fw.hinf-attitude",
+                description: "fw.attitude with the pitch channel on an H-infinity mixed-sensitivity controller (Figure 1.14) designed at start-up on theta / delta_e of the trim linearisation (params: vehicle, va_trim, ws_m, ws_wb, ws_a, wu, wn_roll, wn_yaw, zeta)",
+                inputs: vec![port("state", "state", false), port("sensors", "sensors", false), port("attitude_sp", "attitude_sp", false)],
+                outputs: vec![port("actuators", "actuators", true)],
+            },
+            build_hinf as Builder,
+        ),
     ]
 }
 
@@ -684,5 +693,156 @@ impl Loop for LqrNode {
         if let Some(kf) = &self.kf {
             out.insert("estimator_pole_max_re".into(), kf.pole_max_re);
         }
+    }
+}
+
+/// Largest controller order the H-infinity node runs (fixed-size matrices: no allocation).
+const HK: usize = 8;
+
+/// Pitch on a discretised H-infinity controller, roll and yaw on the quaternion law.
+pub struct HinfNode {
+    ad: nalgebra::SMatrix<f64, HK, HK>,
+    bd: nalgebra::SVector<f64, HK>,
+    cd: nalgebra::SVector<f64, HK>,
+    dd: f64,
+    xk: nalgebra::SVector<f64, HK>,
+    trim_de: f64,
+    gamma: f64,
+    lateral: Attitude,
+    fw: FixedWing,
+    state: Subscriber<VehicleState>,
+    sensors: Subscriber<Sensors>,
+    sp: Subscriber<AttitudeSetpoint>,
+    out: Publisher<ActuatorCommand>,
+}
+
+fn build_hinf(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
+    use flightloop_loops::design::analysis::Tf;
+    use flightloop_loops::design::c2d::{c2d, Method};
+    use flightloop_loops::design::hinfsyn::{hinfsyn, mixsyn_plant};
+    ctx.known_params(&[
+        "vehicle", "va_trim", "ws_m", "ws_wb", "ws_a", "wu", "wn_roll", "wn_yaw", "zeta",
+    ])?;
+    let (v, fw) = airplane(ctx)?;
+    let va: f64 = ctx.param("va_trim", 25.0)?;
+    let t = trim(&v, &TrimRequest::level(va)).map_err(|e| perr(ctx, "va_trim", e.to_string()))?;
+    let lin = flightloop_plant::linear::linearize(&v, &t);
+    let tfs = flightloop_plant::linear::transfer_functions(&lin.longitudinal)
+        .map_err(|e| perr(ctx, "vehicle", e))?;
+    let g = tfs
+        .iter()
+        .find(|tf| tf.output == "theta" && tf.input == "delta_e")
+        .ok_or_else(|| {
+            perr(
+                ctx,
+                "vehicle",
+                "no theta / delta_e transfer function".into(),
+            )
+        })?;
+    let g =
+        Tf::new(g.num.clone(), g.den.clone()).map_err(|e| perr(ctx, "vehicle", e.to_string()))?;
+    // W_s = (s / M + w_B) / (s + w_B A) (1.95-1.100), W_u constant.
+    let (m, wb, a) = (
+        ctx.param("ws_m", 1.5)?,
+        ctx.param("ws_wb", 5.0)?,
+        ctx.param("ws_a", 1e-3)?,
+    );
+    let ws = Tf::new(vec![1.0 / m, wb], vec![1.0, wb * a])
+        .map_err(|e| perr(ctx, "ws_m", e.to_string()))?;
+    let wu = Tf::new(vec![ctx.param("wu", 0.5)?], vec![1.0])
+        .map_err(|e| perr(ctx, "wu", e.to_string()))?;
+    let p = mixsyn_plant(&g, &ws, &wu).map_err(|e| perr(ctx, "ws_m", e.to_string()))?;
+    let h = hinfsyn(&p, 1e-5, 0.05)
+        .map_err(|e| perr(ctx, "ws_m", format!("H-infinity synthesis failed: {e}")))?;
+    let n = h.k.a.nrows();
+    if n > HK {
+        return Err(perr(
+            ctx,
+            "ws_m",
+            format!("the controller has {n} states; at most {HK} are supported"),
+        ));
+    }
+    let kd = c2d(&h.k, 1.0 / ctx.lp.rate_hz as f64, Method::Tustin(None))
+        .map_err(|e| perr(ctx, "ws_m", e.to_string()))?;
+    let mut ad = nalgebra::SMatrix::<f64, HK, HK>::zeros();
+    let mut bd = nalgebra::SVector::<f64, HK>::zeros();
+    let mut cd = nalgebra::SVector::<f64, HK>::zeros();
+    for i in 0..n {
+        for j in 0..n {
+            ad[(i, j)] = kd.a[(i, j)];
+        }
+        bd[i] = kd.b[(i, 0)];
+        cd[i] = kd.c[(0, i)];
+    }
+    let wn = DVec3::new(ctx.param("wn_roll", 8.0)?, 0.0, ctx.param("wn_yaw", 4.0)?);
+    let zeta: f64 = ctx.param("zeta", 0.8)?;
+    Ok(Box::new(HinfNode {
+        ad,
+        bd,
+        cd,
+        dd: kd.d[(0, 0)],
+        xk: nalgebra::SVector::zeros(),
+        trim_de: t.input[0],
+        gamma: h.gamma,
+        lateral: Attitude {
+            law: AttitudeLaw::Angle,
+            kp: wn * wn,
+            kd: wn * 2.0 * zeta,
+            max_accel: DVec3::splat(200.0),
+        },
+        fw,
+        state: ctx.input("state")?,
+        sensors: ctx.input("sensors")?,
+        sp: ctx.input("attitude_sp")?,
+        out: ctx.output("actuators")?,
+    }))
+}
+
+impl Loop for HinfNode {
+    fn step(&mut self, _rel: &Release) -> Result<(), NodeError> {
+        let now = time_ns();
+        let Some(s) = self.state.latest(now)? else {
+            return Ok(());
+        };
+        let Some(sp) = self.sp.latest(now)? else {
+            return Ok(());
+        };
+        let va = match self.sensors.latest(now)? {
+            Some(r) if r.sample.airspeed_valid != 0 => r.sample.airspeed,
+            _ => DVec3::from_array(s.sample.velocity_ned).length(),
+        }
+        .max(10.0);
+        let (s, sp) = (s.sample, sp.sample);
+        let (phi_d, theta_d, _) = quat_to_euler(sp.attitude);
+        let (_, theta, psi) = quat_to_euler(s.attitude);
+        // Pitch: the controller K(z) on the error e = theta_d - theta (y = r - G u).
+        let e = theta_d - theta;
+        let u = self.cd.dot(&self.xk) + self.dd * e;
+        self.xk = self.ad * self.xk + self.bd * e;
+        let m = self.fw.p.actuators.max_deflection_rad;
+        let de = (self.trim_de + u).clamp(-m, m);
+        // Roll and yaw: the quaternion law toward the bank at the current pitch and heading.
+        let q_a = quat(s.attitude);
+        let w = DVec3::from_array(s.rates_body);
+        let q_d = quat(euler_to_quat(phi_d, theta, psi));
+        let (alpha, _) = self
+            .lateral
+            .step(q_a, q_d, w, DVec3::from_array(sp.rates_ff));
+        let j = self.fw.mass.j;
+        let tau = j * alpha + w.cross(j * w);
+        let a = &self.fw.p.aero;
+        let qbar = 0.5 * a.rho * va * va;
+        let da = (tau.x / (qbar * a.s * a.b * a.c_ell_delta_a)).clamp(-m, m);
+        let dr = (tau.z / (qbar * a.s * a.b * a.c_n_delta_r)).clamp(-m, m);
+        let mut c = ActuatorCommand::default();
+        c.header.origin_ns = s.header.origin_ns;
+        c.channels[..4].copy_from_slice(&[de, da, dr, sp.thrust.clamp(0.0, 1.0)]);
+        c.n_channels = 4;
+        self.out.publish(c)?;
+        Ok(())
+    }
+
+    fn counters(&self, out: &mut BTreeMap<String, f64>) {
+        out.insert("gamma".into(), self.gamma);
     }
 }

@@ -746,3 +746,46 @@ fn lqg_from_partial_measurements_is_stable_and_tracks() {
         .fold(0.0, f64::max);
     assert!(peak < 115.0, "overshoot to {peak} m");
 }
+
+#[test]
+fn the_h_infinity_pitch_loop_flies_the_circle() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let runs = tmp("hinf");
+    let cfg = concat!(env!("CARGO_MANIFEST_DIR"), "/configs/fixedwing-hinf.toml");
+    let rep = run_report(&[
+        "run",
+        cfg,
+        "--lockstep",
+        "--runs-dir",
+        runs.to_str().unwrap(),
+        "--json",
+    ]);
+    let att = rep.loops.iter().find(|l| l.name == "attitude").unwrap();
+    // The mixed-sensitivity design met its weights: gamma below 1 means |S| < 1/|W_s| and
+    // |K S| < 1/|W_u| at every frequency (1.95-1.100).
+    assert!(
+        att.counters["gamma"] < 1.0,
+        "gamma {}",
+        att.counters["gamma"]
+    );
+    let traj = trajectory(&only_run_dir(&runs));
+    let (mut alt_sq, mut xt_sq, mut n) = (0.0, 0.0, 0.0);
+    for l in traj.lines().skip(1) {
+        let v: Vec<f64> = l.split(',').take(4).map(|x| x.parse().unwrap()).collect();
+        if v[0] > 100.0 {
+            alt_sq += (-v[3] - 100.0).powi(2);
+            xt_sq += (((v[1] - 300.0).powi(2) + (v[2] - 900.0).powi(2)).sqrt() - 300.0).powi(2);
+            n += 1.0;
+        }
+    }
+    assert!(
+        (alt_sq / n).sqrt() < 3.0,
+        "altitude RMS {}",
+        (alt_sq / n).sqrt()
+    );
+    assert!(
+        (xt_sq / n).sqrt() < 2.0,
+        "cross-track RMS {}",
+        (xt_sq / n).sqrt()
+    );
+}

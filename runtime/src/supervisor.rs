@@ -247,6 +247,15 @@ pub fn run(resolved: &Resolved, opts: &RunOptions) -> Result<(PathBuf, Report), 
         if children.iter().all(|w| w.ended.is_some()) {
             break;
         }
+        // In lockstep every loop waits for every other: one that failed stalls the rest,
+        // so the run ends (it is reported as failed).
+        if lockstep && term_sent_at.is_none() && events.iter().any(|e| e.failure) {
+            if opts.verbose {
+                eprintln!("flightloop: a loop failed in lockstep, stopping the others");
+            }
+            signal_all(&children, libc::SIGTERM);
+            term_sent_at = Some(now);
+        }
         if periodic::stop_requested() && !interrupted {
             interrupted = true;
             if opts.verbose {

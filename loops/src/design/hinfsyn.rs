@@ -441,11 +441,22 @@ pub fn hinfsyn(p: &Plant, tol: f64, margin: f64) -> Result<Hinfsyn> {
             lo = mid;
         }
     }
-    let gamma = hi * (1.0 + margin);
-    let lv = level(q, gamma).map_err(|why| DesignError::NoConvergence {
-        what: "hinfsyn".into(),
-        why: format!("gamma = {gamma} slightly above the optimum is infeasible: {why}"),
-    })?;
+    // Close to the optimum the Riccati equations become ill conditioned; if the requested
+    // margin is not enough, back off further (up to twice gamma_opt).
+    let mut m = margin.max(1e-6);
+    let (gamma, lv) = loop {
+        let gamma = hi * (1.0 + m);
+        match level(q, gamma) {
+            Ok(lv) => break (gamma, lv),
+            Err(why) if m >= 1.0 => {
+                return Err(DesignError::NoConvergence {
+                    what: "hinfsyn".into(),
+                    why: format!("no level between gamma_opt and 2 gamma_opt = {gamma} gives an accurate solution: {why}"),
+                })
+            }
+            Err(_) => m *= 2.0,
+        }
+    };
     let kn = controller(q, gamma, &lv)?;
     // Back to the original coordinates: u = ru u~, y~ = ry y.
     let k = Ss::new(
