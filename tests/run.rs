@@ -789,3 +789,43 @@ fn the_h_infinity_pitch_loop_flies_the_circle() {
         (xt_sq / n).sqrt()
     );
 }
+
+#[test]
+fn a_loop_that_fails_in_lockstep_ends_the_run() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tmp("lsfail");
+    let path = dir.join("f.toml");
+    let cfg = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/configs/plant-lockstep.toml"
+    ))
+    .unwrap()
+    .replace("kp_alt = 0.02", "kp_alt = \"strong\"");
+    std::fs::write(&path, cfg).unwrap();
+    let mut child = Command::new(exe())
+        .args([
+            "run",
+            path.to_str().unwrap(),
+            "--runs-dir",
+            dir.join("runs").to_str().unwrap(),
+            "--json",
+        ])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Liveness, not timing: without the stop the plant would wait for the dead loop's
+    // acknowledgements until the supervisor's wall limit (an hour).
+    let start = Instant::now();
+    while child.try_wait().unwrap().is_none() {
+        if start.elapsed() > Duration::from_secs(120) {
+            let _ = child.kill();
+            panic!("the lockstep run did not end after a loop failed");
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let out = child.wait_with_output().unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("loop \"hold\".params.kp_alt"), "{err}");
+}
