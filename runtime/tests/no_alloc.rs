@@ -18,6 +18,8 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 struct Counting;
 static COUNTING: AtomicBool = AtomicBool::new(false);
 static ALLOCS: AtomicU64 = AtomicU64::new(0);
+static WINDOW_START_NS: AtomicU64 = AtomicU64::new(0);
+static WINDOW_END_NS: AtomicU64 = AtomicU64::new(0);
 
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, l: Layout) -> *mut u8 {
@@ -56,6 +58,7 @@ impl Loop for SelfLoop {
         // Skipped releases (host noise) may jump over an index: compare, do not match.
         if rel.index >= WARMUP && self.counted == 0 {
             COUNTING.store(true, Ordering::SeqCst);
+            WINDOW_START_NS.store(now_ns(), Ordering::SeqCst);
         }
         if COUNTING.load(Ordering::Relaxed) {
             self.counted += 1;
@@ -66,8 +69,8 @@ impl Loop for SelfLoop {
         self.out2.publish(s)?;
         let _ = self.latest.latest(now_ns())?;
         while self.queue.recv()?.is_some() {}
-        if self.counted >= COUNTED {
-            COUNTING.store(false, Ordering::SeqCst);
+        if self.counted >= COUNTED && COUNTING.swap(false, Ordering::SeqCst) {
+            WINDOW_END_NS.store(now_ns(), Ordering::SeqCst);
         }
         Ok(())
     }
@@ -156,12 +159,14 @@ fn steady_state_releases_do_not_allocate() {
         summary.counters
     );
     // ... while iceoryx2's loans did allocate: one 48-byte block per publish, two publishes
-    // per release plus one per stats snapshot (every 100 ms: 10 or 11 in a window of 1000
-    // releases at 1 kHz, more if host stalls stretch the window), all served by the pool.
+    // per release plus one per stats snapshot (one per 100 ms of the window, however long
+    // host stalls made it), all served by the pool.
     let calls = ALLOCS.load(Ordering::SeqCst);
+    let window_ns = WINDOW_END_NS.load(Ordering::SeqCst) - WINDOW_START_NS.load(Ordering::SeqCst);
+    let snapshots = window_ns / 100_000_000;
     assert!(
-        calls >= 2 * COUNTED && calls <= 2 * COUNTED + 30,
-        "allocation calls in the window: {calls}"
+        calls >= 2 * COUNTED + snapshots.saturating_sub(1) && calls <= 2 * COUNTED + snapshots + 1,
+        "allocation calls in the window: {calls} (window {window_ns} ns)"
     );
     let (heap, pool) = release_phase_counts();
     assert_eq!(heap, 0);
