@@ -55,6 +55,18 @@ enum Cmd {
         #[arg(long)]
         json: bool,
     },
+    /// Run a loop set in one process (each loop a thread), in simulated time: the in-process
+    /// reference of `run --lockstep` (same laws, same protocol, same trajectory).
+    Sim {
+        /// The loop-set TOML file (default: the embedded set).
+        config: Option<PathBuf>,
+        #[arg(long)]
+        duration: Option<f64>,
+        #[arg(long, default_value = "runs")]
+        runs_dir: PathBuf,
+        #[arg(long)]
+        json: bool,
+    },
     /// Validate a loop set without running it.
     Check {
         /// The loop-set TOML file (default: the embedded set).
@@ -135,6 +147,65 @@ fn load(path: Option<&PathBuf>) -> Result<(Resolved, String)> {
     Ok((resolved, name))
 }
 
+/// Runs every loop of `resolved` (lockstep) as a thread of this process.
+fn sim(resolved: &Resolved, runs_dir: &std::path::Path) -> Result<report::Report> {
+    let run_dir = supervisor::create_run_dir(runs_dir)?;
+    std::fs::write(run_dir.join("config.toml"), toml::to_string(&resolved.set)?)?;
+    let run_id = supervisor::run_id_of(&run_dir);
+    let epoch_ns = flightloop_runtime::clock::now_ns() + resolved.set.run.startup_ms * 1_000_000;
+    let mut threads = vec![];
+    for lp in &resolved.set.loops {
+        let (kind, build) =
+            registry::find(&lp.kind).with_context(|| format!("unknown kind {:?}", lp.kind))?;
+        let spec = NodeSpec {
+            run_dir: run_dir.clone(),
+            run_id: run_id.clone(),
+            loop_name: lp.name.clone(),
+            epoch_ns,
+            end_ns: u64::MAX / 4,
+        };
+        let r = resolved.clone();
+        let name = lp.name.clone();
+        threads.push((
+            name.clone(),
+            std::thread::Builder::new().name(name).spawn(move || {
+                node::run_node(&r, &kind, build, &spec)
+                    .map(|_| ())
+                    .map_err(|e| e.to_string())
+            })?,
+        ));
+    }
+    let mut events = vec![];
+    let mut pending = threads;
+    while !pending.is_empty() {
+        let (done, rest): (Vec<_>, Vec<_>) =
+            pending.into_iter().partition(|(_, t)| t.is_finished());
+        pending = rest;
+        for (name, t) in done {
+            let outcome = t
+                .join()
+                .map_err(|_| anyhow::anyhow!("loop {name:?} panicked"))?;
+            if let Err(e) = outcome {
+                // The others wait for this one's ticks or acknowledgements: stop them.
+                flightloop_runtime::periodic::request_stop();
+                eprintln!("flightloop: {e}");
+                events.push(supervisor::ProcessEvent {
+                    loop_name: name,
+                    pid: std::process::id(),
+                    t_s: 0.0,
+                    what: e,
+                    failure: true,
+                });
+            }
+        }
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+    bus::cleanup_dead_nodes();
+    let rep = report::build(&run_dir, resolved, &events, false)?;
+    report::write(&run_dir, &rep)?;
+    Ok(rep)
+}
+
 fn main() {
     if let Err(e) = real_main() {
         eprintln!("flightloop: {e:#}");
@@ -183,6 +254,40 @@ fn real_main() -> Result<()> {
                 println!("run directory: {}", run_dir.display());
             }
             if rep.process_events.iter().any(|e| e.failure) {
+                std::process::exit(1);
+            }
+        }
+        Cmd::Sim {
+            config,
+            duration,
+            runs_dir,
+            json,
+        } => {
+            let (resolved, name) = load(config.as_ref())?;
+            let mut set = resolved.set.clone();
+            if let Some(d) = duration {
+                if !(d.is_finite() && d > 0.0) {
+                    bail!("--duration: {d} is not a positive number of seconds");
+                }
+                set.run.duration_s = d;
+            }
+            // Simulated time needs no real-time settings: threads share the machine freely.
+            set.run.lockstep = true;
+            set.run.fifo = false;
+            set.run.mlockall = false;
+            set.run.cpu_dma_latency = false;
+            set.run.require_rt = false;
+            for l in set.loops.iter_mut() {
+                l.core = None;
+            }
+            let resolved = config::validate(set, &registry::infos(), rt::cpu_count(), Some(&name))?;
+            let rep = sim(&resolved, &runs_dir)?;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&rep)?);
+            } else {
+                println!("{}", report::render_markdown(&rep));
+            }
+            if rep.loops.iter().any(|l| l.exit != "end") {
                 std::process::exit(1);
             }
         }

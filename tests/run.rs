@@ -829,3 +829,39 @@ fn a_loop_that_fails_in_lockstep_ends_the_run() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("loop \"hold\".params.kp_alt"), "{err}");
 }
+
+#[test]
+fn sim_in_one_process_gives_the_lockstep_trajectory_bit_for_bit() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let cfg = concat!(env!("CARGO_MANIFEST_DIR"), "/configs/quadrotor.toml");
+    let a = tmp("sim-ls");
+    run_report(&[
+        "run",
+        cfg,
+        "--lockstep",
+        "--duration",
+        "10",
+        "--runs-dir",
+        a.to_str().unwrap(),
+        "--json",
+    ]);
+    let b = tmp("sim-sim");
+    let rep = run_report(&[
+        "sim",
+        cfg,
+        "--duration",
+        "10",
+        "--runs-dir",
+        b.to_str().unwrap(),
+        "--json",
+    ]);
+    assert!(rep.lockstep);
+    assert!(
+        rep.loops.iter().all(|l| l.exit == "end"),
+        "{:?}",
+        rep.loops.iter().map(|l| &l.exit).collect::<Vec<_>>()
+    );
+    let (ta, tb) = (trajectory(&only_run_dir(&a)), trajectory(&only_run_dir(&b)));
+    assert_eq!(ta.lines().count(), 10_001);
+    assert!(ta == tb, "sim and lockstep trajectories differ");
+}

@@ -8,16 +8,20 @@
 //! publish stamps are simulated time and a sample is visible at tick k only when it is from
 //! an earlier tick, or from the master at tick k (or when the reader is the master).
 
-use core::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering};
+use core::cell::Cell;
 
 use crate::clock::now_ns;
 use crate::msg::Header;
 
-static ACTIVE: AtomicBool = AtomicBool::new(false);
-static IS_MASTER: AtomicBool = AtomicBool::new(false);
-static MASTER: AtomicU32 = AtomicU32::new(0);
-static TICK: AtomicU64 = AtomicU64::new(0);
-static SIM_NS: AtomicU64 = AtomicU64::new(0);
+// Per thread: a loop process has one loop, and `flightloop sim` runs every loop of a set as a
+// thread of one process, each with its own time base.
+thread_local! {
+    static ACTIVE: Cell<bool> = const { Cell::new(false) };
+    static IS_MASTER: Cell<bool> = const { Cell::new(false) };
+    static MASTER: Cell<u32> = const { Cell::new(0) };
+    static TICK: Cell<u64> = const { Cell::new(0) };
+    static SIM_NS: Cell<u64> = const { Cell::new(0) };
+}
 
 /// Topic of the master's ticks (and its final stop).
 pub const TICK_TOPIC: &str = "lockstep/tick";
@@ -26,35 +30,35 @@ pub const ACK_TOPIC: &str = "lockstep/ack";
 
 /// Switches this process to lockstep with the master's source id.
 pub fn enable(master_source: u32, is_master: bool) {
-    MASTER.store(master_source, Ordering::SeqCst);
-    IS_MASTER.store(is_master, Ordering::SeqCst);
-    ACTIVE.store(true, Ordering::SeqCst);
+    MASTER.set(master_source);
+    IS_MASTER.set(is_master);
+    ACTIVE.set(true);
 }
 
 /// True in lockstep.
 #[inline]
 pub fn active() -> bool {
-    ACTIVE.load(Ordering::Relaxed)
+    ACTIVE.get()
 }
 
 /// Sets the current tick and simulated time [ns].
 #[inline]
 pub fn set_time(tick: u64, sim_ns: u64) {
-    TICK.store(tick, Ordering::Relaxed);
-    SIM_NS.store(sim_ns, Ordering::Relaxed);
+    TICK.set(tick);
+    SIM_NS.set(sim_ns);
 }
 
 /// The current tick (lockstep).
 #[inline]
 pub fn tick() -> u64 {
-    TICK.load(Ordering::Relaxed)
+    TICK.get()
 }
 
 /// The time base of this process: simulated time in lockstep, CLOCK_MONOTONIC otherwise.
 #[inline]
 pub fn time_ns() -> u64 {
     if active() {
-        SIM_NS.load(Ordering::Relaxed)
+        SIM_NS.get()
     } else {
         now_ns()
     }
@@ -67,7 +71,5 @@ pub fn visible(h: &Header) -> bool {
         return true;
     }
     let k = tick();
-    h.tick < k
-        || (h.tick == k
-            && (h.source == MASTER.load(Ordering::Relaxed) || IS_MASTER.load(Ordering::Relaxed)))
+    h.tick < k || (h.tick == k && (h.source == MASTER.get() || IS_MASTER.get()))
 }
