@@ -23,7 +23,8 @@ use flightloop_runtime::periodic::Release;
 use glam::{DQuat, DVec3};
 use std::collections::BTreeMap;
 
-fn port(port: &'static str, topic: &'static str, command: bool) -> PortDecl {
+/// A port declaration with depth 1 (latest value).
+pub(crate) fn port(port: &'static str, topic: &'static str, command: bool) -> PortDecl {
     PortDecl {
         port,
         default_topic: topic,
@@ -83,7 +84,8 @@ pub fn kinds() -> Vec<(KindInfo, Builder)> {
     ]
 }
 
-fn perr(ctx: &NodeContext, field: &str, what: String) -> NodeError {
+/// A parameter error of the loop being built.
+pub(crate) fn perr(ctx: &NodeContext, field: &str, what: String) -> NodeError {
     NodeError::Param {
         loop_name: ctx.lp.name.clone(),
         field: field.into(),

@@ -5,6 +5,7 @@
 //! attitude loop runs the quaternion law (1.62-1.66) and maps the torque demand to the
 //! surfaces with the vehicle's control derivatives at the current dynamic pressure.
 
+use crate::stack::{perr, port};
 use flightloop_loops::laws::attitude::{quat, Attitude, AttitudeLaw};
 use flightloop_loops::laws::l1::L1;
 use flightloop_plant::fixedwing::FixedWing;
@@ -12,7 +13,7 @@ use flightloop_plant::rotation::{euler_to_quat, quat_to_euler};
 use flightloop_plant::trim::{trim, TrimRequest};
 use flightloop_plant::Vehicle;
 use flightloop_runtime::bus::{Publisher, Subscriber};
-use flightloop_runtime::config::{KindInfo, PortDecl};
+use flightloop_runtime::config::KindInfo;
 use flightloop_runtime::lockstep::time_ns;
 use flightloop_runtime::msg::{
     ActuatorCommand, AttitudeSetpoint, Sensors, VehicleState, VelocitySetpoint,
@@ -21,15 +22,6 @@ use flightloop_runtime::node::{Builder, Loop, NodeContext, NodeError};
 use flightloop_runtime::periodic::Release;
 use glam::{DVec2, DVec3};
 use std::collections::BTreeMap;
-
-fn port(port: &'static str, topic: &'static str, command: bool) -> PortDecl {
-    PortDecl {
-        port,
-        default_topic: topic,
-        command,
-        depth: 1,
-    }
-}
 
 /// The fixed-wing kinds.
 pub fn kinds() -> Vec<(KindInfo, Builder)> {
@@ -91,14 +83,6 @@ pub fn kinds() -> Vec<(KindInfo, Builder)> {
     ]
 }
 
-fn perr(ctx: &NodeContext, field: &str, what: String) -> NodeError {
-    NodeError::Param {
-        loop_name: ctx.lp.name.clone(),
-        field: field.into(),
-        what,
-    }
-}
-
 fn airplane(ctx: &NodeContext) -> Result<(Vehicle, FixedWing), NodeError> {
     let name: String = ctx.param("vehicle", "aerosonde".to_string())?;
     let v = Vehicle::load(&name).map_err(|e| perr(ctx, "vehicle", e.to_string()))?;
@@ -113,6 +97,30 @@ fn airplane(ctx: &NodeContext) -> Result<(Vehicle, FixedWing), NodeError> {
             format!("{name:?} is a quadrotor; the fw.* loops need a fixed-wing"),
         )),
     }
+}
+
+/// Airspeed from the airspeed sensor, or the ground speed when it has none [m/s].
+fn airspeed(
+    sensors: &mut Subscriber<Sensors>,
+    s: &VehicleState,
+    now: u64,
+) -> Result<f64, NodeError> {
+    Ok(match sensors.latest(now)? {
+        Some(r) if r.sample.airspeed_valid != 0 => r.sample.airspeed,
+        _ => DVec3::from_array(s.velocity_ned).length(),
+    })
+}
+
+/// Aileron and rudder for a roll / yaw torque demand [N m] at airspeed `va`, from the
+/// control derivatives C_ell_delta_a and C_n_delta_r (cross terms neglected), saturated.
+fn lateral_surfaces(fw: &FixedWing, va: f64, tau: DVec3) -> (f64, f64) {
+    let a = &fw.p.aero;
+    let qbar = 0.5 * a.rho * va * va;
+    let m = fw.p.actuators.max_deflection_rad;
+    (
+        (tau.x / (qbar * a.s * a.b * a.c_ell_delta_a)).clamp(-m, m),
+        (tau.z / (qbar * a.s * a.b * a.c_n_delta_r)).clamp(-m, m),
+    )
 }
 
 /// Most waypoints of a fixed-wing mission.
@@ -323,10 +331,7 @@ impl Loop for AutopilotNode {
         let Some(g) = self.sp.latest(now)? else {
             return Ok(());
         };
-        let va = match self.sensors.latest(now)? {
-            Some(r) if r.sample.airspeed_valid != 0 => r.sample.airspeed,
-            _ => DVec3::from_array(s.sample.velocity_ned).length(),
-        };
+        let va = airspeed(&mut self.sensors, &s.sample, now)?;
         let g = g.sample;
         let s = s.sample;
         let h = -s.position_ned[2];
@@ -419,11 +424,7 @@ impl Loop for FwAttitudeNode {
         let Some(sp) = self.sp.latest(now)? else {
             return Ok(());
         };
-        let va = match self.sensors.latest(now)? {
-            Some(r) if r.sample.airspeed_valid != 0 => r.sample.airspeed,
-            _ => DVec3::from_array(s.sample.velocity_ned).length(),
-        }
-        .max(10.0);
+        let va = airspeed(&mut self.sensors, &s.sample, now)?.max(10.0);
         let (s, sp) = (s.sample, sp.sample);
         let q_a = quat(s.attitude);
         let q_d = quat(sp.attitude);
@@ -446,8 +447,7 @@ impl Loop for FwAttitudeNode {
         let qbar = 0.5 * a.rho * va * va;
         let m = self.fw.p.actuators.max_deflection_rad;
         let de = (self.trim_de + tau.y / (qbar * a.s * a.c * a.c_m_delta_e)).clamp(-m, m);
-        let da = (tau.x / (qbar * a.s * a.b * a.c_ell_delta_a)).clamp(-m, m);
-        let dr = (tau.z / (qbar * a.s * a.b * a.c_n_delta_r)).clamp(-m, m);
+        let (da, dr) = lateral_surfaces(&self.fw, va, tau);
         let mut c = ActuatorCommand::default();
         c.header.origin_ns = s.header.origin_ns;
         c.channels[..4].copy_from_slice(&[de, da, dr, sp.thrust.clamp(0.0, 1.0)]);
@@ -623,11 +623,7 @@ impl Loop for LqrNode {
         let Some(g) = self.sp.latest(now)? else {
             return Ok(());
         };
-        let va = match self.sensors.latest(now)? {
-            Some(r) if r.sample.airspeed_valid != 0 => r.sample.airspeed,
-            _ => DVec3::from_array(s.sample.velocity_ned).length(),
-        }
-        .max(10.0);
+        let va = airspeed(&mut self.sensors, &s.sample, now)?.max(10.0);
         let (s, g) = (s.sample, g.sample);
         let q_a = quat(s.attitude);
         let v_b = q_a.conjugate() * DVec3::from_array(s.velocity_ned);
@@ -676,10 +672,7 @@ impl Loop for LqrNode {
         let (alpha, _) = self.lateral.step(q_a, q_d, w, w_ff);
         let j = self.fw.mass.j;
         let tau = j * alpha + w.cross(j * w);
-        let a = &self.fw.p.aero;
-        let qbar = 0.5 * a.rho * va * va;
-        let da = (tau.x / (qbar * a.s * a.b * a.c_ell_delta_a)).clamp(-m, m);
-        let dr = (tau.z / (qbar * a.s * a.b * a.c_n_delta_r)).clamp(-m, m);
+        let (da, dr) = lateral_surfaces(&self.fw, va, tau);
         let mut c = ActuatorCommand::default();
         c.header.origin_ns = s.header.origin_ns;
         c.channels[..4].copy_from_slice(&[de_c, da, dr, dt_c]);
@@ -807,11 +800,7 @@ impl Loop for HinfNode {
         let Some(sp) = self.sp.latest(now)? else {
             return Ok(());
         };
-        let va = match self.sensors.latest(now)? {
-            Some(r) if r.sample.airspeed_valid != 0 => r.sample.airspeed,
-            _ => DVec3::from_array(s.sample.velocity_ned).length(),
-        }
-        .max(10.0);
+        let va = airspeed(&mut self.sensors, &s.sample, now)?.max(10.0);
         let (s, sp) = (s.sample, sp.sample);
         let (phi_d, theta_d, _) = quat_to_euler(sp.attitude);
         let (_, theta, psi) = quat_to_euler(s.attitude);
@@ -830,10 +819,7 @@ impl Loop for HinfNode {
             .step(q_a, q_d, w, DVec3::from_array(sp.rates_ff));
         let j = self.fw.mass.j;
         let tau = j * alpha + w.cross(j * w);
-        let a = &self.fw.p.aero;
-        let qbar = 0.5 * a.rho * va * va;
-        let da = (tau.x / (qbar * a.s * a.b * a.c_ell_delta_a)).clamp(-m, m);
-        let dr = (tau.z / (qbar * a.s * a.b * a.c_n_delta_r)).clamp(-m, m);
+        let (da, dr) = lateral_surfaces(&self.fw, va, tau);
         let mut c = ActuatorCommand::default();
         c.header.origin_ns = s.header.origin_ns;
         c.channels[..4].copy_from_slice(&[de, da, dr, sp.thrust.clamp(0.0, 1.0)]);

@@ -618,6 +618,21 @@ fn the_mission_flown_on_the_estimate_passes_every_waypoint_in_truth() {
     }
 }
 
+/// Cross-track RMS on the loiter circle of the fixed-wing configs (centre (300, 900), R 300 m)
+/// and altitude RMS about 100 m, over t > 100 s of the run's trajectory, with the sample count.
+fn circle_errors(run_dir: &Path) -> (f64, f64, usize) {
+    let (mut xt, mut alt, mut n) = (0.0, 0.0, 0usize);
+    for l in trajectory(run_dir).lines().skip(1) {
+        let v: Vec<f64> = l.split(',').take(4).map(|x| x.parse().unwrap()).collect();
+        if v[0] > 100.0 {
+            xt += (((v[1] - 300.0).powi(2) + (v[2] - 900.0).powi(2)).sqrt() - 300.0).powi(2);
+            alt += (-v[3] - 100.0).powi(2);
+            n += 1;
+        }
+    }
+    ((xt / n as f64).sqrt(), (alt / n as f64).sqrt(), n)
+}
+
 #[test]
 fn the_fixed_wing_holds_the_300_m_circle_in_light_turbulence() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
@@ -638,25 +653,10 @@ fn the_fixed_wing_holds_the_300_m_circle_in_light_turbulence() {
     );
     // Cross-track error on the circle (centre (300, 900), R 300 m) over the last 80 s
     // (about one revolution at 25 m/s), and altitude held at 100 m.
-    let traj = trajectory(&only_run_dir(&runs));
-    let (mut sq, mut n, mut alt_sq) = (0.0, 0.0, 0.0);
-    for l in traj.lines().skip(1) {
-        let v: Vec<f64> = l.split(',').take(4).map(|x| x.parse().unwrap()).collect();
-        if v[0] > 100.0 {
-            let e = ((v[1] - 300.0).powi(2) + (v[2] - 900.0).powi(2)).sqrt() - 300.0;
-            sq += e * e;
-            alt_sq += (-v[3] - 100.0).powi(2);
-            n += 1.0;
-        }
-    }
-    let rms = (sq / n).sqrt();
-    assert!(n > 70_000.0);
+    let (rms, alt_rms, n) = circle_errors(&only_run_dir(&runs));
+    assert!(n > 70_000);
     assert!(rms < 2.0, "cross-track RMS {rms} m");
-    assert!(
-        (alt_sq / n).sqrt() < 3.0,
-        "altitude RMS {} m",
-        (alt_sq / n).sqrt()
-    );
+    assert!(alt_rms < 3.0, "altitude RMS {alt_rms} m");
     assert_eq!(
         rep.loops
             .iter()
@@ -768,26 +768,9 @@ fn the_h_infinity_pitch_loop_flies_the_circle() {
         "gamma {}",
         att.counters["gamma"]
     );
-    let traj = trajectory(&only_run_dir(&runs));
-    let (mut alt_sq, mut xt_sq, mut n) = (0.0, 0.0, 0.0);
-    for l in traj.lines().skip(1) {
-        let v: Vec<f64> = l.split(',').take(4).map(|x| x.parse().unwrap()).collect();
-        if v[0] > 100.0 {
-            alt_sq += (-v[3] - 100.0).powi(2);
-            xt_sq += (((v[1] - 300.0).powi(2) + (v[2] - 900.0).powi(2)).sqrt() - 300.0).powi(2);
-            n += 1.0;
-        }
-    }
-    assert!(
-        (alt_sq / n).sqrt() < 3.0,
-        "altitude RMS {}",
-        (alt_sq / n).sqrt()
-    );
-    assert!(
-        (xt_sq / n).sqrt() < 2.0,
-        "cross-track RMS {}",
-        (xt_sq / n).sqrt()
-    );
+    let (rms, alt_rms, _) = circle_errors(&only_run_dir(&runs));
+    assert!(alt_rms < 3.0, "altitude RMS {alt_rms} m");
+    assert!(rms < 2.0, "cross-track RMS {rms} m");
 }
 
 #[test]
