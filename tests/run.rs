@@ -475,6 +475,32 @@ fn trajectory(run_dir: &Path) -> String {
     std::fs::read_to_string(run_dir.join("trajectory.csv")).unwrap()
 }
 
+/// The plant's trajectory as rows (t, pn, pe, pd, vn, ve, vd, q0, qx, qy, qz, p, q, r).
+fn trajectory_rows(run_dir: &Path) -> Vec<Vec<f64>> {
+    trajectory(run_dir)
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').map(|v| v.parse().unwrap()).collect())
+        .collect()
+}
+
+/// Runs `configs/<name>` in lockstep into a fresh runs directory: its report and run dir.
+fn lockstep_run(name: &str, extra: &[&str]) -> (Report, PathBuf) {
+    let runs = tmp(name);
+    let cfg = format!("{}/configs/{name}", env!("CARGO_MANIFEST_DIR"));
+    let mut args = vec![
+        "run",
+        cfg.as_str(),
+        "--lockstep",
+        "--runs-dir",
+        runs.to_str().unwrap(),
+        "--json",
+    ];
+    args.extend_from_slice(extra);
+    let rep = run_report(&args);
+    (rep, only_run_dir(&runs))
+}
+
 #[test]
 fn lockstep_runs_are_identical_and_hand_over_in_exactly_one_tick() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
@@ -533,16 +559,7 @@ fn lockstep_needs_a_master_at_the_base_rate() {
 #[test]
 fn the_quadrotor_mission_in_lockstep_reaches_every_waypoint() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
-    let runs = tmp("quad");
-    let cfg = concat!(env!("CARGO_MANIFEST_DIR"), "/configs/quadrotor.toml");
-    let rep = run_report(&[
-        "run",
-        cfg,
-        "--lockstep",
-        "--runs-dir",
-        runs.to_str().unwrap(),
-        "--json",
-    ]);
+    let (rep, _) = lockstep_run("quadrotor.toml", &[]);
     let pos = rep.loops.iter().find(|l| l.name == "position").unwrap();
     let n = pos.counters["waypoints"] as usize;
     assert_eq!(n, 5);
@@ -574,19 +591,7 @@ fn the_quadrotor_mission_in_lockstep_reaches_every_waypoint() {
 #[test]
 fn the_mission_flown_on_the_estimate_passes_every_waypoint_in_truth() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
-    let runs = tmp("quad-est");
-    let cfg = concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/configs/quadrotor-estimator.toml"
-    );
-    let rep = run_report(&[
-        "run",
-        cfg,
-        "--lockstep",
-        "--runs-dir",
-        runs.to_str().unwrap(),
-        "--json",
-    ]);
+    let (rep, run_dir) = lockstep_run("quadrotor-estimator.toml", &[]);
     let est = rep.loops.iter().find(|l| l.name == "estimator").unwrap();
     // 10 Hz GPS over 60 s (the first fix arrives after its 100 ms latency).
     assert!(
@@ -595,14 +600,9 @@ fn the_mission_flown_on_the_estimate_passes_every_waypoint_in_truth() {
         est.counters
     );
     // The loops saw only the estimate; the truth is the plant's trajectory.
-    let traj = trajectory(&only_run_dir(&runs));
-    let rows: Vec<[f64; 3]> = traj
-        .lines()
-        .skip(1)
-        .map(|l| {
-            let v: Vec<f64> = l.split(',').take(4).map(|x| x.parse().unwrap()).collect();
-            [v[1], v[2], v[3]]
-        })
+    let rows: Vec<[f64; 3]> = trajectory_rows(&run_dir)
+        .iter()
+        .map(|v| [v[1], v[2], v[3]])
         .collect();
     for w in [
         [10.0, 0.0, -10.0],
@@ -622,8 +622,7 @@ fn the_mission_flown_on_the_estimate_passes_every_waypoint_in_truth() {
 /// and altitude RMS about 100 m, over t > 100 s of the run's trajectory, with the sample count.
 fn circle_errors(run_dir: &Path) -> (f64, f64, usize) {
     let (mut xt, mut alt, mut n) = (0.0, 0.0, 0usize);
-    for l in trajectory(run_dir).lines().skip(1) {
-        let v: Vec<f64> = l.split(',').take(4).map(|x| x.parse().unwrap()).collect();
+    for v in trajectory_rows(run_dir) {
         if v[0] > 100.0 {
             xt += (((v[1] - 300.0).powi(2) + (v[2] - 900.0).powi(2)).sqrt() - 300.0).powi(2);
             alt += (-v[3] - 100.0).powi(2);
@@ -636,16 +635,7 @@ fn circle_errors(run_dir: &Path) -> (f64, f64, usize) {
 #[test]
 fn the_fixed_wing_holds_the_300_m_circle_in_light_turbulence() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
-    let runs = tmp("fw");
-    let cfg = concat!(env!("CARGO_MANIFEST_DIR"), "/configs/fixedwing.toml");
-    let rep = run_report(&[
-        "run",
-        cfg,
-        "--lockstep",
-        "--runs-dir",
-        runs.to_str().unwrap(),
-        "--json",
-    ]);
+    let (rep, run_dir) = lockstep_run("fixedwing.toml", &[]);
     let guidance = rep.loops.iter().find(|l| l.name == "guidance").unwrap();
     assert_eq!(
         guidance.counters["on_circle"], 1.0,
@@ -653,7 +643,7 @@ fn the_fixed_wing_holds_the_300_m_circle_in_light_turbulence() {
     );
     // Cross-track error on the circle (centre (300, 900), R 300 m) over the last 80 s
     // (about one revolution at 25 m/s), and altitude held at 100 m.
-    let (rms, alt_rms, n) = circle_errors(&only_run_dir(&runs));
+    let (rms, alt_rms, n) = circle_errors(&run_dir);
     assert!(n > 70_000);
     assert!(rms < 2.0, "cross-track RMS {rms} m");
     assert!(alt_rms < 3.0, "altitude RMS {alt_rms} m");
@@ -670,24 +660,10 @@ fn the_fixed_wing_holds_the_300_m_circle_in_light_turbulence() {
 #[test]
 fn lqr_servo_tracks_altitude_and_airspeed_steps_with_zero_steady_state_error() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
-    let runs = tmp("lqr");
-    let cfg = concat!(env!("CARGO_MANIFEST_DIR"), "/configs/fixedwing-lqr.toml");
-    run_report(&[
-        "run",
-        cfg,
-        "--lockstep",
-        "--runs-dir",
-        runs.to_str().unwrap(),
-        "--json",
-    ]);
-    let traj = trajectory(&only_run_dir(&runs));
+    let (_, run_dir) = lockstep_run("fixedwing-lqr.toml", &[]);
+    let rows = trajectory_rows(&run_dir);
     let at = |t: f64| -> (f64, f64) {
-        let l = traj
-            .lines()
-            .skip(1)
-            .find(|l| l.split(',').next().unwrap().parse::<f64>().unwrap() >= t)
-            .unwrap();
-        let v: Vec<f64> = l.split(',').take(7).map(|x| x.parse().unwrap()).collect();
+        let v = rows.iter().find(|v| v[0] >= t).unwrap();
         (-v[3], (v[4] * v[4] + v[5] * v[5] + v[6] * v[6]).sqrt())
     };
     // No wind: ground speed is airspeed. +10 m at 20 s, +2 m/s at 60 s; the integrators of
@@ -709,57 +685,28 @@ fn lqr_servo_tracks_altitude_and_airspeed_steps_with_zero_steady_state_error() {
 #[test]
 fn lqg_from_partial_measurements_is_stable_and_tracks() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
-    let runs = tmp("lqg");
-    let cfg = concat!(env!("CARGO_MANIFEST_DIR"), "/configs/fixedwing-lqg.toml");
-    let rep = run_report(&[
-        "run",
-        cfg,
-        "--lockstep",
-        "--runs-dir",
-        runs.to_str().unwrap(),
-        "--json",
-    ]);
+    let (rep, run_dir) = lockstep_run("fixedwing-lqg.toml", &[]);
     let lqg = rep.loops.iter().find(|l| l.name == "lqg").unwrap();
     assert!(
         lqg.counters["estimator_pole_max_re"] < 0.0,
         "{:?}",
         lqg.counters
     );
-    let traj = trajectory(&only_run_dir(&runs));
-    let last: Vec<f64> = traj
-        .lines()
-        .last()
-        .unwrap()
-        .split(',')
-        .take(7)
-        .map(|x| x.parse().unwrap())
-        .collect();
+    let rows = trajectory_rows(&run_dir);
+    let last = rows.last().unwrap();
     let v = (last[4] * last[4] + last[5] * last[5] + last[6] * last[6]).sqrt();
     // Noisy sensors with bias walks: the servo holds what it measures, so the truth is within
     // the airspeed sensor's bias (a few tenths of a m/s) and the baro-free altitude estimate.
     assert!((-last[3] - 110.0).abs() < 0.5, "altitude {}", -last[3]);
     assert!((v - 27.0).abs() < 0.5, "airspeed {v}");
-    let peak = traj
-        .lines()
-        .skip(1)
-        .map(|l| -l.split(',').nth(3).unwrap().parse::<f64>().unwrap())
-        .fold(0.0, f64::max);
+    let peak = rows.iter().map(|v| -v[3]).fold(0.0, f64::max);
     assert!(peak < 115.0, "overshoot to {peak} m");
 }
 
 #[test]
 fn the_h_infinity_pitch_loop_flies_the_circle() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
-    let runs = tmp("hinf");
-    let cfg = concat!(env!("CARGO_MANIFEST_DIR"), "/configs/fixedwing-hinf.toml");
-    let rep = run_report(&[
-        "run",
-        cfg,
-        "--lockstep",
-        "--runs-dir",
-        runs.to_str().unwrap(),
-        "--json",
-    ]);
+    let (rep, run_dir) = lockstep_run("fixedwing-hinf.toml", &[]);
     let att = rep.loops.iter().find(|l| l.name == "attitude").unwrap();
     // The mixed-sensitivity design met its weights: gamma below 1 means |S| < 1/|W_s| and
     // |K S| < 1/|W_u| at every frequency (1.95-1.100).
@@ -768,7 +715,7 @@ fn the_h_infinity_pitch_loop_flies_the_circle() {
         "gamma {}",
         att.counters["gamma"]
     );
-    let (rms, alt_rms, _) = circle_errors(&only_run_dir(&runs));
+    let (rms, alt_rms, _) = circle_errors(&run_dir);
     assert!(alt_rms < 3.0, "altitude RMS {alt_rms} m");
     assert!(rms < 2.0, "cross-track RMS {rms} m");
 }

@@ -5,6 +5,8 @@ use flightloop_loops::design::analysis::{polymul, Tf};
 use flightloop_loops::design::c2d::Ss;
 use flightloop_loops::design::hinfsyn::{hinfsyn, mixsyn_plant, Plant};
 use flightloop_loops::design::DesignError;
+mod common;
+
 use nalgebra::{Complex, DMatrix};
 
 fn chapter_example() -> Plant {
@@ -119,13 +121,8 @@ fn violated_assumptions_are_named() {
 
 #[test]
 fn gamma_matches_slycot() {
-    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../tests/fixtures/design.json");
-    let f: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
-    let m = |v: &serde_json::Value| {
-        let r: Vec<Vec<f64>> = serde_json::from_value(v.clone()).unwrap();
-        DMatrix::from_fn(r.len(), r[0].len(), |i, j| r[i][j])
-    };
+    let f = common::fixtures();
+    let m = common::m;
     for case in f["hinfsyn"].as_array().unwrap() {
         let sys = Ss::new(
             m(&case["A"]),

@@ -14,26 +14,9 @@ use flightloop_loops::design::lqr::{dlqe, dlqr, lqe, lqr};
 use flightloop_loops::design::place::{acker, closed_loop_poles, ctrb, matrix_rank, obsv, place};
 use flightloop_loops::design::riccati::{care, dare};
 use nalgebra::{Complex, DMatrix};
-use serde_json::Value;
 
-fn fixtures() -> Value {
-    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../tests/fixtures/design.json");
-    serde_json::from_str(&std::fs::read_to_string(path).expect("tests/fixtures/design.json"))
-        .unwrap()
-}
-
-fn m(v: &Value) -> DMatrix<f64> {
-    let rows: Vec<Vec<f64>> = serde_json::from_value(v.clone())
-        .or_else(|_| serde_json::from_value::<Vec<f64>>(v.clone()).map(|r| vec![r]))
-        .unwrap();
-    let (r, c) = (rows.len(), rows[0].len());
-    DMatrix::from_fn(r, c, |i, j| rows[i][j])
-}
-
-fn poles(v: &Value) -> Vec<Complex<f64>> {
-    let p: Vec<[f64; 2]> = serde_json::from_value(v.clone()).unwrap();
-    p.iter().map(|z| Complex::new(z[0], z[1])).collect()
-}
+mod common;
+use common::{fixtures, m, poles};
 
 fn rel(a: &DMatrix<f64>, b: &DMatrix<f64>) -> f64 {
     (a - b).norm() / b.norm().max(1e-300)

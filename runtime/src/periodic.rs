@@ -157,7 +157,7 @@ impl Executive {
         loop {
             let Some(rel) = (match trigger {
                 Trigger::Time => self.wait_time(),
-                Trigger::Data { listener, input } => self.wait_data(listener, input),
+                Trigger::Data { listener, .. } => self.wait_data(listener),
             }) else {
                 return Ok(if stop_requested() {
                     Exit::Stopped
@@ -239,11 +239,7 @@ impl Executive {
     }
 
     /// Blocks until the trigger input has data; None at the end or on a stop request.
-    fn wait_data(
-        &mut self,
-        listener: &Listener<ipc::Service>,
-        _input: &Rc<RefCell<InputStats>>,
-    ) -> Option<Release> {
+    fn wait_data(&mut self, listener: &Listener<ipc::Service>) -> Option<Release> {
         loop {
             let now = now_ns();
             if now >= self.schedule.end_ns || stop_requested() {

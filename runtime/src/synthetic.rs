@@ -127,9 +127,9 @@ impl Loop for Relay {
             newest = Some(s);
         }
         spin_for(self.work_ns);
-        if let Some(mut s) = newest {
-            // Keep origin_ns: the latency chain runs through the relay.
-            s.header.seq = 0;
+        if let Some(s) = newest {
+            // Republished as is: the publisher sets its own seq and stamp, origin_ns stays,
+            // so the latency chain runs through the relay.
             self.out.publish(s)?;
             self.forwarded += 1;
         }

@@ -374,15 +374,6 @@ fn controller(p: &Plant, g: f64, lv: &Level) -> Result<Ss> {
     Ss::new(ak, bk, ck, dk, None)
 }
 
-/// Whether level `gamma` is feasible for `p` (the conditions of the synthesis theorem), with
-/// the reason when it is not.
-pub fn feasible(p: &Plant, gamma: f64) -> std::result::Result<(), String> {
-    let nz = normalise(p).map_err(|e| e.to_string())?;
-    level(&nz.p, gamma).map(|lv| {
-        let _ = lv;
-    })
-}
-
 /// Central H-infinity controller for `p` by bisection on gamma (relative tolerance `tol`),
 /// built at gamma_opt (1 + `margin`) (e.g. 0.01: slightly suboptimal, well conditioned).
 pub fn hinfsyn(p: &Plant, tol: f64, margin: f64) -> Result<Hinfsyn> {
