@@ -3,6 +3,8 @@
 
 mod design_cli;
 mod plant_cli;
+mod plots;
+mod record;
 mod registry;
 mod stack;
 mod stack_fw;
@@ -201,9 +203,33 @@ fn sim(resolved: &Resolved, runs_dir: &std::path::Path) -> Result<report::Report
         std::thread::sleep(std::time::Duration::from_millis(5));
     }
     bus::cleanup_dead_nodes();
-    let rep = report::build(&run_dir, resolved, &events, false)?;
-    report::write(&run_dir, &rep)?;
+    let mut rep = report::build(&run_dir, resolved, &events, false)?;
+    add_plots(&run_dir, resolved, &mut rep)?;
     Ok(rep)
+}
+
+/// Draws the run's plots, lists its files in the report and rewrites report.json / .md.
+fn add_plots(
+    run_dir: &std::path::Path,
+    resolved: &Resolved,
+    rep: &mut report::Report,
+) -> Result<()> {
+    for f in ["trajectory.csv", "log.csv"] {
+        if run_dir.join(f).exists() {
+            rep.files.push(f.to_string());
+        }
+    }
+    match plots::write_all(run_dir, resolved) {
+        Ok(files) => rep.files.extend(
+            files
+                .iter()
+                .filter_map(|p| p.file_name())
+                .map(|f| f.to_string_lossy().into_owned()),
+        ),
+        Err(e) => rep.notes.push(format!("plots not drawn: {e}")),
+    }
+    report::write(run_dir, rep)?;
+    Ok(())
 }
 
 fn main() {
@@ -246,7 +272,8 @@ fn real_main() -> Result<()> {
                     .context("cannot serialise the resolved config")?,
                 verbose: !json,
             };
-            let (run_dir, rep) = supervisor::run(&resolved, &opts)?;
+            let (run_dir, mut rep) = supervisor::run(&resolved, &opts)?;
+            add_plots(&run_dir, &resolved, &mut rep)?;
             if json {
                 println!("{}", serde_json::to_string_pretty(&rep)?);
             } else {

@@ -11,6 +11,7 @@ pub fn kinds() -> Vec<(KindInfo, Builder)> {
     k.extend(flightloop_plant::node::kinds());
     k.extend(crate::stack::kinds());
     k.extend(crate::stack_fw::kinds());
+    k.extend(crate::record::kinds());
     k
 }
 

@@ -20,6 +20,7 @@ use flightloop_runtime::msg::{
 };
 use flightloop_runtime::node::{Builder, Loop, NodeContext, NodeError};
 use flightloop_runtime::periodic::Release;
+use flightloop_runtime::stats::ErrorStat;
 use glam::{DQuat, DVec3};
 use std::collections::BTreeMap;
 
@@ -30,6 +31,7 @@ pub(crate) fn port(port: &'static str, topic: &'static str, command: bool) -> Po
         default_topic: topic,
         command,
         depth: 1,
+        optional: false,
     }
 }
 
@@ -111,6 +113,7 @@ pub struct PositionNode {
     yaw: f64,
     state: Subscriber<VehicleState>,
     out: Publisher<VelocitySetpoint>,
+    path_error: ErrorStat,
 }
 
 fn build_position(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
@@ -137,6 +140,7 @@ fn build_position(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
         yaw: ctx.param::<f64>("yaw_deg", 0.0)?.to_radians(),
         state: ctx.input("state")?,
         out: ctx.output("velocity_sp")?,
+        path_error: ErrorStat::default(),
     }))
 }
 
@@ -145,6 +149,8 @@ impl Loop for PositionNode {
         let Some(s) = self.state.latest(time_ns())? else {
             return Ok(());
         };
+        let p = DVec3::from_array(s.sample.position_ned);
+        self.path_error.record(self.law.path_error(p));
         let v = self.law.step(DVec3::from_array(s.sample.position_ned));
         let mut sp = VelocitySetpoint::default();
         sp.header.origin_ns = s.sample.header.origin_ns;
@@ -157,6 +163,7 @@ impl Loop for PositionNode {
     fn counters(&self, out: &mut BTreeMap<String, f64>) {
         out.insert("active_waypoint".into(), self.law.active() as f64);
         out.insert("waypoints".into(), self.law.len() as f64);
+        self.path_error.emit("path_error_m", out);
         for i in 0..self.law.len() {
             out.insert(format!("closest_m.{i:02}"), self.law.closest[i]);
         }

@@ -7,7 +7,7 @@
 
 use crate::stack::{perr, port};
 use flightloop_loops::laws::attitude::{quat, Attitude, AttitudeLaw};
-use flightloop_loops::laws::l1::L1;
+use flightloop_loops::laws::l1::{Fillet, L1};
 use flightloop_plant::fixedwing::FixedWing;
 use flightloop_plant::rotation::{euler_to_quat, quat_to_euler};
 use flightloop_plant::trim::{trim, TrimRequest};
@@ -20,6 +20,7 @@ use flightloop_runtime::msg::{
 };
 use flightloop_runtime::node::{Builder, Loop, NodeContext, NodeError};
 use flightloop_runtime::periodic::Release;
+use flightloop_runtime::stats::ErrorStat;
 use glam::{DVec2, DVec3};
 use std::collections::BTreeMap;
 
@@ -29,7 +30,7 @@ pub fn kinds() -> Vec<(KindInfo, Builder)> {
         (
             KindInfo {
                 name: "fw.guidance",
-                description: "L1 guidance on waypoint lines then a loiter circle (params: waypoints, circle_center, radius_m, clockwise, l1_m, bank_max_deg, airspeed, altitude_m)",
+                description: "L1 guidance (1.108-1.110) on waypoint legs, joined by arcs of radius fillet_m when given, then a loiter circle (params: waypoints, fillet_m, circle_center, radius_m, clockwise, l1_m, bank_max_deg, airspeed, altitude_m, steps)",
                 inputs: vec![port("state", "state", false)],
                 outputs: vec![port("guidance_sp", "guidance_sp", false)],
             },
@@ -140,9 +141,16 @@ pub struct GuidanceNode {
     state: Subscriber<VehicleState>,
     out: Publisher<VelocitySetpoint>,
     on_circle: bool,
+    /// Fillet at waypoint i (joining leg i - 1 to leg i), when `fillet_m` asks for arcs.
+    fillets: [Option<Fillet>; MAX_WP],
+    on_arc: bool,
     saturations: u64,
     steps: [[f64; 3]; 4],
     period_s: f64,
+    /// Cross-track error on the legs and arcs, and on the loiter circle once captured.
+    xt_path: ErrorStat,
+    xt_circle: ErrorStat,
+    circle_captured: bool,
 }
 
 fn build_guidance(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
@@ -156,6 +164,7 @@ fn build_guidance(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
         "airspeed",
         "altitude_m",
         "steps",
+        "fillet_m",
     ])?;
     // Optional reference steps: [t_s, d_airspeed, d_altitude] each.
     let steps: Vec<[f64; 3]> = ctx.param("steps", vec![])?;
@@ -178,6 +187,33 @@ fn build_guidance(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
     }
     let radius: f64 = ctx.param("radius_m", 300.0)?;
     let l1_m: f64 = ctx.param("l1_m", 100.0)?;
+    let fillet_m: f64 = ctx.param("fillet_m", 0.0)?;
+    let mut fillets = [None; MAX_WP];
+    if fillet_m > 0.0 {
+        if l1_m >= 2.0 * fillet_m {
+            return Err(perr(
+                ctx,
+                "fillet_m",
+                format!("{fillet_m} m: L1 ({l1_m} m) must be below the arcs' diameter"),
+            ));
+        }
+        for i in 1..wps.len().saturating_sub(1) {
+            fillets[i] = Fillet::new(w[i - 1], w[i], w[i + 1], fillet_m);
+            if fillets[i].is_none() {
+                return Err(perr(
+                    ctx,
+                    "fillet_m",
+                    format!("{fillet_m} m: no arc of this radius fits at waypoint {i} (legs collinear or too short); use a smaller radius"),
+                ));
+            }
+        }
+    } else if fillet_m < 0.0 {
+        return Err(perr(
+            ctx,
+            "fillet_m",
+            format!("{fillet_m}: must be >= 0 (0 = sharp corners)"),
+        ));
+    }
     if !(l1_m > 0.0 && l1_m < 2.0 * radius) {
         return Err(perr(
             ctx,
@@ -205,9 +241,14 @@ fn build_guidance(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
         state: ctx.input("state")?,
         out: ctx.output("guidance_sp")?,
         on_circle: wps.len() < 2,
+        fillets,
+        on_arc: false,
         saturations: 0,
         steps: st,
         period_s: 1.0 / ctx.lp.rate_hz as f64,
+        xt_path: ErrorStat::default(),
+        xt_circle: ErrorStat::default(),
+        circle_captured: false,
     }))
 }
 
@@ -228,20 +269,45 @@ impl Loop for GuidanceNode {
         let p = DVec2::new(s.sample.position_ned[0], s.sample.position_ned[1]);
         let v = DVec2::new(s.sample.velocity_ned[0], s.sample.velocity_ned[1]);
         let r = if self.on_circle {
+            let e = (p - self.center).length() - self.radius;
+            // Captured: within 5 m of the circle and flying along it (velocity within 15 deg
+            // of the tangent); the entry transient is not tracking error.
+            let radial = (p - self.center).normalize_or_zero();
+            let along = v.normalize_or_zero().dot(radial).abs() < 15f64.to_radians().sin();
+            self.circle_captured |= e.abs() < 5.0 && along;
+            if self.circle_captured {
+                self.xt_circle.record(e);
+            }
             self.l1.circle_point(p, self.center, self.radius, self.cw)
+        } else if let (true, Some(f)) = (self.on_arc, self.fillets[self.seg + 1]) {
+            // On the arc at waypoint seg + 1 until past its end (half-plane through z2).
+            self.xt_path.record((p - f.center).length() - f.radius);
+            if (p - f.end).dot(f.q2) >= 0.0 {
+                self.on_arc = false;
+                self.seg += 1;
+            }
+            self.l1.circle_point(p, f.center, f.radius, f.cw)
         } else {
             let (a, b) = (self.wps[self.seg], self.wps[self.seg + 1]);
             let d = (b - a).normalize_or_zero();
             let t = (p - a).dot(d);
-            if t > (b - a).length() {
-                // Past the end of this line: the next one, or the circle.
-                if self.seg + 2 < self.n {
+            // The leg ends where the arc to the next one starts, or at its waypoint.
+            let end = match self.fillets.get(self.seg + 1).copied().flatten() {
+                Some(f) => (f.start - a).dot(d),
+                None => (b - a).length(),
+            };
+            if t > end {
+                // Past the end of this leg: the arc, the next leg, or the circle.
+                if self.fillets.get(self.seg + 1).copied().flatten().is_some() {
+                    self.on_arc = true;
+                } else if self.seg + 2 < self.n {
                     self.seg += 1;
                 } else {
                     self.on_circle = true;
                 }
             }
             let e = (p - a).perp_dot(d).abs();
+            self.xt_path.record(e);
             let ahead = if e < self.l1.l1 {
                 (self.l1.l1 * self.l1.l1 - e * e).sqrt()
             } else {
@@ -264,6 +330,8 @@ impl Loop for GuidanceNode {
         out.insert("on_circle".into(), self.on_circle as u8 as f64);
         out.insert("segment".into(), self.seg as f64);
         out.insert("bank_saturations".into(), self.saturations as f64);
+        self.xt_path.emit("cross_track_path_m", out);
+        self.xt_circle.emit("cross_track_circle_m", out);
     }
 }
 
@@ -285,6 +353,8 @@ pub struct AutopilotNode {
     sensors: Subscriber<Sensors>,
     sp: Subscriber<VelocitySetpoint>,
     out: Publisher<AttitudeSetpoint>,
+    err_alt: ErrorStat,
+    err_va: ErrorStat,
 }
 
 fn build_autopilot(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
@@ -319,10 +389,17 @@ fn build_autopilot(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
         sensors: ctx.input("sensors")?,
         sp: ctx.input("guidance_sp")?,
         out: ctx.output("attitude_sp")?,
+        err_alt: ErrorStat::default(),
+        err_va: ErrorStat::default(),
     }))
 }
 
 impl Loop for AutopilotNode {
+    fn counters(&self, out: &mut BTreeMap<String, f64>) {
+        self.err_alt.emit("altitude_error_m", out);
+        self.err_va.emit("airspeed_error_mps", out);
+    }
+
     fn step(&mut self, _rel: &Release) -> Result<(), NodeError> {
         let now = time_ns();
         let Some(s) = self.state.latest(now)? else {
@@ -343,6 +420,8 @@ impl Loop for AutopilotNode {
             self.i_h = (self.i_h + e_h * self.dt).clamp(-200.0, 200.0);
         }
         let e_v = g.airspeed - va;
+        self.err_alt.record(e_h);
+        self.err_va.record(e_v);
         let thr_u = self.throttle_trim + self.kp_v * e_v + self.ki_v * self.i_v;
         let thr = thr_u.clamp(0.0, 1.0);
         if thr == thr_u {
@@ -485,6 +564,8 @@ pub struct LqrNode {
     kf: Option<Kalman>,
     trim_va: f64,
     trim_h: f64,
+    err_alt: ErrorStat,
+    err_va: ErrorStat,
 }
 
 /// Continuous Kalman filter of the longitudinal model, stepped by Euler at the loop rate:
@@ -611,6 +692,8 @@ fn build_servo(ctx: &mut NodeContext, lqg: bool) -> Result<Box<dyn Loop>, NodeEr
         kf,
         trim_va: va,
         trim_h: -t.state.p.z,
+        err_alt: ErrorStat::default(),
+        err_va: ErrorStat::default(),
     }))
 }
 
@@ -637,6 +720,8 @@ impl Loop for LqrNode {
             theta - self.theta0,
             h - g.altitude_m,
         ];
+        self.err_va.record(x[0]);
+        self.err_alt.record(x[4]);
         // u = -K x - K_I x_I about the trim (1.82).
         let mut u = [self.trim_dt, self.trim_de];
         for (i, ui) in u.iter_mut().enumerate() {
@@ -683,6 +768,8 @@ impl Loop for LqrNode {
 
     fn counters(&self, out: &mut BTreeMap<String, f64>) {
         out.insert("saturations".into(), self.saturations as f64);
+        self.err_alt.emit("altitude_error_m", out);
+        self.err_va.emit("airspeed_error_mps", out);
         if let Some(kf) = &self.kf {
             out.insert("estimator_pole_max_re".into(), kf.pole_max_re);
         }

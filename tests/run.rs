@@ -559,7 +559,7 @@ fn lockstep_needs_a_master_at_the_base_rate() {
 #[test]
 fn the_quadrotor_mission_in_lockstep_reaches_every_waypoint() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
-    let (rep, _) = lockstep_run("quadrotor.toml", &[]);
+    let (rep, run_dir) = lockstep_run("quadrotor.toml", &[]);
     let pos = rep.loops.iter().find(|l| l.name == "position").unwrap();
     let n = pos.counters["waypoints"] as usize;
     assert_eq!(n, 5);
@@ -571,6 +571,51 @@ fn the_quadrotor_mission_in_lockstep_reaches_every_waypoint() {
     for i in 0..n {
         let d = pos.counters[&format!("closest_m.{i:02}")];
         assert!(d < 1.0, "waypoint {i}: closest approach {d} m");
+    }
+    // Distance to the planned segment, measured by the position loop every release: the
+    // legs are flown at 3 m/s with 0.4 m acceptance, so the corners are cut by well under
+    // 1.5 m and the error is mostly a fraction of a metre.
+    let track = rep
+        .tracking
+        .iter()
+        .find(|t| t.loop_name == "position" && t.name == "path_error_m")
+        .expect("the position loop reports its path error");
+    assert!(
+        track.samples + 2 >= pos.releases && track.samples <= pos.releases,
+        "one per release with a state: {track:?}"
+    );
+    assert!(track.rms < 0.5 && track.max < 1.5, "{track:?}");
+    // The state / setpoint log: one row per recorder release, its state the plant's own.
+    let log = std::fs::read_to_string(run_dir.join("log.csv")).unwrap();
+    let header: Vec<&str> = log.lines().next().unwrap().split(',').collect();
+    assert_eq!(header[..4], ["t_s", "pn", "pe", "pd"]);
+    let rows: Vec<Vec<String>> = log
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').map(str::to_string).collect())
+        .collect();
+    assert!((rows.len() as i64 - 3000).abs() <= 1, "{} rows", rows.len());
+    let traj = trajectory_rows(&run_dir);
+    for row in rows.iter().step_by(250) {
+        let t: f64 = row[0].parse().unwrap();
+        let x = traj
+            .iter()
+            .find(|r| (r[0] - t).abs() < 1e-9)
+            .expect("the logged state is one the plant published");
+        for c in 1..4 {
+            assert_eq!(row[c].parse::<f64>().unwrap(), x[c], "t {t} column {c}");
+        }
+        assert!(!row[24].is_empty(), "actuator columns filled");
+    }
+    for p in [
+        "plot_top.png",
+        "plot_altitude.png",
+        "plot_attitude.png",
+        "plot_tracking.png",
+        "plot_latency.png",
+    ] {
+        let bytes = std::fs::read(run_dir.join(p)).unwrap_or_default();
+        assert!(bytes.starts_with(b"\x89PNG"), "{p} is a PNG");
     }
     // Ends hovering at the last waypoint (0, 0, -12): 12 m up, within a metre.
     let plant = rep.loops.iter().find(|l| l.name == "plant").unwrap();
@@ -647,6 +692,19 @@ fn the_fixed_wing_holds_the_300_m_circle_in_light_turbulence() {
     assert!(n > 70_000);
     assert!(rms < 2.0, "cross-track RMS {rms} m");
     assert!(alt_rms < 3.0, "altitude RMS {alt_rms} m");
+    // The guidance loop's own measure agrees: from capture on the circle, and on the legs
+    // and their 200 m arcs.
+    let metric = |name: &str| {
+        rep.tracking
+            .iter()
+            .find(|t| t.loop_name == "guidance" && t.name == name)
+            .unwrap_or_else(|| panic!("no {name} in {:?}", rep.tracking))
+            .clone()
+    };
+    let circle = metric("cross_track_circle_m");
+    assert!(circle.samples > 4000 && circle.rms < 2.0, "{circle:?}");
+    let path = metric("cross_track_path_m");
+    assert!(path.samples > 1000 && path.rms < 2.0, "{path:?}");
     assert_eq!(
         rep.loops
             .iter()
@@ -794,4 +852,55 @@ fn sim_in_one_process_gives_the_lockstep_trajectory_bit_for_bit() {
     let (ta, tb) = (trajectory(&only_run_dir(&a)), trajectory(&only_run_dir(&b)));
     assert_eq!(ta.lines().count(), 10_001);
     assert!(ta == tb, "sim and lockstep trajectories differ");
+}
+
+#[test]
+fn phase_auto_sets_the_phase_from_the_warm_up_response_time() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let runs = tmp("phase-auto");
+    let hover = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/configs/plant-hover.toml"
+    ))
+    .unwrap();
+    let cfg = runs.join("auto.toml");
+    std::fs::write(
+        &cfg,
+        format!("{hover}\n[[loop]]\nname = \"probe\"\nkind = \"probe.state\"\nrate_hz = 500\ncore = 1\nphase = \"auto\"\n"),
+    )
+    .unwrap();
+    let rep = run_report(&[
+        "run",
+        cfg.to_str().unwrap(),
+        "--duration",
+        "1",
+        "--runs-dir",
+        runs.to_str().unwrap(),
+        "--json",
+    ]);
+    // The warm-up ran first, in its own directory; its plant response p99 gives the phase.
+    let warm_dir = only_run_dir(&runs.join("warmup"));
+    let warm: Report =
+        serde_json::from_str(&std::fs::read_to_string(warm_dir.join("report.json")).unwrap())
+            .unwrap();
+    let plant = warm.loops.iter().find(|l| l.name == "plant").unwrap();
+    assert_eq!(rep.auto_phases.len(), 1, "{:?}", rep.auto_phases);
+    let a = &rep.auto_phases[0];
+    assert_eq!(
+        (a.loop_name.as_str(), a.producer.as_str()),
+        ("probe", "plant")
+    );
+    let expect_ns = (plant.response_ns.p99 + flightloop_runtime::phase::MARGIN_NS) % 2_000_000;
+    assert_eq!(a.phase_us, expect_ns / 1000);
+    // And the probe ran with it: the run directory's config carries the chosen phase.
+    let run_dir = std::fs::read_dir(&runs)
+        .unwrap()
+        .flatten()
+        .map(|e| e.path())
+        .find(|p| p.is_dir() && !p.ends_with("warmup"))
+        .unwrap();
+    let set: flightloop_runtime::config::LoopSet =
+        toml::from_str(&std::fs::read_to_string(run_dir.join("config.toml")).unwrap()).unwrap();
+    let probe = set.loops.iter().find(|l| l.name == "probe").unwrap();
+    assert_eq!((probe.phase_us, probe.phase.as_deref()), (a.phase_us, None));
 }

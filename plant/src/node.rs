@@ -40,6 +40,7 @@ pub fn kinds() -> Vec<(KindInfo, Builder)> {
                 default_topic: "actuators",
                 command: true,
                 depth: 1,
+                optional: false,
             }],
             outputs: vec![
                 PortDecl {
@@ -47,12 +48,14 @@ pub fn kinds() -> Vec<(KindInfo, Builder)> {
                     default_topic: "state",
                     command: false,
                     depth: 1,
+                    optional: false,
                 },
                 PortDecl {
                     port: "sensors",
                     default_topic: "sensors",
                     command: false,
                     depth: 1,
+                    optional: false,
                 },
             ],
         },
@@ -66,12 +69,14 @@ pub fn kinds() -> Vec<(KindInfo, Builder)> {
                 default_topic: "state",
                 command: false,
                 depth: 1,
+                optional: false,
             }],
             outputs: vec![PortDecl {
                 port: "actuators",
                 default_topic: "actuators",
                 command: true,
                 depth: 1,
+                optional: false,
             }],
         },
         build_trim_hold as Builder,

@@ -532,7 +532,8 @@ impl<T: Message> Subscriber<T> {
             return self.receive_raw();
         }
         if let Some(v) = self.take_held() {
-            self.last = Some(v);
+            // Booked now, when it is used: its sequence number counts as received.
+            self.book(&v);
             return Ok(Some(v));
         }
         while let Some(v) = self.receive_raw_unbooked()? {

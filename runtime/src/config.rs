@@ -107,6 +107,10 @@ pub struct LoopConfig {
     /// Release offset from the epoch [us].
     #[serde(default)]
     pub phase_us: u64,
+    /// `"auto"`: the supervisor measures the producers' response times in a warm-up run and
+    /// sets `phase_us` so the loop is released just after its fastest input is published.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub phase: Option<String>,
     /// Deadline relative to the release [us] (default: the period).
     pub deadline_us: Option<u64>,
     #[serde(default)]
@@ -151,6 +155,9 @@ pub struct PortDecl {
     pub command: bool,
     /// Queue depth the kind needs on this topic (1 = latest value).
     pub depth: usize,
+    /// Input ports: the loop runs without this input when no loop publishes its topic
+    /// (`NodeContext::input_opt`), instead of the config being refused.
+    pub optional: bool,
 }
 
 /// What the validator needs to know of a loop kind.
@@ -263,6 +270,7 @@ pub fn validate(
         p.push("loop: the set has no [[loop]] tables; add at least one".into());
     }
     let mut topics: BTreeMap<String, ResolvedTopic> = BTreeMap::new();
+    let mut optional: Vec<(String, String)> = Vec::new();
     for (i, lp) in set.loops.iter().enumerate() {
         let at = format!("loop[{i}] {:?}", lp.name);
         if lp.name.is_empty()
@@ -330,6 +338,22 @@ pub fn validate(
                 lp.period_ns() / 1000
             ));
         }
+        if let Some(ph) = &lp.phase {
+            if ph != "auto" {
+                p.push(format!(
+                    "{at}.phase: {ph:?} is not understood; the only value is \"auto\" (or give phase_us)"
+                ));
+            } else if lp.phase_us != 0 {
+                p.push(format!(
+                    "{at}.phase: \"auto\" and phase_us = {} both given; keep one",
+                    lp.phase_us
+                ));
+            } else if lp.trigger.is_some() {
+                p.push(format!(
+                    "{at}.phase: a data-triggered loop has no phase; remove phase or trigger"
+                ));
+            }
+        }
         if lp.deadline_us == Some(0) {
             p.push(format!("{at}.deadline_us: must be positive"));
         }
@@ -383,6 +407,9 @@ pub fn validate(
             t.qos.depth = t.qos.depth.max(decl.depth);
             let who = (lp.name.clone(), decl.port.to_string());
             if input {
+                if decl.optional {
+                    optional.push(who.clone());
+                }
                 t.subscribers.push(who);
                 if lp.trigger.as_deref() == Some(decl.port) {
                     t.qos.notify = true;
@@ -438,7 +465,7 @@ pub fn validate(
             ));
         }
         if t.publishers.is_empty() {
-            for (l, port) in &t.subscribers {
+            for (l, port) in t.subscribers.iter().filter(|w| !optional.contains(w)) {
                 p.push(format!(
                     "loop {l:?}.inputs.{port}: no loop publishes topic {:?}; add its producer or remap the port",
                     t.name
@@ -446,6 +473,10 @@ pub fn validate(
             }
         }
     }
+    // An optional input without a producer is not connected at all.
+    topics.retain(|_, t| {
+        !t.publishers.is_empty() || t.subscribers.iter().any(|w| !optional.contains(w))
+    });
     if p.is_empty() {
         let r = Resolved { set, topics };
         if r.set.run.lockstep {
@@ -494,6 +525,7 @@ mod tests {
                     default_topic: "a",
                     command: false,
                     depth: 1,
+                    optional: false,
                 }],
             },
             KindInfo {
@@ -504,12 +536,14 @@ mod tests {
                     default_topic: "a",
                     command: false,
                     depth: 4,
+                    optional: false,
                 }],
                 outputs: vec![PortDecl {
                     port: "out",
                     default_topic: "act",
                     command: true,
                     depth: 1,
+                    optional: false,
                 }],
             },
         ]

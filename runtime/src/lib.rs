@@ -14,6 +14,7 @@ pub mod lockstep;
 pub mod msg;
 pub mod node;
 pub mod periodic;
+pub mod phase;
 pub mod report;
 pub mod rt;
 pub mod stats;

@@ -159,6 +159,19 @@ impl<'a> NodeContext<'a> {
         Ok(sub)
     }
 
+    /// The subscriber of an optional input `port`, or None when no loop of the set
+    /// publishes its topic.
+    pub fn input_opt<T: Message>(
+        &mut self,
+        port: &str,
+    ) -> Result<Option<Subscriber<T>>, NodeError> {
+        let (_, topic) = self.decl(port, true)?;
+        if !self.resolved.topics.contains_key(&topic) {
+            return Ok(None);
+        }
+        self.input(port).map(Some)
+    }
+
     /// The publisher of output `port`.
     pub fn output<T: Message>(&mut self, port: &str) -> Result<Publisher<T>, NodeError> {
         let (_, topic) = self.decl(port, false)?;

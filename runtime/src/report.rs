@@ -13,7 +13,7 @@ use std::path::Path;
 use crate::config::Resolved;
 use crate::node::input_age_tag;
 use crate::rt::RtGrant;
-use crate::stats::{self, InputSummary, LoopSummary, Percentiles};
+use crate::stats::{self, InputSummary, LoopSummary, Percentiles, TrackingMetric};
 use crate::supervisor::ProcessEvent;
 
 /// One loop in the report.
@@ -62,6 +62,18 @@ pub struct Report {
     /// True when every loop met every deadline, got every real-time request, and no process
     /// failed.
     pub deadlines_met: bool,
+    /// Tracking errors the loops measured (their `track.*` counters).
+    #[serde(default)]
+    pub tracking: Vec<TrackingMetric>,
+    /// Files the run left besides the loops' own (logs, plots).
+    #[serde(default)]
+    pub files: Vec<String>,
+    /// Remarks that do not change the verdict (a plot that could not be drawn).
+    #[serde(default)]
+    pub notes: Vec<String>,
+    /// Phases chosen for `phase = "auto"` loops.
+    #[serde(default)]
+    pub auto_phases: Vec<crate::phase::AutoPhase>,
 }
 
 /// Error building the report.
@@ -175,7 +187,13 @@ pub fn build(
             lr.deadline_misses += s.deadline_misses;
             active_s += s.active_s;
             for (k, v) in &s.counters {
-                *lr.counters.entry(k.clone()).or_insert(0.0) += v;
+                let acc = lr.counters.entry(k.clone()).or_insert(0.0);
+                // Maxima merge as maxima; everything else is a count or a sum.
+                if k.ends_with(".max") {
+                    *acc = acc.max(*v);
+                } else {
+                    *acc += v;
+                }
             }
         }
         lr.expected_releases = last.expected_releases;
@@ -217,6 +235,9 @@ pub fn build(
                 lp.name
             ));
         }
+        report
+            .tracking
+            .extend(stats::tracking_metrics(&lr.name, &lr.counters));
         report.loops.push(lr);
     }
     for e in events.iter().filter(|e| e.failure) {
@@ -397,6 +418,52 @@ pub fn render_markdown(r: &Report) -> String {
                 us(p.p999),
                 us(p.max)
             );
+        }
+    }
+    if !r.tracking.is_empty() {
+        let _ = writeln!(s, "\n## Tracking\n");
+        let _ = writeln!(
+            s,
+            "Errors each loop measured against its own reference at its own rate.\n"
+        );
+        let _ = writeln!(s, "| loop | error | samples | RMS | max |");
+        let _ = writeln!(s, "|---|---|---|---|---|");
+        for t in &r.tracking {
+            let _ = writeln!(
+                s,
+                "| {} | {} | {} | {:.3} | {:.3} |",
+                t.loop_name, t.name, t.samples, t.rms, t.max
+            );
+        }
+    }
+    let sat: Vec<_> = r
+        .loops
+        .iter()
+        .flat_map(|l| {
+            l.counters
+                .iter()
+                .filter(|(k, _)| k.contains("saturation") || k.contains("failsafe"))
+                .map(move |(k, v)| (l, k, v))
+        })
+        .collect();
+    if !sat.is_empty() {
+        let _ = writeln!(s, "\n## Saturation and failsafe counts\n");
+        let _ = writeln!(s, "| loop | counter | releases | count |");
+        let _ = writeln!(s, "|---|---|---|---|");
+        for (l, k, v) in sat {
+            let _ = writeln!(s, "| {} | {} | {} | {} |", l.name, k, l.releases, v);
+        }
+    }
+    if !r.files.is_empty() {
+        let _ = writeln!(s, "\n## Files\n");
+        for f in &r.files {
+            let _ = writeln!(s, "- {f}");
+        }
+    }
+    if !r.notes.is_empty() {
+        let _ = writeln!(s, "\n## Notes\n");
+        for n in &r.notes {
+            let _ = writeln!(s, "- {n}");
         }
     }
     if !r.warnings.is_empty() {

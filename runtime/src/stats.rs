@@ -355,3 +355,80 @@ mod tests {
         std::fs::remove_dir_all(&dir).ok();
     }
 }
+
+/// A tracking error accumulated on the real-time path: sum of squares, count and largest
+/// magnitude. A loop emits it as the counters `track.<name>.sq_sum`, `.n` and `.max`; the
+/// report merges them over restarts (sums add, maxima take the larger) and shows RMS and max.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct ErrorStat {
+    pub sq_sum: f64,
+    pub n: u64,
+    pub max: f64,
+}
+
+impl ErrorStat {
+    /// Adds one error sample (non-finite samples are ignored: they are counted elsewhere).
+    #[inline]
+    pub fn record(&mut self, e: f64) {
+        if e.is_finite() {
+            self.sq_sum += e * e;
+            self.n += 1;
+            self.max = self.max.max(e.abs());
+        }
+    }
+
+    pub fn rms(&self) -> f64 {
+        if self.n == 0 {
+            0.0
+        } else {
+            (self.sq_sum / self.n as f64).sqrt()
+        }
+    }
+
+    /// Writes the three counters under `track.<name>`.
+    pub fn emit(&self, name: &str, out: &mut BTreeMap<String, f64>) {
+        out.insert(format!("track.{name}.sq_sum"), self.sq_sum);
+        out.insert(format!("track.{name}.n"), self.n as f64);
+        out.insert(format!("track.{name}.max"), self.max);
+    }
+}
+
+/// A tracking metric of the report, from a loop's `track.*` counters.
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+pub struct TrackingMetric {
+    pub loop_name: String,
+    /// Metric name, its unit as suffix (`cross_track_circle_m`).
+    pub name: String,
+    pub samples: u64,
+    pub rms: f64,
+    pub max: f64,
+}
+
+/// The tracking metrics found in a loop's merged counters.
+pub fn tracking_metrics(loop_name: &str, counters: &BTreeMap<String, f64>) -> Vec<TrackingMetric> {
+    let mut out = vec![];
+    for (k, n) in counters {
+        let Some(name) = k.strip_prefix("track.").and_then(|k| k.strip_suffix(".n")) else {
+            continue;
+        };
+        let get = |s: &str| {
+            counters
+                .get(&format!("track.{name}.{s}"))
+                .copied()
+                .unwrap_or(0.0)
+        };
+        let n = *n as u64;
+        out.push(TrackingMetric {
+            loop_name: loop_name.to_string(),
+            name: name.to_string(),
+            samples: n,
+            rms: if n == 0 {
+                0.0
+            } else {
+                (get("sq_sum") / n as f64).sqrt()
+            },
+            max: get("max"),
+        });
+    }
+    out
+}

@@ -127,8 +127,78 @@ pub fn run_id_of(run_dir: &Path) -> String {
         .unwrap_or_else(|| "run".into())
 }
 
+/// Length of the warm-up run that measures response times for `phase = "auto"` [s].
+pub const WARMUP_S: f64 = 2.0;
+
 /// Runs `resolved` to the end and returns its report (also written as report.json / .md).
+///
+/// With loops at `phase = "auto"` (and not in lockstep) it first runs the set for
+/// `WARMUP_S` into `<runs>/warmup/`, chooses the phases from that run's response times
+/// (`phase::choose`) and runs the set with them; the report lists the chosen phases.
 pub fn run(resolved: &Resolved, opts: &RunOptions) -> Result<(PathBuf, Report), SupervisorError> {
+    let auto = crate::phase::auto_loops(resolved);
+    if auto.is_empty() {
+        return run_once(resolved, opts);
+    }
+    if resolved.set.run.lockstep {
+        let (dir, mut rep) = run_once(resolved, opts)?;
+        rep.notes.push(format!(
+            "phase = \"auto\" of {} not applied: in lockstep the loops exchange samples by tick, phases do not change input ages",
+            auto.join(", ")
+        ));
+        report::write(&dir, &rep).map_err(|e| SupervisorError::Report(e.to_string()))?;
+        return Ok((dir, rep));
+    }
+    let mut warm = crate::phase::apply(resolved, &[]);
+    warm.set.run.duration_s = WARMUP_S;
+    for l in warm.set.loops.iter_mut() {
+        l.phase = None;
+    }
+    let wopts = RunOptions {
+        runs_root: opts.runs_root.join("warmup"),
+        config_text: toml::to_string(&warm.set)
+            .map_err(|e| SupervisorError::Report(format!("cannot serialise the config: {e}")))?,
+        ..opts.clone()
+    };
+    if opts.verbose {
+        eprintln!(
+            "flightloop: phase = \"auto\" for {}: a {WARMUP_S} s warm-up measures the producers' response times",
+            auto.join(", ")
+        );
+    }
+    let (wdir, wrep) = run_once(&warm, &wopts)?;
+    let phases = crate::phase::choose(resolved, &wrep).map_err(|e| {
+        SupervisorError::Report(format!(
+            "phase = \"auto\" (warm-up {}): {e}",
+            wdir.display()
+        ))
+    })?;
+    let chosen = crate::phase::apply(resolved, &phases);
+    // The loops read their config from the run directory: give them the chosen phases.
+    let copts = RunOptions {
+        config_text: toml::to_string(&chosen.set)
+            .map_err(|e| SupervisorError::Report(format!("cannot serialise the config: {e}")))?,
+        ..opts.clone()
+    };
+    let (dir, mut rep) = run_once(&chosen, &copts)?;
+    for a in &phases {
+        rep.notes.push(format!(
+            "phase auto: {} released {} us after the epoch grid, after {} (phase {} us + response p99 {} us + {} us margin), from the warm-up {}",
+            a.loop_name,
+            a.phase_us,
+            a.producer,
+            a.producer_phase_us,
+            a.producer_response_p99_us,
+            crate::phase::MARGIN_NS / 1000,
+            wdir.display()
+        ));
+    }
+    rep.auto_phases = phases;
+    report::write(&dir, &rep).map_err(|e| SupervisorError::Report(e.to_string()))?;
+    Ok((dir, rep))
+}
+
+fn run_once(resolved: &Resolved, opts: &RunOptions) -> Result<(PathBuf, Report), SupervisorError> {
     periodic::install_stop_handler();
     let (cleaned, _) = bus::cleanup_dead_nodes();
     let run_dir = create_run_dir(&opts.runs_root)?;
@@ -205,6 +275,7 @@ pub fn run(resolved: &Resolved, opts: &RunOptions) -> Result<(PathBuf, Report), 
     let pids_json = serde_json::to_string_pretty(&pids).unwrap_or_default();
     std::fs::write(run_dir.join("pids.json"), pids_json).map_err(io)?;
 
+    let mut progress = Progress::new(resolved, &run_id, opts.verbose);
     let mut events: Vec<ProcessEvent> = Vec::new();
     let mut interrupted = false;
     let mut term_sent_at: Option<u64> = None;
@@ -273,8 +344,10 @@ pub fn run(resolved: &Resolved, opts: &RunOptions) -> Result<(PathBuf, Report), 
                 signal_all(&children, libc::SIGKILL);
             }
         }
+        progress.update();
         std::thread::sleep(Duration::from_millis(10));
     }
+    progress.finish();
     // Killed children leave their iceoryx2 resources behind.
     bus::cleanup_dead_nodes();
 
@@ -282,6 +355,86 @@ pub fn run(resolved: &Resolved, opts: &RunOptions) -> Result<(PathBuf, Report), 
         .map_err(|e| SupervisorError::Report(e.to_string()))?;
     report::write(&run_dir, &report).map_err(|e| SupervisorError::Report(e.to_string()))?;
     Ok((run_dir, report))
+}
+
+/// The progress bar of a run: simulated (or wall) time from the loops' stats snapshots, the
+/// releases of the slowest loop against its schedule, and the deadline misses and input
+/// faults so far. Hidden when stderr is not a terminal.
+struct Progress {
+    bar: indicatif::ProgressBar,
+    loops: Vec<(String, f64, bus::Subscriber<crate::msg::LoopStatsSnapshot>)>,
+    last_ns: u64,
+}
+
+impl Progress {
+    fn new(resolved: &Resolved, run_id: &str, verbose: bool) -> Progress {
+        let duration = resolved.set.run.duration_s;
+        let bar = if verbose {
+            indicatif::ProgressBar::new((duration * 10.0).ceil() as u64)
+        } else {
+            indicatif::ProgressBar::hidden()
+        };
+        bar.set_style(
+            indicatif::ProgressStyle::with_template("{prefix} [{bar:30}] {pos:>5}/{len} ds  {msg}")
+                .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
+                .progress_chars("=> "),
+        );
+        bar.set_prefix(if resolved.set.run.lockstep {
+            "sim time"
+        } else {
+            "run time"
+        });
+        let mut loops = vec![];
+        if !bar.is_hidden() {
+            if let Ok(b) = bus::Bus::new(run_id, "supervisor") {
+                for lp in &resolved.set.loops {
+                    let topic = crate::node::stats_topic(&lp.name);
+                    if let Ok(s) = b.subscriber(&topic, bus::Qos::latest(), u64::MAX) {
+                        loops.push((lp.name.clone(), lp.rate_hz as f64, s));
+                    }
+                }
+                // The subscribers keep the node's services alive.
+                std::mem::forget(b);
+            }
+        }
+        Progress {
+            bar,
+            loops,
+            last_ns: 0,
+        }
+    }
+
+    fn update(&mut self) {
+        let now = now_ns();
+        if self.bar.is_hidden() || now < self.last_ns + 100_000_000 {
+            return;
+        }
+        self.last_ns = now;
+        let (mut t_s, mut misses, mut faults) = (f64::INFINITY, 0, 0);
+        let mut seen = 0;
+        for (_, rate, sub) in &mut self.loops {
+            if let Ok(Some(s)) = sub.latest(0) {
+                seen += 1;
+                t_s = t_s.min(s.sample.releases as f64 / *rate);
+                misses += s.sample.deadline_misses + s.sample.skipped;
+                // Duplicates, reordering and staleness: sequence gaps are normal for a loop
+                // sampling a faster producer.
+                faults += s.sample.input_faults[1..].iter().sum::<u64>();
+            }
+        }
+        if seen == 0 {
+            return;
+        }
+        self.bar.set_position((t_s * 10.0) as u64);
+        self.bar.set_message(format!(
+            "{seen}/{} loops, {misses} misses, {faults} input faults",
+            self.loops.len()
+        ));
+    }
+
+    fn finish(&self) {
+        self.bar.finish_and_clear();
+    }
 }
 
 fn signal_all(children: &[Watched], sig: libc::c_int) {

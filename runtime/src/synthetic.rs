@@ -29,6 +29,7 @@ fn port(port: &'static str, topic: &'static str, depth: usize) -> PortDecl {
         default_topic: topic,
         command: false,
         depth,
+        optional: false,
     }
 }
 

@@ -97,12 +97,14 @@ fn steady_state_releases_do_not_allocate() {
                 default_topic: "a",
                 command: false,
                 depth: 1,
+                optional: false,
             },
             PortDecl {
                 port: "queue",
                 default_topic: "b",
                 command: false,
                 depth: 8,
+                optional: false,
             },
         ],
         outputs: vec![
@@ -111,12 +113,14 @@ fn steady_state_releases_do_not_allocate() {
                 default_topic: "a",
                 command: false,
                 depth: 1,
+                optional: false,
             },
             PortDecl {
                 port: "out2",
                 default_topic: "b",
                 command: false,
                 depth: 1,
+                optional: false,
             },
         ],
     };

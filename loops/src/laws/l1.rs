@@ -64,9 +64,82 @@ impl L1 {
     }
 }
 
+/// The arc joining two straight legs at a waypoint (a fillet of radius R tangent to both).
+///
+/// With q1 the unit direction into the waypoint w and q2 the one out of it, the half
+/// turn angle is r = acos(-q1 . q2); the centre lies on the bisector at R / sin(r / 2) from w,
+/// the arc starts at z1 = w - R / tan(r / 2) q1 (leaving the first leg) and ends at
+/// z2 = w + R / tan(r / 2) q2 (joining the second). Clockwise seen from above when the turn is
+/// to the right (q1 x q2 > 0 in NE axes).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Fillet {
+    pub center: DVec2,
+    pub radius: f64,
+    pub cw: bool,
+    pub start: DVec2,
+    pub end: DVec2,
+    /// Direction of the leg the arc joins: the arc is left when (p - end) . q2 >= 0.
+    pub q2: DVec2,
+}
+
+impl Fillet {
+    /// The fillet at `w` between legs `a -> w` and `w -> b`, or None when the legs are
+    /// (nearly) collinear or too short to hold an arc of this radius.
+    pub fn new(a: DVec2, w: DVec2, b: DVec2, radius: f64) -> Option<Fillet> {
+        let q1 = (w - a).normalize_or_zero();
+        let q2 = (b - w).normalize_or_zero();
+        let r = (-q1.dot(q2)).clamp(-1.0, 1.0).acos();
+        if radius <= 0.0 || q1 == DVec2::ZERO || q2 == DVec2::ZERO || r > 179f64.to_radians() {
+            return None;
+        }
+        let back = radius / (r / 2.0).tan();
+        if back > (w - a).length() || back > (b - w).length() {
+            return None;
+        }
+        let bis = (q1 - q2).normalize();
+        Some(Fillet {
+            center: w - bis * (radius / (r / 2.0).sin()),
+            radius,
+            cw: q1.perp_dot(q2) > 0.0,
+            start: w - q1 * back,
+            end: w + q2 * back,
+            q2,
+        })
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_fillet_is_tangent_to_both_legs() {
+        let (a, w) = (DVec2::new(0.0, 0.0), DVec2::new(600.0, 0.0));
+        for b in [
+            DVec2::new(600.0, 600.0),
+            DVec2::new(600.0, -600.0),
+            DVec2::new(1000.0, 300.0),
+            DVec2::new(300.0, 600.0),
+        ] {
+            let f = Fillet::new(a, w, b, 150.0).unwrap();
+            let (q1, q2) = ((w - a).normalize(), (b - w).normalize());
+            // Start and end on the circle, the radius there perpendicular to the leg.
+            assert!(((f.start - f.center).length() - 150.0).abs() < 1e-9);
+            assert!(((f.end - f.center).length() - 150.0).abs() < 1e-9);
+            assert!((f.start - f.center).dot(q1).abs() < 1e-9);
+            assert!((f.end - f.center).dot(q2).abs() < 1e-9);
+            // Start on the first leg, end on the second.
+            assert!((f.start - a).perp_dot(q1).abs() < 1e-9);
+            assert!((f.end - w).perp_dot(q2).abs() < 1e-9);
+            // A right turn (east to south-east...) is clockwise from above.
+            assert_eq!(f.cw, q1.perp_dot(q2) > 0.0);
+        }
+        assert!(Fillet::new(a, w, DVec2::new(1200.0, 0.0), 150.0).is_none());
+        assert!(
+            Fillet::new(a, w, DVec2::new(610.0, 10.0), 150.0).is_none(),
+            "legs too short"
+        );
+    }
 
     #[test]
     fn on_a_circle_sin_eta_is_l1_over_2r_and_a_cmd_is_v2_over_r() {

@@ -72,6 +72,23 @@ impl Position {
         self.waypoints[self.active]
     }
 
+    /// Distance from `p` to the planned path: the segment from the previous waypoint to the
+    /// active one (the active waypoint itself before the first switch) [m].
+    pub fn path_error(&self, p: DVec3) -> f64 {
+        let b = self.target();
+        if self.active == 0 {
+            return (b - p).length();
+        }
+        let a = self.waypoints[self.active - 1];
+        let ab = b - a;
+        let t = if ab.length_squared() > 0.0 {
+            ((p - a).dot(ab) / ab.length_squared()).clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
+        (a + ab * t - p).length()
+    }
+
     /// Velocity setpoint for position `p`; switches to the next waypoint when within the
     /// acceptance radius (the last one is held).
     #[inline]
@@ -95,6 +112,20 @@ impl Position {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn path_error_is_the_distance_to_the_active_segment() {
+        let wps = [DVec3::ZERO, DVec3::new(10.0, 0.0, 0.0)];
+        let mut l = Position::new(1.0, 3.0, 1.0, 0.5, &wps).unwrap();
+        // Before the first switch: the distance to the first waypoint.
+        assert!((l.path_error(DVec3::new(3.0, 4.0, 0.0)) - 5.0).abs() < 1e-12);
+        l.step(DVec3::ZERO);
+        assert_eq!(l.active(), 1);
+        // Beside the segment: the perpendicular distance; beyond its end: to the end.
+        assert!((l.path_error(DVec3::new(4.0, 2.0, -1.0)) - 5f64.sqrt()).abs() < 1e-12);
+        assert!((l.path_error(DVec3::new(13.0, 4.0, 0.0)) - 5.0).abs() < 1e-12);
+        assert!((l.path_error(DVec3::new(-3.0, 0.0, 4.0)) - 5.0).abs() < 1e-12);
+    }
 
     #[test]
     fn speed_is_limited_and_waypoints_switch() {

@@ -1,0 +1,513 @@
+//! PNG plots of a run, drawn with plotters from the run directory's files: the top view of
+//! the planned path against the flown track, altitude (and airspeed) with their setpoints,
+//! attitude with its setpoint, the tracking error, and latency percentile curves.
+//!
+//! Text needs a TrueType font: DejaVu Sans (or Liberation Sans) from the system. Without one
+//! the plots are not drawn and the run says why; nothing else depends on them.
+
+use flightloop_loops::laws::l1::Fillet;
+use flightloop_runtime::config::Resolved;
+use flightloop_runtime::stats;
+use glam::{DVec2, DVec3};
+use plotters::prelude::*;
+use std::path::{Path, PathBuf};
+
+const FONTS: [&str; 3] = [
+    "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf",
+    "/usr/share/fonts/truetype/liberation/LiberationSans-Regular.ttf",
+    "/usr/share/fonts/TTF/DejaVuSans.ttf",
+];
+
+fn register_font() -> Result<(), String> {
+    static DONE: std::sync::OnceLock<Result<(), String>> = std::sync::OnceLock::new();
+    DONE.get_or_init(|| {
+        for f in FONTS {
+            if let Ok(bytes) = std::fs::read(f) {
+                let bytes: &'static [u8] = Box::leak(bytes.into_boxed_slice());
+                if plotters::style::register_font("sans-serif", FontStyle::Normal, bytes).is_ok() {
+                    return Ok(());
+                }
+            }
+        }
+        Err(format!(
+            "no TrueType font found (looked for {}); install fonts-dejavu-core",
+            FONTS.join(", ")
+        ))
+    })
+    .clone()
+}
+
+/// The log's columns by name, rows as f64 (empty cells NaN).
+pub struct Log {
+    names: Vec<String>,
+    rows: Vec<Vec<f64>>,
+}
+
+impl Log {
+    pub fn read(path: &Path) -> Option<Log> {
+        let text = std::fs::read_to_string(path).ok()?;
+        let mut lines = text.lines();
+        let names = lines.next()?.split(',').map(str::to_string).collect();
+        let rows = lines
+            .map(|l| {
+                l.split(',')
+                    .map(|c| c.parse().unwrap_or(f64::NAN))
+                    .collect()
+            })
+            .collect();
+        Some(Log { names, rows })
+    }
+
+    /// Column `name` against t_s, without the empty cells.
+    pub fn series(&self, name: &str) -> Vec<(f64, f64)> {
+        let (Some(t), Some(c)) = (
+            self.col(self.names.first().map_or("", |s| s)),
+            self.col(name),
+        ) else {
+            return vec![];
+        };
+        t.into_iter()
+            .zip(c)
+            .filter(|(t, v)| t.is_finite() && v.is_finite())
+            .collect()
+    }
+
+    fn col(&self, name: &str) -> Option<Vec<f64>> {
+        let i = self.names.iter().position(|n| n == name)?;
+        Some(
+            self.rows
+                .iter()
+                .map(|r| r.get(i).copied().unwrap_or(f64::NAN))
+                .collect(),
+        )
+    }
+}
+
+/// The planned path of the mission in the loop set (horizontal NE points), and, for the
+/// quadrotor, its 3-D waypoints.
+#[derive(Debug, Default)]
+pub struct Mission {
+    pub path: Vec<DVec2>,
+    pub circle: Option<(DVec2, f64)>,
+    pub waypoints3: Vec<DVec3>,
+}
+
+impl Mission {
+    pub fn of(resolved: &Resolved) -> Mission {
+        let mut m = Mission::default();
+        for lp in &resolved.set.loops {
+            let get = |k: &str| lp.params.get(k).cloned();
+            match lp.kind.as_str() {
+                "quad.position" => {
+                    let wps: Vec<[f64; 3]> = get("waypoints")
+                        .and_then(|v| v.try_into().ok())
+                        .unwrap_or_default();
+                    m.waypoints3 = wps.iter().map(|w| DVec3::from_array(*w)).collect();
+                    m.path = m.waypoints3.iter().map(|w| w.truncate()).collect();
+                }
+                "fw.guidance" => {
+                    let wps: Vec<[f64; 2]> = get("waypoints")
+                        .and_then(|v| v.try_into().ok())
+                        .unwrap_or_default();
+                    let w: Vec<DVec2> = wps.iter().map(|w| DVec2::from_array(*w)).collect();
+                    let fillet: f64 = get("fillet_m")
+                        .and_then(|v| v.try_into().ok())
+                        .unwrap_or(0.0);
+                    m.path = fillet_path(&w, fillet);
+                    let c: [f64; 2] = get("circle_center")
+                        .and_then(|v| v.try_into().ok())
+                        .unwrap_or([0.0, 0.0]);
+                    let r: f64 = get("radius_m")
+                        .and_then(|v| v.try_into().ok())
+                        .unwrap_or(300.0);
+                    m.circle = Some((DVec2::from_array(c), r));
+                }
+                _ => {}
+            }
+        }
+        m
+    }
+
+    /// Horizontal distance from `p` to the planned path (legs, arcs and circle) [m].
+    pub fn distance(&self, p: DVec2) -> f64 {
+        let mut d = f64::INFINITY;
+        for s in self.path.windows(2) {
+            d = d.min(segment_distance(p, s[0], s[1]));
+        }
+        if let Some((c, r)) = self.circle {
+            d = d.min(((p - c).length() - r).abs());
+        }
+        if self.path.len() == 1 {
+            d = d.min((p - self.path[0]).length());
+        }
+        d
+    }
+}
+
+fn segment_distance(p: DVec2, a: DVec2, b: DVec2) -> f64 {
+    let ab = b - a;
+    let t = if ab.length_squared() > 0.0 {
+        ((p - a).dot(ab) / ab.length_squared()).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    (a + ab * t - p).length()
+}
+
+/// The legs with their fillet arcs sampled every 2 degrees, as the guidance flies them.
+fn fillet_path(w: &[DVec2], radius: f64) -> Vec<DVec2> {
+    let mut out = vec![];
+    for i in 0..w.len() {
+        let f = (i > 0 && i + 1 < w.len() && radius > 0.0)
+            .then(|| Fillet::new(w[i - 1], w[i], w[i + 1], radius))
+            .flatten();
+        match f {
+            None => out.push(w[i]),
+            Some(f) => {
+                let a0 = (f.start - f.center).to_angle();
+                let mut a1 = (f.end - f.center).to_angle();
+                if f.cw && a1 < a0 {
+                    a1 += std::f64::consts::TAU;
+                }
+                if !f.cw && a1 > a0 {
+                    a1 -= std::f64::consts::TAU;
+                }
+                let n = ((a1 - a0).abs().to_degrees() / 2.0).ceil().max(1.0) as usize;
+                for k in 0..=n {
+                    let a = a0 + (a1 - a0) * k as f64 / n as f64;
+                    out.push(f.center + DVec2::from_angle(a) * f.radius);
+                }
+            }
+        }
+    }
+    out
+}
+
+type Series<'a> = (&'a str, Vec<(f64, f64)>, RGBColor);
+
+fn range(series: &[Series]) -> (std::ops::Range<f64>, std::ops::Range<f64>) {
+    let (mut x0, mut x1, mut y0, mut y1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
+    for (_, pts, _) in series {
+        for &(x, y) in pts {
+            x0 = x0.min(x);
+            x1 = x1.max(x);
+            y0 = y0.min(y);
+            y1 = y1.max(y);
+        }
+    }
+    if x0 > x1 {
+        return (0.0..1.0, 0.0..1.0);
+    }
+    let pad = |a: f64, b: f64| {
+        let m = ((b - a) * 0.05).max(1e-3);
+        (a - m)..(b + m)
+    };
+    (pad(x0, x1), pad(y0, y1))
+}
+
+fn panel<DB: DrawingBackend>(
+    area: &DrawingArea<DB, plotters::coord::Shift>,
+    title: &str,
+    xlabel: &str,
+    ylabel: &str,
+    series: &[Series],
+    equal_axes: bool,
+) -> Result<(), String>
+where
+    DB::ErrorType: 'static,
+{
+    let (mut xr, mut yr) = range(series);
+    if equal_axes {
+        let (w, h) = area.dim_in_pixel();
+        let (sx, sy) = (xr.end - xr.start, yr.end - yr.start);
+        let scale = (sx / w as f64).max(sy / h as f64);
+        let (cx, cy) = ((xr.start + xr.end) / 2.0, (yr.start + yr.end) / 2.0);
+        xr = (cx - scale * w as f64 / 2.0)..(cx + scale * w as f64 / 2.0);
+        yr = (cy - scale * h as f64 / 2.0)..(cy + scale * h as f64 / 2.0);
+    }
+    let e = |e: DrawingAreaErrorKind<DB::ErrorType>| e.to_string();
+    let mut chart = ChartBuilder::on(area)
+        .caption(title, ("sans-serif", 20))
+        .margin(10)
+        .x_label_area_size(35)
+        .y_label_area_size(60)
+        .build_cartesian_2d(xr, yr)
+        .map_err(e)?;
+    chart
+        .configure_mesh()
+        .x_desc(xlabel)
+        .y_desc(ylabel)
+        .light_line_style(WHITE.mix(0.0))
+        .draw()
+        .map_err(e)?;
+    for (name, pts, color) in series {
+        let c = *color;
+        chart
+            .draw_series(LineSeries::new(
+                pts.iter().copied(),
+                c.stroke_width(if c == PLAN { 6 } else { 2 }),
+            ))
+            .map_err(e)?
+            .label(*name)
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
+    }
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .draw()
+        .map_err(e)?;
+    Ok(())
+}
+
+const FLOWN: RGBColor = RGBColor(31, 119, 180);
+const PLAN: RGBColor = RGBColor(190, 190, 190);
+const SP: RGBColor = RGBColor(214, 39, 40);
+const C3: RGBColor = RGBColor(44, 160, 44);
+const PALETTE: [RGBColor; 6] = [
+    FLOWN,
+    SP,
+    C3,
+    RGBColor(148, 103, 189),
+    RGBColor(255, 127, 14),
+    RGBColor(23, 190, 207),
+];
+
+fn png(path: &Path, w: u32, h: u32) -> DrawingArea<BitMapBackend<'_>, plotters::coord::Shift> {
+    let root = BitMapBackend::new(path, (w, h)).into_drawing_area();
+    let _ = root.fill(&WHITE);
+    root
+}
+
+/// Draws every plot the run's files allow into `run_dir`; returns the files written.
+pub fn write_all(run_dir: &Path, resolved: &Resolved) -> Result<Vec<PathBuf>, String> {
+    register_font()?;
+    let mut written = vec![];
+    let mission = Mission::of(resolved);
+    if let Some(log) = Log::read(&run_dir.join("log.csv")) {
+        let ne = |n: &str, e: &str| -> Vec<(f64, f64)> {
+            let (a, b) = (log.series(e), log.series(n));
+            a.iter().zip(&b).map(|(x, y)| (x.1, y.1)).collect()
+        };
+        // Top view: east right, north up.
+        let p = run_dir.join("plot_top.png");
+        let mut s: Vec<Series> = vec![];
+        if !mission.path.is_empty() {
+            s.push((
+                "planned",
+                mission.path.iter().map(|p| (p.y, p.x)).collect(),
+                PLAN,
+            ));
+        }
+        if let Some((c, r)) = mission.circle {
+            let pts = (0..=180)
+                .map(|k| {
+                    let a = k as f64 * std::f64::consts::TAU / 180.0;
+                    (c.y + r * a.sin(), c.x + r * a.cos())
+                })
+                .collect();
+            s.push(("loiter circle", pts, PLAN));
+        }
+        s.push(("flown", ne("pn", "pe"), FLOWN));
+        panel(
+            &png(&p, 800, 800),
+            "Top view",
+            "east [m]",
+            "north [m]",
+            &s,
+            true,
+        )?;
+        written.push(p.clone());
+
+        // Altitude and, for the fixed-wing, airspeed.
+        let p = run_dir.join("plot_altitude.png");
+        let h: Vec<(f64, f64)> = log.series("pd").iter().map(|&(t, d)| (t, -d)).collect();
+        let root = png(&p, 1000, 700);
+        let va = log.series("airspeed");
+        let areas = if va.is_empty() {
+            vec![root]
+        } else {
+            root.split_evenly((2, 1))
+        };
+        panel(
+            &areas[0],
+            "Altitude",
+            "t [s]",
+            "h [m]",
+            &[
+                ("flown", h, FLOWN),
+                ("setpoint", log.series("sp_altitude_m"), SP),
+            ],
+            false,
+        )?;
+        if areas.len() > 1 {
+            panel(
+                &areas[1],
+                "Airspeed",
+                "t [s]",
+                "Va [m/s]",
+                &[
+                    ("measured", va, FLOWN),
+                    ("setpoint", log.series("sp_airspeed"), SP),
+                ],
+                false,
+            )?;
+        }
+        written.push(p.clone());
+
+        // Attitude and its setpoint.
+        let p = run_dir.join("plot_attitude.png");
+        let root = png(&p, 1000, 900);
+        let areas = root.split_evenly((3, 1));
+        for (i, axis) in ["roll", "pitch", "yaw"].iter().enumerate() {
+            panel(
+                &areas[i],
+                axis,
+                "t [s]",
+                "deg",
+                &[
+                    ("flown", log.series(&format!("{axis}_deg")), FLOWN),
+                    ("setpoint", log.series(&format!("att_sp_{axis}_deg")), SP),
+                ],
+                false,
+            )?;
+        }
+        written.push(p.clone());
+
+        // Tracking error: distance to the planned path, altitude error.
+        let p = run_dir.join("plot_tracking.png");
+        let (pn, pe) = (log.series("pn"), log.series("pe"));
+        let mut s: Vec<Series> = vec![];
+        if !mission.path.is_empty() || mission.circle.is_some() {
+            let d = pn
+                .iter()
+                .zip(&pe)
+                .map(|(a, b)| (a.0, mission.distance(DVec2::new(a.1, b.1))))
+                .collect();
+            s.push(("horizontal distance to the planned path [m]", d, FLOWN));
+        }
+        let sp_h = log.series("sp_altitude_m");
+        if !sp_h.is_empty() {
+            let pd = log.series("pd");
+            let e = sp_h
+                .iter()
+                .filter_map(|&(t, r)| pd.iter().find(|x| x.0 == t).map(|&(_, d)| (t, r + d)))
+                .collect();
+            s.push(("altitude error [m]", e, SP));
+        }
+        if !s.is_empty() {
+            panel(
+                &png(&p, 1000, 500),
+                "Tracking error",
+                "t [s]",
+                "m",
+                &s,
+                false,
+            )?;
+            written.push(p.clone());
+        }
+    }
+    let p = run_dir.join("plot_latency.png");
+    if latency_plot(run_dir, resolved, &p)? {
+        written.push(p.clone());
+    }
+    Ok(written)
+}
+
+/// Percentile curves (x: log10 of 1 / (1 - q), so 1 = p90, 2 = p99, 3 = p99.9) of the
+/// end-to-end latency and of each loop's wake-up lateness, from the interval logs.
+fn latency_plot(run_dir: &Path, resolved: &Resolved, out: &Path) -> Result<bool, String> {
+    let mut series: Vec<(String, Vec<(f64, f64)>)> = vec![];
+    for lp in &resolved.set.loops {
+        let Ok(dir) = std::fs::read_dir(run_dir) else {
+            continue;
+        };
+        let prefix = format!("{}.", lp.name);
+        let mut merged: std::collections::BTreeMap<String, hdrhistogram::Histogram<u64>> =
+            Default::default();
+        for e in dir.flatten() {
+            let name = e.file_name().to_string_lossy().into_owned();
+            let Some(pid) = name
+                .strip_prefix(&prefix)
+                .and_then(|r| r.strip_suffix(".hlog"))
+            else {
+                continue;
+            };
+            if pid.parse::<u32>().is_err() {
+                continue;
+            }
+            for (tag, h) in stats::read_interval_log(&e.path()).map_err(|e| e.to_string())? {
+                match merged.get_mut(&tag) {
+                    Some(acc) => {
+                        let _ = acc.add(&h);
+                    }
+                    None => {
+                        merged.insert(tag, h);
+                    }
+                }
+            }
+        }
+        for (tag, label) in [
+            ("end_to_end", format!("{}: end-to-end", lp.name)),
+            ("wakeup_lateness", format!("{}: wake-up lateness", lp.name)),
+        ] {
+            if let Some(h) = merged.get(tag).filter(|h| !h.is_empty()) {
+                let pts = (0..=50)
+                    .map(|k| {
+                        let x = k as f64 * 0.1;
+                        let q = 1.0 - 10f64.powf(-x);
+                        (x, (h.value_at_quantile(q).max(1) as f64 / 1000.0).log10())
+                    })
+                    .collect();
+                series.push((label, pts));
+            }
+        }
+    }
+    if series.is_empty() {
+        return Ok(false);
+    }
+    let s: Vec<Series> = series
+        .iter()
+        .enumerate()
+        .map(|(i, (n, p))| (n.as_str(), p.clone(), PALETTE[i % PALETTE.len()]))
+        .collect();
+    panel(
+        &png(out, 1000, 600),
+        "Latency percentiles (x: 1 = p90, 2 = p99, 3 = p99.9; y: log10 us)",
+        "log10(1 / (1 - q))",
+        "log10(latency / us)",
+        &s,
+        false,
+    )?;
+    Ok(true)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_distance_to_the_path_is_zero_on_it_and_the_offset_beside_it() {
+        let m = Mission {
+            path: fillet_path(
+                &[
+                    DVec2::ZERO,
+                    DVec2::new(600.0, 0.0),
+                    DVec2::new(600.0, 600.0),
+                ],
+                200.0,
+            ),
+            circle: Some((DVec2::new(300.0, 900.0), 300.0)),
+            waypoints3: vec![],
+        };
+        assert!(m.distance(DVec2::new(100.0, 0.0)) < 1e-9);
+        assert!((m.distance(DVec2::new(100.0, -7.0)) - 7.0).abs() < 1e-9);
+        // On the arc (centre (400, 200), R 200) to within the 2-degree chords' sag.
+        let on_arc = DVec2::new(400.0, 200.0) + DVec2::from_angle(-0.7) * 200.0;
+        assert!(m.distance(on_arc) < 200.0 * (1.0 - 1f64.to_radians().cos()) + 1e-9);
+        // The corner that the arc cuts is 200 (sqrt 2 - 1) m from it.
+        let d = m.distance(DVec2::new(600.0, 0.0));
+        assert!((d - 200.0 * (2f64.sqrt() - 1.0)).abs() < 0.1, "{d}");
+        assert!(m.distance(DVec2::new(300.0, 1200.0)) < 1e-9);
+    }
+}
