@@ -1,0 +1,204 @@
+//! Airplane velocity control (1.70) with authority limiting (1.71-1.72).
+//!
+//! The velocity error v_e = v_d - v_a (1.67), in the heading frame (x forward, y right, z
+//! down), drives PI terms that tilt the desired attitude relative to the level attitude at
+//! the current heading:
+//!
+//!   q_dx = Kp_vy v_ey + Ki_vy int v_ey     (bank toward a lateral error)
+//!   q_dy = -Kp_vz v_ez - Ki_vz int v_ez    (pitch to hold the vertical speed)
+//!   q_dz = Kp_vr v_ey + Ki_vr int v_ey     (yaw toward it)              (1.70)
+//!
+//! then q_d = normalise(1, q_dx - k_x, q_dy - k_y, q_dz) (1.71). Forward speed is left to an
+//! airspeed (throttle) loop, as the chapter says.
+//!
+//! Authority limiting (1.72) with z_e = z_d - z_a in NED (positive when the vehicle is above
+//! its desired altitude): k_y = Kp_z sgn(v_ax) z_e + Kv_z sgn(v_ax) v_dz reduces the nose-down
+//! command while the vehicle is below its altitude, as in the chapter. Read in flightloop's
+//! Hamilton / NED convention, the chapter's k_x with the same sign would *increase* the bank
+//! below the desired altitude; flightloop uses k_x = -Kp_z sgn(v_ay) z_e - Kv_z sgn(v_ay) v_dz,
+//! which limits it, and says so here (a test checks both directions).
+//!
+//! The commanded pitch is limited to [pitch_min, pitch_max] (keeping alpha below stall, the
+//! chapter's caution), the bank to bank_max; each integrator holds while its output is
+//! clipped (anti-windup).
+
+use glam::{DQuat, DVec3};
+
+/// Gains and limits of the airplane velocity loop.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AirplaneGains {
+    pub kp_vy: f64,
+    pub ki_vy: f64,
+    pub kp_vz: f64,
+    pub ki_vz: f64,
+    pub kp_vr: f64,
+    pub ki_vr: f64,
+    /// Authority limiting (1.72): gains on the altitude error and the desired climb rate.
+    pub kp_z: f64,
+    pub kv_z: f64,
+    /// Pitch limits [rad] (stall margin) and bank limit [rad].
+    pub pitch_min: f64,
+    pub pitch_max: f64,
+    pub bank_max: f64,
+    /// Integrator limit (on the integrated velocity error) [m].
+    pub i_limit: f64,
+}
+
+/// The airplane velocity loop.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AirplaneVelocity {
+    pub g: AirplaneGains,
+    int_y: f64,
+    int_z: f64,
+}
+
+/// Its output.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AirplaneCommand {
+    /// Desired attitude, body to NED.
+    pub q_d: DQuat,
+    /// The tilt terms of (1.71) before normalisation (heading frame).
+    pub q_rel: [f64; 3],
+    pub saturated: bool,
+}
+
+impl AirplaneVelocity {
+    pub fn new(g: AirplaneGains) -> Self {
+        Self {
+            g,
+            int_y: 0.0,
+            int_z: 0.0,
+        }
+    }
+
+    /// One step: desired / actual NED velocity, desired / actual NED down position, heading
+    /// psi [rad], time step dt [s].
+    #[inline]
+    pub fn step(
+        &mut self,
+        v_d: DVec3,
+        v_a: DVec3,
+        z_d: f64,
+        z_a: f64,
+        psi: f64,
+        dt: f64,
+    ) -> AirplaneCommand {
+        // Heading frame: rotate NED by -psi about down.
+        let heading = DQuat::from_rotation_z(psi);
+        let v_e = heading.conjugate() * (v_d - v_a); // (1.67)
+        let v_ah = heading.conjugate() * v_a;
+        let v_dh = heading.conjugate() * v_d;
+        let g = &self.g;
+        let qx = g.kp_vy * v_e.y + g.ki_vy * self.int_y;
+        let qy = -g.kp_vz * v_e.z - g.ki_vz * self.int_z;
+        let qz = g.kp_vr * v_e.y + g.ki_vr * self.int_y; // (1.70)
+        let z_e = z_d - z_a;
+        let k_x = -(g.kp_z * v_ah.y.signum() * z_e + g.kv_z * v_ah.y.signum() * v_dh.z);
+        let k_y = g.kp_z * v_ah.x.signum() * z_e + g.kv_z * v_ah.x.signum() * v_dh.z; // (1.72)
+                                                                                      // Limits on the tilt terms: a rotation by angle a about an axis has the term tan(a/2)
+                                                                                      // relative to the scalar 1 of (1.71).
+        let lim = |a: f64| (a / 2.0).tan();
+        let (bx, by) = (qx - k_x, qy - k_y);
+        let bx_c = bx.clamp(-lim(g.bank_max), lim(g.bank_max));
+        let by_c = by.clamp(lim(g.pitch_min), lim(g.pitch_max));
+        let sat_y = bx_c != bx;
+        let sat_z = by_c != by;
+        if !sat_y {
+            self.int_y = (self.int_y + v_e.y * dt).clamp(-g.i_limit, g.i_limit);
+        }
+        if !sat_z {
+            self.int_z = (self.int_z + v_e.z * dt).clamp(-g.i_limit, g.i_limit);
+        }
+        let rel = DQuat::from_xyzw(bx_c, by_c, qz, 1.0).normalize(); // (1.71)
+        AirplaneCommand {
+            q_d: heading * rel,
+            q_rel: [bx_c, by_c, qz],
+            saturated: sat_y || sat_z,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn law() -> AirplaneVelocity {
+        AirplaneVelocity::new(AirplaneGains {
+            kp_vy: 0.05,
+            ki_vy: 0.01,
+            kp_vz: 0.04,
+            ki_vz: 0.01,
+            kp_vr: 0.02,
+            ki_vr: 0.0,
+            kp_z: 0.0,
+            kv_z: 0.0,
+            pitch_min: -15f64.to_radians(),
+            pitch_max: 20f64.to_radians(),
+            bank_max: 30f64.to_radians(),
+            i_limit: 50.0,
+        })
+    }
+
+    #[test]
+    fn the_terms_are_those_of_1_70_in_the_heading_frame() {
+        let mut l = law();
+        // Flying east at 25 m/s (heading 90 deg) and wanting 1 m/s to the south (to the
+        // right) and 0.5 m/s up: v_ey = 1, v_ez = -0.5.
+        let psi = 90f64.to_radians();
+        let v_a = DVec3::new(0.0, 25.0, 0.0);
+        let v_d = DVec3::new(-1.0, 25.0, -0.5);
+        let c = l.step(v_d, v_a, -100.0, -100.0, psi, 0.0);
+        assert!((c.q_rel[0] - 0.05).abs() < 1e-12, "{:?}", c.q_rel);
+        assert!((c.q_rel[1] - 0.02).abs() < 1e-12, "{:?}", c.q_rel);
+        assert!((c.q_rel[2] - 0.02).abs() < 1e-12, "{:?}", c.q_rel);
+        // Normalised, and the body rolls right and pitches up relative to the heading.
+        assert!((c.q_d.length() - 1.0).abs() < 1e-12);
+        let (yaw, pitch, roll) = c.q_d.to_euler(glam::EulerRot::ZYX);
+        assert!(
+            roll > 0.0 && pitch > 0.0 && yaw > psi,
+            "{roll} {pitch} {yaw}"
+        );
+        // The integrators add Ki int(v_e) at the next step (dt = 1 s: int v_ey = 1).
+        l.step(v_d, v_a, -100.0, -100.0, psi, 1.0);
+        let c = l.step(v_d, v_a, -100.0, -100.0, psi, 0.0);
+        assert!((c.q_rel[0] - (0.05 + 0.01)).abs() < 1e-12, "{:?}", c.q_rel);
+        assert!((c.q_rel[1] - (0.02 + 0.005)).abs() < 1e-12, "{:?}", c.q_rel);
+    }
+
+    #[test]
+    fn pitch_is_limited_and_the_integrator_holds() {
+        let mut l = law();
+        let v_a = DVec3::new(25.0, 0.0, 0.0);
+        // A 30 m/s climb demand: far past 20 deg of pitch.
+        let v_d = DVec3::new(25.0, 0.0, -30.0);
+        let c = l.step(v_d, v_a, 0.0, 0.0, 0.0, 0.1);
+        assert!(c.saturated);
+        let (_, pitch, _) = c.q_d.to_euler(glam::EulerRot::ZYX);
+        assert!((pitch - 20f64.to_radians()).abs() < 1e-9, "{pitch}");
+        assert_eq!(l.int_z, 0.0);
+    }
+
+    #[test]
+    fn authority_limiting_reduces_the_tilt_below_the_desired_altitude() {
+        let mut g = law().g;
+        g.kp_z = 0.01;
+        // Flying north at 25 m/s and wanting to go right and descend, 10 m below the
+        // desired altitude (z_a = -90 m, z_d = -100 m: z_e = -10).
+        let v_a = DVec3::new(25.0, 0.0, 0.0);
+        let v_d = DVec3::new(25.0, 2.0, 3.0);
+        let mut plain = AirplaneVelocity::new(law().g);
+        let mut limited = AirplaneVelocity::new(g);
+        let p = plain.step(v_d, v_a, -100.0, -90.0, 0.0, 0.0);
+        let q = limited.step(v_d, v_a, -100.0, -90.0, 0.0, 0.0);
+        // Nose-down is reduced by Kp_z |z_e| = 0.1 (k_y as the chapter has it) ...
+        assert!(
+            (q.q_rel[1] - (p.q_rel[1] + 0.1)).abs() < 1e-12,
+            "{p:?} {q:?}"
+        );
+        // ... and with a lateral velocity to the right the bank is reduced too.
+        let v_a = DVec3::new(25.0, 1.0, 0.0);
+        let p = plain.step(v_d, v_a, -100.0, -90.0, 0.0, 0.0);
+        let q = limited.step(v_d, v_a, -100.0, -90.0, 0.0, 0.0);
+        assert!(q.q_rel[0] < p.q_rel[0], "{p:?} {q:?}");
+    }
+}
