@@ -18,7 +18,7 @@ use anyhow::{bail, Context, Result};
 use clap::{Parser, Subcommand};
 use flightloop_runtime::config::{self, Resolved};
 use flightloop_runtime::node::{self, NodeSpec};
-use flightloop_runtime::{bus, report, rt, supervisor};
+use flightloop_runtime::{bus, report, rt, sched, supervisor};
 use std::path::PathBuf;
 
 /// The embedded default loop set (`flightloop run` without a config): the quadrotor mission.
@@ -70,9 +70,24 @@ enum Cmd {
         json: bool,
     },
     /// Validate a loop set without running it.
+    /// Validate a loop set and check that it can be scheduled: per-core utilisation and a
+    /// response-time analysis from measured execution times.
     Check {
         /// The loop-set TOML file (default: the embedded set).
         config: Option<PathBuf>,
+        /// Take the execution times from this run directory (default: the newest run of the
+        /// same loop set under --runs-dir).
+        #[arg(long)]
+        from: Option<PathBuf>,
+        /// Measure them now, in a realtime calibration run of this many seconds.
+        #[arg(long)]
+        calibrate: Option<f64>,
+        /// Which measured value stands for the worst case: p99, p99.9 or max (on a shared VM
+        /// p99.9 and max are host stalls of milliseconds, not the loops' own demand).
+        #[arg(long, default_value = "p99")]
+        percentile: String,
+        #[arg(long, default_value = "runs")]
+        runs_dir: PathBuf,
     },
     /// List the registered loop kinds and their ports.
     Kinds,
@@ -208,6 +223,29 @@ fn sim(resolved: &Resolved, runs_dir: &std::path::Path) -> Result<report::Report
     Ok(rep)
 }
 
+/// The newest run directory under `runs` whose report is of loop set `name` (realtime).
+fn latest_run(runs: &std::path::Path, name: &str) -> Option<PathBuf> {
+    let mut dirs: Vec<PathBuf> = std::fs::read_dir(runs)
+        .ok()?
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| p.join("report.json").exists())
+        .collect();
+    dirs.sort();
+    dirs.into_iter().rev().find(|d| {
+        report::read(d).is_ok_and(|r| r.name == name && !r.lockstep && !r.loops.is_empty())
+    })
+}
+
+fn schedulability(
+    resolved: &Resolved,
+    measured: &report::Report,
+    pick: sched::Pick,
+) -> (sched::Analysis, Vec<String>) {
+    let (tasks, missing) = sched::tasks_from(resolved, measured, pick);
+    (sched::analyse(&tasks, pick.percentile()), missing)
+}
+
 /// Draws the run's plots, lists its files in the report and rewrites report.json / .md.
 fn add_plots(
     run_dir: &std::path::Path,
@@ -272,6 +310,20 @@ fn real_main() -> Result<()> {
                     .context("cannot serialise the resolved config")?,
                 verbose: !json,
             };
+            if !resolved.set.run.lockstep {
+                // The check on the last measured run of this set, before running it again.
+                if let Some(dir) = latest_run(&opts.runs_root, &resolved.set.run.name) {
+                    if let Ok(prev) = report::read(&dir) {
+                        let (a, _) = schedulability(&resolved, &prev, sched::Pick::P99);
+                        if !a.schedulable && !json {
+                            eprintln!(
+                                "flightloop: warning: with the execution times of {} this loop set cannot be scheduled (flightloop check for details)",
+                                dir.display()
+                            );
+                        }
+                    }
+                }
+            }
             let (run_dir, mut rep) = supervisor::run(&resolved, &opts)?;
             add_plots(&run_dir, &resolved, &mut rep)?;
             if json {
@@ -318,8 +370,15 @@ fn real_main() -> Result<()> {
                 std::process::exit(1);
             }
         }
-        Cmd::Check { config } => {
+        Cmd::Check {
+            config,
+            from,
+            calibrate,
+            percentile,
+            runs_dir,
+        } => {
             let (resolved, name) = load(config.as_ref())?;
+            let pick = sched::Pick::parse(&percentile).map_err(anyhow::Error::msg)?;
             println!("{name}: valid, {} loops", resolved.set.loops.len());
             for (t, topic) in &resolved.topics {
                 println!(
@@ -330,6 +389,58 @@ fn real_main() -> Result<()> {
                     topic.publishers.iter().map(|p| &p.0).collect::<Vec<_>>(),
                     topic.subscribers.iter().map(|p| &p.0).collect::<Vec<_>>()
                 );
+            }
+            let measured = match (from, calibrate) {
+                (Some(dir), _) => Some(dir),
+                (None, Some(secs)) => {
+                    if !(secs.is_finite() && secs > 0.0) {
+                        bail!("--calibrate: {secs} is not a positive number of seconds");
+                    }
+                    let mut cal = resolved.clone();
+                    cal.set.run.duration_s = secs;
+                    cal.set.run.lockstep = false;
+                    let opts = supervisor::RunOptions {
+                        exe: std::env::current_exe()?,
+                        runs_root: runs_dir.join("calibration"),
+                        config_text: toml::to_string(&cal.set)?,
+                        verbose: true,
+                    };
+                    Some(supervisor::run(&cal, &opts)?.0)
+                }
+                (None, None) => latest_run(&runs_dir, &resolved.set.run.name),
+            };
+            let Some(dir) = measured else {
+                println!(
+                    "no measured execution times: no earlier realtime run of {:?} under {}; run it once, or give --from RUN_DIR or --calibrate SECONDS",
+                    resolved.set.run.name,
+                    runs_dir.display()
+                );
+                return Ok(());
+            };
+            let rep = report::read(&dir)?;
+            let (a, missing) = schedulability(&resolved, &rep, pick);
+            println!("\nexecution times from {}", dir.display());
+            println!("{}", sched::render(&a));
+            if !missing.is_empty() {
+                println!("no measurement for: {}", missing.join(", "));
+            }
+            if !a.schedulable {
+                println!("NOT schedulable as configured.");
+                let (tasks, _) = sched::tasks_from(&resolved, &rep, pick);
+                match sched::suggest(&tasks, rt::cpu_count()) {
+                    Some(s) => println!(
+                        "An assignment that meets every deadline: {}",
+                        s.iter()
+                            .map(|(n, c)| format!("{n} -> core {c}"))
+                            .collect::<Vec<_>>()
+                            .join(", ")
+                    ),
+                    None => println!(
+                        "No assignment of these loops to the {} cores meets every deadline: lower a rate or the work per release.",
+                        rt::cpu_count()
+                    ),
+                }
+                std::process::exit(1);
             }
         }
         Cmd::Kinds => {

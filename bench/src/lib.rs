@@ -8,7 +8,10 @@
 //!
 //! Each prints a table and writes JSON. Criterion micro-benchmarks live in `benches/`.
 
+pub mod compare;
+pub mod e2e;
 pub mod ipc;
+pub mod laws;
 pub mod wakeup;
 
 use clap::Subcommand;
@@ -48,6 +51,44 @@ pub enum BenchCmd {
         #[arg(long, default_value = "bench-wakeup.json")]
         out: PathBuf,
     },
+    /// Sensor-to-actuator latency of the default loop set: time-triggered unaligned,
+    /// phase-aligned and data-triggered, interleaved in one invocation.
+    E2e {
+        /// Seconds per run.
+        #[arg(long, default_value_t = 10.0)]
+        seconds: f64,
+        /// Repeats (each runs the three variants once).
+        #[arg(long, default_value_t = 2)]
+        repeats: usize,
+        #[arg(long, default_value = "bench-e2e.json")]
+        out: PathBuf,
+    },
+    /// The criterion results of the plant, laws and design functions, summarised (run
+    /// `cargo bench` first).
+    Laws {
+        /// Criterion's output directory.
+        #[arg(long, default_value = "target/criterion")]
+        criterion_dir: PathBuf,
+        #[arg(long, default_value = "bench-laws.json")]
+        out: PathBuf,
+    },
+    /// ipc, wakeup, e2e and laws with their defaults, JSON into --dir.
+    All {
+        #[arg(long, default_value = ".")]
+        dir: PathBuf,
+    },
+    /// The regression gate: exit 1 when NEW regressed against OLD beyond the threshold plus
+    /// the measured spread of the repeats.
+    Compare {
+        old: PathBuf,
+        new: PathBuf,
+        /// p50, p90, p99, p999, max or mean.
+        #[arg(long, default_value = "p50")]
+        percentile: String,
+        /// Allowed relative increase before the spread is added (0.1 = 10 %).
+        #[arg(long, default_value_t = 0.1)]
+        threshold: f64,
+    },
 }
 
 /// Hidden peer processes of the benchmarks.
@@ -79,6 +120,47 @@ pub fn run(cmd: BenchCmd) -> anyhow::Result<()> {
             priority,
             out,
         } => wakeup::run(loops, repeats, core, priority, &out),
+        BenchCmd::E2e {
+            seconds,
+            repeats,
+            out,
+        } => e2e::run(seconds, repeats, &out),
+        BenchCmd::Laws { criterion_dir, out } => laws::run(&criterion_dir, &out),
+        BenchCmd::All { dir } => {
+            std::fs::create_dir_all(&dir)?;
+            ipc::run(20_000, 3, &dir.join("bench-ipc.json"))?;
+            wakeup::run(10_000, 2, 1, 80, &dir.join("bench-wakeup.json"))?;
+            e2e::run(10.0, 2, &dir.join("bench-e2e.json"))?;
+            laws::run(
+                std::path::Path::new("target/criterion"),
+                &dir.join("bench-laws.json"),
+            )
+        }
+        BenchCmd::Compare {
+            old,
+            new,
+            percentile,
+            threshold,
+        } => {
+            let read = |p: &PathBuf| -> anyhow::Result<serde_json::Value> {
+                let text = std::fs::read_to_string(p)
+                    .map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?;
+                serde_json::from_str(&text).map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))
+            };
+            let v = compare::compare(&read(&old)?, &read(&new)?, &percentile, threshold)
+                .map_err(anyhow::Error::msg)?;
+            print!("{}", compare::render(&v, &percentile));
+            if v.iter().any(|x| x.regressed) {
+                println!(
+                    "regression: {} of {} series",
+                    v.iter().filter(|x| x.regressed).count(),
+                    v.len()
+                );
+                std::process::exit(1);
+            }
+            println!("no regression ({} series)", v.len());
+            Ok(())
+        }
     }
 }
 

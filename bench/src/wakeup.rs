@@ -100,6 +100,44 @@ pub fn parse_cyclictest_histogram(text: &str) -> Histogram<u64> {
     h
 }
 
+/// Writes `h` [ns] in cyclictest's `-h` format: one `%06d %06d` line per 1 us bucket from 0
+/// to `buckets - 1`, then the `# Total` / `# Min Latencies` / `# Avg Latencies` /
+/// `# Max Latencies` / `# Histogram Overflows` footer (latencies in us), so a flightloop
+/// histogram overlays cyclictest's in the same tools. Buckets are exact below 1.024 ms; above,
+/// the histogram's 3 significant digits can move a count by one bucket.
+pub fn write_cyclictest_histogram(h: &Histogram<u64>, buckets: u64) -> String {
+    use std::fmt::Write as _;
+    let mut counts = vec![0u64; buckets as usize];
+    let mut overflows = 0u64;
+    for v in h.iter_recorded() {
+        let b = v.value_iterated_to() / 1000;
+        if b < buckets {
+            counts[b as usize] += v.count_at_value();
+        } else {
+            overflows += v.count_at_value();
+        }
+    }
+    let mut s = String::from("# Histogram\n");
+    for (b, c) in counts.iter().enumerate() {
+        let _ = writeln!(s, "{b:06} {c:06}");
+    }
+    let (min, max) = if h.is_empty() {
+        (0, 0)
+    } else {
+        (h.min(), h.max())
+    };
+    let _ = writeln!(s, "# Total: {:09}", h.len());
+    let _ = writeln!(s, "# Min Latencies: {:05}", min / 1000);
+    let _ = writeln!(
+        s,
+        "# Avg Latencies: {:05}",
+        (h.mean() / 1000.0).round() as u64
+    );
+    let _ = writeln!(s, "# Max Latencies: {:05}", max / 1000);
+    let _ = writeln!(s, "# Histogram Overflows: {overflows:05}");
+    s
+}
+
 fn cyclictest_once(exe: &str, loops: u64, core: usize, priority: i32) -> Result<Histogram<u64>> {
     let out = Command::new(exe)
         .args([
@@ -215,12 +253,63 @@ pub fn run(loops: u64, repeats: usize, core: usize, priority: i32, out: &Path) -
     }
     std::fs::write(out, serde_json::to_string_pretty(&result)?)?;
     println!("wrote {}", out.display());
+    // The executive's histogram as cyclictest writes its own, and as an interval log.
+    let hist = out.with_extension("executive.hist");
+    std::fs::write(&hist, write_cyclictest_histogram(&ours_all, 2000))?;
+    let hlog = out.with_extension("hlog");
+    let mut tagged: Vec<(&str, &Histogram<u64>)> = vec![("executive", &ours_all)];
+    if ct.is_some() {
+        tagged.push(("cyclictest", &theirs_all));
+    }
+    flightloop_runtime::stats::write_interval_log(
+        &hlog,
+        "flightloop bench wakeup",
+        0.0,
+        0.0,
+        &tagged,
+    )?;
+    println!("wrote {} and {}", hist.display(), hlog.display());
     Ok(())
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_cyclictest_format_writer_reads_back() {
+        let mut h = new_histogram();
+        for (us_, n) in [
+            (3u64, 10u64),
+            (12, 500),
+            (13, 200),
+            (250, 7),
+            (999, 1),
+            (5000, 2),
+        ] {
+            h.record_n(us_ * 1000 + 400, n).unwrap();
+        }
+        let text = write_cyclictest_histogram(&h, 2000);
+        assert_eq!(text.lines().filter(|l| !l.starts_with('#')).count(), 2000);
+        assert!(text.contains("\n000012 000500\n") && text.contains("\n000999 000001\n"));
+        assert!(text.contains("# Total: 000000720\n"));
+        assert!(text.contains("# Min Latencies: 00003\n"));
+        // The max is HdrHistogram's highest equivalent value: 5000.4 us to within 0.1 %.
+        assert!(text.contains("# Max Latencies: 0500"));
+        assert!(text.contains("# Histogram Overflows: 00002\n"));
+        // Parsed back: the same count in every 1 us bucket (centred at +500 ns), the
+        // overflows at the footer's max.
+        let back = parse_cyclictest_histogram(&text);
+        assert_eq!(back.len(), h.len());
+        for b in [3u64, 12, 13, 250, 999] {
+            assert_eq!(
+                back.count_between(b * 1000, b * 1000 + 999),
+                h.count_between(b * 1000, b * 1000 + 999),
+                "bucket {b}"
+            );
+        }
+        assert_eq!(back.count_between(4_990_000, 5_010_000), 2);
+    }
 
     #[test]
     fn parses_cyclictest_histogram_output() {

@@ -161,6 +161,9 @@ pub struct PlantNode {
     hold_ns: u64,
     last_good: Option<([f64; N_IN], u64)>,
     e2e: Histogram<u64>,
+    /// Origin of the state to the command's publication (the chain without the wait for
+    /// the plant's next release).
+    chain: Histogram<u64>,
     /// (t, position NED, velocity NED, quaternion, body rates) per step, preallocated.
     log: Vec<[f64; 14]>,
     log_dropped: u64,
@@ -261,6 +264,7 @@ fn build(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
         substeps,
         hold_ns: (hold_ms * 1e6) as u64,
         e2e: new_histogram(),
+        chain: new_histogram(),
         rejected: 0,
         failsafe_releases: 0,
         commands_applied: 0,
@@ -296,8 +300,10 @@ impl Loop for PlantNode {
                         self.last_good = Some((u, now));
                         self.commands_applied += 1;
                         // Applied now: end-to-end from the sensor sample it descends from.
-                        self.e2e
-                            .saturating_record(now.saturating_sub(r.sample.header.origin_ns));
+                        let h = &r.sample.header;
+                        self.e2e.saturating_record(now.saturating_sub(h.origin_ns));
+                        self.chain
+                            .saturating_record(h.stamp_ns.saturating_sub(h.origin_ns));
                     }
                     None => self.rejected += 1,
                 }
@@ -398,7 +404,10 @@ impl Loop for PlantNode {
     }
 
     fn histograms(&self) -> Vec<(&'static str, &Histogram<u64>)> {
-        vec![("end_to_end", &self.e2e)]
+        vec![
+            ("end_to_end", &self.e2e),
+            ("sensor_to_command", &self.chain),
+        ]
     }
 }
 

@@ -17,6 +17,7 @@ pub mod periodic;
 pub mod phase;
 pub mod report;
 pub mod rt;
+pub mod sched;
 pub mod stats;
 pub mod supervisor;
 pub mod synthetic;

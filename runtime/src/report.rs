@@ -74,6 +74,9 @@ pub struct Report {
     /// Phases chosen for `phase = "auto"` loops.
     #[serde(default)]
     pub auto_phases: Vec<crate::phase::AutoPhase>,
+    /// Response-time analysis on this run's own execution times (realtime runs).
+    #[serde(default)]
+    pub schedulability: Option<crate::sched::Analysis>,
 }
 
 /// Error building the report.
@@ -245,6 +248,11 @@ pub fn build(
             "loop {:?} (pid {}) {} at t = {:.2} s",
             e.loop_name, e.pid, e.what, e.t_s
         ));
+    }
+    if !report.lockstep {
+        let pick = crate::sched::Pick::P99;
+        let (tasks, _) = crate::sched::tasks_from(resolved, &report, pick);
+        report.schedulability = Some(crate::sched::analyse(&tasks, pick.percentile()));
     }
     report.deadlines_met = !report.lockstep
         && report.warnings.is_empty()
@@ -453,6 +461,10 @@ pub fn render_markdown(r: &Report) -> String {
         for (l, k, v) in sat {
             let _ = writeln!(s, "| {} | {} | {} | {} |", l.name, k, l.releases, v);
         }
+    }
+    if let Some(a) = &r.schedulability {
+        let _ = writeln!(s, "\n## Schedulability\n");
+        s.push_str(&crate::sched::render(a));
     }
     if !r.files.is_empty() {
         let _ = writeln!(s, "\n## Files\n");

@@ -1,0 +1,295 @@
+//! `bench e2e`: sensor-to-actuator latency of the default loop set in three forms, run
+//! interleaved (unaligned, aligned, data-triggered, unaligned, ...), with iceoryx2's own
+//! blocking event wake-up latency measured between them as the baseline of the
+//! data-triggered chain.
+//!
+//! - unaligned: the attitude loop released on the plant's grid points (phase 0);
+//! - aligned: released 150 us after the plant (the default config's phase);
+//! - data-triggered: the attitude loop wakes on the state sample's event.
+//!
+//! Two figures per run, from the plant: `end_to_end` (state origin to the command being
+//! applied at the plant's next release: bounded below by the plant's period whatever the
+//! chain does) and `sensor_to_command` (state origin to the command's publication: the
+//! chain itself). The data-triggered chain has one hop (state -> attitude); its
+//! sensor_to_command p50 is compared with the event wake-up p50.
+
+use anyhow::{bail, Context, Result};
+use flightloop_runtime::report::Report;
+use flightloop_runtime::stats::{self, new_histogram, Percentiles};
+use hdrhistogram::Histogram;
+use iceoryx2::prelude::*;
+use serde::Serialize;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
+
+use crate::{machine, ratio, us, Machine, Series};
+
+const VARIANTS: [&str; 3] = ["unaligned", "aligned", "data-triggered"];
+const METRICS: [&str; 2] = ["end_to_end", "sensor_to_command"];
+
+#[derive(Serialize)]
+struct E2eResult {
+    bench: &'static str,
+    machine: Machine,
+    seconds: f64,
+    repeats: usize,
+    series: Vec<Series>,
+    /// Hops of the data-triggered chain that wait on an event.
+    hops: u32,
+    /// data-triggered sensor_to_command p50 / (hops x event wake-up p50).
+    ratio_data_to_event_p50: f64,
+    goal: &'static str,
+}
+
+fn variant_config(base: &toml::Value, variant: &str, seconds: f64) -> Result<String> {
+    let mut v = base.clone();
+    v["run"]["duration_s"] = toml::Value::Float(seconds);
+    let loops = v
+        .get_mut("loop")
+        .and_then(|l| l.as_array_mut())
+        .context("the config has no [[loop]]")?;
+    let att = loops
+        .iter_mut()
+        .find(|l| l.get("name").and_then(|n| n.as_str()) == Some("attitude"))
+        .context("the config has no loop named \"attitude\"")?;
+    let t = att.as_table_mut().context("loop is not a table")?;
+    t.remove("trigger");
+    t.remove("phase");
+    match variant {
+        "unaligned" => {
+            t.insert("phase_us".into(), toml::Value::Integer(0));
+        }
+        "aligned" => {
+            t.insert("phase_us".into(), toml::Value::Integer(150));
+        }
+        _ => {
+            t.insert("phase_us".into(), toml::Value::Integer(0));
+            t.insert("trigger".into(), toml::Value::String("state".into()));
+        }
+    }
+    Ok(toml::to_string(&v)?)
+}
+
+/// The plant's merged histograms of a run directory.
+fn plant_histograms(run_dir: &Path) -> Result<Vec<(String, Histogram<u64>)>> {
+    let mut out: Vec<(String, Histogram<u64>)> = vec![];
+    for e in std::fs::read_dir(run_dir)?.flatten() {
+        let name = e.file_name().to_string_lossy().into_owned();
+        if !(name.starts_with("plant.") && name.ends_with(".hlog")) {
+            continue;
+        }
+        for (tag, h) in stats::read_interval_log(&e.path())? {
+            match out.iter_mut().find(|(t, _)| *t == tag) {
+                Some((_, acc)) => acc.add(&h).map_err(|e| anyhow::anyhow!("{e:?}"))?,
+                None => out.push((tag, h)),
+            }
+        }
+    }
+    Ok(out)
+}
+
+/// One-hop blocking wake-up through an iceoryx2 event: a thread on core 1 waits on a
+/// listener; core 0 stamps and notifies; the waiter records wake time minus stamp.
+pub fn event_wakeup(samples: usize) -> Result<Histogram<u64>> {
+    let name = format!("flightloop-bench/e2e-{}/event", std::process::id());
+    let open = |name: &str| -> Result<(Node<ipc::Service>, _)> {
+        let node = NodeBuilder::new()
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<ipc::Service>()
+            .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+        let sname: ServiceName = name.try_into().map_err(|e| anyhow::anyhow!("{e:?}"))?;
+        let svc = node
+            .service_builder(&sname)
+            .event()
+            .open_or_create()
+            .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+        Ok((node, svc))
+    };
+    let stamp = Arc::new(AtomicU64::new(0));
+    let ready = Arc::new(AtomicU64::new(0));
+    let (s2, r2, n2) = (stamp.clone(), ready.clone(), name.clone());
+    // iceoryx2 ports are not Send: the waiter makes its own node and listener.
+    let waiter = std::thread::spawn(move || -> Result<Histogram<u64>> {
+        core_affinity::set_for_current(core_affinity::CoreId { id: 1 });
+        let (_node, svc) = open(&n2)?;
+        let listener = svc
+            .listener_builder()
+            .create()
+            .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+        r2.store(1, Ordering::Release);
+        let mut h = new_histogram();
+        // Until the notifier says it is done (ready = 2). Two events that arrive before the
+        // waiter wakes are one wake-up (iceoryx2 delivers both at once): counted once.
+        while r2.load(Ordering::Acquire) != 2 {
+            let mut woke = false;
+            let _ = listener.timed_wait(|_| woke = true, std::time::Duration::from_secs(5));
+            if !woke {
+                break;
+            }
+            let t = flightloop_runtime::clock::now_ns();
+            if r2.load(Ordering::Acquire) != 2 {
+                h.saturating_record(t.saturating_sub(s2.load(Ordering::Acquire)));
+            }
+        }
+        Ok(h)
+    });
+    while ready.load(Ordering::Acquire) == 0 && !waiter.is_finished() {
+        std::thread::sleep(std::time::Duration::from_millis(1));
+    }
+    core_affinity::set_for_current(core_affinity::CoreId { id: 0 });
+    let (_node, svc) = open(&name)?;
+    let notifier = svc
+        .notifier_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    for _ in 0..samples {
+        // Let the waiter block again before the next event.
+        std::thread::sleep(std::time::Duration::from_micros(300));
+        stamp.store(flightloop_runtime::clock::now_ns(), Ordering::Release);
+        notifier.notify().map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    }
+    std::thread::sleep(std::time::Duration::from_millis(5));
+    ready.store(2, Ordering::Release);
+    notifier.notify().map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    let h = waiter
+        .join()
+        .map_err(|_| anyhow::anyhow!("event waiter panicked"))??;
+    if h.len() < samples as u64 / 2 {
+        bail!(
+            "event wake-up: only {} wake-ups for {samples} events",
+            h.len()
+        );
+    }
+    Ok(h)
+}
+
+/// Runs the benchmark with `configs/quadrotor.toml` and writes `out`.
+pub fn run(seconds: f64, repeats: usize, out: &Path) -> Result<()> {
+    let cfg = PathBuf::from("configs/quadrotor.toml");
+    let base: toml::Value = toml::from_str(
+        &std::fs::read_to_string(&cfg)
+            .with_context(|| format!("{}: run from the repository root", cfg.display()))?,
+    )?;
+    let exe = std::env::current_exe()?;
+    let work = std::env::temp_dir().join(format!("flightloop-bench-e2e-{}", std::process::id()));
+    std::fs::create_dir_all(&work)?;
+    let mut series: Vec<(String, Vec<Percentiles>, Histogram<u64>)> = vec![];
+    let mut add = |name: String, h: &Histogram<u64>| -> Result<()> {
+        match series.iter_mut().find(|(n, _, _)| *n == name) {
+            Some((_, reps, all)) => {
+                reps.push(Percentiles::of(h));
+                all.add(h).map_err(|e| anyhow::anyhow!("{e:?}"))?;
+            }
+            None => series.push((name, vec![Percentiles::of(h)], h.clone())),
+        }
+        Ok(())
+    };
+    for r in 0..repeats {
+        for v in VARIANTS {
+            let path = work.join(format!("{v}.toml"));
+            std::fs::write(&path, variant_config(&base, v, seconds)?)?;
+            let runs = work.join(format!("runs-{v}-{r}"));
+            let o = Command::new(&exe)
+                .arg("run")
+                .arg(&path)
+                .arg("--json")
+                .arg("--runs-dir")
+                .arg(&runs)
+                .output()
+                .context("cannot run flightloop")?;
+            let rep: Report = serde_json::from_slice(&o.stdout).with_context(|| {
+                format!("{v}: no report: {}", String::from_utf8_lossy(&o.stderr))
+            })?;
+            let dir = std::fs::read_dir(&runs)?
+                .flatten()
+                .map(|e| e.path())
+                .find(|p| p.join("report.json").exists())
+                .context("no run directory")?;
+            let hists = plant_histograms(&dir)?;
+            for m in METRICS {
+                let (_, h) = hists.iter().find(|(t, _)| t == m).with_context(|| {
+                    format!("{v}: the plant recorded no {m} (report {:?})", rep.run_id)
+                })?;
+                add(format!("{v} {m}"), h)?;
+            }
+            eprintln!("bench e2e: repeat {} {v} done", r + 1);
+        }
+        add("iceoryx2 event wake-up".into(), &event_wakeup(5_000)?)?;
+    }
+    let _ = std::fs::remove_dir_all(&work);
+    let series: Vec<Series> = series
+        .into_iter()
+        .map(|(name, repeats, all)| Series {
+            name,
+            repeats,
+            all: Percentiles::of(&all),
+        })
+        .collect();
+    let p50 = |n: &str| series.iter().find(|s| s.name == n).map_or(0, |s| s.all.p50);
+    let hops = 1;
+    let result = E2eResult {
+        bench: "e2e",
+        machine: machine(),
+        seconds,
+        repeats,
+        hops,
+        ratio_data_to_event_p50: ratio(
+            p50("data-triggered sensor_to_command"),
+            hops as u64 * p50("iceoryx2 event wake-up"),
+        ),
+        series,
+        goal: "data-triggered sensor_to_command p50 <= 1.2 x hops x iceoryx2 event wake-up p50",
+    };
+    println!("End-to-end latency of configs/quadrotor.toml, {seconds} s x {repeats} repeats per variant (interleaved)");
+    println!("| series | p50 us | p90 us | p99 us | p99.9 us | max us | p50 per repeat us |");
+    println!("|---|---|---|---|---|---|---|");
+    for s in &result.series {
+        let per: Vec<String> = s.repeats.iter().map(|p| us(p.p50)).collect();
+        println!(
+            "| {} | {} | {} | {} | {} | {} | {} |",
+            s.name,
+            us(s.all.p50),
+            us(s.all.p90),
+            us(s.all.p99),
+            us(s.all.p999),
+            us(s.all.max),
+            per.join(", ")
+        );
+    }
+    println!(
+        "data-triggered sensor_to_command p50 / ({hops} x event wake-up p50) = {:.2} (goal <= 1.2)",
+        result.ratio_data_to_event_p50
+    );
+    std::fs::write(out, serde_json::to_string_pretty(&result)?)?;
+    println!("wrote {}", out.display());
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_variants_change_only_the_attitude_loop_release() {
+        let base: toml::Value = toml::from_str(
+            "[run]\nname = \"q\"\nduration_s = 60.0\n[[loop]]\nname = \"plant\"\nkind = \"plant\"\n[[loop]]\nname = \"attitude\"\nkind = \"quad.attitude\"\nphase_us = 150\n",
+        )
+        .unwrap();
+        let get = |v: &str| -> toml::Value {
+            toml::from_str(&variant_config(&base, v, 3.0).unwrap()).unwrap()
+        };
+        let u = get("unaligned");
+        assert_eq!(u["run"]["duration_s"].as_float(), Some(3.0));
+        assert_eq!(u["loop"][1]["phase_us"].as_integer(), Some(0));
+        assert!(u["loop"][1].get("trigger").is_none());
+        assert_eq!(
+            get("aligned")["loop"][1]["phase_us"].as_integer(),
+            Some(150)
+        );
+        let d = get("data-triggered");
+        assert_eq!(d["loop"][1]["trigger"].as_str(), Some("state"));
+        assert_eq!(d["loop"][0], base["loop"][0], "the plant is untouched");
+    }
+}
