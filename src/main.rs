@@ -56,6 +56,9 @@ enum Cmd {
         /// Print the report as JSON instead of the table.
         #[arg(long)]
         json: bool,
+        /// Add the [[fault]] tables of these files (e.g. configs/faults/loss.toml).
+        #[arg(long)]
+        faults: Vec<PathBuf>,
     },
     /// Run a loop set in one process (each loop a thread), in simulated time: the in-process
     /// reference of `run --lockstep` (same laws, same protocol, same trajectory).
@@ -68,6 +71,8 @@ enum Cmd {
         runs_dir: PathBuf,
         #[arg(long)]
         json: bool,
+        #[arg(long)]
+        faults: Vec<PathBuf>,
     },
     /// Validate a loop set without running it.
     /// Validate a loop set and check that it can be scheduled: per-core utilisation and a
@@ -139,6 +144,16 @@ enum Cmd {
         #[command(subcommand)]
         which: flightloop_bench::BenchCmd,
     },
+    /// A CPU hog for the `hog` fault (spawned by the supervisor; not for direct use).
+    #[command(hide = true)]
+    Hog {
+        #[arg(long)]
+        core: usize,
+        #[arg(long)]
+        priority: i32,
+        #[arg(long)]
+        seconds: f64,
+    },
     /// A benchmark's peer process (spawned by `bench`; not for direct use).
     #[command(hide = true)]
     BenchPeer {
@@ -148,6 +163,19 @@ enum Cmd {
 }
 
 fn load(path: Option<&PathBuf>) -> Result<(Resolved, String)> {
+    load_with_faults(path, &[])
+}
+
+/// `[[fault]]` tables of a `--faults` file.
+#[derive(serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct FaultFile {
+    #[serde(rename = "fault", default)]
+    faults: Vec<flightloop_runtime::fault::FaultConfig>,
+}
+
+/// Loads a loop set and adds the faults of each `--faults` file before validation.
+fn load_with_faults(path: Option<&PathBuf>, faults: &[PathBuf]) -> Result<(Resolved, String)> {
     let (text, name) = match path {
         Some(p) => (
             std::fs::read_to_string(p)
@@ -159,7 +187,17 @@ fn load(path: Option<&PathBuf>) -> Result<(Resolved, String)> {
             "(embedded quadrotor.toml)".to_string(),
         ),
     };
-    let set = config::parse(&text, Some(&name))?;
+    let mut set = config::parse(&text, Some(&name))?;
+    for f in faults {
+        let text = std::fs::read_to_string(f)
+            .with_context(|| format!("cannot read the fault file {}", f.display()))?;
+        let ff: FaultFile = toml::from_str(&text)
+            .with_context(|| format!("{}: not a fault file ([[fault]] tables)", f.display()))?;
+        if ff.faults.is_empty() {
+            bail!("{}: no [[fault]] table in it", f.display());
+        }
+        set.faults.extend(ff.faults);
+    }
     let resolved = config::validate(set, &registry::infos(), rt::cpu_count(), Some(&name))?;
     Ok((resolved, name))
 }
@@ -212,13 +250,14 @@ fn sim(resolved: &Resolved, runs_dir: &std::path::Path) -> Result<report::Report
                     t_s: 0.0,
                     what: e,
                     failure: true,
+                    lost: None,
                 });
             }
         }
         std::thread::sleep(std::time::Duration::from_millis(5));
     }
     bus::cleanup_dead_nodes();
-    let mut rep = report::build(&run_dir, resolved, &events, false)?;
+    let mut rep = report::build(&run_dir, resolved, &events, false, epoch_ns)?;
     add_plots(&run_dir, resolved, &mut rep)?;
     Ok(rep)
 }
@@ -288,8 +327,9 @@ fn real_main() -> Result<()> {
             lockstep,
             runs_dir,
             json,
+            faults,
         } => {
-            let (mut resolved, name) = load(config.as_ref())?;
+            let (mut resolved, name) = load_with_faults(config.as_ref(), &faults)?;
             if lockstep && !resolved.set.run.lockstep {
                 // Re-validate: lockstep changes topic depths and needs a master at the base rate.
                 let mut set = resolved.set.clone();
@@ -341,8 +381,9 @@ fn real_main() -> Result<()> {
             duration,
             runs_dir,
             json,
+            faults,
         } => {
-            let (resolved, name) = load(config.as_ref())?;
+            let (resolved, name) = load_with_faults(config.as_ref(), &faults)?;
             let mut set = resolved.set.clone();
             if let Some(d) = duration {
                 if !(d.is_finite() && d > 0.0) {
@@ -502,6 +543,24 @@ fn real_main() -> Result<()> {
         Cmd::Design { which, input, json } => design_cli::run(which, &input, json)?,
         Cmd::Bench { which } => flightloop_bench::run(which)?,
         Cmd::BenchPeer { which } => flightloop_bench::peer(which)?,
+        Cmd::Hog {
+            core,
+            priority,
+            seconds,
+        } => {
+            let (grant, _g) = rt::apply(&rt::RtRequest {
+                core: Some(core),
+                fifo_priority: Some(priority),
+                mlockall: false,
+                prefault_stack_bytes: 0,
+                timer_slack_1ns: false,
+                cpu_dma_latency: false,
+            });
+            for w in &grant.warnings {
+                eprintln!("flightloop hog: {w}");
+            }
+            flightloop_runtime::clock::spin_for((seconds.max(0.0) * 1e9) as u64);
+        }
     }
     Ok(())
 }

@@ -179,6 +179,7 @@ pub struct VelocityNode {
     sp: Subscriber<VelocitySetpoint>,
     out: Publisher<AttitudeSetpoint>,
     saturations: u64,
+    failsafe_releases: u64,
 }
 
 fn build_velocity(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
@@ -211,8 +212,12 @@ fn build_velocity(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
         sp: ctx.input("velocity_sp")?,
         out: ctx.output("attitude_sp")?,
         saturations: 0,
+        failsafe_releases: 0,
     }))
 }
+
+/// Failsafe descent rate of the quadrotor when its velocity setpoint is stale [m/s, down].
+const FAILSAFE_DESCENT: f64 = 0.5;
 
 impl Loop for VelocityNode {
     fn step(&mut self, _rel: &Release) -> Result<(), NodeError> {
@@ -221,7 +226,15 @@ impl Loop for VelocityNode {
             return Ok(());
         };
         let (v_d, yaw) = match self.sp.latest(now)? {
-            Some(r) => (DVec3::from_array(r.sample.velocity_ned), r.sample.yaw),
+            Some(r) if r.age_ns <= self.sp.max_age_ns() => {
+                (DVec3::from_array(r.sample.velocity_ned), r.sample.yaw)
+            }
+            // Failsafe: the setpoint is stale (its producer died, hangs or its samples are
+            // lost): hold the position horizontally and descend slowly, keeping the heading.
+            Some(r) => {
+                self.failsafe_releases += 1;
+                (DVec3::new(0.0, 0.0, FAILSAFE_DESCENT), r.sample.yaw)
+            }
             None => (DVec3::ZERO, 0.0),
         };
         let c = self
@@ -238,6 +251,7 @@ impl Loop for VelocityNode {
 
     fn counters(&self, out: &mut BTreeMap<String, f64>) {
         out.insert("saturations".into(), self.saturations as f64);
+        out.insert("failsafe_releases".into(), self.failsafe_releases as f64);
     }
 }
 
@@ -355,6 +369,7 @@ pub struct AttitudeNode {
     sp: Subscriber<AttitudeSetpoint>,
     out: Publisher<ActuatorCommand>,
     saturations: u64,
+    failsafe_releases: u64,
 }
 
 fn build_attitude(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
@@ -393,6 +408,7 @@ fn build_attitude(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
         sp: ctx.input("attitude_sp")?,
         out: ctx.output("actuators")?,
         saturations: 0,
+        failsafe_releases: 0,
     }))
 }
 
@@ -402,9 +418,19 @@ impl Loop for AttitudeNode {
         let Some(s) = self.state.latest(now)? else {
             return Ok(());
         };
+        let hover = self.quad.mass.m * self.quad.p.mass.g;
         let (q_d, thrust) = match self.sp.latest(now)? {
-            Some(r) => (quat(r.sample.attitude), r.sample.thrust * self.thrust_max),
-            None => (DQuat::IDENTITY, self.quad.mass.m * self.quad.p.mass.g),
+            Some(r) if r.age_ns <= self.sp.max_age_ns() => {
+                (quat(r.sample.attitude), r.sample.thrust * self.thrust_max)
+            }
+            // Failsafe: a stale attitude setpoint: level at the current heading and 90 % of
+            // the hover thrust (a slow descent).
+            Some(_) => {
+                self.failsafe_releases += 1;
+                let (_, _, psi) = flightloop_plant::rotation::quat_to_euler(s.sample.attitude);
+                (DQuat::from_rotation_z(psi), 0.9 * hover)
+            }
+            None => (DQuat::IDENTITY, hover),
         };
         let w = DVec3::from_array(s.sample.rates_body);
         let (alpha, sat) = self.law.step(quat(s.sample.attitude), q_d, w, DVec3::ZERO);
@@ -425,5 +451,6 @@ impl Loop for AttitudeNode {
 
     fn counters(&self, out: &mut BTreeMap<String, f64>) {
         out.insert("saturations".into(), self.saturations as f64);
+        out.insert("failsafe_releases".into(), self.failsafe_releases as f64);
     }
 }

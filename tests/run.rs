@@ -904,3 +904,191 @@ fn phase_auto_sets_the_phase_from_the_warm_up_response_time() {
     let probe = set.loops.iter().find(|l| l.name == "probe").unwrap();
     assert_eq!((probe.phase_us, probe.phase.as_deref()), (a.phase_us, None));
 }
+
+fn input<'a>(
+    rep: &'a Report,
+    loop_name: &str,
+    topic: &str,
+) -> &'a flightloop_runtime::stats::InputSummary {
+    rep.loops
+        .iter()
+        .find(|l| l.name == loop_name)
+        .and_then(|l| l.inputs.iter().find(|i| i.topic == topic))
+        .unwrap_or_else(|| panic!("{loop_name} reads no {topic}"))
+}
+
+fn fault<'a>(rep: &'a Report, name: &str) -> &'a flightloop_runtime::report::FaultReport {
+    rep.faults
+        .iter()
+        .find(|f| f.name == name)
+        .unwrap_or_else(|| panic!("no fault {name} in {:?}", rep.faults))
+}
+
+#[test]
+fn every_topic_fault_kind_is_detected_exactly_in_lockstep() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let chaos = concat!(env!("CARGO_MANIFEST_DIR"), "/configs/faults/chaos.toml");
+    let (rep, run_dir) = lockstep_run("quadrotor.toml", &["--duration", "13", "--faults", chaos]);
+    let injected = |name: &str| {
+        let f = fault(&rep, name);
+        assert!(f.injected > 0, "{name} never acted: {f:?}");
+        f.injected
+    };
+    // Readers that take every sample of their input (the plant at 1 kHz reads the 500 Hz
+    // commands, the attitude loop the 100 Hz attitude setpoints, the velocity loop the 50 Hz
+    // velocity setpoints) count exactly what was done to the stream.
+    let cmd = input(&rep, "plant", "actuators");
+    assert_eq!(
+        cmd.gaps,
+        injected("command-loss"),
+        "each dropped command is one gap"
+    );
+    assert_eq!(cmd.non_finite, injected("motor-nan"));
+    let att = input(&rep, "attitude", "attitude_sp");
+    assert_eq!(att.duplicates, injected("setpoint-duplicates"));
+    assert_eq!(att.corrupted, injected("setpoint-bitflips"));
+    // A corrupted header cannot be trusted: the sample is not booked and shows as a gap.
+    assert_eq!(att.gaps, injected("setpoint-bitflips"));
+    assert_eq!(att.non_finite, injected("thrust-inf"));
+    let vel = input(&rep, "velocity", "velocity_sp");
+    assert_eq!(vel.reordered, injected("setpoint-reorder"));
+    // The later sample of a swapped pair arrives first: one gap per pair, then the old one.
+    assert_eq!(
+        vel.gaps,
+        injected("setpoint-bursts") + injected("setpoint-reorder")
+    );
+    // Frozen state: every replayed sample repeats the one before, bit for bit (the state
+    // carries its simulated time, so a live plant never repeats itself).
+    let state = input(&rep, "attitude", "state");
+    assert_eq!(state.repeated, injected("state-freeze"));
+    // Delayed state: 40 ms against a max age of 3 ms; seen at the first read of a late
+    // sample, within two attitude periods of the first delay.
+    let d = fault(&rep, "state-delay");
+    let ttd = d
+        .detections
+        .iter()
+        .find(|x| x.loop_name == "attitude")
+        .unwrap();
+    assert!(
+        ttd.count > 0 && ttd.time_to_detect_ms.unwrap() <= 4.0 + 1e-9,
+        "{ttd:?}"
+    );
+    // Out of range: every such command is refused by the plant, none applied.
+    let plant = rep.loops.iter().find(|l| l.name == "plant").unwrap();
+    assert_eq!(
+        plant.counters["commands_rejected"],
+        injected("motor-out-of-range") as f64
+    );
+    // A bias on valid samples is undetectable at the transport; the report says so, and the
+    // vehicle stays in its envelope: above 9 m (it starts at 10 m), tilt under the 30 deg
+    // limit of its velocity loop (plus the attitude loop's overshoot).
+    assert!(fault(&rep, "altitude-bias")
+        .verdict
+        .contains("undetectable"));
+    assert!(
+        plant.counters["envelope.altitude_m.min"] > 9.0,
+        "{:?}",
+        plant.counters
+    );
+    assert!(
+        plant.counters["envelope.tilt_deg.max"] < 35.0,
+        "{:?}",
+        plant.counters
+    );
+    for row in trajectory_rows(&run_dir) {
+        assert!(
+            row.iter().all(|v| v.is_finite()),
+            "no NaN reached the vehicle"
+        );
+    }
+    // The ledger names the samples: the first dropped command is the first gap's.
+    let loss = fault(&rep, "command-loss");
+    assert_eq!(loss.first_sequence_numbers.len(), 16);
+    assert!(loss.first_sequence_numbers.windows(2).all(|w| w[0] < w[1]));
+}
+
+#[test]
+fn a_killed_loop_restarts_and_a_hung_one_is_caught_by_its_consumers() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let runs = tmp("process-faults");
+    let faults = runs.join("faults.toml");
+    std::fs::write(
+        &faults,
+        "[[fault]]\nname = \"kill\"\nkind = \"kill\"\ntarget = \"attitude\"\nstart_s = 3.0\n\n\
+         [[fault]]\nname = \"hang\"\nkind = \"hang\"\ntarget = \"velocity\"\nstart_s = 6.0\nduration_s = 0.5\n",
+    )
+    .unwrap();
+    let out = run(&[
+        "run",
+        "--duration",
+        "10",
+        "--faults",
+        faults.to_str().unwrap(),
+        "--runs-dir",
+        runs.to_str().unwrap(),
+        "--json",
+    ]);
+    // The injected kill was recovered by the restart policy: not a failed run.
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let rep = report_of(&out);
+    let att = rep.loops.iter().find(|l| l.name == "attitude").unwrap();
+    assert_eq!(att.instances, 2, "{:?}", rep.process_events);
+    let killed = rep
+        .process_events
+        .iter()
+        .find(|e| e.what.contains("SIGKILL") && e.what.contains("restart 1 of 3"))
+        .expect("the kill and the restart decision");
+    assert!(
+        killed.lost.is_some_and(|l| l.releases > 0),
+        "counts kept from the last snapshot"
+    );
+    let restarted = rep
+        .process_events
+        .iter()
+        .find(|e| e.what == "restarted")
+        .unwrap();
+    assert!(restarted.t_s > killed.t_s);
+    // The new instance released after the restart and ran to the end.
+    let first = *att.instance_starts_s.last().unwrap();
+    assert!(
+        first >= restarted.t_s && first < 9.0,
+        "{:?}",
+        att.instance_starts_s
+    );
+    assert_eq!(att.exit, "end");
+    // The plant took the restarted publisher's commands (new instance, numbering from 1).
+    let cmd = input(&rep, "plant", "actuators");
+    assert_eq!(cmd.publisher_restarts, 1);
+    // The hang: the attitude loop saw its setpoint go stale, flew its failsafe and came
+    // back after SIGCONT (it is not in failsafe for the rest of the run).
+    let sp = input(&rep, "attitude", "attitude_sp");
+    assert!(
+        sp.stale > 0 && sp.first_detected_ns.contains_key("stale"),
+        "{sp:?}"
+    );
+    let fs = att.counters["failsafe_releases"];
+    assert!(fs > 0.0 && fs < 2.0 * 500.0, "failsafe releases {fs}");
+    let vel = rep.loops.iter().find(|l| l.name == "velocity").unwrap();
+    assert_eq!(vel.exit, "end");
+    assert!(
+        vel.skipped >= 40,
+        "the hung releases are skipped: {}",
+        vel.skipped
+    );
+    // The vehicle stayed in its envelope.
+    let plant = rep.loops.iter().find(|l| l.name == "plant").unwrap();
+    assert!(
+        plant.counters["envelope.altitude_m.min"] > 3.0,
+        "{:?}",
+        plant.counters
+    );
+    assert!(
+        plant.counters["envelope.tilt_deg.max"] < 60.0,
+        "{:?}",
+        plant.counters
+    );
+}

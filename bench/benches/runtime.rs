@@ -1,11 +1,12 @@
 //! Micro-benchmarks of the runtime's per-release overhead: publish + receive over iceoryx2
-//! in one process, recording one cycle in the stats, and one executive cycle without the sleep.
+//! in one process, recording one cycle in the stats, one executive cycle without the sleep,
+//! and the per-sample checksum and finiteness checks.
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use flightloop_runtime::bus::{Bus, Qos};
 use flightloop_runtime::clock::now_ns;
 use flightloop_runtime::config::Overrun;
-use flightloop_runtime::msg::Synthetic;
+use flightloop_runtime::msg::{checksum_of, Message, Synthetic, VehicleState};
 use flightloop_runtime::periodic::{Executive, Schedule};
 use flightloop_runtime::stats::new_histogram;
 
@@ -22,6 +23,16 @@ fn bench(c: &mut Criterion) {
             tx.publish(Synthetic::default()).expect("publish");
             rx.latest(now_ns()).expect("latest")
         })
+    });
+    // The subscriber's per-sample checks on the state sample (184 bytes): CRC-32 and
+    // finite floats.
+    let mut state = VehicleState::default();
+    state.position_ned = [1.0, 2.0, -10.0];
+    c.bench_function("checksum (CRC-32 of the state sample)", |b| {
+        b.iter(|| checksum_of(std::hint::black_box(&state)))
+    });
+    c.bench_function("finite check (17 floats of the state sample)", |b| {
+        b.iter(|| std::hint::black_box(&state).all_finite())
     });
     let mut h = new_histogram();
     let mut v = 1u64;

@@ -45,10 +45,11 @@ fn pin(core: usize) {
     core_affinity::set_for_current(core_affinity::CoreId { id: core });
 }
 
-fn spawn_peer(transport: &str, id: &str) -> Result<Child> {
+fn spawn_peer(transport: &str, id: &str, subscribers: usize) -> Result<Child> {
     let exe = std::env::current_exe()?;
     Command::new(exe)
         .args(["bench-peer", "ipc", transport, id, "--core", "1"])
+        .args(["--subscribers", &subscribers.to_string()])
         .stdin(Stdio::null())
         .spawn()
         .context("cannot start the benchmark peer")
@@ -77,11 +78,21 @@ impl Endpoint for BusEnd {
     }
 }
 
-fn bus_end(id: &str, me: &str, tx: &str, rx: &str) -> Result<BusEnd> {
+/// The ping topic's QoS with room for `subscribers` readers.
+fn ping_qos(subscribers: usize) -> Qos {
+    Qos::queue(4).max_subscribers(subscribers.max(8))
+}
+
+fn bus_end(id: &str, me: &str, tx: &str, rx: &str, subscribers: usize) -> Result<BusEnd> {
     let bus = Bus::new(id, me)?;
+    let (tq, rq) = if tx == "ping" {
+        (ping_qos(subscribers), Qos::queue(4))
+    } else {
+        (Qos::queue(4), ping_qos(subscribers))
+    };
     Ok(BusEnd {
-        tx: bus.publisher(tx, Qos::queue(4))?,
-        rx: bus.subscriber(rx, Qos::queue(4), u64::MAX)?,
+        tx: bus.publisher(tx, tq)?,
+        rx: bus.subscriber(rx, rq, u64::MAX)?,
         _bus: bus,
     })
 }
@@ -177,10 +188,10 @@ fn uds_path(id: &str) -> String {
 }
 
 /// The echo peer.
-pub fn peer(transport: &str, id: &str, core: usize) -> Result<()> {
+pub fn peer(transport: &str, id: &str, core: usize, subscribers: usize) -> Result<()> {
     pin(core);
     let mut end: Box<dyn Endpoint> = match transport {
-        "bus" => Box::new(bus_end(id, "peer", "pong", "ping")?),
+        "bus" => Box::new(bus_end(id, "peer", "pong", "ping", subscribers)?),
         "iceoryx2" => Box::new(raw_end(id, "pong", "ping")?),
         "uds" => Box::new(UdsEnd {
             s: UnixStream::connect(uds_path(id))?,
@@ -200,7 +211,15 @@ pub fn peer(transport: &str, id: &str, core: usize) -> Result<()> {
     }
 }
 
-fn measure(transport: &str, samples: usize, id: &str) -> Result<hdrhistogram::Histogram<u64>> {
+/// Round trips over `transport`; for the bus, `subscribers` readers on the ping topic in
+/// all (the peer and `subscribers - 1` passive ones in this process: each send delivers to
+/// every one).
+pub fn measure(
+    transport: &str,
+    samples: usize,
+    id: &str,
+    subscribers: usize,
+) -> Result<hdrhistogram::Histogram<u64>> {
     let path = uds_path(id);
     let listener = if transport == "uds" {
         let _ = std::fs::remove_file(&path);
@@ -210,19 +229,30 @@ fn measure(transport: &str, samples: usize, id: &str) -> Result<hdrhistogram::Hi
     };
     let (mut end, mut child): (Box<dyn Endpoint>, Child) = match transport {
         "bus" => {
-            let e = bus_end(id, "measure", "ping", "pong")?;
-            (Box::new(e), spawn_peer(transport, id)?)
+            let e = bus_end(id, "measure", "ping", "pong", subscribers)?;
+            (Box::new(e), spawn_peer(transport, id, subscribers)?)
         }
         "iceoryx2" => {
             let e = raw_end(id, "ping", "pong")?;
-            (Box::new(e), spawn_peer(transport, id)?)
+            (Box::new(e), spawn_peer(transport, id, 1)?)
         }
         _ => {
-            let c = spawn_peer(transport, id)?;
+            let c = spawn_peer(transport, id, 1)?;
             let (s, _) = listener.as_ref().context("no listener")?.accept()?;
             (Box::new(UdsEnd { s }), c)
         }
     };
+    let passive_bus = if transport == "bus" && subscribers > 1 {
+        Some(Bus::new(id, "passive")?)
+    } else {
+        None
+    };
+    let mut passive = vec![];
+    if let Some(b) = &passive_bus {
+        for _ in 1..subscribers {
+            passive.push(b.subscriber::<Synthetic>("ping", ping_qos(subscribers), u64::MAX)?);
+        }
+    }
     let mut h = new_histogram();
     let mut msg = Synthetic::default();
     for i in 0..(WARMUP + samples + 1) {
@@ -278,7 +308,7 @@ pub fn run(samples: usize, repeats: usize, out: &Path) -> Result<()> {
     for r in 0..repeats {
         for (k, t) in TRANSPORTS.iter().enumerate() {
             let id = format!("ipc{}-{r}-{t}", std::process::id());
-            let h = measure(t, samples, &id)?;
+            let h = measure(t, samples, &id, 1)?;
             series[k].repeats.push(Percentiles::of(&h));
             merged[k].add(&h).map_err(|e| anyhow::anyhow!("{e:?}"))?;
             std::thread::sleep(Duration::from_millis(50));

@@ -12,6 +12,8 @@ pub mod compare;
 pub mod e2e;
 pub mod ipc;
 pub mod laws;
+pub mod plot;
+pub mod scale;
 pub mod wakeup;
 
 use clap::Subcommand;
@@ -63,6 +65,18 @@ pub enum BenchCmd {
         #[arg(long, default_value = "bench-e2e.json")]
         out: PathBuf,
     },
+    /// How the cost grows with the loop set: 1 .. 32 synthetic loops, and 1 .. 32
+    /// subscribers on one topic.
+    Scale {
+        /// Seconds per loop set.
+        #[arg(long, default_value_t = 5.0)]
+        seconds: f64,
+        /// Busy work per release [us].
+        #[arg(long, default_value_t = 10)]
+        work_us: u64,
+        #[arg(long, default_value = "bench-scale.json")]
+        out: PathBuf,
+    },
     /// The criterion results of the plant, laws and design functions, summarised (run
     /// `cargo bench` first).
     Laws {
@@ -72,7 +86,7 @@ pub enum BenchCmd {
         #[arg(long, default_value = "bench-laws.json")]
         out: PathBuf,
     },
-    /// ipc, wakeup, e2e and laws with their defaults, JSON into --dir.
+    /// ipc, wakeup, e2e, scale and laws with their defaults, JSON into --dir.
     All {
         #[arg(long, default_value = ".")]
         dir: PathBuf,
@@ -102,6 +116,9 @@ pub enum PeerCmd {
         id: String,
         #[arg(long, default_value_t = 1)]
         core: usize,
+        /// Readers on the ping topic in all (bus only).
+        #[arg(long, default_value_t = 1)]
+        subscribers: usize,
     },
 }
 
@@ -125,12 +142,18 @@ pub fn run(cmd: BenchCmd) -> anyhow::Result<()> {
             repeats,
             out,
         } => e2e::run(seconds, repeats, &out),
+        BenchCmd::Scale {
+            seconds,
+            work_us,
+            out,
+        } => scale::run(seconds, work_us, &out),
         BenchCmd::Laws { criterion_dir, out } => laws::run(&criterion_dir, &out),
         BenchCmd::All { dir } => {
             std::fs::create_dir_all(&dir)?;
             ipc::run(20_000, 3, &dir.join("bench-ipc.json"))?;
             wakeup::run(10_000, 2, 1, 80, &dir.join("bench-wakeup.json"))?;
             e2e::run(10.0, 2, &dir.join("bench-e2e.json"))?;
+            scale::run(5.0, 10, &dir.join("bench-scale.json"))?;
             laws::run(
                 std::path::Path::new("target/criterion"),
                 &dir.join("bench-laws.json"),
@@ -171,7 +194,8 @@ pub fn peer(cmd: PeerCmd) -> anyhow::Result<()> {
             transport,
             id,
             core,
-        } => ipc::peer(&transport, &id, core),
+            subscribers,
+        } => ipc::peer(&transport, &id, core, subscribers),
     }
 }
 

@@ -171,6 +171,9 @@ pub struct PlantNode {
     pub faults: ActuatorFaults,
     rejected: u64,
     failsafe_releases: u64,
+    /// The envelope flown: lowest altitude [m] and largest tilt from level [deg].
+    min_altitude_m: f64,
+    max_tilt_deg: f64,
     commands_applied: u64,
 }
 
@@ -267,6 +270,8 @@ fn build(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
         chain: new_histogram(),
         rejected: 0,
         failsafe_releases: 0,
+        min_altitude_m: f64::INFINITY,
+        max_tilt_deg: 0.0,
         commands_applied: 0,
     }))
 }
@@ -330,6 +335,13 @@ impl Loop for PlantNode {
                 what: "the vehicle state became non-finite".into(),
             });
         }
+        let q = self.x.q;
+        // Tilt: the angle between body z and down, cos = R33 = 1 - 2 (qx^2 + qy^2).
+        let tilt = (1.0 - 2.0 * (q[1] * q[1] + q[2] * q[2]))
+            .clamp(-1.0, 1.0)
+            .acos();
+        self.max_tilt_deg = self.max_tilt_deg.max(tilt.to_degrees());
+        self.min_altitude_m = self.min_altitude_m.min(-self.x.p.z);
         let t_s = (rel.index + 1) as f64 * self.dt;
         let wind = self.wind.wind();
         let (_, b) = self.vehicle.derivative(&self.x, &u, &wind);
@@ -386,6 +398,8 @@ impl Loop for PlantNode {
         out.insert("commands_rejected".into(), self.rejected as f64);
         out.insert("failsafe_releases".into(), self.failsafe_releases as f64);
         out.insert("altitude_m".into(), -self.x.p.z);
+        out.insert("envelope.altitude_m.min".into(), self.min_altitude_m);
+        out.insert("envelope.tilt_deg.max".into(), self.max_tilt_deg);
         out.insert("log_rows_dropped".into(), self.log_dropped as f64);
     }
 

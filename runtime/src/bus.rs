@@ -26,7 +26,7 @@ use std::cell::{Cell, RefCell};
 use std::rc::Rc;
 
 use crate::msg::{source_id, Message, LAYOUT_VERSION};
-use crate::stats::InputStats;
+use crate::stats::{self, InputStats};
 
 /// Subscribers a topic admits unless its QoS says more. Port slots are not free: every send
 /// walks them, and 40 slots instead of 8 cost 0.25 us per round trip on this machine class
@@ -333,6 +333,8 @@ impl Bus {
             _service: service,
             seq: Rc::new(Cell::new(0)),
             source: self.source,
+            instance: std::process::id(),
+            faults: None,
         })
     }
 
@@ -358,6 +360,7 @@ impl Bus {
             listener: None,
             last: None,
             held: [None; HELD],
+            seq_checked: true,
             gated: true,
             max_age_ns,
             stats: Rc::new(RefCell::new(InputStats::new(topic))),
@@ -384,9 +387,21 @@ pub struct Publisher<T: Message> {
     _service: PortFactory<ipc::Service, T, ()>,
     seq: Rc<Cell<u64>>,
     source: u32,
+    instance: u32,
+    faults: Option<Rc<RefCell<crate::fault::TopicFaults<T>>>>,
 }
 
 impl<T: Message> Publisher<T> {
+    /// Installs the topic faults this publisher injects; returns a handle on their ledger.
+    pub fn set_faults(
+        &mut self,
+        f: crate::fault::TopicFaults<T>,
+    ) -> Rc<RefCell<crate::fault::TopicFaults<T>>> {
+        let rc = Rc::new(RefCell::new(f));
+        self.faults = Some(rc.clone());
+        rc
+    }
+
     /// Publishes `sample` stamped now (simulated time and the current tick in lockstep). An
     /// `origin_ns` of 0 becomes the stamp (a new origin).
     #[inline]
@@ -403,13 +418,20 @@ impl<T: Message> Publisher<T> {
         h.seq = seq;
         h.stamp_ns = stamp_ns;
         h.source = self.source;
+        h.instance = self.instance;
         if crate::lockstep::active() {
             h.tick = crate::lockstep::tick();
         }
         if h.origin_ns == 0 {
             h.origin_ns = stamp_ns;
         }
-        self.send_raw(sample)?;
+        sample.header_mut().checksum = crate::msg::checksum_of(&sample);
+        match self.faults.clone() {
+            None => self.send_raw(sample)?,
+            Some(f) => f
+                .borrow_mut()
+                .process(sample, stamp_ns, &mut |s| self.send_raw(s))?,
+        }
         Ok(seq)
     }
 
@@ -499,6 +521,8 @@ pub struct Subscriber<T: Message> {
     last: Option<T>,
     /// Lockstep: samples received before they may be used (from the current tick).
     held: [Option<T>; HELD],
+    /// Sequence bookkeeping applies (one publisher); off for multi-publisher topics.
+    seq_checked: bool,
     /// Subject to lockstep visibility (false for the lockstep protocol's own topics).
     gated: bool,
     max_age_ns: u64,
@@ -525,67 +549,106 @@ impl<T: Message> Subscriber<T> {
     }
 
     /// Next usable sample: held ones first, then the transport; in lockstep, samples from the
-    /// current tick are held back until they may be used.
+    /// current tick are held back until they may be used. Samples that fail the checks
+    /// (checksum, finite floats, sequence) are counted and skipped.
     #[inline]
     fn receive_one(&mut self) -> Result<Option<T>, BusError> {
-        if !crate::lockstep::active() || !self.gated {
-            return self.receive_raw();
-        }
-        if let Some(v) = self.take_held() {
-            // Booked now, when it is used: its sequence number counts as received.
-            self.book(&v);
-            return Ok(Some(v));
+        let gated = crate::lockstep::active() && self.gated;
+        if gated {
+            if let Some(v) = self.take_held() {
+                // Booked now, when it is used: its sequence number counts as received.
+                if self.accept(&v) {
+                    return Ok(Some(v));
+                }
+            }
         }
         while let Some(v) = self.receive_raw_unbooked()? {
-            if crate::lockstep::visible(v.header()) {
-                self.book(&v);
-                return Ok(Some(v));
-            }
-            match self.held.iter_mut().find(|h| h.is_none()) {
-                Some(slot) => *slot = Some(v),
-                None => {
-                    return Err(BusError::Iceoryx {
-                        topic: self.stats.borrow().topic.clone(),
-                        what: "lockstep: more samples ahead of the current tick than can be held"
-                            .into(),
-                    })
+            if gated && !crate::lockstep::visible(v.header()) {
+                match self.held.iter_mut().find(|h| h.is_none()) {
+                    Some(slot) => *slot = Some(v),
+                    None => {
+                        return Err(BusError::Iceoryx {
+                            topic: self.stats.borrow().topic.clone(),
+                            what:
+                                "lockstep: more samples ahead of the current tick than can be held"
+                                    .into(),
+                        })
+                    }
                 }
+                continue;
+            }
+            if self.accept(&v) {
+                return Ok(Some(v));
             }
         }
         Ok(None)
     }
 
+    /// Checks a received sample and books it: a bad checksum or a non-finite float field
+    /// drops it (counted), an old or repeated sequence number is counted and not used.
+    /// Returns true when `v` becomes the newest sample.
     #[inline]
-    fn book(&mut self, v: &T) {
-        self.stats
-            .borrow_mut()
-            .observe(v.header().seq, v.header().stamp_ns);
-        self.last = Some(*v);
+    fn accept(&mut self, v: &T) -> bool {
+        let h = v.header();
+        let mut st = self.stats.borrow_mut();
+        if h.checksum != crate::msg::checksum_of(v) {
+            st.corrupted += 1;
+            st.detected(stats::Detect::Corrupted, crate::lockstep::time_ns());
+            return false;
+        }
+        if !v.all_finite() {
+            // The checksum held, so the header is the publisher's: book the seq, drop the data.
+            st.non_finite += 1;
+            let now = crate::lockstep::time_ns();
+            st.detected(stats::Detect::NonFinite, now);
+            st.observe(h.seq, h.stamp_ns, now);
+            return false;
+        }
+        if !self.seq_checked {
+            st.received += 1;
+            drop(st);
+            self.last = Some(*v);
+            return true;
+        }
+        if st.first_seq != 0 && h.instance != st.last_instance {
+            // The publisher was restarted: its numbering starts again.
+            st.publisher_restarts += 1;
+            st.first_seq = 0;
+            st.last_seq = 0;
+        }
+        st.last_instance = h.instance;
+        let now = if st.first_seq != 0 && h.seq != st.last_seq + 1 {
+            crate::lockstep::time_ns()
+        } else {
+            0
+        };
+        match st.observe(h.seq, h.stamp_ns, now) {
+            stats::SeqVerdict::Fresh => {
+                if T::FLOAT_WORDS > 0 {
+                    if let Some(prev) = &self.last {
+                        let same = prev
+                            .floats()
+                            .iter()
+                            .zip(v.floats())
+                            .all(|(a, b)| a.to_bits() == b.to_bits());
+                        if same {
+                            st.repeated += 1;
+                            st.detected(stats::Detect::Repeated, crate::lockstep::time_ns());
+                        }
+                    }
+                }
+                drop(st);
+                self.last = Some(*v);
+                true
+            }
+            _ => false,
+        }
     }
 
     #[inline]
     fn receive_raw_unbooked(&mut self) -> Result<Option<T>, BusError> {
         match self.inner.receive() {
             Ok(Some(s)) => Ok(Some(*s.payload())),
-            Ok(None) => Ok(None),
-            Err(e) => Err(BusError::Iceoryx {
-                topic: self.stats.borrow().topic.clone(),
-                what: format!("receive: {e:?}"),
-            }),
-        }
-    }
-
-    #[inline]
-    fn receive_raw(&mut self) -> Result<Option<T>, BusError> {
-        match self.inner.receive() {
-            Ok(Some(s)) => {
-                let v = *s.payload();
-                self.stats
-                    .borrow_mut()
-                    .observe(v.header().seq, v.header().stamp_ns);
-                self.last = Some(v);
-                Ok(Some(v))
-            }
             Ok(None) => Ok(None),
             Err(e) => Err(BusError::Iceoryx {
                 topic: self.stats.borrow().topic.clone(),
@@ -612,6 +675,9 @@ impl<T: Message> Subscriber<T> {
         st.age.saturating_record(age_ns);
         if age_ns > self.max_age_ns {
             st.stale += 1;
+            if st.first_detected_ns[stats::Detect::Stale as usize] == 0 {
+                st.detected(stats::Detect::Stale, crate::lockstep::time_ns());
+            }
         }
     }
 
@@ -638,6 +704,11 @@ impl<T: Message> Subscriber<T> {
         }))
     }
 
+    /// Age above which a used sample counts as stale [ns].
+    pub fn max_age_ns(&self) -> u64 {
+        self.max_age_ns
+    }
+
     /// True when an unread sample is waiting.
     pub fn has_data(&self) -> bool {
         self.inner.has_samples().unwrap_or(false)
@@ -649,9 +720,18 @@ impl<T: Message> Subscriber<T> {
         Connector(vec![self.inner.clone()])
     }
 
-    /// Exempts this subscriber from lockstep visibility (the protocol's own topics).
+    /// Exempts this subscriber from lockstep visibility (the protocol's own topics, which
+    /// have several publishers: no sequence bookkeeping either).
     pub fn ungated(mut self) -> Self {
         self.gated = false;
+        self.seq_checked = false;
+        self
+    }
+
+    /// A topic with several publishers (control): each has its own sequence numbers, so
+    /// gaps and order are not checked; checksums and finiteness are.
+    pub fn multi_source(mut self) -> Self {
+        self.seq_checked = false;
         self
     }
 

@@ -21,6 +21,30 @@ pub struct LoopSet {
     pub topic: BTreeMap<String, TopicConfig>,
     #[serde(rename = "loop")]
     pub loops: Vec<LoopConfig>,
+    /// Faults to inject (`[[fault]]`, see `fault`).
+    #[serde(default, rename = "fault", skip_serializing_if = "Vec::is_empty")]
+    pub faults: Vec<crate::fault::FaultConfig>,
+}
+
+/// Restart policy of a loop.
+#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "kebab-case")]
+pub enum Restart {
+    /// A dead loop stays dead (the run is reported as failed).
+    #[default]
+    Never,
+    /// Restart after an abnormal end (signal, non-zero exit).
+    OnFailure,
+    /// Restart after any end before the run's end.
+    Always,
+}
+
+fn default_restart_limit() -> u32 {
+    3
+}
+
+fn default_backoff_ms() -> u64 {
+    50
 }
 
 /// `[run]`: settings of the whole run.
@@ -107,6 +131,15 @@ pub struct LoopConfig {
     /// Release offset from the epoch [us].
     #[serde(default)]
     pub phase_us: u64,
+    /// What the supervisor does when this loop's process dies before the end.
+    #[serde(default)]
+    pub restart: Restart,
+    /// Most restarts (default 3).
+    #[serde(default = "default_restart_limit")]
+    pub restart_limit: u32,
+    /// Wait before a restart, doubled after each [ms] (default 50).
+    #[serde(default = "default_backoff_ms")]
+    pub restart_backoff_ms: u64,
     /// `"auto"`: the supervisor measures the producers' response times in a warm-up run and
     /// sets `phase_us` so the loop is released just after its fastest input is published.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -469,6 +502,32 @@ pub fn validate(
                 p.push(format!(
                     "loop {l:?}.inputs.{port}: no loop publishes topic {:?}; add its producer or remap the port",
                     t.name
+                ));
+            }
+        }
+    }
+    for (i, f) in set.faults.iter().enumerate() {
+        let at = format!("fault[{i}] {:?}", f.label());
+        p.extend(f.problems(&at));
+        if let Some(t) = &f.topic {
+            match topics.get(t) {
+                None => p.push(format!(
+                    "{at}.topic: no loop publishes or reads {t:?}; topics: {}",
+                    topics.keys().cloned().collect::<Vec<_>>().join(", ")
+                )),
+                Some(rt) if rt.publishers.is_empty() => {
+                    p.push(format!("{at}.topic: {t:?} has no publisher to inject at"))
+                }
+                _ => {}
+            }
+        }
+        if let Some(l) = &f.target {
+            if !set.loops.iter().any(|x| &x.name == l) {
+                p.push(format!("{at}.target: no loop is named {l:?}"));
+            } else if set.run.lockstep && f.kind != "slow" {
+                p.push(format!(
+                    "{at}.kind: {} is a process fault of the real-time supervisor; lockstep runs take topic faults and slow",
+                    f.kind
                 ));
             }
         }

@@ -10,6 +10,7 @@ pub mod alloc;
 pub mod bus;
 pub mod clock;
 pub mod config;
+pub mod fault;
 pub mod lockstep;
 pub mod msg;
 pub mod node;

@@ -12,7 +12,7 @@ use core::fmt::Debug;
 use iceoryx2::prelude::ZeroCopySend;
 
 /// Version of the sample layouts below. Bump it whenever a field of any sample changes.
-pub const LAYOUT_VERSION: u32 = 1;
+pub const LAYOUT_VERSION: u32 = 2;
 
 /// `Header::flags` bit: the payload is valid (a producer clears it when it has nothing good).
 pub const FLAG_VALID: u32 = 1 << 0;
@@ -37,9 +37,17 @@ pub struct Header {
     pub source: u32,
     /// `FLAG_*` bits.
     pub flags: u32,
+    /// CRC-32 (IEEE) of the whole sample with this field zero, set by the publisher and
+    /// checked by every subscriber: a corrupted sample is counted and never used.
+    pub checksum: u32,
+    /// The publishing process's instance (its pid): a restarted publisher starts its
+    /// sequence numbers again, and readers see the new instance instead of reordering.
+    pub instance: u32,
 }
 
-const _: () = assert!(core::mem::size_of::<Header>() == 40);
+/// Size of [`Header`] [bytes].
+pub const HEADER_BYTES: usize = 48;
+const _: () = assert!(core::mem::size_of::<Header>() == HEADER_BYTES);
 
 /// A fixed-layout sample: what `bus` can carry.
 pub trait Message: Copy + Debug + Default + ZeroCopySend + 'static {
@@ -49,12 +57,105 @@ pub trait Message: Copy + Debug + Default + ZeroCopySend + 'static {
     fn header(&self) -> &Header;
     /// The header, mutable (the publisher fills seq and stamps).
     fn header_mut(&mut self) -> &mut Header;
+    /// The f64 fields right after the header, in order: (name, length). Checked for
+    /// non-finite values by every subscriber and addressable by fault injection.
+    const FIELDS: &'static [(&'static str, usize)];
+    /// Number of f64 words after the header that `FIELDS` covers.
+    const FLOAT_WORDS: usize;
+
+    /// The f64 words after the header.
+    #[inline]
+    fn floats(&self) -> &[f64] {
+        // SAFETY: `message!` asserts that the sample is repr(C), 8-aligned, starts with the
+        // header and that FLOAT_WORDS f64 fields follow it within its size.
+        unsafe {
+            core::slice::from_raw_parts(
+                (self as *const Self as *const u8).add(HEADER_BYTES) as *const f64,
+                Self::FLOAT_WORDS,
+            )
+        }
+    }
+
+    /// The f64 words after the header, mutable (fault injection).
+    #[inline]
+    fn floats_mut(&mut self) -> &mut [f64] {
+        // SAFETY: as in `floats`; the borrow is exclusive.
+        unsafe {
+            core::slice::from_raw_parts_mut(
+                (self as *mut Self as *mut u8).add(HEADER_BYTES) as *mut f64,
+                Self::FLOAT_WORDS,
+            )
+        }
+    }
+
+    /// The word index of field `name` or `name[i]`, with the fields listed when unknown.
+    fn field_index(name: &str) -> Result<usize, String> {
+        let (base, idx) = match name.split_once('[') {
+            Some((b, rest)) => (
+                b,
+                rest.strip_suffix(']')
+                    .and_then(|i| i.parse::<usize>().ok())
+                    .ok_or_else(|| format!("field {name:?}: write it as name or name[i]"))?,
+            ),
+            None => (name, 0),
+        };
+        let mut at = 0;
+        for (n, len) in Self::FIELDS {
+            if *n == base {
+                if idx >= *len {
+                    return Err(format!("field {name:?}: {base} has {len} elements"));
+                }
+                return Ok(at + idx);
+            }
+            at += len;
+        }
+        let known: Vec<String> = Self::FIELDS
+            .iter()
+            .map(|(n, l)| {
+                if *l == 1 {
+                    n.to_string()
+                } else {
+                    format!("{n}[0..{l}]")
+                }
+            })
+            .collect();
+        Err(format!(
+            "field {name:?}: {} has no such float field; its fields: {}",
+            Self::NAME,
+            if known.is_empty() {
+                "none".into()
+            } else {
+                known.join(", ")
+            }
+        ))
+    }
+
+    /// True when every float field is finite.
+    #[inline]
+    fn all_finite(&self) -> bool {
+        self.floats().iter().all(|v| v.is_finite())
+    }
+}
+
+/// The CRC-32 of `s` with its checksum field zero.
+#[inline]
+pub fn checksum_of<T: Message>(s: &T) -> u32 {
+    let mut c = *s;
+    c.header_mut().checksum = 0;
+    // SAFETY: a Message is repr(C) plain data; reading its bytes is sound. Padding bytes are
+    // part of the copy as written by the publisher (samples are built from Default).
+    let bytes = unsafe {
+        core::slice::from_raw_parts(&c as *const T as *const u8, core::mem::size_of::<T>())
+    };
+    crc32fast::hash(bytes)
 }
 
 macro_rules! message {
-    ($t:ident, $name:literal, $size:expr) => {
+    ($t:ident, $name:literal, $size:expr, [$(($f:literal, $n:expr)),*]) => {
         impl Message for $t {
             const NAME: &'static str = $name;
+            const FIELDS: &'static [(&'static str, usize)] = &[$(($f, $n)),*];
+            const FLOAT_WORDS: usize = 0 $(+ $n)*;
             fn header(&self) -> &Header {
                 &self.header
             }
@@ -65,13 +166,14 @@ macro_rules! message {
         const _: () = assert!(core::mem::size_of::<$t>() == $size);
         const _: () = assert!(core::mem::align_of::<$t>() == 8);
         const _: () = assert!(core::mem::offset_of!($t, header) == 0);
+        const _: () = assert!(HEADER_BYTES + 8 * (0 $(+ $n)*) <= $size);
     };
 }
 
 /// True vehicle state, published by the plant.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("flightloop.VehicleState.v1")]
+#[type_name("flightloop.VehicleState.v2")]
 pub struct VehicleState {
     pub header: Header,
     /// Position, NED [m].
@@ -87,12 +189,24 @@ pub struct VehicleState {
     /// Simulation time [s].
     pub sim_time_s: f64,
 }
-message!(VehicleState, "VehicleState", 40 + 17 * 8);
+message!(
+    VehicleState,
+    "VehicleState",
+    48 + 17 * 8,
+    [
+        ("position_ned", 3),
+        ("velocity_ned", 3),
+        ("attitude", 4),
+        ("rates_body", 3),
+        ("specific_force_body", 3),
+        ("sim_time_s", 1)
+    ]
+);
 
 /// Sensor readings, published by the plant.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("flightloop.Sensors.v1")]
+#[type_name("flightloop.Sensors.v2")]
 pub struct Sensors {
     pub header: Header,
     /// Gyro, body [rad/s].
@@ -120,12 +234,25 @@ pub struct Sensors {
     /// 1 when the airspeed reading is valid.
     pub airspeed_valid: u32,
 }
-message!(Sensors, "Sensors", 40 + 17 * 8 + 8 + 16);
+message!(
+    Sensors,
+    "Sensors",
+    48 + 17 * 8 + 8 + 16,
+    [
+        ("gyro", 3),
+        ("accel", 3),
+        ("gps_position_ned", 3),
+        ("gps_velocity_ned", 3),
+        ("baro_alt_m", 1),
+        ("mag", 3),
+        ("airspeed", 1)
+    ]
+);
 
 /// Attitude setpoint: desired attitude and collective thrust.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("flightloop.AttitudeSetpoint.v1")]
+#[type_name("flightloop.AttitudeSetpoint.v2")]
 pub struct AttitudeSetpoint {
     pub header: Header,
     /// Desired attitude (q0, qx, qy, qz), body to NED.
@@ -135,12 +262,17 @@ pub struct AttitudeSetpoint {
     /// Collective thrust, normalised 0..1 (or throttle for the fixed-wing).
     pub thrust: f64,
 }
-message!(AttitudeSetpoint, "AttitudeSetpoint", 40 + 8 * 8);
+message!(
+    AttitudeSetpoint,
+    "AttitudeSetpoint",
+    48 + 8 * 8,
+    [("attitude", 4), ("rates_ff", 3), ("thrust", 1)]
+);
 
 /// Velocity setpoint, NED, with a yaw (heading) reference.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("flightloop.VelocitySetpoint.v1")]
+#[type_name("flightloop.VelocitySetpoint.v2")]
 pub struct VelocitySetpoint {
     pub header: Header,
     /// Desired velocity, NED [m/s].
@@ -155,12 +287,23 @@ pub struct VelocitySetpoint {
     pub bank: f64,
     pub _pad: f64,
 }
-message!(VelocitySetpoint, "VelocitySetpoint", 40 + 8 * 8);
+message!(
+    VelocitySetpoint,
+    "VelocitySetpoint",
+    48 + 8 * 8,
+    [
+        ("velocity_ned", 3),
+        ("yaw", 1),
+        ("airspeed", 1),
+        ("altitude_m", 1),
+        ("bank", 1)
+    ]
+);
 
 /// Position / path setpoint: a waypoint, or a path segment to follow.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("flightloop.PathSetpoint.v1")]
+#[type_name("flightloop.PathSetpoint.v2")]
 pub struct PathSetpoint {
     pub header: Header,
     /// Target position, NED [m] (line end or circle centre).
@@ -176,12 +319,22 @@ pub struct PathSetpoint {
     /// 0 waypoint, 1 line, 2 circle.
     pub kind: u32,
 }
-message!(PathSetpoint, "PathSetpoint", 40 + 9 * 8);
+message!(
+    PathSetpoint,
+    "PathSetpoint",
+    48 + 9 * 8,
+    [
+        ("position_ned", 3),
+        ("start_ned", 3),
+        ("radius_m", 1),
+        ("yaw", 1)
+    ]
+);
 
 /// Actuator command: normalised channels plus the body torque / thrust demand behind them.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("flightloop.ActuatorCommand.v1")]
+#[type_name("flightloop.ActuatorCommand.v2")]
 pub struct ActuatorCommand {
     pub header: Header,
     /// Normalised channels (motors 0..1, surfaces -1..1, scaled by the vehicle file).
@@ -194,12 +347,17 @@ pub struct ActuatorCommand {
     pub n_channels: u32,
     pub _pad: u32,
 }
-message!(ActuatorCommand, "ActuatorCommand", 40 + 12 * 8 + 8);
+message!(
+    ActuatorCommand,
+    "ActuatorCommand",
+    48 + 12 * 8 + 8,
+    [("channels", 8), ("torque_body", 3), ("thrust", 1)]
+);
 
 /// Periodic snapshot of a loop's timing, published on the loop's stats topic.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("flightloop.LoopStats.v1")]
+#[type_name("flightloop.LoopStats.v2")]
 pub struct LoopStatsSnapshot {
     pub header: Header,
     /// Releases executed so far.
@@ -217,7 +375,7 @@ pub struct LoopStatsSnapshot {
     /// Input faults seen so far: sequence gaps, duplicates, reordered, stale.
     pub input_faults: [u64; 4],
 }
-message!(LoopStatsSnapshot, "LoopStatsSnapshot", 40 + 16 * 8);
+message!(LoopStatsSnapshot, "LoopStatsSnapshot", 48 + 16 * 8, []);
 
 /// What a control message asks for.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -236,7 +394,7 @@ pub enum ControlKind {
 /// Control message from the supervisor (or `flightloop inject`) to the loops.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("flightloop.Control.v1")]
+#[type_name("flightloop.Control.v2")]
 pub struct Control {
     pub header: Header,
     /// A `ControlKind` as u32.
@@ -247,7 +405,7 @@ pub struct Control {
     pub target: u32,
     pub _pad: u32,
 }
-message!(Control, "Control", 40 + 16);
+message!(Control, "Control", 48 + 16, []);
 
 impl Control {
     /// The control kind, or `None` for an unknown value.
@@ -265,13 +423,13 @@ impl Control {
 /// size of a vehicle state (152 bytes in iceoryx2's terms with its own header).
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("flightloop.Synthetic.v1")]
+#[type_name("flightloop.Synthetic.v2")]
 pub struct Synthetic {
     pub header: Header,
     /// Payload values.
     pub values: [f64; 13],
 }
-message!(Synthetic, "Synthetic", 40 + 13 * 8);
+message!(Synthetic, "Synthetic", 48 + 13 * 8, [("values", 13)]);
 
 /// Stable 32-bit id of a loop name (FNV-1a), used as `Header::source`.
 pub const fn source_id(name: &str) -> u32 {
@@ -309,6 +467,59 @@ mod tests {
         };
         for n in names {
             assert!(n.starts_with("flightloop.") && n.ends_with(&suffix), "{n}");
+        }
+    }
+
+    #[test]
+    fn float_fields_cover_the_leading_f64_fields() {
+        let mut s = VehicleState::default();
+        s.rates_body[2] = 7.0;
+        s.sim_time_s = 3.0;
+        assert_eq!(VehicleState::FLOAT_WORDS, 17);
+        assert_eq!(
+            s.floats()[VehicleState::field_index("rates_body[2]").unwrap()],
+            7.0
+        );
+        assert_eq!(
+            s.floats()[VehicleState::field_index("sim_time_s").unwrap()],
+            3.0
+        );
+        let e = VehicleState::field_index("speed").unwrap_err();
+        assert!(
+            e.contains("position_ned[0..3]") && e.contains("sim_time_s"),
+            "{e}"
+        );
+        assert!(VehicleState::field_index("attitude[4]").is_err());
+        let mut c = ActuatorCommand::default();
+        c.floats_mut()[ActuatorCommand::field_index("channels[3]").unwrap()] = f64::NAN;
+        assert!(c.channels[3].is_nan() && !c.all_finite());
+        assert_eq!(Sensors::FLOAT_WORDS, 17);
+        assert_eq!(LoopStatsSnapshot::FLOAT_WORDS, 0);
+    }
+
+    #[test]
+    fn the_checksum_sees_every_bit_but_its_own() {
+        let mut s = Synthetic::default();
+        s.values[5] = 1.5;
+        let c = checksum_of(&s);
+        s.header.checksum = c;
+        assert_eq!(checksum_of(&s), c, "the field itself is excluded");
+        for bit in [
+            0usize,
+            63,
+            8 * HEADER_BYTES + 3,
+            8 * core::mem::size_of::<Synthetic>() - 1,
+        ] {
+            let mut t = s;
+            // SAFETY: flipping a bit of plain data.
+            let bytes = unsafe {
+                core::slice::from_raw_parts_mut(
+                    &mut t as *mut Synthetic as *mut u8,
+                    core::mem::size_of::<Synthetic>(),
+                )
+            };
+            bytes[bit / 8] ^= 1 << (bit % 8);
+            assert_ne!(checksum_of(&t), c, "bit {bit}");
         }
     }
 

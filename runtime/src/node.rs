@@ -29,6 +29,37 @@ pub fn stats_topic(name: &str) -> String {
     format!("stats/{name}")
 }
 
+/// A law slowed by `slow` faults: it spins the extra time per release inside the windows.
+struct Slowed<'a> {
+    inner: &'a mut dyn Loop,
+    /// (start, end, extra) [ns, the run's time base].
+    windows: Vec<(u64, u64, u64)>,
+    releases_slowed: u64,
+}
+
+impl Loop for Slowed<'_> {
+    fn step(&mut self, rel: &Release) -> Result<(), NodeError> {
+        let t = crate::lockstep::time_ns();
+        for &(a, b, extra) in &self.windows {
+            if t >= a && t < b {
+                crate::clock::spin_for(extra);
+                self.releases_slowed += 1;
+            }
+        }
+        self.inner.step(rel)
+    }
+    fn counters(&self, out: &mut BTreeMap<String, f64>) {
+        self.inner.counters(out);
+        out.insert("fault.releases_slowed".into(), self.releases_slowed as f64);
+    }
+    fn histograms(&self) -> Vec<(&'static str, &hdrhistogram::Histogram<u64>)> {
+        self.inner.histograms()
+    }
+    fn finish(&mut self, run_dir: &Path) -> Result<(), NodeError> {
+        self.inner.finish(run_dir)
+    }
+}
+
 /// A control law as the runtime runs it: one call per release, no I/O besides its ports,
 /// no allocation.
 pub trait Loop {
@@ -79,6 +110,9 @@ pub struct NodeContext<'a> {
     input_connectors: Vec<Connector>,
     outputs: Vec<(String, Rc<Cell<u64>>, Connector)>,
     trigger: Option<Trigger>,
+    /// Time zero of the run for fault windows: the epoch, or 0 in lockstep.
+    pub fault_base_ns: u64,
+    ledgers: Vec<Box<dyn Fn() -> Vec<crate::fault::FaultRecord>>>,
 }
 
 impl<'a> NodeContext<'a> {
@@ -98,6 +132,8 @@ impl<'a> NodeContext<'a> {
             input_connectors: vec![],
             outputs: vec![],
             trigger: None,
+            fault_base_ns: 0,
+            ledgers: vec![],
         }
     }
 
@@ -175,7 +211,20 @@ impl<'a> NodeContext<'a> {
     /// The publisher of output `port`.
     pub fn output<T: Message>(&mut self, port: &str) -> Result<Publisher<T>, NodeError> {
         let (_, topic) = self.decl(port, false)?;
-        let p = self.bus.publisher::<T>(&topic, self.qos(&topic))?;
+        let mut p = self.bus.publisher::<T>(&topic, self.qos(&topic))?;
+        let faults = crate::fault::TopicFaults::<T>::new(
+            &topic,
+            &self.resolved.set.faults,
+            self.fault_base_ns,
+        )
+        .map_err(|what| NodeError::Law {
+            loop_name: self.lp.name.clone(),
+            what,
+        })?;
+        if let Some(f) = faults {
+            let h = p.set_faults(f);
+            self.ledgers.push(Box::new(move || h.borrow().records()));
+        }
         self.outputs.push((topic, p.seq_handle(), p.connector()));
         Ok(p)
     }
@@ -255,10 +304,17 @@ pub fn run_node(
         })?;
     let bus = Bus::new(&spec.run_id, &lp.name)?;
     let mut ctx = NodeContext::new(&bus, resolved, lp, kind);
+    ctx.fault_base_ns = if resolved.set.run.lockstep {
+        0
+    } else {
+        spec.epoch_ns
+    };
     let mut law = build(&mut ctx)?;
     let mut stats_pub =
         bus.publisher::<LoopStatsSnapshot>(&stats_topic(&lp.name), Qos::latest())?;
-    let mut control = bus.subscriber::<Control>(CONTROL_TOPIC, Qos::queue(16), u64::MAX)?;
+    let mut control = bus
+        .subscriber::<Control>(CONTROL_TOPIC, Qos::queue(16), u64::MAX)?
+        .multi_source();
     let trigger = ctx.trigger.take().unwrap_or(Trigger::Time);
     let mut lockstep = if resolved.set.run.lockstep {
         Some(LockstepPorts::new(&bus, resolved, lp)?)
@@ -267,6 +323,7 @@ pub fn run_node(
     };
     let inputs = std::mem::take(&mut ctx.inputs);
     let outputs = std::mem::take(&mut ctx.outputs);
+    let ledgers = std::mem::take(&mut ctx.ledgers);
     let input_connectors = std::mem::take(&mut ctx.input_connectors);
 
     let run = &resolved.set.run;
@@ -334,9 +391,39 @@ pub fn run_node(
             }
         }
     };
+    let base = if lockstep.is_some() { 0 } else { spec.epoch_ns };
+    let windows: Vec<(u64, u64, u64)> = resolved
+        .set
+        .faults
+        .iter()
+        .filter(|f| f.kind == "slow" && f.target.as_deref() == Some(lp.name.as_str()))
+        .map(|f| {
+            let end = f.end_s();
+            (
+                base + (f.start_s * 1e9) as u64,
+                if end.is_finite() {
+                    base + (end * 1e9) as u64
+                } else {
+                    u64::MAX
+                },
+                f.extra_us.unwrap_or(0) * 1000,
+            )
+        })
+        .collect();
+    let mut slowed;
+    let law: &mut dyn Loop = if windows.is_empty() {
+        &mut *law
+    } else {
+        slowed = Slowed {
+            inner: &mut *law,
+            windows,
+            releases_slowed: 0,
+        };
+        &mut slowed
+    };
     let result = match lockstep.as_mut() {
         None => ex.run(&trigger, |rel| law.step(rel), &mut after),
-        Some(ls) => drive_lockstep(&mut ex, ls, &mut *law, &mut after),
+        Some(ls) => drive_lockstep(&mut ex, ls, law, &mut after),
     };
     crate::alloc::leave_release_phase();
     let (heap1, pool1) = crate::alloc::release_phase_counts();
@@ -383,6 +470,7 @@ pub fn run_node(
         skipped: st.skipped,
         deadline_misses: st.deadline_misses,
         active_s: end.saturating_sub(first_release) as f64 * 1e-9,
+        first_release_ns: first_release,
         rt: grant,
         exit,
         wakeup_lateness_ns: Percentiles::of(&st.wakeup_lateness),
@@ -403,6 +491,7 @@ pub fn run_node(
             .map(|(n, h)| (n.to_string(), Percentiles::of(h)))
             .collect(),
         counters,
+        faults: ledgers.iter().flat_map(|l| l()).collect(),
     };
     write_loop_files(
         &spec.run_dir,
@@ -668,6 +757,16 @@ fn input_summary(i: &InputStats) -> InputSummary {
         first_seq: i.first_seq,
         last_seq: i.last_seq,
         age_ns: Percentiles::of(&i.age),
+        corrupted: i.corrupted,
+        non_finite: i.non_finite,
+        repeated: i.repeated,
+        publisher_restarts: i.publisher_restarts,
+        first_detected_ns: stats::DETECT_NAMES
+            .iter()
+            .zip(i.first_detected_ns)
+            .filter(|(_, t)| *t != 0)
+            .map(|(n, t)| (n.to_string(), t))
+            .collect(),
     }
 }
 

@@ -16,6 +16,167 @@ use crate::rt::RtGrant;
 use crate::stats::{self, InputSummary, LoopSummary, Percentiles, TrackingMetric};
 use crate::supervisor::ProcessEvent;
 
+/// What the readers of a faulty topic detected.
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+pub struct FaultDetection {
+    pub loop_name: String,
+    /// The detector that applies (`gap`, `stale`, ...).
+    pub detector: String,
+    pub count: u64,
+    /// First detection minus first injection [ms].
+    pub time_to_detect_ms: Option<f64>,
+}
+
+/// One fault of the run.
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+pub struct FaultReport {
+    pub name: String,
+    pub kind: String,
+    /// Topic or target loop.
+    pub at: String,
+    pub start_s: f64,
+    pub end_s: Option<f64>,
+    /// Samples acted on (topic faults) or times carried out (process faults).
+    pub injected: u64,
+    pub first_sequence_numbers: Vec<u64>,
+    pub detections: Vec<FaultDetection>,
+    /// What the run shows about it, in words.
+    pub verdict: String,
+}
+
+/// The detector of a topic fault kind, None when it is undetectable at the transport.
+pub fn detector_of(kind: &str) -> Option<&'static str> {
+    match kind {
+        "drop" | "burst" => Some("gap"),
+        "duplicate" => Some("duplicate"),
+        "reorder" => Some("reordered"),
+        "delay" => Some("stale"),
+        "freeze" => Some("repeated"),
+        "corrupt" => Some("corrupted"),
+        "nan" | "inf" => Some("non_finite"),
+        _ => None,
+    }
+}
+
+fn input_count(i: &InputSummary, detector: &str) -> u64 {
+    match detector {
+        "gap" => i.gaps,
+        "duplicate" => i.duplicates,
+        "reordered" => i.reordered,
+        "stale" => i.stale,
+        "repeated" => i.repeated,
+        "corrupted" => i.corrupted,
+        "non_finite" => i.non_finite,
+        _ => 0,
+    }
+}
+
+/// The fault section: each configured fault with its ledger and what the readers saw.
+fn fault_reports(
+    resolved: &Resolved,
+    parts: &BTreeMap<String, Vec<crate::fault::FaultRecord>>,
+    loops: &[LoopReport],
+    events: &[ProcessEvent],
+) -> Vec<FaultReport> {
+    let mut out = vec![];
+    for f in &resolved.set.faults {
+        let name = f.label();
+        let mut fr = FaultReport {
+            name: name.clone(),
+            kind: f.kind.clone(),
+            at: f.topic.clone().or(f.target.clone()).unwrap_or_default(),
+            start_s: f.start_s,
+            end_s: f.duration_s.map(|d| f.start_s + d),
+            ..Default::default()
+        };
+        if f.is_topic_fault() {
+            let recs: Vec<&crate::fault::FaultRecord> = parts
+                .values()
+                .flatten()
+                .filter(|r| r.name == name)
+                .collect();
+            fr.injected = recs.iter().map(|r| r.injected).sum();
+            fr.first_sequence_numbers = recs
+                .iter()
+                .flat_map(|r| r.seqs.iter().copied())
+                .take(16)
+                .collect();
+            let first_ns = recs
+                .iter()
+                .filter(|r| r.injected > 0)
+                .map(|r| r.first_ns)
+                .min();
+            let topic = f.topic.as_deref().unwrap_or("");
+            match detector_of(&f.kind) {
+                Some(d) => {
+                    for l in loops {
+                        for i in l.inputs.iter().filter(|i| i.topic == topic) {
+                            let first = i.first_detected_ns.get(d).copied();
+                            fr.detections.push(FaultDetection {
+                                loop_name: l.name.clone(),
+                                detector: d.into(),
+                                count: input_count(i, d),
+                                time_to_detect_ms: match (first, first_ns) {
+                                    (Some(t), Some(f0)) if t >= f0 => Some((t - f0) as f64 * 1e-6),
+                                    _ => None,
+                                },
+                            });
+                        }
+                    }
+                    let detected = fr.detections.iter().any(|x| x.count > 0);
+                    fr.verdict = if fr.injected == 0 {
+                        "not injected (no sample in the window, or probability too low)".into()
+                    } else if detected {
+                        format!("detected by the {d} check")
+                    } else if d == "stale" {
+                        "not detected: the delay stays below the readers' max_age".into()
+                    } else {
+                        "NOT detected".into()
+                    };
+                }
+                None => {
+                    // A consumer's own range check (the plant refuses out-of-range commands).
+                    let readers: Vec<&LoopReport> = loops
+                        .iter()
+                        .filter(|l| l.inputs.iter().any(|i| i.topic == topic))
+                        .collect();
+                    for l in &readers {
+                        if let Some(n) = l.counters.get("commands_rejected").filter(|n| **n > 0.0) {
+                            fr.detections.push(FaultDetection {
+                                loop_name: l.name.clone(),
+                                detector: "range".into(),
+                                count: *n as u64,
+                                time_to_detect_ms: None,
+                            });
+                        }
+                    }
+                    fr.verdict = if fr.detections.is_empty() {
+                        "undetectable at the transport by design (valid, finite samples): see the closed-loop outcome".into()
+                    } else {
+                        "blocked by the consumer's range check (rejected commands never reach an actuator)".into()
+                    };
+                }
+            }
+        } else {
+            let evs: Vec<&ProcessEvent> = events
+                .iter()
+                .filter(|e| e.loop_name == fr.at && e.what.contains(&name))
+                .collect();
+            fr.injected = evs.len() as u64;
+            fr.verdict = if evs.is_empty() {
+                "not carried out".into()
+            } else {
+                evs.iter()
+                    .map(|e| format!("{} at {:.2} s", e.what, e.t_s))
+                    .collect::<Vec<_>>()
+                    .join("; ")
+            };
+        }
+        out.push(fr);
+    }
+    out
+}
+
 /// One loop in the report.
 #[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
 pub struct LoopReport {
@@ -43,6 +204,9 @@ pub struct LoopReport {
     #[serde(default)]
     pub histograms: BTreeMap<String, Percentiles>,
     pub counters: BTreeMap<String, f64>,
+    /// First release of each instance, seconds after the epoch (a restart adds one).
+    #[serde(default)]
+    pub instance_starts_s: Vec<f64>,
 }
 
 /// The report of a run.
@@ -77,6 +241,9 @@ pub struct Report {
     /// Response-time analysis on this run's own execution times (realtime runs).
     #[serde(default)]
     pub schedulability: Option<crate::sched::Analysis>,
+    /// Injected faults and what was detected.
+    #[serde(default)]
+    pub faults: Vec<FaultReport>,
 }
 
 /// Error building the report.
@@ -94,6 +261,7 @@ pub fn build(
     resolved: &Resolved,
     events: &[ProcessEvent],
     interrupted: bool,
+    epoch_ns: u64,
 ) -> Result<Report, ReportError> {
     let mut per_loop: BTreeMap<String, Vec<(LoopSummary, std::path::PathBuf)>> = BTreeMap::new();
     let entries = std::fs::read_dir(run_dir).map_err(|e| ReportError::Bad {
@@ -137,6 +305,15 @@ pub fn build(
         process_events: events.to_vec(),
         ..Default::default()
     };
+    let ledgers: BTreeMap<String, Vec<crate::fault::FaultRecord>> = per_loop
+        .iter()
+        .map(|(n, parts)| {
+            (
+                n.clone(),
+                parts.iter().flat_map(|(s, _)| s.faults.clone()).collect(),
+            )
+        })
+        .collect();
     for lp in &resolved.set.loops {
         let Some(mut parts) = per_loop.remove(&lp.name) else {
             report.warnings.push(format!(
@@ -183,6 +360,14 @@ pub fn build(
             exit: last.exit.clone(),
             ..Default::default()
         };
+        lr.instance_starts_s = parts
+            .iter()
+            .map(|(s, _)| {
+                let base = if report.lockstep { 0 } else { epoch_ns };
+                (s.first_release_ns as f64 - base as f64) * 1e-9
+            })
+            .collect();
+        lr.instance_starts_s.sort_by(f64::total_cmp);
         let mut active_s = 0.0;
         for (s, _) in &parts {
             lr.releases += s.releases;
@@ -190,16 +375,36 @@ pub fn build(
             lr.deadline_misses += s.deadline_misses;
             active_s += s.active_s;
             for (k, v) in &s.counters {
-                let acc = lr.counters.entry(k.clone()).or_insert(0.0);
-                // Maxima merge as maxima; everything else is a count or a sum.
-                if k.ends_with(".max") {
-                    *acc = acc.max(*v);
-                } else {
-                    *acc += v;
+                // Maxima and minima merge as such; everything else is a count or a sum.
+                match lr.counters.get_mut(k) {
+                    None => {
+                        lr.counters.insert(k.clone(), *v);
+                    }
+                    Some(acc) if k.ends_with(".max") => *acc = acc.max(*v),
+                    Some(acc) if k.ends_with(".min") => *acc = acc.min(*v),
+                    Some(acc) => *acc += v,
                 }
             }
         }
+        // Processes that died without their files: their counts from the last snapshot.
+        for e in events.iter().filter(|e| e.loop_name == lp.name) {
+            if let Some(l) = e.lost {
+                lr.instances += 1;
+                lr.releases += l.releases;
+                lr.skipped += l.skipped;
+                lr.deadline_misses += l.deadline_misses;
+                report.notes.push(format!(
+                    "loop {:?} pid {} died at {:.3} s without writing its results: its {} releases are counted from its last stats snapshot, its histograms are lost",
+                    lp.name, e.pid, e.t_s, l.releases
+                ));
+            }
+        }
         lr.expected_releases = last.expected_releases;
+        // A restarted instance counts the grid points before its start as skipped, the
+        // earlier instances' releases among them: every grid point is executed or skipped.
+        if lr.instances > 1 && lr.trigger == "time" {
+            lr.skipped = lr.expected_releases.saturating_sub(lr.releases);
+        }
         lr.achieved_rate_hz = if active_s > 0.0 {
             lr.releases as f64 / active_s
         } else {
@@ -216,6 +421,13 @@ pub fn build(
                         x.reordered += i.reordered;
                         x.stale += i.stale;
                         x.no_new_data += i.no_new_data;
+                        x.corrupted += i.corrupted;
+                        x.non_finite += i.non_finite;
+                        x.repeated += i.repeated;
+                        x.publisher_restarts += i.publisher_restarts;
+                        for (k, t) in &i.first_detected_ns {
+                            x.first_detected_ns.entry(k.clone()).or_insert(*t);
+                        }
                         x.last_seq = x.last_seq.max(i.last_seq);
                     }
                     None => lr.inputs.push(i.clone()),
@@ -249,6 +461,7 @@ pub fn build(
             e.loop_name, e.pid, e.what, e.t_s
         ));
     }
+    report.faults = fault_reports(resolved, &ledgers, &report.loops, events);
     if !report.lockstep {
         let pick = crate::sched::Pick::P99;
         let (tasks, _) = crate::sched::tasks_from(resolved, &report, pick);
@@ -460,6 +673,96 @@ pub fn render_markdown(r: &Report) -> String {
         let _ = writeln!(s, "|---|---|---|---|");
         for (l, k, v) in sat {
             let _ = writeln!(s, "| {} | {} | {} | {} |", l.name, k, l.releases, v);
+        }
+    }
+    let restarted: Vec<&LoopReport> = r.loops.iter().filter(|l| l.instances > 1).collect();
+    if !restarted.is_empty() {
+        let _ = writeln!(s, "\n## Restarts\n");
+        for l in restarted {
+            let starts: Vec<String> = l
+                .instance_starts_s
+                .iter()
+                .map(|t| format!("{t:.3} s"))
+                .collect();
+            let _ = writeln!(
+                s,
+                "- {}: {} instances, first releases at {}",
+                l.name,
+                l.instances,
+                starts.join(", ")
+            );
+        }
+        for e in &r.process_events {
+            let _ = writeln!(
+                s,
+                "- {:.3} s {} (pid {}): {}",
+                e.t_s, e.loop_name, e.pid, e.what
+            );
+        }
+    }
+    if !r.faults.is_empty() {
+        let _ = writeln!(s, "\n## Faults\n");
+        let _ = writeln!(
+            s,
+            "| fault | kind | at | window s | injected | detected by | time to detect ms | verdict |"
+        );
+        let _ = writeln!(s, "|---|---|---|---|---|---|---|---|");
+        for f in &r.faults {
+            let det: Vec<String> = f
+                .detections
+                .iter()
+                .map(|d| format!("{}: {} {}", d.loop_name, d.count, d.detector))
+                .collect();
+            let ttd: Vec<String> = f
+                .detections
+                .iter()
+                .map(|d| {
+                    d.time_to_detect_ms
+                        .map_or("-".into(), |t| format!("{t:.1}"))
+                })
+                .collect();
+            let _ = writeln!(
+                s,
+                "| {} | {} | {} | {:.1} .. {} | {} | {} | {} | {} |",
+                f.name,
+                f.kind,
+                f.at,
+                f.start_s,
+                f.end_s.map_or("end".into(), |e| format!("{e:.1}")),
+                f.injected,
+                if det.is_empty() {
+                    "-".into()
+                } else {
+                    det.join("; ")
+                },
+                if ttd.is_empty() {
+                    "-".into()
+                } else {
+                    ttd.join("; ")
+                },
+                f.verdict
+            );
+        }
+        let env: Vec<String> = r
+            .loops
+            .iter()
+            .flat_map(|l| {
+                l.counters
+                    .iter()
+                    .filter(|(k, _)| {
+                        k.starts_with("envelope.")
+                            || *k == "commands_rejected"
+                            || *k == "failsafe_releases"
+                    })
+                    .map(move |(k, v)| format!("{}.{k} = {v:.2}", l.name))
+            })
+            .collect();
+        if !env.is_empty() {
+            let _ = writeln!(
+                s,
+                "\nClosed-loop outcome: {}; tracking above.",
+                env.join(", ")
+            );
         }
     }
     if let Some(a) = &r.schedulability {

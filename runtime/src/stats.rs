@@ -79,9 +79,66 @@ pub struct InputStats {
     pub last_seq: u64,
     /// Publish stamp of the newest sample received [ns].
     pub last_stamp_ns: u64,
+    /// Samples whose checksum did not match (dropped, never used).
+    pub corrupted: u64,
+    /// Samples with a NaN or infinite float field (dropped, never used).
+    pub non_finite: u64,
+    /// New samples whose float payload equals the previous one bit for bit.
+    pub repeated: u64,
+    /// Publisher instance of the newest sample, and how often it changed (restarts).
+    pub last_instance: u32,
+    pub publisher_restarts: u64,
+    /// When each kind of fault was first detected, by `Detect` index [ns, 0 = never].
+    pub first_detected_ns: [u64; DETECT_KINDS],
+}
+
+/// What a subscriber detects on an input (index into `first_detected_ns`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Detect {
+    Gap = 0,
+    Duplicate = 1,
+    Reordered = 2,
+    Stale = 3,
+    Corrupted = 4,
+    NonFinite = 5,
+    /// A new sample with exactly the previous float payload (frozen data looks like this).
+    Repeated = 6,
+}
+
+/// Number of `Detect` kinds.
+pub const DETECT_KINDS: usize = 7;
+/// Their names, by index (the report and the fault ledger use them).
+pub const DETECT_NAMES: [&str; DETECT_KINDS] = [
+    "gap",
+    "duplicate",
+    "reordered",
+    "stale",
+    "corrupted",
+    "non_finite",
+    "repeated",
+];
+
+/// What `InputStats::observe` made of a sample's sequence number.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SeqVerdict {
+    /// Newer than anything before: use it.
+    Fresh,
+    /// The same seq again.
+    Duplicate,
+    /// Older than the newest seen: arrived out of order, not used.
+    Old,
 }
 
 impl InputStats {
+    /// Records the first detection of `d` at `now_ns`.
+    #[inline]
+    pub fn detected(&mut self, d: Detect, now_ns: u64) {
+        let slot = &mut self.first_detected_ns[d as usize];
+        if *slot == 0 {
+            *slot = now_ns.max(1);
+        }
+    }
+
     /// Empty statistics for `topic`.
     pub fn new(topic: &str) -> Self {
         Self {
@@ -96,26 +153,36 @@ impl InputStats {
             first_seq: 0,
             last_seq: 0,
             last_stamp_ns: 0,
+            corrupted: 0,
+            non_finite: 0,
+            repeated: 0,
+            last_instance: 0,
+            publisher_restarts: 0,
+            first_detected_ns: [0; DETECT_KINDS],
         }
     }
 
     /// Books the sequence number and stamp of a newly received sample.
     #[inline]
-    pub fn observe(&mut self, seq: u64, stamp_ns: u64) {
+    pub fn observe(&mut self, seq: u64, stamp_ns: u64, now_ns: u64) -> SeqVerdict {
         self.received += 1;
         self.last_stamp_ns = self.last_stamp_ns.max(stamp_ns);
         if self.first_seq == 0 {
             self.first_seq = seq;
         } else if seq == self.last_seq {
             self.duplicates += 1;
-            return;
+            self.detected(Detect::Duplicate, now_ns);
+            return SeqVerdict::Duplicate;
         } else if seq < self.last_seq {
             self.reordered += 1;
-            return;
-        } else {
+            self.detected(Detect::Reordered, now_ns);
+            return SeqVerdict::Old;
+        } else if seq > self.last_seq + 1 {
             self.gaps += seq - self.last_seq - 1;
+            self.detected(Detect::Gap, now_ns);
         }
         self.last_seq = seq;
+        SeqVerdict::Fresh
     }
 }
 
@@ -164,6 +231,17 @@ pub struct InputSummary {
     pub first_seq: u64,
     pub last_seq: u64,
     pub age_ns: Percentiles,
+    #[serde(default)]
+    pub corrupted: u64,
+    #[serde(default)]
+    pub non_finite: u64,
+    #[serde(default)]
+    pub repeated: u64,
+    #[serde(default)]
+    pub publisher_restarts: u64,
+    /// First detection of each kind, by name [ns since the epoch's clock, 0 = never].
+    #[serde(default)]
+    pub first_detected_ns: BTreeMap<String, u64>,
 }
 
 /// Summary of one output.
@@ -194,6 +272,9 @@ pub struct LoopSummary {
     pub deadline_misses: u64,
     /// Wall time from the first release to the end [s].
     pub active_s: f64,
+    /// First release of this process [ns, CLOCK_MONOTONIC or sim time].
+    #[serde(default)]
+    pub first_release_ns: u64,
     /// Real-time settings granted.
     pub rt: RtGrant,
     /// Why the loop stopped: `end`, `signal`, `stop-command`, or an error.
@@ -208,6 +289,9 @@ pub struct LoopSummary {
     pub histograms: BTreeMap<String, Percentiles>,
     /// Law-specific counters (saturations, failsafes, ...).
     pub counters: BTreeMap<String, f64>,
+    /// The ledger of the faults this loop's publishers injected.
+    #[serde(default)]
+    pub faults: Vec<crate::fault::FaultRecord>,
 }
 
 /// Error writing or reading stats files.
@@ -312,7 +396,7 @@ mod tests {
     fn sequence_bookkeeping_counts_exactly() {
         let mut s = InputStats::new("t");
         for seq in [1, 2, 3, 7, 7, 5, 8, 20] {
-            s.observe(seq, seq * 10);
+            s.observe(seq, seq * 10, 1);
         }
         assert_eq!(s.received, 8);
         assert_eq!(s.duplicates, 1);

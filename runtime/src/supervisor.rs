@@ -68,6 +68,18 @@ pub struct ProcessEvent {
     pub what: String,
     /// True when the process ended abnormally (signal, non-zero exit) before the end.
     pub failure: bool,
+    /// A process that died without writing its files: its counts from its last stats
+    /// snapshot (at most 100 ms old); its histograms are lost.
+    #[serde(default)]
+    pub lost: Option<LostInstance>,
+}
+
+/// What the last stats snapshot of a dead process said.
+#[derive(Debug, Clone, Copy, serde::Serialize, serde::Deserialize, PartialEq, Default)]
+pub struct LostInstance {
+    pub releases: u64,
+    pub skipped: u64,
+    pub deadline_misses: u64,
 }
 
 /// A new run directory under `root`: `<UTC timestamp>`, suffixed if it exists.
@@ -239,11 +251,10 @@ fn run_once(resolved: &Resolved, opts: &RunOptions) -> Result<(PathBuf, Report),
         }
     }
 
-    let mut children: Vec<Watched> = Vec::new();
-    for lp in &set.loops {
-        let spawned = Command::new(&opts.exe)
+    let spawn = |name: &str| -> Result<Child, SupervisorError> {
+        Command::new(&opts.exe)
             .arg("node")
-            .arg(&lp.name)
+            .arg(name)
             .arg("--run")
             .arg(&run_dir)
             .arg("--epoch-ns")
@@ -251,20 +262,24 @@ fn run_once(resolved: &Resolved, opts: &RunOptions) -> Result<(PathBuf, Report),
             .arg("--end-ns")
             .arg(end_ns.to_string())
             .stdin(Stdio::null())
-            .spawn();
-        match spawned {
+            .spawn()
+            .map_err(|source| SupervisorError::Spawn {
+                loop_name: name.to_string(),
+                exe: opts.exe.display().to_string(),
+                source,
+            })
+    };
+    let mut children: Vec<Watched> = Vec::new();
+    for lp in &set.loops {
+        match spawn(&lp.name) {
             Ok(child) => children.push(Watched {
                 name: lp.name.clone(),
                 child,
                 ended: None,
             }),
-            Err(source) => {
+            Err(e) => {
                 stop_all(&mut children);
-                return Err(SupervisorError::Spawn {
-                    loop_name: lp.name.clone(),
-                    exe: opts.exe.display().to_string(),
-                    source,
-                });
+                return Err(e);
             }
         }
     }
@@ -279,12 +294,26 @@ fn run_once(resolved: &Resolved, opts: &RunOptions) -> Result<(PathBuf, Report),
     let mut events: Vec<ProcessEvent> = Vec::new();
     let mut interrupted = false;
     let mut term_sent_at: Option<u64> = None;
+    let t_of = |now: u64| (now as f64 - epoch_ns as f64) * 1e-9;
+    // Process faults: (fault, started, finished).
+    let mut pfaults: Vec<(&crate::fault::FaultConfig, bool, bool)> = set
+        .faults
+        .iter()
+        .filter(|f| !f.is_topic_fault() && f.kind != "slow")
+        .map(|f| (f, false, false))
+        .collect();
+    let mut hogs: Vec<Child> = vec![];
+    // Loops whose last death was an injected kill: (loop, time of the kill).
+    let mut killed_by_fault: Vec<(String, u64)> = vec![];
+    // Restarts: (loop, due time, restarts so far).
+    let mut restarts: std::collections::BTreeMap<String, u32> = Default::default();
+    let mut due_restarts: Vec<(String, u64)> = vec![];
     loop {
         let now = now_ns();
         for w in children.iter_mut().filter(|w| w.ended.is_none()) {
             if let Ok(Some(status)) = w.child.try_wait() {
                 let early = !lockstep && now + NS_PER_S / 10 < end_ns;
-                let (what, failure) = match (status.code(), status.signal()) {
+                let (mut what, failure) = match (status.code(), status.signal()) {
                     (Some(0), _) => ("exited normally".to_string(), false),
                     (Some(c), _) => (format!("exited with status {c}"), true),
                     (None, Some(s)) => (
@@ -293,36 +322,183 @@ fn run_once(resolved: &Resolved, opts: &RunOptions) -> Result<(PathBuf, Report),
                     ),
                     _ => ("ended".to_string(), true),
                 };
-                let failure = failure
+                let mut failure = failure
                     || (early
                         && !interrupted
                         && term_sent_at.is_none()
                         && status.code() != Some(0));
+                let lp = resolved.loop_named(&w.name);
+                let injected = killed_by_fault.iter().position(|(n, _)| *n == w.name);
+                if let Some(k) = injected {
+                    killed_by_fault.swap_remove(k);
+                    what.push_str(" (injected)");
+                }
+                // Restart policy.
+                if let Some(lp) = lp {
+                    let wants = match lp.restart {
+                        crate::config::Restart::Never => false,
+                        crate::config::Restart::OnFailure => failure,
+                        crate::config::Restart::Always => early,
+                    };
+                    let n = restarts.get(&w.name).copied().unwrap_or(0);
+                    if wants && early && !interrupted && term_sent_at.is_none() && !lockstep {
+                        if n < lp.restart_limit {
+                            let backoff = (lp.restart_backoff_ms * 1_000_000) << n.min(10);
+                            due_restarts.push((w.name.clone(), now + backoff));
+                            restarts.insert(w.name.clone(), n + 1);
+                            what.push_str(&format!(
+                                "; restart {} of {} in {} ms",
+                                n + 1,
+                                lp.restart_limit,
+                                backoff / 1_000_000
+                            ));
+                            // Recovered by policy: an injected kill is not a run failure.
+                            failure = failure && injected.is_none();
+                        } else {
+                            what.push_str(&format!("; restart limit {} reached", lp.restart_limit));
+                        }
+                    }
+                }
                 if opts.verbose && failure {
-                    eprintln!(
+                    progress.println(&format!(
                         "flightloop: loop {:?} (pid {}) {what}",
                         w.name,
                         w.child.id()
-                    );
+                    ));
                 }
                 events.push(ProcessEvent {
                     loop_name: w.name.clone(),
                     pid: w.child.id(),
-                    t_s: (now as f64 - epoch_ns as f64) * 1e-9,
+                    t_s: t_of(now),
                     what: what.clone(),
                     failure,
+                    lost: (status.code() != Some(0))
+                        .then(|| progress.last_of(&w.name))
+                        .flatten(),
                 });
                 w.ended = Some(what);
             }
         }
-        if children.iter().all(|w| w.ended.is_some()) {
+        // Due restarts: the dead node's shared memory first, then the same command line.
+        let mut k = 0;
+        while k < due_restarts.len() {
+            if due_restarts[k].1 <= now && term_sent_at.is_none() {
+                let (name, _) = due_restarts.swap_remove(k);
+                bus::cleanup_dead_nodes();
+                match spawn(&name) {
+                    Ok(child) => {
+                        events.push(ProcessEvent {
+                            loop_name: name.clone(),
+                            pid: child.id(),
+                            t_s: t_of(now_ns()),
+                            what: "restarted".into(),
+                            failure: false,
+                            lost: None,
+                        });
+                        children.push(Watched {
+                            name,
+                            child,
+                            ended: None,
+                        });
+                    }
+                    Err(e) => events.push(ProcessEvent {
+                        loop_name: name,
+                        pid: 0,
+                        t_s: t_of(now),
+                        what: format!("restart failed: {e}"),
+                        failure: true,
+                        lost: None,
+                    }),
+                }
+            } else {
+                k += 1;
+            }
+        }
+        // Process faults.
+        let t = t_of(now);
+        for (f, started, finished) in pfaults.iter_mut() {
+            let target = f.target.as_deref().unwrap_or("");
+            let pid = children
+                .iter()
+                .rev()
+                .find(|w| w.name == target && w.ended.is_none())
+                .map(|w| w.child.id() as libc::pid_t);
+            if !*started && t >= f.start_s && term_sent_at.is_none() {
+                *started = true;
+                let what = match (f.kind.as_str(), pid) {
+                    (_, None) if f.kind != "hog" => {
+                        format!("fault {}: {target} not running", f.label())
+                    }
+                    ("kill", Some(p)) => {
+                        killed_by_fault.push((target.to_string(), now));
+                        // SAFETY: kill on a child we spawned and have not reaped.
+                        unsafe { libc::kill(p, libc::SIGKILL) };
+                        *finished = true;
+                        format!("fault {}: SIGKILL", f.label())
+                    }
+                    ("hang", Some(p)) => {
+                        // SAFETY: as above.
+                        unsafe { libc::kill(p, libc::SIGSTOP) };
+                        format!("fault {}: SIGSTOP", f.label())
+                    }
+                    ("hog", _) => {
+                        let core = f
+                            .core
+                            .or(resolved.loop_named(target).and_then(|l| l.core))
+                            .unwrap_or(0);
+                        let secs = f.duration_s.unwrap_or(1.0);
+                        match Command::new(&opts.exe)
+                            .args(["hog", "--core", &core.to_string(), "--priority"])
+                            .arg(f.priority.unwrap_or(99).to_string())
+                            .arg("--seconds")
+                            .arg(secs.to_string())
+                            .stdin(Stdio::null())
+                            .spawn()
+                        {
+                            Ok(c) => {
+                                hogs.push(c);
+                                format!("fault {}: CPU hog on core {core} for {secs} s", f.label())
+                            }
+                            Err(e) => format!("fault {}: cannot start the hog: {e}", f.label()),
+                        }
+                    }
+                    _ => format!("fault {}: not a supervisor fault", f.label()),
+                };
+                events.push(ProcessEvent {
+                    loop_name: target.to_string(),
+                    pid: pid.unwrap_or(0) as u32,
+                    t_s: t,
+                    what,
+                    failure: false,
+                    lost: None,
+                });
+            }
+            if *started && !*finished && t >= f.end_s() {
+                *finished = true;
+                if f.kind == "hang" {
+                    if let Some(p) = pid {
+                        // SAFETY: as above.
+                        unsafe { libc::kill(p, libc::SIGCONT) };
+                    }
+                    events.push(ProcessEvent {
+                        loop_name: target.to_string(),
+                        pid: pid.unwrap_or(0) as u32,
+                        t_s: t,
+                        what: format!("fault {}: SIGCONT", f.label()),
+                        failure: false,
+                        lost: None,
+                    });
+                }
+            }
+        }
+        if children.iter().all(|w| w.ended.is_some()) && due_restarts.is_empty() {
             break;
         }
         // In lockstep every loop waits for every other: one that failed stalls the rest,
         // so the run ends (it is reported as failed).
         if lockstep && term_sent_at.is_none() && events.iter().any(|e| e.failure) {
             if opts.verbose {
-                eprintln!("flightloop: a loop failed in lockstep, stopping the others");
+                progress.println("flightloop: a loop failed in lockstep, stopping the others");
             }
             signal_all(&children, libc::SIGTERM);
             term_sent_at = Some(now);
@@ -330,12 +506,14 @@ fn run_once(resolved: &Resolved, opts: &RunOptions) -> Result<(PathBuf, Report),
         if periodic::stop_requested() && !interrupted {
             interrupted = true;
             if opts.verbose {
-                eprintln!("flightloop: interrupted, stopping the loops");
+                progress.println("flightloop: interrupted, stopping the loops");
             }
+            signal_all(&children, libc::SIGCONT);
             signal_all(&children, libc::SIGTERM);
             term_sent_at = Some(now);
         }
         if term_sent_at.is_none() && now > wall_end_ns + GRACE_NS {
+            signal_all(&children, libc::SIGCONT);
             signal_all(&children, libc::SIGTERM);
             term_sent_at = Some(now);
         }
@@ -348,10 +526,15 @@ fn run_once(resolved: &Resolved, opts: &RunOptions) -> Result<(PathBuf, Report),
         std::thread::sleep(Duration::from_millis(10));
     }
     progress.finish();
+    drop(progress);
+    for mut h in hogs {
+        let _ = h.kill();
+        let _ = h.wait();
+    }
     // Killed children leave their iceoryx2 resources behind.
     bus::cleanup_dead_nodes();
 
-    let report = report::build(&run_dir, resolved, &events, interrupted)
+    let report = report::build(&run_dir, resolved, &events, interrupted, epoch_ns)
         .map_err(|e| SupervisorError::Report(e.to_string()))?;
     report::write(&run_dir, &report).map_err(|e| SupervisorError::Report(e.to_string()))?;
     Ok((run_dir, report))
@@ -363,7 +546,11 @@ fn run_once(resolved: &Resolved, opts: &RunOptions) -> Result<(PathBuf, Report),
 struct Progress {
     bar: indicatif::ProgressBar,
     loops: Vec<(String, f64, bus::Subscriber<crate::msg::LoopStatsSnapshot>)>,
+    /// The newest snapshot of each loop's current process.
+    last: Vec<Option<crate::msg::LoopStatsSnapshot>>,
     last_ns: u64,
+    /// The supervisor's iceoryx2 node (after the subscribers: dropped last, cleanly).
+    _node: Option<bus::Bus>,
 }
 
 impl Progress {
@@ -385,7 +572,10 @@ impl Progress {
             "run time"
         });
         let mut loops = vec![];
-        if !bar.is_hidden() {
+        let mut node = None;
+        // Subscribed even without a bar: the last snapshot of a process that dies is what
+        // the report keeps of it.
+        {
             if let Ok(b) = bus::Bus::new(run_id, "supervisor") {
                 for lp in &resolved.set.loops {
                     let topic = crate::node::stats_topic(&lp.name);
@@ -393,34 +583,52 @@ impl Progress {
                         loops.push((lp.name.clone(), lp.rate_hz as f64, s));
                     }
                 }
-                // The subscribers keep the node's services alive.
-                std::mem::forget(b);
+                node = Some(b);
             }
         }
+        let last = vec![None; loops.len()];
         Progress {
             bar,
             loops,
+            last,
             last_ns: 0,
+            _node: node,
         }
+    }
+
+    /// The last snapshot of loop `name` as a lost instance's counts.
+    fn last_of(&self, name: &str) -> Option<LostInstance> {
+        let i = self.loops.iter().position(|(n, _, _)| n == name)?;
+        self.last[i].map(|s: crate::msg::LoopStatsSnapshot| LostInstance {
+            releases: s.releases,
+            skipped: s.skipped,
+            deadline_misses: s.deadline_misses,
+        })
     }
 
     fn update(&mut self) {
         let now = now_ns();
+        for (i, (_, _, sub)) in self.loops.iter_mut().enumerate() {
+            if let Ok(Some(s)) = sub.latest(0) {
+                if s.fresh {
+                    self.last[i] = Some(s.sample);
+                }
+            }
+        }
         if self.bar.is_hidden() || now < self.last_ns + 100_000_000 {
             return;
         }
         self.last_ns = now;
         let (mut t_s, mut misses, mut faults) = (f64::INFINITY, 0, 0);
         let mut seen = 0;
-        for (_, rate, sub) in &mut self.loops {
-            if let Ok(Some(s)) = sub.latest(0) {
-                seen += 1;
-                t_s = t_s.min(s.sample.releases as f64 / *rate);
-                misses += s.sample.deadline_misses + s.sample.skipped;
-                // Duplicates, reordering and staleness: sequence gaps are normal for a loop
-                // sampling a faster producer.
-                faults += s.sample.input_faults[1..].iter().sum::<u64>();
-            }
+        for (s, (_, rate, _)) in self.last.iter().zip(&self.loops) {
+            let Some(s) = s else { continue };
+            seen += 1;
+            t_s = t_s.min(s.releases as f64 / *rate);
+            misses += s.deadline_misses + s.skipped;
+            // Duplicates, reordering and staleness: sequence gaps are normal for a loop
+            // sampling a faster producer.
+            faults += s.input_faults[1..].iter().sum::<u64>();
         }
         if seen == 0 {
             return;
@@ -434,6 +642,15 @@ impl Progress {
 
     fn finish(&self) {
         self.bar.finish_and_clear();
+    }
+
+    /// A line above the bar (or on stderr without one).
+    fn println(&self, line: &str) {
+        if self.bar.is_hidden() {
+            eprintln!("{line}");
+        } else {
+            self.bar.println(line);
+        }
     }
 }
 

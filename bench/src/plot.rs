@@ -1,0 +1,129 @@
+//! PNG plots with plotters, shared by the run plots and the benchmarks: line panels with a
+//! legend, optional equal axes, a registered TrueType font.
+//!
+//! Text needs a TrueType font: DejaVu Sans (or Liberation Sans) from the system. Without one
+//! nothing is drawn and the caller is told why.
+
+use plotters::prelude::*;
+use std::path::Path;
+
+const FONTS: [&str; 3] = [
+    "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf",
+    "/usr/share/fonts/truetype/liberation/LiberationSans-Regular.ttf",
+    "/usr/share/fonts/TTF/DejaVuSans.ttf",
+];
+
+pub fn register_font() -> Result<(), String> {
+    static DONE: std::sync::OnceLock<Result<(), String>> = std::sync::OnceLock::new();
+    DONE.get_or_init(|| {
+        for f in FONTS {
+            if let Ok(bytes) = std::fs::read(f) {
+                let bytes: &'static [u8] = Box::leak(bytes.into_boxed_slice());
+                if plotters::style::register_font("sans-serif", FontStyle::Normal, bytes).is_ok() {
+                    return Ok(());
+                }
+            }
+        }
+        Err(format!(
+            "no TrueType font found (looked for {}); install fonts-dejavu-core",
+            FONTS.join(", ")
+        ))
+    })
+    .clone()
+}
+
+pub type Series<'a> = (&'a str, Vec<(f64, f64)>, RGBColor);
+
+fn range(series: &[Series]) -> (std::ops::Range<f64>, std::ops::Range<f64>) {
+    let (mut x0, mut x1, mut y0, mut y1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
+    for (_, pts, _) in series {
+        for &(x, y) in pts {
+            x0 = x0.min(x);
+            x1 = x1.max(x);
+            y0 = y0.min(y);
+            y1 = y1.max(y);
+        }
+    }
+    if x0 > x1 {
+        return (0.0..1.0, 0.0..1.0);
+    }
+    let pad = |a: f64, b: f64| {
+        let m = ((b - a) * 0.05).max(1e-3);
+        (a - m)..(b + m)
+    };
+    (pad(x0, x1), pad(y0, y1))
+}
+
+pub fn panel<DB: DrawingBackend>(
+    area: &DrawingArea<DB, plotters::coord::Shift>,
+    title: &str,
+    xlabel: &str,
+    ylabel: &str,
+    series: &[Series],
+    equal_axes: bool,
+) -> Result<(), String>
+where
+    DB::ErrorType: 'static,
+{
+    let (mut xr, mut yr) = range(series);
+    if equal_axes {
+        let (w, h) = area.dim_in_pixel();
+        let (sx, sy) = (xr.end - xr.start, yr.end - yr.start);
+        let scale = (sx / w as f64).max(sy / h as f64);
+        let (cx, cy) = ((xr.start + xr.end) / 2.0, (yr.start + yr.end) / 2.0);
+        xr = (cx - scale * w as f64 / 2.0)..(cx + scale * w as f64 / 2.0);
+        yr = (cy - scale * h as f64 / 2.0)..(cy + scale * h as f64 / 2.0);
+    }
+    let e = |e: DrawingAreaErrorKind<DB::ErrorType>| e.to_string();
+    let mut chart = ChartBuilder::on(area)
+        .caption(title, ("sans-serif", 20))
+        .margin(10)
+        .x_label_area_size(35)
+        .y_label_area_size(60)
+        .build_cartesian_2d(xr, yr)
+        .map_err(e)?;
+    chart
+        .configure_mesh()
+        .x_desc(xlabel)
+        .y_desc(ylabel)
+        .light_line_style(WHITE.mix(0.0))
+        .draw()
+        .map_err(e)?;
+    for (name, pts, color) in series {
+        let c = *color;
+        chart
+            .draw_series(LineSeries::new(
+                pts.iter().copied(),
+                c.stroke_width(if c == PLAN { 6 } else { 2 }),
+            ))
+            .map_err(e)?
+            .label(*name)
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
+    }
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .draw()
+        .map_err(e)?;
+    Ok(())
+}
+
+pub const FLOWN: RGBColor = RGBColor(31, 119, 180);
+pub const PLAN: RGBColor = RGBColor(190, 190, 190);
+pub const SP: RGBColor = RGBColor(214, 39, 40);
+pub const C3: RGBColor = RGBColor(44, 160, 44);
+pub const PALETTE: [RGBColor; 6] = [
+    FLOWN,
+    SP,
+    C3,
+    RGBColor(148, 103, 189),
+    RGBColor(255, 127, 14),
+    RGBColor(23, 190, 207),
+];
+
+pub fn png(path: &Path, w: u32, h: u32) -> DrawingArea<BitMapBackend<'_>, plotters::coord::Shift> {
+    let root = BitMapBackend::new(path, (w, h)).into_drawing_area();
+    let _ = root.fill(&WHITE);
+    root
+}
