@@ -26,8 +26,10 @@ fn bench(c: &mut Criterion) {
     });
     // The subscriber's per-sample checks on the state sample (184 bytes): CRC-32 and
     // finite floats.
-    let mut state = VehicleState::default();
-    state.position_ned = [1.0, 2.0, -10.0];
+    let state = VehicleState {
+        position_ned: [1.0, 2.0, -10.0],
+        ..Default::default()
+    };
     c.bench_function("checksum (CRC-32 of the state sample)", |b| {
         b.iter(|| checksum_of(std::hint::black_box(&state)))
     });

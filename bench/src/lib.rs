@@ -10,6 +10,7 @@
 
 pub mod compare;
 pub mod e2e;
+pub mod faults;
 pub mod ipc;
 pub mod laws;
 pub mod plot;
@@ -77,6 +78,17 @@ pub enum BenchCmd {
         #[arg(long, default_value = "bench-scale.json")]
         out: PathBuf,
     },
+    /// Fault detection latency per kind, restart time after SIGKILL, checksum cost.
+    Faults {
+        /// Real-time runs of configs/faults/chaos.toml.
+        #[arg(long, default_value_t = 3)]
+        repeats: usize,
+        /// SIGKILLs of the attitude loop.
+        #[arg(long, default_value_t = 20)]
+        kills: usize,
+        #[arg(long, default_value = "bench-faults.json")]
+        out: PathBuf,
+    },
     /// The criterion results of the plant, laws and design functions, summarised (run
     /// `cargo bench` first).
     Laws {
@@ -86,7 +98,7 @@ pub enum BenchCmd {
         #[arg(long, default_value = "bench-laws.json")]
         out: PathBuf,
     },
-    /// ipc, wakeup, e2e, scale and laws with their defaults, JSON into --dir.
+    /// ipc, wakeup, e2e, scale, faults and laws with their defaults, JSON into --dir.
     All {
         #[arg(long, default_value = ".")]
         dir: PathBuf,
@@ -147,6 +159,11 @@ pub fn run(cmd: BenchCmd) -> anyhow::Result<()> {
             work_us,
             out,
         } => scale::run(seconds, work_us, &out),
+        BenchCmd::Faults {
+            repeats,
+            kills,
+            out,
+        } => faults::run(repeats, kills, &out),
         BenchCmd::Laws { criterion_dir, out } => laws::run(&criterion_dir, &out),
         BenchCmd::All { dir } => {
             std::fs::create_dir_all(&dir)?;
@@ -154,6 +171,7 @@ pub fn run(cmd: BenchCmd) -> anyhow::Result<()> {
             wakeup::run(10_000, 2, 1, 80, &dir.join("bench-wakeup.json"))?;
             e2e::run(10.0, 2, &dir.join("bench-e2e.json"))?;
             scale::run(5.0, 10, &dir.join("bench-scale.json"))?;
+            faults::run(3, 20, &dir.join("bench-faults.json"))?;
             laws::run(
                 std::path::Path::new("target/criterion"),
                 &dir.join("bench-laws.json"),

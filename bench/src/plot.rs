@@ -127,3 +127,42 @@ pub fn png(path: &Path, w: u32, h: u32) -> DrawingArea<BitMapBackend<'_>, plotte
     let _ = root.fill(&WHITE);
     root
 }
+
+/// A percentile plot of latency histograms [ns] on log axes: x = log10(1 / (1 - q)) (1 = p90,
+/// 2 = p99, 3 = p99.9, ...), y = log10 of the latency in us.
+pub fn percentile_png(
+    path: &Path,
+    title: &str,
+    hists: &[(&str, &hdrhistogram::Histogram<u64>)],
+) -> Result<(), String> {
+    register_font()?;
+    let series: Vec<(String, Vec<(f64, f64)>)> = hists
+        .iter()
+        .filter(|(_, h)| !h.is_empty())
+        .map(|(n, h)| {
+            let pts = (0..=50)
+                .map(|k| {
+                    let x = k as f64 * 0.1;
+                    let q = 1.0 - 10f64.powf(-x);
+                    (x, (h.value_at_quantile(q).max(1) as f64 / 1000.0).log10())
+                })
+                .collect();
+            (n.to_string(), pts)
+        })
+        .collect();
+    let s: Vec<Series> = series
+        .iter()
+        .enumerate()
+        .map(|(i, (n, p))| (n.as_str(), p.clone(), PALETTE[i % PALETTE.len()]))
+        .collect();
+    let root = png(path, 1000, 600);
+    panel(
+        &root,
+        title,
+        "log10(1 / (1 - q)): 1 = p90, 2 = p99, 3 = p99.9",
+        "log10(latency / us)",
+        &s,
+        false,
+    )?;
+    root.present().map_err(|e| e.to_string())
+}

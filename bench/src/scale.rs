@@ -55,9 +55,12 @@ struct ScaleResult {
 /// The synthetic loop set of `n` loops.
 pub fn loop_set(n: usize, seconds: f64, work_us: u64) -> String {
     let mut s = format!(
-        "[run]\nname = \"scale-{n}\"\nduration_s = {seconds}\nbase_rate_hz = 1000\ncpu_dma_latency = true\n\n\
+        "[run]\nname = \"scale-{n}\"\nduration_s = {seconds}\nbase_rate_hz = 1000\ncpu_dma_latency = true\nstartup_ms = {}\n\n\
          [topic.\"synth/a\"]\nmax_subscribers = {}\n\n\
          [[loop]]\nname = \"producer\"\nkind = \"synthetic.producer\"\nrate_hz = 1000\ncore = 0\nparams = {{ work_us = {work_us} }}\n",
+        // Every process needs its start-up before the shared epoch: 32 of them on 2 cores take
+        // longer than the default 500 ms.
+        500 + 100 * n,
         n.max(8)
     );
     for i in 1..n {

@@ -269,6 +269,11 @@ pub fn run(loops: u64, repeats: usize, core: usize, priority: i32, out: &Path) -
         &tagged,
     )?;
     println!("wrote {} and {}", hist.display(), hlog.display());
+    let png = out.with_extension("png");
+    match crate::plot::percentile_png(&png, "Wake-up lateness at 1 kHz", &tagged) {
+        Ok(()) => println!("wrote {}", png.display()),
+        Err(e) => println!("no plot: {e}"),
+    }
     Ok(())
 }
 

@@ -21,6 +21,14 @@ use crate::stats::{self, InputStats, InputSummary, LoopSummary, OutputSummary, P
 
 /// Topic of the control messages of a run.
 pub const CONTROL_TOPIC: &str = "control";
+
+/// QoS of the control topic: every loop of the set reads it (iceoryx2's default of 8
+/// subscribers would refuse the ninth loop), the supervisor and tools publish.
+pub fn control_qos(resolved: &Resolved) -> Qos {
+    Qos::queue(16)
+        .max_subscribers(resolved.set.loops.len() + 2)
+        .max_publishers(4)
+}
 /// How often a loop publishes its stats snapshot [ns].
 pub const SNAPSHOT_PERIOD_NS: u64 = 100_000_000;
 
@@ -190,6 +198,25 @@ impl<'a> NodeContext<'a> {
                 input: sub.stats(),
             });
         }
+        // Time each fault on this topic from its own window.
+        for f in &self.resolved.set.faults {
+            if f.topic.as_deref() != Some(topic.as_str()) {
+                continue;
+            }
+            let d = crate::report::detector_of(&f.kind).and_then(|n| {
+                stats::DETECT_NAMES
+                    .iter()
+                    .position(|x| *x == n)
+                    .map(stats::Detect::from_index)
+            });
+            if let Some(d) = d {
+                sub.stats().borrow_mut().watch(
+                    &f.label(),
+                    d,
+                    self.fault_base_ns + (f.start_s * 1e9) as u64,
+                );
+            }
+        }
         self.inputs.push(sub.stats());
         self.input_connectors.push(sub.connector());
         Ok(sub)
@@ -313,7 +340,7 @@ pub fn run_node(
     let mut stats_pub =
         bus.publisher::<LoopStatsSnapshot>(&stats_topic(&lp.name), Qos::latest())?;
     let mut control = bus
-        .subscriber::<Control>(CONTROL_TOPIC, Qos::queue(16), u64::MAX)?
+        .subscriber::<Control>(CONTROL_TOPIC, control_qos(resolved), u64::MAX)?
         .multi_source();
     let trigger = ctx.trigger.take().unwrap_or(Trigger::Time);
     let mut lockstep = if resolved.set.run.lockstep {
@@ -766,6 +793,13 @@ fn input_summary(i: &InputStats) -> InputSummary {
             .zip(i.first_detected_ns)
             .filter(|(_, t)| *t != 0)
             .map(|(n, t)| (n.to_string(), t))
+            .collect(),
+        fault_detected_ns: i
+            .watch_names
+            .iter()
+            .zip(&i.watches)
+            .filter(|(_, w)| w.2 != 0)
+            .map(|(n, w)| (n.clone(), w.2))
             .collect(),
     }
 }

@@ -111,21 +111,39 @@ fn fault_reports(
                 Some(d) => {
                     for l in loops {
                         for i in l.inputs.iter().filter(|i| i.topic == topic) {
-                            let first = i.first_detected_ns.get(d).copied();
+                            // The first detection after this fault's window opened.
+                            let first = i
+                                .fault_detected_ns
+                                .get(&name)
+                                .or(i.first_detected_ns.get(d))
+                                .copied();
                             fr.detections.push(FaultDetection {
                                 loop_name: l.name.clone(),
                                 detector: d.into(),
                                 count: input_count(i, d),
+                                // A natural event in the window before the first injection
+                                // counts as detection at once.
                                 time_to_detect_ms: match (first, first_ns) {
-                                    (Some(t), Some(f0)) if t >= f0 => Some((t - f0) as f64 * 1e-6),
+                                    (Some(t), Some(f0)) => Some(t.saturating_sub(f0) as f64 * 1e-6),
                                     _ => None,
                                 },
                             });
                         }
                     }
                     let detected = fr.detections.iter().any(|x| x.count > 0);
+                    let depth = resolved.topics.get(topic).map_or(1, |t| t.qos.depth);
+                    let gaps: u64 = loops
+                        .iter()
+                        .flat_map(|l| l.inputs.iter().filter(|i| i.topic == topic))
+                        .map(|i| i.gaps)
+                        .max()
+                        .unwrap_or(0);
                     fr.verdict = if fr.injected == 0 {
                         "not injected (no sample in the window, or probability too low)".into()
+                    } else if !detected && depth == 1 && f.kind == "duplicate" {
+                        "invisible on a latest-value topic (depth 1): the second copy replaces the first in each reader's one-sample buffer, so no reader uses it twice; harmless by design".into()
+                    } else if !detected && depth == 1 && f.kind == "reorder" {
+                        format!("on a latest-value topic (depth 1) the late older sample replaces the newer one in the readers' buffer: the newer is lost, seen as sequence gaps ({gaps} on the busiest reader)")
                     } else if detected {
                         format!("detected by the {d} check")
                     } else if d == "stale" {
@@ -427,6 +445,9 @@ pub fn build(
                         x.publisher_restarts += i.publisher_restarts;
                         for (k, t) in &i.first_detected_ns {
                             x.first_detected_ns.entry(k.clone()).or_insert(*t);
+                        }
+                        for (k, t) in &i.fault_detected_ns {
+                            x.fault_detected_ns.entry(k.clone()).or_insert(*t);
                         }
                         x.last_seq = x.last_seq.max(i.last_seq);
                     }

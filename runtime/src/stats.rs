@@ -90,6 +90,9 @@ pub struct InputStats {
     pub publisher_restarts: u64,
     /// When each kind of fault was first detected, by `Detect` index [ns, 0 = never].
     pub first_detected_ns: [u64; DETECT_KINDS],
+    /// (detector, from, first detection at or after it) per watched fault, and its name.
+    pub watches: Vec<(u8, u64, u64)>,
+    pub watch_names: Vec<String>,
 }
 
 /// What a subscriber detects on an input (index into `first_detected_ns`).
@@ -103,6 +106,21 @@ pub enum Detect {
     NonFinite = 5,
     /// A new sample with exactly the previous float payload (frozen data looks like this).
     Repeated = 6,
+}
+
+impl Detect {
+    /// The kind of index `i` (of `DETECT_NAMES`).
+    pub fn from_index(i: usize) -> Detect {
+        match i {
+            0 => Detect::Gap,
+            1 => Detect::Duplicate,
+            2 => Detect::Reordered,
+            3 => Detect::Stale,
+            4 => Detect::Corrupted,
+            5 => Detect::NonFinite,
+            _ => Detect::Repeated,
+        }
+    }
 }
 
 /// Number of `Detect` kinds.
@@ -137,6 +155,19 @@ impl InputStats {
         if *slot == 0 {
             *slot = now_ns.max(1);
         }
+        for w in self.watches.iter_mut() {
+            if w.0 == d as u8 && w.2 == 0 && now_ns >= w.1 {
+                w.2 = now_ns.max(1);
+            }
+        }
+    }
+
+    /// Watches for the first detection of `d` at or after `from_ns` (a fault's window
+    /// opening): readers that see natural gaps before a fault still time the fault's own.
+    /// Call before the first release (it allocates).
+    pub fn watch(&mut self, name: &str, d: Detect, from_ns: u64) {
+        self.watches.push((d as u8, from_ns, 0));
+        self.watch_names.push(name.to_string());
     }
 
     /// Empty statistics for `topic`.
@@ -159,6 +190,8 @@ impl InputStats {
             last_instance: 0,
             publisher_restarts: 0,
             first_detected_ns: [0; DETECT_KINDS],
+            watches: vec![],
+            watch_names: vec![],
         }
     }
 
@@ -242,6 +275,9 @@ pub struct InputSummary {
     /// First detection of each kind, by name [ns since the epoch's clock, 0 = never].
     #[serde(default)]
     pub first_detected_ns: BTreeMap<String, u64>,
+    /// First detection after each watched fault's window opened, by fault name [ns].
+    #[serde(default)]
+    pub fault_detected_ns: BTreeMap<String, u64>,
 }
 
 /// Summary of one output.

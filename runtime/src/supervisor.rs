@@ -56,6 +56,7 @@ struct Watched {
     name: String,
     child: Child,
     ended: Option<String>,
+    started_ns: u64,
 }
 
 /// What happened to a child process.
@@ -276,6 +277,7 @@ fn run_once(resolved: &Resolved, opts: &RunOptions) -> Result<(PathBuf, Report),
                 name: lp.name.clone(),
                 child,
                 ended: None,
+                started_ns: now_ns(),
             }),
             Err(e) => {
                 stop_all(&mut children);
@@ -308,6 +310,7 @@ fn run_once(resolved: &Resolved, opts: &RunOptions) -> Result<(PathBuf, Report),
     // Restarts: (loop, due time, restarts so far).
     let mut restarts: std::collections::BTreeMap<String, u32> = Default::default();
     let mut due_restarts: Vec<(String, u64)> = vec![];
+    let mut quick_failures: std::collections::BTreeMap<String, u32> = Default::default();
     loop {
         let now = now_ns();
         for w in children.iter_mut().filter(|w| w.ended.is_none()) {
@@ -341,9 +344,17 @@ fn run_once(resolved: &Resolved, opts: &RunOptions) -> Result<(PathBuf, Report),
                         crate::config::Restart::Always => early,
                     };
                     let n = restarts.get(&w.name).copied().unwrap_or(0);
+                    // The backoff doubles with each quick failure in a row (an instance that
+                    // lived under a second) and starts again after a stable one.
+                    let quick = quick_failures.entry(w.name.clone()).or_insert(0u32);
+                    if now.saturating_sub(w.started_ns) < NS_PER_S {
+                        *quick += 1;
+                    } else {
+                        *quick = 0;
+                    }
                     if wants && early && !interrupted && term_sent_at.is_none() && !lockstep {
                         if n < lp.restart_limit {
-                            let backoff = (lp.restart_backoff_ms * 1_000_000) << n.min(10);
+                            let backoff = (lp.restart_backoff_ms * 1_000_000) << (*quick).min(10);
                             due_restarts.push((w.name.clone(), now + backoff));
                             restarts.insert(w.name.clone(), n + 1);
                             what.push_str(&format!(
@@ -399,6 +410,7 @@ fn run_once(resolved: &Resolved, opts: &RunOptions) -> Result<(PathBuf, Report),
                             name,
                             child,
                             ended: None,
+                            started_ns: now_ns(),
                         });
                     }
                     Err(e) => events.push(ProcessEvent {
@@ -522,7 +534,16 @@ fn run_once(resolved: &Resolved, opts: &RunOptions) -> Result<(PathBuf, Report),
                 signal_all(&children, libc::SIGKILL);
             }
         }
-        progress.update();
+        for (name, pid, first) in progress.update() {
+            events.push(ProcessEvent {
+                loop_name: name,
+                pid,
+                t_s: t_of(first),
+                what: "first release of the new process (from its first stats snapshot)".into(),
+                failure: false,
+                lost: None,
+            });
+        }
         std::thread::sleep(Duration::from_millis(10));
     }
     progress.finish();
@@ -606,17 +627,31 @@ impl Progress {
         })
     }
 
-    fn update(&mut self) {
+    /// Reads the snapshots; returns the processes seen for the first time after a restart
+    /// (loop, pid, estimated first release [ns]).
+    fn update(&mut self) -> Vec<(String, u32, u64)> {
         let now = now_ns();
-        for (i, (_, _, sub)) in self.loops.iter_mut().enumerate() {
+        let mut new = vec![];
+        for (i, (name, rate, sub)) in self.loops.iter_mut().enumerate() {
             if let Ok(Some(s)) = sub.latest(0) {
                 if s.fresh {
+                    let prev = self.last[i].map(|p| p.header.instance);
+                    if prev.is_some_and(|p| p != s.sample.header.instance) {
+                        // Releases so far, one period apart, the newest just before the stamp.
+                        let period = (1e9 / *rate) as u64;
+                        let first = s
+                            .sample
+                            .header
+                            .stamp_ns
+                            .saturating_sub(s.sample.releases.saturating_sub(1) * period);
+                        new.push((name.clone(), s.sample.header.instance, first));
+                    }
                     self.last[i] = Some(s.sample);
                 }
             }
         }
         if self.bar.is_hidden() || now < self.last_ns + 100_000_000 {
-            return;
+            return new;
         }
         self.last_ns = now;
         let (mut t_s, mut misses, mut faults) = (f64::INFINITY, 0, 0);
@@ -631,13 +666,14 @@ impl Progress {
             faults += s.input_faults[1..].iter().sum::<u64>();
         }
         if seen == 0 {
-            return;
+            return new;
         }
         self.bar.set_position((t_s * 10.0) as u64);
         self.bar.set_message(format!(
             "{seen}/{} loops, {misses} misses, {faults} input faults",
             self.loops.len()
         ));
+        new
     }
 
     fn finish(&self) {

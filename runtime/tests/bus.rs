@@ -144,3 +144,41 @@ fn mismatching_qos_is_named() {
     };
     assert!(matches!(err, BusError::QosMismatch { .. }), "{err:?}");
 }
+
+#[test]
+fn shared_memory_is_owner_only_and_runs_are_kept_apart() {
+    use std::os::unix::fs::PermissionsExt;
+    let before: std::collections::BTreeSet<_> = std::fs::read_dir("/dev/shm")
+        .unwrap()
+        .flatten()
+        .map(|e| e.path())
+        .collect();
+    let id = run_id("perm");
+    let a = Bus::new(&id, "producer").unwrap();
+    let mut tx = a.publisher::<VehicleState>("state", Qos::latest()).unwrap();
+    tx.publish(VehicleState::default()).unwrap();
+    let created: Vec<_> = std::fs::read_dir("/dev/shm")
+        .unwrap()
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| !before.contains(p))
+        .collect();
+    assert!(!created.is_empty(), "the publisher made shared memory");
+    for p in &created {
+        let mode = std::fs::metadata(p).unwrap().permissions().mode();
+        assert_eq!(
+            mode & 0o077,
+            0,
+            "{} is mode {:o}",
+            p.display(),
+            mode & 0o777
+        );
+    }
+    // Another run's process, same topic name: it sees nothing of this run.
+    let other = Bus::new(&run_id("perm-other"), "reader").unwrap();
+    let mut rx = other
+        .subscriber::<VehicleState>("state", Qos::latest(), u64::MAX)
+        .unwrap();
+    tx.publish(VehicleState::default()).unwrap();
+    assert!(rx.latest(now_ns()).unwrap().is_none());
+}
