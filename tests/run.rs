@@ -928,7 +928,26 @@ fn fault<'a>(rep: &'a Report, name: &str) -> &'a flightloop_runtime::report::Fau
 fn every_topic_fault_kind_is_detected_exactly_in_lockstep() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let chaos = concat!(env!("CARGO_MANIFEST_DIR"), "/configs/faults/chaos.toml");
-    let (rep, run_dir) = lockstep_run("quadrotor.toml", &["--duration", "13", "--faults", chaos]);
+    let slow = tmp("slow-fault").join("slow.toml");
+    std::fs::write(
+        &slow,
+        "[[fault]]\nname = \"slow\"\nkind = \"slow\"\ntarget = \"position\"\nstart_s = 2.0\nduration_s = 5.0\nextra_us = 500\n",
+    )
+    .unwrap();
+    let (rep, run_dir) = lockstep_run(
+        "quadrotor.toml",
+        &[
+            "--duration",
+            "13",
+            "--faults",
+            chaos,
+            "--faults",
+            slow.to_str().unwrap(),
+        ],
+    );
+    // slow: every position release in [2, 7) s of simulated time, 50 Hz: exactly 250.
+    let pos = rep.loops.iter().find(|l| l.name == "position").unwrap();
+    assert_eq!(pos.counters["fault.releases_slowed"], 250.0);
     let injected = |name: &str| {
         let f = fault(&rep, name);
         assert!(f.injected > 0, "{name} never acted: {f:?}");
@@ -1015,7 +1034,8 @@ fn a_killed_loop_restarts_and_a_hung_one_is_caught_by_its_consumers() {
     std::fs::write(
         &faults,
         "[[fault]]\nname = \"kill\"\nkind = \"kill\"\ntarget = \"attitude\"\nstart_s = 3.0\n\n\
-         [[fault]]\nname = \"hang\"\nkind = \"hang\"\ntarget = \"velocity\"\nstart_s = 6.0\nduration_s = 0.5\n",
+         [[fault]]\nname = \"hang\"\nkind = \"hang\"\ntarget = \"velocity\"\nstart_s = 6.0\nduration_s = 0.5\n\n\
+         [[fault]]\nname = \"hog\"\nkind = \"hog\"\ntarget = \"attitude\"\nstart_s = 8.0\nduration_s = 0.3\npriority = 50\n",
     )
     .unwrap();
     let out = run(&[
@@ -1079,6 +1099,11 @@ fn a_killed_loop_restarts_and_a_hung_one_is_caught_by_its_consumers() {
         "the hung releases are skipped: {}",
         vel.skipped
     );
+    // The hog ran on the attitude loop's core (FIFO 50, below the loops' rate-monotonic 75..90).
+    assert!(rep
+        .process_events
+        .iter()
+        .any(|e| e.what == "fault hog: CPU hog on core 1 for 0.3 s"));
     // The vehicle stayed in its envelope.
     let plant = rep.loops.iter().find(|l| l.name == "plant").unwrap();
     assert!(
