@@ -1117,3 +1117,83 @@ fn a_killed_loop_restarts_and_a_hung_one_is_caught_by_its_consumers() {
         plant.counters
     );
 }
+
+#[test]
+fn inject_switches_an_armed_fault_on_live_and_refuses_bad_requests() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let runs = tmp("inject");
+    let faults = runs.join("armed.toml");
+    std::fs::write(
+        &faults,
+        "[[fault]]\nname = \"live-loss\"\nkind = \"drop\"\ntopic = \"actuators\"\narmed = true\n\n\
+         [[fault]]\nname = \"scheduled\"\nkind = \"duplicate\"\ntopic = \"attitude_sp\"\nstart_s = 100.0\n",
+    )
+    .unwrap();
+    let runs_dir = runs.join("runs");
+    let child = Command::new(exe())
+        .args(["run", "--duration", "5", "--json", "--faults"])
+        .arg(&faults)
+        .arg("--runs-dir")
+        .arg(&runs_dir)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    // Wait for the run directory and its processes.
+    let t0 = Instant::now();
+    let run_dir = loop {
+        if let Some(d) = std::fs::read_dir(&runs_dir)
+            .ok()
+            .and_then(|mut r| r.next())
+            .and_then(|e| e.ok())
+            .map(|e| e.path())
+            .filter(|d| d.join("pids.json").exists())
+        {
+            break d;
+        }
+        assert!(t0.elapsed() < Duration::from_secs(20), "no run directory");
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    std::thread::sleep(Duration::from_millis(1500));
+    let inject = |args: &[&str]| {
+        let mut a = vec!["inject", "--run", run_dir.to_str().unwrap()];
+        a.extend_from_slice(args);
+        run(&a)
+    };
+    // Refused, each with its reason.
+    for (args, why) in [
+        (
+            vec!["--fault", "nope", "--for", "1"],
+            "its armed faults: live-loss",
+        ),
+        (vec!["--fault", "scheduled", "--for", "1"], "is not armed"),
+        (vec!["--fault", "live-loss", "--for", "-1"], "--for"),
+        (
+            vec!["--topic", "state", "--kind", "drop", "--for", "1"],
+            "no such fault",
+        ),
+    ] {
+        let out = inject(&args);
+        assert!(!out.status.success(), "{args:?} accepted");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains(why), "{args:?}: {err}");
+    }
+    let out = inject(&["--topic", "actuators", "--kind", "drop", "--for", "0.5"]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let out = child.wait_with_output().unwrap();
+    let rep = report_of(&out);
+    let f = fault(&rep, "live-loss");
+    // Half a second of the 500 Hz commands, all dropped: about 250 (the loops take the
+    // request at their next 100 ms control check), each a gap at the plant.
+    assert!(f.injected > 100 && f.injected <= 260, "{f:?}");
+    let cmd = input(&rep, "plant", "actuators");
+    assert!(cmd.gaps >= f.injected, "{cmd:?}");
+    assert_eq!(fault(&rep, "scheduled").injected, 0);
+    // An ended run refuses injection.
+    let out = inject(&["--fault", "live-loss", "--for", "1"]);
+    assert!(String::from_utf8_lossy(&out.stderr).contains("has ended"));
+}

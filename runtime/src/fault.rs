@@ -94,6 +94,10 @@ pub struct FaultConfig {
     pub core: Option<usize>,
     /// slow: extra execution time per release [us].
     pub extra_us: Option<u64>,
+    /// Topic faults: inactive until `flightloop inject --fault NAME` switches them on live
+    /// (start_s and duration_s are then ignored).
+    #[serde(default)]
+    pub armed: bool,
 }
 
 impl FaultConfig {
@@ -183,6 +187,11 @@ impl FaultConfig {
         }
         if k == "slow" && self.extra_us.is_none() {
             p.push(format!("{at}.extra_us: a slow fault needs extra_us"));
+        }
+        if self.armed && !topic {
+            p.push(format!(
+                "{at}.armed: only topic faults can be armed for live injection"
+            ));
         }
         if k == "hang" && self.duration_s.is_none() {
             p.push(format!(
@@ -278,6 +287,8 @@ enum Op {
 
 struct Active {
     op: Op,
+    /// Index of the fault in the loop set's `[[fault]]` list.
+    index: usize,
     start_ns: u64,
     end_ns: u64,
     probability: f64,
@@ -303,9 +314,10 @@ impl<T: Message> TopicFaults<T> {
     /// (0 in lockstep, the epoch otherwise). Allocates here, never later.
     pub fn new(topic: &str, faults: &[FaultConfig], base_ns: u64) -> Result<Option<Self>, String> {
         let mut out = vec![];
-        for f in faults
+        for (index, f) in faults
             .iter()
-            .filter(|f| f.topic.as_deref() == Some(topic) && f.is_topic_fault())
+            .enumerate()
+            .filter(|(_, f)| f.topic.as_deref() == Some(topic) && f.is_topic_fault())
         {
             let field = |f: &FaultConfig| -> Result<usize, String> {
                 T::field_index(f.field.as_deref().unwrap_or("")).map_err(|e| {
@@ -360,8 +372,16 @@ impl<T: Message> TopicFaults<T> {
             }
             out.push(Active {
                 op,
-                start_ns: base_ns + (f.start_s * 1e9) as u64,
-                end_ns: if f.end_s().is_finite() {
+                index,
+                // An armed fault waits for `flightloop inject` (see `arm`).
+                start_ns: if f.armed {
+                    u64::MAX
+                } else {
+                    base_ns + (f.start_s * 1e9) as u64
+                },
+                end_ns: if f.armed {
+                    u64::MAX
+                } else if f.end_s().is_finite() {
                     base_ns + (f.end_s() * 1e9) as u64
                 } else {
                     u64::MAX
@@ -608,6 +628,16 @@ impl<T: Message> TopicFaults<T> {
         }
         r.injected += 1;
         r.last_ns = now_ns;
+    }
+
+    /// Switches fault `index` (of the loop set's list) on for [start, end); an end at or
+    /// before now switches it off. Real-time safe: two stores.
+    #[inline]
+    pub fn arm(&mut self, index: usize, start_ns: u64, end_ns: u64) {
+        for a in self.faults.iter_mut().filter(|a| a.index == index) {
+            a.start_ns = start_ns;
+            a.end_ns = end_ns;
+        }
     }
 
     /// The ledger (after the run: allocates).

@@ -403,7 +403,8 @@ pub struct Control {
     pub fault_id: u32,
     /// Which loop it is for, as the `source` hash; 0 for all.
     pub target: u32,
-    pub _pad: u32,
+    /// FaultOn: how long [ms], from `header.origin_ns`.
+    pub duration_ms: u32,
 }
 message!(Control, "Control", 48 + 16, []);
 

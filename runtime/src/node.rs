@@ -37,6 +37,9 @@ pub fn stats_topic(name: &str) -> String {
     format!("stats/{name}")
 }
 
+/// Switches fault `index` on for [start, end) [ns] in one publisher.
+type ArmFault = Box<dyn Fn(usize, u64, u64)>;
+
 /// A law slowed by `slow` faults: it spins the extra time per release inside the windows.
 struct Slowed<'a> {
     inner: &'a mut dyn Loop,
@@ -121,6 +124,8 @@ pub struct NodeContext<'a> {
     /// Time zero of the run for fault windows: the epoch, or 0 in lockstep.
     pub fault_base_ns: u64,
     ledgers: Vec<Box<dyn Fn() -> Vec<crate::fault::FaultRecord>>>,
+    /// Switches a fault of this loop's publishers on or off (live injection).
+    arms: Vec<ArmFault>,
 }
 
 impl<'a> NodeContext<'a> {
@@ -142,6 +147,7 @@ impl<'a> NodeContext<'a> {
             trigger: None,
             fault_base_ns: 0,
             ledgers: vec![],
+            arms: vec![],
         }
     }
 
@@ -250,7 +256,10 @@ impl<'a> NodeContext<'a> {
         })?;
         if let Some(f) = faults {
             let h = p.set_faults(f);
+            let a = h.clone();
             self.ledgers.push(Box::new(move || h.borrow().records()));
+            self.arms
+                .push(Box::new(move |i, s, e| a.borrow_mut().arm(i, s, e)));
         }
         self.outputs.push((topic, p.seq_handle(), p.connector()));
         Ok(p)
@@ -351,6 +360,7 @@ pub fn run_node(
     let inputs = std::mem::take(&mut ctx.inputs);
     let outputs = std::mem::take(&mut ctx.outputs);
     let ledgers = std::mem::take(&mut ctx.ledgers);
+    let arms = std::mem::take(&mut ctx.arms);
     let input_connectors = std::mem::take(&mut ctx.input_connectors);
 
     let run = &resolved.set.run;
@@ -412,9 +422,25 @@ pub fn run_node(
         // A failed snapshot is not worth stopping a control loop for.
         let _ = stats_pub.publish(snap);
         while let Ok(Some(c)) = control.recv() {
-            if c.control_kind() == ControlKind::Stop {
-                stop_cmd = true;
-                periodic::request_stop();
+            match c.control_kind() {
+                ControlKind::Stop => {
+                    stop_cmd = true;
+                    periodic::request_stop();
+                }
+                // Live injection: from the request's origin stamp, for duration_ms.
+                ControlKind::FaultOn => {
+                    let start = c.header.origin_ns;
+                    let end = start.saturating_add(c.duration_ms as u64 * 1_000_000);
+                    for arm in &arms {
+                        arm(c.fault_id as usize, start, end);
+                    }
+                }
+                ControlKind::FaultOff => {
+                    for arm in &arms {
+                        arm(c.fault_id as usize, 0, 0);
+                    }
+                }
+                ControlKind::None => {}
             }
         }
     };

@@ -83,9 +83,12 @@ pub struct LostInstance {
     pub deadline_misses: u64,
 }
 
-/// A new run directory under `root`: `<UTC timestamp>`, suffixed if it exists.
+/// A new run directory under `root`: `<UTC timestamp>-p<pid>`, suffixed if it exists. Its
+/// name is the run id in every iceoryx2 service name, so it must be unique on the machine:
+/// two runs started in the same second from different runs directories would otherwise
+/// share their topics (the pid of the live supervisor tells them apart).
 pub fn create_run_dir(root: &Path) -> Result<PathBuf, SupervisorError> {
-    let stamp = utc_stamp();
+    let stamp = format!("{}-p{}", utc_stamp(), std::process::id());
     std::fs::create_dir_all(root).map_err(|source| SupervisorError::RunDir {
         path: root.display().to_string(),
         source,
