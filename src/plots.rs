@@ -5,7 +5,7 @@
 //! Text needs a TrueType font: DejaVu Sans (or Liberation Sans) from the system. Without one
 //! the plots are not drawn and the run says why; nothing else depends on them.
 
-use flightloop_bench::plot::{panel, png, register_font, Series, FLOWN, PALETTE, PLAN, SP};
+use flightloop_bench::plot::{panel, percentile_png, png, register_font, Series, FLOWN, PLAN, SP};
 use flightloop_loops::laws::l1::Fillet;
 use flightloop_runtime::config::Resolved;
 use flightloop_runtime::stats;
@@ -296,7 +296,7 @@ pub fn write_all(run_dir: &Path, resolved: &Resolved) -> Result<Vec<PathBuf>, St
 /// Percentile curves (x: log10 of 1 / (1 - q), so 1 = p90, 2 = p99, 3 = p99.9) of the
 /// end-to-end latency and of each loop's wake-up lateness, from the interval logs.
 fn latency_plot(run_dir: &Path, resolved: &Resolved, out: &Path) -> Result<bool, String> {
-    let mut series: Vec<(String, Vec<(f64, f64)>)> = vec![];
+    let mut series: Vec<(String, hdrhistogram::Histogram<u64>)> = vec![];
     for lp in &resolved.set.loops {
         let Ok(dir) = std::fs::read_dir(run_dir) else {
             continue;
@@ -330,33 +330,20 @@ fn latency_plot(run_dir: &Path, resolved: &Resolved, out: &Path) -> Result<bool,
             ("end_to_end", format!("{}: end-to-end", lp.name)),
             ("wakeup_lateness", format!("{}: wake-up lateness", lp.name)),
         ] {
-            if let Some(h) = merged.get(tag).filter(|h| !h.is_empty()) {
-                let pts = (0..=50)
-                    .map(|k| {
-                        let x = k as f64 * 0.1;
-                        let q = 1.0 - 10f64.powf(-x);
-                        (x, (h.value_at_quantile(q).max(1) as f64 / 1000.0).log10())
-                    })
-                    .collect();
-                series.push((label, pts));
+            if let Some(h) = merged.remove(tag).filter(|h| !h.is_empty()) {
+                series.push((label, h));
             }
         }
     }
     if series.is_empty() {
         return Ok(false);
     }
-    let s: Vec<Series> = series
-        .iter()
-        .enumerate()
-        .map(|(i, (n, p))| (n.as_str(), p.clone(), PALETTE[i % PALETTE.len()]))
-        .collect();
-    panel(
-        &png(out, 1000, 600),
+    let tagged: Vec<(&str, &hdrhistogram::Histogram<u64>)> =
+        series.iter().map(|(n, h)| (n.as_str(), h)).collect();
+    percentile_png(
+        out,
         "Latency percentiles (x: 1 = p90, 2 = p99, 3 = p99.9; y: log10 us)",
-        "log10(1 / (1 - q))",
-        "log10(latency / us)",
-        &s,
-        false,
+        &tagged,
     )?;
     Ok(true)
 }

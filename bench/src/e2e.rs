@@ -24,7 +24,7 @@ use std::process::Command;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 
-use crate::{machine, ratio, us, Machine, Series};
+use crate::{machine, ratio, Machine, Series};
 
 const VARIANTS: [&str; 3] = ["unaligned", "aligned", "data-triggered"];
 const METRICS: [&str; 2] = ["end_to_end", "sensor_to_command"];
@@ -243,21 +243,7 @@ pub fn run(seconds: f64, repeats: usize, out: &Path) -> Result<()> {
         goal: "data-triggered sensor_to_command p50 <= 1.2 x hops x iceoryx2 event wake-up p50",
     };
     println!("End-to-end latency of configs/quadrotor.toml, {seconds} s x {repeats} repeats per variant (interleaved)");
-    println!("| series | p50 us | p90 us | p99 us | p99.9 us | max us | p50 per repeat us |");
-    println!("|---|---|---|---|---|---|---|");
-    for s in &result.series {
-        let per: Vec<String> = s.repeats.iter().map(|p| us(p.p50)).collect();
-        println!(
-            "| {} | {} | {} | {} | {} | {} | {} |",
-            s.name,
-            us(s.all.p50),
-            us(s.all.p90),
-            us(s.all.p99),
-            us(s.all.p999),
-            us(s.all.max),
-            per.join(", ")
-        );
-    }
+    print!("{}", crate::series_table("series", &result.series));
     println!(
         "data-triggered sensor_to_command p50 / ({hops} x event wake-up p50) = {:.2} (goal <= 1.2)",
         result.ratio_data_to_event_p50

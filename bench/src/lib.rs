@@ -256,6 +256,29 @@ pub fn machine() -> Machine {
     }
 }
 
+/// The markdown table of `series`: merged percentiles and the p50 of each repeat [us].
+pub fn series_table(first_column: &str, series: &[Series]) -> String {
+    use std::fmt::Write as _;
+    let mut t = format!(
+        "| {first_column} | p50 us | p90 us | p99 us | p99.9 us | max us | p50 per repeat us |\n|---|---|---|---|---|---|---|\n"
+    );
+    for s in series {
+        let per: Vec<String> = s.repeats.iter().map(|p| us(p.p50)).collect();
+        let _ = writeln!(
+            t,
+            "| {} | {} | {} | {} | {} | {} | {} |",
+            s.name,
+            us(s.all.p50),
+            us(s.all.p90),
+            us(s.all.p99),
+            us(s.all.p999),
+            us(s.all.max),
+            per.join(", ")
+        );
+    }
+    t
+}
+
 /// Formats nanoseconds as microseconds with two decimals.
 pub fn us(ns: u64) -> String {
     format!("{:.2}", ns as f64 / 1000.0)

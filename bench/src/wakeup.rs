@@ -16,7 +16,7 @@ use serde::Serialize;
 use std::path::Path;
 use std::process::Command;
 
-use crate::{machine, ratio, us, Machine, Series};
+use crate::{machine, ratio, Machine, Series};
 
 #[derive(Serialize)]
 struct WakeupResult {
@@ -227,21 +227,7 @@ pub fn run(loops: u64, repeats: usize, core: usize, priority: i32, out: &Path) -
     if ct.is_none() {
         println!("cyclictest not found (apt-get install -y rt-tests): no baseline, no ratios");
     }
-    println!("| tool | p50 us | p90 us | p99 us | p99.9 us | max us | p50 per repeat us |");
-    println!("|---|---|---|---|---|---|---|");
-    for s in &result.series {
-        let per: Vec<String> = s.repeats.iter().map(|p| us(p.p50)).collect();
-        println!(
-            "| {} | {} | {} | {} | {} | {} | {} |",
-            s.name,
-            us(s.all.p50),
-            us(s.all.p90),
-            us(s.all.p99),
-            us(s.all.p999),
-            us(s.all.max),
-            per.join(", ")
-        );
-    }
+    print!("{}", crate::series_table("tool", &result.series));
     if ct.is_some() {
         println!(
             "executive / cyclictest: p50 {:.2}, p99 {:.2} (goal <= 1.1)",
