@@ -6,6 +6,7 @@
 //! surfaces with the vehicle's control derivatives at the current dynamic pressure.
 
 use crate::stack::{perr, port};
+use flightloop_loops::laws::airplane::{AirplaneGains, AirplaneVelocity};
 use flightloop_loops::laws::attitude::{quat, Attitude, AttitudeLaw};
 use flightloop_loops::laws::l1::{Fillet, L1};
 use flightloop_plant::fixedwing::FixedWing;
@@ -21,7 +22,7 @@ use flightloop_runtime::msg::{
 use flightloop_runtime::node::{Builder, Loop, NodeContext, NodeError};
 use flightloop_runtime::periodic::Release;
 use flightloop_runtime::stats::ErrorStat;
-use glam::{DVec2, DVec3};
+use glam::{DQuat, DVec2, DVec3};
 use std::collections::BTreeMap;
 
 /// The fixed-wing kinds.
@@ -44,6 +45,15 @@ pub fn kinds() -> Vec<(KindInfo, Builder)> {
                 outputs: vec![port("attitude_sp", "attitude_sp", false)],
             },
             build_autopilot as Builder,
+        ),
+        (
+            KindInfo {
+                name: "fw.velocity",
+                description: "airplane velocity control (1.70) with authority limiting (1.71-1.72) to an attitude setpoint, airspeed PI to throttle; follows the guidance's desired velocity (params: vehicle, va_trim, kp_vy, ki_vy, kp_vz, ki_vz, kp_vr, ki_vr, kp_z, kv_z, bank_max_deg, pitch_min_deg, pitch_max_deg, kp_v, ki_v)",
+                inputs: vec![port("state", "state", false), port("sensors", "sensors", false), port("guidance_sp", "guidance_sp", false)],
+                outputs: vec![port("attitude_sp", "attitude_sp", false)],
+            },
+            build_fw_velocity as Builder,
         ),
         (
             KindInfo {
@@ -322,6 +332,13 @@ impl Loop for GuidanceNode {
         sp.airspeed = self.airspeed + dva;
         sp.altitude_m = self.altitude + dh;
         sp.bank = o.phi_d;
+        // The same guidance as a desired velocity, for velocity-controlled airplanes (1.70):
+        // toward the L1 reference point at the current ground speed, climbing toward the
+        // altitude at 0.3 m/s per metre of error, at most 3 m/s.
+        let dir = (r - p).normalize_or_zero();
+        let h = -s.sample.position_ned[2];
+        let vd = (-0.3 * (sp.altitude_m - h)).clamp(-3.0, 3.0);
+        sp.velocity_ned = [dir.x * v.length(), dir.y * v.length(), vd];
         self.out.publish(sp)?;
         Ok(())
     }
@@ -442,6 +459,136 @@ impl Loop for AutopilotNode {
         sp.thrust = thr;
         self.out.publish(sp)?;
         Ok(())
+    }
+}
+
+/// Airplane velocity control (1.70)-(1.72) and an airspeed PI.
+pub struct FwVelocityNode {
+    law: AirplaneVelocity,
+    theta_trim: f64,
+    throttle_trim: f64,
+    kp_v: f64,
+    ki_v: f64,
+    i_v: f64,
+    dt: f64,
+    state: Subscriber<VehicleState>,
+    sensors: Subscriber<Sensors>,
+    sp: Subscriber<VelocitySetpoint>,
+    out: Publisher<AttitudeSetpoint>,
+    saturations: u64,
+    err_alt: ErrorStat,
+    err_va: ErrorStat,
+}
+
+fn build_fw_velocity(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
+    ctx.known_params(&[
+        "vehicle",
+        "va_trim",
+        "kp_vy",
+        "ki_vy",
+        "kp_vz",
+        "ki_vz",
+        "kp_vr",
+        "ki_vr",
+        "kp_z",
+        "kv_z",
+        "bank_max_deg",
+        "pitch_min_deg",
+        "pitch_max_deg",
+        "kp_v",
+        "ki_v",
+    ])?;
+    let (v, _) = airplane(ctx)?;
+    let t = trim(&v, &TrimRequest::level(ctx.param("va_trim", 25.0)?))
+        .map_err(|e| perr(ctx, "va_trim", e.to_string()))?;
+    let g = AirplaneGains {
+        kp_vy: ctx.param("kp_vy", 0.042)?,
+        // No integrator on the lateral error by default: with pure pursuit it would pull the
+        // velocity onto the L1 point (a smaller circle).
+        ki_vy: ctx.param("ki_vy", 0.0)?,
+        kp_vz: ctx.param("kp_vz", 0.03)?,
+        ki_vz: ctx.param("ki_vz", 0.01)?,
+        kp_vr: ctx.param("kp_vr", 0.0)?,
+        ki_vr: ctx.param("ki_vr", 0.0)?,
+        kp_z: ctx.param("kp_z", 0.0)?,
+        kv_z: ctx.param("kv_z", 0.0)?,
+        // Relative to the trim pitch, which the node adds.
+        pitch_min: ctx.param::<f64>("pitch_min_deg", -15.0)?.to_radians() - t.theta,
+        pitch_max: ctx.param::<f64>("pitch_max_deg", 20.0)?.to_radians() - t.theta,
+        bank_max: ctx.param::<f64>("bank_max_deg", 25.0)?.to_radians(),
+        i_limit: 50.0,
+    };
+    Ok(Box::new(FwVelocityNode {
+        law: AirplaneVelocity::new(g),
+        theta_trim: t.theta,
+        throttle_trim: t.input[3],
+        kp_v: ctx.param("kp_v", 0.08)?,
+        ki_v: ctx.param("ki_v", 0.02)?,
+        i_v: 0.0,
+        dt: 1.0 / ctx.lp.rate_hz as f64,
+        state: ctx.input("state")?,
+        sensors: ctx.input("sensors")?,
+        sp: ctx.input("guidance_sp")?,
+        out: ctx.output("attitude_sp")?,
+        saturations: 0,
+        err_alt: ErrorStat::default(),
+        err_va: ErrorStat::default(),
+    }))
+}
+
+impl Loop for FwVelocityNode {
+    fn step(&mut self, _rel: &Release) -> Result<(), NodeError> {
+        let now = time_ns();
+        let Some(s) = self.state.latest(now)? else {
+            return Ok(());
+        };
+        let Some(g) = self.sp.latest(now)? else {
+            return Ok(());
+        };
+        let va = airspeed(&mut self.sensors, &s.sample, now)?;
+        let (g, s) = (g.sample, s.sample);
+        let (_, _, psi) = quat_to_euler(s.attitude);
+        let z_d = -g.altitude_m;
+        let c = self.law.step(
+            DVec3::from_array(g.velocity_ned),
+            DVec3::from_array(s.velocity_ned),
+            z_d,
+            s.position_ned[2],
+            psi,
+            self.dt,
+        );
+        self.saturations += c.saturated as u64;
+        // The trim pitch on top of the law's tilt (the law works about level flight).
+        let q_d = c.q_d * DQuat::from_rotation_y(self.theta_trim);
+        let e_v = g.airspeed - va;
+        self.err_alt.record(g.altitude_m + s.position_ned[2]);
+        self.err_va.record(e_v);
+        let thr_u = self.throttle_trim + self.kp_v * e_v + self.ki_v * self.i_v;
+        let thr = thr_u.clamp(0.0, 1.0);
+        if thr == thr_u {
+            self.i_v = (self.i_v + e_v * self.dt).clamp(-20.0, 20.0);
+        }
+        let q = [q_d.w, q_d.x, q_d.y, q_d.z];
+        let (phi_d, theta_d, _) = quat_to_euler(q);
+        // Coordinated turn feed-forward, as in the autopilot.
+        let psi_dot = 9.81 * phi_d.tan() / va.max(10.0);
+        let mut sp = AttitudeSetpoint::default();
+        sp.header.origin_ns = s.header.origin_ns;
+        sp.attitude = q;
+        sp.rates_ff = [
+            -theta_d.sin() * psi_dot,
+            phi_d.sin() * theta_d.cos() * psi_dot,
+            phi_d.cos() * theta_d.cos() * psi_dot,
+        ];
+        sp.thrust = thr;
+        self.out.publish(sp)?;
+        Ok(())
+    }
+
+    fn counters(&self, out: &mut BTreeMap<String, f64>) {
+        out.insert("saturations".into(), self.saturations as f64);
+        self.err_alt.emit("altitude_error_m", out);
+        self.err_va.emit("airspeed_error_mps", out);
     }
 }
 

@@ -1197,3 +1197,28 @@ fn inject_switches_an_armed_fault_on_live_and_refuses_bad_requests() {
     let out = inject(&["--fault", "live-loss", "--for", "1"]);
     assert!(String::from_utf8_lossy(&out.stderr).contains("has ended"));
 }
+
+#[test]
+fn airplane_velocity_control_flies_the_mission() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let (rep, _) = lockstep_run("fixedwing-velocity.toml", &[]);
+    let metric = |l: &str, name: &str| {
+        rep.tracking
+            .iter()
+            .find(|t| t.loop_name == l && t.name == name)
+            .unwrap_or_else(|| panic!("no {name} in {:?}", rep.tracking))
+            .clone()
+    };
+    // Pure pursuit in velocity form holds the 300 m circle a few metres off (measured
+    // 4.2 m RMS, max 6.0 m, against 1.2 m for the bank-commanding autopilot) and the
+    // altitude within half a metre RMS (the climb-rate command of the guidance).
+    let circle = metric("guidance", "cross_track_circle_m");
+    assert!(circle.samples > 4000, "{circle:?}");
+    assert!(circle.rms < 5.0 && circle.max < 10.0, "{circle:?}");
+    let alt = metric("velocity", "altitude_error_m");
+    assert!(alt.rms < 1.0 && alt.max < 3.0, "{alt:?}");
+    let va = metric("velocity", "airspeed_error_mps");
+    assert!(va.rms < 1.0, "{va:?}");
+    let plant = rep.loops.iter().find(|l| l.name == "plant").unwrap();
+    assert_eq!(plant.counters["failsafe_releases"], 0.0);
+}
