@@ -413,6 +413,7 @@ fn add_plots(
             rep.files.push(f.to_string());
         }
     }
+    plots::fault_outcomes(run_dir, resolved, rep);
     match plots::write_all(run_dir, resolved) {
         Ok(files) => rep.files.extend(
             files

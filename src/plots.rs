@@ -158,6 +158,83 @@ fn fillet_path(w: &[DVec2], radius: f64) -> Vec<DVec2> {
     out
 }
 
+/// The closed-loop outcome of each fault from the plant's trajectory and the mission's
+/// planned path (nothing when the set has no mission or no trajectory).
+pub fn fault_outcomes(
+    run_dir: &Path,
+    resolved: &Resolved,
+    rep: &mut flightloop_runtime::report::Report,
+) {
+    let mission = Mission::of(resolved);
+    if mission.path.is_empty() && mission.circle.is_none() {
+        return;
+    }
+    let Some(traj) = Log::read(&run_dir.join("trajectory.csv")) else {
+        return;
+    };
+    // t, path error, altitude, tilt [deg].
+    let (pn, pe, pd) = (traj.series("pn"), traj.series("pe"), traj.series("pd"));
+    let (qx, qy) = (traj.series("qx"), traj.series("qy"));
+    let rows: Vec<(f64, f64, f64, f64)> = pn
+        .iter()
+        .zip(&pe)
+        .zip(&pd)
+        .zip(qx.iter().zip(&qy))
+        .map(|(((n, e), d), (x, y))| {
+            let tilt = (1.0 - 2.0 * (x.1 * x.1 + y.1 * y.1))
+                .clamp(-1.0, 1.0)
+                .acos();
+            (
+                n.0,
+                mission.distance(DVec2::new(n.1, e.1)),
+                -d.1,
+                tilt.to_degrees(),
+            )
+        })
+        .collect();
+    if rows.is_empty() {
+        return;
+    }
+    let t_end = rows[rows.len() - 1].0;
+    for f in rep.faults.iter_mut() {
+        if f.start_s >= t_end {
+            continue; // after the end of the run
+        }
+        let (a, b) = (f.start_s, f.end_s.unwrap_or(t_end).min(t_end));
+        let span = |lo: f64, hi: f64| rows.iter().filter(move |r| r.0 >= lo && r.0 < hi);
+        let before: Vec<f64> = span(a - 5.0, a).map(|r| r.1).collect();
+        let base = if before.is_empty() {
+            0.0
+        } else {
+            before.iter().sum::<f64>() / before.len() as f64
+        };
+        let max = |lo, hi| span(lo, hi).map(|r| r.1).fold(0.0, f64::max);
+        let tol = (2.0 * base).max(base + 0.5);
+        // The first time after the end from which the error stays within tol for 1 s.
+        let mut recovery = None;
+        let mut since: Option<f64> = None;
+        for r in span(b, t_end + 1.0) {
+            if r.1 <= tol {
+                let s0 = *since.get_or_insert(r.0);
+                if r.0 - s0 >= 1.0 {
+                    recovery = Some(s0 - b);
+                    break;
+                }
+            } else {
+                since = None;
+            }
+        }
+        f.outcome = Some(flightloop_runtime::report::FaultOutcome {
+            path_error_before_m: base,
+            path_error_during_max_m: max(a, b),
+            path_error_after_max_m: max(b, b + 10.0),
+            recovery_s: recovery,
+            min_altitude_m: span(a, b + 10.0).map(|r| r.2).fold(f64::INFINITY, f64::min),
+            max_tilt_deg: span(a, b + 10.0).map(|r| r.3).fold(0.0, f64::max),
+        });
+    }
+}
+
 /// Draws every plot the run's files allow into `run_dir`; returns the files written.
 pub fn write_all(run_dir: &Path, resolved: &Resolved) -> Result<Vec<PathBuf>, String> {
     register_font()?;

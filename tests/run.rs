@@ -1020,6 +1020,20 @@ fn every_topic_fault_kind_is_detected_exactly_in_lockstep() {
             "no NaN reached the vehicle"
         );
     }
+    // Every fault has its closed-loop outcome from the trajectory: the 20 % command loss
+    // for a second barely moves the vehicle off its path (under half a metre more than
+    // before it), and it is back within tolerance.
+    assert!(
+        rep.faults.iter().all(|f| f.outcome.is_some()),
+        "{:?}",
+        rep.faults
+    );
+    let o = fault(&rep, "command-loss").outcome.clone().unwrap();
+    assert!(
+        o.path_error_during_max_m < o.path_error_before_m + 0.5,
+        "{o:?}"
+    );
+    assert!(o.recovery_s.is_some() && o.min_altitude_m > 9.0, "{o:?}");
     // The ledger names the samples: the first dropped command is the first gap's.
     let loss = fault(&rep, "command-loss");
     assert_eq!(loss.first_sequence_numbers.len(), 16);

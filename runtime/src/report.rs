@@ -42,6 +42,26 @@ pub struct FaultReport {
     pub detections: Vec<FaultDetection>,
     /// What the run shows about it, in words.
     pub verdict: String,
+    /// Closed-loop outcome from the trajectory (filled after the run where the mission's
+    /// path is known).
+    #[serde(default)]
+    pub outcome: Option<FaultOutcome>,
+}
+
+/// How the vehicle flew during and after a fault.
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+pub struct FaultOutcome {
+    /// Horizontal distance to the planned path: mean over the 5 s before the fault, max
+    /// during it, max over the 10 s after it [m].
+    pub path_error_before_m: f64,
+    pub path_error_during_max_m: f64,
+    pub path_error_after_max_m: f64,
+    /// From the fault's end until the path error stays within max(2 x before, before +
+    /// 0.5 m) for a second [s]; None when it never does within the run.
+    pub recovery_s: Option<f64>,
+    /// The envelope during and after: lowest altitude [m] and largest tilt [deg].
+    pub min_altitude_m: f64,
+    pub max_tilt_deg: f64,
 }
 
 /// The detector of a topic fault kind, None when it is undetectable at the transport.
@@ -153,25 +173,17 @@ fn fault_reports(
                     };
                 }
                 None => {
-                    // A consumer's own range check (the plant refuses out-of-range commands).
-                    let readers: Vec<&LoopReport> = loops
+                    // Valid samples: a consumer's own range check is the only detector; its
+                    // count is over the whole run, so it is reported, not attributed.
+                    let rejected: f64 = loops
                         .iter()
                         .filter(|l| l.inputs.iter().any(|i| i.topic == topic))
-                        .collect();
-                    for l in &readers {
-                        if let Some(n) = l.counters.get("commands_rejected").filter(|n| **n > 0.0) {
-                            fr.detections.push(FaultDetection {
-                                loop_name: l.name.clone(),
-                                detector: "range".into(),
-                                count: *n as u64,
-                                time_to_detect_ms: None,
-                            });
-                        }
-                    }
-                    fr.verdict = if fr.detections.is_empty() {
-                        "undetectable at the transport by design (valid, finite samples): see the closed-loop outcome".into()
+                        .filter_map(|l| l.counters.get("commands_rejected"))
+                        .sum();
+                    fr.verdict = if rejected > 0.0 {
+                        format!("undetectable at the transport by design (valid, finite samples); the consumers' range checks rejected {rejected} commands over the run (never applied)")
                     } else {
-                        "blocked by the consumer's range check (rejected commands never reach an actuator)".into()
+                        "undetectable at the transport by design (valid, finite samples): see the closed-loop outcome".into()
                     };
                 }
             }
@@ -744,7 +756,7 @@ pub fn render_markdown(r: &Report) -> String {
                 .collect();
             let _ = writeln!(
                 s,
-                "| {} | {} | {} | {:.1} .. {} | {} | {} | {} | {} |",
+                "| {} | {} | {} | {:.1} .. {} | {} | {} | {} | {}{} |",
                 f.name,
                 f.kind,
                 f.at,
@@ -761,7 +773,17 @@ pub fn render_markdown(r: &Report) -> String {
                 } else {
                     ttd.join("; ")
                 },
-                f.verdict
+                f.verdict,
+                f.outcome.as_ref().map_or(String::new(), |o| format!(
+                    "; path error {:.2} m before, max {:.2} m during, {:.2} m after, recovered {}; lowest {:.1} m, tilt {:.0} deg",
+                    o.path_error_before_m,
+                    o.path_error_during_max_m,
+                    o.path_error_after_max_m,
+                    o.recovery_s
+                        .map_or("not within the run".into(), |r| format!("in {r:.2} s")),
+                    o.min_altitude_m,
+                    o.max_tilt_deg
+                ))
             );
         }
         let env: Vec<String> = r
