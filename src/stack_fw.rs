@@ -372,7 +372,11 @@ pub struct AutopilotNode {
     out: Publisher<AttitudeSetpoint>,
     err_alt: ErrorStat,
     err_va: ErrorStat,
+    failsafe_releases: u64,
 }
+
+/// Bank of the fixed-wing's failsafe circle when its guidance is stale [deg, right].
+const FW_FAILSAFE_BANK_DEG: f64 = 10.0;
 
 fn build_autopilot(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
     ctx.known_params(&[
@@ -408,6 +412,7 @@ fn build_autopilot(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
         out: ctx.output("attitude_sp")?,
         err_alt: ErrorStat::default(),
         err_va: ErrorStat::default(),
+        failsafe_releases: 0,
     }))
 }
 
@@ -415,6 +420,7 @@ impl Loop for AutopilotNode {
     fn counters(&self, out: &mut BTreeMap<String, f64>) {
         self.err_alt.emit("altitude_error_m", out);
         self.err_va.emit("airspeed_error_mps", out);
+        out.insert("failsafe_releases".into(), self.failsafe_releases as f64);
     }
 
     fn step(&mut self, _rel: &Release) -> Result<(), NodeError> {
@@ -426,7 +432,14 @@ impl Loop for AutopilotNode {
             return Ok(());
         };
         let va = airspeed(&mut self.sensors, &s.sample, now)?;
-        let g = g.sample;
+        let stale = g.age_ns > self.sp.max_age_ns();
+        let mut g = g.sample;
+        if stale {
+            // Failsafe: the guidance is silent (dead, hung, its samples lost): hold the last
+            // altitude and airspeed and circle at a gentle bank until it is back.
+            g.bank = FW_FAILSAFE_BANK_DEG.to_radians();
+            self.failsafe_releases += 1;
+        }
         let s = s.sample;
         let h = -s.position_ned[2];
         let h_dot = -s.velocity_ned[2];

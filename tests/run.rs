@@ -1236,3 +1236,48 @@ fn airplane_velocity_control_flies_the_mission() {
     let plant = rep.loops.iter().find(|l| l.name == "plant").unwrap();
     assert_eq!(plant.counters["failsafe_releases"], 0.0);
 }
+
+#[test]
+fn the_fixed_wing_circles_on_its_failsafe_while_the_guidance_is_silent() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let faults = tmp("fw-failsafe").join("silent-guidance.toml");
+    std::fs::write(
+        &faults,
+        "[[fault]]\nname = \"silent-guidance\"\nkind = \"drop\"\ntopic = \"guidance_sp\"\nstart_s = 40.0\nduration_s = 20.0\n",
+    )
+    .unwrap();
+    let (rep, _) = lockstep_run(
+        "fixedwing.toml",
+        &["--duration", "70", "--faults", faults.to_str().unwrap()],
+    );
+    // The last setpoint before the silence is from 39.98 s; it is stale once older than its
+    // max age of 60 ms (three 50 Hz periods), from the 40.05 s release, until the first one
+    // after the silence is visible, after the 60.00 s release: 1996 releases, to the release.
+    let ap = rep.loops.iter().find(|l| l.name == "autopilot").unwrap();
+    assert_eq!(
+        ap.counters["failsafe_releases"], 1996.0,
+        "{:?}",
+        ap.counters
+    );
+    assert_eq!(fault(&rep, "silent-guidance").injected, 1000);
+    // Altitude and airspeed held through it, wings at the failsafe bank (10 deg, under the
+    // 20 deg of the mission's turns), the plant never without commands.
+    let alt = rep
+        .tracking
+        .iter()
+        .find(|t| t.loop_name == "autopilot" && t.name == "altitude_error_m")
+        .unwrap();
+    assert!(alt.max < 5.0, "{alt:?}");
+    let plant = rep.loops.iter().find(|l| l.name == "plant").unwrap();
+    assert!(
+        plant.counters["envelope.altitude_m.min"] > 95.0,
+        "{:?}",
+        plant.counters
+    );
+    assert!(
+        plant.counters["envelope.tilt_deg.max"] < 30.0,
+        "{:?}",
+        plant.counters
+    );
+    assert_eq!(plant.counters["failsafe_releases"], 0.0);
+}
