@@ -125,7 +125,15 @@ impl Loop for Recorder {
         let (phi, theta, psi) = quat_to_euler(x.attitude);
         row[7..10].copy_from_slice(&[phi.to_degrees(), theta.to_degrees(), psi.to_degrees()]);
         row[10..13].copy_from_slice(&x.rates_body);
-        if let Some(v) = self.vel.as_mut().and_then(|v| v.latest(now).ok().flatten()) {
+        // A failed read is an error of the run (lockstep overflow, a broken port), not an
+        // empty cell.
+        if let Some(v) = self
+            .vel
+            .as_mut()
+            .map(|v| v.latest(now))
+            .transpose()?
+            .flatten()
+        {
             let v = &v.sample;
             row[13..16].copy_from_slice(&v.velocity_ned);
             row[16] = v.yaw.to_degrees();
@@ -133,18 +141,32 @@ impl Loop for Recorder {
             row[18] = v.altitude_m;
             row[19] = v.bank.to_degrees();
         }
-        if let Some(a) = self.att.as_mut().and_then(|a| a.latest(now).ok().flatten()) {
+        if let Some(a) = self
+            .att
+            .as_mut()
+            .map(|a| a.latest(now))
+            .transpose()?
+            .flatten()
+        {
             let (r, p, y) = quat_to_euler(a.sample.attitude);
             row[20..23].copy_from_slice(&[r.to_degrees(), p.to_degrees(), y.to_degrees()]);
             row[23] = a.sample.thrust;
         }
-        if let Some(c) = self.act.as_mut().and_then(|c| c.latest(now).ok().flatten()) {
+        if let Some(c) = self
+            .act
+            .as_mut()
+            .map(|c| c.latest(now))
+            .transpose()?
+            .flatten()
+        {
             row[24..28].copy_from_slice(&c.sample.channels[..4]);
         }
         if let Some(m) = self
             .sensors
             .as_mut()
-            .and_then(|m| m.latest(now).ok().flatten())
+            .map(|m| m.latest(now))
+            .transpose()?
+            .flatten()
         {
             if m.sample.airspeed_valid != 0 {
                 row[28] = m.sample.airspeed;

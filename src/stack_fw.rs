@@ -352,19 +352,59 @@ impl Loop for GuidanceNode {
     }
 }
 
+/// Airspeed to throttle: a PI about the trim throttle, its integrator held while the
+/// throttle is clipped (params kp_v, ki_v).
+#[derive(Debug, Clone, Copy)]
+struct ThrottlePi {
+    trim: f64,
+    kp: f64,
+    ki: f64,
+    integral: f64,
+}
+
+impl ThrottlePi {
+    fn new(ctx: &NodeContext, trim: f64) -> Result<Self, NodeError> {
+        Ok(Self {
+            trim,
+            kp: ctx.param("kp_v", 0.08)?,
+            ki: ctx.param("ki_v", 0.02)?,
+            integral: 0.0,
+        })
+    }
+
+    /// Throttle in 0..1 for the airspeed error `e_v` [m/s] over `dt` [s].
+    #[inline]
+    fn step(&mut self, e_v: f64, dt: f64) -> f64 {
+        let u = self.trim + self.kp * e_v + self.ki * self.integral;
+        let thr = u.clamp(0.0, 1.0);
+        if thr == u {
+            self.integral = (self.integral + e_v * dt).clamp(-20.0, 20.0);
+        }
+        thr
+    }
+}
+
+/// Coordinated-turn feed-forward: psi' = g tan(phi) / V, as body rates (R_IB w = (0, 0, psi')).
+#[inline]
+fn coordinated_turn_rates(phi: f64, theta: f64, va: f64) -> [f64; 3] {
+    let psi_dot = 9.81 * phi.tan() / va.max(10.0);
+    [
+        -theta.sin() * psi_dot,
+        phi.sin() * theta.cos() * psi_dot,
+        phi.cos() * theta.cos() * psi_dot,
+    ]
+}
+
 /// Altitude, airspeed and bank to an attitude setpoint and throttle.
 pub struct AutopilotNode {
     theta_trim: f64,
-    throttle_trim: f64,
+    throttle: ThrottlePi,
     kp_h: f64,
     ki_h: f64,
     kd_h: f64,
-    kp_v: f64,
-    ki_v: f64,
     pitch_min: f64,
     pitch_max: f64,
     i_h: f64,
-    i_v: f64,
     dt: f64,
     state: Subscriber<VehicleState>,
     sensors: Subscriber<Sensors>,
@@ -395,16 +435,13 @@ fn build_autopilot(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
         .map_err(|e| perr(ctx, "va_trim", e.to_string()))?;
     Ok(Box::new(AutopilotNode {
         theta_trim: t.theta,
-        throttle_trim: t.input[3],
+        throttle: ThrottlePi::new(ctx, t.input[3])?,
         kp_h: ctx.param("kp_h", 0.02)?,
         ki_h: ctx.param("ki_h", 0.002)?,
         kd_h: ctx.param("kd_h", 0.03)?,
-        kp_v: ctx.param("kp_v", 0.08)?,
-        ki_v: ctx.param("ki_v", 0.02)?,
         pitch_min: ctx.param::<f64>("pitch_min_deg", -15.0)?.to_radians(),
         pitch_max: ctx.param::<f64>("pitch_max_deg", 20.0)?.to_radians(),
         i_h: 0.0,
-        i_v: 0.0,
         dt: 1.0 / ctx.lp.rate_hz as f64,
         state: ctx.input("state")?,
         sensors: ctx.input("sensors")?,
@@ -452,23 +489,13 @@ impl Loop for AutopilotNode {
         let e_v = g.airspeed - va;
         self.err_alt.record(e_h);
         self.err_va.record(e_v);
-        let thr_u = self.throttle_trim + self.kp_v * e_v + self.ki_v * self.i_v;
-        let thr = thr_u.clamp(0.0, 1.0);
-        if thr == thr_u {
-            self.i_v = (self.i_v + e_v * self.dt).clamp(-20.0, 20.0);
-        }
+        let thr = self.throttle.step(e_v, self.dt);
         let (_, _, psi) = quat_to_euler(s.attitude);
         let phi_d = g.bank;
-        // Coordinated turn: psi' = g tan(phi) / V, in body rates (R_IB w = (0, 0, psi')).
-        let psi_dot = 9.81 * phi_d.tan() / va.max(10.0);
         let mut sp = AttitudeSetpoint::default();
         sp.header.origin_ns = s.header.origin_ns;
         sp.attitude = euler_to_quat(phi_d, theta_d, psi);
-        sp.rates_ff = [
-            -theta_d.sin() * psi_dot,
-            phi_d.sin() * theta_d.cos() * psi_dot,
-            phi_d.cos() * theta_d.cos() * psi_dot,
-        ];
+        sp.rates_ff = coordinated_turn_rates(phi_d, theta_d, va);
         sp.thrust = thr;
         self.out.publish(sp)?;
         Ok(())
@@ -479,10 +506,7 @@ impl Loop for AutopilotNode {
 pub struct FwVelocityNode {
     law: AirplaneVelocity,
     theta_trim: f64,
-    throttle_trim: f64,
-    kp_v: f64,
-    ki_v: f64,
-    i_v: f64,
+    throttle: ThrottlePi,
     dt: f64,
     state: Subscriber<VehicleState>,
     sensors: Subscriber<Sensors>,
@@ -534,10 +558,7 @@ fn build_fw_velocity(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> 
     Ok(Box::new(FwVelocityNode {
         law: AirplaneVelocity::new(g),
         theta_trim: t.theta,
-        throttle_trim: t.input[3],
-        kp_v: ctx.param("kp_v", 0.08)?,
-        ki_v: ctx.param("ki_v", 0.02)?,
-        i_v: 0.0,
+        throttle: ThrottlePi::new(ctx, t.input[3])?,
         dt: 1.0 / ctx.lp.rate_hz as f64,
         state: ctx.input("state")?,
         sensors: ctx.input("sensors")?,
@@ -576,23 +597,13 @@ impl Loop for FwVelocityNode {
         let e_v = g.airspeed - va;
         self.err_alt.record(g.altitude_m + s.position_ned[2]);
         self.err_va.record(e_v);
-        let thr_u = self.throttle_trim + self.kp_v * e_v + self.ki_v * self.i_v;
-        let thr = thr_u.clamp(0.0, 1.0);
-        if thr == thr_u {
-            self.i_v = (self.i_v + e_v * self.dt).clamp(-20.0, 20.0);
-        }
+        let thr = self.throttle.step(e_v, self.dt);
         let q = [q_d.w, q_d.x, q_d.y, q_d.z];
         let (phi_d, theta_d, _) = quat_to_euler(q);
-        // Coordinated turn feed-forward, as in the autopilot.
-        let psi_dot = 9.81 * phi_d.tan() / va.max(10.0);
         let mut sp = AttitudeSetpoint::default();
         sp.header.origin_ns = s.header.origin_ns;
         sp.attitude = q;
-        sp.rates_ff = [
-            -theta_d.sin() * psi_dot,
-            phi_d.sin() * theta_d.cos() * psi_dot,
-            phi_d.cos() * theta_d.cos() * psi_dot,
-        ];
+        sp.rates_ff = coordinated_turn_rates(phi_d, theta_d, va);
         sp.thrust = thr;
         self.out.publish(sp)?;
         Ok(())

@@ -532,39 +532,24 @@ impl<T: Message> TopicFaults<T> {
                     Self::book(a, seq, now_ns);
                     continue;
                 }
-                Op::SetNan(i) => {
-                    sample.floats_mut()[i] = f64::NAN;
-                    touched = true;
-                    Self::book(a, seq, now_ns);
-                }
-                Op::SetInf(i) => {
-                    sample.floats_mut()[i] = f64::INFINITY;
-                    touched = true;
-                    Self::book(a, seq, now_ns);
-                }
-                Op::Set(i, v) => {
-                    sample.floats_mut()[i] = v;
-                    touched = true;
-                    Self::book(a, seq, now_ns);
-                }
-                Op::Add(i, v) => {
-                    sample.floats_mut()[i] += v;
-                    touched = true;
-                    Self::book(a, seq, now_ns);
-                }
-                Op::Ramp(i, v) => {
-                    sample.floats_mut()[i] += v * (now_ns - a.start_ns) as f64 * 1e-9;
-                    touched = true;
-                    Self::book(a, seq, now_ns);
-                }
-                Op::Noise(i, v) => {
-                    let n = a.rng.normal();
-                    sample.floats_mut()[i] += v * n;
-                    touched = true;
-                    Self::book(a, seq, now_ns);
-                }
-                Op::Scale(i, v) => {
-                    sample.floats_mut()[i] *= v;
+                Op::SetNan(i)
+                | Op::SetInf(i)
+                | Op::Set(i, _)
+                | Op::Add(i, _)
+                | Op::Ramp(i, _)
+                | Op::Noise(i, _)
+                | Op::Scale(i, _) => {
+                    let x = &mut sample.floats_mut()[i];
+                    *x = match a.op {
+                        Op::SetNan(_) => f64::NAN,
+                        Op::SetInf(_) => f64::INFINITY,
+                        Op::Set(_, v) => v,
+                        Op::Add(_, v) => *x + v,
+                        Op::Ramp(_, v) => *x + v * (now_ns - a.start_ns) as f64 * 1e-9,
+                        Op::Noise(_, v) => *x + v * a.rng.normal(),
+                        Op::Scale(_, v) => *x * v,
+                        _ => *x,
+                    };
                     touched = true;
                     Self::book(a, seq, now_ns);
                 }

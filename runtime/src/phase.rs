@@ -242,7 +242,7 @@ mod tests {
             let e = config::validate(set, &kinds, 2, None)
                 .unwrap_err()
                 .to_string();
-            assert!(e.contains("loop \"src\"") || e.contains("src"), "{e}");
+            assert!(e.contains("loop[0] \"src\".phase:"), "names the field: {e}");
             assert!(e.contains(what), "{e}");
         }
     }
