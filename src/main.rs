@@ -2,6 +2,7 @@
 //! iceoryx2 shared memory, with timing evidence.
 
 mod design_cli;
+mod inject;
 mod plant_cli;
 mod plots;
 mod record;
@@ -144,22 +145,9 @@ enum Cmd {
         #[command(subcommand)]
         which: flightloop_bench::BenchCmd,
     },
-    /// Switch an armed fault of a running run on, live (`armed = true` in its [[fault]]).
-    Inject {
-        /// The run directory (runs/<id>) of a run in progress.
-        #[arg(long)]
-        run: PathBuf,
-        /// The fault's name; or give --topic and --kind to pick the armed fault.
-        #[arg(long)]
-        fault: Option<String>,
-        #[arg(long)]
-        topic: Option<String>,
-        #[arg(long)]
-        kind: Option<String>,
-        /// How long [s].
-        #[arg(long = "for")]
-        for_s: f64,
-    },
+    /// Inject a fault into a run in progress, live: an armed fault of its config
+    /// (--fault NAME), or a topic fault described with --topic, --kind and its options.
+    Inject(inject::InjectArgs),
     /// A CPU hog for the `hog` fault (spawned by the supervisor; not for direct use).
     #[command(hide = true)]
     Hog {
@@ -278,107 +266,6 @@ fn sim(resolved: &Resolved, runs_dir: &std::path::Path) -> Result<report::Report
     Ok(rep)
 }
 
-/// `flightloop inject`: checks the request against the run's own config and processes,
-/// then asks the loops (over the run's control topic) to switch the armed fault on.
-fn inject(
-    run: &std::path::Path,
-    fault: Option<&str>,
-    topic: Option<&str>,
-    kind: Option<&str>,
-    for_s: f64,
-) -> Result<()> {
-    if !(for_s.is_finite() && for_s > 0.0 && for_s < 86_400.0) {
-        bail!("--for: {for_s} s: give a positive duration under a day");
-    }
-    let cfg = run.join("config.toml");
-    let text = std::fs::read_to_string(&cfg)
-        .with_context(|| format!("{}: not a run directory (no config.toml)", run.display()))?;
-    let set = config::parse(&text, Some(&cfg.display().to_string()))?;
-    let resolved = config::validate(set, &registry::infos(), rt::cpu_count(), None)?;
-    if run.join("report.json").exists() {
-        bail!(
-            "{}: this run has ended (it has a report); inject into a run in progress",
-            run.display()
-        );
-    }
-    let pids: Vec<(String, u32)> = serde_json::from_str(
-        &std::fs::read_to_string(run.join("pids.json")).context("the run has no pids.json yet")?,
-    )?;
-    // SAFETY: kill with signal 0 only checks that the process exists.
-    if !pids
-        .iter()
-        .any(|(_, p)| unsafe { libc::kill(*p as i32, 0) } == 0)
-    {
-        bail!("{}: none of the run's processes is alive", run.display());
-    }
-    let faults = &resolved.set.faults;
-    let found: Vec<(usize, &flightloop_runtime::fault::FaultConfig)> = faults
-        .iter()
-        .enumerate()
-        .filter(|(_, f)| match (fault, topic, kind) {
-            (Some(n), _, _) => f.label() == n,
-            (None, Some(t), Some(k)) => f.topic.as_deref() == Some(t) && f.kind == k,
-            _ => false,
-        })
-        .collect();
-    if fault.is_none() && (topic.is_none() || kind.is_none()) {
-        bail!("give --fault NAME, or --topic T and --kind K");
-    }
-    let armed: Vec<String> = faults
-        .iter()
-        .filter(|f| f.armed)
-        .map(|f| f.label())
-        .collect();
-    let (index, f) = match found.as_slice() {
-        [one] => *one,
-        [] => bail!(
-            "no such fault in this run's config; its armed faults: {}",
-            if armed.is_empty() {
-                "none (declare one with armed = true)".into()
-            } else {
-                armed.join(", ")
-            }
-        ),
-        _ => bail!(
-            "several faults match; name one with --fault: {}",
-            armed.join(", ")
-        ),
-    };
-    if !f.armed {
-        bail!(
-            "fault {:?} is not armed: it runs on its own schedule (start_s); set armed = true to inject it live",
-            f.label()
-        );
-    }
-    let run_id = supervisor::run_id_of(run);
-    let b = bus::Bus::new(&run_id, "inject")?;
-    let mut p = b.publisher::<flightloop_runtime::msg::Control>(
-        node::CONTROL_TOPIC,
-        node::control_qos(&resolved),
-    )?;
-    let start = flightloop_runtime::clock::now_ns();
-    let mut c = flightloop_runtime::msg::Control {
-        kind: flightloop_runtime::msg::ControlKind::FaultOn as u32,
-        fault_id: index as u32,
-        duration_ms: (for_s * 1000.0).round() as u32,
-        ..Default::default()
-    };
-    c.header.origin_ns = start;
-    // The loops read control between releases, every 100 ms: send it a few times (the same
-    // window each time, so a repeat changes nothing).
-    for _ in 0..3 {
-        p.publish(c)?;
-        std::thread::sleep(std::time::Duration::from_millis(120));
-    }
-    println!(
-        "injected {:?} ({} on {}) for {for_s} s into run {run_id}",
-        f.label(),
-        f.kind,
-        f.topic.as_deref().unwrap_or("?")
-    );
-    Ok(())
-}
-
 /// The newest run directory under `runs` whose report is of loop set `name` (realtime).
 fn latest_run(runs: &std::path::Path, name: &str) -> Option<PathBuf> {
     let mut dirs: Vec<PathBuf> = std::fs::read_dir(runs)
@@ -408,7 +295,7 @@ fn add_plots(
     resolved: &Resolved,
     rep: &mut report::Report,
 ) -> Result<()> {
-    for f in ["trajectory.csv", "log.csv"] {
+    for f in ["trajectory.csv", "log.csv", "ledger.csv"] {
         if run_dir.join(f).exists() {
             rep.files.push(f.to_string());
         }
@@ -661,19 +548,7 @@ fn real_main() -> Result<()> {
         Cmd::Design { which, input, json } => design_cli::run(which, &input, json)?,
         Cmd::Bench { which } => flightloop_bench::run(which)?,
         Cmd::BenchPeer { which } => flightloop_bench::peer(which)?,
-        Cmd::Inject {
-            run,
-            fault,
-            topic,
-            kind,
-            for_s,
-        } => inject(
-            &run,
-            fault.as_deref(),
-            topic.as_deref(),
-            kind.as_deref(),
-            for_s,
-        )?,
+        Cmd::Inject(args) => inject::inject(&args)?,
         Cmd::Hog {
             core,
             priority,

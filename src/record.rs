@@ -62,6 +62,7 @@ fn optional(port: &'static str) -> PortDecl {
         command: false,
         depth: 1,
         optional: true,
+        msg: crate::stack::msg_of(port),
     }
 }
 

@@ -32,6 +32,25 @@ pub(crate) fn port(port: &'static str, topic: &'static str, command: bool) -> Po
         command,
         depth: 1,
         optional: false,
+        msg: msg_of(port),
+    }
+}
+
+/// The sample type of the flight stack's port `port` (its ports are named by what they
+/// carry).
+pub(crate) fn msg_of(port: &str) -> Option<flightloop_runtime::msg::MsgInfo> {
+    use flightloop_runtime::msg::MsgInfo;
+    use flightloop_runtime::msg::{
+        ActuatorCommand, AttitudeSetpoint, PathSetpoint, Sensors, VehicleState, VelocitySetpoint,
+    };
+    match port {
+        "state" | "estimate" => Some(MsgInfo::of::<VehicleState>()),
+        "sensors" => Some(MsgInfo::of::<Sensors>()),
+        "velocity_sp" | "guidance_sp" => Some(MsgInfo::of::<VelocitySetpoint>()),
+        "attitude_sp" => Some(MsgInfo::of::<AttitudeSetpoint>()),
+        "path_sp" => Some(MsgInfo::of::<PathSetpoint>()),
+        "actuators" => Some(MsgInfo::of::<ActuatorCommand>()),
+        _ => None,
     }
 }
 

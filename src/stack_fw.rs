@@ -629,11 +629,48 @@ pub struct FwAttitudeNode {
     sp: Subscriber<AttitudeSetpoint>,
     out: Publisher<ActuatorCommand>,
     saturations: u64,
+    /// Trim pitch [rad] and throttle: the safe setpoint a stale one decays to.
+    trim_theta: f64,
+    trim_throttle: f64,
+    /// Time constant of that decay [s].
+    decay_s: f64,
+    failsafe_releases: u64,
+}
+
+/// The setpoint the fixed-wing's attitude loop flies when its setpoint is stale: the last one
+/// decays, with time constant `decay_s`, toward wings level at trim pitch and trim throttle
+/// (which holds the trim airspeed), on the current heading. `stale_s` is how long it has been
+/// stale (its age beyond the input's max age).
+fn decayed_setpoint(
+    last: &AttitudeSetpoint,
+    heading: f64,
+    trim_theta: f64,
+    trim_throttle: f64,
+    stale_s: f64,
+    decay_s: f64,
+) -> AttitudeSetpoint {
+    let w = (-stale_s / decay_s).exp();
+    let (phi, theta, _) = quat_to_euler(last.attitude);
+    let mut sp = *last;
+    sp.attitude = euler_to_quat(w * phi, trim_theta + w * (theta - trim_theta), heading);
+    sp.rates_ff = [0.0; 3];
+    sp.thrust = trim_throttle + w * (last.thrust - trim_throttle);
+    sp
+}
+
+/// A positive, finite parameter.
+fn positive(ctx: &NodeContext, key: &str, default: f64) -> Result<f64, NodeError> {
+    let v: f64 = ctx.param(key, default)?;
+    if v.is_finite() && v > 0.0 {
+        Ok(v)
+    } else {
+        Err(perr(ctx, key, format!("{v} must be a positive number")))
+    }
 }
 
 fn build_attitude(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
     ctx.known_params(&[
-        "vehicle", "va_trim", "wn_roll", "wn_pitch", "wn_yaw", "zeta", "ki",
+        "vehicle", "va_trim", "wn_roll", "wn_pitch", "wn_yaw", "zeta", "ki", "decay_s",
     ])?;
     let (v, fw) = airplane(ctx)?;
     let t = trim(&v, &TrimRequest::level(ctx.param("va_trim", 25.0)?))
@@ -662,6 +699,10 @@ fn build_attitude(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
         sp: ctx.input("attitude_sp")?,
         out: ctx.output("actuators")?,
         saturations: 0,
+        trim_theta: t.theta,
+        trim_throttle: t.input[3],
+        decay_s: positive(ctx, "decay_s", 1.0)?,
+        failsafe_releases: 0,
     }))
 }
 
@@ -675,7 +716,26 @@ impl Loop for FwAttitudeNode {
             return Ok(());
         };
         let va = airspeed(&mut self.sensors, &s.sample, now)?.max(10.0);
-        let (s, sp) = (s.sample, sp.sample);
+        let max_age = self.sp.max_age_ns();
+        let (s, sp) = if sp.age_ns > max_age {
+            // Failsafe: the autopilot is silent (dead, hung, its samples lost or bad): decay
+            // its last setpoint to wings level at trim, holding the heading and the trim
+            // airspeed, until it is back.
+            self.failsafe_releases += 1;
+            let (_, _, psi) = quat_to_euler(s.sample.attitude);
+            let stale_s = (sp.age_ns - max_age) as f64 * 1e-9;
+            let d = decayed_setpoint(
+                &sp.sample,
+                psi,
+                self.trim_theta,
+                self.trim_throttle,
+                stale_s,
+                self.decay_s,
+            );
+            (s.sample, d)
+        } else {
+            (s.sample, sp.sample)
+        };
         let q_a = quat(s.attitude);
         let q_d = quat(sp.attitude);
         let w = DVec3::from_array(s.rates_body);
@@ -709,6 +769,7 @@ impl Loop for FwAttitudeNode {
 
     fn counters(&self, out: &mut BTreeMap<String, f64>) {
         out.insert("saturations".into(), self.saturations as f64);
+        out.insert("failsafe_releases".into(), self.failsafe_releases as f64);
     }
 }
 
@@ -1088,5 +1149,46 @@ impl Loop for HinfNode {
 
     fn counters(&self, out: &mut BTreeMap<String, f64>) {
         out.insert("gamma".into(), self.gamma);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_stale_attitude_setpoint_decays_to_wings_level_at_trim() {
+        let last = AttitudeSetpoint {
+            attitude: euler_to_quat(0.3, 0.1, 1.0),
+            thrust: 0.8,
+            rates_ff: [0.1, 0.0, 0.05],
+            ..Default::default()
+        };
+        let (trim_theta, trim_thr, tau) = (0.02, 0.4, 1.0);
+        let at = |t: f64| {
+            let d = decayed_setpoint(&last, 2.0, trim_theta, trim_thr, t, tau);
+            let (phi, theta, psi) = quat_to_euler(d.attitude);
+            (phi, theta, psi, d.thrust, d.rates_ff)
+        };
+        // Just stale: the last bank, pitch and throttle, on the current heading, no
+        // feed-forward.
+        let (phi, theta, psi, thr, ff) = at(0.0);
+        assert!(
+            (phi - 0.3).abs() < 1e-12 && (theta - 0.1).abs() < 1e-12,
+            "{phi} {theta}"
+        );
+        assert!((psi - 2.0).abs() < 1e-12 && (thr - 0.8).abs() < 1e-12);
+        assert_eq!(ff, [0.0; 3]);
+        // One time constant on: e^-1 of the way from trim.
+        let (phi, theta, _, thr, _) = at(tau);
+        let e = (-1.0f64).exp();
+        assert!((phi - 0.3 * e).abs() < 1e-12, "{phi}");
+        assert!((theta - (trim_theta + 0.08 * e)).abs() < 1e-12, "{theta}");
+        assert!((thr - (trim_thr + 0.4 * e)).abs() < 1e-12, "{thr}");
+        // Long after: wings level at trim pitch and trim throttle.
+        let (phi, theta, _, thr, _) = at(20.0 * tau);
+        assert!(
+            phi.abs() < 1e-8 && (theta - trim_theta).abs() < 1e-8 && (thr - trim_thr).abs() < 1e-8
+        );
     }
 }

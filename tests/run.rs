@@ -284,6 +284,23 @@ fn invalid_configs_give_the_documented_errors() {
         &format!("{BASE}[[loop]]\nname = \"a\"\nkind = \"synthetic.producer\"\nrate_hz = 100\n[topic.\"synth/a\"]\ncommand = true\n[[loop]]\nname = \"b\"\nkind = \"synthetic.producer\"\nrate_hz = 100\n"),
         &["topic \"synth/a\": is a command topic with two publishers (\"a\" and \"b\")"],
     );
+    // Limits and faults name fields of the sample the port carries, checked before a run.
+    let pc = "[[loop]]\nname = \"p\"\nkind = \"synthetic.producer\"\nrate_hz = 100\noutputs = { out = \"synth/b\" }\n[[loop]]\nname = \"c\"\nkind = \"synthetic.consumer\"\nrate_hz = 100\n";
+    check_fails_with(
+        &format!("{BASE}{pc}limits.in = {{ speed = [0.0, 1.0], \"values[2]\" = [1.0, 0.0] }}\nlimits.nope = {{ x = [0.0, 1.0] }}\n"),
+        &[
+            "loop[1] \"c\".limits.in.speed: field \"speed\": Synthetic has no such float field; its fields: values[0..13]",
+            "loop[1] \"c\".limits.in.values[2]: [1, 0]: give [lowest, highest], finite, lowest < highest",
+            "loop[1] \"c\".limits.nope: kind \"synthetic.consumer\" has no input port \"nope\"",
+        ],
+    );
+    check_fails_with(
+        &format!("{BASE}{pc}[[fault]]\nkind = \"nan\"\ntopic = \"synth/b\"\nfield = \"values[13]\"\n[[fault]]\nkind = \"drop\"\ntopic = \"synth/b\"\nside = \"receive\"\nreader = \"p\"\n"),
+        &[
+            "fault[0] \"nan@synth/b\".field: field \"values[13]\": values has 13 elements",
+            "fault[1] \"drop@synth/b\".reader: loop \"p\" does not read \"synth/b\"; its readers: c",
+        ],
+    );
 }
 
 #[test]
@@ -992,12 +1009,14 @@ fn every_topic_fault_kind_is_detected_exactly_in_lockstep() {
         ttd.count > 0 && ttd.time_to_detect_ms.unwrap() <= 4.0 + 1e-9,
         "{ttd:?}"
     );
-    // Out of range: every such command is refused by the plant, none applied.
+    // Out of range: every such command is dropped by the plant's input check (the sample
+    // type's limits), none applied; the plant's own range check had nothing left to refuse.
     let plant = rep.loops.iter().find(|l| l.name == "plant").unwrap();
-    assert_eq!(
-        plant.counters["commands_rejected"],
-        injected("motor-out-of-range") as f64
-    );
+    assert_eq!(cmd.out_of_range, injected("motor-out-of-range"));
+    assert!(fault(&rep, "motor-out-of-range")
+        .verdict
+        .contains("detected by the out_of_range check"));
+    assert_eq!(plant.counters["commands_rejected"], 0.0);
     // A bias on valid samples is undetectable at the transport; the report says so, and the
     // vehicle stays in its envelope: above 9 m (it starts at 10 m), tilt under the 30 deg
     // limit of its velocity loop (plus the attitude loop's overshoot).
@@ -1038,6 +1057,165 @@ fn every_topic_fault_kind_is_detected_exactly_in_lockstep() {
     let loss = fault(&rep, "command-loss");
     assert_eq!(loss.first_sequence_numbers.len(), 16);
     assert!(loss.first_sequence_numbers.windows(2).all(|w| w[0] < w[1]));
+}
+
+/// Events of `fault` in the run's ledger.csv: (time [s], side, port_of, seq).
+fn ledger_rows(run_dir: &Path, fault: &str) -> Vec<(f64, String, String, u64)> {
+    let text = std::fs::read_to_string(run_dir.join("ledger.csv")).expect("ledger.csv");
+    let mut lines = text.lines();
+    assert_eq!(
+        lines.next(),
+        Some("t_s,fault,kind,topic,side,port_of,seq"),
+        "ledger header"
+    );
+    lines
+        .map(|l| l.split(',').collect::<Vec<_>>())
+        .filter(|c| c[1] == fault)
+        .map(|c| {
+            (
+                c[0].parse().unwrap(),
+                c[4].into(),
+                c[5].into(),
+                c[6].parse().unwrap(),
+            )
+        })
+        .collect()
+}
+
+#[test]
+fn every_topic_fault_kind_on_the_receiving_side_reaches_only_its_reader() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let recv = concat!(env!("CARGO_MANIFEST_DIR"), "/configs/faults/receive.toml");
+    let (rep, run_dir) = lockstep_run("quadrotor.toml", &["--duration", "14", "--faults", recv]);
+    let injected = |name: &str| {
+        let f = fault(&rep, name);
+        assert!(f.injected > 0, "{name} never acted: {f:?}");
+        f.injected
+    };
+    // Each reader below takes every sample of its input, so it counts exactly what was done
+    // to its own link.
+    let vel_sp = input(&rep, "velocity", "velocity_sp");
+    assert_eq!(
+        vel_sp.gaps,
+        injected("link-loss"),
+        "one gap per dropped sample"
+    );
+    assert_eq!(vel_sp.repeated, injected("link-freeze"));
+    assert_eq!(vel_sp.out_of_range, injected("link-climb-out-of-range"));
+    // The other reader of the same topic saw a clean stream.
+    let rec_sp = input(&rep, "record", "velocity_sp");
+    assert_eq!(
+        (rec_sp.gaps, rec_sp.repeated, rec_sp.out_of_range),
+        (0, 0, 0),
+        "{rec_sp:?}"
+    );
+    let cmd = input(&rep, "plant", "actuators");
+    assert_eq!(cmd.reordered, injected("link-reorder"));
+    // Lost in bursts, plus the newer sample of each swapped pair arriving first.
+    assert_eq!(cmd.gaps, injected("link-bursts") + injected("link-reorder"));
+    assert_eq!(cmd.non_finite, injected("link-nan"));
+    let att = input(&rep, "attitude", "attitude_sp");
+    assert_eq!(att.duplicates, injected("link-duplicates"));
+    assert_eq!(att.corrupted, injected("link-bitflips"));
+    assert_eq!(att.gaps, injected("link-bitflips"));
+    assert_eq!(att.non_finite, injected("link-inf"));
+    assert_eq!(att.out_of_range, injected("link-thrust-out-of-range"));
+    // Per fault, the report counts the detections in its own window: exactly what it did.
+    for n in [
+        "link-loss",
+        "link-bursts",
+        "link-duplicates",
+        "link-reorder",
+        "link-bitflips",
+        "link-freeze",
+        "link-nan",
+        "link-inf",
+        "link-thrust-out-of-range",
+        "link-climb-out-of-range",
+    ] {
+        let f = fault(&rep, n);
+        // A loss is watched for staleness too.
+        let watchers = if ["link-loss", "link-bursts"].contains(&n) {
+            2
+        } else {
+            1
+        };
+        assert_eq!(f.detections.len(), watchers, "{f:?}");
+        assert_eq!(f.detections[0].count, f.injected, "{f:?}");
+    }
+    // The delayed state is seen stale by its reader within a velocity period of the first
+    // delayed sample's due time (30 ms against a max age of 3 ms)...
+    let d = fault(&rep, "link-delay");
+    assert_eq!(
+        d.detections.len(),
+        1,
+        "only the velocity loop's link: {d:?}"
+    );
+    let ttd = &d.detections[0];
+    assert_eq!(
+        (ttd.loop_name.as_str(), ttd.detector.as_str()),
+        ("velocity", "stale")
+    );
+    assert!(
+        ttd.count > 0 && ttd.time_to_detect_ms.unwrap() <= 30.0 + 10.0 + 1e-9,
+        "{ttd:?}"
+    );
+    // ...while the attitude loop, reading the same topic, never saw a stale state.
+    assert_eq!(input(&rep, "attitude", "state").stale, 0);
+    // Every verdict names its detector, or says why there is none.
+    for f in &rep.faults {
+        assert!(
+            f.verdict.starts_with("detected by the ") || f.verdict.contains("undetectable"),
+            "{}: {}",
+            f.name,
+            f.verdict
+        );
+        assert!(f.at.contains("receive side"), "{}", f.at);
+    }
+    for n in [
+        "link-climb-bias",
+        "link-altitude-drift",
+        "link-velocity-noise",
+        "link-weak-motor",
+    ] {
+        assert!(fault(&rep, n).verdict.contains("undetectable"), "{n}");
+    }
+    // The undetectable ones are bounded in the closed loop instead: no NaN reached the
+    // vehicle, it stayed above 9 m (it starts at 10 m and climbs) and within 35 deg of level.
+    let plant = rep.loops.iter().find(|l| l.name == "plant").unwrap();
+    assert!(
+        plant.counters["envelope.altitude_m.min"] > 9.0,
+        "{:?}",
+        plant.counters
+    );
+    assert!(
+        plant.counters["envelope.tilt_deg.max"] < 35.0,
+        "{:?}",
+        plant.counters
+    );
+    assert_eq!(
+        plant.counters["commands_rejected"], 0.0,
+        "the link's checks caught them first"
+    );
+    for row in trajectory_rows(&run_dir) {
+        assert!(row.iter().all(|v| v.is_finite()));
+    }
+    // The ledger lists every event: as many rows as injected, each inside its window, at
+    // the reader's port, in increasing sequence order for a loss.
+    for f in &rep.faults {
+        let rows = ledger_rows(&run_dir, &f.name);
+        assert_eq!(rows.len() as u64, f.injected, "{}", f.name);
+        let end = f.end_s.unwrap();
+        assert!(
+            rows.iter()
+                .all(|r| r.0 >= f.start_s - 1e-9 && r.0 < end + 1e-9 && r.1 == "receive"),
+            "{}",
+            f.name
+        );
+    }
+    let loss = ledger_rows(&run_dir, "link-loss");
+    assert!(loss.iter().all(|r| r.2 == "velocity"));
+    assert!(loss.windows(2).all(|w| w[0].3 < w[1].3));
 }
 
 #[test]
@@ -1183,8 +1361,38 @@ fn inject_switches_an_armed_fault_on_live_and_refuses_bad_requests() {
         (vec!["--fault", "scheduled", "--for", "1"], "is not armed"),
         (vec!["--fault", "live-loss", "--for", "-1"], "--for"),
         (
-            vec!["--topic", "state", "--kind", "drop", "--for", "1"],
-            "no such fault",
+            vec!["--topic", "nope", "--kind", "drop", "--for", "1"],
+            "--topic: no loop publishes or reads \"nope\"",
+        ),
+        (
+            vec!["--topic", "state", "--kind", "nan", "--for", "1"],
+            "--field: a nan fault needs",
+        ),
+        (
+            vec![
+                "--topic", "state", "--kind", "nan", "--field", "speed", "--for", "1",
+            ],
+            "--field: field \"speed\": VehicleState has no such float field",
+        ),
+        (
+            vec![
+                "--topic", "state", "--kind", "drop", "--side", "receive", "--reader", "plant",
+                "--for", "1",
+            ],
+            "--reader: loop \"plant\" does not read \"state\"",
+        ),
+        (
+            vec![
+                "--topic",
+                "state",
+                "--kind",
+                "drop",
+                "--probability",
+                "2",
+                "--for",
+                "1",
+            ],
+            "--probability: 2 is outside 0..1",
         ),
     ] {
         let out = inject(&args);
@@ -1198,8 +1406,55 @@ fn inject_switches_an_armed_fault_on_live_and_refuses_bad_requests() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
+    // A fault the config never declared, on one reader's link only: NaN in half the
+    // states the velocity loop receives.
+    let out = inject(&[
+        "--topic",
+        "state",
+        "--kind",
+        "nan",
+        "--field",
+        "position_ned[2]",
+        "--side",
+        "receive",
+        "--reader",
+        "velocity",
+        "--probability",
+        "0.5",
+        "--seed",
+        "3",
+        "--for",
+        "0.5",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(String::from_utf8_lossy(&out.stdout)
+        .contains("live-0 (nan on state, receive side of velocity)"));
     let out = child.wait_with_output().unwrap();
     let rep = report_of(&out);
+    // The velocity loop receives the newest state at each of its releases and every one
+    // passes its link's fault: it counts exactly what was injected; the attitude loop,
+    // reading the same topic, saw nothing.
+    let live = fault(&rep, "live-0");
+    assert!(live.injected > 10, "{live:?}");
+    assert_eq!(input(&rep, "velocity", "state").non_finite, live.injected);
+    assert_eq!(input(&rep, "attitude", "state").non_finite, 0);
+    assert_eq!(live.detections.len(), 1, "{live:?}");
+    assert!(live.verdict.contains("non_finite"), "{live:?}");
+    assert!((live.end_s.unwrap() - live.start_s - 0.5).abs() < 1e-9);
+    let run_dir = only_run_dir(&runs_dir);
+    let rows = ledger_rows(&run_dir, "live-0");
+    assert_eq!(rows.len() as u64, live.injected);
+    assert!(rows.iter().all(|r| r.1 == "receive" && r.2 == "velocity"));
+    // The live window is where the ledger's events are.
+    assert!(
+        rows.iter()
+            .all(|r| r.0 >= live.start_s - 0.2 && r.0 <= live.end_s.unwrap() + 0.01),
+        "{rows:?} {live:?}"
+    );
     let f = fault(&rep, "live-loss");
     // Half a second of the 500 Hz commands, all dropped: about 250 (the loops take the
     // request at their next 100 ms control check), each a gap at the plant.
@@ -1280,4 +1535,66 @@ fn the_fixed_wing_circles_on_its_failsafe_while_the_guidance_is_silent() {
         plant.counters
     );
     assert_eq!(plant.counters["failsafe_releases"], 0.0);
+}
+
+#[test]
+fn the_fixed_wing_attitude_loop_decays_a_silent_setpoint_to_wings_level() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let faults = tmp("fw-attitude-failsafe").join("silent-autopilot.toml");
+    std::fs::write(
+        &faults,
+        "[[fault]]\nname = \"silent-autopilot\"\nkind = \"drop\"\ntopic = \"attitude_sp\"\nstart_s = 40.0\nduration_s = 5.0\n",
+    )
+    .unwrap();
+    let (rep, run_dir) = lockstep_run(
+        "fixedwing.toml",
+        &["--duration", "50", "--faults", faults.to_str().unwrap()],
+    );
+    // The autopilot's last setpoint before the silence is from 39.99 s; older than its max
+    // age of 30 ms (three 100 Hz periods) from the 40.022 s release of the 500 Hz attitude
+    // loop, until the first one after the silence is visible, after the 45.000 s release:
+    // (45.000 - 40.022) / 0.002 + 1 = 2490 releases.
+    let att = rep.loops.iter().find(|l| l.name == "attitude").unwrap();
+    assert_eq!(
+        att.counters["failsafe_releases"], 2490.0,
+        "{:?}",
+        att.counters
+    );
+    let f = fault(&rep, "silent-autopilot");
+    assert_eq!(f.injected, 500);
+    // The gap shows only when samples come back; staleness flags the silence at once.
+    let gap = f
+        .detections
+        .iter()
+        .find(|d| d.loop_name == "attitude" && d.detector == "gap");
+    let stale = f
+        .detections
+        .iter()
+        .find(|d| d.loop_name == "attitude" && d.detector == "stale");
+    assert_eq!(gap.unwrap().count, 500, "{f:?}");
+    let ttd = stale.unwrap().time_to_detect_ms.unwrap();
+    assert!(
+        (ttd - 22.0).abs() < 1e-6,
+        "first stale release 22 ms after the first lost sample: {ttd}"
+    );
+    // The setpoint decays to wings level (time constant 1 s): from 2 s into the silence the
+    // bank stays within the turbulence's few degrees; the plant never lacked commands, the
+    // airplane kept its altitude.
+    for row in trajectory_rows(&run_dir)
+        .iter()
+        .filter(|r| r[0] >= 42.0 && r[0] <= 45.0)
+    {
+        let (q0, qx, qy, qz) = (row[7], row[8], row[9], row[10]);
+        let phi = (2.0 * (q0 * qx + qy * qz))
+            .atan2(1.0 - 2.0 * (qx * qx + qy * qy))
+            .to_degrees();
+        assert!(phi.abs() < 5.0, "bank {phi} deg at {} s", row[0]);
+    }
+    let plant = rep.loops.iter().find(|l| l.name == "plant").unwrap();
+    assert_eq!(plant.counters["failsafe_releases"], 0.0);
+    assert!(
+        plant.counters["envelope.altitude_m.min"] > 95.0,
+        "{:?}",
+        plant.counters
+    );
 }

@@ -6,6 +6,7 @@ use criterion::{criterion_group, criterion_main, Criterion};
 use flightloop_runtime::bus::{Bus, Qos};
 use flightloop_runtime::clock::now_ns;
 use flightloop_runtime::config::Overrun;
+use flightloop_runtime::fault::{Side, TopicFaults, LIVE_SLOTS};
 use flightloop_runtime::msg::{checksum_of, Message, Synthetic, VehicleState};
 use flightloop_runtime::periodic::{Executive, Schedule};
 use flightloop_runtime::stats::new_histogram;
@@ -24,6 +25,30 @@ fn bench(c: &mut Criterion) {
             rx.latest(now_ns()).expect("latest")
         })
     });
+    // The same with both ports ready for live injection (fault::LIVE_SLOTS idle slots on
+    // the publishing and the receiving side, as every port of a real-time run has) and a
+    // range check on all 13 floats: the cost of being injectable when nothing is injected.
+    let mut tx2 = bus.publisher::<Synthetic>("y", Qos::latest()).expect("pub");
+    let mut rx2 = bus
+        .subscriber::<Synthetic>("y", Qos::latest(), u64::MAX)
+        .expect("sub");
+    let idle = |side| {
+        TopicFaults::<Synthetic>::new("y", &[], side, LIVE_SLOTS, 0, 1000.0, 1.0)
+            .expect("faults")
+            .expect("live slots")
+    };
+    tx2.set_faults(idle(Side::Publish));
+    rx2.set_faults(idle(Side::Receive("bench")));
+    rx2.set_limits(vec![(0, 13, -1e9, 1e9)]);
+    c.bench_function(
+        "publish+latest, idle live-fault slots both sides + range check",
+        |b| {
+            b.iter(|| {
+                tx2.publish(Synthetic::default()).expect("publish");
+                rx2.latest(now_ns()).expect("latest")
+            })
+        },
+    );
     // The subscriber's per-sample checks on the state sample (184 bytes): CRC-32 and
     // finite floats.
     let state = VehicleState {

@@ -18,7 +18,7 @@ use std::collections::BTreeMap;
 use flightloop_runtime::bus::{Publisher, Subscriber};
 use flightloop_runtime::config::{KindInfo, PortDecl};
 use flightloop_runtime::lockstep;
-use flightloop_runtime::msg::{ActuatorCommand, Sensors, VehicleState, FLAG_VALID};
+use flightloop_runtime::msg::{ActuatorCommand, MsgInfo, Sensors, VehicleState, FLAG_VALID};
 use flightloop_runtime::node::{Builder, Loop, NodeContext, NodeError};
 use flightloop_runtime::periodic::Release;
 use flightloop_runtime::stats::new_histogram;
@@ -41,6 +41,7 @@ pub fn kinds() -> Vec<(KindInfo, Builder)> {
                 command: true,
                 depth: 1,
                 optional: false,
+                msg: Some(MsgInfo::of::<ActuatorCommand>()),
             }],
             outputs: vec![
                 PortDecl {
@@ -49,6 +50,7 @@ pub fn kinds() -> Vec<(KindInfo, Builder)> {
                     command: false,
                     depth: 1,
                     optional: false,
+                msg: Some(MsgInfo::of::<VehicleState>()),
                 },
                 PortDecl {
                     port: "sensors",
@@ -56,6 +58,7 @@ pub fn kinds() -> Vec<(KindInfo, Builder)> {
                     command: false,
                     depth: 1,
                     optional: false,
+                msg: Some(MsgInfo::of::<Sensors>()),
                 },
             ],
         },
@@ -70,6 +73,7 @@ pub fn kinds() -> Vec<(KindInfo, Builder)> {
                 command: false,
                 depth: 1,
                 optional: false,
+                msg: Some(MsgInfo::of::<VehicleState>()),
             }],
             outputs: vec![PortDecl {
                 port: "actuators",
@@ -77,6 +81,7 @@ pub fn kinds() -> Vec<(KindInfo, Builder)> {
                 command: true,
                 depth: 1,
                 optional: false,
+                msg: Some(MsgInfo::of::<ActuatorCommand>()),
             }],
         },
         build_trim_hold as Builder,

@@ -364,6 +364,9 @@ impl Bus {
             gated: true,
             max_age_ns,
             stats: Rc::new(RefCell::new(InputStats::new(topic))),
+            limits: vec![],
+            faults: None,
+            inbox: std::collections::VecDeque::new(),
         })
     }
 
@@ -427,10 +430,15 @@ impl<T: Message> Publisher<T> {
         }
         sample.header_mut().checksum = crate::msg::checksum_of(&sample);
         match self.faults.clone() {
+            Some(f) if !f.borrow().idle(stamp_ns) => {
+                f.borrow_mut()
+                    .process(sample, stamp_ns, &mut |s| self.send_raw(s))?
+            }
+            Some(f) => {
+                f.borrow_mut().pass(&sample);
+                self.send_raw(sample)?
+            }
             None => self.send_raw(sample)?,
-            Some(f) => f
-                .borrow_mut()
-                .process(sample, stamp_ns, &mut |s| self.send_raw(s))?,
         }
         Ok(seq)
     }
@@ -527,9 +535,33 @@ pub struct Subscriber<T: Message> {
     gated: bool,
     max_age_ns: u64,
     stats: Rc<RefCell<InputStats>>,
+    /// Word spans with their limits: (first word, count, lowest, highest).
+    limits: Vec<(usize, usize, f64, f64)>,
+    /// Receive-side faults, and the samples they let through, in order (fixed capacity).
+    faults: Option<Rc<RefCell<crate::fault::TopicFaults<T>>>>,
+    inbox: std::collections::VecDeque<T>,
 }
 
 impl<T: Message> Subscriber<T> {
+    /// Installs receive-side faults between the transport and this reader's checks;
+    /// returns a handle on their ledger.
+    pub fn set_faults(
+        &mut self,
+        f: crate::fault::TopicFaults<T>,
+    ) -> Rc<RefCell<crate::fault::TopicFaults<T>>> {
+        let rc = Rc::new(RefCell::new(f));
+        self.faults = Some(rc.clone());
+        // A delay fault can release its whole hold buffer at once.
+        self.inbox = std::collections::VecDeque::with_capacity(crate::fault::HOLD + 8);
+        rc
+    }
+
+    /// Sets the limits a sample's fields must lie within (first word, count, lowest,
+    /// highest); a sample outside is counted as out of range and not used.
+    pub fn set_limits(&mut self, limits: Vec<(usize, usize, f64, f64)>) {
+        self.limits = limits;
+    }
+
     /// The oldest held sample that has become visible.
     #[inline]
     fn take_held(&mut self) -> Option<T> {
@@ -548,18 +580,14 @@ impl<T: Message> Subscriber<T> {
         best.and_then(|i| self.held[i].take())
     }
 
-    /// Next usable sample: held ones first, then the transport; in lockstep, samples from the
-    /// current tick are held back until they may be used. Samples that fail the checks
-    /// (checksum, finite floats, sequence) are counted and skipped.
+    /// Next sample that may be used, unchecked: held ones first, then the transport; in
+    /// lockstep, samples from the current tick are held back until they may be used.
     #[inline]
-    fn receive_one(&mut self) -> Result<Option<T>, BusError> {
+    fn next_visible(&mut self) -> Result<Option<T>, BusError> {
         let gated = crate::lockstep::active() && self.gated;
         if gated {
             if let Some(v) = self.take_held() {
-                // Booked now, when it is used: its sequence number counts as received.
-                if self.accept(&v) {
-                    return Ok(Some(v));
-                }
+                return Ok(Some(v));
             }
         }
         while let Some(v) = self.receive_raw_unbooked()? {
@@ -577,11 +605,60 @@ impl<T: Message> Subscriber<T> {
                 }
                 continue;
             }
-            if self.accept(&v) {
-                return Ok(Some(v));
-            }
+            return Ok(Some(v));
         }
         Ok(None)
+    }
+
+    /// Next usable sample, through the receive-side faults if any. Samples that fail the
+    /// checks (checksum, finite floats, limits, sequence) are counted and skipped; a sample
+    /// is booked when it is used.
+    #[inline]
+    fn receive_one(&mut self) -> Result<Option<T>, BusError> {
+        let Some(f) = self.faults.clone() else {
+            while let Some(v) = self.next_visible()? {
+                if self.accept(&v) {
+                    return Ok(Some(v));
+                }
+            }
+            return Ok(None);
+        };
+        loop {
+            while let Some(v) = self.inbox.pop_front() {
+                if self.accept(&v) {
+                    return Ok(Some(v));
+                }
+            }
+            if f.borrow().holds() {
+                let inbox = &mut self.inbox;
+                f.borrow_mut()
+                    .release_due(crate::lockstep::time_ns(), &mut |s| {
+                        inbox.push_back(s);
+                        Ok(())
+                    })?;
+                if !self.inbox.is_empty() {
+                    continue;
+                }
+            }
+            let Some(v) = self.next_visible()? else {
+                return Ok(None);
+            };
+            // Straight through while no receive-side fault acts at the sample's stamp (the
+            // common case: no clock read, no copy).
+            if f.borrow().idle(v.header().stamp_ns) {
+                f.borrow_mut().pass(&v);
+                if self.accept(&v) {
+                    return Ok(Some(v));
+                }
+                continue;
+            }
+            let inbox = &mut self.inbox;
+            f.borrow_mut()
+                .process(v, crate::lockstep::time_ns(), &mut |s| {
+                    inbox.push_back(s);
+                    Ok(())
+                })?;
+        }
     }
 
     /// Checks a received sample and books it: a bad checksum or a non-finite float field
@@ -601,6 +678,18 @@ impl<T: Message> Subscriber<T> {
             st.non_finite += 1;
             let now = crate::lockstep::time_ns();
             st.detected(stats::Detect::NonFinite, now);
+            st.observe(h.seq, h.stamp_ns, now);
+            return false;
+        }
+        let floats = v.floats();
+        let outside = self
+            .limits
+            .iter()
+            .any(|&(a, n, lo, hi)| floats[a..a + n].iter().any(|x| !(lo..=hi).contains(x)));
+        if outside {
+            st.out_of_range += 1;
+            let now = crate::lockstep::time_ns();
+            st.detected(stats::Detect::OutOfRange, now);
             st.observe(h.seq, h.stamp_ns, now);
             return false;
         }
@@ -675,9 +764,8 @@ impl<T: Message> Subscriber<T> {
         st.age.saturating_record(age_ns);
         if age_ns > self.max_age_ns {
             st.stale += 1;
-            if st.first_detected_ns[stats::Detect::Stale as usize] == 0 {
-                st.detected(stats::Detect::Stale, crate::lockstep::time_ns());
-            }
+            // A clock read only when stale (lockstep: the simulated time).
+            st.detected(stats::Detect::Stale, crate::lockstep::time_ns());
         }
     }
 

@@ -159,6 +159,10 @@ pub struct LoopConfig {
     /// Age above which an input counts as stale [us] (default: 3 periods of its producer).
     #[serde(default)]
     pub max_age_us: BTreeMap<String, u64>,
+    /// Input port -> field -> [lowest, highest]: a sample with the field outside is counted
+    /// as out of range and not used (on top of the sample type's own limits).
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub limits: BTreeMap<String, BTreeMap<String, [f64; 2]>>,
     /// Kind-specific parameters.
     #[serde(default)]
     pub params: toml::Table,
@@ -191,6 +195,9 @@ pub struct PortDecl {
     /// Input ports: the loop runs without this input when no loop publishes its topic
     /// (`NodeContext::input_opt`), instead of the config being refused.
     pub optional: bool,
+    /// The sample type, when the kind declares it (field names in faults and limits are
+    /// then checked when the config is validated, not when the loop starts).
+    pub msg: Option<crate::msg::MsgInfo>,
 }
 
 /// What the validator needs to know of a loop kind.
@@ -200,6 +207,46 @@ pub struct KindInfo {
     pub description: &'static str,
     pub inputs: Vec<PortDecl>,
     pub outputs: Vec<PortDecl>,
+}
+
+/// Problems of topic fault `f` against the run's topics: the topic exists and has a
+/// publisher, the reader reads it, the field is one of its sample's (`at` names the table).
+pub fn fault_topic_problems(
+    f: &crate::fault::FaultConfig,
+    at: &str,
+    topics: &BTreeMap<String, ResolvedTopic>,
+) -> Vec<String> {
+    let mut p = vec![];
+    let Some(t) = &f.topic else {
+        return p;
+    };
+    match topics.get(t) {
+        None => p.push(format!(
+            "{at}.topic: no loop publishes or reads {t:?}; topics: {}",
+            topics.keys().cloned().collect::<Vec<_>>().join(", ")
+        )),
+        Some(rt) if rt.publishers.is_empty() => {
+            p.push(format!("{at}.topic: {t:?} has no publisher to inject at"))
+        }
+        Some(rt) => {
+            if let Some(r) = &f.reader {
+                if !rt.subscribers.iter().any(|(l, _)| l == r) {
+                    let readers: Vec<&str> =
+                        rt.subscribers.iter().map(|(l, _)| l.as_str()).collect();
+                    p.push(format!(
+                        "{at}.reader: loop {r:?} does not read {t:?}; its readers: {}",
+                        readers.join(", ")
+                    ));
+                }
+            }
+            if let (Some(field), Some(m)) = (&f.field, rt.msg) {
+                if let Err(e) = crate::msg::field_index_in(m.name, m.fields, field) {
+                    p.push(format!("{at}.field: {e}"));
+                }
+            }
+        }
+    }
+    p
 }
 
 /// A config that failed validation: every problem, one per line.
@@ -220,6 +267,8 @@ pub struct ResolvedTopic {
     pub subscribers: Vec<(String, String)>,
     /// Fastest publishing loop's period [ns].
     pub producer_period_ns: u64,
+    /// The sample type, if a port of it declares it.
+    pub msg: Option<crate::msg::MsgInfo>,
 }
 
 /// A validated loop set with its topics resolved.
@@ -423,6 +472,28 @@ pub fn validate(
                 p.push(format!("{at}.max_age_us.{port}: no such input port"));
             }
         }
+        for (port, fields) in &lp.limits {
+            let Some(d) = kind.inputs.iter().find(|d| d.port == port) else {
+                p.push(format!(
+                    "{at}.limits.{port}: kind {:?} has no input port {port:?}; its inputs: {}",
+                    kind.name,
+                    port_list(&kind.inputs)
+                ));
+                continue;
+            };
+            for (field, [lo, hi]) in fields {
+                if !(lo.is_finite() && hi.is_finite() && lo < hi) {
+                    p.push(format!(
+                        "{at}.limits.{port}.{field}: [{lo}, {hi}]: give [lowest, highest], finite, lowest < highest"
+                    ));
+                }
+                if let Some(m) = d.msg {
+                    if let Err(e) = crate::msg::field_span_in(m.name, m.fields, field) {
+                        p.push(format!("{at}.limits.{port}.{field}: {e}"));
+                    }
+                }
+            }
+        }
         for (decl, input) in kind
             .inputs
             .iter()
@@ -436,8 +507,10 @@ pub fn validate(
                 publishers: vec![],
                 subscribers: vec![],
                 producer_period_ns: u64::MAX,
+                msg: None,
             });
             t.qos.depth = t.qos.depth.max(decl.depth);
+            t.msg = t.msg.or(decl.msg);
             let who = (lp.name.clone(), decl.port.to_string());
             if input {
                 if decl.optional {
@@ -509,18 +582,7 @@ pub fn validate(
     for (i, f) in set.faults.iter().enumerate() {
         let at = format!("fault[{i}] {:?}", f.label());
         p.extend(f.problems(&at));
-        if let Some(t) = &f.topic {
-            match topics.get(t) {
-                None => p.push(format!(
-                    "{at}.topic: no loop publishes or reads {t:?}; topics: {}",
-                    topics.keys().cloned().collect::<Vec<_>>().join(", ")
-                )),
-                Some(rt) if rt.publishers.is_empty() => {
-                    p.push(format!("{at}.topic: {t:?} has no publisher to inject at"))
-                }
-                _ => {}
-            }
-        }
+        p.extend(fault_topic_problems(f, &at, &topics));
         if let Some(l) = &f.target {
             if !set.loops.iter().any(|x| &x.name == l) {
                 p.push(format!("{at}.target: no loop is named {l:?}"));
@@ -585,6 +647,7 @@ mod tests {
                     command: false,
                     depth: 1,
                     optional: false,
+                    msg: None,
                 }],
             },
             KindInfo {
@@ -596,6 +659,7 @@ mod tests {
                     command: false,
                     depth: 4,
                     optional: false,
+                    msg: None,
                 }],
                 outputs: vec![PortDecl {
                     port: "out",
@@ -603,6 +667,7 @@ mod tests {
                     command: true,
                     depth: 1,
                     optional: false,
+                    msg: None,
                 }],
             },
         ]

@@ -1,10 +1,12 @@
 //! Fault injection between processes: `[[fault]]` tables of a loop set.
 //!
-//! Topic faults act on the publishing side of a topic, inside `bus::Publisher`, where the
-//! sample leaves its producer: every reader of the topic sees the same faulty stream, and
-//! the publisher keeps the ledger (what it injected, when, on which sequence numbers). The
-//! publisher still numbers every sample it was asked to send, so a dropped sample is a
-//! sequence gap downstream. Each fault has a window (`start_s`, `duration_s`, run time:
+//! Topic faults act on the publishing side of a topic (`side = "publish"`, the default), inside
+//! `bus::Publisher`, where the sample leaves its producer: every reader of the topic sees the
+//! same faulty stream. Or on the receiving side (`side = "receive"`), inside
+//! `bus::Subscriber`, between the transport and the reader's checks: only that reader (or
+//! `reader = "loop"` alone) sees it, a link to one consumer going bad. The port that injects
+//! keeps the ledger (what it injected, when, on which sequence numbers). The publisher still
+//! numbers every sample it was asked to send, so a dropped sample is a sequence gap downstream. Each fault has a window (`start_s`, `duration_s`, run time:
 //! simulated time in lockstep), a probability per sample and a seed: in lockstep a fault is
 //! reproducible sample for sample.
 //!
@@ -50,6 +52,15 @@ pub const TOPIC_KINDS: [&str; 14] = [
     "noise",
     "scale",
 ];
+/// Where a topic fault acts.
+pub const SIDES: [&str; 2] = ["publish", "receive"];
+/// Spare fault slots of every port for faults injected live (`flightloop inject` with a
+/// kind the config did not declare).
+pub const LIVE_SLOTS: usize = 2;
+/// Events a live slot's ledger keeps (the count is always exact).
+pub const LIVE_LEDGER: usize = 4096;
+/// Most events one fault's ledger keeps.
+pub const MAX_LEDGER: usize = 1 << 17;
 /// Kinds that act on a process.
 pub const PROCESS_KINDS: [&str; 4] = ["kill", "hang", "hog", "slow"];
 
@@ -98,6 +109,13 @@ pub struct FaultConfig {
     /// (start_s and duration_s are then ignored).
     #[serde(default)]
     pub armed: bool,
+    /// Topic faults: "publish" (default; at the publisher, every reader sees it) or
+    /// "receive" (at the readers, each its own stream).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub side: Option<String>,
+    /// Receive side: the one loop whose input is faulted (default: every reader).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reader: Option<String>,
 }
 
 impl FaultConfig {
@@ -117,6 +135,23 @@ impl FaultConfig {
 
     pub fn is_topic_fault(&self) -> bool {
         TOPIC_KINDS.contains(&self.kind.as_str())
+    }
+
+    /// True for a fault on the receiving side.
+    pub fn is_receive(&self) -> bool {
+        self.side.as_deref() == Some("receive")
+    }
+
+    /// True when this topic fault acts at port `at` of topic `topic`.
+    pub fn acts_at(&self, topic: &str, at: Side) -> bool {
+        self.is_topic_fault()
+            && self.topic.as_deref() == Some(topic)
+            && match at {
+                Side::Publish => !self.is_receive(),
+                Side::Receive(reader) => {
+                    self.is_receive() && self.reader.as_deref().is_none_or(|r| r == reader)
+                }
+            }
     }
 
     /// End of the window [s] (infinite without a duration).
@@ -193,6 +228,29 @@ impl FaultConfig {
                 "{at}.armed: only topic faults can be armed for live injection"
             ));
         }
+        if let Some(n) = &self.name {
+            if n.strip_prefix("live-")
+                .is_some_and(|k| k.parse::<usize>().is_ok())
+            {
+                p.push(format!(
+                    "{at}.name: {n:?} is reserved for faults injected live; choose another name"
+                ));
+            }
+        }
+        if let Some(side) = &self.side {
+            if !SIDES.contains(&side.as_str()) {
+                p.push(format!(
+                    "{at}.side: {side:?}: a topic fault acts on the \"publish\" side (every reader) or the \"receive\" side (one reader's link)"
+                ));
+            } else if !topic {
+                p.push(format!("{at}.side: only topic faults have a side"));
+            }
+        }
+        if self.reader.is_some() && !self.is_receive() {
+            p.push(format!(
+                "{at}.reader: only a receive-side fault has a reader; add side = \"receive\""
+            ));
+        }
         if k == "hang" && self.duration_s.is_none() {
             p.push(format!(
                 "{at}.duration_s: a hang needs a duration (SIGCONT after it)"
@@ -232,15 +290,28 @@ impl Rng {
     }
 }
 
-/// Most sequence numbers the ledger keeps per fault (the count is always exact).
+/// Most sequence numbers a ledger record in a loop's summary lists (the count is always
+/// exact; every event goes to the run's `ledger.csv`).
 pub const LEDGER_SEQS: usize = 32;
 
-/// The ledger of one fault, kept by the publisher.
+/// Which port of a topic injects: its publisher, or the subscriber of loop `reader`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Side<'a> {
+    Publish,
+    Receive(&'a str),
+}
+
+/// The ledger of one fault at one port.
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq, Default)]
 pub struct FaultRecord {
     pub name: String,
     pub kind: String,
     pub topic: String,
+    /// "publish", or "receive" (then `reader` is the loop whose input it faulted).
+    #[serde(default)]
+    pub side: String,
+    #[serde(default, skip_serializing_if = "String::is_empty")]
+    pub reader: String,
     /// Samples the fault acted on.
     pub injected: u64,
     /// When it first / last acted [ns, the run's time base].
@@ -251,10 +322,142 @@ pub struct FaultRecord {
     /// Delayed samples sent undelayed because the hold buffer was full.
     #[serde(default)]
     pub overflow: u64,
+    /// Events beyond the ledger's preallocated capacity (counted, not listed).
+    #[serde(default)]
+    pub unlisted: u64,
+    /// Every event (time [ns, the run's time base], seq), for the run's ledger.csv.
+    #[serde(skip)]
+    pub events: Vec<(u64, u64)>,
 }
 
-/// How many samples a delay fault can hold.
-const HOLD: usize = 256;
+/// How many samples a delay fault can hold
+/// (on the receive side the reader's inbox is sized from it).
+pub const HOLD: usize = 256;
+
+/// A topic fault's parameters as plain data: compiled from a `[[fault]]` table at start-up,
+/// or carried by a live injection request (`msg::Control`).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct FaultParams {
+    /// Index into `TOPIC_KINDS`.
+    pub kind: usize,
+    /// Float word index (field faults).
+    pub field: usize,
+    pub value: f64,
+    pub probability: f64,
+    pub seed: u64,
+    pub bits: u32,
+    pub delay_ns: u64,
+    pub jitter_ns: u64,
+    pub reorder: bool,
+    pub p: f64,
+    pub r: f64,
+    pub loss_bad: f64,
+    pub loss_good: f64,
+}
+
+impl FaultParams {
+    /// The parameters of table `f` (`field` already resolved; 0 when the kind has none).
+    pub fn of(f: &FaultConfig, field: usize) -> Result<Self, String> {
+        let kind = TOPIC_KINDS
+            .iter()
+            .position(|k| *k == f.kind)
+            .ok_or_else(|| {
+                format!(
+                    "fault {:?}: {:?} is not a topic fault kind",
+                    f.label(),
+                    f.kind
+                )
+            })?;
+        Ok(FaultParams {
+            kind,
+            field,
+            value: f.value.unwrap_or(0.0),
+            probability: f.probability.unwrap_or(1.0),
+            seed: f.seed,
+            bits: f.bits.unwrap_or(1),
+            delay_ns: (f.delay_ms.unwrap_or(0.0) * 1e6) as u64,
+            jitter_ns: (f.jitter_ms.unwrap_or(0.0) * 1e6) as u64,
+            reorder: f.reorder,
+            p: f.p.unwrap_or(0.0),
+            r: f.r.unwrap_or(1.0),
+            loss_bad: f.loss_bad.unwrap_or(1.0),
+            loss_good: f.loss_good.unwrap_or(0.0),
+        })
+    }
+
+    /// The parameters a live request carries.
+    pub fn of_control(c: &crate::msg::Control) -> Self {
+        FaultParams {
+            kind: c.fault_kind as usize,
+            field: c.field as usize,
+            value: c.value,
+            probability: c.probability,
+            seed: c.seed,
+            bits: c.bits,
+            delay_ns: (c.delay_ms.max(0.0) * 1e6) as u64,
+            jitter_ns: (c.jitter_ms.max(0.0) * 1e6) as u64,
+            reorder: c.reorder != 0,
+            p: c.p,
+            r: c.r,
+            loss_bad: c.loss_bad,
+            loss_good: c.loss_good,
+        }
+    }
+
+    /// Writes these parameters into a live request.
+    pub fn to_control(&self, c: &mut crate::msg::Control) {
+        c.fault_kind = self.kind as u32;
+        c.field = self.field as u32;
+        c.value = self.value;
+        c.probability = self.probability;
+        c.seed = self.seed;
+        c.bits = self.bits;
+        c.delay_ms = self.delay_ns as f64 * 1e-6;
+        c.jitter_ms = self.jitter_ns as f64 * 1e-6;
+        c.reorder = self.reorder as u32;
+        c.p = self.p;
+        c.r = self.r;
+        c.loss_bad = self.loss_bad;
+        c.loss_good = self.loss_good;
+    }
+
+    /// True when the kind acts on a float field.
+    pub fn has_field(&self) -> bool {
+        self.kind >= 7
+    }
+
+    fn op(&self) -> Op {
+        let (i, v) = (self.field, self.value);
+        match TOPIC_KINDS[self.kind.min(TOPIC_KINDS.len() - 1)] {
+            "drop" => Op::Drop,
+            "burst" => Op::Burst {
+                bad: false,
+                p: self.p,
+                r: self.r,
+                loss_bad: self.loss_bad,
+                loss_good: self.loss_good,
+            },
+            "delay" => Op::Delay {
+                delay_ns: self.delay_ns,
+                jitter_ns: self.jitter_ns,
+                reorder: self.reorder,
+            },
+            "duplicate" => Op::Duplicate,
+            "reorder" => Op::Reorder,
+            "freeze" => Op::Freeze,
+            "corrupt" => Op::Corrupt {
+                bits: self.bits.max(1),
+            },
+            "nan" => Op::SetNan(i),
+            "inf" => Op::SetInf(i),
+            "set" => Op::Set(i, v),
+            "add" => Op::Add(i, v),
+            "ramp" => Op::Ramp(i, v),
+            "noise" => Op::Noise(i, v),
+            _ => Op::Scale(i, v),
+        }
+    }
+}
 
 enum Op {
     Drop,
@@ -287,19 +490,65 @@ enum Op {
 
 struct Active {
     op: Op,
-    /// Index of the fault in the loop set's `[[fault]]` list.
+    kind: &'static str,
+    /// Index of the fault in the run's fault list (config faults, then live ones).
     index: usize,
+    /// The config's name; None for a live slot (named `live-<k>` in the ledger).
+    name: Option<String>,
+    /// A live slot not yet given a fault.
+    free: bool,
     start_ns: u64,
     end_ns: u64,
     probability: f64,
     rng: Rng,
-    seqs: [u64; LEDGER_SEQS],
-    rec: FaultRecord,
+    injected: u64,
+    first_ns: u64,
+    last_ns: u64,
+    overflow: u64,
+    /// (time, seq) of every event, up to the capacity reserved at start-up.
+    events: Vec<(u64, u64)>,
 }
 
-/// The topic faults of one publisher, with their ledgers and the samples they hold.
+impl Active {
+    fn new(
+        p: &FaultParams,
+        index: usize,
+        name: Option<String>,
+        window: (u64, u64),
+        capacity: usize,
+    ) -> Self {
+        Active {
+            op: p.op(),
+            kind: TOPIC_KINDS[p.kind.min(TOPIC_KINDS.len() - 1)],
+            index,
+            name,
+            free: false,
+            start_ns: window.0,
+            end_ns: window.1,
+            probability: p.probability,
+            rng: Rng::new(p.seed),
+            injected: 0,
+            first_ns: 0,
+            last_ns: 0,
+            overflow: 0,
+            events: Vec::with_capacity(capacity),
+        }
+    }
+}
+
+/// Label of live fault `k` (the run's k-th live injection).
+pub fn live_label(k: usize) -> String {
+    format!("live-{k}")
+}
+
+/// The topic faults of one port, with their ledgers and the samples they hold.
 pub struct TopicFaults<T: Message> {
     faults: Vec<Active>,
+    topic: String,
+    side: &'static str,
+    reader: String,
+    /// Faults declared in the config (live slots have the indices after them).
+    configured: usize,
     /// Delayed samples: (due, arrival order, sample); fixed capacity.
     held: Vec<(u64, u64, T)>,
     arrivals: u64,
@@ -307,106 +556,168 @@ pub struct TopicFaults<T: Message> {
     pending: Option<T>,
     /// freeze: the last sample sent.
     last_sent: Option<T>,
+    /// A freeze fault is among the slots: the last sample sent is kept even while idle.
+    has_freeze: bool,
 }
 
 impl<T: Message> TopicFaults<T> {
-    /// Compiles the faults of `topic` from `faults`; `base_ns` is the run's time zero
-    /// (0 in lockstep, the epoch otherwise). Allocates here, never later.
-    pub fn new(topic: &str, faults: &[FaultConfig], base_ns: u64) -> Result<Option<Self>, String> {
+    /// Compiles the faults of `topic` at port `at` from the run's `faults`, plus `live`
+    /// spare slots; `base_ns` is the run's time zero (0 in lockstep, the epoch otherwise),
+    /// `rate_hz` the topic's sample rate and `run_s` the run's length (they size the
+    /// ledgers). Allocates here, never later. None when there is nothing to inject.
+    pub fn new(
+        topic: &str,
+        faults: &[FaultConfig],
+        at: Side,
+        live: usize,
+        base_ns: u64,
+        rate_hz: f64,
+        run_s: f64,
+    ) -> Result<Option<Self>, String> {
         let mut out = vec![];
         for (index, f) in faults
             .iter()
             .enumerate()
-            .filter(|(_, f)| f.topic.as_deref() == Some(topic) && f.is_topic_fault())
+            .filter(|(_, f)| f.acts_at(topic, at))
         {
-            let field = |f: &FaultConfig| -> Result<usize, String> {
-                T::field_index(f.field.as_deref().unwrap_or("")).map_err(|e| {
+            let mut params = FaultParams::of(f, 0)?;
+            if params.has_field() {
+                params.field = T::field_index(f.field.as_deref().unwrap_or("")).map_err(|e| {
                     format!(
                         "fault {:?} on topic {topic:?} ({}): {e}",
                         f.label(),
                         T::NAME
                     )
-                })
-            };
-            let v = f.value.unwrap_or(0.0);
-            let op = match f.kind.as_str() {
-                "drop" => Op::Drop,
-                "burst" => Op::Burst {
-                    bad: false,
-                    p: f.p.unwrap_or(0.0),
-                    r: f.r.unwrap_or(1.0),
-                    loss_bad: f.loss_bad.unwrap_or(1.0),
-                    loss_good: f.loss_good.unwrap_or(0.0),
-                },
-                "delay" => Op::Delay {
-                    delay_ns: (f.delay_ms.unwrap_or(0.0) * 1e6) as u64,
-                    jitter_ns: (f.jitter_ms.unwrap_or(0.0) * 1e6) as u64,
-                    reorder: f.reorder,
-                },
-                "duplicate" => Op::Duplicate,
-                "reorder" => Op::Reorder,
-                "freeze" => Op::Freeze,
-                "corrupt" => Op::Corrupt {
-                    bits: f.bits.unwrap_or(1),
-                },
-                "nan" => Op::SetNan(field(f)?),
-                "inf" => Op::SetInf(field(f)?),
-                "set" => Op::Set(field(f)?, v),
-                "add" => Op::Add(field(f)?, v),
-                "ramp" => Op::Ramp(field(f)?, v),
-                "noise" => Op::Noise(field(f)?, v),
-                "scale" => Op::Scale(field(f)?, v),
-                k => {
-                    return Err(format!(
-                        "fault {:?}: unknown topic fault kind {k:?}",
-                        f.label()
-                    ))
-                }
-            };
-            if matches!(op, Op::Corrupt { .. }) && core::mem::size_of::<T>() <= HEADER_BYTES {
+                })?;
+            }
+            if params.kind == 6 && core::mem::size_of::<T>() <= HEADER_BYTES {
                 return Err(format!(
                     "fault {:?}: {} has no payload to corrupt",
                     f.label(),
                     T::NAME
                 ));
             }
-            out.push(Active {
-                op,
+            // An armed fault waits for `flightloop inject` (see `arm`).
+            let window = if f.armed {
+                (u64::MAX, u64::MAX)
+            } else {
+                (
+                    base_ns + (f.start_s * 1e9) as u64,
+                    if f.end_s().is_finite() {
+                        base_ns + (f.end_s() * 1e9) as u64
+                    } else {
+                        u64::MAX
+                    },
+                )
+            };
+            let span_s = if f.armed {
+                run_s
+            } else {
+                f.end_s().min(run_s) - f.start_s
+            };
+            let capacity = (span_s.max(0.0) * rate_hz * params.probability * 1.2 + 64.0)
+                .min(MAX_LEDGER as f64) as usize;
+            out.push(Active::new(
+                &params,
                 index,
-                // An armed fault waits for `flightloop inject` (see `arm`).
-                start_ns: if f.armed {
-                    u64::MAX
-                } else {
-                    base_ns + (f.start_s * 1e9) as u64
-                },
-                end_ns: if f.armed {
-                    u64::MAX
-                } else if f.end_s().is_finite() {
-                    base_ns + (f.end_s() * 1e9) as u64
-                } else {
-                    u64::MAX
-                },
-                probability: f.probability.unwrap_or(1.0),
-                rng: Rng::new(f.seed),
-                seqs: [0; LEDGER_SEQS],
-                rec: FaultRecord {
-                    name: f.label(),
-                    kind: f.kind.clone(),
-                    topic: topic.to_string(),
-                    ..Default::default()
-                },
-            });
+                Some(f.label()),
+                window,
+                capacity,
+            ));
+        }
+        for k in 0..live {
+            let mut a = Active::new(
+                &FaultParams::default(),
+                faults.len() + k,
+                None,
+                (u64::MAX, u64::MAX),
+                LIVE_LEDGER,
+            );
+            a.free = true;
+            out.push(a);
         }
         if out.is_empty() {
             return Ok(None);
         }
+        let (side, reader) = match at {
+            Side::Publish => ("publish", String::new()),
+            Side::Receive(r) => ("receive", r.to_string()),
+        };
+        let has_freeze = out.iter().any(|a| matches!(a.op, Op::Freeze));
         Ok(Some(TopicFaults {
             faults: out,
+            topic: topic.to_string(),
+            side,
+            reader,
+            configured: faults.len(),
             held: Vec::with_capacity(HOLD),
             arrivals: 0,
             pending: None,
             last_sent: None,
+            has_freeze,
         }))
+    }
+
+    /// Gives live fault `index` (of the run's list) a free slot and switches it on for
+    /// [start, end). A repeat of the same request only renews the window. False when no
+    /// slot is free or the request does not fit this topic's sample (field out of range,
+    /// no payload to corrupt). Real-time safe: no allocation.
+    pub fn install(&mut self, index: usize, p: &FaultParams, start_ns: u64, end_ns: u64) -> bool {
+        if let Some(a) = self.faults.iter_mut().find(|a| !a.free && a.index == index) {
+            a.start_ns = start_ns;
+            a.end_ns = end_ns;
+            return true;
+        }
+        let fits = p.kind < TOPIC_KINDS.len()
+            && (!p.has_field() || p.field < T::FLOAT_WORDS)
+            && (p.kind != 6 || core::mem::size_of::<T>() > HEADER_BYTES)
+            && (0.0..=1.0).contains(&p.probability);
+        if !fits {
+            return false;
+        }
+        let Some(a) = self.faults.iter_mut().find(|a| a.free) else {
+            return false;
+        };
+        if TOPIC_KINDS[p.kind] == "freeze" && !self.has_freeze {
+            // Replays start from the next sample, not one from before the request.
+            self.has_freeze = true;
+            self.last_sent = None;
+        }
+        a.op = p.op();
+        a.kind = TOPIC_KINDS[p.kind];
+        a.index = index;
+        a.free = false;
+        a.start_ns = start_ns;
+        a.end_ns = end_ns;
+        a.probability = p.probability;
+        a.rng = Rng::new(p.seed);
+        true
+    }
+
+    /// True when no fault acts at `now_ns` and nothing is held: the sample can go straight
+    /// through (`pass`), the common case of a port ready for injection.
+    #[inline]
+    pub fn idle(&self, now_ns: u64) -> bool {
+        self.held.is_empty()
+            && self.pending.is_none()
+            && self
+                .faults
+                .iter()
+                .all(|a| now_ns < a.start_ns || now_ns >= a.end_ns)
+    }
+
+    /// True when samples are held (a delay, or the first of a reordered pair).
+    #[inline]
+    pub fn holds(&self) -> bool {
+        !self.held.is_empty() || self.pending.is_some()
+    }
+
+    /// Notes a sample that went straight through (`idle`): a later freeze replays it.
+    #[inline]
+    pub fn pass(&mut self, sample: &T) {
+        if self.has_freeze {
+            self.last_sent = Some(*sample);
+        }
     }
 
     /// Passes `sample` (header and checksum filled) through the faults at time `now_ns`;
@@ -419,6 +730,18 @@ impl<T: Message> TopicFaults<T> {
         send: &mut dyn FnMut(T) -> Result<(), BusError>,
     ) -> Result<(), BusError> {
         self.release_due(now_ns, send)?;
+        // A reorder window that closed on the first of a pair: that sample goes out now,
+        // before this one (late by a period, in order).
+        if self.pending.is_some()
+            && !self
+                .faults
+                .iter()
+                .any(|a| matches!(a.op, Op::Reorder) && now_ns >= a.start_ns && now_ns < a.end_ns)
+        {
+            if let Some(p) = self.pending.take() {
+                send(p)?;
+            }
+        }
         let seq = sample.header().seq;
         // Freeze first and alone: the last sample sent goes out again, verbatim but for its
         // header (fresh seq and stamp), whatever the other faults would have done.
@@ -490,7 +813,7 @@ impl<T: Message> TopicFaults<T> {
                         self.held.push((now_ns + delay_ns + jitter, order, sample));
                         return Ok(());
                     }
-                    a.rec.overflow += 1;
+                    a.overflow += 1;
                 }
                 Op::Duplicate => {
                     Self::book(a, seq, now_ns);
@@ -568,8 +891,9 @@ impl<T: Message> TopicFaults<T> {
         Ok(())
     }
 
-    /// Sends the held samples that are due (all of them when `now_ns` is u64::MAX).
-    fn release_due(
+    /// Sends the held samples that are due (all of them when `now_ns` is u64::MAX): a
+    /// receiving side calls it on every read, a publisher on every publish.
+    pub fn release_due(
         &mut self,
         now_ns: u64,
         send: &mut dyn FnMut(T) -> Result<(), BusError>,
@@ -604,35 +928,51 @@ impl<T: Message> TopicFaults<T> {
 
     #[inline]
     fn book(a: &mut Active, seq: u64, now_ns: u64) {
-        let r = &mut a.rec;
-        if r.injected == 0 {
-            r.first_ns = now_ns;
+        if a.injected == 0 {
+            a.first_ns = now_ns;
         }
-        if (r.injected as usize) < LEDGER_SEQS {
-            a.seqs[r.injected as usize] = seq;
+        if a.events.len() < a.events.capacity() {
+            a.events.push((now_ns, seq));
         }
-        r.injected += 1;
-        r.last_ns = now_ns;
+        a.injected += 1;
+        a.last_ns = now_ns;
     }
 
-    /// Switches fault `index` (of the loop set's list) on for [start, end); an end at or
-    /// before now switches it off. Real-time safe: two stores.
+    /// Switches fault `index` (of the run's list) on for [start, end); an end at or before
+    /// now switches it off. Real-time safe: two stores.
     #[inline]
     pub fn arm(&mut self, index: usize, start_ns: u64, end_ns: u64) {
-        for a in self.faults.iter_mut().filter(|a| a.index == index) {
+        for a in self
+            .faults
+            .iter_mut()
+            .filter(|a| !a.free && a.index == index)
+        {
             a.start_ns = start_ns;
             a.end_ns = end_ns;
         }
     }
 
-    /// The ledger (after the run: allocates).
+    /// The ledger (after the run: allocates). Unused live slots are left out.
     pub fn records(&self) -> Vec<FaultRecord> {
         self.faults
             .iter()
-            .map(|a| {
-                let mut r = a.rec.clone();
-                r.seqs = a.seqs[..(r.injected as usize).min(LEDGER_SEQS)].to_vec();
-                r
+            .filter(|a| !a.free)
+            .map(|a| FaultRecord {
+                name: a
+                    .name
+                    .clone()
+                    .unwrap_or_else(|| live_label(a.index - self.configured)),
+                kind: a.kind.to_string(),
+                topic: self.topic.clone(),
+                side: self.side.to_string(),
+                reader: self.reader.clone(),
+                injected: a.injected,
+                first_ns: a.first_ns,
+                last_ns: a.last_ns,
+                seqs: a.events.iter().take(LEDGER_SEQS).map(|e| e.1).collect(),
+                overflow: a.overflow,
+                unlisted: a.injected - a.events.len() as u64,
+                events: a.events.clone(),
             })
             .collect()
     }
@@ -653,7 +993,7 @@ mod tests {
 
     /// Runs `n` samples (seq 1..=n at 1 ms) through `faults`; returns what was sent.
     fn run(faults: &[FaultConfig], n: u64) -> (Vec<Synthetic>, Vec<FaultRecord>) {
-        let mut tf = TopicFaults::<Synthetic>::new("t", faults, 0)
+        let mut tf = TopicFaults::<Synthetic>::new("t", faults, Side::Publish, 0, 0, 1000.0, 10.0)
             .unwrap()
             .unwrap();
         let mut sent = vec![];
@@ -787,12 +1127,110 @@ mod tests {
         assert!(f.problems("fault[0]")[0].contains("not a fault kind"));
         let mut f = fault("nan");
         f.field = Some("speed".into());
-        let e = TopicFaults::<Synthetic>::new("t", &[f], 0).err().unwrap();
+        let e = TopicFaults::<Synthetic>::new("t", &[f], Side::Publish, 0, 0, 1000.0, 1.0)
+            .err()
+            .unwrap();
         assert!(e.contains("values[0..13]"), "{e}");
         let f = FaultConfig {
             kind: "kill".into(),
             ..Default::default()
         };
         assert!(f.problems("fault[1]")[0].contains("fault[1].target"));
+    }
+
+    #[test]
+    fn live_slots_install_renew_and_refuse() {
+        let mut tf = TopicFaults::<Synthetic>::new("t", &[], Side::Publish, 2, 0, 1000.0, 1.0)
+            .unwrap()
+            .unwrap();
+        let nan = FaultParams {
+            kind: 7,
+            field: 3,
+            probability: 1.0,
+            ..Default::default()
+        };
+        assert!(tf.idle(0), "free slots never act");
+        // A field the sample does not have, a probability outside 0..1: refused.
+        assert!(!tf.install(5, &FaultParams { field: 13, ..nan }, 0, 10));
+        assert!(!tf.install(
+            5,
+            &FaultParams {
+                probability: 1.5,
+                ..nan
+            },
+            0,
+            10
+        ));
+        assert!(tf.install(5, &nan, 2_000_000, 4_000_000));
+        // The same request again renews the window, it takes no second slot.
+        assert!(tf.install(5, &nan, 2_000_000, 5_000_000));
+        let drop = FaultParams {
+            kind: 0,
+            probability: 1.0,
+            ..Default::default()
+        };
+        assert!(tf.install(6, &drop, 7_000_000, 8_000_000));
+        assert!(!tf.install(7, &drop, 0, 1), "both slots are taken");
+        let mut sent = vec![];
+        for k in 1..=10u64 {
+            let mut s = Synthetic::default();
+            s.header.seq = k;
+            s.header.checksum = checksum_of(&s);
+            tf.process(s, k * 1_000_000, &mut |x| {
+                sent.push(x);
+                Ok(())
+            })
+            .unwrap();
+        }
+        // NaN on samples at 2, 3, 4 ms; sample 7 dropped.
+        let nans: Vec<u64> = sent
+            .iter()
+            .filter(|s| s.values[3].is_nan())
+            .map(|s| s.header.seq)
+            .collect();
+        assert_eq!(nans, vec![2, 3, 4]);
+        assert_eq!(sent.len(), 9);
+        let r = tf.records();
+        assert_eq!(r.len(), 2);
+        assert_eq!(
+            (r[0].name.as_str(), r[0].kind.as_str(), r[0].injected),
+            ("live-5", "nan", 3)
+        );
+        assert_eq!((r[1].name.as_str(), r[1].seqs.clone()), ("live-6", vec![7]));
+        assert_eq!(
+            r[0].events,
+            vec![(2_000_000, 2), (3_000_000, 3), (4_000_000, 4)]
+        );
+    }
+
+    #[test]
+    fn a_closing_reorder_window_sends_the_waiting_sample_in_order() {
+        let mut f = fault("reorder");
+        f.duration_s = Some(0.0025);
+        let (sent, r) = run(&[f], 6);
+        let seqs: Vec<u64> = sent.iter().map(|s| s.header.seq).collect();
+        // 1 and 2 swapped; 3 waits for its pair, the window closes: 3 then 4, in order.
+        assert_eq!(seqs, vec![2, 1, 3, 4, 5, 6]);
+        assert_eq!(r[0].injected, 1);
+    }
+
+    #[test]
+    fn sides_and_readers_select_the_port() {
+        let mut f = fault("drop");
+        f.side = Some("receive".into());
+        f.reader = Some("a".into());
+        assert!(f.acts_at("t", Side::Receive("a")));
+        assert!(!f.acts_at("t", Side::Receive("b")));
+        assert!(!f.acts_at("t", Side::Publish));
+        f.reader = None;
+        assert!(f.acts_at("t", Side::Receive("b")), "every reader");
+        f.side = Some("sideways".into());
+        assert!(f.problems("fault[0]")[0].contains("fault[0].side"));
+        let mut g = fault("drop");
+        g.reader = Some("a".into());
+        assert!(g.problems("fault[2]")[0].contains("fault[2].reader: only a receive-side"));
+        g.reader = None;
+        g.name = Some("live-3".into());
+        assert!(g.problems("fault[2]")[0].contains("reserved"));
     }
 }

@@ -12,7 +12,7 @@ use core::fmt::Debug;
 use iceoryx2::prelude::ZeroCopySend;
 
 /// Version of the sample layouts below. Bump it whenever a field of any sample changes.
-pub const LAYOUT_VERSION: u32 = 2;
+pub const LAYOUT_VERSION: u32 = 3;
 
 /// `Header::flags` bit: the payload is valid (a producer clears it when it has nothing good).
 pub const FLAG_VALID: u32 = 1 << 0;
@@ -62,6 +62,10 @@ pub trait Message: Copy + Debug + Default + ZeroCopySend + 'static {
     const FIELDS: &'static [(&'static str, usize)];
     /// Number of f64 words after the header that `FIELDS` covers.
     const FLOAT_WORDS: usize;
+    /// Physical limits of fields, every element: (field, lowest, highest). Every subscriber
+    /// drops a sample outside them (counted as out of range); an input's `limits` in the
+    /// config add their own.
+    const LIMITS: &'static [(&'static str, f64, f64)] = &[];
 
     /// The f64 words after the header.
     #[inline]
@@ -90,44 +94,7 @@ pub trait Message: Copy + Debug + Default + ZeroCopySend + 'static {
 
     /// The word index of field `name` or `name[i]`, with the fields listed when unknown.
     fn field_index(name: &str) -> Result<usize, String> {
-        let (base, idx) = match name.split_once('[') {
-            Some((b, rest)) => (
-                b,
-                rest.strip_suffix(']')
-                    .and_then(|i| i.parse::<usize>().ok())
-                    .ok_or_else(|| format!("field {name:?}: write it as name or name[i]"))?,
-            ),
-            None => (name, 0),
-        };
-        let mut at = 0;
-        for (n, len) in Self::FIELDS {
-            if *n == base {
-                if idx >= *len {
-                    return Err(format!("field {name:?}: {base} has {len} elements"));
-                }
-                return Ok(at + idx);
-            }
-            at += len;
-        }
-        let known: Vec<String> = Self::FIELDS
-            .iter()
-            .map(|(n, l)| {
-                if *l == 1 {
-                    n.to_string()
-                } else {
-                    format!("{n}[0..{l}]")
-                }
-            })
-            .collect();
-        Err(format!(
-            "field {name:?}: {} has no such float field; its fields: {}",
-            Self::NAME,
-            if known.is_empty() {
-                "none".into()
-            } else {
-                known.join(", ")
-            }
-        ))
+        field_index_in(Self::NAME, Self::FIELDS, name)
     }
 
     /// True when every float field is finite.
@@ -135,6 +102,96 @@ pub trait Message: Copy + Debug + Default + ZeroCopySend + 'static {
     fn all_finite(&self) -> bool {
         self.floats().iter().all(|v| v.is_finite())
     }
+}
+
+/// The word index of field `name` or `name[i]` among `fields` of sample type `type_name`,
+/// with the fields listed when unknown.
+pub fn field_index_in(
+    type_name: &str,
+    fields: &[(&str, usize)],
+    name: &str,
+) -> Result<usize, String> {
+    field_span_in(type_name, fields, name).map(|(at, _)| at)
+}
+
+/// The words field `name` covers in `fields`: (first word, count); `name[i]` is one word,
+/// a bare array name all of its elements.
+pub fn field_span_in(
+    type_name: &str,
+    fields: &[(&str, usize)],
+    name: &str,
+) -> Result<(usize, usize), String> {
+    let (base, idx) = match name.split_once('[') {
+        Some((b, rest)) => (
+            b,
+            Some(
+                rest.strip_suffix(']')
+                    .and_then(|i| i.parse::<usize>().ok())
+                    .ok_or_else(|| format!("field {name:?}: write it as name or name[i]"))?,
+            ),
+        ),
+        None => (name, None),
+    };
+    let mut at = 0;
+    for (n, len) in fields {
+        if *n == base {
+            return match idx {
+                Some(i) if i >= *len => Err(format!("field {name:?}: {base} has {len} elements")),
+                Some(i) => Ok((at + i, 1)),
+                None => Ok((at, *len)),
+            };
+        }
+        at += len;
+    }
+    let known: Vec<String> = fields
+        .iter()
+        .map(|(n, l)| {
+            if *l == 1 {
+                n.to_string()
+            } else {
+                format!("{n}[0..{l}]")
+            }
+        })
+        .collect();
+    Err(format!(
+        "field {name:?}: {type_name} has no such float field; its fields: {}",
+        if known.is_empty() {
+            "none".into()
+        } else {
+            known.join(", ")
+        }
+    ))
+}
+
+/// What a port carries, for validating a config's field names against it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MsgInfo {
+    pub name: &'static str,
+    pub fields: &'static [(&'static str, usize)],
+    pub limits: &'static [(&'static str, f64, f64)],
+}
+
+impl MsgInfo {
+    pub const fn of<T: Message>() -> Self {
+        MsgInfo {
+            name: T::NAME,
+            fields: T::FIELDS,
+            limits: T::LIMITS,
+        }
+    }
+}
+
+/// Word ranges and limits: each (first word, count, lowest, highest) of `limits` resolved
+/// against `fields`.
+pub fn resolve_limits(
+    type_name: &str,
+    fields: &[(&str, usize)],
+    limits: &[(&str, f64, f64)],
+) -> Result<Vec<(usize, usize, f64, f64)>, String> {
+    limits
+        .iter()
+        .map(|(f, lo, hi)| field_span_in(type_name, fields, f).map(|(a, n)| (a, n, *lo, *hi)))
+        .collect()
 }
 
 /// The CRC-32 of `s` with its checksum field zero.
@@ -152,10 +209,14 @@ pub fn checksum_of<T: Message>(s: &T) -> u32 {
 
 macro_rules! message {
     ($t:ident, $name:literal, $size:expr, [$(($f:literal, $n:expr)),*]) => {
+        message!($t, $name, $size, [$(($f, $n)),*], limits []);
+    };
+    ($t:ident, $name:literal, $size:expr, [$(($f:literal, $n:expr)),*], limits [$(($lf:literal, $lo:expr, $hi:expr)),*]) => {
         impl Message for $t {
             const NAME: &'static str = $name;
             const FIELDS: &'static [(&'static str, usize)] = &[$(($f, $n)),*];
             const FLOAT_WORDS: usize = 0 $(+ $n)*;
+            const LIMITS: &'static [(&'static str, f64, f64)] = &[$(($lf, $lo, $hi)),*];
             fn header(&self) -> &Header {
                 &self.header
             }
@@ -173,7 +234,7 @@ macro_rules! message {
 /// True vehicle state, published by the plant.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("flightloop.VehicleState.v2")]
+#[type_name("flightloop.VehicleState.v3")]
 pub struct VehicleState {
     pub header: Header,
     /// Position, NED [m].
@@ -200,13 +261,14 @@ message!(
         ("rates_body", 3),
         ("specific_force_body", 3),
         ("sim_time_s", 1)
-    ]
+    ],
+    limits[("attitude", -1.0, 1.0)]
 );
 
 /// Sensor readings, published by the plant.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("flightloop.Sensors.v2")]
+#[type_name("flightloop.Sensors.v3")]
 pub struct Sensors {
     pub header: Header,
     /// Gyro, body [rad/s].
@@ -252,7 +314,7 @@ message!(
 /// Attitude setpoint: desired attitude and collective thrust.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("flightloop.AttitudeSetpoint.v2")]
+#[type_name("flightloop.AttitudeSetpoint.v3")]
 pub struct AttitudeSetpoint {
     pub header: Header,
     /// Desired attitude (q0, qx, qy, qz), body to NED.
@@ -266,13 +328,14 @@ message!(
     AttitudeSetpoint,
     "AttitudeSetpoint",
     48 + 8 * 8,
-    [("attitude", 4), ("rates_ff", 3), ("thrust", 1)]
+    [("attitude", 4), ("rates_ff", 3), ("thrust", 1)],
+    limits [("attitude", -1.0, 1.0), ("thrust", 0.0, 1.0)]
 );
 
 /// Velocity setpoint, NED, with a yaw (heading) reference.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("flightloop.VelocitySetpoint.v2")]
+#[type_name("flightloop.VelocitySetpoint.v3")]
 pub struct VelocitySetpoint {
     pub header: Header,
     /// Desired velocity, NED [m/s].
@@ -303,7 +366,7 @@ message!(
 /// Position / path setpoint: a waypoint, or a path segment to follow.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("flightloop.PathSetpoint.v2")]
+#[type_name("flightloop.PathSetpoint.v3")]
 pub struct PathSetpoint {
     pub header: Header,
     /// Target position, NED [m] (line end or circle centre).
@@ -334,7 +397,7 @@ message!(
 /// Actuator command: normalised channels plus the body torque / thrust demand behind them.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("flightloop.ActuatorCommand.v2")]
+#[type_name("flightloop.ActuatorCommand.v3")]
 pub struct ActuatorCommand {
     pub header: Header,
     /// Normalised channels (motors 0..1, surfaces -1..1, scaled by the vehicle file).
@@ -351,13 +414,14 @@ message!(
     ActuatorCommand,
     "ActuatorCommand",
     48 + 12 * 8 + 8,
-    [("channels", 8), ("torque_body", 3), ("thrust", 1)]
+    [("channels", 8), ("torque_body", 3), ("thrust", 1)],
+    limits[("channels", -1.0, 1.0)]
 );
 
 /// Periodic snapshot of a loop's timing, published on the loop's stats topic.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("flightloop.LoopStats.v2")]
+#[type_name("flightloop.LoopStats.v3")]
 pub struct LoopStatsSnapshot {
     pub header: Header,
     /// Releases executed so far.
@@ -389,12 +453,14 @@ pub enum ControlKind {
     FaultOn = 2,
     /// Switch the fault `fault_id` off.
     FaultOff = 3,
+    /// Install the live fault `fault_id` described by the request and switch it on.
+    FaultSpec = 4,
 }
 
 /// Control message from the supervisor (or `flightloop inject`) to the loops.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("flightloop.Control.v2")]
+#[type_name("flightloop.Control.v3")]
 pub struct Control {
     pub header: Header,
     /// A `ControlKind` as u32.
@@ -403,10 +469,31 @@ pub struct Control {
     pub fault_id: u32,
     /// Which loop it is for, as the `source` hash; 0 for all.
     pub target: u32,
-    /// FaultOn: how long [ms], from `header.origin_ns`.
+    /// FaultOn / FaultSpec: how long [ms], from `header.origin_ns`.
     pub duration_ms: u32,
+    /// FaultSpec (a live fault the config did not declare; `fault_id` is its index in the
+    /// run's list, after the config's faults): the topic, as `source_id` of its name.
+    pub topic: u32,
+    /// Index into `fault::TOPIC_KINDS`.
+    pub fault_kind: u32,
+    /// 0 publish side, 1 receive side (`target` = the reader, 0 for every reader).
+    pub side: u32,
+    /// Float word index of the field.
+    pub field: u32,
+    pub bits: u32,
+    /// delay: release in due order.
+    pub reorder: u32,
+    pub seed: u64,
+    pub value: f64,
+    pub probability: f64,
+    pub delay_ms: f64,
+    pub jitter_ms: f64,
+    pub p: f64,
+    pub r: f64,
+    pub loss_bad: f64,
+    pub loss_good: f64,
 }
-message!(Control, "Control", 48 + 16, []);
+message!(Control, "Control", 48 + 16 + 24 + 8 + 64, []);
 
 impl Control {
     /// The control kind, or `None` for an unknown value.
@@ -415,6 +502,7 @@ impl Control {
             1 => ControlKind::Stop,
             2 => ControlKind::FaultOn,
             3 => ControlKind::FaultOff,
+            4 => ControlKind::FaultSpec,
             _ => ControlKind::None,
         }
     }
@@ -424,7 +512,7 @@ impl Control {
 /// size of a vehicle state (152 bytes in iceoryx2's terms with its own header).
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("flightloop.Synthetic.v2")]
+#[type_name("flightloop.Synthetic.v3")]
 pub struct Synthetic {
     pub header: Header,
     /// Payload values.

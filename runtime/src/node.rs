@@ -37,8 +37,56 @@ pub fn stats_topic(name: &str) -> String {
     format!("stats/{name}")
 }
 
-/// Switches fault `index` on for [start, end) [ns] in one publisher.
+/// Switches fault `index` on for [start, end) [ns] at one port.
 type ArmFault = Box<dyn Fn(usize, u64, u64)>;
+/// Installs a live fault request at one port if it is for that port; true when installed.
+type LiveFault = Box<dyn Fn(&Control, &crate::fault::FaultParams, u64, u64) -> bool>;
+
+/// Which of the run's faults one input watches, with the detector that sees it.
+struct InputWatch {
+    /// `source_id` of the input's topic.
+    topic: u32,
+    /// Word spans of its limits (a field fault inside them is detectable as out of range).
+    limits: Vec<(usize, usize, f64, f64)>,
+}
+
+/// How long after a fault's window a detection still counts for it [ns]: the next read
+/// of the slowest reader (10 Hz), plus the delay of a delay fault.
+pub const DETECT_GRACE_NS: u64 = 100_000_000;
+
+/// The end of the detection window of a fault on [start, end) [ns] delaying by `delay_ns`.
+fn watch_end(end_ns: u64, delay_ns: u64) -> u64 {
+    end_ns
+        .saturating_add(DETECT_GRACE_NS)
+        .saturating_add(delay_ns)
+}
+
+/// The detectors that see a fault of kind `kind` on field word `field` at an input with
+/// `limits`, the main one first: the transport's checks, the range check for a field pushed
+/// outside limits, and staleness too for a loss (a long enough loss leaves the reader with
+/// an old sample well before the next one shows the gap).
+fn detectors_for(
+    kind: &str,
+    field: usize,
+    limits: &[(usize, usize, f64, f64)],
+) -> [Option<stats::Detect>; 2] {
+    let main = match crate::report::detector_of(kind) {
+        Some(n) => stats::DETECT_NAMES
+            .iter()
+            .position(|x| *x == n)
+            .map(stats::Detect::from_index),
+        None if ["set", "add", "ramp", "noise", "scale"].contains(&kind)
+            && limits
+                .iter()
+                .any(|&(a, n, _, _)| field >= a && field < a + n) =>
+        {
+            Some(stats::Detect::OutOfRange)
+        }
+        None => None,
+    };
+    let also = matches!(kind, "drop" | "burst").then_some(stats::Detect::Stale);
+    [main, also]
+}
 
 /// A law slowed by `slow` faults: it spins the extra time per release inside the windows.
 struct Slowed<'a> {
@@ -124,8 +172,11 @@ pub struct NodeContext<'a> {
     /// Time zero of the run for fault windows: the epoch, or 0 in lockstep.
     pub fault_base_ns: u64,
     ledgers: Vec<Box<dyn Fn() -> Vec<crate::fault::FaultRecord>>>,
-    /// Switches a fault of this loop's publishers on or off (live injection).
+    /// Switches a fault of this loop's ports on or off (live injection).
     arms: Vec<ArmFault>,
+    /// Installs live faults the config did not declare at this loop's ports.
+    lives: Vec<LiveFault>,
+    watches: Vec<InputWatch>,
 }
 
 impl<'a> NodeContext<'a> {
@@ -148,7 +199,80 @@ impl<'a> NodeContext<'a> {
             fault_base_ns: 0,
             ledgers: vec![],
             arms: vec![],
+            lives: vec![],
+            watches: vec![],
         }
+    }
+
+    /// Spare fault slots per port for live injection (none in lockstep: `inject` is for
+    /// runs in real time).
+    fn live_slots(&self) -> usize {
+        if self.resolved.set.run.lockstep {
+            0
+        } else {
+            crate::fault::LIVE_SLOTS
+        }
+    }
+
+    /// Checks that port `decl` carries `T` when the kind declares its type.
+    fn check_type<T: Message>(&self, decl: &PortDecl) -> Result<(), NodeError> {
+        match decl.msg {
+            Some(m) if m.name != T::NAME => Err(NodeError::Setup {
+                loop_name: self.lp.name.clone(),
+                what: format!(
+                    "port {:?} is declared to carry {} but the law opened it as {}",
+                    decl.port,
+                    m.name,
+                    T::NAME
+                ),
+            }),
+            _ => Ok(()),
+        }
+    }
+
+    /// Installs the topic faults of port `at` of `topic` (config and live slots).
+    fn faults_for<T: Message>(
+        &mut self,
+        topic: &str,
+        at: crate::fault::Side,
+        rate_hz: f64,
+    ) -> Result<Option<crate::fault::TopicFaults<T>>, NodeError> {
+        crate::fault::TopicFaults::<T>::new(
+            topic,
+            &self.resolved.set.faults,
+            at,
+            self.live_slots(),
+            self.fault_base_ns,
+            rate_hz,
+            self.resolved.set.run.duration_s,
+        )
+        .map_err(|what| NodeError::Law {
+            loop_name: self.lp.name.clone(),
+            what,
+        })
+    }
+
+    /// Keeps the ledger, arm and live-install handles of a port's faults.
+    fn keep_faults<T: Message>(
+        &mut self,
+        h: Rc<RefCell<crate::fault::TopicFaults<T>>>,
+        topic: &str,
+        side: u32,
+    ) {
+        let (a, l) = (h.clone(), h.clone());
+        self.ledgers.push(Box::new(move || h.borrow().records()));
+        self.arms
+            .push(Box::new(move |i, s, e| a.borrow_mut().arm(i, s, e)));
+        let (topic_id, me) = (
+            crate::msg::source_id(topic),
+            crate::msg::source_id(&self.lp.name),
+        );
+        self.lives.push(Box::new(move |c, p, s, e| {
+            c.topic == topic_id
+                && c.side == side
+                && (side == 0 || c.target == 0 || c.target == me)
+                && l.borrow_mut().install(c.fault_id as usize, p, s, e)
+        }));
     }
 
     fn decl(&self, port: &str, input: bool) -> Result<(&'a PortDecl, String), NodeError> {
@@ -204,25 +328,81 @@ impl<'a> NodeContext<'a> {
                 input: sub.stats(),
             });
         }
-        // Time each fault on this topic from its own window.
-        for f in &self.resolved.set.faults {
-            if f.topic.as_deref() != Some(topic.as_str()) {
+        let (decl, _) = self.decl(port, true)?;
+        self.check_type::<T>(decl)?;
+        let mut sub = sub;
+        // Limits: the sample type's, then the config's for this input.
+        let mut limits =
+            crate::msg::resolve_limits(T::NAME, T::FIELDS, T::LIMITS).map_err(|what| {
+                NodeError::Setup {
+                    loop_name: self.lp.name.clone(),
+                    what,
+                }
+            })?;
+        for (field, [lo, hi]) in self.lp.limits.get(port).into_iter().flatten() {
+            let (a, n) = crate::msg::field_span_in(T::NAME, T::FIELDS, field).map_err(|e| {
+                NodeError::Setup {
+                    loop_name: self.lp.name.clone(),
+                    what: format!("limits.{port}.{field}: {e}"),
+                }
+            })?;
+            limits.push((a, n, *lo, *hi));
+        }
+        sub.set_limits(limits.clone());
+        // Receive-side faults of this input.
+        let me = self.lp.name.clone();
+        let rate_hz = 1e9 / producer.max(1) as f64;
+        if let Some(f) = self.faults_for::<T>(&topic, crate::fault::Side::Receive(&me), rate_hz)? {
+            let h = sub.set_faults(f);
+            self.keep_faults(h, &topic, 1);
+        }
+        // Time each fault that reaches this input from its own window.
+        let reaches = |f: &crate::fault::FaultConfig| {
+            f.acts_at(&topic, crate::fault::Side::Publish)
+                || f.acts_at(&topic, crate::fault::Side::Receive(&me))
+        };
+        for (i, f) in self.resolved.set.faults.iter().enumerate() {
+            if !reaches(f) {
                 continue;
             }
-            let d = crate::report::detector_of(&f.kind).and_then(|n| {
-                stats::DETECT_NAMES
-                    .iter()
-                    .position(|x| *x == n)
-                    .map(stats::Detect::from_index)
-            });
-            if let Some(d) = d {
+            let field = f
+                .field
+                .as_deref()
+                .and_then(|x| T::field_index(x).ok())
+                .unwrap_or(usize::MAX);
+            let end = if f.end_s().is_finite() {
+                self.fault_base_ns + (f.end_s() * 1e9) as u64
+            } else {
+                u64::MAX
+            };
+            let delay = (f.delay_ms.unwrap_or(0.0) + f.jitter_ms.unwrap_or(0.0)) * 1e6;
+            // An armed fault is watched from when `inject` switches it on.
+            let from = if f.armed {
+                u64::MAX
+            } else {
+                self.fault_base_ns + (f.start_s * 1e9) as u64
+            };
+            for d in detectors_for(&f.kind, field, &limits).into_iter().flatten() {
+                sub.stats()
+                    .borrow_mut()
+                    .watch(i, Some(d), from, watch_end(end, delay as u64));
+            }
+        }
+        // Two idle watches per live slot (`detectors_for` gives at most two).
+        for k in 0..self.live_slots() {
+            for _ in 0..2 {
                 sub.stats().borrow_mut().watch(
-                    &f.label(),
-                    d,
-                    self.fault_base_ns + (f.start_s * 1e9) as u64,
+                    self.resolved.set.faults.len() + k,
+                    None,
+                    u64::MAX,
+                    u64::MAX,
                 );
             }
         }
+        self.watches.push(InputWatch {
+            topic: crate::msg::source_id(&topic),
+            limits,
+        });
         self.inputs.push(sub.stats());
         self.input_connectors.push(sub.connector());
         Ok(sub)
@@ -243,23 +423,13 @@ impl<'a> NodeContext<'a> {
 
     /// The publisher of output `port`.
     pub fn output<T: Message>(&mut self, port: &str) -> Result<Publisher<T>, NodeError> {
-        let (_, topic) = self.decl(port, false)?;
+        let (decl, topic) = self.decl(port, false)?;
+        self.check_type::<T>(decl)?;
         let mut p = self.bus.publisher::<T>(&topic, self.qos(&topic))?;
-        let faults = crate::fault::TopicFaults::<T>::new(
-            &topic,
-            &self.resolved.set.faults,
-            self.fault_base_ns,
-        )
-        .map_err(|what| NodeError::Law {
-            loop_name: self.lp.name.clone(),
-            what,
-        })?;
-        if let Some(f) = faults {
+        let rate_hz = self.lp.rate_hz as f64;
+        if let Some(f) = self.faults_for::<T>(&topic, crate::fault::Side::Publish, rate_hz)? {
             let h = p.set_faults(f);
-            let a = h.clone();
-            self.ledgers.push(Box::new(move || h.borrow().records()));
-            self.arms
-                .push(Box::new(move |i, s, e| a.borrow_mut().arm(i, s, e)));
+            self.keep_faults(h, &topic, 0);
         }
         self.outputs.push((topic, p.seq_handle(), p.connector()));
         Ok(p)
@@ -340,11 +510,7 @@ pub fn run_node(
         })?;
     let bus = Bus::new(&spec.run_id, &lp.name)?;
     let mut ctx = NodeContext::new(&bus, resolved, lp, kind);
-    ctx.fault_base_ns = if resolved.set.run.lockstep {
-        0
-    } else {
-        spec.epoch_ns
-    };
+    ctx.fault_base_ns = ctx_base(resolved, spec);
     let mut law = build(&mut ctx)?;
     let mut stats_pub =
         bus.publisher::<LoopStatsSnapshot>(&stats_topic(&lp.name), Qos::latest())?;
@@ -361,6 +527,9 @@ pub fn run_node(
     let outputs = std::mem::take(&mut ctx.outputs);
     let ledgers = std::mem::take(&mut ctx.ledgers);
     let arms = std::mem::take(&mut ctx.arms);
+    let lives = std::mem::take(&mut ctx.lives);
+    let watches = std::mem::take(&mut ctx.watches);
+    let n_config = resolved.set.faults.len();
     let input_connectors = std::mem::take(&mut ctx.input_connectors);
 
     let run = &resolved.set.run;
@@ -395,6 +564,8 @@ pub fn run_node(
     let mut next_snapshot = first_release + SNAPSHOT_PERIOD_NS;
     let mut stop_cmd = false;
     let mut snap = LoopStatsSnapshot::default();
+    let (mut live_requests, mut live_refused) = (0u64, 0u64);
+    let me = crate::msg::source_id(&lp.name);
 
     // Every process of the run set up its ports during the start-up time; connect to their
     // subscribers just before the first release, so that no release pays for it.
@@ -434,12 +605,45 @@ pub fn run_node(
                     for arm in &arms {
                         arm(c.fault_id as usize, start, end);
                     }
+                    // An armed delay's own delay is not known here: the grace covers it.
+                    for i in &inputs {
+                        i.borrow_mut()
+                            .restart_watch(c.fault_id as usize, start, watch_end(end, 0));
+                    }
                 }
                 ControlKind::FaultOff => {
                     for arm in &arms {
                         arm(c.fault_id as usize, 0, 0);
                     }
                 }
+                // A live fault the config did not declare: into a spare slot of the ports
+                // it is for (the request names topic, side and reader).
+                ControlKind::FaultSpec if (c.fault_id as usize) >= n_config => {
+                    let start = c.header.origin_ns;
+                    let end = start.saturating_add(c.duration_ms as u64 * 1_000_000);
+                    let params = crate::fault::FaultParams::of_control(&c);
+                    let mut installed = false;
+                    for live in &lives {
+                        installed |= live(&c, &params, start, end);
+                    }
+                    live_requests += 1;
+                    if !installed {
+                        live_refused += 1;
+                    }
+                    let kind = crate::fault::TOPIC_KINDS
+                        .get(c.fault_kind as usize)
+                        .copied()
+                        .unwrap_or("");
+                    let reaches_me = c.side == 0 || c.target == 0 || c.target == me;
+                    for (i, w) in inputs.iter().zip(&watches) {
+                        if w.topic == c.topic && reaches_me {
+                            let d = detectors_for(kind, params.field, &w.limits);
+                            let to = watch_end(end, params.delay_ns + params.jitter_ns);
+                            i.borrow_mut().rewatch(c.fault_id as usize, d, start, to);
+                        }
+                    }
+                }
+                ControlKind::FaultSpec => {}
                 ControlKind::None => {}
             }
         }
@@ -496,12 +700,34 @@ pub fn run_node(
         ex.stats.skipped += late_start;
     }
     let st = &ex.stats;
+    let fault_names: Vec<String> = resolved
+        .set
+        .faults
+        .iter()
+        .map(|f| f.label())
+        .chain((0..crate::fault::LIVE_SLOTS).map(crate::fault::live_label))
+        .collect();
     let mut counters = BTreeMap::new();
     law.counters(&mut counters);
     // JSON has no infinities: a counter that is not finite (e.g. "closest approach" to a
     // waypoint never flown to) is left out.
     counters.retain(|_, v| v.is_finite());
     counters.insert("late_start_releases".into(), late_start as f64);
+    if let Some(ls) = &lockstep {
+        counters.insert(
+            if ls.master {
+                "lockstep.tick_resends"
+            } else {
+                "lockstep.repeated_ticks"
+            }
+            .into(),
+            (ls.resends + ls.repeats) as f64,
+        );
+    }
+    if live_requests > 0 {
+        counters.insert("fault.live_requests".into(), live_requests as f64);
+        counters.insert("fault.live_refused".into(), live_refused as f64);
+    }
     // Meaningful when the process runs on `alloc::RtAllocator` (the flightloop binary does).
     counters.insert("heap_allocs_in_releases".into(), (heap1 - heap0) as f64);
     counters.insert("pool_allocs_in_releases".into(), (pool1 - pool0) as f64);
@@ -529,7 +755,10 @@ pub fn run_node(
         wakeup_lateness_ns: Percentiles::of(&st.wakeup_lateness),
         execution_ns: Percentiles::of(&st.execution),
         response_ns: Percentiles::of(&st.response),
-        inputs: inputs.iter().map(|i| input_summary(&i.borrow())).collect(),
+        inputs: inputs
+            .iter()
+            .map(|i| input_summary(&i.borrow(), &fault_names))
+            .collect(),
         outputs: outputs
             .iter()
             .map(|(t, s, _)| OutputSummary {
@@ -546,6 +775,7 @@ pub fn run_node(
         counters,
         faults: ledgers.iter().flat_map(|l| l()).collect(),
     };
+    write_ledger(&spec.run_dir, &summary, ctx_base(resolved, spec))?;
     write_loop_files(
         &spec.run_dir,
         &summary,
@@ -574,6 +804,10 @@ struct LockstepPorts {
     /// Master: (source, divisor, ticks acknowledged) of every other loop.
     followers: Vec<(u32, u64, u64)>,
     names: Vec<String>,
+    /// Master: ticks sent again because a follower had not acknowledged them in time.
+    resends: u64,
+    /// Follower: repeated ticks acknowledged again.
+    repeats: u64,
 }
 
 impl LockstepPorts {
@@ -638,6 +872,8 @@ impl LockstepPorts {
                 })
                 .collect(),
             names: others.iter().map(|l| l.name.clone()).collect(),
+            resends: 0,
+            repeats: 0,
         })
     }
 
@@ -675,6 +911,8 @@ impl LockstepPorts {
 
 /// How long the master waits for one tick's acknowledgements before giving up [ns].
 const LOCKSTEP_TIMEOUT_NS: u64 = 10_000_000_000;
+/// How long the master waits for a tick's acknowledgements before sending it again [ns].
+const LOCKSTEP_RESEND_NS: u64 = 200_000_000;
 
 fn drive_lockstep(
     ex: &mut Executive,
@@ -689,6 +927,7 @@ fn drive_lockstep(
             let tick_pub = ls.tick_pub.as_mut().expect("master has the tick publisher");
             tick_pub.publish(Control::default())?;
             let t0 = now_ns();
+            let mut resent = t0;
             loop {
                 let ack_sub = ls.ack_sub.as_mut().expect("master has the ack subscriber");
                 while let Some(a) = ack_sub.recv()? {
@@ -702,6 +941,17 @@ fn drive_lockstep(
                 let Some(i) = pending else { break };
                 if periodic::stop_requested() {
                     return Ok(Exit::Stopped);
+                }
+                // A follower that opened its tick subscriber after this tick was sent (a slow
+                // start on a loaded machine) never got it: send it again now and then; the
+                // followers step each tick once and acknowledge repeats.
+                if now_ns() - resent > LOCKSTEP_RESEND_NS {
+                    resent = now_ns();
+                    ls.resends += 1;
+                    ls.tick_pub
+                        .as_mut()
+                        .expect("master has the tick publisher")
+                        .publish(Control::default())?;
                 }
                 if now_ns() - t0 > LOCKSTEP_TIMEOUT_NS {
                     return Err(NodeError::Setup {
@@ -734,6 +984,7 @@ fn drive_lockstep(
         ls.tick_pub.as_mut().expect("master").publish(stop)?;
         return Ok(Exit::End);
     }
+    let mut done: Option<u64> = None;
     loop {
         let tick_sub = ls
             .tick_sub
@@ -753,6 +1004,16 @@ fn drive_lockstep(
         if k % ls.divisor != 0 {
             continue;
         }
+        if done.is_some_and(|d| k <= d) {
+            // A tick sent again: already stepped, acknowledge it again.
+            ls.repeats += 1;
+            ls.ack_pub
+                .as_mut()
+                .expect("follower has the ack publisher")
+                .publish(Control::default())?;
+            continue;
+        }
+        done = Some(k);
         crate::lockstep::set_time(k, k * dt);
         let wake = now_ns();
         let rel = Release {
@@ -798,7 +1059,59 @@ fn fill_snapshot(
     }
 }
 
-fn input_summary(i: &InputStats) -> InputSummary {
+/// Time zero of fault windows and ledger times: 0 in lockstep, the epoch otherwise.
+fn ctx_base(resolved: &Resolved, spec: &NodeSpec) -> u64 {
+    if resolved.set.run.lockstep {
+        0
+    } else {
+        spec.epoch_ns
+    }
+}
+
+/// Name of this loop instance's ledger file (the run's `ledger.csv` merges them).
+pub fn ledger_file(loop_name: &str, pid: u32) -> String {
+    format!("{loop_name}.{pid}.ledger.csv")
+}
+
+/// Header of the ledger files.
+pub const LEDGER_HEADER: &str = "t_s,fault,kind,topic,side,port_of,seq";
+
+/// Writes every event of this instance's fault ledgers: one row per sample a fault acted on.
+fn write_ledger(dir: &Path, summary: &LoopSummary, base_ns: u64) -> Result<(), NodeError> {
+    if summary.faults.is_empty() {
+        return Ok(());
+    }
+    let mut out = String::from(LEDGER_HEADER);
+    out.push('\n');
+    for r in &summary.faults {
+        let who = if r.side == "receive" {
+            r.reader.as_str()
+        } else {
+            summary.name.as_str()
+        };
+        for (t, seq) in &r.events {
+            out.push_str(&format!(
+                "{:.6},{},{},{},{},{},{}\n",
+                t.saturating_sub(base_ns) as f64 * 1e-9,
+                r.name,
+                r.kind,
+                r.topic,
+                r.side,
+                who,
+                seq
+            ));
+        }
+    }
+    let path = dir.join(ledger_file(&summary.name, summary.pid));
+    std::fs::write(&path, out).map_err(|source| {
+        NodeError::Stats(stats::StatsFileError::Write {
+            path: path.display().to_string(),
+            source,
+        })
+    })
+}
+
+fn input_summary(i: &InputStats, fault_names: &[String]) -> InputSummary {
     InputSummary {
         topic: i.topic.clone(),
         received: i.received,
@@ -820,12 +1133,19 @@ fn input_summary(i: &InputStats) -> InputSummary {
             .filter(|(_, t)| *t != 0)
             .map(|(n, t)| (n.to_string(), t))
             .collect(),
-        fault_detected_ns: i
-            .watch_names
+        out_of_range: i.out_of_range,
+        fault_watches: i
+            .watches
             .iter()
-            .zip(&i.watches)
-            .filter(|(_, w)| w.2 != 0)
-            .map(|(n, w)| (n.clone(), w.2))
+            .filter(|w| w.detect != stats::NO_DETECTOR)
+            .filter_map(|w| {
+                Some(stats::FaultWatch {
+                    fault: fault_names.get(w.fault)?.clone(),
+                    detector: stats::DETECT_NAMES.get(w.detect as usize)?.to_string(),
+                    first_ns: w.first_ns,
+                    count: w.count,
+                })
+            })
             .collect(),
     }
 }

@@ -129,6 +129,7 @@ mod tests {
             command: false,
             depth: 1,
             optional: false,
+            msg: None,
         }
     }
 

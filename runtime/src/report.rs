@@ -87,24 +87,116 @@ fn input_count(i: &InputSummary, detector: &str) -> u64 {
         "repeated" => i.repeated,
         "corrupted" => i.corrupted,
         "non_finite" => i.non_finite,
+        "out_of_range" => i.out_of_range,
         _ => 0,
     }
+}
+
+/// Where `flightloop inject` records what it injected into a run in progress.
+pub const INJECTED_DIR: &str = "injected";
+
+/// The faults of a run as they happened: the config's, armed ones with the window of their
+/// last live injection, then the live faults the config did not declare (in the order
+/// `inject` numbered them: `live-<k>`, index config + k).
+pub fn run_faults(run_dir: &Path, resolved: &Resolved) -> Vec<crate::fault::FaultConfig> {
+    let mut faults = resolved.set.faults.clone();
+    let read = |name: &str| -> Option<crate::fault::FaultConfig> {
+        let text = std::fs::read_to_string(run_dir.join(INJECTED_DIR).join(name)).ok()?;
+        toml::from_str(&text).ok()
+    };
+    let mut n = 0;
+    while let Some(armed) = read(&format!("armed-{n}.toml")) {
+        if let Some(f) = faults
+            .iter_mut()
+            .find(|f| f.armed && f.label() == armed.label())
+        {
+            f.start_s = armed.start_s;
+            f.duration_s = armed.duration_s;
+        }
+        n += 1;
+    }
+    for k in 0..crate::fault::LIVE_SLOTS {
+        match read(&format!("{}.toml", crate::fault::live_label(k))) {
+            Some(f) => faults.push(f),
+            None => break,
+        }
+    }
+    faults
+}
+
+/// Merges the loops' ledger files into the run's `ledger.csv`, in time order. Returns the
+/// number of events, or None when no fault acted.
+pub fn merge_ledgers(run_dir: &Path) -> Result<Option<usize>, ReportError> {
+    let mut rows: Vec<(f64, String)> = vec![];
+    let entries = std::fs::read_dir(run_dir).map_err(|e| ReportError::Bad {
+        path: run_dir.display().to_string(),
+        what: e.to_string(),
+    })?;
+    let mut any = false;
+    for e in entries.flatten() {
+        let path = e.path();
+        if !path
+            .file_name()
+            .and_then(|f| f.to_str())
+            .is_some_and(|f| f.ends_with(".ledger.csv"))
+        {
+            continue;
+        }
+        any = true;
+        let text = std::fs::read_to_string(&path).map_err(|e| ReportError::Bad {
+            path: path.display().to_string(),
+            what: e.to_string(),
+        })?;
+        for line in text.lines().skip(1) {
+            let t = line
+                .split(',')
+                .next()
+                .and_then(|t| t.parse::<f64>().ok())
+                .unwrap_or(0.0);
+            rows.push((t, line.to_string()));
+        }
+    }
+    if !any {
+        return Ok(None);
+    }
+    rows.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let mut out = String::from(crate::node::LEDGER_HEADER);
+    out.push('\n');
+    for (_, r) in &rows {
+        out.push_str(r);
+        out.push('\n');
+    }
+    let path = run_dir.join("ledger.csv");
+    std::fs::write(&path, out).map_err(|e| ReportError::Bad {
+        path: path.display().to_string(),
+        what: e.to_string(),
+    })?;
+    Ok(Some(rows.len()))
 }
 
 /// The fault section: each configured fault with its ledger and what the readers saw.
 fn fault_reports(
     resolved: &Resolved,
+    faults: &[crate::fault::FaultConfig],
     parts: &BTreeMap<String, Vec<crate::fault::FaultRecord>>,
     loops: &[LoopReport],
     events: &[ProcessEvent],
 ) -> Vec<FaultReport> {
     let mut out = vec![];
-    for f in &resolved.set.faults {
+    for f in faults {
         let name = f.label();
         let mut fr = FaultReport {
             name: name.clone(),
             kind: f.kind.clone(),
-            at: f.topic.clone().or(f.target.clone()).unwrap_or_default(),
+            at: match (&f.topic, &f.target) {
+                (Some(t), _) if f.is_receive() => format!(
+                    "{t} (receive side, {})",
+                    f.reader.as_deref().unwrap_or("every reader")
+                ),
+                (Some(t), _) => t.clone(),
+                (None, Some(l)) => l.clone(),
+                _ => String::new(),
+            },
             start_s: f.start_s,
             end_s: f.duration_s.map(|d| f.start_s + d),
             ..Default::default()
@@ -127,30 +219,56 @@ fn fault_reports(
                 .map(|r| r.first_ns)
                 .min();
             let topic = f.topic.as_deref().unwrap_or("");
-            match detector_of(&f.kind) {
-                Some(d) => {
-                    for l in loops {
-                        for i in l.inputs.iter().filter(|i| i.topic == topic) {
-                            // The first detection after this fault's window opened.
-                            let first = i
-                                .fault_detected_ns
-                                .get(&name)
-                                .or(i.first_detected_ns.get(d))
-                                .copied();
-                            fr.detections.push(FaultDetection {
-                                loop_name: l.name.clone(),
-                                detector: d.into(),
-                                count: input_count(i, d),
-                                // A natural event in the window before the first injection
-                                // counts as detection at once.
-                                time_to_detect_ms: match (first, first_ns) {
-                                    (Some(t), Some(f0)) => Some(t.saturating_sub(f0) as f64 * 1e-6),
-                                    _ => None,
-                                },
-                            });
+            // Each reader the fault reaches, with the detectors that watch it there: (loop,
+            // detector, first detection, count). A reader without a watch of this fault
+            // (none was set up) shows its input's first detection and count over the run.
+            let mut rows: Vec<(String, String, Option<u64>, u64, bool)> = vec![];
+            for l in loops {
+                if f.is_receive() && f.reader.as_deref().is_some_and(|r| r != l.name) {
+                    continue;
+                }
+                for i in l.inputs.iter().filter(|i| i.topic == topic) {
+                    let ws: Vec<&stats::FaultWatch> =
+                        i.fault_watches.iter().filter(|w| w.fault == name).collect();
+                    if ws.is_empty() {
+                        if let Some(d) = detector_of(&f.kind) {
+                            let first = i.first_detected_ns.get(d).copied();
+                            rows.push((l.name.clone(), d.into(), first, input_count(i, d), false));
                         }
                     }
-                    let detected = fr.detections.iter().any(|x| x.count > 0);
+                    for w in ws {
+                        let first = (w.first_ns != 0).then_some(w.first_ns);
+                        rows.push((l.name.clone(), w.detector.clone(), first, w.count, true));
+                    }
+                }
+            }
+            match rows.first().map(|r| r.1.clone()) {
+                Some(d0) => {
+                    for (l, d, first, count, _) in &rows {
+                        fr.detections.push(FaultDetection {
+                            loop_name: l.clone(),
+                            detector: d.clone(),
+                            count: *count,
+                            // From the first injection; a detection in the window before it
+                            // (a natural one) counts as at once.
+                            time_to_detect_ms: match (first, first_ns) {
+                                (Some(t), Some(f0)) => Some(t.saturating_sub(f0) as f64 * 1e-6),
+                                _ => None,
+                            },
+                        });
+                    }
+                    let d = d0.as_str();
+                    // Detected when a reader's watch of this fault fired (a detection in its
+                    // window), or, unwatched, when the input counted any.
+                    let mut fired: Vec<&str> = rows
+                        .iter()
+                        .filter(|r| if r.4 { r.2.is_some() } else { r.3 > 0 })
+                        .map(|r| r.1.as_str())
+                        .collect();
+                    fired.dedup();
+                    fired.sort_unstable();
+                    fired.dedup();
+                    let detected = !fired.is_empty();
                     let depth = resolved.topics.get(topic).map_or(1, |t| t.qos.depth);
                     let gaps: u64 = loops
                         .iter()
@@ -165,9 +283,11 @@ fn fault_reports(
                     } else if !detected && depth == 1 && f.kind == "reorder" {
                         format!("on a latest-value topic (depth 1) the late older sample replaces the newer one in the readers' buffer: the newer is lost, seen as sequence gaps ({gaps} on the busiest reader)")
                     } else if detected {
-                        format!("detected by the {d} check")
+                        format!("detected by the {} check", fired.join(" and "))
                     } else if d == "stale" {
                         "not detected: the delay stays below the readers' max_age".into()
+                    } else if d == "out_of_range" {
+                        "undetectable at the transport: the values stayed within the readers' limits (valid, finite samples); see the closed-loop outcome".into()
                     } else {
                         "NOT detected".into()
                     };
@@ -454,12 +574,24 @@ pub fn build(
                         x.corrupted += i.corrupted;
                         x.non_finite += i.non_finite;
                         x.repeated += i.repeated;
-                        x.publisher_restarts += i.publisher_restarts;
-                        for (k, t) in &i.first_detected_ns {
-                            x.first_detected_ns.entry(k.clone()).or_insert(*t);
-                        }
-                        for (k, t) in &i.fault_detected_ns {
-                            x.fault_detected_ns.entry(k.clone()).or_insert(*t);
+                        x.out_of_range += i.out_of_range;
+                        // Restarted instances watch the same faults: merge them.
+                        for w in &i.fault_watches {
+                            match x
+                                .fault_watches
+                                .iter_mut()
+                                .find(|y| y.fault == w.fault && y.detector == w.detector)
+                            {
+                                Some(y) => {
+                                    y.count += w.count;
+                                    if y.first_ns == 0
+                                        || (w.first_ns != 0 && w.first_ns < y.first_ns)
+                                    {
+                                        y.first_ns = w.first_ns;
+                                    }
+                                }
+                                None => x.fault_watches.push(w.clone()),
+                            }
                         }
                         x.last_seq = x.last_seq.max(i.last_seq);
                     }
@@ -494,7 +626,8 @@ pub fn build(
             e.loop_name, e.pid, e.what, e.t_s
         ));
     }
-    report.faults = fault_reports(resolved, &ledgers, &report.loops, events);
+    let faults = run_faults(run_dir, resolved);
+    report.faults = fault_reports(resolved, &faults, &ledgers, &report.loops, events);
     if !report.lockstep {
         let pick = crate::sched::Pick::P99;
         let (tasks, _) = crate::sched::tasks_from(resolved, &report, pick);
@@ -632,12 +765,12 @@ pub fn render_markdown(r: &Report) -> String {
         .collect();
     if !inputs.is_empty() {
         let _ = writeln!(s, "\n## Inputs\n");
-        let _ = writeln!(s, "| loop | topic | received | seq gaps | duplicates | reordered | stale | age p50 / p99 / max us |");
-        let _ = writeln!(s, "|---|---|---|---|---|---|---|---|");
+        let _ = writeln!(s, "| loop | topic | received | seq gaps | duplicates | reordered | stale | corrupted | non-finite | out of range | repeated | age p50 / p99 / max us |");
+        let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|---|---|---|");
         for (l, i) in inputs {
             let _ = writeln!(
                 s,
-                "| {} | {} | {} | {} | {} | {} | {} | {} / {} / {} |",
+                "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} / {} / {} |",
                 l.name,
                 i.topic,
                 i.received,
@@ -645,6 +778,10 @@ pub fn render_markdown(r: &Report) -> String {
                 i.duplicates,
                 i.reordered,
                 i.stale,
+                i.corrupted,
+                i.non_finite,
+                i.out_of_range,
+                i.repeated,
                 us(i.age_ns.p50),
                 us(i.age_ns.p99),
                 us(i.age_ns.max)
@@ -833,8 +970,9 @@ pub fn render_markdown(r: &Report) -> String {
     s
 }
 
-/// Writes report.json and report.md into `run_dir`.
+/// Writes report.json and report.md into `run_dir` (and the merged `ledger.csv`).
 pub fn write(run_dir: &Path, r: &Report) -> Result<(), ReportError> {
+    merge_ledgers(run_dir)?;
     let bad = |what: String| ReportError::Bad {
         path: run_dir.display().to_string(),
         what,

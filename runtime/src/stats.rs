@@ -85,15 +85,36 @@ pub struct InputStats {
     pub non_finite: u64,
     /// New samples whose float payload equals the previous one bit for bit.
     pub repeated: u64,
+    /// Samples with a float field outside the input's limits (dropped, never used).
+    pub out_of_range: u64,
     /// Publisher instance of the newest sample, and how often it changed (restarts).
     pub last_instance: u32,
     pub publisher_restarts: u64,
     /// When each kind of fault was first detected, by `Detect` index [ns, 0 = never].
     pub first_detected_ns: [u64; DETECT_KINDS],
-    /// (detector, from, first detection at or after it) per watched fault, and its name.
-    pub watches: Vec<(u8, u64, u64)>,
-    pub watch_names: Vec<String>,
+    /// Faults on this input's topic whose first detection is timed from their window.
+    pub watches: Vec<Watch>,
 }
+
+/// The first detection of one fault's kind at or after its window opened.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Watch {
+    /// Index of the fault in the run's list (config faults, then live ones).
+    pub fault: usize,
+    /// `Detect` index; `NO_DETECTOR` for a live slot not yet given a fault.
+    pub detect: u8,
+    pub from_ns: u64,
+    /// Detections after this do not count for the fault (its window's end plus a grace for
+    /// late effects: a delayed sample, the next read).
+    pub to_ns: u64,
+    /// [ns, 0 = not yet]
+    pub first_ns: u64,
+    /// Detections in the window (samples; a gap counts its missing sequence numbers).
+    pub count: u64,
+}
+
+/// `Watch::detect` of a live slot not yet in use.
+pub const NO_DETECTOR: u8 = u8::MAX;
 
 /// What a subscriber detects on an input (index into `first_detected_ns`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -106,6 +127,8 @@ pub enum Detect {
     NonFinite = 5,
     /// A new sample with exactly the previous float payload (frozen data looks like this).
     Repeated = 6,
+    /// A float field outside the input's limits.
+    OutOfRange = 7,
 }
 
 impl Detect {
@@ -118,13 +141,14 @@ impl Detect {
             3 => Detect::Stale,
             4 => Detect::Corrupted,
             5 => Detect::NonFinite,
-            _ => Detect::Repeated,
+            6 => Detect::Repeated,
+            _ => Detect::OutOfRange,
         }
     }
 }
 
 /// Number of `Detect` kinds.
-pub const DETECT_KINDS: usize = 7;
+pub const DETECT_KINDS: usize = 8;
 /// Their names, by index (the report and the fault ledger use them).
 pub const DETECT_NAMES: [&str; DETECT_KINDS] = [
     "gap",
@@ -134,6 +158,7 @@ pub const DETECT_NAMES: [&str; DETECT_KINDS] = [
     "corrupted",
     "non_finite",
     "repeated",
+    "out_of_range",
 ];
 
 /// What `InputStats::observe` made of a sample's sequence number.
@@ -148,16 +173,59 @@ pub enum SeqVerdict {
 }
 
 impl InputStats {
-    /// Records the first detection of `d` at `now_ns`.
+    /// Records a detection of `d` at `now_ns` (the first of each kind, and for every
+    /// fault watching `d` whose window holds `now_ns`, its first and its count).
     #[inline]
     pub fn detected(&mut self, d: Detect, now_ns: u64) {
+        self.detected_n(d, now_ns, 1);
+    }
+
+    /// As `detected`, for `n` samples at once (a sequence gap of n).
+    #[inline]
+    pub fn detected_n(&mut self, d: Detect, now_ns: u64, n: u64) {
         let slot = &mut self.first_detected_ns[d as usize];
         if *slot == 0 {
             *slot = now_ns.max(1);
         }
         for w in self.watches.iter_mut() {
-            if w.0 == d as u8 && w.2 == 0 && now_ns >= w.1 {
-                w.2 = now_ns.max(1);
+            if w.detect == d as u8 && now_ns >= w.from_ns && now_ns < w.to_ns {
+                if w.first_ns == 0 {
+                    w.first_ns = now_ns.max(1);
+                }
+                w.count += n;
+            }
+        }
+    }
+
+    /// Restarts the watches of fault `fault` from `from_ns`, same detectors (an armed fault
+    /// switched on live).
+    #[inline]
+    pub fn restart_watch(&mut self, fault: usize, from_ns: u64, to_ns: u64) {
+        for w in self.watches.iter_mut().filter(|w| w.fault == fault) {
+            if w.from_ns != from_ns {
+                w.from_ns = from_ns;
+                w.to_ns = to_ns;
+                w.first_ns = 0;
+                w.count = 0;
+            }
+        }
+    }
+
+    /// Restarts the watches of fault `fault` from `from_ns` with detectors `d` (a live
+    /// injection: its slot's watches, in order). Real-time safe: the slots exist.
+    #[inline]
+    pub fn rewatch(&mut self, fault: usize, d: [Option<Detect>; 2], from_ns: u64, to_ns: u64) {
+        for (w, d) in self.watches.iter_mut().filter(|w| w.fault == fault).zip(d) {
+            let detect = d.map_or(NO_DETECTOR, |d| d as u8);
+            if w.from_ns != from_ns || w.detect != detect {
+                *w = Watch {
+                    fault,
+                    detect,
+                    from_ns,
+                    to_ns,
+                    first_ns: 0,
+                    count: 0,
+                };
             }
         }
     }
@@ -165,9 +233,15 @@ impl InputStats {
     /// Watches for the first detection of `d` at or after `from_ns` (a fault's window
     /// opening): readers that see natural gaps before a fault still time the fault's own.
     /// Call before the first release (it allocates).
-    pub fn watch(&mut self, name: &str, d: Detect, from_ns: u64) {
-        self.watches.push((d as u8, from_ns, 0));
-        self.watch_names.push(name.to_string());
+    pub fn watch(&mut self, fault: usize, d: Option<Detect>, from_ns: u64, to_ns: u64) {
+        self.watches.push(Watch {
+            fault,
+            detect: d.map_or(NO_DETECTOR, |d| d as u8),
+            from_ns,
+            to_ns,
+            first_ns: 0,
+            count: 0,
+        });
     }
 
     /// Empty statistics for `topic`.
@@ -187,11 +261,11 @@ impl InputStats {
             corrupted: 0,
             non_finite: 0,
             repeated: 0,
+            out_of_range: 0,
             last_instance: 0,
             publisher_restarts: 0,
             first_detected_ns: [0; DETECT_KINDS],
             watches: vec![],
-            watch_names: vec![],
         }
     }
 
@@ -212,7 +286,7 @@ impl InputStats {
             return SeqVerdict::Old;
         } else if seq > self.last_seq + 1 {
             self.gaps += seq - self.last_seq - 1;
-            self.detected(Detect::Gap, now_ns);
+            self.detected_n(Detect::Gap, now_ns, seq - self.last_seq - 1);
         }
         self.last_seq = seq;
         SeqVerdict::Fresh
@@ -272,12 +346,26 @@ pub struct InputSummary {
     pub repeated: u64,
     #[serde(default)]
     pub publisher_restarts: u64,
+    #[serde(default)]
+    pub out_of_range: u64,
     /// First detection of each kind, by name [ns since the epoch's clock, 0 = never].
     #[serde(default)]
     pub first_detected_ns: BTreeMap<String, u64>,
-    /// First detection after each watched fault's window opened, by fault name [ns].
+    /// Per fault reaching this input and detector watching it: the first detection in the
+    /// fault's window and the detections in it.
     #[serde(default)]
-    pub fault_detected_ns: BTreeMap<String, u64>,
+    pub fault_watches: Vec<FaultWatch>,
+}
+
+/// One fault watched at one input by one detector.
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+pub struct FaultWatch {
+    pub fault: String,
+    pub detector: String,
+    /// First detection in the window [ns, the run's time base; 0 = none].
+    pub first_ns: u64,
+    /// Detections in the window (samples; a gap counts its missing sequence numbers).
+    pub count: u64,
 }
 
 /// Summary of one output.

@@ -293,6 +293,12 @@ fn run_once(resolved: &Resolved, opts: &RunOptions) -> Result<(PathBuf, Report),
         .map(|c| (c.name.clone(), c.child.id()))
         .collect();
     let pids_json = serde_json::to_string_pretty(&pids).unwrap_or_default();
+    // The time base of the run, for tools that act on it live (`flightloop inject`).
+    std::fs::write(
+        run_dir.join("epoch.json"),
+        format!("{{\"epoch_ns\": {epoch_ns}, \"end_ns\": {end_ns}}}\n"),
+    )
+    .map_err(io)?;
     std::fs::write(run_dir.join("pids.json"), pids_json).map_err(io)?;
 
     let mut progress = Progress::new(resolved, &run_id, opts.verbose);

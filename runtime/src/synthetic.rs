@@ -30,6 +30,7 @@ fn port(port: &'static str, topic: &'static str, depth: usize) -> PortDecl {
         command: false,
         depth,
         optional: false,
+        msg: Some(crate::msg::MsgInfo::of::<crate::msg::Synthetic>()),
     }
 }
 

@@ -98,6 +98,7 @@ fn steady_state_releases_do_not_allocate() {
                 command: false,
                 depth: 1,
                 optional: false,
+                msg: None,
             },
             PortDecl {
                 port: "queue",
@@ -105,6 +106,7 @@ fn steady_state_releases_do_not_allocate() {
                 command: false,
                 depth: 8,
                 optional: false,
+                msg: None,
             },
         ],
         outputs: vec![
@@ -114,6 +116,7 @@ fn steady_state_releases_do_not_allocate() {
                 command: false,
                 depth: 1,
                 optional: false,
+                msg: None,
             },
             PortDecl {
                 port: "out2",
@@ -121,6 +124,7 @@ fn steady_state_releases_do_not_allocate() {
                 command: false,
                 depth: 1,
                 optional: false,
+                msg: None,
             },
         ],
     };
