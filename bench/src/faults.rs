@@ -6,7 +6,13 @@
 //! - restart time after SIGKILL: the attitude loop killed 20 times, 1.5 s apart; per kill,
 //!   kill to the new process spawned and kill to its first release (p50 and max);
 //! - per-sample check cost on the state sample: CRC-32 and the finiteness check (ns, mean of
-//!   a million calls; criterion has the same in `cargo bench -p flightloop-bench`).
+//!   a million calls; criterion has the same in `cargo bench -p flightloop-bench`);
+//! - the cost of being injectable: publish + latest() over iceoryx2 in one process with and
+//!   without idle live-fault slots on both sides and a range check, interleaved rounds, so
+//!   both see the same host;
+//! - live injection latency: an armed fault injected `injections` times into a real-time run
+//!   with `flightloop inject`; per injection, the request's stamp to the first sample the
+//!   fault acted on (from the run's ledger.csv).
 
 use anyhow::{Context, Result};
 use flightloop_runtime::msg::{checksum_of, Message, VehicleState};
@@ -43,6 +49,16 @@ struct FaultsResult {
     first_release_max_ms: f64,
     checksum_ns: f64,
     finite_check_ns: f64,
+    /// publish + latest() per round [ns]: plain ports, and ports with idle fault slots.
+    idle_rounds: usize,
+    plain_p50_ns: f64,
+    idle_slots_p50_ns: f64,
+    /// Per round idle / plain, p50 (the same-run baseline).
+    idle_ratio_p50: f64,
+    injections: usize,
+    inject_ms: Vec<f64>,
+    inject_p50_ms: f64,
+    inject_max_ms: f64,
     series: Vec<crate::Series>,
     goal: &'static str,
 }
@@ -66,7 +82,7 @@ fn run_json(exe: &Path, args: &[&str]) -> Result<Report> {
 }
 
 /// Runs the benchmark and writes `out`.
-pub fn run(repeats: usize, kills: usize, out: &Path) -> Result<()> {
+pub fn run(repeats: usize, kills: usize, injections: usize, out: &Path) -> Result<()> {
     let exe = std::env::current_exe()?;
     let work = std::env::temp_dir().join(format!("flightloop-bench-faults-{}", std::process::id()));
     std::fs::create_dir_all(&work)?;
@@ -178,7 +194,6 @@ pub fn run(repeats: usize, kills: usize, out: &Path) -> Result<()> {
             first_ms.push((r.t_s - e.t_s) * 1e3);
         }
     }
-    let _ = std::fs::remove_dir_all(&work);
 
     // Per-sample checks.
     let s = VehicleState {
@@ -200,6 +215,10 @@ pub fn run(repeats: usize, kills: usize, out: &Path) -> Result<()> {
     let finite_check_ns = (flightloop_runtime::clock::now_ns() - t0) as f64 / n as f64;
     std::hint::black_box((acc, fin));
 
+    let (plain_p50, idle_p50, ratio_p50, rounds) = idle_cost();
+    let inject_ms = inject_latency(&exe, &work, &runs_s, injections)?;
+    let _ = std::fs::remove_dir_all(&work);
+    let (ip50, imax) = p50_max(&inject_ms);
     let (sp50, smax) = p50_max(&spawn_ms);
     let (fp50, fmax) = p50_max(&first_ms);
     let result = FaultsResult {
@@ -216,6 +235,14 @@ pub fn run(repeats: usize, kills: usize, out: &Path) -> Result<()> {
         first_release_ms: first_ms,
         checksum_ns,
         finite_check_ns,
+        idle_rounds: rounds,
+        plain_p50_ns: plain_p50,
+        idle_slots_p50_ns: idle_p50,
+        idle_ratio_p50: ratio_p50,
+        injections: inject_ms.len(),
+        inject_p50_ms: ip50,
+        inject_max_ms: imax,
+        inject_ms,
         series: vec![],
         goal: "checksum under 100 ns for the state sample",
     };
@@ -238,7 +265,148 @@ pub fn run(repeats: usize, kills: usize, out: &Path) -> Result<()> {
         checksum_ns,
         finite_check_ns
     );
+    println!(
+        "Injectable ports ({rounds} interleaved rounds of publish + latest): plain p50 {plain_p50:.0} ns, with {} idle fault slots on both sides and a range check p50 {idle_p50:.0} ns, ratio p50 {ratio_p50:.3}",
+        flightloop_runtime::fault::LIVE_SLOTS
+    );
+    println!(
+        "Live injection ({} requests with flightloop inject): request to first faulty sample p50 {ip50:.1} ms / max {imax:.1} ms (the loops take control requests at their 100 ms snapshot)",
+        result.inject_ms.len()
+    );
     std::fs::write(out, serde_json::to_string_pretty(&result)?)?;
     println!("wrote {}", out.display());
     Ok(())
+}
+
+/// publish + latest() per call, plain and with idle fault slots, in interleaved rounds:
+/// (plain p50, idle p50, ratio p50 [per round], rounds).
+fn idle_cost() -> (f64, f64, f64, usize) {
+    use flightloop_runtime::bus::{Bus, Qos};
+    use flightloop_runtime::clock::now_ns;
+    use flightloop_runtime::fault::{Side, TopicFaults, LIVE_SLOTS};
+    use flightloop_runtime::msg::Synthetic;
+    flightloop_runtime::bus::quiet_iceoryx2();
+    let run = format!("benchidle{}", std::process::id());
+    let Ok(bus) = Bus::new(&run, "bench") else {
+        return (f64::NAN, f64::NAN, f64::NAN, 0);
+    };
+    let ports = |t: &str, faults: bool| {
+        let mut tx = bus.publisher::<Synthetic>(t, Qos::latest()).ok()?;
+        let mut rx = bus
+            .subscriber::<Synthetic>(t, Qos::latest(), u64::MAX)
+            .ok()?;
+        if faults {
+            let idle = |side| TopicFaults::<Synthetic>::new(t, &[], side, LIVE_SLOTS, 0, 1e3, 1.0);
+            tx.set_faults(idle(Side::Publish).ok()??);
+            rx.set_faults(idle(Side::Receive("bench")).ok()??);
+            rx.set_limits(vec![(0, 13, -1e9, 1e9)]);
+        }
+        Some((tx, rx))
+    };
+    let (Some(mut a), Some(mut b)) = (ports("plain", false), ports("idle", true)) else {
+        return (f64::NAN, f64::NAN, f64::NAN, 0);
+    };
+    const N: u64 = 2000;
+    const ROUNDS: usize = 201;
+    let round = |(tx, rx): &mut (
+        flightloop_runtime::bus::Publisher<Synthetic>,
+        flightloop_runtime::bus::Subscriber<Synthetic>,
+    )| {
+        let t0 = now_ns();
+        for _ in 0..N {
+            let _ = tx.publish(Synthetic::default());
+            let _ = std::hint::black_box(rx.latest(now_ns()));
+        }
+        (now_ns() - t0) as f64 / N as f64
+    };
+    // Warm both, then alternate.
+    round(&mut a);
+    round(&mut b);
+    let (mut pa, mut pb, mut r) = (vec![], vec![], vec![]);
+    for _ in 0..ROUNDS {
+        let x = round(&mut a);
+        let y = round(&mut b);
+        pa.push(x);
+        pb.push(y);
+        r.push(y / x);
+    }
+    (p50_max(&pa).0, p50_max(&pb).0, p50_max(&r).0, ROUNDS)
+}
+
+/// Injects an armed fault `n` times into a real-time run of the default mission; per
+/// injection, request stamp to the first sample it acted on [ms].
+fn inject_latency(exe: &Path, work: &Path, runs_s: &str, n: usize) -> Result<Vec<f64>> {
+    if n == 0 {
+        return Ok(vec![]);
+    }
+    let armed = work.join("armed.toml");
+    std::fs::write(
+        &armed,
+        "[[fault]]\nname = \"armed-loss\"\nkind = \"drop\"\ntopic = \"actuators\"\nprobability = 0.5\narmed = true\n",
+    )?;
+    let runs = Path::new(runs_s).join("inject");
+    let duration = 3.0 + 0.7 * n as f64;
+    let child = Command::new(exe)
+        .args(["run", "--faults"])
+        .arg(&armed)
+        .args(["--duration", &duration.to_string(), "--runs-dir"])
+        .arg(&runs)
+        .arg("--json")
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::null())
+        .spawn()?;
+    let t0 = std::time::Instant::now();
+    let run_dir = loop {
+        let found = std::fs::read_dir(&runs)
+            .ok()
+            .and_then(|mut r| r.next())
+            .and_then(|e| e.ok())
+            .map(|e| e.path())
+            .filter(|d| d.join("pids.json").exists());
+        if let Some(d) = found {
+            break d;
+        }
+        anyhow::ensure!(t0.elapsed().as_secs() < 20, "the run did not start");
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    };
+    std::thread::sleep(std::time::Duration::from_millis(1500));
+    for _ in 0..n {
+        let o = Command::new(exe)
+            .args(["inject", "--run"])
+            .arg(&run_dir)
+            .args(["--fault", "armed-loss", "--for", "0.2"])
+            .output()?;
+        anyhow::ensure!(
+            o.status.success(),
+            "inject: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+        // inject itself takes ~0.4 s (it sends the request three times); leave a gap.
+        std::thread::sleep(std::time::Duration::from_millis(300));
+    }
+    let out = child.wait_with_output()?;
+    anyhow::ensure!(out.status.success(), "the run failed");
+    // Each injection's window from `injected/armed-<k>.toml`, its first event in the ledger.
+    let ledger = std::fs::read_to_string(run_dir.join("ledger.csv"))?;
+    let times: Vec<f64> = ledger
+        .lines()
+        .skip(1)
+        .filter(|l| l.contains(",armed-loss,"))
+        .filter_map(|l| l.split(',').next()?.parse().ok())
+        .collect();
+    let mut ms = vec![];
+    for k in 0..n {
+        let text = std::fs::read_to_string(
+            run_dir
+                .join(flightloop_runtime::report::INJECTED_DIR)
+                .join(format!("armed-{k}.toml")),
+        )?;
+        let f: flightloop_runtime::fault::FaultConfig = toml::from_str(&text)?;
+        if let Some(t) = times.iter().find(|t| **t >= f.start_s) {
+            if *t < f.end_s() {
+                ms.push((t - f.start_s) * 1e3);
+            }
+        }
+    }
+    Ok(ms)
 }

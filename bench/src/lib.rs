@@ -86,6 +86,9 @@ pub enum BenchCmd {
         /// SIGKILLs of the attitude loop.
         #[arg(long, default_value_t = 20)]
         kills: usize,
+        /// Live injections with `flightloop inject`.
+        #[arg(long, default_value_t = 10)]
+        injections: usize,
         #[arg(long, default_value = "bench-faults.json")]
         out: PathBuf,
     },
@@ -162,8 +165,9 @@ pub fn run(cmd: BenchCmd) -> anyhow::Result<()> {
         BenchCmd::Faults {
             repeats,
             kills,
+            injections,
             out,
-        } => faults::run(repeats, kills, &out),
+        } => faults::run(repeats, kills, injections, &out),
         BenchCmd::Laws { criterion_dir, out } => laws::run(&criterion_dir, &out),
         BenchCmd::All { dir } => {
             std::fs::create_dir_all(&dir)?;
@@ -171,7 +175,7 @@ pub fn run(cmd: BenchCmd) -> anyhow::Result<()> {
             wakeup::run(10_000, 2, 1, 80, &dir.join("bench-wakeup.json"))?;
             e2e::run(10.0, 2, &dir.join("bench-e2e.json"))?;
             scale::run(5.0, 10, &dir.join("bench-scale.json"))?;
-            faults::run(3, 20, &dir.join("bench-faults.json"))?;
+            faults::run(3, 20, 10, &dir.join("bench-faults.json"))?;
             laws::run(
                 std::path::Path::new("target/criterion"),
                 &dir.join("bench-laws.json"),

@@ -56,9 +56,9 @@ pub const TOPIC_KINDS: [&str; 14] = [
 pub const SIDES: [&str; 2] = ["publish", "receive"];
 /// Spare fault slots of every port for faults injected live (`flightloop inject` with a
 /// kind the config did not declare).
-pub const LIVE_SLOTS: usize = 2;
+pub const LIVE_SLOTS: usize = 4;
 /// Events a live slot's ledger keeps (the count is always exact).
-pub const LIVE_LEDGER: usize = 4096;
+pub const LIVE_LEDGER: usize = 2048;
 /// Most events one fault's ledger keeps.
 pub const MAX_LEDGER: usize = 1 << 17;
 /// Kinds that act on a process.

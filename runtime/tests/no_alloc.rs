@@ -1,13 +1,18 @@
 //! Steady-state releases do not reach malloc: counting allocators around 1000 releases of a
 //! real loop process body (`run_node`: executive, iceoryx2 publish and receive, input
-//! bookkeeping, stats snapshots every 100 ms and control-topic polling).
+//! bookkeeping, stats snapshots every 100 ms and control-topic polling), including two
+//! faults injected live into the loop's own ports in the middle of the window (taken from the
+//! control topic, installed into idle slots, then acting on every sample and ledgered).
 
 use flightloop_runtime::alloc::{release_phase_counts, RtAllocator};
+use flightloop_runtime::bus::Qos;
 use flightloop_runtime::bus::{Publisher, Subscriber};
 use flightloop_runtime::clock::now_ns;
 use flightloop_runtime::config::{self, KindInfo, PortDecl};
-use flightloop_runtime::msg::Synthetic;
-use flightloop_runtime::node::{run_node, Loop, NodeContext, NodeError, NodeSpec};
+use flightloop_runtime::msg::{source_id, Control, ControlKind, Synthetic};
+use flightloop_runtime::node::{
+    control_qos, run_node, Loop, NodeContext, NodeError, NodeSpec, CONTROL_TOPIC,
+};
 use flightloop_runtime::periodic::Release;
 use std::alloc::{GlobalAlloc, Layout};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -20,6 +25,7 @@ static COUNTING: AtomicBool = AtomicBool::new(false);
 static ALLOCS: AtomicU64 = AtomicU64::new(0);
 static WINDOW_START_NS: AtomicU64 = AtomicU64::new(0);
 static WINDOW_END_NS: AtomicU64 = AtomicU64::new(0);
+static INJECTOR_HEAP: AtomicU64 = AtomicU64::new(0);
 
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, l: Layout) -> *mut u8 {
@@ -50,7 +56,26 @@ struct SelfLoop {
     out2: Publisher<Synthetic>,
     latest: Subscriber<Synthetic>,
     queue: Subscriber<Synthetic>,
+    control: Publisher<Control>,
     counted: u64,
+}
+
+/// A live fault request as `flightloop inject` sends it: kind index `kind` on `topic`.
+fn live(fault_id: u32, kind: u32, topic: &str, side: u32, field: u32) -> Control {
+    let mut c = Control {
+        kind: ControlKind::FaultSpec as u32,
+        fault_id,
+        topic: source_id(topic),
+        fault_kind: kind,
+        side,
+        target: 0,
+        field,
+        probability: 1.0,
+        duration_ms: 300,
+        ..Default::default()
+    };
+    c.header.origin_ns = now_ns();
+    c
 }
 
 impl Loop for SelfLoop {
@@ -62,6 +87,22 @@ impl Loop for SelfLoop {
         }
         if COUNTING.load(Ordering::Relaxed) {
             self.counted += 1;
+        }
+        // Connects the control publisher to the loop's control subscriber (its first send
+        // maps the peer's memory) before the counted window. In a real run this publisher is
+        // in the `inject` process; here its connecting allocations are counted apart.
+        if rel.index == 10 {
+            let (h0, _) = release_phase_counts();
+            self.control.publish(Control::default())?;
+            let (h1, _) = release_phase_counts();
+            INJECTOR_HEAP.store(h1 - h0, Ordering::SeqCst);
+        }
+        // Into the window: NaN in values[1] of topic b at the publisher, freeze on the
+        // receiving side of topic a, both for 300 ms (the loop takes them from the control
+        // topic at its next 100 ms snapshot).
+        if self.counted == 100 {
+            self.control.publish(live(0, 7, "b", 0, 1))?;
+            self.control.publish(live(1, 5, "a", 1, 0))?;
         }
         let mut s = Synthetic::default();
         s.values[0] = rel.index as f64;
@@ -82,6 +123,9 @@ fn build(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
         out2: ctx.output("out2")?,
         latest: ctx.input("latest")?,
         queue: ctx.input("queue")?,
+        control: ctx
+            .bus
+            .publisher::<Control>(CONTROL_TOPIC, control_qos(ctx.resolved))?,
         counted: 0,
     }))
 }
@@ -160,24 +204,43 @@ fn steady_state_releases_do_not_allocate() {
     assert!(summary.releases > WARMUP + COUNTED);
     // The queue input really carried data through iceoryx2 during the window.
     assert!(summary.inputs[1].received >= COUNTED);
-    // Nothing in the window reached malloc...
+    // Nothing in the releases reached malloc but the injector's own connecting...
+    let injector = INJECTOR_HEAP.load(Ordering::SeqCst);
     assert_eq!(
-        summary.counters["heap_allocs_in_releases"], 0.0,
+        summary.counters["heap_allocs_in_releases"], injector as f64,
         "{:?}",
         summary.counters
     );
-    // ... while iceoryx2's loans did allocate: one 48-byte block per publish, two publishes
-    // per release plus one per stats snapshot (one per 100 ms of the window, however long
-    // host stalls made it), all served by the pool.
+    // ... while the live faults acted: every sample of b in their window was NaN and dropped
+    // by its reader, the frozen samples of a were seen as repeats, both ledgered.
+    assert_eq!(summary.counters["fault.live_requests"], 2.0);
+    assert_eq!(summary.counters["fault.live_refused"], 0.0);
+    let nan = summary.faults.iter().find(|f| f.name == "live-0").unwrap();
+    let freeze = summary.faults.iter().find(|f| f.name == "live-1").unwrap();
+    assert_eq!((nan.kind.as_str(), nan.side.as_str()), ("nan", "publish"));
+    assert_eq!(
+        (freeze.kind.as_str(), freeze.side.as_str()),
+        ("freeze", "receive")
+    );
+    assert!(
+        nan.injected > 100 && freeze.injected > 100,
+        "{nan:?} {freeze:?}"
+    );
+    assert_eq!(summary.inputs[1].non_finite, nan.injected);
+    assert_eq!(summary.inputs[0].repeated, freeze.injected);
+    // ... and iceoryx2's loans did allocate: one 48-byte block per publish, two publishes per
+    // release, one per stats snapshot (one per 100 ms of the window, however long host
+    // stalls made it) and the two live requests, all served by the pool.
     let calls = ALLOCS.load(Ordering::SeqCst);
     let window_ns = WINDOW_END_NS.load(Ordering::SeqCst) - WINDOW_START_NS.load(Ordering::SeqCst);
     let snapshots = window_ns / 100_000_000;
+    let expected = 2 * COUNTED + 2;
     assert!(
-        calls >= 2 * COUNTED + snapshots.saturating_sub(1) && calls <= 2 * COUNTED + snapshots + 1,
+        calls >= expected + snapshots.saturating_sub(1) && calls <= expected + snapshots + 1,
         "allocation calls in the window: {calls} (window {window_ns} ns)"
     );
     let (heap, pool) = release_phase_counts();
-    assert_eq!(heap, 0);
+    assert_eq!(heap, injector);
     assert!(pool >= calls);
     std::fs::remove_dir_all(&dir).ok();
 }
