@@ -66,9 +66,25 @@ pub struct InjectArgs {
     pub loss_bad: Option<f64>,
     #[arg(long = "loss-good")]
     pub loss_good: Option<f64>,
-    /// How long [s].
-    #[arg(long = "for")]
+    /// How long: seconds, or with a unit (2s, 500ms).
+    #[arg(long = "for", value_parser = seconds, allow_hyphen_values = true)]
     pub for_s: f64,
+}
+
+/// A duration in seconds: `2`, `2s`, `1.5s` or `500ms`.
+fn seconds(text: &str) -> Result<f64, String> {
+    let t = text.trim();
+    let (num, scale) = if let Some(n) = t.strip_suffix("ms") {
+        (n, 1e-3)
+    } else if let Some(n) = t.strip_suffix('s') {
+        (n, 1.0)
+    } else {
+        (t, 1.0)
+    };
+    num.trim()
+        .parse::<f64>()
+        .map(|v| v * scale)
+        .map_err(|_| format!("{text:?}: give seconds, e.g. 2, 2s or 500ms"))
 }
 
 impl InjectArgs {
@@ -339,4 +355,20 @@ pub fn inject(a: &InjectArgs) -> Result<()> {
         a.for_s
     );
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn durations_take_units() {
+        assert_eq!(super::seconds("2"), Ok(2.0));
+        assert_eq!(super::seconds("2s"), Ok(2.0));
+        assert_eq!(super::seconds("500ms"), Ok(0.5));
+        assert_eq!(
+            super::seconds("-1"),
+            Ok(-1.0),
+            "refused later, with --for named"
+        );
+        assert!(super::seconds("2 min").unwrap_err().contains("500ms"));
+    }
 }

@@ -1400,7 +1400,7 @@ fn inject_switches_an_armed_fault_on_live_and_refuses_bad_requests() {
         let err = String::from_utf8_lossy(&out.stderr);
         assert!(err.contains(why), "{args:?}: {err}");
     }
-    let out = inject(&["--topic", "actuators", "--kind", "drop", "--for", "0.5"]);
+    let out = inject(&["--topic", "actuators", "--kind", "drop", "--for", "500ms"]);
     assert!(
         out.status.success(),
         "{}",
@@ -1424,7 +1424,7 @@ fn inject_switches_an_armed_fault_on_live_and_refuses_bad_requests() {
         "--seed",
         "3",
         "--for",
-        "0.5",
+        "0.5s",
     ]);
     assert!(
         out.status.success(),

@@ -436,10 +436,12 @@ pub struct LoopStatsSnapshot {
     pub execution_ns: [u64; 3],
     /// Response time p50 / p99 / max so far [ns].
     pub response_ns: [u64; 3],
-    /// Input faults seen so far: sequence gaps, duplicates, reordered, stale.
-    pub input_faults: [u64; 4],
+    /// Input faults detected so far, summed over the loop's inputs, by `stats::Detect`
+    /// index: gaps, duplicates, reordered, stale, corrupted, non-finite, repeated, out of
+    /// range.
+    pub input_faults: [u64; 8],
 }
-message!(LoopStatsSnapshot, "LoopStatsSnapshot", 48 + 16 * 8, []);
+message!(LoopStatsSnapshot, "LoopStatsSnapshot", 48 + 20 * 8, []);
 
 /// What a control message asks for.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

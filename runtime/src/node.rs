@@ -1049,13 +1049,22 @@ fn fill_snapshot(
     snap.wakeup_lateness_ns = q(&st.wakeup_lateness);
     snap.execution_ns = q(&st.execution);
     snap.response_ns = q(&st.response);
-    snap.input_faults = [0; 4];
+    snap.input_faults = [0; 8];
     for i in inputs {
         let i = i.borrow();
-        snap.input_faults[0] += i.gaps;
-        snap.input_faults[1] += i.duplicates;
-        snap.input_faults[2] += i.reordered;
-        snap.input_faults[3] += i.stale;
+        let counts = [
+            i.gaps,
+            i.duplicates,
+            i.reordered,
+            i.stale,
+            i.corrupted,
+            i.non_finite,
+            i.repeated,
+            i.out_of_range,
+        ];
+        for (a, c) in snap.input_faults.iter_mut().zip(counts) {
+            *a += c;
+        }
     }
 }
 

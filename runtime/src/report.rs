@@ -543,9 +543,23 @@ pub fn build(
                 lr.releases += l.releases;
                 lr.skipped += l.skipped;
                 lr.deadline_misses += l.deadline_misses;
+                let detected: Vec<String> = stats::DETECT_NAMES
+                    .iter()
+                    .zip(l.input_faults)
+                    .filter(|(_, n)| *n > 0)
+                    .map(|(d, n)| format!("{n} {d}"))
+                    .collect();
                 report.notes.push(format!(
-                    "loop {:?} pid {} died at {:.3} s without writing its results: its {} releases are counted from its last stats snapshot, its histograms are lost",
-                    lp.name, e.pid, e.t_s, l.releases
+                    "loop {:?} pid {} died at {:.3} s without writing its results: its {} releases are counted from its last stats snapshot (its inputs had detected {}), its histograms are lost",
+                    lp.name,
+                    e.pid,
+                    e.t_s,
+                    l.releases,
+                    if detected.is_empty() {
+                        "nothing".into()
+                    } else {
+                        detected.join(", ")
+                    }
                 ));
             }
         }

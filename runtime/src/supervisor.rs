@@ -81,6 +81,9 @@ pub struct LostInstance {
     pub releases: u64,
     pub skipped: u64,
     pub deadline_misses: u64,
+    /// Input faults its inputs had detected, by `stats::Detect` index.
+    #[serde(default)]
+    pub input_faults: [u64; 8],
 }
 
 /// A new run directory under `root`: `<UTC timestamp>-p<pid>`, suffixed if it exists. Its
@@ -633,6 +636,7 @@ impl Progress {
             releases: s.releases,
             skipped: s.skipped,
             deadline_misses: s.deadline_misses,
+            input_faults: s.input_faults,
         })
     }
 
@@ -670,8 +674,8 @@ impl Progress {
             seen += 1;
             t_s = t_s.min(s.releases as f64 / *rate);
             misses += s.deadline_misses + s.skipped;
-            // Duplicates, reordering and staleness: sequence gaps are normal for a loop
-            // sampling a faster producer.
+            // Everything but sequence gaps, which are normal for a loop sampling a faster
+            // producer.
             faults += s.input_faults[1..].iter().sum::<u64>();
         }
         if seen == 0 {
