@@ -1059,6 +1059,59 @@ fn every_topic_fault_kind_is_detected_exactly_in_lockstep() {
     assert!(loss.first_sequence_numbers.windows(2).all(|w| w[0] < w[1]));
 }
 
+#[test]
+fn sensor_and_actuator_faults_on_valid_samples_are_bounded_in_the_closed_loop() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    for (file, duration) in [("sensor.toml", "52"), ("actuator.toml", "45")] {
+        let faults = format!("{}/configs/faults/{file}", env!("CARGO_MANIFEST_DIR"));
+        let (rep, run_dir) = lockstep_run(
+            "quadrotor.toml",
+            &["--duration", duration, "--faults", &faults],
+        );
+        for f in &rep.faults {
+            assert!(f.injected > 0, "{}", f.name);
+            if f.name == "motor3-out-of-range" {
+                // 5.0 on a motor channel: outside the sample type's -1..1, dropped by the
+                // plant's input check, every one.
+                assert!(
+                    f.verdict.starts_with("detected by the out_of_range check"),
+                    "{f:?}"
+                );
+                let plant = f
+                    .detections
+                    .iter()
+                    .find(|d| d.loop_name == "plant")
+                    .unwrap();
+                assert_eq!(plant.count, f.injected, "{f:?}");
+            } else {
+                // Valid, finite, in range: a bias, a drift, noise, a weak or stuck motor.
+                assert!(
+                    f.verdict.contains("undetectable"),
+                    "{}: {}",
+                    f.name,
+                    f.verdict
+                );
+            }
+            // The closed loop bounds them: under a metre off the path during the fault (the
+            // mission's own error is 0.2 m RMS), never below 9 m (it flies at 10 to 15 m),
+            // tilt under 35 deg (the velocity loop's 30 deg limit plus the attitude loop's
+            // overshoot), back within tolerance afterwards. The weak motor (81 % thrust for
+            // 5 s) flipped the vehicle before the mixer gave up yaw first.
+            let o = f.outcome.as_ref().unwrap();
+            assert!(o.path_error_during_max_m < 1.0, "{}: {o:?}", f.name);
+            assert!(
+                o.min_altitude_m > 9.0 && o.max_tilt_deg < 35.0,
+                "{}: {o:?}",
+                f.name
+            );
+            assert!(o.recovery_s.is_some(), "{}: {o:?}", f.name);
+        }
+        for row in trajectory_rows(&run_dir) {
+            assert!(row.iter().all(|v| v.is_finite()));
+        }
+    }
+}
+
 /// Events of `fault` in the run's ledger.csv: (time [s], side, port_of, seq).
 fn ledger_rows(run_dir: &Path, fault: &str) -> Vec<(f64, String, String, u64)> {
     let text = std::fs::read_to_string(run_dir.join("ledger.csv")).expect("ledger.csv");
@@ -1492,19 +1545,36 @@ fn airplane_velocity_control_flies_the_mission() {
     assert_eq!(plant.counters["failsafe_releases"], 0.0);
 }
 
+/// The fixed-wing mission in lockstep for `total_s`, every sample of `topic` dropped for
+/// `duration_s` from `start_s` (fault `name`).
+fn fixed_wing_silence(
+    name: &str,
+    topic: &str,
+    start_s: f64,
+    duration_s: f64,
+    total_s: f64,
+) -> (Report, PathBuf) {
+    let faults = tmp(name).join("silence.toml");
+    std::fs::write(
+        &faults,
+        format!("[[fault]]\nname = \"{name}\"\nkind = \"drop\"\ntopic = \"{topic}\"\nstart_s = {start_s}\nduration_s = {duration_s}\n"),
+    )
+    .unwrap();
+    lockstep_run(
+        "fixedwing.toml",
+        &[
+            "--duration",
+            &total_s.to_string(),
+            "--faults",
+            faults.to_str().unwrap(),
+        ],
+    )
+}
+
 #[test]
 fn the_fixed_wing_circles_on_its_failsafe_while_the_guidance_is_silent() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
-    let faults = tmp("fw-failsafe").join("silent-guidance.toml");
-    std::fs::write(
-        &faults,
-        "[[fault]]\nname = \"silent-guidance\"\nkind = \"drop\"\ntopic = \"guidance_sp\"\nstart_s = 40.0\nduration_s = 20.0\n",
-    )
-    .unwrap();
-    let (rep, _) = lockstep_run(
-        "fixedwing.toml",
-        &["--duration", "70", "--faults", faults.to_str().unwrap()],
-    );
+    let (rep, _) = fixed_wing_silence("silent-guidance", "guidance_sp", 40.0, 20.0, 70.0);
     // The last setpoint before the silence is from 39.98 s; it is stale once older than its
     // max age of 60 ms (three 50 Hz periods), from the 40.05 s release, until the first one
     // after the silence is visible, after the 60.00 s release: 1996 releases, to the release.
@@ -1540,16 +1610,7 @@ fn the_fixed_wing_circles_on_its_failsafe_while_the_guidance_is_silent() {
 #[test]
 fn the_fixed_wing_attitude_loop_decays_a_silent_setpoint_to_wings_level() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
-    let faults = tmp("fw-attitude-failsafe").join("silent-autopilot.toml");
-    std::fs::write(
-        &faults,
-        "[[fault]]\nname = \"silent-autopilot\"\nkind = \"drop\"\ntopic = \"attitude_sp\"\nstart_s = 40.0\nduration_s = 5.0\n",
-    )
-    .unwrap();
-    let (rep, run_dir) = lockstep_run(
-        "fixedwing.toml",
-        &["--duration", "50", "--faults", faults.to_str().unwrap()],
-    );
+    let (rep, run_dir) = fixed_wing_silence("silent-autopilot", "attitude_sp", 40.0, 5.0, 50.0);
     // The autopilot's last setpoint before the silence is from 39.99 s; older than its max
     // age of 30 ms (three 100 Hz periods) from the 40.022 s release of the 500 Hz attitude
     // loop, until the first one after the silence is visible, after the 45.000 s release:

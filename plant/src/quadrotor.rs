@@ -100,10 +100,25 @@ impl Quadrotor {
     }
 
     /// Motor commands (fractions of max speed) for collective thrust `t` [N] and body torque
-    /// `tau` [N m]; rotor thrusts below zero are clipped.
+    /// `tau` [N m]. Yaw is given up first: when the yaw torque would push a rotor outside
+    /// [0, its maximum thrust], only the share of it that fits is applied (yaw authority is
+    /// small, drag torque, and chasing it saturates the rotors that hold roll and pitch: a
+    /// quadrotor with one weak motor flipped that way); what still does not fit is clipped.
     pub fn mix(&self, t: f64, tau: DVec3) -> [f64; N_IN] {
-        let thrusts = self.mixer * Vector4::new(t, tau.x, tau.y, tau.z);
         let r = &self.p.rotors;
+        let t_max = r.motor_constant * r.max_rot_velocity * r.max_rot_velocity;
+        let base = self.mixer * Vector4::new(t, tau.x, tau.y, 0.0);
+        let yaw = self.mixer.column(3) * tau.z;
+        let mut share: f64 = 1.0;
+        for i in 0..N_IN {
+            let (b, y) = (base[i], yaw[i]);
+            if y > 0.0 && b + y > t_max {
+                share = share.min(((t_max - b) / y).max(0.0));
+            } else if y < 0.0 && b + y < 0.0 {
+                share = share.min((-b / y).max(0.0));
+            }
+        }
+        let thrusts = base + yaw * share;
         let mut u = [0.0; N_IN];
         for i in 0..N_IN {
             let w = (thrusts[i].max(0.0) / r.motor_constant).sqrt();

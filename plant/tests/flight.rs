@@ -213,3 +213,40 @@ fn modes_of_a_given_matrix() {
     let real = m.iter().find(|m| m.name == "real").unwrap();
     assert!((real.time_to_half_or_double_s.unwrap() - std::f64::consts::LN_2 / 3.0).abs() < 1e-12);
 }
+
+/// The x500's mixer: the requested torque exactly when it fits; when the yaw torque does
+/// not, roll and pitch torque and collective thrust are kept and only yaw is cut back, to
+/// the share that keeps every rotor within its range.
+#[test]
+fn the_quadrotor_mixer_gives_up_yaw_first() {
+    let Vehicle::Quadrotor(q) = Vehicle::load("x500").unwrap() else {
+        panic!("x500 is a quadrotor")
+    };
+    let r = &q.p.rotors;
+    let hover = q.mass.m * q.p.mass.g;
+    // Rotor thrusts back from commands (fractions of max speed): T = k (u w_max)^2.
+    let wrench = |u: [f64; 4]| {
+        let t = nalgebra::Vector4::from_iterator(
+            u.iter()
+                .map(|u| r.motor_constant * (u * r.max_rot_velocity).powi(2)),
+        );
+        q.alloc * t
+    };
+    let small = glam::DVec3::new(0.05, -0.03, 0.01);
+    let w = wrench(q.mix(hover, small));
+    for (got, want) in w.iter().zip([hover, small.x, small.y, small.z]) {
+        assert!((got - want).abs() < 1e-9, "{w:?}");
+    }
+    // A yaw demand far beyond what drag torque can give at hover.
+    let big = glam::DVec3::new(0.3, -0.2, 5.0);
+    let u = q.mix(hover, big);
+    assert!(u.iter().all(|u| (0.0..=1.0).contains(u)), "{u:?}");
+    let w = wrench(u);
+    for (got, want) in w.iter().zip([hover, big.x, big.y]) {
+        assert!((got - want).abs() < 1e-6, "roll, pitch and thrust kept: {w:?}");
+    }
+    assert!(w[3] > 0.0 && w[3] < big.z, "yaw cut back, same sign: {}", w[3]);
+    // ...to the most that fits: one rotor at a limit of its range.
+    let at_limit = u.iter().any(|u| *u < 1e-9 || *u > 1.0 - 1e-9);
+    assert!(at_limit, "{u:?}");
+}
