@@ -5,6 +5,7 @@ mod design_cli;
 mod inject;
 mod plant_cli;
 mod plots;
+mod probe;
 mod record;
 mod registry;
 mod stack;
@@ -148,6 +149,13 @@ enum Cmd {
     /// Inject a fault into a run in progress, live: an armed fault of its config
     /// (--fault NAME), or a topic fault described with --topic, --kind and its options.
     Inject(inject::InjectArgs),
+    /// Check a run in progress as a stray process would: each command topic must refuse a
+    /// second publisher.
+    Probe {
+        /// The run directory (runs/<id>) of a run in progress.
+        #[arg(long)]
+        run: PathBuf,
+    },
     /// A CPU hog for the `hog` fault (spawned by the supervisor; not for direct use).
     #[command(hide = true)]
     Hog {
@@ -549,6 +557,7 @@ fn real_main() -> Result<()> {
         Cmd::Bench { which } => flightloop_bench::run(which)?,
         Cmd::BenchPeer { which } => flightloop_bench::peer(which)?,
         Cmd::Inject(args) => inject::inject(&args)?,
+        Cmd::Probe { run } => probe::probe(&run)?,
         Cmd::Hog {
             core,
             priority,

@@ -1486,6 +1486,19 @@ fn inject_switches_an_armed_fault_on_live_and_refuses_bad_requests() {
     );
     assert!(String::from_utf8_lossy(&out.stdout)
         .contains("live-0 (nan on state, receive side of velocity)"));
+    // A stray process (this test, from the outside, with the run's own settings) cannot
+    // open a second publisher on the actuator topic; the probe says so and succeeds.
+    let probe = run(&["probe", "--run", run_dir.to_str().unwrap()]);
+    let said = String::from_utf8_lossy(&probe.stdout);
+    assert!(
+        probe.status.success(),
+        "{said} {}",
+        String::from_utf8_lossy(&probe.stderr)
+    );
+    assert!(
+        said.contains("actuators: refused: topic \"actuators\" already has its one publisher"),
+        "{said}"
+    );
     let out = child.wait_with_output().unwrap();
     let rep = report_of(&out);
     // The velocity loop receives the newest state at each of its releases and every one

@@ -243,9 +243,16 @@ fn the_quadrotor_mixer_gives_up_yaw_first() {
     assert!(u.iter().all(|u| (0.0..=1.0).contains(u)), "{u:?}");
     let w = wrench(u);
     for (got, want) in w.iter().zip([hover, big.x, big.y]) {
-        assert!((got - want).abs() < 1e-6, "roll, pitch and thrust kept: {w:?}");
+        assert!(
+            (got - want).abs() < 1e-6,
+            "roll, pitch and thrust kept: {w:?}"
+        );
     }
-    assert!(w[3] > 0.0 && w[3] < big.z, "yaw cut back, same sign: {}", w[3]);
+    assert!(
+        w[3] > 0.0 && w[3] < big.z,
+        "yaw cut back, same sign: {}",
+        w[3]
+    );
     // ...to the most that fits: one rotor at a limit of its range.
     let at_limit = u.iter().any(|u| *u < 1e-9 || *u > 1.0 - 1e-9);
     assert!(at_limit, "{u:?}");

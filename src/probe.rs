@@ -1,0 +1,87 @@
+//! `flightloop probe`: checks a run in progress from the outside, as a stray process would
+//! see it: each of its command topics must refuse a second publisher.
+//!
+//! The probe opens every command topic of the run with the run's own settings and sample
+//! type (so that nothing but the one-publisher rule can stop it) and tries to create a
+//! publisher. Refused is the expected answer; a publisher that is accepted is dropped at once
+//! without sending anything, and the probe fails.
+
+use anyhow::{bail, Context, Result};
+use std::path::Path;
+
+use flightloop_runtime::bus::{Bus, BusError, Qos};
+use flightloop_runtime::msg::{
+    ActuatorCommand, AttitudeSetpoint, Message, PathSetpoint, Sensors, Synthetic, VehicleState,
+    VelocitySetpoint,
+};
+use flightloop_runtime::{config, rt, supervisor};
+
+/// Tries to open a second publisher of `T` on `topic`.
+fn try_publish<T: Message>(bus: &Bus, topic: &str, qos: Qos) -> Result<(), BusError> {
+    bus.publisher::<T>(topic, qos).map(drop)
+}
+
+/// What happened when a second publisher was tried on `topic` carrying `type_name`.
+fn attempt(bus: &Bus, topic: &str, type_name: &str, qos: Qos) -> Option<Result<(), BusError>> {
+    Some(match type_name {
+        n if n == ActuatorCommand::NAME => try_publish::<ActuatorCommand>(bus, topic, qos),
+        n if n == AttitudeSetpoint::NAME => try_publish::<AttitudeSetpoint>(bus, topic, qos),
+        n if n == VelocitySetpoint::NAME => try_publish::<VelocitySetpoint>(bus, topic, qos),
+        n if n == PathSetpoint::NAME => try_publish::<PathSetpoint>(bus, topic, qos),
+        n if n == VehicleState::NAME => try_publish::<VehicleState>(bus, topic, qos),
+        n if n == Sensors::NAME => try_publish::<Sensors>(bus, topic, qos),
+        n if n == Synthetic::NAME => try_publish::<Synthetic>(bus, topic, qos),
+        _ => return None,
+    })
+}
+
+/// `flightloop probe --run DIR`: one line per command topic; an error when any of them took
+/// a second publisher.
+pub fn probe(run: &Path) -> Result<()> {
+    let cfg = run.join("config.toml");
+    let text = std::fs::read_to_string(&cfg)
+        .with_context(|| format!("{}: not a run directory (no config.toml)", run.display()))?;
+    if run.join("report.json").exists() {
+        bail!(
+            "{}: this run has ended (it has a report); probe a run in progress",
+            run.display()
+        );
+    }
+    let set = config::parse(&text, Some(&cfg.display().to_string()))?;
+    let resolved = config::validate(set, &crate::registry::infos(), rt::cpu_count(), None)?;
+    let run_id = supervisor::run_id_of(run);
+    let bus = Bus::new(&run_id, "probe")?;
+    let mut accepted = vec![];
+    let mut n = 0;
+    for t in resolved.topics.values().filter(|t| t.qos.command) {
+        n += 1;
+        let Some(m) = t.msg else {
+            println!(
+                "{}: not probed (its loops do not declare the sample type)",
+                t.name
+            );
+            continue;
+        };
+        match attempt(&bus, &t.name, m.name, t.qos) {
+            None => println!("{}: not probed (no probe for {})", t.name, m.name),
+            Some(Err(e)) => println!("{}: refused: {e}", t.name),
+            Some(Ok(())) => {
+                println!(
+                    "{}: ACCEPTED a second publisher: a stray process could command the vehicle",
+                    t.name
+                );
+                accepted.push(t.name.clone());
+            }
+        }
+    }
+    if n == 0 {
+        println!("run {run_id} has no command topics");
+    }
+    if !accepted.is_empty() {
+        bail!(
+            "command topics that took a second publisher: {}",
+            accepted.join(", ")
+        );
+    }
+    Ok(())
+}
