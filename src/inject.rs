@@ -54,6 +54,9 @@ pub struct InjectArgs {
     pub delay_ms: Option<f64>,
     #[arg(long = "jitter-ms")]
     pub jitter_ms: Option<f64>,
+    /// delay: the jitter's distribution: uniform (default), normal, exponential.
+    #[arg(long)]
+    pub jitter: Option<String>,
     /// delay: release in due order (jitter reorders).
     #[arg(long)]
     pub reorder: bool,
@@ -99,6 +102,7 @@ impl InjectArgs {
             || self.bits.is_some()
             || self.delay_ms.is_some()
             || self.jitter_ms.is_some()
+            || self.jitter.is_some()
             || self.reorder
             || self.p.is_some()
             || self.r.is_some()
@@ -120,6 +124,7 @@ impl InjectArgs {
             bits: self.bits,
             delay_ms: self.delay_ms,
             jitter_ms: self.jitter_ms,
+            jitter: self.jitter.clone(),
             reorder: self.reorder,
             p: self.p,
             r: self.r,

@@ -14,7 +14,7 @@
 //! |---|---|---|
 //! | drop | the sample is not sent | sequence gap |
 //! | burst | Gilbert-Elliott loss: good -> bad with `p`, bad -> good with `r`, loss `loss_bad` / `loss_good` | sequence gaps |
-//! | delay | held `delay_ms` (+ uniform `jitter_ms`), sent in order, or in due order with `reorder = true` | staleness above the input's max age |
+//! | delay | held `delay_ms` + a jitter (`jitter = "uniform"` on 0..`jitter_ms`, `"normal"`: half-normal of scale `jitter_ms`, `"exponential"`: mean `jitter_ms`; at most 10 x `jitter_ms`), sent in order, or in due order with `reorder = true` | staleness above the input's max age |
 //! | duplicate | sent twice | duplicate |
 //! | reorder | each pair of samples swapped | reordered (old sample not used) |
 //! | freeze | the last good payload replayed with fresh stamps: stale data that looks alive | repeated payload |
@@ -52,6 +52,9 @@ pub const TOPIC_KINDS: [&str; 14] = [
     "noise",
     "scale",
 ];
+/// Distributions of a delay's jitter (`FaultParams::jitter_dist` is the index).
+pub const JITTERS: [&str; 3] = ["uniform", "normal", "exponential"];
+
 /// Where a topic fault acts.
 pub const SIDES: [&str; 2] = ["publish", "receive"];
 /// Spare fault slots of every port for faults injected live (`flightloop inject` with a
@@ -92,6 +95,9 @@ pub struct FaultConfig {
     /// delay [ms] and its jitter [ms].
     pub delay_ms: Option<f64>,
     pub jitter_ms: Option<f64>,
+    /// delay: the jitter's distribution: "uniform" (default), "normal", "exponential".
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub jitter: Option<String>,
     /// delay: release in due order (jitter reorders) instead of arrival order.
     #[serde(default)]
     pub reorder: bool,
@@ -204,6 +210,14 @@ impl FaultConfig {
             p.push(format!(
                 "{at}.delay_ms: a delay fault needs a positive delay_ms"
             ));
+        }
+        if let Some(d) = &self.jitter {
+            if !JITTERS.contains(&d.as_str()) {
+                p.push(format!(
+                    "{at}.jitter: {d:?} is not a distribution; use {}",
+                    JITTERS.join(", ")
+                ));
+            }
         }
         if let Some(j) = self.jitter_ms {
             if !(j.is_finite() && j >= 0.0) {
@@ -348,6 +362,8 @@ pub struct FaultParams {
     pub bits: u32,
     pub delay_ns: u64,
     pub jitter_ns: u64,
+    /// Index into `JITTERS`.
+    pub jitter_dist: u32,
     pub reorder: bool,
     pub p: f64,
     pub r: f64,
@@ -377,6 +393,11 @@ impl FaultParams {
             bits: f.bits.unwrap_or(1),
             delay_ns: (f.delay_ms.unwrap_or(0.0) * 1e6) as u64,
             jitter_ns: (f.jitter_ms.unwrap_or(0.0) * 1e6) as u64,
+            jitter_dist: f
+                .jitter
+                .as_deref()
+                .and_then(|d| JITTERS.iter().position(|x| *x == d))
+                .unwrap_or(0) as u32,
             reorder: f.reorder,
             p: f.p.unwrap_or(0.0),
             r: f.r.unwrap_or(1.0),
@@ -396,6 +417,7 @@ impl FaultParams {
             bits: c.bits,
             delay_ns: (c.delay_ms.max(0.0) * 1e6) as u64,
             jitter_ns: (c.jitter_ms.max(0.0) * 1e6) as u64,
+            jitter_dist: c.jitter_dist.min(JITTERS.len() as u32 - 1),
             reorder: c.reorder != 0,
             p: c.p,
             r: c.r,
@@ -414,6 +436,7 @@ impl FaultParams {
         c.bits = self.bits;
         c.delay_ms = self.delay_ns as f64 * 1e-6;
         c.jitter_ms = self.jitter_ns as f64 * 1e-6;
+        c.jitter_dist = self.jitter_dist;
         c.reorder = self.reorder as u32;
         c.p = self.p;
         c.r = self.r;
@@ -440,6 +463,7 @@ impl FaultParams {
             "delay" => Op::Delay {
                 delay_ns: self.delay_ns,
                 jitter_ns: self.jitter_ns,
+                jitter_dist: self.jitter_dist,
                 reorder: self.reorder,
             },
             "duplicate" => Op::Duplicate,
@@ -471,6 +495,7 @@ enum Op {
     Delay {
         delay_ns: u64,
         jitter_ns: u64,
+        jitter_dist: u32,
         reorder: bool,
     },
     Duplicate,
@@ -799,10 +824,17 @@ impl<T: Message> TopicFaults<T> {
                 Op::Delay {
                     delay_ns,
                     jitter_ns,
+                    jitter_dist,
                     reorder,
                 } => {
                     let jitter = if jitter_ns > 0 {
-                        (a.rng.uniform() * jitter_ns as f64) as u64
+                        let j = jitter_ns as f64;
+                        let x = match jitter_dist {
+                            1 => a.rng.normal().abs() * j,
+                            2 => -(1.0 - a.rng.uniform()).ln() * j,
+                            _ => a.rng.uniform() * j,
+                        };
+                        x.min(10.0 * j) as u64
                     } else {
                         0
                     };
@@ -1232,5 +1264,57 @@ mod tests {
         g.reader = None;
         g.name = Some("live-3".into());
         assert!(g.problems("fault[2]")[0].contains("reserved"));
+    }
+
+    #[test]
+    fn delay_jitter_follows_its_distribution() {
+        // 20 000 samples 100 us apart, each held 5 ms plus its jitter (scale 2 ms), released
+        // in due order at the first publish after it is due: the mean hold is 5 ms plus the
+        // jitter's mean (uniform 1 ms, half-normal 2 sqrt(2 / pi) = 1.596 ms, exponential
+        // 2 ms; the cap at 10 x the scale removes e^-10 of it) plus half a step (0.05 ms) of
+        // release granularity. Standard error of the mean under 0.015 ms: within 0.1 ms.
+        for (dist, mean_jitter_ms) in [
+            ("uniform", 1.0),
+            ("normal", 2.0 * (2.0 / core::f64::consts::PI).sqrt()),
+            ("exponential", 2.0),
+        ] {
+            let mut f = fault("delay");
+            f.delay_ms = Some(5.0);
+            f.jitter_ms = Some(2.0);
+            f.jitter = Some(dist.into());
+            f.reorder = true;
+            f.seed = 9;
+            let mut tf = TopicFaults::<Synthetic>::new("t", &[f], Side::Publish, 0, 0, 1e4, 3.0)
+                .unwrap()
+                .unwrap();
+            let step = 100_000u64;
+            let mut held_ms = vec![];
+            for k in 1..=20_000u64 {
+                let mut s = Synthetic::default();
+                s.header.seq = k;
+                s.header.stamp_ns = k * step;
+                s.header.checksum = checksum_of(&s);
+                tf.process(s, k * step, &mut |x| {
+                    held_ms.push((k * step - x.header.stamp_ns) as f64 * 1e-6);
+                    Ok(())
+                })
+                .unwrap();
+            }
+            let mean = held_ms.iter().sum::<f64>() / held_ms.len() as f64;
+            let want = 5.0 + mean_jitter_ms + 0.05;
+            assert!(held_ms.len() > 19_000, "{dist}: {}", held_ms.len());
+            assert!(
+                (mean - want).abs() < 0.1,
+                "{dist}: mean hold {mean} ms, want {want}"
+            );
+            assert!(
+                held_ms.iter().all(|h| *h <= 5.0 + 20.0 + 0.1),
+                "{dist}: capped"
+            );
+        }
+        let mut f = fault("delay");
+        f.delay_ms = Some(1.0);
+        f.jitter = Some("pareto".into());
+        assert!(f.problems("fault[0]")[0].contains("fault[0].jitter: \"pareto\""));
     }
 }

@@ -485,6 +485,9 @@ pub struct Control {
     pub bits: u32,
     /// delay: release in due order.
     pub reorder: u32,
+    /// delay: index into `fault::JITTERS`.
+    pub jitter_dist: u32,
+    pub _pad: u32,
     pub seed: u64,
     pub value: f64,
     pub probability: f64,
@@ -495,7 +498,7 @@ pub struct Control {
     pub loss_bad: f64,
     pub loss_good: f64,
 }
-message!(Control, "Control", 48 + 16 + 24 + 8 + 64, []);
+message!(Control, "Control", 48 + 16 + 32 + 8 + 64, []);
 
 impl Control {
     /// The control kind, or `None` for an unknown value.
