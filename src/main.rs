@@ -148,7 +148,7 @@ enum Cmd {
     },
     /// Inject a fault into a run in progress, live: an armed fault of its config
     /// (--fault NAME), or a topic fault described with --topic, --kind and its options.
-    Inject(inject::InjectArgs),
+    Inject(Box<inject::InjectArgs>),
     /// Check a run in progress as a stray process would: each command topic must refuse a
     /// second publisher.
     Probe {
