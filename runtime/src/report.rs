@@ -283,7 +283,11 @@ fn fault_reports(
                     } else if !detected && depth == 1 && f.kind == "reorder" {
                         format!("on a latest-value topic (depth 1) the late older sample replaces the newer one in the readers' buffer: the newer is lost, seen as sequence gaps ({gaps} on the busiest reader)")
                     } else if detected {
-                        format!("detected by the {} check", fired.join(" and "))
+                        format!(
+                            "detected by the {} check{}",
+                            fired.join(" and "),
+                            if fired.len() > 1 { "s" } else { "" }
+                        )
                     } else if d == "stale" {
                         "not detected: the delay stays below the readers' max_age".into()
                     } else if d == "out_of_range" {
