@@ -941,6 +941,13 @@ fn fault<'a>(rep: &'a Report, name: &str) -> &'a flightloop_runtime::report::Fau
         .unwrap_or_else(|| panic!("no fault {name} in {:?}", rep.faults))
 }
 
+/// Samples fault `name` acted on; it must have acted.
+fn injected(rep: &Report, name: &str) -> u64 {
+    let f = fault(rep, name);
+    assert!(f.injected > 0, "{name} never acted: {f:?}");
+    f.injected
+}
+
 #[test]
 fn every_topic_fault_kind_is_detected_exactly_in_lockstep() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
@@ -965,11 +972,7 @@ fn every_topic_fault_kind_is_detected_exactly_in_lockstep() {
     // slow: every position release in [2, 7) s of simulated time, 50 Hz: exactly 250.
     let pos = rep.loops.iter().find(|l| l.name == "position").unwrap();
     assert_eq!(pos.counters["fault.releases_slowed"], 250.0);
-    let injected = |name: &str| {
-        let f = fault(&rep, name);
-        assert!(f.injected > 0, "{name} never acted: {f:?}");
-        f.injected
-    };
+    let injected = |name: &str| injected(&rep, name);
     // Readers that take every sample of their input (the plant at 1 kHz reads the 500 Hz
     // commands, the attitude loop the 100 Hz attitude setpoints, the velocity loop the 50 Hz
     // velocity setpoints) count exactly what was done to the stream.
@@ -1140,11 +1143,7 @@ fn every_topic_fault_kind_on_the_receiving_side_reaches_only_its_reader() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let recv = concat!(env!("CARGO_MANIFEST_DIR"), "/configs/faults/receive.toml");
     let (rep, run_dir) = lockstep_run("quadrotor.toml", &["--duration", "14", "--faults", recv]);
-    let injected = |name: &str| {
-        let f = fault(&rep, name);
-        assert!(f.injected > 0, "{name} never acted: {f:?}");
-        f.injected
-    };
+    let injected = |name: &str| injected(&rep, name);
     // Each reader below takes every sample of its input, so it counts exactly what was done
     // to its own link.
     let vel_sp = input(&rep, "velocity", "velocity_sp");

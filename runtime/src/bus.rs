@@ -382,6 +382,13 @@ impl Bus {
     }
 }
 
+/// Puts `x` into `slot`, shared: the port keeps one handle, the caller gets the other.
+fn share<X>(slot: &mut Option<Rc<RefCell<X>>>, x: X) -> Rc<RefCell<X>> {
+    let rc = Rc::new(RefCell::new(x));
+    *slot = Some(rc.clone());
+    rc
+}
+
 /// Publishes `T` on one topic, filling the header's seq, stamp and source.
 pub struct Publisher<T: Message> {
     topic: String,
@@ -400,9 +407,7 @@ impl<T: Message> Publisher<T> {
         &mut self,
         f: crate::fault::TopicFaults<T>,
     ) -> Rc<RefCell<crate::fault::TopicFaults<T>>> {
-        let rc = Rc::new(RefCell::new(f));
-        self.faults = Some(rc.clone());
-        rc
+        share(&mut self.faults, f)
     }
 
     /// Publishes `sample` stamped now (simulated time and the current tick in lockstep). An
@@ -549,11 +554,9 @@ impl<T: Message> Subscriber<T> {
         &mut self,
         f: crate::fault::TopicFaults<T>,
     ) -> Rc<RefCell<crate::fault::TopicFaults<T>>> {
-        let rc = Rc::new(RefCell::new(f));
-        self.faults = Some(rc.clone());
         // A delay fault can release its whole hold buffer at once.
         self.inbox = std::collections::VecDeque::with_capacity(crate::fault::HOLD + 8);
-        rc
+        share(&mut self.faults, f)
     }
 
     /// Sets the limits a sample's fields must lie within (first word, count, lowest,

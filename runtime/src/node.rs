@@ -1051,18 +1051,7 @@ fn fill_snapshot(
     snap.response_ns = q(&st.response);
     snap.input_faults = [0; 8];
     for i in inputs {
-        let i = i.borrow();
-        let counts = [
-            i.gaps,
-            i.duplicates,
-            i.reordered,
-            i.stale,
-            i.corrupted,
-            i.non_finite,
-            i.repeated,
-            i.out_of_range,
-        ];
-        for (a, c) in snap.input_faults.iter_mut().zip(counts) {
+        for (a, c) in snap.input_faults.iter_mut().zip(i.borrow().counts()) {
             *a += c;
         }
     }

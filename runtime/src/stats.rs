@@ -197,6 +197,20 @@ impl InputStats {
         }
     }
 
+    /// The count of every detector, by `Detect` index.
+    pub fn counts(&self) -> [u64; DETECT_KINDS] {
+        [
+            self.gaps,
+            self.duplicates,
+            self.reordered,
+            self.stale,
+            self.corrupted,
+            self.non_finite,
+            self.repeated,
+            self.out_of_range,
+        ]
+    }
+
     /// Restarts the watches of fault `fault` from `from_ns`, same detectors (an armed fault
     /// switched on live).
     #[inline]
