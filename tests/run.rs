@@ -1279,7 +1279,8 @@ fn a_killed_loop_restarts_and_a_hung_one_is_caught_by_its_consumers() {
         &faults,
         "[[fault]]\nname = \"kill\"\nkind = \"kill\"\ntarget = \"attitude\"\nstart_s = 3.0\n\n\
          [[fault]]\nname = \"hang\"\nkind = \"hang\"\ntarget = \"velocity\"\nstart_s = 6.0\nduration_s = 0.5\n\n\
-         [[fault]]\nname = \"hog\"\nkind = \"hog\"\ntarget = \"attitude\"\nstart_s = 8.0\nduration_s = 0.3\npriority = 50\n",
+         [[fault]]\nname = \"hog\"\nkind = \"hog\"\ntarget = \"attitude\"\nstart_s = 8.0\nduration_s = 0.3\npriority = 50\n\n\
+         [[fault]]\nname = \"dup\"\nkind = \"duplicate\"\ntopic = \"actuators\"\nstart_s = 1.0\nprobability = 0.1\nseed = 4\n",
     )
     .unwrap();
     let out = run(&[
@@ -1301,6 +1302,16 @@ fn a_killed_loop_restarts_and_a_hung_one_is_caught_by_its_consumers() {
     let rep = report_of(&out);
     let att = rep.loops.iter().find(|l| l.name == "attitude").unwrap();
     assert_eq!(att.instances, 2, "{:?}", rep.process_events);
+    // The killed instance took its fault ledger with it (duplicates it had injected into
+    // the actuator commands, harmless on the latest-value topic): the report says how many.
+    assert!(
+        rep.notes
+            .iter()
+            .any(|n| n.contains("loop \"attitude\"")
+                && n.contains("its ports had injected faults into")),
+        "{:?}",
+        rep.notes
+    );
     let killed = rep
         .process_events
         .iter()

@@ -984,6 +984,11 @@ impl<T: Message> TopicFaults<T> {
         }
     }
 
+    /// Samples all faults of this port have acted on (real-time safe).
+    pub fn injected(&self) -> u64 {
+        self.faults.iter().map(|a| a.injected).sum()
+    }
+
     /// The ledger (after the run: allocates). Unused live slots are left out.
     pub fn records(&self) -> Vec<FaultRecord> {
         self.faults

@@ -440,8 +440,11 @@ pub struct LoopStatsSnapshot {
     /// index: gaps, duplicates, reordered, stale, corrupted, non-finite, repeated, out of
     /// range.
     pub input_faults: [u64; 8],
+    /// Samples this loop's fault injectors (its ports) have acted on so far: what is lost
+    /// from the ledger if the process is killed.
+    pub faults_injected: u64,
 }
-message!(LoopStatsSnapshot, "LoopStatsSnapshot", 48 + 20 * 8, []);
+message!(LoopStatsSnapshot, "LoopStatsSnapshot", 48 + 21 * 8, []);
 
 /// What a control message asks for.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

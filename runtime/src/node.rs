@@ -172,6 +172,8 @@ pub struct NodeContext<'a> {
     /// Time zero of the run for fault windows: the epoch, or 0 in lockstep.
     pub fault_base_ns: u64,
     ledgers: Vec<Box<dyn Fn() -> Vec<crate::fault::FaultRecord>>>,
+    /// Samples the faults of each port have acted on so far (real-time safe).
+    injected: Vec<Box<dyn Fn() -> u64>>,
     /// Switches a fault of this loop's ports on or off (live injection).
     arms: Vec<ArmFault>,
     /// Installs live faults the config did not declare at this loop's ports.
@@ -198,6 +200,7 @@ impl<'a> NodeContext<'a> {
             trigger: None,
             fault_base_ns: 0,
             ledgers: vec![],
+            injected: vec![],
             arms: vec![],
             lives: vec![],
             watches: vec![],
@@ -259,7 +262,8 @@ impl<'a> NodeContext<'a> {
         topic: &str,
         side: u32,
     ) {
-        let (a, l) = (h.clone(), h.clone());
+        let (a, l, n) = (h.clone(), h.clone(), h.clone());
+        self.injected.push(Box::new(move || n.borrow().injected()));
         self.ledgers.push(Box::new(move || h.borrow().records()));
         self.arms
             .push(Box::new(move |i, s, e| a.borrow_mut().arm(i, s, e)));
@@ -526,6 +530,7 @@ pub fn run_node(
     let inputs = std::mem::take(&mut ctx.inputs);
     let outputs = std::mem::take(&mut ctx.outputs);
     let ledgers = std::mem::take(&mut ctx.ledgers);
+    let injected = std::mem::take(&mut ctx.injected);
     let arms = std::mem::take(&mut ctx.arms);
     let lives = std::mem::take(&mut ctx.lives);
     let watches = std::mem::take(&mut ctx.watches);
@@ -590,6 +595,7 @@ pub fn run_node(
         }
         next_snapshot += SNAPSHOT_PERIOD_NS;
         fill_snapshot(&mut snap, st, &inputs);
+        snap.faults_injected = injected.iter().map(|n| n()).sum();
         // A failed snapshot is not worth stopping a control loop for.
         let _ = stats_pub.publish(snap);
         while let Ok(Some(c)) = control.recv() {

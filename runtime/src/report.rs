@@ -554,7 +554,7 @@ pub fn build(
                     .map(|(d, n)| format!("{n} {d}"))
                     .collect();
                 report.notes.push(format!(
-                    "loop {:?} pid {} died at {:.3} s without writing its results: its {} releases are counted from its last stats snapshot (its inputs had detected {}), its histograms are lost",
+                    "loop {:?} pid {} died at {:.3} s without writing its results: its {} releases are counted from its last stats snapshot (its inputs had detected {}), its histograms are lost{}",
                     lp.name,
                     e.pid,
                     e.t_s,
@@ -563,6 +563,11 @@ pub fn build(
                         "nothing".into()
                     } else {
                         detected.join(", ")
+                    },
+                    if l.faults_injected > 0 {
+                        format!(", and so is its fault ledger: its ports had injected faults into {} samples, missing from ledger.csv and the Faults table's counts", l.faults_injected)
+                    } else {
+                        String::new()
                     }
                 ));
             }

@@ -84,6 +84,9 @@ pub struct LostInstance {
     /// Input faults its inputs had detected, by `stats::Detect` index.
     #[serde(default)]
     pub input_faults: [u64; 8],
+    /// Samples its fault injectors had acted on (its ledger is lost with it).
+    #[serde(default)]
+    pub faults_injected: u64,
 }
 
 /// A new run directory under `root`: `<UTC timestamp>-p<pid>`, suffixed if it exists. Its
@@ -637,6 +640,7 @@ impl Progress {
             skipped: s.skipped,
             deadline_misses: s.deadline_misses,
             input_faults: s.input_faults,
+            faults_injected: s.faults_injected,
         })
     }
 
