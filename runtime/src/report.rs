@@ -901,13 +901,21 @@ pub fn render_markdown(r: &Report) -> String {
         );
         let _ = writeln!(s, "|---|---|---|---|---|---|---|---|");
         for f in &r.faults {
-            let det: Vec<String> = f
+            // A fault that went undetected lists no empty rows of the checks that watched it.
+            let shown: Vec<&FaultDetection> = f
                 .detections
+                .iter()
+                .filter(|d| {
+                    !f.verdict.contains("undetectable")
+                        || d.count > 0
+                        || d.time_to_detect_ms.is_some()
+                })
+                .collect();
+            let det: Vec<String> = shown
                 .iter()
                 .map(|d| format!("{}: {} {}", d.loop_name, d.count, d.detector))
                 .collect();
-            let ttd: Vec<String> = f
-                .detections
+            let ttd: Vec<String> = shown
                 .iter()
                 .map(|d| {
                     d.time_to_detect_ms
