@@ -1335,9 +1335,23 @@ fn a_killed_loop_restarts_and_a_hung_one_is_caught_by_its_consumers() {
         att.instance_starts_s
     );
     assert_eq!(att.exit, "end");
-    // The plant took the restarted publisher's commands (new instance, numbering from 1).
+    // The plant took the restarted publisher's commands (new instance, numbering from 1);
+    // the gap while no attitude process ran shows as stale commands (older than 3 periods).
     let cmd = input(&rep, "plant", "actuators");
     assert_eq!(cmd.publisher_restarts, 1);
+    assert!(cmd.stale > 0, "{cmd:?}");
+    // The time to first output after the restart is in the report's events.
+    let out_again = rep
+        .process_events
+        .iter()
+        .find(|e| {
+            e.loop_name == "attitude" && e.what.starts_with("first release of the new process")
+        })
+        .expect("first release after the restart");
+    assert!(
+        out_again.t_s > killed.t_s && out_again.t_s - killed.t_s < 2.0,
+        "{out_again:?}"
+    );
     // The hang: the attitude loop saw its setpoint go stale, flew its failsafe and came
     // back after SIGCONT (it is not in failsafe for the rest of the run).
     let sp = input(&rep, "attitude", "attitude_sp");
