@@ -1302,15 +1302,25 @@ fn a_killed_loop_restarts_and_a_hung_one_is_caught_by_its_consumers() {
     let rep = report_of(&out);
     let att = rep.loops.iter().find(|l| l.name == "attitude").unwrap();
     assert_eq!(att.instances, 2, "{:?}", rep.process_events);
-    // The killed instance took its fault ledger with it (duplicates it had injected into
-    // the actuator commands, harmless on the latest-value topic): the report says how many.
+    // The killed instance's fault ledger (duplicates it had injected into the actuator
+    // commands, harmless on the latest-value topic) survived it in its ledger file: the
+    // report says so, and counts and lists every duplicate of both instances.
     assert!(
         rep.notes
             .iter()
             .any(|n| n.contains("loop \"attitude\"")
-                && n.contains("its ports had injected faults into")),
+                && n.contains("was recovered from its ledger file")),
         "{:?}",
         rep.notes
+    );
+    let run_dir = only_run_dir(&runs);
+    let dup = fault(&rep, "dup");
+    let rows = ledger_rows(&run_dir, "dup");
+    assert_eq!(rows.len() as u64, dup.injected);
+    let before_kill = rows.iter().filter(|r| r.0 < 3.0).count();
+    assert!(
+        before_kill > 50,
+        "the killed instance's rows: {before_kill}"
     );
     let killed = rep
         .process_events

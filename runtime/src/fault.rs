@@ -532,6 +532,8 @@ struct Active {
     overflow: u64,
     /// (time, seq) of every event, up to the capacity reserved at start-up.
     events: Vec<(u64, u64)>,
+    /// The same, in the port's ledger file (it survives a SIGKILL of this process).
+    mirror: Option<crate::ledger::Slot>,
 }
 
 impl Active {
@@ -557,6 +559,7 @@ impl Active {
             last_ns: 0,
             overflow: 0,
             events: Vec::with_capacity(capacity),
+            mirror: None,
         }
     }
 }
@@ -583,6 +586,8 @@ pub struct TopicFaults<T: Message> {
     last_sent: Option<T>,
     /// A freeze fault is among the slots: the last sample sent is kept even while idle.
     has_freeze: bool,
+    /// The ledger file the faults also book into (see `persist`).
+    mapping: Option<crate::ledger::Mapping>,
 }
 
 impl<T: Message> TopicFaults<T> {
@@ -680,6 +685,7 @@ impl<T: Message> TopicFaults<T> {
             pending: None,
             last_sent: None,
             has_freeze,
+            mapping: None,
         }))
     }
 
@@ -703,6 +709,11 @@ impl<T: Message> TopicFaults<T> {
         let Some(a) = self.faults.iter_mut().find(|a| a.free) else {
             return false;
         };
+        if let Some(m) = a.mirror {
+            let mut name = [0u8; 24];
+            let n = crate::ledger::live_name(index - self.configured, &mut name);
+            m.set_name(&name[..n], TOPIC_KINDS[p.kind]);
+        }
         if TOPIC_KINDS[p.kind] == "freeze" && !self.has_freeze {
             // Replays start from the next sample, not one from before the request.
             self.has_freeze = true;
@@ -963,11 +974,38 @@ impl<T: Message> TopicFaults<T> {
         if a.injected == 0 {
             a.first_ns = now_ns;
         }
-        if a.events.len() < a.events.capacity() {
+        let listed = a.events.len();
+        if listed < a.events.capacity() {
             a.events.push((now_ns, seq));
         }
         a.injected += 1;
         a.last_ns = now_ns;
+        if let Some(m) = &a.mirror {
+            m.book(listed, now_ns, seq, a.injected, a.first_ns);
+        }
+    }
+
+    /// Books every event into the ledger file `path` as well, so that the ledger survives
+    /// a SIGKILL of this process (`ledger::read` reads it back). Call at start-up.
+    pub fn persist(&mut self, path: &std::path::Path, base_ns: u64) -> std::io::Result<()> {
+        let caps: Vec<usize> = self.faults.iter().map(|a| a.events.capacity()).collect();
+        let m = crate::ledger::Mapping::create(
+            path,
+            &self.topic,
+            self.side,
+            &self.reader,
+            base_ns,
+            &caps,
+        )?;
+        for (i, a) in self.faults.iter_mut().enumerate() {
+            let slot = m.slot(i);
+            if let Some(n) = &a.name {
+                slot.set_name(n.as_bytes(), a.kind);
+            }
+            a.mirror = Some(slot);
+        }
+        self.mapping = Some(m);
+        Ok(())
     }
 
     /// Switches fault `index` (of the run's list) on for [start, end); an end at or before

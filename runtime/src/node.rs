@@ -178,6 +178,9 @@ pub struct NodeContext<'a> {
     arms: Vec<ArmFault>,
     /// Installs live faults the config did not declare at this loop's ports.
     lives: Vec<LiveFault>,
+    /// The run directory (ledger files go there); None outside a run.
+    pub run_dir: Option<PathBuf>,
+    ledger_bins: Vec<PathBuf>,
     watches: Vec<InputWatch>,
 }
 
@@ -204,6 +207,8 @@ impl<'a> NodeContext<'a> {
             arms: vec![],
             lives: vec![],
             watches: vec![],
+            run_dir: None,
+            ledger_bins: vec![],
         }
     }
 
@@ -240,7 +245,7 @@ impl<'a> NodeContext<'a> {
         at: crate::fault::Side,
         rate_hz: f64,
     ) -> Result<Option<crate::fault::TopicFaults<T>>, NodeError> {
-        crate::fault::TopicFaults::<T>::new(
+        let mut tf = crate::fault::TopicFaults::<T>::new(
             topic,
             &self.resolved.set.faults,
             at,
@@ -252,7 +257,23 @@ impl<'a> NodeContext<'a> {
         .map_err(|what| NodeError::Law {
             loop_name: self.lp.name.clone(),
             what,
-        })
+        })?;
+        // The ledger also goes to a file in the run directory as it is booked: it survives a
+        // SIGKILL of this process.
+        if let (Some(f), Some(dir)) = (tf.as_mut(), &self.run_dir) {
+            let path = dir.join(ledger_bin(
+                &self.lp.name,
+                std::process::id(),
+                self.ledger_bins.len(),
+            ));
+            f.persist(&path, self.fault_base_ns)
+                .map_err(|e| NodeError::Setup {
+                    loop_name: self.lp.name.clone(),
+                    what: format!("ledger file {}: {e}", path.display()),
+                })?;
+            self.ledger_bins.push(path);
+        }
+        Ok(tf)
     }
 
     /// Keeps the ledger, arm and live-install handles of a port's faults.
@@ -515,6 +536,7 @@ pub fn run_node(
     let bus = Bus::new(&spec.run_id, &lp.name)?;
     let mut ctx = NodeContext::new(&bus, resolved, lp, kind);
     ctx.fault_base_ns = ctx_base(resolved, spec);
+    ctx.run_dir = Some(spec.run_dir.clone());
     let mut law = build(&mut ctx)?;
     let mut stats_pub =
         bus.publisher::<LoopStatsSnapshot>(&stats_topic(&lp.name), Qos::latest())?;
@@ -530,6 +552,7 @@ pub fn run_node(
     let inputs = std::mem::take(&mut ctx.inputs);
     let outputs = std::mem::take(&mut ctx.outputs);
     let ledgers = std::mem::take(&mut ctx.ledgers);
+    let ledger_bins = std::mem::take(&mut ctx.ledger_bins);
     let injected = std::mem::take(&mut ctx.injected);
     let arms = std::mem::take(&mut ctx.arms);
     let lives = std::mem::take(&mut ctx.lives);
@@ -782,6 +805,10 @@ pub fn run_node(
         faults: ledgers.iter().flat_map(|l| l()).collect(),
     };
     write_ledger(&spec.run_dir, &summary, ctx_base(resolved, spec))?;
+    // Written in full: the files that would have survived a kill are not needed.
+    for b in &ledger_bins {
+        let _ = std::fs::remove_file(b);
+    }
     write_loop_files(
         &spec.run_dir,
         &summary,
@@ -1075,6 +1102,12 @@ fn ctx_base(resolved: &Resolved, spec: &NodeSpec) -> u64 {
 /// Name of this loop instance's ledger file (the run's `ledger.csv` merges them).
 pub fn ledger_file(loop_name: &str, pid: u32) -> String {
     format!("{loop_name}.{pid}.ledger.csv")
+}
+
+/// Name of the `k`-th ledger file (one per faulted port) of this loop instance; a process
+/// that ends normally removes them, a killed one leaves them for the report.
+pub fn ledger_bin(loop_name: &str, pid: u32, k: usize) -> String {
+    format!("{loop_name}.{pid}.{k}.ledger.bin")
 }
 
 /// Header of the ledger files.

@@ -124,8 +124,44 @@ pub fn run_faults(run_dir: &Path, resolved: &Resolved) -> Vec<crate::fault::Faul
     faults
 }
 
-/// Merges the loops' ledger files into the run's `ledger.csv`, in time order. Returns the
-/// number of events, or None when no fault acted.
+/// The ledger files (`ledger::Mapping`) of loop instances that did not end normally (no
+/// `ledger.csv` part of their own): (loop, pid, records, time base [ns]). Unreadable files
+/// are skipped.
+fn leftover_ledgers(run_dir: &Path) -> Vec<(String, u32, Vec<crate::fault::FaultRecord>, u64)> {
+    let mut out = vec![];
+    let Ok(entries) = std::fs::read_dir(run_dir) else {
+        return out;
+    };
+    for e in entries.flatten() {
+        let path = e.path();
+        let Some(stem) = path
+            .file_name()
+            .and_then(|f| f.to_str())
+            .and_then(|f| f.strip_suffix(".ledger.bin"))
+        else {
+            continue;
+        };
+        // <loop>.<pid>.<k>
+        let mut parts = stem.rsplitn(3, '.');
+        let (Some(_k), Some(pid), Some(name)) = (parts.next(), parts.next(), parts.next()) else {
+            continue;
+        };
+        let Ok(pid) = pid.parse::<u32>() else {
+            continue;
+        };
+        if run_dir.join(crate::node::ledger_file(name, pid)).exists() {
+            continue;
+        }
+        if let Ok((recs, base)) = crate::ledger::read(&path) {
+            out.push((name.to_string(), pid, recs, base));
+        }
+    }
+    out
+}
+
+/// Merges the loops' ledger files into the run's `ledger.csv`, in time order, with the
+/// ledgers killed processes left behind. Returns the number of events, or None when no
+/// fault acted.
 pub fn merge_ledgers(run_dir: &Path) -> Result<Option<usize>, ReportError> {
     let mut rows: Vec<(f64, String)> = vec![];
     let entries = std::fs::read_dir(run_dir).map_err(|e| ReportError::Bad {
@@ -154,6 +190,26 @@ pub fn merge_ledgers(run_dir: &Path) -> Result<Option<usize>, ReportError> {
                 .and_then(|t| t.parse::<f64>().ok())
                 .unwrap_or(0.0);
             rows.push((t, line.to_string()));
+        }
+    }
+    for (name, _, recs, base) in leftover_ledgers(run_dir) {
+        any = true;
+        for r in &recs {
+            let who = if r.side == "receive" {
+                r.reader.as_str()
+            } else {
+                name.as_str()
+            };
+            for (t, seq) in &r.events {
+                let t_s = t.saturating_sub(base) as f64 * 1e-9;
+                rows.push((
+                    t_s,
+                    format!(
+                        "{t_s:.6},{},{},{},{},{who},{seq}",
+                        r.name, r.kind, r.topic, r.side
+                    ),
+                ));
+            }
         }
     }
     if !any {
@@ -459,7 +515,7 @@ pub fn build(
         process_events: events.to_vec(),
         ..Default::default()
     };
-    let ledgers: BTreeMap<String, Vec<crate::fault::FaultRecord>> = per_loop
+    let mut ledgers: BTreeMap<String, Vec<crate::fault::FaultRecord>> = per_loop
         .iter()
         .map(|(n, parts)| {
             (
@@ -468,6 +524,14 @@ pub fn build(
             )
         })
         .collect();
+    // Killed processes left their ledger files instead.
+    let leftovers = leftover_ledgers(run_dir);
+    for (name, _, recs, _) in &leftovers {
+        ledgers
+            .entry(name.clone())
+            .or_default()
+            .extend(recs.iter().cloned());
+    }
     for lp in &resolved.set.loops {
         let Some(mut parts) = per_loop.remove(&lp.name) else {
             report.warnings.push(format!(
@@ -564,10 +628,17 @@ pub fn build(
                     } else {
                         detected.join(", ")
                     },
-                    if l.faults_injected > 0 {
-                        format!(", and so is its fault ledger: its ports had injected faults into {} samples, missing from ledger.csv and the Faults table's counts", l.faults_injected)
-                    } else {
-                        String::new()
+                    match (
+                        l.faults_injected,
+                        leftovers.iter().any(|x| x.0 == lp.name && x.1 == e.pid),
+                    ) {
+                        (0, _) => String::new(),
+                        (n, true) => format!(
+                            "; its fault ledger ({n} samples faulted by its last snapshot) was recovered from its ledger file"
+                        ),
+                        (n, false) => format!(
+                            ", and so is its fault ledger: its ports had faulted {n} samples, missing from ledger.csv and the Faults table's counts"
+                        ),
                     }
                 ));
             }
