@@ -120,13 +120,7 @@ impl Mission {
 }
 
 fn segment_distance(p: DVec2, a: DVec2, b: DVec2) -> f64 {
-    let ab = b - a;
-    let t = if ab.length_squared() > 0.0 {
-        ((p - a).dot(ab) / ab.length_squared()).clamp(0.0, 1.0)
-    } else {
-        0.0
-    };
-    (a + ab * t - p).length()
+    flightloop_loops::laws::position::segment_distance(p.extend(0.0), a.extend(0.0), b.extend(0.0))
 }
 
 /// The legs with their fillet arcs sampled every 2 degrees, as the guidance flies them.

@@ -13,11 +13,11 @@ use flightloop_plant::fixedwing::FixedWing;
 use flightloop_plant::rotation::{euler_to_quat, quat_to_euler};
 use flightloop_plant::trim::{trim, TrimRequest};
 use flightloop_plant::Vehicle;
-use flightloop_runtime::bus::{Publisher, Subscriber};
+use flightloop_runtime::bus::{Publisher, Received, Subscriber};
 use flightloop_runtime::config::KindInfo;
 use flightloop_runtime::lockstep::time_ns;
 use flightloop_runtime::msg::{
-    ActuatorCommand, AttitudeSetpoint, Sensors, VehicleState, VelocitySetpoint,
+    ActuatorCommand, AttitudeSetpoint, Message, Sensors, VehicleState, VelocitySetpoint,
 };
 use flightloop_runtime::node::{Builder, Loop, NodeContext, NodeError};
 use flightloop_runtime::periodic::Release;
@@ -111,6 +111,27 @@ fn airplane(ctx: &NodeContext) -> Result<(Vehicle, FixedWing), NodeError> {
 }
 
 /// Airspeed from the airspeed sensor, or the ground speed when it has none [m/s].
+/// What a fixed-wing loop reads each release: state, setpoint, airspeed [m/s].
+type FwInputs<Sp> = (Received<VehicleState>, Received<Sp>, f64);
+
+/// The newest state and setpoint of a fixed-wing loop with the airspeed, read in that order;
+/// None until both state and setpoint have arrived.
+fn read_inputs<Sp: Message>(
+    state: &mut Subscriber<VehicleState>,
+    sp: &mut Subscriber<Sp>,
+    sensors: &mut Subscriber<Sensors>,
+    now: u64,
+) -> Result<Option<FwInputs<Sp>>, NodeError> {
+    let Some(s) = state.latest(now)? else {
+        return Ok(None);
+    };
+    let Some(g) = sp.latest(now)? else {
+        return Ok(None);
+    };
+    let va = airspeed(sensors, &s.sample, now)?;
+    Ok(Some((s, g, va)))
+}
+
 fn airspeed(
     sensors: &mut Subscriber<Sensors>,
     s: &VehicleState,
@@ -462,13 +483,10 @@ impl Loop for AutopilotNode {
 
     fn step(&mut self, _rel: &Release) -> Result<(), NodeError> {
         let now = time_ns();
-        let Some(s) = self.state.latest(now)? else {
+        let Some((s, g, va)) = read_inputs(&mut self.state, &mut self.sp, &mut self.sensors, now)?
+        else {
             return Ok(());
         };
-        let Some(g) = self.sp.latest(now)? else {
-            return Ok(());
-        };
-        let va = airspeed(&mut self.sensors, &s.sample, now)?;
         let stale = g.age_ns > self.sp.max_age_ns();
         let mut g = g.sample;
         if stale {
@@ -573,13 +591,10 @@ fn build_fw_velocity(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> 
 impl Loop for FwVelocityNode {
     fn step(&mut self, _rel: &Release) -> Result<(), NodeError> {
         let now = time_ns();
-        let Some(s) = self.state.latest(now)? else {
+        let Some((s, g, va)) = read_inputs(&mut self.state, &mut self.sp, &mut self.sensors, now)?
+        else {
             return Ok(());
         };
-        let Some(g) = self.sp.latest(now)? else {
-            return Ok(());
-        };
-        let va = airspeed(&mut self.sensors, &s.sample, now)?;
         let (g, s) = (g.sample, s.sample);
         let (_, _, psi) = quat_to_euler(s.attitude);
         let z_d = -g.altitude_m;
@@ -709,13 +724,11 @@ fn build_attitude(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
 impl Loop for FwAttitudeNode {
     fn step(&mut self, _rel: &Release) -> Result<(), NodeError> {
         let now = time_ns();
-        let Some(s) = self.state.latest(now)? else {
+        let Some((s, sp, va)) = read_inputs(&mut self.state, &mut self.sp, &mut self.sensors, now)?
+        else {
             return Ok(());
         };
-        let Some(sp) = self.sp.latest(now)? else {
-            return Ok(());
-        };
-        let va = airspeed(&mut self.sensors, &s.sample, now)?.max(10.0);
+        let va = va.max(10.0);
         let max_age = self.sp.max_age_ns();
         let (s, sp) = if sp.age_ns > max_age {
             // Failsafe: the autopilot is silent (dead, hung, its samples lost or bad): decay
@@ -932,13 +945,11 @@ fn build_servo(ctx: &mut NodeContext, lqg: bool) -> Result<Box<dyn Loop>, NodeEr
 impl Loop for LqrNode {
     fn step(&mut self, _rel: &Release) -> Result<(), NodeError> {
         let now = time_ns();
-        let Some(s) = self.state.latest(now)? else {
+        let Some((s, g, va)) = read_inputs(&mut self.state, &mut self.sp, &mut self.sensors, now)?
+        else {
             return Ok(());
         };
-        let Some(g) = self.sp.latest(now)? else {
-            return Ok(());
-        };
-        let va = airspeed(&mut self.sensors, &s.sample, now)?.max(10.0);
+        let va = va.max(10.0);
         let (s, g) = (s.sample, g.sample);
         let q_a = quat(s.attitude);
         let v_b = q_a.conjugate() * DVec3::from_array(s.velocity_ned);
@@ -1113,13 +1124,11 @@ fn build_hinf(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
 impl Loop for HinfNode {
     fn step(&mut self, _rel: &Release) -> Result<(), NodeError> {
         let now = time_ns();
-        let Some(s) = self.state.latest(now)? else {
+        let Some((s, sp, va)) = read_inputs(&mut self.state, &mut self.sp, &mut self.sensors, now)?
+        else {
             return Ok(());
         };
-        let Some(sp) = self.sp.latest(now)? else {
-            return Ok(());
-        };
-        let va = airspeed(&mut self.sensors, &s.sample, now)?.max(10.0);
+        let va = va.max(10.0);
         let (s, sp) = (s.sample, sp.sample);
         let (phi_d, theta_d, _) = quat_to_euler(sp.attitude);
         let (_, theta, psi) = quat_to_euler(s.attitude);

@@ -90,7 +90,7 @@ fn synthetic_set_runs_and_counts_add_up() {
     }
     assert_eq!(rep.loops.len(), 3);
     for (name, rate) in [("producer", 1000u64), ("relay", 500), ("consumer", 100)] {
-        let l = rep.loops.iter().find(|l| l.name == name).unwrap();
+        let l = loop_of(&rep, name);
         // The grid has exactly duration x rate releases; each is executed or counted skipped.
         assert_eq!(l.expected_releases, 3 * rate, "{name}");
         assert_eq!(l.releases + l.skipped, l.expected_releases, "{name}");
@@ -208,7 +208,7 @@ fn a_killed_child_is_reported_and_the_next_run_starts_cleanly() {
         rep.warnings
     );
     // The consumer lived on and saw its input go stale once the relay was gone.
-    let consumer = rep.loops.iter().find(|l| l.name == "consumer").unwrap();
+    let consumer = loop_of(&rep, "consumer");
     assert_eq!(consumer.exit, "end");
     assert!(consumer.inputs[0].stale > 0);
     // The killed process's shared memory was cleaned: no dead node is left.
@@ -357,8 +357,8 @@ fn a_data_triggered_loop_wakes_on_its_input() {
         dir.join("runs").to_str().unwrap(),
         "--json",
     ]);
-    let relay = rep.loops.iter().find(|l| l.name == "relay").unwrap();
-    let producer = rep.loops.iter().find(|l| l.name == "producer").unwrap();
+    let relay = loop_of(&rep, "relay");
+    let producer = loop_of(&rep, "producer");
     assert_eq!(relay.trigger, "data");
     assert_eq!(relay.skipped, 0);
     // Woken by the producer's samples (events may coalesce), not by its 500 Hz grid: more
@@ -469,8 +469,8 @@ fn the_plant_closes_a_loop_and_measures_end_to_end_latency() {
         runs.to_str().unwrap(),
         "--json",
     ]);
-    let plant = rep.loops.iter().find(|l| l.name == "plant").unwrap();
-    let hold = rep.loops.iter().find(|l| l.name == "hold").unwrap();
+    let plant = loop_of(&rep, "plant");
+    let hold = loop_of(&rep, "hold");
     let e2e = &plant.histograms["end_to_end"];
     // Every applied command has an end-to-end latency, and every command was applied once.
     assert_eq!(e2e.count as f64, plant.counters["commands_applied"]);
@@ -527,8 +527,8 @@ fn lockstep_runs_are_identical_and_hand_over_in_exactly_one_tick() {
         let runs = tmp(&format!("lockstep{i}"));
         let rep = run_report(&["run", cfg, "--runs-dir", runs.to_str().unwrap(), "--json"]);
         assert!(rep.lockstep && !rep.deadlines_met);
-        let plant = rep.loops.iter().find(|l| l.name == "plant").unwrap();
-        let hold = rep.loops.iter().find(|l| l.name == "hold").unwrap();
+        let plant = loop_of(&rep, "plant");
+        let hold = loop_of(&rep, "hold");
         // Every tick of 5 s at 1 kHz, every 250 Hz release: simulated time loses nothing.
         assert_eq!((plant.releases, plant.skipped), (5000, 0));
         assert_eq!((hold.releases, hold.skipped), (1250, 0));
@@ -577,7 +577,7 @@ fn lockstep_needs_a_master_at_the_base_rate() {
 fn the_quadrotor_mission_in_lockstep_reaches_every_waypoint() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let (rep, run_dir) = lockstep_run("quadrotor.toml", &[]);
-    let pos = rep.loops.iter().find(|l| l.name == "position").unwrap();
+    let pos = loop_of(&rep, "position");
     let n = pos.counters["waypoints"] as usize;
     assert_eq!(n, 5);
     assert_eq!(
@@ -635,7 +635,7 @@ fn the_quadrotor_mission_in_lockstep_reaches_every_waypoint() {
         assert!(bytes.starts_with(b"\x89PNG"), "{p} is a PNG");
     }
     // Ends hovering at the last waypoint (0, 0, -12): 12 m up, within a metre.
-    let plant = rep.loops.iter().find(|l| l.name == "plant").unwrap();
+    let plant = loop_of(&rep, "plant");
     assert!(
         (plant.counters["altitude_m"] - 12.0).abs() < 1.0,
         "{:?}",
@@ -654,7 +654,7 @@ fn the_quadrotor_mission_in_lockstep_reaches_every_waypoint() {
 fn the_mission_flown_on_the_estimate_passes_every_waypoint_in_truth() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let (rep, run_dir) = lockstep_run("quadrotor-estimator.toml", &[]);
-    let est = rep.loops.iter().find(|l| l.name == "estimator").unwrap();
+    let est = loop_of(&rep, "estimator");
     // 10 Hz GPS over 60 s (the first fix arrives after its 100 ms latency).
     assert!(
         (est.counters["gps_fixes"] - 599.0).abs() <= 2.0,
@@ -698,7 +698,7 @@ fn circle_errors(run_dir: &Path) -> (f64, f64, usize) {
 fn the_fixed_wing_holds_the_300_m_circle_in_light_turbulence() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let (rep, run_dir) = lockstep_run("fixedwing.toml", &[]);
-    let guidance = rep.loops.iter().find(|l| l.name == "guidance").unwrap();
+    let guidance = loop_of(&rep, "guidance");
     assert_eq!(
         guidance.counters["on_circle"], 1.0,
         "never reached the circle"
@@ -761,7 +761,7 @@ fn lqr_servo_tracks_altitude_and_airspeed_steps_with_zero_steady_state_error() {
 fn lqg_from_partial_measurements_is_stable_and_tracks() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let (rep, run_dir) = lockstep_run("fixedwing-lqg.toml", &[]);
-    let lqg = rep.loops.iter().find(|l| l.name == "lqg").unwrap();
+    let lqg = loop_of(&rep, "lqg");
     assert!(
         lqg.counters["estimator_pole_max_re"] < 0.0,
         "{:?}",
@@ -782,7 +782,7 @@ fn lqg_from_partial_measurements_is_stable_and_tracks() {
 fn the_h_infinity_pitch_loop_flies_the_circle() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let (rep, run_dir) = lockstep_run("fixedwing-hinf.toml", &[]);
-    let att = rep.loops.iter().find(|l| l.name == "attitude").unwrap();
+    let att = loop_of(&rep, "attitude");
     // The mixed-sensitivity design met its weights: gamma below 1 means |S| < 1/|W_s| and
     // |K S| < 1/|W_u| at every frequency (1.95-1.100).
     assert!(
@@ -900,7 +900,7 @@ fn phase_auto_sets_the_phase_from_the_warm_up_response_time() {
     let warm: Report =
         serde_json::from_str(&std::fs::read_to_string(warm_dir.join("report.json")).unwrap())
             .unwrap();
-    let plant = warm.loops.iter().find(|l| l.name == "plant").unwrap();
+    let plant = loop_of(&warm, "plant");
     assert_eq!(rep.auto_phases.len(), 1, "{:?}", rep.auto_phases);
     let a = &rep.auto_phases[0];
     assert_eq!(
@@ -932,6 +932,13 @@ fn input<'a>(
         .find(|l| l.name == loop_name)
         .and_then(|l| l.inputs.iter().find(|i| i.topic == topic))
         .unwrap_or_else(|| panic!("{loop_name} reads no {topic}"))
+}
+
+fn loop_of<'a>(rep: &'a Report, name: &str) -> &'a flightloop_runtime::report::LoopReport {
+    rep.loops
+        .iter()
+        .find(|l| l.name == name)
+        .unwrap_or_else(|| panic!("no loop {name} in the report"))
 }
 
 fn fault<'a>(rep: &'a Report, name: &str) -> &'a flightloop_runtime::report::FaultReport {
@@ -970,7 +977,7 @@ fn every_topic_fault_kind_is_detected_exactly_in_lockstep() {
         ],
     );
     // slow: every position release in [2, 7) s of simulated time, 50 Hz: exactly 250.
-    let pos = rep.loops.iter().find(|l| l.name == "position").unwrap();
+    let pos = loop_of(&rep, "position");
     assert_eq!(pos.counters["fault.releases_slowed"], 250.0);
     let injected = |name: &str| injected(&rep, name);
     // Readers that take every sample of their input (the plant at 1 kHz reads the 500 Hz
@@ -1014,7 +1021,7 @@ fn every_topic_fault_kind_is_detected_exactly_in_lockstep() {
     );
     // Out of range: every such command is dropped by the plant's input check (the sample
     // type's limits), none applied; the plant's own range check had nothing left to refuse.
-    let plant = rep.loops.iter().find(|l| l.name == "plant").unwrap();
+    let plant = loop_of(&rep, "plant");
     assert_eq!(cmd.out_of_range, injected("motor-out-of-range"));
     assert!(fault(&rep, "motor-out-of-range")
         .verdict
@@ -1234,7 +1241,7 @@ fn every_topic_fault_kind_on_the_receiving_side_reaches_only_its_reader() {
     }
     // The undetectable ones are bounded in the closed loop instead: no NaN reached the
     // vehicle, it stayed above 9 m (it starts at 10 m and climbs) and within 35 deg of level.
-    let plant = rep.loops.iter().find(|l| l.name == "plant").unwrap();
+    let plant = loop_of(&rep, "plant");
     assert!(
         plant.counters["envelope.altitude_m.min"] > 9.0,
         "{:?}",
@@ -1300,7 +1307,7 @@ fn a_killed_loop_restarts_and_a_hung_one_is_caught_by_its_consumers() {
         String::from_utf8_lossy(&out.stderr)
     );
     let rep = report_of(&out);
-    let att = rep.loops.iter().find(|l| l.name == "attitude").unwrap();
+    let att = loop_of(&rep, "attitude");
     assert_eq!(att.instances, 2, "{:?}", rep.process_events);
     // The killed instance's fault ledger (duplicates it had injected into the actuator
     // commands, harmless on the latest-value topic) survived it in its ledger file: the
@@ -1371,7 +1378,7 @@ fn a_killed_loop_restarts_and_a_hung_one_is_caught_by_its_consumers() {
     );
     let fs = att.counters["failsafe_releases"];
     assert!(fs > 0.0 && fs < 2.0 * 500.0, "failsafe releases {fs}");
-    let vel = rep.loops.iter().find(|l| l.name == "velocity").unwrap();
+    let vel = loop_of(&rep, "velocity");
     assert_eq!(vel.exit, "end");
     assert!(
         vel.skipped >= 40,
@@ -1384,7 +1391,7 @@ fn a_killed_loop_restarts_and_a_hung_one_is_caught_by_its_consumers() {
         .iter()
         .any(|e| e.what == "fault hog: CPU hog on core 1 for 0.3 s"));
     // The vehicle stayed in its envelope.
-    let plant = rep.loops.iter().find(|l| l.name == "plant").unwrap();
+    let plant = loop_of(&rep, "plant");
     assert!(
         plant.counters["envelope.altitude_m.min"] > 3.0,
         "{:?}",
@@ -1588,7 +1595,7 @@ fn airplane_velocity_control_flies_the_mission() {
     assert!(alt.rms < 1.0 && alt.max < 3.0, "{alt:?}");
     let va = metric("velocity", "airspeed_error_mps");
     assert!(va.rms < 1.0, "{va:?}");
-    let plant = rep.loops.iter().find(|l| l.name == "plant").unwrap();
+    let plant = loop_of(&rep, "plant");
     assert_eq!(plant.counters["failsafe_releases"], 0.0);
 }
 
@@ -1625,7 +1632,7 @@ fn the_fixed_wing_circles_on_its_failsafe_while_the_guidance_is_silent() {
     // The last setpoint before the silence is from 39.98 s; it is stale once older than its
     // max age of 60 ms (three 50 Hz periods), from the 40.05 s release, until the first one
     // after the silence is visible, after the 60.00 s release: 1996 releases, to the release.
-    let ap = rep.loops.iter().find(|l| l.name == "autopilot").unwrap();
+    let ap = loop_of(&rep, "autopilot");
     assert_eq!(
         ap.counters["failsafe_releases"], 1996.0,
         "{:?}",
@@ -1640,7 +1647,7 @@ fn the_fixed_wing_circles_on_its_failsafe_while_the_guidance_is_silent() {
         .find(|t| t.loop_name == "autopilot" && t.name == "altitude_error_m")
         .unwrap();
     assert!(alt.max < 5.0, "{alt:?}");
-    let plant = rep.loops.iter().find(|l| l.name == "plant").unwrap();
+    let plant = loop_of(&rep, "plant");
     assert!(
         plant.counters["envelope.altitude_m.min"] > 95.0,
         "{:?}",
@@ -1662,7 +1669,7 @@ fn the_fixed_wing_attitude_loop_decays_a_silent_setpoint_to_wings_level() {
     // age of 30 ms (three 100 Hz periods) from the 40.022 s release of the 500 Hz attitude
     // loop, until the first one after the silence is visible, after the 45.000 s release:
     // (45.000 - 40.022) / 0.002 + 1 = 2490 releases.
-    let att = rep.loops.iter().find(|l| l.name == "attitude").unwrap();
+    let att = loop_of(&rep, "attitude");
     assert_eq!(
         att.counters["failsafe_releases"], 2490.0,
         "{:?}",
@@ -1698,7 +1705,7 @@ fn the_fixed_wing_attitude_loop_decays_a_silent_setpoint_to_wings_level() {
             .to_degrees();
         assert!(phi.abs() < 5.0, "bank {phi} deg at {} s", row[0]);
     }
-    let plant = rep.loops.iter().find(|l| l.name == "plant").unwrap();
+    let plant = loop_of(&rep, "plant");
     assert_eq!(plant.counters["failsafe_releases"], 0.0);
     assert!(
         plant.counters["envelope.altitude_m.min"] > 95.0,

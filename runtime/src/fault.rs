@@ -52,6 +52,12 @@ pub const TOPIC_KINDS: [&str; 14] = [
     "noise",
     "scale",
 ];
+/// Kinds that act on a float field (`field`).
+pub const FIELD_KINDS: [&str; 7] = ["nan", "inf", "set", "add", "ramp", "noise", "scale"];
+/// Field kinds that take a `value`: the sample stays finite, so only a range check can see
+/// them.
+pub const VALUE_KINDS: [&str; 5] = ["set", "add", "ramp", "noise", "scale"];
+
 /// Distributions of a delay's jitter (`FaultParams::jitter_dist` is the index).
 pub const JITTERS: [&str; 3] = ["uniform", "normal", "exponential"];
 
@@ -197,13 +203,11 @@ impl FaultConfig {
                 p.push(format!("{at}.probability: {pr} is outside 0..1"));
             }
         }
-        let needs_field = ["nan", "inf", "set", "add", "ramp", "noise", "scale"].contains(&k);
+        let needs_field = FIELD_KINDS.contains(&k);
         if needs_field && self.field.is_none() {
             p.push(format!("{at}.field: a {k} fault needs the float field it acts on, e.g. field = \"position_ned[2]\""));
         }
-        if ["set", "add", "ramp", "noise", "scale"].contains(&k)
-            && !self.value.is_some_and(f64::is_finite)
-        {
+        if VALUE_KINDS.contains(&k) && !self.value.is_some_and(f64::is_finite) {
             p.push(format!("{at}.value: a {k} fault needs a finite value"));
         }
         if k == "delay" && !self.delay_ms.is_some_and(|d| d.is_finite() && d > 0.0) {
@@ -444,14 +448,19 @@ impl FaultParams {
         c.loss_good = self.loss_good;
     }
 
+    /// The kind's name (the last kind for an index out of range: callers check it).
+    pub fn name(&self) -> &'static str {
+        TOPIC_KINDS[self.kind.min(TOPIC_KINDS.len() - 1)]
+    }
+
     /// True when the kind acts on a float field.
     pub fn has_field(&self) -> bool {
-        self.kind >= 7
+        FIELD_KINDS.contains(&self.name())
     }
 
     fn op(&self) -> Op {
         let (i, v) = (self.field, self.value);
-        match TOPIC_KINDS[self.kind.min(TOPIC_KINDS.len() - 1)] {
+        match self.name() {
             "drop" => Op::Drop,
             "burst" => Op::Burst {
                 bad: false,
@@ -546,7 +555,7 @@ impl Active {
     ) -> Self {
         Active {
             op: p.op(),
-            kind: TOPIC_KINDS[p.kind.min(TOPIC_KINDS.len() - 1)],
+            kind: p.name(),
             index,
             name,
             free: false,
@@ -620,7 +629,7 @@ impl<T: Message> TopicFaults<T> {
                     )
                 })?;
             }
-            if params.kind == 6 && core::mem::size_of::<T>() <= HEADER_BYTES {
+            if params.name() == "corrupt" && core::mem::size_of::<T>() <= HEADER_BYTES {
                 return Err(format!(
                     "fault {:?}: {} has no payload to corrupt",
                     f.label(),
@@ -701,7 +710,7 @@ impl<T: Message> TopicFaults<T> {
         }
         let fits = p.kind < TOPIC_KINDS.len()
             && (!p.has_field() || p.field < T::FLOAT_WORDS)
-            && (p.kind != 6 || core::mem::size_of::<T>() > HEADER_BYTES)
+            && (p.name() != "corrupt" || core::mem::size_of::<T>() > HEADER_BYTES)
             && (0.0..=1.0).contains(&p.probability);
         if !fits {
             return false;
@@ -712,15 +721,15 @@ impl<T: Message> TopicFaults<T> {
         if let Some(m) = a.mirror {
             let mut name = [0u8; 24];
             let n = crate::ledger::live_name(index - self.configured, &mut name);
-            m.set_name(&name[..n], TOPIC_KINDS[p.kind]);
+            m.set_name(&name[..n], p.name());
         }
-        if TOPIC_KINDS[p.kind] == "freeze" && !self.has_freeze {
+        if p.name() == "freeze" && !self.has_freeze {
             // Replays start from the next sample, not one from before the request.
             self.has_freeze = true;
             self.last_sent = None;
         }
         a.op = p.op();
-        a.kind = TOPIC_KINDS[p.kind];
+        a.kind = p.name();
         a.index = index;
         a.free = false;
         a.start_ns = start_ns;

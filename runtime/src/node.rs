@@ -75,7 +75,7 @@ fn detectors_for(
             .iter()
             .position(|x| *x == n)
             .map(stats::Detect::from_index),
-        None if ["set", "add", "ramp", "noise", "scale"].contains(&kind)
+        None if crate::fault::VALUE_KINDS.contains(&kind)
             && limits
                 .iter()
                 .any(|&(a, n, _, _)| field >= a && field < a + n) =>
@@ -344,7 +344,7 @@ impl<'a> NodeContext<'a> {
             .get(port)
             .map(|us| us * 1000)
             .unwrap_or(producer.saturating_mul(3));
-        let sub = self
+        let mut sub = self
             .bus
             .subscriber::<T>(&topic, self.qos(&topic), max_age_ns)?;
         if self.lp.trigger.as_deref() == Some(port) {
@@ -355,7 +355,6 @@ impl<'a> NodeContext<'a> {
         }
         let (decl, _) = self.decl(port, true)?;
         self.check_type::<T>(decl)?;
-        let mut sub = sub;
         // Limits: the sample type's, then the config's for this input.
         let mut limits =
             crate::msg::resolve_limits(T::NAME, T::FIELDS, T::LIMITS).map_err(|what| {
@@ -592,7 +591,7 @@ pub fn run_node(
     let mut next_snapshot = first_release + SNAPSHOT_PERIOD_NS;
     let mut stop_cmd = false;
     let mut snap = LoopStatsSnapshot::default();
-    let (mut live_requests, mut live_refused) = (0u64, 0u64);
+    let (mut live_requests, mut live_refused, mut live_seen) = (0u64, 0u64, 0u64);
     let me = crate::msg::source_id(&lp.name);
 
     // Every process of the run set up its ports during the start-up time; connect to their
@@ -634,10 +633,19 @@ pub fn run_node(
                     for arm in &arms {
                         arm(c.fault_id as usize, start, end);
                     }
-                    // An armed delay's own delay is not known here: the grace covers it.
+                    let delay_ns = resolved
+                        .set
+                        .faults
+                        .get(c.fault_id as usize)
+                        .map_or(0.0, |f| {
+                            (f.delay_ms.unwrap_or(0.0) + f.jitter_ms.unwrap_or(0.0)) * 1e6
+                        }) as u64;
                     for i in &inputs {
-                        i.borrow_mut()
-                            .restart_watch(c.fault_id as usize, start, watch_end(end, 0));
+                        i.borrow_mut().restart_watch(
+                            c.fault_id as usize,
+                            start,
+                            watch_end(end, delay_ns),
+                        );
                     }
                 }
                 ControlKind::FaultOff => {
@@ -655,9 +663,14 @@ pub fn run_node(
                     for live in &lives {
                         installed |= live(&c, &params, start, end);
                     }
-                    live_requests += 1;
-                    if !installed {
-                        live_refused += 1;
+                    // `inject` sends each request a few times: count it once.
+                    let bit = 1u64 << ((c.fault_id as usize - n_config) % 64);
+                    if live_seen & bit == 0 {
+                        live_seen |= bit;
+                        live_requests += 1;
+                        if !installed {
+                            live_refused += 1;
+                        }
                     }
                     let kind = crate::fault::TOPIC_KINDS
                         .get(c.fault_kind as usize)
@@ -1113,6 +1126,35 @@ pub fn ledger_bin(loop_name: &str, pid: u32, k: usize) -> String {
 /// Header of the ledger files.
 pub const LEDGER_HEADER: &str = "t_s,fault,kind,topic,side,port_of,seq";
 
+/// The rows of `ledger.csv` for the records of loop `loop_name`'s ports, with their times
+/// [s after `base_ns`]: one row per sample a fault acted on.
+pub fn ledger_rows(
+    loop_name: &str,
+    recs: &[crate::fault::FaultRecord],
+    base_ns: u64,
+) -> Vec<(f64, String)> {
+    let mut out = vec![];
+    for r in recs {
+        // The port that injected: the reader's on the receive side, else this loop's.
+        let who = if r.side == "receive" {
+            r.reader.as_str()
+        } else {
+            loop_name
+        };
+        for (t, seq) in &r.events {
+            let t_s = t.saturating_sub(base_ns) as f64 * 1e-9;
+            out.push((
+                t_s,
+                format!(
+                    "{t_s:.6},{},{},{},{},{who},{seq}",
+                    r.name, r.kind, r.topic, r.side
+                ),
+            ));
+        }
+    }
+    out
+}
+
 /// Writes every event of this instance's fault ledgers: one row per sample a fault acted on.
 fn write_ledger(dir: &Path, summary: &LoopSummary, base_ns: u64) -> Result<(), NodeError> {
     if summary.faults.is_empty() {
@@ -1120,24 +1162,9 @@ fn write_ledger(dir: &Path, summary: &LoopSummary, base_ns: u64) -> Result<(), N
     }
     let mut out = String::from(LEDGER_HEADER);
     out.push('\n');
-    for r in &summary.faults {
-        let who = if r.side == "receive" {
-            r.reader.as_str()
-        } else {
-            summary.name.as_str()
-        };
-        for (t, seq) in &r.events {
-            out.push_str(&format!(
-                "{:.6},{},{},{},{},{},{}\n",
-                t.saturating_sub(base_ns) as f64 * 1e-9,
-                r.name,
-                r.kind,
-                r.topic,
-                r.side,
-                who,
-                seq
-            ));
-        }
+    for (_, row) in ledger_rows(&summary.name, &summary.faults, base_ns) {
+        out.push_str(&row);
+        out.push('\n');
     }
     let path = dir.join(ledger_file(&summary.name, summary.pid));
     std::fs::write(&path, out).map_err(|source| {

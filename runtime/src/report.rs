@@ -194,23 +194,7 @@ pub fn merge_ledgers(run_dir: &Path) -> Result<Option<usize>, ReportError> {
     }
     for (name, _, recs, base) in leftover_ledgers(run_dir) {
         any = true;
-        for r in &recs {
-            let who = if r.side == "receive" {
-                r.reader.as_str()
-            } else {
-                name.as_str()
-            };
-            for (t, seq) in &r.events {
-                let t_s = t.saturating_sub(base) as f64 * 1e-9;
-                rows.push((
-                    t_s,
-                    format!(
-                        "{t_s:.6},{},{},{},{},{who},{seq}",
-                        r.name, r.kind, r.topic, r.side
-                    ),
-                ));
-            }
-        }
+        rows.extend(crate::node::ledger_rows(&name, &recs, base));
     }
     if !any {
         return Ok(None);
@@ -321,7 +305,6 @@ fn fault_reports(
                         .filter(|r| if r.4 { r.2.is_some() } else { r.3 > 0 })
                         .map(|r| r.1.as_str())
                         .collect();
-                    fired.dedup();
                     fired.sort_unstable();
                     fired.dedup();
                     let detected = !fired.is_empty();

@@ -79,14 +79,7 @@ impl Position {
         if self.active == 0 {
             return (b - p).length();
         }
-        let a = self.waypoints[self.active - 1];
-        let ab = b - a;
-        let t = if ab.length_squared() > 0.0 {
-            ((p - a).dot(ab) / ab.length_squared()).clamp(0.0, 1.0)
-        } else {
-            0.0
-        };
-        (a + ab * t - p).length()
+        segment_distance(p, self.waypoints[self.active - 1], b)
     }
 
     /// Velocity setpoint for position `p`; switches to the next waypoint when within the
@@ -107,6 +100,17 @@ impl Position {
         };
         DVec3::new(h.x, h.y, v.z.clamp(-self.v_max_z, self.v_max_z))
     }
+}
+
+/// Distance from `p` to the segment from `a` to `b` (to `a` when they coincide) [m].
+pub fn segment_distance(p: DVec3, a: DVec3, b: DVec3) -> f64 {
+    let ab = b - a;
+    let t = if ab.length_squared() > 0.0 {
+        ((p - a).dot(ab) / ab.length_squared()).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    (a + ab * t - p).length()
 }
 
 #[cfg(test)]
