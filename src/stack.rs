@@ -44,7 +44,7 @@ pub(crate) fn msg_of(port: &str) -> Option<flightloop_runtime::msg::MsgInfo> {
         ActuatorCommand, AttitudeSetpoint, PathSetpoint, Sensors, VehicleState, VelocitySetpoint,
     };
     match port {
-        "state" | "estimate" => Some(MsgInfo::of::<VehicleState>()),
+        "state" | "estimate" | "truth" => Some(MsgInfo::of::<VehicleState>()),
         "sensors" => Some(MsgInfo::of::<Sensors>()),
         "velocity_sp" | "guidance_sp" => Some(MsgInfo::of::<VelocitySetpoint>()),
         "attitude_sp" => Some(MsgInfo::of::<AttitudeSetpoint>()),
@@ -408,19 +408,14 @@ fn build_attitude(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
     };
     let wn: f64 = ctx.param("wn", 12.0)?;
     let zeta: f64 = ctx.param("zeta", 0.8)?;
-    // vec(q_e) ~ theta / 2: the gain on it is 2 wn^2 for a natural frequency wn in angle.
-    let kp = match law {
-        AttitudeLaw::Angle => wn * wn,
-        _ => 2.0 * wn * wn,
-    };
     let r = &quad.p.rotors;
     Ok(Box::new(AttitudeNode {
-        law: Attitude {
+        law: Attitude::tuned(
             law,
-            kp: DVec3::splat(kp),
-            kd: DVec3::splat(2.0 * zeta * wn),
-            max_accel: DVec3::splat(ctx.param("max_accel", 60.0)?),
-        },
+            DVec3::splat(wn),
+            zeta,
+            DVec3::splat(ctx.param("max_accel", 60.0)?),
+        ),
         thrust_max: 4.0 * r.motor_constant * r.max_rot_velocity * r.max_rot_velocity,
         quad,
         state: ctx.input("state")?,

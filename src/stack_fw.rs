@@ -8,13 +8,15 @@
 use crate::stack::{perr, port};
 use flightloop_loops::laws::airplane::{AirplaneGains, AirplaneVelocity};
 use flightloop_loops::laws::attitude::{quat, Attitude, AttitudeLaw};
+use flightloop_loops::laws::estimator::AttitudeFilter;
 use flightloop_loops::laws::l1::{Fillet, L1};
+use flightloop_loops::laws::servo::{LqrServo, Observer};
 use flightloop_plant::fixedwing::FixedWing;
 use flightloop_plant::rotation::{euler_to_quat, quat_to_euler};
 use flightloop_plant::trim::{trim, TrimRequest};
 use flightloop_plant::Vehicle;
 use flightloop_runtime::bus::{Publisher, Received, Subscriber};
-use flightloop_runtime::config::KindInfo;
+use flightloop_runtime::config::{KindInfo, PortDecl};
 use flightloop_runtime::lockstep::time_ns;
 use flightloop_runtime::msg::{
     ActuatorCommand, AttitudeSetpoint, Message, Sensors, VehicleState, VelocitySetpoint,
@@ -67,7 +69,7 @@ pub fn kinds() -> Vec<(KindInfo, Builder)> {
         (
             KindInfo {
                 name: "fw.lqr",
-                description: "longitudinal LQR-servo on airspeed and altitude (1.76-1.82, Bryson's rule), designed at start-up from the trim linearisation; lateral by the quaternion law (params: vehicle, va_trim, x_max, xi_max, u_max, rho, wn_roll, wn_yaw, zeta)",
+                description: "longitudinal LQR-servo on airspeed and altitude (1.76-1.82, Bryson's rule) about the trim, designed at start-up from the trim linearisation, the reference through the integrators (feedforward = true adds it to the state error); lateral by the quaternion law (params: vehicle, va_trim, x_max, xi_max, u_max, rho, wn_roll, wn_yaw, zeta, feedforward)",
                 inputs: vec![port("state", "state", false), port("sensors", "sensors", false), port("guidance_sp", "guidance_sp", false)],
                 outputs: vec![port("actuators", "actuators", true)],
             },
@@ -76,8 +78,8 @@ pub fn kinds() -> Vec<(KindInfo, Builder)> {
         (
             KindInfo {
                 name: "fw.lqg",
-                description: "fw.lqr with the state estimated by a Kalman filter from partial measurements (airspeed, altitude, pitch rate) (1.86-1.94) (params: those of fw.lqr, plus sigma_w, sigma_va, sigma_h, sigma_q)",
-                inputs: vec![port("state", "state", false), port("sensors", "sensors", false), port("guidance_sp", "guidance_sp", false)],
+                description: "LQG (1.90-1.94): the fw.lqr regulator on a Kalman estimate from the sensor sample alone (airspeed, baro altitude, pitch rate; attitude for the lateral law from gyro, accelerometer and magnetometer); the optional input truth (topic state) only books the estimation error (params: those of fw.lqr, plus sigma_w, sigma_va, sigma_h, sigma_q, kp_att, ki_att)",
+                inputs: vec![PortDecl { optional: true, ..port("truth", "state", false) }, port("sensors", "sensors", false), port("guidance_sp", "guidance_sp", false)],
                 outputs: vec![port("actuators", "actuators", true)],
             },
             build_lqg as Builder,
@@ -698,12 +700,7 @@ fn build_attitude(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
     let zeta: f64 = ctx.param("zeta", 0.8)?;
     let ki: f64 = ctx.param("ki", 1.0)?;
     Ok(Box::new(FwAttitudeNode {
-        law: Attitude {
-            law: AttitudeLaw::Angle,
-            kp: wn * wn,
-            kd: wn * 2.0 * zeta,
-            max_accel: DVec3::splat(200.0),
-        },
+        law: Attitude::tuned(AttitudeLaw::Angle, wn, zeta, DVec3::splat(200.0)),
         ki: wn * wn * ki,
         integral: DVec3::ZERO,
         dt: 1.0 / ctx.lp.rate_hz as f64,
@@ -786,44 +783,56 @@ impl Loop for FwAttitudeNode {
     }
 }
 
-/// Longitudinal LQR-servo (airspeed, altitude) with the lateral attitude law.
+/// Longitudinal LQR-servo (airspeed, altitude) with the lateral attitude law; as `fw.lqg`
+/// the regulator acts on a Kalman estimate built from the sensor sample alone.
 pub struct LqrNode {
-    /// Gains on the deviations (u - V_ref, alpha - alpha0, q, theta - theta0, h - h_ref).
-    k: [[f64; 5]; 2],
-    /// Gains on the integrators of (V_ref - u, h_ref - h).
-    k_i: [[f64; 2]; 2],
-    x_i: [f64; 2],
+    /// u = u_trim - K dx - K_I x_I about the trim (1.82); dx = (u - U0, alpha - alpha0, q,
+    /// theta - theta0, h - h0).
+    servo: LqrServo<5, 2, 2>,
+    trim_va: f64,
     alpha0: f64,
     theta0: f64,
-    trim_dt: f64,
-    trim_de: f64,
+    /// The altitude of the linearisation: the one measured at the first release [m] (the
+    /// dynamics do not depend on it; the integrators take the reference from there).
+    h0: Option<f64>,
     lateral: Attitude,
     fw: FixedWing,
     dt: f64,
-    state: Subscriber<VehicleState>,
+    /// fw.lqr: the measured state. fw.lqg: the truth, read only to book the estimation
+    /// error; nothing of it reaches the command.
+    state: Option<Subscriber<VehicleState>>,
     sensors: Subscriber<Sensors>,
     sp: Subscriber<VelocitySetpoint>,
     out: Publisher<ActuatorCommand>,
     saturations: u64,
-    /// LQG: the Kalman filter on the deviations from trim.
-    kf: Option<Kalman>,
-    trim_va: f64,
-    trim_h: f64,
+    lqg: Option<Box<Lqg>>,
     err_alt: ErrorStat,
     err_va: ErrorStat,
 }
 
-/// Continuous Kalman filter of the longitudinal model, stepped by Euler at the loop rate:
-/// xh' = A xh + B du + L (y - C xh) (1.83), y = (Va, h, q) deviations.
-pub struct Kalman {
-    a: nalgebra::SMatrix<f64, 5, 5>,
-    b: nalgebra::SMatrix<f64, 5, 2>,
-    c: nalgebra::SMatrix<f64, 3, 5>,
-    l: nalgebra::SMatrix<f64, 5, 3>,
-    xh: nalgebra::SVector<f64, 5>,
+/// What `fw.lqg` estimates from the sensors: the longitudinal deviations by a Kalman filter
+/// on (airspeed, baro altitude, pitch rate) (1.86-1.89), the attitude for the lateral law by
+/// the complementary filter on gyro, accelerometer and magnetometer.
+pub struct Lqg {
+    kf: Observer<5, 2, 3>,
+    att: AttitudeFilter,
+    aligned: bool,
+    /// The input deviation applied at the previous release (what the plant flew since).
+    du: nalgebra::Vector2<f64>,
     /// Largest real part of the designed estimator poles.
     pole_max_re: f64,
+    /// x_hat - x per longitudinal state, against the truth when the loop set has it.
+    est_err: [ErrorStat; 5],
 }
+
+/// Names of the estimation-error metrics of `fw.lqg`, in the order of dx.
+const EST_ERR: [&str; 5] = [
+    "estimate_error_u_mps",
+    "estimate_error_alpha_rad",
+    "estimate_error_q_radps",
+    "estimate_error_theta_rad",
+    "estimate_error_h_m",
+];
 
 fn build_lqg(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
     build_servo(ctx, true)
@@ -833,29 +842,56 @@ fn build_lqr(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
     build_servo(ctx, false)
 }
 
+/// The longitudinal model of the servo: (u, alpha, q, theta) of the trim linearisation with
+/// the altitude appended, h' = U0 (theta - alpha) for small angles; inputs (delta_t, delta_e).
+fn servo_model(
+    ctx: &NodeContext,
+    v: &Vehicle,
+    va: f64,
+) -> Result<
+    (
+        flightloop_plant::trim::Trim,
+        nalgebra::DMatrix<f64>,
+        nalgebra::DMatrix<f64>,
+    ),
+    NodeError,
+> {
+    use nalgebra::DMatrix;
+    let t = trim(v, &TrimRequest::level(va)).map_err(|e| perr(ctx, "va_trim", e.to_string()))?;
+    let lin = flightloop_plant::linear::linearize(v, &t);
+    let mut a = DMatrix::zeros(5, 5);
+    a.view_mut((0, 0), (4, 4)).copy_from(&lin.longitudinal.a());
+    a[(4, 1)] = -va;
+    a[(4, 3)] = va;
+    let mut b = DMatrix::zeros(5, 2);
+    b.view_mut((0, 0), (4, 2)).copy_from(&lin.longitudinal.b());
+    Ok((t, a, b))
+}
+
 fn build_servo(ctx: &mut NodeContext, lqg: bool) -> Result<Box<dyn Loop>, NodeError> {
     use flightloop_loops::design::lqr::{bryson, lqr_servo};
-    use nalgebra::DMatrix;
+    use nalgebra::{DMatrix, SMatrix, Vector2};
     let mut known = vec![
-        "vehicle", "va_trim", "x_max", "xi_max", "u_max", "rho", "wn_roll", "wn_yaw", "zeta",
+        "vehicle",
+        "va_trim",
+        "x_max",
+        "xi_max",
+        "u_max",
+        "rho",
+        "wn_roll",
+        "wn_yaw",
+        "zeta",
+        "feedforward",
     ];
     if lqg {
-        known.extend(["sigma_w", "sigma_va", "sigma_h", "sigma_q"]);
+        known.extend([
+            "sigma_w", "sigma_va", "sigma_h", "sigma_q", "kp_att", "ki_att",
+        ]);
     }
     ctx.known_params(&known)?;
     let (v, fw) = airplane(ctx)?;
     let va: f64 = ctx.param("va_trim", 25.0)?;
-    let t = trim(&v, &TrimRequest::level(va)).map_err(|e| perr(ctx, "va_trim", e.to_string()))?;
-    let lin = flightloop_plant::linear::linearize(&v, &t);
-    let a4 = lin.longitudinal.a();
-    let b4 = lin.longitudinal.b(); // inputs (delta_t, delta_e)
-                                   // Altitude appended: h' = U0 (theta - alpha) for small angles.
-    let mut a = DMatrix::zeros(5, 5);
-    a.view_mut((0, 0), (4, 4)).copy_from(&a4);
-    a[(4, 1)] = -va;
-    a[(4, 3)] = va;
-    let mut b = DMatrix::zeros(5, 2);
-    b.view_mut((0, 0), (4, 2)).copy_from(&b4);
+    let (t, a, b) = servo_model(ctx, &v, va)?;
     let cy = DMatrix::from_row_slice(2, 5, &[1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]);
     let x_max: Vec<f64> = ctx.param("x_max", vec![2.0, 0.1, 0.5, 0.2, 5.0])?;
     let xi_max: Vec<f64> = ctx.param("xi_max", vec![5.0, 20.0])?;
@@ -869,9 +905,22 @@ fn build_servo(ctx: &mut NodeContext, lqg: bool) -> Result<Box<dyn Loop>, NodeEr
         bryson(&all, &u_max, None, None, rho).map_err(|e| perr(ctx, "x_max", e.to_string()))?;
     let (k, ki, _) = lqr_servo(&a, &b, &cy, &q, &r)
         .map_err(|e| perr(ctx, "x_max", format!("LQR-servo design failed: {e}")))?;
-    let kf = if lqg {
+    let m = fw.p.actuators.max_deflection_rad;
+    let servo = LqrServo {
+        k: SMatrix::from_fn(|i, j| k[(i, j)]),
+        k_i: SMatrix::from_fn(|i, j| ki[(i, j)]),
+        x_i: Vector2::zeros(),
+        // Inputs (delta_t, delta_e); the trim's input vector is (delta_e, delta_a, delta_r,
+        // delta_t).
+        u_trim: Vector2::new(t.input[3], t.input[0]),
+        u_min: Vector2::new(0.0, -m),
+        u_max: Vector2::new(1.0, m),
+        feedforward: ctx.param("feedforward", false)?,
+    };
+    let lqg = if lqg {
         use flightloop_loops::design::lqr::lqe;
-        // Measured: airspeed (the model's u), altitude and pitch rate; alpha and theta are not.
+        // Measured: airspeed (the model's u), baro altitude and pitch rate; alpha and theta
+        // are not.
         let c = DMatrix::from_row_slice(
             3,
             5,
@@ -895,14 +944,24 @@ fn build_servo(ctx: &mut NodeContext, lqg: bool) -> Result<Box<dyn Loop>, NodeEr
             .iter()
             .map(|p| p.re)
             .fold(f64::NEG_INFINITY, f64::max);
-        Some(Kalman {
-            a: nalgebra::SMatrix::<f64, 5, 5>::from_fn(|i, j| a[(i, j)]),
-            b: nalgebra::SMatrix::<f64, 5, 2>::from_fn(|i, j| b[(i, j)]),
-            c: nalgebra::SMatrix::<f64, 3, 5>::from_fn(|i, j| c[(i, j)]),
-            l: nalgebra::SMatrix::<f64, 5, 3>::from_fn(|i, j| e.l[(i, j)]),
-            xh: nalgebra::SVector::<f64, 5>::zeros(),
+        Some(Box::new(Lqg {
+            kf: Observer {
+                a: SMatrix::from_fn(|i, j| a[(i, j)]),
+                b: SMatrix::from_fn(|i, j| b[(i, j)]),
+                c: SMatrix::from_fn(|i, j| c[(i, j)]),
+                l: SMatrix::from_fn(|i, j| e.l[(i, j)]),
+                xh: nalgebra::SVector::zeros(),
+            },
+            att: AttitudeFilter::new(
+                ctx.param("kp_att", 2.0)?,
+                ctx.param("ki_att", 0.5)?,
+                60f64.to_radians(),
+            ),
+            aligned: false,
+            du: Vector2::zeros(),
             pole_max_re,
-        })
+            est_err: Default::default(),
+        }))
     } else {
         None
     };
@@ -910,99 +969,179 @@ fn build_servo(ctx: &mut NodeContext, lqg: bool) -> Result<Box<dyn Loop>, NodeEr
     let wn_yaw: f64 = ctx.param("wn_yaw", 4.0)?;
     let zeta: f64 = ctx.param("zeta", 0.8)?;
     let wn = DVec3::new(wn_roll, 0.0, wn_yaw);
+    let state = if lqg.is_some() {
+        ctx.input_opt("truth")?
+    } else {
+        Some(ctx.input("state")?)
+    };
     Ok(Box::new(LqrNode {
-        k: [
-            [k[(0, 0)], k[(0, 1)], k[(0, 2)], k[(0, 3)], k[(0, 4)]],
-            [k[(1, 0)], k[(1, 1)], k[(1, 2)], k[(1, 3)], k[(1, 4)]],
-        ],
-        k_i: [[ki[(0, 0)], ki[(0, 1)]], [ki[(1, 0)], ki[(1, 1)]]],
-        x_i: [0.0; 2],
+        servo,
+        trim_va: va,
         alpha0: t.alpha,
         theta0: t.theta,
-        trim_dt: t.input[3],
-        trim_de: t.input[0],
-        lateral: Attitude {
-            law: AttitudeLaw::Angle,
-            kp: wn * wn,
-            kd: wn * 2.0 * zeta,
-            max_accel: DVec3::splat(200.0),
-        },
+        h0: None,
+        lateral: Attitude::tuned(AttitudeLaw::Angle, wn, zeta, DVec3::splat(200.0)),
         fw,
         dt: 1.0 / ctx.lp.rate_hz as f64,
-        state: ctx.input("state")?,
+        state,
         sensors: ctx.input("sensors")?,
         sp: ctx.input("guidance_sp")?,
         out: ctx.output("actuators")?,
         saturations: 0,
-        kf,
-        trim_va: va,
-        trim_h: -t.state.p.z,
+        lqg,
         err_alt: ErrorStat::default(),
         err_va: ErrorStat::default(),
     }))
 }
 
+/// What the servo flies on at one release: airspeed and altitude (measured), the longitudinal
+/// deviations from trim, attitude and body rates for the lateral law, and the origin stamp.
+struct ServoInputs {
+    va: f64,
+    h: f64,
+    dx: nalgebra::SVector<f64, 5>,
+    q_a: DQuat,
+    w: DVec3,
+    origin_ns: u64,
+}
+
+/// Longitudinal deviations (u - U0, alpha - alpha0, q, theta - theta0, h - h0) of a state.
+fn lon_deviations(
+    s: &VehicleState,
+    va: f64,
+    (trim_va, alpha0, theta0, h0): (f64, f64, f64, f64),
+) -> nalgebra::SVector<f64, 5> {
+    let v_b = quat(s.attitude).conjugate() * DVec3::from_array(s.velocity_ned);
+    let (_, theta, _) = quat_to_euler(s.attitude);
+    nalgebra::SVector::<f64, 5>::from([
+        va - trim_va,
+        v_b.z.atan2(v_b.x) - alpha0,
+        s.rates_body[1],
+        theta - theta0,
+        -s.position_ned[2] - h0,
+    ])
+}
+
+impl LqrNode {
+    /// fw.lqr: everything from the state sample, the airspeed from its sensor.
+    fn read_state(&mut self, now: u64) -> Result<Option<ServoInputs>, NodeError> {
+        let Some(state) = self.state.as_mut() else {
+            return Ok(None);
+        };
+        let Some(s) = state.latest(now)? else {
+            return Ok(None);
+        };
+        let va = airspeed(&mut self.sensors, &s.sample, now)?.max(10.0);
+        let s = s.sample;
+        let h = -s.position_ned[2];
+        let h0 = *self.h0.get_or_insert(h);
+        Ok(Some(ServoInputs {
+            va,
+            h,
+            dx: lon_deviations(&s, va, (self.trim_va, self.alpha0, self.theta0, h0)),
+            q_a: quat(s.attitude),
+            w: DVec3::from_array(s.rates_body),
+            origin_ns: s.header.origin_ns,
+        }))
+    }
+
+    /// fw.lqg: the Kalman estimate from (airspeed, baro altitude, pitch rate) and the
+    /// attitude filter, both from the sensor sample; the truth only books the error.
+    fn estimate(&mut self, now: u64) -> Result<Option<ServoInputs>, NodeError> {
+        let Some(r) = self.sensors.latest(now)? else {
+            return Ok(None);
+        };
+        let Some(lqg) = self.lqg.as_mut() else {
+            return Ok(None);
+        };
+        let s = r.sample;
+        let (gyro, accel, mag) = (
+            DVec3::from_array(s.gyro),
+            DVec3::from_array(s.accel),
+            DVec3::from_array(s.mag),
+        );
+        if !lqg.aligned {
+            lqg.att.align(accel, mag);
+            lqg.aligned = true;
+        }
+        let q_a = lqg.att.step(gyro, accel, mag, self.dt);
+        let va = if s.airspeed_valid != 0 {
+            s.airspeed
+        } else {
+            DVec3::from_array(s.gps_velocity_ned).length()
+        }
+        .max(10.0);
+        let h = s.baro_alt_m;
+        let h0 = *self.h0.get_or_insert(h);
+        let y = nalgebra::Vector3::new(va - self.trim_va, h - h0, gyro.y);
+        let dx = lqg.kf.step(lqg.du, y, self.dt);
+        if let Some(truth) = self.state.as_mut() {
+            if let Some(t) = truth.latest(now)? {
+                let vt = DVec3::from_array(t.sample.velocity_ned).length();
+                let x = lon_deviations(&t.sample, vt, (self.trim_va, self.alpha0, self.theta0, h0));
+                for (i, e) in lqg.est_err.iter_mut().enumerate() {
+                    e.record(dx[i] - x[i]);
+                }
+            }
+        }
+        Ok(Some(ServoInputs {
+            va,
+            h,
+            dx,
+            q_a,
+            w: gyro - lqg.att.bias,
+            origin_ns: s.header.origin_ns,
+        }))
+    }
+}
+
 impl Loop for LqrNode {
     fn step(&mut self, _rel: &Release) -> Result<(), NodeError> {
         let now = time_ns();
-        let Some((s, g, va)) = read_inputs(&mut self.state, &mut self.sp, &mut self.sensors, now)?
-        else {
+        let x = if self.lqg.is_some() {
+            self.estimate(now)?
+        } else {
+            self.read_state(now)?
+        };
+        let Some(x) = x else {
             return Ok(());
         };
-        let va = va.max(10.0);
-        let (s, g) = (s.sample, g.sample);
-        let q_a = quat(s.attitude);
-        let v_b = q_a.conjugate() * DVec3::from_array(s.velocity_ned);
-        let (phi, theta, psi) = quat_to_euler(s.attitude);
-        let w = DVec3::from_array(s.rates_body);
-        let h = -s.position_ned[2];
-        let x = [
-            va - g.airspeed,
-            v_b.z.atan2(v_b.x) - self.alpha0,
-            w.y,
-            theta - self.theta0,
-            h - g.altitude_m,
-        ];
-        self.err_va.record(x[0]);
-        self.err_alt.record(x[4]);
-        // u = -K x - K_I x_I about the trim (1.82).
-        let mut u = [self.trim_dt, self.trim_de];
-        for (i, ui) in u.iter_mut().enumerate() {
-            *ui -= (0..5).map(|j| self.k[i][j] * x[j]).sum::<f64>()
-                + self.k_i[i][0] * self.x_i[0]
-                + self.k_i[i][1] * self.x_i[1];
-        }
-        let m = self.fw.p.actuators.max_deflection_rad;
-        let (dt_c, de_c) = (u[0].clamp(0.0, 1.0), u[1].clamp(-m, m));
-        if let Some(kf) = &mut self.kf {
-            // Measurements as deviations from trim: airspeed, altitude (the estimator's h
-            // is relative to the trim altitude), pitch rate.
-            let y = nalgebra::Vector3::new(va - self.trim_va, h - self.trim_h, w.y);
-            let du = nalgebra::Vector2::new(dt_c - self.trim_dt, de_c - self.trim_de);
-            let dx = kf.a * kf.xh + kf.b * du + kf.l * (y - kf.c * kf.xh);
-            kf.xh += dx * self.dt;
-        }
-        let saturated = dt_c != u[0] || de_c != u[1];
+        let Some(g) = self.sp.latest(now)? else {
+            return Ok(());
+        };
+        let g = g.sample;
+        let h0 = self.h0.unwrap_or(x.h);
+        self.err_va.record(x.va - g.airspeed);
+        self.err_alt.record(x.h - g.altitude_m);
+        // The reference as a deviation from trim (used by the optional feed-forward only),
+        // and the servoed outputs' errors r - y (1.81): airspeed (the lon model's u, measured
+        // as Va) and altitude.
+        let dx_ref = nalgebra::SVector::<f64, 5>::from([
+            g.airspeed - self.trim_va,
+            0.0,
+            0.0,
+            0.0,
+            g.altitude_m - h0,
+        ]);
+        let e = nalgebra::Vector2::new(g.airspeed - x.va, g.altitude_m - x.h);
+        let (u, saturated) = self.servo.step(x.dx, dx_ref, e, self.dt);
         self.saturations += saturated as u64;
-        if !saturated {
-            // x_I' = r - y (1.81): airspeed (the lon model's u, measured as Va) and altitude.
-            self.x_i[0] += (g.airspeed - va) * self.dt;
-            self.x_i[1] += (g.altitude_m - h) * self.dt;
+        let (dt_c, de_c) = (u[0], u[1]);
+        if let Some(lqg) = self.lqg.as_mut() {
+            lqg.du = u - self.servo.u_trim;
         }
         // Lateral: bank to the guidance command at the current pitch and heading.
+        let (_, theta, psi) = quat_to_euler(quat_array(x.q_a));
         let q_d = quat(euler_to_quat(g.bank, theta, psi));
-        let psi_dot = 9.81 * g.bank.tan() / va;
-        let w_ff = DVec3::new(
-            -theta.sin() * psi_dot,
-            0.0,
-            phi.cos() * theta.cos() * psi_dot,
-        );
-        let (alpha, _) = self.lateral.step(q_a, q_d, w, w_ff);
+        // The body rates of the desired attitude in a coordinated turn (shared with the
+        // autopilot).
+        let w_ff = DVec3::from_array(coordinated_turn_rates(g.bank, theta, x.va));
+        let (alpha, _) = self.lateral.step(x.q_a, q_d, x.w, w_ff);
         let j = self.fw.mass.j;
-        let tau = j * alpha + w.cross(j * w);
-        let (da, dr) = lateral_surfaces(&self.fw, va, tau);
+        let tau = j * alpha + x.w.cross(j * x.w);
+        let (da, dr) = lateral_surfaces(&self.fw, x.va, tau);
         let mut c = ActuatorCommand::default();
-        c.header.origin_ns = s.header.origin_ns;
+        c.header.origin_ns = x.origin_ns;
         c.channels[..4].copy_from_slice(&[de_c, da, dr, dt_c]);
         c.n_channels = 4;
         self.out.publish(c)?;
@@ -1013,10 +1152,18 @@ impl Loop for LqrNode {
         out.insert("saturations".into(), self.saturations as f64);
         self.err_alt.emit("altitude_error_m", out);
         self.err_va.emit("airspeed_error_mps", out);
-        if let Some(kf) = &self.kf {
-            out.insert("estimator_pole_max_re".into(), kf.pole_max_re);
+        if let Some(lqg) = &self.lqg {
+            out.insert("estimator_pole_max_re".into(), lqg.pole_max_re);
+            for (e, name) in lqg.est_err.iter().zip(EST_ERR) {
+                e.emit(name, out);
+            }
         }
     }
+}
+
+/// glam to a Hamilton (q0, qx, qy, qz) array.
+fn quat_array(q: DQuat) -> [f64; 4] {
+    [q.w, q.x, q.y, q.z]
 }
 
 /// Largest controller order the H-infinity node runs (fixed-size matrices: no allocation).
@@ -1107,12 +1254,7 @@ fn build_hinf(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
         xk: nalgebra::SVector::zeros(),
         trim_de: t.input[0],
         gamma: h.gamma,
-        lateral: Attitude {
-            law: AttitudeLaw::Angle,
-            kp: wn * wn,
-            kd: wn * 2.0 * zeta,
-            max_accel: DVec3::splat(200.0),
-        },
+        lateral: Attitude::tuned(AttitudeLaw::Angle, wn, zeta, DVec3::splat(200.0)),
         fw,
         state: ctx.input("state")?,
         sensors: ctx.input("sensors")?,

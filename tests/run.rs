@@ -753,8 +753,89 @@ fn lqr_servo_tracks_altitude_and_airspeed_steps_with_zero_steady_state_error() {
         (h - 110.0).abs() < 0.01 && (v - 27.0).abs() < 0.01,
         "h {h} v {v}"
     );
-    // It did move: mid-step the altitude is well past 105 m.
-    assert!(at(25.0).0 > 105.0);
+    // It did move: 10 s into the step, through the integrator alone (1.82), the altitude is
+    // well past 105 m.
+    assert!(at(30.0).0 > 105.0);
+}
+
+/// Runs `configs/<name>` in lockstep into a runs directory of its own (`tag`).
+fn lockstep_run_tagged(name: &str, tag: &str, extra: &[&str]) -> (Report, PathBuf) {
+    let runs = tmp(tag);
+    let cfg = format!("{}/configs/{name}", env!("CARGO_MANIFEST_DIR"));
+    let mut args = vec![
+        "run",
+        cfg.as_str(),
+        "--lockstep",
+        "--runs-dir",
+        runs.to_str().unwrap(),
+        "--json",
+    ];
+    args.extend_from_slice(extra);
+    let rep = run_report(&args);
+    (rep, only_run_dir(&runs))
+}
+
+fn tracking_rms(rep: &Report, loop_name: &str, name: &str) -> f64 {
+    rep.tracking
+        .iter()
+        .find(|t| t.loop_name == loop_name && t.name == name)
+        .unwrap_or_else(|| panic!("no {loop_name}.{name} in {:?}", rep.tracking))
+        .rms
+}
+
+#[test]
+fn lqg_flies_on_its_estimate_alone_while_lqr_follows_a_bias_on_the_state() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    // A +5 m bias on the down position of the state sample from 10 s on, on the receiving
+    // side of one loop only: the LQG loop (which may read the state solely to book its
+    // estimation error) or the LQR loop (which flies on it).
+    let dir = tmp("state-bias");
+    let fault = |reader: &str| {
+        let f = dir.join(format!("bias-{reader}.toml"));
+        std::fs::write(
+            &f,
+            format!(
+                "[[fault]]\nname = \"bias\"\nkind = \"add\"\ntopic = \"state\"\nside = \"receive\"\nreader = \"{reader}\"\nfield = \"position_ned[2]\"\nvalue = 5.0\nstart_s = 10.0\n"
+            ),
+        )
+        .unwrap();
+        f.to_string_lossy().to_string()
+    };
+    let (f_lqg, f_lqr) = (fault("lqg"), fault("lqr"));
+    let d = ["--duration", "60"];
+    let (clean_rep, clean) = lockstep_run_tagged("fixedwing-lqg.toml", "lqg-clean", &d);
+    let (bias_rep, biased) = lockstep_run_tagged(
+        "fixedwing-lqg.toml",
+        "lqg-bias",
+        &["--duration", "60", "--faults", &f_lqg],
+    );
+    // The fault reached the LQG loop: every state sample it read from 10 s on was biased
+    // (100 Hz for 50 s), and its booked altitude estimation error moved by the bias.
+    assert!(ledger_rows(&biased, "bias").len() >= 4999);
+    let (e_clean, e_bias) = (
+        tracking_rms(&clean_rep, "lqg", "estimate_error_h_m"),
+        tracking_rms(&bias_rep, "lqg", "estimate_error_h_m"),
+    );
+    assert!(
+        e_clean < 0.5 && e_bias > 4.0,
+        "h estimate error RMS {e_clean} / {e_bias}"
+    );
+    // ... and changed nothing in its flight: the trajectory is the clean one, bit for bit.
+    assert!(
+        trajectory(&clean) == trajectory(&biased),
+        "the LQG flight reacted to the state topic"
+    );
+    // The same fault on the LQR loop moves the airplane by the bias: it holds the measured
+    // altitude (true h - 5 m) at the reference, so it flies 5 m higher once settled.
+    let (_, lqr_clean) = lockstep_run_tagged("fixedwing-lqr.toml", "lqr-clean", &d);
+    let (_, lqr_biased) = lockstep_run_tagged(
+        "fixedwing-lqr.toml",
+        "lqr-bias",
+        &["--duration", "60", "--faults", &f_lqr],
+    );
+    let h_end = |d: &Path| -trajectory_rows(d).last().unwrap()[3];
+    let dh = h_end(&lqr_biased) - h_end(&lqr_clean);
+    assert!((dh - 5.0).abs() < 0.2, "the LQR flew {dh} m higher");
 }
 
 #[test]

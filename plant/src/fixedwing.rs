@@ -6,7 +6,7 @@
 //! motor / propeller torque balance, a quadratic in Omega, for the throttle voltage and the
 //! airspeed; thrust acts along body x and the propeller torque on the roll axis.
 
-use glam::DVec3;
+use glam::{DMat3, DVec3};
 use serde::{Deserialize, Serialize};
 use std::f64::consts::PI;
 
@@ -135,6 +135,20 @@ pub struct PropOutput {
     pub thrust: f64,
     pub torque: f64,
     pub omega: f64,
+}
+
+/// The rotation from wind to body axes R_BW(alpha, beta) (1.20): its first column is the
+/// relative-wind direction in body axes (cos a cos b, sin b, sin a cos b), so drag acts along
+/// -x_W and lift along -z_W, normal to the relative wind at any sideslip.
+pub fn r_bw(alpha: f64, beta: f64) -> DMat3 {
+    let (sa, ca) = alpha.sin_cos();
+    let (sb, cb) = beta.sin_cos();
+    // glam's DMat3 is built from columns: x_W, y_W, z_W in body axes.
+    DMat3::from_cols(
+        DVec3::new(ca * cb, sb, sa * cb),
+        DVec3::new(-ca * sb, cb, -sa * sb),
+        DVec3::new(-sa, 0.0, ca),
+    )
 }
 
 impl FixedWing {
@@ -272,14 +286,7 @@ impl FixedWing {
                 + a.c_y_r * kb * w.z
                 + a.c_y_delta_a * da
                 + a.c_y_delta_r * dr);
-        // F_aero,B = R_BW (-D, Y, -L) (1.20-1.21).
-        let (sa, ca) = alpha.sin_cos();
-        let (sb, cb) = beta.sin_cos();
-        let f_aero = DVec3::new(
-            -ca * cb * drag - ca * sb * side + sa * lift,
-            -sb * drag + cb * side,
-            -sa * cb * drag + sa * sb * side - ca * lift,
-        );
+        let f_aero = r_bw(alpha, beta) * DVec3::new(-drag, side, -lift); // (1.20-1.21)
         let m_aero = DVec3::new(
             qbar * a.s
                 * a.b
@@ -311,6 +318,69 @@ impl FixedWing {
             // The reaction of the propeller torque acts on the roll axis.
             m_prop: DVec3::new(-prop.torque, 0.0, 0.0),
             air,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::Vehicle;
+
+    #[test]
+    fn r_bw_is_a_rotation_with_the_relative_wind_as_its_x_axis() {
+        for (a, b) in [
+            (0.0, 0.0),
+            (0.1, 0.0),
+            (0.0, 0.2),
+            (0.15, -0.3),
+            (-0.2, 0.5),
+        ] {
+            let r = r_bw(a, b);
+            let e = (r.transpose() * r - DMat3::IDENTITY).to_cols_array();
+            assert!(
+                e.iter().all(|x| x.abs() < 1e-15),
+                "{a} {b}: not orthonormal"
+            );
+            assert!((r.determinant() - 1.0).abs() < 1e-15);
+            // v_a = Va (cos a cos b, sin b, sin a cos b) has alpha = a and beta = b (1.49).
+            let x = r.col(0);
+            assert!((x.z.atan2(x.x) - a).abs() < 1e-15 && (x.y.asin() - b).abs() < 1e-15);
+        }
+    }
+
+    #[test]
+    fn drag_acts_along_the_relative_wind_and_lift_normal_to_it_at_any_sideslip() {
+        let Vehicle::FixedWing(fw) = Vehicle::load("aerosonde").unwrap() else {
+            unreachable!()
+        };
+        let a = &fw.p.aero;
+        for (alpha, beta) in [(0.05, 0.0), (0.1, 0.2), (-0.05, -0.3), (0.2, 0.4)] {
+            let va = 25.0;
+            let dir = r_bw(alpha, beta).col(0);
+            let x = State {
+                v: dir * va,
+                ..State::default()
+            };
+            let f = fw.forces(&x, &[0.0; N_IN], &Wind::default());
+            assert!((f.air.alpha - alpha).abs() < 1e-12 && (f.air.beta - beta).abs() < 1e-12);
+            let qs = f.air.qbar * a.s;
+            // Zero rates and surfaces: D = Qbar S C_D(alpha), L = Qbar S C_L(alpha),
+            // Y = Qbar S (C_Y0 + C_Yb beta) (1.20-1.21).
+            let (d, l) = (qs * fw.c_d(alpha), qs * fw.c_l(alpha));
+            let y = qs * (a.c_y_0 + a.c_y_beta * beta);
+            let tol = 1e-12 * (d.abs() + l.abs() + y.abs());
+            // Along the wind: -D; along y_W: Y; along -z_W (the lift direction): L.
+            assert!((f.f_aero.dot(dir) + d).abs() < tol, "{alpha} {beta}: drag");
+            assert!((f.f_aero.dot(r_bw(alpha, beta).col(1)) - y).abs() < tol);
+            assert!(
+                (-f.f_aero.dot(r_bw(alpha, beta).col(2)) - l).abs() < tol,
+                "lift"
+            );
+            // Lift is normal to the relative wind: the force minus the drag and side force
+            // has no component along v_a.
+            let lift = f.f_aero + dir * d - r_bw(alpha, beta).col(1) * y;
+            assert!(lift.dot(dir).abs() < tol && (lift.length() - l.abs()).abs() < tol);
         }
     }
 }

@@ -17,6 +17,20 @@ pub enum AttitudeLaw {
     Angle,
 }
 
+impl AttitudeLaw {
+    /// The gain on vec(q_e) that gives natural frequency `wn` [rad/s] in angle for small
+    /// errors, where vec(q_e) ~ (theta / 2) n and q_e0 ~ 1:
+    /// (1.64) u ~ Kp theta / 2, so Kp = 2 wn^2; (1.65) u ~ Kp theta / 4, so Kp = 4 wn^2;
+    /// (1.66) u = Kp theta, so Kp = wn^2. [1/s^2]
+    pub fn kp_for(self, wn: f64) -> f64 {
+        match self {
+            AttitudeLaw::Sign => 2.0 * wn * wn,
+            AttitudeLaw::HalfScalar => 4.0 * wn * wn,
+            AttitudeLaw::Angle => wn * wn,
+        }
+    }
+}
+
 /// The attitude law with per-axis gains.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Attitude {
@@ -36,6 +50,18 @@ pub fn quat(q: [f64; 4]) -> DQuat {
 }
 
 impl Attitude {
+    /// The law with the gains for natural frequency `wn` [rad/s] per axis and damping ratio
+    /// `zeta` on a unit-inertia axis (theta'' = u): Kp from [`AttitudeLaw::kp_for`],
+    /// Kd = 2 zeta wn.
+    pub fn tuned(law: AttitudeLaw, wn: DVec3, zeta: f64, max_accel: DVec3) -> Attitude {
+        Attitude {
+            law,
+            kp: DVec3::new(law.kp_for(wn.x), law.kp_for(wn.y), law.kp_for(wn.z)),
+            kd: wn * 2.0 * zeta,
+            max_accel,
+        }
+    }
+
     /// Angular-acceleration demand for actual attitude `q_a`, desired `q_d` (both body to
     /// NED) and body rates `w` [rad/s]; returns (demand, saturated).
     #[inline]
@@ -122,6 +148,66 @@ mod tests {
             let q_long = DQuat::from_rotation_z(-(std::f64::consts::PI + eps));
             let (v, _) = law(l).step(DQuat::IDENTITY, q_long, DVec3::ZERO, DVec3::ZERO);
             assert!((u - v).length() < 1e-9, "{l:?}");
+        }
+    }
+
+    /// Small-angle step of one axis, theta'' = u, integrated finely (RK4 at 0.1 ms); returns
+    /// (peak overshoot fraction, time of the peak [s]).
+    fn roll_step(a: &Attitude, theta_d: f64) -> (f64, f64) {
+        let q_d = DQuat::from_rotation_x(theta_d);
+        let f = |th: f64, w: f64| {
+            a.step(
+                DQuat::from_rotation_x(th),
+                q_d,
+                DVec3::new(w, 0.0, 0.0),
+                DVec3::ZERO,
+            )
+            .0
+            .x
+        };
+        let (mut th, mut w, dt) = (0.0f64, 0.0f64, 1e-4);
+        let (mut peak, mut t_peak) = (0.0f64, 0.0);
+        for k in 1..=40_000 {
+            let k1 = (w, f(th, w));
+            let k2 = (
+                w + 0.5 * dt * k1.1,
+                f(th + 0.5 * dt * k1.0, w + 0.5 * dt * k1.1),
+            );
+            let k3 = (
+                w + 0.5 * dt * k2.1,
+                f(th + 0.5 * dt * k2.0, w + 0.5 * dt * k2.1),
+            );
+            let k4 = (w + dt * k3.1, f(th + dt * k3.0, w + dt * k3.1));
+            th += dt / 6.0 * (k1.0 + 2.0 * k2.0 + 2.0 * k3.0 + k4.0);
+            w += dt / 6.0 * (k1.1 + 2.0 * k2.1 + 2.0 * k3.1 + k4.1);
+            if th > peak {
+                peak = th;
+                t_peak = k as f64 * dt;
+            }
+        }
+        (peak / theta_d - 1.0, t_peak)
+    }
+
+    #[test]
+    fn each_law_tuned_for_wn_and_zeta_gives_them_in_a_small_step() {
+        // For a second-order step: overshoot Mp = exp(-pi zeta / sqrt(1 - zeta^2)) and peak
+        // time tp = pi / (wn sqrt(1 - zeta^2)); inverted, the response gives zeta and wn.
+        // A 0.01 rad step keeps the nonlinearity of vec(q_e) = sin(theta / 2) n below
+        // theta^2 / 24 ~ 4e-6 relative, so 0.5 % is ample; the step's 0.1 ms grid bounds tp
+        // to 1e-4 / tp ~ 0.05 %.
+        let (wn, zeta) = (10.0, 0.5);
+        for l in [
+            AttitudeLaw::Sign,
+            AttitudeLaw::HalfScalar,
+            AttitudeLaw::Angle,
+        ] {
+            let a = Attitude::tuned(l, DVec3::splat(wn), zeta, DVec3::splat(1e9));
+            let (mp, tp) = roll_step(&a, 0.01);
+            let lm = mp.ln();
+            let z = -lm / (std::f64::consts::PI.powi(2) + lm * lm).sqrt();
+            let w = std::f64::consts::PI / (tp * (1.0 - z * z).sqrt());
+            assert!((z - zeta).abs() < 0.005 * zeta, "{l:?}: zeta {z}");
+            assert!((w - wn).abs() < 0.005 * wn, "{l:?}: wn {w}");
         }
     }
 

@@ -34,6 +34,18 @@ impl AttitudeFilter {
         }
     }
 
+    /// Sets the attitude from one accelerometer and magnetometer reading, taken at rest or
+    /// in unaccelerated flight, where the specific force is R^T (0, 0, -g):
+    /// theta = atan2(a_x, sqrt(a_y^2 + a_z^2)), phi = atan2(-a_y, -a_z); the heading from the
+    /// field with the tilt removed, R_z(psi)^T m_NED = R_y(theta) R_x(phi) m_B.
+    pub fn align(&mut self, accel: DVec3, mag: DVec3) {
+        let theta = accel.x.atan2(accel.y.hypot(accel.z));
+        let phi = (-accel.y).atan2(-accel.z);
+        let m_h = DQuat::from_rotation_y(theta) * (DQuat::from_rotation_x(phi) * mag);
+        let psi = (-m_h.y).atan2(m_h.x) + self.mag_ned.y.atan2(self.mag_ned.x);
+        self.q = DQuat::from_euler(glam::EulerRot::ZYX, psi, theta, phi);
+    }
+
     /// One step of `dt` with gyro [rad/s], accelerometer (specific force) [m/s^2] and
     /// magnetometer (any scale) in body axes.
     #[inline]
@@ -154,6 +166,22 @@ impl NavFilter {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn align_recovers_the_attitude_from_gravity_and_the_field() {
+        let mut f = AttitudeFilter::new(2.0, 0.5, 60f64.to_radians());
+        for (yaw, pitch, roll) in [(0.0, 0.0, 0.0), (0.8, 0.2, -0.3), (-2.5, -0.4, 0.6)] {
+            let truth = DQuat::from_euler(glam::EulerRot::ZYX, yaw, pitch, roll);
+            let r_bi = truth.conjugate();
+            f.align(r_bi * DVec3::new(0.0, 0.0, -9.81), r_bi * f.mag_ned * 3.0);
+            // Same rotation (q or -q): |<q, truth>| = 1.
+            assert!(
+                f.q.dot(truth).abs() > 1.0 - 1e-12,
+                "{yaw} {pitch} {roll}: {:?}",
+                f.q
+            );
+        }
+    }
 
     #[test]
     fn the_attitude_filter_converges_from_a_wrong_start() {

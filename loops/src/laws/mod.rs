@@ -6,4 +6,5 @@ pub mod attitude;
 pub mod estimator;
 pub mod l1;
 pub mod position;
+pub mod servo;
 pub mod velocity;
