@@ -58,9 +58,11 @@ pub const EXAMPLES: &str = r#"Examples (echo the JSON into `flightloop design CM
   place    {"A", "B", "poles": [[-1,0],[-2,0]]}                                            -> K, poles
   acker    {"A", "B", "poles"} (or "C" instead of "B" for the estimator gain L, (1.85))    -> K or L
   ctrb     {"A", "B"}     obsv {"A", "C"}                                                  -> matrix, rank
-  margins  {"num": [10], "den": [1,6,5,0]}                                                 -> gm, pm_deg, w_gc, w_pc, ||S||inf
+  margins  {"num": [10], "den": [1,6,5,0]}                  -> every gain / phase crossover, the worst as gm, pm_deg (w_pc, w_gc),
+                                                             ||S||inf, delay margin, closed-loop poles, stability, Nyquist count
   bode     {"num", "den", "w": [..] (optional)}                                           -> w, mag, phase_deg
-  step     {"num", "den", "t_final": 10}                                                  -> rise, settling, overshoot
+  step     {"num", "den", "t_final": 10 (default: 10 slowest time constants)}
+                                                          -> rise, settling, overshoot, dt (fitted to the fastest pole); unstable refused
   hinfnorm {"A", "B", "C", "D"}                                                            -> gamma, w_peak
   hinfsyn  {"A", "B1", "B2", "C1", "C2", "D11", "D12", "D21", "D22"} or {"A","B","C","D","nmeas","ncon"}
                                                                                           -> gamma, K (Ak, Bk, Ck, Dk)
@@ -340,10 +342,22 @@ pub fn eval(cmd: DesignCmd, v: &Value) -> Result<Value> {
             json!({"Mo": jm(&m), "rank": matrix_rank(&m), "n": m.ncols(), "observable": matrix_rank(&m) == m.ncols()})
         }
         DesignCmd::Margins => {
-            let m = margins(&tf_of(v, "input")?);
+            let m = margins(&tf_of(v, "input")?)?;
+            let mut warnings = vec![];
+            if let Some(w) = m.warning() {
+                warnings.push(w);
+            }
+            if m.peak_sensitivity > 20.0 {
+                warnings
+                    .push("peak sensitivity above 20: a fragile design (chapter 1.3.4.3)".into());
+            }
             json!({"gm": jf(m.gm), "gm_db": jf(20.0 * m.gm.log10()), "pm_deg": jf(m.pm_deg), "w_pc": jf(m.w_pc), "w_gc": jf(m.w_gc),
+                   "phase_crossovers": m.phase_crossovers.iter().map(|(w, g)| json!({"w": w, "gm": jf(*g), "gm_db": jf(20.0 * g.log10())})).collect::<Vec<_>>(),
+                   "gain_crossovers": m.gain_crossovers.iter().map(|(w, p)| json!({"w": w, "pm_deg": p})).collect::<Vec<_>>(),
                    "stability_margin": m.stability_margin, "peak_sensitivity": m.peak_sensitivity, "delay_margin_s": jf(m.delay_margin_s),
-                   "warning": if m.peak_sensitivity > 20.0 { json!("peak sensitivity above 20: a fragile design (chapter 1.3.4.3)") } else { Value::Null }})
+                   "closed_loop_stable": m.stable, "closed_loop_poles": jp(&m.closed_loop_poles),
+                   "open_loop_rhp_poles": m.open_loop_rhp_poles, "nyquist_encirclements": m.nyquist_encirclements,
+                   "warning": if warnings.is_empty() { Value::Null } else { json!(warnings.join("; ")) }})
         }
         DesignCmd::Bode => {
             let g = tf_of(v, "input")?;
@@ -356,10 +370,14 @@ pub fn eval(cmd: DesignCmd, v: &Value) -> Result<Value> {
             json!({"w": w, "mag": mag, "mag_db": mag.iter().map(|m| 20.0 * m.log10()).collect::<Vec<_>>(), "phase_deg": ph})
         }
         DesignCmd::Step => {
-            let t_final = v.get("t_final").and_then(Value::as_f64).unwrap_or(10.0);
-            let s = step(&tf_of(v, "input")?, t_final, 20_000)?;
-            json!({"rise_time": jf(s.rise_time), "settling_time": s.settling_time, "overshoot_pct": s.overshoot_pct,
-                   "final_value": s.final_value, "steady_state_error": s.steady_state_error})
+            let t_final = match v.get("t_final") {
+                None | Some(Value::Null) => None,
+                Some(_) => Some(num(v, "t_final")?),
+            };
+            let s = step(&tf_of(v, "input")?, t_final)?;
+            json!({"rise_time": jf(s.rise_time), "settling_time": jf(s.settling_time), "settled": s.settled, "overshoot_pct": s.overshoot_pct,
+                   "final_value": s.final_value, "steady_state_error": s.steady_state_error, "dt": s.dt, "t_final": s.t.last().copied().unwrap_or(0.0),
+                   "warning": if s.settled { Value::Null } else { json!("the response is still outside the 2 % band at t_final: give a longer t_final") }})
         }
         DesignCmd::Hinfnorm => {
             let sys = Ss::new(mat(v, "A")?, mat(v, "B")?, mat(v, "C")?, mat(v, "D")?, None)?;
@@ -408,7 +426,7 @@ pub fn eval(cmd: DesignCmd, v: &Value) -> Result<Value> {
             } else {
                 let g = tf_of(v, "input")?;
                 let l = lead(&g, num(v, "wc")?, num(v, "pm_deg")?)?;
-                let m = margins(&g.series(&l.tf()));
+                let m = margins(&g.series(&l.tf()))?;
                 json!({"kind": "lead", "Kc": l.kc, "z": l.z, "p": l.p, "num": l.tf().num, "den": l.tf().den,
                        "achieved_pm_deg": jf(m.pm_deg), "achieved_w_gc": jf(m.w_gc)})
             }

@@ -167,6 +167,34 @@ fn each_command_answers_with_its_symbols() {
 }
 
 #[test]
+fn margins_list_every_crossover_and_flag_an_unstable_closed_loop() {
+    // 10 / (s + 1)^3: phase crossover at sqrt(3) rad/s where |L| = 10 / 8, so gm = 0.8 and
+    // the closed loop has a pair of poles in the right half plane.
+    let (code, v, err) = design("margins", r#"{"num": [10], "den": [1, 3, 3, 1]}"#);
+    assert_eq!(code, 0, "{err}");
+    assert!((v["gm"].as_f64().unwrap() - 0.8).abs() < 1e-9, "{v}");
+    assert_eq!(v["closed_loop_stable"], Value::Bool(false));
+    assert!(v["warning"].as_str().unwrap().contains("unstable"), "{v}");
+    assert_eq!(v["nyquist_encirclements"].as_i64(), Some(2));
+    // A flexible mode above crossover: three gain crossovers, each listed with its margin.
+    let (code, v, err) = design(
+        "margins",
+        r#"{"num": [500], "den": [1, 1.2, 100.2, 100, 0]}"#,
+    );
+    assert_eq!(code, 0, "{err}");
+    assert_eq!(v["gain_crossovers"].as_array().unwrap().len(), 3, "{v}");
+    assert_eq!(v["closed_loop_stable"], Value::Bool(true));
+    assert_eq!(v["warning"], Value::Null);
+    // A diverging step is refused, naming the pole.
+    let (code, _, err) = design("step", r#"{"num": [1], "den": [1, -1]}"#);
+    assert_eq!(code, 2);
+    assert!(
+        err.contains("never settles") && err.contains("1.000000"),
+        "{err}"
+    );
+}
+
+#[test]
 fn bad_inputs_are_refused_with_the_reason() {
     let cases = [
         (

@@ -297,7 +297,7 @@ fn refusals_name_the_matrix_and_the_reason() {
 #[test]
 fn margins_of_a_pure_integrator_with_lag() {
     // L = 1 / (s (s + 1)): |L| = 1 at w^2 sqrt(w^2 + 1) = 1, PM = 90 - atan(w) deg, GM infinite.
-    let m = margins(&Tf::new(vec![1.0], vec![1.0, 1.0, 0.0]).unwrap());
+    let m = margins(&Tf::new(vec![1.0], vec![1.0, 1.0, 0.0]).unwrap()).unwrap();
     let wc = ((5f64.sqrt() - 1.0) / 2.0).sqrt();
     assert!((m.w_gc - wc).abs() < 1e-9);
     assert!((m.pm_deg - (90.0 - wc.atan().to_degrees())).abs() < 1e-7);
@@ -316,7 +316,7 @@ fn lead_design_gives_the_requested_phase_margin_at_the_crossover() {
     let g = Tf::new(vec![200.0], den).unwrap();
     let c = lead(&g, 20.0, 45.0).unwrap();
     let l = g.series(&c.tf());
-    let m = margins(&l);
+    let m = margins(&l).unwrap();
     assert!((m.w_gc - 20.0).abs() < 1e-6, "crossover {}", m.w_gc);
     assert!((m.pm_deg - 45.0).abs() < 1e-6, "phase margin {}", m.pm_deg);
     // Lag: unit gain at high frequency, kc at DC, zero a decade below crossover.

@@ -215,7 +215,7 @@ fn margins_match_python_control() {
     for case in f["margins"].as_array().unwrap() {
         let num: Vec<f64> = serde_json::from_value(case["num"].clone()).unwrap();
         let den: Vec<f64> = serde_json::from_value(case["den"].clone()).unwrap();
-        let mg = margins(&Tf::new(num, den).unwrap());
+        let mg = margins(&Tf::new(num, den).unwrap()).unwrap();
         let name = case["name"].as_str().unwrap();
         match case["gm"].as_f64() {
             Some(gm) => assert!(
@@ -292,9 +292,10 @@ fn step_metrics_match() {
     for case in f["step"].as_array().unwrap() {
         let num: Vec<f64> = serde_json::from_value(case["num"].clone()).unwrap();
         let den: Vec<f64> = serde_json::from_value(case["den"].clone()).unwrap();
-        let s = step(&Tf::new(num, den).unwrap(), 20.0, 200_000).unwrap();
+        let s = step(&Tf::new(num, den).unwrap(), Some(20.0)).unwrap();
         let name = case["name"].as_str().unwrap();
-        // 1e-4 s sampling: metrics agree to a few samples.
+        // The fixture samples at 1e-4 s without interpolating; ours is finer (a fiftieth of
+        // the fastest time constant, interpolated): agreement to a few fixture samples.
         assert!(
             (s.rise_time - case["rise_time"].as_f64().unwrap()).abs() < 5e-3,
             "{name} rise {}",
@@ -312,4 +313,161 @@ fn step_metrics_match() {
         );
         assert!((s.final_value - case["final_value"].as_f64().unwrap()).abs() < 1e-9);
     }
+}
+
+fn margin_fixtures() -> serde_json::Value {
+    let path = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../tests/fixtures/margins.json"
+    );
+    serde_json::from_str(&std::fs::read_to_string(path).expect("tests/fixtures/margins.json"))
+        .unwrap()
+}
+
+/// Pairs (w, value) from the fixture.
+fn pairs(v: &serde_json::Value) -> Vec<(f64, f64)> {
+    let p: Vec<[f64; 2]> = serde_json::from_value(v.clone()).unwrap();
+    p.iter().map(|x| (x[0], x[1])).collect()
+}
+
+#[test]
+fn every_crossover_and_the_closed_loop_verdict_match_python_control() {
+    // Loops with several gain crossovers (a lightly damped flexible mode, a notch), a
+    // conditionally stable one, unstable closed loops, unstable open loops and poles six
+    // decades apart (tests/fixtures/gen_margins.py). python-control finds the crossovers as
+    // polynomial roots: agreement to 1e-6 relative is what a bisection to 1e-14 on a
+    // well-conditioned |L| or Im L gives.
+    let f = margin_fixtures();
+    for case in f["margins"].as_array().unwrap() {
+        let name = case["name"].as_str().unwrap();
+        let num: Vec<f64> = serde_json::from_value(case["num"].clone()).unwrap();
+        let den: Vec<f64> = serde_json::from_value(case["den"].clone()).unwrap();
+        let m = margins(&Tf::new(num, den).unwrap()).unwrap();
+        let close = |a: f64, b: f64| (a - b).abs() <= 1e-6 * b.abs().max(1e-3);
+        let want_pc = pairs(&case["phase_crossovers"]);
+        assert_eq!(
+            m.phase_crossovers.len(),
+            want_pc.len(),
+            "{name}: phase crossovers {:?} vs {want_pc:?}",
+            m.phase_crossovers
+        );
+        for (got, want) in m.phase_crossovers.iter().zip(&want_pc) {
+            assert!(
+                close(got.0, want.0) && close(got.1, want.1),
+                "{name}: {got:?} vs {want:?}"
+            );
+        }
+        let want_gc = pairs(&case["gain_crossovers"]);
+        assert_eq!(
+            m.gain_crossovers.len(),
+            want_gc.len(),
+            "{name}: gain crossovers {:?} vs {want_gc:?}",
+            m.gain_crossovers
+        );
+        for (got, want) in m.gain_crossovers.iter().zip(&want_gc) {
+            // The phase margin in degrees to 1e-6 deg.
+            assert!(
+                close(got.0, want.0) && (got.1 - want.1).abs() < 1e-6,
+                "{name}: {got:?} vs {want:?}"
+            );
+        }
+        // The single numbers: python-control's choice among them.
+        match case["gm"].as_f64() {
+            Some(gm) => assert!(
+                close(m.gm, gm) && close(m.w_pc, case["w_pc"].as_f64().unwrap()),
+                "{name}: gm {}",
+                m.gm
+            ),
+            None => assert!(m.gm.is_infinite() && m.w_pc.is_nan(), "{name}: gm {}", m.gm),
+        }
+        match case["pm_deg"].as_f64() {
+            Some(pm) => assert!(
+                (m.pm_deg - pm).abs() < 1e-6 && close(m.w_gc, case["w_gc"].as_f64().unwrap()),
+                "{name}: pm {}",
+                m.pm_deg
+            ),
+            None => assert!(
+                m.pm_deg.is_infinite() && m.w_gc.is_nan(),
+                "{name}: pm {}",
+                m.pm_deg
+            ),
+        }
+        if let Some(sm) = case["stability_margin"].as_f64() {
+            assert!(
+                (m.stability_margin - sm).abs() < 1e-6 * sm.max(1e-3),
+                "{name}: sm {} vs {sm}",
+                m.stability_margin
+            );
+        }
+        // Stability from the closed-loop poles, and the Nyquist criterion agreeing with it:
+        // Z = N + P.
+        assert_eq!(
+            m.stable,
+            case["closed_loop_stable"].as_bool().unwrap(),
+            "{name}"
+        );
+        assert_eq!(m.warning().is_some(), !m.stable, "{name}");
+        let z = case["closed_loop_rhp_poles"].as_i64().unwrap();
+        let p = case["open_loop_rhp_poles"].as_i64().unwrap();
+        assert_eq!(m.open_loop_rhp_poles as i64, p, "{name}");
+        assert_eq!(
+            m.nyquist_encirclements + p,
+            z,
+            "{name}: N = {}",
+            m.nyquist_encirclements
+        );
+    }
+}
+
+#[test]
+fn step_resolution_fits_the_time_constants_and_diverging_responses_are_refused() {
+    let f = margin_fixtures();
+    for case in f["step"].as_array().unwrap() {
+        let name = case["name"].as_str().unwrap();
+        let num: Vec<f64> = serde_json::from_value(case["num"].clone()).unwrap();
+        let den: Vec<f64> = serde_json::from_value(case["den"].clone()).unwrap();
+        let g = Tf::new(num, den).unwrap();
+        let t_final = case["t_final"].as_f64().unwrap();
+        let s = step(&g, Some(t_final)).unwrap();
+        // The fixture samples every dt_f without interpolating: each of its crossing times is
+        // late by up to one of its samples; ours are interpolated on a grid at least as fine.
+        let tol = 2.0 * case["dt"].as_f64().unwrap() + s.dt;
+        let rise = case["rise_time"].as_f64().unwrap();
+        assert!(
+            (s.rise_time - rise).abs() <= tol,
+            "{name}: rise {} vs {rise}",
+            s.rise_time
+        );
+        let settle = case["settling_time"].as_f64().unwrap();
+        assert!(
+            (s.settling_time - settle).abs() <= tol,
+            "{name}: settling {} vs {settle}",
+            s.settling_time
+        );
+        assert!(s.settled);
+        // The period is fitted to the fastest pole, not to the horizon: a 1e3 rad/s pole is
+        // sampled at 20 us or finer even over 20 s.
+        let fastest = g
+            .poles()
+            .unwrap()
+            .iter()
+            .map(|p| p.norm())
+            .fold(0.0, f64::max);
+        assert!(s.dt <= 0.02 / fastest + 1e-15, "{name}: dt {}", s.dt);
+        // Without a horizon: ten slowest time constants, settled.
+        let auto = step(&g, None).unwrap();
+        assert!(
+            auto.settled && (auto.settling_time - settle).abs() <= tol.max(2.0 * auto.dt),
+            "{name}: auto {}",
+            auto.settling_time
+        );
+    }
+    // Unstable, marginal (an integrator) and undamped systems have no step metrics.
+    for den in [vec![1.0, -1.0], vec![1.0, 0.0], vec![1.0, 0.0, 4.0]] {
+        let e = step(&Tf::new(vec![1.0], den.clone()).unwrap(), Some(10.0)).unwrap_err();
+        assert!(e.to_string().contains("never settles"), "{den:?}: {e}");
+    }
+    // A horizon too short to settle is flagged, not reported as settled at the horizon.
+    let s = step(&Tf::new(vec![1.0], vec![10.0, 1.0]).unwrap(), Some(5.0)).unwrap();
+    assert!(!s.settled && s.settling_time.is_nan());
 }

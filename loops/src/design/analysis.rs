@@ -149,6 +149,14 @@ pub fn roots(p: &[f64]) -> Result<Vec<Complex<f64>>> {
     if p.len() <= 1 {
         return Ok(vec![]);
     }
+    // Factors of s are exact roots at the origin (an eigenvalue solver scatters a multiple
+    // root there by eps^(1/k)).
+    let z = p.iter().rev().take_while(|x| **x == 0.0).count();
+    if z > 0 {
+        let mut r = roots(&p[..p.len() - z])?;
+        r.extend(std::iter::repeat_n(Complex::new(0.0, 0.0), z));
+        return Ok(r);
+    }
     let n = p.len() - 1;
     let mut c = DMatrix::zeros(n, n);
     for j in 0..n {
@@ -230,29 +238,71 @@ pub fn logspace(lo: f64, hi: f64, n: usize) -> Vec<f64> {
         .collect()
 }
 
-/// Stability margins of a loop L(s).
+/// Stability margins of a loop L(s), python-control's `stability_margins` conventions.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Margins {
-    /// Gain margin (absolute, at the phase crossover); inf when the phase never crosses -180.
+    /// Gain margin (absolute): of all phase crossovers, the one closest to 1 in log
+    /// (|ln gm| smallest); inf when the phase never crosses -180.
     pub gm: f64,
-    /// Phase margin [deg] at the gain crossover; inf when |L| never crosses 1.
+    /// Phase margin [deg]: of all gain crossovers, the smallest in magnitude; inf when |L|
+    /// never crosses 1.
     pub pm_deg: f64,
-    /// Phase crossover frequency [rad/s] (NaN when none).
+    /// Phase crossover frequency of `gm` [rad/s] (NaN when none).
     pub w_pc: f64,
-    /// Gain crossover frequency [rad/s] (NaN when none).
+    /// Gain crossover frequency of `pm_deg` [rad/s] (NaN when none).
     pub w_gc: f64,
+    /// Every phase crossover, L(jw) on the negative real axis: (w [rad/s], 1 / |L|), by w.
+    pub phase_crossovers: Vec<(f64, f64)>,
+    /// Every gain crossover, |L(jw)| = 1: (w [rad/s], phase margin there [deg]), by w.
+    pub gain_crossovers: Vec<(f64, f64)>,
     /// min over w of |1 + L(jw)|.
     pub stability_margin: f64,
     /// ||S||inf = 1 / min |1 + L| [absolute].
     pub peak_sensitivity: f64,
-    /// Time-delay margin PM / w_gc [s].
+    /// Time-delay margin: the smallest PM / w over the gain crossovers with PM > 0 [s].
     pub delay_margin_s: f64,
+    /// Poles of the closed loop, roots of den + num (1 + L = 0).
+    pub closed_loop_poles: Vec<Complex<f64>>,
+    /// True when every closed-loop pole has a negative real part. The margins of an
+    /// unstable loop describe how far it is from the -1 point, not a safety factor.
+    pub stable: bool,
+    /// Open-loop poles in the open right half plane (P of the Nyquist criterion).
+    pub open_loop_rhp_poles: usize,
+    /// Clockwise encirclements of -1 by L(jw) over the Nyquist contour (indented to the
+    /// right of poles on the imaginary axis), counted from the frequency response: the
+    /// criterion says Z = N + P closed-loop poles in the right half plane.
+    pub nyquist_encirclements: i64,
+}
+
+impl Margins {
+    /// A warning for the reader when the numbers above must not be read as margins of a
+    /// working loop; None for a stable one.
+    pub fn warning(&self) -> Option<String> {
+        if self.stable {
+            return None;
+        }
+        let rhp = self
+            .closed_loop_poles
+            .iter()
+            .filter(|p| p.re >= 0.0)
+            .map(|p| format!("{:.4}{:+.4}j", p.re, p.im))
+            .collect::<Vec<_>>()
+            .join(", ");
+        Some(format!(
+            "the closed loop is unstable (poles {rhp}; Nyquist: {} clockwise encirclements of -1 with {} open-loop unstable poles): the margins are distances from instability, not safety factors",
+            self.nyquist_encirclements, self.open_loop_rhp_poles
+        ))
+    }
 }
 
 fn bisect(f: &dyn Fn(f64) -> f64, mut lo: f64, mut hi: f64) -> f64 {
-    let (mut flo, _) = (f(lo), f(hi));
+    let mut flo = f(lo);
     for _ in 0..200 {
-        let mid = (lo * hi).sqrt();
+        let mid = if lo > 0.0 {
+            (lo * hi).sqrt()
+        } else {
+            0.5 * (lo + hi)
+        };
         let fm = f(mid);
         if (fm > 0.0) == (flo > 0.0) {
             lo = mid;
@@ -260,100 +310,222 @@ fn bisect(f: &dyn Fn(f64) -> f64, mut lo: f64, mut hi: f64) -> f64 {
         } else {
             hi = mid;
         }
-        if hi / lo - 1.0 < 1e-13 {
+        if hi - lo <= 1e-14 * hi {
             break;
         }
     }
-    (lo * hi).sqrt()
+    if lo > 0.0 {
+        (lo * hi).sqrt()
+    } else {
+        0.5 * (lo + hi)
+    }
 }
 
-/// Gain and phase margins of L = `l` (python-control `stability_margins` for the smallest gain
-/// margin and the phase margin at the last gain crossover), from a dense sweep refined by
-/// bisection.
-pub fn margins(l: &Tf) -> Margins {
-    let w = logspace(-4.0, 5.0, 20_000);
-    let (mag, ph) = bode(l, &w);
-    let mut gm = f64::INFINITY;
-    let mut w_pc = f64::NAN;
-    let mut pm = f64::INFINITY;
-    let mut w_gc = f64::NAN;
-    let mut smin = f64::INFINITY;
-    for k in 0..w.len() {
-        smin = smin.min((l.eval(Complex::new(0.0, w[k])) + 1.0).norm());
-        if k == 0 {
+/// The frequency grid of the margin search: 400 points per decade over two decades beyond
+/// the poles and zeros, and, around each lightly damped root (zeta < 0.2) at wn, points at
+/// wn (1 +- k zeta / 8) for |k| <= 80 and wn (1 +- 10^-j) for j = 2..12, so that a resonance
+/// or an anti-resonance, whose width is about 2 zeta wn, is never stepped over.
+fn margin_grid(roots: &[Complex<f64>]) -> Vec<f64> {
+    let mags: Vec<f64> = roots
+        .iter()
+        .map(|r| r.norm())
+        .filter(|m| *m > 0.0)
+        .collect();
+    let lo = mags.iter().copied().fold(1.0f64, f64::min).min(1e-2) / 100.0;
+    let hi = mags.iter().copied().fold(1.0f64, f64::max).max(1e2) * 100.0;
+    let (l0, l1) = (lo.log10(), hi.log10());
+    let n = ((l1 - l0) * 400.0).ceil() as usize + 1;
+    let mut w = logspace(l0, l1, n);
+    for r in roots {
+        let wn = r.norm();
+        if wn == 0.0 {
             continue;
         }
-        // Phase crossovers at -180 + 360 n.
-        let n = ((ph[k - 1] + 180.0) / 360.0).floor();
-        let target = -180.0 + 360.0 * n;
-        let crossed = |a: f64, b: f64, t: f64| (a - t) * (b - t) <= 0.0 && a != b;
-        for t in [target, target + 360.0] {
-            if crossed(ph[k - 1], ph[k], t) {
-                let f = |x: f64| {
-                    let (_, p) = bode(l, &[w[k - 1], x]);
-                    p[1] - t
-                };
-                let wc = bisect(&f, w[k - 1], w[k]);
-                let g = 1.0 / l.eval(Complex::new(0.0, wc)).norm();
-                if g < gm {
-                    gm = g;
-                    w_pc = wc;
-                }
+        let zeta = -r.re / wn;
+        if zeta.abs() < 0.2 && r.im > 0.0 {
+            let z = zeta.abs();
+            for k in -80..=80 {
+                w.push(wn * (1.0 + k as f64 * z / 8.0));
+            }
+            for j in 2..=12 {
+                let d = 10f64.powi(-j);
+                w.push(wn * (1.0 + d));
+                w.push(wn * (1.0 - d));
             }
         }
-        if (mag[k - 1] - 1.0) * (mag[k] - 1.0) <= 0.0 && mag[k - 1] != mag[k] {
-            let f = |x: f64| l.eval(Complex::new(0.0, x)).norm().ln();
-            let wc = bisect(&f, w[k - 1], w[k]);
-            let p = l.eval(Complex::new(0.0, wc)).arg().to_degrees();
-            let mut m = 180.0 + p;
-            while m > 180.0 {
-                m -= 360.0;
+    }
+    w.retain(|x| *x > 0.0 && x.is_finite());
+    w.sort_by(f64::total_cmp);
+    w.dedup();
+    w
+}
+
+/// Clockwise encirclements of -1 by L(s) along s = delta + jw, w from -inf to inf (the
+/// Nyquist contour moved right by delta, which indents it around poles on the imaginary
+/// axis), from the unwrapped phase of 1 + L: by conjugate symmetry twice the change over
+/// w >= 0. Steps of the grid are split until the phase moves less than 0.3 rad per step.
+fn nyquist_encirclements(l: &Tf, grid: &[f64], delta: f64) -> i64 {
+    let f = |w: f64| l.eval(Complex::new(delta, w)) + 1.0;
+    let mut ws = vec![0.0];
+    ws.extend_from_slice(grid);
+    let w_top = ws.last().copied().unwrap_or(1.0) * 1e3;
+    ws.push(w_top);
+    let mut total = 0.0;
+    for k in 1..ws.len() {
+        let mut stack = vec![(ws[k - 1], ws[k], f(ws[k - 1]), f(ws[k]), 0u32)];
+        while let Some((a, b, fa, fb, depth)) = stack.pop() {
+            let d = (fb / fa).arg();
+            if d.abs() > 0.3 && depth < 60 {
+                let m = 0.5 * (a + b);
+                let fm = f(m);
+                // Left half last so it is taken first: the sum does not depend on the order.
+                stack.push((m, b, fm, fb, depth + 1));
+                stack.push((a, m, fa, fm, depth + 1));
+            } else {
+                total += d;
             }
-            while m <= -180.0 {
-                m += 360.0;
+        }
+    }
+    // Counter-clockwise turns of 1 + L along the contour taken upward; the contour encloses
+    // the right half plane clockwise.
+    -(2.0 * total / (2.0 * std::f64::consts::PI)).round() as i64
+}
+
+/// Gain and phase margins of L = `l` (python-control `stability_margins`): every crossover,
+/// bracketed on a grid fitted to the poles and zeros (see `margin_grid`) and refined by
+/// bisection; the worst of each kind reported as gm / pm; closed-loop stability from the
+/// poles of 1 + L, with the Nyquist count beside it.
+pub fn margins(l: &Tf) -> Result<Margins> {
+    let mut roots_all = l.poles()?;
+    roots_all.extend(l.zeros()?);
+    let grid = margin_grid(&roots_all);
+    let at = |w: f64| l.eval(Complex::new(0.0, w));
+    let mut phase_crossovers = vec![];
+    let mut gain_crossovers = vec![];
+    // A real negative L(0) is a phase crossover at w = 0 (python-control counts it).
+    let l0 = at(0.0);
+    if l0.re.is_finite() && l0.re < 0.0 && l0.im == 0.0 {
+        phase_crossovers.push((0.0, 1.0 / l0.norm()));
+    }
+    let mut smin = f64::INFINITY;
+    let mut w_smin = grid[0];
+    for k in 0..grid.len() {
+        let (wa, wb) = (if k == 0 { grid[0] } else { grid[k - 1] }, grid[k]);
+        let (la, lb) = (at(wa), at(wb));
+        let s = (lb + 1.0).norm();
+        if s < smin {
+            smin = s;
+            w_smin = wb;
+        }
+        if k == 0 || !la.norm().is_finite() || !lb.norm().is_finite() {
+            continue;
+        }
+        if (la.im > 0.0) != (lb.im > 0.0) {
+            let wc = bisect(&|x| at(x).im, wa, wb);
+            let v = at(wc);
+            // A true crossing of the negative real axis, not a pass through a pole.
+            if v.re < 0.0 && v.im.abs() <= 1e-6 * v.norm() && v.norm().is_finite() {
+                phase_crossovers.push((wc, 1.0 / v.norm()));
             }
-            pm = m;
-            w_gc = wc;
+        }
+        if (la.norm() > 1.0) != (lb.norm() > 1.0) {
+            let wc = bisect(&|x| at(x).norm().ln(), wa, wb);
+            let v = at(wc);
+            if (v.norm() - 1.0).abs() < 1e-6 {
+                // python-control: PM = (arg L mod 360) - 180.
+                gain_crossovers.push((wc, v.arg().to_degrees().rem_euclid(360.0) - 180.0));
+            }
         }
     }
     // Refine the minimum of |1 + L| by golden-section search around the best grid point.
-    if let Some(k) = (0..w.len()).min_by(|&i, &j| {
-        let f = |x: f64| (l.eval(Complex::new(0.0, x)) + 1.0).norm();
-        f(w[i]).total_cmp(&f(w[j]))
-    }) {
-        let f = |x: f64| (l.eval(Complex::new(0.0, x)) + 1.0).norm();
-        let (mut a, mut b) = (
-            w[k.saturating_sub(1)].ln(),
-            w[(k + 1).min(w.len() - 1)].ln(),
-        );
-        let g = (5f64.sqrt() - 1.0) / 2.0;
-        for _ in 0..200 {
-            let c = b - g * (b - a);
-            let d = a + g * (b - a);
-            if f(c.exp()) < f(d.exp()) {
-                b = d;
-            } else {
-                a = c;
-            }
-            if (b - a).abs() < 1e-14 {
-                break;
+    let k = grid.iter().position(|w| *w == w_smin).unwrap_or(0);
+    let fs = |x: f64| (at(x) + 1.0).norm();
+    let (mut a, mut b) = (
+        grid[k.saturating_sub(1)].ln(),
+        grid[(k + 1).min(grid.len() - 1)].ln(),
+    );
+    let g = (5f64.sqrt() - 1.0) / 2.0;
+    for _ in 0..200 {
+        let c = b - g * (b - a);
+        let d = a + g * (b - a);
+        if fs(c.exp()) < fs(d.exp()) {
+            b = d;
+        } else {
+            a = c;
+        }
+        if (b - a).abs() < 1e-14 {
+            break;
+        }
+    }
+    smin = smin
+        .min(fs((0.5 * (a + b)).exp()))
+        .min(fs(0.0).min(f64::INFINITY));
+    let (gm, w_pc) = phase_crossovers
+        .iter()
+        .min_by(|x, y| x.1.ln().abs().total_cmp(&y.1.ln().abs()))
+        .map(|&(w, g)| (g, w))
+        .unwrap_or((f64::INFINITY, f64::NAN));
+    let (pm_deg, w_gc) = gain_crossovers
+        .iter()
+        .min_by(|x, y| x.1.abs().total_cmp(&y.1.abs()))
+        .map(|&(w, p)| (p, w))
+        .unwrap_or((f64::INFINITY, f64::NAN));
+    let delay_margin_s = gain_crossovers
+        .iter()
+        .filter(|(_, p)| *p > 0.0)
+        .map(|(w, p)| p.to_radians() / w)
+        .fold(f64::INFINITY, f64::min);
+    let closed_loop_poles = roots(&polyadd(&l.den, &l.num))?;
+    let stable = closed_loop_poles.iter().all(|p| p.re < 0.0);
+    let poles = l.poles()?;
+    let scale = roots_all
+        .iter()
+        .chain(&closed_loop_poles)
+        .map(|r| r.norm())
+        .fold(1.0f64, f64::max);
+    // A root within 1e-9 of the scale from the imaginary axis is on it (an integrator's pole
+    // comes out of the eigenvalue solver as +-1e-17): not counted in P, and the contour is
+    // indented around it.
+    let on_axis = |r: &Complex<f64>| r.re.abs() <= 1e-9 * scale;
+    let open_loop_rhp_poles = poles.iter().filter(|p| p.re > 0.0 && !on_axis(p)).count();
+    // Move the contour right of the imaginary axis by far less than any root's distance from
+    // it that is not on it.
+    let off_axis = roots_all
+        .iter()
+        .chain(&closed_loop_poles)
+        .filter(|r| !on_axis(r))
+        .map(|r| r.re.abs())
+        .fold(scale, f64::min);
+    let delta = (off_axis * 1e-3).min(1e-6 * scale);
+    let mut ngrid = grid.clone();
+    for p in &poles {
+        if on_axis(p) && p.im >= 0.0 {
+            for j in -2..=8 {
+                let d = delta * 10f64.powi(j);
+                ngrid.push(p.im + d);
+                if p.im - d > 0.0 {
+                    ngrid.push(p.im - d);
+                }
             }
         }
-        smin = smin.min(f((0.5 * (a + b)).exp()));
     }
-    Margins {
+    ngrid.sort_by(f64::total_cmp);
+    ngrid.dedup();
+    Ok(Margins {
         gm,
-        pm_deg: pm,
+        pm_deg,
         w_pc,
         w_gc,
         stability_margin: smin,
         peak_sensitivity: 1.0 / smin,
-        delay_margin_s: if w_gc.is_finite() && pm.is_finite() {
-            pm.to_radians() / w_gc
-        } else {
-            f64::INFINITY
-        },
-    }
+        delay_margin_s,
+        nyquist_encirclements: nyquist_encirclements(l, &ngrid, delta),
+        phase_crossovers,
+        gain_crossovers,
+        closed_loop_poles,
+        stable,
+        open_loop_rhp_poles,
+    })
 }
 
 /// Step-response metrics.
@@ -361,22 +533,56 @@ pub fn margins(l: &Tf) -> Margins {
 pub struct StepInfo {
     pub t: Vec<f64>,
     pub y: Vec<f64>,
-    /// 10 % to 90 % of the final value [s].
+    /// 10 % to 90 % of the final value, crossings interpolated between samples [s].
     pub rise_time: f64,
-    /// Last time outside +-2 % of the final value [s].
+    /// Last time outside +-2 % of the final value, interpolated [s]; NaN when the response
+    /// is still outside the band at the horizon (`settled` false).
     pub settling_time: f64,
     /// Peak above the final value [% of final].
     pub overshoot_pct: f64,
-    /// Final value (the DC gain for a stable system).
+    /// Final value (the DC gain of the stable system).
     pub final_value: f64,
     /// 1 - final value (unit step, unity feedback reference).
     pub steady_state_error: f64,
+    /// Sample period used [s]: a fiftieth of the fastest time constant (1 / max |pole|), or
+    /// finer when the horizon asks for it.
+    pub dt: f64,
+    /// False when the response left the 2 % band after the horizon's last sample could tell.
+    pub settled: bool,
 }
 
-/// Unit-step response of a stable SISO system over `t_final` with `n` ZOH steps.
-pub fn step(g: &Tf, t_final: f64, n: usize) -> Result<StepInfo> {
-    let sys = g.to_ss()?;
+/// Most samples of one step response (the resolution is then stated in `dt`).
+pub const STEP_MAX_SAMPLES: usize = 2_000_000;
+
+/// Unit-step response of a stable SISO system, sampled exactly (ZOH of a step) at a period
+/// fitted to its time constants, over `t_final` [s] or, when None, ten of its slowest time
+/// constants (1 / min |Re pole|). A system with a pole on or right of the imaginary axis is
+/// refused: its response diverges or never settles, and its "metrics" would be the horizon's.
+pub fn step(g: &Tf, t_final: Option<f64>) -> Result<StepInfo> {
+    let poles = g.poles()?;
+    let scale = poles.iter().map(|p| p.norm()).fold(0.0f64, f64::max);
+    if let Some(p) = poles.iter().find(|p| p.re >= -1e-12 * scale.max(1.0)) {
+        return Err(DesignError::Unstable {
+            what: "the system".into(),
+            eig: format!("{:.6}{:+.6}j", p.re, p.im),
+            why: "its step response diverges or never settles; stabilise it first (e.g. close the loop: G / (1 + G))".into(),
+        });
+    }
+    let slow = poles.iter().map(|p| -p.re).fold(f64::INFINITY, f64::min);
+    let t_final = match t_final {
+        Some(t) if t.is_finite() && t > 0.0 => t,
+        Some(t) => {
+            return Err(DesignError::Invalid(format!(
+                "t_final: {t} s; give a positive, finite horizon or leave it out"
+            )))
+        }
+        None if slow.is_finite() => 10.0 / slow,
+        None => 1.0,
+    };
+    let dt_fit = if scale > 0.0 { 0.02 / scale } else { t_final };
+    let n = ((t_final / dt_fit).ceil() as usize).clamp(1000, STEP_MAX_SAMPLES);
     let dt = t_final / n as f64;
+    let sys = g.to_ss()?;
     let final_value = g.eval(Complex::new(0.0, 0.0)).re;
     let (t, y) = if sys.a.nrows() == 0 {
         (
@@ -387,8 +593,8 @@ pub fn step(g: &Tf, t_final: f64, n: usize) -> Result<StepInfo> {
         let d = c2d(&sys, dt, Method::Zoh)?;
         let mut x = DMatrix::zeros(sys.a.nrows(), 1);
         let u = DMatrix::from_element(1, 1, 1.0);
-        let mut t = vec![];
-        let mut y = vec![];
+        let mut t = Vec::with_capacity(n + 1);
+        let mut y = Vec::with_capacity(n + 1);
         for k in 0..=n {
             t.push(k as f64 * dt);
             y.push((&d.c * &x + &d.d * &u)[(0, 0)]);
@@ -397,21 +603,39 @@ pub fn step(g: &Tf, t_final: f64, n: usize) -> Result<StepInfo> {
         (t, y)
     };
     let fv = final_value;
+    // The time between samples k-1 and k where y crosses `level`, linearly interpolated.
+    let cross = |k: usize, level: f64| {
+        let (y0, y1) = (y[k - 1], y[k]);
+        if y1 == y0 {
+            t[k]
+        } else {
+            t[k - 1] + dt * ((level - y0) / (y1 - y0)).clamp(0.0, 1.0)
+        }
+    };
     let first = |frac: f64| {
-        t.iter()
-            .zip(&y)
-            .find(|(_, v)| (**v - frac * fv) * fv.signum() >= 0.0)
-            .map(|(t, _)| *t)
-            .unwrap_or(f64::NAN)
+        let level = frac * fv;
+        match (0..y.len()).find(|&k| (y[k] - level) * fv.signum() >= 0.0) {
+            Some(0) => 0.0,
+            Some(k) => cross(k, level),
+            None => f64::NAN,
+        }
     };
     let rise_time = first(0.9) - first(0.1);
-    let settling_time = t
-        .iter()
-        .zip(&y)
-        .rev()
-        .find(|(_, v)| (**v - fv).abs() > 0.02 * fv.abs())
-        .map(|(t, _)| *t + dt)
-        .unwrap_or(0.0);
+    let band = 0.02 * fv.abs();
+    let settled = (y[n] - fv).abs() <= band;
+    let settling_time = if !settled {
+        f64::NAN
+    } else {
+        match (0..y.len()).rev().find(|&k| (y[k] - fv).abs() > band) {
+            None => 0.0,
+            Some(k) => {
+                // Leaves the band between k and k + 1: interpolate onto its edge.
+                let edge = if y[k] > fv { fv + band } else { fv - band };
+                let (y0, y1) = (y[k], y[k + 1]);
+                t[k] + dt * ((edge - y0) / (y1 - y0)).clamp(0.0, 1.0)
+            }
+        }
+    };
     let peak = y.iter().copied().fold(f64::NEG_INFINITY, |a, b| {
         if fv >= 0.0 {
             a.max(b)
@@ -425,6 +649,8 @@ pub fn step(g: &Tf, t_final: f64, n: usize) -> Result<StepInfo> {
         overshoot_pct: ((peak - fv.abs()) / fv.abs() * 100.0).max(0.0),
         final_value: fv,
         steady_state_error: 1.0 - fv,
+        dt,
+        settled,
         t,
         y,
     })
