@@ -533,6 +533,8 @@ pub struct FwVelocityNode {
     sp: Subscriber<VelocitySetpoint>,
     out: Publisher<AttitudeSetpoint>,
     saturations: u64,
+    bank_saturations: u64,
+    pitch_saturations: u64,
     err_alt: ErrorStat,
     err_va: ErrorStat,
 }
@@ -585,6 +587,8 @@ fn build_fw_velocity(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> 
         sp: ctx.input("guidance_sp")?,
         out: ctx.output("attitude_sp")?,
         saturations: 0,
+        bank_saturations: 0,
+        pitch_saturations: 0,
         err_alt: ErrorStat::default(),
         err_va: ErrorStat::default(),
     }))
@@ -609,6 +613,8 @@ impl Loop for FwVelocityNode {
             self.dt,
         );
         self.saturations += c.saturated as u64;
+        self.bank_saturations += c.bank_saturated as u64;
+        self.pitch_saturations += c.pitch_saturated as u64;
         // The trim pitch on top of the law's tilt (the law works about level flight).
         let q_d = c.q_d * DQuat::from_rotation_y(self.theta_trim);
         let e_v = g.airspeed - va;
@@ -628,6 +634,8 @@ impl Loop for FwVelocityNode {
 
     fn counters(&self, out: &mut BTreeMap<String, f64>) {
         out.insert("saturations".into(), self.saturations as f64);
+        out.insert("bank_saturations".into(), self.bank_saturations as f64);
+        out.insert("pitch_saturations".into(), self.pitch_saturations as f64);
         self.err_alt.emit("altitude_error_m", out);
         self.err_va.emit("airspeed_error_mps", out);
     }

@@ -1680,6 +1680,63 @@ fn airplane_velocity_control_flies_the_mission() {
     assert_eq!(plant.counters["failsafe_releases"], 0.0);
 }
 
+#[test]
+fn authority_limiting_trades_bank_for_altitude_when_both_errors_are_large() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    // 20 m below the path and 400 m beside it with 50 deg of bank authority: the same run
+    // with the authority-limiting gain kp_z = 0.011 (the config) and at 0 (1.71-1.72).
+    let (on, on_dir) = lockstep_run_tagged("fixedwing-authority.toml", "auth-on", &[]);
+    let text = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/configs/fixedwing-authority.toml"
+    ))
+    .unwrap();
+    assert!(text.contains("kp_z = 0.011"));
+    let dir = tmp("auth-off-cfg");
+    let off_cfg = dir.join("fixedwing-authority-off.toml");
+    std::fs::write(&off_cfg, text.replace("kp_z = 0.011", "kp_z = 0.0")).unwrap();
+    let runs = tmp("auth-off");
+    let off = run_report(&[
+        "run",
+        off_cfg.to_str().unwrap(),
+        "--lockstep",
+        "--runs-dir",
+        runs.to_str().unwrap(),
+        "--json",
+    ]);
+    let off_dir = only_run_dir(&runs);
+    let counter = |r: &Report, c: &str| loop_of(r, "velocity").counters[c];
+    // The bank demand is clipped at its authority less often (measured 452 against 505
+    // releases) ...
+    assert!(
+        counter(&on, "bank_saturations") < 0.95 * counter(&off, "bank_saturations"),
+        "bank saturations {} vs {}",
+        counter(&on, "bank_saturations"),
+        counter(&off, "bank_saturations")
+    );
+    // ... and the altitude comes back sooner: RMS error to 120 m over the first 30 s
+    // (measured 5.4 m against 7.1 m) ...
+    let alt_rms = |d: &Path| {
+        let rows = trajectory_rows(d);
+        let e: Vec<f64> = rows
+            .iter()
+            .filter(|r| r[0] < 30.0)
+            .map(|r| -r[3] - 120.0)
+            .collect();
+        (e.iter().map(|x| x * x).sum::<f64>() / e.len() as f64).sqrt()
+    };
+    let (a_on, a_off) = (alt_rms(&on_dir), alt_rms(&off_dir));
+    assert!(a_on < 0.85 * a_off, "altitude RMS {a_on} vs {a_off} m");
+    // ... at no cost in the lateral convergence (cross-track RMS within 5 %).
+    let xt = |r: &Report| tracking_rms(r, "guidance", "cross_track_path_m");
+    assert!(
+        xt(&on) < 1.05 * xt(&off),
+        "cross-track {} vs {}",
+        xt(&on),
+        xt(&off)
+    );
+}
+
 /// The fixed-wing mission in lockstep for `total_s`, every sample of `topic` dropped for
 /// `duration_s` from `start_s` (fault `name`).
 fn fixed_wing_silence(

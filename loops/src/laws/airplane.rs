@@ -11,12 +11,22 @@
 //! then q_d = normalise(1, q_dx - k_x, q_dy - k_y, q_dz) (1.71). Forward speed is left to an
 //! airspeed (throttle) loop, as the chapter says.
 //!
-//! Authority limiting (1.72) with z_e = z_d - z_a in NED (positive when the vehicle is above
-//! its desired altitude): k_y = Kp_z sgn(v_ax) z_e + Kv_z sgn(v_ax) v_dz reduces the nose-down
-//! command while the vehicle is below its altitude, as in the chapter. Read in flightloop's
-//! Hamilton / NED convention, the chapter's k_x with the same sign would *increase* the bank
-//! below the desired altitude; flightloop uses k_x = -Kp_z sgn(v_ay) z_e - Kv_z sgn(v_ay) v_dz,
-//! which limits it, and says so here (a test checks both directions).
+//! Authority limiting (1.71-1.72) with z_e = z_d - z_a in NED (negative when the vehicle is
+//! below its desired altitude): the tilt terms are reduced while the vehicle is below its
+//! altitude or asked to climb, so that a lateral correction does not spend the lift that the
+//! climb needs (the chapter: "the commanded attitude does not result in an undesired loss of
+//! altitude"), and increased above it.
+//!
+//!   k_y = Kp_z sgn(v_ax) z_e + Kv_z sgn(v_ax) v_dz          (1.72), as the chapter has it:
+//!         below the altitude, q_dy - k_y pitches the nose up (or less down);
+//!   k_x = -(Kp_z s z_e + Kv_z s v_dz), s = sgn(q_dx).
+//!
+//! Two departures for an airplane, both tested. The chapter's k_x takes its sign from the
+//! lateral velocity v_ay, which on a rotorcraft follows the tilt; an airplane flies without
+//! sideslip, so v_ay in the heading frame is near zero and its sign is noise (crab, gusts):
+//! flightloop takes the sign of the bank demand q_dx itself. And read in the Hamilton / NED
+//! convention the chapter's sign would *increase* the bank below the altitude, so flightloop
+//! negates it. Limiting never reverses the bank: a k_x larger than q_dx levels the wings.
 //!
 //! The commanded pitch is limited to [pitch_min, pitch_max] (keeping alpha below stall, the
 //! chapter's caution), the bank to bank_max; each integrator holds while its output is
@@ -59,6 +69,10 @@ pub struct AirplaneCommand {
     pub q_d: DQuat,
     /// The tilt terms of (1.71) before normalisation (heading frame).
     pub q_rel: [f64; 3],
+    /// The bank term was clipped to bank_max.
+    pub bank_saturated: bool,
+    /// The pitch term was clipped to [pitch_min, pitch_max].
+    pub pitch_saturated: bool,
     pub saturated: bool,
 }
 
@@ -93,12 +107,19 @@ impl AirplaneVelocity {
         let qy = -g.kp_vz * v_e.z - g.ki_vz * self.int_z;
         let qz = g.kp_vr * v_e.y + g.ki_vr * self.int_y; // (1.70)
         let z_e = z_d - z_a;
-        let k_x = -(g.kp_z * v_ah.y.signum() * z_e + g.kv_z * v_ah.y.signum() * v_dh.z);
-        let k_y = g.kp_z * v_ah.x.signum() * z_e + g.kv_z * v_ah.x.signum() * v_dh.z; // (1.72)
-                                                                                      // Limits on the tilt terms: a rotation by angle a about an axis has the term tan(a/2)
-                                                                                      // relative to the scalar 1 of (1.71).
+        let sgn = |x: f64| if x == 0.0 { 0.0 } else { x.signum() };
+        let k_x = -(g.kp_z * sgn(qx) * z_e + g.kv_z * sgn(qx) * v_dh.z);
+        let k_y = g.kp_z * sgn(v_ah.x) * z_e + g.kv_z * sgn(v_ah.x) * v_dh.z; // (1.72)
+                                                                              // Limits on the tilt terms: a rotation by angle a about an axis has the term tan(a/2)
+                                                                              // relative to the scalar 1 of (1.71).
         let lim = |a: f64| (a / 2.0).tan();
-        let (bx, by) = (qx - k_x, qy - k_y);
+        // (1.71); the limited bank keeps the sign of the demand.
+        let bx = if sgn(qx - k_x) == sgn(qx) {
+            qx - k_x
+        } else {
+            0.0
+        };
+        let by = qy - k_y;
         let bx_c = bx.clamp(-lim(g.bank_max), lim(g.bank_max));
         let by_c = by.clamp(lim(g.pitch_min), lim(g.pitch_max));
         let sat_y = bx_c != bx;
@@ -113,6 +134,8 @@ impl AirplaneVelocity {
         AirplaneCommand {
             q_d: heading * rel,
             q_rel: [bx_c, by_c, qz],
+            bank_saturated: sat_y,
+            pitch_saturated: sat_z,
             saturated: sat_y || sat_z,
         }
     }
@@ -195,10 +218,35 @@ mod tests {
             (q.q_rel[1] - (p.q_rel[1] + 0.1)).abs() < 1e-12,
             "{p:?} {q:?}"
         );
-        // ... and with a lateral velocity to the right the bank is reduced too.
-        let v_a = DVec3::new(25.0, 1.0, 0.0);
-        let p = plain.step(v_d, v_a, -100.0, -90.0, 0.0, 0.0);
-        let q = limited.step(v_d, v_a, -100.0, -90.0, 0.0, 0.0);
-        assert!(q.q_rel[0] < p.q_rel[0], "{p:?} {q:?}");
+        // ... and the bank toward the right is reduced by the same amount, whatever the
+        // (sideslip-free) lateral velocity's sign.
+        let v_d = DVec3::new(25.0, 4.0, 3.0);
+        for v_ay in [0.3, 0.0, -0.3] {
+            let v_a = DVec3::new(25.0, v_ay, 0.0);
+            let p = plain.step(v_d, v_a, -100.0, -90.0, 0.0, 0.0);
+            let q = limited.step(v_d, v_a, -100.0, -90.0, 0.0, 0.0);
+            assert!(p.q_rel[0] > 0.1, "{p:?}");
+            assert!(
+                (q.q_rel[0] - (p.q_rel[0] - 0.1)).abs() < 1e-12,
+                "{p:?} {q:?}"
+            );
+        }
+        // Above the altitude the bank may grow (the chapter's symmetric law), and far below
+        // it the wings are levelled, never banked the other way.
+        let p = plain.step(v_d, v_a, -100.0, -110.0, 0.0, 0.0);
+        let q = limited.step(v_d, v_a, -100.0, -110.0, 0.0, 0.0);
+        assert!(q.q_rel[0] > p.q_rel[0]);
+        let q = limited.step(v_d, v_a, -100.0, -40.0, 0.0, 0.0);
+        assert_eq!(q.q_rel[0], 0.0);
+        // A desired climb (v_dz < 0) limits like an altitude deficit: Kv_z |v_dz|.
+        let mut g2 = law().g;
+        g2.kv_z = 0.02;
+        let v_d = DVec3::new(25.0, 2.0, -3.0);
+        let p = plain.step(v_d, v_a, -100.0, -100.0, 0.0, 0.0);
+        let q = AirplaneVelocity::new(g2).step(v_d, v_a, -100.0, -100.0, 0.0, 0.0);
+        assert!(
+            (q.q_rel[0] - (p.q_rel[0] - 0.06)).abs() < 1e-12,
+            "{p:?} {q:?}"
+        );
     }
 }

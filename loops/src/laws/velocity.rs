@@ -1,7 +1,9 @@
 //! Rotorcraft velocity control (1.67-1.69): the velocity error in the heading frame drives a
 //! PI law whose output tilts the desired attitude (the small-angle form of (1.69): q_dx from
 //! v_ey, q_dy from -v_ex) and sets the collective thrust, with integrator limits and the tilt
-//! saturated (authority limiting, 1.71-1.72: every reference passed inward is bounded).
+//! clipped to a maximum (the successive-loop-closure rule that every reference passed inward
+//! is saturated, section 1.3.3; this is a plain clamp, not the altitude-dependent authority
+//! limiting of (1.71-1.72), which is in `laws::airplane`).
 //!
 //! Generalised to large angles: the PI output is a desired acceleration a_d [m/s^2, NED];
 //! the thrust vector F = m (a_d - g e3) gives the body z axis and the collective, and the
