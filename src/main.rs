@@ -214,6 +214,30 @@ fn load_with_faults(path: Option<&PathBuf>, faults: &[PathBuf]) -> Result<(Resol
     Ok((resolved, name))
 }
 
+/// Builds every loop of `resolved` in this process against a throwaway bus (its own run id,
+/// gone when this returns), so that what only a loop's builder can judge (an unknown or
+/// ill-typed parameter, a design that fails, a radius below the bank limit) is reported for
+/// every loop at once, by `check` and before `run` or `sim` starts any process.
+fn preflight(resolved: &Resolved) -> Result<()> {
+    let run_id = format!("preflight-p{}", std::process::id());
+    let mut errors = vec![];
+    for lp in &resolved.set.loops {
+        let Some((kind, build)) = registry::find(&lp.kind) else {
+            continue; // validation refused unknown kinds already
+        };
+        let bus = bus::Bus::new(&run_id, &lp.name)
+            .with_context(|| format!("loop {:?}: cannot set up its preflight", lp.name))?;
+        let mut ctx = node::NodeContext::new(&bus, resolved, lp, &kind);
+        if let Err(e) = build(&mut ctx) {
+            errors.push(e.to_string().trim_end().to_string());
+        }
+    }
+    if !errors.is_empty() {
+        bail!("invalid loop set:\n  {}", errors.join("\n  "));
+    }
+    Ok(())
+}
+
 /// Runs every loop of `resolved` (lockstep) as a thread of this process.
 fn sim(resolved: &Resolved, runs_dir: &std::path::Path) -> Result<report::Report> {
     let run_dir = supervisor::create_run_dir(runs_dir)?;
@@ -356,6 +380,7 @@ fn real_main() -> Result<()> {
                 resolved.set.run.duration_s = d;
             }
             resolved.set.run.require_rt |= require_rt;
+            preflight(&resolved)?;
             let opts = supervisor::RunOptions {
                 exe: std::env::current_exe().context("cannot find the flightloop executable")?,
                 runs_root: runs_dir,
@@ -414,6 +439,7 @@ fn real_main() -> Result<()> {
                 l.core = None;
             }
             let resolved = config::validate(set, &registry::infos(), rt::cpu_count(), Some(&name))?;
+            preflight(&resolved)?;
             let rep = sim(&resolved, &runs_dir)?;
             if json {
                 println!("{}", serde_json::to_string_pretty(&rep)?);
@@ -432,6 +458,7 @@ fn real_main() -> Result<()> {
             runs_dir,
         } => {
             let (resolved, name) = load(config.as_ref())?;
+            preflight(&resolved)?;
             let pick = sched::Pick::parse(&percentile).map_err(anyhow::Error::msg)?;
             println!("{name}: valid, {} loops", resolved.set.loops.len());
             for (t, topic) in &resolved.topics {

@@ -55,6 +55,9 @@ pub const COLUMNS: [&str; 31] = [
 
 const N: usize = COLUMNS.len();
 
+/// Most rows one recorder keeps (a week at 50 Hz would be 30 M).
+const MAX_ROWS: usize = 1_000_000;
+
 fn optional(port: &'static str) -> PortDecl {
     PortDecl {
         port,
@@ -100,7 +103,9 @@ fn build(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
     ctx.known_params(&[])?;
     let run = &ctx.resolved.set.run;
     // Every release of the run, plus slack for the start-up.
-    let capacity = (run.duration_s * ctx.lp.rate_hz as f64).ceil() as usize + 64;
+    // At most MAX_ROWS rows (31 columns of 8 bytes: 248 MB); a longer log counts what it
+    // could not keep.
+    let capacity = ((run.duration_s * ctx.lp.rate_hz as f64).ceil() as usize + 64).min(MAX_ROWS);
     Ok(Box::new(Recorder {
         state: ctx.input("state")?,
         vel: ctx.input_opt("velocity_sp")?,

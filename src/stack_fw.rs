@@ -6,7 +6,7 @@
 //! surfaces with the vehicle's control derivatives at the current dynamic pressure.
 
 use crate::stack::{perr, port};
-use flightloop_loops::laws::airplane::{AirplaneGains, AirplaneVelocity};
+use flightloop_loops::laws::airplane::{level_turn_pitch, AirplaneGains, AirplaneVelocity};
 use flightloop_loops::laws::attitude::{quat, Attitude, AttitudeLaw};
 use flightloop_loops::laws::estimator::AttitudeFilter;
 use flightloop_loops::laws::l1::{Fillet, L1};
@@ -33,7 +33,7 @@ pub fn kinds() -> Vec<(KindInfo, Builder)> {
         (
             KindInfo {
                 name: "fw.guidance",
-                description: "L1 guidance (1.108-1.110) on waypoint legs, joined by arcs of radius fillet_m when given, then a loiter circle (params: waypoints, fillet_m, circle_center, radius_m, clockwise, l1_m, bank_max_deg, airspeed, altitude_m, steps)",
+                description: "L1 guidance (1.108-1.110) on waypoint legs, joined by arcs of radius fillet_m when given, then a loiter circle; L1 given as l1_m or chosen from the response (1.109) as l1_period_s with l1_damping; radii below V^2 / (g tan(bank_max)) refused (params: waypoints, fillet_m, circle_center, radius_m, clockwise, l1_m, l1_period_s, l1_damping, bank_max_deg, airspeed, altitude_m, steps)",
                 inputs: vec![port("state", "state", false)],
                 outputs: vec![port("guidance_sp", "guidance_sp", false)],
             },
@@ -42,7 +42,7 @@ pub fn kinds() -> Vec<(KindInfo, Builder)> {
         (
             KindInfo {
                 name: "fw.autopilot",
-                description: "altitude to pitch, airspeed to throttle, bank and coordinated yaw rate to an attitude setpoint (params: vehicle, va_trim, kp_h, ki_h, kd_h, kp_v, ki_v, pitch_min_deg, pitch_max_deg)",
+                description: "altitude to pitch (with the lift increment of the commanded bank, (1.110), unless lift_ff = false), airspeed to throttle, bank and coordinated yaw rate to an attitude setpoint (params: vehicle, va_trim, kp_h, ki_h, kd_h, kp_v, ki_v, pitch_min_deg, pitch_max_deg, lift_ff)",
                 inputs: vec![port("state", "state", false), port("sensors", "sensors", false), port("guidance_sp", "guidance_sp", false)],
                 outputs: vec![port("attitude_sp", "attitude_sp", false)],
             },
@@ -198,6 +198,8 @@ fn build_guidance(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
         "altitude_m",
         "steps",
         "fillet_m",
+        "l1_period_s",
+        "l1_damping",
     ])?;
     // Optional reference steps: [t_s, d_airspeed, d_altitude] each.
     let steps: Vec<[f64; 3]> = ctx.param("steps", vec![])?;
@@ -219,8 +221,58 @@ fn build_guidance(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
         w[i] = DVec2::from_array(*p);
     }
     let radius: f64 = ctx.param("radius_m", 300.0)?;
-    let l1_m: f64 = ctx.param("l1_m", 100.0)?;
+    let airspeed: f64 = ctx.param("airspeed", 25.0)?;
+    let bank_max = ctx.param::<f64>("bank_max_deg", 15.0)?.to_radians();
+    if !(bank_max > 0.0 && bank_max < 80f64.to_radians()) {
+        return Err(perr(
+            ctx,
+            "bank_max_deg",
+            format!("{} deg: use 0 < bank_max_deg < 80", bank_max.to_degrees()),
+        ));
+    }
+    // L1 from the response the user asks for (1.109), or given directly.
+    let l1 = match ctx.lp.params.get("l1_period_s") {
+        Some(_) => {
+            if ctx.lp.params.contains_key("l1_m") {
+                return Err(perr(
+                    ctx,
+                    "l1_period_s",
+                    "give either l1_m or l1_period_s (with l1_damping), not both".into(),
+                ));
+            }
+            let period: f64 = ctx.param("l1_period_s", 20.0)?;
+            let zeta: f64 = ctx.param("l1_damping", std::f64::consts::FRAC_1_SQRT_2)?;
+            L1::design(airspeed, period, zeta, bank_max).map_err(|e| perr(ctx, "l1_period_s", e))?
+        }
+        None => {
+            if ctx.lp.params.contains_key("l1_damping") {
+                return Err(perr(ctx, "l1_damping", "l1_damping goes with l1_period_s; with l1_m the chapter's law has damping 0.707".into()));
+            }
+            L1 {
+                l1: ctx.param("l1_m", 100.0)?,
+                k: 2.0,
+                bank_max,
+                g: 9.81,
+            }
+        }
+    };
+    let l1_m = l1.l1;
+    // The tightest turn the bank limit allows at the fastest commanded airspeed (in still
+    // air; wind raises the ground speed and the radius needed with it).
+    let v_max = airspeed
+        + st.iter()
+            .filter(|x| x[0].is_finite())
+            .map(|x| x[1])
+            .sum::<f64>()
+            .max(0.0);
+    let r_min = l1.min_radius(v_max);
     let fillet_m: f64 = ctx.param("fillet_m", 0.0)?;
+    if fillet_m > 0.0 && fillet_m < r_min {
+        return Err(perr(ctx, "fillet_m", format!("{fillet_m} m: below the smallest radius the bank limit allows at {v_max} m/s, V^2 / (g tan(bank_max)) = {r_min:.1} m; use a radius of at least that or raise bank_max_deg")));
+    }
+    if radius < r_min {
+        return Err(perr(ctx, "radius_m", format!("{radius} m: below the smallest radius the bank limit allows at {v_max} m/s, V^2 / (g tan(bank_max)) = {r_min:.1} m; use a radius of at least that or raise bank_max_deg")));
+    }
     let mut fillets = [None; MAX_WP];
     if fillet_m > 0.0 {
         if l1_m >= 2.0 * fillet_m {
@@ -258,18 +310,14 @@ fn build_guidance(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
         ));
     }
     Ok(Box::new(GuidanceNode {
-        l1: L1 {
-            l1: l1_m,
-            bank_max: ctx.param::<f64>("bank_max_deg", 15.0)?.to_radians(),
-            g: 9.81,
-        },
+        l1,
         wps: w,
         n: wps.len(),
         seg: 0,
         center: DVec2::from_array(ctx.param("circle_center", [0.0, 0.0])?),
         radius,
         cw: ctx.param("clockwise", true)?,
-        airspeed: ctx.param("airspeed", 25.0)?,
+        airspeed,
         altitude: ctx.param("altitude_m", 100.0)?,
         state: ctx.input("state")?,
         out: ctx.output("guidance_sp")?,
@@ -421,6 +469,9 @@ fn coordinated_turn_rates(phi: f64, theta: f64, va: f64) -> [f64; 3] {
 /// Altitude, airspeed and bank to an attitude setpoint and throttle.
 pub struct AutopilotNode {
     theta_trim: f64,
+    /// The lift increment of a banked turn fed to the pitch (1.110): weight [N], wing area
+    /// [m^2], air density [kg/m^3] and lift-curve slope [1/rad]; None when `lift_ff = false`.
+    turn_ff: Option<(f64, f64, f64, f64)>,
     throttle: ThrottlePi,
     kp_h: f64,
     ki_h: f64,
@@ -452,12 +503,20 @@ fn build_autopilot(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
         "ki_v",
         "pitch_min_deg",
         "pitch_max_deg",
+        "lift_ff",
     ])?;
-    let (v, _) = airplane(ctx)?;
+    let (v, fw) = airplane(ctx)?;
     let t = trim(&v, &TrimRequest::level(ctx.param("va_trim", 25.0)?))
         .map_err(|e| perr(ctx, "va_trim", e.to_string()))?;
+    let a = &fw.p.aero;
     Ok(Box::new(AutopilotNode {
         theta_trim: t.theta,
+        turn_ff: ctx.param("lift_ff", true)?.then_some((
+            fw.mass.m * fw.p.mass.g,
+            a.s,
+            a.rho,
+            a.c_l_alpha,
+        )),
         throttle: ThrottlePi::new(ctx, t.input[3])?,
         kp_h: ctx.param("kp_h", 0.02)?,
         ki_h: ctx.param("ki_h", 0.002)?,
@@ -501,7 +560,19 @@ impl Loop for AutopilotNode {
         let h = -s.position_ned[2];
         let h_dot = -s.velocity_ned[2];
         let e_h = g.altitude_m - h;
-        let theta_u = self.theta_trim + self.kp_h * e_h + self.ki_h * self.i_h - self.kd_h * h_dot;
+        // Wings level the trim pitch; in a turn the pitch that gives the lift of its load
+        // factor (1.110), so the altitude loop does not have to find it by losing height.
+        let theta_ff = match self.turn_ff {
+            Some((weight, s_w, rho, cla)) => level_turn_pitch(
+                self.theta_trim,
+                quat_to_euler(s.attitude).0,
+                weight,
+                0.5 * rho * va * va * s_w,
+                cla,
+            ),
+            None => self.theta_trim,
+        };
+        let theta_u = theta_ff + self.kp_h * e_h + self.ki_h * self.i_h - self.kd_h * h_dot;
         let theta_d = theta_u.clamp(self.pitch_min, self.pitch_max);
         if theta_d == theta_u {
             self.i_h = (self.i_h + e_h * self.dt).clamp(-200.0, 200.0);

@@ -229,7 +229,9 @@ fn a_killed_child_is_reported_and_the_next_run_starts_cleanly() {
 }
 
 fn check_fails_with(config: &str, expected: &[&str]) {
-    let dir = tmp("bad");
+    static N: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+    let n = N.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    let dir = tmp(&format!("bad{n}"));
     let path = dir.join("bad.toml");
     std::fs::write(&path, config).unwrap();
     let out = run(&["check", path.to_str().unwrap()]);
@@ -308,26 +310,52 @@ fn a_bad_loop_parameter_fails_the_loop_with_its_name() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let dir = tmp("param");
     let path = dir.join("p.toml");
+    // A misspelt parameter is refused before any process starts (the preflight builds every
+    // loop in the supervisor): exit 2, no run directory.
     std::fs::write(
         &path,
         format!("{BASE}startup_ms = 200\n[[loop]]\nname = \"p\"\nkind = \"synthetic.producer\"\nrate_hz = 100\nparams = {{ wrk_us = 5 }}\n"),
+    )
+    .unwrap();
+    let runs = dir.join("runs");
+    let out = run(&[
+        "run",
+        path.to_str().unwrap(),
+        "--runs-dir",
+        runs.to_str().unwrap(),
+        "--json",
+    ]);
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("loop \"p\".params.wrk_us: kind \"synthetic.producer\" has no such parameter; it takes: work_us, fail_at_release"), "{err}");
+    assert!(
+        !runs.exists(),
+        "a run directory was created for a refused loop set"
+    );
+    // A loop that fails while running fails the run (exit 1) and is named in its report.
+    std::fs::write(
+        &path,
+        format!("{BASE}startup_ms = 200\n[[loop]]\nname = \"p\"\nkind = \"synthetic.producer\"\nrate_hz = 100\nparams = {{ fail_at_release = 20 }}\n"),
     )
     .unwrap();
     let out = run(&[
         "run",
         path.to_str().unwrap(),
         "--runs-dir",
-        dir.join("runs").to_str().unwrap(),
+        runs.to_str().unwrap(),
         "--json",
     ]);
     assert_eq!(out.status.code(), Some(1));
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.contains("loop \"p\".params.wrk_us: kind \"synthetic.producer\" has no such parameter; it takes: work_us"), "{err}");
+    assert!(
+        err.contains("loop \"p\": fail_at_release = 20: failing as asked"),
+        "{err}"
+    );
     let rep = report_of(&out);
     assert!(
         rep.warnings
             .iter()
-            .any(|w| w.contains("\"p\"") && w.contains("exited with status 2")),
+            .any(|w| w.contains("\"p\"") && w.contains("exited with status")),
         "{:?}",
         rep.warnings
     );
@@ -886,7 +914,7 @@ fn a_loop_that_fails_in_lockstep_ends_the_run() {
         "/configs/plant-lockstep.toml"
     ))
     .unwrap()
-    .replace("kp_alt = 0.02", "kp_alt = \"strong\"");
+        + "\n[[loop]]\nname = \"boom\"\nkind = \"synthetic.producer\"\nrate_hz = 250\nparams = { fail_at_release = 300 }\n";
     std::fs::write(&path, cfg).unwrap();
     let mut child = Command::new(exe())
         .args([
@@ -913,7 +941,10 @@ fn a_loop_that_fails_in_lockstep_ends_the_run() {
     let out = child.wait_with_output().unwrap();
     assert_eq!(out.status.code(), Some(1));
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.contains("loop \"hold\".params.kp_alt"), "{err}");
+    assert!(
+        err.contains("loop \"boom\": fail_at_release = 300"),
+        "{err}"
+    );
 }
 
 #[test]
@@ -1734,6 +1765,86 @@ fn authority_limiting_trades_bank_for_altitude_when_both_errors_are_large() {
         "cross-track {} vs {}",
         xt(&on),
         xt(&off)
+    );
+}
+
+#[test]
+fn loop_params_are_judged_by_check_before_any_process_starts() {
+    // What only the kinds' builders can judge, for every loop at once: a wrong type, an
+    // unknown key, a loiter circle tighter than the bank limit allows (1.110), a fillet
+    // likewise, L1 given twice.
+    let turn = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/configs/fixedwing-turn.toml"
+    ))
+    .unwrap();
+    check_fails_with(
+        &turn
+            .replace("lift_ff = true", "lift_ff = true, kp_h = \"fifty\"")
+            .replace("radius_m = 175.0", "radius_m = 120.0"),
+        &[
+            "loop \"autopilot\".params.kp_h: invalid type: string \"fifty\"",
+            "loop \"guidance\".params.radius_m: 120 m: below the smallest radius the bank limit allows at 25 m/s, V^2 / (g tan(bank_max)) = 136.6 m",
+        ],
+    );
+    check_fails_with(
+        &turn.replace(
+            "waypoints = []",
+            "waypoints = [[0.0, 0.0], [600.0, 0.0], [600.0, 600.0]], fillet_m = 100.0",
+        ),
+        &["loop \"guidance\".params.fillet_m: 100 m: below the smallest radius"],
+    );
+    check_fails_with(
+        &turn.replace("l1_m = 60.0", "l1_m = 60.0, l1_period_s = 20.0"),
+        &["params.l1_period_s: give either l1_m or l1_period_s"],
+    );
+    check_fails_with(
+        &turn.replace("lift_ff = true", "lift_ff = true, kp_x = 1.0"),
+        &["loop \"autopilot\".params.kp_x: kind \"fw.autopilot\" has no such parameter"],
+    );
+}
+
+#[test]
+fn the_lift_increment_of_a_turn_saves_altitude_at_its_entry() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    // A 20 deg bank circle entered from wings level, with the (1.110) lift increment fed to
+    // the pitch and without it, in the same test.
+    let text = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/configs/fixedwing-turn.toml"
+    ))
+    .unwrap();
+    let loss = |ff: bool| {
+        let dir = tmp(&format!("turn-{ff}"));
+        let cfg = dir.join("turn.toml");
+        std::fs::write(
+            &cfg,
+            text.replace("lift_ff = true", &format!("lift_ff = {ff}")),
+        )
+        .unwrap();
+        let runs = dir.join("runs");
+        let rep = run_report(&[
+            "run",
+            cfg.to_str().unwrap(),
+            "--lockstep",
+            "--runs-dir",
+            runs.to_str().unwrap(),
+            "--json",
+        ]);
+        let rows = trajectory_rows(&only_run_dir(&runs));
+        // It did fly the circle: radius 175 m at 25 m/s (measured 176.5 m at the end).
+        let last = rows.last().unwrap();
+        let r = (last[1].powi(2) + (last[2] - 175.0).powi(2)).sqrt();
+        assert!((r - 175.0).abs() < 5.0, "radius {r}");
+        assert_eq!(loop_of(&rep, "plant").counters["failsafe_releases"], 0.0);
+        100.0 - rows.iter().map(|v| -v[3]).fold(f64::INFINITY, f64::min)
+    };
+    let (with, without) = (loss(true), loss(false));
+    // Measured 0.67 m against 0.78 m: the rest of the dip is the pitch loop's lag while the
+    // wings roll in, which no feed-forward of the steady turn removes.
+    assert!(
+        with < 0.9 * without,
+        "altitude lost {with} m with (1.110), {without} m without"
     );
 }
 

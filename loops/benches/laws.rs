@@ -64,6 +64,7 @@ fn bench(c: &mut Criterion) {
     });
     let l1 = L1 {
         l1: 60.0,
+        k: 2.0,
         bank_max: 0.35,
         g: 9.81,
     };

@@ -40,7 +40,7 @@ pub fn kinds() -> Vec<(KindInfo, Builder)> {
         (
             KindInfo {
                 name: "synthetic.producer",
-                description: "publishes a sample every release (params: work_us)",
+                description: "publishes a sample every release (params: work_us; fail_at_release = N fails its step at release N, to exercise a loop failing mid-run)",
                 inputs: vec![],
                 outputs: vec![port("out", "synth/a", 1)],
             },
@@ -69,7 +69,11 @@ pub fn kinds() -> Vec<(KindInfo, Builder)> {
 }
 
 fn work_ns(ctx: &NodeContext) -> Result<u64, NodeError> {
-    ctx.known_params(&["work_us"])?;
+    if ctx.kind.name == "synthetic.producer" {
+        ctx.known_params(&["work_us", "fail_at_release"])?;
+    } else {
+        ctx.known_params(&["work_us"])?;
+    }
     let us: f64 = ctx.param("work_us", 20.0)?;
     if !(0.0..=1e6).contains(&us) {
         return Err(NodeError::Param {
@@ -85,17 +89,29 @@ fn work_ns(ctx: &NodeContext) -> Result<u64, NodeError> {
 pub struct Producer {
     out: Publisher<Synthetic>,
     work_ns: u64,
+    /// Fails its step at this release (to exercise how a run handles a loop that fails
+    /// while running); None: never.
+    fail_at: Option<u64>,
+    name: String,
 }
 
 fn build_producer(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
     Ok(Box::new(Producer {
         work_ns: work_ns(ctx)?,
+        fail_at: ctx.param("fail_at_release", None)?,
+        name: ctx.lp.name.clone(),
         out: ctx.output("out")?,
     }))
 }
 
 impl Loop for Producer {
     fn step(&mut self, rel: &Release) -> Result<(), NodeError> {
+        if self.fail_at == Some(rel.index) {
+            return Err(NodeError::Law {
+                loop_name: self.name.clone(),
+                what: format!("fail_at_release = {}: failing as asked", rel.index),
+            });
+        }
         spin_for(self.work_ns);
         let mut s = Synthetic::default();
         s.values[0] = rel.index as f64;

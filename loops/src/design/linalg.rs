@@ -141,30 +141,149 @@ fn vec_of(m: &DMatrix<f64>) -> DVector<f64> {
     DVector::from_column_slice(m.as_slice())
 }
 
-/// Solves the continuous Lyapunov equation A X + X A' + Q = 0 (Kronecker form; n up to ~30).
+/// The real Schur form A = U T U' (T upper quasi-triangular: 1 x 1 blocks for real
+/// eigenvalues, 2 x 2 for complex pairs), with the same iteration cap as [`eig`].
+pub fn schur(a: &DMatrix<f64>) -> Result<(DMatrix<f64>, DMatrix<f64>)> {
+    if a.iter().any(|x| !x.is_finite()) {
+        return Err(DesignError::Invalid(
+            "the Schur form of a matrix with non-finite entries".into(),
+        ));
+    }
+    let s = nalgebra::linalg::Schur::try_new(a.clone(), 1e-14, 10_000 * a.nrows().max(10))
+        .ok_or_else(|| DesignError::NoConvergence {
+            what: "the Schur decomposition".into(),
+            why: "the QR iteration hit its iteration cap".into(),
+        })?;
+    Ok(s.unpack())
+}
+
+/// The diagonal blocks (start, size) of an upper quasi-triangular T.
+fn blocks(t: &DMatrix<f64>) -> Vec<(usize, usize)> {
+    let n = t.nrows();
+    let mut out = vec![];
+    let mut i = 0;
+    while i < n {
+        if i + 1 < n && t[(i + 1, i)] != 0.0 {
+            out.push((i, 2));
+            i += 2;
+        } else {
+            out.push((i, 1));
+            i += 1;
+        }
+    }
+    out
+}
+
+/// Solves the small system K vec(Y) = vec(R) of one block pair, Y p x q.
+fn solve_block(k: DMatrix<f64>, r: &DMatrix<f64>, what: &str) -> Result<DMatrix<f64>> {
+    let (p, q) = r.shape();
+    let y = k
+        .lu()
+        .solve(&vec_of(r))
+        .ok_or_else(|| DesignError::Invalid(what.to_string()))?;
+    Ok(DMatrix::from_column_slice(p, q, y.as_slice()))
+}
+
+/// Solves Ta Y + Y Tb = C for upper quasi-triangular Ta (n x n) and Tb (m x m): column
+/// blocks of Y left to right, in each the row blocks bottom to top, each a system of at most
+/// 4 unknowns (Bartels-Stewart). O(n^2 m + n m^2).
+fn sylvester_tri(ta: &DMatrix<f64>, tb: &DMatrix<f64>, c: &DMatrix<f64>) -> Result<DMatrix<f64>> {
+    let (n, m) = c.shape();
+    let mut y = DMatrix::<f64>::zeros(n, m);
+    let (ra, rb) = (blocks(ta), blocks(tb));
+    for &(j, q) in &rb {
+        // C_J - sum over K < J of Y_K Tb_KJ.
+        let mut r = c.columns(j, q).into_owned();
+        if j > 0 {
+            r -= y.columns(0, j) * tb.view((0, j), (j, q));
+        }
+        for &(i, p) in ra.iter().rev() {
+            let mut rij = r.rows(i, p).into_owned();
+            let below = i + p;
+            if below < n {
+                rij -= ta.view((i, below), (p, n - below)) * y.view((below, j), (n - below, q));
+            }
+            let k = DMatrix::<f64>::identity(q, q).kronecker(&ta.view((i, i), (p, p)).into_owned())
+                + tb.view((j, j), (q, q))
+                    .transpose()
+                    .kronecker(&DMatrix::<f64>::identity(p, p));
+            let yij = solve_block(
+                k,
+                &rij,
+                "the Sylvester equation is singular (an eigenvalue of A and one of B sum to zero)",
+            )?;
+            y.view_mut((i, j), (p, q)).copy_from(&yij);
+        }
+    }
+    Ok(y)
+}
+
+/// Solves the Sylvester equation A X + X B = C by Bartels-Stewart on the real Schur forms of
+/// A and B: O(n^3), where the Kronecker form is an n^2 x n^2 system (O(n^6)).
+pub fn sylvester(a: &DMatrix<f64>, b: &DMatrix<f64>, c: &DMatrix<f64>) -> Result<DMatrix<f64>> {
+    let (ua, ta) = schur(a)?;
+    let (ub, tb) = schur(b)?;
+    let y = sylvester_tri(&ta, &tb, &(ua.transpose() * c * &ub))?;
+    Ok(&ua * y * ub.transpose())
+}
+
+/// Solves the continuous Lyapunov equation A X + X A' + Q = 0 (Bartels-Stewart: one real
+/// Schur form A = U T U', then T Y + Y T' = -U' Q U, back-substituted by blocks). O(n^3).
 pub fn lyap(a: &DMatrix<f64>, q: &DMatrix<f64>) -> Result<DMatrix<f64>> {
+    let (u, t) = schur(a)?;
+    let c = -(u.transpose() * q * &u);
+    // T Y + Y T' = C with T' lower: transpose the problem's second factor by solving for
+    // the reversed index order, i.e. Sylvester with Tb = T' written in the flipped basis.
     let n = a.nrows();
-    let i = DMatrix::<f64>::identity(n, n);
-    let k = i.kronecker(a) + a.kronecker(&i);
-    let x = k.lu().solve(&(-vec_of(q))).ok_or_else(|| {
+    let flip = DMatrix::<f64>::from_fn(n, n, |i, j| if i + j == n - 1 { 1.0 } else { 0.0 });
+    // P T' P is upper quasi-triangular (P the flip): T Y + Y T' = C  <=>
+    // T (Y P) + (Y P) (P T' P) = C P.
+    let tb = &flip * t.transpose() * &flip;
+    let yp = sylvester_tri(&t, &tb, &(&c * &flip)).map_err(|_| {
         DesignError::Invalid(
             "the Lyapunov equation is singular (A has eigenvalues summing to zero)".into(),
         )
     })?;
-    let x = DMatrix::from_column_slice(n, n, x.as_slice());
+    let x = &u * (yp * &flip) * u.transpose();
     Ok((&x + x.transpose()) * 0.5)
 }
 
-/// Solves the discrete Lyapunov equation A X A' - X + Q = 0.
+/// Solves the discrete Lyapunov (Stein) equation A X A' - X + Q = 0: A = U T U', then
+/// T Y T' - Y = -U' Q U column blocks right to left, in each the row blocks bottom to top
+/// (Barraud's form of Bartels-Stewart). O(n^3).
 pub fn dlyap(a: &DMatrix<f64>, q: &DMatrix<f64>) -> Result<DMatrix<f64>> {
     let n = a.nrows();
-    let k = a.kronecker(a) - DMatrix::<f64>::identity(n * n, n * n);
-    let x = k.lu().solve(&(-vec_of(q))).ok_or_else(|| {
-        DesignError::Invalid(
-            "the discrete Lyapunov equation is singular (A has reciprocal eigenvalues)".into(),
-        )
-    })?;
-    let x = DMatrix::from_column_slice(n, n, x.as_slice());
+    let (u, t) = schur(a)?;
+    let c = u.transpose() * q * &u;
+    let mut y = DMatrix::<f64>::zeros(n, n);
+    let bl = blocks(&t);
+    for &(j, qj) in bl.iter().rev() {
+        // W = sum over L > J of Y_L T_JL' (n x q); then T Y_J T_JJ' - Y_J = -C_J - T W.
+        let right = j + qj;
+        let mut r = -c.columns(j, qj).into_owned();
+        if right < n {
+            let w = y.columns(right, n - right) * t.view((j, right), (qj, n - right)).transpose();
+            r -= &t * w;
+        }
+        let tjj = t.view((j, j), (qj, qj)).into_owned();
+        for &(i, p) in bl.iter().rev() {
+            let mut rij = r.rows(i, p).into_owned();
+            let below = i + p;
+            if below < n {
+                let s = t.view((i, below), (p, n - below)) * y.view((below, j), (n - below, qj));
+                rij -= s * tjj.transpose();
+            }
+            let k = tjj.kronecker(&t.view((i, i), (p, p)).into_owned())
+                - DMatrix::<f64>::identity(p * qj, p * qj);
+            let yij = solve_block(
+                k,
+                &rij,
+                "the discrete Lyapunov equation is singular (A has reciprocal eigenvalues)",
+            )?;
+            y.view_mut((i, j), (p, qj)).copy_from(&yij);
+        }
+    }
+    let x = &u * y * u.transpose();
     Ok((&x + x.transpose()) * 0.5)
 }
 
@@ -227,6 +346,56 @@ mod tests {
                 .max()
                 < 1e-15
         );
+    }
+
+    /// A random matrix with entries in -1..1 (a fixed LCG: reproducible).
+    fn rand(seed: &mut u64, r: usize, c: usize) -> DMatrix<f64> {
+        DMatrix::from_fn(r, c, |_, _| {
+            *seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((*seed >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
+        })
+    }
+
+    #[test]
+    fn bartels_stewart_solves_large_lyapunov_sylvester_and_stein_equations() {
+        // Random matrices have complex pairs (2 x 2 Schur blocks) and real eigenvalues mixed;
+        // shifted to make A + A' and A X A' - X nonsingular. The residual relative to the
+        // terms is at rounding level times the condition: 1e-10 leaves room for n = 60.
+        let mut seed = 11;
+        for n in [1, 2, 5, 17, 60] {
+            let mut a = rand(&mut seed, n, n);
+            a -= DMatrix::identity(n, n) * (spectral_abscissa(&a).unwrap() + 0.5);
+            let q0 = rand(&mut seed, n, n);
+            let q = &q0 * q0.transpose();
+            let x = lyap(&a, &q).unwrap();
+            let ax = &a * &x;
+            let res = fro(&(&ax + ax.transpose() + &q)) / (2.0 * fro(&ax) + fro(&q));
+            assert!(res < 1e-10, "lyap n {n}: {res}");
+            let b = rand(&mut seed, n + 3, n + 3) + DMatrix::identity(n + 3, n + 3) * 3.0;
+            let c = rand(&mut seed, n, n + 3);
+            let y = sylvester(&a, &b, &c).unwrap();
+            let res =
+                fro(&(&a * &y + &y * &b - &c)) / (fro(&(&a * &y)) + fro(&(&y * &b)) + fro(&c));
+            assert!(res < 1e-10, "sylvester n {n}: {res}");
+            let ad = &a / (spectral_radius(&a).unwrap() * 1.25);
+            let x = dlyap(&ad, &q).unwrap();
+            let axa = &ad * &x * ad.transpose();
+            let res = fro(&(&axa - &x + &q)) / (fro(&axa) + fro(&x) + fro(&q));
+            assert!(res < 1e-10, "dlyap n {n}: {res}");
+        }
+        // Singular equations are refused with the reason.
+        let a = DMatrix::from_row_slice(2, 2, &[1.0, 0.0, 0.0, -1.0]);
+        assert!(lyap(&a, &DMatrix::identity(2, 2))
+            .unwrap_err()
+            .to_string()
+            .contains("summing to zero"));
+        let a = DMatrix::from_row_slice(2, 2, &[2.0, 0.0, 0.0, 0.5]);
+        assert!(dlyap(&a, &DMatrix::identity(2, 2))
+            .unwrap_err()
+            .to_string()
+            .contains("reciprocal"));
     }
 
     #[test]

@@ -141,6 +141,18 @@ impl AirplaneVelocity {
     }
 }
 
+/// The Euler pitch [rad] that holds a level coordinated turn at bank `phi` [rad] (1.110):
+/// the load factor n = 1 / cos(phi) asks for the lift increment dC_L = (n - 1) W / (Qbar S)
+/// above the wings-level trim, i.e. the angle of attack alpha0 + dC_L / C_L_alpha (the linear
+/// lift curve), and with the wings banked the nose sits alpha cos(phi) above the horizon.
+/// `alpha0` is the wings-level trim angle of attack [rad], `weight` m g [N], `qbar_s` the
+/// dynamic pressure times the wing area [N], `c_l_alpha` [1/rad]. At phi = 0 it is alpha0.
+pub fn level_turn_pitch(alpha0: f64, phi: f64, weight: f64, qbar_s: f64, c_l_alpha: f64) -> f64 {
+    let n = 1.0 / phi.cos();
+    let d_cl = (n - 1.0) * weight / qbar_s; // (1.110)
+    (alpha0 + d_cl / c_l_alpha) * phi.cos()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -248,5 +260,21 @@ mod tests {
             (q.q_rel[0] - (p.q_rel[0] - 0.06)).abs() < 1e-12,
             "{p:?} {q:?}"
         );
+    }
+
+    #[test]
+    fn the_level_turn_pitch_gives_the_lift_of_the_load_factor() {
+        // Linear lift C_L = C_L0 + C_La alpha; wings-level trim C_L(alpha0) Qbar S = W.
+        let (cl0, cla, qs) = (0.28, 5.61, 218.0);
+        let w = 107.9;
+        let alpha0 = (w / qs - cl0) / cla;
+        assert!((level_turn_pitch(alpha0, 0.0, w, qs, cla) - alpha0).abs() < 1e-15);
+        for phi in [10f64, 20.0, 35.0].map(f64::to_radians) {
+            let theta = level_turn_pitch(alpha0, phi, w, qs, cla);
+            let alpha = theta / phi.cos();
+            // L cos(phi) = W (1.110): the vertical component of the lift holds the weight.
+            let lift = (cl0 + cla * alpha) * qs;
+            assert!((lift * phi.cos() - w).abs() < 1e-9 * w, "{phi}");
+        }
     }
 }
