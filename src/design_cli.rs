@@ -85,6 +85,9 @@ fn mat(v: &Value, key: &str) -> Result<DMatrix<f64>> {
     };
     let n = rows.len();
     let m = rows.first().map(|r| r.len()).unwrap_or(0);
+    if n > MAX_DIM || m > MAX_DIM {
+        bail!("input.{key}: {n} x {m} is above the {MAX_DIM} x {MAX_DIM} the dense solvers take (O(n^3): seconds at n = 500); reduce the model first");
+    }
     if let Some((i, r)) = rows.iter().enumerate().find(|(_, r)| r.len() != m) {
         bail!(
             "input.{key}: row {i} has {} entries, row 0 has {m}",
@@ -247,8 +250,72 @@ pub fn run(cmd: DesignCmd, input: &str, json_out: bool) -> Result<()> {
     Ok(())
 }
 
+/// The input keys each command reads; anything else is refused (a misspelt "c" must not
+/// silently drop the reference gain).
+fn known_keys(cmd: DesignCmd) -> &'static [&'static str] {
+    use DesignCmd::*;
+    match cmd {
+        Care | Dare => &["A", "B", "Q", "R"],
+        Lqr | Dlqr => &[
+            "A", "B", "Q", "R", "x_max", "u_max", "alpha", "beta", "rho", "C", "servo_C", "Q_aug",
+        ],
+        Lqe | Dlqe => &["A", "G", "C", "QN", "RN"],
+        Lqg => &["A", "B", "C", "Q", "R", "G", "QN", "RN"],
+        Place => &["A", "B", "poles"],
+        Acker => &["A", "B", "C", "poles"],
+        Ctrb => &["A", "B"],
+        Obsv => &["A", "C"],
+        Margins => &["num", "den"],
+        Bode => &["num", "den", "w"],
+        Step => &["num", "den", "t_final"],
+        Hinfnorm => &["A", "B", "C", "D"],
+        Hinfsyn => &[
+            "A", "B1", "B2", "C1", "C2", "D11", "D12", "D21", "D22", "B", "C", "D", "nmeas",
+            "ncon", "margin",
+        ],
+        Mixsyn => &["G", "Ws", "Wu"],
+        C2d => &[
+            "A", "B", "C", "D", "T", "method", "prewarp", "alpha", "num", "den",
+        ],
+        Leadlag => &["num", "den", "wc", "pm_deg", "kc_low"],
+        Pid => &["kp", "ki", "kd", "tf", "T"],
+    }
+}
+
+/// Largest matrix dimension (and polynomial length) a design input may have. The solvers
+/// are dense O(n^3) (CARE n = 100 in about 50 ms here, so n = 500 in several seconds, n = 2000
+/// in minutes): beyond this a structured or sparse solver is the right tool.
+pub const MAX_DIM: usize = 500;
+
+fn check_keys(cmd: DesignCmd, v: &Value) -> Result<()> {
+    let Some(obj) = v.as_object() else {
+        bail!("input: a JSON object of named matrices and numbers (see flightloop design --help)");
+    };
+    let known = known_keys(cmd);
+    for k in obj.keys() {
+        if !known.contains(&k.as_str()) {
+            bail!(
+                "input.{k}: design {} takes no such key; it takes: {}",
+                format!("{cmd:?}").to_lowercase(),
+                known.join(", ")
+            );
+        }
+    }
+    if let DesignCmd::Mixsyn = cmd {
+        for w in ["G", "Ws", "Wu"] {
+            if let Some(o) = v.get(w).and_then(Value::as_object) {
+                if let Some(k) = o.keys().find(|k| *k != "num" && *k != "den") {
+                    bail!("input.{w}.{k}: a transfer function takes only num and den");
+                }
+            }
+        }
+    }
+    Ok(())
+}
+
 /// Computes one command's result as JSON.
 pub fn eval(cmd: DesignCmd, v: &Value) -> Result<Value> {
+    check_keys(cmd, v)?;
     Ok(match cmd {
         DesignCmd::Care | DesignCmd::Dare => {
             let (a, b, q, r) = (mat(v, "A")?, mat(v, "B")?, mat(v, "Q")?, mat(v, "R")?);

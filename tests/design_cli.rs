@@ -242,6 +242,16 @@ fn bad_inputs_are_refused_with_the_reason() {
             r#"{"num": [1, 2, 3], "den": [1, 1]}"#,
             "improper transfer function",
         ),
+        (
+            "lqr",
+            r#"{"A": [[0,1],[0,0]], "B": [[0],[1]], "Q": [[1,0],[0,1]], "R": [[1]], "c": [[1,0]]}"#,
+            "input.c: design lqr takes no such key; it takes: A, B, Q, R, x_max",
+        ),
+        (
+            "mixsyn",
+            r#"{"G": {"num": [1], "dem": [1, 1]}, "Ws": {"num": [1], "den": [1, 1]}}"#,
+            "input.G.dem: a transfer function takes only num and den",
+        ),
     ];
     for (cmd, input, want) in cases {
         let (code, _, err) = design(cmd, input);

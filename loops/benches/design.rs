@@ -1,13 +1,14 @@
-//! Criterion benchmarks of the design toolkit: CARE for n = 4, 8, 16, the H-infinity norm of
-//! an n = 10 system, hinfsyn of the chapter's mixed-sensitivity example.
+//! Criterion benchmarks of the design toolkit: CARE and DARE for n = 4, 8, 16, 32, 100 (random
+//! A, two inputs, Q = I, R = I), the H-infinity norm of an n = 10 system, hinfsyn of the
+//! chapter's mixed-sensitivity example.
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use flightloop_loops::design::analysis::{polymul, Tf};
 use flightloop_loops::design::c2d::Ss;
 use flightloop_loops::design::hinf::hinfnorm;
 use flightloop_loops::design::hinfsyn::{hinfsyn, mixsyn_plant};
-use flightloop_loops::design::linalg::spectral_abscissa;
-use flightloop_loops::design::riccati::care;
+use flightloop_loops::design::linalg::{spectral_abscissa, spectral_radius};
+use flightloop_loops::design::riccati::{care, dare};
 use nalgebra::DMatrix;
 
 fn rand(seed: &mut u64, r: usize, c: usize) -> DMatrix<f64> {
@@ -21,15 +22,22 @@ fn rand(seed: &mut u64, r: usize, c: usize) -> DMatrix<f64> {
 
 fn bench(c: &mut Criterion) {
     let mut s = 5;
-    for n in [4, 8, 16] {
+    let mut g = c.benchmark_group("riccati");
+    g.sample_size(10);
+    for n in [4, 8, 16, 32, 100] {
         let a = rand(&mut s, n, n);
         let b = rand(&mut s, n, 2);
         let q = DMatrix::identity(n, n);
         let r = DMatrix::identity(2, 2);
-        c.bench_function(&format!("care n={n}"), |bn| {
+        g.bench_function(format!("care n={n}"), |bn| {
             bn.iter(|| care(&a, &b, &q, &r).unwrap())
         });
+        let ad = &a * (0.9 / spectral_radius(&a).unwrap());
+        g.bench_function(format!("dare n={n}"), |bn| {
+            bn.iter(|| dare(&ad, &b, &q, &r).unwrap())
+        });
     }
+    g.finish();
     let mut a = rand(&mut s, 10, 10) * 2.0;
     let shift = spectral_abscissa(&a).unwrap() + 0.1;
     a -= DMatrix::identity(10, 10) * shift;

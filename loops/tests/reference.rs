@@ -471,3 +471,54 @@ fn step_resolution_fits_the_time_constants_and_diverging_responses_are_refused()
     let s = step(&Tf::new(vec![1.0], vec![10.0, 1.0]).unwrap(), Some(5.0)).unwrap();
     assert!(!s.settled && s.settling_time.is_nan());
 }
+
+#[test]
+fn a_random_stabilisable_care_of_order_100_matches_scipy() {
+    // tests/fixtures/gen_riccati_large.py: A 100 x 100 and B 100 x 10 from the LCG of the
+    // criterion bench (entries in -1..1, column-major), Q = I, R = I, 55 unstable modes.
+    let path = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../tests/fixtures/riccati_large.json"
+    );
+    let f: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(path).expect("riccati_large.json")).unwrap();
+    let (n, m) = (100, 10);
+    let mut seed = f["seed"].as_u64().unwrap();
+    let mut rand = |r: usize, c: usize| {
+        DMatrix::from_fn(r, c, |_, _| {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((seed >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
+        })
+    };
+    let a = rand(n, n);
+    let b = rand(n, m);
+    // The same system as the fixture's (the generator replicates the LCG).
+    assert_eq!(a[(0, 0)], f["a00"].as_f64().unwrap());
+    assert_eq!(a[(n - 1, n - 1)], f["a_last"].as_f64().unwrap());
+    assert_eq!(b[(n - 1, m - 1)], f["b_last"].as_f64().unwrap());
+    let x = care(&a, &b, &DMatrix::identity(n, n), &DMatrix::identity(m, m)).unwrap();
+    // ||X|| ~ 1e5 with a residual of 1e-12 relative: the entries agree with scipy's Schur
+    // method to the conditioning of the problem; 1e-7 relative is well above both solvers'
+    // rounding here and far below any real disagreement.
+    let rel = |got: f64, key: &str| {
+        let want = f[key].as_f64().unwrap();
+        assert!(
+            (got - want).abs() <= 1e-7 * want.abs(),
+            "{key}: {got} vs scipy {want}"
+        );
+    };
+    rel(x.x.trace(), "trace_x");
+    rel(x.x.norm(), "fro_x");
+    rel(x.x[(0, 0)], "x00");
+    rel(x.x[(n - 1, n - 1)], "x_last");
+    rel(x.x[(0, n - 1)], "x0_last");
+    let abscissa = x
+        .poles
+        .iter()
+        .map(|p| p.re)
+        .fold(f64::NEG_INFINITY, f64::max);
+    assert!((abscissa - f["closed_loop_abscissa"].as_f64().unwrap()).abs() < 1e-8);
+    assert!(x.residual < 1e-10, "residual {}", x.residual);
+}

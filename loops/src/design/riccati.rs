@@ -164,8 +164,7 @@ pub fn care(
     r: &DMatrix<f64>,
 ) -> Result<Riccati> {
     check_inputs(a, b, q, r)?;
-    check_stabilisable(a, b, "B", true)?;
-    check_detectable(a, &psd_root(q), "Q^(1/2)", true)?;
+    check_detectable_unless_pd(a, q, true)?;
     let r_inv = r
         .clone()
         .try_inverse()
@@ -174,7 +173,20 @@ pub fn care(
             semi: false,
         })?;
     let g = b * &r_inv * b.transpose();
-    care_g(a, &g, q, Some((b, &r_inv)))
+    // A stabilising solution proves (A, B) stabilisable; the PBH test (O(n^4): a rank per
+    // unstable mode) runs only to explain a failure.
+    care_g(a, &g, q, Some((b, &r_inv))).map_err(|e| match check_stabilisable(a, b, "B", true) {
+        Err(why) => why,
+        Ok(()) => e,
+    })
+}
+
+/// (A, Q^(1/2)) is observable when Q is positive definite; otherwise the PBH test.
+fn check_detectable_unless_pd(a: &DMatrix<f64>, q: &DMatrix<f64>, continuous: bool) -> Result<()> {
+    if q.clone().cholesky().is_some() {
+        return Ok(());
+    }
+    check_detectable(a, &psd_root(q), "Q^(1/2)", continuous)
 }
 
 /// CARE with G given directly (G = B R^-1 B', possibly indefinite as in H-infinity); the
@@ -308,8 +320,21 @@ pub fn dare(
     r: &DMatrix<f64>,
 ) -> Result<Riccati> {
     let n = check_inputs(a, b, q, r)?;
-    check_stabilisable(a, b, "B", false)?;
-    check_detectable(a, &psd_root(q), "Q^(1/2)", false)?;
+    check_detectable_unless_pd(a, q, false)?;
+    dare_solve(a, b, q, r, n).map_err(|e| match check_stabilisable(a, b, "B", false) {
+        Err(why) => why,
+        Ok(()) => e,
+    })
+}
+
+/// The DARE once the inputs are checked (see [`dare`]).
+fn dare_solve(
+    a: &DMatrix<f64>,
+    b: &DMatrix<f64>,
+    q: &DMatrix<f64>,
+    r: &DMatrix<f64>,
+    n: usize,
+) -> Result<Riccati> {
     let r_inv = r
         .clone()
         .try_inverse()
