@@ -11,7 +11,9 @@ use flightloop_loops::design::c2d::{c2d, Method, Ss};
 use flightloop_loops::design::classical::{c2d_tf, lag, lead, pid_tf};
 use flightloop_loops::design::hinf::hinfnorm;
 use flightloop_loops::design::hinfsyn::{hinfsyn, mixsyn_plant, Plant};
-use flightloop_loops::design::lqr::{bryson, dlqe, dlqr, lqe, lqg, lqr, lqr_servo, reference_gain};
+use flightloop_loops::design::lqr::{
+    bryson, channel_margins, dlqe, dlqr, lqe, lqg, lqr, lqr_servo, reference_gain,
+};
 use flightloop_loops::design::place::{
     acker, acker_estimator, closed_loop_poles, ctrb, matrix_rank, obsv, place,
 };
@@ -347,6 +349,18 @@ pub fn eval(cmd: DesignCmd, v: &Value) -> Result<Value> {
                 dlqr(&a, &b, &q, &r)?
             };
             let mut o = json!({"K": jm(&d.k), "P": jm(&d.p), "poles": jp(&d.poles), "residual": d.residual, "Q": jm(&q), "R": jm(&r)});
+            if matches!(cmd, DesignCmd::Lqr) {
+                // The guaranteed margins per input channel (the loop broken at that input,
+                // the others closed): |1 + L_i| >= 1 and PM >= 60 deg when R is diagonal.
+                let diagonal =
+                    (0..r.nrows()).all(|i| (0..r.ncols()).all(|j| i == j || r[(i, j)] == 0.0));
+                o["channel_margins"] = json!(channel_margins(&a, &b, &d.k)?
+                    .iter()
+                    .enumerate()
+                    .map(|(i, (rd, pm))| json!({"input": i, "min_return_difference": rd, "pm_deg": jf(*pm),
+                                               "guaranteed": diagonal, "holds": *rd >= 1.0 - 1e-6}))
+                    .collect::<Vec<_>>());
+            }
             if let (Some(c), DesignCmd::Lqr) = (opt_mat(v, "C")?, cmd) {
                 o["N"] = jm(&reference_gain(&a, &b, &c, &d.k)?);
             }
@@ -379,7 +393,10 @@ pub fn eval(cmd: DesignCmd, v: &Value) -> Result<Value> {
                 &mat(v, "RN")?,
             )?;
             json!({"Ac": jm(&k.ac), "Bc": jm(&k.bc), "Cc": jm(&k.cc), "K": jm(&k.k), "L": jm(&k.l),
-                   "closed_loop_poles": jp(&k.closed_loop_poles), "regulator_poles": jp(&k.regulator_poles), "estimator_poles": jp(&k.estimator_poles)})
+                   "closed_loop_poles": jp(&k.closed_loop_poles), "regulator_poles": jp(&k.regulator_poles), "estimator_poles": jp(&k.estimator_poles),
+                   "input_peak_sensitivity": jf(k.checks.input_peak_sensitivity), "w_peak": k.checks.w_peak,
+                   "estimator_speed_ratio": k.checks.estimator_speed_ratio,
+                   "warning": if k.checks.warnings.is_empty() { Value::Null } else { json!(k.checks.warnings.join("; ")) }})
         }
         DesignCmd::Place => {
             let (a, b, p) = (mat(v, "A")?, mat(v, "B")?, poles_of(v)?);

@@ -1,6 +1,7 @@
 //! flightloop: hard-rate flight-control loop sets on Linux, one pinned process per loop over
 //! iceoryx2 shared memory, with timing evidence.
 
+mod checks;
 mod design_cli;
 mod inject;
 mod plant_cli;
@@ -218,9 +219,10 @@ fn load_with_faults(path: Option<&PathBuf>, faults: &[PathBuf]) -> Result<(Resol
 /// gone when this returns), so that what only a loop's builder can judge (an unknown or
 /// ill-typed parameter, a design that fails, a radius below the bank limit) is reported for
 /// every loop at once, by `check` and before `run` or `sim` starts any process.
-fn preflight(resolved: &Resolved) -> Result<()> {
+fn preflight(resolved: &Resolved) -> Result<Vec<String>> {
     let run_id = format!("preflight-p{}", std::process::id());
     let mut errors = vec![];
+    let mut built = vec![];
     for lp in &resolved.set.loops {
         let Some((kind, build)) = registry::find(&lp.kind) else {
             continue; // validation refused unknown kinds already
@@ -228,18 +230,28 @@ fn preflight(resolved: &Resolved) -> Result<()> {
         let bus = bus::Bus::new(&run_id, &lp.name)
             .with_context(|| format!("loop {:?}: cannot set up its preflight", lp.name))?;
         let mut ctx = node::NodeContext::new(&bus, resolved, lp, &kind);
-        if let Err(e) = build(&mut ctx) {
-            errors.push(e.to_string().trim_end().to_string());
+        match build(&mut ctx) {
+            Ok(law) => built.push(checks::BuiltLoop {
+                name: lp.name.clone(),
+                rate_hz: lp.rate_hz,
+                bandwidths: law.bandwidths(),
+                warnings: law.design_warnings(),
+            }),
+            Err(e) => errors.push(e.to_string().trim_end().to_string()),
         }
     }
     if !errors.is_empty() {
         bail!("invalid loop set:\n  {}", errors.join("\n  "));
     }
-    Ok(())
+    Ok(checks::design_checks(resolved, &built))
 }
 
 /// Runs every loop of `resolved` (lockstep) as a thread of this process.
-fn sim(resolved: &Resolved, runs_dir: &std::path::Path) -> Result<report::Report> {
+fn sim(
+    resolved: &Resolved,
+    runs_dir: &std::path::Path,
+    design_checks: Vec<String>,
+) -> Result<report::Report> {
     let run_dir = supervisor::create_run_dir(runs_dir)?;
     std::fs::write(run_dir.join("config.toml"), toml::to_string(&resolved.set)?)?;
     let run_id = supervisor::run_id_of(&run_dir);
@@ -294,6 +306,7 @@ fn sim(resolved: &Resolved, runs_dir: &std::path::Path) -> Result<report::Report
     }
     bus::cleanup_dead_nodes();
     let mut rep = report::build(&run_dir, resolved, &events, false, epoch_ns)?;
+    rep.design_checks = design_checks;
     add_plots(&run_dir, resolved, &mut rep)?;
     Ok(rep)
 }
@@ -380,7 +393,12 @@ fn real_main() -> Result<()> {
                 resolved.set.run.duration_s = d;
             }
             resolved.set.run.require_rt |= require_rt;
-            preflight(&resolved)?;
+            let design_checks = preflight(&resolved)?;
+            if !json {
+                for c in &design_checks {
+                    eprintln!("flightloop: design check: {c}");
+                }
+            }
             let opts = supervisor::RunOptions {
                 exe: std::env::current_exe().context("cannot find the flightloop executable")?,
                 runs_root: runs_dir,
@@ -403,6 +421,7 @@ fn real_main() -> Result<()> {
                 }
             }
             let (run_dir, mut rep) = supervisor::run(&resolved, &opts)?;
+            rep.design_checks = design_checks;
             add_plots(&run_dir, &resolved, &mut rep)?;
             if json {
                 println!("{}", serde_json::to_string_pretty(&rep)?);
@@ -439,8 +458,8 @@ fn real_main() -> Result<()> {
                 l.core = None;
             }
             let resolved = config::validate(set, &registry::infos(), rt::cpu_count(), Some(&name))?;
-            preflight(&resolved)?;
-            let rep = sim(&resolved, &runs_dir)?;
+            let design_checks = preflight(&resolved)?;
+            let rep = sim(&resolved, &runs_dir, design_checks)?;
             if json {
                 println!("{}", serde_json::to_string_pretty(&rep)?);
             } else {
@@ -458,9 +477,15 @@ fn real_main() -> Result<()> {
             runs_dir,
         } => {
             let (resolved, name) = load(config.as_ref())?;
-            preflight(&resolved)?;
+            let design_checks = preflight(&resolved)?;
             let pick = sched::Pick::parse(&percentile).map_err(anyhow::Error::msg)?;
             println!("{name}: valid, {} loops", resolved.set.loops.len());
+            if design_checks.is_empty() {
+                println!("  design checks: every inner loop at least {}x faster than its outer loop, every loop below a tenth of its Nyquist frequency", checks::MIN_SEPARATION);
+            }
+            for c in &design_checks {
+                println!("  design check: {c}");
+            }
             for (t, topic) in &resolved.topics {
                 println!(
                     "  topic {t}: depth {}{}{}, published by {:?}, read by {:?}",

@@ -6,7 +6,7 @@
 //! Every node propagates origin_ns from the state sample it answers, so the plant measures
 //! sensor-to-actuator latency through the whole chain.
 
-use flightloop_loops::laws::attitude::{quat, Attitude, AttitudeLaw};
+use flightloop_loops::laws::attitude::{quat, second_order_bandwidth, Attitude, AttitudeLaw};
 use flightloop_loops::laws::estimator::{AttitudeFilter, NavFilter};
 use flightloop_loops::laws::position::Position;
 use flightloop_loops::laws::velocity::{Velocity, VelocityGains};
@@ -18,7 +18,7 @@ use flightloop_runtime::lockstep::time_ns;
 use flightloop_runtime::msg::{
     ActuatorCommand, AttitudeSetpoint, Sensors, VehicleState, VelocitySetpoint,
 };
-use flightloop_runtime::node::{Builder, Loop, NodeContext, NodeError};
+use flightloop_runtime::node::{Bandwidth, Builder, Loop, NodeContext, NodeError};
 use flightloop_runtime::periodic::Release;
 use flightloop_runtime::stats::ErrorStat;
 use glam::{DQuat, DVec3};
@@ -126,6 +126,22 @@ fn quadrotor(ctx: &NodeContext) -> Result<Quadrotor, NodeError> {
     }
 }
 
+/// The closed-loop bandwidth of each axis of an attitude law (the ones `axes` selects:
+/// roll, pitch, yaw), a second-order loop on a unit inertia.
+pub(crate) fn attitude_bandwidths(law: &Attitude, axes: [bool; 3]) -> Vec<Bandwidth> {
+    law.closed_loop()
+        .iter()
+        .zip(["roll", "pitch", "yaw"])
+        .zip(axes)
+        .filter(|(_, on)| *on)
+        .map(|(((wn, zeta), channel), _)| Bandwidth {
+            channel,
+            rad_s: second_order_bandwidth(*wn, *zeta),
+            drives: &[],
+        })
+        .collect()
+}
+
 /// Waypoints to velocity setpoints.
 pub struct PositionNode {
     law: Position,
@@ -164,6 +180,15 @@ fn build_position(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
 }
 
 impl Loop for PositionNode {
+    fn bandwidths(&self) -> Vec<Bandwidth> {
+        // p' = v = kp e: first order at kp.
+        vec![Bandwidth {
+            channel: "position",
+            rad_s: self.law.kp,
+            drives: &["velocity"],
+        }]
+    }
+
     fn step(&mut self, _rel: &Release) -> Result<(), NodeError> {
         let Some(s) = self.state.latest(time_ns())? else {
             return Ok(());
@@ -239,6 +264,15 @@ fn build_velocity(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
 const FAILSAFE_DESCENT: f64 = 0.5;
 
 impl Loop for VelocityNode {
+    fn bandwidths(&self) -> Vec<Bandwidth> {
+        // v' = a = kp e + ki int(e): about kp, the PI's zero ki / kp sitting well below it.
+        vec![Bandwidth {
+            channel: "velocity",
+            rad_s: self.law.g.kp_xy,
+            drives: &["roll", "pitch"],
+        }]
+    }
+
     fn step(&mut self, _rel: &Release) -> Result<(), NodeError> {
         let now = time_ns();
         let Some(s) = self.state.latest(now)? else {
@@ -427,6 +461,10 @@ fn build_attitude(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
 }
 
 impl Loop for AttitudeNode {
+    fn bandwidths(&self) -> Vec<Bandwidth> {
+        attitude_bandwidths(&self.law, [true, true, true])
+    }
+
     fn step(&mut self, _rel: &Release) -> Result<(), NodeError> {
         let now = time_ns();
         let Some(s) = self.state.latest(now)? else {

@@ -5,11 +5,11 @@
 //! attitude loop runs the quaternion law (1.62-1.66) and maps the torque demand to the
 //! surfaces with the vehicle's control derivatives at the current dynamic pressure.
 
-use crate::stack::{perr, port};
+use crate::stack::{attitude_bandwidths, perr, port};
 use flightloop_loops::laws::airplane::{level_turn_pitch, AirplaneGains, AirplaneVelocity};
-use flightloop_loops::laws::attitude::{quat, Attitude, AttitudeLaw};
+use flightloop_loops::laws::attitude::{quat, second_order_bandwidth, Attitude, AttitudeLaw};
 use flightloop_loops::laws::estimator::AttitudeFilter;
-use flightloop_loops::laws::l1::{Fillet, L1};
+use flightloop_loops::laws::l1::{linearised, Fillet, L1};
 use flightloop_loops::laws::servo::{LqrServo, Observer};
 use flightloop_plant::fixedwing::FixedWing;
 use flightloop_plant::rotation::{euler_to_quat, quat_to_euler};
@@ -21,7 +21,7 @@ use flightloop_runtime::lockstep::time_ns;
 use flightloop_runtime::msg::{
     ActuatorCommand, AttitudeSetpoint, Message, Sensors, VehicleState, VelocitySetpoint,
 };
-use flightloop_runtime::node::{Builder, Loop, NodeContext, NodeError};
+use flightloop_runtime::node::{Bandwidth, Builder, Loop, NodeContext, NodeError};
 use flightloop_runtime::periodic::Release;
 use flightloop_runtime::stats::ErrorStat;
 use glam::{DQuat, DVec2, DVec3};
@@ -334,6 +334,16 @@ fn build_guidance(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
 }
 
 impl Loop for GuidanceNode {
+    fn bandwidths(&self) -> Vec<Bandwidth> {
+        // The linearised L1 loop (1.109) at the commanded airspeed.
+        let (wn, zeta) = linearised(self.airspeed, self.l1.l1, self.l1.k);
+        vec![Bandwidth {
+            channel: "lateral",
+            rad_s: second_order_bandwidth(wn, zeta),
+            drives: &["roll"],
+        }]
+    }
+
     fn step(&mut self, rel: &Release) -> Result<(), NodeError> {
         let Some(s) = self.state.latest(time_ns())? else {
             return Ok(());
@@ -469,6 +479,7 @@ fn coordinated_turn_rates(phi: f64, theta: f64, va: f64) -> [f64; 3] {
 /// Altitude, airspeed and bank to an attitude setpoint and throttle.
 pub struct AutopilotNode {
     theta_trim: f64,
+    va_trim: f64,
     /// The lift increment of a banked turn fed to the pitch (1.110): weight [N], wing area
     /// [m^2], air density [kg/m^3] and lift-curve slope [1/rad]; None when `lift_ff = false`.
     turn_ff: Option<(f64, f64, f64, f64)>,
@@ -511,6 +522,7 @@ fn build_autopilot(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
     let a = &fw.p.aero;
     Ok(Box::new(AutopilotNode {
         theta_trim: t.theta,
+        va_trim: t.va,
         turn_ff: ctx.param("lift_ff", true)?.then_some((
             fw.mass.m * fw.p.mass.g,
             a.s,
@@ -536,6 +548,15 @@ fn build_autopilot(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
 }
 
 impl Loop for AutopilotNode {
+    fn bandwidths(&self) -> Vec<Bandwidth> {
+        // h' ~ V theta with theta = kp_h e_h: first order at kp_h V.
+        vec![Bandwidth {
+            channel: "altitude",
+            rad_s: self.kp_h * self.va_trim,
+            drives: &["pitch"],
+        }]
+    }
+
     fn counters(&self, out: &mut BTreeMap<String, f64>) {
         self.err_alt.emit("altitude_error_m", out);
         self.err_va.emit("airspeed_error_mps", out);
@@ -666,6 +687,16 @@ fn build_fw_velocity(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> 
 }
 
 impl Loop for FwVelocityNode {
+    fn bandwidths(&self) -> Vec<Bandwidth> {
+        // Bank ~ 2 q_dx = 2 kp_vy v_ey gives the lateral acceleration g tan(phi): the lateral
+        // velocity loop is first order at 2 g kp_vy.
+        vec![Bandwidth {
+            channel: "lateral",
+            rad_s: 2.0 * 9.81 * self.law.g.kp_vy,
+            drives: &["roll"],
+        }]
+    }
+
     fn step(&mut self, _rel: &Release) -> Result<(), NodeError> {
         let now = time_ns();
         let Some((s, g, va)) = read_inputs(&mut self.state, &mut self.sp, &mut self.sensors, now)?
@@ -798,6 +829,10 @@ fn build_attitude(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
 }
 
 impl Loop for FwAttitudeNode {
+    fn bandwidths(&self) -> Vec<Bandwidth> {
+        attitude_bandwidths(&self.law, [true, true, true])
+    }
+
     fn step(&mut self, _rel: &Release) -> Result<(), NodeError> {
         let now = time_ns();
         let Some((s, sp, va)) = read_inputs(&mut self.state, &mut self.sp, &mut self.sensors, now)?
@@ -893,6 +928,9 @@ pub struct LqrNode {
 /// on (airspeed, baro altitude, pitch rate) (1.86-1.89), the attitude for the lateral law by
 /// the complementary filter on gyro, accelerometer and magnetometer.
 pub struct Lqg {
+    /// The chapter's checks on the compensator (peak sensitivity at the plant input,
+    /// estimator against regulator speed), made at start-up.
+    checks: flightloop_loops::design::lqr::LqgChecks,
     kf: Observer<5, 2, 3>,
     att: AttitudeFilter,
     aligned: bool,
@@ -982,7 +1020,7 @@ fn build_servo(ctx: &mut NodeContext, lqg: bool) -> Result<Box<dyn Loop>, NodeEr
     let all: Vec<f64> = x_max.iter().chain(&xi_max).copied().collect();
     let (q, r) =
         bryson(&all, &u_max, None, None, rho).map_err(|e| perr(ctx, "x_max", e.to_string()))?;
-    let (k, ki, _) = lqr_servo(&a, &b, &cy, &q, &r)
+    let (k, ki, reg) = lqr_servo(&a, &b, &cy, &q, &r)
         .map_err(|e| perr(ctx, "x_max", format!("LQR-servo design failed: {e}")))?;
     let m = fw.p.actuators.max_deflection_rad;
     let servo = LqrServo {
@@ -1007,7 +1045,10 @@ fn build_servo(ctx: &mut NodeContext, lqg: bool) -> Result<Box<dyn Loop>, NodeEr
                 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 1.0, 0.0, 0.0,
             ],
         );
-        let sw: f64 = ctx.param("sigma_w", 0.05)?;
+        // Process noise 0.2 on every state: the slowest estimator pole decays 3.4x as fast
+        // as the slowest regulator pole (the chapter's "about 2x"), input peak sensitivity
+        // 1.31; at 0.05 the estimator was barely faster than the regulator (1.05x).
+        let sw: f64 = ctx.param("sigma_w", 0.2)?;
         let rn = DMatrix::from_diagonal(&nalgebra::DVector::from_vec(vec![
             ctx.param::<f64>("sigma_va", 0.2)?.powi(2),
             ctx.param::<f64>("sigma_h", 0.3)?.powi(2),
@@ -1023,7 +1064,29 @@ fn build_servo(ctx: &mut NodeContext, lqg: bool) -> Result<Box<dyn Loop>, NodeEr
             .iter()
             .map(|p| p.re)
             .fold(f64::NEG_INFINITY, f64::max);
+        // The compensator from y to u, for the chapter's checks: states (x_hat, x_I),
+        // x_hat' = (A - L C - B K) x_hat - B K_I x_I + L y, x_I' = -(Va, h) of y (r = 0),
+        // u = -(K x_hat + K_I x_I).
+        let mut ac = DMatrix::zeros(7, 7);
+        ac.view_mut((0, 0), (5, 5))
+            .copy_from(&(&a - &e.l * &c - &b * &k));
+        ac.view_mut((0, 5), (5, 2)).copy_from(&(-(&b * &ki)));
+        let mut bc = DMatrix::zeros(7, 3);
+        bc.view_mut((0, 0), (5, 3)).copy_from(&e.l);
+        bc[(5, 0)] = -1.0;
+        bc[(6, 1)] = -1.0;
+        let mut cc = DMatrix::zeros(2, 7);
+        cc.view_mut((0, 0), (2, 5)).copy_from(&k);
+        cc.view_mut((0, 5), (2, 2)).copy_from(&ki);
+        let checks = flightloop_loops::design::lqr::lqg_checks(
+            (&a, &b, &c),
+            (&ac, &bc, &cc),
+            &reg.poles,
+            &e.poles,
+        )
+        .map_err(|e| perr(ctx, "sigma_w", format!("LQG checks failed: {e}")))?;
         Some(Box::new(Lqg {
+            checks,
             kf: Observer {
                 a: SMatrix::from_fn(|i, j| a[(i, j)]),
                 b: SMatrix::from_fn(|i, j| b[(i, j)]),
@@ -1175,6 +1238,16 @@ impl LqrNode {
 }
 
 impl Loop for LqrNode {
+    fn design_warnings(&self) -> Vec<String> {
+        self.lqg
+            .as_ref()
+            .map(|l| l.checks.warnings.clone())
+            .unwrap_or_default()
+    }
+    fn bandwidths(&self) -> Vec<Bandwidth> {
+        attitude_bandwidths(&self.lateral, [true, false, true])
+    }
+
     fn step(&mut self, _rel: &Release) -> Result<(), NodeError> {
         let now = time_ns();
         let x = if self.lqg.is_some() {
@@ -1233,6 +1306,14 @@ impl Loop for LqrNode {
         self.err_va.emit("airspeed_error_mps", out);
         if let Some(lqg) = &self.lqg {
             out.insert("estimator_pole_max_re".into(), lqg.pole_max_re);
+            out.insert(
+                "lqg_input_peak_sensitivity".into(),
+                lqg.checks.input_peak_sensitivity,
+            );
+            out.insert(
+                "lqg_estimator_speed_ratio".into(),
+                lqg.checks.estimator_speed_ratio,
+            );
             for (e, name) in lqg.est_err.iter().zip(EST_ERR) {
                 e.emit(name, out);
             }
@@ -1343,6 +1424,10 @@ fn build_hinf(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
 }
 
 impl Loop for HinfNode {
+    fn bandwidths(&self) -> Vec<Bandwidth> {
+        attitude_bandwidths(&self.lateral, [true, false, true])
+    }
+
     fn step(&mut self, _rel: &Release) -> Result<(), NodeError> {
         let now = time_ns();
         let Some((s, sp, va)) = read_inputs(&mut self.state, &mut self.sp, &mut self.sensors, now)?

@@ -1962,3 +1962,53 @@ fn the_fixed_wing_attitude_loop_decays_a_silent_setpoint_to_wings_level() {
         plant.counters
     );
 }
+
+#[test]
+fn check_reports_the_chapters_design_checks() {
+    let text = |name: &str| {
+        std::fs::read_to_string(format!("{}/configs/{name}", env!("CARGO_MANIFEST_DIR"))).unwrap()
+    };
+    let check = |cfg: String, tag: &str| {
+        let dir = tmp(tag);
+        let path = dir.join("c.toml");
+        std::fs::write(&path, cfg).unwrap();
+        let out = run(&["check", path.to_str().unwrap()]);
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        String::from_utf8_lossy(&out.stdout).to_string()
+    };
+    // The shipped missions pass (their gains were chosen for it).
+    for name in ["quadrotor.toml", "fixedwing.toml", "fixedwing-lqg.toml"] {
+        let out = check(text(name), "dc-ok");
+        assert!(
+            out.contains("design checks: every inner loop at least 3x faster"),
+            "{name}: {out}"
+        );
+    }
+    // Position kp 0.8 against the velocity loop's 2 rad/s: 2.5x, the pair is named.
+    let out = check(
+        text("quadrotor.toml").replace("kp = 0.65", "kp = 0.8"),
+        "dc-pair",
+    );
+    assert!(out.contains("successive loop closure: loop \"velocity\" (velocity, 2.00 rad/s) is only 2.5x as fast as loop \"position\" (position, 0.80 rad/s)"), "{out}");
+    // An attitude loop at 100 Hz with wn = 40: bandwidth 34.8 rad/s above pi x 100 / 10.
+    let out = check(
+        text("quadrotor.toml")
+            .replace("wn = 12.0", "wn = 40.0")
+            .replace("rate_hz = 500", "rate_hz = 100"),
+        "dc-rate",
+    );
+    assert!(out.contains("loop \"attitude\": its roll bandwidth 34.84 rad/s is above a tenth of its Nyquist frequency (pi x 100 Hz / 10 = 31.42 rad/s)"), "{out}");
+    // The LQG's own checks: with little process noise the estimator is not 2x faster.
+    let out = check(
+        text("fixedwing-lqg.toml").replace(
+            "params = { vehicle = \"aerosonde\" }",
+            "params = { vehicle = \"aerosonde\", sigma_w = 0.05 }",
+        ),
+        "dc-lqg",
+    );
+    assert!(out.contains("loop \"lqg\": the slowest estimator pole decays 1.05x as fast as the slowest regulator pole"), "{out}");
+}

@@ -432,3 +432,115 @@ fn covariance_propagation_converges_to_the_steady_state_filters() {
     }
     assert!((&p - &ds.p).norm() < 1e-9 * ds.p.norm());
 }
+
+#[test]
+fn every_input_channel_of_a_mimo_lqr_keeps_the_guaranteed_margins() {
+    use flightloop_loops::design::lqr::channel_margins;
+    // Random 6-state, 3-input plant, diagonal R: broken at any one input with the others
+    // closed, |1 + L_i| >= 1, hence PM >= 60 deg and a gain reduction to 1/2 (1.3.4.2).
+    let mut seed = 3u64;
+    let mut rand = |r: usize, c: usize| {
+        DMatrix::from_fn(r, c, |_, _| {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((seed >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
+        })
+    };
+    let a = rand(6, 6) * 2.0;
+    let b = rand(6, 3);
+    let r = DMatrix::from_diagonal(&nalgebra::DVector::from_vec(vec![0.5, 2.0, 0.1]));
+    let d = lqr(&a, &b, &DMatrix::identity(6, 6), &r).unwrap();
+    let ch = channel_margins(&a, &b, &d.k).unwrap();
+    assert_eq!(ch.len(), 3);
+    for (i, (rd, pm)) in ch.iter().enumerate() {
+        assert!(*rd >= 1.0 - 1e-6, "input {i}: min |1 + L| = {rd}");
+        assert!(*pm >= 60.0 - 1e-6, "input {i}: PM {pm} deg");
+    }
+    // The per-channel loop is the one the definition names: for the double integrator with
+    // damping (A = [[0, 1], [0, -1]], b = [0; 1]) and K = [k, 0], L = k / (s (s + 1)), whose
+    // crossover solves wc^2 sqrt(1 + wc^2) = k and whose PM is 90 - atan(wc) deg.
+    let a = DMatrix::from_row_slice(2, 2, &[0.0, 1.0, 0.0, -1.0]);
+    let b = DMatrix::from_row_slice(2, 1, &[0.0, 1.0]);
+    let k = DMatrix::from_row_slice(1, 2, &[4.0, 0.0]);
+    let (_, pm) = channel_margins(&a, &b, &k).unwrap()[0];
+    let wc = ((-1.0 + (1.0f64 + 64.0).sqrt()) / 2.0).sqrt(); // wc^4 + wc^2 = 16
+    assert!(
+        (pm - (90.0 - wc.atan().to_degrees())).abs() < 1e-6,
+        "PM {pm}"
+    );
+}
+
+#[test]
+fn doyles_lqg_is_flagged_fragile_and_a_slow_estimator_is_named() {
+    // Doyle (1978): A = [[1, 1], [0, 1]], B = [0; 1], C = [1, 0], Q = q [1 1]' [1 1], G = [1; 1]
+    // with noise sigma. As q and sigma grow, the LQG's margins vanish: the input peak
+    // sensitivity grows without bound, though the LQR alone keeps its guarantees.
+    let a = DMatrix::from_row_slice(2, 2, &[1.0, 1.0, 0.0, 1.0]);
+    let b = DMatrix::from_row_slice(2, 1, &[0.0, 1.0]);
+    let c = DMatrix::from_row_slice(1, 2, &[1.0, 0.0]);
+    let g = DMatrix::from_row_slice(2, 1, &[1.0, 1.0]);
+    let w = DMatrix::from_row_slice(2, 2, &[1.0, 1.0, 1.0, 1.0]);
+    let one = DMatrix::from_element(1, 1, 1.0);
+    let design =
+        |q: f64, sigma: f64| lqg(&a, &b, &c, &(&w * q), &one, &g, &(&one * sigma), &one).unwrap();
+    let mild = design(1.0, 1.0);
+    let harsh = design(1e4, 1e4);
+    assert!(
+        mild.checks.input_peak_sensitivity < 20.0,
+        "{:?}",
+        mild.checks
+    );
+    assert!(
+        harsh.checks.input_peak_sensitivity > 20.0,
+        "{:?}",
+        harsh.checks
+    );
+    assert!(harsh.checks.warnings.iter().any(|w| w.contains("fragile")));
+    // The peak is that of the SISO loop K(s) G(s): 1 / min |1 + L|, checked on a dense grid.
+    let sys_g = Ss::new(a.clone(), b.clone(), c.clone(), DMatrix::zeros(1, 1), None).unwrap();
+    let sys_k = Ss::new(
+        harsh.ac.clone(),
+        harsh.bc.clone(),
+        harsh.cc.clone(),
+        DMatrix::zeros(1, 1),
+        None,
+    )
+    .unwrap();
+    // (DC included: this peak is there.)
+    let dense_min = std::iter::once(0.0)
+        .chain((0..200_001).map(|i| 10f64.powf(-3.0 + 6.0 * i as f64 / 200_000.0)))
+        .map(|w| {
+            let s = Complex::new(0.0, w);
+            let l =
+                freqresp_ss(&sys_k, s).unwrap()[(0, 0)] * freqresp_ss(&sys_g, s).unwrap()[(0, 0)];
+            (l + 1.0).norm()
+        })
+        .fold(f64::INFINITY, f64::min);
+    let p = harsh.checks.input_peak_sensitivity;
+    assert!(
+        p >= 1.0 / dense_min * (1.0 - 1e-6) && p <= 1.0 / dense_min * 1.01,
+        "{p} vs {}",
+        1.0 / dense_min
+    );
+    // An estimator driven by little process noise keeps nearly the open-loop poles of a
+    // lightly damped stable plant (-0.1 +- j) while the regulator is fast: named.
+    let a = DMatrix::from_row_slice(2, 2, &[0.0, 1.0, -1.0, -0.2]);
+    let slow = lqg(
+        &a,
+        &b,
+        &c,
+        &(DMatrix::identity(2, 2) * 100.0),
+        &one,
+        &g,
+        &(&one * 1e-4),
+        &one,
+    )
+    .unwrap();
+    assert!(slow.checks.estimator_speed_ratio < 2.0);
+    assert!(
+        slow.checks.warnings.iter().any(|w| w.contains("2x faster")),
+        "{:?}",
+        slow.checks
+    );
+}

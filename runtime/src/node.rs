@@ -136,6 +136,26 @@ pub trait Loop {
     fn finish(&mut self, _run_dir: &Path) -> Result<(), NodeError> {
         Ok(())
     }
+    /// The closed-loop bandwidth of each channel the loop closes, as designed, for the
+    /// successive-loop-closure checks (inner loops several times faster than the outer ones,
+    /// each well below its own rate). Empty for loops that close no loop.
+    fn bandwidths(&self) -> Vec<Bandwidth> {
+        vec![]
+    }
+    /// Findings about the loop's own design made at start-up (e.g. an LQG's fragility).
+    fn design_warnings(&self) -> Vec<String> {
+        vec![]
+    }
+}
+
+/// One channel a loop closes: its name, its closed-loop bandwidth [rad/s] and the channels of
+/// the loops downstream whose references it sets (its inner loops), by name. The runtime
+/// knows nothing of what the names mean; they only have to match between kinds.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Bandwidth {
+    pub channel: &'static str,
+    pub rad_s: f64,
+    pub drives: &'static [&'static str],
 }
 
 /// Errors of a loop process.

@@ -428,6 +428,11 @@ pub struct Report {
     /// Remarks that do not change the verdict (a plot that could not be drawn).
     #[serde(default)]
     pub notes: Vec<String>,
+    /// Findings of the design checks run before the run started (the loops' bandwidths
+    /// against each other and their rates, the loops' own checks); they do not change the
+    /// timing verdict.
+    #[serde(default)]
+    pub design_checks: Vec<String>,
     /// Phases chosen for `phase = "auto"` loops.
     #[serde(default)]
     pub auto_phases: Vec<crate::phase::AutoPhase>,
@@ -1038,6 +1043,12 @@ pub fn render_markdown(r: &Report) -> String {
         let _ = writeln!(s, "\n## Files\n");
         for f in &r.files {
             let _ = writeln!(s, "- {f}");
+        }
+    }
+    if !r.design_checks.is_empty() {
+        let _ = writeln!(s, "\n## Design checks\n");
+        for n in &r.design_checks {
+            let _ = writeln!(s, "- {n}");
         }
     }
     if !r.notes.is_empty() {

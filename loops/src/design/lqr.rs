@@ -266,6 +266,219 @@ pub struct Lqg {
     pub closed_loop_poles: Vec<Complex<f64>>,
     pub regulator_poles: Vec<Complex<f64>>,
     pub estimator_poles: Vec<Complex<f64>>,
+    /// The chapter's checks on the design (section 1.3.4.3).
+    pub checks: LqgChecks,
+}
+
+/// What the chapter asks of an LQG design: its peak sensitivity with the loop broken at the
+/// plant input (designs with peaks of 20-50 are fragile: the estimator destroys the LQR's
+/// guaranteed margins), and estimator poles about twice as fast as the regulator's.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LqgChecks {
+    /// sup_w sigma_max((I + K(jw) G(jw))^-1), K the compensator, G the plant.
+    pub input_peak_sensitivity: f64,
+    /// Where that peak is [rad/s].
+    pub w_peak: f64,
+    /// Decay rate of the slowest estimator pole over that of the slowest regulator pole.
+    pub estimator_speed_ratio: f64,
+    /// One line per check that fails, naming the check and the number.
+    pub warnings: Vec<String>,
+}
+
+/// Peak sensitivity above which the chapter calls an LQG design fragile.
+pub const FRAGILE_PEAK: f64 = 20.0;
+
+/// Runs the chapter's LQG checks on plant (A, B, C) and compensator xc' = Ac xc + Bc y,
+/// u = -Cc xc, with the regulator and estimator poles they came from.
+pub fn lqg_checks(
+    (a, b, c): (&DMatrix<f64>, &DMatrix<f64>, &DMatrix<f64>),
+    (ac, bc, cc): (&DMatrix<f64>, &DMatrix<f64>, &DMatrix<f64>),
+    regulator_poles: &[Complex<f64>],
+    estimator_poles: &[Complex<f64>],
+) -> Result<LqgChecks> {
+    use super::analysis::freqresp_ss;
+    use super::c2d::Ss;
+    let m = b.ncols();
+    let g = Ss::new(
+        a.clone(),
+        b.clone(),
+        c.clone(),
+        DMatrix::zeros(c.nrows(), m),
+        None,
+    )?;
+    let k = Ss::new(
+        ac.clone(),
+        bc.clone(),
+        cc.clone(),
+        DMatrix::zeros(m, c.nrows()),
+        None,
+    )?;
+    let mut roots = eig(a)?;
+    roots.extend(eig(ac)?);
+    roots.extend(regulator_poles);
+    roots.extend(estimator_poles);
+    let mags: Vec<f64> = roots
+        .iter()
+        .map(|r| r.norm())
+        .filter(|x| *x > 0.0)
+        .collect();
+    let lo = mags.iter().copied().fold(1.0f64, f64::min) / 100.0;
+    let hi = mags.iter().copied().fold(1.0f64, f64::max) * 100.0;
+    // sigma_max of the input sensitivity at w; poles on the axis (integrators) make the loop
+    // gain infinite there, where S is 0.
+    let s_at = |w: f64| -> f64 {
+        let s = Complex::new(0.0, w);
+        match (freqresp_ss(&k, s), freqresp_ss(&g, s)) {
+            (Ok(kw), Ok(gw)) => {
+                let rd = DMatrix::<Complex<f64>>::identity(m, m) + kw * gw;
+                let sv = rd.svd(false, false).singular_values;
+                let smin = sv.iter().copied().fold(f64::INFINITY, f64::min);
+                let smax = sv.iter().copied().fold(0.0, f64::max);
+                // Near an integrator's pole the loop gain is huge and I + K G loses its
+                // small singular value to rounding: such points say nothing.
+                if smin > 1e-12 * smax && smax.is_finite() {
+                    1.0 / smin
+                } else {
+                    0.0
+                }
+            }
+            _ => 0.0,
+        }
+    };
+    // 1000 points per decade, then each of the five highest local maxima refined by a
+    // golden-section search between its neighbours (a peak as sharp as Doyle's example is
+    // narrower than the grid step).
+    let n = ((hi / lo).log10() * 1000.0).ceil() as usize + 2;
+    let ws = super::analysis::logspace(lo.log10(), hi.log10(), n);
+    let vs: Vec<f64> = ws.iter().map(|w| s_at(*w)).collect();
+    let mut maxima: Vec<usize> = (0..n)
+        .filter(|&i| (i == 0 || vs[i] >= vs[i - 1]) && (i + 1 == n || vs[i] >= vs[i + 1]))
+        .collect();
+    maxima.sort_by(|x, y| vs[*y].total_cmp(&vs[*x]));
+    let gr = (5f64.sqrt() - 1.0) / 2.0;
+    // The supremum may be at DC (w = 0 is not on the logarithmic grid), unless a pole sits
+    // there (an integrator makes the loop gain infinite and S zero at DC).
+    let at_origin = roots.iter().any(|r| r.norm() <= 1e-9 * hi);
+    let (mut peak, mut w_peak) = if at_origin {
+        (0.0, 0.0)
+    } else {
+        (s_at(0.0), 0.0)
+    };
+    for &k in maxima.iter().take(5) {
+        let (mut x0, mut x1) = (ws[k.saturating_sub(1)].ln(), ws[(k + 1).min(n - 1)].ln());
+        for _ in 0..100 {
+            let (p1, p2) = (x1 - gr * (x1 - x0), x0 + gr * (x1 - x0));
+            if s_at(p1.exp()) > s_at(p2.exp()) {
+                x1 = p2;
+            } else {
+                x0 = p1;
+            }
+        }
+        let w = (0.5 * (x0 + x1)).exp();
+        for (wv, v) in [(w, s_at(w)), (ws[k], vs[k])] {
+            if v > peak {
+                peak = v;
+                w_peak = wv;
+            }
+        }
+    }
+    let slowest = |p: &[Complex<f64>]| p.iter().map(|z| -z.re).fold(f64::INFINITY, f64::min);
+    let ratio = slowest(estimator_poles) / slowest(regulator_poles);
+    let mut warnings = vec![];
+    if peak > FRAGILE_PEAK {
+        warnings.push(format!(
+            "LQG input peak sensitivity {peak:.1} at {w_peak:.3} rad/s is above {FRAGILE_PEAK}: a fragile design (chapter 1.3.4.3); a small gain or phase change at the plant input destabilises it"
+        ));
+    }
+    if ratio < 2.0 {
+        warnings.push(format!(
+            "the slowest estimator pole decays {ratio:.2}x as fast as the slowest regulator pole; the chapter places estimator poles about 2x faster (raise the process noise or lower the sensor noise)"
+        ));
+    }
+    Ok(LqgChecks {
+        input_peak_sensitivity: peak,
+        w_peak,
+        estimator_speed_ratio: ratio,
+        warnings,
+    })
+}
+
+/// The loop of a state feedback u = -K x broken at one input channel, the others closed:
+/// (A - B_o K_o, b_i, k_i) for each input i. For an LQR with diagonal R each has
+/// |1 + L_i(jw)| >= 1, hence at least 60 deg of phase margin and a gain margin of [1/2, inf)
+/// (chapter 1.3.4.2).
+pub fn channel_loops(
+    a: &DMatrix<f64>,
+    b: &DMatrix<f64>,
+    k: &DMatrix<f64>,
+) -> Result<Vec<super::c2d::Ss>> {
+    let m = b.ncols();
+    (0..m)
+        .map(|i| {
+            let mut bo = b.clone();
+            bo.column_mut(i).fill(0.0);
+            let ai = a - &bo * k;
+            super::c2d::Ss::new(
+                ai,
+                b.columns(i, 1).into_owned(),
+                k.rows(i, 1).into_owned(),
+                DMatrix::zeros(1, 1),
+                None,
+            )
+        })
+        .collect()
+}
+
+/// Per input channel of u = -K x: min over w of |1 + L_i(jw)| and the smallest phase margin
+/// over its gain crossovers [deg] (inf when |L_i| never crosses 1), on a grid of 200 points
+/// per decade over two decades beyond the loop's poles, each crossover refined by bisection.
+pub fn channel_margins(
+    a: &DMatrix<f64>,
+    b: &DMatrix<f64>,
+    k: &DMatrix<f64>,
+) -> Result<Vec<(f64, f64)>> {
+    use super::analysis::{freqresp_ss, logspace};
+    let mut out = vec![];
+    for sys in channel_loops(a, b, k)? {
+        let poles = eig(&sys.a)?;
+        let mags: Vec<f64> = poles
+            .iter()
+            .map(|r| r.norm())
+            .filter(|x| *x > 0.0)
+            .collect();
+        let lo = mags.iter().copied().fold(1.0f64, f64::min) / 100.0;
+        let hi = mags.iter().copied().fold(1.0f64, f64::max) * 100.0;
+        let l = |w: f64| {
+            freqresp_ss(&sys, Complex::new(0.0, w))
+                .map(|m| m[(0, 0)])
+                .unwrap_or(Complex::new(f64::INFINITY, 0.0))
+        };
+        let ws = logspace(
+            lo.log10(),
+            hi.log10(),
+            ((hi / lo).log10() * 200.0) as usize + 2,
+        );
+        let mut rd = f64::INFINITY;
+        let mut pm = f64::INFINITY;
+        for k in 0..ws.len() {
+            rd = rd.min((l(ws[k]) + 1.0).norm());
+            if k > 0 && (l(ws[k - 1]).norm() > 1.0) != (l(ws[k]).norm() > 1.0) {
+                let (mut x0, mut x1) = (ws[k - 1], ws[k]);
+                for _ in 0..100 {
+                    let xm = (x0 * x1).sqrt();
+                    if (l(xm).norm() > 1.0) == (l(x0).norm() > 1.0) {
+                        x0 = xm;
+                    } else {
+                        x1 = xm;
+                    }
+                }
+                let p = l((x0 * x1).sqrt()).arg().to_degrees().rem_euclid(360.0) - 180.0;
+                pm = pm.min(p.abs());
+            }
+        }
+        out.push((rd, pm));
+    }
+    Ok(out)
 }
 
 /// LQG from regulator weights (Q, R) and noise intensities (QN on G, RN).
@@ -284,6 +497,7 @@ pub fn lqg(
     let est = lqe(a, g, c, qn, rn)?;
     let (k, l) = (reg.k, est.l);
     let ac = a - b * &k - &l * c; // (1.94)
+    let checks = lqg_checks((a, b, c), (&ac, &l, &k), &reg.poles, &est.poles)?;
     let n = a.nrows();
     let mut cl = DMatrix::zeros(2 * n, 2 * n);
     cl.view_mut((0, 0), (n, n)).copy_from(a);
@@ -294,6 +508,7 @@ pub fn lqg(
         closed_loop_poles: eig(&cl)?,
         regulator_poles: reg.poles,
         estimator_poles: est.poles,
+        checks,
         bc: l.clone(),
         cc: k.clone(),
         ac,

@@ -31,6 +31,13 @@ impl AttitudeLaw {
     }
 }
 
+/// The -3 dB bandwidth [rad/s] of wn^2 / (s^2 + 2 zeta wn s + wn^2):
+/// wn sqrt(1 - 2 zeta^2 + sqrt(4 zeta^4 - 4 zeta^2 + 2)).
+pub fn second_order_bandwidth(wn: f64, zeta: f64) -> f64 {
+    let z2 = zeta * zeta;
+    wn * (1.0 - 2.0 * z2 + (4.0 * z2 * z2 - 4.0 * z2 + 2.0).sqrt()).sqrt()
+}
+
 /// The attitude law with per-axis gains.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Attitude {
@@ -60,6 +67,25 @@ impl Attitude {
             kd: wn * 2.0 * zeta,
             max_accel,
         }
+    }
+
+    /// The small-angle closed loop per axis on a unit inertia: (wn [rad/s], zeta), inverting
+    /// [`Attitude::tuned`].
+    pub fn closed_loop(&self) -> [(f64, f64); 3] {
+        let per = match self.law {
+            AttitudeLaw::Sign => 0.5,
+            AttitudeLaw::HalfScalar => 0.25,
+            AttitudeLaw::Angle => 1.0,
+        };
+        let axis = |kp: f64, kd: f64| {
+            let wn = (kp * per).sqrt();
+            (wn, if wn > 0.0 { kd / (2.0 * wn) } else { 0.0 })
+        };
+        [
+            axis(self.kp.x, self.kd.x),
+            axis(self.kp.y, self.kd.y),
+            axis(self.kp.z, self.kd.z),
+        ]
     }
 
     /// Angular-acceleration demand for actual attitude `q_a`, desired `q_d` (both body to
@@ -209,6 +235,33 @@ mod tests {
             assert!((z - zeta).abs() < 0.005 * zeta, "{l:?}: zeta {z}");
             assert!((w - wn).abs() < 0.005 * wn, "{l:?}: wn {w}");
         }
+    }
+
+    #[test]
+    fn the_second_order_bandwidth_is_where_the_gain_is_minus_3_db() {
+        for (wn, zeta) in [
+            (1.0, 0.3),
+            (12.0, 0.8),
+            (5.0, 1.0),
+            (2.0, std::f64::consts::FRAC_1_SQRT_2),
+        ] {
+            let wb = second_order_bandwidth(wn, zeta);
+            let t = wn * wn / ((wn * wn - wb * wb).powi(2) + (2.0 * zeta * wn * wb).powi(2)).sqrt();
+            assert!(
+                (t - std::f64::consts::FRAC_1_SQRT_2).abs() < 1e-12,
+                "{wn} {zeta}: |T| {t}"
+            );
+        }
+        // zeta = 1 / sqrt(2): the bandwidth is wn.
+        assert!((second_order_bandwidth(3.0, std::f64::consts::FRAC_1_SQRT_2) - 3.0).abs() < 1e-12);
+        let a = Attitude::tuned(
+            AttitudeLaw::Sign,
+            DVec3::new(8.0, 9.0, 4.0),
+            0.6,
+            DVec3::ONE,
+        );
+        let cl = a.closed_loop();
+        assert!((cl[1].0 - 9.0).abs() < 1e-12 && (cl[2].1 - 0.6).abs() < 1e-12);
     }
 
     #[test]
