@@ -193,7 +193,18 @@ pub fn linearize(vehicle: &Vehicle, trim: &Trim) -> Linearization {
         let mut u = u0.clone();
         u[3] = ul[0];
         u[0] = ul[1];
-        let wind = gust_wind(&[gl[0], 0.0, va0 * gl[1], 0.0, gl[2], 0.0]);
+        // The gust (u_g, alpha_g, q_g) in the state's own coordinates (1.50-1.52): the air
+        // moves so that the airspeed components relative to it are those of (u - u_g,
+        // alpha - alpha_g), i.e. the body gust is v - v_rel.
+        let (u_rel, a_rel) = (xl[0] - gl[0], xl[1] - gl[1]);
+        let wind = gust_wind(&[
+            x[3] - u_rel,
+            0.0,
+            x[5] - u_rel * a_rel.tan(),
+            0.0,
+            gl[2],
+            0.0,
+        ]);
         let d = euler_derivative(vehicle, &x, &u, &wind);
         let (uu, ww) = (x[3], x[5]);
         let alpha_dot = (uu * d[5] - ww * d[3]) / (uu * uu + ww * ww);

@@ -220,4 +220,72 @@ mod tests {
         assert_eq!(w.steady_ned, steady);
         assert_eq!(w.gust_body, DVec3::ZERO);
     }
+
+    /// The one-sided spectrum of a record at w [rad/s], normalised so that its integral over
+    /// 0..inf is the variance: the Hann-windowed periodogram dt |sum w_j x_j e^(-i w t_j)|^2 /
+    /// (pi sum w_j^2), averaged over the record's segments.
+    fn psd(x: &[f64], dt: f64, seg: usize, w: f64) -> f64 {
+        let win: Vec<f64> = (0..seg)
+            .map(|j| 0.5 - 0.5 * (2.0 * PI * j as f64 / seg as f64).cos())
+            .collect();
+        let w2: f64 = win.iter().map(|v| v * v).sum();
+        let chunks: Vec<&[f64]> = x.chunks_exact(seg).collect();
+        chunks
+            .iter()
+            .map(|c| {
+                let (mut re, mut im) = (0.0, 0.0);
+                for (j, (v, h)) in c.iter().zip(&win).enumerate() {
+                    let (s, co) = (w * j as f64 * dt).sin_cos();
+                    re += h * v * co;
+                    im -= h * v * s;
+                }
+                dt * (re * re + im * im) / (PI * w2)
+            })
+            .sum::<f64>()
+            / chunks.len() as f64
+    }
+
+    #[test]
+    fn the_gust_spectra_are_the_dryden_spectra_of_mil_f_8785c() {
+        // One-sided in w [rad/s], integral = sigma^2 (MIL-F-8785C, Dryden form):
+        //   Phi_u = sigma_u^2 (2 L_u / (pi V)) / (1 + (L_u w / V)^2)
+        //   Phi_w = sigma_w^2 (L_w / (pi V)) (1 + 3 (L_w w / V)^2) / (1 + (L_w w / V)^2)^2
+        let (va, dt) = (25.0, 0.01);
+        let d = Dryden::LIGHT;
+        let mut m = WindModel::new(DVec3::ZERO, d, 2.9, 9);
+        let n = 2_000_000; // 20 000 s
+        let (mut u, mut wv) = (Vec::with_capacity(n), Vec::with_capacity(n));
+        for _ in 0..n {
+            let g = m.step(dt, va).gust_body;
+            u.push(g.x);
+            wv.push(g.z);
+        }
+        let phi_u = |w: f64| {
+            let x = d.l_u * w / va;
+            d.sigma_u.powi(2) * 2.0 * d.l_u / (PI * va) / (1.0 + x * x)
+        };
+        let phi_w = |w: f64| {
+            let x = d.l_w * w / va;
+            d.sigma_w.powi(2) * d.l_w / (PI * va) * (1.0 + 3.0 * x * x) / (1.0 + x * x).powi(2)
+        };
+        // 100 segments of 200 s (25 correlation times of u): each estimate has a relative
+        // standard error near 1 / sqrt(100) = 10 %; 30 % is three of them, and far below the
+        // factor of 2-10 that a wrong length scale, sigma or filter order would show at these
+        // frequencies (below, at and above V / L).
+        let seg = 20_000;
+        for w in [0.05, 0.125, 0.5, 2.0] {
+            let (got, want) = (psd(&u, dt, seg, w), phi_u(w));
+            assert!(
+                (got / want - 1.0).abs() < 0.3,
+                "Phi_u({w}) = {got}, Dryden {want}"
+            );
+        }
+        for w in [0.2, 0.5, 2.0, 5.0] {
+            let (got, want) = (psd(&wv, dt, seg, w), phi_w(w));
+            assert!(
+                (got / want - 1.0).abs() < 0.3,
+                "Phi_w({w}) = {got}, Dryden {want}"
+            );
+        }
+    }
 }

@@ -257,3 +257,179 @@ fn the_quadrotor_mixer_gives_up_yaw_first() {
     let at_limit = u.iter().any(|u| *u < 1e-9 || *u > 1.0 - 1e-9);
     assert!(at_limit, "{u:?}");
 }
+
+#[test]
+fn the_lateral_model_predicts_aileron_and_rudder_doublets() {
+    let v = Vehicle::load("aerosonde").unwrap();
+    let t = trim(&v, &TrimRequest::level(25.0)).unwrap();
+    let lin = linearize(&v, &t);
+    let a = lin.lateral.a();
+    let b = lin.lateral.b();
+    // Structure of (1.44): phi' = p + tan(theta0) r.
+    assert!((a[(0, 2)] - 1.0).abs() < 1e-6 && (a[(0, 3)] - t.theta.tan()).abs() < 1e-6);
+    let va0 = t.va;
+    for (input, amp) in [(1usize, 0.005), (2, 0.01)] {
+        // A doublet on the aileron (input 1) or the rudder (input 2): small, so the
+        // second-order terms (and the longitudinal coupling they carry) stay near 1 %.
+        let doublet = move |t_s: f64| {
+            if t_s < 1.0 {
+                amp
+            } else if t_s < 2.0 {
+                -amp
+            } else {
+                0.0
+            }
+        };
+        let dt = 1e-3;
+        let mut xl = DVector::<f64>::zeros(4);
+        let (mut peak, mut err) = ([0.0f64; 4], [0.0f64; 4]);
+        fly(
+            &v,
+            &t.state,
+            5.0,
+            |s| {
+                let mut u = t.input;
+                u[input] += doublet(s);
+                u
+            },
+            |s, x| {
+                let mut du = DVector::from_vec(vec![0.0, 0.0]);
+                du[input - 1] = doublet(s - dt);
+                let f = |x: &DVector<f64>| &a * x + &b * &du;
+                let k1 = f(&xl);
+                let k2 = f(&(&xl + &k1 * (dt / 2.0)));
+                let k3 = f(&(&xl + &k2 * (dt / 2.0)));
+                let k4 = f(&(&xl + &k3 * dt));
+                xl += (k1 + k2 * 2.0 + k3 * 2.0 + k4) * (dt / 6.0);
+                let (phi, _, _) = quat_to_euler(x.q);
+                let nl = [
+                    phi - t.phi,
+                    (x.v.y / va0).asin() - t.beta,
+                    x.w.x - t.state.w.x,
+                    x.w.z - t.state.w.z,
+                ];
+                for i in 0..4 {
+                    peak[i] = peak[i].max(nl[i].abs());
+                    err[i] = err[i].max((nl[i] - xl[i]).abs());
+                }
+            },
+        );
+        for i in 0..4 {
+            assert!(peak[i] > 0.0);
+            // Within 5 % of the peak, as for the elevator doublet.
+            assert!(
+                err[i] < 0.05 * peak[i],
+                "input {input}, state {i}: error {} vs peak {}",
+                err[i],
+                peak[i]
+            );
+        }
+    }
+}
+
+#[test]
+fn a_gust_acts_as_the_opposite_motion_relative_to_the_air() {
+    // (1.50-1.52): B_w = -(the aerodynamic part of A) column by column. A longitudinal gust
+    // u_g moves the air as -u does, alpha_g as -alpha, q_g as -q except in the kinematics
+    // (theta' = q and the 1 of alpha' = q + ...); laterally beta_g, p_g, r_g likewise. Both
+    // matrices come from independent central differences (of the state and of the gust input).
+    let v = Vehicle::load("aerosonde").unwrap();
+    let t = trim(&v, &TrimRequest::level(25.0)).unwrap();
+    let lin = linearize(&v, &t);
+    let (a, bw) = (
+        lin.longitudinal.a(),
+        DMatrix::from_fn(4, 3, |i, j| lin.longitudinal.b_w[i][j]),
+    );
+    // Kinematic parts removed: u' = X / m - q w (the -w0 of column q), alpha' = q + ...,
+    // theta' = q.
+    let mut aero = a.columns(0, 3).into_owned();
+    aero[(0, 2)] += t.state.v.z;
+    aero[(1, 2)] -= 1.0;
+    aero[(3, 2)] -= 1.0;
+    // The gravity terms of column 1 (alpha) are not aerodynamic: alpha at fixed speed tilts
+    // the velocity, not the air; they are zero in level flight (theta0 = alpha0 here), and
+    // the tolerance below covers the difference scheme (steps 1e-6 to 1e-7).
+    let tol = |x: f64| 1e-4 * x.abs().max(1e-2);
+    for i in 0..3 {
+        for j in 0..3 {
+            assert!(
+                (bw[(i, j)] + aero[(i, j)]).abs() < tol(aero[(i, j)]),
+                "lon B_w[{i}][{j}] = {} vs -A = {}",
+                bw[(i, j)],
+                -aero[(i, j)]
+            );
+        }
+    }
+    let (a, bw) = (
+        lin.lateral.a(),
+        DMatrix::from_fn(4, 3, |i, j| lin.lateral.b_w[i][j]),
+    );
+    // Lateral gusts (beta_g, p_g, r_g) against the columns of (beta, p, r), with the
+    // kinematics of v' = Y / m + p w - r u removed from the row of beta (its p and r columns:
+    // w0 / Va and -u0 / Va).
+    let mut aero = DMatrix::from_fn(4, 3, |i, j| a[(i, j + 1)]);
+    aero[(1, 1)] -= t.state.v.z / t.va;
+    aero[(1, 2)] += t.state.v.x / t.va;
+    for i in 1..4 {
+        for j in 0..3 {
+            assert!(
+                (bw[(i, j)] + aero[(i, j)]).abs() < tol(aero[(i, j)]),
+                "lat B_w[{i}][{j}] = {} vs -A = {}",
+                bw[(i, j)],
+                -aero[(i, j)]
+            );
+        }
+    }
+}
+
+#[test]
+fn a_climbing_helix_trim_flown_open_loop_climbs_and_turns_as_asked() {
+    let v = Vehicle::load("aerosonde").unwrap();
+    let (va, gamma, radius) = (25.0, 3f64.to_radians(), 150.0);
+    let t = trim(
+        &v,
+        &TrimRequest {
+            va,
+            gamma,
+            radius: Some(radius),
+            course: 0.0,
+        },
+    )
+    .unwrap();
+    assert!(t.residual < 1e-6, "residual {}", t.residual);
+    // psi' = Va cos(gamma) / R (a right turn), climb rate Va sin(gamma).
+    assert!((t.psi_dot - va * gamma.cos() / radius).abs() < 1e-9);
+    let mut psi_prev = quat_to_euler(t.state.q).2;
+    let mut turned = 0.0;
+    let end = fly(
+        &v,
+        &t.state,
+        10.0,
+        |_| t.input,
+        |_, x| {
+            let psi = quat_to_euler(x.q).2;
+            let mut d = psi - psi_prev;
+            if d > std::f64::consts::PI {
+                d -= 2.0 * std::f64::consts::PI;
+            } else if d < -std::f64::consts::PI {
+                d += 2.0 * std::f64::consts::PI;
+            }
+            turned += d;
+            psi_prev = psi;
+        },
+    );
+    // Over 10 s: heading turned by psi' 10 s and altitude gained Va sin(gamma) 10 s, to 1 %
+    // (the spiral mode, unstable, grows a residual of 1e-6 by e^(0.09 10) ~ 2.5 only).
+    let climb = -(end.p.z - t.state.p.z);
+    assert!(
+        (turned / (t.psi_dot * 10.0) - 1.0).abs() < 0.01,
+        "turned {turned} rad"
+    );
+    assert!(
+        (climb / (va * gamma.sin() * 10.0) - 1.0).abs() < 0.01,
+        "climbed {climb} m"
+    );
+    // Still on the circle: constant airspeed, constant bank.
+    let (phi, _, _) = quat_to_euler(end.q);
+    assert!((phi - t.phi).abs() < 1e-3 && (end.v.length() - va).abs() < 1e-2);
+}
