@@ -327,6 +327,7 @@ pub fn linearize_cmd(a: TrimArgs) -> Result<()> {
         println!(
             "{}",
             serde_json::to_string_pretty(&json!({"trim": trim_json(&v, &t), "full": lin.full,
+            "stability_derivatives": matches!(v, flightloop_plant::Vehicle::FixedWing(_)).then(|| linear::stability_derivatives(&v, &t)),
             "longitudinal": lin.longitudinal, "lateral": lin.lateral, "lon_modes": lin.lon_modes, "lat_modes": lin.lat_modes,
             "lon_transfer_functions": tf_lon, "lat_transfer_functions": tf_lat}))?
         );

@@ -272,6 +272,74 @@ pub fn linearize(vehicle: &Vehicle, trim: &Trim) -> Linearization {
     }
 }
 
+/// Dimensional stability derivatives at a fixed-wing trim, in stability axes (x along the
+/// trim's relative wind in the plane of symmetry, y right, z down; the body axes turned by
+/// alpha0 about y): the aerodynamic and propulsive force [N] and moment [N m] per unit of
+/// velocity [m/s], rate [rad/s] or input (surface [rad], throttle [0..1]), by central
+/// differences. X, Y, Z are forces, L, M, N moments; u, v, w velocities, p, q, r rates;
+/// de, da, dr, dt the elevator, aileron, rudder and throttle. Gravity is not in them.
+pub fn stability_derivatives(
+    vehicle: &Vehicle,
+    trim: &Trim,
+) -> std::collections::BTreeMap<String, f64> {
+    let x0 = trim.state;
+    let (sa, ca) = trim.alpha.sin_cos();
+    // Body from stability axes, and back.
+    let to_body = |v: DVec3| DVec3::new(ca * v.x - sa * v.z, v.y, sa * v.x + ca * v.z);
+    let to_stab = |v: DVec3| DVec3::new(ca * v.x + sa * v.z, v.y, -sa * v.x + ca * v.z);
+    let fm = |x: &State, u: &[f64; N_IN]| {
+        let b = vehicle.forces(x, u, &Wind::default());
+        (to_stab(b.f_aero + b.f_prop), to_stab(b.moment()))
+    };
+    let mut out = std::collections::BTreeMap::new();
+    let mut put = |name: String, v: f64| {
+        out.insert(name, v);
+    };
+    // Velocity and rate perturbations in stability axes.
+    for (k, var) in ["u", "v", "w", "p", "q", "r"].iter().enumerate() {
+        let h = if k < 3 { 1e-4 } else { 1e-5 };
+        let mut e = DVec3::ZERO;
+        e[k % 3] = h;
+        let shifted = |sign: f64| {
+            let mut x = x0;
+            if k < 3 {
+                x.v += to_body(e * sign);
+            } else {
+                x.w += to_body(e * sign);
+            }
+            fm(&x, &trim.input)
+        };
+        let ((fp, mp), (fmn, mm)) = (shifted(1.0), shifted(-1.0));
+        let (df, dm) = ((fp - fmn) / (2.0 * h), (mp - mm) / (2.0 * h));
+        for (force, moment, f, m) in [
+            ("X", "L", df.x, dm.x),
+            ("Y", "M", df.y, dm.y),
+            ("Z", "N", df.z, dm.z),
+        ] {
+            put(format!("{force}{var}"), f);
+            put(format!("{moment}{var}"), m);
+        }
+    }
+    // Inputs, in the vehicle's order (delta_e, delta_a, delta_r, delta_t for the fixed-wing).
+    for (j, var) in ["de", "da", "dr", "dt"].iter().enumerate().take(N_IN) {
+        let h = 1e-6;
+        let at = |sign: f64| {
+            let mut u = trim.input;
+            u[j] += sign * h;
+            fm(&x0, &u)
+        };
+        let ((fp, mp), (fmn, mm)) = (at(1.0), at(-1.0));
+        let (df, dm) = ((fp - fmn) / (2.0 * h), (mp - mm) / (2.0 * h));
+        put(format!("X{var}"), df.x);
+        put(format!("Y{var}"), df.y);
+        put(format!("Z{var}"), df.z);
+        put(format!("L{var}"), dm.x);
+        put(format!("M{var}"), dm.y);
+        put(format!("N{var}"), dm.z);
+    }
+    out
+}
+
 /// A mode of a linear model.
 #[derive(Debug, Clone, Serialize, PartialEq)]
 pub struct Mode {

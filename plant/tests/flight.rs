@@ -433,3 +433,49 @@ fn a_climbing_helix_trim_flown_open_loop_climbs_and_turns_as_asked() {
     let (phi, _, _) = quat_to_euler(end.q);
     assert!((phi - t.phi).abs() < 1e-3 && (end.v.length() - va).abs() < 1e-2);
 }
+
+#[test]
+fn stability_derivatives_by_name_agree_with_the_models_and_have_the_classical_signs() {
+    use flightloop_plant::linear::stability_derivatives;
+    let v = Vehicle::load("aerosonde").unwrap();
+    let t = trim(&v, &TrimRequest::level(25.0)).unwrap();
+    let lin = linearize(&v, &t);
+    let d = stability_derivatives(&v, &t);
+    let Vehicle::FixedWing(fw) = &v else {
+        unreachable!()
+    };
+    let (m, jyy) = (fw.mass.m, fw.mass.j.y_axis.y);
+    // The same physics as the models' entries where the axes coincide: M_q / Jyy is
+    // A_lon[q][q] (1.42) and Y_v / m is A_lat[beta][beta] (1.44, Y_beta = U0 Y_v); both are
+    // central differences of the same forces, so they agree to the difference scheme.
+    let (a_lon, a_lat) = (lin.longitudinal.a(), lin.lateral.a());
+    assert!(
+        (d["Mq"] / jyy - a_lon[(2, 2)]).abs() < 1e-5 * a_lon[(2, 2)].abs(),
+        "Mq {}",
+        d["Mq"]
+    );
+    assert!(
+        (d["Yv"] / m - a_lat[(1, 1)]).abs() < 1e-4 * a_lat[(1, 1)].abs(),
+        "Yv {}",
+        d["Yv"]
+    );
+    // Static and dynamic stability of a conventional airplane: drag grows with speed, lift
+    // with angle of attack (Z_w < 0), pitch stiffness and damping (M_w, M_q < 0), side force
+    // against sideslip, weathercock stability (N_v > 0), dihedral effect (L_v < 0), roll and
+    // yaw damping (L_p, N_r < 0); the elevator's trailing edge down pitches the nose down.
+    for (name, sign) in [
+        ("Xu", -1.0),
+        ("Zw", -1.0),
+        ("Mw", -1.0),
+        ("Mq", -1.0),
+        ("Yv", -1.0),
+        ("Nv", 1.0),
+        ("Lv", -1.0),
+        ("Lp", -1.0),
+        ("Nr", -1.0),
+        ("Mde", -1.0),
+        ("Xdt", 1.0),
+    ] {
+        assert!(d[name] * sign > 0.0, "{name} = {}", d[name]);
+    }
+}
