@@ -52,11 +52,13 @@ pub const EXAMPLES: &str = r#"Examples (echo the JSON into `flightloop design CM
   care     {"A": [[0,1],[0,0]], "B": [[0],[1]], "Q": [[1,0],[0,1]], "R": [[1]]}             -> X, residual
   dare     same keys as care, discrete A                                                  -> X
   lqr      {"A": ..., "B": ..., "Q": ..., "R": ...}  or Bryson: "x_max": [...], "u_max": [...], "rho": 1
-           optional "C" for the reference gain N (1.80), "servo_C" for LQR-servo (1.81)   -> K, P, poles, N
+           optional "C" for the reference gain N (1.80), "servo_C" for LQR-servo (1.81)   -> K, P, poles, N,
+                                                   channel_margins (per input: min |1 + L_i|, PM)
   dlqr     as lqr, discrete                                                               -> K, P, poles
   lqe      {"A", "G", "C", "QN", "RN"}                                                     -> L, P, poles
   dlqe     as lqe, discrete (predictor form)                                              -> L, P, poles
-  lqg      {"A", "B", "C", "Q", "R", "G", "QN", "RN"}                                      -> Ac, Bc, Cc, K, L, poles
+  lqg      {"A", "B", "C", "Q", "R", "G", "QN", "RN"}                                      -> Ac, Bc, Cc, K, L, poles,
+                     input_peak_sensitivity (warned above 20), estimator_speed_ratio (warned below 2)
   place    {"A", "B", "poles": [[-1,0],[-2,0]]}                                            -> K, poles
   acker    {"A", "B", "poles"} (or "C" instead of "B" for the estimator gain L, (1.85))    -> K or L
   ctrb     {"A", "B"}     obsv {"A", "C"}                                                  -> matrix, rank

@@ -369,6 +369,18 @@ fn main() {
 fn real_main() -> Result<()> {
     bus::quiet_iceoryx2();
     let cli = Cli::parse();
+    if !matches!(
+        cli.cmd,
+        Cmd::Run { .. } | Cmd::Sim { .. } | Cmd::Node { .. }
+    ) {
+        // A command that only prints ends quietly when its reader goes away (`flightloop kinds
+        // | head`), as Unix tools do, instead of panicking on the broken pipe. A run keeps the
+        // default of ignoring SIGPIPE: it must stop its loops and write its report.
+        // SAFETY: resetting a signal's disposition at start-up, before any thread exists.
+        unsafe {
+            libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+        }
+    }
     match cli.cmd {
         Cmd::Run {
             config,
@@ -387,17 +399,19 @@ fn real_main() -> Result<()> {
                 resolved = config::validate(set, &registry::infos(), rt::cpu_count(), Some(&name))?;
             }
             if let Some(d) = duration {
-                if !(d.is_finite() && d > 0.0) {
-                    bail!("--duration: {d} is not a positive number of seconds");
-                }
+                config::check_duration(d).map_err(|e| anyhow::anyhow!("--duration: {e}"))?;
                 resolved.set.run.duration_s = d;
             }
             resolved.set.run.require_rt |= require_rt;
             let design_checks = preflight(&resolved)?;
+            let odd = config::warnings(&resolved.set);
             if !json {
                 for c in &design_checks {
                     eprintln!("flightloop: design check: {c}");
                 }
+            }
+            for w in &odd {
+                eprintln!("flightloop: warning: {w}");
             }
             let opts = supervisor::RunOptions {
                 exe: std::env::current_exe().context("cannot find the flightloop executable")?,
@@ -422,6 +436,7 @@ fn real_main() -> Result<()> {
             }
             let (run_dir, mut rep) = supervisor::run(&resolved, &opts)?;
             rep.design_checks = design_checks;
+            rep.notes.extend(odd);
             add_plots(&run_dir, &resolved, &mut rep)?;
             if json {
                 println!("{}", serde_json::to_string_pretty(&rep)?);
@@ -443,9 +458,7 @@ fn real_main() -> Result<()> {
             let (resolved, name) = load_with_faults(config.as_ref(), &faults)?;
             let mut set = resolved.set.clone();
             if let Some(d) = duration {
-                if !(d.is_finite() && d > 0.0) {
-                    bail!("--duration: {d} is not a positive number of seconds");
-                }
+                config::check_duration(d).map_err(|e| anyhow::anyhow!("--duration: {e}"))?;
                 set.run.duration_s = d;
             }
             // Simulated time needs no real-time settings: threads share the machine freely.

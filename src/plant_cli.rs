@@ -189,6 +189,13 @@ pub fn plant(cmd: PlantCmd) -> Result<()> {
                 )?,
                 v.input_names(),
             )?;
+            // The actuators clip what is outside their range: say so instead of answering for
+            // another input than the one asked.
+            for ((name, (lo, hi)), ui) in v.input_names().iter().zip(v.input_range()).zip(u) {
+                if !(lo..=hi).contains(&ui) {
+                    bail!("--input.{name}: {ui} is outside its range {lo}..{hi} (the actuators would clip it to {})", ui.clamp(lo, hi));
+                }
+            }
             v.settle_actuators(&mut x, &u);
             let (d, b) = v.derivative(&x, &u, &Wind::default());
             json!({
@@ -317,10 +324,29 @@ fn print_modes(ms: &[linear::Mode]) {
     }
 }
 
+/// Lowest airspeed `linearize` accepts [m/s].
+const MIN_LINEARIZE_VA: f64 = 1.0;
+
 /// `flightloop linearize`.
 pub fn linearize_cmd(a: TrimArgs) -> Result<()> {
     let (v, t) = do_trim(&a)?;
+    // The decoupled models are written in alpha and beta, which divide by the airspeed: at
+    // hover they do not exist, and just above it their entries grow as 1 / Va.
+    if t.va < MIN_LINEARIZE_VA {
+        bail!(
+            "--va {}: the longitudinal and lateral models (1.42-1.46) use alpha = atan(w / u) and beta = asin(v / Va), undefined at hover and ill-conditioned below {MIN_LINEARIZE_VA} m/s; linearise at --va {MIN_LINEARIZE_VA} or more",
+            a.va
+        );
+    }
     let lin = linearize(&v, &t);
+    for (what, m) in [
+        ("longitudinal", &lin.longitudinal),
+        ("lateral", &lin.lateral),
+    ] {
+        if m.a.iter().chain(&m.b).flatten().any(|x| !x.is_finite()) {
+            bail!("the {what} model has non-finite entries at this trim (Va {} m/s); the trim is outside the model's range", t.va);
+        }
+    }
     let tf_lon = transfer_functions(&lin.longitudinal).map_err(anyhow::Error::msg)?;
     let tf_lat = transfer_functions(&lin.lateral).map_err(anyhow::Error::msg)?;
     if a.json {

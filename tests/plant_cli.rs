@@ -120,3 +120,127 @@ fn linearize_and_modes() {
     assert_eq!(code, 2);
     assert!(err.contains("row 1 has 1 entries, row 0 has 2"), "{err}");
 }
+
+#[test]
+fn bad_plant_inputs_get_errors_not_panics_or_silent_answers() {
+    // Hover: the alpha / beta models divide by the airspeed.
+    let (code, _, err) = flightloop(&["linearize", "--vehicle", "x500", "--va", "0"]);
+    assert_eq!(code, 2, "{err}");
+    assert!(
+        err.contains("--va 0: the longitudinal and lateral models (1.42-1.46) use alpha")
+            && !err.contains("panicked"),
+        "{err}"
+    );
+    let (code, _, err) = flightloop(&["linearize", "--vehicle", "x500", "--va", "0.001"]);
+    assert_eq!(code, 2, "{err}");
+    // An input outside the actuators' range is refused, not clipped silently.
+    let (code, _, err) = flightloop(&[
+        "plant",
+        "derivatives",
+        "--vehicle",
+        "aerosonde",
+        "--state",
+        r#"{"u": 25}"#,
+        "--input",
+        r#"{"delta_t": 7}"#,
+    ]);
+    assert_eq!(code, 2);
+    assert!(
+        err.contains("--input.delta_t: 7 is outside its range 0..1"),
+        "{err}"
+    );
+    // Vehicle files: limits ordered, failsafes within the actuators' ranges.
+    let dir = std::env::temp_dir().join(format!("fl-plant-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let aero = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/plant/vehicles/aerosonde.toml"
+    ))
+    .unwrap();
+    let x500 = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/plant/vehicles/x500.toml"
+    ))
+    .unwrap();
+    let cases = [
+        (
+            aero.replace("max_deflection_rad = 0.5", "max_deflection_rad = -0.5"),
+            "actuators.max_deflection_rad must be in (0, pi/2) (got -0.5)",
+        ),
+        (
+            with_failsafe(&aero, "throttle", "7.0"),
+            "failsafe.throttle = 7 is outside the throttle's range 0..1",
+        ),
+        (
+            with_failsafe(&x500, "motor", "-3.0"),
+            "failsafe.motor = -3 is outside the motor command's range 0..1",
+        ),
+    ];
+    for (i, (text, want)) in cases.iter().enumerate() {
+        let f = dir.join(format!("v{i}.toml"));
+        std::fs::write(&f, text).unwrap();
+        let (code, _, err) = flightloop(&["trim", "--vehicle", f.to_str().unwrap(), "--va", "25"]);
+        assert_eq!(code, 2, "{want}: {err}");
+        assert!(
+            err.contains(want) && !err.contains("panicked"),
+            "expected {want:?} in {err}"
+        );
+    }
+}
+
+/// The vehicle file with `[failsafe]`'s `key` set to `value`.
+fn with_failsafe(text: &str, key: &str, value: &str) -> String {
+    let mut in_failsafe = false;
+    text.lines()
+        .map(|l| {
+            if l.starts_with('[') {
+                in_failsafe = l.trim() == "[failsafe]";
+            }
+            if in_failsafe && l.trim_start().starts_with(&format!("{key} ")) {
+                format!("{key} = {value}")
+            } else {
+                l.to_string()
+            }
+        })
+        .collect::<Vec<_>>()
+        .join("\n")
+}
+
+#[test]
+fn a_closed_pipe_ends_a_printing_command_quietly() {
+    use std::io::Read;
+    // 20 000 Bode points: far more than a pipe buffer holds, so the writer meets the closed
+    // pipe. A CLI ends there without a panic (as ripgrep does), killed by SIGPIPE.
+    let w: Vec<String> = (1..=20_000)
+        .map(|i| format!("{}", i as f64 * 1e-3))
+        .collect();
+    let input = format!(r#"{{"num": [1], "den": [1, 1], "w": [{}]}}"#, w.join(","));
+    let f = std::env::temp_dir().join(format!("fl-bode-{}.json", std::process::id()));
+    std::fs::write(&f, input).unwrap();
+    let mut child = Command::new(env!("CARGO_BIN_EXE_flightloop"))
+        .args(["design", "bode", "--input", f.to_str().unwrap(), "--json"])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut first = [0u8; 16];
+    child
+        .stdout
+        .as_mut()
+        .unwrap()
+        .read_exact(&mut first)
+        .unwrap();
+    drop(child.stdout.take());
+    let out = child.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !err.contains("panicked") && !err.contains("Broken pipe"),
+        "{err}"
+    );
+    use std::os::unix::process::ExitStatusExt;
+    assert!(
+        out.status.success() || out.status.signal() == Some(libc::SIGPIPE),
+        "{:?}",
+        out.status
+    );
+}

@@ -257,6 +257,50 @@ fn check_fails_with(config: &str, expected: &[&str]) {
 const BASE: &str = "[run]\nname = \"bad\"\nduration_s = 1\n";
 
 #[test]
+fn odd_and_impossible_loop_sets_are_refused_or_warned_about() {
+    let prod = |extra: &str| {
+        format!(
+            "{BASE}[[loop]]\nname = \"p\"\nkind = \"synthetic.producer\"\nrate_hz = 100\n{extra}"
+        )
+    };
+    // Durations the clock and the buffers cannot hold.
+    check_fails_with(
+        &prod("").replace("duration_s = 1", "duration_s = 1e12"),
+        &["run.duration_s: 1000000000000 s is longer than the 1e6 s (11.6 days) a run may last"],
+    );
+    let out = run(&["run", "--duration", "2e10", "--lockstep"]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--duration: 20000000000 s is longer"));
+    // A parameter of the wrong type is refused by check, before any process.
+    check_fails_with(
+        &prod("params = { work_us = \"fifty\" }\n"),
+        &["loop \"p\".params.work_us: invalid type: string \"fifty\", expected f64"],
+    );
+    // Data-triggered loops that only wake each other.
+    let ring = format!(
+        "{BASE}[topic.\"synth/a\"]\ndepth = 4\n[topic.\"synth/b\"]\ndepth = 4\n\
+         [[loop]]\nname = \"r1\"\nkind = \"synthetic.relay\"\nrate_hz = 100\ntrigger = \"in\"\ninputs = {{ in = \"synth/a\" }}\noutputs = {{ out = \"synth/b\" }}\n\
+         [[loop]]\nname = \"r2\"\nkind = \"synthetic.relay\"\nrate_hz = 100\ntrigger = \"in\"\ninputs = {{ in = \"synth/b\" }}\noutputs = {{ out = \"synth/a\" }}\n"
+    );
+    check_fails_with(&ring, &["loop \"r1\".trigger: the data-triggered loops r1 <- r2 <- r1 only wake on each other and would never run"]);
+    // A max age of 0 makes every sample stale.
+    let cons = format!(
+        "{}[[loop]]\nname = \"c\"\nkind = \"synthetic.consumer\"\nrate_hz = 100\ninputs = {{ in = \"synth/a\" }}\nmax_age_us = {{ in = 0 }}\n",
+        prod("")
+    );
+    check_fails_with(
+        &cons,
+        &["loop[1] \"c\".max_age_us.in: 0 makes every sample stale"],
+    );
+    // Two faults of one name would share their counts.
+    let twice = format!(
+        "{}[[fault]]\nname = \"f\"\nkind = \"drop\"\ntopic = \"synth/a\"\n[[fault]]\nname = \"f\"\nkind = \"duplicate\"\ntopic = \"synth/a\"\n",
+        cons.replace("max_age_us = { in = 0 }\n", "")
+    );
+    check_fails_with(&twice, &["fault[1] \"f\".name: fault[0] has the same name"]);
+}
+
+#[test]
 fn invalid_configs_give_the_documented_errors() {
     check_fails_with(
         &format!("{BASE}[[loop]]\nname = \"a\"\nkind = \"warp.drive\"\nrate_hz = 100\n"),

@@ -176,6 +176,41 @@ impl FixedWing {
         if p.propulsion.c_q0 <= 0.0 {
             return Err("propulsion.c_q0 must be positive (the torque balance is a quadratic with a = rho D^5 C_Q0 / (2 pi)^2)".into());
         }
+        let act = &p.actuators;
+        if !(act.max_deflection_rad > 0.0 && act.max_deflection_rad < PI / 2.0) {
+            return Err(format!(
+                "actuators.max_deflection_rad must be in (0, pi/2) (got {}): the surfaces move within +-max_deflection_rad",
+                act.max_deflection_rad
+            ));
+        }
+        for (name, v) in [
+            ("actuators.time_constant_s", act.time_constant_s),
+            ("actuators.rate_limit_rad_s", act.rate_limit_rad_s),
+        ] {
+            if !(v >= 0.0 && v.is_finite()) {
+                return Err(format!("{name} must be 0 (none) or positive (got {v})"));
+            }
+        }
+        // The failsafe is a command like any other: within the actuators' range.
+        let f = &p.failsafe;
+        let m = act.max_deflection_rad;
+        for (name, v) in [
+            ("failsafe.elevator", f.elevator),
+            ("failsafe.aileron", f.aileron),
+            ("failsafe.rudder", f.rudder),
+        ] {
+            if !(v.abs() <= m) {
+                return Err(format!(
+                    "{name} = {v} rad is outside the surfaces' range +-{m} (actuators.max_deflection_rad)"
+                ));
+            }
+        }
+        if !(0.0..=1.0).contains(&f.throttle) {
+            return Err(format!(
+                "failsafe.throttle = {} is outside the throttle's range 0..1",
+                f.throttle
+            ));
+        }
         let ar = a.b * a.b / a.s;
         let kq = 60.0 / (2.0 * PI * p.propulsion.kv_rpm_per_volt);
         let v_max = p.propulsion.ncells * p.propulsion.v_cell;

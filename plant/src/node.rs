@@ -152,6 +152,9 @@ impl Loop for TrimHold {
     }
 }
 
+/// Most trajectory rows one plant keeps (1000 s at 1 kHz).
+const MAX_LOG_ROWS: usize = 1_000_000;
+
 /// The plant as a loop.
 pub struct PlantNode {
     vehicle: Vehicle,
@@ -262,8 +265,10 @@ fn build(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
         x,
         // Time 0: "since the first release" (the time base is not known before it).
         last_good: Some((t.input, 0)),
+        // At most MAX_LOG_ROWS rows (112 MB): a longer run counts the rows it could not keep.
         log: Vec::with_capacity(
-            (ctx.resolved.set.run.duration_s * ctx.lp.rate_hz as f64) as usize + 16,
+            ((ctx.resolved.set.run.duration_s * ctx.lp.rate_hz as f64) as usize + 16)
+                .min(MAX_LOG_ROWS),
         ),
         log_dropped: 0,
         faults: ActuatorFaults::default(),

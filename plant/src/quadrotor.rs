@@ -80,6 +80,12 @@ impl Quadrotor {
                     .into(),
             );
         }
+        if !(0.0..=1.0).contains(&p.failsafe.motor) {
+            return Err(format!(
+                "failsafe.motor = {} is outside the motor command's range 0..1 (a fraction of max_rot_velocity)",
+                p.failsafe.motor
+            ));
+        }
         let mut alloc = Matrix4::zeros();
         for i in 0..4 {
             alloc[(0, i)] = 1.0;

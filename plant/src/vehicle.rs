@@ -219,6 +219,18 @@ impl Vehicle {
         }
     }
 
+    /// The range of each input, in the vehicle's input order: surfaces +-max_deflection_rad
+    /// and throttle 0..1 (fixed-wing), rotor speeds 0..1 of the maximum (quadrotor).
+    pub fn input_range(&self) -> [(f64, f64); N_IN] {
+        match self {
+            Vehicle::FixedWing(v) => {
+                let m = v.p.actuators.max_deflection_rad;
+                [(-m, m), (-m, m), (-m, m), (0.0, 1.0)]
+            }
+            Vehicle::Quadrotor(_) => [(0.0, 1.0); N_IN],
+        }
+    }
+
     /// Commands to apply when the command stream is lost.
     pub fn failsafe(&self) -> [f64; N_IN] {
         match self {

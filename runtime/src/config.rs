@@ -330,6 +330,110 @@ pub fn parse(text: &str, source_name: Option<&str>) -> Result<LoopSet, ConfigErr
     })
 }
 
+/// What is legal but odd in a loop set at its final duration (after `--duration`): faults
+/// that can never act. Printed before a run and kept in its report's notes.
+pub fn warnings(set: &LoopSet) -> Vec<String> {
+    let mut w = vec![];
+    for (i, f) in set.faults.iter().enumerate() {
+        let at = format!("fault[{i}] {:?}", f.label());
+        if f.start_s.is_finite() && f.start_s >= set.run.duration_s && !f.armed {
+            w.push(format!(
+                "{at}.start_s: {} s is at or after the end of the run ({} s): it will never act",
+                f.start_s, set.run.duration_s
+            ));
+        }
+        if let Some(d) = f.delay_ms {
+            if d.is_finite() && d * 1e-3 >= set.run.duration_s {
+                w.push(format!(
+                    "{at}.delay_ms: {d} ms is longer than the run ({} s): no delayed sample will arrive",
+                    set.run.duration_s
+                ));
+            }
+        }
+    }
+    w
+}
+
+/// Data-triggered loops that wake each other in a ring (each triggered by a topic the next
+/// one publishes) never run: no timer starts the first sample.
+fn trigger_cycles(set: &LoopSet, topics: &BTreeMap<String, ResolvedTopic>) -> Vec<String> {
+    // trigger_of[l] = the loops whose output topic triggers loop l.
+    let triggered_by = |l: &LoopConfig| -> Vec<String> {
+        let Some(port) = &l.trigger else {
+            return vec![];
+        };
+        topics
+            .values()
+            .filter(|t| {
+                t.subscribers
+                    .iter()
+                    .any(|(n, pt)| n == &l.name && pt == port)
+            })
+            .flat_map(|t| t.publishers.iter().map(|(n, _)| n.clone()))
+            .collect()
+    };
+    let mut out = vec![];
+    for start in set.loops.iter().filter(|l| l.trigger.is_some()) {
+        // Follow the trigger chain back from `start`; a chain that returns to it is a ring
+        // of loops that only wake on each other.
+        let mut path = vec![start.name.clone()];
+        let mut frontier = triggered_by(start);
+        let mut seen = std::collections::BTreeSet::new();
+        while let Some(n) = frontier.pop() {
+            if n == start.name {
+                path.push(n);
+                break;
+            }
+            if !seen.insert(n.clone()) {
+                continue;
+            }
+            match set.loops.iter().find(|l| l.name == n) {
+                Some(l) if l.trigger.is_some() => {
+                    path.push(n.clone());
+                    frontier.extend(triggered_by(l));
+                }
+                _ => {}
+            }
+        }
+        if path.len() > 1 && path.last() == Some(&start.name) {
+            let ring = path.join(" <- ");
+            // Report each ring once, from its first loop in the set.
+            if set
+                .loops
+                .iter()
+                .find(|l| path.contains(&l.name))
+                .map(|l| &l.name)
+                == Some(&start.name)
+            {
+                out.push(format!(
+                    "loop {:?}.trigger: the data-triggered loops {ring} only wake on each other and would never run; give one of them a timer (remove its trigger)",
+                    start.name
+                ));
+            }
+        }
+    }
+    out
+}
+
+/// Longest run [s]: 10^6 s (11.6 days). Release times are CLOCK_MONOTONIC nanoseconds in a
+/// u64 (which would hold 584 years), but a run's end, its epoch plus the duration, must stay
+/// far from overflow, and every per-run buffer (the plant's trajectory, the recorder's log) is
+/// sized from it.
+pub const MAX_DURATION_S: f64 = 1e6;
+
+/// Checks a run duration [s]: positive, finite, at most [`MAX_DURATION_S`].
+pub fn check_duration(d: f64) -> Result<(), String> {
+    if !(d.is_finite() && d > 0.0) {
+        return Err(format!("{d} is not a positive number of seconds"));
+    }
+    if d > MAX_DURATION_S {
+        return Err(format!(
+            "{d} s is longer than the {MAX_DURATION_S:e} s (11.6 days) a run may last; split it into several runs"
+        ));
+    }
+    Ok(())
+}
+
 /// Validates `set` against the known loop kinds and this machine's `cores`.
 pub fn validate(
     set: LoopSet,
@@ -339,11 +443,8 @@ pub fn validate(
 ) -> Result<Resolved, ConfigError> {
     let mut p: Vec<String> = Vec::new();
     let run = &set.run;
-    if !(run.duration_s.is_finite() && run.duration_s > 0.0) {
-        p.push(format!(
-            "run.duration_s: {} is not a positive number of seconds",
-            run.duration_s
-        ));
+    if let Err(e) = check_duration(run.duration_s) {
+        p.push(format!("run.duration_s: {e}"));
     }
     if run.base_rate_hz == 0 {
         p.push("run.base_rate_hz: must be at least 1 Hz".into());
@@ -467,9 +568,14 @@ pub fn validate(
                 ));
             }
         }
-        for port in lp.max_age_us.keys() {
+        for (port, us) in &lp.max_age_us {
             if !kind.inputs.iter().any(|d| d.port == port) {
                 p.push(format!("{at}.max_age_us.{port}: no such input port"));
+            }
+            if *us == 0 {
+                p.push(format!(
+                    "{at}.max_age_us.{port}: 0 makes every sample stale; give the age in us above which a sample is stale (default: three producer periods)"
+                ));
             }
         }
         for (port, fields) in &lp.limits {
@@ -579,9 +685,17 @@ pub fn validate(
             }
         }
     }
+    let mut labels: BTreeMap<String, usize> = BTreeMap::new();
     for (i, f) in set.faults.iter().enumerate() {
         let at = format!("fault[{i}] {:?}", f.label());
         p.extend(f.problems(&at));
+        // Faults are told apart by name in the ledger, the report and `inject --fault`.
+        if let Some(j) = labels.insert(f.label(), i) {
+            p.push(format!(
+                "{at}.name: fault[{j}] has the same name; give each fault its own name (their counts would be summed)"
+            ));
+        }
+
         p.extend(fault_topic_problems(f, &at, &topics));
         if let Some(l) = &f.target {
             if !set.loops.iter().any(|x| &x.name == l) {
@@ -594,6 +708,7 @@ pub fn validate(
             }
         }
     }
+    p.extend(trigger_cycles(&set, &topics));
     // An optional input without a producer is not connected at all.
     topics.retain(|_, t| {
         !t.publishers.is_empty() || t.subscribers.iter().any(|w| !optional.contains(w))
@@ -698,6 +813,28 @@ mod tests {
         assert!(r.topics["act"].qos.command);
         assert_eq!(r.priority_of(&r.set.loops[0]), Some(90));
         assert_eq!(r.priority_of(&r.set.loops[1]), Some(85));
+    }
+
+    #[test]
+    fn faults_that_can_never_act_are_warned_about() {
+        let text = format!(
+            "{GOOD}\n[[fault]]\nname = \"late\"\nkind = \"drop\"\ntopic = \"a\"\nstart_s = 5.0\n[[fault]]\nname = \"long\"\nkind = \"delay\"\ntopic = \"a\"\ndelay_ms = 1e9\n"
+        );
+        let r = validate(parse(&text, None).unwrap(), &kinds(), 2, None).unwrap();
+        let w = warnings(&r.set);
+        assert!(
+            w.iter().any(|m| m.contains(
+                "fault[0] \"late\".start_s: 5 s is at or after the end of the run (1 s)"
+            )),
+            "{w:?}"
+        );
+        assert!(
+            w.iter()
+                .any(|m| m
+                    .contains("fault[1] \"long\".delay_ms: 1000000000 ms is longer than the run")),
+            "{w:?}"
+        );
+        assert!(warnings(&parse(GOOD, None).unwrap()).is_empty());
     }
 
     fn problems(text: &str) -> Vec<String> {
