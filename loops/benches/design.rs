@@ -1,5 +1,5 @@
 //! Criterion benchmarks of the design toolkit: CARE and DARE for n = 4, 8, 16, 32, 100 (random
-//! A, two inputs, Q = I, R = I), the H-infinity norm of an n = 10 system, hinfsyn of the
+//! A, max(2, n / 10) inputs, Q = I, R = I), the H-infinity norm of an n = 10 system, hinfsyn of the
 //! chapter's mixed-sensitivity example.
 
 use criterion::{criterion_group, criterion_main, Criterion};
@@ -25,10 +25,13 @@ fn bench(c: &mut Criterion) {
     let mut g = c.benchmark_group("riccati");
     g.sample_size(10);
     for n in [4, 8, 16, 32, 100] {
+        // Inputs m = max(2, n / 10): a random A of order 100 with two random inputs is
+        // numerically unstabilisable (scipy finds no finite solution either).
+        let m = (n / 10).max(2);
         let a = rand(&mut s, n, n);
-        let b = rand(&mut s, n, 2);
+        let b = rand(&mut s, n, m);
         let q = DMatrix::identity(n, n);
-        let r = DMatrix::identity(2, 2);
+        let r = DMatrix::identity(m, m);
         g.bench_function(format!("care n={n}"), |bn| {
             bn.iter(|| care(&a, &b, &q, &r).unwrap())
         });

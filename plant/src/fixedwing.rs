@@ -199,7 +199,7 @@ impl FixedWing {
             ("failsafe.aileron", f.aileron),
             ("failsafe.rudder", f.rudder),
         ] {
-            if !(v.abs() <= m) {
+            if v.is_nan() || v.abs() > m {
                 return Err(format!(
                     "{name} = {v} rad is outside the surfaces' range +-{m} (actuators.max_deflection_rad)"
                 ));
