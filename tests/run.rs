@@ -575,19 +575,7 @@ fn trajectory_rows(run_dir: &Path) -> Vec<Vec<f64>> {
 
 /// Runs `configs/<name>` in lockstep into a fresh runs directory: its report and run dir.
 fn lockstep_run(name: &str, extra: &[&str]) -> (Report, PathBuf) {
-    let runs = tmp(name);
-    let cfg = format!("{}/configs/{name}", env!("CARGO_MANIFEST_DIR"));
-    let mut args = vec![
-        "run",
-        cfg.as_str(),
-        "--lockstep",
-        "--runs-dir",
-        runs.to_str().unwrap(),
-        "--json",
-    ];
-    args.extend_from_slice(extra);
-    let rep = run_report(&args);
-    (rep, only_run_dir(&runs))
+    lockstep_run_tagged(name, name, extra)
 }
 
 #[test]
@@ -2055,4 +2043,77 @@ fn check_reports_the_chapters_design_checks() {
         "dc-lqg",
     );
     assert!(out.contains("loop \"lqg\": the slowest estimator pole decays 1.05x as fast as the slowest regulator pole"), "{out}");
+}
+
+/// What a lockstep run's readers saw and did: per loop, its releases, every input's counts
+/// and first detections, and its law counters (without the wall-clock ones).
+fn lockstep_signature(rep: &Report) -> String {
+    let loops: Vec<serde_json::Value> = rep
+        .loops
+        .iter()
+        .map(|l| {
+            let inputs = serde_json::to_value(&l.inputs).unwrap();
+            let inputs: Vec<serde_json::Value> = inputs
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|i| {
+                    let mut i = i.clone();
+                    i.as_object_mut().unwrap().remove("age_ns"); // an HdrHistogram summary: same values
+                    i
+                })
+                .collect();
+            let counters: std::collections::BTreeMap<&String, &f64> = l
+                .counters
+                .iter()
+                .filter(|(k, _)| !k.starts_with("heap") && !k.starts_with("pool") && !k.starts_with("lockstep") && !k.starts_with("late"))
+                .collect();
+            serde_json::json!({"loop": l.name, "releases": l.releases, "inputs": inputs, "counters": counters})
+        })
+        .collect();
+    let faults = serde_json::to_value(&rep.faults).unwrap();
+    serde_json::to_string(&serde_json::json!({"loops": loops, "faults": faults})).unwrap()
+}
+
+#[test]
+fn lockstep_stays_bit_identical_under_every_topic_fault_scenario() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    // Faults are keyed to simulated time, sequence numbers and seeds; a sample a fault holds
+    // back takes the tick it is sent in, held samples keep their arrival order and lockstep
+    // buffers hold all a reader's period brings: nothing depends on which process ran first.
+    // Before: order.toml gave 3 trajectories in 4 runs, chaos.toml the record loop's
+    // reorder count 6, 7 or 14. Each scenario twice, long enough for all its windows.
+    for (scenario, duration) in [
+        ("loss", "16"),
+        ("delay", "12"),
+        ("order", "11"),
+        ("stale", "8"),
+        ("corruption", "12"),
+        ("sensor", "50"),
+        ("actuator", "41"),
+        ("chaos", "13"),
+        ("receive", "13"),
+    ] {
+        let faults = format!(
+            "{}/configs/faults/{scenario}.toml",
+            env!("CARGO_MANIFEST_DIR")
+        );
+        let mut seen = vec![];
+        for i in 0..2 {
+            let (rep, dir) = lockstep_run_tagged(
+                "quadrotor.toml",
+                &format!("det-{scenario}-{i}"),
+                &["--duration", duration, "--faults", &faults],
+            );
+            seen.push((trajectory(&dir), lockstep_signature(&rep)));
+        }
+        assert!(
+            seen[0].0 == seen[1].0,
+            "{scenario}: two lockstep runs flew different trajectories"
+        );
+        assert_eq!(
+            seen[0].1, seen[1].1,
+            "{scenario}: two lockstep runs detected differently"
+        );
+    }
 }

@@ -7,18 +7,9 @@ use flightloop_loops::design::analysis::{polymul, Tf};
 use flightloop_loops::design::c2d::Ss;
 use flightloop_loops::design::hinf::hinfnorm;
 use flightloop_loops::design::hinfsyn::{hinfsyn, mixsyn_plant};
-use flightloop_loops::design::linalg::{spectral_abscissa, spectral_radius};
+use flightloop_loops::design::linalg::{lcg_matrix as rand, spectral_abscissa, spectral_radius};
 use flightloop_loops::design::riccati::{care, dare};
 use nalgebra::DMatrix;
-
-fn rand(seed: &mut u64, r: usize, c: usize) -> DMatrix<f64> {
-    DMatrix::from_fn(r, c, |_, _| {
-        *seed = seed
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        ((*seed >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
-    })
-}
 
 fn bench(c: &mut Criterion) {
     let mut s = 5;

@@ -1,6 +1,6 @@
 //! Times one CARE and one DARE of a random system: order n (first argument), inputs m =
 //! max(2, n / 10), the LCG of the criterion bench.
-use flightloop_loops::design::linalg::{eig, lyap, spectral_radius};
+use flightloop_loops::design::linalg::{eig, lcg_matrix, lyap, spectral_radius};
 use flightloop_loops::design::riccati::{care, check_detectable, check_stabilisable, dare};
 use nalgebra::DMatrix;
 fn main() {
@@ -10,16 +10,8 @@ fn main() {
         .unwrap_or(100);
     let m = (n / 10).max(2);
     let mut seed = 5u64;
-    let mut rand = |r: usize, c: usize| {
-        DMatrix::from_fn(r, c, |_, _| {
-            seed = seed
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            ((seed >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
-        })
-    };
-    let a = rand(n, n);
-    let b = rand(n, m);
+    let a = lcg_matrix(&mut seed, n, n);
+    let b = lcg_matrix(&mut seed, n, m);
     let (q, r) = (DMatrix::identity(n, n), DMatrix::identity(m, m));
     let k = 20;
     let t = std::time::Instant::now();

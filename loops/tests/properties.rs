@@ -439,14 +439,8 @@ fn every_input_channel_of_a_mimo_lqr_keeps_the_guaranteed_margins() {
     // Random 6-state, 3-input plant, diagonal R: broken at any one input with the others
     // closed, |1 + L_i| >= 1, hence PM >= 60 deg and a gain reduction to 1/2 (1.3.4.2).
     let mut seed = 3u64;
-    let mut rand = |r: usize, c: usize| {
-        DMatrix::from_fn(r, c, |_, _| {
-            seed = seed
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            ((seed >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
-        })
-    };
+    let mut rand =
+        |r: usize, c: usize| flightloop_loops::design::linalg::lcg_matrix(&mut seed, r, c);
     let a = rand(6, 6) * 2.0;
     let b = rand(6, 3);
     let r = DMatrix::from_diagonal(&nalgebra::DVector::from_vec(vec![0.5, 2.0, 0.1]));

@@ -484,14 +484,8 @@ fn a_random_stabilisable_care_of_order_100_matches_scipy() {
         serde_json::from_str(&std::fs::read_to_string(path).expect("riccati_large.json")).unwrap();
     let (n, m) = (100, 10);
     let mut seed = f["seed"].as_u64().unwrap();
-    let mut rand = |r: usize, c: usize| {
-        DMatrix::from_fn(r, c, |_, _| {
-            seed = seed
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            ((seed >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
-        })
-    };
+    let mut rand =
+        |r: usize, c: usize| flightloop_loops::design::linalg::lcg_matrix(&mut seed, r, c);
     let a = rand(n, n);
     let b = rand(n, m);
     // The same system as the fixture's (the generator replicates the LCG).

@@ -360,6 +360,7 @@ impl Bus {
             listener: None,
             last: None,
             held: [None; HELD],
+            held_arrivals: 0,
             seq_checked: true,
             gated: true,
             max_age_ns,
@@ -437,7 +438,7 @@ impl<T: Message> Publisher<T> {
         match self.faults.clone() {
             Some(f) if !f.borrow().idle(stamp_ns) => {
                 f.borrow_mut()
-                    .process(sample, stamp_ns, &mut |s| self.send_raw(s))?
+                    .process(sample, stamp_ns, &mut |s| self.send_raw(sent_now(s)))?
             }
             Some(f) => {
                 f.borrow_mut().pass(&sample);
@@ -449,6 +450,7 @@ impl<T: Message> Publisher<T> {
     }
 
     /// Sends `sample` exactly as given, header included (fault injection and replays).
+    /// (A sample a fault held back goes through [`sent_now`] first.)
     #[inline]
     pub fn send_raw(&mut self, sample: T) -> Result<(), BusError> {
         let topic = &self.topic;
@@ -515,6 +517,26 @@ impl Connector {
     }
 }
 
+/// In lockstep a sample is visible to readers from the tick after the one it was sent in,
+/// by its header's tick. A sample a publish-side fault held back (a delay, the first of a
+/// reordered pair) leaves at a later tick than it was made in: it takes the tick it is sent
+/// in, or a reader that happens to read later in that same tick would see it and one that
+/// read earlier would not (runs would depend on scheduling). The checksum is renewed only if
+/// it held: a corrupted sample stays corrupted.
+fn sent_now<T: Message>(mut s: T) -> T {
+    if crate::lockstep::active() {
+        let now = crate::lockstep::tick();
+        if s.header().tick < now {
+            let intact = s.header().checksum == crate::msg::checksum_of(&s);
+            s.header_mut().tick = now;
+            if intact {
+                s.header_mut().checksum = crate::msg::checksum_of(&s);
+            }
+        }
+    }
+    s
+}
+
 /// A sample as a loop uses it.
 #[derive(Debug, Clone, Copy)]
 pub struct Received<T> {
@@ -533,7 +555,9 @@ pub struct Subscriber<T: Message> {
     listener: Option<Listener<ipc::Service>>,
     last: Option<T>,
     /// Lockstep: samples received before they may be used (from the current tick).
-    held: [Option<T>; HELD],
+    /// Samples ahead of the current tick (lockstep), with their arrival number.
+    held: [Option<(u64, T)>; HELD],
+    held_arrivals: u64,
     /// Sequence bookkeeping applies (one publisher); off for multi-publisher topics.
     seq_checked: bool,
     /// Subject to lockstep visibility (false for the lockstep protocol's own topics).
@@ -565,22 +589,22 @@ impl<T: Message> Subscriber<T> {
         self.limits = limits;
     }
 
-    /// The oldest held sample that has become visible.
-    #[inline]
+    /// The first held sample, in arrival order, that has become visible. Arrival order, not
+    /// sequence order: whether a sample waited here or in the transport's buffer depends on
+    /// when the reader happened to read, and must not change what it sees (a reordered pair
+    /// stays reordered either way).
     fn take_held(&mut self) -> Option<T> {
         let mut best: Option<usize> = None;
         for (i, h) in self.held.iter().enumerate() {
-            if let Some(s) = h {
+            if let Some((n, s)) = h {
                 if crate::lockstep::visible(s.header())
-                    && best.is_none_or(|b| {
-                        self.held[b].is_some_and(|o| o.header().seq > s.header().seq)
-                    })
+                    && best.is_none_or(|b| self.held[b].is_some_and(|(m, _)| m > *n))
                 {
                     best = Some(i);
                 }
             }
         }
-        best.and_then(|i| self.held[i].take())
+        best.and_then(|i| self.held[i].take()).map(|(_, s)| s)
     }
 
     /// Next sample that may be used, unchecked: held ones first, then the transport; in
@@ -596,7 +620,10 @@ impl<T: Message> Subscriber<T> {
         while let Some(v) = self.receive_raw_unbooked()? {
             if gated && !crate::lockstep::visible(v.header()) {
                 match self.held.iter_mut().find(|h| h.is_none()) {
-                    Some(slot) => *slot = Some(v),
+                    Some(slot) => {
+                        self.held_arrivals += 1;
+                        *slot = Some((self.held_arrivals, v));
+                    }
                     None => {
                         return Err(BusError::Iceoryx {
                             topic: self.stats.borrow().topic.clone(),

@@ -661,10 +661,28 @@ pub fn validate(
     }
     for t in topics.values_mut() {
         t.qos.max_subscribers = t.qos.max_subscribers.max(t.subscribers.len() + 2);
-        // Lockstep: a reader at tick k needs the newest sample of an earlier tick while the
-        // producer's sample of tick k may already be there: keep two.
+        // Lockstep: a reader at tick k uses every sample of the ticks before k, while the
+        // producer's sample of tick k may already be there or not (that depends on which
+        // process ran first). Keep all a reader's period can bring, twice over for faults
+        // that send two samples at once (duplicates, a reordered pair), plus that one: then
+        // no sample is ever pushed out of a buffer and what a reader sees does not depend on
+        // scheduling.
         if set.run.lockstep {
-            t.qos.depth = t.qos.depth.max(2);
+            let period_of = |name: &str| {
+                set.loops
+                    .iter()
+                    .find(|l| l.name == name)
+                    .map(|l| l.period_ns())
+                    .unwrap_or(1)
+            };
+            let slowest_reader = t
+                .subscribers
+                .iter()
+                .map(|(l, _)| period_of(l))
+                .max()
+                .unwrap_or(1);
+            let per_read = slowest_reader.div_ceil(t.producer_period_ns.max(1)) as usize;
+            t.qos.depth = t.qos.depth.max(2 * per_read + 2);
         }
     }
     for t in topics.values() {

@@ -287,6 +287,18 @@ pub fn dlyap(a: &DMatrix<f64>, q: &DMatrix<f64>) -> Result<DMatrix<f64>> {
     Ok((&x + x.transpose()) * 0.5)
 }
 
+/// A reproducible matrix with entries uniform in -1..1 from a 64-bit LCG (Knuth's MMIX
+/// constants), filled column by column: the random systems of the benches and tests, which
+/// `tests/fixtures/gen_riccati_large.py` replicates for scipy. `seed` advances.
+pub fn lcg_matrix(seed: &mut u64, rows: usize, cols: usize) -> DMatrix<f64> {
+    DMatrix::from_fn(rows, cols, |_, _| {
+        *seed = seed
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        ((*seed >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
+    })
+}
+
 /// Matrix exponential by scaling and squaring with a (6, 6) Pade approximant.
 pub fn expm(a: &DMatrix<f64>) -> DMatrix<f64> {
     let n = a.nrows();
@@ -348,15 +360,7 @@ mod tests {
         );
     }
 
-    /// A random matrix with entries in -1..1 (a fixed LCG: reproducible).
-    fn rand(seed: &mut u64, r: usize, c: usize) -> DMatrix<f64> {
-        DMatrix::from_fn(r, c, |_, _| {
-            *seed = seed
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            ((*seed >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
-        })
-    }
+    use super::lcg_matrix as rand;
 
     #[test]
     fn bartels_stewart_solves_large_lyapunov_sylvester_and_stein_equations() {

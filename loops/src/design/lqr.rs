@@ -285,6 +285,15 @@ pub struct LqgChecks {
     pub warnings: Vec<String>,
 }
 
+/// The frequencies a loop with these poles and zeros acts over [rad/s]: two decades beyond
+/// the smallest and the largest nonzero magnitude (and beyond 1 rad/s either way).
+fn frequency_span(roots: &[Complex<f64>]) -> (f64, f64) {
+    let mags = roots.iter().map(|r| r.norm()).filter(|x| *x > 0.0);
+    let lo = mags.clone().fold(1.0f64, f64::min) / 100.0;
+    let hi = mags.fold(1.0f64, f64::max) * 100.0;
+    (lo, hi)
+}
+
 /// Peak sensitivity above which the chapter calls an LQG design fragile.
 pub const FRAGILE_PEAK: f64 = 20.0;
 
@@ -317,13 +326,7 @@ pub fn lqg_checks(
     roots.extend(eig(ac)?);
     roots.extend(regulator_poles);
     roots.extend(estimator_poles);
-    let mags: Vec<f64> = roots
-        .iter()
-        .map(|r| r.norm())
-        .filter(|x| *x > 0.0)
-        .collect();
-    let lo = mags.iter().copied().fold(1.0f64, f64::min) / 100.0;
-    let hi = mags.iter().copied().fold(1.0f64, f64::max) * 100.0;
+    let (lo, hi) = frequency_span(&roots);
     // sigma_max of the input sensitivity at w; poles on the axis (integrators) make the loop
     // gain infinite there, where S is 0.
     let s_at = |w: f64| -> f64 {
@@ -440,14 +443,7 @@ pub fn channel_margins(
     use super::analysis::{freqresp_ss, logspace};
     let mut out = vec![];
     for sys in channel_loops(a, b, k)? {
-        let poles = eig(&sys.a)?;
-        let mags: Vec<f64> = poles
-            .iter()
-            .map(|r| r.norm())
-            .filter(|x| *x > 0.0)
-            .collect();
-        let lo = mags.iter().copied().fold(1.0f64, f64::min) / 100.0;
-        let hi = mags.iter().copied().fold(1.0f64, f64::max) * 100.0;
+        let (lo, hi) = frequency_span(&eig(&sys.a)?);
         let l = |w: f64| {
             freqresp_ss(&sys, Complex::new(0.0, w))
                 .map(|m| m[(0, 0)])
