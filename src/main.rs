@@ -537,6 +537,12 @@ fn real_main() -> Result<()> {
                 return Ok(());
             };
             let rep = report::read(&dir)?;
+            if rep.lockstep {
+                bail!(
+                    "--from {}: a lockstep run; its execution times are wall-clock costs of simulated releases sharing the machine, not real-time measurements: give a real-time run of this set or --calibrate SECONDS",
+                    dir.display()
+                );
+            }
             let (a, missing) = schedulability(&resolved, &rep, pick);
             println!("\nexecution times from {}", dir.display());
             println!("{}", sched::render(&a));

@@ -607,6 +607,25 @@ fn lockstep_runs_are_identical_and_hand_over_in_exactly_one_tick() {
         trajs.push(trajectory(&only_run_dir(&runs)));
     }
     assert_eq!(trajs[0], trajs[1], "two lockstep runs differ");
+    // Deadlines are not evaluated in simulated time: none is counted or listed as missed,
+    // and `check --from` refuses the run as a source of execution times.
+    let runs = tmp("lockstep0");
+    let rep = run_report(&["run", cfg, "--runs-dir", runs.to_str().unwrap(), "--json"]);
+    assert!(rep.loops.iter().all(|l| l.deadline_misses == 0));
+    let md = flightloop_runtime::report::render_markdown(&rep);
+    assert!(
+        md.contains("deadlines are not evaluated") && !md.contains("missed the"),
+        "{md}"
+    );
+    let out = run(&[
+        "check",
+        cfg,
+        "--from",
+        only_run_dir(&runs).to_str().unwrap(),
+    ]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr)
+        .contains("a lockstep run; its execution times are wall-clock costs"));
     // The trajectory is not trivial: the PD climbs from 10 m toward 12 m in the wind.
     let rows: Vec<Vec<f64>> = trajs[0]
         .lines()

@@ -715,6 +715,13 @@ pub fn build(
         let (tasks, _) = crate::sched::tasks_from(resolved, &report, pick);
         report.schedulability = Some(crate::sched::analyse(&tasks, pick.percentile()));
     }
+    if report.lockstep {
+        // Simulated time: a release's wall-clock response says nothing about a deadline, and
+        // the verdict says deadlines are not evaluated; none are counted as missed either.
+        for l in report.loops.iter_mut() {
+            l.deadline_misses = 0;
+        }
+    }
     report.deadlines_met = !report.lockstep
         && report.warnings.is_empty()
         && report
@@ -783,7 +790,11 @@ pub fn render_table(r: &Report) -> String {
             l.achieved_rate_hz,
             l.releases,
             l.skipped,
-            l.deadline_misses,
+            if r.lockstep {
+                "-".to_string()
+            } else {
+                l.deadline_misses.to_string()
+            },
             us(w.p50),
             us(w.p99),
             us(w.p999),
