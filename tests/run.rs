@@ -95,7 +95,11 @@ fn synthetic_set_runs_and_counts_add_up() {
         assert_eq!(l.expected_releases, 3 * rate, "{name}");
         assert_eq!(l.releases + l.skipped, l.expected_releases, "{name}");
         assert!(l.releases > 0, "{name}");
-        assert_eq!(l.wakeup_lateness_ns.count, l.releases, "{name}");
+        // Every release of the grid is in the lateness histogram (skipped ones with the
+        // lateness they would have had), the executed ones alone in its uncorrected twin.
+        assert_eq!(l.wakeup_lateness_ns.count, l.expected_releases, "{name}");
+        assert_eq!(l.response_ns.count, l.expected_releases, "{name}");
+        assert_eq!(l.wakeup_lateness_executed_ns.count, l.releases, "{name}");
         assert_eq!(l.instances, 1);
         assert_eq!(l.exit, "end");
         // The release phase never reached malloc.
@@ -2135,4 +2139,60 @@ fn lockstep_stays_bit_identical_under_every_topic_fault_scenario() {
             "{scenario}: two lockstep runs detected differently"
         );
     }
+}
+
+#[test]
+fn an_overrunning_loop_keeps_every_release_in_its_histograms() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    // The 1 kHz producer made 1.5 ms slower per release for 1 s: it overruns and skips
+    // releases. None may vanish from the timing evidence (coordinated omission): every
+    // release of the grid is in wake-up lateness and response, each skipped one with at
+    // least a period of lateness.
+    let dir = tmp("co");
+    let faults = dir.join("slow.toml");
+    std::fs::write(
+        &faults,
+        "[[fault]]\nname = \"slow\"\nkind = \"slow\"\ntarget = \"producer\"\nstart_s = 1.0\nduration_s = 1.0\nextra_us = 1500\n",
+    )
+    .unwrap();
+    let cfg = concat!(env!("CARGO_MANIFEST_DIR"), "/configs/synthetic.toml");
+    let runs = dir.join("runs");
+    let rep = report_of(&run(&[
+        "run",
+        cfg,
+        "--duration",
+        "3",
+        "--faults",
+        faults.to_str().unwrap(),
+        "--runs-dir",
+        runs.to_str().unwrap(),
+        "--json",
+    ]));
+    let p = loop_of(&rep, "producer");
+    assert_eq!(p.expected_releases, 3000);
+    // A release that takes 2.5 ms at a 1 ms period: about half the slow second's releases
+    // are skipped (host noise moves the exact number).
+    assert!(p.skipped > 100, "skipped {}", p.skipped);
+    assert_eq!(p.releases + p.skipped, p.expected_releases);
+    assert_eq!(p.wakeup_lateness_ns.count, p.expected_releases);
+    assert_eq!(p.response_ns.count, p.expected_releases);
+    assert_eq!(p.wakeup_lateness_executed_ns.count, p.releases);
+    // The skipped releases are at least a period late each, so the corrected tail is at a
+    // period or more wherever the skipped share exceeds the percentile's tail share.
+    let period = 1_000_000;
+    if p.skipped * 100 > p.expected_releases {
+        assert!(
+            p.wakeup_lateness_ns.p99 >= period,
+            "{:?}",
+            p.wakeup_lateness_ns
+        );
+    }
+    assert!(p.wakeup_lateness_ns.max >= p.wakeup_lateness_executed_ns.max);
+    // Each skipped release also missed its deadline (its lateness alone exceeds the period).
+    assert!(
+        p.deadline_misses >= p.skipped,
+        "{} misses, {} skipped",
+        p.deadline_misses,
+        p.skipped
+    );
 }

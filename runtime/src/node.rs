@@ -817,6 +817,8 @@ pub fn run_node(
         wakeup_lateness_ns: Percentiles::of(&st.wakeup_lateness),
         execution_ns: Percentiles::of(&st.execution),
         response_ns: Percentiles::of(&st.response),
+        wakeup_lateness_executed_ns: Percentiles::of(&st.wakeup_lateness_executed),
+        response_executed_ns: Percentiles::of(&st.response_executed),
         inputs: inputs
             .iter()
             .map(|i| input_summary(&i.borrow(), &fault_names))
@@ -1254,6 +1256,8 @@ fn write_loop_files(
         ("wakeup_lateness", &st.wakeup_lateness),
         ("execution", &st.execution),
         ("response", &st.response),
+        ("wakeup_lateness_executed", &st.wakeup_lateness_executed),
+        ("response_executed", &st.response_executed),
     ];
     for (t, i) in tags.iter().zip(&borrowed) {
         hists.push((t.as_str(), &i.age));

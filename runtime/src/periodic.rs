@@ -193,14 +193,31 @@ impl Executive {
     pub fn record(&mut self, release_ns: u64, wake_ns: u64, done_ns: u64) {
         let st = &mut self.stats;
         st.releases += 1;
-        st.wakeup_lateness
-            .saturating_record(wake_ns.saturating_sub(release_ns));
+        let lateness = wake_ns.saturating_sub(release_ns);
+        st.wakeup_lateness.saturating_record(lateness);
+        st.wakeup_lateness_executed.saturating_record(lateness);
         st.execution
             .saturating_record(done_ns.saturating_sub(wake_ns));
         let response = done_ns.saturating_sub(release_ns);
         st.response.saturating_record(response);
+        st.response_executed.saturating_record(response);
         if response > self.schedule.deadline_ns {
             st.deadline_misses += 1;
+        }
+    }
+
+    /// Books `n` releases skipped at `now_ns`, from index `first`: each enters lateness and
+    /// response with the time from its release to `now_ns`, when the loop was free to take
+    /// it (a lower bound of what it would have had), and misses its deadline if that is past.
+    #[inline]
+    fn record_skipped(&mut self, first: u64, n: u64, now_ns: u64) {
+        for j in first..first + n {
+            let late = now_ns.saturating_sub(self.schedule.release_ns(j));
+            self.stats.wakeup_lateness.saturating_record(late);
+            self.stats.response.saturating_record(late);
+            if late > self.schedule.deadline_ns {
+                self.stats.deadline_misses += 1;
+            }
         }
     }
 
@@ -218,6 +235,7 @@ impl Executive {
                 let behind =
                     ((now - release) / s.period_ns).min(s.due_releases().saturating_sub(self.next));
                 self.stats.skipped += behind;
+                self.record_skipped(self.next, behind, now);
                 self.next += behind;
                 release = s.release_ns(self.next);
             }
@@ -299,6 +317,20 @@ mod tests {
             .unwrap();
         assert_eq!(exit, Exit::End);
         assert_eq!(ex.stats.releases + ex.stats.skipped, s.due_releases());
+        // Every release of the grid is in the corrected histograms, the executed ones alone
+        // in the uncorrected; a skipped release was at least a period late.
+        assert_eq!(ex.stats.wakeup_lateness.len(), s.due_releases());
+        assert_eq!(ex.stats.response.len(), s.due_releases());
+        assert_eq!(ex.stats.wakeup_lateness_executed.len(), ex.stats.releases);
+        let at_least_a_period = ex
+            .stats
+            .wakeup_lateness
+            .count_between(s.period_ns, u64::MAX);
+        assert!(
+            at_least_a_period >= ex.stats.skipped,
+            "{at_least_a_period} < {}",
+            ex.stats.skipped
+        );
         assert_eq!(s.due_releases(), 50);
         // The overrun made at least the two releases fully inside it skip.
         assert!(ex.stats.skipped >= 2, "{}", ex.stats.skipped);
@@ -333,8 +365,11 @@ mod tests {
         ex.run(&Trigger::Time, |_| Ok::<(), ()>(()), |_, _| {})
             .unwrap();
         let st = &ex.stats;
-        assert_eq!(st.wakeup_lateness.len(), st.releases);
-        assert_eq!(st.response.len(), st.releases);
+        // Every release of the grid (a host stall may skip some), the executed ones apart.
+        assert_eq!(st.wakeup_lateness.len(), st.releases + st.skipped);
+        assert_eq!(st.response.len(), st.releases + st.skipped);
+        assert_eq!(st.wakeup_lateness_executed.len(), st.releases);
+        assert_eq!(st.response_executed.len(), st.releases);
         // response = lateness + execution for each release, so its max bounds theirs.
         assert!(st.response.max() >= st.wakeup_lateness.max().min(st.execution.max()));
     }

@@ -386,9 +386,16 @@ pub struct LoopReport {
     pub releases: u64,
     pub skipped: u64,
     pub deadline_misses: u64,
+    /// Every release of the grid, skipped ones with the lateness they would have had.
     pub wakeup_lateness_ns: Percentiles,
     pub execution_ns: Percentiles,
+    /// Every release of the grid, as `wakeup_lateness_ns`.
     pub response_ns: Percentiles,
+    /// The executed releases alone (uncorrected).
+    #[serde(default)]
+    pub wakeup_lateness_executed_ns: Percentiles,
+    #[serde(default)]
+    pub response_executed_ns: Percentiles,
     pub inputs: Vec<InputSummary>,
     /// Real-time settings granted (of the last instance).
     pub rt: RtGrant,
@@ -562,6 +569,8 @@ pub fn build(
             wakeup_lateness_ns: pct("wakeup_lateness"),
             execution_ns: pct("execution"),
             response_ns: pct("response"),
+            wakeup_lateness_executed_ns: pct("wakeup_lateness_executed"),
+            response_executed_ns: pct("response_executed"),
             rt: last.rt.clone(),
             exit: last.exit.clone(),
             ..Default::default()

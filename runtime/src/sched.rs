@@ -474,7 +474,13 @@ pub fn tasks_from(
             period_ns: lp.period_ns(),
             deadline_ns: lp.deadline_ns(),
             exec_ns: pick.of(&m.execution_ns),
-            jitter_ns: pick.of(&m.wakeup_lateness_ns),
+            // Release jitter is what the executed releases saw: the corrected histogram also
+            // holds the lateness the loop's own overruns caused, which is not jitter.
+            jitter_ns: pick.of(if m.wakeup_lateness_executed_ns.count > 0 {
+                &m.wakeup_lateness_executed_ns
+            } else {
+                &m.wakeup_lateness_ns
+            }),
         });
     }
     (tasks, missing)

@@ -29,12 +29,21 @@ pub fn new_histogram() -> Histogram<u64> {
 
 /// Per-loop timing histograms and counters, filled by the executive.
 pub struct LoopStats {
-    /// Release time to wake-up [ns] (what cyclictest measures).
+    /// Release time to wake-up [ns] (what cyclictest measures), for every release of the
+    /// grid: a release skipped after an overrun enters with the lateness it would have had
+    /// (from its release time to the moment the loop was free again), so the count is the
+    /// grid's and a stall shows in the tail (no coordinated omission).
     pub wakeup_lateness: Histogram<u64>,
-    /// Wake-up to the end of the law's step [ns].
+    /// Wake-up to the end of the law's step [ns] (executed releases only: a skipped one did
+    /// no work).
     pub execution: Histogram<u64>,
-    /// Release time to outputs published [ns].
+    /// Release time to outputs published [ns], every release of the grid as for
+    /// `wakeup_lateness` (a skipped release's response is at least its lateness).
     pub response: Histogram<u64>,
+    /// `wakeup_lateness` of the executed releases alone (uncorrected).
+    pub wakeup_lateness_executed: Histogram<u64>,
+    /// `response` of the executed releases alone (uncorrected).
+    pub response_executed: Histogram<u64>,
     /// Releases executed.
     pub releases: u64,
     /// Releases skipped after overruns (policy `skip`).
@@ -49,6 +58,8 @@ impl Default for LoopStats {
             wakeup_lateness: new_histogram(),
             execution: new_histogram(),
             response: new_histogram(),
+            wakeup_lateness_executed: new_histogram(),
+            response_executed: new_histogram(),
             releases: 0,
             skipped: 0,
             deadline_misses: 0,
@@ -420,6 +431,11 @@ pub struct LoopSummary {
     pub wakeup_lateness_ns: Percentiles,
     pub execution_ns: Percentiles,
     pub response_ns: Percentiles,
+    /// The executed releases alone (uncorrected for skipped ones).
+    #[serde(default)]
+    pub wakeup_lateness_executed_ns: Percentiles,
+    #[serde(default)]
+    pub response_executed_ns: Percentiles,
     pub inputs: Vec<InputSummary>,
     pub outputs: Vec<OutputSummary>,
     /// Law-specific histograms (e.g. end-to-end latency at the plant) [ns].
