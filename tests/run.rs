@@ -2195,4 +2195,17 @@ fn an_overrunning_loop_keeps_every_release_in_its_histograms() {
         p.deadline_misses,
         p.skipped
     );
+    // The slow fault is booked as carried out, on the releases it slowed, from its start: the
+    // executed releases of its 1 s window (the skipped ones did not run).
+    let f = rep
+        .faults
+        .iter()
+        .find(|f| f.name == "slow")
+        .expect("the slow fault in the report");
+    assert!(f.injected > 100 && f.injected <= 1000, "{f:?}");
+    assert!(
+        f.verdict.contains("releases slowed by 1500 us from 1.0"),
+        "{}",
+        f.verdict
+    );
 }

@@ -91,18 +91,26 @@ fn detectors_for(
 /// A law slowed by `slow` faults: it spins the extra time per release inside the windows.
 struct Slowed<'a> {
     inner: &'a mut dyn Loop,
-    /// (start, end, extra) [ns, the run's time base].
+    /// (start, end, extra) [ns, the run's time base] of each slow fault.
     windows: Vec<(u64, u64, u64)>,
+    /// Per window: its fault's name, the releases it slowed, the first one's time [ns].
+    booked: Vec<(String, u64, u64)>,
     releases_slowed: u64,
+    /// The run's time zero [ns] (the epoch, or 0 in lockstep).
+    base_ns: u64,
 }
 
 impl Loop for Slowed<'_> {
     fn step(&mut self, rel: &Release) -> Result<(), NodeError> {
         let t = crate::lockstep::time_ns();
-        for &(a, b, extra) in &self.windows {
+        for (&(a, b, extra), book) in self.windows.iter().zip(self.booked.iter_mut()) {
             if t >= a && t < b {
                 crate::clock::spin_for(extra);
                 self.releases_slowed += 1;
+                if book.1 == 0 {
+                    book.2 = t;
+                }
+                book.1 += 1;
             }
         }
         self.inner.step(rel)
@@ -110,12 +118,26 @@ impl Loop for Slowed<'_> {
     fn counters(&self, out: &mut BTreeMap<String, f64>) {
         self.inner.counters(out);
         out.insert("fault.releases_slowed".into(), self.releases_slowed as f64);
+        // Per fault, for the Faults table: carried out on how many releases, from when.
+        for (name, n, first) in &self.booked {
+            out.insert(format!("fault.{name}.releases_slowed"), *n as f64);
+            if *n > 0 {
+                let at = first.saturating_sub(self.base_ns) as f64 * 1e-9;
+                out.insert(format!("fault.{name}.first_s.min"), at);
+            }
+        }
     }
     fn histograms(&self) -> Vec<(&'static str, &hdrhistogram::Histogram<u64>)> {
         self.inner.histograms()
     }
     fn finish(&mut self, run_dir: &Path) -> Result<(), NodeError> {
         self.inner.finish(run_dir)
+    }
+    fn bandwidths(&self) -> Vec<Bandwidth> {
+        self.inner.bandwidths()
+    }
+    fn design_warnings(&self) -> Vec<String> {
+        self.inner.design_warnings()
     }
 }
 
@@ -711,11 +733,14 @@ pub fn run_node(
         }
     };
     let base = if lockstep.is_some() { 0 } else { spec.epoch_ns };
-    let windows: Vec<(u64, u64, u64)> = resolved
+    let slow_faults: Vec<&crate::fault::FaultConfig> = resolved
         .set
         .faults
         .iter()
         .filter(|f| f.kind == "slow" && f.target.as_deref() == Some(lp.name.as_str()))
+        .collect();
+    let windows: Vec<(u64, u64, u64)> = slow_faults
+        .iter()
         .map(|f| {
             let end = f.end_s();
             (
@@ -735,8 +760,10 @@ pub fn run_node(
     } else {
         slowed = Slowed {
             inner: &mut *law,
+            booked: slow_faults.iter().map(|f| (f.label(), 0, 0)).collect(),
             windows,
             releases_slowed: 0,
+            base_ns: base,
         };
         &mut slowed
     };

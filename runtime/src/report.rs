@@ -350,6 +350,20 @@ fn fault_reports(
                     };
                 }
             }
+        } else if f.kind == "slow" {
+            // Carried out inside the loop's own process, release by release: its counters
+            // say on how many and from when.
+            let target = loops.iter().find(|l| l.name == fr.at);
+            let get = |k: String| target.and_then(|l| l.counters.get(&k).copied());
+            let n = get(format!("fault.{name}.releases_slowed")).unwrap_or(0.0);
+            fr.injected = n as u64;
+            fr.verdict = match get(format!("fault.{name}.first_s.min")) {
+                Some(t) if n > 0.0 => format!(
+                    "{n} releases slowed by {} us from {t:.3} s",
+                    f.extra_us.unwrap_or(0)
+                ),
+                _ => "not carried out".into(),
+            };
         } else {
             let evs: Vec<&ProcessEvent> = events
                 .iter()
