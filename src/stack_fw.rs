@@ -1035,75 +1035,7 @@ fn build_servo(ctx: &mut NodeContext, lqg: bool) -> Result<Box<dyn Loop>, NodeEr
         feedforward: ctx.param("feedforward", false)?,
     };
     let lqg = if lqg {
-        use flightloop_loops::design::lqr::lqe;
-        // Measured: airspeed (the model's u), baro altitude and pitch rate; alpha and theta
-        // are not.
-        let c = DMatrix::from_row_slice(
-            3,
-            5,
-            &[
-                1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 1.0, 0.0, 0.0,
-            ],
-        );
-        // Process noise 0.2 on every state: the slowest estimator pole decays 3.4x as fast
-        // as the slowest regulator pole (the chapter's "about 2x"), input peak sensitivity
-        // 1.31; at 0.05 the estimator was barely faster than the regulator (1.05x).
-        let sw: f64 = ctx.param("sigma_w", 0.2)?;
-        let rn = DMatrix::from_diagonal(&nalgebra::DVector::from_vec(vec![
-            ctx.param::<f64>("sigma_va", 0.2)?.powi(2),
-            ctx.param::<f64>("sigma_h", 0.3)?.powi(2),
-            ctx.param::<f64>("sigma_q", 0.01)?.powi(2),
-        ]));
-        // Process noise on every state (model error and gusts).
-        let g = DMatrix::<f64>::identity(5, 5);
-        let qn = DMatrix::<f64>::identity(5, 5) * (sw * sw);
-        let e = lqe(&a, &g, &c, &qn, &rn)
-            .map_err(|e| perr(ctx, "sigma_w", format!("Kalman design failed: {e}")))?;
-        let pole_max_re = e
-            .poles
-            .iter()
-            .map(|p| p.re)
-            .fold(f64::NEG_INFINITY, f64::max);
-        // The compensator from y to u, for the chapter's checks: states (x_hat, x_I),
-        // x_hat' = (A - L C - B K) x_hat - B K_I x_I + L y, x_I' = -(Va, h) of y (r = 0),
-        // u = -(K x_hat + K_I x_I).
-        let mut ac = DMatrix::zeros(7, 7);
-        ac.view_mut((0, 0), (5, 5))
-            .copy_from(&(&a - &e.l * &c - &b * &k));
-        ac.view_mut((0, 5), (5, 2)).copy_from(&(-(&b * &ki)));
-        let mut bc = DMatrix::zeros(7, 3);
-        bc.view_mut((0, 0), (5, 3)).copy_from(&e.l);
-        bc[(5, 0)] = -1.0;
-        bc[(6, 1)] = -1.0;
-        let mut cc = DMatrix::zeros(2, 7);
-        cc.view_mut((0, 0), (2, 5)).copy_from(&k);
-        cc.view_mut((0, 5), (2, 2)).copy_from(&ki);
-        let checks = flightloop_loops::design::lqr::lqg_checks(
-            (&a, &b, &c),
-            (&ac, &bc, &cc),
-            &reg.poles,
-            &e.poles,
-        )
-        .map_err(|e| perr(ctx, "sigma_w", format!("LQG checks failed: {e}")))?;
-        Some(Box::new(Lqg {
-            checks,
-            kf: Observer {
-                a: SMatrix::from_fn(|i, j| a[(i, j)]),
-                b: SMatrix::from_fn(|i, j| b[(i, j)]),
-                c: SMatrix::from_fn(|i, j| c[(i, j)]),
-                l: SMatrix::from_fn(|i, j| e.l[(i, j)]),
-                xh: nalgebra::SVector::zeros(),
-            },
-            att: AttitudeFilter::new(
-                ctx.param("kp_att", 2.0)?,
-                ctx.param("ki_att", 0.5)?,
-                60f64.to_radians(),
-            ),
-            aligned: false,
-            du: Vector2::zeros(),
-            pole_max_re,
-            est_err: Default::default(),
-        }))
+        Some(design_lqg(ctx, &a, &b, (&k, &ki), &reg.poles)?)
     } else {
         None
     };
@@ -1133,6 +1065,83 @@ fn build_servo(ctx: &mut NodeContext, lqg: bool) -> Result<Box<dyn Loop>, NodeEr
         lqg,
         err_alt: ErrorStat::default(),
         err_va: ErrorStat::default(),
+    }))
+}
+
+/// The LQG half of `fw.lqg`: the Kalman filter of the longitudinal model `a`, `b` on
+/// (airspeed, baro altitude, pitch rate), the attitude filter for the lateral law, and the
+/// chapter's checks on the compensator the filter and the servo gains `k`, `k_i` make.
+fn design_lqg(
+    ctx: &NodeContext,
+    a: &nalgebra::DMatrix<f64>,
+    b: &nalgebra::DMatrix<f64>,
+    (k, ki): (&nalgebra::DMatrix<f64>, &nalgebra::DMatrix<f64>),
+    reg_poles: &[nalgebra::Complex<f64>],
+) -> Result<Box<Lqg>, NodeError> {
+    use flightloop_loops::design::lqr::lqe;
+    use nalgebra::{DMatrix, SMatrix, Vector2};
+    // Measured: airspeed (the model's u), baro altitude and pitch rate; alpha and theta
+    // are not.
+    let c = DMatrix::from_row_slice(
+        3,
+        5,
+        &[
+            1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 1.0, 0.0, 0.0,
+        ],
+    );
+    // Process noise 0.2 on every state (model error and gusts): the slowest estimator pole decays 3.4x as fast
+    // as the slowest regulator pole (the chapter's "about 2x"), input peak sensitivity
+    // 1.31; at 0.05 the estimator was barely faster than the regulator (1.05x).
+    let sw: f64 = ctx.param("sigma_w", 0.2)?;
+    let rn = DMatrix::from_diagonal(&nalgebra::DVector::from_vec(vec![
+        ctx.param::<f64>("sigma_va", 0.2)?.powi(2),
+        ctx.param::<f64>("sigma_h", 0.3)?.powi(2),
+        ctx.param::<f64>("sigma_q", 0.01)?.powi(2),
+    ]));
+    let g = DMatrix::<f64>::identity(5, 5);
+    let qn = DMatrix::<f64>::identity(5, 5) * (sw * sw);
+    let e = lqe(a, &g, &c, &qn, &rn)
+        .map_err(|e| perr(ctx, "sigma_w", format!("Kalman design failed: {e}")))?;
+    let pole_max_re = e
+        .poles
+        .iter()
+        .map(|p| p.re)
+        .fold(f64::NEG_INFINITY, f64::max);
+    // The compensator from y to u, for the chapter's checks: states (x_hat, x_I),
+    // x_hat' = (A - L C - B K) x_hat - B K_I x_I + L y, x_I' = -(Va, h) of y (r = 0),
+    // u = -(K x_hat + K_I x_I).
+    let mut ac = DMatrix::zeros(7, 7);
+    ac.view_mut((0, 0), (5, 5))
+        .copy_from(&(a - &e.l * &c - b * k));
+    ac.view_mut((0, 5), (5, 2)).copy_from(&(-(b * ki)));
+    let mut bc = DMatrix::zeros(7, 3);
+    bc.view_mut((0, 0), (5, 3)).copy_from(&e.l);
+    bc[(5, 0)] = -1.0;
+    bc[(6, 1)] = -1.0;
+    let mut cc = DMatrix::zeros(2, 7);
+    cc.view_mut((0, 0), (2, 5)).copy_from(k);
+    cc.view_mut((0, 5), (2, 2)).copy_from(ki);
+    let checks =
+        flightloop_loops::design::lqr::lqg_checks((a, b, &c), (&ac, &bc, &cc), reg_poles, &e.poles)
+            .map_err(|e| perr(ctx, "sigma_w", format!("LQG checks failed: {e}")))?;
+    Ok(Box::new(Lqg {
+        checks,
+        kf: Observer {
+            a: SMatrix::from_fn(|i, j| a[(i, j)]),
+            b: SMatrix::from_fn(|i, j| b[(i, j)]),
+            c: SMatrix::from_fn(|i, j| c[(i, j)]),
+            l: SMatrix::from_fn(|i, j| e.l[(i, j)]),
+            xh: nalgebra::SVector::zeros(),
+        },
+        att: AttitudeFilter::new(
+            ctx.param("kp_att", 2.0)?,
+            ctx.param("ki_att", 0.5)?,
+            60f64.to_radians(),
+        ),
+        aligned: false,
+        du: Vector2::zeros(),
+        pole_max_re,
+        est_err: Default::default(),
     }))
 }
 

@@ -27,6 +27,59 @@ fn fly(
     x
 }
 
+/// A doublet of `amp` for 1 s each way on vehicle input `input` (the linear model's input
+/// `model_input`), flown by the nonlinear model from the trim and by x' = A x + B u alongside
+/// (RK4, input held over each step) for `seconds`; `nl` maps the nonlinear state to the
+/// model's deviations. Returns the peak of each deviation and the largest difference.
+fn doublet_against_model(
+    v: &Vehicle,
+    t: &flightloop_plant::trim::Trim,
+    (a, b): (&DMatrix<f64>, &DMatrix<f64>),
+    (input, model_input): (usize, usize),
+    amp: f64,
+    seconds: f64,
+    nl: impl Fn(&State) -> [f64; 4],
+) -> ([f64; 4], [f64; 4]) {
+    let doublet = move |t_s: f64| {
+        if t_s < 1.0 {
+            amp
+        } else if t_s < 2.0 {
+            -amp
+        } else {
+            0.0
+        }
+    };
+    let dt = 1e-3;
+    let mut xl = DVector::<f64>::zeros(4);
+    let (mut peak, mut err) = ([0.0f64; 4], [0.0f64; 4]);
+    fly(
+        v,
+        &t.state,
+        seconds,
+        |s| {
+            let mut u = t.input;
+            u[input] += doublet(s);
+            u
+        },
+        |s, x| {
+            let mut du = DVector::zeros(b.ncols());
+            du[model_input] = doublet(s - dt);
+            let f = |x: &DVector<f64>| a * x + b * &du;
+            let k1 = f(&xl);
+            let k2 = f(&(&xl + &k1 * (dt / 2.0)));
+            let k3 = f(&(&xl + &k2 * (dt / 2.0)));
+            let k4 = f(&(&xl + &k3 * dt));
+            xl += (k1 + k2 * 2.0 + k3 * 2.0 + k4) * (dt / 6.0);
+            let d = nl(x);
+            for i in 0..4 {
+                peak[i] = peak[i].max(d[i].abs());
+                err[i] = err[i].max((d[i] - xl[i]).abs());
+            }
+        },
+    );
+    (peak, err)
+}
+
 #[test]
 fn a_trimmed_aerosonde_flown_open_loop_stays_in_trim_for_10_s() {
     let v = Vehicle::load("aerosonde").unwrap();
@@ -68,54 +121,20 @@ fn the_longitudinal_model_predicts_an_elevator_doublet() {
     for (j, want) in [0.0, 0.0, 1.0, 0.0].iter().enumerate() {
         assert!((a[(3, j)] - want).abs() < 1e-6, "A[3][{j}] = {}", a[(3, j)]);
     }
-    let amp = 0.01; // rad of elevator: small, so second-order terms are ~1 % of the response
-    let doublet = |t_s: f64| {
-        if t_s < 1.0 {
-            amp
-        } else if t_s < 2.0 {
-            -amp
-        } else {
-            0.0
-        }
-    };
-    let dt = 1e-3;
-    let mut xl = DVector::<f64>::zeros(4);
-    let mut peak: [f64; 4] = [0.0; 4];
-    let mut err: [f64; 4] = [0.0; 4];
+    // 0.01 rad of elevator (input 0; the model's input 1): small, so second-order terms are
+    // ~1 % of the response.
     let x0 = t.state;
     let alpha0 = x0.v.z.atan2(x0.v.x);
     let (_, th0, _) = quat_to_euler(x0.q);
-    fly(
-        &v,
-        &x0,
-        6.0,
-        |s| {
-            let mut u = t.input;
-            u[0] += doublet(s);
-            u
-        },
-        |s, x| {
-            // Linear model stepped alongside (RK4 with the input held over the step).
-            let du = DVector::from_vec(vec![0.0, doublet(s - dt)]);
-            let f = |x: &DVector<f64>| &a * x + &b * &du;
-            let k1 = f(&xl);
-            let k2 = f(&(&xl + &k1 * (dt / 2.0)));
-            let k3 = f(&(&xl + &k2 * (dt / 2.0)));
-            let k4 = f(&(&xl + &k3 * dt));
-            xl += (k1 + k2 * 2.0 + k3 * 2.0 + k4) * (dt / 6.0);
-            let (_, th, _) = quat_to_euler(x.q);
-            let nl = [
-                x.v.x - x0.v.x,
-                x.v.z.atan2(x.v.x) - alpha0,
-                x.w.y - x0.w.y,
-                th - th0,
-            ];
-            for i in 0..4 {
-                peak[i] = peak[i].max(nl[i].abs());
-                err[i] = err[i].max((nl[i] - xl[i]).abs());
-            }
-        },
-    );
+    let (peak, err) = doublet_against_model(&v, &t, (&a, &b), (0, 1), 0.01, 6.0, |x| {
+        let (_, th, _) = quat_to_euler(x.q);
+        [
+            x.v.x - x0.v.x,
+            x.v.z.atan2(x.v.x) - alpha0,
+            x.w.y - x0.w.y,
+            th - th0,
+        ]
+    });
     for i in 0..4 {
         assert!(peak[i] > 0.0);
         // Within 5 % of the peak response: linearisation error is second order in a 1 %
@@ -271,49 +290,16 @@ fn the_lateral_model_predicts_aileron_and_rudder_doublets() {
     for (input, amp) in [(1usize, 0.005), (2, 0.01)] {
         // A doublet on the aileron (input 1) or the rudder (input 2): small, so the
         // second-order terms (and the longitudinal coupling they carry) stay near 1 %.
-        let doublet = move |t_s: f64| {
-            if t_s < 1.0 {
-                amp
-            } else if t_s < 2.0 {
-                -amp
-            } else {
-                0.0
-            }
-        };
-        let dt = 1e-3;
-        let mut xl = DVector::<f64>::zeros(4);
-        let (mut peak, mut err) = ([0.0f64; 4], [0.0f64; 4]);
-        fly(
-            &v,
-            &t.state,
-            5.0,
-            |s| {
-                let mut u = t.input;
-                u[input] += doublet(s);
-                u
-            },
-            |s, x| {
-                let mut du = DVector::from_vec(vec![0.0, 0.0]);
-                du[input - 1] = doublet(s - dt);
-                let f = |x: &DVector<f64>| &a * x + &b * &du;
-                let k1 = f(&xl);
-                let k2 = f(&(&xl + &k1 * (dt / 2.0)));
-                let k3 = f(&(&xl + &k2 * (dt / 2.0)));
-                let k4 = f(&(&xl + &k3 * dt));
-                xl += (k1 + k2 * 2.0 + k3 * 2.0 + k4) * (dt / 6.0);
+        let (peak, err) =
+            doublet_against_model(&v, &t, (&a, &b), (input, input - 1), amp, 5.0, |x| {
                 let (phi, _, _) = quat_to_euler(x.q);
-                let nl = [
+                [
                     phi - t.phi,
                     (x.v.y / va0).asin() - t.beta,
                     x.w.x - t.state.w.x,
                     x.w.z - t.state.w.z,
-                ];
-                for i in 0..4 {
-                    peak[i] = peak[i].max(nl[i].abs());
-                    err[i] = err[i].max((nl[i] - xl[i]).abs());
-                }
-            },
-        );
+                ]
+            });
         for i in 0..4 {
             assert!(peak[i] > 0.0);
             // Within 5 % of the peak, as for the elevator doublet.

@@ -399,67 +399,8 @@ pub fn margins(l: &Tf) -> Result<Margins> {
     let mut roots_all = l.poles()?;
     roots_all.extend(l.zeros()?);
     let grid = margin_grid(&roots_all);
-    let at = |w: f64| l.eval(Complex::new(0.0, w));
-    let mut phase_crossovers = vec![];
-    let mut gain_crossovers = vec![];
-    // A real negative L(0) is a phase crossover at w = 0 (python-control counts it).
-    let l0 = at(0.0);
-    if l0.re.is_finite() && l0.re < 0.0 && l0.im == 0.0 {
-        phase_crossovers.push((0.0, 1.0 / l0.norm()));
-    }
-    let mut smin = f64::INFINITY;
-    let mut w_smin = grid[0];
-    for k in 0..grid.len() {
-        let (wa, wb) = (if k == 0 { grid[0] } else { grid[k - 1] }, grid[k]);
-        let (la, lb) = (at(wa), at(wb));
-        let s = (lb + 1.0).norm();
-        if s < smin {
-            smin = s;
-            w_smin = wb;
-        }
-        if k == 0 || !la.norm().is_finite() || !lb.norm().is_finite() {
-            continue;
-        }
-        if (la.im > 0.0) != (lb.im > 0.0) {
-            let wc = bisect(&|x| at(x).im, wa, wb);
-            let v = at(wc);
-            // A true crossing of the negative real axis, not a pass through a pole.
-            if v.re < 0.0 && v.im.abs() <= 1e-6 * v.norm() && v.norm().is_finite() {
-                phase_crossovers.push((wc, 1.0 / v.norm()));
-            }
-        }
-        if (la.norm() > 1.0) != (lb.norm() > 1.0) {
-            let wc = bisect(&|x| at(x).norm().ln(), wa, wb);
-            let v = at(wc);
-            if (v.norm() - 1.0).abs() < 1e-6 {
-                // python-control: PM = (arg L mod 360) - 180.
-                gain_crossovers.push((wc, v.arg().to_degrees().rem_euclid(360.0) - 180.0));
-            }
-        }
-    }
-    // Refine the minimum of |1 + L| by golden-section search around the best grid point.
-    let k = grid.iter().position(|w| *w == w_smin).unwrap_or(0);
-    let fs = |x: f64| (at(x) + 1.0).norm();
-    let (mut a, mut b) = (
-        grid[k.saturating_sub(1)].ln(),
-        grid[(k + 1).min(grid.len() - 1)].ln(),
-    );
-    let g = (5f64.sqrt() - 1.0) / 2.0;
-    for _ in 0..200 {
-        let c = b - g * (b - a);
-        let d = a + g * (b - a);
-        if fs(c.exp()) < fs(d.exp()) {
-            b = d;
-        } else {
-            a = c;
-        }
-        if (b - a).abs() < 1e-14 {
-            break;
-        }
-    }
-    smin = smin
-        .min(fs((0.5 * (a + b)).exp()))
-        .min(fs(0.0).min(f64::INFINITY));
+    let (phase_crossovers, gain_crossovers) = crossovers(l, &grid);
+    let smin = min_return_difference(l, &grid);
     let (gm, w_pc) = phase_crossovers
         .iter()
         .min_by(|x, y| x.1.ln().abs().total_cmp(&y.1.ln().abs()))
@@ -477,40 +418,8 @@ pub fn margins(l: &Tf) -> Result<Margins> {
         .fold(f64::INFINITY, f64::min);
     let closed_loop_poles = roots(&polyadd(&l.den, &l.num))?;
     let stable = closed_loop_poles.iter().all(|p| p.re < 0.0);
-    let poles = l.poles()?;
-    let scale = roots_all
-        .iter()
-        .chain(&closed_loop_poles)
-        .map(|r| r.norm())
-        .fold(1.0f64, f64::max);
-    // A root within 1e-9 of the scale from the imaginary axis is on it (an integrator's pole
-    // comes out of the eigenvalue solver as +-1e-17): not counted in P, and the contour is
-    // indented around it.
-    let on_axis = |r: &Complex<f64>| r.re.abs() <= 1e-9 * scale;
-    let open_loop_rhp_poles = poles.iter().filter(|p| p.re > 0.0 && !on_axis(p)).count();
-    // Move the contour right of the imaginary axis by far less than any root's distance from
-    // it that is not on it.
-    let off_axis = roots_all
-        .iter()
-        .chain(&closed_loop_poles)
-        .filter(|r| !on_axis(r))
-        .map(|r| r.re.abs())
-        .fold(scale, f64::min);
-    let delta = (off_axis * 1e-3).min(1e-6 * scale);
-    let mut ngrid = grid.clone();
-    for p in &poles {
-        if on_axis(p) && p.im >= 0.0 {
-            for j in -2..=8 {
-                let d = delta * 10f64.powi(j);
-                ngrid.push(p.im + d);
-                if p.im - d > 0.0 {
-                    ngrid.push(p.im - d);
-                }
-            }
-        }
-    }
-    ngrid.sort_by(f64::total_cmp);
-    ngrid.dedup();
+    let (open_loop_rhp_poles, nyquist_encirclements) =
+        nyquist(l, &roots_all, &closed_loop_poles, &grid)?;
     Ok(Margins {
         gm,
         pm_deg,
@@ -519,13 +428,127 @@ pub fn margins(l: &Tf) -> Result<Margins> {
         stability_margin: smin,
         peak_sensitivity: 1.0 / smin,
         delay_margin_s,
-        nyquist_encirclements: nyquist_encirclements(l, &ngrid, delta),
+        nyquist_encirclements,
         phase_crossovers,
         gain_crossovers,
         closed_loop_poles,
         stable,
         open_loop_rhp_poles,
     })
+}
+
+/// Every phase crossover (w, 1 / |L|) and gain crossover (w, PM [deg]) of L, bracketed on
+/// `grid` and refined by bisection.
+#[allow(clippy::type_complexity)]
+fn crossovers(l: &Tf, grid: &[f64]) -> (Vec<(f64, f64)>, Vec<(f64, f64)>) {
+    let at = |w: f64| l.eval(Complex::new(0.0, w));
+    let mut phase = vec![];
+    let mut gain = vec![];
+    // A real negative L(0) is a phase crossover at w = 0 (python-control counts it).
+    let l0 = at(0.0);
+    if l0.re.is_finite() && l0.re < 0.0 && l0.im == 0.0 {
+        phase.push((0.0, 1.0 / l0.norm()));
+    }
+    for k in 1..grid.len() {
+        let (wa, wb) = (grid[k - 1], grid[k]);
+        let (la, lb) = (at(wa), at(wb));
+        if !la.norm().is_finite() || !lb.norm().is_finite() {
+            continue;
+        }
+        if (la.im > 0.0) != (lb.im > 0.0) {
+            let wc = bisect(&|x| at(x).im, wa, wb);
+            let v = at(wc);
+            // A true crossing of the negative real axis, not a pass through a pole.
+            if v.re < 0.0 && v.im.abs() <= 1e-6 * v.norm() && v.norm().is_finite() {
+                phase.push((wc, 1.0 / v.norm()));
+            }
+        }
+        if (la.norm() > 1.0) != (lb.norm() > 1.0) {
+            let wc = bisect(&|x| at(x).norm().ln(), wa, wb);
+            let v = at(wc);
+            if (v.norm() - 1.0).abs() < 1e-6 {
+                // python-control: PM = (arg L mod 360) - 180.
+                gain.push((wc, v.arg().to_degrees().rem_euclid(360.0) - 180.0));
+            }
+        }
+    }
+    (phase, gain)
+}
+
+/// min over w of |1 + L(jw)|: the grid's minimum refined by a golden-section search
+/// between its neighbours, and DC.
+fn min_return_difference(l: &Tf, grid: &[f64]) -> f64 {
+    let fs = |x: f64| (l.eval(Complex::new(0.0, x)) + 1.0).norm();
+    let (k, mut smin) =
+        grid.iter()
+            .map(|w| fs(*w))
+            .enumerate()
+            .fold(
+                (0, f64::INFINITY),
+                |b, (i, v)| if v < b.1 { (i, v) } else { b },
+            );
+    let (mut a, mut b) = (
+        grid[k.saturating_sub(1)].ln(),
+        grid[(k + 1).min(grid.len() - 1)].ln(),
+    );
+    let g = (5f64.sqrt() - 1.0) / 2.0;
+    for _ in 0..200 {
+        let c = b - g * (b - a);
+        let d = a + g * (b - a);
+        if fs(c.exp()) < fs(d.exp()) {
+            b = d;
+        } else {
+            a = c;
+        }
+        if (b - a).abs() < 1e-14 {
+            break;
+        }
+    }
+    // f64::min ignores a NaN (0 / 0 at DC).
+    smin = smin.min(fs((0.5 * (a + b)).exp())).min(fs(0.0));
+    smin
+}
+
+/// The Nyquist criterion's numbers for L: open-loop poles in the right half plane (P) and
+/// clockwise encirclements of -1 (N), on a contour moved right of the imaginary axis by far
+/// less than any root's distance from it, indented around the poles on it.
+fn nyquist(
+    l: &Tf,
+    roots_all: &[Complex<f64>],
+    closed_loop_poles: &[Complex<f64>],
+    grid: &[f64],
+) -> Result<(usize, i64)> {
+    let poles = l.poles()?;
+    let scale = roots_all
+        .iter()
+        .chain(closed_loop_poles)
+        .map(|r| r.norm())
+        .fold(1.0f64, f64::max);
+    // A root within 1e-9 of the scale from the imaginary axis is on it (an integrator's pole
+    // comes out of the eigenvalue solver as +-1e-17): not counted in P, and the contour is
+    // indented around it.
+    let on_axis = |r: &Complex<f64>| r.re.abs() <= 1e-9 * scale;
+    let rhp = poles.iter().filter(|p| p.re > 0.0 && !on_axis(p)).count();
+    let off_axis = roots_all
+        .iter()
+        .chain(closed_loop_poles)
+        .filter(|r| !on_axis(r))
+        .map(|r| r.re.abs())
+        .fold(scale, f64::min);
+    let delta = (off_axis * 1e-3).min(1e-6 * scale);
+    let mut ngrid = grid.to_vec();
+    for p in poles.iter().filter(|p| on_axis(p) && p.im >= 0.0) {
+        for j in -2..=8 {
+            let d = delta * 10f64.powi(j);
+            ngrid.push(p.im + d);
+            if p.im - d > 0.0 {
+                ngrid.push(p.im - d);
+            }
+        }
+    }
+    ngrid.sort_by(f64::total_cmp);
+    ngrid.dedup();
+    Ok((rhp, nyquist_encirclements(l, &ngrid, delta)))
 }
 
 /// Step-response metrics.
