@@ -97,8 +97,13 @@ enum Cmd {
         #[arg(long, default_value = "runs")]
         runs_dir: PathBuf,
     },
-    /// List the registered loop kinds and their ports.
-    Kinds,
+    /// List the registered loop kinds, their ports and their parameters (type, range, unit,
+    /// default).
+    Kinds {
+        /// Print the reference as Markdown (what docs/kinds.md holds).
+        #[arg(long)]
+        markdown: bool,
+    },
     /// Re-render the report of a run directory.
     Report {
         run_dir: PathBuf,
@@ -230,7 +235,7 @@ fn preflight(resolved: &Resolved) -> Result<Vec<String>> {
         let bus = bus::Bus::new(&run_id, &lp.name)
             .with_context(|| format!("loop {:?}: cannot set up its preflight", lp.name))?;
         let mut ctx = node::NodeContext::new(&bus, resolved, lp, &kind);
-        match build(&mut ctx) {
+        match ctx.known_params().and_then(|()| build(&mut ctx)) {
             Ok(law) => built.push(checks::BuiltLoop {
                 name: lp.name.clone(),
                 rate_hz: lp.rate_hz,
@@ -568,22 +573,40 @@ fn real_main() -> Result<()> {
                 std::process::exit(1);
             }
         }
-        Cmd::Kinds => {
-            for (k, _) in registry::kinds() {
-                println!("{}: {}", k.name, k.description);
-                for p in &k.inputs {
-                    println!(
-                        "    input  {} (default topic {}, depth {})",
-                        p.port, p.default_topic, p.depth
-                    );
-                }
-                for p in &k.outputs {
-                    println!(
-                        "    output {} (default topic {}{})",
-                        p.port,
-                        p.default_topic,
-                        if p.command { ", command" } else { "" }
-                    );
+        Cmd::Kinds { markdown } => {
+            if markdown {
+                print!("{}", registry::markdown());
+            } else {
+                for (k, _) in registry::kinds() {
+                    println!("{}: {}", k.name, k.description);
+                    for p in &k.inputs {
+                        println!(
+                            "    input  {} (default topic {}, depth {}{})",
+                            p.port,
+                            p.default_topic,
+                            p.depth,
+                            if p.optional { ", optional" } else { "" }
+                        );
+                    }
+                    for p in &k.outputs {
+                        println!(
+                            "    output {} (default topic {}{})",
+                            p.port,
+                            p.default_topic,
+                            if p.command { ", command" } else { "" }
+                        );
+                    }
+                    for p in k.params {
+                        println!(
+                            "    param  {} = {} ({}{}{}): {}",
+                            p.name,
+                            if p.default.is_empty() { "-" } else { p.default },
+                            p.describe_type(),
+                            if p.unit.is_empty() { "" } else { ", " },
+                            p.unit,
+                            p.doc
+                        );
+                    }
                 }
             }
         }

@@ -83,6 +83,7 @@ pub fn kinds() -> Vec<(KindInfo, Builder)> {
                 optional("sensors"),
             ],
             outputs: vec![],
+            params: &[],
         },
         build as Builder,
     )]
@@ -100,7 +101,6 @@ pub struct Recorder {
 }
 
 fn build(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
-    ctx.known_params(&[])?;
     let run = &ctx.resolved.set.run;
     // Every release of the run, plus slack for the start-up.
     // At most MAX_ROWS rows (31 columns of 8 bytes: 248 MB); a longer log counts what it

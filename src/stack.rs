@@ -19,6 +19,7 @@ use flightloop_runtime::msg::{
     ActuatorCommand, AttitudeSetpoint, Sensors, VehicleState, VelocitySetpoint,
 };
 use flightloop_runtime::node::{Bandwidth, Builder, Loop, NodeContext, NodeError};
+use flightloop_runtime::param::{ParamSpec, ParamType, Range};
 use flightloop_runtime::periodic::Release;
 use flightloop_runtime::stats::ErrorStat;
 use glam::{DQuat, DVec3};
@@ -54,13 +55,218 @@ pub(crate) fn msg_of(port: &str) -> Option<flightloop_runtime::msg::MsgInfo> {
     }
 }
 
+/// Built-in vehicle or a vehicle file (every flight-stack kind that needs the airframe).
+pub(crate) const fn vehicle_param(default: &'static str) -> ParamSpec {
+    ParamSpec::of(
+        "vehicle",
+        ParamType::Text,
+        "",
+        default,
+        "built-in vehicle (x500, aerosonde) or the path of a vehicle TOML file; the same one as the plant's",
+    )
+}
+
+/// A gain in `0..=hi`.
+pub(crate) const fn gain(
+    name: &'static str,
+    hi: f64,
+    unit: &'static str,
+    default: &'static str,
+    doc: &'static str,
+) -> ParamSpec {
+    ParamSpec::real(name, Range::closed(0.0, hi), unit, default, doc)
+}
+
+/// A natural frequency or bandwidth, `0 < x <= 1000` rad/s.
+pub(crate) const fn rad_s(
+    name: &'static str,
+    default: &'static str,
+    doc: &'static str,
+) -> ParamSpec {
+    ParamSpec::real(name, Range::positive(1000.0), "rad/s", default, doc)
+}
+
+/// A damping ratio, `0 < zeta <= 5`.
+pub(crate) const ZETA: ParamSpec = ParamSpec::real(
+    "zeta",
+    Range::positive(5.0),
+    "",
+    "0.8",
+    "damping ratio of the attitude loop's closed-loop poles",
+);
+
+const POSITION_PARAMS: &[ParamSpec] = &[
+    ParamSpec::of(
+        "waypoints",
+        ParamType::Points {
+            dim: 3,
+            max: 64,
+            range: Range::closed(-1e5, 1e5),
+        },
+        "m",
+        "[[0.0, 0.0, -10.0]]",
+        "waypoints north-east-down, flown in order (at least one)",
+    ),
+    ParamSpec::real(
+        "kp",
+        Range::positive(100.0),
+        "1/s",
+        "0.8",
+        "position error to velocity gain (the loop's bandwidth)",
+    ),
+    ParamSpec::real(
+        "v_max_xy",
+        Range::positive(100.0),
+        "m/s",
+        "3.0",
+        "horizontal speed limit",
+    ),
+    ParamSpec::real(
+        "v_max_z",
+        Range::positive(50.0),
+        "m/s",
+        "1.5",
+        "vertical speed limit",
+    ),
+    ParamSpec::real(
+        "accept_m",
+        Range::positive(1e4),
+        "m",
+        "0.4",
+        "distance at which a waypoint counts as reached",
+    ),
+    ParamSpec::real(
+        "yaw_deg",
+        Range::closed(-360.0, 360.0),
+        "deg",
+        "0.0",
+        "commanded heading",
+    ),
+];
+
+const VELOCITY_PARAMS: &[ParamSpec] = &[
+    vehicle_param("\"x500\""),
+    gain(
+        "kp_xy",
+        100.0,
+        "1/s",
+        "2.0",
+        "horizontal velocity P gain (1.67)",
+    ),
+    gain("kp_z", 100.0, "1/s", "3.0", "vertical velocity P gain"),
+    gain("ki_xy", 100.0, "1/s^2", "0.6", "horizontal velocity I gain"),
+    gain("ki_z", 100.0, "1/s^2", "0.8", "vertical velocity I gain"),
+    gain("i_limit", 100.0, "m/s^2", "5.0", "integrator limit"),
+    ParamSpec::real(
+        "tilt_max_deg",
+        Range::positive(80.0),
+        "deg",
+        "30.0",
+        "tilt limit of the attitude setpoint",
+    ),
+    ParamSpec::real(
+        "accel_z_max",
+        Range::positive(50.0),
+        "m/s^2",
+        "4.0",
+        "vertical acceleration limit",
+    ),
+];
+
+const ESTIMATOR_PARAMS: &[ParamSpec] = &[
+    gain(
+        "kp_att",
+        100.0,
+        "1/s",
+        "2.0",
+        "complementary filter: accelerometer / magnetometer correction gain",
+    ),
+    gain(
+        "ki_att",
+        100.0,
+        "1/s^2",
+        "0.5",
+        "complementary filter: gyro bias gain",
+    ),
+    ParamSpec::real(
+        "mag_inclination_deg",
+        Range::closed(-90.0, 90.0),
+        "deg",
+        "60.0",
+        "inclination of the Earth's field the magnetometer sees",
+    ),
+    ParamSpec::real(
+        "gps_period_s",
+        Range::positive(10.0),
+        "s",
+        "0.1",
+        "GPS fix period the Kalman gain is designed for",
+    ),
+    ParamSpec::real(
+        "sigma_a",
+        Range::positive(100.0),
+        "m/s^2",
+        "0.5",
+        "Kalman design: accelerometer noise (process noise)",
+    ),
+    ParamSpec::real(
+        "sigma_p",
+        Range::positive(1e3),
+        "m",
+        "0.3",
+        "Kalman design: GPS position noise",
+    ),
+    ParamSpec::real(
+        "sigma_v",
+        Range::positive(100.0),
+        "m/s",
+        "0.05",
+        "Kalman design: GPS velocity noise",
+    ),
+    ParamSpec::of(
+        "p0",
+        ParamType::Vector {
+            len: 3,
+            range: Range::closed(-1e5, 1e5),
+        },
+        "m",
+        "[0.0, 0.0, -10.0]",
+        "initial position estimate, north-east-down",
+    ),
+];
+
+const ATTITUDE_PARAMS: &[ParamSpec] = &[
+    vehicle_param("\"x500\""),
+    ParamSpec::of(
+        "law",
+        ParamType::Choice(&["angle", "sign", "half"]),
+        "",
+        "\"angle\"",
+        "quaternion error law: sign (1.64), half (1.65) or angle (1.66)",
+    ),
+    rad_s(
+        "wn",
+        "12.0",
+        "natural frequency of the attitude loop on every axis",
+    ),
+    ZETA,
+    ParamSpec::real(
+        "max_accel",
+        Range::positive(1e4),
+        "rad/s^2",
+        "60.0",
+        "angular acceleration limit",
+    ),
+];
+
 /// The flight-stack kinds.
 pub fn kinds() -> Vec<(KindInfo, Builder)> {
     vec![
         (
             KindInfo {
                 name: "quad.position",
-                description: "waypoints to velocity setpoints (params: waypoints, kp, v_max_xy, v_max_z, accept_m, yaw_deg)",
+                description: "waypoints to velocity setpoints",
+                params: POSITION_PARAMS,
                 inputs: vec![port("state", "state", false)],
                 outputs: vec![port("velocity_sp", "velocity_sp", false)],
             },
@@ -69,7 +275,8 @@ pub fn kinds() -> Vec<(KindInfo, Builder)> {
         (
             KindInfo {
                 name: "quad.velocity",
-                description: "velocity PI to attitude and thrust, (1.67-1.69) (params: vehicle, kp_xy, kp_z, ki_xy, ki_z, i_limit, tilt_max_deg, accel_z_max)",
+                description: "velocity PI to attitude and thrust, (1.67-1.69)",
+                params: VELOCITY_PARAMS,
                 inputs: vec![port("state", "state", false), port("velocity_sp", "velocity_sp", false)],
                 outputs: vec![port("attitude_sp", "attitude_sp", false)],
             },
@@ -79,6 +286,7 @@ pub fn kinds() -> Vec<(KindInfo, Builder)> {
             KindInfo {
                 name: "probe.state",
                 description: "reads the newest state each release and does nothing else: its input-age histogram measures phase alignment",
+                params: &[],
                 inputs: vec![port("state", "state", false)],
                 outputs: vec![],
             },
@@ -87,7 +295,8 @@ pub fn kinds() -> Vec<(KindInfo, Builder)> {
         (
             KindInfo {
                 name: "estimator",
-                description: "complementary attitude filter and a Kalman filter for position / velocity from the sensors (params: kp_att, ki_att, mag_inclination_deg, sigma_a, sigma_p, sigma_v, p0)",
+                description: "complementary attitude filter and a Kalman filter for position / velocity from the sensors",
+                params: ESTIMATOR_PARAMS,
                 inputs: vec![port("sensors", "sensors", false)],
                 outputs: vec![port("estimate", "estimate", false)],
             },
@@ -96,7 +305,8 @@ pub fn kinds() -> Vec<(KindInfo, Builder)> {
         (
             KindInfo {
                 name: "quad.attitude",
-                description: "quaternion attitude law (1.62-1.66) and the mixer (params: vehicle, law, wn, zeta, max_accel)",
+                description: "quaternion attitude law (1.62-1.66) and the mixer",
+                params: ATTITUDE_PARAMS,
                 inputs: vec![port("state", "state", false), port("attitude_sp", "attitude_sp", false)],
                 outputs: vec![port("actuators", "actuators", true)],
             },
@@ -115,7 +325,7 @@ pub(crate) fn perr(ctx: &NodeContext, field: &str, what: String) -> NodeError {
 }
 
 fn quadrotor(ctx: &NodeContext) -> Result<Quadrotor, NodeError> {
-    let name: String = ctx.param("vehicle", "x500".to_string())?;
+    let name: String = ctx.param("vehicle")?;
     match Vehicle::load(&name).map_err(|e| perr(ctx, "vehicle", e.to_string()))? {
         Vehicle::Quadrotor(q) => Ok(q),
         Vehicle::FixedWing(_) => Err(perr(
@@ -152,27 +362,19 @@ pub struct PositionNode {
 }
 
 fn build_position(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
-    ctx.known_params(&[
-        "waypoints",
-        "kp",
-        "v_max_xy",
-        "v_max_z",
-        "accept_m",
-        "yaw_deg",
-    ])?;
-    let wps: Vec<[f64; 3]> = ctx.param("waypoints", vec![[0.0, 0.0, -10.0]])?;
+    let wps: Vec<[f64; 3]> = ctx.param("waypoints")?;
     let wps: Vec<DVec3> = wps.iter().map(|w| DVec3::from_array(*w)).collect();
     let law = Position::new(
-        ctx.param("kp", 0.8)?,
-        ctx.param("v_max_xy", 3.0)?,
-        ctx.param("v_max_z", 1.5)?,
-        ctx.param("accept_m", 0.4)?,
+        ctx.param("kp")?,
+        ctx.param("v_max_xy")?,
+        ctx.param("v_max_z")?,
+        ctx.param("accept_m")?,
         &wps,
     )
     .map_err(|e| perr(ctx, "waypoints", e))?;
     Ok(Box::new(PositionNode {
         law,
-        yaw: ctx.param::<f64>("yaw_deg", 0.0)?.to_radians(),
+        yaw: ctx.param::<f64>("yaw_deg")?.to_radians(),
         state: ctx.input("state")?,
         out: ctx.output("velocity_sp")?,
         path_error: ErrorStat::default(),
@@ -227,25 +429,15 @@ pub struct VelocityNode {
 }
 
 fn build_velocity(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
-    ctx.known_params(&[
-        "vehicle",
-        "kp_xy",
-        "kp_z",
-        "ki_xy",
-        "ki_z",
-        "i_limit",
-        "tilt_max_deg",
-        "accel_z_max",
-    ])?;
     let q = quadrotor(ctx)?;
     let g = VelocityGains {
-        kp_xy: ctx.param("kp_xy", 2.0)?,
-        kp_z: ctx.param("kp_z", 3.0)?,
-        ki_xy: ctx.param("ki_xy", 0.6)?,
-        ki_z: ctx.param("ki_z", 0.8)?,
-        i_limit: ctx.param("i_limit", 5.0)?,
-        tilt_max: ctx.param::<f64>("tilt_max_deg", 30.0)?.to_radians(),
-        accel_z_max: ctx.param("accel_z_max", 4.0)?,
+        kp_xy: ctx.param("kp_xy")?,
+        kp_z: ctx.param("kp_z")?,
+        ki_xy: ctx.param("ki_xy")?,
+        ki_z: ctx.param("ki_z")?,
+        i_limit: ctx.param("i_limit")?,
+        tilt_max: ctx.param::<f64>("tilt_max_deg")?.to_radians(),
+        accel_z_max: ctx.param("accel_z_max")?,
     };
     let r = &q.p.rotors;
     Ok(Box::new(VelocityNode {
@@ -314,7 +506,6 @@ pub struct Probe {
 }
 
 fn build_probe(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
-    ctx.known_params(&[])?;
     Ok(Box::new(Probe {
         state: ctx.input("state")?,
     }))
@@ -340,30 +531,20 @@ pub struct EstimatorNode {
 }
 
 fn build_estimator(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
-    ctx.known_params(&[
-        "kp_att",
-        "ki_att",
-        "mag_inclination_deg",
-        "sigma_a",
-        "sigma_p",
-        "sigma_v",
-        "p0",
-        "gps_period_s",
-    ])?;
     let l = NavFilter::design(
-        ctx.param("gps_period_s", 0.1)?,
-        ctx.param("sigma_a", 0.5)?,
-        ctx.param("sigma_p", 0.3)?,
-        ctx.param("sigma_v", 0.05)?,
+        ctx.param("gps_period_s")?,
+        ctx.param("sigma_a")?,
+        ctx.param("sigma_p")?,
+        ctx.param("sigma_v")?,
     )
     .map_err(|e| perr(ctx, "sigma_a", format!("the Kalman design failed: {e}")))?;
-    let p0: [f64; 3] = ctx.param("p0", [0.0, 0.0, -10.0])?;
+    let p0: [f64; 3] = ctx.param("p0")?;
     let period_ns = flightloop_runtime::clock::NS_PER_S / ctx.lp.rate_hz as u64;
     Ok(Box::new(EstimatorNode {
         att: AttitudeFilter::new(
-            ctx.param("kp_att", 2.0)?,
-            ctx.param("ki_att", 0.5)?,
-            ctx.param::<f64>("mag_inclination_deg", 60.0)?.to_radians(),
+            ctx.param("kp_att")?,
+            ctx.param("ki_att")?,
+            ctx.param::<f64>("mag_inclination_deg")?.to_radians(),
         ),
         nav: NavFilter::new(l, DVec3::from_array(p0)),
         g: 9.81,
@@ -426,29 +607,22 @@ pub struct AttitudeNode {
 }
 
 fn build_attitude(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
-    ctx.known_params(&["vehicle", "law", "wn", "zeta", "max_accel"])?;
     let quad = quadrotor(ctx)?;
-    let law = match ctx.param("law", "angle".to_string())?.as_str() {
+    // The table admits only the words matched here.
+    let law = match ctx.param::<String>("law")?.as_str() {
         "sign" => AttitudeLaw::Sign,
         "half" => AttitudeLaw::HalfScalar,
-        "angle" => AttitudeLaw::Angle,
-        other => {
-            return Err(perr(
-                ctx,
-                "law",
-                format!("{other:?}: use \"sign\" (1.64), \"half\" (1.65) or \"angle\" (1.66)"),
-            ))
-        }
+        _ => AttitudeLaw::Angle,
     };
-    let wn: f64 = ctx.param("wn", 12.0)?;
-    let zeta: f64 = ctx.param("zeta", 0.8)?;
+    let wn: f64 = ctx.param("wn")?;
+    let zeta: f64 = ctx.param("zeta")?;
     let r = &quad.p.rotors;
     Ok(Box::new(AttitudeNode {
         law: Attitude::tuned(
             law,
             DVec3::splat(wn),
             zeta,
-            DVec3::splat(ctx.param("max_accel", 60.0)?),
+            DVec3::splat(ctx.param("max_accel")?),
         ),
         thrust_max: 4.0 * r.motor_constant * r.max_rot_velocity * r.max_rot_velocity,
         quad,

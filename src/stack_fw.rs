@@ -5,7 +5,7 @@
 //! attitude loop runs the quaternion law (1.62-1.66) and maps the torque demand to the
 //! surfaces with the vehicle's control derivatives at the current dynamic pressure.
 
-use crate::stack::{attitude_bandwidths, perr, port};
+use crate::stack::{attitude_bandwidths, gain, perr, port, rad_s, vehicle_param, ZETA};
 use flightloop_loops::laws::airplane::{level_turn_pitch, AirplaneGains, AirplaneVelocity};
 use flightloop_loops::laws::attitude::{quat, second_order_bandwidth, Attitude, AttitudeLaw};
 use flightloop_loops::laws::estimator::AttitudeFilter;
@@ -22,10 +22,337 @@ use flightloop_runtime::msg::{
     ActuatorCommand, AttitudeSetpoint, Message, Sensors, VehicleState, VelocitySetpoint,
 };
 use flightloop_runtime::node::{Bandwidth, Builder, Loop, NodeContext, NodeError};
+use flightloop_runtime::param::{ParamSpec, ParamType, Range};
 use flightloop_runtime::periodic::Release;
 use flightloop_runtime::stats::ErrorStat;
 use glam::{DQuat, DVec2, DVec3};
 use std::collections::BTreeMap;
+
+const VEHICLE: ParamSpec = vehicle_param("\"aerosonde\"");
+
+const VA_TRIM: ParamSpec = ParamSpec::real(
+    "va_trim",
+    Range::positive(200.0),
+    "m/s",
+    "25.0",
+    "airspeed of the level trim the loop is designed about",
+);
+
+const KP_V: ParamSpec = gain(
+    "kp_v",
+    10.0,
+    "1/(m/s)",
+    "0.08",
+    "airspeed to throttle P gain",
+);
+const KI_V: ParamSpec = gain("ki_v", 10.0, "1/m", "0.02", "airspeed to throttle I gain");
+
+const fn pitch_limits(min: &'static str, max: &'static str) -> [ParamSpec; 2] {
+    [
+        ParamSpec::real(
+            "pitch_min_deg",
+            Range::closed(-89.0, 0.0),
+            "deg",
+            min,
+            "lowest pitch commanded",
+        ),
+        ParamSpec::real(
+            "pitch_max_deg",
+            Range::closed(0.0, 89.0),
+            "deg",
+            max,
+            "highest pitch commanded (keeps alpha below stall)",
+        ),
+    ]
+}
+
+const fn bank_max(default: &'static str) -> ParamSpec {
+    ParamSpec::real(
+        "bank_max_deg",
+        Range::positive(80.0),
+        "deg",
+        default,
+        "bank limit (sets the tightest turn, V^2 / (g tan(bank_max)))",
+    )
+}
+
+const WN_ROLL: ParamSpec = rad_s("wn_roll", "8.0", "natural frequency of the roll loop");
+const WN_PITCH: ParamSpec = rad_s("wn_pitch", "8.0", "natural frequency of the pitch loop");
+const WN_YAW: ParamSpec = rad_s("wn_yaw", "4.0", "natural frequency of the yaw loop");
+
+const GUIDANCE_PARAMS: &[ParamSpec] = &[
+    ParamSpec::of("waypoints", ParamType::Points { dim: 2, max: MAX_WP, range: Range::closed(-1e6, 1e6) }, "m", "[]", "waypoints north-east, flown as legs before the loiter circle (fewer than 2: straight to the circle)"),
+    ParamSpec::real("fillet_m", Range::closed(0.0, 1e5), "m", "0.0", "radius of the arcs joining the legs (0: sharp corners)"),
+    ParamSpec::of("circle_center", ParamType::Vector { len: 2, range: Range::closed(-1e6, 1e6) }, "m", "[0.0, 0.0]", "loiter circle centre, north-east"),
+    ParamSpec::real("radius_m", Range::positive(1e5), "m", "300.0", "loiter circle radius"),
+    ParamSpec::of("clockwise", ParamType::Bool, "", "true", "loiter direction seen from above"),
+    ParamSpec::real("l1_m", Range::positive(1e4), "m", "100.0", "L1 distance (1.108); give it or l1_period_s, not both"),
+    ParamSpec::real("l1_period_s", Range::positive(1e3), "s", "20.0", "period of the linearised L1 response (1.109), from which L1 is chosen; instead of l1_m"),
+    ParamSpec::real("l1_damping", Range::positive(5.0), "", "0.7071067811865476", "damping of the L1 response, with l1_period_s"),
+    bank_max("15.0"),
+    ParamSpec::real("airspeed", Range::positive(200.0), "m/s", "25.0", "commanded airspeed"),
+    ParamSpec::real("altitude_m", Range::closed(-500.0, 20_000.0), "m", "100.0", "commanded altitude"),
+    ParamSpec::of("steps", ParamType::Points { dim: 3, max: 4, range: Range::closed(-1e6, 1e6) }, "s, m/s, m", "[]", "reference steps [t_s, d_airspeed, d_altitude] added from time t_s"),
+];
+
+const AUTOPILOT_PARAMS: &[ParamSpec] = &{
+    let [pmin, pmax] = pitch_limits("-15.0", "20.0");
+    [
+        VEHICLE,
+        VA_TRIM,
+        gain("kp_h", 10.0, "rad/m", "0.02", "altitude to pitch P gain"),
+        gain(
+            "ki_h",
+            10.0,
+            "rad/(m s)",
+            "0.002",
+            "altitude to pitch I gain",
+        ),
+        gain(
+            "kd_h",
+            10.0,
+            "rad s/m",
+            "0.03",
+            "altitude to pitch D gain (on the climb rate)",
+        ),
+        KP_V,
+        KI_V,
+        pmin,
+        pmax,
+        ParamSpec::of(
+            "lift_ff",
+            ParamType::Bool,
+            "",
+            "true",
+            "adds the pitch of the commanded bank's lift increment (level_turn_pitch)",
+        ),
+    ]
+};
+
+const FW_VELOCITY_PARAMS: &[ParamSpec] = &{
+    let [pmin, pmax] = pitch_limits("-15.0", "20.0");
+    [
+        VEHICLE,
+        VA_TRIM,
+        gain(
+            "kp_vy",
+            10.0,
+            "rad/(m/s)",
+            "0.042",
+            "lateral velocity error to bank, P (1.70)",
+        ),
+        gain(
+            "ki_vy",
+            10.0,
+            "rad/m",
+            "0.0",
+            "lateral velocity error to bank, I",
+        ),
+        gain(
+            "kp_vz",
+            10.0,
+            "rad/(m/s)",
+            "0.03",
+            "vertical velocity error to pitch, P (1.70)",
+        ),
+        gain(
+            "ki_vz",
+            10.0,
+            "rad/m",
+            "0.01",
+            "vertical velocity error to pitch, I",
+        ),
+        gain(
+            "kp_vr",
+            10.0,
+            "rad/(m/s)",
+            "0.0",
+            "side-slip velocity to yaw rate, P",
+        ),
+        gain(
+            "ki_vr",
+            10.0,
+            "rad/m",
+            "0.0",
+            "side-slip velocity to yaw rate, I",
+        ),
+        gain(
+            "kp_z",
+            10.0,
+            "1/s",
+            "0.0",
+            "altitude error to climb rate (0: follow the guidance's vertical velocity)",
+        ),
+        gain(
+            "kv_z",
+            10.0,
+            "",
+            "0.0",
+            "authority limiting gain on the vertical channel (1.71-1.72)",
+        ),
+        bank_max("25.0"),
+        pmin,
+        pmax,
+        KP_V,
+        KI_V,
+    ]
+};
+
+const FW_ATTITUDE_PARAMS: &[ParamSpec] = &[
+    VEHICLE,
+    VA_TRIM,
+    WN_ROLL,
+    WN_PITCH,
+    WN_YAW,
+    ZETA,
+    gain(
+        "ki",
+        100.0,
+        "1/s",
+        "1.0",
+        "integral action, as a fraction of wn^2",
+    ),
+    ParamSpec::real(
+        "decay_s",
+        Range::positive(1e3),
+        "s",
+        "1.0",
+        "time constant of the return to the trim when the setpoint goes stale",
+    ),
+];
+
+/// fw.lqr's parameters first, fw.lqg's extra ones after them.
+const SERVO_PARAMS: [ParamSpec; 16] = [
+    VEHICLE,
+    VA_TRIM,
+    ParamSpec::of(
+        "x_max",
+        ParamType::Vector {
+            len: 5,
+            range: Range::positive(1e4),
+        },
+        "m/s, rad, rad/s, rad, m",
+        "[2.0, 0.1, 0.5, 0.2, 5.0]",
+        "Bryson's rule: largest acceptable (u, alpha, q, theta, h) deviations",
+    ),
+    ParamSpec::of(
+        "xi_max",
+        ParamType::Vector {
+            len: 2,
+            range: Range::positive(1e6),
+        },
+        "m s, m s",
+        "[5.0, 20.0]",
+        "Bryson's rule: largest acceptable integrated airspeed and altitude errors",
+    ),
+    ParamSpec::of(
+        "u_max",
+        ParamType::Vector {
+            len: 2,
+            range: Range::positive(10.0),
+        },
+        ", rad",
+        "[0.3, 0.15]",
+        "Bryson's rule: largest acceptable (delta_t, delta_e) deviations",
+    ),
+    ParamSpec::real(
+        "rho",
+        Range::positive(1e6),
+        "",
+        "1.0",
+        "weight of the input cost against the state cost (1.77)",
+    ),
+    WN_ROLL,
+    WN_YAW,
+    ZETA,
+    ParamSpec::of(
+        "feedforward",
+        ParamType::Bool,
+        "",
+        "false",
+        "adds the reference to the state error (else it acts through the integrators only)",
+    ),
+    ParamSpec::real(
+        "sigma_w",
+        Range::positive(100.0),
+        "",
+        "0.2",
+        "Kalman design: process noise intensity",
+    ),
+    ParamSpec::real(
+        "sigma_va",
+        Range::positive(100.0),
+        "m/s",
+        "0.2",
+        "Kalman design: airspeed sensor noise",
+    ),
+    ParamSpec::real(
+        "sigma_h",
+        Range::positive(1e3),
+        "m",
+        "0.3",
+        "Kalman design: baro altitude noise",
+    ),
+    ParamSpec::real(
+        "sigma_q",
+        Range::positive(10.0),
+        "rad/s",
+        "0.01",
+        "Kalman design: pitch-rate gyro noise",
+    ),
+    gain(
+        "kp_att",
+        100.0,
+        "1/s",
+        "2.0",
+        "attitude filter: accelerometer / magnetometer correction gain",
+    ),
+    gain(
+        "ki_att",
+        100.0,
+        "1/s^2",
+        "0.5",
+        "attitude filter: gyro bias gain",
+    ),
+];
+const LQR_PARAMS: &[ParamSpec] = SERVO_PARAMS.split_at(10).0;
+const LQG_PARAMS: &[ParamSpec] = &SERVO_PARAMS;
+
+const HINF_PARAMS: &[ParamSpec] = &[
+    VEHICLE,
+    VA_TRIM,
+    ParamSpec::real(
+        "ws_m",
+        Range::positive(1e3),
+        "",
+        "1.5",
+        "W_s: high-frequency bound on the sensitivity, M (1.95-1.100)",
+    ),
+    ParamSpec::real(
+        "ws_wb",
+        Range::positive(1e3),
+        "rad/s",
+        "5.0",
+        "W_s: desired bandwidth, w_B",
+    ),
+    ParamSpec::real(
+        "ws_a",
+        Range::positive(1.0),
+        "",
+        "0.001",
+        "W_s: low-frequency bound on the sensitivity, A",
+    ),
+    ParamSpec::real(
+        "wu",
+        Range::positive(1e3),
+        "",
+        "0.5",
+        "W_u: constant weight on the control effort",
+    ),
+    WN_ROLL,
+    WN_YAW,
+    ZETA,
+];
 
 /// The fixed-wing kinds.
 pub fn kinds() -> Vec<(KindInfo, Builder)> {
@@ -33,7 +360,8 @@ pub fn kinds() -> Vec<(KindInfo, Builder)> {
         (
             KindInfo {
                 name: "fw.guidance",
-                description: "L1 guidance (1.108-1.110) on waypoint legs, joined by arcs of radius fillet_m when given, then a loiter circle; L1 given as l1_m or chosen from the response (1.109) as l1_period_s with l1_damping; radii below V^2 / (g tan(bank_max)) refused (params: waypoints, fillet_m, circle_center, radius_m, clockwise, l1_m, l1_period_s, l1_damping, bank_max_deg, airspeed, altitude_m, steps)",
+                description: "L1 guidance (1.108-1.110) on waypoint legs, joined by arcs of radius fillet_m when given, then a loiter circle; L1 given as l1_m or chosen from the response (1.109) as l1_period_s with l1_damping; radii below V^2 / (g tan(bank_max)) refused",
+                params: GUIDANCE_PARAMS,
                 inputs: vec![port("state", "state", false)],
                 outputs: vec![port("guidance_sp", "guidance_sp", false)],
             },
@@ -42,7 +370,8 @@ pub fn kinds() -> Vec<(KindInfo, Builder)> {
         (
             KindInfo {
                 name: "fw.autopilot",
-                description: "altitude to pitch (with the lift increment of the commanded bank, (1.110), unless lift_ff = false), airspeed to throttle, bank and coordinated yaw rate to an attitude setpoint (params: vehicle, va_trim, kp_h, ki_h, kd_h, kp_v, ki_v, pitch_min_deg, pitch_max_deg, lift_ff)",
+                description: "altitude to pitch (with the lift increment of the commanded bank, (1.110), unless lift_ff = false), airspeed to throttle, bank and coordinated yaw rate to an attitude setpoint",
+                params: AUTOPILOT_PARAMS,
                 inputs: vec![port("state", "state", false), port("sensors", "sensors", false), port("guidance_sp", "guidance_sp", false)],
                 outputs: vec![port("attitude_sp", "attitude_sp", false)],
             },
@@ -51,7 +380,8 @@ pub fn kinds() -> Vec<(KindInfo, Builder)> {
         (
             KindInfo {
                 name: "fw.velocity",
-                description: "airplane velocity control (1.70) with authority limiting (1.71-1.72) to an attitude setpoint, airspeed PI to throttle; follows the guidance's desired velocity (params: vehicle, va_trim, kp_vy, ki_vy, kp_vz, ki_vz, kp_vr, ki_vr, kp_z, kv_z, bank_max_deg, pitch_min_deg, pitch_max_deg, kp_v, ki_v)",
+                description: "airplane velocity control (1.70) with authority limiting (1.71-1.72) to an attitude setpoint, airspeed PI to throttle; follows the guidance's desired velocity",
+                params: FW_VELOCITY_PARAMS,
                 inputs: vec![port("state", "state", false), port("sensors", "sensors", false), port("guidance_sp", "guidance_sp", false)],
                 outputs: vec![port("attitude_sp", "attitude_sp", false)],
             },
@@ -60,7 +390,8 @@ pub fn kinds() -> Vec<(KindInfo, Builder)> {
         (
             KindInfo {
                 name: "fw.attitude",
-                description: "quaternion attitude law (1.62-1.66) with integral action, torques to surfaces by the control derivatives (params: vehicle, va_trim, wn_roll, wn_pitch, wn_yaw, zeta, ki)",
+                description: "quaternion attitude law (1.62-1.66) with integral action, torques to surfaces by the control derivatives",
+                params: FW_ATTITUDE_PARAMS,
                 inputs: vec![port("state", "state", false), port("sensors", "sensors", false), port("attitude_sp", "attitude_sp", false)],
                 outputs: vec![port("actuators", "actuators", true)],
             },
@@ -69,7 +400,8 @@ pub fn kinds() -> Vec<(KindInfo, Builder)> {
         (
             KindInfo {
                 name: "fw.lqr",
-                description: "longitudinal LQR-servo on airspeed and altitude (1.76-1.82, Bryson's rule) about the trim, designed at start-up from the trim linearisation, the reference through the integrators (feedforward = true adds it to the state error); lateral by the quaternion law (params: vehicle, va_trim, x_max, xi_max, u_max, rho, wn_roll, wn_yaw, zeta, feedforward)",
+                description: "longitudinal LQR-servo on airspeed and altitude (1.76-1.82, Bryson's rule) about the trim, designed at start-up from the trim linearisation, the reference through the integrators (feedforward = true adds it to the state error); lateral by the quaternion law",
+                params: LQR_PARAMS,
                 inputs: vec![port("state", "state", false), port("sensors", "sensors", false), port("guidance_sp", "guidance_sp", false)],
                 outputs: vec![port("actuators", "actuators", true)],
             },
@@ -78,7 +410,8 @@ pub fn kinds() -> Vec<(KindInfo, Builder)> {
         (
             KindInfo {
                 name: "fw.lqg",
-                description: "LQG (1.90-1.94): the fw.lqr regulator on a Kalman estimate from the sensor sample alone (airspeed, baro altitude, pitch rate; attitude for the lateral law from gyro, accelerometer and magnetometer); the optional input truth (topic state) only books the estimation error (params: those of fw.lqr, plus sigma_w, sigma_va, sigma_h, sigma_q, kp_att, ki_att)",
+                description: "LQG (1.90-1.94): the fw.lqr regulator on a Kalman estimate from the sensor sample alone (airspeed, baro altitude, pitch rate; attitude for the lateral law from gyro, accelerometer and magnetometer); the optional input truth (topic state) only books the estimation error",
+                params: LQG_PARAMS,
                 inputs: vec![PortDecl { optional: true, ..port("truth", "state", false) }, port("sensors", "sensors", false), port("guidance_sp", "guidance_sp", false)],
                 outputs: vec![port("actuators", "actuators", true)],
             },
@@ -87,7 +420,8 @@ pub fn kinds() -> Vec<(KindInfo, Builder)> {
         (
             KindInfo {
                 name: "fw.hinf-attitude",
-                description: "fw.attitude with the pitch channel on an H-infinity mixed-sensitivity controller (Figure 1.14) designed at start-up on theta / delta_e of the trim linearisation (params: vehicle, va_trim, ws_m, ws_wb, ws_a, wu, wn_roll, wn_yaw, zeta)",
+                description: "fw.attitude with the pitch channel on an H-infinity mixed-sensitivity controller (Figure 1.14) designed at start-up on theta / delta_e of the trim linearisation",
+                params: HINF_PARAMS,
                 inputs: vec![port("state", "state", false), port("sensors", "sensors", false), port("attitude_sp", "attitude_sp", false)],
                 outputs: vec![port("actuators", "actuators", true)],
             },
@@ -97,7 +431,7 @@ pub fn kinds() -> Vec<(KindInfo, Builder)> {
 }
 
 fn airplane(ctx: &NodeContext) -> Result<(Vehicle, FixedWing), NodeError> {
-    let name: String = ctx.param("vehicle", "aerosonde".to_string())?;
+    let name: String = ctx.param("vehicle")?;
     let v = Vehicle::load(&name).map_err(|e| perr(ctx, "vehicle", e.to_string()))?;
     match &v {
         Vehicle::FixedWing(f) => {
@@ -187,69 +521,39 @@ pub struct GuidanceNode {
 }
 
 fn build_guidance(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
-    ctx.known_params(&[
-        "waypoints",
-        "circle_center",
-        "radius_m",
-        "clockwise",
-        "l1_m",
-        "bank_max_deg",
-        "airspeed",
-        "altitude_m",
-        "steps",
-        "fillet_m",
-        "l1_period_s",
-        "l1_damping",
-    ])?;
     // Optional reference steps: [t_s, d_airspeed, d_altitude] each.
-    let steps: Vec<[f64; 3]> = ctx.param("steps", vec![])?;
-    if steps.len() > 4 {
-        return Err(perr(ctx, "steps", "at most 4 steps".into()));
-    }
+    let steps: Vec<[f64; 3]> = ctx.param("steps")?;
     let mut st = [[f64::INFINITY, 0.0, 0.0]; 4];
     st[..steps.len()].copy_from_slice(&steps);
-    let wps: Vec<[f64; 2]> = ctx.param("waypoints", vec![])?;
-    if wps.len() > MAX_WP {
-        return Err(perr(
-            ctx,
-            "waypoints",
-            format!("at most {MAX_WP} waypoints"),
-        ));
-    }
+    let wps: Vec<[f64; 2]> = ctx.param("waypoints")?;
     let mut w = [DVec2::ZERO; MAX_WP];
     for (i, p) in wps.iter().enumerate() {
         w[i] = DVec2::from_array(*p);
     }
-    let radius: f64 = ctx.param("radius_m", 300.0)?;
-    let airspeed: f64 = ctx.param("airspeed", 25.0)?;
-    let bank_max = ctx.param::<f64>("bank_max_deg", 15.0)?.to_radians();
-    if !(bank_max > 0.0 && bank_max < 80f64.to_radians()) {
-        return Err(perr(
-            ctx,
-            "bank_max_deg",
-            format!("{} deg: use 0 < bank_max_deg < 80", bank_max.to_degrees()),
-        ));
-    }
+    let radius: f64 = ctx.param("radius_m")?;
+    let airspeed: f64 = ctx.param("airspeed")?;
+    let bank_max = ctx.param::<f64>("bank_max_deg")?.to_radians();
     // L1 from the response the user asks for (1.109), or given directly.
-    let l1 = match ctx.lp.params.get("l1_period_s") {
-        Some(_) => {
-            if ctx.lp.params.contains_key("l1_m") {
+    let l1 = if ctx.has_param("l1_period_s") {
+        {
+            if ctx.has_param("l1_m") {
                 return Err(perr(
                     ctx,
                     "l1_period_s",
                     "give either l1_m or l1_period_s (with l1_damping), not both".into(),
                 ));
             }
-            let period: f64 = ctx.param("l1_period_s", 20.0)?;
-            let zeta: f64 = ctx.param("l1_damping", std::f64::consts::FRAC_1_SQRT_2)?;
+            let period: f64 = ctx.param("l1_period_s")?;
+            let zeta: f64 = ctx.param("l1_damping")?;
             L1::design(airspeed, period, zeta, bank_max).map_err(|e| perr(ctx, "l1_period_s", e))?
         }
-        None => {
-            if ctx.lp.params.contains_key("l1_damping") {
+    } else {
+        {
+            if ctx.has_param("l1_damping") {
                 return Err(perr(ctx, "l1_damping", "l1_damping goes with l1_period_s; with l1_m the chapter's law has damping 0.707".into()));
             }
             L1 {
-                l1: ctx.param("l1_m", 100.0)?,
+                l1: ctx.param("l1_m")?,
                 k: 2.0,
                 bank_max,
                 g: 9.81,
@@ -266,7 +570,7 @@ fn build_guidance(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
             .sum::<f64>()
             .max(0.0);
     let r_min = l1.min_radius(v_max);
-    let fillet_m: f64 = ctx.param("fillet_m", 0.0)?;
+    let fillet_m: f64 = ctx.param("fillet_m")?;
     if fillet_m > 0.0 && fillet_m < r_min {
         return Err(perr(ctx, "fillet_m", format!("{fillet_m} m: below the smallest radius the bank limit allows at {v_max} m/s, V^2 / (g tan(bank_max)) = {r_min:.1} m; use a radius of at least that or raise bank_max_deg")));
     }
@@ -292,12 +596,6 @@ fn build_guidance(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
                 ));
             }
         }
-    } else if fillet_m < 0.0 {
-        return Err(perr(
-            ctx,
-            "fillet_m",
-            format!("{fillet_m}: must be >= 0 (0 = sharp corners)"),
-        ));
     }
     if !(l1_m > 0.0 && l1_m < 2.0 * radius) {
         return Err(perr(
@@ -314,11 +612,11 @@ fn build_guidance(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
         wps: w,
         n: wps.len(),
         seg: 0,
-        center: DVec2::from_array(ctx.param("circle_center", [0.0, 0.0])?),
+        center: DVec2::from_array(ctx.param("circle_center")?),
         radius,
-        cw: ctx.param("clockwise", true)?,
+        cw: ctx.param("clockwise")?,
         airspeed,
-        altitude: ctx.param("altitude_m", 100.0)?,
+        altitude: ctx.param("altitude_m")?,
         state: ctx.input("state")?,
         out: ctx.output("guidance_sp")?,
         on_circle: wps.len() < 2,
@@ -447,8 +745,8 @@ impl ThrottlePi {
     fn new(ctx: &NodeContext, trim: f64) -> Result<Self, NodeError> {
         Ok(Self {
             trim,
-            kp: ctx.param("kp_v", 0.08)?,
-            ki: ctx.param("ki_v", 0.02)?,
+            kp: ctx.param("kp_v")?,
+            ki: ctx.param("ki_v")?,
             integral: 0.0,
         })
     }
@@ -504,37 +802,25 @@ pub struct AutopilotNode {
 const FW_FAILSAFE_BANK_DEG: f64 = 10.0;
 
 fn build_autopilot(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
-    ctx.known_params(&[
-        "vehicle",
-        "va_trim",
-        "kp_h",
-        "ki_h",
-        "kd_h",
-        "kp_v",
-        "ki_v",
-        "pitch_min_deg",
-        "pitch_max_deg",
-        "lift_ff",
-    ])?;
     let (v, fw) = airplane(ctx)?;
-    let t = trim(&v, &TrimRequest::level(ctx.param("va_trim", 25.0)?))
+    let t = trim(&v, &TrimRequest::level(ctx.param("va_trim")?))
         .map_err(|e| perr(ctx, "va_trim", e.to_string()))?;
     let a = &fw.p.aero;
     Ok(Box::new(AutopilotNode {
         theta_trim: t.theta,
         va_trim: t.va,
-        turn_ff: ctx.param("lift_ff", true)?.then_some((
+        turn_ff: ctx.param::<bool>("lift_ff")?.then_some((
             fw.mass.m * fw.p.mass.g,
             a.s,
             a.rho,
             a.c_l_alpha,
         )),
         throttle: ThrottlePi::new(ctx, t.input[3])?,
-        kp_h: ctx.param("kp_h", 0.02)?,
-        ki_h: ctx.param("ki_h", 0.002)?,
-        kd_h: ctx.param("kd_h", 0.03)?,
-        pitch_min: ctx.param::<f64>("pitch_min_deg", -15.0)?.to_radians(),
-        pitch_max: ctx.param::<f64>("pitch_max_deg", 20.0)?.to_radians(),
+        kp_h: ctx.param("kp_h")?,
+        ki_h: ctx.param("ki_h")?,
+        kd_h: ctx.param("kd_h")?,
+        pitch_min: ctx.param::<f64>("pitch_min_deg")?.to_radians(),
+        pitch_max: ctx.param::<f64>("pitch_max_deg")?.to_radians(),
         i_h: 0.0,
         dt: 1.0 / ctx.lp.rate_hz as f64,
         state: ctx.input("state")?,
@@ -632,41 +918,24 @@ pub struct FwVelocityNode {
 }
 
 fn build_fw_velocity(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
-    ctx.known_params(&[
-        "vehicle",
-        "va_trim",
-        "kp_vy",
-        "ki_vy",
-        "kp_vz",
-        "ki_vz",
-        "kp_vr",
-        "ki_vr",
-        "kp_z",
-        "kv_z",
-        "bank_max_deg",
-        "pitch_min_deg",
-        "pitch_max_deg",
-        "kp_v",
-        "ki_v",
-    ])?;
     let (v, _) = airplane(ctx)?;
-    let t = trim(&v, &TrimRequest::level(ctx.param("va_trim", 25.0)?))
+    let t = trim(&v, &TrimRequest::level(ctx.param("va_trim")?))
         .map_err(|e| perr(ctx, "va_trim", e.to_string()))?;
     let g = AirplaneGains {
-        kp_vy: ctx.param("kp_vy", 0.042)?,
+        kp_vy: ctx.param("kp_vy")?,
         // No integrator on the lateral error by default: with pure pursuit it would pull the
         // velocity onto the L1 point (a smaller circle).
-        ki_vy: ctx.param("ki_vy", 0.0)?,
-        kp_vz: ctx.param("kp_vz", 0.03)?,
-        ki_vz: ctx.param("ki_vz", 0.01)?,
-        kp_vr: ctx.param("kp_vr", 0.0)?,
-        ki_vr: ctx.param("ki_vr", 0.0)?,
-        kp_z: ctx.param("kp_z", 0.0)?,
-        kv_z: ctx.param("kv_z", 0.0)?,
+        ki_vy: ctx.param("ki_vy")?,
+        kp_vz: ctx.param("kp_vz")?,
+        ki_vz: ctx.param("ki_vz")?,
+        kp_vr: ctx.param("kp_vr")?,
+        ki_vr: ctx.param("ki_vr")?,
+        kp_z: ctx.param("kp_z")?,
+        kv_z: ctx.param("kv_z")?,
         // Relative to the trim pitch, which the node adds.
-        pitch_min: ctx.param::<f64>("pitch_min_deg", -15.0)?.to_radians() - t.theta,
-        pitch_max: ctx.param::<f64>("pitch_max_deg", 20.0)?.to_radians() - t.theta,
-        bank_max: ctx.param::<f64>("bank_max_deg", 25.0)?.to_radians(),
+        pitch_min: ctx.param::<f64>("pitch_min_deg")?.to_radians() - t.theta,
+        pitch_max: ctx.param::<f64>("pitch_max_deg")?.to_radians() - t.theta,
+        bank_max: ctx.param::<f64>("bank_max_deg")?.to_radians(),
         i_limit: 50.0,
     };
     Ok(Box::new(FwVelocityNode {
@@ -785,30 +1054,17 @@ fn decayed_setpoint(
     sp
 }
 
-/// A positive, finite parameter.
-fn positive(ctx: &NodeContext, key: &str, default: f64) -> Result<f64, NodeError> {
-    let v: f64 = ctx.param(key, default)?;
-    if v.is_finite() && v > 0.0 {
-        Ok(v)
-    } else {
-        Err(perr(ctx, key, format!("{v} must be a positive number")))
-    }
-}
-
 fn build_attitude(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
-    ctx.known_params(&[
-        "vehicle", "va_trim", "wn_roll", "wn_pitch", "wn_yaw", "zeta", "ki", "decay_s",
-    ])?;
     let (v, fw) = airplane(ctx)?;
-    let t = trim(&v, &TrimRequest::level(ctx.param("va_trim", 25.0)?))
+    let t = trim(&v, &TrimRequest::level(ctx.param("va_trim")?))
         .map_err(|e| perr(ctx, "va_trim", e.to_string()))?;
     let wn = DVec3::new(
-        ctx.param("wn_roll", 8.0)?,
-        ctx.param("wn_pitch", 8.0)?,
-        ctx.param("wn_yaw", 4.0)?,
+        ctx.param("wn_roll")?,
+        ctx.param("wn_pitch")?,
+        ctx.param("wn_yaw")?,
     );
-    let zeta: f64 = ctx.param("zeta", 0.8)?;
-    let ki: f64 = ctx.param("ki", 1.0)?;
+    let zeta: f64 = ctx.param("zeta")?;
+    let ki: f64 = ctx.param("ki")?;
     Ok(Box::new(FwAttitudeNode {
         law: Attitude::tuned(AttitudeLaw::Angle, wn, zeta, DVec3::splat(200.0)),
         ki: wn * wn * ki,
@@ -823,7 +1079,7 @@ fn build_attitude(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
         saturations: 0,
         trim_theta: t.theta,
         trim_throttle: t.input[3],
-        decay_s: positive(ctx, "decay_s", 1.0)?,
+        decay_s: ctx.param("decay_s")?,
         failsafe_releases: 0,
     }))
 }
@@ -988,35 +1244,14 @@ fn servo_model(
 fn build_servo(ctx: &mut NodeContext, lqg: bool) -> Result<Box<dyn Loop>, NodeError> {
     use flightloop_loops::design::lqr::{bryson, lqr_servo};
     use nalgebra::{DMatrix, SMatrix, Vector2};
-    let mut known = vec![
-        "vehicle",
-        "va_trim",
-        "x_max",
-        "xi_max",
-        "u_max",
-        "rho",
-        "wn_roll",
-        "wn_yaw",
-        "zeta",
-        "feedforward",
-    ];
-    if lqg {
-        known.extend([
-            "sigma_w", "sigma_va", "sigma_h", "sigma_q", "kp_att", "ki_att",
-        ]);
-    }
-    ctx.known_params(&known)?;
     let (v, fw) = airplane(ctx)?;
-    let va: f64 = ctx.param("va_trim", 25.0)?;
+    let va: f64 = ctx.param("va_trim")?;
     let (t, a, b) = servo_model(ctx, &v, va)?;
     let cy = DMatrix::from_row_slice(2, 5, &[1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]);
-    let x_max: Vec<f64> = ctx.param("x_max", vec![2.0, 0.1, 0.5, 0.2, 5.0])?;
-    let xi_max: Vec<f64> = ctx.param("xi_max", vec![5.0, 20.0])?;
-    let u_max: Vec<f64> = ctx.param("u_max", vec![0.3, 0.15])?;
-    let rho: f64 = ctx.param("rho", 1.0)?;
-    if x_max.len() != 5 || xi_max.len() != 2 || u_max.len() != 2 {
-        return Err(perr(ctx, "x_max", "give x_max for (u, alpha, q, theta, h), xi_max for the 2 integrators, u_max for (delta_t, delta_e)".into()));
-    }
+    let x_max: Vec<f64> = ctx.param("x_max")?;
+    let xi_max: Vec<f64> = ctx.param("xi_max")?;
+    let u_max: Vec<f64> = ctx.param("u_max")?;
+    let rho: f64 = ctx.param("rho")?;
     let all: Vec<f64> = x_max.iter().chain(&xi_max).copied().collect();
     let (q, r) =
         bryson(&all, &u_max, None, None, rho).map_err(|e| perr(ctx, "x_max", e.to_string()))?;
@@ -1032,16 +1267,16 @@ fn build_servo(ctx: &mut NodeContext, lqg: bool) -> Result<Box<dyn Loop>, NodeEr
         u_trim: Vector2::new(t.input[3], t.input[0]),
         u_min: Vector2::new(0.0, -m),
         u_max: Vector2::new(1.0, m),
-        feedforward: ctx.param("feedforward", false)?,
+        feedforward: ctx.param("feedforward")?,
     };
     let lqg = if lqg {
         Some(design_lqg(ctx, &a, &b, (&k, &ki), &reg.poles)?)
     } else {
         None
     };
-    let wn_roll: f64 = ctx.param("wn_roll", 8.0)?;
-    let wn_yaw: f64 = ctx.param("wn_yaw", 4.0)?;
-    let zeta: f64 = ctx.param("zeta", 0.8)?;
+    let wn_roll: f64 = ctx.param("wn_roll")?;
+    let wn_yaw: f64 = ctx.param("wn_yaw")?;
+    let zeta: f64 = ctx.param("zeta")?;
     let wn = DVec3::new(wn_roll, 0.0, wn_yaw);
     let state = if lqg.is_some() {
         ctx.input_opt("truth")?
@@ -1092,11 +1327,11 @@ fn design_lqg(
     // Process noise 0.2 on every state (model error and gusts): the slowest estimator pole decays 3.4x as fast
     // as the slowest regulator pole (the chapter's "about 2x"), input peak sensitivity
     // 1.31; at 0.05 the estimator was barely faster than the regulator (1.05x).
-    let sw: f64 = ctx.param("sigma_w", 0.2)?;
+    let sw: f64 = ctx.param("sigma_w")?;
     let rn = DMatrix::from_diagonal(&nalgebra::DVector::from_vec(vec![
-        ctx.param::<f64>("sigma_va", 0.2)?.powi(2),
-        ctx.param::<f64>("sigma_h", 0.3)?.powi(2),
-        ctx.param::<f64>("sigma_q", 0.01)?.powi(2),
+        ctx.param::<f64>("sigma_va")?.powi(2),
+        ctx.param::<f64>("sigma_h")?.powi(2),
+        ctx.param::<f64>("sigma_q")?.powi(2),
     ]));
     let g = DMatrix::<f64>::identity(5, 5);
     let qn = DMatrix::<f64>::identity(5, 5) * (sw * sw);
@@ -1134,8 +1369,8 @@ fn design_lqg(
             xh: nalgebra::SVector::zeros(),
         },
         att: AttitudeFilter::new(
-            ctx.param("kp_att", 2.0)?,
-            ctx.param("ki_att", 0.5)?,
+            ctx.param("kp_att")?,
+            ctx.param("ki_att")?,
             60f64.to_radians(),
         ),
         aligned: false,
@@ -1359,11 +1594,8 @@ fn build_hinf(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
     use flightloop_loops::design::analysis::Tf;
     use flightloop_loops::design::c2d::{c2d, Method};
     use flightloop_loops::design::hinfsyn::{hinfsyn, mixsyn_plant};
-    ctx.known_params(&[
-        "vehicle", "va_trim", "ws_m", "ws_wb", "ws_a", "wu", "wn_roll", "wn_yaw", "zeta",
-    ])?;
     let (v, fw) = airplane(ctx)?;
-    let va: f64 = ctx.param("va_trim", 25.0)?;
+    let va: f64 = ctx.param("va_trim")?;
     let t = trim(&v, &TrimRequest::level(va)).map_err(|e| perr(ctx, "va_trim", e.to_string()))?;
     let lin = flightloop_plant::linear::linearize(&v, &t);
     let tfs = flightloop_plant::linear::transfer_functions(&lin.longitudinal)
@@ -1381,15 +1613,11 @@ fn build_hinf(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
     let g =
         Tf::new(g.num.clone(), g.den.clone()).map_err(|e| perr(ctx, "vehicle", e.to_string()))?;
     // W_s = (s / M + w_B) / (s + w_B A) (1.95-1.100), W_u constant.
-    let (m, wb, a) = (
-        ctx.param("ws_m", 1.5)?,
-        ctx.param("ws_wb", 5.0)?,
-        ctx.param("ws_a", 1e-3)?,
-    );
+    let (m, wb, a): (f64, f64, f64) = (ctx.param("ws_m")?, ctx.param("ws_wb")?, ctx.param("ws_a")?);
     let ws = Tf::new(vec![1.0 / m, wb], vec![1.0, wb * a])
         .map_err(|e| perr(ctx, "ws_m", e.to_string()))?;
-    let wu = Tf::new(vec![ctx.param("wu", 0.5)?], vec![1.0])
-        .map_err(|e| perr(ctx, "wu", e.to_string()))?;
+    let wu =
+        Tf::new(vec![ctx.param("wu")?], vec![1.0]).map_err(|e| perr(ctx, "wu", e.to_string()))?;
     let p = mixsyn_plant(&g, &ws, &wu).map_err(|e| perr(ctx, "ws_m", e.to_string()))?;
     let h = hinfsyn(&p, 1e-5, 0.05)
         .map_err(|e| perr(ctx, "ws_m", format!("H-infinity synthesis failed: {e}")))?;
@@ -1413,8 +1641,8 @@ fn build_hinf(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
         bd[i] = kd.b[(i, 0)];
         cd[i] = kd.c[(0, i)];
     }
-    let wn = DVec3::new(ctx.param("wn_roll", 8.0)?, 0.0, ctx.param("wn_yaw", 4.0)?);
-    let zeta: f64 = ctx.param("zeta", 0.8)?;
+    let wn = DVec3::new(ctx.param("wn_roll")?, 0.0, ctx.param("wn_yaw")?);
+    let zeta: f64 = ctx.param("zeta")?;
     Ok(Box::new(HinfNode {
         ad,
         bd,

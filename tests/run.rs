@@ -278,7 +278,15 @@ fn odd_and_impossible_loop_sets_are_refused_or_warned_about() {
     // A parameter of the wrong type is refused by check, before any process.
     check_fails_with(
         &prod("params = { work_us = \"fifty\" }\n"),
-        &["loop \"p\".params.work_us: invalid type: string \"fifty\", expected f64"],
+        &["loop[0] \"p\".params.work_us: \"fifty\" is not a number; give a number (0 <= work_us <= 1e6)"],
+    );
+    // Values outside the kind's declared range, and unknown words, are refused by name.
+    check_fails_with(
+        &prod("params = { work_us = 2e6, fail_at_release = -1 }\n"),
+        &[
+            "loop[0] \"p\".params.work_us: 2000000.0 us is out of range; give 0 <= work_us <= 1e6 us",
+            "loop[0] \"p\".params.fail_at_release: -1 is out of range; give an integer 0 <= fail_at_release <=",
+        ],
     );
     // Data-triggered loops that only wake each other.
     let ring = format!(
@@ -375,7 +383,7 @@ fn a_bad_loop_parameter_fails_the_loop_with_its_name() {
     ]);
     assert_eq!(out.status.code(), Some(2));
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.contains("loop \"p\".params.wrk_us: kind \"synthetic.producer\" has no such parameter; it takes: work_us, fail_at_release"), "{err}");
+    assert!(err.contains("loop[0] \"p\".params.wrk_us: kind \"synthetic.producer\" has no such parameter; it takes: work_us, fail_at_release"), "{err}");
     assert!(
         !runs.exists(),
         "a run directory was created for a refused loop set"
@@ -1834,13 +1842,35 @@ fn loop_params_are_judged_by_check_before_any_process_starts() {
     ))
     .unwrap();
     check_fails_with(
-        &turn
-            .replace("lift_ff = true", "lift_ff = true, kp_h = \"fifty\"")
-            .replace("radius_m = 175.0", "radius_m = 120.0"),
-        &[
-            "loop \"autopilot\".params.kp_h: invalid type: string \"fifty\"",
-            "loop \"guidance\".params.radius_m: 120 m: below the smallest radius the bank limit allows at 25 m/s, V^2 / (g tan(bank_max)) = 136.6 m",
-        ],
+        &turn.replace("lift_ff = true", "lift_ff = true, kp_h = \"fifty\""),
+        &["\"autopilot\".params.kp_h: \"fifty\" is not a number; give a number (0 <= kp_h <= 10)"],
+    );
+    check_fails_with(
+        &turn.replace("radius_m = 175.0", "radius_m = 120.0"),
+        &["loop \"guidance\".params.radius_m: 120 m: below the smallest radius the bank limit allows at 25 m/s, V^2 / (g tan(bank_max)) = 136.6 m"],
+    );
+    // The declared ranges and shapes: a bank limit past 80 deg, too many waypoints, a
+    // Bryson vector of the wrong length, a turbulence word the plant does not know.
+    check_fails_with(
+        &turn.replace("bank_max_deg = 25.0", "bank_max_deg = 90.0"),
+        &["\"guidance\".params.bank_max_deg: 90.0 deg is out of range; give 0 < bank_max_deg <= 80 deg"],
+    );
+    let many: Vec<String> = (0..17).map(|i| format!("[{}.0, 0.0]", 100 * i)).collect();
+    check_fails_with(
+        &turn.replace(
+            "waypoints = []",
+            &format!("waypoints = [{}]", many.join(", ")),
+        ),
+        &["\"guidance\".params.waypoints: 17 points: give at most 16"],
+    );
+    let quad = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/configs/quadrotor.toml"
+    ))
+    .unwrap();
+    check_fails_with(
+        &quad.replace("law = \"angle\"", "law = \"quat\""),
+        &["\"attitude\".params.law: \"quat\" is not one of: angle, sign, half"],
     );
     check_fails_with(
         &turn.replace(
@@ -1855,7 +1885,7 @@ fn loop_params_are_judged_by_check_before_any_process_starts() {
     );
     check_fails_with(
         &turn.replace("lift_ff = true", "lift_ff = true, kp_x = 1.0"),
-        &["loop \"autopilot\".params.kp_x: kind \"fw.autopilot\" has no such parameter"],
+        &["\"autopilot\".params.kp_x: kind \"fw.autopilot\" has no such parameter"],
     );
 }
 

@@ -20,6 +20,7 @@ use flightloop_runtime::config::{KindInfo, PortDecl};
 use flightloop_runtime::lockstep;
 use flightloop_runtime::msg::{ActuatorCommand, MsgInfo, Sensors, VehicleState, FLAG_VALID};
 use flightloop_runtime::node::{Builder, Loop, NodeContext, NodeError};
+use flightloop_runtime::param::{ParamSpec, ParamType, Range};
 use flightloop_runtime::periodic::Release;
 use flightloop_runtime::stats::new_histogram;
 
@@ -29,12 +30,115 @@ use crate::trim::{trim, TrimRequest};
 use crate::vehicle::{ActuatorFaults, Vehicle, N_IN};
 use crate::wind::{Dryden, WindModel};
 
+const VEHICLE: ParamSpec = ParamSpec::of(
+    "vehicle",
+    ParamType::Text,
+    "",
+    "\"x500\"",
+    "built-in vehicle (x500, aerosonde) or the path of a vehicle TOML file",
+);
+
+const VA: ParamSpec = ParamSpec::real(
+    "va",
+    Range::closed(0.0, 200.0),
+    "m/s",
+    "",
+    "trim airspeed (default 25 for a fixed-wing, 0 (hover) for a quadrotor)",
+);
+
+const PLANT_PARAMS: &[ParamSpec] = &[
+    VEHICLE,
+    ParamSpec::of(
+        "sensors",
+        ParamType::Choice(&["noisy", "ideal"]),
+        "",
+        "\"noisy\"",
+        "sensor model: noise and biases, or the true values",
+    ),
+    ParamSpec::of(
+        "seed",
+        ParamType::Int {
+            lo: 0,
+            hi: i64::MAX,
+        },
+        "",
+        "1",
+        "seed of the wind and sensor noise",
+    ),
+    ParamSpec::of(
+        "wind_ned",
+        ParamType::Vector {
+            len: 3,
+            range: Range::closed(-100.0, 100.0),
+        },
+        "m/s",
+        "[0.0, 0.0, 0.0]",
+        "steady wind, north-east-down",
+    ),
+    ParamSpec::of(
+        "turbulence",
+        ParamType::Choice(&["none", "light", "moderate"]),
+        "",
+        "\"none\"",
+        "Dryden turbulence (MIL-F-8785C intensities)",
+    ),
+    ParamSpec::real(
+        "hold_ms",
+        Range::closed(0.0, 1e6),
+        "ms",
+        "100.0",
+        "how long the last good command is held before the failsafe inputs engage",
+    ),
+    ParamSpec::of(
+        "substeps",
+        ParamType::Int { lo: 1, hi: 100 },
+        "",
+        "1",
+        "RK4 steps per release",
+    ),
+    VA,
+    ParamSpec::real(
+        "altitude_m",
+        Range::closed(-500.0, 20_000.0),
+        "m",
+        "",
+        "start altitude (default 100 for a fixed-wing, 0 for a quadrotor)",
+    ),
+];
+
+const TRIM_HOLD_PARAMS: &[ParamSpec] = &[
+    VEHICLE,
+    VA,
+    ParamSpec::real(
+        "alt_m",
+        Range::closed(-500.0, 20_000.0),
+        "m",
+        "0.0",
+        "altitude the PD holds",
+    ),
+    ParamSpec::real(
+        "kp_alt",
+        Range::closed(0.0, 100.0),
+        "1/m",
+        "0.0",
+        "altitude PD proportional gain (0: hold the trim inputs only)",
+    ),
+    ParamSpec::real(
+        "kd_alt",
+        Range::closed(0.0, 100.0),
+        "s/m",
+        "0.0",
+        "altitude PD derivative gain",
+    ),
+];
+
 /// The plant kind and its builder.
 pub fn kinds() -> Vec<(KindInfo, Builder)> {
     vec![(
         KindInfo {
             name: "plant",
-            description: "6-DOF vehicle (params: vehicle, sensors, seed, wind_ned, turbulence, hold_ms, substeps, va, altitude_m)",
+            description: "6-DOF vehicle: integrates the nonlinear equations of motion (RK4) and publishes the true state and the sensors",
+            params: PLANT_PARAMS,
             inputs: vec![PortDecl {
                 port: "actuators",
                 default_topic: "actuators",
@@ -66,7 +170,8 @@ pub fn kinds() -> Vec<(KindInfo, Builder)> {
     ), (
         KindInfo {
             name: "trim-hold",
-            description: "commands the trim inputs plus an optional altitude PD, one command per fresh state (params: vehicle, va, alt_m, kp_alt, kd_alt)",
+            description: "commands the trim inputs plus an optional altitude PD, one command per fresh state",
+            params: TRIM_HOLD_PARAMS,
             inputs: vec![PortDecl {
                 port: "state",
                 default_topic: "state",
@@ -101,10 +206,9 @@ pub struct TrimHold {
 }
 
 fn build_trim_hold(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
-    ctx.known_params(&["vehicle", "va", "alt_m", "kp_alt", "kd_alt"])?;
-    let name: String = ctx.param("vehicle", "x500".to_string())?;
+    let name: String = ctx.param("vehicle")?;
     let vehicle = Vehicle::load(&name).map_err(|e| param_err(ctx, "vehicle", e.to_string()))?;
-    let va: f64 = ctx.param(
+    let va: f64 = ctx.param_or(
         "va",
         if matches!(vehicle, Vehicle::FixedWing(_)) {
             25.0
@@ -117,9 +221,9 @@ fn build_trim_hold(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
     Ok(Box::new(TrimHold {
         input: t.input,
         quad: matches!(vehicle, Vehicle::Quadrotor(_)),
-        alt_m: ctx.param("alt_m", 0.0)?,
-        kp: ctx.param("kp_alt", 0.0)?,
-        kd: ctx.param("kd_alt", 0.0)?,
+        alt_m: ctx.param("alt_m")?,
+        kp: ctx.param("kp_alt")?,
+        kd: ctx.param("kd_alt")?,
         state_in: ctx.input("state")?,
         out: ctx.output("actuators")?,
     }))
@@ -194,59 +298,28 @@ fn param_err(ctx: &NodeContext, field: &str, what: String) -> NodeError {
 }
 
 fn build(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
-    ctx.known_params(&[
-        "vehicle",
-        "sensors",
-        "seed",
-        "wind_ned",
-        "turbulence",
-        "hold_ms",
-        "substeps",
-        "va",
-        "altitude_m",
-    ])?;
-    let name: String = ctx.param("vehicle", "x500".to_string())?;
+    let name: String = ctx.param("vehicle")?;
     let vehicle = Vehicle::load(&name).map_err(|e| param_err(ctx, "vehicle", e.to_string()))?;
-    let seed: u64 = ctx.param("seed", 1)?;
-    let wind_ned: [f64; 3] = ctx.param("wind_ned", [0.0; 3])?;
-    let turbulence = match ctx.param("turbulence", "none".to_string())?.as_str() {
-        "none" => Dryden::NONE,
+    let seed: u64 = ctx.param("seed")?;
+    let wind_ned: [f64; 3] = ctx.param("wind_ned")?;
+    // The table admits only the words matched here.
+    let turbulence = match ctx.param::<String>("turbulence")?.as_str() {
         "light" => Dryden::LIGHT,
         "moderate" => Dryden::MODERATE,
-        other => {
-            return Err(param_err(
-                ctx,
-                "turbulence",
-                format!("{other:?}: use \"none\", \"light\" or \"moderate\""),
-            ))
-        }
+        _ => Dryden::NONE,
     };
-    let sensors = match ctx.param("sensors", "noisy".to_string())?.as_str() {
+    let sensors = match ctx.param::<String>("sensors")?.as_str() {
         "ideal" => SensorParams {
             ideal: true,
             ..Default::default()
         },
-        "noisy" => SensorParams::default(),
-        other => {
-            return Err(param_err(
-                ctx,
-                "sensors",
-                format!("{other:?}: use \"ideal\" or \"noisy\""),
-            ))
-        }
+        _ => SensorParams::default(),
     };
-    let hold_ms: f64 = ctx.param("hold_ms", 100.0)?;
-    let substeps: usize = ctx.param("substeps", 1)?;
-    if substeps == 0 || substeps > 100 {
-        return Err(param_err(
-            ctx,
-            "substeps",
-            format!("{substeps} is outside 1..100"),
-        ));
-    }
+    let hold_ms: f64 = ctx.param("hold_ms")?;
+    let substeps: usize = ctx.param("substeps")?;
     let is_fw = matches!(vehicle, Vehicle::FixedWing(_));
-    let va: f64 = ctx.param("va", if is_fw { 25.0 } else { 0.0 })?;
-    let altitude: f64 = ctx.param("altitude_m", if is_fw { 100.0 } else { 0.0 })?;
+    let va: f64 = ctx.param_or("va", if is_fw { 25.0 } else { 0.0 })?;
+    let altitude: f64 = ctx.param_or("altitude_m", if is_fw { 100.0 } else { 0.0 })?;
     let t =
         trim(&vehicle, &TrimRequest::level(va)).map_err(|e| param_err(ctx, "va", e.to_string()))?;
     let mut x = t.state;

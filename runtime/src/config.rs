@@ -207,6 +207,8 @@ pub struct KindInfo {
     pub description: &'static str,
     pub inputs: Vec<PortDecl>,
     pub outputs: Vec<PortDecl>,
+    /// The parameters it takes (validated by `validate`, read by `NodeContext::param`).
+    pub params: &'static [crate::param::ParamSpec],
 }
 
 /// Problems of topic fault `f` against the run's topics: the topic exists and has a
@@ -472,6 +474,11 @@ pub fn validate(
             ));
         }
         let kind = kinds.iter().find(|k| k.name == lp.kind);
+        if let Some(k) = kind {
+            for e in crate::param::problems(k.name, k.params, &lp.params) {
+                p.push(format!("{at}.{e}"));
+            }
+        }
         if kind.is_none() {
             let known: Vec<&str> = kinds.iter().map(|k| k.name).collect();
             p.push(format!(
@@ -771,6 +778,7 @@ mod tests {
     fn kinds() -> Vec<KindInfo> {
         vec![
             KindInfo {
+                params: &[],
                 name: "src",
                 description: "",
                 inputs: vec![],
@@ -784,6 +792,7 @@ mod tests {
                 }],
             },
             KindInfo {
+                params: &[],
                 name: "cmd",
                 description: "",
                 inputs: vec![PortDecl {

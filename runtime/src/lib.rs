@@ -15,6 +15,7 @@ pub mod ledger;
 pub mod lockstep;
 pub mod msg;
 pub mod node;
+pub mod param;
 pub mod periodic;
 pub mod phase;
 pub mod report;

@@ -501,38 +501,82 @@ impl<'a> NodeContext<'a> {
         Ok(p)
     }
 
-    /// Parameter `key` of `[loop.params]`, or `default` when absent.
-    pub fn param<T: DeserializeOwned>(&self, key: &str, default: T) -> Result<T, NodeError> {
-        match self.lp.params.get(key) {
-            None => Ok(default),
-            Some(v) => v.clone().try_into().map_err(|e| NodeError::Param {
-                loop_name: self.lp.name.clone(),
-                field: key.to_string(),
-                what: format!("{e}"),
-            }),
+    /// Parameter `key` of `[loop.params]`, or its declared default when absent. `key` must
+    /// be declared in the kind's table with a default (`param_or` for one without).
+    pub fn param<T: DeserializeOwned>(&self, key: &str) -> Result<T, NodeError> {
+        match self.param_opt(key)? {
+            Some(v) => Ok(v),
+            None => {
+                let spec = self.spec(key)?;
+                let d = spec.default_value().ok_or_else(|| self.perr(key, format!(
+                    "kind {:?} declares no default for it (a bug in the kind: read it with param_or)",
+                    self.kind.name
+                )))?;
+                self.convert(key, d)
+            }
         }
     }
 
-    /// Refuses parameters the kind does not know (a typo must not pass silently).
-    pub fn known_params(&self, known: &[&str]) -> Result<(), NodeError> {
-        for k in self.lp.params.keys() {
-            if !known.contains(&k.as_str()) {
-                return Err(NodeError::Param {
-                    loop_name: self.lp.name.clone(),
-                    field: k.clone(),
-                    what: format!(
-                        "kind {:?} has no such parameter; it takes: {}",
-                        self.kind.name,
-                        if known.is_empty() {
-                            "none".to_string()
-                        } else {
-                            known.join(", ")
-                        }
-                    ),
-                });
+    /// Parameter `key`, or `default` when absent (for a default the table cannot state,
+    /// e.g. one that depends on the vehicle).
+    pub fn param_or<T: DeserializeOwned>(&self, key: &str, default: T) -> Result<T, NodeError> {
+        Ok(self.param_opt(key)?.unwrap_or(default))
+    }
+
+    /// Parameter `key` when the config gives it, checked against its declaration.
+    pub fn param_opt<T: DeserializeOwned>(&self, key: &str) -> Result<Option<T>, NodeError> {
+        let spec = self.spec(key)?;
+        match self.lp.params.get(key) {
+            None => Ok(None),
+            Some(v) => {
+                spec.check(v).map_err(|e| self.perr(key, e))?;
+                self.convert(key, v.clone()).map(Some)
             }
         }
-        Ok(())
+    }
+
+    /// Whether the config gives parameter `key`.
+    pub fn has_param(&self, key: &str) -> bool {
+        self.lp.params.contains_key(key)
+    }
+
+    fn spec(&self, key: &str) -> Result<&'static crate::param::ParamSpec, NodeError> {
+        self.kind.params.iter().find(|s| s.name == key).ok_or_else(|| {
+            self.perr(
+                key,
+                format!(
+                    "kind {:?} does not declare this parameter (a bug in the kind: add it to its table)",
+                    self.kind.name
+                ),
+            )
+        })
+    }
+
+    fn convert<T: DeserializeOwned>(&self, key: &str, v: toml::Value) -> Result<T, NodeError> {
+        v.try_into().map_err(|e| self.perr(key, format!("{e}")))
+    }
+
+    fn perr(&self, key: &str, what: String) -> NodeError {
+        NodeError::Param {
+            loop_name: self.lp.name.clone(),
+            field: key.to_string(),
+            what,
+        }
+    }
+
+    /// Refuses parameters the kind does not declare (a typo must not pass silently); the
+    /// config validator does the same, this guards a child started on an unchecked set.
+    pub fn known_params(&self) -> Result<(), NodeError> {
+        match crate::param::problems(self.kind.name, self.kind.params, &self.lp.params)
+            .into_iter()
+            .next()
+        {
+            None => Ok(()),
+            Some(p) => Err(NodeError::Setup {
+                loop_name: self.lp.name.clone(),
+                what: p,
+            }),
+        }
     }
 }
 
@@ -578,6 +622,7 @@ pub fn run_node(
     let mut ctx = NodeContext::new(&bus, resolved, lp, kind);
     ctx.fault_base_ns = ctx_base(resolved, spec);
     ctx.run_dir = Some(spec.run_dir.clone());
+    ctx.known_params()?;
     let mut law = build(&mut ctx)?;
     let mut stats_pub =
         bus.publisher::<LoopStatsSnapshot>(&stats_topic(&lp.name), Qos::latest())?;

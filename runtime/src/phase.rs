@@ -137,24 +137,28 @@ mod tests {
     fn an_auto_loop_is_released_after_its_fastest_producer_has_published() {
         let kinds = vec![
             KindInfo {
+                params: &[],
                 name: "src",
                 description: "",
                 inputs: vec![],
                 outputs: vec![decl("out", "fast")],
             },
             KindInfo {
+                params: &[],
                 name: "slow",
                 description: "",
                 inputs: vec![],
                 outputs: vec![decl("out", "slow")],
             },
             KindInfo {
+                params: &[],
                 name: "mid",
                 description: "",
                 inputs: vec![decl("a", "slow"), decl("b", "fast")],
                 outputs: vec![decl("out", "mid")],
             },
             KindInfo {
+                params: &[],
                 name: "last",
                 description: "",
                 inputs: vec![decl("a", "mid")],
@@ -227,6 +231,7 @@ mod tests {
     #[test]
     fn phase_accepts_only_auto_and_not_with_phase_us() {
         let kinds = vec![KindInfo {
+            params: &[],
             name: "src",
             description: "",
             inputs: vec![],

@@ -338,6 +338,7 @@ mod tests {
         use crate::report::{LoopReport, Report};
         use crate::stats::{new_histogram, Percentiles};
         let kinds = vec![KindInfo {
+            params: &[],
             name: "work",
             description: "",
             inputs: vec![],

@@ -17,11 +17,34 @@ use crate::clock::spin_for;
 use crate::config::{KindInfo, PortDecl};
 use crate::msg::Synthetic;
 use crate::node::{Builder, Loop, NodeContext, NodeError};
+use crate::param::{ParamSpec, ParamType, Range};
 use crate::periodic::Release;
 
 /// Queue depth of the relay's input: it must see every producer sample even when it is
 /// released at a fraction of the producer's rate or stalled by the host for a few periods.
 pub const RELAY_DEPTH: usize = 64;
+
+const WORK_US: ParamSpec = ParamSpec::real(
+    "work_us",
+    Range::closed(0.0, 1e6),
+    "us",
+    "20.0",
+    "busy work per release",
+);
+
+const PRODUCER_PARAMS: &[ParamSpec] = &[
+    WORK_US,
+    ParamSpec::of(
+        "fail_at_release",
+        ParamType::Int {
+            lo: 0,
+            hi: i64::MAX,
+        },
+        "",
+        "",
+        "fails its step at this release, to exercise a loop failing mid-run (absent: never)",
+    ),
+];
 
 fn port(port: &'static str, topic: &'static str, depth: usize) -> PortDecl {
     PortDecl {
@@ -40,28 +63,30 @@ pub fn kinds() -> Vec<(KindInfo, Builder)> {
         (
             KindInfo {
                 name: "synthetic.producer",
-                description: "publishes a sample every release (params: work_us; fail_at_release = N fails its step at release N, to exercise a loop failing mid-run)",
+                description: "publishes a sample every release",
                 inputs: vec![],
                 outputs: vec![port("out", "synth/a", 1)],
+                params: PRODUCER_PARAMS,
             },
             build_producer as Builder,
         ),
         (
             KindInfo {
                 name: "synthetic.relay",
-                description:
-                    "reads every input sample, publishes one per release (params: work_us)",
+                description: "reads every input sample, publishes one per release",
                 inputs: vec![port("in", "synth/a", RELAY_DEPTH)],
                 outputs: vec![port("out", "synth/b", 1)],
+                params: &[WORK_US],
             },
             build_relay as Builder,
         ),
         (
             KindInfo {
                 name: "synthetic.consumer",
-                description: "reads the newest input sample (params: work_us)",
+                description: "reads the newest input sample",
                 inputs: vec![port("in", "synth/b", 1)],
                 outputs: vec![],
+                params: &[WORK_US],
             },
             build_consumer as Builder,
         ),
@@ -69,19 +94,7 @@ pub fn kinds() -> Vec<(KindInfo, Builder)> {
 }
 
 fn work_ns(ctx: &NodeContext) -> Result<u64, NodeError> {
-    if ctx.kind.name == "synthetic.producer" {
-        ctx.known_params(&["work_us", "fail_at_release"])?;
-    } else {
-        ctx.known_params(&["work_us"])?;
-    }
-    let us: f64 = ctx.param("work_us", 20.0)?;
-    if !(0.0..=1e6).contains(&us) {
-        return Err(NodeError::Param {
-            loop_name: ctx.lp.name.clone(),
-            field: "work_us".into(),
-            what: format!("{us} is outside 0..1000000 us"),
-        });
-    }
+    let us: f64 = ctx.param("work_us")?;
     Ok((us * 1000.0) as u64)
 }
 
@@ -98,7 +111,7 @@ pub struct Producer {
 fn build_producer(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
     Ok(Box::new(Producer {
         work_ns: work_ns(ctx)?,
-        fail_at: ctx.param("fail_at_release", None)?,
+        fail_at: ctx.param_opt("fail_at_release")?,
         name: ctx.lp.name.clone(),
         out: ctx.output("out")?,
     }))

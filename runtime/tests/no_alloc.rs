@@ -5,7 +5,6 @@
 //! control topic, installed into idle slots, then acting on every sample and ledgered).
 
 use flightloop_runtime::alloc::{release_phase_counts, RtAllocator};
-use flightloop_runtime::bus::Qos;
 use flightloop_runtime::bus::{Publisher, Subscriber};
 use flightloop_runtime::clock::now_ns;
 use flightloop_runtime::config::{self, KindInfo, PortDecl};
@@ -133,6 +132,7 @@ fn build(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
 #[test]
 fn steady_state_releases_do_not_allocate() {
     let kind = KindInfo {
+        params: &[],
         name: "test.self",
         description: "",
         inputs: vec![
