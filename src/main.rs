@@ -104,11 +104,15 @@ enum Cmd {
         #[arg(long)]
         markdown: bool,
     },
-    /// Re-render the report of a run directory.
+    /// Re-render the report of a run directory; when the run has none (its supervisor was
+    /// killed), rebuild it from what the loops left, marked as recovered.
     Report {
         run_dir: PathBuf,
         #[arg(long)]
         json: bool,
+        /// Rebuild from the loops' files even when report.json exists.
+        #[arg(long)]
+        rebuild: bool,
     },
     /// Run one loop of a run (spawned by `run`; not for direct use).
     #[command(hide = true)]
@@ -610,8 +614,30 @@ fn real_main() -> Result<()> {
                 }
             }
         }
-        Cmd::Report { run_dir, json } => {
-            let rep = report::read(&run_dir)?;
+        Cmd::Report {
+            run_dir,
+            json,
+            rebuild,
+        } => {
+            let rep = if rebuild || !run_dir.join("report.json").exists() {
+                let (mut rep, resolved) =
+                    report::recover(&run_dir, &registry::infos(), rt::cpu_count())?;
+                // A killed supervisor leaves its own iceoryx2 node behind.
+                let (cleaned, _) = bus::cleanup_dead_nodes();
+                if cleaned > 0 {
+                    rep.notes.push(format!(
+                        "removed the shared memory of {cleaned} dead iceoryx2 nodes"
+                    ));
+                }
+                add_plots(&run_dir, &resolved, &mut rep)?;
+                eprintln!(
+                    "flightloop: rebuilt the report of {} from the loops' files (recovered)",
+                    run_dir.display()
+                );
+                rep
+            } else {
+                report::read(&run_dir)?
+            };
             if json {
                 println!("{}", serde_json::to_string_pretty(&rep)?);
             } else {

@@ -539,6 +539,149 @@ fn ctrl_c_stops_every_loop_and_stats_snapshots_flow_meanwhile() {
     assert_eq!(flightloop_runtime::bus::dead_node_count(), 0);
 }
 
+/// Whether process `pid` has ended (gone, or a zombie nobody reaped yet).
+fn ended(pid: u32) -> bool {
+    match std::fs::read_to_string(format!("/proc/{pid}/stat")) {
+        Err(_) => true,
+        Ok(s) => s
+            .rsplit_once(')')
+            .map(|(_, rest)| rest.trim_start().starts_with('Z'))
+            .unwrap_or(true),
+    }
+}
+
+#[test]
+fn a_run_survives_its_supervisor_and_report_rebuilds_it() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let runs = tmp("supkill");
+    let cfg = concat!(env!("CARGO_MANIFEST_DIR"), "/configs/synthetic.toml");
+    let mut child = Command::new(exe())
+        .args([
+            "run",
+            cfg,
+            "--duration",
+            "60",
+            "--runs-dir",
+            runs.to_str().unwrap(),
+        ])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let start = Instant::now();
+    let run_dir = loop {
+        if let Some(Ok(e)) = std::fs::read_dir(&runs).ok().and_then(|mut r| r.next()) {
+            if e.path().join("pids.json").exists() {
+                break e.path();
+            }
+        }
+        assert!(start.elapsed() < Duration::from_secs(20), "no pids.json");
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    // Past the 500 ms start-up: every loop is releasing.
+    std::thread::sleep(Duration::from_millis(1500));
+    let pids: Vec<(String, u32)> =
+        serde_json::from_str(&std::fs::read_to_string(run_dir.join("pids.json")).unwrap()).unwrap();
+    assert_eq!(pids.len(), 3);
+    child.kill().unwrap(); // SIGKILL: no cleanup, no report
+    child.wait().unwrap();
+    let killed = Instant::now();
+    // The loops stop on their own (PR_SET_PDEATHSIG, then their stop path): bounded well
+    // inside the 58 s the run had left, so they stopped because the supervisor died.
+    while !pids.iter().all(|(_, p)| ended(*p)) {
+        assert!(
+            killed.elapsed() < Duration::from_secs(20),
+            "loops still running 20 s after their supervisor was killed: {pids:?}"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert!(!run_dir.join("report.json").exists());
+    // `report` rebuilds what the loops left, marked as recovered, with the verdict withheld.
+    let out = run(&["report", run_dir.to_str().unwrap(), "--json"]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(String::from_utf8_lossy(&out.stderr).contains("rebuilt the report"));
+    let rep = report_of(&out);
+    assert!(rep.recovered && rep.interrupted && !rep.deadlines_met);
+    assert!(
+        rep.warnings.iter().any(|w| w.starts_with("recovered:")),
+        "{:?}",
+        rep.warnings
+    );
+    assert_eq!(rep.loops.len(), 3);
+    for l in &rep.loops {
+        assert!(
+            l.releases > 0,
+            "{}: no releases in the recovered summary",
+            l.name
+        );
+        // Every release of the grid is in its histograms (the .hlog was read back).
+        assert_eq!(l.response_ns.count, l.expected_releases, "{}", l.name);
+        assert_eq!(l.response_executed_ns.count, l.releases, "{}", l.name);
+    }
+    let written: Report =
+        serde_json::from_str(&std::fs::read_to_string(run_dir.join("report.json")).unwrap())
+            .unwrap();
+    assert_eq!(written, rep);
+    let md = std::fs::read_to_string(run_dir.join("report.md")).unwrap();
+    assert!(
+        md.contains("withheld: recovered after the supervisor died"),
+        "{md}"
+    );
+    // Nothing of the run is left in shared memory once `report` has cleaned up after it.
+    assert_eq!(flightloop_runtime::bus::dead_node_count(), 0);
+    // A report that exists is re-rendered as it is, not rebuilt.
+    let again = run(&["report", run_dir.to_str().unwrap(), "--json"]);
+    assert!(again.status.success() && !String::from_utf8_lossy(&again.stderr).contains("rebuilt"));
+}
+
+#[test]
+fn a_user_locked_out_of_iceoryx2s_directory_is_told_why_and_what_to_do() {
+    use std::os::unix::fs::PermissionsExt;
+    use std::os::unix::process::CommandExt;
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    if unsafe { libc::getuid() } != 0 {
+        eprintln!("skipped: needs root to create the situation (a root-owned iceoryx2 directory and a second user)");
+        return;
+    }
+    let cfg = concat!(env!("CARGO_MANIFEST_DIR"), "/configs/synthetic.toml");
+    // As root: iceoryx2's directory exists and belongs to root.
+    assert!(run(&["check", cfg]).status.success());
+    let root = std::path::Path::new("/tmp/iceoryx2");
+    let mode = std::fs::metadata(root).unwrap().permissions().mode();
+    if mode & 0o002 != 0 {
+        eprintln!(
+            "skipped: {} is world-writable here (mode {mode:o})",
+            root.display()
+        );
+        return;
+    }
+    let out = unsafe {
+        Command::new(exe())
+            .args(["check", cfg])
+            .pre_exec(|| {
+                if libc::setgid(65534) != 0 || libc::setuid(65534) != 0 {
+                    return Err(std::io::Error::last_os_error());
+                }
+                Ok(())
+            })
+            .output()
+            .unwrap()
+    };
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("iceoryx2's directory /tmp/iceoryx2")
+            && err.contains("belongs to uid 0")
+            && err.contains("this user (uid 65534) cannot write it")
+            && err.contains("rm -rf"),
+        "{err}"
+    );
+}
+
 #[test]
 fn the_plant_closes_a_loop_and_measures_end_to_end_latency() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());

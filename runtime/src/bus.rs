@@ -121,6 +121,40 @@ pub enum BusError {
     Iceoryx { topic: String, what: String },
 }
 
+/// Why iceoryx2's root directory (where every node and service keeps its files) may refuse
+/// this process, with the fix; None when it is usable or absent (iceoryx2 creates it).
+pub fn root_dir_problem() -> Option<String> {
+    let root = Config::global_config()
+        .global
+        .root_path()
+        .as_str()
+        .to_string();
+    root_dir_problem_at(std::path::Path::new(&root))
+}
+
+/// `root_dir_problem` for directory `root`.
+pub fn root_dir_problem_at(root: &std::path::Path) -> Option<String> {
+    use std::os::unix::fs::MetadataExt;
+    let meta = std::fs::metadata(root).ok()?;
+    let c = std::ffi::CString::new(root.as_os_str().as_encoded_bytes()).ok()?;
+    // SAFETY: access(2) on a NUL-terminated path; no memory is written.
+    let writable = unsafe { libc::access(c.as_ptr(), libc::W_OK | libc::X_OK) } == 0;
+    if writable {
+        return None;
+    }
+    // SAFETY: getuid has no preconditions.
+    let me = unsafe { libc::getuid() };
+    Some(format!(
+        "; iceoryx2's directory {} belongs to uid {} (mode {:o}) and this user (uid {me}) cannot \
+         write it: a run by another user (often root) left it. Remove it as that user \
+         (`sudo rm -rf {}`) when no flightloop run is active, or run as the same user",
+        root.display(),
+        meta.uid(),
+        meta.mode() & 0o7777,
+        root.display()
+    ))
+}
+
 /// The service name of `topic` in run `run_id`.
 pub fn service_name(run_id: &str, topic: &str) -> String {
     format!("flightloop/{run_id}/{topic}")
@@ -185,7 +219,7 @@ impl Bus {
             .create::<ipc::Service>()
             .map_err(|e| BusError::Node {
                 name: name.to_string(),
-                what: format!("{e:?}"),
+                what: format!("{e:?}{}", root_dir_problem().unwrap_or_default()),
             })?;
         Ok(Self {
             node,

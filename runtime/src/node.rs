@@ -875,6 +875,9 @@ pub fn run_node(
         trigger: trigger_name.into(),
         // A data-triggered loop has no release grid: it is released by its input.
         expected_releases: match (trigger_name, &lockstep) {
+            // Stopped early (a signal, a stop command, a failure): the grid up to the stop,
+            // every point of which it executed or skipped.
+            ("time", _) if exit != "end" => st.releases + st.skipped,
             ("time", _) => schedule.due_releases(),
             (_, Some(ls)) => ls.due_releases(),
             _ => st.releases,

@@ -430,6 +430,10 @@ pub struct Report {
     pub run_id: String,
     pub duration_s: f64,
     pub interrupted: bool,
+    /// Rebuilt by `flightloop report` from what the loops left, after the supervisor died
+    /// before writing it: process events are unknown and the verdict is withheld.
+    #[serde(default)]
+    pub recovered: bool,
     /// Simulated time: timing columns are wall-clock costs, not deadlines.
     #[serde(default)]
     pub lockstep: bool,
@@ -844,7 +848,9 @@ pub fn render_markdown(r: &Report) -> String {
         "Duration {:.1} s{}. Verdict: **{}**.\n",
         r.duration_s,
         if r.interrupted { ", interrupted" } else { "" },
-        if r.lockstep {
+        if r.recovered {
+            "withheld: recovered after the supervisor died (process events unknown)"
+        } else if r.lockstep {
             "lockstep (simulated time): deadlines are not evaluated; execution columns are wall-clock costs, achieved rate is simulated releases per wall second"
         } else if r.deadlines_met {
             "every deadline met, every real-time request granted"
@@ -1098,6 +1104,48 @@ pub fn render_markdown(r: &Report) -> String {
         }
     }
     s
+}
+
+/// Rebuilds the report of a run whose supervisor died before writing it, from the run
+/// directory alone: the config it ran (`config.toml`), its time base (`epoch.json`) and the
+/// summaries, histogram logs and ledgers the loops left. `kinds` are the registered kinds.
+/// Returns the report and the config it was built against.
+pub fn recover(
+    run_dir: &Path,
+    kinds: &[crate::config::KindInfo],
+    cores: usize,
+) -> Result<(Report, Resolved), ReportError> {
+    let bad = |f: &str, what: String| ReportError::Bad {
+        path: run_dir.join(f).display().to_string(),
+        what,
+    };
+    let text = std::fs::read_to_string(run_dir.join("config.toml"))
+        .map_err(|e| bad("config.toml", format!("{e}; not a run directory?")))?;
+    let resolved = crate::config::parse(&text, None)
+        .and_then(|set| crate::config::validate(set, kinds, cores, None))
+        .map_err(|e| bad("config.toml", e.to_string()))?;
+    let epoch: serde_json::Value = std::fs::read_to_string(run_dir.join("epoch.json"))
+        .map_err(|e| e.to_string())
+        .and_then(|t| serde_json::from_str(&t).map_err(|e| e.to_string()))
+        .map_err(|e| {
+            bad(
+                "epoch.json",
+                format!("{e}; the run never started its loops"),
+            )
+        })?;
+    let epoch_ns = epoch["epoch_ns"]
+        .as_u64()
+        .ok_or_else(|| bad("epoch.json", "no epoch_ns".into()))?;
+    let mut r = build(run_dir, &resolved, &[], true, epoch_ns)?;
+    r.recovered = true;
+    r.deadlines_met = false;
+    r.warnings.push(
+        "recovered: the supervisor did not finish this run (killed?); this report was rebuilt from \
+         the loops' files, process events (exits, restarts, kills) are unknown and the verdict \
+         is withheld"
+            .into(),
+    );
+    Ok((r, resolved))
 }
 
 /// Writes report.json and report.md into `run_dir` (and the merged `ledger.csv`).
