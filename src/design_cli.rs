@@ -421,11 +421,17 @@ pub fn eval(cmd: DesignCmd, v: &Value) -> Result<Value> {
         }
         DesignCmd::Ctrb => {
             let m = ctrb(&mat(v, "A")?, &mat(v, "B")?)?;
-            json!({"Mc": jm(&m), "rank": matrix_rank(&m), "n": m.nrows(), "controllable": matrix_rank(&m) == m.nrows()})
+            {
+                let r = matrix_rank(&m)?;
+                json!({"Mc": jm(&m), "rank": r, "n": m.nrows(), "controllable": r == m.nrows()})
+            }
         }
         DesignCmd::Obsv => {
             let m = obsv(&mat(v, "A")?, &mat(v, "C")?)?;
-            json!({"Mo": jm(&m), "rank": matrix_rank(&m), "n": m.ncols(), "observable": matrix_rank(&m) == m.ncols()})
+            {
+                let r = matrix_rank(&m)?;
+                json!({"Mo": jm(&m), "rank": r, "n": m.ncols(), "observable": r == m.ncols()})
+            }
         }
         DesignCmd::Margins => {
             let m = margins(&tf_of(v, "input")?)?;

@@ -172,6 +172,39 @@ fn record_new(run: &Path, name: &str, text: &str) -> std::io::Result<bool> {
     }
 }
 
+/// Checks a fault described on the command line (not an armed one) against the run's config
+/// (kind, parameters, topic, reader, field) and compiles the parameters its live request
+/// carries; the error lists every problem under the option that gives it.
+pub fn described(f: &FaultConfig, resolved: &config::Resolved) -> Result<FaultParams> {
+    let mut problems: Vec<String> = f.problems("inject").iter().map(|p| as_option(p)).collect();
+    if !f.is_topic_fault() && problems.is_empty() {
+        problems.push(format!(
+            "--kind: {:?} is a process fault; inject takes topic faults ({})",
+            f.kind,
+            fault::TOPIC_KINDS.join(", ")
+        ));
+    }
+    problems.extend(
+        config::fault_topic_problems(f, "inject", &resolved.topics)
+            .iter()
+            .map(|p| as_option(p)),
+    );
+    if !problems.is_empty() {
+        bail!("refused:\n  - {}", problems.join("\n  - "));
+    }
+    let topic = f.topic.clone().unwrap_or_default();
+    let rt_topic = &resolved.topics[&topic];
+    let mut field = 0;
+    if let Some(name) = &f.field {
+        let Some(m) = rt_topic.msg else {
+            bail!("--field: the sample type of topic {topic:?} is not declared by its loops, so its fields are unknown here; declare the fault in the config (armed = true)");
+        };
+        field = flightloop_runtime::msg::field_index_in(m.name, m.fields, name)
+            .map_err(|e| anyhow::anyhow!("--field: {e}"))?;
+    }
+    FaultParams::of(f, field).map_err(anyhow::Error::msg)
+}
+
 /// `flightloop inject`.
 pub fn inject(a: &InjectArgs) -> Result<()> {
     let run = a.run.as_path();
@@ -278,34 +311,8 @@ pub fn inject(a: &InjectArgs) -> Result<()> {
         None => {
             let mut f = a.table();
             f.start_s = start_s;
-            let mut problems: Vec<String> =
-                f.problems("inject").iter().map(|p| as_option(p)).collect();
-            if !f.is_topic_fault() && problems.is_empty() {
-                problems.push(format!(
-                    "--kind: {:?} is a process fault; inject takes topic faults ({})",
-                    f.kind,
-                    fault::TOPIC_KINDS.join(", ")
-                ));
-            }
-            problems.extend(
-                config::fault_topic_problems(&f, "inject", &resolved.topics)
-                    .iter()
-                    .map(|p| as_option(p)),
-            );
-            if !problems.is_empty() {
-                bail!("refused:\n  - {}", problems.join("\n  - "));
-            }
+            let params = described(&f, &resolved)?;
             let topic = f.topic.clone().unwrap_or_default();
-            let rt_topic = &resolved.topics[&topic];
-            let mut field = 0;
-            if let Some(name) = &f.field {
-                let Some(m) = rt_topic.msg else {
-                    bail!("--field: the sample type of topic {topic:?} is not declared by its loops, so its fields are unknown here; declare the fault in the config (armed = true)");
-                };
-                field = flightloop_runtime::msg::field_index_in(m.name, m.fields, name)
-                    .map_err(|e| anyhow::anyhow!("--field: {e}"))?;
-            }
-            let params = FaultParams::of(&f, field).map_err(anyhow::Error::msg)?;
             // A free live slot of the run: the k-th live fault has index config + k.
             let mut k = 0;
             loop {

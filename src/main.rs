@@ -1,16 +1,7 @@
 //! flightloop: hard-rate flight-control loop sets on Linux, one pinned process per loop over
 //! iceoryx2 shared memory, with timing evidence.
 
-mod checks;
-mod design_cli;
-mod inject;
-mod plant_cli;
-mod plots;
-mod probe;
-mod record;
-mod registry;
-mod stack;
-mod stack_fw;
+use flightloop::{checks, design_cli, inject, plant_cli, plots, probe, registry};
 
 /// Small blocks from a lock-free pool during releases, every other allocation counted (see
 /// `flightloop_runtime::alloc`).
@@ -188,14 +179,6 @@ fn load(path: Option<&PathBuf>) -> Result<(Resolved, String)> {
     load_with_faults(path, &[])
 }
 
-/// `[[fault]]` tables of a `--faults` file.
-#[derive(serde::Deserialize)]
-#[serde(deny_unknown_fields)]
-struct FaultFile {
-    #[serde(rename = "fault", default)]
-    faults: Vec<flightloop_runtime::fault::FaultConfig>,
-}
-
 /// Loads a loop set and adds the faults of each `--faults` file before validation.
 fn load_with_faults(path: Option<&PathBuf>, faults: &[PathBuf]) -> Result<(Resolved, String)> {
     let (text, name) = match path {
@@ -213,7 +196,7 @@ fn load_with_faults(path: Option<&PathBuf>, faults: &[PathBuf]) -> Result<(Resol
     for f in faults {
         let text = std::fs::read_to_string(f)
             .with_context(|| format!("cannot read the fault file {}", f.display()))?;
-        let ff: FaultFile = toml::from_str(&text)
+        let ff: flightloop_runtime::fault::FaultFile = toml::from_str(&text)
             .with_context(|| format!("{}: not a fault file ([[fault]] tables)", f.display()))?;
         if ff.faults.is_empty() {
             bail!("{}: no [[fault]] table in it", f.display());

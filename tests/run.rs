@@ -275,6 +275,21 @@ fn odd_and_impossible_loop_sets_are_refused_or_warned_about() {
     let out = run(&["run", "--duration", "2e10", "--lockstep"]);
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("--duration: 20000000000 s is longer"));
+    // Rates, start-up and time limits whose arithmetic would overflow (found by fuzzing:
+    // a base rate of 4294967295 Hz listed its divisors for minutes; a phase of 2^62 us
+    // overflowed).
+    let huge =
+        "[run]\nname = \"bad\"\nduration_s = 1\nbase_rate_hz = 4294967295\nstartup_ms = 86400000\n\
+                [[loop]]\nname = \"p\"\nkind = \"synthetic.producer\"\nrate_hz = 100\n\
+                phase_us = 4611686018427387904\ndeadline_us = 4611686018427387904\n";
+    check_fails_with(
+        huge,
+        &[
+            "run.base_rate_hz: 4294967295 Hz is above the 100000 Hz",
+            "run.startup_ms: 86400000 ms is longer than the 60000 ms",
+            "\"p\".deadline_us: 4611686018427387904 us is longer than the 3600000000 us",
+        ],
+    );
     // A parameter of the wrong type is refused by check, before any process.
     check_fails_with(
         &prod("params = { work_us = \"fifty\" }\n"),

@@ -173,8 +173,14 @@ fn controllability_and_observability_match() {
         let mo = obsv(&a, &c).unwrap();
         assert!(rel(&mc, &m(&case["Mc"])) < 1e-12);
         assert!(rel(&mo, &m(&case["Mo"])) < 1e-12);
-        assert_eq!(matrix_rank(&mc), case["rank_c"].as_u64().unwrap() as usize);
-        assert_eq!(matrix_rank(&mo), case["rank_o"].as_u64().unwrap() as usize);
+        assert_eq!(
+            matrix_rank(&mc).unwrap(),
+            case["rank_c"].as_u64().unwrap() as usize
+        );
+        assert_eq!(
+            matrix_rank(&mo).unwrap(),
+            case["rank_o"].as_u64().unwrap() as usize
+        );
     }
 }
 

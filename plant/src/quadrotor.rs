@@ -80,6 +80,18 @@ impl Quadrotor {
                     .into(),
             );
         }
+        if let Some(i) = (0..4).find(|&i| r.dir[i].abs() != 1.0) {
+            return Err(format!(
+                "rotors.dir[{i}] = {}: a rotor turns +1 (CCW seen from above) or -1 (CW)",
+                r.dir[i]
+            ));
+        }
+        if !(r.moment_constant >= 0.0 && r.rotor_drag_coefficient >= 0.0) {
+            return Err(format!(
+                "rotors: moment_constant ({}) and rotor_drag_coefficient ({}) must be >= 0",
+                r.moment_constant, r.rotor_drag_coefficient
+            ));
+        }
         if !(0.0..=1.0).contains(&p.failsafe.motor) {
             return Err(format!(
                 "failsafe.motor = {} is outside the motor command's range 0..1 (a fraction of max_rot_velocity)",

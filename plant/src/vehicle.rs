@@ -123,6 +123,13 @@ impl Vehicle {
             what: e.to_string(),
         };
         let k: KindOnly = toml::from_str(text).map_err(perr)?;
+        let table: toml::Table = toml::from_str(text).map_err(perr)?;
+        if let Some(what) = out_of_bounds("", &toml::Value::Table(table)) {
+            return Err(VehicleError::Parse {
+                path: path.to_string(),
+                what,
+            });
+        }
         match k.kind.as_str() {
             "fixed-wing" => Ok(Vehicle::FixedWing(
                 FixedWing::new(toml::from_str(text).map_err(perr)?).map_err(|what| {
@@ -300,6 +307,38 @@ impl MassParams {
             return Err("mass: the inertia [[jx, 0, -jxz], [0, jy, 0], [-jxz, 0, jz]] must be positive definite".into());
         }
         Ok(MassProps::new(self.m, self.jx, self.jy, self.jz, self.jxz))
+    }
+}
+
+/// The largest magnitude any vehicle parameter may have: beyond it no airframe is described
+/// (a mass of 1e6 kg, an inertia of 1e6 kg m^2), and the products in the equations of
+/// motion leave the range of f64.
+pub const MAX_PARAM: f64 = 1e6;
+
+/// The smallest magnitude a nonzero vehicle parameter may have.
+pub const MIN_PARAM: f64 = 1e-12;
+
+/// The first number of `v` (a vehicle file's tree, at `at`) that is not finite or beyond
+/// `MAX_PARAM`, as an error naming it.
+fn out_of_bounds(at: &str, v: &toml::Value) -> Option<String> {
+    match v {
+        toml::Value::Float(x) if !(x.is_finite() && x.abs() <= MAX_PARAM) => Some(format!(
+            "{at} = {x}: every vehicle parameter must be finite and within +-{MAX_PARAM:e}"
+        )),
+        toml::Value::Float(x) if *x != 0.0 && x.abs() < MIN_PARAM => Some(format!(
+            "{at} = {x}: a nonzero vehicle parameter must be at least {MIN_PARAM:e} in magnitude (its inverse would overflow)"
+        )),
+        toml::Value::Integer(i) if (*i as f64).abs() > MAX_PARAM => Some(format!(
+            "{at} = {i}: every vehicle parameter must be within +-{MAX_PARAM:e}"
+        )),
+        toml::Value::Array(a) => a
+            .iter()
+            .enumerate()
+            .find_map(|(i, x)| out_of_bounds(&format!("{at}[{i}]"), x)),
+        toml::Value::Table(t) => t.iter().find_map(|(k, x)| {
+            out_of_bounds(&if at.is_empty() { k.clone() } else { format!("{at}.{k}") }, x)
+        }),
+        _ => None,
     }
 }
 

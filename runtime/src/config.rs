@@ -176,7 +176,7 @@ impl LoopConfig {
     /// Deadline [ns].
     pub fn deadline_ns(&self) -> u64 {
         self.deadline_us
-            .map(|d| d * 1000)
+            .map(|d| d.saturating_mul(1000))
             .unwrap_or_else(|| self.period_ns())
     }
 }
@@ -436,6 +436,16 @@ pub fn check_duration(d: f64) -> Result<(), String> {
     Ok(())
 }
 
+/// The longest deadline or input age limit [us] (an hour): a longer one is a typo, and its
+/// nanoseconds would not fit the clock's arithmetic.
+pub const MAX_TIME_US: u64 = 3_600_000_000;
+
+/// The longest start-up delay [ms].
+pub const MAX_STARTUP_MS: u64 = 60_000;
+
+/// The highest base rate a loop set may run at [Hz].
+pub const MAX_RATE_HZ: u32 = 100_000;
+
 /// Validates `set` against the known loop kinds and this machine's `cores`.
 pub fn validate(
     set: LoopSet,
@@ -450,6 +460,18 @@ pub fn validate(
     }
     if run.base_rate_hz == 0 {
         p.push("run.base_rate_hz: must be at least 1 Hz".into());
+    }
+    if run.startup_ms > MAX_STARTUP_MS {
+        p.push(format!(
+            "run.startup_ms: {} ms is longer than the {MAX_STARTUP_MS} ms (a minute) start-up may take",
+            run.startup_ms
+        ));
+    }
+    if run.base_rate_hz > MAX_RATE_HZ {
+        p.push(format!(
+            "run.base_rate_hz: {} Hz is above the {MAX_RATE_HZ} Hz (a 10 us period) a loop set may run at; wake-up lateness alone is tens of microseconds",
+            run.base_rate_hz
+        ));
     }
     if set.loops.is_empty() {
         p.push("loop: the set has no [[loop]] tables; add at least one".into());
@@ -489,7 +511,10 @@ pub fn validate(
         }
         if lp.rate_hz == 0 {
             p.push(format!("{at}.rate_hz: must be at least 1 Hz"));
-        } else if run.base_rate_hz > 0 && !run.base_rate_hz.is_multiple_of(lp.rate_hz) {
+        } else if run.base_rate_hz > 0
+            && run.base_rate_hz <= MAX_RATE_HZ
+            && !run.base_rate_hz.is_multiple_of(lp.rate_hz)
+        {
             let divisors: Vec<String> = (1..=run.base_rate_hz)
                 .rev()
                 .filter(|d| run.base_rate_hz.is_multiple_of(*d))
@@ -521,7 +546,7 @@ pub fn validate(
                 p.push(format!("{at}.priority: {pr} is outside SCHED_FIFO's 1..99"));
             }
         }
-        if lp.rate_hz > 0 && lp.phase_us * 1000 >= lp.period_ns() {
+        if lp.rate_hz > 0 && lp.phase_us.saturating_mul(1000) >= lp.period_ns() {
             p.push(format!(
                 "{at}.phase_us: {} us is not shorter than the period {} us",
                 lp.phase_us,
@@ -544,8 +569,12 @@ pub fn validate(
                 ));
             }
         }
-        if lp.deadline_us == Some(0) {
-            p.push(format!("{at}.deadline_us: must be positive"));
+        match lp.deadline_us {
+            Some(0) => p.push(format!("{at}.deadline_us: must be positive")),
+            Some(d) if d > MAX_TIME_US => p.push(format!(
+                "{at}.deadline_us: {d} us is longer than the {MAX_TIME_US} us (an hour) a deadline may be"
+            )),
+            _ => {}
         }
         let Some(kind) = kind else { continue };
         for port in lp.inputs.keys() {
@@ -582,6 +611,10 @@ pub fn validate(
             if *us == 0 {
                 p.push(format!(
                     "{at}.max_age_us.{port}: 0 makes every sample stale; give the age in us above which a sample is stale (default: three producer periods)"
+                ));
+            } else if *us > MAX_TIME_US {
+                p.push(format!(
+                    "{at}.max_age_us.{port}: {us} us is longer than the {MAX_TIME_US} us (an hour) an age limit may be"
                 ));
             }
         }

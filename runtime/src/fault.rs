@@ -61,6 +61,9 @@ pub const VALUE_KINDS: [&str; 5] = ["set", "add", "ramp", "noise", "scale"];
 /// Distributions of a delay's jitter (`FaultParams::jitter_dist` is the index).
 pub const JITTERS: [&str; 3] = ["uniform", "normal", "exponential"];
 
+/// The most payload bits a corrupt fault flips per sample.
+pub const MAX_CORRUPT_BITS: u32 = 64;
+
 /// Where a topic fault acts.
 pub const SIDES: [&str; 2] = ["publish", "receive"];
 /// Spare fault slots of every port for faults injected live (`flightloop inject` with a
@@ -235,8 +238,21 @@ impl FaultConfig {
                 }
             }
         }
-        if k == "corrupt" && self.bits == Some(0) {
-            p.push(format!("{at}.bits: flip at least one bit"));
+        if k == "corrupt" {
+            if let Some(b) = self.bits.filter(|b| !(1..=MAX_CORRUPT_BITS).contains(b)) {
+                p.push(format!(
+                    "{at}.bits: {b}: flip 1 to {MAX_CORRUPT_BITS} bits per sample (the checksum catches one as surely as many)"
+                ));
+            }
+        }
+        if k == "burst" {
+            for (n, v) in [("loss_bad", self.loss_bad), ("loss_good", self.loss_good)] {
+                if let Some(v) = v.filter(|v| !(0.0..=1.0).contains(v)) {
+                    p.push(format!(
+                        "{at}.{n}: {v} is a loss probability; give it in 0..1"
+                    ));
+                }
+            }
         }
         if k == "slow" && self.extra_us.is_none() {
             p.push(format!("{at}.extra_us: a slow fault needs extra_us"));
@@ -311,6 +327,14 @@ impl Rng {
 /// Most sequence numbers a ledger record in a loop's summary lists (the count is always
 /// exact; every event goes to the run's `ledger.csv`).
 pub const LEDGER_SEQS: usize = 32;
+
+/// The `[[fault]]` tables of a `--faults` file.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FaultFile {
+    #[serde(rename = "fault", default)]
+    pub faults: Vec<FaultConfig>,
+}
 
 /// Which port of a topic injects: its publisher, or the subscriber of loop `reader`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -446,6 +470,31 @@ impl FaultParams {
         c.r = self.r;
         c.loss_bad = self.loss_bad;
         c.loss_good = self.loss_good;
+    }
+
+    /// Why these parameters cannot act (what `FaultConfig::problems` refuses in a table, for a
+    /// live request that arrives already compiled); None when they can.
+    pub fn invalid(&self) -> Option<&'static str> {
+        let unit = |x: f64| (0.0..=1.0).contains(&x);
+        let Some(name) = TOPIC_KINDS.get(self.kind) else {
+            return Some("kind");
+        };
+        if !unit(self.probability) {
+            return Some("probability");
+        }
+        match *name {
+            "corrupt" if !(1..=MAX_CORRUPT_BITS).contains(&self.bits) => Some("bits"),
+            "burst"
+                if ![self.p, self.r, self.loss_bad, self.loss_good]
+                    .into_iter()
+                    .all(unit) =>
+            {
+                Some("p, r, loss_bad, loss_good")
+            }
+            n if VALUE_KINDS.contains(&n) && !self.value.is_finite() => Some("value"),
+            _ if self.jitter_dist as usize >= JITTERS.len() => Some("jitter"),
+            _ => None,
+        }
     }
 
     /// The kind's name (the last kind for an index out of range: callers check it).
@@ -709,9 +758,9 @@ impl<T: Message> TopicFaults<T> {
             return true;
         }
         let fits = p.kind < TOPIC_KINDS.len()
+            && p.invalid().is_none()
             && (!p.has_field() || p.field < T::FLOAT_WORDS)
-            && (p.name() != "corrupt" || core::mem::size_of::<T>() > HEADER_BYTES)
-            && (0.0..=1.0).contains(&p.probability);
+            && (p.name() != "corrupt" || core::mem::size_of::<T>() > HEADER_BYTES);
         if !fits {
             return false;
         }
@@ -862,7 +911,11 @@ impl<T: Message> TopicFaults<T> {
                         Self::book(a, seq, now_ns);
                         self.arrivals += 1;
                         let order = if reorder { 0 } else { self.arrivals };
-                        self.held.push((now_ns + delay_ns + jitter, order, sample));
+                        self.held.push((
+                            now_ns.saturating_add(delay_ns).saturating_add(jitter),
+                            order,
+                            sample,
+                        ));
                         return Ok(());
                     }
                     a.overflow += 1;

@@ -384,7 +384,7 @@ impl<'a> NodeContext<'a> {
             .lp
             .max_age_us
             .get(port)
-            .map(|us| us * 1000)
+            .map(|us| us.saturating_mul(1000))
             .unwrap_or(producer.saturating_mul(3));
         let mut sub = self
             .bus

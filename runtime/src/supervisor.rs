@@ -231,7 +231,7 @@ fn run_once(resolved: &Resolved, opts: &RunOptions) -> Result<(PathBuf, Report),
     };
     std::fs::write(run_dir.join("config.toml"), &opts.config_text).map_err(io)?;
     let set = &resolved.set;
-    let startup_ns = set.run.startup_ms * 1_000_000;
+    let startup_ns = set.run.startup_ms.saturating_mul(1_000_000);
     let duration_ns = (set.run.duration_s * 1e9) as u64;
     let epoch_ns = now_ns() + startup_ns;
     // In lockstep the loops end when the master's simulated time is over; the wall clock

@@ -321,6 +321,11 @@ fn bisect(f: &dyn Fn(f64) -> f64, mut lo: f64, mut hi: f64) -> f64 {
     }
 }
 
+/// The range of pole and zero magnitudes the margin search grids [rad/s]: 24 decades,
+/// 10^4 points per ten decades.
+pub const GRID_MIN_RAD_S: f64 = 1e-12;
+pub const GRID_MAX_RAD_S: f64 = 1e12;
+
 /// The frequency grid of the margin search: 400 points per decade over two decades beyond
 /// the poles and zeros, and, around each lightly damped root (zeta < 0.2) at wn, points at
 /// wn (1 +- k zeta / 8) for |k| <= 80 and wn (1 +- 10^-j) for j = 2..12, so that a resonance
@@ -398,6 +403,15 @@ fn nyquist_encirclements(l: &Tf, grid: &[f64], delta: f64) -> i64 {
 pub fn margins(l: &Tf) -> Result<Margins> {
     let mut roots_all = l.poles()?;
     roots_all.extend(l.zeros()?);
+    if let Some(r) = roots_all
+        .iter()
+        .map(|r| r.norm())
+        .find(|m| *m != 0.0 && !(GRID_MIN_RAD_S..=GRID_MAX_RAD_S).contains(m))
+    {
+        return Err(DesignError::Invalid(format!(
+            "margins: a pole or zero at |s| = {r:e} rad/s is outside the {GRID_MIN_RAD_S:e}..{GRID_MAX_RAD_S:e} rad/s the frequency grid covers; rescale time (or drop the root if it is numerical noise)"
+        )));
+    }
     let grid = margin_grid(&roots_all);
     let (phase_crossovers, gain_crossovers) = crossovers(l, &grid);
     let smin = min_return_difference(l, &grid);

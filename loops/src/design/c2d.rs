@@ -59,8 +59,29 @@ pub fn c2d(sys: &Ss, t: f64, method: Method) -> Result<Ss> {
             "c2d: sample time {t} must be positive"
         )));
     }
+    let finite = |s: &Ss| {
+        [&s.a, &s.b, &s.c, &s.d]
+            .iter()
+            .all(|m| m.iter().all(|x| x.is_finite()))
+    };
+    if !finite(sys) {
+        return Err(DesignError::Invalid(
+            "c2d: the model has non-finite entries".into(),
+        ));
+    }
     let n = sys.a.nrows();
     let m = sys.b.ncols();
+    let d = c2d_unchecked(sys, t, method, n, m)?;
+    if !finite(&d) {
+        return Err(DesignError::Invalid(format!(
+            "c2d: the discrete model overflows at T = {t} s (|A| T = {:.3e}: the sample time is far longer than the fastest mode)",
+            sys.a.abs().max() * t
+        )));
+    }
+    Ok(d)
+}
+
+fn c2d_unchecked(sys: &Ss, t: f64, method: Method, n: usize, m: usize) -> Result<Ss> {
     match method {
         Method::Zoh => {
             let mut aug = DMatrix::zeros(n + m, n + m);

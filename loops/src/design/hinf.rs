@@ -21,6 +21,10 @@ pub struct HinfNorm {
 
 fn sigma_max(sys: &Ss, w: f64) -> Result<f64> {
     let g = freqresp_ss(sys, Complex::new(0.0, w))?;
+    super::linalg::finite_entries(
+        g.iter().flat_map(|z| [z.re, z.im]),
+        "the frequency response",
+    )?;
     Ok(g.svd(false, false)
         .singular_values
         .iter()
@@ -58,6 +62,7 @@ pub fn hinfnorm(sys: &Ss, tol: f64) -> Result<HinfNorm> {
         ));
     }
     let n = sys.a.nrows();
+    super::linalg::finite_entries(sys.d.iter().copied(), "hinfnorm: D")?;
     let dnorm = sys
         .d
         .clone()

@@ -150,6 +150,8 @@ pub fn lft(p: &Plant, k: &Ss) -> Result<Ss> {
 fn smax(m: &DMatrix<f64>) -> f64 {
     if m.is_empty() {
         0.0
+    } else if m.iter().any(|x| !x.is_finite()) {
+        f64::INFINITY
     } else {
         m.clone().svd(false, false).singular_values.max()
     }
@@ -165,21 +167,20 @@ struct Normalised {
 fn normalise(p: &Plant) -> Result<Normalised> {
     let (m2, p2) = (p.b2.ncols(), p.c2.nrows());
     let (p1, m1) = (p.c1.nrows(), p.b1.ncols());
-    if rank(&p.d12) < m2 || p1 < m2 {
+    let (r12, r21) = (rank(&p.d12)?, rank(&p.d21)?);
+    if r12 < m2 || p1 < m2 {
         return Err(DesignError::Assumption {
             which: "A2 (D12 full column rank)".into(),
             why: format!(
-                "D12 ({p1}x{m2}) has rank {}: every control input must be penalised in z",
-                rank(&p.d12)
+                "D12 ({p1}x{m2}) has rank {r12}: every control input must be penalised in z"
             ),
         });
     }
-    if rank(&p.d21) < p2 || m1 < p2 {
+    if r21 < p2 || m1 < p2 {
         return Err(DesignError::Assumption {
             which: "A2 (D21 full row rank)".into(),
             why: format!(
-                "D21 ({p2}x{m1}) has rank {}: every measurement must be corrupted by some w",
-                rank(&p.d21)
+                "D21 ({p2}x{m1}) has rank {r21}: every measurement must be corrupted by some w"
             ),
         });
     }
@@ -387,6 +388,15 @@ pub fn hinfsyn(p: &Plant, tol: f64, margin: f64) -> Result<Hinfsyn> {
     })?;
     let nz = normalise(p)?;
     let q = &nz.p;
+    let all = [
+        &q.a, &q.b1, &q.b2, &q.c1, &q.c2, &q.d11, &q.d12, &q.d21, &q.d22,
+    ];
+    if all.iter().any(|m| m.iter().any(|x| !x.is_finite())) {
+        return Err(DesignError::Invalid(
+            "hinfsyn: the plant (after scaling D12 and D21) has non-finite entries; rescale its weights"
+                .into(),
+        ));
+    }
     let (m1, m2, p1, p2) = (q.b1.ncols(), q.b2.ncols(), q.c1.nrows(), q.c2.nrows());
     let d1111 = q.d11.view((0, 0), (p1 - m2, m1 - p2)).into_owned();
     let d1112 = q.d11.view((0, m1 - p2), (p1 - m2, p2)).into_owned();
@@ -394,6 +404,11 @@ pub fn hinfsyn(p: &Plant, tol: f64, margin: f64) -> Result<Hinfsyn> {
     let lb = smax(&hstack(&d1111, &d1112))
         .max(smax(&vstack(&d1111, &d1121)))
         .max(1e-12);
+    if !lb.is_finite() || lb > 1e150 {
+        return Err(DesignError::Invalid(format!(
+            "hinfsyn: the lower bound on gamma from D11 is {lb:e}; the weights are far out of scale (rescale them)"
+        )));
+    }
     // Find a feasible level by growing gamma. If even a very large one (where the problem
     // approaches the H2 one) has no stabilising X or Y, P12 or P21 has a zero on the
     // imaginary axis: assumption A3 or A4.
@@ -403,7 +418,8 @@ pub fn hinfsyn(p: &Plant, tol: f64, margin: f64) -> Result<Hinfsyn> {
     loop {
         match level(q, hi) {
             Ok(_) => break,
-            Err(why) if hi > big => {
+            // 40 quadruplings span 24 decades: far past `big` from any finite start.
+            Err(why) if hi > big || !hi.is_finite() || steps > 40 => {
                 let which = if why.starts_with('X') {
                     "A3 ([A - jwI, B2; C1, D12] has full column rank for all w: no zero of P12 on the imaginary axis)"
                 } else if why.starts_with('Y') {

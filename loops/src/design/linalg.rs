@@ -12,7 +12,12 @@ pub fn eig(a: &DMatrix<f64>) -> Result<Vec<Complex<f64>>> {
     // on badly scaled matrices such as Hamiltonians at small gamma.
     // Scaled to unit size first (eigenvalues scale with it): tiny or huge entries otherwise
     // stall the iteration's relative tests.
-    let scale = a.abs().max();
+    // `max` passes over NaN entries: check every entry.
+    let scale = if a.iter().all(|x| x.is_finite()) {
+        a.abs().max()
+    } else {
+        f64::NAN
+    };
     if scale == 0.0 || !scale.is_finite() {
         if scale == 0.0 {
             return Ok(vec![Complex::new(0.0, 0.0); a.nrows()]);
@@ -30,7 +35,24 @@ pub fn eig(a: &DMatrix<f64>) -> Result<Vec<Complex<f64>>> {
             why: "the QR iteration hit its iteration cap".into(),
         },
     )?;
-    Ok(s.complex_eigenvalues().iter().map(|l| l * scale).collect())
+    let ev: Vec<Complex<f64>> = s.complex_eigenvalues().iter().map(|l| l * scale).collect();
+    if ev.iter().any(|l| !(l.re.is_finite() && l.im.is_finite())) {
+        return Err(DesignError::Invalid(format!(
+            "eigenvalues overflow f64 (entries up to {scale:e}); rescale the model"
+        )));
+    }
+    Ok(ev)
+}
+
+/// `x` when every entry is finite, else the error that `what` has no finite solution.
+fn finite_or(x: DMatrix<f64>, what: &str) -> Result<DMatrix<f64>> {
+    if x.iter().all(|v| v.is_finite()) {
+        Ok(x)
+    } else {
+        Err(DesignError::Invalid(format!(
+            "{what} has no finite solution in f64 (nearly singular: eigenvalues nearly cancelling, or entries too large); rescale the model"
+        )))
+    }
 }
 
 /// Parlett-Reinsch balancing: D^-1 A D with D diagonal powers of 2 equalising row and column
@@ -88,20 +110,34 @@ pub fn spectral_radius(a: &DMatrix<f64>) -> Result<f64> {
 }
 
 /// Numerical rank: singular values above max(rows, cols) * sigma_max * eps (the tolerance
-/// of MATLAB's and numpy's `rank`).
-pub fn rank(m: &DMatrix<f64>) -> usize {
+/// of MATLAB's and numpy's `rank`). An error for a matrix with non-finite entries (the SVD
+/// has no answer for them; nalgebra's panics).
+pub fn rank(m: &DMatrix<f64>) -> Result<usize> {
+    finite_entries(m.iter().copied(), "rank")?;
     let sv = m.clone().svd(false, false).singular_values;
     let smax = sv.iter().copied().fold(0.0, f64::max);
     let tol = m.nrows().max(m.ncols()) as f64 * smax * f64::EPSILON;
-    sv.iter().filter(|s| **s > tol).count()
+    Ok(sv.iter().filter(|s| **s > tol).count())
 }
 
 /// Numerical rank of a complex matrix (same tolerance).
-pub fn rank_c(m: &DMatrix<Complex<f64>>) -> usize {
+pub fn rank_c(m: &DMatrix<Complex<f64>>) -> Result<usize> {
+    finite_entries(m.iter().flat_map(|z| [z.re, z.im]), "rank")?;
     let sv = m.clone().svd(false, false).singular_values;
     let smax = sv.iter().copied().fold(0.0, f64::max);
     let tol = m.nrows().max(m.ncols()) as f64 * smax * f64::EPSILON * 10.0;
-    sv.iter().filter(|s| **s > tol).count()
+    Ok(sv.iter().filter(|s| **s > tol).count())
+}
+
+/// An error when any of `xs` is not finite (`what` names the computation).
+pub fn finite_entries(mut xs: impl Iterator<Item = f64>, what: &str) -> Result<()> {
+    if xs.all(f64::is_finite) {
+        Ok(())
+    } else {
+        Err(DesignError::Invalid(format!(
+            "{what}: the matrix has non-finite entries (an overflow upstream: rescale the model)"
+        )))
+    }
 }
 
 /// Refuses a matrix that is not symmetric to a relative 1e-10.
@@ -224,7 +260,7 @@ pub fn sylvester(a: &DMatrix<f64>, b: &DMatrix<f64>, c: &DMatrix<f64>) -> Result
     let (ua, ta) = schur(a)?;
     let (ub, tb) = schur(b)?;
     let y = sylvester_tri(&ta, &tb, &(ua.transpose() * c * &ub))?;
-    Ok(&ua * y * ub.transpose())
+    finite_or(&ua * y * ub.transpose(), "the Sylvester equation")
 }
 
 /// Solves the continuous Lyapunov equation A X + X A' + Q = 0 (Bartels-Stewart: one real
@@ -245,7 +281,7 @@ pub fn lyap(a: &DMatrix<f64>, q: &DMatrix<f64>) -> Result<DMatrix<f64>> {
         )
     })?;
     let x = &u * (yp * &flip) * u.transpose();
-    Ok((&x + x.transpose()) * 0.5)
+    finite_or((&x + x.transpose()) * 0.5, "the Lyapunov equation")
 }
 
 /// Solves the discrete Lyapunov (Stein) equation A X A' - X + Q = 0: A = U T U', then
@@ -284,7 +320,7 @@ pub fn dlyap(a: &DMatrix<f64>, q: &DMatrix<f64>) -> Result<DMatrix<f64>> {
         }
     }
     let x = &u * y * u.transpose();
-    Ok((&x + x.transpose()) * 0.5)
+    finite_or((&x + x.transpose()) * 0.5, "the discrete Lyapunov equation")
 }
 
 /// A reproducible matrix with entries uniform in -1..1 from a 64-bit LCG (Knuth's MMIX
@@ -303,8 +339,10 @@ pub fn lcg_matrix(seed: &mut u64, rows: usize, cols: usize) -> DMatrix<f64> {
 pub fn expm(a: &DMatrix<f64>) -> DMatrix<f64> {
     let n = a.nrows();
     let norm = a.abs().column_sum().max();
+    // At most 1100 squarings: beyond that the result overflows whatever the norm (and an
+    // infinite norm would otherwise ask for 2^31 of them); callers check the result.
     let s = if norm > 0.5 {
-        (norm / 0.5).log2().ceil() as i32
+        ((norm / 0.5).log2().ceil() as i32).min(1100)
     } else {
         0
     };

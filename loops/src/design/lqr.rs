@@ -106,6 +106,10 @@ pub fn reference_gain(
     c: &DMatrix<f64>,
     k: &DMatrix<f64>,
 ) -> Result<DMatrix<f64>> {
+    let n = check_square(a, "A")?;
+    check_shape(b, "B", n, b.ncols())?;
+    check_shape(c, "C", c.nrows(), n)?;
+    check_shape(k, "K", b.ncols(), n)?;
     let acl = a - b * k;
     let x = acl.lu().solve(b).ok_or_else(|| {
         DesignError::Invalid("A - B K is singular: the closed loop has a pole at 0".into())
@@ -288,11 +292,27 @@ pub struct LqgChecks {
 /// The frequencies a loop with these poles and zeros acts over [rad/s]: two decades beyond
 /// the smallest and the largest nonzero magnitude (and beyond 1 rad/s either way).
 fn frequency_span(roots: &[Complex<f64>]) -> (f64, f64) {
-    let mags = roots.iter().map(|r| r.norm()).filter(|x| *x > 0.0);
-    let lo = mags.clone().fold(1.0f64, f64::min) / 100.0;
-    let hi = mags.fold(1.0f64, f64::max) * 100.0;
+    let hi = roots
+        .iter()
+        .map(|r| r.norm())
+        .filter(|x| x.is_finite())
+        .fold(1.0f64, f64::max)
+        * 100.0;
+    // Roots more than MAX_DECADES below the fastest are integrators as far as any grid can
+    // tell (a root at 1e-320 would ask for 300 decades).
+    let floor = hi * 10f64.powi(-MAX_DECADES);
+    let lo = (roots
+        .iter()
+        .map(|r| r.norm())
+        .filter(|x| *x > floor)
+        .fold(1.0f64, f64::min)
+        / 100.0)
+        .max(floor);
     (lo, hi)
 }
+
+/// The widest frequency span the LQR / LQG loop checks grid [decades].
+const MAX_DECADES: i32 = 12;
 
 /// Peak sensitivity above which the chapter calls an LQG design fragile.
 pub const FRAGILE_PEAK: f64 = 20.0;
@@ -334,6 +354,9 @@ pub fn lqg_checks(
         match (freqresp_ss(&k, s), freqresp_ss(&g, s)) {
             (Ok(kw), Ok(gw)) => {
                 let rd = DMatrix::<Complex<f64>>::identity(m, m) + kw * gw;
+                if rd.iter().any(|z| !(z.re.is_finite() && z.im.is_finite())) {
+                    return 0.0; // an overflowing point says nothing either
+                }
                 let sv = rd.svd(false, false).singular_values;
                 let smin = sv.iter().copied().fold(f64::INFINITY, f64::min);
                 let smax = sv.iter().copied().fold(0.0, f64::max);

@@ -28,7 +28,7 @@ pub fn obsv(a: &DMatrix<f64>, c: &DMatrix<f64>) -> Result<DMatrix<f64>> {
 }
 
 /// Numerical rank with the tolerance max(rows, cols) * sigma_max * eps.
-pub fn matrix_rank(m: &DMatrix<f64>) -> usize {
+pub fn matrix_rank(m: &DMatrix<f64>) -> Result<usize> {
     rank(m)
 }
 
@@ -88,7 +88,7 @@ pub fn acker(a: &DMatrix<f64>, b: &DMatrix<f64>, poles: &[Complex<f64>]) -> Resu
         )));
     }
     let mc = ctrb(a, b)?;
-    let r = rank(&mc);
+    let r = rank(&mc)?;
     if r < n {
         return Err(DesignError::NotControllable { rank: r, n });
     }
@@ -146,7 +146,7 @@ pub fn place(a: &DMatrix<f64>, b: &DMatrix<f64>, poles: &[Complex<f64>]) -> Resu
             )));
         }
     }
-    let r = rank(&ctrb(a, b)?);
+    let r = rank(&ctrb(a, b)?)?;
     if r < n {
         return Err(DesignError::NotControllable { rank: r, n });
     }
@@ -164,7 +164,7 @@ pub fn place(a: &DMatrix<f64>, b: &DMatrix<f64>, poles: &[Complex<f64>]) -> Resu
     }
     for v in candidates {
         let bv = DMatrix::from_column_slice(n, 1, (b * &v).as_slice());
-        if rank(&ctrb(a, &bv)?) == n {
+        if rank(&ctrb(a, &bv)?)? == n {
             let k1 = acker(a, &bv, poles)?;
             let k = DMatrix::from_column_slice(m, 1, v.as_slice()) * k1;
             return checked(a, b, k, poles);

@@ -77,7 +77,7 @@ pub fn check_stabilisable(
                 m[(i, n + j)] = Complex::new(b[(i, j)], 0.0);
             }
         }
-        let r = rank_c(&m);
+        let r = rank_c(&m)?;
         if r < n {
             return Err(DesignError::NotStabilisable {
                 b: bname.into(),
@@ -247,6 +247,10 @@ pub fn care_g(
         .copy_from(&(-(z.view((0, 0), (n, n)) + &i)));
     rhs.view_mut((n, 0), (n, n))
         .copy_from(&(-z.view((n, 0), (n, n))));
+    super::linalg::finite_entries(
+        lhs.iter().chain(rhs.iter()).copied(),
+        "the Riccati solution's least-squares step",
+    )?;
     let svd = lhs.svd(true, true);
     let mut x = svd
         .solve(&rhs, 1e-14)
