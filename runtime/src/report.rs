@@ -199,7 +199,10 @@ pub fn merge_ledgers(run_dir: &Path) -> Result<Option<usize>, ReportError> {
     if !any {
         return Ok(None);
     }
-    rows.sort_by(|a, b| a.0.total_cmp(&b.0));
+    // By time, then by the row itself: rows of one instant from several ports come out in
+    // the same order whichever process wrote its file first (a lockstep run's ledger is
+    // then byte-identical from run to run).
+    rows.sort_by(|a, b| a.0.total_cmp(&b.0).then_with(|| a.1.cmp(&b.1)));
     let mut out = String::from(crate::node::LEDGER_HEADER);
     out.push('\n');
     for (_, r) in &rows {
