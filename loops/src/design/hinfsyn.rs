@@ -378,6 +378,11 @@ fn controller(p: &Plant, g: f64, lv: &Level) -> Result<Ss> {
 /// Central H-infinity controller for `p` by bisection on gamma (relative tolerance `tol`),
 /// built at gamma_opt (1 + `margin`) (e.g. 0.01: slightly suboptimal, well conditioned).
 pub fn hinfsyn(p: &Plant, tol: f64, margin: f64) -> Result<Hinfsyn> {
+    if p.a.nrows() == 0 {
+        return Err(DesignError::Invalid(
+            "hinfsyn: the generalised plant has no states (plant and weights all static): there is no dynamic controller to synthesise; give a plant or weight with dynamics".into(),
+        ));
+    }
     check_stabilisable(&p.a, &p.b2, "B2", true).map_err(|e| DesignError::Assumption {
         which: "A1 ((A, B2) stabilisable)".into(),
         why: e.to_string(),

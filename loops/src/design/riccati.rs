@@ -198,6 +198,16 @@ pub fn care_g(
     br: Option<(&DMatrix<f64>, &DMatrix<f64>)>,
 ) -> Result<Riccati> {
     let n = a.nrows();
+    if n == 0 {
+        // No states: the empty matrix is the solution (and nalgebra has no SVD of it).
+        return Ok(Riccati {
+            x: DMatrix::zeros(0, 0),
+            poles: vec![],
+            residual: 0.0,
+            iterations: (0, 0),
+            cond: 1.0,
+        });
+    }
     // Hamiltonian and its sign function with determinant scaling.
     let mut z = DMatrix::<f64>::zeros(2 * n, 2 * n);
     z.view_mut((0, 0), (n, n)).copy_from(a);
