@@ -494,15 +494,7 @@ fn ctrl_c_stops_every_loop_and_stats_snapshots_flow_meanwhile() {
         .spawn()
         .unwrap();
     let start = Instant::now();
-    let run_dir = loop {
-        if let Some(Ok(e)) = std::fs::read_dir(&runs).ok().and_then(|mut r| r.next()) {
-            if e.path().join("pids.json").exists() {
-                break e.path();
-            }
-        }
-        assert!(start.elapsed() < Duration::from_secs(20), "no pids.json");
-        std::thread::sleep(Duration::from_millis(20));
-    };
+    let run_dir = started_run_dir(&runs);
     let run_id = run_dir.file_name().unwrap().to_string_lossy().to_string();
     let bus = Bus::new(&run_id, "observer").unwrap();
     let mut stats = bus
@@ -554,6 +546,20 @@ fn ctrl_c_stops_every_loop_and_stats_snapshots_flow_meanwhile() {
     assert_eq!(flightloop_runtime::bus::dead_node_count(), 0);
 }
 
+/// The run directory under `runs` once its supervisor has started the loops (pids.json).
+fn started_run_dir(runs: &Path) -> PathBuf {
+    let start = Instant::now();
+    loop {
+        if let Some(Ok(e)) = std::fs::read_dir(runs).ok().and_then(|mut r| r.next()) {
+            if e.path().join("pids.json").exists() {
+                return e.path();
+            }
+        }
+        assert!(start.elapsed() < Duration::from_secs(20), "no pids.json");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
 /// Whether process `pid` has ended (gone, or a zombie nobody reaped yet).
 fn ended(pid: u32) -> bool {
     match std::fs::read_to_string(format!("/proc/{pid}/stat")) {
@@ -583,16 +589,7 @@ fn a_run_survives_its_supervisor_and_report_rebuilds_it() {
         .stderr(std::process::Stdio::null())
         .spawn()
         .unwrap();
-    let start = Instant::now();
-    let run_dir = loop {
-        if let Some(Ok(e)) = std::fs::read_dir(&runs).ok().and_then(|mut r| r.next()) {
-            if e.path().join("pids.json").exists() {
-                break e.path();
-            }
-        }
-        assert!(start.elapsed() < Duration::from_secs(20), "no pids.json");
-        std::thread::sleep(Duration::from_millis(20));
-    };
+    let run_dir = started_run_dir(&runs);
     // Past the 500 ms start-up: every loop is releasing.
     std::thread::sleep(Duration::from_millis(1500));
     let pids: Vec<(String, u32)> =

@@ -151,13 +151,6 @@ impl ParamSpec {
         } else {
             format!(" {}", self.unit)
         };
-        let real = |v: &toml::Value| -> Option<f64> {
-            match v {
-                toml::Value::Float(f) => Some(*f),
-                toml::Value::Integer(i) => Some(*i as f64),
-                _ => None,
-            }
-        };
         let shown = short(v);
         match self.ty {
             ParamType::Real(r) => match real(v) {
@@ -193,13 +186,7 @@ impl ParamSpec {
                 _ => Err(format!("{shown} is not a non-empty string")),
             },
             ParamType::Vector { len, range } => {
-                let ok = match v {
-                    toml::Value::Array(a) if a.len() == len => a
-                        .iter()
-                        .all(|x| real(x).map(|x| range.contains(x)).unwrap_or(false)),
-                    _ => false,
-                };
-                if ok {
+                if reals_in(v, len, range) {
                     Ok(())
                 } else {
                     Err(format!(
@@ -219,13 +206,7 @@ impl ParamSpec {
                     return Err(format!("{} points: give at most {max}", a.len()));
                 }
                 for (i, p) in a.iter().enumerate() {
-                    let ok = match p {
-                        toml::Value::Array(c) if c.len() == dim => c
-                            .iter()
-                            .all(|x| real(x).map(|x| range.contains(x)).unwrap_or(false)),
-                        _ => false,
-                    };
-                    if !ok {
+                    if !reals_in(p, dim, range) {
                         return Err(format!(
                             "point {i} = {}: give {dim} numbers, each {}{unit}",
                             short(p),
@@ -255,6 +236,25 @@ impl ParamSpec {
                 range.describe("x")
             ),
         }
+    }
+}
+
+/// A number as a real (an integer is one).
+fn real(v: &toml::Value) -> Option<f64> {
+    match v {
+        toml::Value::Float(f) => Some(*f),
+        toml::Value::Integer(i) => Some(*i as f64),
+        _ => None,
+    }
+}
+
+/// Whether `v` is an array of `len` numbers, each inside `range`.
+fn reals_in(v: &toml::Value, len: usize, range: Range) -> bool {
+    match v {
+        toml::Value::Array(a) if a.len() == len => {
+            a.iter().all(|x| real(x).is_some_and(|x| range.contains(x)))
+        }
+        _ => false,
     }
 }
 
