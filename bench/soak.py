@@ -221,6 +221,9 @@ def main():
         f"{lp['name']} {lp['releases']} / {lp['deadline_misses']}" for lp in rep["loops"]))
     print("  heap allocations in releases: " + ", ".join(
         f"{lp['name']} {lp['counters'].get('heap_allocs_in_releases', 0):.0f}" for lp in rep["loops"]))
+    print("  reconnecting to new peers (allocations / connection updates): " + ", ".join(
+        f"{lp['name']} {lp['counters'].get('heap_allocs_in_reconnects', 0):.0f} / "
+        f"{lp['counters'].get('reconnects', 0):.0f}" for lp in rep["loops"]))
     print("  RSS over the second half of each process's life (first / max KiB):")
     for name, pid, first, mx, growth in sorted(flat):
         print(f"    {name:10s} pid {pid:7d} {first:7d} / {mx:7d} (+{growth})")

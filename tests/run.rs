@@ -1687,6 +1687,18 @@ fn a_killed_loop_restarts_and_a_hung_one_is_caught_by_its_consumers() {
     let cmd = input(&rep, "plant", "actuators");
     assert_eq!(cmd.publisher_restarts, 1);
     assert!(cmd.stale > 0, "{cmd:?}");
+    // Connecting to the new instance (its actuator publisher, its sensor subscriber)
+    // allocated in the plant's releases; it is counted as reconnecting, and nothing else in
+    // any loop's releases reached malloc.
+    let plant = loop_of(&rep, "plant");
+    assert!(
+        plant.counters["heap_allocs_in_reconnects"] > 0.0 && plant.counters["reconnects"] >= 1.0,
+        "{:?}",
+        plant.counters
+    );
+    for l in &rep.loops {
+        assert_eq!(l.counters["heap_allocs_in_releases"], 0.0, "{}", l.name);
+    }
     // The time to first output after the restart is in the report's events.
     let out_again = rep
         .process_events
@@ -1899,6 +1911,12 @@ fn inject_switches_an_armed_fault_on_live_and_refuses_bad_requests() {
     let cmd = input(&rep, "plant", "actuators");
     assert!(cmd.gaps >= f.injected, "{cmd:?}");
     assert_eq!(fault(&rep, "scheduled").injected, 0);
+    // Each inject's control publisher was connected inside every loop's releases, counted
+    // as reconnecting; nothing else in a release reached malloc.
+    for l in &rep.loops {
+        assert!(l.counters["heap_allocs_in_reconnects"] > 0.0, "{}", l.name);
+        assert_eq!(l.counters["heap_allocs_in_releases"], 0.0, "{}", l.name);
+    }
     // An ended run refuses injection.
     let out = inject(&["--fault", "live-loss", "--for", "1"]);
     assert!(String::from_utf8_lossy(&out.stderr).contains("has ended"));

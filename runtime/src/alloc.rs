@@ -8,6 +8,15 @@
 //! allocation still goes to the system allocator but is counted, and the count is in every
 //! loop's summary (`heap_allocs_in_releases`). Outside the release phase it is the system
 //! allocator.
+//!
+//! One thing in a release must allocate: connecting to a peer that appeared since the last
+//! release (a restarted loop, `flightloop inject`'s control publisher). iceoryx2 maps the
+//! peer's memory and builds its connection on the heap inside the next receive or send. The
+//! bus therefore connects explicitly, inside [`connecting`], just before every receive and
+//! send; what that allocates is counted apart (`heap_allocs_in_reconnects`, with the
+//! releases it happened in), and the receive or send that follows finds nothing new to
+//! connect. `heap_allocs_in_releases` is then what the loop itself allocated, 0 even under
+//! peer churn, and the cost of churn stays visible instead of hiding in it.
 
 use core::alloc::{GlobalAlloc, Layout};
 use core::cell::UnsafeCell;
@@ -33,6 +42,9 @@ static INIT: AtomicBool = AtomicBool::new(false);
 static IN_RELEASES: AtomicBool = AtomicBool::new(false);
 static HEAP_ALLOCS: AtomicU64 = AtomicU64::new(0);
 static POOL_ALLOCS: AtomicU64 = AtomicU64::new(0);
+static IN_CONNECT: AtomicBool = AtomicBool::new(false);
+static CONNECT_ALLOCS: AtomicU64 = AtomicU64::new(0);
+static CONNECTS: AtomicU64 = AtomicU64::new(0);
 /// FLIGHTLOOP_ALLOC_TRACE=1: print a backtrace of the first heap allocation in a release.
 static TRACE: AtomicBool = AtomicBool::new(false);
 
@@ -120,12 +132,41 @@ pub fn release_phase_counts() -> (u64, u64) {
     )
 }
 
+/// Runs `f` (a port's connection update) with its allocations counted as reconnect
+/// allocations, not release allocations (see the module documentation).
+#[inline]
+pub fn connecting<R>(f: impl FnOnce() -> R) -> R {
+    if !IN_RELEASES.load(Ordering::Relaxed) {
+        return f();
+    }
+    let before = CONNECT_ALLOCS.load(Ordering::Relaxed);
+    IN_CONNECT.store(true, Ordering::Relaxed);
+    let r = f();
+    IN_CONNECT.store(false, Ordering::Relaxed);
+    if CONNECT_ALLOCS.load(Ordering::Relaxed) != before {
+        CONNECTS.fetch_add(1, Ordering::Relaxed);
+    }
+    r
+}
+
+/// (heap allocations made connecting to new peers during release phases, connection updates
+/// that allocated) so far.
+pub fn connect_counts() -> (u64, u64) {
+    (
+        CONNECT_ALLOCS.load(Ordering::SeqCst),
+        CONNECTS.load(Ordering::SeqCst),
+    )
+}
+
 /// The allocator flightloop's processes run on (see the module documentation).
 pub struct RtAllocator;
 
 unsafe impl GlobalAlloc for RtAllocator {
     unsafe fn alloc(&self, l: Layout) -> *mut u8 {
-        if IN_RELEASES.load(Ordering::Relaxed) {
+        if IN_RELEASES.load(Ordering::Relaxed) && IN_CONNECT.load(Ordering::Relaxed) {
+            // A new peer's connection lives as long as the peer: the system allocator's.
+            CONNECT_ALLOCS.fetch_add(1, Ordering::Relaxed);
+        } else if IN_RELEASES.load(Ordering::Relaxed) {
             if l.size() <= BLOCK && l.align() <= BLOCK {
                 if let Some(i) = pop() {
                     POOL_ALLOCS.fetch_add(1, Ordering::Relaxed);

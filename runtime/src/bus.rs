@@ -487,6 +487,13 @@ impl<T: Message> Publisher<T> {
     /// (A sample a fault held back goes through [`sent_now`] first.)
     #[inline]
     pub fn send_raw(&mut self, sample: T) -> Result<(), BusError> {
+        // New subscribers (a restarted loop) are connected here, counted apart.
+        crate::alloc::connecting(|| {
+            let _ = self.inner.update_connections();
+            if let Some(n) = &self.notifier {
+                let _ = n.update_connections();
+            }
+        });
         let topic = &self.topic;
         let loaned = self.inner.loan_uninit().map_err(|e| BusError::Iceoryx {
             topic: topic.clone(),
@@ -800,6 +807,11 @@ impl<T: Message> Subscriber<T> {
 
     #[inline]
     fn receive_raw_unbooked(&mut self) -> Result<Option<T>, BusError> {
+        // New publishers (a restarted loop, `inject`) are connected here, counted apart; an
+        // error is left for the receive to report.
+        crate::alloc::connecting(|| {
+            let _ = self.inner.update_connections();
+        });
         match self.inner.receive() {
             Ok(Some(s)) => Ok(Some(*s.payload())),
             Ok(None) => Ok(None),
@@ -863,6 +875,9 @@ impl<T: Message> Subscriber<T> {
 
     /// True when an unread sample is waiting.
     pub fn has_data(&self) -> bool {
+        crate::alloc::connecting(|| {
+            let _ = self.inner.update_connections();
+        });
         self.inner.has_samples().unwrap_or(false)
     }
 

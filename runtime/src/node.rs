@@ -698,6 +698,7 @@ pub fn run_node(
     }
     crate::alloc::enter_release_phase();
     let (heap0, pool0) = crate::alloc::release_phase_counts();
+    let (conn0, connects0) = crate::alloc::connect_counts();
     let mut after = |rel: &Release, st: &stats::LoopStats| {
         if rel.wake_ns < next_snapshot {
             return;
@@ -818,6 +819,7 @@ pub fn run_node(
     };
     crate::alloc::leave_release_phase();
     let (heap1, pool1) = crate::alloc::release_phase_counts();
+    let (conn1, connects1) = crate::alloc::connect_counts();
     let end = now_ns();
     let exit = match &result {
         Ok(Exit::End) => "end".to_string(),
@@ -865,6 +867,9 @@ pub fn run_node(
     // Meaningful when the process runs on `alloc::RtAllocator` (the flightloop binary does).
     counters.insert("heap_allocs_in_releases".into(), (heap1 - heap0) as f64);
     counters.insert("pool_allocs_in_releases".into(), (pool1 - pool0) as f64);
+    // Connecting to peers that appeared during the run (restarts, `inject`): see alloc.
+    counters.insert("heap_allocs_in_reconnects".into(), (conn1 - conn0) as f64);
+    counters.insert("reconnects".into(), (connects1 - connects0) as f64);
     let summary = LoopSummary {
         name: lp.name.clone(),
         kind: lp.kind.clone(),

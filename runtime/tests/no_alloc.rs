@@ -4,7 +4,7 @@
 //! faults injected live into the loop's own ports in the middle of the window (taken from the
 //! control topic, installed into idle slots, then acting on every sample and ledgered).
 
-use flightloop_runtime::alloc::{release_phase_counts, RtAllocator};
+use flightloop_runtime::alloc::{connect_counts, release_phase_counts, RtAllocator};
 use flightloop_runtime::bus::{Publisher, Subscriber};
 use flightloop_runtime::clock::now_ns;
 use flightloop_runtime::config::{self, KindInfo, PortDecl};
@@ -25,6 +25,7 @@ static ALLOCS: AtomicU64 = AtomicU64::new(0);
 static WINDOW_START_NS: AtomicU64 = AtomicU64::new(0);
 static WINDOW_END_NS: AtomicU64 = AtomicU64::new(0);
 static INJECTOR_HEAP: AtomicU64 = AtomicU64::new(0);
+static INJECTOR_CONNECT: AtomicU64 = AtomicU64::new(0);
 
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, l: Layout) -> *mut u8 {
@@ -92,9 +93,12 @@ impl Loop for SelfLoop {
         // in the `inject` process; here its connecting allocations are counted apart.
         if rel.index == 10 {
             let (h0, _) = release_phase_counts();
+            let (c0, _) = connect_counts();
             self.control.publish(Control::default())?;
             let (h1, _) = release_phase_counts();
+            let (c1, _) = connect_counts();
             INJECTOR_HEAP.store(h1 - h0, Ordering::SeqCst);
+            INJECTOR_CONNECT.store(c1 - c0, Ordering::SeqCst);
         }
         // Into the window: NaN in values[1] of topic b at the publisher, freeze on the
         // receiving side of topic a, both for 300 ms (the loop takes them from the control
@@ -204,10 +208,19 @@ fn steady_state_releases_do_not_allocate() {
     assert!(summary.releases > WARMUP + COUNTED);
     // The queue input really carried data through iceoryx2 during the window.
     assert!(summary.inputs[1].received >= COUNTED);
-    // Nothing in the releases reached malloc but the injector's own connecting...
-    let injector = INJECTOR_HEAP.load(Ordering::SeqCst);
+    // Nothing in the releases reached malloc: the injector's connecting (its publisher
+    // mapping the loop's control subscriber, the subscriber mapping the publisher) allocated,
+    // and was counted as reconnect allocations, not release allocations...
+    assert_eq!(INJECTOR_HEAP.load(Ordering::SeqCst), 0);
+    let injector = INJECTOR_CONNECT.load(Ordering::SeqCst);
+    assert!(injector > 0, "the new publisher's connection allocated nothing");
     assert_eq!(
-        summary.counters["heap_allocs_in_releases"], injector as f64,
+        summary.counters["heap_allocs_in_releases"], 0.0,
+        "{:?}",
+        summary.counters
+    );
+    assert!(
+        summary.counters["heap_allocs_in_reconnects"] >= injector as f64,
         "{:?}",
         summary.counters
     );
@@ -240,7 +253,7 @@ fn steady_state_releases_do_not_allocate() {
         "allocation calls in the window: {calls} (window {window_ns} ns)"
     );
     let (heap, pool) = release_phase_counts();
-    assert_eq!(heap, injector);
+    assert_eq!(heap, 0);
     assert!(pool >= calls);
     std::fs::remove_dir_all(&dir).ok();
 }
