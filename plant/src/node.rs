@@ -407,8 +407,8 @@ impl Loop for PlantNode {
         let u = self.faults.apply(&u);
         let h = self.dt / self.substeps as f64;
         for _ in 0..self.substeps {
-            let air = crate::vehicle::Air::of(&self.x, &self.wind.wind(), 1.2);
-            let wind = self.wind.step(h, air.va);
+            let va = crate::wind::dryden_airspeed(self.x.v, self.x.r_ib(), self.wind.steady_ned);
+            let wind = self.wind.step(h, va);
             let v = &self.vehicle;
             self.x = rk4(&self.x, h, |s| v.derivative(s, &u, &wind).0);
         }

@@ -95,6 +95,16 @@ impl Gaussian {
     }
 }
 
+/// The airspeed the Dryden filters are scheduled on [m/s]: the vehicle's speed through the
+/// mean air mass, |v_body - R^T w_steady|, without the gust. MIL-F-8785C's V is the
+/// vehicle's airspeed, which the gust is a perturbation of; with the gust itself in it, each
+/// filter's gain and corner would depend on its own output, an algebraic loop that runs
+/// away once a filter state is large (at hover the v filter's slow state reaches ~1000 and
+/// the loop gain passes 1: the default mission's plant went non-finite after 323 s).
+pub fn dryden_airspeed(v_body: DVec3, r_ib: glam::DMat3, steady_ned: DVec3) -> f64 {
+    (v_body - r_ib.transpose() * steady_ned).length()
+}
+
 /// Steady wind plus Dryden gusts, stepped with the plant.
 #[derive(Debug, Clone)]
 pub struct WindModel {
@@ -205,6 +215,33 @@ mod tests {
         for (got, want) in [(rms(su), 1.06), (rms(sv), 1.06), (rms(sw), 0.7)] {
             assert!((got / want - 1.0).abs() < 0.15, "rms {got} vs sigma {want}");
         }
+    }
+
+    #[test]
+    fn gusts_at_hover_stay_bounded_over_a_long_run() {
+        // The default mission's wind (light turbulence, 2.2 m/s steady, seed 11, the x500's
+        // span) at its plant step, 600 s at hover: the filters are scheduled on the airspeed
+        // through the mean air mass and stay stationary. Scheduled on the airspeed through
+        // the gust (the mistake this guards), the same record runs away to infinity.
+        let steady = DVec3::new(2.0, 1.0, 0.0);
+        let mut m = WindModel::new(steady, Dryden::LIGHT, 0.5, 11);
+        let r_ib = glam::DMat3::IDENTITY;
+        let v_body = DVec3::ZERO;
+        let mut worst: f64 = 0.0;
+        for _ in 0..600_000 {
+            let va = dryden_airspeed(v_body, r_ib, steady);
+            let g = m.step(0.001, va).gust_body;
+            assert!(g.is_finite());
+            worst = worst.max(
+                (g.x / 1.06)
+                    .abs()
+                    .max((g.y / 1.06).abs())
+                    .max((g.z / 0.7).abs()),
+            );
+        }
+        // A Gaussian record of 600 s with correlation times of ~100 s has only a few
+        // independent samples: 6 sigma is far out for it and far below a runaway.
+        assert!(worst < 6.0, "largest gust {worst} sigma");
     }
 
     #[test]

@@ -213,7 +213,10 @@ fn steady_state_releases_do_not_allocate() {
     // and was counted as reconnect allocations, not release allocations...
     assert_eq!(INJECTOR_HEAP.load(Ordering::SeqCst), 0);
     let injector = INJECTOR_CONNECT.load(Ordering::SeqCst);
-    assert!(injector > 0, "the new publisher's connection allocated nothing");
+    assert!(
+        injector > 0,
+        "the new publisher's connection allocated nothing"
+    );
     assert_eq!(
         summary.counters["heap_allocs_in_releases"], 0.0,
         "{:?}",
