@@ -6,9 +6,10 @@ Usage: python3 bench/soak.py [--minutes 10] [--exe target/release/flightloop]
 - The default mission (configs/quadrotor.toml) with the topic faults of
   configs/faults/chaos.toml repeated every 20 s over the whole run, the attitude and velocity
   loops killed (SIGKILL) every 60 s in turn and restarted (restart = "on-failure"), and a live
-  injection (`flightloop inject`, 2 s of 30 % command loss) every 30 s.
+  injection every 30 s (`flightloop inject --fault soak-command-loss --for 2`: an armed fault of
+  30 % command loss, switched on again each time).
 - RSS of every loop process sampled every 5 s from /proc.
-- Checks at the end: no loop lost (every loop's last instance ran to the end); no allocation
+- Checks at the end: every injection accepted; no loop lost (every loop's last instance ran to the end); no allocation
   in releases (heap_allocs_in_releases = 0 in every summary); memory flat (each process's RSS
   over the second half of its life within 1 MiB of its first sample of that half); no
   iceoryx2 node of the run left behind; and a lockstep segment (chaos.toml, 13 s, run twice)
@@ -76,6 +77,10 @@ def repeated_faults(duration_s, period_s=20.0):
             lines.append("")
         k += 1
         t0 += period_s
+    # The live injections switch this armed fault on again and again (a described fault
+    # would take one of the run's 4 live slots each time).
+    lines += ["[[fault]]", 'name = "soak-command-loss"', 'kind = "drop"', 'topic = "actuators"',
+              "probability = 0.3", "seed = 5", "armed = true", ""]
     return "\n".join(lines)
 
 
@@ -154,6 +159,7 @@ def main():
     rss = {}  # pid -> [(t, kib)]
     names = {}
     kills = injections = injection_failures = 0
+    refusals = []
     next_kill, next_inject, victim = 60.0, 30.0, 0
     while sup.poll() is None:
         t = time.time() - t_start
@@ -171,11 +177,13 @@ def main():
                     kills += 1
             next_kill += 60.0
         if t > next_inject and t < duration - 10:
-            r = subprocess.run([exe_of(a), "inject", "--run", run_dir, "--topic", "actuators",
-                                "--kind", "drop", "--probability", "0.3", "--for", "2"],
+            r = subprocess.run([exe_of(a), "inject", "--run", run_dir, "--fault", "soak-command-loss",
+                                "--for", "2"],
                                capture_output=True, text=True)
             injections += 1
-            injection_failures += r.returncode != 0
+            if r.returncode != 0:
+                injection_failures += 1
+                refusals.append(r.stderr.strip().splitlines()[-1] if r.stderr.strip() else f"exit {r.returncode}")
             next_inject += 30.0
         time.sleep(5.0)
     sup.wait()
@@ -188,6 +196,8 @@ def main():
     except json.JSONDecodeError:
         print(err[-2000:])
         sys.exit(1)
+    for why in sorted(set(refusals)):
+        problems.append(f"an injection was refused: {why}")
     for lp in rep["loops"]:
         if lp["exit"] != "end":
             problems.append(f"loop {lp['name']}: last instance ended with {lp['exit']}")

@@ -142,6 +142,10 @@ fn synthetic_set_runs_and_counts_add_up() {
         c.gaps > c.received,
         "latest-value sampling skips most relay samples"
     );
+    // Those it skips were replaced by newer ones between its reads (about 4 of every 5): they
+    // are superseded, apart from anything a read should have had (lost).
+    assert_eq!(c.superseded + c.lost, c.gaps);
+    assert!(c.superseded >= 3 * c.received, "{c:?}");
     assert!(c.last_seq <= relay.outputs[0].published);
     // The report re-renders from the run directory.
     let again = run(&["report", run_dir.to_str().unwrap(), "--json"]);

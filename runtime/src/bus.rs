@@ -398,7 +398,10 @@ impl Bus {
             seq_checked: true,
             gated: true,
             max_age_ns,
-            stats: Rc::new(RefCell::new(InputStats::new(topic))),
+            stats: Rc::new(RefCell::new(InputStats {
+                latest_value: qos.depth == 1,
+                ..InputStats::new(topic)
+            })),
             limits: vec![],
             faults: None,
             inbox: std::collections::VecDeque::new(),
@@ -826,9 +829,11 @@ impl<T: Message> Subscriber<T> {
     /// age now.
     #[inline]
     pub fn recv(&mut self) -> Result<Option<T>, BusError> {
+        let now = crate::lockstep::time_ns();
+        self.stats.borrow_mut().reading(now);
         let v = self.receive_one()?;
         if let Some(v) = &v {
-            let age_ns = crate::lockstep::time_ns().saturating_sub(v.header().stamp_ns);
+            let age_ns = now.saturating_sub(v.header().stamp_ns);
             self.book_age(age_ns);
         }
         Ok(v)
@@ -849,6 +854,7 @@ impl<T: Message> Subscriber<T> {
     /// recording the age (and staleness) in the input's statistics. None before the first.
     #[inline]
     pub fn latest(&mut self, now_ns: u64) -> Result<Option<Received<T>>, BusError> {
+        self.stats.borrow_mut().reading(now_ns);
         let mut fresh = false;
         while self.receive_one()?.is_some() {
             fresh = true;
@@ -866,6 +872,12 @@ impl<T: Message> Subscriber<T> {
             age_ns,
             fresh,
         }))
+    }
+
+    /// Tells the input its producer's period [ns], which decides which missing samples of a
+    /// latest-value topic were lost rather than superseded (see `stats::surely_lost`).
+    pub fn set_producer_period(&mut self, period_ns: u64) {
+        self.stats.borrow_mut().producer_period_ns = period_ns;
     }
 
     /// Age above which a used sample counts as stale [ns].

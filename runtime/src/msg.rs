@@ -437,7 +437,7 @@ pub struct LoopStatsSnapshot {
     /// Response time p50 / p99 / max so far [ns].
     pub response_ns: [u64; 3],
     /// Input faults detected so far, summed over the loop's inputs, by `stats::Detect`
-    /// index: gaps, duplicates, reordered, stale, corrupted, non-finite, repeated, out of
+    /// index: lost (the gap detector), duplicates, reordered, stale, corrupted, non-finite, repeated, out of
     /// range.
     pub input_faults: [u64; 8],
     /// Samples this loop's fault injectors (its ports) have acted on so far: what is lost

@@ -389,6 +389,9 @@ impl<'a> NodeContext<'a> {
         let mut sub = self
             .bus
             .subscriber::<T>(&topic, self.qos(&topic), max_age_ns)?;
+        if producer < u64::MAX / 4 {
+            sub.set_producer_period(producer);
+        }
         if self.lp.trigger.as_deref() == Some(port) {
             self.trigger = Some(Trigger::Data {
                 listener: Box::new(self.bus.listener(&topic)?),
@@ -1282,6 +1285,8 @@ fn input_summary(i: &InputStats, fault_names: &[String]) -> InputSummary {
         topic: i.topic.clone(),
         received: i.received,
         gaps: i.gaps,
+        superseded: i.superseded,
+        lost: i.lost,
         duplicates: i.duplicates,
         reordered: i.reordered,
         stale: i.stale,

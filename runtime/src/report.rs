@@ -80,7 +80,7 @@ pub fn detector_of(kind: &str) -> Option<&'static str> {
 
 fn input_count(i: &InputSummary, detector: &str) -> u64 {
     match detector {
-        "gap" => i.gaps,
+        "gap" => i.lost,
         "duplicate" => i.duplicates,
         "reordered" => i.reordered,
         "stale" => i.stale,
@@ -324,6 +324,15 @@ fn fault_reports(
                         "invisible on a latest-value topic (depth 1): the second copy replaces the first in each reader's one-sample buffer, so no reader uses it twice; harmless by design".into()
                     } else if !detected && depth == 1 && f.kind == "reorder" {
                         format!("on a latest-value topic (depth 1) the late older sample replaces the newer one in the readers' buffer: the newer is lost, seen as sequence gaps ({gaps} on the busiest reader)")
+                    } else if !detected && depth == 1 && matches!(f.kind.as_str(), "drop" | "burst")
+                    {
+                        let superseded: u64 = loops
+                            .iter()
+                            .flat_map(|l| l.inputs.iter().filter(|i| i.topic == topic))
+                            .map(|i| i.superseded)
+                            .max()
+                            .unwrap_or(0);
+                        format!("not seen as lost: on this latest-value topic (depth 1) every dropped sample would have been replaced by a newer one before its readers' next read (they read slower than it is written: {superseded} superseded on the busiest reader); harmless at these rates")
                     } else if detected {
                         format!(
                             "detected by the {} check{}",
@@ -679,6 +688,8 @@ pub fn build(
                     Some(x) => {
                         x.received += i.received;
                         x.gaps += i.gaps;
+                        x.superseded += i.superseded;
+                        x.lost += i.lost;
                         x.duplicates += i.duplicates;
                         x.reordered += i.reordered;
                         x.stale += i.stale;
@@ -890,16 +901,18 @@ pub fn render_markdown(r: &Report) -> String {
         .collect();
     if !inputs.is_empty() {
         let _ = writeln!(s, "\n## Inputs\n");
-        let _ = writeln!(s, "| loop | topic | received | seq gaps | duplicates | reordered | stale | corrupted | non-finite | out of range | repeated | age p50 / p99 / max us |");
-        let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|---|---|---|");
+        let _ = writeln!(s, "Missing sequence numbers are split: superseded (a newer sample replaced them before a read: expected when a loop reads a faster topic) and lost (a read should have had them and did not).\n");
+        let _ = writeln!(s, "| loop | topic | received | superseded | lost | duplicates | reordered | stale | corrupted | non-finite | out of range | repeated | age p50 / p99 / max us |");
+        let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|---|---|---|---|");
         for (l, i) in inputs {
             let _ = writeln!(
                 s,
-                "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} / {} / {} |",
+                "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} / {} / {} |",
                 l.name,
                 i.topic,
                 i.received,
-                i.gaps,
+                i.superseded,
+                i.lost,
                 i.duplicates,
                 i.reordered,
                 i.stale,

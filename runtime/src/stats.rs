@@ -75,8 +75,26 @@ pub struct InputStats {
     pub age: Histogram<u64>,
     /// Samples received.
     pub received: u64,
-    /// Sequence numbers missing between consecutive samples (lost or superseded).
+    /// Sequence numbers missing between consecutive samples (`superseded` + `lost`).
     pub gaps: u64,
+    /// Of the gaps, samples a newer one replaced in the latest-value buffer before the
+    /// reader's next read: expected whenever the reader is slower than the writer.
+    pub superseded: u64,
+    /// Of the gaps, samples the reader should have had: on a latest-value topic, those that
+    /// by the producer's timing were published before one of its reads that did not get them
+    /// (it got an older sample or nothing: lost, or published late); on a queue, every one.
+    /// The `gap` detector counts these.
+    pub lost: u64,
+    /// The topic keeps only its newest sample (depth 1): missing samples may be superseded.
+    pub latest_value: bool,
+    /// The producer's period [ns]: it publishes at most one sample per period, which bounds
+    /// when a missing sample can have been published (0 = unknown: none counts as lost).
+    pub producer_period_ns: u64,
+    /// Start of the read in progress and of the one before it [ns, the run's clock].
+    pub read_ns: u64,
+    pub prev_read_ns: u64,
+    /// Stamp of the sample with `last_seq`.
+    pub last_seq_stamp_ns: u64,
     /// Samples whose seq equals the previous one.
     pub duplicates: u64,
     /// Samples whose seq is below the previous one.
@@ -208,10 +226,10 @@ impl InputStats {
         }
     }
 
-    /// The count of every detector, by `Detect` index.
+    /// The count of every detector, by `Detect` index (the gap detector's is `lost`).
     pub fn counts(&self) -> [u64; DETECT_KINDS] {
         [
-            self.gaps,
+            self.lost,
             self.duplicates,
             self.reordered,
             self.stale,
@@ -276,6 +294,13 @@ impl InputStats {
             age: new_histogram(),
             received: 0,
             gaps: 0,
+            superseded: 0,
+            lost: 0,
+            latest_value: false,
+            producer_period_ns: 0,
+            read_ns: 0,
+            prev_read_ns: 0,
+            last_seq_stamp_ns: 0,
             duplicates: 0,
             reordered: 0,
             stale: 0,
@@ -310,12 +335,90 @@ impl InputStats {
             self.detected(Detect::Reordered, now_ns);
             return SeqVerdict::Old;
         } else if seq > self.last_seq + 1 {
-            self.gaps += seq - self.last_seq - 1;
-            self.detected_n(Detect::Gap, now_ns, seq - self.last_seq - 1);
+            let missing = seq - self.last_seq - 1;
+            let lost = if self.latest_value {
+                // A sample is visible from just after its stamp: the next tick in lockstep,
+                // a send's few microseconds in real time.
+                let slack = if crate::lockstep::active() {
+                    0
+                } else {
+                    LOST_SLACK_NS
+                };
+                let read = self.prev_read_ns.saturating_sub(slack);
+                surely_lost(missing, stamp_ns, self.producer_period_ns, read).min(lost_between(
+                    (self.last_seq, self.last_seq_stamp_ns),
+                    (seq, stamp_ns),
+                    read,
+                ))
+            } else {
+                missing
+            };
+            self.gaps += missing;
+            self.lost += lost;
+            self.superseded += missing - lost;
+            if lost > 0 {
+                self.detected_n(Detect::Gap, now_ns, lost);
+            }
         }
         self.last_seq = seq;
+        self.last_seq_stamp_ns = stamp_ns;
         SeqVerdict::Fresh
     }
+
+    /// Marks the start of a read at `now_ns` (a `latest` or `recv` call).
+    #[inline]
+    pub fn reading(&mut self, now_ns: u64) {
+        self.prev_read_ns = self.read_ns;
+        self.read_ns = now_ns;
+    }
+}
+
+/// Publish-to-visible time allowed in real time before a sample counts as one a read should
+/// have seen [ns].
+pub const LOST_SLACK_NS: u64 = 50_000;
+
+/// Of the sequence numbers strictly between `a` and `b` (seq, stamp), how many were
+/// published before `read_ns` if their stamps were spread evenly between the two known ones.
+/// Taken together with [`surely_lost`] (the smaller of the two counts): spreading alone
+/// would call samples published after a stall of the producer lost, the period bound alone
+/// samples it sent in quick succession while catching up after a late release.
+#[inline]
+pub fn lost_between(a: (u64, u64), b: (u64, u64), read_ns: u64) -> u64 {
+    let (m, n) = (b.0 - a.0, b.0 - a.0 - 1);
+    if n == 0 || read_ns <= a.1 {
+        return 0;
+    }
+    if b.1 <= a.1 {
+        return n;
+    }
+    // k in 1..=n with a.1 + k (b.1 - a.1) / m < read_ns: k < (read_ns - a.1) m / (b.1 - a.1).
+    let num = (read_ns - a.1) as u128 * m as u128;
+    let d = (b.1 - a.1) as u128;
+    (num.div_ceil(d) - 1).min(n as u128) as u64
+}
+
+/// Of the `n` sequence numbers missing just before a sample stamped `stamp_ns`, how many
+/// must have been published before a read at `read_ns` that did not return them: the j-th
+/// before it was stamped at most `stamp_ns - j period` (the producer publishes at most once
+/// per period), so it was lost if that bound is before the read. The others may have come
+/// after that read and been superseded before the next one. Conservative: a producer
+/// running late (wake-up jitter) makes it count fewer, never more; a producer's stall makes
+/// no difference, where spreading the missing stamps evenly would call every sample
+/// published after the stall lost.
+#[inline]
+pub fn surely_lost(n: u64, stamp_ns: u64, period_ns: u64, read_ns: u64) -> u64 {
+    if n == 0 || read_ns == 0 {
+        return 0;
+    }
+    if stamp_ns < read_ns {
+        return n;
+    }
+    if period_ns == 0 {
+        return 0;
+    }
+    // Lost: j in 1..=n with stamp - j period < read, i.e. j > (stamp - read) / period.
+    let j_min = (stamp_ns - read_ns) / period_ns + 1;
+    (n + 1).saturating_sub(j_min)
 }
 
 /// Percentiles of one histogram [ns].
@@ -355,7 +458,14 @@ impl Percentiles {
 pub struct InputSummary {
     pub topic: String,
     pub received: u64,
+    /// Missing sequence numbers: `superseded` + `lost`.
     pub gaps: u64,
+    /// Replaced by a newer sample before a read (a reader slower than its writer).
+    #[serde(default)]
+    pub superseded: u64,
+    /// Not seen by a read that should have had them (see `InputStats::lost`).
+    #[serde(default)]
+    pub lost: u64,
     pub duplicates: u64,
     pub reordered: u64,
     pub stale: u64,
@@ -558,8 +668,79 @@ mod tests {
         // 4,5,6 missing before 7; 9..19 missing before 20. 5 arrived late (reordered) but was
         // already counted as a gap when 7 came: gaps count holes at the time they open.
         assert_eq!(s.gaps, 3 + 11);
+        // Not a latest-value topic: every missing sample is lost.
+        assert_eq!((s.lost, s.superseded), (3 + 11, 0));
         assert_eq!((s.first_seq, s.last_seq), (1, 20));
         assert_eq!(s.last_stamp_ns, 200);
+    }
+
+    #[test]
+    fn missing_samples_are_lost_only_if_a_read_should_have_had_them() {
+        // 9 missing just before a sample stamped 200 from a producer of period 10: they were
+        // stamped at most 190, 180, .., 110.
+        assert_eq!(surely_lost(9, 200, 10, 100), 0);
+        assert_eq!(surely_lost(9, 200, 10, 110), 0);
+        assert_eq!(surely_lost(9, 200, 10, 111), 1);
+        // A read at 150 should have had those stamped at most 140 .. 110; 150 itself is not
+        // yet visible to a read at 150.
+        assert_eq!(surely_lost(9, 200, 10, 150), 4);
+        assert_eq!(surely_lost(9, 200, 10, 151), 5);
+        assert_eq!(surely_lost(9, 200, 10, 191), 9);
+        // The received sample itself came before the read: everything before it too.
+        assert_eq!(surely_lost(9, 200, 10, 201), 9);
+        // Nothing missing, no read yet, or an unknown producer period.
+        assert_eq!(surely_lost(0, 200, 10, 1000), 0);
+        assert_eq!(surely_lost(9, 200, 10, 0), 0);
+        assert_eq!(surely_lost(9, 200, 0, 150), 0);
+        // Spread evenly between seq 10 (stamp 100) and 20 (stamp 200): 110 .. 190.
+        assert_eq!(lost_between((10, 100), (20, 200), 100), 0);
+        assert_eq!(lost_between((10, 100), (20, 200), 150), 4);
+        assert_eq!(lost_between((10, 100), (20, 200), 1000), 9);
+        assert_eq!(lost_between((10, 100), (13, 100), 1000), 2);
+    }
+
+    #[test]
+    fn a_latest_value_reader_books_superseded_and_lost_apart() {
+        const MS: u64 = 1_000_000;
+        let mut s = InputStats::new("t");
+        s.latest_value = true;
+        s.producer_period_ns = MS;
+        // A writer every 1 ms (stamp = seq ms); reads every 3.5 ms get the newest.
+        let mut next_read = 3 * MS + MS / 2;
+        let mut newest = 0;
+        for seq in 1..=100u64 {
+            if seq * MS > next_read {
+                s.reading(next_read);
+                s.observe(newest, newest * MS, next_read);
+                next_read += 3 * MS + MS / 2;
+            }
+            newest = seq;
+        }
+        // Every missing sample was published after a read and replaced before the next.
+        assert!(s.gaps > 50, "{}", s.gaps);
+        assert_eq!((s.lost, s.superseded), (0, s.gaps));
+        // Seq 200 read at 201 ms; a read at 205.5 ms finds nothing new; seq 206 arrives by
+        // 207 ms. 201..205 (stamps 201..205 ms) were published before the empty read: lost.
+        let mut s = InputStats::new("t");
+        s.latest_value = true;
+        s.producer_period_ns = MS;
+        s.reading(201 * MS);
+        s.observe(200, 200 * MS, 201 * MS);
+        s.reading(205 * MS + MS / 2);
+        s.reading(207 * MS);
+        s.observe(206, 206 * MS, 207 * MS);
+        assert_eq!((s.gaps, s.lost, s.superseded), (5, 5, 0));
+        assert_eq!(s.counts()[Detect::Gap as usize], 5);
+        // The same with the empty read at 203.5 ms: 201..203 lost, 204 and 205 superseded.
+        let mut s = InputStats::new("t");
+        s.latest_value = true;
+        s.producer_period_ns = MS;
+        s.reading(201 * MS);
+        s.observe(200, 200 * MS, 201 * MS);
+        s.reading(203 * MS + MS / 2);
+        s.reading(207 * MS);
+        s.observe(206, 206 * MS, 207 * MS);
+        assert_eq!((s.gaps, s.lost, s.superseded), (5, 3, 2));
     }
 
     #[test]

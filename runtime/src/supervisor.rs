@@ -678,9 +678,9 @@ impl Progress {
             seen += 1;
             t_s = t_s.min(s.releases as f64 / *rate);
             misses += s.deadline_misses + s.skipped;
-            // Everything but sequence gaps, which are normal for a loop sampling a faster
-            // producer.
-            faults += s.input_faults[1..].iter().sum::<u64>();
+            // Sequence gaps count lost samples only, not those a slower reader of a faster
+            // topic skips by design.
+            faults += s.input_faults.iter().sum::<u64>();
         }
         if seen == 0 {
             return new;

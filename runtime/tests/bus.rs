@@ -42,8 +42,10 @@ fn publisher_fills_the_header_and_latest_counts_superseded_samples_exactly() {
     let st = st.borrow();
     assert_eq!(st.received, 10);
     assert_eq!(st.first_seq, 7);
-    // Holes between 7, 14, ..., 70: 9 reads after the first, 6 missing each.
+    // Holes between 7, 14, ..., 70: 9 reads after the first, 6 missing each, every one
+    // published after a read and replaced before the next: superseded, none lost.
     assert_eq!(st.gaps, 9 * 6);
+    assert_eq!((st.superseded, st.lost), (9 * 6, 0));
     assert_eq!((st.duplicates, st.reordered), (0, 0));
     assert_eq!(st.no_new_data, 1);
     assert_eq!(st.age.len(), 11);
@@ -181,4 +183,45 @@ fn shared_memory_is_owner_only_and_runs_are_kept_apart() {
         .unwrap();
     tx.publish(VehicleState::default()).unwrap();
     assert!(rx.latest(now_ns()).unwrap().is_none());
+}
+
+#[test]
+fn a_sample_missing_at_a_read_that_should_have_had_it_is_lost() {
+    let id = run_id("lost");
+    let a = Bus::new(&id, "producer").unwrap();
+    let b = Bus::new(&id, "consumer").unwrap();
+    let mut tx = a.publisher::<VehicleState>("state", Qos::latest()).unwrap();
+    let mut rx = b
+        .subscriber::<VehicleState>("state", Qos::latest(), 1_000_000_000)
+        .unwrap();
+    // A 50 Hz producer: one sample per 20 ms at most.
+    rx.set_producer_period(20_000_000);
+    tx.publish(VehicleState::default()).unwrap();
+    assert_eq!(rx.latest(now_ns()).unwrap().unwrap().sample.header.seq, 1);
+    // Seq 2 goes missing (as if dropped on the way) while the reader keeps reading: its
+    // reads find nothing newer than 1 for 50 ms ...
+    let seq = tx.seq_handle();
+    seq.set(seq.get() + 1);
+    std::thread::sleep(std::time::Duration::from_millis(50));
+    assert!(!rx.latest(now_ns()).unwrap().unwrap().fresh);
+    // ... then seq 3 arrives: 2 was stamped at least one period (20 ms) before 3, so before
+    // the empty read (unless the publish of 3 came over 20 ms after that read), which should
+    // have returned it: lost, not superseded.
+    tx.publish(VehicleState::default()).unwrap();
+    assert_eq!(rx.latest(now_ns()).unwrap().unwrap().sample.header.seq, 3);
+    {
+        let st = rx.stats();
+        let st = st.borrow();
+        assert_eq!((st.gaps, st.lost, st.superseded), (1, 1, 0));
+    }
+    // Three samples between two reads, 50 ms after the last: 4 and 5 were stamped at most 20
+    // and 40 ms before 6, after that read: superseded, never any read's latest.
+    std::thread::sleep(std::time::Duration::from_millis(50));
+    for _ in 0..3 {
+        tx.publish(VehicleState::default()).unwrap();
+    }
+    assert_eq!(rx.latest(now_ns()).unwrap().unwrap().sample.header.seq, 6);
+    let st = rx.stats();
+    let st = st.borrow();
+    assert_eq!((st.gaps, st.lost, st.superseded), (3, 1, 2));
 }
