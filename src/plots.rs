@@ -5,7 +5,9 @@
 //! Text needs a TrueType font: DejaVu Sans (or Liberation Sans) from the system. Without one
 //! the plots are not drawn and the run says why; nothing else depends on them.
 
-use flightloop_bench::plot::{panel, percentile_png, png, register_font, Series, FLOWN, PLAN, SP};
+use flightloop_bench::plot::{
+    panel, percentile_png, png, register_font, Series, C3, FLOWN, PLAN, SP,
+};
 use flightloop_loops::laws::l1::Fillet;
 use flightloop_runtime::config::Resolved;
 use flightloop_runtime::stats;
@@ -361,7 +363,87 @@ pub fn write_all(run_dir: &Path, resolved: &Resolved) -> Result<Vec<PathBuf>, St
     if latency_plot(run_dir, resolved, &p)? {
         written.push(p.clone());
     }
+    let p = run_dir.join("plot_timeline.png");
+    if timeline_plot(run_dir, resolved, &p)? {
+        written.push(p.clone());
+    }
     Ok(written)
+}
+
+/// One loop's seconds: (loop, [(t since the first interval [s], p50, p99, max [us])]).
+pub type Timeline = (String, Vec<[f64; 4]>);
+
+/// Per loop, the response time's p50, p99 and max in each second of the run (from the
+/// interval logs of all its instances), so that a reader sees when a tail happened.
+pub fn timeline(run_dir: &Path, resolved: &Resolved) -> Result<Vec<Timeline>, String> {
+    let mut out = vec![];
+    let mut t0 = f64::INFINITY;
+    for lp in &resolved.set.loops {
+        let Ok(dir) = std::fs::read_dir(run_dir) else {
+            continue;
+        };
+        let prefix = format!("{}.", lp.name);
+        let mut rows: Vec<[f64; 4]> = vec![];
+        for e in dir.flatten() {
+            let name = e.file_name().to_string_lossy().into_owned();
+            let is_log = name
+                .strip_prefix(&prefix)
+                .and_then(|r| r.strip_suffix(".hlog"))
+                .is_some_and(|pid| pid.parse::<u32>().is_ok());
+            if !is_log {
+                continue;
+            }
+            let series = stats::read_interval_series(&e.path()).map_err(|e| e.to_string())?;
+            for (start, _, h) in series.get("response").into_iter().flatten() {
+                if h.is_empty() {
+                    continue;
+                }
+                t0 = t0.min(*start);
+                let us = |v: u64| v as f64 * 1e-3;
+                rows.push([
+                    *start,
+                    us(h.value_at_quantile(0.5)),
+                    us(h.value_at_quantile(0.99)),
+                    us(h.max()),
+                ]);
+            }
+        }
+        rows.sort_by(|a, b| a[0].total_cmp(&b[0]));
+        if !rows.is_empty() {
+            out.push((lp.name.clone(), rows));
+        }
+    }
+    for (_, rows) in &mut out {
+        for r in rows.iter_mut() {
+            r[0] -= t0;
+        }
+    }
+    Ok(out)
+}
+
+fn timeline_plot(run_dir: &Path, resolved: &Resolved, out: &Path) -> Result<bool, String> {
+    let loops = timeline(run_dir, resolved)?;
+    if loops.is_empty() {
+        return Ok(false);
+    }
+    let root = png(out, 1000, 220 * loops.len() as u32);
+    let areas = root.split_evenly((loops.len(), 1));
+    for ((name, rows), area) in loops.iter().zip(&areas) {
+        let col = |k: usize| rows.iter().map(|r| (r[0], r[k])).collect::<Vec<_>>();
+        panel(
+            area,
+            &format!("{name}: response time per second"),
+            "t [s]",
+            "us",
+            &[
+                ("p50", col(1), FLOWN),
+                ("p99", col(2), C3),
+                ("max", col(3), SP),
+            ],
+            false,
+        )?;
+    }
+    Ok(true)
 }
 
 /// Percentile curves (x: log10 of 1 / (1 - q), so 1 = p90, 2 = p99, 3 = p99.9) of the

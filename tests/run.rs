@@ -880,10 +880,33 @@ fn the_quadrotor_mission_in_lockstep_reaches_every_waypoint() {
         "plot_attitude.png",
         "plot_tracking.png",
         "plot_latency.png",
+        "plot_timeline.png",
     ] {
         let bytes = std::fs::read(run_dir.join(p)).unwrap_or_default();
         assert!(bytes.starts_with(b"\x89PNG"), "{p} is a PNG");
     }
+    // The plant's interval log: one interval per simulated second, each with the second's
+    // 1000 releases, summing to the run total (what the report took its percentiles from).
+    let hlog = std::fs::read_dir(&run_dir)
+        .unwrap()
+        .flatten()
+        .map(|e| e.path())
+        .find(|p| {
+            let n = p.file_name().unwrap().to_string_lossy();
+            n.starts_with("plant.") && n.ends_with(".hlog")
+        })
+        .unwrap();
+    let series = flightloop_runtime::stats::read_interval_series(&hlog).unwrap();
+    let resp = &series["response"];
+    let seconds = rep.duration_s.round() as usize;
+    assert_eq!(resp.len(), seconds);
+    for (k, (start, dur, h)) in resp.iter().enumerate() {
+        assert_eq!((*start, *dur, h.len()), (k as f64, 1.0, 1000), "second {k}");
+    }
+    assert_eq!(
+        resp.iter().map(|(_, _, h)| h.len()).sum::<u64>(),
+        loop_of(&rep, "plant").response_ns.count
+    );
     // Ends hovering at the last waypoint (0, 0, -12): 12 m up, within a metre.
     let plant = loop_of(&rep, "plant");
     assert!(
@@ -1671,6 +1694,26 @@ fn a_killed_loop_restarts_and_a_hung_one_is_caught_by_its_consumers() {
     assert!(
         killed.lost.is_some_and(|l| l.releases > 0),
         "counts kept from the last snapshot"
+    );
+    // Its histograms up to its last full second survived it in its interval log (it ran
+    // about 3 s: at least 2 full seconds of 500 releases) and are in the loop's percentiles.
+    let killed_log = run_dir.join(format!("attitude.{}.hlog", killed.pid));
+    let logged = flightloop_runtime::stats::read_interval_series(&killed_log).unwrap();
+    assert!(logged["wakeup_lateness"].len() >= 2, "{:?}", logged.keys());
+    assert!(
+        rep.notes
+            .iter()
+            .any(|n| n.contains(&format!("pid {}", killed.pid))
+                && n.contains("were recovered from its interval log")),
+        "{:?}",
+        rep.notes
+    );
+    let kept: u64 = logged["wakeup_lateness"].iter().map(|i| i.2.len()).sum();
+    assert!(kept >= 900, "{kept}");
+    let survivor = &summaries(&run_dir, "attitude")[0];
+    assert_eq!(
+        att.wakeup_lateness_ns.count,
+        survivor.wakeup_lateness_ns.count + kept
     );
     let restarted = rep
         .process_events

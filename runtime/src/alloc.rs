@@ -132,6 +132,28 @@ pub fn release_phase_counts() -> (u64, u64) {
     )
 }
 
+std::thread_local! {
+    /// Set on helper threads of a loop process (the interval-log writer): their allocations
+    /// are not the real-time path's, neither counted nor served by the pool.
+    static OFF_RT: core::cell::Cell<bool> = const { core::cell::Cell::new(false) };
+}
+
+/// Marks the calling thread as not real-time: the release phase does not apply to it.
+pub fn leave_real_time_thread() {
+    OFF_RT.with(|f| f.set(true));
+}
+
+/// True on the threads the release phase applies to (all but helper threads).
+#[inline]
+pub fn on_real_time_thread() -> bool {
+    !OFF_RT.with(|f| f.get())
+}
+
+#[inline]
+fn in_releases() -> bool {
+    IN_RELEASES.load(Ordering::Relaxed) && on_real_time_thread()
+}
+
 /// Runs `f` (a port's connection update) with its allocations counted as reconnect
 /// allocations, not release allocations (see the module documentation).
 #[inline]
@@ -163,10 +185,11 @@ pub struct RtAllocator;
 
 unsafe impl GlobalAlloc for RtAllocator {
     unsafe fn alloc(&self, l: Layout) -> *mut u8 {
-        if IN_RELEASES.load(Ordering::Relaxed) && IN_CONNECT.load(Ordering::Relaxed) {
+        let releases = in_releases();
+        if releases && IN_CONNECT.load(Ordering::Relaxed) {
             // A new peer's connection lives as long as the peer: the system allocator's.
             CONNECT_ALLOCS.fetch_add(1, Ordering::Relaxed);
-        } else if IN_RELEASES.load(Ordering::Relaxed) {
+        } else if releases {
             if l.size() <= BLOCK && l.align() <= BLOCK {
                 if let Some(i) = pop() {
                     POOL_ALLOCS.fetch_add(1, Ordering::Relaxed);
@@ -198,7 +221,7 @@ unsafe impl GlobalAlloc for RtAllocator {
     }
 
     unsafe fn realloc(&self, p: *mut u8, l: Layout, new_size: usize) -> *mut u8 {
-        if pool_index(p).is_some() || IN_RELEASES.load(Ordering::Relaxed) {
+        if pool_index(p).is_some() || in_releases() {
             // SAFETY: the layout is the caller's with the new size (valid per GlobalAlloc).
             let new_l = unsafe { Layout::from_size_align_unchecked(new_size, l.align()) };
             // SAFETY: as alloc / dealloc above.

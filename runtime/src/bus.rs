@@ -843,6 +843,9 @@ impl<T: Message> Subscriber<T> {
     fn book_age(&mut self, age_ns: u64) {
         let mut st = self.stats.borrow_mut();
         st.age.saturating_record(age_ns);
+        if let Some(r) = &st.age_interval {
+            r.record(age_ns);
+        }
         if age_ns > self.max_age_ns {
             st.stale += 1;
             // A clock read only when stale (lockstep: the simulated time).

@@ -11,6 +11,7 @@ pub mod bus;
 pub mod clock;
 pub mod config;
 pub mod fault;
+pub mod intervals;
 pub mod ledger;
 pub mod lockstep;
 pub mod msg;

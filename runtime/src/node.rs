@@ -649,6 +649,25 @@ pub fn run_node(
     let n_config = resolved.set.faults.len();
     let input_connectors = std::mem::take(&mut ctx.input_connectors);
 
+    // The per-second interval log and its writer thread, before the real-time settings
+    // (the thread must not inherit the core and priority).
+    let interval_tags: Vec<String> = stats::LOOP_TAGS
+        .iter()
+        .map(|t| t.to_string())
+        .chain(inputs.iter().map(|i| input_age_tag(&i.borrow().topic)))
+        .collect();
+    let hlog_path = spec
+        .run_dir
+        .join(format!("{}.{}.hlog", lp.name, std::process::id()));
+    let mut intervals = crate::intervals::IntervalLog::create(
+        &hlog_path,
+        &hlog_comment(&lp.name, &lp.kind, resolved.set.run.lockstep),
+        &interval_tags,
+    )?;
+    for (i, input) in inputs.iter().enumerate() {
+        input.borrow_mut().age_interval = Some(intervals.rec(stats::LOOP_TAGS.len() + i));
+    }
+
     let run = &resolved.set.run;
     let (grant, _rt_guard) = rt::apply(&RtRequest {
         core: lp.core,
@@ -674,6 +693,7 @@ pub fn run_node(
         overrun: lp.overrun,
     };
     let mut ex = Executive::new(schedule);
+    ex.stats.intervals = Some(std::array::from_fn(|i| intervals.rec(i)));
     let start = now_ns();
     ex.join_grid_at(start);
     let late_start = ex.next_index();
@@ -702,7 +722,9 @@ pub fn run_node(
     crate::alloc::enter_release_phase();
     let (heap0, pool0) = crate::alloc::release_phase_counts();
     let (conn0, connects0) = crate::alloc::connect_counts();
+    intervals.start(if lockstep.is_some() { 0 } else { first_release });
     let mut after = |rel: &Release, st: &stats::LoopStats| {
+        intervals.tick(rel.wake_ns);
         if rel.wake_ns < next_snapshot {
             return;
         }
@@ -927,6 +949,11 @@ pub fn run_node(
     for b in &ledger_bins {
         let _ = std::fs::remove_file(b);
     }
+    let end_of_log = if lockstep.is_some() {
+        crate::lockstep::time_ns()
+    } else {
+        end
+    };
     write_loop_files(
         &spec.run_dir,
         &summary,
@@ -934,6 +961,7 @@ pub fn run_node(
         &inputs,
         &law.histograms(),
         spec,
+        (intervals, end_of_log),
     )?;
     law.finish(&spec.run_dir)?;
     result?;
@@ -1321,6 +1349,17 @@ fn input_summary(i: &InputStats, fault_names: &[String]) -> InputSummary {
     }
 }
 
+fn hlog_comment(name: &str, kind: &str, lockstep: bool) -> String {
+    format!(
+        "flightloop loop {name} ({kind}), times in ns, interval stamps in {} seconds",
+        if lockstep {
+            "simulated"
+        } else {
+            "CLOCK_MONOTONIC"
+        }
+    )
+}
+
 /// Tag of the input-age histogram of `topic` in a loop's interval log.
 pub fn input_age_tag(topic: &str) -> String {
     format!("input_age:{}", topic.replace([' ', ','], "_"))
@@ -1333,6 +1372,7 @@ fn write_loop_files(
     inputs: &[Rc<RefCell<InputStats>>],
     extra: &[(&'static str, &hdrhistogram::Histogram<u64>)],
     spec: &NodeSpec,
+    (intervals, end_ns): (crate::intervals::IntervalLog, u64),
 ) -> Result<(), NodeError> {
     let st = &ex.stats;
     let borrowed: Vec<_> = inputs.iter().map(|i| i.borrow()).collect();
@@ -1352,16 +1392,17 @@ fn write_loop_files(
     let dur_s = spec.end_ns.saturating_sub(spec.epoch_ns) as f64 * 1e-9;
     // Several instances of one loop (restarts) leave one log each; the pid keeps them apart.
     let base = format!("{}.{}", summary.name, summary.pid);
-    stats::write_interval_log(
-        &dir.join(format!("{base}.hlog")),
-        &format!(
-            "flightloop loop {} ({}), times in ns, CLOCK_MONOTONIC seconds",
-            summary.name, summary.kind
-        ),
-        start_s,
-        dur_s,
-        &hists,
-    )?;
+    // The per-second intervals are in the log already: append the rest of each total. If
+    // that fails, the log is written again with the totals alone (nothing is lost).
+    if intervals.finish(&hists, end_ns).is_err() {
+        stats::write_interval_log(
+            &dir.join(format!("{base}.hlog")),
+            &hlog_comment(&summary.name, &summary.kind, false),
+            start_s,
+            dur_s,
+            &hists,
+        )?;
+    }
     let json = serde_json::to_string_pretty(summary).map_err(|e| NodeError::Setup {
         loop_name: summary.name.clone(),
         what: format!("summary: {e}"),

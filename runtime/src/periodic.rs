@@ -194,13 +194,21 @@ impl Executive {
         let st = &mut self.stats;
         st.releases += 1;
         let lateness = wake_ns.saturating_sub(release_ns);
+        let execution = done_ns.saturating_sub(wake_ns);
+        let response = done_ns.saturating_sub(release_ns);
         st.wakeup_lateness.saturating_record(lateness);
         st.wakeup_lateness_executed.saturating_record(lateness);
-        st.execution
-            .saturating_record(done_ns.saturating_sub(wake_ns));
-        let response = done_ns.saturating_sub(release_ns);
+        st.execution.saturating_record(execution);
         st.response.saturating_record(response);
         st.response_executed.saturating_record(response);
+        if let Some(iv) = &st.intervals {
+            for (r, v) in iv
+                .iter()
+                .zip([lateness, execution, response, lateness, response])
+            {
+                r.record(v);
+            }
+        }
         if response > self.schedule.deadline_ns {
             st.deadline_misses += 1;
         }
@@ -215,6 +223,10 @@ impl Executive {
             let late = now_ns.saturating_sub(self.schedule.release_ns(j));
             self.stats.wakeup_lateness.saturating_record(late);
             self.stats.response.saturating_record(late);
+            if let Some(iv) = &self.stats.intervals {
+                iv[0].record(late);
+                iv[2].record(late);
+            }
             if late > self.schedule.deadline_ns {
                 self.stats.deadline_misses += 1;
             }

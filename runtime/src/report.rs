@@ -587,6 +587,31 @@ pub fn build(
                 }
             }
         }
+        // A process killed without writing its results left its interval log up to its last
+        // full second: those releases' histograms join the merge.
+        let mut recovered_logs: BTreeMap<u32, u64> = BTreeMap::new();
+        for e in events
+            .iter()
+            .filter(|e| e.loop_name == lp.name && e.lost.is_some())
+        {
+            let hlog = run_dir.join(format!("{}.{}.hlog", lp.name, e.pid));
+            let Ok(logged) = stats::read_interval_log(&hlog) else {
+                continue;
+            };
+            let n = logged.get("wakeup_lateness").map_or(0, |h| h.len());
+            for (tag, h) in logged {
+                match merged.get_mut(&tag) {
+                    Some(acc) => acc.add(&h).map_err(|e| ReportError::Bad {
+                        path: hlog.display().to_string(),
+                        what: format!("{e:?}"),
+                    })?,
+                    None => {
+                        merged.insert(tag, h);
+                    }
+                }
+            }
+            recovered_logs.insert(e.pid, n);
+        }
         let pct = |tag: &str| merged.get(tag).map(Percentiles::of).unwrap_or_default();
         let last = &parts[parts.len() - 1].0;
         let mut lr = LoopReport {
@@ -645,7 +670,7 @@ pub fn build(
                     .map(|(d, n)| format!("{n} {d}"))
                     .collect();
                 report.notes.push(format!(
-                    "loop {:?} pid {} died at {:.3} s without writing its results: its {} releases are counted from its last stats snapshot (its inputs had detected {}), its histograms are lost{}",
+                    "loop {:?} pid {} died at {:.3} s without writing its results: its {} releases are counted from its last stats snapshot (its inputs had detected {}), {}{}",
                     lp.name,
                     e.pid,
                     e.t_s,
@@ -654,6 +679,10 @@ pub fn build(
                         "nothing".into()
                     } else {
                         detected.join(", ")
+                    },
+                    match recovered_logs.get(&e.pid) {
+                        Some(n) => format!("its histograms up to its last full second ({n} releases) were recovered from its interval log"),
+                        None => "its histograms are lost".into(),
                     },
                     match (
                         l.faults_injected,

@@ -50,7 +50,20 @@ pub struct LoopStats {
     pub skipped: u64,
     /// Responses later than the deadline.
     pub deadline_misses: u64,
+    /// The per-second intervals of the five histograms above, in their order (see
+    /// `intervals`); None when the loop keeps run totals only.
+    pub intervals: Option<[crate::intervals::Rec; 5]>,
 }
+
+/// Tags of `LoopStats`' histograms in a loop's interval log, in the order of
+/// `LoopStats::intervals`.
+pub const LOOP_TAGS: [&str; 5] = [
+    "wakeup_lateness",
+    "execution",
+    "response",
+    "wakeup_lateness_executed",
+    "response_executed",
+];
 
 impl Default for LoopStats {
     fn default() -> Self {
@@ -63,6 +76,7 @@ impl Default for LoopStats {
             releases: 0,
             skipped: 0,
             deadline_misses: 0,
+            intervals: None,
         }
     }
 }
@@ -123,6 +137,8 @@ pub struct InputStats {
     pub first_detected_ns: [u64; DETECT_KINDS],
     /// Faults on this input's topic whose first detection is timed from their window.
     pub watches: Vec<Watch>,
+    /// The per-second intervals of `age` (see `intervals`).
+    pub age_interval: Option<crate::intervals::Rec>,
 }
 
 /// The first detection of one fault's kind at or after its window opened.
@@ -316,6 +332,7 @@ impl InputStats {
             publisher_restarts: 0,
             first_detected_ns: [0; DETECT_KINDS],
             watches: vec![],
+            age_interval: None,
         }
     }
 
@@ -612,6 +629,46 @@ pub fn write_interval_log(
         path: path.display().to_string(),
         source,
     })
+}
+
+/// One interval of a log: start and length [s, the log's time base] and its histogram.
+pub type Interval = (f64, f64, Histogram<u64>);
+
+/// Reads an interval log back interval by interval: tag -> its intervals in log order.
+pub fn read_interval_series(
+    path: &Path,
+) -> Result<BTreeMap<String, Vec<Interval>>, StatsFileError> {
+    let bytes = std::fs::read(path).map_err(|source| StatsFileError::Read {
+        path: path.display().to_string(),
+        source,
+    })?;
+    let ferr = |what: String| StatsFileError::Format {
+        path: path.display().to_string(),
+        what,
+    };
+    let mut out: BTreeMap<String, Vec<Interval>> = BTreeMap::new();
+    let mut de = Deserializer::new();
+    for entry in IntervalLogIterator::new(&bytes) {
+        let entry = entry.map_err(|e| ferr(format!("{e:?}")))?;
+        if let LogEntry::Interval(ilh) = entry {
+            let tag = ilh
+                .tag()
+                .map(|t| t.as_str().to_string())
+                .unwrap_or_default();
+            let raw = base64::engine::general_purpose::STANDARD
+                .decode(ilh.encoded_histogram())
+                .map_err(|e| ferr(format!("bad base64: {e}")))?;
+            let h: Histogram<u64> = de
+                .deserialize(&mut std::io::Cursor::new(raw))
+                .map_err(|e| ferr(format!("{e:?}")))?;
+            out.entry(tag).or_default().push((
+                ilh.start_timestamp().as_secs_f64(),
+                ilh.duration().as_secs_f64(),
+                h,
+            ));
+        }
+    }
+    Ok(out)
 }
 
 /// Reads an interval log back: tag -> the sum of all its intervals.

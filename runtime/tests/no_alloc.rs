@@ -4,7 +4,9 @@
 //! faults injected live into the loop's own ports in the middle of the window (taken from the
 //! control topic, installed into idle slots, then acting on every sample and ledgered).
 
-use flightloop_runtime::alloc::{connect_counts, release_phase_counts, RtAllocator};
+use flightloop_runtime::alloc::{
+    connect_counts, on_real_time_thread, release_phase_counts, RtAllocator,
+};
 use flightloop_runtime::bus::{Publisher, Subscriber};
 use flightloop_runtime::clock::now_ns;
 use flightloop_runtime::config::{self, KindInfo, PortDecl};
@@ -29,7 +31,8 @@ static INJECTOR_CONNECT: AtomicU64 = AtomicU64::new(0);
 
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, l: Layout) -> *mut u8 {
-        if COUNTING.load(Ordering::Relaxed) {
+        // The interval-log writer thread encodes and writes off the real-time thread.
+        if COUNTING.load(Ordering::Relaxed) && on_real_time_thread() {
             ALLOCS.fetch_add(1, Ordering::Relaxed);
         }
         unsafe { RtAllocator.alloc(l) }
@@ -38,7 +41,7 @@ unsafe impl GlobalAlloc for Counting {
         unsafe { RtAllocator.dealloc(p, l) }
     }
     unsafe fn realloc(&self, p: *mut u8, l: Layout, n: usize) -> *mut u8 {
-        if COUNTING.load(Ordering::Relaxed) {
+        if COUNTING.load(Ordering::Relaxed) && on_real_time_thread() {
             ALLOCS.fetch_add(1, Ordering::Relaxed);
         }
         unsafe { RtAllocator.realloc(p, l, n) }
