@@ -95,6 +95,17 @@ enum Cmd {
         #[arg(long)]
         markdown: bool,
     },
+    /// What this machine does to real-time loops, with advice: preemption model, isolated
+    /// cores, RT throttling, frequency governor and idle states, transparent huge pages,
+    /// swap, virtualisation, this user's memlock and rtprio limits, /dev/cpu_dma_latency;
+    /// and, for a loop set, what shares the cores it pins (SMT siblings, device interrupts).
+    Doctor {
+        /// The loop-set TOML file whose pinned cores to check (default: the embedded set).
+        config: Option<PathBuf>,
+        /// Print the facts as JSON.
+        #[arg(long)]
+        json: bool,
+    },
     /// Re-render the report of a run directory; when the run has none (its supervisor was
     /// killed), rebuild it from what the loops left, marked as recovered.
     Report {
@@ -558,6 +569,16 @@ fn real_main() -> Result<()> {
                     ),
                 }
                 std::process::exit(1);
+            }
+        }
+        Cmd::Doctor { config, json } => {
+            let (resolved, _) = load(config.as_ref())?;
+            let m = flightloop_runtime::machine::Machine::probe();
+            let cores = flightloop_runtime::machine::pinned_cores(&resolved);
+            if json {
+                println!("{}", serde_json::to_string_pretty(&m)?);
+            } else {
+                print!("{}", flightloop_runtime::machine::render(&m, &cores));
             }
         }
         Cmd::Kinds { markdown } => {

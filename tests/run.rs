@@ -147,6 +147,14 @@ fn synthetic_set_runs_and_counts_add_up() {
     assert_eq!(c.superseded + c.lost, c.gaps);
     assert!(c.superseded >= 3 * c.received, "{c:?}");
     assert!(c.last_seq <= relay.outputs[0].published);
+    // The machine's facts at the run's start are in the report (what `doctor` shows).
+    let m = rep.machine.as_ref().expect("the report's machine section");
+    assert!(m.cpus >= 2 && !m.preemption.is_empty(), "{m:?}");
+    let md = std::fs::read_to_string(run_dir.join("report.md")).unwrap();
+    assert!(
+        md.contains("## Machine") && md.contains("preemption: "),
+        "{md}"
+    );
     // The report re-renders from the run directory.
     let again = run(&["report", run_dir.to_str().unwrap(), "--json"]);
     assert!(again.status.success());
@@ -2458,4 +2466,35 @@ fn an_overrunning_loop_keeps_every_release_in_its_histograms() {
         "{}",
         f.verdict
     );
+}
+
+#[test]
+fn doctor_describes_this_machine_and_the_cores_a_set_pins() {
+    let out = run(&["doctor"]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = String::from_utf8_lossy(&out.stdout);
+    // The default set pins its loops on cores 0 and 1.
+    for expected in [
+        "kernel ",
+        "preemption: ",
+        "transparent huge pages: ",
+        "cores the loop set pins: 0, 1",
+    ] {
+        assert!(text.contains(expected), "{expected:?} in {text}");
+    }
+    let out = run(&["doctor", "--json"]);
+    let m: flightloop_runtime::machine::Machine = serde_json::from_slice(&out.stdout).unwrap();
+    // Every CPU this process may run on is one the machine has.
+    assert!(m.cpus >= std::thread::available_parallelism().map_or(1, |n| n.get()));
+    assert!(m.cpu_dma_latency.is_some());
+    // A config that does not parse is refused with its reason, as by `check`.
+    let bad = tmp("doctor").join("bad.toml");
+    std::fs::write(&bad, "[run]\nnope = 1\n").unwrap();
+    let out = run(&["doctor", bad.to_str().unwrap()]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("nope"));
 }

@@ -3,8 +3,9 @@
 //! - `ipc`: two pinned processes ping-pong a sample through the flightloop bus, alternated
 //!   (A B C A B C ...) with the same ping-pong written directly on iceoryx2 (the baseline) and
 //!   over a Unix-domain socket (what a user would otherwise pick).
-//! - `wakeup`: the executive's wake-up lateness at 1 kHz on one core at FIFO 80, alternated
-//!   with cyclictest at the same settings when it is installed.
+//! - `wakeup`: the executive's wake-up lateness at 1 kHz on one core at FIFO 80, in short
+//!   blocks alternated with cyclictest at the same settings when it is installed, reported as
+//!   the median per-block ratio with a 95 % interval, idle or under `--load`.
 //!
 //! Each prints a table and writes JSON. Criterion micro-benchmarks live in `benches/`.
 
@@ -37,14 +38,17 @@ pub enum BenchCmd {
         #[arg(long, default_value = "bench-ipc.json")]
         out: PathBuf,
     },
-    /// Wake-up lateness of the executive vs cyclictest.
+    /// Wake-up lateness of the executive vs cyclictest, in alternating short blocks.
     Wakeup {
-        /// Releases per repeat and tool.
-        #[arg(long, default_value_t = 10_000)]
+        /// Releases per block and tool.
+        #[arg(long, default_value_t = 5_000)]
         loops: u64,
-        /// Repeats (interleaved).
-        #[arg(long, default_value_t = 2)]
-        repeats: usize,
+        /// Block pairs (executive then cyclictest).
+        #[arg(long, alias = "repeats", default_value_t = 20)]
+        blocks: usize,
+        /// Run a CPU and memory hog on every other core meanwhile.
+        #[arg(long)]
+        load: bool,
         /// Core to run on.
         #[arg(long, default_value_t = 1)]
         core: usize,
@@ -147,11 +151,12 @@ pub fn run(cmd: BenchCmd) -> anyhow::Result<()> {
         } => ipc::run(samples, repeats, &out),
         BenchCmd::Wakeup {
             loops,
-            repeats,
+            blocks,
+            load,
             core,
             priority,
             out,
-        } => wakeup::run(loops, repeats, core, priority, &out),
+        } => wakeup::run(loops, blocks, core, priority, load, &out),
         BenchCmd::E2e {
             seconds,
             repeats,
@@ -172,7 +177,7 @@ pub fn run(cmd: BenchCmd) -> anyhow::Result<()> {
         BenchCmd::All { dir } => {
             std::fs::create_dir_all(&dir)?;
             ipc::run(20_000, 3, &dir.join("bench-ipc.json"))?;
-            wakeup::run(10_000, 2, 1, 80, &dir.join("bench-wakeup.json"))?;
+            wakeup::run(5_000, 20, 1, 80, false, &dir.join("bench-wakeup.json"))?;
             e2e::run(10.0, 2, &dir.join("bench-e2e.json"))?;
             scale::run(5.0, 10, &dir.join("bench-scale.json"))?;
             faults::run(3, 20, 10, &dir.join("bench-faults.json"))?;
@@ -294,5 +299,163 @@ pub fn ratio(a: u64, b: u64) -> f64 {
         f64::NAN
     } else {
         a as f64 / b as f64
+    }
+}
+
+/// The ratio of two tools' figures over alternating blocks: per block pair ours / theirs,
+/// then the median of those ratios and a distribution-free 95 % confidence interval of it
+/// (order statistics of the sorted ratios: the k-th smallest and largest, k the largest
+/// with P(Bin(n, 1/2) < k) <= 2.5 %). Drift of the host between blocks moves both members
+/// of a pair together and cancels in their ratio; what it does not cancel widens the
+/// interval instead of moving the estimate.
+#[derive(Debug, Clone, Copy, Serialize, PartialEq)]
+pub struct PairedRatio {
+    pub median: f64,
+    pub lo: f64,
+    pub hi: f64,
+    /// Block pairs.
+    pub n: usize,
+}
+
+impl PairedRatio {
+    /// From the blocks' figures of the two tools, in block order.
+    pub fn of(ours: &[f64], theirs: &[f64]) -> Option<PairedRatio> {
+        let mut r: Vec<f64> = ours
+            .iter()
+            .zip(theirs)
+            .filter(|(_, t)| **t > 0.0)
+            .map(|(o, t)| o / t)
+            .collect();
+        let n = r.len();
+        if n == 0 {
+            return None;
+        }
+        r.sort_by(f64::total_cmp);
+        let median = if n % 2 == 1 {
+            r[n / 2]
+        } else {
+            0.5 * (r[n / 2 - 1] + r[n / 2])
+        };
+        // P(Bin(n, 1/2) <= j), accumulated.
+        let mut k = 0;
+        let mut cdf = 0.0;
+        let mut pmf = 0.5f64.powi(n as i32);
+        for j in 0..n {
+            cdf += pmf;
+            if cdf > 0.025 {
+                break;
+            }
+            k = j + 1;
+            pmf *= (n - j) as f64 / (j + 1) as f64;
+        }
+        // k = 0 (too few pairs for 95 %): the interval is the whole range.
+        let (lo, hi) = if k == 0 {
+            (r[0], r[n - 1])
+        } else {
+            (r[k - 1], r[n - k])
+        };
+        Some(PairedRatio { median, lo, hi, n })
+    }
+
+    /// The verdict against a goal of at most `goal`: met when the whole interval is below it,
+    /// missed when the whole interval is above it, open otherwise.
+    pub fn verdict(&self, goal: f64) -> &'static str {
+        if self.hi <= goal {
+            "met"
+        } else if self.lo > goal {
+            "missed"
+        } else {
+            "open (the interval spans the goal)"
+        }
+    }
+}
+
+/// A CPU and memory hog on every core but the ones given, as OSADL loads its latency
+/// farm: each thread spins on arithmetic and writes through a 32 MiB buffer (cache and
+/// memory bandwidth pressure). Runs until dropped.
+pub struct Load {
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    threads: Vec<std::thread::JoinHandle<()>>,
+}
+
+impl Load {
+    pub fn start(spare: &[usize]) -> Load {
+        let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let cpus = flightloop_runtime::rt::cpu_count();
+        let threads = (0..cpus)
+            .filter(|c| !spare.contains(c))
+            .map(|c| {
+                let stop = stop.clone();
+                std::thread::spawn(move || {
+                    let _ = core_affinity::set_for_current(core_affinity::CoreId { id: c });
+                    let mut buf = vec![0u64; 4 << 20];
+                    let mut x = 1u64;
+                    while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                        for (i, b) in buf.iter_mut().enumerate().step_by(8) {
+                            x = x.wrapping_mul(6364136223846793005).wrapping_add(i as u64);
+                            *b = x;
+                        }
+                    }
+                    std::hint::black_box(&buf);
+                })
+            })
+            .collect();
+        Load { stop, threads }
+    }
+
+    /// Hog threads running.
+    pub fn threads(&self) -> usize {
+        self.threads.len()
+    }
+}
+
+impl Drop for Load {
+    fn drop(&mut self) {
+        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        for t in self.threads.drain(..) {
+            let _ = t.join();
+        }
+    }
+}
+
+#[cfg(test)]
+mod paired_tests {
+    use super::*;
+
+    #[test]
+    fn the_interval_is_the_order_statistics_of_the_binomial() {
+        // 20 pairs: P(Bin(20, 1/2) <= 5) = 0.0207, <= 6 = 0.0577: the 6th smallest and the
+        // 6th largest (95.9 % coverage).
+        let ours: Vec<f64> = (1..=20).map(|i| i as f64).collect();
+        let theirs = vec![10.0; 20];
+        let r = PairedRatio::of(&ours, &theirs).unwrap();
+        assert_eq!(r.n, 20);
+        assert!((r.median - 1.05).abs() < 1e-12);
+        assert!(
+            (r.lo - 0.6).abs() < 1e-12 && (r.hi - 1.5).abs() < 1e-12,
+            "{r:?}"
+        );
+        assert_eq!(r.verdict(1.1), "open (the interval spans the goal)");
+        assert_eq!(
+            PairedRatio::of(&[1.0; 20], &[1.0; 20])
+                .unwrap()
+                .verdict(1.1),
+            "met"
+        );
+        assert_eq!(
+            PairedRatio::of(&[2.0; 20], &[1.0; 20])
+                .unwrap()
+                .verdict(1.1),
+            "missed"
+        );
+        // 5 pairs: P(Bin(5, 1/2) = 0) = 0.031 > 2.5 %: no 95 % interval inside the range.
+        let r = PairedRatio::of(&[1.0, 2.0, 3.0, 4.0, 5.0], &[1.0; 5]).unwrap();
+        assert_eq!((r.lo, r.median, r.hi), (1.0, 3.0, 5.0));
+        // 6 pairs: P(Bin(6, 1/2) = 0) = 0.016: the smallest and the largest.
+        let r = PairedRatio::of(&[1.0, 2.0, 3.0, 4.0, 5.0, 6.0], &[1.0; 6]).unwrap();
+        assert_eq!((r.lo, r.hi), (1.0, 6.0));
+        // A zero baseline is left out; none at all gives nothing.
+        assert_eq!(PairedRatio::of(&[1.0, 2.0], &[0.0, 1.0]).unwrap().n, 1);
+        assert!(PairedRatio::of(&[], &[]).is_none());
     }
 }

@@ -1,6 +1,10 @@
 //! Wake-up lateness of the executive against cyclictest, same core, priority and interval.
 //!
-//! Repeats alternate: executive, cyclictest, executive, cyclictest, ... Both sleep with
+//! Short blocks alternate: executive, cyclictest, executive, cyclictest, ... (default 20 x 5000
+//! releases each); each pair's ratio at p50, p99 and p99.9 gives a median and a 95 % interval
+//! (`PairedRatio`), so host drift between blocks widens the interval instead of biasing the
+//! estimate, and the verdict against the goal uses the interval. `--load` runs a CPU and
+//! memory hog on every other core throughout. Both sleep with
 //! clock_nanosleep(TIMER_ABSTIME) at 1 kHz under SCHED_FIFO with mlockall; lateness is release
 //! to wake, both with /dev/cpu_dma_latency held at 0 (cyclictest's default; without it the
 //! executive's p50 is about 60 us here against cyclictest's 22 us: idle-state exit latency,
@@ -16,7 +20,7 @@ use serde::Serialize;
 use std::path::Path;
 use std::process::Command;
 
-use crate::{machine, ratio, Machine, Series};
+use crate::{machine, ratio, Machine, PairedRatio, Series};
 
 #[derive(Serialize)]
 struct WakeupResult {
@@ -28,8 +32,13 @@ struct WakeupResult {
     interval_us: u64,
     series: Vec<Series>,
     cyclictest: Option<String>,
+    /// Hog threads running during the measurement (0: idle machine).
+    load: usize,
     ratio_p50: f64,
     ratio_p99: f64,
+    paired_p50: Option<PairedRatio>,
+    paired_p99: Option<PairedRatio>,
+    paired_p999: Option<PairedRatio>,
     rt_warnings: Vec<String>,
     goal: &'static str,
 }
@@ -174,8 +183,18 @@ fn find_cyclictest() -> Option<String> {
     None
 }
 
-/// Runs the wake-up benchmark and writes `out`.
-pub fn run(loops: u64, repeats: usize, core: usize, priority: i32, out: &Path) -> Result<()> {
+/// Runs the wake-up benchmark and writes `out`: `blocks` short blocks of `loops` releases
+/// per tool, alternating (executive, cyclictest, executive, ...), the ratio of each pair's
+/// p50 / p99 / p99.9 with its median and 95 % interval; under `load`, a CPU and memory hog
+/// on every other core for the whole measurement (both tools under the same load).
+pub fn run(
+    loops: u64,
+    blocks: usize,
+    core: usize,
+    priority: i32,
+    load: bool,
+    out: &Path,
+) -> Result<()> {
     let ct = find_cyclictest();
     let mut ours = Series {
         name: "executive".into(),
@@ -190,7 +209,8 @@ pub fn run(loops: u64, repeats: usize, core: usize, priority: i32, out: &Path) -
     let mut ours_all = new_histogram();
     let mut theirs_all = new_histogram();
     let mut warnings = vec![];
-    for _ in 0..repeats {
+    let hog = load.then(|| crate::Load::start(&[core]));
+    for _ in 0..blocks {
         let (h, w) = executive_once(loops, core, priority)?;
         warnings.extend(w);
         ours.repeats.push(Percentiles::of(&h));
@@ -201,10 +221,17 @@ pub fn run(loops: u64, repeats: usize, core: usize, priority: i32, out: &Path) -
             theirs_all.add(&h).map_err(|e| anyhow::anyhow!("{e:?}"))?;
         }
     }
+    let hog_threads = hog.as_ref().map_or(0, |h| h.threads());
+    drop(hog);
     ours.all = Percentiles::of(&ours_all);
     theirs.all = Percentiles::of(&theirs_all);
     warnings.sort();
     warnings.dedup();
+    let pick = |s: &Series, f: fn(&Percentiles) -> u64| -> Vec<f64> {
+        s.repeats.iter().map(|p| f(p) as f64).collect()
+    };
+    let paired = |f: fn(&Percentiles) -> u64| PairedRatio::of(&pick(&ours, f), &pick(&theirs, f));
+    let (r50, r99, r999) = (paired(|p| p.p50), paired(|p| p.p99), paired(|p| p.p999));
     let result = WakeupResult {
         bench: "wakeup",
         machine: machine(),
@@ -212,8 +239,12 @@ pub fn run(loops: u64, repeats: usize, core: usize, priority: i32, out: &Path) -
         core,
         priority,
         interval_us: 1000,
+        load: hog_threads,
         ratio_p50: ratio(ours.all.p50, theirs.all.p50),
         ratio_p99: ratio(ours.all.p99, theirs.all.p99),
+        paired_p50: r50,
+        paired_p99: r99,
+        paired_p999: r999,
         cyclictest: ct.clone(),
         series: if ct.is_some() {
             vec![ours, theirs]
@@ -221,18 +252,37 @@ pub fn run(loops: u64, repeats: usize, core: usize, priority: i32, out: &Path) -
             vec![ours]
         },
         rt_warnings: warnings,
-        goal: "executive / cyclictest <= 1.1 at p50 and p99",
+        goal: "executive / cyclictest <= 1.1 at p50, p99 and p99.9: the 95 % interval of the per-block ratio below 1.1",
     };
-    println!("Wake-up lateness at 1 kHz, core {core}, FIFO {priority}, {loops} releases x {repeats} repeats (interleaved)");
+    println!(
+        "Wake-up lateness at 1 kHz, core {core}, FIFO {priority}, {blocks} blocks of {loops} releases per tool (alternating){}",
+        if hog_threads > 0 {
+            format!(", under load ({hog_threads} hog threads on the other cores)")
+        } else {
+            String::new()
+        }
+    );
     if ct.is_none() {
         println!("cyclictest not found (apt-get install -y rt-tests): no baseline, no ratios");
     }
     print!("{}", crate::series_table("tool", &result.series));
     if ct.is_some() {
         println!(
-            "executive / cyclictest: p50 {:.2}, p99 {:.2} (goal <= 1.1)",
+            "merged: executive / cyclictest p50 {:.2}, p99 {:.2}",
             result.ratio_p50, result.ratio_p99
         );
+        for (q, r) in [("p50", r50), ("p99", r99), ("p99.9", r999)] {
+            if let Some(r) = r {
+                println!(
+                    "per-block ratio {q}: median {:.3}, 95 % interval {:.3} .. {:.3} ({} pairs): goal <= 1.1 {}",
+                    r.median,
+                    r.lo,
+                    r.hi,
+                    r.n,
+                    r.verdict(1.1)
+                );
+            }
+        }
     }
     for w in &result.rt_warnings {
         println!("warning: {w}");

@@ -14,6 +14,7 @@ pub mod fault;
 pub mod intervals;
 pub mod ledger;
 pub mod lockstep;
+pub mod machine;
 pub mod msg;
 pub mod node;
 pub mod param;

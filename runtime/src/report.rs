@@ -479,6 +479,12 @@ pub struct Report {
     /// Injected faults and what was detected.
     #[serde(default)]
     pub faults: Vec<FaultReport>,
+    /// The machine at the run's start (`flightloop doctor`'s facts), and what shares the
+    /// cores the set pins (realtime runs).
+    #[serde(default)]
+    pub machine: Option<crate::machine::Machine>,
+    #[serde(default)]
+    pub machine_warnings: Vec<String>,
 }
 
 /// Error building the report.
@@ -531,7 +537,17 @@ pub fn build(
             .push((s, path.with_extension("hlog")));
     }
 
+    let machine: Option<crate::machine::Machine> =
+        std::fs::read_to_string(run_dir.join(crate::machine::FILE))
+            .ok()
+            .and_then(|t| serde_json::from_str(&t).ok());
+    let machine_warnings = match (&machine, resolved.set.run.lockstep) {
+        (Some(m), false) => m.core_warnings(&crate::machine::pinned_cores(resolved)),
+        _ => vec![],
+    };
     let mut report = Report {
+        machine,
+        machine_warnings,
         name: resolved.set.run.name.clone(),
         run_id: crate::supervisor::run_id_of(run_dir),
         duration_s: resolved.set.run.duration_s,
@@ -1140,6 +1156,21 @@ pub fn render_markdown(r: &Report) -> String {
         let _ = writeln!(s, "\n## Notes\n");
         for n in &r.notes {
             let _ = writeln!(s, "- {n}");
+        }
+    }
+    if let Some(m) = &r.machine {
+        let _ = writeln!(
+            s,
+            "\n## Machine\n\nAt the run's start (`flightloop doctor` says the same, with advice): kernel {} {}, {} CPUs.\n",
+            m.kernel_release.as_deref().unwrap_or("?"),
+            m.kernel_version.as_deref().unwrap_or(""),
+            m.cpus
+        );
+        for f in m.findings() {
+            let _ = writeln!(s, "- {}{}", if f.ok { "" } else { "**note** " }, f.what);
+        }
+        for w in &r.machine_warnings {
+            let _ = writeln!(s, "- **note** {w}");
         }
     }
     if !r.warnings.is_empty() {

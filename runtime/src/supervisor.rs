@@ -230,6 +230,17 @@ fn run_once(resolved: &Resolved, opts: &RunOptions) -> Result<(PathBuf, Report),
         source,
     };
     std::fs::write(run_dir.join("config.toml"), &opts.config_text).map_err(io)?;
+    // What the machine does to real-time loops, for the report's machine section; and what
+    // shares the cores this set pins (real time only: lockstep does not pin).
+    let machine = crate::machine::Machine::probe();
+    if let Ok(json) = serde_json::to_string_pretty(&machine) {
+        std::fs::write(run_dir.join(crate::machine::FILE), json).map_err(io)?;
+    }
+    if opts.verbose && !resolved.set.run.lockstep {
+        for w in machine.core_warnings(&crate::machine::pinned_cores(resolved)) {
+            eprintln!("flightloop: warning: {w}");
+        }
+    }
     let set = &resolved.set;
     let startup_ns = set.run.startup_ms.saturating_mul(1_000_000);
     let duration_ns = (set.run.duration_s * 1e9) as u64;
