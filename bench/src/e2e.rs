@@ -1,7 +1,10 @@
 //! `bench e2e`: sensor-to-actuator latency of the default loop set in three forms, run
 //! interleaved (unaligned, aligned, data-triggered, unaligned, ...), with iceoryx2's own
 //! blocking event wake-up latency measured between them as the baseline of the
-//! data-triggered chain.
+//! data-triggered chain: notifier and waiter threads with the plant's and the attitude
+//! loop's core, FIFO priority, mlockall, timer slack and cpu_dma_latency (as granted in the
+//! data-triggered run), counting events sent and wake-ups seen rather than aborting when
+//! events coalesce.
 //!
 //! - unaligned: the attitude loop released on the plant's grid points (phase 0);
 //! - aligned: released 150 us after the plant (the default config's phase);
@@ -13,7 +16,7 @@
 //! chain itself). The data-triggered chain has one hop (state -> attitude); its
 //! sensor_to_command p50 is compared with the event wake-up p50.
 
-use anyhow::{bail, Context, Result};
+use anyhow::{Context, Result};
 use flightloop_runtime::report::Report;
 use flightloop_runtime::stats::{self, new_histogram, Percentiles};
 use hdrhistogram::Histogram;
@@ -40,6 +43,8 @@ struct E2eResult {
     hops: u32,
     /// data-triggered sensor_to_command p50 / (hops x event wake-up p50).
     ratio_data_to_event_p50: f64,
+    /// Per repeat: the event baseline's counts and settings.
+    event_baselines: Vec<EventBaseline>,
     goal: &'static str,
 }
 
@@ -90,9 +95,49 @@ fn plant_histograms(run_dir: &Path) -> Result<Vec<(String, Histogram<u64>)>> {
     Ok(out)
 }
 
-/// One-hop blocking wake-up through an iceoryx2 event: a thread on core 1 waits on a
-/// listener; core 0 stamps and notifies; the waiter records wake time minus stamp.
-pub fn event_wakeup(samples: usize) -> Result<Histogram<u64>> {
+/// Where and how a side of the event baseline runs: the settings of the loop it stands for.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct Side {
+    pub core: usize,
+    pub fifo_priority: Option<i32>,
+}
+
+/// What the event baseline measured: the wake-up latencies and how many events it sent
+/// and how many wake-ups it saw (two events that reach a waiter that has not yet gone back
+/// to sleep are one wake-up; both counts are reported, nothing aborts).
+#[derive(Debug, Clone, Serialize)]
+pub struct EventBaseline {
+    pub events: u64,
+    pub wakeups: u64,
+    pub notifier: Side,
+    pub waiter: Side,
+    pub rt_warnings: Vec<String>,
+}
+
+fn rt_like(side: Side) -> flightloop_runtime::rt::RtGrant {
+    let (g, guard) = flightloop_runtime::rt::apply(&flightloop_runtime::rt::RtRequest {
+        core: Some(side.core),
+        fifo_priority: side.fifo_priority,
+        mlockall: true,
+        prefault_stack_bytes: 64 * 1024,
+        timer_slack_1ns: true,
+        cpu_dma_latency: true,
+    });
+    // The guard holds /dev/cpu_dma_latency for the thread's life (the bench's end).
+    std::mem::forget(guard);
+    g
+}
+
+/// One-hop blocking wake-up through an iceoryx2 event: a waiter thread blocks on a
+/// listener, a notifier thread stamps and notifies; the waiter records wake time minus
+/// stamp. Each side runs with the core, FIFO priority, mlockall, timer slack and
+/// cpu_dma_latency of the loop it stands for (the plant notifies, the attitude loop waits),
+/// as the loops under test do.
+pub fn event_wakeup(
+    samples: usize,
+    notifier: Side,
+    waiter: Side,
+) -> Result<(Histogram<u64>, EventBaseline)> {
     let name = format!("flightloop-bench/e2e-{}/event", std::process::id());
     let open = |name: &str| -> Result<(Node<ipc::Service>, _)> {
         let node = NodeBuilder::new()
@@ -110,9 +155,9 @@ pub fn event_wakeup(samples: usize) -> Result<Histogram<u64>> {
     let stamp = Arc::new(AtomicU64::new(0));
     let ready = Arc::new(AtomicU64::new(0));
     let (s2, r2, n2) = (stamp.clone(), ready.clone(), name.clone());
-    // iceoryx2 ports are not Send: the waiter makes its own node and listener.
-    let waiter = std::thread::spawn(move || -> Result<Histogram<u64>> {
-        core_affinity::set_for_current(core_affinity::CoreId { id: 1 });
+    // iceoryx2 ports are not Send: each thread makes its own node and port.
+    let waiter_t = std::thread::spawn(move || -> Result<(Histogram<u64>, Vec<String>)> {
+        let g = rt_like(waiter);
         let (_node, svc) = open(&n2)?;
         let listener = svc
             .listener_builder()
@@ -120,49 +165,68 @@ pub fn event_wakeup(samples: usize) -> Result<Histogram<u64>> {
             .map_err(|e| anyhow::anyhow!("{e:?}"))?;
         r2.store(1, Ordering::Release);
         let mut h = new_histogram();
-        // Until the notifier says it is done (ready = 2). Two events that arrive before the
-        // waiter wakes are one wake-up (iceoryx2 delivers both at once): counted once.
+        // Until the notifier says it is done (ready = 2).
         while r2.load(Ordering::Acquire) != 2 {
             let mut woke = false;
-            let _ = listener.timed_wait(|_| woke = true, std::time::Duration::from_secs(5));
-            if !woke {
-                break;
-            }
+            let _ = listener.timed_wait(|_| woke = true, std::time::Duration::from_secs(1));
             let t = flightloop_runtime::clock::now_ns();
-            if r2.load(Ordering::Acquire) != 2 {
+            if woke && r2.load(Ordering::Acquire) != 2 {
                 h.saturating_record(t.saturating_sub(s2.load(Ordering::Acquire)));
             }
         }
-        Ok(h)
+        Ok((h, g.warnings))
     });
-    while ready.load(Ordering::Acquire) == 0 && !waiter.is_finished() {
+    while ready.load(Ordering::Acquire) == 0 && !waiter_t.is_finished() {
         std::thread::sleep(std::time::Duration::from_millis(1));
     }
-    core_affinity::set_for_current(core_affinity::CoreId { id: 0 });
-    let (_node, svc) = open(&name)?;
-    let notifier = svc
-        .notifier_builder()
-        .create()
-        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
-    for _ in 0..samples {
-        // Let the waiter block again before the next event.
-        std::thread::sleep(std::time::Duration::from_micros(300));
-        stamp.store(flightloop_runtime::clock::now_ns(), Ordering::Release);
-        notifier.notify().map_err(|e| anyhow::anyhow!("{e:?}"))?;
-    }
-    std::thread::sleep(std::time::Duration::from_millis(5));
-    ready.store(2, Ordering::Release);
-    notifier.notify().map_err(|e| anyhow::anyhow!("{e:?}"))?;
-    let h = waiter
+    let (s3, r3, n3) = (stamp.clone(), ready.clone(), name.clone());
+    let notifier_t = std::thread::spawn(move || -> Result<(u64, Vec<String>)> {
+        let g = rt_like(notifier);
+        let (_node, svc) = open(&n3)?;
+        let notifier = svc
+            .notifier_builder()
+            .create()
+            .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+        let mut sent = 0;
+        for _ in 0..samples {
+            // Let the waiter block again before the next event.
+            std::thread::sleep(std::time::Duration::from_micros(300));
+            s3.store(flightloop_runtime::clock::now_ns(), Ordering::Release);
+            if notifier.notify().is_ok() {
+                sent += 1;
+            }
+        }
+        std::thread::sleep(std::time::Duration::from_millis(5));
+        r3.store(2, Ordering::Release);
+        let _ = notifier.notify();
+        Ok((sent, g.warnings))
+    });
+    let (events, mut warnings) = notifier_t
+        .join()
+        .map_err(|_| anyhow::anyhow!("event notifier panicked"))??;
+    let (h, w) = waiter_t
         .join()
         .map_err(|_| anyhow::anyhow!("event waiter panicked"))??;
-    if h.len() < samples as u64 / 2 {
-        bail!(
-            "event wake-up: only {} wake-ups for {samples} events",
-            h.len()
-        );
+    warnings.extend(w);
+    warnings.sort();
+    warnings.dedup();
+    let b = EventBaseline {
+        events,
+        wakeups: h.len(),
+        notifier,
+        waiter,
+        rt_warnings: warnings,
+    };
+    Ok((h, b))
+}
+
+/// The core and FIFO priority a loop of a run was granted.
+fn side_of(rep: &Report, name: &str, default_core: usize) -> Side {
+    let l = rep.loops.iter().find(|l| l.name == name);
+    Side {
+        core: l.and_then(|l| l.rt.core).unwrap_or(default_core),
+        fifo_priority: l.and_then(|l| l.rt.fifo_priority),
     }
-    Ok(h)
 }
 
 /// Runs the benchmark with `configs/quadrotor.toml` and writes `out`.
@@ -186,6 +250,19 @@ pub fn run(seconds: f64, repeats: usize, out: &Path) -> Result<()> {
         }
         Ok(())
     };
+    let mut baselines: Vec<EventBaseline> = vec![];
+    // The event baseline runs as the data-triggered chain's hop does: notifier with the
+    // plant's core and priority, waiter with the attitude loop's (from that run's report).
+    let mut sides = (
+        Side {
+            core: 0,
+            fifo_priority: None,
+        },
+        Side {
+            core: 1,
+            fifo_priority: None,
+        },
+    );
     for r in 0..repeats {
         for v in VARIANTS {
             let path = work.join(format!("{v}.toml"));
@@ -207,6 +284,9 @@ pub fn run(seconds: f64, repeats: usize, out: &Path) -> Result<()> {
                 .map(|e| e.path())
                 .find(|p| p.join("report.json").exists())
                 .context("no run directory")?;
+            if v == "data-triggered" {
+                sides = (side_of(&rep, "plant", 0), side_of(&rep, "attitude", 1));
+            }
             let hists = plant_histograms(&dir)?;
             for m in METRICS {
                 let (_, h) = hists.iter().find(|(t, _)| t == m).with_context(|| {
@@ -216,7 +296,15 @@ pub fn run(seconds: f64, repeats: usize, out: &Path) -> Result<()> {
             }
             eprintln!("bench e2e: repeat {} {v} done", r + 1);
         }
-        add("iceoryx2 event wake-up".into(), &event_wakeup(5_000)?)?;
+        let (h, b) = event_wakeup(5_000, sides.0, sides.1)?;
+        eprintln!(
+            "bench e2e: repeat {} event baseline: {} wake-ups for {} events",
+            r + 1,
+            b.wakeups,
+            b.events
+        );
+        baselines.push(b);
+        add("iceoryx2 event wake-up".into(), &h)?;
     }
     let _ = std::fs::remove_dir_all(&work);
     let series: Vec<Series> = series
@@ -240,6 +328,7 @@ pub fn run(seconds: f64, repeats: usize, out: &Path) -> Result<()> {
             hops as u64 * p50("iceoryx2 event wake-up"),
         ),
         series,
+        event_baselines: baselines,
         goal: "data-triggered sensor_to_command p50 <= 1.2 x hops x iceoryx2 event wake-up p50",
     };
     println!("End-to-end latency of configs/quadrotor.toml, {seconds} s x {repeats} repeats per variant (interleaved)");

@@ -38,6 +38,9 @@ struct IpcResult {
     ratio_bus_p50: f64,
     ratio_bus_p99: f64,
     ratio_uds_p50: f64,
+    /// bus / raw per block pair (each repeat runs every transport once, in turn).
+    paired_bus_p50: Option<crate::PairedRatio>,
+    paired_bus_p99: Option<crate::PairedRatio>,
     goal: &'static str,
 }
 
@@ -322,6 +325,11 @@ pub fn run(samples: usize, repeats: usize, out: &Path) -> Result<()> {
         series[1].all.clone(),
         series[2].all.clone(),
     );
+    let per = |k: usize, f: fn(&Percentiles) -> u64| -> Vec<f64> {
+        series[k].repeats.iter().map(|p| f(p) as f64).collect()
+    };
+    let paired_bus_p50 = crate::PairedRatio::of(&per(0, |p| p.p50), &per(1, |p| p.p50));
+    let paired_bus_p99 = crate::PairedRatio::of(&per(0, |p| p.p99), &per(1, |p| p.p99));
     let result = IpcResult {
         bench: "ipc",
         machine: machine(),
@@ -330,7 +338,9 @@ pub fn run(samples: usize, repeats: usize, out: &Path) -> Result<()> {
         ratio_bus_p50: ratio(bus.p50, raw.p50),
         ratio_bus_p99: ratio(bus.p99, raw.p99),
         ratio_uds_p50: ratio(uds.p50, raw.p50),
-        goal: "bus / raw iceoryx2 p50 <= 1.2",
+        paired_bus_p50,
+        paired_bus_p99,
+        goal: "bus / raw iceoryx2 p50 <= 1.1: the 95 % interval of the per-block ratio below it",
         series,
     };
     println!("IPC round trip, {} B sample, {samples} round trips x {repeats} repeats (interleaved), cores 0 <-> 1, busy-poll", result.payload_bytes);
@@ -352,9 +362,21 @@ pub fn run(samples: usize, repeats: usize, out: &Path) -> Result<()> {
         );
     }
     println!(
-        "bus / iceoryx2: p50 {:.2}, p99 {:.2} (goal p50 <= 1.2)",
+        "bus / iceoryx2 merged: p50 {:.2}, p99 {:.2}",
         result.ratio_bus_p50, result.ratio_bus_p99
     );
+    for (q, r) in [("p50", paired_bus_p50), ("p99", paired_bus_p99)] {
+        if let Some(r) = r {
+            println!(
+                "bus / iceoryx2 per block pair {q}: median {:.3}, 95 % interval {:.3} .. {:.3} ({} pairs): goal <= 1.1 {}",
+                r.median,
+                r.lo,
+                r.hi,
+                r.n,
+                r.verdict(1.1)
+            );
+        }
+    }
     std::fs::write(out, serde_json::to_string_pretty(&result)?)?;
     println!("wrote {}", out.display());
     let png = out.with_extension("png");

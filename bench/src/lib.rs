@@ -28,11 +28,12 @@ use std::path::PathBuf;
 pub enum BenchCmd {
     /// Round-trip latency: flightloop bus vs raw iceoryx2 vs a Unix-domain socket.
     Ipc {
-        /// Round trips per repeat and transport.
-        #[arg(long, default_value_t = 20_000)]
+        /// Round trips per block and transport.
+        #[arg(long, default_value_t = 5_000)]
         samples: usize,
-        /// Repeats (each runs every transport once, interleaved).
-        #[arg(long, default_value_t = 3)]
+        /// Blocks (each runs every transport once, in turn); the bus / iceoryx2 ratio is
+        /// taken per block and given as a median with its 95 % interval.
+        #[arg(long, default_value_t = 20)]
         repeats: usize,
         /// Where the JSON goes.
         #[arg(long, default_value = "bench-ipc.json")]
@@ -176,7 +177,7 @@ pub fn run(cmd: BenchCmd) -> anyhow::Result<()> {
         BenchCmd::Laws { criterion_dir, out } => laws::run(&criterion_dir, &out),
         BenchCmd::All { dir } => {
             std::fs::create_dir_all(&dir)?;
-            ipc::run(20_000, 3, &dir.join("bench-ipc.json"))?;
+            ipc::run(5_000, 20, &dir.join("bench-ipc.json"))?;
             wakeup::run(5_000, 20, 1, 80, false, &dir.join("bench-wakeup.json"))?;
             e2e::run(10.0, 2, &dir.join("bench-e2e.json"))?;
             scale::run(5.0, 10, &dir.join("bench-scale.json"))?;

@@ -1,5 +1,9 @@
 //! Wake-up lateness of the executive against cyclictest, same core, priority and interval.
 //!
+//! The executive's figure compared is the lateness of the releases it executed, as cyclictest
+//! books one lateness per wake-up it made; the corrected figure (every release of the grid,
+//! skipped ones with the lateness they would have had) is reported beside it.
+//!
 //! Short blocks alternate: executive, cyclictest, executive, cyclictest, ... (default 20 x 5000
 //! releases each); each pair's ratio at p50, p99 and p99.9 gives a median and a 95 % interval
 //! (`PairedRatio`), so host drift between blocks widens the interval instead of biasing the
@@ -43,7 +47,11 @@ struct WakeupResult {
     goal: &'static str,
 }
 
-fn executive_once(loops: u64, core: usize, priority: i32) -> Result<(Histogram<u64>, Vec<String>)> {
+fn executive_once(
+    loops: u64,
+    core: usize,
+    priority: i32,
+) -> Result<(Histogram<u64>, Histogram<u64>, Vec<String>)> {
     let h = std::thread::spawn(move || {
         let (grant, _g) = rt::apply(&RtRequest {
             core: Some(core),
@@ -65,7 +73,14 @@ fn executive_once(loops: u64, core: usize, priority: i32) -> Result<(Histogram<u
             overrun: Overrun::Skip,
         });
         let _ = ex.run(&Trigger::Time, |_| Ok::<(), ()>(()), |_, _| {});
-        (ex.stats.wakeup_lateness.clone(), grant.warnings)
+        // cyclictest books one lateness per wake-up it made: the executive's executed
+        // releases are the like-for-like figure; the corrected one (skipped releases in with
+        // the lateness they would have had) is kept beside it.
+        (
+            ex.stats.wakeup_lateness_executed.clone(),
+            ex.stats.wakeup_lateness.clone(),
+            grant.warnings,
+        )
     })
     .join()
     .map_err(|_| anyhow::anyhow!("executive thread panicked"))?;
@@ -197,7 +212,7 @@ pub fn run(
 ) -> Result<()> {
     let ct = find_cyclictest();
     let mut ours = Series {
-        name: "executive".into(),
+        name: "executive (executed releases)".into(),
         repeats: vec![],
         all: Percentiles::default(),
     };
@@ -206,15 +221,25 @@ pub fn run(
         repeats: vec![],
         all: Percentiles::default(),
     };
+    let mut corrected = Series {
+        name: "executive, every release (corrected)".into(),
+        repeats: vec![],
+        all: Percentiles::default(),
+    };
     let mut ours_all = new_histogram();
+    let mut corrected_all = new_histogram();
     let mut theirs_all = new_histogram();
     let mut warnings = vec![];
     let hog = load.then(|| crate::Load::start(&[core]));
     for _ in 0..blocks {
-        let (h, w) = executive_once(loops, core, priority)?;
+        let (h, every, w) = executive_once(loops, core, priority)?;
         warnings.extend(w);
         ours.repeats.push(Percentiles::of(&h));
         ours_all.add(&h).map_err(|e| anyhow::anyhow!("{e:?}"))?;
+        corrected.repeats.push(Percentiles::of(&every));
+        corrected_all
+            .add(&every)
+            .map_err(|e| anyhow::anyhow!("{e:?}"))?;
         if let Some(exe) = &ct {
             let h = cyclictest_once(exe, loops, core, priority)?;
             theirs.repeats.push(Percentiles::of(&h));
@@ -224,6 +249,7 @@ pub fn run(
     let hog_threads = hog.as_ref().map_or(0, |h| h.threads());
     drop(hog);
     ours.all = Percentiles::of(&ours_all);
+    corrected.all = Percentiles::of(&corrected_all);
     theirs.all = Percentiles::of(&theirs_all);
     warnings.sort();
     warnings.dedup();
@@ -247,9 +273,9 @@ pub fn run(
         paired_p999: r999,
         cyclictest: ct.clone(),
         series: if ct.is_some() {
-            vec![ours, theirs]
+            vec![ours, theirs, corrected]
         } else {
-            vec![ours]
+            vec![ours, corrected]
         },
         rt_warnings: warnings,
         goal: "executive / cyclictest <= 1.1 at p50, p99 and p99.9: the 95 % interval of the per-block ratio below 1.1",
