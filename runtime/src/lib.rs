@@ -1,10 +1,16 @@
 //! flightloop-runtime: the generic real-time machinery of flightloop.
 //!
 //! Fixed-layout samples ([`msg`]), typed iceoryx2 topics ([`bus`]), monotonic time and
-//! real-time setup ([`clock`], [`rt`]), the fixed-rate executive ([`periodic`]), timing
-//! histograms ([`stats`]), the loop-set schema ([`config`]), the loop process ([`node`]), the
-//! supervisor that runs a loop set as pinned processes ([`supervisor`]) and its report
-//! ([`report`]). It knows nothing about flight: plants and control laws plug in as loop kinds.
+//! real-time setup ([`clock`], [`rt`]), the allocator that keeps releases off malloc
+//! ([`alloc`]), the fixed-rate executive ([`periodic`]), timing histograms and input
+//! bookkeeping ([`stats`]) with their per-second interval logs ([`intervals`]), the loop-set
+//! schema ([`config`]) and per-kind parameter tables ([`param`]), topic and process faults
+//! ([`fault`]) and their ledger ([`ledger`]), simulated time ([`lockstep`]), the loop process
+//! ([`node`]), the supervisor that runs a loop set as pinned processes ([`supervisor`]), its
+//! report ([`report`]) with the phase choice ([`phase`]) and response-time analysis
+//! ([`sched`]), the machine's real-time facts ([`machine`]), and a synthetic loop for tests and
+//! benchmarks ([`synthetic`]). It knows nothing about flight: plants and control laws plug in
+//! as loop kinds.
 
 pub mod alloc;
 pub mod bus;
