@@ -1,6 +1,7 @@
 //! Micro-benchmarks of the runtime's per-release overhead: publish + receive over iceoryx2
 //! in one process, recording one cycle in the stats, one executive cycle without the sleep,
-//! and the per-sample checksum and finiteness checks.
+//! and each per-sample check a subscriber makes (checksum, finiteness, range, repeated
+//! payload, sequence bookkeeping) and the connection check before each operation.
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use flightloop_runtime::bus::{Bus, Qos};
@@ -61,6 +62,49 @@ fn bench(c: &mut Criterion) {
     c.bench_function("finite check (17 floats of the state sample)", |b| {
         b.iter(|| std::hint::black_box(&state).all_finite())
     });
+    // The rest of a received sample's checks, one by one (issue 13's per-check table).
+    let limits: Vec<(usize, usize, f64, f64)> = vec![(0, VehicleState::FLOAT_WORDS, -1e9, 1e9)];
+    c.bench_function("range check (17 floats against limits)", |b| {
+        b.iter(|| {
+            let f = std::hint::black_box(&state).floats();
+            limits
+                .iter()
+                .any(|&(a, n, lo, hi)| f[a..a + n].iter().any(|x| !(lo..=hi).contains(x)))
+        })
+    });
+    let prev = state;
+    c.bench_function("repeated-payload compare (17 floats, bit for bit)", |b| {
+        b.iter(|| {
+            std::hint::black_box(&prev)
+                .floats()
+                .iter()
+                .zip(std::hint::black_box(&state).floats())
+                .all(|(a, b)| a.to_bits() == b.to_bits())
+        })
+    });
+    let mut st = flightloop_runtime::stats::InputStats::new("t");
+    st.latest_value = true;
+    st.producer_period_ns = 1_000_000;
+    let mut seq = 0u64;
+    c.bench_function("sequence bookkeeping (observe, with a read mark)", |b| {
+        b.iter(|| {
+            seq += 2;
+            st.reading(seq * 1_000_000);
+            st.observe(seq, seq * 1_000_000, seq * 1_000_000)
+        })
+    });
+    // The two iceoryx2 calls the bus adds per operation besides the transport's own: the
+    // explicit connection check before a receive (nothing new to connect).
+    let mut tx3 = bus.publisher::<Synthetic>("z", Qos::latest()).expect("pub");
+    let mut rx3 = bus
+        .subscriber::<Synthetic>("z", Qos::latest(), u64::MAX)
+        .expect("sub");
+    tx3.publish(Synthetic::default()).expect("publish");
+    let conn = rx3.connector();
+    c.bench_function("connection check (update_connections, no new peer)", |b| {
+        b.iter(|| conn.connect())
+    });
+    let _ = rx3.latest(now_ns());
     let mut h = new_histogram();
     let mut v = 1u64;
     c.bench_function("histogram record", |b| {
