@@ -47,6 +47,10 @@ pub struct Machine {
     pub smt_siblings: BTreeMap<usize, Vec<usize>>,
     /// Device interrupts by CPU that served them: (irq, name, count).
     pub irqs: BTreeMap<usize, Vec<Irq>>,
+    /// Device interrupts that may be routed to each CPU (`/proc/irq/N/smp_affinity_list`
+    /// includes it), by number.
+    #[serde(default)]
+    pub irq_affinity: BTreeMap<usize, Vec<u32>>,
     /// Transparent huge pages mode (`always`, `madvise`, `never`).
     pub thp: Option<String>,
     /// Active swap devices.
@@ -190,6 +194,22 @@ impl Machine {
             .map(|t| interrupts(&t))
             .unwrap_or_default();
         m.irqs = irqs;
+        if let Ok(dir) = std::fs::read_dir(root.join("proc/irq")) {
+            let mut numbers: Vec<u32> = dir
+                .flatten()
+                .filter_map(|e| e.file_name().to_str()?.parse().ok())
+                .collect();
+            numbers.sort_unstable();
+            for n in numbers {
+                if let Some(cpus) = read(root, &format!("/proc/irq/{n}/smp_affinity_list"))
+                    .and_then(|s| cpu_list(&s))
+                {
+                    for c in cpus {
+                        m.irq_affinity.entry(c).or_default().push(n);
+                    }
+                }
+            }
+        }
         m.cpus = present.len().max(irq_cpus);
         for cpu in 0..m.cpus {
             let base = format!("/sys/devices/system/cpu/cpu{cpu}");
@@ -444,6 +464,17 @@ impl Machine {
                         busy.join(", ")
                     ));
                 }
+            }
+            let served: Vec<&Irq> = self
+                .irqs
+                .get(&c)
+                .map(|v| v.iter().collect())
+                .unwrap_or_default();
+            let routable = self.irq_affinity.get(&c).map_or(0, |v| v.len());
+            if served.is_empty() && routable > 0 {
+                out.push(format!(
+                    "core {c} may be sent {routable} device interrupts (their smp_affinity_list includes it), though none has landed there yet; move them with /proc/irq/N/smp_affinity_list (or irqaffinity= on the command line)"
+                ));
             }
             if let Some(irqs) = self.irqs.get(&c) {
                 let mut top = irqs.clone();

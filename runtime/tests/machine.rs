@@ -126,6 +126,20 @@ fn a_tuned_rt_box_is_recognised_and_its_leftover_mistakes_named() {
     assert!(w[1].starts_with("core 2 serves device interrupts: 16 eth0 (181234)"));
     assert!(w[2].starts_with("core 3 shares its execution units with SMT sibling 1"));
     assert!(w[3].starts_with("core 3 serves device interrupts: 17 ahci[0000:00:17.0] (12)"));
+    // Where the interrupts may go (smp_affinity_list), beside where they went: core 1 may be
+    // sent the timer's and the disk's, though none has landed there.
+    assert_eq!(m.irq_affinity[&2], vec![16]);
+    assert_eq!(m.irq_affinity[&1], vec![0, 17]);
+    let w = m.core_warnings(&[1, 3]);
+    assert!(
+        w.iter()
+            .any(|x| x.starts_with("core 1 may be sent 2 device interrupts")),
+        "{w:?}"
+    );
+    assert!(
+        w.iter().all(|x| !x.starts_with("core 3 may be sent")),
+        "{w:?}"
+    );
     // Pinning both siblings removes the SMT warnings; the timer line and LOC are not
     // device interrupts of a pinned core.
     let w = m.core_warnings(&[0, 2]);
