@@ -915,6 +915,21 @@ fn the_quadrotor_mission_in_lockstep_reaches_every_waypoint() {
         resp.iter().map(|(_, _, h)| h.len()).sum::<u64>(),
         loop_of(&rep, "plant").response_ns.count
     );
+    // The plant's own end-to-end histogram is logged second by second too: every second
+    // applied about 500 commands (the attitude loop's rate), and they sum to its total.
+    let e2e = &series["end_to_end"];
+    assert_eq!(e2e.len(), seconds);
+    assert!(
+        e2e.iter()
+            .skip(1)
+            .all(|(_, _, h)| (495..=505).contains(&h.len())),
+        "{:?}",
+        e2e.iter().map(|i| i.2.len()).collect::<Vec<_>>()
+    );
+    assert_eq!(
+        e2e.iter().map(|(_, _, h)| h.len()).sum::<u64>(),
+        loop_of(&rep, "plant").histograms["end_to_end"].count
+    );
     // Ends hovering at the last waypoint (0, 0, -12): 12 m up, within a metre.
     let plant = loop_of(&rep, "plant");
     assert!(

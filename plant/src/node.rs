@@ -276,6 +276,9 @@ pub struct PlantNode {
     /// Origin of the state to the command's publication (the chain without the wait for
     /// the plant's next release).
     chain: Histogram<u64>,
+    /// Their per-second intervals (see `Loop::attach_intervals`).
+    e2e_interval: Option<flightloop_runtime::intervals::Rec>,
+    chain_interval: Option<flightloop_runtime::intervals::Rec>,
     /// (t, position NED, velocity NED, quaternion, body rates) per step, preallocated.
     log: Vec<[f64; 14]>,
     log_dropped: u64,
@@ -351,6 +354,8 @@ fn build(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
         hold_ns: (hold_ms * 1e6) as u64,
         e2e: new_histogram(),
         chain: new_histogram(),
+        e2e_interval: None,
+        chain_interval: None,
         rejected: 0,
         failsafe_releases: 0,
         min_altitude_m: f64::INFINITY,
@@ -389,9 +394,18 @@ impl Loop for PlantNode {
                         self.commands_applied += 1;
                         // Applied now: end-to-end from the sensor sample it descends from.
                         let h = &r.sample.header;
-                        self.e2e.saturating_record(now.saturating_sub(h.origin_ns));
-                        self.chain
-                            .saturating_record(h.stamp_ns.saturating_sub(h.origin_ns));
+                        let (e2e, chain) = (
+                            now.saturating_sub(h.origin_ns),
+                            h.stamp_ns.saturating_sub(h.origin_ns),
+                        );
+                        self.e2e.saturating_record(e2e);
+                        self.chain.saturating_record(chain);
+                        if let Some(r) = &self.e2e_interval {
+                            r.record(e2e);
+                        }
+                        if let Some(r) = &self.chain_interval {
+                            r.record(chain);
+                        }
                     }
                     None => self.rejected += 1,
                 }
@@ -498,6 +512,14 @@ impl Loop for PlantNode {
             loop_name: "plant".into(),
             what: format!("cannot write {}: {e}", path.display()),
         })
+    }
+
+    fn attach_intervals(
+        &mut self,
+        rec: &dyn Fn(&str) -> Option<flightloop_runtime::intervals::Rec>,
+    ) {
+        self.e2e_interval = rec("end_to_end");
+        self.chain_interval = rec("sensor_to_command");
     }
 
     fn histograms(&self) -> Vec<(&'static str, &Histogram<u64>)> {

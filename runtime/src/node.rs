@@ -130,6 +130,9 @@ impl Loop for Slowed<'_> {
     fn histograms(&self) -> Vec<(&'static str, &hdrhistogram::Histogram<u64>)> {
         self.inner.histograms()
     }
+    fn attach_intervals(&mut self, rec: &dyn Fn(&str) -> Option<crate::intervals::Rec>) {
+        self.inner.attach_intervals(rec)
+    }
     fn finish(&mut self, run_dir: &Path) -> Result<(), NodeError> {
         self.inner.finish(run_dir)
     }
@@ -153,6 +156,10 @@ pub trait Loop {
     fn histograms(&self) -> Vec<(&'static str, &hdrhistogram::Histogram<u64>)> {
         vec![]
     }
+    /// Gives the law the per-second recorders of its `histograms()`, by name (called once,
+    /// before the first release): a law that records each value into it as well gets its
+    /// histograms in the interval log second by second, not only as a run total.
+    fn attach_intervals(&mut self, _rec: &dyn Fn(&str) -> Option<crate::intervals::Rec>) {}
     /// Called once after the last release, outside the release phase: write logs into the
     /// run directory.
     fn finish(&mut self, _run_dir: &Path) -> Result<(), NodeError> {
@@ -651,10 +658,16 @@ pub fn run_node(
 
     // The per-second interval log and its writer thread, before the real-time settings
     // (the thread must not inherit the core and priority).
+    let law_tags: Vec<String> = law
+        .histograms()
+        .iter()
+        .map(|(n, _)| n.to_string())
+        .collect();
     let interval_tags: Vec<String> = stats::LOOP_TAGS
         .iter()
         .map(|t| t.to_string())
         .chain(inputs.iter().map(|i| input_age_tag(&i.borrow().topic)))
+        .chain(law_tags.iter().cloned())
         .collect();
     let hlog_path = spec
         .run_dir
@@ -667,6 +680,13 @@ pub fn run_node(
     for (i, input) in inputs.iter().enumerate() {
         input.borrow_mut().age_interval = Some(intervals.rec(stats::LOOP_TAGS.len() + i));
     }
+    let law_base = stats::LOOP_TAGS.len() + inputs.len();
+    law.attach_intervals(&|name: &str| {
+        law_tags
+            .iter()
+            .position(|t| t == name)
+            .map(|i| intervals.rec(law_base + i))
+    });
 
     let run = &resolved.set.run;
     let (grant, _rt_guard) = rt::apply(&RtRequest {
