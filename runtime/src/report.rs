@@ -487,6 +487,26 @@ pub struct Report {
     pub machine_warnings: Vec<String>,
 }
 
+/// Adds one process's histograms (read from `path`) into the loop's merge, tag by tag.
+fn merge_log(
+    merged: &mut BTreeMap<String, hdrhistogram::Histogram<u64>>,
+    logged: BTreeMap<String, hdrhistogram::Histogram<u64>>,
+    path: &Path,
+) -> Result<(), ReportError> {
+    for (tag, h) in logged {
+        match merged.get_mut(&tag) {
+            Some(acc) => acc.add(&h).map_err(|e| ReportError::Bad {
+                path: path.display().to_string(),
+                what: format!("{e:?}"),
+            })?,
+            None => {
+                merged.insert(tag, h);
+            }
+        }
+    }
+    Ok(())
+}
+
 /// Error building the report.
 #[derive(Debug, thiserror::Error)]
 pub enum ReportError {
@@ -591,17 +611,7 @@ pub fn build(
         parts.sort_by_key(|(s, _)| s.pid);
         let mut merged: BTreeMap<String, hdrhistogram::Histogram<u64>> = BTreeMap::new();
         for (_, hlog) in &parts {
-            for (tag, h) in stats::read_interval_log(hlog)? {
-                match merged.get_mut(&tag) {
-                    Some(acc) => acc.add(&h).map_err(|e| ReportError::Bad {
-                        path: hlog.display().to_string(),
-                        what: format!("{e:?}"),
-                    })?,
-                    None => {
-                        merged.insert(tag, h);
-                    }
-                }
-            }
+            merge_log(&mut merged, stats::read_interval_log(hlog)?, hlog)?;
         }
         // A process killed without writing its results left its interval log up to its last
         // full second: those releases' histograms join the merge.
@@ -615,17 +625,7 @@ pub fn build(
                 continue;
             };
             let n = logged.get("wakeup_lateness").map_or(0, |h| h.len());
-            for (tag, h) in logged {
-                match merged.get_mut(&tag) {
-                    Some(acc) => acc.add(&h).map_err(|e| ReportError::Bad {
-                        path: hlog.display().to_string(),
-                        what: format!("{e:?}"),
-                    })?,
-                    None => {
-                        merged.insert(tag, h);
-                    }
-                }
-            }
+            merge_log(&mut merged, logged, &hlog)?;
             recovered_logs.insert(e.pid, n);
         }
         let pct = |tag: &str| merged.get(tag).map(Percentiles::of).unwrap_or_default();

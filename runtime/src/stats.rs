@@ -673,38 +673,16 @@ pub fn read_interval_series(
 
 /// Reads an interval log back: tag -> the sum of all its intervals.
 pub fn read_interval_log(path: &Path) -> Result<BTreeMap<String, Histogram<u64>>, StatsFileError> {
-    let bytes = std::fs::read(path).map_err(|source| StatsFileError::Read {
-        path: path.display().to_string(),
-        source,
-    })?;
-    let ferr = |what: String| StatsFileError::Format {
-        path: path.display().to_string(),
-        what,
-    };
     let mut out: BTreeMap<String, Histogram<u64>> = BTreeMap::new();
-    let mut de = Deserializer::new();
-    for entry in IntervalLogIterator::new(&bytes) {
-        let entry = entry.map_err(|e| ferr(format!("{e:?}")))?;
-        if let LogEntry::Interval(ilh) = entry {
-            let tag = ilh
-                .tag()
-                .map(|t| t.as_str().to_string())
-                .unwrap_or_default();
-            let raw = base64::engine::general_purpose::STANDARD
-                .decode(ilh.encoded_histogram())
-                .map_err(|e| ferr(format!("bad base64: {e}")))?;
-            let h: Histogram<u64> = de
-                .deserialize(&mut std::io::Cursor::new(raw))
-                .map_err(|e| ferr(format!("{e:?}")))?;
-            match out.get_mut(&tag) {
-                Some(acc) => acc.add(&h).map_err(|e| ferr(format!("{e:?}")))?,
-                None => {
-                    let mut acc = new_histogram();
-                    acc.add(&h).map_err(|e| ferr(format!("{e:?}")))?;
-                    out.insert(tag, acc);
-                }
-            }
+    for (tag, intervals) in read_interval_series(path)? {
+        let mut acc = new_histogram();
+        for (_, _, h) in &intervals {
+            acc.add(h).map_err(|e| StatsFileError::Format {
+                path: path.display().to_string(),
+                what: format!("{tag}: {e:?}"),
+            })?;
         }
+        out.insert(tag, acc);
     }
     Ok(out)
 }
