@@ -74,6 +74,16 @@ pub struct Finding {
     pub advice: String,
 }
 
+impl Finding {
+    fn new(ok: bool, what: String, advice: &str) -> Finding {
+        Finding {
+            ok,
+            what,
+            advice: advice.to_string(),
+        }
+    }
+}
+
 fn read(root: &Path, rel: &str) -> Option<String> {
     std::fs::read_to_string(root.join(rel.trim_start_matches('/')))
         .ok()
@@ -166,6 +176,31 @@ fn interrupts(text: &str) -> (usize, BTreeMap<usize, Vec<Irq>>) {
     (cpus, out)
 }
 
+/// A hypervisor the machine names (DMI vendor or product), else the CPU's hypervisor flag.
+fn virtualization(root: &Path) -> Option<String> {
+    let vendor = read(root, "/sys/class/dmi/id/sys_vendor").unwrap_or_default();
+    let product = read(root, "/sys/class/dmi/id/product_name").unwrap_or_default();
+    let hypervisor_flag = read(root, "/proc/cpuinfo").is_some_and(|c| {
+        c.lines()
+            .any(|l| l.starts_with("flags") && l.split_whitespace().any(|w| w == "hypervisor"))
+    });
+    let known = [
+        "KVM",
+        "QEMU",
+        "VMware",
+        "VirtualBox",
+        "Xen",
+        "Amazon EC2",
+        "Google",
+        "Microsoft Corporation",
+    ];
+    known
+        .iter()
+        .find(|k| vendor.contains(*k) || product.contains(*k))
+        .map(|k| format!("{k} ({vendor} {product})").trim().to_string())
+        .or_else(|| hypervisor_flag.then(|| "a hypervisor (the CPU's hypervisor flag)".into()))
+}
+
 impl Machine {
     /// Reads the files under `root` (`/` for this machine); the process facts stay unset.
     pub fn read_files(root: &Path) -> Machine {
@@ -248,27 +283,7 @@ impl Machine {
                     .collect()
             })
             .unwrap_or_default();
-        let vendor = read(root, "/sys/class/dmi/id/sys_vendor").unwrap_or_default();
-        let product = read(root, "/sys/class/dmi/id/product_name").unwrap_or_default();
-        let hypervisor_flag = read(root, "/proc/cpuinfo").is_some_and(|c| {
-            c.lines()
-                .any(|l| l.starts_with("flags") && l.split_whitespace().any(|w| w == "hypervisor"))
-        });
-        let known = [
-            "KVM",
-            "QEMU",
-            "VMware",
-            "VirtualBox",
-            "Xen",
-            "Amazon EC2",
-            "Google",
-            "Microsoft Corporation",
-        ];
-        m.virtualization = known
-            .iter()
-            .find(|k| vendor.contains(*k) || product.contains(*k))
-            .map(|k| format!("{k} ({vendor} {product})").trim().to_string())
-            .or_else(|| hypervisor_flag.then(|| "a hypervisor (the CPU's hypervisor flag)".into()));
+        m.virtualization = virtualization(root);
         m
     }
 
@@ -299,13 +314,15 @@ impl Machine {
     /// The findings, each with its advice.
     pub fn findings(&self) -> Vec<Finding> {
         let mut f = vec![];
-        let mut add = |ok: bool, what: String, advice: &str| {
-            f.push(Finding {
-                ok,
-                what,
-                advice: advice.to_string(),
-            })
-        };
+        let mut add = |ok: bool, what: String, advice: &str| f.push(Finding::new(ok, what, advice));
+        self.kernel_findings(&mut add);
+        self.cpu_findings(&mut add);
+        self.memory_and_access_findings(&mut add);
+        f
+    }
+
+    /// Preemption model, isolated cores, RT throttling.
+    fn kernel_findings(&self, add: &mut dyn FnMut(bool, String, &str)) {
         let p = &self.preemption;
         add(
             p == "PREEMPT_RT" || p.starts_with("PREEMPT_DYNAMIC (full"),
@@ -349,6 +366,10 @@ impl Machine {
             ),
             None => {}
         }
+    }
+
+    /// Frequency governor and idle states.
+    fn cpu_findings(&self, add: &mut dyn FnMut(bool, String, &str)) {
         let slow: Vec<String> = self
             .governors
             .iter()
@@ -387,6 +408,10 @@ impl Machine {
             },
             "flightloop holds /dev/cpu_dma_latency at 0 while it runs (cpu_dma_latency in [run]), which keeps cores out of deep states; idle=poll or processor.max_cstate=1 does it for the whole machine",
         );
+    }
+
+    /// Transparent huge pages, swap, virtualisation, this user's limits and access.
+    fn memory_and_access_findings(&self, add: &mut dyn FnMut(bool, String, &str)) {
         add(
             self.thp.as_deref() != Some("always"),
             format!("transparent huge pages: {}", self.thp.as_deref().unwrap_or("unknown")),
@@ -435,7 +460,6 @@ impl Machine {
                 "run as root or give the user write access (a udev rule) so that runs can keep cores out of deep idle states",
             );
         }
-        f
     }
 
     /// What shares the cores that `cores` pins loops on: SMT siblings (busy with other work

@@ -310,42 +310,24 @@ fn fault_reports(
                         .collect();
                     fired.sort_unstable();
                     fired.dedup();
-                    let detected = !fired.is_empty();
                     let depth = resolved.topics.get(topic).map_or(1, |t| t.qos.depth);
-                    let gaps: u64 = loops
-                        .iter()
-                        .flat_map(|l| l.inputs.iter().filter(|i| i.topic == topic))
-                        .map(|i| i.gaps)
-                        .max()
-                        .unwrap_or(0);
-                    fr.verdict = if fr.injected == 0 {
-                        "not injected (no sample in the window, or probability too low)".into()
-                    } else if !detected && depth == 1 && f.kind == "duplicate" {
-                        "invisible on a latest-value topic (depth 1): the second copy replaces the first in each reader's one-sample buffer, so no reader uses it twice; harmless by design".into()
-                    } else if !detected && depth == 1 && f.kind == "reorder" {
-                        format!("on a latest-value topic (depth 1) the late older sample replaces the newer one in the readers' buffer: the newer is lost, seen as sequence gaps ({gaps} on the busiest reader)")
-                    } else if !detected && depth == 1 && matches!(f.kind.as_str(), "drop" | "burst")
-                    {
-                        let superseded: u64 = loops
+                    let busiest = |f: fn(&stats::InputSummary) -> u64| {
+                        loops
                             .iter()
                             .flat_map(|l| l.inputs.iter().filter(|i| i.topic == topic))
-                            .map(|i| i.superseded)
+                            .map(f)
                             .max()
-                            .unwrap_or(0);
-                        format!("not seen as lost: on this latest-value topic (depth 1) every dropped sample would have been replaced by a newer one before its readers' next read (they read slower than it is written: {superseded} superseded on the busiest reader); harmless at these rates")
-                    } else if detected {
-                        format!(
-                            "detected by the {} check{}",
-                            fired.join(" and "),
-                            if fired.len() > 1 { "s" } else { "" }
-                        )
-                    } else if d == "stale" {
-                        "not detected: the delay stays below the readers' max_age".into()
-                    } else if d == "out_of_range" {
-                        "undetectable at the transport: the values stayed within the readers' limits (valid, finite samples); see the closed-loop outcome".into()
-                    } else {
-                        "NOT detected".into()
+                            .unwrap_or(0)
                     };
+                    fr.verdict = transport_verdict(&TransportOutcome {
+                        kind: &f.kind,
+                        injected: fr.injected,
+                        depth,
+                        first_detector: d,
+                        fired: &fired,
+                        gaps: busiest(|i| i.gaps),
+                        superseded: busiest(|i| i.superseded),
+                    });
                 }
                 None => {
                     // Valid samples: a consumer's own range check is the only detector; its
@@ -485,6 +467,49 @@ pub struct Report {
     pub machine: Option<crate::machine::Machine>,
     #[serde(default)]
     pub machine_warnings: Vec<String>,
+}
+
+/// What the readers of a topic fault's topic saw, for its verdict.
+struct TransportOutcome<'a> {
+    kind: &'a str,
+    injected: u64,
+    /// The topic's depth (1: latest value).
+    depth: usize,
+    /// The detector of the fault's kind at its first reader.
+    first_detector: &'a str,
+    /// The detectors that fired in the fault's window (or, unwatched, over the run).
+    fired: &'a [&'a str],
+    /// Sequence gaps and superseded samples on the busiest reader.
+    gaps: u64,
+    superseded: u64,
+}
+
+/// The verdict of a topic fault that a transport detector watches.
+fn transport_verdict(o: &TransportOutcome) -> String {
+    let detected = !o.fired.is_empty();
+    let latest = o.depth == 1;
+    if o.injected == 0 {
+        "not injected (no sample in the window, or probability too low)".into()
+    } else if !detected && latest && o.kind == "duplicate" {
+        "invisible on a latest-value topic (depth 1): the second copy replaces the first in each reader's one-sample buffer, so no reader uses it twice; harmless by design".into()
+    } else if !detected && latest && o.kind == "reorder" {
+        format!("on a latest-value topic (depth 1) the late older sample replaces the newer one in the readers' buffer: the newer is lost, seen as sequence gaps ({} on the busiest reader)", o.gaps)
+    } else if !detected && latest && matches!(o.kind, "drop" | "burst") && o.superseded > 0 {
+        // The gap detector counts lost samples only: none was, every drop fell between reads.
+        format!("not seen as lost: on this latest-value topic (depth 1) every dropped sample would have been replaced by a newer one before its readers' next read (they read slower than it is written: {} superseded on the busiest reader); harmless at these rates", o.superseded)
+    } else if detected {
+        format!(
+            "detected by the {} check{}",
+            o.fired.join(" and "),
+            if o.fired.len() > 1 { "s" } else { "" }
+        )
+    } else if o.first_detector == "stale" {
+        "not detected: the delay stays below the readers' max_age".into()
+    } else if o.first_detector == "out_of_range" {
+        "undetectable at the transport: the values stayed within the readers' limits (valid, finite samples); see the closed-loop outcome".into()
+    } else {
+        "NOT detected".into()
+    }
 }
 
 /// Adds one process's histograms (read from `path`) into the loop's merge, tag by tag.
@@ -1249,4 +1274,58 @@ pub fn read(run_dir: &Path) -> Result<Report, ReportError> {
         path: path.display().to_string(),
         what: e.to_string(),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn verdict(kind: &str, depth: usize, fired: &[&str], superseded: u64) -> String {
+        transport_verdict(&TransportOutcome {
+            kind,
+            injected: 10,
+            depth,
+            first_detector: "gap",
+            fired,
+            gaps: 40,
+            superseded,
+        })
+    }
+
+    #[test]
+    fn a_drop_is_harmless_only_on_a_latest_value_topic_where_nothing_was_lost() {
+        // No lost sample (the gap detector did not fire) and samples superseded between
+        // reads: the drops fell where a newer sample would have replaced them anyway.
+        assert!(verdict("drop", 1, &[], 30).starts_with("not seen as lost"));
+        assert!(verdict("burst", 1, &[], 30).contains("30 superseded"));
+        // A lost sample is a detection, whatever else happened.
+        assert_eq!(
+            verdict("drop", 1, &["gap"], 30),
+            "detected by the gap check"
+        );
+        // On a queue every missing sample is lost; nothing seen there is a miss. So is a
+        // latest-value topic where nothing was superseded either (no reader slower).
+        assert_eq!(verdict("drop", 4, &[], 30), "NOT detected");
+        assert_eq!(verdict("drop", 1, &[], 0), "NOT detected");
+        // The other latest-value cases keep their own verdicts.
+        assert!(verdict("duplicate", 1, &[], 0).starts_with("invisible"));
+        assert!(verdict("reorder", 1, &[], 0).contains("40 on the busiest reader"));
+        assert_eq!(
+            verdict("duplicate", 1, &["duplicate", "gap"], 0),
+            "detected by the duplicate and gap checks"
+        );
+        let mut o = TransportOutcome {
+            kind: "drop",
+            injected: 0,
+            depth: 1,
+            first_detector: "gap",
+            fired: &[],
+            gaps: 0,
+            superseded: 0,
+        };
+        assert!(transport_verdict(&o).starts_with("not injected"));
+        o.injected = 3;
+        o.first_detector = "stale";
+        assert!(transport_verdict(&o).starts_with("not detected: the delay"));
+    }
 }
