@@ -444,10 +444,9 @@ fn a_bad_loop_parameter_fails_the_loop_with_its_name() {
     );
 }
 
-#[test]
-fn a_data_triggered_loop_wakes_on_its_input() {
-    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
-    let dir = tmp("data");
+/// The synthetic set with its relay triggered by the producer's samples, at `relay_hz`.
+fn data_triggered_relay(tag: &str, relay_hz: u32) -> flightloop_runtime::report::LoopReport {
+    let dir = tmp(tag);
     let path = dir.join("d.toml");
     let cfg = std::fs::read_to_string(concat!(
         env!("CARGO_MANIFEST_DIR"),
@@ -455,9 +454,10 @@ fn a_data_triggered_loop_wakes_on_its_input() {
     ))
     .unwrap()
     .replace(
-        "kind = \"synthetic.relay\"",
-        "kind = \"synthetic.relay\"\ntrigger = \"in\"",
+        "kind = \"synthetic.relay\"\nrate_hz = 500",
+        &format!("kind = \"synthetic.relay\"\nrate_hz = {relay_hz}\ntrigger = \"in\""),
     );
+    assert!(cfg.contains("trigger = \"in\""));
     std::fs::write(&path, cfg).unwrap();
     let rep = run_report(&[
         "run",
@@ -468,13 +468,15 @@ fn a_data_triggered_loop_wakes_on_its_input() {
         dir.join("runs").to_str().unwrap(),
         "--json",
     ]);
-    let relay = loop_of(&rep, "relay");
+    let relay = loop_of(&rep, "relay").clone();
     let producer = loop_of(&rep, "producer");
     assert_eq!(relay.trigger, "data");
-    assert_eq!(relay.skipped, 0);
-    // Woken by the producer's samples (events may coalesce), not by its 500 Hz grid: more
-    // releases than the grid would give, never more than samples published.
-    assert!(relay.releases > 1000, "{}", relay.releases);
+    // Every slot of the relay's grid is released by a trigger sample or booked as skipped,
+    // and the histograms hold every slot (skipped ones with their lateness).
+    assert_eq!(relay.releases + relay.skipped, relay.expected_releases);
+    assert_eq!(relay.wakeup_lateness_ns.count, relay.expected_releases);
+    assert_eq!(relay.wakeup_lateness_executed_ns.count, relay.releases);
+    // At most one release per trigger sample.
     assert!(relay.releases <= producer.releases);
     let input = &relay.inputs[0];
     assert_eq!(input.first_seq, 1);
@@ -482,8 +484,21 @@ fn a_data_triggered_loop_wakes_on_its_input() {
         input.received + input.gaps,
         input.last_seq - input.first_seq + 1
     );
-    // Lateness of a data-triggered release is the hand-over: publish stamp to wake-up.
-    assert_eq!(relay.wakeup_lateness_ns.count, relay.releases);
+    relay
+}
+
+#[test]
+fn a_data_triggered_loop_wakes_on_its_input_at_its_own_rate() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    // 500 Hz on a 1 kHz trigger: one release per 2 ms slot, the grid's count (2 s x 500),
+    // not one per sample (the relay's input then reads every other sample: superseded).
+    let relay = data_triggered_relay("data500", 500);
+    assert_eq!(relay.expected_releases, 1000);
+    assert!(relay.releases > 900, "{}", relay.releases);
+    // 1 kHz on a 1 kHz trigger: every sample releases it.
+    let relay = data_triggered_relay("data1000", 1000);
+    assert_eq!(relay.expected_releases, 2000);
+    assert!(relay.releases > 1800, "{}", relay.releases);
 }
 
 #[test]
@@ -1689,6 +1704,10 @@ fn a_killed_loop_restarts_and_a_hung_one_is_caught_by_its_consumers() {
     let rep = report_of(&out);
     let att = loop_of(&rep, "attitude");
     assert_eq!(att.instances, 2, "{:?}", rep.process_events);
+    // The default mission's attitude loop is released by the state sample; across the
+    // restart every slot of its grid is executed or skipped.
+    assert_eq!(att.trigger, "data");
+    assert_eq!(att.releases + att.skipped, att.expected_releases);
     // The killed instance's fault ledger (duplicates it had injected into the actuator
     // commands, harmless on the latest-value topic) survived it in its ledger file: the
     // report says so, and counts and lists every duplicate of both instances.

@@ -337,6 +337,28 @@ pub fn run(seconds: f64, repeats: usize, out: &Path) -> Result<()> {
         "data-triggered sensor_to_command p50 / ({hops} x event wake-up p50) = {:.2} (goal <= 1.2)",
         result.ratio_data_to_event_p50
     );
+    // The default chain's target (issue 13): p50 <= 30 us, p99 <= 150 us, beside the
+    // phase-aligned set of the same run.
+    let of = |n: &str| {
+        result
+            .series
+            .iter()
+            .find(|s| s.name == n)
+            .map(|s| s.all.clone())
+    };
+    if let (Some(d), Some(a)) = (
+        of("data-triggered sensor_to_command"),
+        of("aligned sensor_to_command"),
+    ) {
+        let met = d.p50 <= 30_000 && d.p99 <= 150_000;
+        println!(
+            "data-triggered sensor_to_command p50 {:.1} us, p99 {:.1} us (target <= 30 / <= 150: {}); phase-aligned p50 / data-triggered p50 = {:.1}",
+            d.p50 as f64 / 1e3,
+            d.p99 as f64 / 1e3,
+            if met { "met" } else { "missed" },
+            ratio(a.p50, d.p50)
+        );
+    }
     std::fs::write(out, serde_json::to_string_pretty(&result)?)?;
     println!("wrote {}", out.display());
     Ok(())

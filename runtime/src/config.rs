@@ -417,6 +417,31 @@ fn trigger_cycles(set: &LoopSet, topics: &BTreeMap<String, ResolvedTopic>) -> Ve
     out
 }
 
+/// A data-triggered loop releases at most once per trigger sample, so it cannot run faster
+/// than the trigger's producer: such a loop would skip most of its releases.
+fn trigger_rates(set: &LoopSet, topics: &BTreeMap<String, ResolvedTopic>) -> Vec<String> {
+    let mut out = vec![];
+    for l in set.loops.iter().filter(|l| l.rate_hz > 0) {
+        let Some(port) = &l.trigger else { continue };
+        let Some(t) = topics.values().find(|t| {
+            t.subscribers
+                .iter()
+                .any(|(n, pt)| n == &l.name && pt == port)
+        }) else {
+            continue;
+        };
+        if t.producer_period_ns == u64::MAX || t.producer_period_ns <= l.period_ns() {
+            continue;
+        }
+        let producer_hz = 1e9 / t.producer_period_ns as f64;
+        out.push(format!(
+            "loop {:?}.rate_hz: {} Hz is faster than its trigger {:?}, published at {producer_hz:.0} Hz; a data-triggered loop releases at most once per trigger sample: set rate_hz to at most {producer_hz:.0} or trigger on a faster topic",
+            l.name, l.rate_hz, t.name
+        ));
+    }
+    out
+}
+
 /// Longest run [s]: 10^6 s (11.6 days). Release times are CLOCK_MONOTONIC nanoseconds in a
 /// u64 (which would hold 584 years), but a run's end, its epoch plus the duration, must stay
 /// far from overflow, and every per-run buffer (the plant's trajectory, the recorder's log) is
@@ -767,6 +792,7 @@ pub fn validate(
         }
     }
     p.extend(trigger_cycles(&set, &topics));
+    p.extend(trigger_rates(&set, &topics));
     // An optional input without a producer is not connected at all.
     topics.retain(|_, t| {
         !t.publishers.is_empty() || t.subscribers.iter().any(|w| !optional.contains(w))
@@ -925,6 +951,14 @@ mod tests {
             "{p:?}"
         );
         let p = problems(&GOOD.replace("trigger = \"in\"", "trigger = \"x\""));
+        let fast = problems(&GOOD.replace("rate_hz = 500", "rate_hz = 2000"));
+        assert!(
+            fast.iter().any(
+                |m| m.contains(".rate_hz: 2000 Hz is faster than its trigger")
+                    && m.contains("set rate_hz to at most")
+            ),
+            "{fast:?}"
+        );
         assert!(
             p.iter()
                 .any(|m| m.contains("trigger: \"x\" is not an input port")),

@@ -74,6 +74,8 @@ pub struct IntervalLog {
     path: PathBuf,
     next_ns: u64,
     start_ns: u64,
+    /// Simulated time (lockstep): wait for the writer rather than let an interval run on.
+    wait: bool,
     writer: Option<std::thread::JoinHandle<Result<Vec<Histogram<u64>>, StatsFileError>>>,
 }
 
@@ -131,6 +133,7 @@ impl IntervalLog {
             path: path.to_path_buf(),
             next_ns: u64::MAX,
             start_ns: 0,
+            wait: false,
             writer: Some(writer),
         })
     }
@@ -141,6 +144,13 @@ impl IntervalLog {
             shared: self.shared.clone(),
             tag: i,
         }
+    }
+
+    /// For simulated time, which runs faster than the writer: a handover waits for the
+    /// writer to give the last buffer back, so that every interval is exactly one simulated
+    /// second (lockstep is not real-time; its intervals must be reproducible).
+    pub fn wait_for_writer(&mut self) {
+        self.wait = true;
     }
 
     /// Starts the first interval at `now_ns`.
@@ -157,6 +167,9 @@ impl IntervalLog {
             return;
         }
         let s = &self.shared;
+        while self.wait && s.pending.load(Ordering::Acquire) != 0 {
+            std::thread::yield_now();
+        }
         if s.pending.load(Ordering::Acquire) != 0 {
             self.next_ns = now_ns.saturating_add(INTERVAL_NS / 10);
             return;

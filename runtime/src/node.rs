@@ -742,6 +742,9 @@ pub fn run_node(
     crate::alloc::enter_release_phase();
     let (heap0, pool0) = crate::alloc::release_phase_counts();
     let (conn0, connects0) = crate::alloc::connect_counts();
+    if lockstep.is_some() {
+        intervals.wait_for_writer();
+    }
     intervals.start(if lockstep.is_some() { 0 } else { first_release });
     let mut after = |rel: &Release, st: &stats::LoopStats| {
         intervals.tick(rel.wake_ns);
@@ -877,7 +880,7 @@ pub fn run_node(
         (Trigger::Time, _) => "time",
         (Trigger::Data { .. }, _) => "data",
     };
-    if trigger_name == "time" {
+    if trigger_name != "lockstep" {
         ex.stats.skipped += late_start;
     }
     let st = &ex.stats;
@@ -923,14 +926,13 @@ pub fn run_node(
         period_ns: schedule.period_ns,
         deadline_ns: schedule.deadline_ns,
         trigger: trigger_name.into(),
-        // A data-triggered loop has no release grid: it is released by its input.
-        expected_releases: match (trigger_name, &lockstep) {
+        // A data-triggered loop keeps its grid too: one release per slot (see periodic).
+        expected_releases: match &lockstep {
+            Some(ls) => ls.due_releases(),
             // Stopped early (a signal, a stop command, a failure): the grid up to the stop,
             // every point of which it executed or skipped.
-            ("time", _) if exit != "end" => st.releases + st.skipped,
-            ("time", _) => schedule.due_releases(),
-            (_, Some(ls)) => ls.due_releases(),
-            _ => st.releases,
+            None if exit != "end" => st.releases + st.skipped,
+            None => schedule.due_releases(),
         },
         releases: st.releases,
         skipped: st.skipped,

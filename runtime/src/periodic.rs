@@ -7,8 +7,14 @@
 //! policy `skip` drops the missed releases and counts them; `catch-up` runs them back to back.
 //!
 //! Data-triggered mode: instead of sleeping to a release time, the loop blocks on the events of
-//! its trigger input; the release time of a cycle is then the publish stamp of the newest
-//! trigger sample, so wake-up lateness is the hand-over cost (event wake-up included).
+//! its trigger input. It keeps its rate: the grid is cut into slots of one period, each opened
+//! half a trigger period (or half its own, if shorter) before its grid point, and the first
+//! trigger sample in a slot releases it; later samples in the same slot only wake the loop
+//! (a 500 Hz loop on a 1 kHz state takes every other sample, always the same one). A slot with
+//! no trigger sample is a skipped release, booked as a time-triggered skip is. The release
+//! time of a cycle is the publish stamp of the newest trigger sample the step consumed, so
+//! wake-up lateness is the hand-over cost (event wake-up included) and the deadline counts from
+//! the sample.
 
 use core::sync::atomic::{AtomicBool, Ordering};
 use core::time::Duration;
@@ -157,7 +163,10 @@ impl Executive {
         loop {
             let Some(rel) = (match trigger {
                 Trigger::Time => self.wait_time(),
-                Trigger::Data { listener, .. } => self.wait_data(listener),
+                Trigger::Data { listener, input } => {
+                    let producer = input.borrow().producer_period_ns;
+                    self.wait_data(listener, producer)
+                }
             }) else {
                 return Ok(if stop_requested() {
                     Exit::Stopped
@@ -268,25 +277,72 @@ impl Executive {
         Some(rel)
     }
 
-    /// Blocks until the trigger input has data; None at the end or on a stop request.
-    fn wait_data(&mut self, listener: &Listener<ipc::Service>) -> Option<Release> {
+    /// How early a data-triggered slot opens before its grid point [ns]: half the trigger's
+    /// period, or half the loop's own if that is shorter, so that a trigger sample published
+    /// a little before or after the grid point (jitter) releases the same slot every time.
+    #[inline]
+    pub fn slot_lead_ns(&self, producer_period_ns: u64) -> u64 {
+        let p = if producer_period_ns == 0 {
+            self.schedule.period_ns
+        } else {
+            producer_period_ns.min(self.schedule.period_ns)
+        };
+        p / 2
+    }
+
+    /// Decides whether a trigger sample seen at `now` releases a slot: None while the next
+    /// slot is not yet open (the sample belongs to a slot already released), else the release,
+    /// after booking the slots that passed without a trigger sample as skipped.
+    #[inline]
+    pub fn take_slot(&mut self, now: u64, lead_ns: u64) -> Option<Release> {
+        let s = self.schedule;
+        let open = s.release_ns(self.next).saturating_sub(lead_ns);
+        if now < open {
+            return None;
+        }
+        let behind = ((now - open) / s.period_ns).min(s.due_releases().saturating_sub(self.next));
+        if behind > 0 {
+            self.stats.skipped += behind;
+            self.record_skipped(self.next, behind, now);
+            self.next += behind;
+        }
+        let rel = Release {
+            index: self.next,
+            release_ns: now,
+            wake_ns: now,
+        };
+        self.next += 1;
+        Some(rel)
+    }
+
+    /// Blocks until a trigger sample opens the next slot; None at the end or on a stop request.
+    fn wait_data(
+        &mut self,
+        listener: &Listener<ipc::Service>,
+        producer_period_ns: u64,
+    ) -> Option<Release> {
+        let lead = self.slot_lead_ns(producer_period_ns);
         loop {
             let now = now_ns();
-            if now >= self.schedule.end_ns || stop_requested() {
+            if stop_requested() {
+                return None;
+            }
+            let due = self.schedule.due_releases();
+            if now >= self.schedule.end_ns || self.next >= due {
+                // Slots that opened before the end without a trigger sample were skipped.
+                let behind = due.saturating_sub(self.next);
+                self.stats.skipped += behind;
+                self.record_skipped(self.next, behind, now);
+                self.next = due;
                 return None;
             }
             let timeout = (self.schedule.end_ns - now).min(50_000_000);
             let mut got = false;
             let _ = listener.timed_wait(|_| got = true, Duration::from_nanos(timeout));
             if got {
-                let wake_ns = now_ns();
-                let rel = Release {
-                    index: self.next,
-                    release_ns: wake_ns,
-                    wake_ns,
-                };
-                self.next += 1;
-                return Some(rel);
+                if let Some(rel) = self.take_slot(now_ns(), lead) {
+                    return Some(rel);
+                }
             }
         }
     }
@@ -402,6 +458,50 @@ mod tests {
         )
         .unwrap();
         assert_eq!(ex.stats.releases + ex.stats.skipped, 10);
+    }
+
+    #[test]
+    fn a_data_triggered_loop_takes_the_first_trigger_sample_of_each_slot() {
+        // A 500 Hz loop on a 1 kHz trigger published 100 us after each millisecond.
+        let s = Schedule {
+            epoch_ns: 1_000_000_000,
+            phase_ns: 0,
+            period_ns: 2_000_000,
+            deadline_ns: 2_000_000,
+            end_ns: 1_000_000_000 + 20_000_000,
+            overrun: Overrun::Skip,
+        };
+        let mut ex = Executive::new(s);
+        let lead = ex.slot_lead_ns(1_000_000);
+        assert_eq!(lead, 500_000);
+        let at = |ms: u64, us: i64| (s.epoch_ns as i64 + ms as i64 * 1_000_000 + us * 1000) as u64;
+        let mut taken = vec![];
+        for ms in 0..20 {
+            // Jitter of +-300 us around 100 us never moves a sample into another slot.
+            let jitter = [300, -300, 0, 250][ms as usize % 4];
+            if let Some(r) = ex.take_slot(at(ms, 100 + jitter), lead) {
+                taken.push((ms, r.index));
+            }
+        }
+        // Every even millisecond's sample, one per slot, in slot order.
+        assert_eq!(
+            taken,
+            (0..10).map(|i| (2 * i, i)).collect::<Vec<_>>(),
+            "{taken:?}"
+        );
+        assert_eq!(ex.stats.skipped, 0);
+
+        // A trigger that falls silent for 5 ms: the slots it missed are skipped, each booked
+        // with its lateness, and the loop resumes on the next sample.
+        let mut ex = Executive::new(s);
+        assert!(ex.take_slot(at(0, 100), lead).is_some());
+        let r = ex.take_slot(at(7, 100), lead).unwrap();
+        // Slot 3 (grid 6 ms) is open from 5.5 ms to 7.5 ms, so the sample at 7.1 ms
+        // releases it; slots 1 (2 ms) and 2 (4 ms) passed without a sample.
+        assert_eq!(r.index, 3);
+        assert_eq!(ex.stats.skipped, 2);
+        assert_eq!(ex.stats.wakeup_lateness.len(), 2);
+        assert!(ex.stats.wakeup_lateness.min() >= 3_000_000);
     }
 
     #[test]

@@ -743,7 +743,7 @@ pub fn build(
         lr.expected_releases = last.expected_releases;
         // A restarted instance counts the grid points before its start as skipped, the
         // earlier instances' releases among them: every grid point is executed or skipped.
-        if lr.instances > 1 && lr.trigger == "time" {
+        if lr.instances > 1 && lr.trigger != "lockstep" {
             lr.skipped = lr.expected_releases.saturating_sub(lr.releases);
         }
         lr.achieved_rate_hz = if active_s > 0.0 {
