@@ -26,6 +26,64 @@ fn bench(c: &mut Criterion) {
             rx.latest(now_ns()).expect("latest")
         })
     });
+    // The same through raw iceoryx2 (the transport alone: what the bus is compared with).
+    let node = iceoryx2::prelude::NodeBuilder::new()
+        .signal_handling_mode(iceoryx2::prelude::SignalHandlingMode::Disabled)
+        .create::<iceoryx2::prelude::ipc::Service>()
+        .expect("node");
+    let name: iceoryx2::prelude::ServiceName = format!("flightloop-crit/{run}/raw")
+        .as_str()
+        .try_into()
+        .expect("name");
+    let svc = node
+        .service_builder(&name)
+        .publish_subscribe::<Synthetic>()
+        .history_size(4)
+        .subscriber_max_buffer_size(4)
+        .enable_safe_overflow(true)
+        .open_or_create()
+        .expect("service");
+    let raw_tx = svc.publisher_builder().create().expect("pub");
+    let raw_rx = svc.subscriber_builder().create().expect("sub");
+    c.bench_function("raw iceoryx2 send+receive (one process)", |b| {
+        b.iter(|| {
+            let l = raw_tx.loan_uninit().expect("loan");
+            l.write_payload(Synthetic::default()).send().expect("send");
+            raw_rx.receive().expect("receive").map(|s| *s.payload())
+        })
+    });
+    // What one hop of `bench ipc` does on the bus: publish, then recv (queue read).
+    // (A new payload each time, as in `bench ipc`: a repeated one is a detection.)
+    let mut k = 0.0;
+    let mut next = || {
+        k += 1.0;
+        let mut s = Synthetic::default();
+        s.values[0] = k;
+        s
+    };
+    let mut qtx = bus.publisher::<Synthetic>("q", Qos::queue(4)).expect("pub");
+    let mut qrx = bus
+        .subscriber::<Synthetic>("q", Qos::queue(4), u64::MAX)
+        .expect("sub");
+    c.bench_function("bus publish+recv (one process)", |b| {
+        b.iter(|| {
+            qtx.publish(next()).expect("publish");
+            qrx.recv().expect("recv")
+        })
+    });
+    c.bench_function("checksum (CRC-32 of the synthetic sample)", |b| {
+        let s = next();
+        b.iter(|| checksum_of(std::hint::black_box(&s)))
+    });
+    // An empty poll, what a busy-polling reader does between samples.
+    c.bench_function("empty poll: bus recv", |b| {
+        b.iter(|| qrx.recv().expect("recv"))
+    });
+    c.bench_function("empty poll: bus has_data", |b| b.iter(|| rx.has_data()));
+    c.bench_function("empty poll: raw iceoryx2 receive", |b| {
+        b.iter(|| raw_rx.receive().expect("receive").map(|s| *s.payload()))
+    });
+    c.bench_function("clock read (now_ns)", |b| b.iter(now_ns));
     // The same with both ports ready for live injection (fault::LIVE_SLOTS idle slots on
     // the publishing and the receiving side, as every port of a real-time run has) and a
     // range check on all 13 floats: the cost of being injectable when nothing is injected.
