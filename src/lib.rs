@@ -1,8 +1,21 @@
 //! flightloop as a library: the loop-kind registry, the flight stack's kinds, the command
-//! implementations and the design checks, so the binary, the fuzz targets and a user's own
-//! tools share them.
+//! line and the command implementations and design checks, so the binary, the fuzz targets
+//! and a user's own binary (with its own loop kinds, see `cli::main`) share them.
+//!
+//! Modules: `cli` (the command line, `cli::main(registry)`), `registry` (loop kinds and
+//! their builders), `stack` and `stack_fw` (the quadrotor and fixed-wing flight stacks as
+//! kinds), `record` (the state / setpoint log), `probe`, `checks` (the design checks
+//! before a run), `design_cli` and `plant_cli` (the `design` and `plant` commands), `inject`
+//! (live faults), `plots`, `fuzz_targets`. The crates it builds on are re-exported:
+//! `runtime` (transport, executive, reports), `plant` (vehicles, 6-DOF), `loops` (laws,
+//! design toolkit).
+
+pub use flightloop_loops as loops;
+pub use flightloop_plant as plant;
+pub use flightloop_runtime as runtime;
 
 pub mod checks;
+pub mod cli;
 pub mod design_cli;
 pub mod fuzz_targets;
 pub mod inject;

@@ -183,8 +183,21 @@ pub fn connect_counts() -> (u64, u64) {
 /// The allocator flightloop's processes run on (see the module documentation).
 pub struct RtAllocator;
 
+/// Set by the first allocation [`RtAllocator`] serves (see [`is_global_allocator`]).
+static SERVED: AtomicBool = AtomicBool::new(false);
+
+/// True when this process's global allocator is [`RtAllocator`] (the release-phase counts
+/// are measured only then): allocates once and sees whether it passed through.
+pub fn is_global_allocator() -> bool {
+    drop(std::hint::black_box(Box::new(0u64)));
+    SERVED.load(Ordering::Relaxed)
+}
+
 unsafe impl GlobalAlloc for RtAllocator {
     unsafe fn alloc(&self, l: Layout) -> *mut u8 {
+        if !SERVED.load(Ordering::Relaxed) {
+            SERVED.store(true, Ordering::Relaxed);
+        }
         let releases = in_releases();
         if releases && IN_CONNECT.load(Ordering::Relaxed) {
             // A new peer's connection lives as long as the peer: the system allocator's.

@@ -1,0 +1,142 @@
+//! A user's own loop kind next to flightloop's: `alt.hold` holds the quadrotor's altitude with
+//! a PID on the climb acceleration (the chapter's PID, 1.58, on h'' = a) and keeps it level,
+//! publishing the attitude setpoint the built-in `quad.attitude` loop flies. This binary has
+//! every flightloop command with the extra kind: `cargo run -p custom-loop -- run
+//! examples/custom-loop/alt-hold.toml`.
+
+use flightloop::loops::design::classical::Pid;
+use flightloop::plant::Vehicle;
+use flightloop::registry::Registry;
+use flightloop::runtime::bus::{Publisher, Subscriber};
+use flightloop::runtime::config::{KindInfo, PortDecl};
+use flightloop::runtime::lockstep::time_ns;
+use flightloop::runtime::msg::{AttitudeSetpoint, MsgInfo, VehicleState};
+use flightloop::runtime::node::{Builder, Loop, NodeContext, NodeError};
+use flightloop::runtime::param::{ParamSpec, ParamType, Range};
+use flightloop::runtime::periodic::Release;
+
+#[global_allocator]
+static ALLOC: flightloop::runtime::alloc::RtAllocator = flightloop::runtime::alloc::RtAllocator;
+
+/// The parameters `check` validates before any process starts.
+const PARAMS: &[ParamSpec] = &[
+    ParamSpec::of(
+        "vehicle",
+        ParamType::Text,
+        "",
+        "\"x500\"",
+        "the plant's quadrotor",
+    ),
+    ParamSpec::real(
+        "altitude_m",
+        Range::closed(0.0, 1e4),
+        "m",
+        "10.0",
+        "altitude to hold",
+    ),
+    ParamSpec::real(
+        "kp",
+        Range::closed(0.0, 100.0),
+        "1/s^2",
+        "4.0",
+        "proportional gain",
+    ),
+    ParamSpec::real(
+        "ki",
+        Range::closed(0.0, 100.0),
+        "1/s^3",
+        "1.0",
+        "integral gain",
+    ),
+    ParamSpec::real(
+        "kd",
+        Range::closed(0.0, 100.0),
+        "1/s",
+        "2.8",
+        "derivative gain",
+    ),
+];
+
+struct AltHold {
+    pid: Pid,
+    altitude_m: f64,
+    /// Hover thrust as a fraction of the full thrust, and gravity [m/s^2].
+    hover: f64,
+    g: f64,
+    dt: f64,
+    state: Subscriber<VehicleState>,
+    out: Publisher<AttitudeSetpoint>,
+}
+
+impl Loop for AltHold {
+    fn step(&mut self, _rel: &Release) -> Result<(), NodeError> {
+        let Some(s) = self.state.latest(time_ns())? else {
+            return Ok(());
+        };
+        let h = -s.sample.position_ned[2];
+        let a = self.pid.step(self.altitude_m, h, self.dt);
+        let mut sp = AttitudeSetpoint::default();
+        sp.header.origin_ns = s.sample.header.origin_ns;
+        sp.attitude = [1.0, 0.0, 0.0, 0.0];
+        sp.thrust = (self.hover * (1.0 + a / self.g)).clamp(0.0, 1.0);
+        self.out.publish(sp)?;
+        Ok(())
+    }
+}
+
+fn build(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
+    let name: String = ctx.param("vehicle")?;
+    let Ok(Vehicle::Quadrotor(q)) = Vehicle::load(&name) else {
+        return Err(NodeError::Param {
+            loop_name: ctx.lp.name.clone(),
+            field: "vehicle".into(),
+            what: format!("{name:?} is not a quadrotor; give x500 or a quadrotor file"),
+        });
+    };
+    let r = &q.p.rotors;
+    let thrust_max = 4.0 * r.motor_constant * r.max_rot_velocity * r.max_rot_velocity;
+    Ok(Box::new(AltHold {
+        pid: Pid::new(
+            ctx.param("kp")?,
+            ctx.param("ki")?,
+            ctx.param("kd")?,
+            0.05,
+            5.0,
+            5.0,
+        ),
+        altitude_m: ctx.param("altitude_m")?,
+        hover: q.mass.m * q.p.mass.g / thrust_max,
+        g: q.p.mass.g,
+        dt: 1.0 / ctx.lp.rate_hz as f64,
+        state: ctx.input("state")?,
+        out: ctx.output("attitude_sp")?,
+    }))
+}
+
+fn port<T: flightloop::runtime::msg::Message>(port: &'static str) -> PortDecl {
+    PortDecl {
+        port,
+        default_topic: port,
+        command: false,
+        depth: 1,
+        optional: false,
+        msg: Some(MsgInfo::of::<T>()),
+    }
+}
+
+fn my_kinds() -> Vec<(KindInfo, Builder)> {
+    vec![(
+        KindInfo {
+            name: "alt.hold",
+            description: "altitude hold: PID on the climb acceleration, level attitude",
+            params: PARAMS,
+            inputs: vec![port::<VehicleState>("state")],
+            outputs: vec![port::<AttitudeSetpoint>("attitude_sp")],
+        },
+        build as Builder,
+    )]
+}
+
+fn main() {
+    flightloop::cli::main(Registry::builtin().with(my_kinds()))
+}

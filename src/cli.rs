@@ -1,0 +1,718 @@
+//! The flightloop command line, for the `flightloop` binary and for a user's own: `main`
+//! takes the registry of loop kinds, so a crate that adds kinds gets every command (`run`,
+//! `sim`, `check`, `bench`, `inject`, ...) with them, in its own executable (README, "Write
+//! your own loop"). Loop processes are that executable started again, so they know the same
+//! kinds.
+
+use crate::registry::{self, Registry};
+use crate::{checks, design_cli, inject, plant_cli, plots, probe};
+
+use anyhow::{bail, Context, Result};
+use clap::{Parser, Subcommand};
+use flightloop_runtime::config::{self, Resolved};
+use flightloop_runtime::node::{self, NodeSpec};
+use flightloop_runtime::{bus, report, rt, sched, supervisor};
+use std::path::PathBuf;
+
+/// The embedded default loop set (`flightloop run` without a config): the quadrotor mission.
+const DEFAULT_CONFIG: &str = include_str!("../configs/quadrotor.toml");
+
+#[derive(Parser)]
+#[command(
+    name = "flightloop",
+    version,
+    about = "Hard-rate flight-control loop sets on Linux, with timing evidence"
+)]
+struct Cli {
+    #[command(subcommand)]
+    cmd: Cmd,
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// Run a loop set (default: the embedded quadrotor mission) and report its timing.
+    Run {
+        /// The loop-set TOML file.
+        config: Option<PathBuf>,
+        /// Override run.duration_s [s].
+        #[arg(long)]
+        duration: Option<f64>,
+        /// Fail when a real-time request (pinning, FIFO, mlockall, ...) is refused.
+        #[arg(long)]
+        require_rt: bool,
+        /// Run in simulated time, as fast as the machine allows (deterministic).
+        #[arg(long)]
+        lockstep: bool,
+        /// Where run directories are created.
+        #[arg(long, default_value = "runs")]
+        runs_dir: PathBuf,
+        /// Print the report as JSON instead of the table.
+        #[arg(long)]
+        json: bool,
+        /// Add the [[fault]] tables of these files (e.g. configs/faults/loss.toml).
+        #[arg(long)]
+        faults: Vec<PathBuf>,
+    },
+    /// Run a loop set in one process (each loop a thread), in simulated time: the in-process
+    /// reference of `run --lockstep` (same laws, same protocol, same trajectory).
+    Sim {
+        /// The loop-set TOML file (default: the embedded set).
+        config: Option<PathBuf>,
+        #[arg(long)]
+        duration: Option<f64>,
+        #[arg(long, default_value = "runs")]
+        runs_dir: PathBuf,
+        #[arg(long)]
+        json: bool,
+        #[arg(long)]
+        faults: Vec<PathBuf>,
+    },
+    /// Validate a loop set without running it.
+    /// Validate a loop set and check that it can be scheduled: per-core utilisation and a
+    /// response-time analysis from measured execution times.
+    Check {
+        /// The loop-set TOML file (default: the embedded set).
+        config: Option<PathBuf>,
+        /// Take the execution times from this run directory (default: the newest run of the
+        /// same loop set under --runs-dir).
+        #[arg(long)]
+        from: Option<PathBuf>,
+        /// Measure them now, in a realtime calibration run of this many seconds.
+        #[arg(long)]
+        calibrate: Option<f64>,
+        /// Which measured value stands for the worst case: p99, p99.9 or max (on a shared VM
+        /// p99.9 and max are host stalls of milliseconds, not the loops' own demand).
+        #[arg(long, default_value = "p99")]
+        percentile: String,
+        #[arg(long, default_value = "runs")]
+        runs_dir: PathBuf,
+    },
+    /// List the registered loop kinds, their ports and their parameters (type, range, unit,
+    /// default).
+    Kinds {
+        /// Print the reference as Markdown (what docs/kinds.md holds).
+        #[arg(long)]
+        markdown: bool,
+    },
+    /// What this machine does to real-time loops, with advice: preemption model, isolated
+    /// cores, RT throttling, frequency governor and idle states, transparent huge pages,
+    /// swap, virtualisation, this user's memlock and rtprio limits, /dev/cpu_dma_latency;
+    /// and, for a loop set, what shares the cores it pins (SMT siblings, device interrupts).
+    Doctor {
+        /// The loop-set TOML file whose pinned cores to check (default: the embedded set).
+        config: Option<PathBuf>,
+        /// Print the facts as JSON.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Re-render the report of a run directory; when the run has none (its supervisor was
+    /// killed), rebuild it from what the loops left, marked as recovered.
+    Report {
+        run_dir: PathBuf,
+        #[arg(long)]
+        json: bool,
+        /// Rebuild from the loops' files even when report.json exists.
+        #[arg(long)]
+        rebuild: bool,
+    },
+    /// Run one loop of a run (spawned by `run`; not for direct use).
+    #[command(hide = true)]
+    Node {
+        name: String,
+        #[arg(long)]
+        run: PathBuf,
+        #[arg(long)]
+        epoch_ns: u64,
+        #[arg(long)]
+        end_ns: u64,
+    },
+    /// The plant library: state derivatives, forces and moments.
+    Plant {
+        #[command(subcommand)]
+        which: plant_cli::PlantCmd,
+    },
+    /// Trim a vehicle: straight and level, climb, or a helical turn (hover for a quadrotor).
+    Trim(plant_cli::TrimArgs),
+    /// Linearise a vehicle at a trim: A, B, B_w, longitudinal and lateral models, modes, transfer functions.
+    Linearize(plant_cli::TrimArgs),
+    /// Mode analysis of a given A matrix (JSON nested arrays, or a file holding them).
+    Modes {
+        #[arg(long)]
+        a: String,
+        #[arg(long)]
+        json: bool,
+    },
+    /// The control design toolkit (chapter 1.3) on JSON input.
+    #[command(after_help = design_cli::EXAMPLES)]
+    Design {
+        which: design_cli::DesignCmd,
+        /// The input JSON file, or - for standard input.
+        #[arg(long, default_value = "-")]
+        input: String,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Benchmarks: ipc, wakeup.
+    Bench {
+        #[command(subcommand)]
+        which: flightloop_bench::BenchCmd,
+    },
+    /// Inject a fault into a run in progress, live: an armed fault of its config
+    /// (--fault NAME), or a topic fault described with --topic, --kind and its options.
+    Inject(Box<inject::InjectArgs>),
+    /// Check a run in progress as a stray process would: each command topic must refuse a
+    /// second publisher.
+    Probe {
+        /// The run directory (runs/<id>) of a run in progress.
+        #[arg(long)]
+        run: PathBuf,
+    },
+    /// A CPU hog for the `hog` fault (spawned by the supervisor; not for direct use).
+    #[command(hide = true)]
+    Hog {
+        #[arg(long)]
+        core: usize,
+        #[arg(long)]
+        priority: i32,
+        #[arg(long)]
+        seconds: f64,
+    },
+    /// A benchmark's peer process (spawned by `bench`; not for direct use).
+    #[command(hide = true)]
+    BenchPeer {
+        #[command(subcommand)]
+        which: flightloop_bench::PeerCmd,
+    },
+}
+
+fn load(path: Option<&PathBuf>) -> Result<(Resolved, String)> {
+    load_with_faults(path, &[])
+}
+
+/// Loads a loop set and adds the faults of each `--faults` file before validation.
+fn load_with_faults(path: Option<&PathBuf>, faults: &[PathBuf]) -> Result<(Resolved, String)> {
+    let (text, name) = match path {
+        Some(p) => (
+            std::fs::read_to_string(p)
+                .with_context(|| format!("cannot read the loop set {}", p.display()))?,
+            p.display().to_string(),
+        ),
+        None => (
+            DEFAULT_CONFIG.to_string(),
+            "(embedded quadrotor.toml)".to_string(),
+        ),
+    };
+    let mut set = config::parse(&text, Some(&name))?;
+    for f in faults {
+        let text = std::fs::read_to_string(f)
+            .with_context(|| format!("cannot read the fault file {}", f.display()))?;
+        let ff: flightloop_runtime::fault::FaultFile = toml::from_str(&text)
+            .with_context(|| format!("{}: not a fault file ([[fault]] tables)", f.display()))?;
+        if ff.faults.is_empty() {
+            bail!("{}: no [[fault]] table in it", f.display());
+        }
+        set.faults.extend(ff.faults);
+    }
+    let resolved = config::validate(set, &registry::infos(), rt::cpu_count(), Some(&name))?;
+    Ok((resolved, name))
+}
+
+/// Builds every loop of `resolved` in this process against a throwaway bus (its own run id,
+/// gone when this returns), so that what only a loop's builder can judge (an unknown or
+/// ill-typed parameter, a design that fails, a radius below the bank limit) is reported for
+/// every loop at once, by `check` and before `run` or `sim` starts any process.
+fn preflight(resolved: &Resolved) -> Result<Vec<String>> {
+    let run_id = format!("preflight-p{}", std::process::id());
+    let mut errors = vec![];
+    let mut built = vec![];
+    for lp in &resolved.set.loops {
+        let Some((kind, build)) = registry::find(&lp.kind) else {
+            continue; // validation refused unknown kinds already
+        };
+        let bus = bus::Bus::new(&run_id, &lp.name)
+            .with_context(|| format!("loop {:?}: cannot set up its preflight", lp.name))?;
+        let mut ctx = node::NodeContext::new(&bus, resolved, lp, &kind);
+        match ctx.known_params().and_then(|()| build(&mut ctx)) {
+            Ok(law) => built.push(checks::BuiltLoop {
+                name: lp.name.clone(),
+                rate_hz: lp.rate_hz,
+                bandwidths: law.bandwidths(),
+                warnings: law.design_warnings(),
+            }),
+            Err(e) => errors.push(e.to_string().trim_end().to_string()),
+        }
+    }
+    if !errors.is_empty() {
+        bail!("invalid loop set:\n  {}", errors.join("\n  "));
+    }
+    Ok(checks::design_checks(resolved, &built))
+}
+
+/// Runs every loop of `resolved` (lockstep) as a thread of this process.
+fn sim(
+    resolved: &Resolved,
+    runs_dir: &std::path::Path,
+    design_checks: Vec<String>,
+) -> Result<report::Report> {
+    let run_dir = supervisor::create_run_dir(runs_dir)?;
+    std::fs::write(run_dir.join("config.toml"), toml::to_string(&resolved.set)?)?;
+    let run_id = supervisor::run_id_of(&run_dir);
+    let epoch_ns = flightloop_runtime::clock::now_ns() + resolved.set.run.startup_ms * 1_000_000;
+    let mut threads = vec![];
+    for lp in &resolved.set.loops {
+        let (kind, build) =
+            registry::find(&lp.kind).with_context(|| format!("unknown kind {:?}", lp.kind))?;
+        let spec = NodeSpec {
+            run_dir: run_dir.clone(),
+            run_id: run_id.clone(),
+            loop_name: lp.name.clone(),
+            epoch_ns,
+            end_ns: u64::MAX / 4,
+        };
+        let r = resolved.clone();
+        let name = lp.name.clone();
+        threads.push((
+            name.clone(),
+            std::thread::Builder::new().name(name).spawn(move || {
+                node::run_node(&r, &kind, build, &spec)
+                    .map(|_| ())
+                    .map_err(|e| e.to_string())
+            })?,
+        ));
+    }
+    let mut events = vec![];
+    let mut pending = threads;
+    while !pending.is_empty() {
+        let (done, rest): (Vec<_>, Vec<_>) =
+            pending.into_iter().partition(|(_, t)| t.is_finished());
+        pending = rest;
+        for (name, t) in done {
+            let outcome = t
+                .join()
+                .map_err(|_| anyhow::anyhow!("loop {name:?} panicked"))?;
+            if let Err(e) = outcome {
+                // The others wait for this one's ticks or acknowledgements: stop them.
+                flightloop_runtime::periodic::request_stop();
+                eprintln!("flightloop: {e}");
+                events.push(supervisor::ProcessEvent {
+                    loop_name: name,
+                    pid: std::process::id(),
+                    t_s: 0.0,
+                    what: e,
+                    failure: true,
+                    lost: None,
+                });
+            }
+        }
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+    bus::cleanup_dead_nodes();
+    let mut rep = report::build(&run_dir, resolved, &events, false, epoch_ns)?;
+    rep.design_checks = design_checks;
+    add_plots(&run_dir, resolved, &mut rep)?;
+    Ok(rep)
+}
+
+/// The newest run directory under `runs` whose report is of loop set `name` (realtime).
+fn latest_run(runs: &std::path::Path, name: &str) -> Option<PathBuf> {
+    let mut dirs: Vec<PathBuf> = std::fs::read_dir(runs)
+        .ok()?
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| p.join("report.json").exists())
+        .collect();
+    dirs.sort();
+    dirs.into_iter().rev().find(|d| {
+        report::read(d).is_ok_and(|r| r.name == name && !r.lockstep && !r.loops.is_empty())
+    })
+}
+
+fn schedulability(
+    resolved: &Resolved,
+    measured: &report::Report,
+    pick: sched::Pick,
+) -> (sched::Analysis, Vec<String>) {
+    let (tasks, missing) = sched::tasks_from(resolved, measured, pick);
+    (sched::analyse(&tasks, pick.percentile()), missing)
+}
+
+/// Draws the run's plots, lists its files in the report and rewrites report.json / .md.
+fn add_plots(
+    run_dir: &std::path::Path,
+    resolved: &Resolved,
+    rep: &mut report::Report,
+) -> Result<()> {
+    for f in ["trajectory.csv", "log.csv", "ledger.csv"] {
+        if run_dir.join(f).exists() {
+            rep.files.push(f.to_string());
+        }
+    }
+    plots::fault_outcomes(run_dir, resolved, rep);
+    match plots::write_all(run_dir, resolved) {
+        Ok(files) => rep.files.extend(
+            files
+                .iter()
+                .filter_map(|p| p.file_name())
+                .map(|f| f.to_string_lossy().into_owned()),
+        ),
+        Err(e) => rep.notes.push(format!("plots not drawn: {e}")),
+    }
+    report::write(run_dir, rep)?;
+    Ok(())
+}
+
+/// Runs the command line with the kinds of `registry` and exits with its status: 0, 1 for a
+/// verdict that failed (a run that missed deadlines, a check that found problems), 2 for an
+/// error. The binary should run on `flightloop_runtime::alloc::RtAllocator` (declare it as
+/// its `#[global_allocator]`), or the release phase's allocation counts are not measured; a
+/// warning says so.
+pub fn main(registry: Registry) -> ! {
+    registry.install();
+    if !flightloop_runtime::alloc::is_global_allocator() {
+        eprintln!(
+            "flightloop: warning: this binary does not run on flightloop_runtime::alloc::RtAllocator, so heap allocations in releases are not counted (heap_allocs_in_releases reads 0); add `#[global_allocator] static A: flightloop_runtime::alloc::RtAllocator = flightloop_runtime::alloc::RtAllocator;` to its main.rs"
+        );
+    }
+    match real_main() {
+        Ok(()) => std::process::exit(0),
+        Err(e) => {
+            eprintln!("flightloop: {e:#}");
+            std::process::exit(2);
+        }
+    }
+}
+
+fn real_main() -> Result<()> {
+    bus::quiet_iceoryx2();
+    let cli = Cli::parse();
+    if !matches!(
+        cli.cmd,
+        Cmd::Run { .. } | Cmd::Sim { .. } | Cmd::Node { .. }
+    ) {
+        // A command that only prints ends quietly when its reader goes away (`flightloop kinds
+        // | head`), as Unix tools do, instead of panicking on the broken pipe. A run keeps the
+        // default of ignoring SIGPIPE: it must stop its loops and write its report.
+        // SAFETY: resetting a signal's disposition at start-up, before any thread exists.
+        unsafe {
+            libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+        }
+    }
+    match cli.cmd {
+        Cmd::Run {
+            config,
+            duration,
+            require_rt,
+            lockstep,
+            runs_dir,
+            json,
+            faults,
+        } => {
+            let (mut resolved, name) = load_with_faults(config.as_ref(), &faults)?;
+            if lockstep && !resolved.set.run.lockstep {
+                // Re-validate: lockstep changes topic depths and needs a master at the base rate.
+                let mut set = resolved.set.clone();
+                set.run.lockstep = true;
+                resolved = config::validate(set, &registry::infos(), rt::cpu_count(), Some(&name))?;
+            }
+            if let Some(d) = duration {
+                config::check_duration(d).map_err(|e| anyhow::anyhow!("--duration: {e}"))?;
+                resolved.set.run.duration_s = d;
+            }
+            resolved.set.run.require_rt |= require_rt;
+            let design_checks = preflight(&resolved)?;
+            let odd = config::warnings(&resolved.set);
+            if !json {
+                for c in &design_checks {
+                    eprintln!("flightloop: design check: {c}");
+                }
+            }
+            for w in &odd {
+                eprintln!("flightloop: warning: {w}");
+            }
+            let opts = supervisor::RunOptions {
+                exe: std::env::current_exe().context("cannot find the flightloop executable")?,
+                runs_root: runs_dir,
+                config_text: toml::to_string(&resolved.set)
+                    .context("cannot serialise the resolved config")?,
+                verbose: !json,
+            };
+            if !resolved.set.run.lockstep {
+                // The check on the last measured run of this set, before running it again.
+                if let Some(dir) = latest_run(&opts.runs_root, &resolved.set.run.name) {
+                    if let Ok(prev) = report::read(&dir) {
+                        let (a, _) = schedulability(&resolved, &prev, sched::Pick::P99);
+                        if !a.schedulable && !json {
+                            eprintln!(
+                                "flightloop: warning: with the execution times of {} this loop set cannot be scheduled (flightloop check for details)",
+                                dir.display()
+                            );
+                        }
+                    }
+                }
+            }
+            let (run_dir, mut rep) = supervisor::run(&resolved, &opts)?;
+            rep.design_checks = design_checks;
+            rep.notes.extend(odd);
+            add_plots(&run_dir, &resolved, &mut rep)?;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&rep)?);
+            } else {
+                println!("{}", report::render_markdown(&rep));
+                println!("run directory: {}", run_dir.display());
+            }
+            if rep.process_events.iter().any(|e| e.failure) {
+                std::process::exit(1);
+            }
+        }
+        Cmd::Sim {
+            config,
+            duration,
+            runs_dir,
+            json,
+            faults,
+        } => {
+            let (resolved, name) = load_with_faults(config.as_ref(), &faults)?;
+            let mut set = resolved.set.clone();
+            if let Some(d) = duration {
+                config::check_duration(d).map_err(|e| anyhow::anyhow!("--duration: {e}"))?;
+                set.run.duration_s = d;
+            }
+            // Simulated time needs no real-time settings: threads share the machine freely.
+            set.run.lockstep = true;
+            set.run.fifo = false;
+            set.run.mlockall = false;
+            set.run.cpu_dma_latency = false;
+            set.run.require_rt = false;
+            for l in set.loops.iter_mut() {
+                l.core = None;
+            }
+            let resolved = config::validate(set, &registry::infos(), rt::cpu_count(), Some(&name))?;
+            let design_checks = preflight(&resolved)?;
+            let rep = sim(&resolved, &runs_dir, design_checks)?;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&rep)?);
+            } else {
+                println!("{}", report::render_markdown(&rep));
+            }
+            if rep.loops.iter().any(|l| l.exit != "end") {
+                std::process::exit(1);
+            }
+        }
+        Cmd::Check {
+            config,
+            from,
+            calibrate,
+            percentile,
+            runs_dir,
+        } => {
+            let (resolved, name) = load(config.as_ref())?;
+            let design_checks = preflight(&resolved)?;
+            let pick = sched::Pick::parse(&percentile).map_err(anyhow::Error::msg)?;
+            println!("{name}: valid, {} loops", resolved.set.loops.len());
+            if design_checks.is_empty() {
+                println!("  design checks: every inner loop at least {}x faster than its outer loop, every loop below a tenth of its Nyquist frequency", checks::MIN_SEPARATION);
+            }
+            for c in &design_checks {
+                println!("  design check: {c}");
+            }
+            for (t, topic) in &resolved.topics {
+                println!(
+                    "  topic {t}: depth {}{}{}, published by {:?}, read by {:?}",
+                    topic.qos.depth,
+                    if topic.qos.command { ", command" } else { "" },
+                    if topic.qos.notify { ", notify" } else { "" },
+                    topic.publishers.iter().map(|p| &p.0).collect::<Vec<_>>(),
+                    topic.subscribers.iter().map(|p| &p.0).collect::<Vec<_>>()
+                );
+            }
+            let measured = match (from, calibrate) {
+                (Some(dir), _) => Some(dir),
+                (None, Some(secs)) => {
+                    if !(secs.is_finite() && secs > 0.0) {
+                        bail!("--calibrate: {secs} is not a positive number of seconds");
+                    }
+                    let mut cal = resolved.clone();
+                    cal.set.run.duration_s = secs;
+                    cal.set.run.lockstep = false;
+                    let opts = supervisor::RunOptions {
+                        exe: std::env::current_exe()?,
+                        runs_root: runs_dir.join("calibration"),
+                        config_text: toml::to_string(&cal.set)?,
+                        verbose: true,
+                    };
+                    Some(supervisor::run(&cal, &opts)?.0)
+                }
+                (None, None) => latest_run(&runs_dir, &resolved.set.run.name),
+            };
+            let Some(dir) = measured else {
+                println!(
+                    "no measured execution times: no earlier realtime run of {:?} under {}; run it once, or give --from RUN_DIR or --calibrate SECONDS",
+                    resolved.set.run.name,
+                    runs_dir.display()
+                );
+                return Ok(());
+            };
+            let rep = report::read(&dir)?;
+            if rep.lockstep {
+                bail!(
+                    "--from {}: a lockstep run; its execution times are wall-clock costs of simulated releases sharing the machine, not real-time measurements: give a real-time run of this set or --calibrate SECONDS",
+                    dir.display()
+                );
+            }
+            let (a, missing) = schedulability(&resolved, &rep, pick);
+            println!("\nexecution times from {}", dir.display());
+            println!("{}", sched::render(&a));
+            if !missing.is_empty() {
+                println!("no measurement for: {}", missing.join(", "));
+            }
+            if !a.schedulable {
+                println!("NOT schedulable as configured.");
+                let (tasks, _) = sched::tasks_from(&resolved, &rep, pick);
+                match sched::suggest(&tasks, rt::cpu_count()) {
+                    Some(s) => println!(
+                        "An assignment that meets every deadline: {}",
+                        s.iter()
+                            .map(|(n, c)| format!("{n} -> core {c}"))
+                            .collect::<Vec<_>>()
+                            .join(", ")
+                    ),
+                    None => println!(
+                        "No assignment of these loops to the {} cores meets every deadline: lower a rate or the work per release.",
+                        rt::cpu_count()
+                    ),
+                }
+                std::process::exit(1);
+            }
+        }
+        Cmd::Doctor { config, json } => {
+            let (resolved, _) = load(config.as_ref())?;
+            let m = flightloop_runtime::machine::Machine::probe();
+            let cores = flightloop_runtime::machine::pinned_cores(&resolved);
+            if json {
+                println!("{}", serde_json::to_string_pretty(&m)?);
+            } else {
+                print!("{}", flightloop_runtime::machine::render(&m, &cores));
+            }
+        }
+        Cmd::Kinds { markdown } => {
+            if markdown {
+                print!("{}", registry::markdown());
+            } else {
+                for (k, _) in registry::kinds() {
+                    println!("{}: {}", k.name, k.description);
+                    for p in &k.inputs {
+                        println!(
+                            "    input  {} (default topic {}, depth {}{})",
+                            p.port,
+                            p.default_topic,
+                            p.depth,
+                            if p.optional { ", optional" } else { "" }
+                        );
+                    }
+                    for p in &k.outputs {
+                        println!(
+                            "    output {} (default topic {}{})",
+                            p.port,
+                            p.default_topic,
+                            if p.command { ", command" } else { "" }
+                        );
+                    }
+                    for p in k.params {
+                        println!(
+                            "    param  {} = {} ({}{}{}): {}",
+                            p.name,
+                            if p.default.is_empty() { "-" } else { p.default },
+                            p.describe_type(),
+                            if p.unit.is_empty() { "" } else { ", " },
+                            p.unit,
+                            p.doc
+                        );
+                    }
+                }
+            }
+        }
+        Cmd::Report {
+            run_dir,
+            json,
+            rebuild,
+        } => {
+            let rep = if rebuild || !run_dir.join("report.json").exists() {
+                let (mut rep, resolved) =
+                    report::recover(&run_dir, &registry::infos(), rt::cpu_count())?;
+                // A killed supervisor leaves its own iceoryx2 node behind.
+                let (cleaned, _) = bus::cleanup_dead_nodes();
+                if cleaned > 0 {
+                    rep.notes.push(format!(
+                        "removed the shared memory of {cleaned} dead iceoryx2 nodes"
+                    ));
+                }
+                add_plots(&run_dir, &resolved, &mut rep)?;
+                eprintln!(
+                    "flightloop: rebuilt the report of {} from the loops' files (recovered)",
+                    run_dir.display()
+                );
+                rep
+            } else {
+                report::read(&run_dir)?
+            };
+            if json {
+                println!("{}", serde_json::to_string_pretty(&rep)?);
+            } else {
+                println!("{}", report::render_markdown(&rep));
+            }
+        }
+        Cmd::Node {
+            name,
+            run,
+            epoch_ns,
+            end_ns,
+        } => {
+            let cfg_path = run.join("config.toml");
+            let text = std::fs::read_to_string(&cfg_path)
+                .with_context(|| format!("cannot read {}", cfg_path.display()))?;
+            let set = config::parse(&text, Some(&cfg_path.display().to_string()))?;
+            let resolved = config::validate(set, &registry::infos(), rt::cpu_count(), None)?;
+            let lp = resolved
+                .loop_named(&name)
+                .with_context(|| format!("no loop {name:?} in {}", cfg_path.display()))?;
+            let (kind, build) =
+                registry::find(&lp.kind).with_context(|| format!("unknown kind {:?}", lp.kind))?;
+            let spec = NodeSpec {
+                run_id: supervisor::run_id_of(&run),
+                run_dir: run,
+                loop_name: name,
+                epoch_ns,
+                end_ns,
+            };
+            node::run_node(&resolved, &kind, build, &spec)?;
+        }
+        Cmd::Plant { which } => plant_cli::plant(which)?,
+        Cmd::Trim(a) => plant_cli::trim_cmd(a)?,
+        Cmd::Linearize(a) => plant_cli::linearize_cmd(a)?,
+        Cmd::Modes { a, json } => plant_cli::modes_cmd(&a, json)?,
+        Cmd::Design { which, input, json } => design_cli::run(which, &input, json)?,
+        Cmd::Bench { which } => flightloop_bench::run(which)?,
+        Cmd::BenchPeer { which } => flightloop_bench::peer(which)?,
+        Cmd::Inject(args) => inject::inject(&args)?,
+        Cmd::Probe { run } => probe::probe(&run)?,
+        Cmd::Hog {
+            core,
+            priority,
+            seconds,
+        } => {
+            let (grant, _g) = rt::apply(&rt::RtRequest {
+                core: Some(core),
+                fifo_priority: Some(priority),
+                mlockall: false,
+                prefault_stack_bytes: 0,
+                timer_slack_1ns: false,
+                cpu_dma_latency: false,
+            });
+            for w in &grant.warnings {
+                eprintln!("flightloop hog: {w}");
+            }
+            flightloop_runtime::clock::spin_for((seconds.max(0.0) * 1e9) as u64);
+        }
+    }
+    Ok(())
+}
