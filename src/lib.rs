@@ -3,16 +3,16 @@
 //! and a user's own binary (with its own loop kinds, see `cli::main`) share them.
 //!
 //! Modules: `cli` (the command line, `cli::main(registry)`), `registry` (loop kinds and
-//! their builders), `stack` and `stack_fw` (the quadrotor and fixed-wing flight stacks as
-//! kinds), `record` (the state / setpoint log), `probe`, `checks` (the design checks
-//! before a run), `design_cli` and `plant_cli` (the `design` and `plant` commands), `inject`
-//! (live faults), `plots`, `fuzz_targets`. The crates it builds on are re-exported:
-//! `runtime` (transport, executive, reports), `plant` (vehicles, 6-DOF), `loops` (laws,
-//! design toolkit).
+//! their builders), `probe`, `checks` (the design checks before a run), `design_cli` and
+//! `plant_cli` (the `design` and `plant` commands), `inject` (live faults), `plots`,
+//! `fuzz_targets`. The crates it builds on are re-exported: `runtime` (transport, executive,
+//! reports), `plant` (vehicles, 6-DOF), `loops` (laws, design toolkit), `stack` (the flight
+//! stack's loop kinds).
 
 pub use flightloop_loops as loops;
 pub use flightloop_plant as plant;
 pub use flightloop_runtime as runtime;
+pub use flightloop_stack as stack;
 
 pub mod checks;
 pub mod cli;
@@ -22,7 +22,4 @@ pub mod inject;
 pub mod plant_cli;
 pub mod plots;
 pub mod probe;
-pub mod record;
 pub mod registry;
-pub mod stack;
-pub mod stack_fw;

@@ -22,9 +22,7 @@ impl Registry {
     pub fn builtin() -> Self {
         let mut k = flightloop_runtime::synthetic::kinds();
         k.extend(flightloop_plant::node::kinds());
-        k.extend(crate::stack::kinds());
-        k.extend(crate::stack_fw::kinds());
-        k.extend(crate::record::kinds());
+        k.extend(flightloop_stack::kinds());
         Self { kinds: k }
     }
 

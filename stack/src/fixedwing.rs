@@ -5,7 +5,7 @@
 //! attitude loop runs the quaternion law (1.62-1.66) and maps the torque demand to the
 //! surfaces with the vehicle's control derivatives at the current dynamic pressure.
 
-use crate::stack::{attitude_bandwidths, gain, perr, port, rad_s, vehicle_param, ZETA};
+use crate::quad::{attitude_bandwidths, gain, perr, port, rad_s, vehicle_param, ZETA};
 use flightloop_loops::laws::airplane::{level_turn_pitch, AirplaneGains, AirplaneVelocity};
 use flightloop_loops::laws::attitude::{quat, second_order_bandwidth, Attitude, AttitudeLaw};
 use flightloop_loops::laws::estimator::AttitudeFilter;

@@ -65,7 +65,7 @@ fn optional(port: &'static str) -> PortDecl {
         command: false,
         depth: 1,
         optional: true,
-        msg: crate::stack::msg_of(port),
+        msg: crate::quad::msg_of(port),
     }
 }
 
@@ -76,7 +76,7 @@ pub fn kinds() -> Vec<(KindInfo, Builder)> {
             name: "record",
             description: "the state / setpoint log log.csv: true state, velocity or guidance setpoint, attitude setpoint, actuators, airspeed, at the loop's rate; optional inputs left empty when absent",
             inputs: vec![
-                crate::stack::port("state", "state", false),
+                crate::quad::port("state", "state", false),
                 optional("velocity_sp"),
                 optional("attitude_sp"),
                 optional("actuators"),
