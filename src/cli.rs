@@ -34,8 +34,8 @@ enum Cmd {
     Run {
         /// The loop-set TOML file.
         config: Option<PathBuf>,
-        /// Override run.duration_s [s].
-        #[arg(long)]
+        /// Override run.duration_s: seconds, or with a unit (90, 90s, 500ms).
+        #[arg(long, value_parser = crate::args::seconds)]
         duration: Option<f64>,
         /// Fail when a real-time request (pinning, FIFO, mlockall, ...) is refused.
         #[arg(long)]
@@ -58,7 +58,8 @@ enum Cmd {
     Sim {
         /// The loop-set TOML file (default: the embedded set).
         config: Option<PathBuf>,
-        #[arg(long)]
+        /// Override run.duration_s: seconds, or with a unit (90, 90s, 500ms).
+        #[arg(long, value_parser = crate::args::seconds)]
         duration: Option<f64>,
         #[arg(long, default_value = "runs")]
         runs_dir: PathBuf,
@@ -77,12 +78,13 @@ enum Cmd {
         /// same loop set under --runs-dir).
         #[arg(long)]
         from: Option<PathBuf>,
-        /// Measure them now, in a realtime calibration run of this many seconds.
-        #[arg(long)]
+        /// Measure them now, in a realtime calibration run this long (seconds, or 10s, 500ms).
+        #[arg(long, value_parser = crate::args::seconds)]
         calibrate: Option<f64>,
         /// Which measured value stands for the worst case: p99, p99.9 or max (on a shared VM
         /// p99.9 and max are host stalls of milliseconds, not the loops' own demand).
-        #[arg(long, default_value = "p99")]
+        #[arg(long, default_value = "p99",
+              value_parser = clap::builder::PossibleValuesParser::new(crate::args::WORST_CASES))]
         percentile: String,
         #[arg(long, default_value = "runs")]
         runs_dir: PathBuf,

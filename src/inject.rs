@@ -10,7 +10,8 @@
 use anyhow::{bail, Context, Result};
 use std::path::{Path, PathBuf};
 
-use flightloop_runtime::fault::{self, FaultConfig, FaultParams};
+use clap::builder::PossibleValuesParser;
+use flightloop_runtime::fault::{self, FaultConfig, FaultParams, JITTERS, TOPIC_KINDS};
 use flightloop_runtime::msg::{source_id, Control, ControlKind};
 use flightloop_runtime::{bus, clock, config, node, report, rt, supervisor};
 
@@ -28,10 +29,10 @@ pub struct InjectArgs {
     pub topic: Option<String>,
     /// Its kind: drop, burst, delay, duplicate, reorder, freeze, corrupt, nan, inf, set,
     /// add, ramp, noise, scale.
-    #[arg(long)]
+    #[arg(long, value_parser = PossibleValuesParser::new(TOPIC_KINDS))]
     pub kind: Option<String>,
     /// "publish" (default: every reader) or "receive" (the readers' side).
-    #[arg(long)]
+    #[arg(long, value_parser = PossibleValuesParser::new(crate::args::SIDES))]
     pub side: Option<String>,
     /// Receive side: the one loop whose input is faulted (default: every reader).
     #[arg(long)]
@@ -55,7 +56,7 @@ pub struct InjectArgs {
     #[arg(long = "jitter-ms")]
     pub jitter_ms: Option<f64>,
     /// delay: the jitter's distribution: uniform (default), normal, exponential.
-    #[arg(long)]
+    #[arg(long, value_parser = PossibleValuesParser::new(JITTERS))]
     pub jitter: Option<String>,
     /// delay: release in due order (jitter reorders).
     #[arg(long)]
@@ -70,24 +71,8 @@ pub struct InjectArgs {
     #[arg(long = "loss-good")]
     pub loss_good: Option<f64>,
     /// How long: seconds, or with a unit (2s, 500ms).
-    #[arg(long = "for", value_parser = seconds, allow_hyphen_values = true)]
+    #[arg(long = "for", value_parser = crate::args::seconds, allow_hyphen_values = true)]
     pub for_s: f64,
-}
-
-/// A duration in seconds: `2`, `2s`, `1.5s` or `500ms`.
-fn seconds(text: &str) -> Result<f64, String> {
-    let t = text.trim();
-    let (num, scale) = if let Some(n) = t.strip_suffix("ms") {
-        (n, 1e-3)
-    } else if let Some(n) = t.strip_suffix('s') {
-        (n, 1.0)
-    } else {
-        (t, 1.0)
-    };
-    num.trim()
-        .parse::<f64>()
-        .map(|v| v * scale)
-        .map_err(|_| format!("{text:?}: give seconds, e.g. 2, 2s or 500ms"))
 }
 
 impl InjectArgs {
@@ -367,20 +352,4 @@ pub fn inject(a: &InjectArgs) -> Result<()> {
         a.for_s
     );
     Ok(())
-}
-
-#[cfg(test)]
-mod tests {
-    #[test]
-    fn durations_take_units() {
-        assert_eq!(super::seconds("2"), Ok(2.0));
-        assert_eq!(super::seconds("2s"), Ok(2.0));
-        assert_eq!(super::seconds("500ms"), Ok(0.5));
-        assert_eq!(
-            super::seconds("-1"),
-            Ok(-1.0),
-            "refused later, with --for named"
-        );
-        assert!(super::seconds("2 min").unwrap_err().contains("500ms"));
-    }
 }

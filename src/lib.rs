@@ -2,7 +2,8 @@
 //! line and the command implementations and design checks, so the binary, the fuzz targets
 //! and a user's own binary (with its own loop kinds, see `cli::main`) share them.
 //!
-//! Modules: `cli` (the command line, `cli::main(registry)`), `registry` (loop kinds and
+//! Modules: `cli` (the command line, `cli::main(registry)`), `args` (its closed sets and
+//! its duration parser), `registry` (loop kinds and
 //! their builders), `probe`, `checks` (the design checks before a run), `design_cli` and
 //! `plant_cli` (the `design` and `plant` commands), `inject` (live faults), `plots`,
 //! `fuzz_targets`. The crates it builds on are re-exported: `runtime` (transport, executive,
@@ -14,6 +15,7 @@ pub use flightloop_plant as plant;
 pub use flightloop_runtime as runtime;
 pub use flightloop_stack as stack;
 
+pub mod args;
 pub mod checks;
 pub mod cli;
 pub mod design_cli;

@@ -46,14 +46,17 @@ fn spread(series: &Value, pct: &str) -> f64 {
     (vals[vals.len() - 1] - vals[0]) / med
 }
 
-/// Compares two benchmark results at percentile `pct` (`p50`, `p90`, `p99`, `p999`, `max`).
+/// The percentiles a comparison may be made at (`bench compare --percentile`).
+pub const PERCENTILES: [&str; 6] = ["p50", "p90", "p99", "p999", "max", "mean"];
+
+/// Compares two benchmark results at percentile `pct` (one of [`PERCENTILES`]).
 pub fn compare(
     old: &Value,
     new: &Value,
     pct: &str,
     threshold: f64,
 ) -> Result<Vec<Verdict>, String> {
-    if !["p50", "p90", "p99", "p999", "max", "mean"].contains(&pct) {
+    if !PERCENTILES.contains(&pct) {
         return Err(format!(
             "--percentile {pct:?}: use p50, p90, p99, p999, max or mean"
         ));

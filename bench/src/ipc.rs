@@ -20,7 +20,7 @@ use std::time::Duration;
 
 use crate::{machine, ratio, us, Machine, Series};
 
-const TRANSPORTS: [&str; 3] = ["bus", "iceoryx2", "uds"];
+pub const TRANSPORTS: [&str; 3] = ["bus", "iceoryx2", "uds"];
 /// Marks the last message of a series (values[0]).
 const STOP: f64 = -1.0;
 const WARMUP: usize = 2_000;

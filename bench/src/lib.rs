@@ -116,8 +116,8 @@ pub enum BenchCmd {
     Compare {
         old: PathBuf,
         new: PathBuf,
-        /// p50, p90, p99, p999, max or mean.
-        #[arg(long, default_value = "p50")]
+        #[arg(long, default_value = "p50",
+              value_parser = clap::builder::PossibleValuesParser::new(compare::PERCENTILES))]
         percentile: String,
         /// Allowed relative increase before the spread is added (0.1 = 10 %).
         #[arg(long, default_value_t = 0.1)]
@@ -130,7 +130,7 @@ pub enum BenchCmd {
 pub enum PeerCmd {
     /// The echo side of the IPC ping-pong.
     Ipc {
-        /// bus, iceoryx2 or uds.
+        #[arg(value_parser = clap::builder::PossibleValuesParser::new(ipc::TRANSPORTS))]
         transport: String,
         /// Run id / socket path.
         id: String,

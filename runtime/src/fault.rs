@@ -253,6 +253,21 @@ impl FaultConfig {
                     ));
                 }
             }
+        } else {
+            // Unused by other kinds, but a value that is no probability is still a mistake
+            // (and a NaN would not survive a live request's round trip unchanged).
+            for (n, v) in [
+                ("p", self.p),
+                ("r", self.r),
+                ("loss_bad", self.loss_bad),
+                ("loss_good", self.loss_good),
+            ] {
+                if let Some(v) = v.filter(|v| !(0.0..=1.0).contains(v)) {
+                    p.push(format!(
+                        "{at}.{n}: {v} is a probability; give it in 0..1 (it acts in burst faults only)"
+                    ));
+                }
+            }
         }
         if k == "slow" && self.extra_us.is_none() {
             p.push(format!("{at}.extra_us: a slow fault needs extra_us"));

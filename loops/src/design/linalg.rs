@@ -114,6 +114,10 @@ pub fn spectral_radius(a: &DMatrix<f64>) -> Result<f64> {
 /// has no answer for them; nalgebra's panics).
 pub fn rank(m: &DMatrix<f64>) -> Result<usize> {
     finite_entries(m.iter().copied(), "rank")?;
+    if m.is_empty() {
+        // No rows or no columns: rank 0 (nalgebra's SVD panics on it).
+        return Ok(0);
+    }
     let sv = m.clone().svd(false, false).singular_values;
     let smax = sv.iter().copied().fold(0.0, f64::max);
     let tol = m.nrows().max(m.ncols()) as f64 * smax * f64::EPSILON;
@@ -123,6 +127,9 @@ pub fn rank(m: &DMatrix<f64>) -> Result<usize> {
 /// Numerical rank of a complex matrix (same tolerance).
 pub fn rank_c(m: &DMatrix<Complex<f64>>) -> Result<usize> {
     finite_entries(m.iter().flat_map(|z| [z.re, z.im]), "rank")?;
+    if m.is_empty() {
+        return Ok(0);
+    }
     let sv = m.clone().svd(false, false).singular_values;
     let smax = sv.iter().copied().fold(0.0, f64::max);
     let tol = m.nrows().max(m.ncols()) as f64 * smax * f64::EPSILON * 10.0;
