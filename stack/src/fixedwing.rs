@@ -6,11 +6,13 @@
 //! surfaces with the vehicle's control derivatives at the current dynamic pressure.
 
 use crate::quad::{attitude_bandwidths, gain, perr, port, rad_s, vehicle_param, ZETA};
+use flightloop_loops::laws::airplane::coordinated_turn_rates;
 use flightloop_loops::laws::airplane::{level_turn_pitch, AirplaneGains, AirplaneVelocity};
 use flightloop_loops::laws::attitude::{quat, second_order_bandwidth, Attitude, AttitudeLaw};
 use flightloop_loops::laws::estimator::AttitudeFilter;
 use flightloop_loops::laws::l1::{linearised, Fillet, L1};
 use flightloop_loops::laws::servo::{LqrServo, Observer};
+use flightloop_loops::laws::throttle::ThrottlePi;
 use flightloop_plant::fixedwing::FixedWing;
 use flightloop_plant::rotation::{euler_to_quat, quat_to_euler};
 use flightloop_plant::trim::{trim, TrimRequest};
@@ -731,49 +733,6 @@ impl Loop for GuidanceNode {
     }
 }
 
-/// Airspeed to throttle: a PI about the trim throttle, its integrator held while the
-/// throttle is clipped (params kp_v, ki_v).
-#[derive(Debug, Clone, Copy)]
-struct ThrottlePi {
-    trim: f64,
-    kp: f64,
-    ki: f64,
-    integral: f64,
-}
-
-impl ThrottlePi {
-    fn new(ctx: &NodeContext, trim: f64) -> Result<Self, NodeError> {
-        Ok(Self {
-            trim,
-            kp: ctx.param("kp_v")?,
-            ki: ctx.param("ki_v")?,
-            integral: 0.0,
-        })
-    }
-
-    /// Throttle in 0..1 for the airspeed error `e_v` [m/s] over `dt` [s].
-    #[inline]
-    fn step(&mut self, e_v: f64, dt: f64) -> f64 {
-        let u = self.trim + self.kp * e_v + self.ki * self.integral;
-        let thr = u.clamp(0.0, 1.0);
-        if thr == u {
-            self.integral = (self.integral + e_v * dt).clamp(-20.0, 20.0);
-        }
-        thr
-    }
-}
-
-/// Coordinated-turn feed-forward: psi' = g tan(phi) / V, as body rates (R_IB w = (0, 0, psi')).
-#[inline]
-fn coordinated_turn_rates(phi: f64, theta: f64, va: f64) -> [f64; 3] {
-    let psi_dot = 9.81 * phi.tan() / va.max(10.0);
-    [
-        -theta.sin() * psi_dot,
-        phi.sin() * theta.cos() * psi_dot,
-        phi.cos() * theta.cos() * psi_dot,
-    ]
-}
-
 /// Altitude, airspeed and bank to an attitude setpoint and throttle.
 pub struct AutopilotNode {
     theta_trim: f64,
@@ -815,7 +774,7 @@ fn build_autopilot(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
             a.rho,
             a.c_l_alpha,
         )),
-        throttle: ThrottlePi::new(ctx, t.input[3])?,
+        throttle: ThrottlePi::new(t.input[3], ctx.param("kp_v")?, ctx.param("ki_v")?),
         kp_h: ctx.param("kp_h")?,
         ki_h: ctx.param("ki_h")?,
         kd_h: ctx.param("kd_h")?,
@@ -941,7 +900,7 @@ fn build_fw_velocity(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> 
     Ok(Box::new(FwVelocityNode {
         law: AirplaneVelocity::new(g),
         theta_trim: t.theta,
-        throttle: ThrottlePi::new(ctx, t.input[3])?,
+        throttle: ThrottlePi::new(t.input[3], ctx.param("kp_v")?, ctx.param("ki_v")?),
         dt: 1.0 / ctx.lp.rate_hz as f64,
         state: ctx.input("state")?,
         sensors: ctx.input("sensors")?,

@@ -153,9 +153,45 @@ pub fn level_turn_pitch(alpha0: f64, phi: f64, weight: f64, qbar_s: f64, c_l_alp
     (alpha0 + d_cl / c_l_alpha) * phi.cos()
 }
 
+/// Coordinated-turn feed-forward: the yaw rate of a level coordinated turn at bank `phi`,
+/// psi' = g tan(phi) / V (V held at 10 m/s or more), as body rates: the Euler rates
+/// (0, 0, psi') through the inverse of (1.19), p = -sin(theta) psi',
+/// q = sin(phi) cos(theta) psi', r = cos(phi) cos(theta) psi'.
+#[inline]
+pub fn coordinated_turn_rates(phi: f64, theta: f64, va: f64) -> [f64; 3] {
+    let psi_dot = 9.81 * phi.tan() / va.max(10.0);
+    [
+        -theta.sin() * psi_dot,
+        phi.sin() * theta.cos() * psi_dot,
+        phi.cos() * theta.cos() * psi_dot,
+    ]
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn coordinated_turn_rates_are_the_turn_rate_in_body_axes() {
+        let (phi, theta, va) = (0.4_f64, 0.1_f64, 25.0);
+        let w = coordinated_turn_rates(phi, theta, va);
+        let psi_dot = 9.81 * phi.tan() / va;
+        // The body rates are a rotation of (0, 0, psi') in the vehicle frame: same length.
+        let norm = (w[0] * w[0] + w[1] * w[1] + w[2] * w[2]).sqrt();
+        assert!((norm - psi_dot).abs() < 1e-12);
+        // Back to Euler rates with (1.19): phi' = theta' = 0, psi' as asked.
+        let phi_dot = w[0] + (w[1] * phi.sin() + w[2] * phi.cos()) * theta.tan();
+        let theta_dot = w[1] * phi.cos() - w[2] * phi.sin();
+        let psi = (w[1] * phi.sin() + w[2] * phi.cos()) / theta.cos();
+        assert!(phi_dot.abs() < 1e-12 && theta_dot.abs() < 1e-12);
+        assert!((psi - psi_dot).abs() < 1e-12);
+        // Wings level: no turn; below 10 m/s the speed is held at 10 m/s.
+        assert_eq!(coordinated_turn_rates(0.0, theta, va), [0.0, 0.0, 0.0]);
+        assert_eq!(
+            coordinated_turn_rates(phi, theta, 2.0),
+            coordinated_turn_rates(phi, theta, 10.0)
+        );
+    }
 
     fn law() -> AirplaneVelocity {
         AirplaneVelocity::new(AirplaneGains {

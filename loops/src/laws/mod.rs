@@ -7,4 +7,5 @@ pub mod estimator;
 pub mod l1;
 pub mod position;
 pub mod servo;
+pub mod throttle;
 pub mod velocity;
