@@ -5,10 +5,8 @@
 //! Text needs a TrueType font: DejaVu Sans (or Liberation Sans) from the system. Without one
 //! the plots are not drawn and the run says why; nothing else depends on them.
 
-use flightloop_bench::plot::{
-    panel, percentile_png, png, register_font, Series, C3, FLOWN, PLAN, SP,
-};
 use flightloop_loops::laws::l1::Fillet;
+use flightloop_plot::{panel, percentile_png, png, register_font, Series, C3, FLOWN, PLAN, SP};
 use flightloop_runtime::config::Resolved;
 use flightloop_runtime::stats;
 use glam::{DVec2, DVec3};

@@ -382,7 +382,7 @@ pub fn run(samples: usize, repeats: usize, out: &Path) -> Result<()> {
     let png = out.with_extension("png");
     let tagged: Vec<(&str, &hdrhistogram::Histogram<u64>)> =
         TRANSPORTS.iter().copied().zip(merged.iter()).collect();
-    match crate::plot::percentile_png(&png, "IPC round trip", &tagged) {
+    match flightloop_plot::percentile_png(&png, "IPC round trip", &tagged) {
         Ok(()) => println!("wrote {}", png.display()),
         Err(e) => println!("no plot: {e}"),
     }

@@ -14,7 +14,6 @@ pub mod e2e;
 pub mod faults;
 pub mod ipc;
 pub mod laws;
-pub mod plot;
 pub mod scale;
 pub mod wakeup;
 

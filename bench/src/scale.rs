@@ -198,7 +198,7 @@ pub fn run(seconds: f64, work_us: u64, out: &Path) -> Result<()> {
 }
 
 fn plot(r: &ScaleResult, path: &Path) -> Result<(), String> {
-    use crate::plot::{panel, png, register_font, C3, FLOWN, SP};
+    use flightloop_plot::{panel, png, register_font, C3, FLOWN, SP};
     register_font()?;
     let root = png(path, 1200, 900);
     let areas = root.split_evenly((2, 2));

@@ -332,7 +332,7 @@ pub fn run(
     )?;
     println!("wrote {} and {}", hist.display(), hlog.display());
     let png = out.with_extension("png");
-    match crate::plot::percentile_png(&png, "Wake-up lateness at 1 kHz", &tagged) {
+    match flightloop_plot::percentile_png(&png, "Wake-up lateness at 1 kHz", &tagged) {
         Ok(()) => println!("wrote {}", png.display()),
         Err(e) => println!("no plot: {e}"),
     }

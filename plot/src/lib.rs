@@ -1,5 +1,6 @@
-//! PNG plots with plotters, shared by the run plots and the benchmarks: line panels with a
-//! legend, optional equal axes, a registered TrueType font.
+//! PNG plots with plotters, shared by the run plots (the flightloop crate) and the benchmarks
+//! (flightloop-bench), which both take them from here: line panels with a legend, optional
+//! equal axes, percentile curves, a registered TrueType font.
 //!
 //! Text needs a TrueType font: DejaVu Sans (or Liberation Sans) from the system. Without one
 //! nothing is drawn and the caller is told why.
