@@ -8,6 +8,7 @@
 use flightloop_loops::laws::l1::Fillet;
 use flightloop_plot::{panel, percentile_png, png, register_font, Series, C3, FLOWN, PLAN, SP};
 use flightloop_runtime::config::Resolved;
+use flightloop_runtime::report::{FaultOutcome, Measure};
 use flightloop_runtime::stats;
 use glam::{DVec2, DVec3};
 use std::path::{Path, PathBuf};
@@ -218,13 +219,53 @@ pub fn fault_outcomes(
                 since = None;
             }
         }
-        f.outcome = Some(flightloop_runtime::report::FaultOutcome {
-            path_error_before_m: base,
-            path_error_during_max_m: max(a, b),
-            path_error_after_max_m: max(b, b + 10.0),
-            recovery_s: recovery,
-            min_altitude_m: span(a, b + 10.0).map(|r| r.2).fold(f64::INFINITY, f64::min),
-            max_tilt_deg: span(a, b + 10.0).map(|r| r.3).fold(0.0, f64::max),
+        let m = |name: &str, key: &str, value: Option<f64>, unit: &str, decimals| Measure {
+            name: name.into(),
+            key: key.into(),
+            value,
+            unit: unit.into(),
+            decimals,
+            none: "not within the run".into(),
+        };
+        f.outcome = Some(FaultOutcome {
+            measures: vec![
+                m(
+                    "path error before",
+                    "path_error_before_m",
+                    Some(base),
+                    "m",
+                    2,
+                ),
+                m(
+                    "max during",
+                    "path_error_during_max_m",
+                    Some(max(a, b)),
+                    "m",
+                    2,
+                ),
+                m(
+                    "max after",
+                    "path_error_after_max_m",
+                    Some(max(b, b + 10.0)),
+                    "m",
+                    2,
+                ),
+                m("recovered in", "recovery_s", recovery, "s", 2),
+                m(
+                    "lowest",
+                    "min_altitude_m",
+                    Some(span(a, b + 10.0).map(|r| r.2).fold(f64::INFINITY, f64::min)),
+                    "m",
+                    1,
+                ),
+                m(
+                    "tilt",
+                    "max_tilt_deg",
+                    Some(span(a, b + 10.0).map(|r| r.3).fold(0.0, f64::max)),
+                    "deg",
+                    0,
+                ),
+            ],
         });
     }
 }

@@ -108,10 +108,13 @@ fn every_topic_fault_kind_is_detected_exactly_in_lockstep() {
     );
     let o = fault(&rep, "command-loss").outcome.clone().unwrap();
     assert!(
-        o.path_error_during_max_m < o.path_error_before_m + 0.5,
+        o.get("path_error_during_max_m").unwrap() < o.get("path_error_before_m").unwrap() + 0.5,
         "{o:?}"
     );
-    assert!(o.recovery_s.is_some() && o.min_altitude_m > 9.0, "{o:?}");
+    assert!(
+        o.get("recovery_s").is_some() && o.get("min_altitude_m").unwrap() > 9.0,
+        "{o:?}"
+    );
     // The ledger names the samples: the first dropped command is the first gap's.
     let loss = fault(&rep, "command-loss");
     assert_eq!(loss.first_sequence_numbers.len(), 16);
@@ -157,13 +160,17 @@ fn sensor_and_actuator_faults_on_valid_samples_are_bounded_in_the_closed_loop() 
             // overshoot), back within tolerance afterwards. The weak motor (81 % thrust for
             // 5 s) flipped the vehicle before the mixer gave up yaw first.
             let o = f.outcome.as_ref().unwrap();
-            assert!(o.path_error_during_max_m < 1.0, "{}: {o:?}", f.name);
             assert!(
-                o.min_altitude_m > 9.0 && o.max_tilt_deg < 35.0,
+                o.get("path_error_during_max_m").unwrap() < 1.0,
                 "{}: {o:?}",
                 f.name
             );
-            assert!(o.recovery_s.is_some(), "{}: {o:?}", f.name);
+            assert!(
+                o.get("min_altitude_m").unwrap() > 9.0 && o.get("max_tilt_deg").unwrap() < 35.0,
+                "{}: {o:?}",
+                f.name
+            );
+            assert!(o.get("recovery_s").is_some(), "{}: {o:?}", f.name);
         }
         for row in trajectory_rows(&run_dir) {
             assert!(row.iter().all(|v| v.is_finite()));

@@ -48,20 +48,53 @@ pub struct FaultReport {
     pub outcome: Option<FaultOutcome>,
 }
 
-/// How the vehicle flew during and after a fault.
+/// How the system under test fared during and after a fault: named measures, filled after
+/// the run by what knows the mission (the flight stack measures path error, altitude, tilt
+/// and recovery; see the flightloop crate's `plots::fault_outcomes`). The runtime stores and
+/// renders them without knowing what they mean.
 #[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
 pub struct FaultOutcome {
-    /// Horizontal distance to the planned path: mean over the 5 s before the fault, max
-    /// during it, max over the 10 s after it [m].
-    pub path_error_before_m: f64,
-    pub path_error_during_max_m: f64,
-    pub path_error_after_max_m: f64,
-    /// From the fault's end until the path error stays within max(2 x before, before +
-    /// 0.5 m) for a second [s]; None when it never does within the run.
-    pub recovery_s: Option<f64>,
-    /// The envelope during and after: lowest altitude [m] and largest tilt [deg].
-    pub min_altitude_m: f64,
-    pub max_tilt_deg: f64,
+    pub measures: Vec<Measure>,
+}
+
+/// One named value of a fault's outcome.
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+pub struct Measure {
+    /// What it is, as the report prints it (e.g. "max path error during").
+    pub name: String,
+    /// Its key in the JSON and for [`FaultOutcome::get`] (e.g. "path_error_during_max_m").
+    pub key: String,
+    /// None when it has no value in this run; `none` then says why.
+    pub value: Option<f64>,
+    pub unit: String,
+    /// Decimals printed.
+    pub decimals: usize,
+    #[serde(default)]
+    pub none: String,
+}
+
+impl FaultOutcome {
+    /// The value of the measure `key`, None when absent or without a value.
+    pub fn get(&self, key: &str) -> Option<f64> {
+        self.measures
+            .iter()
+            .find(|m| m.key == key)
+            .and_then(|m| m.value)
+    }
+
+    /// The measures in words, in their order.
+    pub fn render(&self) -> String {
+        self.measures
+            .iter()
+            .map(|m| match m.value {
+                Some(v) => format!("{} {v:.*} {}", m.name, m.decimals, m.unit)
+                    .trim_end()
+                    .to_string(),
+                None => format!("{} {}", m.name, m.none),
+            })
+            .collect::<Vec<_>>()
+            .join(", ")
+    }
 }
 
 /// The detector of a topic fault kind, None when it is undetectable at the transport.
@@ -1127,16 +1160,9 @@ pub fn render_markdown(r: &Report) -> String {
                     ttd.join("; ")
                 },
                 f.verdict,
-                f.outcome.as_ref().map_or(String::new(), |o| format!(
-                    "; path error {:.2} m before, max {:.2} m during, {:.2} m after, recovered {}; lowest {:.1} m, tilt {:.0} deg",
-                    o.path_error_before_m,
-                    o.path_error_during_max_m,
-                    o.path_error_after_max_m,
-                    o.recovery_s
-                        .map_or("not within the run".into(), |r| format!("in {r:.2} s")),
-                    o.min_altitude_m,
-                    o.max_tilt_deg
-                ))
+                f.outcome
+                    .as_ref()
+                    .map_or(String::new(), |o| format!("; {}", o.render()))
             );
         }
         let env: Vec<String> = r
@@ -1279,6 +1305,32 @@ pub fn read(run_dir: &Path) -> Result<Report, ReportError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_fault_outcome_is_rendered_and_read_by_its_keys_alone() {
+        let m = |name: &str, key: &str, value, unit: &str, decimals| Measure {
+            name: name.into(),
+            key: key.into(),
+            value,
+            unit: unit.into(),
+            decimals,
+            none: "not within the run".into(),
+        };
+        let o = FaultOutcome {
+            measures: vec![
+                m("error", "err_m", Some(0.123), "m", 2),
+                m("recovered in", "rec_s", None, "s", 2),
+                m("count", "n", Some(3.0), "", 0),
+            ],
+        };
+        assert_eq!(
+            o.render(),
+            "error 0.12 m, recovered in not within the run, count 3"
+        );
+        assert_eq!(o.get("err_m"), Some(0.123));
+        assert_eq!(o.get("rec_s"), None);
+        assert_eq!(o.get("nope"), None);
+    }
 
     fn verdict(kind: &str, depth: usize, fired: &[&str], superseded: u64) -> String {
         transport_verdict(&TransportOutcome {
