@@ -11,6 +11,7 @@ use flightloop_loops::laws::airplane::{level_turn_pitch, AirplaneGains, Airplane
 use flightloop_loops::laws::attitude::{quat, second_order_bandwidth, Attitude, AttitudeLaw};
 use flightloop_loops::laws::estimator::AttitudeFilter;
 use flightloop_loops::laws::l1::{linearised, Fillet, L1};
+use flightloop_loops::laws::path::{CrossTrack, PathManager, MAX_WP};
 use flightloop_loops::laws::servo::{LqrServo, Observer};
 use flightloop_loops::laws::throttle::ThrottlePi;
 use flightloop_plant::fixedwing::FixedWing;
@@ -493,33 +494,20 @@ fn lateral_surfaces(fw: &FixedWing, va: f64, tau: DVec3) -> (f64, f64) {
     )
 }
 
-/// Most waypoints of a fixed-wing mission.
-const MAX_WP: usize = 16;
-
-/// L1 guidance: lines between waypoints, then a loiter circle.
+/// L1 guidance: lines between waypoints, then a loiter circle (the path manager's).
 pub struct GuidanceNode {
     l1: L1,
-    wps: [DVec2; MAX_WP],
-    n: usize,
-    seg: usize,
-    center: DVec2,
-    radius: f64,
-    cw: bool,
+    path: PathManager,
     airspeed: f64,
     altitude: f64,
     state: Subscriber<VehicleState>,
     out: Publisher<VelocitySetpoint>,
-    on_circle: bool,
-    /// Fillet at waypoint i (joining leg i - 1 to leg i), when `fillet_m` asks for arcs.
-    fillets: [Option<Fillet>; MAX_WP],
-    on_arc: bool,
     saturations: u64,
     steps: [[f64; 3]; 4],
     period_s: f64,
     /// Cross-track error on the legs and arcs, and on the loiter circle once captured.
     xt_path: ErrorStat,
     xt_circle: ErrorStat,
-    circle_captured: bool,
 }
 
 fn build_guidance(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
@@ -611,25 +599,22 @@ fn build_guidance(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
     }
     Ok(Box::new(GuidanceNode {
         l1,
-        wps: w,
-        n: wps.len(),
-        seg: 0,
-        center: DVec2::from_array(ctx.param("circle_center")?),
-        radius,
-        cw: ctx.param("clockwise")?,
+        path: PathManager::new(
+            &w[..wps.len()],
+            fillets,
+            DVec2::from_array(ctx.param("circle_center")?),
+            radius,
+            ctx.param("clockwise")?,
+        ),
         airspeed,
         altitude: ctx.param("altitude_m")?,
         state: ctx.input("state")?,
         out: ctx.output("guidance_sp")?,
-        on_circle: wps.len() < 2,
-        fillets,
-        on_arc: false,
         saturations: 0,
         steps: st,
         period_s: 1.0 / ctx.lp.rate_hz as f64,
         xt_path: ErrorStat::default(),
         xt_circle: ErrorStat::default(),
-        circle_captured: false,
     }))
 }
 
@@ -659,53 +644,12 @@ impl Loop for GuidanceNode {
         }
         let p = DVec2::new(s.sample.position_ned[0], s.sample.position_ned[1]);
         let v = DVec2::new(s.sample.velocity_ned[0], s.sample.velocity_ned[1]);
-        let r = if self.on_circle {
-            let e = (p - self.center).length() - self.radius;
-            // Captured: within 5 m of the circle and flying along it (velocity within 15 deg
-            // of the tangent); the entry transient is not tracking error.
-            let radial = (p - self.center).normalize_or_zero();
-            let along = v.normalize_or_zero().dot(radial).abs() < 15f64.to_radians().sin();
-            self.circle_captured |= e.abs() < 5.0 && along;
-            if self.circle_captured {
-                self.xt_circle.record(e);
-            }
-            self.l1.circle_point(p, self.center, self.radius, self.cw)
-        } else if let (true, Some(f)) = (self.on_arc, self.fillets[self.seg + 1]) {
-            // On the arc at waypoint seg + 1 until past its end (half-plane through z2).
-            self.xt_path.record((p - f.center).length() - f.radius);
-            if (p - f.end).dot(f.q2) >= 0.0 {
-                self.on_arc = false;
-                self.seg += 1;
-            }
-            self.l1.circle_point(p, f.center, f.radius, f.cw)
-        } else {
-            let (a, b) = (self.wps[self.seg], self.wps[self.seg + 1]);
-            let d = (b - a).normalize_or_zero();
-            let t = (p - a).dot(d);
-            // The leg ends where the arc to the next one starts, or at its waypoint.
-            let end = match self.fillets.get(self.seg + 1).copied().flatten() {
-                Some(f) => (f.start - a).dot(d),
-                None => (b - a).length(),
-            };
-            if t > end {
-                // Past the end of this leg: the arc, the next leg, or the circle.
-                if self.fillets.get(self.seg + 1).copied().flatten().is_some() {
-                    self.on_arc = true;
-                } else if self.seg + 2 < self.n {
-                    self.seg += 1;
-                } else {
-                    self.on_circle = true;
-                }
-            }
-            let e = (p - a).perp_dot(d).abs();
-            self.xt_path.record(e);
-            let ahead = if e < self.l1.l1 {
-                (self.l1.l1 * self.l1.l1 - e * e).sqrt()
-            } else {
-                0.0
-            };
-            a + d * (t + ahead)
-        };
+        let (r, xt) = self.path.step(&self.l1, p, v);
+        match xt {
+            CrossTrack::Path(e) => self.xt_path.record(e),
+            CrossTrack::Circle(e) => self.xt_circle.record(e),
+            CrossTrack::None => {}
+        }
         let o = self.l1.to_point(p, v, r);
         self.saturations += o.saturated as u64;
         let mut sp = VelocitySetpoint::default();
@@ -725,8 +669,8 @@ impl Loop for GuidanceNode {
     }
 
     fn counters(&self, out: &mut BTreeMap<String, f64>) {
-        out.insert("on_circle".into(), self.on_circle as u8 as f64);
-        out.insert("segment".into(), self.seg as f64);
+        out.insert("on_circle".into(), self.path.on_circle() as u8 as f64);
+        out.insert("segment".into(), self.path.segment() as f64);
         out.insert("bank_saturations".into(), self.saturations as f64);
         self.xt_path.emit("cross_track_path_m", out);
         self.xt_circle.emit("cross_track_circle_m", out);

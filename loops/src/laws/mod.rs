@@ -5,6 +5,7 @@ pub mod airplane;
 pub mod attitude;
 pub mod estimator;
 pub mod l1;
+pub mod path;
 pub mod position;
 pub mod servo;
 pub mod throttle;
