@@ -257,7 +257,10 @@ fn sim(
     design_checks: Vec<String>,
 ) -> Result<report::Report> {
     let run_dir = supervisor::create_run_dir(runs_dir)?;
-    std::fs::write(run_dir.join("config.toml"), toml::to_string(&resolved.set)?)?;
+    std::fs::write(
+        run_dir.join(flightloop_runtime::run_dir::CONFIG),
+        toml::to_string(&resolved.set)?,
+    )?;
     let run_id = supervisor::run_id_of(&run_dir);
     let epoch_ns = flightloop_runtime::clock::now_ns() + resolved.set.run.startup_ms * 1_000_000;
     let mut threads = vec![];
@@ -321,7 +324,7 @@ fn latest_run(runs: &std::path::Path, name: &str) -> Option<PathBuf> {
         .ok()?
         .flatten()
         .map(|e| e.path())
-        .filter(|p| p.join("report.json").exists())
+        .filter(|p| p.join(flightloop_runtime::run_dir::REPORT_JSON).exists())
         .collect();
     dirs.sort();
     dirs.into_iter().rev().find(|d| {
@@ -344,7 +347,8 @@ fn add_plots(
     resolved: &Resolved,
     rep: &mut report::Report,
 ) -> Result<()> {
-    for f in ["trajectory.csv", "log.csv", "ledger.csv"] {
+    use flightloop_runtime::run_dir::{LEDGER, LOG, TRAJECTORY};
+    for f in [TRAJECTORY, LOG, LEDGER] {
         if run_dir.join(f).exists() {
             rep.files.push(f.to_string());
         }
@@ -638,7 +642,11 @@ fn real_main() -> Result<()> {
             json,
             rebuild,
         } => {
-            let rep = if rebuild || !run_dir.join("report.json").exists() {
+            let rep = if rebuild
+                || !run_dir
+                    .join(flightloop_runtime::run_dir::REPORT_JSON)
+                    .exists()
+            {
                 let (mut rep, resolved) =
                     report::recover(&run_dir, &registry::infos(), rt::cpu_count())?;
                 // A killed supervisor leaves its own iceoryx2 node behind.
@@ -669,7 +677,7 @@ fn real_main() -> Result<()> {
             epoch_ns,
             end_ns,
         } => {
-            let cfg_path = run.join("config.toml");
+            let cfg_path = run.join(flightloop_runtime::run_dir::CONFIG);
             let text = std::fs::read_to_string(&cfg_path)
                 .with_context(|| format!("cannot read {}", cfg_path.display()))?;
             let set = config::parse(&text, Some(&cfg_path.display().to_string()))?;

@@ -13,7 +13,7 @@ use std::path::{Path, PathBuf};
 use clap::builder::PossibleValuesParser;
 use flightloop_runtime::fault::{self, FaultConfig, FaultParams, JITTERS, TOPIC_KINDS};
 use flightloop_runtime::msg::{source_id, Control, ControlKind};
-use flightloop_runtime::{bus, clock, config, node, report, rt, supervisor};
+use flightloop_runtime::{bus, clock, config, node, report, rt, run_dir, supervisor};
 
 /// What `flightloop inject` takes.
 #[derive(clap::Args, Debug, Default)]
@@ -134,7 +134,7 @@ fn as_option(problem: &str) -> String {
 
 /// The run's time base, from the supervisor's epoch.json.
 fn epoch_of(run: &Path) -> Result<u64> {
-    let text = std::fs::read_to_string(run.join("epoch.json"))
+    let text = std::fs::read_to_string(run.join(run_dir::EPOCH))
         .context("the run has no epoch.json yet (is it starting?)")?;
     let v: serde_json::Value = serde_json::from_str(&text)?;
     v["epoch_ns"].as_u64().context("epoch.json has no epoch_ns")
@@ -196,12 +196,12 @@ pub fn inject(a: &InjectArgs) -> Result<()> {
     if !(a.for_s.is_finite() && a.for_s > 0.0 && a.for_s < 86_400.0) {
         bail!("--for: {} s: give a positive duration under a day", a.for_s);
     }
-    let cfg = run.join("config.toml");
+    let cfg = run.join(run_dir::CONFIG);
     let text = std::fs::read_to_string(&cfg)
         .with_context(|| format!("{}: not a run directory (no config.toml)", run.display()))?;
     let set = config::parse(&text, Some(&cfg.display().to_string()))?;
     let resolved = config::validate(set, &crate::registry::infos(), rt::cpu_count(), None)?;
-    if run.join("report.json").exists() {
+    if run.join(run_dir::REPORT_JSON).exists() {
         bail!(
             "{}: this run has ended (it has a report); inject into a run in progress",
             run.display()
@@ -211,7 +211,8 @@ pub fn inject(a: &InjectArgs) -> Result<()> {
         bail!("{}: a lockstep run runs on simulated time, faster than a person can inject; declare the fault in the config with start_s", run.display());
     }
     let pids: Vec<(String, u32)> = serde_json::from_str(
-        &std::fs::read_to_string(run.join("pids.json")).context("the run has no pids.json yet")?,
+        &std::fs::read_to_string(run.join(run_dir::PIDS))
+            .context("the run has no pids.json yet")?,
     )?;
     // SAFETY: kill with signal 0 only checks that the process exists.
     if !pids

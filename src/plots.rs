@@ -164,7 +164,7 @@ pub fn fault_outcomes(
     if mission.path.is_empty() && mission.circle.is_none() {
         return;
     }
-    let Some(traj) = Log::read(&run_dir.join("trajectory.csv")) else {
+    let Some(traj) = Log::read(&run_dir.join(flightloop_runtime::run_dir::TRAJECTORY)) else {
         return;
     };
     // t, path error, altitude, tilt [deg].
@@ -275,7 +275,7 @@ pub fn write_all(run_dir: &Path, resolved: &Resolved) -> Result<Vec<PathBuf>, St
     register_font()?;
     let mut written = vec![];
     let mission = Mission::of(resolved);
-    if let Some(log) = Log::read(&run_dir.join("log.csv")) {
+    if let Some(log) = Log::read(&run_dir.join(flightloop_runtime::run_dir::LOG)) {
         let ne = |n: &str, e: &str| -> Vec<(f64, f64)> {
             let (a, b) = (log.series(e), log.series(n));
             a.iter().zip(&b).map(|(x, y)| (x.1, y.1)).collect()

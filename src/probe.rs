@@ -38,10 +38,10 @@ fn attempt(bus: &Bus, topic: &str, type_name: &str, qos: Qos) -> Option<Result<(
 /// `flightloop probe --run DIR`: one line per command topic; an error when any of them took
 /// a second publisher.
 pub fn probe(run: &Path) -> Result<()> {
-    let cfg = run.join("config.toml");
+    let cfg = run.join(flightloop_runtime::run_dir::CONFIG);
     let text = std::fs::read_to_string(&cfg)
         .with_context(|| format!("{}: not a run directory (no config.toml)", run.display()))?;
-    if run.join("report.json").exists() {
+    if run.join(flightloop_runtime::run_dir::REPORT_JSON).exists() {
         bail!(
             "{}: this run has ended (it has a report); probe a run in progress",
             run.display()

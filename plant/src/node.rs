@@ -507,7 +507,7 @@ impl Loop for PlantNode {
             let cells: Vec<String> = row.iter().map(|v| format!("{v:e}")).collect();
             let _ = writeln!(s, "{}", cells.join(","));
         }
-        let path = run_dir.join("trajectory.csv");
+        let path = run_dir.join(flightloop_runtime::run_dir::TRAJECTORY);
         std::fs::write(&path, s).map_err(|e| NodeError::Law {
             loop_name: "plant".into(),
             what: format!("cannot write {}: {e}", path.display()),

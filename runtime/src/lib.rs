@@ -8,7 +8,8 @@
 //! ([`fault`]) and their ledger ([`ledger`]), simulated time ([`lockstep`]), the loop process
 //! ([`node`]), the supervisor that runs a loop set as pinned processes ([`supervisor`]), its
 //! report ([`report`]) with the phase choice ([`phase`]) and response-time analysis
-//! ([`sched`]), the machine's real-time facts ([`machine`]), and a synthetic loop for tests and
+//! ([`sched`]), the machine's real-time facts ([`machine`]), every file name of a run directory
+//! ([`run_dir`]), and a synthetic loop for tests and
 //! benchmarks ([`synthetic`]). It knows nothing about flight: plants and control laws plug in
 //! as loop kinds.
 
@@ -28,6 +29,7 @@ pub mod periodic;
 pub mod phase;
 pub mod report;
 pub mod rt;
+pub mod run_dir;
 pub mod sched;
 pub mod stats;
 pub mod supervisor;

@@ -14,7 +14,7 @@ use std::path::Path;
 pub type Irq = (String, String, u64);
 
 /// The file of a run directory that holds the machine's facts at the run's start.
-pub const FILE: &str = "machine.json";
+pub const FILE: &str = crate::run_dir::MACHINE;
 
 /// The cores a loop set pins its loops on.
 pub fn pinned_cores(resolved: &crate::config::Resolved) -> Vec<usize> {

@@ -671,7 +671,7 @@ pub fn run_node(
         .collect();
     let hlog_path = spec
         .run_dir
-        .join(format!("{}.{}.hlog", lp.name, std::process::id()));
+        .join(crate::run_dir::hlog_file(&lp.name, std::process::id()));
     let mut intervals = crate::intervals::IntervalLog::create(
         &hlog_path,
         &hlog_comment(&lp.name, &lp.kind, resolved.set.run.lockstep),
@@ -1267,10 +1267,7 @@ fn ctx_base(resolved: &Resolved, spec: &NodeSpec) -> u64 {
     }
 }
 
-/// Name of this loop instance's ledger file (the run's `ledger.csv` merges them).
-pub fn ledger_file(loop_name: &str, pid: u32) -> String {
-    format!("{loop_name}.{pid}.ledger.csv")
-}
+pub use crate::run_dir::ledger_file;
 
 /// Name of the `k`-th ledger file (one per faulted port) of this loop instance; a process
 /// that ends normally removes them, a killed one leaves them for the report.
@@ -1412,13 +1409,13 @@ fn write_loop_files(
     hists.extend_from_slice(extra);
     let start_s = spec.epoch_ns as f64 * 1e-9;
     let dur_s = spec.end_ns.saturating_sub(spec.epoch_ns) as f64 * 1e-9;
-    // Several instances of one loop (restarts) leave one log each; the pid keeps them apart.
-    let base = format!("{}.{}", summary.name, summary.pid);
+    // Several instances of one loop (restarts) leave one log each; the pid keeps them apart
+    // (run_dir::hlog_file).
     // The per-second intervals are in the log already: append the rest of each total. If
     // that fails, the log is written again with the totals alone (nothing is lost).
     if intervals.finish(&hists, end_ns).is_err() {
         stats::write_interval_log(
-            &dir.join(format!("{base}.hlog")),
+            &dir.join(crate::run_dir::hlog_file(&summary.name, summary.pid)),
             &hlog_comment(&summary.name, &summary.kind, false),
             start_s,
             dur_s,
@@ -1429,7 +1426,7 @@ fn write_loop_files(
         loop_name: summary.name.clone(),
         what: format!("summary: {e}"),
     })?;
-    let path = dir.join(format!("{base}.json"));
+    let path = dir.join(crate::run_dir::summary_file(&summary.name, summary.pid));
     std::fs::write(&path, json).map_err(|source| {
         NodeError::Stats(stats::StatsFileError::Write {
             path: path.display().to_string(),

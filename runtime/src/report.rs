@@ -207,7 +207,7 @@ pub fn merge_ledgers(run_dir: &Path) -> Result<Option<usize>, ReportError> {
         if !path
             .file_name()
             .and_then(|f| f.to_str())
-            .is_some_and(|f| f.ends_with(".ledger.csv"))
+            .is_some_and(crate::run_dir::is_process_ledger)
         {
             continue;
         }
@@ -242,7 +242,7 @@ pub fn merge_ledgers(run_dir: &Path) -> Result<Option<usize>, ReportError> {
         out.push_str(r);
         out.push('\n');
     }
-    let path = run_dir.join("ledger.csv");
+    let path = run_dir.join(crate::run_dir::LEDGER);
     std::fs::write(&path, out).map_err(|e| ReportError::Bad {
         path: path.display().to_string(),
         what: e.to_string(),
@@ -678,7 +678,7 @@ pub fn build(
             .iter()
             .filter(|e| e.loop_name == lp.name && e.lost.is_some())
         {
-            let hlog = run_dir.join(format!("{}.{}.hlog", lp.name, e.pid));
+            let hlog = run_dir.join(crate::run_dir::hlog_file(&lp.name, e.pid));
             let Ok(logged) = stats::read_interval_log(&hlog) else {
                 continue;
             };
@@ -1246,12 +1246,12 @@ pub fn recover(
         path: run_dir.join(f).display().to_string(),
         what,
     };
-    let text = std::fs::read_to_string(run_dir.join("config.toml"))
+    let text = std::fs::read_to_string(run_dir.join(crate::run_dir::CONFIG))
         .map_err(|e| bad("config.toml", format!("{e}; not a run directory?")))?;
     let resolved = crate::config::parse(&text, None)
         .and_then(|set| crate::config::validate(set, kinds, cores, None))
         .map_err(|e| bad("config.toml", e.to_string()))?;
-    let epoch: serde_json::Value = std::fs::read_to_string(run_dir.join("epoch.json"))
+    let epoch: serde_json::Value = std::fs::read_to_string(run_dir.join(crate::run_dir::EPOCH))
         .map_err(|e| e.to_string())
         .and_then(|t| serde_json::from_str(&t).map_err(|e| e.to_string()))
         .map_err(|e| {
@@ -1283,15 +1283,16 @@ pub fn write(run_dir: &Path, r: &Report) -> Result<(), ReportError> {
         what,
     };
     let json = serde_json::to_string_pretty(r).map_err(|e| bad(e.to_string()))?;
-    std::fs::write(run_dir.join("report.json"), json).map_err(|e| bad(e.to_string()))?;
-    std::fs::write(run_dir.join("report.md"), render_markdown(r))
+    std::fs::write(run_dir.join(crate::run_dir::REPORT_JSON), json)
+        .map_err(|e| bad(e.to_string()))?;
+    std::fs::write(run_dir.join(crate::run_dir::REPORT_MD), render_markdown(r))
         .map_err(|e| bad(e.to_string()))?;
     Ok(())
 }
 
 /// Reads a run directory's report.json.
 pub fn read(run_dir: &Path) -> Result<Report, ReportError> {
-    let path = run_dir.join("report.json");
+    let path = run_dir.join(crate::run_dir::REPORT_JSON);
     let text = std::fs::read_to_string(&path).map_err(|e| ReportError::Bad {
         path: path.display().to_string(),
         what: e.to_string(),

@@ -229,7 +229,7 @@ fn run_once(resolved: &Resolved, opts: &RunOptions) -> Result<(PathBuf, Report),
         path: run_dir.display().to_string(),
         source,
     };
-    std::fs::write(run_dir.join("config.toml"), &opts.config_text).map_err(io)?;
+    std::fs::write(run_dir.join(crate::run_dir::CONFIG), &opts.config_text).map_err(io)?;
     // What the machine does to real-time loops, for the report's machine section; and what
     // shares the cores this set pins (real time only: lockstep does not pin).
     let machine = crate::machine::Machine::probe();
@@ -312,11 +312,11 @@ fn run_once(resolved: &Resolved, opts: &RunOptions) -> Result<(PathBuf, Report),
     let pids_json = serde_json::to_string_pretty(&pids).unwrap_or_default();
     // The time base of the run, for tools that act on it live (`flightloop inject`).
     std::fs::write(
-        run_dir.join("epoch.json"),
+        run_dir.join(crate::run_dir::EPOCH),
         format!("{{\"epoch_ns\": {epoch_ns}, \"end_ns\": {end_ns}}}\n"),
     )
     .map_err(io)?;
-    std::fs::write(run_dir.join("pids.json"), pids_json).map_err(io)?;
+    std::fs::write(run_dir.join(crate::run_dir::PIDS), pids_json).map_err(io)?;
 
     let mut progress = Progress::new(resolved, &run_id, opts.verbose);
     let mut events: Vec<ProcessEvent> = Vec::new();

@@ -207,7 +207,7 @@ impl Loop for Recorder {
             }
             s.push('\n');
         }
-        let path = run_dir.join("log.csv");
+        let path = run_dir.join(flightloop_runtime::run_dir::LOG);
         std::fs::write(&path, s).map_err(|e| NodeError::Law {
             loop_name: "record".into(),
             what: format!("cannot write {}: {e}", path.display()),

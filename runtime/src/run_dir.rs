@@ -1,0 +1,55 @@
+//! Every file name of a run directory, in one place: what the supervisor, the loop processes,
+//! the report and the commands that read a run (`report`, `inject`, `probe`, the plots) agree
+//! on. A leaf: it imports nothing of the runtime.
+
+/// The loop set as run (validated, faults included).
+pub const CONFIG: &str = "config.toml";
+/// The shared epoch of the run's release grids.
+pub const EPOCH: &str = "epoch.json";
+/// Each loop's process ids, written when all have started.
+pub const PIDS: &str = "pids.json";
+/// The machine's facts at the run's start (see `machine`).
+pub const MACHINE: &str = "machine.json";
+/// The report, as JSON and as Markdown.
+pub const REPORT_JSON: &str = "report.json";
+pub const REPORT_MD: &str = "report.md";
+/// Every faulted sample of the run, merged from the loops' ledgers.
+pub const LEDGER: &str = "ledger.csv";
+/// The plant's true state, one row per step.
+pub const TRAJECTORY: &str = "trajectory.csv";
+/// The recorder's state / setpoint log.
+pub const LOG: &str = "log.csv";
+
+/// A loop process's summary: `<loop>.<pid>.json`.
+pub fn summary_file(loop_name: &str, pid: u32) -> String {
+    format!("{loop_name}.{pid}.json")
+}
+
+/// A loop process's interval histogram log: `<loop>.<pid>.hlog`.
+pub fn hlog_file(loop_name: &str, pid: u32) -> String {
+    format!("{loop_name}.{pid}.hlog")
+}
+
+/// A loop process's fault ledger: `<loop>.<pid>.ledger.csv`.
+pub fn ledger_file(loop_name: &str, pid: u32) -> String {
+    format!("{loop_name}.{pid}.ledger.csv")
+}
+
+/// True for a loop process's fault ledger (not the run's merged one).
+pub fn is_process_ledger(file_name: &str) -> bool {
+    file_name.ends_with(".ledger.csv")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn per_process_files_are_named_by_loop_and_pid() {
+        assert_eq!(summary_file("attitude", 42), "attitude.42.json");
+        assert_eq!(hlog_file("attitude", 42), "attitude.42.hlog");
+        assert_eq!(ledger_file("attitude", 42), "attitude.42.ledger.csv");
+        assert!(is_process_ledger(&ledger_file("plant", 1)));
+        assert!(!is_process_ledger(LEDGER));
+    }
+}
