@@ -13,7 +13,7 @@
 //! margin covers the hand-over through shared memory.
 
 use crate::config::Resolved;
-use crate::report::Report;
+use crate::report::LoopReport;
 
 /// Added to the producer's response p99 [ns].
 pub const MARGIN_NS: u64 = 20_000;
@@ -39,9 +39,10 @@ pub fn auto_loops(resolved: &Resolved) -> Vec<String> {
         .collect()
 }
 
-/// Phases for the auto loops from a warm-up report; loops are settled in dependency order
-/// (an auto loop whose producer is also auto takes the producer's new phase).
-pub fn choose(resolved: &Resolved, warmup: &Report) -> Result<Vec<AutoPhase>, String> {
+/// Phases for the auto loops from a warm-up run's loop reports; loops are settled in
+/// dependency order (an auto loop whose producer is also auto takes the producer's new
+/// phase).
+pub fn choose(resolved: &Resolved, warmup: &[LoopReport]) -> Result<Vec<AutoPhase>, String> {
     let auto = auto_loops(resolved);
     let mut phase_of: std::collections::BTreeMap<String, u64> = resolved
         .set
@@ -58,7 +59,6 @@ pub fn choose(resolved: &Resolved, warmup: &Report) -> Result<Vec<AutoPhase>, St
             let producer = fastest_producer(resolved, name)
                 .ok_or_else(|| format!("loop {name:?}: phase = \"auto\" needs an input whose producer is a loop of the set"))?;
             let p = warmup
-                .loops
                 .iter()
                 .find(|l| l.name == producer)
                 .filter(|l| l.response_ns.count > 0)
@@ -119,7 +119,7 @@ pub fn apply(resolved: &Resolved, phases: &[AutoPhase]) -> Resolved {
 mod tests {
     use super::*;
     use crate::config::{self, KindInfo, PortDecl};
-    use crate::report::LoopReport;
+    use crate::report::Report;
     use crate::stats::Percentiles;
 
     fn decl(port: &'static str, topic: &'static str) -> PortDecl {
@@ -210,7 +210,7 @@ mod tests {
             ],
             ..Default::default()
         };
-        let ph = choose(&r, &warm).unwrap();
+        let ph = choose(&r, &warm.loops).unwrap();
         // mid follows src (1 kHz, not the 50 Hz producer): 100 + 130 + 20 us.
         assert_eq!(ph[0].producer, "src");
         assert_eq!(ph[0].phase_us, 250);
@@ -225,7 +225,7 @@ mod tests {
             loops: vec![lr("slow", 5_000)],
             ..Default::default()
         };
-        assert!(choose(&r, &warm).unwrap_err().contains("\"src\""));
+        assert!(choose(&r, &warm.loops).unwrap_err().contains("\"src\""));
     }
 
     #[test]

@@ -856,7 +856,7 @@ pub fn build(
     report.faults = fault_reports(resolved, &faults, &ledgers, &report.loops, events);
     if !report.lockstep {
         let pick = crate::sched::Pick::P99;
-        let (tasks, _) = crate::sched::tasks_from(resolved, &report, pick);
+        let (tasks, _) = crate::sched::tasks_from(resolved, &report.loops, pick);
         report.schedulability = Some(crate::sched::analyse(&tasks, pick.percentile()));
     }
     if report.lockstep {

@@ -380,7 +380,7 @@ mod tests {
         // fast 200 us / 1 ms and slow 1 ms / 4 ms: at p99 (the typical values)
         // w = 1000 + ceil((w + 10) / 1000) * 200: 1000 -> 1400 -> 1400 (the jitter of fast
         // lets two of its releases fall in the window), R_slow = 10 + 1400 = 1410 us < 4 ms.
-        let (tasks, missing) = tasks_from(&r, &measured(200, 1000), Pick::P99);
+        let (tasks, missing) = tasks_from(&r, &measured(200, 1000).loops, Pick::P99);
         assert!(missing.is_empty());
         let a = analyse(&tasks, 99.0);
         assert!(a.schedulable, "{}", render(&a));
@@ -389,12 +389,12 @@ mod tests {
         let r_us = slow.response_ns.unwrap() as f64 / 1000.0;
         assert!((r_us - 1410.0).abs() < 5.0, "{r_us}");
         // fast 600 us and slow 2 ms: U = 0.6 + 0.5 > 1 on core 1: refused.
-        let (tasks, _) = tasks_from(&r, &measured(600, 2000), Pick::P99);
+        let (tasks, _) = tasks_from(&r, &measured(600, 2000).loops, Pick::P99);
         let a = analyse(&tasks, 99.0);
         assert!(!a.schedulable);
         assert!(a.cores[0].utilisation > 1.0);
         // ... and at max (twice the typical cost) even the first set is refused.
-        let (tasks, _) = tasks_from(&r, &measured(400, 2000), Pick::Max);
+        let (tasks, _) = tasks_from(&r, &measured(400, 2000).loops, Pick::Max);
         assert!(!analyse(&tasks, 100.0).schedulable);
     }
 
@@ -444,23 +444,21 @@ impl Pick {
 }
 
 /// The loops of `resolved` as tasks, their execution times and jitter from a measured run's
-/// report (matched by loop name, else by kind). Returns the tasks and the loops no
+/// loop reports (matched by loop name, else by kind). Returns the tasks and the loops no
 /// measurement was found for.
 pub fn tasks_from(
     resolved: &crate::config::Resolved,
-    measured: &crate::report::Report,
+    measured: &[crate::report::LoopReport],
     pick: Pick,
 ) -> (Vec<Task>, Vec<String>) {
     let mut tasks = vec![];
     let mut missing = vec![];
     for lp in &resolved.set.loops {
         let m = measured
-            .loops
             .iter()
             .find(|l| l.name == lp.name && l.execution_ns.count > 0)
             .or_else(|| {
                 measured
-                    .loops
                     .iter()
                     .find(|l| l.kind == lp.kind && l.execution_ns.count > 0)
             });

@@ -189,7 +189,7 @@ pub fn run(resolved: &Resolved, opts: &RunOptions) -> Result<(PathBuf, Report), 
         );
     }
     let (wdir, wrep) = run_once(&warm, &wopts)?;
-    let phases = crate::phase::choose(resolved, &wrep).map_err(|e| {
+    let phases = crate::phase::choose(resolved, &wrep.loops).map_err(|e| {
         SupervisorError::Report(format!(
             "phase = \"auto\" (warm-up {}): {e}",
             wdir.display()
