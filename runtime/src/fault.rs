@@ -35,7 +35,9 @@ use serde::{Deserialize, Serialize};
 use crate::bus::BusError;
 use crate::msg::{checksum_of, Message, HEADER_BYTES};
 
-/// Kinds that act on a topic.
+/// Kinds that act on a topic. A kind's index here is its wire value in a live request
+/// (`msg::Control::fault_kind`): append new kinds, never reorder, or raise
+/// `msg::LAYOUT_VERSION` (a test pins the order).
 pub const TOPIC_KINDS: [&str; 14] = [
     "drop",
     "burst",
@@ -58,7 +60,8 @@ pub const FIELD_KINDS: [&str; 7] = ["nan", "inf", "set", "add", "ramp", "noise",
 /// them.
 pub const VALUE_KINDS: [&str; 5] = ["set", "add", "ramp", "noise", "scale"];
 
-/// Distributions of a delay's jitter (`FaultParams::jitter_dist` is the index).
+/// Distributions of a delay's jitter (`FaultParams::jitter_dist` is the index, on the wire
+/// too: append, never reorder).
 pub const JITTERS: [&str; 3] = ["uniform", "normal", "exponential"];
 
 /// The most payload bits a corrupt fault flips per sample.
@@ -1133,6 +1136,36 @@ impl<T: Message> TopicFaults<T> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_wire_values_of_fault_kinds_and_jitters_do_not_move() {
+        // Live requests carry these indices between processes of possibly different
+        // builds: reordering them is a protocol change (see TOPIC_KINDS).
+        let wire: [(&str, u32); 14] = [
+            ("drop", 0),
+            ("burst", 1),
+            ("delay", 2),
+            ("duplicate", 3),
+            ("reorder", 4),
+            ("freeze", 5),
+            ("corrupt", 6),
+            ("nan", 7),
+            ("inf", 8),
+            ("set", 9),
+            ("add", 10),
+            ("ramp", 11),
+            ("noise", 12),
+            ("scale", 13),
+        ];
+        for (k, v) in wire {
+            assert_eq!(
+                TOPIC_KINDS.iter().position(|x| *x == k),
+                Some(v as usize),
+                "{k}"
+            );
+        }
+        assert_eq!(JITTERS, ["uniform", "normal", "exponential"]);
+    }
     use crate::msg::Synthetic;
 
     fn fault(kind: &str) -> FaultConfig {
