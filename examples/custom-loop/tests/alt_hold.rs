@@ -107,3 +107,17 @@ fn the_readme_s_short_loop_is_the_one_that_builds_here() {
         .unwrap();
     assert!(String::from_utf8_lossy(&out.stdout).contains("level: level attitude, half thrust"));
 }
+
+#[test]
+fn a_binary_without_the_rt_allocator_is_told_that_release_allocations_are_not_counted() {
+    let warning = "does not run on flightloop_runtime::alloc::RtAllocator";
+    let out = Command::new(env!("CARGO_BIN_EXE_plain-allocator"))
+        .arg("kinds")
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains(warning));
+    // With it (this crate's own binary), no warning.
+    let out = run(&["kinds"]);
+    assert!(!String::from_utf8_lossy(&out.stderr).contains(warning));
+}
