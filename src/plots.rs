@@ -250,7 +250,7 @@ pub fn fault_outcomes(
                     "m",
                     2,
                 ),
-                m("recovered in", "recovery_s", recovery, "s", 2),
+                m("recovery", "recovery_s", recovery, "s", 2),
                 m(
                     "lowest",
                     "min_altitude_m",

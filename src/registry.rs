@@ -45,9 +45,14 @@ impl Registry {
         &self.kinds
     }
 
-    /// Makes this the registry of the process (once; later calls keep the first).
+    /// Makes this the registry of the process. Once, before any command reads it: a second
+    /// install (or one after the built-in kinds were read) would silently lose kinds, so it
+    /// panics instead.
     pub fn install(self) {
-        let _ = INSTALLED.set(self);
+        assert!(
+            INSTALLED.set(self).is_ok(),
+            "the loop-kind registry is installed once, before any command reads it"
+        );
     }
 }
 

@@ -225,6 +225,13 @@ fn loop_params_are_judged_by_check_before_any_process_starts() {
         &["loop \"guidance\".params.fillet_m: 100 m: below the smallest radius"],
     );
     check_fails_with(
+        &turn.replace(
+            "waypoints = []",
+            "waypoints = [[0.0, 0.0], [100.0, 0.0], [100.0, 100.0]], fillet_m = 150.0",
+        ),
+        &["loop \"guidance\".params.fillet_m: 150 m: no arc of this radius fits at waypoint 1"],
+    );
+    check_fails_with(
         &turn.replace("l1_m = 60.0", "l1_m = 60.0, l1_period_s = 20.0"),
         &["params.l1_period_s: give either l1_m or l1_period_s"],
     );

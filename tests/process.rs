@@ -178,6 +178,58 @@ fn a_killed_child_is_reported_and_the_next_run_starts_cleanly() {
     assert!(rep.loops.iter().all(|l| l.releases > 0 && l.exit == "end"));
 }
 
+/// The synthetic set with its relay triggered by the producer's samples, at `relay_hz`.
+fn data_triggered_relay(tag: &str, relay_hz: u32) -> flightloop_runtime::report::LoopReport {
+    let dir = tmp(tag);
+    let path = dir.join("d.toml");
+    let cfg = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/configs/synthetic.toml"
+    ))
+    .unwrap()
+    .replace(
+        "kind = \"synthetic.relay\"\nrate_hz = 500",
+        &format!("kind = \"synthetic.relay\"\nrate_hz = {relay_hz}\ntrigger = \"in\""),
+    );
+    assert!(cfg.contains("trigger = \"in\""));
+    std::fs::write(&path, cfg).unwrap();
+    let rep = run_report(&[
+        "run",
+        path.to_str().unwrap(),
+        "--duration",
+        "2",
+        "--runs-dir",
+        dir.join("runs").to_str().unwrap(),
+        "--json",
+    ]);
+    let relay = loop_of(&rep, "relay").clone();
+    let producer = loop_of(&rep, "producer");
+    assert_eq!(relay.trigger, "data");
+    // Every slot of the relay's grid is released by a trigger sample or booked as skipped,
+    // and the histograms hold every slot (skipped ones with their lateness).
+    assert_eq!(relay.releases + relay.skipped, relay.expected_releases);
+    assert_eq!(relay.wakeup_lateness_ns.count, relay.expected_releases);
+    assert_eq!(relay.wakeup_lateness_executed_ns.count, relay.releases);
+    // At most one release per trigger sample.
+    assert!(relay.releases <= producer.releases);
+    // A release is timed from its trigger sample's publish stamp, not from the wake-up: a
+    // release woken after its sample was published has a lateness (wake-up minus release)
+    // above zero. Timed from the wake-up every one would be 0. (A sample published between
+    // the wake-up and the read falls back to the wake-up, hence the median.)
+    assert!(
+        relay.wakeup_lateness_executed_ns.p50 > 0,
+        "{:?}",
+        relay.wakeup_lateness_executed_ns
+    );
+    let input = &relay.inputs[0];
+    assert_eq!(input.first_seq, 1);
+    assert_eq!(
+        input.received + input.gaps,
+        input.last_seq - input.first_seq + 1
+    );
+    relay
+}
+
 #[test]
 fn a_data_triggered_loop_wakes_on_its_input_at_its_own_rate() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());

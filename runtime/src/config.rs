@@ -356,21 +356,27 @@ pub fn warnings(set: &LoopSet) -> Vec<String> {
     w
 }
 
+/// The topic that triggers data-triggered loop `l` (the one its trigger port reads), None for
+/// a time-triggered loop.
+fn trigger_topic<'a>(
+    l: &LoopConfig,
+    topics: &'a BTreeMap<String, ResolvedTopic>,
+) -> Option<&'a ResolvedTopic> {
+    let port = l.trigger.as_ref()?;
+    topics.values().find(|t| {
+        t.subscribers
+            .iter()
+            .any(|(n, pt)| n == &l.name && pt == port)
+    })
+}
+
 /// Data-triggered loops that wake each other in a ring (each triggered by a topic the next
 /// one publishes) never run: no timer starts the first sample.
 fn trigger_cycles(set: &LoopSet, topics: &BTreeMap<String, ResolvedTopic>) -> Vec<String> {
     // trigger_of[l] = the loops whose output topic triggers loop l.
     let triggered_by = |l: &LoopConfig| -> Vec<String> {
-        let Some(port) = &l.trigger else {
-            return vec![];
-        };
-        topics
-            .values()
-            .filter(|t| {
-                t.subscribers
-                    .iter()
-                    .any(|(n, pt)| n == &l.name && pt == port)
-            })
+        trigger_topic(l, topics)
+            .into_iter()
             .flat_map(|t| t.publishers.iter().map(|(n, _)| n.clone()))
             .collect()
     };
@@ -422,12 +428,7 @@ fn trigger_cycles(set: &LoopSet, topics: &BTreeMap<String, ResolvedTopic>) -> Ve
 fn trigger_rates(set: &LoopSet, topics: &BTreeMap<String, ResolvedTopic>) -> Vec<String> {
     let mut out = vec![];
     for l in set.loops.iter().filter(|l| l.rate_hz > 0) {
-        let Some(port) = &l.trigger else { continue };
-        let Some(t) = topics.values().find(|t| {
-            t.subscribers
-                .iter()
-                .any(|(n, pt)| n == &l.name && pt == port)
-        }) else {
+        let Some(t) = trigger_topic(l, topics) else {
             continue;
         };
         if t.producer_period_ns == u64::MAX || t.producer_period_ns <= l.period_ns() {

@@ -177,6 +177,38 @@ impl FaultConfig {
         self.duration_s.map_or(f64::INFINITY, |d| self.start_s + d)
     }
 
+    /// The Gilbert-Elliott probabilities p, r, loss_bad, loss_good: a burst fault needs p and
+    /// r, and each that is given must lie in 0..1, whatever the kind (unused by the others,
+    /// but a value that is no probability is still a mistake, and a NaN would not survive a
+    /// live request's round trip unchanged).
+    fn probability_problems(&self, k: &str, at: &str) -> Vec<String> {
+        let mut p = vec![];
+        let given = [
+            ("p", self.p),
+            ("r", self.r),
+            ("loss_bad", self.loss_bad),
+            ("loss_good", self.loss_good),
+        ];
+        for (i, (n, v)) in given.into_iter().enumerate() {
+            let ok = v.is_none_or(|v| (0.0..=1.0).contains(&v));
+            match (k == "burst", i < 2) {
+                (true, true) if !(v.is_some() && ok) => p.push(format!(
+                    "{at}.{n}: a burst fault needs {n} in 0..1 (Gilbert-Elliott transition probability)"
+                )),
+                (true, false) if !ok => p.push(format!(
+                    "{at}.{n}: {} is a loss probability; give it in 0..1",
+                    v.unwrap_or_default()
+                )),
+                (false, _) if !ok => p.push(format!(
+                    "{at}.{n}: {} is a probability; give it in 0..1 (it acts in burst faults only)",
+                    v.unwrap_or_default()
+                )),
+                _ => {}
+            }
+        }
+        p
+    }
+
     /// Problems with this table, each naming the field and the fix (`at` = "fault[i]").
     pub fn problems(&self, at: &str) -> Vec<String> {
         let mut p = vec![];
@@ -234,13 +266,6 @@ impl FaultConfig {
                 p.push(format!("{at}.jitter_ms: {j} must be >= 0"));
             }
         }
-        if k == "burst" {
-            for (n, v) in [("p", self.p), ("r", self.r)] {
-                if !v.is_some_and(|v| (0.0..=1.0).contains(&v)) {
-                    p.push(format!("{at}.{n}: a burst fault needs {n} in 0..1 (Gilbert-Elliott transition probability)"));
-                }
-            }
-        }
         if k == "corrupt" {
             if let Some(b) = self.bits.filter(|b| !(1..=MAX_CORRUPT_BITS).contains(b)) {
                 p.push(format!(
@@ -248,30 +273,7 @@ impl FaultConfig {
                 ));
             }
         }
-        if k == "burst" {
-            for (n, v) in [("loss_bad", self.loss_bad), ("loss_good", self.loss_good)] {
-                if let Some(v) = v.filter(|v| !(0.0..=1.0).contains(v)) {
-                    p.push(format!(
-                        "{at}.{n}: {v} is a loss probability; give it in 0..1"
-                    ));
-                }
-            }
-        } else {
-            // Unused by other kinds, but a value that is no probability is still a mistake
-            // (and a NaN would not survive a live request's round trip unchanged).
-            for (n, v) in [
-                ("p", self.p),
-                ("r", self.r),
-                ("loss_bad", self.loss_bad),
-                ("loss_good", self.loss_good),
-            ] {
-                if let Some(v) = v.filter(|v| !(0.0..=1.0).contains(v)) {
-                    p.push(format!(
-                        "{at}.{n}: {v} is a probability; give it in 0..1 (it acts in burst faults only)"
-                    ));
-                }
-            }
-        }
+        p.extend(self.probability_problems(k, at));
         if k == "slow" && self.extra_us.is_none() {
             p.push(format!("{at}.extra_us: a slow fault needs extra_us"));
         }
@@ -1321,6 +1323,41 @@ mod tests {
             ..Default::default()
         };
         assert!(f.problems("fault[1]")[0].contains("fault[1].target"));
+    }
+
+    #[test]
+    fn gilbert_elliott_probabilities_are_checked_for_every_kind() {
+        // A burst fault needs p and r in 0..1, and its losses in 0..1.
+        let mut b = fault("burst");
+        b.p = None;
+        b.r = Some(0.5);
+        b.loss_bad = Some(1.5);
+        let pb = b.problems("fault[0]");
+        assert!(
+            pb.iter()
+                .any(|m| m.contains("fault[0].p: a burst fault needs p")),
+            "{pb:?}"
+        );
+        assert!(pb
+            .iter()
+            .any(|m| m.contains("fault[0].loss_bad: 1.5 is a loss probability")));
+        assert!(!pb.iter().any(|m| m.contains("fault[0].r")), "{pb:?}");
+        // Another kind ignores them, but a value that is no probability is refused (a NaN
+        // did not survive a live request's round trip: a fuzz finding).
+        let mut d = fault("delay");
+        d.delay_ms = Some(2.0);
+        assert!(
+            d.problems("fault[1]").is_empty(),
+            "{:?}",
+            d.problems("fault[1]")
+        );
+        d.loss_bad = Some(f64::NAN);
+        let pd = d.problems("fault[1]");
+        assert!(
+            pd.iter()
+                .any(|m| m.contains("fault[1].loss_bad: NaN is a probability")),
+            "{pd:?}"
+        );
     }
 
     #[test]

@@ -743,9 +743,12 @@ pub fn run_node(
     let (heap0, pool0) = crate::alloc::release_phase_counts();
     let (conn0, connects0) = crate::alloc::connect_counts();
     if lockstep.is_some() {
+        // Simulated time from 0, each interval one simulated second (see IntervalLog).
         intervals.wait_for_writer();
+        intervals.start(0);
+    } else {
+        intervals.start(first_release);
     }
-    intervals.start(if lockstep.is_some() { 0 } else { first_release });
     let mut after = |rel: &Release, st: &stats::LoopStats| {
         intervals.tick(rel.wake_ns);
         if rel.wake_ns < next_snapshot {
@@ -1267,7 +1270,7 @@ fn ctx_base(resolved: &Resolved, spec: &NodeSpec) -> u64 {
     }
 }
 
-pub use crate::run_dir::ledger_file;
+use crate::run_dir::ledger_file;
 
 /// Name of the `k`-th ledger file (one per faulted port) of this loop instance; a process
 /// that ends normally removes them, a killed one leaves them for the report.

@@ -223,11 +223,14 @@ impl Executive {
         }
     }
 
-    /// Books `n` releases skipped at `now_ns`, from index `first`: each enters lateness and
+    /// Skips the next `n` releases at `now_ns`: counts them, and each enters lateness and
     /// response with the time from its release to `now_ns`, when the loop was free to take
     /// it (a lower bound of what it would have had), and misses its deadline if that is past.
     #[inline]
-    fn record_skipped(&mut self, first: u64, n: u64, now_ns: u64) {
+    fn skip(&mut self, n: u64, now_ns: u64) {
+        let first = self.next;
+        self.stats.skipped += n;
+        self.next += n;
         for j in first..first + n {
             let late = now_ns.saturating_sub(self.schedule.release_ns(j));
             self.stats.wakeup_lateness.saturating_record(late);
@@ -255,9 +258,7 @@ impl Executive {
                 // Never count releases beyond the end of the schedule.
                 let behind =
                     ((now - release) / s.period_ns).min(s.due_releases().saturating_sub(self.next));
-                self.stats.skipped += behind;
-                self.record_skipped(self.next, behind, now);
-                self.next += behind;
+                self.skip(behind, now);
                 release = s.release_ns(self.next);
             }
         }
@@ -301,11 +302,7 @@ impl Executive {
             return None;
         }
         let behind = ((now - open) / s.period_ns).min(s.due_releases().saturating_sub(self.next));
-        if behind > 0 {
-            self.stats.skipped += behind;
-            self.record_skipped(self.next, behind, now);
-            self.next += behind;
-        }
+        self.skip(behind, now);
         let rel = Release {
             index: self.next,
             release_ns: now,
@@ -330,10 +327,7 @@ impl Executive {
             let due = self.schedule.due_releases();
             if now >= self.schedule.end_ns || self.next >= due {
                 // Slots that opened before the end without a trigger sample were skipped.
-                let behind = due.saturating_sub(self.next);
-                self.stats.skipped += behind;
-                self.record_skipped(self.next, behind, now);
-                self.next = due;
+                self.skip(due.saturating_sub(self.next), now);
                 return None;
             }
             let timeout = (self.schedule.end_ns - now).min(50_000_000);

@@ -182,7 +182,10 @@ fn leftover_ledgers(run_dir: &Path) -> Vec<(String, u32, Vec<crate::fault::Fault
         let Ok(pid) = pid.parse::<u32>() else {
             continue;
         };
-        if run_dir.join(crate::node::ledger_file(name, pid)).exists() {
+        if run_dir
+            .join(crate::run_dir::ledger_file(name, pid))
+            .exists()
+        {
             continue;
         }
         if let Ok((recs, base)) = crate::ledger::read(&path) {
@@ -1320,13 +1323,13 @@ mod tests {
         let o = FaultOutcome {
             measures: vec![
                 m("error", "err_m", Some(0.123), "m", 2),
-                m("recovered in", "rec_s", None, "s", 2),
+                m("recovery", "rec_s", None, "s", 2),
                 m("count", "n", Some(3.0), "", 0),
             ],
         };
         assert_eq!(
             o.render(),
-            "error 0.12 m, recovered in not within the run, count 3"
+            "error 0.12 m, recovery not within the run, count 3"
         );
         assert_eq!(o.get("err_m"), Some(0.123));
         assert_eq!(o.get("rec_s"), None);

@@ -10,7 +10,7 @@ use flightloop_loops::laws::airplane::coordinated_turn_rates;
 use flightloop_loops::laws::airplane::{level_turn_pitch, AirplaneGains, AirplaneVelocity};
 use flightloop_loops::laws::attitude::{quat, second_order_bandwidth, Attitude, AttitudeLaw};
 use flightloop_loops::laws::estimator::AttitudeFilter;
-use flightloop_loops::laws::l1::{linearised, Fillet, L1};
+use flightloop_loops::laws::l1::{linearised, L1};
 use flightloop_loops::laws::path::{CrossTrack, PathManager, MAX_WP};
 use flightloop_loops::laws::servo::{LqrServo, Observer};
 use flightloop_loops::laws::throttle::ThrottlePi;
@@ -515,11 +515,11 @@ fn build_guidance(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
     let steps: Vec<[f64; 3]> = ctx.param("steps")?;
     let mut st = [[f64::INFINITY, 0.0, 0.0]; 4];
     st[..steps.len()].copy_from_slice(&steps);
-    let wps: Vec<[f64; 2]> = ctx.param("waypoints")?;
-    let mut w = [DVec2::ZERO; MAX_WP];
-    for (i, p) in wps.iter().enumerate() {
-        w[i] = DVec2::from_array(*p);
-    }
+    let wps: Vec<DVec2> = ctx
+        .param::<Vec<[f64; 2]>>("waypoints")?
+        .into_iter()
+        .map(DVec2::from_array)
+        .collect();
     let radius: f64 = ctx.param("radius_m")?;
     let airspeed: f64 = ctx.param("airspeed")?;
     let bank_max = ctx.param::<f64>("bank_max_deg")?.to_radians();
@@ -567,25 +567,12 @@ fn build_guidance(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
     if radius < r_min {
         return Err(perr(ctx, "radius_m", format!("{radius} m: below the smallest radius the bank limit allows at {v_max} m/s, V^2 / (g tan(bank_max)) = {r_min:.1} m; use a radius of at least that or raise bank_max_deg")));
     }
-    let mut fillets = [None; MAX_WP];
-    if fillet_m > 0.0 {
-        if l1_m >= 2.0 * fillet_m {
-            return Err(perr(
-                ctx,
-                "fillet_m",
-                format!("{fillet_m} m: L1 ({l1_m} m) must be below the arcs' diameter"),
-            ));
-        }
-        for i in 1..wps.len().saturating_sub(1) {
-            fillets[i] = Fillet::new(w[i - 1], w[i], w[i + 1], fillet_m);
-            if fillets[i].is_none() {
-                return Err(perr(
-                    ctx,
-                    "fillet_m",
-                    format!("{fillet_m} m: no arc of this radius fits at waypoint {i} (legs collinear or too short); use a smaller radius"),
-                ));
-            }
-        }
+    if fillet_m > 0.0 && l1_m >= 2.0 * fillet_m {
+        return Err(perr(
+            ctx,
+            "fillet_m",
+            format!("{fillet_m} m: L1 ({l1_m} m) must be below the arcs' diameter"),
+        ));
     }
     if !(l1_m > 0.0 && l1_m < 2.0 * radius) {
         return Err(perr(
@@ -600,12 +587,13 @@ fn build_guidance(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
     Ok(Box::new(GuidanceNode {
         l1,
         path: PathManager::new(
-            &w[..wps.len()],
-            fillets,
+            &wps,
+            fillet_m,
             DVec2::from_array(ctx.param("circle_center")?),
             radius,
             ctx.param("clockwise")?,
-        ),
+        )
+        .map_err(|i| perr(ctx, "fillet_m", format!("{fillet_m} m: no arc of this radius fits at waypoint {i} (legs collinear or too short); use a smaller radius")))?,
         airspeed,
         altitude: ctx.param("altitude_m")?,
         state: ctx.input("state")?,

@@ -101,49 +101,6 @@ pub fn check_fails_with(config: &str, expected: &[&str]) {
 
 pub const BASE: &str = "[run]\nname = \"bad\"\nduration_s = 1\n";
 
-/// The synthetic set with its relay triggered by the producer's samples, at `relay_hz`.
-pub fn data_triggered_relay(tag: &str, relay_hz: u32) -> flightloop_runtime::report::LoopReport {
-    let dir = tmp(tag);
-    let path = dir.join("d.toml");
-    let cfg = std::fs::read_to_string(concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/configs/synthetic.toml"
-    ))
-    .unwrap()
-    .replace(
-        "kind = \"synthetic.relay\"\nrate_hz = 500",
-        &format!("kind = \"synthetic.relay\"\nrate_hz = {relay_hz}\ntrigger = \"in\""),
-    );
-    assert!(cfg.contains("trigger = \"in\""));
-    std::fs::write(&path, cfg).unwrap();
-    let rep = run_report(&[
-        "run",
-        path.to_str().unwrap(),
-        "--duration",
-        "2",
-        "--runs-dir",
-        dir.join("runs").to_str().unwrap(),
-        "--json",
-    ]);
-    let relay = loop_of(&rep, "relay").clone();
-    let producer = loop_of(&rep, "producer");
-    assert_eq!(relay.trigger, "data");
-    // Every slot of the relay's grid is released by a trigger sample or booked as skipped,
-    // and the histograms hold every slot (skipped ones with their lateness).
-    assert_eq!(relay.releases + relay.skipped, relay.expected_releases);
-    assert_eq!(relay.wakeup_lateness_ns.count, relay.expected_releases);
-    assert_eq!(relay.wakeup_lateness_executed_ns.count, relay.releases);
-    // At most one release per trigger sample.
-    assert!(relay.releases <= producer.releases);
-    let input = &relay.inputs[0];
-    assert_eq!(input.first_seq, 1);
-    assert_eq!(
-        input.received + input.gaps,
-        input.last_seq - input.first_seq + 1
-    );
-    relay
-}
-
 /// The run directory under `runs` once its supervisor has started the loops (pids.json).
 pub fn started_run_dir(runs: &Path) -> PathBuf {
     let start = Instant::now();

@@ -46,32 +46,37 @@ pub struct PathManager {
 
 impl PathManager {
     /// The legs between `wps` (at most [`MAX_WP`]; fewer than two means the circle at once),
-    /// with a fillet of `fillet_m` at each inner waypoint when given (None where the legs
-    /// are too short for it: the caller refuses that), then the circle of `radius` about
-    /// `center`, clockwise seen from above when `cw`.
+    /// joined at each inner waypoint by a fillet arc of `fillet_m` when it is positive, then
+    /// the circle of `radius` about `center`, clockwise seen from above when `cw`. Err(i)
+    /// when no arc of that radius fits at waypoint i (legs collinear or too short).
     pub fn new(
         wps: &[DVec2],
-        fillets: [Option<Fillet>; MAX_WP],
+        fillet_m: f64,
         center: DVec2,
         radius: f64,
         cw: bool,
-    ) -> Self {
+    ) -> Result<Self, usize> {
+        let n = wps.len().min(MAX_WP);
         let mut w = [DVec2::ZERO; MAX_WP];
-        for (i, p) in wps.iter().take(MAX_WP).enumerate() {
-            w[i] = *p;
+        w[..n].copy_from_slice(&wps[..n]);
+        let mut fillets = [None; MAX_WP];
+        if fillet_m > 0.0 {
+            for i in 1..n.saturating_sub(1) {
+                fillets[i] = Some(Fillet::new(w[i - 1], w[i], w[i + 1], fillet_m).ok_or(i)?);
+            }
         }
-        Self {
+        Ok(Self {
             wps: w,
-            n: wps.len().min(MAX_WP),
+            n,
             seg: 0,
             fillets,
             center,
             radius,
             cw,
-            on_circle: wps.len() < 2,
+            on_circle: n < 2,
             on_arc: false,
             circle_captured: false,
-        }
+        })
     }
 
     /// True once the vehicle has left the last leg for the circle.
@@ -154,7 +159,7 @@ mod tests {
             DVec2::new(1000.0, 0.0),
             DVec2::new(1000.0, 1000.0),
         ];
-        let mut pm = PathManager::new(&wps, [None; MAX_WP], DVec2::ZERO, 300.0, true);
+        let mut pm = PathManager::new(&wps, 0.0, DVec2::ZERO, 300.0, true).unwrap();
         // 30 m right of the first leg, 100 m along: the reference is on the leg, at distance
         // L1 from the vehicle.
         let p = DVec2::new(100.0, 30.0);
@@ -173,7 +178,7 @@ mod tests {
             DVec2::new(1000.0, 0.0),
             DVec2::new(1000.0, 1000.0),
         ];
-        let mut pm = PathManager::new(&wps, [None; MAX_WP], DVec2::new(0.0, 2000.0), 300.0, true);
+        let mut pm = PathManager::new(&wps, 0.0, DVec2::new(0.0, 2000.0), 300.0, true).unwrap();
         // Past the first waypoint: the second leg.
         pm.step(&l1, DVec2::new(1001.0, 0.0), DVec2::new(25.0, 0.0));
         assert_eq!(pm.segment(), 1);
@@ -192,6 +197,21 @@ mod tests {
     }
 
     #[test]
+    fn an_arc_that_does_not_fit_names_its_waypoint() {
+        // Legs of 100 m cannot hold a 200 m arc at a right angle (it needs 200 m of each).
+        let wps = [
+            DVec2::ZERO,
+            DVec2::new(100.0, 0.0),
+            DVec2::new(100.0, 100.0),
+        ];
+        assert_eq!(
+            PathManager::new(&wps, 200.0, DVec2::ZERO, 300.0, true).err(),
+            Some(1)
+        );
+        assert!(PathManager::new(&wps, 50.0, DVec2::ZERO, 300.0, true).is_ok());
+    }
+
+    #[test]
     fn a_fillet_is_flown_between_its_legs() {
         let l1 = l1();
         let wps = [
@@ -199,10 +219,8 @@ mod tests {
             DVec2::new(1000.0, 0.0),
             DVec2::new(1000.0, 1000.0),
         ];
-        let mut fillets = [None; MAX_WP];
-        fillets[1] = Fillet::new(wps[0], wps[1], wps[2], 200.0);
-        let f = fillets[1].unwrap();
-        let mut pm = PathManager::new(&wps, fillets, DVec2::new(0.0, 2000.0), 300.0, true);
+        let f = Fillet::new(wps[0], wps[1], wps[2], 200.0).unwrap();
+        let mut pm = PathManager::new(&wps, 200.0, DVec2::new(0.0, 2000.0), 300.0, true).unwrap();
         // A 90-degree corner with a 200 m arc: it starts 200 m before the waypoint.
         assert!((f.start - DVec2::new(800.0, 0.0)).length() < 1e-9, "{f:?}");
         // Before the arc's start: still the leg; just past it: the arc, tracked from its
