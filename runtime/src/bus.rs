@@ -510,7 +510,10 @@ impl<T: Message> Publisher<T> {
                 what: format!("send: {e:?}"),
             })?;
         if let Some(n) = &self.notifier {
-            n.notify().map_err(|e| BusError::Iceoryx {
+            // The notify connects a listener that appeared since the update above (a
+            // restarted data-triggered loop): counted apart too. A notify to known listeners
+            // allocates nothing, so nothing else is counted there.
+            crate::alloc::connecting(|| n.notify()).map_err(|e| BusError::Iceoryx {
                 topic: topic.clone(),
                 what: format!("notify: {e:?}"),
             })?;
