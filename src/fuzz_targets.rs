@@ -172,7 +172,10 @@ pub fn control(data: &[u8]) {
         std::ptr::copy_nonoverlapping(data.as_ptr(), (&mut c as *mut Control).cast::<u8>(), n)
     };
     let _ = c.control_kind();
-    let params = FaultParams::of_control(&c);
+    let Ok(params) = FaultParams::of_control(&c) else {
+        // No topic kind's wire value: nothing to install (the loops count it refused).
+        return;
+    };
     let _ = params.name();
     let mut tf = TopicFaults::<Synthetic>::new("synth/a", &[], Side::Publish, 2, 0, 1000.0, 1.0)
         .unwrap()
@@ -198,7 +201,7 @@ pub fn inject(data: &[u8]) {
     };
     let mut c = Control::default();
     params.to_control(&mut c);
-    let back = FaultParams::of_control(&c);
+    let back = FaultParams::of_control(&c).expect("a described fault has a topic kind");
     // Delays travel in ms as f64: equal to the ns they came from within a rounding step.
     let close = |a: u64, b: u64| a.abs_diff(b) <= 1 + a / 1_000_000_000_000;
     assert!(

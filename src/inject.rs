@@ -11,7 +11,7 @@ use anyhow::{bail, Context, Result};
 use std::path::{Path, PathBuf};
 
 use clap::builder::PossibleValuesParser;
-use flightloop_runtime::fault::{self, FaultConfig, FaultParams, JITTERS, TOPIC_KINDS};
+use flightloop_runtime::fault::{self, FaultConfig, FaultKind, FaultParams, JITTERS};
 use flightloop_runtime::msg::{source_id, Control, ControlKind};
 use flightloop_runtime::{bus, clock, config, node, report, rt, run_dir, supervisor};
 
@@ -29,8 +29,10 @@ pub struct InjectArgs {
     pub topic: Option<String>,
     /// Its kind: drop, burst, delay, duplicate, reorder, freeze, corrupt, nan, inf, set,
     /// add, ramp, noise, scale.
-    #[arg(long, value_parser = PossibleValuesParser::new(TOPIC_KINDS))]
-    pub kind: Option<String>,
+    #[arg(long, value_parser = clap::builder::TypedValueParser::map(
+            PossibleValuesParser::new(FaultKind::topic_names()),|k| k.parse::<FaultKind>().expect("a possible value is a kind")
+        ))]
+    pub kind: Option<FaultKind>,
     /// "publish" (default: every reader) or "receive" (the readers' side).
     #[arg(long, value_parser = PossibleValuesParser::new(crate::args::SIDES))]
     pub side: Option<String>,
@@ -98,7 +100,7 @@ impl InjectArgs {
     /// The fault as a `[[fault]]` table (name and window filled in later).
     fn table(&self) -> FaultConfig {
         FaultConfig {
-            kind: self.kind.clone().unwrap_or_default(),
+            kind: self.kind.unwrap_or_default(),
             topic: self.topic.clone(),
             side: self.side.clone(),
             reader: self.reader.clone(),
@@ -165,8 +167,8 @@ pub fn described(f: &FaultConfig, resolved: &config::Resolved) -> Result<FaultPa
     if !f.is_topic_fault() && problems.is_empty() {
         problems.push(format!(
             "--kind: {:?} is a process fault; inject takes topic faults ({})",
-            f.kind,
-            fault::TOPIC_KINDS.join(", ")
+            f.kind.name(),
+            FaultKind::list(&FaultKind::TOPIC)
         ));
     }
     problems.extend(
@@ -228,7 +230,7 @@ pub fn inject(a: &InjectArgs) -> Result<()> {
         .filter(|f| f.armed)
         .map(|f| f.label())
         .collect();
-    let by_topic_kind = |t: &str, k: &str| -> Vec<usize> {
+    let by_topic_kind = |t: &str, k: FaultKind| -> Vec<usize> {
         (0..faults.len())
             .filter(|&i| {
                 faults[i].armed && faults[i].topic.as_deref() == Some(t) && faults[i].kind == k
@@ -254,7 +256,7 @@ pub fn inject(a: &InjectArgs) -> Result<()> {
             }
             Some(i)
         }
-        (None, Some(t), Some(k)) if !a.describes() => match by_topic_kind(t, k).as_slice() {
+        (None, Some(t), Some(k)) if !a.describes() => match by_topic_kind(t, *k).as_slice() {
             [one] => Some(*one),
             _ => None,
         },

@@ -121,7 +121,7 @@ pub fn run(repeats: usize, kills: usize, injections: usize, out: &Path) -> Resul
                 Some(x) => x.ms.push(first),
                 None => detection.push(Detect {
                     fault: f.name.clone(),
-                    kind: f.kind.clone(),
+                    kind: f.kind.to_string(),
                     detector: d.detector.clone(),
                     ms: vec![first],
                     p50_ms: 0.0,

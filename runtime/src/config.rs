@@ -784,7 +784,7 @@ pub fn validate(
         if let Some(l) = &f.target {
             if !set.loops.iter().any(|x| &x.name == l) {
                 p.push(format!("{at}.target: no loop is named {l:?}"));
-            } else if set.run.lockstep && f.kind != "slow" {
+            } else if set.run.lockstep && f.kind != crate::fault::FaultKind::Slow {
                 p.push(format!(
                     "{at}.kind: {} is a process fault of the real-time supervisor; lockstep runs take topic faults and slow",
                     f.kind

@@ -239,6 +239,7 @@ pub fn read(path: &Path) -> io::Result<(Vec<FaultRecord>, u64)> {
         if name.is_empty() {
             continue;
         }
+        let kind: crate::fault::FaultKind = kind.parse().map_err(|_| bad())?;
         out.push(FaultRecord {
             name,
             kind,
@@ -288,7 +289,7 @@ mod tests {
         assert_eq!(base, 5);
         assert_eq!(r.len(), 2);
         assert_eq!(
-            (r[0].name.as_str(), r[0].kind.as_str(), r[0].topic.as_str()),
+            (r[0].name.as_str(), r[0].kind.name(), r[0].topic.as_str()),
             ("command-loss", "drop", "actuators")
         );
         assert_eq!(

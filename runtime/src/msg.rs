@@ -479,7 +479,7 @@ pub struct Control {
     /// FaultSpec (a live fault the config did not declare; `fault_id` is its index in the
     /// run's list, after the config's faults): the topic, as `source_id` of its name.
     pub topic: u32,
-    /// Index into `fault::TOPIC_KINDS`.
+    /// The kind's wire value (`fault::FaultKind::wire`: its index in `FaultKind::TOPIC`).
     pub fault_kind: u32,
     /// 0 publish side, 1 receive side (`target` = the reader, 0 for every reader).
     pub side: u32,

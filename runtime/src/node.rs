@@ -66,16 +66,16 @@ fn watch_end(end_ns: u64, delay_ns: u64) -> u64 {
 /// outside limits, and staleness too for a loss (a long enough loss leaves the reader with
 /// an old sample well before the next one shows the gap).
 fn detectors_for(
-    kind: &str,
+    kind: crate::fault::FaultKind,
     field: usize,
     limits: &[(usize, usize, f64, f64)],
 ) -> [Option<stats::Detect>; 2] {
-    let main = match crate::report::detector_of(kind) {
+    let main = match kind.detector() {
         Some(n) => stats::DETECT_NAMES
             .iter()
             .position(|x| *x == n)
             .map(stats::Detect::from_index),
-        None if crate::fault::VALUE_KINDS.contains(&kind)
+        None if kind.takes_value()
             && limits
                 .iter()
                 .any(|&(a, n, _, _)| field >= a && field < a + n) =>
@@ -84,7 +84,7 @@ fn detectors_for(
         }
         None => None,
     };
-    let also = matches!(kind, "drop" | "burst").then_some(stats::Detect::Stale);
+    let also = kind.is_loss().then_some(stats::Detect::Stale);
     [main, also]
 }
 
@@ -458,7 +458,7 @@ impl<'a> NodeContext<'a> {
             } else {
                 self.fault_base_ns + (f.start_s * 1e9) as u64
             };
-            for d in detectors_for(&f.kind, field, &limits).into_iter().flatten() {
+            for d in detectors_for(f.kind, field, &limits).into_iter().flatten() {
                 sub.stats()
                     .borrow_mut()
                     .watch(i, Some(d), from, watch_end(end, delay as u64));
@@ -799,8 +799,11 @@ pub fn run_node(
                     let end = start.saturating_add(c.duration_ms as u64 * 1_000_000);
                     let params = crate::fault::FaultParams::of_control(&c);
                     let mut installed = false;
-                    for live in &lives {
-                        installed |= live(&c, &params, start, end);
+                    for live in params
+                        .iter()
+                        .flat_map(|p| lives.iter().map(move |l| (p, l)))
+                    {
+                        installed |= (live.1)(&c, live.0, start, end);
                     }
                     // `inject` sends each request a few times: count it once.
                     let bit = 1u64 << ((c.fault_id as usize - n_config) % 64);
@@ -811,14 +814,12 @@ pub fn run_node(
                             live_refused += 1;
                         }
                     }
-                    let kind = crate::fault::TOPIC_KINDS
-                        .get(c.fault_kind as usize)
-                        .copied()
-                        .unwrap_or("");
+                    // A request of no known kind installs nowhere: refused, not watched.
+                    let Ok(params) = params else { continue };
                     let reaches_me = c.side == 0 || c.target == 0 || c.target == me;
                     for (i, w) in inputs.iter().zip(&watches) {
                         if w.topic == c.topic && reaches_me {
-                            let d = detectors_for(kind, params.field, &w.limits);
+                            let d = detectors_for(params.kind, params.field, &w.limits);
                             let to = watch_end(end, params.delay_ns + params.jitter_ns);
                             i.borrow_mut().rewatch(c.fault_id as usize, d, start, to);
                         }
@@ -834,7 +835,9 @@ pub fn run_node(
         .set
         .faults
         .iter()
-        .filter(|f| f.kind == "slow" && f.target.as_deref() == Some(lp.name.as_str()))
+        .filter(|f| {
+            f.kind == crate::fault::FaultKind::Slow && f.target.as_deref() == Some(lp.name.as_str())
+        })
         .collect();
     let windows: Vec<(u64, u64, u64)> = slow_faults
         .iter()

@@ -31,7 +31,7 @@ pub struct FaultDetection {
 #[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
 pub struct FaultReport {
     pub name: String,
-    pub kind: String,
+    pub kind: crate::fault::FaultKind,
     /// Topic or target loop.
     pub at: String,
     pub start_s: f64,
@@ -94,20 +94,6 @@ impl FaultOutcome {
             })
             .collect::<Vec<_>>()
             .join(", ")
-    }
-}
-
-/// The detector of a topic fault kind, None when it is undetectable at the transport.
-pub fn detector_of(kind: &str) -> Option<&'static str> {
-    match kind {
-        "drop" | "burst" => Some("gap"),
-        "duplicate" => Some("duplicate"),
-        "reorder" => Some("reordered"),
-        "delay" => Some("stale"),
-        "freeze" => Some("repeated"),
-        "corrupt" => Some("corrupted"),
-        "nan" | "inf" => Some("non_finite"),
-        _ => None,
     }
 }
 
@@ -266,7 +252,7 @@ fn fault_reports(
         let name = f.label();
         let mut fr = FaultReport {
             name: name.clone(),
-            kind: f.kind.clone(),
+            kind: f.kind,
             at: match (&f.topic, &f.target) {
                 (Some(t), _) if f.is_receive() => format!(
                     "{t} (receive side, {})",
@@ -310,7 +296,7 @@ fn fault_reports(
                     let ws: Vec<&stats::FaultWatch> =
                         i.fault_watches.iter().filter(|w| w.fault == name).collect();
                     if ws.is_empty() {
-                        if let Some(d) = detector_of(&f.kind) {
+                        if let Some(d) = f.kind.detector() {
                             let first = i.first_detected_ns.get(d).copied();
                             rows.push((l.name.clone(), d.into(), first, input_count(i, d), false));
                         }
@@ -356,7 +342,7 @@ fn fault_reports(
                             .unwrap_or(0)
                     };
                     fr.verdict = transport_verdict(&TransportOutcome {
-                        kind: &f.kind,
+                        kind: f.kind,
                         injected: fr.injected,
                         depth,
                         first_detector: d,
@@ -380,7 +366,7 @@ fn fault_reports(
                     };
                 }
             }
-        } else if f.kind == "slow" {
+        } else if f.kind == crate::fault::FaultKind::Slow {
             // Carried out inside the loop's own process, release by release: its counters
             // say on how many and from when.
             let target = loops.iter().find(|l| l.name == fr.at);
@@ -507,7 +493,7 @@ pub struct Report {
 
 /// What the readers of a topic fault's topic saw, for its verdict.
 struct TransportOutcome<'a> {
-    kind: &'a str,
+    kind: crate::fault::FaultKind,
     injected: u64,
     /// The topic's depth (1: latest value).
     depth: usize,
@@ -526,11 +512,11 @@ fn transport_verdict(o: &TransportOutcome) -> String {
     let latest = o.depth == 1;
     if o.injected == 0 {
         "not injected (no sample in the window, or probability too low)".into()
-    } else if !detected && latest && o.kind == "duplicate" {
+    } else if !detected && latest && o.kind == crate::fault::FaultKind::Duplicate {
         "invisible on a latest-value topic (depth 1): the second copy replaces the first in each reader's one-sample buffer, so no reader uses it twice; harmless by design".into()
-    } else if !detected && latest && o.kind == "reorder" {
+    } else if !detected && latest && o.kind == crate::fault::FaultKind::Reorder {
         format!("on a latest-value topic (depth 1) the late older sample replaces the newer one in the readers' buffer: the newer is lost, seen as sequence gaps ({} on the busiest reader)", o.gaps)
-    } else if !detected && latest && matches!(o.kind, "drop" | "burst") && o.superseded > 0 {
+    } else if !detected && latest && o.kind.is_loss() && o.superseded > 0 {
         // The gap detector counts lost samples only: none was, every drop fell between reads.
         format!("not seen as lost: on this latest-value topic (depth 1) every dropped sample would have been replaced by a newer one before its readers' next read (they read slower than it is written: {} superseded on the busiest reader); harmless at these rates", o.superseded)
     } else if detected {
@@ -1338,7 +1324,7 @@ mod tests {
 
     fn verdict(kind: &str, depth: usize, fired: &[&str], superseded: u64) -> String {
         transport_verdict(&TransportOutcome {
-            kind,
+            kind: kind.parse().unwrap(),
             injected: 10,
             depth,
             first_detector: "gap",
@@ -1371,7 +1357,7 @@ mod tests {
             "detected by the duplicate and gap checks"
         );
         let mut o = TransportOutcome {
-            kind: "drop",
+            kind: crate::fault::FaultKind::Drop,
             injected: 0,
             depth: 1,
             first_detector: "gap",

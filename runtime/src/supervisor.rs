@@ -6,6 +6,7 @@
 //! (SIGTERM, then SIGKILL after a grace period; children also die with the supervisor through
 //! PR_SET_PDEATHSIG), cleans up after killed children and builds the report.
 
+use crate::fault::FaultKind;
 use std::os::unix::process::ExitStatusExt;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -327,7 +328,7 @@ fn run_once(resolved: &Resolved, opts: &RunOptions) -> Result<(PathBuf, Report),
     let mut pfaults: Vec<(&crate::fault::FaultConfig, bool, bool)> = set
         .faults
         .iter()
-        .filter(|f| !f.is_topic_fault() && f.kind != "slow")
+        .filter(|f| !f.is_topic_fault() && f.kind != FaultKind::Slow)
         .map(|f| (f, false, false))
         .collect();
     let mut hogs: Vec<Child> = vec![];
@@ -463,23 +464,23 @@ fn run_once(resolved: &Resolved, opts: &RunOptions) -> Result<(PathBuf, Report),
                 .map(|w| w.child.id() as libc::pid_t);
             if !*started && t >= f.start_s && term_sent_at.is_none() {
                 *started = true;
-                let what = match (f.kind.as_str(), pid) {
-                    (_, None) if f.kind != "hog" => {
+                let what = match (f.kind, pid) {
+                    (_, None) if f.kind != FaultKind::Hog => {
                         format!("fault {}: {target} not running", f.label())
                     }
-                    ("kill", Some(p)) => {
+                    (FaultKind::Kill, Some(p)) => {
                         killed_by_fault.push((target.to_string(), now));
                         // SAFETY: kill on a child we spawned and have not reaped.
                         unsafe { libc::kill(p, libc::SIGKILL) };
                         *finished = true;
                         format!("fault {}: SIGKILL", f.label())
                     }
-                    ("hang", Some(p)) => {
+                    (FaultKind::Hang, Some(p)) => {
                         // SAFETY: as above.
                         unsafe { libc::kill(p, libc::SIGSTOP) };
                         format!("fault {}: SIGSTOP", f.label())
                     }
-                    ("hog", _) => {
+                    (FaultKind::Hog, _) => {
                         let core = f
                             .core
                             .or(resolved.loop_named(target).and_then(|l| l.core))
@@ -513,7 +514,7 @@ fn run_once(resolved: &Resolved, opts: &RunOptions) -> Result<(PathBuf, Report),
             }
             if *started && !*finished && t >= f.end_s() {
                 *finished = true;
-                if f.kind == "hang" {
+                if f.kind == FaultKind::Hang {
                     if let Some(p) = pid {
                         // SAFETY: as above.
                         unsafe { libc::kill(p, libc::SIGCONT) };

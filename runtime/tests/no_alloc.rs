@@ -236,9 +236,9 @@ fn steady_state_releases_do_not_allocate() {
     assert_eq!(summary.counters["fault.live_refused"], 0.0);
     let nan = summary.faults.iter().find(|f| f.name == "live-0").unwrap();
     let freeze = summary.faults.iter().find(|f| f.name == "live-1").unwrap();
-    assert_eq!((nan.kind.as_str(), nan.side.as_str()), ("nan", "publish"));
+    assert_eq!((nan.kind.name(), nan.side.as_str()), ("nan", "publish"));
     assert_eq!(
-        (freeze.kind.as_str(), freeze.side.as_str()),
+        (freeze.kind.name(), freeze.side.as_str()),
         ("freeze", "receive")
     );
     assert!(
