@@ -120,9 +120,8 @@ proptest! {
     fn lyap_solves_or_refuses(m in (1usize..=6).prop_flat_map(|n| (matrix(n, n, entry()), matrix(n, n, ordinary())))) {
         let (a, mq) = m;
         let q = mq.transpose() * &mq;
-        match lyap(&a, &q) {
-            Ok(x) => prop_assert!(finite(&x)),
-            Err(_) => {}
+        if let Ok(x) = lyap(&a, &q) {
+            prop_assert!(finite(&x));
         }
         if finite(&a) && a.iter().all(|x| x.abs() < 1e6) {
             let n = a.nrows();
@@ -170,12 +169,9 @@ proptest! {
     /// Eigenvalues: an error for a non-finite matrix, finite values otherwise.
     #[test]
     fn eig_is_an_error_or_finite(a in (1usize..=6).prop_flat_map(|n| matrix(n, n, entry()))) {
-        match eig(&a) {
-            Ok(ev) => {
-                prop_assert!(finite(&a), "eig accepted a non-finite matrix");
-                prop_assert!(ev.iter().all(|z| z.re.is_finite() && z.im.is_finite()));
-            }
-            Err(_) => {}
+        if let Ok(ev) = eig(&a) {
+            prop_assert!(finite(&a), "eig accepted a non-finite matrix");
+            prop_assert!(ev.iter().all(|z| z.re.is_finite() && z.im.is_finite()));
         }
     }
 }

@@ -243,6 +243,8 @@ mod tests {
             .collect();
         // Near gimbal lock: the matrix and quaternion still round-trip; Euler angles only up
         // to the roll/yaw trade-off, so compare matrices there.
+        // Deliberately near pi/2, not at it.
+        #[allow(clippy::approx_constant)]
         for th in [1.5707, -1.5707, 1.57079, -1.57079] {
             cases.push((0.3, th, -0.4));
         }

@@ -23,8 +23,10 @@ fn publisher_fills_the_header_and_latest_counts_superseded_samples_exactly() {
     // every read skips exactly 6 sequence numbers.
     for read in 0..10u64 {
         for _ in 0..7 {
-            let mut s = VehicleState::default();
-            s.sim_time_s = read as f64;
+            let s = VehicleState {
+                sim_time_s: read as f64,
+                ..Default::default()
+            };
             tx.publish(s).unwrap();
         }
         let r = rx.latest(now_ns()).unwrap().unwrap();

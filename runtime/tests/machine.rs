@@ -19,7 +19,7 @@ fn fixture(name: &str) -> Machine {
     Machine::read_files(&root)
 }
 
-fn finding<'a>(m: &'a Machine, starts: &str) -> (bool, String, String) {
+fn finding(m: &Machine, starts: &str) -> (bool, String, String) {
     m.findings()
         .into_iter()
         .find(|f| f.what.starts_with(starts))

@@ -100,7 +100,5 @@ pub struct FaultRecord {
     pub events: Vec<(u64, u64)>,
 }
 
-/// How many samples a delay fault can hold
-
 #[cfg(test)]
 mod tests;

@@ -1,0 +1,293 @@
+//! The lockstep protocol of simulated time: the master (the plant, or the fastest loop)
+//! publishes tick k, every loop due on it steps once and acknowledges, then the master steps
+//! over [k, k+1). Trajectories are then deterministic and as fast as the machine allows.
+
+use super::{Loop, NodeError};
+use crate::bus::{Bus, Publisher, Qos, Subscriber};
+use crate::clock::now_ns;
+use crate::config::{LoopConfig, Resolved};
+use crate::msg::{Control, ControlKind};
+use crate::periodic::{self, Executive, Exit, Release};
+use crate::stats;
+
+/// The lockstep protocol's ports of one loop process.
+pub(super) struct LockstepPorts {
+    pub(super) master: bool,
+    /// base rate / this loop's rate.
+    divisor: u64,
+    base_period_ns: u64,
+    total_ticks: u64,
+    tick_pub: Option<Publisher<Control>>,
+    tick_sub: Option<Subscriber<Control>>,
+    ack_pub: Option<Publisher<Control>>,
+    ack_sub: Option<Subscriber<Control>>,
+    listener: iceoryx2::port::listener::Listener<iceoryx2::prelude::ipc::Service>,
+    /// Master: (source, divisor, ticks acknowledged) of every other loop.
+    followers: Vec<(u32, u64, u64)>,
+    names: Vec<String>,
+    /// Master: ticks sent again because a follower had not acknowledged them in time.
+    pub(super) resends: u64,
+    /// Follower: repeated ticks acknowledged again.
+    pub(super) repeats: u64,
+}
+
+impl LockstepPorts {
+    pub(super) fn new(bus: &Bus, r: &Resolved, lp: &LoopConfig) -> Result<Self, NodeError> {
+        let master_name = r.lockstep_master();
+        let master = lp.name == master_name;
+        let n = r.set.loops.len();
+        let base = r.set.run.base_rate_hz as u64;
+        let tick_q = Qos::queue(1024).notify().max_subscribers(n + 2);
+        let ack_q = Qos::queue(1024).notify().max_publishers(n + 2);
+        crate::lockstep::enable(crate::msg::source_id(master_name), master);
+        let others: Vec<&LoopConfig> = r
+            .set
+            .loops
+            .iter()
+            .filter(|l| l.name != master_name)
+            .collect();
+        Ok(Self {
+            master,
+            divisor: base / lp.rate_hz.max(1) as u64,
+            base_period_ns: crate::clock::NS_PER_S / base,
+            total_ticks: (r.set.run.duration_s * base as f64).round() as u64,
+            tick_pub: if master {
+                Some(bus.publisher(crate::lockstep::TICK_TOPIC, tick_q)?)
+            } else {
+                None
+            },
+            tick_sub: if master {
+                None
+            } else {
+                Some(
+                    bus.subscriber(crate::lockstep::TICK_TOPIC, tick_q, u64::MAX)?
+                        .ungated(),
+                )
+            },
+            ack_pub: if master {
+                None
+            } else {
+                Some(bus.publisher(crate::lockstep::ACK_TOPIC, ack_q)?)
+            },
+            ack_sub: if master {
+                Some(
+                    bus.subscriber(crate::lockstep::ACK_TOPIC, ack_q, u64::MAX)?
+                        .ungated(),
+                )
+            } else {
+                None
+            },
+            listener: bus.listener(if master {
+                crate::lockstep::ACK_TOPIC
+            } else {
+                crate::lockstep::TICK_TOPIC
+            })?,
+            followers: others
+                .iter()
+                .map(|l| {
+                    (
+                        crate::msg::source_id(&l.name),
+                        base / l.rate_hz.max(1) as u64,
+                        0,
+                    )
+                })
+                .collect(),
+            names: others.iter().map(|l| l.name.clone()).collect(),
+            resends: 0,
+            repeats: 0,
+        })
+    }
+
+    pub(super) fn connect(&self) {
+        for c in [
+            self.tick_pub.as_ref().map(|p| p.connector()),
+            self.ack_pub.as_ref().map(|p| p.connector()),
+        ]
+        .into_iter()
+        .flatten()
+        {
+            c.connect();
+        }
+        for c in [
+            self.tick_sub.as_ref().map(|p| p.connector()),
+            self.ack_sub.as_ref().map(|p| p.connector()),
+        ]
+        .into_iter()
+        .flatten()
+        {
+            c.connect();
+        }
+    }
+
+    pub(super) fn due_releases(&self) -> u64 {
+        self.total_ticks.div_ceil(self.divisor)
+    }
+
+    fn wait_event(&self) {
+        let _ = self
+            .listener
+            .timed_wait(|_| {}, core::time::Duration::from_millis(20));
+    }
+}
+
+/// How long the master waits for one tick's acknowledgements before giving up [ns].
+const LOCKSTEP_TIMEOUT_NS: u64 = 10_000_000_000;
+/// How long the master waits for a tick's acknowledgements before sending it again [ns].
+const LOCKSTEP_RESEND_NS: u64 = 200_000_000;
+
+/// Steps the law on the ticks of simulated time: the master sends each tick and waits for
+/// the loops due on it; a follower steps on each tick it is due on and acknowledges it.
+pub(super) fn drive(
+    ex: &mut Executive,
+    ls: &mut LockstepPorts,
+    law: &mut dyn Loop,
+    after: &mut dyn FnMut(&Release, &stats::LoopStats),
+) -> Result<Exit, NodeError> {
+    if ls.master {
+        lead(ex, ls, law, after)
+    } else {
+        follow(ex, ls, law, after)
+    }
+}
+
+fn lead(
+    ex: &mut Executive,
+    ls: &mut LockstepPorts,
+    law: &mut dyn Loop,
+    after: &mut dyn FnMut(&Release, &stats::LoopStats),
+) -> Result<Exit, NodeError> {
+    let dt = ls.base_period_ns;
+    for k in 0..ls.total_ticks {
+        crate::lockstep::set_time(k, k * dt);
+        ls.tick_pub().publish(Control::default())?;
+        if let Some(exit) = ls.wait_acks(k)? {
+            return Ok(exit);
+        }
+        // The master steps over [k, k+1): what it publishes belongs to tick k + 1.
+        crate::lockstep::set_time(k + 1, (k + 1) * dt);
+        let wake = now_ns();
+        let rel = Release {
+            index: k,
+            release_ns: (k + 1) * dt,
+            wake_ns: (k + 1) * dt,
+        };
+        law.step(&rel)?;
+        ex.record(wake, wake, now_ns());
+        after(&rel, &ex.stats);
+    }
+    let mut stop = Control {
+        kind: ControlKind::Stop as u32,
+        ..Default::default()
+    };
+    stop.header.tick = ls.total_ticks;
+    ls.tick_pub().publish(stop)?;
+    Ok(Exit::End)
+}
+
+fn follow(
+    ex: &mut Executive,
+    ls: &mut LockstepPorts,
+    law: &mut dyn Loop,
+    after: &mut dyn FnMut(&Release, &stats::LoopStats),
+) -> Result<Exit, NodeError> {
+    let dt = ls.base_period_ns;
+    let mut done: Option<u64> = None;
+    loop {
+        let tick_sub = ls
+            .tick_sub
+            .as_mut()
+            .expect("follower has the tick subscriber");
+        let Some(c) = tick_sub.recv()? else {
+            if periodic::stop_requested() {
+                return Ok(Exit::Stopped);
+            }
+            ls.wait_event();
+            continue;
+        };
+        if c.control_kind() == ControlKind::Stop {
+            return Ok(Exit::End);
+        }
+        let k = c.header.tick;
+        if k % ls.divisor != 0 {
+            continue;
+        }
+        if done.is_some_and(|d| k <= d) {
+            // A tick sent again: already stepped, acknowledge it again.
+            ls.repeats += 1;
+            ls.ack_pub().publish(Control::default())?;
+            continue;
+        }
+        done = Some(k);
+        crate::lockstep::set_time(k, k * dt);
+        let wake = now_ns();
+        let rel = Release {
+            index: k / ls.divisor,
+            release_ns: k * dt,
+            wake_ns: k * dt,
+        };
+        law.step(&rel)?;
+        ex.record(wake, wake, now_ns());
+        ls.ack_pub().publish(Control::default())?;
+        after(&rel, &ex.stats);
+    }
+}
+
+impl LockstepPorts {
+    fn tick_pub(&mut self) -> &mut Publisher<Control> {
+        self.tick_pub
+            .as_mut()
+            .expect("master has the tick publisher")
+    }
+
+    fn ack_pub(&mut self) -> &mut Publisher<Control> {
+        self.ack_pub
+            .as_mut()
+            .expect("follower has the ack publisher")
+    }
+
+    /// Master: waits until every follower due on tick `k` has acknowledged it, sending the
+    /// tick again now and then. Some(Stopped) on a stop request.
+    fn wait_acks(&mut self, k: u64) -> Result<Option<Exit>, NodeError> {
+        let t0 = now_ns();
+        let mut resent = t0;
+        loop {
+            let ack_sub = self
+                .ack_sub
+                .as_mut()
+                .expect("master has the ack subscriber");
+            while let Some(a) = ack_sub.recv()? {
+                for f in self.followers.iter_mut() {
+                    if f.0 == a.header.source {
+                        f.2 = f.2.max(a.header.tick + 1);
+                    }
+                }
+            }
+            let pending = self
+                .followers
+                .iter()
+                .position(|f| k.is_multiple_of(f.1) && f.2 <= k);
+            let Some(i) = pending else { return Ok(None) };
+            if periodic::stop_requested() {
+                return Ok(Some(Exit::Stopped));
+            }
+            // A follower that opened its tick subscriber after this tick was sent (a slow
+            // start on a loaded machine) never got it: send it again now and then; the
+            // followers step each tick once and acknowledge repeats.
+            if now_ns() - resent > LOCKSTEP_RESEND_NS {
+                resent = now_ns();
+                self.resends += 1;
+                self.tick_pub().publish(Control::default())?;
+            }
+            if now_ns() - t0 > LOCKSTEP_TIMEOUT_NS {
+                return Err(NodeError::Setup {
+                    loop_name: "lockstep".into(),
+                    what: format!(
+                        "loop {:?} did not finish tick {k} within 10 s (died or hung?)",
+                        self.names[i]
+                    ),
+                });
+            }
+            self.wait_event();
+        }
+    }
+}

@@ -1,0 +1,333 @@
+//! The anatomy of a loop process: a law behind the [`Loop`] trait, its ports made by a
+//! [`NodeContext`], and [`run_node`], which sets up real time, runs the executive, publishes
+//! stats snapshots and leaves the loop's histograms and summary in the run directory.
+//!
+//! Writing a new loop kind means implementing [`Loop`] and a builder that asks the context for
+//! its inputs and outputs by port name; the runtime does the rest.
+//!
+//! In parts: [`context`] (ports, their faults and detectors, parameters), `chores` (what a
+//! loop does between releases: stats snapshots and the control topic), `slowed` (the `slow`
+//! process fault), `lockstep` (the tick / ack protocol of simulated time), [`files`] (the
+//! loop's summary, histograms and fault ledger in the run directory).
+
+mod chores;
+pub mod context;
+pub mod files;
+mod lockstep;
+mod slowed;
+
+pub use context::NodeContext;
+pub use files::{input_age_tag, ledger_bin, ledger_rows, LEDGER_HEADER};
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use crate::bus::{Bus, BusError, Qos};
+use crate::clock::now_ns;
+use crate::config::{KindInfo, LoopConfig, Resolved};
+use crate::periodic::{self, Executive, Exit, Release, Schedule, Trigger};
+use crate::rt::{self, RtGrant, RtRequest};
+use crate::stats::{self, LoopSummary};
+
+/// Topic of the control messages of a run.
+pub const CONTROL_TOPIC: &str = "control";
+
+/// QoS of the control topic: every loop of the set reads it (iceoryx2's default of 8
+/// subscribers would refuse the ninth loop), the supervisor and tools publish.
+pub fn control_qos(resolved: &Resolved) -> Qos {
+    Qos::queue(16)
+        .max_subscribers(resolved.set.loops.len() + 2)
+        .max_publishers(4)
+}
+/// How often a loop publishes its stats snapshot [ns].
+pub const SNAPSHOT_PERIOD_NS: u64 = 100_000_000;
+
+/// The stats topic of loop `name`.
+pub fn stats_topic(name: &str) -> String {
+    format!("stats/{name}")
+}
+
+/// How long after a fault's window a detection still counts for it [ns]: the next read
+/// of the slowest reader (10 Hz), plus the delay of a delay fault.
+pub const DETECT_GRACE_NS: u64 = 100_000_000;
+
+/// A control law as the runtime runs it: one call per release, no I/O besides its ports,
+/// no allocation.
+pub trait Loop {
+    /// One release: read inputs, compute, publish outputs.
+    fn step(&mut self, rel: &Release) -> Result<(), NodeError>;
+    /// Law-specific counters for the summary (saturations, failsafes, ...).
+    fn counters(&self, _out: &mut BTreeMap<String, f64>) {}
+    /// Law-specific histograms [ns] (e.g. the plant's end-to-end latency), by metric name;
+    /// they go into the loop's interval log and summary like the executive's own.
+    fn histograms(&self) -> Vec<(&'static str, &hdrhistogram::Histogram<u64>)> {
+        vec![]
+    }
+    /// Gives the law the per-second recorders of its `histograms()`, by name (called once,
+    /// before the first release): a law that records each value into it as well gets its
+    /// histograms in the interval log second by second, not only as a run total.
+    fn attach_intervals(&mut self, _rec: &dyn Fn(&str) -> Option<crate::intervals::Rec>) {}
+    /// Called once after the last release, outside the release phase: write logs into the
+    /// run directory.
+    fn finish(&mut self, _run_dir: &Path) -> Result<(), NodeError> {
+        Ok(())
+    }
+    /// The closed-loop bandwidth of each channel the loop closes, as designed, for the
+    /// successive-loop-closure checks (inner loops several times faster than the outer ones,
+    /// each well below its own rate). Empty for loops that close no loop.
+    fn bandwidths(&self) -> Vec<Bandwidth> {
+        vec![]
+    }
+    /// Findings about the loop's own design made at start-up (e.g. an LQG's fragility).
+    fn design_warnings(&self) -> Vec<String> {
+        vec![]
+    }
+}
+
+/// One channel a loop closes: its name, its closed-loop bandwidth [rad/s] and the channels of
+/// the loops downstream whose references it sets (its inner loops), by name. The runtime
+/// knows nothing of what the names mean; they only have to match between kinds.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Bandwidth {
+    pub channel: &'static str,
+    pub rad_s: f64,
+    pub drives: &'static [&'static str],
+}
+
+/// Errors of a loop process.
+#[derive(Debug, thiserror::Error)]
+pub enum NodeError {
+    #[error(transparent)]
+    Bus(#[from] BusError),
+    #[error("loop {loop_name:?}: {what}")]
+    Setup { loop_name: String, what: String },
+    #[error("loop {loop_name:?}.params.{field}: {what}")]
+    Param {
+        loop_name: String,
+        field: String,
+        what: String,
+    },
+    #[error("loop {loop_name:?} requires real time (--require-rt) and was refused: {what}")]
+    RtRefused { loop_name: String, what: String },
+    #[error("loop {loop_name:?}: {what}")]
+    Law { loop_name: String, what: String },
+    #[error(transparent)]
+    Stats(#[from] stats::StatsFileError),
+}
+
+/// Where and when a loop process runs.
+#[derive(Debug, Clone)]
+pub struct NodeSpec {
+    pub run_dir: PathBuf,
+    pub run_id: String,
+    pub loop_name: String,
+    pub epoch_ns: u64,
+    pub end_ns: u64,
+}
+
+/// Builds the law of a loop from its context.
+pub type Builder = fn(&mut NodeContext) -> Result<Box<dyn Loop>, NodeError>;
+
+/// Runs loop `spec.loop_name` of `resolved` to the end and leaves `<loop>.json` and
+/// `<loop>.hlog` in the run directory. Returns the summary.
+pub fn run_node(
+    resolved: &Resolved,
+    kind: &KindInfo,
+    build: Builder,
+    spec: &NodeSpec,
+) -> Result<LoopSummary, NodeError> {
+    periodic::install_stop_handler();
+    die_with_supervisor();
+    let lp = resolved
+        .loop_named(&spec.loop_name)
+        .ok_or_else(|| NodeError::Setup {
+            loop_name: spec.loop_name.clone(),
+            what: "no such loop in the run's config".into(),
+        })?;
+    let bus = Bus::new(&spec.run_id, &lp.name)?;
+    let mut ctx = NodeContext::new(&bus, resolved, lp, kind);
+    ctx.fault_base_ns = files::time_base(resolved, spec);
+    ctx.run_dir = Some(spec.run_dir.clone());
+    ctx.known_params()?;
+    let mut law = build(&mut ctx)?;
+    let mut p = Process {
+        lp,
+        spec,
+        trigger: ctx.take_trigger().unwrap_or(Trigger::Time),
+        ports: ctx.take_ports(),
+        lockstep: match resolved.set.run.lockstep {
+            true => Some(lockstep::LockstepPorts::new(&bus, resolved, lp)?),
+            false => None,
+        },
+        chores: chores::Chores::new(&bus, resolved, lp)?,
+    };
+    // Before the real-time settings: the log's writer thread must not inherit them.
+    let mut intervals = files::open_interval_log(spec, resolved, lp, &p.ports, &mut *law)?;
+    let (grant, _rt_guard) = apply_rt(resolved, lp)?;
+    let mut slowed;
+    let law: &mut dyn Loop =
+        match slowed::Slowed::windows(resolved, lp, files::time_base(resolved, spec)) {
+            None => &mut *law,
+            Some(w) => {
+                slowed = slowed::Slowed::new(&mut *law, w);
+                &mut slowed
+            }
+        };
+    let (mut ex, run, result) = p.releases(law, &mut intervals, grant);
+    let end_of_log = match p.lockstep.is_some() {
+        true => crate::lockstep::time_ns(),
+        false => run.end_ns,
+    };
+    let schedule = ex.schedule;
+    let summary = files::summarize(
+        lp,
+        resolved,
+        &schedule,
+        &mut ex,
+        &p.ports,
+        law,
+        &p.chores,
+        p.lockstep.as_ref(),
+        run,
+    );
+    let log = (intervals, end_of_log);
+    files::write_all(resolved, spec, &summary, &ex, &p.ports, law, log)?;
+    law.finish(&spec.run_dir)?;
+    result?;
+    Ok(summary)
+}
+
+/// A loop process between its set-up and its files.
+struct Process<'a> {
+    lp: &'a LoopConfig,
+    spec: &'a NodeSpec,
+    trigger: Trigger,
+    ports: context::Ports,
+    lockstep: Option<lockstep::LockstepPorts>,
+    chores: chores::Chores<'a>,
+}
+
+impl Process<'_> {
+    /// The release phase: joins the grid, connects to the peers just before the first
+    /// release, runs the law to the end (or a stop) and counts what the allocator saw.
+    fn releases(
+        &mut self,
+        law: &mut dyn Loop,
+        intervals: &mut crate::intervals::IntervalLog,
+        grant: RtGrant,
+    ) -> (Executive, files::RunEnd, Result<Exit, NodeError>) {
+        let schedule = schedule_of(self.lp, self.spec);
+        let mut ex = Executive::new(schedule);
+        ex.stats.intervals = Some(std::array::from_fn(|i| intervals.rec(i)));
+        let start = now_ns();
+        ex.join_grid_at(start);
+        let late_start = ex.next_index();
+        let first_release = schedule.release_ns(late_start).max(start);
+        self.chores.next_snapshot = first_release + SNAPSHOT_PERIOD_NS;
+        // Every process of the run set up its ports during the start-up time; connect to
+        // their subscribers just before the first release, so that no release pays for it.
+        crate::clock::sleep_until(
+            first_release.saturating_sub(2_000_000),
+            periodic::stop_requested,
+        );
+        self.ports.connect();
+        self.chores.connect();
+        if let Some(ls) = &self.lockstep {
+            ls.connect();
+        }
+        let counts = files::ReleaseCounts::enter();
+        if self.lockstep.is_some() {
+            // Simulated time from 0, each interval one simulated second (see IntervalLog).
+            intervals.wait_for_writer();
+            intervals.start(0);
+        } else {
+            intervals.start(first_release);
+        }
+        let (chores, ports) = (&mut self.chores, &self.ports);
+        let mut after = |rel: &Release, st: &stats::LoopStats| {
+            intervals.tick(rel.wake_ns);
+            chores.after(rel, st, ports);
+        };
+        let result = match self.lockstep.as_mut() {
+            None => ex.run(&self.trigger, |rel| law.step(rel), &mut after),
+            Some(ls) => lockstep::drive(&mut ex, ls, law, &mut after),
+        };
+        let counts = counts.leave();
+        let run = files::RunEnd {
+            exit: exit_name(&result, self.chores.stop_cmd),
+            trigger: trigger_name(&self.trigger, self.lockstep.is_some()),
+            late_start,
+            first_release,
+            end_ns: now_ns(),
+            counts,
+            grant,
+        };
+        (ex, run, result)
+    }
+}
+
+/// The executive's schedule of loop `lp` in the run `spec`.
+fn schedule_of(lp: &LoopConfig, spec: &NodeSpec) -> Schedule {
+    Schedule {
+        epoch_ns: spec.epoch_ns,
+        phase_ns: lp.phase_us * 1000,
+        period_ns: lp.period_ns(),
+        deadline_ns: lp.deadline_ns(),
+        end_ns: spec.end_ns,
+        overrun: lp.overrun,
+    }
+}
+
+/// The child dies with its supervisor instead of orphaning.
+fn die_with_supervisor() {
+    // SAFETY: plain prctl with integer arguments.
+    unsafe {
+        libc::prctl(
+            libc::PR_SET_PDEATHSIG,
+            libc::SIGTERM as libc::c_ulong,
+            0,
+            0,
+            0,
+        )
+    };
+}
+
+/// Applies the loop's real-time requests; an incomplete grant is an error when the run
+/// requires real time, else it is reported with the loop.
+fn apply_rt(resolved: &Resolved, lp: &LoopConfig) -> Result<(RtGrant, rt::RtGuard), NodeError> {
+    let run = &resolved.set.run;
+    let (grant, guard) = rt::apply(&RtRequest {
+        core: lp.core,
+        fifo_priority: resolved.priority_of(lp),
+        mlockall: run.mlockall,
+        prefault_stack_bytes: 256 * 1024,
+        timer_slack_1ns: true,
+        cpu_dma_latency: run.cpu_dma_latency,
+    });
+    if run.require_rt && !grant.complete() {
+        return Err(NodeError::RtRefused {
+            loop_name: lp.name.clone(),
+            what: grant.warnings.join("; "),
+        });
+    }
+    Ok((grant, guard))
+}
+
+/// How the loop ended, for its summary.
+fn exit_name(result: &Result<Exit, NodeError>, stop_cmd: bool) -> String {
+    match result {
+        Ok(Exit::End) => "end".to_string(),
+        Ok(Exit::Stopped) if stop_cmd => "stop-command".to_string(),
+        Ok(Exit::Stopped) => "signal".to_string(),
+        Err(e) => format!("error: {e}"),
+    }
+}
+
+/// What released the loop, for its summary.
+fn trigger_name(trigger: &Trigger, lockstep: bool) -> &'static str {
+    match (trigger, lockstep) {
+        (_, true) => "lockstep",
+        (Trigger::Time, _) => "time",
+        (Trigger::Data { .. }, _) => "data",
+    }
+}
