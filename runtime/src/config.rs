@@ -479,8 +479,46 @@ pub fn validate(
     cores: usize,
     source_name: Option<&str>,
 ) -> Result<Resolved, ConfigError> {
+    let mut p = run_problems(&set.run);
+    if set.loops.is_empty() {
+        p.push("loop: the set has no [[loop]] tables; add at least one".into());
+    }
+    let mut topics: BTreeMap<String, ResolvedTopic> = BTreeMap::new();
+    let mut optional: Vec<(String, String)> = Vec::new();
+    for (i, lp) in set.loops.iter().enumerate() {
+        let at = format!("loop[{i}] {:?}", lp.name);
+        let kind = kinds.iter().find(|k| k.name == lp.kind);
+        p.extend(loop_problems(&at, i, &set, kind, kinds, cores));
+        let Some(kind) = kind else { continue };
+        p.extend(port_problems(&at, lp, kind));
+        add_topics(lp, kind, &mut topics, &mut optional);
+    }
+    p.extend(topic_table_problems(&set, &mut topics));
+    size_topics(&set, &mut topics);
+    p.extend(topic_problems(&topics, &optional));
+    p.extend(fault_problems(&set, &topics));
+    p.extend(trigger_cycles(&set, &topics));
+    p.extend(trigger_rates(&set, &topics));
+    // An optional input without a producer is not connected at all.
+    topics.retain(|_, t| {
+        !t.publishers.is_empty() || t.subscribers.iter().any(|w| !optional.contains(w))
+    });
+    if p.is_empty() {
+        let r = Resolved { set, topics };
+        p.extend(lockstep_master_problems(&r));
+        if p.is_empty() {
+            return Ok(r);
+        }
+    }
+    Err(ConfigError {
+        source_name: source_name.map(str::to_string),
+        problems: p,
+    })
+}
+
+/// Problems of the `[run]` table.
+fn run_problems(run: &RunConfig) -> Vec<String> {
     let mut p: Vec<String> = Vec::new();
-    let run = &set.run;
     if let Err(e) = check_duration(run.duration_s) {
         p.push(format!("run.duration_s: {e}"));
     }
@@ -499,206 +537,244 @@ pub fn validate(
             run.base_rate_hz
         ));
     }
-    if set.loops.is_empty() {
-        p.push("loop: the set has no [[loop]] tables; add at least one".into());
+    p
+}
+
+/// Problems of loop `i` of `set` (`at` names it) on its own: name, kind and parameters,
+/// then its timing.
+fn loop_problems(
+    at: &str,
+    i: usize,
+    set: &LoopSet,
+    kind: Option<&KindInfo>,
+    kinds: &[KindInfo],
+    cores: usize,
+) -> Vec<String> {
+    let lp = &set.loops[i];
+    let mut p: Vec<String> = Vec::new();
+    if lp.name.is_empty()
+        || !lp
+            .name
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-')
+    {
+        p.push(format!(
+            "{at}.name: use letters, digits, '_' and '-' only (it names a process and files)"
+        ));
     }
-    let mut topics: BTreeMap<String, ResolvedTopic> = BTreeMap::new();
-    let mut optional: Vec<(String, String)> = Vec::new();
-    for (i, lp) in set.loops.iter().enumerate() {
-        let at = format!("loop[{i}] {:?}", lp.name);
-        if lp.name.is_empty()
-            || !lp
-                .name
-                .chars()
-                .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-')
-        {
+    if set.loops[..i].iter().any(|o| o.name == lp.name) {
+        p.push(format!(
+            "{at}.name: another loop has this name; names must be unique"
+        ));
+    }
+    if let Some(k) = kind {
+        for e in crate::param::problems(k.name, k.params, &lp.params) {
+            p.push(format!("{at}.{e}"));
+        }
+    }
+    if kind.is_none() {
+        let known: Vec<&str> = kinds.iter().map(|k| k.name).collect();
+        p.push(format!(
+            "{at}.kind: unknown loop kind {:?}; known kinds: {}",
+            lp.kind,
+            known.join(", ")
+        ));
+    }
+    p.extend(timing_problems(at, lp, &set.run, cores));
+    p
+}
+
+/// Problems of loop `lp`'s timing and placement: rate, core, priority, phase, deadline.
+fn timing_problems(at: &str, lp: &LoopConfig, run: &RunConfig, cores: usize) -> Vec<String> {
+    let mut p: Vec<String> = Vec::new();
+    if lp.rate_hz == 0 {
+        p.push(format!("{at}.rate_hz: must be at least 1 Hz"));
+    } else if run.base_rate_hz > 0
+        && run.base_rate_hz <= MAX_RATE_HZ
+        && !run.base_rate_hz.is_multiple_of(lp.rate_hz)
+    {
+        let divisors: Vec<String> = (1..=run.base_rate_hz)
+            .rev()
+            .filter(|d| run.base_rate_hz.is_multiple_of(*d))
+            .take(6)
+            .map(|d| d.to_string())
+            .collect();
+        p.push(format!(
+            "{at}.rate_hz: {} Hz does not divide the base rate {} Hz; use one of {}, ...",
+            lp.rate_hz,
+            run.base_rate_hz,
+            divisors.join(", ")
+        ));
+    } else if lp.rate_hz > run.base_rate_hz {
+        p.push(format!(
+            "{at}.rate_hz: {} Hz is faster than the base rate {} Hz",
+            lp.rate_hz, run.base_rate_hz
+        ));
+    }
+    if let Some(c) = lp.core {
+        if c >= cores {
             p.push(format!(
-                "{at}.name: use letters, digits, '_' and '-' only (it names a process and files)"
+                "{at}.core: core {c} does not exist; this machine has {cores} cores (0..{})",
+                cores.saturating_sub(1)
             ));
         }
-        if set.loops[..i].iter().any(|o| o.name == lp.name) {
+    }
+    if let Some(pr) = lp.priority {
+        if !(1..=99).contains(&pr) {
+            p.push(format!("{at}.priority: {pr} is outside SCHED_FIFO's 1..99"));
+        }
+    }
+    if lp.rate_hz > 0 && lp.phase_us.saturating_mul(1000) >= lp.period_ns() {
+        p.push(format!(
+            "{at}.phase_us: {} us is not shorter than the period {} us",
+            lp.phase_us,
+            lp.period_ns() / 1000
+        ));
+    }
+    if let Some(ph) = &lp.phase {
+        if ph != "auto" {
             p.push(format!(
-                "{at}.name: another loop has this name; names must be unique"
+                "{at}.phase: {ph:?} is not understood; the only value is \"auto\" (or give phase_us)"
+            ));
+        } else if lp.phase_us != 0 {
+            p.push(format!(
+                "{at}.phase: \"auto\" and phase_us = {} both given; keep one",
+                lp.phase_us
+            ));
+        } else if lp.trigger.is_some() {
+            p.push(format!(
+                "{at}.phase: a data-triggered loop has no phase; remove phase or trigger"
             ));
         }
-        let kind = kinds.iter().find(|k| k.name == lp.kind);
-        if let Some(k) = kind {
-            for e in crate::param::problems(k.name, k.params, &lp.params) {
-                p.push(format!("{at}.{e}"));
-            }
-        }
-        if kind.is_none() {
-            let known: Vec<&str> = kinds.iter().map(|k| k.name).collect();
+    }
+    match lp.deadline_us {
+        Some(0) => p.push(format!("{at}.deadline_us: must be positive")),
+        Some(d) if d > MAX_TIME_US => p.push(format!(
+            "{at}.deadline_us: {d} us is longer than the {MAX_TIME_US} us (an hour) a deadline may be"
+        )),
+        _ => {}
+    }
+    p
+}
+
+/// Problems of loop `lp`'s port tables against its kind: inputs, outputs, trigger, age
+/// limits, value limits.
+fn port_problems(at: &str, lp: &LoopConfig, kind: &KindInfo) -> Vec<String> {
+    let mut p: Vec<String> = Vec::new();
+    for port in lp.inputs.keys() {
+        if !kind.inputs.iter().any(|d| d.port == port) {
             p.push(format!(
-                "{at}.kind: unknown loop kind {:?}; known kinds: {}",
-                lp.kind,
-                known.join(", ")
+                "{at}.inputs.{port}: kind {:?} has no input port {port:?}; its inputs: {}",
+                kind.name,
+                port_list(&kind.inputs)
             ));
         }
-        if lp.rate_hz == 0 {
-            p.push(format!("{at}.rate_hz: must be at least 1 Hz"));
-        } else if run.base_rate_hz > 0
-            && run.base_rate_hz <= MAX_RATE_HZ
-            && !run.base_rate_hz.is_multiple_of(lp.rate_hz)
-        {
-            let divisors: Vec<String> = (1..=run.base_rate_hz)
-                .rev()
-                .filter(|d| run.base_rate_hz.is_multiple_of(*d))
-                .take(6)
-                .map(|d| d.to_string())
-                .collect();
+    }
+    for port in lp.outputs.keys() {
+        if !kind.outputs.iter().any(|d| d.port == port) {
             p.push(format!(
-                "{at}.rate_hz: {} Hz does not divide the base rate {} Hz; use one of {}, ...",
-                lp.rate_hz,
-                run.base_rate_hz,
-                divisors.join(", ")
-            ));
-        } else if lp.rate_hz > run.base_rate_hz {
-            p.push(format!(
-                "{at}.rate_hz: {} Hz is faster than the base rate {} Hz",
-                lp.rate_hz, run.base_rate_hz
+                "{at}.outputs.{port}: kind {:?} has no output port {port:?}; its outputs: {}",
+                kind.name,
+                port_list(&kind.outputs)
             ));
         }
-        if let Some(c) = lp.core {
-            if c >= cores {
-                p.push(format!(
-                    "{at}.core: core {c} does not exist; this machine has {cores} cores (0..{})",
-                    cores.saturating_sub(1)
-                ));
-            }
-        }
-        if let Some(pr) = lp.priority {
-            if !(1..=99).contains(&pr) {
-                p.push(format!("{at}.priority: {pr} is outside SCHED_FIFO's 1..99"));
-            }
-        }
-        if lp.rate_hz > 0 && lp.phase_us.saturating_mul(1000) >= lp.period_ns() {
+    }
+    if let Some(t) = &lp.trigger {
+        if !kind.inputs.iter().any(|d| d.port == t) {
             p.push(format!(
-                "{at}.phase_us: {} us is not shorter than the period {} us",
-                lp.phase_us,
-                lp.period_ns() / 1000
+                "{at}.trigger: {t:?} is not an input port of kind {:?}; its inputs: {}",
+                kind.name,
+                port_list(&kind.inputs)
             ));
         }
-        if let Some(ph) = &lp.phase {
-            if ph != "auto" {
+    }
+    for (port, us) in &lp.max_age_us {
+        if !kind.inputs.iter().any(|d| d.port == port) {
+            p.push(format!("{at}.max_age_us.{port}: no such input port"));
+        }
+        if *us == 0 {
+            p.push(format!(
+                "{at}.max_age_us.{port}: 0 makes every sample stale; give the age in us above which a sample is stale (default: three producer periods)"
+            ));
+        } else if *us > MAX_TIME_US {
+            p.push(format!(
+                "{at}.max_age_us.{port}: {us} us is longer than the {MAX_TIME_US} us (an hour) an age limit may be"
+            ));
+        }
+    }
+    for (port, fields) in &lp.limits {
+        let Some(d) = kind.inputs.iter().find(|d| d.port == port) else {
+            p.push(format!(
+                "{at}.limits.{port}: kind {:?} has no input port {port:?}; its inputs: {}",
+                kind.name,
+                port_list(&kind.inputs)
+            ));
+            continue;
+        };
+        for (field, [lo, hi]) in fields {
+            if !(lo.is_finite() && hi.is_finite() && lo < hi) {
                 p.push(format!(
-                    "{at}.phase: {ph:?} is not understood; the only value is \"auto\" (or give phase_us)"
-                ));
-            } else if lp.phase_us != 0 {
-                p.push(format!(
-                    "{at}.phase: \"auto\" and phase_us = {} both given; keep one",
-                    lp.phase_us
-                ));
-            } else if lp.trigger.is_some() {
-                p.push(format!(
-                    "{at}.phase: a data-triggered loop has no phase; remove phase or trigger"
+                    "{at}.limits.{port}.{field}: [{lo}, {hi}]: give [lowest, highest], finite, lowest < highest"
                 ));
             }
-        }
-        match lp.deadline_us {
-            Some(0) => p.push(format!("{at}.deadline_us: must be positive")),
-            Some(d) if d > MAX_TIME_US => p.push(format!(
-                "{at}.deadline_us: {d} us is longer than the {MAX_TIME_US} us (an hour) a deadline may be"
-            )),
-            _ => {}
-        }
-        let Some(kind) = kind else { continue };
-        for port in lp.inputs.keys() {
-            if !kind.inputs.iter().any(|d| d.port == port) {
-                p.push(format!(
-                    "{at}.inputs.{port}: kind {:?} has no input port {port:?}; its inputs: {}",
-                    kind.name,
-                    port_list(&kind.inputs)
-                ));
-            }
-        }
-        for port in lp.outputs.keys() {
-            if !kind.outputs.iter().any(|d| d.port == port) {
-                p.push(format!(
-                    "{at}.outputs.{port}: kind {:?} has no output port {port:?}; its outputs: {}",
-                    kind.name,
-                    port_list(&kind.outputs)
-                ));
-            }
-        }
-        if let Some(t) = &lp.trigger {
-            if !kind.inputs.iter().any(|d| d.port == t) {
-                p.push(format!(
-                    "{at}.trigger: {t:?} is not an input port of kind {:?}; its inputs: {}",
-                    kind.name,
-                    port_list(&kind.inputs)
-                ));
-            }
-        }
-        for (port, us) in &lp.max_age_us {
-            if !kind.inputs.iter().any(|d| d.port == port) {
-                p.push(format!("{at}.max_age_us.{port}: no such input port"));
-            }
-            if *us == 0 {
-                p.push(format!(
-                    "{at}.max_age_us.{port}: 0 makes every sample stale; give the age in us above which a sample is stale (default: three producer periods)"
-                ));
-            } else if *us > MAX_TIME_US {
-                p.push(format!(
-                    "{at}.max_age_us.{port}: {us} us is longer than the {MAX_TIME_US} us (an hour) an age limit may be"
-                ));
-            }
-        }
-        for (port, fields) in &lp.limits {
-            let Some(d) = kind.inputs.iter().find(|d| d.port == port) else {
-                p.push(format!(
-                    "{at}.limits.{port}: kind {:?} has no input port {port:?}; its inputs: {}",
-                    kind.name,
-                    port_list(&kind.inputs)
-                ));
-                continue;
-            };
-            for (field, [lo, hi]) in fields {
-                if !(lo.is_finite() && hi.is_finite() && lo < hi) {
-                    p.push(format!(
-                        "{at}.limits.{port}.{field}: [{lo}, {hi}]: give [lowest, highest], finite, lowest < highest"
-                    ));
+            if let Some(m) = d.msg {
+                if let Err(e) = crate::msg::field_span_in(m.name, m.fields, field) {
+                    p.push(format!("{at}.limits.{port}.{field}: {e}"));
                 }
-                if let Some(m) = d.msg {
-                    if let Err(e) = crate::msg::field_span_in(m.name, m.fields, field) {
-                        p.push(format!("{at}.limits.{port}.{field}: {e}"));
-                    }
-                }
-            }
-        }
-        for (decl, input) in kind
-            .inputs
-            .iter()
-            .map(|d| (d, true))
-            .chain(kind.outputs.iter().map(|d| (d, false)))
-        {
-            let name = Resolved::topic_of(lp, decl, input).to_string();
-            let t = topics.entry(name.clone()).or_insert_with(|| ResolvedTopic {
-                name,
-                qos: Qos::latest(),
-                publishers: vec![],
-                subscribers: vec![],
-                producer_period_ns: u64::MAX,
-                msg: None,
-            });
-            t.qos.depth = t.qos.depth.max(decl.depth);
-            t.msg = t.msg.or(decl.msg);
-            let who = (lp.name.clone(), decl.port.to_string());
-            if input {
-                if decl.optional {
-                    optional.push(who.clone());
-                }
-                t.subscribers.push(who);
-                if lp.trigger.as_deref() == Some(decl.port) {
-                    t.qos.notify = true;
-                }
-            } else {
-                t.publishers.push(who);
-                t.qos.command |= decl.command;
-                t.producer_period_ns = t.producer_period_ns.min(lp.period_ns());
             }
         }
     }
+    p
+}
+
+/// Adds the topics of loop `lp`'s ports, with their publishers, subscribers, QoS and
+/// producer period; `optional` collects the optional inputs.
+fn add_topics(
+    lp: &LoopConfig,
+    kind: &KindInfo,
+    topics: &mut BTreeMap<String, ResolvedTopic>,
+    optional: &mut Vec<(String, String)>,
+) {
+    for (decl, input) in kind
+        .inputs
+        .iter()
+        .map(|d| (d, true))
+        .chain(kind.outputs.iter().map(|d| (d, false)))
+    {
+        let name = Resolved::topic_of(lp, decl, input).to_string();
+        let t = topics.entry(name.clone()).or_insert_with(|| ResolvedTopic {
+            name,
+            qos: Qos::latest(),
+            publishers: vec![],
+            subscribers: vec![],
+            producer_period_ns: u64::MAX,
+            msg: None,
+        });
+        t.qos.depth = t.qos.depth.max(decl.depth);
+        t.msg = t.msg.or(decl.msg);
+        let who = (lp.name.clone(), decl.port.to_string());
+        if input {
+            if decl.optional {
+                optional.push(who.clone());
+            }
+            t.subscribers.push(who);
+            if lp.trigger.as_deref() == Some(decl.port) {
+                t.qos.notify = true;
+            }
+        } else {
+            t.publishers.push(who);
+            t.qos.command |= decl.command;
+            t.producer_period_ns = t.producer_period_ns.min(lp.period_ns());
+        }
+    }
+}
+
+/// Problems of the `[topic.NAME]` tables, whose settings go into `topics`.
+fn topic_table_problems(
+    set: &LoopSet,
+    topics: &mut BTreeMap<String, ResolvedTopic>,
+) -> Vec<String> {
+    let mut p: Vec<String> = Vec::new();
     for (name, tc) in &set.topic {
         match topics.get_mut(name) {
             None => p.push(format!(
@@ -725,6 +801,11 @@ pub fn validate(
             }
         }
     }
+    p
+}
+
+/// The subscriber counts, and in lockstep the depths, the topics need.
+fn size_topics(set: &LoopSet, topics: &mut BTreeMap<String, ResolvedTopic>) {
     for t in topics.values_mut() {
         t.qos.max_subscribers = t.qos.max_subscribers.max(t.subscribers.len() + 2);
         // Lockstep: a reader at tick k uses every sample of the ticks before k, while the
@@ -751,6 +832,15 @@ pub fn validate(
             t.qos.depth = t.qos.depth.max(2 * per_read + 2);
         }
     }
+}
+
+/// Problems of the topics as the loops connect them: two publishers of a command topic,
+/// an input nobody publishes.
+fn topic_problems(
+    topics: &BTreeMap<String, ResolvedTopic>,
+    optional: &[(String, String)],
+) -> Vec<String> {
+    let mut p: Vec<String> = Vec::new();
     for t in topics.values() {
         if t.qos.command && t.publishers.len() > 1 {
             let who: Vec<String> = t.publishers.iter().map(|(l, _)| format!("{l:?}")).collect();
@@ -769,6 +859,12 @@ pub fn validate(
             }
         }
     }
+    p
+}
+
+/// Problems of the `[[fault]]` tables against the set.
+fn fault_problems(set: &LoopSet, topics: &BTreeMap<String, ResolvedTopic>) -> Vec<String> {
+    let mut p: Vec<String> = Vec::new();
     let mut labels: BTreeMap<String, usize> = BTreeMap::new();
     for (i, f) in set.faults.iter().enumerate() {
         let at = format!("fault[{i}] {:?}", f.label());
@@ -780,7 +876,7 @@ pub fn validate(
             ));
         }
 
-        p.extend(fault_topic_problems(f, &at, &topics));
+        p.extend(fault_topic_problems(f, &at, topics));
         if let Some(l) = &f.target {
             if !set.loops.iter().any(|x| &x.name == l) {
                 p.push(format!("{at}.target: no loop is named {l:?}"));
@@ -792,35 +888,22 @@ pub fn validate(
             }
         }
     }
-    p.extend(trigger_cycles(&set, &topics));
-    p.extend(trigger_rates(&set, &topics));
-    // An optional input without a producer is not connected at all.
-    topics.retain(|_, t| {
-        !t.publishers.is_empty() || t.subscribers.iter().any(|w| !optional.contains(w))
-    });
-    if p.is_empty() {
-        let r = Resolved { set, topics };
-        if r.set.run.lockstep {
-            let m = r.lockstep_master().to_string();
-            match r.loop_named(&m) {
-                None => p.push(format!("run.lockstep_master: no loop is named {m:?}")),
-                Some(l) if l.rate_hz != r.set.run.base_rate_hz => p.push(format!(
-                    "run.lockstep_master: loop {m:?} runs at {} Hz; the master of simulated time must run at the base rate {} Hz",
-                    l.rate_hz, r.set.run.base_rate_hz
-                )),
-                Some(_) => return Ok(r),
-            }
-            return Err(ConfigError {
-                source_name: source_name.map(str::to_string),
-                problems: p,
-            });
-        }
-        Ok(r)
-    } else {
-        Err(ConfigError {
-            source_name: source_name.map(str::to_string),
-            problems: p,
-        })
+    p
+}
+
+/// In lockstep, the master of simulated time must exist and run at the base rate.
+fn lockstep_master_problems(r: &Resolved) -> Vec<String> {
+    if !r.set.run.lockstep {
+        return vec![];
+    }
+    let m = r.lockstep_master().to_string();
+    match r.loop_named(&m) {
+        None => vec![format!("run.lockstep_master: no loop is named {m:?}")],
+        Some(l) if l.rate_hz != r.set.run.base_rate_hz => vec![format!(
+            "run.lockstep_master: loop {m:?} runs at {} Hz; the master of simulated time must run at the base rate {} Hz",
+            l.rate_hz, r.set.run.base_rate_hz
+        )],
+        Some(_) => vec![],
     }
 }
 
