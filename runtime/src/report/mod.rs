@@ -1,0 +1,239 @@
+//! The run report: per-loop timing merged from the loops' files, rendered as a terminal
+//! table, `report.md` and `report.json`.
+//!
+//! Each loop process leaves `<loop>.<pid>.json` (its summary) and `<loop>.<pid>.hlog` (its
+//! histograms). A loop that was restarted has several; the report sums their counts and
+//! merges their histograms, so percentiles are over every release of the run.
+
+//!
+//! In parts: this module holds the model (what a report says), [`build`] (reading a run
+//! directory into it), `faults` (the fault section) and [`render`] (the terminal table and
+//! `report.md`).
+
+pub mod build;
+mod faults;
+pub mod render;
+
+pub use build::{build, recover};
+pub use faults::{merge_ledgers, run_faults, INJECTED_DIR};
+pub use render::{render_markdown, render_table};
+
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use crate::rt::RtGrant;
+use crate::stats::{self, InputSummary, Percentiles, TrackingMetric};
+use crate::supervisor::ProcessEvent;
+
+/// What the readers of a faulty topic detected.
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+pub struct FaultDetection {
+    pub loop_name: String,
+    /// The detector that applies (`gap`, `stale`, ...).
+    pub detector: String,
+    pub count: u64,
+    /// First detection minus first injection [ms].
+    pub time_to_detect_ms: Option<f64>,
+}
+
+/// One fault of the run.
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+pub struct FaultReport {
+    pub name: String,
+    pub kind: crate::fault::FaultKind,
+    /// Topic or target loop.
+    pub at: String,
+    pub start_s: f64,
+    pub end_s: Option<f64>,
+    /// Samples acted on (topic faults) or times carried out (process faults).
+    pub injected: u64,
+    pub first_sequence_numbers: Vec<u64>,
+    pub detections: Vec<FaultDetection>,
+    /// What the run shows about it, in words.
+    pub verdict: String,
+    /// Closed-loop outcome from the trajectory (filled after the run where the mission's
+    /// path is known).
+    #[serde(default)]
+    pub outcome: Option<FaultOutcome>,
+}
+
+/// How the system under test fared during and after a fault: named measures, filled after
+/// the run by what knows the mission (the flight stack measures path error, altitude, tilt
+/// and recovery; see the flightloop crate's `plots::fault_outcomes`). The runtime stores and
+/// renders them without knowing what they mean.
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+pub struct FaultOutcome {
+    pub measures: Vec<Measure>,
+}
+
+/// One named value of a fault's outcome.
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+pub struct Measure {
+    /// What it is, as the report prints it (e.g. "max path error during").
+    pub name: String,
+    /// Its key in the JSON and for [`FaultOutcome::get`] (e.g. "path_error_during_max_m").
+    pub key: String,
+    /// None when it has no value in this run; `none` then says why.
+    pub value: Option<f64>,
+    pub unit: String,
+    /// Decimals printed.
+    pub decimals: usize,
+    #[serde(default)]
+    pub none: String,
+}
+
+impl FaultOutcome {
+    /// The value of the measure `key`, None when absent or without a value.
+    pub fn get(&self, key: &str) -> Option<f64> {
+        self.measures
+            .iter()
+            .find(|m| m.key == key)
+            .and_then(|m| m.value)
+    }
+
+    /// The measures in words, in their order.
+    pub fn render(&self) -> String {
+        self.measures
+            .iter()
+            .map(|m| match m.value {
+                Some(v) => format!("{} {v:.*} {}", m.name, m.decimals, m.unit)
+                    .trim_end()
+                    .to_string(),
+                None => format!("{} {}", m.name, m.none),
+            })
+            .collect::<Vec<_>>()
+            .join(", ")
+    }
+}
+
+/// One loop in the report.
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+pub struct LoopReport {
+    pub name: String,
+    pub kind: String,
+    pub rate_hz: f64,
+    /// Releases executed per second of activity.
+    pub achieved_rate_hz: f64,
+    pub deadline_ns: u64,
+    pub trigger: String,
+    /// Processes that ran this loop (1 unless restarted).
+    pub instances: usize,
+    pub expected_releases: u64,
+    pub releases: u64,
+    pub skipped: u64,
+    pub deadline_misses: u64,
+    /// Every release of the grid, skipped ones with the lateness they would have had.
+    pub wakeup_lateness_ns: Percentiles,
+    pub execution_ns: Percentiles,
+    /// Every release of the grid, as `wakeup_lateness_ns`.
+    pub response_ns: Percentiles,
+    /// The executed releases alone (uncorrected).
+    #[serde(default)]
+    pub wakeup_lateness_executed_ns: Percentiles,
+    #[serde(default)]
+    pub response_executed_ns: Percentiles,
+    pub inputs: Vec<InputSummary>,
+    /// Real-time settings granted (of the last instance).
+    pub rt: RtGrant,
+    pub exit: String,
+    /// Law-specific histograms merged over instances [ns].
+    #[serde(default)]
+    pub histograms: BTreeMap<String, Percentiles>,
+    pub counters: BTreeMap<String, f64>,
+    /// First release of each instance, seconds after the epoch (a restart adds one).
+    #[serde(default)]
+    pub instance_starts_s: Vec<f64>,
+}
+
+/// The report of a run.
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+pub struct Report {
+    pub name: String,
+    pub run_id: String,
+    pub duration_s: f64,
+    pub interrupted: bool,
+    /// Rebuilt by `flightloop report` from what the loops left, after the supervisor died
+    /// before writing it: process events are unknown and the verdict is withheld.
+    #[serde(default)]
+    pub recovered: bool,
+    /// Simulated time: timing columns are wall-clock costs, not deadlines.
+    #[serde(default)]
+    pub lockstep: bool,
+    pub loops: Vec<LoopReport>,
+    pub process_events: Vec<ProcessEvent>,
+    /// Real-time requests that were refused, and loops that left no results.
+    pub warnings: Vec<String>,
+    /// True when every loop met every deadline, got every real-time request, and no process
+    /// failed.
+    pub deadlines_met: bool,
+    /// Tracking errors the loops measured (their `track.*` counters).
+    #[serde(default)]
+    pub tracking: Vec<TrackingMetric>,
+    /// Files the run left besides the loops' own (logs, plots).
+    #[serde(default)]
+    pub files: Vec<String>,
+    /// Remarks that do not change the verdict (a plot that could not be drawn).
+    #[serde(default)]
+    pub notes: Vec<String>,
+    /// Findings of the design checks run before the run started (the loops' bandwidths
+    /// against each other and their rates, the loops' own checks); they do not change the
+    /// timing verdict.
+    #[serde(default)]
+    pub design_checks: Vec<String>,
+    /// Phases chosen for `phase = "auto"` loops.
+    #[serde(default)]
+    pub auto_phases: Vec<crate::phase::AutoPhase>,
+    /// Response-time analysis on this run's own execution times (realtime runs).
+    #[serde(default)]
+    pub schedulability: Option<crate::sched::Analysis>,
+    /// Injected faults and what was detected.
+    #[serde(default)]
+    pub faults: Vec<FaultReport>,
+    /// The machine at the run's start (`flightloop doctor`'s facts), and what shares the
+    /// cores the set pins (realtime runs).
+    #[serde(default)]
+    pub machine: Option<crate::machine::Machine>,
+    #[serde(default)]
+    pub machine_warnings: Vec<String>,
+}
+
+/// Error building the report.
+#[derive(Debug, thiserror::Error)]
+pub enum ReportError {
+    #[error(transparent)]
+    Stats(#[from] stats::StatsFileError),
+    #[error("{path}: {what}")]
+    Bad { path: String, what: String },
+}
+
+/// Writes report.json and report.md into `run_dir` (and the merged `ledger.csv`).
+pub fn write(run_dir: &Path, r: &Report) -> Result<(), ReportError> {
+    merge_ledgers(run_dir)?;
+    let bad = |what: String| ReportError::Bad {
+        path: run_dir.display().to_string(),
+        what,
+    };
+    let json = serde_json::to_string_pretty(r).map_err(|e| bad(e.to_string()))?;
+    std::fs::write(run_dir.join(crate::run_dir::REPORT_JSON), json)
+        .map_err(|e| bad(e.to_string()))?;
+    std::fs::write(run_dir.join(crate::run_dir::REPORT_MD), render_markdown(r))
+        .map_err(|e| bad(e.to_string()))?;
+    Ok(())
+}
+
+/// Reads a run directory's report.json.
+pub fn read(run_dir: &Path) -> Result<Report, ReportError> {
+    let path = run_dir.join(crate::run_dir::REPORT_JSON);
+    let text = std::fs::read_to_string(&path).map_err(|e| ReportError::Bad {
+        path: path.display().to_string(),
+        what: e.to_string(),
+    })?;
+    serde_json::from_str(&text).map_err(|e| ReportError::Bad {
+        path: path.display().to_string(),
+        what: e.to_string(),
+    })
+}
+
+#[cfg(test)]
+mod tests;
