@@ -191,6 +191,16 @@ impl FaultConfig {
             }
         }
         p.extend(self.probability_problems(k, at));
+        p.extend(self.process_and_port_problems(at));
+        p
+    }
+
+    /// Problems of the process-fault fields and of where a topic fault acts: slow and hang
+    /// needs, arming, the name, the side and the reader.
+    fn process_and_port_problems(&self, at: &str) -> Vec<String> {
+        let mut p = vec![];
+        let k = self.kind;
+        let topic = k.is_topic();
         if k == FaultKind::Slow && self.extra_us.is_none() {
             p.push(format!("{at}.extra_us: a slow fault needs extra_us"));
         }

@@ -96,6 +96,20 @@ impl Active {
     }
 }
 
+/// What one fault does with a sample (see `TopicFaults::act`).
+enum Act {
+    /// Nothing (or the sample was changed in place).
+    Pass,
+    /// The sample is not sent (dropped, lost in a burst).
+    Swallow,
+    /// The sample is sent twice.
+    Duplicate,
+    /// The sample is held until `due_ns` (in arrival order unless `reorder`).
+    Hold { due_ns: u64, reorder: bool },
+    /// The sample is the first or second of a swapped pair.
+    Pair,
+}
+
 /// Label of live fault `k` (the run's k-th live injection).
 pub fn live_label(k: usize) -> String {
     format!("live-{k}")
@@ -142,50 +156,7 @@ impl<T: Message> TopicFaults<T> {
             .enumerate()
             .filter(|(_, f)| f.acts_at(topic, at))
         {
-            let mut params = FaultParams::of(f, 0)?;
-            if params.has_field() {
-                params.field = T::field_index(f.field.as_deref().unwrap_or("")).map_err(|e| {
-                    format!(
-                        "fault {:?} on topic {topic:?} ({}): {e}",
-                        f.label(),
-                        T::NAME
-                    )
-                })?;
-            }
-            if params.kind == FaultKind::Corrupt && core::mem::size_of::<T>() <= HEADER_BYTES {
-                return Err(format!(
-                    "fault {:?}: {} has no payload to corrupt",
-                    f.label(),
-                    T::NAME
-                ));
-            }
-            // An armed fault waits for `flightloop inject` (see `arm`).
-            let window = if f.armed {
-                (u64::MAX, u64::MAX)
-            } else {
-                (
-                    base_ns + (f.start_s * 1e9) as u64,
-                    if f.end_s().is_finite() {
-                        base_ns + (f.end_s() * 1e9) as u64
-                    } else {
-                        u64::MAX
-                    },
-                )
-            };
-            let span_s = if f.armed {
-                run_s
-            } else {
-                f.end_s().min(run_s) - f.start_s
-            };
-            let capacity = (span_s.max(0.0) * rate_hz * params.probability * 1.2 + 64.0)
-                .min(MAX_LEDGER as f64) as usize;
-            out.push(Active::new(
-                &params,
-                index,
-                Some(f.label()),
-                window,
-                capacity,
-            ));
+            out.push(Self::compile(f, index, topic, base_ns, rate_hz, run_s)?);
         }
         for k in 0..live {
             let mut a = Active::new(
@@ -219,6 +190,62 @@ impl<T: Message> TopicFaults<T> {
             has_freeze,
             mapping: None,
         }))
+    }
+
+    /// Fault `f` (number `index` of the run's list) at a port of `topic`, its window from
+    /// `base_ns` and its ledger sized for `rate_hz` over the part of `run_s` it spans.
+    fn compile(
+        f: &FaultConfig,
+        index: usize,
+        topic: &str,
+        base_ns: u64,
+        rate_hz: f64,
+        run_s: f64,
+    ) -> Result<Active, String> {
+        let mut params = FaultParams::of(f, 0)?;
+        if params.has_field() {
+            params.field = T::field_index(f.field.as_deref().unwrap_or("")).map_err(|e| {
+                format!(
+                    "fault {:?} on topic {topic:?} ({}): {e}",
+                    f.label(),
+                    T::NAME
+                )
+            })?;
+        }
+        if params.kind == FaultKind::Corrupt && core::mem::size_of::<T>() <= HEADER_BYTES {
+            return Err(format!(
+                "fault {:?}: {} has no payload to corrupt",
+                f.label(),
+                T::NAME
+            ));
+        }
+        // An armed fault waits for `flightloop inject` (see `arm`).
+        let window = if f.armed {
+            (u64::MAX, u64::MAX)
+        } else {
+            (
+                base_ns + (f.start_s * 1e9) as u64,
+                if f.end_s().is_finite() {
+                    base_ns + (f.end_s() * 1e9) as u64
+                } else {
+                    u64::MAX
+                },
+            )
+        };
+        let span_s = if f.armed {
+            run_s
+        } else {
+            f.end_s().min(run_s) - f.start_s
+        };
+        let capacity = (span_s.max(0.0) * rate_hz * params.probability * 1.2 + 64.0)
+            .min(MAX_LEDGER as f64) as usize;
+        Ok(Active::new(
+            &params,
+            index,
+            Some(f.label()),
+            window,
+            capacity,
+        ))
     }
 
     /// Gives live fault `index` (of the run's list) a free slot and switches it on for
@@ -297,164 +324,44 @@ impl<T: Message> TopicFaults<T> {
         send: &mut dyn FnMut(T) -> Result<(), BusError>,
     ) -> Result<(), BusError> {
         self.release_due(now_ns, send)?;
-        // A reorder window that closed on the first of a pair: that sample goes out now,
-        // before this one (late by a period, in order).
-        if self.pending.is_some()
-            && !self
-                .faults
-                .iter()
-                .any(|a| matches!(a.op, Op::Reorder) && now_ns >= a.start_ns && now_ns < a.end_ns)
-        {
-            if let Some(p) = self.pending.take() {
-                send(p)?;
-            }
-        }
+        self.close_reorder(now_ns, send)?;
         let seq = sample.header().seq;
-        // Freeze first and alone: the last sample sent goes out again, verbatim but for its
-        // header (fresh seq and stamp), whatever the other faults would have done.
-        for a in self.faults.iter_mut() {
-            if matches!(a.op, Op::Freeze) && now_ns >= a.start_ns && now_ns < a.end_ns {
-                let hit = a.probability >= 1.0 || a.rng.uniform() < a.probability;
-                if let (true, Some(g)) = (hit, self.last_sent) {
-                    let mut h = *sample.header();
-                    h.flags |= crate::msg::FLAG_FAULT_INJECTED;
-                    sample = g;
-                    *sample.header_mut() = h;
-                    sample.header_mut().checksum = checksum_of(&sample);
-                    Self::book(a, seq, now_ns);
-                    return send(sample);
-                }
-            }
+        if let Some(frozen) = self.freeze(&sample, seq, now_ns) {
+            return send(frozen);
         }
         let mut touched = false;
         let mut dup = false;
         for i in 0..self.faults.len() {
-            let a = &mut self.faults[i];
-            if now_ns < a.start_ns || now_ns >= a.end_ns {
-                continue;
-            }
-            let hit = a.probability >= 1.0 || a.rng.uniform() < a.probability;
-            // Gilbert-Elliott moves its state on every sample, hit or not.
-            if let Op::Burst {
-                bad,
-                p,
-                r,
-                loss_bad,
-                loss_good,
-            } = &mut a.op
-            {
-                *bad = if *bad {
-                    a.rng.uniform() >= *r
-                } else {
-                    a.rng.uniform() < *p
-                };
-                let loss = if *bad { *loss_bad } else { *loss_good };
-                if hit && a.rng.uniform() < loss {
-                    Self::book(a, seq, now_ns);
+            let room = self.held.len() < HOLD;
+            match Self::act(
+                &mut self.faults[i],
+                &mut sample,
+                seq,
+                now_ns,
+                room,
+                &mut touched,
+            ) {
+                Act::Pass => {}
+                Act::Swallow => return Ok(()),
+                Act::Duplicate => dup = true,
+                Act::Hold { due_ns, reorder } => {
+                    self.arrivals += 1;
+                    let order = if reorder { 0 } else { self.arrivals };
+                    self.held.push((due_ns, order, sample));
                     return Ok(());
                 }
-                continue;
-            }
-            if !hit {
-                continue;
-            }
-            match a.op {
-                Op::Drop => {
-                    Self::book(a, seq, now_ns);
-                    return Ok(());
-                }
-                Op::Delay {
-                    delay_ns,
-                    jitter_ns,
-                    jitter_dist,
-                    reorder,
-                } => {
-                    let jitter = if jitter_ns > 0 {
-                        let j = jitter_ns as f64;
-                        let x = match jitter_dist {
-                            1 => a.rng.normal().abs() * j,
-                            2 => -(1.0 - a.rng.uniform()).ln() * j,
-                            _ => a.rng.uniform() * j,
-                        };
-                        x.min(10.0 * j) as u64
-                    } else {
-                        0
-                    };
-                    if self.held.len() < HOLD {
-                        Self::book(a, seq, now_ns);
-                        self.arrivals += 1;
-                        let order = if reorder { 0 } else { self.arrivals };
-                        self.held.push((
-                            now_ns.saturating_add(delay_ns).saturating_add(jitter),
-                            order,
-                            sample,
-                        ));
+                Act::Pair => match self.pending.take() {
+                    None => {
+                        self.pending = Some(sample);
                         return Ok(());
                     }
-                    a.overflow += 1;
-                }
-                Op::Duplicate => {
-                    Self::book(a, seq, now_ns);
-                    dup = true;
-                }
-                Op::Reorder => {
-                    match self.pending.take() {
-                        None => {
-                            self.pending = Some(sample);
-                            return Ok(());
-                        }
-                        Some(first) => {
-                            // The later sample goes first: the earlier one arrives old.
-                            Self::book(a, first.header().seq, now_ns);
-                            send(sample)?;
-                            return send(first);
-                        }
+                    Some(first) => {
+                        // The later sample goes first: the earlier one arrives old.
+                        Self::book(&mut self.faults[i], first.header().seq, now_ns);
+                        send(sample)?;
+                        return send(first);
                     }
-                }
-                Op::Freeze => {}
-                Op::Corrupt { bits } => {
-                    // After the checksum: only the subscriber's check can catch it.
-                    if touched {
-                        sample.header_mut().checksum = checksum_of(&sample);
-                        touched = false;
-                    }
-                    let n = core::mem::size_of::<T>() - HEADER_BYTES;
-                    // SAFETY: flipping bits of plain data within the sample's payload.
-                    let bytes = unsafe {
-                        core::slice::from_raw_parts_mut(
-                            (&mut sample as *mut T as *mut u8).add(HEADER_BYTES),
-                            n,
-                        )
-                    };
-                    for _ in 0..bits {
-                        let bit = (a.rng.next_u64() % (n as u64 * 8)) as usize;
-                        bytes[bit / 8] ^= 1 << (bit % 8);
-                    }
-                    Self::book(a, seq, now_ns);
-                    continue;
-                }
-                Op::SetNan(i)
-                | Op::SetInf(i)
-                | Op::Set(i, _)
-                | Op::Add(i, _)
-                | Op::Ramp(i, _)
-                | Op::Noise(i, _)
-                | Op::Scale(i, _) => {
-                    let x = &mut sample.floats_mut()[i];
-                    *x = match a.op {
-                        Op::SetNan(_) => f64::NAN,
-                        Op::SetInf(_) => f64::INFINITY,
-                        Op::Set(_, v) => v,
-                        Op::Add(_, v) => *x + v,
-                        Op::Ramp(_, v) => *x + v * (now_ns - a.start_ns) as f64 * 1e-9,
-                        Op::Noise(_, v) => *x + v * a.rng.normal(),
-                        Op::Scale(_, v) => *x * v,
-                        _ => *x,
-                    };
-                    touched = true;
-                    Self::book(a, seq, now_ns);
-                }
-                Op::Burst { .. } => {}
+                },
             }
         }
         if touched {
@@ -467,6 +374,182 @@ impl<T: Message> TopicFaults<T> {
             send(sample)?;
         }
         Ok(())
+    }
+
+    /// A reorder window that closed on the first of a pair: that sample goes out now,
+    /// before the next one (late by a period, in order).
+    #[inline]
+    fn close_reorder(
+        &mut self,
+        now_ns: u64,
+        send: &mut dyn FnMut(T) -> Result<(), BusError>,
+    ) -> Result<(), BusError> {
+        let open = self
+            .faults
+            .iter()
+            .any(|a| matches!(a.op, Op::Reorder) && now_ns >= a.start_ns && now_ns < a.end_ns);
+        match self.pending.take() {
+            Some(p) if !open => send(p),
+            p => {
+                self.pending = p;
+                Ok(())
+            }
+        }
+    }
+
+    /// Freeze first and alone: the last sample sent goes out again, verbatim but for its
+    /// header (fresh seq and stamp), whatever the other faults would have done.
+    #[inline]
+    fn freeze(&mut self, sample: &T, seq: u64, now_ns: u64) -> Option<T> {
+        for a in self.faults.iter_mut() {
+            if matches!(a.op, Op::Freeze) && now_ns >= a.start_ns && now_ns < a.end_ns {
+                let hit = a.probability >= 1.0 || a.rng.uniform() < a.probability;
+                if let (true, Some(g)) = (hit, self.last_sent) {
+                    let mut h = *sample.header();
+                    h.flags |= crate::msg::FLAG_FAULT_INJECTED;
+                    let mut frozen = g;
+                    *frozen.header_mut() = h;
+                    frozen.header_mut().checksum = checksum_of(&frozen);
+                    Self::book(a, seq, now_ns);
+                    return Some(frozen);
+                }
+            }
+        }
+        None
+    }
+
+    /// What fault `a` does to `sample` (number `seq`) at `now_ns`; `room` says whether a
+    /// delayed sample can be held, `touched` that a field changed (the checksum is redone).
+    #[inline]
+    fn act(
+        a: &mut Active,
+        sample: &mut T,
+        seq: u64,
+        now_ns: u64,
+        room: bool,
+        touched: &mut bool,
+    ) -> Act {
+        if now_ns < a.start_ns || now_ns >= a.end_ns {
+            return Act::Pass;
+        }
+        let hit = a.probability >= 1.0 || a.rng.uniform() < a.probability;
+        // Gilbert-Elliott moves its state on every sample, hit or not.
+        if let Op::Burst {
+            bad,
+            p,
+            r,
+            loss_bad,
+            loss_good,
+        } = &mut a.op
+        {
+            *bad = if *bad {
+                a.rng.uniform() >= *r
+            } else {
+                a.rng.uniform() < *p
+            };
+            let loss = if *bad { *loss_bad } else { *loss_good };
+            if hit && a.rng.uniform() < loss {
+                Self::book(a, seq, now_ns);
+                return Act::Swallow;
+            }
+            return Act::Pass;
+        }
+        if !hit {
+            return Act::Pass;
+        }
+        match a.op {
+            Op::Drop => {
+                Self::book(a, seq, now_ns);
+                Act::Swallow
+            }
+            Op::Delay {
+                delay_ns,
+                jitter_ns,
+                jitter_dist,
+                reorder,
+            } => {
+                let jitter = Self::jitter(a, jitter_ns, jitter_dist);
+                if room {
+                    Self::book(a, seq, now_ns);
+                    let due_ns = now_ns.saturating_add(delay_ns).saturating_add(jitter);
+                    return Act::Hold { due_ns, reorder };
+                }
+                a.overflow += 1;
+                Act::Pass
+            }
+            Op::Duplicate => {
+                Self::book(a, seq, now_ns);
+                Act::Duplicate
+            }
+            Op::Reorder => Act::Pair,
+            Op::Freeze | Op::Burst { .. } => Act::Pass,
+            Op::Corrupt { bits } => {
+                // After the checksum: only the subscriber's check can catch it.
+                if *touched {
+                    sample.header_mut().checksum = checksum_of(sample);
+                    *touched = false;
+                }
+                Self::flip(a, sample, bits);
+                Self::book(a, seq, now_ns);
+                Act::Pass
+            }
+            Op::SetNan(i)
+            | Op::SetInf(i)
+            | Op::Set(i, _)
+            | Op::Add(i, _)
+            | Op::Ramp(i, _)
+            | Op::Noise(i, _)
+            | Op::Scale(i, _) => {
+                Self::set_field(a, &mut sample.floats_mut()[i], now_ns);
+                *touched = true;
+                Self::book(a, seq, now_ns);
+                Act::Pass
+            }
+        }
+    }
+
+    /// A field fault on float word `x`.
+    #[inline]
+    fn set_field(a: &mut Active, x: &mut f64, now_ns: u64) {
+        *x = match a.op {
+            Op::SetNan(_) => f64::NAN,
+            Op::SetInf(_) => f64::INFINITY,
+            Op::Set(_, v) => v,
+            Op::Add(_, v) => *x + v,
+            Op::Ramp(_, v) => *x + v * (now_ns - a.start_ns) as f64 * 1e-9,
+            Op::Noise(_, v) => *x + v * a.rng.normal(),
+            Op::Scale(_, v) => *x * v,
+            _ => *x,
+        };
+    }
+
+    /// A delay's jitter [ns] drawn from its distribution (at most 10 x `jitter_ns`).
+    #[inline]
+    fn jitter(a: &mut Active, jitter_ns: u64, jitter_dist: u32) -> u64 {
+        if jitter_ns == 0 {
+            return 0;
+        }
+        let j = jitter_ns as f64;
+        let x = match jitter_dist {
+            1 => a.rng.normal().abs() * j,
+            2 => -(1.0 - a.rng.uniform()).ln() * j,
+            _ => a.rng.uniform() * j,
+        };
+        x.min(10.0 * j) as u64
+    }
+
+    /// Flips `bits` random payload bits of `sample`.
+    #[inline]
+    fn flip(a: &mut Active, sample: &mut T, bits: u32) {
+        let n = core::mem::size_of::<T>() - HEADER_BYTES;
+        // SAFETY: flipping bits of plain data within the sample's payload.
+        let bytes = unsafe {
+            core::slice::from_raw_parts_mut((sample as *mut T as *mut u8).add(HEADER_BYTES), n)
+        };
+        for _ in 0..bits {
+            let bit = (a.rng.next_u64() % (n as u64 * 8)) as usize;
+            bytes[bit / 8] ^= 1 << (bit % 8);
+        }
     }
 
     /// Sends the held samples that are due (all of them when `now_ns` is u64::MAX): a
