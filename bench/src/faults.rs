@@ -309,8 +309,8 @@ fn idle_cost() -> (f64, f64, f64, usize) {
     const N: u64 = 2000;
     const ROUNDS: usize = 201;
     let round = |(tx, rx): &mut (
-        flightloop_runtime::bus::Publisher<Synthetic>,
-        flightloop_runtime::bus::Subscriber<Synthetic>,
+        flightloop_runtime::port::Publisher<Synthetic>,
+        flightloop_runtime::port::Subscriber<Synthetic>,
     )| {
         let t0 = now_ns();
         for _ in 0..N {

@@ -65,8 +65,8 @@ trait Endpoint {
 }
 
 struct BusEnd {
-    tx: flightloop_runtime::bus::Publisher<Synthetic>,
-    rx: flightloop_runtime::bus::Subscriber<Synthetic>,
+    tx: flightloop_runtime::port::Publisher<Synthetic>,
+    rx: flightloop_runtime::port::Subscriber<Synthetic>,
     _bus: Bus,
 }
 impl Endpoint for BusEnd {

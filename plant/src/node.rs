@@ -15,13 +15,13 @@ use glam::DVec3;
 use hdrhistogram::Histogram;
 use std::collections::BTreeMap;
 
-use flightloop_runtime::bus::{Publisher, Subscriber};
 use flightloop_runtime::config::{KindInfo, PortDecl};
 use flightloop_runtime::lockstep;
 use flightloop_runtime::msg::{ActuatorCommand, MsgInfo, Sensors, VehicleState, FLAG_VALID};
 use flightloop_runtime::node::{Builder, Loop, NodeContext, NodeError};
 use flightloop_runtime::param::{ParamSpec, ParamType, Range};
 use flightloop_runtime::periodic::Release;
+use flightloop_runtime::port::{Publisher, Subscriber};
 use flightloop_runtime::stats::new_histogram;
 
 use crate::rigid_body::{rk4, State};

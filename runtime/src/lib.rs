@@ -27,6 +27,7 @@ pub mod node;
 pub mod param;
 pub mod periodic;
 pub mod phase;
+pub mod port;
 pub mod report;
 pub mod rt;
 pub mod run_dir;

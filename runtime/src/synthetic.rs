@@ -12,13 +12,13 @@
 
 use std::collections::BTreeMap;
 
-use crate::bus::{Publisher, Subscriber};
 use crate::clock::spin_for;
 use crate::config::{KindInfo, PortDecl};
 use crate::msg::Synthetic;
 use crate::node::{Builder, Loop, NodeContext, NodeError};
 use crate::param::{ParamSpec, ParamType, Range};
 use crate::periodic::Release;
+use crate::port::{Publisher, Subscriber};
 
 /// Queue depth of the relay's input: it must see every producer sample even when it is
 /// released at a fraction of the producer's rate or stalled by the host for a few periods.

@@ -1,7 +1,7 @@
 //! The bus over real iceoryx2 shared memory, inside one process with several nodes (each
 //! `Bus` is its own iceoryx2 node, as each loop process is).
 
-use flightloop_runtime::bus::{Bus, BusError, Qos};
+use flightloop_runtime::bus::{Bus, BusError, OpenError, Qos};
 use flightloop_runtime::clock::now_ns;
 use flightloop_runtime::msg::{AttitudeSetpoint, Message, Synthetic, VehicleState};
 
@@ -104,7 +104,10 @@ fn a_second_publisher_on_a_command_topic_is_refused() {
         Ok(_) => panic!("second publisher accepted"),
         Err(e) => e,
     };
-    assert!(matches!(err, BusError::CommandTopicTaken { .. }), "{err:?}");
+    assert!(
+        matches!(err, BusError::Open(OpenError::CommandTopicTaken { .. })),
+        "{err:?}"
+    );
     let msg = err.to_string();
     assert!(
         msg.contains("\"actuators\"") && msg.contains("second publisher is refused"),
@@ -129,7 +132,10 @@ fn a_peer_with_another_sample_type_is_refused_readably() {
         Ok(_) => panic!("mismatching type accepted"),
         Err(e) => e,
     };
-    assert!(matches!(err, BusError::LayoutMismatch { .. }), "{err:?}");
+    assert!(
+        matches!(err, BusError::Open(OpenError::LayoutMismatch { .. })),
+        "{err:?}"
+    );
     let msg = err.to_string();
     assert!(
         msg.contains(Synthetic::NAME) && msg.contains("rebuild every process"),
@@ -146,7 +152,10 @@ fn mismatching_qos_is_named() {
         Ok(_) => panic!("deeper queue accepted on a latest-value topic"),
         Err(e) => e,
     };
-    assert!(matches!(err, BusError::QosMismatch { .. }), "{err:?}");
+    assert!(
+        matches!(err, BusError::Open(OpenError::QosMismatch { .. })),
+        "{err:?}"
+    );
 }
 
 #[test]

@@ -7,7 +7,6 @@
 use flightloop_runtime::alloc::{
     connect_counts, on_real_time_thread, release_phase_counts, RtAllocator,
 };
-use flightloop_runtime::bus::{Publisher, Subscriber};
 use flightloop_runtime::clock::now_ns;
 use flightloop_runtime::config::{self, KindInfo, PortDecl};
 use flightloop_runtime::msg::{source_id, Control, ControlKind, Synthetic};
@@ -15,6 +14,7 @@ use flightloop_runtime::node::{
     control_qos, run_node, Loop, NodeContext, NodeError, NodeSpec, CONTROL_TOPIC,
 };
 use flightloop_runtime::periodic::Release;
+use flightloop_runtime::port::{Publisher, Subscriber};
 use std::alloc::{GlobalAlloc, Layout};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 

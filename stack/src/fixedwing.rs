@@ -18,7 +18,6 @@ use flightloop_plant::fixedwing::FixedWing;
 use flightloop_plant::rotation::{euler_to_quat, quat_to_euler};
 use flightloop_plant::trim::{trim, TrimRequest};
 use flightloop_plant::Vehicle;
-use flightloop_runtime::bus::{Publisher, Received, Subscriber};
 use flightloop_runtime::config::{KindInfo, PortDecl};
 use flightloop_runtime::lockstep::time_ns;
 use flightloop_runtime::msg::{
@@ -27,6 +26,7 @@ use flightloop_runtime::msg::{
 use flightloop_runtime::node::{Bandwidth, Builder, Loop, NodeContext, NodeError};
 use flightloop_runtime::param::{ParamSpec, ParamType, Range};
 use flightloop_runtime::periodic::Release;
+use flightloop_runtime::port::{Publisher, Received, Subscriber};
 use flightloop_runtime::stats::ErrorStat;
 use glam::{DQuat, DVec2, DVec3};
 use std::collections::BTreeMap;

@@ -12,7 +12,6 @@ use flightloop_loops::laws::position::Position;
 use flightloop_loops::laws::velocity::{Velocity, VelocityGains};
 use flightloop_plant::quadrotor::Quadrotor;
 use flightloop_plant::Vehicle;
-use flightloop_runtime::bus::{Publisher, Subscriber};
 use flightloop_runtime::config::{KindInfo, PortDecl};
 use flightloop_runtime::lockstep::time_ns;
 use flightloop_runtime::msg::{
@@ -21,6 +20,7 @@ use flightloop_runtime::msg::{
 use flightloop_runtime::node::{Bandwidth, Builder, Loop, NodeContext, NodeError};
 use flightloop_runtime::param::{ParamSpec, ParamType, Range};
 use flightloop_runtime::periodic::Release;
+use flightloop_runtime::port::{Publisher, Subscriber};
 use flightloop_runtime::stats::ErrorStat;
 use glam::{DQuat, DVec3};
 use std::collections::BTreeMap;

@@ -7,7 +7,6 @@
 //! release. Missing inputs leave their columns empty.
 
 use flightloop_plant::rotation::quat_to_euler;
-use flightloop_runtime::bus::Subscriber;
 use flightloop_runtime::config::{KindInfo, PortDecl};
 use flightloop_runtime::lockstep::time_ns;
 use flightloop_runtime::msg::{
@@ -15,6 +14,7 @@ use flightloop_runtime::msg::{
 };
 use flightloop_runtime::node::{Builder, Loop, NodeContext, NodeError};
 use flightloop_runtime::periodic::Release;
+use flightloop_runtime::port::Subscriber;
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
 

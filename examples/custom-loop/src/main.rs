@@ -7,13 +7,13 @@
 use flightloop::loops::design::classical::Pid;
 use flightloop::plant::Vehicle;
 use flightloop::registry::Registry;
-use flightloop::runtime::bus::{Publisher, Subscriber};
 use flightloop::runtime::config::{KindInfo, PortDecl};
 use flightloop::runtime::lockstep::time_ns;
 use flightloop::runtime::msg::{AttitudeSetpoint, MsgInfo, VehicleState};
 use flightloop::runtime::node::{Builder, Loop, NodeContext, NodeError};
 use flightloop::runtime::param::{ParamSpec, ParamType, Range};
 use flightloop::runtime::periodic::Release;
+use flightloop::runtime::port::{Publisher, Subscriber};
 
 #[global_allocator]
 static ALLOC: flightloop::runtime::alloc::RtAllocator = flightloop::runtime::alloc::RtAllocator;

@@ -1,9 +1,9 @@
 //! Fault injection between processes: `[[fault]]` tables of a loop set.
 //!
 //! Topic faults act on the publishing side of a topic (`side = "publish"`, the default), inside
-//! `bus::Publisher`, where the sample leaves its producer: every reader of the topic sees the
+//! `port::Publisher`, where the sample leaves its producer: every reader of the topic sees the
 //! same faulty stream. Or on the receiving side (`side = "receive"`), inside
-//! `bus::Subscriber`, between the transport and the reader's checks: only that reader (or
+//! `port::Subscriber`, between the transport and the reader's checks: only that reader (or
 //! `reader = "loop"` alone) sees it, a link to one consumer going bad. The port that injects
 //! keeps the ledger (what it injected, when, on which sequence numbers). The publisher still
 //! numbers every sample it was asked to send, so a dropped sample is a sequence gap downstream. Each fault has a window (`start_s`, `duration_s`, run time:

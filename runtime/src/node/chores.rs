@@ -4,11 +4,12 @@
 
 use super::context::{detectors_for, watch_end, Ports};
 use super::{control_qos, stats_topic, NodeError, CONTROL_TOPIC, SNAPSHOT_PERIOD_NS};
-use crate::bus::{Bus, Publisher, Qos, Subscriber};
+use crate::bus::{Bus, Qos};
 use crate::config::{LoopConfig, Resolved};
 use crate::fault::FaultParams;
 use crate::msg::{Control, ControlKind, LoopStatsSnapshot};
 use crate::periodic::{self, Release};
+use crate::port::{Publisher, Subscriber};
 use crate::stats;
 
 pub(super) struct Chores<'a> {

@@ -3,11 +3,12 @@
 //! over [k, k+1). Trajectories are then deterministic and as fast as the machine allows.
 
 use super::{Loop, NodeError};
-use crate::bus::{Bus, Publisher, Qos, Subscriber};
+use crate::bus::{Bus, Qos};
 use crate::clock::now_ns;
 use crate::config::{LoopConfig, Resolved};
 use crate::msg::{Control, ControlKind};
 use crate::periodic::{self, Executive, Exit, Release};
+use crate::port::{Publisher, Subscriber};
 use crate::stats;
 
 /// The lockstep protocol's ports of one loop process.

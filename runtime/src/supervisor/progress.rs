@@ -4,13 +4,14 @@ use super::LostInstance;
 use crate::bus;
 use crate::clock::now_ns;
 use crate::config::Resolved;
+use crate::port;
 
 /// The progress bar of a run: simulated (or wall) time from the loops' stats snapshots, the
 /// releases of the slowest loop against its schedule, and the deadline misses and input
 /// faults so far. Hidden when stderr is not a terminal.
 pub(super) struct Progress {
     bar: indicatif::ProgressBar,
-    loops: Vec<(String, f64, bus::Subscriber<crate::msg::LoopStatsSnapshot>)>,
+    loops: Vec<(String, f64, port::Subscriber<crate::msg::LoopStatsSnapshot>)>,
     /// The newest snapshot of each loop's current process.
     last: Vec<Option<crate::msg::LoopStatsSnapshot>>,
     last_ns: u64,

@@ -1,8 +1,8 @@
 use flightloop::registry::Registry;
-use flightloop::runtime::bus::{Publisher, Subscriber};
 use flightloop::runtime::config::{KindInfo, PortDecl};
 use flightloop::runtime::msg::{AttitudeSetpoint, MsgInfo, VehicleState};
 use flightloop::runtime::node::{Builder, Loop, NodeContext, NodeError};
+use flightloop::runtime::port::{Publisher, Subscriber};
 use flightloop::runtime::{lockstep::time_ns, periodic::Release};
 
 #[global_allocator] // counts heap allocations in releases (the report's heap_allocs_in_releases)
