@@ -337,7 +337,7 @@ fn schedulability(
     measured: &report::Report,
     pick: sched::Pick,
 ) -> (sched::Analysis, Vec<String>) {
-    let (tasks, missing) = sched::tasks_from(resolved, &measured.loops, pick);
+    let (tasks, missing) = sched::tasks_from(resolved, &report::measured(&measured.loops), pick);
     (sched::analyse(&tasks, pick.percentile()), missing)
 }
 
@@ -573,7 +573,7 @@ fn real_main() -> Result<()> {
             }
             if !a.schedulable {
                 println!("NOT schedulable as configured.");
-                let (tasks, _) = sched::tasks_from(&resolved, &rep.loops, pick);
+                let (tasks, _) = sched::tasks_from(&resolved, &report::measured(&rep.loops), pick);
                 match sched::suggest(&tasks, rt::cpu_count()) {
                     Some(s) => println!(
                         "An assignment that meets every deadline: {}",

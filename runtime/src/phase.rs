@@ -18,15 +18,7 @@ use crate::report::LoopReport;
 /// Added to the producer's response p99 [ns].
 pub const MARGIN_NS: u64 = 20_000;
 
-/// One phase the supervisor chose.
-#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct AutoPhase {
-    pub loop_name: String,
-    pub producer: String,
-    pub producer_phase_us: u64,
-    pub producer_response_p99_us: u64,
-    pub phase_us: u64,
-}
+pub use crate::report::AutoPhase;
 
 /// The loops of `resolved` with `phase = "auto"`.
 pub fn auto_loops(resolved: &Resolved) -> Vec<String> {

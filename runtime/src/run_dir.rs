@@ -40,6 +40,14 @@ pub fn is_process_ledger(file_name: &str) -> bool {
     file_name.ends_with(".ledger.csv")
 }
 
+/// The run id of a run directory: its name.
+pub fn run_id_of(run_dir: &std::path::Path) -> String {
+    run_dir
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "run".into())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

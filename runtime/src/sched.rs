@@ -20,6 +20,8 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::stats::Percentiles;
+
 /// One loop as the analysis sees it.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Task {
@@ -336,7 +338,7 @@ mod tests {
     fn measured_histograms_of_a_loop_set_give_its_verdict() {
         use crate::config::{self, KindInfo};
         use crate::report::{LoopReport, Report};
-        use crate::stats::{new_histogram, Percentiles};
+        use crate::stats::new_histogram;
         let kinds = vec![KindInfo {
             params: &[],
             name: "work",
@@ -380,7 +382,11 @@ mod tests {
         // fast 200 us / 1 ms and slow 1 ms / 4 ms: at p99 (the typical values)
         // w = 1000 + ceil((w + 10) / 1000) * 200: 1000 -> 1400 -> 1400 (the jitter of fast
         // lets two of its releases fall in the window), R_slow = 10 + 1400 = 1410 us < 4 ms.
-        let (tasks, missing) = tasks_from(&r, &measured(200, 1000).loops, Pick::P99);
+        let (tasks, missing) = tasks_from(
+            &r,
+            &crate::report::measured(&measured(200, 1000).loops),
+            Pick::P99,
+        );
         assert!(missing.is_empty());
         let a = analyse(&tasks, 99.0);
         assert!(a.schedulable, "{}", render(&a));
@@ -389,12 +395,20 @@ mod tests {
         let r_us = slow.response_ns.unwrap() as f64 / 1000.0;
         assert!((r_us - 1410.0).abs() < 5.0, "{r_us}");
         // fast 600 us and slow 2 ms: U = 0.6 + 0.5 > 1 on core 1: refused.
-        let (tasks, _) = tasks_from(&r, &measured(600, 2000).loops, Pick::P99);
+        let (tasks, _) = tasks_from(
+            &r,
+            &crate::report::measured(&measured(600, 2000).loops),
+            Pick::P99,
+        );
         let a = analyse(&tasks, 99.0);
         assert!(!a.schedulable);
         assert!(a.cores[0].utilisation > 1.0);
         // ... and at max (twice the typical cost) even the first set is refused.
-        let (tasks, _) = tasks_from(&r, &measured(400, 2000).loops, Pick::Max);
+        let (tasks, _) = tasks_from(
+            &r,
+            &crate::report::measured(&measured(400, 2000).loops),
+            Pick::Max,
+        );
         assert!(!analyse(&tasks, 100.0).schedulable);
     }
 
@@ -443,12 +457,23 @@ impl Pick {
     }
 }
 
-/// The loops of `resolved` as tasks, their execution times and jitter from a measured run's
-/// loop reports (matched by loop name, else by kind). Returns the tasks and the loops no
-/// measurement was found for.
+/// What a measured run says of one loop: its execution time and its release jitter (the
+/// lateness its executed releases saw: the corrected histogram also holds the lateness the
+/// loop's own overruns caused, which is not jitter).
+#[derive(Debug, Clone, Copy)]
+pub struct Measured<'a> {
+    pub name: &'a str,
+    pub kind: &'a str,
+    pub execution_ns: &'a Percentiles,
+    pub jitter_ns: &'a Percentiles,
+}
+
+/// The loops of `resolved` as tasks, their execution times and jitter from a measured run
+/// (matched by loop name, else by kind). Returns the tasks and the loops no measurement was
+/// found for.
 pub fn tasks_from(
     resolved: &crate::config::Resolved,
-    measured: &[crate::report::LoopReport],
+    measured: &[Measured],
     pick: Pick,
 ) -> (Vec<Task>, Vec<String>) {
     let mut tasks = vec![];
@@ -472,14 +497,8 @@ pub fn tasks_from(
             priority: resolved.priority_of(lp).unwrap_or(0),
             period_ns: lp.period_ns(),
             deadline_ns: lp.deadline_ns(),
-            exec_ns: pick.of(&m.execution_ns),
-            // Release jitter is what the executed releases saw: the corrected histogram also
-            // holds the lateness the loop's own overruns caused, which is not jitter.
-            jitter_ns: pick.of(if m.wakeup_lateness_executed_ns.count > 0 {
-                &m.wakeup_lateness_executed_ns
-            } else {
-                &m.wakeup_lateness_ns
-            }),
+            exec_ns: pick.of(m.execution_ns),
+            jitter_ns: pick.of(m.jitter_ns),
         });
     }
     (tasks, missing)

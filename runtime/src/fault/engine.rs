@@ -65,7 +65,7 @@ struct Active {
     /// (time, seq) of every event, up to the capacity reserved at start-up.
     events: Vec<(u64, u64)>,
     /// The same, in the port's ledger file (it survives a SIGKILL of this process).
-    mirror: Option<crate::ledger::Slot>,
+    mirror: Option<crate::fault::ledger::Slot>,
 }
 
 impl Active {
@@ -133,7 +133,7 @@ pub struct TopicFaults<T: Message> {
     /// A freeze fault is among the slots: the last sample sent is kept even while idle.
     has_freeze: bool,
     /// The ledger file the faults also book into (see `persist`).
-    mapping: Option<crate::ledger::Mapping>,
+    mapping: Option<crate::fault::ledger::Mapping>,
 }
 
 impl<T: Message> TopicFaults<T> {
@@ -269,7 +269,7 @@ impl<T: Message> TopicFaults<T> {
         };
         if let Some(m) = a.mirror {
             let mut name = [0u8; 24];
-            let n = crate::ledger::live_name(index - self.configured, &mut name);
+            let n = crate::fault::ledger::live_name(index - self.configured, &mut name);
             m.set_name(&name[..n], p.name());
         }
         if p.kind == FaultKind::Freeze && !self.has_freeze {
@@ -607,7 +607,7 @@ impl<T: Message> TopicFaults<T> {
     /// a SIGKILL of this process (`ledger::read` reads it back). Call at start-up.
     pub fn persist(&mut self, path: &std::path::Path, base_ns: u64) -> std::io::Result<()> {
         let caps: Vec<usize> = self.faults.iter().map(|a| a.events.capacity()).collect();
-        let m = crate::ledger::Mapping::create(
+        let m = crate::fault::ledger::Mapping::create(
             path,
             &self.topic,
             self.side,

@@ -33,11 +33,13 @@
 //! The module in parts: [`kind`] (the kinds, their wire values and detectors), [`config`]
 //! (the `[[fault]]` table and its validation), [`params`] (a topic fault compiled to plain
 //! data, as a live request carries it), [`engine`] (what a port does to its samples, with
-//! the ledger it keeps).
+//! the ledger it keeps), [`ledger`] (the ledger files that outlive a killed process, and the
+//! run's `ledger.csv`).
 
 pub mod config;
 pub mod engine;
 pub mod kind;
+pub mod ledger;
 pub mod params;
 
 pub use config::{FaultConfig, FaultFile};

@@ -31,7 +31,7 @@ pub(super) fn open_interval_log(
     lp: &LoopConfig,
     ports: &Ports,
     law: &mut dyn Loop,
-) -> Result<crate::intervals::IntervalLog, NodeError> {
+) -> Result<crate::stats::intervals::IntervalLog, NodeError> {
     let law_tags: Vec<String> = law
         .histograms()
         .iter()
@@ -51,7 +51,7 @@ pub(super) fn open_interval_log(
     let hlog_path = spec
         .run_dir
         .join(crate::run_dir::hlog_file(&lp.name, std::process::id()));
-    let intervals = crate::intervals::IntervalLog::create(
+    let intervals = crate::stats::intervals::IntervalLog::create(
         &hlog_path,
         &hlog_comment(&lp.name, &lp.kind, resolved.set.run.lockstep),
         &interval_tags,
@@ -202,7 +202,7 @@ pub(super) fn write_all(
     ex: &Executive,
     ports: &Ports,
     law: &dyn Loop,
-    log: (crate::intervals::IntervalLog, u64),
+    log: (crate::stats::intervals::IntervalLog, u64),
 ) -> Result<(), NodeError> {
     write_ledger(&spec.run_dir, summary, time_base(resolved, spec))?;
     ports.remove_ledger_files();
@@ -250,38 +250,6 @@ pub fn ledger_bin(loop_name: &str, pid: u32, k: usize) -> String {
     format!("{loop_name}.{pid}.{k}.ledger.bin")
 }
 
-/// Header of the ledger files.
-pub const LEDGER_HEADER: &str = "t_s,fault,kind,topic,side,port_of,seq";
-
-/// The rows of `ledger.csv` for the records of loop `loop_name`'s ports, with their times
-/// [s after `base_ns`]: one row per sample a fault acted on.
-pub fn ledger_rows(
-    loop_name: &str,
-    recs: &[crate::fault::FaultRecord],
-    base_ns: u64,
-) -> Vec<(f64, String)> {
-    let mut out = vec![];
-    for r in recs {
-        // The port that injected: the reader's on the receive side, else this loop's.
-        let who = if r.side == "receive" {
-            r.reader.as_str()
-        } else {
-            loop_name
-        };
-        for (t, seq) in &r.events {
-            let t_s = t.saturating_sub(base_ns) as f64 * 1e-9;
-            out.push((
-                t_s,
-                format!(
-                    "{t_s:.6},{},{},{},{},{who},{seq}",
-                    r.name, r.kind, r.topic, r.side
-                ),
-            ));
-        }
-    }
-    out
-}
-
 /// Writes every event of this instance's fault ledgers: one row per sample a fault acted on.
 pub(super) fn write_ledger(
     dir: &Path,
@@ -291,9 +259,9 @@ pub(super) fn write_ledger(
     if summary.faults.is_empty() {
         return Ok(());
     }
-    let mut out = String::from(LEDGER_HEADER);
+    let mut out = String::from(crate::fault::ledger::LEDGER_HEADER);
     out.push('\n');
-    for (_, row) in ledger_rows(&summary.name, &summary.faults, base_ns) {
+    for (_, row) in crate::fault::ledger::rows(&summary.name, &summary.faults, base_ns) {
         out.push_str(&row);
         out.push('\n');
     }
@@ -370,7 +338,7 @@ fn write_loop_files(
     ports: &Ports,
     extra: &[(&'static str, &hdrhistogram::Histogram<u64>)],
     spec: &NodeSpec,
-    (intervals, end_ns): (crate::intervals::IntervalLog, u64),
+    (intervals, end_ns): (crate::stats::intervals::IntervalLog, u64),
 ) -> Result<(), NodeError> {
     let st = &ex.stats;
     let borrowed: Vec<_> = ports.inputs.iter().map(|i| i.borrow()).collect();

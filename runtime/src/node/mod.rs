@@ -17,7 +17,7 @@ mod lockstep;
 mod slowed;
 
 pub use context::NodeContext;
-pub use files::{input_age_tag, ledger_bin, ledger_rows, LEDGER_HEADER};
+pub use files::{input_age_tag, ledger_bin};
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -66,7 +66,7 @@ pub trait Loop {
     /// Gives the law the per-second recorders of its `histograms()`, by name (called once,
     /// before the first release): a law that records each value into it as well gets its
     /// histograms in the interval log second by second, not only as a run total.
-    fn attach_intervals(&mut self, _rec: &dyn Fn(&str) -> Option<crate::intervals::Rec>) {}
+    fn attach_intervals(&mut self, _rec: &dyn Fn(&str) -> Option<crate::stats::intervals::Rec>) {}
     /// Called once after the last release, outside the release phase: write logs into the
     /// run directory.
     fn finish(&mut self, _run_dir: &Path) -> Result<(), NodeError> {
@@ -213,7 +213,7 @@ impl Process<'_> {
     fn releases(
         &mut self,
         law: &mut dyn Loop,
-        intervals: &mut crate::intervals::IntervalLog,
+        intervals: &mut crate::stats::intervals::IntervalLog,
         grant: RtGrant,
     ) -> (Executive, files::RunEnd, Result<Exit, NodeError>) {
         let schedule = schedule_of(self.lp, self.spec);

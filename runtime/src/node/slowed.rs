@@ -99,7 +99,7 @@ impl Loop for Slowed<'_> {
     fn histograms(&self) -> Vec<(&'static str, &hdrhistogram::Histogram<u64>)> {
         self.inner.histograms()
     }
-    fn attach_intervals(&mut self, rec: &dyn Fn(&str) -> Option<crate::intervals::Rec>) {
+    fn attach_intervals(&mut self, rec: &dyn Fn(&str) -> Option<crate::stats::intervals::Rec>) {
         self.inner.attach_intervals(rec)
     }
     fn finish(&mut self, run_dir: &Path) -> Result<(), NodeError> {

@@ -5,12 +5,13 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use super::faults::{fault_reports, leftover_ledgers, run_faults, Leftover};
+use super::faults::{fault_reports, run_faults};
+use super::ProcessEvent;
 use super::{LoopReport, Report, ReportError};
 use crate::config::{LoopConfig, Resolved};
+use crate::fault::ledger::{leftovers as leftover_ledgers, Leftover};
 use crate::node::input_age_tag;
 use crate::stats::{self, InputSummary, LoopSummary, Percentiles};
-use crate::supervisor::ProcessEvent;
 
 /// The summaries of every instance of each loop, with their interval log.
 type Instances = Vec<(LoopSummary, PathBuf)>;
@@ -145,7 +146,7 @@ fn header(
         machine,
         machine_warnings,
         name: resolved.set.run.name.clone(),
-        run_id: crate::supervisor::run_id_of(run_dir),
+        run_id: crate::run_dir::run_id_of(run_dir),
         duration_s: resolved.set.run.duration_s,
         interrupted,
         lockstep: resolved.set.run.lockstep,
@@ -387,7 +388,7 @@ fn verdict(
     report.faults = fault_reports(resolved, &faults, ledgers, &report.loops, events);
     if !report.lockstep {
         let pick = crate::sched::Pick::P99;
-        let (tasks, _) = crate::sched::tasks_from(resolved, &report.loops, pick);
+        let (tasks, _) = crate::sched::tasks_from(resolved, &super::measured(&report.loops), pick);
         report.schedulability = Some(crate::sched::analyse(&tasks, pick.percentile()));
     }
     if report.lockstep {

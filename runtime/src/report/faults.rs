@@ -5,14 +5,11 @@
 use std::collections::BTreeMap;
 use std::path::Path;
 
-use super::{FaultDetection, FaultReport, LoopReport, ReportError};
+use super::ProcessEvent;
+use super::{FaultDetection, FaultReport, LoopReport};
 use crate::config::Resolved;
 use crate::fault::{FaultConfig, FaultKind, FaultRecord};
 use crate::stats::{self, InputSummary};
-use crate::supervisor::ProcessEvent;
-
-/// The ledger a killed process left in its files: (loop, pid, records, time base [ns]).
-pub(super) type Leftover = (String, u32, Vec<FaultRecord>, u64);
 
 fn input_count(i: &InputSummary, detector: &str) -> u64 {
     match detector {
@@ -58,102 +55,6 @@ pub fn run_faults(run_dir: &Path, resolved: &Resolved) -> Vec<crate::fault::Faul
         }
     }
     faults
-}
-
-/// The ledger files (`ledger::Mapping`) of loop instances that did not end normally (no
-/// `ledger.csv` part of their own): (loop, pid, records, time base [ns]). Unreadable files
-/// are skipped.
-pub(super) fn leftover_ledgers(run_dir: &Path) -> Vec<Leftover> {
-    let mut out = vec![];
-    let Ok(entries) = std::fs::read_dir(run_dir) else {
-        return out;
-    };
-    for e in entries.flatten() {
-        let path = e.path();
-        let Some(stem) = path
-            .file_name()
-            .and_then(|f| f.to_str())
-            .and_then(|f| f.strip_suffix(".ledger.bin"))
-        else {
-            continue;
-        };
-        // <loop>.<pid>.<k>
-        let mut parts = stem.rsplitn(3, '.');
-        let (Some(_k), Some(pid), Some(name)) = (parts.next(), parts.next(), parts.next()) else {
-            continue;
-        };
-        let Ok(pid) = pid.parse::<u32>() else {
-            continue;
-        };
-        if run_dir
-            .join(crate::run_dir::ledger_file(name, pid))
-            .exists()
-        {
-            continue;
-        }
-        if let Ok((recs, base)) = crate::ledger::read(&path) {
-            out.push((name.to_string(), pid, recs, base));
-        }
-    }
-    out
-}
-
-/// Merges the loops' ledger files into the run's `ledger.csv`, in time order, with the
-/// ledgers killed processes left behind. Returns the number of events, or None when no
-/// fault acted.
-pub fn merge_ledgers(run_dir: &Path) -> Result<Option<usize>, ReportError> {
-    let mut rows: Vec<(f64, String)> = vec![];
-    let entries = std::fs::read_dir(run_dir).map_err(|e| ReportError::Bad {
-        path: run_dir.display().to_string(),
-        what: e.to_string(),
-    })?;
-    let mut any = false;
-    for e in entries.flatten() {
-        let path = e.path();
-        if !path
-            .file_name()
-            .and_then(|f| f.to_str())
-            .is_some_and(crate::run_dir::is_process_ledger)
-        {
-            continue;
-        }
-        any = true;
-        let text = std::fs::read_to_string(&path).map_err(|e| ReportError::Bad {
-            path: path.display().to_string(),
-            what: e.to_string(),
-        })?;
-        for line in text.lines().skip(1) {
-            let t = line
-                .split(',')
-                .next()
-                .and_then(|t| t.parse::<f64>().ok())
-                .unwrap_or(0.0);
-            rows.push((t, line.to_string()));
-        }
-    }
-    for (name, _, recs, base) in leftover_ledgers(run_dir) {
-        any = true;
-        rows.extend(crate::node::ledger_rows(&name, &recs, base));
-    }
-    if !any {
-        return Ok(None);
-    }
-    // By time, then by the row itself: rows of one instant from several ports come out in
-    // the same order whichever process wrote its file first (a lockstep run's ledger is
-    // then byte-identical from run to run).
-    rows.sort_by(|a, b| a.0.total_cmp(&b.0).then_with(|| a.1.cmp(&b.1)));
-    let mut out = String::from(crate::node::LEDGER_HEADER);
-    out.push('\n');
-    for (_, r) in &rows {
-        out.push_str(r);
-        out.push('\n');
-    }
-    let path = run_dir.join(crate::run_dir::LEDGER);
-    std::fs::write(&path, out).map_err(|e| ReportError::Bad {
-        path: path.display().to_string(),
-        what: e.to_string(),
-    })?;
-    Ok(Some(rows.len()))
 }
 
 /// The fault section: each configured fault with its ledger and what the readers saw.

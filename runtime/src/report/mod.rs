@@ -15,7 +15,7 @@ mod faults;
 pub mod render;
 
 pub use build::{build, recover};
-pub use faults::{merge_ledgers, run_faults, INJECTED_DIR};
+pub use faults::{run_faults, INJECTED_DIR};
 pub use render::{render_markdown, render_table};
 
 use serde::{Deserialize, Serialize};
@@ -24,7 +24,6 @@ use std::path::Path;
 
 use crate::rt::RtGrant;
 use crate::stats::{self, InputSummary, Percentiles, TrackingMetric};
-use crate::supervisor::ProcessEvent;
 
 /// What the readers of a faulty topic detected.
 #[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
@@ -146,6 +145,29 @@ pub struct LoopReport {
     pub instance_starts_s: Vec<f64>,
 }
 
+impl LoopReport {
+    /// What the schedulability analysis takes from this loop: execution time, and as
+    /// jitter the lateness of its executed releases (the corrected histogram also holds the
+    /// lateness its own overruns caused, which is not jitter).
+    pub fn measured(&self) -> crate::sched::Measured<'_> {
+        crate::sched::Measured {
+            name: &self.name,
+            kind: &self.kind,
+            execution_ns: &self.execution_ns,
+            jitter_ns: if self.wakeup_lateness_executed_ns.count > 0 {
+                &self.wakeup_lateness_executed_ns
+            } else {
+                &self.wakeup_lateness_ns
+            },
+        }
+    }
+}
+
+/// The measurements of `loops`, for `sched::tasks_from`.
+pub fn measured(loops: &[LoopReport]) -> Vec<crate::sched::Measured<'_>> {
+    loops.iter().map(LoopReport::measured).collect()
+}
+
 /// The report of a run.
 #[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
 pub struct Report {
@@ -183,7 +205,7 @@ pub struct Report {
     pub design_checks: Vec<String>,
     /// Phases chosen for `phase = "auto"` loops.
     #[serde(default)]
-    pub auto_phases: Vec<crate::phase::AutoPhase>,
+    pub auto_phases: Vec<AutoPhase>,
     /// Response-time analysis on this run's own execution times (realtime runs).
     #[serde(default)]
     pub schedulability: Option<crate::sched::Analysis>,
@@ -198,6 +220,46 @@ pub struct Report {
     pub machine_warnings: Vec<String>,
 }
 
+/// What happened to a child process.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize, PartialEq)]
+pub struct ProcessEvent {
+    pub loop_name: String,
+    pub pid: u32,
+    /// Seconds after the epoch.
+    pub t_s: f64,
+    pub what: String,
+    /// True when the process ended abnormally (signal, non-zero exit) before the end.
+    pub failure: bool,
+    /// A process that died without writing its files: its counts from its last stats
+    /// snapshot (at most 100 ms old); its histograms are lost.
+    #[serde(default)]
+    pub lost: Option<LostInstance>,
+}
+
+/// What the last stats snapshot of a dead process said.
+#[derive(Debug, Clone, Copy, serde::Serialize, serde::Deserialize, PartialEq, Default)]
+pub struct LostInstance {
+    pub releases: u64,
+    pub skipped: u64,
+    pub deadline_misses: u64,
+    /// Input faults its inputs had detected, by `stats::Detect` index.
+    #[serde(default)]
+    pub input_faults: [u64; 8],
+    /// Samples its fault injectors had acted on (its ledger is lost with it).
+    #[serde(default)]
+    pub faults_injected: u64,
+}
+
+/// One phase the supervisor chose for a `phase = "auto"` loop (see `phase::choose`).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct AutoPhase {
+    pub loop_name: String,
+    pub producer: String,
+    pub producer_phase_us: u64,
+    pub producer_response_p99_us: u64,
+    pub phase_us: u64,
+}
+
 /// Error building the report.
 #[derive(Debug, thiserror::Error)]
 pub enum ReportError {
@@ -209,7 +271,10 @@ pub enum ReportError {
 
 /// Writes report.json and report.md into `run_dir` (and the merged `ledger.csv`).
 pub fn write(run_dir: &Path, r: &Report) -> Result<(), ReportError> {
-    merge_ledgers(run_dir)?;
+    crate::fault::ledger::merge(run_dir).map_err(|e| ReportError::Bad {
+        path: run_dir.display().to_string(),
+        what: e.to_string(),
+    })?;
     let bad = |what: String| ReportError::Bad {
         path: run_dir.display().to_string(),
         what,

@@ -54,35 +54,8 @@ pub enum SupervisorError {
     Report(String),
 }
 
-/// What happened to a child process.
-#[derive(Debug, Clone, serde::Serialize, serde::Deserialize, PartialEq)]
-pub struct ProcessEvent {
-    pub loop_name: String,
-    pub pid: u32,
-    /// Seconds after the epoch.
-    pub t_s: f64,
-    pub what: String,
-    /// True when the process ended abnormally (signal, non-zero exit) before the end.
-    pub failure: bool,
-    /// A process that died without writing its files: its counts from its last stats
-    /// snapshot (at most 100 ms old); its histograms are lost.
-    #[serde(default)]
-    pub lost: Option<LostInstance>,
-}
-
-/// What the last stats snapshot of a dead process said.
-#[derive(Debug, Clone, Copy, serde::Serialize, serde::Deserialize, PartialEq, Default)]
-pub struct LostInstance {
-    pub releases: u64,
-    pub skipped: u64,
-    pub deadline_misses: u64,
-    /// Input faults its inputs had detected, by `stats::Detect` index.
-    #[serde(default)]
-    pub input_faults: [u64; 8],
-    /// Samples its fault injectors had acted on (its ledger is lost with it).
-    #[serde(default)]
-    pub faults_injected: u64,
-}
+pub use crate::report::{LostInstance, ProcessEvent};
+pub use crate::run_dir::run_id_of;
 
 /// A new run directory under `root`: `<UTC timestamp>-p<pid>`, suffixed if it exists. Its
 /// name is the run id in every iceoryx2 service name, so it must be unique on the machine:
@@ -134,14 +107,6 @@ fn utc_stamp() -> String {
         tm.tm_min,
         tm.tm_sec
     )
-}
-
-/// The run id of a run directory: its name.
-pub fn run_id_of(run_dir: &Path) -> String {
-    run_dir
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_else(|| "run".into())
 }
 
 /// Length of the warm-up run that measures response times for `phase = "auto"` [s].

@@ -6,6 +6,8 @@
 //! loop writes `<loop>.hlog` (HdrHistogram interval log, V2 + deflate, one interval per metric
 //! covering the whole run, the metric name as the tag) and `<loop>.json` (the summary below).
 
+pub mod intervals;
+
 use base64::Engine;
 use hdrhistogram::serialization::interval_log::{
     IntervalLogIterator, IntervalLogWriterBuilder, LogEntry, Tag,
@@ -52,7 +54,7 @@ pub struct LoopStats {
     pub deadline_misses: u64,
     /// The per-second intervals of the five histograms above, in their order (see
     /// `intervals`); None when the loop keeps run totals only.
-    pub intervals: Option<[crate::intervals::Rec; 5]>,
+    pub intervals: Option<[crate::stats::intervals::Rec; 5]>,
 }
 
 /// Tags of `LoopStats`' histograms in a loop's interval log, in the order of
@@ -138,7 +140,7 @@ pub struct InputStats {
     /// Faults on this input's topic whose first detection is timed from their window.
     pub watches: Vec<Watch>,
     /// The per-second intervals of `age` (see `intervals`).
-    pub age_interval: Option<crate::intervals::Rec>,
+    pub age_interval: Option<crate::stats::intervals::Rec>,
 }
 
 /// The first detection of one fault's kind at or after its window opened.

@@ -262,6 +262,125 @@ pub fn read(path: &Path) -> io::Result<(Vec<FaultRecord>, u64)> {
     Ok((out, base_ns))
 }
 
+/// The ledger a killed process left in its files: (loop, pid, records, time base [ns]).
+pub type Leftover = (String, u32, Vec<FaultRecord>, u64);
+
+/// Header of the ledger files.
+pub const LEDGER_HEADER: &str = "t_s,fault,kind,topic,side,port_of,seq";
+
+/// The rows of `ledger.csv` for the records of loop `loop_name`'s ports, with their times
+/// [s after `base_ns`]: one row per sample a fault acted on.
+pub fn rows(loop_name: &str, recs: &[FaultRecord], base_ns: u64) -> Vec<(f64, String)> {
+    let mut out = vec![];
+    for r in recs {
+        // The port that injected: the reader's on the receive side, else this loop's.
+        let who = if r.side == "receive" {
+            r.reader.as_str()
+        } else {
+            loop_name
+        };
+        for (t, seq) in &r.events {
+            let t_s = t.saturating_sub(base_ns) as f64 * 1e-9;
+            out.push((
+                t_s,
+                format!(
+                    "{t_s:.6},{},{},{},{},{who},{seq}",
+                    r.name, r.kind, r.topic, r.side
+                ),
+            ));
+        }
+    }
+    out
+}
+
+/// The ledger files (`ledger::Mapping`) of loop instances that did not end normally (no
+/// `ledger.csv` part of their own): (loop, pid, records, time base [ns]). Unreadable files
+/// are skipped.
+pub fn leftovers(run_dir: &Path) -> Vec<Leftover> {
+    let mut out = vec![];
+    let Ok(entries) = std::fs::read_dir(run_dir) else {
+        return out;
+    };
+    for e in entries.flatten() {
+        let path = e.path();
+        let Some(stem) = path
+            .file_name()
+            .and_then(|f| f.to_str())
+            .and_then(|f| f.strip_suffix(".ledger.bin"))
+        else {
+            continue;
+        };
+        // <loop>.<pid>.<k>
+        let mut parts = stem.rsplitn(3, '.');
+        let (Some(_k), Some(pid), Some(name)) = (parts.next(), parts.next(), parts.next()) else {
+            continue;
+        };
+        let Ok(pid) = pid.parse::<u32>() else {
+            continue;
+        };
+        if run_dir
+            .join(crate::run_dir::ledger_file(name, pid))
+            .exists()
+        {
+            continue;
+        }
+        if let Ok((recs, base)) = read(&path) {
+            out.push((name.to_string(), pid, recs, base));
+        }
+    }
+    out
+}
+
+/// Merges the loops' ledger files into the run's `ledger.csv`, in time order, with the
+/// ledgers killed processes left behind. Returns the number of events, or None when no
+/// fault acted.
+pub fn merge(run_dir: &Path) -> io::Result<Option<usize>> {
+    let mut rows: Vec<(f64, String)> = vec![];
+    let at = |p: &Path, e: io::Error| io::Error::new(e.kind(), format!("{}: {e}", p.display()));
+    let entries = std::fs::read_dir(run_dir).map_err(|e| at(run_dir, e))?;
+    let mut any = false;
+    for e in entries.flatten() {
+        let path = e.path();
+        if !path
+            .file_name()
+            .and_then(|f| f.to_str())
+            .is_some_and(crate::run_dir::is_process_ledger)
+        {
+            continue;
+        }
+        any = true;
+        let text = std::fs::read_to_string(&path).map_err(|e| at(&path, e))?;
+        for line in text.lines().skip(1) {
+            let t = line
+                .split(',')
+                .next()
+                .and_then(|t| t.parse::<f64>().ok())
+                .unwrap_or(0.0);
+            rows.push((t, line.to_string()));
+        }
+    }
+    for (name, _, recs, base) in leftovers(run_dir) {
+        any = true;
+        rows.extend(self::rows(&name, &recs, base));
+    }
+    if !any {
+        return Ok(None);
+    }
+    // By time, then by the row itself: rows of one instant from several ports come out in
+    // the same order whichever process wrote its file first (a lockstep run's ledger is
+    // then byte-identical from run to run).
+    rows.sort_by(|a, b| a.0.total_cmp(&b.0).then_with(|| a.1.cmp(&b.1)));
+    let mut out = String::from(LEDGER_HEADER);
+    out.push('\n');
+    for (_, r) in &rows {
+        out.push_str(r);
+        out.push('\n');
+    }
+    let path = run_dir.join(crate::run_dir::LEDGER);
+    std::fs::write(&path, out).map_err(|e| at(&path, e))?;
+    Ok(Some(rows.len()))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
