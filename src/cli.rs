@@ -313,6 +313,9 @@ fn sim(
     }
     bus::cleanup_dead_nodes();
     let mut rep = report::build(&run_dir, resolved, &events, false, epoch_ns)?;
+    if let Some(measure) = registry::installed().outcomes() {
+        measure(&run_dir, resolved, &mut rep);
+    }
     rep.design_checks = design_checks;
     add_plots(&run_dir, resolved, &mut rep)?;
     Ok(rep)
@@ -353,7 +356,6 @@ fn add_plots(
             rep.files.push(f.to_string());
         }
     }
-    plots::fault_outcomes(run_dir, resolved, rep);
     match plots::write_all(run_dir, resolved) {
         Ok(files) => rep.files.extend(
             files
@@ -441,6 +443,7 @@ fn real_main() -> Result<()> {
                 config_text: toml::to_string(&resolved.set)
                     .context("cannot serialise the resolved config")?,
                 verbose: !json,
+                outcomes: registry::installed().outcomes(),
             };
             if !resolved.set.run.lockstep {
                 // The check on the last measured run of this set, before running it again.
@@ -545,6 +548,7 @@ fn real_main() -> Result<()> {
                         runs_root: runs_dir.join("calibration"),
                         config_text: toml::to_string(&cal.set)?,
                         verbose: true,
+                        outcomes: registry::installed().outcomes(),
                     };
                     Some(supervisor::run(&cal, &opts)?.0)
                 }
@@ -647,8 +651,12 @@ fn real_main() -> Result<()> {
                     .join(flightloop_runtime::run_dir::REPORT_JSON)
                     .exists()
             {
-                let (mut rep, resolved) =
-                    report::recover(&run_dir, &registry::infos(), rt::cpu_count())?;
+                let (mut rep, resolved) = report::recover(
+                    &run_dir,
+                    &registry::infos(),
+                    rt::cpu_count(),
+                    registry::installed().outcomes(),
+                )?;
                 // A killed supervisor leaves its own iceoryx2 node behind.
                 let (cleaned, _) = bus::cleanup_dead_nodes();
                 if cleaned > 0 {

@@ -8,12 +8,14 @@
 
 use flightloop_runtime::config::KindInfo;
 use flightloop_runtime::node::Builder;
+use flightloop_runtime::report::Outcomes;
 use std::sync::OnceLock;
 
 /// A set of loop kinds, each with its declaration (ports, parameters) and builder.
 #[derive(Clone)]
 pub struct Registry {
     kinds: Vec<(KindInfo, Builder)>,
+    outcomes: Option<Outcomes>,
 }
 
 impl Registry {
@@ -23,7 +25,23 @@ impl Registry {
         let mut k = flightloop_runtime::synthetic::kinds();
         k.extend(flightloop_plant::node::kinds());
         k.extend(flightloop_stack::kinds());
-        Self { kinds: k }
+        Self {
+            kinds: k,
+            outcomes: Some(flightloop_stack::outcome::fault_outcomes),
+        }
+    }
+
+    /// Replaces the hook that measures each fault's outcome in a run's report (the built-in
+    /// one: the flight stack's path error, altitude, tilt and recovery); None leaves the
+    /// transport's view alone.
+    pub fn with_outcomes(mut self, outcomes: Option<Outcomes>) -> Self {
+        self.outcomes = outcomes;
+        self
+    }
+
+    /// The hook that measures each fault's outcome.
+    pub fn outcomes(&self) -> Option<Outcomes> {
+        self.outcomes
     }
 
     /// Adds `kinds` after those already here. A kind whose name is taken would be

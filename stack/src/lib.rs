@@ -4,9 +4,11 @@
 //!
 //! Modules: `quad` (the quadrotor: position, velocity, attitude, the estimator, the state
 //! probe), `fixedwing` (the fixed-wing: L1 guidance and path manager, autopilot, attitude,
-//! LQR-servo, LQG, H-infinity), `record` (the state / setpoint log and its plots' data).
+//! LQR-servo, LQG, H-infinity), `record` (the state / setpoint log and its plots' data),
+//! `outcome` (what a fault did to the flight, for the report).
 
 pub mod fixedwing;
+pub mod outcome;
 pub mod quad;
 pub mod record;
 

@@ -434,6 +434,7 @@ pub fn recover(
     run_dir: &Path,
     kinds: &[crate::config::KindInfo],
     cores: usize,
+    outcomes: Option<super::Outcomes>,
 ) -> Result<(Report, Resolved), ReportError> {
     let bad = |f: &str, what: String| ReportError::Bad {
         path: run_dir.join(f).display().to_string(),
@@ -457,6 +458,9 @@ pub fn recover(
         .as_u64()
         .ok_or_else(|| bad("epoch.json", "no epoch_ns".into()))?;
     let mut r = build(run_dir, &resolved, &[], true, epoch_ns)?;
+    if let Some(measure) = outcomes {
+        measure(run_dir, &resolved, &mut r);
+    }
     r.recovered = true;
     r.deadlines_met = false;
     r.warnings.push(

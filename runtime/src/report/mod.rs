@@ -58,9 +58,9 @@ pub struct FaultReport {
 }
 
 /// How the system under test fared during and after a fault: named measures, filled after
-/// the run by what knows the mission (the flight stack measures path error, altitude, tilt
-/// and recovery; see the flightloop crate's `plots::fault_outcomes`). The runtime stores and
-/// renders them without knowing what they mean.
+/// the run by what knows the mission (an [`Outcomes`] hook: the flight stack's
+/// `outcome::fault_outcomes` measures path error, altitude, tilt and recovery). The runtime
+/// stores and renders them without knowing what they mean.
 #[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
 pub struct FaultOutcome {
     pub measures: Vec<Measure>,
@@ -105,6 +105,12 @@ impl FaultOutcome {
             .join(", ")
     }
 }
+
+/// A hook that measures what each fault did in the run's own terms (a flight stack: path
+/// error, altitude, tilt) and fills [`FaultReport::outcome`]. The runtime calls it once the
+/// loops have ended and the report is built, before the report is written, knowing nothing
+/// of what it measures (`supervisor::RunOptions::outcomes`, [`recover`]).
+pub type Outcomes = fn(&Path, &crate::config::Resolved, &mut Report);
 
 /// One loop in the report.
 #[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]

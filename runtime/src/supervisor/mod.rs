@@ -34,6 +34,10 @@ pub struct RunOptions {
     pub config_text: String,
     /// Print progress lines.
     pub verbose: bool,
+    /// Measures each fault's outcome in the loop set's own terms before the report is
+    /// written (the flight stack's path error, altitude and tilt); None: the report has the
+    /// transport's view alone.
+    pub outcomes: Option<report::Outcomes>,
 }
 
 /// Errors of the supervisor.

@@ -526,7 +526,7 @@ impl Supervision<'_> {
         }
         // Killed children leave their iceoryx2 resources behind.
         bus::cleanup_dead_nodes();
-        let report = report::build(
+        let mut report = report::build(
             &self.run_dir,
             self.resolved,
             &self.events,
@@ -534,6 +534,9 @@ impl Supervision<'_> {
             self.epoch_ns,
         )
         .map_err(|e| SupervisorError::Report(e.to_string()))?;
+        if let Some(measure) = self.opts.outcomes {
+            measure(&self.run_dir, self.resolved, &mut report);
+        }
         report::write(&self.run_dir, &report)
             .map_err(|e| SupervisorError::Report(e.to_string()))?;
         Ok((self.run_dir, report))
