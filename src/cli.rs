@@ -157,7 +157,7 @@ enum Cmd {
     /// Benchmarks: ipc, wakeup.
     Bench {
         #[command(subcommand)]
-        which: flightloop_bench::BenchCmd,
+        which: crate::bench::BenchCmd,
     },
     /// Inject a fault into a run in progress, live: an armed fault of its config
     /// (--fault NAME), or a topic fault described with --topic, --kind and its options.
@@ -183,7 +183,7 @@ enum Cmd {
     #[command(hide = true)]
     BenchPeer {
         #[command(subcommand)]
-        which: flightloop_bench::PeerCmd,
+        which: crate::bench::PeerCmd,
     },
 }
 
@@ -709,8 +709,8 @@ fn real_main() -> Result<()> {
         Cmd::Linearize(a) => plant_cli::linearize_cmd(a)?,
         Cmd::Modes { a, json } => plant_cli::modes_cmd(&a, json)?,
         Cmd::Design { which, input, json } => design_cli::run(which, &input, json)?,
-        Cmd::Bench { which } => flightloop_bench::run(which)?,
-        Cmd::BenchPeer { which } => flightloop_bench::peer(which)?,
+        Cmd::Bench { which } => crate::bench::run(which)?,
+        Cmd::BenchPeer { which } => crate::bench::peer(which)?,
         Cmd::Inject(args) => inject::inject(&args)?,
         Cmd::Probe { run } => probe::probe(&run)?,
         Cmd::Hog {

@@ -21,7 +21,7 @@ use serde::Serialize;
 use std::path::Path;
 use std::process::Command;
 
-use crate::{machine, Machine};
+use crate::bench::{machine, Machine};
 
 #[derive(Debug, Clone, Serialize)]
 struct Detect {
@@ -59,7 +59,7 @@ struct FaultsResult {
     inject_ms: Vec<f64>,
     inject_p50_ms: f64,
     inject_max_ms: f64,
-    series: Vec<crate::Series>,
+    series: Vec<crate::bench::Series>,
     goal: &'static str,
 }
 

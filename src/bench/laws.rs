@@ -6,12 +6,12 @@ use anyhow::{bail, Context, Result};
 use serde::Serialize;
 use std::path::Path;
 
-use crate::machine;
+use crate::bench::machine;
 
 #[derive(Serialize)]
 struct LawsResult {
     bench: &'static str,
-    machine: crate::Machine,
+    machine: crate::bench::Machine,
     series: Vec<serde_json::Value>,
 }
 
