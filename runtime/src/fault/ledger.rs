@@ -1,5 +1,8 @@
-//! A fault ledger that outlives its process: the events of one port's faults in a
-//! file-backed shared mapping in the run directory (`<loop>.<pid>.<k>.ledger.bin`).
+//! The fault ledger: what each fault did ([`FaultRecord`]), the file-backed mapping that
+//! outlives its process, the rows of the run's `ledger.csv` and their merge.
+//!
+//! The events of one port's faults go to a file-backed shared mapping in the run directory
+//! (`<loop>.<pid>.<k>.ledger.bin`).
 //!
 //! A fault injector books every sample it acts on with plain stores into the mapping, so a
 //! process killed by SIGKILL leaves its ledger behind in the page cache; the report reads the
@@ -13,7 +16,9 @@
 use std::io;
 use std::path::Path;
 
-use crate::fault::FaultRecord;
+use serde::{Deserialize, Serialize};
+
+use super::FaultKind;
 
 const MAGIC: &[u8; 8] = b"FLLEDG01";
 const TOPIC: usize = 128;
@@ -24,6 +29,39 @@ const KIND: usize = 16;
 const HEAD: usize = 8 + 8 + 8 + TOPIC + SIDE + READER;
 const STR_AT: usize = 24;
 const META: usize = NAME + KIND + 5 * 8;
+
+/// Most sequence numbers a ledger record in a loop's summary lists (the count is always
+/// exact; every event goes to the run's `ledger.csv`).
+pub const LEDGER_SEQS: usize = 32;
+
+/// The ledger of one fault at one port.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq, Default)]
+pub struct FaultRecord {
+    pub name: String,
+    pub kind: FaultKind,
+    pub topic: String,
+    /// "publish", or "receive" (then `reader` is the loop whose input it faulted).
+    #[serde(default)]
+    pub side: String,
+    #[serde(default, skip_serializing_if = "String::is_empty")]
+    pub reader: String,
+    /// Samples the fault acted on.
+    pub injected: u64,
+    /// When it first / last acted [ns, the run's time base].
+    pub first_ns: u64,
+    pub last_ns: u64,
+    /// The first sequence numbers it acted on.
+    pub seqs: Vec<u64>,
+    /// Delayed samples sent undelayed because the hold buffer was full.
+    #[serde(default)]
+    pub overflow: u64,
+    /// Events beyond the ledger's preallocated capacity (counted, not listed).
+    #[serde(default)]
+    pub unlisted: u64,
+    /// Every event (time [ns, the run's time base], seq), for the run's ledger.csv.
+    #[serde(skip)]
+    pub events: Vec<(u64, u64)>,
+}
 
 /// Where one fault books its events in a mapping.
 #[derive(Debug, Clone, Copy)]
@@ -239,7 +277,7 @@ pub fn read(path: &Path) -> io::Result<(Vec<FaultRecord>, u64)> {
         if name.is_empty() {
             continue;
         }
-        let kind: crate::fault::FaultKind = kind.parse().map_err(|_| bad())?;
+        let kind: FaultKind = kind.parse().map_err(|_| bad())?;
         out.push(FaultRecord {
             name,
             kind,
@@ -249,11 +287,7 @@ pub fn read(path: &Path) -> io::Result<(Vec<FaultRecord>, u64)> {
             injected,
             first_ns,
             last_ns,
-            seqs: events
-                .iter()
-                .take(crate::fault::LEDGER_SEQS)
-                .map(|e| e.1)
-                .collect(),
+            seqs: events.iter().take(LEDGER_SEQS).map(|e| e.1).collect(),
             overflow: 0,
             unlisted: injected - listed as u64,
             events,

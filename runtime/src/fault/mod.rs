@@ -45,9 +45,8 @@ pub mod params;
 pub use config::{FaultConfig, FaultFile};
 pub use engine::{live_label, Rng, Side, TopicFaults};
 pub use kind::FaultKind;
+pub use ledger::{FaultRecord, LEDGER_SEQS};
 pub use params::FaultParams;
-
-use serde::{Deserialize, Serialize};
 
 /// Distributions of a delay's jitter (`FaultParams::jitter_dist` is the index, on the wire
 /// too: append, never reorder).
@@ -68,39 +67,6 @@ pub const MAX_LEDGER: usize = 1 << 17;
 /// How many samples a delay fault can hold
 /// (on the receive side the reader's inbox is sized from it).
 pub const HOLD: usize = 256;
-
-/// Most sequence numbers a ledger record in a loop's summary lists (the count is always
-/// exact; every event goes to the run's `ledger.csv`).
-pub const LEDGER_SEQS: usize = 32;
-
-/// The ledger of one fault at one port.
-#[derive(Debug, Clone, Serialize, Deserialize, PartialEq, Default)]
-pub struct FaultRecord {
-    pub name: String,
-    pub kind: FaultKind,
-    pub topic: String,
-    /// "publish", or "receive" (then `reader` is the loop whose input it faulted).
-    #[serde(default)]
-    pub side: String,
-    #[serde(default, skip_serializing_if = "String::is_empty")]
-    pub reader: String,
-    /// Samples the fault acted on.
-    pub injected: u64,
-    /// When it first / last acted [ns, the run's time base].
-    pub first_ns: u64,
-    pub last_ns: u64,
-    /// The first sequence numbers it acted on.
-    pub seqs: Vec<u64>,
-    /// Delayed samples sent undelayed because the hold buffer was full.
-    #[serde(default)]
-    pub overflow: u64,
-    /// Events beyond the ledger's preallocated capacity (counted, not listed).
-    #[serde(default)]
-    pub unlisted: u64,
-    /// Every event (time [ns, the run's time base], seq), for the run's ledger.csv.
-    #[serde(skip)]
-    pub events: Vec<(u64, u64)>,
-}
 
 #[cfg(test)]
 mod tests;
