@@ -23,8 +23,11 @@ thread_local! {
     static SIM_NS: Cell<u64> = const { Cell::new(0) };
 }
 
-/// Topic of the master's ticks (and its final stop).
-pub const TICK_TOPIC: &str = "lockstep/tick";
+/// Topic of the master's ticks (and its final stop) for the loops with `divisor` = base
+/// rate / loop rate: each loop gets the ticks it is due on, and only those.
+pub fn tick_topic(divisor: u64) -> String {
+    format!("lockstep/tick/{divisor}")
+}
 /// Topic of the loops' acknowledgements.
 pub const ACK_TOPIC: &str = "lockstep/ack";
 

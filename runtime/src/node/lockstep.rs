@@ -1,6 +1,10 @@
 //! The lockstep protocol of simulated time: the master (the plant, or the fastest loop)
 //! publishes tick k, every loop due on it steps once and acknowledges, then the master steps
 //! over [k, k+1). Trajectories are then deterministic and as fast as the machine allows.
+//!
+//! Ticks go out on one topic per follower rate (`lockstep::tick_topic(divisor)`): a loop is
+//! sent, and woken for, only the ticks it is due on. A 50 Hz loop of a 1 kHz set wakes 50
+//! times per simulated second, not 1000 times to discard 950 ticks.
 
 use super::{Loop, NodeError};
 use crate::bus::{Bus, Qos};
@@ -18,7 +22,8 @@ pub(super) struct LockstepPorts {
     divisor: u64,
     base_period_ns: u64,
     total_ticks: u64,
-    tick_pub: Option<Publisher<Control>>,
+    /// Master: one tick publisher per follower divisor.
+    tick_pubs: Vec<(u64, Publisher<Control>)>,
     tick_sub: Option<Subscriber<Control>>,
     ack_pub: Option<Publisher<Control>>,
     ack_sub: Option<Subscriber<Control>>,
@@ -47,23 +52,29 @@ impl LockstepPorts {
             .iter()
             .filter(|l| l.name != master_name)
             .collect();
+        let divisor_of = |l: &LoopConfig| base / l.rate_hz.max(1) as u64;
+        let divisor = divisor_of(lp);
+        let mut divisors: Vec<u64> = others.iter().map(|l| divisor_of(l)).collect();
+        divisors.sort_unstable();
+        divisors.dedup();
+        let tick_topic = crate::lockstep::tick_topic(divisor);
         Ok(Self {
             master,
-            divisor: base / lp.rate_hz.max(1) as u64,
+            divisor,
             base_period_ns: crate::clock::NS_PER_S / base,
             total_ticks: (r.set.run.duration_s * base as f64).round() as u64,
-            tick_pub: if master {
-                Some(bus.publisher(crate::lockstep::TICK_TOPIC, tick_q)?)
+            tick_pubs: if master {
+                divisors
+                    .iter()
+                    .map(|&d| Ok((d, bus.publisher(&crate::lockstep::tick_topic(d), tick_q)?)))
+                    .collect::<Result<_, NodeError>>()?
             } else {
-                None
+                vec![]
             },
             tick_sub: if master {
                 None
             } else {
-                Some(
-                    bus.subscriber(crate::lockstep::TICK_TOPIC, tick_q, u64::MAX)?
-                        .ungated(),
-                )
+                Some(bus.subscriber(&tick_topic, tick_q, u64::MAX)?.ungated())
             },
             ack_pub: if master {
                 None
@@ -81,7 +92,7 @@ impl LockstepPorts {
             listener: bus.listener(if master {
                 crate::lockstep::ACK_TOPIC
             } else {
-                crate::lockstep::TICK_TOPIC
+                &tick_topic
             })?,
             followers: others
                 .iter()
@@ -100,14 +111,11 @@ impl LockstepPorts {
     }
 
     pub(super) fn connect(&self) {
-        for c in [
-            self.tick_pub.as_ref().map(|p| p.connector()),
-            self.ack_pub.as_ref().map(|p| p.connector()),
-        ]
-        .into_iter()
-        .flatten()
-        {
-            c.connect();
+        for (_, p) in &self.tick_pubs {
+            p.connector().connect();
+        }
+        if let Some(p) = &self.ack_pub {
+            p.connector().connect();
         }
         for c in [
             self.tick_sub.as_ref().map(|p| p.connector()),
@@ -160,7 +168,7 @@ fn lead(
     let dt = ls.base_period_ns;
     for k in 0..ls.total_ticks {
         crate::lockstep::set_time(k, k * dt);
-        ls.tick_pub().publish(Control::default())?;
+        ls.send_tick(k, Control::default())?;
         if let Some(exit) = ls.wait_acks(k)? {
             return Ok(exit);
         }
@@ -181,7 +189,9 @@ fn lead(
         ..Default::default()
     };
     stop.header.tick = ls.total_ticks;
-    ls.tick_pub().publish(stop)?;
+    for (_, p) in ls.tick_pubs.iter_mut() {
+        p.publish(stop)?;
+    }
     Ok(Exit::End)
 }
 
@@ -234,10 +244,14 @@ fn follow(
 }
 
 impl LockstepPorts {
-    fn tick_pub(&mut self) -> &mut Publisher<Control> {
-        self.tick_pub
-            .as_mut()
-            .expect("master has the tick publisher")
+    /// Master: sends tick `k` to the followers due on it (none are on some ticks).
+    fn send_tick(&mut self, k: u64, c: Control) -> Result<(), NodeError> {
+        for (d, p) in self.tick_pubs.iter_mut() {
+            if k.is_multiple_of(*d) {
+                p.publish(c)?;
+            }
+        }
+        Ok(())
     }
 
     fn ack_pub(&mut self) -> &mut Publisher<Control> {
@@ -277,7 +291,7 @@ impl LockstepPorts {
             if now_ns() - resent > LOCKSTEP_RESEND_NS {
                 resent = now_ns();
                 self.resends += 1;
-                self.tick_pub().publish(Control::default())?;
+                self.send_tick(k, Control::default())?;
             }
             if now_ns() - t0 > LOCKSTEP_TIMEOUT_NS {
                 return Err(NodeError::Setup {
