@@ -15,6 +15,29 @@ use std::path::{Path, PathBuf};
 /// Draws every plot the run's files allow into `run_dir`; returns the files written.
 pub fn write_all(run_dir: &Path, resolved: &Resolved) -> Result<Vec<PathBuf>, String> {
     register_font()?;
+    // Three groups from different files, drawn at once: after the flight itself, drawing is
+    // the longest part of a lockstep run.
+    let panicked = |_| "a plot panicked".to_string();
+    let (logged, latency, timeline) = std::thread::scope(|s| {
+        let logged = s.spawn(|| log_plots(run_dir, resolved));
+        let latency = s.spawn(|| {
+            let p = run_dir.join("plot_latency.png");
+            latency_plot(run_dir, resolved, &p).map(|drawn| drawn.then_some(p))
+        });
+        let timeline = s.spawn(|| {
+            let p = run_dir.join("plot_timeline.png");
+            timeline_plot(run_dir, resolved, &p).map(|drawn| drawn.then_some(p))
+        });
+        (logged.join(), latency.join(), timeline.join())
+    });
+    let mut written = logged.map_err(panicked)??;
+    written.extend(latency.map_err(panicked)??);
+    written.extend(timeline.map_err(panicked)??);
+    Ok(written)
+}
+
+/// The plots of the run's log: top view, altitude (and airspeed), attitude, tracking error.
+fn log_plots(run_dir: &Path, resolved: &Resolved) -> Result<Vec<PathBuf>, String> {
     let mut written = vec![];
     let mission = Mission::of(resolved);
     if let Some(log) = Log::read(&run_dir.join(flightloop_runtime::run_dir::LOG)) {
@@ -139,14 +162,6 @@ pub fn write_all(run_dir: &Path, resolved: &Resolved) -> Result<Vec<PathBuf>, St
             )?;
             written.push(p.clone());
         }
-    }
-    let p = run_dir.join("plot_latency.png");
-    if latency_plot(run_dir, resolved, &p)? {
-        written.push(p.clone());
-    }
-    let p = run_dir.join("plot_timeline.png");
-    if timeline_plot(run_dir, resolved, &p)? {
-        written.push(p.clone());
     }
     Ok(written)
 }
