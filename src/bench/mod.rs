@@ -16,6 +16,7 @@ pub mod e2e;
 pub mod faults;
 pub mod ipc;
 pub mod laws;
+pub mod lockstep;
 pub mod scale;
 pub mod wakeup;
 
@@ -82,6 +83,18 @@ pub enum BenchCmd {
         #[arg(long, default_value_t = 10)]
         work_us: u64,
         #[arg(long, default_value = "bench-scale.json")]
+        out: PathBuf,
+    },
+    /// Simulated time per wall second in lockstep against the number of loops, and the
+    /// reference missions' wall time.
+    Lockstep {
+        /// Simulated seconds per synthetic set.
+        #[arg(long, default_value_t = 20.0)]
+        seconds: f64,
+        /// Interleaved repeats of every set.
+        #[arg(long, default_value_t = 3)]
+        repeats: usize,
+        #[arg(long, default_value = "bench-lockstep.json")]
         out: PathBuf,
     },
     /// Fault detection latency per kind, restart time after SIGKILL, checksum cost.
@@ -169,6 +182,11 @@ pub fn run(cmd: BenchCmd) -> anyhow::Result<()> {
             work_us,
             out,
         } => scale::run(seconds, work_us, &out),
+        BenchCmd::Lockstep {
+            seconds,
+            repeats,
+            out,
+        } => lockstep::run(seconds, repeats, &out),
         BenchCmd::Faults {
             repeats,
             kills,
@@ -182,6 +200,7 @@ pub fn run(cmd: BenchCmd) -> anyhow::Result<()> {
             wakeup::run(5_000, 20, 1, 80, false, &dir.join("bench-wakeup.json"))?;
             e2e::run(10.0, 2, &dir.join("bench-e2e.json"))?;
             scale::run(5.0, 10, &dir.join("bench-scale.json"))?;
+            lockstep::run(20.0, 3, &dir.join("bench-lockstep.json"))?;
             faults::run(3, 20, 10, &dir.join("bench-faults.json"))?;
             laws::run(
                 std::path::Path::new("target/criterion"),

@@ -1,0 +1,155 @@
+//! `bench lockstep`: how fast simulated time runs, against the number of loops.
+//!
+//! For n = 1, 2, 4, 8 loops (the `bench scale` synthetic set: a 1 kHz producer, consumers at
+//! 1000 / 500 / 250 / 100 Hz in turn, no busy work) and for the two reference missions (60 s
+//! and 180 s of simulated time), each
+//! run in lockstep `repeats` times, interleaved (n = 1, 2, 4, 8, quadrotor, fixed-wing, then
+//! again): ticks of simulated time per second of the lockstep phase (the master's releases
+//! over its active time), the real-time factor of that phase, and the wall time of the whole
+//! `flightloop run` (start-up, report and plots included). Medians over the repeats.
+
+use anyhow::{Context, Result};
+use flightloop_runtime::report::Report;
+use serde::Serialize;
+use std::path::Path;
+use std::process::Command;
+
+use crate::bench::{machine, Machine};
+
+const SIZES: [usize; 4] = [1, 2, 4, 8];
+
+#[derive(Debug, Clone, Serialize)]
+struct Point {
+    set: String,
+    loops: usize,
+    /// Ticks of simulated time per wall second of the lockstep phase (median).
+    ticks_per_s: f64,
+    /// Simulated seconds per wall second of the lockstep phase (median).
+    realtime_factor: f64,
+    /// Wall time of the whole run [s] (median).
+    wall_s: f64,
+    /// Every repeat's (ticks per second, wall s).
+    repeats: Vec<(f64, f64)>,
+}
+
+#[derive(Serialize)]
+struct LockstepResult {
+    bench: &'static str,
+    machine: Machine,
+    seconds: f64,
+    points: Vec<Point>,
+    goal: &'static str,
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v.get(v.len() / 2).copied().unwrap_or(0.0)
+}
+
+/// One lockstep run of `cfg`: (ticks per second of the phase, simulated s per wall s, wall s).
+fn one(exe: &Path, cfg: &Path, runs: &Path) -> Result<(f64, f64, f64)> {
+    let t0 = std::time::Instant::now();
+    let o = Command::new(exe)
+        .arg("run")
+        .arg(cfg)
+        .arg("--lockstep")
+        .arg("--json")
+        .arg("--runs-dir")
+        .arg(runs)
+        .output()
+        .context("cannot run flightloop")?;
+    let wall = t0.elapsed().as_secs_f64();
+    let rep: Report = serde_json::from_slice(&o.stdout).with_context(|| {
+        format!(
+            "{}: no report: {}",
+            cfg.display(),
+            String::from_utf8_lossy(&o.stderr)
+        )
+    })?;
+    // The master runs at the base rate: its releases are the ticks.
+    let master = rep
+        .loops
+        .iter()
+        .max_by(|a, b| a.rate_hz.total_cmp(&b.rate_hz))
+        .context("no loop in the report")?;
+    let phase_s = if master.achieved_rate_hz > 0.0 {
+        master.releases as f64 / master.achieved_rate_hz
+    } else {
+        f64::INFINITY
+    };
+    let ticks = master.releases as f64 / phase_s;
+    Ok((ticks, rep.duration_s / phase_s, wall))
+}
+
+/// Runs the benchmark and writes `out`.
+pub fn run(seconds: f64, repeats: usize, out: &Path) -> Result<()> {
+    let exe = std::env::current_exe()?;
+    let work =
+        std::env::temp_dir().join(format!("flightloop-bench-lockstep-{}", std::process::id()));
+    std::fs::create_dir_all(&work)?;
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let mut sets: Vec<(String, usize, std::path::PathBuf)> = vec![];
+    for n in SIZES {
+        let cfg = work.join(format!("synthetic-{n}.toml"));
+        std::fs::write(&cfg, crate::bench::scale::loop_set(n, seconds, 0))?;
+        sets.push((format!("synthetic x {n}"), n, cfg));
+    }
+    for (name, n) in [("quadrotor", 5), ("fixedwing", 5)] {
+        sets.push((
+            format!("{name}.toml"),
+            n,
+            root.join("configs").join(format!("{name}.toml")),
+        ));
+    }
+    let mut got: Vec<Vec<(f64, f64, f64)>> = vec![vec![]; sets.len()];
+    for r in 0..repeats {
+        for (i, (name, _, cfg)) in sets.iter().enumerate() {
+            let x = one(&exe, cfg, &work.join("runs"))?;
+            eprintln!(
+                "bench lockstep: repeat {}: {name}: {:.0} ticks/s, wall {:.2} s",
+                r + 1,
+                x.0,
+                x.2
+            );
+            got[i].push(x);
+        }
+        let _ = std::fs::remove_dir_all(work.join("runs"));
+    }
+    let _ = std::fs::remove_dir_all(&work);
+    let points: Vec<Point> = sets
+        .iter()
+        .zip(&got)
+        .map(|((name, n, _), g)| Point {
+            set: name.clone(),
+            loops: *n,
+            ticks_per_s: median(g.iter().map(|x| x.0).collect()),
+            realtime_factor: median(g.iter().map(|x| x.1).collect()),
+            wall_s: median(g.iter().map(|x| x.2).collect()),
+            repeats: g.iter().map(|x| (x.0, x.2)).collect(),
+        })
+        .collect();
+    println!(
+        "Lockstep speed on {} cores, {repeats} interleaved repeats (synthetic sets {seconds} s of simulated time)",
+        machine().cpus
+    );
+    println!(
+        "| set | loops | ticks / s (lockstep phase) | x real time (phase) | wall s (whole run) |"
+    );
+    println!("|---|---|---|---|---|");
+    for p in &points {
+        println!(
+            "| {} | {} | {:.0} | {:.1} | {:.2} |",
+            p.set, p.loops, p.ticks_per_s, p.realtime_factor, p.wall_s
+        );
+    }
+    let result = LockstepResult {
+        bench: "lockstep",
+        machine: machine(),
+        seconds,
+        points,
+        goal: "the 60 s default mission at >= 50x real time in lockstep",
+    };
+    std::fs::write(out, serde_json::to_string_pretty(&result)?)?;
+    println!("wrote {}", out.display());
+    Ok(())
+}
