@@ -15,7 +15,7 @@ use flightloop_runtime::{bus, report, rt, sched, supervisor};
 use std::path::PathBuf;
 
 /// The embedded default loop set (`flightloop run` without a config): the quadrotor mission.
-const DEFAULT_CONFIG: &str = include_str!("../configs/quadrotor.toml");
+pub(crate) const DEFAULT_CONFIG: &str = include_str!("../configs/quadrotor.toml");
 
 #[derive(Parser)]
 #[command(
@@ -154,6 +154,9 @@ enum Cmd {
         #[arg(long)]
         json: bool,
     },
+    /// Many lockstep runs of a loop set with varied parameters, seeds and faults, and one
+    /// verdict (`campaign FILE`, `campaign rerun DIR --index K`, `campaign merge`).
+    Campaign(Box<crate::campaign::CampaignArgs>),
     /// Benchmarks: ipc, wakeup.
     Bench {
         #[command(subcommand)]
@@ -709,6 +712,7 @@ fn real_main() -> Result<()> {
         Cmd::Linearize(a) => plant_cli::linearize_cmd(a)?,
         Cmd::Modes { a, json } => plant_cli::modes_cmd(&a, json)?,
         Cmd::Design { which, input, json } => design_cli::run(which, &input, json)?,
+        Cmd::Campaign(a) => crate::campaign::main(&a)?,
         Cmd::Bench { which } => crate::bench::run(which)?,
         Cmd::BenchPeer { which } => crate::bench::peer(which)?,
         Cmd::Inject(args) => inject::inject(&args)?,

@@ -7,6 +7,7 @@
 //! their builders), `probe`, `checks` (the design checks before a run), `design_cli` and
 //! `plant_cli` (the `design` and `plant` commands), `inject` (live faults), `plots`,
 //! `bench` (the `bench` command: loop-set benchmarks against same-run baselines),
+//! `campaign` (many lockstep runs with varied parameters, seeds and faults, one verdict),
 //! `fuzz_targets`. The crates it builds on are re-exported: `runtime` (transport, executive,
 //! reports), `plant` (vehicles, 6-DOF), `loops` (laws, design toolkit), `stack` (the flight
 //! stack's loop kinds).
@@ -18,6 +19,7 @@ pub use flightloop_stack as stack;
 
 pub mod args;
 pub mod bench;
+pub mod campaign;
 pub mod checks;
 pub mod cli;
 pub mod design_cli;

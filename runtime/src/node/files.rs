@@ -222,25 +222,45 @@ fn counters(
     // JSON has no infinities: a counter that is not finite (e.g. "closest approach" to a
     // waypoint never flown to) is left out.
     counters.retain(|_, v| v.is_finite());
-    counters.insert("late_start_releases".into(), run.late_start as f64);
+    // Every runtime counter is one of `RUNTIME_COUNTERS` (campaigns leave them out).
+    let put = |c: &mut BTreeMap<String, f64>, k: &str, v: f64| {
+        assert!(
+            super::RUNTIME_COUNTERS.contains(&k),
+            "{k} is not in RUNTIME_COUNTERS"
+        );
+        c.insert(k.to_string(), v);
+    };
+    put(&mut counters, "late_start_releases", run.late_start as f64);
     if let Some(ls) = lockstep {
         let name = match ls.master {
             true => "lockstep.tick_resends",
             false => "lockstep.repeated_ticks",
         };
-        counters.insert(name.into(), (ls.resends + ls.repeats) as f64);
+        put(&mut counters, name, (ls.resends + ls.repeats) as f64);
     }
     if chores.live_requests > 0 {
-        counters.insert("fault.live_requests".into(), chores.live_requests as f64);
-        counters.insert("fault.live_refused".into(), chores.live_refused as f64);
+        put(
+            &mut counters,
+            "fault.live_requests",
+            chores.live_requests as f64,
+        );
+        put(
+            &mut counters,
+            "fault.live_refused",
+            chores.live_refused as f64,
+        );
     }
     let c = &run.counts;
     // Meaningful when the process runs on `alloc::RtAllocator` (the flightloop binary does).
-    counters.insert("heap_allocs_in_releases".into(), c.heap as f64);
-    counters.insert("pool_allocs_in_releases".into(), c.pool as f64);
+    put(&mut counters, "heap_allocs_in_releases", c.heap as f64);
+    put(&mut counters, "pool_allocs_in_releases", c.pool as f64);
     // Connecting to peers that appeared during the run (restarts, `inject`): see alloc.
-    counters.insert("heap_allocs_in_reconnects".into(), c.reconnect_heap as f64);
-    counters.insert("reconnects".into(), c.reconnects as f64);
+    put(
+        &mut counters,
+        "heap_allocs_in_reconnects",
+        c.reconnect_heap as f64,
+    );
+    put(&mut counters, "reconnects", c.reconnects as f64);
     counters
 }
 

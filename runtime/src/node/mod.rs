@@ -47,6 +47,21 @@ pub fn stats_topic(name: &str) -> String {
     format!("stats/{name}")
 }
 
+/// The counters the runtime adds to every loop's own (how the process ran: a late start,
+/// lockstep resends and repeats, live requests, allocations, reconnects). They describe the
+/// machine's scheduling, not the flight: two lockstep runs of one set may differ in them.
+pub const RUNTIME_COUNTERS: [&str; 9] = [
+    "late_start_releases",
+    "lockstep.tick_resends",
+    "lockstep.repeated_ticks",
+    "fault.live_requests",
+    "fault.live_refused",
+    "heap_allocs_in_releases",
+    "pool_allocs_in_releases",
+    "heap_allocs_in_reconnects",
+    "reconnects",
+];
+
 /// How long after a fault's window a detection still counts for it [ns]: the next read
 /// of the slowest reader (10 Hz), plus the delay of a delay fault.
 pub const DETECT_GRACE_NS: u64 = 100_000_000;

@@ -1,0 +1,1141 @@
+//! Campaigns: many lockstep runs of one loop set, each with its own values of what the
+//! campaign file varies, and one verdict over all of them.
+//!
+//! A campaign file names a loop set and what varies per run:
+//!
+//! ```toml
+//! [campaign]
+//! name = "attitude-gain"
+//! config = "../quadrotor.toml"     # relative to this file; default: the embedded set
+//! seed = 7                         # every run's seed derives from it and the run's index
+//! runs_per_point = 2               # runs per grid point (each with its own random draws)
+//! duration_s = 20                  # overrides run.duration_s
+//! pass = "path_error_m.max < 2 and envelope.tilt_deg.max < 45"
+//!
+//! [grid]                           # every combination of these values
+//! "attitude.wn" = [8.0, 12.0, 16.0]
+//!
+//! [random]                         # drawn per run from the run's seed
+//! "plant.seed" = { seed = true }
+//! "plant.wind_ned[0]" = { uniform = [0.0, 8.0] }
+//! ```
+//!
+//! A key is `LOOP.PARAM` (a `[loop.params]` entry, `PARAM[i]` for an element of an array),
+//! `run.FIELD`, or `fault.NAME.FIELD` (a `[[fault]]` table by name). Runs are lockstep, so a
+//! run index gives the same trajectory on any machine; they run `--jobs` at a time, a
+//! finished one (its `summary.json`) is not run again, and `--shard i/n` runs the indices
+//! with `index % n == i`. The report (`campaign.json`, `campaign.md`) is built from the runs'
+//! summaries alone: `campaign merge` of the shards gives the one-machine report.
+
+use anyhow::{bail, Context, Result};
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::Mutex;
+
+use flightloop_runtime::fault::Rng;
+use flightloop_runtime::report::Report;
+
+/// The `[campaign]` table.
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct Head {
+    pub name: String,
+    /// The loop set, relative to the campaign file (default: the embedded set).
+    pub config: Option<String>,
+    #[serde(default)]
+    pub seed: u64,
+    #[serde(default = "one")]
+    pub runs_per_point: usize,
+    pub duration_s: Option<f64>,
+    /// The pass criterion: `metric OP number`, joined by `and` / `or` (`and` binds first).
+    pub pass: Option<String>,
+}
+
+fn one() -> usize {
+    1
+}
+
+/// A random draw per run.
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct Draw {
+    /// Uniform on [lowest, highest].
+    pub uniform: Option<[f64; 2]>,
+    /// One of these values.
+    pub choice: Option<Vec<toml::Value>>,
+    /// A fresh seed (an integer below 2^31).
+    #[serde(default)]
+    pub seed: bool,
+}
+
+/// A campaign file.
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct Campaign {
+    pub campaign: Head,
+    #[serde(default)]
+    pub grid: BTreeMap<String, Vec<toml::Value>>,
+    #[serde(default)]
+    pub random: BTreeMap<String, Draw>,
+}
+
+/// One run of a campaign: its index, grid point, seed and the values it sets.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunSpec {
+    pub index: usize,
+    pub point: usize,
+    pub seed: u64,
+    pub values: BTreeMap<String, toml::Value>,
+}
+
+/// What one run gave.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunSummary {
+    pub spec: RunSpec,
+    /// Empty when the run flew; else why it did not (invalid config, failed run).
+    pub error: String,
+    pub metrics: BTreeMap<String, f64>,
+    /// FNV-1a 64 of the run's trajectory.csv (hex): equal for a rerun of the same index.
+    pub digest: String,
+    /// The pass criterion's verdict (None without one, or for a run that did not fly).
+    pub pass: Option<bool>,
+}
+
+/// Reads and checks a campaign file.
+pub fn load(path: &Path) -> Result<Campaign> {
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("cannot read the campaign {}", path.display()))?;
+    let c: Campaign = toml::from_str(&text)
+        .with_context(|| format!("{}: not a campaign file", path.display()))?;
+    let mut p = vec![];
+    if c.campaign.runs_per_point == 0 {
+        p.push("campaign.runs_per_point: must be at least 1".to_string());
+    }
+    if c.campaign
+        .duration_s
+        .is_some_and(|d| !(d.is_finite() && d > 0.0))
+    {
+        p.push("campaign.duration_s: must be positive".into());
+    }
+    for (k, v) in &c.grid {
+        if v.is_empty() {
+            p.push(format!("grid.{k:?}: give at least one value"));
+        }
+        if c.random.contains_key(k) {
+            p.push(format!("random.{k:?}: also in [grid]; vary a key one way"));
+        }
+    }
+    for (k, d) in &c.random {
+        let n = d.uniform.is_some() as u8 + d.choice.is_some() as u8 + d.seed as u8;
+        if n != 1 {
+            p.push(format!(
+                "random.{k:?}: give exactly one of uniform = [lo, hi], choice = [...], seed = true"
+            ));
+        }
+        if let Some([lo, hi]) = d.uniform {
+            if !(lo.is_finite() && hi.is_finite() && lo <= hi) {
+                p.push(format!(
+                    "random.{k:?}.uniform: [{lo}, {hi}]: give [lowest, highest]"
+                ));
+            }
+        }
+        if d.choice.as_ref().is_some_and(|c| c.is_empty()) {
+            p.push(format!("random.{k:?}.choice: give at least one value"));
+        }
+    }
+    if let Some(e) = &c.campaign.pass {
+        if let Err(why) = Criterion::parse(e) {
+            p.push(format!("campaign.pass: {why}"));
+        }
+    }
+    if !p.is_empty() {
+        bail!("{}:\n  {}", path.display(), p.join("\n  "));
+    }
+    Ok(c)
+}
+
+impl Campaign {
+    /// Grid points times runs per point.
+    pub fn len(&self) -> usize {
+        self.points() * self.campaign.runs_per_point
+    }
+
+    /// True for a campaign of no run (never: a grid has a value per key).
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    fn points(&self) -> usize {
+        self.grid.values().map(Vec::len).product()
+    }
+
+    /// Run `index`: its grid point's values and its random draws from its own seed.
+    pub fn spec(&self, index: usize) -> RunSpec {
+        let point = index / self.campaign.runs_per_point;
+        let mut values = BTreeMap::new();
+        let mut rest = point;
+        // The last key varies fastest.
+        for (k, vs) in self.grid.iter().rev() {
+            values.insert(k.clone(), vs[rest % vs.len()].clone());
+            rest /= vs.len();
+        }
+        let seed =
+            Rng::new(self.campaign.seed ^ (index as u64).wrapping_mul(0x9e37_79b9)).next_u64();
+        let mut rng = Rng::new(seed);
+        for (k, d) in &self.random {
+            let v = if let Some([lo, hi]) = d.uniform {
+                toml::Value::Float(lo + (hi - lo) * rng.uniform())
+            } else if let Some(c) = &d.choice {
+                c[(rng.next_u64() % c.len() as u64) as usize].clone()
+            } else {
+                toml::Value::Integer((rng.next_u64() % (1 << 31)) as i64)
+            };
+            values.insert(k.clone(), v);
+        }
+        RunSpec {
+            index,
+            point,
+            seed,
+            values,
+        }
+    }
+}
+
+/// Sets `key` (see the module doc) to `value` in the loop set `set`.
+pub fn apply(set: &mut toml::Table, key: &str, value: &toml::Value) -> Result<(), String> {
+    let (head, rest) = key
+        .split_once('.')
+        .ok_or_else(|| format!("{key:?}: give LOOP.PARAM, run.FIELD or fault.NAME.FIELD"))?;
+    let (field, index) = match rest.rsplit_once('[') {
+        Some((f, i)) => {
+            let i: usize = i
+                .strip_suffix(']')
+                .and_then(|i| i.parse().ok())
+                .ok_or_else(|| format!("{key:?}: an element is NAME[i]"))?;
+            (f, Some(i))
+        }
+        None => (rest, None),
+    };
+    let table: &mut toml::Table = match head {
+        "run" => set
+            .entry("run")
+            .or_insert_with(|| toml::Value::Table(Default::default()))
+            .as_table_mut()
+            .ok_or("run: not a table")?,
+        "fault" => {
+            let (name, f) = field
+                .split_once('.')
+                .ok_or_else(|| format!("{key:?}: a fault's field is fault.NAME.FIELD"))?;
+            let t = named(set, "fault", name)?;
+            return put(t, f, index, value, key);
+        }
+        name => named(set, "loop", name)?
+            .entry("params")
+            .or_insert_with(|| toml::Value::Table(Default::default()))
+            .as_table_mut()
+            .ok_or_else(|| format!("loop {name:?}: params is not a table"))?,
+    };
+    put(table, field, index, value, key)
+}
+
+/// The table of array `array` (loop, fault) whose `name` is `name`.
+fn named<'a>(
+    set: &'a mut toml::Table,
+    array: &str,
+    name: &str,
+) -> Result<&'a mut toml::Table, String> {
+    let known: Vec<String> = set
+        .get(array)
+        .and_then(|a| a.as_array())
+        .into_iter()
+        .flatten()
+        .filter_map(|t| t.get("name").and_then(|n| n.as_str()).map(str::to_string))
+        .collect();
+    set.get_mut(array)
+        .and_then(|a| a.as_array_mut())
+        .into_iter()
+        .flatten()
+        .filter_map(|t| t.as_table_mut())
+        .find(|t| t.get("name").and_then(|n| n.as_str()) == Some(name))
+        .ok_or_else(|| {
+            format!(
+                "no {array} is named {name:?}; the set has {}",
+                known.join(", ")
+            )
+        })
+}
+
+fn put(
+    t: &mut toml::Table,
+    field: &str,
+    index: Option<usize>,
+    value: &toml::Value,
+    key: &str,
+) -> Result<(), String> {
+    match index {
+        None => {
+            t.insert(field.to_string(), value.clone());
+        }
+        Some(i) => {
+            let a = t
+                .get_mut(field)
+                .and_then(|v| v.as_array_mut())
+                .ok_or_else(|| format!("{key:?}: {field} is not an array in the loop set"))?;
+            let n = a.len();
+            *a.get_mut(i)
+                .ok_or_else(|| format!("{key:?}: {field} has {n} elements"))? = value.clone();
+        }
+    }
+    Ok(())
+}
+
+/// The metrics of a run from its report, by name:
+///
+/// - `LOOP.COUNTER` for every counter of every loop (`plant.envelope.tilt_deg.max`) but the
+///   runtime's own (`node::RUNTIME_COUNTERS`: they depend on scheduling), and
+///   `COUNTER` over the loops that have it: the largest of `*.max`, the smallest of `*.min`,
+///   the sum of the others (`failsafe_releases`, `saturations`);
+/// - `NAME.rms` and `NAME.max` for every tracking error (`path_error_m.max`), also as
+///   `LOOP.NAME.rms` / `.max`;
+/// - `fault.NAME.injected`, `fault.NAME.detected` (1 or 0) and `fault.NAME.KEY` for each
+///   measure of the fault's outcome (`fault.weak.max_tilt_deg`).
+pub fn metrics(r: &Report) -> BTreeMap<String, f64> {
+    let mut m = BTreeMap::new();
+    let mut across: BTreeMap<String, f64> = BTreeMap::new();
+    for l in &r.loops {
+        // The runtime's own counters depend on scheduling, not on the flight: a run index
+        // must give the same metrics on any machine.
+        let flight = l
+            .counters
+            .iter()
+            .filter(|(k, _)| !flightloop_runtime::node::RUNTIME_COUNTERS.contains(&k.as_str()));
+        for (k, &v) in flight {
+            m.insert(format!("{}.{k}", l.name), v);
+            across
+                .entry(k.clone())
+                .and_modify(|a| {
+                    *a = if k.ends_with(".max") {
+                        a.max(v)
+                    } else if k.ends_with(".min") {
+                        a.min(v)
+                    } else {
+                        *a + v
+                    }
+                })
+                .or_insert(v);
+        }
+    }
+    m.extend(across);
+    for t in &r.tracking {
+        for (q, v) in [("rms", t.rms), ("max", t.max)] {
+            m.insert(format!("{}.{q}", t.name), v);
+            m.insert(format!("{}.{}.{q}", t.loop_name, t.name), v);
+        }
+    }
+    for f in &r.faults {
+        m.insert(format!("fault.{}.injected", f.name), f.injected as f64);
+        let seen = f.detections.iter().any(|d| d.count > 0);
+        m.insert(format!("fault.{}.detected", f.name), seen as u8 as f64);
+        for x in f.outcome.iter().flat_map(|o| &o.measures) {
+            if let Some(v) = x.value {
+                m.insert(format!("fault.{}.{}", f.name, x.key), v);
+            }
+        }
+    }
+    m
+}
+
+/// A pass criterion: comparisons joined by `and` / `or` (`and` binds first).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Criterion {
+    /// Disjunction of conjunctions of (metric, operator, bound).
+    any: Vec<Vec<(String, String, f64)>>,
+}
+
+impl Criterion {
+    pub fn parse(text: &str) -> Result<Self, String> {
+        let mut any = vec![];
+        for alt in text.split(" or ") {
+            let mut all = vec![];
+            for c in alt.split(" and ") {
+                let w: Vec<&str> = c.split_whitespace().collect();
+                let [metric, op, bound] = w[..] else {
+                    return Err(format!(
+                        "{c:?}: write METRIC OP NUMBER (e.g. path_error_m.max < 2), joined by and / or"
+                    ));
+                };
+                if !["<", "<=", ">", ">=", "==", "!="].contains(&op) {
+                    return Err(format!("{c:?}: {op:?} is not one of < <= > >= == !="));
+                }
+                let b: f64 = bound
+                    .parse()
+                    .map_err(|_| format!("{c:?}: {bound:?} is not a number"))?;
+                all.push((metric.to_string(), op.to_string(), b));
+            }
+            any.push(all);
+        }
+        Ok(Self { any })
+    }
+
+    /// The verdict on `m`; Err names a metric the run does not have.
+    pub fn eval(&self, m: &BTreeMap<String, f64>) -> Result<bool, String> {
+        let mut verdict = false;
+        for all in &self.any {
+            let mut ok = true;
+            for (metric, op, b) in all {
+                let Some(&v) = m.get(metric) else {
+                    let near: Vec<&String> = m
+                        .keys()
+                        .filter(|k| k.ends_with(metric.rsplit('.').next().unwrap_or("")))
+                        .take(6)
+                        .collect();
+                    return Err(format!(
+                        "metric {metric:?} is not in this run's report; metrics ending alike: {near:?}"
+                    ));
+                };
+                ok &= match op.as_str() {
+                    "<" => v < *b,
+                    "<=" => v <= *b,
+                    ">" => v > *b,
+                    ">=" => v >= *b,
+                    "==" => v == *b,
+                    _ => v != *b,
+                };
+            }
+            verdict |= ok;
+        }
+        Ok(verdict)
+    }
+
+    /// The metrics it names.
+    pub fn metrics(&self) -> Vec<String> {
+        let mut v: Vec<String> = self.any.iter().flatten().map(|c| c.0.clone()).collect();
+        v.sort();
+        v.dedup();
+        v
+    }
+}
+
+/// FNV-1a 64 of a file, in hex ("" when it cannot be read).
+fn digest(path: &Path) -> String {
+    let Ok(b) = std::fs::read(path) else {
+        return String::new();
+    };
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for x in b {
+        h ^= x as u64;
+        h = h.wrapping_mul(0x0100_0000_01b3);
+    }
+    format!("{h:016x}")
+}
+
+/// The loop set the campaign varies, as a TOML table.
+fn base_set(c: &Campaign, file: &Path) -> Result<toml::Table> {
+    let text = match &c.campaign.config {
+        Some(p) => {
+            let path = file.parent().unwrap_or(Path::new(".")).join(p);
+            std::fs::read_to_string(&path)
+                .with_context(|| format!("campaign.config: cannot read {}", path.display()))?
+        }
+        None => crate::cli::DEFAULT_CONFIG.to_string(),
+    };
+    let mut t: toml::Table = toml::from_str(&text).context("campaign.config: not TOML")?;
+    let run = t
+        .entry("run")
+        .or_insert_with(|| toml::Value::Table(Default::default()))
+        .as_table_mut()
+        .context("campaign.config: run is not a table")?;
+    run.insert("lockstep".into(), toml::Value::Boolean(true));
+    if let Some(d) = c.campaign.duration_s {
+        run.insert("duration_s".into(), toml::Value::Float(d));
+    }
+    Ok(t)
+}
+
+/// The loop set of run `spec`, checked against the registered kinds.
+fn run_set(base: &toml::Table, spec: &RunSpec) -> Result<String, String> {
+    let mut set = base.clone();
+    for (k, v) in &spec.values {
+        apply(&mut set, k, v)?;
+    }
+    let text = toml::to_string(&set).map_err(|e| e.to_string())?;
+    let parsed = flightloop_runtime::config::parse(&text, None).map_err(|e| e.to_string())?;
+    flightloop_runtime::config::validate(
+        parsed,
+        &crate::registry::infos(),
+        flightloop_runtime::rt::cpu_count(),
+        None,
+    )
+    .map_err(|e| e.to_string())?;
+    Ok(text)
+}
+
+/// Runs `spec` in `dir` (unless its summary is there), keeping the run directory if `keep`.
+fn run_one(
+    exe: &Path,
+    base: &toml::Table,
+    spec: &RunSpec,
+    dir: &Path,
+    pass: Option<&Criterion>,
+    keep: bool,
+) -> Result<RunSummary> {
+    let summary_path = dir.join("summary.json");
+    if let Some(s) = std::fs::read_to_string(&summary_path)
+        .ok()
+        .and_then(|t| serde_json::from_str::<RunSummary>(&t).ok())
+        .filter(|s| &s.spec == spec)
+    {
+        return Ok(s);
+    }
+    std::fs::create_dir_all(dir)?;
+    let mut s = RunSummary {
+        spec: spec.clone(),
+        error: String::new(),
+        metrics: BTreeMap::new(),
+        digest: String::new(),
+        pass: None,
+    };
+    match run_set(base, spec) {
+        Err(e) => s.error = format!("invalid loop set: {e}"),
+        Ok(text) => {
+            let cfg = dir.join("config.toml");
+            std::fs::write(&cfg, text)?;
+            let runs = dir.join("run");
+            let o = std::process::Command::new(exe)
+                .arg("run")
+                .arg(&cfg)
+                .arg("--lockstep")
+                .arg("--json")
+                .arg("--runs-dir")
+                .arg(&runs)
+                .stdin(std::process::Stdio::null())
+                .output()
+                .context("cannot run flightloop")?;
+            match serde_json::from_slice::<Report>(&o.stdout) {
+                Err(_) => {
+                    s.error = format!(
+                        "the run gave no report: {}",
+                        String::from_utf8_lossy(&o.stderr).trim()
+                    )
+                }
+                Ok(r) => {
+                    s.metrics = metrics(&r);
+                    let run_dir = runs.join(&r.run_id);
+                    s.digest = digest(&run_dir.join(flightloop_runtime::run_dir::TRAJECTORY));
+                    if !r.warnings.is_empty() {
+                        s.error = r.warnings.join("; ");
+                    }
+                    if let Some(c) = pass {
+                        match c.eval(&s.metrics) {
+                            Ok(v) => s.pass = Some(v),
+                            Err(e) => s.error = e,
+                        }
+                    }
+                }
+            }
+            if !keep {
+                let _ = std::fs::remove_dir_all(&runs);
+                let _ = std::fs::remove_file(&cfg);
+            }
+        }
+    }
+    std::fs::write(&summary_path, serde_json::to_string_pretty(&s)?)?;
+    Ok(s)
+}
+
+/// Options of `campaign`.
+#[derive(Debug, Clone)]
+pub struct RunOptions {
+    pub out: PathBuf,
+    pub jobs: usize,
+    /// (i, n): run the indices with index % n == i.
+    pub shard: Option<(usize, usize)>,
+    pub keep: bool,
+}
+
+/// Parses `i/n`.
+pub fn shard(s: &str) -> Result<(usize, usize), String> {
+    let (i, n) = s.split_once('/').ok_or("give the shard as i/n, e.g. 0/4")?;
+    let (i, n): (usize, usize) = (
+        i.parse()
+            .map_err(|_| format!("{i:?} is not a shard index"))?,
+        n.parse()
+            .map_err(|_| format!("{n:?} is not a shard count"))?,
+    );
+    if n == 0 || i >= n {
+        return Err(format!("shard {i}/{n}: the index is 0 .. n-1"));
+    }
+    Ok((i, n))
+}
+
+/// Runs the campaign `file` (its runs not yet done) and writes the report into `o.out`.
+pub fn run(file: &Path, o: &RunOptions) -> Result<CampaignReport> {
+    let c = load(file)?;
+    let base = base_set(&c, file)?;
+    std::fs::create_dir_all(o.out.join("runs"))?;
+    std::fs::write(o.out.join("campaign.toml"), toml::to_string(&c)?)?;
+    std::fs::write(o.out.join("base.toml"), toml::to_string(&base)?)?;
+    let pass = c
+        .campaign
+        .pass
+        .as_deref()
+        .map(Criterion::parse)
+        .transpose()
+        .map_err(anyhow::Error::msg)?;
+    let todo: Vec<usize> = (0..c.len())
+        .filter(|i| o.shard.is_none_or(|(k, n)| i % n == k))
+        .collect();
+    let exe = std::env::current_exe()?;
+    let next = AtomicUsize::new(0);
+    let done = Mutex::new((0usize, std::time::Instant::now()));
+    let failures: Mutex<Vec<String>> = Mutex::new(vec![]);
+    std::thread::scope(|sc| {
+        for _ in 0..o.jobs.max(1) {
+            sc.spawn(|| loop {
+                let k = next.fetch_add(1, Ordering::Relaxed);
+                let Some(&i) = todo.get(k) else { break };
+                let spec = c.spec(i);
+                let dir = o.out.join("runs").join(format!("{i:05}"));
+                if let Err(e) = run_one(&exe, &base, &spec, &dir, pass.as_ref(), o.keep) {
+                    failures.lock().unwrap().push(format!("run {i}: {e:#}"));
+                }
+                let mut d = done.lock().unwrap();
+                d.0 += 1;
+                let per = d.1.elapsed().as_secs_f64() / d.0 as f64;
+                eprintln!(
+                    "campaign {}: {}/{} runs, eta {:.0} s",
+                    c.campaign.name,
+                    d.0,
+                    todo.len(),
+                    per * (todo.len() - d.0) as f64
+                );
+            });
+        }
+    });
+    let failures = failures.into_inner().unwrap();
+    if !failures.is_empty() {
+        bail!("{}", failures.join("\n"));
+    }
+    report(&o.out)
+}
+
+/// Reruns index `index` of the campaign in `dir` into `dir/rerun-<index>` (kept) and
+/// compares its trajectory digest with the campaign's record.
+pub fn rerun(dir: &Path, index: usize) -> Result<(RunSummary, String)> {
+    let c: Campaign = toml::from_str(&std::fs::read_to_string(dir.join("campaign.toml"))?)
+        .with_context(|| format!("{}: not a campaign directory", dir.display()))?;
+    if index >= c.len() {
+        bail!(
+            "--index {index}: the campaign has runs 0 .. {}",
+            c.len() - 1
+        );
+    }
+    let base: toml::Table = toml::from_str(&std::fs::read_to_string(dir.join("base.toml"))?)?;
+    let recorded: Option<RunSummary> = std::fs::read_to_string(
+        dir.join("runs")
+            .join(format!("{index:05}"))
+            .join("summary.json"),
+    )
+    .ok()
+    .and_then(|t| serde_json::from_str(&t).ok());
+    let pass = c
+        .campaign
+        .pass
+        .as_deref()
+        .map(Criterion::parse)
+        .transpose()
+        .map_err(anyhow::Error::msg)?;
+    let out = dir.join(format!("rerun-{index:05}"));
+    let _ = std::fs::remove_dir_all(&out);
+    let s = run_one(
+        &std::env::current_exe()?,
+        &base,
+        &c.spec(index),
+        &out,
+        pass.as_ref(),
+        true,
+    )?;
+    let verdict = match recorded {
+        None => "no record of this index in the campaign (not run yet, or another shard's)".into(),
+        Some(r) if r.digest == s.digest => {
+            format!("trajectory digest {} equals the campaign's", s.digest)
+        }
+        Some(r) => format!(
+            "trajectory digest {} differs from the campaign's {}",
+            s.digest, r.digest
+        ),
+    };
+    Ok((s, verdict))
+}
+
+/// Copies the run summaries of the shard directories `from` into `into` and writes the
+/// report there.
+pub fn merge(into: &Path, from: &[PathBuf]) -> Result<CampaignReport> {
+    let mut head: Option<String> = None;
+    for d in from {
+        let c = std::fs::read_to_string(d.join("campaign.toml"))
+            .with_context(|| format!("{}: not a campaign directory", d.display()))?;
+        match &head {
+            None => head = Some(c.clone()),
+            Some(h) if *h != c => bail!("{}: another campaign than the first shard's", d.display()),
+            _ => {}
+        }
+        std::fs::create_dir_all(into.join("runs"))?;
+        for f in ["campaign.toml", "base.toml"] {
+            std::fs::copy(d.join(f), into.join(f))?;
+        }
+        for e in std::fs::read_dir(d.join("runs"))?.flatten() {
+            let s = e.path().join("summary.json");
+            if s.exists() {
+                let to = into.join("runs").join(e.file_name());
+                std::fs::create_dir_all(&to)?;
+                std::fs::copy(&s, to.join("summary.json"))?;
+            }
+        }
+    }
+    report(into)
+}
+
+/// A metric's distribution over some runs.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Spread {
+    pub median: f64,
+    pub p90: f64,
+    /// The worst value (the smallest for a `*.min` metric, else the largest) and its run.
+    pub worst: f64,
+    pub worst_index: usize,
+}
+
+/// One grid point over its runs.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PointReport {
+    pub point: usize,
+    pub values: BTreeMap<String, toml::Value>,
+    pub runs: usize,
+    pub passed: usize,
+    pub metrics: BTreeMap<String, Spread>,
+}
+
+/// The campaign's verdict.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CampaignReport {
+    pub name: String,
+    pub pass: Option<String>,
+    pub planned: usize,
+    pub done: usize,
+    pub passed: usize,
+    pub failed: Vec<usize>,
+    /// Runs that did not fly, with why.
+    pub errors: Vec<(usize, String)>,
+    pub points: Vec<PointReport>,
+    /// Per varied numeric key and headline metric: the correlation (Pearson) over the runs.
+    pub sensitivity: Vec<(String, String, f64)>,
+    pub runs: Vec<RunSummary>,
+}
+
+/// The metrics a report shows: the criterion's, the tracking errors, the envelope and the
+/// failsafe, saturation and rejection counts (all are in each run's summary).
+fn headline(m: &str, criterion: &[String]) -> bool {
+    criterion.iter().any(|c| c == m)
+        || (!m.contains('.')
+            && (m.contains("failsafe") || m.contains("saturation") || m == "commands_rejected"))
+        || m.starts_with("envelope.")
+        || m.starts_with("fault.")
+        || ((m.ends_with(".rms") || m.ends_with(".max"))
+            && m.matches('.').count() == 1
+            && m.contains("error"))
+}
+
+fn spread(xs: &[(usize, f64)], smaller_worse: bool) -> Spread {
+    let mut v: Vec<f64> = xs.iter().map(|x| x.1).collect();
+    v.sort_by(f64::total_cmp);
+    let q = |p: f64| v[((v.len() - 1) as f64 * p).round() as usize];
+    let w = if smaller_worse {
+        xs.iter().min_by(|a, b| a.1.total_cmp(&b.1))
+    } else {
+        xs.iter().max_by(|a, b| a.1.total_cmp(&b.1))
+    }
+    .copied()
+    .unwrap_or((0, 0.0));
+    Spread {
+        median: q(0.5),
+        p90: q(if smaller_worse { 0.1 } else { 0.9 }),
+        worst: w.1,
+        worst_index: w.0,
+    }
+}
+
+fn pearson(xy: &[(f64, f64)]) -> Option<f64> {
+    let n = xy.len() as f64;
+    if xy.len() < 3 {
+        return None;
+    }
+    let (mx, my) = (
+        xy.iter().map(|p| p.0).sum::<f64>() / n,
+        xy.iter().map(|p| p.1).sum::<f64>() / n,
+    );
+    let (mut sxy, mut sxx, mut syy) = (0.0, 0.0, 0.0);
+    for (x, y) in xy {
+        sxy += (x - mx) * (y - my);
+        sxx += (x - mx) * (x - mx);
+        syy += (y - my) * (y - my);
+    }
+    (sxx > 0.0 && syy > 0.0).then(|| sxy / (sxx * syy).sqrt())
+}
+
+/// Builds and writes (`campaign.json`, `campaign.md`) the report of the campaign in `dir`
+/// from its run summaries.
+pub fn report(dir: &Path) -> Result<CampaignReport> {
+    let c: Campaign = toml::from_str(&std::fs::read_to_string(dir.join("campaign.toml"))?)?;
+    let mut runs: Vec<RunSummary> = vec![];
+    for e in std::fs::read_dir(dir.join("runs"))?.flatten() {
+        if let Ok(t) = std::fs::read_to_string(e.path().join("summary.json")) {
+            runs.push(serde_json::from_str(&t)?);
+        }
+    }
+    runs.sort_by_key(|r| r.spec.index);
+    let criterion: Vec<String> = c
+        .campaign
+        .pass
+        .as_deref()
+        .and_then(|p| Criterion::parse(p).ok())
+        .map(|p| p.metrics())
+        .unwrap_or_default();
+    let flown: Vec<&RunSummary> = runs.iter().filter(|r| r.error.is_empty()).collect();
+    let mut names: Vec<String> = flown
+        .iter()
+        .flat_map(|r| r.metrics.keys().cloned())
+        .filter(|m| headline(m, &criterion))
+        .collect();
+    names.sort();
+    names.dedup();
+    let mut points = vec![];
+    for p in 0..c.points() {
+        let of: Vec<&&RunSummary> = flown.iter().filter(|r| r.spec.point == p).collect();
+        if of.is_empty() {
+            continue;
+        }
+        let mut metrics = BTreeMap::new();
+        for m in &names {
+            let xs: Vec<(usize, f64)> = of
+                .iter()
+                .filter_map(|r| r.metrics.get(m).map(|v| (r.spec.index, *v)))
+                .collect();
+            if !xs.is_empty() {
+                metrics.insert(m.clone(), spread(&xs, m.ends_with(".min")));
+            }
+        }
+        points.push(PointReport {
+            point: p,
+            values: c
+                .spec(p * c.campaign.runs_per_point)
+                .values
+                .into_iter()
+                .filter(|(k, _)| c.grid.contains_key(k))
+                .collect(),
+            runs: of.len(),
+            passed: of.iter().filter(|r| r.pass == Some(true)).count(),
+            metrics,
+        });
+    }
+    let mut sensitivity = vec![];
+    let keys: Vec<&String> = c.grid.keys().chain(c.random.keys()).collect();
+    for k in keys {
+        for m in &names {
+            let xy: Vec<(f64, f64)> = flown
+                .iter()
+                .filter_map(|r| {
+                    Some((
+                        r.spec
+                            .values
+                            .get(k)?
+                            .as_float()
+                            .or_else(|| r.spec.values.get(k)?.as_integer().map(|i| i as f64))?,
+                        *r.metrics.get(m)?,
+                    ))
+                })
+                .collect();
+            if let Some(rho) = pearson(&xy) {
+                sensitivity.push((k.clone(), m.clone(), (rho * 1000.0).round() / 1000.0));
+            }
+        }
+    }
+    let rep = CampaignReport {
+        name: c.campaign.name.clone(),
+        pass: c.campaign.pass.clone(),
+        planned: c.len(),
+        done: runs.len(),
+        passed: runs.iter().filter(|r| r.pass == Some(true)).count(),
+        failed: runs
+            .iter()
+            .filter(|r| r.pass == Some(false))
+            .map(|r| r.spec.index)
+            .collect(),
+        errors: runs
+            .iter()
+            .filter(|r| !r.error.is_empty())
+            .map(|r| (r.spec.index, r.error.clone()))
+            .collect(),
+        points,
+        sensitivity,
+        runs,
+    };
+    std::fs::write(
+        dir.join("campaign.json"),
+        serde_json::to_string_pretty(&rep)?,
+    )?;
+    std::fs::write(dir.join("campaign.md"), markdown(&rep))?;
+    Ok(rep)
+}
+
+/// The report as markdown.
+pub fn markdown(r: &CampaignReport) -> String {
+    let mut s = format!("# Campaign {}\n\n", r.name);
+    let _ = writeln!(s, "{} of {} runs done.", r.done, r.planned);
+    if let Some(p) = &r.pass {
+        let _ =
+            writeln!(
+                s,
+                "Pass criterion `{p}`: **{} of {} passed**{}.",
+                r.passed,
+                r.done,
+                if r.failed.is_empty() {
+                    String::new()
+                } else {
+                    format!(
+                    "; failed: runs {} (re-run one with `flightloop campaign rerun DIR --index N`)",
+                    r.failed.iter().map(|i| i.to_string()).collect::<Vec<_>>().join(", ")
+                )
+                }
+            );
+    }
+    for (i, e) in &r.errors {
+        let _ = writeln!(s, "- run {i} did not fly: {e}");
+    }
+    for p in &r.points {
+        let vals: Vec<String> = p.values.iter().map(|(k, v)| format!("{k} = {v}")).collect();
+        let _ = writeln!(
+            s,
+            "\n## Point {}: {} ({} runs, {} passed)\n",
+            p.point,
+            if vals.is_empty() {
+                "no grid".into()
+            } else {
+                vals.join(", ")
+            },
+            p.runs,
+            p.passed
+        );
+        let _ = writeln!(s, "| metric | median | p90 | worst | worst run |");
+        let _ = writeln!(s, "|---|---|---|---|---|");
+        for (m, x) in &p.metrics {
+            let _ = writeln!(
+                s,
+                "| {m} | {:.4} | {:.4} | {:.4} | {} |",
+                x.median, x.p90, x.worst, x.worst_index
+            );
+        }
+    }
+    if !r.sensitivity.is_empty() {
+        let _ = writeln!(s, "\n## Sensitivity (Pearson correlation over the runs)\n");
+        let _ = writeln!(s, "| varied | metric | r |");
+        let _ = writeln!(s, "|---|---|---|");
+        for (k, m, rho) in r.sensitivity.iter().filter(|x| x.2.abs() >= 0.5) {
+            let _ = writeln!(s, "| {k} | {m} | {rho:.3} |");
+        }
+    }
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn campaign(text: &str) -> Campaign {
+        toml::from_str(text).unwrap()
+    }
+
+    #[test]
+    fn the_grid_is_every_combination_and_draws_follow_the_run_seed() {
+        let c = campaign(
+            "[campaign]\nname = \"t\"\nseed = 3\nruns_per_point = 2\n[grid]\n\"a.x\" = [1, 2]\n\"b.y\" = [10, 20, 30]\n[random]\n\"p.s\" = { seed = true }\n\"p.w\" = { uniform = [0.0, 8.0] }\n",
+        );
+        assert_eq!(c.len(), 12);
+        let points: std::collections::BTreeSet<(i64, i64)> = (0..12)
+            .map(|i| {
+                let v = c.spec(i).values;
+                (
+                    v["a.x"].as_integer().unwrap(),
+                    v["b.y"].as_integer().unwrap(),
+                )
+            })
+            .collect();
+        assert_eq!(points.len(), 6, "every combination once per point");
+        assert_eq!(c.spec(5), c.spec(5), "a run's values are its index's");
+        assert_ne!(c.spec(4).seed, c.spec(5).seed);
+        assert_eq!(
+            c.spec(4).values["a.x"],
+            c.spec(5).values["a.x"],
+            "same point"
+        );
+        let w = c.spec(7).values["p.w"].as_float().unwrap();
+        assert!((0.0..=8.0).contains(&w));
+    }
+
+    #[test]
+    fn keys_address_params_elements_run_fields_and_faults() {
+        let mut set: toml::Table = toml::from_str(
+            "[run]\nname = \"s\"\n[[loop]]\nname = \"plant\"\nparams = { wind_ned = [1.0, 2.0, 0.0], seed = 1 }\n[[fault]]\nname = \"weak\"\nstart_s = 1.0\n",
+        )
+        .unwrap();
+        apply(&mut set, "plant.seed", &toml::Value::Integer(9)).unwrap();
+        apply(&mut set, "plant.wind_ned[1]", &toml::Value::Float(5.0)).unwrap();
+        apply(&mut set, "run.duration_s", &toml::Value::Float(3.0)).unwrap();
+        apply(&mut set, "fault.weak.start_s", &toml::Value::Float(7.5)).unwrap();
+        let text = toml::to_string(&set).unwrap();
+        assert!(
+            text.contains("seed = 9") && text.contains("5.0") && text.contains("duration_s = 3.0")
+        );
+        assert!(text.contains("start_s = 7.5"));
+        let e = apply(&mut set, "autopilot.kp", &toml::Value::Float(1.0)).unwrap_err();
+        assert!(
+            e.contains("no loop is named \"autopilot\"") && e.contains("plant"),
+            "{e}"
+        );
+        let e = apply(&mut set, "plant.wind_ned[3]", &toml::Value::Float(1.0)).unwrap_err();
+        assert!(e.contains("3 elements"), "{e}");
+    }
+
+    #[test]
+    fn criteria_combine_and_before_or_and_name_missing_metrics() {
+        let m: BTreeMap<String, f64> = [("a.max".to_string(), 1.0), ("b".to_string(), 5.0)].into();
+        let c = Criterion::parse("a.max < 2 and b >= 6 or b == 5").unwrap();
+        assert_eq!(c.eval(&m), Ok(true));
+        let c = Criterion::parse("a.max < 2 and b >= 6").unwrap();
+        assert_eq!(c.eval(&m), Ok(false));
+        assert!(Criterion::parse("a.max <").is_err());
+        assert!(Criterion::parse("a.max ~ 2")
+            .unwrap_err()
+            .contains("not one of"));
+        let e = Criterion::parse("z.max < 1").unwrap().eval(&m).unwrap_err();
+        assert!(e.contains("\"z.max\"") && e.contains("a.max"), "{e}");
+    }
+
+    #[test]
+    fn spreads_take_the_worst_side_of_the_metric() {
+        let xs = [(0, 3.0), (1, 1.0), (2, 2.0)];
+        let s = spread(&xs, false);
+        assert_eq!((s.median, s.worst, s.worst_index), (2.0, 3.0, 0));
+        let s = spread(&xs, true);
+        assert_eq!((s.worst, s.worst_index), (1.0, 1));
+        assert_eq!(pearson(&[(1.0, 2.0), (2.0, 4.0), (3.0, 6.0)]), Some(1.0));
+        assert_eq!(shard("1/4"), Ok((1, 4)));
+        assert!(shard("4/4").is_err());
+    }
+}
+
+/// `flightloop campaign ...`
+#[derive(clap::Args, Debug, Clone)]
+#[command(args_conflicts_with_subcommands = true)]
+pub struct CampaignArgs {
+    #[command(subcommand)]
+    pub cmd: Option<CampaignCmd>,
+    #[command(flatten)]
+    pub run: RunArgs,
+}
+
+/// Running a campaign file.
+#[derive(clap::Args, Debug, Clone)]
+pub struct RunArgs {
+    /// The campaign file.
+    pub file: Option<PathBuf>,
+    /// Its directory (default: campaigns/<name>).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Runs at a time (default: the machine's CPU count).
+    #[arg(long)]
+    pub jobs: Option<usize>,
+    /// Run one part only: the indices i, i + n, i + 2n, ... (`campaign merge` joins them).
+    #[arg(long, value_parser = shard)]
+    pub shard: Option<(usize, usize)>,
+    /// Keep each run's directory (default: its summary alone).
+    #[arg(long)]
+    pub keep: bool,
+    /// Print the report as JSON.
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(clap::Subcommand, Debug, Clone)]
+pub enum CampaignCmd {
+    /// Run one index of a campaign again (kept in DIR/rerun-<index>) and compare its
+    /// trajectory digest with the campaign's record.
+    Rerun {
+        /// The campaign's directory.
+        dir: PathBuf,
+        #[arg(long)]
+        index: usize,
+    },
+    /// Join the run summaries of shard directories into one campaign directory and report.
+    Merge {
+        /// Where the joined campaign goes.
+        #[arg(long)]
+        out: PathBuf,
+        /// The shards' directories.
+        #[arg(required = true)]
+        shards: Vec<PathBuf>,
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+fn print(r: &CampaignReport, json: bool) -> Result<()> {
+    if json {
+        println!("{}", serde_json::to_string_pretty(r)?);
+    } else {
+        print!("{}", markdown(r));
+    }
+    Ok(())
+}
+
+/// Runs `flightloop campaign`.
+pub fn main(a: &CampaignArgs) -> Result<()> {
+    match &a.cmd {
+        Some(CampaignCmd::Rerun { dir, index }) => {
+            let (s, verdict) = rerun(dir, *index)?;
+            println!("run {index}: {verdict}");
+            if !s.error.is_empty() {
+                println!("run {index}: {}", s.error);
+            }
+            if verdict.contains("differs") {
+                bail!("run {index} did not reproduce");
+            }
+            Ok(())
+        }
+        Some(CampaignCmd::Merge { out, shards, json }) => print(&merge(out, shards)?, *json),
+        None => {
+            let r = &a.run;
+            let Some(file) = &r.file else {
+                bail!("give a campaign file (see configs/campaigns/), or rerun / merge");
+            };
+            let c = load(file)?;
+            let out = r
+                .out
+                .clone()
+                .unwrap_or_else(|| Path::new("campaigns").join(&c.campaign.name));
+            let rep = run(
+                file,
+                &RunOptions {
+                    out,
+                    jobs: r.jobs.unwrap_or_else(flightloop_runtime::rt::cpu_count),
+                    shard: r.shard,
+                    keep: r.keep,
+                },
+            )?;
+            print(&rep, r.json)
+        }
+    }
+}

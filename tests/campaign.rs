@@ -1,0 +1,202 @@
+//! Campaigns of real lockstep runs (processes over iceoryx2): the same report twice, a rerun
+//! of one index reproducing its trajectory, shards merged into the one-machine report, a
+//! finished run not run again, and a failing criterion reported with its runs.
+
+mod common;
+
+use common::{exe, tmp, SERIAL};
+use std::path::Path;
+use std::process::Command;
+
+/// Six runs on two parameters (3 x 2), a random plant seed each, 3 s of the default mission.
+const CAMPAIGN: &str = r#"
+[campaign]
+name = "small"
+seed = 5
+duration_s = 3.0
+# No flight tilts less than a thousandth of a degree: every run fails, and must be listed.
+pass = "path_error_m.max < 100 and envelope.tilt_deg.max < 0.001"
+
+[grid]
+"attitude.wn" = [8.0, 12.0, 16.0]
+"position.kp" = [0.5, 0.65]
+
+[random]
+"plant.seed" = { seed = true }
+"#;
+
+fn campaign(args: &[&str]) -> std::process::Output {
+    let o = Command::new(exe())
+        .arg("campaign")
+        .args(args)
+        .output()
+        .unwrap();
+    assert!(
+        o.status.success(),
+        "campaign {args:?}: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    o
+}
+
+fn report(dir: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(dir.join("campaign.json")).unwrap()).unwrap()
+}
+
+#[test]
+fn a_campaign_is_reproducible_resumable_shardable_and_names_its_failures() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let root = tmp("campaign");
+    let file = root.join("small.toml");
+    std::fs::write(&file, CAMPAIGN).unwrap();
+    let f = file.to_str().unwrap();
+    let (a, b) = (root.join("a"), root.join("b"));
+    campaign(&[f, "--out", a.to_str().unwrap(), "--jobs", "2"]);
+    campaign(&[f, "--out", b.to_str().unwrap(), "--jobs", "2"]);
+    let ra = report(&a);
+    assert_eq!(ra["planned"], 6);
+    assert_eq!(ra["done"], 6);
+    assert_eq!(
+        ra["errors"].as_array().unwrap().len(),
+        0,
+        "{:#}",
+        ra["errors"]
+    );
+    // Lockstep and per-index seeds: the same report, byte for byte, from a second campaign.
+    assert_eq!(
+        std::fs::read_to_string(a.join("campaign.json")).unwrap(),
+        std::fs::read_to_string(b.join("campaign.json")).unwrap()
+    );
+    // Every combination of the grid once, each run with its own seed.
+    let runs = ra["runs"].as_array().unwrap();
+    let mut combos: Vec<String> = runs
+        .iter()
+        .map(|r| {
+            format!(
+                "{}/{}",
+                r["spec"]["values"]["attitude.wn"], r["spec"]["values"]["position.kp"]
+            )
+        })
+        .collect();
+    combos.sort();
+    combos.dedup();
+    assert_eq!(combos.len(), 6);
+    let seeds: std::collections::BTreeSet<String> = runs
+        .iter()
+        .map(|r| r["spec"]["values"]["plant.seed"].to_string())
+        .collect();
+    assert_eq!(seeds.len(), 6);
+    // The gain changes the flight: the runs are not all one trajectory.
+    let digests: std::collections::BTreeSet<&str> =
+        runs.iter().map(|r| r["digest"].as_str().unwrap()).collect();
+    assert_eq!(digests.len(), 6, "{digests:?}");
+    // The failing criterion: every run fails, each is listed, and its own metrics say why.
+    assert_eq!(ra["passed"], 0);
+    assert_eq!(ra["failed"], serde_json::json!([0, 1, 2, 3, 4, 5]));
+    for r in runs {
+        assert_eq!(r["pass"], false);
+        assert!(r["metrics"]["envelope.tilt_deg.max"].as_f64().unwrap() >= 0.001);
+    }
+    let md = std::fs::read_to_string(a.join("campaign.md")).unwrap();
+    assert!(
+        md.contains("0 of 6 passed") && md.contains("failed: runs 0, 1, 2, 3, 4, 5"),
+        "{md}"
+    );
+    // Resumable: a finished run is not run again.
+    let stamp = |d: &Path| {
+        std::fs::metadata(d.join("runs/00003/summary.json"))
+            .unwrap()
+            .modified()
+            .unwrap()
+    };
+    let before = stamp(&a);
+    campaign(&[f, "--out", a.to_str().unwrap(), "--jobs", "2"]);
+    assert_eq!(stamp(&a), before);
+    // Rerun of one index: the same trajectory as the campaign's record.
+    let o = campaign(&["rerun", a.to_str().unwrap(), "--index", "3"]);
+    let said = String::from_utf8_lossy(&o.stdout);
+    assert!(said.contains("equals the campaign's"), "{said}");
+    // Two shards on "two machines", merged: the one-machine report.
+    let (s0, s1, m) = (root.join("s0"), root.join("s1"), root.join("merged"));
+    campaign(&[
+        f,
+        "--out",
+        s0.to_str().unwrap(),
+        "--shard",
+        "0/2",
+        "--jobs",
+        "1",
+    ]);
+    campaign(&[
+        f,
+        "--out",
+        s1.to_str().unwrap(),
+        "--shard",
+        "1/2",
+        "--jobs",
+        "1",
+    ]);
+    assert_eq!(report(&s0)["done"], 3);
+    campaign(&[
+        "merge",
+        "--out",
+        m.to_str().unwrap(),
+        s0.to_str().unwrap(),
+        s1.to_str().unwrap(),
+    ]);
+    assert_eq!(
+        std::fs::read_to_string(m.join("campaign.json")).unwrap(),
+        std::fs::read_to_string(a.join("campaign.json")).unwrap()
+    );
+    let _ = std::fs::remove_dir_all(&root);
+}
+
+#[test]
+fn a_bad_campaign_names_the_key_and_the_fix() {
+    let root = tmp("campaign-bad");
+    let file = root.join("bad.toml");
+    std::fs::write(
+        &file,
+        "[campaign]\nname = \"bad\"\npass = \"path_error_m.max ~ 2\"\n[grid]\n\"attitude.wn\" = []\n[random]\n\"plant.seed\" = { uniform = [3.0, 1.0] }\n",
+    )
+    .unwrap();
+    let o = Command::new(exe())
+        .args(["campaign", file.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    let e = String::from_utf8_lossy(&o.stderr);
+    for want in [
+        "campaign.pass",
+        "not one of",
+        "grid.\"attitude.wn\": give at least one value",
+        "random.\"plant.seed\".uniform",
+    ] {
+        assert!(e.contains(want), "{want:?} in {e}");
+    }
+    // A key that names no loop: the run is reported as not flown, with the loops it has.
+    std::fs::write(
+        &file,
+        "[campaign]\nname = \"typo\"\nduration_s = 1.0\n[grid]\n\"atitude.wn\" = [8.0]\n",
+    )
+    .unwrap();
+    let out = root.join("typo");
+    let o = Command::new(exe())
+        .args([
+            "campaign",
+            file.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            "--json",
+        ])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let r: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let err = r["errors"][0][1].as_str().unwrap();
+    assert!(
+        err.contains("no loop is named \"atitude\"") && err.contains("attitude"),
+        "{err}"
+    );
+    let _ = std::fs::remove_dir_all(&root);
+}
