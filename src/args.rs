@@ -26,6 +26,9 @@ pub fn seconds(text: &str) -> Result<f64, String> {
         .map_err(|_| format!("{text:?}: give seconds, e.g. 2, 2s or 500ms"))
 }
 
+/// The embedded default loop set (`flightloop run` without a config): the quadrotor mission.
+pub const DEFAULT_CONFIG: &str = include_str!("../configs/quadrotor.toml");
+
 #[cfg(test)]
 mod tests {
     #[test]

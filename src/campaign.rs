@@ -440,7 +440,7 @@ fn base_set(c: &Campaign, file: &Path) -> Result<toml::Table> {
             std::fs::read_to_string(&path)
                 .with_context(|| format!("campaign.config: cannot read {}", path.display()))?
         }
-        None => crate::cli::DEFAULT_CONFIG.to_string(),
+        None => crate::args::DEFAULT_CONFIG.to_string(),
     };
     let mut t: toml::Table = toml::from_str(&text).context("campaign.config: not TOML")?;
     let run = t

@@ -14,8 +14,7 @@ use flightloop_runtime::node::{self, NodeSpec};
 use flightloop_runtime::{bus, report, rt, sched, supervisor};
 use std::path::PathBuf;
 
-/// The embedded default loop set (`flightloop run` without a config): the quadrotor mission.
-pub(crate) const DEFAULT_CONFIG: &str = include_str!("../configs/quadrotor.toml");
+use crate::args::DEFAULT_CONFIG;
 
 #[derive(Parser)]
 #[command(

@@ -10,8 +10,8 @@ use glam::{DMat3, DVec3};
 use serde::{Deserialize, Serialize};
 use std::f64::consts::PI;
 
+use crate::model::{gravity_body, positive, Air, Breakdown, MassParams, Wind, N_IN};
 use crate::rigid_body::{MassProps, State, N_ACT};
-use crate::vehicle::{gravity_body, positive, Air, Breakdown, MassParams, Wind, N_IN};
 
 /// `[aero]` of a fixed-wing vehicle file (coefficients per radian; rates nondimensionalised
 /// with b / 2Va or c / 2Va).

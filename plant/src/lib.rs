@@ -10,6 +10,7 @@
 
 pub mod fixedwing;
 pub mod linear;
+pub mod model;
 pub mod node;
 pub mod point_mass;
 pub mod quadrotor;

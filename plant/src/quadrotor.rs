@@ -7,8 +7,8 @@ use glam::DVec3;
 use nalgebra::{Matrix4, Vector4};
 use serde::{Deserialize, Serialize};
 
+use crate::model::{gravity_body, Air, Breakdown, MassParams, Wind, N_IN};
 use crate::rigid_body::{MassProps, State, N_ACT};
-use crate::vehicle::{gravity_body, Air, Breakdown, MassParams, Wind, N_IN};
 
 /// Air density used for the airspeed bookkeeping of the quadrotor [kg/m^3].
 const RHO: f64 = 1.225;

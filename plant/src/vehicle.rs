@@ -4,85 +4,14 @@
 //! Inputs: fixed-wing `[delta_e, delta_a, delta_r, delta_t]` (surfaces [rad], throttle 0..1);
 //! quadrotor `[u0, u1, u2, u3]`, each motor's commanded speed as a fraction of its maximum.
 
-use glam::DVec3;
-use serde::{Deserialize, Serialize};
+use serde::Deserialize;
 use std::path::Path;
 
 use crate::fixedwing::FixedWing;
 use crate::quadrotor::Quadrotor;
 use crate::rigid_body::{rigid_derivative, MassProps, State};
 
-/// Number of inputs of every vehicle.
-pub const N_IN: usize = 4;
-
-/// Air-mass motion at the vehicle (1.49-1.52).
-#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
-pub struct Wind {
-    /// Steady wind, NED [m/s].
-    pub steady_ned: DVec3,
-    /// Gust velocity in body axes [m/s].
-    pub gust_body: DVec3,
-    /// Gust rotation (p_g, q_g, r_g) [rad/s].
-    pub gust_rates: DVec3,
-}
-
-/// Airspeed quantities (1.49).
-#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
-pub struct Air {
-    /// Airspeed vector in body axes [m/s].
-    pub v_air: DVec3,
-    /// |v_air| [m/s].
-    pub va: f64,
-    /// Angle of attack [rad].
-    pub alpha: f64,
-    /// Sideslip [rad].
-    pub beta: f64,
-    /// Dynamic pressure rho Va^2 / 2 [Pa].
-    pub qbar: f64,
-}
-
-impl Air {
-    /// Airspeed of state `x` in `wind`: v_a = v_B - R_IB^T W_g - gust (1.49).
-    pub fn of(x: &State, wind: &Wind, rho: f64) -> Air {
-        let v_air = x.v - x.r_ib().transpose() * wind.steady_ned - wind.gust_body; // (1.49)
-        let va = v_air.length();
-        let alpha = v_air.z.atan2(v_air.x);
-        let beta = if va > 1e-9 {
-            (v_air.y / va).clamp(-1.0, 1.0).asin()
-        } else {
-            0.0
-        };
-        Air {
-            v_air,
-            va,
-            alpha,
-            beta,
-            qbar: 0.5 * rho * va * va,
-        }
-    }
-}
-
-/// Forces and moments in body axes, by origin.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
-pub struct Breakdown {
-    pub f_aero: DVec3,
-    pub f_prop: DVec3,
-    pub f_grav: DVec3,
-    pub m_aero: DVec3,
-    pub m_prop: DVec3,
-    pub air: Air,
-}
-
-impl Breakdown {
-    /// Total force [N].
-    pub fn force(&self) -> DVec3 {
-        self.f_aero + self.f_prop + self.f_grav
-    }
-    /// Total moment [N m].
-    pub fn moment(&self) -> DVec3 {
-        self.m_aero + self.m_prop
-    }
-}
+pub use crate::model::{gravity_body, positive, Air, Breakdown, MassParams, Wind, N_IN};
 
 /// Errors loading or using a vehicle.
 #[derive(Debug, thiserror::Error)]
@@ -283,33 +212,6 @@ impl ActuatorFaults {
     }
 }
 
-/// `[mass]` of a vehicle file.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct MassParams {
-    pub m: f64,
-    pub jx: f64,
-    pub jy: f64,
-    pub jz: f64,
-    pub jxz: f64,
-    pub g: f64,
-}
-
-impl MassParams {
-    /// Checks positivity and that the inertia is positive definite.
-    pub fn check(&self) -> Result<MassProps, String> {
-        if !positive(self.m) || !positive(self.g) {
-            return Err("mass.m and mass.g must be positive".into());
-        }
-        if !(self.jx > 0.0 && self.jy > 0.0 && self.jz > 0.0)
-            || self.jx * self.jz <= self.jxz * self.jxz
-        {
-            return Err("mass: the inertia [[jx, 0, -jxz], [0, jy, 0], [-jxz, 0, jz]] must be positive definite".into());
-        }
-        Ok(MassProps::new(self.m, self.jx, self.jy, self.jz, self.jxz))
-    }
-}
-
 /// The largest magnitude any vehicle parameter may have: beyond it no airframe is described
 /// (a mass of 1e6 kg, an inertia of 1e6 kg m^2), and the products in the equations of
 /// motion leave the range of f64.
@@ -340,16 +242,6 @@ fn out_of_bounds(at: &str, v: &toml::Value) -> Option<String> {
         }),
         _ => None,
     }
-}
-
-/// True for a finite number above zero (NaN is not positive).
-pub fn positive(v: f64) -> bool {
-    v.is_finite() && v > 0.0
-}
-
-/// Gravity in body axes, m g R_IB^T e3 (1.23).
-pub fn gravity_body(x: &State, m: f64, g: f64) -> DVec3 {
-    x.r_ib().transpose() * DVec3::new(0.0, 0.0, m * g) // (1.23)
 }
 
 #[cfg(test)]

@@ -1,6 +1,6 @@
-//! The runtime's modules import one way: no module reaches, through `crate::` paths, a
+//! Every crate's modules import one way: no module reaches, through `crate::` paths, a
 //! module that reaches it back. Test modules are left out (a test may build a report to
-//! feed the analysis it tests).
+//! feed the analysis it tests). The crate graph itself is one way by Cargo's rules.
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
@@ -58,7 +58,8 @@ fn graph(src: &Path) -> BTreeMap<String, BTreeSet<String>> {
                 continue;
             }
             let rel = p.strip_prefix(src).unwrap().to_string_lossy().into_owned();
-            if !rel.ends_with(".rs") || rel == "lib.rs" || rel.ends_with("/tests.rs") {
+            let root_file = rel == "lib.rs" || rel == "main.rs" || rel.starts_with("bin/");
+            if !rel.ends_with(".rs") || root_file || rel.ends_with("/tests.rs") {
                 continue;
             }
             let top = rel.split('/').next().unwrap().trim_end_matches(".rs");
@@ -100,11 +101,22 @@ fn path(g: &BTreeMap<String, BTreeSet<String>>, from: &str, to: &str) -> Option<
 }
 
 #[test]
-fn no_module_of_the_runtime_imports_one_that_imports_it_back() {
-    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
-    let g = graph(&src);
-    assert!(g.len() > 15, "the graph was read: {g:?}");
-    // The layers the design names, bottom to top, as the graph must see them.
+fn no_module_of_any_crate_imports_one_that_imports_it_back() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    for krate in ["runtime", "plant", "loops", "stack", "plot", "bench", "."] {
+        let g = graph(&root.join(krate).join("src"));
+        // (plot and bench are one file each: nothing to read.)
+        let one_file = matches!(krate, "plot" | "bench");
+        assert!(one_file || !g.is_empty(), "{krate}: the graph was read");
+        for m in g.keys() {
+            if let Some(cycle) = path(&g, m, m) {
+                panic!("{krate}: import circle: {}", cycle.join(" -> "));
+            }
+        }
+    }
+    // The runtime's layers as the design names them, bottom to top.
+    let g = graph(&root.join("runtime/src"));
+    assert!(g.len() > 15, "{g:?}");
     for (low, high) in [
         ("msg", "bus"),
         ("bus", "port"),
@@ -112,11 +124,6 @@ fn no_module_of_the_runtime_imports_one_that_imports_it_back() {
         ("port", "node"),
     ] {
         assert!(g[high].contains(low), "{high} uses {low}");
-    }
-    for m in g.keys() {
-        if let Some(cycle) = path(&g, m, m) {
-            panic!("import circle: {}", cycle.join(" -> "));
-        }
     }
 }
 
