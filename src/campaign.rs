@@ -10,6 +10,7 @@
 //! seed = 7                         # every run's seed derives from it and the run's index
 //! runs_per_point = 2               # runs per grid point (each with its own random draws)
 //! duration_s = 20                  # overrides run.duration_s
+//! faults = ["../faults/actuator.toml"]   # [[fault]] tables added to the set
 //! pass = "path_error_m.max < 2 and envelope.tilt_deg.max < 45"
 //!
 //! [grid]                           # every combination of these values
@@ -50,6 +51,9 @@ pub struct Head {
     #[serde(default = "one")]
     pub runs_per_point: usize,
     pub duration_s: Option<f64>,
+    /// Fault files (relative to this file) whose `[[fault]]` tables join the loop set.
+    #[serde(default)]
+    pub faults: Vec<String>,
     /// The pass criterion: `metric OP number`, joined by `and` / `or` (`and` binds first).
     pub pass: Option<String>,
 }
@@ -100,7 +104,8 @@ pub struct RunSummary {
     pub metrics: BTreeMap<String, f64>,
     /// FNV-1a 64 of the run's trajectory.csv (hex): equal for a rerun of the same index.
     pub digest: String,
-    /// The pass criterion's verdict (None without one, or for a run that did not fly).
+    /// The pass criterion's verdict, given by the report (None without a criterion, or for
+    /// a run that did not fly): a changed criterion needs no run again.
     pub pass: Option<bool>,
 }
 
@@ -443,6 +448,22 @@ fn base_set(c: &Campaign, file: &Path) -> Result<toml::Table> {
         None => crate::args::DEFAULT_CONFIG.to_string(),
     };
     let mut t: toml::Table = toml::from_str(&text).context("campaign.config: not TOML")?;
+    for f in &c.campaign.faults {
+        let path = file.parent().unwrap_or(Path::new(".")).join(f);
+        let ff: toml::Table = std::fs::read_to_string(&path)
+            .with_context(|| format!("campaign.faults: cannot read {}", path.display()))
+            .and_then(|t| toml::from_str(&t).context("campaign.faults: not TOML"))?;
+        let Some(toml::Value::Array(tables)) = ff.get("fault").cloned() else {
+            bail!("campaign.faults: {} has no [[fault]] table", path.display());
+        };
+        match t
+            .entry("fault")
+            .or_insert_with(|| toml::Value::Array(vec![]))
+        {
+            toml::Value::Array(a) => a.extend(tables),
+            _ => bail!("campaign.config: fault is not an array of tables"),
+        }
+    }
     let run = t
         .entry("run")
         .or_insert_with(|| toml::Value::Table(Default::default()))
@@ -479,7 +500,6 @@ fn run_one(
     base: &toml::Table,
     spec: &RunSpec,
     dir: &Path,
-    pass: Option<&Criterion>,
     keep: bool,
 ) -> Result<RunSummary> {
     let summary_path = dir.join("summary.json");
@@ -528,12 +548,6 @@ fn run_one(
                     if !r.warnings.is_empty() {
                         s.error = r.warnings.join("; ");
                     }
-                    if let Some(c) = pass {
-                        match c.eval(&s.metrics) {
-                            Ok(v) => s.pass = Some(v),
-                            Err(e) => s.error = e,
-                        }
-                    }
                 }
             }
             if !keep {
@@ -578,13 +592,6 @@ pub fn run(file: &Path, o: &RunOptions) -> Result<CampaignReport> {
     std::fs::create_dir_all(o.out.join("runs"))?;
     std::fs::write(o.out.join("campaign.toml"), toml::to_string(&c)?)?;
     std::fs::write(o.out.join("base.toml"), toml::to_string(&base)?)?;
-    let pass = c
-        .campaign
-        .pass
-        .as_deref()
-        .map(Criterion::parse)
-        .transpose()
-        .map_err(anyhow::Error::msg)?;
     let todo: Vec<usize> = (0..c.len())
         .filter(|i| o.shard.is_none_or(|(k, n)| i % n == k))
         .collect();
@@ -599,7 +606,7 @@ pub fn run(file: &Path, o: &RunOptions) -> Result<CampaignReport> {
                 let Some(&i) = todo.get(k) else { break };
                 let spec = c.spec(i);
                 let dir = o.out.join("runs").join(format!("{i:05}"));
-                if let Err(e) = run_one(&exe, &base, &spec, &dir, pass.as_ref(), o.keep) {
+                if let Err(e) = run_one(&exe, &base, &spec, &dir, o.keep) {
                     failures.lock().unwrap().push(format!("run {i}: {e:#}"));
                 }
                 let mut d = done.lock().unwrap();
@@ -641,23 +648,9 @@ pub fn rerun(dir: &Path, index: usize) -> Result<(RunSummary, String)> {
     )
     .ok()
     .and_then(|t| serde_json::from_str(&t).ok());
-    let pass = c
-        .campaign
-        .pass
-        .as_deref()
-        .map(Criterion::parse)
-        .transpose()
-        .map_err(anyhow::Error::msg)?;
     let out = dir.join(format!("rerun-{index:05}"));
     let _ = std::fs::remove_dir_all(&out);
-    let s = run_one(
-        &std::env::current_exe()?,
-        &base,
-        &c.spec(index),
-        &out,
-        pass.as_ref(),
-        true,
-    )?;
+    let s = run_one(&std::env::current_exe()?, &base, &c.spec(index), &out, true)?;
     let verdict = match recorded {
         None => "no record of this index in the campaign (not run yet, or another shard's)".into(),
         Some(r) if r.digest == s.digest => {
@@ -738,8 +731,14 @@ pub struct CampaignReport {
 
 /// The metrics a report shows: the criterion's, the tracking errors, the envelope and the
 /// failsafe, saturation and rejection counts (all are in each run's summary).
-fn headline(m: &str, criterion: &[String]) -> bool {
-    criterion.iter().any(|c| c == m)
+fn headline(m: &str, criterion: &[String], all: &[String]) -> bool {
+    // A tracking error: NAME.rms, and NAME.max beside it.
+    let tracked = m.matches('.').count() == 1
+        && (m.ends_with(".rms")
+            || m.strip_suffix(".max")
+                .is_some_and(|n| all.iter().any(|x| x.strip_suffix(".rms") == Some(n))));
+    tracked
+        || criterion.iter().any(|c| c == m)
         || (!m.contains('.')
             && (m.contains("failsafe") || m.contains("saturation") || m == "commands_rejected"))
         || m.starts_with("envelope.")
@@ -797,6 +796,22 @@ pub fn report(dir: &Path) -> Result<CampaignReport> {
         }
     }
     runs.sort_by_key(|r| r.spec.index);
+    let crit = c
+        .campaign
+        .pass
+        .as_deref()
+        .map(Criterion::parse)
+        .transpose()
+        .map_err(anyhow::Error::msg)?;
+    for r in runs.iter_mut().filter(|r| r.error.is_empty()) {
+        r.pass = None;
+        if let Some(k) = &crit {
+            match k.eval(&r.metrics) {
+                Ok(v) => r.pass = Some(v),
+                Err(e) => r.error = e,
+            }
+        }
+    }
     let criterion: Vec<String> = c
         .campaign
         .pass
@@ -805,13 +820,17 @@ pub fn report(dir: &Path) -> Result<CampaignReport> {
         .map(|p| p.metrics())
         .unwrap_or_default();
     let flown: Vec<&RunSummary> = runs.iter().filter(|r| r.error.is_empty()).collect();
-    let mut names: Vec<String> = flown
+    let mut every: Vec<String> = flown
         .iter()
         .flat_map(|r| r.metrics.keys().cloned())
-        .filter(|m| headline(m, &criterion))
         .collect();
-    names.sort();
-    names.dedup();
+    every.sort();
+    every.dedup();
+    let names: Vec<String> = every
+        .iter()
+        .filter(|m| headline(m, &criterion, &every))
+        .cloned()
+        .collect();
     let mut points = vec![];
     for p in 0..c.points() {
         let of: Vec<&&RunSummary> = flown.iter().filter(|r| r.spec.point == p).collect();
