@@ -726,6 +726,11 @@ pub struct CampaignReport {
     pub points: Vec<PointReport>,
     /// Per varied numeric key and headline metric: the correlation (Pearson) over the runs.
     pub sensitivity: Vec<(String, String, f64)>,
+    /// The plots in the campaign directory: per criterion metric and tracking error, a box
+    /// per grid point.
+    pub plots: Vec<String>,
+    /// Why a plot is missing (no font, no values).
+    pub notes: Vec<String>,
     pub runs: Vec<RunSummary>,
 }
 
@@ -900,14 +905,66 @@ pub fn report(dir: &Path) -> Result<CampaignReport> {
             .collect(),
         points,
         sensitivity,
+        plots: vec![],
+        notes: vec![],
         runs,
     };
+    let mut rep = rep;
+    plots(dir, &criterion, &mut rep);
     std::fs::write(
         dir.join("campaign.json"),
         serde_json::to_string_pretty(&rep)?,
     )?;
     std::fs::write(dir.join("campaign.md"), markdown(&rep))?;
     Ok(rep)
+}
+
+/// Box plots of the criterion's metrics and the tracking errors (`NAME.rms`), a box per
+/// grid point, into `dir` as `plot_<metric>.png`.
+fn plots(dir: &Path, criterion: &[String], r: &mut CampaignReport) {
+    let mut names: Vec<String> = r
+        .points
+        .iter()
+        .flat_map(|p| p.metrics.keys())
+        .filter(|m| criterion.contains(m) || (m.ends_with(".rms") && m.matches('.').count() == 1))
+        .cloned()
+        .collect();
+    names.sort();
+    names.dedup();
+    for m in names {
+        let groups: Vec<(String, Vec<f64>)> = r
+            .points
+            .iter()
+            .map(|p| {
+                let label = p
+                    .values
+                    .iter()
+                    .map(|(k, v)| format!("{}={v}", k.rsplit('.').next().unwrap_or(k)))
+                    .collect::<Vec<_>>()
+                    .join(" ");
+                let vals = r
+                    .runs
+                    .iter()
+                    .filter(|x| x.spec.point == p.point && x.error.is_empty())
+                    .filter_map(|x| x.metrics.get(&m).copied())
+                    .collect();
+                (
+                    if label.is_empty() {
+                        "all".into()
+                    } else {
+                        label
+                    },
+                    vals,
+                )
+            })
+            .collect();
+        let file = format!("plot_{}.png", m.replace(['.', '/'], "_"));
+        let title = format!("{}: {m} per grid point", r.name);
+        match flightloop_plot::boxes_png(&dir.join(&file), &title, &m, &groups) {
+            Ok(()) => r.plots.push(file),
+            Err(e) => r.notes.push(format!("{file} not drawn: {e}")),
+        }
+    }
 }
 
 /// The report as markdown.
@@ -957,6 +1014,15 @@ pub fn markdown(r: &CampaignReport) -> String {
                 x.median, x.p90, x.worst, x.worst_index
             );
         }
+    }
+    if !r.plots.is_empty() {
+        let _ = writeln!(s, "\n## Plots\n");
+        for p in &r.plots {
+            let _ = writeln!(s, "![{p}]({p})");
+        }
+    }
+    for n in &r.notes {
+        let _ = writeln!(s, "\n- {n}");
     }
     if !r.sensitivity.is_empty() {
         let _ = writeln!(s, "\n## Sensitivity (Pearson correlation over the runs)\n");

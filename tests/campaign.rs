@@ -97,6 +97,26 @@ fn a_campaign_is_reproducible_resumable_shardable_and_names_its_failures() {
         assert_eq!(r["pass"], false);
         assert!(r["metrics"]["envelope.tilt_deg.max"].as_f64().unwrap() >= 0.001);
     }
+    // A box per grid point for each criterion metric and tracking error, drawn as PNG.
+    let plots: Vec<&str> = ra["plots"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| p.as_str().unwrap())
+        .collect();
+    for want in [
+        "plot_envelope_tilt_deg_max.png",
+        "plot_path_error_m_max.png",
+        "plot_path_error_m_rms.png",
+    ] {
+        assert!(
+            plots.contains(&want),
+            "{want} in {plots:?} ({:#})",
+            ra["notes"]
+        );
+        let bytes = std::fs::read(a.join(want)).unwrap();
+        assert_eq!(&bytes[1..4], b"PNG");
+    }
     let md = std::fs::read_to_string(a.join("campaign.md")).unwrap();
     assert!(
         md.contains("0 of 6 passed") && md.contains("failed: runs 0, 1, 2, 3, 4, 5"),

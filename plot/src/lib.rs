@@ -167,3 +167,77 @@ pub fn percentile_png(
     )?;
     root.present().map_err(|e| e.to_string())
 }
+
+/// A box plot: one box per group (the middle half of its values, the median as a line,
+/// whiskers to the smallest and largest value, every value as a dot), groups left to right
+/// with their labels under the axis.
+pub fn boxes_png(
+    path: &Path,
+    title: &str,
+    ylabel: &str,
+    groups: &[(String, Vec<f64>)],
+) -> Result<(), String> {
+    register_font()?;
+    let all: Vec<f64> = groups.iter().flat_map(|g| g.1.iter().copied()).collect();
+    if all.is_empty() {
+        return Err("no values to plot".into());
+    }
+    let (lo, hi) = all
+        .iter()
+        .fold((f64::MAX, f64::MIN), |(a, b), &x| (a.min(x), b.max(x)));
+    let pad = ((hi - lo) * 0.08).max(1e-6);
+    let root = png(path, 200 + 160 * groups.len() as u32, 600);
+    let labels: Vec<String> = groups.iter().map(|g| g.0.clone()).collect();
+    let mut chart = ChartBuilder::on(&root)
+        .caption(title, ("sans-serif", 20))
+        .margin(10)
+        .x_label_area_size(60)
+        .y_label_area_size(70)
+        .build_cartesian_2d(-0.5..groups.len() as f64 - 0.5, (lo - pad)..(hi + pad))
+        .map_err(|x| x.to_string())?;
+    chart
+        .configure_mesh()
+        .y_desc(ylabel)
+        .x_labels(groups.len())
+        .x_label_formatter(&|x| {
+            let i = x.round();
+            if (x - i).abs() < 1e-6 && i >= 0.0 {
+                labels.get(i as usize).cloned().unwrap_or_default()
+            } else {
+                String::new()
+            }
+        })
+        .light_line_style(WHITE.mix(0.0))
+        .draw()
+        .map_err(|x| x.to_string())?;
+    for (i, (_, v)) in groups.iter().enumerate() {
+        if v.is_empty() {
+            continue;
+        }
+        let mut s = v.clone();
+        s.sort_by(f64::total_cmp);
+        let q = |p: f64| s[((s.len() - 1) as f64 * p).round() as usize];
+        let x = i as f64;
+        let c = PALETTE[i % PALETTE.len()];
+        chart
+            .draw_series(std::iter::once(Rectangle::new(
+                [(x - 0.25, q(0.25)), (x + 0.25, q(0.75))],
+                c.mix(0.3).filled(),
+            )))
+            .map_err(|x| x.to_string())?;
+        let lines = [
+            vec![(x - 0.25, q(0.5)), (x + 0.25, q(0.5))],
+            vec![(x, s[0]), (x, q(0.25))],
+            vec![(x, q(0.75)), (x, s[s.len() - 1])],
+        ];
+        for l in lines {
+            chart
+                .draw_series(std::iter::once(PathElement::new(l, c.stroke_width(2))))
+                .map_err(|x| x.to_string())?;
+        }
+        chart
+            .draw_series(v.iter().map(|&y| Circle::new((x, y), 3, c.filled())))
+            .map_err(|x| x.to_string())?;
+    }
+    root.present().map_err(|e| e.to_string())
+}
