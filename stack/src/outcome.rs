@@ -214,13 +214,8 @@ pub fn fault_outcomes(run_dir: &Path, resolved: &Resolved, rep: &mut Report) {
                 since = None;
             }
         }
-        let m = |name: &str, key: &str, value: Option<f64>, unit: &str, decimals| Measure {
-            name: name.into(),
-            key: key.into(),
-            value,
-            unit: unit.into(),
-            decimals,
-            none: "not within the run".into(),
+        let m = |name: &str, key: &str, value: Option<f64>, unit: &str, decimals| {
+            Measure::new(name, key, value, unit, decimals, "not within the run")
         };
         f.outcome = Some(FaultOutcome {
             measures: vec![

@@ -174,14 +174,7 @@ fn lead(
         }
         // The master steps over [k, k+1): what it publishes belongs to tick k + 1.
         crate::lockstep::set_time(k + 1, (k + 1) * dt);
-        let wake = now_ns();
-        let rel = Release {
-            index: k,
-            release_ns: (k + 1) * dt,
-            wake_ns: (k + 1) * dt,
-        };
-        law.step(&rel)?;
-        ex.record(wake, wake, now_ns());
+        let rel = step(ex, law, k, (k + 1) * dt)?;
         after(&rel, &ex.stats);
     }
     let mut stop = Control {
@@ -230,17 +223,29 @@ fn follow(
         }
         done = Some(k);
         crate::lockstep::set_time(k, k * dt);
-        let wake = now_ns();
-        let rel = Release {
-            index: k / ls.divisor,
-            release_ns: k * dt,
-            wake_ns: k * dt,
-        };
-        law.step(&rel)?;
-        ex.record(wake, wake, now_ns());
+        let rel = step(ex, law, k / ls.divisor, k * dt)?;
         ls.ack_pub().publish(Control::default())?;
         after(&rel, &ex.stats);
     }
+}
+
+/// Release `index` of the law at simulated time `t_ns`, its execution time recorded
+/// (lateness is 0 in simulated time).
+fn step(
+    ex: &mut Executive,
+    law: &mut dyn Loop,
+    index: u64,
+    t_ns: u64,
+) -> Result<Release, NodeError> {
+    let wake = now_ns();
+    let rel = Release {
+        index,
+        release_ns: t_ns,
+        wake_ns: t_ns,
+    };
+    law.step(&rel)?;
+    ex.record(wake, wake, now_ns());
+    Ok(rel)
 }
 
 impl LockstepPorts {

@@ -82,6 +82,28 @@ pub struct Measure {
     pub none: String,
 }
 
+impl Measure {
+    /// Measure `name` (`key` in scripts) of `value` in `unit`, shown with `decimals`, or
+    /// `none` when there is no value.
+    pub fn new(
+        name: &str,
+        key: &str,
+        value: Option<f64>,
+        unit: &str,
+        decimals: usize,
+        none: &str,
+    ) -> Self {
+        Measure {
+            name: name.into(),
+            key: key.into(),
+            value,
+            unit: unit.into(),
+            decimals,
+            none: none.into(),
+        }
+    }
+}
+
 impl FaultOutcome {
     /// The value of the measure `key`, None when absent or without a value.
     pub fn get(&self, key: &str) -> Option<f64> {

@@ -3,13 +3,8 @@ use super::*;
 
 #[test]
 fn a_fault_outcome_is_rendered_and_read_by_its_keys_alone() {
-    let m = |name: &str, key: &str, value, unit: &str, decimals| Measure {
-        name: name.into(),
-        key: key.into(),
-        value,
-        unit: unit.into(),
-        decimals,
-        none: "not within the run".into(),
+    let m = |name: &str, key: &str, value: Option<f64>, unit: &str, decimals| {
+        Measure::new(name, key, value, unit, decimals, "not within the run")
     };
     let o = FaultOutcome {
         measures: vec![
