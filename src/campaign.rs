@@ -931,6 +931,11 @@ fn plots(dir: &Path, criterion: &[String], r: &mut CampaignReport) {
         .collect();
     names.sort();
     names.dedup();
+    // Labels name what varies between the points, not the one-valued keys.
+    let varies = |k: &String| {
+        let first = r.points.first().and_then(|p| p.values.get(k));
+        r.points.iter().any(|p| p.values.get(k) != first)
+    };
     for m in names {
         let groups: Vec<(String, Vec<f64>)> = r
             .points
@@ -939,6 +944,7 @@ fn plots(dir: &Path, criterion: &[String], r: &mut CampaignReport) {
                 let label = p
                     .values
                     .iter()
+                    .filter(|(k, _)| varies(k))
                     .map(|(k, v)| format!("{}={v}", k.rsplit('.').next().unwrap_or(k)))
                     .collect::<Vec<_>>()
                     .join(" ");
@@ -991,8 +997,20 @@ pub fn markdown(r: &CampaignReport) -> String {
     for (i, e) in &r.errors {
         let _ = writeln!(s, "- run {i} did not fly: {e}");
     }
+    // Headings name what varies between the points; the one-valued keys are in the JSON.
+    let first = r
+        .points
+        .first()
+        .map(|p| p.values.clone())
+        .unwrap_or_default();
+    let varies = |k: &String| r.points.iter().any(|p| p.values.get(k) != first.get(k));
     for p in &r.points {
-        let vals: Vec<String> = p.values.iter().map(|(k, v)| format!("{k} = {v}")).collect();
+        let vals: Vec<String> = p
+            .values
+            .iter()
+            .filter(|(k, _)| varies(k))
+            .map(|(k, v)| format!("{k} = {v}"))
+            .collect();
         let _ = writeln!(
             s,
             "\n## Point {}: {} ({} runs, {} passed)\n",
