@@ -794,13 +794,6 @@ fn pearson(xy: &[(f64, f64)]) -> Option<f64> {
 /// from its run summaries.
 pub fn report(dir: &Path) -> Result<CampaignReport> {
     let c: Campaign = toml::from_str(&std::fs::read_to_string(dir.join("campaign.toml"))?)?;
-    let mut runs: Vec<RunSummary> = vec![];
-    for e in std::fs::read_dir(dir.join("runs"))?.flatten() {
-        if let Ok(t) = std::fs::read_to_string(e.path().join("summary.json")) {
-            runs.push(serde_json::from_str(&t)?);
-        }
-    }
-    runs.sort_by_key(|r| r.spec.index);
     let crit = c
         .campaign
         .pass
@@ -808,22 +801,8 @@ pub fn report(dir: &Path) -> Result<CampaignReport> {
         .map(Criterion::parse)
         .transpose()
         .map_err(anyhow::Error::msg)?;
-    for r in runs.iter_mut().filter(|r| r.error.is_empty()) {
-        r.pass = None;
-        if let Some(k) = &crit {
-            match k.eval(&r.metrics) {
-                Ok(v) => r.pass = Some(v),
-                Err(e) => r.error = e,
-            }
-        }
-    }
-    let criterion: Vec<String> = c
-        .campaign
-        .pass
-        .as_deref()
-        .and_then(|p| Criterion::parse(p).ok())
-        .map(|p| p.metrics())
-        .unwrap_or_default();
+    let runs = judged_runs(dir, crit.as_ref())?;
+    let criterion: Vec<String> = crit.as_ref().map(Criterion::metrics).unwrap_or_default();
     let flown: Vec<&RunSummary> = runs.iter().filter(|r| r.error.is_empty()).collect();
     let mut every: Vec<String> = flown
         .iter()
@@ -836,6 +815,61 @@ pub fn report(dir: &Path) -> Result<CampaignReport> {
         .filter(|m| headline(m, &criterion, &every))
         .cloned()
         .collect();
+    let mut rep = CampaignReport {
+        name: c.campaign.name.clone(),
+        pass: c.campaign.pass.clone(),
+        planned: c.len(),
+        done: runs.len(),
+        passed: runs.iter().filter(|r| r.pass == Some(true)).count(),
+        failed: runs
+            .iter()
+            .filter(|r| r.pass == Some(false))
+            .map(|r| r.spec.index)
+            .collect(),
+        errors: runs
+            .iter()
+            .filter(|r| !r.error.is_empty())
+            .map(|r| (r.spec.index, r.error.clone()))
+            .collect(),
+        points: point_reports(&c, &flown, &names),
+        sensitivity: sensitivity(&c, &flown, &names),
+        plots: vec![],
+        notes: vec![],
+        runs,
+    };
+    plots(dir, &criterion, &mut rep);
+    std::fs::write(
+        dir.join("campaign.json"),
+        serde_json::to_string_pretty(&rep)?,
+    )?;
+    std::fs::write(dir.join("campaign.md"), markdown(&rep))?;
+    Ok(rep)
+}
+
+/// The run summaries in `dir`, by index, each judged by the criterion `crit` (a run that
+/// lacks a metric it names did not fly for the campaign: its error says which).
+fn judged_runs(dir: &Path, crit: Option<&Criterion>) -> Result<Vec<RunSummary>> {
+    let mut runs: Vec<RunSummary> = vec![];
+    for e in std::fs::read_dir(dir.join("runs"))?.flatten() {
+        if let Ok(t) = std::fs::read_to_string(e.path().join("summary.json")) {
+            runs.push(serde_json::from_str(&t)?);
+        }
+    }
+    runs.sort_by_key(|r| r.spec.index);
+    for r in runs.iter_mut().filter(|r| r.error.is_empty()) {
+        r.pass = None;
+        if let Some(k) = crit {
+            match k.eval(&r.metrics) {
+                Ok(v) => r.pass = Some(v),
+                Err(e) => r.error = e,
+            }
+        }
+    }
+    Ok(runs)
+}
+
+/// Per grid point with flown runs: the spread of each of `names` and the runs passed.
+fn point_reports(c: &Campaign, flown: &[&RunSummary], names: &[String]) -> Vec<PointReport> {
     let mut points = vec![];
     for p in 0..c.points() {
         let of: Vec<&&RunSummary> = flown.iter().filter(|r| r.spec.point == p).collect();
@@ -843,7 +877,7 @@ pub fn report(dir: &Path) -> Result<CampaignReport> {
             continue;
         }
         let mut metrics = BTreeMap::new();
-        for m in &names {
+        for m in names {
             let xs: Vec<(usize, f64)> = of
                 .iter()
                 .filter_map(|r| r.metrics.get(m).map(|v| (r.spec.index, *v)))
@@ -865,58 +899,29 @@ pub fn report(dir: &Path) -> Result<CampaignReport> {
             metrics,
         });
     }
-    let mut sensitivity = vec![];
-    let keys: Vec<&String> = c.grid.keys().chain(c.random.keys()).collect();
-    for k in keys {
-        for m in &names {
+    points
+}
+
+/// Per varied numeric key and metric of `names`: Pearson's r over the flown runs.
+fn sensitivity(
+    c: &Campaign,
+    flown: &[&RunSummary],
+    names: &[String],
+) -> Vec<(String, String, f64)> {
+    let number = |v: &toml::Value| v.as_float().or_else(|| v.as_integer().map(|i| i as f64));
+    let mut out = vec![];
+    for k in c.grid.keys().chain(c.random.keys()) {
+        for m in names {
             let xy: Vec<(f64, f64)> = flown
                 .iter()
-                .filter_map(|r| {
-                    Some((
-                        r.spec
-                            .values
-                            .get(k)?
-                            .as_float()
-                            .or_else(|| r.spec.values.get(k)?.as_integer().map(|i| i as f64))?,
-                        *r.metrics.get(m)?,
-                    ))
-                })
+                .filter_map(|r| Some((number(r.spec.values.get(k)?)?, *r.metrics.get(m)?)))
                 .collect();
             if let Some(rho) = pearson(&xy) {
-                sensitivity.push((k.clone(), m.clone(), (rho * 1000.0).round() / 1000.0));
+                out.push((k.clone(), m.clone(), (rho * 1000.0).round() / 1000.0));
             }
         }
     }
-    let rep = CampaignReport {
-        name: c.campaign.name.clone(),
-        pass: c.campaign.pass.clone(),
-        planned: c.len(),
-        done: runs.len(),
-        passed: runs.iter().filter(|r| r.pass == Some(true)).count(),
-        failed: runs
-            .iter()
-            .filter(|r| r.pass == Some(false))
-            .map(|r| r.spec.index)
-            .collect(),
-        errors: runs
-            .iter()
-            .filter(|r| !r.error.is_empty())
-            .map(|r| (r.spec.index, r.error.clone()))
-            .collect(),
-        points,
-        sensitivity,
-        plots: vec![],
-        notes: vec![],
-        runs,
-    };
-    let mut rep = rep;
-    plots(dir, &criterion, &mut rep);
-    std::fs::write(
-        dir.join("campaign.json"),
-        serde_json::to_string_pretty(&rep)?,
-    )?;
-    std::fs::write(dir.join("campaign.md"), markdown(&rep))?;
-    Ok(rep)
+    out
 }
 
 /// Box plots of the criterion's metrics and the tracking errors (`NAME.rms`), a box per

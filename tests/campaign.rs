@@ -39,6 +39,15 @@ fn campaign(args: &[&str]) -> std::process::Output {
     o
 }
 
+/// Copies the run summaries of campaign directory `from` into `to`.
+fn copy_runs(from: &Path, to: &Path) {
+    for e in std::fs::read_dir(from.join("runs")).unwrap().flatten() {
+        let d = to.join("runs").join(e.file_name());
+        std::fs::create_dir_all(&d).unwrap();
+        std::fs::copy(e.path().join("summary.json"), d.join("summary.json")).unwrap();
+    }
+}
+
 fn report(dir: &Path) -> serde_json::Value {
     serde_json::from_str(&std::fs::read_to_string(dir.join("campaign.json")).unwrap()).unwrap()
 }
@@ -132,6 +141,22 @@ fn a_campaign_is_reproducible_resumable_shardable_and_names_its_failures() {
     let before = stamp(&a);
     campaign(&[f, "--out", a.to_str().unwrap(), "--jobs", "2"]);
     assert_eq!(stamp(&a), before);
+    // The criterion is judged by the report: a changed one needs no run again.
+    let lenient = root.join("lenient.toml");
+    std::fs::write(
+        &lenient,
+        CAMPAIGN.replace(
+            "envelope.tilt_deg.max < 0.001",
+            "envelope.tilt_deg.max < 1000",
+        ),
+    )
+    .unwrap();
+    let dir = root.join("lenient");
+    copy_runs(&a, &dir);
+    let copied = stamp(&dir);
+    campaign(&[lenient.to_str().unwrap(), "--out", dir.to_str().unwrap()]);
+    assert_eq!(report(&dir)["passed"], 6);
+    assert_eq!(stamp(&dir), copied, "no run flown again");
     // Rerun of one index: the same trajectory as the campaign's record.
     let o = campaign(&["rerun", a.to_str().unwrap(), "--index", "3"]);
     let said = String::from_utf8_lossy(&o.stdout);
