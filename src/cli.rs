@@ -314,6 +314,7 @@ fn sim(
         std::thread::sleep(std::time::Duration::from_millis(5));
     }
     bus::cleanup_dead_nodes();
+    let _ = std::fs::remove_file(run_dir.join(flightloop_runtime::run_dir::LOCKSTEP_BELLS));
     let mut rep = report::build(&run_dir, resolved, &events, false, epoch_ns)?;
     if let Some(measure) = registry::installed().outcomes() {
         measure(&run_dir, resolved, &mut rep);

@@ -189,20 +189,24 @@ pub fn timeline(run_dir: &Path, resolved: &Resolved) -> Result<Vec<Timeline>, St
             if !is_log {
                 continue;
             }
-            let series = stats::read_interval_series(&e.path()).map_err(|e| e.to_string())?;
-            for (start, _, h) in series.get("response").into_iter().flatten() {
-                if h.is_empty() {
-                    continue;
-                }
-                t0 = t0.min(*start);
-                let us = |v: u64| v as f64 * 1e-3;
-                rows.push([
-                    *start,
-                    us(h.value_at_quantile(0.5)),
-                    us(h.value_at_quantile(0.99)),
-                    us(h.max()),
-                ]);
-            }
+            stats::for_each_interval(
+                &e.path(),
+                |tag| tag == "response",
+                |_, start, _, h| {
+                    if !h.is_empty() {
+                        t0 = t0.min(start);
+                        let us = |v: u64| v as f64 * 1e-3;
+                        rows.push([
+                            start,
+                            us(h.value_at_quantile(0.5)),
+                            us(h.value_at_quantile(0.99)),
+                            us(h.max()),
+                        ]);
+                    }
+                    Ok(())
+                },
+            )
+            .map_err(|e| e.to_string())?;
         }
         rows.sort_by(|a, b| a[0].total_cmp(&b[0]));
         if !rows.is_empty() {

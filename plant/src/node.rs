@@ -502,10 +502,14 @@ impl Loop for PlantNode {
 
     fn finish(&mut self, run_dir: &std::path::Path) -> Result<(), NodeError> {
         use std::fmt::Write as _;
-        let mut s = String::from("t_s,pn,pe,pd,vn,ve,vd,q0,qx,qy,qz,p,q,r\n");
+        let mut s = String::with_capacity(self.log.len() * 14 * 24 + 64);
+        s.push_str("t_s,pn,pe,pd,vn,ve,vd,q0,qx,qy,qz,p,q,r\n");
         for row in &self.log {
-            let cells: Vec<String> = row.iter().map(|v| format!("{v:e}")).collect();
-            let _ = writeln!(s, "{}", cells.join(","));
+            for (i, v) in row.iter().enumerate() {
+                let sep = if i == 0 { "" } else { "," };
+                let _ = write!(s, "{sep}{v:e}");
+            }
+            s.push('\n');
         }
         let path = run_dir.join(flightloop_runtime::run_dir::TRAJECTORY);
         std::fs::write(&path, s).map_err(|e| NodeError::Law {

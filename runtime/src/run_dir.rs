@@ -19,6 +19,8 @@ pub const LEDGER: &str = "ledger.csv";
 pub const TRAJECTORY: &str = "trajectory.csv";
 /// The recorder's state / setpoint log.
 pub const LOG: &str = "log.csv";
+/// Lockstep's doorbells (futex words every loop process maps); removed when the run ends.
+pub const LOCKSTEP_BELLS: &str = "lockstep.bells";
 
 /// A loop process's summary: `<loop>.<pid>.json`.
 pub fn summary_file(loop_name: &str, pid: u32) -> String {

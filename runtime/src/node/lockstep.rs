@@ -5,11 +5,17 @@
 //! Ticks go out on one topic per follower rate (`lockstep::tick_topic(divisor)`): a loop is
 //! sent, and woken for, only the ticks it is due on. A 50 Hz loop of a 1 kHz set wakes 50
 //! times per simulated second, not 1000 times to discard 950 ticks.
+//!
+//! The samples travel over iceoryx2; the wake-ups are doorbells (`lockstep::bells`, futex
+//! words in the run directory): a loop rings the bell of whom it sent a tick or an
+//! acknowledgement. The processes start together at a barrier on the same bells, once every
+//! one has set up its ports, instead of sleeping out the real-time start-up time.
 
 use super::{Loop, NodeError};
 use crate::bus::{Bus, Qos};
 use crate::clock::now_ns;
 use crate::config::{LoopConfig, Resolved};
+use crate::lockstep::bells::{self, Bells};
 use crate::msg::{Control, ControlKind};
 use crate::periodic::{self, Executive, Exit, Release};
 use crate::port::{Publisher, Subscriber};
@@ -27,9 +33,13 @@ pub(super) struct LockstepPorts {
     tick_sub: Option<Subscriber<Control>>,
     ack_pub: Option<Publisher<Control>>,
     ack_sub: Option<Subscriber<Control>>,
-    listener: iceoryx2::port::listener::Listener<iceoryx2::prelude::ipc::Service>,
-    /// Master: (source, divisor, ticks acknowledged) of every other loop.
-    followers: Vec<(u32, u64, u64)>,
+    bells: Bells,
+    /// This loop's bell.
+    bell: usize,
+    /// Loops in the set (the start barrier's count).
+    loops: u32,
+    /// Master: (source, divisor, ticks acknowledged, bell) of every other loop.
+    followers: Vec<(u32, u64, u64, usize)>,
     names: Vec<String>,
     /// Master: ticks sent again because a follower had not acknowledged them in time.
     pub(super) resends: u64,
@@ -38,13 +48,26 @@ pub(super) struct LockstepPorts {
 }
 
 impl LockstepPorts {
-    pub(super) fn new(bus: &Bus, r: &Resolved, lp: &LoopConfig) -> Result<Self, NodeError> {
+    pub(super) fn new(
+        bus: &Bus,
+        r: &Resolved,
+        lp: &LoopConfig,
+        run_dir: &std::path::Path,
+    ) -> Result<Self, NodeError> {
         let master_name = r.lockstep_master();
         let master = lp.name == master_name;
         let n = r.set.loops.len();
         let base = r.set.run.base_rate_hz as u64;
-        let tick_q = Qos::queue(1024).notify().max_subscribers(n + 2);
-        let ack_q = Qos::queue(1024).notify().max_publishers(n + 2);
+        let tick_q = Qos::queue(1024).max_subscribers(n + 2);
+        let ack_q = Qos::queue(1024).max_publishers(n + 2);
+        let bells = Bells::open(run_dir, n).map_err(|e| NodeError::Setup {
+            loop_name: lp.name.clone(),
+            what: format!(
+                "cannot map the lockstep bells in {}: {e}",
+                run_dir.display()
+            ),
+        })?;
+        let index_of = |name: &str| r.set.loops.iter().position(|l| l.name == name);
         crate::lockstep::enable(crate::msg::source_id(master_name), master);
         let others: Vec<&LoopConfig> = r
             .set
@@ -89,11 +112,12 @@ impl LockstepPorts {
             } else {
                 None
             },
-            listener: bus.listener(if master {
-                crate::lockstep::ACK_TOPIC
-            } else {
-                &tick_topic
-            })?,
+            bells,
+            bell: match master {
+                true => bells::MASTER,
+                false => bells::of_loop(index_of(&lp.name).unwrap_or(0)),
+            },
+            loops: n as u32,
             followers: others
                 .iter()
                 .map(|l| {
@@ -101,6 +125,7 @@ impl LockstepPorts {
                         crate::msg::source_id(&l.name),
                         base / l.rate_hz.max(1) as u64,
                         0,
+                        bells::of_loop(index_of(&l.name).unwrap_or(0)),
                     )
                 })
                 .collect(),
@@ -110,7 +135,15 @@ impl LockstepPorts {
         })
     }
 
-    pub(super) fn connect(&self) {
+    /// Waits at the start barrier until every loop process has set up its ports (or a stop
+    /// request, which the protocol then sees), then connects to them.
+    pub(super) fn start(&self) {
+        self.bells
+            .arrive_and_wait(self.loops, periodic::stop_requested);
+        self.connect();
+    }
+
+    fn connect(&self) {
         for (_, p) in &self.tick_pubs {
             p.connector().connect();
         }
@@ -132,10 +165,10 @@ impl LockstepPorts {
         self.total_ticks.div_ceil(self.divisor)
     }
 
-    fn wait_event(&self) {
-        let _ = self
-            .listener
-            .timed_wait(|_| {}, core::time::Duration::from_millis(20));
+    /// Sleeps until this loop's bell moves on from `seen` (or 20 ms, to look at a stop).
+    fn wait_bell(&self, seen: u32) {
+        self.bells
+            .wait(self.bell, seen, core::time::Duration::from_millis(20));
     }
 }
 
@@ -185,6 +218,9 @@ fn lead(
     for (_, p) in ls.tick_pubs.iter_mut() {
         p.publish(stop)?;
     }
+    for f in &ls.followers {
+        ls.bells.ring(f.3);
+    }
     Ok(Exit::End)
 }
 
@@ -197,6 +233,7 @@ fn follow(
     let dt = ls.base_period_ns;
     let mut done: Option<u64> = None;
     loop {
+        let seen = ls.bells.seq(ls.bell);
         let tick_sub = ls
             .tick_sub
             .as_mut()
@@ -205,7 +242,7 @@ fn follow(
             if periodic::stop_requested() {
                 return Ok(Exit::Stopped);
             }
-            ls.wait_event();
+            ls.wait_bell(seen);
             continue;
         };
         if c.control_kind() == ControlKind::Stop {
@@ -218,13 +255,13 @@ fn follow(
         if done.is_some_and(|d| k <= d) {
             // A tick sent again: already stepped, acknowledge it again.
             ls.repeats += 1;
-            ls.ack_pub().publish(Control::default())?;
+            ls.ack()?;
             continue;
         }
         done = Some(k);
         crate::lockstep::set_time(k, k * dt);
         let rel = step(ex, law, k / ls.divisor, k * dt)?;
-        ls.ack_pub().publish(Control::default())?;
+        ls.ack()?;
         after(&rel, &ex.stats);
     }
 }
@@ -256,13 +293,22 @@ impl LockstepPorts {
                 p.publish(c)?;
             }
         }
+        for f in &self.followers {
+            if k.is_multiple_of(f.1) {
+                self.bells.ring(f.3);
+            }
+        }
         Ok(())
     }
 
-    fn ack_pub(&mut self) -> &mut Publisher<Control> {
+    /// Follower: acknowledges the tick it stepped (or a repeat) and rings the master.
+    fn ack(&mut self) -> Result<(), NodeError> {
         self.ack_pub
             .as_mut()
             .expect("follower has the ack publisher")
+            .publish(Control::default())?;
+        self.bells.ring(bells::MASTER);
+        Ok(())
     }
 
     /// Master: waits until every follower due on tick `k` has acknowledged it, sending the
@@ -271,6 +317,7 @@ impl LockstepPorts {
         let t0 = now_ns();
         let mut resent = t0;
         loop {
+            let seen = self.bells.seq(bells::MASTER);
             let ack_sub = self
                 .ack_sub
                 .as_mut()
@@ -307,7 +354,7 @@ impl LockstepPorts {
                     ),
                 });
             }
-            self.wait_event();
+            self.wait_bell(seen);
         }
     }
 }

@@ -171,7 +171,12 @@ pub fn run_node(
         trigger: ctx.take_trigger().unwrap_or(Trigger::Time),
         ports: ctx.take_ports(),
         lockstep: match resolved.set.run.lockstep {
-            true => Some(lockstep::LockstepPorts::new(&bus, resolved, lp)?),
+            true => Some(lockstep::LockstepPorts::new(
+                &bus,
+                resolved,
+                lp,
+                &spec.run_dir,
+            )?),
             false => None,
         },
         chores: chores::Chores::new(&bus, resolved, lp)?,
@@ -241,16 +246,24 @@ impl Process<'_> {
         self.chores.next_snapshot = first_release + SNAPSHOT_PERIOD_NS;
         // Every process of the run set up its ports during the start-up time; connect to
         // their subscribers just before the first release, so that no release pays for it.
-        crate::clock::sleep_until(
-            first_release.saturating_sub(2_000_000),
-            periodic::stop_requested,
-        );
+        // In lockstep the processes start together at a barrier instead.
+        match &self.lockstep {
+            None => {
+                crate::clock::sleep_until(
+                    first_release.saturating_sub(2_000_000),
+                    periodic::stop_requested,
+                );
+            }
+            Some(ls) => ls.start(),
+        }
         self.ports.connect();
         self.chores.connect();
-        if let Some(ls) = &self.lockstep {
-            ls.connect();
-        }
         let counts = files::ReleaseCounts::enter();
+        // In lockstep the releases begin at the barrier, not on the real-time grid.
+        let first_release = match self.lockstep.is_some() {
+            true => now_ns(),
+            false => first_release,
+        };
         if self.lockstep.is_some() {
             // Simulated time from 0, each interval one simulated second (see IntervalLog).
             intervals.wait_for_writer();

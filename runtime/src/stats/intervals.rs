@@ -74,7 +74,8 @@ pub struct IntervalLog {
     path: PathBuf,
     next_ns: u64,
     start_ns: u64,
-    /// Simulated time (lockstep): wait for the writer rather than let an interval run on.
+    /// Simulated time (lockstep): wait for the writer rather than let an interval run on,
+    /// and wake it at each handover.
     wait: bool,
     writer: Option<std::thread::JoinHandle<Result<Vec<Histogram<u64>>, StatsFileError>>>,
 }
@@ -179,6 +180,13 @@ impl IntervalLog {
         s.start_ns.store(self.start_ns, Ordering::Relaxed);
         s.end_ns.store(now_ns, Ordering::Relaxed);
         s.pending.store(a + 1, Ordering::Release);
+        if self.wait {
+            // Simulated seconds pass in milliseconds: the writer must not sleep out its
+            // poll period on each. (Real time lets it poll: no wake-up syscall there.)
+            if let Some(w) = &self.writer {
+                w.thread().unpark();
+            }
+        }
         self.start_ns = now_ns;
         self.next_ns = now_ns.saturating_add(INTERVAL_NS);
     }
@@ -197,6 +205,9 @@ impl IntervalLog {
         end_ns: u64,
     ) -> Result<(), StatsFileError> {
         self.shared.stop.store(true, Ordering::Release);
+        if let Some(w) = &self.writer {
+            w.thread().unpark();
+        }
         let written = match self.writer.take().map(|w| w.join()) {
             Some(Ok(r)) => r?,
             _ => {
@@ -275,7 +286,8 @@ fn write_loop(s: &Shared, path: &Path) -> Result<Vec<Histogram<u64>>, StatsFileE
             if s.stop.load(Ordering::Acquire) {
                 return Ok(written);
             }
-            std::thread::sleep(std::time::Duration::from_millis(20));
+            // Polls every 20 ms; in lockstep the handover unparks it at once.
+            std::thread::park_timeout(std::time::Duration::from_millis(20));
             continue;
         }
         let b = p - 1;

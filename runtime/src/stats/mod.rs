@@ -640,6 +640,28 @@ pub type Interval = (f64, f64, Histogram<u64>);
 pub fn read_interval_series(
     path: &Path,
 ) -> Result<BTreeMap<String, Vec<Interval>>, StatsFileError> {
+    let mut out: BTreeMap<String, Vec<Interval>> = BTreeMap::new();
+    for_each_interval(
+        path,
+        |_| true,
+        |tag, start, dur, h| {
+            out.entry(tag.to_string())
+                .or_default()
+                .push((start, dur, h.clone()));
+            Ok(())
+        },
+    )?;
+    Ok(out)
+}
+
+/// Visits the intervals of an interval log in log order, as (tag, start [s], length [s],
+/// histogram), decoding only those whose tag `wanted` accepts. Each histogram is dropped
+/// after its visit: a 60 s run's log holds a few thousand, a few hundred KB each decoded.
+pub fn for_each_interval(
+    path: &Path,
+    wanted: impl Fn(&str) -> bool,
+    mut visit: impl FnMut(&str, f64, f64, &Histogram<u64>) -> Result<(), String>,
+) -> Result<(), StatsFileError> {
     let bytes = std::fs::read(path).map_err(|source| StatsFileError::Read {
         path: path.display().to_string(),
         source,
@@ -648,44 +670,49 @@ pub fn read_interval_series(
         path: path.display().to_string(),
         what,
     };
-    let mut out: BTreeMap<String, Vec<Interval>> = BTreeMap::new();
     let mut de = Deserializer::new();
+    let mut raw = Vec::new();
     for entry in IntervalLogIterator::new(&bytes) {
         let entry = entry.map_err(|e| ferr(format!("{e:?}")))?;
-        if let LogEntry::Interval(ilh) = entry {
-            let tag = ilh
-                .tag()
-                .map(|t| t.as_str().to_string())
-                .unwrap_or_default();
-            let raw = base64::engine::general_purpose::STANDARD
-                .decode(ilh.encoded_histogram())
-                .map_err(|e| ferr(format!("bad base64: {e}")))?;
-            let h: Histogram<u64> = de
-                .deserialize(&mut std::io::Cursor::new(raw))
-                .map_err(|e| ferr(format!("{e:?}")))?;
-            out.entry(tag).or_default().push((
-                ilh.start_timestamp().as_secs_f64(),
-                ilh.duration().as_secs_f64(),
-                h,
-            ));
+        let LogEntry::Interval(ilh) = entry else {
+            continue;
+        };
+        let tag = ilh.tag().map(|t| t.as_str()).unwrap_or_default();
+        if !wanted(tag) {
+            continue;
         }
+        raw.clear();
+        base64::engine::general_purpose::STANDARD
+            .decode_vec(ilh.encoded_histogram(), &mut raw)
+            .map_err(|e| ferr(format!("bad base64: {e}")))?;
+        let h: Histogram<u64> = de
+            .deserialize(&mut std::io::Cursor::new(&raw))
+            .map_err(|e| ferr(format!("{e:?}")))?;
+        visit(
+            tag,
+            ilh.start_timestamp().as_secs_f64(),
+            ilh.duration().as_secs_f64(),
+            &h,
+        )
+        .map_err(|e| ferr(format!("{tag}: {e}")))?;
     }
-    Ok(out)
+    Ok(())
 }
 
 /// Reads an interval log back: tag -> the sum of all its intervals.
 pub fn read_interval_log(path: &Path) -> Result<BTreeMap<String, Histogram<u64>>, StatsFileError> {
     let mut out: BTreeMap<String, Histogram<u64>> = BTreeMap::new();
-    for (tag, intervals) in read_interval_series(path)? {
-        let mut acc = new_histogram();
-        for (_, _, h) in &intervals {
-            acc.add(h).map_err(|e| StatsFileError::Format {
-                path: path.display().to_string(),
-                what: format!("{tag}: {e:?}"),
-            })?;
-        }
-        out.insert(tag, acc);
-    }
+    for_each_interval(
+        path,
+        |_| true,
+        |tag, _, _, h| {
+            let acc = match out.get_mut(tag) {
+                Some(acc) => acc,
+                None => out.entry(tag.to_string()).or_insert_with(new_histogram),
+            };
+            acc.add(h).map_err(|e| format!("{e:?}"))
+        },
+    )?;
     Ok(out)
 }
 

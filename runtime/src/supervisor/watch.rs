@@ -526,6 +526,7 @@ impl Supervision<'_> {
         }
         // Killed children leave their iceoryx2 resources behind.
         bus::cleanup_dead_nodes();
+        let _ = std::fs::remove_file(self.run_dir.join(crate::run_dir::LOCKSTEP_BELLS));
         let mut report = report::build(
             &self.run_dir,
             self.resolved,

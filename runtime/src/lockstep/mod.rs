@@ -8,6 +8,8 @@
 //! publish stamps are simulated time and a sample is visible at tick k only when it is from
 //! an earlier tick, or from the master at tick k (or when the reader is the master).
 
+pub mod bells;
+
 use core::cell::Cell;
 
 use crate::clock::now_ns;
