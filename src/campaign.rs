@@ -544,7 +544,12 @@ fn run_one(
                 Ok(r) => {
                     s.metrics = metrics(&r);
                     let run_dir = runs.join(&r.run_id);
-                    s.digest = digest(&run_dir.join(flightloop_runtime::run_dir::TRAJECTORY));
+                    let traj = run_dir.join(flightloop_runtime::run_dir::TRAJECTORY);
+                    s.digest = digest(&traj);
+                    // Kept with the summary, so that the report can draw the worst runs.
+                    if let Err(e) = write_track(&traj, &dir.join(TRACK)) {
+                        s.error = format!("cannot write {TRACK}: {e}");
+                    }
                     if !r.warnings.is_empty() {
                         s.error = r.warnings.join("; ");
                     }
@@ -686,6 +691,10 @@ pub fn merge(into: &Path, from: &[PathBuf]) -> Result<CampaignReport> {
                 let to = into.join("runs").join(e.file_name());
                 std::fs::create_dir_all(&to)?;
                 std::fs::copy(&s, to.join("summary.json"))?;
+                let t = e.path().join(TRACK);
+                if t.exists() {
+                    std::fs::copy(&t, to.join(TRACK))?;
+                }
             }
         }
     }
@@ -838,6 +847,7 @@ pub fn report(dir: &Path) -> Result<CampaignReport> {
         runs,
     };
     plots(dir, &criterion, &mut rep);
+    worst_tracks(dir, &criterion, &mut rep);
     std::fs::write(
         dir.join("campaign.json"),
         serde_json::to_string_pretty(&rep)?,
@@ -922,6 +932,167 @@ fn sensitivity(
         }
     }
     out
+}
+
+/// A run's track beside its summary: `t_s,pn,pe,alt` every `TRACK_STEP_S` of trajectory.csv.
+const TRACK: &str = "track.csv";
+const TRACK_STEP_S: f64 = 0.2;
+/// Runs drawn in `plot_worst_tracks.png`.
+const WORST_TRACKS: usize = 4;
+
+/// Writes the track of `trajectory` (t_s, pn, pe, pd, ... at the plant's rate) into `to`.
+fn write_track(trajectory: &Path, to: &Path) -> Result<()> {
+    let text = std::fs::read_to_string(trajectory)?;
+    let mut out = String::from("t_s,pn,pe,alt\n");
+    let mut next = 0.0;
+    for line in text.lines().skip(1) {
+        let v: Vec<f64> = line
+            .split(',')
+            .take(4)
+            .map(|x| x.parse().unwrap_or(f64::NAN))
+            .collect();
+        if v.len() == 4 && v[0] >= next - 1e-9 {
+            let _ = writeln!(out, "{},{},{},{}", v[0], v[1], v[2], -v[3]);
+            next += TRACK_STEP_S;
+        }
+    }
+    std::fs::write(to, out)?;
+    Ok(())
+}
+
+/// The (north, east) points of a track file.
+fn read_track(path: &Path) -> Option<Vec<(f64, f64)>> {
+    let text = std::fs::read_to_string(path).ok()?;
+    Some(
+        text.lines()
+            .skip(1)
+            .filter_map(|l| {
+                let v: Vec<f64> = l.split(',').filter_map(|x| x.parse().ok()).collect();
+                (v.len() == 4).then(|| (v[1], v[2]))
+            })
+            .collect(),
+    )
+}
+
+/// The metric the worst runs are ranked by: the criterion's first, else the first tracking
+/// maximum (`NAME.max` beside a `NAME.rms`).
+fn rank_metric(criterion: &[String], r: &CampaignReport) -> Option<String> {
+    let all: Vec<&String> = r.runs.iter().flat_map(|x| x.metrics.keys()).collect();
+    criterion
+        .iter()
+        .find(|m| all.contains(m))
+        .cloned()
+        .or_else(|| {
+            all.iter()
+                .find(|m| {
+                    m.matches('.').count() == 1
+                        && m.strip_suffix(".max").is_some_and(|n| {
+                            all.iter().any(|x| x.strip_suffix(".rms") == Some(n))
+                        })
+                })
+                .map(|m| m.to_string())
+        })
+}
+
+/// The runs drawn in the worst-tracks plot: failed runs before passing ones, then the worst
+/// by `metric` (the smallest for a `*.min`, else the largest); at most `WORST_TRACKS`.
+fn worst_runs<'a>(r: &'a CampaignReport, metric: &str) -> Vec<(&'a RunSummary, f64)> {
+    let smaller_worse = metric.ends_with(".min");
+    let mut v: Vec<(&RunSummary, f64)> = r
+        .runs
+        .iter()
+        .filter(|x| x.error.is_empty())
+        .filter_map(|x| Some((x, *x.metrics.get(metric)?)))
+        .collect();
+    v.sort_by(|a, b| {
+        let passing = |x: &RunSummary| x.pass != Some(false);
+        passing(a.0).cmp(&passing(b.0)).then(match smaller_worse {
+            true => a.1.total_cmp(&b.1),
+            false => b.1.total_cmp(&a.1),
+        })
+    });
+    v.truncate(WORST_TRACKS);
+    v
+}
+
+/// Top view of the worst runs' tracks over the planned path, into `plot_worst_tracks.png`.
+fn worst_tracks(dir: &Path, criterion: &[String], r: &mut CampaignReport) {
+    const FILE: &str = "plot_worst_tracks.png";
+    let Some(metric) = rank_metric(criterion, r) else {
+        r.notes
+            .push(format!("{FILE} not drawn: no metric to rank the runs by"));
+        return;
+    };
+    let mission = std::fs::read_to_string(dir.join("base.toml"))
+        .ok()
+        .and_then(|t| flightloop_runtime::config::parse(&t, None).ok())
+        .and_then(|p| {
+            flightloop_runtime::config::validate(
+                p,
+                &crate::registry::infos(),
+                flightloop_runtime::rt::cpu_count(),
+                None,
+            )
+            .ok()
+        })
+        .map(|res| flightloop_stack::outcome::Mission::of(&res))
+        .unwrap_or_default();
+    let worst = worst_runs(r, &metric);
+    let tracks: Vec<(String, Vec<(f64, f64)>)> = worst
+        .iter()
+        .filter_map(|(x, v)| {
+            let t = read_track(&dir.join("runs").join(format!("{:05}", x.spec.index)).join(TRACK))?;
+            let verdict = match x.pass {
+                Some(false) => ", failed",
+                _ => "",
+            };
+            Some((
+                format!("run {}: {metric} = {v:.3}{verdict}", x.spec.index),
+                t.iter().map(|&(n, e)| (e, n)).collect(),
+            ))
+        })
+        .collect();
+    if tracks.is_empty() {
+        r.notes
+            .push(format!("{FILE} not drawn: no run has its {TRACK}"));
+        return;
+    }
+    let mut series: Vec<flightloop_plot::Series> = vec![];
+    if mission.path.len() > 1 {
+        series.push((
+            "planned",
+            mission.path.iter().map(|p| (p.y, p.x)).collect(),
+            flightloop_plot::PLAN,
+        ));
+    }
+    if let Some((c, rad)) = mission.circle {
+        let pts = (0..=180)
+            .map(|k| {
+                let a = k as f64 * std::f64::consts::TAU / 180.0;
+                (c.y + rad * a.sin(), c.x + rad * a.cos())
+            })
+            .collect();
+        series.push(("loiter circle", pts, flightloop_plot::PLAN));
+    }
+    for (k, (label, pts)) in tracks.iter().enumerate() {
+        series.push((
+            label,
+            pts.clone(),
+            flightloop_plot::PALETTE[k % flightloop_plot::PALETTE.len()],
+        ));
+    }
+    let title = format!("{}: the {} worst runs by {metric}", r.name, tracks.len());
+    match flightloop_plot::panel(
+        &flightloop_plot::png(&dir.join(FILE), 800, 800),
+        &title,
+        "east [m]",
+        "north [m]",
+        &series,
+        true,
+    ) {
+        Ok(()) => r.plots.push(FILE.into()),
+        Err(e) => r.notes.push(format!("{FILE} not drawn: {e}")),
+    }
 }
 
 /// Box plots of the criterion's metrics and the tracking errors (`NAME.rms`), a box per
@@ -1061,6 +1232,95 @@ pub fn markdown(r: &CampaignReport) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn summary(index: usize, pass: Option<bool>, m: &[(&str, f64)]) -> RunSummary {
+        RunSummary {
+            spec: RunSpec {
+                index,
+                point: 0,
+                seed: index as u64,
+                values: BTreeMap::new(),
+            },
+            error: String::new(),
+            metrics: m.iter().map(|(k, v)| (k.to_string(), *v)).collect(),
+            digest: String::new(),
+            pass,
+        }
+    }
+
+    #[test]
+    fn the_worst_tracks_are_the_failed_runs_first_then_the_worst_by_the_metric() {
+        let mut r = CampaignReport {
+            name: "t".into(),
+            pass: None,
+            planned: 6,
+            done: 6,
+            passed: 0,
+            failed: vec![],
+            errors: vec![],
+            points: vec![],
+            sensitivity: vec![],
+            plots: vec![],
+            notes: vec![],
+            runs: vec![
+                summary(0, Some(true), &[("e.max", 9.0), ("e.rms", 1.0)]),
+                summary(1, Some(false), &[("e.max", 2.0), ("e.rms", 1.0)]),
+                summary(2, Some(true), &[("e.max", 7.0), ("e.rms", 1.0)]),
+                summary(3, Some(false), &[("e.max", 3.0), ("e.rms", 1.0)]),
+                summary(4, Some(true), &[("e.max", 8.0), ("e.rms", 1.0)]),
+                summary(5, Some(true), &[("e.max", 1.0), ("e.rms", 1.0)]),
+            ],
+        };
+        // No criterion: the tracking maximum ranks.
+        assert_eq!(rank_metric(&[], &r).as_deref(), Some("e.max"));
+        let order: Vec<usize> = worst_runs(&r, "e.max")
+            .iter()
+            .map(|(x, _)| x.spec.index)
+            .collect();
+        assert_eq!(order, vec![3, 1, 0, 4], "failed (worst first), then the worst passing");
+        // A criterion's first metric ranks; a `.min` metric's worst is its smallest.
+        for (i, x) in r.runs.iter_mut().enumerate() {
+            x.metrics.insert("h.min".into(), i as f64);
+            x.pass = None;
+        }
+        assert_eq!(
+            rank_metric(&["h.min".into(), "e.max".into()], &r).as_deref(),
+            Some("h.min")
+        );
+        let order: Vec<usize> = worst_runs(&r, "h.min")
+            .iter()
+            .map(|(x, _)| x.spec.index)
+            .collect();
+        assert_eq!(order, vec![0, 1, 2, 3]);
+    }
+
+    #[test]
+    fn a_track_keeps_one_row_per_step_with_altitude_up() {
+        let dir = std::env::temp_dir().join(format!("fl-track-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let mut t = String::from("t_s,pn,pe,pd,vn\n");
+        for k in 0..=1000 {
+            let ts = k as f64 * 1e-3;
+            let _ = writeln!(t, "{ts:e},{:e},{:e},{:e},0e0", ts * 10.0, -ts, -5.0 - ts);
+        }
+        std::fs::write(dir.join("trajectory.csv"), t).unwrap();
+        write_track(&dir.join("trajectory.csv"), &dir.join(TRACK)).unwrap();
+        let text = std::fs::read_to_string(dir.join(TRACK)).unwrap();
+        let rows: Vec<Vec<f64>> = text
+            .lines()
+            .skip(1)
+            .map(|l| l.split(',').map(|x| x.parse().unwrap()).collect())
+            .collect();
+        // 0, 0.2, ..., 1.0 s: six rows, 0.2 s apart.
+        assert_eq!(rows.len(), 6, "{text}");
+        for (k, r) in rows.iter().enumerate() {
+            assert!((r[0] - 0.2 * k as f64).abs() < 1e-9, "{r:?}");
+            assert!((r[1] - 10.0 * r[0]).abs() < 1e-9);
+            assert!((r[3] - (5.0 + r[0])).abs() < 1e-9, "altitude is -pd");
+        }
+        assert_eq!(read_track(&dir.join(TRACK)).unwrap()[5], (10.0, -1.0));
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 
     fn campaign(text: &str) -> Campaign {
         toml::from_str(text).unwrap()
