@@ -494,6 +494,14 @@ fn run_set(base: &toml::Table, spec: &RunSpec) -> Result<String, String> {
     Ok(text)
 }
 
+/// The summary in run directory `dir` when it is of `spec` (a finished run).
+fn recorded(dir: &Path, spec: &RunSpec) -> Option<RunSummary> {
+    std::fs::read_to_string(dir.join("summary.json"))
+        .ok()
+        .and_then(|t| serde_json::from_str::<RunSummary>(&t).ok())
+        .filter(|s| &s.spec == spec)
+}
+
 /// Runs `spec` in `dir` (unless its summary is there), keeping the run directory if `keep`.
 fn run_one(
     exe: &Path,
@@ -503,11 +511,7 @@ fn run_one(
     keep: bool,
 ) -> Result<RunSummary> {
     let summary_path = dir.join("summary.json");
-    if let Some(s) = std::fs::read_to_string(&summary_path)
-        .ok()
-        .and_then(|t| serde_json::from_str::<RunSummary>(&t).ok())
-        .filter(|s| &s.spec == spec)
-    {
+    if let Some(s) = recorded(dir, spec) {
         return Ok(s);
     }
     std::fs::create_dir_all(dir)?;
@@ -597,13 +601,41 @@ pub fn run(file: &Path, o: &RunOptions) -> Result<CampaignReport> {
     std::fs::create_dir_all(o.out.join("runs"))?;
     std::fs::write(o.out.join("campaign.toml"), toml::to_string(&c)?)?;
     std::fs::write(o.out.join("base.toml"), toml::to_string(&base)?)?;
-    let todo: Vec<usize> = (0..c.len())
+    let mine: Vec<usize> = (0..c.len())
         .filter(|i| o.shard.is_none_or(|(k, n)| i % n == k))
         .collect();
+    // Resumable: a run whose summary is there (for the same spec) is not flown again.
+    let (done_before, todo): (Vec<usize>, Vec<usize>) = mine.iter().partition(|&&i| {
+        recorded(&o.out.join("runs").join(format!("{i:05}")), &c.spec(i)).is_some()
+    });
+    if !done_before.is_empty() {
+        eprintln!(
+            "campaign {}: {} of {} runs already done in {}, flying the other {}",
+            c.campaign.name,
+            done_before.len(),
+            mine.len(),
+            o.out.display(),
+            todo.len()
+        );
+    }
     let exe = std::env::current_exe()?;
     let next = AtomicUsize::new(0);
     let done = Mutex::new((0usize, std::time::Instant::now()));
     let failures: Mutex<Vec<String>> = Mutex::new(vec![]);
+    // A bar on a terminal; a line per run in a log.
+    let tty = std::io::IsTerminal::is_terminal(&std::io::stderr());
+    let bar = match tty {
+        true => indicatif::ProgressBar::new(todo.len() as u64),
+        false => indicatif::ProgressBar::hidden(),
+    };
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{prefix} [{bar:30}] {pos}/{len} runs, {elapsed} elapsed, eta {eta}  {msg}",
+        )
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
+        .progress_chars("=> "),
+    );
+    bar.set_prefix(format!("campaign {}", c.campaign.name));
     std::thread::scope(|sc| {
         for _ in 0..o.jobs.max(1) {
             sc.spawn(|| loop {
@@ -611,22 +643,35 @@ pub fn run(file: &Path, o: &RunOptions) -> Result<CampaignReport> {
                 let Some(&i) = todo.get(k) else { break };
                 let spec = c.spec(i);
                 let dir = o.out.join("runs").join(format!("{i:05}"));
-                if let Err(e) = run_one(&exe, &base, &spec, &dir, o.keep) {
-                    failures.lock().unwrap().push(format!("run {i}: {e:#}"));
-                }
+                let outcome = run_one(&exe, &base, &spec, &dir, o.keep);
+                let did_not_fly = match &outcome {
+                    Err(e) => {
+                        failures.lock().unwrap().push(format!("run {i}: {e:#}"));
+                        true
+                    }
+                    Ok(r) => !r.error.is_empty(),
+                };
                 let mut d = done.lock().unwrap();
                 d.0 += 1;
-                let per = d.1.elapsed().as_secs_f64() / d.0 as f64;
-                eprintln!(
-                    "campaign {}: {}/{} runs, eta {:.0} s",
-                    c.campaign.name,
-                    d.0,
-                    todo.len(),
-                    per * (todo.len() - d.0) as f64
-                );
+                bar.inc(1);
+                if did_not_fly {
+                    bar.println(format!("campaign {}: run {i} did not fly", c.campaign.name));
+                }
+                if !tty {
+                    let per = d.1.elapsed().as_secs_f64() / d.0 as f64;
+                    eprintln!(
+                        "campaign {}: {}/{} runs, {:.0} s elapsed, eta {:.0} s",
+                        c.campaign.name,
+                        d.0,
+                        todo.len(),
+                        d.1.elapsed().as_secs_f64(),
+                        per * (todo.len() - d.0) as f64
+                    );
+                }
             });
         }
     });
+    bar.finish_and_clear();
     let failures = failures.into_inner().unwrap();
     if !failures.is_empty() {
         bail!("{}", failures.join("\n"));
@@ -986,9 +1031,8 @@ fn rank_metric(criterion: &[String], r: &CampaignReport) -> Option<String> {
             all.iter()
                 .find(|m| {
                     m.matches('.').count() == 1
-                        && m.strip_suffix(".max").is_some_and(|n| {
-                            all.iter().any(|x| x.strip_suffix(".rms") == Some(n))
-                        })
+                        && m.strip_suffix(".max")
+                            .is_some_and(|n| all.iter().any(|x| x.strip_suffix(".rms") == Some(n)))
                 })
                 .map(|m| m.to_string())
         })
@@ -1041,7 +1085,11 @@ fn worst_tracks(dir: &Path, criterion: &[String], r: &mut CampaignReport) {
     let tracks: Vec<(String, Vec<(f64, f64)>)> = worst
         .iter()
         .filter_map(|(x, v)| {
-            let t = read_track(&dir.join("runs").join(format!("{:05}", x.spec.index)).join(TRACK))?;
+            let t = read_track(
+                &dir.join("runs")
+                    .join(format!("{:05}", x.spec.index))
+                    .join(TRACK),
+            )?;
             let verdict = match x.pass {
                 Some(false) => ", failed",
                 _ => "",
@@ -1277,7 +1325,11 @@ mod tests {
             .iter()
             .map(|(x, _)| x.spec.index)
             .collect();
-        assert_eq!(order, vec![3, 1, 0, 4], "failed (worst first), then the worst passing");
+        assert_eq!(
+            order,
+            vec![3, 1, 0, 4],
+            "failed (worst first), then the worst passing"
+        );
         // A criterion's first metric ranks; a `.min` metric's worst is its smallest.
         for (i, x) in r.runs.iter_mut().enumerate() {
             x.metrics.insert("h.min".into(), i as f64);

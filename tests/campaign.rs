@@ -128,7 +128,10 @@ fn a_campaign_is_reproducible_resumable_shardable_and_names_its_failures() {
     }
     // The worst runs' tracks (every run failed: ranked by the criterion's first metric).
     assert!(plots.contains(&"plot_worst_tracks.png"), "{plots:?}");
-    assert_eq!(&std::fs::read(a.join("plot_worst_tracks.png")).unwrap()[1..4], b"PNG");
+    assert_eq!(
+        &std::fs::read(a.join("plot_worst_tracks.png")).unwrap()[1..4],
+        b"PNG"
+    );
     // Each run keeps its track beside its summary: 3 s at 0.2 s steps.
     let track = std::fs::read_to_string(a.join("runs/00002/track.csv")).unwrap();
     assert!(track.starts_with("t_s,pn,pe,alt\n"), "{track}");
