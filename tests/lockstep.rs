@@ -64,6 +64,49 @@ fn lockstep_runs_are_identical_and_hand_over_in_exactly_one_tick() {
     assert!(rows.last().unwrap()[1] > 0.5, "the wind pushes it north");
 }
 
+/// Lockstep processes start together at a barrier once all have set up their ports, not
+/// after the real-time start-up time: a 20 s `run.startup_ms` does not delay a 2 s run. (The
+/// bound is the start-up the run must not wait for, 10x what the run takes here.)
+#[test]
+fn lockstep_starts_at_the_barrier_not_after_the_start_up_time() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tmp("lsbarrier");
+    let path = dir.join("b.toml");
+    let cfg = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/configs/plant-lockstep.toml"
+    ))
+    .unwrap()
+    .replace("[run]", "[run]\nstartup_ms = 20000");
+    assert!(cfg.contains("startup_ms = 20000"), "{cfg}");
+    std::fs::write(&path, cfg).unwrap();
+    let runs = dir.join("runs");
+    let t0 = std::time::Instant::now();
+    let rep = run_report(&[
+        "run",
+        path.to_str().unwrap(),
+        "--duration",
+        "2",
+        "--runs-dir",
+        runs.to_str().unwrap(),
+        "--json",
+    ]);
+    assert!(
+        t0.elapsed() < std::time::Duration::from_secs(20),
+        "the lockstep run slept out its start-up time"
+    );
+    let plant = loop_of(&rep, "plant");
+    assert_eq!((plant.releases, plant.skipped), (2000, 0));
+    // Every loop's first release is at simulated time 0, and the bells are gone.
+    for l in &rep.loops {
+        assert_eq!(l.instance_starts_s, vec![0.0], "{}", l.name);
+    }
+    let run_dir = only_run_dir(&runs);
+    assert!(!run_dir
+        .join(flightloop_runtime::run_dir::LOCKSTEP_BELLS)
+        .exists());
+}
+
 #[test]
 fn a_loop_that_fails_in_lockstep_ends_the_run() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());

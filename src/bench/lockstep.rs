@@ -6,7 +6,8 @@
 //! run in lockstep `repeats` times, interleaved (n = 1, 2, 4, 8, quadrotor, fixed-wing, then
 //! again): ticks of simulated time per second of the lockstep phase (the master's releases
 //! over its active time), the real-time factor of that phase, and the wall time of the whole
-//! `flightloop run` (start-up, report and plots included). Medians over the repeats.
+//! `flightloop run` (start-up, report and plots included) with its real-time factor. Medians
+//! over the repeats.
 
 use anyhow::{Context, Result};
 use flightloop_runtime::report::Report;
@@ -28,6 +29,8 @@ struct Point {
     realtime_factor: f64,
     /// Wall time of the whole run [s] (median).
     wall_s: f64,
+    /// Simulated seconds per wall second of the whole `flightloop run` (median).
+    wall_realtime_factor: f64,
     /// Every repeat's (ticks per second, wall s).
     repeats: Vec<(f64, f64)>,
 }
@@ -46,8 +49,9 @@ fn median(mut v: Vec<f64>) -> f64 {
     v.get(v.len() / 2).copied().unwrap_or(0.0)
 }
 
-/// One lockstep run of `cfg`: (ticks per second of the phase, simulated s per wall s, wall s).
-fn one(exe: &Path, cfg: &Path, runs: &Path) -> Result<(f64, f64, f64)> {
+/// One lockstep run of `cfg`: (ticks per second of the phase, simulated s per wall s of the
+/// phase, wall s, simulated s).
+fn one(exe: &Path, cfg: &Path, runs: &Path) -> Result<(f64, f64, f64, f64)> {
     let t0 = std::time::Instant::now();
     let o = Command::new(exe)
         .arg("run")
@@ -78,7 +82,7 @@ fn one(exe: &Path, cfg: &Path, runs: &Path) -> Result<(f64, f64, f64)> {
         f64::INFINITY
     };
     let ticks = master.releases as f64 / phase_s;
-    Ok((ticks, rep.duration_s / phase_s, wall))
+    Ok((ticks, rep.duration_s / phase_s, wall, rep.duration_s))
 }
 
 /// Runs the benchmark and writes `out`.
@@ -101,7 +105,7 @@ pub fn run(seconds: f64, repeats: usize, out: &Path) -> Result<()> {
             root.join("configs").join(format!("{name}.toml")),
         ));
     }
-    let mut got: Vec<Vec<(f64, f64, f64)>> = vec![vec![]; sets.len()];
+    let mut got: Vec<Vec<(f64, f64, f64, f64)>> = vec![vec![]; sets.len()];
     for r in 0..repeats {
         for (i, (name, _, cfg)) in sets.iter().enumerate() {
             let x = one(&exe, cfg, &work.join("runs"))?;
@@ -125,6 +129,7 @@ pub fn run(seconds: f64, repeats: usize, out: &Path) -> Result<()> {
             ticks_per_s: median(g.iter().map(|x| x.0).collect()),
             realtime_factor: median(g.iter().map(|x| x.1).collect()),
             wall_s: median(g.iter().map(|x| x.2).collect()),
+            wall_realtime_factor: median(g.iter().map(|x| x.3 / x.2).collect()),
             repeats: g.iter().map(|x| (x.0, x.2)).collect(),
         })
         .collect();
@@ -133,13 +138,13 @@ pub fn run(seconds: f64, repeats: usize, out: &Path) -> Result<()> {
         machine().cpus
     );
     println!(
-        "| set | loops | ticks / s (lockstep phase) | x real time (phase) | wall s (whole run) |"
+        "| set | loops | ticks / s (lockstep phase) | x real time (phase) | wall s (whole run) | x real time (whole run) |"
     );
-    println!("|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|");
     for p in &points {
         println!(
-            "| {} | {} | {:.0} | {:.1} | {:.2} |",
-            p.set, p.loops, p.ticks_per_s, p.realtime_factor, p.wall_s
+            "| {} | {} | {:.0} | {:.1} | {:.2} | {:.1} |",
+            p.set, p.loops, p.ticks_per_s, p.realtime_factor, p.wall_s, p.wall_realtime_factor
         );
     }
     let result = LockstepResult {

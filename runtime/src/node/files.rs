@@ -161,7 +161,11 @@ pub(super) fn summarize(
         skipped: st.skipped,
         deadline_misses: st.deadline_misses,
         active_s: run.end_ns.saturating_sub(run.first_release) as f64 * 1e-9,
-        first_release_ns: run.first_release,
+        // On the run's time base: simulated time in lockstep, where every loop starts at 0.
+        first_release_ns: match lockstep {
+            Some(_) => 0,
+            None => run.first_release,
+        },
         wakeup_lateness_ns: Percentiles::of(&st.wakeup_lateness),
         execution_ns: Percentiles::of(&st.execution),
         response_ns: Percentiles::of(&st.response),

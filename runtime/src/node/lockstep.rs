@@ -136,11 +136,18 @@ impl LockstepPorts {
     }
 
     /// Waits at the start barrier until every loop process has set up its ports (or a stop
-    /// request, which the protocol then sees), then connects to them.
-    pub(super) fn start(&self) {
+    /// request, which the protocol then sees), connects to them, and waits again until every
+    /// one has connected: then `connect` (the caller's, for the data ports too) finds every
+    /// connection made and no release pays for one.
+    pub(super) fn start(&self, connect_data: &mut dyn FnMut()) {
         self.bells
             .arrive_and_wait(self.loops, periodic::stop_requested);
         self.connect();
+        connect_data();
+        self.bells
+            .arrive_and_wait(2 * self.loops, periodic::stop_requested);
+        self.connect();
+        connect_data();
     }
 
     fn connect(&self) {

@@ -246,18 +246,22 @@ impl Process<'_> {
         self.chores.next_snapshot = first_release + SNAPSHOT_PERIOD_NS;
         // Every process of the run set up its ports during the start-up time; connect to
         // their subscribers just before the first release, so that no release pays for it.
-        // In lockstep the processes start together at a barrier instead.
+        // In lockstep the processes start together at a barrier instead, connected before
+        // they pass its second half.
         match &self.lockstep {
             None => {
                 crate::clock::sleep_until(
                     first_release.saturating_sub(2_000_000),
                     periodic::stop_requested,
                 );
+                self.ports.connect();
+                self.chores.connect();
             }
-            Some(ls) => ls.start(),
+            Some(ls) => ls.start(&mut || {
+                self.ports.connect();
+                self.chores.connect();
+            }),
         }
-        self.ports.connect();
-        self.chores.connect();
         let counts = files::ReleaseCounts::enter();
         // In lockstep the releases begin at the barrier, not on the real-time grid.
         let first_release = match self.lockstep.is_some() {
