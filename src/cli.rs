@@ -171,6 +171,60 @@ enum Cmd {
         #[arg(long)]
         run: PathBuf,
     },
+    /// Print the samples of a topic of a run in progress as they come: header and fields.
+    Echo {
+        /// The topic (e.g. state, cmd/actuators).
+        topic: String,
+        /// The run directory (default: the newest run in progress under --runs-dir).
+        #[arg(long)]
+        run: Option<PathBuf>,
+        #[arg(long, default_value = "runs")]
+        runs_dir: PathBuf,
+        /// Only this field (e.g. position_ned).
+        #[arg(long)]
+        field: Option<String>,
+        /// Stop after this many samples.
+        #[arg(long, default_value_t = 10)]
+        count: usize,
+        /// Stop after this long at most (seconds, or with a unit).
+        #[arg(long, default_value = "10", value_parser = crate::args::seconds)]
+        timeout: f64,
+        /// One JSON object per sample.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Rate, gaps and jitter of a topic of a run in progress, from the publishers' stamps.
+    Hz {
+        topic: String,
+        #[arg(long)]
+        run: Option<PathBuf>,
+        #[arg(long, default_value = "runs")]
+        runs_dir: PathBuf,
+        /// How long to listen (seconds, or with a unit).
+        #[arg(long, default_value = "2", value_parser = crate::args::seconds)]
+        window: f64,
+        /// Stop after this many samples.
+        #[arg(long, default_value_t = usize::MAX)]
+        count: usize,
+        #[arg(long)]
+        json: bool,
+    },
+    /// A live table of every loop of a run in progress (rate, lateness, response, misses,
+    /// input faults, restarts) from the loops' 100 ms stats snapshots.
+    Top {
+        #[arg(long)]
+        run: Option<PathBuf>,
+        #[arg(long, default_value = "runs")]
+        runs_dir: PathBuf,
+        /// Refresh period (seconds, or with a unit).
+        #[arg(long, default_value = "0.5", value_parser = crate::args::seconds)]
+        period: f64,
+        /// One table (or one JSON array with --json) and exit.
+        #[arg(long)]
+        once: bool,
+        #[arg(long)]
+        json: bool,
+    },
     /// A CPU hog for the `hog` fault (spawned by the supervisor; not for direct use).
     #[command(hide = true)]
     Hog {
@@ -717,6 +771,53 @@ fn real_main() -> Result<()> {
         Cmd::BenchPeer { which } => crate::bench::peer(which)?,
         Cmd::Inject(args) => inject::inject(&args)?,
         Cmd::Probe { run } => probe::probe(&run)?,
+        Cmd::Echo {
+            topic,
+            run,
+            runs_dir,
+            field,
+            count,
+            timeout,
+            json,
+        } => {
+            let run = crate::watch::run_dir(run.as_deref(), &runs_dir)?;
+            let n = crate::watch::echo(&run, &topic, field.as_deref(), count, timeout, json)?;
+            if n == 0 {
+                anyhow::bail!("no sample on {topic} within {timeout} s");
+            }
+        }
+        Cmd::Hz {
+            topic,
+            run,
+            runs_dir,
+            window,
+            count,
+            json,
+        } => {
+            let run = crate::watch::run_dir(run.as_deref(), &runs_dir)?;
+            let r = crate::watch::hz(&run, &topic, window, count)?;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&r)?);
+            } else {
+                println!(
+                    "{}: {:.2} Hz over {} samples received ({} published, {} missed by hz), interval {:.1} us mean, {:.1} us std, {:.1} us largest deviation",
+                    r.topic, r.rate_hz, r.received, r.published, r.missed, r.interval_mean_us, r.interval_std_us, r.jitter_max_us
+                );
+            }
+            if r.received < 2 {
+                anyhow::bail!("{topic}: fewer than two samples in {window} s");
+            }
+        }
+        Cmd::Top {
+            run,
+            runs_dir,
+            period,
+            once,
+            json,
+        } => {
+            let run = crate::watch::run_dir(run.as_deref(), &runs_dir)?;
+            crate::watch::top(&run, std::time::Duration::from_secs_f64(period), once, json)?;
+        }
         Cmd::Hog {
             core,
             priority,

@@ -29,3 +29,4 @@ pub mod plant_cli;
 pub mod plots;
 pub mod probe;
 pub mod registry;
+pub mod watch;

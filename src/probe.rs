@@ -10,29 +10,26 @@ use anyhow::{bail, Context, Result};
 use std::path::Path;
 
 use flightloop_runtime::bus::{Bus, BusError, Qos};
-use flightloop_runtime::msg::{
-    ActuatorCommand, AttitudeSetpoint, Message, PathSetpoint, Sensors, Synthetic, VehicleState,
-    VelocitySetpoint,
-};
+use flightloop_runtime::msg::Message;
 use flightloop_runtime::{config, rt, supervisor};
 
-/// Tries to open a second publisher of `T` on `topic`.
-fn try_publish<T: Message>(bus: &Bus, topic: &str, qos: Qos) -> Result<(), BusError> {
-    bus.publisher::<T>(topic, qos).map(drop)
+/// Tries to open a second publisher on `topic`, of the topic's own sample type.
+struct TryPublish<'a> {
+    bus: &'a Bus,
+    topic: &'a str,
+    qos: Qos,
+}
+
+impl crate::watch::ForType for TryPublish<'_> {
+    type Out = Result<(), BusError>;
+    fn call<T: Message>(self) -> Result<(), BusError> {
+        self.bus.publisher::<T>(self.topic, self.qos).map(drop)
+    }
 }
 
 /// What happened when a second publisher was tried on `topic` carrying `type_name`.
 fn attempt(bus: &Bus, topic: &str, type_name: &str, qos: Qos) -> Option<Result<(), BusError>> {
-    Some(match type_name {
-        n if n == ActuatorCommand::NAME => try_publish::<ActuatorCommand>(bus, topic, qos),
-        n if n == AttitudeSetpoint::NAME => try_publish::<AttitudeSetpoint>(bus, topic, qos),
-        n if n == VelocitySetpoint::NAME => try_publish::<VelocitySetpoint>(bus, topic, qos),
-        n if n == PathSetpoint::NAME => try_publish::<PathSetpoint>(bus, topic, qos),
-        n if n == VehicleState::NAME => try_publish::<VehicleState>(bus, topic, qos),
-        n if n == Sensors::NAME => try_publish::<Sensors>(bus, topic, qos),
-        n if n == Synthetic::NAME => try_publish::<Synthetic>(bus, topic, qos),
-        _ => return None,
-    })
+    crate::watch::with_type(type_name, TryPublish { bus, topic, qos })
 }
 
 /// `flightloop probe --run DIR`: one line per command topic; an error when any of them took

@@ -17,8 +17,11 @@ pub(super) struct Chores<'a> {
     stats_pub: Publisher<LoopStatsSnapshot>,
     control: Subscriber<Control>,
     snap: LoopStatsSnapshot,
-    /// When the next snapshot is due [ns].
+    /// When the next snapshot is due [ns, CLOCK_MONOTONIC]. In lockstep too: releases carry
+    /// simulated time there, and a watcher (the progress bar, `flightloop top`) wants a
+    /// snapshot every 100 ms of its own time, not of the simulation's.
     pub(super) next_snapshot: u64,
+    lockstep: bool,
     /// A stop command (not a signal) ended the run.
     pub(super) stop_cmd: bool,
     /// Live fault requests the config did not declare, and those no port installed.
@@ -44,6 +47,7 @@ impl<'a> Chores<'a> {
                 .multi_source(),
             snap: LoopStatsSnapshot::default(),
             next_snapshot: u64::MAX,
+            lockstep: resolved.set.run.lockstep,
             stop_cmd: false,
             live_requests: 0,
             live_refused: 0,
@@ -59,10 +63,18 @@ impl<'a> Chores<'a> {
 
     /// After release `rel`: the snapshot and the control topic when a snapshot is due.
     pub(super) fn after(&mut self, rel: &Release, st: &stats::LoopStats, ports: &Ports) {
-        if rel.wake_ns < self.next_snapshot {
+        let now = match self.lockstep {
+            true => crate::clock::now_ns(),
+            false => rel.wake_ns,
+        };
+        if now < self.next_snapshot {
             return;
         }
-        self.next_snapshot += SNAPSHOT_PERIOD_NS;
+        self.next_snapshot = match self.lockstep {
+            // Wall-clock periods: not a backlog of them after a slow stretch.
+            true => now + SNAPSHOT_PERIOD_NS,
+            false => self.next_snapshot + SNAPSHOT_PERIOD_NS,
+        };
         fill_snapshot(&mut self.snap, st, ports);
         self.snap.faults_injected = ports.injected();
         // A failed snapshot is not worth stopping a control loop for.
