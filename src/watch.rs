@@ -448,10 +448,13 @@ fn top_table(run: &Path, rows: &[TopRow], lockstep: bool) -> String {
         let p = |v: [f64; 3]| format!("{:.0}/{:.0}/{:.0} us", v[0], v[1], v[2]);
         let _ = writeln!(
             s,
-            "{:<12} {:>8.0} {:>9.1} {:>9} {:>6} {:>6} {:>22} {:>22} {:>7} {:>7} {:>4}",
+            "{:<12} {:>8.0} {:>9} {:>9} {:>6} {:>6} {:>22} {:>22} {:>7} {:>7} {:>4}",
             r.name,
             r.rate_hz,
-            r.achieved_hz,
+            match r.achieved_hz.is_finite() {
+                true => format!("{:.1}", r.achieved_hz),
+                false => "-".into(),
+            },
             r.releases,
             r.skipped,
             match lockstep {
