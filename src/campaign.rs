@@ -1105,23 +1105,7 @@ fn worst_tracks(dir: &Path, criterion: &[String], r: &mut CampaignReport) {
             .push(format!("{FILE} not drawn: no run has its {TRACK}"));
         return;
     }
-    let mut series: Vec<flightloop_plot::Series> = vec![];
-    if mission.path.len() > 1 {
-        series.push((
-            "planned",
-            mission.path.iter().map(|p| (p.y, p.x)).collect(),
-            flightloop_plot::PLAN,
-        ));
-    }
-    if let Some((c, rad)) = mission.circle {
-        let pts = (0..=180)
-            .map(|k| {
-                let a = k as f64 * std::f64::consts::TAU / 180.0;
-                (c.y + rad * a.sin(), c.x + rad * a.cos())
-            })
-            .collect();
-        series.push(("loiter circle", pts, flightloop_plot::PLAN));
-    }
+    let mut series = crate::plots::plan_series(&mission);
     for (k, (label, pts)) in tracks.iter().enumerate() {
         series.push((
             label,

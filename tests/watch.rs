@@ -1,6 +1,6 @@
 //! `echo`, `hz` and `top` on a run in progress (real processes over iceoryx2): what they
 //! read is what the loops published, exactly (lockstep stamps are simulated time), and a
-//! watched run is the run it would have been without them.
+//! watched run flies the trajectory of the run alone.
 
 mod common;
 
@@ -9,8 +9,8 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 
 const CFG: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/configs/plant-lockstep.toml");
-/// Simulated seconds: long enough (several wall seconds) for the watchers to attach.
-const DURATION: &str = "1200";
+/// The run alone, simulated seconds (the watched one runs until it is interrupted).
+const ALONE_S: usize = 10;
 
 fn out_of(args: &[&str]) -> (bool, String, String) {
     let o = Command::new(exe()).args(args).output().unwrap();
@@ -41,22 +41,24 @@ fn started_run(runs: &Path) -> PathBuf {
 fn echo_hz_and_top_read_a_run_in_progress_without_changing_it() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let alone = tmp("watch-alone");
-    let rep_alone = run_report(&[
+    run_report(&[
         "run",
         CFG,
         "--duration",
-        DURATION,
+        &ALONE_S.to_string(),
         "--runs-dir",
         alone.to_str().unwrap(),
         "--json",
     ]);
+    // The watched run lasts until the watchers are done (a day of simulated time, stopped
+    // with SIGINT): its start is the run alone, tick for tick, whatever the machine's speed.
     let watched = tmp("watch-watched");
     let child = Command::new(exe())
         .args([
             "run",
             CFG,
             "--duration",
-            DURATION,
+            "86400",
             "--runs-dir",
             watched.to_str().unwrap(),
             "--json",
@@ -156,24 +158,35 @@ fn echo_hz_and_top_read_a_run_in_progress_without_changing_it() {
         500 + hz["missed"].as_u64().unwrap()
     );
 
-    // The watched run is the run alone: the same trajectory, bit for bit, and the same counts.
+    // Stopped like Ctrl-C: the watched run flew the run alone's trajectory, bit for bit,
+    // over the alone run's ticks, and no loop skipped a release or missed a sample.
+    // SAFETY: a signal to the child this test spawned and has not reaped.
+    unsafe { libc::kill(child.id() as libc::pid_t, libc::SIGINT) };
     let o = child.wait_with_output().unwrap();
-    assert!(o.status.success());
     let rep_watched = report_of(&o);
-    assert_eq!(
-        trajectory(&only_run_dir(&alone)),
-        trajectory(&only_run_dir(&watched)),
+    assert!(rep_watched.interrupted);
+    let alone_rows = trajectory(&only_run_dir(&alone));
+    let watched_rows = trajectory(&only_run_dir(&watched));
+    let n = alone_rows.lines().count();
+    assert_eq!(n, ALONE_S * 1000 + 1);
+    assert!(
+        watched_rows.lines().count() > n,
+        "the watched run ended early"
+    );
+    assert!(
+        alone_rows.lines().eq(watched_rows.lines().take(n)),
         "watching changed the flight"
     );
-    for (a, w) in rep_alone.loops.iter().zip(&rep_watched.loops) {
-        assert_eq!(
-            (a.releases, a.skipped, a.deadline_misses),
-            (w.releases, w.skipped, w.deadline_misses),
-            "{}",
-            a.name
-        );
-        for (ia, iw) in a.inputs.iter().zip(&w.inputs) {
-            assert_eq!(ia.received, iw.received, "{} {}", a.name, ia.topic);
+    for l in &rep_watched.loops {
+        assert_eq!(l.skipped, 0, "{}", l.name);
+        for i in &l.inputs {
+            assert_eq!(
+                (i.gaps, i.lost, i.duplicates, i.reordered),
+                (0, 0, 0, 0),
+                "{} {}",
+                l.name,
+                i.topic
+            );
         }
     }
     // After the run there is nothing to watch, and `top` says so.

@@ -7,9 +7,9 @@
 //! - leaves: [`msg`] (fixed-layout samples, the header, the control message), [`clock`]
 //!   (monotonic time), [`alloc`] (the allocator that keeps releases off malloc), [`rt`]
 //!   (real-time setup), [`param`] (per-kind parameter tables), [`run_dir`] (every file name
-//!   of a run directory);
+//!   of a run directory), [`shm`] (a file mapped shared);
 //! - [`bus`]: the transport over iceoryx2 (topics, QoS, senders, receivers, per-operation
-//!   errors), and [`lockstep`] (simulated time);
+//!   errors), and [`lockstep`] (simulated time, and its doorbells);
 //! - [`fault`]: one `FaultKind` enum, the `[[fault]]` table and its validation, the engine
 //!   a port runs its samples through, live requests, and the ledger files;
 //! - [`config`]: the loop-set schema and its validation;
@@ -43,6 +43,7 @@ pub mod report;
 pub mod rt;
 pub mod run_dir;
 pub mod sched;
+pub mod shm;
 pub mod stats;
 pub mod supervisor;
 pub mod synthetic;

@@ -154,7 +154,6 @@ impl Mapping {
         base_ns: u64,
         caps: &[usize],
     ) -> io::Result<Self> {
-        use std::os::unix::io::AsRawFd;
         let len = HEAD + caps.len() * META + caps.iter().sum::<usize>() * 16;
         let file = std::fs::OpenOptions::new()
             .read(true)
@@ -163,21 +162,7 @@ impl Mapping {
             .truncate(true)
             .open(path)?;
         file.set_len(len as u64)?;
-        // SAFETY: a fresh shared mapping of the whole file, checked for failure.
-        let base = unsafe {
-            libc::mmap(
-                core::ptr::null_mut(),
-                len,
-                libc::PROT_READ | libc::PROT_WRITE,
-                libc::MAP_SHARED,
-                file.as_raw_fd(),
-                0,
-            )
-        };
-        if base == libc::MAP_FAILED {
-            return Err(io::Error::last_os_error());
-        }
-        let base = base as *mut u8;
+        let base = crate::shm::map(&file, len)?;
         // SAFETY: every offset below is inside the `len` bytes just mapped, 8-aligned where
         // u64s go (HEAD and META are multiples of 8).
         unsafe {
@@ -221,10 +206,8 @@ impl Mapping {
 
 impl Drop for Mapping {
     fn drop(&mut self) {
-        // SAFETY: unmapping exactly what `create` mapped.
-        unsafe {
-            libc::munmap(self.base as *mut libc::c_void, self.len);
-        }
+        // SAFETY: unmapping exactly what `create` mapped, at the end of its one owner.
+        unsafe { crate::shm::unmap(self.base, self.len) }
     }
 }
 

@@ -45,7 +45,6 @@ impl Bells {
     /// bells and maps it. Every process of the run may call it at once: creation without
     /// truncation and extension to one size are idempotent.
     pub fn open(run_dir: &Path, n: usize) -> io::Result<Self> {
-        use std::os::unix::io::AsRawFd;
         let len = (of_loop(n) * SLOT).next_multiple_of(4096);
         let file = std::fs::OpenOptions::new()
             .read(true)
@@ -56,22 +55,8 @@ impl Bells {
         if file.metadata()?.len() < len as u64 {
             file.set_len(len as u64)?;
         }
-        // SAFETY: a shared mapping of `len` bytes of a file at least that long, checked.
-        let base = unsafe {
-            libc::mmap(
-                core::ptr::null_mut(),
-                len,
-                libc::PROT_READ | libc::PROT_WRITE,
-                libc::MAP_SHARED,
-                file.as_raw_fd(),
-                0,
-            )
-        };
-        if base == libc::MAP_FAILED {
-            return Err(io::Error::last_os_error());
-        }
         Ok(Bells {
-            base: base as *mut u8,
+            base: crate::shm::map(&file, len)?,
             len,
         })
     }
@@ -142,10 +127,8 @@ impl Bells {
 
 impl Drop for Bells {
     fn drop(&mut self) {
-        // SAFETY: unmapping exactly what `open` mapped.
-        unsafe {
-            libc::munmap(self.base as *mut libc::c_void, self.len);
-        }
+        // SAFETY: unmapping exactly what `open` mapped, at the end of its one owner.
+        unsafe { crate::shm::unmap(self.base, self.len) }
     }
 }
 
