@@ -324,6 +324,10 @@ pub struct TopRow {
     /// Since the process started [us]: p50, p99, max.
     pub wakeup_lateness_us: [f64; 3],
     pub response_us: [f64; 3],
+    /// The same over the newest full second of the loop's interval log (a simulated second
+    /// in lockstep); None before its first second.
+    pub wakeup_lateness_last_s_us: Option<[f64; 3]>,
+    pub response_last_s_us: Option<[f64; 3]>,
     /// Input detections (gaps, duplicates, reordered, stale, corrupted, non-finite,
     /// repeated values, out of range), summed over the inputs: the report's, so far.
     pub input_detections: u64,
@@ -331,6 +335,58 @@ pub struct TopRow {
     /// The process's instance (pid): a change is a restart.
     pub instance: u32,
     pub restarts: u32,
+}
+
+/// The newest full interval (one second) of a loop's interval log, read as the log grows.
+struct HlogTail {
+    path: PathBuf,
+    offset: u64,
+    /// Tag -> p50, p99, max of its newest interval [us].
+    last: std::collections::BTreeMap<String, [f64; 3]>,
+}
+
+impl HlogTail {
+    fn new(path: PathBuf) -> HlogTail {
+        HlogTail {
+            path,
+            offset: 0,
+            last: Default::default(),
+        }
+    }
+
+    /// Reads the whole lines written since the last call (every interval line stands alone).
+    fn update(&mut self) {
+        use std::io::{Read, Seek, SeekFrom};
+        let Ok(mut f) = std::fs::File::open(&self.path) else {
+            return;
+        };
+        let mut buf = vec![];
+        if f.seek(SeekFrom::Start(self.offset)).is_err() || f.read_to_end(&mut buf).is_err() {
+            return;
+        }
+        let end = buf.iter().rposition(|&b| b == b'\n').map_or(0, |i| i + 1);
+        self.offset += end as u64;
+        let last = &mut self.last;
+        let _ = flightloop_runtime::stats::for_each_interval_in(
+            &buf[..end],
+            &self.path,
+            |t| t == "wakeup_lateness" || t == "response",
+            |tag, _, _, h| {
+                if !h.is_empty() {
+                    let us = |v: u64| v as f64 * 1e-3;
+                    last.insert(
+                        tag.to_string(),
+                        [
+                            us(h.value_at_quantile(0.5)),
+                            us(h.value_at_quantile(0.99)),
+                            us(h.max()),
+                        ],
+                    );
+                }
+                Ok(())
+            },
+        );
+    }
 }
 
 /// How long `top` waits for every loop's first snapshot.
@@ -355,6 +411,7 @@ pub fn top(run: &Path, period: Duration, once: bool, json: bool) -> Result<Vec<T
     let mut last: Vec<Option<(LoopStatsSnapshot, Instant)>> = vec![None; subs.len()];
     let mut prev: Vec<Option<(LoopStatsSnapshot, Instant)>> = vec![None; subs.len()];
     let mut restarts = vec![0u32; subs.len()];
+    let mut tails: Vec<Option<HlogTail>> = (0..subs.len()).map(|_| None).collect();
     let mut rows = vec![];
     loop {
         let t0 = Instant::now();
@@ -375,11 +432,22 @@ pub fn top(run: &Path, period: Duration, once: bool, json: bool) -> Result<Vec<T
             }
             std::thread::sleep(Duration::from_millis(10));
         }
+        for (i, (name, _, _)) in subs.iter().enumerate() {
+            let Some((s, _)) = last[i] else { continue };
+            let path = run.join(run_dir::hlog_file(name, s.header.instance));
+            if tails[i].as_ref().is_none_or(|t| t.path != path) {
+                tails[i] = Some(HlogTail::new(path));
+            }
+            if let Some(t) = tails[i].as_mut() {
+                t.update();
+            }
+        }
         rows = subs
             .iter()
             .enumerate()
             .filter_map(|(i, (name, rate, _))| {
                 let (s, at) = last[i]?;
+                let tail = |tag: &str| tails[i].as_ref().and_then(|t| t.last.get(tag).copied());
                 // Releases per second of the watcher's clock (per wall second in lockstep,
                 // as the report's "achieved").
                 let achieved = match prev[i] {
@@ -398,6 +466,8 @@ pub fn top(run: &Path, period: Duration, once: bool, json: bool) -> Result<Vec<T
                     deadline_misses: s.deadline_misses,
                     wakeup_lateness_us: us(s.wakeup_lateness_ns),
                     response_us: us(s.response_ns),
+                    wakeup_lateness_last_s_us: tail("wakeup_lateness"),
+                    response_last_s_us: tail("response"),
                     input_detections: s.input_faults.iter().sum(),
                     faults_injected: s.faults_injected,
                     instance: s.header.instance,
@@ -422,7 +492,7 @@ pub fn top(run: &Path, period: Duration, once: bool, json: bool) -> Result<Vec<T
 fn top_table(run: &Path, rows: &[TopRow], lockstep: bool) -> String {
     use std::fmt::Write as _;
     let mut s = format!(
-        "flightloop top: {} (lateness and response since each process started{})\n\n",
+        "flightloop top: {} (lateness and response of the newest second of each loop's log; * since the process started, before its first second{})\n\n",
         run.display(),
         match lockstep {
             true => "; lockstep: deadlines are not evaluated, achieved is per wall second",
@@ -445,7 +515,10 @@ fn top_table(run: &Path, rows: &[TopRow], lockstep: bool) -> String {
         "rst"
     );
     for r in rows {
-        let p = |v: [f64; 3]| format!("{:.0}/{:.0}/{:.0} us", v[0], v[1], v[2]);
+        let p = |last: Option<[f64; 3]>, all: [f64; 3]| match last {
+            Some(v) => format!("{:.0}/{:.0}/{:.0} us", v[0], v[1], v[2]),
+            None => format!("{:.0}/{:.0}/{:.0} us*", all[0], all[1], all[2]),
+        };
         let _ = writeln!(
             s,
             "{:<12} {:>8.0} {:>9} {:>9} {:>6} {:>6} {:>22} {:>22} {:>7} {:>7} {:>4}",
@@ -461,8 +534,8 @@ fn top_table(run: &Path, rows: &[TopRow], lockstep: bool) -> String {
                 true => "-".to_string(),
                 false => r.deadline_misses.to_string(),
             },
-            p(r.wakeup_lateness_us),
-            p(r.response_us),
+            p(r.wakeup_lateness_last_s_us, r.wakeup_lateness_us),
+            p(r.response_last_s_us, r.response_us),
             r.input_detections,
             r.faults_injected,
             r.restarts

@@ -88,6 +88,16 @@ fn echo_hz_and_top_read_a_run_in_progress_without_changing_it() {
     assert_eq!((by_name[0].0, by_name[0].1), ("plant", 1000.0));
     assert_eq!((by_name[1].0, by_name[1].1), ("hold", 250.0));
     assert!(by_name.iter().all(|x| x.2 > 0), "{out}");
+    // The newest second of each loop's interval log: response p50 <= p99 <= max, measured.
+    for x in &rows {
+        let r: Vec<f64> = x["response_last_s_us"]
+            .as_array()
+            .unwrap_or_else(|| panic!("no last second in {x}"))
+            .iter()
+            .map(|v| v.as_f64().unwrap())
+            .collect();
+        assert!(r[0] > 0.0 && r[0] <= r[1] && r[1] <= r[2], "{x}");
+    }
 
     // echo: the plant's state, header and every field in the sample type's order. In
     // lockstep the state of tick k is stamped k ms of simulated time.

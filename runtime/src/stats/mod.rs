@@ -660,19 +660,30 @@ pub fn read_interval_series(
 pub fn for_each_interval(
     path: &Path,
     wanted: impl Fn(&str) -> bool,
-    mut visit: impl FnMut(&str, f64, f64, &Histogram<u64>) -> Result<(), String>,
+    visit: impl FnMut(&str, f64, f64, &Histogram<u64>) -> Result<(), String>,
 ) -> Result<(), StatsFileError> {
     let bytes = std::fs::read(path).map_err(|source| StatsFileError::Read {
         path: path.display().to_string(),
         source,
     })?;
+    for_each_interval_in(&bytes, path, wanted, visit)
+}
+
+/// `for_each_interval` over whole lines of a log read from `path` (a tail of it will do:
+/// every interval line stands alone).
+pub fn for_each_interval_in(
+    bytes: &[u8],
+    path: &Path,
+    wanted: impl Fn(&str) -> bool,
+    mut visit: impl FnMut(&str, f64, f64, &Histogram<u64>) -> Result<(), String>,
+) -> Result<(), StatsFileError> {
     let ferr = |what: String| StatsFileError::Format {
         path: path.display().to_string(),
         what,
     };
     let mut de = Deserializer::new();
     let mut raw = Vec::new();
-    for entry in IntervalLogIterator::new(&bytes) {
+    for entry in IntervalLogIterator::new(bytes) {
         let entry = entry.map_err(|e| ferr(format!("{e:?}")))?;
         let LogEntry::Interval(ilh) = entry else {
             continue;
