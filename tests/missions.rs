@@ -117,6 +117,11 @@ fn the_quadrotor_mission_in_lockstep_reaches_every_waypoint() {
         .loops
         .iter()
         .all(|l| l.counters["heap_allocs_in_releases"] == 0.0));
+    // The lockstep barrier's second half: every process connected before any release, so
+    // no release paid for a connection either.
+    for l in &rep.loops {
+        assert_eq!(l.counters["heap_allocs_in_reconnects"], 0.0, "{}", l.name);
+    }
 }
 
 #[test]
