@@ -594,6 +594,23 @@ pub fn shard(s: &str) -> Result<(usize, usize), String> {
     Ok((i, n))
 }
 
+/// The bar of `runs` runs of campaign `name` (hidden when stderr is not a terminal).
+fn progress_bar(name: &str, runs: usize, tty: bool) -> indicatif::ProgressBar {
+    let bar = match tty {
+        true => indicatif::ProgressBar::new(runs as u64),
+        false => indicatif::ProgressBar::hidden(),
+    };
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{prefix} [{bar:30}] {pos}/{len} runs, {elapsed} elapsed, eta {eta}  {msg}",
+        )
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
+        .progress_chars("=> "),
+    );
+    bar.set_prefix(format!("campaign {name}"));
+    bar
+}
+
 /// Runs the campaign `file` (its runs not yet done) and writes the report into `o.out`.
 pub fn run(file: &Path, o: &RunOptions) -> Result<CampaignReport> {
     let c = load(file)?;
@@ -624,18 +641,7 @@ pub fn run(file: &Path, o: &RunOptions) -> Result<CampaignReport> {
     let failures: Mutex<Vec<String>> = Mutex::new(vec![]);
     // A bar on a terminal; a line per run in a log.
     let tty = std::io::IsTerminal::is_terminal(&std::io::stderr());
-    let bar = match tty {
-        true => indicatif::ProgressBar::new(todo.len() as u64),
-        false => indicatif::ProgressBar::hidden(),
-    };
-    bar.set_style(
-        indicatif::ProgressStyle::with_template(
-            "{prefix} [{bar:30}] {pos}/{len} runs, {elapsed} elapsed, eta {eta}  {msg}",
-        )
-        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
-        .progress_chars("=> "),
-    );
-    bar.set_prefix(format!("campaign {}", c.campaign.name));
+    let bar = progress_bar(&c.campaign.name, todo.len(), tty);
     std::thread::scope(|sc| {
         for _ in 0..o.jobs.max(1) {
             sc.spawn(|| loop {

@@ -145,13 +145,15 @@ impl<F: FnMut(Decoded) -> bool> ForType for Watch<'_, F> {
             .receiver(&self.topic.name, self.topic.qos)
             .map_err(BusError::from)
             .with_context(|| format!("cannot subscribe to {}", self.topic.name))?;
-        while Instant::now() < self.until && !ended(self.run) {
+        while Instant::now() < self.until {
             match rx.receive() {
                 Ok(Some(s)) => {
                     if !(self.on_sample)(decode(&s)) {
                         return Ok(());
                     }
                 }
+                // Nothing new: has the run ended (a file to look for, not at every sample)?
+                Ok(None) if ended(self.run) => return Ok(()),
                 Ok(None) => std::thread::sleep(Duration::from_micros(200)),
                 Err(e) => bail!("{}: {e}", self.topic.name),
             }
@@ -392,6 +394,79 @@ impl HlogTail {
 /// How long `top` waits for every loop's first snapshot.
 const FIRST_WAIT: Duration = Duration::from_secs(5);
 
+/// One loop as `top` follows it: its snapshots and its interval log.
+struct Followed {
+    name: String,
+    rate_hz: f64,
+    sub: Receiver<LoopStatsSnapshot>,
+    /// The newest snapshot and when it came, and those of the refresh before.
+    last: Option<(LoopStatsSnapshot, Instant)>,
+    prev: Option<(LoopStatsSnapshot, Instant)>,
+    restarts: u32,
+    tail: Option<HlogTail>,
+}
+
+impl Followed {
+    /// Takes every snapshot that came since the last call.
+    fn receive(&mut self) {
+        while let Ok(Some(x)) = self.sub.receive() {
+            if self
+                .last
+                .is_some_and(|(l, _)| l.header.instance != x.header.instance)
+            {
+                self.restarts += 1;
+            }
+            self.last = Some((x, Instant::now()));
+        }
+    }
+
+    /// Reads what the current process's interval log gained.
+    fn read_log(&mut self, run: &Path) {
+        let Some((s, _)) = self.last else { return };
+        let path = run.join(run_dir::hlog_file(&self.name, s.header.instance));
+        if self.tail.as_ref().is_none_or(|t| t.path != path) {
+            self.tail = Some(HlogTail::new(path));
+        }
+        if let Some(t) = self.tail.as_mut() {
+            t.update();
+        }
+    }
+
+    /// This refresh's row (None before the first snapshot); the next refresh's achieved rate
+    /// counts from here.
+    fn row(&mut self) -> Option<TopRow> {
+        let (s, at) = self.last?;
+        let tail = |tag: &str| self.tail.as_ref().and_then(|t| t.last.get(tag).copied());
+        // Releases per second of the watcher's clock (per wall second in lockstep, as the
+        // report's "achieved").
+        let achieved = match self.prev {
+            Some((p, pat)) if at > pat && p.header.instance == s.header.instance => {
+                s.releases.saturating_sub(p.releases) as f64 / (at - pat).as_secs_f64()
+            }
+            _ => f64::NAN,
+        };
+        let us = |v: [u64; 3]| v.map(|x| x as f64 * 1e-3);
+        let row = TopRow {
+            name: self.name.clone(),
+            rate_hz: self.rate_hz,
+            achieved_hz: achieved,
+            releases: s.releases,
+            skipped: s.skipped,
+            deadline_misses: s.deadline_misses,
+            wakeup_lateness_us: us(s.wakeup_lateness_ns),
+            response_us: us(s.response_ns),
+            wakeup_lateness_last_s_us: tail("wakeup_lateness"),
+            response_last_s_us: tail("response"),
+            input_detections: s.input_faults.iter().sum(),
+            faults_injected: s.faults_injected,
+            instance: s.header.instance,
+            restarts: self.restarts,
+        };
+        self.prev = self.last;
+        Some(row)
+    }
+}
+
 /// `flightloop top`: a table of every loop of the run, refreshed every `period` until the
 /// run ends (or once).
 pub fn top(run: &Path, period: Duration, once: bool, json: bool) -> Result<Vec<TopRow>> {
@@ -400,82 +475,35 @@ pub fn top(run: &Path, period: Duration, once: bool, json: bool) -> Result<Vec<T
         &supervisor::run_id_of(run),
         &format!("top-{}", std::process::id()),
     )?;
-    let mut subs = vec![];
+    let mut loops = vec![];
     for lp in &r.set.loops {
-        let s: Receiver<LoopStatsSnapshot> = bus
-            .receiver(&node::stats_topic(&lp.name), Qos::latest())
-            .map_err(BusError::from)?;
-        subs.push((lp.name.clone(), lp.rate_hz as f64, s));
+        loops.push(Followed {
+            name: lp.name.clone(),
+            rate_hz: lp.rate_hz as f64,
+            sub: bus
+                .receiver(&node::stats_topic(&lp.name), Qos::latest())
+                .map_err(BusError::from)?,
+            last: None,
+            prev: None,
+            restarts: 0,
+            tail: None,
+        });
     }
-    // Each loop's newest snapshot and when it came, and those of the refresh before.
-    let mut last: Vec<Option<(LoopStatsSnapshot, Instant)>> = vec![None; subs.len()];
-    let mut prev: Vec<Option<(LoopStatsSnapshot, Instant)>> = vec![None; subs.len()];
-    let mut restarts = vec![0u32; subs.len()];
-    let mut tails: Vec<Option<HlogTail>> = (0..subs.len()).map(|_| None).collect();
-    let mut rows = vec![];
     loop {
         let t0 = Instant::now();
         // Snapshots come every 100 ms: a refresh reads whatever is newest. The first waits
         // (up to FIRST_WAIT) until every loop has sent one: a loop just started, or a
         // subscriber just connected, is not a loop with nothing to show.
-        let complete = |l: &[Option<(LoopStatsSnapshot, Instant)>]| l.iter().all(|x| x.is_some());
         while t0.elapsed() < period
-            || (!complete(&last) && t0.elapsed() < FIRST_WAIT && !ended(run))
+            || (loops.iter().any(|l| l.last.is_none()) && t0.elapsed() < FIRST_WAIT && !ended(run))
         {
-            for (i, (_, _, s)) in subs.iter().enumerate() {
-                while let Ok(Some(x)) = s.receive() {
-                    if last[i].is_some_and(|(l, _)| l.header.instance != x.header.instance) {
-                        restarts[i] += 1;
-                    }
-                    last[i] = Some((x, Instant::now()));
-                }
-            }
+            loops.iter_mut().for_each(Followed::receive);
             std::thread::sleep(Duration::from_millis(10));
         }
-        for (i, (name, _, _)) in subs.iter().enumerate() {
-            let Some((s, _)) = last[i] else { continue };
-            let path = run.join(run_dir::hlog_file(name, s.header.instance));
-            if tails[i].as_ref().is_none_or(|t| t.path != path) {
-                tails[i] = Some(HlogTail::new(path));
-            }
-            if let Some(t) = tails[i].as_mut() {
-                t.update();
-            }
+        for l in loops.iter_mut() {
+            l.read_log(run);
         }
-        rows = subs
-            .iter()
-            .enumerate()
-            .filter_map(|(i, (name, rate, _))| {
-                let (s, at) = last[i]?;
-                let tail = |tag: &str| tails[i].as_ref().and_then(|t| t.last.get(tag).copied());
-                // Releases per second of the watcher's clock (per wall second in lockstep,
-                // as the report's "achieved").
-                let achieved = match prev[i] {
-                    Some((p, pat)) if at > pat && p.header.instance == s.header.instance => {
-                        s.releases.saturating_sub(p.releases) as f64 / (at - pat).as_secs_f64()
-                    }
-                    _ => f64::NAN,
-                };
-                let us = |v: [u64; 3]| v.map(|x| x as f64 * 1e-3);
-                Some(TopRow {
-                    name: name.clone(),
-                    rate_hz: *rate,
-                    achieved_hz: achieved,
-                    releases: s.releases,
-                    skipped: s.skipped,
-                    deadline_misses: s.deadline_misses,
-                    wakeup_lateness_us: us(s.wakeup_lateness_ns),
-                    response_us: us(s.response_ns),
-                    wakeup_lateness_last_s_us: tail("wakeup_lateness"),
-                    response_last_s_us: tail("response"),
-                    input_detections: s.input_faults.iter().sum(),
-                    faults_injected: s.faults_injected,
-                    instance: s.header.instance,
-                    restarts: restarts[i],
-                })
-            })
-            .collect();
-        prev.clone_from(&last);
+        let rows: Vec<TopRow> = loops.iter_mut().filter_map(Followed::row).collect();
         if json {
             println!("{}", serde_json::to_string(&rows)?);
         } else {

@@ -150,8 +150,13 @@ fn a_campaign_is_reproducible_resumable_shardable_and_names_its_failures() {
             .unwrap()
     };
     let before = stamp(&a);
-    campaign(&[f, "--out", a.to_str().unwrap(), "--jobs", "2"]);
+    let o = campaign(&[f, "--out", a.to_str().unwrap(), "--jobs", "2"]);
     assert_eq!(stamp(&a), before);
+    let said = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        said.contains("6 of 6 runs already done") && said.contains("flying the other 0"),
+        "{said}"
+    );
     // The criterion is judged by the report: a changed one needs no run again.
     let lenient = root.join("lenient.toml");
     std::fs::write(

@@ -65,8 +65,9 @@ fn lockstep_runs_are_identical_and_hand_over_in_exactly_one_tick() {
 }
 
 /// Lockstep processes start together at a barrier once all have set up their ports, not
-/// after the real-time start-up time: a 20 s `run.startup_ms` does not delay a 2 s run. (The
-/// bound is the start-up the run must not wait for, 10x what the run takes here.)
+/// after the real-time start-up time: with a minute of `run.startup_ms` the whole run is over
+/// before the epoch it would have waited for (an order of events on one clock, not a
+/// duration).
 #[test]
 fn lockstep_starts_at_the_barrier_not_after_the_start_up_time() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
@@ -77,11 +78,10 @@ fn lockstep_starts_at_the_barrier_not_after_the_start_up_time() {
         "/configs/plant-lockstep.toml"
     ))
     .unwrap()
-    .replace("[run]", "[run]\nstartup_ms = 20000");
-    assert!(cfg.contains("startup_ms = 20000"), "{cfg}");
+    .replace("[run]", "[run]\nstartup_ms = 60000");
+    assert!(cfg.contains("startup_ms = 60000"), "{cfg}");
     std::fs::write(&path, cfg).unwrap();
     let runs = dir.join("runs");
-    let t0 = std::time::Instant::now();
     let rep = run_report(&[
         "run",
         path.to_str().unwrap(),
@@ -91,9 +91,15 @@ fn lockstep_starts_at_the_barrier_not_after_the_start_up_time() {
         runs.to_str().unwrap(),
         "--json",
     ]);
+    let ended_ns = flightloop_runtime::clock::now_ns();
+    let run_dir = only_run_dir(&runs);
+    let epoch: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(run_dir.join(flightloop_runtime::run_dir::EPOCH)).unwrap(),
+    )
+    .unwrap();
     assert!(
-        t0.elapsed() < std::time::Duration::from_secs(20),
-        "the lockstep run slept out its start-up time"
+        ended_ns < epoch["epoch_ns"].as_u64().unwrap(),
+        "the lockstep run waited for the real-time epoch"
     );
     let plant = loop_of(&rep, "plant");
     assert_eq!((plant.releases, plant.skipped), (2000, 0));
@@ -101,7 +107,6 @@ fn lockstep_starts_at_the_barrier_not_after_the_start_up_time() {
     for l in &rep.loops {
         assert_eq!(l.instance_starts_s, vec![0.0], "{}", l.name);
     }
-    let run_dir = only_run_dir(&runs);
     assert!(!run_dir
         .join(flightloop_runtime::run_dir::LOCKSTEP_BELLS)
         .exists());

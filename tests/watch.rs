@@ -70,6 +70,48 @@ fn echo_hz_and_top_read_a_run_in_progress_without_changing_it() {
     let run = started_run(&watched);
     let r = run.to_str().unwrap();
 
+    check_top(r);
+    check_echo(r);
+    check_hz(r);
+
+    // Stopped like Ctrl-C: the watched run flew the run alone's trajectory, bit for bit,
+    // over the alone run's ticks, and no loop skipped a release or missed a sample.
+    // SAFETY: a signal to the child this test spawned and has not reaped.
+    unsafe { libc::kill(child.id() as libc::pid_t, libc::SIGINT) };
+    let o = child.wait_with_output().unwrap();
+    let rep_watched = report_of(&o);
+    assert!(rep_watched.interrupted);
+    let alone_rows = trajectory(&only_run_dir(&alone));
+    let watched_rows = trajectory(&only_run_dir(&watched));
+    let n = alone_rows.lines().count();
+    assert_eq!(n, ALONE_S * 1000 + 1);
+    assert!(
+        watched_rows.lines().count() > n,
+        "the watched run ended early"
+    );
+    assert!(
+        alone_rows.lines().eq(watched_rows.lines().take(n)),
+        "watching changed the flight"
+    );
+    for l in &rep_watched.loops {
+        assert_eq!(l.skipped, 0, "{}", l.name);
+        for i in &l.inputs {
+            assert_eq!(
+                (i.gaps, i.lost, i.duplicates, i.reordered),
+                (0, 0, 0, 0),
+                "{} {}",
+                l.name,
+                i.topic
+            );
+        }
+    }
+    // After the run there is nothing to watch, and `top` says so.
+    let (ok, _, err) = out_of(&["top", "--runs-dir", watched.to_str().unwrap(), "--once"]);
+    assert!(!ok && err.contains("no run in progress"), "{err}");
+}
+
+/// `top`: a row per loop with its rate, its releases and its newest second.
+fn check_top(r: &str) {
     // top: a row per loop with its configured rate and its releases so far.
     let (ok, out, err) = out_of(&["top", "--run", r, "--once", "--json", "--period", "0.3"]);
     assert!(ok, "{err}");
@@ -98,7 +140,10 @@ fn echo_hz_and_top_read_a_run_in_progress_without_changing_it() {
             .collect();
         assert!(r[0] > 0.0 && r[0] <= r[1] && r[1] <= r[2], "{x}");
     }
+}
 
+/// `echo`: the plant's state as published, one field, and the errors that name the way out.
+fn check_echo(r: &str) {
     // echo: the plant's state, header and every field in the sample type's order. In
     // lockstep the state of tick k is stamped k ms of simulated time.
     let (ok, out, err) = out_of(&["echo", "state", "--run", r, "--count", "3", "--json"]);
@@ -153,7 +198,10 @@ fn echo_hz_and_top_read_a_run_in_progress_without_changing_it() {
         !ok && err.contains("its topics: actuators, sensors, state"),
         "{err}"
     );
+}
 
+/// `hz`: the rate from the publisher's stamps, exact in simulated time.
+fn check_hz(r: &str) {
     // hz: the rate from the publisher's stamps, exact in simulated time.
     let (ok, out, err) = out_of(&["hz", "state", "--run", r, "--count", "500", "--json"]);
     assert!(ok, "{err}");
@@ -167,39 +215,4 @@ fn echo_hz_and_top_read_a_run_in_progress_without_changing_it() {
         hz["published"].as_u64().unwrap(),
         500 + hz["missed"].as_u64().unwrap()
     );
-
-    // Stopped like Ctrl-C: the watched run flew the run alone's trajectory, bit for bit,
-    // over the alone run's ticks, and no loop skipped a release or missed a sample.
-    // SAFETY: a signal to the child this test spawned and has not reaped.
-    unsafe { libc::kill(child.id() as libc::pid_t, libc::SIGINT) };
-    let o = child.wait_with_output().unwrap();
-    let rep_watched = report_of(&o);
-    assert!(rep_watched.interrupted);
-    let alone_rows = trajectory(&only_run_dir(&alone));
-    let watched_rows = trajectory(&only_run_dir(&watched));
-    let n = alone_rows.lines().count();
-    assert_eq!(n, ALONE_S * 1000 + 1);
-    assert!(
-        watched_rows.lines().count() > n,
-        "the watched run ended early"
-    );
-    assert!(
-        alone_rows.lines().eq(watched_rows.lines().take(n)),
-        "watching changed the flight"
-    );
-    for l in &rep_watched.loops {
-        assert_eq!(l.skipped, 0, "{}", l.name);
-        for i in &l.inputs {
-            assert_eq!(
-                (i.gaps, i.lost, i.duplicates, i.reordered),
-                (0, 0, 0, 0),
-                "{} {}",
-                l.name,
-                i.topic
-            );
-        }
-    }
-    // After the run there is nothing to watch, and `top` says so.
-    let (ok, _, err) = out_of(&["top", "--runs-dir", watched.to_str().unwrap(), "--once"]);
-    assert!(!ok && err.contains("no run in progress"), "{err}");
 }

@@ -67,69 +67,63 @@ impl LockstepPorts {
                 run_dir.display()
             ),
         })?;
-        let index_of = |name: &str| r.set.loops.iter().position(|l| l.name == name);
         crate::lockstep::enable(crate::msg::source_id(master_name), master);
-        let others: Vec<&LoopConfig> = r
+        // (index in the set, config) of every loop but the master.
+        let others: Vec<(usize, &LoopConfig)> = r
             .set
             .loops
             .iter()
-            .filter(|l| l.name != master_name)
+            .enumerate()
+            .filter(|(_, l)| l.name != master_name)
             .collect();
         let divisor_of = |l: &LoopConfig| base / l.rate_hz.max(1) as u64;
         let divisor = divisor_of(lp);
-        let mut divisors: Vec<u64> = others.iter().map(|l| divisor_of(l)).collect();
+        let mut divisors: Vec<u64> = others.iter().map(|(_, l)| divisor_of(l)).collect();
         divisors.sort_unstable();
         divisors.dedup();
-        let tick_topic = crate::lockstep::tick_topic(divisor);
+        let (tick_pubs, tick_sub, ack_pub, ack_sub) = match master {
+            true => {
+                let pubs = divisors
+                    .iter()
+                    .map(|&d| Ok((d, bus.publisher(&crate::lockstep::tick_topic(d), tick_q)?)))
+                    .collect::<Result<_, NodeError>>()?;
+                let acks = bus.subscriber(crate::lockstep::ACK_TOPIC, ack_q, u64::MAX)?;
+                (pubs, None, None, Some(acks.ungated()))
+            }
+            false => {
+                let ticks =
+                    bus.subscriber(&crate::lockstep::tick_topic(divisor), tick_q, u64::MAX)?;
+                let acks = bus.publisher(crate::lockstep::ACK_TOPIC, ack_q)?;
+                (vec![], Some(ticks.ungated()), Some(acks), None)
+            }
+        };
         Ok(Self {
             master,
             divisor,
             base_period_ns: crate::clock::NS_PER_S / base,
             total_ticks: (r.set.run.duration_s * base as f64).round() as u64,
-            tick_pubs: if master {
-                divisors
-                    .iter()
-                    .map(|&d| Ok((d, bus.publisher(&crate::lockstep::tick_topic(d), tick_q)?)))
-                    .collect::<Result<_, NodeError>>()?
-            } else {
-                vec![]
-            },
-            tick_sub: if master {
-                None
-            } else {
-                Some(bus.subscriber(&tick_topic, tick_q, u64::MAX)?.ungated())
-            },
-            ack_pub: if master {
-                None
-            } else {
-                Some(bus.publisher(crate::lockstep::ACK_TOPIC, ack_q)?)
-            },
-            ack_sub: if master {
-                Some(
-                    bus.subscriber(crate::lockstep::ACK_TOPIC, ack_q, u64::MAX)?
-                        .ungated(),
-                )
-            } else {
-                None
-            },
+            tick_pubs,
+            tick_sub,
+            ack_pub,
+            ack_sub,
             bells,
-            bell: match master {
-                true => bells::MASTER,
-                false => bells::of_loop(index_of(&lp.name).unwrap_or(0)),
+            bell: match others.iter().find(|(_, l)| l.name == lp.name) {
+                None => bells::MASTER,
+                Some((i, _)) => bells::of_loop(*i),
             },
             loops: n as u32,
             followers: others
                 .iter()
-                .map(|l| {
+                .map(|(i, l)| {
                     (
                         crate::msg::source_id(&l.name),
-                        base / l.rate_hz.max(1) as u64,
+                        divisor_of(l),
                         0,
-                        bells::of_loop(index_of(&l.name).unwrap_or(0)),
+                        bells::of_loop(*i),
                     )
                 })
                 .collect(),
-            names: others.iter().map(|l| l.name.clone()).collect(),
+            names: others.iter().map(|(_, l)| l.name.clone()).collect(),
             resends: 0,
             repeats: 0,
         })

@@ -242,32 +242,31 @@ impl Process<'_> {
         let start = now_ns();
         ex.join_grid_at(start);
         let late_start = ex.next_index();
-        let first_release = schedule.release_ns(late_start).max(start);
-        self.chores.next_snapshot = first_release + SNAPSHOT_PERIOD_NS;
+        let on_grid = schedule.release_ns(late_start).max(start);
         // Every process of the run set up its ports during the start-up time; connect to
         // their subscribers just before the first release, so that no release pays for it.
         // In lockstep the processes start together at a barrier instead, connected before
-        // they pass its second half.
-        match &self.lockstep {
+        // they pass its second half, and the releases begin there.
+        let first_release = match &self.lockstep {
             None => {
                 crate::clock::sleep_until(
-                    first_release.saturating_sub(2_000_000),
+                    on_grid.saturating_sub(2_000_000),
                     periodic::stop_requested,
                 );
                 self.ports.connect();
                 self.chores.connect();
+                on_grid
             }
-            Some(ls) => ls.start(&mut || {
-                self.ports.connect();
-                self.chores.connect();
-            }),
-        }
-        let counts = files::ReleaseCounts::enter();
-        // In lockstep the releases begin at the barrier, not on the real-time grid.
-        let first_release = match self.lockstep.is_some() {
-            true => now_ns(),
-            false => first_release,
+            Some(ls) => {
+                ls.start(&mut || {
+                    self.ports.connect();
+                    self.chores.connect();
+                });
+                now_ns()
+            }
         };
+        self.chores.next_snapshot = first_release + SNAPSHOT_PERIOD_NS;
+        let counts = files::ReleaseCounts::enter();
         if self.lockstep.is_some() {
             // Simulated time from 0, each interval one simulated second (see IntervalLog).
             intervals.wait_for_writer();
