@@ -127,6 +127,12 @@ enum Cmd {
         #[arg(long)]
         end_ns: u64,
     },
+    /// Record a run's topics into its run.mcap (spawned by `run`; not for direct use).
+    #[command(hide = true)]
+    Record {
+        #[arg(long)]
+        run: PathBuf,
+    },
     /// The plant library: state derivatives, forces and moments.
     Plant {
         #[command(subcommand)]
@@ -761,6 +767,7 @@ fn real_main() -> Result<()> {
             };
             node::run_node(&resolved, &kind, build, &spec)?;
         }
+        Cmd::Record { run } => crate::recorder::record(&run)?,
         Cmd::Plant { which } => plant_cli::plant(which)?,
         Cmd::Trim(a) => plant_cli::trim_cmd(a)?,
         Cmd::Linearize(a) => plant_cli::linearize_cmd(a)?,

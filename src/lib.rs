@@ -28,5 +28,6 @@ pub mod inject;
 pub mod plant_cli;
 pub mod plots;
 pub mod probe;
+pub mod recorder;
 pub mod registry;
 pub mod watch;

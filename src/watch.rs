@@ -65,7 +65,7 @@ pub fn run_dir(run: Option<&Path>, runs: &Path) -> Result<PathBuf> {
 }
 
 /// The run's loop set as it runs.
-fn resolved(run: &Path) -> Result<Resolved> {
+pub fn resolved(run: &Path) -> Result<Resolved> {
     let cfg = run.join(run_dir::CONFIG);
     let text = std::fs::read_to_string(&cfg)?;
     let set = config::parse(&text, Some(&cfg.display().to_string()))?;

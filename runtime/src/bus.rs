@@ -10,6 +10,11 @@
 //! - `notify`: the sender also signals an iceoryx2 event after each send, so a consumer
 //!   can be data-triggered.
 //!
+//! Every topic also admits one deeper subscriber buffer, [`RECORD_BUFFER`], for the MCAP
+//! recorder: a loop's subscribers keep their topic's depth, the recorder reads every sample
+//! late without a loop ever waiting for it (overflow stays safe: its oldest unread sample
+//! goes, and the recorder counts the gap).
+//!
 //! [`Bus`] is a process's node; [`Sender`] and [`Receiver`] move samples as they are. What a
 //! loop's ports add on top (sequence numbers and stamps, checks and statistics, faults,
 //! lockstep hold-back) is the port layer, `crate::port`. Errors are per operation:
@@ -35,6 +40,10 @@ pub const DEFAULT_MAX_SUBSCRIBERS: usize = 8;
 pub const MAX_PUBLISHERS: usize = 2;
 /// Most processes (iceoryx2 nodes) that may open one topic.
 pub const MAX_NODES: usize = 20;
+/// Samples a recording subscriber (the MCAP recorder) may hold unread on each topic: at
+/// 1 kHz, half a second of slack for a process at normal priority behind real-time loops.
+/// Every topic admits this buffer; a loop's own subscribers ask for their topic's depth.
+pub const RECORD_BUFFER: usize = 512;
 const LAYOUT_KEY: &str = "flightloop.layout";
 
 /// Delivery semantics of a topic.
@@ -296,7 +305,7 @@ impl Bus {
             .service_builder(&sname)
             .publish_subscribe::<T>()
             .history_size(depth)
-            .subscriber_max_buffer_size(depth)
+            .subscriber_max_buffer_size(depth.max(RECORD_BUFFER))
             .enable_safe_overflow(true)
             .max_publishers(if qos.command {
                 1
@@ -400,9 +409,29 @@ impl Bus {
 
     /// The transport end of a subscriber of `T` on `topic` (see `port::Subscriber`).
     pub fn receiver<T: Message>(&self, topic: &str, qos: Qos) -> Result<Receiver<T>, OpenError> {
+        self.receiver_with_buffer(topic, qos, qos.depth.max(1))
+    }
+
+    /// A receiver that holds up to [`RECORD_BUFFER`] unread samples whatever the topic's
+    /// depth (the recorder's: it reads every sample, late, at normal priority).
+    pub fn recording_receiver<T: Message>(
+        &self,
+        topic: &str,
+        qos: Qos,
+    ) -> Result<Receiver<T>, OpenError> {
+        self.receiver_with_buffer(topic, qos, RECORD_BUFFER.max(qos.depth))
+    }
+
+    fn receiver_with_buffer<T: Message>(
+        &self,
+        topic: &str,
+        qos: Qos,
+        buffer: usize,
+    ) -> Result<Receiver<T>, OpenError> {
         let service = self.service::<T>(topic, qos)?;
         let inner = service
             .subscriber_builder()
+            .buffer_size(buffer)
             .create()
             .map_err(|e| OpenError::Iceoryx {
                 topic: topic.to_string(),

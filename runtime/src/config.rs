@@ -79,6 +79,10 @@ pub struct RunConfig {
     /// The loop that owns simulated time in lockstep (default: the first loop of kind
     /// "plant", else the first loop). It must run at the base rate.
     pub lockstep_master: Option<String>,
+    /// Record every topic of the run into `run.mcap` (a recorder process at normal
+    /// priority; `[topic.NAME] record_every` decimates or leaves a topic out).
+    #[serde(default = "yes")]
+    pub mcap: bool,
 }
 
 fn default_base_rate() -> u32 {
@@ -99,8 +103,13 @@ pub struct TopicConfig {
     pub depth: Option<usize>,
     /// At most one publisher.
     pub command: Option<bool>,
-    /// Most subscribers (default 8, or the loops reading it plus two for tools).
+    /// Most subscribers (default 8, or the loops reading it plus three for tools: the
+    /// recorder, and two watchers such as `flightloop echo` and `top`).
     pub max_subscribers: Option<usize>,
+    /// Record one sample in N of this topic into run.mcap (by sequence number: seq % N ==
+    /// 0, or the first sample of each publisher instance); 0 leaves the topic out.
+    /// Default 1: every sample.
+    pub record_every: Option<u32>,
 }
 
 /// What to do when a release starts after the next one was due.
@@ -271,6 +280,8 @@ pub struct ResolvedTopic {
     pub producer_period_ns: u64,
     /// The sample type, if a port of it declares it.
     pub msg: Option<crate::msg::MsgInfo>,
+    /// `[topic.NAME] record_every`: 1 records every sample, 0 none.
+    pub record_every: u32,
 }
 
 /// A validated loop set with its topics resolved.
@@ -448,6 +459,10 @@ fn trigger_rates(set: &LoopSet, topics: &BTreeMap<String, ResolvedTopic>) -> Vec
 /// far from overflow, and every per-run buffer (the plant's trajectory, the recorder's log) is
 /// sized from it.
 pub const MAX_DURATION_S: f64 = 1e6;
+
+/// Subscriber slots every topic keeps beyond its loops' own: the MCAP recorder and two
+/// watchers (`flightloop echo`, `hz`, `top`, `probe`).
+pub const TOOL_SUBSCRIBERS: usize = 3;
 
 /// Checks a run duration [s]: positive, finite, at most [`MAX_DURATION_S`].
 pub fn check_duration(d: f64) -> Result<(), String> {
@@ -749,6 +764,7 @@ fn add_topics(
             subscribers: vec![],
             producer_period_ns: u64::MAX,
             msg: None,
+            record_every: 1,
         });
         t.qos.depth = t.qos.depth.max(decl.depth);
         t.msg = t.msg.or(decl.msg);
@@ -798,6 +814,14 @@ fn topic_table_problems(
                     }
                     t.qos.max_subscribers = m;
                 }
+                if let Some(n) = tc.record_every {
+                    if n > 1_000_000 {
+                        p.push(format!(
+                            "topic.{name:?}.record_every: {n} is outside 0..1000000 (0 leaves the topic out of run.mcap, 1 records every sample)"
+                        ));
+                    }
+                    t.record_every = n;
+                }
             }
         }
     }
@@ -807,7 +831,10 @@ fn topic_table_problems(
 /// The subscriber counts, and in lockstep the depths, the topics need.
 fn size_topics(set: &LoopSet, topics: &mut BTreeMap<String, ResolvedTopic>) {
     for t in topics.values_mut() {
-        t.qos.max_subscribers = t.qos.max_subscribers.max(t.subscribers.len() + 2);
+        t.qos.max_subscribers = t
+            .qos
+            .max_subscribers
+            .max(t.subscribers.len() + TOOL_SUBSCRIBERS);
         // Lockstep: a reader at tick k uses every sample of the ticks before k, while the
         // producer's sample of tick k may already be there or not (that depends on which
         // process ran first). Keep all a reader's period can bring, twice over for faults

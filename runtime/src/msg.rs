@@ -66,6 +66,10 @@ pub trait Message: Copy + Debug + Default + ZeroCopySend + 'static {
     /// drops a sample outside them (counted as out of range); an input's `limits` in the
     /// config add their own.
     const LIMITS: &'static [(&'static str, f64, f64)] = &[];
+    /// Every field after the header, in order: the float `FIELDS`, then the rest. It covers
+    /// the sample to its last byte (checked at compile time), so a schema made from it
+    /// describes the bytes exactly.
+    const LAYOUT: &'static [Field];
 
     /// The f64 words after the header.
     #[inline]
@@ -207,16 +211,134 @@ pub fn checksum_of<T: Message>(s: &T) -> u32 {
     crc32fast::hash(bytes)
 }
 
+/// The primitive type of a sample field (what a schema names it).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Prim {
+    U32,
+    U64,
+    F64,
+}
+
+impl Prim {
+    /// Size and alignment [bytes] (repr(C) on this target and CDR agree on both).
+    pub const fn size(self) -> usize {
+        match self {
+            Prim::U32 => 4,
+            Prim::U64 | Prim::F64 => 8,
+        }
+    }
+    /// The ROS 2 message (.msg) name of the type.
+    pub const fn ros2(self) -> &'static str {
+        match self {
+            Prim::U32 => "uint32",
+            Prim::U64 => "uint64",
+            Prim::F64 => "float64",
+        }
+    }
+}
+
+/// One field of a sample's full layout: name, type and element count (1 for a scalar).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Field {
+    pub name: &'static str,
+    pub prim: Prim,
+    pub len: usize,
+}
+
+/// The header's fields, in order.
+pub const HEADER_LAYOUT: &[Field] = &[
+    Field {
+        name: "seq",
+        prim: Prim::U64,
+        len: 1,
+    },
+    Field {
+        name: "stamp_ns",
+        prim: Prim::U64,
+        len: 1,
+    },
+    Field {
+        name: "origin_ns",
+        prim: Prim::U64,
+        len: 1,
+    },
+    Field {
+        name: "tick",
+        prim: Prim::U64,
+        len: 1,
+    },
+    Field {
+        name: "source",
+        prim: Prim::U32,
+        len: 1,
+    },
+    Field {
+        name: "flags",
+        prim: Prim::U32,
+        len: 1,
+    },
+    Field {
+        name: "checksum",
+        prim: Prim::U32,
+        len: 1,
+    },
+    Field {
+        name: "instance",
+        prim: Prim::U32,
+        len: 1,
+    },
+];
+
+/// Where a layout starting at byte `start` ends, each field aligned to its type's size (the
+/// rule repr(C) and CDR share).
+pub const fn layout_end(start: usize, fields: &[Field]) -> usize {
+    let mut at = start;
+    let mut i = 0;
+    while i < fields.len() {
+        let a = fields[i].prim.size();
+        at = at.div_ceil(a) * a + a * fields[i].len;
+        i += 1;
+    }
+    at
+}
+
+const _: () = assert!(layout_end(0, HEADER_LAYOUT) == HEADER_BYTES);
+
+/// The byte offset of field `name` in a sample whose fields after the header are `layout`
+/// (header fields first), or None.
+pub fn field_offset(layout: &[Field], name: &str) -> Option<usize> {
+    let mut at = 0usize;
+    for f in HEADER_LAYOUT.iter().chain(layout) {
+        let a = f.prim.size();
+        at = at.div_ceil(a) * a;
+        if f.name == name {
+            return Some(at);
+        }
+        at += a * f.len;
+    }
+    None
+}
+
 macro_rules! message {
     ($t:ident, $name:literal, $size:expr, [$(($f:literal, $n:expr)),*]) => {
-        message!($t, $name, $size, [$(($f, $n)),*], limits []);
+        message!($t, $name, $size, [$(($f, $n)),*], limits [], tail []);
     };
     ($t:ident, $name:literal, $size:expr, [$(($f:literal, $n:expr)),*], limits [$(($lf:literal, $lo:expr, $hi:expr)),*]) => {
+        message!($t, $name, $size, [$(($f, $n)),*], limits [$(($lf, $lo, $hi)),*], tail []);
+    };
+    ($t:ident, $name:literal, $size:expr, [$(($f:literal, $n:expr)),*], tail [$(($tf:literal, $tp:ident, $tn:expr)),*]) => {
+        message!($t, $name, $size, [$(($f, $n)),*], limits [], tail [$(($tf, $tp, $tn)),*]);
+    };
+    ($t:ident, $name:literal, $size:expr, [$(($f:literal, $n:expr)),*], limits [$(($lf:literal, $lo:expr, $hi:expr)),*], tail [$(($tf:literal, $tp:ident, $tn:expr)),*]) => {
         impl Message for $t {
             const NAME: &'static str = $name;
             const FIELDS: &'static [(&'static str, usize)] = &[$(($f, $n)),*];
             const FLOAT_WORDS: usize = 0 $(+ $n)*;
             const LIMITS: &'static [(&'static str, f64, f64)] = &[$(($lf, $lo, $hi)),*];
+            const LAYOUT: &'static [Field] = &[
+                $(Field { name: $f, prim: Prim::F64, len: $n },)*
+                $(Field { name: $tf, prim: Prim::$tp, len: $tn },)*
+            ];
             fn header(&self) -> &Header {
                 &self.header
             }
@@ -228,6 +350,8 @@ macro_rules! message {
         const _: () = assert!(core::mem::align_of::<$t>() == 8);
         const _: () = assert!(core::mem::offset_of!($t, header) == 0);
         const _: () = assert!(HEADER_BYTES + 8 * (0 $(+ $n)*) <= $size);
+        // The full layout covers the sample to its last byte: no field left out of a schema.
+        const _: () = assert!(layout_end(HEADER_BYTES, <$t as Message>::LAYOUT) == $size);
     };
 }
 
@@ -308,6 +432,13 @@ message!(
         ("baro_alt_m", 1),
         ("mag", 3),
         ("airspeed", 1)
+    ],
+    tail[
+        ("gps_stamp_ns", U64, 1),
+        ("gps_valid", U32, 1),
+        ("baro_valid", U32, 1),
+        ("mag_valid", U32, 1),
+        ("airspeed_valid", U32, 1)
     ]
 );
 
@@ -360,7 +491,8 @@ message!(
         ("airspeed", 1),
         ("altitude_m", 1),
         ("bank", 1)
-    ]
+    ],
+    tail[("_pad", F64, 1)]
 );
 
 /// Position / path setpoint: a waypoint, or a path segment to follow.
@@ -391,7 +523,8 @@ message!(
         ("start_ned", 3),
         ("radius_m", 1),
         ("yaw", 1)
-    ]
+    ],
+    tail[("waypoint", U32, 1), ("kind", U32, 1)]
 );
 
 /// Actuator command: normalised channels plus the body torque / thrust demand behind them.
@@ -415,7 +548,8 @@ message!(
     "ActuatorCommand",
     48 + 12 * 8 + 8,
     [("channels", 8), ("torque_body", 3), ("thrust", 1)],
-    limits[("channels", -1.0, 1.0)]
+    limits[("channels", -1.0, 1.0)],
+    tail[("n_channels", U32, 1), ("_pad", U32, 1)]
 );
 
 /// Periodic snapshot of a loop's timing, published on the loop's stats topic.
@@ -444,7 +578,22 @@ pub struct LoopStatsSnapshot {
     /// from the ledger if the process is killed.
     pub faults_injected: u64,
 }
-message!(LoopStatsSnapshot, "LoopStatsSnapshot", 48 + 21 * 8, []);
+message!(
+    LoopStatsSnapshot,
+    "LoopStatsSnapshot",
+    48 + 21 * 8,
+    [],
+    tail[
+        ("releases", U64, 1),
+        ("skipped", U64, 1),
+        ("deadline_misses", U64, 1),
+        ("wakeup_lateness_ns", U64, 3),
+        ("execution_ns", U64, 3),
+        ("response_ns", U64, 3),
+        ("input_faults", U64, 8),
+        ("faults_injected", U64, 1)
+    ]
+);
 
 /// What a control message asks for.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -501,7 +650,35 @@ pub struct Control {
     pub loss_bad: f64,
     pub loss_good: f64,
 }
-message!(Control, "Control", 48 + 16 + 32 + 8 + 64, []);
+message!(
+    Control,
+    "Control",
+    48 + 16 + 32 + 8 + 64,
+    [],
+    tail[
+        ("kind", U32, 1),
+        ("fault_id", U32, 1),
+        ("target", U32, 1),
+        ("duration_ms", U32, 1),
+        ("topic", U32, 1),
+        ("fault_kind", U32, 1),
+        ("side", U32, 1),
+        ("field", U32, 1),
+        ("bits", U32, 1),
+        ("reorder", U32, 1),
+        ("jitter_dist", U32, 1),
+        ("_pad", U32, 1),
+        ("seed", U64, 1),
+        ("value", F64, 1),
+        ("probability", F64, 1),
+        ("delay_ms", F64, 1),
+        ("jitter_ms", F64, 1),
+        ("p", F64, 1),
+        ("r", F64, 1),
+        ("loss_bad", F64, 1),
+        ("loss_good", F64, 1)
+    ]
+);
 
 impl Control {
     /// The control kind, or `None` for an unknown value.
@@ -565,6 +742,47 @@ mod tests {
         for n in names {
             assert!(n.starts_with("flightloop.") && n.ends_with(&suffix), "{n}");
         }
+    }
+
+    #[test]
+    fn every_layout_field_sits_where_the_struct_has_it() {
+        use core::mem::offset_of;
+        macro_rules! at {
+            ($t:ty, $($f:ident).+) => {
+                assert_eq!(
+                    field_offset(<$t as Message>::LAYOUT, stringify!($($f).+).rsplit('.').next().unwrap()),
+                    Some(offset_of!($t, $($f).+)),
+                    "{}::{}",
+                    stringify!($t),
+                    stringify!($($f).+)
+                )
+            };
+        }
+        at!(VehicleState, header.instance);
+        at!(VehicleState, sim_time_s);
+        at!(Sensors, airspeed);
+        at!(Sensors, gps_stamp_ns);
+        at!(Sensors, gps_valid);
+        at!(Sensors, airspeed_valid);
+        at!(AttitudeSetpoint, thrust);
+        at!(VelocitySetpoint, bank);
+        at!(VelocitySetpoint, _pad);
+        at!(PathSetpoint, yaw);
+        at!(PathSetpoint, waypoint);
+        at!(PathSetpoint, kind);
+        at!(ActuatorCommand, thrust);
+        at!(ActuatorCommand, n_channels);
+        at!(LoopStatsSnapshot, releases);
+        at!(LoopStatsSnapshot, response_ns);
+        at!(LoopStatsSnapshot, input_faults);
+        at!(LoopStatsSnapshot, faults_injected);
+        at!(Control, kind);
+        at!(Control, jitter_dist);
+        at!(Control, seed);
+        at!(Control, value);
+        at!(Control, loss_good);
+        at!(Synthetic, values);
+        assert_eq!(field_offset(Sensors::LAYOUT, "no_such"), None);
     }
 
     #[test]

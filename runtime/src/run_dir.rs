@@ -19,6 +19,10 @@ pub const LEDGER: &str = "ledger.csv";
 pub const TRAJECTORY: &str = "trajectory.csv";
 /// The recorder's state / setpoint log.
 pub const LOG: &str = "log.csv";
+/// The MCAP recording of every topic (the recorder process writes it).
+pub const MCAP: &str = "run.mcap";
+/// What the recorder wrote and missed (`report::Recording`), read into the report.
+pub const RECORDING: &str = "recording.json";
 /// Lockstep's doorbells (futex words every loop process maps); removed when the run ends.
 pub const LOCKSTEP_BELLS: &str = "lockstep.bells";
 

@@ -36,7 +36,7 @@ pub const CONTROL_TOPIC: &str = "control";
 /// subscribers would refuse the ninth loop), the supervisor and tools publish.
 pub fn control_qos(resolved: &Resolved) -> Qos {
     Qos::queue(16)
-        .max_subscribers(resolved.set.loops.len() + 2)
+        .max_subscribers(resolved.set.loops.len() + crate::config::TOOL_SUBSCRIBERS)
         .max_publishers(4)
 }
 /// How often a loop publishes its stats snapshot [ns].

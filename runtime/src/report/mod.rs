@@ -246,6 +246,47 @@ pub struct Report {
     pub machine: Option<crate::machine::Machine>,
     #[serde(default)]
     pub machine_warnings: Vec<String>,
+    /// What the MCAP recorder wrote (None: `run.mcap = false`, or a run without a recorder).
+    #[serde(default)]
+    pub recording: Option<Recording>,
+}
+
+/// The run's MCAP recording: what reached `run.mcap` and what did not.
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+pub struct Recording {
+    /// The file, in the run directory.
+    pub file: String,
+    /// Its size [bytes] (0 when it was not finished).
+    pub bytes: u64,
+    /// Messages in the file, on every channel (topics, faults, process events).
+    pub messages: u64,
+    /// One row per recorded topic.
+    pub topics: Vec<RecordedTopic>,
+    /// Samples published that the recorder never received, over every topic (its buffer
+    /// overflowed, or it joined late): never silently dropped, always counted here.
+    pub missed: u64,
+    /// Why the recording is incomplete (a recorder that failed or had to be killed).
+    #[serde(default)]
+    pub problems: Vec<String>,
+}
+
+/// One topic of the recording.
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+pub struct RecordedTopic {
+    pub topic: String,
+    /// The sample type.
+    pub msg: String,
+    /// `record_every`: one sample in N written.
+    pub every: u32,
+    /// Samples the recorder received.
+    pub received: u64,
+    /// Messages written to the file (the received ones, decimated).
+    pub written: u64,
+    /// Sequence numbers published that never arrived and that a publish-side fault took (the
+    /// fault ledger lists them): the vehicle's loss, not the recorder's.
+    pub faulted: u64,
+    /// Sequence numbers published that never arrived otherwise: the recorder's loss.
+    pub missed: u64,
 }
 
 /// What happened to a child process.

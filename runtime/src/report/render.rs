@@ -95,8 +95,41 @@ pub fn render_markdown(r: &Report) -> String {
     metrics_sections(&mut s, r);
     restarts_section(&mut s, r);
     faults_section(&mut s, r);
+    recording_section(&mut s, r);
     closing_sections(&mut s, r);
     s
+}
+
+/// What reached run.mcap, per topic, and what the recorder missed.
+fn recording_section(s: &mut String, r: &Report) {
+    let Some(rec) = &r.recording else {
+        return;
+    };
+    let _ = writeln!(
+        s,
+        "\n## Recording\n\n{}: {:.1} MB, {} messages; {}.\n",
+        rec.file,
+        rec.bytes as f64 / 1e6,
+        rec.messages,
+        match rec.missed {
+            0 => "the recorder received every sample published".to_string(),
+            n => format!("the recorder MISSED {n} published samples (its buffer overflowed or it joined late)"),
+        }
+    );
+    let _ = writeln!(
+        s,
+        "| topic | type | every | received | written | taken by faults | missed by the recorder |\n|---|---|---:|---:|---:|---:|---:|"
+    );
+    for t in &rec.topics {
+        let _ = writeln!(
+            s,
+            "| {} | {} | {} | {} | {} | {} | {} |",
+            t.topic, t.msg, t.every, t.received, t.written, t.faulted, t.missed
+        );
+    }
+    for p in &rec.problems {
+        let _ = writeln!(s, "\n- recording problem: {p}");
+    }
 }
 
 /// The title, the verdict and the loops that missed deadlines or skipped releases.

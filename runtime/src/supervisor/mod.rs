@@ -8,9 +8,11 @@
 
 //!
 //! In parts: `watch` (one run: the children, the restart policy, process faults, the
-//! stop), `progress` (the progress bar from the loops' stats snapshots).
+//! stop), `progress` (the progress bar from the loops' stats snapshots), `recording` (the
+//! MCAP recorder child).
 
 mod progress;
+mod recording;
 mod watch;
 
 use std::path::{Path, PathBuf};

@@ -9,6 +9,7 @@ use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::Duration;
 
 use super::progress::Progress;
+use super::recording::Recorder;
 use super::{
     create_run_dir, run_id_of, signal_name, ProcessEvent, RunOptions, SupervisorError, GRACE_NS,
 };
@@ -58,6 +59,8 @@ struct Supervision<'a> {
     due_restarts: Vec<(String, u64)>,
     /// Quick failures in a row (instances that lived under a second), per loop.
     quick_failures: BTreeMap<String, u32>,
+    /// The MCAP recorder (`run.mcap`), or why it is not running.
+    recorder: Result<Option<Recorder>, String>,
 }
 
 /// Runs `resolved` once, as it is (no warm-up): see `supervisor::run`.
@@ -71,6 +74,14 @@ pub(super) fn run_once(
     let run_id = run_id_of(&run_dir);
     write_first_files(resolved, opts, &run_dir)?;
     let set = &resolved.set;
+    // Before the loops: it subscribes to every topic first, so it sees their first samples.
+    let recorder = match set.run.mcap {
+        true => Recorder::start(&opts.exe, &run_dir).map(Some),
+        false => Ok(None),
+    };
+    if let (Err(e), true) = (&recorder, opts.verbose) {
+        eprintln!("flightloop: warning: no run.mcap: {e}");
+    }
     let startup_ns = set.run.startup_ms.saturating_mul(1_000_000);
     let duration_ns = (set.run.duration_s * 1e9) as u64;
     let epoch_ns = now_ns() + startup_ns;
@@ -125,6 +136,7 @@ pub(super) fn run_once(
         restarts: BTreeMap::new(),
         due_restarts: vec![],
         quick_failures: BTreeMap::new(),
+        recorder,
     };
     s.start_children()?;
     s.watch();
@@ -540,6 +552,32 @@ impl Supervision<'_> {
         }
         report::write(&self.run_dir, &report)
             .map_err(|e| SupervisorError::Report(e.to_string()))?;
+        // The recorder attaches the report as written above, then says what it recorded.
+        let recording = match self.recorder {
+            Ok(Some(r)) => Some(r.close(&self.run_dir)),
+            Ok(None) => None,
+            Err(e) => Some(crate::report::Recording {
+                problems: vec![e],
+                ..Default::default()
+            }),
+        };
+        if let Some(rec) = recording {
+            if rec.missed > 0 {
+                report.warnings.push(format!(
+                    "run.mcap: the recorder missed {} published samples (see Recording)",
+                    rec.missed
+                ));
+            }
+            for p in &rec.problems {
+                report.warnings.push(format!("run.mcap: {p}"));
+            }
+            if self.run_dir.join(crate::run_dir::MCAP).exists() {
+                report.files.push(crate::run_dir::MCAP.to_string());
+            }
+            report.recording = Some(rec);
+            report::write(&self.run_dir, &report)
+                .map_err(|e| SupervisorError::Report(e.to_string()))?;
+        }
         Ok((self.run_dir, report))
     }
 }

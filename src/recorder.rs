@@ -1,0 +1,658 @@
+//! The MCAP recorder: `run.mcap`, every topic of a run with each sample's header and payload,
+//! the loops' stats snapshots, the fault ledger and the process events, with the config, the
+//! report and the interval logs attached.
+//!
+//! It is its own process (`flightloop record --run DIR`, started by the supervisor before the
+//! loops), at normal priority behind the SCHED_FIFO loops and niced, reading every topic as
+//! one more subscriber with a deep buffer (`bus::RECORD_BUFFER`). A loop never waits for it:
+//! when it falls behind, its oldest unread sample is overwritten. What it did not receive is
+//! counted at the end from the publishers' own sequence numbers (each loop's summary gives
+//! its last one per output) and split into what a publish-side fault took (the fault ledger
+//! lists those) and what the recorder missed; both go into the report.
+//!
+//! Encoding: each sample type has a ROS 2 message schema (`ros2msg`) made from its full field
+//! list (`Message::LAYOUT`, checked at compile time to cover every byte), and each message
+//! is CDR: the four-byte little-endian encapsulation header, then the sample's bytes as they
+//! are. repr(C) on this target and CDR align every field to its size, so the layout is the
+//! encoding, and Foxglove and PlotJuggler decode it without plugins (`state.position_ned[2]`).
+//! The ledger and the events are JSON channels with a JSON schema.
+//!
+//! Times: a message's log and publish time are the sample's `stamp_ns`, the run's clock
+//! (CLOCK_MONOTONIC in real time, simulated time in lockstep), so a plot of a recorded topic
+//! lines up with trajectory.csv, whatever the recorder's own delay.
+
+use anyhow::{bail, Context, Result};
+use std::borrow::Cow;
+use std::collections::{BTreeMap, HashMap};
+use std::fs::File;
+use std::io::{BufRead, BufWriter, Write as _};
+use std::path::Path;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+
+use flightloop_runtime::bus::{Bus, BusError, Qos, Receiver};
+use flightloop_runtime::msg::{Field, Message, HEADER_LAYOUT, LAYOUT_VERSION};
+use flightloop_runtime::report::{RecordedTopic, Recording};
+use flightloop_runtime::stats::LoopSummary;
+use flightloop_runtime::{node, run_dir, supervisor};
+
+use crate::watch::{with_type, ForType};
+
+type Out = mcap::Writer<BufWriter<File>>;
+
+/// The ROS 2 package the schemas are named in.
+const PACKAGE: &str = "flightloop";
+
+/// CDR encapsulation: plain CDR, little endian.
+const CDR_LE: [u8; 4] = [0x00, 0x01, 0x00, 0x00];
+
+/// Nice value of the recorder (behind every SCHED_OTHER process of normal priority too).
+const NICE: libc::c_int = 10;
+
+/// The ROS 2 schema name of sample type `name`: `flightloop/msg/VehicleState`.
+pub fn schema_name(name: &str) -> String {
+    format!("{PACKAGE}/msg/{name}")
+}
+
+fn field_line(out: &mut String, f: &Field) {
+    // ROS 2 field names start with a letter: `_pad` is written `pad`.
+    let name = f.name.trim_start_matches('_');
+    let ty = f.prim.ros2();
+    match f.len {
+        1 => out.push_str(&format!("{ty} {name}\n")),
+        n => out.push_str(&format!("{ty}[{n}] {name}\n")),
+    }
+}
+
+/// The ROS 2 message definition of `T` (ros2msg, with the header's definition appended as
+/// the format requires for a nested type).
+pub fn ros2_schema<T: Message>() -> String {
+    let mut s = format!("{PACKAGE}/Header header\n");
+    for f in T::LAYOUT {
+        field_line(&mut s, f);
+    }
+    s.push_str(&"=".repeat(80));
+    s.push_str(&format!("\nMSG: {PACKAGE}/Header\n"));
+    for f in HEADER_LAYOUT {
+        field_line(&mut s, f);
+    }
+    s
+}
+
+/// The CDR encoding of `sample` into `buf` (cleared first).
+pub fn cdr<T: Message>(sample: &T, buf: &mut Vec<u8>) {
+    buf.clear();
+    buf.extend_from_slice(&CDR_LE);
+    // SAFETY: a Message is repr(C) plain data whose layout covers every byte (no padding:
+    // `message!` checks `LAYOUT` against its size), so all its bytes are initialised.
+    let bytes = unsafe {
+        core::slice::from_raw_parts(sample as *const T as *const u8, core::mem::size_of::<T>())
+    };
+    buf.extend_from_slice(bytes);
+}
+
+/// The sample a CDR message encodes, if it has `T`'s size (the tests' and replay's decoder).
+pub fn from_cdr<T: Message>(data: &[u8]) -> Option<T> {
+    let body = data.strip_prefix(&CDR_LE[..])?;
+    if body.len() != core::mem::size_of::<T>() {
+        return None;
+    }
+    let mut s = T::default();
+    // SAFETY: `s` is plain data of exactly `body.len()` bytes, every bit pattern of its
+    // fields (integers and floats) is valid.
+    unsafe {
+        core::ptr::copy_nonoverlapping(
+            body.as_ptr(),
+            &mut s as *mut T as *mut u8,
+            core::mem::size_of::<T>(),
+        );
+    }
+    Some(s)
+}
+
+/// The sequence numbers one publisher instance used that reached the recorder.
+#[derive(Default)]
+struct Seen {
+    bits: Vec<u64>,
+    distinct: u64,
+    max: u64,
+}
+
+impl Seen {
+    fn add(&mut self, seq: u64) {
+        let (w, b) = ((seq / 64) as usize, seq % 64);
+        if w >= self.bits.len() {
+            self.bits.resize(w + 1, 0);
+        }
+        if self.bits[w] & (1 << b) == 0 {
+            self.bits[w] |= 1 << b;
+            self.distinct += 1;
+        }
+        self.max = self.max.max(seq);
+    }
+    fn has(&self, seq: u64) -> bool {
+        let w = (seq / 64) as usize;
+        w < self.bits.len() && self.bits[w] & (1 << (seq % 64)) != 0
+    }
+}
+
+/// What the run's files say at the end, for counting what did not arrive.
+struct Ends {
+    /// (topic, instance) -> the publisher's last sequence number.
+    last_seq: HashMap<(String, u32), u64>,
+    /// topic -> sequence numbers a publish-side fault acted on.
+    faulted: HashMap<String, Vec<u64>>,
+}
+
+/// One recorded topic of sample type `T`.
+struct Tap<T: Message> {
+    topic: String,
+    rx: Receiver<T>,
+    channel: u16,
+    every: u64,
+    received: u64,
+    written: u64,
+    /// (source, instance) -> what arrived.
+    streams: HashMap<(u32, u32), Seen>,
+}
+
+/// A recorded topic whatever its type.
+trait Recorded {
+    /// Writes what arrived since the last call; how many samples that was.
+    fn drain(&mut self, out: &mut Out, buf: &mut Vec<u8>) -> Result<usize>;
+    /// The topic's row of the recording.
+    fn row(&self, ends: &Ends) -> RecordedTopic;
+}
+
+impl<T: Message> Recorded for Tap<T> {
+    fn drain(&mut self, out: &mut Out, buf: &mut Vec<u8>) -> Result<usize> {
+        let mut n = 0;
+        while let Some(s) = self.rx.receive().map_err(BusError::from)? {
+            n += 1;
+            self.received += 1;
+            let h = *s.header();
+            self.streams
+                .entry((h.source, h.instance))
+                .or_default()
+                .add(h.seq);
+            if h.seq % self.every != 0 {
+                continue;
+            }
+            cdr(&s, buf);
+            out.write_to_known_channel(
+                &mcap::records::MessageHeader {
+                    channel_id: self.channel,
+                    sequence: h.seq as u32,
+                    log_time: h.stamp_ns,
+                    publish_time: h.stamp_ns,
+                },
+                buf,
+            )?;
+            self.written += 1;
+        }
+        Ok(n)
+    }
+
+    fn row(&self, ends: &Ends) -> RecordedTopic {
+        let none = vec![];
+        let faulted_seqs = ends.faulted.get(&self.topic).unwrap_or(&none);
+        let (mut faulted, mut missing) = (0, 0);
+        for (&(_, instance), seen) in &self.streams {
+            let last = ends
+                .last_seq
+                .get(&(self.topic.clone(), instance))
+                .copied()
+                .unwrap_or(seen.max)
+                .max(seen.max);
+            let gone = last.saturating_sub(seen.distinct);
+            // Of what never came, what a publish-side fault took (the ledger may list a
+            // long fault's samples only in part: the rest counts as the recorder's).
+            let taken = faulted_seqs
+                .iter()
+                .filter(|&&q| q >= 1 && q <= last && !seen.has(q))
+                .count() as u64;
+            faulted += taken.min(gone);
+            missing += gone - taken.min(gone);
+        }
+        // A publisher instance the recorder never heard from at all.
+        for ((topic, instance), last) in &ends.last_seq {
+            if topic == &self.topic && !self.streams.keys().any(|(_, i)| i == instance) {
+                missing += last;
+            }
+        }
+        RecordedTopic {
+            topic: self.topic.clone(),
+            msg: T::NAME.to_string(),
+            every: self.every as u32,
+            received: self.received,
+            written: self.written,
+            faulted,
+            missed: missing,
+        }
+    }
+}
+
+/// Opens topic `topic` as sample type `T` and adds its schema and channel.
+struct Open<'a> {
+    bus: &'a Bus,
+    out: &'a mut Out,
+    topic: &'a str,
+    qos: Qos,
+    every: u32,
+    schemas: &'a mut BTreeMap<&'static str, u16>,
+}
+
+impl ForType for Open<'_> {
+    type Out = Result<Box<dyn Recorded>>;
+    fn call<T: Message>(self) -> Result<Box<dyn Recorded>> {
+        let schema = match self.schemas.get(T::NAME) {
+            Some(id) => *id,
+            None => {
+                let id = self.out.add_schema(
+                    &schema_name(T::NAME),
+                    "ros2msg",
+                    ros2_schema::<T>().as_bytes(),
+                )?;
+                self.schemas.insert(T::NAME, id);
+                id
+            }
+        };
+        let meta = BTreeMap::from([
+            ("flightloop.type".to_string(), T::NAME.to_string()),
+            ("flightloop.layout".to_string(), LAYOUT_VERSION.to_string()),
+            ("flightloop.every".to_string(), self.every.to_string()),
+        ]);
+        let channel = self.out.add_channel(schema, self.topic, "cdr", &meta)?;
+        let rx = self
+            .bus
+            .recording_receiver::<T>(self.topic, self.qos)
+            .map_err(BusError::from)
+            .with_context(|| format!("cannot subscribe to {}", self.topic))?;
+        Ok(Box::new(Tap {
+            topic: self.topic.to_string(),
+            rx,
+            channel,
+            every: self.every.max(1) as u64,
+            received: 0,
+            written: 0,
+            streams: HashMap::new(),
+        }))
+    }
+}
+
+/// `flightloop record --run DIR`: records the run until its standard input closes (the
+/// supervisor closes it after the report), then writes `recording.json`.
+pub fn record(run: &Path) -> Result<()> {
+    // Ctrl-C reaches the whole process group: the recorder closes when the supervisor says,
+    // after the loops, so the file gets everything they sent.
+    // SAFETY: setting a signal disposition and this process's nice value.
+    unsafe {
+        libc::signal(libc::SIGINT, libc::SIG_IGN);
+        libc::setpriority(libc::PRIO_PROCESS, 0, NICE);
+    }
+    let resolved = crate::watch::resolved(run)?;
+    let path = run.join(run_dir::MCAP);
+    let file = File::create(&path).with_context(|| format!("cannot create {}", path.display()))?;
+    let mut out = mcap::WriteOptions::new()
+        .compression(Some(mcap::Compression::Zstd))
+        .library(format!("flightloop {}", env!("CARGO_PKG_VERSION")))
+        .create(BufWriter::with_capacity(1 << 20, file))?;
+    let bus = Bus::new(&supervisor::run_id_of(run), "recorder")?;
+    let mut schemas = BTreeMap::new();
+    let mut taps: Vec<Box<dyn Recorded>> = vec![];
+    for t in resolved.topics.values() {
+        let Some(m) = t.msg else { continue };
+        if t.record_every == 0 {
+            continue;
+        }
+        let open = Open {
+            bus: &bus,
+            out: &mut out,
+            topic: &t.name,
+            qos: t.qos,
+            every: t.record_every,
+            schemas: &mut schemas,
+        };
+        match with_type(m.name, open) {
+            Some(tap) => taps.push(tap?),
+            None => eprintln!(
+                "flightloop record: {}: cannot decode {} samples; not recorded",
+                t.name, m.name
+            ),
+        }
+    }
+    for lp in &resolved.set.loops {
+        let topic = node::stats_topic(&lp.name);
+        let open = Open {
+            bus: &bus,
+            out: &mut out,
+            topic: &topic,
+            qos: Qos::latest(),
+            every: 1,
+            schemas: &mut schemas,
+        };
+        taps.push(open.call::<flightloop_runtime::msg::LoopStatsSnapshot>()?);
+    }
+    // Every subscriber exists: the supervisor may start the loops.
+    println!("ready");
+    std::io::stdout().flush()?;
+    let closed = Arc::new(AtomicBool::new(false));
+    let flag = closed.clone();
+    std::thread::spawn(move || {
+        for _ in std::io::stdin().lock().lines() {}
+        flag.store(true, Ordering::Release);
+    });
+    let mut buf = Vec::with_capacity(1024);
+    loop {
+        // Read the flag before draining: a close seen here means every loop had ended
+        // before this pass, so what the pass finds is the last of it.
+        let last = closed.load(Ordering::Acquire);
+        let mut n = 0;
+        for t in taps.iter_mut() {
+            n += t.drain(&mut out, &mut buf)?;
+        }
+        if last && n == 0 {
+            break;
+        }
+        if n == 0 {
+            std::thread::sleep(Duration::from_millis(1));
+        }
+    }
+    close(run, &resolved, out, &taps)
+}
+
+/// The end of the recording: what did not arrive, the ledger and the events as channels, the
+/// run's files as attachments, then `recording.json`.
+fn close(
+    run: &Path,
+    resolved: &flightloop_runtime::config::Resolved,
+    mut out: Out,
+    taps: &[Box<dyn Recorded>],
+) -> Result<()> {
+    let ends = ends(run)?;
+    let rows: Vec<RecordedTopic> = taps.iter().map(|t| t.row(&ends)).collect();
+    let t0 = time_base(run, resolved);
+    let mut messages: u64 = rows.iter().map(|r| r.written).sum();
+    messages += ledger_channel(run, &mut out, t0)?;
+    let report = flightloop_runtime::report::read(run).ok();
+    if let Some(r) = &report {
+        messages += events_channel(&r.process_events, &mut out, t0)?;
+    }
+    out.write_metadata(&mcap::records::Metadata {
+        name: "flightloop.run".into(),
+        metadata: BTreeMap::from([
+            ("run_id".to_string(), supervisor::run_id_of(run)),
+            ("name".to_string(), resolved.set.run.name.clone()),
+            (
+                "clock".to_string(),
+                if resolved.set.run.lockstep {
+                    "simulated time [ns]".to_string()
+                } else {
+                    "CLOCK_MONOTONIC [ns]".to_string()
+                },
+            ),
+            ("epoch_ns".to_string(), t0.to_string()),
+            (
+                "duration_s".to_string(),
+                resolved.set.run.duration_s.to_string(),
+            ),
+        ]),
+    })?;
+    attach_files(run, &mut out, t0)?;
+    out.finish()?;
+    drop(out);
+    let missed = rows.iter().map(|r| r.missed).sum();
+    let rec = Recording {
+        file: run_dir::MCAP.to_string(),
+        bytes: std::fs::metadata(run.join(run_dir::MCAP))
+            .map(|m| m.len())
+            .unwrap_or(0),
+        messages,
+        topics: rows,
+        missed,
+        problems: vec![],
+    };
+    std::fs::write(
+        run.join(run_dir::RECORDING),
+        serde_json::to_string_pretty(&rec)?,
+    )?;
+    Ok(())
+}
+
+/// The publishers' last sequence numbers (the loops' summaries) and the samples faults
+/// acted on at publication (the merged ledger).
+fn ends(run: &Path) -> Result<Ends> {
+    let mut last_seq = HashMap::new();
+    for e in std::fs::read_dir(run)?.flatten() {
+        let p = e.path();
+        let name = e.file_name().to_string_lossy().into_owned();
+        // `<loop>.<pid>.json`: the loops' summaries (report.json, machine.json ... are not).
+        let is_summary = name
+            .strip_suffix(".json")
+            .and_then(|b| b.rsplit_once('.'))
+            .is_some_and(|(_, pid)| pid.parse::<u32>().is_ok());
+        if !is_summary {
+            continue;
+        }
+        let Ok(s) = serde_json::from_str::<LoopSummary>(&std::fs::read_to_string(&p)?) else {
+            continue;
+        };
+        for o in &s.outputs {
+            last_seq.insert((o.topic.clone(), s.pid), o.last_seq);
+        }
+    }
+    let mut faulted: HashMap<String, Vec<u64>> = HashMap::new();
+    if let Ok(text) = std::fs::read_to_string(run.join(run_dir::LEDGER)) {
+        // t_s,fault,kind,topic,side,port_of,seq
+        for line in text.lines().skip(1) {
+            let c: Vec<&str> = line.split(',').collect();
+            if c.len() >= 7 && c[4] == "publish" {
+                if let Ok(seq) = c[6].parse::<u64>() {
+                    faulted.entry(c[3].to_string()).or_default().push(seq);
+                }
+            }
+        }
+    }
+    Ok(Ends { last_seq, faulted })
+}
+
+/// The run's clock at its epoch [ns]: the ledger's and the events' times are after it.
+fn time_base(run: &Path, resolved: &flightloop_runtime::config::Resolved) -> u64 {
+    if resolved.set.run.lockstep {
+        return 0;
+    }
+    std::fs::read_to_string(run.join(run_dir::EPOCH))
+        .ok()
+        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+        .and_then(|v| v["epoch_ns"].as_u64())
+        .unwrap_or(0)
+}
+
+fn json_channel(out: &mut Out, topic: &str, title: &str, schema: serde_json::Value) -> Result<u16> {
+    let mut schema = schema;
+    schema["title"] = title.into();
+    let id = out.add_schema(title, "jsonschema", schema.to_string().as_bytes())?;
+    Ok(out.add_channel(id, topic, "json", &BTreeMap::new())?)
+}
+
+fn at_ns(t0: u64, t_s: f64) -> u64 {
+    (t0 as f64 + t_s.max(0.0) * 1e9) as u64
+}
+
+/// The fault ledger as channel `faults`: one message per sample a fault acted on.
+fn ledger_channel(run: &Path, out: &mut Out, t0: u64) -> Result<u64> {
+    let Ok(text) = std::fs::read_to_string(run.join(run_dir::LEDGER)) else {
+        return Ok(0);
+    };
+    let s = |t: &str| serde_json::json!({ "type": t });
+    let ch = json_channel(
+        out,
+        "faults",
+        "flightloop.FaultEvent",
+        serde_json::json!({
+            "type": "object",
+            "properties": {
+                "t_s": s("number"), "fault": s("string"), "kind": s("string"),
+                "topic": s("string"), "side": s("string"), "port_of": s("string"),
+                "seq": s("integer"),
+            }
+        }),
+    )?;
+    let mut n = 0;
+    for (i, line) in text.lines().skip(1).enumerate() {
+        let c: Vec<&str> = line.split(',').collect();
+        if c.len() < 7 {
+            continue;
+        }
+        let t_s: f64 = c[0].parse().unwrap_or(0.0);
+        let msg = serde_json::json!({
+            "t_s": t_s, "fault": c[1], "kind": c[2], "topic": c[3], "side": c[4],
+            "port_of": c[5], "seq": c[6].parse::<u64>().unwrap_or(0),
+        });
+        let t = at_ns(t0, t_s);
+        out.write_to_known_channel(
+            &mcap::records::MessageHeader {
+                channel_id: ch,
+                sequence: i as u32,
+                log_time: t,
+                publish_time: t,
+            },
+            msg.to_string().as_bytes(),
+        )?;
+        n += 1;
+    }
+    Ok(n)
+}
+
+/// The supervisor's process events as channel `events`.
+fn events_channel(
+    events: &[flightloop_runtime::report::ProcessEvent],
+    out: &mut Out,
+    t0: u64,
+) -> Result<u64> {
+    if events.is_empty() {
+        return Ok(0);
+    }
+    let s = |t: &str| serde_json::json!({ "type": t });
+    let ch = json_channel(
+        out,
+        "events",
+        "flightloop.ProcessEvent",
+        serde_json::json!({
+            "type": "object",
+            "properties": {
+                "t_s": s("number"), "loop": s("string"), "pid": s("integer"),
+                "what": s("string"), "failure": s("boolean"),
+            }
+        }),
+    )?;
+    for (i, e) in events.iter().enumerate() {
+        let msg = serde_json::json!({
+            "t_s": e.t_s, "loop": e.loop_name, "pid": e.pid, "what": e.what, "failure": e.failure,
+        });
+        let t = at_ns(t0, e.t_s);
+        out.write_to_known_channel(
+            &mcap::records::MessageHeader {
+                channel_id: ch,
+                sequence: i as u32,
+                log_time: t,
+                publish_time: t,
+            },
+            msg.to_string().as_bytes(),
+        )?;
+    }
+    Ok(events.len() as u64)
+}
+
+/// The config, the report, the machine's facts and the interval logs as attachments.
+fn attach_files(run: &Path, out: &mut Out, t0: u64) -> Result<()> {
+    let mut names: Vec<(String, &str)> = vec![
+        (run_dir::CONFIG.into(), "application/toml"),
+        (run_dir::REPORT_JSON.into(), "application/json"),
+        (run_dir::REPORT_MD.into(), "text/markdown"),
+        (run_dir::MACHINE.into(), "application/json"),
+    ];
+    let mut hlogs: Vec<String> = std::fs::read_dir(run)?
+        .flatten()
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| n.ends_with(".hlog"))
+        .collect();
+    hlogs.sort();
+    names.extend(hlogs.into_iter().map(|n| (n, "text/plain")));
+    for (name, media) in names {
+        let Ok(data) = std::fs::read(run.join(&name)) else {
+            continue;
+        };
+        out.attach(&mcap::Attachment {
+            log_time: t0,
+            create_time: t0,
+            name,
+            media_type: media.to_string(),
+            data: Cow::Owned(data),
+        })?;
+    }
+    Ok(())
+}
+
+/// Checks that `path` is a complete MCAP file (its summary readable), for the supervisor's
+/// verdict on a recorder that exited.
+pub fn check(path: &Path) -> Result<()> {
+    let data = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+    if mcap::Summary::read(&data)?.is_none() {
+        bail!("{}: no summary section", path.display());
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use flightloop_runtime::msg::{PathSetpoint, Sensors, VehicleState};
+
+    #[test]
+    fn the_schema_names_every_field_in_order() {
+        let s = ros2_schema::<Sensors>();
+        let lines: Vec<&str> = s.lines().collect();
+        assert_eq!(lines[0], "flightloop/Header header");
+        assert_eq!(lines[1], "float64[3] gyro");
+        assert!(lines.contains(&"uint64 gps_stamp_ns"));
+        assert!(lines.contains(&"uint32 airspeed_valid"));
+        assert!(lines.contains(&"MSG: flightloop/Header"));
+        assert_eq!(*lines.last().unwrap(), "uint32 instance");
+        // `_pad` gets a name ROS 2 accepts.
+        assert!(
+            ros2_schema::<flightloop_runtime::msg::VelocitySetpoint>().contains("float64 pad\n")
+        );
+    }
+
+    #[test]
+    fn cdr_is_the_encapsulation_then_the_bytes_and_decodes_back() {
+        let mut s = PathSetpoint::default();
+        s.header.seq = 7;
+        s.position_ned = [1.0, -2.0, 3.5];
+        s.waypoint = 4;
+        s.kind = 2;
+        let mut buf = vec![];
+        cdr(&s, &mut buf);
+        assert_eq!(&buf[..4], &CDR_LE);
+        assert_eq!(buf.len(), 4 + core::mem::size_of::<PathSetpoint>());
+        // seq is the first uint64 after the encapsulation, little endian.
+        assert_eq!(u64::from_le_bytes(buf[4..12].try_into().unwrap()), 7);
+        // position_ned[2] sits right after the 48-byte header and two doubles.
+        let at = 4 + 48 + 16;
+        assert_eq!(f64::from_le_bytes(buf[at..at + 8].try_into().unwrap()), 3.5);
+        assert_eq!(from_cdr::<PathSetpoint>(&buf), Some(s));
+        assert_eq!(from_cdr::<VehicleState>(&buf), None);
+    }
+
+    #[test]
+    fn seen_counts_distinct_sequence_numbers() {
+        let mut s = Seen::default();
+        for q in [1, 2, 2, 5, 64, 65] {
+            s.add(q);
+        }
+        assert_eq!((s.distinct, s.max), (5, 65));
+        assert!(s.has(64) && !s.has(3) && !s.has(1000));
+    }
+}
