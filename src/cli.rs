@@ -51,6 +51,9 @@ enum Cmd {
         /// Add the [[fault]] tables of these files (e.g. configs/faults/loss.toml).
         #[arg(long)]
         faults: Vec<PathBuf>,
+        /// Do not record run.mcap (run.mcap = false).
+        #[arg(long)]
+        no_mcap: bool,
     },
     /// Run a loop set in one process (each loop a thread), in simulated time: the in-process
     /// reference of `run --lockstep` (same laws, same protocol, same trajectory).
@@ -477,8 +480,10 @@ fn real_main() -> Result<()> {
             runs_dir,
             json,
             faults,
+            no_mcap,
         } => {
             let (mut resolved, name) = load_with_faults(config.as_ref(), &faults)?;
+            resolved.set.run.mcap &= !no_mcap;
             if lockstep && !resolved.set.run.lockstep {
                 // Re-validate: lockstep changes topic depths and needs a master at the base rate.
                 let mut set = resolved.set.clone();

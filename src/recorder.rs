@@ -159,19 +159,21 @@ struct Tap<T: Message> {
 
 /// A recorded topic whatever its type.
 trait Recorded {
-    /// Writes what arrived since the last call; how many samples that was.
-    fn drain(&mut self, out: &mut Out, buf: &mut Vec<u8>) -> Result<usize>;
+    /// Writes what arrived since the last call; how many samples that was. `tick` rises to
+    /// the newest lockstep tick seen.
+    fn drain(&mut self, out: &mut Out, buf: &mut Vec<u8>, tick: &mut u64) -> Result<usize>;
     /// The topic's row of the recording.
     fn row(&self, ends: &Ends) -> RecordedTopic;
 }
 
 impl<T: Message> Recorded for Tap<T> {
-    fn drain(&mut self, out: &mut Out, buf: &mut Vec<u8>) -> Result<usize> {
+    fn drain(&mut self, out: &mut Out, buf: &mut Vec<u8>, tick: &mut u64) -> Result<usize> {
         let mut n = 0;
         while let Some(s) = self.rx.receive().map_err(BusError::from)? {
             n += 1;
             self.received += 1;
             let h = *s.header();
+            *tick = (*tick).max(h.tick);
             self.streams
                 .entry((h.source, h.instance))
                 .or_default()
@@ -281,6 +283,20 @@ impl ForType for Open<'_> {
     }
 }
 
+/// The recorder attached to the lockstep bells, detached when dropped.
+struct Attached<'a>(
+    Option<&'a flightloop_runtime::lockstep::bells::Bells>,
+    usize,
+);
+
+impl Drop for Attached<'_> {
+    fn drop(&mut self) {
+        if let Some(b) = self.0 {
+            b.detach_recorder(self.1);
+        }
+    }
+}
+
 /// `flightloop record --run DIR`: records the run until its standard input closes (the
 /// supervisor closes it after the report), then writes `recording.json`.
 pub fn record(run: &Path) -> Result<()> {
@@ -295,7 +311,11 @@ pub fn record(run: &Path) -> Result<()> {
     let path = run.join(run_dir::MCAP);
     let file = File::create(&path).with_context(|| format!("cannot create {}", path.display()))?;
     let mut out = mcap::WriteOptions::new()
-        .compression(Some(mcap::Compression::Zstd))
+        // lz4 chunks: in a lockstep run of the default mission zstd writes a file 14 %
+        // smaller (20.7 against 24.0 MB) for 1.7 times the recorder's CPU time (0.29 against
+        // 0.17 s), which the loops then lack on a small machine. Foxglove and PlotJuggler
+        // read both.
+        .compression(Some(mcap::Compression::Lz4))
         .library(format!("flightloop {}", env!("CARGO_PKG_VERSION")))
         .create(BufWriter::with_capacity(1 << 20, file))?;
     let bus = Bus::new(&supervisor::run_id_of(run), "recorder")?;
@@ -334,6 +354,21 @@ pub fn record(run: &Path) -> Result<()> {
         };
         taps.push(open.call::<flightloop_runtime::msg::LoopStatsSnapshot>()?);
     }
+    // In lockstep the master holds simulated time back for the recorder (`bells`).
+    let n_loops = resolved.set.loops.len();
+    let bells = match resolved.set.run.lockstep {
+        true => Some(
+            flightloop_runtime::lockstep::bells::Bells::open(run, n_loops)
+                .context("cannot map the lockstep bells")?,
+        ),
+        false => None,
+    };
+    // Detached on every way out (an error too): the master must not wait for a recorder
+    // that is gone.
+    let attached = Attached(bells.as_ref(), n_loops);
+    if let Some(b) = attached.0 {
+        b.set_recorded(n_loops, 0);
+    }
     // Every subscriber exists: the supervisor may start the loops.
     println!("ready");
     std::io::stdout().flush()?;
@@ -344,21 +379,33 @@ pub fn record(run: &Path) -> Result<()> {
         flag.store(true, Ordering::Release);
     });
     let mut buf = Vec::with_capacity(1024);
+    let idle = match bells {
+        Some(_) => Duration::from_micros(200),
+        None => Duration::from_millis(1),
+    };
+    let mut tick = 0;
     loop {
         // Read the flag before draining: a close seen here means every loop had ended
         // before this pass, so what the pass finds is the last of it.
         let last = closed.load(Ordering::Acquire);
+        // Every topic is read below after the master reached `before`: what it published
+        // up to that tick is in the file once this pass ends.
+        let before = tick;
         let mut n = 0;
         for t in taps.iter_mut() {
-            n += t.drain(&mut out, &mut buf)?;
+            n += t.drain(&mut out, &mut buf, &mut tick)?;
+        }
+        if let Some(b) = attached.0 {
+            b.set_recorded(n_loops, before);
         }
         if last && n == 0 {
             break;
         }
         if n == 0 {
-            std::thread::sleep(Duration::from_millis(1));
+            std::thread::sleep(idle);
         }
     }
+    drop(attached);
     close(run, &resolved, out, &taps)
 }
 
@@ -411,6 +458,7 @@ fn close(
         messages,
         topics: rows,
         missed,
+        cpu_s: cpu_seconds(),
         problems: vec![],
     };
     std::fs::write(
@@ -418,6 +466,15 @@ fn close(
         serde_json::to_string_pretty(&rec)?,
     )?;
     Ok(())
+}
+
+/// CPU time this process used so far, user and system [s].
+fn cpu_seconds() -> f64 {
+    // SAFETY: getrusage writes into a local.
+    let mut u: libc::rusage = unsafe { core::mem::zeroed() };
+    unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut u) };
+    let tv = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 * 1e-6;
+    tv(u.ru_utime) + tv(u.ru_stime)
 }
 
 /// The publishers' last sequence numbers (the loops' summaries) and the samples faults

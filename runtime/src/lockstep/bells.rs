@@ -8,9 +8,12 @@
 //! then sleeps in `FUTEX_WAIT` until the number moves.
 //!
 //! Slot 0 is the start barrier (processes that have set up their ports), slot 1 the
-//! master's (acknowledgements), slot 2 + i the bell of loop i of the set.
+//! master's (acknowledgements), slot 2 + i the bell of loop i of the set, and the slot after
+//! the loops' the MCAP recorder's: its bell, whether it is attached and the tick up to which
+//! it has read every topic (the master holds simulated time back when it falls too far
+//! behind, so a lockstep recording misses nothing).
 
-use core::sync::atomic::{AtomicU32, Ordering};
+use core::sync::atomic::{AtomicU32, AtomicU64, Ordering};
 use std::io;
 use std::path::Path;
 
@@ -29,6 +32,11 @@ pub fn of_loop(i: usize) -> usize {
     2 + i
 }
 
+/// The recorder's slot in a run of `n` loops.
+pub fn recorder(n: usize) -> usize {
+    of_loop(n)
+}
+
 /// The doorbells of one run, mapped.
 pub struct Bells {
     base: *mut u8,
@@ -45,7 +53,7 @@ impl Bells {
     /// bells and maps it. Every process of the run may call it at once: creation without
     /// truncation and extension to one size are idempotent.
     pub fn open(run_dir: &Path, n: usize) -> io::Result<Self> {
-        let len = (of_loop(n) * SLOT).next_multiple_of(4096);
+        let len = ((recorder(n) + 1) * SLOT).next_multiple_of(4096);
         let file = std::fs::OpenOptions::new()
             .read(true)
             .write(true)
@@ -73,6 +81,41 @@ impl Bells {
             let p = self.base.add(i * SLOT) as *const AtomicU32;
             (&*p, &*p.add(1))
         }
+    }
+
+    /// Slot `i`'s two 64-bit words after its bell: (value, flag).
+    fn values(&self, i: usize) -> (&AtomicU64, &AtomicU64) {
+        assert!(
+            (i + 1) * SLOT <= self.len,
+            "slot {i} is outside the mapping"
+        );
+        // SAFETY: inside the mapping (checked above), 8-aligned (bytes 8 and 16 of a
+        // 64-byte slot of a page-aligned mapping), only ever accessed atomically.
+        unsafe {
+            let p = self.base.add(i * SLOT + 8) as *const AtomicU64;
+            (&*p, &*p.add(1))
+        }
+    }
+
+    /// Recorder: it has read every topic up to tick `tick`; attaches it and rings its bell.
+    pub fn set_recorded(&self, n: usize, tick: u64) {
+        let (v, flag) = self.values(recorder(n));
+        v.store(tick, Ordering::SeqCst);
+        flag.store(1, Ordering::SeqCst);
+        self.ring(recorder(n));
+    }
+
+    /// Recorder: it stops reading (the master no longer waits for it).
+    pub fn detach_recorder(&self, n: usize) {
+        self.values(recorder(n)).1.store(0, Ordering::SeqCst);
+        self.ring(recorder(n));
+    }
+
+    /// The tick up to which the recorder has read every topic; None when no recorder is
+    /// attached.
+    pub fn recorded(&self, n: usize) -> Option<u64> {
+        let (v, flag) = self.values(recorder(n));
+        (flag.load(Ordering::SeqCst) == 1).then(|| v.load(Ordering::SeqCst))
     }
 
     /// The sequence number of bell `i`: read it before looking for what the bell announces,

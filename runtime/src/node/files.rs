@@ -241,6 +241,13 @@ fn counters(
             false => "lockstep.repeated_ticks",
         };
         put(&mut counters, name, (ls.resends + ls.repeats) as f64);
+        if ls.master {
+            put(
+                &mut counters,
+                "lockstep.recorder_waits",
+                ls.recorder_waits as f64,
+            );
+        }
     }
     if chores.live_requests > 0 {
         put(

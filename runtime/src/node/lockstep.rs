@@ -45,6 +45,10 @@ pub(super) struct LockstepPorts {
     pub(super) resends: u64,
     /// Follower: repeated ticks acknowledged again.
     pub(super) repeats: u64,
+    /// Master: ticks held back until the recorder caught up.
+    pub(super) recorder_waits: u64,
+    /// Master: false once the recorder stalled (it died or hung): simulated time goes on.
+    wait_for_recorder: bool,
 }
 
 impl LockstepPorts {
@@ -126,6 +130,8 @@ impl LockstepPorts {
             names: others.iter().map(|(_, l)| l.name.clone()).collect(),
             resends: 0,
             repeats: 0,
+            recorder_waits: 0,
+            wait_for_recorder: r.set.run.mcap,
         })
     }
 
@@ -202,6 +208,7 @@ fn lead(
     let dt = ls.base_period_ns;
     for k in 0..ls.total_ticks {
         crate::lockstep::set_time(k, k * dt);
+        ls.wait_recorder(k);
         ls.send_tick(k, Control::default())?;
         if let Some(exit) = ls.wait_acks(k)? {
             return Ok(exit);
@@ -286,7 +293,45 @@ fn step(
     Ok(rel)
 }
 
+/// How far (in ticks) the master runs ahead of what the recorder has read: half its buffer
+/// less a margin, so a topic published on every tick, twice on some (a duplicating fault),
+/// never overflows the recorder's buffer.
+const RECORDER_WINDOW: u64 = (crate::bus::RECORD_BUFFER as u64) / 2 - 56;
+/// How long the master waits for a recorder that does not move before it goes on without
+/// it (the recorder then counts what it missed) [ns].
+const RECORDER_STALL_NS: u64 = 5_000_000_000;
+
 impl LockstepPorts {
+    /// Master: before tick `k`, waits until the recorder (when one is attached) has read
+    /// every topic up to tick `k - RECORDER_WINDOW`. One atomic load when it has.
+    fn wait_recorder(&mut self, k: u64) {
+        if !self.wait_for_recorder || k < RECORDER_WINDOW {
+            return;
+        }
+        let slot = bells::recorder(self.loops as usize);
+        let mut since: Option<u64> = None;
+        loop {
+            let seen = self.bells.seq(slot);
+            match self.bells.recorded(self.loops as usize) {
+                Some(t) if t + RECORDER_WINDOW < k => {}
+                _ => return,
+            }
+            if periodic::stop_requested() {
+                return;
+            }
+            let t0 = *since.get_or_insert_with(|| {
+                self.recorder_waits += 1;
+                now_ns()
+            });
+            if now_ns() - t0 > RECORDER_STALL_NS {
+                self.wait_for_recorder = false;
+                return;
+            }
+            self.bells
+                .wait(slot, seen, core::time::Duration::from_millis(20));
+        }
+    }
+
     /// Master: sends tick `k` to the followers due on it (none are on some ticks).
     fn send_tick(&mut self, k: u64, c: Control) -> Result<(), NodeError> {
         for (d, p) in self.tick_pubs.iter_mut() {

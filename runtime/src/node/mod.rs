@@ -50,10 +50,11 @@ pub fn stats_topic(name: &str) -> String {
 /// The counters the runtime adds to every loop's own (how the process ran: a late start,
 /// lockstep resends and repeats, live requests, allocations, reconnects). They describe the
 /// machine's scheduling, not the flight: two lockstep runs of one set may differ in them.
-pub const RUNTIME_COUNTERS: [&str; 9] = [
+pub const RUNTIME_COUNTERS: [&str; 10] = [
     "late_start_releases",
     "lockstep.tick_resends",
     "lockstep.repeated_ticks",
+    "lockstep.recorder_waits",
     "fault.live_requests",
     "fault.live_refused",
     "heap_allocs_in_releases",

@@ -265,6 +265,9 @@ pub struct Recording {
     /// Samples published that the recorder never received, over every topic (its buffer
     /// overflowed, or it joined late): never silently dropped, always counted here.
     pub missed: u64,
+    /// CPU time the recorder used, user and system [s].
+    #[serde(default)]
+    pub cpu_s: f64,
     /// Why the recording is incomplete (a recorder that failed or had to be killed).
     #[serde(default)]
     pub problems: Vec<String>,

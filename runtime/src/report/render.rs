@@ -107,10 +107,11 @@ fn recording_section(s: &mut String, r: &Report) {
     };
     let _ = writeln!(
         s,
-        "\n## Recording\n\n{}: {:.1} MB, {} messages; {}.\n",
+        "\n## Recording\n\n{}: {:.1} MB, {} messages, {:.2} s of the recorder's CPU time; {}.\n",
         rec.file,
         rec.bytes as f64 / 1e6,
         rec.messages,
+        rec.cpu_s,
         match rec.missed {
             0 => "the recorder received every sample published".to_string(),
             n => format!("the recorder MISSED {n} published samples (its buffer overflowed or it joined late)"),
