@@ -470,6 +470,9 @@ fn base_set(c: &Campaign, file: &Path) -> Result<toml::Table> {
         .as_table_mut()
         .context("campaign.config: run is not a table")?;
     run.insert("lockstep".into(), toml::Value::Boolean(true));
+    // Many runs, most deleted after their summary: no MCAP recording unless the loop set
+    // asks for one (`[run] mcap = true` in the campaign's config).
+    run.entry("mcap").or_insert(toml::Value::Boolean(false));
     if let Some(d) = c.campaign.duration_s {
         run.insert("duration_s".into(), toml::Value::Float(d));
     }

@@ -130,6 +130,11 @@ enum Cmd {
         #[arg(long)]
         end_ns: u64,
     },
+    /// A running loop set's live parameters: list, get, set (LOOP.NAME).
+    Param {
+        #[command(subcommand)]
+        which: crate::param_cli::ParamCmd,
+    },
     /// Record a run's topics into its run.mcap (spawned by `run`; not for direct use).
     #[command(hide = true)]
     Record {
@@ -773,6 +778,7 @@ fn real_main() -> Result<()> {
             node::run_node(&resolved, &kind, build, &spec)?;
         }
         Cmd::Record { run } => crate::recorder::record(&run)?,
+        Cmd::Param { which } => crate::param_cli::main(which)?,
         Cmd::Plant { which } => plant_cli::plant(which)?,
         Cmd::Trim(a) => plant_cli::trim_cmd(a)?,
         Cmd::Linearize(a) => plant_cli::linearize_cmd(a)?,

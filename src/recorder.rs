@@ -353,6 +353,16 @@ pub fn record(run: &Path) -> Result<()> {
             schemas: &mut schemas,
         };
         taps.push(open.call::<flightloop_runtime::msg::LoopStatsSnapshot>()?);
+        let topic = node::params_topic(&lp.name);
+        let open = Open {
+            bus: &bus,
+            out: &mut out,
+            topic: &topic,
+            qos: Qos::latest(),
+            every: 1,
+            schemas: &mut schemas,
+        };
+        taps.push(open.call::<flightloop_runtime::msg::ParamState>()?);
     }
     // In lockstep the master holds simulated time back for the recorder (`bells`).
     let n_loops = resolved.set.loops.len();
@@ -379,9 +389,12 @@ pub fn record(run: &Path) -> Result<()> {
         flag.store(true, Ordering::Release);
     });
     let mut buf = Vec::with_capacity(1024);
-    let idle = match bells {
-        Some(_) => Duration::from_micros(200),
-        None => Duration::from_millis(1),
+    // Real time: a pass every 20 ms (20 samples per 1 kHz topic, a 25th of the buffer), so
+    // the recorder wakes 50 times a second, not after every sample. Lockstep: as fast as
+    // the master goes, resting only when nothing came.
+    let (pause, rest_always) = match bells {
+        Some(_) => (Duration::from_micros(200), false),
+        None => (Duration::from_millis(20), true),
     };
     let mut tick = 0;
     loop {
@@ -401,8 +414,8 @@ pub fn record(run: &Path) -> Result<()> {
         if last && n == 0 {
             break;
         }
-        if n == 0 {
-            std::thread::sleep(idle);
+        if n == 0 || rest_always {
+            std::thread::sleep(pause);
         }
     }
     drop(attached);
@@ -425,6 +438,7 @@ fn close(
     let report = flightloop_runtime::report::read(run).ok();
     if let Some(r) = &report {
         messages += events_channel(&r.process_events, &mut out, t0)?;
+        messages += params_channel(&r.param_changes, &mut out, t0)?;
     }
     out.write_metadata(&mcap::records::Metadata {
         name: "flightloop.run".into(),
@@ -620,6 +634,44 @@ fn events_channel(
         )?;
     }
     Ok(events.len() as u64)
+}
+
+/// The live parameter changes as channel `params`.
+fn params_channel(
+    changes: &[flightloop_runtime::report::LoopParamChange],
+    out: &mut Out,
+    t0: u64,
+) -> Result<u64> {
+    if changes.is_empty() {
+        return Ok(0);
+    }
+    let s = |t: &str| serde_json::json!({ "type": t });
+    let ch = json_channel(
+        out,
+        "params",
+        "flightloop.ParamChange",
+        serde_json::json!({
+            "type": "object",
+            "properties": {
+                "t_s": s("number"), "loop": s("string"), "name": s("string"),
+                "old": s("number"), "new": s("number"), "who": s("string"), "result": s("string"),
+            }
+        }),
+    )?;
+    for (i, p) in changes.iter().enumerate() {
+        let msg = serde_json::to_value(p)?;
+        let t = at_ns(t0, p.change.t_s);
+        out.write_to_known_channel(
+            &mcap::records::MessageHeader {
+                channel_id: ch,
+                sequence: i as u32,
+                log_time: t,
+                publish_time: t,
+            },
+            msg.to_string().as_bytes(),
+        )?;
+    }
+    Ok(changes.len() as u64)
 }
 
 /// The config, the report, the machine's facts and the interval logs as attachments.

@@ -13,8 +13,8 @@ use std::time::{Duration, Instant};
 use flightloop_runtime::bus::{Bus, BusError, Qos, Receiver};
 use flightloop_runtime::config::{self, Resolved, ResolvedTopic};
 use flightloop_runtime::msg::{
-    ActuatorCommand, AttitudeSetpoint, Header, LoopStatsSnapshot, Message, PathSetpoint, Sensors,
-    Synthetic, VehicleState, VelocitySetpoint,
+    ActuatorCommand, AttitudeSetpoint, Header, LoopStatsSnapshot, Message, ParamState,
+    PathSetpoint, Sensors, Synthetic, VehicleState, VelocitySetpoint,
 };
 use flightloop_runtime::{node, rt, run_dir, supervisor};
 
@@ -35,6 +35,7 @@ pub fn with_type<F: ForType>(name: &str, f: F) -> Option<F::Out> {
         n if n == VelocitySetpoint::NAME => f.call::<VelocitySetpoint>(),
         n if n == PathSetpoint::NAME => f.call::<PathSetpoint>(),
         n if n == Synthetic::NAME => f.call::<Synthetic>(),
+        n if n == ParamState::NAME => f.call::<ParamState>(),
         _ => return None,
     })
 }

@@ -24,6 +24,21 @@ pub struct LoopSet {
     /// Faults to inject (`[[fault]]`, see `fault`).
     #[serde(default, rename = "fault", skip_serializing_if = "Vec::is_empty")]
     pub faults: Vec<crate::fault::FaultConfig>,
+    /// Changes of live parameters at given times (`[[param]]`).
+    #[serde(default, rename = "param", skip_serializing_if = "Vec::is_empty")]
+    pub params: Vec<ParamChangeConfig>,
+}
+
+/// `[[param]]`: set live parameter `name` of loop `loop` to `value` at `at_s` seconds of the
+/// run (simulated seconds in lockstep: a reproducible gain step).
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct ParamChangeConfig {
+    pub at_s: f64,
+    #[serde(rename = "loop")]
+    pub loop_name: String,
+    pub name: String,
+    pub value: f64,
 }
 
 /// Restart policy of a loop.
@@ -512,6 +527,7 @@ pub fn validate(
     size_topics(&set, &mut topics);
     p.extend(topic_problems(&topics, &optional));
     p.extend(fault_problems(&set, &topics));
+    p.extend(param_change_problems(&set, kinds));
     p.extend(trigger_cycles(&set, &topics));
     p.extend(trigger_rates(&set, &topics));
     // An optional input without a producer is not connected at all.
@@ -532,6 +548,70 @@ pub fn validate(
 }
 
 /// Problems of the `[run]` table.
+/// Problems of the `[[param]]` tables: the loop exists, its kind declares the parameter as
+/// live, the value is in its range, the time inside the run.
+fn param_change_problems(set: &LoopSet, kinds: &[KindInfo]) -> Vec<String> {
+    let mut p = vec![];
+    for (i, c) in set.params.iter().enumerate() {
+        let at = format!("param[{i}]");
+        let Some(lp) = set.loops.iter().find(|l| l.name == c.loop_name) else {
+            p.push(format!(
+                "{at}.loop: no loop {:?}; the loops are {}",
+                c.loop_name,
+                set.loops
+                    .iter()
+                    .map(|l| l.name.as_str())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ));
+            continue;
+        };
+        let Some(kind) = kinds.iter().find(|k| k.name == lp.kind) else {
+            continue;
+        };
+        let live: Vec<&str> = kind
+            .params
+            .iter()
+            .filter(|s| s.live)
+            .map(|s| s.name)
+            .collect();
+        let listed = if live.is_empty() {
+            format!("kind {:?} has no live parameters", kind.name)
+        } else {
+            format!(
+                "the live parameters of kind {:?} are {}",
+                kind.name,
+                live.join(", ")
+            )
+        };
+        match kind.params.iter().find(|s| s.name == c.name) {
+            None => p.push(format!(
+                "{at}.name: loop {:?} has no parameter {:?}; {listed}",
+                c.loop_name, c.name
+            )),
+            Some(s) => match s.live_range() {
+                None => p.push(format!(
+                    "{at}.name: {:?} of loop {:?} cannot change while the loop runs; {listed}",
+                    c.name, c.loop_name
+                )),
+                Some(r) if !r.contains(c.value) => p.push(format!(
+                    "{at}.value: {} is out of range; give {}",
+                    c.value,
+                    r.describe(&c.name)
+                )),
+                Some(_) => {}
+            },
+        }
+        if !(c.at_s.is_finite() && c.at_s >= 0.0 && c.at_s <= set.run.duration_s) {
+            p.push(format!(
+                "{at}.at_s: {} is outside the run; give 0 <= at_s <= {} (run.duration_s)",
+                c.at_s, set.run.duration_s
+            ));
+        }
+    }
+    p
+}
+
 fn run_problems(run: &RunConfig) -> Vec<String> {
     let mut p: Vec<String> = Vec::new();
     if let Err(e) = check_duration(run.duration_s) {

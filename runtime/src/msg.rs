@@ -609,6 +609,10 @@ pub enum ControlKind {
     FaultOff = 3,
     /// Install the live fault `fault_id` described by the request and switch it on.
     FaultSpec = 4,
+    /// Set live parameter `field` (its index in the kind's parameter table) of loop
+    /// `target` to `value`; `seed` is the request's id (resends of one id apply once),
+    /// `topic` the requesting process's pid.
+    ParamSet = 5,
 }
 
 /// Control message from the supervisor (or `flightloop inject`) to the loops.
@@ -688,8 +692,65 @@ impl Control {
             2 => ControlKind::FaultOn,
             3 => ControlKind::FaultOff,
             4 => ControlKind::FaultSpec,
+            5 => ControlKind::ParamSet,
             _ => ControlKind::None,
         }
+    }
+}
+
+/// Most live parameters one loop kind declares.
+pub const MAX_LIVE_PARAMS: usize = 16;
+
+/// A loop's live parameters and what became of the last request to change one, published
+/// on `params/<loop>` at its first release, after each request and every 100 ms.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("flightloop.ParamState.v3")]
+pub struct ParamState {
+    pub header: Header,
+    /// The live parameters' values, in the kind's table order (NaN past `count`).
+    pub values: [f64; MAX_LIVE_PARAMS],
+    /// The last request: the value before it and after it (the same when refused).
+    pub last_old: f64,
+    pub last_new: f64,
+    /// Requests applied and refused so far.
+    pub applied: u64,
+    pub refused: u64,
+    /// The last request's id (0 for a `[[param]]` of the config).
+    pub last_request: u64,
+    /// Live parameters the kind declares.
+    pub count: u32,
+    /// The last request's parameter (index in the kind's table).
+    pub last_index: u32,
+    /// 0: applied; else a `param_refusal` code.
+    pub last_result: u32,
+    pub _pad: u32,
+}
+message!(
+    ParamState,
+    "ParamState",
+    48 + 18 * 8 + 24 + 16,
+    [("values", 16), ("last_old", 1), ("last_new", 1)],
+    tail[
+        ("applied", U64, 1),
+        ("refused", U64, 1),
+        ("last_request", U64, 1),
+        ("count", U32, 1),
+        ("last_index", U32, 1),
+        ("last_result", U32, 1),
+        ("_pad", U32, 1)
+    ]
+);
+
+/// Why a loop refused a parameter change (`ParamState::last_result`).
+pub fn param_refusal(code: u32) -> &'static str {
+    match code {
+        0 => "applied",
+        1 => "no such parameter",
+        2 => "not changeable while running",
+        3 => "out of range",
+        4 => "the law refused it",
+        _ => "unknown",
     }
 }
 

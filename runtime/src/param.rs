@@ -68,7 +68,7 @@ impl Range {
             }
     }
 
-    fn describe(&self, name: &str) -> String {
+    pub fn describe(&self, name: &str) -> String {
         format!(
             "{} {} {name} <= {}",
             fmt_num(self.lo),
@@ -97,6 +97,9 @@ pub struct ParamSpec {
     /// without it, e.g. a default that depends on the vehicle).
     pub default: &'static str,
     pub doc: &'static str,
+    /// Changeable while the loop runs (`flightloop param set`, `[[param]]` in the config):
+    /// a real the law applies at its next release. Set with [`ParamSpec::live`].
+    pub live: bool,
 }
 
 impl ParamSpec {
@@ -114,6 +117,7 @@ impl ParamSpec {
             unit,
             default,
             doc,
+            live: false,
         }
     }
 
@@ -131,6 +135,22 @@ impl ParamSpec {
             unit,
             default,
             doc,
+            live: false,
+        }
+    }
+
+    /// The same parameter, changeable while the loop runs (reals only: checked when the
+    /// kinds are registered).
+    pub const fn live(mut self) -> Self {
+        self.live = true;
+        self
+    }
+
+    /// The range of a live real.
+    pub fn live_range(&self) -> Option<Range> {
+        match (self.live, self.ty) {
+            (true, ParamType::Real(r)) => Some(r),
+            _ => None,
         }
     }
 

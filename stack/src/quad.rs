@@ -113,21 +113,24 @@ const POSITION_PARAMS: &[ParamSpec] = &[
         "1/s",
         "0.8",
         "position error to velocity gain (the loop's bandwidth)",
-    ),
+    )
+    .live(),
     ParamSpec::real(
         "v_max_xy",
         Range::positive(100.0),
         "m/s",
         "3.0",
         "horizontal speed limit",
-    ),
+    )
+    .live(),
     ParamSpec::real(
         "v_max_z",
         Range::positive(50.0),
         "m/s",
         "1.5",
         "vertical speed limit",
-    ),
+    )
+    .live(),
     ParamSpec::real(
         "accept_m",
         Range::positive(1e4),
@@ -141,7 +144,8 @@ const POSITION_PARAMS: &[ParamSpec] = &[
         "deg",
         "0.0",
         "commanded heading",
-    ),
+    )
+    .live(),
 ];
 
 const VELOCITY_PARAMS: &[ParamSpec] = &[
@@ -152,11 +156,12 @@ const VELOCITY_PARAMS: &[ParamSpec] = &[
         "1/s",
         "2.0",
         "horizontal velocity P gain (1.67)",
-    ),
-    gain("kp_z", 100.0, "1/s", "3.0", "vertical velocity P gain"),
-    gain("ki_xy", 100.0, "1/s^2", "0.6", "horizontal velocity I gain"),
-    gain("ki_z", 100.0, "1/s^2", "0.8", "vertical velocity I gain"),
-    gain("i_limit", 100.0, "m/s^2", "5.0", "integrator limit"),
+    )
+    .live(),
+    gain("kp_z", 100.0, "1/s", "3.0", "vertical velocity P gain").live(),
+    gain("ki_xy", 100.0, "1/s^2", "0.6", "horizontal velocity I gain").live(),
+    gain("ki_z", 100.0, "1/s^2", "0.8", "vertical velocity I gain").live(),
+    gain("i_limit", 100.0, "m/s^2", "5.0", "integrator limit").live(),
     ParamSpec::real(
         "tilt_max_deg",
         Range::positive(80.0),
@@ -391,6 +396,33 @@ impl Loop for PositionNode {
         }]
     }
 
+    fn set_param(&mut self, name: &str, value: f64) -> Result<f64, &'static str> {
+        let l = &mut self.law;
+        let slot = match name {
+            "kp" => &mut l.kp,
+            "v_max_xy" => &mut l.v_max_xy,
+            "v_max_z" => &mut l.v_max_z,
+            "yaw_deg" => {
+                let old = self.yaw.to_degrees();
+                self.yaw = value.to_radians();
+                return Ok(old);
+            }
+            _ => return Err("not a live parameter of quad.position"),
+        };
+        Ok(core::mem::replace(slot, value))
+    }
+
+    fn get_param(&self, name: &str) -> Option<f64> {
+        let l = &self.law;
+        Some(match name {
+            "kp" => l.kp,
+            "v_max_xy" => l.v_max_xy,
+            "v_max_z" => l.v_max_z,
+            "yaw_deg" => self.yaw.to_degrees(),
+            _ => return None,
+        })
+    }
+
     fn step(&mut self, _rel: &Release) -> Result<(), NodeError> {
         let Some(s) = self.state.latest(time_ns())? else {
             return Ok(());
@@ -456,6 +488,31 @@ fn build_velocity(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
 const FAILSAFE_DESCENT: f64 = 0.5;
 
 impl Loop for VelocityNode {
+    fn set_param(&mut self, name: &str, value: f64) -> Result<f64, &'static str> {
+        let g = &mut self.law.g;
+        let slot = match name {
+            "kp_xy" => &mut g.kp_xy,
+            "kp_z" => &mut g.kp_z,
+            "ki_xy" => &mut g.ki_xy,
+            "ki_z" => &mut g.ki_z,
+            "i_limit" => &mut g.i_limit,
+            _ => return Err("not a live parameter of quad.velocity"),
+        };
+        Ok(core::mem::replace(slot, value))
+    }
+
+    fn get_param(&self, name: &str) -> Option<f64> {
+        let g = &self.law.g;
+        Some(match name {
+            "kp_xy" => g.kp_xy,
+            "kp_z" => g.kp_z,
+            "ki_xy" => g.ki_xy,
+            "ki_z" => g.ki_z,
+            "i_limit" => g.i_limit,
+            _ => return None,
+        })
+    }
+
     fn bandwidths(&self) -> Vec<Bandwidth> {
         // v' = a = kp e + ki int(e): about kp, the PI's zero ki / kp sitting well below it.
         vec![Bandwidth {

@@ -124,7 +124,8 @@ impl<'a> Chores<'a> {
                 self.install_live(c, ports, c.fault_id as usize - n_config)
             }
             ControlKind::FaultSpec => {}
-            ControlKind::None => {}
+            // Parameter changes: the loop's tuner reads them before each release.
+            ControlKind::ParamSet | ControlKind::None => {}
         }
     }
 

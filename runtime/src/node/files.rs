@@ -192,6 +192,7 @@ pub(super) fn summarize(
             .collect(),
         counters: counters(law, chores, lockstep, &run),
         faults: ports.fault_records(),
+        param_changes: vec![],
         rt: run.grant,
         exit: run.exit,
     }

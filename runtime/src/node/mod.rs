@@ -15,6 +15,7 @@ pub mod context;
 pub mod files;
 mod lockstep;
 mod slowed;
+mod tune;
 
 pub use context::NodeContext;
 pub use files::{input_age_tag, ledger_bin};
@@ -36,7 +37,7 @@ pub const CONTROL_TOPIC: &str = "control";
 /// subscribers would refuse the ninth loop), the supervisor and tools publish.
 pub fn control_qos(resolved: &Resolved) -> Qos {
     Qos::queue(16)
-        .max_subscribers(resolved.set.loops.len() + crate::config::TOOL_SUBSCRIBERS)
+        .max_subscribers(2 * resolved.set.loops.len() + crate::config::TOOL_SUBSCRIBERS)
         .max_publishers(4)
 }
 /// How often a loop publishes its stats snapshot [ns].
@@ -45,6 +46,11 @@ pub const SNAPSHOT_PERIOD_NS: u64 = 100_000_000;
 /// The stats topic of loop `name`.
 pub fn stats_topic(name: &str) -> String {
     format!("stats/{name}")
+}
+
+/// The live-parameter topic of loop `name` (`msg::ParamState`).
+pub fn params_topic(name: &str) -> String {
+    format!("params/{name}")
 }
 
 /// The counters the runtime adds to every loop's own (how the process ran: a late start,
@@ -97,6 +103,16 @@ pub trait Loop {
     /// Findings about the loop's own design made at start-up (e.g. an LQG's fragility).
     fn design_warnings(&self) -> Vec<String> {
         vec![]
+    }
+    /// Sets live parameter `name` (one its kind declares `.live()`) to `value`, already
+    /// checked against the declared range; returns the value it replaces. Called between
+    /// releases of the running loop: no allocation, no lock, no I/O.
+    fn set_param(&mut self, _name: &str, _value: f64) -> Result<f64, &'static str> {
+        Err("this kind applies no change while running")
+    }
+    /// The current value of live parameter `name`.
+    fn get_param(&self, _name: &str) -> Option<f64> {
+        None
     }
 }
 
@@ -181,6 +197,7 @@ pub fn run_node(
             false => None,
         },
         chores: chores::Chores::new(&bus, resolved, lp)?,
+        tuner: tune::Tuner::new(&bus, resolved, lp, kind, files::time_base(resolved, spec))?,
     };
     // Before the real-time settings: the log's writer thread must not inherit them.
     let mut intervals = files::open_interval_log(spec, resolved, lp, &p.ports, &mut *law)?;
@@ -200,7 +217,7 @@ pub fn run_node(
         false => run.end_ns,
     };
     let schedule = ex.schedule;
-    let summary = files::summarize(
+    let mut summary = files::summarize(
         lp,
         resolved,
         &schedule,
@@ -211,6 +228,13 @@ pub fn run_node(
         p.lockstep.as_ref(),
         run,
     );
+    let (changes, dropped) = p.tuner.changes(files::time_base(resolved, spec));
+    summary.param_changes = changes;
+    if dropped > 0 {
+        summary
+            .counters
+            .insert("param.changes_not_logged".into(), dropped as f64);
+    }
     let log = (intervals, end_of_log);
     files::write_all(resolved, spec, &summary, &ex, &p.ports, law, log)?;
     law.finish(&spec.run_dir)?;
@@ -226,6 +250,7 @@ struct Process<'a> {
     ports: context::Ports,
     lockstep: Option<lockstep::LockstepPorts>,
     chores: chores::Chores<'a>,
+    tuner: tune::Tuner,
 }
 
 impl Process<'_> {
@@ -256,12 +281,14 @@ impl Process<'_> {
                 );
                 self.ports.connect();
                 self.chores.connect();
+                self.tuner.connect();
                 on_grid
             }
             Some(ls) => {
                 ls.start(&mut || {
                     self.ports.connect();
                     self.chores.connect();
+                    self.tuner.connect();
                 });
                 now_ns()
             }
@@ -280,9 +307,13 @@ impl Process<'_> {
             intervals.tick(rel.wake_ns);
             chores.after(rel, st, ports);
         };
+        let mut tuned = tune::Tuned {
+            law,
+            tuner: &mut self.tuner,
+        };
         let result = match self.lockstep.as_mut() {
-            None => ex.run(&self.trigger, |rel| law.step(rel), &mut after),
-            Some(ls) => lockstep::drive(&mut ex, ls, law, &mut after),
+            None => ex.run(&self.trigger, |rel| tuned.step(rel), &mut after),
+            Some(ls) => lockstep::drive(&mut ex, ls, &mut tuned, &mut after),
         };
         let counts = counts.leave();
         let run = files::RunEnd {

@@ -62,6 +62,14 @@ pub fn build(
             continue;
         };
         parts.sort_by_key(|(s, _)| s.pid);
+        for (s, _) in &parts {
+            report
+                .param_changes
+                .extend(s.param_changes.iter().map(|c| super::LoopParamChange {
+                    loop_name: lp.name.clone(),
+                    change: c.clone(),
+                }));
+        }
         let base_ns = if report.lockstep { 0 } else { epoch_ns };
         let ctx = LoopFiles {
             run_dir,
@@ -82,6 +90,9 @@ pub fn build(
             .extend(stats::tracking_metrics(&lr.name, &lr.counters));
         report.loops.push(lr);
     }
+    report
+        .param_changes
+        .sort_by(|a, b| a.change.t_s.total_cmp(&b.change.t_s));
     verdict(run_dir, resolved, events, &ledgers, &mut report);
     Ok(report)
 }

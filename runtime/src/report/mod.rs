@@ -249,6 +249,18 @@ pub struct Report {
     /// What the MCAP recorder wrote (None: `run.mcap = false`, or a run without a recorder).
     #[serde(default)]
     pub recording: Option<Recording>,
+    /// Every change of a live parameter, applied or refused, in time order.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub param_changes: Vec<LoopParamChange>,
+}
+
+/// A live parameter change of one loop.
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+pub struct LoopParamChange {
+    #[serde(rename = "loop")]
+    pub loop_name: String,
+    #[serde(flatten)]
+    pub change: crate::stats::ParamChange,
 }
 
 /// The run's MCAP recording: what reached `run.mcap` and what did not.

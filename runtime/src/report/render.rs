@@ -96,8 +96,28 @@ pub fn render_markdown(r: &Report) -> String {
     restarts_section(&mut s, r);
     faults_section(&mut s, r);
     recording_section(&mut s, r);
+    params_section(&mut s, r);
     closing_sections(&mut s, r);
     s
+}
+
+/// Live parameter changes, applied and refused.
+fn params_section(s: &mut String, r: &Report) {
+    if r.param_changes.is_empty() {
+        return;
+    }
+    let _ = writeln!(
+        s,
+        "\n## Parameter changes\n\n| t [s] | loop | parameter | before | asked | result | by |\n|---:|---|---|---:|---:|---|---|"
+    );
+    for p in &r.param_changes {
+        let c = &p.change;
+        let _ = writeln!(
+            s,
+            "| {:.3} | {} | {} | {} | {} | {} | {} |",
+            c.t_s, p.loop_name, c.name, c.old, c.new, c.result, c.who
+        );
+    }
 }
 
 /// What reached run.mcap, per topic, and what the recorder missed.

@@ -522,6 +522,21 @@ pub struct FaultWatch {
     pub count: u64,
 }
 
+/// One change of a live parameter, applied or refused.
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+pub struct ParamChange {
+    /// Seconds after the epoch (simulated in lockstep): the release it took effect at.
+    pub t_s: f64,
+    pub name: String,
+    /// The value before, and the one asked for.
+    pub old: f64,
+    pub new: f64,
+    /// `config [[param]]` or `flightloop param set (pid N)`.
+    pub who: String,
+    /// `applied`, or why it was refused.
+    pub result: String,
+}
+
 /// Summary of one output.
 #[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
 pub struct OutputSummary {
@@ -575,6 +590,9 @@ pub struct LoopSummary {
     /// The ledger of the faults this loop's publishers injected.
     #[serde(default)]
     pub faults: Vec<crate::fault::FaultRecord>,
+    /// Changes of its live parameters, in order (`[[param]]`, `flightloop param set`).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub param_changes: Vec<ParamChange>,
 }
 
 /// Error writing or reading stats files.
