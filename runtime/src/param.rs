@@ -312,7 +312,8 @@ pub fn problems(kind: &str, specs: &[ParamSpec], params: &toml::Table) -> Vec<St
     p
 }
 
-/// The parameter table of one kind as Markdown rows.
+/// The parameter table of one kind as Markdown rows; "(live)" marks the parameters that
+/// `flightloop param set` and `[[param]]` change while the loop runs.
 pub fn markdown_table(specs: &[ParamSpec]) -> String {
     if specs.is_empty() {
         return "No parameters.\n".into();
@@ -323,8 +324,9 @@ pub fn markdown_table(specs: &[ParamSpec]) -> String {
     for p in specs {
         let _ = writeln!(
             s,
-            "| `{}` | {} | {} | {} | {} |",
+            "| `{}`{} | {} | {} | {} | {} |",
             p.name,
+            if p.live { " (live)" } else { "" },
             p.describe_type(),
             p.unit,
             if p.default.is_empty() {
