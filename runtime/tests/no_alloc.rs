@@ -248,14 +248,15 @@ fn steady_state_releases_do_not_allocate() {
     assert_eq!(summary.inputs[1].non_finite, nan.injected);
     assert_eq!(summary.inputs[0].repeated, freeze.injected);
     // ... and iceoryx2's loans did allocate: one 48-byte block per publish, two publishes per
-    // release, one per stats snapshot (one per 100 ms of the window, however long host
-    // stalls made it) and the two live requests, all served by the pool.
+    // release, one per stats snapshot and one per live-parameter state (each once per 100
+    // ms of the window, however long host stalls made it) and the two live requests, all
+    // served by the pool.
     let calls = ALLOCS.load(Ordering::SeqCst);
     let window_ns = WINDOW_END_NS.load(Ordering::SeqCst) - WINDOW_START_NS.load(Ordering::SeqCst);
-    let snapshots = window_ns / 100_000_000;
+    let periods = window_ns / 100_000_000;
     let expected = 2 * COUNTED + 2;
     assert!(
-        calls >= expected + snapshots.saturating_sub(1) && calls <= expected + snapshots + 1,
+        calls >= expected + 2 * periods.saturating_sub(1) && calls <= expected + 2 * (periods + 1),
         "allocation calls in the window: {calls} (window {window_ns} ns)"
     );
     let (heap, pool) = release_phase_counts();

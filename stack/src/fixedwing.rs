@@ -93,8 +93,8 @@ const GUIDANCE_PARAMS: &[ParamSpec] = &[
     ParamSpec::real("l1_period_s", Range::positive(1e3), "s", "20.0", "period of the linearised L1 response (1.109), from which L1 is chosen; instead of l1_m"),
     ParamSpec::real("l1_damping", Range::positive(5.0), "", "0.7071067811865476", "damping of the L1 response, with l1_period_s"),
     bank_max("15.0"),
-    ParamSpec::real("airspeed", Range::positive(200.0), "m/s", "25.0", "commanded airspeed"),
-    ParamSpec::real("altitude_m", Range::closed(-500.0, 20_000.0), "m", "100.0", "commanded altitude"),
+    ParamSpec::real("airspeed", Range::positive(200.0), "m/s", "25.0", "commanded airspeed").live(),
+    ParamSpec::real("altitude_m", Range::closed(-500.0, 20_000.0), "m", "100.0", "commanded altitude").live(),
     ParamSpec::of("steps", ParamType::Points { dim: 3, max: 4, range: Range::closed(-1e6, 1e6) }, "s, m/s, m", "[]", "reference steps [t_s, d_airspeed, d_altitude] added from time t_s"),
 ];
 
@@ -103,21 +103,23 @@ const AUTOPILOT_PARAMS: &[ParamSpec] = &{
     [
         VEHICLE,
         VA_TRIM,
-        gain("kp_h", 10.0, "rad/m", "0.02", "altitude to pitch P gain"),
+        gain("kp_h", 10.0, "rad/m", "0.02", "altitude to pitch P gain").live(),
         gain(
             "ki_h",
             10.0,
             "rad/(m s)",
             "0.002",
             "altitude to pitch I gain",
-        ),
+        )
+        .live(),
         gain(
             "kd_h",
             10.0,
             "rad s/m",
             "0.03",
             "altitude to pitch D gain (on the climb rate)",
-        ),
+        )
+        .live(),
         KP_V,
         KI_V,
         pmin,
@@ -607,6 +609,23 @@ fn build_guidance(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
 }
 
 impl Loop for GuidanceNode {
+    fn set_param(&mut self, name: &str, value: f64) -> Result<f64, &'static str> {
+        let slot = match name {
+            "airspeed" => &mut self.airspeed,
+            "altitude_m" => &mut self.altitude,
+            _ => return Err("not a live parameter of fw.guidance"),
+        };
+        Ok(core::mem::replace(slot, value))
+    }
+
+    fn get_param(&self, name: &str) -> Option<f64> {
+        match name {
+            "airspeed" => Some(self.airspeed),
+            "altitude_m" => Some(self.altitude),
+            _ => None,
+        }
+    }
+
     fn bandwidths(&self) -> Vec<Bandwidth> {
         // The linearised L1 loop (1.109) at the commanded airspeed.
         let (wn, zeta) = linearised(self.airspeed, self.l1.l1, self.l1.k);
@@ -725,6 +744,25 @@ fn build_autopilot(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
 }
 
 impl Loop for AutopilotNode {
+    fn set_param(&mut self, name: &str, value: f64) -> Result<f64, &'static str> {
+        let slot = match name {
+            "kp_h" => &mut self.kp_h,
+            "ki_h" => &mut self.ki_h,
+            "kd_h" => &mut self.kd_h,
+            _ => return Err("not a live parameter of fw.autopilot"),
+        };
+        Ok(core::mem::replace(slot, value))
+    }
+
+    fn get_param(&self, name: &str) -> Option<f64> {
+        match name {
+            "kp_h" => Some(self.kp_h),
+            "ki_h" => Some(self.ki_h),
+            "kd_h" => Some(self.kd_h),
+            _ => None,
+        }
+    }
+
     fn bandwidths(&self) -> Vec<Bandwidth> {
         // h' ~ V theta with theta = kp_h e_h: first order at kp_h V.
         vec![Bandwidth {
