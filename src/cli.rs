@@ -130,6 +130,23 @@ enum Cmd {
         #[arg(long)]
         end_ns: u64,
     },
+    /// Step one loop of a recorded run again on what it read there and compare its outputs
+    /// with the recorded ones (needs the run's run.mcap and read traces).
+    Replay {
+        /// The run directory.
+        run: PathBuf,
+        /// The loop to replay.
+        #[arg(long = "loop")]
+        loop_name: String,
+        /// Replay with this loop set instead of the run's (e.g. a retuned gain).
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Which process of the loop (default: the first; a restart makes another).
+        #[arg(long)]
+        pid: Option<u32>,
+        #[arg(long)]
+        json: bool,
+    },
     /// A running loop set's live parameters: list, get, set (LOOP.NAME).
     Param {
         #[command(subcommand)]
@@ -779,6 +796,27 @@ fn real_main() -> Result<()> {
         }
         Cmd::Record { run } => crate::recorder::record(&run)?,
         Cmd::Param { which } => crate::param_cli::main(which)?,
+        Cmd::Replay {
+            run,
+            loop_name,
+            config,
+            pid,
+            json,
+        } => {
+            let r = crate::replay::replay(&run, &loop_name, config.as_deref(), pid)?;
+            std::fs::write(
+                run.join(format!("replay.{loop_name}.json")),
+                serde_json::to_string_pretty(&r)?,
+            )?;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&r)?);
+            } else {
+                print!("{}", crate::replay::render(&r));
+            }
+            if !r.reproduced && config.is_none() {
+                std::process::exit(1);
+            }
+        }
         Cmd::Plant { which } => plant_cli::plant(which)?,
         Cmd::Trim(a) => plant_cli::trim_cmd(a)?,
         Cmd::Linearize(a) => plant_cli::linearize_cmd(a)?,

@@ -31,4 +31,5 @@ pub mod plots;
 pub mod probe;
 pub mod recorder;
 pub mod registry;
+pub mod replay;
 pub mod watch;

@@ -36,6 +36,11 @@ pub fn hlog_file(loop_name: &str, pid: u32) -> String {
     format!("{loop_name}.{pid}.hlog")
 }
 
+/// A loop process's read trace (what each release read, for replay): `<loop>.<pid>.reads`.
+pub fn reads_file(loop_name: &str, pid: u32) -> String {
+    format!("{loop_name}.{pid}.reads")
+}
+
 /// A loop process's fault ledger: `<loop>.<pid>.ledger.csv`.
 pub fn ledger_file(loop_name: &str, pid: u32) -> String {
     format!("{loop_name}.{pid}.ledger.csv")

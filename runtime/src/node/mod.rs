@@ -14,7 +14,9 @@ mod chores;
 pub mod context;
 pub mod files;
 mod lockstep;
+pub mod replay;
 mod slowed;
+pub mod trace;
 mod tune;
 
 pub use context::NodeContext;
@@ -198,7 +200,22 @@ pub fn run_node(
         },
         chores: chores::Chores::new(&bus, resolved, lp)?,
         tuner: tune::Tuner::new(&bus, resolved, lp, kind, files::time_base(resolved, spec))?,
+        trace: None,
     };
+    if resolved.set.run.mcap {
+        let path = spec
+            .run_dir
+            .join(crate::run_dir::reads_file(&lp.name, std::process::id()));
+        let rows = (resolved.set.run.duration_s * lp.rate_hz as f64).ceil() as usize + 64;
+        p.trace = Some(
+            trace::Trace::create(&path, p.ports.inputs.len(), rows).map_err(|e| {
+                NodeError::Setup {
+                    loop_name: lp.name.clone(),
+                    what: format!("cannot create the read trace {}: {e}", path.display()),
+                }
+            })?,
+        );
+    }
     // Before the real-time settings: the log's writer thread must not inherit them.
     let mut intervals = files::open_interval_log(spec, resolved, lp, &p.ports, &mut *law)?;
     let (grant, _rt_guard) = apply_rt(resolved, lp)?;
@@ -251,6 +268,8 @@ struct Process<'a> {
     lockstep: Option<lockstep::LockstepPorts>,
     chores: chores::Chores<'a>,
     tuner: tune::Tuner,
+    /// What each release read (with run.mcap on: replay needs both).
+    trace: Option<trace::Trace>,
 }
 
 impl Process<'_> {
@@ -302,9 +321,12 @@ impl Process<'_> {
         } else {
             intervals.start(first_release);
         }
-        let (chores, ports) = (&mut self.chores, &self.ports);
+        let (chores, ports, trace) = (&mut self.chores, &self.ports, &mut self.trace);
         let mut after = |rel: &Release, st: &stats::LoopStats| {
             intervals.tick(rel.wake_ns);
+            if let Some(t) = trace.as_mut() {
+                t.row(rel.index, rel.wake_ns, &ports.inputs);
+            }
             chores.after(rel, st, ports);
         };
         let mut tuned = tune::Tuned {

@@ -1,0 +1,581 @@
+//! `flightloop replay RUN --loop NAME`: one loop of a recorded run stepped again on what it
+//! read there, its outputs compared with the recorded ones.
+//!
+//! What the loop read comes from two files of the run: its read trace
+//! (`<loop>.<pid>.reads`: per release the wake time, and per input the read time and the
+//! publisher instance and sequence number of the newest sample taken) and run.mcap (every
+//! sample on the wire with its header). Before each traced release the samples the loop had
+//! taken since the previous one go onto its input topics, headers and all, in sequence
+//! order; then the law steps at the traced read time (`node::replay::Replayer`), and what it
+//! publishes is compared, field by field, with what that process published in the run.
+//! Unchanged, a deterministic law reproduces its outputs bit for bit; with `--config` (a
+//! retuned gain) the comparison shows what the change does against the same real timing.
+
+use anyhow::{bail, Context, Result};
+use serde::Serialize;
+use std::collections::{BTreeMap, HashMap};
+use std::path::{Path, PathBuf};
+
+use flightloop_runtime::bus::{Bus, BusError, Qos, Receiver, Sender};
+use flightloop_runtime::config::{self, Resolved};
+use flightloop_runtime::msg::Message;
+use flightloop_runtime::node::{replay::Replayer, trace};
+use flightloop_runtime::{rt, run_dir};
+
+use crate::recorder::from_cdr;
+use crate::watch::{with_type, ForType};
+
+/// A recorded sample: (instance, seq) -> CDR bytes.
+type Recorded = BTreeMap<(u32, u64), Vec<u8>>;
+
+/// The replay's verdict on one output topic.
+#[derive(Debug, Clone, Serialize, Default)]
+pub struct OutputCompare {
+    pub topic: String,
+    /// Samples the process published in the run (in run.mcap) and the replay published.
+    pub recorded: u64,
+    pub replayed: u64,
+    /// Pairs compared (by sequence number).
+    pub compared: u64,
+    /// Pairs equal in every float field, bit for bit.
+    pub identical: u64,
+    /// Largest |replayed - recorded| per float field (NaN against a number counts as inf).
+    pub max_diff: BTreeMap<String, f64>,
+    pub first_divergence: Option<Divergence>,
+}
+
+/// The first sample of a topic that differs.
+#[derive(Debug, Clone, Serialize)]
+pub struct Divergence {
+    pub seq: u64,
+    /// Seconds after the run's epoch (simulated in lockstep).
+    pub t_s: f64,
+    pub field: String,
+    pub recorded: f64,
+    pub replayed: f64,
+}
+
+/// What `replay` found.
+#[derive(Debug, Clone, Serialize)]
+pub struct ReplayReport {
+    pub run: String,
+    #[serde(rename = "loop")]
+    pub loop_name: String,
+    pub pid: u32,
+    /// The config replayed (the run's, or `--config`).
+    pub config: String,
+    pub releases: u64,
+    /// Samples the trace says were taken that run.mcap does not hold (decimated, missed
+    /// by the recorder): the replay is not exact where this is not 0.
+    pub inputs_missing: u64,
+    pub outputs: Vec<OutputCompare>,
+    /// True when every output sample matched bit for bit and none is missing or extra.
+    pub reproduced: bool,
+    /// The plot of each output's most different field (`replay.<loop>.png` in the run).
+    pub plot: Option<String>,
+}
+
+/// Feeds one input topic.
+trait Feed {
+    /// Sends the samples of `instance` after `after` up to `upto` (sequence numbers);
+    /// returns how many of them run.mcap lacks.
+    fn feed(&mut self, instance: u32, after: u64, upto: u64) -> Result<u64>;
+}
+
+struct Feeder<T: Message> {
+    tx: Sender<T>,
+    samples: Recorded,
+    /// Sequence numbers a publish-side fault took (the ledger): never on the wire.
+    faulted: std::collections::HashSet<u64>,
+}
+
+impl<T: Message> Feed for Feeder<T> {
+    fn feed(&mut self, instance: u32, after: u64, upto: u64) -> Result<u64> {
+        let mut missing = 0;
+        for seq in after + 1..=upto {
+            match self.samples.get(&(instance, seq)) {
+                Some(data) => {
+                    let s: T = from_cdr(data).context("a recorded sample of the wrong size")?;
+                    self.tx.send(s).map_err(BusError::from)?;
+                }
+                None => missing += !self.faulted.contains(&seq) as u64,
+            }
+        }
+        Ok(missing)
+    }
+}
+
+/// A field's name, and its recorded and replayed values against time [s].
+type FieldSeries = (String, Vec<(f64, f64)>, Vec<(f64, f64)>);
+
+/// Collects and compares one output topic.
+trait Collect {
+    fn collect(&mut self, base_ns: u64) -> Result<()>;
+    fn verdict(&self) -> OutputCompare;
+    /// The field that differs most (the first one when none does): its name and the
+    /// recorded and replayed values against time.
+    fn series(&self) -> FieldSeries;
+}
+
+struct Collector<T: Message> {
+    rx: Receiver<T>,
+    /// The recorded outputs of the replayed process, by sequence number.
+    recorded: BTreeMap<u64, T>,
+    out: OutputCompare,
+    /// (time [s], recorded, replayed) of every compared pair.
+    pairs: Vec<(f64, T, T)>,
+}
+
+impl<T: Message> Collect for Collector<T> {
+    fn collect(&mut self, base_ns: u64) -> Result<()> {
+        while let Some(s) = self.rx.receive().map_err(BusError::from)? {
+            self.out.replayed += 1;
+            let Some(r) = self.recorded.get(&s.header().seq) else {
+                continue;
+            };
+            self.out.compared += 1;
+            let t_s = r.header().stamp_ns.saturating_sub(base_ns) as f64 * 1e-9;
+            self.pairs.push((t_s, *r, s));
+            let mut same = true;
+            let mut at = 0;
+            for (name, n) in T::FIELDS {
+                for i in 0..*n {
+                    let (a, b) = (r.floats()[at + i], s.floats()[at + i]);
+                    if a.to_bits() == b.to_bits() {
+                        continue;
+                    }
+                    same = false;
+                    let d = if a.is_finite() && b.is_finite() {
+                        (a - b).abs()
+                    } else {
+                        f64::INFINITY
+                    };
+                    let field = if *n == 1 {
+                        name.to_string()
+                    } else {
+                        format!("{name}[{i}]")
+                    };
+                    let m = self.out.max_diff.entry(field.clone()).or_insert(0.0);
+                    *m = m.max(d);
+                    if self.out.first_divergence.is_none() {
+                        self.out.first_divergence = Some(Divergence {
+                            seq: s.header().seq,
+                            t_s,
+                            field,
+                            recorded: a,
+                            replayed: b,
+                        });
+                    }
+                }
+                at += n;
+            }
+            self.out.identical += same as u64;
+        }
+        Ok(())
+    }
+
+    fn verdict(&self) -> OutputCompare {
+        self.out.clone()
+    }
+
+    fn series(&self) -> FieldSeries {
+        let worst = self
+            .out
+            .max_diff
+            .iter()
+            .max_by(|a, b| a.1.total_cmp(b.1))
+            .map(|(f, _)| f.clone());
+        let field = worst.unwrap_or_else(|| {
+            let (n, len) = T::FIELDS.first().copied().unwrap_or(("", 1));
+            if len == 1 {
+                n.to_string()
+            } else {
+                format!("{n}[0]")
+            }
+        });
+        let Ok(at) = T::field_index(&field) else {
+            return (field, vec![], vec![]);
+        };
+        let rec = self
+            .pairs
+            .iter()
+            .map(|(t, r, _)| (*t, r.floats()[at]))
+            .collect();
+        let rep = self
+            .pairs
+            .iter()
+            .map(|(t, _, s)| (*t, s.floats()[at]))
+            .collect();
+        (field, rec, rep)
+    }
+}
+
+struct MakeFeed<'a> {
+    bus: &'a Bus,
+    topic: &'a str,
+    qos: Qos,
+    samples: Recorded,
+    faulted: std::collections::HashSet<u64>,
+}
+
+impl ForType for MakeFeed<'_> {
+    type Out = Result<Box<dyn Feed>>;
+    fn call<T: Message>(self) -> Result<Box<dyn Feed>> {
+        Ok(Box::new(Feeder::<T> {
+            tx: self
+                .bus
+                .sender(self.topic, self.qos)
+                .map_err(BusError::from)?,
+            samples: self.samples,
+            faulted: self.faulted,
+        }))
+    }
+}
+
+struct MakeCollect<'a> {
+    bus: &'a Bus,
+    topic: &'a str,
+    qos: Qos,
+    recorded: Vec<Vec<u8>>,
+}
+
+impl ForType for MakeCollect<'_> {
+    type Out = Result<Box<dyn Collect>>;
+    fn call<T: Message>(self) -> Result<Box<dyn Collect>> {
+        let recorded: BTreeMap<u64, T> = self
+            .recorded
+            .iter()
+            .filter_map(|d| from_cdr::<T>(d))
+            .map(|s| (s.header().seq, s))
+            .collect();
+        Ok(Box::new(Collector::<T> {
+            // Deep enough for every sample of one release.
+            rx: self
+                .bus
+                .recording_receiver(self.topic, self.qos)
+                .map_err(BusError::from)?,
+            out: OutputCompare {
+                topic: self.topic.to_string(),
+                recorded: recorded.len() as u64,
+                ..Default::default()
+            },
+            recorded,
+            pairs: vec![],
+        }))
+    }
+}
+
+/// The run's samples per topic, by (instance, seq).
+fn recorded_samples(run: &Path) -> Result<HashMap<String, Recorded>> {
+    let path = run.join(run_dir::MCAP);
+    let data = std::fs::read(&path).with_context(|| {
+        format!(
+            "cannot read {} (replay needs the run's recording: run it with run.mcap on)",
+            path.display()
+        )
+    })?;
+    let mut out: HashMap<String, Recorded> = HashMap::new();
+    for m in mcap::MessageStream::new(&data)? {
+        let m = m?;
+        if m.channel.message_encoding != "cdr" || m.data.len() < 4 + 48 {
+            continue;
+        }
+        let seq = u64::from_le_bytes(m.data[4..12].try_into()?);
+        let instance = u32::from_le_bytes(m.data[48..52].try_into()?);
+        out.entry(m.channel.topic.clone())
+            .or_default()
+            .insert((instance, seq), m.data.into_owned());
+    }
+    Ok(out)
+}
+
+/// The sequence numbers of `topic` that publish-side faults took (ledger.csv).
+fn publish_faulted(run: &Path, topic: &str) -> std::collections::HashSet<u64> {
+    let Ok(text) = std::fs::read_to_string(run.join(run_dir::LEDGER)) else {
+        return Default::default();
+    };
+    // t_s,fault,kind,topic,side,port_of,seq
+    text.lines()
+        .skip(1)
+        .filter_map(|l| {
+            let c: Vec<&str> = l.split(',').collect();
+            (c.len() >= 7 && c[3] == topic && c[4] == "publish")
+                .then(|| c[6].parse().ok())
+                .flatten()
+        })
+        .collect()
+}
+
+/// The read traces of loop `name` in `run`: (pid, path), oldest process first.
+fn traces(run: &Path, name: &str) -> Result<Vec<(u32, PathBuf)>> {
+    let mut v: Vec<(u32, PathBuf)> = std::fs::read_dir(run)?
+        .flatten()
+        .filter_map(|e| {
+            let f = e.file_name().to_string_lossy().into_owned();
+            let pid = f
+                .strip_prefix(&format!("{name}."))?
+                .strip_suffix(".reads")?;
+            Some((pid.parse().ok()?, e.path()))
+        })
+        .collect();
+    v.sort_by_key(|(_, p)| p.metadata().and_then(|m| m.modified()).ok());
+    Ok(v)
+}
+
+fn epoch_of(run: &Path, lockstep: bool) -> u64 {
+    if lockstep {
+        return 0;
+    }
+    std::fs::read_to_string(run.join(run_dir::EPOCH))
+        .ok()
+        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+        .and_then(|v| v["epoch_ns"].as_u64())
+        .unwrap_or(0)
+}
+
+/// Replays loop `name` of `run` (its process `pid`, default the first), with the run's
+/// config or `config`.
+pub fn replay(
+    run: &Path,
+    name: &str,
+    config: Option<&Path>,
+    pid: Option<u32>,
+) -> Result<ReplayReport> {
+    let recorded_cfg = crate::watch::resolved(run)?;
+    let (resolved, cfg_name): (Resolved, String) = match config {
+        None => (
+            recorded_cfg.clone(),
+            run.join(run_dir::CONFIG).display().to_string(),
+        ),
+        Some(p) => {
+            let text = std::fs::read_to_string(p)
+                .with_context(|| format!("cannot read {}", p.display()))?;
+            let n = p.display().to_string();
+            let set = config::parse(&text, Some(&n))?;
+            (
+                config::validate(set, &crate::registry::infos(), rt::cpu_count(), Some(&n))?,
+                n,
+            )
+        }
+    };
+    let lp = resolved.loop_named(name).with_context(|| {
+        format!(
+            "no loop {name:?} in {cfg_name}; its loops: {}",
+            resolved
+                .set
+                .loops
+                .iter()
+                .map(|l| l.name.as_str())
+                .collect::<Vec<_>>()
+                .join(", ")
+        )
+    })?;
+    let all = traces(run, name)?;
+    if all.is_empty() {
+        bail!(
+            "{}: no read trace of loop {name:?} ({name}.<pid>.reads): the run was made without run.mcap, or before flightloop traced reads",
+            run.display()
+        );
+    }
+    let (pid, trace_path) = match pid {
+        None => all[0].clone(),
+        Some(p) => all
+            .iter()
+            .find(|(q, _)| *q == p)
+            .cloned()
+            .with_context(|| {
+                format!(
+                    "--pid {p}: loop {name:?} ran as {}",
+                    all.iter()
+                        .map(|(q, _)| q.to_string())
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                )
+            })?,
+    };
+    let rows = trace::read(&trace_path)
+        .with_context(|| format!("cannot read {}", trace_path.display()))?;
+    let (kind, build) = crate::registry::find(&lp.kind)
+        .with_context(|| format!("this executable has no kind {:?}", lp.kind))?;
+    let base_ns = epoch_of(run, recorded_cfg.set.run.lockstep);
+    let mut samples = recorded_samples(run)?;
+    let bus = Bus::new(
+        &format!("replay-{}", std::process::id()),
+        &format!("replay-{name}"),
+    )?;
+    let mut law = Replayer::new(&bus, &resolved, lp, &kind, build, base_ns)?;
+    if rows
+        .first()
+        .is_some_and(|r| r.inputs.len() != law.inputs().len())
+    {
+        bail!(
+            "loop {name:?} reads {} inputs in {cfg_name} but read {} in the run: replay it with the run's ports",
+            law.inputs().len(),
+            rows[0].inputs.len()
+        );
+    }
+    let topic = |t: &str| {
+        resolved
+            .topics
+            .get(t)
+            .with_context(|| format!("no topic {t:?} in {cfg_name}"))
+    };
+    let mut feeds: Vec<Box<dyn Feed>> = vec![];
+    for t in law.inputs().to_vec() {
+        let rt = topic(&t)?;
+        let m = rt.msg.with_context(|| format!("{t}: no sample type"))?;
+        let make = MakeFeed {
+            bus: &bus,
+            topic: &t,
+            qos: rt.qos,
+            samples: samples.remove(&t).unwrap_or_default(),
+            faulted: publish_faulted(run, &t),
+        };
+        feeds.push(with_type(m.name, make).context("an input type this executable lacks")??);
+    }
+    let me = flightloop_runtime::msg::source_id(name);
+    let mut collects: Vec<Box<dyn Collect>> = vec![];
+    for t in law.outputs().to_vec() {
+        let rt = topic(&t)?;
+        let m = rt.msg.with_context(|| format!("{t}: no sample type"))?;
+        let mine: Vec<Vec<u8>> = samples
+            .get(&t)
+            .map(|s| {
+                s.iter()
+                    .filter(|((inst, _), d)| {
+                        *inst == pid
+                            && d.len() >= 4 + 48
+                            && u32::from_le_bytes(d[4 + 32..4 + 36].try_into().unwrap()) == me
+                    })
+                    .map(|(_, d)| d.clone())
+                    .collect()
+            })
+            .unwrap_or_default();
+        let make = MakeCollect {
+            bus: &bus,
+            topic: &t,
+            qos: rt.qos,
+            recorded: mine,
+        };
+        collects.push(with_type(m.name, make).context("an output type this executable lacks")??);
+    }
+    let mut fed: Vec<(u32, u64)> = vec![(0, 0); feeds.len()];
+    let mut missing = 0;
+    for r in &rows {
+        for (k, inp) in r.inputs.iter().enumerate() {
+            if inp.seq == 0 {
+                continue;
+            }
+            let after = match fed[k] {
+                (i, s) if i == inp.instance => s,
+                _ => 0,
+            };
+            if inp.seq > after {
+                missing += feeds[k].feed(inp.instance, after, inp.seq)?;
+            }
+            fed[k] = (inp.instance, inp.seq);
+        }
+        let now = r
+            .inputs
+            .iter()
+            .map(|i| i.read_ns)
+            .max()
+            .filter(|&t| t >= r.wake_ns)
+            .unwrap_or(r.wake_ns);
+        law.step(r.index, r.wake_ns, now)?;
+        for c in collects.iter_mut() {
+            c.collect(base_ns)?;
+        }
+    }
+    let outputs: Vec<OutputCompare> = collects.iter().map(|c| c.verdict()).collect();
+    let plot = run.join(format!("replay.{name}.png"));
+    let plot = match plot_outputs(&plot, &outputs, &collects) {
+        Ok(()) => Some(plot.display().to_string()),
+        Err(e) => {
+            eprintln!("flightloop replay: no plot: {e}");
+            None
+        }
+    };
+    let reproduced = missing == 0
+        && outputs.iter().all(|o| {
+            o.first_divergence.is_none() && o.recorded == o.replayed && o.compared == o.recorded
+        });
+    Ok(ReplayReport {
+        run: run.display().to_string(),
+        loop_name: name.to_string(),
+        pid,
+        config: cfg_name,
+        releases: rows.len() as u64,
+        inputs_missing: missing,
+        outputs,
+        reproduced,
+        plot,
+    })
+}
+
+/// One panel per output topic: its most different field, recorded and replayed.
+fn plot_outputs(
+    path: &Path,
+    outputs: &[OutputCompare],
+    collects: &[Box<dyn Collect>],
+) -> Result<()> {
+    use flightloop_plot::{panel, png, register_font, FLOWN, SP};
+    register_font().map_err(anyhow::Error::msg)?;
+    let root = png(path, 1000, 320 * outputs.len().max(1) as u32);
+    let areas = root.split_evenly((outputs.len().max(1), 1));
+    for ((o, c), area) in outputs.iter().zip(collects).zip(areas.iter()) {
+        let (field, rec, rep) = c.series();
+        let title = format!("{}.{field}: recorded and replayed", o.topic);
+        panel(
+            area,
+            &title,
+            "t [s]",
+            &field,
+            &[("recorded", rec, FLOWN), ("replayed", rep, SP)],
+            false,
+        )
+        .map_err(anyhow::Error::msg)?;
+    }
+    root.present().map_err(|e| anyhow::anyhow!("{e}"))?;
+    Ok(())
+}
+
+/// The report as text.
+pub fn render(r: &ReplayReport) -> String {
+    let mut s = format!(
+        "replay of loop {:?} (pid {}) of {} with {}: {} releases{}\n",
+        r.loop_name,
+        r.pid,
+        r.run,
+        r.config,
+        r.releases,
+        match r.inputs_missing {
+            0 => String::new(),
+            n => format!(", {n} input samples missing from run.mcap (not exact)"),
+        }
+    );
+    for o in &r.outputs {
+        s.push_str(&format!(
+            "  {}: recorded {}, replayed {}, compared {}, identical {}\n",
+            o.topic, o.recorded, o.replayed, o.compared, o.identical
+        ));
+        for (f, d) in &o.max_diff {
+            s.push_str(&format!("    max |difference| {f}: {d:e}\n"));
+        }
+        if let Some(d) = &o.first_divergence {
+            s.push_str(&format!(
+                "    first divergence: seq {} at {:.3} s, {}: recorded {} replayed {}\n",
+                d.seq, d.t_s, d.field, d.recorded, d.replayed
+            ));
+        }
+    }
+    s.push_str(if r.reproduced {
+        "reproduced: every output bit for bit\n"
+    } else {
+        "NOT reproduced\n"
+    });
+    if let Some(p) = &r.plot {
+        s.push_str(&format!("plot: {p}\n"));
+    }
+    s
+}
