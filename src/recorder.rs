@@ -573,7 +573,8 @@ fn ledger_channel(run: &Path, out: &mut Out, t0: u64) -> Result<u64> {
     let mut n = 0;
     for (i, line) in text.lines().skip(1).enumerate() {
         let c: Vec<&str> = line.split(',').collect();
-        if c.len() < 7 {
+        // Parameter changes have their own channel.
+        if c.len() < 7 || c[2] == "param" {
             continue;
         }
         let t_s: f64 = c[0].parse().unwrap_or(0.0);

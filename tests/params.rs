@@ -101,6 +101,16 @@ fn a_scheduled_gain_step_changes_the_output_as_the_law_says() {
     assert!(c
         .iter()
         .all(|c| c.result == "applied" && c.who == "config [[param]]"));
+    // ... and in the run's ledger, as rows of kind `param`.
+    let ledger = std::fs::read_to_string(run_dir.join("ledger.csv")).unwrap();
+    let rows: Vec<&str> = ledger.lines().filter(|l| l.contains(",param,")).collect();
+    assert_eq!(
+        rows,
+        [
+            "3.000000,position.kp = 1.3 (was 0.65; applied; config [[param]]),param,,,position,",
+            "5.000000,position.v_max_xy = 1 (was 3; applied; config [[param]]),param,,,position,"
+        ]
+    );
     let (mut before, mut after_kp, mut after_limit, mut differs) = (0, 0, 0, 0);
     for (sp, s) in pairs(&run_dir) {
         let t = sp.header.stamp_ns as f64 * 1e-9;
@@ -204,6 +214,11 @@ fn param_set_changes_a_running_loop_and_refuses_with_the_reason() {
     assert_eq!(c[0].loop_name, "velocity");
     assert_eq!((c[0].change.old, c[0].change.new), (3.0, 4.5));
     assert!(c[0].change.who.starts_with("flightloop param set (pid "));
+    let ledger = std::fs::read_to_string(run_dir.join("ledger.csv")).unwrap();
+    assert!(
+        ledger.contains("velocity.kp_z = 4.5 (was 3; applied; flightloop param set (pid "),
+        "{ledger}"
+    );
     for l in &rep.loops {
         assert_eq!(
             l.counters.get("heap_allocs_in_releases"),

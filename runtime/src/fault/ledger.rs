@@ -349,10 +349,10 @@ pub fn leftovers(run_dir: &Path) -> Vec<Leftover> {
 }
 
 /// Merges the loops' ledger files into the run's `ledger.csv`, in time order, with the
-/// ledgers killed processes left behind. Returns the number of events, or None when no
-/// fault acted.
-pub fn merge(run_dir: &Path) -> io::Result<Option<usize>> {
-    let mut rows: Vec<(f64, String)> = vec![];
+/// ledgers killed processes left behind and `extra` rows (the live parameter changes, kind
+/// `param`). Returns the number of rows, or None when no fault acted and `extra` is empty.
+pub fn merge(run_dir: &Path, extra: &[(f64, String)]) -> io::Result<Option<usize>> {
+    let mut rows: Vec<(f64, String)> = extra.to_vec();
     let at = |p: &Path, e: io::Error| io::Error::new(e.kind(), format!("{}: {e}", p.display()));
     let entries = std::fs::read_dir(run_dir).map_err(|e| at(run_dir, e))?;
     let mut any = false;
@@ -380,7 +380,7 @@ pub fn merge(run_dir: &Path) -> io::Result<Option<usize>> {
         any = true;
         rows.extend(self::rows(&name, &recs, base));
     }
-    if !any {
+    if !any && extra.is_empty() {
         return Ok(None);
     }
     // By time, then by the row itself: rows of one instant from several ports come out in

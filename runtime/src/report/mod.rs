@@ -353,9 +353,11 @@ pub enum ReportError {
     Bad { path: String, what: String },
 }
 
-/// Writes report.json and report.md into `run_dir` (and the merged `ledger.csv`).
+/// Writes report.json and report.md into `run_dir` (and the merged `ledger.csv`, where the
+/// live parameter changes are rows of kind `param` too).
 pub fn write(run_dir: &Path, r: &Report) -> Result<(), ReportError> {
-    crate::fault::ledger::merge(run_dir).map_err(|e| ReportError::Bad {
+    let params: Vec<(f64, String)> = r.param_changes.iter().map(param_row).collect();
+    crate::fault::ledger::merge(run_dir, &params).map_err(|e| ReportError::Bad {
         path: run_dir.display().to_string(),
         what: e.to_string(),
     })?;
@@ -369,6 +371,21 @@ pub fn write(run_dir: &Path, r: &Report) -> Result<(), ReportError> {
     std::fs::write(run_dir.join(crate::run_dir::REPORT_MD), render_markdown(r))
         .map_err(|e| bad(e.to_string()))?;
     Ok(())
+}
+
+/// A parameter change as a ledger row (`t_s,fault,kind,topic,side,port_of,seq`): the change
+/// in the fault column, kind `param`, the loop as the port, no topic, side or seq.
+fn param_row(p: &LoopParamChange) -> (f64, String) {
+    let c = &p.change;
+    let what = format!(
+        "{}.{} = {} (was {}; {}; {})",
+        p.loop_name, c.name, c.new, c.old, c.result, c.who
+    )
+    .replace(',', ";");
+    (
+        c.t_s,
+        format!("{:.6},{what},param,,,{},", c.t_s, p.loop_name),
+    )
 }
 
 /// Reads a run directory's report.json.
