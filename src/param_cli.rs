@@ -168,110 +168,114 @@ pub fn main(cmd: ParamCmd) -> Result<()> {
             loop_name,
             at,
             json,
-        } => {
-            let run = crate::watch::run_dir(at.run.as_deref(), &at.runs_dir)?;
-            let (r, bus) = open(&run)?;
-            let names: Vec<&str> = match &loop_name {
-                Some(n) => vec![n.as_str()],
-                None => r.set.loops.iter().map(|l| l.name.as_str()).collect(),
-            };
-            let mut rows = vec![];
-            for n in names {
-                let t = target(&r, n)?;
-                let st = state_of(&bus, n, Duration::from_millis(300))?;
-                for (i, s) in t.kind.params.iter().enumerate() {
-                    let now = st.as_ref().and_then(|st| live_value(&t, st, i));
-                    rows.push(serde_json::json!({
-                        "loop": n, "name": s.name, "live": s.live,
-                        "type": s.describe_type(), "unit": s.unit,
-                        "configured": configured(&t, s), "value": now,
-                    }));
-                }
-            }
-            if json {
-                println!("{}", serde_json::to_string_pretty(&rows)?);
-            } else {
-                println!(
-                    "{:<28} {:<5} {:>14} {:>14}  type",
-                    "parameter", "live", "now", "configured"
-                );
-                for v in &rows {
-                    println!(
-                        "{:<28} {:<5} {:>14} {:>14}  {}",
-                        format!(
-                            "{}.{}",
-                            v["loop"].as_str().unwrap(),
-                            v["name"].as_str().unwrap()
-                        ),
-                        if v["live"] == true { "yes" } else { "" },
-                        v["value"].as_f64().map_or("-".into(), |x| format!("{x}")),
-                        v["configured"].as_str().unwrap(),
-                        v["type"].as_str().unwrap()
-                    );
-                }
-            }
-        }
-        ParamCmd::Get {
-            target: tg,
-            at,
-            json,
-        } => {
-            let run = crate::watch::run_dir(at.run.as_deref(), &at.runs_dir)?;
-            let (r, bus) = open(&run)?;
-            let (l, name) = split(&tg)?;
-            let t = target(&r, l)?;
-            let (i, s) = spec(&t, name)?;
-            let now = match s.live {
-                true => {
-                    state_of(&bus, l, Duration::from_secs(1))?.and_then(|st| live_value(&t, &st, i))
-                }
-                false => None,
-            };
-            let cfg = configured(&t, s);
-            if json {
-                println!(
-                    "{}",
-                    serde_json::json!({"loop": l, "name": name, "live": s.live, "value": now, "configured": cfg})
-                );
-            } else {
-                match now {
-                    Some(v) => println!("{tg} = {v}{}", unit(s)),
-                    None if s.live => println!(
-                        "{tg} = {cfg}{} (configured; the loop has not published its live values)",
-                        unit(s)
-                    ),
-                    None => println!("{tg} = {cfg}{} (fixed while the loop runs)", unit(s)),
-                }
-            }
-        }
+        } => list(loop_name.as_deref(), &at, json),
+        ParamCmd::Get { target, at, json } => get(&target, &at, json),
         ParamCmd::Set {
-            target: tg,
+            target,
             value,
             at,
             timeout,
-        } => {
-            let run = crate::watch::run_dir(at.run.as_deref(), &at.runs_dir)?;
-            let (r, bus) = open(&run)?;
-            let (l, name) = split(&tg)?;
-            let t = target(&r, l)?;
-            let (i, s) = spec(&t, name)?;
-            let Some(range) = s.live_range() else {
-                bail!(
-                    "{tg}: refused: {name:?} cannot change while the loop runs; {}",
-                    live_names(&t.kind)
-                );
-            };
-            if !range.contains(value) {
-                bail!(
-                    "{tg}: refused: {value} is out of range; give {}{}",
-                    range.describe(name),
-                    unit(s)
-                );
-            }
-            set(&bus, &r, &t, i, value, timeout, &tg)?;
+        } => set_cmd(&target, value, &at, timeout),
+    }
+}
+
+/// `param list`.
+fn list(loop_name: Option<&str>, at: &RunArg, json: bool) -> Result<()> {
+    let run = crate::watch::run_dir(at.run.as_deref(), &at.runs_dir)?;
+    let (r, bus) = open(&run)?;
+    let names: Vec<&str> = match &loop_name {
+        Some(n) => vec![n],
+        None => r.set.loops.iter().map(|l| l.name.as_str()).collect(),
+    };
+    let mut rows = vec![];
+    for n in names {
+        let t = target(&r, n)?;
+        let st = state_of(&bus, n, Duration::from_millis(300))?;
+        for (i, s) in t.kind.params.iter().enumerate() {
+            let now = st.as_ref().and_then(|st| live_value(&t, st, i));
+            rows.push(serde_json::json!({
+                "loop": n, "name": s.name, "live": s.live,
+                "type": s.describe_type(), "unit": s.unit,
+                "configured": configured(&t, s), "value": now,
+            }));
+        }
+    }
+    if json {
+        println!("{}", serde_json::to_string_pretty(&rows)?);
+    } else {
+        println!(
+            "{:<28} {:<5} {:>14} {:>14}  type",
+            "parameter", "live", "now", "configured"
+        );
+        for v in &rows {
+            println!(
+                "{:<28} {:<5} {:>14} {:>14}  {}",
+                format!(
+                    "{}.{}",
+                    v["loop"].as_str().unwrap(),
+                    v["name"].as_str().unwrap()
+                ),
+                if v["live"] == true { "yes" } else { "" },
+                v["value"].as_f64().map_or("-".into(), |x| format!("{x}")),
+                v["configured"].as_str().unwrap(),
+                v["type"].as_str().unwrap()
+            );
         }
     }
     Ok(())
+}
+
+/// `param get`.
+fn get(tg: &str, at: &RunArg, json: bool) -> Result<()> {
+    let run = crate::watch::run_dir(at.run.as_deref(), &at.runs_dir)?;
+    let (r, bus) = open(&run)?;
+    let (l, name) = split(tg)?;
+    let t = target(&r, l)?;
+    let (i, s) = spec(&t, name)?;
+    let now = match s.live {
+        true => state_of(&bus, l, Duration::from_secs(1))?.and_then(|st| live_value(&t, &st, i)),
+        false => None,
+    };
+    let cfg = configured(&t, s);
+    if json {
+        println!(
+            "{}",
+            serde_json::json!({"loop": l, "name": name, "live": s.live, "value": now, "configured": cfg})
+        );
+    } else {
+        match now {
+            Some(v) => println!("{tg} = {v}{}", unit(s)),
+            None if s.live => println!(
+                "{tg} = {cfg}{} (configured; the loop has not published its live values)",
+                unit(s)
+            ),
+            None => println!("{tg} = {cfg}{} (fixed while the loop runs)", unit(s)),
+        }
+    }
+    Ok(())
+}
+
+/// `param set`: checked here, then sent until the loop answers.
+fn set_cmd(tg: &str, value: f64, at: &RunArg, timeout: f64) -> Result<()> {
+    let run = crate::watch::run_dir(at.run.as_deref(), &at.runs_dir)?;
+    let (r, bus) = open(&run)?;
+    let (l, name) = split(tg)?;
+    let t = target(&r, l)?;
+    let (i, s) = spec(&t, name)?;
+    let Some(range) = s.live_range() else {
+        bail!(
+            "{tg}: refused: {name:?} cannot change while the loop runs; {}",
+            live_names(&t.kind)
+        );
+    };
+    if !range.contains(value) {
+        bail!(
+            "{tg}: refused: {value} is out of range; give {}{}",
+            range.describe(name),
+            unit(s)
+        );
+    }
+    set(&bus, &r, &t, i, value, timeout, tg)
 }
 
 fn unit(s: &ParamSpec) -> String {

@@ -283,6 +283,58 @@ impl ForType for Open<'_> {
     }
 }
 
+/// Subscribes to every recorded topic of the run and to each loop's stats and parameter
+/// topics, and adds their schemas and channels.
+fn open_taps(
+    bus: &Bus,
+    resolved: &flightloop_runtime::config::Resolved,
+    out: &mut Out,
+) -> Result<Vec<Box<dyn Recorded>>> {
+    let mut schemas = BTreeMap::new();
+    let mut taps: Vec<Box<dyn Recorded>> = vec![];
+    for t in resolved.topics.values() {
+        let Some(m) = t.msg else { continue };
+        if t.record_every == 0 {
+            continue;
+        }
+        let open = Open {
+            bus,
+            out,
+            topic: &t.name,
+            qos: t.qos,
+            every: t.record_every,
+            schemas: &mut schemas,
+        };
+        match with_type(m.name, open) {
+            Some(tap) => taps.push(tap?),
+            None => eprintln!(
+                "flightloop record: {}: cannot decode {} samples; not recorded",
+                t.name, m.name
+            ),
+        }
+    }
+    for lp in &resolved.set.loops {
+        for (topic, params) in [
+            (node::stats_topic(&lp.name), false),
+            (node::params_topic(&lp.name), true),
+        ] {
+            let open = Open {
+                bus,
+                out,
+                topic: &topic,
+                qos: Qos::latest(),
+                every: 1,
+                schemas: &mut schemas,
+            };
+            taps.push(match params {
+                false => open.call::<flightloop_runtime::msg::LoopStatsSnapshot>()?,
+                true => open.call::<flightloop_runtime::msg::ParamState>()?,
+            });
+        }
+    }
+    Ok(taps)
+}
+
 /// The recorder attached to the lockstep bells, detached when dropped.
 struct Attached<'a>(
     Option<&'a flightloop_runtime::lockstep::bells::Bells>,
@@ -319,51 +371,7 @@ pub fn record(run: &Path) -> Result<()> {
         .library(format!("flightloop {}", env!("CARGO_PKG_VERSION")))
         .create(BufWriter::with_capacity(1 << 20, file))?;
     let bus = Bus::new(&supervisor::run_id_of(run), "recorder")?;
-    let mut schemas = BTreeMap::new();
-    let mut taps: Vec<Box<dyn Recorded>> = vec![];
-    for t in resolved.topics.values() {
-        let Some(m) = t.msg else { continue };
-        if t.record_every == 0 {
-            continue;
-        }
-        let open = Open {
-            bus: &bus,
-            out: &mut out,
-            topic: &t.name,
-            qos: t.qos,
-            every: t.record_every,
-            schemas: &mut schemas,
-        };
-        match with_type(m.name, open) {
-            Some(tap) => taps.push(tap?),
-            None => eprintln!(
-                "flightloop record: {}: cannot decode {} samples; not recorded",
-                t.name, m.name
-            ),
-        }
-    }
-    for lp in &resolved.set.loops {
-        let topic = node::stats_topic(&lp.name);
-        let open = Open {
-            bus: &bus,
-            out: &mut out,
-            topic: &topic,
-            qos: Qos::latest(),
-            every: 1,
-            schemas: &mut schemas,
-        };
-        taps.push(open.call::<flightloop_runtime::msg::LoopStatsSnapshot>()?);
-        let topic = node::params_topic(&lp.name);
-        let open = Open {
-            bus: &bus,
-            out: &mut out,
-            topic: &topic,
-            qos: Qos::latest(),
-            every: 1,
-            schemas: &mut schemas,
-        };
-        taps.push(open.call::<flightloop_runtime::msg::ParamState>()?);
-    }
+    let mut taps = open_taps(&bus, &resolved, &mut out)?;
     // In lockstep the master holds simulated time back for the recorder (`bells`).
     let n_loops = resolved.set.loops.len();
     let bells = match resolved.set.run.lockstep {
@@ -540,49 +548,31 @@ fn time_base(run: &Path, resolved: &flightloop_runtime::config::Resolved) -> u64
         .unwrap_or(0)
 }
 
-fn json_channel(out: &mut Out, topic: &str, title: &str, schema: serde_json::Value) -> Result<u16> {
-    let mut schema = schema;
-    schema["title"] = title.into();
-    let id = out.add_schema(title, "jsonschema", schema.to_string().as_bytes())?;
-    Ok(out.add_channel(id, topic, "json", &BTreeMap::new())?)
-}
-
 fn at_ns(t0: u64, t_s: f64) -> u64 {
     (t0 as f64 + t_s.max(0.0) * 1e9) as u64
 }
 
-/// The fault ledger as channel `faults`: one message per sample a fault acted on.
-fn ledger_channel(run: &Path, out: &mut Out, t0: u64) -> Result<u64> {
-    let Ok(text) = std::fs::read_to_string(run.join(run_dir::LEDGER)) else {
+/// Writes `msgs` ((time [s after the epoch], message)) as JSON channel `topic` whose schema
+/// `title` has the fields `props` ((name, JSON type)); no channel when there is none.
+fn json_messages(
+    out: &mut Out,
+    t0: u64,
+    (topic, title): (&str, &str),
+    props: &[(&str, &str)],
+    msgs: Vec<(f64, serde_json::Value)>,
+) -> Result<u64> {
+    if msgs.is_empty() {
         return Ok(0);
-    };
-    let s = |t: &str| serde_json::json!({ "type": t });
-    let ch = json_channel(
-        out,
-        "faults",
-        "flightloop.FaultEvent",
-        serde_json::json!({
-            "type": "object",
-            "properties": {
-                "t_s": s("number"), "fault": s("string"), "kind": s("string"),
-                "topic": s("string"), "side": s("string"), "port_of": s("string"),
-                "seq": s("integer"),
-            }
-        }),
-    )?;
-    let mut n = 0;
-    for (i, line) in text.lines().skip(1).enumerate() {
-        let c: Vec<&str> = line.split(',').collect();
-        // Parameter changes have their own channel.
-        if c.len() < 7 || c[2] == "param" {
-            continue;
-        }
-        let t_s: f64 = c[0].parse().unwrap_or(0.0);
-        let msg = serde_json::json!({
-            "t_s": t_s, "fault": c[1], "kind": c[2], "topic": c[3], "side": c[4],
-            "port_of": c[5], "seq": c[6].parse::<u64>().unwrap_or(0),
-        });
-        let t = at_ns(t0, t_s);
+    }
+    let properties: serde_json::Map<String, serde_json::Value> = props
+        .iter()
+        .map(|(k, t)| (k.to_string(), serde_json::json!({ "type": t })))
+        .collect();
+    let schema = serde_json::json!({ "title": title, "type": "object", "properties": properties });
+    let id = out.add_schema(title, "jsonschema", schema.to_string().as_bytes())?;
+    let ch = out.add_channel(id, topic, "json", &BTreeMap::new())?;
+    for (i, (t_s, msg)) in msgs.iter().enumerate() {
+        let t = at_ns(t0, *t_s);
         out.write_to_known_channel(
             &mcap::records::MessageHeader {
                 channel_id: ch,
@@ -592,9 +582,40 @@ fn ledger_channel(run: &Path, out: &mut Out, t0: u64) -> Result<u64> {
             },
             msg.to_string().as_bytes(),
         )?;
-        n += 1;
     }
-    Ok(n)
+    Ok(msgs.len() as u64)
+}
+
+/// The fault ledger as channel `faults`: one message per sample a fault acted on.
+fn ledger_channel(run: &Path, out: &mut Out, t0: u64) -> Result<u64> {
+    let Ok(text) = std::fs::read_to_string(run.join(run_dir::LEDGER)) else {
+        return Ok(0);
+    };
+    let msgs = text
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').collect::<Vec<&str>>())
+        // Parameter changes have their own channel.
+        .filter(|c| c.len() >= 7 && c[2] != "param")
+        .map(|c| {
+            let t_s: f64 = c[0].parse().unwrap_or(0.0);
+            let m = serde_json::json!({
+                "t_s": t_s, "fault": c[1], "kind": c[2], "topic": c[3], "side": c[4],
+                "port_of": c[5], "seq": c[6].parse::<u64>().unwrap_or(0),
+            });
+            (t_s, m)
+        })
+        .collect();
+    let props = [
+        ("t_s", "number"),
+        ("fault", "string"),
+        ("kind", "string"),
+        ("topic", "string"),
+        ("side", "string"),
+        ("port_of", "string"),
+        ("seq", "integer"),
+    ];
+    json_messages(out, t0, ("faults", "flightloop.FaultEvent"), &props, msgs)
 }
 
 /// The supervisor's process events as channel `events`.
@@ -603,38 +624,24 @@ fn events_channel(
     out: &mut Out,
     t0: u64,
 ) -> Result<u64> {
-    if events.is_empty() {
-        return Ok(0);
-    }
-    let s = |t: &str| serde_json::json!({ "type": t });
-    let ch = json_channel(
-        out,
-        "events",
-        "flightloop.ProcessEvent",
-        serde_json::json!({
-            "type": "object",
-            "properties": {
-                "t_s": s("number"), "loop": s("string"), "pid": s("integer"),
-                "what": s("string"), "failure": s("boolean"),
-            }
-        }),
-    )?;
-    for (i, e) in events.iter().enumerate() {
-        let msg = serde_json::json!({
-            "t_s": e.t_s, "loop": e.loop_name, "pid": e.pid, "what": e.what, "failure": e.failure,
-        });
-        let t = at_ns(t0, e.t_s);
-        out.write_to_known_channel(
-            &mcap::records::MessageHeader {
-                channel_id: ch,
-                sequence: i as u32,
-                log_time: t,
-                publish_time: t,
-            },
-            msg.to_string().as_bytes(),
-        )?;
-    }
-    Ok(events.len() as u64)
+    let msgs = events
+        .iter()
+        .map(|e| {
+            let m = serde_json::json!({
+                "t_s": e.t_s, "loop": e.loop_name, "pid": e.pid, "what": e.what,
+                "failure": e.failure,
+            });
+            (e.t_s, m)
+        })
+        .collect();
+    let props = [
+        ("t_s", "number"),
+        ("loop", "string"),
+        ("pid", "integer"),
+        ("what", "string"),
+        ("failure", "boolean"),
+    ];
+    json_messages(out, t0, ("events", "flightloop.ProcessEvent"), &props, msgs)
 }
 
 /// The live parameter changes as channel `params`.
@@ -643,36 +650,20 @@ fn params_channel(
     out: &mut Out,
     t0: u64,
 ) -> Result<u64> {
-    if changes.is_empty() {
-        return Ok(0);
-    }
-    let s = |t: &str| serde_json::json!({ "type": t });
-    let ch = json_channel(
-        out,
-        "params",
-        "flightloop.ParamChange",
-        serde_json::json!({
-            "type": "object",
-            "properties": {
-                "t_s": s("number"), "loop": s("string"), "name": s("string"),
-                "old": s("number"), "new": s("number"), "who": s("string"), "result": s("string"),
-            }
-        }),
-    )?;
-    for (i, p) in changes.iter().enumerate() {
-        let msg = serde_json::to_value(p)?;
-        let t = at_ns(t0, p.change.t_s);
-        out.write_to_known_channel(
-            &mcap::records::MessageHeader {
-                channel_id: ch,
-                sequence: i as u32,
-                log_time: t,
-                publish_time: t,
-            },
-            msg.to_string().as_bytes(),
-        )?;
-    }
-    Ok(changes.len() as u64)
+    let msgs = changes
+        .iter()
+        .map(|p| Ok((p.change.t_s, serde_json::to_value(p)?)))
+        .collect::<Result<Vec<_>>>()?;
+    let props = [
+        ("t_s", "number"),
+        ("loop", "string"),
+        ("name", "string"),
+        ("old", "number"),
+        ("new", "number"),
+        ("who", "string"),
+        ("result", "string"),
+    ];
+    json_messages(out, t0, ("params", "flightloop.ParamChange"), &props, msgs)
 }
 
 /// The config, the report, the machine's facts and the interval logs as attachments.

@@ -333,6 +333,118 @@ fn epoch_of(run: &Path, lockstep: bool) -> u64 {
         .unwrap_or(0)
 }
 
+/// A `--config` loop set, validated: (the set, its name).
+fn load_config(p: &Path) -> Result<(Resolved, String)> {
+    let text =
+        std::fs::read_to_string(p).with_context(|| format!("cannot read {}", p.display()))?;
+    let n = p.display().to_string();
+    let set = config::parse(&text, Some(&n))?;
+    Ok((
+        config::validate(set, &crate::registry::infos(), rt::cpu_count(), Some(&n))?,
+        n,
+    ))
+}
+
+/// The read trace of process `pid` of loop `name` (default: its first process).
+fn pick_trace(run: &Path, name: &str, pid: Option<u32>) -> Result<(u32, PathBuf)> {
+    let all = traces(run, name)?;
+    if all.is_empty() {
+        bail!(
+            "{}: no read trace of loop {name:?} ({name}.<pid>.reads): the run was made without run.mcap, or before flightloop traced reads",
+            run.display()
+        );
+    }
+    match pid {
+        None => Ok(all[0].clone()),
+        Some(p) => all.iter().find(|(q, _)| *q == p).cloned().with_context(|| {
+            format!(
+                "--pid {p}: loop {name:?} ran as {}",
+                all.iter()
+                    .map(|(q, _)| q.to_string())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            )
+        }),
+    }
+}
+
+/// Opens the replay's feeders and collectors on its bus, typed by the loop set's topics.
+struct Ports<'a> {
+    bus: &'a Bus,
+    resolved: &'a Resolved,
+    cfg_name: &'a str,
+}
+
+impl Ports<'_> {
+    fn topic(&self, t: &str) -> Result<(Qos, &'static str)> {
+        let rt = self
+            .resolved
+            .topics
+            .get(t)
+            .with_context(|| format!("no topic {t:?} in {}", self.cfg_name))?;
+        let m = rt.msg.with_context(|| format!("{t}: no sample type"))?;
+        Ok((rt.qos, m.name))
+    }
+
+    /// A feeder per input topic, with its recorded samples.
+    fn feeds(
+        &self,
+        run: &Path,
+        inputs: &[String],
+        samples: &mut HashMap<String, Recorded>,
+    ) -> Result<Vec<Box<dyn Feed>>> {
+        let mut feeds = vec![];
+        for t in inputs {
+            let (qos, msg) = self.topic(t)?;
+            let make = MakeFeed {
+                bus: self.bus,
+                topic: t,
+                qos,
+                samples: samples.remove(t).unwrap_or_default(),
+                faulted: publish_faulted(run, t),
+            };
+            feeds.push(with_type(msg, make).context("an input type this executable lacks")??);
+        }
+        Ok(feeds)
+    }
+
+    /// A collector per output topic, with what process `pid` of loop `name` published.
+    fn collects(
+        &self,
+        outputs: &[String],
+        samples: &HashMap<String, Recorded>,
+        name: &str,
+        pid: u32,
+    ) -> Result<Vec<Box<dyn Collect>>> {
+        let me = flightloop_runtime::msg::source_id(name);
+        let mut collects = vec![];
+        for t in outputs {
+            let (qos, msg) = self.topic(t)?;
+            // The header's source, after the encapsulation: bytes 32..36 of the header.
+            let mine: Vec<Vec<u8>> = samples
+                .get(t)
+                .map(|s| {
+                    s.iter()
+                        .filter(|((inst, _), d)| {
+                            *inst == pid
+                                && u32::from_le_bytes(d[4 + 32..4 + 36].try_into().unwrap()) == me
+                        })
+                        .map(|(_, d)| d.clone())
+                        .collect()
+                })
+                .unwrap_or_default();
+            let make = MakeCollect {
+                bus: self.bus,
+                topic: t,
+                qos,
+                recorded: mine,
+            };
+            collects.push(with_type(msg, make).context("an output type this executable lacks")??);
+        }
+        Ok(collects)
+    }
+}
+
 /// Replays loop `name` of `run` (its process `pid`, default the first), with the run's
 /// config or `config`.
 pub fn replay(
@@ -342,21 +454,12 @@ pub fn replay(
     pid: Option<u32>,
 ) -> Result<ReplayReport> {
     let recorded_cfg = crate::watch::resolved(run)?;
-    let (resolved, cfg_name): (Resolved, String) = match config {
+    let (resolved, cfg_name) = match config {
         None => (
             recorded_cfg.clone(),
             run.join(run_dir::CONFIG).display().to_string(),
         ),
-        Some(p) => {
-            let text = std::fs::read_to_string(p)
-                .with_context(|| format!("cannot read {}", p.display()))?;
-            let n = p.display().to_string();
-            let set = config::parse(&text, Some(&n))?;
-            (
-                config::validate(set, &crate::registry::infos(), rt::cpu_count(), Some(&n))?,
-                n,
-            )
-        }
+        Some(p) => load_config(p)?,
     };
     let lp = resolved.loop_named(name).with_context(|| {
         format!(
@@ -370,29 +473,7 @@ pub fn replay(
                 .join(", ")
         )
     })?;
-    let all = traces(run, name)?;
-    if all.is_empty() {
-        bail!(
-            "{}: no read trace of loop {name:?} ({name}.<pid>.reads): the run was made without run.mcap, or before flightloop traced reads",
-            run.display()
-        );
-    }
-    let (pid, trace_path) = match pid {
-        None => all[0].clone(),
-        Some(p) => all
-            .iter()
-            .find(|(q, _)| *q == p)
-            .cloned()
-            .with_context(|| {
-                format!(
-                    "--pid {p}: loop {name:?} ran as {}",
-                    all.iter()
-                        .map(|(q, _)| q.to_string())
-                        .collect::<Vec<_>>()
-                        .join(", ")
-                )
-            })?,
-    };
+    let (pid, trace_path) = pick_trace(run, name, pid)?;
     let rows = trace::read(&trace_path)
         .with_context(|| format!("cannot read {}", trace_path.display()))?;
     let (kind, build) = crate::registry::find(&lp.kind)
@@ -414,54 +495,52 @@ pub fn replay(
             rows[0].inputs.len()
         );
     }
-    let topic = |t: &str| {
-        resolved
-            .topics
-            .get(t)
-            .with_context(|| format!("no topic {t:?} in {cfg_name}"))
+    let ports = Ports {
+        bus: &bus,
+        resolved: &resolved,
+        cfg_name: &cfg_name,
     };
-    let mut feeds: Vec<Box<dyn Feed>> = vec![];
-    for t in law.inputs().to_vec() {
-        let rt = topic(&t)?;
-        let m = rt.msg.with_context(|| format!("{t}: no sample type"))?;
-        let make = MakeFeed {
-            bus: &bus,
-            topic: &t,
-            qos: rt.qos,
-            samples: samples.remove(&t).unwrap_or_default(),
-            faulted: publish_faulted(run, &t),
-        };
-        feeds.push(with_type(m.name, make).context("an input type this executable lacks")??);
-    }
-    let me = flightloop_runtime::msg::source_id(name);
-    let mut collects: Vec<Box<dyn Collect>> = vec![];
-    for t in law.outputs().to_vec() {
-        let rt = topic(&t)?;
-        let m = rt.msg.with_context(|| format!("{t}: no sample type"))?;
-        let mine: Vec<Vec<u8>> = samples
-            .get(&t)
-            .map(|s| {
-                s.iter()
-                    .filter(|((inst, _), d)| {
-                        *inst == pid
-                            && d.len() >= 4 + 48
-                            && u32::from_le_bytes(d[4 + 32..4 + 36].try_into().unwrap()) == me
-                    })
-                    .map(|(_, d)| d.clone())
-                    .collect()
-            })
-            .unwrap_or_default();
-        let make = MakeCollect {
-            bus: &bus,
-            topic: &t,
-            qos: rt.qos,
-            recorded: mine,
-        };
-        collects.push(with_type(m.name, make).context("an output type this executable lacks")??);
-    }
+    let mut feeds = ports.feeds(run, law.inputs(), &mut samples)?;
+    let mut collects = ports.collects(law.outputs(), &samples, name, pid)?;
+    let missing = step_all(&rows, &mut law, &mut feeds, &mut collects, base_ns)?;
+    let outputs: Vec<OutputCompare> = collects.iter().map(|c| c.verdict()).collect();
+    let plot = run.join(format!("replay.{name}.png"));
+    let plot = match plot_outputs(&plot, &outputs, &collects) {
+        Ok(()) => Some(plot.display().to_string()),
+        Err(e) => {
+            eprintln!("flightloop replay: no plot: {e}");
+            None
+        }
+    };
+    let reproduced = missing == 0
+        && outputs.iter().all(|o| {
+            o.first_divergence.is_none() && o.recorded == o.replayed && o.compared == o.recorded
+        });
+    Ok(ReplayReport {
+        run: run.display().to_string(),
+        loop_name: name.to_string(),
+        pid,
+        config: cfg_name,
+        releases: rows.len() as u64,
+        inputs_missing: missing,
+        outputs,
+        reproduced,
+        plot,
+    })
+}
+
+/// Steps every traced release: its inputs fed, the law stepped at the traced read time, its
+/// outputs collected. Returns the input samples run.mcap lacked.
+fn step_all(
+    rows: &[trace::Row],
+    law: &mut Replayer,
+    feeds: &mut [Box<dyn Feed>],
+    collects: &mut [Box<dyn Collect>],
+    base_ns: u64,
+) -> Result<u64> {
     let mut fed: Vec<(u32, u64)> = vec![(0, 0); feeds.len()];
     let mut missing = 0;
-    for r in &rows {
+    for r in rows {
         for (k, inp) in r.inputs.iter().enumerate() {
             if inp.seq == 0 {
                 continue;
@@ -487,30 +566,7 @@ pub fn replay(
             c.collect(base_ns)?;
         }
     }
-    let outputs: Vec<OutputCompare> = collects.iter().map(|c| c.verdict()).collect();
-    let plot = run.join(format!("replay.{name}.png"));
-    let plot = match plot_outputs(&plot, &outputs, &collects) {
-        Ok(()) => Some(plot.display().to_string()),
-        Err(e) => {
-            eprintln!("flightloop replay: no plot: {e}");
-            None
-        }
-    };
-    let reproduced = missing == 0
-        && outputs.iter().all(|o| {
-            o.first_divergence.is_none() && o.recorded == o.replayed && o.compared == o.recorded
-        });
-    Ok(ReplayReport {
-        run: run.display().to_string(),
-        loop_name: name.to_string(),
-        pid,
-        config: cfg_name,
-        releases: rows.len() as u64,
-        inputs_missing: missing,
-        outputs,
-        reproduced,
-        plot,
-    })
+    Ok(missing)
 }
 
 /// One panel per output topic: its most different field, recorded and replayed.
