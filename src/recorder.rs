@@ -440,7 +440,7 @@ fn close(
 ) -> Result<()> {
     let ends = ends(run)?;
     let rows: Vec<RecordedTopic> = taps.iter().map(|t| t.row(&ends)).collect();
-    let t0 = time_base(run, resolved);
+    let t0 = run_dir::time_base_ns(run, resolved.set.run.lockstep);
     let mut messages: u64 = rows.iter().map(|r| r.written).sum();
     messages += ledger_channel(run, &mut out, t0)?;
     let report = flightloop_runtime::report::read(run).ok();
@@ -534,18 +534,6 @@ fn ends(run: &Path) -> Result<Ends> {
         }
     }
     Ok(Ends { last_seq, faulted })
-}
-
-/// The run's clock at its epoch [ns]: the ledger's and the events' times are after it.
-fn time_base(run: &Path, resolved: &flightloop_runtime::config::Resolved) -> u64 {
-    if resolved.set.run.lockstep {
-        return 0;
-    }
-    std::fs::read_to_string(run.join(run_dir::EPOCH))
-        .ok()
-        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
-        .and_then(|v| v["epoch_ns"].as_u64())
-        .unwrap_or(0)
 }
 
 fn at_ns(t0: u64, t_s: f64) -> u64 {

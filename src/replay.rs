@@ -322,17 +322,6 @@ fn traces(run: &Path, name: &str) -> Result<Vec<(u32, PathBuf)>> {
     Ok(v)
 }
 
-fn epoch_of(run: &Path, lockstep: bool) -> u64 {
-    if lockstep {
-        return 0;
-    }
-    std::fs::read_to_string(run.join(run_dir::EPOCH))
-        .ok()
-        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
-        .and_then(|v| v["epoch_ns"].as_u64())
-        .unwrap_or(0)
-}
-
 /// A `--config` loop set, validated: (the set, its name).
 fn load_config(p: &Path) -> Result<(Resolved, String)> {
     let text =
@@ -478,7 +467,7 @@ pub fn replay(
         .with_context(|| format!("cannot read {}", trace_path.display()))?;
     let (kind, build) = crate::registry::find(&lp.kind)
         .with_context(|| format!("this executable has no kind {:?}", lp.kind))?;
-    let base_ns = epoch_of(run, recorded_cfg.set.run.lockstep);
+    let base_ns = run_dir::time_base_ns(run, recorded_cfg.set.run.lockstep);
     let mut samples = recorded_samples(run)?;
     let bus = Bus::new(
         &format!("replay-{}", std::process::id()),

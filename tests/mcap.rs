@@ -165,22 +165,8 @@ fn check_accounting(run: &Path, rep: &Report, data: &[u8]) -> Recording {
 #[test]
 fn a_realtime_run_with_faults_is_recorded_and_accounted_for() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
-    let dir = tmp("mcap-rt");
-    let faults = dir.join("faults.toml");
-    std::fs::write(&faults, FAULTS).unwrap();
-    let runs = dir.join("runs");
-    let out = run(&[
-        "run",
-        "--duration",
-        "4",
-        "--faults",
-        faults.to_str().unwrap(),
-        "--runs-dir",
-        runs.to_str().unwrap(),
-        "--json",
-    ]);
+    let (out, run_dir, _) = realtime_with_faults("mcap-rt", "4", FAULTS);
     let rep = report_of(&out);
-    let run_dir = only_run_dir(&runs);
     let data = read_mcap(&run_dir);
     let rec = check_accounting(&run_dir, &rep, &data);
     let act = rec.topics.iter().find(|t| t.topic == "actuators").unwrap();
@@ -307,11 +293,7 @@ fn a_lockstep_recording_misses_nothing_and_decimates_by_sequence() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let dir = tmp("mcap-ls");
     let cfg = dir.join("quad.toml");
-    let text = std::fs::read_to_string(format!(
-        "{}/configs/quadrotor.toml",
-        env!("CARGO_MANIFEST_DIR")
-    ))
-    .unwrap();
+    let text = default_config_text();
     std::fs::write(
         &cfg,
         format!(
@@ -319,18 +301,7 @@ fn a_lockstep_recording_misses_nothing_and_decimates_by_sequence() {
         ),
     )
     .unwrap();
-    let runs = dir.join("runs");
-    let rep = run_report(&[
-        "run",
-        cfg.to_str().unwrap(),
-        "--lockstep",
-        "--duration",
-        "10",
-        "--runs-dir",
-        runs.to_str().unwrap(),
-        "--json",
-    ]);
-    let run_dir = only_run_dir(&runs);
+    let (rep, run_dir) = lockstep_file(&cfg, "10", &dir);
     let data = read_mcap(&run_dir);
     let rec = check_accounting(&run_dir, &rep, &data);
     // The master holds simulated time back for the recorder: nothing is missed.

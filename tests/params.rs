@@ -16,11 +16,7 @@ const WAYPOINT: [f64; 3] = [4.0, 2.0, -11.0];
 /// The default mission with one waypoint (the law's target is then known at every release)
 /// and the given extra tables.
 fn config(dir: &Path, extra: &str) -> PathBuf {
-    let text = std::fs::read_to_string(format!(
-        "{}/configs/quadrotor.toml",
-        env!("CARGO_MANIFEST_DIR")
-    ))
-    .unwrap();
+    let text = default_config_text();
     let wps = "waypoints = [[0.0, 0.0, -10.0], [10.0, 0.0, -10.0], [10.0, 10.0, -15.0], [0.0, 10.0, -15.0], [0.0, 0.0, -12.0]]";
     assert!(
         text.contains(wps),
@@ -78,18 +74,7 @@ fn a_scheduled_gain_step_changes_the_output_as_the_law_says() {
         "[[param]]\nat_s = 3.0\nloop = \"position\"\nname = \"kp\"\nvalue = 1.3\n\n\
          [[param]]\nat_s = 5.0\nloop = \"position\"\nname = \"v_max_xy\"\nvalue = 1.0\n",
     );
-    let runs = dir.join("runs");
-    let rep = run_report(&[
-        "run",
-        cfg.to_str().unwrap(),
-        "--lockstep",
-        "--duration",
-        "7",
-        "--runs-dir",
-        runs.to_str().unwrap(),
-        "--json",
-    ]);
-    let run_dir = only_run_dir(&runs);
+    let (rep, run_dir) = lockstep_file(&cfg, "7", &dir);
     // Both changes applied at their release, with the values they replaced.
     let c: Vec<_> = rep.param_changes.iter().map(|p| &p.change).collect();
     assert_eq!(c.len(), 2, "{c:?}");
@@ -242,11 +227,7 @@ fn param_set_changes_a_running_loop_and_refuses_with_the_reason() {
 
 #[test]
 fn bad_param_tables_are_refused_with_the_field_and_the_fix() {
-    let base = std::fs::read_to_string(format!(
-        "{}/configs/quadrotor.toml",
-        env!("CARGO_MANIFEST_DIR")
-    ))
-    .unwrap();
+    let base = default_config_text();
     let with = |t: &str| format!("{base}\n[[param]]\n{t}\n");
     check_fails_with(
         &with("at_s = 1.0\nloop = \"pilot\"\nname = \"kp\"\nvalue = 1.0"),

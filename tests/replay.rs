@@ -29,21 +29,13 @@ fn replay(run_dir: &Path, args: &[&str]) -> (Output, serde_json::Value) {
 #[test]
 fn every_loop_of_a_realtime_run_with_faults_replays_bit_for_bit() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
-    let dir = tmp("replay");
-    let faults = dir.join("faults.toml");
-    std::fs::write(&faults, FAULTS).unwrap();
-    let runs = dir.join("runs");
-    let rep = run_report(&[
-        "run",
-        "--duration",
-        "4",
-        "--faults",
-        faults.to_str().unwrap(),
-        "--runs-dir",
-        runs.to_str().unwrap(),
-        "--json",
-    ]);
-    let run_dir = only_run_dir(&runs);
+    let (out, run_dir, dir) = realtime_with_faults("replay", "4", FAULTS);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let rep = report_of(&out);
     let lost = rep
         .faults
         .iter()

@@ -51,6 +51,20 @@ pub fn is_process_ledger(file_name: &str) -> bool {
     file_name.ends_with(".ledger.csv")
 }
 
+/// The time base of a run's times (fault windows, ledger rows, events, parameter changes)
+/// [ns]: 0 in lockstep (simulated time starts there), else the epoch of `epoch.json`
+/// (0 when it cannot be read).
+pub fn time_base_ns(run_dir: &std::path::Path, lockstep: bool) -> u64 {
+    if lockstep {
+        return 0;
+    }
+    std::fs::read_to_string(run_dir.join(EPOCH))
+        .ok()
+        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+        .and_then(|v| v["epoch_ns"].as_u64())
+        .unwrap_or(0)
+}
+
 /// The run id of a run directory: its name.
 pub fn run_id_of(run_dir: &std::path::Path) -> String {
     run_dir

@@ -23,6 +23,26 @@ pub fn map(file: &std::fs::File, len: usize) -> io::Result<*mut u8> {
     Ok(base as *mut u8)
 }
 
+/// Creates (truncating) `path` of `len` bytes, maps it and touches every page, so that
+/// writing into it later never faults a page in (a release must not).
+pub fn create_touched(path: &std::path::Path, len: usize) -> io::Result<*mut u8> {
+    let file = std::fs::OpenOptions::new()
+        .read(true)
+        .write(true)
+        .create(true)
+        .truncate(true)
+        .open(path)?;
+    file.set_len(len as u64)?;
+    let base = map(&file, len)?;
+    let mut off = 0;
+    while off < len {
+        // SAFETY: inside the `len` bytes just mapped.
+        unsafe { base.add(off).write_volatile(0) };
+        off += 4096;
+    }
+    Ok(base)
+}
+
 /// Unmaps what `map` mapped.
 ///
 /// # Safety

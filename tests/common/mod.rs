@@ -139,6 +139,52 @@ pub fn trajectory_rows(run_dir: &Path) -> Vec<Vec<f64>> {
         .collect()
 }
 
+/// The default mission's config text (configs/quadrotor.toml).
+pub fn default_config_text() -> String {
+    std::fs::read_to_string(format!(
+        "{}/configs/quadrotor.toml",
+        env!("CARGO_MANIFEST_DIR")
+    ))
+    .unwrap()
+}
+
+/// Runs the default mission in real time for `seconds` with the `[[fault]]` tables of
+/// `faults` (TOML text), in a runs directory of its own (`tag`): the run's output, its run
+/// directory and the test's directory.
+pub fn realtime_with_faults(tag: &str, seconds: &str, faults: &str) -> (Output, PathBuf, PathBuf) {
+    let dir = tmp(tag);
+    let path = dir.join("faults.toml");
+    std::fs::write(&path, faults).unwrap();
+    let runs = dir.join("runs");
+    let out = run(&[
+        "run",
+        "--duration",
+        seconds,
+        "--faults",
+        path.to_str().unwrap(),
+        "--runs-dir",
+        runs.to_str().unwrap(),
+        "--json",
+    ]);
+    (out, only_run_dir(&runs), dir)
+}
+
+/// Runs loop set `cfg` in lockstep for `seconds` into `dir/runs`: its report and run dir.
+pub fn lockstep_file(cfg: &Path, seconds: &str, dir: &Path) -> (Report, PathBuf) {
+    let runs = dir.join("runs");
+    let rep = run_report(&[
+        "run",
+        cfg.to_str().unwrap(),
+        "--lockstep",
+        "--duration",
+        seconds,
+        "--runs-dir",
+        runs.to_str().unwrap(),
+        "--json",
+    ]);
+    (rep, only_run_dir(&runs))
+}
+
 /// Runs `configs/<name>` in lockstep into a fresh runs directory: its report and run dir.
 pub fn lockstep_run(name: &str, extra: &[&str]) -> (Report, PathBuf) {
     lockstep_run_tagged(name, name, extra)

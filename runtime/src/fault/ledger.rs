@@ -155,23 +155,10 @@ impl Mapping {
         caps: &[usize],
     ) -> io::Result<Self> {
         let len = HEAD + caps.len() * META + caps.iter().sum::<usize>() * 16;
-        let file = std::fs::OpenOptions::new()
-            .read(true)
-            .write(true)
-            .create(true)
-            .truncate(true)
-            .open(path)?;
-        file.set_len(len as u64)?;
-        let base = crate::shm::map(&file, len)?;
+        let base = crate::shm::create_touched(path, len)?;
         // SAFETY: every offset below is inside the `len` bytes just mapped, 8-aligned where
         // u64s go (HEAD and META are multiples of 8).
         unsafe {
-            // Touch every page now, not in a release.
-            let mut off = 0;
-            while off < len {
-                base.add(off).write_volatile(0);
-                off += 4096;
-            }
             put(base, 8, MAGIC);
             (base.add(8) as *mut u64).write(caps.len() as u64);
             (base.add(16) as *mut u64).write(base_ns);

@@ -59,21 +59,9 @@ impl Trace {
     pub(super) fn create(path: &Path, n: usize, rows: usize) -> io::Result<Self> {
         let cap = rows.min(MAX_ROWS);
         let len = HEAD + cap * row_bytes(n);
-        let file = std::fs::OpenOptions::new()
-            .read(true)
-            .write(true)
-            .create(true)
-            .truncate(true)
-            .open(path)?;
-        file.set_len(len as u64)?;
-        let base = crate::shm::map(&file, len.max(1))?;
+        let base = crate::shm::create_touched(path, len.max(1))?;
         // SAFETY: inside the `len` bytes just mapped; the header's words are 8-aligned.
         unsafe {
-            let mut off = 0;
-            while off < len {
-                base.add(off).write_volatile(0);
-                off += 4096;
-            }
             core::ptr::copy_nonoverlapping(MAGIC.as_ptr(), base, 8);
             (base.add(8) as *mut u64).write(n as u64);
             (base.add(16) as *mut u64).write(cap as u64);
