@@ -336,3 +336,30 @@ fn no_mcap_records_nothing() {
     assert!(rep.recording.is_none());
     assert!(!only_run_dir(&runs).join("run.mcap").exists());
 }
+
+#[test]
+fn the_recorder_does_not_change_a_lockstep_flight() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    // The master waits for the recorder now and then; what it simulates must not depend on
+    // it: the trajectory with and without run.mcap is the same, bit for bit.
+    let traj = |tag: &str, extra: &[&str]| {
+        let runs = tmp(tag);
+        let mut a = vec![
+            "run",
+            "--lockstep",
+            "--duration",
+            "3",
+            "--runs-dir",
+            runs.to_str().unwrap(),
+            "--json",
+        ];
+        a.extend_from_slice(extra);
+        let rep = run_report(&a);
+        (rep, trajectory(&only_run_dir(&runs)))
+    };
+    let (with, t_with) = traj("mcap-on", &[]);
+    let (without, t_without) = traj("mcap-off", &["--no-mcap"]);
+    assert!(with.recording.is_some() && without.recording.is_none());
+    assert_eq!(t_with.lines().count(), 3001);
+    assert!(t_with == t_without, "the trajectories differ");
+}

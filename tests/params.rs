@@ -184,6 +184,14 @@ fn param_set_changes_a_running_loop_and_refuses_with_the_reason() {
         String::from_utf8_lossy(&out.stdout).trim(),
         "velocity.kp_z: 3 -> 4.5 (applied)"
     );
+    // A design parameter: the attitude loop re-tunes its gains from it.
+    let out = param(&["set", "attitude.zeta", "0.9"]);
+    assert_eq!(
+        String::from_utf8_lossy(&out.stdout).trim(),
+        "attitude.zeta: 0.8 -> 0.9 (applied)",
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let got = param(&["get", "velocity.kp_z", "--json"]);
     let v: serde_json::Value = serde_json::from_slice(&got.stdout).unwrap();
     assert_eq!(v["value"], 4.5);
@@ -193,9 +201,11 @@ fn param_set_changes_a_running_loop_and_refuses_with_the_reason() {
     let c: Vec<_> = rep.param_changes.iter().collect();
     assert_eq!(
         c.len(),
-        1,
+        2,
         "the refused requests never reached the loop: {c:?}"
     );
+    assert_eq!(c[1].loop_name, "attitude");
+    assert_eq!((c[1].change.old, c[1].change.new), (0.8, 0.9));
     assert_eq!(c[0].loop_name, "velocity");
     assert_eq!((c[0].change.old, c[0].change.new), (3.0, 4.5));
     assert!(c[0].change.who.starts_with("flightloop param set (pid "));
@@ -220,7 +230,7 @@ fn param_set_changes_a_running_loop_and_refuses_with_the_reason() {
         .filter(|m| m.channel.topic == "params")
         .map(|m| serde_json::from_slice(&m.data).unwrap())
         .collect();
-    assert_eq!(msgs.len(), 1);
+    assert_eq!(msgs.len(), 2);
     assert_eq!(msgs[0]["name"], "kp_z");
     assert_eq!(msgs[0]["new"], 4.5);
 }

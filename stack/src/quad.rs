@@ -253,15 +253,17 @@ const ATTITUDE_PARAMS: &[ParamSpec] = &[
         "wn",
         "12.0",
         "natural frequency of the attitude loop on every axis",
-    ),
-    ZETA,
+    )
+    .live(),
+    ZETA.live(),
     ParamSpec::real(
         "max_accel",
         Range::positive(1e4),
         "rad/s^2",
         "60.0",
         "angular acceleration limit",
-    ),
+    )
+    .live(),
 ];
 
 /// The flight-stack kinds.
@@ -654,6 +656,9 @@ impl Loop for EstimatorNode {
 /// Quaternion attitude law and the mixer.
 pub struct AttitudeNode {
     law: Attitude,
+    /// The design the gains come from (live: a change re-tunes them).
+    wn: f64,
+    zeta: f64,
     quad: Quadrotor,
     thrust_max: f64,
     state: Subscriber<VehicleState>,
@@ -681,6 +686,8 @@ fn build_attitude(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
             zeta,
             DVec3::splat(ctx.param("max_accel")?),
         ),
+        wn,
+        zeta,
         thrust_max: 4.0 * r.motor_constant * r.max_rot_velocity * r.max_rot_velocity,
         quad,
         state: ctx.input("state")?,
@@ -692,6 +699,30 @@ fn build_attitude(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
 }
 
 impl Loop for AttitudeNode {
+    fn set_param(&mut self, name: &str, value: f64) -> Result<f64, &'static str> {
+        let old = self
+            .get_param(name)
+            .ok_or("not a live parameter of quad.attitude")?;
+        match name {
+            "wn" => self.wn = value,
+            "zeta" => self.zeta = value,
+            _ => self.law.max_accel = DVec3::splat(value),
+        }
+        // Kp and Kd from the design again (1.64-1.66 with Kd = 2 zeta wn): a few flops.
+        let max_accel = self.law.max_accel;
+        self.law = Attitude::tuned(self.law.law, DVec3::splat(self.wn), self.zeta, max_accel);
+        Ok(old)
+    }
+
+    fn get_param(&self, name: &str) -> Option<f64> {
+        match name {
+            "wn" => Some(self.wn),
+            "zeta" => Some(self.zeta),
+            "max_accel" => Some(self.law.max_accel.x),
+            _ => None,
+        }
+    }
+
     fn bandwidths(&self) -> Vec<Bandwidth> {
         attitude_bandwidths(&self.law, [true, true, true])
     }
