@@ -303,6 +303,11 @@ impl Executive {
         }
         let behind = ((now - open) / s.period_ns).min(s.due_releases().saturating_sub(self.next));
         self.skip(behind, now);
+        // A sample that came after the last slot closed (the wait ends at the run's end, the
+        // sample was taken a moment later) releases nothing: the grid has no slot left.
+        if self.next >= s.due_releases() {
+            return None;
+        }
         let rel = Release {
             index: self.next,
             release_ns: now,
@@ -496,6 +501,15 @@ mod tests {
         assert_eq!(ex.stats.skipped, 2);
         assert_eq!(ex.stats.wakeup_lateness.len(), 2);
         assert!(ex.stats.wakeup_lateness.min() >= 3_000_000);
+
+        // A sample after the end (a stall at the last slot): the remaining slots are skipped
+        // and none is released past the grid, so releases + skipped stay the due releases.
+        let mut ex = Executive::new(s);
+        assert!(ex.take_slot(at(0, 100), lead).is_some());
+        assert!(ex.take_slot(at(25, 0), lead).is_none());
+        // One slot released (slot 0), every other one skipped.
+        assert_eq!(1 + ex.stats.skipped, s.due_releases());
+        assert_eq!(ex.next_index(), s.due_releases());
     }
 
     #[test]
