@@ -73,6 +73,7 @@ fn echo_hz_and_top_read_a_run_in_progress_without_changing_it() {
     check_top(r);
     check_echo(r);
     check_hz(r);
+    past_the_run_alone(r);
 
     // Stopped like Ctrl-C: the watched run flew the run alone's trajectory, bit for bit,
     // over the alone run's ticks, and no loop skipped a release or missed a sample.
@@ -111,6 +112,27 @@ fn echo_hz_and_top_read_a_run_in_progress_without_changing_it() {
 }
 
 /// `top`: a row per loop with its rate, its releases and its newest second.
+/// Waits until the watched run's plant has stepped past the run alone's last tick (its
+/// stats snapshots, read by `top`): how long that takes depends on the machine and the
+/// build, not what the test checks.
+fn past_the_run_alone(r: &str) {
+    let t0 = std::time::Instant::now();
+    loop {
+        let (ok, out, err) = out_of(&["top", "--run", r, "--once", "--json", "--period", "0.1"]);
+        assert!(ok, "{err}");
+        let rows: Vec<serde_json::Value> = serde_json::from_str(out.trim()).unwrap();
+        let plant = rows.iter().find(|x| x["name"] == "plant").unwrap();
+        if plant["releases"].as_u64().unwrap() > (ALONE_S as u64 + 1) * 1000 {
+            return;
+        }
+        assert!(
+            t0.elapsed().as_secs() < 300,
+            "the watched run does not advance: {out}"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(200));
+    }
+}
+
 fn check_top(r: &str) {
     // top: a row per loop with its configured rate and its releases so far.
     let (ok, out, err) = out_of(&["top", "--run", r, "--once", "--json", "--period", "0.3"]);
