@@ -27,34 +27,38 @@ struct Cli {
     cmd: Cmd,
 }
 
+/// `flightloop run`.
+#[derive(clap::Args)]
+struct RunArgs {
+    /// The loop-set TOML file.
+    config: Option<PathBuf>,
+    /// Override run.duration_s: seconds, or with a unit (90, 90s, 500ms).
+    #[arg(long, value_parser = crate::args::seconds)]
+    duration: Option<f64>,
+    /// Fail when a real-time request (pinning, FIFO, mlockall, ...) is refused.
+    #[arg(long)]
+    require_rt: bool,
+    /// Run in simulated time, as fast as the machine allows (deterministic).
+    #[arg(long)]
+    lockstep: bool,
+    /// Where run directories are created.
+    #[arg(long, default_value = "runs")]
+    runs_dir: PathBuf,
+    /// Print the report as JSON instead of the table.
+    #[arg(long)]
+    json: bool,
+    /// Add the [[fault]] tables of these files (e.g. configs/faults/loss.toml).
+    #[arg(long)]
+    faults: Vec<PathBuf>,
+    /// Do not record run.mcap (run.mcap = false).
+    #[arg(long)]
+    no_mcap: bool,
+}
+
 #[derive(Subcommand)]
 enum Cmd {
     /// Run a loop set (default: the embedded quadrotor mission) and report its timing.
-    Run {
-        /// The loop-set TOML file.
-        config: Option<PathBuf>,
-        /// Override run.duration_s: seconds, or with a unit (90, 90s, 500ms).
-        #[arg(long, value_parser = crate::args::seconds)]
-        duration: Option<f64>,
-        /// Fail when a real-time request (pinning, FIFO, mlockall, ...) is refused.
-        #[arg(long)]
-        require_rt: bool,
-        /// Run in simulated time, as fast as the machine allows (deterministic).
-        #[arg(long)]
-        lockstep: bool,
-        /// Where run directories are created.
-        #[arg(long, default_value = "runs")]
-        runs_dir: PathBuf,
-        /// Print the report as JSON instead of the table.
-        #[arg(long)]
-        json: bool,
-        /// Add the [[fault]] tables of these files (e.g. configs/faults/loss.toml).
-        #[arg(long)]
-        faults: Vec<PathBuf>,
-        /// Do not record run.mcap (run.mcap = false).
-        #[arg(long)]
-        no_mcap: bool,
-    },
+    Run(RunArgs),
     /// Run a loop set in one process (each loop a thread), in simulated time: the in-process
     /// reference of `run --lockstep` (same laws, same protocol, same trajectory).
     Sim {
@@ -338,6 +342,79 @@ fn preflight(resolved: &Resolved) -> Result<Vec<String>> {
 }
 
 /// Runs every loop of `resolved` (lockstep) as a thread of this process.
+/// `flightloop run`: the loop set checked, run by the supervisor, its report printed.
+fn run_cmd(args: RunArgs) -> Result<()> {
+    let RunArgs {
+        config,
+        duration,
+        require_rt,
+        lockstep,
+        runs_dir,
+        json,
+        faults,
+        no_mcap,
+    } = args;
+    let (mut resolved, name) = load_with_faults(config.as_ref(), &faults)?;
+    resolved.set.run.mcap &= !no_mcap;
+    if lockstep && !resolved.set.run.lockstep {
+        // Re-validate: lockstep changes topic depths and needs a master at the base rate.
+        let mut set = resolved.set.clone();
+        set.run.lockstep = true;
+        resolved = config::validate(set, &registry::infos(), rt::cpu_count(), Some(&name))?;
+    }
+    if let Some(d) = duration {
+        config::check_duration(d).map_err(|e| anyhow::anyhow!("--duration: {e}"))?;
+        resolved.set.run.duration_s = d;
+    }
+    resolved.set.run.require_rt |= require_rt;
+    let design_checks = preflight(&resolved)?;
+    let odd = config::warnings(&resolved.set);
+    if !json {
+        for c in &design_checks {
+            eprintln!("flightloop: design check: {c}");
+        }
+    }
+    for w in &odd {
+        eprintln!("flightloop: warning: {w}");
+    }
+    let opts = supervisor::RunOptions {
+        exe: std::env::current_exe().context("cannot find the flightloop executable")?,
+        runs_root: runs_dir,
+        config_text: toml::to_string(&resolved.set)
+            .context("cannot serialise the resolved config")?,
+        verbose: !json,
+        outcomes: registry::installed().outcomes(),
+    };
+    if !resolved.set.run.lockstep {
+        // The check on the last measured run of this set, before running it again.
+        if let Some(dir) = latest_run(&opts.runs_root, &resolved.set.run.name) {
+            if let Ok(prev) = report::read(&dir) {
+                let (a, _) = schedulability(&resolved, &prev, sched::Pick::P99);
+                if !a.schedulable && !json {
+                    eprintln!(
+                        "flightloop: warning: with the execution times of {} this loop set cannot be scheduled (flightloop check for details)",
+                        dir.display()
+                    );
+                }
+            }
+        }
+    }
+    let (run_dir, mut rep) = supervisor::run(&resolved, &opts)?;
+    rep.design_checks = design_checks;
+    rep.notes.extend(odd);
+    add_plots(&run_dir, &resolved, &mut rep)?;
+    if json {
+        println!("{}", serde_json::to_string_pretty(&rep)?);
+    } else {
+        println!("{}", report::render_markdown(&rep));
+        println!("run directory: {}", run_dir.display());
+    }
+    if rep.process_events.iter().any(|e| e.failure) {
+        std::process::exit(1);
+    }
+    Ok(())
+}
+
 fn sim(
     resolved: &Resolved,
     runs_dir: &std::path::Path,
@@ -481,10 +558,7 @@ pub fn main(registry: Registry) -> ! {
 fn real_main() -> Result<()> {
     bus::quiet_iceoryx2();
     let cli = Cli::parse();
-    if !matches!(
-        cli.cmd,
-        Cmd::Run { .. } | Cmd::Sim { .. } | Cmd::Node { .. }
-    ) {
+    if !matches!(cli.cmd, Cmd::Run(_) | Cmd::Sim { .. } | Cmd::Node { .. }) {
         // A command that only prints ends quietly when its reader goes away (`flightloop kinds
         // | head`), as Unix tools do, instead of panicking on the broken pipe. A run keeps the
         // default of ignoring SIGPIPE: it must stop its loops and write its report.
@@ -494,75 +568,7 @@ fn real_main() -> Result<()> {
         }
     }
     match cli.cmd {
-        Cmd::Run {
-            config,
-            duration,
-            require_rt,
-            lockstep,
-            runs_dir,
-            json,
-            faults,
-            no_mcap,
-        } => {
-            let (mut resolved, name) = load_with_faults(config.as_ref(), &faults)?;
-            resolved.set.run.mcap &= !no_mcap;
-            if lockstep && !resolved.set.run.lockstep {
-                // Re-validate: lockstep changes topic depths and needs a master at the base rate.
-                let mut set = resolved.set.clone();
-                set.run.lockstep = true;
-                resolved = config::validate(set, &registry::infos(), rt::cpu_count(), Some(&name))?;
-            }
-            if let Some(d) = duration {
-                config::check_duration(d).map_err(|e| anyhow::anyhow!("--duration: {e}"))?;
-                resolved.set.run.duration_s = d;
-            }
-            resolved.set.run.require_rt |= require_rt;
-            let design_checks = preflight(&resolved)?;
-            let odd = config::warnings(&resolved.set);
-            if !json {
-                for c in &design_checks {
-                    eprintln!("flightloop: design check: {c}");
-                }
-            }
-            for w in &odd {
-                eprintln!("flightloop: warning: {w}");
-            }
-            let opts = supervisor::RunOptions {
-                exe: std::env::current_exe().context("cannot find the flightloop executable")?,
-                runs_root: runs_dir,
-                config_text: toml::to_string(&resolved.set)
-                    .context("cannot serialise the resolved config")?,
-                verbose: !json,
-                outcomes: registry::installed().outcomes(),
-            };
-            if !resolved.set.run.lockstep {
-                // The check on the last measured run of this set, before running it again.
-                if let Some(dir) = latest_run(&opts.runs_root, &resolved.set.run.name) {
-                    if let Ok(prev) = report::read(&dir) {
-                        let (a, _) = schedulability(&resolved, &prev, sched::Pick::P99);
-                        if !a.schedulable && !json {
-                            eprintln!(
-                                "flightloop: warning: with the execution times of {} this loop set cannot be scheduled (flightloop check for details)",
-                                dir.display()
-                            );
-                        }
-                    }
-                }
-            }
-            let (run_dir, mut rep) = supervisor::run(&resolved, &opts)?;
-            rep.design_checks = design_checks;
-            rep.notes.extend(odd);
-            add_plots(&run_dir, &resolved, &mut rep)?;
-            if json {
-                println!("{}", serde_json::to_string_pretty(&rep)?);
-            } else {
-                println!("{}", report::render_markdown(&rep));
-                println!("run directory: {}", run_dir.display());
-            }
-            if rep.process_events.iter().any(|e| e.failure) {
-                std::process::exit(1);
-            }
-        }
+        Cmd::Run(args) => run_cmd(args)?,
         Cmd::Sim {
             config,
             duration,
@@ -802,21 +808,7 @@ fn real_main() -> Result<()> {
             config,
             pid,
             json,
-        } => {
-            let r = crate::replay::replay(&run, &loop_name, config.as_deref(), pid)?;
-            std::fs::write(
-                run.join(format!("replay.{loop_name}.json")),
-                serde_json::to_string_pretty(&r)?,
-            )?;
-            if json {
-                println!("{}", serde_json::to_string_pretty(&r)?);
-            } else {
-                print!("{}", crate::replay::render(&r));
-            }
-            if !r.reproduced && config.is_none() {
-                std::process::exit(1);
-            }
-        }
+        } => crate::replay::main(&run, &loop_name, config.as_deref(), pid, json)?,
         Cmd::Plant { which } => plant_cli::plant(which)?,
         Cmd::Trim(a) => plant_cli::trim_cmd(a)?,
         Cmd::Linearize(a) => plant_cli::linearize_cmd(a)?,

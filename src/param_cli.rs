@@ -69,12 +69,7 @@ fn target<'a>(r: &'a Resolved, name: &str) -> Result<Target<'a>> {
     let lp = r.loop_named(name).with_context(|| {
         format!(
             "the run has no loop {name:?}; its loops: {}",
-            r.set
-                .loops
-                .iter()
-                .map(|l| l.name.as_str())
-                .collect::<Vec<_>>()
-                .join(", ")
+            r.set.loop_names()
         )
     })?;
     let (kind, _) = crate::registry::find(&lp.kind)
@@ -88,23 +83,6 @@ fn split(target: &str) -> Result<(&str, &str)> {
         .with_context(|| format!("{target:?}: write the parameter as LOOP.NAME, e.g. position.kp"))
 }
 
-fn live_names(kind: &KindInfo) -> String {
-    let v: Vec<&str> = kind
-        .params
-        .iter()
-        .filter(|s| s.live)
-        .map(|s| s.name)
-        .collect();
-    match v.is_empty() {
-        true => format!("kind {:?} has no live parameters", kind.name),
-        false => format!(
-            "the live parameters of kind {:?}: {}",
-            kind.name,
-            v.join(", ")
-        ),
-    }
-}
-
 fn spec<'k>(t: &'k Target, name: &str) -> Result<(usize, &'k ParamSpec)> {
     t.kind
         .params
@@ -115,7 +93,7 @@ fn spec<'k>(t: &'k Target, name: &str) -> Result<(usize, &'k ParamSpec)> {
             format!(
                 "loop {:?} has no parameter {name:?}; {}",
                 t.lp.name,
-                live_names(&t.kind)
+                t.kind.live_params_text()
             )
         })
 }
@@ -265,7 +243,7 @@ fn set_cmd(tg: &str, value: f64, at: &RunArg, timeout: f64) -> Result<()> {
     let Some(range) = s.live_range() else {
         bail!(
             "{tg}: refused: {name:?} cannot change while the loop runs; {}",
-            live_names(&t.kind)
+            t.kind.live_params_text()
         );
     };
     if !range.contains(value) {

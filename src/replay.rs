@@ -453,13 +453,7 @@ pub fn replay(
     let lp = resolved.loop_named(name).with_context(|| {
         format!(
             "no loop {name:?} in {cfg_name}; its loops: {}",
-            resolved
-                .set
-                .loops
-                .iter()
-                .map(|l| l.name.as_str())
-                .collect::<Vec<_>>()
-                .join(", ")
+            resolved.set.loop_names()
         )
     })?;
     let (pid, trace_path) = pick_trace(run, name, pid)?;
@@ -582,6 +576,31 @@ fn plot_outputs(
         .map_err(anyhow::Error::msg)?;
     }
     root.present().map_err(|e| anyhow::anyhow!("{e}"))?;
+    Ok(())
+}
+
+/// `flightloop replay`: the replay, its report beside the run (`replay.<loop>.json`) and
+/// printed; exit status 1 when an unchanged loop is not reproduced.
+pub fn main(
+    run: &Path,
+    name: &str,
+    config: Option<&Path>,
+    pid: Option<u32>,
+    json: bool,
+) -> Result<()> {
+    let r = replay(run, name, config, pid)?;
+    std::fs::write(
+        run.join(format!("replay.{name}.json")),
+        serde_json::to_string_pretty(&r)?,
+    )?;
+    if json {
+        println!("{}", serde_json::to_string_pretty(&r)?);
+    } else {
+        print!("{}", render(&r));
+    }
+    if !r.reproduced && config.is_none() {
+        std::process::exit(1);
+    }
     Ok(())
 }
 

@@ -322,19 +322,9 @@ fn a_lockstep_recording_misses_nothing_and_decimates_by_sequence() {
 #[test]
 fn no_mcap_records_nothing() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
-    let runs = tmp("mcap-off");
-    let rep = run_report(&[
-        "run",
-        "--lockstep",
-        "--duration",
-        "1",
-        "--no-mcap",
-        "--runs-dir",
-        runs.to_str().unwrap(),
-        "--json",
-    ]);
+    let (rep, run_dir) = default_lockstep("mcap-off", "1", &["--no-mcap"]);
     assert!(rep.recording.is_none());
-    assert!(!only_run_dir(&runs).join("run.mcap").exists());
+    assert!(!run_dir.join("run.mcap").exists());
 }
 
 #[test]
@@ -343,19 +333,8 @@ fn the_recorder_does_not_change_a_lockstep_flight() {
     // The master waits for the recorder now and then; what it simulates must not depend on
     // it: the trajectory with and without run.mcap is the same, bit for bit.
     let traj = |tag: &str, extra: &[&str]| {
-        let runs = tmp(tag);
-        let mut a = vec![
-            "run",
-            "--lockstep",
-            "--duration",
-            "3",
-            "--runs-dir",
-            runs.to_str().unwrap(),
-            "--json",
-        ];
-        a.extend_from_slice(extra);
-        let rep = run_report(&a);
-        (rep, trajectory(&only_run_dir(&runs)))
+        let (rep, run_dir) = default_lockstep(tag, "3", extra);
+        (rep, trajectory(&run_dir))
     };
     let (with, t_with) = traj("mcap-on", &[]);
     let (without, t_without) = traj("mcap-off", &["--no-mcap"]);

@@ -238,25 +238,32 @@ fn param_set_changes_a_running_loop_and_refuses_with_the_reason() {
 #[test]
 fn bad_param_tables_are_refused_with_the_field_and_the_fix() {
     let base = default_config_text();
-    let with = |t: &str| format!("{base}\n[[param]]\n{t}\n");
-    check_fails_with(
-        &with("at_s = 1.0\nloop = \"pilot\"\nname = \"kp\"\nvalue = 1.0"),
-        &["param[0].loop: no loop \"pilot\""],
-    );
-    check_fails_with(
-        &with("at_s = 1.0\nloop = \"position\"\nname = \"accept_m\"\nvalue = 1.0"),
-        &["param[0].name: \"accept_m\" of loop \"position\" cannot change while the loop runs; the live parameters of kind \"quad.position\" are kp, v_max_xy, v_max_z, yaw_deg"],
-    );
-    check_fails_with(
-        &with("at_s = 1.0\nloop = \"position\"\nname = \"kp\"\nvalue = 0.0"),
-        &["param[0].value: 0 is out of range; give 0 < kp <= 100"],
-    );
-    check_fails_with(
-        &with("at_s = 99.0\nloop = \"position\"\nname = \"kp\"\nvalue = 1.0"),
-        &["param[0].at_s: 99 is outside the run; give 0 <= at_s <= 60"],
-    );
-    check_fails_with(
-        &with("at_s = 1.0\nloop = \"plant\"\nname = \"kp\"\nvalue = 1.0"),
-        &["param[0].name: loop \"plant\" has no parameter \"kp\"; kind \"plant\" has no live parameters"],
-    );
+    // (at_s, loop, name, value) and what the refusal says.
+    let cases = [
+        ("1.0", "pilot", "kp", "1.0", "param[0].loop: no loop \"pilot\""),
+        (
+            "1.0",
+            "position",
+            "accept_m",
+            "1.0",
+            "param[0].name: \"accept_m\" of loop \"position\" cannot change while the loop runs; the live parameters of kind \"quad.position\": kp, v_max_xy, v_max_z, yaw_deg",
+        ),
+        ("1.0", "position", "kp", "0.0", "param[0].value: 0 is out of range; give 0 < kp <= 100"),
+        ("99.0", "position", "kp", "1.0", "param[0].at_s: 99 is outside the run; give 0 <= at_s <= 60"),
+        (
+            "1.0",
+            "plant",
+            "kp",
+            "1.0",
+            "param[0].name: loop \"plant\" has no parameter \"kp\"; kind \"plant\" has no live parameters",
+        ),
+    ];
+    for (at_s, lp, name, value, expected) in cases {
+        check_fails_with(
+            &format!(
+                "{base}\n[[param]]\nat_s = {at_s}\nloop = \"{lp}\"\nname = \"{name}\"\nvalue = {value}\n"
+            ),
+            &[expected],
+        );
+    }
 }

@@ -101,18 +101,7 @@ fn every_loop_of_a_realtime_run_with_faults_replays_bit_for_bit() {
 #[test]
 fn a_run_without_a_recording_cannot_be_replayed() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
-    let runs = tmp("replay-none");
-    run_report(&[
-        "run",
-        "--lockstep",
-        "--duration",
-        "1",
-        "--no-mcap",
-        "--runs-dir",
-        runs.to_str().unwrap(),
-        "--json",
-    ]);
-    let run_dir = only_run_dir(&runs);
+    let (_, run_dir) = default_lockstep("replay-none", "1", &["--no-mcap"]);
     let (out, _) = replay(&run_dir, &["--loop", "velocity"]);
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);

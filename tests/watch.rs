@@ -82,6 +82,14 @@ fn echo_hz_and_top_read_a_run_in_progress_without_changing_it() {
     let o = child.wait_with_output().unwrap();
     let rep_watched = report_of(&o);
     assert!(rep_watched.interrupted);
+    // The recorder ignores the Ctrl-C and closes after the loops: a complete file.
+    let rec = rep_watched.recording.as_ref().expect("a recording");
+    assert!(rec.problems.is_empty() && rec.missed == 0, "{rec:?}");
+    let data = std::fs::read(only_run_dir(&watched).join("run.mcap")).unwrap();
+    assert!(
+        mcap::Summary::read(&data).unwrap().is_some(),
+        "run.mcap has its summary"
+    );
     let alone_rows = trajectory(&only_run_dir(&alone));
     let watched_rows = trajectory(&only_run_dir(&watched));
     let n = alone_rows.lines().count();

@@ -235,6 +235,38 @@ pub struct KindInfo {
     pub params: &'static [crate::param::ParamSpec],
 }
 
+impl KindInfo {
+    /// Its live parameters, as a refusal names them: `the live parameters of kind "k": a,
+    /// b`, or `kind "k" has no live parameters`.
+    pub fn live_params_text(&self) -> String {
+        let live: Vec<&str> = self
+            .params
+            .iter()
+            .filter(|s| s.live)
+            .map(|s| s.name)
+            .collect();
+        match live.is_empty() {
+            true => format!("kind {:?} has no live parameters", self.name),
+            false => format!(
+                "the live parameters of kind {:?}: {}",
+                self.name,
+                live.join(", ")
+            ),
+        }
+    }
+}
+
+impl LoopSet {
+    /// The loops' names, comma-separated (for errors that list them).
+    pub fn loop_names(&self) -> String {
+        self.loops
+            .iter()
+            .map(|l| l.name.as_str())
+            .collect::<Vec<_>>()
+            .join(", ")
+    }
+}
+
 /// Problems of topic fault `f` against the run's topics: the topic exists and has a
 /// publisher, the reader reads it, the field is one of its sample's (`at` names the table).
 pub fn fault_topic_problems(
@@ -558,32 +590,14 @@ fn param_change_problems(set: &LoopSet, kinds: &[KindInfo]) -> Vec<String> {
             p.push(format!(
                 "{at}.loop: no loop {:?}; the loops are {}",
                 c.loop_name,
-                set.loops
-                    .iter()
-                    .map(|l| l.name.as_str())
-                    .collect::<Vec<_>>()
-                    .join(", ")
+                set.loop_names()
             ));
             continue;
         };
         let Some(kind) = kinds.iter().find(|k| k.name == lp.kind) else {
             continue;
         };
-        let live: Vec<&str> = kind
-            .params
-            .iter()
-            .filter(|s| s.live)
-            .map(|s| s.name)
-            .collect();
-        let listed = if live.is_empty() {
-            format!("kind {:?} has no live parameters", kind.name)
-        } else {
-            format!(
-                "the live parameters of kind {:?} are {}",
-                kind.name,
-                live.join(", ")
-            )
-        };
+        let listed = kind.live_params_text();
         match kind.params.iter().find(|s| s.name == c.name) {
             None => p.push(format!(
                 "{at}.name: loop {:?} has no parameter {:?}; {listed}",

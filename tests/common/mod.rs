@@ -169,6 +169,24 @@ pub fn realtime_with_faults(tag: &str, seconds: &str, faults: &str) -> (Output, 
     (out, only_run_dir(&runs), dir)
 }
 
+/// Runs the default mission in lockstep for `seconds` with `extra` arguments, in a runs
+/// directory of its own (`tag`): its report and run directory.
+pub fn default_lockstep(tag: &str, seconds: &str, extra: &[&str]) -> (Report, PathBuf) {
+    let runs = tmp(tag);
+    let mut a = vec![
+        "run",
+        "--lockstep",
+        "--duration",
+        seconds,
+        "--runs-dir",
+        runs.to_str().unwrap(),
+        "--json",
+    ];
+    a.extend_from_slice(extra);
+    let rep = run_report(&a);
+    (rep, only_run_dir(&runs))
+}
+
 /// Runs loop set `cfg` in lockstep for `seconds` into `dir/runs`: its report and run dir.
 pub fn lockstep_file(cfg: &Path, seconds: &str, dir: &Path) -> (Report, PathBuf) {
     let runs = dir.join("runs");
