@@ -1372,6 +1372,22 @@ mod tests {
     }
 
     #[test]
+    fn campaign_runs_record_no_mcap_unless_the_loop_set_asks() {
+        let dir = std::env::temp_dir().join(format!("fl-campaign-mcap-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let file = dir.join("c.toml");
+        let c = campaign("[campaign]\nname = \"t\"\n");
+        let mcap = |t: &toml::Table| t["run"]["mcap"].as_bool();
+        assert_eq!(mcap(&base_set(&c, &file).unwrap()), Some(false));
+        // A loop set that sets it keeps it.
+        let set = crate::args::DEFAULT_CONFIG.replace("[run]\n", "[run]\nmcap = true\n");
+        std::fs::write(dir.join("set.toml"), set).unwrap();
+        let c = campaign("[campaign]\nname = \"t\"\nconfig = \"set.toml\"\n");
+        assert_eq!(mcap(&base_set(&c, &file).unwrap()), Some(true));
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
     fn the_grid_is_every_combination_and_draws_follow_the_run_seed() {
         let c = campaign(
             "[campaign]\nname = \"t\"\nseed = 3\nruns_per_point = 2\n[grid]\n\"a.x\" = [1, 2]\n\"b.y\" = [10, 20, 30]\n[random]\n\"p.s\" = { seed = true }\n\"p.w\" = { uniform = [0.0, 8.0] }\n",
