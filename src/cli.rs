@@ -162,6 +162,13 @@ enum Cmd {
         #[arg(long)]
         run: PathBuf,
     },
+    /// Bridge a run to MAVLink ground stations (spawned by `run` for `[mavlink]`; not for
+    /// direct use).
+    #[command(hide = true, name = "mavlink-bridge")]
+    MavlinkBridge {
+        #[arg(long)]
+        run: PathBuf,
+    },
     /// The plant library: state derivatives, forces and moments.
     Plant {
         #[command(subcommand)]
@@ -801,6 +808,7 @@ fn real_main() -> Result<()> {
             node::run_node(&resolved, &kind, build, &spec)?;
         }
         Cmd::Record { run } => crate::recorder::record(&run)?,
+        Cmd::MavlinkBridge { run } => crate::mavbridge::bridge(&run)?,
         Cmd::Param { which } => crate::param_cli::main(which)?,
         Cmd::Replay {
             run,

@@ -194,6 +194,13 @@ pub fn described(f: &FaultConfig, resolved: &config::Resolved) -> Result<FaultPa
 
 /// `flightloop inject`.
 pub fn inject(a: &InjectArgs) -> Result<()> {
+    println!("{}", inject_live(a)?);
+    Ok(())
+}
+
+/// Injects the fault `a` describes into the run in progress; what was injected, as a line of
+/// text (the MAVLink bridge's MAV_CMD_INJECT_FAILURE uses it too).
+pub fn inject_live(a: &InjectArgs) -> Result<String> {
     let run = a.run.as_path();
     if !(a.for_s.is_finite() && a.for_s > 0.0 && a.for_s < 86_400.0) {
         bail!("--for: {} s: give a positive duration under a day", a.for_s);
@@ -350,9 +357,8 @@ pub fn inject(a: &InjectArgs) -> Result<()> {
         p.publish(c)?;
         std::thread::sleep(std::time::Duration::from_millis(120));
     }
-    println!(
+    Ok(format!(
         "injected {what} for {} s at t = {start_s:.2} s into run {run_id}",
         a.for_s
-    );
-    Ok(())
+    ))
 }

@@ -25,6 +25,7 @@ pub mod cli;
 pub mod design_cli;
 pub mod fuzz_targets;
 pub mod inject;
+pub mod mavbridge;
 pub mod param_cli;
 pub mod plant_cli;
 pub mod plots;

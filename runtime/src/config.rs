@@ -27,6 +27,9 @@ pub struct LoopSet {
     /// Changes of live parameters at given times (`[[param]]`).
     #[serde(default, rename = "param", skip_serializing_if = "Vec::is_empty")]
     pub params: Vec<ParamChangeConfig>,
+    /// The MAVLink bridge (`[mavlink]`, see `mavlink`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mavlink: Option<crate::mavlink::MavlinkConfig>,
 }
 
 /// `[[param]]`: set live parameter `name` of loop `loop` to `value` at `at_s` seconds of the
@@ -507,9 +510,9 @@ fn trigger_rates(set: &LoopSet, topics: &BTreeMap<String, ResolvedTopic>) -> Vec
 /// sized from it.
 pub const MAX_DURATION_S: f64 = 1e6;
 
-/// Subscriber slots every topic keeps beyond its loops' own: the MCAP recorder and two
-/// watchers (`flightloop echo`, `hz`, `top`, `probe`).
-pub const TOOL_SUBSCRIBERS: usize = 3;
+/// Subscriber slots every topic keeps beyond its loops' own: the MCAP recorder, the MAVLink
+/// bridge and two watchers (`flightloop echo`, `hz`, `top`, `probe`).
+pub const TOOL_SUBSCRIBERS: usize = 4;
 
 /// Checks a run duration [s]: positive, finite, at most [`MAX_DURATION_S`].
 pub fn check_duration(d: f64) -> Result<(), String> {
@@ -560,6 +563,10 @@ pub fn validate(
     p.extend(topic_problems(&topics, &optional));
     p.extend(fault_problems(&set, &topics));
     p.extend(param_change_problems(&set, kinds));
+    if let Some(m) = &set.mavlink {
+        let names: Vec<&str> = topics.keys().map(String::as_str).collect();
+        p.extend(m.problems(&names));
+    }
     p.extend(trigger_cycles(&set, &topics));
     p.extend(trigger_rates(&set, &topics));
     // An optional input without a producer is not connected at all.

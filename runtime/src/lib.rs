@@ -33,6 +33,7 @@ pub mod config;
 pub mod fault;
 pub mod lockstep;
 pub mod machine;
+pub mod mavlink;
 pub mod msg;
 pub mod node;
 pub mod param;

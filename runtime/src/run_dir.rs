@@ -23,6 +23,8 @@ pub const LOG: &str = "log.csv";
 pub const MCAP: &str = "run.mcap";
 /// What the recorder wrote and missed (`report::Recording`), read into the report.
 pub const RECORDING: &str = "recording.json";
+/// What the MAVLink bridge sent, received and refused (`[mavlink]`).
+pub const MAVLINK: &str = "mavlink.json";
 /// Lockstep's doorbells (futex words every loop process maps); removed when the run ends.
 pub const LOCKSTEP_BELLS: &str = "lockstep.bells";
 

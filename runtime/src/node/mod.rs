@@ -40,7 +40,7 @@ pub const CONTROL_TOPIC: &str = "control";
 pub fn control_qos(resolved: &Resolved) -> Qos {
     Qos::queue(16)
         .max_subscribers(2 * resolved.set.loops.len() + crate::config::TOOL_SUBSCRIBERS)
-        .max_publishers(4)
+        .max_publishers(6)
 }
 /// How often a loop publishes its stats snapshot [ns].
 pub const SNAPSHOT_PERIOD_NS: u64 = 100_000_000;

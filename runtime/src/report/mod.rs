@@ -252,6 +252,9 @@ pub struct Report {
     /// Every change of a live parameter, applied or refused, in time order.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub param_changes: Vec<LoopParamChange>,
+    /// What the MAVLink bridge sent, received and refused (None: no `[mavlink]`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mavlink: Option<crate::mavlink::BridgeReport>,
 }
 
 /// A live parameter change of one loop.

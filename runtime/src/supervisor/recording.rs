@@ -1,6 +1,8 @@
-//! The recorder child of a run: `<exe> record --run DIR`, started before the loops (it says
-//! `ready` once it subscribes to every topic) and closed after the report (its standard input
-//! closes; it writes `recording.json` and exits).
+//! The tool children of a run, started before the loops (each says `ready` once it subscribes
+//! to every topic it reads) and closed when the loops have ended (its standard input closes;
+//! it writes its summary file and exits): the recorder (`<exe> record --run DIR`, closed
+//! after the report, `recording.json`) and the MAVLink bridge (`<exe> mavlink-bridge --run
+//! DIR`, closed before the report, `mavlink.json`).
 
 use std::io::{BufRead, BufReader};
 use std::path::Path;
@@ -8,31 +10,86 @@ use std::process::{Child, ChildStdin, Command, Stdio};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
+use crate::mavlink::BridgeReport;
 use crate::report::Recording;
 
-/// How long the recorder may take to subscribe to every topic.
+/// How long a tool may take to subscribe to every topic.
 const READY_TIMEOUT: Duration = Duration::from_secs(20);
 /// How long it may take to write its last samples, the channels at the end and the
 /// attachments.
 const CLOSE_TIMEOUT: Duration = Duration::from_secs(120);
 
-/// A running recorder.
-pub(super) struct Recorder {
+/// A running tool child.
+pub(super) struct Tool {
+    /// What it is, for messages ("the recorder").
+    what: &'static str,
     child: Child,
     stdin: Option<ChildStdin>,
 }
 
+/// A running recorder.
+pub(super) struct Recorder(Tool);
+
 impl Recorder {
     /// Starts the recorder and waits until it has subscribed to every topic.
     pub(super) fn start(exe: &Path, run_dir: &Path) -> Result<Recorder, String> {
+        Tool::start(exe, "record", run_dir, "the recorder").map(Recorder)
+    }
+
+    /// Closes the recording (every loop has ended and the report is written) and returns what
+    /// it says it wrote; a recorder that failed or had to be killed gives a recording with the
+    /// problem named.
+    pub(super) fn close(self, run_dir: &Path) -> Recording {
+        let problems = self.0.close();
+        let path = run_dir.join(crate::run_dir::RECORDING);
+        let mut rec = std::fs::read_to_string(&path)
+            .ok()
+            .and_then(|t| serde_json::from_str::<Recording>(&t).ok())
+            .unwrap_or_else(|| Recording {
+                file: crate::run_dir::MCAP.to_string(),
+                bytes: std::fs::metadata(run_dir.join(crate::run_dir::MCAP))
+                    .map(|m| m.len())
+                    .unwrap_or(0),
+                ..Recording::default()
+            });
+        rec.problems.extend(problems);
+        rec
+    }
+}
+
+/// A running MAVLink bridge.
+pub(super) struct Bridge(Tool);
+
+impl Bridge {
+    /// Starts the bridge and waits until its socket is bound and it reads its topics.
+    pub(super) fn start(exe: &Path, run_dir: &Path) -> Result<Bridge, String> {
+        Tool::start(exe, "mavlink-bridge", run_dir, "the MAVLink bridge").map(Bridge)
+    }
+
+    /// Closes the bridge (every loop has ended) and returns its summary, with any problem
+    /// of its end named.
+    pub(super) fn close(self, run_dir: &Path) -> BridgeReport {
+        let problems = self.0.close();
+        let mut rep = std::fs::read_to_string(run_dir.join(crate::run_dir::MAVLINK))
+            .ok()
+            .and_then(|t| serde_json::from_str::<BridgeReport>(&t).ok())
+            .unwrap_or_default();
+        rep.problems.extend(problems);
+        rep
+    }
+}
+
+impl Tool {
+    /// Starts `<exe> <cmd> --run DIR` and waits for its `ready` line.
+    fn start(exe: &Path, cmd: &str, run_dir: &Path, what: &'static str) -> Result<Tool, String> {
         let mut child = Command::new(exe)
-            .arg("record")
+            .arg(cmd)
             .arg("--run")
             .arg(run_dir)
             .stdin(Stdio::piped())
             .stdout(Stdio::piped())
             .spawn()
-            .map_err(|e| format!("cannot start the recorder ({}): {e}", exe.display()))?;
+            .map_err(|e| format!("cannot start {what} ({}): {e}", exe.display()))?;
         let stdout = child.stdout.take().expect("piped stdout");
         let (tx, rx) = mpsc::channel();
         std::thread::spawn(move || {
@@ -41,17 +98,17 @@ impl Recorder {
             let _ = tx.send(line);
         });
         let stdin = child.stdin.take();
-        let mut r = Recorder { child, stdin };
+        let mut r = Tool { what, child, stdin };
         match rx.recv_timeout(READY_TIMEOUT) {
             Ok(line) if line.trim() == "ready" => Ok(r),
             Ok(_) => {
                 let why = r.exit_text();
-                Err(format!("the recorder failed before it was ready ({why})"))
+                Err(format!("{what} failed before it was ready ({why})"))
             }
             Err(_) => {
                 r.kill();
                 Err(format!(
-                    "the recorder was not ready within {} s; killed",
+                    "{what} was not ready within {} s; killed",
                     READY_TIMEOUT.as_secs()
                 ))
             }
@@ -70,10 +127,9 @@ impl Recorder {
         let _ = self.child.wait();
     }
 
-    /// Closes the recording (every loop has ended and the report is written) and returns what
-    /// it says it wrote; a recorder that failed or had to be killed gives a recording with the
-    /// problem named.
-    pub(super) fn close(mut self, run_dir: &Path) -> Recording {
+    /// Closes its standard input and waits for it to end; what went wrong.
+    fn close(mut self) -> Vec<String> {
+        let what = self.what;
         drop(self.stdin.take());
         let start = Instant::now();
         let mut problems = vec![];
@@ -81,36 +137,24 @@ impl Recorder {
             match self.child.try_wait() {
                 Ok(Some(s)) if s.success() => break,
                 Ok(Some(s)) => {
-                    problems.push(format!("the recorder failed ({s}); its stderr says why"));
+                    problems.push(format!("{what} failed ({s}); its stderr says why"));
                     break;
                 }
                 Ok(None) if start.elapsed() > CLOSE_TIMEOUT => {
                     self.kill();
                     problems.push(format!(
-                        "the recorder did not finish within {} s and was killed: run.mcap has no summary",
+                        "{what} did not finish within {} s and was killed",
                         CLOSE_TIMEOUT.as_secs()
                     ));
                     break;
                 }
                 Ok(None) => std::thread::sleep(Duration::from_millis(10)),
                 Err(e) => {
-                    problems.push(format!("cannot wait for the recorder: {e}"));
+                    problems.push(format!("cannot wait for {what}: {e}"));
                     break;
                 }
             }
         }
-        let path = run_dir.join(crate::run_dir::RECORDING);
-        let mut rec = std::fs::read_to_string(&path)
-            .ok()
-            .and_then(|t| serde_json::from_str::<Recording>(&t).ok())
-            .unwrap_or_else(|| Recording {
-                file: crate::run_dir::MCAP.to_string(),
-                bytes: std::fs::metadata(run_dir.join(crate::run_dir::MCAP))
-                    .map(|m| m.len())
-                    .unwrap_or(0),
-                ..Recording::default()
-            });
-        rec.problems.extend(problems);
-        rec
+        problems
     }
 }

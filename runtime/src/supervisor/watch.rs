@@ -9,7 +9,7 @@ use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::Duration;
 
 use super::progress::Progress;
-use super::recording::Recorder;
+use super::recording::{Bridge, Recorder};
 use super::{
     create_run_dir, run_id_of, signal_name, ProcessEvent, RunOptions, SupervisorError, GRACE_NS,
 };
@@ -61,6 +61,8 @@ struct Supervision<'a> {
     quick_failures: BTreeMap<String, u32>,
     /// The MCAP recorder (`run.mcap`), or why it is not running.
     recorder: Result<Option<Recorder>, String>,
+    /// The MAVLink bridge (`[mavlink]`), or why it is not running.
+    bridge: Result<Option<Bridge>, String>,
 }
 
 /// Runs `resolved` once, as it is (no warm-up): see `supervisor::run`.
@@ -81,6 +83,13 @@ pub(super) fn run_once(
     };
     if let (Err(e), true) = (&recorder, opts.verbose) {
         eprintln!("flightloop: warning: no run.mcap: {e}");
+    }
+    let bridge = match set.mavlink.is_some() {
+        true => Bridge::start(&opts.exe, &run_dir).map(Some),
+        false => Ok(None),
+    };
+    if let (Err(e), true) = (&bridge, opts.verbose) {
+        eprintln!("flightloop: warning: no MAVLink bridge: {e}");
     }
     let startup_ns = set.run.startup_ms.saturating_mul(1_000_000);
     let duration_ns = (set.run.duration_s * 1e9) as u64;
@@ -137,6 +146,7 @@ pub(super) fn run_once(
         due_restarts: vec![],
         quick_failures: BTreeMap::new(),
         recorder,
+        bridge,
     };
     s.start_children()?;
     s.watch();
@@ -539,6 +549,15 @@ impl Supervision<'_> {
         // Killed children leave their iceoryx2 resources behind.
         bus::cleanup_dead_nodes();
         let _ = std::fs::remove_file(self.run_dir.join(crate::run_dir::LOCKSTEP_BELLS));
+        // The bridge ends with the loops: its summary goes into the report.
+        let mavlink = match self.bridge {
+            Ok(Some(b)) => Some(b.close(&self.run_dir)),
+            Ok(None) => None,
+            Err(e) => Some(crate::mavlink::BridgeReport {
+                problems: vec![e],
+                ..Default::default()
+            }),
+        };
         let mut report = report::build(
             &self.run_dir,
             self.resolved,
@@ -549,6 +568,15 @@ impl Supervision<'_> {
         .map_err(|e| SupervisorError::Report(e.to_string()))?;
         if let Some(measure) = self.opts.outcomes {
             measure(&self.run_dir, self.resolved, &mut report);
+        }
+        if let Some(m) = mavlink {
+            for p in &m.problems {
+                report.warnings.push(format!("mavlink: {p}"));
+            }
+            if self.run_dir.join(crate::run_dir::MAVLINK).exists() {
+                report.files.push(crate::run_dir::MAVLINK.to_string());
+            }
+            report.mavlink = Some(m);
         }
         report::write(&self.run_dir, &report)
             .map_err(|e| SupervisorError::Report(e.to_string()))?;

@@ -1,0 +1,302 @@
+//! `[mavlink]`: the run's MAVLink bridge (a ground station such as QGroundControl sees the
+//! vehicle, sets its live parameters and injects failures). The bridge itself is a process
+//! of the `flightloop` binary; this is its configuration, checked with the rest of the loop
+//! set, and what it reports at the end.
+
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::net::SocketAddr;
+
+/// `[mavlink]` of a loop set.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct MavlinkConfig {
+    /// The bridge's own UDP address (commands and replies arrive here). Loopback unless the
+    /// config names another address.
+    #[serde(default = "default_bind")]
+    pub bind: String,
+    /// Where telemetry goes (QGroundControl listens on 14550). A ground station that sends
+    /// the bridge a valid packet from an allowed system also gets telemetry.
+    #[serde(default = "default_endpoints")]
+    pub endpoints: Vec<String>,
+    /// The vehicle's MAVLink system id (1..=255).
+    #[serde(default = "default_system_id")]
+    pub system_id: u8,
+    /// The systems whose commands (PARAM_SET, COMMAND_LONG, missions) are accepted;
+    /// QGroundControl is 255.
+    #[serde(default = "default_allowed")]
+    pub allowed_systems: Vec<u8>,
+    /// MAVLink 2 signing key, 64 hex digits (32 bytes). With a key, a command must carry a
+    /// valid signature with a fresh timestamp, and telemetry is signed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub signing_key: Option<String>,
+    /// Home: latitude [deg], longitude [deg], altitude above mean sea level [m] of the NED
+    /// origin (default: PX4's SITL home in Zurich).
+    #[serde(default = "default_home")]
+    pub home: [f64; 3],
+    /// "quadrotor" or "fixedwing" (HEARTBEAT type; default: from the plant's vehicle).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub vehicle: Option<String>,
+    /// The topics the telemetry comes from.
+    #[serde(default = "default_state")]
+    pub state_topic: String,
+    #[serde(default = "default_sensors")]
+    pub sensors_topic: String,
+    #[serde(default = "default_actuators")]
+    pub actuators_topic: String,
+    /// How long a failure injected with MAV_CMD_INJECT_FAILURE lasts [s] (the command has
+    /// no duration; flightloop's faults always have one).
+    #[serde(default = "default_failure_s")]
+    pub failure_s: f64,
+    /// Message name -> rate [Hz] of the run's clock, over the defaults (`DEFAULT_RATES`);
+    /// 0 turns a message off.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub rates: BTreeMap<String, f64>,
+}
+
+/// Telemetry messages and their default rates [Hz] (about what PX4 streams to a ground
+/// station on a UDP link).
+pub const DEFAULT_RATES: &[(&str, f64)] = &[
+    ("HEARTBEAT", 1.0),
+    ("SYS_STATUS", 1.0),
+    ("ATTITUDE", 20.0),
+    ("ATTITUDE_QUATERNION", 10.0),
+    ("LOCAL_POSITION_NED", 10.0),
+    ("GLOBAL_POSITION_INT", 5.0),
+    ("VFR_HUD", 4.0),
+    ("HIGHRES_IMU", 10.0),
+    ("SERVO_OUTPUT_RAW", 5.0),
+];
+
+/// Vehicle types the bridge knows.
+pub const VEHICLES: &[&str] = &["quadrotor", "fixedwing"];
+
+fn default_bind() -> String {
+    "127.0.0.1:0".into()
+}
+fn default_endpoints() -> Vec<String> {
+    vec!["127.0.0.1:14550".into()]
+}
+fn default_system_id() -> u8 {
+    1
+}
+fn default_allowed() -> Vec<u8> {
+    vec![255]
+}
+fn default_home() -> [f64; 3] {
+    [47.397742, 8.545594, 488.0]
+}
+fn default_state() -> String {
+    "state".into()
+}
+fn default_sensors() -> String {
+    "sensors".into()
+}
+fn default_actuators() -> String {
+    "actuators".into()
+}
+fn default_failure_s() -> f64 {
+    5.0
+}
+
+/// A 64-hex-digit key as its 32 bytes.
+pub fn parse_key(hex: &str) -> Result<[u8; 32], String> {
+    let hex = hex.trim();
+    if hex.len() != 64 || !hex.bytes().all(|b| b.is_ascii_hexdigit()) {
+        return Err(format!(
+            "give 64 hex digits (a 32-byte key), not {} characters",
+            hex.len()
+        ));
+    }
+    let mut key = [0u8; 32];
+    for (i, k) in key.iter_mut().enumerate() {
+        *k = u8::from_str_radix(&hex[2 * i..2 * i + 2], 16).expect("checked hex");
+    }
+    Ok(key)
+}
+
+impl MavlinkConfig {
+    /// The rate of telemetry message `name` [Hz].
+    pub fn rate(&self, name: &str) -> f64 {
+        self.rates.get(name).copied().unwrap_or_else(|| {
+            DEFAULT_RATES
+                .iter()
+                .find(|(n, _)| *n == name)
+                .map_or(0.0, |(_, r)| *r)
+        })
+    }
+
+    /// Every problem of the table, each naming its field and the fix. `topics`: the run's
+    /// topics.
+    pub fn problems(&self, topics: &[&str]) -> Vec<String> {
+        let mut p = vec![];
+        if self.bind.parse::<SocketAddr>().is_err() {
+            p.push(format!(
+                "mavlink.bind: {:?} is not an address; give IP:PORT, e.g. \"127.0.0.1:14580\"",
+                self.bind
+            ));
+        }
+        if self.endpoints.is_empty() {
+            p.push("mavlink.endpoints: empty; name at least one, e.g. [\"127.0.0.1:14550\"]".into());
+        }
+        for e in &self.endpoints {
+            if e.parse::<SocketAddr>().is_err() {
+                p.push(format!(
+                    "mavlink.endpoints: {e:?} is not an address; give IP:PORT, e.g. \"127.0.0.1:14550\""
+                ));
+            }
+        }
+        if self.system_id == 0 {
+            p.push("mavlink.system_id: 0 is the broadcast id; give 1..=255".into());
+        }
+        if self.allowed_systems.contains(&self.system_id) {
+            p.push(format!(
+                "mavlink.allowed_systems: {} is the vehicle's own system_id; name the ground stations' ids (QGroundControl: 255)",
+                self.system_id
+            ));
+        }
+        if let Some(k) = &self.signing_key {
+            if let Err(e) = parse_key(k) {
+                p.push(format!("mavlink.signing_key: {e}"));
+            }
+        }
+        let [lat, lon, alt] = self.home;
+        if !(lat.is_finite() && lat.abs() < 89.0) {
+            p.push(format!("mavlink.home: latitude {lat} deg; give -89..89"));
+        }
+        if !(lon.is_finite() && lon.abs() <= 180.0) {
+            p.push(format!("mavlink.home: longitude {lon} deg; give -180..180"));
+        }
+        if !(alt.is_finite() && (-500.0..10_000.0).contains(&alt)) {
+            p.push(format!(
+                "mavlink.home: altitude {alt} m above mean sea level; give -500..10000"
+            ));
+        }
+        if let Some(v) = &self.vehicle {
+            if !VEHICLES.contains(&v.as_str()) {
+                p.push(format!(
+                    "mavlink.vehicle: {v:?}; give one of {}",
+                    VEHICLES.join(", ")
+                ));
+            }
+        }
+        for (field, t) in [
+            ("state_topic", &self.state_topic),
+            ("sensors_topic", &self.sensors_topic),
+            ("actuators_topic", &self.actuators_topic),
+        ] {
+            if !topics.contains(&t.as_str()) {
+                p.push(format!(
+                    "mavlink.{field}: the run has no topic {t:?}; its topics: {}",
+                    topics.join(", ")
+                ));
+            }
+        }
+        if !(self.failure_s.is_finite() && self.failure_s > 0.0 && self.failure_s < 86_400.0) {
+            p.push(format!(
+                "mavlink.failure_s: {}; give a positive duration under a day [s]",
+                self.failure_s
+            ));
+        }
+        for (name, r) in &self.rates {
+            if !DEFAULT_RATES.iter().any(|(n, _)| n == name) {
+                let names: Vec<&str> = DEFAULT_RATES.iter().map(|(n, _)| *n).collect();
+                p.push(format!(
+                    "mavlink.rates: no telemetry message {name:?}; the bridge sends {}",
+                    names.join(", ")
+                ));
+            } else if !(r.is_finite() && (0.0..=1000.0).contains(r)) {
+                p.push(format!(
+                    "mavlink.rates.{name}: {r} Hz; give 0 (off) to 1000"
+                ));
+            }
+        }
+        p
+    }
+}
+
+/// What the bridge reports at the end (`mavlink.json`, the report's MAVLink section).
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+pub struct BridgeReport {
+    /// The address it was bound to.
+    pub bound: String,
+    pub system_id: u8,
+    /// Telemetry datagrams sent, by message name.
+    pub sent: BTreeMap<String, u64>,
+    /// Valid packets received, by message name.
+    pub received: BTreeMap<String, u64>,
+    /// Packets or commands refused, by reason.
+    pub refused: BTreeMap<String, u64>,
+    /// Commands accepted (also in the run's ledger): "PARAM_SET position.kp = 0.8", ...
+    pub accepted: Vec<String>,
+    /// Sample to datagram: from a state sample's publication to the datagram made from it
+    /// [us] (real time only: in lockstep the sample's stamp is simulated time).
+    pub latency_us: Option<BridgeLatency>,
+    pub problems: Vec<String>,
+}
+
+/// Percentiles of the bridge's latency [us].
+#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize, PartialEq)]
+pub struct BridgeLatency {
+    pub count: u64,
+    pub p50: f64,
+    pub p99: f64,
+    pub max: f64,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn cfg() -> MavlinkConfig {
+        toml::from_str("").unwrap()
+    }
+
+    #[test]
+    fn defaults_bind_to_loopback_and_pass() {
+        let c = cfg();
+        assert_eq!(c.bind, "127.0.0.1:0");
+        assert_eq!(c.allowed_systems, vec![255]);
+        assert!(c.problems(&["state", "sensors", "actuators"]).is_empty());
+        assert_eq!(c.rate("ATTITUDE"), 20.0);
+    }
+
+    #[test]
+    fn every_bad_field_is_named() {
+        let c: MavlinkConfig = toml::from_str(
+            r#"bind = "localhost"
+endpoints = ["nowhere"]
+system_id = 0
+signing_key = "abc"
+home = [95.0, 8.0, 400.0]
+vehicle = "blimp"
+state_topic = "truth"
+failure_s = -1.0
+rates = { ATTITUDE = -2.0, BATTERY = 1.0 }"#,
+        )
+        .unwrap();
+        let p = c.problems(&["state", "sensors", "actuators"]).join("\n");
+        for f in [
+            "mavlink.bind",
+            "mavlink.endpoints",
+            "mavlink.system_id",
+            "mavlink.signing_key",
+            "mavlink.home: latitude",
+            "mavlink.vehicle",
+            "mavlink.state_topic",
+            "mavlink.failure_s",
+            "mavlink.rates.ATTITUDE",
+            "no telemetry message \"BATTERY\"",
+        ] {
+            assert!(p.contains(f), "{f} missing from:\n{p}");
+        }
+    }
+
+    #[test]
+    fn a_key_is_32_bytes_of_hex() {
+        let k = parse_key(&"0f".repeat(32)).unwrap();
+        assert_eq!(k, [0x0f; 32]);
+        assert!(parse_key(&"0g".repeat(32)).is_err());
+        assert!(parse_key("00").is_err());
+    }
+}

@@ -1,0 +1,832 @@
+//! The MAVLink bridge (`[mavlink]` in a loop set): a ground station such as QGroundControl
+//! sees the vehicle, reads and sets its live parameters and injects failures.
+//!
+//! It is a process of its own (`flightloop mavlink-bridge --run DIR`, started by the
+//! supervisor before the loops, like the recorder), at normal priority and niced behind the
+//! SCHED_FIFO loops: it reads the run's topics as one more subscriber and a loop never waits
+//! for it. Telemetry is timed by the samples' own clock (simulated time in lockstep), so a
+//! lockstep run streams the same messages per simulated second as a real-time one.
+//!
+//! Who may command: the socket binds to `[mavlink] bind` (loopback by default). PARAM_SET and
+//! COMMAND_LONG are acted on only from a system in `allowed_systems`; with a `signing_key`
+//! every incoming packet must carry a valid MAVLink 2 signature with a fresh timestamp.
+//! Anything refused is counted by reason (`mavlink.json`, the report's MAVLink section);
+//! every accepted command is in the run's ledger (a parameter change as the loop's `param`
+//! row, a failure as the injected fault).
+
+pub mod failure;
+pub mod frame;
+pub mod params;
+pub mod telemetry;
+
+use anyhow::{Context, Result};
+use std::collections::BTreeMap;
+use std::io::{BufRead, Write as _};
+use std::net::{SocketAddr, UdpSocket};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{mpsc, Arc};
+use std::time::{Duration, Instant};
+
+use mavlink::dialects::common::*;
+use mavlink::Message as _;
+
+use flightloop_runtime::bus::{Bus, BusError, Qos, Receiver, Sender};
+use flightloop_runtime::config::Resolved;
+use flightloop_runtime::mavlink::{parse_key, BridgeLatency, BridgeReport, MavlinkConfig};
+use flightloop_runtime::msg::{
+    param_refusal, source_id, ActuatorCommand, Control, ControlKind, LoopStatsSnapshot,
+    ParamState, Sensors, VehicleState, FLAG_FAILSAFE,
+};
+use flightloop_runtime::{clock, node, run_dir, supervisor};
+
+use frame::Signing;
+use params::LiveParam;
+use telemetry::{Home, VehicleType};
+
+/// The bridge's component id (MAV_COMP_ID_AUTOPILOT1).
+const COMPONENT: u8 = 1;
+/// Nice value (behind every process of normal priority).
+const NICE: libc::c_int = 10;
+/// How long a parameter change may wait for the loop's answer.
+const PARAM_TIMEOUT: Duration = Duration::from_secs(5);
+/// Sensors older than this (by the state's clock) make SYS_STATUS report them unhealthy.
+const SENSORS_FRESH_NS: u64 = 200_000_000;
+/// Most STATUSTEXTs about one loop's detected faults per second.
+const FAULT_TEXT_PERIOD_NS: u64 = 1_000_000_000;
+/// Names of `LoopStatsSnapshot::input_faults`.
+const DETECT_NAMES: [&str; 8] = [
+    "lost",
+    "duplicated",
+    "reordered",
+    "stale",
+    "corrupted",
+    "non-finite",
+    "repeated",
+    "out-of-range",
+];
+
+/// The vehicle type a run flies: the config's, else its plant's vehicle.
+fn vehicle_type(r: &Resolved, cfg: &MavlinkConfig) -> VehicleType {
+    let named = cfg.vehicle.clone().or_else(|| {
+        let plant = r.set.loops.iter().find(|l| l.kind == "plant")?;
+        let v = plant.params.get("vehicle")?.as_str()?.to_string();
+        match flightloop_plant::vehicle::Vehicle::load(&v).ok()? {
+            flightloop_plant::vehicle::Vehicle::FixedWing(_) => Some("fixedwing".into()),
+            flightloop_plant::vehicle::Vehicle::Quadrotor(_) => Some("quadrotor".into()),
+        }
+    });
+    match named.as_deref() {
+        Some("fixedwing") => VehicleType::FixedWing,
+        _ => VehicleType::Quadrotor,
+    }
+}
+
+/// A parameter change waiting for the loop's answer.
+struct PendingSet {
+    param: usize,
+    request: u64,
+    control: Control,
+    sent: Instant,
+    until: Instant,
+    peer: SocketAddr,
+}
+
+/// What an injection thread says.
+struct Injected {
+    result: Result<String, String>,
+    peer: SocketAddr,
+}
+
+/// A loop's stats as last seen, for STATUSTEXT about what it detected.
+#[derive(Default, Clone)]
+struct Watched {
+    faults: [u64; 8],
+    misses: u64,
+    last_text_ns: u64,
+}
+
+/// A telemetry message's schedule on the samples' clock.
+struct Stream {
+    name: &'static str,
+    period_ns: u64,
+    next_ns: u64,
+}
+
+struct Bridge {
+    run: PathBuf,
+    cfg: MavlinkConfig,
+    vehicle: VehicleType,
+    home: Home,
+    lockstep: bool,
+    socket: UdpSocket,
+    signing: Option<Signing>,
+    peers: Vec<SocketAddr>,
+    seq: u8,
+    buf: Vec<u8>,
+    state_rx: Receiver<VehicleState>,
+    sensors_rx: Receiver<Sensors>,
+    actuators_rx: Receiver<ActuatorCommand>,
+    param_rx: Vec<(String, Receiver<ParamState>)>,
+    stats_rx: Vec<(String, Receiver<LoopStatsSnapshot>)>,
+    control: Sender<Control>,
+    state: Option<VehicleState>,
+    sensors: Option<Sensors>,
+    actuators: Option<ActuatorCommand>,
+    param_state: BTreeMap<String, ParamState>,
+    watched: BTreeMap<String, Watched>,
+    failsafe: bool,
+    params: Vec<LiveParam>,
+    pending: Vec<PendingSet>,
+    injected_tx: mpsc::Sender<Injected>,
+    injected_rx: mpsc::Receiver<Injected>,
+    streams: Vec<Stream>,
+    last_heartbeat: Option<Instant>,
+    report: BridgeReport,
+    latency: hdrhistogram::Histogram<u64>,
+}
+
+/// `flightloop mavlink-bridge --run DIR`: bridges the run until its standard input closes
+/// (the supervisor closes it when the loops have ended), then writes `mavlink.json`.
+pub fn bridge(run: &Path) -> Result<()> {
+    // SAFETY: setting a signal disposition and this process's nice value.
+    unsafe {
+        libc::signal(libc::SIGINT, libc::SIG_IGN);
+        libc::setpriority(libc::PRIO_PROCESS, 0, NICE);
+    }
+    let resolved = crate::watch::resolved(run)?;
+    let cfg = resolved
+        .set
+        .mavlink
+        .clone()
+        .context("the run's config has no [mavlink] table")?;
+    let mut b = Bridge::open(run, &resolved, cfg)?;
+    println!("ready");
+    std::io::stdout().flush()?;
+    let closed = Arc::new(AtomicBool::new(false));
+    let flag = closed.clone();
+    std::thread::spawn(move || {
+        for _ in std::io::stdin().lock().lines() {}
+        flag.store(true, Ordering::Release);
+    });
+    while !closed.load(Ordering::Acquire) {
+        b.pass()?;
+    }
+    // The last samples and answers.
+    b.pass()?;
+    b.finish()
+}
+
+impl Bridge {
+    fn open(run: &Path, r: &Resolved, cfg: MavlinkConfig) -> Result<Bridge> {
+        let bus = Bus::new(&supervisor::run_id_of(run), "mavlink")?;
+        let qos = |t: &str| r.topics.get(t).map(|t| t.qos).unwrap_or_else(Qos::latest);
+        let state_rx = bus
+            .recording_receiver(&cfg.state_topic, qos(&cfg.state_topic))
+            .map_err(BusError::from)?;
+        let sensors_rx = bus
+            .recording_receiver(&cfg.sensors_topic, qos(&cfg.sensors_topic))
+            .map_err(BusError::from)?;
+        let actuators_rx = bus
+            .recording_receiver(&cfg.actuators_topic, qos(&cfg.actuators_topic))
+            .map_err(BusError::from)?;
+        let (params, mut problems) = params::table(r);
+        let mut param_rx = vec![];
+        let mut stats_rx = vec![];
+        for lp in &r.set.loops {
+            if params.iter().any(|p| p.loop_name == lp.name) {
+                param_rx.push((
+                    lp.name.clone(),
+                    bus.receiver(&node::params_topic(&lp.name), Qos::latest())
+                        .map_err(BusError::from)?,
+                ));
+            }
+            stats_rx.push((
+                lp.name.clone(),
+                bus.receiver(&node::stats_topic(&lp.name), Qos::latest())
+                    .map_err(BusError::from)?,
+            ));
+        }
+        let control = bus.sender::<Control>(node::CONTROL_TOPIC, node::control_qos(r))?;
+        let socket = UdpSocket::bind(&cfg.bind)
+            .with_context(|| format!("mavlink.bind: cannot bind {}", cfg.bind))?;
+        socket.set_read_timeout(Some(Duration::from_millis(1)))?;
+        let bound = socket.local_addr()?;
+        let peers = cfg
+            .endpoints
+            .iter()
+            .filter_map(|e| e.parse().ok())
+            .collect();
+        let signing = cfg
+            .signing_key
+            .as_deref()
+            .map(parse_key)
+            .transpose()
+            .map_err(anyhow::Error::msg)?
+            .map(Signing::new);
+        let streams = flightloop_runtime::mavlink::DEFAULT_RATES
+            .iter()
+            .filter(|(n, _)| *n != "HEARTBEAT")
+            .filter_map(|(n, _)| {
+                let hz = cfg.rate(n);
+                (hz > 0.0).then(|| Stream {
+                    name: n,
+                    period_ns: (1e9 / hz) as u64,
+                    next_ns: 0,
+                })
+            })
+            .collect();
+        let (injected_tx, injected_rx) = mpsc::channel();
+        problems.retain(|p| !p.is_empty());
+        let report = BridgeReport {
+            bound: bound.to_string(),
+            system_id: cfg.system_id,
+            problems,
+            ..Default::default()
+        };
+        Ok(Bridge {
+            run: run.to_path_buf(),
+            vehicle: vehicle_type(r, &cfg),
+            home: Home {
+                lat_deg: cfg.home[0],
+                lon_deg: cfg.home[1],
+                alt_m: cfg.home[2],
+            },
+            lockstep: r.set.run.lockstep,
+            cfg,
+            socket,
+            signing,
+            peers,
+            seq: 0,
+            buf: Vec::with_capacity(300),
+            state_rx,
+            sensors_rx,
+            actuators_rx,
+            param_rx,
+            stats_rx,
+            control,
+            state: None,
+            sensors: None,
+            actuators: None,
+            param_state: BTreeMap::new(),
+            watched: BTreeMap::new(),
+            failsafe: false,
+            params,
+            pending: vec![],
+            injected_tx,
+            injected_rx,
+            streams,
+            last_heartbeat: None,
+            report,
+            latency: hdrhistogram::Histogram::new_with_bounds(1, 60_000_000, 3)
+                .expect("valid bounds"),
+        })
+    }
+
+    /// One pass: the topics, the telemetry due, what arrived on the socket (waiting up to
+    /// 1 ms for it), the answers to commands.
+    fn pass(&mut self) -> Result<()> {
+        self.read_topics()?;
+        if self
+            .last_heartbeat
+            .is_none_or(|t| t.elapsed() >= Duration::from_secs(1))
+        {
+            self.last_heartbeat = Some(Instant::now());
+            let flying = self.state.is_some();
+            let hb = telemetry::heartbeat(self.vehicle, flying, self.failsafe);
+            self.broadcast(&hb);
+        }
+        self.receive()?;
+        self.answer_param_sets()?;
+        while let Ok(done) = self.injected_rx.try_recv() {
+            self.injected(done);
+        }
+        Ok(())
+    }
+
+    fn read_topics(&mut self) -> Result<()> {
+        while let Some(s) = self.sensors_rx.receive().map_err(BusError::from)? {
+            self.sensors = Some(s);
+        }
+        while let Some(a) = self.actuators_rx.receive().map_err(BusError::from)? {
+            self.failsafe_flag(a.header.flags, "actuators");
+            self.actuators = Some(a);
+        }
+        for (name, rx) in &self.param_rx {
+            while let Some(p) = rx.receive().map_err(BusError::from)? {
+                self.param_state.insert(name.clone(), p);
+            }
+        }
+        let mut texts: Vec<(MavSeverity, String)> = vec![];
+        for (name, rx) in &self.stats_rx {
+            while let Some(s) = rx.receive().map_err(BusError::from)? {
+                let w = self.watched.entry(name.clone()).or_default();
+                if let Some(t) = fault_text(name, w, &s) {
+                    texts.push(t);
+                }
+            }
+        }
+        for (sev, t) in texts {
+            self.broadcast(&telemetry::statustext(sev, &t));
+        }
+        // Telemetry on the state's clock, a sample at a time.
+        while let Some(s) = self.state_rx.receive().map_err(BusError::from)? {
+            self.state = Some(s);
+            self.telemetry(&s);
+        }
+        Ok(())
+    }
+
+    /// STATUSTEXT when a producer's samples start or stop carrying the failsafe flag.
+    fn failsafe_flag(&mut self, flags: u32, topic: &str) {
+        let on = flags & FLAG_FAILSAFE != 0;
+        if on != self.failsafe {
+            self.failsafe = on;
+            let (sev, what) = match on {
+                true => (MavSeverity::MAV_SEVERITY_CRITICAL, "failsafe"),
+                false => (MavSeverity::MAV_SEVERITY_NOTICE, "failsafe ended"),
+            };
+            self.broadcast(&telemetry::statustext(
+                sev,
+                &format!("{what}: {topic} producer"),
+            ));
+        }
+    }
+
+    /// The messages due at state sample `s`.
+    fn telemetry(&mut self, s: &VehicleState) {
+        let t = s.header.stamp_ns;
+        let usec = (s.sim_time_s.max(0.0) * 1e6) as u64;
+        for i in 0..self.streams.len() {
+            if t < self.streams[i].next_ns {
+                continue;
+            }
+            let st = &mut self.streams[i];
+            // The next one a period on from this one's slot (no burst after a gap).
+            st.next_ns = match st.next_ns {
+                0 => t + st.period_ns,
+                n => (n + st.period_ns).max(t),
+            };
+            let msg = match st.name {
+                "SYS_STATUS" => {
+                    let healthy = self
+                        .sensors
+                        .is_some_and(|x| t.saturating_sub(x.header.stamp_ns) < SENSORS_FRESH_NS);
+                    Some(telemetry::sys_status(self.vehicle, healthy, 0))
+                }
+                "ATTITUDE" => Some(telemetry::attitude(s)),
+                "ATTITUDE_QUATERNION" => Some(telemetry::attitude_quaternion(s)),
+                "LOCAL_POSITION_NED" => Some(telemetry::local_position_ned(s)),
+                "GLOBAL_POSITION_INT" => Some(telemetry::global_position_int(s, &self.home)),
+                "VFR_HUD" => Some(telemetry::vfr_hud(
+                    self.vehicle,
+                    s,
+                    self.sensors.as_ref(),
+                    self.actuators.as_ref(),
+                    &self.home,
+                )),
+                "HIGHRES_IMU" => self
+                    .sensors
+                    .map(|x| telemetry::highres_imu(&x, &self.home, usec)),
+                "SERVO_OUTPUT_RAW" => self
+                    .actuators
+                    .map(|a| telemetry::servo_output_raw(self.vehicle, &a, usec)),
+                _ => None,
+            };
+            if let Some(m) = msg {
+                self.broadcast(&m);
+                if st_is_attitude(&m) && !self.lockstep {
+                    let us = clock::now_ns().saturating_sub(s.header.stamp_ns) / 1000;
+                    let _ = self.latency.record(us.max(1));
+                }
+            }
+        }
+    }
+
+    fn send_to(&mut self, msg: &MavMessage, to: SocketAddr) {
+        frame::encode(
+            msg,
+            self.cfg.system_id,
+            COMPONENT,
+            self.seq,
+            self.signing.as_ref(),
+            &mut self.buf,
+        );
+        self.seq = self.seq.wrapping_add(1);
+        match self.socket.send_to(&self.buf, to) {
+            Ok(_) => *self.report.sent.entry(msg.message_name().into()).or_default() += 1,
+            // A ground station that is not listening (ICMP port unreachable) is not an error.
+            Err(_) => *self.report.refused.entry("send_failed".into()).or_default() += 1,
+        }
+    }
+
+    fn broadcast(&mut self, msg: &MavMessage) {
+        for i in 0..self.peers.len() {
+            let to = self.peers[i];
+            self.send_to(msg, to);
+        }
+    }
+
+    fn refuse(&mut self, why: &str) {
+        *self.report.refused.entry(why.into()).or_default() += 1;
+    }
+
+    fn receive(&mut self) -> Result<()> {
+        let mut buf = [0u8; 2048];
+        loop {
+            let (n, from) = match self.socket.recv_from(&mut buf) {
+                Ok(x) => x,
+                Err(e)
+                    if matches!(
+                        e.kind(),
+                        std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
+                    ) =>
+                {
+                    return Ok(())
+                }
+                Err(e) if e.kind() == std::io::ErrorKind::ConnectionRefused => continue,
+                Err(e) => return Err(e.into()),
+            };
+            for f in frame::parse(&buf[..n], self.signing.as_ref()) {
+                match f {
+                    Ok(f) => self.handle(f, from),
+                    Err(r) => self.refuse(r.name()),
+                }
+            }
+        }
+    }
+
+    /// Is `f` addressed to this vehicle (its system id, or broadcast)?
+    fn for_us(&self, target: u8) -> bool {
+        target == 0 || target == self.cfg.system_id
+    }
+
+    /// May `f` change the running vehicle? Counts the refusal when not.
+    fn may_command(&mut self, f: &frame::Frame) -> bool {
+        let ok = f.system_id <= 255 && self.cfg.allowed_systems.contains(&(f.system_id as u8));
+        if !ok {
+            self.refuse("system_not_allowed");
+        }
+        ok
+    }
+
+    fn handle(&mut self, f: frame::Frame, from: SocketAddr) {
+        *self
+            .report
+            .received
+            .entry(f.msg.message_name().into())
+            .or_default() += 1;
+        let allowed =
+            f.system_id <= 255 && self.cfg.allowed_systems.contains(&(f.system_id as u8));
+        if allowed && !self.peers.contains(&from) {
+            // An allowed ground station gets telemetry where it sends from.
+            self.peers.push(from);
+        }
+        match &f.msg {
+            MavMessage::PARAM_REQUEST_LIST(m) if self.for_us(m.target_system) => {
+                for i in 0..self.params.len() {
+                    self.param_value(i, from);
+                }
+            }
+            MavMessage::PARAM_REQUEST_READ(m) if self.for_us(m.target_system) => {
+                let id = params::id_of(&m.param_id[..]);
+                let i = match m.param_index {
+                    -1 => self.params.iter().position(|p| p.id == id),
+                    i if i >= 0 && (i as usize) < self.params.len() => Some(i as usize),
+                    _ => None,
+                };
+                match i {
+                    Some(i) => self.param_value(i, from),
+                    None => {
+                        self.refuse("unknown_parameter");
+                        self.text_to(
+                            from,
+                            MavSeverity::MAV_SEVERITY_WARNING,
+                            &format!("no parameter {id}"),
+                        );
+                    }
+                }
+            }
+            MavMessage::PARAM_SET(m) if self.for_us(m.target_system) => {
+                if self.may_command(&f) {
+                    let m = m.clone();
+                    self.param_set(&m, from);
+                }
+            }
+            MavMessage::COMMAND_LONG(m) if self.for_us(m.target_system) => {
+                if self.may_command(&f) {
+                    let m = m.clone();
+                    self.command(&m, from);
+                } else {
+                    self.ack(m.command, MavResult::MAV_RESULT_DENIED, from);
+                }
+            }
+            MavMessage::MISSION_COUNT(m) if self.for_us(m.target_system) => {
+                if self.may_command(&f) {
+                    self.refuse("mission_unsupported");
+                    let ack = MavMessage::MISSION_ACK(MISSION_ACK_DATA {
+                        target_system: f.system_id as u8,
+                        target_component: f.component_id,
+                        mavtype: MavMissionResult::MAV_MISSION_UNSUPPORTED,
+                    });
+                    self.send_to(&ack, from);
+                    self.text_to(
+                        from,
+                        MavSeverity::MAV_SEVERITY_WARNING,
+                        "missions: the loop set's waypoints are in its config",
+                    );
+                }
+            }
+            MavMessage::MISSION_REQUEST_LIST(m) if self.for_us(m.target_system) => {
+                let count = MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
+                    count: 0,
+                    target_system: f.system_id as u8,
+                    target_component: f.component_id,
+                });
+                self.send_to(&count, from);
+            }
+            _ => {}
+        }
+    }
+
+    fn text_to(&mut self, to: SocketAddr, sev: MavSeverity, text: &str) {
+        self.send_to(&telemetry::statustext(sev, text), to);
+    }
+
+    fn ack(&mut self, command: MavCmd, result: MavResult, to: SocketAddr) {
+        let m = MavMessage::COMMAND_ACK(COMMAND_ACK_DATA { command, result });
+        self.send_to(&m, to);
+    }
+
+    /// The live value of parameter `i`: the loop's last published one, else the configured
+    /// or default one.
+    fn value_of(&self, i: usize) -> f64 {
+        let p = &self.params[i];
+        self.param_state
+            .get(&p.loop_name)
+            .filter(|st| (p.live_index as u32) < st.count)
+            .map(|st| st.values[p.live_index])
+            .unwrap_or(f64::NAN)
+    }
+
+    fn param_value(&mut self, i: usize, to: SocketAddr) {
+        let m = MavMessage::PARAM_VALUE(PARAM_VALUE_DATA {
+            param_value: self.value_of(i) as f32,
+            param_count: self.params.len() as u16,
+            param_index: i as u16,
+            param_id: params::id_bytes(&self.params[i].id).into(),
+            param_type: MavParamType::MAV_PARAM_TYPE_REAL32,
+        });
+        self.send_to(&m, to);
+    }
+
+    fn param_set(&mut self, m: &PARAM_SET_DATA, from: SocketAddr) {
+        let id = params::id_of(&m.param_id[..]);
+        let Some(i) = self.params.iter().position(|p| p.id == id) else {
+            self.refuse("unknown_parameter");
+            self.text_to(
+                from,
+                MavSeverity::MAV_SEVERITY_WARNING,
+                &format!("no live parameter {id}"),
+            );
+            return;
+        };
+        let value = m.param_value as f64;
+        let range = self.params[i].spec.live_range().expect("a live parameter");
+        if !range.contains(value) {
+            self.refuse("out_of_range");
+            let why = format!("{id}: {value} refused; {}", range.describe(""));
+            self.text_to(from, MavSeverity::MAV_SEVERITY_WARNING, &why);
+            // The protocol's answer to a refused set: the value as it stays.
+            self.param_value(i, from);
+            return;
+        }
+        let p = &self.params[i];
+        let request = ((std::process::id() as u64) << 32)
+            | (clock::now_ns() & 0xffff_ffff)
+            | 1;
+        let mut c = Control {
+            kind: ControlKind::ParamSet as u32,
+            target: source_id(&p.loop_name),
+            field: p.index as u32,
+            value,
+            seed: request,
+            topic: std::process::id(),
+            ..Default::default()
+        };
+        c.header.origin_ns = clock::now_ns();
+        let now = Instant::now();
+        self.pending.push(PendingSet {
+            param: i,
+            request,
+            control: c,
+            sent: now - Duration::from_secs(1),
+            until: now + PARAM_TIMEOUT,
+            peer: from,
+        });
+    }
+
+    /// Sends pending changes (again every 100 ms, as `flightloop param set` does) and answers
+    /// those the loops have answered.
+    fn answer_param_sets(&mut self) -> Result<()> {
+        let mut k = 0;
+        while k < self.pending.len() {
+            let (i, request, peer) = {
+                let p = &self.pending[k];
+                (p.param, p.request, p.peer)
+            };
+            let name = self.params[i].loop_name.clone();
+            let answered = self
+                .param_state
+                .get(&name)
+                .filter(|st| st.last_request == request)
+                .copied();
+            if let Some(st) = answered {
+                self.pending.remove(k);
+                let id = self.params[i].id.clone();
+                match st.last_result {
+                    0 => self.report.accepted.push(format!(
+                        "PARAM_SET {id} {} -> {}",
+                        st.last_old, st.last_new
+                    )),
+                    code => {
+                        self.refuse("refused_by_loop");
+                        let why = format!("{id}: refused: {}", param_refusal(code));
+                        self.text_to(peer, MavSeverity::MAV_SEVERITY_WARNING, &why);
+                    }
+                }
+                self.param_value(i, peer);
+                // Every other ground station sees the change too.
+                for j in 0..self.peers.len() {
+                    if self.peers[j] != peer {
+                        let to = self.peers[j];
+                        self.param_value(i, to);
+                    }
+                }
+                continue;
+            }
+            if Instant::now() > self.pending[k].until {
+                let p = self.pending.remove(k);
+                self.refuse("no_answer");
+                let id = self.params[i].id.clone();
+                self.text_to(
+                    p.peer,
+                    MavSeverity::MAV_SEVERITY_WARNING,
+                    &format!("{id}: no answer from loop {name}"),
+                );
+                continue;
+            }
+            if self.pending[k].sent.elapsed() > Duration::from_millis(100) {
+                self.control.connector().connect();
+                self.control.send(self.pending[k].control)?;
+                self.pending[k].sent = Instant::now();
+            }
+            k += 1;
+        }
+        Ok(())
+    }
+
+    fn command(&mut self, m: &COMMAND_LONG_DATA, from: SocketAddr) {
+        match m.command {
+            MavCmd::MAV_CMD_INJECT_FAILURE => self.inject_failure(m, from),
+            MavCmd::MAV_CMD_DO_SET_MODE
+            | MavCmd::MAV_CMD_COMPONENT_ARM_DISARM
+            | MavCmd::MAV_CMD_NAV_TAKEOFF
+            | MavCmd::MAV_CMD_NAV_LAND
+            | MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH => {
+                self.refuse("command_unsupported");
+                self.ack(m.command, MavResult::MAV_RESULT_UNSUPPORTED, from);
+                self.text_to(
+                    from,
+                    MavSeverity::MAV_SEVERITY_WARNING,
+                    "no modes: the stack flies its mission from start",
+                );
+            }
+            other => {
+                self.refuse("command_unsupported");
+                self.ack(other, MavResult::MAV_RESULT_UNSUPPORTED, from);
+            }
+        }
+    }
+
+    fn inject_failure(&mut self, m: &COMMAND_LONG_DATA, from: SocketAddr) {
+        let cmd = MavCmd::MAV_CMD_INJECT_FAILURE;
+        let ok_number = |x: f32| x.is_finite() && x >= 0.0 && x.fract() == 0.0 && x < 1e6;
+        if !(ok_number(m.param1) && ok_number(m.param2) && ok_number(m.param3)) {
+            self.refuse("bad_command_parameters");
+            self.ack(cmd, MavResult::MAV_RESULT_DENIED, from);
+            return;
+        }
+        let mapped = failure::map(
+            m.param1 as u32,
+            m.param2 as u32,
+            m.param3 as u32,
+            &self.cfg.sensors_topic,
+            &self.cfg.actuators_topic,
+        );
+        let f = match mapped {
+            Ok(f) if self.lockstep => {
+                let _ = f;
+                Err("a lockstep run: declare the fault in the config with start_s".into())
+            }
+            other => other,
+        };
+        let f = match f {
+            Ok(f) => f,
+            Err(why) => {
+                self.refuse("failure_unsupported");
+                self.ack(cmd, MavResult::MAV_RESULT_UNSUPPORTED, from);
+                self.text_to(from, MavSeverity::MAV_SEVERITY_WARNING, &why);
+                return;
+            }
+        };
+        // The injection takes a few hundred ms (it sends the request until the loops have
+        // read it): in a thread, the ack when it is done.
+        self.ack(cmd, MavResult::MAV_RESULT_IN_PROGRESS, from);
+        let args = crate::inject::InjectArgs {
+            run: self.run.clone(),
+            topic: Some(f.topic.clone()),
+            kind: Some(f.kind),
+            field: f.field.clone(),
+            value: f.value,
+            probability: f.probability,
+            delay_ms: f.delay_ms,
+            for_s: self.cfg.failure_s,
+            // Described here (not an armed fault of the config).
+            side: Some("publish".into()),
+            ..Default::default()
+        };
+        let tx = self.injected_tx.clone();
+        let text = f.text.clone();
+        std::thread::spawn(move || {
+            let result = crate::inject::inject_live(&args)
+                .map(|line| format!("{text}: {line}"))
+                .map_err(|e| format!("{e:#}"));
+            let _ = tx.send(Injected { result, peer: from });
+        });
+    }
+
+    fn injected(&mut self, done: Injected) {
+        let cmd = MavCmd::MAV_CMD_INJECT_FAILURE;
+        match done.result {
+            Ok(line) => {
+                self.report.accepted.push(format!("INJECT_FAILURE {line}"));
+                self.ack(cmd, MavResult::MAV_RESULT_ACCEPTED, done.peer);
+                self.broadcast(&telemetry::statustext(
+                    MavSeverity::MAV_SEVERITY_CRITICAL,
+                    &line,
+                ));
+            }
+            Err(why) => {
+                self.refuse("failure_refused");
+                self.ack(cmd, MavResult::MAV_RESULT_FAILED, done.peer);
+                self.text_to(done.peer, MavSeverity::MAV_SEVERITY_WARNING, &why);
+            }
+        }
+    }
+
+    fn finish(mut self) -> Result<()> {
+        if self.latency.len() > 0 {
+            let h = &self.latency;
+            self.report.latency_us = Some(BridgeLatency {
+                count: h.len(),
+                p50: h.value_at_quantile(0.5) as f64,
+                p99: h.value_at_quantile(0.99) as f64,
+                max: h.max() as f64,
+            });
+        }
+        let path = self.run.join(run_dir::MAVLINK);
+        std::fs::write(&path, serde_json::to_string_pretty(&self.report)?)
+            .with_context(|| format!("cannot write {}", path.display()))?;
+        Ok(())
+    }
+}
+
+fn st_is_attitude(m: &MavMessage) -> bool {
+    matches!(m, MavMessage::ATTITUDE(_))
+}
+
+/// A STATUSTEXT when loop `name`'s stats show new detected input faults or deadline misses
+/// (at most one a second per loop).
+fn fault_text(name: &str, w: &mut Watched, s: &LoopStatsSnapshot) -> Option<(MavSeverity, String)> {
+    let now = s.header.stamp_ns;
+    let new: Vec<String> = (0..8)
+        .filter(|&i| s.input_faults[i] > w.faults[i])
+        .map(|i| format!("{} {}", s.input_faults[i] - w.faults[i], DETECT_NAMES[i]))
+        .collect();
+    let misses = s.deadline_misses.saturating_sub(w.misses);
+    if (new.is_empty() && misses == 0) || now < w.last_text_ns + FAULT_TEXT_PERIOD_NS {
+        return None;
+    }
+    w.faults = s.input_faults;
+    w.misses = s.deadline_misses;
+    w.last_text_ns = now;
+    let mut parts = new;
+    if misses > 0 {
+        parts.push(format!("{misses} deadline misses"));
+    }
+    Some((
+        MavSeverity::MAV_SEVERITY_WARNING,
+        format!("{name}: {}", parts.join(", ")),
+    ))
+}

@@ -1,0 +1,117 @@
+//! The MAVLink parameter protocol over the loops' live parameters: each live parameter of
+//! each loop is one MAVLink parameter, named `loop.name` (shortened to MAVLink's 16
+//! characters where needed), a REAL32 with the value the loop publishes on `params/<loop>`.
+
+use flightloop_runtime::config::Resolved;
+use flightloop_runtime::param::ParamSpec;
+
+/// MAVLink's longest parameter id.
+pub const ID_LEN: usize = 16;
+
+/// One live parameter as a MAVLink parameter.
+#[derive(Debug, Clone)]
+pub struct LiveParam {
+    /// The MAVLink id.
+    pub id: String,
+    pub loop_name: String,
+    /// Its index in the kind's parameter table (what `ParamSet` carries).
+    pub index: usize,
+    /// Its index among the kind's live parameters (in `ParamState::values`).
+    pub live_index: usize,
+    pub spec: &'static ParamSpec,
+}
+
+/// The MAVLink id of parameter `name` of loop `loop_name`: `loop.name`, with the loop's name
+/// cut so that the whole fits 16 characters; `None` if even a one-letter loop name does not
+/// fit, or the id is taken.
+pub fn param_id(loop_name: &str, name: &str, taken: &[String]) -> Option<String> {
+    let full = format!("{loop_name}.{name}");
+    let id = match full.len() <= ID_LEN {
+        true => full,
+        false => {
+            let room = ID_LEN.checked_sub(name.len() + 1).filter(|&r| r > 0)?;
+            let cut: String = loop_name.chars().take(room).collect();
+            format!("{cut}.{name}")
+        }
+    };
+    (!taken.contains(&id)).then_some(id)
+}
+
+/// Every live parameter of the run's loops, in the loops' order, and the ones that could
+/// not get an id (a problem for the report).
+pub fn table(r: &Resolved) -> (Vec<LiveParam>, Vec<String>) {
+    let (mut out, mut problems) = (vec![], vec![]);
+    let mut taken: Vec<String> = vec![];
+    for lp in &r.set.loops {
+        let Some((kind, _)) = crate::registry::find(&lp.kind) else {
+            continue;
+        };
+        let mut k = 0;
+        for (index, spec) in kind.params.iter().enumerate() {
+            if !spec.live {
+                continue;
+            }
+            match param_id(&lp.name, spec.name, &taken) {
+                Some(id) => {
+                    taken.push(id.clone());
+                    out.push(LiveParam {
+                        id,
+                        loop_name: lp.name.clone(),
+                        index,
+                        live_index: k,
+                        spec,
+                    });
+                }
+                None => problems.push(format!(
+                    "parameter {}.{} has no MAVLink id of 16 characters that is not taken; rename the loop",
+                    lp.name, spec.name
+                )),
+            }
+            k += 1;
+        }
+    }
+    (out, problems)
+}
+
+/// The id as MAVLink's 16-byte field (NUL-padded; no NUL when it is 16 long).
+pub fn id_bytes(id: &str) -> [u8; ID_LEN] {
+    let mut b = [0u8; ID_LEN];
+    let n = id.len().min(ID_LEN);
+    b[..n].copy_from_slice(&id.as_bytes()[..n]);
+    b
+}
+
+/// The id of a 16-byte field.
+pub fn id_of(bytes: &[u8]) -> String {
+    let end = bytes.iter().position(|&b| b == 0).unwrap_or(bytes.len());
+    String::from_utf8_lossy(&bytes[..end]).into_owned()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn ids_fit_sixteen_characters_and_stay_unique() {
+        assert_eq!(param_id("position", "kp", &[]).unwrap(), "position.kp");
+        let id = param_id("position", "v_max_xy", &[]).unwrap();
+        assert_eq!(id, "positio.v_max_xy");
+        assert_eq!(id.len(), 16);
+        assert!(param_id("position", "v_max_xy", &[id]).is_none());
+        assert!(param_id("a", "a_name_far_too_long", &[]).is_none());
+    }
+
+    #[test]
+    fn the_default_mission_has_an_id_for_every_live_parameter() {
+        let set = flightloop_runtime::config::parse(crate::args::DEFAULT_CONFIG, None).unwrap();
+        let r = flightloop_runtime::config::validate(set, &crate::registry::infos(), 64, None)
+            .unwrap();
+        let (t, problems) = table(&r);
+        assert!(problems.is_empty(), "{problems:?}");
+        let ids: Vec<&str> = t.iter().map(|p| p.id.as_str()).collect();
+        for want in ["position.kp", "velocity.kp_xy", "attitude.wn"] {
+            assert!(ids.contains(&want), "{want} not in {ids:?}");
+        }
+        assert_eq!(id_of(&id_bytes("attitude.wn")), "attitude.wn");
+    }
+}
