@@ -137,7 +137,9 @@ impl MavlinkConfig {
             ));
         }
         if self.endpoints.is_empty() {
-            p.push("mavlink.endpoints: empty; name at least one, e.g. [\"127.0.0.1:14550\"]".into());
+            p.push(
+                "mavlink.endpoints: empty; name at least one, e.g. [\"127.0.0.1:14550\"]".into(),
+            );
         }
         for e in &self.endpoints {
             if e.parse::<SocketAddr>().is_err() {

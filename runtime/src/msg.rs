@@ -611,9 +611,14 @@ pub enum ControlKind {
     FaultSpec = 4,
     /// Set live parameter `field` (its index in the kind's parameter table) of loop
     /// `target` to `value`; `seed` is the request's id (resends of one id apply once),
-    /// `topic` the requesting process's pid.
+    /// `topic` the requesting process's pid; `bits` 0 for `flightloop param set`, else
+    /// `MAVLINK_REQUEST | system id` for a MAVLink PARAM_SET through the bridge.
     ParamSet = 5,
 }
+
+/// `Control::bits` of a ParamSet the MAVLink bridge sends (with the system id in the low
+/// byte).
+pub const MAVLINK_REQUEST: u32 = 0x100;
 
 /// Control message from the supervisor (or `flightloop inject`) to the loops.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]

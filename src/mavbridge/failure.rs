@@ -93,9 +93,7 @@ pub fn map(
 ) -> Result<Mapped, String> {
     let tname = type_name(ty);
     if ty == 0 {
-        return Err(format!(
-            "failure type ok: a failure ends by itself after [mavlink] failure_s"
-        ));
+        return Err("failure type ok: a failure ends by itself after [mavlink] failure_s".into());
     }
     if tname == "unknown" {
         return Err(format!("failure type {ty} is not in FAILURE_TYPE"));
@@ -120,15 +118,33 @@ pub fn map(
             )
         };
         return Ok(match ty {
-            1 => m(sensors, FaultKind::Nan, f, format!("{name} off: nan on {sensors}.{field}")),
+            1 => m(
+                sensors,
+                FaultKind::Nan,
+                f,
+                format!("{name} off: nan on {sensors}.{field}"),
+            ),
             2 => whole(FaultKind::Freeze),
             3 => Mapped {
                 value: Some(garbage_std(unit)),
-                ..m(sensors, FaultKind::Noise, f, format!("{name} garbage: noise {} on {sensors}.{field}", garbage_std(unit)))
+                ..m(
+                    sensors,
+                    FaultKind::Noise,
+                    f,
+                    format!(
+                        "{name} garbage: noise {} on {sensors}.{field}",
+                        garbage_std(unit)
+                    ),
+                )
             },
             4 => Mapped {
                 value: Some(wrong_bias(unit)),
-                ..m(sensors, FaultKind::Add, f, format!("{name} wrong: {sensors}.{field} + {}", wrong_bias(unit)))
+                ..m(
+                    sensors,
+                    FaultKind::Add,
+                    f,
+                    format!("{name} wrong: {sensors}.{field} + {}", wrong_bias(unit)),
+                )
             },
             5 => Mapped {
                 probability: Some(0.8),
@@ -158,25 +174,55 @@ pub fn map(
     Ok(match ty {
         1 => Mapped {
             value: Some(0.0),
-            ..m(actuators, FaultKind::Set, f, format!("{which} off: {actuators}.{field} = 0"))
+            ..m(
+                actuators,
+                FaultKind::Set,
+                f,
+                format!("{which} off: {actuators}.{field} = 0"),
+            )
         },
-        2 => m(actuators, FaultKind::Freeze, None, format!("{which} stuck: freeze on the whole {actuators} sample")),
+        2 => m(
+            actuators,
+            FaultKind::Freeze,
+            None,
+            format!("{which} stuck: freeze on the whole {actuators} sample"),
+        ),
         3 => Mapped {
             value: Some(0.5),
-            ..m(actuators, FaultKind::Noise, f, format!("{which} garbage: noise 0.5 on {actuators}.{field}"))
+            ..m(
+                actuators,
+                FaultKind::Noise,
+                f,
+                format!("{which} garbage: noise 0.5 on {actuators}.{field}"),
+            )
         },
         4 => Mapped {
             value: Some(0.5),
-            ..m(actuators, FaultKind::Scale, f, format!("{which} wrong: {actuators}.{field} x 0.5"))
+            ..m(
+                actuators,
+                FaultKind::Scale,
+                f,
+                format!("{which} wrong: {actuators}.{field} x 0.5"),
+            )
         },
         5 => return Err("motor slow has no flightloop fault".into()),
         6 => Mapped {
             delay_ms: Some(200.0),
-            ..m(actuators, FaultKind::Delay, None, format!("{which} delayed: delay 200 ms on the whole {actuators} sample"))
+            ..m(
+                actuators,
+                FaultKind::Delay,
+                None,
+                format!("{which} delayed: delay 200 ms on the whole {actuators} sample"),
+            )
         },
         _ => Mapped {
             probability: Some(0.5),
-            ..m(actuators, FaultKind::Drop, None, format!("{which} intermittent: drop half the {actuators} samples"))
+            ..m(
+                actuators,
+                FaultKind::Drop,
+                None,
+                format!("{which} intermittent: drop half the {actuators} samples"),
+            )
         },
     })
 }
@@ -200,15 +246,24 @@ mod tests {
         let f = map(101, 1, 2, "sensors", "actuators").unwrap();
         assert_eq!((f.kind, f.value), (FaultKind::Set, Some(0.0)));
         assert_eq!(f.field.as_deref(), Some("channels[1]"));
-        assert_eq!(map(101, 1, 0, "s", "a").unwrap().field.as_deref(), Some("channels"));
+        assert_eq!(
+            map(101, 1, 0, "s", "a").unwrap().field.as_deref(),
+            Some("channels")
+        );
         assert!(map(101, 1, 9, "s", "a").is_err());
     }
 
     #[test]
     fn what_has_no_mapping_is_refused_with_a_reason() {
-        assert!(map(100, 1, 0, "s", "a").unwrap_err().contains("not simulated"));
-        assert!(map(0, 0, 0, "s", "a").unwrap_err().contains("ends by itself"));
-        assert!(map(0, 42, 0, "s", "a").unwrap_err().contains("FAILURE_TYPE"));
+        assert!(map(100, 1, 0, "s", "a")
+            .unwrap_err()
+            .contains("not simulated"));
+        assert!(map(0, 0, 0, "s", "a")
+            .unwrap_err()
+            .contains("ends by itself"));
+        assert!(map(0, 42, 0, "s", "a")
+            .unwrap_err()
+            .contains("FAILURE_TYPE"));
         assert!(map(101, 5, 0, "s", "a").is_err());
     }
 }

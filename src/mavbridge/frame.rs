@@ -206,9 +206,18 @@ mod tests {
     fn short_v1_and_garbage_are_refused() {
         let mut b = vec![];
         encode(&hb(), 7, 1, 3, None, &mut b);
-        assert_eq!(parse(&b[..b.len() - 1], None)[0].as_ref().unwrap_err(), &Refusal::Truncated);
-        assert_eq!(parse(&[0xFE, 9, 0, 0], None)[0].as_ref().unwrap_err(), &Refusal::Mavlink1);
-        assert_eq!(parse(b"hello", None)[0].as_ref().unwrap_err(), &Refusal::NotMavlink);
+        assert_eq!(
+            parse(&b[..b.len() - 1], None)[0].as_ref().unwrap_err(),
+            &Refusal::Truncated
+        );
+        assert_eq!(
+            parse(&[0xFE, 9, 0, 0], None)[0].as_ref().unwrap_err(),
+            &Refusal::Mavlink1
+        );
+        assert_eq!(
+            parse(b"hello", None)[0].as_ref().unwrap_err(),
+            &Refusal::NotMavlink
+        );
     }
 
     #[test]
@@ -217,14 +226,23 @@ mod tests {
         let theirs = Signing::new([8; 32]);
         let mut b = vec![];
         encode(&hb(), 255, 190, 0, None, &mut b);
-        assert_eq!(parse(&b, Some(&ours))[0].as_ref().unwrap_err(), &Refusal::Unsigned);
+        assert_eq!(
+            parse(&b, Some(&ours))[0].as_ref().unwrap_err(),
+            &Refusal::Unsigned
+        );
         encode(&hb(), 255, 190, 0, Some(&theirs), &mut b);
-        assert_eq!(parse(&b, Some(&ours))[0].as_ref().unwrap_err(), &Refusal::BadSignature);
+        assert_eq!(
+            parse(&b, Some(&ours))[0].as_ref().unwrap_err(),
+            &Refusal::BadSignature
+        );
         let sender = Signing::new([7; 32]);
         encode(&hb(), 255, 190, 0, Some(&sender), &mut b);
         assert!(parse(&b, Some(&ours))[0].is_ok());
         // The same frame again: its timestamp is not newer.
-        assert_eq!(parse(&b, Some(&ours))[0].as_ref().unwrap_err(), &Refusal::Replayed);
+        assert_eq!(
+            parse(&b, Some(&ours))[0].as_ref().unwrap_err(),
+            &Refusal::Replayed
+        );
         encode(&hb(), 255, 190, 1, Some(&sender), &mut b);
         assert!(parse(&b, Some(&ours))[0].is_ok(), "the next one is fresh");
     }
@@ -241,6 +259,9 @@ mod tests {
         a.extend_from_slice(&b);
         let f = parse(&a, None);
         assert_eq!(f.len(), 2);
-        assert!(matches!(f[1].as_ref().unwrap().msg, MavMessage::PARAM_REQUEST_LIST(_)));
+        assert!(matches!(
+            f[1].as_ref().unwrap().msg,
+            MavMessage::PARAM_REQUEST_LIST(_)
+        ));
     }
 }

@@ -31,13 +31,14 @@ use std::time::{Duration, Instant};
 use mavlink::dialects::common::*;
 use mavlink::Message as _;
 
-use flightloop_runtime::bus::{Bus, BusError, Qos, Receiver, Sender};
+use flightloop_runtime::bus::{Bus, BusError, Qos, Receiver};
 use flightloop_runtime::config::Resolved;
 use flightloop_runtime::mavlink::{parse_key, BridgeLatency, BridgeReport, MavlinkConfig};
 use flightloop_runtime::msg::{
-    param_refusal, source_id, ActuatorCommand, Control, ControlKind, LoopStatsSnapshot,
-    ParamState, Sensors, VehicleState, FLAG_FAILSAFE,
+    param_refusal, source_id, ActuatorCommand, Control, ControlKind, LoopStatsSnapshot, ParamState,
+    Sensors, VehicleState, FLAG_FAILSAFE, MAVLINK_REQUEST,
 };
+use flightloop_runtime::port::Publisher;
 use flightloop_runtime::{clock, node, run_dir, supervisor};
 
 use frame::Signing;
@@ -129,7 +130,7 @@ struct Bridge {
     actuators_rx: Receiver<ActuatorCommand>,
     param_rx: Vec<(String, Receiver<ParamState>)>,
     stats_rx: Vec<(String, Receiver<LoopStatsSnapshot>)>,
-    control: Sender<Control>,
+    control: Publisher<Control>,
     state: Option<VehicleState>,
     sensors: Option<Sensors>,
     actuators: Option<ActuatorCommand>,
@@ -138,6 +139,8 @@ struct Bridge {
     failsafe: bool,
     params: Vec<LiveParam>,
     pending: Vec<PendingSet>,
+    /// Parameter reads (one index, or all) waiting for the loops' first live values.
+    waiting_reads: Vec<(Option<usize>, SocketAddr, Instant)>,
     injected_tx: mpsc::Sender<Injected>,
     injected_rx: mpsc::Receiver<Injected>,
     streams: Vec<Stream>,
@@ -207,10 +210,10 @@ impl Bridge {
                     .map_err(BusError::from)?,
             ));
         }
-        let control = bus.sender::<Control>(node::CONTROL_TOPIC, node::control_qos(r))?;
+        let control = bus.publisher::<Control>(node::CONTROL_TOPIC, node::control_qos(r))?;
         let socket = UdpSocket::bind(&cfg.bind)
             .with_context(|| format!("mavlink.bind: cannot bind {}", cfg.bind))?;
-        socket.set_read_timeout(Some(Duration::from_millis(1)))?;
+        socket.set_nonblocking(true)?;
         let bound = socket.local_addr()?;
         let peers = cfg
             .endpoints
@@ -273,6 +276,7 @@ impl Bridge {
             failsafe: false,
             params,
             pending: vec![],
+            waiting_reads: vec![],
             injected_tx,
             injected_rx,
             streams,
@@ -297,6 +301,7 @@ impl Bridge {
             self.broadcast(&hb);
         }
         self.receive()?;
+        self.answer_reads();
         self.answer_param_sets()?;
         while let Ok(done) = self.injected_rx.try_recv() {
             self.injected(done);
@@ -414,7 +419,13 @@ impl Bridge {
         );
         self.seq = self.seq.wrapping_add(1);
         match self.socket.send_to(&self.buf, to) {
-            Ok(_) => *self.report.sent.entry(msg.message_name().into()).or_default() += 1,
+            Ok(_) => {
+                *self
+                    .report
+                    .sent
+                    .entry(msg.message_name().into())
+                    .or_default() += 1
+            }
             // A ground station that is not listening (ICMP port unreachable) is not an error.
             Err(_) => *self.report.refused.entry("send_failed".into()).or_default() += 1,
         }
@@ -432,7 +443,17 @@ impl Bridge {
     }
 
     fn receive(&mut self) -> Result<()> {
+        use std::os::fd::AsRawFd;
         let mut buf = [0u8; 2048];
+        // Up to 1 ms for a datagram. poll's timeout is an hrtimer; SO_RCVTIMEO's would be
+        // rounded up to the kernel's tick (4 ms at HZ = 250), and so would the telemetry.
+        let mut fd = libc::pollfd {
+            fd: self.socket.as_raw_fd(),
+            events: libc::POLLIN,
+            revents: 0,
+        };
+        // SAFETY: one valid pollfd for the duration of the call.
+        unsafe { libc::poll(&mut fd, 1, 1) };
         loop {
             let (n, from) = match self.socket.recv_from(&mut buf) {
                 Ok(x) => x,
@@ -476,17 +497,14 @@ impl Bridge {
             .received
             .entry(f.msg.message_name().into())
             .or_default() += 1;
-        let allowed =
-            f.system_id <= 255 && self.cfg.allowed_systems.contains(&(f.system_id as u8));
+        let allowed = f.system_id <= 255 && self.cfg.allowed_systems.contains(&(f.system_id as u8));
         if allowed && !self.peers.contains(&from) {
             // An allowed ground station gets telemetry where it sends from.
             self.peers.push(from);
         }
         match &f.msg {
             MavMessage::PARAM_REQUEST_LIST(m) if self.for_us(m.target_system) => {
-                for i in 0..self.params.len() {
-                    self.param_value(i, from);
-                }
+                self.waiting_reads.push((None, from, Instant::now()));
             }
             MavMessage::PARAM_REQUEST_READ(m) if self.for_us(m.target_system) => {
                 let id = params::id_of(&m.param_id[..]);
@@ -496,7 +514,7 @@ impl Bridge {
                     _ => None,
                 };
                 match i {
-                    Some(i) => self.param_value(i, from),
+                    Some(i) => self.waiting_reads.push((Some(i), from, Instant::now())),
                     None => {
                         self.refuse("unknown_parameter");
                         self.text_to(
@@ -507,11 +525,9 @@ impl Bridge {
                     }
                 }
             }
-            MavMessage::PARAM_SET(m) if self.for_us(m.target_system) => {
-                if self.may_command(&f) {
-                    let m = m.clone();
-                    self.param_set(&m, from);
-                }
+            MavMessage::PARAM_SET(m) if self.for_us(m.target_system) && self.may_command(&f) => {
+                let m = m.clone();
+                self.param_set(&m, f.system_id, from);
             }
             MavMessage::COMMAND_LONG(m) if self.for_us(m.target_system) => {
                 if self.may_command(&f) {
@@ -521,21 +537,21 @@ impl Bridge {
                     self.ack(m.command, MavResult::MAV_RESULT_DENIED, from);
                 }
             }
-            MavMessage::MISSION_COUNT(m) if self.for_us(m.target_system) => {
-                if self.may_command(&f) {
-                    self.refuse("mission_unsupported");
-                    let ack = MavMessage::MISSION_ACK(MISSION_ACK_DATA {
-                        target_system: f.system_id as u8,
-                        target_component: f.component_id,
-                        mavtype: MavMissionResult::MAV_MISSION_UNSUPPORTED,
-                    });
-                    self.send_to(&ack, from);
-                    self.text_to(
-                        from,
-                        MavSeverity::MAV_SEVERITY_WARNING,
-                        "missions: the loop set's waypoints are in its config",
-                    );
-                }
+            MavMessage::MISSION_COUNT(m)
+                if self.for_us(m.target_system) && self.may_command(&f) =>
+            {
+                self.refuse("mission_unsupported");
+                let ack = MavMessage::MISSION_ACK(MISSION_ACK_DATA {
+                    target_system: f.system_id as u8,
+                    target_component: f.component_id,
+                    mavtype: MavMissionResult::MAV_MISSION_UNSUPPORTED,
+                });
+                self.send_to(&ack, from);
+                self.text_to(
+                    from,
+                    MavSeverity::MAV_SEVERITY_WARNING,
+                    "missions: the loop set's waypoints are in its config",
+                );
             }
             MavMessage::MISSION_REQUEST_LIST(m) if self.for_us(m.target_system) => {
                 let count = MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
@@ -580,7 +596,7 @@ impl Bridge {
         self.send_to(&m, to);
     }
 
-    fn param_set(&mut self, m: &PARAM_SET_DATA, from: SocketAddr) {
+    fn param_set(&mut self, m: &PARAM_SET_DATA, system: u32, from: SocketAddr) {
         let id = params::id_of(&m.param_id[..]);
         let Some(i) = self.params.iter().position(|p| p.id == id) else {
             self.refuse("unknown_parameter");
@@ -595,16 +611,14 @@ impl Bridge {
         let range = self.params[i].spec.live_range().expect("a live parameter");
         if !range.contains(value) {
             self.refuse("out_of_range");
-            let why = format!("{id}: {value} refused; {}", range.describe(""));
+            let why = format!("{id}: {value} refused; {}", range.describe(&id));
             self.text_to(from, MavSeverity::MAV_SEVERITY_WARNING, &why);
             // The protocol's answer to a refused set: the value as it stays.
             self.param_value(i, from);
             return;
         }
         let p = &self.params[i];
-        let request = ((std::process::id() as u64) << 32)
-            | (clock::now_ns() & 0xffff_ffff)
-            | 1;
+        let request = ((std::process::id() as u64) << 32) | (clock::now_ns() & 0xffff_ffff) | 1;
         let mut c = Control {
             kind: ControlKind::ParamSet as u32,
             target: source_id(&p.loop_name),
@@ -612,6 +626,7 @@ impl Bridge {
             value,
             seed: request,
             topic: std::process::id(),
+            bits: MAVLINK_REQUEST | (system & 0xff),
             ..Default::default()
         };
         c.header.origin_ns = clock::now_ns();
@@ -624,6 +639,34 @@ impl Bridge {
             until: now + PARAM_TIMEOUT,
             peer: from,
         });
+    }
+
+    /// Answers the parameter reads whose loops have published their live values (a read
+    /// before the loops' first release waits up to `PARAM_TIMEOUT` for them, then gets what
+    /// there is: NaN for a value not yet known).
+    fn answer_reads(&mut self) {
+        let mut k = 0;
+        while k < self.waiting_reads.len() {
+            let (which, to, since) = self.waiting_reads[k];
+            let known = |i: usize| self.param_state.contains_key(&self.params[i].loop_name);
+            let ready = match which {
+                Some(i) => known(i),
+                None => (0..self.params.len()).all(known),
+            };
+            if !ready && since.elapsed() < PARAM_TIMEOUT {
+                k += 1;
+                continue;
+            }
+            self.waiting_reads.remove(k);
+            match which {
+                Some(i) => self.param_value(i, to),
+                None => {
+                    for i in 0..self.params.len() {
+                        self.param_value(i, to);
+                    }
+                }
+            }
+        }
     }
 
     /// Sends pending changes (again every 100 ms, as `flightloop param set` does) and answers
@@ -645,10 +688,10 @@ impl Bridge {
                 self.pending.remove(k);
                 let id = self.params[i].id.clone();
                 match st.last_result {
-                    0 => self.report.accepted.push(format!(
-                        "PARAM_SET {id} {} -> {}",
-                        st.last_old, st.last_new
-                    )),
+                    0 => self
+                        .report
+                        .accepted
+                        .push(format!("PARAM_SET {id} {} -> {}", st.last_old, st.last_new)),
                     code => {
                         self.refuse("refused_by_loop");
                         let why = format!("{id}: refused: {}", param_refusal(code));
@@ -678,7 +721,7 @@ impl Bridge {
             }
             if self.pending[k].sent.elapsed() > Duration::from_millis(100) {
                 self.control.connector().connect();
-                self.control.send(self.pending[k].control)?;
+                self.control.publish(self.pending[k].control)?;
                 self.pending[k].sent = Instant::now();
             }
             k += 1;
@@ -772,9 +815,10 @@ impl Bridge {
             Ok(line) => {
                 self.report.accepted.push(format!("INJECT_FAILURE {line}"));
                 self.ack(cmd, MavResult::MAV_RESULT_ACCEPTED, done.peer);
+                let short = line.split(": injected").next().unwrap_or(&line).to_string();
                 self.broadcast(&telemetry::statustext(
                     MavSeverity::MAV_SEVERITY_CRITICAL,
-                    &line,
+                    &short,
                 ));
             }
             Err(why) => {
@@ -786,7 +830,7 @@ impl Bridge {
     }
 
     fn finish(mut self) -> Result<()> {
-        if self.latency.len() > 0 {
+        if !self.latency.is_empty() {
             let h = &self.latency;
             self.report.latency_us = Some(BridgeLatency {
                 count: h.len(),
@@ -823,7 +867,7 @@ fn fault_text(name: &str, w: &mut Watched, s: &LoopStatsSnapshot) -> Option<(Mav
     w.last_text_ns = now;
     let mut parts = new;
     if misses > 0 {
-        parts.push(format!("{misses} deadline misses"));
+        parts.push(format!("deadline misses {misses}"));
     }
     Some((
         MavSeverity::MAV_SEVERITY_WARNING,

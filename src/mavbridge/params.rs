@@ -104,8 +104,8 @@ mod tests {
     #[test]
     fn the_default_mission_has_an_id_for_every_live_parameter() {
         let set = flightloop_runtime::config::parse(crate::args::DEFAULT_CONFIG, None).unwrap();
-        let r = flightloop_runtime::config::validate(set, &crate::registry::infos(), 64, None)
-            .unwrap();
+        let r =
+            flightloop_runtime::config::validate(set, &crate::registry::infos(), 64, None).unwrap();
         let (t, problems) = table(&r);
         assert!(problems.is_empty(), "{problems:?}");
         let ids: Vec<&str> = t.iter().map(|p| p.id.as_str()).collect();

@@ -372,7 +372,8 @@ mod tests {
         // Back from lat/lon to metres with the same radius.
         let (lat, lon) = HOME.lat_lon(1234.5, -678.9);
         let n = (lat - HOME.lat_deg).to_radians() * EARTH_RADIUS_M;
-        let e = (lon - HOME.lon_deg).to_radians() * EARTH_RADIUS_M * HOME.lat_deg.to_radians().cos();
+        let e =
+            (lon - HOME.lon_deg).to_radians() * EARTH_RADIUS_M * HOME.lat_deg.to_radians().cos();
         assert!((n - 1234.5).abs() < 1e-6 && (e + 678.9).abs() < 1e-6);
     }
 

@@ -29,6 +29,8 @@ enum Who {
     Config,
     /// `flightloop param set` from process `pid`.
     Command { pid: u32 },
+    /// PARAM_SET from MAVLink system `system`, through the bridge, process `pid`.
+    Mavlink { pid: u32, system: u32 },
 }
 
 /// One logged request.
@@ -136,7 +138,13 @@ impl Tuner {
             if c.seed != 0 && c.seed == self.state.last_request {
                 continue;
             }
-            let who = Who::Command { pid: c.topic };
+            let who = match c.bits {
+                0 => Who::Command { pid: c.topic },
+                b => Who::Mavlink {
+                    pid: c.topic,
+                    system: b & 0xff,
+                },
+            };
             self.apply(law, rel, c.field, c.value, who, c.seed);
             changed = true;
         }
@@ -210,6 +218,9 @@ impl Tuner {
                 who: match e.who {
                     Who::Config => "config [[param]]".to_string(),
                     Who::Command { pid } => format!("flightloop param set (pid {pid})"),
+                    Who::Mavlink { pid, system } => {
+                        format!("MAVLink PARAM_SET from system {system} (bridge pid {pid})")
+                    }
                 },
                 result: crate::msg::param_refusal(e.result).to_string(),
             })

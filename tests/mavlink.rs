@@ -1,0 +1,375 @@
+//! The MAVLink bridge against an independent implementation: pymavlink (tests/mavlink/gcs.py)
+//! is the ground station. Real runs of the default mission with `[mavlink]`:
+//! - in lockstep, every ATTITUDE, LOCAL_POSITION_NED and GLOBAL_POSITION_INT the ground
+//!   station decoded equals the plant's trajectory at the message's time;
+//! - in real time, the parameter protocol lists, sets and reads back a live parameter
+//!   (refusing an out-of-range one), MAV_CMD_INJECT_FAILURE injects a motor failure the
+//!   report and ledger show (and refuses a unit flightloop does not simulate), and malformed
+//!   packets and a system that is not allowed change nothing;
+//! - with a signing key, signed commands are accepted, unsigned, foreign-key and replayed
+//!   ones refused and counted, and the telemetry is signed.
+mod common;
+use common::*;
+
+use flightloop_plant::rotation::quat_to_euler;
+use serde_json::Value;
+use std::process::{Child, Stdio};
+
+/// MAV_RESULT values.
+const ACCEPTED: i64 = 0;
+const UNSUPPORTED: i64 = 3;
+const IN_PROGRESS: i64 = 5;
+
+/// A UDP port nobody uses right now on loopback.
+fn free_port() -> u16 {
+    std::net::UdpSocket::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+/// Starts the ground station listening on `port`, running `actions`.
+fn gcs(port: u16, out: &Path, actions: &str, key: Option<&str>) -> Child {
+    let script = format!("{}/tests/mavlink/gcs.py", env!("CARGO_MANIFEST_DIR"));
+    let mut c = Command::new("python3");
+    c.arg(script)
+        .args(["--listen", &format!("127.0.0.1:{port}")])
+        .arg("--out")
+        .arg(out)
+        .args(["--actions", actions, "--seconds", "2"]);
+    if let Some(k) = key {
+        c.args(["--key", k]);
+    }
+    c.stderr(Stdio::piped())
+        .spawn()
+        .expect("python3 with pymavlink (.ci/run installs it: pip install pymavlink)")
+}
+
+/// The ground station's findings, once it has ended.
+fn findings(child: Child, out: &Path) -> Value {
+    let o = child.wait_with_output().unwrap();
+    assert!(
+        o.status.success(),
+        "the ground station failed: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    serde_json::from_str(&std::fs::read_to_string(out).unwrap()).unwrap()
+}
+
+/// The default mission with a `[mavlink]` table sending to `port` (plus `extra` lines).
+fn config(dir: &Path, port: u16, extra: &str) -> PathBuf {
+    let path = dir.join("quad.toml");
+    std::fs::write(
+        &path,
+        format!(
+            "{}\n[mavlink]\nendpoints = [\"127.0.0.1:{port}\"]\n{extra}",
+            default_config_text()
+        ),
+    )
+    .unwrap();
+    path
+}
+
+fn seen<'a>(g: &'a Value, name: &str) -> &'a Vec<Value> {
+    g["seen"][name]
+        .as_array()
+        .unwrap_or_else(|| panic!("the ground station saw no {name}: {}", g["seen"]))
+}
+
+fn f(v: &Value) -> f64 {
+    v.as_f64().unwrap()
+}
+
+#[test]
+fn telemetry_equals_the_trajectory_at_the_same_time() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tmp("mavlink-telemetry");
+    let port = free_port();
+    let out = dir.join("gcs.json");
+    let station = gcs(port, &out, "", None);
+    let cfg = config(&dir, port, "");
+    let (rep, run_dir) = lockstep_file(&cfg, "8", &dir);
+    let g = findings(station, &out);
+    // HEARTBEAT: a quadrotor (MAV_TYPE 2), generic autopilot (0), system 1, component 1,
+    // armed (MAV_MODE_FLAG_SAFETY_ARMED, 128) while it flies.
+    let hb = &g["heartbeat"];
+    assert_eq!(
+        (hb["type"].as_i64(), hb["autopilot"].as_i64()),
+        (Some(2), Some(0))
+    );
+    assert_eq!(
+        (hb["system"].as_i64(), hb["component"].as_i64()),
+        (Some(1), Some(1))
+    );
+    let armed = seen(&g, "HEARTBEAT")
+        .iter()
+        .any(|h| h["base_mode"].as_i64().unwrap() & 128 != 0);
+    assert!(armed, "no armed heartbeat");
+    // The plant's trajectory by millisecond of simulated time.
+    let rows: std::collections::HashMap<i64, Vec<f64>> = trajectory_rows(&run_dir)
+        .into_iter()
+        .map(|r| ((r[0] * 1000.0).round() as i64, r))
+        .collect();
+    let at = |m: &Value| -> &Vec<f64> {
+        let t = m["time_boot_ms"].as_i64().unwrap();
+        rows.get(&t)
+            .unwrap_or_else(|| panic!("no trajectory row at {t} ms"))
+    };
+    // Every message of the first 8 simulated seconds: at 20 Hz, about 160 attitudes (the
+    // bridge reads the state with a deep buffer, so in lockstep it misses none).
+    let att = seen(&g, "ATTITUDE");
+    assert!(att.len() >= 150, "{} ATTITUDE messages", att.len());
+    for m in att {
+        let r = at(m);
+        let (roll, pitch, yaw) = quat_to_euler([r[7], r[8], r[9], r[10]]);
+        // f32 on the wire: 7 digits, 1e-6 rad on angles within pi.
+        for (got, want) in [(&m["roll"], roll), (&m["pitch"], pitch), (&m["yaw"], yaw)] {
+            assert!((f(got) - want).abs() < 1e-6, "{m}: want {want}");
+        }
+        assert!((f(&m["rollspeed"]) - r[11]).abs() < 1e-6, "{m}");
+    }
+    let lp = seen(&g, "LOCAL_POSITION_NED");
+    assert!(lp.len() >= 75, "{} LOCAL_POSITION_NED", lp.len());
+    for m in lp {
+        let r = at(m);
+        for (k, i) in [
+            ("x", 1),
+            ("y", 2),
+            ("z", 3),
+            ("vx", 4),
+            ("vy", 5),
+            ("vz", 6),
+        ] {
+            // f32: 1e-6 relative, 1e-6 m at the origin.
+            let tol = 1e-6 * (1.0 + r[i].abs());
+            assert!((f(&m[k]) - r[i]).abs() < tol, "{k}: {m} against {}", r[i]);
+        }
+    }
+    // GLOBAL_POSITION_INT: home (PX4's SITL home) plus the NED offset on a sphere of
+    // radius 6371007.2 m; 1e-7 deg and 1 mm are the message's units.
+    let (lat0, lon0, alt0) = (47.397742f64, 8.545594f64, 488.0f64);
+    let radius = 6_371_007.2f64;
+    for m in seen(&g, "GLOBAL_POSITION_INT") {
+        let r = at(m);
+        let lat = lat0 + (r[1] / radius).to_degrees();
+        let lon = lon0 + (r[2] / (radius * lat0.to_radians().cos())).to_degrees();
+        assert!((f(&m["lat"]) - lat * 1e7).abs() <= 1.0, "{m}");
+        assert!((f(&m["lon"]) - lon * 1e7).abs() <= 1.0, "{m}");
+        assert!((f(&m["relative_alt"]) + r[3] * 1000.0).abs() <= 1.0, "{m}");
+        assert!((f(&m["alt"]) - (alt0 - r[3]) * 1000.0).abs() <= 1.0, "{m}");
+    }
+    // The rest arrives too, at its rate.
+    for (name, least) in [
+        ("ATTITUDE_QUATERNION", 75),
+        ("VFR_HUD", 30),
+        ("HIGHRES_IMU", 75),
+        ("SERVO_OUTPUT_RAW", 38),
+        ("SYS_STATUS", 7),
+    ] {
+        assert!(
+            seen(&g, name).len() >= least,
+            "{name}: {}",
+            seen(&g, name).len()
+        );
+    }
+    // Motors of a hovering x500: PWM between idle and full, the same on all four within
+    // the attitude loop's authority.
+    for m in seen(&g, "SERVO_OUTPUT_RAW") {
+        for k in ["servo1_raw", "servo2_raw", "servo3_raw", "servo4_raw"] {
+            let us = m[k].as_i64().unwrap();
+            assert!((1000..=2000).contains(&us), "{k} = {us}");
+        }
+    }
+    let m = rep.mavlink.expect("the report's MAVLink section");
+    assert!(m.sent["ATTITUDE"] >= att.len() as u64);
+    assert!(m.refused.is_empty(), "{:?}", m.refused);
+    assert!(m.latency_us.is_none(), "no wall-clock latency in lockstep");
+}
+
+#[test]
+fn a_ground_station_sets_a_parameter_injects_a_failure_and_cannot_break_the_run() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tmp("mavlink-commands");
+    let port = free_port();
+    let out = dir.join("gcs.json");
+    let station = gcs(port, &out, "params,inject,malformed,foreign", None);
+    let cfg = config(&dir, port, "failure_s = 2.0\n");
+    let runs = dir.join("runs");
+    let run_out = run(&[
+        "run",
+        cfg.to_str().unwrap(),
+        "--duration",
+        "14",
+        "--runs-dir",
+        runs.to_str().unwrap(),
+        "--json",
+    ]);
+    let rep = report_of(&run_out);
+    let run_dir = only_run_dir(&runs);
+    let g = findings(station, &out);
+    let a = &g["actions"];
+    // The parameter list: every live parameter of the set, with the values the loops run.
+    let p = &a["params"];
+    assert_eq!(p["count"].as_i64(), Some(12), "{p}");
+    assert_eq!(p["list"].as_object().unwrap().len(), 12, "{p}");
+    assert_eq!(f(&p["list"]["position.kp"]), 0.65f32 as f64);
+    assert_eq!(f(&p["list"]["positio.v_max_xy"]), 3.0);
+    assert_eq!(f(&p["list"]["attitude.wn"]), 12.0);
+    // Set and read back; the out-of-range set answered with the value as it stays.
+    assert_eq!(f(&p["set"]), 4.5);
+    assert_eq!(f(&p["read"]), 4.5);
+    assert_eq!(f(&p["out_of_range"]), 0.65f32 as f64);
+    // Malformed packets and a foreign system: the value is still 4.5.
+    assert_eq!(f(&a["malformed"]["after"]), 4.5);
+    assert_eq!(f(&a["foreign"]["after"]), 4.5);
+    // The failure: in progress, then accepted; a battery failure is not simulated.
+    let acks: Vec<i64> = a["inject"]["acks"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_i64().unwrap())
+        .collect();
+    assert_eq!(acks, vec![IN_PROGRESS, ACCEPTED]);
+    assert_eq!(a["inject"]["battery"].as_i64(), Some(UNSUPPORTED));
+    let texts: Vec<&str> = seen(&g, "STATUSTEXT")
+        .iter()
+        .map(|t| t["text"].as_str().unwrap())
+        .collect();
+    assert!(
+        texts.iter().any(|t| t.starts_with("motor 1 off")),
+        "{texts:?}"
+    );
+    assert!(
+        texts
+            .iter()
+            .any(|t| t.starts_with("position.kp: 500 refused")),
+        "{texts:?}"
+    );
+    // In the run's report: the change (by MAVLink, from system 255), the fault on motor 1's
+    // channel with the samples it set, and the bridge's counts.
+    let change = rep
+        .param_changes
+        .iter()
+        .find(|c| c.change.name == "kp_z")
+        .expect("the kp_z change in the report");
+    assert_eq!((change.change.old, change.change.new), (3.0, 4.5));
+    assert!(change
+        .change
+        .who
+        .starts_with("MAVLink PARAM_SET from system 255"));
+    assert_eq!(rep.param_changes.len(), 1, "nothing else was applied");
+    let live = fault(&rep, "live-0");
+    assert_eq!(live.at, "actuators");
+    assert!(injected(&rep, "live-0") > 0);
+    assert!(!ledger_rows(&run_dir, "live-0").is_empty());
+    let m = rep.mavlink.expect("the report's MAVLink section");
+    for why in [
+        "bad_crc",
+        "truncated",
+        "mavlink1",
+        "not_mavlink",
+        "unknown_message",
+        "system_not_allowed",
+        "failure_unsupported",
+    ] {
+        assert!(
+            m.refused.get(why).copied().unwrap_or(0) >= 1,
+            "{why}: {:?}",
+            m.refused
+        );
+    }
+    // 500 and NaN.
+    assert_eq!(m.refused.get("out_of_range"), Some(&2), "{:?}", m.refused);
+    assert_eq!(m.accepted.len(), 2, "{:?}", m.accepted);
+    let lat = m
+        .latency_us
+        .expect("sample-to-datagram latency in real time");
+    assert!(lat.count > 100 && lat.p50 <= lat.p99 && lat.p99 <= lat.max);
+    assert!(rep.files.contains(&"mavlink.json".to_string()));
+    // The run itself was not disturbed by the refused packets: every loop ran to the end.
+    assert!(!rep.interrupted);
+    assert!(
+        rep.process_events
+            .iter()
+            .all(|e| !e.failure && e.what == "exited normally"),
+        "{:?}",
+        rep.process_events
+    );
+}
+
+#[test]
+fn with_a_key_only_signed_fresh_commands_are_accepted() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tmp("mavlink-signing");
+    let key = "a1".repeat(32);
+    let port = free_port();
+    let out = dir.join("gcs.json");
+    let station = gcs(port, &out, "params,unsigned,foreign,replay", Some(&key));
+    let cfg = config(&dir, port, &format!("signing_key = \"{key}\"\n"));
+    let runs = dir.join("runs");
+    let run_out = run(&[
+        "run",
+        cfg.to_str().unwrap(),
+        "--duration",
+        "14",
+        "--runs-dir",
+        runs.to_str().unwrap(),
+        "--json",
+    ]);
+    let rep = report_of(&run_out);
+    let g = findings(station, &out);
+    // pymavlink with the key drops unsigned packets: the heartbeat it decoded was signed.
+    assert_eq!(g["heartbeat"]["signed"], true);
+    let a = &g["actions"];
+    assert_eq!(f(&a["params"]["set"]), 4.5, "a signed set is applied");
+    assert_eq!(
+        f(&a["unsigned"]["after"]),
+        4.5,
+        "unsigned / foreign-key sets are not"
+    );
+    assert_eq!(
+        f(&a["foreign"]["after"]),
+        4.5,
+        "a signed set from system 42 is not"
+    );
+    assert_eq!(f(&a["replay"]["first"]), 3.5);
+    assert_eq!(f(&a["replay"]["back"]), 3.0);
+    assert_eq!(f(&a["replay"]["after"]), 3.0, "the replayed copy is not");
+    let m = rep.mavlink.expect("the report's MAVLink section");
+    for why in [
+        "unsigned",
+        "bad_signature",
+        "replayed",
+        "system_not_allowed",
+    ] {
+        assert!(
+            m.refused.get(why).copied().unwrap_or(0) >= 1,
+            "{why}: {:?}",
+            m.refused
+        );
+    }
+    let kp_z: Vec<(f64, f64)> = rep
+        .param_changes
+        .iter()
+        .filter(|c| c.change.name == "kp_z")
+        .map(|c| (c.change.old, c.change.new))
+        .collect();
+    assert_eq!(kp_z, vec![(3.0, 4.5), (4.5, 3.5), (3.5, 3.0)]);
+}
+
+#[test]
+fn a_bad_mavlink_table_is_refused_naming_each_field() {
+    check_fails_with(
+        &format!(
+            "{}\n[mavlink]\nbind = \"everywhere\"\nsystem_id = 0\nsigning_key = \"short\"\nstate_topic = \"truth\"\n",
+            default_config_text()
+        ),
+        &[
+            "mavlink.bind",
+            "mavlink.system_id",
+            "mavlink.signing_key: give 64 hex digits",
+            "mavlink.state_topic: the run has no topic \"truth\"",
+        ],
+    );
+}

@@ -1,0 +1,233 @@
+#!/usr/bin/env python3
+"""A ground station for flightloop's MAVLink tests, built on pymavlink (an independent
+MAVLink implementation): it listens where the bridge sends telemetry, records what arrives,
+and runs the actions it is asked for against the vehicle, writing everything it saw to a
+JSON file the Rust test checks against the run's own files.
+
+    gcs.py --listen 127.0.0.1:PORT --out FILE [--sysid 255] [--key HEX]
+           [--actions params,inject,malformed,foreign,unsigned,replay] [--seconds QUIET]
+
+After the actions it records until the vehicle has been quiet for QUIET seconds.
+"""
+import argparse
+import json
+import os
+import socket
+import struct
+import sys
+import time
+
+os.environ["MAVLINK20"] = "1"
+from pymavlink import mavutil  # noqa: E402
+from pymavlink.dialects.v20 import common as mav  # noqa: E402
+
+TELEMETRY = ["ATTITUDE", "ATTITUDE_QUATERNION", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT",
+             "VFR_HUD", "HIGHRES_IMU", "SERVO_OUTPUT_RAW", "SYS_STATUS", "HEARTBEAT",
+             "STATUSTEXT"]
+
+
+def clean(v):
+    """JSON has no NaN: null instead."""
+    if isinstance(v, float) and v != v:
+        return None
+    if isinstance(v, dict):
+        return {k: clean(x) for k, x in v.items()}
+    if isinstance(v, list):
+        return [clean(x) for x in v]
+    return v
+
+
+def record(m, out):
+    d = m.to_dict()
+    d.pop("mavpackettype", None)
+    if m.get_type() == "STATUSTEXT":
+        d["text"] = m.text
+    out.setdefault(m.get_type(), []).append(d)
+
+
+def pump(conn, seen, until, want=None):
+    """Reads messages until `until` or until one of type `want` (a predicate) arrives."""
+    while time.time() < until:
+        m = conn.recv_match(blocking=True, timeout=0.05)
+        if m is None:
+            continue
+        if m.get_type() == "BAD_DATA":
+            continue
+        if m.get_type() in TELEMETRY:
+            record(m, seen)
+        if want is not None and want(m):
+            return m
+    return None
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--listen", required=True)
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--sysid", type=int, default=255)
+    ap.add_argument("--key")
+    ap.add_argument("--actions", default="")
+    ap.add_argument("--seconds", type=float, default=4.0)
+    a = ap.parse_args()
+    actions = [x for x in a.actions.split(",") if x]
+    conn = mavutil.mavlink_connection("udpin:" + a.listen, source_system=a.sysid,
+                                      source_component=190)
+    if a.key:
+        conn.setup_signing(bytes.fromhex(a.key), sign_outgoing=True)
+    res = {"seen": {}, "actions": {}}
+    seen = res["seen"]
+    hb = pump(conn, seen, time.time() + 30, lambda m: m.get_type() == "HEARTBEAT")
+    if hb is None:
+        res["error"] = "no heartbeat"
+        json.dump(res, open(a.out, "w"))
+        return 1
+    res["heartbeat"] = {"type": hb.type, "autopilot": hb.autopilot, "base_mode": hb.base_mode,
+                        "system": hb.get_srcSystem(), "component": hb.get_srcComponent(),
+                        "signed": hb.get_signed()}
+    target = hb.get_srcSystem()
+    # The bridge's address (pymavlink replies to whoever sent last).
+    peer = next(iter(conn.clients))
+    raw = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+
+    def send_raw(data):
+        raw.sendto(data, peer)
+
+    for act in actions:
+        r = {}
+        if act == "params":
+            conn.mav.param_request_list_send(target, 1)
+            values = {}
+            t_end = time.time() + 5
+            count = None
+            while time.time() < t_end and (count is None or len(values) < count):
+                m = pump(conn, seen, t_end, lambda m: m.get_type() == "PARAM_VALUE")
+                if m is None:
+                    break
+                count = m.param_count
+                values[m.param_id] = m.param_value
+            r["list"] = values
+            r["count"] = count
+            conn.mav.param_set_send(target, 1, b"velocity.kp_z", 4.5,
+                                    mav.MAV_PARAM_TYPE_REAL32)
+            m = pump(conn, seen, time.time() + 6,
+                     lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == "velocity.kp_z")
+            r["set"] = None if m is None else m.param_value
+            conn.mav.param_request_read_send(target, 1, b"velocity.kp_z", -1)
+            m = pump(conn, seen, time.time() + 3,
+                     lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == "velocity.kp_z")
+            r["read"] = None if m is None else m.param_value
+            # Out of range: refused, the value as it stays, and a STATUSTEXT.
+            conn.mav.param_set_send(target, 1, b"position.kp", 500.0,
+                                    mav.MAV_PARAM_TYPE_REAL32)
+            m = pump(conn, seen, time.time() + 3,
+                     lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == "position.kp")
+            r["out_of_range"] = None if m is None else m.param_value
+        elif act == "inject":
+            # Motor 1 off.
+            conn.mav.command_long_send(target, 1, mav.MAV_CMD_INJECT_FAILURE, 0,
+                                       101, 1, 1, 0, 0, 0, 0)
+            acks = []
+            t_end = time.time() + 5
+            while time.time() < t_end:
+                m = pump(conn, seen, t_end, lambda m: m.get_type() == "COMMAND_ACK")
+                if m is None:
+                    break
+                acks.append(m.result)
+                if m.result != mav.MAV_RESULT_IN_PROGRESS:
+                    break
+            r["acks"] = acks
+            # A unit flightloop does not simulate: refused.
+            conn.mav.command_long_send(target, 1, mav.MAV_CMD_INJECT_FAILURE, 0,
+                                       100, 1, 0, 0, 0, 0, 0)
+            m = pump(conn, seen, time.time() + 3, lambda m: m.get_type() == "COMMAND_ACK")
+            r["battery"] = None if m is None else m.result
+        elif act == "malformed":
+            # A valid PARAM_SET with one payload byte flipped (bad CRC), a truncated frame,
+            # MAVLink 1, garbage, an unknown message id: all refused, none acted on.
+            msg = mav.MAVLink_param_set_message(target, 1, b"velocity.kp_z", 1.0,
+                                                mav.MAV_PARAM_TYPE_REAL32)
+            good = msg.pack(conn.mav)
+            bad = bytearray(good)
+            bad[12] ^= 0xFF
+            send_raw(bytes(bad))
+            send_raw(good[:8])
+            send_raw(b"\xfe\x09\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00")
+            send_raw(b"not mavlink at all")
+            unknown = bytearray(good)
+            unknown[7:10] = struct.pack("<I", 0xABCDE)[:3]
+            send_raw(bytes(unknown))
+            # A NaN value in a well-formed PARAM_SET.
+            conn.mav.param_set_send(target, 1, b"velocity.kp_z", float("nan"),
+                                    mav.MAV_PARAM_TYPE_REAL32)
+            pump(conn, seen, time.time() + 1.0)
+            conn.mav.param_request_read_send(target, 1, b"velocity.kp_z", -1)
+            m = pump(conn, seen, time.time() + 3,
+                     lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == "velocity.kp_z")
+            r["after"] = None if m is None else m.param_value
+        elif act == "foreign":
+            # The same set from a system that is not allowed.
+            other = mavutil.mavlink.MAVLink(None, srcSystem=42, srcComponent=190)
+            if a.key:
+                other.signing.secret_key = bytes.fromhex(a.key)
+                other.signing.sign_outgoing = True
+                other.signing.link_id = 3
+                other.signing.timestamp = int((time.time() - 1420070400) * 100000)
+            send_raw(mav.MAVLink_param_set_message(target, 1, b"velocity.kp_z", 2.0,
+                                                   mav.MAV_PARAM_TYPE_REAL32).pack(other))
+            pump(conn, seen, time.time() + 1.0)
+            conn.mav.param_request_read_send(target, 1, b"velocity.kp_z", -1)
+            m = pump(conn, seen, time.time() + 3,
+                     lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == "velocity.kp_z")
+            r["after"] = None if m is None else m.param_value
+        elif act == "unsigned":
+            plain = mavutil.mavlink.MAVLink(None, srcSystem=a.sysid, srcComponent=190)
+            send_raw(mav.MAVLink_param_set_message(target, 1, b"velocity.kp_z", 2.5,
+                                                   mav.MAV_PARAM_TYPE_REAL32).pack(plain))
+            wrong = mavutil.mavlink.MAVLink(None, srcSystem=a.sysid, srcComponent=190)
+            wrong.signing.secret_key = b"\x01" * 32
+            wrong.signing.sign_outgoing = True
+            wrong.signing.timestamp = int((time.time() - 1420070400) * 100000)
+            send_raw(mav.MAVLink_param_set_message(target, 1, b"velocity.kp_z", 2.6,
+                                                   mav.MAV_PARAM_TYPE_REAL32).pack(wrong))
+            pump(conn, seen, time.time() + 1.0)
+            conn.mav.param_request_read_send(target, 1, b"velocity.kp_z", -1)
+            m = pump(conn, seen, time.time() + 3,
+                     lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == "velocity.kp_z")
+            r["after"] = None if m is None else m.param_value
+        elif act == "replay":
+            # A signed set, sent once (applied), then its very bytes again after the value
+            # was changed back: the copy is refused as a replay.
+            msg = mav.MAVLink_param_set_message(target, 1, b"velocity.kp_z", 3.5,
+                                                mav.MAV_PARAM_TYPE_REAL32)
+            packed = msg.pack(conn.mav)
+            send_raw(packed)
+            m = pump(conn, seen, time.time() + 6,
+                     lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == "velocity.kp_z")
+            r["first"] = None if m is None else m.param_value
+            conn.mav.param_set_send(target, 1, b"velocity.kp_z", 3.0,
+                                    mav.MAV_PARAM_TYPE_REAL32)
+            m = pump(conn, seen, time.time() + 6,
+                     lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == "velocity.kp_z"
+                     and abs(m.param_value - 3.0) < 1e-6)
+            r["back"] = None if m is None else m.param_value
+            send_raw(packed)
+            pump(conn, seen, time.time() + 1.0)
+            conn.mav.param_request_read_send(target, 1, b"velocity.kp_z", -1)
+            m = pump(conn, seen, time.time() + 3,
+                     lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == "velocity.kp_z")
+            r["after"] = None if m is None else m.param_value
+        res["actions"][act] = r
+    # Then until the vehicle has been quiet for --seconds (the run has ended).
+    last = time.time()
+    while time.time() - last < a.seconds:
+        m = conn.recv_match(blocking=True, timeout=0.1)
+        if m is not None and m.get_type() != "BAD_DATA":
+            last = time.time()
+            if m.get_type() in TELEMETRY:
+                record(m, seen)
+    json.dump(clean(res), open(a.out, "w"))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
