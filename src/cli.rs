@@ -169,6 +169,10 @@ enum Cmd {
         #[arg(long)]
         run: PathBuf,
     },
+    /// flightloop's plant as PX4 SITL's simulator (TCP 4560, HIL_SENSOR / HIL_GPS out,
+    /// HIL_ACTUATOR_CONTROLS in, PX4's lockstep or real time).
+    #[command(name = "px4-sim")]
+    Px4Sim(crate::px4sim::Px4SimArgs),
     /// The plant library: state derivatives, forces and moments.
     Plant {
         #[command(subcommand)]
@@ -809,6 +813,7 @@ fn real_main() -> Result<()> {
         }
         Cmd::Record { run } => crate::recorder::record(&run)?,
         Cmd::MavlinkBridge { run } => crate::mavbridge::bridge(&run)?,
+        Cmd::Px4Sim(a) => crate::px4sim::main(&a)?,
         Cmd::Param { which } => crate::param_cli::main(which)?,
         Cmd::Replay {
             run,

@@ -30,6 +30,7 @@ pub mod param_cli;
 pub mod plant_cli;
 pub mod plots;
 pub mod probe;
+pub mod px4sim;
 pub mod recorder;
 pub mod registry;
 pub mod replay;

@@ -491,7 +491,7 @@ fn close(
 }
 
 /// CPU time this process used so far, user and system [s].
-fn cpu_seconds() -> f64 {
+pub fn cpu_seconds() -> f64 {
     // SAFETY: getrusage writes into a local.
     let mut u: libc::rusage = unsafe { core::mem::zeroed() };
     unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut u) };

@@ -166,6 +166,8 @@ fn telemetry_equals_the_trajectory_at_the_same_time() {
         ("HIGHRES_IMU", 75),
         ("SERVO_OUTPUT_RAW", 38),
         ("SYS_STATUS", 7),
+        ("GPS_RAW_INT", 30),
+        ("HOME_POSITION", 1),
     ] {
         assert!(
             seen(&g, name).len() >= least,

@@ -66,6 +66,8 @@ pub const DEFAULT_RATES: &[(&str, f64)] = &[
     ("VFR_HUD", 4.0),
     ("HIGHRES_IMU", 10.0),
     ("SERVO_OUTPUT_RAW", 5.0),
+    ("GPS_RAW_INT", 5.0),
+    ("HOME_POSITION", 0.2),
 ];
 
 /// Vehicle types the bridge knows.
@@ -234,6 +236,9 @@ pub struct BridgeReport {
     /// Sample to datagram: from a state sample's publication to the datagram made from it
     /// [us] (real time only: in lockstep the sample's stamp is simulated time).
     pub latency_us: Option<BridgeLatency>,
+    /// CPU time the bridge used, user and system [s].
+    #[serde(default)]
+    pub cpu_s: f64,
     pub problems: Vec<String>,
 }
 

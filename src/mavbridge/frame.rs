@@ -86,7 +86,7 @@ impl Signing {
 pub fn parse(mut buf: &[u8], signing: Option<&Signing>) -> Vec<Result<Frame, Refusal>> {
     let mut out = vec![];
     while !buf.is_empty() {
-        let (r, used) = one(buf, signing);
+        let (r, used) = next(buf, signing);
         out.push(r);
         if used == 0 {
             break;
@@ -96,8 +96,9 @@ pub fn parse(mut buf: &[u8], signing: Option<&Signing>) -> Vec<Result<Frame, Ref
     out
 }
 
-/// The first frame of `buf` and how many bytes it took (0: the rest is not usable).
-fn one(buf: &[u8], signing: Option<&Signing>) -> (Result<Frame, Refusal>, usize) {
+/// The first frame of `buf` and how many bytes it took (0: the rest is not usable; on a
+/// stream, `Truncated` with 0 means that the frame has not all arrived yet).
+pub fn next(buf: &[u8], signing: Option<&Signing>) -> (Result<Frame, Refusal>, usize) {
     match buf[0] {
         STX_V2 => {}
         STX_V1 => return (Err(Refusal::Mavlink1), 0),

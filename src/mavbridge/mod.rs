@@ -49,6 +49,11 @@ use telemetry::{Home, VehicleType};
 const COMPONENT: u8 = 1;
 /// Nice value (behind every process of normal priority).
 const NICE: libc::c_int = 10;
+/// The longest wait of a pass for a datagram [ms]: the bridge wakes at least 100 times a
+/// second. At 1 ms (1000 wake-ups a second) the plant's wake-up lateness p99 rose from 101 to
+/// 141 us and its deadline misses from 61 to 232 in five 20 s runs (bench/mavlink_ab.sh);
+/// a ground station does not need the telemetry sooner than within 10 ms.
+const PASS_MS: libc::c_int = 10;
 /// How long a parameter change may wait for the loop's answer.
 const PARAM_TIMEOUT: Duration = Duration::from_secs(5);
 /// Sensors older than this (by the state's clock) make SYS_STATUS report them unhealthy.
@@ -133,6 +138,8 @@ struct Bridge {
     control: Publisher<Control>,
     state: Option<VehicleState>,
     sensors: Option<Sensors>,
+    /// The last sensor sample that carried a new GPS fix.
+    gps_fix: Option<Sensors>,
     actuators: Option<ActuatorCommand>,
     param_state: BTreeMap<String, ParamState>,
     watched: BTreeMap<String, Watched>,
@@ -270,6 +277,7 @@ impl Bridge {
             control,
             state: None,
             sensors: None,
+            gps_fix: None,
             actuators: None,
             param_state: BTreeMap::new(),
             watched: BTreeMap::new(),
@@ -288,7 +296,7 @@ impl Bridge {
     }
 
     /// One pass: the topics, the telemetry due, what arrived on the socket (waiting up to
-    /// 1 ms for it), the answers to commands.
+    /// `PASS_MS` for it), the answers to commands.
     fn pass(&mut self) -> Result<()> {
         self.read_topics()?;
         if self
@@ -311,6 +319,9 @@ impl Bridge {
 
     fn read_topics(&mut self) -> Result<()> {
         while let Some(s) = self.sensors_rx.receive().map_err(BusError::from)? {
+            if s.gps_valid != 0 {
+                self.gps_fix = Some(s);
+            }
             self.sensors = Some(s);
         }
         while let Some(a) = self.actuators_rx.receive().map_err(BusError::from)? {
@@ -393,6 +404,10 @@ impl Bridge {
                 "HIGHRES_IMU" => self
                     .sensors
                     .map(|x| telemetry::highres_imu(&x, &self.home, usec)),
+                "GPS_RAW_INT" => self
+                    .gps_fix
+                    .map(|x| telemetry::gps_raw_int(&x, &self.home, usec)),
+                "HOME_POSITION" => Some(telemetry::home_position(&self.home)),
                 "SERVO_OUTPUT_RAW" => self
                     .actuators
                     .map(|a| telemetry::servo_output_raw(self.vehicle, &a, usec)),
@@ -445,15 +460,15 @@ impl Bridge {
     fn receive(&mut self) -> Result<()> {
         use std::os::fd::AsRawFd;
         let mut buf = [0u8; 2048];
-        // Up to 1 ms for a datagram. poll's timeout is an hrtimer; SO_RCVTIMEO's would be
-        // rounded up to the kernel's tick (4 ms at HZ = 250), and so would the telemetry.
+        // Up to PASS_MS for a datagram. poll's timeout is an hrtimer (SO_RCVTIMEO's is rounded
+        // up to the kernel's tick).
         let mut fd = libc::pollfd {
             fd: self.socket.as_raw_fd(),
             events: libc::POLLIN,
             revents: 0,
         };
         // SAFETY: one valid pollfd for the duration of the call.
-        unsafe { libc::poll(&mut fd, 1, 1) };
+        unsafe { libc::poll(&mut fd, 1, PASS_MS) };
         loop {
             let (n, from) = match self.socket.recv_from(&mut buf) {
                 Ok(x) => x,
@@ -839,6 +854,7 @@ impl Bridge {
                 max: h.max() as f64,
             });
         }
+        self.report.cpu_s = crate::recorder::cpu_seconds();
         let path = self.run.join(run_dir::MAVLINK);
         std::fs::write(&path, serde_json::to_string_pretty(&self.report)?)
             .with_context(|| format!("cannot write {}", path.display()))?;

@@ -155,6 +155,46 @@ pub fn global_position_int(s: &VehicleState, home: &Home) -> MavMessage {
     })
 }
 
+/// GPS_RAW_INT from the sensors' last GPS fix (its position and velocity NED about home):
+/// a 3D fix; accuracy and satellites unknown (UINT16_MAX / 255, as the message allows).
+pub fn gps_raw_int(x: &Sensors, home: &Home, time_usec: u64) -> MavMessage {
+    let (p, v) = (x.gps_position_ned, x.gps_velocity_ned);
+    let (lat, lon) = home.lat_lon(p[0], p[1]);
+    let ground = v[0].hypot(v[1]);
+    let cog = match ground > 0.1 {
+        true => (v[1].atan2(v[0]).to_degrees().rem_euclid(360.0) * 100.0).round() as u16 % 36000,
+        false => u16::MAX,
+    };
+    MavMessage::GPS_RAW_INT(GPS_RAW_INT_DATA {
+        time_usec,
+        lat: (lat * 1e7).round() as i32,
+        lon: (lon * 1e7).round() as i32,
+        alt: ((home.alt_m - p[2]) * 1000.0).round() as i32,
+        eph: u16::MAX,
+        epv: u16::MAX,
+        vel: (ground * 100.0).round().min(65534.0) as u16,
+        cog,
+        fix_type: GpsFixType::GPS_FIX_TYPE_3D_FIX,
+        satellites_visible: 255,
+    })
+}
+
+/// HOME_POSITION: the NED origin (QGroundControl puts its home marker there).
+pub fn home_position(home: &Home) -> MavMessage {
+    MavMessage::HOME_POSITION(HOME_POSITION_DATA {
+        latitude: (home.lat_deg * 1e7).round() as i32,
+        longitude: (home.lon_deg * 1e7).round() as i32,
+        altitude: (home.alt_m * 1000.0).round() as i32,
+        x: 0.0,
+        y: 0.0,
+        z: 0.0,
+        q: [1.0, 0.0, 0.0, 0.0],
+        approach_x: 0.0,
+        approach_y: 0.0,
+        approach_z: 0.0,
+    })
+}
+
 /// Throttle 0..1 of an actuator command: the mean motor command of a quadrotor, channel 3
 /// (delta_t) of a fixed-wing.
 pub fn throttle(vehicle: VehicleType, a: &ActuatorCommand) -> f64 {

@@ -23,7 +23,7 @@ from pymavlink.dialects.v20 import common as mav  # noqa: E402
 
 TELEMETRY = ["ATTITUDE", "ATTITUDE_QUATERNION", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT",
              "VFR_HUD", "HIGHRES_IMU", "SERVO_OUTPUT_RAW", "SYS_STATUS", "HEARTBEAT",
-             "STATUSTEXT"]
+             "STATUSTEXT", "GPS_RAW_INT", "HOME_POSITION"]
 
 
 def clean(v):

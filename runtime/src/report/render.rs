@@ -96,6 +96,7 @@ pub fn render_markdown(r: &Report) -> String {
     restarts_section(&mut s, r);
     faults_section(&mut s, r);
     recording_section(&mut s, r);
+    mavlink_section(&mut s, r);
     params_section(&mut s, r);
     closing_sections(&mut s, r);
     s
@@ -117,6 +118,44 @@ fn params_section(s: &mut String, r: &Report) {
             "| {:.3} | {} | {} | {} | {} | {} | {} |",
             c.t_s, p.loop_name, c.name, c.old, c.new, c.result, c.who
         );
+    }
+}
+
+/// What the MAVLink bridge sent, received, refused and accepted.
+fn mavlink_section(s: &mut String, r: &Report) {
+    let Some(m) = &r.mavlink else {
+        return;
+    };
+    let list = |x: &std::collections::BTreeMap<String, u64>| match x.is_empty() {
+        true => "none".to_string(),
+        false => x
+            .iter()
+            .map(|(k, v)| format!("{k} {v}"))
+            .collect::<Vec<_>>()
+            .join(", "),
+    };
+    let _ = writeln!(
+        s,
+        "\n## MAVLink\n\nSystem {} on {}, {:.2} s of the bridge's CPU time.\n\n- sent: {}\n- received: {}\n- refused: {}",
+        m.system_id,
+        m.bound,
+        m.cpu_s,
+        list(&m.sent),
+        list(&m.received),
+        list(&m.refused)
+    );
+    if let Some(l) = &m.latency_us {
+        let _ = writeln!(
+            s,
+            "- state sample to ATTITUDE datagram: p50 {:.0} us, p99 {:.0} us, max {:.0} us ({} datagrams)",
+            l.p50, l.p99, l.max, l.count
+        );
+    }
+    for a in &m.accepted {
+        let _ = writeln!(s, "- accepted: {a}");
+    }
+    for p in &m.problems {
+        let _ = writeln!(s, "- problem: {p}");
     }
 }
 

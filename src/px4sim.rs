@@ -1,0 +1,538 @@
+//! `flightloop px4-sim`: flightloop's plant as PX4 SITL's simulator, over PX4's simulator
+//! MAVLink interface (what Gazebo Classic and jMAVSim speak).
+//!
+//! PX4 connects as a TCP client to port 4560; the simulator sends HIL_SENSOR (every step),
+//! HIL_GPS (at the GPS model's rate, with its latency) and HIL_STATE_QUATERNION (ground
+//! truth) and reads HIL_ACTUATOR_CONTROLS, whose motor outputs (0..1) drive the vehicle's
+//! rotors in PX4's quad-x order, which is the x500 file's own. The plant is the one `run`
+//! flies: the same vehicle file, the same nonlinear 6-DOF equations and RK4 at 1 kHz, the same
+//! sensor model; only its clock is PX4's here, which is why it is a process of its own and not
+//! the `plant` loop: in lockstep (the default, PX4's `lockstep` mode) the simulator sends the
+//! sensors of time t and steps to t + dt only when PX4's controls for them have arrived, so
+//! sensor time advances exactly as fast as PX4 answers; with `--realtime` it steps on the wall
+//! clock with the latest controls.
+//!
+//! The vehicle starts at rest on the ground at the NED origin (`--home` on the globe). The
+//! ground is a plane at down = 0 that the vehicle cannot go below: while the rotors do not lift
+//! it, it stays there level at its yaw, and its accelerometer reads the reaction to gravity.
+
+use anyhow::{bail, Context, Result};
+use std::io::{Read, Write};
+use std::net::{TcpListener, TcpStream};
+use std::path::PathBuf;
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+
+use glam::DVec3;
+use mavlink::dialects::common::*;
+use serde::Serialize;
+
+use flightloop_plant::model::{Wind, N_IN};
+use flightloop_plant::rigid_body::{rk4, State};
+use flightloop_plant::rotation::{euler_to_quat, quat_to_euler};
+use flightloop_plant::sensors::{SensorModel, SensorParams};
+use flightloop_plant::vehicle::Vehicle;
+
+use crate::mavbridge::frame::{self, Refusal};
+use crate::mavbridge::telemetry::{isa_pressure_hpa, Home};
+
+/// What `flightloop px4-sim` takes.
+#[derive(clap::Args, Debug, Clone)]
+pub struct Px4SimArgs {
+    /// The vehicle: x500 (PX4's quad-x layout) or the path of a quadrotor vehicle file.
+    #[arg(long, default_value = "x500")]
+    pub vehicle: String,
+    /// Where to listen for PX4 (PX4's simulator port is 4560).
+    #[arg(long, default_value = "127.0.0.1:4560")]
+    pub listen: String,
+    /// Step on the wall clock with the latest controls instead of PX4's lockstep.
+    #[arg(long)]
+    pub realtime: bool,
+    /// Sensor rate [Hz]: one HIL_SENSOR per step (PX4's simulators use 250).
+    #[arg(long, default_value_t = 250)]
+    pub rate_hz: u32,
+    /// Simulated seconds to run, then close the connection (default: until PX4 leaves).
+    #[arg(long)]
+    pub duration: Option<f64>,
+    /// How long to wait for PX4 to connect [s].
+    #[arg(long, default_value_t = 120.0)]
+    pub wait: f64,
+    /// Home: latitude [deg], longitude [deg], altitude above mean sea level [m].
+    #[arg(long, num_args = 3, value_delimiter = ',', allow_hyphen_values = true,
+          default_values_t = [47.397742, 8.545594, 488.0])]
+    pub home: Vec<f64>,
+    /// "noisy" (the plant's default sensor model) or "ideal".
+    #[arg(long, default_value = "noisy")]
+    pub sensors: String,
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Where to write trajectory.csv and px4sim.json (default: nowhere).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+}
+
+/// What a session did (px4sim.json).
+#[derive(Debug, Default, Serialize)]
+pub struct Summary {
+    pub steps: u64,
+    pub sim_time_s: f64,
+    pub controls_received: u64,
+    /// Controls refused (non-finite or outside -1..1), by reason, and refused frames.
+    pub refused: std::collections::BTreeMap<String, u64>,
+    /// Lockstep: the longest wait for PX4's controls [ms].
+    pub longest_wait_ms: f64,
+    pub max_altitude_m: f64,
+    pub ended: String,
+}
+
+/// Integration steps per sensor step (the plant's 1 kHz at 250 Hz sensors).
+fn substeps(rate_hz: u32) -> usize {
+    (1000 / rate_hz.max(1)).max(1) as usize
+}
+
+/// The plant as PX4's simulator.
+pub struct Sim {
+    pub vehicle: Vehicle,
+    pub x: State,
+    sensors: SensorModel,
+    pub t_s: f64,
+    dt: f64,
+    substeps: usize,
+    pub on_ground: bool,
+}
+
+impl Sim {
+    pub fn new(vehicle: Vehicle, rate_hz: u32, params: SensorParams, seed: u64) -> Sim {
+        Sim {
+            vehicle,
+            x: State::default(),
+            sensors: SensorModel::new(params, seed),
+            t_s: 0.0,
+            dt: 1.0 / rate_hz as f64,
+            substeps: substeps(rate_hz),
+            on_ground: true,
+        }
+    }
+
+    /// Specific force in body axes [m/s^2] with motor commands `u`: what the accelerometer
+    /// reads; on the ground the reaction to gravity.
+    fn specific_force(&self, u: &[f64; N_IN]) -> DVec3 {
+        let (_, b) = self.vehicle.derivative(&self.x, u, &Wind::default());
+        let m = self.vehicle.mass().m;
+        match self.on_ground {
+            true => -b.f_grav / m,
+            false => (b.force() - b.f_grav) / m,
+        }
+    }
+
+    /// One sensor step with motor commands `u` (RK4 at the plant's rate), then the ground.
+    pub fn step(&mut self, u: &[f64; N_IN]) {
+        let h = self.dt / self.substeps as f64;
+        for _ in 0..self.substeps {
+            let v = &self.vehicle;
+            self.x = rk4(&self.x, h, |s| v.derivative(s, u, &Wind::default()).0);
+            if self.x.p.z >= 0.0 {
+                // On the ground: it stays at down = 0, level, at rest; the rotors spin on.
+                let (_, _, yaw) = quat_to_euler(self.x.q);
+                let spin = self.x.act;
+                self.x = State {
+                    q: euler_to_quat(0.0, 0.0, yaw),
+                    act: spin,
+                    ..State::default()
+                };
+                self.on_ground = true;
+            } else {
+                self.on_ground = false;
+            }
+        }
+        self.t_s += self.dt;
+    }
+
+    /// The sensors now.
+    pub fn read(&mut self, u: &[f64; N_IN]) -> flightloop_plant::sensors::Reading {
+        let f = self.specific_force(u);
+        self.sensors.sample(self.t_s, self.dt, &self.x, f, 0.0)
+    }
+}
+
+/// HIL_SENSOR of a reading at `t_us`.
+pub fn hil_sensor(r: &flightloop_plant::sensors::Reading, home: &Home, t_us: u64) -> MavMessage {
+    let alt = home.alt_m + r.baro_alt;
+    MavMessage::HIL_SENSOR(HIL_SENSOR_DATA {
+        time_usec: t_us,
+        xacc: r.accel.x as f32,
+        yacc: r.accel.y as f32,
+        zacc: r.accel.z as f32,
+        xgyro: r.gyro.x as f32,
+        ygyro: r.gyro.y as f32,
+        zgyro: r.gyro.z as f32,
+        // Normalised field to gauss (about 0.5 at mid latitudes), as the bridge's HIGHRES_IMU.
+        xmag: (r.mag.x * 0.5) as f32,
+        ymag: (r.mag.y * 0.5) as f32,
+        zmag: (r.mag.z * 0.5) as f32,
+        abs_pressure: isa_pressure_hpa(alt) as f32,
+        diff_pressure: 0.0,
+        pressure_alt: alt as f32,
+        temperature: 15.0,
+        // Accelerometer, gyro, magnetometer, pressures, pressure altitude, temperature.
+        fields_updated: HilSensorUpdatedFlags::from_bits_truncate(0x1FFF),
+    })
+}
+
+fn cm_s(x: f64) -> i16 {
+    (x * 100.0).round().clamp(i16::MIN as f64, i16::MAX as f64) as i16
+}
+
+/// HIL_GPS of a fix.
+pub fn hil_gps(r: &flightloop_plant::sensors::Reading, home: &Home, t_us: u64) -> MavMessage {
+    let (p, v) = (r.gps_position, r.gps_velocity);
+    let (lat, lon) = home.lat_lon(p.x, p.y);
+    let ground = v.x.hypot(v.y);
+    MavMessage::HIL_GPS(HIL_GPS_DATA {
+        time_usec: t_us,
+        lat: (lat * 1e7).round() as i32,
+        lon: (lon * 1e7).round() as i32,
+        alt: ((home.alt_m - p.z) * 1000.0).round() as i32,
+        // HDOP and VDOP 1.0 (x 100).
+        eph: 100,
+        epv: 100,
+        vel: (ground * 100.0).round().min(65534.0) as u16,
+        vn: cm_s(v.x),
+        ve: cm_s(v.y),
+        vd: cm_s(v.z),
+        cog: match ground > 0.1 {
+            true => (v.y.atan2(v.x).to_degrees().rem_euclid(360.0) * 100.0) as u16 % 36000,
+            false => u16::MAX,
+        },
+        fix_type: 3,
+        satellites_visible: 10,
+    })
+}
+
+/// HIL_STATE_QUATERNION: the true state (PX4 logs it as ground truth).
+pub fn hil_state(sim: &Sim, u: &[f64; N_IN], home: &Home, t_us: u64) -> MavMessage {
+    let x = &sim.x;
+    let v = x.velocity_ned();
+    let (lat, lon) = home.lat_lon(x.p.x, x.p.y);
+    let f = sim.specific_force(u);
+    let mg = |a: f64| (a / 9.80665 * 1000.0).round().clamp(-32768.0, 32767.0) as i16;
+    MavMessage::HIL_STATE_QUATERNION(HIL_STATE_QUATERNION_DATA {
+        time_usec: t_us,
+        attitude_quaternion: x.q.map(|c| c as f32),
+        rollspeed: x.w.x as f32,
+        pitchspeed: x.w.y as f32,
+        yawspeed: x.w.z as f32,
+        lat: (lat * 1e7).round() as i32,
+        lon: (lon * 1e7).round() as i32,
+        alt: ((home.alt_m - x.p.z) * 1000.0).round() as i32,
+        vx: cm_s(v.x),
+        vy: cm_s(v.y),
+        vz: cm_s(v.z),
+        ind_airspeed: 0,
+        true_airspeed: 0,
+        xacc: mg(f.x),
+        yacc: mg(f.y),
+        zacc: mg(f.z),
+    })
+}
+
+/// The motor commands of HIL_ACTUATOR_CONTROLS (its first four outputs, 0..1), or why
+/// they are refused.
+pub fn motors(c: &HIL_ACTUATOR_CONTROLS_DATA) -> Result<[f64; N_IN], &'static str> {
+    let mut u = [0.0; N_IN];
+    for (i, v) in u.iter_mut().enumerate() {
+        let x = c.controls[i] as f64;
+        if !x.is_finite() {
+            return Err("non_finite_control");
+        }
+        if !(-1.0..=1.0).contains(&x) {
+            return Err("control_out_of_range");
+        }
+        *v = x.clamp(0.0, 1.0);
+    }
+    Ok(u)
+}
+
+/// Reads frames from PX4's TCP stream into `tx` (a thread: the simulator never blocks on
+/// the socket while it steps in real time).
+fn reader(mut s: TcpStream, tx: mpsc::Sender<Result<MavMessage, Refusal>>) {
+    let mut buf: Vec<u8> = Vec::with_capacity(4096);
+    let mut chunk = [0u8; 2048];
+    loop {
+        let n = match s.read(&mut chunk) {
+            Ok(0) | Err(_) => return,
+            Ok(n) => n,
+        };
+        buf.extend_from_slice(&chunk[..n]);
+        loop {
+            // Skip to the next MAVLink 2 start marker; what is skipped is refused.
+            match buf.iter().position(|&b| b == 0xFD) {
+                Some(0) => {}
+                Some(k) => {
+                    buf.drain(..k);
+                    if tx.send(Err(Refusal::NotMavlink)).is_err() {
+                        return;
+                    }
+                }
+                None => {
+                    if !buf.is_empty() {
+                        buf.clear();
+                        if tx.send(Err(Refusal::NotMavlink)).is_err() {
+                            return;
+                        }
+                    }
+                    break;
+                }
+            }
+            match frame::next(&buf, None) {
+                // Not all of it yet.
+                (Err(Refusal::Truncated), 0) => break,
+                (r, used) => {
+                    buf.drain(..used.max(1));
+                    if tx.send(r.map(|f| f.msg)).is_err() {
+                        return;
+                    }
+                }
+            }
+        }
+    }
+}
+
+fn send(s: &mut TcpStream, msg: &MavMessage, seq: &mut u8, out: &mut Vec<u8>) -> Result<()> {
+    // System 1, component 51 (MAV_COMP_ID_VISUAL_INERTIAL_ODOMETRY is 197; PX4 ignores the
+    // simulator's ids).
+    frame::encode(msg, 1, 51, *seq, None, out);
+    *seq = seq.wrapping_add(1);
+    s.write_all(out)?;
+    Ok(())
+}
+
+/// `flightloop px4-sim`.
+pub fn main(a: &Px4SimArgs) -> Result<()> {
+    let vehicle = Vehicle::load(&a.vehicle).map_err(|e| anyhow::anyhow!("--vehicle: {e}"))?;
+    if !matches!(vehicle, Vehicle::Quadrotor(_)) {
+        bail!("--vehicle {}: px4-sim flies quadrotors (PX4's quad-x outputs); a fixed-wing needs PX4's plane outputs mapped to its surfaces, which px4-sim does not do yet", a.vehicle);
+    }
+    if !(50..=1000).contains(&a.rate_hz) || 1000 % a.rate_hz != 0 {
+        bail!(
+            "--rate-hz {}: give a divisor of 1000 between 50 and 1000 (the plant integrates at 1 kHz)",
+            a.rate_hz
+        );
+    }
+    let params = match a.sensors.as_str() {
+        "noisy" => SensorParams::default(),
+        "ideal" => SensorParams {
+            ideal: true,
+            ..SensorParams::default()
+        },
+        s => bail!("--sensors {s:?}: give noisy or ideal"),
+    };
+    let [lat, lon, alt] = a.home[..] else {
+        bail!("--home: give lat,lon,alt");
+    };
+    let home = Home {
+        lat_deg: lat,
+        lon_deg: lon,
+        alt_m: alt,
+    };
+    let listener =
+        TcpListener::bind(&a.listen).with_context(|| format!("--listen: cannot bind {}", a.listen))?;
+    eprintln!(
+        "flightloop px4-sim: {} on {}, {}; waiting for PX4 (make px4_sitl none_iris)",
+        a.vehicle,
+        listener.local_addr()?,
+        if a.realtime { "real time" } else { "lockstep" }
+    );
+    listener.set_nonblocking(true)?;
+    let until = Instant::now() + Duration::from_secs_f64(a.wait.max(0.0));
+    let stream = loop {
+        match listener.accept() {
+            Ok((s, _)) => break s,
+            Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {
+                if Instant::now() > until {
+                    bail!(
+                        "no PX4 connected to {} within {} s (start PX4 SITL without a simulator: make px4_sitl none_iris)",
+                        a.listen,
+                        a.wait
+                    );
+                }
+                std::thread::sleep(Duration::from_millis(10));
+            }
+            Err(e) => return Err(e.into()),
+        }
+    };
+    stream.set_nonblocking(false)?;
+    stream.set_nodelay(true)?;
+    let (tx, rx) = mpsc::channel();
+    let r = stream.try_clone()?;
+    std::thread::spawn(move || reader(r, tx));
+    let mut sim = Sim::new(vehicle, a.rate_hz, params, a.seed);
+    let summary = fly(&mut sim, stream, rx, a, &home)?;
+    if let Some(dir) = &a.out {
+        std::fs::create_dir_all(dir)?;
+        std::fs::write(dir.join("px4sim.json"), serde_json::to_string_pretty(&summary)?)?;
+    }
+    eprintln!("flightloop px4-sim: {}", summary.ended);
+    Ok(())
+}
+
+fn fly(
+    sim: &mut Sim,
+    mut s: TcpStream,
+    rx: mpsc::Receiver<Result<MavMessage, Refusal>>,
+    a: &Px4SimArgs,
+    home: &Home,
+) -> Result<Summary> {
+    let mut sum = Summary::default();
+    let (mut seq, mut out) = (0u8, Vec::with_capacity(300));
+    let mut traj = match &a.out {
+        Some(d) => {
+            std::fs::create_dir_all(d)?;
+            let mut f = std::io::BufWriter::new(std::fs::File::create(d.join("trajectory.csv"))?);
+            writeln!(f, "t_s,pn,pe,pd,vn,ve,vd,q0,qx,qy,qz,p,q,r")?;
+            Some(f)
+        }
+        None => None,
+    };
+    let mut u = [0.0; N_IN];
+    let end_s = a.duration.unwrap_or(f64::INFINITY);
+    let period = Duration::from_secs_f64(1.0 / a.rate_hz as f64);
+    let mut next_wall = Instant::now();
+    loop {
+        let t_us = (sim.t_s * 1e6).round() as u64;
+        let r = sim.read(&u);
+        if send(&mut s, &hil_sensor(&r, home, t_us), &mut seq, &mut out).is_err() {
+            sum.ended = "PX4 closed the connection".into();
+            break;
+        }
+        if r.gps_new {
+            send(&mut s, &hil_gps(&r, home, t_us), &mut seq, &mut out)?;
+        }
+        send(&mut s, &hil_state(sim, &u, home, t_us), &mut seq, &mut out)?;
+        // Lockstep: wait for the controls that answer these sensors. Real time: take what
+        // came, step on the wall clock.
+        let waited = Instant::now();
+        loop {
+            let m = match a.realtime {
+                true => match rx.try_recv() {
+                    Ok(m) => m,
+                    Err(mpsc::TryRecvError::Empty) => break,
+                    Err(mpsc::TryRecvError::Disconnected) => {
+                        sum.ended = "PX4 closed the connection".into();
+                        return finish(sum, sim, traj);
+                    }
+                },
+                false => match rx.recv() {
+                    Ok(m) => m,
+                    Err(_) => {
+                        sum.ended = "PX4 closed the connection".into();
+                        return finish(sum, sim, traj);
+                    }
+                },
+            };
+            match m {
+                Ok(MavMessage::HIL_ACTUATOR_CONTROLS(c)) => match motors(&c) {
+                    Ok(m) => {
+                        u = m;
+                        sum.controls_received += 1;
+                        if !a.realtime {
+                            break;
+                        }
+                    }
+                    Err(why) => *sum.refused.entry(why.into()).or_default() += 1,
+                },
+                Ok(_) => {}
+                Err(r) => *sum.refused.entry(r.name().into()).or_default() += 1,
+            }
+        }
+        sum.longest_wait_ms = sum
+            .longest_wait_ms
+            .max(waited.elapsed().as_secs_f64() * 1e3);
+        sim.step(&u);
+        sum.steps += 1;
+        sum.max_altitude_m = sum.max_altitude_m.max(-sim.x.p.z);
+        if let Some(f) = &mut traj {
+            let x = &sim.x;
+            let v = x.velocity_ned();
+            writeln!(
+                f,
+                "{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+                sim.t_s, x.p.x, x.p.y, x.p.z, v.x, v.y, v.z, x.q[0], x.q[1], x.q[2], x.q[3],
+                x.w.x, x.w.y, x.w.z
+            )?;
+        }
+        if sim.t_s >= end_s - 1e-9 {
+            sum.ended = format!("{:.3} simulated seconds flown", sim.t_s);
+            break;
+        }
+        if a.realtime {
+            next_wall += period;
+            if let Some(d) = next_wall.checked_duration_since(Instant::now()) {
+                std::thread::sleep(d);
+            }
+        }
+    }
+    finish(sum, sim, traj)
+}
+
+fn finish(
+    mut sum: Summary,
+    sim: &Sim,
+    traj: Option<std::io::BufWriter<std::fs::File>>,
+) -> Result<Summary> {
+    sum.sim_time_s = sim.t_s;
+    if let Some(mut f) = traj {
+        f.flush()?;
+    }
+    Ok(sum)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn x500() -> Sim {
+        let p = SensorParams {
+            ideal: true,
+            ..SensorParams::default()
+        };
+        Sim::new(Vehicle::load("x500").unwrap(), 250, p, 1)
+    }
+
+    #[test]
+    fn at_rest_on_the_ground_the_accelerometer_reads_minus_g() {
+        let mut s = x500();
+        for _ in 0..250 {
+            s.step(&[0.0; 4]);
+        }
+        let r = s.read(&[0.0; 4]);
+        assert!(s.on_ground);
+        assert_eq!(s.x.p, DVec3::ZERO);
+        assert!((r.accel.z + 9.81).abs() < 1e-9, "{}", r.accel);
+    }
+
+    #[test]
+    fn full_throttle_climbs_as_thrust_over_weight_says() {
+        // x500: T = 4 k w_max^2 = 34.19 N on 2.064 kg: a = T/m - g = 6.75 m/s^2. From rest
+        // with the motors' 12.5 ms lag (the weight is lifted about 18 ms in), one second
+        // climbs 0.5 a (1 - tau_eff)^2 with tau_eff between 0 and 40 ms: 3.11..3.38 m.
+        let mut s = x500();
+        for _ in 0..250 {
+            s.step(&[1.0; 4]);
+        }
+        let h = -s.x.p.z;
+        assert!((3.11..3.38).contains(&h), "{h} m");
+        assert!(!s.on_ground);
+    }
+
+    #[test]
+    fn controls_outside_the_outputs_range_are_refused() {
+        let mut c = HIL_ACTUATOR_CONTROLS_DATA::default();
+        c.controls[0] = f32::NAN;
+        assert_eq!(motors(&c), Err("non_finite_control"));
+        c.controls[0] = 3.0;
+        assert_eq!(motors(&c), Err("control_out_of_range"));
+        c.controls[..4].copy_from_slice(&[0.5, 0.6, -0.2, 1.0]);
+        assert_eq!(motors(&c), Ok([0.5, 0.6f32 as f64, 0.0, 1.0]));
+    }
+}
