@@ -335,8 +335,8 @@ pub fn main(a: &Px4SimArgs) -> Result<()> {
         lon_deg: lon,
         alt_m: alt,
     };
-    let listener =
-        TcpListener::bind(&a.listen).with_context(|| format!("--listen: cannot bind {}", a.listen))?;
+    let listener = TcpListener::bind(&a.listen)
+        .with_context(|| format!("--listen: cannot bind {}", a.listen))?;
     eprintln!(
         "flightloop px4-sim: {} on {}, {}; waiting for PX4 (make px4_sitl none_iris)",
         a.vehicle,
@@ -370,7 +370,10 @@ pub fn main(a: &Px4SimArgs) -> Result<()> {
     let summary = fly(&mut sim, stream, rx, a, &home)?;
     if let Some(dir) = &a.out {
         std::fs::create_dir_all(dir)?;
-        std::fs::write(dir.join("px4sim.json"), serde_json::to_string_pretty(&summary)?)?;
+        std::fs::write(
+            dir.join("px4sim.json"),
+            serde_json::to_string_pretty(&summary)?,
+        )?;
     }
     eprintln!("flightloop px4-sim: {}", summary.ended);
     Ok(())
@@ -457,8 +460,20 @@ fn fly(
             writeln!(
                 f,
                 "{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
-                sim.t_s, x.p.x, x.p.y, x.p.z, v.x, v.y, v.z, x.q[0], x.q[1], x.q[2], x.q[3],
-                x.w.x, x.w.y, x.w.z
+                sim.t_s,
+                x.p.x,
+                x.p.y,
+                x.p.z,
+                v.x,
+                v.y,
+                v.z,
+                x.q[0],
+                x.q[1],
+                x.q[2],
+                x.q[3],
+                x.w.x,
+                x.w.y,
+                x.w.z
             )?;
         }
         if sim.t_s >= end_s - 1e-9 {

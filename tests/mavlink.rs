@@ -361,6 +361,80 @@ fn with_a_key_only_signed_fresh_commands_are_accepted() {
 }
 
 #[test]
+fn an_uploaded_mission_is_flown_in_lockstep() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tmp("mavlink-mission");
+    let port = free_port();
+    let out = dir.join("gcs.json");
+    let station = gcs(port, &out, "mission", None);
+    let cfg = config(&dir, port, "");
+    let (rep, run_dir) = lockstep_file(&cfg, "40", &dir);
+    let g = findings(station, &out);
+    let a = &g["actions"]["mission"];
+    // Asked for item 0 then 1, accepted (MAV_MISSION_ACCEPTED 0); 40 items: no space (4).
+    assert_eq!(a["asked"], serde_json::json!([0, 1]), "{a}");
+    assert_eq!(a["ack"], 0, "{a}");
+    assert_eq!(a["too_many"], 4, "{a}");
+    // Downloaded back: the same two points (1e-7 deg each way of the conversion), as
+    // NAV_WAYPOINT (16) in the global frame with relative altitude (3).
+    assert_eq!(a["count"], 2);
+    let sent = a["sent"].as_array().unwrap();
+    for (s, d) in sent.iter().zip(a["downloaded"].as_array().unwrap()) {
+        assert!(
+            (f(&s[0]) - f(&d[0])).abs() <= 2.0 && (f(&s[1]) - f(&d[1])).abs() <= 2.0,
+            "{s} {d}"
+        );
+        assert_eq!(
+            (f(&s[2]), d[3].as_i64(), d[4].as_i64()),
+            (f(&d[2]), Some(3), Some(16))
+        );
+    }
+    // The loop took it at a release: in the report (and so the ledger) as who sent it.
+    let c = rep
+        .param_changes
+        .iter()
+        .find(|c| c.change.name == "mission (waypoints)")
+        .expect("the mission in the report's changes");
+    assert_eq!((c.change.new, c.change.result.as_str()), (2.0, "applied"));
+    assert!(c
+        .change
+        .who
+        .starts_with("MAVLink mission upload from system 255"));
+    // Then flown: within 1 m of the first new waypoint (its acceptance radius is 0.4 m),
+    // then of the second, after the change.
+    let wps = [[6.0, -4.0, -12.0], [-2.0, 5.0, -10.0]];
+    let rows = trajectory_rows(&run_dir);
+    let mut from = c.change.t_s;
+    for w in wps {
+        let (t, d) = rows
+            .iter()
+            .filter(|r| r[0] >= from)
+            .map(|r| {
+                (
+                    r[0],
+                    ((r[1] - w[0]).powi(2) + (r[2] - w[1]).powi(2) + (r[3] - w[2]).powi(2)).sqrt(),
+                )
+            })
+            .fold((0.0, f64::INFINITY), |b, x| if x.1 < b.1 { x } else { b });
+        assert!(d < 1.0, "closest to {w:?} after {from} s: {d} m at {t} s");
+        from = t;
+    }
+    // MISSION_CURRENT ends on the new mission's last waypoint (1; the config's mission, had
+    // it gone on, would hold its fifth, 4).
+    let seqs: Vec<i64> = seen(&g, "MISSION_CURRENT")
+        .iter()
+        .map(|m| m["seq"].as_i64().unwrap())
+        .collect();
+    assert_eq!(seqs.last(), Some(&1), "{seqs:?}");
+    assert!(rep
+        .mavlink
+        .unwrap()
+        .accepted
+        .iter()
+        .any(|x| x.starts_with("MISSION 2 waypoints")));
+}
+
+#[test]
 fn a_bad_mavlink_table_is_refused_naming_each_field() {
     check_fails_with(
         &format!(

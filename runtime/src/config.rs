@@ -565,7 +565,12 @@ pub fn validate(
     p.extend(param_change_problems(&set, kinds));
     if let Some(m) = &set.mavlink {
         let names: Vec<&str> = topics.keys().map(String::as_str).collect();
-        p.extend(m.problems(&names));
+        let loops: Vec<(&str, &str)> = set
+            .loops
+            .iter()
+            .map(|l| (l.name.as_str(), l.kind.as_str()))
+            .collect();
+        p.extend(m.problems(&names, &loops));
     }
     p.extend(trigger_cycles(&set, &topics));
     p.extend(trigger_rates(&set, &topics));

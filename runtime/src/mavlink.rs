@@ -48,6 +48,10 @@ pub struct MavlinkConfig {
     /// no duration; flightloop's faults always have one).
     #[serde(default = "default_failure_s")]
     pub failure_s: f64,
+    /// The loop an uploaded mission goes to (default: the first loop of a kind in
+    /// `MISSION_KINDS`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mission_loop: Option<String>,
     /// Message name -> rate [Hz] of the run's clock, over the defaults (`DEFAULT_RATES`);
     /// 0 turns a message off.
     #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
@@ -68,7 +72,11 @@ pub const DEFAULT_RATES: &[(&str, f64)] = &[
     ("SERVO_OUTPUT_RAW", 5.0),
     ("GPS_RAW_INT", 5.0),
     ("HOME_POSITION", 0.2),
+    ("MISSION_CURRENT", 1.0),
 ];
+
+/// Loop kinds a mission can be uploaded to (they fly waypoints and take new ones).
+pub const MISSION_KINDS: &[&str] = &["quad.position"];
 
 /// Vehicle types the bridge knows.
 pub const VEHICLES: &[&str] = &["quadrotor", "fixedwing"];
@@ -128,10 +136,34 @@ impl MavlinkConfig {
         })
     }
 
+    /// The loop missions go to, among the run's (name, kind) loops.
+    pub fn mission_target<'a>(&'a self, loops: &[(&'a str, &'a str)]) -> Option<&'a str> {
+        match &self.mission_loop {
+            Some(n) => Some(n.as_str()),
+            None => loops
+                .iter()
+                .find(|(_, k)| MISSION_KINDS.contains(k))
+                .map(|(n, _)| *n),
+        }
+    }
+
     /// Every problem of the table, each naming its field and the fix. `topics`: the run's
-    /// topics.
-    pub fn problems(&self, topics: &[&str]) -> Vec<String> {
+    /// topics; `loops`: its (name, kind) loops.
+    pub fn problems(&self, topics: &[&str], loops: &[(&str, &str)]) -> Vec<String> {
         let mut p = vec![];
+        if let Some(n) = &self.mission_loop {
+            match loops.iter().find(|(l, _)| l == n) {
+                None => p.push(format!(
+                    "mavlink.mission_loop: the set has no loop {n:?}; name one of kind {}",
+                    MISSION_KINDS.join(", ")
+                )),
+                Some((_, k)) if !MISSION_KINDS.contains(k) => p.push(format!(
+                    "mavlink.mission_loop: loop {n:?} is of kind {k:?}, which takes no mission; name one of kind {}",
+                    MISSION_KINDS.join(", ")
+                )),
+                _ => {}
+            }
+        }
         if self.bind.parse::<SocketAddr>().is_err() {
             p.push(format!(
                 "mavlink.bind: {:?} is not an address; give IP:PORT, e.g. \"127.0.0.1:14580\"",
@@ -264,7 +296,11 @@ mod tests {
         let c = cfg();
         assert_eq!(c.bind, "127.0.0.1:0");
         assert_eq!(c.allowed_systems, vec![255]);
-        assert!(c.problems(&["state", "sensors", "actuators"]).is_empty());
+        assert!(c
+            .problems(&["state", "sensors", "actuators"], &[])
+            .is_empty());
+        let loops = [("plant", "plant"), ("position", "quad.position")];
+        assert_eq!(c.mission_target(&loops), Some("position"));
         assert_eq!(c.rate("ATTITUDE"), 20.0);
     }
 
@@ -279,10 +315,13 @@ home = [95.0, 8.0, 400.0]
 vehicle = "blimp"
 state_topic = "truth"
 failure_s = -1.0
-rates = { ATTITUDE = -2.0, BATTERY = 1.0 }"#,
+rates = { ATTITUDE = -2.0, BATTERY = 1.0 }
+mission_loop = "plant""#,
         )
         .unwrap();
-        let p = c.problems(&["state", "sensors", "actuators"]).join("\n");
+        let p = c
+            .problems(&["state", "sensors", "actuators"], &[("plant", "plant")])
+            .join("\n");
         for f in [
             "mavlink.bind",
             "mavlink.endpoints",
@@ -294,6 +333,7 @@ rates = { ATTITUDE = -2.0, BATTERY = 1.0 }"#,
             "mavlink.failure_s",
             "mavlink.rates.ATTITUDE",
             "no telemetry message \"BATTERY\"",
+            "mavlink.mission_loop: loop \"plant\" is of kind \"plant\", which takes no mission",
         ] {
             assert!(p.contains(f), "{f} missing from:\n{p}");
         }

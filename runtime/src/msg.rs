@@ -710,7 +710,7 @@ pub const MAX_LIVE_PARAMS: usize = 16;
 /// on `params/<loop>` at its first release, after each request and every 100 ms.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("flightloop.ParamState.v3")]
+#[type_name("flightloop.ParamState.v4")]
 pub struct ParamState {
     pub header: Header,
     /// The live parameters' values, in the kind's table order (NaN past `count`).
@@ -730,11 +730,17 @@ pub struct ParamState {
     /// 0: applied; else a `param_refusal` code.
     pub last_result: u32,
     pub _pad: u32,
+    /// The last mission applied (`Mission::id`; 0: the config's waypoints).
+    pub mission_id: u64,
+    /// A kind that flies a mission: the active waypoint and how many there are (0 and 0
+    /// for the others).
+    pub mission_active: u32,
+    pub mission_count: u32,
 }
 message!(
     ParamState,
     "ParamState",
-    48 + 18 * 8 + 24 + 16,
+    48 + 18 * 8 + 24 + 16 + 16,
     [("values", 16), ("last_old", 1), ("last_new", 1)],
     tail[
         ("applied", U64, 1),
@@ -743,6 +749,57 @@ message!(
         ("count", U32, 1),
         ("last_index", U32, 1),
         ("last_result", U32, 1),
+        ("_pad", U32, 1),
+        ("mission_id", U64, 1),
+        ("mission_active", U32, 1),
+        ("mission_count", U32, 1)
+    ]
+);
+
+/// Most waypoints of a mission sent to a running loop.
+pub const MAX_MISSION: usize = 32;
+
+/// A mission for a running loop that flies waypoints, on `mission/<loop>` (the MAVLink
+/// bridge sends what a ground station uploaded): it replaces the loop's waypoints at its next
+/// release, and the loop flies them from the first. Its `params/<loop>` then carries the id.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("flightloop.Mission.v1")]
+pub struct Mission {
+    pub header: Header,
+    /// Waypoints north, east, down [m], `count` of them one after the other (0 after).
+    pub waypoints: [f64; 3 * MAX_MISSION],
+    /// The upload's id: a loop applies each id once.
+    pub id: u64,
+    pub count: u32,
+    /// Who sent it: the MAVLink system id and the bridge's pid.
+    pub system: u32,
+    pub pid: u32,
+    pub _pad: u32,
+}
+impl Default for Mission {
+    fn default() -> Self {
+        Mission {
+            header: Header::default(),
+            waypoints: [0.0; 3 * MAX_MISSION],
+            id: 0,
+            count: 0,
+            system: 0,
+            pid: 0,
+            _pad: 0,
+        }
+    }
+}
+message!(
+    Mission,
+    "Mission",
+    48 + 3 * MAX_MISSION * 8 + 8 + 16,
+    [("waypoints", 96)],
+    tail[
+        ("id", U64, 1),
+        ("count", U32, 1),
+        ("system", U32, 1),
+        ("pid", U32, 1),
         ("_pad", U32, 1)
     ]
 );

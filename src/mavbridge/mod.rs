@@ -16,6 +16,7 @@
 
 pub mod failure;
 pub mod frame;
+pub mod mission;
 pub mod params;
 pub mod telemetry;
 
@@ -35,8 +36,8 @@ use flightloop_runtime::bus::{Bus, BusError, Qos, Receiver};
 use flightloop_runtime::config::Resolved;
 use flightloop_runtime::mavlink::{parse_key, BridgeLatency, BridgeReport, MavlinkConfig};
 use flightloop_runtime::msg::{
-    param_refusal, source_id, ActuatorCommand, Control, ControlKind, LoopStatsSnapshot, ParamState,
-    Sensors, VehicleState, FLAG_FAILSAFE, MAVLINK_REQUEST,
+    param_refusal, source_id, ActuatorCommand, Control, ControlKind, LoopStatsSnapshot, Mission,
+    ParamState, Sensors, VehicleState, FLAG_FAILSAFE, MAVLINK_REQUEST, MAX_MISSION,
 };
 use flightloop_runtime::port::Publisher;
 use flightloop_runtime::{clock, node, run_dir, supervisor};
@@ -152,6 +153,15 @@ struct Bridge {
     injected_rx: mpsc::Receiver<Injected>,
     streams: Vec<Stream>,
     last_heartbeat: Option<Instant>,
+    /// The loop missions go to, its topic, and the mission it flies (the config's
+    /// waypoints until one is uploaded).
+    mission_loop: Option<String>,
+    mission_tx: Option<Publisher<Mission>>,
+    flown: Vec<[f64; 3]>,
+    upload: Option<mission::Upload>,
+    /// A complete upload sent to the loop, until it says it flies it.
+    sent_mission: Option<(Mission, mission::Upload, Instant, Instant)>,
+    t0: Instant,
     report: BridgeReport,
     latency: hdrhistogram::Histogram<u64>,
 }
@@ -218,6 +228,23 @@ impl Bridge {
             ));
         }
         let control = bus.publisher::<Control>(node::CONTROL_TOPIC, node::control_qos(r))?;
+        let loops: Vec<(&str, &str)> = r
+            .set
+            .loops
+            .iter()
+            .map(|l| (l.name.as_str(), l.kind.as_str()))
+            .collect();
+        let mission_loop = cfg.mission_target(&loops).map(str::to_string);
+        let mission_tx = match &mission_loop {
+            Some(n) => Some(bus.publisher::<Mission>(&node::mission_topic(n), Qos::latest())?),
+            None => None,
+        };
+        let flown: Vec<[f64; 3]> = mission_loop
+            .as_deref()
+            .and_then(|n| r.loop_named(n))
+            .and_then(|l| l.params.get("waypoints"))
+            .and_then(|w| w.clone().try_into::<Vec<[f64; 3]>>().ok())
+            .unwrap_or_default();
         let socket = UdpSocket::bind(&cfg.bind)
             .with_context(|| format!("mavlink.bind: cannot bind {}", cfg.bind))?;
         socket.set_nonblocking(true)?;
@@ -289,6 +316,12 @@ impl Bridge {
             injected_rx,
             streams,
             last_heartbeat: None,
+            mission_loop,
+            mission_tx,
+            flown,
+            upload: None,
+            sent_mission: None,
+            t0: Instant::now(),
             report,
             latency: hdrhistogram::Histogram::new_with_bounds(1, 60_000_000, 3)
                 .expect("valid bounds"),
@@ -311,6 +344,7 @@ impl Bridge {
         self.receive()?;
         self.answer_reads();
         self.answer_param_sets()?;
+        self.mission_pass()?;
         while let Ok(done) = self.injected_rx.try_recv() {
             self.injected(done);
         }
@@ -408,6 +442,11 @@ impl Bridge {
                     .gps_fix
                     .map(|x| telemetry::gps_raw_int(&x, &self.home, usec)),
                 "HOME_POSITION" => Some(telemetry::home_position(&self.home)),
+                "MISSION_CURRENT" => self
+                    .mission_loop
+                    .as_ref()
+                    .and_then(|n| self.param_state.get(n))
+                    .map(|st| telemetry::mission_current(st.mission_active as u16)),
                 "SERVO_OUTPUT_RAW" => self
                     .actuators
                     .map(|a| telemetry::servo_output_raw(self.vehicle, &a, usec)),
@@ -555,29 +594,203 @@ impl Bridge {
             MavMessage::MISSION_COUNT(m)
                 if self.for_us(m.target_system) && self.may_command(&f) =>
             {
-                self.refuse("mission_unsupported");
-                let ack = MavMessage::MISSION_ACK(MISSION_ACK_DATA {
-                    target_system: f.system_id as u8,
-                    target_component: f.component_id,
-                    mavtype: MavMissionResult::MAV_MISSION_UNSUPPORTED,
-                });
-                self.send_to(&ack, from);
-                self.text_to(
-                    from,
-                    MavSeverity::MAV_SEVERITY_WARNING,
-                    "missions: the loop set's waypoints are in its config",
+                let count = m.count;
+                self.mission_count(&f, count, from);
+            }
+            MavMessage::MISSION_ITEM_INT(m) if self.for_us(m.target_system) => {
+                let ned = mission::item_ned(
+                    &self.home, m.frame, m.command, m.x as f64, m.y as f64, m.z as f64, true,
                 );
+                self.mission_item(m.seq, ned, from);
             }
             MavMessage::MISSION_REQUEST_LIST(m) if self.for_us(m.target_system) => {
                 let count = MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
-                    count: 0,
+                    count: self.flown.len() as u16,
                     target_system: f.system_id as u8,
                     target_component: f.component_id,
                 });
                 self.send_to(&count, from);
             }
+            MavMessage::MISSION_REQUEST_INT(m) if self.for_us(m.target_system) => {
+                let seq = m.seq;
+                match self.flown.get(seq as usize) {
+                    Some(&ned) => {
+                        let active = self
+                            .mission_loop
+                            .as_ref()
+                            .and_then(|n| self.param_state.get(n))
+                            .map_or(0, |st| st.mission_active as u16);
+                        let to = (f.system_id as u8, f.component_id);
+                        let item = mission::item_int(&self.home, seq, ned, seq == active, to);
+                        self.send_to(&item, from);
+                    }
+                    None => {
+                        self.refuse("mission_no_such_item");
+                        self.mission_ack(&f, MavMissionResult::MAV_MISSION_INVALID_SEQUENCE, from);
+                    }
+                }
+            }
             _ => {}
         }
+    }
+
+    fn mission_ack(&mut self, f: &frame::Frame, result: MavMissionResult, to: SocketAddr) {
+        let ack = MavMessage::MISSION_ACK(MISSION_ACK_DATA {
+            target_system: f.system_id as u8,
+            target_component: f.component_id,
+            mavtype: result,
+        });
+        self.send_to(&ack, to);
+    }
+
+    fn ms(&self) -> u64 {
+        self.t0.elapsed().as_millis() as u64
+    }
+
+    /// MISSION_COUNT: an upload begins (a new one replaces one in progress).
+    fn mission_count(&mut self, f: &frame::Frame, count: u16, from: SocketAddr) {
+        if self.mission_loop.is_none() {
+            self.refuse("mission_unsupported");
+            self.mission_ack(f, MavMissionResult::MAV_MISSION_UNSUPPORTED, from);
+            self.text_to(
+                from,
+                MavSeverity::MAV_SEVERITY_WARNING,
+                "missions: no loop of the set flies waypoints",
+            );
+            return;
+        }
+        match mission::Upload::start(from, f.system_id, f.component_id, count) {
+            Ok(mut u) => {
+                let now = self.ms();
+                u.asked_ms = now;
+                u.waiting_since_ms = now;
+                self.upload = Some(u);
+                self.request_item(0);
+            }
+            Err(r) => {
+                self.refuse("mission_refused");
+                self.mission_ack(f, r, from);
+                self.text_to(
+                    from,
+                    MavSeverity::MAV_SEVERITY_WARNING,
+                    &format!("missions: give 1..{MAX_MISSION} items"),
+                );
+            }
+        }
+    }
+
+    fn request_item(&mut self, seq: u16) {
+        let Some(u) = &self.upload else { return };
+        let (to, sys, comp) = (u.from, u.system as u8, u.component);
+        let m = MavMessage::MISSION_REQUEST_INT(MISSION_REQUEST_INT_DATA {
+            seq,
+            target_system: sys,
+            target_component: comp,
+        });
+        self.send_to(&m, to);
+    }
+
+    /// An item of the upload in progress (from its ground station only).
+    fn mission_item(
+        &mut self,
+        seq: u16,
+        ned: Result<[f64; 3], MavMissionResult>,
+        from: SocketAddr,
+    ) {
+        let now = self.ms();
+        let Some(u) = self.upload.as_mut().filter(|u| u.from == from) else {
+            self.refuse("mission_item_unexpected");
+            return;
+        };
+        match u.item(seq, ned, now) {
+            mission::Step::Request(k) => {
+                u.asked_ms = now;
+                self.request_item(k);
+            }
+            mission::Step::Refuse(r) => self.drop_upload(r, "mission_refused"),
+            mission::Step::Done => {
+                let u = self.upload.take().expect("an upload");
+                let mut m = Mission {
+                    id: ((std::process::id() as u64) << 32) | (clock::now_ns() & 0xffff_ffff) | 1,
+                    count: u.items.len() as u32,
+                    system: u.system,
+                    pid: std::process::id(),
+                    ..Default::default()
+                };
+                for (i, w) in u.items.iter().enumerate() {
+                    m.waypoints[3 * i..3 * i + 3].copy_from_slice(w);
+                }
+                let now = Instant::now();
+                self.sent_mission = Some((m, u, now - Duration::from_secs(1), now));
+            }
+        }
+    }
+
+    /// Drops the upload in progress, answering its ground station with `result`.
+    fn drop_upload(&mut self, result: MavMissionResult, why: &str) {
+        if let Some(u) = self.upload.take() {
+            self.refuse(why);
+            let ack = MavMessage::MISSION_ACK(MISSION_ACK_DATA {
+                target_system: u.system as u8,
+                target_component: u.component,
+                mavtype: result,
+            });
+            self.send_to(&ack, u.from);
+        }
+    }
+
+    /// The upload's resends and time-out; a complete one sent to the loop until it says it
+    /// flies it (then MISSION_ACK ACCEPTED).
+    fn mission_pass(&mut self) -> Result<()> {
+        let now = self.ms();
+        if let Some(step) = self.upload.as_mut().and_then(|u| u.tick(now)) {
+            match step {
+                mission::Step::Request(k) => self.request_item(k),
+                mission::Step::Refuse(r) => self.drop_upload(r, "mission_timed_out"),
+                mission::Step::Done => {}
+            }
+        }
+        let Some((m, u, sent, since)) = self.sent_mission.take() else {
+            return Ok(());
+        };
+        let flown = self
+            .mission_loop
+            .as_ref()
+            .and_then(|n| self.param_state.get(n))
+            .is_some_and(|st| st.mission_id == m.id);
+        let ack = |b: &mut Self, r| {
+            let a = MavMessage::MISSION_ACK(MISSION_ACK_DATA {
+                target_system: u.system as u8,
+                target_component: u.component,
+                mavtype: r,
+            });
+            b.send_to(&a, u.from);
+        };
+        if flown {
+            self.flown = u.items.clone();
+            self.report.accepted.push(format!(
+                "MISSION {} waypoints to loop {}",
+                u.items.len(),
+                self.mission_loop.as_deref().unwrap_or("?")
+            ));
+            ack(self, MavMissionResult::MAV_MISSION_ACCEPTED);
+            return Ok(());
+        }
+        if since.elapsed() > PARAM_TIMEOUT {
+            self.refuse("mission_no_answer");
+            ack(self, MavMissionResult::MAV_MISSION_ERROR);
+            return Ok(());
+        }
+        let mut sent = sent;
+        if sent.elapsed() > Duration::from_millis(100) {
+            if let Some(tx) = &mut self.mission_tx {
+                tx.connector().connect();
+                tx.publish(m)?;
+            }
+            sent = Instant::now();
+        }
+        self.sent_mission = Some((m, u, sent, since));
+        Ok(())
     }
 
     fn text_to(&mut self, to: SocketAddr, sev: MavSeverity, text: &str) {

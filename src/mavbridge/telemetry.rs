@@ -346,6 +346,10 @@ pub fn sys_status(vehicle: VehicleType, sensors_healthy: bool, drops: u16) -> Ma
     })
 }
 
+pub fn mission_current(seq: u16) -> MavMessage {
+    MavMessage::MISSION_CURRENT(MISSION_CURRENT_DATA { seq })
+}
+
 /// STATUSTEXT of `text` (cut at 50 bytes, the message's field).
 pub fn statustext(severity: MavSeverity, text: &str) -> MavMessage {
     let mut t = text.as_bytes().to_vec();

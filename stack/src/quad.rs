@@ -425,6 +425,18 @@ impl Loop for PositionNode {
         })
     }
 
+    fn flies_mission(&self) -> bool {
+        true
+    }
+
+    fn set_mission(&mut self, ned: &[f64]) -> Result<(), &'static str> {
+        self.law.replace(ned)
+    }
+
+    fn mission_progress(&self) -> Option<(usize, usize)> {
+        Some((self.law.active(), self.law.len()))
+    }
+
     fn step(&mut self, _rel: &Release) -> Result<(), NodeError> {
         let Some(s) = self.state.latest(time_ns())? else {
             return Ok(());

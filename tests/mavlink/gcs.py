@@ -23,7 +23,7 @@ from pymavlink.dialects.v20 import common as mav  # noqa: E402
 
 TELEMETRY = ["ATTITUDE", "ATTITUDE_QUATERNION", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT",
              "VFR_HUD", "HIGHRES_IMU", "SERVO_OUTPUT_RAW", "SYS_STATUS", "HEARTBEAT",
-             "STATUSTEXT", "GPS_RAW_INT", "HOME_POSITION"]
+             "STATUSTEXT", "GPS_RAW_INT", "HOME_POSITION", "MISSION_CURRENT"]
 
 
 def clean(v):
@@ -141,6 +141,49 @@ def main():
                                        100, 1, 0, 0, 0, 0, 0)
             m = pump(conn, seen, time.time() + 3, lambda m: m.get_type() == "COMMAND_ACK")
             r["battery"] = None if m is None else m.result
+        elif act == "mission":
+            # Upload two waypoints (global frame, relative altitude), then download the
+            # mission the vehicle flies.
+            home = (47.397742, 8.545594)
+            R = 6371007.2
+            import math
+            wps = [(6.0, -4.0, 12.0), (-2.0, 5.0, 10.0)]
+            pts = [(int(round((home[0] + math.degrees(n / R)) * 1e7)),
+                    int(round((home[1] + math.degrees(e / (R * math.cos(math.radians(home[0]))))) * 1e7)),
+                    alt) for (n, e, alt) in wps]
+            r["sent"] = pts
+            conn.mav.mission_count_send(target, 1, len(pts))
+            asked = []
+            ack = None
+            t_end = time.time() + 10
+            while time.time() < t_end:
+                m = pump(conn, seen, t_end, lambda m: m.get_type() in ("MISSION_REQUEST_INT", "MISSION_ACK"))
+                if m is None:
+                    break
+                if m.get_type() == "MISSION_ACK":
+                    ack = m.type
+                    break
+                asked.append(m.seq)
+                lat, lon, alt = pts[m.seq]
+                conn.mav.mission_item_int_send(target, 1, m.seq, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+                                               mav.MAV_CMD_NAV_WAYPOINT, 0, 1, 0, 0, 0, 0,
+                                               lat, lon, alt)
+            r["asked"] = asked
+            r["ack"] = ack
+            conn.mav.mission_request_list_send(target, 1)
+            m = pump(conn, seen, time.time() + 3, lambda m: m.get_type() == "MISSION_COUNT")
+            r["count"] = None if m is None else m.count
+            got = []
+            for seq in range(r["count"] or 0):
+                conn.mav.mission_request_int_send(target, 1, seq)
+                m = pump(conn, seen, time.time() + 3,
+                         lambda m: m.get_type() == "MISSION_ITEM_INT" and m.seq == seq)
+                got.append(None if m is None else [m.x, m.y, m.z, m.frame, m.command])
+            r["downloaded"] = got
+            # A mission of 40 items: no space.
+            conn.mav.mission_count_send(target, 1, 40)
+            m = pump(conn, seen, time.time() + 3, lambda m: m.get_type() == "MISSION_ACK")
+            r["too_many"] = None if m is None else m.type
         elif act == "malformed":
             # A valid PARAM_SET with one payload byte flipped (bad CRC), a truncated frame,
             # MAVLink 1, garbage, an unknown message id: all refused, none acted on.

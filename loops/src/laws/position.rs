@@ -52,6 +52,26 @@ impl Position {
         })
     }
 
+    /// Replaces the waypoints with `ned` (north, east, down [m], three numbers each) and
+    /// flies them from the first; refused (nothing changed) unless it holds 1..MAX_WAYPOINTS
+    /// finite waypoints. No allocation: the waypoints are a fixed array.
+    pub fn replace(&mut self, ned: &[f64]) -> Result<(), &'static str> {
+        let n = ned.len() / 3;
+        if !ned.len().is_multiple_of(3) || n == 0 || n > MAX_WAYPOINTS {
+            return Err("a mission has 1..32 waypoints of three numbers each");
+        }
+        if !ned.iter().all(|x| x.is_finite()) {
+            return Err("a waypoint is not finite");
+        }
+        for (i, w) in ned.chunks_exact(3).enumerate() {
+            self.waypoints[i] = DVec3::new(w[0], w[1], w[2]);
+        }
+        self.n = n;
+        self.active = 0;
+        self.closest = [f64::INFINITY; MAX_WAYPOINTS];
+        Ok(())
+    }
+
     /// Index of the active waypoint.
     pub fn active(&self) -> usize {
         self.active
@@ -116,6 +136,24 @@ pub fn segment_distance(p: DVec3, a: DVec3, b: DVec3) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_new_mission_is_flown_from_its_first_waypoint() {
+        let wps = [DVec3::ZERO, DVec3::new(10.0, 0.0, 0.0)];
+        let mut l = Position::new(1.0, 3.0, 1.0, 0.5, &wps).unwrap();
+        l.step(DVec3::ZERO);
+        assert_eq!(l.active(), 1);
+        l.replace(&[1.0, 2.0, -3.0, 4.0, 5.0, -6.0, 7.0, 8.0, -9.0])
+            .unwrap();
+        assert_eq!((l.active(), l.len()), (0, 3));
+        assert_eq!(l.target(), DVec3::new(1.0, 2.0, -3.0));
+        // Refused without a change: none, a partial triple, NaN, too many.
+        assert!(l.replace(&[]).is_err());
+        assert!(l.replace(&[1.0, 2.0]).is_err());
+        assert!(l.replace(&[1.0, f64::NAN, 0.0]).is_err());
+        assert!(l.replace(&[0.0; 3 * (MAX_WAYPOINTS + 1)]).is_err());
+        assert_eq!((l.active(), l.len()), (0, 3));
+    }
 
     #[test]
     fn path_error_is_the_distance_to_the_active_segment() {

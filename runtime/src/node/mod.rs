@@ -45,6 +45,11 @@ pub fn control_qos(resolved: &Resolved) -> Qos {
 /// How often a loop publishes its stats snapshot [ns].
 pub const SNAPSHOT_PERIOD_NS: u64 = 100_000_000;
 
+/// The mission topic of loop `name` (a kind that flies waypoints reads it).
+pub fn mission_topic(name: &str) -> String {
+    format!("mission/{name}")
+}
+
 /// The stats topic of loop `name`.
 pub fn stats_topic(name: &str) -> String {
     format!("stats/{name}")
@@ -114,6 +119,19 @@ pub trait Loop {
     }
     /// The current value of live parameter `name`.
     fn get_param(&self, _name: &str) -> Option<f64> {
+        None
+    }
+    /// True for a kind that flies waypoints a running loop may be sent (`mission/<loop>`).
+    fn flies_mission(&self) -> bool {
+        false
+    }
+    /// Replaces the waypoints (north, east, down [m], three numbers each) and flies them from
+    /// the first, at the start of a release: no allocation, no lock, no syscall.
+    fn set_mission(&mut self, _ned: &[f64]) -> Result<(), &'static str> {
+        Err("this kind flies no mission")
+    }
+    /// The active waypoint and how many there are.
+    fn mission_progress(&self) -> Option<(usize, usize)> {
         None
     }
 }
@@ -199,7 +217,14 @@ pub fn run_node(
             false => None,
         },
         chores: chores::Chores::new(&bus, resolved, lp)?,
-        tuner: tune::Tuner::new(&bus, resolved, lp, kind, files::time_base(resolved, spec))?,
+        tuner: tune::Tuner::new(
+            &bus,
+            resolved,
+            lp,
+            kind,
+            files::time_base(resolved, spec),
+            law.flies_mission(),
+        )?,
         trace: None,
     };
     if resolved.set.run.mcap {

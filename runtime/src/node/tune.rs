@@ -13,7 +13,7 @@
 use super::{Loop, NodeError};
 use crate::bus::{Bus, Qos};
 use crate::config::{KindInfo, LoopConfig, Resolved};
-use crate::msg::{Control, ControlKind, ParamState, MAX_LIVE_PARAMS};
+use crate::msg::{Control, ControlKind, Mission, ParamState, MAX_LIVE_PARAMS};
 use crate::param::ParamSpec;
 use crate::periodic::Release;
 use crate::port::{Publisher, Subscriber};
@@ -31,7 +31,12 @@ enum Who {
     Command { pid: u32 },
     /// PARAM_SET from MAVLink system `system`, through the bridge, process `pid`.
     Mavlink { pid: u32, system: u32 },
+    /// A mission uploaded by MAVLink system `system`, through the bridge, process `pid`.
+    MavlinkMission { pid: u32, system: u32 },
 }
+
+/// `Entry::index` of a mission (old and new: the waypoint counts).
+const MISSION_ENTRY: u32 = u32::MAX;
 
 /// One logged request.
 #[derive(Debug, Clone, Copy)]
@@ -62,6 +67,8 @@ pub(super) struct Tuner {
     /// reader the last sample only at the publisher's next send, so it sends every 100 ms.
     next_publish: u64,
     lockstep: bool,
+    /// `mission/<loop>`, for a kind that flies waypoints.
+    mission: Option<Subscriber<Mission>>,
 }
 
 impl Tuner {
@@ -71,6 +78,7 @@ impl Tuner {
         lp: &LoopConfig,
         kind: &KindInfo,
         base_ns: u64,
+        flies_mission: bool,
     ) -> Result<Self, NodeError> {
         let live: Vec<usize> = (0..kind.params.len())
             .filter(|&i| kind.params[i].live)
@@ -107,6 +115,13 @@ impl Tuner {
             log_dropped: 0,
             next_publish: 0,
             lockstep: resolved.set.run.lockstep,
+            mission: match flies_mission {
+                true => Some(
+                    bus.subscriber(&super::mission_topic(&lp.name), Qos::latest(), u64::MAX)?
+                        .multi_source(),
+                ),
+                false => None,
+            },
         })
     }
 
@@ -114,6 +129,9 @@ impl Tuner {
     pub(super) fn connect(&self) {
         self.control.connector().connect();
         self.out.connector().connect();
+        if let Some(m) = &self.mission {
+            m.connector().connect();
+        }
     }
 
     /// Before release `rel`: the config's changes now due, then the requests that came.
@@ -148,9 +166,46 @@ impl Tuner {
             self.apply(law, rel, c.field, c.value, who, c.seed);
             changed = true;
         }
+        let mut mission = None;
+        if let Some(rx) = &mut self.mission {
+            while let Ok(Some(m)) = rx.recv() {
+                mission = Some(m);
+            }
+        }
+        if let Some(m) = mission.filter(|m| m.id != 0 && m.id != self.state.mission_id) {
+            self.fly(law, rel, &m);
+            changed = true;
+        }
         if changed {
             self.next_publish = wall + super::SNAPSHOT_PERIOD_NS;
             self.publish(law, now);
+        }
+    }
+
+    /// Hands mission `m` to the law; logs it.
+    fn fly(&mut self, law: &mut dyn Loop, rel: &Release, m: &Mission) {
+        let old = law.mission_progress().map_or(0, |(_, n)| n) as f64;
+        let n = (m.count as usize).min(crate::msg::MAX_MISSION);
+        let result = match law.set_mission(&m.waypoints[..3 * n]) {
+            Ok(()) => 0,
+            Err(_) => 4,
+        };
+        self.state.mission_id = m.id;
+        let e = Entry {
+            t_ns: rel.release_ns,
+            index: MISSION_ENTRY,
+            old,
+            new: n as f64,
+            who: Who::MavlinkMission {
+                pid: m.pid,
+                system: m.system,
+            },
+            result,
+        };
+        if self.log.len() < self.log.capacity() {
+            self.log.push(e);
+        } else {
+            self.log_dropped += 1;
         }
     }
 
@@ -197,6 +252,10 @@ impl Tuner {
         for (k, &i) in self.live.iter().enumerate() {
             self.state.values[k] = law.get_param(self.specs[i].name).unwrap_or(f64::NAN);
         }
+        if let Some((active, n)) = law.mission_progress() {
+            self.state.mission_active = active as u32;
+            self.state.mission_count = n as u32;
+        }
         // A failed publication is not worth stopping a control loop for: the log has it.
         let _ = self.out.publish_at(self.state, now);
     }
@@ -209,10 +268,13 @@ impl Tuner {
             .iter()
             .map(|e| ParamChange {
                 t_s: e.t_ns.saturating_sub(base_ns) as f64 * 1e-9,
-                name: self
-                    .specs
-                    .get(e.index as usize)
-                    .map_or_else(|| format!("#{}", e.index), |s| s.name.to_string()),
+                name: match e.index {
+                    MISSION_ENTRY => "mission (waypoints)".to_string(),
+                    i => self
+                        .specs
+                        .get(i as usize)
+                        .map_or_else(|| format!("#{i}"), |s| s.name.to_string()),
+                },
                 old: e.old,
                 new: e.new,
                 who: match e.who {
@@ -220,6 +282,9 @@ impl Tuner {
                     Who::Command { pid } => format!("flightloop param set (pid {pid})"),
                     Who::Mavlink { pid, system } => {
                         format!("MAVLink PARAM_SET from system {system} (bridge pid {pid})")
+                    }
+                    Who::MavlinkMission { pid, system } => {
+                        format!("MAVLink mission upload from system {system} (bridge pid {pid})")
                     }
                 },
                 result: crate::msg::param_refusal(e.result).to_string(),
