@@ -195,7 +195,7 @@ fn a_ground_station_sets_a_parameter_injects_a_failure_and_cannot_break_the_run(
     let dir = tmp("mavlink-commands");
     let port = free_port();
     let out = dir.join("gcs.json");
-    let station = gcs(port, &out, "params,inject,malformed,foreign", None);
+    let station = gcs(port, &out, "version,params,inject,malformed,foreign", None);
     let cfg = config(&dir, port, "failure_s = 2.0\n");
     let runs = dir.join("runs");
     let run_out = run(&[
@@ -225,6 +225,14 @@ fn a_ground_station_sets_a_parameter_injects_a_failure_and_cannot_break_the_run(
     // Malformed packets and a foreign system: the value is still 4.5.
     assert_eq!(f(&a["malformed"]["after"]), 4.5);
     assert_eq!(f(&a["foreign"]["after"]), 4.5);
+    // AUTOPILOT_VERSION: MAVLink 2 (8192), integer missions (4), parameters cast to float
+    // (PARAM_ENCODE_C_CAST, 131072).
+    assert_eq!(
+        a["version"]["capabilities"],
+        8192 + 4 + 131072,
+        "{}",
+        a["version"]
+    );
     // The failure: in progress, then accepted; a battery failure is not simulated.
     let acks: Vec<i64> = a["inject"]["acks"]
         .as_array()
@@ -284,6 +292,7 @@ fn a_ground_station_sets_a_parameter_injects_a_failure_and_cannot_break_the_run(
     // 500 and NaN.
     assert_eq!(m.refused.get("out_of_range"), Some(&2), "{:?}", m.refused);
     assert_eq!(m.accepted.len(), 2, "{:?}", m.accepted);
+    assert_eq!(m.received.get("COMMAND_LONG"), Some(&3), "{:?}", m.received);
     let lat = m
         .latency_us
         .expect("sample-to-datagram latency in real time");

@@ -75,7 +75,7 @@ pub const DEFAULT_RATES: &[(&str, f64)] = &[
     ("MISSION_CURRENT", 1.0),
 ];
 
-/// Loop kinds a mission can be uploaded to (they fly waypoints and take new ones).
+/// Loop kinds a mission is uploaded to by default (they fly waypoints and take new ones).
 pub const MISSION_KINDS: &[&str] = &["quad.position"];
 
 /// Vehicle types the bridge knows.
@@ -151,17 +151,15 @@ impl MavlinkConfig {
     /// topics; `loops`: its (name, kind) loops.
     pub fn problems(&self, topics: &[&str], loops: &[(&str, &str)]) -> Vec<String> {
         let mut p = vec![];
+        // A kind of the user's may fly missions too (`Loop::flies_mission`), which only its
+        // law knows: here the loop must exist; a loop that takes none answers no upload.
         if let Some(n) = &self.mission_loop {
-            match loops.iter().find(|(l, _)| l == n) {
-                None => p.push(format!(
-                    "mavlink.mission_loop: the set has no loop {n:?}; name one of kind {}",
-                    MISSION_KINDS.join(", ")
-                )),
-                Some((_, k)) if !MISSION_KINDS.contains(k) => p.push(format!(
-                    "mavlink.mission_loop: loop {n:?} is of kind {k:?}, which takes no mission; name one of kind {}",
-                    MISSION_KINDS.join(", ")
-                )),
-                _ => {}
+            if !loops.iter().any(|(l, _)| l == n) {
+                let names: Vec<&str> = loops.iter().map(|(l, _)| *l).collect();
+                p.push(format!(
+                    "mavlink.mission_loop: the set has no loop {n:?}; its loops: {}",
+                    names.join(", ")
+                ));
             }
         }
         if self.bind.parse::<SocketAddr>().is_err() {
@@ -316,7 +314,7 @@ vehicle = "blimp"
 state_topic = "truth"
 failure_s = -1.0
 rates = { ATTITUDE = -2.0, BATTERY = 1.0 }
-mission_loop = "plant""#,
+mission_loop = "pilot""#,
         )
         .unwrap();
         let p = c
@@ -333,7 +331,7 @@ mission_loop = "plant""#,
             "mavlink.failure_s",
             "mavlink.rates.ATTITUDE",
             "no telemetry message \"BATTERY\"",
-            "mavlink.mission_loop: loop \"plant\" is of kind \"plant\", which takes no mission",
+            "mavlink.mission_loop: the set has no loop \"pilot\"; its loops: plant",
         ] {
             assert!(p.contains(f), "{f} missing from:\n{p}");
         }

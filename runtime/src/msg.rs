@@ -729,8 +729,10 @@ pub struct ParamState {
     pub last_index: u32,
     /// 0: applied; else a `param_refusal` code.
     pub last_result: u32,
-    pub _pad: u32,
-    /// The last mission applied (`Mission::id`; 0: the config's waypoints).
+    /// The last mission's outcome: 0 flown, else a `param_refusal` code (4: the law refused
+    /// it).
+    pub mission_result: u32,
+    /// The last mission taken (`Mission::id`; 0: the config's waypoints).
     pub mission_id: u64,
     /// A kind that flies a mission: the active waypoint and how many there are (0 and 0
     /// for the others).
@@ -749,7 +751,7 @@ message!(
         ("count", U32, 1),
         ("last_index", U32, 1),
         ("last_result", U32, 1),
-        ("_pad", U32, 1),
+        ("mission_result", U32, 1),
         ("mission_id", U64, 1),
         ("mission_active", U32, 1),
         ("mission_count", U32, 1)

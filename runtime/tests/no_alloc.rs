@@ -2,16 +2,18 @@
 //! real loop process body (`run_node`: executive, iceoryx2 publish and receive, input
 //! bookkeeping, stats snapshots every 100 ms and control-topic polling), including two
 //! faults injected live into the loop's own ports in the middle of the window (taken from the
-//! control topic, installed into idle slots, then acting on every sample and ledgered).
+//! control topic, installed into idle slots, then acting on every sample and ledgered) and a
+//! mission sent on its `mission/<loop>` topic (handed to the law at a release, logged).
 
 use flightloop_runtime::alloc::{
     connect_counts, on_real_time_thread, release_phase_counts, RtAllocator,
 };
+use flightloop_runtime::bus::Qos;
 use flightloop_runtime::clock::now_ns;
 use flightloop_runtime::config::{self, KindInfo, PortDecl};
-use flightloop_runtime::msg::{source_id, Control, ControlKind, Synthetic};
+use flightloop_runtime::msg::{source_id, Control, ControlKind, Mission, Synthetic};
 use flightloop_runtime::node::{
-    control_qos, run_node, Loop, NodeContext, NodeError, NodeSpec, CONTROL_TOPIC,
+    control_qos, mission_topic, run_node, Loop, NodeContext, NodeError, NodeSpec, CONTROL_TOPIC,
 };
 use flightloop_runtime::periodic::Release;
 use flightloop_runtime::port::{Publisher, Subscriber};
@@ -60,6 +62,13 @@ struct SelfLoop {
     latest: Subscriber<Synthetic>,
     queue: Subscriber<Synthetic>,
     control: Publisher<Control>,
+    mission_out: Publisher<Mission>,
+    /// The mission the law flies (a fixed array, as a real law keeps it).
+    mission: [f64; 6],
+    missions: u32,
+    /// The injector's publishers have connected (at release 10, or the first one after it
+    /// when host noise skipped it).
+    connected: bool,
     counted: u64,
 }
 
@@ -82,6 +91,24 @@ fn live(fault_id: u32, kind: u32, topic: &str, side: u32, field: u32) -> Control
 }
 
 impl Loop for SelfLoop {
+    fn flies_mission(&self) -> bool {
+        true
+    }
+    fn set_mission(&mut self, ned: &[f64]) -> Result<(), &'static str> {
+        if ned.len() != 6 {
+            return Err("two waypoints");
+        }
+        self.mission.copy_from_slice(ned);
+        self.missions += 1;
+        Ok(())
+    }
+    fn mission_progress(&self) -> Option<(usize, usize)> {
+        Some((0, 2))
+    }
+    fn counters(&self, out: &mut std::collections::BTreeMap<String, f64>) {
+        out.insert("missions".into(), self.missions as f64);
+        out.insert("mission_last_down".into(), self.mission[5]);
+    }
     fn step(&mut self, rel: &Release) -> Result<(), NodeError> {
         // Skipped releases (host noise) may jump over an index: compare, do not match.
         if rel.index >= WARMUP && self.counted == 0 {
@@ -94,10 +121,13 @@ impl Loop for SelfLoop {
         // Connects the control publisher to the loop's control subscriber (its first send
         // maps the peer's memory) before the counted window. In a real run this publisher is
         // in the `inject` process; here its connecting allocations are counted apart.
-        if rel.index == 10 {
+        if rel.index >= 10 && !self.connected {
+            self.connected = true;
             let (h0, _) = release_phase_counts();
             let (c0, _) = connect_counts();
             self.control.publish(Control::default())?;
+            // The mission publisher too (id 0: no mission, nothing applied).
+            self.mission_out.publish(Mission::default())?;
             let (h1, _) = release_phase_counts();
             let (c1, _) = connect_counts();
             INJECTOR_HEAP.store(h1 - h0, Ordering::SeqCst);
@@ -109,6 +139,16 @@ impl Loop for SelfLoop {
         if self.counted == 100 {
             self.control.publish(live(0, 7, "b", 0, 1))?;
             self.control.publish(live(1, 5, "a", 1, 0))?;
+        }
+        // And a mission of two waypoints, taken before the next release.
+        if self.counted == 500 {
+            let mut m = Mission {
+                id: 7,
+                count: 2,
+                ..Default::default()
+            };
+            m.waypoints[..6].copy_from_slice(&[1.0, 2.0, -3.0, 4.0, 5.0, -6.0]);
+            self.mission_out.publish(m)?;
         }
         let mut s = Synthetic::default();
         s.values[0] = rel.index as f64;
@@ -132,6 +172,12 @@ fn build(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
         control: ctx
             .bus
             .publisher::<Control>(CONTROL_TOPIC, control_qos(ctx.resolved))?,
+        mission_out: ctx
+            .bus
+            .publisher::<Mission>(&mission_topic("selfloop"), Qos::latest())?,
+        mission: [0.0; 6],
+        missions: 0,
+        connected: false,
         counted: 0,
     }))
 }
@@ -246,15 +292,23 @@ fn steady_state_releases_do_not_allocate() {
         "{nan:?} {freeze:?}"
     );
     assert_eq!(summary.inputs[1].non_finite, nan.injected);
+    // ... and the mission reached the law once, and is in the loop's changes.
+    assert_eq!(summary.counters["missions"], 1.0);
+    assert_eq!(summary.counters["mission_last_down"], -6.0);
+    assert!(summary
+        .param_changes
+        .iter()
+        .any(|c| c.name == "mission (waypoints)" && c.new == 2.0 && c.result == "applied"));
     assert_eq!(summary.inputs[0].repeated, freeze.injected);
     // ... and iceoryx2's loans did allocate: one 48-byte block per publish, two publishes per
     // release, one per stats snapshot and one per live-parameter state (each once per 100
-    // ms of the window, however long host stalls made it) and the two live requests, all
-    // served by the pool.
+    // ms of the window, however long host stalls made it), the two live requests, the
+    // mission and the live-parameter state published at once for it, all served by the
+    // pool.
     let calls = ALLOCS.load(Ordering::SeqCst);
     let window_ns = WINDOW_END_NS.load(Ordering::SeqCst) - WINDOW_START_NS.load(Ordering::SeqCst);
     let periods = window_ns / 100_000_000;
-    let expected = 2 * COUNTED + 2;
+    let expected = 2 * COUNTED + 2 + 2;
     assert!(
         calls >= expected + 2 * periods.saturating_sub(1) && calls <= expected + 2 * (periods + 1),
         "allocation calls in the window: {calls} (window {window_ns} ns)"

@@ -753,11 +753,12 @@ impl Bridge {
         let Some((m, u, sent, since)) = self.sent_mission.take() else {
             return Ok(());
         };
-        let flown = self
+        let answer = self
             .mission_loop
             .as_ref()
             .and_then(|n| self.param_state.get(n))
-            .is_some_and(|st| st.mission_id == m.id);
+            .filter(|st| st.mission_id == m.id)
+            .map(|st| st.mission_result);
         let ack = |b: &mut Self, r| {
             let a = MavMessage::MISSION_ACK(MISSION_ACK_DATA {
                 target_system: u.system as u8,
@@ -766,7 +767,14 @@ impl Bridge {
             });
             b.send_to(&a, u.from);
         };
-        if flown {
+        if let Some(code @ 1..) = answer {
+            self.refuse("mission_refused_by_loop");
+            ack(self, MavMissionResult::MAV_MISSION_ERROR);
+            let why = format!("mission refused: {}", param_refusal(code));
+            self.text_to(u.from, MavSeverity::MAV_SEVERITY_WARNING, &why);
+            return Ok(());
+        }
+        if answer == Some(0) {
             self.flown = u.items.clone();
             self.report.accepted.push(format!(
                 "MISSION {} waypoints to loop {}",
@@ -779,6 +787,11 @@ impl Bridge {
         if since.elapsed() > PARAM_TIMEOUT {
             self.refuse("mission_no_answer");
             ack(self, MavMissionResult::MAV_MISSION_ERROR);
+            let why = format!(
+                "loop {} did not take the mission",
+                self.mission_loop.as_deref().unwrap_or("?")
+            );
+            self.text_to(u.from, MavSeverity::MAV_SEVERITY_WARNING, &why);
             return Ok(());
         }
         let mut sent = sent;
@@ -960,6 +973,16 @@ impl Bridge {
     fn command(&mut self, m: &COMMAND_LONG_DATA, from: SocketAddr) {
         match m.command {
             MavCmd::MAV_CMD_INJECT_FAILURE => self.inject_failure(m, from),
+            // QGroundControl asks for AUTOPILOT_VERSION when it connects.
+            MavCmd::MAV_CMD_REQUEST_MESSAGE if m.param1 == 148.0 => {
+                self.ack(m.command, MavResult::MAV_RESULT_ACCEPTED, from);
+                self.send_to(&telemetry::autopilot_version(self.cfg.system_id), from);
+            }
+            #[allow(deprecated)]
+            MavCmd::MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES => {
+                self.ack(m.command, MavResult::MAV_RESULT_ACCEPTED, from);
+                self.send_to(&telemetry::autopilot_version(self.cfg.system_id), from);
+            }
             MavCmd::MAV_CMD_DO_SET_MODE
             | MavCmd::MAV_CMD_COMPONENT_ARM_DISARM
             | MavCmd::MAV_CMD_NAV_TAKEOFF

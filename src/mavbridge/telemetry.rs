@@ -346,6 +346,34 @@ pub fn sys_status(vehicle: VehicleType, sensors_healthy: bool, drops: u16) -> Ma
     })
 }
 
+/// AUTOPILOT_VERSION: what the bridge speaks (MAVLink 2, parameters cast to float, integer
+/// missions); the version is flightloop's.
+pub fn autopilot_version(system_id: u8) -> MavMessage {
+    let v: Vec<u32> = env!("CARGO_PKG_VERSION")
+        .split('.')
+        .map(|x| x.parse().unwrap_or(0))
+        .collect();
+    let sw = (v.first().copied().unwrap_or(0) << 24)
+        | (v.get(1).copied().unwrap_or(0) << 16)
+        | (v.get(2).copied().unwrap_or(0) << 8)
+        | 255; // FIRMWARE_VERSION_TYPE_OFFICIAL
+    MavMessage::AUTOPILOT_VERSION(AUTOPILOT_VERSION_DATA {
+        capabilities: MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_MAVLINK2
+            | MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
+            | MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_MISSION_INT,
+        uid: system_id as u64,
+        flight_sw_version: sw,
+        middleware_sw_version: 0,
+        os_sw_version: 0,
+        board_version: 0,
+        vendor_id: 0,
+        product_id: 0,
+        flight_custom_version: [0; 8],
+        middleware_custom_version: [0; 8],
+        os_custom_version: [0; 8],
+    })
+}
+
 pub fn mission_current(seq: u16) -> MavMessage {
     MavMessage::MISSION_CURRENT(MISSION_CURRENT_DATA { seq })
 }

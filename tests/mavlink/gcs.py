@@ -122,6 +122,12 @@ def main():
             m = pump(conn, seen, time.time() + 3,
                      lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == "position.kp")
             r["out_of_range"] = None if m is None else m.param_value
+        elif act == "version":
+            # What QGroundControl asks first: AUTOPILOT_VERSION (message 148).
+            conn.mav.command_long_send(target, 1, mav.MAV_CMD_REQUEST_MESSAGE, 0,
+                                       148, 0, 0, 0, 0, 0, 0)
+            m = pump(conn, seen, time.time() + 3, lambda m: m.get_type() == "AUTOPILOT_VERSION")
+            r["capabilities"] = None if m is None else m.capabilities
         elif act == "inject":
             # Motor 1 off.
             conn.mav.command_long_send(target, 1, mav.MAV_CMD_INJECT_FAILURE, 0,

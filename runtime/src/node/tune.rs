@@ -191,6 +191,7 @@ impl Tuner {
             Err(_) => 4,
         };
         self.state.mission_id = m.id;
+        self.state.mission_result = result;
         let e = Entry {
             t_ns: rel.release_ns,
             index: MISSION_ENTRY,
