@@ -349,6 +349,20 @@ impl Drop for Attached<'_> {
     }
 }
 
+/// A tool child's side of the supervisor's handshake (`supervisor::recording`): says
+/// `ready`, then watches its standard input; the flag is set when the supervisor closes it.
+pub fn ready() -> Result<Arc<AtomicBool>> {
+    println!("ready");
+    std::io::stdout().flush()?;
+    let closed = Arc::new(AtomicBool::new(false));
+    let flag = closed.clone();
+    std::thread::spawn(move || {
+        for _ in std::io::stdin().lock().lines() {}
+        flag.store(true, Ordering::Release);
+    });
+    Ok(closed)
+}
+
 /// `flightloop record --run DIR`: records the run until its standard input closes (the
 /// supervisor closes it after the report), then writes `recording.json`.
 pub fn record(run: &Path) -> Result<()> {
@@ -388,14 +402,7 @@ pub fn record(run: &Path) -> Result<()> {
         b.set_recorded(n_loops, 0);
     }
     // Every subscriber exists: the supervisor may start the loops.
-    println!("ready");
-    std::io::stdout().flush()?;
-    let closed = Arc::new(AtomicBool::new(false));
-    let flag = closed.clone();
-    std::thread::spawn(move || {
-        for _ in std::io::stdin().lock().lines() {}
-        flag.store(true, Ordering::Release);
-    });
+    let closed = ready()?;
     let mut buf = Vec::with_capacity(1024);
     // Real time: a pass every 20 ms (20 samples per 1 kHz topic, a 25th of the buffer), so
     // the recorder wakes 50 times a second, not after every sample. Lockstep: as fast as

@@ -77,6 +77,31 @@ fn seen<'a>(g: &'a Value, name: &str) -> &'a Vec<Value> {
         .unwrap_or_else(|| panic!("the ground station saw no {name}: {}", g["seen"]))
 }
 
+/// The bridge counted at least one refusal of each reason in `why`.
+fn refused_each(m: &flightloop_runtime::mavlink::BridgeReport, why: &[&str]) {
+    for w in why {
+        assert!(
+            m.refused.get(*w).copied().unwrap_or(0) >= 1,
+            "{w}: {:?}",
+            m.refused
+        );
+    }
+}
+
+/// Runs loop set `cfg` in real time for `seconds` into `dir/runs`: its report.
+fn realtime(cfg: &Path, seconds: &str, dir: &Path) -> flightloop_runtime::report::Report {
+    let runs = dir.join("runs");
+    report_of(&run(&[
+        "run",
+        cfg.to_str().unwrap(),
+        "--duration",
+        seconds,
+        "--runs-dir",
+        runs.to_str().unwrap(),
+        "--json",
+    ]))
+}
+
 fn f(v: &Value) -> f64 {
     v.as_f64().unwrap()
 }
@@ -197,18 +222,8 @@ fn a_ground_station_sets_a_parameter_injects_a_failure_and_cannot_break_the_run(
     let out = dir.join("gcs.json");
     let station = gcs(port, &out, "version,params,inject,malformed,foreign", None);
     let cfg = config(&dir, port, "failure_s = 2.0\n");
-    let runs = dir.join("runs");
-    let run_out = run(&[
-        "run",
-        cfg.to_str().unwrap(),
-        "--duration",
-        "14",
-        "--runs-dir",
-        runs.to_str().unwrap(),
-        "--json",
-    ]);
-    let rep = report_of(&run_out);
-    let run_dir = only_run_dir(&runs);
+    let rep = realtime(&cfg, "14", &dir);
+    let run_dir = only_run_dir(&dir.join("runs"));
     let g = findings(station, &out);
     let a = &g["actions"];
     // The parameter list: every live parameter of the set, with the values the loops run.
@@ -274,21 +289,18 @@ fn a_ground_station_sets_a_parameter_injects_a_failure_and_cannot_break_the_run(
     assert!(injected(&rep, "live-0") > 0);
     assert!(!ledger_rows(&run_dir, "live-0").is_empty());
     let m = rep.mavlink.expect("the report's MAVLink section");
-    for why in [
-        "bad_crc",
-        "truncated",
-        "mavlink1",
-        "not_mavlink",
-        "unknown_message",
-        "system_not_allowed",
-        "failure_unsupported",
-    ] {
-        assert!(
-            m.refused.get(why).copied().unwrap_or(0) >= 1,
-            "{why}: {:?}",
-            m.refused
-        );
-    }
+    refused_each(
+        &m,
+        &[
+            "bad_crc",
+            "truncated",
+            "mavlink1",
+            "not_mavlink",
+            "unknown_message",
+            "system_not_allowed",
+            "failure_unsupported",
+        ],
+    );
     // 500 and NaN.
     assert_eq!(m.refused.get("out_of_range"), Some(&2), "{:?}", m.refused);
     assert_eq!(m.accepted.len(), 2, "{:?}", m.accepted);
@@ -318,17 +330,7 @@ fn with_a_key_only_signed_fresh_commands_are_accepted() {
     let out = dir.join("gcs.json");
     let station = gcs(port, &out, "params,unsigned,foreign,replay", Some(&key));
     let cfg = config(&dir, port, &format!("signing_key = \"{key}\"\n"));
-    let runs = dir.join("runs");
-    let run_out = run(&[
-        "run",
-        cfg.to_str().unwrap(),
-        "--duration",
-        "14",
-        "--runs-dir",
-        runs.to_str().unwrap(),
-        "--json",
-    ]);
-    let rep = report_of(&run_out);
+    let rep = realtime(&cfg, "14", &dir);
     let g = findings(station, &out);
     // pymavlink with the key drops unsigned packets: the heartbeat it decoded was signed.
     assert_eq!(g["heartbeat"]["signed"], true);
@@ -348,18 +350,15 @@ fn with_a_key_only_signed_fresh_commands_are_accepted() {
     assert_eq!(f(&a["replay"]["back"]), 3.0);
     assert_eq!(f(&a["replay"]["after"]), 3.0, "the replayed copy is not");
     let m = rep.mavlink.expect("the report's MAVLink section");
-    for why in [
-        "unsigned",
-        "bad_signature",
-        "replayed",
-        "system_not_allowed",
-    ] {
-        assert!(
-            m.refused.get(why).copied().unwrap_or(0) >= 1,
-            "{why}: {:?}",
-            m.refused
-        );
-    }
+    refused_each(
+        &m,
+        &[
+            "unsigned",
+            "bad_signature",
+            "replayed",
+            "system_not_allowed",
+        ],
+    );
     let kp_z: Vec<(f64, f64)> = rep
         .param_changes
         .iter()

@@ -22,11 +22,10 @@ pub mod telemetry;
 
 use anyhow::{Context, Result};
 use std::collections::BTreeMap;
-use std::io::{BufRead, Write as _};
 use std::net::{SocketAddr, UdpSocket};
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{mpsc, Arc};
+use std::sync::atomic::Ordering;
+use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
 use mavlink::dialects::common::*;
@@ -181,14 +180,7 @@ pub fn bridge(run: &Path) -> Result<()> {
         .clone()
         .context("the run's config has no [mavlink] table")?;
     let mut b = Bridge::open(run, &resolved, cfg)?;
-    println!("ready");
-    std::io::stdout().flush()?;
-    let closed = Arc::new(AtomicBool::new(false));
-    let flag = closed.clone();
-    std::thread::spawn(move || {
-        for _ in std::io::stdin().lock().lines() {}
-        flag.store(true, Ordering::Release);
-    });
+    let closed = crate::recorder::ready()?;
     while !closed.load(Ordering::Acquire) {
         b.pass()?;
     }

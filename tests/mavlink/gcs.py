@@ -60,6 +60,20 @@ def pump(conn, seen, until, want=None):
     return None
 
 
+def read_kp_z(conn, seen, target):
+    """velocity.kp_z as the vehicle reads it back."""
+    conn.mav.param_request_read_send(target, 1, b"velocity.kp_z", -1)
+    m = pump(conn, seen, time.time() + 3,
+             lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == "velocity.kp_z")
+    return None if m is None else m.param_value
+
+
+def kp_z_after(conn, seen, target):
+    """velocity.kp_z a second after what was sent, read back."""
+    pump(conn, seen, time.time() + 1.0)
+    return read_kp_z(conn, seen, target)
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--listen", required=True)
@@ -112,10 +126,7 @@ def main():
             m = pump(conn, seen, time.time() + 6,
                      lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == "velocity.kp_z")
             r["set"] = None if m is None else m.param_value
-            conn.mav.param_request_read_send(target, 1, b"velocity.kp_z", -1)
-            m = pump(conn, seen, time.time() + 3,
-                     lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == "velocity.kp_z")
-            r["read"] = None if m is None else m.param_value
+            r["read"] = read_kp_z(conn, seen, target)
             # Out of range: refused, the value as it stays, and a STATUSTEXT.
             conn.mav.param_set_send(target, 1, b"position.kp", 500.0,
                                     mav.MAV_PARAM_TYPE_REAL32)
@@ -208,11 +219,7 @@ def main():
             # A NaN value in a well-formed PARAM_SET.
             conn.mav.param_set_send(target, 1, b"velocity.kp_z", float("nan"),
                                     mav.MAV_PARAM_TYPE_REAL32)
-            pump(conn, seen, time.time() + 1.0)
-            conn.mav.param_request_read_send(target, 1, b"velocity.kp_z", -1)
-            m = pump(conn, seen, time.time() + 3,
-                     lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == "velocity.kp_z")
-            r["after"] = None if m is None else m.param_value
+            r["after"] = kp_z_after(conn, seen, target)
         elif act == "foreign":
             # The same set from a system that is not allowed.
             other = mavutil.mavlink.MAVLink(None, srcSystem=42, srcComponent=190)
@@ -223,11 +230,7 @@ def main():
                 other.signing.timestamp = int((time.time() - 1420070400) * 100000)
             send_raw(mav.MAVLink_param_set_message(target, 1, b"velocity.kp_z", 2.0,
                                                    mav.MAV_PARAM_TYPE_REAL32).pack(other))
-            pump(conn, seen, time.time() + 1.0)
-            conn.mav.param_request_read_send(target, 1, b"velocity.kp_z", -1)
-            m = pump(conn, seen, time.time() + 3,
-                     lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == "velocity.kp_z")
-            r["after"] = None if m is None else m.param_value
+            r["after"] = kp_z_after(conn, seen, target)
         elif act == "unsigned":
             plain = mavutil.mavlink.MAVLink(None, srcSystem=a.sysid, srcComponent=190)
             send_raw(mav.MAVLink_param_set_message(target, 1, b"velocity.kp_z", 2.5,
@@ -238,11 +241,7 @@ def main():
             wrong.signing.timestamp = int((time.time() - 1420070400) * 100000)
             send_raw(mav.MAVLink_param_set_message(target, 1, b"velocity.kp_z", 2.6,
                                                    mav.MAV_PARAM_TYPE_REAL32).pack(wrong))
-            pump(conn, seen, time.time() + 1.0)
-            conn.mav.param_request_read_send(target, 1, b"velocity.kp_z", -1)
-            m = pump(conn, seen, time.time() + 3,
-                     lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == "velocity.kp_z")
-            r["after"] = None if m is None else m.param_value
+            r["after"] = kp_z_after(conn, seen, target)
         elif act == "replay":
             # A signed set, sent once (applied), then its very bytes again after the value
             # was changed back: the copy is refused as a replay.
@@ -260,11 +259,7 @@ def main():
                      and abs(m.param_value - 3.0) < 1e-6)
             r["back"] = None if m is None else m.param_value
             send_raw(packed)
-            pump(conn, seen, time.time() + 1.0)
-            conn.mav.param_request_read_send(target, 1, b"velocity.kp_z", -1)
-            m = pump(conn, seen, time.time() + 3,
-                     lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == "velocity.kp_z")
-            r["after"] = None if m is None else m.param_value
+            r["after"] = kp_z_after(conn, seen, target)
         res["actions"][act] = r
     # Then until the vehicle has been quiet for --seconds (the run has ended).
     last = time.time()
