@@ -142,10 +142,23 @@ fn past_the_run_alone(r: &str) {
 }
 
 fn check_top(r: &str) {
-    // top: a row per loop with its configured rate and its releases so far.
-    let (ok, out, err) = out_of(&["top", "--run", r, "--once", "--json", "--period", "0.3"]);
-    assert!(ok, "{err}");
-    let rows: Vec<serde_json::Value> = serde_json::from_str(out.trim()).unwrap();
+    // top: a row per loop with its configured rate and its releases so far. Asked again
+    // until every loop has a newest second in its interval log (a slow host may not have
+    // flown one yet at the first ask).
+    let t0 = std::time::Instant::now();
+    let (out, rows) = loop {
+        let (ok, out, err) = out_of(&["top", "--run", r, "--once", "--json", "--period", "0.3"]);
+        assert!(ok, "{err}");
+        let rows: Vec<serde_json::Value> = serde_json::from_str(out.trim()).unwrap();
+        if rows.iter().all(|x| x["response_last_s_us"].is_array()) {
+            break (out, rows);
+        }
+        assert!(
+            t0.elapsed().as_secs() < 300,
+            "no loop's newest second within 300 s: {out}"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(200));
+    };
     let by_name: Vec<(&str, f64, u64)> = rows
         .iter()
         .map(|x| {
