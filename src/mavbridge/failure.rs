@@ -82,6 +82,20 @@ fn type_name(ty: u32) -> &'static str {
     }
 }
 
+impl Mapped {
+    fn new(topic: &str, kind: FaultKind, field: Option<String>, text: String) -> Mapped {
+        Mapped {
+            topic: topic.to_string(),
+            kind,
+            field,
+            value: None,
+            probability: None,
+            delay_ms: None,
+            text,
+        }
+    }
+}
+
 /// The fault for failure `unit` / `ty` / `instance` on the run's `sensors` and `actuators`
 /// topics, or why there is none.
 pub fn map(
@@ -98,91 +112,93 @@ pub fn map(
     if tname == "unknown" {
         return Err(format!("failure type {ty} is not in FAILURE_TYPE"));
     }
-    let m = |topic: &str, kind, field: Option<String>, text: String| Mapped {
-        topic: topic.to_string(),
-        kind,
-        field,
-        value: None,
-        probability: None,
-        delay_ms: None,
-        text,
-    };
     if let Some(&(_, name, field)) = SENSORS.iter().find(|(u, _, _)| *u == unit) {
-        let f = Some(field.to_string());
-        let whole = |kind| {
-            m(
-                sensors,
-                kind,
-                None,
-                format!("{name} {tname}: {kind} on the whole {sensors} sample"),
-            )
-        };
-        return Ok(match ty {
-            1 => m(
-                sensors,
-                FaultKind::Nan,
-                f,
-                format!("{name} off: nan on {sensors}.{field}"),
-            ),
-            2 => whole(FaultKind::Freeze),
-            3 => Mapped {
-                value: Some(garbage_std(unit)),
-                ..m(
-                    sensors,
-                    FaultKind::Noise,
-                    f,
-                    format!(
-                        "{name} garbage: noise {} on {sensors}.{field}",
-                        garbage_std(unit)
-                    ),
-                )
-            },
-            4 => Mapped {
-                value: Some(wrong_bias(unit)),
-                ..m(
-                    sensors,
-                    FaultKind::Add,
-                    f,
-                    format!("{name} wrong: {sensors}.{field} + {}", wrong_bias(unit)),
-                )
-            },
-            5 => Mapped {
-                probability: Some(0.8),
-                ..whole(FaultKind::Drop)
-            },
-            6 => Mapped {
-                delay_ms: Some(200.0),
-                ..whole(FaultKind::Delay)
-            },
-            _ => Mapped {
-                probability: Some(0.5),
-                ..whole(FaultKind::Drop)
-            },
-        });
+        return Ok(sensor(unit, name, field, ty, sensors));
     }
     if unit != MOTOR {
         return Err(format!(
             "failure unit {unit} is not simulated; flightloop injects gyro (0), accel (1), mag (2), baro (3), gps (4), airspeed (8) and motor (101)"
         ));
     }
+    motor(instance, ty, actuators)
+}
+
+/// Failure type `ty` (1..=7) of sensor `name` (FAILURE_UNIT `unit`), whose field of the
+/// `sensors` sample is `field`.
+fn sensor(unit: u32, name: &str, field: &str, ty: u32, sensors: &str) -> Mapped {
+    let tname = type_name(ty);
+    let f = Some(field.to_string());
+    let whole = |kind| {
+        Mapped::new(
+            sensors,
+            kind,
+            None,
+            format!("{name} {tname}: {kind} on the whole {sensors} sample"),
+        )
+    };
+    match ty {
+        1 => Mapped::new(
+            sensors,
+            FaultKind::Nan,
+            f,
+            format!("{name} off: nan on {sensors}.{field}"),
+        ),
+        2 => whole(FaultKind::Freeze),
+        3 => Mapped {
+            value: Some(garbage_std(unit)),
+            ..Mapped::new(
+                sensors,
+                FaultKind::Noise,
+                f,
+                format!(
+                    "{name} garbage: noise {} on {sensors}.{field}",
+                    garbage_std(unit)
+                ),
+            )
+        },
+        4 => Mapped {
+            value: Some(wrong_bias(unit)),
+            ..Mapped::new(
+                sensors,
+                FaultKind::Add,
+                f,
+                format!("{name} wrong: {sensors}.{field} + {}", wrong_bias(unit)),
+            )
+        },
+        5 => Mapped {
+            probability: Some(0.8),
+            ..whole(FaultKind::Drop)
+        },
+        6 => Mapped {
+            delay_ms: Some(200.0),
+            ..whole(FaultKind::Delay)
+        },
+        _ => Mapped {
+            probability: Some(0.5),
+            ..whole(FaultKind::Drop)
+        },
+    }
+}
+
+/// Failure type `ty` (1..=7) of motor `instance` (0: every motor) on the `actuators` topic.
+fn motor(instance: u32, ty: u32, actuators: &str) -> Result<Mapped, String> {
     let (field, which) = match instance {
         0 => ("channels".to_string(), "every motor".to_string()),
         i if i <= 8 => (format!("channels[{}]", i - 1), format!("motor {i}")),
         i => return Err(format!("motor instance {i}: give 0 (all) or 1..8")),
     };
     let f = Some(field.clone());
+    let m = |kind, field: Option<String>, text: String| Mapped::new(actuators, kind, field, text);
     Ok(match ty {
         1 => Mapped {
             value: Some(0.0),
             ..m(
-                actuators,
                 FaultKind::Set,
                 f,
                 format!("{which} off: {actuators}.{field} = 0"),
             )
         },
         2 => m(
-            actuators,
             FaultKind::Freeze,
             None,
             format!("{which} stuck: freeze on the whole {actuators} sample"),
@@ -190,7 +206,6 @@ pub fn map(
         3 => Mapped {
             value: Some(0.5),
             ..m(
-                actuators,
                 FaultKind::Noise,
                 f,
                 format!("{which} garbage: noise 0.5 on {actuators}.{field}"),
@@ -199,7 +214,6 @@ pub fn map(
         4 => Mapped {
             value: Some(0.5),
             ..m(
-                actuators,
                 FaultKind::Scale,
                 f,
                 format!("{which} wrong: {actuators}.{field} x 0.5"),
@@ -209,7 +223,6 @@ pub fn map(
         6 => Mapped {
             delay_ms: Some(200.0),
             ..m(
-                actuators,
                 FaultKind::Delay,
                 None,
                 format!("{which} delayed: delay 200 ms on the whole {actuators} sample"),
@@ -218,7 +231,6 @@ pub fn map(
         _ => Mapped {
             probability: Some(0.5),
             ..m(
-                actuators,
                 FaultKind::Drop,
                 None,
                 format!("{which} intermittent: drop half the {actuators} samples"),

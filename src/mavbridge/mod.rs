@@ -446,7 +446,7 @@ impl Bridge {
             };
             if let Some(m) = msg {
                 self.broadcast(&m);
-                if st_is_attitude(&m) && !self.lockstep {
+                if matches!(m, MavMessage::ATTITUDE(_)) && !self.lockstep {
                     let us = clock::now_ns().saturating_sub(s.header.stamp_ns) / 1000;
                     let _ = self.latency.record(us.max(1));
                 }
@@ -1088,10 +1088,6 @@ impl Bridge {
             .with_context(|| format!("cannot write {}", path.display()))?;
         Ok(())
     }
-}
-
-fn st_is_attitude(m: &MavMessage) -> bool {
-    matches!(m, MavMessage::ATTITUDE(_))
 }
 
 /// A STATUSTEXT when loop `name`'s stats show new detected input faults or deadline misses
