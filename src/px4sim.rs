@@ -415,38 +415,9 @@ fn fly(
         // Lockstep: wait for the controls that answer these sensors. Real time: take what
         // came, step on the wall clock.
         let waited = Instant::now();
-        loop {
-            let m = match a.realtime {
-                true => match rx.try_recv() {
-                    Ok(m) => m,
-                    Err(mpsc::TryRecvError::Empty) => break,
-                    Err(mpsc::TryRecvError::Disconnected) => {
-                        sum.ended = "PX4 closed the connection".into();
-                        return finish(sum, sim, traj);
-                    }
-                },
-                false => match rx.recv() {
-                    Ok(m) => m,
-                    Err(_) => {
-                        sum.ended = "PX4 closed the connection".into();
-                        return finish(sum, sim, traj);
-                    }
-                },
-            };
-            match m {
-                Ok(MavMessage::HIL_ACTUATOR_CONTROLS(c)) => match motors(&c) {
-                    Ok(m) => {
-                        u = m;
-                        sum.controls_received += 1;
-                        if !a.realtime {
-                            break;
-                        }
-                    }
-                    Err(why) => *sum.refused.entry(why.into()).or_default() += 1,
-                },
-                Ok(_) => {}
-                Err(r) => *sum.refused.entry(r.name().into()).or_default() += 1,
-            }
+        if !take_controls(&rx, a.realtime, &mut u, &mut sum) {
+            sum.ended = "PX4 closed the connection".into();
+            return finish(sum, sim, traj);
         }
         sum.longest_wait_ms = sum
             .longest_wait_ms
@@ -488,6 +459,43 @@ fn fly(
         }
     }
     finish(sum, sim, traj)
+}
+
+/// The controls that came (real time), or the ones answering the last sensors (lockstep:
+/// waits for them), into `u`; false when PX4 has gone.
+fn take_controls(
+    rx: &mpsc::Receiver<Result<MavMessage, Refusal>>,
+    realtime: bool,
+    u: &mut [f64; N_IN],
+    sum: &mut Summary,
+) -> bool {
+    loop {
+        let m = match realtime {
+            true => match rx.try_recv() {
+                Ok(m) => m,
+                Err(mpsc::TryRecvError::Empty) => return true,
+                Err(mpsc::TryRecvError::Disconnected) => return false,
+            },
+            false => match rx.recv() {
+                Ok(m) => m,
+                Err(_) => return false,
+            },
+        };
+        match m {
+            Ok(MavMessage::HIL_ACTUATOR_CONTROLS(c)) => match motors(&c) {
+                Ok(m) => {
+                    *u = m;
+                    sum.controls_received += 1;
+                    if !realtime {
+                        return true;
+                    }
+                }
+                Err(why) => *sum.refused.entry(why.into()).or_default() += 1,
+            },
+            Ok(_) => {}
+            Err(r) => *sum.refused.entry(r.name().into()).or_default() += 1,
+        }
+    }
 }
 
 fn finish(
