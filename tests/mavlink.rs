@@ -200,6 +200,16 @@ fn telemetry_equals_the_trajectory_at_the_same_time() {
             seen(&g, name).len()
         );
     }
+    // SYS_STATUS: every simulated sensor present, enabled and, with fresh samples, healthy.
+    for m in seen(&g, "SYS_STATUS") {
+        let present = m["onboard_control_sensors_present"].as_i64().unwrap();
+        assert!(present & 0b111 == 0b111, "gyro, accel, mag: {m}");
+        assert_eq!(
+            m["onboard_control_sensors_health"].as_i64(),
+            Some(present),
+            "{m}"
+        );
+    }
     // Motors of a hovering x500: PWM between idle and full, the same on all four within
     // the attitude loop's authority.
     for m in seen(&g, "SERVO_OUTPUT_RAW") {

@@ -1114,3 +1114,40 @@ fn fault_text(name: &str, w: &mut Watched, s: &LoopStatsSnapshot) -> Option<(Mav
         format!("{name}: {}", parts.join(", ")),
     ))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn snapshot(t_s: u64, faults: [u64; 8], misses: u64) -> LoopStatsSnapshot {
+        let mut s = LoopStatsSnapshot {
+            input_faults: faults,
+            deadline_misses: misses,
+            ..Default::default()
+        };
+        s.header.stamp_ns = t_s * 1_000_000_000;
+        s
+    }
+
+    #[test]
+    fn a_loops_new_detections_become_one_statustext_a_second() {
+        let mut w = Watched::default();
+        assert!(fault_text("plant", &mut w, &snapshot(1, [0; 8], 0)).is_none());
+        let mut f = [0; 8];
+        f[3] = 4; // stale
+        f[4] = 1; // corrupted
+        let (sev, t) = fault_text("plant", &mut w, &snapshot(2, f, 2)).unwrap();
+        assert_eq!(sev, MavSeverity::MAV_SEVERITY_WARNING);
+        assert_eq!(t, "plant: 4 stale, 1 corrupted, deadline misses 2");
+        // More within the second: held back, then reported as the increase since.
+        f[3] = 6;
+        let later = snapshot(2, f, 2);
+        assert!(fault_text("plant", &mut w, &later).is_none());
+        let (_, t) = fault_text("plant", &mut w, &snapshot(4, f, 2)).unwrap();
+        assert_eq!(t, "plant: 2 stale");
+        assert!(
+            fault_text("plant", &mut w, &snapshot(6, f, 2)).is_none(),
+            "nothing new"
+        );
+    }
+}
