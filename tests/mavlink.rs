@@ -7,7 +7,9 @@
 //!   report and ledger show (and refuses a unit flightloop does not simulate), and malformed
 //!   packets and a system that is not allowed change nothing;
 //! - with a signing key, signed commands are accepted, unsigned, foreign-key and replayed
-//!   ones refused and counted, and the telemetry is signed.
+//!   ones refused and counted, and the telemetry is signed;
+//! - a loop that flies its failsafe is named in a STATUSTEXT and the HEARTBEAT turns
+//!   CRITICAL until it has recovered.
 mod common;
 use common::*;
 
@@ -329,6 +331,63 @@ fn a_ground_station_sets_a_parameter_injects_a_failure_and_cannot_break_the_run(
         "{:?}",
         rep.process_events
     );
+}
+
+#[test]
+fn a_loop_flying_its_failsafe_is_named_to_the_ground_station_until_it_recovers() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tmp("mavlink-failsafe");
+    let port = free_port();
+    let out = dir.join("gcs.json");
+    let station = gcs(port, &out, "", None);
+    // The position loop's setpoints are lost for 2 s: the velocity loop sees them go stale
+    // and flies its failsafe (hold, descend slowly), then takes them again.
+    let cfg = config(
+        &dir,
+        port,
+        "\n[[fault]]\nname = \"cut\"\nkind = \"drop\"\ntopic = \"velocity_sp\"\nstart_s = 4.0\nduration_s = 2.0\n",
+    );
+    let rep = realtime(&cfg, "10", &dir);
+    let g = findings(station, &out);
+    let texts: Vec<(i64, &str)> = seen(&g, "STATUSTEXT")
+        .iter()
+        .map(|t| (t["severity"].as_i64().unwrap(), t["text"].as_str().unwrap()))
+        .collect();
+    // MAV_SEVERITY_CRITICAL (2) when it starts, NOTICE (5) when it ends, in that order; no
+    // other loop is named (the attitude loop still gets fresh setpoints, the plant fresh
+    // commands).
+    let on = texts
+        .iter()
+        .position(|t| *t == (2, "velocity: failsafe"))
+        .unwrap_or_else(|| panic!("no failsafe text: {texts:?}"));
+    let off = texts
+        .iter()
+        .position(|t| *t == (5, "velocity: failsafe ended"))
+        .unwrap_or_else(|| panic!("no failsafe-ended text: {texts:?}"));
+    assert!(on < off, "{texts:?}");
+    assert!(
+        texts
+            .iter()
+            .all(|(_, t)| !t.contains("failsafe") || t.starts_with("velocity:")),
+        "{texts:?}"
+    );
+    // HEARTBEAT: MAV_STATE_CRITICAL (5) while it lasts, ACTIVE (4) before and after.
+    let states: Vec<i64> = seen(&g, "HEARTBEAT")
+        .iter()
+        .map(|h| h["system_status"].as_i64().unwrap())
+        .collect();
+    let critical = states.iter().position(|&s| s == 5);
+    assert!(
+        critical.is_some_and(|c| states[..c].contains(&4) && states[c..].contains(&4)),
+        "{states:?}"
+    );
+    // The report agrees: the velocity loop flew failsafe releases during the cut (at 100 Hz,
+    // at most the 2 s of it), the others none.
+    let fs = loop_of(&rep, "velocity").counters["failsafe_releases"];
+    assert!(fs > 0.0 && fs <= 200.0, "velocity failsafe releases {fs}");
+    for l in ["attitude", "plant"] {
+        assert_eq!(loop_of(&rep, l).counters["failsafe_releases"], 0.0, "{l}");
+    }
 }
 
 #[test]

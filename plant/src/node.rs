@@ -17,7 +17,9 @@ use std::collections::BTreeMap;
 
 use flightloop_runtime::config::{KindInfo, PortDecl};
 use flightloop_runtime::lockstep;
-use flightloop_runtime::msg::{ActuatorCommand, MsgInfo, Sensors, VehicleState, FLAG_VALID};
+use flightloop_runtime::msg::{
+    failsafe_flag, ActuatorCommand, MsgInfo, Sensors, VehicleState, FLAG_VALID,
+};
 use flightloop_runtime::node::{Builder, Loop, NodeContext, NodeError};
 use flightloop_runtime::param::{ParamSpec, ParamType, Range};
 use flightloop_runtime::periodic::Release;
@@ -411,11 +413,11 @@ impl Loop for PlantNode {
                 }
             }
         }
-        let u = match self.last_good {
-            Some((u, t)) if now.saturating_sub(t) <= self.hold_ns => u,
+        let (u, failsafe) = match self.last_good {
+            Some((u, t)) if now.saturating_sub(t) <= self.hold_ns => (u, false),
             _ => {
                 self.failsafe_releases += 1;
-                self.vehicle.failsafe()
+                (self.vehicle.failsafe(), true)
             }
         };
         let u = self.faults.apply(&u);
@@ -457,7 +459,7 @@ impl Loop for PlantNode {
         let stamp = lockstep::time_ns();
         let mut st = VehicleState::default();
         st.header.tick = rel.index + 1;
-        st.header.flags = FLAG_VALID;
+        st.header.flags = FLAG_VALID | failsafe_flag(failsafe);
         st.header.origin_ns = stamp;
         st.position_ned = self.x.p.to_array();
         st.velocity_ned = self.x.velocity_ned().to_array();
@@ -468,7 +470,7 @@ impl Loop for PlantNode {
         self.state_out.publish_at(st, stamp)?;
         let mut s = Sensors::default();
         s.header.tick = rel.index + 1;
-        s.header.flags = FLAG_VALID;
+        s.header.flags = FLAG_VALID | failsafe_flag(failsafe);
         s.header.origin_ns = stamp;
         s.gyro = r.gyro.to_array();
         s.accel = r.accel.to_array();

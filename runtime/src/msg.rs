@@ -21,6 +21,18 @@ pub const FLAG_FAULT_INJECTED: u32 = 1 << 1;
 /// `Header::flags` bit: the producer is in a failsafe mode.
 pub const FLAG_FAILSAFE: u32 = 1 << 2;
 
+/// `FLAG_FAILSAFE` when `on`, else no flag: what a law ORs into its output's header while it
+/// flies its failsafe (the node's stats snapshot then says so, and the MAVLink bridge tells
+/// the ground station).
+#[inline]
+pub fn failsafe_flag(on: bool) -> u32 {
+    if on {
+        FLAG_FAILSAFE
+    } else {
+        0
+    }
+}
+
 /// The header every sample starts with (DESIGN.md, "Samples").
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
 #[repr(C)]

@@ -22,6 +22,7 @@ impl Bus {
         Ok(Publisher {
             link: self.sender(topic, qos)?,
             seq: Rc::new(Cell::new(0)),
+            flags: Rc::new(Cell::new(0)),
             source: self.source(),
             instance: std::process::id(),
             faults: None,
@@ -67,6 +68,9 @@ fn share<X>(slot: &mut Option<Rc<RefCell<X>>>, x: X) -> Rc<RefCell<X>> {
 pub struct Publisher<T: Message> {
     link: Sender<T>,
     seq: Rc<Cell<u64>>,
+    /// `Header::flags` of the last sample published (the node's stats say a loop is in
+    /// failsafe when its last output says so).
+    flags: Rc<Cell<u32>>,
     source: u32,
     instance: u32,
     faults: Option<Rc<RefCell<crate::fault::TopicFaults<T>>>>,
@@ -104,6 +108,7 @@ impl<T: Message> Publisher<T> {
         if h.origin_ns == 0 {
             h.origin_ns = stamp_ns;
         }
+        self.flags.set(h.flags);
         sample.header_mut().checksum = crate::msg::checksum_of(&sample);
         match self.faults.clone() {
             Some(f) if !f.borrow().idle(stamp_ns) => {
@@ -140,6 +145,11 @@ impl<T: Message> Publisher<T> {
     /// Shared handle on the sequence counter (the node reports it at exit).
     pub fn seq_handle(&self) -> Rc<Cell<u64>> {
         self.seq.clone()
+    }
+
+    /// Shared handle on the flags of the last sample published.
+    pub fn flags_handle(&self) -> Rc<Cell<u32>> {
+        self.flags.clone()
     }
 
     /// The topic name.

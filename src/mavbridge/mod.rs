@@ -110,6 +110,8 @@ struct Watched {
     faults: [u64; 8],
     misses: u64,
     last_text_ns: u64,
+    /// The loop's last snapshot said it flies its failsafe.
+    failsafe: bool,
 }
 
 /// A telemetry message's schedule on the samples' clock.
@@ -351,7 +353,6 @@ impl Bridge {
             self.sensors = Some(s);
         }
         while let Some(a) = self.actuators_rx.receive().map_err(BusError::from)? {
-            self.failsafe_flag(a.header.flags, "actuators");
             self.actuators = Some(a);
         }
         for (name, rx) in &self.param_rx {
@@ -363,11 +364,11 @@ impl Bridge {
         for (name, rx) in &self.stats_rx {
             while let Some(s) = rx.receive().map_err(BusError::from)? {
                 let w = self.watched.entry(name.clone()).or_default();
-                if let Some(t) = fault_text(name, w, &s) {
-                    texts.push(t);
-                }
+                texts.extend(failsafe_text(name, w, &s));
+                texts.extend(fault_text(name, w, &s));
             }
         }
+        self.failsafe = self.watched.values().any(|w| w.failsafe);
         for (sev, t) in texts {
             self.broadcast(&telemetry::statustext(sev, &t));
         }
@@ -377,22 +378,6 @@ impl Bridge {
             self.telemetry(&s);
         }
         Ok(())
-    }
-
-    /// STATUSTEXT when a producer's samples start or stop carrying the failsafe flag.
-    fn failsafe_flag(&mut self, flags: u32, topic: &str) {
-        let on = flags & FLAG_FAILSAFE != 0;
-        if on != self.failsafe {
-            self.failsafe = on;
-            let (sev, what) = match on {
-                true => (MavSeverity::MAV_SEVERITY_CRITICAL, "failsafe"),
-                false => (MavSeverity::MAV_SEVERITY_NOTICE, "failsafe ended"),
-            };
-            self.broadcast(&telemetry::statustext(
-                sev,
-                &format!("{what}: {topic} producer"),
-            ));
-        }
     }
 
     /// The messages due at state sample `s`.
@@ -1092,6 +1077,30 @@ impl Bridge {
 
 /// A STATUSTEXT when loop `name`'s stats show new detected input faults or deadline misses
 /// (at most one a second per loop).
+/// STATUSTEXT when loop `name` starts or stops flying its failsafe (its stats snapshot
+/// carries `FLAG_FAILSAFE` while its last output does).
+fn failsafe_text(
+    name: &str,
+    w: &mut Watched,
+    s: &LoopStatsSnapshot,
+) -> Option<(MavSeverity, String)> {
+    let on = s.header.flags & FLAG_FAILSAFE != 0;
+    if on == w.failsafe {
+        return None;
+    }
+    w.failsafe = on;
+    Some(match on {
+        true => (
+            MavSeverity::MAV_SEVERITY_CRITICAL,
+            format!("{name}: failsafe"),
+        ),
+        false => (
+            MavSeverity::MAV_SEVERITY_NOTICE,
+            format!("{name}: failsafe ended"),
+        ),
+    })
+}
+
 fn fault_text(name: &str, w: &mut Watched, s: &LoopStatsSnapshot) -> Option<(MavSeverity, String)> {
     let now = s.header.stamp_ns;
     let new: Vec<String> = (0..8)
@@ -1127,6 +1136,28 @@ mod tests {
         };
         s.header.stamp_ns = t_s * 1_000_000_000;
         s
+    }
+
+    #[test]
+    fn a_failsafe_is_told_once_when_it_starts_and_once_when_it_ends() {
+        let mut w = Watched::default();
+        let mut snap = snapshot(1, [0; 8], 0);
+        assert!(failsafe_text("velocity", &mut w, &snap).is_none());
+        snap.header.flags = FLAG_FAILSAFE;
+        let (sev, text) = failsafe_text("velocity", &mut w, &snap).unwrap();
+        assert_eq!(
+            (sev, text.as_str()),
+            (MavSeverity::MAV_SEVERITY_CRITICAL, "velocity: failsafe")
+        );
+        // Still in failsafe: nothing new to say.
+        assert!(failsafe_text("velocity", &mut w, &snap).is_none());
+        snap.header.flags = 0;
+        let (sev, text) = failsafe_text("velocity", &mut w, &snap).unwrap();
+        assert_eq!(
+            (sev, text.as_str()),
+            (MavSeverity::MAV_SEVERITY_NOTICE, "velocity: failsafe ended")
+        );
+        assert!(!w.failsafe);
     }
 
     #[test]

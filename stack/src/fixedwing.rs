@@ -21,7 +21,8 @@ use flightloop_plant::Vehicle;
 use flightloop_runtime::config::{KindInfo, PortDecl};
 use flightloop_runtime::lockstep::time_ns;
 use flightloop_runtime::msg::{
-    ActuatorCommand, AttitudeSetpoint, Message, Sensors, VehicleState, VelocitySetpoint,
+    failsafe_flag, ActuatorCommand, AttitudeSetpoint, Message, Sensors, VehicleState,
+    VelocitySetpoint,
 };
 use flightloop_runtime::node::{Bandwidth, Builder, Loop, NodeContext, NodeError};
 use flightloop_runtime::param::{ParamSpec, ParamType, Range};
@@ -821,6 +822,7 @@ impl Loop for AutopilotNode {
         let phi_d = g.bank;
         let mut sp = AttitudeSetpoint::default();
         sp.header.origin_ns = s.header.origin_ns;
+        sp.header.flags = failsafe_flag(stale);
         sp.attitude = euler_to_quat(phi_d, theta_d, psi);
         sp.rates_ff = coordinated_turn_rates(phi_d, theta_d, va);
         sp.thrust = thr;
@@ -1026,7 +1028,8 @@ impl Loop for FwAttitudeNode {
         };
         let va = va.max(10.0);
         let max_age = self.sp.max_age_ns();
-        let (s, sp) = if sp.age_ns > max_age {
+        let stale = sp.age_ns > max_age;
+        let (s, sp) = if stale {
             // Failsafe: the autopilot is silent (dead, hung, its samples lost or bad): decay
             // its last setpoint to wings level at trim, holding the heading and the trim
             // airspeed, until it is back.
@@ -1069,6 +1072,7 @@ impl Loop for FwAttitudeNode {
         let (da, dr) = lateral_surfaces(&self.fw, va, tau);
         let mut c = ActuatorCommand::default();
         c.header.origin_ns = s.header.origin_ns;
+        c.header.flags = failsafe_flag(stale);
         c.channels[..4].copy_from_slice(&[de, da, dr, sp.thrust.clamp(0.0, 1.0)]);
         c.n_channels = 4;
         c.torque_body = tau.to_array();

@@ -15,7 +15,7 @@ use flightloop_plant::Vehicle;
 use flightloop_runtime::config::{KindInfo, PortDecl};
 use flightloop_runtime::lockstep::time_ns;
 use flightloop_runtime::msg::{
-    ActuatorCommand, AttitudeSetpoint, Sensors, VehicleState, VelocitySetpoint,
+    failsafe_flag, ActuatorCommand, AttitudeSetpoint, Sensors, VehicleState, VelocitySetpoint,
 };
 use flightloop_runtime::node::{Bandwidth, Builder, Loop, NodeContext, NodeError};
 use flightloop_runtime::param::{ParamSpec, ParamType, Range};
@@ -541,6 +541,7 @@ impl Loop for VelocityNode {
         let Some(s) = self.state.latest(now)? else {
             return Ok(());
         };
+        let mut failsafe = false;
         let (v_d, yaw) = match self.sp.latest(now)? {
             Some(r) if r.age_ns <= self.sp.max_age_ns() => {
                 (DVec3::from_array(r.sample.velocity_ned), r.sample.yaw)
@@ -549,6 +550,7 @@ impl Loop for VelocityNode {
             // lost): hold the position horizontally and descend slowly, keeping the heading.
             Some(r) => {
                 self.failsafe_releases += 1;
+                failsafe = true;
                 (DVec3::new(0.0, 0.0, FAILSAFE_DESCENT), r.sample.yaw)
             }
             None => (DVec3::ZERO, 0.0),
@@ -559,6 +561,7 @@ impl Loop for VelocityNode {
         self.saturations += c.saturated as u64;
         let mut sp = AttitudeSetpoint::default();
         sp.header.origin_ns = s.sample.header.origin_ns;
+        sp.header.flags = failsafe_flag(failsafe);
         sp.attitude = [c.q_d.w, c.q_d.x, c.q_d.y, c.q_d.z];
         sp.thrust = (c.thrust / self.thrust_max).clamp(0.0, 1.0);
         self.out.publish(sp)?;
@@ -745,6 +748,7 @@ impl Loop for AttitudeNode {
             return Ok(());
         };
         let hover = self.quad.mass.m * self.quad.p.mass.g;
+        let mut failsafe = false;
         let (q_d, thrust) = match self.sp.latest(now)? {
             Some(r) if r.age_ns <= self.sp.max_age_ns() => {
                 (quat(r.sample.attitude), r.sample.thrust * self.thrust_max)
@@ -753,6 +757,7 @@ impl Loop for AttitudeNode {
             // the hover thrust (a slow descent).
             Some(_) => {
                 self.failsafe_releases += 1;
+                failsafe = true;
                 let (_, _, psi) = flightloop_plant::rotation::quat_to_euler(s.sample.attitude);
                 (DQuat::from_rotation_z(psi), 0.9 * hover)
             }
@@ -767,6 +772,7 @@ impl Loop for AttitudeNode {
         let u = self.quad.mix(thrust, tau);
         let mut c = ActuatorCommand::default();
         c.header.origin_ns = s.sample.header.origin_ns;
+        c.header.flags = failsafe_flag(failsafe);
         c.channels[..4].copy_from_slice(&u);
         c.n_channels = 4;
         c.torque_body = tau.to_array();

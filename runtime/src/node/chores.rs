@@ -77,6 +77,11 @@ impl<'a> Chores<'a> {
         };
         fill_snapshot(&mut self.snap, st, ports);
         self.snap.faults_injected = ports.injected();
+        // The snapshot says the loop flies its failsafe when its last output says so.
+        self.snap.header.flags = match ports.failsafe() {
+            true => crate::msg::FLAG_VALID | crate::msg::FLAG_FAILSAFE,
+            false => crate::msg::FLAG_VALID,
+        };
         // A failed snapshot is not worth stopping a control loop for.
         let _ = self.stats_pub.publish(self.snap);
         while let Ok(Some(c)) = self.control.recv() {

@@ -84,6 +84,8 @@ pub(super) struct Ports {
     input_connectors: Vec<Connector>,
     /// (topic, samples published, connector) of each output.
     pub(super) outputs: Vec<(String, Rc<Cell<u64>>, Connector)>,
+    /// The flags of each output's last sample, in the order of `outputs`.
+    pub(super) output_flags: Vec<Rc<Cell<u32>>>,
     ledgers: Vec<Box<dyn Fn() -> Vec<crate::fault::FaultRecord>>>,
     /// Samples the faults of each port have acted on so far (real-time safe).
     injected: Vec<Box<dyn Fn() -> u64>>,
@@ -97,6 +99,14 @@ pub(super) struct Ports {
 }
 
 impl Ports {
+    /// True when the last sample of one of the outputs carries `FLAG_FAILSAFE`: the law flies
+    /// its failsafe.
+    pub(super) fn failsafe(&self) -> bool {
+        self.output_flags
+            .iter()
+            .any(|f| f.get() & crate::msg::FLAG_FAILSAFE != 0)
+    }
+
     /// Connects every port to the peers present now.
     pub(super) fn connect(&self) {
         for (_, _, c) in &self.outputs {
@@ -431,6 +441,7 @@ impl<'a> NodeContext<'a> {
         self.ports
             .outputs
             .push((topic, p.seq_handle(), p.connector()));
+        self.ports.output_flags.push(p.flags_handle());
         Ok(p)
     }
 
