@@ -3,7 +3,8 @@
 //! controls for the last sensor time have come back, one step of 4 ms each time), the
 //! physics (at rest on the ground the accelerometer reads -g; a second at full throttle
 //! climbs what thrust over weight gives), real time (time advances without controls), and
-//! malformed or out-of-range controls refused without a step.
+//! malformed or out-of-range controls refused without a step; and an airplane driven by
+//! PX4's plane outputs rolls down the runway and climbs, its pitot read as 0.5 rho V^2.
 mod common;
 use common::*;
 
@@ -160,10 +161,61 @@ fn malformed_and_out_of_range_controls_are_refused_without_a_step() {
 }
 
 #[test]
-fn a_fixed_wing_or_a_bad_rate_is_refused_with_the_reason() {
-    let out = run(&["px4-sim", "--vehicle", "aerosonde", "--wait", "0"]);
-    assert!(!out.status.success());
-    assert!(String::from_utf8_lossy(&out.stderr).contains("px4-sim flies quadrotors"));
+fn an_airplane_on_px4s_plane_outputs_rolls_down_the_runway_and_climbs() {
+    let dir = tmp("px4-plane");
+    let port = free_port();
+    let sim = simulator(port, &dir, &["--vehicle", "aerosonde"]);
+    let g = px4(port, &dir, "takeoff");
+    let s = ended(sim, &dir);
+    let t = times(&g);
+    assert!(t.windows(2).all(|w| w[1] - w[0] == 4000), "lockstep");
+    assert_eq!(s["controls_received"], s["steps"]);
+    assert!(s["refused"].as_object().unwrap().is_empty(), "{s}");
+    // It rolls north along the runway (east and down stay 0), then flies and climbs.
+    let rows = trajectory_rows(&dir);
+    let first_airborne = rows
+        .iter()
+        .position(|r| r[3] < 0.0)
+        .expect("it never left the runway");
+    assert!(
+        first_airborne > 250,
+        "airborne after {first_airborne} steps"
+    );
+    for r in &rows[..first_airborne] {
+        assert!(r[3] == 0.0 && r[2].abs() < 1e-6 && r[4] >= 0.0, "{r:?}");
+    }
+    let lo = &rows[first_airborne];
+    assert!(lo[1] > 20.0 && lo[4] > 15.0, "lift-off at {lo:?}");
+    let last = rows.last().unwrap();
+    assert!(
+        -last[3] > 5.0 && last[6] < 0.0,
+        "climbed {} m: {last:?}",
+        -last[3]
+    );
+    // The pitot: HIL_SENSOR's differential pressure is the dynamic pressure of the airspeed
+    // (still air, ideal sensors: the velocity), 0.5 rho V^2 with the Aerosonde's rho
+    // 1.2682 kg/m^3, in hPa. The row of sensor time t is the state the sensors read.
+    let sensors = g["seen"]["sensor"].as_array().unwrap();
+    let mut checked = 0;
+    for x in sensors.iter().step_by(100) {
+        let ts = x["t"].as_f64().unwrap() * 1e-6;
+        let Some(r) = rows.iter().find(|r| (r[0] - ts).abs() < 1e-6) else {
+            continue;
+        };
+        let v2 = r[4] * r[4] + r[5] * r[5] + r[6] * r[6];
+        let dp = x["diff_pressure"].as_f64().unwrap();
+        let want = 0.5 * 1.2682 * v2 / 100.0;
+        assert!(
+            (dp - want).abs() <= 1e-5 * want.max(1.0),
+            "{dp} hPa at {ts} s, {want} hPa"
+        );
+        checked += 1;
+    }
+    assert!(checked > 10, "{checked} sensors checked");
+}
+
+#[test]
+fn a_bad_rate_is_refused_with_the_reason() {
     let out = run(&["px4-sim", "--rate-hz", "300", "--wait", "0"]);
     assert!(String::from_utf8_lossy(&out.stderr).contains("--rate-hz 300: give a divisor of 1000"));
 }

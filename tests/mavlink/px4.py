@@ -3,7 +3,7 @@
 connects to the simulator's TCP port as PX4 does and answers each HIL_SENSOR with
 HIL_ACTUATOR_CONTROLS, following a script, and writes what it saw to a JSON file.
 
-    px4.py --connect 127.0.0.1:PORT --out FILE --script lockstep|realtime|malformed
+    px4.py --connect 127.0.0.1:PORT --out FILE --script lockstep|realtime|malformed|takeoff
 """
 import argparse
 import json
@@ -48,7 +48,9 @@ def next_sensor(conn, seen, timeout):
             seen["state"].append({"t": m.time_usec, "alt": m.alt, "q": list(m.attitude_quaternion)})
         elif t == "HIL_SENSOR":
             seen["sensor"].append({"t": m.time_usec, "zacc": m.zacc, "xgyro": m.xgyro,
-                                   "abs_pressure": m.abs_pressure, "fields": m.fields_updated})
+                                   "abs_pressure": m.abs_pressure,
+                                   "diff_pressure": m.diff_pressure,
+                                   "fields": m.fields_updated})
             return m
     return None
 
@@ -116,6 +118,16 @@ def main():
             m = next_sensor(conn, seen, 10)
         res["first"] = first
         res["last"] = m.time_usec
+    elif a.script == "takeoff":
+        # PX4's plane outputs (airframe 1030): 8 s of motor 1 (output 4) at full throttle and
+        # the elevator (output 7) a quarter nose up, the flaps (3, 8) out, which the
+        # simulated airplane does not have.
+        m = next_sensor(conn, seen, 10)
+        for _ in range(2000):
+            c = [0.0] * 16
+            c[4], c[7], c[3], c[8] = 1.0, 0.25, 1.0, -1.0
+            conn.mav.hil_actuator_controls_send(m.time_usec, c, mav.MAV_MODE_FLAG_SAFETY_ARMED, 0)
+            m = next_sensor(conn, seen, 10)
     conn.close()
     json.dump(res, open(a.out, "w"))
     return 0
