@@ -33,13 +33,19 @@ fn free_port() -> u16 {
 
 /// Starts the ground station listening on `port`, running `actions`.
 fn gcs(port: u16, out: &Path, actions: &str, key: Option<&str>) -> Child {
+    gcs_with(port, out, actions, key, &[])
+}
+
+/// The ground station with more arguments (`--waypoints JSON`).
+fn gcs_with(port: u16, out: &Path, actions: &str, key: Option<&str>, extra: &[&str]) -> Child {
     let script = format!("{}/tests/mavlink/gcs.py", env!("CARGO_MANIFEST_DIR"));
     let mut c = Command::new("python3");
     c.arg(script)
         .args(["--listen", &format!("127.0.0.1:{port}")])
         .arg("--out")
         .arg(out)
-        .args(["--actions", actions, "--seconds", "2"]);
+        .args(["--actions", actions, "--seconds", "2"])
+        .args(extra);
     if let Some(k) = key {
         c.args(["--key", k]);
     }
@@ -509,6 +515,82 @@ fn an_uploaded_mission_is_flown_in_lockstep() {
         .accepted
         .iter()
         .any(|x| x.starts_with("MISSION 2 waypoints")));
+}
+
+#[test]
+fn an_airplane_flies_an_uploaded_mission_with_its_l1_guidance() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tmp("mavlink-fw-mission");
+    let port = free_port();
+    let out = dir.join("gcs.json");
+    // Two waypoints, north / east from home and altitude above it [m], turns of 10 and 25
+    // degrees (the L1 distance, 60 m, is below the 175 m turn radius the 20 deg bank limit
+    // allows: a sharp corner would overshoot the next leg by more than L1).
+    let wps = [[600.0, 100.0, 120.0], [1100.0, 450.0, 110.0]];
+    let station = gcs_with(
+        port,
+        &out,
+        "mission",
+        None,
+        &["--waypoints", &serde_json::to_string(&wps).unwrap()],
+    );
+    // The fixed-wing mission without gusts; its 200 m arcs at the corners pass within
+    // 200 (1 / cos(12.5 deg) - 1) = 4.8 m of the first waypoint.
+    let text = std::fs::read_to_string(format!(
+        "{}/configs/fixedwing.toml",
+        env!("CARGO_MANIFEST_DIR")
+    ))
+    .unwrap()
+    .replace("turbulence = \"light\"", "turbulence = \"none\"");
+    let cfg = dir.join("fw.toml");
+    std::fs::write(
+        &cfg,
+        format!("{text}\n[mavlink]\nendpoints = [\"127.0.0.1:{port}\"]\n"),
+    )
+    .unwrap();
+    let (rep, run_dir) = lockstep_file(&cfg, "100", &dir);
+    let g = findings(station, &out);
+    let a = &g["actions"]["mission"];
+    assert_eq!(a["ack"], 0, "accepted: {a}");
+    assert_eq!(a["count"], 2, "{a}");
+    let c = rep
+        .param_changes
+        .iter()
+        .find(|c| c.loop_name == "guidance" && c.change.name == "mission (waypoints)")
+        .expect("the mission in the report's changes");
+    assert_eq!((c.change.new, c.change.result.as_str()), (2.0, "applied"));
+    // Flown in order: the leg to each waypoint ends within 15 m of it (L1 = 60 m turns
+    // toward the next leg only once past it), at its altitude within 5 m (the altitude
+    // loop had the leg's length to get there).
+    let rows = trajectory_rows(&run_dir);
+    let mut from = c.change.t_s;
+    for w in wps {
+        let (t, d, h) = rows
+            .iter()
+            .filter(|r| r[0] >= from)
+            .map(|r| (r[0], (r[1] - w[0]).hypot(r[2] - w[1]), -r[3]))
+            .fold(
+                (0.0, f64::INFINITY, 0.0),
+                |b, x| if x.1 < b.1 { x } else { b },
+            );
+        assert!(d < 15.0, "closest to {w:?} after {from} s: {d} m at {t} s");
+        assert!((h - w[2]).abs() < 5.0, "at {w:?}: altitude {h} m");
+        from = t;
+    }
+    // Then it loiters about the last waypoint on the config's 300 m circle.
+    let last = rows.last().unwrap();
+    let r = (last[1] - wps[1][0]).hypot(last[2] - wps[1][1]);
+    assert!(
+        from < last[0] - 20.0 && (r - 300.0).abs() < 30.0,
+        "{r} m from the last waypoint at {} s, passed at {from} s, sent at {} s",
+        last[0],
+        c.change.t_s
+    );
+    let seqs: Vec<i64> = seen(&g, "MISSION_CURRENT")
+        .iter()
+        .map(|m| m["seq"].as_i64().unwrap())
+        .collect();
+    assert!(seqs.contains(&0) && seqs.last() == Some(&1), "{seqs:?}");
 }
 
 #[test]

@@ -76,7 +76,7 @@ pub const DEFAULT_RATES: &[(&str, f64)] = &[
 ];
 
 /// Loop kinds a mission is uploaded to by default (they fly waypoints and take new ones).
-pub const MISSION_KINDS: &[&str] = &["quad.position"];
+pub const MISSION_KINDS: &[&str] = &["quad.position", "fw.guidance"];
 
 /// Vehicle types the bridge knows.
 pub const VEHICLES: &[&str] = &["quadrotor", "fixedwing"];

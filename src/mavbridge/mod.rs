@@ -233,11 +233,10 @@ impl Bridge {
             Some(n) => Some(bus.publisher::<Mission>(&node::mission_topic(n), Qos::latest())?),
             None => None,
         };
-        let flown: Vec<[f64; 3]> = mission_loop
+        let flown = mission_loop
             .as_deref()
             .and_then(|n| r.loop_named(n))
-            .and_then(|l| l.params.get("waypoints"))
-            .and_then(|w| w.clone().try_into::<Vec<[f64; 3]>>().ok())
+            .map(config_mission)
             .unwrap_or_default();
         let socket = UdpSocket::bind(&cfg.bind)
             .with_context(|| format!("mavlink.bind: cannot bind {}", cfg.bind))?;
@@ -1077,6 +1076,24 @@ impl Bridge {
 
 /// A STATUSTEXT when loop `name`'s stats show new detected input faults or deadline misses
 /// (at most one a second per loop).
+/// The mission a loop's config gives it (NED [m]): the position loop's waypoints, or the
+/// L1 guidance's (north, east) at its `altitude_m`.
+fn config_mission(l: &flightloop_runtime::config::LoopConfig) -> Vec<[f64; 3]> {
+    let w = l.params.get("waypoints").cloned();
+    if let Some(Ok(v)) = w.clone().map(|w| w.try_into::<Vec<[f64; 3]>>()) {
+        return v;
+    }
+    let alt = l
+        .params
+        .get("altitude_m")
+        .and_then(|a| a.as_float().or(a.as_integer().map(|i| i as f64)))
+        .unwrap_or(100.0); // fw.guidance's default
+    match w.map(|w| w.try_into::<Vec<[f64; 2]>>()) {
+        Some(Ok(v)) => v.into_iter().map(|[n, e]| [n, e, -alt]).collect(),
+        _ => vec![],
+    }
+}
+
 /// STATUSTEXT when loop `name` starts or stops flying its failsafe (its stats snapshot
 /// carries `FLAG_FAILSAFE` while its last output does).
 fn failsafe_text(

@@ -501,6 +501,17 @@ fn lateral_surfaces(fw: &FixedWing, va: f64, tau: DVec3) -> (f64, f64) {
 pub struct GuidanceNode {
     l1: L1,
     path: PathManager,
+    /// The path's arcs, loiter radius and direction, for a mission's new path.
+    fillet_m: f64,
+    radius: f64,
+    clockwise: bool,
+    /// A mission sent while running (`mission/<loop>`): its waypoint count and altitudes [m];
+    /// the path is then the current position to its waypoints, then the loiter circle about
+    /// the last.
+    mission: Option<usize>,
+    mission_alt: [f64; MAX_WP],
+    /// The horizontal position at the last release [m, NE].
+    last_p: DVec2,
     airspeed: f64,
     altitude: f64,
     state: Subscriber<VehicleState>,
@@ -587,6 +598,7 @@ fn build_guidance(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
             ),
         ));
     }
+    let clockwise: bool = ctx.param("clockwise")?;
     Ok(Box::new(GuidanceNode {
         l1,
         path: PathManager::new(
@@ -594,9 +606,15 @@ fn build_guidance(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
             fillet_m,
             DVec2::from_array(ctx.param("circle_center")?),
             radius,
-            ctx.param("clockwise")?,
+            clockwise,
         )
         .map_err(|i| perr(ctx, "fillet_m", format!("{fillet_m} m: no arc of this radius fits at waypoint {i} (legs collinear or too short); use a smaller radius")))?,
+        fillet_m,
+        radius,
+        clockwise,
+        mission: None,
+        mission_alt: [0.0; MAX_WP],
+        last_p: wps.first().copied().unwrap_or(DVec2::ZERO),
         airspeed,
         altitude: ctx.param("altitude_m")?,
         state: ctx.input("state")?,
@@ -627,6 +645,52 @@ impl Loop for GuidanceNode {
         }
     }
 
+    fn flies_mission(&self) -> bool {
+        true
+    }
+
+    /// A mission replaces the path: from where the airplane is to each waypoint in turn (the
+    /// legs joined by the config's arcs), then the loiter circle of the config's radius about
+    /// the last, as PX4 loiters at a mission's end. Each leg is flown at the altitude of the
+    /// waypoint it leads to. No allocation: the path is fixed arrays.
+    fn set_mission(&mut self, ned: &[f64]) -> Result<(), &'static str> {
+        let n = ned.len() / 3;
+        if !ned.len().is_multiple_of(3) || n == 0 || n >= MAX_WP {
+            return Err("an airplane's mission has 1..15 waypoints of three numbers each");
+        }
+        if !ned.iter().all(|x| x.is_finite()) {
+            return Err("a waypoint is not finite");
+        }
+        let mut wps = [DVec2::ZERO; MAX_WP];
+        wps[0] = self.last_p;
+        for (i, w) in ned.chunks_exact(3).enumerate() {
+            wps[i + 1] = DVec2::new(w[0], w[1]);
+            self.mission_alt[i] = -w[2];
+        }
+        self.path = PathManager::new(
+            &wps[..n + 1],
+            self.fillet_m,
+            wps[n],
+            self.radius,
+            self.clockwise,
+        )
+        .map_err(|_| "no arc of fillet_m fits at a waypoint (legs collinear or too short)")?;
+        self.mission = Some(n);
+        Ok(())
+    }
+
+    /// The waypoint the airplane flies to (the last once on the loiter circle).
+    fn mission_progress(&self) -> Option<(usize, usize)> {
+        let n = self.mission.unwrap_or(self.path.len());
+        let toward = match (self.mission.is_some(), self.path.on_circle()) {
+            (_, true) => n.saturating_sub(1),
+            // A mission's path starts at the position it was sent from.
+            (true, false) => self.path.segment(),
+            (false, false) => self.path.segment() + 1,
+        };
+        Some((toward.min(n.saturating_sub(1)), n))
+    }
+
     fn bandwidths(&self) -> Vec<Bandwidth> {
         // The linearised L1 loop (1.109) at the commanded airspeed.
         let (wn, zeta) = linearised(self.airspeed, self.l1.l1, self.l1.k);
@@ -652,6 +716,7 @@ impl Loop for GuidanceNode {
         }
         let p = DVec2::new(s.sample.position_ned[0], s.sample.position_ned[1]);
         let v = DVec2::new(s.sample.velocity_ned[0], s.sample.velocity_ned[1]);
+        self.last_p = p;
         let (r, xt) = self.path.step(&self.l1, p, v);
         match xt {
             CrossTrack::Path(e) => self.xt_path.record(e),
@@ -663,7 +728,11 @@ impl Loop for GuidanceNode {
         let mut sp = VelocitySetpoint::default();
         sp.header.origin_ns = s.sample.header.origin_ns;
         sp.airspeed = self.airspeed + dva;
-        sp.altitude_m = self.altitude + dh;
+        let altitude = match self.mission_progress() {
+            Some((k, _)) if self.mission.is_some() => self.mission_alt[k],
+            _ => self.altitude,
+        };
+        sp.altitude_m = altitude + dh;
         sp.bank = o.phi_d;
         // The same guidance as a desired velocity, for velocity-controlled airplanes (1.70):
         // toward the L1 reference point at the current ground speed, climbing toward the

@@ -5,7 +5,8 @@ and runs the actions it is asked for against the vehicle, writing everything it 
 JSON file the Rust test checks against the run's own files.
 
     gcs.py --listen 127.0.0.1:PORT --out FILE [--sysid 255] [--key HEX]
-           [--actions params,inject,malformed,foreign,unsigned,replay] [--seconds QUIET]
+           [--actions params,inject,malformed,foreign,unsigned,replay,mission]
+           [--waypoints JSON] [--seconds QUIET]
 
 After the actions it records until the vehicle has been quiet for QUIET seconds.
 """
@@ -82,6 +83,8 @@ def main():
     ap.add_argument("--key")
     ap.add_argument("--actions", default="")
     ap.add_argument("--seconds", type=float, default=4.0)
+    # The mission action's waypoints: north, east [m] from home, altitude above it [m].
+    ap.add_argument("--waypoints", default="[[6.0, -4.0, 12.0], [-2.0, 5.0, 10.0]]")
     a = ap.parse_args()
     actions = [x for x in a.actions.split(",") if x]
     conn = mavutil.mavlink_connection("udpin:" + a.listen, source_system=a.sysid,
@@ -164,7 +167,7 @@ def main():
             home = (47.397742, 8.545594)
             R = 6371007.2
             import math
-            wps = [(6.0, -4.0, 12.0), (-2.0, 5.0, 10.0)]
+            wps = [tuple(w) for w in json.loads(a.waypoints)]
             pts = [(int(round((home[0] + math.degrees(n / R)) * 1e7)),
                     int(round((home[1] + math.degrees(e / (R * math.cos(math.radians(home[0]))))) * 1e7)),
                     alt) for (n, e, alt) in wps]

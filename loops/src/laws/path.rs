@@ -84,6 +84,16 @@ impl PathManager {
         self.on_circle
     }
 
+    /// The number of waypoints.
+    pub fn len(&self) -> usize {
+        self.n
+    }
+
+    /// True with no waypoints (the circle from the start).
+    pub fn is_empty(&self) -> bool {
+        self.n == 0
+    }
+
     /// The leg being flown (0 for the first), or the arc at its end.
     pub fn segment(&self) -> usize {
         self.seg
