@@ -53,6 +53,10 @@ struct RunArgs {
     /// Do not record run.mcap (run.mcap = false).
     #[arg(long)]
     no_mcap: bool,
+    /// Start the loops of this host of the set (`[[loop]] host`; default main); the topics
+    /// that cross hosts go through this host's Zenoh bridge.
+    #[arg(long)]
+    host: Option<String>,
 }
 
 #[derive(Subcommand)]
@@ -168,6 +172,15 @@ enum Cmd {
     MavlinkBridge {
         #[arg(long)]
         run: PathBuf,
+    },
+    /// Bridge this host's topics to the other hosts of the set over Zenoh (spawned by `run`
+    /// for `[zenoh]`; not for direct use).
+    #[command(hide = true, name = "zenoh-bridge")]
+    ZenohBridge {
+        #[arg(long)]
+        run: PathBuf,
+        #[arg(long)]
+        host: String,
     },
     /// flightloop's plant as PX4 SITL's simulator (TCP 4560, HIL_SENSOR / HIL_GPS out,
     /// HIL_ACTUATOR_CONTROLS in, PX4's lockstep or real time).
@@ -364,6 +377,7 @@ fn run_cmd(args: RunArgs) -> Result<()> {
         json,
         faults,
         no_mcap,
+        host,
     } = args;
     let (mut resolved, name) = load_with_faults(config.as_ref(), &faults)?;
     resolved.set.run.mcap &= !no_mcap;
@@ -396,6 +410,15 @@ fn run_cmd(args: RunArgs) -> Result<()> {
         verbose: !json,
         outcomes: registry::installed().outcomes(),
     };
+    // Split over hosts: the run directory keeps the whole set (the loops and the bridge read
+    // it); this supervisor starts its own host's loops.
+    let hosts = flightloop_runtime::hosts::hosts(&resolved.set);
+    if host.is_some() || hosts.len() > 1 {
+        let h = host
+            .as_deref()
+            .unwrap_or(flightloop_runtime::hosts::MAIN_HOST);
+        resolved = flightloop_runtime::hosts::on_host(&resolved, h).map_err(anyhow::Error::msg)?;
+    }
     if !resolved.set.run.lockstep {
         // The check on the last measured run of this set, before running it again.
         if let Some(dir) = latest_run(&opts.runs_root, &resolved.set.run.name) {
@@ -813,6 +836,7 @@ fn real_main() -> Result<()> {
         }
         Cmd::Record { run } => crate::recorder::record(&run)?,
         Cmd::MavlinkBridge { run } => crate::mavbridge::bridge(&run)?,
+        Cmd::ZenohBridge { run, host } => crate::zenohbridge::bridge(&run, &host)?,
         Cmd::Px4Sim(a) => crate::px4sim::main(&a)?,
         Cmd::Param { which } => crate::param_cli::main(which)?,
         Cmd::Replay {

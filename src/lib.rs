@@ -35,3 +35,4 @@ pub mod recorder;
 pub mod registry;
 pub mod replay;
 pub mod watch;
+pub mod zenohbridge;

@@ -30,6 +30,9 @@ pub struct LoopSet {
     /// The MAVLink bridge (`[mavlink]`, see `mavlink`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub mavlink: Option<crate::mavlink::MavlinkConfig>,
+    /// The topics that cross hosts (`[zenoh]`, see `hosts`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub zenoh: Option<crate::hosts::ZenohConfig>,
 }
 
 /// `[[param]]`: set live parameter `name` of loop `loop` to `value` at `at_s` seconds of the
@@ -149,6 +152,10 @@ pub struct LoopConfig {
     pub name: String,
     /// Registered loop kind.
     pub kind: String,
+    /// The computer it runs on (`flightloop run --host NAME` starts that host's loops;
+    /// default `main`). Topics between hosts cross the `[zenoh]` bridge.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub host: Option<String>,
     /// Release rate [Hz].
     pub rate_hz: u32,
     /// Core to pin to.
@@ -339,6 +346,9 @@ pub struct ResolvedTopic {
 pub struct Resolved {
     pub set: LoopSet,
     pub topics: BTreeMap<String, ResolvedTopic>,
+    /// Loops of the set that run on other hosts (`hosts::on_host` took them out of `set`):
+    /// the control topic is sized for the whole set either way.
+    pub remote_loops: usize,
 }
 
 impl Resolved {
@@ -511,8 +521,8 @@ fn trigger_rates(set: &LoopSet, topics: &BTreeMap<String, ResolvedTopic>) -> Vec
 pub const MAX_DURATION_S: f64 = 1e6;
 
 /// Subscriber slots every topic keeps beyond its loops' own: the MCAP recorder, the MAVLink
-/// bridge and two watchers (`flightloop echo`, `hz`, `top`, `probe`).
-pub const TOOL_SUBSCRIBERS: usize = 4;
+/// bridge, the Zenoh bridge and two watchers (`flightloop echo`, `hz`, `top`, `probe`).
+pub const TOOL_SUBSCRIBERS: usize = 5;
 
 /// Checks a run duration [s]: positive, finite, at most [`MAX_DURATION_S`].
 pub fn check_duration(d: f64) -> Result<(), String> {
@@ -572,6 +582,7 @@ pub fn validate(
             .collect();
         p.extend(m.problems(&names, &loops));
     }
+    p.extend(crate::hosts::problems(&set));
     p.extend(trigger_cycles(&set, &topics));
     p.extend(trigger_rates(&set, &topics));
     // An optional input without a producer is not connected at all.
@@ -579,7 +590,11 @@ pub fn validate(
         !t.publishers.is_empty() || t.subscribers.iter().any(|w| !optional.contains(w))
     });
     if p.is_empty() {
-        let r = Resolved { set, topics };
+        let r = Resolved {
+            set,
+            topics,
+            remote_loops: 0,
+        };
         p.extend(lockstep_master_problems(&r));
         if p.is_empty() {
             return Ok(r);

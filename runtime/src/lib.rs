@@ -31,6 +31,7 @@ pub mod bus;
 pub mod clock;
 pub mod config;
 pub mod fault;
+pub mod hosts;
 pub mod lockstep;
 pub mod machine;
 pub mod mavlink;

@@ -25,6 +25,8 @@ pub const MCAP: &str = "run.mcap";
 pub const RECORDING: &str = "recording.json";
 /// What the MAVLink bridge sent, received and refused (`[mavlink]`).
 pub const MAVLINK: &str = "mavlink.json";
+/// The Zenoh bridge's summary (`[zenoh]`).
+pub const ZENOH: &str = "zenoh.json";
 /// Lockstep's doorbells (futex words every loop process maps); removed when the run ends.
 pub const LOCKSTEP_BELLS: &str = "lockstep.bells";
 

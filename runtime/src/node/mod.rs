@@ -39,7 +39,10 @@ pub const CONTROL_TOPIC: &str = "control";
 /// subscribers would refuse the ninth loop), the supervisor and tools publish.
 pub fn control_qos(resolved: &Resolved) -> Qos {
     Qos::queue(16)
-        .max_subscribers(2 * resolved.set.loops.len() + crate::config::TOOL_SUBSCRIBERS)
+        .max_subscribers(
+            2 * (resolved.set.loops.len() + resolved.remote_loops)
+                + crate::config::TOOL_SUBSCRIBERS,
+        )
         .max_publishers(6)
 }
 /// How often a loop publishes its stats snapshot [ns].

@@ -255,6 +255,10 @@ pub struct Report {
     /// What the MAVLink bridge sent, received and refused (None: no `[mavlink]`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub mavlink: Option<crate::mavlink::BridgeReport>,
+    /// What this host's Zenoh bridge sent, delivered and refused (None: nothing crosses
+    /// hosts).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub zenoh: Option<crate::hosts::ZenohReport>,
 }
 
 /// A live parameter change of one loop.

@@ -97,6 +97,7 @@ pub fn render_markdown(r: &Report) -> String {
     faults_section(&mut s, r);
     recording_section(&mut s, r);
     mavlink_section(&mut s, r);
+    zenoh_section(&mut s, r);
     params_section(&mut s, r);
     closing_sections(&mut s, r);
     s
@@ -155,6 +156,52 @@ fn mavlink_section(s: &mut String, r: &Report) {
         let _ = writeln!(s, "- accepted: {a}");
     }
     for p in &m.problems {
+        let _ = writeln!(s, "- problem: {p}");
+    }
+}
+
+/// What this host's Zenoh bridge sent, delivered and refused, and the other hosts' clocks.
+fn zenoh_section(s: &mut String, r: &Report) {
+    let Some(z) = &r.zenoh else {
+        return;
+    };
+    let _ = writeln!(
+        s,
+        "\n## Zenoh\n\nHost {} (session {}), {:.2} s of the bridge's CPU time; queue drops {}.\n",
+        z.host, z.zid, z.cpu_s, z.dropped
+    );
+    for (t, n) in &z.exported {
+        let _ = writeln!(s, "- sent {t}: {n} samples");
+    }
+    for (t, i) in &z.imported {
+        let lat = match i.latency_us {
+            Some([p50, p99, max]) => {
+                format!(
+                    "; publication to delivery p50 {p50:.0} us, p99 {p99:.0} us, max {max:.0} us"
+                )
+            }
+            None => String::new(),
+        };
+        let _ = writeln!(
+            s,
+            "- received {t} from {} on {}: {} samples{lat}",
+            i.from_loop, i.host, i.delivered
+        );
+    }
+    for (h, c) in &z.clocks {
+        let _ = writeln!(
+            s,
+            "- clock of {h}: {:+.1} us against this host's, within {:.1} us ({} round trips)",
+            c.offset_ns as f64 / 1e3,
+            c.rtt_ns as f64 / 2e3,
+            c.samples
+        );
+    }
+    if !z.refused.is_empty() {
+        let list: Vec<String> = z.refused.iter().map(|(k, v)| format!("{k} {v}")).collect();
+        let _ = writeln!(s, "- refused: {}", list.join(", "));
+    }
+    for p in &z.problems {
         let _ = writeln!(s, "- problem: {p}");
     }
 }

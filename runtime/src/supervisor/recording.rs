@@ -79,11 +79,52 @@ impl Bridge {
     }
 }
 
+/// A running Zenoh bridge (`[zenoh]`): this host's topics to and from the other hosts.
+pub(super) struct ZenohBridge(Tool);
+
+impl ZenohBridge {
+    /// Starts host `host`'s bridge and waits until its session is open and it reads its
+    /// topics.
+    pub(super) fn start(exe: &Path, run_dir: &Path, host: &str) -> Result<ZenohBridge, String> {
+        Tool::start_with(
+            exe,
+            "zenoh-bridge",
+            &["--host", host],
+            run_dir,
+            "the Zenoh bridge",
+        )
+        .map(ZenohBridge)
+    }
+
+    /// Closes the bridge (every loop of this host has ended) and returns its summary.
+    pub(super) fn close(self, run_dir: &Path) -> crate::hosts::ZenohReport {
+        let problems = self.0.close();
+        let mut rep = std::fs::read_to_string(run_dir.join(crate::run_dir::ZENOH))
+            .ok()
+            .and_then(|t| serde_json::from_str::<crate::hosts::ZenohReport>(&t).ok())
+            .unwrap_or_default();
+        rep.problems.extend(problems);
+        rep
+    }
+}
+
 impl Tool {
     /// Starts `<exe> <cmd> --run DIR` and waits for its `ready` line.
     fn start(exe: &Path, cmd: &str, run_dir: &Path, what: &'static str) -> Result<Tool, String> {
+        Tool::start_with(exe, cmd, &[], run_dir, what)
+    }
+
+    /// Starts `<exe> <cmd> ARGS --run DIR` and waits for its `ready` line.
+    fn start_with(
+        exe: &Path,
+        cmd: &str,
+        args: &[&str],
+        run_dir: &Path,
+        what: &'static str,
+    ) -> Result<Tool, String> {
         let mut child = Command::new(exe)
             .arg(cmd)
+            .args(args)
             .arg("--run")
             .arg(run_dir)
             .stdin(Stdio::piped())

@@ -9,7 +9,7 @@ use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::Duration;
 
 use super::progress::Progress;
-use super::recording::{Bridge, Recorder};
+use super::recording::{Bridge, Recorder, ZenohBridge};
 use super::{
     create_run_dir, run_id_of, signal_name, ProcessEvent, RunOptions, SupervisorError, GRACE_NS,
 };
@@ -63,6 +63,8 @@ struct Supervision<'a> {
     recorder: Result<Option<Recorder>, String>,
     /// The MAVLink bridge (`[mavlink]`), or why it is not running.
     bridge: Result<Option<Bridge>, String>,
+    /// The Zenoh bridge (`[zenoh]`, when topics cross hosts), or why it is not running.
+    zenoh: Result<Option<ZenohBridge>, String>,
 }
 
 /// Runs `resolved` once, as it is (no warm-up): see `supervisor::run`.
@@ -90,6 +92,19 @@ pub(super) fn run_once(
     };
     if let (Err(e), true) = (&bridge, opts.verbose) {
         eprintln!("flightloop: warning: no MAVLink bridge: {e}");
+    }
+    // A host's loops are its set's (`hosts::on_host`); what crosses to the others goes
+    // through its bridge, which is open before the loops start.
+    let host = set
+        .loops
+        .first()
+        .map_or(crate::hosts::MAIN_HOST, crate::hosts::host_of);
+    let zenoh = match set.zenoh.is_some() && !crate::hosts::Split::of(resolved, host).is_empty() {
+        true => ZenohBridge::start(&opts.exe, &run_dir, host).map(Some),
+        false => Ok(None),
+    };
+    if let Err(e) = &zenoh {
+        eprintln!("flightloop: warning: no Zenoh bridge: {e}");
     }
     let startup_ns = set.run.startup_ms.saturating_mul(1_000_000);
     let duration_ns = (set.run.duration_s * 1e9) as u64;
@@ -147,6 +162,7 @@ pub(super) fn run_once(
         quick_failures: BTreeMap::new(),
         recorder,
         bridge,
+        zenoh,
     };
     s.start_children()?;
     s.watch();
@@ -558,6 +574,14 @@ impl Supervision<'_> {
                 ..Default::default()
             }),
         };
+        let zenoh = match self.zenoh {
+            Ok(Some(b)) => Some(b.close(&self.run_dir)),
+            Ok(None) => None,
+            Err(e) => Some(crate::hosts::ZenohReport {
+                problems: vec![e],
+                ..Default::default()
+            }),
+        };
         let mut report = report::build(
             &self.run_dir,
             self.resolved,
@@ -577,6 +601,15 @@ impl Supervision<'_> {
                 report.files.push(crate::run_dir::MAVLINK.to_string());
             }
             report.mavlink = Some(m);
+        }
+        if let Some(z) = zenoh {
+            for p in &z.problems {
+                report.warnings.push(format!("zenoh: {p}"));
+            }
+            if self.run_dir.join(crate::run_dir::ZENOH).exists() {
+                report.files.push(crate::run_dir::ZENOH.to_string());
+            }
+            report.zenoh = Some(z);
         }
         report::write(&self.run_dir, &report)
             .map_err(|e| SupervisorError::Report(e.to_string()))?;

@@ -1,0 +1,237 @@
+//! A loop set over two hosts, through real Zenoh sessions: the default mission with its
+//! position loop on a second host (a second `flightloop run --host companion` on this
+//! machine, its own run, its own iceoryx2 services; only the bridges connect the two), and a
+//! Zenoh session of this test that writes where it may not.
+mod common;
+use common::*;
+
+use flightloop_runtime::msg::{self, VelocitySetpoint};
+use std::process::{Child, Stdio};
+use zenoh::Wait;
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+/// The default mission with its position loop on host `companion`; main listens on `port`,
+/// the companion connects to it.
+fn split_config(dir: &Path, port: u16) -> PathBuf {
+    let text = default_config_text().replace(
+        "kind = \"quad.position\"",
+        "kind = \"quad.position\"\nhost = \"companion\"",
+    );
+    assert!(text.contains("host = \"companion\""));
+    let path = dir.join("split.toml");
+    std::fs::write(
+        &path,
+        format!(
+            "{text}\n[zenoh]\nvehicle = \"quad\"\n[zenoh.hosts.main]\nlisten = [\"tcp/127.0.0.1:{port}\"]\n[zenoh.hosts.companion]\nconnect = [\"tcp/127.0.0.1:{port}\"]\n"
+        ),
+    )
+    .unwrap();
+    path
+}
+
+/// `flightloop run CFG` on `host` (None: main) for `seconds`, into `dir/runs-<host>`.
+fn start(cfg: &Path, host: Option<&str>, seconds: &str, dir: &Path) -> Child {
+    let runs = dir.join(format!("runs-{}", host.unwrap_or("main")));
+    let mut c = Command::new(exe());
+    c.arg("run")
+        .arg(cfg)
+        .args(["--duration", seconds, "--no-mcap", "--json", "--runs-dir"])
+        .arg(&runs);
+    if let Some(h) = host {
+        c.args(["--host", h]);
+    }
+    c.stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap()
+}
+
+fn ended(c: Child) -> Report {
+    report_of(&c.wait_with_output().unwrap())
+}
+
+#[test]
+fn the_mission_flies_with_its_position_loop_on_another_host() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tmp("zenoh-split");
+    let cfg = split_config(&dir, free_port());
+    let main = start(&cfg, None, "20", &dir);
+    let companion = start(&cfg, Some("companion"), "20", &dir);
+    let (m, c) = (ended(main), ended(companion));
+    // Each host ran its own loops.
+    let names = |r: &Report| r.loops.iter().map(|l| l.name.clone()).collect::<Vec<_>>();
+    assert_eq!(names(&m), ["plant", "attitude", "velocity", "record"]);
+    assert_eq!(names(&c), ["position"]);
+    let (zm, zc) = (m.zenoh.clone().unwrap(), c.zenoh.clone().unwrap());
+    // What crosses: the state out of main, the velocity setpoints back, each admitted only
+    // from the loop that publishes it.
+    assert_eq!(zm.exported.keys().collect::<Vec<_>>(), ["state"]);
+    assert_eq!(zc.exported.keys().collect::<Vec<_>>(), ["velocity_sp"]);
+    let (sp, st) = (&zm.imported["velocity_sp"], &zc.imported["state"]);
+    assert_eq!(
+        (sp.from_loop.as_str(), sp.host.as_str()),
+        ("position", "companion")
+    );
+    assert_eq!((st.from_loop.as_str(), st.host.as_str()), ("plant", "main"));
+    // Reliable transport, a queue that never filled, nothing refused: every sample the other
+    // side put arrived, but those still in flight when this side stopped (the two runs end
+    // within about a second of each other: at most a second of samples).
+    for z in [&zm, &zc] {
+        assert_eq!(z.dropped, 0, "{z:?}");
+        assert!(z.refused.is_empty(), "{z:?}");
+        assert!(z.problems.is_empty(), "{z:?}");
+    }
+    let sent = zc.exported["velocity_sp"];
+    assert!(sent > 50 * 10, "{sent} setpoints in 20 s at 50 Hz");
+    assert!(
+        sp.delivered + 50 >= sent && sp.delivered <= sent,
+        "{sp:?} of {sent}"
+    );
+    let sent = zm.exported["state"];
+    assert!(
+        st.delivered + 1000 >= sent && st.delivered <= sent,
+        "{st:?} of {sent}"
+    );
+    // The clocks: the same machine, so the true offset is 0; the estimate is within half the
+    // round trip it came from.
+    for (z, other) in [(&zm, "companion"), (&zc, "main")] {
+        let k = &z.clocks[other];
+        assert!(k.samples > 10, "{k:?}");
+        assert!(k.offset_ns.unsigned_abs() <= k.rtt_ns / 2 + 1, "{k:?}");
+    }
+    assert!(sp.latency_us.is_some() && st.latency_us.is_some());
+    // The velocity loop read the remote setpoints as the bridge delivered them: in order,
+    // none twice (the bridge keeps delivering after this host's loops end).
+    let vel = loop_of(&m, "velocity");
+    let input = vel
+        .inputs
+        .iter()
+        .find(|i| i.topic == "velocity_sp")
+        .expect("velocity_sp input");
+    // 50 Hz for 20 s, less the companion's start: at least 16 s of it.
+    assert!(
+        input.received >= 800 && input.received <= sp.delivered,
+        "{input:?}"
+    );
+    // The bridge delivers what came late in a burst; a burst longer than the input's queue
+    // loses its oldest at the reader (as it would from a late local producer): under 1 %.
+    assert_eq!((input.reordered, input.duplicates), (0, 0), "{input:?}");
+    assert!(input.lost * 100 <= input.received, "{input:?}");
+    // And the vehicle flew the mission: it reached the first two waypoints (the position
+    // loop's acceptance radius is 0.4 m).
+    let rows = trajectory_rows(&only_run_dir(&dir.join("runs-main")));
+    for w in [[0.0, 0.0, -10.0], [10.0, 0.0, -10.0]] {
+        let d = rows
+            .iter()
+            .map(|r| ((r[1] - w[0]).powi(2) + (r[2] - w[1]).powi(2) + (r[3] - w[2]).powi(2)).sqrt())
+            .fold(f64::INFINITY, f64::min);
+        assert!(d < 1.0, "closest to {w:?}: {d} m");
+    }
+}
+
+#[test]
+fn a_write_from_a_session_that_may_not_is_refused_and_counted() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tmp("zenoh-intruder");
+    let port = free_port();
+    let cfg = split_config(&dir, port);
+    // Main alone: nobody publishes velocity_sp legitimately.
+    let main = start(&cfg, None, "6", &dir);
+    let mut zc = zenoh::Config::default();
+    zc.insert_json5("mode", "\"peer\"").unwrap();
+    zc.insert_json5("scouting/multicast/enabled", "false")
+        .unwrap();
+    zc.insert_json5("connect/endpoints", &format!("[\"tcp/127.0.0.1:{port}\"]"))
+        .unwrap();
+    let s = zenoh::open(zc).wait().unwrap();
+    // A well-formed setpoint whose source is not the position loop, garbage where a setpoint
+    // goes, and a sample on a topic that is no remote input of main.
+    let mut forged = VelocitySetpoint::default();
+    forged.header.source = msg::source_id("intruder");
+    forged.header.seq = 1;
+    forged.velocity_ned = [5.0, 0.0, 0.0];
+    forged.header.checksum = msg::checksum_of(&forged);
+    let mut bytes = vec![];
+    flightloop::recorder::cdr(&forged, &mut bytes);
+    let t0 = Instant::now();
+    while t0.elapsed() < Duration::from_secs(4) {
+        s.put("flightloop/quad/velocity_sp", bytes.clone())
+            .wait()
+            .unwrap();
+        s.put("flightloop/quad/velocity_sp", b"not a sample".to_vec())
+            .wait()
+            .unwrap();
+        s.put("flightloop/quad/actuators", bytes.clone())
+            .wait()
+            .unwrap();
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let m = ended(main);
+    let z = m.zenoh.clone().expect("main's Zenoh section");
+    for why in ["wrong_source", "wrong_size", "not_a_remote_input"] {
+        assert!(
+            z.refused.get(why).copied().unwrap_or(0) >= 1,
+            "{why}: {:?}",
+            z.refused
+        );
+    }
+    assert_eq!(z.imported["velocity_sp"].delivered, 0);
+    // Not one forged setpoint reached the velocity loop: it never had a setpoint to read.
+    let vel = loop_of(&m, "velocity");
+    let sp = vel
+        .inputs
+        .iter()
+        .find(|i| i.topic == "velocity_sp")
+        .expect("velocity_sp input");
+    assert_eq!(sp.received, 0, "{sp:?}");
+}
+
+#[test]
+fn a_split_set_without_a_bridge_or_with_bad_endpoints_is_refused_naming_each_field() {
+    let split = default_config_text().replace(
+        "kind = \"quad.position\"",
+        "kind = \"quad.position\"\nhost = \"companion\"",
+    );
+    check_fails_with(
+        &split,
+        &["its loops run on 2 hosts (main, companion), which only a [zenoh] table connects"],
+    );
+    check_fails_with(
+        &format!(
+            "{split}\n[zenoh]\nvehicle = \"my quad\"\nqueue = 0\n[zenoh.hosts.main]\nlisten = [\"udp/127.0.0.1:7447\"]\n[zenoh.hosts.ground]\nconnect = [\"tcp/127.0.0.1\"]\n"
+        ),
+        &[
+            "zenoh.vehicle: \"my quad\"; give letters, digits, '-' and '_'",
+            "zenoh.queue: 0; give 1..65536 samples",
+            "zenoh.hosts.main.listen: \"udp/127.0.0.1:7447\": give tcp/IP:PORT",
+            "zenoh.hosts.ground: no loop runs on \"ground\"; its hosts: main, companion",
+            "zenoh.hosts.ground.connect: \"tcp/127.0.0.1\": give tcp/IP:PORT",
+        ],
+    );
+    // A host the set does not name.
+    let dir = tmp("zenoh-nohost");
+    let cfg = split_config(&dir, free_port());
+    let out = run(&[
+        "run",
+        cfg.to_str().unwrap(),
+        "--host",
+        "ground",
+        "--duration",
+        "1",
+    ]);
+    assert!(!out.status.success());
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains(
+            "--host \"ground\": no loop of the set runs there; its hosts: main, companion"
+        ),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
