@@ -412,12 +412,12 @@ fn run_cmd(args: RunArgs) -> Result<()> {
     };
     // Split over hosts: the run directory keeps the whole set (the loops and the bridge read
     // it); this supervisor starts its own host's loops.
-    let hosts = flightloop_runtime::hosts::hosts(&resolved.set);
+    let hosts = flightloop_runtime::split::hosts(&resolved.set);
     if host.is_some() || hosts.len() > 1 {
         let h = host
             .as_deref()
             .unwrap_or(flightloop_runtime::hosts::MAIN_HOST);
-        resolved = flightloop_runtime::hosts::on_host(&resolved, h).map_err(anyhow::Error::msg)?;
+        resolved = flightloop_runtime::split::on_host(&resolved, h).map_err(anyhow::Error::msg)?;
     }
     if !resolved.set.run.lockstep {
         // The check on the last measured run of this set, before running it again.

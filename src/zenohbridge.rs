@@ -34,11 +34,10 @@ use std::time::{Duration, Instant};
 use flightloop_runtime::bus::{Bus, BusError, Receiver};
 use flightloop_runtime::clock::now_ns;
 use flightloop_runtime::config::Resolved;
-use flightloop_runtime::hosts::{
-    self, ClockEstimate, ImportStats, Split, ZenohConfig, ZenohReport,
-};
+use flightloop_runtime::hosts::{self, ClockEstimate, ImportStats, ZenohConfig, ZenohReport};
 use flightloop_runtime::msg::{self, Message};
 use flightloop_runtime::port::Publisher;
+use flightloop_runtime::split::{self, Split};
 use flightloop_runtime::supervisor;
 use zenoh::Wait;
 
@@ -299,7 +298,7 @@ pub fn bridge(run: &Path, host: &str) -> Result<()> {
             with_type(m.name, open).ok_or_else(|| anyhow!("{t}: unknown type {}", m.name))??;
         let from_host = full
             .loop_named(from)
-            .map_or(hosts::MAIN_HOST, hosts::host_of)
+            .map_or(hosts::MAIN_HOST, split::host_of)
             .to_string();
         imports.insert(
             key(&z.vehicle, t),

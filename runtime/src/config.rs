@@ -582,7 +582,16 @@ pub fn validate(
             .collect();
         p.extend(m.problems(&names, &loops));
     }
-    p.extend(crate::hosts::problems(&set));
+    let hosts: Vec<(&str, Option<&str>)> = set
+        .loops
+        .iter()
+        .map(|l| (l.name.as_str(), l.host.as_deref()))
+        .collect();
+    p.extend(crate::hosts::problems(
+        set.zenoh.as_ref(),
+        &hosts,
+        set.run.lockstep,
+    ));
     p.extend(trigger_cycles(&set, &topics));
     p.extend(trigger_rates(&set, &topics));
     // An optional input without a producer is not connected at all.

@@ -4,7 +4,6 @@
 //! under the key `flightloop/<vehicle>/<topic>`. This is the configuration, the split of a
 //! loop set into hosts, and what a bridge reports at the end.
 
-use crate::config::{LoopSet, Resolved};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
@@ -52,16 +51,11 @@ fn default_queue() -> usize {
     256
 }
 
-/// The host loop `l` runs on.
-pub fn host_of(l: &crate::config::LoopConfig) -> &str {
-    l.host.as_deref().unwrap_or(MAIN_HOST)
-}
-
-/// Every host a loop set names, `main` first when a loop runs there.
-pub fn hosts(set: &LoopSet) -> Vec<String> {
+/// Every host of the loops (name, host) in order, `main` first when a loop runs there.
+pub fn host_names(loops: &[(&str, Option<&str>)]) -> Vec<String> {
     let mut h: Vec<String> = vec![];
-    for l in &set.loops {
-        let n = host_of(l).to_string();
+    for (_, host) in loops {
+        let n = host.unwrap_or(MAIN_HOST).to_string();
         if !h.contains(&n) {
             h.push(n);
         }
@@ -70,79 +64,25 @@ pub fn hosts(set: &LoopSet) -> Vec<String> {
     h
 }
 
-/// What crosses a host's border: the topics it sends to Zenoh and those it takes from it.
-#[derive(Debug, Clone, Default, PartialEq)]
-pub struct Split {
-    pub host: String,
-    /// Published by a loop of this host, read on another (or named in `export`).
-    pub exports: Vec<String>,
-    /// Read by a loop of this host, published on another: the remote inputs, with the loop
-    /// that publishes each (the only source a bridge admits on it).
-    pub imports: Vec<(String, String)>,
-}
-
-impl Split {
-    /// The split of `r` for `host`.
-    pub fn of(r: &Resolved, host: &str) -> Split {
-        let here = |loop_name: &str| r.loop_named(loop_name).is_some_and(|l| host_of(l) == host);
-        let mut s = Split {
-            host: host.to_string(),
-            ..Split::default()
-        };
-        let exported = r.set.zenoh.as_ref().map_or(&[][..], |z| &z.export[..]);
-        for t in r.topics.values() {
-            let pub_here = t.publishers.iter().any(|(l, _)| here(l));
-            let pub_away = t.publishers.iter().find(|(l, _)| !here(l));
-            let sub_here = t.subscribers.iter().any(|(l, _)| here(l));
-            let sub_away = t.subscribers.iter().any(|(l, _)| !here(l));
-            if pub_here && (sub_away || exported.contains(&t.name)) {
-                s.exports.push(t.name.clone());
-            }
-            if let (Some((p, _)), true, false) = (pub_away, sub_here, pub_here) {
-                s.imports.push((t.name.clone(), p.clone()));
-            }
-        }
-        s
-    }
-
-    /// True when nothing crosses the border.
-    pub fn is_empty(&self) -> bool {
-        self.exports.is_empty() && self.imports.is_empty()
-    }
-}
-
-/// The loop set as host `host` runs it: its own loops only (the topics keep every
-/// publisher and subscriber, so rates, ages and types are those of the whole set). Err names
-/// the hosts there are.
-pub fn on_host(r: &Resolved, host: &str) -> Result<Resolved, String> {
-    let all = hosts(&r.set);
-    if !all.iter().any(|h| h == host) {
-        return Err(format!(
-            "--host {host:?}: no loop of the set runs there; its hosts: {} (a loop without `host` runs on {MAIN_HOST:?})",
-            all.join(", ")
-        ));
-    }
-    let mut v = r.clone();
-    v.set.loops.retain(|l| host_of(l) == host);
-    v.remote_loops += r.set.loops.len() - v.set.loops.len();
-    Ok(v)
-}
-
-/// Problems of a set's hosts and `[zenoh]` table, each naming its field and the fix.
-pub fn problems(set: &LoopSet) -> Vec<String> {
+/// Problems of a set's hosts (its loops' (name, host)) and `[zenoh]` table, each naming its
+/// field and the fix.
+pub fn problems(
+    zenoh: Option<&ZenohConfig>,
+    loops: &[(&str, Option<&str>)],
+    lockstep: bool,
+) -> Vec<String> {
     let mut p = vec![];
-    let names = hosts(set);
-    for (i, l) in set.loops.iter().enumerate() {
-        if let Some(h) = &l.host {
+    let names = host_names(loops);
+    for (i, (name, host)) in loops.iter().enumerate() {
+        if let Some(h) = host {
             if !valid_name(h) {
                 p.push(format!(
-                    "loop[{i}] {:?}.host: {h:?}; give letters, digits, '-' and '_'",
-                    l.name
+                    "loop[{i}] {name:?}.host: {h:?}; give letters, digits, '-' and '_'"
                 ));
             }
         }
     }
-    let Some(z) = &set.zenoh else {
+    let Some(z) = zenoh else {
         if names.len() > 1 {
             p.push(format!(
                 "loop set: its loops run on {} hosts ({}), which only a [zenoh] table connects; add one (see README, \"Two computers\")",
@@ -176,7 +116,7 @@ pub fn problems(set: &LoopSet) -> Vec<String> {
             }
         }
     }
-    if set.run.lockstep && names.len() > 1 {
+    if lockstep && names.len() > 1 {
         p.push(
             "run.lockstep: a loop set split over hosts runs in real time only (lockstep ticks do not cross the Zenoh bridge yet); drop --lockstep or run it on one host"
                 .into(),

@@ -46,6 +46,7 @@ pub mod rt;
 pub mod run_dir;
 pub mod sched;
 pub mod shm;
+pub mod split;
 pub mod stats;
 pub mod supervisor;
 pub mod synthetic;

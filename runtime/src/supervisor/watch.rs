@@ -93,13 +93,13 @@ pub(super) fn run_once(
     if let (Err(e), true) = (&bridge, opts.verbose) {
         eprintln!("flightloop: warning: no MAVLink bridge: {e}");
     }
-    // A host's loops are its set's (`hosts::on_host`); what crosses to the others goes
+    // A host's loops are its set's (`split::on_host`); what crosses to the others goes
     // through its bridge, which is open before the loops start.
     let host = set
         .loops
         .first()
-        .map_or(crate::hosts::MAIN_HOST, crate::hosts::host_of);
-    let zenoh = match set.zenoh.is_some() && !crate::hosts::Split::of(resolved, host).is_empty() {
+        .map_or(crate::hosts::MAIN_HOST, crate::split::host_of);
+    let zenoh = match set.zenoh.is_some() && !crate::split::Split::of(resolved, host).is_empty() {
         true => ZenohBridge::start(&opts.exe, &run_dir, host).map(Some),
         false => Ok(None),
     };
