@@ -209,7 +209,9 @@ fn telemetry_equals_the_trajectory_at_the_same_time() {
         );
     }
     // SYS_STATUS: every simulated sensor present, enabled and, with fresh samples, healthy.
-    for m in seen(&g, "SYS_STATUS") {
+    // The first may come before the bridge has read the plant's first sensor sample (the
+    // plant publishes the state first): not yet healthy, which is true.
+    for m in seen(&g, "SYS_STATUS").iter().skip(1) {
         let present = m["onboard_control_sensors_present"].as_i64().unwrap();
         assert!(present & 0b111 == 0b111, "gyro, accel, mag: {m}");
         assert_eq!(
