@@ -11,14 +11,6 @@ use common::*;
 use serde_json::Value;
 use std::process::{Child, Stdio};
 
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
-
 /// The simulator on `port` with ideal sensors, writing into `dir`.
 fn simulator(port: u16, dir: &Path, extra: &[&str]) -> Child {
     Command::new(exe())
@@ -80,7 +72,7 @@ fn times(g: &Value) -> Vec<i64> {
 #[test]
 fn lockstep_steps_only_when_the_controls_come_back() {
     let dir = tmp("px4-lockstep");
-    let port = free_port();
+    let port = free_tcp_port();
     let sim = simulator(port, &dir, &[]);
     let g = px4(port, &dir, "lockstep");
     let s = ended(sim, &dir);
@@ -131,7 +123,7 @@ fn lockstep_steps_only_when_the_controls_come_back() {
 #[test]
 fn in_real_time_sensor_time_advances_without_controls() {
     let dir = tmp("px4-realtime");
-    let port = free_port();
+    let port = free_tcp_port();
     let sim = simulator(port, &dir, &["--realtime"]);
     let g = px4(port, &dir, "realtime");
     let s = ended(sim, &dir);
@@ -144,7 +136,7 @@ fn in_real_time_sensor_time_advances_without_controls() {
 #[test]
 fn malformed_and_out_of_range_controls_are_refused_without_a_step() {
     let dir = tmp("px4-malformed");
-    let port = free_port();
+    let port = free_tcp_port();
     let sim = simulator(port, &dir, &[]);
     let g = px4(port, &dir, "malformed");
     let s = ended(sim, &dir);
@@ -163,7 +155,7 @@ fn malformed_and_out_of_range_controls_are_refused_without_a_step() {
 #[test]
 fn an_airplane_on_px4s_plane_outputs_rolls_down_the_runway_and_climbs() {
     let dir = tmp("px4-plane");
-    let port = free_port();
+    let port = free_tcp_port();
     let sim = simulator(port, &dir, &["--vehicle", "aerosonde"]);
     let g = px4(port, &dir, "takeoff");
     let s = ended(sim, &dir);

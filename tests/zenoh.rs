@@ -9,14 +9,6 @@ use flightloop_runtime::msg::{self, VelocitySetpoint};
 use std::process::{Child, Stdio};
 use zenoh::Wait;
 
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
-
 /// The default mission with its position loop on host `companion`; main listens on `port`,
 /// the companion connects to it.
 fn split_config(dir: &Path, port: u16) -> PathBuf {
@@ -61,7 +53,7 @@ fn ended(c: Child) -> Report {
 fn the_mission_flies_with_its_position_loop_on_another_host() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let dir = tmp("zenoh-split");
-    let cfg = split_config(&dir, free_port());
+    let cfg = split_config(&dir, free_tcp_port());
     let main = start(&cfg, None, "20", &dir);
     let companion = start(&cfg, Some("companion"), "20", &dir);
     let (m, c) = (ended(main), ended(companion));
@@ -142,7 +134,7 @@ fn the_mission_flies_with_its_position_loop_on_another_host() {
 fn a_write_from_a_session_that_may_not_is_refused_and_counted() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let dir = tmp("zenoh-intruder");
-    let port = free_port();
+    let port = free_tcp_port();
     let cfg = split_config(&dir, port);
     // Main alone: nobody publishes velocity_sp legitimately.
     let main = start(&cfg, None, "6", &dir);
@@ -219,7 +211,7 @@ fn a_split_set_without_a_bridge_or_with_bad_endpoints_is_refused_naming_each_fie
     );
     // A host the set does not name.
     let dir = tmp("zenoh-nohost");
-    let cfg = split_config(&dir, free_port());
+    let cfg = split_config(&dir, free_tcp_port());
     let out = run(&[
         "run",
         cfg.to_str().unwrap(),

@@ -358,3 +358,12 @@ pub fn lockstep_signature(rep: &Report) -> String {
     let faults = serde_json::to_value(&rep.faults).unwrap();
     serde_json::to_string(&serde_json::json!({"loops": loops, "faults": faults})).unwrap()
 }
+
+/// A TCP port nobody listens on right now on loopback.
+pub fn free_tcp_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
