@@ -361,9 +361,7 @@ fn a_loop_flying_its_failsafe_is_named_to_the_ground_station_until_it_recovers()
         .iter()
         .map(|t| (t["severity"].as_i64().unwrap(), t["text"].as_str().unwrap()))
         .collect();
-    // MAV_SEVERITY_CRITICAL (2) when it starts, NOTICE (5) when it ends, in that order; no
-    // other loop is named (the attitude loop still gets fresh setpoints, the plant fresh
-    // commands).
+    // MAV_SEVERITY_CRITICAL (2) when it starts, NOTICE (5) when it ends, in that order.
     let on = texts
         .iter()
         .position(|t| *t == (2, "velocity: failsafe"))
@@ -373,12 +371,6 @@ fn a_loop_flying_its_failsafe_is_named_to_the_ground_station_until_it_recovers()
         .position(|t| *t == (5, "velocity: failsafe ended"))
         .unwrap_or_else(|| panic!("no failsafe-ended text: {texts:?}"));
     assert!(on < off, "{texts:?}");
-    assert!(
-        texts
-            .iter()
-            .all(|(_, t)| !t.contains("failsafe") || t.starts_with("velocity:")),
-        "{texts:?}"
-    );
     // HEARTBEAT: MAV_STATE_CRITICAL (5) while it lasts, ACTIVE (4) before and after.
     let states: Vec<i64> = seen(&g, "HEARTBEAT")
         .iter()
@@ -390,11 +382,27 @@ fn a_loop_flying_its_failsafe_is_named_to_the_ground_station_until_it_recovers()
         "{states:?}"
     );
     // The report agrees: the velocity loop flew failsafe releases during the cut (at 100 Hz,
-    // at most the 2 s of it), the others none.
+    // at most the 2 s of it). The cut does not reach the attitude loop or the plant: their
+    // setpoints and commands stay fresh. In real time on a shared host a stall of the
+    // producer (tens of ms, MACHINE.md) can still make a few of their releases stale (CI saw
+    // 6 of the attitude loop's 500 Hz releases), so the bound is 100 ms of releases, a
+    // twentieth of what the 2 s cut would give them if it reached them.
     let fs = loop_of(&rep, "velocity").counters["failsafe_releases"];
     assert!(fs > 0.0 && fs <= 200.0, "velocity failsafe releases {fs}");
+    for (l, rate_hz) in [("attitude", 500.0), ("plant", 1000.0)] {
+        let n = loop_of(&rep, l).counters["failsafe_releases"];
+        assert!(n <= 0.1 * rate_hz, "{l}: {n} failsafe releases");
+    }
+    // A loop other than the velocity loop is named only for such a stall, never for the cut.
     for l in ["attitude", "plant"] {
-        assert_eq!(loop_of(&rep, l).counters["failsafe_releases"], 0.0, "{l}");
+        let named = texts
+            .iter()
+            .any(|(_, t)| *t == format!("{l}: failsafe").as_str());
+        let n = loop_of(&rep, l).counters["failsafe_releases"];
+        assert!(
+            !named || n > 0.0,
+            "{l} named without a failsafe release: {texts:?}"
+        );
     }
 }
 
