@@ -34,6 +34,7 @@ use std::time::{Duration, Instant};
 use flightloop_runtime::bus::{Bus, BusError, Receiver};
 use flightloop_runtime::clock::now_ns;
 use flightloop_runtime::config::Resolved;
+use flightloop_runtime::fault::{FaultConfig, FaultKind, Side, TopicFaults};
 use flightloop_runtime::hosts::{self, ClockEstimate, ImportStats, ZenohConfig, ZenohReport};
 use flightloop_runtime::msg::{self, Message};
 use flightloop_runtime::port::Publisher;
@@ -116,14 +117,34 @@ impl ForType for OpenExport<'_> {
 /// One remote input.
 trait Import {
     /// Checks the sample in `data` and publishes it here with its stamps moved by
-    /// `offset_ns` (the producer's host clock minus this one's); its transport latency
-    /// [ns] when the offset is known, or the reason it is refused.
+    /// `offset_ns` (the producer's host clock minus this one's), through the faults on the
+    /// link if any; its transport latency [ns] when the offset is known, or the reason it
+    /// is refused.
     fn deliver(
         &mut self,
         data: &[u8],
         offset_ns: Option<i64>,
         now: u64,
     ) -> Result<Option<u64>, &'static str>;
+
+    /// Installs the faults on the link that bring this topic here (`side = "bridge"` ones
+    /// and partitions), their windows from `base_ns`, their ledger in file `ledger`.
+    fn install_faults(&mut self, link: &LinkFaults, ledger: &Path) -> Result<()>;
+
+    /// Publishes the samples a delay on the link held that are due at `now`.
+    fn release_due(&mut self, now: u64) -> Result<()>;
+}
+
+/// What the bridge needs to compile the faults on one link.
+struct LinkFaults<'a> {
+    faults: &'a [FaultConfig],
+    topic: &'a str,
+    /// The producer's host and this one.
+    from: &'a str,
+    here: &'a str,
+    base_ns: u64,
+    rate_hz: f64,
+    run_s: f64,
 }
 
 struct Imp<T: Message> {
@@ -131,9 +152,47 @@ struct Imp<T: Message> {
     source: u32,
     /// (instance, seq) of the last sample delivered.
     last: Option<(u32, u64)>,
+    faults: Option<TopicFaults<T>>,
+}
+
+impl<T: Message> Imp<T> {
+    fn send(&mut self, s: T, now: u64) -> Result<(), BusError> {
+        let tx = &mut self.tx;
+        match &mut self.faults {
+            Some(f) if !f.idle(now) => f.process(s, now, &mut |x| tx.send_raw(x)),
+            Some(f) => {
+                f.pass(&s);
+                tx.send_raw(s)
+            }
+            None => tx.send_raw(s),
+        }
+    }
 }
 
 impl<T: Message> Import for Imp<T> {
+    fn install_faults(&mut self, l: &LinkFaults, ledger: &Path) -> Result<()> {
+        let side = Side::Bridge {
+            from: l.from,
+            here: l.here,
+        };
+        let f = TopicFaults::<T>::new(l.topic, l.faults, side, 0, l.base_ns, l.rate_hz, l.run_s)
+            .map_err(|e| anyhow!(e))?;
+        if let Some(mut f) = f {
+            f.persist(ledger, l.base_ns)
+                .with_context(|| format!("ledger file {}", ledger.display()))?;
+            self.faults = Some(f);
+        }
+        Ok(())
+    }
+
+    fn release_due(&mut self, now: u64) -> Result<()> {
+        let tx = &mut self.tx;
+        if let Some(f) = self.faults.as_mut().filter(|f| f.holds()) {
+            f.release_due(now, &mut |x| tx.send_raw(x))?;
+        }
+        Ok(())
+    }
+
     fn deliver(
         &mut self,
         data: &[u8],
@@ -162,7 +221,7 @@ impl<T: Message> Import for Imp<T> {
             s.header_mut().checksum = sum;
             now.saturating_sub(s.header().stamp_ns)
         });
-        self.tx.send_raw(s).map_err(|_| "iceoryx2_send_failed")?;
+        self.send(s, now).map_err(|_| "iceoryx2_send_failed")?;
         Ok(latency)
     }
 }
@@ -186,6 +245,7 @@ impl ForType for OpenImport<'_> {
             tx,
             source: msg::source_id(self.from_loop),
             last: None,
+            faults: None,
         }))
     }
 }
@@ -249,97 +309,30 @@ pub fn bridge(run: &Path, host: &str) -> Result<()> {
         .zenoh
         .clone()
         .context("the run's config has no [zenoh] table")?;
-    let split = Split::of(&full, host);
     let bus = Bus::new(&supervisor::run_id_of(run), "zenoh")?;
     let session = zenoh::open(session_config(&z, host)?)
         .wait()
         .map_err(|e| anyhow!("cannot open the Zenoh session: {e}"))?;
-    let mut report = ZenohReport {
-        host: host.to_string(),
-        zid: session.zid().to_string(),
-        ..ZenohReport::default()
-    };
-    let mut exports: Vec<(String, Box<dyn Export>)> = vec![];
-    for t in &split.exports {
-        let Some(m) = full.topics[t].msg else {
-            report
-                .problems
-                .push(format!("{t}: no sample type; not exported"));
-            continue;
-        };
-        let open = OpenExport {
-            bus: &bus,
-            session: &session,
-            r: &full,
-            topic: t,
-            vehicle: &z.vehicle,
-        };
-        let e =
-            with_type(m.name, open).ok_or_else(|| anyhow!("{t}: unknown type {}", m.name))??;
-        exports.push((t.clone(), e));
-        report.exported.insert(t.clone(), 0);
-    }
-    let mut imports: BTreeMap<String, (Box<dyn Import>, hdrhistogram::Histogram<u64>)> =
-        BTreeMap::new();
-    for (t, from) in &split.imports {
-        let Some(m) = full.topics[t].msg else {
-            report
-                .problems
-                .push(format!("{t}: no sample type; not imported"));
-            continue;
-        };
-        let open = OpenImport {
-            bus: &bus,
-            r: &full,
-            topic: t,
-            from_loop: from,
-        };
-        let i =
-            with_type(m.name, open).ok_or_else(|| anyhow!("{t}: unknown type {}", m.name))??;
-        let from_host = full
-            .loop_named(from)
-            .map_or(hosts::MAIN_HOST, split::host_of)
-            .to_string();
-        imports.insert(
-            key(&z.vehicle, t),
-            (
-                i,
-                hdrhistogram::Histogram::new_with_bounds(1, 60_000_000_000, 3)?,
-            ),
-        );
-        report.imported.insert(
-            t.clone(),
-            ImportStats {
-                from_loop: from.clone(),
-                host: from_host,
-                ..ImportStats::default()
-            },
-        );
-    }
+    let mut b = Bridge::open(run, host, &full, &z, &bus, &session)?;
     // Everything under the vehicle's keys comes through the queue: remote inputs, the other
     // bridges' clock pings, and whatever else someone puts there (refused, counted).
     let (tx, rx) = mpsc::sync_channel::<Arrival>(z.queue);
     let dropped = Arc::new(AtomicU64::new(0));
     let _sub = subscribe(&session, &z.vehicle, tx, dropped.clone())?;
-    let clock_key = |h: &str, what: &str| key(&z.vehicle, &format!("_clock/{h}/{what}"));
     let ping_pub = session
-        .declare_publisher(clock_key(host, "ping"))
+        .declare_publisher(key(&z.vehicle, &format!("_clock/{host}/ping")))
         .express(true)
         .wait()
         .map_err(|e| anyhow!("zenoh publisher: {e}"))?;
-    let mut clocks: BTreeMap<String, Clock> = BTreeMap::new();
     let closed = crate::recorder::ready()?;
     let mut buf = Vec::with_capacity(1024);
     let mut next_ping = Instant::now();
-    let prefix = key(&z.vehicle, "");
     loop {
         let last = closed.load(Ordering::Acquire);
-        for (t, e) in exports.iter_mut() {
-            let n = e.pump(&mut buf)?;
-            *report.exported.get_mut(t).expect("declared") += n;
-        }
+        b.pump_exports(&mut buf)?;
         if Instant::now() >= next_ping {
             next_ping += PING_PERIOD;
+            b.arm_faults()?;
             let _ = ping_pub.put(format!("{host} {}", now_ns())).wait();
         }
         let mut first = true;
@@ -350,62 +343,304 @@ pub fn bridge(run: &Path, host: &str) -> Result<()> {
             };
             first = false;
             let Ok((k, data, at)) = a else { break };
-            let topic = k.strip_prefix(&prefix).unwrap_or(&k).to_string();
-            if let Some(rest) = topic.strip_prefix("_clock/") {
-                clock_message(&session, &z.vehicle, host, rest, &data, at, &mut clocks);
-                continue;
-            }
-            let Some((imp, lat)) = imports.get_mut(&k) else {
-                *report
-                    .refused
-                    .entry("not_a_remote_input".into())
-                    .or_default() += 1;
-                continue;
-            };
-            let st = report.imported.get_mut(&topic).expect("declared");
-            let offset = clocks.get(&st.host).and_then(Clock::best).map(|b| b.0);
-            match imp.deliver(&data, offset, now_ns()) {
-                Ok(l) => {
-                    st.delivered += 1;
-                    match l {
-                        Some(l) => lat.saturating_record(l.max(1)),
-                        None => st.before_clock += 1,
-                    }
-                }
-                Err(why) => *report.refused.entry(why.into()).or_default() += 1,
-            }
+            b.arrive(&k, &data, at);
         }
+        b.release_due(now_ns())?;
         if last {
             break;
         }
     }
-    report.dropped = dropped.load(Ordering::Relaxed);
-    for (k, (_, lat)) in &imports {
-        let t = k.strip_prefix(&prefix).unwrap_or(k);
-        if let (Some(st), false) = (report.imported.get_mut(t), lat.is_empty()) {
-            let us = |q: f64| lat.value_at_quantile(q) as f64 / 1e3;
-            st.latency_us = Some([us(0.5), us(0.99), lat.max() as f64 / 1e3]);
-        }
-    }
-    for (h, c) in &clocks {
-        if let Some((offset_ns, rtt_ns)) = c.best() {
-            report.clocks.insert(
-                h.clone(),
-                ClockEstimate {
-                    offset_ns,
-                    rtt_ns,
-                    samples: c.samples,
-                },
-            );
-        }
-    }
-    report.cpu_s = crate::recorder::cpu_seconds();
+    b.release_due(u64::MAX)?;
+    let report = b.finish(dropped.load(Ordering::Relaxed));
     std::fs::write(
         run.join(flightloop_runtime::run_dir::ZENOH),
         serde_json::to_string_pretty(&report)?,
     )?;
     let _ = session.close().wait();
     Ok(())
+}
+
+/// A remote input of the bridge: its port, its latency histogram, the host it comes from.
+struct Input {
+    imp: Box<dyn Import>,
+    latency: hdrhistogram::Histogram<u64>,
+    topic: String,
+    from_host: String,
+}
+
+/// A partition of the run: (host cut off, window [ns, this host's clock]).
+type Cut = (String, u64, u64);
+
+/// One host's bridge while it runs.
+struct Bridge<'a> {
+    run: &'a Path,
+    host: &'a str,
+    full: &'a Resolved,
+    session: &'a zenoh::Session,
+    vehicle: String,
+    exports: Vec<(String, Box<dyn Export>)>,
+    /// By key.
+    imports: BTreeMap<String, Input>,
+    clocks: BTreeMap<String, Clock>,
+    report: ZenohReport,
+    /// The faults on the links are installed once the run's time base is known (the
+    /// supervisor writes it after the bridge is up).
+    armed: bool,
+    cuts: Vec<Cut>,
+}
+
+impl<'a> Bridge<'a> {
+    /// Opens the exports and imports of `host`'s split of the run.
+    fn open(
+        run: &'a Path,
+        host: &'a str,
+        full: &'a Resolved,
+        z: &ZenohConfig,
+        bus: &Bus,
+        session: &'a zenoh::Session,
+    ) -> Result<Bridge<'a>> {
+        let split = Split::of(full, host);
+        let mut b = Bridge {
+            run,
+            host,
+            full,
+            session,
+            vehicle: z.vehicle.clone(),
+            exports: vec![],
+            imports: BTreeMap::new(),
+            clocks: BTreeMap::new(),
+            report: ZenohReport {
+                host: host.to_string(),
+                zid: session.zid().to_string(),
+                ..ZenohReport::default()
+            },
+            armed: false,
+            cuts: vec![],
+        };
+        for t in &split.exports {
+            let Some(m) = full.topics[t].msg else {
+                b.report
+                    .problems
+                    .push(format!("{t}: no sample type; not exported"));
+                continue;
+            };
+            let open = OpenExport {
+                bus,
+                session,
+                r: full,
+                topic: t,
+                vehicle: &z.vehicle,
+            };
+            let e = with_type(m.name, open)
+                .ok_or_else(|| anyhow!("{t}: unknown type {}", m.name))??;
+            b.exports.push((t.clone(), e));
+            b.report.exported.insert(t.clone(), 0);
+        }
+        for (t, from) in &split.imports {
+            let Some(m) = full.topics[t].msg else {
+                b.report
+                    .problems
+                    .push(format!("{t}: no sample type; not imported"));
+                continue;
+            };
+            let open = OpenImport {
+                bus,
+                r: full,
+                topic: t,
+                from_loop: from,
+            };
+            let imp = with_type(m.name, open)
+                .ok_or_else(|| anyhow!("{t}: unknown type {}", m.name))??;
+            let from_host = full
+                .loop_named(from)
+                .map_or(hosts::MAIN_HOST, split::host_of)
+                .to_string();
+            b.imports.insert(
+                key(&z.vehicle, t),
+                Input {
+                    imp,
+                    latency: hdrhistogram::Histogram::new_with_bounds(1, 60_000_000_000, 3)?,
+                    topic: t.clone(),
+                    from_host: from_host.clone(),
+                },
+            );
+            b.report.imported.insert(
+                t.clone(),
+                ImportStats {
+                    from_loop: from.clone(),
+                    host: from_host,
+                    ..ImportStats::default()
+                },
+            );
+        }
+        Ok(b)
+    }
+
+    /// Puts every new sample of the exports on Zenoh.
+    fn pump_exports(&mut self, buf: &mut Vec<u8>) -> Result<()> {
+        for (t, e) in self.exports.iter_mut() {
+            let n = e.pump(buf)?;
+            *self.report.exported.get_mut(t).expect("declared") += n;
+        }
+        Ok(())
+    }
+
+    /// Once the run's time base is in its directory: installs the faults on the links into
+    /// this host (their windows are run time, from this host's epoch).
+    fn arm_faults(&mut self) -> Result<()> {
+        if self.armed || !self.run.join(flightloop_runtime::run_dir::EPOCH).exists() {
+            return Ok(());
+        }
+        self.armed = true;
+        let set = &self.full.set;
+        let base_ns = flightloop_runtime::run_dir::time_base_ns(self.run, set.run.lockstep);
+        let window = |f: &FaultConfig| {
+            let end = f.end_s();
+            (
+                base_ns + (f.start_s * 1e9) as u64,
+                if end.is_finite() {
+                    base_ns + (end * 1e9) as u64
+                } else {
+                    u64::MAX
+                },
+            )
+        };
+        self.cuts = set
+            .faults
+            .iter()
+            .filter(|f| f.kind == FaultKind::Partition)
+            .filter_map(|f| {
+                let (a, b) = window(f);
+                Some((f.target.clone()?, a, b))
+            })
+            .collect();
+        for (k, input) in self.imports.values_mut().enumerate() {
+            let t = &self.full.topics[&input.topic];
+            let link = LinkFaults {
+                faults: &set.faults,
+                topic: &input.topic,
+                from: &input.from_host,
+                here: self.host,
+                base_ns,
+                rate_hz: 1e9 / t.producer_period_ns.max(1) as f64,
+                run_s: set.run.duration_s,
+            };
+            let ledger = self.run.join(flightloop_runtime::node::ledger_bin(
+                "zenoh",
+                std::process::id(),
+                k,
+            ));
+            input.imp.install_faults(&link, &ledger)?;
+        }
+        Ok(())
+    }
+
+    /// True while a partition cuts this host and `peer` apart.
+    fn cut_off(&self, peer: &str, now: u64) -> bool {
+        peer != self.host
+            && self
+                .cuts
+                .iter()
+                .any(|(h, a, b)| (h == peer || h == self.host) && (*a..*b).contains(&now))
+    }
+
+    /// One arrival from Zenoh: a clock message, a remote input, or something refused.
+    fn arrive(&mut self, k: &str, data: &[u8], at: u64) {
+        let prefix = key(&self.vehicle, "");
+        let topic = k.strip_prefix(&prefix).unwrap_or(k);
+        if let Some(rest) = topic.strip_prefix("_clock/") {
+            // A partition loses the clock's round trips too.
+            let peer = clock_peer(rest, data);
+            if !peer.is_some_and(|p| self.cut_off(&p, at)) {
+                clock_message(
+                    self.session,
+                    &self.vehicle,
+                    self.host,
+                    rest,
+                    data,
+                    at,
+                    &mut self.clocks,
+                );
+            }
+            return;
+        }
+        let Some(input) = self.imports.get_mut(k) else {
+            *self
+                .report
+                .refused
+                .entry("not_a_remote_input".into())
+                .or_default() += 1;
+            return;
+        };
+        let st = self
+            .report
+            .imported
+            .get_mut(&input.topic)
+            .expect("declared");
+        let offset = self
+            .clocks
+            .get(&input.from_host)
+            .and_then(Clock::best)
+            .map(|b| b.0);
+        match input.imp.deliver(data, offset, now_ns()) {
+            Ok(l) => {
+                st.delivered += 1;
+                match l {
+                    Some(l) => input.latency.saturating_record(l.max(1)),
+                    None => st.before_clock += 1,
+                }
+            }
+            Err(why) => *self.report.refused.entry(why.into()).or_default() += 1,
+        }
+    }
+
+    /// Publishes what a delay on a link held that is due at `now` (everything at u64::MAX).
+    fn release_due(&mut self, now: u64) -> Result<()> {
+        for input in self.imports.values_mut() {
+            input.imp.release_due(now)?;
+        }
+        Ok(())
+    }
+
+    /// The bridge's summary: counts, latencies, clocks, CPU time.
+    fn finish(mut self, dropped: u64) -> ZenohReport {
+        self.report.dropped = dropped;
+        for input in self.imports.values() {
+            let lat = &input.latency;
+            if let (Some(st), false) = (self.report.imported.get_mut(&input.topic), lat.is_empty())
+            {
+                let us = |q: f64| lat.value_at_quantile(q) as f64 / 1e3;
+                st.latency_us = Some([us(0.5), us(0.99), lat.max() as f64 / 1e3]);
+            }
+        }
+        for (h, c) in &self.clocks {
+            if let Some((offset_ns, rtt_ns)) = c.best() {
+                self.report.clocks.insert(
+                    h.clone(),
+                    ClockEstimate {
+                        offset_ns,
+                        rtt_ns,
+                        samples: c.samples,
+                    },
+                );
+            }
+        }
+        self.report.cpu_s = crate::recorder::cpu_seconds();
+        self.report
+    }
+}
+
+/// The other host of a clock message under `_clock/<host>/<ping|pong>`: the sender of a
+/// ping, the answerer of a pong (its first word).
+fn clock_peer(rest: &str, data: &[u8]) -> Option<String> {
+    match rest.rsplit_once('/') {
+        Some((from, "ping")) => Some(from.to_string()),
+        Some((_, "pong")) => String::from_utf8_lossy(data)
+            .split_whitespace()
+            .next()
+            .map(str::to_string),
+        _ => None,
+    }
 }
 
 /// The subscription to everything under the vehicle's keys: its callback queues (never
@@ -476,6 +711,173 @@ fn clock_message(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use flightloop_runtime::bus::Qos;
+    use flightloop_runtime::msg::VelocitySetpoint;
+
+    /// A setpoint of loop `from` as its publisher makes it: seq, stamps, checksum.
+    fn sample(from: &str, seq: u64, stamp_ns: u64) -> Vec<u8> {
+        let mut s = VelocitySetpoint::default();
+        s.header.source = msg::source_id(from);
+        s.header.instance = 7;
+        s.header.seq = seq;
+        s.header.stamp_ns = stamp_ns;
+        s.header.origin_ns = stamp_ns.saturating_sub(1_000);
+        s.velocity_ned = [1.0, 2.0, 3.0];
+        s.header.checksum = msg::checksum_of(&s);
+        let mut b = vec![];
+        cdr(&s, &mut b);
+        b
+    }
+
+    /// An import of `velocity_sp` from loop "position" on a real iceoryx2 bus, and a reader.
+    fn import(tag: &str) -> (Bus, Imp<VelocitySetpoint>, Receiver<VelocitySetpoint>) {
+        let bus = Bus::new(&format!("zb-{tag}-{}", std::process::id()), "test").unwrap();
+        let qos = Qos::queue(64);
+        let rx = bus
+            .receiver::<VelocitySetpoint>("velocity_sp", qos)
+            .unwrap();
+        let tx = bus
+            .publisher::<VelocitySetpoint>("velocity_sp", qos)
+            .unwrap();
+        let imp = Imp {
+            tx,
+            source: msg::source_id("position"),
+            last: None,
+            faults: None,
+        };
+        (bus, imp, rx)
+    }
+
+    #[test]
+    fn an_admitted_sample_keeps_its_header_with_its_stamps_moved_onto_this_hosts_clock() {
+        let (_bus, mut imp, rx) = import("shift");
+        // The producer's clock is 5 ms ahead of this one: its stamp 105 ms is 100 ms here.
+        let lat = imp
+            .deliver(
+                &sample("position", 1, 105_000_000),
+                Some(5_000_000),
+                100_400_000,
+            )
+            .unwrap();
+        assert_eq!(lat, Some(400_000), "arrival - stamp, on this clock");
+        let got = rx.receive().unwrap().expect("delivered");
+        assert_eq!(got.header.stamp_ns, 100_000_000);
+        assert_eq!(got.header.origin_ns, 105_000_000 - 1_000 - 5_000_000);
+        assert_eq!((got.header.seq, got.header.instance), (1, 7));
+        assert_eq!(got.header.source, msg::source_id("position"));
+        assert_eq!(
+            got.header.checksum,
+            msg::checksum_of(&got),
+            "checksum renewed"
+        );
+        assert_eq!(got.velocity_ned, [1.0, 2.0, 3.0]);
+        // Before a clock estimate: delivered as stamped, no latency.
+        let lat = imp.deliver(&sample("position", 2, 7), None, 9).unwrap();
+        assert_eq!(lat, None);
+        assert_eq!(rx.receive().unwrap().unwrap().header.stamp_ns, 7);
+    }
+
+    #[test]
+    fn a_sample_of_another_source_an_old_one_or_a_broken_one_is_refused() {
+        let (_bus, mut imp, rx) = import("refuse");
+        assert_eq!(imp.deliver(&sample("position", 5, 10), None, 0), Ok(None));
+        assert_eq!(
+            imp.deliver(&sample("intruder", 6, 10), None, 0),
+            Err("wrong_source")
+        );
+        assert_eq!(
+            imp.deliver(&sample("position", 5, 10), None, 0),
+            Err("old_sequence")
+        );
+        let mut bad = sample("position", 6, 10);
+        let n = bad.len();
+        bad[n - 1] ^= 1;
+        assert_eq!(imp.deliver(&bad, None, 0), Err("bad_checksum"));
+        assert_eq!(imp.deliver(&bad[..n - 4], None, 0), Err("wrong_size"));
+        // Only the first reached the bus.
+        assert_eq!(rx.receive().unwrap().unwrap().header.seq, 5);
+        assert!(rx.receive().unwrap().is_none());
+    }
+
+    /// A fault table for velocity_sp at the bridge of `here` (from "companion").
+    fn link_faults(faults: &[FaultConfig], dir: &Path, imp: &mut Imp<VelocitySetpoint>) {
+        let link = LinkFaults {
+            faults,
+            topic: "velocity_sp",
+            from: "companion",
+            here: "main",
+            base_ns: 0,
+            rate_hz: 50.0,
+            run_s: 10.0,
+        };
+        imp.install_faults(&link, &dir.join("zenoh.1.0.ledger.bin"))
+            .unwrap();
+    }
+
+    #[test]
+    fn a_delay_on_the_link_holds_samples_and_a_partition_of_either_host_loses_them() {
+        let dir = std::env::temp_dir().join(format!("zb-faults-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let delay = FaultConfig {
+            name: Some("lag".into()),
+            kind: FaultKind::Delay,
+            topic: Some("velocity_sp".into()),
+            side: Some("bridge".into()),
+            delay_ms: Some(20.0),
+            start_s: 1.0,
+            duration_s: Some(1.0),
+            ..FaultConfig::default()
+        };
+        let cut = |target: &str| FaultConfig {
+            name: Some(format!("cut-{target}")),
+            kind: FaultKind::Partition,
+            target: Some(target.into()),
+            start_s: 3.0,
+            duration_s: Some(1.0),
+            ..FaultConfig::default()
+        };
+        // A fault on another side or a partition of a third host does not act here.
+        let other = FaultConfig {
+            side: Some("receive".into()),
+            name: Some("elsewhere".into()),
+            ..delay.clone()
+        };
+        let faults = [delay, cut("companion"), cut("ground"), other];
+        let (_bus, mut imp, rx) = import("faults");
+        link_faults(&faults, &dir, &mut imp);
+        let s = |seq: u64, t: u64| sample("position", seq, t);
+        let ms = 1_000_000;
+        // Before the delay: straight through.
+        imp.deliver(&s(1, 500 * ms), None, 500 * ms).unwrap();
+        assert_eq!(rx.receive().unwrap().unwrap().header.seq, 1);
+        // In the delay: held 20 ms, then out as it came.
+        imp.deliver(&s(2, 1_100 * ms), None, 1_100 * ms).unwrap();
+        imp.release_due(1_110 * ms).unwrap();
+        assert!(rx.receive().unwrap().is_none(), "held");
+        imp.release_due(1_120 * ms).unwrap();
+        let got = rx.receive().unwrap().unwrap();
+        assert_eq!((got.header.seq, got.header.stamp_ns), (2, 1_100 * ms));
+        // In the partition of the companion: lost.
+        for (k, t) in [(3, 3_100), (4, 3_500), (5, 3_999)] {
+            imp.deliver(&s(k, t * ms), None, t * ms).unwrap();
+        }
+        imp.release_due(u64::MAX).unwrap();
+        assert!(rx.receive().unwrap().is_none(), "cut");
+        // Healed: through again, the gap for the reader to see.
+        imp.deliver(&s(6, 4_100 * ms), None, 4_100 * ms).unwrap();
+        assert_eq!(rx.receive().unwrap().unwrap().header.seq, 6);
+        // The ledger: the one delayed and the three lost, by name, on the bridge side.
+        let recs = imp.faults.as_ref().unwrap().records();
+        let by = |n: &str| recs.iter().find(|r| r.name == n).unwrap();
+        assert_eq!((by("lag").injected, by("lag").side.as_str()), (1, "bridge"));
+        assert_eq!(by("cut-companion").injected, 3);
+        assert_eq!(by("cut-companion").kind, FaultKind::Partition);
+        assert_eq!(by("cut-companion").seqs, [3, 4, 5]);
+        assert!(recs
+            .iter()
+            .all(|r| r.name != "cut-ground" && r.name != "elsewhere"));
+        std::fs::remove_dir_all(&dir).ok();
+    }
 
     #[test]
     fn the_clock_estimate_is_the_round_trip_with_the_least_delay() {

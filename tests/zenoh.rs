@@ -30,12 +30,20 @@ fn split_config(dir: &Path, port: u16) -> PathBuf {
 
 /// `flightloop run CFG` on `host` (None: main) for `seconds`, into `dir/runs-<host>`.
 fn start(cfg: &Path, host: Option<&str>, seconds: &str, dir: &Path) -> Child {
+    start_recording(cfg, host, seconds, dir, false)
+}
+
+/// The same, with `run.mcap` when `mcap`.
+fn start_recording(cfg: &Path, host: Option<&str>, seconds: &str, dir: &Path, mcap: bool) -> Child {
     let runs = dir.join(format!("runs-{}", host.unwrap_or("main")));
     let mut c = Command::new(exe());
     c.arg("run")
         .arg(cfg)
-        .args(["--duration", seconds, "--no-mcap", "--json", "--runs-dir"])
+        .args(["--duration", seconds, "--json", "--runs-dir"])
         .arg(&runs);
+    if !mcap {
+        c.arg("--no-mcap");
+    }
     if let Some(h) = host {
         c.args(["--host", h]);
     }
@@ -130,6 +138,158 @@ fn the_mission_flies_with_its_position_loop_on_another_host() {
     }
 }
 
+/// The detections of fault `name` by loop `l`: detector -> count.
+fn detections(rep: &Report, name: &str, l: &str) -> Vec<(String, u64)> {
+    fault(rep, name)
+        .detections
+        .iter()
+        .filter(|d| d.loop_name == l)
+        .map(|d| (d.detector.clone(), d.count))
+        .collect()
+}
+
+#[test]
+fn faults_on_the_bridge_and_a_partition_are_ledgered_detected_and_flown_through() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tmp("zenoh-partition");
+    let cfg = split_config(&dir, free_tcp_port());
+    // The remote setpoints 100 ms late from 4 to 6 s (the velocity loop's age limit is three
+    // 20 ms periods), then the companion cut off from 10 to 12 s, each host's run time.
+    let faults = "\n[[fault]]\nname = \"lag\"\nkind = \"delay\"\ntopic = \"velocity_sp\"\nside = \"bridge\"\ndelay_ms = 100.0\nstart_s = 4.0\nduration_s = 2.0\n\n[[fault]]\nname = \"cut\"\nkind = \"partition\"\ntarget = \"companion\"\nstart_s = 10.0\nduration_s = 2.0\n";
+    let text = std::fs::read_to_string(&cfg).unwrap() + faults;
+    std::fs::write(&cfg, text).unwrap();
+    let main = start_recording(&cfg, None, "18", &dir, true);
+    let companion = start(&cfg, Some("companion"), "18", &dir);
+    let (m, c) = (ended(main), ended(companion));
+    let run_main = only_run_dir(&dir.join("runs-main"));
+    let run_comp = only_run_dir(&dir.join("runs-companion"));
+    // The ledgers: each bridge booked what it held or lost on its side of the link, on the
+    // bridge side, in its window.
+    let lag = ledger_rows(&run_main, "lag");
+    // 50 Hz for 2 s.
+    assert!((80..=110).contains(&lag.len()), "{} lag rows", lag.len());
+    assert!(lag
+        .iter()
+        .all(|r| r.1 == "bridge" && (4.0..6.0).contains(&r.0)));
+    assert!(
+        ledger_rows(&run_comp, "lag").is_empty(),
+        "the state's link has no delay"
+    );
+    for (run, rate, topic) in [
+        (&run_main, 50.0, "velocity_sp"),
+        (&run_comp, 1000.0, "state"),
+    ] {
+        let cut = ledger_rows(run, "cut");
+        let n = cut.len() as f64;
+        assert!(
+            n >= 0.8 * 2.0 * rate && n <= 1.1 * 2.0 * rate,
+            "{n} {topic} samples cut"
+        );
+        assert!(cut
+            .iter()
+            .all(|r| r.1 == "bridge" && (10.0..12.0).contains(&r.0)));
+        let text = std::fs::read_to_string(run.join("ledger.csv")).unwrap();
+        assert!(
+            text.contains(&format!(",cut,partition,{topic},bridge,")),
+            "{text}"
+        );
+    }
+    // The readers saw them with their own checks: the velocity loop the late and the lost
+    // setpoints as stale (and the gap when the link healed), the position loop the lost
+    // states.
+    let seen = |r: &Report, f: &str, l: &str, d: &str| {
+        detections(r, f, l).iter().any(|(x, n)| x == d && *n > 0)
+    };
+    assert!(
+        seen(&m, "lag", "velocity", "stale"),
+        "{:?}",
+        fault(&m, "lag")
+    );
+    assert!(
+        seen(&m, "cut", "velocity", "stale"),
+        "{:?}",
+        fault(&m, "cut")
+    );
+    assert!(seen(&m, "cut", "velocity", "gap"), "{:?}", fault(&m, "cut"));
+    assert!(
+        seen(&c, "cut", "position", "stale"),
+        "{:?}",
+        fault(&c, "cut")
+    );
+    assert!(
+        fault(&m, "cut").verdict.starts_with("detected"),
+        "{:?}",
+        fault(&m, "cut")
+    );
+    // The loops on main that read nothing from the companion saw nothing of it.
+    assert!(detections(&m, "cut", "attitude").is_empty());
+    // The partition's recovery, from run.mcap: the velocity loop's last failsafe output
+    // (FLAG_FAILSAFE on its attitude setpoint) is within half a second of the end of the
+    // cut, and from then on it flies the remote setpoints again.
+    let epoch = std::fs::read_to_string(run_main.join("epoch.json")).unwrap();
+    let epoch: u64 = serde_json::from_str::<serde_json::Value>(&epoch).unwrap()["epoch_ns"]
+        .as_u64()
+        .unwrap();
+    let data = std::fs::read(run_main.join("run.mcap")).unwrap();
+    // (stamp [s, run time], FLAG_FAILSAFE) of every attitude setpoint the velocity loop sent.
+    let mut outputs = vec![];
+    for rec in mcap::MessageStream::new(&data).unwrap().map(|x| x.unwrap()) {
+        if rec.channel.topic == "attitude_sp" {
+            let a: msg::AttitudeSetpoint = flightloop::recorder::from_cdr(&rec.data).unwrap();
+            let t = (a.header.stamp_ns - epoch) as f64 * 1e-9;
+            outputs.push((t, a.header.flags & msg::FLAG_FAILSAFE != 0));
+        }
+    }
+    let failsafe_s: Vec<f64> = outputs.iter().filter(|o| o.1).map(|o| o.0).collect();
+    // The velocity loop flew its failsafe through both: through the lag, most of its 2 s at
+    // 100 Hz (100 ms plus the read > its 60 ms age limit); through the cut, every release
+    // but those within the age limit of the last setpoint before it.
+    let during = |a: f64, b: f64| failsafe_s.iter().filter(|t| (a..b).contains(*t)).count();
+    let (lag_n, cut_n) = (during(4.0, 6.0), during(10.0, 12.0));
+    let per_s: Vec<usize> = (0..18).map(|k| during(k as f64, k as f64 + 1.0)).collect();
+    eprintln!("failsafe outputs: lag {lag_n}, cut {cut_n}, per second {per_s:?}");
+    assert!(
+        (120..=201).contains(&lag_n),
+        "{lag_n} failsafe outputs in the lag"
+    );
+    assert!(
+        (150..=201).contains(&cut_n),
+        "{cut_n} failsafe outputs in the cut"
+    );
+    // Outside the faults the setpoints are fresh but for this shared host's stalls (with a
+    // build beside it, the bridge's latency has passed the 60 ms limit for up to 0.3 s at a
+    // time here): at most half as many releases as the cut gave.
+    let outside: Vec<f64> = failsafe_s
+        .iter()
+        .copied()
+        .filter(|t| (7.0..10.0).contains(t) || (13.0..18.0).contains(t))
+        .collect();
+    assert!(
+        outside.len() * 2 <= cut_n,
+        "failsafe outside the faults: {outside:?}"
+    );
+    // Its failsafe began within the age limit (and a period) of the cut, and it flew the
+    // remote setpoints again at the first that came after the link healed.
+    let first = failsafe_s.iter().copied().find(|t| *t >= 10.0).unwrap();
+    let healed = outputs
+        .iter()
+        .find(|o| o.0 >= 12.0 && !o.1)
+        .map(|o| o.0)
+        .expect("a setpoint after the cut");
+    eprintln!("cut failsafe from {first:.3} s, healed at {healed:.3} s");
+    assert!((10.0..10.2).contains(&first), "failsafe from {first} s");
+    assert!(
+        (12.0..12.5).contains(&healed),
+        "flying setpoints again at {healed} s"
+    );
+    // The vehicle came back to its path: the outcome the report measured (path error back
+    // within its tolerance and staying there for 1 s).
+    let oc = fault(&m, "cut").outcome.clone().expect("the cut's outcome");
+    let rec = oc.measures.iter().find(|x| x.key == "recovery_s").unwrap();
+    eprintln!("cut outcome: {oc:?}");
+    assert!(rec.value.is_some(), "{oc:?}");
+}
+
 #[test]
 fn a_write_from_a_session_that_may_not_is_refused_and_counted() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
@@ -207,6 +367,27 @@ fn a_split_set_without_a_bridge_or_with_bad_endpoints_is_refused_naming_each_fie
             "zenoh.hosts.main.listen: \"udp/127.0.0.1:7447\": give tcp/IP:PORT",
             "zenoh.hosts.ground: no loop runs on \"ground\"; its hosts: main, companion",
             "zenoh.hosts.ground.connect: \"tcp/127.0.0.1\": give tcp/IP:PORT",
+        ],
+    );
+    // Faults on the link: only where there is one, on topics that cross it, in their window.
+    check_fails_with(
+        &format!(
+            "{}\n[[fault]]\nname = \"cut\"\nkind = \"partition\"\ntarget = \"companion\"\n",
+            default_config_text()
+        ),
+        &["fault[0] \"cut\".kind: a partition acts at the Zenoh bridges between hosts; this set runs on one host"],
+    );
+    let zenoh = "\n[zenoh]\nvehicle = \"quad\"\n[zenoh.hosts.main]\nlisten = [\"tcp/127.0.0.1:7447\"]\n[zenoh.hosts.companion]\nconnect = [\"tcp/127.0.0.1:7447\"]\n";
+    check_fails_with(
+        &format!(
+            "{split}{zenoh}\n[[fault]]\nname = \"cut\"\nkind = \"partition\"\ntarget = \"ground\"\ntopic = \"state\"\n\n[[fault]]\nname = \"local\"\nkind = \"drop\"\ntopic = \"attitude_sp\"\nside = \"bridge\"\narmed = true\n\n[[fault]]\nname = \"who\"\nkind = \"partition\"\n"
+        ),
+        &[
+            "fault[0] \"cut\".target: no loop runs on a host named \"ground\"; hosts: main, companion",
+            "fault[0] \"cut\".topic: a partition cuts every topic between the hosts; for one topic use a topic fault with side = \"bridge\"",
+            "fault[1] \"local\".side: \"attitude_sp\" does not cross between hosts",
+            "fault[1] \"local\".armed: a fault on the bridge acts in its window",
+            "fault[2] \"who\".target: a partition fault cuts a host off from the others; name the host",
         ],
     );
     // A host the set does not name.

@@ -1034,7 +1034,9 @@ fn fault_problems(set: &LoopSet, topics: &BTreeMap<String, ResolvedTopic>) -> Ve
         }
 
         p.extend(fault_topic_problems(f, &at, topics));
-        if let Some(l) = &f.target {
+        if f.is_bridge() {
+            p.extend(bridge_fault_problems(set, f, &at, topics));
+        } else if let Some(l) = &f.target {
             if !set.loops.iter().any(|x| &x.name == l) {
                 p.push(format!("{at}.target: no loop is named {l:?}"));
             } else if set.run.lockstep && f.kind != crate::fault::FaultKind::Slow {
@@ -1043,6 +1045,59 @@ fn fault_problems(set: &LoopSet, topics: &BTreeMap<String, ResolvedTopic>) -> Ve
                     f.kind
                 ));
             }
+        }
+    }
+    p
+}
+
+/// Problems of a fault on the link between hosts (a topic fault with `side = "bridge"`, or a
+/// partition): the set must be split over hosts, a partition's target must be one of them,
+/// and a bridge-side topic must cross between hosts (published on one, read on another).
+fn bridge_fault_problems(
+    set: &LoopSet,
+    f: &crate::fault::FaultConfig,
+    at: &str,
+    topics: &BTreeMap<String, ResolvedTopic>,
+) -> Vec<String> {
+    let hosts = crate::split::hosts(set);
+    let what = if f.kind.is_link() {
+        format!("a {}", f.kind)
+    } else {
+        "a bridge-side fault".to_string()
+    };
+    if set.zenoh.is_none() || hosts.len() < 2 {
+        return vec![format!(
+            "{at}.kind: {what} acts at the Zenoh bridges between hosts; this set runs on one host (give loops a host and add a [zenoh] table, or use side = \"publish\" / \"receive\")"
+        )];
+    }
+    let mut p = vec![];
+    if let Some(h) = f.target.as_deref().filter(|_| f.kind.is_link()) {
+        if !hosts.iter().any(|x| x == h) {
+            p.push(format!(
+                "{at}.target: no loop runs on a host named {h:?}; hosts: {}",
+                hosts.join(", ")
+            ));
+        }
+    }
+    if let (Some(t), Some(rt)) = (
+        f.topic.as_deref(),
+        f.topic.as_deref().and_then(|t| topics.get(t)),
+    ) {
+        let host_of = |n: &str| {
+            set.loops
+                .iter()
+                .find(|l| l.name == n)
+                .map_or(crate::hosts::MAIN_HOST, crate::split::host_of)
+        };
+        let from: Vec<&str> = rt.publishers.iter().map(|(l, _)| host_of(l)).collect();
+        let crosses = rt
+            .subscribers
+            .iter()
+            .any(|(l, _)| from.iter().all(|h| *h != host_of(l)));
+        if !crosses {
+            p.push(format!(
+                "{at}.side: {t:?} does not cross between hosts (its publisher and readers run on one host), so no bridge carries it; use side = \"publish\" or \"receive\""
+            ));
         }
     }
     p

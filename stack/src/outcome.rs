@@ -69,8 +69,13 @@ pub struct Mission {
 
 impl Mission {
     pub fn of(resolved: &Resolved) -> Mission {
+        Self::of_loops(&resolved.set.loops)
+    }
+
+    /// The mission of `loops`.
+    pub fn of_loops(loops: &[flightloop_runtime::config::LoopConfig]) -> Mission {
         let mut m = Mission::default();
-        for lp in &resolved.set.loops {
+        for lp in loops {
             let get = |k: &str| lp.params.get(k).cloned();
             match lp.kind.as_str() {
                 "quad.position" => {
@@ -155,7 +160,17 @@ pub fn fillet_path(w: &[DVec2], radius: f64) -> Vec<DVec2> {
 /// The closed-loop outcome of each fault from the plant's trajectory and the mission's
 /// planned path (nothing when the set has no mission or no trajectory).
 pub fn fault_outcomes(run_dir: &Path, resolved: &Resolved, rep: &mut Report) {
-    let mission = Mission::of(resolved);
+    let mut mission = Mission::of(resolved);
+    // On a host of a split set the loop that knows the mission may run on another host:
+    // the run directory has the whole set.
+    if resolved.remote_loops > 0 && mission.path.is_empty() && mission.circle.is_none() {
+        let whole = std::fs::read_to_string(run_dir.join(flightloop_runtime::run_dir::CONFIG))
+            .ok()
+            .and_then(|t| flightloop_runtime::config::parse(&t, None).ok());
+        if let Some(set) = whole {
+            mission = Mission::of_loops(&set.loops);
+        }
+    }
     if mission.path.is_empty() && mission.circle.is_none() {
         return;
     }

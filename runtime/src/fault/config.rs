@@ -86,15 +86,30 @@ impl FaultConfig {
         self.side.as_deref() == Some("receive")
     }
 
-    /// True when this topic fault acts at port `at` of topic `topic`.
+    /// True for a fault on the link between hosts: a topic fault on the `bridge` side, or a
+    /// partition.
+    pub fn is_bridge(&self) -> bool {
+        self.side.as_deref() == Some("bridge") || self.kind.is_link()
+    }
+
+    /// True when this fault acts at port `at` of topic `topic`: a topic fault at its side,
+    /// or a partition of either end of the bridge that brings the topic in.
     pub fn acts_at(&self, topic: &str, at: Side) -> bool {
+        if let (FaultKind::Partition, Side::Bridge { from, here }) = (self.kind, at) {
+            return from != here
+                && self
+                    .target
+                    .as_deref()
+                    .is_some_and(|h| h == from || h == here);
+        }
         self.is_topic_fault()
             && self.topic.as_deref() == Some(topic)
             && match at {
-                Side::Publish => !self.is_receive(),
+                Side::Publish => self.side.as_deref().is_none_or(|s| s == "publish"),
                 Side::Receive(reader) => {
                     self.is_receive() && self.reader.as_deref().is_none_or(|r| r == reader)
                 }
+                Side::Bridge { from, here } => from != here && self.is_bridge(),
             }
     }
 
@@ -143,7 +158,18 @@ impl FaultConfig {
         if topic && self.topic.is_none() {
             p.push(format!("{at}.topic: a {k} fault acts on a topic; name it"));
         }
-        if !topic && self.target.is_none() {
+        if k.is_link() {
+            if self.target.is_none() {
+                p.push(format!(
+                    "{at}.target: a {k} fault cuts a host off from the others; name the host"
+                ));
+            }
+            if self.topic.is_some() {
+                p.push(format!(
+                    "{at}.topic: a {k} cuts every topic between the hosts; for one topic use a topic fault with side = \"bridge\""
+                ));
+            }
+        } else if !topic && self.target.is_none() {
             p.push(format!("{at}.target: a {k} fault acts on a loop; name it"));
         }
         if !(self.start_s.is_finite() && self.start_s >= 0.0) {
@@ -208,6 +234,10 @@ impl FaultConfig {
             p.push(format!(
                 "{at}.armed: only topic faults can be armed for live injection"
             ));
+        } else if self.armed && self.is_bridge() {
+            p.push(format!(
+                "{at}.armed: a fault on the bridge acts in its window; live injection reaches the loops' ports, not the bridge"
+            ));
         }
         if let Some(n) = &self.name {
             if n.strip_prefix("live-")
@@ -221,7 +251,7 @@ impl FaultConfig {
         if let Some(side) = &self.side {
             if !SIDES.contains(&side.as_str()) {
                 p.push(format!(
-                    "{at}.side: {side:?}: a topic fault acts on the \"publish\" side (every reader) or the \"receive\" side (one reader's link)"
+                    "{at}.side: {side:?}: a topic fault acts on the \"publish\" side (every reader), the \"receive\" side (one reader's link) or the \"bridge\" side (the Zenoh link into the reading host)"
                 ));
             } else if !topic {
                 p.push(format!("{at}.side: only topic faults have a side"));

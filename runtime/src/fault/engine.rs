@@ -8,11 +8,13 @@ use super::{
 use crate::bus::BusError;
 use crate::msg::{checksum_of, Message, HEADER_BYTES};
 
-/// Which port of a topic injects: its publisher, or the subscriber of loop `reader`.
+/// Which port of a topic injects: its publisher, the subscriber of loop `reader`, or the
+/// Zenoh bridge of host `here` that brings the topic in from host `from`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Side<'a> {
     Publish,
     Receive(&'a str),
+    Bridge { from: &'a str, here: &'a str },
 }
 
 /// A deterministic generator (SplitMix64) for per-sample decisions.
@@ -175,6 +177,7 @@ impl<T: Message> TopicFaults<T> {
         let (side, reader) = match at {
             Side::Publish => ("publish", String::new()),
             Side::Receive(r) => ("receive", r.to_string()),
+            Side::Bridge { here, .. } => ("bridge", here.to_string()),
         };
         let has_freeze = out.iter().any(|a| matches!(a.op, Op::Freeze));
         Ok(Some(TopicFaults {

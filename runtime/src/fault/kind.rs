@@ -44,6 +44,9 @@ pub enum FaultKind {
     Hog,
     /// The target spins `extra_us` more per release.
     Slow,
+    /// Host `target` cut off from the others: the Zenoh bridges lose everything that would
+    /// cross between it and them, both ways.
+    Partition,
 }
 
 use FaultKind::*;
@@ -58,6 +61,8 @@ impl FaultKind {
     ];
     /// The kinds that act on a process.
     pub const PROCESS: [FaultKind; 4] = [Kill, Hang, Hog, Slow];
+    /// The kinds that act on the link between hosts (at their Zenoh bridges).
+    pub const LINK: [FaultKind; 1] = [Partition];
 
     /// The kind's name in a config, a ledger and a report.
     pub const fn name(self) -> &'static str {
@@ -80,6 +85,7 @@ impl FaultKind {
             Hang => "hang",
             Hog => "hog",
             Slow => "slow",
+            Partition => "partition",
         }
     }
 
@@ -88,6 +94,7 @@ impl FaultKind {
         Self::TOPIC
             .into_iter()
             .chain(Self::PROCESS)
+            .chain(Self::LINK)
             .find(|k| k.name() == name)
     }
 
@@ -110,9 +117,14 @@ impl FaultKind {
         matches!(self, Kill | Hang | Hog | Slow)
     }
 
+    /// True for a kind that acts on the link between hosts (partition).
+    pub const fn is_link(self) -> bool {
+        matches!(self, Partition)
+    }
+
     /// True for a kind that acts on a topic's samples.
     pub const fn is_topic(self) -> bool {
-        !self.is_process()
+        !self.is_process() && !self.is_link()
     }
 
     /// The wire value of a topic kind; None for a process kind.
@@ -157,7 +169,7 @@ impl FaultKind {
     /// acts on a process.
     pub const fn detector(self) -> Option<&'static str> {
         match self {
-            Drop | Burst => Some("gap"),
+            Drop | Burst | Partition => Some("gap"),
             Duplicate => Some("duplicate"),
             Reorder => Some("reordered"),
             Delay => Some("stale"),
@@ -171,7 +183,7 @@ impl FaultKind {
     /// True for a loss: a long enough one also leaves the reader with an old sample before
     /// the next one shows the gap, so staleness sees it too.
     pub const fn is_loss(self) -> bool {
-        matches!(self, Drop | Burst)
+        matches!(self, Drop | Burst | Partition)
     }
 }
 
@@ -186,9 +198,10 @@ impl std::str::FromStr for FaultKind {
     fn from_str(s: &str) -> Result<Self, String> {
         Self::parse(s).ok_or_else(|| {
             format!(
-                "{s:?} is not a fault kind; topic faults: {}; process faults: {}",
+                "{s:?} is not a fault kind; topic faults: {}; process faults: {}; link faults: {}",
                 Self::list(&Self::TOPIC),
-                Self::list(&Self::PROCESS)
+                Self::list(&Self::PROCESS),
+                Self::list(&Self::LINK)
             )
         })
     }

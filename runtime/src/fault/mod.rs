@@ -26,6 +26,16 @@
 //! | noise | `field` += `value` x N(0, 1) | closed loop only |
 //! | scale | `field` *= `value` (lost effectiveness) | closed loop only |
 //!
+//! On a set split over hosts (`[zenoh]`), a topic fault can also act on the link:
+//! `side = "bridge"` puts it in the Zenoh bridge that brings the topic into the reading host,
+//! between Zenoh and iceoryx2 (every reader on that host sees it, none on the producer's).
+//! And a link fault, `kind = "partition"` with `target` = a host, cuts that host off from
+//! the others: every bridge at either end loses every sample (and clock round trip) that
+//! would cross between them, in the window. Each bridge books what it held or lost in its
+//! own ledger file (`zenoh.<pid>.<k>.ledger.bin`, side `bridge`), merged into the host's
+//! `ledger.csv` and report as any port's. Windows are each host's own run time; bridge
+//! faults are not armed or injected live (the bridge has no control port).
+//!
 //! Process faults (`target` = a loop) are carried out by the supervisor: `kill` (SIGKILL),
 //! `hang` (SIGSTOP, SIGCONT after the duration), `hog` (a busy process on the loop's core at
 //! `priority`), and `slow` (the loop spins `extra_us` more per release).
@@ -56,7 +66,7 @@ pub const JITTERS: [&str; 3] = ["uniform", "normal", "exponential"];
 pub const MAX_CORRUPT_BITS: u32 = 64;
 
 /// Where a topic fault acts.
-pub const SIDES: [&str; 2] = ["publish", "receive"];
+pub const SIDES: [&str; 3] = ["publish", "receive", "bridge"];
 /// Spare fault slots of every port for faults injected live (`flightloop inject` with a
 /// kind the config did not declare).
 pub const LIVE_SLOTS: usize = 4;

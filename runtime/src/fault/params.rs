@@ -32,7 +32,7 @@ pub struct FaultParams {
 impl FaultParams {
     /// The parameters of table `f` (`field` already resolved; 0 when the kind has none).
     pub fn of(f: &FaultConfig, field: usize) -> Result<Self, String> {
-        if !f.kind.is_topic() {
+        if !f.kind.is_topic() && !f.kind.is_link() {
             return Err(format!(
                 "fault {:?}: {} is not a topic fault kind",
                 f.label(),
@@ -169,7 +169,8 @@ impl FaultParams {
             K::Noise => Op::Noise(i, v),
             K::Scale => Op::Scale(i, v),
             // `of` and `of_control` make topic kinds only; `install` refuses the rest.
-            K::Kill | K::Hang | K::Hog | K::Slow => Op::Drop,
+            // A partition loses every sample that would cross.
+            K::Kill | K::Hang | K::Hog | K::Slow | K::Partition => Op::Drop,
         }
     }
 }

@@ -371,9 +371,21 @@ impl<'a> NodeContext<'a> {
         limits: &[(usize, usize, f64, f64)],
     ) {
         let me = self.lp.name.as_str();
+        // The host the topic comes from, when a bridge brings it here from another one.
+        let here = crate::split::host_of(self.lp);
+        let from = self
+            .resolved
+            .topics
+            .get(topic)
+            .and_then(|t| t.publishers.first())
+            .and_then(|(l, _)| self.resolved.loop_named(l))
+            .map(crate::split::host_of)
+            .filter(|h| *h != here);
         let reaches = |f: &crate::fault::FaultConfig| {
             f.acts_at(topic, crate::fault::Side::Publish)
                 || f.acts_at(topic, crate::fault::Side::Receive(me))
+                || from
+                    .is_some_and(|from| f.acts_at(topic, crate::fault::Side::Bridge { from, here }))
         };
         for (i, f) in self.resolved.set.faults.iter().enumerate() {
             if !reaches(f) {

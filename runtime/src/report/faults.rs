@@ -71,6 +71,8 @@ pub(super) fn fault_reports(
             let mut fr = new_report(f);
             if f.is_topic_fault() {
                 topic_fault(&mut fr, f, resolved, parts, loops);
+            } else if f.kind.is_link() {
+                link_fault(&mut fr, f, resolved, parts, loops);
             } else if f.kind == FaultKind::Slow {
                 slow_fault(&mut fr, f, loops);
             } else {
@@ -91,7 +93,9 @@ fn new_report(f: &FaultConfig) -> FaultReport {
                 "{t} (receive side, {})",
                 f.reader.as_deref().unwrap_or("every reader")
             ),
+            (Some(t), _) if f.is_bridge() => format!("{t} (bridge side)"),
             (Some(t), _) => t.clone(),
+            (None, Some(h)) if f.kind.is_link() => format!("host {h} (every topic between hosts)"),
             (None, Some(l)) => l.clone(),
             _ => String::new(),
         },
@@ -141,6 +145,51 @@ fn topic_fault(
     }
 }
 
+/// A partition: its ledger over every topic the bridge here lost, and what the readers of
+/// those topics saw (each a row per topic).
+fn link_fault(
+    fr: &mut FaultReport,
+    f: &FaultConfig,
+    resolved: &Resolved,
+    parts: &BTreeMap<String, Vec<FaultRecord>>,
+    loops: &[LoopReport],
+) {
+    let name = fr.name.clone();
+    let recs: Vec<&FaultRecord> = parts
+        .values()
+        .flatten()
+        .filter(|r| r.name == name)
+        .collect();
+    fr.injected = recs.iter().map(|r| r.injected).sum();
+    fr.first_sequence_numbers = recs
+        .iter()
+        .flat_map(|r| r.seqs.iter().copied())
+        .take(16)
+        .collect();
+    let first_ns = recs
+        .iter()
+        .filter(|r| r.injected > 0)
+        .map(|r| r.first_ns)
+        .min();
+    let mut topics: Vec<&str> = recs.iter().map(|r| r.topic.as_str()).collect();
+    topics.sort_unstable();
+    topics.dedup();
+    let rows: Vec<Row> = topics
+        .iter()
+        .flat_map(|t| detection_rows(f, &name, t, loops))
+        .collect();
+    match (rows.first().map(|r| r.1.clone()), topics.first()) {
+        (Some(d0), Some(t)) => {
+            let depth = resolved.topics.get(*t).map_or(1, |x| x.qos.depth);
+            detected(fr, f, &rows, &d0, first_ns, depth, t, loops)
+        }
+        _ if fr.injected == 0 => {
+            fr.verdict = "not carried out (no sample crossed in its window)".into()
+        }
+        _ => fr.verdict = "no reader on this host watched the topics it cut".into(),
+    }
+}
+
 /// Each reader the fault reaches, with the detectors that watch it there. A reader
 /// without a watch of this fault (none was set up) shows its input's first detection and
 /// count over the run.
@@ -153,7 +202,9 @@ fn detection_rows(f: &FaultConfig, name: &str, topic: &str, loops: &[LoopReport]
         for i in l.inputs.iter().filter(|i| i.topic == topic) {
             let ws: Vec<&stats::FaultWatch> =
                 i.fault_watches.iter().filter(|w| w.fault == name).collect();
-            if ws.is_empty() {
+            // A fault on the bridge reaches only the readers it brings the topic to (they
+            // watch it); a reader on the publisher's host reads it locally.
+            if ws.is_empty() && !f.is_bridge() {
                 if let Some(d) = f.kind.detector() {
                     let first = i.first_detected_ns.get(d).copied();
                     rows.push((l.name.clone(), d.into(), first, input_count(i, d), false));

@@ -148,7 +148,7 @@ pub(super) fn run_once(
         faults: set
             .faults
             .iter()
-            .filter(|f| !f.is_topic_fault() && f.kind != FaultKind::Slow)
+            .filter(|f| f.kind.is_process() && f.kind != FaultKind::Slow)
             .map(|f| ProcessFault {
                 f,
                 started: false,
