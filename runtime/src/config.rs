@@ -582,14 +582,9 @@ pub fn validate(
             .collect();
         p.extend(m.problems(&names, &loops));
     }
-    let hosts: Vec<(&str, Option<&str>)> = set
-        .loops
-        .iter()
-        .map(|l| (l.name.as_str(), l.host.as_deref()))
-        .collect();
     p.extend(crate::hosts::problems(
         set.zenoh.as_ref(),
-        &hosts,
+        &loop_hosts(&set),
         set.run.lockstep,
     ));
     p.extend(trigger_cycles(&set, &topics));
@@ -1050,6 +1045,14 @@ fn fault_problems(set: &LoopSet, topics: &BTreeMap<String, ResolvedTopic>) -> Ve
     p
 }
 
+/// The (name, host) of every loop of `set`.
+pub fn loop_hosts(set: &LoopSet) -> Vec<(&str, Option<&str>)> {
+    set.loops
+        .iter()
+        .map(|l| (l.name.as_str(), l.host.as_deref()))
+        .collect()
+}
+
 /// Problems of a fault on the link between hosts (a topic fault with `side = "bridge"`, or a
 /// partition): the set must be split over hosts, a partition's target must be one of them,
 /// and a bridge-side topic must cross between hosts (published on one, read on another).
@@ -1059,7 +1062,7 @@ fn bridge_fault_problems(
     at: &str,
     topics: &BTreeMap<String, ResolvedTopic>,
 ) -> Vec<String> {
-    let hosts = crate::split::hosts(set);
+    let hosts = crate::hosts::host_names(&loop_hosts(set));
     let what = if f.kind.is_link() {
         format!("a {}", f.kind)
     } else {
@@ -1087,7 +1090,8 @@ fn bridge_fault_problems(
             set.loops
                 .iter()
                 .find(|l| l.name == n)
-                .map_or(crate::hosts::MAIN_HOST, crate::split::host_of)
+                .and_then(|l| l.host.as_deref())
+                .unwrap_or(crate::hosts::MAIN_HOST)
         };
         let from: Vec<&str> = rt.publishers.iter().map(|(l, _)| host_of(l)).collect();
         let crosses = rt

@@ -14,13 +14,7 @@ pub fn hosts(set: &LoopSet) -> Vec<String> {
     crate::hosts::host_names(&loop_hosts(set))
 }
 
-/// The (name, host) of every loop of `set`.
-pub fn loop_hosts(set: &LoopSet) -> Vec<(&str, Option<&str>)> {
-    set.loops
-        .iter()
-        .map(|l| (l.name.as_str(), l.host.as_deref()))
-        .collect()
-}
+pub use crate::config::loop_hosts;
 
 /// What crosses a host's border: the topics it sends to Zenoh and those it takes from it.
 #[derive(Debug, Clone, Default, PartialEq)]
