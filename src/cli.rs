@@ -269,10 +269,18 @@ enum Cmd {
         json: bool,
     },
     /// A live table of every loop of a run in progress (rate, lateness, response, misses,
-    /// input faults, restarts) from the loops' 100 ms stats snapshots.
+    /// input faults, restarts) from the loops' 100 ms stats snapshots; with --zenoh, a
+    /// ground station's table of every vehicle whose state a run puts on Zenoh.
     Top {
-        #[arg(long)]
+        #[arg(long, conflicts_with = "zenoh")]
         run: Option<PathBuf>,
+        /// Connect to this Zenoh endpoint (a host's bridge, e.g. tcp/127.0.0.1:7447) and show
+        /// every vehicle's state there (`[zenoh] export = ["state"]`).
+        #[arg(long, value_name = "ENDPOINT")]
+        zenoh: Option<String>,
+        /// With --zenoh: the first table waits (up to 5 s) until these vehicles are seen.
+        #[arg(long = "vehicle", requires = "zenoh")]
+        vehicles: Vec<String>,
         #[arg(long, default_value = "runs")]
         runs_dir: PathBuf,
         /// Refresh period (seconds, or with a unit).
@@ -895,13 +903,23 @@ fn real_main() -> Result<()> {
         }
         Cmd::Top {
             run,
+            zenoh,
+            vehicles,
             runs_dir,
             period,
             once,
             json,
         } => {
-            let run = crate::watch::run_dir(run.as_deref(), &runs_dir)?;
-            crate::watch::top(&run, std::time::Duration::from_secs_f64(period), once, json)?;
+            let period = std::time::Duration::from_secs_f64(period);
+            match zenoh {
+                Some(ep) => {
+                    crate::zenohtop::top(&ep, &vehicles, period, once, json)?;
+                }
+                None => {
+                    let run = crate::watch::run_dir(run.as_deref(), &runs_dir)?;
+                    crate::watch::top(&run, period, once, json)?;
+                }
+            }
         }
         Cmd::Hog {
             core,

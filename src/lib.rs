@@ -36,3 +36,4 @@ pub mod registry;
 pub mod replay;
 pub mod watch;
 pub mod zenohbridge;
+pub mod zenohtop;

@@ -507,7 +507,7 @@ pub fn cpu_seconds() -> f64 {
 }
 
 /// The publishers' last sequence numbers (the loops' summaries) and the samples faults
-/// acted on at publication (the merged ledger).
+/// acted on at publication or on the link into this host (the merged ledger).
 fn ends(run: &Path) -> Result<Ends> {
     let mut last_seq = HashMap::new();
     for e in std::fs::read_dir(run)?.flatten() {
@@ -533,7 +533,9 @@ fn ends(run: &Path) -> Result<Ends> {
         // t_s,fault,kind,topic,side,port_of,seq
         for line in text.lines().skip(1) {
             let c: Vec<&str> = line.split(',').collect();
-            if c.len() >= 7 && c[4] == "publish" {
+            // A fault on the Zenoh link into this host (side "bridge") took its samples
+            // before they were published here, as a publish-side one does.
+            if c.len() >= 7 && (c[4] == "publish" || c[4] == "bridge") {
                 if let Ok(seq) = c[6].parse::<u64>() {
                     faulted.entry(c[3].to_string()).or_default().push(seq);
                 }

@@ -3,9 +3,12 @@
 //! closed through its standard input after them; it writes `zenoh.json`).
 //!
 //! - Every topic this host publishes and another host reads (or `[zenoh] export` names) is
-//!   read from iceoryx2 as it comes and put on Zenoh under `flightloop/<vehicle>/<topic>`:
-//!   the sample's fixed layout as is, with the CDR encapsulation the MCAP recording uses
-//!   (the same ros2msg schema decodes both).
+//!   read from iceoryx2 as it comes and put on Zenoh under `flightloop/<vehicle>/<topic>`
+//!   (`flightloop/<v>/<rest>` for a topic `<v>/<rest>` of another vehicle of
+//!   `[zenoh] vehicles`): the sample's fixed layout as is, with the CDR encapsulation the
+//!   MCAP recording uses (the same ros2msg schema decodes both).
+//! - Faults on the link (`side = "bridge"`, `kind = "partition"`) act in the bridge that
+//!   brings a topic in, between Zenoh and iceoryx2, with the ports' fault engine and ledger.
 //! - Every topic this host reads and another publishes is a remote input. The subscription's
 //!   callback only queues what arrives (bounded by `queue`; a full queue drops and counts);
 //!   the bridge's loop checks each sample (its size, its checksum, that its source is the
@@ -91,7 +94,8 @@ struct OpenExport<'a> {
     session: &'a zenoh::Session,
     r: &'a Resolved,
     topic: &'a str,
-    vehicle: &'a str,
+    /// Its Zenoh key.
+    key: String,
 }
 
 impl ForType for OpenExport<'_> {
@@ -105,7 +109,7 @@ impl ForType for OpenExport<'_> {
             .with_context(|| format!("cannot subscribe to {}", self.topic))?;
         let zpub = self
             .session
-            .declare_publisher(key(self.vehicle, self.topic))
+            .declare_publisher(self.key)
             .congestion_control(zenoh::qos::CongestionControl::Block)
             .express(true)
             .wait()
@@ -318,7 +322,12 @@ pub fn bridge(run: &Path, host: &str) -> Result<()> {
     // bridges' clock pings, and whatever else someone puts there (refused, counted).
     let (tx, rx) = mpsc::sync_channel::<Arrival>(z.queue);
     let dropped = Arc::new(AtomicU64::new(0));
-    let _sub = subscribe(&session, &z.vehicle, tx, dropped.clone())?;
+    let _subs = z
+        .all_vehicles()
+        .into_iter()
+        .map(|v| subscribe(&session, v, tx.clone(), dropped.clone()))
+        .collect::<Result<Vec<_>>>()?;
+    drop(tx);
     let ping_pub = session
         .declare_publisher(key(&z.vehicle, &format!("_clock/{host}/ping")))
         .express(true)
@@ -429,7 +438,7 @@ impl<'a> Bridge<'a> {
                 session,
                 r: full,
                 topic: t,
-                vehicle: &z.vehicle,
+                key: z.key_of(t),
             };
             let e = with_type(m.name, open)
                 .ok_or_else(|| anyhow!("{t}: unknown type {}", m.name))??;
@@ -456,7 +465,7 @@ impl<'a> Bridge<'a> {
                 .map_or(hosts::MAIN_HOST, split::host_of)
                 .to_string();
             b.imports.insert(
-                key(&z.vehicle, t),
+                z.key_of(t),
                 Input {
                     imp,
                     latency: hdrhistogram::Histogram::new_with_bounds(1, 60_000_000_000, 3)?,

@@ -282,12 +282,84 @@ fn faults_on_the_bridge_and_a_partition_are_ledgered_detected_and_flown_through(
         (12.0..12.5).contains(&healed),
         "flying setpoints again at {healed} s"
     );
+    // The recorder on main knows the cut setpoints from the ledger: none counted missed.
+    assert!(
+        m.warnings
+            .iter()
+            .all(|w| !w.contains("the recorder missed")),
+        "{:?}",
+        m.warnings
+    );
     // The vehicle came back to its path: the outcome the report measured (path error back
     // within its tolerance and staying there for 1 s).
     let oc = fault(&m, "cut").outcome.clone().expect("the cut's outcome");
     let rec = oc.measures.iter().find(|x| x.key == "recovery_s").unwrap();
     eprintln!("cut outcome: {oc:?}");
     assert!(rec.value.is_some(), "{oc:?}");
+}
+
+#[test]
+fn a_ground_station_sees_two_vehicles_of_one_run_apart_over_zenoh() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tmp("zenoh-two-quads");
+    let port = free_tcp_port();
+    let text = std::fs::read_to_string(format!(
+        "{}/configs/two-quads.toml",
+        env!("CARGO_MANIFEST_DIR")
+    ))
+    .unwrap()
+    .replace("tcp/127.0.0.1:7447", &format!("tcp/127.0.0.1:{port}"));
+    let cfg = dir.join("two.toml");
+    std::fs::write(&cfg, text).unwrap();
+    let run = start(&cfg, None, "14", &dir);
+    // From 7 s (b is on its way to its square 20 m east of a's), a 2 s view.
+    std::thread::sleep(Duration::from_secs(7));
+    let out = Command::new(exe())
+        .args(["top", "--zenoh", &format!("tcp/127.0.0.1:{port}")])
+        .args([
+            "--vehicle",
+            "a",
+            "--vehicle",
+            "b",
+            "--once",
+            "--period",
+            "2",
+            "--json",
+        ])
+        .output()
+        .unwrap();
+    let rep = ended(run);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let rows: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let rows = rows.as_array().unwrap();
+    let names: Vec<&str> = rows
+        .iter()
+        .map(|r| r["vehicle"].as_str().unwrap())
+        .collect();
+    assert_eq!(names, ["a", "b"], "{rows:?}");
+    let f = |r: &serde_json::Value, k: &str| r[k].as_f64().unwrap();
+    for r in rows {
+        // Each vehicle's 1 kHz state, reliable on loopback: none lost, none broken. (The
+        // rate the view achieved depends on this host; it only has to be flowing.)
+        assert!(f(r, "samples") > 100.0 && f(r, "rate_hz") > 50.0, "{r}");
+        assert_eq!((f(r, "gaps"), f(r, "refused")), (0.0, 0.0), "{r}");
+        assert!((8.0..17.0).contains(&f(r, "altitude_m")), "{r}");
+        assert_eq!(r["failsafe"], false, "{r}");
+    }
+    // Each row is its own vehicle: b flies 20 m east of a's square (a stays within 0..10 m
+    // east; b is past 10 m east by 7 s at 3 m/s).
+    let east = |r: &serde_json::Value| r["position_ned"][1].as_f64().unwrap();
+    assert!(east(&rows[0]) < 11.0, "{:?}", rows[0]);
+    assert!(east(&rows[1]) > east(&rows[0]) + 5.0, "{rows:?}");
+    // The bridge put both states on Zenoh, each under its vehicle's key.
+    let z = rep.zenoh.clone().expect("a Zenoh section");
+    assert_eq!(z.exported.keys().collect::<Vec<_>>(), ["b/state", "state"]);
+    assert!(z.exported.values().all(|n| *n > 5_000), "{z:?}");
+    assert_eq!(rep.loops.len(), 8);
 }
 
 #[test]

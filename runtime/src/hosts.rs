@@ -31,6 +31,30 @@ pub struct ZenohConfig {
     /// drop counted).
     #[serde(default = "default_queue")]
     pub queue: usize,
+    /// The other vehicles of a run that flies several: a topic named `<v>/<topic>` with `v`
+    /// listed here goes under `flightloop/<v>/<topic>` (every other topic under `vehicle`).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub vehicles: Vec<String>,
+}
+
+impl ZenohConfig {
+    /// The Zenoh key of `topic`: `flightloop/<v>/<rest>` for a topic `<v>/<rest>` of another
+    /// vehicle `v` of `vehicles`, else `flightloop/<vehicle>/<topic>`.
+    pub fn key_of(&self, topic: &str) -> String {
+        match topic.split_once('/') {
+            Some((v, rest)) if self.vehicles.iter().any(|x| x == v) => {
+                format!("flightloop/{v}/{rest}")
+            }
+            _ => format!("flightloop/{}/{topic}", self.vehicle),
+        }
+    }
+
+    /// Every vehicle of the run: `vehicle`, then `vehicles`.
+    pub fn all_vehicles(&self) -> Vec<&str> {
+        std::iter::once(self.vehicle.as_str())
+            .chain(self.vehicles.iter().map(String::as_str))
+            .collect()
+    }
 }
 
 /// Where one host's bridge listens and what it connects to.
@@ -97,6 +121,23 @@ pub fn problems(
             "zenoh.vehicle: {:?}; give letters, digits, '-' and '_' (it is a key segment)",
             z.vehicle
         ));
+    }
+    for (i, v) in z.vehicles.iter().enumerate() {
+        if !valid_name(v) {
+            p.push(format!(
+                "zenoh.vehicles[{i}]: {v:?}; give letters, digits, '-' and '_' (it is a key segment)"
+            ));
+        } else if z
+            .all_vehicles()
+            .iter()
+            .filter(|x| **x == v.as_str())
+            .count()
+            > 1
+        {
+            p.push(format!(
+                "zenoh.vehicles[{i}]: {v:?} is named twice (vehicle and vehicles); give each vehicle its own name"
+            ));
+        }
     }
     if z.queue == 0 || z.queue > 65_536 {
         p.push(format!("zenoh.queue: {}; give 1..65536 samples", z.queue));
@@ -198,5 +239,37 @@ mod tests {
         assert!(endpoint_problem("udp/127.0.0.1:7447").is_err());
         assert!(endpoint_problem("tcp/127.0.0.1").is_err());
         assert!(endpoint_problem("tcp/:7447").is_err());
+    }
+
+    #[test]
+    fn a_topic_of_another_vehicle_goes_under_that_vehicles_key() {
+        let z = ZenohConfig {
+            vehicle: "a".into(),
+            hosts: BTreeMap::new(),
+            export: vec![],
+            queue: 1,
+            vehicles: vec!["b".into()],
+        };
+        assert_eq!(z.key_of("state"), "flightloop/a/state");
+        assert_eq!(z.key_of("b/state"), "flightloop/b/state");
+        assert_eq!(z.key_of("b/cmd/actuators"), "flightloop/b/cmd/actuators");
+        // A prefix that is no vehicle of the run stays part of the topic.
+        assert_eq!(z.key_of("cmd/actuators"), "flightloop/a/cmd/actuators");
+        assert_eq!(z.all_vehicles(), ["a", "b"]);
+        let twice = ZenohConfig {
+            vehicles: vec!["b".into(), "a".into(), "b c".into()],
+            ..z
+        };
+        let p = problems(Some(&twice), &[("plant", None)], false);
+        assert!(
+            p.iter()
+                .any(|x| x.contains("zenoh.vehicles[1]: \"a\" is named twice")),
+            "{p:?}"
+        );
+        assert!(
+            p.iter()
+                .any(|x| x.contains("zenoh.vehicles[2]: \"b c\"; give letters")),
+            "{p:?}"
+        );
     }
 }
