@@ -13,20 +13,7 @@ O=${2:-/tmp/zenoh_ab}
 rm -rf "$O"; mkdir -p "$O"
 PORT=17951
 cp configs/quadrotor.toml "$O/whole.toml"
-python3 - "$O/split.toml" "$PORT" <<'PY'
-import sys
-s = open("configs/quadrotor.toml").read()
-s = s.replace('kind = "quad.position"', 'kind = "quad.position"\nhost = "companion"')
-s += f'''
-[zenoh]
-vehicle = "quad"
-[zenoh.hosts.main]
-listen = ["tcp/127.0.0.1:{sys.argv[2]}"]
-[zenoh.hosts.companion]
-connect = ["tcp/127.0.0.1:{sys.argv[2]}"]
-'''
-open(sys.argv[1], "w").write(s)
-PY
+python3 bench/zenoh_split_config.py "$O/split.toml" "$PORT"
 for i in 1 2 3; do
   "$B" run "$O/split.toml" --duration 20 --no-mcap --json --runs-dir "$O/split" > "$O/split$i.json" 2>/dev/null &
   M=$!

@@ -18,27 +18,13 @@ B=${1:-target/release/flightloop}
 O=${2:-/tmp/zenoh_partition}
 rm -rf "$O"; mkdir -p "$O"
 PORT=17941
-python3 - "$O/split.toml" "$PORT" <<'PY'
-import sys
-s = open("configs/quadrotor.toml").read()
-s = s.replace('kind = "quad.position"', 'kind = "quad.position"\nhost = "companion"')
-s += f'''
-[zenoh]
-vehicle = "quad"
-[zenoh.hosts.main]
-listen = ["tcp/127.0.0.1:{sys.argv[2]}"]
-[zenoh.hosts.companion]
-connect = ["tcp/127.0.0.1:{sys.argv[2]}"]
-
-[[fault]]
+python3 bench/zenoh_split_config.py "$O/split.toml" "$PORT" '[[fault]]
 name = "cut"
 kind = "partition"
 target = "companion"
 start_s = 10.0
 duration_s = 2.0
-'''
-open(sys.argv[1], "w").write(s)
-PY
+'
 for i in 1 2 3; do
   "$B" run "$O/split.toml" --duration 18 --json --runs-dir "$O/main$i" > "$O/main$i.json" 2>/dev/null &
   M=$!

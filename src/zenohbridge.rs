@@ -278,8 +278,15 @@ impl Clock {
 }
 
 /// The Zenoh configuration of host `host`'s bridge: a peer that listens and connects where
-/// `[zenoh.hosts.<host>]` says, with multicast scouting off (peers are named, not found).
+/// `[zenoh.hosts.<host>]` says.
 fn session_config(z: &ZenohConfig, host: &str) -> Result<zenoh::Config> {
+    let e = z.hosts.get(host).cloned().unwrap_or_default();
+    peer_config(&e.listen, &e.connect)
+}
+
+/// A Zenoh peer that listens on `listen` and connects to `connect`, with multicast scouting
+/// off (peers are named, not found).
+pub fn peer_config(listen: &[String], connect: &[String]) -> Result<zenoh::Config> {
     let mut c = zenoh::Config::default();
     let set = |c: &mut zenoh::Config, k: &str, v: String| {
         c.insert_json5(k, &v)
@@ -287,17 +294,8 @@ fn session_config(z: &ZenohConfig, host: &str) -> Result<zenoh::Config> {
     };
     set(&mut c, "mode", "\"peer\"".into())?;
     set(&mut c, "scouting/multicast/enabled", "false".into())?;
-    let e = z.hosts.get(host).cloned().unwrap_or_default();
-    set(
-        &mut c,
-        "listen/endpoints",
-        serde_json::to_string(&e.listen)?,
-    )?;
-    set(
-        &mut c,
-        "connect/endpoints",
-        serde_json::to_string(&e.connect)?,
-    )?;
+    set(&mut c, "listen/endpoints", serde_json::to_string(listen)?)?;
+    set(&mut c, "connect/endpoints", serde_json::to_string(connect)?)?;
     Ok(c)
 }
 

@@ -88,18 +88,7 @@ pub fn top(
     once: bool,
     json: bool,
 ) -> Result<Vec<VehicleRow>> {
-    let mut c = zenoh::Config::default();
-    let set = |c: &mut zenoh::Config, k: &str, v: String| {
-        c.insert_json5(k, &v)
-            .map_err(|e| anyhow!("zenoh config {k} = {v}: {e}"))
-    };
-    set(&mut c, "mode", "\"peer\"".into())?;
-    set(&mut c, "scouting/multicast/enabled", "false".into())?;
-    set(
-        &mut c,
-        "connect/endpoints",
-        serde_json::to_string(&[endpoint])?,
-    )?;
+    let c = crate::zenohbridge::peer_config(&[], &[endpoint.to_string()])?;
     let session = zenoh::open(c)
         .wait()
         .map_err(|e| anyhow!("cannot open a Zenoh session to {endpoint}: {e}"))?;

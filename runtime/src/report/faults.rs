@@ -109,19 +109,16 @@ fn new_report(f: &FaultConfig) -> FaultReport {
 /// whether a watch of this fault counted it).
 type Row = (String, String, Option<u64>, u64, bool);
 
-/// A topic fault: its ledger over every port that injected it, and what its readers saw.
-fn topic_fault(
+/// The ledger of fault `fr` over every port (and bridge) that booked it: its count and
+/// first sequence numbers into `fr`; its records and its first injection [ns].
+fn booked<'a>(
     fr: &mut FaultReport,
-    f: &FaultConfig,
-    resolved: &Resolved,
-    parts: &BTreeMap<String, Vec<FaultRecord>>,
-    loops: &[LoopReport],
-) {
-    let name = fr.name.clone();
-    let recs: Vec<&crate::fault::FaultRecord> = parts
+    parts: &'a BTreeMap<String, Vec<FaultRecord>>,
+) -> (Vec<&'a FaultRecord>, Option<u64>) {
+    let recs: Vec<&FaultRecord> = parts
         .values()
         .flatten()
-        .filter(|r| r.name == name)
+        .filter(|r| r.name == fr.name)
         .collect();
     fr.injected = recs.iter().map(|r| r.injected).sum();
     fr.first_sequence_numbers = recs
@@ -134,6 +131,19 @@ fn topic_fault(
         .filter(|r| r.injected > 0)
         .map(|r| r.first_ns)
         .min();
+    (recs, first_ns)
+}
+
+/// A topic fault: its ledger over every port that injected it, and what its readers saw.
+fn topic_fault(
+    fr: &mut FaultReport,
+    f: &FaultConfig,
+    resolved: &Resolved,
+    parts: &BTreeMap<String, Vec<FaultRecord>>,
+    loops: &[LoopReport],
+) {
+    let name = fr.name.clone();
+    let (_, first_ns) = booked(fr, parts);
     let topic = f.topic.as_deref().unwrap_or("");
     let rows = detection_rows(f, &name, topic, loops);
     match rows.first().map(|r| r.1.clone()) {
@@ -155,22 +165,7 @@ fn link_fault(
     loops: &[LoopReport],
 ) {
     let name = fr.name.clone();
-    let recs: Vec<&FaultRecord> = parts
-        .values()
-        .flatten()
-        .filter(|r| r.name == name)
-        .collect();
-    fr.injected = recs.iter().map(|r| r.injected).sum();
-    fr.first_sequence_numbers = recs
-        .iter()
-        .flat_map(|r| r.seqs.iter().copied())
-        .take(16)
-        .collect();
-    let first_ns = recs
-        .iter()
-        .filter(|r| r.injected > 0)
-        .map(|r| r.first_ns)
-        .min();
+    let (recs, first_ns) = booked(fr, parts);
     let mut topics: Vec<&str> = recs.iter().map(|r| r.topic.as_str()).collect();
     topics.sort_unstable();
     topics.dedup();
