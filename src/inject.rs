@@ -166,8 +166,13 @@ pub fn described(f: &FaultConfig, resolved: &config::Resolved) -> Result<FaultPa
     let mut problems: Vec<String> = f.problems("inject").iter().map(|p| as_option(p)).collect();
     if !f.is_topic_fault() && problems.is_empty() {
         problems.push(format!(
-            "--kind: {:?} is a process fault; inject takes topic faults ({})",
+            "--kind: {:?} is a {} fault; inject takes topic faults ({})",
             f.kind.name(),
+            if f.kind.is_link() {
+                "link (Zenoh bridge, config only)"
+            } else {
+                "process"
+            },
             FaultKind::list(&FaultKind::TOPIC)
         ));
     }
