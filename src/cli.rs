@@ -600,10 +600,16 @@ pub fn main(registry: Registry) -> ! {
 fn real_main() -> Result<()> {
     bus::quiet_iceoryx2();
     let cli = Cli::parse();
-    if !matches!(cli.cmd, Cmd::Run(_) | Cmd::Sim { .. } | Cmd::Node { .. }) {
+    let networked = matches!(
+        cli.cmd,
+        Cmd::MavlinkBridge { .. } | Cmd::ZenohBridge { .. } | Cmd::Px4Sim(_)
+    ) || matches!(cli.cmd, Cmd::Top { zenoh: Some(_), .. });
+    if !matches!(cli.cmd, Cmd::Run(_) | Cmd::Sim { .. } | Cmd::Node { .. }) && !networked {
         // A command that only prints ends quietly when its reader goes away (`flightloop kinds
         // | head`), as Unix tools do, instead of panicking on the broken pipe. A run keeps the
-        // default of ignoring SIGPIPE: it must stop its loops and write its report.
+        // default of ignoring SIGPIPE: it must stop its loops and write its report. So do the
+        // processes that talk to peers over sockets: a peer that goes away mid-write (a TLS
+        // handshake refused, a ground station closed) is an error they handle, not their end.
         // SAFETY: resetting a signal's disposition at start-up, before any thread exists.
         unsafe {
             libc::signal(libc::SIGPIPE, libc::SIG_DFL);

@@ -278,10 +278,102 @@ impl Clock {
 }
 
 /// The Zenoh configuration of host `host`'s bridge: a peer that listens and connects where
-/// `[zenoh.hosts.<host>]` says.
-fn session_config(z: &ZenohConfig, host: &str) -> Result<zenoh::Config> {
+/// `[zenoh.hosts.<host>]` says; with `[zenoh.tls]`, over TLS with mutual certificates and
+/// Zenoh's access control (see `access_control`). `inputs` are its remote inputs: (topic,
+/// the host that publishes it).
+fn session_config(
+    z: &ZenohConfig,
+    host: &str,
+    inputs: &[(String, String)],
+) -> Result<zenoh::Config> {
     let e = z.hosts.get(host).cloned().unwrap_or_default();
-    peer_config(&e.listen, &e.connect)
+    let mut c = peer_config(&e.listen, &e.connect)?;
+    let Some(tls) = &z.tls else {
+        return Ok(c);
+    };
+    let set = |c: &mut zenoh::Config, k: &str, v: serde_json::Value| {
+        c.insert_json5(k, &v.to_string())
+            .map_err(|err| anyhow!("zenoh config {k} = {v}: {err}"))
+    };
+    let (cert, key) = (
+        e.cert.clone().unwrap_or_default(),
+        e.key.clone().unwrap_or_default(),
+    );
+    let link = "transport/link/tls";
+    set(
+        &mut c,
+        &format!("{link}/root_ca_certificate"),
+        tls.ca.clone().into(),
+    )?;
+    for side in ["listen", "connect"] {
+        set(
+            &mut c,
+            &format!("{link}/{side}_certificate"),
+            cert.clone().into(),
+        )?;
+        set(
+            &mut c,
+            &format!("{link}/{side}_private_key"),
+            key.clone().into(),
+        )?;
+    }
+    set(&mut c, &format!("{link}/enable_mtls"), true.into())?;
+    // Hosts are named by their certificates' common names, not by their addresses.
+    set(
+        &mut c,
+        &format!("{link}/verify_name_on_connect"),
+        false.into(),
+    )?;
+    set(&mut c, "access_control", access_control(z, host, inputs))?;
+    Ok(c)
+}
+
+/// Zenoh's access control for host `here`'s bridge, by the other hosts' certificate common
+/// names, everything else denied:
+/// - a host may put only on the keys of this host's remote inputs that it publishes, and
+///   on the clock's keys;
+/// - every host may declare subscriptions under `flightloop/**` here (to get what this host
+///   exports), and this host may put and declare subscriptions to them.
+///
+/// A session without a certificate of the CA does not connect (mutual TLS); one whose
+/// certificate names no host of the set is denied every message.
+pub fn access_control(
+    z: &ZenohConfig,
+    here: &str,
+    inputs: &[(String, String)],
+) -> serde_json::Value {
+    use serde_json::json;
+    let others: Vec<&String> = z.hosts.keys().filter(|h| *h != here).collect();
+    let clock = key(&z.vehicle, "_clock/**");
+    let mut rules = vec![
+        json!({"id": "clock", "messages": ["put"], "flows": ["ingress"], "permission": "allow", "key_exprs": [clock]}),
+        json!({"id": "subscribe", "messages": ["declare_subscriber"], "flows": ["ingress", "egress"], "permission": "allow", "key_exprs": ["flightloop/**"]}),
+        json!({"id": "out", "messages": ["put"], "flows": ["egress"], "permission": "allow", "key_exprs": ["flightloop/**"]}),
+    ];
+    let mut policies = vec![json!({"rules": ["clock", "subscribe", "out"], "subjects": others})];
+    for h in &others {
+        let keys: Vec<String> = inputs
+            .iter()
+            .filter(|(_, from)| from == *h)
+            .map(|(t, _)| z.key_of(t))
+            .collect();
+        if !keys.is_empty() {
+            let id = format!("inputs-from-{h}");
+            rules.push(json!({"id": id, "messages": ["put"], "flows": ["ingress"], "permission": "allow", "key_exprs": keys}));
+            policies.push(json!({"rules": [id], "subjects": [h]}));
+        }
+    }
+    let subjects: Vec<serde_json::Value> = others
+        .iter()
+        .map(|h| json!({"id": h, "cert_common_names": [h]}))
+        .collect();
+    json!({
+        "enabled": true,
+        "default_permission": "deny",
+        "rules": rules,
+        "subjects": subjects,
+        "policies": policies,
+    })
 }
 
 /// A Zenoh peer that listens on `listen` and connects to `connect`, with multicast scouting
@@ -312,7 +404,17 @@ pub fn bridge(run: &Path, host: &str) -> Result<()> {
         .clone()
         .context("the run's config has no [zenoh] table")?;
     let bus = Bus::new(&supervisor::run_id_of(run), "zenoh")?;
-    let session = zenoh::open(session_config(&z, host)?)
+    let inputs: Vec<(String, String)> = Split::of(&full, host)
+        .imports
+        .iter()
+        .map(|(t, from)| {
+            let h = full
+                .loop_named(from)
+                .map_or(hosts::MAIN_HOST, split::host_of);
+            (t.clone(), h.to_string())
+        })
+        .collect();
+    let session = zenoh::open(session_config(&z, host, &inputs)?)
         .wait()
         .map_err(|e| anyhow!("cannot open the Zenoh session: {e}"))?;
     let mut b = Bridge::open(run, host, &full, &z, &bus, &session)?;

@@ -419,6 +419,160 @@ fn a_write_from_a_session_that_may_not_is_refused_and_counted() {
     assert_eq!(sp.received, 0, "{sp:?}");
 }
 
+/// The certificates of tests/fixtures/zenoh-tls (made by its make.sh): `<name>.pem`,
+/// `<name>.key`, `ca.pem`.
+fn tls_file(name: &str) -> String {
+    format!(
+        "{}/tests/fixtures/zenoh-tls/{name}",
+        env!("CARGO_MANIFEST_DIR")
+    )
+}
+
+/// A Zenoh session of this test that connects to `port` over TLS with the certificate of
+/// `who` (None: none at all).
+fn tls_session(port: u16, who: Option<&str>) -> Option<zenoh::Session> {
+    let mut c = zenoh::Config::default();
+    let mut set = |k: &str, v: String| c.insert_json5(k, &v).unwrap();
+    set("mode", "\"peer\"".into());
+    set("scouting/multicast/enabled", "false".into());
+    set("connect/endpoints", format!("[\"tls/127.0.0.1:{port}\"]"));
+    let link = "transport/link/tls";
+    set(
+        &format!("{link}/root_ca_certificate"),
+        format!("{:?}", tls_file("ca.pem")),
+    );
+    set(&format!("{link}/verify_name_on_connect"), "false".into());
+    if let Some(w) = who {
+        set(&format!("{link}/enable_mtls"), "true".into());
+        set(
+            &format!("{link}/connect_certificate"),
+            format!("{:?}", tls_file(&format!("{w}.pem"))),
+        );
+        set(
+            &format!("{link}/connect_private_key"),
+            format!("{:?}", tls_file(&format!("{w}.key"))),
+        );
+    }
+    zenoh::open(c).wait().ok()
+}
+
+#[test]
+fn over_tls_a_host_may_write_only_the_topics_the_others_read_from_it() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tmp("zenoh-tls");
+    let port = free_tcp_port();
+    let text = default_config_text().replace(
+        "kind = \"quad.position\"",
+        "kind = \"quad.position\"\nhost = \"companion\"",
+    );
+    let cfg = dir.join("tls.toml");
+    std::fs::write(
+        &cfg,
+        format!(
+            "{text}\n[zenoh]\nvehicle = \"quad\"\n[zenoh.tls]\nca = {ca:?}\n[zenoh.hosts.main]\nlisten = [\"tls/127.0.0.1:{port}\"]\ncert = {mc:?}\nkey = {mk:?}\n[zenoh.hosts.companion]\nconnect = [\"tls/127.0.0.1:{port}\"]\ncert = {cc:?}\nkey = {ck:?}\n",
+            ca = tls_file("ca.pem"),
+            mc = tls_file("main.pem"),
+            mk = tls_file("main.key"),
+            cc = tls_file("companion.pem"),
+            ck = tls_file("companion.key"),
+        ),
+    )
+    .unwrap();
+    let main = start(&cfg, None, "12", &dir);
+    let companion = start(&cfg, Some("companion"), "12", &dir);
+    std::thread::sleep(Duration::from_secs(3));
+    // A perfect forgery of the position loop's setpoint (its source, a valid checksum, a
+    // new instance): a bridge would admit it, and the velocity loop would fly 9 m/s.
+    let forged = |seq: u64| {
+        let mut f = VelocitySetpoint::default();
+        f.header.source = msg::source_id("position");
+        f.header.seq = seq;
+        f.header.instance = 1;
+        f.velocity_ned = [9.0, 9.0, 0.0];
+        f.header.checksum = msg::checksum_of(&f);
+        let mut b = vec![];
+        flightloop::recorder::cdr(&f, &mut b);
+        b
+    };
+    // Three writers: one with the CA's certificate of a host that is not in the set, one
+    // with no certificate, and one holding the companion's own certificate that writes the
+    // plant's commands (which main reads from no one) and setpoints from a foreign source.
+    let ground = tls_session(port, Some("ground"));
+    let anonymous = tls_session(port, None);
+    let stolen =
+        tls_session(port, Some("companion")).expect("the companion's certificate connects");
+    let mut foreign = VelocitySetpoint::default();
+    foreign.header.source = msg::source_id("intruder");
+    foreign.header.seq = 1;
+    foreign.header.checksum = msg::checksum_of(&foreign);
+    let mut foreign_b = vec![];
+    flightloop::recorder::cdr(&foreign, &mut foreign_b);
+    for k in 0..30u64 {
+        for s in [&ground, &anonymous].into_iter().flatten() {
+            let _ = s
+                .put("flightloop/quad/velocity_sp", forged(1_000_000_000 + k))
+                .wait();
+        }
+        stolen
+            .put("flightloop/quad/actuators", forged(k + 1))
+            .wait()
+            .unwrap();
+        stolen
+            .put("flightloop/quad/velocity_sp", foreign_b.clone())
+            .wait()
+            .unwrap();
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let (m, c) = (ended(main), ended(companion));
+    let (zm, zc) = (m.zenoh.clone().unwrap(), c.zenoh.clone().unwrap());
+    // The true setpoints came over TLS, and the states went the other way. (With the three
+    // writers at it, the link is slower: in this debug build the states' p50 went from about
+    // 1.5 ms to tens of ms, and fewer arrive before the runs end; the bounds are a third of
+    // what was sent.)
+    assert!(zm.imported["velocity_sp"].delivered > 150, "{zm:?}");
+    assert!(zc.imported["state"].delivered > 3_000, "{zc:?}");
+    // Zenoh's access control stopped the writes of the host that is none of the set's and
+    // the companion's on a key main takes from no one: main delivered no more setpoints than
+    // the companion sent (no forgery was admitted), and none reached the bridge as no remote
+    // input. (With the access control switched off, a probe failed here: 611 delivered of
+    // 597 sent, and 30 refused as no remote input.)
+    assert!(
+        zm.imported["velocity_sp"].delivered <= zc.exported["velocity_sp"],
+        "{zm:?} {zc:?}"
+    );
+    assert_eq!(
+        zm.refused.get("not_a_remote_input"),
+        None,
+        "{:?}",
+        zm.refused
+    );
+    // What the access control lets through from the companion's certificate, the bridge
+    // still checks: the foreign source is refused and counted.
+    assert!(
+        zm.refused.get("wrong_source").copied().unwrap_or(0) >= 20,
+        "{:?}",
+        zm.refused
+    );
+    let vel = loop_of(&m, "velocity");
+    let sp = vel
+        .inputs
+        .iter()
+        .find(|i| i.topic == "velocity_sp")
+        .unwrap();
+    assert!(
+        sp.received > 50 && sp.received <= zm.imported["velocity_sp"].delivered,
+        "{sp:?}"
+    );
+    // The vehicle never flew a forged 9 m/s: the log's speed stays under the position
+    // loop's own 3 m/s limit plus the wind and overshoot.
+    let rows = trajectory_rows(&only_run_dir(&dir.join("runs-main")));
+    let vmax = rows
+        .iter()
+        .map(|r| (r[4] * r[4] + r[5] * r[5]).sqrt())
+        .fold(0.0, f64::max);
+    assert!(vmax < 5.0, "fastest {vmax} m/s");
+}
+
 #[test]
 fn a_split_set_without_a_bridge_or_with_bad_endpoints_is_refused_naming_each_field() {
     let split = default_config_text().replace(
@@ -439,6 +593,27 @@ fn a_split_set_without_a_bridge_or_with_bad_endpoints_is_refused_naming_each_fie
             "zenoh.hosts.main.listen: \"udp/127.0.0.1:7447\": give tcp/IP:PORT",
             "zenoh.hosts.ground: no loop runs on \"ground\"; its hosts: main, companion",
             "zenoh.hosts.ground.connect: \"tcp/127.0.0.1\": give tcp/IP:PORT",
+        ],
+    );
+    // Beyond loopback only with TLS; with TLS, every host's certificate and key.
+    check_fails_with(
+        &format!(
+            "{split}\n[zenoh]\n[zenoh.hosts.main]\nlisten = [\"tcp/192.168.1.10:7447\"]\n[zenoh.hosts.companion]\nconnect = [\"tcp/192.168.1.10:7447\"]\ncert = \"c.pem\"\n"
+        ),
+        &[
+            "zenoh.hosts.main.listen: \"tcp/192.168.1.10:7447\": 192.168.1.10 is beyond loopback",
+            "zenoh.hosts.companion: cert and key are for TLS; add [zenoh.tls]",
+        ],
+    );
+    check_fails_with(
+        &format!(
+            "{split}\n[zenoh]\n[zenoh.tls]\nca = \"/nonexistent/ca.pem\"\n[zenoh.hosts.main]\nlisten = [\"tcp/127.0.0.1:7447\"]\n"
+        ),
+        &[
+            "zenoh.tls.ca: no file \"/nonexistent/ca.pem\"",
+            "zenoh.hosts.main.listen: \"tcp/127.0.0.1:7447\": give tls/IP:PORT: with [zenoh.tls] the bridges speak TLS",
+            "zenoh.hosts.main.cert: with [zenoh.tls] every host needs its certificate and key",
+            "zenoh.hosts.companion: with [zenoh.tls] every host needs its certificate and key; add the table",
         ],
     );
     // Faults on the link: only where there is one, on topics that cross it, in their window.

@@ -35,6 +35,19 @@ pub struct ZenohConfig {
     /// listed here goes under `flightloop/<v>/<topic>` (every other topic under `vehicle`).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub vehicles: Vec<String>,
+    /// `[zenoh.tls]`: the bridges speak TLS with mutual certificates (`tls/IP:PORT`
+    /// endpoints) and Zenoh's access control admits each host's writes only on the topics
+    /// the others read from it. Required when a bridge listens beyond loopback.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tls: Option<TlsConfig>,
+}
+
+/// `[zenoh.tls]`: the certificate authority that signed every host's certificate.
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct TlsConfig {
+    /// PEM file of the CA (paths relative to the directory `flightloop run` starts in).
+    pub ca: String,
 }
 
 impl ZenohConfig {
@@ -65,6 +78,12 @@ pub struct HostEndpoints {
     pub listen: Vec<String>,
     #[serde(default)]
     pub connect: Vec<String>,
+    /// With `[zenoh.tls]`: this host's certificate (PEM; its common name is the host's
+    /// name, which the others' access control admits) and its private key.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub cert: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub key: Option<String>,
 }
 
 fn default_vehicle() -> String {
@@ -149,11 +168,41 @@ pub fn problems(
                 names.join(", ")
             ));
         }
+        let tls = z.tls.is_some();
         for (field, list) in [("listen", &e.listen), ("connect", &e.connect)] {
             for ep in list {
-                if let Err(why) = endpoint_problem(ep) {
+                if let Err(why) = endpoint_problem(ep, tls, field == "listen") {
                     p.push(format!("zenoh.hosts.{h}.{field}: {ep:?}: {why}"));
                 }
+            }
+        }
+        if tls {
+            for (field, file) in [("cert", &e.cert), ("key", &e.key)] {
+                match file {
+                    None => p.push(format!(
+                        "zenoh.hosts.{h}.{field}: with [zenoh.tls] every host needs its certificate and key (PEM; the certificate's common name {h:?})"
+                    )),
+                    Some(f) if !std::path::Path::new(f).is_file() => {
+                        p.push(format!("zenoh.hosts.{h}.{field}: no file {f:?}"))
+                    }
+                    Some(_) => {}
+                }
+            }
+        } else if e.cert.is_some() || e.key.is_some() {
+            p.push(format!(
+                "zenoh.hosts.{h}: cert and key are for TLS; add [zenoh.tls] with the CA (ca = \"ca.pem\")"
+            ));
+        }
+    }
+    if let Some(t) = &z.tls {
+        if !std::path::Path::new(&t.ca).is_file() {
+            p.push(format!("zenoh.tls.ca: no file {:?}", t.ca));
+        }
+        for h in &names {
+            if !z.hosts.contains_key(h) {
+                p.push(format!(
+                    "zenoh.hosts.{h}: with [zenoh.tls] every host needs its certificate and key; add the table"
+                ));
             }
         }
     }
@@ -172,15 +221,37 @@ fn valid_name(s: &str) -> bool {
             .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
 }
 
-/// Why `ep` is not a Zenoh endpoint flightloop's bridge can use (`tcp/HOST:PORT`).
-fn endpoint_problem(ep: &str) -> Result<(), String> {
-    let Some(addr) = ep.strip_prefix("tcp/") else {
-        return Err("give tcp/IP:PORT (this bridge speaks Zenoh over TCP)".into());
+/// Why `ep` is not a Zenoh endpoint flightloop's bridge can use: `tcp/IP:PORT`, or
+/// `tls/IP:PORT` with `[zenoh.tls]` (`tls`), which a bridge listening beyond loopback must
+/// use (`listen`).
+fn endpoint_problem(ep: &str, tls: bool, listen: bool) -> Result<(), String> {
+    let scheme = if tls { "tls" } else { "tcp" };
+    let Some(addr) = ep.strip_prefix(&format!("{scheme}/")) else {
+        return Err(match tls {
+            true => "give tls/IP:PORT: with [zenoh.tls] the bridges speak TLS".into(),
+            false => "give tcp/IP:PORT (or tls/IP:PORT with [zenoh.tls])".into(),
+        });
     };
-    match addr.rsplit_once(':') {
-        Some((h, port)) if !h.is_empty() && port.parse::<u16>().is_ok() => Ok(()),
-        _ => Err("give tcp/IP:PORT, e.g. tcp/127.0.0.1:7447".into()),
+    let Some((h, _)) = addr
+        .rsplit_once(':')
+        .filter(|(h, p)| !h.is_empty() && p.parse::<u16>().is_ok())
+    else {
+        return Err(format!(
+            "give {scheme}/IP:PORT, e.g. {scheme}/127.0.0.1:7447"
+        ));
+    };
+    let loopback = h
+        .trim_start_matches('[')
+        .trim_end_matches(']')
+        .parse::<std::net::IpAddr>()
+        .is_ok_and(|ip| ip.is_loopback())
+        || h == "localhost";
+    if listen && !tls && !loopback {
+        return Err(format!(
+            "{h} is beyond loopback: a bridge listening there admits any peer that can reach it; add [zenoh.tls] (a CA, each host's certificate and key) and listen on tls/{addr}, or listen on 127.0.0.1"
+        ));
     }
+    Ok(())
 }
 
 /// A bridge's summary (`zenoh.json`, the report's *Zenoh* section).
@@ -233,12 +304,20 @@ mod tests {
     use super::*;
 
     #[test]
-    fn endpoints_are_tcp_addresses() {
-        assert!(endpoint_problem("tcp/127.0.0.1:7447").is_ok());
-        assert!(endpoint_problem("tcp/[::1]:7447").is_ok());
-        assert!(endpoint_problem("udp/127.0.0.1:7447").is_err());
-        assert!(endpoint_problem("tcp/127.0.0.1").is_err());
-        assert!(endpoint_problem("tcp/:7447").is_err());
+    fn endpoints_are_tcp_addresses_and_tls_beyond_loopback() {
+        let tcp = |ep: &str, listen: bool| endpoint_problem(ep, false, listen);
+        assert!(tcp("tcp/127.0.0.1:7447", true).is_ok());
+        assert!(tcp("tcp/[::1]:7447", true).is_ok());
+        assert!(tcp("udp/127.0.0.1:7447", false).is_err());
+        assert!(tcp("tcp/127.0.0.1", false).is_err());
+        assert!(tcp("tcp/:7447", false).is_err());
+        // Listening beyond loopback takes TLS; connecting there is the listener's choice.
+        let e = tcp("tcp/192.168.1.10:7447", true).unwrap_err();
+        assert!(e.contains("192.168.1.10 is beyond loopback"), "{e}");
+        assert!(tcp("tcp/192.168.1.10:7447", false).is_ok());
+        assert!(endpoint_problem("tls/192.168.1.10:7447", true, true).is_ok());
+        assert!(endpoint_problem("tcp/127.0.0.1:7447", true, true).is_err());
+        assert!(endpoint_problem("tls/127.0.0.1:7447", false, true).is_err());
     }
 
     #[test]
@@ -249,6 +328,7 @@ mod tests {
             export: vec![],
             queue: 1,
             vehicles: vec!["b".into()],
+            tls: None,
         };
         assert_eq!(z.key_of("state"), "flightloop/a/state");
         assert_eq!(z.key_of("b/state"), "flightloop/b/state");
