@@ -79,7 +79,9 @@ fn synthetic_set_runs_and_counts_add_up() {
     // Those it skips were replaced by newer ones between its reads (about 4 of every 5): they
     // are superseded, apart from anything a read should have had (lost).
     assert_eq!(c.superseded + c.lost, c.gaps);
-    assert!(c.superseded >= 3 * c.received, "{c:?}");
+    // (At 500 Hz against 100 Hz that is 4 per read; a relay slowed by this host's stalls
+    // gives fewer: 2.8 per read once, when it published 1119 of about 1500. The bound is 2.)
+    assert!(c.superseded >= 2 * c.received, "{c:?}");
     assert!(c.last_seq <= relay.outputs[0].published);
     // The machine's facts at the run's start are in the report (what `doctor` shows).
     let m = rep.machine.as_ref().expect("the report's machine section");
