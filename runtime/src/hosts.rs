@@ -162,55 +162,71 @@ pub fn problems(
         p.push(format!("zenoh.queue: {}; give 1..65536 samples", z.queue));
     }
     for (h, e) in &z.hosts {
-        if !names.contains(h) {
-            p.push(format!(
-                "zenoh.hosts.{h}: no loop runs on {h:?}; its hosts: {}",
-                names.join(", ")
-            ));
-        }
-        let tls = z.tls.is_some();
-        for (field, list) in [("listen", &e.listen), ("connect", &e.connect)] {
-            for ep in list {
-                if let Err(why) = endpoint_problem(ep, tls, field == "listen") {
-                    p.push(format!("zenoh.hosts.{h}.{field}: {ep:?}: {why}"));
-                }
-            }
-        }
-        if tls {
-            for (field, file) in [("cert", &e.cert), ("key", &e.key)] {
-                match file {
-                    None => p.push(format!(
-                        "zenoh.hosts.{h}.{field}: with [zenoh.tls] every host needs its certificate and key (PEM; the certificate's common name {h:?})"
-                    )),
-                    Some(f) if !std::path::Path::new(f).is_file() => {
-                        p.push(format!("zenoh.hosts.{h}.{field}: no file {f:?}"))
-                    }
-                    Some(_) => {}
-                }
-            }
-        } else if e.cert.is_some() || e.key.is_some() {
-            p.push(format!(
-                "zenoh.hosts.{h}: cert and key are for TLS; add [zenoh.tls] with the CA (ca = \"ca.pem\")"
-            ));
-        }
+        p.extend(host_problems(z, h, e, &names));
     }
-    if let Some(t) = &z.tls {
-        if !std::path::Path::new(&t.ca).is_file() {
-            p.push(format!("zenoh.tls.ca: no file {:?}", t.ca));
-        }
-        for h in &names {
-            if !z.hosts.contains_key(h) {
-                p.push(format!(
-                    "zenoh.hosts.{h}: with [zenoh.tls] every host needs its certificate and key; add the table"
-                ));
-            }
-        }
-    }
+    p.extend(tls_problems(z, &names));
     if lockstep && names.len() > 1 {
         p.push(
             "run.lockstep: a loop set split over hosts runs in real time only (lockstep ticks do not cross the Zenoh bridge yet); drop --lockstep or run it on one host"
                 .into(),
         );
+    }
+    p
+}
+
+/// Problems of `[zenoh.hosts.<h>]`: a host of the set (`names`), its endpoints, and its
+/// certificate and key exactly when `[zenoh.tls]` is there.
+fn host_problems(z: &ZenohConfig, h: &str, e: &HostEndpoints, names: &[String]) -> Vec<String> {
+    let mut p = vec![];
+    if !names.iter().any(|n| n == h) {
+        p.push(format!(
+            "zenoh.hosts.{h}: no loop runs on {h:?}; its hosts: {}",
+            names.join(", ")
+        ));
+    }
+    let tls = z.tls.is_some();
+    for (field, list) in [("listen", &e.listen), ("connect", &e.connect)] {
+        for ep in list {
+            if let Err(why) = endpoint_problem(ep, tls, field == "listen") {
+                p.push(format!("zenoh.hosts.{h}.{field}: {ep:?}: {why}"));
+            }
+        }
+    }
+    if tls {
+        for (field, file) in [("cert", &e.cert), ("key", &e.key)] {
+            match file {
+                None => p.push(format!(
+                    "zenoh.hosts.{h}.{field}: with [zenoh.tls] every host needs its certificate and key (PEM; the certificate's common name {h:?})"
+                )),
+                Some(f) if !std::path::Path::new(f).is_file() => {
+                    p.push(format!("zenoh.hosts.{h}.{field}: no file {f:?}"))
+                }
+                Some(_) => {}
+            }
+        }
+    } else if e.cert.is_some() || e.key.is_some() {
+        p.push(format!(
+            "zenoh.hosts.{h}: cert and key are for TLS; add [zenoh.tls] with the CA (ca = \"ca.pem\")"
+        ));
+    }
+    p
+}
+
+/// Problems of `[zenoh.tls]`: its CA file, and a host table for every host of the set.
+fn tls_problems(z: &ZenohConfig, names: &[String]) -> Vec<String> {
+    let Some(t) = &z.tls else {
+        return vec![];
+    };
+    let mut p = vec![];
+    if !std::path::Path::new(&t.ca).is_file() {
+        p.push(format!("zenoh.tls.ca: no file {:?}", t.ca));
+    }
+    for h in names {
+        if !z.hosts.contains_key(h) {
+            p.push(format!(
+                "zenoh.hosts.{h}: with [zenoh.tls] every host needs its certificate and key; add the table"
+            ));
+        }
     }
     p
 }

@@ -72,6 +72,19 @@ impl Mission {
         Self::of_loops(&resolved.set.loops)
     }
 
+    /// The mission of the run in `run_dir`. On a host of a split set the loop that knows
+    /// the mission may run on another host: the run directory has the whole set.
+    pub fn of_run(run_dir: &Path, resolved: &Resolved) -> Mission {
+        let m = Self::of(resolved);
+        if resolved.remote_loops == 0 || !m.path.is_empty() || m.circle.is_some() {
+            return m;
+        }
+        std::fs::read_to_string(run_dir.join(flightloop_runtime::run_dir::CONFIG))
+            .ok()
+            .and_then(|t| flightloop_runtime::config::parse(&t, None).ok())
+            .map_or(m, |set| Self::of_loops(&set.loops))
+    }
+
     /// The mission of `loops`.
     pub fn of_loops(loops: &[flightloop_runtime::config::LoopConfig]) -> Mission {
         let mut m = Mission::default();
@@ -160,17 +173,7 @@ pub fn fillet_path(w: &[DVec2], radius: f64) -> Vec<DVec2> {
 /// The closed-loop outcome of each fault from the plant's trajectory and the mission's
 /// planned path (nothing when the set has no mission or no trajectory).
 pub fn fault_outcomes(run_dir: &Path, resolved: &Resolved, rep: &mut Report) {
-    let mut mission = Mission::of(resolved);
-    // On a host of a split set the loop that knows the mission may run on another host:
-    // the run directory has the whole set.
-    if resolved.remote_loops > 0 && mission.path.is_empty() && mission.circle.is_none() {
-        let whole = std::fs::read_to_string(run_dir.join(flightloop_runtime::run_dir::CONFIG))
-            .ok()
-            .and_then(|t| flightloop_runtime::config::parse(&t, None).ok());
-        if let Some(set) = whole {
-            mission = Mission::of_loops(&set.loops);
-        }
-    }
+    let mission = Mission::of_run(run_dir, resolved);
     if mission.path.is_empty() && mission.circle.is_none() {
         return;
     }
