@@ -537,6 +537,13 @@ fn over_tls_a_host_may_write_only_the_topics_the_others_read_from_it() {
             .unwrap();
         std::thread::sleep(Duration::from_millis(100));
     }
+    // Mutual TLS: the session without a certificate never got a peer; the companion's
+    // certificate did.
+    let peers = |s: &zenoh::Session| s.info().peers_zid().wait().count();
+    if let Some(a) = &anonymous {
+        assert_eq!(peers(a), 0, "a session without a certificate connected");
+    }
+    assert!(peers(&stolen) >= 1);
     let (m, c) = (ended(main), ended(companion));
     let (zm, zc) = (m.zenoh.clone().unwrap(), c.zenoh.clone().unwrap());
     // The true setpoints came over TLS, and the states went the other way. (With the three
