@@ -49,9 +49,19 @@ fn gcs_with(port: u16, out: &Path, actions: &str, key: Option<&str>, extra: &[&s
     if let Some(k) = key {
         c.args(["--key", k]);
     }
-    c.stderr(Stdio::piped())
+    let mut child = c
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
         .spawn()
-        .expect("python3 with pymavlink (.ci/run installs it: pip install pymavlink)")
+        .expect("python3 with pymavlink (.ci/run installs it: pip install pymavlink)");
+    // Its socket is bound once it says so: heartbeats sent before that would be lost.
+    let mut out = std::io::BufReader::new(child.stdout.take().unwrap());
+    let mut line = String::new();
+    std::io::BufRead::read_line(&mut out, &mut line).unwrap();
+    assert_eq!(line.trim(), "listening", "the ground station did not start");
+    // Whatever else it prints is read, so that it never writes into a closed pipe.
+    std::thread::spawn(move || std::io::copy(&mut out, &mut std::io::sink()));
+    child
 }
 
 /// The ground station's findings, once it has ended.

@@ -58,6 +58,8 @@ const PASS_MS: libc::c_int = 10;
 const PARAM_TIMEOUT: Duration = Duration::from_secs(5);
 /// Sensors older than this (by the state's clock) make SYS_STATUS report them unhealthy.
 const SENSORS_FRESH_NS: u64 = 200_000_000;
+/// Sensor samples at most kept ahead of the state (seconds of them at the plant's rate).
+const SENSORS_AHEAD: usize = 8192;
 /// Most STATUSTEXTs about one loop's detected faults per second.
 const FAULT_TEXT_PERIOD_NS: u64 = 1_000_000_000;
 /// Names of `LoopStatsSnapshot::input_faults`.
@@ -140,6 +142,10 @@ struct Bridge {
     control: Publisher<Control>,
     state: Option<VehicleState>,
     sensors: Option<Sensors>,
+    /// Sensor samples read ahead of the state being sent: a state's telemetry uses the
+    /// newest sensor sample of its own time or before (in a lockstep run the bridge may
+    /// read seconds of both topics at once).
+    sensors_ahead: std::collections::VecDeque<Sensors>,
     /// The last sensor sample that carried a new GPS fix.
     gps_fix: Option<Sensors>,
     actuators: Option<ActuatorCommand>,
@@ -153,7 +159,8 @@ struct Bridge {
     injected_tx: mpsc::Sender<Injected>,
     injected_rx: mpsc::Receiver<Injected>,
     streams: Vec<Stream>,
-    last_heartbeat: Option<Instant>,
+    /// When the last HEARTBEAT went out, and the (armed, failsafe) it said.
+    last_heartbeat: Option<(Instant, bool, bool)>,
     /// The loop missions go to, its topic, and the mission it flies (the config's
     /// waypoints until one is uploaded).
     mission_loop: Option<String>,
@@ -297,6 +304,7 @@ impl Bridge {
             control,
             state: None,
             sensors: None,
+            sensors_ahead: std::collections::VecDeque::new(),
             gps_fix: None,
             actuators: None,
             param_state: BTreeMap::new(),
@@ -325,12 +333,13 @@ impl Bridge {
     /// `PASS_MS` for it), the answers to commands.
     fn pass(&mut self) -> Result<()> {
         self.read_topics()?;
-        if self
-            .last_heartbeat
-            .is_none_or(|t| t.elapsed() >= Duration::from_secs(1))
-        {
-            self.last_heartbeat = Some(Instant::now());
-            let flying = self.state.is_some();
+        // 1 Hz, and at once when it would say something new: armed, or the failsafe on or
+        // off (a lockstep run may fly its mission within a wall-clock second).
+        let flying = self.state.is_some();
+        if self.last_heartbeat.is_none_or(|(t, f, fs)| {
+            t.elapsed() >= Duration::from_secs(1) || (f, fs) != (flying, self.failsafe)
+        }) {
+            self.last_heartbeat = Some((Instant::now(), flying, self.failsafe));
             let hb = telemetry::heartbeat(self.vehicle, flying, self.failsafe);
             self.broadcast(&hb);
         }
@@ -346,10 +355,11 @@ impl Bridge {
 
     fn read_topics(&mut self) -> Result<()> {
         while let Some(s) = self.sensors_rx.receive().map_err(BusError::from)? {
-            if s.gps_valid != 0 {
-                self.gps_fix = Some(s);
-            }
-            self.sensors = Some(s);
+            self.sensors_ahead.push_back(s);
+        }
+        // While no state comes (a fault on it), the sensors do not pile up.
+        if let Some(last) = self.sensors_ahead.iter().rev().nth(SENSORS_AHEAD) {
+            self.sensors_until(last.header.stamp_ns);
         }
         while let Some(a) = self.actuators_rx.receive().map_err(BusError::from)? {
             self.actuators = Some(a);
@@ -373,10 +383,22 @@ impl Bridge {
         }
         // Telemetry on the state's clock, a sample at a time.
         while let Some(s) = self.state_rx.receive().map_err(BusError::from)? {
+            self.sensors_until(s.header.stamp_ns);
             self.state = Some(s);
             self.telemetry(&s);
         }
         Ok(())
+    }
+
+    /// Takes the sensor samples read ahead up to time `t` [ns]: the newest is the current
+    /// one, the newest with a GPS fix the current fix.
+    fn sensors_until(&mut self, t: u64) {
+        while let Some(s) = self.sensors_ahead.pop_front_if(|x| x.header.stamp_ns <= t) {
+            if s.gps_valid != 0 {
+                self.gps_fix = Some(s);
+            }
+            self.sensors = Some(s);
+        }
     }
 
     /// The messages due at state sample `s`.

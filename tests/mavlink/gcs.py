@@ -91,6 +91,9 @@ def main():
                                       source_component=190)
     if a.key:
         conn.setup_signing(bytes.fromhex(a.key), sign_outgoing=True)
+    # The socket is bound: the test starts the run only now (a lockstep run may end before
+    # this interpreter has imported pymavlink).
+    print("listening", flush=True)
     res = {"seen": {}, "actions": {}}
     seen = res["seen"]
     hb = pump(conn, seen, time.time() + 30, lambda m: m.get_type() == "HEARTBEAT")
