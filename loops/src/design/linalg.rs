@@ -192,12 +192,27 @@ pub fn schur(a: &DMatrix<f64>) -> Result<(DMatrix<f64>, DMatrix<f64>)> {
             "the Schur form of a matrix with non-finite entries".into(),
         ));
     }
-    let s = nalgebra::linalg::Schur::try_new(a.clone(), 1e-14, 10_000 * a.nrows().max(10))
+    // Entries below eps^2 of the norm are flushed to zero first: a change far below
+    // rounding, and nalgebra's QR iteration returned a wrong form (U T U' off A by 1.8 in a
+    // unit-norm entry) for A with an entry of 1e-300 (found by tests/adversarial.rs).
+    let norm = a.norm();
+    let tiny = f64::EPSILON * f64::EPSILON * norm;
+    let flushed = a.map(|x| if x.abs() < tiny { 0.0 } else { x });
+    let s = nalgebra::linalg::Schur::try_new(flushed, 1e-14, 10_000 * a.nrows().max(10))
         .ok_or_else(|| DesignError::NoConvergence {
             what: "the Schur decomposition".into(),
             why: "the QR iteration hit its iteration cap".into(),
         })?;
-    Ok(s.unpack())
+    let (u, t) = s.unpack();
+    // A wrong form is an error, never a wrong answer downstream.
+    let err = (&u * &t * u.transpose() - a).norm();
+    if !(err <= 1e-10 * (1.0 + norm)) {
+        return Err(DesignError::NoConvergence {
+            what: "the Schur decomposition".into(),
+            why: format!("U T U' is off A by {err:.3e} (norm of A {norm:.3e})"),
+        });
+    }
+    Ok((u, t))
 }
 
 /// The diagonal blocks (start, size) of an upper quasi-triangular T.
@@ -387,6 +402,38 @@ pub fn fro(m: &DMatrix<f64>) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// tests/adversarial.rs's case: nalgebra's Schur form of this A (an entry of 1e-300)
+    /// was off A by 1.8, and lyap's residual was 43.
+    #[test]
+    fn lyap_with_a_subnormal_sized_entry_solves_the_equation() {
+        let a = DMatrix::from_row_slice(
+            3,
+            3,
+            &[
+                -1.0,
+                0.0,
+                0.0,
+                8.719351698825013,
+                -1.0,
+                -0.9088994342542157,
+                0.0,
+                1e-300,
+                -1.0,
+            ],
+        );
+        let (u, t) = schur(&a).unwrap();
+        assert!((&u * &t * u.transpose() - &a).norm() < 1e-12);
+        let mut q = DMatrix::zeros(3, 3);
+        q[(2, 2)] = 5.333704252224052f64.powi(2);
+        let x = lyap(&a, &q).unwrap();
+        let res = &a * &x + &x * a.transpose() + &q;
+        assert!(
+            res.norm() < 1e-10 * (1.0 + x.norm()),
+            "residual {}",
+            res.norm()
+        );
+    }
 
     #[test]
     fn expm_of_a_rotation_generator_and_a_nilpotent() {
