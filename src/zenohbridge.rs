@@ -48,6 +48,8 @@ use zenoh::Wait;
 use crate::recorder::{cdr, from_cdr};
 use crate::watch::{with_type, ForType};
 
+mod lockstep;
+
 /// How often the bridge looks for new samples on iceoryx2.
 const POLL: Duration = Duration::from_micros(500);
 /// How often it pings the other hosts' bridges.
@@ -67,17 +69,26 @@ type Arrival = (String, Vec<u8>, u64);
 trait Export {
     /// Puts every new sample on Zenoh; how many.
     fn pump(&mut self, buf: &mut Vec<u8>) -> Result<u64>;
+
+    /// The sequence number of the last sample put (0 before the first).
+    fn last_seq(&self) -> u64;
 }
 
 struct Exp<T: Message> {
     rx: Receiver<T>,
     zpub: zenoh::pubsub::Publisher<'static>,
+    last_seq: u64,
 }
 
 impl<T: Message> Export for Exp<T> {
+    fn last_seq(&self) -> u64 {
+        self.last_seq
+    }
+
     fn pump(&mut self, buf: &mut Vec<u8>) -> Result<u64> {
         let mut n = 0;
         while let Some(s) = self.rx.receive().map_err(BusError::from)? {
+            self.last_seq = s.header().seq;
             cdr(&s, buf);
             self.zpub
                 .put(buf.clone())
@@ -114,7 +125,11 @@ impl ForType for OpenExport<'_> {
             .express(true)
             .wait()
             .map_err(|e| anyhow!("zenoh publisher for {}: {e}", self.topic))?;
-        Ok(Box::new(Exp { rx, zpub }))
+        Ok(Box::new(Exp {
+            rx,
+            zpub,
+            last_seq: 0,
+        }))
     }
 }
 
@@ -137,6 +152,9 @@ trait Import {
 
     /// Publishes the samples a delay on the link held that are due at `now`.
     fn release_due(&mut self, now: u64) -> Result<()>;
+
+    /// The highest sequence number that came (delivered or refused; 0 before the first).
+    fn seen(&self) -> u64;
 }
 
 /// What the bridge needs to compile the faults on one link.
@@ -156,6 +174,8 @@ struct Imp<T: Message> {
     source: u32,
     /// (instance, seq) of the last sample delivered.
     last: Option<(u32, u64)>,
+    /// The highest sequence number that came.
+    seen: u64,
     faults: Option<TopicFaults<T>>,
 }
 
@@ -174,6 +194,10 @@ impl<T: Message> Imp<T> {
 }
 
 impl<T: Message> Import for Imp<T> {
+    fn seen(&self) -> u64 {
+        self.seen
+    }
+
     fn install_faults(&mut self, l: &LinkFaults, ledger: &Path) -> Result<()> {
         let side = Side::Bridge {
             from: l.from,
@@ -211,6 +235,7 @@ impl<T: Message> Import for Imp<T> {
         if h.source != self.source {
             return Err("wrong_source");
         }
+        self.seen = self.seen.max(h.seq);
         if matches!(self.last, Some((i, q)) if i == h.instance && h.seq <= q) {
             return Err("old_sequence");
         }
@@ -249,6 +274,7 @@ impl ForType for OpenImport<'_> {
             tx,
             source: msg::source_id(self.from_loop),
             last: None,
+            seen: 0,
             faults: None,
         }))
     }
@@ -418,14 +444,17 @@ pub fn bridge(run: &Path, host: &str) -> Result<()> {
         .wait()
         .map_err(|e| anyhow!("cannot open the Zenoh session: {e}"))?;
     let mut b = Bridge::open(run, host, &full, &z, &bus, &session)?;
+    let mut link = lockstep::Link::open(&bus, &full, host, &z.vehicle, run)?;
     // Everything under the vehicle's keys comes through the queue: remote inputs, the other
-    // bridges' clock pings, and whatever else someone puts there (refused, counted).
+    // bridges' clock pings, and whatever else someone puts there (refused, counted). In
+    // lockstep an arrival rings the bridge's bell, which it sleeps on.
     let (tx, rx) = mpsc::sync_channel::<Arrival>(z.queue);
     let dropped = Arc::new(AtomicU64::new(0));
+    let bell = link.as_ref().map(lockstep::Link::bells);
     let _subs = z
         .all_vehicles()
         .into_iter()
-        .map(|v| subscribe(&session, v, tx.clone(), dropped.clone()))
+        .map(|v| subscribe(&session, v, tx.clone(), dropped.clone(), bell.clone()))
         .collect::<Result<Vec<_>>>()?;
     drop(tx);
     let ping_pub = session
@@ -436,15 +465,48 @@ pub fn bridge(run: &Path, host: &str) -> Result<()> {
     let closed = crate::recorder::ready()?;
     let mut buf = Vec::with_capacity(1024);
     let mut next_ping = Instant::now();
+    let started = Instant::now();
+    let mut told_waiting = false;
     loop {
         let last = closed.load(Ordering::Acquire);
+        let seen = link.as_ref().map(lockstep::Link::seq);
+        // The protocol's controls first, then the samples published before them, then the
+        // controls with the sequence numbers they follow.
+        let outgoing = match &mut link {
+            Some(l) => l.take_outgoing()?,
+            None => vec![],
+        };
+        let mut busy = !outgoing.is_empty();
         b.pump_exports(&mut buf)?;
+        if let Some(l) = &link {
+            let after = b.exported_seqs();
+            for (k, c) in &outgoing {
+                session
+                    .put(key(&z.vehicle, k), l.payload(c, &after))
+                    .congestion_control(zenoh::qos::CongestionControl::Block)
+                    .express(true)
+                    .wait()
+                    .map_err(|e| anyhow!("zenoh put {k}: {e}"))?;
+            }
+        }
         if Instant::now() >= next_ping {
             next_ping += PING_PERIOD;
             b.arm_faults()?;
             let _ = ping_pub.put(format!("{host} {}", now_ns())).wait();
         }
-        let mut first = true;
+        if let Some(l) = &mut link {
+            l.barrier(&session);
+            let waiting = l.waiting_for();
+            if !waiting.is_empty() && !told_waiting && started.elapsed() > Duration::from_secs(2) {
+                told_waiting = true;
+                eprintln!(
+                    "flightloop: lockstep: simulated time starts when the loops of {} are up (flightloop run --lockstep --host {})",
+                    waiting.join(", "),
+                    waiting[0]
+                );
+            }
+        }
+        let mut first = link.is_none();
         loop {
             let a = match first {
                 true => rx.recv_timeout(POLL),
@@ -452,15 +514,35 @@ pub fn bridge(run: &Path, host: &str) -> Result<()> {
             };
             first = false;
             let Ok((k, data, at)) = a else { break };
-            b.arrive(&k, &data, at);
+            busy = true;
+            let rest = k.strip_prefix(&key(&z.vehicle, "")).unwrap_or(&k);
+            if !link.as_mut().is_some_and(|l| l.arrive(rest, &data)) {
+                b.arrive(&k, &data, at);
+            }
+        }
+        if let Some(l) = &mut link {
+            busy |= l.release(&|k| b.seen(k))?;
         }
         b.release_due(now_ns())?;
         if last {
             break;
         }
+        if let (Some(l), Some(seen), false) = (&link, seen, busy) {
+            l.wait(seen, Duration::from_millis(20));
+        }
     }
     b.release_due(u64::MAX)?;
-    let report = b.finish(dropped.load(Ordering::Relaxed));
+    let mut report = b.finish(dropped.load(Ordering::Relaxed));
+    if let Some(l) = &link {
+        let waiting = l.waiting_for();
+        if !waiting.is_empty() {
+            report.problems.push(format!(
+                "lockstep: simulated time never started: the loops of {} were never up (start them with flightloop run --lockstep --host <host>)",
+                waiting.join(", ")
+            ));
+        }
+    }
+    report.lockstep = link.map(|l| l.stats);
     std::fs::write(
         run.join(flightloop_runtime::run_dir::ZENOH),
         serde_json::to_string_pretty(&report)?,
@@ -487,7 +569,8 @@ struct Bridge<'a> {
     full: &'a Resolved,
     session: &'a zenoh::Session,
     vehicle: String,
-    exports: Vec<(String, Box<dyn Export>)>,
+    /// (topic, Zenoh key, export).
+    exports: Vec<(String, String, Box<dyn Export>)>,
     /// By key.
     imports: BTreeMap<String, Input>,
     clocks: BTreeMap<String, Clock>,
@@ -542,7 +625,7 @@ impl<'a> Bridge<'a> {
             };
             let e = with_type(m.name, open)
                 .ok_or_else(|| anyhow!("{t}: unknown type {}", m.name))??;
-            b.exports.push((t.clone(), e));
+            b.exports.push((t.clone(), z.key_of(t), e));
             b.report.exported.insert(t.clone(), 0);
         }
         for (t, from) in &split.imports {
@@ -587,11 +670,25 @@ impl<'a> Bridge<'a> {
 
     /// Puts every new sample of the exports on Zenoh.
     fn pump_exports(&mut self, buf: &mut Vec<u8>) -> Result<()> {
-        for (t, e) in self.exports.iter_mut() {
+        for (t, _, e) in self.exports.iter_mut() {
             let n = e.pump(buf)?;
             *self.report.exported.get_mut(t).expect("declared") += n;
         }
         Ok(())
+    }
+
+    /// (Zenoh key, sequence number of the last sample put) of every export.
+    fn exported_seqs(&self) -> Vec<(String, u64)> {
+        self.exports
+            .iter()
+            .map(|(_, k, e)| (k.clone(), e.last_seq()))
+            .collect()
+    }
+
+    /// The highest sequence number that came of the remote input under Zenoh key `k`; None
+    /// when this host takes no such input.
+    fn seen(&self, k: &str) -> Option<u64> {
+        self.imports.get(k).map(|i| i.imp.seen())
     }
 
     /// Once the run's time base is in its directory: installs the faults on the links into
@@ -686,16 +783,21 @@ impl<'a> Bridge<'a> {
             .imported
             .get_mut(&input.topic)
             .expect("declared");
-        let offset = self
-            .clocks
-            .get(&input.from_host)
-            .and_then(Clock::best)
-            .map(|b| b.0);
+        // In lockstep the stamps are simulated time, one clock for every host.
+        let offset = match self.full.set.run.lockstep {
+            true => None,
+            false => self
+                .clocks
+                .get(&input.from_host)
+                .and_then(Clock::best)
+                .map(|b| b.0),
+        };
         match input.imp.deliver(data, offset, now_ns()) {
             Ok(l) => {
                 st.delivered += 1;
                 match l {
                     Some(l) => input.latency.saturating_record(l.max(1)),
+                    None if self.full.set.run.lockstep => {}
                     None => st.before_clock += 1,
                 }
             }
@@ -759,6 +861,7 @@ fn subscribe(
     vehicle: &str,
     tx: SyncSender<Arrival>,
     dropped: Arc<AtomicU64>,
+    bell: Option<(Arc<flightloop_runtime::lockstep::bells::Bells>, usize)>,
 ) -> Result<zenoh::pubsub::Subscriber<()>> {
     session
         .declare_subscriber(key(vehicle, "**"))
@@ -772,6 +875,9 @@ fn subscribe(
             );
             if let Err(TrySendError::Full(_)) = tx.try_send(a) {
                 dropped.fetch_add(1, Ordering::Relaxed);
+            }
+            if let Some((bells, slot)) = &bell {
+                bells.ring(*slot);
             }
         })
         .wait()
@@ -852,6 +958,7 @@ mod tests {
             tx,
             source: msg::source_id("position"),
             last: None,
+            seen: 0,
             faults: None,
         };
         (bus, imp, rx)

@@ -142,6 +142,86 @@ fn the_mission_flies_with_its_position_loop_on_another_host() {
     }
 }
 
+#[test]
+fn in_lockstep_the_split_mission_flies_the_trajectory_of_the_whole_set_bit_for_bit() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tmp("zenoh-lockstep");
+    let cfg = split_config(&dir, free_tcp_port());
+    let lockstep = |host: Option<&str>, runs: &str| {
+        let mut c = Command::new(exe());
+        c.arg("run")
+            .arg(&cfg)
+            .args(["--lockstep", "--duration", "20", "--json", "--runs-dir"])
+            .arg(dir.join(runs));
+        if let Some(h) = host {
+            c.args(["--host", h]);
+        }
+        c.stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap()
+    };
+    // Main first: simulated time waits at its start barrier for the companion's loops.
+    let main = lockstep(None, "runs-main");
+    std::thread::sleep(std::time::Duration::from_millis(1500));
+    let companion = lockstep(Some("companion"), "runs-companion");
+    let (m, c) = (ended(main), ended(companion));
+    assert!(m.lockstep && c.lockstep);
+    assert!(m.warnings.is_empty(), "{:?}", m.warnings);
+    assert!(c.warnings.is_empty(), "{:?}", c.warnings);
+    // 20 s at 50 Hz: every tick of the position loop went out and came back acknowledged,
+    // the stop too, none let go without the samples it follows.
+    let (lm, lc) = (
+        m.zenoh.as_ref().unwrap().lockstep.clone().unwrap(),
+        c.zenoh.as_ref().unwrap().lockstep.clone().unwrap(),
+    );
+    assert_eq!(
+        (lm.ticks_sent, lc.ticks_delivered),
+        (1001, 1001),
+        "{lm:?} {lc:?}"
+    );
+    assert_eq!(
+        (lc.acks_sent, lm.acks_delivered),
+        (1000, 1000),
+        "{lm:?} {lc:?}"
+    );
+    assert_eq!((lm.unmatched, lc.unmatched), (0, 0));
+    assert_eq!(loop_of(&c, "position").releases, 1000);
+    assert_eq!(loop_of(&m, "plant").releases, 20_000);
+    // Both recordings complete (on main the master waits for its recorder).
+    for r in [&m, &c] {
+        assert_eq!(
+            r.recording.as_ref().map(|x| x.missed),
+            Some(0),
+            "{:?}",
+            r.recording
+        );
+    }
+    // The same set on one host, in lockstep: the same trajectory to the last bit. A state
+    // the position loop read late, or a setpoint the velocity loop got a tick late, would
+    // change it.
+    let one_host = format!("{}/configs/quadrotor.toml", env!("CARGO_MANIFEST_DIR"));
+    run_report(&[
+        "run",
+        &one_host,
+        "--lockstep",
+        "--duration",
+        "20",
+        "--json",
+        "--no-mcap",
+        "--runs-dir",
+        dir.join("runs-whole").to_str().unwrap(),
+    ]);
+    let traj =
+        |runs: &str| std::fs::read(only_run_dir(&dir.join(runs)).join("trajectory.csv")).unwrap();
+    let (split, one) = (traj("runs-main"), traj("runs-whole"));
+    assert!(split.len() > 1_000_000, "{} bytes", split.len());
+    assert!(
+        split == one,
+        "the split run's trajectory differs from the whole set's"
+    );
+}
+
 /// The detections of fault `name` by loop `l`: detector -> count.
 fn detections(rep: &Report, name: &str, l: &str) -> Vec<(String, u64)> {
     fault(rep, name)
@@ -656,6 +736,18 @@ fn a_split_set_without_a_bridge_or_with_bad_endpoints_is_refused_naming_each_fie
             "fault[1] \"local\".side: \"attitude_sp\" does not cross between hosts",
             "fault[1] \"local\".armed: a fault on the bridge acts in its window",
             "fault[2] \"who\".target: a partition fault cuts a host off from the others; name the host",
+        ],
+    );
+    // In lockstep the ticks cross the link: a fault on it would hold simulated time on the
+    // wall clock.
+    check_fails_with(
+        &format!(
+            "{}{zenoh}\n[[fault]]\nname = \"cut\"\nkind = \"partition\"\ntarget = \"companion\"\n\n[[fault]]\nname = \"late\"\nkind = \"delay\"\ntopic = \"state\"\nside = \"bridge\"\nstart_s = 1\nduration_s = 1\ndelay_ms = 50\n",
+            split.replacen("[run]\n", "[run]\nlockstep = true\n", 1)
+        ),
+        &[
+            "fault[0] \"cut\".kind: a partition acts on the wall clock between Zenoh and iceoryx2, and in lockstep the ticks of simulated time cross that link too",
+            "fault[1] \"late\".side: a bridge-side fault acts on the wall clock between Zenoh and iceoryx2",
         ],
     );
     // A host the set does not name.

@@ -585,7 +585,6 @@ pub fn validate(
     p.extend(crate::hosts::problems(
         set.zenoh.as_ref(),
         &loop_hosts(&set),
-        set.run.lockstep,
     ));
     p.extend(trigger_cycles(&set, &topics));
     p.extend(trigger_rates(&set, &topics));
@@ -1074,6 +1073,13 @@ fn bridge_fault_problems(
         )];
     }
     let mut p = vec![];
+    if set.run.lockstep {
+        // A held tick would stop simulated time, and the bridge's windows are wall-clock.
+        let field = if f.kind.is_link() { "kind" } else { "side" };
+        p.push(format!(
+            "{at}.{field}: {what} acts on the wall clock between Zenoh and iceoryx2, and in lockstep the ticks of simulated time cross that link too; run the set in real time, or put the fault on a port (side = \"publish\" / \"receive\")"
+        ));
+    }
     if let Some(h) = f.target.as_deref().filter(|_| f.kind.is_link()) {
         if !hosts.iter().any(|x| x == h) {
             p.push(format!(

@@ -109,11 +109,7 @@ pub fn host_names(loops: &[(&str, Option<&str>)]) -> Vec<String> {
 
 /// Problems of a set's hosts (its loops' (name, host)) and `[zenoh]` table, each naming its
 /// field and the fix.
-pub fn problems(
-    zenoh: Option<&ZenohConfig>,
-    loops: &[(&str, Option<&str>)],
-    lockstep: bool,
-) -> Vec<String> {
+pub fn problems(zenoh: Option<&ZenohConfig>, loops: &[(&str, Option<&str>)]) -> Vec<String> {
     let mut p = vec![];
     let names = host_names(loops);
     for (i, (name, host)) in loops.iter().enumerate() {
@@ -165,12 +161,6 @@ pub fn problems(
         p.extend(host_problems(z, h, e, &names));
     }
     p.extend(tls_problems(z, &names));
-    if lockstep && names.len() > 1 {
-        p.push(
-            "run.lockstep: a loop set split over hosts runs in real time only (lockstep ticks do not cross the Zenoh bridge yet); drop --lockstep or run it on one host"
-                .into(),
-        );
-    }
     p
 }
 
@@ -290,6 +280,33 @@ pub struct ZenohReport {
     /// The bridge's own CPU time [s] (user + system).
     pub cpu_s: f64,
     pub problems: Vec<String>,
+    /// In lockstep: the ticks and acknowledgements it carried.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub lockstep: Option<LockstepLink>,
+}
+
+/// The lockstep protocol through one host's bridge (`node::lockstep`): the master's ticks
+/// for the remote followers and their acknowledgements back.
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+pub struct LockstepLink {
+    /// Ticks read here (the master's) and put on Zenoh.
+    pub ticks_sent: u64,
+    /// Ticks from Zenoh published here for this host's followers.
+    pub ticks_delivered: u64,
+    /// Acknowledgements of this host's followers put on Zenoh.
+    pub acks_sent: u64,
+    /// Acknowledgements from Zenoh published here for the master.
+    pub acks_delivered: u64,
+    /// Ticks and acknowledgements that came before a sample they follow, held until it came
+    /// (a tick follows the states the master published before it; an acknowledgement, the
+    /// outputs of the step it acknowledges).
+    pub held: u64,
+    /// Held ones let go after `HOLD_LIMIT` without the samples they follow (simulated time
+    /// then goes on without them; the run is no longer reproducible).
+    pub unmatched: u64,
+    /// Wall-clock seconds from the bridge's start until every host's loops were at their
+    /// start barrier.
+    pub barrier_wait_s: f64,
 }
 
 /// One remote input at a bridge.
@@ -356,7 +373,7 @@ mod tests {
             vehicles: vec!["b".into(), "a".into(), "b c".into()],
             ..z
         };
-        let p = problems(Some(&twice), &[("plant", None)], false);
+        let p = problems(Some(&twice), &[("plant", None)]);
         assert!(
             p.iter()
                 .any(|x| x.contains("zenoh.vehicles[1]: \"a\" is named twice")),

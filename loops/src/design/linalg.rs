@@ -206,7 +206,7 @@ pub fn schur(a: &DMatrix<f64>) -> Result<(DMatrix<f64>, DMatrix<f64>)> {
     let (u, t) = s.unpack();
     // A wrong form is an error, never a wrong answer downstream.
     let err = (&u * &t * u.transpose() - a).norm();
-    if !(err <= 1e-10 * (1.0 + norm)) {
+    if err.is_nan() || err > 1e-10 * (1.0 + norm) {
         return Err(DesignError::NoConvergence {
             what: "the Schur decomposition".into(),
             why: format!("U T U' is off A by {err:.3e} (norm of A {norm:.3e})"),

@@ -11,7 +11,10 @@
 //! master's (acknowledgements), slot 2 + i the bell of loop i of the set, and the slot after
 //! the loops' the MCAP recorder's: its bell, whether it is attached and the tick up to which
 //! it has read every topic (the master holds simulated time back when it falls too far
-//! behind, so a lockstep recording misses nothing).
+//! behind, so a lockstep recording misses nothing). The last is the Zenoh bridge's, in a
+//! set split over hosts: the bell of every loop that runs on another host (the bridge
+//! carries the ticks to it and its acknowledgements back) and, on a host without the
+//! master, the master's.
 
 use core::sync::atomic::{AtomicU32, AtomicU64, Ordering};
 use std::io;
@@ -37,6 +40,11 @@ pub fn recorder(n: usize) -> usize {
     of_loop(n)
 }
 
+/// The Zenoh bridge's slot in a run of `n` loops (a set split over hosts).
+pub fn bridge(n: usize) -> usize {
+    recorder(n) + 1
+}
+
 /// The doorbells of one run, mapped.
 pub struct Bells {
     base: *mut u8,
@@ -53,7 +61,7 @@ impl Bells {
     /// bells and maps it. Every process of the run may call it at once: creation without
     /// truncation and extension to one size are idempotent.
     pub fn open(run_dir: &Path, n: usize) -> io::Result<Self> {
-        let len = ((recorder(n) + 1) * SLOT).next_multiple_of(4096);
+        let len = ((bridge(n) + 1) * SLOT).next_multiple_of(4096);
         let file = std::fs::OpenOptions::new()
             .read(true)
             .write(true)

@@ -33,6 +33,18 @@ pub fn tick_topic(divisor: u64) -> String {
 /// Topic of the loops' acknowledgements.
 pub const ACK_TOPIC: &str = "lockstep/ack";
 
+/// QoS of the tick topics in a set of `n` loops: every follower of a rate, the recorder and
+/// a host's Zenoh bridge may read one.
+pub fn tick_qos(n: usize) -> crate::bus::Qos {
+    crate::bus::Qos::queue(1024).max_subscribers(n + 2)
+}
+
+/// QoS of the acknowledgement topic in a set of `n` loops: every follower and a host's Zenoh
+/// bridge (the remote followers' acknowledgements) publish on it.
+pub fn ack_qos(n: usize) -> crate::bus::Qos {
+    crate::bus::Qos::queue(1024).max_publishers(n + 2)
+}
+
 /// Switches this process to lockstep with the master's source id.
 pub fn enable(master_source: u32, is_master: bool) {
     MASTER.set(master_source);

@@ -10,9 +10,15 @@
 //! words in the run directory): a loop rings the bell of whom it sent a tick or an
 //! acknowledgement. The processes start together at a barrier on the same bells, once every
 //! one has set up its ports, instead of sleeping out the real-time start-up time.
+//!
+//! In a set split over hosts each host has its own bus and bells, and its Zenoh bridge
+//! stands in for the loops of the others: it carries the ticks of a remote follower's rate
+//! to its host and its acknowledgements back (the bridge's bell is that follower's, and on a
+//! host without the master, the master's), and it is one more at the start barrier, arriving
+//! on the master's host only once every other host's loops are at theirs.
 
 use super::{Loop, NodeError};
-use crate::bus::{Bus, Qos};
+use crate::bus::Bus;
 use crate::clock::now_ns;
 use crate::config::{LoopConfig, Resolved};
 use crate::lockstep::bells::{self, Bells};
@@ -36,8 +42,14 @@ pub(super) struct LockstepPorts {
     bells: Bells,
     /// This loop's bell.
     bell: usize,
-    /// Loops in the set (the start barrier's count).
+    /// The bell a follower rings with its acknowledgement: the master's, or on a host
+    /// without the master, the Zenoh bridge's.
+    master_bell: usize,
+    /// Loops in the set (the bells' layout).
     loops: u32,
+    /// Processes at this host's start barrier: its loops, and its Zenoh bridge when the set
+    /// is split over hosts.
+    at_barrier: u32,
     /// Master: (source, divisor, ticks acknowledged, bell) of every other loop.
     followers: Vec<(u32, u64, u64, usize)>,
     names: Vec<String>,
@@ -62,8 +74,17 @@ impl LockstepPorts {
         let master = lp.name == master_name;
         let n = r.set.loops.len();
         let base = r.set.run.base_rate_hz as u64;
-        let tick_q = Qos::queue(1024).max_subscribers(n + 2);
-        let ack_q = Qos::queue(1024).max_publishers(n + 2);
+        let tick_q = crate::lockstep::tick_qos(n);
+        let ack_q = crate::lockstep::ack_qos(n);
+        let here = crate::split::host_of(lp);
+        let local = |l: &LoopConfig| crate::split::host_of(l) == here;
+        let split = r.set.loops.iter().any(|l| !local(l));
+        let master_local = r.loop_named(master_name).is_none_or(local);
+        // A loop on another host is reached through this host's Zenoh bridge.
+        let bell_of = |i: usize, l: &LoopConfig| match local(l) {
+            true => bells::of_loop(i),
+            false => bells::bridge(n),
+        };
         let bells = Bells::open(run_dir, n).map_err(|e| NodeError::Setup {
             loop_name: lp.name.clone(),
             what: format!(
@@ -115,7 +136,12 @@ impl LockstepPorts {
                 None => bells::MASTER,
                 Some((i, _)) => bells::of_loop(*i),
             },
+            master_bell: match master_local {
+                true => bells::MASTER,
+                false => bells::bridge(n),
+            },
             loops: n as u32,
+            at_barrier: r.set.loops.iter().filter(|l| local(l)).count() as u32 + split as u32,
             followers: others
                 .iter()
                 .map(|(i, l)| {
@@ -123,7 +149,7 @@ impl LockstepPorts {
                         crate::msg::source_id(&l.name),
                         divisor_of(l),
                         0,
-                        bells::of_loop(*i),
+                        bell_of(*i, l),
                     )
                 })
                 .collect(),
@@ -141,11 +167,11 @@ impl LockstepPorts {
     /// connection made and no release pays for one.
     pub(super) fn start(&self, connect_data: &mut dyn FnMut()) {
         self.bells
-            .arrive_and_wait(self.loops, periodic::stop_requested);
+            .arrive_and_wait(self.at_barrier, periodic::stop_requested);
         self.connect();
         connect_data();
         self.bells
-            .arrive_and_wait(2 * self.loops, periodic::stop_requested);
+            .arrive_and_wait(2 * self.at_barrier, periodic::stop_requested);
         self.connect();
         connect_data();
     }
@@ -353,7 +379,7 @@ impl LockstepPorts {
             .as_mut()
             .expect("follower has the ack publisher")
             .publish(Control::default())?;
-        self.bells.ring(bells::MASTER);
+        self.bells.ring(self.master_bell);
         Ok(())
     }
 

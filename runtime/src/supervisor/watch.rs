@@ -49,6 +49,8 @@ struct Supervision<'a> {
     progress: Progress,
     interrupted: bool,
     term_sent_at: Option<u64>,
+    /// The wall-clock bound of a lockstep run stopped its loops before simulated time ended.
+    wall_limit_hit: bool,
     faults: Vec<ProcessFault<'a>>,
     hogs: Vec<Child>,
     /// Loops whose last death was an injected kill: (loop, time of the kill).
@@ -145,6 +147,7 @@ pub(super) fn run_once(
         progress: Progress::new(resolved, &run_id, opts.verbose),
         interrupted: false,
         term_sent_at: None,
+        wall_limit_hit: false,
         faults: set
             .faults
             .iter()
@@ -543,6 +546,7 @@ impl Supervision<'_> {
             self.term_sent_at = Some(now);
         }
         if self.term_sent_at.is_none() && now > self.wall_end_ns + GRACE_NS {
+            self.wall_limit_hit = self.lockstep;
             signal_all(&self.children, libc::SIGCONT);
             signal_all(&self.children, libc::SIGTERM);
             self.term_sent_at = Some(now);
@@ -592,6 +596,12 @@ impl Supervision<'_> {
         .map_err(|e| SupervisorError::Report(e.to_string()))?;
         if let Some(measure) = self.opts.outcomes {
             measure(&self.run_dir, self.resolved, &mut report);
+        }
+        if self.wall_limit_hit {
+            report.warnings.push(format!(
+                "lockstep: simulated time did not reach its end within the supervisor's bound of {:.0} s of wall-clock time, and the loops were stopped (a loop hung, or another host's loops of a split set never came up)",
+                (self.wall_end_ns - self.epoch_ns) as f64 / 1e9
+            ));
         }
         if let Some(m) = mavlink {
             for p in &m.problems {

@@ -1,0 +1,441 @@
+//! Lockstep across hosts: the bridge stands in for the other hosts' loops in the protocol of
+//! simulated time (`flightloop_runtime::node::lockstep`).
+//!
+//! - On the master's host it reads the ticks of every rate a remote follower is due on and
+//!   puts them on Zenoh, and publishes the remote followers' acknowledgements for the
+//!   master; the master rings the bridge's bell for a remote follower.
+//! - On another host it publishes the ticks for that host's followers (ringing their bells)
+//!   and puts their acknowledgements on Zenoh; they ring the bridge's bell as the master's.
+//! - A tick must reach a follower after the states the master published before it, and an
+//!   acknowledgement the master after the outputs of the step it acknowledges. So each
+//!   control is put on Zenoh after the samples published before it, and carries the last
+//!   sequence number put of each topic this host exports; the other side holds it until it
+//!   has received those (Zenoh keeps one publisher's order, not necessarily several
+//!   publishers': this does not depend on it).
+//! - The bridge is one more at its host's start barrier. On the master's host it arrives
+//!   only once every other host's bridge said that its loops are at theirs, so the first
+//!   tick finds every follower listening, whichever host started first.
+//!
+//! Faults on the link are refused in lockstep (config): a held tick would stop simulated
+//! time, and the bridge's windows are wall-clock.
+
+use std::collections::{BTreeMap, BTreeSet, VecDeque};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use anyhow::{anyhow, Result};
+use flightloop_runtime::bus::{Bus, BusError, Receiver, Sender};
+use flightloop_runtime::config::Resolved;
+use flightloop_runtime::hosts::LockstepLink;
+use flightloop_runtime::lockstep::bells::{self, Bells};
+use flightloop_runtime::lockstep::{self as ls, ACK_TOPIC};
+use flightloop_runtime::msg::Control;
+use flightloop_runtime::split::host_of;
+use zenoh::Wait;
+
+use crate::recorder::{cdr, from_cdr};
+
+/// How long a control waits for the samples it follows before it is let go (counted).
+const HOLD_LIMIT: Duration = Duration::from_secs(2);
+/// How often a host whose loops are at their barrier says so, until the first tick comes.
+const READY_PERIOD: Duration = Duration::from_millis(100);
+
+/// The key suffixes of the protocol (under `flightloop/<vehicle>/`).
+fn tick_key(divisor: u64) -> String {
+    format!("_lockstep/tick/{divisor}")
+}
+const ACK_KEY: &str = "_lockstep/ack";
+fn ready_key(host: &str) -> String {
+    format!("_lockstep/ready/{host}")
+}
+
+/// A control from Zenoh that waits for the samples it follows.
+struct Held {
+    c: Control,
+    /// Tick topic's divisor, or None for an acknowledgement.
+    divisor: Option<u64>,
+    /// (Zenoh key, sequence number) the sender had put before it.
+    after: Vec<(String, u64)>,
+    since: Instant,
+    /// Counted as held.
+    counted: bool,
+}
+
+/// The held controls that may go, from the front, in their order: those whose samples are
+/// in, and those held `limit` already (counted unmatched). A control that must wait is
+/// counted held once.
+fn take_due(
+    held: &mut VecDeque<Held>,
+    seen: &dyn Fn(&str) -> Option<u64>,
+    limit: Duration,
+    stats: &mut LockstepLink,
+) -> Vec<Held> {
+    let mut due = vec![];
+    while let Some(h) = held.front_mut() {
+        let waiting = h.after.iter().any(|(k, q)| seen(k).is_some_and(|s| s < *q));
+        if waiting {
+            if h.since.elapsed() < limit {
+                if !h.counted {
+                    h.counted = true;
+                    stats.held += 1;
+                }
+                break;
+            }
+            stats.unmatched += 1;
+        }
+        due.extend(held.pop_front());
+    }
+    due
+}
+
+/// One host's side of the lockstep protocol across hosts.
+pub(super) struct Link {
+    bells: Arc<Bells>,
+    /// The bridge's bell.
+    slot: usize,
+    master_here: bool,
+    vehicle: String,
+    /// Master's host: (divisor, reader) of each rate a remote follower is due on.
+    tick_rx: Vec<(u64, Receiver<Control>)>,
+    /// Master's host: where the remote followers' acknowledgements go.
+    ack_tx: Option<Sender<Control>>,
+    /// Another host: (publisher, bells of its followers) by divisor.
+    tick_tx: BTreeMap<u64, (Sender<Control>, Vec<usize>)>,
+    /// Another host: its followers' acknowledgements.
+    ack_rx: Option<Receiver<Control>>,
+    /// Processes at this host's barrier (its loops and this bridge), and how often this
+    /// bridge has arrived (0, 1, 2).
+    at_barrier: u32,
+    arrived: u32,
+    /// Master's host: the other hosts with loops, and those whose loops are at their
+    /// barrier.
+    others: BTreeSet<String>,
+    ready: BTreeSet<String>,
+    host: String,
+    started: Instant,
+    last_ready: Option<Instant>,
+    first_tick_seen: bool,
+    held: VecDeque<Held>,
+    cdr_len: usize,
+    pub(super) stats: LockstepLink,
+}
+
+impl Link {
+    /// The protocol's ports of `host`'s bridge in lockstep run `full` (None when the run is
+    /// not in lockstep).
+    pub(super) fn open(
+        bus: &Bus,
+        full: &Resolved,
+        host: &str,
+        vehicle: &str,
+        run: &std::path::Path,
+    ) -> Result<Option<Link>> {
+        if !full.set.run.lockstep {
+            return Ok(None);
+        }
+        let n = full.set.loops.len();
+        let master = full.lockstep_master();
+        let master_host = full.loop_named(master).map_or("", host_of);
+        let base = full.set.run.base_rate_hz as u64;
+        let divisor_of =
+            |l: &flightloop_runtime::config::LoopConfig| base / l.rate_hz.max(1) as u64;
+        let bells = Arc::new(
+            Bells::open(run, n).map_err(|e| anyhow!("cannot map the lockstep bells: {e}"))?,
+        );
+        let master_here = master_host == host;
+        let followers: Vec<(usize, &str, u64)> = full
+            .set
+            .loops
+            .iter()
+            .enumerate()
+            .filter(|(_, l)| l.name != master)
+            .map(|(i, l)| (i, host_of(l), divisor_of(l)))
+            .collect();
+        let mut link = Link {
+            bells,
+            slot: bells::bridge(n),
+            master_here,
+            vehicle: vehicle.to_string(),
+            tick_rx: vec![],
+            ack_tx: None,
+            tick_tx: BTreeMap::new(),
+            ack_rx: None,
+            at_barrier: full.set.loops.iter().filter(|l| host_of(l) == host).count() as u32 + 1,
+            arrived: 0,
+            others: full
+                .set
+                .loops
+                .iter()
+                .map(host_of)
+                .filter(|h| *h != host)
+                .map(str::to_string)
+                .collect(),
+            ready: BTreeSet::new(),
+            host: host.to_string(),
+            started: Instant::now(),
+            last_ready: None,
+            first_tick_seen: false,
+            held: VecDeque::new(),
+            cdr_len: {
+                let mut b = vec![];
+                cdr(&Control::default(), &mut b);
+                b.len()
+            },
+            stats: LockstepLink::default(),
+        };
+        let opened = |e: flightloop_runtime::bus::OpenError| anyhow!(BusError::from(e));
+        if master_here {
+            let mut remote: Vec<u64> = followers
+                .iter()
+                .filter(|f| f.1 != host)
+                .map(|f| f.2)
+                .collect();
+            remote.sort_unstable();
+            remote.dedup();
+            for d in remote {
+                let rx = bus
+                    .receiver::<Control>(&ls::tick_topic(d), ls::tick_qos(n))
+                    .map_err(opened)?;
+                link.tick_rx.push((d, rx));
+            }
+            link.ack_tx = Some(bus.sender(ACK_TOPIC, ls::ack_qos(n)).map_err(opened)?);
+        } else {
+            for (i, _, d) in followers.iter().filter(|f| f.1 == host) {
+                let e = match link.tick_tx.entry(*d) {
+                    std::collections::btree_map::Entry::Occupied(e) => e.into_mut(),
+                    std::collections::btree_map::Entry::Vacant(v) => v.insert((
+                        bus.sender(&ls::tick_topic(*d), ls::tick_qos(n))
+                            .map_err(opened)?,
+                        vec![],
+                    )),
+                };
+                e.1.push(bells::of_loop(*i));
+            }
+            link.ack_rx = Some(
+                bus.receiver::<Control>(ACK_TOPIC, ls::ack_qos(n))
+                    .map_err(opened)?,
+            );
+        }
+        Ok(Some(link))
+    }
+
+    /// The bells, for the subscription's callback to ring the bridge's.
+    pub(super) fn bells(&self) -> (Arc<Bells>, usize) {
+        (self.bells.clone(), self.slot)
+    }
+
+    /// The bridge's bell's sequence: read it before looking for work, then `wait` on it.
+    pub(super) fn seq(&self) -> u32 {
+        self.bells.seq(self.slot)
+    }
+
+    /// Sleeps until the bridge's bell moves on from `seen` (a tick or an acknowledgement
+    /// for another host, or something from Zenoh), or `timeout`.
+    pub(super) fn wait(&self, seen: u32, timeout: Duration) {
+        self.bells.wait(self.slot, seen, timeout);
+    }
+
+    /// The controls published here for another host since the last call: (key, control).
+    pub(super) fn take_outgoing(&mut self) -> Result<Vec<(String, Control)>> {
+        let mut out = vec![];
+        for (d, rx) in &self.tick_rx {
+            while let Some(c) = rx.receive().map_err(BusError::from)? {
+                out.push((tick_key(*d), c));
+                self.stats.ticks_sent += 1;
+            }
+        }
+        if let Some(rx) = &self.ack_rx {
+            while let Some(c) = rx.receive().map_err(BusError::from)? {
+                out.push((ACK_KEY.to_string(), c));
+                self.stats.acks_sent += 1;
+            }
+        }
+        Ok(out)
+    }
+
+    /// The payload of control `c`: its CDR, then a line per exported topic with the last
+    /// sequence number put (`exported`: (Zenoh key, seq)).
+    pub(super) fn payload(&self, c: &Control, exported: &[(String, u64)]) -> Vec<u8> {
+        let mut b = vec![];
+        cdr(c, &mut b);
+        for (k, q) in exported {
+            b.extend_from_slice(format!("{k} {q}\n").as_bytes());
+        }
+        b
+    }
+
+    /// A message of the protocol from Zenoh (`rest`: its key below the vehicle's): held
+    /// until the samples it follows are in; true when it was one.
+    pub(super) fn arrive(&mut self, rest: &str, data: &[u8]) -> bool {
+        let Some(what) = rest.strip_prefix("_lockstep/") else {
+            return false;
+        };
+        if let Some(h) = what.strip_prefix("ready/") {
+            self.ready.insert(h.to_string());
+            return true;
+        }
+        let divisor = match what.strip_prefix("tick/") {
+            Some(d) => match d.parse::<u64>() {
+                // Only the rates this host's followers are due on.
+                Ok(d) if self.tick_tx.contains_key(&d) => Some(d),
+                _ => return true,
+            },
+            None if what == "ack" && self.master_here => None,
+            None => return true,
+        };
+        let Some(c) = data.get(..self.cdr_len).and_then(from_cdr::<Control>) else {
+            return true;
+        };
+        let after = String::from_utf8_lossy(&data[self.cdr_len..])
+            .lines()
+            .filter_map(|l| {
+                let (k, q) = l.rsplit_once(' ')?;
+                Some((k.to_string(), q.parse().ok()?))
+            })
+            .collect();
+        self.held.push_back(Held {
+            c,
+            divisor,
+            after,
+            since: Instant::now(),
+            counted: false,
+        });
+        true
+    }
+
+    /// Publishes the held controls whose samples are in, in their order (`seen(key)`: the
+    /// last sequence number received of a remote input, None for a key this host does not
+    /// take); true when one went.
+    pub(super) fn release(&mut self, seen: &dyn Fn(&str) -> Option<u64>) -> Result<bool> {
+        let due = take_due(&mut self.held, seen, HOLD_LIMIT, &mut self.stats);
+        for h in &due {
+            self.deliver(h)?;
+        }
+        Ok(!due.is_empty())
+    }
+
+    fn deliver(&mut self, h: &Held) -> Result<()> {
+        match h.divisor {
+            Some(d) => {
+                self.first_tick_seen = true;
+                let (tx, followers) = self.tick_tx.get(&d).expect("checked on arrival");
+                tx.send(h.c).map_err(|e| anyhow!("tick: {e:?}"))?;
+                for b in followers {
+                    self.bells.ring(*b);
+                }
+                self.stats.ticks_delivered += 1;
+            }
+            None => {
+                let tx = self.ack_tx.as_ref().expect("the master's host");
+                tx.send(h.c)
+                    .map_err(|e| anyhow!("acknowledgement: {e:?}"))?;
+                self.bells.ring(bells::MASTER);
+                self.stats.acks_delivered += 1;
+            }
+        }
+        Ok(())
+    }
+
+    /// The start barrier: arrives once this host may start (on the master's host, once
+    /// every other host's loops are at theirs), again once every process here has
+    /// arrived; on another host, says when its loops are at theirs until the first tick
+    /// comes.
+    pub(super) fn barrier(&mut self, session: &zenoh::Session) {
+        let count = self.bells.seq(bells::BARRIER);
+        if self.arrived == 0 && (!self.master_here || self.ready.is_superset(&self.others)) {
+            self.arrived = 1;
+            self.bells.ring(bells::BARRIER);
+            if self.master_here {
+                self.stats.barrier_wait_s = self.started.elapsed().as_secs_f64();
+            }
+        } else if self.arrived == 1 && count >= self.at_barrier {
+            self.arrived = 2;
+            self.bells.ring(bells::BARRIER);
+        }
+        let all_here = count >= 2 * self.at_barrier;
+        if !self.master_here && all_here && !self.first_tick_seen {
+            if self.stats.barrier_wait_s == 0.0 {
+                self.stats.barrier_wait_s = self.started.elapsed().as_secs_f64();
+            }
+            if self.last_ready.is_none_or(|t| t.elapsed() >= READY_PERIOD) {
+                self.last_ready = Some(Instant::now());
+                let _ = session
+                    .put(
+                        super::key(&self.vehicle, &ready_key(&self.host)),
+                        Vec::<u8>::new(),
+                    )
+                    .wait();
+            }
+        }
+    }
+
+    /// True while this host waits at its barrier for another host's loops: what for.
+    pub(super) fn waiting_for(&self) -> Vec<String> {
+        match self.master_here && self.arrived == 0 {
+            true => self.others.difference(&self.ready).cloned().collect(),
+            false => vec![],
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn held(tick: u64, after: &[(&str, u64)]) -> Held {
+        let mut c = Control::default();
+        c.header.tick = tick;
+        Held {
+            c,
+            divisor: Some(20),
+            after: after.iter().map(|(k, q)| (k.to_string(), *q)).collect(),
+            since: Instant::now(),
+            counted: false,
+        }
+    }
+
+    #[test]
+    fn a_control_waits_for_the_samples_it_follows_and_keeps_its_order() {
+        let mut q: VecDeque<Held> = [
+            held(
+                20,
+                &[("flightloop/quad/state", 5), ("flightloop/quad/other", 99)],
+            ),
+            held(40, &[("flightloop/quad/state", 6)]),
+        ]
+        .into();
+        let mut st = LockstepLink::default();
+        // Only state is a remote input here; "other" goes to another host and is not
+        // waited for.
+        let seen = |n: u64| move |k: &str| (k == "flightloop/quad/state").then_some(n);
+        let long = Duration::from_secs(60);
+        // State 4 came: tick 20 waits, and tick 40 behind it.
+        assert!(take_due(&mut q, &seen(4), long, &mut st).is_empty());
+        assert!(take_due(&mut q, &seen(4), long, &mut st).is_empty());
+        assert_eq!((st.held, q.len()), (1, 2), "counted once");
+        // State 5: tick 20 goes, tick 40 (after state 6) waits.
+        let due = take_due(&mut q, &seen(5), long, &mut st);
+        assert_eq!(
+            due.iter().map(|h| h.c.header.tick).collect::<Vec<_>>(),
+            [20]
+        );
+        assert_eq!(st.held, 2);
+        // State 7: the rest.
+        let due = take_due(&mut q, &seen(7), long, &mut st);
+        assert_eq!(
+            due.iter().map(|h| h.c.header.tick).collect::<Vec<_>>(),
+            [40]
+        );
+        assert_eq!(st.unmatched, 0);
+    }
+
+    #[test]
+    fn a_control_whose_samples_never_come_goes_after_the_limit_counted() {
+        let mut q: VecDeque<Held> = [held(20, &[("flightloop/quad/state", 5)])].into();
+        let mut st = LockstepLink::default();
+        let never = |_: &str| Some(0);
+        assert!(take_due(&mut q, &never, Duration::from_secs(60), &mut st).is_empty());
+        let due = take_due(&mut q, &never, Duration::ZERO, &mut st);
+        assert_eq!((due.len(), st.held, st.unmatched), (1, 1, 1));
+    }
+}
