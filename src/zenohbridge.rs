@@ -357,7 +357,7 @@ fn session_config(
 /// Zenoh's access control for host `here`'s bridge, by the other hosts' certificate common
 /// names, everything else denied:
 /// - a host may put only on the keys of this host's remote inputs that it publishes, and
-///   on the clock's keys;
+///   on the keys of the bridges' protocols (the clock's and lockstep's);
 /// - every host may declare subscriptions under `flightloop/**` here (to get what this host
 ///   exports), and this host may put and declare subscriptions to them.
 ///
@@ -370,9 +370,14 @@ pub fn access_control(
 ) -> serde_json::Value {
     use serde_json::json;
     let others: Vec<&String> = z.hosts.keys().filter(|h| *h != here).collect();
-    let clock = key(&z.vehicle, "_clock/**");
+    // The bridges' own protocols: the clock's round trips, and lockstep's ticks,
+    // acknowledgements and readiness.
+    let protocol = [
+        key(&z.vehicle, "_clock/**"),
+        key(&z.vehicle, "_lockstep/**"),
+    ];
     let mut rules = vec![
-        json!({"id": "clock", "messages": ["put"], "flows": ["ingress"], "permission": "allow", "key_exprs": [clock]}),
+        json!({"id": "clock", "messages": ["put"], "flows": ["ingress"], "permission": "allow", "key_exprs": protocol}),
         json!({"id": "subscribe", "messages": ["declare_subscriber"], "flows": ["ingress", "egress"], "permission": "allow", "key_exprs": ["flightloop/**"]}),
         json!({"id": "out", "messages": ["put"], "flows": ["egress"], "permission": "allow", "key_exprs": ["flightloop/**"]}),
     ];

@@ -82,6 +82,23 @@ fn take_due(
                 break;
             }
             stats.unmatched += 1;
+            if stats.unmatched <= 3 {
+                let missing: Vec<String> = h
+                    .after
+                    .iter()
+                    .filter_map(|(k, q)| {
+                        seen(k)
+                            .filter(|s| s < q)
+                            .map(|s| format!("{k} {q} (came up to {s})"))
+                    })
+                    .collect();
+                eprintln!(
+                    "flightloop: lockstep: tick {} let go after {:.1} s without {}",
+                    h.c.header.tick,
+                    limit.as_secs_f64(),
+                    missing.join(", ")
+                );
+            }
         }
         due.extend(held.pop_front());
     }
