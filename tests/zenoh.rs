@@ -171,21 +171,7 @@ fn in_lockstep_the_split_mission_flies_the_trajectory_of_the_whole_set_bit_for_b
     assert!(c.warnings.is_empty(), "{:?}", c.warnings);
     // 20 s at 50 Hz: every tick of the position loop went out and came back acknowledged,
     // the stop too, none let go without the samples it follows.
-    let (lm, lc) = (
-        m.zenoh.as_ref().unwrap().lockstep.clone().unwrap(),
-        c.zenoh.as_ref().unwrap().lockstep.clone().unwrap(),
-    );
-    // (The master sends a tick again when no acknowledgement came in 200 ms: a stall of
-    // this shared host adds some, each carried and acknowledged again.)
-    assert!(
-        lm.ticks_sent >= 1001 && lm.ticks_sent == lc.ticks_delivered,
-        "{lm:?} {lc:?}"
-    );
-    assert!(
-        lc.acks_sent >= 1000 && lc.acks_sent == lm.acks_delivered,
-        "{lm:?} {lc:?}"
-    );
-    assert_eq!((lm.unmatched, lc.unmatched), (0, 0));
+    ticks_carried(&m, &c, 1000);
     assert_eq!(loop_of(&c, "position").releases, 1000);
     assert_eq!(loop_of(&m, "plant").releases, 20_000);
     // Both recordings complete (on main the master waits for its recorder).
@@ -200,26 +186,8 @@ fn in_lockstep_the_split_mission_flies_the_trajectory_of_the_whole_set_bit_for_b
     // The same set on one host, in lockstep: the same trajectory to the last bit. A state
     // the position loop read late, or a setpoint the velocity loop got a tick late, would
     // change it.
-    let one_host = format!("{}/configs/quadrotor.toml", env!("CARGO_MANIFEST_DIR"));
-    run_report(&[
-        "run",
-        &one_host,
-        "--lockstep",
-        "--duration",
-        "20",
-        "--json",
-        "--no-mcap",
-        "--runs-dir",
-        dir.join("runs-whole").to_str().unwrap(),
-    ]);
-    let traj =
-        |runs: &str| std::fs::read(only_run_dir(&dir.join(runs)).join("trajectory.csv")).unwrap();
-    let (split, one) = (traj("runs-main"), traj("runs-whole"));
-    assert!(split.len() > 1_000_000, "{} bytes", split.len());
-    assert!(
-        split == one,
-        "the split run's trajectory differs from the whole set's"
-    );
+    let split = same_trajectory_as_the_whole_set(&dir, "20");
+    assert!(split > 1_000_000, "{split} bytes");
 }
 
 /// A second network namespace joined to this one by a veth pair: the companion's
@@ -296,23 +264,7 @@ fn in_lockstep_over_tls_from_another_network_namespace_the_trajectory_is_the_who
             "127.0.0.1".to_string()
         }
     };
-    let text = default_config_text().replace(
-        "kind = \"quad.position\"",
-        "kind = \"quad.position\"\nhost = \"companion\"",
-    );
-    let cfg = dir.join("netns.toml");
-    std::fs::write(
-        &cfg,
-        format!(
-            "{text}\n[zenoh]\nvehicle = \"quad\"\n[zenoh.tls]\nca = {ca:?}\n[zenoh.hosts.main]\nlisten = [\"tls/{main_ip}:{port}\"]\ncert = {mc:?}\nkey = {mk:?}\n[zenoh.hosts.companion]\nconnect = [\"tls/{main_ip}:{port}\"]\ncert = {cc:?}\nkey = {ck:?}\n",
-            ca = tls_file("ca.pem"),
-            mc = tls_file("main.pem"),
-            mk = tls_file("main.key"),
-            cc = tls_file("companion.pem"),
-            ck = tls_file("companion.key"),
-        ),
-    )
-    .unwrap();
+    let cfg = tls_split_config(&dir, &main_ip, port);
     let run_args = |runs: &str| {
         vec![
             "run".to_string(),
@@ -352,32 +304,42 @@ fn in_lockstep_over_tls_from_another_network_namespace_the_trajectory_is_the_who
     let (m, c) = (ended(main), ended(companion));
     assert!(m.warnings.is_empty(), "{:?}", m.warnings);
     assert!(c.warnings.is_empty(), "{:?}", c.warnings);
+    ticks_carried(&m, &c, 500);
+    same_trajectory_as_the_whole_set(&dir, "10");
+}
+
+/// The lockstep protocol through main's and the companion's bridges (reports `m`, `c`):
+/// every tick of the position loop's `releases` and the stop went out and came in, every
+/// acknowledgement came back, none was let go, and nothing was dropped or refused. (The
+/// master sends a tick again when no acknowledgement came in 200 ms: a stall of this shared
+/// host adds some, each carried and acknowledged again.)
+fn ticks_carried(m: &Report, c: &Report, releases: u64) {
     let (zm, zc) = (m.zenoh.clone().unwrap(), c.zenoh.clone().unwrap());
     for z in [&zm, &zc] {
         assert!(z.refused.is_empty() && z.dropped == 0, "{zm:?} {zc:?}");
     }
-    let (lm, lc) = (zm.lockstep.clone().unwrap(), zc.lockstep.clone().unwrap());
-    // (The master sends a tick again when no acknowledgement came in 200 ms: a stall of
-    // this shared host adds some, each carried and acknowledged again.)
+    let (lm, lc) = (zm.lockstep.unwrap(), zc.lockstep.unwrap());
     assert!(
-        lm.ticks_sent >= 501 && lm.ticks_sent == lc.ticks_delivered,
+        lm.ticks_sent > releases && lm.ticks_sent == lc.ticks_delivered,
         "{lm:?} {lc:?}"
     );
     assert!(
-        lc.acks_sent >= 500 && lc.acks_sent == lm.acks_delivered,
+        lc.acks_sent >= releases && lc.acks_sent == lm.acks_delivered,
         "{lm:?} {lc:?}"
     );
-    assert_eq!((lm.unmatched, lc.unmatched), (0, 0));
-    for z in [&zm, &zc] {
-        assert!(z.refused.is_empty() && z.dropped == 0, "{z:?}");
-    }
+    assert_eq!((lm.unmatched, lc.unmatched), (0, 0), "{lm:?} {lc:?}");
+}
+
+/// Runs the default mission on one host in lockstep for `seconds` into `dir/runs-whole`
+/// and asserts that `dir/runs-main`'s trajectory is its byte for byte; its size.
+fn same_trajectory_as_the_whole_set(dir: &Path, seconds: &str) -> usize {
     let one_host = format!("{}/configs/quadrotor.toml", env!("CARGO_MANIFEST_DIR"));
     run_report(&[
         "run",
         &one_host,
         "--lockstep",
         "--duration",
-        "10",
+        seconds,
         "--json",
         "--no-mcap",
         "--runs-dir",
@@ -385,10 +347,12 @@ fn in_lockstep_over_tls_from_another_network_namespace_the_trajectory_is_the_who
     ]);
     let traj =
         |runs: &str| std::fs::read(only_run_dir(&dir.join(runs)).join("trajectory.csv")).unwrap();
+    let (split, one) = (traj("runs-main"), traj("runs-whole"));
     assert!(
-        traj("runs-main") == traj("runs-whole"),
+        split == one,
         "the split run's trajectory differs from the whole set's"
     );
+    split.len()
 }
 
 /// The detections of fault `name` by loop `l`: detector -> count.
@@ -684,6 +648,29 @@ fn a_write_from_a_session_that_may_not_is_refused_and_counted() {
 
 /// The certificates of tests/fixtures/zenoh-tls (made by its make.sh): `<name>.pem`,
 /// `<name>.key`, `ca.pem`.
+/// The default mission with its position loop on host `companion` over TLS with the test
+/// certificates: main listens on `main_ip:port`, the companion connects to it.
+fn tls_split_config(dir: &Path, main_ip: &str, port: u16) -> PathBuf {
+    let text = default_config_text().replace(
+        "kind = \"quad.position\"",
+        "kind = \"quad.position\"\nhost = \"companion\"",
+    );
+    let cfg = dir.join("tls.toml");
+    std::fs::write(
+        &cfg,
+        format!(
+            "{text}\n[zenoh]\nvehicle = \"quad\"\n[zenoh.tls]\nca = {ca:?}\n[zenoh.hosts.main]\nlisten = [\"tls/{main_ip}:{port}\"]\ncert = {mc:?}\nkey = {mk:?}\n[zenoh.hosts.companion]\nconnect = [\"tls/{main_ip}:{port}\"]\ncert = {cc:?}\nkey = {ck:?}\n",
+            ca = tls_file("ca.pem"),
+            mc = tls_file("main.pem"),
+            mk = tls_file("main.key"),
+            cc = tls_file("companion.pem"),
+            ck = tls_file("companion.key"),
+        ),
+    )
+    .unwrap();
+    cfg
+}
+
 fn tls_file(name: &str) -> String {
     format!(
         "{}/tests/fixtures/zenoh-tls/{name}",
@@ -724,23 +711,7 @@ fn over_tls_a_host_may_write_only_the_topics_the_others_read_from_it() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let dir = tmp("zenoh-tls");
     let port = free_tcp_port();
-    let text = default_config_text().replace(
-        "kind = \"quad.position\"",
-        "kind = \"quad.position\"\nhost = \"companion\"",
-    );
-    let cfg = dir.join("tls.toml");
-    std::fs::write(
-        &cfg,
-        format!(
-            "{text}\n[zenoh]\nvehicle = \"quad\"\n[zenoh.tls]\nca = {ca:?}\n[zenoh.hosts.main]\nlisten = [\"tls/127.0.0.1:{port}\"]\ncert = {mc:?}\nkey = {mk:?}\n[zenoh.hosts.companion]\nconnect = [\"tls/127.0.0.1:{port}\"]\ncert = {cc:?}\nkey = {ck:?}\n",
-            ca = tls_file("ca.pem"),
-            mc = tls_file("main.pem"),
-            mk = tls_file("main.key"),
-            cc = tls_file("companion.pem"),
-            ck = tls_file("companion.key"),
-        ),
-    )
-    .unwrap();
+    let cfg = tls_split_config(&dir, "127.0.0.1", port);
     let main = start(&cfg, None, "12", &dir);
     let companion = start(&cfg, Some("companion"), "12", &dir);
     std::thread::sleep(Duration::from_secs(3));
