@@ -249,7 +249,7 @@ impl Drop for Netns {
 }
 
 #[test]
-#[ignore = "flaky: failed 4 of 4 runs right after the loopback lockstep test (a tick let go, the 16 states put before it not come 2 s later), passed 2 of 2 alone (README, Lockstep across hosts); run it with --ignored"]
+#[ignore = "flaky: failed 6 of 8 runs (once per run a tick or an acknowledgement let go, the samples put before it not come 2 s later; README, Lockstep across hosts); run it with --ignored"]
 fn in_lockstep_over_tls_from_another_network_namespace_the_trajectory_is_the_whole_sets() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let dir = tmp("zenoh-netns");
