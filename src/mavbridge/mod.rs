@@ -354,6 +354,13 @@ impl Bridge {
     }
 
     fn read_topics(&mut self) -> Result<()> {
+        // The states first, then the sensors: the plant publishes a tick's state before its
+        // sensors, so every state read here has its sensor sample read too (read the other
+        // way, a lockstep run's states would run seconds ahead of the sensors read).
+        let mut states = vec![];
+        while let Some(s) = self.state_rx.receive().map_err(BusError::from)? {
+            states.push(s);
+        }
         while let Some(s) = self.sensors_rx.receive().map_err(BusError::from)? {
             self.sensors_ahead.push_back(s);
         }
@@ -382,7 +389,7 @@ impl Bridge {
             self.broadcast(&telemetry::statustext(sev, &t));
         }
         // Telemetry on the state's clock, a sample at a time.
-        while let Some(s) = self.state_rx.receive().map_err(BusError::from)? {
+        for s in states {
             self.sensors_until(s.header.stamp_ns);
             self.state = Some(s);
             self.telemetry(&s);
