@@ -470,8 +470,6 @@ pub fn bridge(run: &Path, host: &str) -> Result<()> {
     let closed = crate::recorder::ready()?;
     let mut buf = Vec::with_capacity(1024);
     let mut next_ping = Instant::now();
-    let started = Instant::now();
-    let mut told_waiting = false;
     loop {
         let last = closed.load(Ordering::Acquire);
         let seen = link.as_ref().map(lockstep::Link::seq);
@@ -484,15 +482,7 @@ pub fn bridge(run: &Path, host: &str) -> Result<()> {
         let mut busy = !outgoing.is_empty();
         b.pump_exports(&mut buf)?;
         if let Some(l) = &link {
-            let after = b.exported_seqs();
-            for (k, c) in &outgoing {
-                session
-                    .put(key(&z.vehicle, k), l.payload(c, &after))
-                    .congestion_control(zenoh::qos::CongestionControl::Block)
-                    .express(true)
-                    .wait()
-                    .map_err(|e| anyhow!("zenoh put {k}: {e}"))?;
-            }
+            l.put(&session, &outgoing, &b.exported_seqs())?;
         }
         if Instant::now() >= next_ping {
             next_ping += PING_PERIOD;
@@ -501,30 +491,8 @@ pub fn bridge(run: &Path, host: &str) -> Result<()> {
         }
         if let Some(l) = &mut link {
             l.barrier(&session);
-            let waiting = l.waiting_for();
-            if !waiting.is_empty() && !told_waiting && started.elapsed() > Duration::from_secs(2) {
-                told_waiting = true;
-                eprintln!(
-                    "flightloop: lockstep: simulated time starts when the loops of {} are up (flightloop run --lockstep --host {})",
-                    waiting.join(", "),
-                    waiting[0]
-                );
-            }
         }
-        let mut first = link.is_none();
-        loop {
-            let a = match first {
-                true => rx.recv_timeout(POLL),
-                false => rx.try_recv().map_err(|_| RecvTimeoutError::Timeout),
-            };
-            first = false;
-            let Ok((k, data, at)) = a else { break };
-            busy = true;
-            let rest = k.strip_prefix(&key(&z.vehicle, "")).unwrap_or(&k);
-            if !link.as_mut().is_some_and(|l| l.arrive(rest, &data)) {
-                b.arrive(&k, &data, at);
-            }
-        }
+        busy |= drain(&rx, &mut b, link.as_mut());
         if let Some(l) = &mut link {
             busy |= l.release(&|k| b.seen(k))?;
         }
@@ -538,22 +506,41 @@ pub fn bridge(run: &Path, host: &str) -> Result<()> {
     }
     b.release_due(u64::MAX)?;
     let mut report = b.finish(dropped.load(Ordering::Relaxed));
-    if let Some(l) = &link {
-        let waiting = l.waiting_for();
-        if !waiting.is_empty() {
-            report.problems.push(format!(
-                "lockstep: simulated time never started: the loops of {} were never up (start them with flightloop run --lockstep --host <host>)",
-                waiting.join(", ")
-            ));
-        }
+    if let Some(l) = link {
+        l.finish(&mut report);
     }
-    report.lockstep = link.map(|l| l.stats);
     std::fs::write(
         run.join(flightloop_runtime::run_dir::ZENOH),
         serde_json::to_string_pretty(&report)?,
     )?;
     let _ = session.close().wait();
     Ok(())
+}
+
+/// Hands what came from Zenoh to the lockstep link or the bridge: waiting up to `POLL` for
+/// the first in real time (in lockstep the bridge sleeps on its bell instead). True when
+/// something came.
+fn drain(
+    rx: &mpsc::Receiver<Arrival>,
+    b: &mut Bridge,
+    mut link: Option<&mut lockstep::Link>,
+) -> bool {
+    let prefix = key(&b.vehicle, "");
+    let mut first = link.is_none();
+    let mut any = false;
+    loop {
+        let a = match first {
+            true => rx.recv_timeout(POLL),
+            false => rx.try_recv().map_err(|_| RecvTimeoutError::Timeout),
+        };
+        first = false;
+        let Ok((k, data, at)) = a else { return any };
+        any = true;
+        let rest = k.strip_prefix(&prefix).unwrap_or(&k);
+        if !link.as_mut().is_some_and(|l| l.arrive(rest, &data)) {
+            b.arrive(&k, &data, at);
+        }
+    }
 }
 
 /// A remote input of the bridge: its port, its latency histogram, the host it comes from.

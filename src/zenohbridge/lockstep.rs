@@ -39,6 +39,8 @@ use crate::recorder::{cdr, from_cdr};
 const HOLD_LIMIT: Duration = Duration::from_secs(2);
 /// How often a host whose loops are at their barrier says so, until the first tick comes.
 const READY_PERIOD: Duration = Duration::from_millis(100);
+/// How long the master's host waits for the others before it says which it waits for.
+const WAIT_TOLD_AFTER: Duration = Duration::from_secs(2);
 
 /// The key suffixes of the protocol (under `flightloop/<vehicle>/`).
 fn tick_key(divisor: u64) -> String {
@@ -131,6 +133,8 @@ pub(super) struct Link {
     host: String,
     started: Instant,
     last_ready: Option<Instant>,
+    /// Said on standard error that this host waits for another's loops.
+    told_waiting: bool,
     first_tick_seen: bool,
     held: VecDeque<Held>,
     cdr_len: usize,
@@ -191,6 +195,7 @@ impl Link {
             host: host.to_string(),
             started: Instant::now(),
             last_ready: None,
+            told_waiting: false,
             first_tick_seen: false,
             held: VecDeque::new(),
             cdr_len: {
@@ -270,9 +275,28 @@ impl Link {
         Ok(out)
     }
 
+    /// Puts the `outgoing` controls on Zenoh, each after the samples `exported` names
+    /// ((Zenoh key, last sequence number put) of every topic this host exports).
+    pub(super) fn put(
+        &self,
+        session: &zenoh::Session,
+        outgoing: &[(String, Control)],
+        exported: &[(String, u64)],
+    ) -> Result<()> {
+        for (k, c) in outgoing {
+            session
+                .put(super::key(&self.vehicle, k), self.payload(c, exported))
+                .congestion_control(zenoh::qos::CongestionControl::Block)
+                .express(true)
+                .wait()
+                .map_err(|e| anyhow!("zenoh put {k}: {e}"))?;
+        }
+        Ok(())
+    }
+
     /// The payload of control `c`: its CDR, then a line per exported topic with the last
     /// sequence number put (`exported`: (Zenoh key, seq)).
-    pub(super) fn payload(&self, c: &Control, exported: &[(String, u64)]) -> Vec<u8> {
+    fn payload(&self, c: &Control, exported: &[(String, u64)]) -> Vec<u8> {
         let mut b = vec![];
         cdr(c, &mut b);
         for (k, q) in exported {
@@ -358,6 +382,15 @@ impl Link {
     /// arrived; on another host, says when its loops are at theirs until the first tick
     /// comes.
     pub(super) fn barrier(&mut self, session: &zenoh::Session) {
+        let waiting = self.waiting_for();
+        if !waiting.is_empty() && !self.told_waiting && self.started.elapsed() > WAIT_TOLD_AFTER {
+            self.told_waiting = true;
+            eprintln!(
+                "flightloop: lockstep: simulated time starts when the loops of {} are up (flightloop run --lockstep --host {})",
+                waiting.join(", "),
+                waiting[0]
+            );
+        }
         let count = self.bells.seq(bells::BARRIER);
         if self.arrived == 0 && (!self.master_here || self.ready.is_superset(&self.others)) {
             self.arrived = 1;
@@ -386,12 +419,25 @@ impl Link {
         }
     }
 
-    /// True while this host waits at its barrier for another host's loops: what for.
-    pub(super) fn waiting_for(&self) -> Vec<String> {
+    /// While this host waits at its barrier for another host's loops: which hosts.
+    fn waiting_for(&self) -> Vec<String> {
         match self.master_here && self.arrived == 0 {
             true => self.others.difference(&self.ready).cloned().collect(),
             false => vec![],
         }
+    }
+
+    /// Into the bridge's report: what it carried, and a problem when simulated time never
+    /// started for want of another host's loops.
+    pub(super) fn finish(self, report: &mut flightloop_runtime::hosts::ZenohReport) {
+        let waiting = self.waiting_for();
+        if !waiting.is_empty() {
+            report.problems.push(format!(
+                "lockstep: simulated time never started: the loops of {} were never up (start them with flightloop run --lockstep --host <host>)",
+                waiting.join(", ")
+            ));
+        }
+        report.lockstep = Some(self.stats);
     }
 }
 
