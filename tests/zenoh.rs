@@ -308,6 +308,47 @@ fn in_lockstep_over_tls_from_another_network_namespace_the_trajectory_is_the_who
     same_trajectory_as_the_whole_set(&dir, "10");
 }
 
+#[test]
+fn a_lockstep_host_whose_other_host_never_comes_up_says_so_in_its_report() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tmp("zenoh-lockstep-alone");
+    let cfg = split_config(&dir, free_tcp_port());
+    // Main alone: its bridge never hears from the companion, simulated time never starts,
+    // and the supervisor's wall-clock bound (at least 30 s) stops the loops.
+    let runs = dir.join("runs-main");
+    let out = run(&[
+        "run",
+        cfg.to_str().unwrap(),
+        "--lockstep",
+        "--duration",
+        "1",
+        "--json",
+        "--no-mcap",
+        "--runs-dir",
+        runs.to_str().unwrap(),
+    ]);
+    let rep = report_of(&out);
+    let has = |w: &str| rep.warnings.iter().any(|x| x.contains(w));
+    assert!(
+        has("lockstep: simulated time did not reach its end within the supervisor's bound of 30 s"),
+        "{:?}",
+        rep.warnings
+    );
+    assert!(
+        has("zenoh: lockstep: simulated time never started: the loops of companion were never up"),
+        "{:?}",
+        rep.warnings
+    );
+    assert_eq!(loop_of(&rep, "plant").releases, 0);
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains(
+            "flightloop: lockstep: simulated time starts when the loops of companion are up"
+        ),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
 /// The lockstep protocol through main's and the companion's bridges (reports `m`, `c`):
 /// every tick of the position loop's `releases` and the stop went out and came in, every
 /// acknowledgement came back, none was let go, and nothing was dropped or refused. (The
