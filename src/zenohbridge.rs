@@ -27,7 +27,7 @@
 //! bridge, never a loop, and loses nothing.
 
 use anyhow::{anyhow, Context, Result};
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, VecDeque};
 use std::path::Path;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::mpsc::{self, RecvTimeoutError, SyncSender, TrySendError};
@@ -72,12 +72,24 @@ trait Export {
 
     /// The sequence number of the last sample put (0 before the first).
     fn last_seq(&self) -> u64;
+
+    /// Puts again the kept samples after sequence number `after` (lockstep's repair of a
+    /// link that closed and opened again); how many.
+    fn resend(&mut self, after: u64) -> Result<u64>;
 }
+
+/// How many of the last samples put an export keeps for a repair in lockstep: the master
+/// waits for the acknowledgements, so what is in flight is at most the samples of one
+/// period of the slowest remote follower (20 states at 1 kHz for a 50 Hz loop).
+const KEPT: usize = 1024;
 
 struct Exp<T: Message> {
     rx: Receiver<T>,
     zpub: zenoh::pubsub::Publisher<'static>,
     last_seq: u64,
+    /// (seq, CDR) of the last `keep` samples put.
+    kept: VecDeque<(u64, Vec<u8>)>,
+    keep: usize,
 }
 
 impl<T: Message> Export for Exp<T> {
@@ -92,6 +104,24 @@ impl<T: Message> Export for Exp<T> {
             cdr(&s, buf);
             self.zpub
                 .put(buf.clone())
+                .wait()
+                .map_err(|e| anyhow!("zenoh put: {e}"))?;
+            if self.keep > 0 {
+                if self.kept.len() == self.keep {
+                    self.kept.pop_front();
+                }
+                self.kept.push_back((self.last_seq, buf.clone()));
+            }
+            n += 1;
+        }
+        Ok(n)
+    }
+
+    fn resend(&mut self, after: u64) -> Result<u64> {
+        let mut n = 0;
+        for (_, b) in self.kept.iter().filter(|(q, _)| *q > after) {
+            self.zpub
+                .put(b.clone())
                 .wait()
                 .map_err(|e| anyhow!("zenoh put: {e}"))?;
             n += 1;
@@ -129,6 +159,8 @@ impl ForType for OpenExport<'_> {
             rx,
             zpub,
             last_seq: 0,
+            kept: VecDeque::new(),
+            keep: if self.r.set.run.lockstep { KEPT } else { 0 },
         }))
     }
 }
@@ -428,6 +460,15 @@ pub fn bridge(run: &Path, host: &str) -> Result<()> {
     unsafe {
         libc::signal(libc::SIGINT, libc::SIG_IGN);
     }
+    // Zenoh's own log on the bridge's standard error when RUST_LOG asks for it (for example
+    // RUST_LOG=zenoh_transport=debug): links opened and closed, congestion. Not on its
+    // standard output, which is the supervisor's pipe.
+    if let Ok(filter) = tracing_subscriber::EnvFilter::try_from_default_env() {
+        tracing_subscriber::fmt()
+            .with_env_filter(filter)
+            .with_writer(std::io::stderr)
+            .init();
+    }
     let full = crate::watch::resolved(run)?;
     let z = full
         .set
@@ -494,7 +535,10 @@ pub fn bridge(run: &Path, host: &str) -> Result<()> {
         }
         busy |= drain(&rx, &mut b, link.as_mut());
         if let Some(l) = &mut link {
-            busy |= l.release(&|k| b.seen(k))?;
+            for (k, after) in l.take_repairs() {
+                l.stats.samples_resent += b.resend(&k, after)?;
+            }
+            busy |= l.release(&session, &|k| b.seen(k))?;
         }
         b.release_due(now_ns())?;
         if last {
@@ -675,6 +719,15 @@ impl<'a> Bridge<'a> {
             .iter()
             .map(|(_, k, e)| (k.clone(), e.last_seq()))
             .collect()
+    }
+
+    /// Puts again the kept samples after sequence number `after` of the export under Zenoh
+    /// key `k` (none when this host does not export it); how many.
+    fn resend(&mut self, k: &str, after: u64) -> Result<u64> {
+        match self.exports.iter_mut().find(|(_, key, _)| key == k) {
+            Some((_, _, e)) => e.resend(after),
+            None => Ok(0),
+        }
     }
 
     /// The highest sequence number that came of the remote input under Zenoh key `k`; None

@@ -143,10 +143,12 @@ fn the_mission_flies_with_its_position_loop_on_another_host() {
 }
 
 #[test]
-fn in_lockstep_the_split_mission_flies_the_trajectory_of_the_whole_set_bit_for_bit() {
+fn in_lockstep_the_split_mission_flies_the_trajectory_of_the_whole_set_bit_for_bit_through_a_link_closed_mid_run(
+) {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let dir = tmp("zenoh-lockstep");
-    let cfg = split_config(&dir, free_tcp_port());
+    let port = free_tcp_port();
+    let cfg = split_config(&dir, port);
     let lockstep = |host: Option<&str>, runs: &str| {
         let mut c = Command::new(exe());
         c.arg("run")
@@ -162,11 +164,29 @@ fn in_lockstep_the_split_mission_flies_the_trajectory_of_the_whole_set_bit_for_b
             .unwrap()
     };
     // Main first: simulated time waits at its start barrier for the companion's loops.
-    let main = lockstep(None, "runs-main");
+    let mut main = lockstep(None, "runs-main");
     std::thread::sleep(std::time::Duration::from_millis(1500));
     let companion = lockstep(Some("companion"), "runs-companion");
+    // Two seconds into the link, it is closed under the bridges (a reset, as a flaky
+    // network or Zenoh's TLS link does it): what was in flight on it is lost, and Zenoh
+    // opens another. The held controls ask for the samples again.
+    let started = Instant::now();
+    while established(port) == 0 && started.elapsed() < Duration::from_secs(30) {
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    std::thread::sleep(Duration::from_secs(2));
+    assert!(main.try_wait().unwrap().is_none(), "the run ended first");
+    assert!(close_links(port) >= 1, "no link to close");
     let (m, c) = (ended(main), ended(companion));
     assert!(m.lockstep && c.lockstep);
+    let (lm, lc) = (
+        m.zenoh.as_ref().unwrap().lockstep.clone().unwrap(),
+        c.zenoh.as_ref().unwrap().lockstep.clone().unwrap(),
+    );
+    eprintln!(
+        "repairs asked {} + {}, samples put again {} + {}",
+        lm.repairs_asked, lc.repairs_asked, lm.samples_resent, lc.samples_resent
+    );
     assert!(m.warnings.is_empty(), "{:?}", m.warnings);
     assert!(c.warnings.is_empty(), "{:?}", c.warnings);
     // 20 s at 50 Hz: every tick of the position loop went out and came back acknowledged,
@@ -188,6 +208,28 @@ fn in_lockstep_the_split_mission_flies_the_trajectory_of_the_whole_set_bit_for_b
     // change it.
     let split = same_trajectory_as_the_whole_set(&dir, "20");
     assert!(split > 1_000_000, "{split} bytes");
+}
+
+/// The TCP connections to or from `port` that are established.
+fn established(port: u16) -> usize {
+    ss(&["-tnH", "state", "established"], port)
+}
+
+/// Closes the TCP connections to or from `port` (`ss -K`: the kernel resets them); how many.
+fn close_links(port: u16) -> usize {
+    ss(&["-K", "-tnH", "state", "established"], port)
+}
+
+fn ss(args: &[&str], port: u16) -> usize {
+    let out = Command::new("ss")
+        .args(args)
+        .arg(format!("( sport = :{port} or dport = :{port} )"))
+        .output()
+        .expect("ss (iproute2)");
+    String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .filter(|l| l.contains(&format!(":{port}")))
+        .count()
 }
 
 /// A second network namespace joined to this one by a veth pair: the companion's
@@ -248,8 +290,11 @@ impl Drop for Netns {
     }
 }
 
+/// Zenoh's TLS link closes now and then under traffic both ways (its read and write share
+/// the TLS stream unsynchronised, eclipse-zenoh/zenoh#2557: "TX task failed: handshake not
+/// complete" in its log): before the bridges asked for lost samples again, 6 of 8 runs of
+/// this test let a control go without them.
 #[test]
-#[ignore = "flaky: failed 6 of 8 runs (once per run a tick or an acknowledgement let go, the samples put before it not come 2 s later; README, Lockstep across hosts); run it with --ignored"]
 fn in_lockstep_over_tls_from_another_network_namespace_the_trajectory_is_the_whole_sets() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let dir = tmp("zenoh-netns");
@@ -808,12 +853,13 @@ fn over_tls_a_host_may_write_only_the_topics_the_others_read_from_it() {
     assert!(peers(&stolen) >= 1);
     let (m, c) = (ended(main), ended(companion));
     let (zm, zc) = (m.zenoh.clone().unwrap(), c.zenoh.clone().unwrap());
-    // The true setpoints came over TLS, and the states went the other way. (With the three
-    // writers at it, the link is slower: in this debug build the states' p50 went from about
-    // 1.5 ms to tens of ms, and fewer arrive before the runs end; the bounds are a third of
-    // what was sent.)
-    assert!(zm.imported["velocity_sp"].delivered > 150, "{zm:?}");
-    assert!(zc.imported["state"].delivered > 3_000, "{zc:?}");
+    // The true setpoints came over TLS, and the states went the other way. This test is of
+    // who may write, not of throughput (the real-time split test bounds that): with the three
+    // writers at it the link is slower and comes up later (the states' p50 went from about
+    // 1.5 ms to tens of ms here), and a loaded CI host delivered 90 of about 600 setpoints,
+    // none dropped. So the bounds are a second of each topic's rate.
+    assert!(zm.imported["velocity_sp"].delivered >= 50, "{zm:?}");
+    assert!(zc.imported["state"].delivered >= 1_000, "{zc:?}");
     // Zenoh's access control stopped the writes of the host that is none of the set's and
     // the companion's on a key main takes from no one: main delivered no more setpoints than
     // the companion sent (no forgery was admitted), and none reached the bridge as no remote
@@ -843,7 +889,7 @@ fn over_tls_a_host_may_write_only_the_topics_the_others_read_from_it() {
         .find(|i| i.topic == "velocity_sp")
         .unwrap();
     assert!(
-        sp.received > 50 && sp.received <= zm.imported["velocity_sp"].delivered,
+        sp.received >= 25 && sp.received <= zm.imported["velocity_sp"].delivered,
         "{sp:?}"
     );
     // The vehicle never flew a forged 9 m/s: the log's speed stays under the position

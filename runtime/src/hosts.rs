@@ -304,6 +304,13 @@ pub struct LockstepLink {
     /// Held ones let go after `HOLD_LIMIT` without the samples they follow (simulated time
     /// then goes on without them; the run is no longer reproducible).
     pub unmatched: u64,
+    /// Requests put for the samples a held one still lacked after `REPAIR_AFTER` (lost when
+    /// Zenoh's link to that host closed and opened again: its reliability is per link), and
+    /// the samples this host put again on the other hosts' requests.
+    #[serde(default)]
+    pub repairs_asked: u64,
+    #[serde(default)]
+    pub samples_resent: u64,
     /// Wall-clock seconds from the bridge's start until every host's loops were at their
     /// start barrier.
     pub barrier_wait_s: f64,

@@ -37,6 +37,10 @@ use crate::recorder::{cdr, from_cdr};
 
 /// How long a control waits for the samples it follows before it is let go (counted).
 const HOLD_LIMIT: Duration = Duration::from_secs(2);
+/// How long a control waits for them before this host asks for them again, and then
+/// between requests: Zenoh reopens a link that closed within tens of milliseconds, and what
+/// was in flight on it is lost (its reliability is per link).
+const REPAIR_AFTER: Duration = Duration::from_millis(100);
 /// How often a host whose loops are at their barrier says so, until the first tick comes.
 const READY_PERIOD: Duration = Duration::from_millis(100);
 /// How long the master's host waits for the others before it says which it waits for.
@@ -47,6 +51,8 @@ fn tick_key(divisor: u64) -> String {
     format!("_lockstep/tick/{divisor}")
 }
 const ACK_KEY: &str = "_lockstep/ack";
+/// A request for samples again: a line "key seq" per topic, for the samples after seq.
+const REPAIR_KEY: &str = "_lockstep/repair";
 fn ready_key(host: &str) -> String {
     format!("_lockstep/ready/{host}")
 }
@@ -61,6 +67,8 @@ struct Held {
     since: Instant,
     /// Counted as held.
     counted: bool,
+    /// When its samples were last asked for again.
+    asked: Option<Instant>,
 }
 
 /// The held controls that may go, from the front, in their order: those whose samples are
@@ -107,6 +115,46 @@ fn take_due(
     due
 }
 
+/// The samples the held controls still lack after `after` (and `after` since they were
+/// last asked for): (Zenoh key, the last sequence number that came), each key once.
+fn repairs_due(
+    held: &mut VecDeque<Held>,
+    seen: &dyn Fn(&str) -> Option<u64>,
+    after: Duration,
+) -> Vec<(String, u64)> {
+    let mut ask: Vec<(String, u64)> = vec![];
+    let now = Instant::now();
+    for h in held.iter_mut() {
+        let due = now.duration_since(h.asked.unwrap_or(h.since)) >= after;
+        let missing: Vec<(String, u64)> = h
+            .after
+            .iter()
+            .filter_map(|(k, q)| seen(k).filter(|s| s < q).map(|s| (k.clone(), s)))
+            .collect();
+        if !due || missing.is_empty() {
+            continue;
+        }
+        h.asked = Some(now);
+        for m in missing {
+            if !ask.iter().any(|a| a.0 == m.0) {
+                ask.push(m);
+            }
+        }
+    }
+    ask
+}
+
+/// The lines "key seq" of a control's tail or of a repair request.
+fn parse_seqs(data: &[u8]) -> Vec<(String, u64)> {
+    String::from_utf8_lossy(data)
+        .lines()
+        .filter_map(|l| {
+            let (k, q) = l.rsplit_once(' ')?;
+            Some((k.to_string(), q.parse().ok()?))
+        })
+        .collect()
+}
+
 /// One host's side of the lockstep protocol across hosts.
 pub(super) struct Link {
     bells: Arc<Bells>,
@@ -137,6 +185,8 @@ pub(super) struct Link {
     told_waiting: bool,
     first_tick_seen: bool,
     held: VecDeque<Held>,
+    /// Other hosts' requests for samples again: (Zenoh key, after seq).
+    repairs: Vec<(String, u64)>,
     cdr_len: usize,
     pub(super) stats: LockstepLink,
 }
@@ -198,6 +248,7 @@ impl Link {
             told_waiting: false,
             first_tick_seen: false,
             held: VecDeque::new(),
+            repairs: vec![],
             cdr_len: {
                 let mut b = vec![];
                 cdr(&Control::default(), &mut b);
@@ -315,6 +366,10 @@ impl Link {
             self.ready.insert(h.to_string());
             return true;
         }
+        if what == "repair" {
+            self.repairs.extend(parse_seqs(data));
+            return true;
+        }
         let divisor = match what.strip_prefix("tick/") {
             Some(d) => match d.parse::<u64>() {
                 // Only the rates this host's followers are due on.
@@ -327,32 +382,48 @@ impl Link {
         let Some(c) = data.get(..self.cdr_len).and_then(from_cdr::<Control>) else {
             return true;
         };
-        let after = String::from_utf8_lossy(&data[self.cdr_len..])
-            .lines()
-            .filter_map(|l| {
-                let (k, q) = l.rsplit_once(' ')?;
-                Some((k.to_string(), q.parse().ok()?))
-            })
-            .collect();
         self.held.push_back(Held {
             c,
             divisor,
-            after,
+            after: parse_seqs(&data[self.cdr_len..]),
             since: Instant::now(),
             counted: false,
+            asked: None,
         });
         true
     }
 
     /// Publishes the held controls whose samples are in, in their order (`seen(key)`: the
     /// last sequence number received of a remote input, None for a key this host does not
-    /// take); true when one went.
-    pub(super) fn release(&mut self, seen: &dyn Fn(&str) -> Option<u64>) -> Result<bool> {
+    /// take), and asks the other hosts again for the samples those held `REPAIR_AFTER`
+    /// still lack; true when one went.
+    pub(super) fn release(
+        &mut self,
+        session: &zenoh::Session,
+        seen: &dyn Fn(&str) -> Option<u64>,
+    ) -> Result<bool> {
         let due = take_due(&mut self.held, seen, HOLD_LIMIT, &mut self.stats);
         for h in &due {
             self.deliver(h)?;
         }
+        let ask = repairs_due(&mut self.held, seen, REPAIR_AFTER);
+        if !ask.is_empty() {
+            self.stats.repairs_asked += 1;
+            let lines: String = ask.iter().map(|(k, q)| format!("{k} {q}\n")).collect();
+            session
+                .put(super::key(&self.vehicle, REPAIR_KEY), lines)
+                .congestion_control(zenoh::qos::CongestionControl::Block)
+                .express(true)
+                .wait()
+                .map_err(|e| anyhow!("zenoh put {REPAIR_KEY}: {e}"))?;
+        }
         Ok(!due.is_empty())
+    }
+
+    /// The other hosts' requests for samples again since the last call: (Zenoh key, the
+    /// samples after this sequence number).
+    pub(super) fn take_repairs(&mut self) -> Vec<(String, u64)> {
+        std::mem::take(&mut self.repairs)
     }
 
     fn deliver(&mut self, h: &Held) -> Result<()> {
@@ -454,6 +525,7 @@ mod tests {
             after: after.iter().map(|(k, q)| (k.to_string(), *q)).collect(),
             since: Instant::now(),
             counted: false,
+            asked: None,
         }
     }
 
@@ -500,5 +572,45 @@ mod tests {
         assert!(take_due(&mut q, &never, Duration::from_secs(60), &mut st).is_empty());
         let due = take_due(&mut q, &never, Duration::ZERO, &mut st);
         assert_eq!((due.len(), st.held, st.unmatched), (1, 1, 1));
+    }
+
+    #[test]
+    fn the_samples_a_held_control_lacks_are_asked_for_after_a_while_and_again() {
+        let (state, sp) = ("flightloop/quad/state", "flightloop/quad/sp");
+        let mut q: VecDeque<Held> = [
+            held(20, &[(state, 5), ("flightloop/quad/other", 9)]),
+            held(40, &[(state, 8), (sp, 3)]),
+        ]
+        .into();
+        // State came up to 4 and sp to 3; "other" is not taken here.
+        let seen = |k: &str| match k {
+            k if k == state => Some(4),
+            k if k == sp => Some(3),
+            _ => None,
+        };
+        let a_while = Duration::from_secs(60);
+        assert!(repairs_due(&mut q, &seen, a_while).is_empty(), "too soon");
+        // Each key once, after what came; sp is in.
+        assert_eq!(
+            repairs_due(&mut q, &seen, Duration::ZERO),
+            [(state.to_string(), 4)]
+        );
+        assert!(q.iter().all(|h| h.asked.is_some()));
+        // Asked again only once `after` has passed since.
+        assert!(repairs_due(&mut q, &seen, a_while).is_empty());
+        assert_eq!(repairs_due(&mut q, &seen, Duration::ZERO).len(), 1);
+        // Nothing is asked for what came.
+        assert!(repairs_due(&mut q, &|_: &str| Some(100), Duration::ZERO).is_empty());
+    }
+
+    #[test]
+    fn sequence_lines_parse_and_skip_what_is_not_one() {
+        assert_eq!(
+            parse_seqs(b"flightloop/quad/state 12\nnonsense\nflightloop/a b/c 7\n"),
+            [
+                ("flightloop/quad/state".to_string(), 12),
+                ("flightloop/a b/c".to_string(), 7)
+            ]
+        );
     }
 }

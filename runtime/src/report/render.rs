@@ -200,8 +200,8 @@ fn zenoh_section(s: &mut String, r: &Report) {
     if let Some(l) = &z.lockstep {
         let _ = writeln!(
             s,
-            "- lockstep: ticks sent {} / delivered {}, acknowledgements sent {} / delivered {}; held for their samples {}, let go without them {}; {:.2} s until every host was at its start barrier",
-            l.ticks_sent, l.ticks_delivered, l.acks_sent, l.acks_delivered, l.held, l.unmatched, l.barrier_wait_s
+            "- lockstep: ticks sent {} / delivered {}, acknowledgements sent {} / delivered {}; held for their samples {}, let go without them {}; lost samples asked again {}, put again {}; {:.2} s until every host was at its start barrier",
+            l.ticks_sent, l.ticks_delivered, l.acks_sent, l.acks_delivered, l.held, l.unmatched, l.repairs_asked, l.samples_resent, l.barrier_wait_s
         );
     }
     if !z.refused.is_empty() {
