@@ -354,6 +354,36 @@ fn in_lockstep_over_tls_from_another_network_namespace_the_trajectory_is_the_who
 }
 
 #[test]
+fn a_lockstep_host_whose_bridge_cannot_start_stops_at_once_saying_why() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tmp("zenoh-lockstep-no-bridge");
+    // Main's bridge cannot listen where the config says: the port is taken.
+    let taken = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let cfg = split_config(&dir, taken.local_addr().unwrap().port());
+    let runs = dir.join("runs-main");
+    let out = run(&[
+        "run",
+        cfg.to_str().unwrap(),
+        "--lockstep",
+        "--duration",
+        "1",
+        "--json",
+        "--runs-dir",
+        runs.to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    // Not a report after the supervisor's 30 s bound with the loops stuck at their barrier:
+    // an error, and no loop started.
+    assert!(!out.status.success(), "{err}");
+    assert!(
+        err.contains("lockstep across hosts needs this host's Zenoh bridge, and the Zenoh bridge failed before it was ready") && err.contains("no loop was started"),
+        "{err}"
+    );
+    let run_dir = only_run_dir(&runs);
+    assert!(!run_dir.join("report.json").exists());
+}
+
+#[test]
 fn a_lockstep_host_whose_other_host_never_comes_up_says_so_in_its_report() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let dir = tmp("zenoh-lockstep-alone");

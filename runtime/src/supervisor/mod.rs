@@ -58,6 +58,8 @@ pub enum SupervisorError {
     },
     #[error("report: {0}")]
     Report(String),
+    #[error("lockstep across hosts needs this host's Zenoh bridge, and {0}: no loop was started (RUST_LOG=zenoh=debug puts Zenoh's log on standard error)")]
+    NoLockstepBridge(String),
 }
 
 pub use crate::report::{LostInstance, ProcessEvent};

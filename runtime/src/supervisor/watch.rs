@@ -105,8 +105,12 @@ pub(super) fn run_once(
         true => ZenohBridge::start(&opts.exe, &run_dir, host).map(Some),
         false => Ok(None),
     };
-    if let Err(e) = &zenoh {
-        eprintln!("flightloop: warning: no Zenoh bridge: {e}");
+    match &zenoh {
+        // Simulated time needs the bridge at the start barrier: without it the loops would
+        // wait there until the wall-clock bound.
+        Err(e) if set.run.lockstep => return Err(SupervisorError::NoLockstepBridge(e.clone())),
+        Err(e) => eprintln!("flightloop: warning: no Zenoh bridge: {e}"),
+        Ok(_) => {}
     }
     let startup_ns = set.run.startup_ms.saturating_mul(1_000_000);
     let duration_ns = (set.run.duration_s * 1e9) as u64;
