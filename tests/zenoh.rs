@@ -35,8 +35,20 @@ fn start(cfg: &Path, host: Option<&str>, seconds: &str, dir: &Path) -> Child {
 
 /// The same, with `run.mcap` when `mcap`.
 fn start_recording(cfg: &Path, host: Option<&str>, seconds: &str, dir: &Path, mcap: bool) -> Child {
+    start_in(None, cfg, host, seconds, dir, mcap)
+}
+
+/// The same, in network namespace `ns` when one is given.
+fn start_in(
+    ns: Option<&Netns>,
+    cfg: &Path,
+    host: Option<&str>,
+    seconds: &str,
+    dir: &Path,
+    mcap: bool,
+) -> Child {
     let runs = dir.join(format!("runs-{}", host.unwrap_or("main")));
-    let mut c = Command::new(exe());
+    let mut c = flightloop_in(ns);
     c.arg("run")
         .arg(cfg)
         .args(["--duration", seconds, "--json", "--runs-dir"])
@@ -51,6 +63,18 @@ fn start_recording(cfg: &Path, host: Option<&str>, seconds: &str, dir: &Path, mc
         .stderr(Stdio::piped())
         .spawn()
         .unwrap()
+}
+
+/// The flightloop command, run in network namespace `ns` when one is given.
+fn flightloop_in(ns: Option<&Netns>) -> Command {
+    match ns {
+        Some(n) => {
+            let mut c = Command::new("ip");
+            c.args(["netns", "exec", &n.name]).arg(exe());
+            c
+        }
+        None => Command::new(exe()),
+    }
 }
 
 fn ended(c: Child) -> Report {
@@ -132,6 +156,65 @@ fn the_mission_flies_with_its_position_loop_on_another_host() {
     assert!(input.lost <= input.received, "{input:?}");
     // And the vehicle flew the mission: it reached the first two waypoints (the position
     // loop's acceptance radius is 0.4 m).
+    let rows = trajectory_rows(&only_run_dir(&dir.join("runs-main")));
+    for w in [[0.0, 0.0, -10.0], [10.0, 0.0, -10.0]] {
+        let d = rows
+            .iter()
+            .map(|r| ((r[1] - w[0]).powi(2) + (r[2] - w[1]).powi(2) + (r[3] - w[2]).powi(2)).sqrt())
+            .fold(f64::INFINITY, f64::min);
+        assert!(d < 1.0, "closest to {w:?}: {d} m");
+    }
+}
+
+#[test]
+fn in_real_time_over_tls_from_another_network_namespace_the_mission_flies_with_its_position_loop_remote(
+) {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tmp("zenoh-netns-rt");
+    let port = free_tcp_port();
+    let ns = Netns::new();
+    let main_ip = ns
+        .as_ref()
+        .map_or("127.0.0.1".to_string(), |n| n.here.clone());
+    if ns.is_none() {
+        eprintln!("network namespaces are not permitted here: both hosts on loopback");
+    }
+    // Beyond loopback, so over TLS with the access control.
+    let cfg = tls_split_config(&dir, &main_ip, port);
+    let main = start(&cfg, None, "20", &dir);
+    let companion = start_in(ns.as_ref(), &cfg, Some("companion"), "20", &dir, false);
+    let (m, c) = (ended(main), ended(companion));
+    let names = |r: &Report| r.loops.iter().map(|l| l.name.clone()).collect::<Vec<_>>();
+    assert_eq!(names(&m), ["plant", "attitude", "velocity", "record"]);
+    assert_eq!(names(&c), ["position"]);
+    let (zm, zc) = (m.zenoh.clone().unwrap(), c.zenoh.clone().unwrap());
+    for z in [&zm, &zc] {
+        assert_eq!(z.dropped, 0, "{z:?}");
+        assert!(z.refused.is_empty(), "{z:?}");
+        assert!(z.problems.is_empty(), "{z:?}");
+    }
+    // Zenoh's TLS link closes and opens again now and then under traffic both ways
+    // (zenoh#2557; one to three times in 10 s here), and what was in flight is lost: a few
+    // tens of milliseconds of samples each time. Those, and the last second in flight when
+    // a side stops, may be missing; nine tenths must have come.
+    let (sp, st) = (&zm.imported["velocity_sp"], &zc.imported["state"]);
+    for (got, sent) in [
+        (sp.delivered, zc.exported["velocity_sp"]),
+        (st.delivered, zm.exported["state"]),
+    ] {
+        assert!(got <= sent && got * 10 >= sent * 9, "{got} of {sent}");
+    }
+    assert!(zc.exported["velocity_sp"] > 50 * 10);
+    // One machine, one clock: the offset estimated across the link is within half its
+    // round trip of 0.
+    for (z, other) in [(&zm, "companion"), (&zc, "main")] {
+        let k = &z.clocks[other];
+        assert!(k.samples > 10, "{k:?}");
+        assert!(k.offset_ns.unsigned_abs() <= k.rtt_ns / 2 + 1, "{k:?}");
+    }
+    assert!(sp.latency_us.is_some() && st.latency_us.is_some());
+    // The vehicle flew the mission on the remote position loop's setpoints: it reached the
+    // first two waypoints (acceptance radius 0.4 m).
     let rows = trajectory_rows(&only_run_dir(&dir.join("runs-main")));
     for w in [[0.0, 0.0, -10.0], [10.0, 0.0, -10.0]] {
         let d = rows
@@ -324,15 +407,7 @@ fn in_lockstep_over_tls_from_another_network_namespace_the_trajectory_is_the_who
         ]
     };
     // The companion first this time: its bridge says it is ready until main comes.
-    let mut c = match &ns {
-        Some(n) => {
-            let mut c = Command::new("ip");
-            c.args(["netns", "exec", &n.name]).arg(exe());
-            c
-        }
-        None => Command::new(exe()),
-    };
-    let companion = c
+    let companion = flightloop_in(ns.as_ref())
         .args(run_args("runs-companion"))
         .args(["--host", "companion"])
         .stdout(Stdio::piped())
