@@ -196,7 +196,10 @@ struct LinkFaults<'a> {
     /// The producer's host and this one.
     from: &'a str,
     here: &'a str,
+    /// This host's run time zero (the ledger's), and the reference host's on this host's
+    /// clock (the windows').
     base_ns: u64,
+    window_base_ns: u64,
     rate_hz: f64,
     run_s: f64,
 }
@@ -235,8 +238,16 @@ impl<T: Message> Import for Imp<T> {
             from: l.from,
             here: l.here,
         };
-        let f = TopicFaults::<T>::new(l.topic, l.faults, side, 0, l.base_ns, l.rate_hz, l.run_s)
-            .map_err(|e| anyhow!(e))?;
+        let f = TopicFaults::<T>::new(
+            l.topic,
+            l.faults,
+            side,
+            0,
+            l.window_base_ns,
+            l.rate_hz,
+            l.run_s,
+        )
+        .map_err(|e| anyhow!(e))?;
         if let Some(mut f) = f {
             f.persist(ledger, l.base_ns)
                 .with_context(|| format!("ledger file {}", ledger.display()))?;
@@ -528,6 +539,7 @@ pub fn bridge(run: &Path, host: &str) -> Result<()> {
         if Instant::now() >= next_ping {
             next_ping += PING_PERIOD;
             b.arm_faults()?;
+            b.tell_epoch();
             let _ = ping_pub.put(format!("{host} {}", now_ns())).wait();
         }
         if let Some(l) = &mut link {
@@ -615,6 +627,10 @@ struct Bridge<'a> {
     /// supervisor writes it after the bridge is up).
     armed: bool,
     cuts: Vec<Cut>,
+    /// The host whose run time the faults' windows are (the lockstep master's, the
+    /// plant's), and its epoch [ns, its clock] once its bridge said it.
+    reference: String,
+    reference_epoch: Option<u64>,
 }
 
 impl<'a> Bridge<'a> {
@@ -644,6 +660,11 @@ impl<'a> Bridge<'a> {
             },
             armed: false,
             cuts: vec![],
+            reference: full
+                .loop_named(full.lockstep_master())
+                .map_or(hosts::MAIN_HOST, split::host_of)
+                .to_string(),
+            reference_epoch: None,
         };
         for t in &split.exports {
             let Some(m) = full.topics[t].msg else {
@@ -737,20 +758,35 @@ impl<'a> Bridge<'a> {
     }
 
     /// Once the run's time base is in its directory: installs the faults on the links into
-    /// this host (their windows are run time, from this host's epoch).
+    /// this host. Their windows are the reference host's run time (the plant's host, whose
+    /// bridge puts its epoch on Zenoh), so a partition cuts every host at one instant: on
+    /// another host they wait for that epoch and the clock offset to move it onto this
+    /// host's clock.
     fn arm_faults(&mut self) -> Result<()> {
         if self.armed || !self.run.join(flightloop_runtime::run_dir::EPOCH).exists() {
             return Ok(());
         }
-        self.armed = true;
         let set = &self.full.set;
         let base_ns = flightloop_runtime::run_dir::time_base_ns(self.run, set.run.lockstep);
+        let window_base_ns = match (
+            set.run.lockstep || self.host == self.reference,
+            self.reference_epoch,
+        ) {
+            (true, _) => base_ns,
+            (false, Some(e)) => match self.clocks.get(&self.reference).and_then(Clock::best) {
+                // The offset is the reference's clock minus this one's.
+                Some((offset, _)) => e.saturating_add_signed(-offset),
+                None => return Ok(()),
+            },
+            (false, None) => return Ok(()),
+        };
+        self.armed = true;
         let window = |f: &FaultConfig| {
             let end = f.end_s();
             (
-                base_ns + (f.start_s * 1e9) as u64,
+                window_base_ns + (f.start_s * 1e9) as u64,
                 if end.is_finite() {
-                    base_ns + (end * 1e9) as u64
+                    window_base_ns + (end * 1e9) as u64
                 } else {
                     u64::MAX
                 },
@@ -773,6 +809,7 @@ impl<'a> Bridge<'a> {
                 from: &input.from_host,
                 here: self.host,
                 base_ns,
+                window_base_ns,
                 rate_hz: 1e9 / t.producer_period_ns.max(1) as f64,
                 run_s: set.run.duration_s,
             };
@@ -784,6 +821,20 @@ impl<'a> Bridge<'a> {
             input.imp.install_faults(&link, &ledger)?;
         }
         Ok(())
+    }
+
+    /// On the reference host, puts its epoch for the others' fault windows (every ping: a
+    /// host may come up later).
+    fn tell_epoch(&self) {
+        if self.host != self.reference || self.full.set.run.lockstep {
+            return;
+        }
+        if !self.run.join(flightloop_runtime::run_dir::EPOCH).exists() {
+            return;
+        }
+        let e = flightloop_runtime::run_dir::time_base_ns(self.run, false);
+        let k = key(&self.vehicle, &format!("_clock/{}/epoch", self.host));
+        let _ = self.session.put(k, e.to_string()).wait();
     }
 
     /// True while a partition cuts this host and `peer` apart.
@@ -800,6 +851,10 @@ impl<'a> Bridge<'a> {
         let prefix = key(&self.vehicle, "");
         let topic = k.strip_prefix(&prefix).unwrap_or(k);
         if let Some(rest) = topic.strip_prefix("_clock/") {
+            if rest.strip_suffix("/epoch") == Some(self.reference.as_str()) {
+                self.reference_epoch = String::from_utf8_lossy(data).trim().parse().ok();
+                return;
+            }
             // A partition loses the clock's round trips too.
             let peer = clock_peer(rest, data);
             if !peer.is_some_and(|p| self.cut_off(&p, at)) {
@@ -1068,6 +1123,7 @@ mod tests {
             from: "companion",
             here: "main",
             base_ns: 0,
+            window_base_ns: 0,
             rate_hz: 50.0,
             run_s: 10.0,
         };

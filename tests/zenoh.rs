@@ -563,15 +563,30 @@ fn faults_on_the_bridge_and_a_partition_are_ledgered_detected_and_flown_through(
     let dir = tmp("zenoh-partition");
     let cfg = split_config(&dir, free_tcp_port());
     // The remote setpoints 100 ms late from 4 to 6 s (the velocity loop's age limit is three
-    // 20 ms periods), then the companion cut off from 10 to 12 s, each host's run time.
+    // 20 ms periods), then the companion cut off from 10 to 12 s: main's run time (the
+    // plant's host), on every host.
     let faults = "\n[[fault]]\nname = \"lag\"\nkind = \"delay\"\ntopic = \"velocity_sp\"\nside = \"bridge\"\ndelay_ms = 100.0\nstart_s = 4.0\nduration_s = 2.0\n\n[[fault]]\nname = \"cut\"\nkind = \"partition\"\ntarget = \"companion\"\nstart_s = 10.0\nduration_s = 2.0\n";
     let text = std::fs::read_to_string(&cfg).unwrap() + faults;
     std::fs::write(&cfg, text).unwrap();
+    // The companion a second later: its run time is a second behind main's.
     let main = start_recording(&cfg, None, "18", &dir, true);
+    std::thread::sleep(Duration::from_secs(1));
     let companion = start(&cfg, Some("companion"), "18", &dir);
     let (m, c) = (ended(main), ended(companion));
     let run_main = only_run_dir(&dir.join("runs-main"));
     let run_comp = only_run_dir(&dir.join("runs-companion"));
+    let epoch_of = |run: &Path| {
+        let t = std::fs::read_to_string(run.join("epoch.json")).unwrap();
+        serde_json::from_str::<serde_json::Value>(&t).unwrap()["epoch_ns"]
+            .as_u64()
+            .unwrap()
+    };
+    // Main's run time on the companion's (one machine, one clock).
+    let behind_s = (epoch_of(&run_comp) as f64 - epoch_of(&run_main) as f64) * 1e-9;
+    assert!(
+        behind_s > 0.5,
+        "the companion started {behind_s} s after main"
+    );
     // The ledgers: each bridge booked what it held or lost on its side of the link, on the
     // bridge side, in its window.
     let lag = ledger_rows(&run_main, "lag");
@@ -584,9 +599,12 @@ fn faults_on_the_bridge_and_a_partition_are_ledgered_detected_and_flown_through(
         ledger_rows(&run_comp, "lag").is_empty(),
         "the state's link has no delay"
     );
-    for (run, rate, topic) in [
-        (&run_main, 50.0, "velocity_sp"),
-        (&run_comp, 1000.0, "state"),
+    // The cut at one instant on both hosts: 10 to 12 s of main's run time, which is that
+    // much earlier in the companion's (within 20 ms: the clock estimate's bound here is
+    // tenths of a millisecond, and the bridges read what came every 0.5 ms).
+    for (run, rate, topic, shift) in [
+        (&run_main, 50.0, "velocity_sp", 0.0),
+        (&run_comp, 1000.0, "state", behind_s),
     ] {
         let cut = ledger_rows(run, "cut");
         let n = cut.len() as f64;
@@ -594,9 +612,13 @@ fn faults_on_the_bridge_and_a_partition_are_ledgered_detected_and_flown_through(
             n >= 0.8 * 2.0 * rate && n <= 1.1 * 2.0 * rate,
             "{n} {topic} samples cut"
         );
-        assert!(cut
-            .iter()
-            .all(|r| r.1 == "bridge" && (10.0..12.0).contains(&r.0)));
+        let (a, b) = (10.0 - shift - 0.02, 12.0 - shift + 0.02);
+        assert!(
+            cut.iter().all(|r| r.1 == "bridge" && (a..b).contains(&r.0)),
+            "{topic}: cut rows from {:?} to {:?} s, not in {a:.3}..{b:.3}",
+            cut.first(),
+            cut.last()
+        );
         let text = std::fs::read_to_string(run.join("ledger.csv")).unwrap();
         assert!(
             text.contains(&format!(",cut,partition,{topic},bridge,")),
