@@ -281,6 +281,14 @@ enum Cmd {
         /// With --zenoh: the first table waits (up to 5 s) until these vehicles are seen.
         #[arg(long = "vehicle", requires = "zenoh")]
         vehicles: Vec<String>,
+        /// With --zenoh over TLS: the loop set's config, whose `[zenoh.tls]` gives the CA
+        /// and the monitor's certificate and key (with --as).
+        #[arg(long, requires_all = ["zenoh", "monitor"], value_name = "FILE")]
+        config: Option<PathBuf>,
+        /// With --config: connect as this monitor of `[zenoh.tls.monitors]` (it may read
+        /// what the hosts export, and write nothing).
+        #[arg(long = "as", requires = "config", value_name = "MONITOR")]
+        monitor: Option<String>,
         #[arg(long, default_value = "runs")]
         runs_dir: PathBuf,
         /// Refresh period (seconds, or with a unit).
@@ -911,6 +919,8 @@ fn real_main() -> Result<()> {
             run,
             zenoh,
             vehicles,
+            config,
+            monitor,
             runs_dir,
             period,
             once,
@@ -919,7 +929,18 @@ fn real_main() -> Result<()> {
             let period = std::time::Duration::from_secs_f64(period);
             match zenoh {
                 Some(ep) => {
-                    crate::zenohtop::top(&ep, &vehicles, period, once, json)?;
+                    let z = match (&config, &monitor) {
+                        (Some(f), Some(m)) => Some((crate::zenohtop::zenoh_table(f)?, m.as_str())),
+                        _ => None,
+                    };
+                    crate::zenohtop::top(
+                        &ep,
+                        z.as_ref().map(|(z, m)| (z, *m)),
+                        &vehicles,
+                        period,
+                        once,
+                        json,
+                    )?;
                 }
                 None => {
                     let run = crate::watch::run_dir(run.as_deref(), &runs_dir)?;

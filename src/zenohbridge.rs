@@ -360,40 +360,46 @@ fn session_config(
     let Some(tls) = &z.tls else {
         return Ok(c);
     };
-    let set = |c: &mut zenoh::Config, k: &str, v: serde_json::Value| {
-        c.insert_json5(k, &v.to_string())
-            .map_err(|err| anyhow!("zenoh config {k} = {v}: {err}"))
-    };
-    let (cert, key) = (
-        e.cert.clone().unwrap_or_default(),
-        e.key.clone().unwrap_or_default(),
-    );
+    let (cert, key) = (e.cert.unwrap_or_default(), e.key.unwrap_or_default());
+    with_tls(&mut c, &tls.ca, &cert, &key)?;
+    set_json(&mut c, "access_control", access_control(z, host, inputs))?;
+    Ok(c)
+}
+
+fn set_json(c: &mut zenoh::Config, k: &str, v: serde_json::Value) -> Result<()> {
+    c.insert_json5(k, &v.to_string())
+        .map_err(|err| anyhow!("zenoh config {k} = {v}: {err}"))
+}
+
+/// TLS with mutual certificates: the CA `ca`, this side's certificate `cert` and key `key`
+/// (PEM files).
+fn with_tls(c: &mut zenoh::Config, ca: &str, cert: &str, key: &str) -> Result<()> {
     let link = "transport/link/tls";
-    set(
-        &mut c,
-        &format!("{link}/root_ca_certificate"),
-        tls.ca.clone().into(),
-    )?;
+    set_json(c, &format!("{link}/root_ca_certificate"), ca.into())?;
     for side in ["listen", "connect"] {
-        set(
-            &mut c,
-            &format!("{link}/{side}_certificate"),
-            cert.clone().into(),
-        )?;
-        set(
-            &mut c,
-            &format!("{link}/{side}_private_key"),
-            key.clone().into(),
-        )?;
+        set_json(c, &format!("{link}/{side}_certificate"), cert.into())?;
+        set_json(c, &format!("{link}/{side}_private_key"), key.into())?;
     }
-    set(&mut c, &format!("{link}/enable_mtls"), true.into())?;
+    set_json(c, &format!("{link}/enable_mtls"), true.into())?;
     // Hosts are named by their certificates' common names, not by their addresses.
-    set(
-        &mut c,
-        &format!("{link}/verify_name_on_connect"),
-        false.into(),
-    )?;
-    set(&mut c, "access_control", access_control(z, host, inputs))?;
+    set_json(c, &format!("{link}/verify_name_on_connect"), false.into())
+}
+
+/// The Zenoh configuration of monitor `who` of `[zenoh.tls.monitors]` connecting to
+/// `endpoint`: a peer over TLS with the monitor's certificate.
+pub fn monitor_config(z: &ZenohConfig, who: &str, endpoint: &str) -> Result<zenoh::Config> {
+    let tls = z
+        .tls
+        .as_ref()
+        .context("--as needs the config's [zenoh.tls] table (the CA and the monitors)")?;
+    let m = tls.monitors.get(who).with_context(|| {
+        format!(
+            "--as {who}: no [zenoh.tls.monitors.{who}] (its certificate and key); the config's monitors: {}",
+            tls.monitors.keys().cloned().collect::<Vec<_>>().join(", ")
+        )
+    })?;
+    let mut c = peer_config(&[], &[endpoint.to_string()])?;
+    with_tls(&mut c, &tls.ca, &m.cert, &m.key)?;
     Ok(c)
 }
 
@@ -425,6 +431,11 @@ pub fn access_control(
         json!({"id": "out", "messages": ["put"], "flows": ["egress"], "permission": "allow", "key_exprs": ["flightloop/**"]}),
     ];
     let mut policies = vec![json!({"rules": ["clock", "subscribe", "out"], "subjects": others})];
+    // Monitors read what the hosts export, and write nothing.
+    let monitors: Vec<&String> = z.tls.iter().flat_map(|t| t.monitors.keys()).collect();
+    if !monitors.is_empty() {
+        policies.push(json!({"rules": ["subscribe", "out"], "subjects": monitors}));
+    }
     for h in &others {
         let keys: Vec<String> = inputs
             .iter()
@@ -439,6 +450,7 @@ pub fn access_control(
     }
     let subjects: Vec<serde_json::Value> = others
         .iter()
+        .chain(&monitors)
         .map(|h| json!({"id": h, "cert_common_names": [h]}))
         .collect();
     json!({

@@ -6,7 +6,7 @@
 //! position, speed and altitude, whether the plant flies its failsafe inputs (FLAG_FAILSAFE
 //! on its state), and how long ago the newest sample came.
 
-use anyhow::{anyhow, Result};
+use anyhow::{anyhow, Context, Result};
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -14,6 +14,7 @@ use std::sync::mpsc::{self, TrySendError};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
+use flightloop_runtime::hosts::ZenohConfig;
 use flightloop_runtime::msg::{self, VehicleState, FLAG_FAILSAFE};
 use zenoh::Wait;
 
@@ -78,17 +79,34 @@ impl Seen {
     }
 }
 
-/// `flightloop top --zenoh ENDPOINT [--vehicle V]...`: a table (or JSON rows) of every
+/// The `[zenoh]` table of loop set file `path`.
+pub fn zenoh_table(path: &std::path::Path) -> Result<ZenohConfig> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("{}", path.display()))?;
+    let v: toml::Value =
+        toml::from_str(&text).with_context(|| format!("{}: not TOML", path.display()))?;
+    let z = v
+        .get("zenoh")
+        .with_context(|| format!("{}: no [zenoh] table", path.display()))?;
+    z.clone()
+        .try_into()
+        .with_context(|| format!("{}: [zenoh]", path.display()))
+}
+
+/// `flightloop top --zenoh ENDPOINT [--config FILE --as MONITOR] [--vehicle V]...`: a table (or JSON rows) of every
 /// vehicle seen, refreshed every `period` (or once, after the first refresh that has every
 /// vehicle of `vehicles`, or FIRST_WAIT).
 pub fn top(
     endpoint: &str,
+    monitor: Option<(&ZenohConfig, &str)>,
     vehicles: &[String],
     period: Duration,
     once: bool,
     json: bool,
 ) -> Result<Vec<VehicleRow>> {
-    let c = crate::zenohbridge::peer_config(&[], &[endpoint.to_string()])?;
+    let c = match monitor {
+        Some((z, who)) => crate::zenohbridge::monitor_config(z, who, endpoint)?,
+        None => crate::zenohbridge::peer_config(&[], &[endpoint.to_string()])?,
+    };
     let session = zenoh::open(c)
         .wait()
         .map_err(|e| anyhow!("cannot open a Zenoh session to {endpoint}: {e}"))?;

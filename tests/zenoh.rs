@@ -921,6 +921,64 @@ fn tls_session(port: u16, who: Option<&str>) -> Option<zenoh::Session> {
 }
 
 #[test]
+fn over_tls_a_monitor_sees_the_vehicle_with_its_certificate_and_a_station_without_one_sees_nothing()
+{
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tmp("zenoh-tls-monitor");
+    let port = free_tcp_port();
+    let cfg = tls_split_config(&dir, "127.0.0.1", port);
+    let text = std::fs::read_to_string(&cfg).unwrap()
+        + &format!(
+            "[zenoh.tls.monitors.ground]\ncert = {:?}\nkey = {:?}\n",
+            tls_file("ground.pem"),
+            tls_file("ground.key")
+        );
+    std::fs::write(&cfg, text).unwrap();
+    let main = start(&cfg, None, "10", &dir);
+    let companion = start(&cfg, Some("companion"), "10", &dir);
+    std::thread::sleep(Duration::from_secs(3));
+    let top = |extra: &[&str]| {
+        Command::new(exe())
+            .args(["top", "--zenoh", &format!("tls/127.0.0.1:{port}")])
+            .args(["--vehicle", "quad", "--once", "--period", "1", "--json"])
+            .args(extra)
+            .output()
+            .unwrap()
+    };
+    let rows = |o: &std::process::Output| -> Vec<serde_json::Value> {
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        serde_json::from_slice::<serde_json::Value>(&o.stdout)
+            .unwrap()
+            .as_array()
+            .unwrap()
+            .clone()
+    };
+    // The monitor's certificate: main's access control lets it subscribe, and it gets the
+    // vehicle's states, none broken.
+    let cfg_s = cfg.to_str().unwrap();
+    let seen = rows(&top(&["--config", cfg_s, "--as", "ground"]));
+    assert_eq!(seen.len(), 1, "{seen:?}");
+    assert_eq!(seen[0]["vehicle"], "quad");
+    assert!(seen[0]["samples"].as_u64().unwrap() > 100, "{seen:?}");
+    assert_eq!(seen[0]["refused"], 0);
+    // Without a certificate the TLS link never comes up: nothing.
+    assert!(rows(&top(&[])).is_empty());
+    // A host is not a monitor: the error names the config's monitors.
+    let o = top(&["--config", cfg_s, "--as", "companion"]);
+    assert!(!o.status.success());
+    assert!(
+        String::from_utf8_lossy(&o.stderr)
+            .contains("--as companion: no [zenoh.tls.monitors.companion] (its certificate and key); the config's monitors: ground"),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let (m, c) = (ended(main), ended(companion));
+    for z in [m.zenoh.unwrap(), c.zenoh.unwrap()] {
+        assert!(z.refused.is_empty() && z.problems.is_empty(), "{z:?}");
+    }
+}
+
+#[test]
 fn over_tls_a_host_may_write_only_the_topics_the_others_read_from_it() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let dir = tmp("zenoh-tls");
@@ -1063,10 +1121,13 @@ fn a_split_set_without_a_bridge_or_with_bad_endpoints_is_refused_naming_each_fie
     );
     check_fails_with(
         &format!(
-            "{split}\n[zenoh]\n[zenoh.tls]\nca = \"/nonexistent/ca.pem\"\n[zenoh.hosts.main]\nlisten = [\"tcp/127.0.0.1:7447\"]\n"
+            "{split}\n[zenoh]\n[zenoh.tls]\nca = \"/nonexistent/ca.pem\"\n[zenoh.tls.monitors.companion]\ncert = \"/nonexistent/g.pem\"\nkey = \"/nonexistent/g.key\"\n[zenoh.hosts.main]\nlisten = [\"tcp/127.0.0.1:7447\"]\n"
         ),
         &[
             "zenoh.tls.ca: no file \"/nonexistent/ca.pem\"",
+            "zenoh.tls.monitors.companion: a monitor is named by letters, digits, - and _, and is none of the hosts (main, companion)",
+            "zenoh.tls.monitors.companion.cert: no file \"/nonexistent/g.pem\"",
+            "zenoh.tls.monitors.companion.key: no file \"/nonexistent/g.key\"",
             "zenoh.hosts.main.listen: \"tcp/127.0.0.1:7447\": give tls/IP:PORT: with [zenoh.tls] the bridges speak TLS",
             "zenoh.hosts.main.cert: with [zenoh.tls] every host needs its certificate and key",
             "zenoh.hosts.companion: with [zenoh.tls] every host needs its certificate and key; add the table",

@@ -48,6 +48,19 @@ pub struct ZenohConfig {
 pub struct TlsConfig {
     /// PEM file of the CA (paths relative to the directory `flightloop run` starts in).
     pub ca: String,
+    /// `[zenoh.tls.monitors.<name>]`: stations that may only read what the hosts export
+    /// (`flightloop top --zenoh ... --config FILE --as <name>`), by their certificates'
+    /// common names; they may write nothing.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub monitors: BTreeMap<String, Monitor>,
+}
+
+/// A monitor's certificate (common name: its name) and private key, PEM files.
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct Monitor {
+    pub cert: String,
+    pub key: String,
 }
 
 impl ZenohConfig {
@@ -216,6 +229,19 @@ fn tls_problems(z: &ZenohConfig, names: &[String]) -> Vec<String> {
             p.push(format!(
                 "zenoh.hosts.{h}: with [zenoh.tls] every host needs its certificate and key; add the table"
             ));
+        }
+    }
+    for (m, files) in &t.monitors {
+        if !valid_name(m) || names.contains(m) {
+            p.push(format!(
+                "zenoh.tls.monitors.{m}: a monitor is named by letters, digits, - and _, and is none of the hosts ({})",
+                names.join(", ")
+            ));
+        }
+        for (field, f) in [("cert", &files.cert), ("key", &files.key)] {
+            if !std::path::Path::new(f).is_file() {
+                p.push(format!("zenoh.tls.monitors.{m}.{field}: no file {f:?}"));
+            }
         }
     }
     p
