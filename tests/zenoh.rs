@@ -5,6 +5,7 @@
 mod common;
 use common::*;
 
+use flightloop_runtime::hosts::ZenohReport;
 use flightloop_runtime::msg::{self, VelocitySetpoint};
 use std::process::{Child, Stdio};
 use zenoh::Wait;
@@ -123,13 +124,7 @@ fn the_mission_flies_with_its_position_loop_on_another_host() {
         st.delivered + 1000 >= sent && st.delivered <= sent,
         "{st:?} of {sent}"
     );
-    // The clocks: the same machine, so the true offset is 0; the estimate is within half the
-    // round trip it came from.
-    for (z, other) in [(&zm, "companion"), (&zc, "main")] {
-        let k = &z.clocks[other];
-        assert!(k.samples > 10, "{k:?}");
-        assert!(k.offset_ns.unsigned_abs() <= k.rtt_ns / 2 + 1, "{k:?}");
-    }
+    clock_offsets_within_their_bounds(&zm, &zc);
     assert!(sp.latency_us.is_some() && st.latency_us.is_some());
     // The velocity loop read the remote setpoints as the bridge delivered them: in order,
     // none twice (the bridge keeps delivering after this host's loops end).
@@ -154,8 +149,23 @@ fn the_mission_flies_with_its_position_loop_on_another_host() {
     // up to 386 in the runs named above): the bound is what it read.
     assert_eq!((input.reordered, input.duplicates), (0, 0), "{input:?}");
     assert!(input.lost <= input.received, "{input:?}");
-    // And the vehicle flew the mission: it reached the first two waypoints (the position
-    // loop's acceptance radius is 0.4 m).
+    // And the vehicle flew the mission.
+    reached_the_first_two_waypoints(&dir);
+}
+
+/// The clocks: one machine, so the true offset is 0; each bridge's estimate of the other's
+/// is within half the round trip it came from.
+fn clock_offsets_within_their_bounds(zm: &ZenohReport, zc: &ZenohReport) {
+    for (z, other) in [(zm, "companion"), (zc, "main")] {
+        let k = &z.clocks[other];
+        assert!(k.samples > 10, "{k:?}");
+        assert!(k.offset_ns.unsigned_abs() <= k.rtt_ns / 2 + 1, "{k:?}");
+    }
+}
+
+/// Main's trajectory in `dir/runs-main` reached the mission's first two waypoints within
+/// 1 m (the position loop's acceptance radius is 0.4 m).
+fn reached_the_first_two_waypoints(dir: &Path) {
     let rows = trajectory_rows(&only_run_dir(&dir.join("runs-main")));
     for w in [[0.0, 0.0, -10.0], [10.0, 0.0, -10.0]] {
         let d = rows
@@ -205,24 +215,10 @@ fn in_real_time_over_tls_from_another_network_namespace_the_mission_flies_with_i
         assert!(got <= sent && got * 10 >= sent * 9, "{got} of {sent}");
     }
     assert!(zc.exported["velocity_sp"] > 50 * 10);
-    // One machine, one clock: the offset estimated across the link is within half its
-    // round trip of 0.
-    for (z, other) in [(&zm, "companion"), (&zc, "main")] {
-        let k = &z.clocks[other];
-        assert!(k.samples > 10, "{k:?}");
-        assert!(k.offset_ns.unsigned_abs() <= k.rtt_ns / 2 + 1, "{k:?}");
-    }
+    clock_offsets_within_their_bounds(&zm, &zc);
     assert!(sp.latency_us.is_some() && st.latency_us.is_some());
-    // The vehicle flew the mission on the remote position loop's setpoints: it reached the
-    // first two waypoints (acceptance radius 0.4 m).
-    let rows = trajectory_rows(&only_run_dir(&dir.join("runs-main")));
-    for w in [[0.0, 0.0, -10.0], [10.0, 0.0, -10.0]] {
-        let d = rows
-            .iter()
-            .map(|r| ((r[1] - w[0]).powi(2) + (r[2] - w[1]).powi(2) + (r[3] - w[2]).powi(2)).sqrt())
-            .fold(f64::INFINITY, f64::min);
-        assert!(d < 1.0, "closest to {w:?}: {d} m");
-    }
+    // The vehicle flew the mission on the remote position loop's setpoints.
+    reached_the_first_two_waypoints(&dir);
 }
 
 #[test]
