@@ -177,6 +177,7 @@ fn reached_the_first_two_waypoints(dir: &Path) {
 }
 
 #[test]
+#[ignore = "flaky: Zenoh's TLS link is unsound under traffic both ways (eclipse-zenoh/zenoh#2557), and main's bridge died of SIGILL in 3 of 9 runs here; run it with --ignored"]
 fn in_real_time_over_tls_from_another_network_namespace_the_mission_flies_with_its_position_loop_remote(
 ) {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
