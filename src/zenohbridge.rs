@@ -477,21 +477,25 @@ pub fn peer_config(listen: &[String], connect: &[String]) -> Result<zenoh::Confi
     Ok(c)
 }
 
-/// `flightloop zenoh-bridge --run DIR --host H`.
-pub fn bridge(run: &Path, host: &str) -> Result<()> {
-    // SAFETY: setting a signal disposition.
-    unsafe {
-        libc::signal(libc::SIGINT, libc::SIG_IGN);
-    }
-    // Zenoh's own log on the bridge's standard error when RUST_LOG asks for it (for example
-    // RUST_LOG=zenoh_transport=debug): links opened and closed, congestion. Not on its
-    // standard output, which is the supervisor's pipe.
+/// Zenoh's own log on the bridge's standard error when RUST_LOG asks for it (for example
+/// RUST_LOG=zenoh_transport=debug): links opened and closed, congestion. Not on its standard
+/// output, which is the supervisor's pipe.
+fn zenoh_log_on_stderr() {
     if let Ok(filter) = tracing_subscriber::EnvFilter::try_from_default_env() {
         tracing_subscriber::fmt()
             .with_env_filter(filter)
             .with_writer(std::io::stderr)
             .init();
     }
+}
+
+/// `flightloop zenoh-bridge --run DIR --host H`.
+pub fn bridge(run: &Path, host: &str) -> Result<()> {
+    // SAFETY: setting a signal disposition.
+    unsafe {
+        libc::signal(libc::SIGINT, libc::SIG_IGN);
+    }
+    zenoh_log_on_stderr();
     let full = crate::watch::resolved(run)?;
     let z = full
         .set

@@ -425,6 +425,21 @@ fn in_lockstep_over_tls_from_another_network_namespace_the_trajectory_is_the_who
     same_trajectory_as_the_whole_set(&dir, "10");
 }
 
+/// Main's part of split set `cfg` alone, 1 simulated second in lockstep, into `runs`.
+fn main_alone_in_lockstep(cfg: &Path, runs: &Path) -> std::process::Output {
+    run(&[
+        "run",
+        cfg.to_str().unwrap(),
+        "--lockstep",
+        "--duration",
+        "1",
+        "--json",
+        "--no-mcap",
+        "--runs-dir",
+        runs.to_str().unwrap(),
+    ])
+}
+
 #[test]
 fn a_lockstep_host_whose_bridge_cannot_start_stops_at_once_saying_why() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
@@ -433,16 +448,7 @@ fn a_lockstep_host_whose_bridge_cannot_start_stops_at_once_saying_why() {
     let taken = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
     let cfg = split_config(&dir, taken.local_addr().unwrap().port());
     let runs = dir.join("runs-main");
-    let out = run(&[
-        "run",
-        cfg.to_str().unwrap(),
-        "--lockstep",
-        "--duration",
-        "1",
-        "--json",
-        "--runs-dir",
-        runs.to_str().unwrap(),
-    ]);
+    let out = main_alone_in_lockstep(&cfg, &runs);
     let err = String::from_utf8_lossy(&out.stderr);
     // Not a report after the supervisor's 30 s bound with the loops stuck at their barrier:
     // an error, and no loop started.
@@ -463,17 +469,7 @@ fn a_lockstep_host_whose_other_host_never_comes_up_says_so_in_its_report() {
     // Main alone: its bridge never hears from the companion, simulated time never starts,
     // and the supervisor's wall-clock bound (at least 30 s) stops the loops.
     let runs = dir.join("runs-main");
-    let out = run(&[
-        "run",
-        cfg.to_str().unwrap(),
-        "--lockstep",
-        "--duration",
-        "1",
-        "--json",
-        "--no-mcap",
-        "--runs-dir",
-        runs.to_str().unwrap(),
-    ]);
+    let out = main_alone_in_lockstep(&cfg, &runs);
     let rep = report_of(&out);
     let has = |w: &str| rep.warnings.iter().any(|x| x.contains(w));
     assert!(

@@ -69,6 +69,33 @@ struct Supervision<'a> {
     zenoh: Result<Option<ZenohBridge>, String>,
 }
 
+/// This host's Zenoh bridge when topics cross to other hosts, or why it is not running. A
+/// host's loops are its set's (`split::on_host`); what crosses to the others goes through
+/// its bridge, which is open before the loops start. In lockstep a bridge that cannot start
+/// is an error: simulated time needs it at the start barrier, and without it the loops would
+/// wait there until the wall-clock bound.
+fn start_zenoh(
+    resolved: &Resolved,
+    opts: &RunOptions,
+    run_dir: &std::path::Path,
+) -> Result<Result<Option<ZenohBridge>, String>, SupervisorError> {
+    let set = &resolved.set;
+    let host = set
+        .loops
+        .first()
+        .map_or(crate::hosts::MAIN_HOST, crate::split::host_of);
+    let zenoh = match set.zenoh.is_some() && !crate::split::Split::of(resolved, host).is_empty() {
+        true => ZenohBridge::start(&opts.exe, run_dir, host).map(Some),
+        false => Ok(None),
+    };
+    match &zenoh {
+        Err(e) if set.run.lockstep => return Err(SupervisorError::NoLockstepBridge(e.clone())),
+        Err(e) => eprintln!("flightloop: warning: no Zenoh bridge: {e}"),
+        Ok(_) => {}
+    }
+    Ok(zenoh)
+}
+
 /// Runs `resolved` once, as it is (no warm-up): see `supervisor::run`.
 pub(super) fn run_once(
     resolved: &Resolved,
@@ -95,23 +122,7 @@ pub(super) fn run_once(
     if let (Err(e), true) = (&bridge, opts.verbose) {
         eprintln!("flightloop: warning: no MAVLink bridge: {e}");
     }
-    // A host's loops are its set's (`split::on_host`); what crosses to the others goes
-    // through its bridge, which is open before the loops start.
-    let host = set
-        .loops
-        .first()
-        .map_or(crate::hosts::MAIN_HOST, crate::split::host_of);
-    let zenoh = match set.zenoh.is_some() && !crate::split::Split::of(resolved, host).is_empty() {
-        true => ZenohBridge::start(&opts.exe, &run_dir, host).map(Some),
-        false => Ok(None),
-    };
-    match &zenoh {
-        // Simulated time needs the bridge at the start barrier: without it the loops would
-        // wait there until the wall-clock bound.
-        Err(e) if set.run.lockstep => return Err(SupervisorError::NoLockstepBridge(e.clone())),
-        Err(e) => eprintln!("flightloop: warning: no Zenoh bridge: {e}"),
-        Ok(_) => {}
-    }
+    let zenoh = start_zenoh(resolved, opts, &run_dir)?;
     let startup_ns = set.run.startup_ms.saturating_mul(1_000_000);
     let duration_ns = (set.run.duration_s * 1e9) as u64;
     let epoch_ns = now_ns() + startup_ns;
