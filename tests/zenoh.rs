@@ -267,6 +267,24 @@ fn in_lockstep_the_split_mission_flies_the_trajectory_of_the_whole_set_bit_for_b
         "repairs asked {} + {}, samples put again {} + {}",
         lm.repairs_asked, lc.repairs_asked, lm.samples_resent, lc.samples_resent
     );
+    // A host puts samples again only when the other asked (whether the reset caught any in
+    // flight depends on the instant), and each report's Zenoh section says both counts.
+    assert!(
+        lm.samples_resent == 0 || lc.repairs_asked > 0,
+        "{lm:?} {lc:?}"
+    );
+    assert!(
+        lc.samples_resent == 0 || lm.repairs_asked > 0,
+        "{lm:?} {lc:?}"
+    );
+    for (runs, l) in [("runs-main", &lm), ("runs-companion", &lc)] {
+        let md = std::fs::read_to_string(only_run_dir(&dir.join(runs)).join("report.md")).unwrap();
+        let line = format!(
+            "lost samples asked again {}, put again {}",
+            l.repairs_asked, l.samples_resent
+        );
+        assert!(md.contains(&line), "{runs}: no {line:?} in report.md");
+    }
     assert!(m.warnings.is_empty(), "{:?}", m.warnings);
     assert!(c.warnings.is_empty(), "{:?}", c.warnings);
     // 20 s at 50 Hz: every tick of the position loop went out and came back acknowledged,
