@@ -558,6 +558,22 @@ fn same_trajectory_as_the_whole_set(dir: &Path, seconds: &str) -> usize {
     split.len()
 }
 
+/// Waits until the one run under `runs` has written its epoch (60 s at most).
+fn wait_for_epoch(runs: &Path) {
+    let t0 = Instant::now();
+    let has_epoch = || {
+        std::fs::read_dir(runs)
+            .into_iter()
+            .flatten()
+            .flatten()
+            .any(|e| e.path().join("epoch.json").exists())
+    };
+    while !has_epoch() {
+        assert!(t0.elapsed() < Duration::from_secs(60), "no epoch under {runs:?}");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
 /// The detections of fault `name` by loop `l`: detector -> count.
 fn detections(rep: &Report, name: &str, l: &str) -> Vec<(String, u64)> {
     fault(rep, name)
@@ -579,8 +595,10 @@ fn faults_on_the_bridge_and_a_partition_are_ledgered_detected_and_flown_through(
     let faults = "\n[[fault]]\nname = \"lag\"\nkind = \"delay\"\ntopic = \"velocity_sp\"\nside = \"bridge\"\ndelay_ms = 100.0\nstart_s = 4.0\nduration_s = 2.0\n\n[[fault]]\nname = \"cut\"\nkind = \"partition\"\ntarget = \"companion\"\nstart_s = 10.0\nduration_s = 2.0\n";
     let text = std::fs::read_to_string(&cfg).unwrap() + faults;
     std::fs::write(&cfg, text).unwrap();
-    // The companion a second later: its run time is a second behind main's.
+    // The companion a second after main has set its epoch: its run time is then at least a
+    // second behind main's (main's own start-up, before its epoch, took 0.5 s in one CI run).
     let main = start_recording(&cfg, None, "18", &dir, true);
+    wait_for_epoch(&dir.join("runs-main"));
     std::thread::sleep(Duration::from_secs(1));
     let companion = start(&cfg, Some("companion"), "18", &dir);
     let (m, c) = (ended(main), ended(companion));
