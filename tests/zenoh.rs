@@ -569,7 +569,10 @@ fn wait_for_epoch(runs: &Path) {
             .any(|e| e.path().join("epoch.json").exists())
     };
     while !has_epoch() {
-        assert!(t0.elapsed() < Duration::from_secs(60), "no epoch under {runs:?}");
+        assert!(
+            t0.elapsed() < Duration::from_secs(60),
+            "no epoch under {runs:?}"
+        );
         std::thread::sleep(Duration::from_millis(20));
     }
 }
