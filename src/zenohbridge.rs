@@ -682,6 +682,7 @@ impl<'a> Bridge<'a> {
                 .to_string(),
             reference_epoch: None,
         };
+        b.report.problems.extend(hosts::tls_link_warning(z, host));
         for t in &split.exports {
             let Some(m) = full.topics[t].msg else {
                 b.report

@@ -176,9 +176,11 @@ fn reached_the_first_two_waypoints(dir: &Path) {
     }
 }
 
+/// Over QUIC: over Zenoh's TLS link main's bridge died of SIGILL in 3 of 9 runs of this
+/// test, and the link closed one to three times in 10 s, losing what was in flight
+/// (eclipse-zenoh/zenoh#2557).
 #[test]
-#[ignore = "flaky: Zenoh's TLS link is unsound under traffic both ways (eclipse-zenoh/zenoh#2557), and main's bridge died of SIGILL in 3 of 9 runs here; run it with --ignored"]
-fn in_real_time_over_tls_from_another_network_namespace_the_mission_flies_with_its_position_loop_remote(
+fn in_real_time_over_quic_from_another_network_namespace_the_mission_flies_with_its_position_loop_remote(
 ) {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let dir = tmp("zenoh-netns-rt");
@@ -190,8 +192,8 @@ fn in_real_time_over_tls_from_another_network_namespace_the_mission_flies_with_i
     if ns.is_none() {
         eprintln!("network namespaces are not permitted here: both hosts on loopback");
     }
-    // Beyond loopback, so over TLS with the access control.
-    let cfg = tls_split_config(&dir, &main_ip, port);
+    // Beyond loopback, so over QUIC with the certificates and the access control.
+    let cfg = tls_split_config(&dir, "quic", &main_ip, port);
     let main = start(&cfg, None, "20", &dir);
     let companion = start_in(ns.as_ref(), &cfg, Some("companion"), "20", &dir, false);
     let (m, c) = (ended(main), ended(companion));
@@ -204,10 +206,7 @@ fn in_real_time_over_tls_from_another_network_namespace_the_mission_flies_with_i
         assert!(z.refused.is_empty(), "{z:?}");
         assert!(z.problems.is_empty(), "{z:?}");
     }
-    // Zenoh's TLS link closes and opens again now and then under traffic both ways
-    // (zenoh#2557; one to three times in 10 s here), and what was in flight is lost: a few
-    // tens of milliseconds of samples each time. Those, and the last second in flight when
-    // a side stops, may be missing; nine tenths must have come.
+    // What was in flight when a side stopped may be missing; nine tenths must have come.
     let (sp, st) = (&zm.imported["velocity_sp"], &zc.imported["state"]);
     for (got, sent) in [
         (sp.delivered, zc.exported["velocity_sp"]),
@@ -388,17 +387,17 @@ impl Drop for Netns {
     }
 }
 
-/// Zenoh's TLS link closes now and then under traffic both ways (its read and write share
-/// the TLS stream unsynchronised, eclipse-zenoh/zenoh#2557: "TX task failed: handshake not
-/// complete" in its log): before the bridges asked for lost samples again, 6 of 8 runs of
-/// this test let a control go without them.
+/// Over QUIC. Over Zenoh's TLS link (which closes now and then under traffic both ways,
+/// eclipse-zenoh/zenoh#2557), 6 of 8 runs of this test let a control go without its samples
+/// before the bridges asked for lost samples again, and 10 of 10 passed with the repair.
 #[test]
-fn in_lockstep_over_tls_from_another_network_namespace_the_trajectory_is_the_whole_sets() {
+fn in_lockstep_over_quic_from_another_network_namespace_the_trajectory_is_the_whole_sets() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let dir = tmp("zenoh-netns");
     let port = free_tcp_port();
     // The companion on its own network: main listens on the link's address, which is
-    // beyond loopback, so over TLS (with the ACL, which must let lockstep's keys through).
+    // beyond loopback, so over QUIC with the certificates (and the ACL, which must let
+    // lockstep's keys through).
     let ns = Netns::new();
     let main_ip = match &ns {
         Some(n) => n.here.clone(),
@@ -407,7 +406,7 @@ fn in_lockstep_over_tls_from_another_network_namespace_the_trajectory_is_the_who
             "127.0.0.1".to_string()
         }
     };
-    let cfg = tls_split_config(&dir, &main_ip, port);
+    let cfg = tls_split_config(&dir, "quic", &main_ip, port);
     let run_args = |runs: &str| {
         vec![
             "run".to_string(),
@@ -894,9 +893,10 @@ fn a_write_from_a_session_that_may_not_is_refused_and_counted() {
 
 /// The certificates of tests/fixtures/zenoh-tls (made by its make.sh): `<name>.pem`,
 /// `<name>.key`, `ca.pem`.
-/// The default mission with its position loop on host `companion` over TLS with the test
-/// certificates: main listens on `main_ip:port`, the companion connects to it.
-fn tls_split_config(dir: &Path, main_ip: &str, port: u16) -> PathBuf {
+/// The default mission with its position loop on host `companion` over Zenoh's `link`
+/// (`quic` or `tls`) with the test certificates: main listens on `main_ip:port`, the
+/// companion connects to it.
+fn tls_split_config(dir: &Path, link: &str, main_ip: &str, port: u16) -> PathBuf {
     let text = default_config_text().replace(
         "kind = \"quad.position\"",
         "kind = \"quad.position\"\nhost = \"companion\"",
@@ -905,7 +905,7 @@ fn tls_split_config(dir: &Path, main_ip: &str, port: u16) -> PathBuf {
     std::fs::write(
         &cfg,
         format!(
-            "{text}\n[zenoh]\nvehicle = \"quad\"\n[zenoh.tls]\nca = {ca:?}\n[zenoh.hosts.main]\nlisten = [\"tls/{main_ip}:{port}\"]\ncert = {mc:?}\nkey = {mk:?}\n[zenoh.hosts.companion]\nconnect = [\"tls/{main_ip}:{port}\"]\ncert = {cc:?}\nkey = {ck:?}\n",
+            "{text}\n[zenoh]\nvehicle = \"quad\"\n[zenoh.tls]\nca = {ca:?}\n[zenoh.hosts.main]\nlisten = [\"{link}/{main_ip}:{port}\"]\ncert = {mc:?}\nkey = {mk:?}\n[zenoh.hosts.companion]\nconnect = [\"{link}/{main_ip}:{port}\"]\ncert = {cc:?}\nkey = {ck:?}\n",
             ca = tls_file("ca.pem"),
             mc = tls_file("main.pem"),
             mk = tls_file("main.key"),
@@ -924,14 +924,17 @@ fn tls_file(name: &str) -> String {
     )
 }
 
-/// A Zenoh session of this test that connects to `port` over TLS with the certificate of
-/// `who` (None: none at all).
-fn tls_session(port: u16, who: Option<&str>) -> Option<zenoh::Session> {
+/// A Zenoh session of this test that connects to `port` over Zenoh's `link` (`quic` or
+/// `tls`) with the certificate of `who` (None: none at all).
+fn tls_session(link: &str, port: u16, who: Option<&str>) -> Option<zenoh::Session> {
     let mut c = zenoh::Config::default();
     let mut set = |k: &str, v: String| c.insert_json5(k, &v).unwrap();
     set("mode", "\"peer\"".into());
     set("scouting/multicast/enabled", "false".into());
-    set("connect/endpoints", format!("[\"tls/127.0.0.1:{port}\"]"));
+    set(
+        "connect/endpoints",
+        format!("[\"{link}/127.0.0.1:{port}\"]"),
+    );
     let link = "transport/link/tls";
     set(
         &format!("{link}/root_ca_certificate"),
@@ -952,14 +955,15 @@ fn tls_session(port: u16, who: Option<&str>) -> Option<zenoh::Session> {
     zenoh::open(c).wait().ok()
 }
 
+/// Over QUIC: over Zenoh's TLS link main's bridge died of SIGILL in 2 of 8 runs of this
+/// test (eclipse-zenoh/zenoh#2557).
 #[test]
-#[ignore = "flaky: main's bridge died of SIGILL in 2 of 8 runs here (Zenoh's unsound TLS link, eclipse-zenoh/zenoh#2557); run it with --ignored"]
-fn over_tls_a_monitor_sees_the_vehicle_with_its_certificate_and_a_station_without_one_sees_nothing()
-{
+fn over_quic_a_monitor_sees_the_vehicle_with_its_certificate_and_a_station_without_one_sees_nothing(
+) {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let dir = tmp("zenoh-tls-monitor");
     let port = free_tcp_port();
-    let cfg = tls_split_config(&dir, "127.0.0.1", port);
+    let cfg = tls_split_config(&dir, "quic", "127.0.0.1", port);
     let text = std::fs::read_to_string(&cfg).unwrap()
         + &format!(
             "[zenoh.tls.monitors.ground]\ncert = {:?}\nkey = {:?}\n",
@@ -972,7 +976,7 @@ fn over_tls_a_monitor_sees_the_vehicle_with_its_certificate_and_a_station_withou
     std::thread::sleep(Duration::from_secs(3));
     let top = |extra: &[&str]| {
         Command::new(exe())
-            .args(["top", "--zenoh", &format!("tls/127.0.0.1:{port}")])
+            .args(["top", "--zenoh", &format!("quic/127.0.0.1:{port}")])
             .args(["--vehicle", "quad", "--once", "--period", "1", "--json"])
             .args(extra)
             .output()
@@ -994,7 +998,7 @@ fn over_tls_a_monitor_sees_the_vehicle_with_its_certificate_and_a_station_withou
     assert_eq!(seen[0]["vehicle"], "quad");
     assert!(seen[0]["samples"].as_u64().unwrap() > 100, "{seen:?}");
     assert_eq!(seen[0]["refused"], 0);
-    // Without a certificate the TLS link never comes up: nothing.
+    // Without a certificate the link never comes up: nothing.
     assert!(rows(&top(&[])).is_empty());
     // A host is not a monitor: the error names the config's monitors.
     let o = top(&["--config", cfg_s, "--as", "companion"]);
@@ -1016,7 +1020,8 @@ fn over_tls_a_host_may_write_only_the_topics_the_others_read_from_it() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let dir = tmp("zenoh-tls");
     let port = free_tcp_port();
-    let cfg = tls_split_config(&dir, "127.0.0.1", port);
+    // Over Zenoh's TLS link, which the QUIC tests do not cover.
+    let cfg = tls_split_config(&dir, "tls", "127.0.0.1", port);
     let main = start(&cfg, None, "12", &dir);
     let companion = start(&cfg, Some("companion"), "12", &dir);
     std::thread::sleep(Duration::from_secs(3));
@@ -1036,10 +1041,10 @@ fn over_tls_a_host_may_write_only_the_topics_the_others_read_from_it() {
     // Three writers: one with the CA's certificate of a host that is not in the set, one
     // with no certificate, and one holding the companion's own certificate that writes the
     // plant's commands (which main reads from no one) and setpoints from a foreign source.
-    let ground = tls_session(port, Some("ground"));
-    let anonymous = tls_session(port, None);
+    let ground = tls_session("tls", port, Some("ground"));
+    let anonymous = tls_session("tls", port, None);
     let stolen =
-        tls_session(port, Some("companion")).expect("the companion's certificate connects");
+        tls_session("tls", port, Some("companion")).expect("the companion's certificate connects");
     let mut foreign = VelocitySetpoint::default();
     foreign.header.source = msg::source_id("intruder");
     foreign.header.seq = 1;
@@ -1071,6 +1076,18 @@ fn over_tls_a_host_may_write_only_the_topics_the_others_read_from_it() {
     assert!(peers(&stolen) >= 1);
     let (m, c) = (ended(main), ended(companion));
     let (zm, zc) = (m.zenoh.clone().unwrap(), c.zenoh.clone().unwrap());
+    // Each report warns of the TLS link and names QUIC instead.
+    for (z, r, h) in [(&zm, &m, "main"), (&zc, &c, "companion")] {
+        let w = format!("zenoh.hosts.{h}: \"tls/127.0.0.1:{port}\" is Zenoh's TLS link");
+        assert!(z.problems.iter().any(|p| p.starts_with(&w)), "{z:?}");
+        assert!(
+            r.warnings
+                .iter()
+                .any(|x| x.contains(&w) && x.contains("quic/")),
+            "{:?}",
+            r.warnings
+        );
+    }
     // The true setpoints came over TLS, and the states went the other way. This test is of
     // who may write, not of throughput (the real-time split test bounds that): with the three
     // writers at it the link is slower and comes up later (the states' p50 went from about
@@ -1161,7 +1178,7 @@ fn a_split_set_without_a_bridge_or_with_bad_endpoints_is_refused_naming_each_fie
             "zenoh.tls.monitors.companion: a monitor is named by letters, digits, - and _, and is none of the hosts (main, companion)",
             "zenoh.tls.monitors.companion.cert: no file \"/nonexistent/g.pem\"",
             "zenoh.tls.monitors.companion.key: no file \"/nonexistent/g.key\"",
-            "zenoh.hosts.main.listen: \"tcp/127.0.0.1:7447\": give tls/IP:PORT: with [zenoh.tls] the bridges speak TLS",
+            "zenoh.hosts.main.listen: \"tcp/127.0.0.1:7447\": give quic/IP:PORT (or tls/IP:PORT): with [zenoh.tls] the bridges speak QUIC or TLS with the table's certificates",
             "zenoh.hosts.main.cert: with [zenoh.tls] every host needs its certificate and key",
             "zenoh.hosts.companion: with [zenoh.tls] every host needs its certificate and key; add the table",
         ],

@@ -35,8 +35,9 @@ pub struct ZenohConfig {
     /// listed here goes under `flightloop/<v>/<topic>` (every other topic under `vehicle`).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub vehicles: Vec<String>,
-    /// `[zenoh.tls]`: the bridges speak TLS with mutual certificates (`tls/IP:PORT`
-    /// endpoints) and Zenoh's access control admits each host's writes only on the topics
+    /// `[zenoh.tls]`: the bridges speak QUIC or TLS with mutual certificates (`quic/IP:PORT`
+    /// or `tls/IP:PORT` endpoints; QUIC is the sound one, see `tls_link_warning`) and
+    /// Zenoh's access control admits each host's writes only on the topics
     /// the others read from it. Required when a bridge listens beyond loopback.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub tls: Option<TlsConfig>,
@@ -247,21 +248,44 @@ fn tls_problems(z: &ZenohConfig, names: &[String]) -> Vec<String> {
     p
 }
 
+/// What a run whose host `h` has a `tls/` endpoint must be told: Zenoh 1.10's TLS link
+/// reads and writes one rustls stream from two tasks at once (eclipse-zenoh/zenoh#2557).
+/// Under traffic both ways the link then fails ("handshake not complete") and reopens,
+/// losing what was in flight, and here it crashed a bridge with SIGILL in 3 of 9 real-time
+/// runs. QUIC takes the same certificates and access control and has neither fault.
+pub fn tls_link_warning(z: &ZenohConfig, h: &str) -> Option<String> {
+    let e = z.hosts.get(h)?;
+    let tls: Vec<&String> = e
+        .listen
+        .iter()
+        .chain(&e.connect)
+        .filter(|ep| ep.starts_with("tls/"))
+        .collect();
+    let first = tls.first()?;
+    Some(format!(
+        "zenoh.hosts.{h}: {first:?} is Zenoh's TLS link, which can lose samples and crash the bridge under traffic both ways (eclipse-zenoh/zenoh#2557); quic/{} takes the same [zenoh.tls] certificates",
+        first.trim_start_matches("tls/")
+    ))
+}
+
 fn valid_name(s: &str) -> bool {
     !s.is_empty()
         && s.chars()
             .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
 }
 
-/// Why `ep` is not a Zenoh endpoint flightloop's bridge can use: `tcp/IP:PORT`, or
-/// `tls/IP:PORT` with `[zenoh.tls]` (`tls`), which a bridge listening beyond loopback must
-/// use (`listen`).
+/// Why `ep` is not a Zenoh endpoint flightloop's bridge can use: `tcp/IP:PORT`, or with
+/// `[zenoh.tls]` (`tls`) `quic/IP:PORT` or `tls/IP:PORT` (both with the table's
+/// certificates), which a bridge listening beyond loopback must use (`listen`).
 fn endpoint_problem(ep: &str, tls: bool, listen: bool) -> Result<(), String> {
-    let scheme = if tls { "tls" } else { "tcp" };
-    let Some(addr) = ep.strip_prefix(&format!("{scheme}/")) else {
+    let schemes: &[&str] = if tls { &["quic", "tls"] } else { &["tcp"] };
+    let Some((scheme, addr)) = schemes
+        .iter()
+        .find_map(|s| Some((*s, ep.strip_prefix(&format!("{s}/"))?)))
+    else {
         return Err(match tls {
-            true => "give tls/IP:PORT: with [zenoh.tls] the bridges speak TLS".into(),
-            false => "give tcp/IP:PORT (or tls/IP:PORT with [zenoh.tls])".into(),
+            true => "give quic/IP:PORT (or tls/IP:PORT): with [zenoh.tls] the bridges speak QUIC or TLS with the table's certificates".into(),
+            false => "give tcp/IP:PORT (or quic/IP:PORT with [zenoh.tls])".into(),
         });
     };
     let Some((h, _)) = addr
@@ -280,7 +304,7 @@ fn endpoint_problem(ep: &str, tls: bool, listen: bool) -> Result<(), String> {
         || h == "localhost";
     if listen && !tls && !loopback {
         return Err(format!(
-            "{h} is beyond loopback: a bridge listening there admits any peer that can reach it; add [zenoh.tls] (a CA, each host's certificate and key) and listen on tls/{addr}, or listen on 127.0.0.1"
+            "{h} is beyond loopback: a bridge listening there admits any peer that can reach it; add [zenoh.tls] (a CA, each host's certificate and key) and listen on quic/{addr}, or listen on 127.0.0.1"
         ));
     }
     Ok(())
@@ -381,9 +405,33 @@ mod tests {
         let e = tcp("tcp/192.168.1.10:7447", true).unwrap_err();
         assert!(e.contains("192.168.1.10 is beyond loopback"), "{e}");
         assert!(tcp("tcp/192.168.1.10:7447", false).is_ok());
-        assert!(endpoint_problem("tls/192.168.1.10:7447", true, true).is_ok());
-        assert!(endpoint_problem("tcp/127.0.0.1:7447", true, true).is_err());
+        // With [zenoh.tls]: QUIC or TLS, and nothing else.
+        let tls = |ep: &str| endpoint_problem(ep, true, true);
+        assert!(tls("quic/192.168.1.10:7447").is_ok());
+        assert!(tls("tls/192.168.1.10:7447").is_ok());
+        assert!(tls("quic/192.168.1.10").is_err());
+        let e = tls("tcp/127.0.0.1:7447").unwrap_err();
+        assert!(e.contains("give quic/IP:PORT"), "{e}");
         assert!(endpoint_problem("tls/127.0.0.1:7447", false, true).is_err());
+        assert!(endpoint_problem("quic/127.0.0.1:7447", false, true).is_err());
+    }
+
+    #[test]
+    fn a_host_on_zenohs_tls_link_is_warned_and_one_on_quic_is_not() {
+        let mut z: ZenohConfig = toml::from_str("[hosts.main]\nlisten = [\"quic/10.0.0.1:7447\"]\n[hosts.companion]\nconnect = [\"quic/10.0.0.1:7447\", \"tls/10.0.0.1:7448\"]\n").unwrap();
+        assert_eq!(tls_link_warning(&z, "main"), None);
+        let w = tls_link_warning(&z, "companion").unwrap();
+        assert!(
+            w.starts_with("zenoh.hosts.companion: \"tls/10.0.0.1:7448\""),
+            "{w}"
+        );
+        assert!(
+            w.contains("zenoh#2557") && w.contains("quic/10.0.0.1:7448"),
+            "{w}"
+        );
+        z.hosts.get_mut("main").unwrap().listen = vec!["tls/10.0.0.1:7447".into()];
+        assert!(tls_link_warning(&z, "main").is_some());
+        assert_eq!(tls_link_warning(&z, "nowhere"), None);
     }
 
     #[test]
