@@ -26,7 +26,7 @@
 //! publications are reliable with blocking congestion control: a slow link blocks the
 //! bridge, never a loop, and loses nothing.
 
-use anyhow::{anyhow, Context, Result};
+use anyhow::{anyhow, bail, Context, Result};
 use std::collections::{BTreeMap, VecDeque};
 use std::path::Path;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -347,13 +347,14 @@ impl Clock {
 }
 
 /// The Zenoh configuration of host `host`'s bridge: a peer that listens and connects where
-/// `[zenoh.hosts.<host>]` says; with `[zenoh.tls]`, over TLS with mutual certificates and
-/// Zenoh's access control (see `access_control`). `inputs` are its remote inputs: (topic,
-/// the host that publishes it).
+/// `[zenoh.hosts.<host>]` says; with `[zenoh.tls]`, over QUIC or TLS with mutual
+/// certificates and Zenoh's access control (see `access_control`). `inputs` are its remote
+/// inputs: (topic, the host that publishes it); `ticks_from` is the lockstep master's host.
 fn session_config(
     z: &ZenohConfig,
     host: &str,
     inputs: &[(String, String)],
+    ticks_from: &str,
 ) -> Result<zenoh::Config> {
     let e = z.hosts.get(host).cloned().unwrap_or_default();
     let mut c = peer_config(&e.listen, &e.connect)?;
@@ -362,8 +363,79 @@ fn session_config(
     };
     let (cert, key) = (e.cert.unwrap_or_default(), e.key.unwrap_or_default());
     with_tls(&mut c, &tls.ca, &cert, &key)?;
-    set_json(&mut c, "access_control", access_control(z, host, inputs))?;
+    set_json(
+        &mut c,
+        "access_control",
+        access_control(z, host, inputs, ticks_from),
+    )?;
+    // The session's own admin space, where Zenoh counts what its access control denied
+    // (`access_control_denials`); the access control denies the other sessions' queries.
+    set_json(&mut c, "adminspace/enabled", true.into())?;
     Ok(c)
+}
+
+/// Messages Zenoh's access control denied on their way in, by the sender's certificate
+/// common name: from the session's own admin space, where Zenoh's `stats` feature counts
+/// every message an interceptor drops, labelled by the reason (OpenMetrics text at
+/// `@/<zid>/peer/metrics`, with the sessions that closed).
+fn access_control_denials(session: &zenoh::Session) -> Result<BTreeMap<String, u64>> {
+    let selector = format!(
+        "@/{}/peer/metrics?compression=false;descriptors=false;disconnected=true;per_key=false;per_link=false",
+        session.zid()
+    );
+    let replies = session
+        .get(&selector)
+        .timeout(Duration::from_secs(2))
+        .wait()
+        .map_err(|e| anyhow!("{selector}: {e}"))?;
+    let mut text = String::new();
+    while let Ok(r) = replies.recv() {
+        let sample = r
+            .result()
+            .map_err(|e| anyhow!("{selector}: {:?}", e.payload().try_to_string()))?;
+        text += &sample.payload().try_to_string()?;
+    }
+    if text.is_empty() {
+        bail!("{selector}: no reply");
+    }
+    Ok(denials_in(&text))
+}
+
+/// The ingress drops for `reason="access-control"` in Zenoh's OpenMetrics text (the count
+/// of the per-transport histogram of their payloads), summed by the sender's `remote_cn`
+/// (its `remote_zid` when it has none) over open and closed sessions.
+fn denials_in(metrics: &str) -> BTreeMap<String, u64> {
+    let mut by = BTreeMap::new();
+    for line in metrics.lines() {
+        let Some((name, rest)) = line.split_once('{') else {
+            continue;
+        };
+        let Some((labels, value)) = rest.rsplit_once('}') else {
+            continue;
+        };
+        if name != "zenoh_rx_network_message_dropped_payload_per_transport_bytes_count" {
+            continue;
+        }
+        let label = |k: &str| {
+            labels
+                .split(',')
+                .find_map(|l| l.strip_prefix(&format!("{k}=\"")))
+                .map(|v| v.trim_end_matches('"').to_string())
+        };
+        if label("reason").as_deref() != Some("access-control") {
+            continue;
+        }
+        let Ok(n) = value.trim().parse::<u64>() else {
+            continue;
+        };
+        let who = label("remote_cn")
+            .filter(|cn| !cn.is_empty())
+            .or_else(|| label("remote_zid"))
+            .unwrap_or_else(|| "?".into());
+        *by.entry(who).or_default() += n;
+    }
+    by.retain(|_, n| *n > 0);
+    by
 }
 
 fn set_json(c: &mut zenoh::Config, k: &str, v: serde_json::Value) -> Result<()> {
@@ -371,8 +443,8 @@ fn set_json(c: &mut zenoh::Config, k: &str, v: serde_json::Value) -> Result<()> 
         .map_err(|err| anyhow!("zenoh config {k} = {v}: {err}"))
 }
 
-/// TLS with mutual certificates: the CA `ca`, this side's certificate `cert` and key `key`
-/// (PEM files).
+/// QUIC or TLS with mutual certificates, and no other link: the CA `ca`, this side's
+/// certificate `cert` and key `key` (PEM files).
 fn with_tls(c: &mut zenoh::Config, ca: &str, cert: &str, key: &str) -> Result<()> {
     let link = "transport/link/tls";
     set_json(c, &format!("{link}/root_ca_certificate"), ca.into())?;
@@ -382,7 +454,15 @@ fn with_tls(c: &mut zenoh::Config, ca: &str, cert: &str, key: &str) -> Result<()
     }
     set_json(c, &format!("{link}/enable_mtls"), true.into())?;
     // Hosts are named by their certificates' common names, not by their addresses.
-    set_json(c, &format!("{link}/verify_name_on_connect"), false.into())
+    set_json(c, &format!("{link}/verify_name_on_connect"), false.into())?;
+    // No other link, in or out: without this a bridge also connected over plain TCP to the
+    // sessions Zenoh's gossip told it of (their default listener), where no certificate
+    // names anyone.
+    set_json(
+        c,
+        "transport/link/protocols",
+        serde_json::json!(["quic", "tls"]),
+    )
 }
 
 /// The Zenoh configuration of monitor `who` of `[zenoh.tls.monitors]` connecting to
@@ -406,7 +486,9 @@ pub fn monitor_config(z: &ZenohConfig, who: &str, endpoint: &str) -> Result<zeno
 /// Zenoh's access control for host `here`'s bridge, by the other hosts' certificate common
 /// names, everything else denied:
 /// - a host may put only on the keys of this host's remote inputs that it publishes, and
-///   on the keys of the bridges' protocols (the clock's and lockstep's);
+///   on its own keys of the bridges' protocols: its clock pings and epoch, its lockstep
+///   readiness, and the pongs, acknowledgements and repair requests every host puts; the
+///   lockstep ticks only from `ticks_from`, the lockstep master's host;
 /// - every host may declare subscriptions under `flightloop/**` here (to get what this host
 ///   exports), and this host may put and declare subscriptions to them.
 ///
@@ -416,37 +498,43 @@ pub fn access_control(
     z: &ZenohConfig,
     here: &str,
     inputs: &[(String, String)],
+    ticks_from: &str,
 ) -> serde_json::Value {
     use serde_json::json;
     let others: Vec<&String> = z.hosts.keys().filter(|h| *h != here).collect();
-    // The bridges' own protocols: the clock's round trips, and lockstep's ticks,
-    // acknowledgements and readiness.
-    let protocol = [
-        key(&z.vehicle, "_clock/**"),
-        key(&z.vehicle, "_lockstep/**"),
-    ];
     let mut rules = vec![
-        json!({"id": "clock", "messages": ["put"], "flows": ["ingress"], "permission": "allow", "key_exprs": protocol}),
         json!({"id": "subscribe", "messages": ["declare_subscriber"], "flows": ["ingress", "egress"], "permission": "allow", "key_exprs": ["flightloop/**"]}),
         json!({"id": "out", "messages": ["put"], "flows": ["egress"], "permission": "allow", "key_exprs": ["flightloop/**"]}),
     ];
-    let mut policies = vec![json!({"rules": ["clock", "subscribe", "out"], "subjects": others})];
+    let mut policies = vec![json!({"rules": ["subscribe", "out"], "subjects": others})];
     // Monitors read what the hosts export, and write nothing.
     let monitors: Vec<&String> = z.tls.iter().flat_map(|t| t.monitors.keys()).collect();
     if !monitors.is_empty() {
         policies.push(json!({"rules": ["subscribe", "out"], "subjects": monitors}));
     }
     for h in &others {
-        let keys: Vec<String> = inputs
-            .iter()
-            .filter(|(_, from)| from == *h)
-            .map(|(t, _)| z.key_of(t))
-            .collect();
-        if !keys.is_empty() {
-            let id = format!("inputs-from-{h}");
-            rules.push(json!({"id": id, "messages": ["put"], "flows": ["ingress"], "permission": "allow", "key_exprs": keys}));
-            policies.push(json!({"rules": [id], "subjects": [h]}));
+        let mut keys: Vec<String> = [
+            format!("_clock/{h}/*"),
+            "_clock/*/pong".into(),
+            format!("_lockstep/ready/{h}"),
+            "_lockstep/ack".into(),
+            "_lockstep/repair".into(),
+        ]
+        .iter()
+        .map(|k| key(&z.vehicle, k))
+        .collect();
+        if *h == ticks_from {
+            keys.push(key(&z.vehicle, "_lockstep/tick/*"));
         }
+        keys.extend(
+            inputs
+                .iter()
+                .filter(|(_, from)| from == *h)
+                .map(|(t, _)| z.key_of(t)),
+        );
+        let id = format!("from-{h}");
+        rules.push(json!({"id": id, "messages": ["put"], "flows": ["ingress"], "permission": "allow", "key_exprs": keys}));
+        policies.push(json!({"rules": [id], "subjects": [h]}));
     }
     let subjects: Vec<serde_json::Value> = others
         .iter()
@@ -513,7 +601,10 @@ pub fn bridge(run: &Path, host: &str) -> Result<()> {
             (t.clone(), h.to_string())
         })
         .collect();
-    let session = zenoh::open(session_config(&z, host, &inputs)?)
+    let ticks_from = full
+        .loop_named(full.lockstep_master())
+        .map_or(hosts::MAIN_HOST, split::host_of);
+    let session = zenoh::open(session_config(&z, host, &inputs, ticks_from)?)
         .wait()
         .map_err(|e| anyhow!("cannot open the Zenoh session: {e}"))?;
     let mut b = Bridge::open(run, host, &full, &z, &bus, &session)?;
@@ -578,6 +669,14 @@ pub fn bridge(run: &Path, host: &str) -> Result<()> {
     }
     b.release_due(u64::MAX)?;
     let mut report = b.finish(dropped.load(Ordering::Relaxed));
+    if z.tls.is_some() {
+        match access_control_denials(&session) {
+            Ok(d) => report.denied = d,
+            Err(e) => report.problems.push(format!(
+                "what the access control denied is not known: {e:#}"
+            )),
+        }
+    }
     if let Some(l) = link {
         l.finish(&mut report);
     }
@@ -1044,6 +1143,37 @@ fn clock_message(
 mod tests {
     use super::*;
     use flightloop_runtime::bus::Qos;
+
+    /// Lines of a bridge's `@/<zid>/peer/metrics` (a run of the TLS intruder test, shortened):
+    /// only what came in and was denied by the access control counts, by certificate.
+    #[test]
+    fn the_access_controls_denials_are_read_by_sender_from_zenohs_metrics() {
+        let l = |dir: &str, name: &str, reason: &str, zid: &str, cn: &str, closed: &str, n: u64| {
+            format!("zenoh_{dir}_network_message_dropped_payload_{name}{{local_id=\"4f95\",local_whatami=\"peer\",priority=\"data\",message=\"put\",protocol=\"\",reason=\"{reason}\",remote_zid=\"{zid}\",remote_whatami=\"peer\",remote_group=\"\",remote_cn=\"{cn}\",disconnected=\"{closed}\"}} {n}\n")
+        };
+        let pt = "per_transport_bytes_count";
+        let text = [
+            "zenoh_build_info{local_id=\"4f95\",local_whatami=\"peer\",version=\"v1.10.2\"} 1\n".to_string(),
+            // Counted: ingress, access control, per transport, open or closed.
+            l("rx", pt, "access-control", "94b1", "companion", "false", 60),
+            l("rx", pt, "access-control", "77aa", "companion", "true", 5),
+            l("rx", pt, "access-control", "d2f1", "", "false", 3),
+            // Not: the egress, another reason, the sum and the buckets, the total over
+            // transports (no sender), a zero.
+            l("tx", pt, "access-control", "d2f1", "ground", "false", 2),
+            l("rx", pt, "no-link", "94b1", "companion", "false", 4),
+            l("rx", "per_transport_bytes_sum", "access-control", "94b1", "companion", "false", 3530),
+            "zenoh_rx_network_message_dropped_payload_bytes_count{local_id=\"4f95\",reason=\"access-control\"} 60\n".into(),
+            l("rx", pt, "access-control", "0e0e", "ground", "false", 0),
+            "# EOF\n".into(),
+        ]
+        .concat();
+        let d = denials_in(&text);
+        assert_eq!(
+            d.into_iter().collect::<Vec<_>>(),
+            [("companion".to_string(), 65), ("d2f1".to_string(), 3)]
+        );
+    }
     use flightloop_runtime::msg::VelocitySetpoint;
 
     /// A setpoint of loop `from` as its publisher makes it: seq, stamps, checksum.

@@ -957,6 +957,17 @@ fn tls_session(link: &str, port: u16, who: Option<&str>) -> Option<zenoh::Sessio
 
 /// Over QUIC: over Zenoh's TLS link main's bridge died of SIGILL in 2 of 8 runs of this
 /// test (eclipse-zenoh/zenoh#2557).
+/// Waits until `s` gets the vehicle's states (10 s at most): the bridges' subscriptions
+/// have reached it, so what it puts is routed to them.
+fn states_come_to(s: &zenoh::Session) {
+    let sub = s
+        .declare_subscriber("flightloop/quad/state")
+        .wait()
+        .unwrap();
+    let got = sub.recv_timeout(Duration::from_secs(10));
+    assert!(matches!(got, Ok(Some(_))), "no state came: {got:?}");
+}
+
 #[test]
 fn over_quic_a_monitor_sees_the_vehicle_with_its_certificate_and_a_station_without_one_sees_nothing(
 ) {
@@ -1009,10 +1020,35 @@ fn over_quic_a_monitor_sees_the_vehicle_with_its_certificate_and_a_station_witho
         "{}",
         String::from_utf8_lossy(&o.stderr)
     );
+    // A monitor writes nothing: its certificate's 30 setpoints are denied at main and
+    // counted under its name (the states came to it first, so Zenoh routes its puts).
+    let ground = tls_session("quic", port, Some("ground")).expect("the monitor connects");
+    states_come_to(&ground);
+    let mut sp = VelocitySetpoint::default();
+    sp.header.source = msg::source_id("position");
+    sp.header.seq = 1 << 40;
+    sp.velocity_ned = [9.0, 0.0, 0.0];
+    sp.header.checksum = msg::checksum_of(&sp);
+    let mut b = vec![];
+    flightloop::recorder::cdr(&sp, &mut b);
+    for _ in 0..30 {
+        ground
+            .put("flightloop/quad/velocity_sp", b.clone())
+            .wait()
+            .unwrap();
+    }
+    std::thread::sleep(Duration::from_millis(500));
+    drop(ground);
     let (m, c) = (ended(main), ended(companion));
-    for z in [m.zenoh.unwrap(), c.zenoh.unwrap()] {
+    let (zm, zc) = (m.zenoh.unwrap(), c.zenoh.unwrap());
+    for z in [&zm, &zc] {
         assert!(z.refused.is_empty() && z.problems.is_empty(), "{z:?}");
     }
+    assert_eq!(
+        zm.denied,
+        std::collections::BTreeMap::from([("ground".to_string(), 30)])
+    );
+    assert!(zc.denied.is_empty(), "{:?}", zc.denied);
 }
 
 #[test]
@@ -1045,6 +1081,8 @@ fn over_tls_a_host_may_write_only_the_topics_the_others_read_from_it() {
     let anonymous = tls_session("tls", port, None);
     let stolen =
         tls_session("tls", port, Some("companion")).expect("the companion's certificate connects");
+    // Main's subscriptions have reached the companion's certificate: its puts are routed.
+    states_come_to(&stolen);
     let mut foreign = VelocitySetpoint::default();
     foreign.header.source = msg::source_id("intruder");
     foreign.header.seq = 1;
@@ -1063,6 +1101,11 @@ fn over_tls_a_host_may_write_only_the_topics_the_others_read_from_it() {
             .unwrap();
         stolen
             .put("flightloop/quad/velocity_sp", foreign_b.clone())
+            .wait()
+            .unwrap();
+        // Lockstep ticks come only from the master's host (main's own here).
+        stolen
+            .put("flightloop/quad/_lockstep/tick/20", format!("{k}"))
             .wait()
             .unwrap();
         std::thread::sleep(Duration::from_millis(100));
@@ -1109,6 +1152,24 @@ fn over_tls_a_host_may_write_only_the_topics_the_others_read_from_it() {
         None,
         "{:?}",
         zm.refused
+    );
+    // And it counted what it denied, by certificate: the companion certificate's 30 plant
+    // commands and 30 ticks (with ticks allowed from every host, 30). Of the host that is
+    // none of the set's, nothing came to count: main's access control denies it main's
+    // subscriptions, so Zenoh routes its puts nowhere (the monitor test counts a session
+    // that may subscribe but not put). The true companion's bridge put nothing denied, nor
+    // did main's at the companion, nor anyone else: the companion opens no link but QUIC
+    // or TLS (it once connected over plain TCP to these test sessions' default listener,
+    // which Zenoh's gossip told it of, and denied one message of a session with no name).
+    let denied = |z: &ZenohReport, who: &str| z.denied.get(who).copied().unwrap_or(0);
+    assert_eq!(denied(&zm, "companion"), 60, "{:?}", zm.denied);
+    assert_eq!(denied(&zm, "ground"), 0, "{:?}", zm.denied);
+    assert!(zc.denied.is_empty(), "{:?}", zc.denied);
+    let md =
+        std::fs::read_to_string(only_run_dir(&dir.join("runs-main")).join("report.md")).unwrap();
+    assert!(
+        md.contains("- denied by Zenoh's access control, messages by the sender's certificate: companion 60\n"),
+        "{md}"
     );
     // What the access control lets through from the companion's certificate, the bridge
     // still checks: the foreign source is refused and counted.
