@@ -172,6 +172,9 @@ enum Cmd {
     MavlinkBridge {
         #[arg(long)]
         run: PathBuf,
+        /// The bridge of `[mavlink.vehicles.<NAME>]` (default: the table's own vehicle).
+        #[arg(long)]
+        vehicle: Option<String>,
     },
     /// Bridge this host's topics to the other hosts of the set over Zenoh (spawned by `run`
     /// for `[zenoh]`; not for direct use).
@@ -857,7 +860,7 @@ fn real_main() -> Result<()> {
             node::run_node(&resolved, &kind, build, &spec)?;
         }
         Cmd::Record { run } => crate::recorder::record(&run)?,
-        Cmd::MavlinkBridge { run } => crate::mavbridge::bridge(&run)?,
+        Cmd::MavlinkBridge { run, vehicle } => crate::mavbridge::bridge(&run, vehicle.as_deref())?,
         Cmd::ZenohBridge { run, host } => crate::zenohbridge::bridge(&run, &host)?,
         Cmd::Px4Sim(a) => crate::px4sim::main(&a)?,
         Cmd::Param { which } => crate::param_cli::main(which)?,

@@ -628,3 +628,114 @@ fn a_bad_mavlink_table_is_refused_naming_each_field() {
         ],
     );
 }
+
+/// Two quadrotors in one run (configs/two-quads.toml without its Zenoh table), vehicle b on
+/// a system of its own: the ground station sees two systems, each reporting its own plant's
+/// trajectory and listing only its own loops' parameters.
+#[test]
+fn each_vehicle_of_a_run_is_a_system_of_its_own() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tmp("mavlink-two");
+    let port = free_port();
+    let out = dir.join("gcs.json");
+    let two = std::fs::read_to_string(format!(
+        "{}/configs/two-quads.toml",
+        env!("CARGO_MANIFEST_DIR")
+    ))
+    .unwrap();
+    let set = &two[..two.find("[zenoh]").unwrap()];
+    let cfg = dir.join("two.toml");
+    std::fs::write(
+        &cfg,
+        format!("{set}\n[mavlink]\nendpoints = [\"127.0.0.1:{port}\"]\n[mavlink.vehicles.b]\nsystem_id = 2\n"),
+    )
+    .unwrap();
+    let station = gcs(port, &out, "vehicles", None);
+    let rep = realtime(&cfg, "14", &dir);
+    let g = findings(station, &out);
+    let run_dir = only_run_dir(&dir.join("runs"));
+    // Two bridges, each with its summary file and report section.
+    assert_eq!(rep.mavlink.as_ref().map(|m| m.system_id), Some(1));
+    let b = &rep.mavlink_vehicles["b"];
+    assert_eq!(b.system_id, 2);
+    assert!(rep.warnings.is_empty(), "{:?}", rep.warnings);
+    assert!(run_dir.join("mavlink-b.json").exists());
+    let md = std::fs::read_to_string(run_dir.join("report.md")).unwrap();
+    assert!(
+        md.contains("\n## MAVLink: vehicle b\n\nSystem 2 on 127.0.0.1:"),
+        "{md}"
+    );
+    // Two systems, both quadrotors (MAV_TYPE 2).
+    let systems = |name: &str| -> Vec<i64> {
+        let mut s: Vec<i64> = seen(&g, name)
+            .iter()
+            .map(|m| m["_sys"].as_i64().unwrap())
+            .collect();
+        s.sort();
+        s.dedup();
+        s
+    };
+    assert_eq!(systems("HEARTBEAT"), [1, 2]);
+    assert!(seen(&g, "HEARTBEAT").iter().all(|h| h["type"] == 2));
+    // Each system's positions are its own plant's at the same simulated millisecond: a's in
+    // trajectory.csv, b's (20 m further east) in trajectory-plant_b.csv.
+    let rows_of = |file: &str| -> std::collections::HashMap<i64, Vec<f64>> {
+        std::fs::read_to_string(run_dir.join(file))
+            .unwrap()
+            .lines()
+            .skip(1)
+            .map(|l| {
+                l.split(',')
+                    .map(|v| v.parse().unwrap())
+                    .collect::<Vec<f64>>()
+            })
+            .map(|r| ((r[0] * 1000.0).round() as i64, r))
+            .collect()
+    };
+    let (ta, tb) = (rows_of("trajectory.csv"), rows_of("trajectory-plant_b.csv"));
+    let mut checked = [0, 0];
+    for m in seen(&g, "LOCAL_POSITION_NED") {
+        let sys = m["_sys"].as_i64().unwrap();
+        let rows = if sys == 1 { &ta } else { &tb };
+        let t = m["time_boot_ms"].as_i64().unwrap();
+        let Some(r) = rows.get(&t) else {
+            // The last milliseconds of a run whose plant stopped first.
+            continue;
+        };
+        for (k, i) in [("x", 1), ("y", 2), ("z", 3)] {
+            let tol = 1e-6 * (1.0 + r[i].abs());
+            assert!(
+                (f(&m[k]) - r[i]).abs() < tol,
+                "system {sys}: {k}: {m} against {}",
+                r[i]
+            );
+        }
+        checked[(sys - 1) as usize] += 1;
+    }
+    // 10 Hz for most of 14 s, each.
+    assert!(checked[0] >= 100 && checked[1] >= 100, "{checked:?}");
+    // Each lists its own loops' live parameters, none of the other's.
+    let params = &g["actions"]["vehicles"]["params"];
+    let ids = |sys: &str| -> Vec<String> {
+        params[sys]
+            .as_array()
+            .unwrap_or_else(|| panic!("no parameters of system {sys}: {params}"))
+            .iter()
+            .map(|v| v.as_str().unwrap().to_string())
+            .collect()
+    };
+    let (a, b) = (ids("1"), ids("2"));
+    let has = |l: &[String], p: &str| l.iter().any(|x| x == p);
+    for p in ["position.kp", "velocity.kp_xy", "attitude.wn"] {
+        assert!(has(&a, p) && !has(&b, p), "{p}: {a:?} {b:?}");
+    }
+    for p in ["position_b.kp", "attitude_b.wn"] {
+        assert!(has(&b, p) && !has(&a, p), "{p}: {a:?} {b:?}");
+    }
+    assert!(
+        a.iter().all(|p| !p.contains("_b.")),
+        "a lists b's loops: {a:?}"
+    );
+    // The same kinds of loops on both: as many parameters each.
+    assert_eq!(a.len(), b.len(), "{a:?} {b:?}");
+}

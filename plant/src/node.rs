@@ -292,6 +292,8 @@ pub struct PlantNode {
     min_altitude_m: f64,
     max_tilt_deg: f64,
     commands_applied: u64,
+    /// Where `finish` writes the trajectory (`run_dir::trajectory_file`).
+    trajectory_file: String,
 }
 
 fn param_err(ctx: &NodeContext, field: &str, what: String) -> NodeError {
@@ -334,6 +336,13 @@ fn build(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
         Vehicle::Quadrotor(_) => 0.5,
     };
     let dt = 1.0 / ctx.lp.rate_hz as f64;
+    let first_plant = ctx
+        .resolved
+        .set
+        .loops
+        .iter()
+        .find(|l| l.kind == ctx.lp.kind)
+        .map(|l| l.name.as_str());
     Ok(Box::new(PlantNode {
         wind: WindModel::new(DVec3::from_array(wind_ned), turbulence, span, seed),
         sensors: SensorModel::new(sensors, seed.wrapping_add(1)),
@@ -363,6 +372,10 @@ fn build(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
         min_altitude_m: f64::INFINITY,
         max_tilt_deg: 0.0,
         commands_applied: 0,
+        trajectory_file: flightloop_runtime::run_dir::trajectory_file(
+            &ctx.lp.name,
+            first_plant == Some(ctx.lp.name.as_str()),
+        ),
     }))
 }
 
@@ -513,7 +526,7 @@ impl Loop for PlantNode {
             }
             s.push('\n');
         }
-        let path = run_dir.join(flightloop_runtime::run_dir::TRAJECTORY);
+        let path = run_dir.join(&self.trajectory_file);
         std::fs::write(&path, s).map_err(|e| NodeError::Law {
             loop_name: "plant".into(),
             what: format!("cannot write {}: {e}", path.display()),

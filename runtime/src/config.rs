@@ -522,7 +522,29 @@ pub const MAX_DURATION_S: f64 = 1e6;
 
 /// Subscriber slots every topic keeps beyond its loops' own: the MCAP recorder, the MAVLink
 /// bridge, the Zenoh bridge and two watchers (`flightloop echo`, `hz`, `top`, `probe`).
+/// Each vehicle of `[mavlink.vehicles]` adds a bridge (`tool_subscribers`).
 pub const TOOL_SUBSCRIBERS: usize = 5;
+
+/// The tool subscriber slots of `set`: `TOOL_SUBSCRIBERS` and one per further MAVLink bridge.
+pub fn tool_subscribers(set: &LoopSet) -> usize {
+    TOOL_SUBSCRIBERS + crate::mavlink::MavlinkConfig::extra_bridges(set.mavlink.as_ref())
+}
+
+/// The loops of the set's vehicle `name`: those with `<name>/` in a topic they read or write
+/// (a vehicle's loops remap their ports under its name, as in configs/two-quads.toml).
+pub fn loops_of_vehicle(set: &LoopSet, name: &str) -> Vec<String> {
+    let prefix = format!("{name}/");
+    set.loops
+        .iter()
+        .filter(|l| {
+            l.inputs
+                .values()
+                .chain(l.outputs.values())
+                .any(|t| t.starts_with(&prefix))
+        })
+        .map(|l| l.name.clone())
+        .collect()
+}
 
 /// Checks a run duration [s]: positive, finite, at most [`MAX_DURATION_S`].
 pub fn check_duration(d: f64) -> Result<(), String> {
@@ -580,7 +602,7 @@ pub fn validate(
             .iter()
             .map(|l| (l.name.as_str(), l.kind.as_str()))
             .collect();
-        p.extend(m.problems(&names, &loops));
+        p.extend(m.problems(&names, &loops, |v| loops_of_vehicle(&set, v)));
     }
     p.extend(crate::hosts::problems(
         set.zenoh.as_ref(),
@@ -958,7 +980,7 @@ fn size_topics(set: &LoopSet, topics: &mut BTreeMap<String, ResolvedTopic>) {
         t.qos.max_subscribers = t
             .qos
             .max_subscribers
-            .max(t.subscribers.len() + TOOL_SUBSCRIBERS);
+            .max(t.subscribers.len() + tool_subscribers(set));
         // Lockstep: a reader at tick k uses every sample of the ticks before k, while the
         // producer's sample of tick k may already be there or not (that depends on which
         // process ran first). Keep all a reader's period can bring, twice over for faults

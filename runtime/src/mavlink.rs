@@ -56,6 +56,47 @@ pub struct MavlinkConfig {
     /// 0 turns a message off.
     #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
     pub rates: BTreeMap<String, f64>,
+    /// The loops whose live parameters this system lists and sets, and where its missions
+    /// may go (default: every loop that is none of `vehicles`').
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub loops: Option<Vec<String>>,
+    /// `[mavlink.vehicles.<name>]`: the run's other vehicles, each on a system id of its own
+    /// through a bridge of its own, with this table's endpoints, commanders, key, failure
+    /// duration and rates.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub vehicles: BTreeMap<String, MavlinkVehicle>,
+}
+
+/// `[mavlink.vehicles.<name>]`: another vehicle of the run and its MAVLink system.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct MavlinkVehicle {
+    /// Its system id (1..=255), none other's.
+    pub system_id: u8,
+    /// Its bridge's own address (default: loopback, any port).
+    #[serde(default = "default_bind")]
+    pub bind: String,
+    /// Its topics (default `<name>/state`, `<name>/sensors`, `<name>/actuators`: a vehicle
+    /// whose loops remap their ports under its name, as in configs/two-quads.toml).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub state_topic: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sensors_topic: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub actuators_topic: Option<String>,
+    /// Its home (default: the table's).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub home: Option<[f64; 3]>,
+    /// "quadrotor" or "fixedwing" (default: from the plant that publishes its state).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub vehicle: Option<String>,
+    /// The loop its missions go to (default: the first mission kind among `loops`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mission_loop: Option<String>,
+    /// Its loops: whose parameters it lists, where its missions go (default: every loop
+    /// with `<name>/` in a topic it reads or writes).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub loops: Option<Vec<String>>,
 }
 
 /// Telemetry messages and their default rates [Hz] (about what PX4 streams to a ground
@@ -126,6 +167,65 @@ pub fn parse_key(hex: &str) -> Result<[u8; 32], String> {
 }
 
 impl MavlinkConfig {
+    /// The configuration of vehicle `name`'s bridge: this table with the vehicle's own
+    /// system, topics and loops (`owned` gives the loops with `<name>/` in a topic, for the
+    /// default), and no vehicles of its own. None without `[mavlink.vehicles.<name>]`.
+    pub fn for_vehicle(
+        &self,
+        name: &str,
+        owned: impl Fn(&str) -> Vec<String>,
+    ) -> Option<MavlinkConfig> {
+        let v = self.vehicles.get(name)?;
+        let topic =
+            |t: &Option<String>, what: &str| t.clone().unwrap_or_else(|| format!("{name}/{what}"));
+        Some(MavlinkConfig {
+            bind: v.bind.clone(),
+            system_id: v.system_id,
+            home: v.home.unwrap_or(self.home),
+            vehicle: v.vehicle.clone(),
+            state_topic: topic(&v.state_topic, "state"),
+            sensors_topic: topic(&v.sensors_topic, "sensors"),
+            actuators_topic: topic(&v.actuators_topic, "actuators"),
+            mission_loop: v.mission_loop.clone(),
+            loops: Some(v.loops.clone().unwrap_or_else(|| owned(name))),
+            vehicles: BTreeMap::new(),
+            ..self.clone()
+        })
+    }
+
+    /// The configuration of the table's own vehicle's bridge: without `loops`, every loop
+    /// of `all` that is none of the vehicles' (`for_vehicle`).
+    pub fn for_table(&self, all: &[String], owned: impl Fn(&str) -> Vec<String>) -> MavlinkConfig {
+        let mut c = self.clone();
+        if c.loops.is_none() && !c.vehicles.is_empty() {
+            let theirs: Vec<String> = self
+                .vehicles
+                .keys()
+                .filter_map(|v| self.for_vehicle(v, &owned)?.loops)
+                .flatten()
+                .collect();
+            c.loops = Some(
+                all.iter()
+                    .filter(|l| !theirs.contains(l))
+                    .cloned()
+                    .collect(),
+            );
+        }
+        c
+    }
+
+    /// Bridges beyond the first: one per `[mavlink.vehicles]` entry.
+    pub fn extra_bridges(m: Option<&MavlinkConfig>) -> usize {
+        m.map_or(0, |m| m.vehicles.len())
+    }
+
+    /// Is loop `name` one of this system's (`loops`, default every loop)?
+    pub fn has_loop(&self, name: &str) -> bool {
+        self.loops
+            .as_ref()
+            .is_none_or(|l| l.iter().any(|x| x == name))
+    }
+
     /// The rate of telemetry message `name` [Hz].
     pub fn rate(&self, name: &str) -> f64 {
         self.rates.get(name).copied().unwrap_or_else(|| {
@@ -136,21 +236,95 @@ impl MavlinkConfig {
         })
     }
 
-    /// The loop missions go to, among the run's (name, kind) loops.
+    /// The loop missions go to, among the run's (name, kind) loops (this system's).
     pub fn mission_target<'a>(&'a self, loops: &[(&'a str, &'a str)]) -> Option<&'a str> {
         match &self.mission_loop {
             Some(n) => Some(n.as_str()),
             None => loops
                 .iter()
-                .find(|(_, k)| MISSION_KINDS.contains(k))
+                .find(|(n, k)| MISSION_KINDS.contains(k) && self.has_loop(n))
                 .map(|(n, _)| *n),
         }
     }
 
-    /// Every problem of the table, each naming its field and the fix. `topics`: the run's
-    /// topics; `loops`: its (name, kind) loops.
-    pub fn problems(&self, topics: &[&str], loops: &[(&str, &str)]) -> Vec<String> {
+    /// Every problem of the table and its vehicles, each naming its field and the fix.
+    /// `topics`: the run's topics; `loops`: its (name, kind) loops; `owned`: the loops with
+    /// `<name>/` in a topic (`for_vehicle`).
+    pub fn problems(
+        &self,
+        topics: &[&str],
+        loops: &[(&str, &str)],
+        owned: impl Fn(&str) -> Vec<String>,
+    ) -> Vec<String> {
+        let mut p = self.own_problems(topics, loops);
+        let mut ids = vec![(self.system_id, "mavlink.system_id".to_string())];
+        let mut binds = vec![(self.bind.clone(), "mavlink.bind".to_string())];
+        // What a vehicle sets itself; the rest is the table's, checked above.
+        const OWN: &[&str] = &[
+            "bind",
+            "home",
+            "vehicle",
+            "state_topic",
+            "sensors_topic",
+            "actuators_topic",
+            "mission_loop",
+            "loops",
+        ];
+        for name in self.vehicles.keys() {
+            let at = format!("mavlink.vehicles.{name}");
+            let v = self
+                .for_vehicle(name, &owned)
+                .expect("a vehicle of the table");
+            for e in v.own_problems(topics, loops) {
+                let field = e.trim_start_matches("mavlink.");
+                if OWN.iter().any(|f| field.starts_with(&format!("{f}:"))) {
+                    p.push(format!("{at}.{field}"));
+                }
+            }
+            if v.loops.as_ref().is_some_and(Vec::is_empty) {
+                p.push(format!(
+                    "{at}.loops: no loop has \"{name}/\" in a topic; name the vehicle's loops"
+                ));
+            }
+            if v.system_id == 0 || self.allowed_systems.contains(&v.system_id) {
+                p.push(format!(
+                    "{at}.system_id: {} is the broadcast id or a ground station's (allowed_systems); give another of 1..=255",
+                    v.system_id
+                ));
+            }
+            if let Some((_, other)) = ids.iter().find(|(id, _)| *id == v.system_id) {
+                p.push(format!(
+                    "{at}.system_id: {} is {other}'s too; give each vehicle its own",
+                    v.system_id
+                ));
+            }
+            ids.push((v.system_id, format!("{at}.system_id")));
+            let fixed = v.bind.parse::<SocketAddr>().is_ok_and(|a| a.port() != 0);
+            if let Some((_, other)) = binds.iter().find(|(b, _)| fixed && *b == v.bind) {
+                p.push(format!(
+                    "{at}.bind: {:?} is {other}'s too; give each bridge its own port (or port 0)",
+                    v.bind
+                ));
+            }
+            binds.push((v.bind.clone(), format!("{at}.bind")));
+        }
+        p
+    }
+
+    /// The problems of the table alone (the first vehicle's bridge).
+    fn own_problems(&self, topics: &[&str], loops: &[(&str, &str)]) -> Vec<String> {
         let mut p = vec![];
+        if let Some(ls) = &self.loops {
+            for n in ls {
+                if !loops.iter().any(|(l, _)| l == n) {
+                    let names: Vec<&str> = loops.iter().map(|(l, _)| *l).collect();
+                    p.push(format!(
+                        "mavlink.loops: the set has no loop {n:?}; its loops: {}",
+                        names.join(", ")
+                    ));
+                }
+            }
+        }
         // A kind of the user's may fly missions too (`Loop::flies_mission`), which only its
         // law knows: here the loop must exist; a loop that takes none answers no upload.
         if let Some(n) = &self.mission_loop {
@@ -295,7 +469,7 @@ mod tests {
         assert_eq!(c.bind, "127.0.0.1:0");
         assert_eq!(c.allowed_systems, vec![255]);
         assert!(c
-            .problems(&["state", "sensors", "actuators"], &[])
+            .problems(&["state", "sensors", "actuators"], &[], |_| vec![])
             .is_empty());
         let loops = [("plant", "plant"), ("position", "quad.position")];
         assert_eq!(c.mission_target(&loops), Some("position"));
@@ -318,7 +492,11 @@ mission_loop = "pilot""#,
         )
         .unwrap();
         let p = c
-            .problems(&["state", "sensors", "actuators"], &[("plant", "plant")])
+            .problems(
+                &["state", "sensors", "actuators"],
+                &[("plant", "plant")],
+                |_| vec![],
+            )
             .join("\n");
         for f in [
             "mavlink.bind",
@@ -335,6 +513,80 @@ mission_loop = "pilot""#,
         ] {
             assert!(p.contains(f), "{f} missing from:\n{p}");
         }
+    }
+
+    #[test]
+    fn each_vehicle_gets_its_own_system_topics_and_loops_and_a_clash_is_named() {
+        let c: MavlinkConfig = toml::from_str(
+            r#"bind = "127.0.0.1:14580"
+[vehicles.b]
+system_id = 2
+[vehicles.c]
+system_id = 2
+bind = "127.0.0.1:14580"
+state_topic = "truth"
+[vehicles.d]
+system_id = 255
+loops = ["pilot"]"#,
+        )
+        .unwrap();
+        let owned = |v: &str| match v {
+            "b" => vec!["plant_b".to_string(), "position_b".to_string()],
+            _ => vec![],
+        };
+        // b: its topics under its name, its loops those with "b/" in a topic.
+        let b = c.for_vehicle("b", owned).unwrap();
+        assert_eq!(
+            (
+                b.system_id,
+                b.state_topic.as_str(),
+                b.actuators_topic.as_str()
+            ),
+            (2, "b/state", "b/actuators")
+        );
+        assert_eq!(
+            b.loops.as_deref(),
+            Some(&["plant_b".into(), "position_b".into()][..])
+        );
+        assert!(b.has_loop("position_b") && !b.has_loop("position"));
+        assert!(b.vehicles.is_empty() && b.endpoints == c.endpoints);
+        let loops = [
+            ("position", "quad.position"),
+            ("position_b", "quad.position"),
+        ];
+        assert_eq!(b.mission_target(&loops), Some("position_b"));
+        // The table's own vehicle: every loop that is none of the vehicles'.
+        let all: Vec<String> = ["plant", "position", "plant_b", "position_b"]
+            .map(String::from)
+            .to_vec();
+        let a = c.for_table(&all, owned);
+        assert_eq!(
+            a.loops.as_deref(),
+            Some(&["plant".into(), "position".into()][..])
+        );
+        assert_eq!(a.mission_target(&loops), Some("position"));
+        let topics = [
+            "state",
+            "sensors",
+            "actuators",
+            "b/state",
+            "b/sensors",
+            "b/actuators",
+        ];
+        let p = c.problems(&topics, &[("plant", "plant")], owned).join("\n");
+        for want in [
+            "mavlink.vehicles.c.system_id: 2 is mavlink.vehicles.b.system_id's too",
+            "mavlink.vehicles.c.bind: \"127.0.0.1:14580\" is mavlink.bind's too",
+            "mavlink.vehicles.c.state_topic: the run has no topic \"truth\"",
+            "mavlink.vehicles.c.loops: no loop has \"c/\" in a topic",
+            "mavlink.vehicles.d.system_id: 255 is the broadcast id or a ground station's",
+            "mavlink.vehicles.d.loops: the set has no loop \"pilot\"",
+            "mavlink.vehicles.d.sensors_topic: the run has no topic \"d/sensors\"",
+        ] {
+            assert!(p.contains(want), "{want} missing from:\n{p}");
+        }
+        // The table's own fields are named once, as the table's.
+        assert!(!p.contains("vehicles.b."), "{p}");
     }
 
     #[test]

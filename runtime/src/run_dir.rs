@@ -17,6 +17,16 @@ pub const REPORT_MD: &str = "report.md";
 pub const LEDGER: &str = "ledger.csv";
 /// The plant's true state, one row per step.
 pub const TRAJECTORY: &str = "trajectory.csv";
+
+/// The trajectory file of plant loop `name`: `trajectory.csv` for the set's first plant
+/// (`first`), `trajectory-<name>.csv` for each other plant of a run that flies several
+/// vehicles (else they would write one file over the other).
+pub fn trajectory_file(name: &str, first: bool) -> String {
+    match first {
+        true => TRAJECTORY.to_string(),
+        false => format!("trajectory-{name}.csv"),
+    }
+}
 /// The recorder's state / setpoint log.
 pub const LOG: &str = "log.csv";
 /// The MCAP recording of every topic (the recorder process writes it).
@@ -25,6 +35,15 @@ pub const MCAP: &str = "run.mcap";
 pub const RECORDING: &str = "recording.json";
 /// What the MAVLink bridge sent, received and refused (`[mavlink]`).
 pub const MAVLINK: &str = "mavlink.json";
+
+/// The summary file of the MAVLink bridge of `[mavlink.vehicles.<v>]` (`mavlink-<v>.json`),
+/// or of the table's own vehicle (`MAVLINK`).
+pub fn mavlink_file(vehicle: Option<&str>) -> String {
+    match vehicle {
+        Some(v) => format!("mavlink-{v}.json"),
+        None => MAVLINK.to_string(),
+    }
+}
 /// The Zenoh bridge's summary (`[zenoh]`).
 pub const ZENOH: &str = "zenoh.json";
 /// Lockstep's doorbells (futex words every loop process maps); removed when the run ends.

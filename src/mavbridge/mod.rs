@@ -77,7 +77,16 @@ const DETECT_NAMES: [&str; 8] = [
 /// The vehicle type a run flies: the config's, else its plant's vehicle.
 fn vehicle_type(r: &Resolved, cfg: &MavlinkConfig) -> VehicleType {
     let named = cfg.vehicle.clone().or_else(|| {
-        let plant = r.set.loops.iter().find(|l| l.kind == "plant")?;
+        // The plant that publishes the state this system reports.
+        let publishes = |l: &&flightloop_runtime::config::LoopConfig| {
+            l.outputs.get("state").unwrap_or(&"state".to_string()) == &cfg.state_topic
+        };
+        let plant = r
+            .set
+            .loops
+            .iter()
+            .filter(|l| l.kind == "plant")
+            .find(publishes)?;
         let v = plant.params.get("vehicle")?.as_str()?.to_string();
         match flightloop_plant::vehicle::Vehicle::load(&v).ok()? {
             flightloop_plant::vehicle::Vehicle::FixedWing(_) => Some("fixedwing".into()),
@@ -125,6 +134,8 @@ struct Stream {
 
 struct Bridge {
     run: PathBuf,
+    /// Its summary file in the run directory (`run_dir::mavlink_file`).
+    file: String,
     cfg: MavlinkConfig,
     vehicle: VehicleType,
     home: Home,
@@ -176,7 +187,7 @@ struct Bridge {
 
 /// `flightloop mavlink-bridge --run DIR`: bridges the run until its standard input closes
 /// (the supervisor closes it when the loops have ended), then writes `mavlink.json`.
-pub fn bridge(run: &Path) -> Result<()> {
+pub fn bridge(run: &Path, vehicle: Option<&str>) -> Result<()> {
     // SAFETY: setting a signal disposition and this process's nice value.
     unsafe {
         libc::signal(libc::SIGINT, libc::SIG_IGN);
@@ -188,7 +199,18 @@ pub fn bridge(run: &Path) -> Result<()> {
         .mavlink
         .clone()
         .context("the run's config has no [mavlink] table")?;
+    let owned = |v: &str| flightloop_runtime::config::loops_of_vehicle(&resolved.set, v);
+    let cfg = match vehicle {
+        Some(v) => cfg
+            .for_vehicle(v, owned)
+            .with_context(|| format!("the run's config has no [mavlink.vehicles.{v}]"))?,
+        None => {
+            let all: Vec<String> = resolved.set.loops.iter().map(|l| l.name.clone()).collect();
+            cfg.for_table(&all, owned)
+        }
+    };
     let mut b = Bridge::open(run, &resolved, cfg)?;
+    b.file = run_dir::mavlink_file(vehicle);
     let closed = crate::recorder::ready()?;
     while !closed.load(Ordering::Acquire) {
         b.pass()?;
@@ -211,10 +233,10 @@ impl Bridge {
         let actuators_rx = bus
             .recording_receiver(&cfg.actuators_topic, qos(&cfg.actuators_topic))
             .map_err(BusError::from)?;
-        let (params, mut problems) = params::table(r);
+        let (params, mut problems) = params::table(r, &cfg);
         let mut param_rx = vec![];
         let mut stats_rx = vec![];
-        for lp in &r.set.loops {
+        for lp in r.set.loops.iter().filter(|l| cfg.has_loop(&l.name)) {
             if params.iter().any(|p| p.loop_name == lp.name) {
                 param_rx.push((
                     lp.name.clone(),
@@ -283,6 +305,7 @@ impl Bridge {
         };
         Ok(Bridge {
             run: run.to_path_buf(),
+            file: run_dir::MAVLINK.to_string(),
             vehicle: vehicle_type(r, &cfg),
             home: Home {
                 lat_deg: cfg.home[0],
@@ -1096,7 +1119,7 @@ impl Bridge {
             });
         }
         self.report.cpu_s = crate::recorder::cpu_seconds();
-        let path = self.run.join(run_dir::MAVLINK);
+        let path = self.run.join(&self.file);
         std::fs::write(&path, serde_json::to_string_pretty(&self.report)?)
             .with_context(|| format!("cannot write {}", path.display()))?;
         Ok(())

@@ -39,10 +39,13 @@ pub fn param_id(loop_name: &str, name: &str, taken: &[String]) -> Option<String>
 
 /// Every live parameter of the run's loops, in the loops' order, and the ones that could
 /// not get an id (a problem for the report).
-pub fn table(r: &Resolved) -> (Vec<LiveParam>, Vec<String>) {
+pub fn table(
+    r: &Resolved,
+    cfg: &flightloop_runtime::mavlink::MavlinkConfig,
+) -> (Vec<LiveParam>, Vec<String>) {
     let (mut out, mut problems) = (vec![], vec![]);
     let mut taken: Vec<String> = vec![];
-    for lp in &r.set.loops {
+    for lp in r.set.loops.iter().filter(|l| cfg.has_loop(&l.name)) {
         let Some((kind, _)) = crate::registry::find(&lp.kind) else {
             continue;
         };
@@ -106,7 +109,8 @@ mod tests {
         let set = flightloop_runtime::config::parse(crate::args::DEFAULT_CONFIG, None).unwrap();
         let r =
             flightloop_runtime::config::validate(set, &crate::registry::infos(), 64, None).unwrap();
-        let (t, problems) = table(&r);
+        let every_loop: flightloop_runtime::mavlink::MavlinkConfig = toml::from_str("").unwrap();
+        let (t, problems) = table(&r, &every_loop);
         assert!(problems.is_empty(), "{problems:?}");
         let ids: Vec<&str> = t.iter().map(|p| p.id.as_str()).collect();
         for want in ["position.kp", "velocity.kp_xy", "attitude.wn"] {

@@ -41,6 +41,7 @@ def clean(v):
 def record(m, out):
     d = m.to_dict()
     d.pop("mavpackettype", None)
+    d["_sys"] = m.get_srcSystem()
     if m.get_type() == "STATUSTEXT":
         d["text"] = m.text
     out.setdefault(m.get_type(), []).append(d)
@@ -139,6 +140,32 @@ def main():
             m = pump(conn, seen, time.time() + 3,
                      lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == "position.kp")
             r["out_of_range"] = None if m is None else m.param_value
+        elif act == "vehicles":
+            # Every system that sends a HEARTBEAT (a run may fly several vehicles, each on
+            # a bridge of its own), and the parameters each lists when asked. The request
+            # goes to every bridge that sent something; each answers only its own system's.
+            systems = set()
+            t_end = time.time() + 10
+            while time.time() < t_end and len(systems) < 2:
+                m = pump(conn, seen, t_end, lambda m: m.get_type() == "HEARTBEAT")
+                if m is not None:
+                    systems.add(m.get_srcSystem())
+            lists = {}
+            for sysid in sorted(systems):
+                ask = conn.mav.param_request_list_encode(sysid, 1)
+                for addr in list(conn.clients):
+                    conn.port.sendto(ask.pack(conn.mav), addr)
+                ids, count = set(), None
+                t_end = time.time() + 5
+                while time.time() < t_end and (count is None or len(ids) < count):
+                    m = pump(conn, seen, t_end, lambda m: m.get_type() == "PARAM_VALUE"
+                             and m.get_srcSystem() == sysid)
+                    if m is None:
+                        break
+                    count = m.param_count
+                    ids.add(m.param_id)
+                lists[str(sysid)] = sorted(ids)
+            r["params"] = lists
         elif act == "version":
             # What QGroundControl asks first: AUTOPILOT_VERSION (message 148).
             conn.mav.command_long_send(target, 1, mav.MAV_CMD_REQUEST_MESSAGE, 0,

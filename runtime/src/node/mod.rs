@@ -41,9 +41,11 @@ pub fn control_qos(resolved: &Resolved) -> Qos {
     Qos::queue(16)
         .max_subscribers(
             2 * (resolved.set.loops.len() + resolved.remote_loops)
-                + crate::config::TOOL_SUBSCRIBERS,
+                + crate::config::tool_subscribers(&resolved.set),
         )
-        .max_publishers(6)
+        .max_publishers(
+            6 + crate::mavlink::MavlinkConfig::extra_bridges(resolved.set.mavlink.as_ref()),
+        )
 }
 /// How often a loop publishes its stats snapshot [ns].
 pub const SNAPSHOT_PERIOD_NS: u64 = 100_000_000;

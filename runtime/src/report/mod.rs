@@ -255,6 +255,9 @@ pub struct Report {
     /// What the MAVLink bridge sent, received and refused (None: no `[mavlink]`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub mavlink: Option<crate::mavlink::BridgeReport>,
+    /// The same of each further vehicle's bridge (`[mavlink.vehicles.<name>]`), by name.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub mavlink_vehicles: BTreeMap<String, crate::mavlink::BridgeReport>,
     /// What this host's Zenoh bridge sent, delivered and refused (None: nothing crosses
     /// hosts).
     #[serde(default, skip_serializing_if = "Option::is_none")]

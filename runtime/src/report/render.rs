@@ -122,11 +122,18 @@ fn params_section(s: &mut String, r: &Report) {
     }
 }
 
-/// What the MAVLink bridge sent, received, refused and accepted.
+/// What the MAVLink bridges sent, received, refused and accepted: the table's vehicle's,
+/// then each further vehicle's.
 fn mavlink_section(s: &mut String, r: &Report) {
-    let Some(m) = &r.mavlink else {
-        return;
-    };
+    if let Some(m) = &r.mavlink {
+        mavlink_bridge_section(s, "MAVLink", m);
+    }
+    for (v, m) in &r.mavlink_vehicles {
+        mavlink_bridge_section(s, &format!("MAVLink: vehicle {v}"), m);
+    }
+}
+
+fn mavlink_bridge_section(s: &mut String, title: &str, m: &crate::mavlink::BridgeReport) {
     let list = |x: &std::collections::BTreeMap<String, u64>| match x.is_empty() {
         true => "none".to_string(),
         false => x
@@ -137,7 +144,7 @@ fn mavlink_section(s: &mut String, r: &Report) {
     };
     let _ = writeln!(
         s,
-        "\n## MAVLink\n\nSystem {} on {}, {:.2} s of the bridge's CPU time.\n\n- sent: {}\n- received: {}\n- refused: {}",
+        "\n## {title}\n\nSystem {} on {}, {:.2} s of the bridge's CPU time.\n\n- sent: {}\n- received: {}\n- refused: {}",
         m.system_id,
         m.bound,
         m.cpu_s,

@@ -57,20 +57,28 @@ impl Recorder {
     }
 }
 
-/// A running MAVLink bridge.
-pub(super) struct Bridge(Tool);
+/// A running MAVLink bridge: of the `[mavlink]` table's vehicle, or of vehicle `.1` of its
+/// `vehicles`.
+pub(super) struct Bridge(Tool, Option<String>);
 
 impl Bridge {
     /// Starts the bridge and waits until its socket is bound and it reads its topics.
-    pub(super) fn start(exe: &Path, run_dir: &Path) -> Result<Bridge, String> {
-        Tool::start(exe, "mavlink-bridge", run_dir, "the MAVLink bridge").map(Bridge)
+    pub(super) fn start(
+        exe: &Path,
+        run_dir: &Path,
+        vehicle: Option<&str>,
+    ) -> Result<Bridge, String> {
+        let args: Vec<&str> = vehicle.iter().flat_map(|v| ["--vehicle", v]).collect();
+        Tool::start_with(exe, "mavlink-bridge", &args, run_dir, "the MAVLink bridge")
+            .map(|t| Bridge(t, vehicle.map(str::to_string)))
     }
 
     /// Closes the bridge (every loop has ended) and returns its summary, with any problem
     /// of its end named.
     pub(super) fn close(self, run_dir: &Path) -> BridgeReport {
         let problems = self.0.close();
-        let mut rep = std::fs::read_to_string(run_dir.join(crate::run_dir::MAVLINK))
+        let file = crate::run_dir::mavlink_file(self.1.as_deref());
+        let mut rep = std::fs::read_to_string(run_dir.join(file))
             .ok()
             .and_then(|t| serde_json::from_str::<BridgeReport>(&t).ok())
             .unwrap_or_default();

@@ -65,6 +65,8 @@ struct Supervision<'a> {
     recorder: Result<Option<Recorder>, String>,
     /// The MAVLink bridge (`[mavlink]`), or why it is not running.
     bridge: Result<Option<Bridge>, String>,
+    /// The bridge of each vehicle of `[mavlink.vehicles]`, or why it is not running.
+    vehicle_bridges: Vec<(String, Result<Bridge, String>)>,
     /// The Zenoh bridge (`[zenoh]`, when topics cross hosts), or why it is not running.
     zenoh: Result<Option<ZenohBridge>, String>,
 }
@@ -116,11 +118,22 @@ pub(super) fn run_once(
         eprintln!("flightloop: warning: no run.mcap: {e}");
     }
     let bridge = match set.mavlink.is_some() {
-        true => Bridge::start(&opts.exe, &run_dir).map(Some),
+        true => Bridge::start(&opts.exe, &run_dir, None).map(Some),
         false => Ok(None),
     };
     if let (Err(e), true) = (&bridge, opts.verbose) {
         eprintln!("flightloop: warning: no MAVLink bridge: {e}");
+    }
+    let vehicle_bridges: Vec<(String, Result<Bridge, String>)> = set
+        .mavlink
+        .iter()
+        .flat_map(|m| m.vehicles.keys())
+        .map(|v| (v.clone(), Bridge::start(&opts.exe, &run_dir, Some(v))))
+        .collect();
+    for (v, b) in &vehicle_bridges {
+        if let (Err(e), true) = (b, opts.verbose) {
+            eprintln!("flightloop: warning: no MAVLink bridge for vehicle {v}: {e}");
+        }
     }
     let zenoh = start_zenoh(resolved, opts, &run_dir)?;
     let startup_ns = set.run.startup_ms.saturating_mul(1_000_000);
@@ -180,6 +193,7 @@ pub(super) fn run_once(
         quick_failures: BTreeMap::new(),
         recorder,
         bridge,
+        vehicle_bridges,
         zenoh,
     };
     s.start_children()?;
@@ -593,6 +607,20 @@ impl Supervision<'_> {
                 ..Default::default()
             }),
         };
+        let vehicle_mavlink: Vec<(String, crate::mavlink::BridgeReport)> = self
+            .vehicle_bridges
+            .into_iter()
+            .map(|(v, b)| {
+                let rep = match b {
+                    Ok(b) => b.close(&self.run_dir),
+                    Err(e) => crate::mavlink::BridgeReport {
+                        problems: vec![e],
+                        ..Default::default()
+                    },
+                };
+                (v, rep)
+            })
+            .collect();
         let zenoh = match self.zenoh {
             Ok(Some(b)) => Some(b.close(&self.run_dir)),
             Ok(None) => None,
@@ -626,6 +654,16 @@ impl Supervision<'_> {
                 report.files.push(crate::run_dir::MAVLINK.to_string());
             }
             report.mavlink = Some(m);
+        }
+        for (v, m) in vehicle_mavlink {
+            for p in &m.problems {
+                report.warnings.push(format!("mavlink (vehicle {v}): {p}"));
+            }
+            let file = crate::run_dir::mavlink_file(Some(&v));
+            if self.run_dir.join(&file).exists() {
+                report.files.push(file);
+            }
+            report.mavlink_vehicles.insert(v, m);
         }
         if let Some(z) = zenoh {
             for p in &z.problems {
