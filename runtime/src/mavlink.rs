@@ -573,7 +573,12 @@ loops = ["pilot"]"#,
             "b/sensors",
             "b/actuators",
         ];
-        let p = c.problems(&topics, &[("plant", "plant")], owned).join("\n");
+        let set = [
+            ("plant", "plant"),
+            ("plant_b", "plant"),
+            ("position_b", "quad.position"),
+        ];
+        let p = c.problems(&topics, &set, owned).join("\n");
         for want in [
             "mavlink.vehicles.c.system_id: 2 is mavlink.vehicles.b.system_id's too",
             "mavlink.vehicles.c.bind: \"127.0.0.1:14580\" is mavlink.bind's too",
@@ -585,8 +590,11 @@ loops = ["pilot"]"#,
         ] {
             assert!(p.contains(want), "{want} missing from:\n{p}");
         }
-        // The table's own fields are named once, as the table's.
-        assert!(!p.contains("vehicles.b."), "{p}");
+        // b is right: no problem is b's.
+        assert!(
+            !p.lines().any(|l| l.starts_with("mavlink.vehicles.b.")),
+            "{p}"
+        );
     }
 
     #[test]
