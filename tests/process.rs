@@ -239,16 +239,16 @@ fn a_data_triggered_loop_wakes_on_its_input_at_its_own_rate() {
     // not one per sample (the relay's input then reads every other sample: superseded).
     // (`data_triggered_relay` checks releases + skipped = the grid: a loop released by every
     // sample would overrun it.) A slot whose sample came late on this shared host is
-    // skipped, so the bounds leave a quarter of the slots to the host: three quarters of the
-    // 500 Hz grid, and at 1 kHz more than the 500 Hz grid could ever give (CI saw 1703 of
-    // 2000 once).
+    // skipped, so the bounds leave a quarter of the slots to the host at 500 Hz, and at 1 kHz
+    // ask a tenth more than the 500 Hz grid could ever give (1000): CI saw 1703 of 2000 once,
+    // and 1420 once when the bound was 1500.
     let relay = data_triggered_relay("data500", 500);
     assert_eq!(relay.expected_releases, 1000);
     assert!(relay.releases > 750, "{}", relay.releases);
     // 1 kHz on a 1 kHz trigger: every sample releases it.
     let relay = data_triggered_relay("data1000", 1000);
     assert_eq!(relay.expected_releases, 2000);
-    assert!(relay.releases > 1500, "{}", relay.releases);
+    assert!(relay.releases > 1100, "{}", relay.releases);
 }
 
 #[test]
