@@ -348,14 +348,9 @@ impl Clock {
 
 /// The Zenoh configuration of host `host`'s bridge: a peer that listens and connects where
 /// `[zenoh.hosts.<host>]` says; with `[zenoh.tls]`, over QUIC or TLS with mutual
-/// certificates and Zenoh's access control (see `access_control`). `inputs` are its remote
-/// inputs: (topic, the host that publishes it); `ticks_from` is the lockstep master's host.
-fn session_config(
-    z: &ZenohConfig,
-    host: &str,
-    inputs: &[(String, String)],
-    ticks_from: &str,
-) -> Result<zenoh::Config> {
+/// certificates and Zenoh's access control (see `access_control`) for this host's remote
+/// inputs and the lockstep master's host.
+fn session_config(full: &Resolved, z: &ZenohConfig, host: &str) -> Result<zenoh::Config> {
     let e = z.hosts.get(host).cloned().unwrap_or_default();
     let mut c = peer_config(&e.listen, &e.connect)?;
     let Some(tls) = &z.tls else {
@@ -363,15 +358,37 @@ fn session_config(
     };
     let (cert, key) = (e.cert.unwrap_or_default(), e.key.unwrap_or_default());
     with_tls(&mut c, &tls.ca, &cert, &key)?;
+    let inputs = remote_inputs(full, host);
     set_json(
         &mut c,
         "access_control",
-        access_control(z, host, inputs, ticks_from),
+        access_control(z, host, &inputs, master_host(full)),
     )?;
     // The session's own admin space, where Zenoh counts what its access control denied
     // (`access_control_denials`); the access control denies the other sessions' queries.
     set_json(&mut c, "adminspace/enabled", true.into())?;
     Ok(c)
+}
+
+/// This host's remote inputs: (topic, the host of the loop that publishes it).
+fn remote_inputs(full: &Resolved, host: &str) -> Vec<(String, String)> {
+    Split::of(full, host)
+        .imports
+        .iter()
+        .map(|(t, from)| {
+            let h = full
+                .loop_named(from)
+                .map_or(hosts::MAIN_HOST, split::host_of);
+            (t.clone(), h.to_string())
+        })
+        .collect()
+}
+
+/// The host of the lockstep master (the plant's by default): the reference of the hosts'
+/// clocks and link-fault windows, and the only host whose lockstep ticks are admitted.
+fn master_host(full: &Resolved) -> &str {
+    full.loop_named(full.lockstep_master())
+        .map_or(hosts::MAIN_HOST, split::host_of)
 }
 
 /// Messages Zenoh's access control denied on their way in, by the sender's certificate
@@ -591,20 +608,7 @@ pub fn bridge(run: &Path, host: &str) -> Result<()> {
         .clone()
         .context("the run's config has no [zenoh] table")?;
     let bus = Bus::new(&supervisor::run_id_of(run), "zenoh")?;
-    let inputs: Vec<(String, String)> = Split::of(&full, host)
-        .imports
-        .iter()
-        .map(|(t, from)| {
-            let h = full
-                .loop_named(from)
-                .map_or(hosts::MAIN_HOST, split::host_of);
-            (t.clone(), h.to_string())
-        })
-        .collect();
-    let ticks_from = full
-        .loop_named(full.lockstep_master())
-        .map_or(hosts::MAIN_HOST, split::host_of);
-    let session = zenoh::open(session_config(&z, host, &inputs, ticks_from)?)
+    let session = zenoh::open(session_config(&full, &z, host)?)
         .wait()
         .map_err(|e| anyhow!("cannot open the Zenoh session: {e}"))?;
     let mut b = Bridge::open(run, host, &full, &z, &bus, &session)?;
@@ -669,14 +673,6 @@ pub fn bridge(run: &Path, host: &str) -> Result<()> {
     }
     b.release_due(u64::MAX)?;
     let mut report = b.finish(dropped.load(Ordering::Relaxed));
-    if z.tls.is_some() {
-        match access_control_denials(&session) {
-            Ok(d) => report.denied = d,
-            Err(e) => report.problems.push(format!(
-                "what the access control denied is not known: {e:#}"
-            )),
-        }
-    }
     if let Some(l) = link {
         l.finish(&mut report);
     }
@@ -775,10 +771,7 @@ impl<'a> Bridge<'a> {
             },
             armed: false,
             cuts: vec![],
-            reference: full
-                .loop_named(full.lockstep_master())
-                .map_or(hosts::MAIN_HOST, split::host_of)
-                .to_string(),
+            reference: master_host(full).to_string(),
             reference_epoch: None,
         };
         b.report.problems.extend(hosts::tls_link_warning(z, host));
@@ -1032,6 +1025,20 @@ impl<'a> Bridge<'a> {
     /// The bridge's summary: counts, latencies, clocks, CPU time.
     fn finish(mut self, dropped: u64) -> ZenohReport {
         self.report.dropped = dropped;
+        if self
+            .full
+            .set
+            .zenoh
+            .as_ref()
+            .is_some_and(|z| z.tls.is_some())
+        {
+            match access_control_denials(self.session) {
+                Ok(d) => self.report.denied = d,
+                Err(e) => self.report.problems.push(format!(
+                    "what the access control denied is not known: {e:#}"
+                )),
+            }
+        }
         for input in self.imports.values() {
             let lat = &input.latency;
             if let (Some(st), false) = (self.report.imported.get_mut(&input.topic), lat.is_empty())

@@ -629,9 +629,14 @@ fn a_bad_mavlink_table_is_refused_naming_each_field() {
     );
 }
 
+/// Half of vehicle b's velocity setpoints lost from 4 to 8 s: b's velocity loop detects the
+/// gaps, a's loops see nothing.
+const LOSS_B: &str = "[[fault]]\nname = \"loss-b\"\nkind = \"drop\"\ntopic = \"b/velocity_sp\"\nstart_s = 4.0\nduration_s = 4.0\nprobability = 0.5\nseed = 3\n";
+
 /// Two quadrotors in one run (configs/two-quads.toml without its Zenoh table), vehicle b on
 /// a system of its own: the ground station sees two systems, each reporting its own plant's
-/// trajectory and listing only its own loops' parameters.
+/// trajectory, listing only its own loops' parameters and telling only its own loops'
+/// detections.
 #[test]
 fn each_vehicle_of_a_run_is_a_system_of_its_own() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
@@ -647,7 +652,7 @@ fn each_vehicle_of_a_run_is_a_system_of_its_own() {
     let cfg = dir.join("two.toml");
     std::fs::write(
         &cfg,
-        format!("{set}\n[mavlink]\nendpoints = [\"127.0.0.1:{port}\"]\n[mavlink.vehicles.b]\nsystem_id = 2\n"),
+        format!("{set}\n[mavlink]\nendpoints = [\"127.0.0.1:{port}\"]\n[mavlink.vehicles.b]\nsystem_id = 2\n{LOSS_B}"),
     )
     .unwrap();
     let station = gcs(port, &out, "vehicles", None);
@@ -738,4 +743,27 @@ fn each_vehicle_of_a_run_is_a_system_of_its_own() {
     );
     // The same kinds of loops on both: as many parameters each.
     assert_eq!(a.len(), b.len(), "{a:?} {b:?}");
+    // b's velocity loop's detections of the loss come from system 2 alone, and system 1
+    // tells of no loop of b's.
+    let texts: Vec<(i64, String)> = seen(&g, "STATUSTEXT")
+        .iter()
+        .map(|m| {
+            (
+                m["_sys"].as_i64().unwrap(),
+                m["text"].as_str().unwrap().to_string(),
+            )
+        })
+        .collect();
+    assert!(
+        texts
+            .iter()
+            .any(|(sys, t)| *sys == 2 && t.starts_with("velocity_b: ")),
+        "{texts:?}"
+    );
+    assert!(
+        texts
+            .iter()
+            .all(|(sys, t)| *sys == 2 || !t.split(':').next().unwrap().ends_with("_b")),
+        "{texts:?}"
+    );
 }

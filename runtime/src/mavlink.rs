@@ -313,29 +313,22 @@ impl MavlinkConfig {
 
     /// The problems of the table alone (the first vehicle's bridge).
     fn own_problems(&self, topics: &[&str], loops: &[(&str, &str)]) -> Vec<String> {
-        let mut p = vec![];
-        if let Some(ls) = &self.loops {
-            for n in ls {
-                if !loops.iter().any(|(l, _)| l == n) {
-                    let names: Vec<&str> = loops.iter().map(|(l, _)| *l).collect();
-                    p.push(format!(
-                        "mavlink.loops: the set has no loop {n:?}; its loops: {}",
-                        names.join(", ")
-                    ));
-                }
-            }
-        }
         // A kind of the user's may fly missions too (`Loop::flies_mission`), which only its
-        // law knows: here the loop must exist; a loop that takes none answers no upload.
-        if let Some(n) = &self.mission_loop {
-            if !loops.iter().any(|(l, _)| l == n) {
+        // law knows: here the mission loop must exist; a loop that takes none answers no
+        // upload.
+        let named = self.loops.iter().flatten().map(|n| ("loops", n));
+        let mission = self.mission_loop.iter().map(|n| ("mission_loop", n));
+        let mut p: Vec<String> = named
+            .chain(mission)
+            .filter(|(_, n)| !loops.iter().any(|(l, _)| l == n))
+            .map(|(field, n)| {
                 let names: Vec<&str> = loops.iter().map(|(l, _)| *l).collect();
-                p.push(format!(
-                    "mavlink.mission_loop: the set has no loop {n:?}; its loops: {}",
+                format!(
+                    "mavlink.{field}: the set has no loop {n:?}; its loops: {}",
                     names.join(", ")
-                ));
-            }
-        }
+                )
+            })
+            .collect();
         if self.bind.parse::<SocketAddr>().is_err() {
             p.push(format!(
                 "mavlink.bind: {:?} is not an address; give IP:PORT, e.g. \"127.0.0.1:14580\"",

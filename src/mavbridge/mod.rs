@@ -1126,8 +1126,6 @@ impl Bridge {
     }
 }
 
-/// A STATUSTEXT when loop `name`'s stats show new detected input faults or deadline misses
-/// (at most one a second per loop).
 /// The mission a loop's config gives it (NED [m]): the position loop's waypoints, or the
 /// L1 guidance's (north, east) at its `altitude_m`.
 fn config_mission(l: &flightloop_runtime::config::LoopConfig) -> Vec<[f64; 3]> {
@@ -1170,6 +1168,8 @@ fn failsafe_text(
     })
 }
 
+/// A STATUSTEXT when loop `name`'s stats show new detected input faults or deadline misses
+/// (at most one a second per loop).
 fn fault_text(name: &str, w: &mut Watched, s: &LoopStatsSnapshot) -> Option<(MavSeverity, String)> {
     let now = s.header.stamp_ns;
     let new: Vec<String> = (0..8)

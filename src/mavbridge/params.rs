@@ -118,4 +118,42 @@ mod tests {
         }
         assert_eq!(id_of(&id_bytes("attitude.wn")), "attitude.wn");
     }
+
+    /// Each vehicle of `[mavlink.vehicles]` is one more bridge: one more subscriber slot on
+    /// every topic and one more publisher of the control topic, besides the tools'.
+    #[test]
+    fn each_further_vehicle_takes_a_subscriber_slot_and_a_control_publisher() {
+        let two = std::fs::read_to_string(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/configs/two-quads.toml"
+        ))
+        .unwrap();
+        let set = &two[..two.find("[zenoh]").unwrap()];
+        let resolve = |extra: &str| {
+            let s = flightloop_runtime::config::parse(&format!("{set}\n[mavlink]\n{extra}"), None)
+                .unwrap();
+            flightloop_runtime::config::validate(s, &crate::registry::infos(), 64, None).unwrap()
+        };
+        let (one, two) = (
+            resolve(""),
+            resolve("[mavlink.vehicles.b]\nsystem_id = 2\n"),
+        );
+        for t in ["state", "b/state", "actuators"] {
+            let (a, b) = (&one.topics[t], &two.topics[t]);
+            assert_eq!(
+                a.qos.max_subscribers,
+                a.subscribers.len() + flightloop_runtime::config::TOOL_SUBSCRIBERS
+            );
+            assert_eq!(b.qos.max_subscribers, a.qos.max_subscribers + 1, "{t}");
+        }
+        let control = flightloop_runtime::node::control_qos;
+        assert_eq!(
+            control(&two).max_publishers,
+            control(&one).max_publishers + 1
+        );
+        assert_eq!(
+            control(&two).max_subscribers,
+            control(&one).max_subscribers + 1
+        );
+    }
 }

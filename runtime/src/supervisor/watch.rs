@@ -4,7 +4,7 @@
 
 use std::collections::BTreeMap;
 use std::os::unix::process::ExitStatusExt;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::Duration;
 
@@ -63,10 +63,9 @@ struct Supervision<'a> {
     quick_failures: BTreeMap<String, u32>,
     /// The MCAP recorder (`run.mcap`), or why it is not running.
     recorder: Result<Option<Recorder>, String>,
-    /// The MAVLink bridge (`[mavlink]`), or why it is not running.
-    bridge: Result<Option<Bridge>, String>,
-    /// The bridge of each vehicle of `[mavlink.vehicles]`, or why it is not running.
-    vehicle_bridges: Vec<(String, Result<Bridge, String>)>,
+    /// The MAVLink bridges (`[mavlink]`): the table's vehicle's (None), then each of
+    /// `[mavlink.vehicles]`, or why it is not running.
+    bridges: Vec<(Option<String>, Result<Bridge, String>)>,
     /// The Zenoh bridge (`[zenoh]`, when topics cross hosts), or why it is not running.
     zenoh: Result<Option<ZenohBridge>, String>,
 }
@@ -98,6 +97,31 @@ fn start_zenoh(
     Ok(zenoh)
 }
 
+/// The MAVLink bridges of `[mavlink]`, before the loops: the table's vehicle's (None), then
+/// each of its `vehicles`, each running or why it is not.
+fn start_mavlink(
+    resolved: &Resolved,
+    opts: &RunOptions,
+    run_dir: &Path,
+) -> Vec<(Option<String>, Result<Bridge, String>)> {
+    let Some(m) = &resolved.set.mavlink else {
+        return vec![];
+    };
+    let vehicles = std::iter::once(None).chain(m.vehicles.keys().map(|v| Some(v.clone())));
+    vehicles
+        .map(|v| {
+            let b = Bridge::start(&opts.exe, run_dir, v.as_deref());
+            if let (Err(e), true) = (&b, opts.verbose) {
+                let of = v
+                    .as_ref()
+                    .map_or(String::new(), |v| format!(" for vehicle {v}"));
+                eprintln!("flightloop: warning: no MAVLink bridge{of}: {e}");
+            }
+            (v, b)
+        })
+        .collect()
+}
+
 /// Runs `resolved` once, as it is (no warm-up): see `supervisor::run`.
 pub(super) fn run_once(
     resolved: &Resolved,
@@ -117,24 +141,7 @@ pub(super) fn run_once(
     if let (Err(e), true) = (&recorder, opts.verbose) {
         eprintln!("flightloop: warning: no run.mcap: {e}");
     }
-    let bridge = match set.mavlink.is_some() {
-        true => Bridge::start(&opts.exe, &run_dir, None).map(Some),
-        false => Ok(None),
-    };
-    if let (Err(e), true) = (&bridge, opts.verbose) {
-        eprintln!("flightloop: warning: no MAVLink bridge: {e}");
-    }
-    let vehicle_bridges: Vec<(String, Result<Bridge, String>)> = set
-        .mavlink
-        .iter()
-        .flat_map(|m| m.vehicles.keys())
-        .map(|v| (v.clone(), Bridge::start(&opts.exe, &run_dir, Some(v))))
-        .collect();
-    for (v, b) in &vehicle_bridges {
-        if let (Err(e), true) = (b, opts.verbose) {
-            eprintln!("flightloop: warning: no MAVLink bridge for vehicle {v}: {e}");
-        }
-    }
+    let bridges = start_mavlink(resolved, opts, &run_dir);
     let zenoh = start_zenoh(resolved, opts, &run_dir)?;
     let startup_ns = set.run.startup_ms.saturating_mul(1_000_000);
     let duration_ns = (set.run.duration_s * 1e9) as u64;
@@ -192,8 +199,7 @@ pub(super) fn run_once(
         due_restarts: vec![],
         quick_failures: BTreeMap::new(),
         recorder,
-        bridge,
-        vehicle_bridges,
+        bridges,
         zenoh,
     };
     s.start_children()?;
@@ -598,26 +604,18 @@ impl Supervision<'_> {
         // Killed children leave their iceoryx2 resources behind.
         bus::cleanup_dead_nodes();
         let _ = std::fs::remove_file(self.run_dir.join(crate::run_dir::LOCKSTEP_BELLS));
-        // The bridge ends with the loops: its summary goes into the report.
-        let mavlink = match self.bridge {
-            Ok(Some(b)) => Some(b.close(&self.run_dir)),
-            Ok(None) => None,
-            Err(e) => Some(crate::mavlink::BridgeReport {
-                problems: vec![e],
-                ..Default::default()
-            }),
-        };
-        let vehicle_mavlink: Vec<(String, crate::mavlink::BridgeReport)> = self
-            .vehicle_bridges
+        // The bridges end with the loops: their summaries go into the report.
+        let mavlink: Vec<(Option<String>, crate::mavlink::BridgeReport)> = self
+            .bridges
             .into_iter()
             .map(|(v, b)| {
-                let rep = match b {
-                    Ok(b) => b.close(&self.run_dir),
-                    Err(e) => crate::mavlink::BridgeReport {
+                let rep = b.map_or_else(
+                    |e| crate::mavlink::BridgeReport {
                         problems: vec![e],
                         ..Default::default()
                     },
-                };
+                    |b| b.close(&self.run_dir),
+                );
                 (v, rep)
             })
             .collect();
@@ -646,24 +644,21 @@ impl Supervision<'_> {
                 (self.wall_end_ns - self.epoch_ns) as f64 / 1e9
             ));
         }
-        if let Some(m) = mavlink {
+        for (v, m) in mavlink {
+            let from = v
+                .as_ref()
+                .map_or("mavlink".into(), |v| format!("mavlink (vehicle {v})"));
             for p in &m.problems {
-                report.warnings.push(format!("mavlink: {p}"));
+                report.warnings.push(format!("{from}: {p}"));
             }
-            if self.run_dir.join(crate::run_dir::MAVLINK).exists() {
-                report.files.push(crate::run_dir::MAVLINK.to_string());
-            }
-            report.mavlink = Some(m);
-        }
-        for (v, m) in vehicle_mavlink {
-            for p in &m.problems {
-                report.warnings.push(format!("mavlink (vehicle {v}): {p}"));
-            }
-            let file = crate::run_dir::mavlink_file(Some(&v));
+            let file = crate::run_dir::mavlink_file(v.as_deref());
             if self.run_dir.join(&file).exists() {
                 report.files.push(file);
             }
-            report.mavlink_vehicles.insert(v, m);
+            match v {
+                None => report.mavlink = Some(m),
+                Some(v) => _ = report.mavlink_vehicles.insert(v, m),
+            }
         }
         if let Some(z) = zenoh {
             for p in &z.problems {
