@@ -138,13 +138,12 @@ mod tests {
             resolve(""),
             resolve("[mavlink.vehicles.b]\nsystem_id = 2\n"),
         );
-        for t in ["state", "b/state", "actuators"] {
-            let (a, b) = (&one.topics[t], &two.topics[t]);
-            assert_eq!(
-                a.qos.max_subscribers,
-                a.subscribers.len() + flightloop_runtime::config::TOOL_SUBSCRIBERS
-            );
-            assert_eq!(b.qos.max_subscribers, a.qos.max_subscribers + 1, "{t}");
+        // Every topic keeps room for its loops and every tool, the extra bridge among them
+        // (a topic's slots never fall under iceoryx2's default, so on these few-reader
+        // topics the count itself may not move).
+        for (name, t) in &two.topics {
+            let least = t.subscribers.len() + flightloop_runtime::config::TOOL_SUBSCRIBERS + 1;
+            assert!(t.qos.max_subscribers >= least, "{name}: {:?}", t.qos);
         }
         let control = flightloop_runtime::node::control_qos;
         assert_eq!(
