@@ -138,7 +138,7 @@ pub fn problems(zenoh: Option<&ZenohConfig>, loops: &[(&str, Option<&str>)]) -> 
     let Some(z) = zenoh else {
         if names.len() > 1 {
             p.push(format!(
-                "loop set: its loops run on {} hosts ({}), which only a [zenoh] table connects; add one (see README, \"Two computers\")",
+                "loop set: its loops run on {} hosts ({}), which only a [zenoh] table connects; add one (see docs/zenoh.md)",
                 names.len(),
                 names.join(", ")
             ));
