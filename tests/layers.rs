@@ -79,6 +79,114 @@ fn graph(src: &Path) -> BTreeMap<String, BTreeSet<String>> {
     g
 }
 
+/// The names a `super::` (or `crate::<folder>::`) path at the start of `rest` leads to: one
+/// name, or each item of a `{a::b, c}` group.
+fn names_after(rest: &str) -> Vec<String> {
+    let ident = |t: &str| -> String {
+        t.trim_start()
+            .chars()
+            .take_while(|c| c.is_alphanumeric() || *c == '_')
+            .collect()
+    };
+    if let Some(group) = rest.strip_prefix('{') {
+        let (mut depth, mut items, mut start) = (0usize, vec![], 0usize);
+        for (i, c) in group.char_indices() {
+            match c {
+                '{' => depth += 1,
+                '}' if depth == 0 => {
+                    items.push(&group[start..i]);
+                    break;
+                }
+                '}' => depth -= 1,
+                ',' if depth == 0 => {
+                    items.push(&group[start..i]);
+                    start = i + 1;
+                }
+                _ => {}
+            }
+        }
+        return items.into_iter().map(ident).collect();
+    }
+    vec![ident(rest)]
+}
+
+/// For each folder under `src` (a module with parts): its child modules -> the sibling
+/// modules each names with `super::` (or the folder's own `crate::` path). A folder's own
+/// `mod.rs` is its parent, not a sibling: children use what it declares.
+fn folder_graphs(src: &Path) -> BTreeMap<String, BTreeMap<String, BTreeSet<String>>> {
+    let mut out = BTreeMap::new();
+    let mut stack = vec![src.to_path_buf()];
+    while let Some(dir) = stack.pop() {
+        let entries: Vec<_> = std::fs::read_dir(&dir)
+            .unwrap()
+            .flatten()
+            .map(|e| e.path())
+            .collect();
+        let rel = dir
+            .strip_prefix(src)
+            .unwrap()
+            .to_string_lossy()
+            .into_owned();
+        let own_path = format!("crate::{}::", rel.replace('/', "::"));
+        let mut children: BTreeMap<String, Vec<std::path::PathBuf>> = BTreeMap::new();
+        for p in &entries {
+            let name = p.file_stem().unwrap().to_string_lossy().into_owned();
+            if p.is_dir() {
+                stack.push(p.clone());
+                let mut files = vec![];
+                let mut sub = vec![p.clone()];
+                while let Some(d) = sub.pop() {
+                    for e in std::fs::read_dir(&d).unwrap().flatten() {
+                        match e.path() {
+                            q if q.is_dir() => sub.push(q),
+                            q => files.push(q),
+                        }
+                    }
+                }
+                children.entry(name).or_default().extend(files);
+            } else if p.extension().is_some_and(|e| e == "rs")
+                && !matches!(name.as_str(), "mod" | "lib" | "main" | "tests")
+            {
+                children.entry(name).or_default().push(p.clone());
+            }
+        }
+        if rel.is_empty() {
+            continue; // the crate's top level: `graph` reads it through `crate::` paths
+        }
+        let mut g: BTreeMap<String, BTreeSet<String>> = BTreeMap::new();
+        for (name, files) in &children {
+            let deps = g.entry(name.clone()).or_default();
+            for f in files
+                .iter()
+                .filter(|f| f.extension().is_some_and(|e| e == "rs"))
+            {
+                // A file of a sub-folder reaches its own siblings with `super::`, not these.
+                let direct = f.parent() == Some(dir.as_path());
+                let code = code_of(&std::fs::read_to_string(f).unwrap());
+                let mut refs = vec![];
+                if direct {
+                    for (i, _) in code.match_indices("super::") {
+                        if code[..i].ends_with("super::") {
+                            continue; // super::super:: leaves the folder
+                        }
+                        refs.extend(names_after(&code[i + 7..]));
+                    }
+                }
+                for (i, _) in code.match_indices(own_path.as_str()) {
+                    refs.extend(names_after(&code[i + own_path.len()..]));
+                }
+                for r in refs {
+                    if r != *name && children.contains_key(&r) {
+                        deps.insert(r);
+                    }
+                }
+            }
+        }
+        out.insert(rel, g);
+    }
+    out
+}
+
 /// A path from `from` to `to` in `g`, if any.
 fn path(g: &BTreeMap<String, BTreeSet<String>>, from: &str, to: &str) -> Option<Vec<String>> {
     let mut seen = BTreeSet::new();
@@ -114,6 +222,19 @@ fn no_module_of_any_crate_imports_one_that_imports_it_back() {
             }
         }
     }
+    // Inside folders too: the siblings of a folder import one way.
+    for krate in ["runtime", "plant", "loops", "stack", "."] {
+        for (folder, g) in folder_graphs(&root.join(krate).join("src")) {
+            for m in g.keys() {
+                if let Some(cycle) = path(&g, m, m) {
+                    panic!(
+                        "{krate}/src/{folder}: import circle: {}",
+                        cycle.join(" -> ")
+                    );
+                }
+            }
+        }
+    }
     // The runtime's layers as the design names them, bottom to top.
     let g = graph(&root.join("runtime/src"));
     assert!(g.len() > 15, "{g:?}");
@@ -140,4 +261,25 @@ fn the_cycle_finder_finds_a_cycle() {
         "use crate::x;\n#[cfg(test)]\nmod tests {\n use crate::y;\n}\nfn f() {} // crate::z\n",
     );
     assert!(code.contains("crate::x") && !code.contains("crate::y") && !code.contains("crate::z"));
+    assert_eq!(
+        names_after("{files::ledger_bin, NodeError}"),
+        ["files", "NodeError"]
+    );
+    assert_eq!(names_after("context::Ports;"), ["context"]);
+}
+
+#[test]
+fn the_folder_reader_sees_a_circle_through_super() {
+    let dir = std::env::temp_dir().join(format!("fl-layers-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(dir.join("node")).unwrap();
+    std::fs::write(dir.join("node/mod.rs"), "mod a;\nmod b;\nmod c;\n").unwrap();
+    std::fs::write(dir.join("node/a.rs"), "use super::{b::X, Thing};\n").unwrap();
+    std::fs::write(dir.join("node/b.rs"), "use crate::node::c::Y;\n").unwrap();
+    std::fs::write(dir.join("node/c.rs"), "fn f() { super::a::g() }\n").unwrap();
+    let g = &folder_graphs(&dir)["node"];
+    assert_eq!(path(g, "a", "a").unwrap(), ["a", "b", "c", "a"]);
+    std::fs::write(dir.join("node/c.rs"), "fn f() {}\n").unwrap();
+    assert!(path(&folder_graphs(&dir)["node"], "a", "a").is_none());
+    let _ = std::fs::remove_dir_all(&dir);
 }

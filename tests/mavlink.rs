@@ -39,7 +39,7 @@ fn gcs(port: u16, out: &Path, actions: &str, key: Option<&str>) -> Child {
 /// The ground station with more arguments (`--waypoints JSON`).
 fn gcs_with(port: u16, out: &Path, actions: &str, key: Option<&str>, extra: &[&str]) -> Child {
     let script = format!("{}/tests/mavlink/gcs.py", env!("CARGO_MANIFEST_DIR"));
-    let mut c = Command::new("python3");
+    let mut c = Command::new(python());
     c.arg(script)
         .args(["--listen", &format!("127.0.0.1:{port}")])
         .arg("--out")
@@ -53,7 +53,7 @@ fn gcs_with(port: u16, out: &Path, actions: &str, key: Option<&str>, extra: &[&s
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
-        .expect("python3 with pymavlink (.ci/run installs it: pip install pymavlink)");
+        .expect("the tests' python");
     // Its socket is bound once it says so: heartbeats sent before that would be lost.
     let mut out = std::io::BufReader::new(child.stdout.take().unwrap());
     let mut line = String::new();
@@ -766,4 +766,286 @@ fn each_vehicle_of_a_run_is_a_system_of_its_own() {
             .all(|(sys, t)| *sys == 2 || !t.split(':').next().unwrap().ends_with("_b")),
         "{texts:?}"
     );
+}
+
+/// MAVSDK's ground-station system id (tests/mavlink/mavsdk_gcs.py).
+const MAVSDK_SYSTEM: u8 = 245;
+/// A home of the southern and eastern hemispheres (ArduPilot's SITL field at Canberra), so
+/// that a sign or an axis the telemetry gets wrong shows as metres.
+const CANBERRA: [f64; 3] = [-35.363262, 149.165237, 584.0];
+
+/// MAVSDK as the ground station (tests/mavlink/mavsdk_gcs.py), listening on `port`.
+fn mavsdk(port: u16, out: &Path, actions: &str, extra: &[&str]) -> Child {
+    let script = format!("{}/tests/mavlink/mavsdk_gcs.py", env!("CARGO_MANIFEST_DIR"));
+    let mut child = Command::new(python())
+        .arg(script)
+        .args(["--listen", &format!("127.0.0.1:{port}")])
+        .arg("--out")
+        .arg(out)
+        .args(["--actions", actions, "--seconds", "2"])
+        .args(extra)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("the tests' python");
+    let mut o = std::io::BufReader::new(child.stdout.take().unwrap());
+    let mut line = String::new();
+    std::io::BufRead::read_line(&mut o, &mut line).unwrap();
+    assert_eq!(line.trim(), "listening", "MAVSDK did not start");
+    std::thread::spawn(move || std::io::copy(&mut o, &mut std::io::sink()));
+    child
+}
+
+/// The default mission with a `[mavlink]` table for MAVSDK at Canberra.
+fn mavsdk_config(dir: &Path, port: u16) -> PathBuf {
+    let [lat, lon, alt] = CANBERRA;
+    let extra = format!("allowed_systems = [{MAVSDK_SYSTEM}]\nhome = [{lat}, {lon}, {alt}]\n");
+    config(dir, port, &extra)
+}
+
+/// NED (north, east, down) [m] about `home` of a latitude, longitude [deg] and altitude
+/// above mean sea level [m]: the inverse of the bridge's flat earth (sphere of radius
+/// 6371007.2 m).
+fn ned_of(home: [f64; 3], lat: f64, lon: f64, alt: f64) -> [f64; 3] {
+    let r = 6_371_007.2f64;
+    [
+        (lat - home[0]).to_radians() * r,
+        (lon - home[1]).to_radians() * r * home[0].to_radians().cos(),
+        home[2] - alt,
+    ]
+}
+
+/// The trajectory row nearest to NED point `p` (and its distance [m]).
+fn nearest(rows: &[Vec<f64>], p: [f64; 3]) -> (&Vec<f64>, f64) {
+    rows.iter()
+        .map(|r| {
+            let d = ((r[1] - p[0]).powi(2) + (r[2] - p[1]).powi(2) + (r[3] - p[2]).powi(2)).sqrt();
+            (r, d)
+        })
+        .fold(
+            (&rows[0], f64::INFINITY),
+            |b, x| if x.1 < b.1 { x } else { b },
+        )
+}
+
+/// The difference of two angles [deg], wrapped to -180..180.
+fn angle_diff_deg(a: f64, b: f64) -> f64 {
+    (a - b + 540.0).rem_euclid(360.0) - 180.0
+}
+
+#[test]
+fn mavsdk_finds_the_vehicle_and_its_telemetry_equals_the_trajectory() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tmp("mavsdk-telemetry");
+    let port = free_port();
+    let out = dir.join("mavsdk.json");
+    let station = mavsdk(port, &out, "", &[]);
+    let cfg = mavsdk_config(&dir, port);
+    let (rep, run_dir) = lockstep_file(&cfg, "30", &dir);
+    let g = findings(station, &out);
+    // Discovery: system 1, an autopilot of a multicopter (HEARTBEAT's MAV_TYPE_QUADROTOR).
+    assert_eq!(g["found"], true, "MAVSDK found no autopilot: {g}");
+    assert_eq!(g["system_id"].as_i64(), Some(1));
+    assert_eq!(g["vehicle_type"], "MULTICOPTER", "{g}");
+    // The HEARTBEAT's mode says what the stack does: it flies its mission.
+    assert_eq!(
+        g["flight_mode_now"], "MISSION",
+        "{}",
+        g["seen"]["flight_mode"]
+    );
+    let rows = trajectory_rows(&run_dir);
+    let by_ms: std::collections::HashMap<i64, &Vec<f64>> = rows
+        .iter()
+        .map(|r| ((r[0] * 1000.0).round() as i64, r))
+        .collect();
+    let at = |m: &Value| -> &Vec<f64> {
+        let t = m["t_us"].as_i64().unwrap() / 1000;
+        by_ms
+            .get(&t)
+            .unwrap_or_else(|| panic!("no trajectory row at {t} ms: {m}"))
+    };
+    let seen = |name: &str| -> Vec<Value> {
+        g["seen"][name]
+            .as_array()
+            .unwrap_or_else(|| panic!("MAVSDK reported no {name}: {}", g["seen"]))
+            .clone()
+    };
+    // Attitude at MAVSDK's own timestamps (time_boot_ms, the state's simulated time). The
+    // wire carries f32 (1e-7 rad) and MAVSDK converts in float: 1e-3 deg is far above both
+    // and far below any error of frame or order (degrees).
+    let euler = seen("attitude_euler");
+    assert!(euler.len() >= 50, "{} attitudes", euler.len());
+    for m in &euler {
+        let r = at(m);
+        let (roll, pitch, yaw) = quat_to_euler([r[7], r[8], r[9], r[10]]);
+        for (k, want) in [("roll", roll), ("pitch", pitch), ("yaw", yaw)] {
+            let d = angle_diff_deg(f(&m[k]), want.to_degrees());
+            assert!(d.abs() < 1e-3, "{k}: {m} against {} deg", want.to_degrees());
+        }
+    }
+    for m in &seen("attitude_quaternion") {
+        let r = at(m);
+        for (k, i) in [("w", 7), ("x", 8), ("y", 9), ("z", 10)] {
+            assert!((f(&m[k]) - r[i]).abs() < 1e-6, "{k}: {m} against {}", r[i]);
+        }
+    }
+    // Position and velocity carry no timestamp in MAVSDK: each must be the state of some
+    // instant of the trajectory. The nearest row lies within the messages' resolution
+    // (1e-7 deg is 1.1 cm, altitude in mm); a wrong home, sign or axis is metres off.
+    let pos = seen("position");
+    assert!(pos.len() >= 20, "{} positions", pos.len());
+    for m in &pos {
+        let p = ned_of(CANBERRA, f(&m["lat"]), f(&m["lon"]), f(&m["alt"]));
+        let (r, d) = nearest(&rows, p);
+        assert!(d < 0.03, "{m}: {d} m from the trajectory (nearest {r:?})");
+        assert!((f(&m["rel"]) + r[3]).abs() < 0.01, "{m}: relative altitude");
+    }
+    // LOCAL_POSITION_NED in f32: position and velocity of one row together.
+    let pv = seen("position_velocity_ned");
+    assert!(pv.len() >= 20, "{} local positions", pv.len());
+    for m in &pv {
+        let (r, d) = nearest(&rows, [f(&m["n"]), f(&m["e"]), f(&m["d"])]);
+        assert!(d < 1e-4, "{m}: {d} m from the trajectory");
+        for (k, i) in [("vn", 4), ("ve", 5), ("vd", 6)] {
+            assert!((f(&m[k]) - r[i]).abs() < 1e-4, "{k}: {m} against {}", r[i]);
+        }
+    }
+    // Velocity from GLOBAL_POSITION_INT, in cm/s: some row's velocity to half a unit.
+    for m in &seen("velocity_ned") {
+        let v = [f(&m["n"]), f(&m["e"]), f(&m["d"])];
+        let ok = rows
+            .iter()
+            .any(|r| (0..3).all(|k| (v[k] - r[4 + k]).abs() <= 0.0051));
+        assert!(ok, "{m}: no state with this velocity");
+    }
+    // Home is the config's, in HOME_POSITION's units (1e-7 deg, mm).
+    let home = seen("home");
+    let h = home.last().expect("a home");
+    assert!((f(&h["lat"]) - CANBERRA[0]).abs() < 1e-7, "{h}");
+    assert!((f(&h["lon"]) - CANBERRA[1]).abs() < 1e-7, "{h}");
+    assert!((f(&h["alt"]) - CANBERRA[2]).abs() < 1e-3, "{h}");
+    // Nothing refused but messages MAVSDK asks for and the bridge does not send, by id.
+    let m = rep.mavlink.expect("the report's MAVLink section");
+    assert!(
+        m.refused
+            .keys()
+            .all(|k| k.starts_with("message_unsupported:")),
+        "{:?}",
+        m.refused
+    );
+}
+
+#[test]
+fn mavsdk_sets_rates_and_parameters_flies_an_upload_and_hears_unsupported_at_once() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tmp("mavsdk-commands");
+    let port = free_port();
+    let out = dir.join("mavsdk.json");
+    // Two waypoints as lat, lon, relative altitude: NED (6, -4, -12) and (-2, 5, -10).
+    let wps = [[6.0, -4.0, -12.0], [-2.0, 5.0, -10.0]];
+    let r = 6_371_007.2f64;
+    let geo: Vec<[f64; 3]> = wps
+        .iter()
+        .map(|w| {
+            [
+                CANBERRA[0] + (w[0] / r).to_degrees(),
+                CANBERRA[1] + (w[1] / (r * CANBERRA[0].to_radians().cos())).to_degrees(),
+                -w[2],
+            ]
+        })
+        .collect();
+    let geo_json = serde_json::to_string(&geo).unwrap();
+    let station = mavsdk(
+        port,
+        &out,
+        "rate,home,params,actions,mission",
+        &["--waypoints", &geo_json],
+    );
+    let cfg = mavsdk_config(&dir, port);
+    let rep = realtime(&cfg, "30", &dir);
+    let run_dir = only_run_dir(&dir.join("runs"));
+    let g = findings(station, &out);
+    assert_eq!(g["found"], true, "MAVSDK found no autopilot: {g}");
+    let a = &g["actions"];
+    let m = rep.mavlink.clone().expect("the report's MAVLink section");
+    // set_rate_position(10 Hz): GLOBAL_POSITION_INT every 100 ms from then on. Against the
+    // default 5 Hz over 30 s (150 messages) that is over 200 if it took effect in the first
+    // 15 s (MAVSDK found the vehicle in well under that).
+    assert_eq!(a["rate"]["result"], "SUCCESS", "{a}");
+    assert!(
+        m.accepted
+            .contains(&"SET_MESSAGE_INTERVAL GLOBAL_POSITION_INT 100000 us".to_string()),
+        "{:?}",
+        m.accepted
+    );
+    let gpi = m.sent["GLOBAL_POSITION_INT"];
+    assert!(gpi > 225, "{gpi} GLOBAL_POSITION_INT in 30 s");
+    // home(): the config's, and MAVSDK's health says so.
+    let h = &a["home"];
+    assert!((f(&h["lat"]) - CANBERRA[0]).abs() < 1e-7, "{h}");
+    assert!((f(&h["lon"]) - CANBERRA[1]).abs() < 1e-7, "{h}");
+    assert!((f(&h["alt"]) - CANBERRA[2]).abs() < 1e-3, "{h}");
+    assert_eq!(h["health_home_ok"], true, "{h}");
+    // Parameters: the 12 live ones with the values the loops run; a set applied and read
+    // back; an out-of-range set refused, the value as it was.
+    let p = &a["params"];
+    let all = p["all"].as_object().unwrap();
+    assert_eq!(all.len(), 12, "{p}");
+    assert_eq!(f(&all["attitude.wn"]), 12.0);
+    assert_eq!(f(&all["position.kp"]), 0.65f32 as f64);
+    assert_eq!(f(&p["before"]), 3.0);
+    assert_eq!(p["set"], "SUCCESS", "{p}");
+    assert_eq!(f(&p["read_back"]), 3.5, "{p}");
+    // PARAM_ERROR VALUE_OUT_OF_RANGE: MAVSDK says so at once (with PARAM_VALUE alone, the
+    // basic protocol's answer, it retries and reports TIMEOUT).
+    assert_eq!(p["refused_set"], "VALUE_OUT_OF_RANGE", "{p}");
+    assert_eq!(f(&p["after_refused"]), 3.5, "{p}");
+    assert_eq!(m.refused.get("out_of_range"), Some(&1), "{:?}", m.refused);
+    let change = rep
+        .param_changes
+        .iter()
+        .find(|c| c.change.name == "kp_z")
+        .expect("the kp_z change in the report");
+    assert_eq!((change.change.old, change.change.new), (3.0, 3.5));
+    assert!(change
+        .change
+        .who
+        .starts_with(&format!("MAVLink PARAM_SET from system {MAVSDK_SYSTEM}")));
+    // Arming, take-off and mode changes: answered unsupported (MAVSDK would say TIMEOUT had
+    // no answer come).
+    for name in ["arm", "takeoff", "hold", "return_to_launch", "land"] {
+        assert_eq!(a["actions"][name]["result"], "UNSUPPORTED", "{name}: {a}");
+    }
+    // MissionRaw: the config's five waypoints down, two up, the two down again.
+    let ms = &a["mission"];
+    assert_eq!(ms["before"].as_array().map(Vec::len), Some(5), "{ms}");
+    assert_eq!(ms["upload"], "SUCCESS", "{ms}");
+    let after = ms["after"].as_array().expect("a download after the upload");
+    assert_eq!(after.len(), 2, "{ms}");
+    for (s, d) in ms["sent"].as_array().unwrap().iter().zip(after) {
+        assert!((f(&s["x"]) - f(&d["x"])).abs() <= 2.0, "{s} {d}");
+        assert!((f(&s["y"]) - f(&d["y"])).abs() <= 2.0, "{s} {d}");
+        assert!((f(&s["z"]) - f(&d["z"])).abs() < 1e-3, "{s} {d}");
+        assert_eq!(d["command"].as_i64(), Some(16), "{d}");
+    }
+    // Flown: within 1 m of each new waypoint in turn after the loop took the upload.
+    let c = rep
+        .param_changes
+        .iter()
+        .find(|c| c.change.name == "mission (waypoints)")
+        .expect("the mission in the report's changes");
+    assert_eq!((c.change.new, c.change.result.as_str()), (2.0, "applied"));
+    let rows = trajectory_rows(&run_dir);
+    let mut from = c.change.t_s;
+    for w in wps {
+        let later: Vec<Vec<f64>> = rows.iter().filter(|r| r[0] >= from).cloned().collect();
+        let (r, d) = nearest(&later, w);
+        assert!(
+            d < 1.0,
+            "closest to {w:?} after {from} s: {d} m at {} s",
+            r[0]
+        );
+        from = r[0];
+    }
+    refused_each(&m, &["command_unsupported"]);
 }

@@ -245,8 +245,8 @@ fn a_realtime_run_with_faults_is_recorded_and_accounted_for() {
     python_reader_agrees(&run_dir);
 }
 
-/// Python's `mcap` reader with the ROS 2 decoder (`pip install mcap mcap-ros2-support`, as
-/// .ci/run does) reads the state channel: `position_ned[2]` of every sample, by its
+/// Python's `mcap` reader with the ROS 2 decoder (the tests' own environment,
+/// tests/requirements.txt) reads the state channel: `position_ned[2]` of every sample, by its
 /// sequence number, equals what trajectory.csv says, bit for bit.
 fn python_reader_agrees(run: &Path) {
     let script = r#"
@@ -262,15 +262,15 @@ with open(sys.argv[1], "rb") as f:
         pd.append(struct.unpack("<Q", struct.pack("<d", m.position_ned[2]))[0])
 print(json.dumps({"seqs": seqs, "pd": pd}))
 "#;
-    let out = Command::new("python3")
+    let out = Command::new(python())
         .arg("-c")
         .arg(script)
         .arg(run.join("run.mcap"))
         .output()
-        .expect("python3");
+        .expect("the tests' python");
     assert!(
         out.status.success(),
-        "the Python MCAP reader failed (install it: pip install mcap mcap-ros2-support):\n{}",
+        "the Python MCAP reader failed:\n{}",
         String::from_utf8_lossy(&out.stderr)
     );
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();

@@ -27,7 +27,7 @@ fn simulator(port: u16, dir: &Path, extra: &[&str]) -> Child {
 /// PX4's side running `script`; what it saw.
 fn px4(port: u16, dir: &Path, script: &str) -> Value {
     let out = dir.join("px4.json");
-    let o = Command::new("python3")
+    let o = Command::new(python())
         .arg(format!(
             "{}/tests/mavlink/px4.py",
             env!("CARGO_MANIFEST_DIR")
@@ -41,7 +41,7 @@ fn px4(port: u16, dir: &Path, script: &str) -> Value {
         .arg("--out")
         .arg(&out)
         .output()
-        .expect("python3 with pymavlink (.ci/run installs it)");
+        .expect("the tests' python");
     assert!(
         o.status.success(),
         "px4.py failed: {}",

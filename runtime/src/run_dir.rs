@@ -69,6 +69,12 @@ pub fn ledger_file(loop_name: &str, pid: u32) -> String {
     format!("{loop_name}.{pid}.ledger.csv")
 }
 
+/// Name of the `k`-th ledger file (one per faulted port) of a loop instance; a process
+/// that ends normally removes them, a killed one leaves them for the report.
+pub fn ledger_bin(loop_name: &str, pid: u32, k: usize) -> String {
+    format!("{loop_name}.{pid}.{k}.ledger.bin")
+}
+
 /// True for a loop process's fault ledger (not the run's merged one).
 pub fn is_process_ledger(file_name: &str) -> bool {
     file_name.ends_with(".ledger.csv")

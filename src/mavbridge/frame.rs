@@ -179,6 +179,7 @@ mod tests {
     fn hb() -> MavMessage {
         crate::mavbridge::telemetry::heartbeat(
             crate::mavbridge::telemetry::VehicleType::Quadrotor,
+            crate::mavbridge::telemetry::StackMode::Mission,
             true,
             false,
         )

@@ -30,6 +30,7 @@ use std::time::{Duration, Instant};
 
 use mavlink::dialects::common::*;
 use mavlink::Message as _;
+use mavlink::MessageData as _;
 
 use flightloop_runtime::bus::{Bus, BusError, Qos, Receiver};
 use flightloop_runtime::config::Resolved;
@@ -54,6 +55,11 @@ const NICE: libc::c_int = 10;
 /// 141 us and its deadline misses from 61 to 232 in five 20 s runs (bench/mavlink_ab.sh);
 /// a ground station does not need the telemetry sooner than within 10 ms.
 const PASS_MS: libc::c_int = 10;
+/// The same in lockstep, where no loop's timing is at stake and simulated time runs 20 to 30
+/// times faster than the wall clock: a 10 ms pass let 200 to 300 state samples pile up, and a
+/// bridge descheduled for two passes lost what passed its 512-sample buffer
+/// (`bus::RECORD_BUFFER`; seen once in tests/mavlink.rs as 141 of 160 ATTITUDE messages).
+const LOCKSTEP_PASS_MS: libc::c_int = 1;
 /// How long a parameter change may wait for the loop's answer.
 const PARAM_TIMEOUT: Duration = Duration::from_secs(5);
 /// Sensors older than this (by the state's clock) make SYS_STATUS report them unhealthy.
@@ -128,8 +134,23 @@ struct Watched {
 /// A telemetry message's schedule on the samples' clock.
 struct Stream {
     name: &'static str,
+    /// Its MAVLink message id.
+    id: u32,
+    /// 0: off.
     period_ns: u64,
+    /// The configured period (`[mavlink] rates`, else `DEFAULT_RATES`), restored by
+    /// MAV_CMD_SET_MESSAGE_INTERVAL with interval 0.
+    default_ns: u64,
     next_ns: u64,
+}
+
+/// The period [ns] of a rate [Hz] (0: off).
+fn period_of(hz: f64) -> u64 {
+    if hz > 0.0 {
+        (1e9 / hz) as u64
+    } else {
+        0
+    }
 }
 
 struct Bridge {
@@ -283,16 +304,16 @@ impl Bridge {
             .transpose()
             .map_err(anyhow::Error::msg)?
             .map(Signing::new);
+        // Every message it can stream, those turned off too: a ground station may turn them on.
         let streams = flightloop_runtime::mavlink::DEFAULT_RATES
             .iter()
             .filter(|(n, _)| *n != "HEARTBEAT")
-            .filter_map(|(n, _)| {
-                let hz = cfg.rate(n);
-                (hz > 0.0).then(|| Stream {
-                    name: n,
-                    period_ns: (1e9 / hz) as u64,
-                    next_ns: 0,
-                })
+            .map(|(n, _)| Stream {
+                name: n,
+                id: MavMessage::message_id_from_name(n).expect("a common-dialect message"),
+                period_ns: period_of(cfg.rate(n)),
+                default_ns: period_of(cfg.rate(n)),
+                next_ns: 0,
             })
             .collect();
         let (injected_tx, injected_rx) = mpsc::channel();
@@ -363,7 +384,11 @@ impl Bridge {
             t.elapsed() >= Duration::from_secs(1) || (f, fs) != (flying, self.failsafe)
         }) {
             self.last_heartbeat = Some((Instant::now(), flying, self.failsafe));
-            let hb = telemetry::heartbeat(self.vehicle, flying, self.failsafe);
+            let mode = match self.mission_loop {
+                Some(_) => telemetry::StackMode::Mission,
+                None => telemetry::StackMode::Hold,
+            };
+            let hb = telemetry::heartbeat(self.vehicle, mode, flying, self.failsafe);
             self.broadcast(&hb);
         }
         self.receive()?;
@@ -434,59 +459,65 @@ impl Bridge {
     /// The messages due at state sample `s`.
     fn telemetry(&mut self, s: &VehicleState) {
         let t = s.header.stamp_ns;
-        let usec = (s.sim_time_s.max(0.0) * 1e6) as u64;
         for i in 0..self.streams.len() {
-            if t < self.streams[i].next_ns {
+            let st = &mut self.streams[i];
+            if st.period_ns == 0 || t < st.next_ns {
                 continue;
             }
-            let st = &mut self.streams[i];
             // The next one a period on from this one's slot (no burst after a gap).
             st.next_ns = match st.next_ns {
                 0 => t + st.period_ns,
                 n => (n + st.period_ns).max(t),
             };
-            let msg = match st.name {
-                "SYS_STATUS" => {
-                    let healthy = self
-                        .sensors
-                        .is_some_and(|x| t.saturating_sub(x.header.stamp_ns) < SENSORS_FRESH_NS);
-                    Some(telemetry::sys_status(self.vehicle, healthy, 0))
-                }
-                "ATTITUDE" => Some(telemetry::attitude(s)),
-                "ATTITUDE_QUATERNION" => Some(telemetry::attitude_quaternion(s)),
-                "LOCAL_POSITION_NED" => Some(telemetry::local_position_ned(s)),
-                "GLOBAL_POSITION_INT" => Some(telemetry::global_position_int(s, &self.home)),
-                "VFR_HUD" => Some(telemetry::vfr_hud(
-                    self.vehicle,
-                    s,
-                    self.sensors.as_ref(),
-                    self.actuators.as_ref(),
-                    &self.home,
-                )),
-                "HIGHRES_IMU" => self
-                    .sensors
-                    .map(|x| telemetry::highres_imu(&x, &self.home, usec)),
-                "GPS_RAW_INT" => self
-                    .gps_fix
-                    .map(|x| telemetry::gps_raw_int(&x, &self.home, usec)),
-                "HOME_POSITION" => Some(telemetry::home_position(&self.home)),
-                "MISSION_CURRENT" => self
-                    .mission_loop
-                    .as_ref()
-                    .and_then(|n| self.param_state.get(n))
-                    .map(|st| telemetry::mission_current(st.mission_active as u16)),
-                "SERVO_OUTPUT_RAW" => self
-                    .actuators
-                    .map(|a| telemetry::servo_output_raw(self.vehicle, &a, usec)),
-                _ => None,
-            };
-            if let Some(m) = msg {
+            let name = st.name;
+            if let Some(m) = self.compose(name, s) {
                 self.broadcast(&m);
                 if matches!(m, MavMessage::ATTITUDE(_)) && !self.lockstep {
                     let us = clock::now_ns().saturating_sub(s.header.stamp_ns) / 1000;
                     let _ = self.latency.record(us.max(1));
                 }
             }
+        }
+    }
+
+    /// Message `name` as of state sample `s` (None while what it reports is not known yet).
+    fn compose(&self, name: &str, s: &VehicleState) -> Option<MavMessage> {
+        let t = s.header.stamp_ns;
+        let usec = (s.sim_time_s.max(0.0) * 1e6) as u64;
+        match name {
+            "SYS_STATUS" => {
+                let healthy = self
+                    .sensors
+                    .is_some_and(|x| t.saturating_sub(x.header.stamp_ns) < SENSORS_FRESH_NS);
+                Some(telemetry::sys_status(self.vehicle, healthy, 0))
+            }
+            "ATTITUDE" => Some(telemetry::attitude(s)),
+            "ATTITUDE_QUATERNION" => Some(telemetry::attitude_quaternion(s)),
+            "LOCAL_POSITION_NED" => Some(telemetry::local_position_ned(s)),
+            "GLOBAL_POSITION_INT" => Some(telemetry::global_position_int(s, &self.home)),
+            "VFR_HUD" => Some(telemetry::vfr_hud(
+                self.vehicle,
+                s,
+                self.sensors.as_ref(),
+                self.actuators.as_ref(),
+                &self.home,
+            )),
+            "HIGHRES_IMU" => self
+                .sensors
+                .map(|x| telemetry::highres_imu(&x, &self.home, usec)),
+            "GPS_RAW_INT" => self
+                .gps_fix
+                .map(|x| telemetry::gps_raw_int(&x, &self.home, usec)),
+            "HOME_POSITION" => Some(telemetry::home_position(&self.home)),
+            "MISSION_CURRENT" => self
+                .mission_loop
+                .as_ref()
+                .and_then(|n| self.param_state.get(n))
+                .map(|st| telemetry::mission_current(st.mission_active as u16)),
+            "SERVO_OUTPUT_RAW" => self
+                .actuators
+                .map(|a| telemetry::servo_output_raw(self.vehicle, &a, usec)),
+            _ => None,
         }
     }
 
@@ -534,8 +565,13 @@ impl Bridge {
             events: libc::POLLIN,
             revents: 0,
         };
+        let wait = if self.lockstep {
+            LOCKSTEP_PASS_MS
+        } else {
+            PASS_MS
+        };
         // SAFETY: one valid pollfd for the duration of the call.
-        unsafe { libc::poll(&mut fd, 1, PASS_MS) };
+        unsafe { libc::poll(&mut fd, 1, wait) };
         loop {
             let (n, from) = match self.socket.recv_from(&mut buf) {
                 Ok(x) => x,
@@ -609,15 +645,15 @@ impl Bridge {
             }
             MavMessage::PARAM_SET(m) if self.for_us(m.target_system) && self.may_command(&f) => {
                 let m = m.clone();
-                self.param_set(&m, f.system_id, from);
+                self.param_set(&m, (f.system_id, f.component_id), from);
             }
             MavMessage::COMMAND_LONG(m) if self.for_us(m.target_system) => {
-                if self.may_command(&f) {
-                    let m = m.clone();
-                    self.command(&m, from);
-                } else {
-                    self.ack(m.command, MavResult::MAV_RESULT_DENIED, from);
-                }
+                let m = m.clone();
+                self.command_from(&f, &m, from);
+            }
+            MavMessage::COMMAND_INT(m) if self.for_us(m.target_system) => {
+                let m = command_long(m);
+                self.command_from(&f, &m, from);
             }
             MavMessage::MISSION_COUNT(m)
                 if self.for_us(m.target_system) && self.may_command(&f) =>
@@ -865,10 +901,30 @@ impl Bridge {
         self.send_to(&m, to);
     }
 
-    fn param_set(&mut self, m: &PARAM_SET_DATA, system: u32, from: SocketAddr) {
+    /// PARAM_ERROR (MAVLink's newer answer, which MAVSDK reports as the set's result) to the
+    /// ground station `to` (system, component) at `addr`.
+    fn param_error(&mut self, id: &str, error: MavParamError, to: (u32, u8), addr: SocketAddr) {
+        let m = MavMessage::PARAM_ERROR(PARAM_ERROR_DATA {
+            param_index: -1,
+            target_system: to.0 as u8,
+            target_component: to.1,
+            param_id: params::id_bytes(id).into(),
+            error,
+        });
+        self.send_to(&m, addr);
+    }
+
+    fn param_set(&mut self, m: &PARAM_SET_DATA, sender: (u32, u8), from: SocketAddr) {
+        let system = sender.0;
         let id = params::id_of(&m.param_id[..]);
         let Some(i) = self.params.iter().position(|p| p.id == id) else {
             self.refuse("unknown_parameter");
+            self.param_error(
+                &id,
+                MavParamError::MAV_PARAM_ERROR_DOES_NOT_EXIST,
+                sender,
+                from,
+            );
             self.text_to(
                 from,
                 MavSeverity::MAV_SEVERITY_WARNING,
@@ -882,7 +938,9 @@ impl Bridge {
             self.refuse("out_of_range");
             let why = format!("{id}: {value} refused; {}", range.describe(&id));
             self.text_to(from, MavSeverity::MAV_SEVERITY_WARNING, &why);
-            // The protocol's answer to a refused set: the value as it stays.
+            let error = MavParamError::MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE;
+            self.param_error(&id, error, sender, from);
+            // The basic protocol's answer to a refused set: the value as it stays.
             self.param_value(i, from);
             return;
         }
@@ -998,14 +1056,31 @@ impl Bridge {
         Ok(())
     }
 
+    /// A command, acted on if its sender may command, else denied.
+    fn command_from(&mut self, f: &frame::Frame, m: &COMMAND_LONG_DATA, from: SocketAddr) {
+        if self.may_command(f) {
+            self.command(m, from);
+        } else {
+            self.ack(m.command, MavResult::MAV_RESULT_DENIED, from);
+        }
+    }
+
     fn command(&mut self, m: &COMMAND_LONG_DATA, from: SocketAddr) {
         match m.command {
             MavCmd::MAV_CMD_INJECT_FAILURE => self.inject_failure(m, from),
-            // QGroundControl asks for AUTOPILOT_VERSION when it connects.
-            MavCmd::MAV_CMD_REQUEST_MESSAGE if m.param1 == 148.0 => {
-                self.ack(m.command, MavResult::MAV_RESULT_ACCEPTED, from);
-                self.send_to(&telemetry::autopilot_version(self.cfg.system_id), from);
-            }
+            // QGroundControl asks for AUTOPILOT_VERSION when it connects, MAVSDK for
+            // HOME_POSITION and the rates of what it shows.
+            MavCmd::MAV_CMD_REQUEST_MESSAGE => self.request_message(m, from),
+            MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL => self.set_message_interval(m, from),
+            #[allow(deprecated)]
+            MavCmd::MAV_CMD_GET_MESSAGE_INTERVAL => match message_id(m.param1) {
+                Some(id) => {
+                    self.ack(m.command, MavResult::MAV_RESULT_ACCEPTED, from);
+                    let i = self.message_interval(id);
+                    self.send_to(&i, from);
+                }
+                None => self.bad_parameters(m.command, from),
+            },
             #[allow(deprecated)]
             MavCmd::MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES => {
                 self.ack(m.command, MavResult::MAV_RESULT_ACCEPTED, from);
@@ -1029,6 +1104,110 @@ impl Bridge {
                 self.ack(other, MavResult::MAV_RESULT_UNSUPPORTED, from);
             }
         }
+    }
+
+    fn bad_parameters(&mut self, cmd: MavCmd, from: SocketAddr) {
+        self.refuse("bad_command_parameters");
+        self.ack(cmd, MavResult::MAV_RESULT_DENIED, from);
+    }
+
+    /// MAV_CMD_REQUEST_MESSAGE: one message now, to who asked (param1 its id; for
+    /// MESSAGE_INTERVAL, param2 the id whose interval).
+    fn request_message(&mut self, m: &COMMAND_LONG_DATA, from: SocketAddr) {
+        let cmd = m.command;
+        let Some(id) = message_id(m.param1) else {
+            return self.bad_parameters(cmd, from);
+        };
+        let now = match id {
+            HEARTBEAT_DATA::ID => {
+                let mode = match self.mission_loop {
+                    Some(_) => telemetry::StackMode::Mission,
+                    None => telemetry::StackMode::Hold,
+                };
+                let flying = self.state.is_some();
+                Some(Some(telemetry::heartbeat(
+                    self.vehicle,
+                    mode,
+                    flying,
+                    self.failsafe,
+                )))
+            }
+            AUTOPILOT_VERSION_DATA::ID => {
+                Some(Some(telemetry::autopilot_version(self.cfg.system_id)))
+            }
+            HOME_POSITION_DATA::ID => Some(Some(telemetry::home_position(&self.home))),
+            MESSAGE_INTERVAL_DATA::ID => match message_id(m.param2) {
+                Some(of) => Some(Some(self.message_interval(of))),
+                None => return self.bad_parameters(cmd, from),
+            },
+            _ => self
+                .streams
+                .iter()
+                .find(|st| st.id == id)
+                .map(|st| self.state.and_then(|s| self.compose(st.name, &s))),
+        };
+        match now {
+            Some(Some(msg)) => {
+                self.ack(cmd, MavResult::MAV_RESULT_ACCEPTED, from);
+                self.send_to(&msg, from);
+            }
+            // A message of the vehicle's state before its first state sample.
+            Some(None) => self.ack(cmd, MavResult::MAV_RESULT_TEMPORARILY_REJECTED, from),
+            None => {
+                // By id: which message a ground station wanted and did not get.
+                self.refuse(&format!("message_unsupported:{id}"));
+                self.ack(cmd, MavResult::MAV_RESULT_UNSUPPORTED, from);
+            }
+        }
+    }
+
+    /// MAV_CMD_SET_MESSAGE_INTERVAL: a stream's interval from now on (param1 the message id,
+    /// param2 the interval [us]; -1 turns it off, 0 restores its configured rate). The rate is
+    /// on the samples' clock, as every stream's, for every ground station of the bridge.
+    fn set_message_interval(&mut self, m: &COMMAND_LONG_DATA, from: SocketAddr) {
+        let cmd = m.command;
+        let us = m.param2;
+        let (Some(id), true) = (
+            message_id(m.param1),
+            us == -1.0 || (us >= 0.0 && us <= i32::MAX as f32),
+        ) else {
+            return self.bad_parameters(cmd, from);
+        };
+        let Some(st) = self.streams.iter_mut().find(|st| st.id == id) else {
+            // HEARTBEAT's 1 Hz is MAVLink's own; anything else is not sent at all.
+            self.refuse(&format!("message_unsupported:{id}"));
+            return self.ack(cmd, MavResult::MAV_RESULT_UNSUPPORTED, from);
+        };
+        st.period_ns = match us {
+            -1.0 => 0,
+            0.0 => st.default_ns,
+            // At most one a state sample, however short the interval.
+            us => (us as u64).max(1) * 1000,
+        };
+        st.next_ns = 0;
+        let line = format!(
+            "SET_MESSAGE_INTERVAL {} {} us",
+            st.name,
+            st.period_ns / 1000
+        );
+        self.report.accepted.push(line);
+        self.ack(cmd, MavResult::MAV_RESULT_ACCEPTED, from);
+    }
+
+    /// MESSAGE_INTERVAL of message `id`: -1 off, 0 a message the bridge does not send.
+    fn message_interval(&self, id: u32) -> MavMessage {
+        let interval_us = match id {
+            HEARTBEAT_DATA::ID => 1_000_000,
+            _ => match self.streams.iter().find(|st| st.id == id) {
+                Some(st) if st.period_ns == 0 => -1,
+                Some(st) => (st.period_ns / 1000).min(i32::MAX as u64) as i32,
+                None => 0,
+            },
+        };
+        MavMessage::MESSAGE_INTERVAL(MESSAGE_INTERVAL_DATA {
+            interval_us,
+            message_id: id.min(u16::MAX as u32) as u16,
+        })
     }
 
     fn inject_failure(&mut self, m: &COMMAND_LONG_DATA, from: SocketAddr) {
@@ -1123,6 +1302,29 @@ impl Bridge {
         std::fs::write(&path, serde_json::to_string_pretty(&self.report)?)
             .with_context(|| format!("cannot write {}", path.display()))?;
         Ok(())
+    }
+}
+
+/// A message id in a command's float parameter (a whole number of 24 bits), if it is one.
+fn message_id(p: f32) -> Option<u32> {
+    (p.is_finite() && p >= 0.0 && p.fract() == 0.0 && p < (1 << 24) as f32).then_some(p as u32)
+}
+
+/// COMMAND_INT as the COMMAND_LONG it stands for: x, y and z are params 5 to 7 (no command
+/// the bridge acts on takes a position).
+fn command_long(m: &COMMAND_INT_DATA) -> COMMAND_LONG_DATA {
+    COMMAND_LONG_DATA {
+        param1: m.param1,
+        param2: m.param2,
+        param3: m.param3,
+        param4: m.param4,
+        param5: m.x as f32,
+        param6: m.y as f32,
+        param7: m.z,
+        command: m.command,
+        target_system: m.target_system,
+        target_component: m.target_component,
+        confirmation: 0,
     }
 }
 

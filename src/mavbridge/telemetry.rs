@@ -65,14 +65,45 @@ pub fn isa_pressure_hpa(alt_m: f64) -> f64 {
     1013.25 * (1.0 - 2.25577e-5 * alt_m).powf(5.25588)
 }
 
-pub fn heartbeat(vehicle: VehicleType, flying: bool, failsafe: bool) -> MavMessage {
-    let mut mode = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+/// What the stack does, as the HEARTBEAT's custom mode says it. There are no modes to switch
+/// (the set flies from its start), so the mode only names what it flies: PX4's encoding
+/// (main mode in byte 2, sub mode in byte 3), which MAVSDK and QGroundControl read for any
+/// autopilot but ArduPilot.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StackMode {
+    /// A loop of the set flies waypoints: AUTO / MISSION.
+    Mission,
+    /// No loop flies waypoints: the set holds its setpoints, AUTO / LOITER (MAVSDK's Hold).
+    Hold,
+}
+
+impl StackMode {
+    /// PX4_CUSTOM_MAIN_MODE_AUTO.
+    const AUTO: u32 = 4;
+
+    pub fn custom_mode(self) -> u32 {
+        // PX4_CUSTOM_SUB_MODE_AUTO_MISSION 4, _LOITER 3.
+        let sub = match self {
+            StackMode::Mission => 4,
+            StackMode::Hold => 3,
+        };
+        (Self::AUTO << 16) | (sub << 24)
+    }
+}
+
+pub fn heartbeat(
+    vehicle: VehicleType,
+    mode: StackMode,
+    flying: bool,
+    failsafe: bool,
+) -> MavMessage {
+    let mut base = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
         | MavModeFlag::MAV_MODE_FLAG_AUTO_ENABLED
         | MavModeFlag::MAV_MODE_FLAG_GUIDED_ENABLED
         | MavModeFlag::MAV_MODE_FLAG_STABILIZE_ENABLED
         | MavModeFlag::MAV_MODE_FLAG_HIL_ENABLED;
     if flying {
-        mode |= MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
+        base |= MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
     }
     let system_status = match (flying, failsafe) {
         (_, true) => MavState::MAV_STATE_CRITICAL,
@@ -80,10 +111,10 @@ pub fn heartbeat(vehicle: VehicleType, flying: bool, failsafe: bool) -> MavMessa
         (false, false) => MavState::MAV_STATE_STANDBY,
     };
     MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-        custom_mode: 0,
+        custom_mode: mode.custom_mode(),
         mavtype: vehicle.mav_type(),
         autopilot: MavAutopilot::MAV_AUTOPILOT_GENERIC,
-        base_mode: mode,
+        base_mode: base,
         system_status,
         mavlink_version: 3,
     })
@@ -411,6 +442,25 @@ mod tests {
         lon_deg: 8.545594,
         alt_m: 488.0,
     };
+
+    #[test]
+    fn the_heartbeats_mode_is_px4s_auto_mission_or_hold() {
+        // The values a PX4 vehicle sends in AUTO / MISSION and AUTO / LOITER (its Hold).
+        assert_eq!(StackMode::Mission.custom_mode(), 0x0404_0000);
+        assert_eq!(StackMode::Hold.custom_mode(), 0x0304_0000);
+        let MavMessage::HEARTBEAT(h) =
+            heartbeat(VehicleType::FixedWing, StackMode::Mission, false, false)
+        else {
+            panic!("a heartbeat");
+        };
+        assert_eq!(h.custom_mode, 67_371_008);
+        assert!(h
+            .base_mode
+            .contains(MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED));
+        assert!(!h
+            .base_mode
+            .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED));
+    }
 
     #[test]
     fn attitude_is_the_states_euler_angles() {

@@ -13,6 +13,10 @@ pub use std::time::{Duration, Instant};
 
 pub static SERIAL: Mutex<()> = Mutex::new(());
 
+mod python;
+#[allow(unused_imports)]
+pub use python::python;
+
 pub fn exe() -> &'static str {
     flightloop_runtime::bus::quiet_iceoryx2();
     env!("CARGO_BIN_EXE_flightloop")

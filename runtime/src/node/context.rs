@@ -7,12 +7,13 @@ use std::cell::{Cell, RefCell};
 use std::path::PathBuf;
 use std::rc::Rc;
 
-use super::{files::ledger_bin, NodeError, DETECT_GRACE_NS};
+use super::{NodeError, DETECT_GRACE_NS};
 use crate::bus::{Bus, Connector, Qos};
 use crate::config::{KindInfo, LoopConfig, PortDecl, Resolved};
 use crate::msg::{Control, Message};
 use crate::periodic::Trigger;
 use crate::port::{Publisher, Subscriber};
+use crate::run_dir::ledger_bin;
 use crate::stats::{self, InputStats};
 
 /// Switches fault `index` on for [start, end) [ns] at one port.

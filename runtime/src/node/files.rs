@@ -276,12 +276,6 @@ fn counters(
     counters
 }
 
-/// Name of the `k`-th ledger file (one per faulted port) of this loop instance; a process
-/// that ends normally removes them, a killed one leaves them for the report.
-pub fn ledger_bin(loop_name: &str, pid: u32, k: usize) -> String {
-    format!("{loop_name}.{pid}.{k}.ledger.bin")
-}
-
 /// Writes every event of this instance's fault ledgers: one row per sample a fault acted on.
 pub(super) fn write_ledger(
     dir: &Path,

@@ -19,8 +19,9 @@ mod slowed;
 pub mod trace;
 mod tune;
 
+pub use crate::run_dir::ledger_bin;
 pub use context::NodeContext;
-pub use files::{input_age_tag, ledger_bin};
+pub use files::input_age_tag;
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
