@@ -1049,3 +1049,77 @@ fn mavsdk_sets_rates_and_parameters_flies_an_upload_and_hears_unsupported_at_onc
     }
     refused_each(&m, &["command_unsupported"]);
 }
+
+/// MAV_RESULT_DENIED.
+const DENIED: i64 = 2;
+
+#[test]
+fn messages_are_sent_on_request_and_their_rates_set_live() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tmp("mavlink-intervals");
+    let port = free_port();
+    let out = dir.join("gcs.json");
+    let station = gcs(port, &out, "intervals", None);
+    let cfg = config(&dir, port, "");
+    let rep = realtime(&cfg, "14", &dir);
+    let g = findings(station, &out);
+    let a = &g["actions"]["intervals"];
+    // REQUEST_MESSAGE: HOME_POSITION (the default home, 1e-7 deg and mm), AUTOPILOT_VERSION
+    // in a COMMAND_INT, MESSAGE_INTERVAL of ATTITUDE (20 Hz: 50 000 us); BATTERY_STATUS is
+    // not simulated.
+    assert_eq!(a["home_ack"].as_i64(), Some(ACCEPTED), "{a}");
+    assert_eq!(
+        a["home"],
+        serde_json::json!([473977420, 85455940, 488000]),
+        "{a}"
+    );
+    assert_eq!(a["version_ack_int"].as_i64(), Some(ACCEPTED), "{a}");
+    assert_eq!(a["battery_ack"].as_i64(), Some(UNSUPPORTED), "{a}");
+    assert_eq!(
+        a["interval_of_attitude_ack"].as_i64(),
+        Some(ACCEPTED),
+        "{a}"
+    );
+    assert_eq!(a["attitude_interval_us"].as_i64(), Some(50_000), "{a}");
+    // SET_MESSAGE_INTERVAL: -1 stops ATTITUDE, 10 000 us makes it 100 Hz, 0 brings back the
+    // configured 20 Hz. Counted over wall-clock windows of a real-time run, so only the
+    // order is asserted: none while off, the fast window well above the default one.
+    for k in ["off_ack", "fast_ack", "default_ack"] {
+        assert_eq!(a[k].as_i64(), Some(ACCEPTED), "{k}: {a}");
+    }
+    assert_eq!(a["attitude_off_1s"].as_i64(), Some(0), "{a}");
+    let (fast, default) = (
+        a["attitude_fast_2s"].as_i64().unwrap(),
+        a["attitude_default_2s"].as_i64().unwrap(),
+    );
+    assert!(default > 0 && fast > 2 * default, "{a}");
+    // A negative interval other than -1 is denied; a message the bridge does not send is not
+    // streamed.
+    assert_eq!(a["bad_ack"].as_i64(), Some(DENIED), "{a}");
+    assert_eq!(a["unsent_ack"].as_i64(), Some(UNSUPPORTED), "{a}");
+    let m = rep.mavlink.expect("the report's MAVLink section");
+    for line in [
+        "SET_MESSAGE_INTERVAL ATTITUDE off",
+        "SET_MESSAGE_INTERVAL ATTITUDE 10000 us",
+        "SET_MESSAGE_INTERVAL ATTITUDE 50000 us",
+    ] {
+        assert!(
+            m.accepted.iter().any(|x| x == line),
+            "{line}: {:?}",
+            m.accepted
+        );
+    }
+    assert_eq!(
+        m.refused.get("message_unsupported:147"),
+        Some(&2),
+        "{:?}",
+        m.refused
+    );
+    assert_eq!(
+        m.refused.get("bad_command_parameters"),
+        Some(&1),
+        "{:?}",
+        m.refused
+    );
+    assert_eq!(m.received.get("COMMAND_INT"), Some(&1), "{:?}", m.received);
+}

@@ -1185,11 +1185,10 @@ impl Bridge {
             us => (us as u64).max(1) * 1000,
         };
         st.next_ns = 0;
-        let line = format!(
-            "SET_MESSAGE_INTERVAL {} {} us",
-            st.name,
-            st.period_ns / 1000
-        );
+        let line = match st.period_ns {
+            0 => format!("SET_MESSAGE_INTERVAL {} off", st.name),
+            ns => format!("SET_MESSAGE_INTERVAL {} {} us", st.name, ns / 1000),
+        };
         self.report.accepted.push(line);
         self.ack(cmd, MavResult::MAV_RESULT_ACCEPTED, from);
     }

@@ -5,7 +5,7 @@ and runs the actions it is asked for against the vehicle, writing everything it 
 JSON file the Rust test checks against the run's own files.
 
     gcs.py --listen 127.0.0.1:PORT --out FILE [--sysid 255] [--key HEX]
-           [--actions params,inject,malformed,foreign,unsigned,replay,mission]
+           [--actions params,inject,malformed,foreign,unsigned,replay,mission,intervals]
            [--waypoints JSON] [--seconds QUIET]
 
 After the actions it records until the vehicle has been quiet for QUIET seconds.
@@ -166,6 +166,53 @@ def main():
                     ids.add(m.param_id)
                 lists[str(sysid)] = sorted(ids)
             r["params"] = lists
+        elif act == "intervals":
+            # MAV_CMD_REQUEST_MESSAGE and MAV_CMD_SET_MESSAGE_INTERVAL, as MAVSDK and
+            # QGroundControl send them: each answer is a COMMAND_ACK (and what was asked).
+            def ack_of(cmd, send):
+                send()
+                m = pump(conn, seen, time.time() + 3,
+                         lambda m: m.get_type() == "COMMAND_ACK" and m.command == cmd)
+                return None if m is None else m.result
+
+            def request(msg_id, p2=0, use_int=False):
+                cmd = mav.MAV_CMD_REQUEST_MESSAGE
+                if use_int:
+                    return ack_of(cmd, lambda: conn.mav.command_int_send(
+                        target, 1, 0, cmd, 0, 0, msg_id, p2, 0, 0, 0, 0, 0))
+                return ack_of(cmd, lambda: conn.mav.command_long_send(
+                    target, 1, cmd, 0, msg_id, p2, 0, 0, 0, 0, 0))
+
+            def interval(msg_id, us):
+                cmd = mav.MAV_CMD_SET_MESSAGE_INTERVAL
+                return ack_of(cmd, lambda: conn.mav.command_long_send(
+                    target, 1, cmd, 0, msg_id, us, 0, 0, 0, 0, 0))
+
+            def count(name, seconds):
+                n0 = len(seen.get(name, []))
+                pump(conn, seen, time.time() + seconds)
+                return len(seen.get(name, [])) - n0
+
+            r["home_ack"] = request(242)
+            m = pump(conn, seen, time.time() + 3, lambda m: m.get_type() == "HOME_POSITION")
+            r["home"] = None if m is None else [m.latitude, m.longitude, m.altitude]
+            r["version_ack_int"] = request(148, use_int=True)
+            r["battery_ack"] = request(147)  # BATTERY_STATUS: not simulated
+            r["interval_of_attitude_ack"] = request(244, 30)
+            m = pump(conn, seen, time.time() + 3,
+                     lambda m: m.get_type() == "MESSAGE_INTERVAL" and m.message_id == 30)
+            r["attitude_interval_us"] = None if m is None else m.interval_us
+            r["off_ack"] = interval(30, -1)
+            pump(conn, seen, time.time() + 0.2)  # what was on its way
+            r["attitude_off_1s"] = count("ATTITUDE", 1.0)
+            r["fast_ack"] = interval(30, 10000)
+            pump(conn, seen, time.time() + 0.2)
+            r["attitude_fast_2s"] = count("ATTITUDE", 2.0)
+            r["default_ack"] = interval(30, 0)
+            pump(conn, seen, time.time() + 0.2)
+            r["attitude_default_2s"] = count("ATTITUDE", 2.0)
+            r["bad_ack"] = interval(30, -5)
+            r["unsent_ack"] = interval(147, 100000)
         elif act == "version":
             # What QGroundControl asks first: AUTOPILOT_VERSION (message 148).
             conn.mav.command_long_send(target, 1, mav.MAV_CMD_REQUEST_MESSAGE, 0,
