@@ -38,29 +38,34 @@ fn gcs(port: u16, out: &Path, actions: &str, key: Option<&str>) -> Child {
 
 /// The ground station with more arguments (`--waypoints JSON`).
 fn gcs_with(port: u16, out: &Path, actions: &str, key: Option<&str>, extra: &[&str]) -> Child {
-    let script = format!("{}/tests/mavlink/gcs.py", env!("CARGO_MANIFEST_DIR"));
-    let mut c = Command::new(python());
-    c.arg(script)
+    let mut args: Vec<&str> = extra.to_vec();
+    if let Some(k) = key {
+        args.extend(["--key", k]);
+    }
+    station("gcs.py", port, out, actions, &args)
+}
+
+/// Starts ground-station script `script` of tests/mavlink/ listening on `port`, running
+/// `actions`, once it says its socket is bound (heartbeats sent before would be lost).
+fn station(script: &str, port: u16, out: &Path, actions: &str, extra: &[&str]) -> Child {
+    let script = format!("{}/tests/mavlink/{script}", env!("CARGO_MANIFEST_DIR"));
+    let mut child = Command::new(python())
+        .arg(&script)
         .args(["--listen", &format!("127.0.0.1:{port}")])
         .arg("--out")
         .arg(out)
         .args(["--actions", actions, "--seconds", "2"])
-        .args(extra);
-    if let Some(k) = key {
-        c.args(["--key", k]);
-    }
-    let mut child = c
+        .args(extra)
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
         .expect("the tests' python");
-    // Its socket is bound once it says so: heartbeats sent before that would be lost.
-    let mut out = std::io::BufReader::new(child.stdout.take().unwrap());
+    let mut o = std::io::BufReader::new(child.stdout.take().unwrap());
     let mut line = String::new();
-    std::io::BufRead::read_line(&mut out, &mut line).unwrap();
-    assert_eq!(line.trim(), "listening", "the ground station did not start");
+    std::io::BufRead::read_line(&mut o, &mut line).unwrap();
+    assert_eq!(line.trim(), "listening", "{script} did not start");
     // Whatever else it prints is read, so that it never writes into a closed pipe.
-    std::thread::spawn(move || std::io::copy(&mut out, &mut std::io::sink()));
+    std::thread::spawn(move || std::io::copy(&mut o, &mut std::io::sink()));
     child
 }
 
@@ -776,24 +781,7 @@ const CANBERRA: [f64; 3] = [-35.363262, 149.165237, 584.0];
 
 /// MAVSDK as the ground station (tests/mavlink/mavsdk_gcs.py), listening on `port`.
 fn mavsdk(port: u16, out: &Path, actions: &str, extra: &[&str]) -> Child {
-    let script = format!("{}/tests/mavlink/mavsdk_gcs.py", env!("CARGO_MANIFEST_DIR"));
-    let mut child = Command::new(python())
-        .arg(script)
-        .args(["--listen", &format!("127.0.0.1:{port}")])
-        .arg("--out")
-        .arg(out)
-        .args(["--actions", actions, "--seconds", "2"])
-        .args(extra)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("the tests' python");
-    let mut o = std::io::BufReader::new(child.stdout.take().unwrap());
-    let mut line = String::new();
-    std::io::BufRead::read_line(&mut o, &mut line).unwrap();
-    assert_eq!(line.trim(), "listening", "MAVSDK did not start");
-    std::thread::spawn(move || std::io::copy(&mut o, &mut std::io::sink()));
-    child
+    station("mavsdk_gcs.py", port, out, actions, extra)
 }
 
 /// The default mission with a `[mavlink]` table for MAVSDK at Canberra.
