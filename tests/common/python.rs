@@ -51,7 +51,9 @@ fn make(dir: &Path) {
         .args(["-m", "venv"])
         .arg(dir)
         .output()
-        .unwrap_or_else(|e| panic!("the tests need python3 (3.9 or later) on PATH: {e}"));
+        .unwrap_or_else(|e| {
+            panic!("the tests need python3 (with venv; tested with 3.11) on PATH: {e}")
+        });
     assert!(
         venv.status.success(),
         "python3 -m venv {} failed (on Debian: apt-get install python3-venv): {}",
