@@ -677,24 +677,30 @@ impl Bridge {
             }
             MavMessage::MISSION_REQUEST_INT(m) if self.for_us(m.target_system) => {
                 let seq = m.seq;
-                match self.flown.get(seq as usize) {
-                    Some(&ned) => {
-                        let active = self
-                            .mission_loop
-                            .as_ref()
-                            .and_then(|n| self.param_state.get(n))
-                            .map_or(0, |st| st.mission_active as u16);
-                        let to = (f.system_id as u8, f.component_id);
-                        let item = mission::item_int(&self.home, seq, ned, seq == active, to);
-                        self.send_to(&item, from);
-                    }
-                    None => {
-                        self.refuse("mission_no_such_item");
-                        self.mission_ack(&f, MavMissionResult::MAV_MISSION_INVALID_SEQUENCE, from);
-                    }
-                }
+                self.mission_item_to(&f, seq, from);
             }
             _ => {}
+        }
+    }
+
+    /// MISSION_REQUEST_INT: item `seq` of the mission flown, to the ground station that
+    /// downloads it.
+    fn mission_item_to(&mut self, f: &frame::Frame, seq: u16, from: SocketAddr) {
+        match self.flown.get(seq as usize) {
+            Some(&ned) => {
+                let active = self
+                    .mission_loop
+                    .as_ref()
+                    .and_then(|n| self.param_state.get(n))
+                    .map_or(0, |st| st.mission_active as u16);
+                let to = (f.system_id as u8, f.component_id);
+                let item = mission::item_int(&self.home, seq, ned, seq == active, to);
+                self.send_to(&item, from);
+            }
+            None => {
+                self.refuse("mission_no_such_item");
+                self.mission_ack(f, MavMissionResult::MAV_MISSION_INVALID_SEQUENCE, from);
+            }
         }
     }
 
