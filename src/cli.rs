@@ -1,7 +1,7 @@
 //! The flightloop command line, for the `flightloop` binary and for a user's own: `main`
 //! takes the registry of loop kinds, so a crate that adds kinds gets every command (`run`,
-//! `sim`, `check`, `bench`, `inject`, ...) with them, in its own executable (README, "Write
-//! your own loop"). Loop processes are that executable started again, so they know the same
+//! `sim`, `check`, `bench`, `inject`, ...) with them, in its own executable
+//! (docs/own-loop.md). Loop processes are that executable started again, so they know the same
 //! kinds.
 
 use crate::registry::{self, Registry};

@@ -87,14 +87,17 @@ fn alt_hold_climbs_to_its_setpoint_and_holds_it_in_lockstep() {
 }
 
 #[test]
-fn the_readme_s_short_loop_is_the_one_that_builds_here() {
-    // README.md's "Write your own loop" shows src/bin/level.rs, which cargo builds with the
-    // example: the two must stay the same text.
-    let readme =
-        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../../README.md")).unwrap();
+fn the_book_s_short_loop_is_the_one_that_builds_here() {
+    // The book's "Write your own loop" (docs/own-loop.md) shows src/bin/level.rs, which
+    // cargo builds with the example: the two must stay the same text.
+    let readme = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../docs/own-loop.md"
+    ))
+    .unwrap();
     let at = readme
         .find("The thirty-line version")
-        .expect("the README section");
+        .expect("the section in docs/own-loop.md");
     let start = readme[at..].find("```rust\n").unwrap() + at + "```rust\n".len();
     let end = readme[start..].find("```\n").unwrap() + start;
     let file =
