@@ -188,6 +188,7 @@ enum Cmd {
     /// flightloop's plant as PX4 SITL's simulator (TCP 4560, HIL_SENSOR / HIL_GPS out,
     /// HIL_ACTUATOR_CONTROLS in, PX4's lockstep or real time).
     #[command(name = "px4-sim")]
+    #[cfg(feature = "mavlink")]
     Px4Sim(crate::px4sim::Px4SimArgs),
     /// The plant library: state derivatives, forces and moments.
     Plant {
@@ -321,6 +322,15 @@ enum Cmd {
     },
 }
 
+/// The refusal of `what`, whose tool this executable was built without.
+fn without(feature: &str, what: &str) -> anyhow::Error {
+    anyhow::anyhow!(
+        "{what} needs flightloop's {feature:?} feature, which this executable was built \
+         without; enable it in the crate that builds the binary: flightloop = {{ ..., \
+         features = [{feature:?}] }}"
+    )
+}
+
 fn load(path: Option<&PathBuf>) -> Result<(Resolved, String)> {
     load_with_faults(path, &[])
 }
@@ -339,6 +349,12 @@ fn load_with_faults(path: Option<&PathBuf>, faults: &[PathBuf]) -> Result<(Resol
         ),
     };
     let mut set = config::parse(&text, Some(&name))?;
+    if set.mavlink.is_some() && !cfg!(feature = "mavlink") {
+        return Err(without("mavlink", &format!("{name}: its [mavlink] table")));
+    }
+    if set.zenoh.is_some() && !cfg!(feature = "zenoh") {
+        return Err(without("zenoh", &format!("{name}: its [zenoh] table")));
+    }
     for f in faults {
         let text = std::fs::read_to_string(f)
             .with_context(|| format!("cannot read the fault file {}", f.display()))?;
@@ -349,7 +365,14 @@ fn load_with_faults(path: Option<&PathBuf>, faults: &[PathBuf]) -> Result<(Resol
         }
         set.faults.extend(ff.faults);
     }
-    let resolved = config::validate(set, &registry::infos(), rt::cpu_count(), Some(&name))?;
+    let mut resolved = config::validate(set, &registry::infos(), rt::cpu_count(), Some(&name))?;
+    if resolved.set.run.mcap && !cfg!(feature = "mcap") {
+        eprintln!(
+            "flightloop: run.mcap is not written: this executable was built without \
+             flightloop's \"mcap\" feature (`[run] mcap = false` says so in the loop set)"
+        );
+        resolved.set.run.mcap = false;
+    }
     Ok((resolved, name))
 }
 
@@ -611,10 +634,13 @@ pub fn main(registry: Registry) -> ! {
 fn real_main() -> Result<()> {
     bus::quiet_iceoryx2();
     let cli = Cli::parse();
-    let networked = matches!(
-        cli.cmd,
-        Cmd::MavlinkBridge { .. } | Cmd::ZenohBridge { .. } | Cmd::Px4Sim(_)
-    ) || matches!(cli.cmd, Cmd::Top { zenoh: Some(_), .. });
+    let networked = match &cli.cmd {
+        Cmd::MavlinkBridge { .. } | Cmd::ZenohBridge { .. } => true,
+        #[cfg(feature = "mavlink")]
+        Cmd::Px4Sim(_) => true,
+        Cmd::Top { zenoh, .. } => zenoh.is_some(),
+        _ => false,
+    };
     if !matches!(cli.cmd, Cmd::Run(_) | Cmd::Sim { .. } | Cmd::Node { .. }) && !networked {
         // A command that only prints ends quietly when its reader goes away (`flightloop kinds
         // | head`), as Unix tools do, instead of panicking on the broken pipe. A run keeps the
@@ -859,11 +885,22 @@ fn real_main() -> Result<()> {
             };
             node::run_node(&resolved, &kind, build, &spec)?;
         }
+        #[cfg(feature = "mcap")]
         Cmd::Record { run } => crate::recorder::record(&run)?,
+        #[cfg(not(feature = "mcap"))]
+        Cmd::Record { .. } => return Err(without("mcap", "the recorder")),
+        #[cfg(feature = "mavlink")]
         Cmd::MavlinkBridge { run, vehicle } => crate::mavbridge::bridge(&run, vehicle.as_deref())?,
+        #[cfg(not(feature = "mavlink"))]
+        Cmd::MavlinkBridge { .. } => return Err(without("mavlink", "the MAVLink bridge")),
+        #[cfg(feature = "zenoh")]
         Cmd::ZenohBridge { run, host } => crate::zenohbridge::bridge(&run, &host)?,
+        #[cfg(not(feature = "zenoh"))]
+        Cmd::ZenohBridge { .. } => return Err(without("zenoh", "the Zenoh bridge")),
+        #[cfg(feature = "mavlink")]
         Cmd::Px4Sim(a) => crate::px4sim::main(&a)?,
         Cmd::Param { which } => crate::param_cli::main(which)?,
+        #[cfg(feature = "mcap")]
         Cmd::Replay {
             run,
             loop_name,
@@ -871,6 +908,8 @@ fn real_main() -> Result<()> {
             pid,
             json,
         } => crate::replay::main(&run, &loop_name, config.as_deref(), pid, json)?,
+        #[cfg(not(feature = "mcap"))]
+        Cmd::Replay { .. } => return Err(without("mcap", "replay (of run.mcap)")),
         Cmd::Plant { which } => plant_cli::plant(which)?,
         Cmd::Trim(a) => plant_cli::trim_cmd(a)?,
         Cmd::Linearize(a) => plant_cli::linearize_cmd(a)?,
@@ -930,7 +969,12 @@ fn real_main() -> Result<()> {
             json,
         } => {
             let period = std::time::Duration::from_secs_f64(period);
+            #[cfg(not(feature = "zenoh"))]
+            let _ = (vehicles, config, monitor);
             match zenoh {
+                #[cfg(not(feature = "zenoh"))]
+                Some(_) => return Err(without("zenoh", "`top --zenoh`")),
+                #[cfg(feature = "zenoh")]
                 Some(ep) => {
                     let z = match (&config, &monitor) {
                         (Some(f), Some(m)) => Some((crate::zenohtop::zenoh_table(f)?, m.as_str())),

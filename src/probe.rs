@@ -14,13 +14,13 @@ use flightloop_runtime::msg::Message;
 use flightloop_runtime::{config, rt, supervisor};
 
 /// Tries to open a second publisher on `topic`, of the topic's own sample type.
-struct TryPublish<'a> {
+pub(crate) struct TryPublish<'a> {
     bus: &'a Bus,
     topic: &'a str,
     qos: Qos,
 }
 
-impl crate::watch::ForType for TryPublish<'_> {
+impl crate::topics::ForType for TryPublish<'_> {
     type Out = Result<(), BusError>;
     fn call<T: Message>(self) -> Result<(), BusError> {
         self.bus.publisher::<T>(self.topic, self.qos).map(drop)
@@ -29,7 +29,7 @@ impl crate::watch::ForType for TryPublish<'_> {
 
 /// What happened when a second publisher was tried on `topic` carrying `type_name`.
 fn attempt(bus: &Bus, topic: &str, type_name: &str, qos: Qos) -> Option<Result<(), BusError>> {
-    crate::watch::with_type(type_name, TryPublish { bus, topic, qos })
+    crate::topics::find(type_name).map(|t| (t.probe)(TryPublish { bus, topic, qos }))
 }
 
 /// `flightloop probe --run DIR`: one line per command topic; an error when any of them took

@@ -25,91 +25,24 @@ use anyhow::{bail, Context, Result};
 use std::borrow::Cow;
 use std::collections::{BTreeMap, HashMap};
 use std::fs::File;
-use std::io::{BufRead, BufWriter, Write as _};
+use std::io::BufWriter;
 use std::path::Path;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Arc;
+use std::sync::atomic::Ordering;
 use std::time::Duration;
 
 use flightloop_runtime::bus::{Bus, BusError, Qos, Receiver};
-use flightloop_runtime::msg::{Field, Message, HEADER_LAYOUT, LAYOUT_VERSION};
+pub use flightloop_runtime::cdr::{cdr, from_cdr, ros2_schema, schema_name};
+use flightloop_runtime::msg::{Message, LAYOUT_VERSION};
 use flightloop_runtime::report::{RecordedTopic, Recording};
 use flightloop_runtime::stats::LoopSummary;
 use flightloop_runtime::{node, run_dir, supervisor};
 
-use crate::watch::{with_type, ForType};
+use crate::topics::ForType;
 
 type Out = mcap::Writer<BufWriter<File>>;
 
-/// The ROS 2 package the schemas are named in.
-const PACKAGE: &str = "flightloop";
-
-/// CDR encapsulation: plain CDR, little endian.
-const CDR_LE: [u8; 4] = [0x00, 0x01, 0x00, 0x00];
-
 /// Nice value of the recorder (behind every SCHED_OTHER process of normal priority too).
 const NICE: libc::c_int = 10;
-
-/// The ROS 2 schema name of sample type `name`: `flightloop/msg/VehicleState`.
-pub fn schema_name(name: &str) -> String {
-    format!("{PACKAGE}/msg/{name}")
-}
-
-fn field_line(out: &mut String, f: &Field) {
-    // ROS 2 field names start with a letter: `_pad` is written `pad`.
-    let name = f.name.trim_start_matches('_');
-    let ty = f.prim.ros2();
-    match f.len {
-        1 => out.push_str(&format!("{ty} {name}\n")),
-        n => out.push_str(&format!("{ty}[{n}] {name}\n")),
-    }
-}
-
-/// The ROS 2 message definition of `T` (ros2msg, with the header's definition appended as
-/// the format requires for a nested type).
-pub fn ros2_schema<T: Message>() -> String {
-    let mut s = format!("{PACKAGE}/Header header\n");
-    for f in T::LAYOUT {
-        field_line(&mut s, f);
-    }
-    s.push_str(&"=".repeat(80));
-    s.push_str(&format!("\nMSG: {PACKAGE}/Header\n"));
-    for f in HEADER_LAYOUT {
-        field_line(&mut s, f);
-    }
-    s
-}
-
-/// The CDR encoding of `sample` into `buf` (cleared first).
-pub fn cdr<T: Message>(sample: &T, buf: &mut Vec<u8>) {
-    buf.clear();
-    buf.extend_from_slice(&CDR_LE);
-    // SAFETY: a Message is repr(C) plain data whose layout covers every byte (no padding:
-    // `message!` checks `LAYOUT` against its size), so all its bytes are initialised.
-    let bytes = unsafe {
-        core::slice::from_raw_parts(sample as *const T as *const u8, core::mem::size_of::<T>())
-    };
-    buf.extend_from_slice(bytes);
-}
-
-/// The sample a CDR message encodes, if it has `T`'s size (the tests' and replay's decoder).
-pub fn from_cdr<T: Message>(data: &[u8]) -> Option<T> {
-    let body = data.strip_prefix(&CDR_LE[..])?;
-    if body.len() != core::mem::size_of::<T>() {
-        return None;
-    }
-    let mut s = T::default();
-    // SAFETY: `s` is plain data of exactly `body.len()` bytes, every bit pattern of its
-    // fields (integers and floats) is valid.
-    unsafe {
-        core::ptr::copy_nonoverlapping(
-            body.as_ptr(),
-            &mut s as *mut T as *mut u8,
-            core::mem::size_of::<T>(),
-        );
-    }
-    Some(s)
-}
 
 /// The sequence numbers one publisher instance used that reached the recorder.
 #[derive(Default)]
@@ -138,7 +71,7 @@ impl Seen {
 }
 
 /// What the run's files say at the end, for counting what did not arrive.
-struct Ends {
+pub(crate) struct Ends {
     /// (topic, instance) -> the publisher's last sequence number.
     last_seq: HashMap<(String, u32), u64>,
     /// topic -> sequence numbers a publish-side fault acted on.
@@ -158,7 +91,7 @@ struct Tap<T: Message> {
 }
 
 /// A recorded topic whatever its type.
-trait Recorded {
+pub(crate) trait Recorded {
     /// Writes what arrived since the last call; how many samples that was. `tick` rises to
     /// the newest lockstep tick seen.
     fn drain(&mut self, out: &mut Out, buf: &mut Vec<u8>, tick: &mut u64) -> Result<usize>;
@@ -236,7 +169,7 @@ impl<T: Message> Recorded for Tap<T> {
 }
 
 /// Opens topic `topic` as sample type `T` and adds its schema and channel.
-struct Open<'a> {
+pub(crate) struct Open<'a> {
     bus: &'a Bus,
     out: &'a mut Out,
     topic: &'a str,
@@ -305,8 +238,8 @@ fn open_taps(
             every: t.record_every,
             schemas: &mut schemas,
         };
-        match with_type(m.name, open) {
-            Some(tap) => taps.push(tap?),
+        match crate::topics::find(m.name) {
+            Some(ty) => taps.push((ty.record)(open)?),
             None => eprintln!(
                 "flightloop record: {}: cannot decode {} samples; not recorded",
                 t.name, m.name
@@ -349,20 +282,6 @@ impl Drop for Attached<'_> {
     }
 }
 
-/// A tool child's side of the supervisor's handshake (`supervisor::recording`): says
-/// `ready`, then watches its standard input; the flag is set when the supervisor closes it.
-pub fn ready() -> Result<Arc<AtomicBool>> {
-    println!("ready");
-    std::io::stdout().flush()?;
-    let closed = Arc::new(AtomicBool::new(false));
-    let flag = closed.clone();
-    std::thread::spawn(move || {
-        for _ in std::io::stdin().lock().lines() {}
-        flag.store(true, Ordering::Release);
-    });
-    Ok(closed)
-}
-
 /// `flightloop record --run DIR`: records the run until its standard input closes (the
 /// supervisor closes it after the report), then writes `recording.json`.
 pub fn record(run: &Path) -> Result<()> {
@@ -402,7 +321,7 @@ pub fn record(run: &Path) -> Result<()> {
         b.set_recorded(n_loops, 0);
     }
     // Every subscriber exists: the supervisor may start the loops.
-    let closed = ready()?;
+    let closed = crate::tool::ready()?;
     let mut buf = Vec::with_capacity(1024);
     // Real time: a pass every 20 ms (20 samples per 1 kHz topic, a 25th of the buffer), so
     // the recorder wakes 50 times a second, not after every sample. Lockstep: as fast as
@@ -487,7 +406,7 @@ fn close(
         messages,
         topics: rows,
         missed,
-        cpu_s: cpu_seconds(),
+        cpu_s: crate::tool::cpu_seconds(),
         problems: vec![],
     };
     std::fs::write(
@@ -495,15 +414,6 @@ fn close(
         serde_json::to_string_pretty(&rec)?,
     )?;
     Ok(())
-}
-
-/// CPU time this process used so far, user and system [s].
-pub fn cpu_seconds() -> f64 {
-    // SAFETY: getrusage writes into a local.
-    let mut u: libc::rusage = unsafe { core::mem::zeroed() };
-    unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut u) };
-    let tv = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 * 1e-6;
-    tv(u.ru_utime) + tv(u.ru_stime)
 }
 
 /// The publishers' last sequence numbers (the loops' summaries) and the samples faults
@@ -706,43 +616,6 @@ pub fn check(path: &Path) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use flightloop_runtime::msg::{PathSetpoint, Sensors, VehicleState};
-
-    #[test]
-    fn the_schema_names_every_field_in_order() {
-        let s = ros2_schema::<Sensors>();
-        let lines: Vec<&str> = s.lines().collect();
-        assert_eq!(lines[0], "flightloop/Header header");
-        assert_eq!(lines[1], "float64[3] gyro");
-        assert!(lines.contains(&"uint64 gps_stamp_ns"));
-        assert!(lines.contains(&"uint32 airspeed_valid"));
-        assert!(lines.contains(&"MSG: flightloop/Header"));
-        assert_eq!(*lines.last().unwrap(), "uint32 instance");
-        // `_pad` gets a name ROS 2 accepts.
-        assert!(
-            ros2_schema::<flightloop_runtime::msg::VelocitySetpoint>().contains("float64 pad\n")
-        );
-    }
-
-    #[test]
-    fn cdr_is_the_encapsulation_then_the_bytes_and_decodes_back() {
-        let mut s = PathSetpoint::default();
-        s.header.seq = 7;
-        s.position_ned = [1.0, -2.0, 3.5];
-        s.waypoint = 4;
-        s.kind = 2;
-        let mut buf = vec![];
-        cdr(&s, &mut buf);
-        assert_eq!(&buf[..4], &CDR_LE);
-        assert_eq!(buf.len(), 4 + core::mem::size_of::<PathSetpoint>());
-        // seq is the first uint64 after the encapsulation, little endian.
-        assert_eq!(u64::from_le_bytes(buf[4..12].try_into().unwrap()), 7);
-        // position_ned[2] sits right after the 48-byte header and two doubles.
-        let at = 4 + 48 + 16;
-        assert_eq!(f64::from_le_bytes(buf[at..at + 8].try_into().unwrap()), 3.5);
-        assert_eq!(from_cdr::<PathSetpoint>(&buf), Some(s));
-        assert_eq!(from_cdr::<VehicleState>(&buf), None);
-    }
 
     #[test]
     fn seen_counts_distinct_sequence_numbers() {

@@ -2,19 +2,25 @@
 //! Kinds come from the crates that define them; adding one never touches the runtime.
 //!
 //! A binary installs its registry once, at start-up ([`crate::cli::main`] does): the
-//! built-in kinds, and a user's own next to them (`Registry::builtin().with(my_kinds())`).
+//! built-in kinds, and a user's own next to them (`Registry::builtin().with(my_kinds())`),
+//! with the sample types their ports carry ([`crate::topics`]; a user's own with
+//! `.with_topic::<MyType>()`).
 //! Every command reads the installed one, and so does every loop process, which is the same
 //! executable started again: a user's binary runs its own kinds in its own processes.
 
 use flightloop_runtime::config::KindInfo;
+use flightloop_runtime::msg::Message;
 use flightloop_runtime::node::Builder;
 use flightloop_runtime::report::Outcomes;
 use std::sync::OnceLock;
+
+use crate::topics::TopicType;
 
 /// A set of loop kinds, each with its declaration (ports, parameters) and builder.
 #[derive(Clone)]
 pub struct Registry {
     kinds: Vec<(KindInfo, Builder)>,
+    topics: Vec<TopicType>,
     outcomes: Option<Outcomes>,
 }
 
@@ -27,6 +33,7 @@ impl Registry {
         k.extend(flightloop_stack::kinds());
         Self {
             kinds: k,
+            topics: crate::topics::builtin(),
             outcomes: Some(flightloop_stack::outcome::fault_outcomes),
         }
     }
@@ -58,15 +65,54 @@ impl Registry {
         self
     }
 
+    /// Adds the sample type `T`, which echo, hz, top, the recorder, replay, the probe and
+    /// the bridges then understand on any topic that carries it. A type whose name is taken
+    /// would be ambiguous on the bus: a programming error, and panics naming it.
+    pub fn with_topic<T: Message>(mut self) -> Self {
+        assert!(
+            !self.topics.iter().any(|t| t.info.name == T::NAME),
+            "sample type {:?} is registered twice; give the new one another name",
+            T::NAME
+        );
+        self.topics.push(TopicType::of::<T>());
+        self
+    }
+
     /// Every kind, in registration order.
     pub fn kinds(&self) -> &[(KindInfo, Builder)] {
         &self.kinds
     }
 
+    /// Every sample type, in registration order.
+    pub fn topics(&self) -> &[TopicType] {
+        &self.topics
+    }
+
+    /// A port whose declared sample type is not registered, as the fix names it.
+    pub fn unregistered(&self) -> Option<String> {
+        for (k, _) in &self.kinds {
+            for p in k.inputs.iter().chain(&k.outputs) {
+                let Some(m) = p.msg else { continue };
+                if !self.topics.iter().any(|t| t.info.name == m.name) {
+                    return Some(format!(
+                        "loop kind {:?}, port {:?}: its sample type {:?} is not registered; \
+                         add `.with_topic::<ItsType>()` to the registry",
+                        k.name, p.port, m.name
+                    ));
+                }
+            }
+        }
+        None
+    }
+
     /// Makes this the registry of the process. Once, before any command reads it: a second
     /// install (or one after the built-in kinds were read) would silently lose kinds, so it
-    /// panics instead.
+    /// panics instead, and so does a port whose sample type is not registered (no tool
+    /// could open its topic).
     pub fn install(self) {
+        if let Some(e) = self.unregistered() {
+            panic!("{e}");
+        }
         assert!(
             INSTALLED.set(self).is_ok(),
             "the loop-kind registry is installed once, before any command reads it"
@@ -185,6 +231,29 @@ mod tests {
             .cloned()
             .unwrap();
         let _ = Registry::builtin().with([plant]);
+    }
+
+    #[test]
+    fn every_built_in_port_carries_a_registered_type() {
+        assert_eq!(Registry::builtin().unregistered(), None);
+    }
+
+    #[test]
+    #[should_panic(expected = "sample type \"VehicleState\" is registered twice")]
+    fn a_sample_type_cannot_be_registered_twice() {
+        let _ = Registry::builtin().with_topic::<flightloop_runtime::msg::VehicleState>();
+    }
+
+    #[test]
+    fn a_port_of_an_unregistered_type_is_named_with_the_fix() {
+        let mut r = Registry::builtin();
+        r.topics
+            .retain(|t| t.info.name != flightloop_runtime::msg::Sensors::NAME);
+        let e = r.unregistered().expect("Sensors is not registered");
+        assert!(
+            e.contains("port \"sensors\"") && e.contains(".with_topic::<"),
+            "{e}"
+        );
     }
 
     #[test]

@@ -23,7 +23,7 @@ use flightloop_runtime::node::{replay::Replayer, trace};
 use flightloop_runtime::{rt, run_dir};
 
 use crate::recorder::from_cdr;
-use crate::watch::{with_type, ForType};
+use crate::topics::ForType;
 
 /// A recorded sample: (instance, seq) -> CDR bytes.
 type Recorded = BTreeMap<(u32, u64), Vec<u8>>;
@@ -76,7 +76,7 @@ pub struct ReplayReport {
 }
 
 /// Feeds one input topic.
-trait Feed {
+pub(crate) trait Feed {
     /// Sends the samples of `instance` after `after` up to `upto` (sequence numbers);
     /// returns how many of them run.mcap lacks.
     fn feed(&mut self, instance: u32, after: u64, upto: u64) -> Result<u64>;
@@ -109,7 +109,7 @@ impl<T: Message> Feed for Feeder<T> {
 type FieldSeries = (String, Vec<(f64, f64)>, Vec<(f64, f64)>);
 
 /// Collects and compares one output topic.
-trait Collect {
+pub(crate) trait Collect {
     fn collect(&mut self, base_ns: u64) -> Result<()>;
     fn verdict(&self) -> OutputCompare;
     /// The field that differs most (the first one when none does): its name and the
@@ -210,7 +210,7 @@ impl<T: Message> Collect for Collector<T> {
     }
 }
 
-struct MakeFeed<'a> {
+pub(crate) struct MakeFeed<'a> {
     bus: &'a Bus,
     topic: &'a str,
     qos: Qos,
@@ -232,7 +232,7 @@ impl ForType for MakeFeed<'_> {
     }
 }
 
-struct MakeCollect<'a> {
+pub(crate) struct MakeCollect<'a> {
     bus: &'a Bus,
     topic: &'a str,
     qos: Qos,
@@ -392,7 +392,8 @@ impl Ports<'_> {
                 samples: samples.remove(t).unwrap_or_default(),
                 faulted: publish_faulted(run, t),
             };
-            feeds.push(with_type(msg, make).context("an input type this executable lacks")??);
+            let ty = crate::topics::find(msg).context("an input type this executable lacks")?;
+            feeds.push((ty.feed)(make)?);
         }
         Ok(feeds)
     }
@@ -428,7 +429,8 @@ impl Ports<'_> {
                 qos,
                 recorded: mine,
             };
-            collects.push(with_type(msg, make).context("an output type this executable lacks")??);
+            let ty = crate::topics::find(msg).context("an output type this executable lacks")?;
+            collects.push((ty.collect)(make)?);
         }
         Ok(collects)
     }

@@ -12,33 +12,8 @@ use std::time::{Duration, Instant};
 
 use flightloop_runtime::bus::{Bus, BusError, Qos, Receiver};
 use flightloop_runtime::config::{self, Resolved, ResolvedTopic};
-use flightloop_runtime::msg::{
-    ActuatorCommand, AttitudeSetpoint, Header, LoopStatsSnapshot, Message, ParamState,
-    PathSetpoint, Sensors, Synthetic, VehicleState, VelocitySetpoint,
-};
+use flightloop_runtime::msg::{Header, LoopStatsSnapshot, Message};
 use flightloop_runtime::{node, rt, run_dir, supervisor};
-
-/// Something done with the sample type of a topic, known by name only at run time.
-pub trait ForType {
-    type Out;
-    fn call<T: Message>(self) -> Self::Out;
-}
-
-/// Calls `f` with the sample type named `name` (a `Message::NAME`); None for a type this
-/// executable does not know.
-pub fn with_type<F: ForType>(name: &str, f: F) -> Option<F::Out> {
-    Some(match name {
-        n if n == VehicleState::NAME => f.call::<VehicleState>(),
-        n if n == Sensors::NAME => f.call::<Sensors>(),
-        n if n == ActuatorCommand::NAME => f.call::<ActuatorCommand>(),
-        n if n == AttitudeSetpoint::NAME => f.call::<AttitudeSetpoint>(),
-        n if n == VelocitySetpoint::NAME => f.call::<VelocitySetpoint>(),
-        n if n == PathSetpoint::NAME => f.call::<PathSetpoint>(),
-        n if n == Synthetic::NAME => f.call::<Synthetic>(),
-        n if n == ParamState::NAME => f.call::<ParamState>(),
-        _ => return None,
-    })
-}
 
 /// The run to watch: `run` as given, else the newest run in progress under `runs`.
 pub fn run_dir(run: Option<&Path>, runs: &Path) -> Result<PathBuf> {
@@ -130,17 +105,17 @@ fn decode<T: Message>(s: &T) -> Decoded {
 }
 
 /// Receives the samples of one topic, decoded, until `keep_on` says stop (or the run ends).
-struct Watch<'a, F: FnMut(Decoded) -> bool> {
+pub(crate) struct Watch<'a> {
     bus: &'a Bus,
     topic: &'a ResolvedTopic,
     run: &'a Path,
     until: Instant,
-    on_sample: F,
+    on_sample: &'a mut dyn FnMut(Decoded) -> bool,
 }
 
-impl<F: FnMut(Decoded) -> bool> ForType for Watch<'_, F> {
+impl crate::topics::ForType for Watch<'_> {
     type Out = Result<()>;
-    fn call<T: Message>(mut self) -> Result<()> {
+    fn call<T: Message>(self) -> Result<()> {
         let rx: Receiver<T> = self
             .bus
             .receiver(&self.topic.name, self.topic.qos)
@@ -167,7 +142,7 @@ fn watch(
     run: &Path,
     topic_name: &str,
     seconds: f64,
-    on_sample: impl FnMut(Decoded) -> bool,
+    mut on_sample: impl FnMut(Decoded) -> bool,
 ) -> Result<()> {
     let r = resolved(run)?;
     let t = topic(&r, topic_name)?;
@@ -183,14 +158,17 @@ fn watch(
         topic: t,
         run,
         until: Instant::now() + Duration::from_secs_f64(seconds),
-        on_sample,
+        on_sample: &mut on_sample,
     };
-    with_type(m.name, w).unwrap_or_else(|| {
-        bail!(
-            "{topic_name}: this executable cannot decode {} samples",
+    match crate::topics::find(m.name) {
+        Some(t) => (t.watch)(w),
+        None => bail!(
+            "{topic_name}: this executable cannot decode {} samples (a type not registered: \
+             `.with_topic::<{}>()` in the registry of the binary that ran it)",
+            m.name,
             m.name
-        )
-    })
+        ),
+    }
 }
 
 /// `flightloop echo`: the samples of `topic` as they come, `count` of them (or for

@@ -45,8 +45,8 @@ use flightloop_runtime::split::{self, Split};
 use flightloop_runtime::supervisor;
 use zenoh::Wait;
 
-use crate::recorder::{cdr, from_cdr};
-use crate::watch::{with_type, ForType};
+use crate::topics::ForType;
+use flightloop_runtime::cdr::{cdr, from_cdr};
 
 mod lockstep;
 
@@ -66,7 +66,7 @@ pub fn key(vehicle: &str, topic: &str) -> String {
 type Arrival = (String, Vec<u8>, u64);
 
 /// One topic sent to Zenoh.
-trait Export {
+pub(crate) trait Export {
     /// Puts every new sample on Zenoh; how many.
     fn pump(&mut self, buf: &mut Vec<u8>) -> Result<u64>;
 
@@ -130,7 +130,7 @@ impl<T: Message> Export for Exp<T> {
     }
 }
 
-struct OpenExport<'a> {
+pub(crate) struct OpenExport<'a> {
     bus: &'a Bus,
     session: &'a zenoh::Session,
     r: &'a Resolved,
@@ -166,7 +166,7 @@ impl ForType for OpenExport<'_> {
 }
 
 /// One remote input.
-trait Import {
+pub(crate) trait Import {
     /// Checks the sample in `data` and publishes it here with its stamps moved by
     /// `offset_ns` (the producer's host clock minus this one's), through the faults on the
     /// link if any; its transport latency [ns] when the offset is known, or the reason it
@@ -190,7 +190,7 @@ trait Import {
 }
 
 /// What the bridge needs to compile the faults on one link.
-struct LinkFaults<'a> {
+pub(crate) struct LinkFaults<'a> {
     faults: &'a [FaultConfig],
     topic: &'a str,
     /// The producer's host and this one.
@@ -298,7 +298,7 @@ impl<T: Message> Import for Imp<T> {
     }
 }
 
-struct OpenImport<'a> {
+pub(crate) struct OpenImport<'a> {
     bus: &'a Bus,
     r: &'a Resolved,
     topic: &'a str,
@@ -630,7 +630,7 @@ pub fn bridge(run: &Path, host: &str) -> Result<()> {
         .express(true)
         .wait()
         .map_err(|e| anyhow!("zenoh publisher: {e}"))?;
-    let closed = crate::recorder::ready()?;
+    let closed = crate::tool::ready()?;
     let mut buf = Vec::with_capacity(1024);
     let mut next_ping = Instant::now();
     loop {
@@ -789,8 +789,9 @@ impl<'a> Bridge<'a> {
                 topic: t,
                 key: z.key_of(t),
             };
-            let e = with_type(m.name, open)
-                .ok_or_else(|| anyhow!("{t}: unknown type {}", m.name))??;
+            let ty = crate::topics::find(m.name)
+                .ok_or_else(|| anyhow!("{t}: unknown type {}", m.name))?;
+            let e = (ty.export)(open)?;
             b.exports.push((t.clone(), z.key_of(t), e));
             b.report.exported.insert(t.clone(), 0);
         }
@@ -807,8 +808,9 @@ impl<'a> Bridge<'a> {
                 topic: t,
                 from_loop: from,
             };
-            let imp = with_type(m.name, open)
-                .ok_or_else(|| anyhow!("{t}: unknown type {}", m.name))??;
+            let ty = crate::topics::find(m.name)
+                .ok_or_else(|| anyhow!("{t}: unknown type {}", m.name))?;
+            let imp = (ty.import)(open)?;
             let from_host = full
                 .loop_named(from)
                 .map_or(hosts::MAIN_HOST, split::host_of)
@@ -1059,7 +1061,7 @@ impl<'a> Bridge<'a> {
                 );
             }
         }
-        self.report.cpu_s = crate::recorder::cpu_seconds();
+        self.report.cpu_s = crate::tool::cpu_seconds();
         self.report
     }
 }

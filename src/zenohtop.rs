@@ -18,7 +18,7 @@ use flightloop_runtime::hosts::ZenohConfig;
 use flightloop_runtime::msg::{self, VehicleState, FLAG_FAILSAFE};
 use zenoh::Wait;
 
-use crate::recorder::from_cdr;
+use flightloop_runtime::cdr::from_cdr;
 
 /// How long the first refresh waits for every vehicle asked for.
 const FIRST_WAIT: Duration = Duration::from_secs(5);

@@ -28,6 +28,7 @@
 
 pub mod alloc;
 pub mod bus;
+pub mod cdr;
 pub mod clock;
 pub mod config;
 pub mod fault;

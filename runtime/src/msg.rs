@@ -9,7 +9,10 @@
 //! mapping body to inertial (`R_IB = R(q)`), as in EQUATIONS.md.
 
 use core::fmt::Debug;
-use iceoryx2::prelude::ZeroCopySend;
+/// The derive and trait every sample type needs (`#[derive(ZeroCopySend)]`, with
+/// `#[repr(C)]` and `#[type_name("...")]`), re-exported so that a user's crate defines
+/// its own sample types without naming iceoryx2.
+pub use iceoryx2::prelude::ZeroCopySend;
 
 /// Version of the sample layouts below. Bump it whenever a field of any sample changes.
 pub const LAYOUT_VERSION: u32 = 3;
@@ -331,39 +334,48 @@ pub fn field_offset(layout: &[Field], name: &str) -> Option<usize> {
     None
 }
 
+/// Makes a `#[repr(C)]` struct a sample type: `message!(Type, "Name", size_bytes, [(float
+/// field, length), ...])`, optionally followed by `limits [(field, lowest, highest), ...]`
+/// and `tail [(field, Prim, length), ...]` for the non-float fields after the floats. The
+/// struct starts with `header: Header`, then the f64 fields in order, then the tail; its
+/// size, alignment and layout are checked at compile time. A user's crate uses it for its
+/// own sample types (examples/custom-loop), and registers them with
+/// `Registry::with_topic::<T>()` so that echo, hz, the recorder, replay and the bridges
+/// know them.
+#[macro_export]
 macro_rules! message {
     ($t:ident, $name:literal, $size:expr, [$(($f:literal, $n:expr)),*]) => {
-        message!($t, $name, $size, [$(($f, $n)),*], limits [], tail []);
+        $crate::message!($t, $name, $size, [$(($f, $n)),*], limits [], tail []);
     };
     ($t:ident, $name:literal, $size:expr, [$(($f:literal, $n:expr)),*], limits [$(($lf:literal, $lo:expr, $hi:expr)),*]) => {
-        message!($t, $name, $size, [$(($f, $n)),*], limits [$(($lf, $lo, $hi)),*], tail []);
+        $crate::message!($t, $name, $size, [$(($f, $n)),*], limits [$(($lf, $lo, $hi)),*], tail []);
     };
     ($t:ident, $name:literal, $size:expr, [$(($f:literal, $n:expr)),*], tail [$(($tf:literal, $tp:ident, $tn:expr)),*]) => {
-        message!($t, $name, $size, [$(($f, $n)),*], limits [], tail [$(($tf, $tp, $tn)),*]);
+        $crate::message!($t, $name, $size, [$(($f, $n)),*], limits [], tail [$(($tf, $tp, $tn)),*]);
     };
     ($t:ident, $name:literal, $size:expr, [$(($f:literal, $n:expr)),*], limits [$(($lf:literal, $lo:expr, $hi:expr)),*], tail [$(($tf:literal, $tp:ident, $tn:expr)),*]) => {
-        impl Message for $t {
+        impl $crate::msg::Message for $t {
             const NAME: &'static str = $name;
             const FIELDS: &'static [(&'static str, usize)] = &[$(($f, $n)),*];
             const FLOAT_WORDS: usize = 0 $(+ $n)*;
             const LIMITS: &'static [(&'static str, f64, f64)] = &[$(($lf, $lo, $hi)),*];
-            const LAYOUT: &'static [Field] = &[
-                $(Field { name: $f, prim: Prim::F64, len: $n },)*
-                $(Field { name: $tf, prim: Prim::$tp, len: $tn },)*
+            const LAYOUT: &'static [$crate::msg::Field] = &[
+                $($crate::msg::Field { name: $f, prim: $crate::msg::Prim::F64, len: $n },)*
+                $($crate::msg::Field { name: $tf, prim: $crate::msg::Prim::$tp, len: $tn },)*
             ];
-            fn header(&self) -> &Header {
+            fn header(&self) -> &$crate::msg::Header {
                 &self.header
             }
-            fn header_mut(&mut self) -> &mut Header {
+            fn header_mut(&mut self) -> &mut $crate::msg::Header {
                 &mut self.header
             }
         }
         const _: () = assert!(core::mem::size_of::<$t>() == $size);
         const _: () = assert!(core::mem::align_of::<$t>() == 8);
         const _: () = assert!(core::mem::offset_of!($t, header) == 0);
-        const _: () = assert!(HEADER_BYTES + 8 * (0 $(+ $n)*) <= $size);
+        const _: () = assert!($crate::msg::HEADER_BYTES + 8 * (0 $(+ $n)*) <= $size);
         // The full layout covers the sample to its last byte: no field left out of a schema.
-        const _: () = assert!(layout_end(HEADER_BYTES, <$t as Message>::LAYOUT) == $size);
+        const _: () = assert!($crate::msg::layout_end($crate::msg::HEADER_BYTES, <$t as $crate::msg::Message>::LAYOUT) == $size);
     };
 }
 

@@ -33,7 +33,7 @@ use flightloop_runtime::msg::Control;
 use flightloop_runtime::split::host_of;
 use zenoh::Wait;
 
-use crate::recorder::{cdr, from_cdr};
+use flightloop_runtime::cdr::{cdr, from_cdr};
 
 /// How long a control waits for the samples it follows before it is let go (counted).
 const HOLD_LIMIT: Duration = Duration::from_secs(2);

@@ -41,7 +41,11 @@ pub fn python() -> &'static Path {
 /// Makes the environment at `dir` from scratch, or panics with what to do instead.
 fn make(dir: &Path) {
     let _ = std::fs::remove_dir_all(dir);
-    let requirements = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/requirements.txt");
+    // The pins as this binary was built with them, written beside the environment: a test
+    // of another crate (examples/custom-loop includes this file) finds them there too.
+    let requirements = dir.with_extension("requirements.txt");
+    std::fs::write(&requirements, REQUIREMENTS).expect("the requirements beside the environment");
+    let requirements = requirements.display();
     let by_hand = format!(
         "to make it by hand: python3 -m venv {d} && {d}/bin/python -m pip install -r \
          {requirements} && touch {d}/flightloop-complete",
@@ -66,7 +70,8 @@ fn make(dir: &Path) {
     );
     let pip = Command::new(dir.join("bin/python"))
         .args(["-m", "pip", "install", "--disable-pip-version-check", "-q"])
-        .args(["--no-input", "-r", requirements])
+        .args(["--no-input", "-r"])
+        .arg(dir.with_extension("requirements.txt"))
         .output()
         .expect("the environment's python");
     assert!(

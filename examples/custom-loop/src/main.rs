@@ -1,7 +1,9 @@
 //! A user's own loop kind next to flightloop's: `alt.hold` holds the quadrotor's altitude with
 //! a PID on the climb acceleration (the chapter's PID, 1.58, on h'' = a) and keeps it level,
-//! publishing the attitude setpoint the built-in `quad.attitude` loop flies. This binary has
-//! every flightloop command with the extra kind: `cargo run -p custom-loop -- run
+//! publishing the attitude setpoint the built-in `quad.attitude` loop flies, and what it did
+//! at each step as a sample type of its own (`AltHoldStatus`), which the binary registers so
+//! that echo, hz, run.mcap, replay and the bridges understand it. This binary has every
+//! flightloop command with the extra kind and type: `cargo run -p custom-loop -- run
 //! examples/custom-loop/alt-hold.toml`.
 
 use flightloop::loops::design::classical::Pid;
@@ -9,7 +11,8 @@ use flightloop::plant::Vehicle;
 use flightloop::registry::Registry;
 use flightloop::runtime::config::{KindInfo, PortDecl};
 use flightloop::runtime::lockstep::time_ns;
-use flightloop::runtime::msg::{AttitudeSetpoint, MsgInfo, VehicleState};
+use flightloop::runtime::message;
+use flightloop::runtime::msg::{AttitudeSetpoint, Header, MsgInfo, VehicleState, ZeroCopySend};
 use flightloop::runtime::node::{Builder, Loop, NodeContext, NodeError};
 use flightloop::runtime::param::{ParamSpec, ParamType, Range};
 use flightloop::runtime::periodic::Release;
@@ -57,6 +60,28 @@ const PARAMS: &[ParamSpec] = &[
     ),
 ];
 
+/// What `alt.hold` did at one release: the example's own sample type. `#[repr(C)]`, the
+/// header first, then the floats; `message!` checks the layout at compile time, and the
+/// iceoryx2 type name carries a version, like the built-in types'.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("custom.AltHoldStatus.v1")]
+pub struct AltHoldStatus {
+    pub header: Header,
+    /// Altitude setpoint minus altitude [m].
+    pub altitude_error_m: f64,
+    /// Climb acceleration the PID commands [m/s^2].
+    pub climb_accel: f64,
+    /// Thrust commanded, as a fraction of the full thrust.
+    pub thrust: f64,
+}
+message!(
+    AltHoldStatus,
+    "AltHoldStatus",
+    48 + 3 * 8,
+    [("altitude_error_m", 1), ("climb_accel", 1), ("thrust", 1)]
+);
+
 struct AltHold {
     pid: Pid,
     altitude_m: f64,
@@ -66,6 +91,7 @@ struct AltHold {
     dt: f64,
     state: Subscriber<VehicleState>,
     out: Publisher<AttitudeSetpoint>,
+    status: Publisher<AltHoldStatus>,
 }
 
 impl Loop for AltHold {
@@ -80,6 +106,14 @@ impl Loop for AltHold {
         sp.attitude = [1.0, 0.0, 0.0, 0.0];
         sp.thrust = (self.hover * (1.0 + a / self.g)).clamp(0.0, 1.0);
         self.out.publish(sp)?;
+        let mut st = AltHoldStatus {
+            altitude_error_m: self.altitude_m - h,
+            climb_accel: a,
+            thrust: sp.thrust,
+            ..Default::default()
+        };
+        st.header.origin_ns = s.sample.header.origin_ns;
+        self.status.publish(st)?;
         Ok(())
     }
 }
@@ -110,13 +144,14 @@ fn build(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
         dt: 1.0 / ctx.lp.rate_hz as f64,
         state: ctx.input("state")?,
         out: ctx.output("attitude_sp")?,
+        status: ctx.output("status")?,
     }))
 }
 
-fn port<T: flightloop::runtime::msg::Message>(port: &'static str) -> PortDecl {
+fn port<T: flightloop::runtime::msg::Message>(port: &'static str, topic: &'static str) -> PortDecl {
     PortDecl {
         port,
-        default_topic: port,
+        default_topic: topic,
         command: false,
         depth: 1,
         optional: false,
@@ -130,13 +165,20 @@ fn my_kinds() -> Vec<(KindInfo, Builder)> {
             name: "alt.hold",
             description: "altitude hold: PID on the climb acceleration, level attitude",
             params: PARAMS,
-            inputs: vec![port::<VehicleState>("state")],
-            outputs: vec![port::<AttitudeSetpoint>("attitude_sp")],
+            inputs: vec![port::<VehicleState>("state", "state")],
+            outputs: vec![
+                port::<AttitudeSetpoint>("attitude_sp", "attitude_sp"),
+                port::<AltHoldStatus>("status", "alt_status"),
+            ],
         },
         build as Builder,
     )]
 }
 
 fn main() {
-    flightloop::cli::main(Registry::builtin().with(my_kinds()))
+    flightloop::cli::main(
+        Registry::builtin()
+            .with(my_kinds())
+            .with_topic::<AltHoldStatus>(),
+    )
 }

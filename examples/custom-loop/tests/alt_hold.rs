@@ -4,7 +4,11 @@
 
 use std::process::Command;
 
-fn run(args: &[&str]) -> std::process::Output {
+// The workspace's own Python helper (a virtual environment with tests/requirements.txt).
+#[path = "../../../tests/common/python.rs"]
+mod python;
+
+fn run_cmd(args: &[&str]) -> std::process::Output {
     Command::new(env!("CARGO_BIN_EXE_custom-loop"))
         .args(args)
         .output()
@@ -13,7 +17,7 @@ fn run(args: &[&str]) -> std::process::Output {
 
 #[test]
 fn the_binary_knows_its_own_kind_next_to_the_built_in_ones() {
-    let out = run(&["kinds"]);
+    let out = run_cmd(&["kinds"]);
     assert!(
         out.status.success(),
         "{}",
@@ -30,7 +34,7 @@ fn the_binary_knows_its_own_kind_next_to_the_built_in_ones() {
         .replace("altitude_m = 12.0 }", "altitude_m = -3.0 }");
     let bad = dir.join("bad.toml");
     std::fs::write(&bad, cfg).unwrap();
-    let out = run(&["check", bad.to_str().unwrap()]);
+    let out = run_cmd(&["check", bad.to_str().unwrap()]);
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("params.altitude_m"), "{err}");
@@ -41,7 +45,7 @@ fn the_binary_knows_its_own_kind_next_to_the_built_in_ones() {
 fn alt_hold_climbs_to_its_setpoint_and_holds_it_in_lockstep() {
     let runs = std::env::temp_dir().join(format!("custom-loop-runs-{}", std::process::id()));
     let cfg = concat!(env!("CARGO_MANIFEST_DIR"), "/alt-hold.toml");
-    let out = run(&[
+    let out = run_cmd(&[
         "run",
         cfg,
         "--lockstep",
@@ -83,7 +87,83 @@ fn alt_hold_climbs_to_its_setpoint_and_holds_it_in_lockstep() {
     assert!((last - 12.0).abs() < 0.05, "final altitude {last}");
     assert!(peak < 12.5, "peak {peak}");
     assert!((h[0] - 10.0).abs() < 0.01, "start {}", h[0]);
+    let run_dir = std::fs::read_dir(&runs)
+        .unwrap()
+        .flatten()
+        .next()
+        .unwrap()
+        .path();
+    the_example_s_own_sample_type_is_in_run_mcap(&run_dir);
+    the_example_s_loop_replays_with_its_own_type(&run_dir);
     std::fs::remove_dir_all(&runs).ok();
+}
+
+/// The recorder knows `AltHoldStatus` only because this binary registered it: Python's
+/// `mcap` reader with the ROS 2 decoder (an independent reader) finds its channel under its
+/// own schema and decodes every sample of the 1000 releases, the error from 2 m (10 m
+/// towards 12 m) to under the 5 cm the trajectory ends within.
+fn the_example_s_own_sample_type_is_in_run_mcap(run: &std::path::Path) {
+    let script = r#"
+import json, sys
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+with open(sys.argv[1], "rb") as f:
+    r = make_reader(f, decoder_factories=[DecoderFactory()])
+    rows, schema = [], None
+    for sch, ch, msg, m in r.iter_decoded_messages(topics=["alt_status"]):
+        schema = sch.name
+        rows.append([m.header.seq, m.altitude_error_m, m.climb_accel, m.thrust])
+print(json.dumps({"schema": schema, "rows": rows}))
+"#;
+    let out = Command::new(python::python())
+        .arg("-c")
+        .arg(script)
+        .arg(run.join("run.mcap"))
+        .output()
+        .expect("the tests' python");
+    assert!(
+        out.status.success(),
+        "the Python MCAP reader failed:\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["schema"], "flightloop/msg/AltHoldStatus");
+    let rows = v["rows"].as_array().unwrap();
+    let col = |i: usize, j: usize| rows[i][j].as_f64().unwrap();
+    // One sample a release from the first (the plant's state is there at t = 0 in
+    // lockstep), none missed: sequence numbers 1..=n.
+    assert!((999..=1000).contains(&rows.len()), "{} samples", rows.len());
+    for (i, r) in rows.iter().enumerate() {
+        assert_eq!(r[0].as_u64(), Some(i as u64 + 1), "seq of sample {i}");
+        let thrust = r[3].as_f64().unwrap();
+        assert!((0.0..=1.0).contains(&thrust), "thrust {thrust}");
+    }
+    assert!((col(0, 1) - 2.0).abs() < 0.01, "first error {}", col(0, 1));
+    let last = rows.len() - 1;
+    assert!(col(last, 1).abs() < 0.05, "last error {}", col(last, 1));
+    // Climbing at first: a positive error asks for a positive climb acceleration.
+    assert!(col(0, 2) > 0.0, "first climb acceleration {}", col(0, 2));
+}
+
+/// Replay feeds the loop its recorded inputs and compares what it publishes with the
+/// recording, the example's own topic included, sample for sample.
+fn the_example_s_loop_replays_with_its_own_type(run: &std::path::Path) {
+    let out = run_cmd(&["replay", run.to_str().unwrap(), "--loop", "alt", "--json"]);
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap_or_default();
+    assert!(
+        out.status.success(),
+        "{}\n{v:#}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert_eq!(v["reproduced"], true, "{v:#}");
+    let outputs = v["outputs"].as_array().unwrap();
+    let status = outputs
+        .iter()
+        .find(|o| o["topic"] == "alt_status")
+        .unwrap_or_else(|| panic!("no alt_status output: {v:#}"));
+    let recorded = status["recorded"].as_u64().unwrap();
+    assert!(recorded >= 999, "{status}");
+    assert_eq!(status["identical"].as_u64(), Some(recorded), "{status}");
 }
 
 #[test]
@@ -121,6 +201,38 @@ fn a_binary_without_the_rt_allocator_is_told_that_release_allocations_are_not_co
     assert!(out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains(warning));
     // With it (this crate's own binary), no warning.
-    let out = run(&["kinds"]);
+    let out = run_cmd(&["kinds"]);
     assert!(!String::from_utf8_lossy(&out.stderr).contains(warning));
+}
+
+#[test]
+fn the_example_compiles_none_of_the_tools() {
+    // flightloop without its default features: no Zenoh, MAVLink or MCAP in the example's
+    // own build (its tests add the recorder, a dev-dependency), as `cargo tree` resolves it.
+    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+    let out = Command::new(cargo)
+        .args([
+            "tree",
+            "-p",
+            "custom-loop",
+            "-e",
+            "normal",
+            "--prefix",
+            "none",
+        ])
+        .args(["--offline", "--locked"])
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .expect("cargo runs");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let tree = String::from_utf8_lossy(&out.stdout);
+    let has = |name: &str| tree.lines().any(|l| l.starts_with(&format!("{name} v")));
+    assert!(has("flightloop") && has("iceoryx2"), "{tree}");
+    for tool in ["zenoh", "mavlink", "mcap", "quinn"] {
+        assert!(!has(tool), "{tool} is in the example's tree:\n{tree}");
+    }
 }
