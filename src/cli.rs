@@ -59,102 +59,204 @@ struct RunArgs {
     host: Option<String>,
 }
 
+#[derive(clap::Args)]
+struct SimArgs {
+    /// The loop-set TOML file (default: the embedded set).
+    config: Option<PathBuf>,
+    /// Override run.duration_s: seconds, or with a unit (90, 90s, 500ms).
+    #[arg(long, value_parser = crate::args::seconds)]
+    duration: Option<f64>,
+    #[arg(long, default_value = "runs")]
+    runs_dir: PathBuf,
+    #[arg(long)]
+    json: bool,
+    #[arg(long)]
+    faults: Vec<PathBuf>,
+}
+
+#[derive(clap::Args)]
+struct CheckArgs {
+    /// The loop-set TOML file (default: the embedded set).
+    config: Option<PathBuf>,
+    /// Take the execution times from this run directory (default: the newest run of the
+    /// same loop set under --runs-dir).
+    #[arg(long)]
+    from: Option<PathBuf>,
+    /// Measure them now, in a realtime calibration run this long (seconds, or 10s, 500ms).
+    #[arg(long, value_parser = crate::args::seconds)]
+    calibrate: Option<f64>,
+    /// Which measured value stands for the worst case: p99, p99.9 or max (on a shared VM
+    /// p99.9 and max are host stalls of milliseconds, not the loops' own demand).
+    #[arg(long, default_value = "p99",
+          value_parser = clap::builder::PossibleValuesParser::new(crate::args::WORST_CASES))]
+    percentile: String,
+    #[arg(long, default_value = "runs")]
+    runs_dir: PathBuf,
+}
+
+#[derive(clap::Args)]
+struct DoctorArgs {
+    /// The loop-set TOML file whose pinned cores to check (default: the embedded set).
+    config: Option<PathBuf>,
+    /// Print the facts as JSON.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(clap::Args)]
+struct KindsArgs {
+    /// Print the reference as Markdown (what docs/kinds.md holds).
+    #[arg(long)]
+    markdown: bool,
+}
+
+#[derive(clap::Args)]
+struct ReportArgs {
+    run_dir: PathBuf,
+    #[arg(long)]
+    json: bool,
+    /// Rebuild from the loops' files even when report.json exists.
+    #[arg(long)]
+    rebuild: bool,
+}
+
+#[derive(clap::Args)]
+struct NodeArgs {
+    name: String,
+    #[arg(long)]
+    run: PathBuf,
+    #[arg(long)]
+    epoch_ns: u64,
+    #[arg(long)]
+    end_ns: u64,
+}
+
+#[derive(clap::Args)]
+struct EchoArgs {
+    /// The topic (e.g. state, cmd/actuators).
+    topic: String,
+    /// The run directory (default: the newest run in progress under --runs-dir).
+    #[arg(long)]
+    run: Option<PathBuf>,
+    #[arg(long, default_value = "runs")]
+    runs_dir: PathBuf,
+    /// Only this field (e.g. position_ned).
+    #[arg(long)]
+    field: Option<String>,
+    /// Stop after this many samples.
+    #[arg(long, default_value_t = 10)]
+    count: usize,
+    /// Stop after this long at most (seconds, or with a unit).
+    #[arg(long, default_value = "10", value_parser = crate::args::seconds)]
+    timeout: f64,
+    /// One JSON object per sample.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(clap::Args)]
+struct HzArgs {
+    topic: String,
+    #[arg(long)]
+    run: Option<PathBuf>,
+    #[arg(long, default_value = "runs")]
+    runs_dir: PathBuf,
+    /// How long to listen (seconds, or with a unit).
+    #[arg(long, default_value = "2", value_parser = crate::args::seconds)]
+    window: f64,
+    /// Stop after this many samples.
+    #[arg(long, default_value_t = usize::MAX)]
+    count: usize,
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(clap::Args)]
+struct TopArgs {
+    #[arg(long, conflicts_with = "zenoh")]
+    run: Option<PathBuf>,
+    /// Connect to this Zenoh endpoint (a host's bridge, e.g. tcp/127.0.0.1:7447) and show
+    /// every vehicle's state there (`[zenoh] export = ["state"]`).
+    #[arg(long, value_name = "ENDPOINT")]
+    zenoh: Option<String>,
+    /// With --zenoh: the first table waits (up to 5 s) until these vehicles are seen.
+    #[arg(long = "vehicle", requires = "zenoh")]
+    vehicles: Vec<String>,
+    /// With --zenoh over TLS: the loop set's config, whose `[zenoh.tls]` gives the CA
+    /// and the monitor's certificate and key (with --as).
+    #[arg(long, requires_all = ["zenoh", "monitor"], value_name = "FILE")]
+    config: Option<PathBuf>,
+    /// With --config: connect as this monitor of `[zenoh.tls.monitors]` (it may read
+    /// what the hosts export, and write nothing).
+    #[arg(long = "as", requires = "config", value_name = "MONITOR")]
+    monitor: Option<String>,
+    #[arg(long, default_value = "runs")]
+    runs_dir: PathBuf,
+    /// Refresh period (seconds, or with a unit).
+    #[arg(long, default_value = "0.5", value_parser = crate::args::seconds)]
+    period: f64,
+    /// One table (or one JSON array with --json) and exit.
+    #[arg(long)]
+    once: bool,
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(clap::Args)]
+struct HogArgs {
+    #[arg(long)]
+    core: usize,
+    #[arg(long)]
+    priority: i32,
+    #[arg(long)]
+    seconds: f64,
+}
+
+#[derive(clap::Args)]
+struct ReplayArgs {
+    /// The run directory.
+    run: PathBuf,
+    /// The loop to replay.
+    #[arg(long = "loop")]
+    loop_name: String,
+    /// Replay with this loop set instead of the run's (e.g. a retuned gain).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Which process of the loop (default: the first; a restart makes another).
+    #[arg(long)]
+    pid: Option<u32>,
+    #[arg(long)]
+    json: bool,
+}
+
 #[derive(Subcommand)]
 enum Cmd {
     /// Run a loop set (default: the embedded quadrotor mission) and report its timing.
     Run(RunArgs),
     /// Run a loop set in one process (each loop a thread), in simulated time: the in-process
     /// reference of `run --lockstep` (same laws, same protocol, same trajectory).
-    Sim {
-        /// The loop-set TOML file (default: the embedded set).
-        config: Option<PathBuf>,
-        /// Override run.duration_s: seconds, or with a unit (90, 90s, 500ms).
-        #[arg(long, value_parser = crate::args::seconds)]
-        duration: Option<f64>,
-        #[arg(long, default_value = "runs")]
-        runs_dir: PathBuf,
-        #[arg(long)]
-        json: bool,
-        #[arg(long)]
-        faults: Vec<PathBuf>,
-    },
+    Sim(SimArgs),
     /// Validate a loop set without running it.
     /// Validate a loop set and check that it can be scheduled: per-core utilisation and a
     /// response-time analysis from measured execution times.
-    Check {
-        /// The loop-set TOML file (default: the embedded set).
-        config: Option<PathBuf>,
-        /// Take the execution times from this run directory (default: the newest run of the
-        /// same loop set under --runs-dir).
-        #[arg(long)]
-        from: Option<PathBuf>,
-        /// Measure them now, in a realtime calibration run this long (seconds, or 10s, 500ms).
-        #[arg(long, value_parser = crate::args::seconds)]
-        calibrate: Option<f64>,
-        /// Which measured value stands for the worst case: p99, p99.9 or max (on a shared VM
-        /// p99.9 and max are host stalls of milliseconds, not the loops' own demand).
-        #[arg(long, default_value = "p99",
-              value_parser = clap::builder::PossibleValuesParser::new(crate::args::WORST_CASES))]
-        percentile: String,
-        #[arg(long, default_value = "runs")]
-        runs_dir: PathBuf,
-    },
+    Check(CheckArgs),
     /// List the registered loop kinds, their ports and their parameters (type, range, unit,
     /// default).
-    Kinds {
-        /// Print the reference as Markdown (what docs/kinds.md holds).
-        #[arg(long)]
-        markdown: bool,
-    },
+    Kinds(KindsArgs),
     /// What this machine does to real-time loops, with advice: preemption model, isolated
     /// cores, RT throttling, frequency governor and idle states, transparent huge pages,
     /// swap, virtualisation, this user's memlock and rtprio limits, /dev/cpu_dma_latency;
     /// and, for a loop set, what shares the cores it pins (SMT siblings, device interrupts).
-    Doctor {
-        /// The loop-set TOML file whose pinned cores to check (default: the embedded set).
-        config: Option<PathBuf>,
-        /// Print the facts as JSON.
-        #[arg(long)]
-        json: bool,
-    },
+    Doctor(DoctorArgs),
     /// Re-render the report of a run directory; when the run has none (its supervisor was
     /// killed), rebuild it from what the loops left, marked as recovered.
-    Report {
-        run_dir: PathBuf,
-        #[arg(long)]
-        json: bool,
-        /// Rebuild from the loops' files even when report.json exists.
-        #[arg(long)]
-        rebuild: bool,
-    },
+    Report(ReportArgs),
     /// Run one loop of a run (spawned by `run`; not for direct use).
     #[command(hide = true)]
-    Node {
-        name: String,
-        #[arg(long)]
-        run: PathBuf,
-        #[arg(long)]
-        epoch_ns: u64,
-        #[arg(long)]
-        end_ns: u64,
-    },
+    Node(NodeArgs),
     /// Step one loop of a recorded run again on what it read there and compare its outputs
     /// with the recorded ones (needs the run's run.mcap and read traces).
-    Replay {
-        /// The run directory.
-        run: PathBuf,
-        /// The loop to replay.
-        #[arg(long = "loop")]
-        loop_name: String,
-        /// Replay with this loop set instead of the run's (e.g. a retuned gain).
-        #[arg(long)]
-        config: Option<PathBuf>,
-        /// Which process of the loop (default: the first; a restart makes another).
-        #[arg(long)]
-        pid: Option<u32>,
-        #[arg(long)]
-        json: bool,
-    },
+    Replay(ReplayArgs),
     /// A running loop set's live parameters: list, get, set (LOOP.NAME).
     Param {
         #[command(subcommand)]
@@ -235,85 +337,16 @@ enum Cmd {
         run: PathBuf,
     },
     /// Print the samples of a topic of a run in progress as they come: header and fields.
-    Echo {
-        /// The topic (e.g. state, cmd/actuators).
-        topic: String,
-        /// The run directory (default: the newest run in progress under --runs-dir).
-        #[arg(long)]
-        run: Option<PathBuf>,
-        #[arg(long, default_value = "runs")]
-        runs_dir: PathBuf,
-        /// Only this field (e.g. position_ned).
-        #[arg(long)]
-        field: Option<String>,
-        /// Stop after this many samples.
-        #[arg(long, default_value_t = 10)]
-        count: usize,
-        /// Stop after this long at most (seconds, or with a unit).
-        #[arg(long, default_value = "10", value_parser = crate::args::seconds)]
-        timeout: f64,
-        /// One JSON object per sample.
-        #[arg(long)]
-        json: bool,
-    },
+    Echo(EchoArgs),
     /// Rate, gaps and jitter of a topic of a run in progress, from the publishers' stamps.
-    Hz {
-        topic: String,
-        #[arg(long)]
-        run: Option<PathBuf>,
-        #[arg(long, default_value = "runs")]
-        runs_dir: PathBuf,
-        /// How long to listen (seconds, or with a unit).
-        #[arg(long, default_value = "2", value_parser = crate::args::seconds)]
-        window: f64,
-        /// Stop after this many samples.
-        #[arg(long, default_value_t = usize::MAX)]
-        count: usize,
-        #[arg(long)]
-        json: bool,
-    },
+    Hz(HzArgs),
     /// A live table of every loop of a run in progress (rate, lateness, response, misses,
     /// input faults, restarts) from the loops' 100 ms stats snapshots; with --zenoh, a
     /// ground station's table of every vehicle whose state a run puts on Zenoh.
-    Top {
-        #[arg(long, conflicts_with = "zenoh")]
-        run: Option<PathBuf>,
-        /// Connect to this Zenoh endpoint (a host's bridge, e.g. tcp/127.0.0.1:7447) and show
-        /// every vehicle's state there (`[zenoh] export = ["state"]`).
-        #[arg(long, value_name = "ENDPOINT")]
-        zenoh: Option<String>,
-        /// With --zenoh: the first table waits (up to 5 s) until these vehicles are seen.
-        #[arg(long = "vehicle", requires = "zenoh")]
-        vehicles: Vec<String>,
-        /// With --zenoh over TLS: the loop set's config, whose `[zenoh.tls]` gives the CA
-        /// and the monitor's certificate and key (with --as).
-        #[arg(long, requires_all = ["zenoh", "monitor"], value_name = "FILE")]
-        config: Option<PathBuf>,
-        /// With --config: connect as this monitor of `[zenoh.tls.monitors]` (it may read
-        /// what the hosts export, and write nothing).
-        #[arg(long = "as", requires = "config", value_name = "MONITOR")]
-        monitor: Option<String>,
-        #[arg(long, default_value = "runs")]
-        runs_dir: PathBuf,
-        /// Refresh period (seconds, or with a unit).
-        #[arg(long, default_value = "0.5", value_parser = crate::args::seconds)]
-        period: f64,
-        /// One table (or one JSON array with --json) and exit.
-        #[arg(long)]
-        once: bool,
-        #[arg(long)]
-        json: bool,
-    },
+    Top(TopArgs),
     /// A CPU hog for the `hog` fault (spawned by the supervisor; not for direct use).
     #[command(hide = true)]
-    Hog {
-        #[arg(long)]
-        core: usize,
-        #[arg(long)]
-        priority: i32,
-        #[arg(long)]
-        seconds: f64,
-    },
+    Hog(HogArgs),
     /// A benchmark's peer process (spawned by `bench`; not for direct use).
     #[command(hide = true)]
     BenchPeer {
@@ -461,19 +494,8 @@ fn run_cmd(args: RunArgs) -> Result<()> {
             .unwrap_or(flightloop_runtime::hosts::MAIN_HOST);
         resolved = flightloop_runtime::split::on_host(&resolved, h).map_err(anyhow::Error::msg)?;
     }
-    if !resolved.set.run.lockstep {
-        // The check on the last measured run of this set, before running it again.
-        if let Some(dir) = latest_run(&opts.runs_root, &resolved.set.run.name) {
-            if let Ok(prev) = report::read(&dir) {
-                let (a, _) = schedulability(&resolved, &prev, sched::Pick::P99);
-                if !a.schedulable && !json {
-                    eprintln!(
-                        "flightloop: warning: with the execution times of {} this loop set cannot be scheduled (flightloop check for details)",
-                        dir.display()
-                    );
-                }
-            }
-        }
+    if !resolved.set.run.lockstep && !json {
+        warn_if_unschedulable(&resolved, &opts.runs_root);
     }
     let (run_dir, mut rep) = supervisor::run(&resolved, &opts)?;
     rep.design_checks = design_checks;
@@ -489,6 +511,23 @@ fn run_cmd(args: RunArgs) -> Result<()> {
         std::process::exit(1);
     }
     Ok(())
+}
+
+/// The check on the last measured run of this set, before running it again: a warning when
+/// its execution times cannot be scheduled as configured.
+fn warn_if_unschedulable(resolved: &Resolved, runs_root: &std::path::Path) {
+    let Some(dir) = latest_run(runs_root, &resolved.set.run.name) else {
+        return;
+    };
+    if let Ok(prev) = report::read(&dir) {
+        let (a, _) = schedulability(resolved, &prev, sched::Pick::P99);
+        if !a.schedulable {
+            eprintln!(
+                "flightloop: warning: with the execution times of {} this loop set cannot be scheduled (flightloop check for details)",
+                dir.display()
+            );
+        }
+    }
 }
 
 fn sim(
@@ -638,10 +677,10 @@ fn real_main() -> Result<()> {
         Cmd::MavlinkBridge { .. } | Cmd::ZenohBridge { .. } => true,
         #[cfg(feature = "mavlink")]
         Cmd::Px4Sim(_) => true,
-        Cmd::Top { zenoh, .. } => zenoh.is_some(),
+        Cmd::Top(a) => a.zenoh.is_some(),
         _ => false,
     };
-    if !matches!(cli.cmd, Cmd::Run(_) | Cmd::Sim { .. } | Cmd::Node { .. }) && !networked {
+    if !matches!(cli.cmd, Cmd::Run(_) | Cmd::Sim(_) | Cmd::Node(_)) && !networked {
         // A command that only prints ends quietly when its reader goes away (`flightloop kinds
         // | head`), as Unix tools do, instead of panicking on the broken pipe. A run keeps the
         // default of ignoring SIGPIPE: it must stop its loops and write its report. So do the
@@ -654,237 +693,12 @@ fn real_main() -> Result<()> {
     }
     match cli.cmd {
         Cmd::Run(args) => run_cmd(args)?,
-        Cmd::Sim {
-            config,
-            duration,
-            runs_dir,
-            json,
-            faults,
-        } => {
-            let (resolved, name) = load_with_faults(config.as_ref(), &faults)?;
-            let mut set = resolved.set.clone();
-            if let Some(d) = duration {
-                config::check_duration(d).map_err(|e| anyhow::anyhow!("--duration: {e}"))?;
-                set.run.duration_s = d;
-            }
-            // Simulated time needs no real-time settings: threads share the machine freely.
-            set.run.lockstep = true;
-            set.run.fifo = false;
-            set.run.mlockall = false;
-            set.run.cpu_dma_latency = false;
-            set.run.require_rt = false;
-            for l in set.loops.iter_mut() {
-                l.core = None;
-            }
-            let resolved = config::validate(set, &registry::infos(), rt::cpu_count(), Some(&name))?;
-            let design_checks = preflight(&resolved)?;
-            let rep = sim(&resolved, &runs_dir, design_checks)?;
-            if json {
-                println!("{}", serde_json::to_string_pretty(&rep)?);
-            } else {
-                println!("{}", report::render_markdown(&rep));
-            }
-            if rep.loops.iter().any(|l| l.exit != "end") {
-                std::process::exit(1);
-            }
-        }
-        Cmd::Check {
-            config,
-            from,
-            calibrate,
-            percentile,
-            runs_dir,
-        } => {
-            let (resolved, name) = load(config.as_ref())?;
-            let design_checks = preflight(&resolved)?;
-            let pick = sched::Pick::parse(&percentile).map_err(anyhow::Error::msg)?;
-            println!("{name}: valid, {} loops", resolved.set.loops.len());
-            if design_checks.is_empty() {
-                println!("  design checks: every inner loop at least {}x faster than its outer loop, every loop below a tenth of its Nyquist frequency", checks::MIN_SEPARATION);
-            }
-            for c in &design_checks {
-                println!("  design check: {c}");
-            }
-            for (t, topic) in &resolved.topics {
-                println!(
-                    "  topic {t}: depth {}{}{}, published by {:?}, read by {:?}",
-                    topic.qos.depth,
-                    if topic.qos.command { ", command" } else { "" },
-                    if topic.qos.notify { ", notify" } else { "" },
-                    topic.publishers.iter().map(|p| &p.0).collect::<Vec<_>>(),
-                    topic.subscribers.iter().map(|p| &p.0).collect::<Vec<_>>()
-                );
-            }
-            let measured = match (from, calibrate) {
-                (Some(dir), _) => Some(dir),
-                (None, Some(secs)) => {
-                    if !(secs.is_finite() && secs > 0.0) {
-                        bail!("--calibrate: {secs} is not a positive number of seconds");
-                    }
-                    let mut cal = resolved.clone();
-                    cal.set.run.duration_s = secs;
-                    cal.set.run.lockstep = false;
-                    let opts = supervisor::RunOptions {
-                        exe: std::env::current_exe()?,
-                        runs_root: runs_dir.join("calibration"),
-                        config_text: toml::to_string(&cal.set)?,
-                        verbose: true,
-                        outcomes: registry::installed().outcomes(),
-                    };
-                    Some(supervisor::run(&cal, &opts)?.0)
-                }
-                (None, None) => latest_run(&runs_dir, &resolved.set.run.name),
-            };
-            let Some(dir) = measured else {
-                println!(
-                    "no measured execution times: no earlier realtime run of {:?} under {}; run it once, or give --from RUN_DIR or --calibrate SECONDS",
-                    resolved.set.run.name,
-                    runs_dir.display()
-                );
-                return Ok(());
-            };
-            let rep = report::read(&dir)?;
-            if rep.lockstep {
-                bail!(
-                    "--from {}: a lockstep run; its execution times are wall-clock costs of simulated releases sharing the machine, not real-time measurements: give a real-time run of this set or --calibrate SECONDS",
-                    dir.display()
-                );
-            }
-            let (a, missing) = schedulability(&resolved, &rep, pick);
-            println!("\nexecution times from {}", dir.display());
-            println!("{}", sched::render(&a));
-            if !missing.is_empty() {
-                println!("no measurement for: {}", missing.join(", "));
-            }
-            if !a.schedulable {
-                println!("NOT schedulable as configured.");
-                let (tasks, _) = sched::tasks_from(&resolved, &report::measured(&rep.loops), pick);
-                match sched::suggest(&tasks, rt::cpu_count()) {
-                    Some(s) => println!(
-                        "An assignment that meets every deadline: {}",
-                        s.iter()
-                            .map(|(n, c)| format!("{n} -> core {c}"))
-                            .collect::<Vec<_>>()
-                            .join(", ")
-                    ),
-                    None => println!(
-                        "No assignment of these loops to the {} cores meets every deadline: lower a rate or the work per release.",
-                        rt::cpu_count()
-                    ),
-                }
-                std::process::exit(1);
-            }
-        }
-        Cmd::Doctor { config, json } => {
-            let (resolved, _) = load(config.as_ref())?;
-            let m = flightloop_runtime::machine::Machine::probe();
-            let cores = flightloop_runtime::machine::pinned_cores(&resolved);
-            if json {
-                println!("{}", serde_json::to_string_pretty(&m)?);
-            } else {
-                print!("{}", flightloop_runtime::machine::render(&m, &cores));
-            }
-        }
-        Cmd::Kinds { markdown } => {
-            if markdown {
-                print!("{}", registry::markdown());
-            } else {
-                for (k, _) in registry::kinds() {
-                    println!("{}: {}", k.name, k.description);
-                    for p in &k.inputs {
-                        println!(
-                            "    input  {} (default topic {}, depth {}{})",
-                            p.port,
-                            p.default_topic,
-                            p.depth,
-                            if p.optional { ", optional" } else { "" }
-                        );
-                    }
-                    for p in &k.outputs {
-                        println!(
-                            "    output {} (default topic {}{})",
-                            p.port,
-                            p.default_topic,
-                            if p.command { ", command" } else { "" }
-                        );
-                    }
-                    for p in k.params {
-                        println!(
-                            "    param  {} = {} ({}{}{}): {}",
-                            p.name,
-                            if p.default.is_empty() { "-" } else { p.default },
-                            p.describe_type(),
-                            if p.unit.is_empty() { "" } else { ", " },
-                            p.unit,
-                            p.doc
-                        );
-                    }
-                }
-            }
-        }
-        Cmd::Report {
-            run_dir,
-            json,
-            rebuild,
-        } => {
-            let rep = if rebuild
-                || !run_dir
-                    .join(flightloop_runtime::run_dir::REPORT_JSON)
-                    .exists()
-            {
-                let (mut rep, resolved) = report::recover(
-                    &run_dir,
-                    &registry::infos(),
-                    rt::cpu_count(),
-                    registry::installed().outcomes(),
-                )?;
-                // A killed supervisor leaves its own iceoryx2 node behind.
-                let (cleaned, _) = bus::cleanup_dead_nodes();
-                if cleaned > 0 {
-                    rep.notes.push(format!(
-                        "removed the shared memory of {cleaned} dead iceoryx2 nodes"
-                    ));
-                }
-                add_plots(&run_dir, &resolved, &mut rep)?;
-                eprintln!(
-                    "flightloop: rebuilt the report of {} from the loops' files (recovered)",
-                    run_dir.display()
-                );
-                rep
-            } else {
-                report::read(&run_dir)?
-            };
-            if json {
-                println!("{}", serde_json::to_string_pretty(&rep)?);
-            } else {
-                println!("{}", report::render_markdown(&rep));
-            }
-        }
-        Cmd::Node {
-            name,
-            run,
-            epoch_ns,
-            end_ns,
-        } => {
-            let cfg_path = run.join(flightloop_runtime::run_dir::CONFIG);
-            let text = std::fs::read_to_string(&cfg_path)
-                .with_context(|| format!("cannot read {}", cfg_path.display()))?;
-            let set = config::parse(&text, Some(&cfg_path.display().to_string()))?;
-            let resolved = config::validate(set, &registry::infos(), rt::cpu_count(), None)?;
-            let lp = resolved
-                .loop_named(&name)
-                .with_context(|| format!("no loop {name:?} in {}", cfg_path.display()))?;
-            let (kind, build) =
-                registry::find(&lp.kind).with_context(|| format!("unknown kind {:?}", lp.kind))?;
-            let spec = NodeSpec {
-                run_id: supervisor::run_id_of(&run),
-                run_dir: run,
-                loop_name: name,
-                epoch_ns,
-                end_ns,
-            };
-            node::run_node(&resolved, &kind, build, &spec)?;
-        }
+        Cmd::Sim(a) => sim_cmd(a)?,
+        Cmd::Check(a) => check_cmd(a)?,
+        Cmd::Doctor(a) => doctor_cmd(a)?,
+        Cmd::Kinds(a) => kinds_cmd(a)?,
+        Cmd::Report(a) => report_cmd(a)?,
+        Cmd::Node(a) => node_cmd(a)?,
         #[cfg(feature = "mcap")]
         Cmd::Record { run } => crate::recorder::record(&run)?,
         #[cfg(not(feature = "mcap"))]
@@ -901,15 +715,9 @@ fn real_main() -> Result<()> {
         Cmd::Px4Sim(a) => crate::px4sim::main(&a)?,
         Cmd::Param { which } => crate::param_cli::main(which)?,
         #[cfg(feature = "mcap")]
-        Cmd::Replay {
-            run,
-            loop_name,
-            config,
-            pid,
-            json,
-        } => crate::replay::main(&run, &loop_name, config.as_deref(), pid, json)?,
+        Cmd::Replay(a) => replay_cmd(a)?,
         #[cfg(not(feature = "mcap"))]
-        Cmd::Replay { .. } => return Err(without("mcap", "replay (of run.mcap)")),
+        Cmd::Replay(_) => return Err(without("mcap", "replay (of run.mcap)")),
         Cmd::Plant { which } => plant_cli::plant(which)?,
         Cmd::Trim(a) => plant_cli::trim_cmd(a)?,
         Cmd::Linearize(a) => plant_cli::linearize_cmd(a)?,
@@ -920,99 +728,380 @@ fn real_main() -> Result<()> {
         Cmd::BenchPeer { which } => crate::bench::peer(which)?,
         Cmd::Inject(args) => inject::inject(&args)?,
         Cmd::Probe { run } => probe::probe(&run)?,
-        Cmd::Echo {
-            topic,
-            run,
-            runs_dir,
-            field,
-            count,
-            timeout,
-            json,
-        } => {
-            let run = crate::watch::run_dir(run.as_deref(), &runs_dir)?;
-            let n = crate::watch::echo(&run, &topic, field.as_deref(), count, timeout, json)?;
-            if n == 0 {
-                anyhow::bail!("no sample on {topic} within {timeout} s");
-            }
+        Cmd::Echo(a) => echo_cmd(a)?,
+        Cmd::Hz(a) => hz_cmd(a)?,
+        Cmd::Top(a) => top_cmd(a)?,
+        Cmd::Hog(a) => hog_cmd(a)?,
+    }
+    Ok(())
+}
+
+fn sim_cmd(a: SimArgs) -> Result<()> {
+    let SimArgs {
+        config,
+        duration,
+        runs_dir,
+        json,
+        faults,
+    } = a;
+    let (resolved, name) = load_with_faults(config.as_ref(), &faults)?;
+    let mut set = resolved.set.clone();
+    if let Some(d) = duration {
+        config::check_duration(d).map_err(|e| anyhow::anyhow!("--duration: {e}"))?;
+        set.run.duration_s = d;
+    }
+    // Simulated time needs no real-time settings: threads share the machine freely.
+    set.run.lockstep = true;
+    set.run.fifo = false;
+    set.run.mlockall = false;
+    set.run.cpu_dma_latency = false;
+    set.run.require_rt = false;
+    for l in set.loops.iter_mut() {
+        l.core = None;
+    }
+    let resolved = config::validate(set, &registry::infos(), rt::cpu_count(), Some(&name))?;
+    let design_checks = preflight(&resolved)?;
+    let rep = sim(&resolved, &runs_dir, design_checks)?;
+    if json {
+        println!("{}", serde_json::to_string_pretty(&rep)?);
+    } else {
+        println!("{}", report::render_markdown(&rep));
+    }
+    if rep.loops.iter().any(|l| l.exit != "end") {
+        std::process::exit(1);
+    }
+    Ok(())
+}
+
+fn check_cmd(a: CheckArgs) -> Result<()> {
+    let CheckArgs {
+        config,
+        from,
+        calibrate,
+        percentile,
+        runs_dir,
+    } = a;
+    let (resolved, name) = load(config.as_ref())?;
+    let design_checks = preflight(&resolved)?;
+    let pick = sched::Pick::parse(&percentile).map_err(anyhow::Error::msg)?;
+    println!("{name}: valid, {} loops", resolved.set.loops.len());
+    if design_checks.is_empty() {
+        println!("  design checks: every inner loop at least {}x faster than its outer loop, every loop below a tenth of its Nyquist frequency", checks::MIN_SEPARATION);
+    }
+    for c in &design_checks {
+        println!("  design check: {c}");
+    }
+    for (t, topic) in &resolved.topics {
+        println!(
+            "  topic {t}: depth {}{}{}, published by {:?}, read by {:?}",
+            topic.qos.depth,
+            if topic.qos.command { ", command" } else { "" },
+            if topic.qos.notify { ", notify" } else { "" },
+            topic.publishers.iter().map(|p| &p.0).collect::<Vec<_>>(),
+            topic.subscribers.iter().map(|p| &p.0).collect::<Vec<_>>()
+        );
+    }
+    let measured = measured_run(&resolved, from, calibrate, &runs_dir)?;
+    let Some(dir) = measured else {
+        println!(
+            "no measured execution times: no earlier realtime run of {:?} under {}; run it once, or give --from RUN_DIR or --calibrate SECONDS",
+            resolved.set.run.name,
+            runs_dir.display()
+        );
+        return Ok(());
+    };
+    let rep = report::read(&dir)?;
+    if rep.lockstep {
+        bail!(
+            "--from {}: a lockstep run; its execution times are wall-clock costs of simulated releases sharing the machine, not real-time measurements: give a real-time run of this set or --calibrate SECONDS",
+            dir.display()
+        );
+    }
+    let (a, missing) = schedulability(&resolved, &rep, pick);
+    println!("\nexecution times from {}", dir.display());
+    println!("{}", sched::render(&a));
+    if !missing.is_empty() {
+        println!("no measurement for: {}", missing.join(", "));
+    }
+    if !a.schedulable {
+        println!("NOT schedulable as configured.");
+        let (tasks, _) = sched::tasks_from(&resolved, &report::measured(&rep.loops), pick);
+        match sched::suggest(&tasks, rt::cpu_count()) {
+            Some(s) => println!(
+                "An assignment that meets every deadline: {}",
+                s.iter()
+                    .map(|(n, c)| format!("{n} -> core {c}"))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ),
+            None => println!(
+                "No assignment of these loops to the {} cores meets every deadline: lower a rate or the work per release.",
+                rt::cpu_count()
+            ),
         }
-        Cmd::Hz {
-            topic,
-            run,
-            runs_dir,
-            window,
-            count,
-            json,
-        } => {
-            let run = crate::watch::run_dir(run.as_deref(), &runs_dir)?;
-            let r = crate::watch::hz(&run, &topic, window, count)?;
-            if json {
-                println!("{}", serde_json::to_string_pretty(&r)?);
-            } else {
+        std::process::exit(1);
+    }
+    Ok(())
+}
+
+/// The run whose execution times `check` analyses: `--from`, a calibration run of
+/// `--calibrate` seconds, or the newest real-time run of the same set.
+fn measured_run(
+    resolved: &Resolved,
+    from: Option<PathBuf>,
+    calibrate: Option<f64>,
+    runs_dir: &std::path::Path,
+) -> Result<Option<PathBuf>> {
+    Ok(match (from, calibrate) {
+        (Some(dir), _) => Some(dir),
+        (None, Some(secs)) => {
+            if !(secs.is_finite() && secs > 0.0) {
+                bail!("--calibrate: {secs} is not a positive number of seconds");
+            }
+            let mut cal = resolved.clone();
+            cal.set.run.duration_s = secs;
+            cal.set.run.lockstep = false;
+            let opts = supervisor::RunOptions {
+                exe: std::env::current_exe()?,
+                runs_root: runs_dir.join("calibration"),
+                config_text: toml::to_string(&cal.set)?,
+                verbose: true,
+                outcomes: registry::installed().outcomes(),
+            };
+            Some(supervisor::run(&cal, &opts)?.0)
+        }
+        (None, None) => latest_run(runs_dir, &resolved.set.run.name),
+    })
+}
+
+fn doctor_cmd(a: DoctorArgs) -> Result<()> {
+    let DoctorArgs { config, json } = a;
+    let (resolved, _) = load(config.as_ref())?;
+    let m = flightloop_runtime::machine::Machine::probe();
+    let cores = flightloop_runtime::machine::pinned_cores(&resolved);
+    if json {
+        println!("{}", serde_json::to_string_pretty(&m)?);
+    } else {
+        print!("{}", flightloop_runtime::machine::render(&m, &cores));
+    }
+    Ok(())
+}
+
+fn kinds_cmd(a: KindsArgs) -> Result<()> {
+    let KindsArgs { markdown } = a;
+    if markdown {
+        print!("{}", registry::markdown());
+    } else {
+        for (k, _) in registry::kinds() {
+            println!("{}: {}", k.name, k.description);
+            for p in &k.inputs {
                 println!(
-                    "{}: {:.2} Hz over {} samples received ({} published, {} missed by hz), interval {:.1} us mean, {:.1} us std, {:.1} us largest deviation",
-                    r.topic, r.rate_hz, r.received, r.published, r.missed, r.interval_mean_us, r.interval_std_us, r.jitter_max_us
+                    "    input  {} (default topic {}, depth {}{})",
+                    p.port,
+                    p.default_topic,
+                    p.depth,
+                    if p.optional { ", optional" } else { "" }
                 );
             }
-            if r.received < 2 {
-                anyhow::bail!("{topic}: fewer than two samples in {window} s");
+            for p in &k.outputs {
+                println!(
+                    "    output {} (default topic {}{})",
+                    p.port,
+                    p.default_topic,
+                    if p.command { ", command" } else { "" }
+                );
             }
-        }
-        Cmd::Top {
-            run,
-            zenoh,
-            vehicles,
-            config,
-            monitor,
-            runs_dir,
-            period,
-            once,
-            json,
-        } => {
-            let period = std::time::Duration::from_secs_f64(period);
-            #[cfg(not(feature = "zenoh"))]
-            let _ = (vehicles, config, monitor);
-            match zenoh {
-                #[cfg(not(feature = "zenoh"))]
-                Some(_) => return Err(without("zenoh", "`top --zenoh`")),
-                #[cfg(feature = "zenoh")]
-                Some(ep) => {
-                    let z = match (&config, &monitor) {
-                        (Some(f), Some(m)) => Some((crate::zenohtop::zenoh_table(f)?, m.as_str())),
-                        _ => None,
-                    };
-                    crate::zenohtop::top(
-                        &ep,
-                        z.as_ref().map(|(z, m)| (z, *m)),
-                        &vehicles,
-                        period,
-                        once,
-                        json,
-                    )?;
-                }
-                None => {
-                    let run = crate::watch::run_dir(run.as_deref(), &runs_dir)?;
-                    crate::watch::top(&run, period, once, json)?;
-                }
+            for p in k.params {
+                println!(
+                    "    param  {} = {} ({}{}{}): {}",
+                    p.name,
+                    if p.default.is_empty() { "-" } else { p.default },
+                    p.describe_type(),
+                    if p.unit.is_empty() { "" } else { ", " },
+                    p.unit,
+                    p.doc
+                );
             }
-        }
-        Cmd::Hog {
-            core,
-            priority,
-            seconds,
-        } => {
-            let (grant, _g) = rt::apply(&rt::RtRequest {
-                core: Some(core),
-                fifo_priority: Some(priority),
-                mlockall: false,
-                prefault_stack_bytes: 0,
-                timer_slack_1ns: false,
-                cpu_dma_latency: false,
-            });
-            for w in &grant.warnings {
-                eprintln!("flightloop hog: {w}");
-            }
-            flightloop_runtime::clock::spin_for((seconds.max(0.0) * 1e9) as u64);
         }
     }
     Ok(())
+}
+
+fn report_cmd(a: ReportArgs) -> Result<()> {
+    let ReportArgs {
+        run_dir,
+        json,
+        rebuild,
+    } = a;
+    let rep = if rebuild
+        || !run_dir
+            .join(flightloop_runtime::run_dir::REPORT_JSON)
+            .exists()
+    {
+        let (mut rep, resolved) = report::recover(
+            &run_dir,
+            &registry::infos(),
+            rt::cpu_count(),
+            registry::installed().outcomes(),
+        )?;
+        // A killed supervisor leaves its own iceoryx2 node behind.
+        let (cleaned, _) = bus::cleanup_dead_nodes();
+        if cleaned > 0 {
+            rep.notes.push(format!(
+                "removed the shared memory of {cleaned} dead iceoryx2 nodes"
+            ));
+        }
+        add_plots(&run_dir, &resolved, &mut rep)?;
+        eprintln!(
+            "flightloop: rebuilt the report of {} from the loops' files (recovered)",
+            run_dir.display()
+        );
+        rep
+    } else {
+        report::read(&run_dir)?
+    };
+    if json {
+        println!("{}", serde_json::to_string_pretty(&rep)?);
+    } else {
+        println!("{}", report::render_markdown(&rep));
+    }
+    Ok(())
+}
+
+fn node_cmd(a: NodeArgs) -> Result<()> {
+    let NodeArgs {
+        name,
+        run,
+        epoch_ns,
+        end_ns,
+    } = a;
+    let cfg_path = run.join(flightloop_runtime::run_dir::CONFIG);
+    let text = std::fs::read_to_string(&cfg_path)
+        .with_context(|| format!("cannot read {}", cfg_path.display()))?;
+    let set = config::parse(&text, Some(&cfg_path.display().to_string()))?;
+    let resolved = config::validate(set, &registry::infos(), rt::cpu_count(), None)?;
+    let lp = resolved
+        .loop_named(&name)
+        .with_context(|| format!("no loop {name:?} in {}", cfg_path.display()))?;
+    let (kind, build) =
+        registry::find(&lp.kind).with_context(|| format!("unknown kind {:?}", lp.kind))?;
+    let spec = NodeSpec {
+        run_id: supervisor::run_id_of(&run),
+        run_dir: run,
+        loop_name: name,
+        epoch_ns,
+        end_ns,
+    };
+    node::run_node(&resolved, &kind, build, &spec)?;
+    Ok(())
+}
+
+fn echo_cmd(a: EchoArgs) -> Result<()> {
+    let EchoArgs {
+        topic,
+        run,
+        runs_dir,
+        field,
+        count,
+        timeout,
+        json,
+    } = a;
+    let run = crate::watch::run_dir(run.as_deref(), &runs_dir)?;
+    let n = crate::watch::echo(&run, &topic, field.as_deref(), count, timeout, json)?;
+    if n == 0 {
+        anyhow::bail!("no sample on {topic} within {timeout} s");
+    }
+    Ok(())
+}
+
+fn hz_cmd(a: HzArgs) -> Result<()> {
+    let HzArgs {
+        topic,
+        run,
+        runs_dir,
+        window,
+        count,
+        json,
+    } = a;
+    let run = crate::watch::run_dir(run.as_deref(), &runs_dir)?;
+    let r = crate::watch::hz(&run, &topic, window, count)?;
+    if json {
+        println!("{}", serde_json::to_string_pretty(&r)?);
+    } else {
+        println!(
+            "{}: {:.2} Hz over {} samples received ({} published, {} missed by hz), interval {:.1} us mean, {:.1} us std, {:.1} us largest deviation",
+            r.topic, r.rate_hz, r.received, r.published, r.missed, r.interval_mean_us, r.interval_std_us, r.jitter_max_us
+        );
+    }
+    if r.received < 2 {
+        anyhow::bail!("{topic}: fewer than two samples in {window} s");
+    }
+    Ok(())
+}
+
+fn top_cmd(a: TopArgs) -> Result<()> {
+    let TopArgs {
+        run,
+        zenoh,
+        vehicles,
+        config,
+        monitor,
+        runs_dir,
+        period,
+        once,
+        json,
+    } = a;
+    let period = std::time::Duration::from_secs_f64(period);
+    #[cfg(not(feature = "zenoh"))]
+    let _ = (vehicles, config, monitor);
+    match zenoh {
+        #[cfg(not(feature = "zenoh"))]
+        Some(_) => return Err(without("zenoh", "`top --zenoh`")),
+        #[cfg(feature = "zenoh")]
+        Some(ep) => {
+            let z = match (&config, &monitor) {
+                (Some(f), Some(m)) => Some((crate::zenohtop::zenoh_table(f)?, m.as_str())),
+                _ => None,
+            };
+            crate::zenohtop::top(
+                &ep,
+                z.as_ref().map(|(z, m)| (z, *m)),
+                &vehicles,
+                period,
+                once,
+                json,
+            )?;
+        }
+        None => {
+            let run = crate::watch::run_dir(run.as_deref(), &runs_dir)?;
+            crate::watch::top(&run, period, once, json)?;
+        }
+    }
+    Ok(())
+}
+
+fn hog_cmd(a: HogArgs) -> Result<()> {
+    let HogArgs {
+        core,
+        priority,
+        seconds,
+    } = a;
+    let (grant, _g) = rt::apply(&rt::RtRequest {
+        core: Some(core),
+        fifo_priority: Some(priority),
+        mlockall: false,
+        prefault_stack_bytes: 0,
+        timer_slack_1ns: false,
+        cpu_dma_latency: false,
+    });
+    for w in &grant.warnings {
+        eprintln!("flightloop hog: {w}");
+    }
+    flightloop_runtime::clock::spin_for((seconds.max(0.0) * 1e9) as u64);
+    Ok(())
+}
+
+#[cfg(feature = "mcap")]
+fn replay_cmd(a: ReplayArgs) -> Result<()> {
+    crate::replay::main(&a.run, &a.loop_name, a.config.as_deref(), a.pid, a.json)
 }

@@ -1,16 +1,19 @@
-//! flightloop as a library: the loop-kind registry, the flight stack's kinds, the command
-//! line and the command implementations and design checks, so the binary, the fuzz targets
-//! and a user's own binary (with its own loop kinds, see `cli::main`) share them.
+//! flightloop as a library: the registry, the command line and the command implementations
+//! and design checks, so the binary, the fuzz targets and a user's own binary (with its own
+//! loop kinds and sample types, see `cli::main`) share them.
 //!
 //! Modules: `cli` (the command line, `cli::main(registry)`), `args` (its closed sets and
-//! its duration parser), `registry` (loop kinds and
-//! their builders), `probe`, `checks` (the design checks before a run), `design_cli` and
-//! `plant_cli` (the `design` and `plant` commands), `inject` (live faults), `plots`,
-//! `bench` (the `bench` command: loop-set benchmarks against same-run baselines),
-//! `campaign` (many lockstep runs with varied parameters, seeds and faults, one verdict),
-//! `fuzz_targets`. The crates it builds on are re-exported: `runtime` (transport, executive,
-//! reports), `plant` (vehicles, 6-DOF), `loops` (laws, design toolkit), `stack` (the flight
-//! stack's loop kinds).
+//! its duration parser), `registry` (the built-in loop kinds and sample types, each type with
+//! the entries of the tools this build has), `watch` (echo, hz, top), `probe`, `checks` (the
+//! design checks before a run), `design_cli` and `plant_cli` (the `design` and `plant`
+//! commands), `inject` (live faults), `plots`, `bench` (the `bench` command: loop-set
+//! benchmarks against same-run baselines), `campaign` (many lockstep runs with varied
+//! parameters, seeds and faults, one verdict), `mavbridge` and `px4sim` (feature `mavlink`),
+//! `fuzz_targets`. The tools in crates of their own are re-exported by feature: `recorder`
+//! and `replay` (`mcap`, tools/record), `zenohbridge` and `zenohtop` (`zenoh`, tools/zenoh).
+//! So are the crates it builds on: `runtime` (transport, executive, registry, reports),
+//! `plant` (vehicles, 6-DOF), `loops` (laws, design toolkit), `stack` (the flight stack's
+//! loop kinds).
 
 pub use flightloop_loops as loops;
 pub use flightloop_plant as plant;
@@ -34,14 +37,10 @@ pub mod probe;
 #[cfg(feature = "mavlink")]
 pub mod px4sim;
 #[cfg(feature = "mcap")]
-pub mod recorder;
+pub use flightloop_record::recorder;
 pub mod registry;
 #[cfg(feature = "mcap")]
-pub mod replay;
-pub mod tool;
-pub mod topics;
+pub use flightloop_record::replay;
 pub mod watch;
 #[cfg(feature = "zenoh")]
-pub mod zenohbridge;
-#[cfg(feature = "zenoh")]
-pub mod zenohtop;
+pub use flightloop_zenoh::{bridge as zenohbridge, top as zenohtop};

@@ -132,7 +132,7 @@ fn live_value(t: &Target, st: &ParamState, index: usize) -> Option<f64> {
 }
 
 fn open(run: &Path) -> Result<(Resolved, Bus)> {
-    let r = crate::watch::resolved(run)?;
+    let r = flightloop_runtime::registry::run_config(run)?;
     let bus = Bus::new(
         &supervisor::run_id_of(run),
         &format!("param-{}", std::process::id()),

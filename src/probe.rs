@@ -14,14 +14,26 @@ use flightloop_runtime::msg::Message;
 use flightloop_runtime::{config, rt, supervisor};
 
 /// Tries to open a second publisher on `topic`, of the topic's own sample type.
-pub(crate) struct TryPublish<'a> {
+struct TryPublish<'a> {
     bus: &'a Bus,
     topic: &'a str,
     qos: Qos,
 }
 
-impl crate::topics::ForType for TryPublish<'_> {
-    type Out = Result<(), BusError>;
+/// What the probe does with a sample type: its entry in the registry.
+pub struct Entry {
+    try_publish: fn(TryPublish<'_>) -> Result<(), BusError>,
+}
+
+impl Entry {
+    pub fn of<T: Message>() -> Self {
+        Self {
+            try_publish: |v| v.call::<T>(),
+        }
+    }
+}
+
+impl TryPublish<'_> {
     fn call<T: Message>(self) -> Result<(), BusError> {
         self.bus.publisher::<T>(self.topic, self.qos).map(drop)
     }
@@ -29,7 +41,8 @@ impl crate::topics::ForType for TryPublish<'_> {
 
 /// What happened when a second publisher was tried on `topic` carrying `type_name`.
 fn attempt(bus: &Bus, topic: &str, type_name: &str, qos: Qos) -> Option<Result<(), BusError>> {
-    crate::topics::find(type_name).map(|t| (t.probe)(TryPublish { bus, topic, qos }))
+    flightloop_runtime::registry::entry::<Entry>(type_name)
+        .map(|e| (e.try_publish)(TryPublish { bus, topic, qos }))
 }
 
 /// `flightloop probe --run DIR`: one line per command topic; an error when any of them took
@@ -45,7 +58,12 @@ pub fn probe(run: &Path) -> Result<()> {
         );
     }
     let set = config::parse(&text, Some(&cfg.display().to_string()))?;
-    let resolved = config::validate(set, &crate::registry::infos(), rt::cpu_count(), None)?;
+    let resolved = config::validate(
+        set,
+        &flightloop_runtime::registry::infos(),
+        rt::cpu_count(),
+        None,
+    )?;
     let run_id = supervisor::run_id_of(run);
     let bus = Bus::new(&run_id, "probe")?;
     let mut accepted = vec![];

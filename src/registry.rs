@@ -1,108 +1,86 @@
-//! The loop-kind registry: every kind a loop set may name, with its ports and builder.
-//! Kinds come from the crates that define them; adding one never touches the runtime.
+//! The binary's registry: the built-in loop kinds and sample types, and a user's own next to
+//! them. The registry itself is the runtime's (`flightloop_runtime::registry`), which every
+//! loop process and tool reads; this module composes it, because only the binary knows
+//! which tools it was built with: a sample type registered here carries the entry of each
+//! enabled tool (echo/hz and the probe always; the recorder and replay with `mcap`; the
+//! Zenoh bridge with `zenoh`), made for that type.
 //!
 //! A binary installs its registry once, at start-up ([`crate::cli::main`] does): the
 //! built-in kinds, and a user's own next to them (`Registry::builtin().with(my_kinds())`),
-//! with the sample types their ports carry ([`crate::topics`]; a user's own with
-//! `.with_topic::<MyType>()`).
+//! with the sample types their ports carry (a user's own with `.with_topic::<MyType>()`).
 //! Every command reads the installed one, and so does every loop process, which is the same
 //! executable started again: a user's binary runs its own kinds in its own processes.
 
 use flightloop_runtime::config::KindInfo;
 use flightloop_runtime::msg::Message;
 use flightloop_runtime::node::Builder;
+use flightloop_runtime::registry::{self as rt_registry, TopicType};
 use flightloop_runtime::report::Outcomes;
-use std::sync::OnceLock;
 
-use crate::topics::TopicType;
-
-/// A set of loop kinds, each with its declaration (ports, parameters) and builder.
+/// A set of loop kinds, each with its declaration (ports, parameters) and builder, and the
+/// sample types their topics carry.
 #[derive(Clone)]
-pub struct Registry {
-    kinds: Vec<(KindInfo, Builder)>,
-    topics: Vec<TopicType>,
-    outcomes: Option<Outcomes>,
-}
+pub struct Registry(rt_registry::Registry);
 
 impl Registry {
-    /// The kinds that come with flightloop: synthetic, plant, the quadrotor and fixed-wing
-    /// stacks, the recorder and the probe.
+    /// The kinds that come with flightloop (synthetic, plant, the quadrotor and fixed-wing
+    /// stacks) and the sample types their ports carry.
     pub fn builtin() -> Self {
-        let mut k = flightloop_runtime::synthetic::kinds();
-        k.extend(flightloop_plant::node::kinds());
-        k.extend(flightloop_stack::kinds());
-        Self {
-            kinds: k,
-            topics: crate::topics::builtin(),
-            outcomes: Some(flightloop_stack::outcome::fault_outcomes),
-        }
+        use flightloop_runtime::msg::*;
+        let r = rt_registry::Registry::new()
+            .with(flightloop_runtime::synthetic::kinds())
+            .with(flightloop_plant::node::kinds())
+            .with(flightloop_stack::kinds())
+            .with_outcomes(Some(flightloop_stack::outcome::fault_outcomes));
+        Self(r)
+            .with_topic::<VehicleState>()
+            .with_topic::<Sensors>()
+            .with_topic::<ActuatorCommand>()
+            .with_topic::<AttitudeSetpoint>()
+            .with_topic::<VelocitySetpoint>()
+            .with_topic::<PathSetpoint>()
+            .with_topic::<Synthetic>()
+            .with_topic::<ParamState>()
     }
 
     /// Replaces the hook that measures each fault's outcome in a run's report (the built-in
     /// one: the flight stack's path error, altitude, tilt and recovery); None leaves the
     /// transport's view alone.
-    pub fn with_outcomes(mut self, outcomes: Option<Outcomes>) -> Self {
-        self.outcomes = outcomes;
-        self
+    pub fn with_outcomes(self, outcomes: Option<Outcomes>) -> Self {
+        Self(self.0.with_outcomes(outcomes))
     }
 
     /// The hook that measures each fault's outcome.
     pub fn outcomes(&self) -> Option<Outcomes> {
-        self.outcomes
+        self.0.outcomes()
     }
 
     /// Adds `kinds` after those already here. A kind whose name is taken would be
     /// ambiguous in a loop set: that is a programming error, and panics naming it.
-    pub fn with(mut self, kinds: impl IntoIterator<Item = (KindInfo, Builder)>) -> Self {
-        for (k, b) in kinds {
-            assert!(
-                !self.kinds.iter().any(|(x, _)| x.name == k.name),
-                "loop kind {:?} is registered twice; give the new one another name",
-                k.name
-            );
-            self.kinds.push((k, b));
-        }
-        self
+    pub fn with(self, kinds: impl IntoIterator<Item = (KindInfo, Builder)>) -> Self {
+        Self(self.0.with(kinds))
     }
 
-    /// Adds the sample type `T`, which echo, hz, top, the recorder, replay, the probe and
-    /// the bridges then understand on any topic that carries it. A type whose name is taken
-    /// would be ambiguous on the bus: a programming error, and panics naming it.
-    pub fn with_topic<T: Message>(mut self) -> Self {
-        assert!(
-            !self.topics.iter().any(|t| t.info.name == T::NAME),
-            "sample type {:?} is registered twice; give the new one another name",
-            T::NAME
-        );
-        self.topics.push(TopicType::of::<T>());
-        self
+    /// Adds the sample type `T`, which echo, hz, the recorder, replay, the probe and the
+    /// Zenoh bridge then understand on any topic that carries it. A type whose name is
+    /// taken would be ambiguous on the bus: a programming error, and panics naming it.
+    pub fn with_topic<T: Message>(self) -> Self {
+        Self(self.0.with_topic_type(topic_type::<T>()))
     }
 
     /// Every kind, in registration order.
     pub fn kinds(&self) -> &[(KindInfo, Builder)] {
-        &self.kinds
+        self.0.kinds()
     }
 
     /// Every sample type, in registration order.
     pub fn topics(&self) -> &[TopicType] {
-        &self.topics
+        self.0.topics()
     }
 
     /// A port whose declared sample type is not registered, as the fix names it.
     pub fn unregistered(&self) -> Option<String> {
-        for (k, _) in &self.kinds {
-            for p in k.inputs.iter().chain(&k.outputs) {
-                let Some(m) = p.msg else { continue };
-                if !self.topics.iter().any(|t| t.info.name == m.name) {
-                    return Some(format!(
-                        "loop kind {:?}, port {:?}: its sample type {:?} is not registered; \
-                         add `.with_topic::<ItsType>()` to the registry",
-                        k.name, p.port, m.name
-                    ));
-                }
-            }
-        }
-        None
+        self.0.unregistered()
     }
 
     /// Makes this the registry of the process. Once, before any command reads it: a second
@@ -110,37 +88,43 @@ impl Registry {
     /// panics instead, and so does a port whose sample type is not registered (no tool
     /// could open its topic).
     pub fn install(self) {
-        if let Some(e) = self.unregistered() {
-            panic!("{e}");
-        }
-        assert!(
-            INSTALLED.set(self).is_ok(),
-            "the loop-kind registry is installed once, before any command reads it"
-        );
+        self.0.install()
     }
 }
 
-static INSTALLED: OnceLock<Registry> = OnceLock::new();
+/// The entry of `T` with every enabled tool's code for it.
+pub fn topic_type<T: Message>() -> TopicType {
+    let t = TopicType::of::<T>()
+        .with_entry(crate::watch::Entry::of::<T>())
+        .with_entry(crate::probe::Entry::of::<T>());
+    #[cfg(feature = "mcap")]
+    let t = t
+        .with_entry(crate::recorder::Entry::of::<T>())
+        .with_entry(crate::replay::Entry::of::<T>());
+    #[cfg(feature = "zenoh")]
+    let t = t.with_entry(crate::zenohbridge::Entry::of::<T>());
+    t
+}
 
-/// The registry of this process: the installed one, else the built-in kinds.
-pub fn installed() -> &'static Registry {
-    INSTALLED.get_or_init(Registry::builtin)
+/// The registry of this process: the installed one, else the built-in kinds and types.
+pub fn installed() -> &'static rt_registry::Registry {
+    rt_registry::installed_or(|| Registry::builtin().0)
 }
 
 /// All registered loop kinds.
 pub fn kinds() -> Vec<(KindInfo, Builder)> {
-    installed().kinds.clone()
+    installed().kinds().to_vec()
 }
 
 /// The port declarations of every kind (what config validation needs).
 pub fn infos() -> Vec<KindInfo> {
-    installed().kinds.iter().map(|(k, _)| k.clone()).collect()
+    installed().kinds().iter().map(|(k, _)| k.clone()).collect()
 }
 
 /// The kind named `name`.
 pub fn find(name: &str) -> Option<(KindInfo, Builder)> {
     installed()
-        .kinds
+        .kinds()
         .iter()
         .find(|(k, _)| k.name == name)
         .cloned()
@@ -234,26 +218,21 @@ mod tests {
     }
 
     #[test]
-    fn every_built_in_port_carries_a_registered_type() {
-        assert_eq!(Registry::builtin().unregistered(), None);
+    fn every_built_in_port_carries_a_registered_type_with_each_tool_s_entry() {
+        let r = Registry::builtin();
+        assert_eq!(r.unregistered(), None);
+        for t in r.topics() {
+            assert!(t.entry::<crate::watch::Entry>().is_some(), "{t:?}");
+            assert!(t.entry::<crate::probe::Entry>().is_some(), "{t:?}");
+            #[cfg(feature = "mcap")]
+            assert!(t.entry::<crate::recorder::Entry>().is_some(), "{t:?}");
+        }
     }
 
     #[test]
     #[should_panic(expected = "sample type \"VehicleState\" is registered twice")]
     fn a_sample_type_cannot_be_registered_twice() {
         let _ = Registry::builtin().with_topic::<flightloop_runtime::msg::VehicleState>();
-    }
-
-    #[test]
-    fn a_port_of_an_unregistered_type_is_named_with_the_fix() {
-        let mut r = Registry::builtin();
-        r.topics
-            .retain(|t| t.info.name != flightloop_runtime::msg::Sensors::NAME);
-        let e = r.unregistered().expect("Sensors is not registered");
-        assert!(
-            e.contains("port \"sensors\"") && e.contains(".with_topic::<"),
-            "{e}"
-        );
     }
 
     #[test]

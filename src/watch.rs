@@ -11,9 +11,9 @@ use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use flightloop_runtime::bus::{Bus, BusError, Qos, Receiver};
-use flightloop_runtime::config::{self, Resolved, ResolvedTopic};
+use flightloop_runtime::config::{Resolved, ResolvedTopic};
 use flightloop_runtime::msg::{Header, LoopStatsSnapshot, Message};
-use flightloop_runtime::{node, rt, run_dir, supervisor};
+use flightloop_runtime::{node, run_dir, supervisor};
 
 /// The run to watch: `run` as given, else the newest run in progress under `runs`.
 pub fn run_dir(run: Option<&Path>, runs: &Path) -> Result<PathBuf> {
@@ -38,19 +38,6 @@ pub fn run_dir(run: Option<&Path>, runs: &Path) -> Result<PathBuf> {
             runs.display()
         ),
     }
-}
-
-/// The run's loop set as it runs.
-pub fn resolved(run: &Path) -> Result<Resolved> {
-    let cfg = run.join(run_dir::CONFIG);
-    let text = std::fs::read_to_string(&cfg)?;
-    let set = config::parse(&text, Some(&cfg.display().to_string()))?;
-    Ok(config::validate(
-        set,
-        &crate::registry::infos(),
-        rt::cpu_count(),
-        None,
-    )?)
 }
 
 fn ended(run: &Path) -> bool {
@@ -105,7 +92,7 @@ fn decode<T: Message>(s: &T) -> Decoded {
 }
 
 /// Receives the samples of one topic, decoded, until `keep_on` says stop (or the run ends).
-pub(crate) struct Watch<'a> {
+struct Watch<'a> {
     bus: &'a Bus,
     topic: &'a ResolvedTopic,
     run: &'a Path,
@@ -113,8 +100,21 @@ pub(crate) struct Watch<'a> {
     on_sample: &'a mut dyn FnMut(Decoded) -> bool,
 }
 
-impl crate::topics::ForType for Watch<'_> {
-    type Out = Result<()>;
+/// What echo and hz do with a sample type: its entry in the registry
+/// (`flightloop_runtime::registry::TopicType`), made where the type is registered.
+pub struct Entry {
+    watch: fn(Watch<'_>) -> Result<()>,
+}
+
+impl Entry {
+    pub fn of<T: Message>() -> Self {
+        Self {
+            watch: |v| v.call::<T>(),
+        }
+    }
+}
+
+impl Watch<'_> {
     fn call<T: Message>(self) -> Result<()> {
         let rx: Receiver<T> = self
             .bus
@@ -144,7 +144,7 @@ fn watch(
     seconds: f64,
     mut on_sample: impl FnMut(Decoded) -> bool,
 ) -> Result<()> {
-    let r = resolved(run)?;
+    let r = flightloop_runtime::registry::run_config(run)?;
     let t = topic(&r, topic_name)?;
     let Some(m) = t.msg else {
         bail!("{topic_name}: its loops do not declare the sample type");
@@ -160,8 +160,8 @@ fn watch(
         until: Instant::now() + Duration::from_secs_f64(seconds),
         on_sample: &mut on_sample,
     };
-    match crate::topics::find(m.name) {
-        Some(t) => (t.watch)(w),
+    match flightloop_runtime::registry::entry::<Entry>(m.name) {
+        Some(e) => (e.watch)(w),
         None => bail!(
             "{topic_name}: this executable cannot decode {} samples (a type not registered: \
              `.with_topic::<{}>()` in the registry of the binary that ran it)",
@@ -449,7 +449,7 @@ impl Followed {
 /// `flightloop top`: a table of every loop of the run, refreshed every `period` until the
 /// run ends (or once).
 pub fn top(run: &Path, period: Duration, once: bool, json: bool) -> Result<Vec<TopRow>> {
-    let r = resolved(run)?;
+    let r = flightloop_runtime::registry::run_config(run)?;
     let bus = Bus::new(
         &supervisor::run_id_of(run),
         &format!("top-{}", std::process::id()),

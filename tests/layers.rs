@@ -211,7 +211,17 @@ fn path(g: &BTreeMap<String, BTreeSet<String>>, from: &str, to: &str) -> Option<
 #[test]
 fn no_module_of_any_crate_imports_one_that_imports_it_back() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-    for krate in ["runtime", "plant", "loops", "stack", "plot", "bench", "."] {
+    for krate in [
+        "runtime",
+        "plant",
+        "loops",
+        "stack",
+        "plot",
+        "bench",
+        "tools/record",
+        "tools/zenoh",
+        ".",
+    ] {
         let g = graph(&root.join(krate).join("src"));
         // (plot and bench are one file each: nothing to read.)
         let one_file = matches!(krate, "plot" | "bench");
@@ -223,7 +233,15 @@ fn no_module_of_any_crate_imports_one_that_imports_it_back() {
         }
     }
     // Inside folders too: the siblings of a folder import one way.
-    for krate in ["runtime", "plant", "loops", "stack", "."] {
+    for krate in [
+        "runtime",
+        "plant",
+        "loops",
+        "stack",
+        "tools/record",
+        "tools/zenoh",
+        ".",
+    ] {
         for (folder, g) in folder_graphs(&root.join(krate).join("src")) {
             for m in g.keys() {
                 if let Some(cycle) = path(&g, m, m) {

@@ -42,6 +42,7 @@ pub mod param;
 pub mod periodic;
 pub mod phase;
 pub mod port;
+pub mod registry;
 pub mod report;
 pub mod rt;
 pub mod run_dir;

@@ -214,7 +214,7 @@ pub fn bridge(run: &Path, vehicle: Option<&str>) -> Result<()> {
         libc::signal(libc::SIGINT, libc::SIG_IGN);
         libc::setpriority(libc::PRIO_PROCESS, 0, NICE);
     }
-    let resolved = crate::watch::resolved(run)?;
+    let resolved = flightloop_runtime::registry::run_config(run)?;
     let cfg = resolved
         .set
         .mavlink
@@ -232,7 +232,7 @@ pub fn bridge(run: &Path, vehicle: Option<&str>) -> Result<()> {
     };
     let mut b = Bridge::open(run, &resolved, cfg)?;
     b.file = run_dir::mavlink_file(vehicle);
-    let closed = crate::tool::ready()?;
+    let closed = flightloop_runtime::supervisor::child::ready()?;
     while !closed.load(Ordering::Acquire) {
         b.pass()?;
     }
@@ -1302,7 +1302,7 @@ impl Bridge {
                 max: h.max() as f64,
             });
         }
-        self.report.cpu_s = crate::tool::cpu_seconds();
+        self.report.cpu_s = flightloop_runtime::supervisor::child::cpu_seconds();
         let path = self.run.join(&self.file);
         std::fs::write(&path, serde_json::to_string_pretty(&self.report)?)
             .with_context(|| format!("cannot write {}", path.display()))?;

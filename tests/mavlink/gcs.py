@@ -92,6 +92,17 @@ def main():
                                       source_component=190)
     if a.key:
         conn.setup_signing(bytes.fromhex(a.key), sign_outgoing=True)
+    # A lockstep run sends its telemetry as fast as simulated time goes, seconds of it in a
+    # burst: with the default receive buffer (net.core.rmem_default, 208 KiB, a few hundred
+    # datagrams) a station that Python keeps busy drops some (130 of 160 ATTITUDE seen on a
+    # loaded machine). 4 MiB holds a whole test's telemetry; as root the limit
+    # (net.core.rmem_max) does not apply.
+    for opt in (getattr(socket, "SO_RCVBUFFORCE", 33), socket.SO_RCVBUF):
+        try:
+            conn.port.setsockopt(socket.SOL_SOCKET, opt, 4 << 20)
+            break
+        except OSError:
+            continue
     # The socket is bound: the test starts the run only now (a lockstep run may end before
     # this interpreter has imported pymavlink).
     print("listening", flush=True)

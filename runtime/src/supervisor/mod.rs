@@ -11,6 +11,7 @@
 //! stop), `progress` (the progress bar from the loops' stats snapshots), `recording` (the
 //! MCAP recorder child).
 
+pub mod child;
 mod progress;
 mod recording;
 mod watch;

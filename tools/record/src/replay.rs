@@ -22,8 +22,7 @@ use flightloop_runtime::msg::Message;
 use flightloop_runtime::node::{replay::Replayer, trace};
 use flightloop_runtime::{rt, run_dir};
 
-use crate::recorder::from_cdr;
-use crate::topics::ForType;
+use flightloop_runtime::cdr::from_cdr;
 
 /// A recorded sample: (instance, seq) -> CDR bytes.
 type Recorded = BTreeMap<(u32, u64), Vec<u8>>;
@@ -76,7 +75,7 @@ pub struct ReplayReport {
 }
 
 /// Feeds one input topic.
-pub(crate) trait Feed {
+trait Feed {
     /// Sends the samples of `instance` after `after` up to `upto` (sequence numbers);
     /// returns how many of them run.mcap lacks.
     fn feed(&mut self, instance: u32, after: u64, upto: u64) -> Result<u64>;
@@ -109,7 +108,7 @@ impl<T: Message> Feed for Feeder<T> {
 type FieldSeries = (String, Vec<(f64, f64)>, Vec<(f64, f64)>);
 
 /// Collects and compares one output topic.
-pub(crate) trait Collect {
+trait Collect {
     fn collect(&mut self, base_ns: u64) -> Result<()>;
     fn verdict(&self) -> OutputCompare;
     /// The field that differs most (the first one when none does): its name and the
@@ -210,7 +209,22 @@ impl<T: Message> Collect for Collector<T> {
     }
 }
 
-pub(crate) struct MakeFeed<'a> {
+/// What replay does with a sample type: its entry in the registry.
+pub struct Entry {
+    feed: fn(MakeFeed<'_>) -> Result<Box<dyn Feed>>,
+    collect: fn(MakeCollect<'_>) -> Result<Box<dyn Collect>>,
+}
+
+impl Entry {
+    pub fn of<T: Message>() -> Self {
+        Self {
+            feed: |v| v.call::<T>(),
+            collect: |v| v.call::<T>(),
+        }
+    }
+}
+
+struct MakeFeed<'a> {
     bus: &'a Bus,
     topic: &'a str,
     qos: Qos,
@@ -218,8 +232,7 @@ pub(crate) struct MakeFeed<'a> {
     faulted: std::collections::HashSet<u64>,
 }
 
-impl ForType for MakeFeed<'_> {
-    type Out = Result<Box<dyn Feed>>;
+impl MakeFeed<'_> {
     fn call<T: Message>(self) -> Result<Box<dyn Feed>> {
         Ok(Box::new(Feeder::<T> {
             tx: self
@@ -232,15 +245,14 @@ impl ForType for MakeFeed<'_> {
     }
 }
 
-pub(crate) struct MakeCollect<'a> {
+struct MakeCollect<'a> {
     bus: &'a Bus,
     topic: &'a str,
     qos: Qos,
     recorded: Vec<Vec<u8>>,
 }
 
-impl ForType for MakeCollect<'_> {
-    type Out = Result<Box<dyn Collect>>;
+impl MakeCollect<'_> {
     fn call<T: Message>(self) -> Result<Box<dyn Collect>> {
         let recorded: BTreeMap<u64, T> = self
             .recorded
@@ -329,7 +341,12 @@ fn load_config(p: &Path) -> Result<(Resolved, String)> {
     let n = p.display().to_string();
     let set = config::parse(&text, Some(&n))?;
     Ok((
-        config::validate(set, &crate::registry::infos(), rt::cpu_count(), Some(&n))?,
+        config::validate(
+            set,
+            &flightloop_runtime::registry::infos(),
+            rt::cpu_count(),
+            Some(&n),
+        )?,
         n,
     ))
 }
@@ -392,8 +409,9 @@ impl Ports<'_> {
                 samples: samples.remove(t).unwrap_or_default(),
                 faulted: publish_faulted(run, t),
             };
-            let ty = crate::topics::find(msg).context("an input type this executable lacks")?;
-            feeds.push((ty.feed)(make)?);
+            let e = flightloop_runtime::registry::entry::<Entry>(msg)
+                .context("an input type this executable lacks")?;
+            feeds.push((e.feed)(make)?);
         }
         Ok(feeds)
     }
@@ -429,8 +447,9 @@ impl Ports<'_> {
                 qos,
                 recorded: mine,
             };
-            let ty = crate::topics::find(msg).context("an output type this executable lacks")?;
-            collects.push((ty.collect)(make)?);
+            let e = flightloop_runtime::registry::entry::<Entry>(msg)
+                .context("an output type this executable lacks")?;
+            collects.push((e.collect)(make)?);
         }
         Ok(collects)
     }
@@ -444,7 +463,7 @@ pub fn replay(
     config: Option<&Path>,
     pid: Option<u32>,
 ) -> Result<ReplayReport> {
-    let recorded_cfg = crate::watch::resolved(run)?;
+    let recorded_cfg = flightloop_runtime::registry::run_config(run)?;
     let (resolved, cfg_name) = match config {
         None => (
             recorded_cfg.clone(),
@@ -461,7 +480,7 @@ pub fn replay(
     let (pid, trace_path) = pick_trace(run, name, pid)?;
     let rows = trace::read(&trace_path)
         .with_context(|| format!("cannot read {}", trace_path.display()))?;
-    let (kind, build) = crate::registry::find(&lp.kind)
+    let (kind, build) = flightloop_runtime::registry::find(&lp.kind)
         .with_context(|| format!("this executable has no kind {:?}", lp.kind))?;
     let base_ns = run_dir::time_base_ns(run, recorded_cfg.set.run.lockstep);
     let mut samples = recorded_samples(run)?;

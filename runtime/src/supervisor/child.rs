@@ -1,15 +1,13 @@
-//! What every tool process (the recorder, the bridges) shares: its side of the supervisor's
-//! start-up handshake (`flightloop_runtime::supervisor`'s `Tool`), and the CPU time it used
-//! for its report.
+//! A tool child's side (the recorder, the bridges): the start-up handshake with the
+//! supervisor (`recording.rs`'s `Tool`), and the CPU time it used, for its report.
 
-use anyhow::Result;
 use std::io::{BufRead, Write as _};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
 /// A tool child's side of the supervisor's handshake (`supervisor::recording`): says
 /// `ready`, then watches its standard input; the flag is set when the supervisor closes it.
-pub fn ready() -> Result<Arc<AtomicBool>> {
+pub fn ready() -> std::io::Result<Arc<AtomicBool>> {
     println!("ready");
     std::io::stdout().flush()?;
     let closed = Arc::new(AtomicBool::new(false));

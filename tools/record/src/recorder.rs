@@ -37,8 +37,6 @@ use flightloop_runtime::report::{RecordedTopic, Recording};
 use flightloop_runtime::stats::LoopSummary;
 use flightloop_runtime::{node, run_dir, supervisor};
 
-use crate::topics::ForType;
-
 type Out = mcap::Writer<BufWriter<File>>;
 
 /// Nice value of the recorder (behind every SCHED_OTHER process of normal priority too).
@@ -71,7 +69,7 @@ impl Seen {
 }
 
 /// What the run's files say at the end, for counting what did not arrive.
-pub(crate) struct Ends {
+struct Ends {
     /// (topic, instance) -> the publisher's last sequence number.
     last_seq: HashMap<(String, u32), u64>,
     /// topic -> sequence numbers a publish-side fault acted on.
@@ -91,7 +89,7 @@ struct Tap<T: Message> {
 }
 
 /// A recorded topic whatever its type.
-pub(crate) trait Recorded {
+trait Recorded {
     /// Writes what arrived since the last call; how many samples that was. `tick` rises to
     /// the newest lockstep tick seen.
     fn drain(&mut self, out: &mut Out, buf: &mut Vec<u8>, tick: &mut u64) -> Result<usize>;
@@ -169,7 +167,7 @@ impl<T: Message> Recorded for Tap<T> {
 }
 
 /// Opens topic `topic` as sample type `T` and adds its schema and channel.
-pub(crate) struct Open<'a> {
+struct Open<'a> {
     bus: &'a Bus,
     out: &'a mut Out,
     topic: &'a str,
@@ -178,8 +176,20 @@ pub(crate) struct Open<'a> {
     schemas: &'a mut BTreeMap<&'static str, u16>,
 }
 
-impl ForType for Open<'_> {
-    type Out = Result<Box<dyn Recorded>>;
+/// What the recorder does with a sample type: its entry in the registry.
+pub struct Entry {
+    open: fn(Open<'_>) -> Result<Box<dyn Recorded>>,
+}
+
+impl Entry {
+    pub fn of<T: Message>() -> Self {
+        Self {
+            open: |v| v.call::<T>(),
+        }
+    }
+}
+
+impl Open<'_> {
     fn call<T: Message>(self) -> Result<Box<dyn Recorded>> {
         let schema = match self.schemas.get(T::NAME) {
             Some(id) => *id,
@@ -238,8 +248,8 @@ fn open_taps(
             every: t.record_every,
             schemas: &mut schemas,
         };
-        match crate::topics::find(m.name) {
-            Some(ty) => taps.push((ty.record)(open)?),
+        match flightloop_runtime::registry::entry::<Entry>(m.name) {
+            Some(e) => taps.push((e.open)(open)?),
             None => eprintln!(
                 "flightloop record: {}: cannot decode {} samples; not recorded",
                 t.name, m.name
@@ -292,7 +302,7 @@ pub fn record(run: &Path) -> Result<()> {
         libc::signal(libc::SIGINT, libc::SIG_IGN);
         libc::setpriority(libc::PRIO_PROCESS, 0, NICE);
     }
-    let resolved = crate::watch::resolved(run)?;
+    let resolved = flightloop_runtime::registry::run_config(run)?;
     let path = run.join(run_dir::MCAP);
     let file = File::create(&path).with_context(|| format!("cannot create {}", path.display()))?;
     let mut out = mcap::WriteOptions::new()
@@ -321,7 +331,7 @@ pub fn record(run: &Path) -> Result<()> {
         b.set_recorded(n_loops, 0);
     }
     // Every subscriber exists: the supervisor may start the loops.
-    let closed = crate::tool::ready()?;
+    let closed = flightloop_runtime::supervisor::child::ready()?;
     let mut buf = Vec::with_capacity(1024);
     // Real time: a pass every 20 ms (20 samples per 1 kHz topic, a 25th of the buffer), so
     // the recorder wakes 50 times a second, not after every sample. Lockstep: as fast as
@@ -406,7 +416,7 @@ fn close(
         messages,
         topics: rows,
         missed,
-        cpu_s: crate::tool::cpu_seconds(),
+        cpu_s: flightloop_runtime::supervisor::child::cpu_seconds(),
         problems: vec![],
     };
     std::fs::write(

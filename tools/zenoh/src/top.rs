@@ -104,8 +104,8 @@ pub fn top(
     json: bool,
 ) -> Result<Vec<VehicleRow>> {
     let c = match monitor {
-        Some((z, who)) => crate::zenohbridge::monitor_config(z, who, endpoint)?,
-        None => crate::zenohbridge::peer_config(&[], &[endpoint.to_string()])?,
+        Some((z, who)) => crate::bridge::monitor_config(z, who, endpoint)?,
+        None => crate::bridge::peer_config(&[], &[endpoint.to_string()])?,
     };
     let session = zenoh::open(c)
         .wait()

@@ -45,7 +45,6 @@ use flightloop_runtime::split::{self, Split};
 use flightloop_runtime::supervisor;
 use zenoh::Wait;
 
-use crate::topics::ForType;
 use flightloop_runtime::cdr::{cdr, from_cdr};
 
 mod lockstep;
@@ -66,7 +65,7 @@ pub fn key(vehicle: &str, topic: &str) -> String {
 type Arrival = (String, Vec<u8>, u64);
 
 /// One topic sent to Zenoh.
-pub(crate) trait Export {
+trait Export {
     /// Puts every new sample on Zenoh; how many.
     fn pump(&mut self, buf: &mut Vec<u8>) -> Result<u64>;
 
@@ -130,7 +129,22 @@ impl<T: Message> Export for Exp<T> {
     }
 }
 
-pub(crate) struct OpenExport<'a> {
+/// What the bridge does with a sample type: its entry in the registry.
+pub struct Entry {
+    export: fn(OpenExport<'_>) -> Result<Box<dyn Export>>,
+    import: fn(OpenImport<'_>) -> Result<Box<dyn Import>>,
+}
+
+impl Entry {
+    pub fn of<T: Message>() -> Self {
+        Self {
+            export: |v| v.call::<T>(),
+            import: |v| v.call::<T>(),
+        }
+    }
+}
+
+struct OpenExport<'a> {
     bus: &'a Bus,
     session: &'a zenoh::Session,
     r: &'a Resolved,
@@ -139,9 +153,8 @@ pub(crate) struct OpenExport<'a> {
     key: String,
 }
 
-impl ForType for OpenExport<'_> {
-    type Out = Result<Box<dyn Export>>;
-    fn call<T: Message>(self) -> Self::Out {
+impl OpenExport<'_> {
+    fn call<T: Message>(self) -> Result<Box<dyn Export>> {
         let qos = self.r.topics[self.topic].qos;
         let rx = self
             .bus
@@ -166,7 +179,7 @@ impl ForType for OpenExport<'_> {
 }
 
 /// One remote input.
-pub(crate) trait Import {
+trait Import {
     /// Checks the sample in `data` and publishes it here with its stamps moved by
     /// `offset_ns` (the producer's host clock minus this one's), through the faults on the
     /// link if any; its transport latency [ns] when the offset is known, or the reason it
@@ -190,7 +203,7 @@ pub(crate) trait Import {
 }
 
 /// What the bridge needs to compile the faults on one link.
-pub(crate) struct LinkFaults<'a> {
+struct LinkFaults<'a> {
     faults: &'a [FaultConfig],
     topic: &'a str,
     /// The producer's host and this one.
@@ -298,16 +311,15 @@ impl<T: Message> Import for Imp<T> {
     }
 }
 
-pub(crate) struct OpenImport<'a> {
+struct OpenImport<'a> {
     bus: &'a Bus,
     r: &'a Resolved,
     topic: &'a str,
     from_loop: &'a str,
 }
 
-impl ForType for OpenImport<'_> {
-    type Out = Result<Box<dyn Import>>;
-    fn call<T: Message>(self) -> Self::Out {
+impl OpenImport<'_> {
+    fn call<T: Message>(self) -> Result<Box<dyn Import>> {
         let qos = self.r.topics[self.topic].qos;
         let tx = self
             .bus
@@ -601,7 +613,7 @@ pub fn bridge(run: &Path, host: &str) -> Result<()> {
         libc::signal(libc::SIGINT, libc::SIG_IGN);
     }
     zenoh_log_on_stderr();
-    let full = crate::watch::resolved(run)?;
+    let full = flightloop_runtime::registry::run_config(run)?;
     let z = full
         .set
         .zenoh
@@ -630,7 +642,7 @@ pub fn bridge(run: &Path, host: &str) -> Result<()> {
         .express(true)
         .wait()
         .map_err(|e| anyhow!("zenoh publisher: {e}"))?;
-    let closed = crate::tool::ready()?;
+    let closed = flightloop_runtime::supervisor::child::ready()?;
     let mut buf = Vec::with_capacity(1024);
     let mut next_ping = Instant::now();
     loop {
@@ -789,9 +801,9 @@ impl<'a> Bridge<'a> {
                 topic: t,
                 key: z.key_of(t),
             };
-            let ty = crate::topics::find(m.name)
+            let entry = flightloop_runtime::registry::entry::<Entry>(m.name)
                 .ok_or_else(|| anyhow!("{t}: unknown type {}", m.name))?;
-            let e = (ty.export)(open)?;
+            let e = (entry.export)(open)?;
             b.exports.push((t.clone(), z.key_of(t), e));
             b.report.exported.insert(t.clone(), 0);
         }
@@ -808,9 +820,9 @@ impl<'a> Bridge<'a> {
                 topic: t,
                 from_loop: from,
             };
-            let ty = crate::topics::find(m.name)
+            let entry = flightloop_runtime::registry::entry::<Entry>(m.name)
                 .ok_or_else(|| anyhow!("{t}: unknown type {}", m.name))?;
-            let imp = (ty.import)(open)?;
+            let imp = (entry.import)(open)?;
             let from_host = full
                 .loop_named(from)
                 .map_or(hosts::MAIN_HOST, split::host_of)
@@ -1061,7 +1073,7 @@ impl<'a> Bridge<'a> {
                 );
             }
         }
-        self.report.cpu_s = crate::tool::cpu_seconds();
+        self.report.cpu_s = flightloop_runtime::supervisor::child::cpu_seconds();
         self.report
     }
 }

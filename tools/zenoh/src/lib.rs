@@ -1,0 +1,11 @@
+//! flightloop-zenoh: a loop set over more than one computer, and a ground station's view.
+//!
+//! - [`bridge`]: `flightloop zenoh-bridge`, one host's topics to and from the others over
+//!   Zenoh, started by the supervisor of a run with a `[zenoh]` table;
+//! - [`top`]: `flightloop top --zenoh`, every vehicle whose state a run puts on Zenoh.
+//!
+//! The bridge opens a topic as its sample type through the runtime's registry: the binary
+//! registers each type with this crate's entry ([`bridge::Entry`]).
+
+pub mod bridge;
+pub mod top;
