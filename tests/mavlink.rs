@@ -164,10 +164,16 @@ fn telemetry_equals_the_trajectory_at_the_same_time() {
         rows.get(&t)
             .unwrap_or_else(|| panic!("no trajectory row at {t} ms"))
     };
-    // Every message of the first 8 simulated seconds: at 20 Hz, about 160 attitudes (the
-    // bridge reads the state with a deep buffer, so in lockstep it misses none).
+    // Every message of the 8 simulated seconds, each on its own time: at 20 Hz, 160
+    // attitudes 50 ms apart from 1 ms on. In lockstep none is missing: the bridge holds the
+    // master back as the recorder does (its tap of the lockstep bells); without it a
+    // descheduled bridge lost what passed its buffer (148 and 130 of 160 seen here).
     let att = seen(&g, "ATTITUDE");
-    assert!(att.len() >= 150, "{} ATTITUDE messages", att.len());
+    let times: Vec<i64> = att
+        .iter()
+        .map(|m| m["time_boot_ms"].as_i64().unwrap())
+        .collect();
+    assert_eq!(times, (0..160).map(|i| 1 + 50 * i).collect::<Vec<_>>());
     for m in att {
         let r = at(m);
         let (roll, pitch, yaw) = quat_to_euler([r[7], r[8], r[9], r[10]]);
@@ -178,7 +184,7 @@ fn telemetry_equals_the_trajectory_at_the_same_time() {
         assert!((f(&m["rollspeed"]) - r[11]).abs() < 1e-6, "{m}");
     }
     let lp = seen(&g, "LOCAL_POSITION_NED");
-    assert!(lp.len() >= 75, "{} LOCAL_POSITION_NED", lp.len());
+    assert_eq!(lp.len(), 80, "LOCAL_POSITION_NED at 10 Hz");
     for m in lp {
         let r = at(m);
         for (k, i) in [

@@ -153,8 +153,26 @@ fn period_of(hz: f64) -> u64 {
     }
 }
 
+/// A lockstep run's hold on the master: the bridge has read its topics up to `tick`, so
+/// the master does not run further ahead than the bridge's buffers hold (as for the
+/// recorder). Detached when dropped, on every way out.
+struct Tap {
+    bells: flightloop_runtime::lockstep::bells::Bells,
+    slot: usize,
+    /// The newest lockstep tick of a sample read.
+    tick: u64,
+}
+
+impl Drop for Tap {
+    fn drop(&mut self) {
+        self.bells.detach(self.slot);
+    }
+}
+
 struct Bridge {
     run: PathBuf,
+    /// Lockstep: this bridge's tap on the master (`bells::tap`), None in real time.
+    tap: Option<Tap>,
     /// Its summary file in the run directory (`run_dir::mavlink_file`).
     file: String,
     cfg: MavlinkConfig,
@@ -208,6 +226,39 @@ struct Bridge {
 
 /// `flightloop mavlink-bridge --run DIR`: bridges the run until its standard input closes
 /// (the supervisor closes it when the loops have ended), then writes `mavlink.json`.
+/// The tap of the bridge of `vehicle` on a lockstep run's master (`bells::tap`: 0 for the
+/// table's own vehicle, 1 + its place among `[mavlink.vehicles]` for another), attached.
+/// None past the last tap: that bridge then reads without holding the master, and may miss
+/// samples when it falls behind by more than its buffer.
+fn tap(run: &Path, r: &Resolved, vehicle: Option<&str>) -> Result<Option<Tap>> {
+    use flightloop_runtime::lockstep::bells;
+    let j = match vehicle {
+        None => 0,
+        Some(v) => {
+            let vehicles = &r.set.mavlink.as_ref().map(|m| &m.vehicles);
+            1 + vehicles
+                .and_then(|m| m.keys().position(|k| k == v))
+                .unwrap_or(bells::TAPS)
+        }
+    };
+    if j >= bells::TAPS {
+        eprintln!(
+            "flightloop mavlink-bridge: more than {} bridges; {vehicle:?} does not hold lockstep back",
+            bells::TAPS
+        );
+        return Ok(None);
+    }
+    let bells =
+        bells::Bells::open(run, r.set.loops.len()).context("cannot map the lockstep bells")?;
+    let slot = bells::tap(r.set.loops.len(), j);
+    bells.set_read(slot, 0);
+    Ok(Some(Tap {
+        bells,
+        slot,
+        tick: 0,
+    }))
+}
+
 pub fn bridge(run: &Path, vehicle: Option<&str>) -> Result<()> {
     // SAFETY: setting a signal disposition and this process's nice value.
     unsafe {
@@ -232,6 +283,9 @@ pub fn bridge(run: &Path, vehicle: Option<&str>) -> Result<()> {
     };
     let mut b = Bridge::open(run, &resolved, cfg)?;
     b.file = run_dir::mavlink_file(vehicle);
+    if resolved.set.run.lockstep {
+        b.tap = tap(run, &resolved, vehicle)?;
+    }
     let closed = flightloop_runtime::supervisor::child::ready()?;
     while !closed.load(Ordering::Acquire) {
         b.pass()?;
@@ -325,6 +379,7 @@ impl Bridge {
             ..Default::default()
         };
         Ok(Bridge {
+            tap: None,
             run: run.to_path_buf(),
             file: run_dir::MAVLINK.to_string(),
             vehicle: vehicle_type(r, &cfg),
@@ -402,14 +457,20 @@ impl Bridge {
     }
 
     fn read_topics(&mut self) -> Result<()> {
+        // Every topic is read below after the master reached `before` (a sample of that
+        // tick was read): what it published up to that tick is read once this pass ends.
+        let before = self.tap.as_ref().map_or(0, |t| t.tick);
+        let mut tick = before;
         // The states first, then the sensors: the plant publishes a tick's state before its
         // sensors, so every state read here has its sensor sample read too (read the other
         // way, a lockstep run's states would run seconds ahead of the sensors read).
         let mut states = vec![];
         while let Some(s) = self.state_rx.receive().map_err(BusError::from)? {
+            tick = tick.max(s.header.tick);
             states.push(s);
         }
         while let Some(s) = self.sensors_rx.receive().map_err(BusError::from)? {
+            tick = tick.max(s.header.tick);
             self.sensors_ahead.push_back(s);
         }
         // While no state comes (a fault on it), the sensors do not pile up.
@@ -417,7 +478,12 @@ impl Bridge {
             self.sensors_until(last.header.stamp_ns);
         }
         while let Some(a) = self.actuators_rx.receive().map_err(BusError::from)? {
+            tick = tick.max(a.header.tick);
             self.actuators = Some(a);
+        }
+        if let Some(t) = self.tap.as_mut() {
+            t.tick = tick;
+            t.bells.set_read(t.slot, before);
         }
         for (name, rx) in &self.param_rx {
             while let Some(p) = rx.receive().map_err(BusError::from)? {

@@ -14,7 +14,8 @@
 //! behind, so a lockstep recording misses nothing). The last is the Zenoh bridge's, in a
 //! set split over hosts: the bell of every loop that runs on another host (the bridge
 //! carries the ticks to it and its acknowledgements back) and, on a host without the
-//! master, the master's.
+//! master, the master's. After it, `TAPS` slots like the recorder's for the other tools that
+//! must see every sample of a lockstep run (the MAVLink bridges, one per vehicle).
 
 use core::sync::atomic::{AtomicU32, AtomicU64, Ordering};
 use std::io;
@@ -45,6 +46,21 @@ pub fn bridge(n: usize) -> usize {
     recorder(n) + 1
 }
 
+/// Slots for readers of every sample besides the recorder (a MAVLink bridge per vehicle):
+/// the master holds simulated time back for each attached one as for the recorder.
+pub const TAPS: usize = 8;
+
+/// Tap `j`'s slot (0 <= j < TAPS) in a run of `n` loops.
+pub fn tap(n: usize, j: usize) -> usize {
+    assert!(j < TAPS, "tap {j} of {TAPS}");
+    bridge(n) + 1 + j
+}
+
+/// Every slot whose reader the master may wait for: the recorder's and the taps'.
+pub fn readers(n: usize) -> impl Iterator<Item = usize> {
+    std::iter::once(recorder(n)).chain((0..TAPS).map(move |j| tap(n, j)))
+}
+
 /// The doorbells of one run, mapped.
 pub struct Bells {
     base: *mut u8,
@@ -61,7 +77,7 @@ impl Bells {
     /// bells and maps it. Every process of the run may call it at once: creation without
     /// truncation and extension to one size are idempotent.
     pub fn open(run_dir: &Path, n: usize) -> io::Result<Self> {
-        let len = ((bridge(n) + 1) * SLOT).next_multiple_of(4096);
+        let len = ((tap(n, TAPS - 1) + 1) * SLOT).next_multiple_of(4096);
         let file = std::fs::OpenOptions::new()
             .read(true)
             .write(true)
@@ -107,22 +123,38 @@ impl Bells {
 
     /// Recorder: it has read every topic up to tick `tick`; attaches it and rings its bell.
     pub fn set_recorded(&self, n: usize, tick: u64) {
-        let (v, flag) = self.values(recorder(n));
-        v.store(tick, Ordering::SeqCst);
-        flag.store(1, Ordering::SeqCst);
-        self.ring(recorder(n));
+        self.set_read(recorder(n), tick);
     }
 
     /// Recorder: it stops reading (the master no longer waits for it).
     pub fn detach_recorder(&self, n: usize) {
-        self.values(recorder(n)).1.store(0, Ordering::SeqCst);
-        self.ring(recorder(n));
+        self.detach(recorder(n));
     }
 
     /// The tick up to which the recorder has read every topic; None when no recorder is
     /// attached.
     pub fn recorded(&self, n: usize) -> Option<u64> {
-        let (v, flag) = self.values(recorder(n));
+        self.read_up_to(recorder(n))
+    }
+
+    /// The reader of slot `slot` (the recorder's or a tap) has read every topic it reads up
+    /// to tick `tick`: attaches it and rings its bell.
+    pub fn set_read(&self, slot: usize, tick: u64) {
+        let (v, flag) = self.values(slot);
+        v.store(tick, Ordering::SeqCst);
+        flag.store(1, Ordering::SeqCst);
+        self.ring(slot);
+    }
+
+    /// The reader of slot `slot` stops reading (the master no longer waits for it).
+    pub fn detach(&self, slot: usize) {
+        self.values(slot).1.store(0, Ordering::SeqCst);
+        self.ring(slot);
+    }
+
+    /// The tick up to which the reader of slot `slot` has read; None when none is attached.
+    pub fn read_up_to(&self, slot: usize) -> Option<u64> {
+        let (v, flag) = self.values(slot);
         (flag.load(Ordering::SeqCst) == 1).then(|| v.load(Ordering::SeqCst))
     }
 

@@ -328,20 +328,28 @@ const RECORDER_WINDOW: u64 = (crate::bus::RECORD_BUFFER as u64) / 2 - 56;
 const RECORDER_STALL_NS: u64 = 5_000_000_000;
 
 impl LockstepPorts {
-    /// Master: before tick `k`, waits until the recorder (when one is attached) has read
-    /// every topic up to tick `k - RECORDER_WINDOW`. One atomic load when it has.
+    /// Master: before tick `k`, waits until the recorder and every tap (the MAVLink
+    /// bridges), those attached, have read what they read up to tick `k - RECORDER_WINDOW`.
+    /// Two atomic loads a slot when they have.
     fn wait_recorder(&mut self, k: u64) {
         if !self.wait_for_recorder || k < RECORDER_WINDOW {
             return;
         }
-        let slot = bells::recorder(self.loops as usize);
+        let n = self.loops as usize;
         let mut since: Option<u64> = None;
         loop {
-            let seen = self.bells.seq(slot);
-            match self.bells.recorded(self.loops as usize) {
-                Some(t) if t + RECORDER_WINDOW < k => {}
-                _ => return,
-            }
+            // The first attached reader too far behind, with its bell's sequence read
+            // before its tick (a ring in between then ends the wait at once).
+            let lagging = bells::readers(n).find_map(|slot| {
+                let seen = self.bells.seq(slot);
+                match self.bells.read_up_to(slot) {
+                    Some(t) if t + RECORDER_WINDOW < k => Some((slot, seen)),
+                    _ => None,
+                }
+            });
+            let Some((slot, seen)) = lagging else {
+                return;
+            };
             if periodic::stop_requested() {
                 return;
             }
