@@ -27,7 +27,7 @@ pub fn seconds(text: &str) -> Result<f64, String> {
 }
 
 /// The embedded default loop set (`flightloop run` without a config): the quadrotor mission.
-pub const DEFAULT_CONFIG: &str = include_str!("../configs/quadrotor.toml");
+pub use flightloop_stack::DEFAULT_CONFIG;
 
 #[cfg(test)]
 mod tests {

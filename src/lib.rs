@@ -7,14 +7,16 @@
 //! the entries of the tools this build has), `watch` (echo, hz, top), `probe`, `checks` (the
 //! design checks before a run), `design_cli` and `plant_cli` (the `design` and `plant`
 //! commands), `inject` (live faults), `plots`, `bench` (the `bench` command: loop-set
-//! benchmarks against same-run baselines), `campaign` (many lockstep runs with varied
-//! parameters, seeds and faults, one verdict), `mavbridge` and `px4sim` (feature `mavlink`),
-//! `fuzz_targets`. The tools in crates of their own are re-exported by feature: `recorder`
-//! and `replay` (`mcap`, tools/record), `zenohbridge` and `zenohtop` (`zenoh`, tools/zenoh).
+//! benchmarks against same-run baselines), `mavbridge` and `px4sim` (feature `mavlink`),
+//! `fuzz_targets`. The tools in crates of their own are re-exported: `campaign` (many
+//! lockstep runs with varied parameters, seeds and faults, one verdict; tools/campaign),
+//! and by feature `recorder` and `replay` (`mcap`, tools/record), `zenohbridge` and
+//! `zenohtop` (`zenoh`, tools/zenoh).
 //! So are the crates it builds on: `runtime` (transport, executive, registry, reports),
 //! `plant` (vehicles, 6-DOF), `loops` (laws, design toolkit), `stack` (the flight stack's
 //! loop kinds).
 
+pub use flightloop_campaign as campaign;
 pub use flightloop_loops as loops;
 pub use flightloop_plant as plant;
 pub use flightloop_runtime as runtime;
@@ -22,7 +24,6 @@ pub use flightloop_stack as stack;
 
 pub mod args;
 pub mod bench;
-pub mod campaign;
 pub mod checks;
 pub mod cli;
 pub mod design_cli;

@@ -5,7 +5,7 @@
 //! Text needs a TrueType font: DejaVu Sans (or Liberation Sans) from the system. Without one
 //! the plots are not drawn and the run says why; nothing else depends on them.
 
-use flightloop_plot::{panel, percentile_png, png, register_font, Series, C3, FLOWN, PLAN, SP};
+use flightloop_plot::{panel, percentile_png, png, register_font, Series, C3, FLOWN, SP};
 use flightloop_runtime::config::Resolved;
 use flightloop_runtime::stats;
 use flightloop_stack::outcome::{Log, Mission};
@@ -36,28 +36,6 @@ pub fn write_all(run_dir: &Path, resolved: &Resolved) -> Result<Vec<PathBuf>, St
     Ok(written)
 }
 
-/// The mission's planned path and loiter circle as top-view series (east, north).
-pub fn plan_series(mission: &Mission) -> Vec<Series<'static>> {
-    let mut s: Vec<Series> = vec![];
-    if !mission.path.is_empty() {
-        s.push((
-            "planned",
-            mission.path.iter().map(|p| (p.y, p.x)).collect(),
-            PLAN,
-        ));
-    }
-    if let Some((c, r)) = mission.circle {
-        let pts = (0..=180)
-            .map(|k| {
-                let a = k as f64 * std::f64::consts::TAU / 180.0;
-                (c.y + r * a.sin(), c.x + r * a.cos())
-            })
-            .collect();
-        s.push(("loiter circle", pts, PLAN));
-    }
-    s
-}
-
 /// The plots of the run's log: top view, altitude (and airspeed), attitude, tracking error.
 fn log_plots(run_dir: &Path, resolved: &Resolved) -> Result<Vec<PathBuf>, String> {
     let mut written = vec![];
@@ -69,7 +47,8 @@ fn log_plots(run_dir: &Path, resolved: &Resolved) -> Result<Vec<PathBuf>, String
         };
         // Top view: east right, north up.
         let p = run_dir.join("plot_top.png");
-        let mut s = plan_series(&mission);
+        let (path, circle) = mission.top_view();
+        let mut s = flightloop_plot::plan_series(path, circle);
         s.push(("flown", ne("pn", "pe"), FLOWN));
         panel(
             &png(&p, 800, 800),

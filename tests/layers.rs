@@ -220,6 +220,7 @@ fn no_module_of_any_crate_imports_one_that_imports_it_back() {
         "bench",
         "tools/record",
         "tools/zenoh",
+        "tools/campaign",
         ".",
     ] {
         let g = graph(&root.join(krate).join("src"));
@@ -240,6 +241,7 @@ fn no_module_of_any_crate_imports_one_that_imports_it_back() {
         "stack",
         "tools/record",
         "tools/zenoh",
+        "tools/campaign",
         ".",
     ] {
         for (folder, g) in folder_graphs(&root.join(krate).join("src")) {

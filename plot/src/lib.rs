@@ -123,6 +123,28 @@ pub const PALETTE: [RGBColor; 6] = [
     RGBColor(23, 190, 207),
 ];
 
+/// A mission's planned path and loiter circle as top-view series: `path` and the circle's
+/// centre as (east, north) points [m], its radius [m].
+pub fn plan_series(
+    path: Vec<(f64, f64)>,
+    circle: Option<((f64, f64), f64)>,
+) -> Vec<Series<'static>> {
+    let mut s: Vec<Series> = vec![];
+    if !path.is_empty() {
+        s.push(("planned", path, PLAN));
+    }
+    if let Some(((e, n), r)) = circle {
+        let pts = (0..=180)
+            .map(|k| {
+                let a = k as f64 * std::f64::consts::TAU / 180.0;
+                (e + r * a.sin(), n + r * a.cos())
+            })
+            .collect();
+        s.push(("loiter circle", pts, PLAN));
+    }
+    s
+}
+
 pub fn png(path: &Path, w: u32, h: u32) -> DrawingArea<BitMapBackend<'_>, plotters::coord::Shift> {
     let root = BitMapBackend::new(path, (w, h)).into_drawing_area();
     let _ = root.fill(&WHITE);

@@ -7,6 +7,10 @@
 //! LQR-servo, LQG, H-infinity), `record` (the state / setpoint log and its plots' data),
 //! `outcome` (what a fault did to the flight, for the report).
 
+/// The embedded default loop set (`flightloop run` without a config): the quadrotor mission
+/// of `configs/quadrotor.toml`, flown by this crate's kinds.
+pub const DEFAULT_CONFIG: &str = include_str!("../../configs/quadrotor.toml");
+
 pub mod fixedwing;
 pub mod outcome;
 pub mod quad;

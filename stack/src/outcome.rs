@@ -67,7 +67,20 @@ pub struct Mission {
     pub waypoints3: Vec<DVec3>,
 }
 
+/// A mission seen from above: the planned path and the loiter circle (centre, radius), points
+/// as (east, north) [m].
+pub type TopView = (Vec<(f64, f64)>, Option<((f64, f64), f64)>);
+
 impl Mission {
+    /// The planned path and the loiter circle (centre, radius) seen from above: points as
+    /// (east, north) [m], what a top-view plot draws.
+    pub fn top_view(&self) -> TopView {
+        (
+            self.path.iter().map(|p| (p.y, p.x)).collect(),
+            self.circle.map(|(c, r)| ((c.y, c.x), r)),
+        )
+    }
+
     pub fn of(resolved: &Resolved) -> Mission {
         Self::of_loops(&resolved.set.loops)
     }

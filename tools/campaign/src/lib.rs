@@ -445,7 +445,7 @@ fn base_set(c: &Campaign, file: &Path) -> Result<toml::Table> {
             std::fs::read_to_string(&path)
                 .with_context(|| format!("campaign.config: cannot read {}", path.display()))?
         }
-        None => crate::args::DEFAULT_CONFIG.to_string(),
+        None => flightloop_stack::DEFAULT_CONFIG.to_string(),
     };
     let mut t: toml::Table = toml::from_str(&text).context("campaign.config: not TOML")?;
     for f in &c.campaign.faults {
@@ -489,7 +489,7 @@ fn run_set(base: &toml::Table, spec: &RunSpec) -> Result<String, String> {
     let parsed = flightloop_runtime::config::parse(&text, None).map_err(|e| e.to_string())?;
     flightloop_runtime::config::validate(
         parsed,
-        &crate::registry::infos(),
+        &flightloop_runtime::registry::infos(),
         flightloop_runtime::rt::cpu_count(),
         None,
     )
@@ -1082,7 +1082,7 @@ fn worst_tracks(dir: &Path, criterion: &[String], r: &mut CampaignReport) {
         .and_then(|p| {
             flightloop_runtime::config::validate(
                 p,
-                &crate::registry::infos(),
+                &flightloop_runtime::registry::infos(),
                 flightloop_runtime::rt::cpu_count(),
                 None,
             )
@@ -1114,7 +1114,8 @@ fn worst_tracks(dir: &Path, criterion: &[String], r: &mut CampaignReport) {
             .push(format!("{FILE} not drawn: no run has its {TRACK}"));
         return;
     }
-    let mut series = crate::plots::plan_series(&mission);
+    let (path, circle) = mission.top_view();
+    let mut series = flightloop_plot::plan_series(path, circle);
     for (k, (label, pts)) in tracks.iter().enumerate() {
         series.push((
             label,
@@ -1380,7 +1381,7 @@ mod tests {
         let mcap = |t: &toml::Table| t["run"]["mcap"].as_bool();
         assert_eq!(mcap(&base_set(&c, &file).unwrap()), Some(false));
         // A loop set that sets it keeps it.
-        let set = crate::args::DEFAULT_CONFIG.replace("[run]\n", "[run]\nmcap = true\n");
+        let set = flightloop_stack::DEFAULT_CONFIG.replace("[run]\n", "[run]\nmcap = true\n");
         std::fs::write(dir.join("set.toml"), set).unwrap();
         let c = campaign("[campaign]\nname = \"t\"\nconfig = \"set.toml\"\n");
         assert_eq!(mcap(&base_set(&c, &file).unwrap()), Some(true));
