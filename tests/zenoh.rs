@@ -225,6 +225,11 @@ fn in_real_time_over_quic_from_another_network_namespace_the_mission_flies_with_
 fn in_lockstep_the_split_mission_flies_the_trajectory_of_the_whole_set_bit_for_bit_through_a_link_closed_mid_run(
 ) {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    // Long enough that the link is closed mid-run: 60 simulated seconds last about 5 s of
+    // wall clock here (the split set runs at about 13x), and the link is closed 2 s after
+    // it is up. At 20 s (1.6 s of wall clock) the run sometimes ended first.
+    const SECONDS: u64 = 60;
+    let duration = SECONDS.to_string();
     let dir = tmp("zenoh-lockstep");
     let port = free_tcp_port();
     let cfg = split_config(&dir, port);
@@ -232,7 +237,13 @@ fn in_lockstep_the_split_mission_flies_the_trajectory_of_the_whole_set_bit_for_b
         let mut c = Command::new(exe());
         c.arg("run")
             .arg(&cfg)
-            .args(["--lockstep", "--duration", "20", "--json", "--runs-dir"])
+            .args([
+                "--lockstep",
+                "--duration",
+                &duration,
+                "--json",
+                "--runs-dir",
+            ])
             .arg(dir.join(runs));
         if let Some(h) = host {
             c.args(["--host", h]);
@@ -286,11 +297,11 @@ fn in_lockstep_the_split_mission_flies_the_trajectory_of_the_whole_set_bit_for_b
     }
     assert!(m.warnings.is_empty(), "{:?}", m.warnings);
     assert!(c.warnings.is_empty(), "{:?}", c.warnings);
-    // 20 s at 50 Hz: every tick of the position loop went out and came back acknowledged,
-    // the stop too, none let go without the samples it follows.
-    ticks_carried(&m, &c, 1000);
-    assert_eq!(loop_of(&c, "position").releases, 1000);
-    assert_eq!(loop_of(&m, "plant").releases, 20_000);
+    // At 50 Hz: every tick of the position loop went out and came back acknowledged, the
+    // stop too, none let go without the samples it follows.
+    ticks_carried(&m, &c, 50 * SECONDS);
+    assert_eq!(loop_of(&c, "position").releases, 50 * SECONDS);
+    assert_eq!(loop_of(&m, "plant").releases, 1000 * SECONDS);
     // Both recordings complete (on main the master waits for its recorder).
     for r in [&m, &c] {
         assert_eq!(
@@ -303,7 +314,7 @@ fn in_lockstep_the_split_mission_flies_the_trajectory_of_the_whole_set_bit_for_b
     // The same set on one host, in lockstep: the same trajectory to the last bit. A state
     // the position loop read late, or a setpoint the velocity loop got a tick late, would
     // change it.
-    let split = same_trajectory_as_the_whole_set(&dir, "20");
+    let split = same_trajectory_as_the_whole_set(&dir, &duration);
     assert!(split > 1_000_000, "{split} bytes");
 }
 
