@@ -118,16 +118,14 @@ pub fn kinds() -> Vec<(KindInfo, Builder)> {
 
 /// The port declarations of every kind (what config validation needs).
 pub fn infos() -> Vec<KindInfo> {
-    installed().kinds().iter().map(|(k, _)| k.clone()).collect()
+    installed();
+    rt_registry::infos()
 }
 
 /// The kind named `name`.
 pub fn find(name: &str) -> Option<(KindInfo, Builder)> {
-    installed()
-        .kinds()
-        .iter()
-        .find(|(k, _)| k.name == name)
-        .cloned()
+    installed();
+    rt_registry::find(name)
 }
 
 /// The loop-kind reference in Markdown: ports and the parameter table of every kind, as
