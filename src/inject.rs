@@ -197,6 +197,10 @@ pub fn described(f: &FaultConfig, resolved: &config::Resolved) -> Result<FaultPa
     FaultParams::of(f, field).map_err(anyhow::Error::msg)
 }
 
+/// How long after the request is sent its window opens [ns]: two of the loops' 100 ms
+/// control checks (a request takes effect p50 60 ms, max 109 ms after it is sent; docs/faults.md).
+pub const LIVE_LEAD_NS: u64 = 200_000_000;
+
 /// `flightloop inject`.
 pub fn inject(a: &InjectArgs) -> Result<()> {
     println!("{}", inject_live(a)?);
@@ -276,7 +280,13 @@ pub fn inject_live(a: &InjectArgs) -> Result<String> {
         _ => bail!("give --fault NAME (an armed fault), or --topic T and --kind K (a fault described here)"),
     };
     let run_id = supervisor::run_id_of(run);
-    let start = clock::now_ns();
+    // The publisher first (opening the service and its first send connect to every loop's
+    // subscriber, which a loaded host can stretch to tens of ms), then the window: it opens
+    // `LIVE_LEAD_NS` after now, so that every loop holds the request (they read control
+    // every 100 ms) before it starts, and `--for 0.5` gives half a second of fault.
+    let b = bus::Bus::new(&run_id, "inject")?;
+    let mut p = b.publisher::<Control>(node::CONTROL_TOPIC, node::control_qos(&resolved))?;
+    let start = clock::now_ns() + LIVE_LEAD_NS;
     let start_s = start.saturating_sub(epoch_ns) as f64 * 1e-9;
     let duration_ms = (a.for_s * 1000.0).round() as u32;
     let mut c = Control {
@@ -354,8 +364,6 @@ pub fn inject_live(a: &InjectArgs) -> Result<String> {
             )
         }
     };
-    let b = bus::Bus::new(&run_id, "inject")?;
-    let mut p = b.publisher::<Control>(node::CONTROL_TOPIC, node::control_qos(&resolved))?;
     // The loops read control between releases, every 100 ms: send it a few times (the same
     // window each time, so a repeat changes nothing).
     for _ in 0..3 {

@@ -163,9 +163,11 @@ fn inject_switches_an_armed_fault_on_live_and_refuses_bad_requests() {
         "{rows:?} {live:?}"
     );
     let f = fault(&rep, "live-loss");
-    // Half a second of the 500 Hz commands, all dropped: about 250 (the loops take the
-    // request at their next 100 ms control check), each a gap at the plant.
-    assert!(f.injected > 100 && f.injected <= 260, "{f:?}");
+    // Half a second of the 500 Hz commands, all dropped: 250 (the window opens 200 ms after
+    // the request, which the loops take at their next 100 ms control check), each a gap at
+    // the plant. Releases a loaded host made the loop skip send nothing to drop: up to 100 ms
+    // of them allowed for.
+    assert!(f.injected >= 200 && f.injected <= 251, "{f:?}");
     let cmd = input(&rep, "plant", "actuators");
     assert!(cmd.gaps >= f.injected, "{cmd:?}");
     assert_eq!(fault(&rep, "scheduled").injected, 0);

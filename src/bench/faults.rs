@@ -11,8 +11,9 @@
 //!   without idle live-fault slots on both sides and a range check, interleaved rounds, so
 //!   both see the same host;
 //! - live injection latency: an armed fault injected `injections` times into a real-time run
-//!   with `flightloop inject`; per injection, the request's stamp to the first sample the
-//!   fault acted on (from the run's ledger.csv).
+//!   with `flightloop inject`; per injection, the opening of its window (200 ms after the
+//!   request is sent) to the first sample the fault acted on (from the run's ledger.csv): a
+//!   request that reached the loops in time acts at the first sample of its window.
 
 use anyhow::{Context, Result};
 use flightloop_runtime::msg::{checksum_of, Message, VehicleState};
@@ -270,7 +271,7 @@ pub fn run(repeats: usize, kills: usize, injections: usize, out: &Path) -> Resul
         flightloop_runtime::fault::LIVE_SLOTS
     );
     println!(
-        "Live injection ({} requests with flightloop inject): request to first faulty sample p50 {ip50:.1} ms / max {imax:.1} ms (the loops take control requests at their 100 ms snapshot)",
+        "Live injection ({} requests with flightloop inject): window opening (200 ms after the request) to first faulty sample p50 {ip50:.1} ms / max {imax:.1} ms (the loops take control requests at their 100 ms snapshot; 1 in 2 samples of 500 Hz dropped)",
         result.inject_ms.len()
     );
     std::fs::write(out, serde_json::to_string_pretty(&result)?)?;
@@ -334,7 +335,7 @@ fn idle_cost() -> (f64, f64, f64, usize) {
 }
 
 /// Injects an armed fault `n` times into a real-time run of the default mission; per
-/// injection, request stamp to the first sample it acted on [ms].
+/// injection, its window's opening to the first sample it acted on [ms].
 fn inject_latency(exe: &Path, work: &Path, runs_s: &str, n: usize) -> Result<Vec<f64>> {
     if n == 0 {
         return Ok(vec![]);
