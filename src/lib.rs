@@ -6,9 +6,9 @@
 //! its duration parser), `registry` (the built-in loop kinds and sample types, each type with
 //! the entries of the tools this build has), `watch` (echo, hz, top), `probe`, `checks` (the
 //! design checks before a run), `design_cli` and `plant_cli` (the `design` and `plant`
-//! commands), `inject` (live faults), `plots`, `bench` (the `bench` command: loop-set
-//! benchmarks against same-run baselines), `mavbridge` and `px4sim` (feature `mavlink`),
-//! `fuzz_targets`. The tools in crates of their own are re-exported: `campaign` (many
+//! commands), `inject` (live faults), `plots`, `mavbridge` and `px4sim` (feature `mavlink`),
+//! `fuzz_targets`. The tools in crates of their own are re-exported: `bench` (the `bench`
+//! command: loop-set benchmarks against same-run baselines; bench/), `campaign` (many
 //! lockstep runs with varied parameters, seeds and faults, one verdict; tools/campaign),
 //! and by feature `recorder` and `replay` (`mcap`, tools/record), `zenohbridge` and
 //! `zenohtop` (`zenoh`, tools/zenoh).
@@ -16,6 +16,7 @@
 //! `plant` (vehicles, 6-DOF), `loops` (laws, design toolkit), `stack` (the flight stack's
 //! loop kinds).
 
+pub use flightloop_bench as bench;
 pub use flightloop_campaign as campaign;
 pub use flightloop_loops as loops;
 pub use flightloop_plant as plant;
@@ -23,7 +24,6 @@ pub use flightloop_runtime as runtime;
 pub use flightloop_stack as stack;
 
 pub mod args;
-pub mod bench;
 pub mod checks;
 pub mod cli;
 pub mod design_cli;

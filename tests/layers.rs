@@ -224,8 +224,8 @@ fn no_module_of_any_crate_imports_one_that_imports_it_back() {
         ".",
     ] {
         let g = graph(&root.join(krate).join("src"));
-        // (plot, bench and campaign are one file each: nothing to read.)
-        let one_file = matches!(krate, "plot" | "bench" | "tools/campaign");
+        // (plot and campaign are one file each: nothing to read.)
+        let one_file = matches!(krate, "plot" | "tools/campaign");
         assert!(one_file || !g.is_empty(), "{krate}: the graph was read");
         for m in g.keys() {
             if let Some(cycle) = path(&g, m, m) {
@@ -239,6 +239,7 @@ fn no_module_of_any_crate_imports_one_that_imports_it_back() {
         "plant",
         "loops",
         "stack",
+        "bench",
         "tools/record",
         "tools/zenoh",
         "tools/campaign",

@@ -27,7 +27,7 @@ use std::process::Command;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 
-use crate::bench::{machine, ratio, Machine, Series};
+use crate::{machine, ratio, Machine, Series};
 
 const VARIANTS: [&str; 3] = ["unaligned", "aligned", "data-triggered"];
 const METRICS: [&str; 2] = ["end_to_end", "sensor_to_command"];
@@ -332,7 +332,7 @@ pub fn run(seconds: f64, repeats: usize, out: &Path) -> Result<()> {
         goal: "data-triggered sensor_to_command p50 <= 1.2 x hops x iceoryx2 event wake-up p50",
     };
     println!("End-to-end latency of configs/quadrotor.toml, {seconds} s x {repeats} repeats per variant (interleaved)");
-    print!("{}", crate::bench::series_table("series", &result.series));
+    print!("{}", crate::series_table("series", &result.series));
     println!(
         "data-triggered sensor_to_command p50 / ({hops} x event wake-up p50) = {:.2} (goal <= 1.2)",
         result.ratio_data_to_event_p50

@@ -15,7 +15,7 @@ use serde::Serialize;
 use std::path::Path;
 use std::process::Command;
 
-use crate::bench::{machine, Machine};
+use crate::{machine, Machine};
 
 const SIZES: [usize; 4] = [1, 2, 4, 8];
 
@@ -91,11 +91,12 @@ pub fn run(seconds: f64, repeats: usize, out: &Path) -> Result<()> {
     let work =
         std::env::temp_dir().join(format!("flightloop-bench-lockstep-{}", std::process::id()));
     std::fs::create_dir_all(&work)?;
-    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    // The shipped configs, from the workspace root (this crate is its bench/).
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
     let mut sets: Vec<(String, usize, std::path::PathBuf)> = vec![];
     for n in SIZES {
         let cfg = work.join(format!("synthetic-{n}.toml"));
-        std::fs::write(&cfg, crate::bench::scale::loop_set(n, seconds, 0))?;
+        std::fs::write(&cfg, crate::scale::loop_set(n, seconds, 0))?;
         sets.push((format!("synthetic x {n}"), n, cfg));
     }
     for (name, n) in [("quadrotor", 5), ("fixedwing", 5)] {

@@ -18,7 +18,7 @@ use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::time::Duration;
 
-use crate::bench::{machine, ratio, us, Machine, Series};
+use crate::{machine, ratio, us, Machine, Series};
 
 pub const TRANSPORTS: [&str; 3] = ["bus", "iceoryx2", "uds"];
 /// Marks the last message of a series (values[0]).
@@ -39,8 +39,8 @@ struct IpcResult {
     ratio_bus_p99: f64,
     ratio_uds_p50: f64,
     /// bus / raw per block pair (each repeat runs every transport once, in turn).
-    paired_bus_p50: Option<crate::bench::PairedRatio>,
-    paired_bus_p99: Option<crate::bench::PairedRatio>,
+    paired_bus_p50: Option<crate::PairedRatio>,
+    paired_bus_p99: Option<crate::PairedRatio>,
     goal: &'static str,
 }
 
@@ -328,8 +328,8 @@ pub fn run(samples: usize, repeats: usize, out: &Path) -> Result<()> {
     let per = |k: usize, f: fn(&Percentiles) -> u64| -> Vec<f64> {
         series[k].repeats.iter().map(|p| f(p) as f64).collect()
     };
-    let paired_bus_p50 = crate::bench::PairedRatio::of(&per(0, |p| p.p50), &per(1, |p| p.p50));
-    let paired_bus_p99 = crate::bench::PairedRatio::of(&per(0, |p| p.p99), &per(1, |p| p.p99));
+    let paired_bus_p50 = crate::PairedRatio::of(&per(0, |p| p.p50), &per(1, |p| p.p50));
+    let paired_bus_p99 = crate::PairedRatio::of(&per(0, |p| p.p99), &per(1, |p| p.p99));
     let result = IpcResult {
         bench: "ipc",
         machine: machine(),

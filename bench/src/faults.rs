@@ -22,7 +22,7 @@ use serde::Serialize;
 use std::path::Path;
 use std::process::Command;
 
-use crate::bench::{machine, Machine};
+use crate::{machine, Machine};
 
 #[derive(Debug, Clone, Serialize)]
 struct Detect {
@@ -60,7 +60,7 @@ struct FaultsResult {
     inject_ms: Vec<f64>,
     inject_p50_ms: f64,
     inject_max_ms: f64,
-    series: Vec<crate::bench::Series>,
+    series: Vec<crate::Series>,
     goal: &'static str,
 }
 

@@ -24,7 +24,7 @@ use serde::Serialize;
 use std::path::Path;
 use std::process::Command;
 
-use crate::bench::{machine, ratio, Machine, PairedRatio, Series};
+use crate::{machine, ratio, Machine, PairedRatio, Series};
 
 #[derive(Serialize)]
 struct WakeupResult {
@@ -230,7 +230,7 @@ pub fn run(
     let mut corrected_all = new_histogram();
     let mut theirs_all = new_histogram();
     let mut warnings = vec![];
-    let hog = load.then(|| crate::bench::Load::start(&[core]));
+    let hog = load.then(|| crate::Load::start(&[core]));
     for _ in 0..blocks {
         let (h, every, w) = executive_once(loops, core, priority)?;
         warnings.extend(w);
@@ -291,7 +291,7 @@ pub fn run(
     if ct.is_none() {
         println!("cyclictest not found (apt-get install -y rt-tests): no baseline, no ratios");
     }
-    print!("{}", crate::bench::series_table("tool", &result.series));
+    print!("{}", crate::series_table("tool", &result.series));
     if ct.is_some() {
         println!(
             "merged: executive / cyclictest p50 {:.2}, p99 {:.2}",

@@ -6,12 +6,12 @@ use anyhow::{bail, Context, Result};
 use serde::Serialize;
 use std::path::Path;
 
-use crate::bench::machine;
+use crate::machine;
 
 #[derive(Serialize)]
 struct LawsResult {
     bench: &'static str,
-    machine: crate::bench::Machine,
+    machine: crate::Machine,
     series: Vec<serde_json::Value>,
 }
 

@@ -13,7 +13,7 @@ use serde::Serialize;
 use std::path::Path;
 use std::process::Command;
 
-use crate::bench::{machine, Machine};
+use crate::{machine, Machine};
 
 const SIZES: [usize; 6] = [1, 2, 4, 8, 16, 32];
 const RATES: [u32; 4] = [1000, 500, 250, 100];
@@ -48,7 +48,7 @@ struct ScaleResult {
     loops: Vec<Point>,
     subscribers: Vec<SubPoint>,
     /// Empty: the scale figures are a curve, not series for the regression gate.
-    series: Vec<crate::bench::Series>,
+    series: Vec<crate::Series>,
     goal: &'static str,
 }
 
@@ -135,7 +135,7 @@ pub fn run(seconds: f64, work_us: u64, out: &Path) -> Result<()> {
     let mut subs = vec![];
     for k in SIZES {
         let id = format!("scale{}-{k}", std::process::id());
-        let h = crate::bench::ipc::measure("bus", 5_000, &id, k)?;
+        let h = crate::ipc::measure("bus", 5_000, &id, k)?;
         let p50 = h.value_at_quantile(0.5);
         let base = subs.first().map_or(p50, |s: &SubPoint| s.p50_ns);
         subs.push(SubPoint {
@@ -148,7 +148,7 @@ pub fn run(seconds: f64, work_us: u64, out: &Path) -> Result<()> {
     let _ = std::fs::remove_dir_all(&work);
     println!(
         "Scaling on {} cores, {seconds} s per set, {work_us} us of work per release",
-        crate::bench::machine().cpus
+        crate::machine().cpus
     );
     println!("| loops | wake-up p50 us (median loop) | worst loop p99 us | misses | skipped | CPU per loop % | CPU total % | input age p50 us |");
     println!("|---|---|---|---|---|---|---|---|");
