@@ -196,7 +196,7 @@ pub fn inject(data: &[u8]) {
     let Ok(f) = toml::from_str::<FaultConfig>(text) else {
         return;
     };
-    let Ok(params) = crate::inject::described(&f, synthetic()) else {
+    let Ok(params) = flightloop_runtime::inject::described(&f, synthetic()) else {
         return;
     };
     let mut c = Control::default();

@@ -33,6 +33,7 @@ pub mod clock;
 pub mod config;
 pub mod fault;
 pub mod hosts;
+pub mod inject;
 pub mod lockstep;
 pub mod machine;
 pub mod mavlink;

@@ -1315,25 +1315,28 @@ impl Bridge {
         // The injection takes a few hundred ms (it sends the request until the loops have
         // read it): in a thread, the ack when it is done.
         self.ack(cmd, MavResult::MAV_RESULT_IN_PROGRESS, from);
-        let args = crate::inject::InjectArgs {
+        let request = flightloop_runtime::inject::Request {
             run: self.run.clone(),
-            topic: Some(f.topic.clone()),
             kind: Some(f.kind),
-            field: f.field.clone(),
-            value: f.value,
-            probability: f.probability,
-            delay_ms: f.delay_ms,
+            spec: flightloop_runtime::fault::FaultConfig {
+                topic: Some(f.topic.clone()),
+                field: f.field.clone(),
+                value: f.value,
+                probability: f.probability,
+                delay_ms: f.delay_ms,
+                // Described here (not an armed fault of the config).
+                side: Some("publish".into()),
+                ..Default::default()
+            },
             for_s: self.cfg.failure_s,
-            // Described here (not an armed fault of the config).
-            side: Some("publish".into()),
             ..Default::default()
         };
         let tx = self.injected_tx.clone();
         let text = f.text.clone();
         std::thread::spawn(move || {
-            let result = crate::inject::inject_live(&args)
+            let result = flightloop_runtime::inject::inject(&request)
                 .map(|line| format!("{text}: {line}"))
-                .map_err(|e| format!("{e:#}"));
+                .map_err(|e| e.to_string());
             let _ = tx.send(Injected { result, peer: from });
         });
     }
