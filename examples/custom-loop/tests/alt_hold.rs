@@ -232,7 +232,15 @@ fn the_example_compiles_none_of_the_tools() {
     let tree = String::from_utf8_lossy(&out.stdout);
     let has = |name: &str| tree.lines().any(|l| l.starts_with(&format!("{name} v")));
     assert!(has("flightloop") && has("iceoryx2"), "{tree}");
-    for tool in ["zenoh", "mavlink", "mcap", "quinn"] {
+    for tool in [
+        "zenoh",
+        "mavlink",
+        "mcap",
+        "quinn",
+        "flightloop-zenoh",
+        "flightloop-mavlink",
+        "flightloop-record",
+    ] {
         assert!(!has(tool), "{tool} is in the example's tree:\n{tree}");
     }
 }

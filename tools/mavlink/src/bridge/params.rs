@@ -46,7 +46,7 @@ pub fn table(
     let (mut out, mut problems) = (vec![], vec![]);
     let mut taken: Vec<String> = vec![];
     for lp in r.set.loops.iter().filter(|l| cfg.has_loop(&l.name)) {
-        let Some((kind, _)) = crate::registry::find(&lp.kind) else {
+        let Some((kind, _)) = flightloop_runtime::registry::find(&lp.kind) else {
             continue;
         };
         let mut k = 0;
@@ -94,6 +94,18 @@ pub fn id_of(bytes: &[u8]) -> String {
 mod tests {
     use super::*;
 
+    /// The kinds of the shipped loop sets (the binary's built-in registry has them too).
+    fn infos() -> Vec<flightloop_runtime::config::KindInfo> {
+        use flightloop_runtime::registry::{installed_or, Registry};
+        installed_or(|| {
+            Registry::new()
+                .with(flightloop_runtime::synthetic::kinds())
+                .with(flightloop_plant::node::kinds())
+                .with(flightloop_stack::kinds())
+        });
+        flightloop_runtime::registry::infos()
+    }
+
     #[test]
     fn ids_fit_sixteen_characters_and_stay_unique() {
         assert_eq!(param_id("position", "kp", &[]).unwrap(), "position.kp");
@@ -106,9 +118,9 @@ mod tests {
 
     #[test]
     fn the_default_mission_has_an_id_for_every_live_parameter() {
-        let set = flightloop_runtime::config::parse(crate::args::DEFAULT_CONFIG, None).unwrap();
-        let r =
-            flightloop_runtime::config::validate(set, &crate::registry::infos(), 64, None).unwrap();
+        let set =
+            flightloop_runtime::config::parse(flightloop_stack::DEFAULT_CONFIG, None).unwrap();
+        let r = flightloop_runtime::config::validate(set, &infos(), 64, None).unwrap();
         let every_loop: flightloop_runtime::mavlink::MavlinkConfig = toml::from_str("").unwrap();
         let (t, problems) = table(&r, &every_loop);
         assert!(problems.is_empty(), "{problems:?}");
@@ -125,14 +137,14 @@ mod tests {
     fn each_further_vehicle_takes_a_subscriber_slot_and_a_control_publisher() {
         let two = std::fs::read_to_string(concat!(
             env!("CARGO_MANIFEST_DIR"),
-            "/configs/two-quads.toml"
+            "/../../configs/two-quads.toml"
         ))
         .unwrap();
         let set = &two[..two.find("[zenoh]").unwrap()];
         let resolve = |extra: &str| {
             let s = flightloop_runtime::config::parse(&format!("{set}\n[mavlink]\n{extra}"), None)
                 .unwrap();
-            flightloop_runtime::config::validate(s, &crate::registry::infos(), 64, None).unwrap()
+            flightloop_runtime::config::validate(s, &infos(), 64, None).unwrap()
         };
         let (one, two) = (
             resolve(""),

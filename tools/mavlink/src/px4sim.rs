@@ -39,8 +39,8 @@ use flightloop_plant::rotation::{euler_to_quat, quat_to_euler};
 use flightloop_plant::sensors::{SensorModel, SensorParams};
 use flightloop_plant::vehicle::Vehicle;
 
-use crate::mavbridge::frame::{self, Refusal};
-use crate::mavbridge::telemetry::{isa_pressure_hpa, Home};
+use crate::bridge::frame::{self, Refusal};
+use crate::bridge::telemetry::{isa_pressure_hpa, Home};
 
 /// What `flightloop px4-sim` takes.
 #[derive(clap::Args, Debug, Clone)]

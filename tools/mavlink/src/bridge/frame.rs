@@ -177,9 +177,9 @@ mod tests {
     use mavlink::dialects::common::*;
 
     fn hb() -> MavMessage {
-        crate::mavbridge::telemetry::heartbeat(
-            crate::mavbridge::telemetry::VehicleType::Quadrotor,
-            crate::mavbridge::telemetry::StackMode::Mission,
+        crate::bridge::telemetry::heartbeat(
+            crate::bridge::telemetry::VehicleType::Quadrotor,
+            crate::bridge::telemetry::StackMode::Mission,
             true,
             false,
         )
