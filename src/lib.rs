@@ -6,9 +6,9 @@
 //! its duration parser), `registry` (the built-in loop kinds and sample types, each type with
 //! the entries of the tools this build has), `checks` (the design checks before a run),
 //! `design_cli` and `plant_cli` (the `design` and `plant` commands), `inject` and
-//! `param_cli` (live faults and parameters), `plots`, `fuzz_targets`.
+//! `param_cli` (live faults and parameters), `fuzz_targets`.
 //!
-//! The tools in crates of their own are re-exported: `watch` (echo, hz, top) and `probe`
+//! The tools in crates of their own are re-exported: `plots` (a run's PNGs; plot/), `watch` (echo, hz, top) and `probe`
 //! (tools/watch), `bench` (loop-set benchmarks against same-run baselines; bench/),
 //! `campaign` (many lockstep runs with varied parameters, seeds and faults, one verdict;
 //! tools/campaign), and by feature `mavbridge` and `px4sim` (`mavlink`, tools/mavlink),
@@ -21,6 +21,7 @@ pub use flightloop_bench as bench;
 pub use flightloop_campaign as campaign;
 pub use flightloop_loops as loops;
 pub use flightloop_plant as plant;
+pub use flightloop_plot::run as plots;
 pub use flightloop_runtime as runtime;
 pub use flightloop_stack as stack;
 pub use flightloop_watch::{self as watch, probe};
@@ -33,7 +34,6 @@ pub mod fuzz_targets;
 pub mod inject;
 pub mod param_cli;
 pub mod plant_cli;
-pub mod plots;
 #[cfg(feature = "mavlink")]
 pub use flightloop_mavlink::{bridge as mavbridge, px4sim};
 #[cfg(feature = "mcap")]

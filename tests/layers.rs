@@ -226,8 +226,8 @@ fn no_module_of_any_crate_imports_one_that_imports_it_back() {
         ".",
     ] {
         let g = graph(&root.join(krate).join("src"));
-        // (plot and campaign are one file each: nothing to read.)
-        let one_file = matches!(krate, "plot" | "tools/campaign");
+        // (campaign is one file: nothing to read.)
+        let one_file = krate == "tools/campaign";
         assert!(one_file || !g.is_empty(), "{krate}: the graph was read");
         for m in g.keys() {
             if let Some(cycle) = path(&g, m, m) {

@@ -1,9 +1,12 @@
-//! PNG plots with plotters, shared by the run plots (the flightloop crate) and the benchmarks
-//! (flightloop-bench), which both take them from here: line panels with a legend, optional
-//! equal axes, percentile curves, a registered TrueType font.
+//! PNG plots with plotters: the plots of a run ([`run`], from its directory's files, which
+//! `flightloop run` and `sim` draw at the end) and the pieces the benchmarks (flightloop-bench)
+//! and campaigns take from here too: line panels with a legend, optional equal axes,
+//! percentile curves, a registered TrueType font.
 //!
 //! Text needs a TrueType font: DejaVu Sans (or Liberation Sans) from the system. Without one
 //! nothing is drawn and the caller is told why.
+
+pub mod run;
 
 use plotters::prelude::*;
 use std::path::Path;

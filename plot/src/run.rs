@@ -5,7 +5,7 @@
 //! Text needs a TrueType font: DejaVu Sans (or Liberation Sans) from the system. Without one
 //! the plots are not drawn and the run says why; nothing else depends on them.
 
-use flightloop_plot::{panel, percentile_png, png, register_font, Series, C3, FLOWN, SP};
+use crate::{panel, percentile_png, png, register_font, Series, C3, FLOWN, SP};
 use flightloop_runtime::config::Resolved;
 use flightloop_runtime::stats;
 use flightloop_stack::outcome::{Log, Mission};
@@ -48,7 +48,7 @@ fn log_plots(run_dir: &Path, resolved: &Resolved) -> Result<Vec<PathBuf>, String
         // Top view: east right, north up.
         let p = run_dir.join("plot_top.png");
         let (path, circle) = mission.top_view();
-        let mut s = flightloop_plot::plan_series(path, circle);
+        let mut s = crate::plan_series(path, circle);
         s.push(("flown", ne("pn", "pe"), FLOWN));
         panel(
             &png(&p, 800, 800),
