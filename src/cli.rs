@@ -6,6 +6,7 @@
 
 use crate::registry::{self, Registry};
 use crate::{checks, design_cli, inject, plant_cli, plots, probe};
+use flightloop_loops::design::json::Command;
 
 use anyhow::{bail, Context, Result};
 use clap::{Parser, Subcommand};
@@ -311,7 +312,11 @@ enum Cmd {
     /// The control design toolkit (chapter 1.3) on JSON input.
     #[command(after_help = design_cli::EXAMPLES)]
     Design {
-        which: design_cli::DesignCmd,
+        #[arg(value_parser = clap::builder::TypedValueParser::map(
+            clap::builder::PossibleValuesParser::new(Command::NAMES),
+            |n| Command::named(&n).expect("a possible value is a command"),
+        ))]
+        which: Command,
         /// The input JSON file, or - for standard input.
         #[arg(long, default_value = "-")]
         input: String,

@@ -105,12 +105,11 @@ pub fn fault_file(data: &[u8]) {
 
 /// A design command's JSON input, to every design command.
 pub fn design_json(data: &[u8]) {
-    use clap::ValueEnum;
     let Ok(v) = serde_json::from_slice::<serde_json::Value>(data) else {
         return;
     };
-    for cmd in crate::design_cli::DesignCmd::value_variants() {
-        let _ = crate::design_cli::eval(*cmd, &v);
+    for cmd in flightloop_loops::design::json::Command::ALL {
+        let _ = flightloop_loops::design::json::eval(cmd, &v);
     }
 }
 

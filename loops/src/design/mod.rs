@@ -9,6 +9,7 @@ pub mod c2d;
 pub mod classical;
 pub mod hinf;
 pub mod hinfsyn;
+pub mod json;
 pub mod linalg;
 pub mod lqr;
 pub mod place;
