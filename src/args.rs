@@ -26,6 +26,30 @@ pub fn seconds(text: &str) -> Result<f64, String> {
         .map_err(|_| format!("{text:?}: give seconds, e.g. 2, 2s or 500ms"))
 }
 
+/// The longest wait or window a command takes [s]: a day.
+pub const MAX_WAIT_S: f64 = 86_400.0;
+
+/// A positive duration up to a day (`echo --timeout`, `hz --window`, `top --period`, `param
+/// set --timeout`): what [`seconds`] reads, finite, above 0 and at most [`MAX_WAIT_S`].
+pub fn period(text: &str) -> Result<f64, String> {
+    let v = seconds(text)?;
+    if v.is_finite() && v > 0.0 && v <= MAX_WAIT_S {
+        Ok(v)
+    } else {
+        Err(format!(
+            "{text:?}: give a positive duration up to a day, e.g. 2, 2s or 500ms"
+        ))
+    }
+}
+
+/// A count of one or more (`echo --count`, `hz --count`).
+pub fn count(text: &str) -> Result<usize, String> {
+    match text.trim().parse::<usize>() {
+        Ok(n) if n >= 1 => Ok(n),
+        _ => Err(format!("{text:?}: give a whole number of at least 1")),
+    }
+}
+
 /// The embedded default loop set (`flightloop run` without a config): the quadrotor mission.
 pub use flightloop_stack::DEFAULT_CONFIG;
 
@@ -42,5 +66,21 @@ mod tests {
             "refused later, with the option named"
         );
         assert!(super::seconds("2 min").unwrap_err().contains("500ms"));
+    }
+
+    #[test]
+    fn a_period_is_positive_finite_and_at_most_a_day() {
+        assert_eq!(super::period("500ms"), Ok(0.5));
+        assert_eq!(super::period("86400"), Ok(86_400.0));
+        for bad in ["-1", "0", "nan", "inf", "1e30", "86401"] {
+            let e = super::period(bad).unwrap_err();
+            assert!(
+                e.contains("give a positive duration up to a day"),
+                "{bad}: {e}"
+            );
+        }
+        assert_eq!(super::count("1"), Ok(1));
+        assert!(super::count("0").unwrap_err().contains("at least 1"));
+        assert!(super::count("-3").is_err());
     }
 }

@@ -144,11 +144,11 @@ struct EchoArgs {
     /// Only this field (e.g. position_ned).
     #[arg(long)]
     field: Option<String>,
-    /// Stop after this many samples.
-    #[arg(long, default_value_t = 10)]
+    /// Stop after this many samples (1 or more).
+    #[arg(long, default_value_t = 10, value_parser = crate::args::count)]
     count: usize,
     /// Stop after this long at most (seconds, or with a unit).
-    #[arg(long, default_value = "10", value_parser = crate::args::seconds)]
+    #[arg(long, default_value = "10", value_parser = crate::args::period)]
     timeout: f64,
     /// One JSON object per sample.
     #[arg(long)]
@@ -163,10 +163,10 @@ struct HzArgs {
     #[arg(long, default_value = "runs")]
     runs_dir: PathBuf,
     /// How long to listen (seconds, or with a unit).
-    #[arg(long, default_value = "2", value_parser = crate::args::seconds)]
+    #[arg(long, default_value = "2", value_parser = crate::args::period)]
     window: f64,
-    /// Stop after this many samples.
-    #[arg(long, default_value_t = usize::MAX)]
+    /// Stop after this many samples (1 or more; default: the window decides).
+    #[arg(long, default_value_t = usize::MAX, value_parser = crate::args::count)]
     count: usize,
     #[arg(long)]
     json: bool,
@@ -194,7 +194,7 @@ struct TopArgs {
     #[arg(long, default_value = "runs")]
     runs_dir: PathBuf,
     /// Refresh period (seconds, or with a unit).
-    #[arg(long, default_value = "0.5", value_parser = crate::args::seconds)]
+    #[arg(long, default_value = "0.5", value_parser = crate::args::period)]
     period: f64,
     /// One table (or one JSON array with --json) and exit.
     #[arg(long)]

@@ -43,8 +43,8 @@ pub enum ParamCmd {
         value: f64,
         #[command(flatten)]
         at: RunArg,
-        /// How long to wait for the loop's answer [s].
-        #[arg(long, default_value_t = 5.0)]
+        /// How long to wait for the loop's answer (seconds, or with a unit).
+        #[arg(long, default_value = "5", value_parser = crate::args::period)]
         timeout: f64,
     },
 }

@@ -5,7 +5,7 @@
 mod common;
 
 use common::{exe, tmp, SERIAL};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::process::Command;
 
 /// Six runs on two parameters (3 x 2), a random plant seed each, 3 s of the default mission.
@@ -198,6 +198,30 @@ fn a_campaign_is_reproducible_resumable_shardable_and_names_its_failures() {
         "1",
     ]);
     assert_eq!(report(&s0)["done"], 3);
+    // A merge whose output is one of its shards is refused, and the shard keeps every byte.
+    let bytes = |d: &Path| -> Vec<(PathBuf, Vec<u8>)> {
+        let mut files = vec![];
+        for e in std::fs::read_dir(d.join("runs")).unwrap().flatten() {
+            for f in std::fs::read_dir(e.path()).unwrap().flatten() {
+                files.push((f.path(), std::fs::read(f.path()).unwrap()));
+            }
+        }
+        files.sort();
+        assert!(files.iter().all(|(_, b)| !b.is_empty()), "{d:?}");
+        files
+    };
+    let before = bytes(&s0);
+    let o = Command::new(exe())
+        .args(["campaign", "merge", "--out"])
+        .args([&s0, &s0, &s1])
+        .output()
+        .unwrap();
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && e.contains("it is (or holds, or is inside) the shard"),
+        "{e}"
+    );
+    assert_eq!(bytes(&s0), before, "the shard was written");
     campaign(&[
         "merge",
         "--out",
@@ -234,6 +258,29 @@ fn a_bad_campaign_names_the_key_and_the_fix() {
         "random.\"plant.seed\".uniform",
     ] {
         assert!(e.contains(want), "{want:?} in {e}");
+    }
+    // A campaign too large to plan is refused before anything is built (it once grew to
+    // 24 GB): the count overflowing, and a grid of 10^8 points.
+    for (grid, rpp, says) in [
+        (
+            "[1, 2]",
+            i64::MAX.to_string(),
+            "2 grid points x runs_per_point 9223372036854775807",
+        ),
+        ("[1, 2]", "50001".to_string(), "more than 100000 runs"),
+    ] {
+        std::fs::write(
+            &file,
+            format!("[campaign]\nname = \"big\"\nruns_per_point = {rpp}\n[grid]\n\"attitude.wn\" = {grid}\n"),
+        )
+        .unwrap();
+        let o = Command::new(exe())
+            .args(["campaign", file.to_str().unwrap(), "--out"])
+            .arg(root.join("big"))
+            .output()
+            .unwrap();
+        let e = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success() && e.contains(says), "{e}");
     }
     // A key that names no loop: the run is reported as not flown, with the loops it has.
     std::fs::write(

@@ -542,10 +542,21 @@ fn an_uploaded_mission_is_flown_in_lockstep() {
     assert_eq!(seqs.last(), Some(&1), "{seqs:?}");
     assert!(rep
         .mavlink
+        .as_ref()
         .unwrap()
         .accepted
         .iter()
         .any(|x| x.starts_with("MISSION 2 waypoints")));
+    // A report rebuilt from the run's files keeps the bridge's section.
+    let out = run(&["report", run_dir.to_str().unwrap(), "--rebuild", "--json"]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let rebuilt = report_of(&out);
+    assert!(rebuilt.recovered && rebuilt.mavlink.is_some());
+    assert_eq!(rebuilt.mavlink, rep.mavlink);
 }
 
 #[test]

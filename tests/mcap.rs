@@ -317,6 +317,21 @@ fn a_lockstep_recording_misses_nothing_and_decimates_by_sequence() {
         !channel_counts(&data).contains_key("velocity_sp"),
         "record_every = 0 leaves the topic out"
     );
+    // A report rebuilt from the run's files keeps its Recording section and run.mcap.
+    let out = run(&["report", run_dir.to_str().unwrap(), "--rebuild", "--json"]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let rebuilt = report_of(&out);
+    assert!(rebuilt.recovered);
+    assert_eq!(rebuilt.recording, rep.recording);
+    assert!(
+        rebuilt.files.iter().any(|f| f == "run.mcap"),
+        "{:?}",
+        rebuilt.files
+    );
 }
 
 #[test]

@@ -211,3 +211,35 @@ fn a_bad_rate_is_refused_with_the_reason() {
     let out = run(&["px4-sim", "--rate-hz", "300", "--wait", "0"]);
     assert!(String::from_utf8_lossy(&out.stderr).contains("--rate-hz 300: give a divisor of 1000"));
 }
+
+#[test]
+fn a_home_off_the_globe_and_bad_durations_are_refused_before_listening() {
+    for (args, why) in [
+        (
+            vec!["--home", "200", "400", "1e12"],
+            "--home 200,400,1000000000000: give latitude",
+        ),
+        (
+            vec!["--home", "nan", "8", "488"],
+            "--home NaN,8,488: give latitude",
+        ),
+        (
+            vec!["--duration=-1"],
+            "--duration -1: give a positive number",
+        ),
+        (
+            vec!["--duration", "nan"],
+            "--duration NaN: give a positive number",
+        ),
+        (vec!["--wait=-1"], "--wait -1: give 0 to 86400 s"),
+    ] {
+        let mut a = vec!["px4-sim", "--listen", "127.0.0.1:0"];
+        a.extend_from_slice(&args);
+        let out = run(&a);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            !out.status.success() && err.contains(why),
+            "{args:?}: {err}"
+        );
+    }
+}

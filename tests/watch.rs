@@ -259,3 +259,31 @@ fn check_hz(r: &str) {
         500 + hz["missed"].as_u64().unwrap()
     );
 }
+
+#[test]
+fn bad_durations_and_counts_are_refused_with_the_option_not_a_panic() {
+    for args in [
+        vec!["echo", "state", "--timeout=-1"],
+        vec!["echo", "state", "--timeout", "nan"],
+        vec!["echo", "state", "--timeout", "inf"],
+        vec!["echo", "state", "--timeout", "1e30"],
+        vec!["hz", "state", "--window=-1"],
+        vec!["hz", "state", "--window", "nan"],
+        vec!["top", "--period=-1"],
+        vec!["top", "--period", "nan"],
+        vec!["top", "--zenoh", "tcp/127.0.0.1:1", "--period", "nan"],
+        vec!["param", "set", "attitude.wn", "13", "--timeout=-1"],
+    ] {
+        let (ok, _, err) = out_of(&args);
+        assert!(!ok, "{args:?} accepted");
+        assert!(
+            err.contains("give a positive duration up to a day") && !err.contains("panicked"),
+            "{args:?}: {err}"
+        );
+    }
+    let (ok, _, err) = out_of(&["echo", "state", "--count", "0"]);
+    assert!(
+        !ok && err.contains("--count") && err.contains("at least 1"),
+        "{err}"
+    );
+}

@@ -437,6 +437,51 @@ fn merge_log(
     Ok(())
 }
 
+/// The tools' own summaries a run directory holds (recording.json, mavlink.json and one per
+/// further vehicle, zenoh.json), as the supervisor puts them into the report at the end: a
+/// rebuilt report keeps its Recording, MAVLink and Zenoh sections. A summary that does not
+/// parse is named in the warnings.
+fn attach_tool_summaries(run_dir: &Path, resolved: &Resolved, r: &mut Report) {
+    fn read<T: serde::de::DeserializeOwned>(
+        run_dir: &Path,
+        file: &str,
+        r: &mut Report,
+    ) -> Option<T> {
+        let text = std::fs::read_to_string(run_dir.join(file)).ok()?;
+        match serde_json::from_str(&text) {
+            Ok(v) => {
+                if !r.files.iter().any(|f| f == file) {
+                    r.files.push(file.to_string());
+                }
+                Some(v)
+            }
+            Err(e) => {
+                r.warnings
+                    .push(format!("{file}: not a summary this flightloop reads ({e})"));
+                None
+            }
+        }
+    }
+    r.recording = read(run_dir, crate::run_dir::RECORDING, r);
+    let mcap = crate::run_dir::MCAP;
+    if r.recording.is_some() && run_dir.join(mcap).exists() && !r.files.iter().any(|f| f == mcap) {
+        r.files.push(mcap.to_string());
+    }
+    r.mavlink = read(run_dir, &crate::run_dir::mavlink_file(None), r);
+    let vehicles: Vec<String> = resolved
+        .set
+        .mavlink
+        .as_ref()
+        .map(|m| m.vehicles.keys().cloned().collect())
+        .unwrap_or_default();
+    for v in vehicles {
+        if let Some(m) = read(run_dir, &crate::run_dir::mavlink_file(Some(&v)), r) {
+            r.mavlink_vehicles.insert(v, m);
+        }
+    }
+    r.zenoh = read(run_dir, crate::run_dir::ZENOH, r);
+}
+
 /// Rebuilds the report of a run whose supervisor died before writing it, from the run
 /// directory alone: the config it ran (`config.toml`), its time base (`epoch.json`) and the
 /// summaries, histogram logs and ledgers the loops left. `kinds` are the registered kinds.
@@ -472,6 +517,7 @@ pub fn recover(
     if let Some(measure) = outcomes {
         measure(run_dir, &resolved, &mut r);
     }
+    attach_tool_summaries(run_dir, &resolved, &mut r);
     r.recovered = true;
     r.deadlines_met = false;
     r.warnings.push(

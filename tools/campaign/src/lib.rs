@@ -109,6 +109,10 @@ pub struct RunSummary {
     pub pass: Option<bool>,
 }
 
+/// The most runs a campaign holds: each is planned (its spec, a few hundred bytes) before the
+/// first flies, and 100,000 one-minute missions are weeks of one machine's time.
+pub const MAX_RUNS: usize = 100_000;
+
 /// Reads and checks a campaign file.
 pub fn load(path: &Path) -> Result<Campaign> {
     let text = std::fs::read_to_string(path)
@@ -118,6 +122,21 @@ pub fn load(path: &Path) -> Result<Campaign> {
     let mut p = vec![];
     if c.campaign.runs_per_point == 0 {
         p.push("campaign.runs_per_point: must be at least 1".to_string());
+    }
+    let runs = c
+        .grid
+        .values()
+        .try_fold(c.campaign.runs_per_point, |n, v| n.checked_mul(v.len()));
+    if runs.is_none_or(|n| n > MAX_RUNS) {
+        p.push(format!(
+            "campaign: {} grid points x runs_per_point {} is more than {MAX_RUNS} runs; split it into campaigns (or shards of one) of fewer",
+            c.grid
+                .values()
+                .map(|v| v.len().to_string())
+                .collect::<Vec<_>>()
+                .join(" x "),
+            c.campaign.runs_per_point
+        ));
     }
     if c.campaign
         .duration_s
@@ -726,6 +745,27 @@ pub fn rerun(dir: &Path, index: usize) -> Result<(RunSummary, String)> {
 /// Copies the run summaries of the shard directories `from` into `into` and writes the
 /// report there.
 pub fn merge(into: &Path, from: &[PathBuf]) -> Result<CampaignReport> {
+    // A shard merged into itself (or into a folder of its own, or one holding it) would be
+    // copied over itself: its files truncated to nothing. Refused before anything is written.
+    let canonical = |p: &Path| std::fs::canonicalize(p).unwrap_or_else(|_| p.to_path_buf());
+    let out = canonical(into);
+    for d in from {
+        let shard = canonical(d);
+        if !d.join("campaign.toml").exists() {
+            bail!(
+                "{}: not a campaign directory (no campaign.toml): give the directories `campaign run --shard` wrote",
+                d.display()
+            );
+        }
+        if out.starts_with(&shard) || shard.starts_with(&out) {
+            bail!(
+                "--out {}: it is (or holds, or is inside) the shard {}; merge writes into a directory of its own, e.g. --out {}-merged",
+                into.display(),
+                d.display(),
+                d.display()
+            );
+        }
+    }
     let mut head: Option<String> = None;
     for d in from {
         let c = std::fs::read_to_string(d.join("campaign.toml"))
@@ -739,7 +779,14 @@ pub fn merge(into: &Path, from: &[PathBuf]) -> Result<CampaignReport> {
         for f in ["campaign.toml", "base.toml"] {
             std::fs::copy(d.join(f), into.join(f))?;
         }
-        for e in std::fs::read_dir(d.join("runs"))?.flatten() {
+        let runs = d.join("runs");
+        let listing = std::fs::read_dir(&runs).with_context(|| {
+            format!(
+                "{}: this shard has no runs (is it a shard of `campaign run --shard`?)",
+                runs.display()
+            )
+        })?;
+        for e in listing.flatten() {
             let s = e.path().join("summary.json");
             if s.exists() {
                 let to = into.join("runs").join(e.file_name());

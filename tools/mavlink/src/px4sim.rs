@@ -473,6 +473,19 @@ pub fn main(a: &Px4SimArgs) -> Result<()> {
     let [lat, lon, alt] = a.home[..] else {
         bail!("--home: give lat,lon,alt");
     };
+    // HIL_GPS carries degrees * 1e7 and millimetres in 32-bit integers, and the barometer's
+    // pressure needs an altitude the standard atmosphere covers.
+    if !(lat.abs() <= 90.0 && lon.abs() <= 180.0 && (-500.0..=20_000.0).contains(&alt)) {
+        bail!("--home {lat},{lon},{alt}: give latitude -90..90 deg, longitude -180..180 deg and altitude -500..20000 m");
+    }
+    if let Some(d) = a.duration {
+        if !(d.is_finite() && d > 0.0) {
+            bail!("--duration {d}: give a positive number of simulated seconds (or leave it out: until PX4 leaves)");
+        }
+    }
+    if !(a.wait.is_finite() && (0.0..=86_400.0).contains(&a.wait)) {
+        bail!("--wait {}: give 0 to 86400 s", a.wait);
+    }
     let home = Home {
         lat_deg: lat,
         lon_deg: lon,
