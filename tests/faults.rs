@@ -38,6 +38,9 @@ fn every_topic_fault_kind_is_detected_exactly_in_lockstep() {
         injected("command-loss"),
         "each dropped command is one gap"
     );
+    // And lost: each would have been the newest at a plant read (announced by the sample
+    // after it); nothing else of the stream is.
+    assert_eq!(cmd.lost, injected("command-loss"), "{cmd:?}");
     assert_eq!(cmd.non_finite, injected("motor-nan"));
     let att = input(&rep, "attitude", "attitude_sp");
     assert_eq!(att.duplicates, injected("setpoint-duplicates"));

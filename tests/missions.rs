@@ -33,6 +33,13 @@ fn the_quadrotor_mission_in_lockstep_reaches_every_waypoint() {
         "one per release with a state: {track:?}"
     );
     assert!(track.rms < 0.5 && track.max < 1.5, "{track:?}");
+    // Nothing was swallowed on the way (no fault): nothing is lost at any input, whatever
+    // its readers skipped (superseded).
+    for l in &rep.loops {
+        for i in &l.inputs {
+            assert_eq!(i.lost, 0, "{}/{}: {i:?}", l.name, i.topic);
+        }
+    }
     // The state / setpoint log: one row per recorder release, its state the plant's own.
     let log = std::fs::read_to_string(run_dir.join("log.csv")).unwrap();
     let header: Vec<&str> = log.lines().next().unwrap().split(',').collect();

@@ -79,6 +79,9 @@ fn synthetic_set_runs_and_counts_add_up() {
     // Those it skips were replaced by newer ones between its reads (about 4 of every 5): they
     // are superseded, apart from anything a read should have had (lost).
     assert_eq!(c.superseded + c.lost, c.gaps);
+    // No fault swallowed any: none is lost, however the host delayed a publisher between
+    // its stamp and its send (a clean realtime run once booked 7 lost states here).
+    assert_eq!(c.lost, 0, "{c:?}");
     // (At 500 Hz against 100 Hz that is 4 per read; a relay slowed by this host's stalls
     // gives fewer: 2.8 per read once, when it published 1119 of about 1500. The bound is 2.)
     assert!(c.superseded >= 2 * c.received, "{c:?}");

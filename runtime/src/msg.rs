@@ -24,6 +24,21 @@ pub const FLAG_FAULT_INJECTED: u32 = 1 << 1;
 /// `Header::flags` bit: the producer is in a failsafe mode.
 pub const FLAG_FAILSAFE: u32 = 1 << 2;
 
+/// `Header::flags` bits 8..31: how many samples the fault layer swallowed (dropped, lost in
+/// a burst) on this sample's way since the previous sample it let through, saturating. A
+/// reader counts a missing sequence number as lost only when one was announced: a sample
+/// that was sent and superseded before a read is not lost, however late its publisher's
+/// stamp made it look (a VM preempting the publisher between stamp and send).
+pub const FLAG_SWALLOWED_SHIFT: u32 = 8;
+/// The bits of [`FLAG_SWALLOWED_SHIFT`].
+pub const FLAG_SWALLOWED_MASK: u32 = !0 << FLAG_SWALLOWED_SHIFT;
+
+/// The samples swallowed just before the one with header `h` (see [`FLAG_SWALLOWED_SHIFT`]).
+#[inline]
+pub fn swallowed_before(h: &Header) -> u64 {
+    (h.flags >> FLAG_SWALLOWED_SHIFT) as u64
+}
+
 /// `FLAG_FAILSAFE` when `on`, else no flag: what a law ORs into its output's header while it
 /// flies its failsafe (the node's stats snapshot then says so, and the MAVLink bridge tells
 /// the ground station).

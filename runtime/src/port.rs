@@ -53,6 +53,7 @@ impl Bus {
             limits: vec![],
             faults: None,
             inbox: std::collections::VecDeque::new(),
+            refused: 0,
         })
     }
 }
@@ -212,6 +213,9 @@ pub struct Subscriber<T: Message> {
     /// Receive-side faults, and the samples they let through, in order (fixed capacity).
     faults: Option<Rc<RefCell<crate::fault::TopicFaults<T>>>>,
     inbox: std::collections::VecDeque<T>,
+    /// Samples refused as corrupted since the last one booked: their headers cannot be
+    /// trusted, so they are a gap at the next one, and lost (see `InputStats::observe_announced`).
+    refused: u64,
 }
 
 impl<T: Message> Subscriber<T> {
@@ -338,16 +342,20 @@ impl<T: Message> Subscriber<T> {
         let h = v.header();
         let mut st = self.stats.borrow_mut();
         if h.checksum != crate::msg::checksum_of(v) {
+            self.refused += 1;
             st.corrupted += 1;
             st.detected(stats::Detect::Corrupted, crate::lockstep::time_ns());
             return false;
         }
+        // What was swallowed before this sample: announced by the fault layers it passed,
+        // and refused here since the last sample booked.
+        let swallowed = crate::msg::swallowed_before(h) + std::mem::take(&mut self.refused);
         if !v.all_finite() {
             // The checksum held, so the header is the publisher's: book the seq, drop the data.
             st.non_finite += 1;
             let now = crate::lockstep::time_ns();
             st.detected(stats::Detect::NonFinite, now);
-            st.observe(h.seq, h.stamp_ns, now);
+            st.observe_announced(h.seq, h.stamp_ns, now, swallowed);
             return false;
         }
         let floats = v.floats();
@@ -359,7 +367,7 @@ impl<T: Message> Subscriber<T> {
             st.out_of_range += 1;
             let now = crate::lockstep::time_ns();
             st.detected(stats::Detect::OutOfRange, now);
-            st.observe(h.seq, h.stamp_ns, now);
+            st.observe_announced(h.seq, h.stamp_ns, now, swallowed);
             return false;
         }
         if !self.seq_checked {
@@ -380,7 +388,7 @@ impl<T: Message> Subscriber<T> {
         } else {
             0
         };
-        match st.observe(h.seq, h.stamp_ns, now) {
+        match st.observe_announced(h.seq, h.stamp_ns, now, swallowed) {
             stats::SeqVerdict::Fresh => {
                 if T::FLOAT_WORDS > 0 {
                     if let Some(prev) = &self.last {

@@ -198,6 +198,7 @@ fn shared_memory_is_owner_only_and_runs_are_kept_apart() {
 
 #[test]
 fn a_sample_missing_at_a_read_that_should_have_had_it_is_lost() {
+    use flightloop_runtime::fault::{FaultConfig, FaultKind, FaultParams, Side, TopicFaults};
     let id = run_id("lost");
     let a = Bus::new(&id, "producer").unwrap();
     let b = Bus::new(&id, "consumer").unwrap();
@@ -205,34 +206,67 @@ fn a_sample_missing_at_a_read_that_should_have_had_it_is_lost() {
     let mut rx = b
         .subscriber::<VehicleState>("state", Qos::latest(), 1_000_000_000)
         .unwrap();
-    // A 50 Hz producer: one sample per 20 ms at most.
+    // A 50 Hz producer: one sample per 20 ms at most, with a live fault slot.
     rx.set_producer_period(20_000_000);
+    let slots = TopicFaults::<VehicleState>::new("state", &[], Side::Publish, 1, 0, 50.0, 10.0)
+        .unwrap()
+        .unwrap();
+    let faults = tx.set_faults(slots);
+    let drop = FaultParams::of(
+        &FaultConfig {
+            kind: FaultKind::Drop,
+            topic: Some("state".into()),
+            ..Default::default()
+        },
+        0,
+    )
+    .unwrap();
     tx.publish(VehicleState::default()).unwrap();
     assert_eq!(rx.latest(now_ns()).unwrap().unwrap().sample.header.seq, 1);
-    // Seq 2 goes missing (as if dropped on the way) while the reader keeps reading: its
-    // reads find nothing newer than 1 for 50 ms ...
-    let seq = tx.seq_handle();
-    seq.set(seq.get() + 1);
+    // Seq 2 is dropped by the fault while the reader keeps reading: its reads find nothing
+    // newer than 1 for 50 ms ...
+    assert!(faults.borrow_mut().install(0, &drop, 0, u64::MAX));
+    tx.publish(VehicleState::default()).unwrap();
+    assert!(
+        faults.borrow_mut().install(0, &drop, 0, 0),
+        "the window closed"
+    );
     std::thread::sleep(std::time::Duration::from_millis(50));
     assert!(!rx.latest(now_ns()).unwrap().unwrap().fresh);
-    // ... then seq 3 arrives: 2 was stamped at least one period (20 ms) before 3, so before
-    // the empty read (unless the publish of 3 came over 20 ms after that read), which should
+    // ... then seq 3 arrives, announcing that one sample was swallowed before it: 2 was
+    // stamped at least one period (20 ms) before 3, so before the empty read, which should
     // have returned it: lost, not superseded.
     tx.publish(VehicleState::default()).unwrap();
-    assert_eq!(rx.latest(now_ns()).unwrap().unwrap().sample.header.seq, 3);
+    let got = rx.latest(now_ns()).unwrap().unwrap().sample;
+    assert_eq!(got.header.seq, 3);
+    assert_eq!(flightloop_runtime::msg::swallowed_before(&got.header), 1);
     {
         let st = rx.stats();
         let st = st.borrow();
         assert_eq!((st.gaps, st.lost, st.superseded), (1, 1, 0));
     }
-    // Three samples between two reads, 50 ms after the last: 4 and 5 were stamped at most 20
-    // and 40 ms before 6, after that read: superseded, never any read's latest.
+    // A sample missing without an announcement was sent and superseded, however its stamp
+    // looks against the reads (the publisher preempted between its stamp and its send):
+    // seq 4 stamped now, the reader reads, then 4 and 5 are sent.
+    let stamp = now_ns();
+    std::thread::sleep(std::time::Duration::from_millis(30));
+    assert!(!rx.latest(now_ns()).unwrap().unwrap().fresh);
+    tx.publish_at(VehicleState::default(), stamp).unwrap();
+    tx.publish(VehicleState::default()).unwrap();
+    assert_eq!(rx.latest(now_ns()).unwrap().unwrap().sample.header.seq, 5);
+    {
+        let st = rx.stats();
+        let st = st.borrow();
+        assert_eq!((st.gaps, st.lost, st.superseded), (2, 1, 1));
+    }
+    // Three samples between two reads, 50 ms after the last: 6 and 7 were stamped at most 20
+    // and 40 ms before 8, after that read: superseded, never any read's latest.
     std::thread::sleep(std::time::Duration::from_millis(50));
     for _ in 0..3 {
         tx.publish(VehicleState::default()).unwrap();
     }
-    assert_eq!(rx.latest(now_ns()).unwrap().unwrap().sample.header.seq, 6);
+    assert_eq!(rx.latest(now_ns()).unwrap().unwrap().sample.header.seq, 8);
     let st = rx.stats();
     let st = st.borrow();
-    assert_eq!((st.gaps, st.lost, st.superseded), (3, 1, 2));
+    assert_eq!((st.gaps, st.lost, st.superseded), (4, 1, 3));
 }

@@ -134,6 +134,9 @@ pub struct TopicFaults<T: Message> {
     last_sent: Option<T>,
     /// A freeze fault is among the slots: the last sample sent is kept even while idle.
     has_freeze: bool,
+    /// Samples swallowed since the last one let through: announced in the next one's header
+    /// (`msg::FLAG_SWALLOWED_SHIFT`), so a reader tells them from samples superseded.
+    swallowed: u32,
     /// The ledger file the faults also book into (see `persist`).
     mapping: Option<crate::fault::ledger::Mapping>,
 }
@@ -191,6 +194,7 @@ impl<T: Message> TopicFaults<T> {
             pending: None,
             last_sent: None,
             has_freeze,
+            swallowed: 0,
             mapping: None,
         }))
     }
@@ -297,6 +301,7 @@ impl<T: Message> TopicFaults<T> {
     pub fn idle(&self, now_ns: u64) -> bool {
         self.held.is_empty()
             && self.pending.is_none()
+            && self.swallowed == 0
             && self
                 .faults
                 .iter()
@@ -329,7 +334,8 @@ impl<T: Message> TopicFaults<T> {
         self.release_due(now_ns, send)?;
         self.close_reorder(now_ns, send)?;
         let seq = sample.header().seq;
-        if let Some(frozen) = self.freeze(&sample, seq, now_ns) {
+        if let Some(mut frozen) = self.freeze(&sample, seq, now_ns) {
+            self.announce_swallowed(&mut frozen);
             return send(frozen);
         }
         let mut touched = false;
@@ -345,7 +351,10 @@ impl<T: Message> TopicFaults<T> {
                 &mut touched,
             ) {
                 Act::Pass => {}
-                Act::Swallow => return Ok(()),
+                Act::Swallow => {
+                    self.swallowed = self.swallowed.saturating_add(1);
+                    return Ok(());
+                }
                 Act::Duplicate => dup = true,
                 Act::Hold { due_ns, reorder } => {
                     self.arrivals += 1;
@@ -371,12 +380,32 @@ impl<T: Message> TopicFaults<T> {
             sample.header_mut().flags |= crate::msg::FLAG_FAULT_INJECTED;
             sample.header_mut().checksum = checksum_of(&sample);
         }
+        self.announce_swallowed(&mut sample);
         self.last_sent = Some(sample);
         send(sample)?;
         if dup {
             send(sample)?;
         }
         Ok(())
+    }
+
+    /// Announces in `sample`'s header how many samples were swallowed since the last one let
+    /// through. A checksum that held is redone; one that did not (a corrupted sample on the
+    /// receive side) stays wrong, so the reader still refuses the sample.
+    #[inline]
+    fn announce_swallowed(&mut self, sample: &mut T) {
+        if self.swallowed == 0 {
+            return;
+        }
+        let valid = sample.header().checksum == checksum_of(sample);
+        let max = crate::msg::FLAG_SWALLOWED_MASK >> crate::msg::FLAG_SWALLOWED_SHIFT;
+        let h = sample.header_mut();
+        h.flags = (h.flags & !crate::msg::FLAG_SWALLOWED_MASK)
+            | (self.swallowed.min(max) << crate::msg::FLAG_SWALLOWED_SHIFT);
+        if valid {
+            sample.header_mut().checksum = checksum_of(sample);
+        }
+        self.swallowed = 0;
     }
 
     /// A reorder window that closed on the first of a pair: that sample goes out now,

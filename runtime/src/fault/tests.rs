@@ -61,6 +61,26 @@ fn drop_with_probability_is_reproducible_and_ledgered() {
 }
 
 #[test]
+fn the_sample_after_a_swallowed_run_announces_it_with_a_good_checksum() {
+    let mut f = fault("drop");
+    f.start_s = 0.0101;
+    f.duration_s = Some(0.003);
+    let (sent, r) = run(&[f], 20);
+    // 11, 12, 13 dropped: 14 says 3 were swallowed before it; no other sample says any.
+    assert_eq!(r[0].injected, 3);
+    for s in &sent {
+        let want = if s.header.seq == 14 { 3 } else { 0 };
+        assert_eq!(
+            crate::msg::swallowed_before(&s.header),
+            want,
+            "{}",
+            s.header.seq
+        );
+        assert_eq!(s.header.checksum, checksum_of(s), "{}", s.header.seq);
+    }
+}
+
+#[test]
 fn the_window_bounds_the_fault() {
     let mut f = fault("drop");
     f.start_s = 0.1;

@@ -338,9 +338,25 @@ impl InputStats {
         }
     }
 
-    /// Books the sequence number and stamp of a newly received sample.
+    /// Books the sequence number and stamp of a newly received sample, not knowing what
+    /// was swallowed before it (the stamps alone bound the loss).
     #[inline]
     pub fn observe(&mut self, seq: u64, stamp_ns: u64, now_ns: u64) -> SeqVerdict {
+        self.observe_announced(seq, stamp_ns, now_ns, u64::MAX)
+    }
+
+    /// Books the sequence number and stamp of a newly received sample, before which
+    /// `swallowed` samples were dropped on its way (announced in its header, and the ones
+    /// this reader refused): of a gap on a latest-value topic, at most those are lost; the
+    /// rest were sent and superseded before a read could see them.
+    #[inline]
+    pub fn observe_announced(
+        &mut self,
+        seq: u64,
+        stamp_ns: u64,
+        now_ns: u64,
+        swallowed: u64,
+    ) -> SeqVerdict {
         self.received += 1;
         self.last_stamp_ns = self.last_stamp_ns.max(stamp_ns);
         if self.first_seq == 0 {
@@ -364,11 +380,13 @@ impl InputStats {
                     LOST_SLACK_NS
                 };
                 let read = self.prev_read_ns.saturating_sub(slack);
-                surely_lost(missing, stamp_ns, self.producer_period_ns, read).min(lost_between(
-                    (self.last_seq, self.last_seq_stamp_ns),
-                    (seq, stamp_ns),
-                    read,
-                ))
+                surely_lost(missing, stamp_ns, self.producer_period_ns, read)
+                    .min(lost_between(
+                        (self.last_seq, self.last_seq_stamp_ns),
+                        (seq, stamp_ns),
+                        read,
+                    ))
+                    .min(swallowed)
             } else {
                 missing
             };
@@ -834,6 +852,36 @@ mod tests {
         s.reading(207 * MS);
         s.observe(206, 206 * MS, 207 * MS);
         assert_eq!((s.gaps, s.lost, s.superseded), (5, 3, 2));
+    }
+
+    #[test]
+    fn only_announced_drops_are_lost() {
+        const MS: u64 = 1_000_000;
+        // The empty read at 205.5 ms again, but the publisher says nothing was swallowed:
+        // 201..205 were sent, only too late for that read (stamped before it, sent after).
+        let reader = || {
+            let mut s = InputStats::new("t");
+            s.latest_value = true;
+            s.producer_period_ns = MS;
+            s.reading(201 * MS);
+            s.observe_announced(200, 200 * MS, 201 * MS, 0);
+            s.reading(205 * MS + MS / 2);
+            s.reading(207 * MS);
+            s
+        };
+        let mut s = reader();
+        s.observe_announced(206, 206 * MS, 207 * MS, 0);
+        assert_eq!((s.gaps, s.lost, s.superseded), (5, 0, 5));
+        assert_eq!(s.counts()[Detect::Gap as usize], 0);
+        // Two of them swallowed by a fault: lost, the other three superseded.
+        let mut s = reader();
+        s.observe_announced(206, 206 * MS, 207 * MS, 2);
+        assert_eq!((s.gaps, s.lost, s.superseded), (5, 2, 3));
+        // More announced than are missing (a count carried over): the stamps bound it, as
+        // without an announcement.
+        let mut s = reader();
+        s.observe_announced(206, 206 * MS, 207 * MS, 9);
+        assert_eq!((s.gaps, s.lost, s.superseded), (5, 5, 0));
     }
 
     #[test]
