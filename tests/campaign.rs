@@ -282,6 +282,46 @@ fn a_bad_campaign_names_the_key_and_the_fix() {
         let e = String::from_utf8_lossy(&o.stderr);
         assert!(!o.status.success() && e.contains(says), "{e}");
     }
+    // Parallel runs cannot share a fixed MAVLink port: refused before any run.
+    let base = root.join("mav.toml");
+    std::fs::write(
+        &base,
+        format!(
+            "{}\n[mavlink]\nbind = \"127.0.0.1:14999\"\n",
+            flightloop_stack::DEFAULT_CONFIG
+        ),
+    )
+    .unwrap();
+    std::fs::write(
+        &file,
+        "[campaign]\nname = \"mav\"\nconfig = \"mav.toml\"\n[grid]\n\"attitude.wn\" = [8.0, 9.0]\n",
+    )
+    .unwrap();
+    let o = Command::new(exe())
+        .args(["campaign", file.to_str().unwrap(), "--jobs", "2", "--out"])
+        .arg(root.join("mav"))
+        .output()
+        .unwrap();
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success()
+            && e.contains(
+                "--jobs 2: the base loop set's [mavlink] binds the fixed address 127.0.0.1:14999"
+            ),
+        "{e}"
+    );
+    // A rerun of a directory that is no campaign names the file it looked for.
+    let o = Command::new(exe())
+        .args(["campaign", "rerun"])
+        .arg(root.join("nothing-here"))
+        .args(["--index", "0"])
+        .output()
+        .unwrap();
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && e.contains("nothing-here/campaign.toml: cannot read it"),
+        "{e}"
+    );
     // A key that names no loop: the run is reported as not flown, with the loops it has.
     std::fs::write(
         &file,

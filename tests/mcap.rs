@@ -332,6 +332,21 @@ fn a_lockstep_recording_misses_nothing_and_decimates_by_sequence() {
         "{:?}",
         rebuilt.files
     );
+    // Damaged files are named, with what to do. A recording cut short:
+    let mcap = run_dir.join("run.mcap");
+    let bytes = std::fs::read(&mcap).unwrap();
+    std::fs::write(&mcap, &bytes[..bytes.len() / 2]).unwrap();
+    let out = run(&["replay", run_dir.to_str().unwrap(), "--loop", "attitude"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("run.mcap: a damaged recording"),
+        "{err}"
+    );
+    // A report that does not parse points to --rebuild.
+    std::fs::write(run_dir.join("report.json"), "{ not json").unwrap();
+    let out = run(&["report", run_dir.to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("--rebuild"), "{err}");
 }
 
 #[test]

@@ -281,6 +281,11 @@ fn bad_durations_and_counts_are_refused_with_the_option_not_a_panic() {
             "{args:?}: {err}"
         );
     }
+    let (ok, _, err) = out_of(&["top", "--zenoh", "garbage", "--once"]);
+    assert!(
+        !ok && err.contains("--zenoh \"garbage\": not a Zenoh endpoint") && !err.contains("Json5"),
+        "{err}"
+    );
     let (ok, _, err) = out_of(&["echo", "state", "--count", "0"]);
     assert!(
         !ok && err.contains("--count") && err.contains("at least 1"),

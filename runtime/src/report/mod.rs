@@ -407,7 +407,10 @@ pub fn read(run_dir: &Path) -> Result<Report, ReportError> {
     })?;
     serde_json::from_str(&text).map_err(|e| ReportError::Bad {
         path: path.display().to_string(),
-        what: e.to_string(),
+        what: format!(
+            "{e}; rebuild it from the run's files with `flightloop report {} --rebuild`",
+            run_dir.display()
+        ),
     })
 }
 

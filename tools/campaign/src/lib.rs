@@ -633,10 +633,38 @@ fn progress_bar(name: &str, runs: usize, tty: bool) -> indicatif::ProgressBar {
     bar
 }
 
+/// A fixed UDP address the base loop set's MAVLink bridges bind (`[mavlink] bind` or a
+/// vehicle's, with a port other than 0), if any.
+fn fixed_mavlink_port(base: &toml::Table) -> Option<String> {
+    let m = base.get("mavlink")?.as_table()?;
+    let default = "127.0.0.1:0".to_string();
+    let mut binds = vec![m
+        .get("bind")
+        .and_then(|b| b.as_str())
+        .map_or(default, str::to_string)];
+    if let Some(v) = m.get("vehicles").and_then(|v| v.as_table()) {
+        binds.extend(
+            v.values()
+                .filter_map(|t| t.get("bind")?.as_str().map(str::to_string)),
+        );
+    }
+    binds
+        .into_iter()
+        .find(|b| b.rsplit_once(':').is_some_and(|(_, port)| port != "0"))
+}
+
 /// Runs the campaign `file` (its runs not yet done) and writes the report into `o.out`.
 pub fn run(file: &Path, o: &RunOptions) -> Result<CampaignReport> {
     let c = load(file)?;
     let base = base_set(&c, file)?;
+    if o.jobs > 1 {
+        if let Some(addr) = fixed_mavlink_port(&base) {
+            bail!(
+                "--jobs {}: the base loop set's [mavlink] binds the fixed address {addr}, which parallel runs cannot share; give --jobs 1, or bind port 0 (any free port) in the base config",
+                o.jobs
+            );
+        }
+    }
     std::fs::create_dir_all(o.out.join("runs"))?;
     std::fs::write(o.out.join("campaign.toml"), toml::to_string(&c)?)?;
     std::fs::write(o.out.join("base.toml"), toml::to_string(&base)?)?;
@@ -710,7 +738,15 @@ pub fn run(file: &Path, o: &RunOptions) -> Result<CampaignReport> {
 /// Reruns index `index` of the campaign in `dir` into `dir/rerun-<index>` (kept) and
 /// compares its trajectory digest with the campaign's record.
 pub fn rerun(dir: &Path, index: usize) -> Result<(RunSummary, String)> {
-    let c: Campaign = toml::from_str(&std::fs::read_to_string(dir.join("campaign.toml"))?)
+    let file = dir.join("campaign.toml");
+    let text = std::fs::read_to_string(&file).with_context(|| {
+        format!(
+            "{}: cannot read it: is {} a campaign directory (what `campaign FILE --out DIR` wrote)?",
+            file.display(),
+            dir.display()
+        )
+    })?;
+    let c: Campaign = toml::from_str(&text)
         .with_context(|| format!("{}: not a campaign directory", dir.display()))?;
     if index >= c.len() {
         bail!(
@@ -718,7 +754,12 @@ pub fn rerun(dir: &Path, index: usize) -> Result<(RunSummary, String)> {
             c.len() - 1
         );
     }
-    let base: toml::Table = toml::from_str(&std::fs::read_to_string(dir.join("base.toml"))?)?;
+    let base_file = dir.join("base.toml");
+    let base: toml::Table = toml::from_str(
+        &std::fs::read_to_string(&base_file)
+            .with_context(|| format!("{}: cannot read it", base_file.display()))?,
+    )
+    .with_context(|| format!("{}: not a loop set", base_file.display()))?;
     let recorded: Option<RunSummary> = std::fs::read_to_string(
         dir.join("runs")
             .join(format!("{index:05}"))
@@ -731,6 +772,12 @@ pub fn rerun(dir: &Path, index: usize) -> Result<(RunSummary, String)> {
     let s = run_one(&std::env::current_exe()?, &base, &c.spec(index), &out, true)?;
     let verdict = match recorded {
         None => "no record of this index in the campaign (not run yet, or another shard's)".into(),
+        // A run that did not fly has no trajectory: nothing to compare (said, and an error).
+        Some(r) if !r.error.is_empty() || !s.error.is_empty() || s.digest.is_empty() => format!(
+            "did not fly, nothing to compare (campaign: {}; rerun: {})",
+            if r.error.is_empty() { "flew" } else { &r.error },
+            if s.error.is_empty() { "flew" } else { &s.error }
+        ),
         Some(r) if r.digest == s.digest => {
             format!("trajectory digest {} equals the campaign's", s.digest)
         }
@@ -1589,6 +1636,9 @@ pub fn main(a: &CampaignArgs) -> Result<()> {
             }
             if verdict.contains("differs") {
                 bail!("run {index} did not reproduce");
+            }
+            if verdict.starts_with("did not fly") {
+                bail!("run {index} did not fly");
             }
             Ok(())
         }

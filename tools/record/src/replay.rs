@@ -286,9 +286,15 @@ fn recorded_samples(run: &Path) -> Result<HashMap<String, Recorded>> {
             path.display()
         )
     })?;
+    let damaged = |e: mcap::McapError| {
+        anyhow::anyhow!(
+            "{}: a damaged recording ({e}); replay needs the whole file the recorder wrote",
+            path.display()
+        )
+    };
     let mut out: HashMap<String, Recorded> = HashMap::new();
-    for m in mcap::MessageStream::new(&data)? {
-        let m = m?;
+    for m in mcap::MessageStream::new(&data).map_err(damaged)? {
+        let m = m.map_err(damaged)?;
         if m.channel.message_encoding != "cdr" || m.data.len() < 4 + 48 {
             continue;
         }

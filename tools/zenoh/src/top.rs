@@ -103,6 +103,11 @@ pub fn top(
     once: bool,
     json: bool,
 ) -> Result<Vec<VehicleRow>> {
+    if let Err(e) = endpoint.parse::<zenoh::config::EndPoint>() {
+        anyhow::bail!(
+            "--zenoh {endpoint:?}: not a Zenoh endpoint ({e}); give PROTOCOL/ADDRESS, e.g. tcp/127.0.0.1:7447 or quic/10.0.0.2:7447"
+        );
+    }
     let c = match monitor {
         Some((z, who)) => crate::bridge::monitor_config(z, who, endpoint)?,
         None => crate::bridge::peer_config(&[], &[endpoint.to_string()])?,
