@@ -210,34 +210,39 @@ pub fn plant(cmd: PlantCmd) -> Result<()> {
     if json {
         println!("{}", serde_json::to_string_pretty(&out)?);
     } else {
-        let d = &out["derivative"];
-        println!("state derivative:");
-        for k in [
-            "pn", "pe", "pd", "u", "v", "w", "e0", "e1", "e2", "e3", "p", "q", "r",
-        ] {
-            println!("  {k}' = {:.6}", d[k].as_f64().unwrap_or(f64::NAN));
-        }
-        if let Some(f) = out.get("force") {
-            println!(
-                "force [N]: total {} aero {} propulsion {} gravity {}",
-                f["total"], f["aero"], f["propulsion"], f["gravity"]
-            );
-            let m = &out["moment"];
-            println!(
-                "moment [N m]: total {} aero {} propulsion {}",
-                m["total"], m["aero"], m["propulsion"]
-            );
-            let a = &out["air"];
-            println!(
-                "Va {:.3} m/s, alpha {:.4} rad, beta {:.4} rad, qbar {:.2} Pa",
-                a["va"].as_f64().unwrap_or(0.0),
-                a["alpha"].as_f64().unwrap_or(0.0),
-                a["beta"].as_f64().unwrap_or(0.0),
-                a["qbar"].as_f64().unwrap_or(0.0)
-            );
-        }
+        print_derivatives(&out);
     }
     Ok(())
+}
+
+/// The summary of `plant derivatives` without `--json`.
+fn print_derivatives(out: &Value) {
+    let d = &out["derivative"];
+    println!("state derivative:");
+    for k in [
+        "pn", "pe", "pd", "u", "v", "w", "e0", "e1", "e2", "e3", "p", "q", "r",
+    ] {
+        println!("  {k}' = {:.6}", d[k].as_f64().unwrap_or(f64::NAN));
+    }
+    if let Some(f) = out.get("force") {
+        println!(
+            "force [N]: total {} aero {} propulsion {} gravity {}",
+            f["total"], f["aero"], f["propulsion"], f["gravity"]
+        );
+        let m = &out["moment"];
+        println!(
+            "moment [N m]: total {} aero {} propulsion {}",
+            m["total"], m["aero"], m["propulsion"]
+        );
+        let a = &out["air"];
+        println!(
+            "Va {:.3} m/s, alpha {:.4} rad, beta {:.4} rad, qbar {:.2} Pa",
+            a["va"].as_f64().unwrap_or(0.0),
+            a["alpha"].as_f64().unwrap_or(0.0),
+            a["beta"].as_f64().unwrap_or(0.0),
+            a["qbar"].as_f64().unwrap_or(0.0)
+        );
+    }
 }
 
 fn do_trim(a: &TrimArgs) -> Result<(Vehicle, Trim)> {

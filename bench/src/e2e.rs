@@ -267,23 +267,7 @@ pub fn run(seconds: f64, repeats: usize, out: &Path) -> Result<()> {
         for v in VARIANTS {
             let path = work.join(format!("{v}.toml"));
             std::fs::write(&path, variant_config(&base, v, seconds)?)?;
-            let runs = work.join(format!("runs-{v}-{r}"));
-            let o = Command::new(&exe)
-                .arg("run")
-                .arg(&path)
-                .arg("--json")
-                .arg("--runs-dir")
-                .arg(&runs)
-                .output()
-                .context("cannot run flightloop")?;
-            let rep: Report = serde_json::from_slice(&o.stdout).with_context(|| {
-                format!("{v}: no report: {}", String::from_utf8_lossy(&o.stderr))
-            })?;
-            let dir = std::fs::read_dir(&runs)?
-                .flatten()
-                .map(|e| e.path())
-                .find(|p| p.join("report.json").exists())
-                .context("no run directory")?;
+            let (rep, dir) = run_variant(&exe, &path, &work.join(format!("runs-{v}-{r}")), v)?;
             if v == "data-triggered" {
                 sides = (side_of(&rep, "plant", 0), side_of(&rep, "attitude", 1));
             }
@@ -331,6 +315,35 @@ pub fn run(seconds: f64, repeats: usize, out: &Path) -> Result<()> {
         event_baselines: baselines,
         goal: "data-triggered sensor_to_command p50 <= 1.2 x hops x iceoryx2 event wake-up p50",
     };
+    print_table(&result);
+    std::fs::write(out, serde_json::to_string_pretty(&result)?)?;
+    println!("wrote {}", out.display());
+    Ok(())
+}
+
+/// Runs variant `v` (its config at `path`) into `runs`: its report and run directory.
+fn run_variant(exe: &Path, path: &Path, runs: &Path, v: &str) -> Result<(Report, PathBuf)> {
+    let o = Command::new(exe)
+        .arg("run")
+        .arg(path)
+        .arg("--json")
+        .arg("--runs-dir")
+        .arg(runs)
+        .output()
+        .context("cannot run flightloop")?;
+    let rep: Report = serde_json::from_slice(&o.stdout)
+        .with_context(|| format!("{v}: no report: {}", String::from_utf8_lossy(&o.stderr)))?;
+    let dir = std::fs::read_dir(runs)?
+        .flatten()
+        .map(|e| e.path())
+        .find(|p| p.join("report.json").exists())
+        .context("no run directory")?;
+    Ok((rep, dir))
+}
+
+/// The table of an e2e run, with the ratio to the event baseline and the chain's target.
+fn print_table(result: &E2eResult) {
+    let (seconds, repeats, hops) = (result.seconds, result.repeats, result.hops);
     println!("End-to-end latency of configs/quadrotor.toml, {seconds} s x {repeats} repeats per variant (interleaved)");
     print!("{}", crate::series_table("series", &result.series));
     println!(
@@ -359,9 +372,6 @@ pub fn run(seconds: f64, repeats: usize, out: &Path) -> Result<()> {
             ratio(a.p50, d.p50)
         );
     }
-    std::fs::write(out, serde_json::to_string_pretty(&result)?)?;
-    println!("wrote {}", out.display());
-    Ok(())
 }
 
 #[cfg(test)]

@@ -89,12 +89,53 @@ pub fn run(repeats: usize, kills: usize, injections: usize, out: &Path) -> Resul
     std::fs::create_dir_all(&work)?;
     let runs = work.join("runs");
     let runs_s = runs.to_str().context("path")?.to_string();
+    let detection = detection_latency(&exe, &runs_s, repeats)?;
+    let (spawn_ms, first_ms) = restart_times(&exe, &work, &runs_s, kills)?;
+    let (checksum_ns, finite_check_ns) = check_costs();
+    let (plain_p50, idle_p50, ratio_p50, rounds) = idle_cost();
+    let inject_ms = inject_latency(&exe, &work, &runs_s, injections)?;
+    let _ = std::fs::remove_dir_all(&work);
+    let (ip50, imax) = p50_max(&inject_ms);
+    let (sp50, smax) = p50_max(&spawn_ms);
+    let (fp50, fmax) = p50_max(&first_ms);
+    let result = FaultsResult {
+        bench: "faults",
+        machine: machine(),
+        repeats,
+        detection,
+        kills,
+        spawn_p50_ms: sp50,
+        spawn_max_ms: smax,
+        first_release_p50_ms: fp50,
+        first_release_max_ms: fmax,
+        spawn_ms,
+        first_release_ms: first_ms,
+        checksum_ns,
+        finite_check_ns,
+        idle_rounds: rounds,
+        plain_p50_ns: plain_p50,
+        idle_slots_p50_ns: idle_p50,
+        idle_ratio_p50: ratio_p50,
+        injections: inject_ms.len(),
+        inject_p50_ms: ip50,
+        inject_max_ms: imax,
+        inject_ms,
+        series: vec![],
+        goal: "checksum under 100 ns for the state sample",
+    };
+    print_tables(&result);
+    std::fs::write(out, serde_json::to_string_pretty(&result)?)?;
+    println!("wrote {}", out.display());
+    Ok(())
+}
 
-    // Detection latency.
+/// Detection latency per fault of chaos.toml in real time, `repeats` runs: the first
+/// detection by any reader after the first injection.
+fn detection_latency(exe: &Path, runs_s: &str, repeats: usize) -> Result<Vec<Detect>> {
     let mut detection: Vec<Detect> = vec![];
     for r in 0..repeats {
         let rep = run_json(
-            &exe,
+            exe,
             &[
                 "run",
                 "--faults",
@@ -102,7 +143,7 @@ pub fn run(repeats: usize, kills: usize, injections: usize, out: &Path) -> Resul
                 "--duration",
                 "13",
                 "--runs-dir",
-                &runs_s,
+                runs_s,
                 "--json",
             ],
         )?;
@@ -135,8 +176,17 @@ pub fn run(repeats: usize, kills: usize, injections: usize, out: &Path) -> Resul
     for d in &mut detection {
         (d.p50_ms, d.max_ms) = p50_max(&d.ms);
     }
+    Ok(detection)
+}
 
-    // Restart time: the default set with room for `kills` restarts.
+/// The attitude loop of the default set killed `kills` times, 1.5 s apart: per kill, kill to
+/// the new process spawned and kill to its first release [ms].
+fn restart_times(
+    exe: &Path,
+    work: &Path,
+    runs_s: &str,
+    kills: usize,
+) -> Result<(Vec<f64>, Vec<f64>)> {
     let mut set: toml::Value = toml::from_str(
         &std::fs::read_to_string("configs/quadrotor.toml")
             .context("configs/quadrotor.toml: run from the repository root")?,
@@ -164,7 +214,7 @@ pub fn run(repeats: usize, kills: usize, injections: usize, out: &Path) -> Resul
     let ffile = work.join("kills-faults.toml");
     std::fs::write(&ffile, ff)?;
     let rep = run_json(
-        &exe,
+        exe,
         &[
             "run",
             cfg.to_str().context("path")?,
@@ -173,7 +223,7 @@ pub fn run(repeats: usize, kills: usize, injections: usize, out: &Path) -> Resul
             "--duration",
             &(4.0 + 1.5 * kills as f64).to_string(),
             "--runs-dir",
-            &runs_s,
+            runs_s,
             "--json",
         ],
     )?;
@@ -195,8 +245,11 @@ pub fn run(repeats: usize, kills: usize, injections: usize, out: &Path) -> Resul
             first_ms.push((r.t_s - e.t_s) * 1e3);
         }
     }
+    Ok((spawn_ms, first_ms))
+}
 
-    // Per-sample checks.
+/// CRC-32 and the finiteness check on the state sample, mean of a million calls [ns].
+fn check_costs() -> (f64, f64) {
     let s = VehicleState {
         position_ned: [1.0, 2.0, -10.0],
         ..Default::default()
@@ -215,42 +268,14 @@ pub fn run(repeats: usize, kills: usize, injections: usize, out: &Path) -> Resul
     }
     let finite_check_ns = (flightloop_runtime::clock::now_ns() - t0) as f64 / n as f64;
     std::hint::black_box((acc, fin));
+    (checksum_ns, finite_check_ns)
+}
 
-    let (plain_p50, idle_p50, ratio_p50, rounds) = idle_cost();
-    let inject_ms = inject_latency(&exe, &work, &runs_s, injections)?;
-    let _ = std::fs::remove_dir_all(&work);
-    let (ip50, imax) = p50_max(&inject_ms);
-    let (sp50, smax) = p50_max(&spawn_ms);
-    let (fp50, fmax) = p50_max(&first_ms);
-    let result = FaultsResult {
-        bench: "faults",
-        machine: machine(),
-        repeats,
-        detection,
-        kills,
-        spawn_p50_ms: sp50,
-        spawn_max_ms: smax,
-        first_release_p50_ms: fp50,
-        first_release_max_ms: fmax,
-        spawn_ms,
-        first_release_ms: first_ms,
-        checksum_ns,
-        finite_check_ns,
-        idle_rounds: rounds,
-        plain_p50_ns: plain_p50,
-        idle_slots_p50_ns: idle_p50,
-        idle_ratio_p50: ratio_p50,
-        injections: inject_ms.len(),
-        inject_p50_ms: ip50,
-        inject_max_ms: imax,
-        inject_ms,
-        series: vec![],
-        goal: "checksum under 100 ns for the state sample",
-    };
-    println!("Fault detection latency (chaos.toml in real time, {repeats} repeats): first detection by any reader after the first injection");
+fn print_tables(r: &FaultsResult) {
+    println!("Fault detection latency (chaos.toml in real time, {} repeats): first detection by any reader after the first injection", r.repeats);
     println!("| fault | kind | detector | p50 ms | max ms |");
     println!("|---|---|---|---|---|");
-    for d in &result.detection {
+    for d in &r.detection {
         println!(
             "| {} | {} | {} | {:.2} | {:.2} |",
             d.fault, d.kind, d.detector, d.p50_ms, d.max_ms
@@ -258,25 +283,28 @@ pub fn run(repeats: usize, kills: usize, injections: usize, out: &Path) -> Resul
     }
     println!(
         "\nRestart after SIGKILL ({} kills of the attitude loop): spawned p50 {:.1} ms / max {:.1} ms; first release p50 {:.1} ms / max {:.1} ms",
-        result.spawn_ms.len(), sp50, smax, fp50, fmax
+        r.spawn_ms.len(), r.spawn_p50_ms, r.spawn_max_ms, r.first_release_p50_ms, r.first_release_max_ms
     );
     println!(
         "Per-sample checks on the state sample ({} B): CRC-32 {:.1} ns, finite floats {:.1} ns (goal: checksum under 100 ns)",
         core::mem::size_of::<VehicleState>(),
-        checksum_ns,
-        finite_check_ns
+        r.checksum_ns,
+        r.finite_check_ns
     );
     println!(
-        "Injectable ports ({rounds} interleaved rounds of publish + latest): plain p50 {plain_p50:.0} ns, with {} idle fault slots on both sides and a range check p50 {idle_p50:.0} ns, ratio p50 {ratio_p50:.3}",
-        flightloop_runtime::fault::LIVE_SLOTS
+        "Injectable ports ({} interleaved rounds of publish + latest): plain p50 {:.0} ns, with {} idle fault slots on both sides and a range check p50 {:.0} ns, ratio p50 {:.3}",
+        r.idle_rounds,
+        r.plain_p50_ns,
+        flightloop_runtime::fault::LIVE_SLOTS,
+        r.idle_slots_p50_ns,
+        r.idle_ratio_p50
     );
     println!(
-        "Live injection ({} requests with flightloop inject): window opening (200 ms after the request) to first faulty sample p50 {ip50:.1} ms / max {imax:.1} ms (the loops take control requests at their 100 ms snapshot; 1 in 2 samples of 500 Hz dropped)",
-        result.inject_ms.len()
+        "Live injection ({} requests with flightloop inject): window opening (200 ms after the request) to first faulty sample p50 {:.1} ms / max {:.1} ms (the loops take control requests at their 100 ms snapshot; 1 in 2 samples of 500 Hz dropped)",
+        r.inject_ms.len(),
+        r.inject_p50_ms,
+        r.inject_max_ms
     );
-    std::fs::write(out, serde_json::to_string_pretty(&result)?)?;
-    println!("wrote {}", out.display());
-    Ok(())
 }
 
 /// publish + latest() per call, plain and with idle fault slots, in interleaved rounds:

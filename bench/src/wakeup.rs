@@ -280,48 +280,69 @@ pub fn run(
         rt_warnings: warnings,
         goal: "executive / cyclictest <= 1.1 at p50, p99 and p99.9: the 95 % interval of the per-block ratio below 1.1",
     };
+    print_table(&result, blocks);
+    std::fs::write(out, serde_json::to_string_pretty(&result)?)?;
+    println!("wrote {}", out.display());
+    write_histograms(out, &ours_all, ct.is_some().then_some(&theirs_all))
+}
+
+/// The table of a wake-up run of `blocks` blocks, with the ratios when cyclictest ran.
+fn print_table(r: &WakeupResult, blocks: usize) {
     println!(
-        "Wake-up lateness at 1 kHz, core {core}, FIFO {priority}, {blocks} blocks of {loops} releases per tool (alternating){}",
-        if hog_threads > 0 {
-            format!(", under load ({hog_threads} hog threads on the other cores)")
+        "Wake-up lateness at 1 kHz, core {}, FIFO {}, {blocks} blocks of {} releases per tool (alternating){}",
+        r.core,
+        r.priority,
+        r.loops,
+        if r.load > 0 {
+            format!(", under load ({} hog threads on the other cores)", r.load)
         } else {
             String::new()
         }
     );
-    if ct.is_none() {
+    if r.cyclictest.is_none() {
         println!("cyclictest not found (apt-get install -y rt-tests): no baseline, no ratios");
     }
-    print!("{}", crate::series_table("tool", &result.series));
-    if ct.is_some() {
+    print!("{}", crate::series_table("tool", &r.series));
+    if r.cyclictest.is_some() {
         println!(
             "merged: executive / cyclictest p50 {:.2}, p99 {:.2}",
-            result.ratio_p50, result.ratio_p99
+            r.ratio_p50, r.ratio_p99
         );
-        for (q, r) in [("p50", r50), ("p99", r99), ("p99.9", r999)] {
-            if let Some(r) = r {
+        for (q, p) in [
+            ("p50", &r.paired_p50),
+            ("p99", &r.paired_p99),
+            ("p99.9", &r.paired_p999),
+        ] {
+            if let Some(p) = p {
                 println!(
                     "per-block ratio {q}: median {:.3}, 95 % interval {:.3} .. {:.3} ({} pairs): goal <= 1.1 {}",
-                    r.median,
-                    r.lo,
-                    r.hi,
-                    r.n,
-                    r.verdict(1.1)
+                    p.median,
+                    p.lo,
+                    p.hi,
+                    p.n,
+                    p.verdict(1.1)
                 );
             }
         }
     }
-    for w in &result.rt_warnings {
+    for w in &r.rt_warnings {
         println!("warning: {w}");
     }
-    std::fs::write(out, serde_json::to_string_pretty(&result)?)?;
-    println!("wrote {}", out.display());
-    // The executive's histogram as cyclictest writes its own, and as an interval log.
+}
+
+/// The executive's histogram as cyclictest writes its own, an interval log of both tools
+/// and their percentile plot, beside `out`.
+fn write_histograms(
+    out: &Path,
+    ours_all: &Histogram<u64>,
+    theirs_all: Option<&Histogram<u64>>,
+) -> Result<()> {
     let hist = out.with_extension("executive.hist");
-    std::fs::write(&hist, write_cyclictest_histogram(&ours_all, 2000))?;
+    std::fs::write(&hist, write_cyclictest_histogram(ours_all, 2000))?;
     let hlog = out.with_extension("hlog");
-    let mut tagged: Vec<(&str, &Histogram<u64>)> = vec![("executive", &ours_all)];
-    if ct.is_some() {
-        tagged.push(("cyclictest", &theirs_all));
+    let mut tagged: Vec<(&str, &Histogram<u64>)> = vec![("executive", ours_all)];
+    if let Some(t) = theirs_all {
+        tagged.push(("cyclictest", t));
     }
     flightloop_runtime::stats::write_interval_log(
         &hlog,

@@ -178,6 +178,41 @@ pub fn inject(a: &Request) -> Result<String, InjectError> {
     if !(a.for_s.is_finite() && a.for_s > 0.0 && a.for_s < 86_400.0) {
         refuse!("--for: {} s: give a positive duration under a day", a.for_s);
     }
+    let resolved = run_in_progress(run)?;
+    let epoch_ns = epoch_of(run)?;
+    let choice = armed_choice(a, &resolved.set.faults)?;
+    let run_id = run_dir::run_id_of(run);
+    // The publisher first (opening the service and its first send connect to every loop's
+    // subscriber, which a loaded host can stretch to tens of ms), then the window: it opens
+    // `LIVE_LEAD_NS` after now, so that every loop holds the request (they read control
+    // every 100 ms) before it starts, and `--for 0.5` gives half a second of fault.
+    let b = bus::Bus::new(&run_id, "inject")?;
+    let mut p = b.publisher::<Control>(node::CONTROL_TOPIC, node::control_qos(&resolved))?;
+    let start = clock::now_ns() + LIVE_LEAD_NS;
+    let start_s = start.saturating_sub(epoch_ns) as f64 * 1e-9;
+    let mut c = Control {
+        duration_ms: (a.for_s * 1000.0).round() as u32,
+        ..Default::default()
+    };
+    c.header.origin_ns = start;
+    let what = match choice {
+        Some(index) => armed(a, &resolved, index, start_s, &mut c)?,
+        None => described_request(a, &resolved, start_s, &mut c)?,
+    };
+    // The loops read control between releases, every 100 ms: send it a few times (the same
+    // window each time, so a repeat changes nothing).
+    for _ in 0..3 {
+        p.publish(c)?;
+        std::thread::sleep(std::time::Duration::from_millis(120));
+    }
+    Ok(format!(
+        "injected {what} for {} s at t = {start_s:.2} s into run {run_id}",
+        a.for_s
+    ))
+}
+
+/// The loop set of the run in directory `run`, refused unless it runs now, in real time.
+fn run_in_progress(run: &Path) -> Result<config::Resolved, InjectError> {
     let cfg = run.join(run_dir::CONFIG);
     let text = std::fs::read_to_string(&cfg).map_err(io(format!(
         "{}: not a run directory (no config.toml)",
@@ -206,21 +241,18 @@ pub fn inject(a: &Request) -> Result<String, InjectError> {
     {
         refuse!("{}: none of the run's processes is alive", run.display());
     }
-    let epoch_ns = epoch_of(run)?;
-    let faults = &resolved.set.faults;
+    Ok(resolved)
+}
+
+/// The armed fault of `faults` the request names (by name, or as the one armed fault of
+/// its topic and kind when nothing else describes it); None for a fault described here.
+fn armed_choice(a: &Request, faults: &[FaultConfig]) -> Result<Option<usize>, InjectError> {
     let armed: Vec<String> = faults
         .iter()
         .filter(|f| f.armed)
         .map(|f| f.label())
         .collect();
-    let by_topic_kind = |t: &str, k: FaultKind| -> Vec<usize> {
-        (0..faults.len())
-            .filter(|&i| {
-                faults[i].armed && faults[i].topic.as_deref() == Some(t) && faults[i].kind == k
-            })
-            .collect()
-    };
-    let choice = match (&a.fault, &a.spec.topic, &a.kind) {
+    Ok(match (&a.fault, &a.spec.topic, &a.kind) {
         (Some(n), _, _) => {
             let Some(i) = faults.iter().position(|f| &f.label() == n) else {
                 refuse!(
@@ -239,105 +271,100 @@ pub fn inject(a: &Request) -> Result<String, InjectError> {
             }
             Some(i)
         }
-        (None, Some(t), Some(k)) if !a.describes() => match by_topic_kind(t, *k).as_slice() {
-            [one] => Some(*one),
-            _ => None,
-        },
+        (None, Some(t), Some(k)) if !a.describes() => {
+            let of_kind: Vec<usize> = (0..faults.len())
+                .filter(|&i| {
+                    let f = &faults[i];
+                    f.armed && f.topic.as_deref() == Some(t.as_str()) && f.kind == *k
+                })
+                .collect();
+            match of_kind.as_slice() {
+                [one] => Some(*one),
+                _ => None,
+            }
+        }
         (None, Some(_), Some(_)) => None,
         _ => refuse!("give --fault NAME (an armed fault), or --topic T and --kind K (a fault described here)"),
+    })
+}
+
+/// Switches on armed fault `index` from `start_s` (recorded as `injected/armed-<n>.toml`).
+fn armed(
+    a: &Request,
+    resolved: &config::Resolved,
+    index: usize,
+    start_s: f64,
+    c: &mut Control,
+) -> Result<String, InjectError> {
+    let f = &resolved.set.faults[index];
+    c.kind = ControlKind::FaultOn as u32;
+    c.fault_id = index as u32;
+    let mut rec = FaultConfig {
+        name: Some(f.label()),
+        start_s,
+        duration_s: Some(a.for_s),
+        ..f.clone()
     };
-    let run_id = run_dir::run_id_of(run);
-    // The publisher first (opening the service and its first send connect to every loop's
-    // subscriber, which a loaded host can stretch to tens of ms), then the window: it opens
-    // `LIVE_LEAD_NS` after now, so that every loop holds the request (they read control
-    // every 100 ms) before it starts, and `--for 0.5` gives half a second of fault.
-    let b = bus::Bus::new(&run_id, "inject")?;
-    let mut p = b.publisher::<Control>(node::CONTROL_TOPIC, node::control_qos(&resolved))?;
-    let start = clock::now_ns() + LIVE_LEAD_NS;
-    let start_s = start.saturating_sub(epoch_ns) as f64 * 1e-9;
-    let duration_ms = (a.for_s * 1000.0).round() as u32;
-    let mut c = Control {
-        duration_ms,
-        ..Default::default()
-    };
-    c.header.origin_ns = start;
-    let what = match choice {
-        Some(index) => {
-            let f = &faults[index];
-            c.kind = ControlKind::FaultOn as u32;
-            c.fault_id = index as u32;
-            let mut rec = FaultConfig {
-                name: Some(f.label()),
-                start_s,
-                duration_s: Some(a.for_s),
-                ..f.clone()
-            };
-            rec.armed = false;
-            let text = toml::to_string(&rec).expect("a fault table serialises");
-            let mut n = 0;
-            while !record_new(run, &format!("armed-{n}.toml"), &text).map_err(io("injected/"))? {
-                n += 1;
-            }
-            format!(
-                "armed fault {:?} ({} on {})",
-                f.label(),
-                f.kind,
-                f.topic.as_deref().unwrap_or("?")
-            )
-        }
-        None => {
-            let mut f = a.table();
-            f.start_s = start_s;
-            let params = described(&f, &resolved)?;
-            let topic = f.topic.clone().unwrap_or_default();
-            // A free live slot of the run: the k-th live fault has index config + k.
-            let mut k = 0;
-            loop {
-                if k == fault::LIVE_SLOTS {
-                    refuse!(
-                        "this run's {} live fault slots are used; declare more faults in the config with armed = true",
-                        fault::LIVE_SLOTS
-                    );
-                }
-                f.name = Some(fault::live_label(k));
-                let text = toml::to_string(&f).expect("a fault table serialises");
-                if record_new(run, &format!("{}.toml", fault::live_label(k)), &text)
-                    .map_err(io("injected/"))?
-                {
-                    break;
-                }
-                k += 1;
-            }
-            c.kind = ControlKind::FaultSpec as u32;
-            c.fault_id = (faults.len() + k) as u32;
-            c.topic = source_id(&topic);
-            c.side = f.is_receive() as u32;
-            c.target = f.reader.as_deref().map_or(0, source_id);
-            params.to_control(&mut c);
-            format!(
-                "{} ({} on {}{})",
-                fault::live_label(k),
-                f.kind,
-                topic,
-                if f.is_receive() {
-                    format!(
-                        ", receive side of {}",
-                        f.reader.as_deref().unwrap_or("every reader")
-                    )
-                } else {
-                    String::new()
-                }
-            )
-        }
-    };
-    // The loops read control between releases, every 100 ms: send it a few times (the same
-    // window each time, so a repeat changes nothing).
-    for _ in 0..3 {
-        p.publish(c)?;
-        std::thread::sleep(std::time::Duration::from_millis(120));
+    rec.armed = false;
+    let text = toml::to_string(&rec).expect("a fault table serialises");
+    let mut n = 0;
+    while !record_new(&a.run, &format!("armed-{n}.toml"), &text).map_err(io("injected/"))? {
+        n += 1;
     }
     Ok(format!(
-        "injected {what} for {} s at t = {start_s:.2} s into run {run_id}",
-        a.for_s
+        "armed fault {:?} ({} on {})",
+        f.label(),
+        f.kind,
+        f.topic.as_deref().unwrap_or("?")
+    ))
+}
+
+/// A fault described in the request, checked against the run and given a free live slot
+/// from `start_s` (recorded as `injected/live-<k>.toml`).
+fn described_request(
+    a: &Request,
+    resolved: &config::Resolved,
+    start_s: f64,
+    c: &mut Control,
+) -> Result<String, InjectError> {
+    let mut f = a.table();
+    f.start_s = start_s;
+    let params = described(&f, resolved)?;
+    let topic = f.topic.clone().unwrap_or_default();
+    // A free live slot of the run: the k-th live fault has index config + k.
+    let mut k = 0;
+    loop {
+        if k == fault::LIVE_SLOTS {
+            refuse!(
+                "this run's {} live fault slots are used; declare more faults in the config with armed = true",
+                fault::LIVE_SLOTS
+            );
+        }
+        f.name = Some(fault::live_label(k));
+        let text = toml::to_string(&f).expect("a fault table serialises");
+        if record_new(&a.run, &format!("{}.toml", fault::live_label(k)), &text)
+            .map_err(io("injected/"))?
+        {
+            break;
+        }
+        k += 1;
+    }
+    c.kind = ControlKind::FaultSpec as u32;
+    c.fault_id = (resolved.set.faults.len() + k) as u32;
+    c.topic = source_id(&topic);
+    c.side = f.is_receive() as u32;
+    c.target = f.reader.as_deref().map_or(0, source_id);
+    params.to_control(c);
+    let side = match f.is_receive() {
+        true => format!(
+            ", receive side of {}",
+            f.reader.as_deref().unwrap_or("every reader")
+        ),
+        false => String::new(),
+    };
+    Ok(format!(
+        "{} ({} on {topic}{side})",
+        fault::live_label(k),
+        f.kind
     ))
 }

@@ -309,39 +309,9 @@ impl Bridge {
             .recording_receiver(&cfg.actuators_topic, qos(&cfg.actuators_topic))
             .map_err(BusError::from)?;
         let (params, mut problems) = params::table(r, &cfg);
-        let mut param_rx = vec![];
-        let mut stats_rx = vec![];
-        for lp in r.set.loops.iter().filter(|l| cfg.has_loop(&l.name)) {
-            if params.iter().any(|p| p.loop_name == lp.name) {
-                param_rx.push((
-                    lp.name.clone(),
-                    bus.receiver(&node::params_topic(&lp.name), Qos::latest())
-                        .map_err(BusError::from)?,
-                ));
-            }
-            stats_rx.push((
-                lp.name.clone(),
-                bus.receiver(&node::stats_topic(&lp.name), Qos::latest())
-                    .map_err(BusError::from)?,
-            ));
-        }
+        let (param_rx, stats_rx) = loop_receivers(&bus, r, &cfg, &params)?;
         let control = bus.publisher::<Control>(node::CONTROL_TOPIC, node::control_qos(r))?;
-        let loops: Vec<(&str, &str)> = r
-            .set
-            .loops
-            .iter()
-            .map(|l| (l.name.as_str(), l.kind.as_str()))
-            .collect();
-        let mission_loop = cfg.mission_target(&loops).map(str::to_string);
-        let mission_tx = match &mission_loop {
-            Some(n) => Some(bus.publisher::<Mission>(&node::mission_topic(n), Qos::latest())?),
-            None => None,
-        };
-        let flown = mission_loop
-            .as_deref()
-            .and_then(|n| r.loop_named(n))
-            .map(config_mission)
-            .unwrap_or_default();
+        let (mission_loop, mission_tx, flown) = mission_of(&bus, r, &cfg)?;
         let socket = UdpSocket::bind(&cfg.bind)
             .with_context(|| format!("mavlink.bind: cannot bind {}", cfg.bind))?;
         socket.set_nonblocking(true)?;
@@ -358,18 +328,7 @@ impl Bridge {
             .transpose()
             .map_err(anyhow::Error::msg)?
             .map(Signing::new);
-        // Every message it can stream, those turned off too: a ground station may turn them on.
-        let streams = flightloop_runtime::mavlink::DEFAULT_RATES
-            .iter()
-            .filter(|(n, _)| *n != "HEARTBEAT")
-            .map(|(n, _)| Stream {
-                name: n,
-                id: MavMessage::message_id_from_name(n).expect("a common-dialect message"),
-                period_ns: period_of(cfg.rate(n)),
-                default_ns: period_of(cfg.rate(n)),
-                next_ns: 0,
-            })
-            .collect();
+        let streams = streams_of(&cfg);
         let (injected_tx, injected_rx) = mpsc::channel();
         problems.retain(|p| !p.is_empty());
         let report = BridgeReport {
@@ -1467,6 +1426,78 @@ fn fault_text(name: &str, w: &mut Watched, s: &LoopStatsSnapshot) -> Option<(Mav
         MavSeverity::MAV_SEVERITY_WARNING,
         format!("{name}: {}", parts.join(", ")),
     ))
+}
+
+/// The live-parameter and stats receivers of the loops this bridge speaks for.
+#[allow(clippy::type_complexity)]
+fn loop_receivers(
+    bus: &Bus,
+    r: &Resolved,
+    cfg: &MavlinkConfig,
+    params: &[LiveParam],
+) -> Result<(
+    Vec<(String, Receiver<ParamState>)>,
+    Vec<(String, Receiver<LoopStatsSnapshot>)>,
+)> {
+    let (mut param_rx, mut stats_rx) = (vec![], vec![]);
+    for lp in r.set.loops.iter().filter(|l| cfg.has_loop(&l.name)) {
+        if params.iter().any(|p| p.loop_name == lp.name) {
+            param_rx.push((
+                lp.name.clone(),
+                bus.receiver(&node::params_topic(&lp.name), Qos::latest())
+                    .map_err(BusError::from)?,
+            ));
+        }
+        stats_rx.push((
+            lp.name.clone(),
+            bus.receiver(&node::stats_topic(&lp.name), Qos::latest())
+                .map_err(BusError::from)?,
+        ));
+    }
+    Ok((param_rx, stats_rx))
+}
+
+/// The loop an uploaded mission goes to, its mission publisher, and the waypoints it flies
+/// from its config.
+#[allow(clippy::type_complexity)]
+fn mission_of(
+    bus: &Bus,
+    r: &Resolved,
+    cfg: &MavlinkConfig,
+) -> Result<(Option<String>, Option<Publisher<Mission>>, Vec<[f64; 3]>)> {
+    let loops: Vec<(&str, &str)> = r
+        .set
+        .loops
+        .iter()
+        .map(|l| (l.name.as_str(), l.kind.as_str()))
+        .collect();
+    let mission_loop = cfg.mission_target(&loops).map(str::to_string);
+    let mission_tx = match &mission_loop {
+        Some(n) => Some(bus.publisher::<Mission>(&node::mission_topic(n), Qos::latest())?),
+        None => None,
+    };
+    let flown = mission_loop
+        .as_deref()
+        .and_then(|n| r.loop_named(n))
+        .map(config_mission)
+        .unwrap_or_default();
+    Ok((mission_loop, mission_tx, flown))
+}
+
+/// Every message the bridge can stream, those turned off too: a ground station may turn
+/// them on.
+fn streams_of(cfg: &MavlinkConfig) -> Vec<Stream> {
+    flightloop_runtime::mavlink::DEFAULT_RATES
+        .iter()
+        .filter(|(n, _)| *n != "HEARTBEAT")
+        .map(|(n, _)| Stream {
+            name: n,
+            id: MavMessage::message_id_from_name(n).expect("a common-dialect message"),
+            period_ns: period_of(cfg.rate(n)),
+            default_ns: period_of(cfg.rate(n)),
+            next_ns: 0,
+        })
+        .collect()
 }
 
 #[cfg(test)]
