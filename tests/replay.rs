@@ -109,3 +109,148 @@ fn a_run_without_a_recording_cannot_be_replayed() {
     let (out, _) = replay(&run_dir, &["--loop", "pilot"]);
     assert!(String::from_utf8_lossy(&out.stderr).contains("no loop \"pilot\""));
 }
+
+#[test]
+fn replay_applies_the_parameter_changes_of_the_run_where_they_took_effect() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    // Lockstep with a [[param]] step: the velocity loop's kp_z to 4.0 at 5 s.
+    let dir = tmp("replay-param");
+    let cfg = dir.join("step.toml");
+    let text = default_config_text();
+    std::fs::write(
+        &cfg,
+        format!(
+            "{text}\n[[param]]\nat_s = 5.0\nloop = \"velocity\"\nname = \"kp_z\"\nvalue = 4.0\n"
+        ),
+    )
+    .unwrap();
+    let (rep, run_dir) = lockstep_file(&cfg, "8", &dir);
+    let of = |r: &flightloop_runtime::report::Report, l: &str| {
+        r.param_changes
+            .iter()
+            .filter(|c| c.loop_name == l && c.change.result == "applied")
+            .count()
+    };
+    assert_eq!(of(&rep, "velocity"), 1, "{:?}", rep.param_changes);
+    let (out, v) = replay(&run_dir, &["--loop", "velocity"]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert_eq!(v["reproduced"], true, "{v:#}");
+    let applied = v["changes_applied"].as_array().unwrap();
+    assert_eq!(applied.len(), 1, "{v:#}");
+    assert!(
+        applied[0]
+            .as_str()
+            .unwrap()
+            .starts_with("5.000 s velocity.kp_z = 4"),
+        "{applied:?}"
+    );
+    // A --config that sets kp_z itself keeps its value: the change is said not applied, and
+    // the outputs move.
+    let at = text.find("kind = \"quad.velocity\"").unwrap();
+    let p = at + text[at..].find("params = { vehicle = \"x500\" }").unwrap();
+    let retuned = format!(
+        "{}params = {{ vehicle = \"x500\", kp_z = 3.0 }}{}",
+        &text[..p],
+        &text[p + "params = { vehicle = \"x500\" }".len()..]
+    );
+    let retuned_cfg = dir.join("retuned.toml");
+    std::fs::write(&retuned_cfg, retuned).unwrap();
+    let (_, v) = replay(
+        &run_dir,
+        &[
+            "--loop",
+            "velocity",
+            "--config",
+            retuned_cfg.to_str().unwrap(),
+        ],
+    );
+    assert_eq!(v["changes_applied"].as_array().unwrap().len(), 0, "{v:#}");
+    let not = v["changes_overridden"].as_array().unwrap();
+    assert!(
+        not.len() == 1
+            && not[0]
+                .as_str()
+                .unwrap()
+                .ends_with("--config sets kp_z itself"),
+        "{not:?}"
+    );
+    assert_eq!(v["reproduced"], false, "{v:#}");
+    // A --config whose loop reads other topics (the estimator set's velocity loop reads the
+    // estimate) is refused: the run recorded nothing of them for it.
+    let est = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/configs/quadrotor-estimator.toml"
+    );
+    let (out, _) = replay(&run_dir, &["--loop", "velocity", "--config", est]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("--config: loop \"velocity\" reads"),
+        "{err}"
+    );
+}
+
+#[test]
+fn replay_applies_a_live_param_set_of_a_realtime_run() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tmp("replay-live-param");
+    let runs = dir.join("runs");
+    let child = std::process::Command::new(exe())
+        .args(["run", "--duration", "6", "--json", "--runs-dir"])
+        .arg(&runs)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let t0 = std::time::Instant::now();
+    let run_dir = loop {
+        if let Some(d) = std::fs::read_dir(&runs)
+            .ok()
+            .and_then(|mut r| r.next())
+            .and_then(|e| e.ok())
+            .map(|e| e.path())
+            .filter(|d| d.join("pids.json").exists())
+        {
+            break d;
+        }
+        assert!(t0.elapsed().as_secs() < 20, "no run directory");
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    };
+    std::thread::sleep(std::time::Duration::from_millis(2500));
+    let set = run(&[
+        "param",
+        "set",
+        "attitude.wn",
+        "13.2",
+        "--run",
+        run_dir.to_str().unwrap(),
+    ]);
+    assert!(
+        set.status.success(),
+        "{}",
+        String::from_utf8_lossy(&set.stderr)
+    );
+    let out = child.wait_with_output().unwrap();
+    let rep = report_of(&out);
+    let applied = rep
+        .param_changes
+        .iter()
+        .filter(|c| c.loop_name == "attitude" && c.change.result == "applied")
+        .count();
+    assert_eq!(applied, 1, "{:?}", rep.param_changes);
+    let (out, v) = replay(&run_dir, &["--loop", "attitude"]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert_eq!(v["reproduced"], true, "{v:#}");
+    let applied = v["changes_applied"].as_array().unwrap();
+    assert!(
+        applied.len() == 1 && applied[0].as_str().unwrap().contains("attitude.wn = 13.2"),
+        "{applied:?}"
+    );
+}

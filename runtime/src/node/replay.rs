@@ -65,6 +65,18 @@ impl Replayer {
         &self.outputs
     }
 
+    /// Sets live parameter `name` as a change recorded in the run did (its tuner's
+    /// `Loop::set_param`): the value before, or why the law refused it.
+    pub fn set_param(&mut self, name: &str, value: f64) -> Result<f64, &'static str> {
+        self.law.set_param(name, value)
+    }
+
+    /// Hands the law a mission (north, east, down of each waypoint) as the run's tuner did
+    /// with an upload (`Loop::set_mission`).
+    pub fn set_mission(&mut self, ned: &[f64]) -> Result<(), &'static str> {
+        self.law.set_mission(ned)
+    }
+
     /// Steps release `index` at `now_ns` (the run's clock at its reads).
     pub fn step(&mut self, index: u64, wake_ns: u64, now_ns: u64) -> Result<(), NodeError> {
         crate::lockstep::set_time(TICK, now_ns);

@@ -42,6 +42,8 @@ const MISSION_ENTRY: u32 = u32::MAX;
 #[derive(Debug, Clone, Copy)]
 struct Entry {
     t_ns: u64,
+    /// The release's index on the loop's grid.
+    release: u64,
     index: u32,
     old: f64,
     new: f64,
@@ -194,6 +196,7 @@ impl Tuner {
         self.state.mission_result = result;
         let e = Entry {
             t_ns: rel.release_ns,
+            release: rel.index,
             index: MISSION_ENTRY,
             old,
             new: n as f64,
@@ -236,6 +239,7 @@ impl Tuner {
         }
         let e = Entry {
             t_ns: rel.release_ns,
+            release: rel.index,
             index,
             old,
             new: v,
@@ -289,6 +293,7 @@ impl Tuner {
                     }
                 },
                 result: crate::msg::param_refusal(e.result).to_string(),
+                release: Some(e.release),
             })
             .collect();
         (v, self.log_dropped)

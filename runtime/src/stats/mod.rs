@@ -553,6 +553,10 @@ pub struct ParamChange {
     pub who: String,
     /// `applied`, or why it was refused.
     pub result: String,
+    /// The release it took effect at, as its index on the loop's grid (what `replay` applies
+    /// it before); absent in summaries of older runs.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub release: Option<u64>,
 }
 
 /// Summary of one output.

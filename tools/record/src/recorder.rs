@@ -274,6 +274,20 @@ fn open_taps(
                 true => open.call::<flightloop_runtime::msg::ParamState>()?,
             });
         }
+        // The missions a ground station uploads through the MAVLink bridge: replay applies
+        // them again where the loop took them.
+        if resolved.set.mavlink.is_some() {
+            let topic = node::mission_topic(&lp.name);
+            let open = Open {
+                bus,
+                out,
+                topic: &topic,
+                qos: Qos::latest(),
+                every: 1,
+                schemas: &mut schemas,
+            };
+            taps.push(open.call::<flightloop_runtime::msg::Mission>()?);
+        }
     }
     Ok(taps)
 }

@@ -72,6 +72,103 @@ pub struct ReplayReport {
     pub reproduced: bool,
     /// The plot of each output's most different field (`replay.<loop>.png` in the run).
     pub plot: Option<String>,
+    /// The live parameter changes the run applied to this loop (`param set`, MAVLink
+    /// PARAM_SET, `[[param]]`), applied again before the release each took effect at.
+    pub changes_applied: Vec<String>,
+    /// Recorded changes not applied: of a parameter `--config` sets otherwise (the retuned
+    /// value stands), or without the release they took effect at (a summary of an older run).
+    pub changes_overridden: Vec<String>,
+}
+
+/// A recorded change to apply again: before release `release`, `name` = `value`, or a
+/// mission's waypoints.
+struct Change {
+    release: u64,
+    name: String,
+    value: f64,
+    mission: Option<Vec<f64>>,
+    text: String,
+}
+
+/// The distinct missions recorded on loop `name`'s mission topic, in the order they were
+/// sent (each upload is sent a few times, under one id): their waypoints.
+fn recorded_missions(samples: &HashMap<String, Recorded>, name: &str) -> Vec<Vec<f64>> {
+    let topic = flightloop_runtime::node::mission_topic(name);
+    let mut ids: Vec<u64> = vec![];
+    let mut out = vec![];
+    for bytes in samples.get(&topic).into_iter().flat_map(|r| r.values()) {
+        let Some(m) = from_cdr::<flightloop_runtime::msg::Mission>(bytes) else {
+            continue;
+        };
+        if m.id == 0 || ids.contains(&m.id) {
+            continue;
+        }
+        ids.push(m.id);
+        let n = (m.count as usize).min(flightloop_runtime::msg::MAX_MISSION);
+        out.push(m.waypoints[..3 * n].to_vec());
+    }
+    out
+}
+
+/// The changes the run applied to loop `name` (process `pid`), from its summary: those
+/// to apply again, and the text of those not applied, with why. A parameter that `--config`
+/// (`retuned`) sets to another value than the run's config (`recorded`) keeps the retuned
+/// value.
+fn recorded_changes(
+    run: &Path,
+    name: &str,
+    pid: u32,
+    (recorded, retuned): (&Resolved, Option<&Resolved>),
+    samples: &HashMap<String, Recorded>,
+) -> Result<(Vec<Change>, Vec<String>)> {
+    let mut missions = recorded_missions(samples, name).into_iter();
+    let path = run.join(run_dir::summary_file(name, pid));
+    let Ok(text) = std::fs::read_to_string(&path) else {
+        return Ok((vec![], vec![]));
+    };
+    let summary: flightloop_runtime::stats::LoopSummary = serde_json::from_str(&text)
+        .with_context(|| format!("{}: not a loop summary", path.display()))?;
+    let own = |r: &Resolved, p: &str| r.loop_named(name).and_then(|l| l.params.get(p).cloned());
+    let (mut apply, mut not) = (vec![], vec![]);
+    for c in summary
+        .param_changes
+        .iter()
+        .filter(|c| c.result == "applied")
+    {
+        let text = format!("{:.3} s {name}.{} = {} ({})", c.t_s, c.name, c.new, c.who);
+        if c.name == "mission (waypoints)" {
+            match (c.release, missions.next()) {
+                (Some(release), Some(w)) => apply.push(Change {
+                    release,
+                    name: c.name.clone(),
+                    value: c.new,
+                    mission: Some(w),
+                    text: format!(
+                        "{:.3} s {name}: a mission of {} waypoints ({})",
+                        c.t_s, c.new, c.who
+                    ),
+                }),
+                (None, _) => not.push(format!("{text}: the summary has no release index")),
+                (_, None) => not.push(format!("{text}: run.mcap holds no such mission")),
+            }
+            continue;
+        }
+        match (c.release, retuned) {
+            (None, _) => not.push(format!("{text}: the summary has no release index")),
+            (Some(_), Some(r)) if own(r, &c.name) != own(recorded, &c.name) => {
+                not.push(format!("{text}: --config sets {} itself", c.name))
+            }
+            (Some(release), _) => apply.push(Change {
+                release,
+                name: c.name.clone(),
+                value: c.new,
+                mission: None,
+                text,
+            }),
+        }
+    }
+    apply.sort_by_key(|c| c.release);
+    Ok((apply, not))
 }
 
 /// Feeds one input topic.
@@ -461,6 +558,30 @@ impl Ports<'_> {
     }
 }
 
+/// A --config whose loop reads other topics has inputs the run never recorded for it:
+/// nothing to replay on (refused, naming both sets).
+fn same_inputs(recorded: &Resolved, asked: &Resolved, name: &str, cfg_name: &str) -> Result<()> {
+    let reads = |r: &Resolved| -> Vec<String> {
+        let mut t: Vec<String> = r
+            .topics
+            .values()
+            .filter(|t| t.subscribers.iter().any(|(l, _)| l == name))
+            .map(|t| t.name.clone())
+            .collect();
+        t.sort();
+        t
+    };
+    let (ran, now) = (reads(recorded), reads(asked));
+    if ran != now {
+        bail!(
+            "--config: loop {name:?} reads {} in {cfg_name} but read {} in the run: replay needs the run's inputs (change its parameters, not its ports)",
+            now.join(", "),
+            ran.join(", ")
+        );
+    }
+    Ok(())
+}
+
 /// Replays loop `name` of `run` (its process `pid`, default the first), with the run's
 /// config or `config`.
 pub fn replay(
@@ -470,13 +591,7 @@ pub fn replay(
     pid: Option<u32>,
 ) -> Result<ReplayReport> {
     let recorded_cfg = flightloop_runtime::registry::run_config(run)?;
-    let (resolved, cfg_name) = match config {
-        None => (
-            recorded_cfg.clone(),
-            run.join(run_dir::CONFIG).display().to_string(),
-        ),
-        Some(p) => load_config(p)?,
-    };
+    let (resolved, cfg_name) = replayed_config(run, &recorded_cfg, config)?;
     let lp = resolved.loop_named(name).with_context(|| {
         format!(
             "no loop {name:?} in {cfg_name}; its loops: {}",
@@ -494,6 +609,7 @@ pub fn replay(
         &format!("replay-{}", std::process::id()),
         &format!("replay-{name}"),
     )?;
+    same_inputs(&recorded_cfg, &resolved, name, &cfg_name)?;
     let mut law = Replayer::new(&bus, &resolved, lp, &kind, build, base_ns)?;
     if rows
         .first()
@@ -512,16 +628,19 @@ pub fn replay(
     };
     let mut feeds = ports.feeds(run, law.inputs(), &mut samples)?;
     let mut collects = ports.collects(law.outputs(), &samples, name, pid)?;
-    let missing = step_all(&rows, &mut law, &mut feeds, &mut collects, base_ns)?;
-    let outputs: Vec<OutputCompare> = collects.iter().map(|c| c.verdict()).collect();
-    let plot = run.join(format!("replay.{name}.png"));
-    let plot = match plot_outputs(&plot, &outputs, &collects) {
-        Ok(()) => Some(plot.display().to_string()),
-        Err(e) => {
-            eprintln!("flightloop replay: no plot: {e}");
-            None
-        }
+    let retuned = config.map(|_| &resolved);
+    let (changes, changes_overridden) =
+        recorded_changes(run, name, pid, (&recorded_cfg, retuned), &samples)?;
+    let changes_applied = changes.iter().map(|c| c.text.clone()).collect();
+    let mut steps = Steps {
+        law: &mut law,
+        feeds: &mut feeds,
+        collects: &mut collects,
+        changes: &changes,
     };
+    let missing = steps.all(&rows, base_ns)?;
+    let outputs: Vec<OutputCompare> = collects.iter().map(|c| c.verdict()).collect();
+    let plot = plot_file(run, name, &outputs, &collects);
     let reproduced = missing == 0
         && outputs.iter().all(|o| {
             o.first_divergence.is_none() && o.recorded == o.replayed && o.compared == o.recorded
@@ -536,47 +655,98 @@ pub fn replay(
         outputs,
         reproduced,
         plot,
+        changes_applied,
+        changes_overridden,
     })
 }
 
-/// Steps every traced release: its inputs fed, the law stepped at the traced read time, its
-/// outputs collected. Returns the input samples run.mcap lacked.
-fn step_all(
-    rows: &[trace::Row],
-    law: &mut Replayer,
-    feeds: &mut [Box<dyn Feed>],
-    collects: &mut [Box<dyn Collect>],
-    base_ns: u64,
-) -> Result<u64> {
-    let mut fed: Vec<(u32, u64)> = vec![(0, 0); feeds.len()];
-    let mut missing = 0;
-    for r in rows {
-        for (k, inp) in r.inputs.iter().enumerate() {
-            if inp.seq == 0 {
-                continue;
-            }
-            let after = match fed[k] {
-                (i, s) if i == inp.instance => s,
-                _ => 0,
-            };
-            if inp.seq > after {
-                missing += feeds[k].feed(inp.instance, after, inp.seq)?;
-            }
-            fed[k] = (inp.instance, inp.seq);
-        }
-        let now = r
-            .inputs
-            .iter()
-            .map(|i| i.read_ns)
-            .max()
-            .filter(|&t| t >= r.wake_ns)
-            .unwrap_or(r.wake_ns);
-        law.step(r.index, r.wake_ns, now)?;
-        for c in collects.iter_mut() {
-            c.collect(base_ns)?;
+/// The loop set replayed: the run's own, or `--config`'s; with its name for messages.
+fn replayed_config(
+    run: &Path,
+    recorded: &Resolved,
+    config: Option<&Path>,
+) -> Result<(Resolved, String)> {
+    match config {
+        None => Ok((
+            recorded.clone(),
+            run.join(run_dir::CONFIG).display().to_string(),
+        )),
+        Some(p) => load_config(p),
+    }
+}
+
+/// `replay.<loop>.png` in the run, when it could be drawn (else why not, on stderr).
+fn plot_file(
+    run: &Path,
+    name: &str,
+    outputs: &[OutputCompare],
+    collects: &[Box<dyn Collect>],
+) -> Option<String> {
+    let plot = run.join(format!("replay.{name}.png"));
+    match plot_outputs(&plot, outputs, collects) {
+        Ok(()) => Some(plot.display().to_string()),
+        Err(e) => {
+            eprintln!("flightloop replay: no plot: {e}");
+            None
         }
     }
-    Ok(missing)
+}
+
+/// What the replay steps: the law, its inputs' feeds, its outputs' collectors and the
+/// recorded parameter changes (in release order).
+struct Steps<'a> {
+    law: &'a mut Replayer,
+    feeds: &'a mut [Box<dyn Feed>],
+    collects: &'a mut [Box<dyn Collect>],
+    changes: &'a [Change],
+}
+
+impl Steps<'_> {
+    /// Steps every traced release: its inputs fed, the changes due applied, the law stepped
+    /// at the traced read time, its outputs collected. Returns the input samples run.mcap
+    /// lacked.
+    fn all(&mut self, rows: &[trace::Row], base_ns: u64) -> Result<u64> {
+        let changes = self.changes;
+        let mut fed: Vec<(u32, u64)> = vec![(0, 0); self.feeds.len()];
+        let mut missing = 0;
+        let mut next_change = 0;
+        for r in rows {
+            for (k, inp) in r.inputs.iter().enumerate() {
+                if inp.seq == 0 {
+                    continue;
+                }
+                let after = match fed[k] {
+                    (i, s) if i == inp.instance => s,
+                    _ => 0,
+                };
+                if inp.seq > after {
+                    missing += self.feeds[k].feed(inp.instance, after, inp.seq)?;
+                }
+                fed[k] = (inp.instance, inp.seq);
+            }
+            // The tuner applied them at the start of the release, before the law stepped.
+            while let Some(c) = changes.get(next_change).filter(|c| c.release <= r.index) {
+                match &c.mission {
+                    Some(w) => self.law.set_mission(w),
+                    None => self.law.set_param(&c.name, c.value).map(drop),
+                }
+                .map_err(|e| anyhow::anyhow!("{}: refused in the replay: {e}", c.text))?;
+                next_change += 1;
+            }
+            let now = r
+                .inputs
+                .iter()
+                .map(|i| i.read_ns)
+                .max()
+                .filter(|&t| t >= r.wake_ns)
+                .unwrap_or(r.wake_ns);
+            self.law.step(r.index, r.wake_ns, now)?;
+            for c in self.collects.iter_mut() {
+                c.collect(base_ns)?;
+            }
+        }
+        Ok(missing)
+    }
 }
 
 /// One panel per output topic: its most different field, recorded and replayed.
@@ -659,6 +829,12 @@ pub fn render(r: &ReplayReport) -> String {
                 d.seq, d.t_s, d.field, d.recorded, d.replayed
             ));
         }
+    }
+    for c in &r.changes_applied {
+        s.push_str(&format!("  applied as in the run: {c}\n"));
+    }
+    for c in &r.changes_overridden {
+        s.push_str(&format!("  not applied: {c}\n"));
     }
     s.push_str(if r.reproduced {
         "reproduced: every output bit for bit\n"
