@@ -7,7 +7,7 @@ set -eu
 cd "$(dirname "$0")/.."
 secs=${1:-60}
 [ $# -gt 0 ] && shift
-targets=${*:-"loopset fault_file design_json vehicle control inject"}
+targets=${*:-"loopset fault_file design_json vehicle control inject campaign tables"}
 for t in $targets; do
     echo "== $t ($secs s)"
     cargo +nightly fuzz run "$t" "fuzz/corpus/$t" -- -max_total_time="$secs" -max_len=16384 -timeout=10

@@ -22,6 +22,8 @@ pub const TARGETS: &[(&str, Target)] = &[
     ("vehicle", vehicle),
     ("control", control),
     ("inject", inject),
+    ("campaign", campaign),
+    ("tables", tables),
 ];
 
 /// Cores the validator is told the machine has (fixed, so a finding reproduces anywhere).
@@ -225,6 +227,34 @@ pub fn inject(data: &[u8]) {
         "a request inject accepts is refused by the loops: {back:?}"
     );
     exercise(&mut tf);
+}
+
+/// A campaign file: parsed and checked. An accepted one plans at most `MAX_RUNS` runs, and
+/// its first and last run specs are made without a panic (the grid's and the draws' ends).
+pub fn campaign(data: &[u8]) {
+    let Ok(text) = std::str::from_utf8(data) else {
+        return;
+    };
+    let Ok(c) = flightloop_campaign::parse(text, "fuzz") else {
+        return;
+    };
+    assert!(
+        !c.is_empty() && c.len() <= flightloop_campaign::MAX_RUNS,
+        "{}",
+        c.len()
+    );
+    let (first, last) = (c.spec(0), c.spec(c.len() - 1));
+    assert_eq!((first.index, last.index), (0, c.len() - 1));
+}
+
+/// The tools' tables (`[mavlink]`, `[zenoh]`, and whatever else the bytes say) after the
+/// default mission: parse and validate without a panic; an accepted set writes and reads
+/// back to a set that validates again.
+pub fn tables(data: &[u8]) {
+    let Ok(text) = std::str::from_utf8(data) else {
+        return;
+    };
+    loopset(format!("{}\n{text}", flightloop_stack::DEFAULT_CONFIG).as_bytes());
 }
 
 #[cfg(test)]

@@ -157,6 +157,27 @@ fn a_campaign_is_reproducible_resumable_shardable_and_names_its_failures() {
         said.contains("6 of 6 runs already done") && said.contains("flying the other 0"),
         "{said}"
     );
+    // A changed spec (a longer flight) does not resume on the old runs: refused, named.
+    let longer = root.join("longer.toml");
+    std::fs::write(
+        &longer,
+        CAMPAIGN.replace("duration_s = 3.0", "duration_s = 4.0"),
+    )
+    .unwrap();
+    let o = Command::new(exe())
+        .args([
+            "campaign",
+            longer.to_str().unwrap(),
+            "--out",
+            a.to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && e.contains("it holds runs of another campaign spec (campaign.toml"),
+        "{e}"
+    );
     // The criterion is judged by the report: a changed one needs no run again.
     let lenient = root.join("lenient.toml");
     std::fs::write(
@@ -310,6 +331,25 @@ fn a_bad_campaign_names_the_key_and_the_fix() {
             ),
         "{e}"
     );
+    // An --out that is a file is named, with what to give.
+    let not_a_dir = root.join("a-file");
+    std::fs::write(&not_a_dir, "x").unwrap();
+    let ok = root.join("ok.toml");
+    std::fs::write(
+        &ok,
+        "[campaign]\nname = \"ok\"\nduration_s = 1.0\n[grid]\n\"attitude.wn\" = [8.0]\n",
+    )
+    .unwrap();
+    let o = Command::new(exe())
+        .args(["campaign", ok.to_str().unwrap(), "--out"])
+        .arg(&not_a_dir)
+        .output()
+        .unwrap();
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && e.contains("cannot make the campaign directory there"),
+        "{e}"
+    );
     // A rerun of a directory that is no campaign names the file it looked for.
     let o = Command::new(exe())
         .args(["campaign", "rerun"])
@@ -322,29 +362,64 @@ fn a_bad_campaign_names_the_key_and_the_fix() {
         !o.status.success() && e.contains("nothing-here/campaign.toml: cannot read it"),
         "{e}"
     );
-    // A key that names no loop: the run is reported as not flown, with the loops it has.
+    // A key that names no loop, a parameter the kind lacks, a value out of its range:
+    // refused before any run, each with the loops or the range it has.
     std::fs::write(
         &file,
-        "[campaign]\nname = \"typo\"\nduration_s = 1.0\n[grid]\n\"atitude.wn\" = [8.0]\n",
+        "[campaign]\nname = \"typo\"\nduration_s = 1.0\n[grid]\n\"atitude.wn\" = [8.0]\n\"attitude.wnn\" = [8.0]\n\"attitude.wn\" = [-5.0, 8.0]\n",
     )
     .unwrap();
     let out = root.join("typo");
     let o = Command::new(exe())
-        .args([
-            "campaign",
-            file.to_str().unwrap(),
-            "--out",
-            out.to_str().unwrap(),
-            "--json",
-        ])
+        .args(["campaign", file.to_str().unwrap(), "--out"])
+        .arg(&out)
         .output()
         .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let r: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
-    let err = r["errors"][0][1].as_str().unwrap();
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success(), "{e}");
+    for want in [
+        "refused before any run",
+        "grid.\"atitude.wn\" = 8.0",
+        "no loop is named \"atitude\"",
+        "grid.\"attitude.wnn\" = 8.0",
+        "grid.\"attitude.wn\" = -5.0",
+    ] {
+        assert!(e.contains(want), "{want:?} in {e}");
+    }
+    assert!(!out.join("runs").exists(), "nothing was run");
+    // A bound that is no finite number is refused with the criterion.
+    for bound in ["nan", "1e309"] {
+        std::fs::write(
+            &file,
+            format!("[campaign]\nname = \"b\"\npass = \"path_error_m.max < {bound}\"\n[grid]\n\"attitude.wn\" = [8.0]\n"),
+        )
+        .unwrap();
+        let o = Command::new(exe())
+            .args(["campaign", file.to_str().unwrap(), "--out"])
+            .arg(root.join("b"))
+            .output()
+            .unwrap();
+        let e = String::from_utf8_lossy(&o.stderr);
+        assert!(
+            !o.status.success() && e.contains("is not a finite number"),
+            "{e}"
+        );
+    }
+    // A metric no run has: the runs did not fly for the campaign, and it fails naming it.
+    std::fs::write(
+        &file,
+        "[campaign]\nname = \"m\"\nduration_s = 1.0\npass = \"nosuch.metric < 1\"\n[grid]\n\"attitude.wn\" = [8.0]\n",
+    )
+    .unwrap();
+    let o = Command::new(exe())
+        .args(["campaign", file.to_str().unwrap(), "--jobs", "1", "--out"])
+        .arg(root.join("m"))
+        .output()
+        .unwrap();
+    let e = String::from_utf8_lossy(&o.stderr);
     assert!(
-        err.contains("no loop is named \"atitude\"") && err.contains("attitude"),
-        "{err}"
+        !o.status.success() && e.contains("1 of 1 runs did not fly") && e.contains("nosuch.metric"),
+        "{e}"
     );
     let _ = std::fs::remove_dir_all(&root);
 }

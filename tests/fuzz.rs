@@ -36,6 +36,14 @@ const NUMBERS: &[&str] = &[
 /// Tokens of the formats (TOML, JSON and the field vocabulary).
 const TOKENS: &[&str] = &[
     "\n[[loop]]\n",
+    "\n[mavlink]\n",
+    "\n[zenoh]\n",
+    "\n[zenoh.hosts.main]\n",
+    "listen = [\"tcp/127.0.0.1:0\"]\n",
+    "endpoints = [\"255.255.255.255:14550\"]\n",
+    "\n[grid]\n",
+    "\n[random]\n",
+    "runs_per_point = 9223372036854775807\n",
     "\n[[fault]]\n",
     "\n[run]\n",
     "\n[topic.\"x\"]\n",
@@ -306,6 +314,16 @@ fn fuzz_control() {
 #[test]
 fn fuzz_inject() {
     fuzz("inject");
+}
+
+#[test]
+fn fuzz_campaign() {
+    fuzz("campaign");
+}
+
+#[test]
+fn fuzz_tables() {
+    fuzz("tables");
 }
 
 #[test]

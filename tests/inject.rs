@@ -149,6 +149,22 @@ fn inject_switches_an_armed_fault_on_live_and_refuses_bad_requests() {
     assert!(live.injected > 10, "{live:?}");
     assert_eq!(input(&rep, "velocity", "state").non_finite, live.injected);
     assert_eq!(input(&rep, "attitude", "state").non_finite, 0);
+    // The inputs no fault touched lost nothing in this real-time run (a clean 60 s run
+    // once booked position/state 7, record/state 3 and record/sensors 2 as lost: samples
+    // sent and superseded, their publisher preempted between stamp and send).
+    for (l, t) in [
+        ("position", "state"),
+        ("attitude", "state"),
+        ("record", "state"),
+        ("record", "sensors"),
+    ] {
+        assert_eq!(
+            input(&rep, l, t).lost,
+            0,
+            "{l}/{t}: {:?}",
+            input(&rep, l, t)
+        );
+    }
     assert_eq!(live.detections.len(), 1, "{live:?}");
     assert!(live.verdict.contains("non_finite"), "{live:?}");
     assert!((live.end_s.unwrap() - live.start_s - 0.5).abs() < 1e-9);

@@ -489,6 +489,9 @@ fn an_uploaded_mission_is_flown_in_lockstep() {
     assert_eq!(a["asked"], serde_json::json!([0, 1]), "{a}");
     assert_eq!(a["ack"], 0, "{a}");
     assert_eq!(a["too_many"], 4, "{a}");
+    // MAV_MISSION_INVALID (5) for a float item with a NaN latitude, and the upload counted
+    // as refused (the mission flown stays the one uploaded before).
+    assert_eq!(a["nan_item"], 5, "{a}");
     // Downloaded back: the same two points (1e-7 deg each way of the conversion), as
     // NAV_WAYPOINT (16) in the global frame with relative altitude (3).
     assert_eq!(a["count"], 2);
@@ -557,6 +560,30 @@ fn an_uploaded_mission_is_flown_in_lockstep() {
     let rebuilt = report_of(&out);
     assert!(rebuilt.recovered && rebuilt.mavlink.is_some());
     assert_eq!(rebuilt.mavlink, rep.mavlink);
+    // Replayed, the position loop takes the upload where it took it in the run (from
+    // run.mcap's mission channel): every output bit for bit.
+    let out = run(&[
+        "replay",
+        run_dir.to_str().unwrap(),
+        "--loop",
+        "position",
+        "--json",
+    ]);
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap_or_default();
+    assert_eq!(
+        v["reproduced"],
+        true,
+        "{v:#} {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let applied = v["changes_applied"].as_array().unwrap();
+    assert!(
+        applied.iter().any(|c| c
+            .as_str()
+            .unwrap()
+            .contains("position: a mission of 2 waypoints")),
+        "{applied:?}"
+    );
 }
 
 #[test]
@@ -648,6 +675,49 @@ fn a_bad_mavlink_table_is_refused_naming_each_field() {
             "mavlink.signing_key: give 64 hex digits",
             "mavlink.state_topic: the run has no topic \"truth\"",
         ],
+    );
+    // Endpoints a datagram cannot reach a ground station at, and a mission loop whose
+    // kind flies none (an upload would get no answer).
+    check_fails_with(
+        &format!(
+            "{}\n[mavlink]\nendpoints = [\"127.0.0.1:0\", \"255.255.255.255:14550\"]\nmission_loop = \"velocity\"\n",
+            default_config_text()
+        ),
+        &[
+            "mavlink.endpoints: \"127.0.0.1:0\": port 0 is no destination",
+            "mavlink.endpoints: \"255.255.255.255:14550\": telemetry goes to one ground station's address",
+            "mavlink.mission_loop: loop \"velocity\" (quad.velocity) flies no mission",
+        ],
+    );
+    // An address this machine does not have passes the check (another machine's config
+    // may be right), and the run says why its bridge failed, in the bridge's own words.
+    let dir = tmp("mavlink-bind");
+    let cfg = dir.join("bind.toml");
+    std::fs::write(
+        &cfg,
+        format!(
+            "{}\n[mavlink]\nbind = \"1.2.3.4:5\"\n",
+            default_config_text()
+        ),
+    )
+    .unwrap();
+    let out = run(&[
+        "run",
+        cfg.to_str().unwrap(),
+        "--lockstep",
+        "--duration",
+        "1",
+        "--runs-dir",
+        dir.join("runs").to_str().unwrap(),
+    ]);
+    let said = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        said.contains("the MAVLink bridge failed") && said.contains("cannot bind 1.2.3.4:5"),
+        "{said}"
     );
 }
 

@@ -1224,6 +1224,31 @@ fn a_split_set_without_a_bridge_or_with_bad_endpoints_is_refused_naming_each_fie
             "zenoh.hosts.ground.connect: \"tcp/127.0.0.1\": give tcp/IP:PORT",
         ],
     );
+    // Every host with endpoints of its own, no shared listen address, no port 0, exports
+    // of topics the set has; a [zenoh] table with no hosts at all.
+    check_fails_with(
+        &format!("{split}\n[zenoh]\nexport = [\"nosuch\"]\n"),
+        &[
+            "zenoh.hosts.main: missing: host \"main\" runs loops of the set",
+            "zenoh.hosts.companion: missing: host \"companion\" runs loops of the set",
+            "zenoh.export[0]: \"nosuch\": no loop publishes or reads it",
+        ],
+    );
+    check_fails_with(
+        &format!(
+            "{split}\n[zenoh]\n[zenoh.hosts.main]\nlisten = [\"tcp/127.0.0.1:7447\"]\n[zenoh.hosts.companion]\nlisten = [\"tcp/127.0.0.1:7447\", \"tcp/127.0.0.1:0\"]\n"
+        ),
+        &[
+            "zenoh.hosts.main.listen: \"tcp/127.0.0.1:7447\" is host \"companion\"'s too",
+            "zenoh.hosts.companion.listen: \"tcp/127.0.0.1:0\": give tcp/IP:PORT with a port 1..65535",
+        ],
+    );
+    check_fails_with(
+        &format!(
+            "{split}\n[zenoh]\n[zenoh.hosts.main]\nlisten = [\"tcp/127.0.0.1:7447\"]\n[zenoh.hosts.companion]\n"
+        ),
+        &["zenoh.hosts.companion: no endpoints: give listen"],
+    );
     // Beyond loopback only with TLS; with TLS, every host's certificate and key.
     check_fails_with(
         &format!(

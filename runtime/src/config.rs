@@ -608,6 +608,16 @@ pub fn validate(
         set.zenoh.as_ref(),
         &loop_hosts(&set),
     ));
+    for (i, t) in set.zenoh.iter().flat_map(|z| z.export.iter().enumerate()) {
+        if !topics.contains_key(t) {
+            let mut known: Vec<&str> = topics.keys().map(String::as_str).collect();
+            known.sort();
+            p.push(format!(
+                "zenoh.export[{i}]: {t:?}: no loop publishes or reads it; its topics: {}",
+                known.join(", ")
+            ));
+        }
+    }
     p.extend(trigger_cycles(&set, &topics));
     p.extend(trigger_rates(&set, &topics));
     // An optional input without a producer is not connected at all.

@@ -174,6 +174,30 @@ pub fn problems(zenoh: Option<&ZenohConfig>, loops: &[(&str, Option<&str>)]) -> 
     for (h, e) in &z.hosts {
         p.extend(host_problems(z, h, e, &names));
     }
+    // Every host of the set has its endpoints (a bridge without any reaches nobody), and no
+    // two bridges listen on one address (the second cannot bind it).
+    for h in &names {
+        if !z.hosts.contains_key(h) {
+            p.push(format!(
+                "zenoh.hosts.{h}: missing: host {h:?} runs loops of the set; give its bridge's endpoints, e.g. [zenoh.hosts.{h}] listen = [\"tcp/127.0.0.1:7447\"]"
+            ));
+        }
+    }
+    let mut listened: BTreeMap<&str, &str> = BTreeMap::new();
+    for (h, e) in &z.hosts {
+        if e.listen.is_empty() && e.connect.is_empty() {
+            p.push(format!(
+                "zenoh.hosts.{h}: no endpoints: give listen (where its bridge accepts the others) or connect (a bridge it reaches), or both"
+            ));
+        }
+        for ep in &e.listen {
+            if let Some(other) = listened.insert(ep, h) {
+                p.push(format!(
+                    "zenoh.hosts.{h}.listen: {ep:?} is host {other:?}'s too: the second bridge could not bind it; give each host its own port"
+                ));
+            }
+        }
+    }
     p.extend(tls_problems(z, &names));
     p
 }
@@ -290,10 +314,10 @@ fn endpoint_problem(ep: &str, tls: bool, listen: bool) -> Result<(), String> {
     };
     let Some((h, _)) = addr
         .rsplit_once(':')
-        .filter(|(h, p)| !h.is_empty() && p.parse::<u16>().is_ok())
+        .filter(|(h, p)| !h.is_empty() && p.parse::<u16>().is_ok_and(|p| p != 0))
     else {
         return Err(format!(
-            "give {scheme}/IP:PORT, e.g. {scheme}/127.0.0.1:7447"
+            "give {scheme}/IP:PORT with a port 1..65535 (the other hosts connect to it), e.g. {scheme}/127.0.0.1:7447"
         ));
     };
     let loopback = h

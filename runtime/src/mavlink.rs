@@ -311,6 +311,47 @@ impl MavlinkConfig {
         p
     }
 
+    /// Problems of `endpoints`: each an address a datagram reaches one ground station at.
+    fn endpoint_problems(&self) -> Vec<String> {
+        let mut p = vec![];
+        for e in &self.endpoints {
+            match e.parse::<SocketAddr>() {
+                Err(_) => p.push(format!(
+                    "mavlink.endpoints: {e:?} is not an address; give IP:PORT, e.g. \"127.0.0.1:14550\""
+                )),
+                Ok(a) if a.port() == 0 => p.push(format!(
+                    "mavlink.endpoints: {e:?}: port 0 is no destination; give the ground station's port (QGroundControl: 14550)"
+                )),
+                Ok(a) if a.ip().is_unspecified() || a.ip() == std::net::Ipv4Addr::BROADCAST => {
+                    p.push(format!(
+                        "mavlink.endpoints: {e:?}: telemetry goes to one ground station's address, not {}; give its IP (on this machine 127.0.0.1)",
+                        a.ip()
+                    ))
+                }
+                Ok(_) => {}
+            }
+        }
+        p
+    }
+
+    /// A built-in kind flies a mission only if it is a mission kind (a user's kind may, and
+    /// says so to the bridge at run time).
+    fn mission_loop_problems(&self, loops: &[(&str, &str)]) -> Vec<String> {
+        let mut p = vec![];
+        if let Some(m) = &self.mission_loop {
+            if let Some((_, k)) = loops.iter().find(|(l, _)| l == m) {
+                let builtin = k.starts_with("quad.") || k.starts_with("fw.");
+                if builtin && !MISSION_KINDS.contains(k) {
+                    p.push(format!(
+                        "mavlink.mission_loop: loop {m:?} ({k}) flies no mission; give a loop of a mission kind ({})",
+                        MISSION_KINDS.join(", ")
+                    ));
+                }
+            }
+        }
+        p
+    }
+
     /// The problems of the table alone (the first vehicle's bridge).
     fn own_problems(&self, topics: &[&str], loops: &[(&str, &str)]) -> Vec<String> {
         // A kind of the user's may fly missions too (`Loop::flies_mission`), which only its
@@ -340,13 +381,8 @@ impl MavlinkConfig {
                 "mavlink.endpoints: empty; name at least one, e.g. [\"127.0.0.1:14550\"]".into(),
             );
         }
-        for e in &self.endpoints {
-            if e.parse::<SocketAddr>().is_err() {
-                p.push(format!(
-                    "mavlink.endpoints: {e:?} is not an address; give IP:PORT, e.g. \"127.0.0.1:14550\""
-                ));
-            }
-        }
+        p.extend(self.endpoint_problems());
+        p.extend(self.mission_loop_problems(loops));
         if self.system_id == 0 {
             p.push("mavlink.system_id: 0 is the broadcast id; give 1..=255".into());
         }

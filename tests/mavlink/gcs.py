@@ -292,6 +292,15 @@ def main():
             conn.mav.mission_count_send(target, 1, 40)
             m = pump(conn, seen, time.time() + 3, lambda m: m.get_type() == "MISSION_ACK")
             r["too_many"] = None if m is None else m.type
+            # A float MISSION_ITEM (the deprecated form) with a NaN latitude: refused, answered.
+            conn.mav.mission_count_send(target, 1, 1)
+            m = pump(conn, seen, time.time() + 3, lambda m: m.get_type() in ("MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"))
+            if m is not None and m.get_type() != "MISSION_ACK":
+                conn.mav.mission_item_send(target, 1, 0, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+                                           mav.MAV_CMD_NAV_WAYPOINT, 0, 1, 0, 0, 0, 0,
+                                           float("nan"), 8.5, 10.0)
+                m = pump(conn, seen, time.time() + 3, lambda m: m.get_type() == "MISSION_ACK")
+            r["nan_item"] = None if m is None else m.type
         elif act == "malformed":
             # A valid PARAM_SET with one payload byte flipped (bad CRC), a truncated frame,
             # MAVLink 1, garbage, an unknown message id: all refused, none acted on.

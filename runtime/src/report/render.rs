@@ -142,6 +142,17 @@ fn mavlink_bridge_section(s: &mut String, title: &str, m: &crate::mavlink::Bridg
             .collect::<Vec<_>>()
             .join(", "),
     };
+    if m.bound.is_empty() {
+        let _ = writeln!(
+            s,
+            "\n## {title}\n\nNo bridge ran: {}.",
+            match m.problems.is_empty() {
+                true => "it never bound its socket".to_string(),
+                false => m.problems.join("; "),
+            }
+        );
+        return;
+    }
     let _ = writeln!(
         s,
         "\n## {title}\n\nSystem {} on {}, {:.2} s of the bridge's CPU time.\n\n- sent: {}\n- received: {}\n- refused: {}",

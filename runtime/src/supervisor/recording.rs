@@ -4,7 +4,7 @@
 //! after the report, `recording.json`) and the MAVLink bridge (`<exe> mavlink-bridge --run
 //! DIR`, closed before the report, `mavlink.json`).
 
-use std::io::{BufRead, BufReader};
+use std::io::{BufRead, BufReader, Write};
 use std::path::Path;
 use std::process::{Child, ChildStdin, Command, Stdio};
 use std::sync::mpsc;
@@ -25,6 +25,9 @@ pub(super) struct Tool {
     what: &'static str,
     child: Child,
     stdin: Option<ChildStdin>,
+    /// Its standard error's last line (each line is passed on to the supervisor's): why it
+    /// failed, in the report.
+    last_err: std::sync::Arc<std::sync::Mutex<String>>,
 }
 
 /// A running recorder.
@@ -137,9 +140,24 @@ impl Tool {
             .arg(run_dir)
             .stdin(Stdio::piped())
             .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
             .spawn()
             .map_err(|e| format!("cannot start {what} ({}): {e}", exe.display()))?;
         let stdout = child.stdout.take().expect("piped stdout");
+        let stderr = child.stderr.take().expect("piped stderr");
+        let last_err = std::sync::Arc::new(std::sync::Mutex::new(String::new()));
+        let keep = last_err.clone();
+        std::thread::spawn(move || {
+            // Drained to the end whatever happens to the supervisor's own stderr: a tool
+            // that cannot write its stderr would block.
+            for bytes in BufReader::new(stderr).split(b'\n').map_while(Result::ok) {
+                let line = String::from_utf8_lossy(&bytes);
+                let _ = writeln!(std::io::stderr(), "{line}");
+                if !line.trim().is_empty() {
+                    *keep.lock().unwrap_or_else(|e| e.into_inner()) = line.into_owned();
+                }
+            }
+        });
         let (tx, rx) = mpsc::channel();
         std::thread::spawn(move || {
             let mut line = String::new();
@@ -147,7 +165,12 @@ impl Tool {
             let _ = tx.send(line);
         });
         let stdin = child.stdin.take();
-        let mut r = Tool { what, child, stdin };
+        let mut r = Tool {
+            what,
+            child,
+            stdin,
+            last_err,
+        };
         match rx.recv_timeout(READY_TIMEOUT) {
             Ok(line) if line.trim() == "ready" => Ok(r),
             Ok(_) => {
@@ -164,10 +187,22 @@ impl Tool {
         }
     }
 
+    /// How it ended, with the last line of its standard error.
     fn exit_text(&mut self) -> String {
-        match self.child.wait() {
+        let status = match self.child.wait() {
             Ok(s) => s.to_string(),
             Err(e) => e.to_string(),
+        };
+        // The reader thread passes the last lines on as the pipe closes.
+        std::thread::sleep(Duration::from_millis(50));
+        match self
+            .last_err
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .as_str()
+        {
+            "" => status,
+            said => format!("{status}: {said}"),
         }
     }
 
@@ -186,7 +221,16 @@ impl Tool {
             match self.child.try_wait() {
                 Ok(Some(s)) if s.success() => break,
                 Ok(Some(s)) => {
-                    problems.push(format!("{what} failed ({s}); its stderr says why"));
+                    std::thread::sleep(Duration::from_millis(50));
+                    let said = self
+                        .last_err
+                        .lock()
+                        .unwrap_or_else(|e| e.into_inner())
+                        .clone();
+                    problems.push(match said.is_empty() {
+                        true => format!("{what} failed ({s})"),
+                        false => format!("{what} failed ({s}): {said}"),
+                    });
                     break;
                 }
                 Ok(None) if start.elapsed() > CLOSE_TIMEOUT => {

@@ -117,8 +117,13 @@ pub const MAX_RUNS: usize = 100_000;
 pub fn load(path: &Path) -> Result<Campaign> {
     let text = std::fs::read_to_string(path)
         .with_context(|| format!("cannot read the campaign {}", path.display()))?;
-    let c: Campaign = toml::from_str(&text)
-        .with_context(|| format!("{}: not a campaign file", path.display()))?;
+    parse(&text, &path.display().to_string())
+}
+
+/// Checks the campaign file `name` whose text is `text`.
+pub fn parse(text: &str, name: &str) -> Result<Campaign> {
+    let c: Campaign =
+        toml::from_str(text).with_context(|| format!("{name}: not a campaign file"))?;
     let mut p = vec![];
     if c.campaign.runs_per_point == 0 {
         p.push("campaign.runs_per_point: must be at least 1".to_string());
@@ -176,7 +181,7 @@ pub fn load(path: &Path) -> Result<Campaign> {
         }
     }
     if !p.is_empty() {
-        bail!("{}:\n  {}", path.display(), p.join("\n  "));
+        bail!("{name}:\n  {}", p.join("\n  "));
     }
     Ok(c)
 }
@@ -396,7 +401,9 @@ impl Criterion {
                 }
                 let b: f64 = bound
                     .parse()
-                    .map_err(|_| format!("{c:?}: {bound:?} is not a number"))?;
+                    .ok()
+                    .filter(|b: &f64| b.is_finite())
+                    .ok_or_else(|| format!("{c:?}: {bound:?} is not a finite number"))?;
                 all.push((metric.to_string(), op.to_string(), b));
             }
             any.push(all);
@@ -653,8 +660,86 @@ fn fixed_mavlink_port(base: &toml::Table) -> Option<String> {
         .find(|b| b.rsplit_once(':').is_some_and(|(_, port)| port != "0"))
 }
 
-/// Runs the campaign `file` (its runs not yet done) and writes the report into `o.out`.
-pub fn run(file: &Path, o: &RunOptions) -> Result<CampaignReport> {
+/// A campaign directory that holds runs of another campaign (its campaign.toml other than
+/// `c` but for the pass criterion, which needs no run again, or its base.toml other than
+/// `base`) is refused: resuming would mix runs of two specs in one verdict.
+fn same_as_before(c: &Campaign, base: &toml::Table, out: &Path) -> Result<()> {
+    let (Ok(old_c), Ok(old_b)) = (
+        std::fs::read_to_string(out.join("campaign.toml")),
+        std::fs::read_to_string(out.join("base.toml")),
+    ) else {
+        return Ok(());
+    };
+    let without_pass = |c: &Campaign| -> Result<String> {
+        let mut c = c.clone();
+        c.campaign.pass = None;
+        Ok(toml::to_string(&c)?)
+    };
+    let before: Option<Campaign> = toml::from_str(&old_c).ok();
+    let same_campaign = match &before {
+        Some(b) => without_pass(b)? == without_pass(c)?,
+        None => false,
+    };
+    let same_base = toml::from_str::<toml::Table>(&old_b).ok().as_ref() == Some(base);
+    if !(same_campaign && same_base) {
+        bail!(
+            "--out {}: it holds runs of another campaign spec ({} changed since): give another --out, or remove it to run afresh",
+            out.display(),
+            match (same_campaign, same_base) {
+                (false, false) => "campaign.toml and base.toml",
+                (false, true) => "campaign.toml (grid, random draws, duration or runs)",
+                _ => "base.toml (the loop set every run starts from)",
+            }
+        );
+    }
+    Ok(())
+}
+
+/// Every key of the grid and of the random draws at each value it can take (a random
+/// range at both ends), each alone on the base set, checked as a loop set before any run
+/// flies: a key that names nothing or a value out of range would otherwise fail every run.
+fn check_values(c: &Campaign, base: &toml::Table) -> Result<(), String> {
+    let first = c.spec(0);
+    let mut tries: Vec<(String, toml::Value)> = vec![];
+    for (k, vs) in &c.grid {
+        tries.extend(vs.iter().map(|v| (format!("grid.{k:?}"), v.clone())));
+    }
+    for (k, d) in &c.random {
+        let at = format!("random.{k:?}");
+        if let Some([lo, hi]) = d.uniform {
+            tries.push((at.clone(), toml::Value::Float(lo)));
+            tries.push((at.clone(), toml::Value::Float(hi)));
+        }
+        for v in d.choice.iter().flatten() {
+            tries.push((at.clone(), v.clone()));
+        }
+    }
+    let mut problems: Vec<String> = vec![];
+    for (at, v) in tries {
+        let key = at.split_once('.').map_or("", |(_, k)| k).trim_matches('"');
+        // The key alone on the base set: another key's fault is that key's line.
+        let mut spec = first.clone();
+        spec.values = BTreeMap::from([(key.to_string(), v.clone())]);
+        if let Err(e) = run_set(base, &spec) {
+            let line = format!("{at} = {v}: {}", e.replace('\n', " "));
+            if !problems.contains(&line) {
+                problems.push(line);
+            }
+        }
+    }
+    match problems.is_empty() {
+        true => Ok(()),
+        false => Err(format!(
+            "refused before any run:\n  {}",
+            problems.join("\n  ")
+        )),
+    }
+}
+
+/// The campaign of `file` and its base loop set, checked before any run (parallel jobs and
+/// a fixed MAVLink port, every key and value, the spec of runs already in `o.out`), with its
+/// directory made and the two written there.
+fn prepare(file: &Path, o: &RunOptions) -> Result<(Campaign, toml::Table)> {
     let c = load(file)?;
     let base = base_set(&c, file)?;
     if o.jobs > 1 {
@@ -665,9 +750,22 @@ pub fn run(file: &Path, o: &RunOptions) -> Result<CampaignReport> {
             );
         }
     }
-    std::fs::create_dir_all(o.out.join("runs"))?;
+    check_values(&c, &base).map_err(|e| anyhow::anyhow!("{}: {e}", file.display()))?;
+    same_as_before(&c, &base, &o.out)?;
+    std::fs::create_dir_all(o.out.join("runs")).with_context(|| {
+        format!(
+            "--out {}: cannot make the campaign directory there (is it a file, or not writable?); give a directory",
+            o.out.display()
+        )
+    })?;
     std::fs::write(o.out.join("campaign.toml"), toml::to_string(&c)?)?;
     std::fs::write(o.out.join("base.toml"), toml::to_string(&base)?)?;
+    Ok((c, base))
+}
+
+/// Runs the campaign `file` (its runs not yet done) and writes the report into `o.out`.
+pub fn run(file: &Path, o: &RunOptions) -> Result<CampaignReport> {
+    let (c, base) = prepare(file, o)?;
     let mine: Vec<usize> = (0..c.len())
         .filter(|i| o.shard.is_none_or(|(k, n)| i % n == k))
         .collect();
@@ -1662,7 +1760,18 @@ pub fn main(a: &CampaignArgs) -> Result<()> {
                     keep: r.keep,
                 },
             )?;
-            print(&rep, r.json)
+            print(&rep, r.json)?;
+            // Runs that did not fly (a metric the criterion names that no run has, a run
+            // that failed) make the campaign a failure, not a verdict.
+            if let Some((i, why)) = rep.errors.first() {
+                bail!(
+                    "campaign {}: {} of {} runs did not fly; run {i}: {why}",
+                    rep.name,
+                    rep.errors.len(),
+                    rep.done
+                );
+            }
+            Ok(())
         }
     }
 }

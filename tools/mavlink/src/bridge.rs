@@ -459,7 +459,9 @@ impl Bridge {
         }
         self.failsafe = self.watched.values().any(|w| w.failsafe);
         for (sev, t) in texts {
-            self.broadcast(&telemetry::statustext(sev, &t));
+            for m in telemetry::statustexts(sev, &t) {
+                self.broadcast(&m);
+            }
         }
         // Telemetry on the state's clock, a sample at a time.
         for s in states {
@@ -680,15 +682,29 @@ impl Bridge {
                 let m = command_long(m);
                 self.command_from(&f, &m, from);
             }
-            MavMessage::MISSION_COUNT(m)
-                if self.for_us(m.target_system) && self.may_command(&f) =>
-            {
+            _ => self.mission_message(&f, from),
+        }
+    }
+
+    /// The mission protocol's messages (upload, download), from `f`'s sender at `from`.
+    fn mission_message(&mut self, f: &frame::Frame, from: SocketAddr) {
+        match &f.msg {
+            MavMessage::MISSION_COUNT(m) if self.for_us(m.target_system) && self.may_command(f) => {
                 let count = m.count;
-                self.mission_count(&f, count, from);
+                self.mission_count(f, count, from);
             }
             MavMessage::MISSION_ITEM_INT(m) if self.for_us(m.target_system) => {
                 let ned = mission::item_ned(
                     &self.home, m.frame, m.command, m.x as f64, m.y as f64, m.z as f64, true,
+                );
+                self.mission_item(m.seq, ned, from);
+            }
+            // The float form (deprecated, still sent by some ground stations): degrees and
+            // metres as they are; a non-finite one is refused with MAV_MISSION_INVALID.
+            #[allow(deprecated)]
+            MavMessage::MISSION_ITEM(m) if self.for_us(m.target_system) => {
+                let ned = mission::item_ned(
+                    &self.home, m.frame, m.command, m.x as f64, m.y as f64, m.z as f64, false,
                 );
                 self.mission_item(m.seq, ned, from);
             }
@@ -702,7 +718,7 @@ impl Bridge {
             }
             MavMessage::MISSION_REQUEST_INT(m) if self.for_us(m.target_system) => {
                 let seq = m.seq;
-                self.mission_item_to(&f, seq, from);
+                self.mission_item_to(f, seq, from);
             }
             _ => {}
         }
@@ -902,7 +918,9 @@ impl Bridge {
     }
 
     fn text_to(&mut self, to: SocketAddr, sev: MavSeverity, text: &str) {
-        self.send_to(&telemetry::statustext(sev, text), to);
+        for m in telemetry::statustexts(sev, text) {
+            self.send_to(&m, to);
+        }
     }
 
     fn ack(&mut self, command: MavCmd, result: MavResult, to: SocketAddr) {
@@ -918,7 +936,7 @@ impl Bridge {
             .get(&p.loop_name)
             .filter(|st| (p.live_index as u32) < st.count)
             .map(|st| st.values[p.live_index])
-            .unwrap_or(f64::NAN)
+            .unwrap_or(p.configured)
     }
 
     fn param_value(&mut self, i: usize, to: SocketAddr) {
@@ -1307,10 +1325,9 @@ impl Bridge {
                 self.report.accepted.push(format!("INJECT_FAILURE {line}"));
                 self.ack(cmd, MavResult::MAV_RESULT_ACCEPTED, done.peer);
                 let short = line.split(": injected").next().unwrap_or(&line).to_string();
-                self.broadcast(&telemetry::statustext(
-                    MavSeverity::MAV_SEVERITY_CRITICAL,
-                    &short,
-                ));
+                for m in telemetry::statustexts(MavSeverity::MAV_SEVERITY_CRITICAL, &short) {
+                    self.broadcast(&m);
+                }
             }
             Err(why) => {
                 self.refuse("failure_refused");

@@ -449,13 +449,8 @@ fn send(s: &mut TcpStream, msg: &MavMessage, seq: &mut u8, out: &mut Vec<u8>) ->
     Ok(())
 }
 
-/// `flightloop px4-sim`.
-pub fn main(a: &Px4SimArgs) -> Result<()> {
-    let vehicle = Vehicle::load(&a.vehicle).map_err(|e| anyhow::anyhow!("--vehicle: {e}"))?;
-    let px4_target = match vehicle {
-        Vehicle::Quadrotor(_) => "make px4_sitl none_iris",
-        Vehicle::FixedWing(_) => "PX4_SIM_MODEL=gazebo-classic_plane, PX4's plane outputs",
-    };
+/// The session's sensor model and home from `a`, every option checked with its reason.
+fn checked(a: &Px4SimArgs) -> Result<(SensorParams, Home)> {
     if !(50..=1000).contains(&a.rate_hz) || 1000 % a.rate_hz != 0 {
         bail!(
             "--rate-hz {}: give a divisor of 1000 between 50 and 1000 (the plant integrates at 1 kHz)",
@@ -491,6 +486,17 @@ pub fn main(a: &Px4SimArgs) -> Result<()> {
         lon_deg: lon,
         alt_m: alt,
     };
+    Ok((params, home))
+}
+
+/// `flightloop px4-sim`.
+pub fn main(a: &Px4SimArgs) -> Result<()> {
+    let vehicle = Vehicle::load(&a.vehicle).map_err(|e| anyhow::anyhow!("--vehicle: {e}"))?;
+    let px4_target = match vehicle {
+        Vehicle::Quadrotor(_) => "make px4_sitl none_iris",
+        Vehicle::FixedWing(_) => "PX4_SIM_MODEL=gazebo-classic_plane, PX4's plane outputs",
+    };
+    let (params, home) = checked(a)?;
     let listener = TcpListener::bind(&a.listen)
         .with_context(|| format!("--listen: cannot bind {}", a.listen))?;
     eprintln!(

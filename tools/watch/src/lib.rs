@@ -178,8 +178,87 @@ fn watch(
     }
 }
 
+/// The header fields `echo --field header.<name>` prints.
+const HEADER_FIELDS: [&str; 7] = [
+    "seq",
+    "stamp_ns",
+    "origin_ns",
+    "tick",
+    "source",
+    "flags",
+    "instance",
+];
+
+/// What `echo --field` selects: a float field, one element of it, or a header field.
+#[derive(Debug, Clone, PartialEq)]
+enum Select {
+    Field(String),
+    Element(String, usize),
+    Header(&'static str),
+}
+
+impl Select {
+    /// `text` (`position_ned`, `position_ned[2]`, `header.seq`) against the float fields
+    /// `fields` (name, length) of `type_name`.
+    fn parse(text: &str, type_name: &str, fields: &[(&str, usize)]) -> Result<Self> {
+        let listing = || {
+            let mut all: Vec<String> = fields.iter().map(|(n, _)| n.to_string()).collect();
+            all.extend(HEADER_FIELDS.iter().map(|h| format!("header.{h}")));
+            all.join(", ")
+        };
+        if let Some(h) = text.strip_prefix("header.") {
+            return match HEADER_FIELDS.iter().find(|x| **x == h) {
+                Some(x) => Ok(Select::Header(x)),
+                None => bail!(
+                    "--field {text:?}: the header has no field {h:?}; {type_name}'s fields: {}",
+                    listing()
+                ),
+            };
+        }
+        let (name, index) = match text.strip_suffix(']').and_then(|t| t.split_once('[')) {
+            Some((n, i)) => {
+                let i: usize = i
+                    .parse()
+                    .map_err(|_| anyhow::anyhow!("--field {text:?}: an element is NAME[i]"))?;
+                (n, Some(i))
+            }
+            None => (text, None),
+        };
+        let Some(&(_, len)) = fields.iter().find(|(n, _)| *n == name) else {
+            bail!(
+                "--field {text:?}: {type_name} has no field {name:?}; its fields: {}",
+                listing()
+            );
+        };
+        match index {
+            None => Ok(Select::Field(name.to_string())),
+            Some(i) if i < len => Ok(Select::Element(name.to_string(), i)),
+            Some(_) => bail!(
+                "--field {text:?}: {name} has {len} elements: give {name}[0] .. {name}[{}]",
+                len.saturating_sub(1)
+            ),
+        }
+    }
+
+    /// `d` with only what is selected.
+    fn apply(&self, mut d: Decoded) -> Decoded {
+        match self {
+            Select::Field(n) => d.fields.retain(|(k, _)| k == n),
+            Select::Element(n, i) => {
+                d.fields.retain(|(k, _)| k == n);
+                for (k, v) in d.fields.iter_mut() {
+                    *k = format!("{k}[{i}]");
+                    *v = vec![v[*i]];
+                }
+            }
+            Select::Header(_) => d.fields.clear(),
+        }
+        d
+    }
+}
+
 /// `flightloop echo`: the samples of `topic` as they come, `count` of them (or for
-/// `seconds`), every field or the one named `field`.
+/// `seconds`), every field or the one named `field` (`name`, `name[i]`, `header.seq`).
 pub fn echo(
     run: &Path,
     topic: &str,
@@ -188,47 +267,61 @@ pub fn echo(
     seconds: f64,
     json: bool,
 ) -> Result<usize> {
-    let mut n = 0;
-    let mut missing_field = None;
-    watch(run, topic, seconds, |d| {
-        let mut d = d;
-        if let Some(f) = field {
-            d.fields.retain(|(name, _)| name == f);
-            if d.fields.is_empty() {
-                missing_field = Some(f.to_string());
-                return false;
-            }
+    let select = match field {
+        None => None,
+        Some(f) => {
+            let r = flightloop_runtime::registry::run_config(run)?;
+            let Some(m) = self::topic(&r, topic)?.msg else {
+                bail!("{topic}: its loops do not declare the sample type");
+            };
+            Some(Select::parse(f, m.name, m.fields)?)
         }
-        if json {
-            println!("{}", serde_json::to_string(&d).unwrap_or_default());
-        } else {
-            let fields: Vec<String> = d
-                .fields
-                .iter()
-                .map(|(k, v)| match v.as_slice() {
-                    [x] => format!("{k}={x}"),
-                    _ => format!("{k}={v:?}"),
-                })
-                .collect();
-            println!(
-                "seq={} stamp_ns={} origin_ns={} tick={} source={:#010x} flags={:#x} instance={} {}",
-                d.seq,
-                d.stamp_ns,
-                d.origin_ns,
-                d.tick,
-                d.source,
-                d.flags,
-                d.instance,
-                fields.join(" ")
-            );
+    };
+    let mut n = 0;
+    watch(run, topic, seconds, |d| {
+        let d = match &select {
+            Some(s) => s.apply(d),
+            None => d,
+        };
+        match (&select, json) {
+            (Some(Select::Header(h)), true) => {
+                let v = serde_json::to_value(&d).unwrap_or_default();
+                println!("{}", serde_json::json!({ *h: v[*h] }));
+            }
+            (Some(Select::Header(h)), false) => {
+                let v = serde_json::to_value(&d).unwrap_or_default();
+                println!("header.{h}={}", v[*h]);
+            }
+            (_, true) => println!("{}", serde_json::to_string(&d).unwrap_or_default()),
+            (_, false) => print_sample(&d),
         }
         n += 1;
         n < count
     })?;
-    if let Some(f) = missing_field {
-        bail!("{topic} has no field {f:?} (`flightloop echo` without --field lists them)");
-    }
     Ok(n)
+}
+
+/// One sample as a line: the header, then each field.
+fn print_sample(d: &Decoded) {
+    let fields: Vec<String> = d
+        .fields
+        .iter()
+        .map(|(k, v)| match v.as_slice() {
+            [x] => format!("{k}={x}"),
+            _ => format!("{k}={v:?}"),
+        })
+        .collect();
+    println!(
+        "seq={} stamp_ns={} origin_ns={} tick={} source={:#010x} flags={:#x} instance={} {}",
+        d.seq,
+        d.stamp_ns,
+        d.origin_ns,
+        d.tick,
+        d.source,
+        d.flags,
+        d.instance,
+        fields.join(" ")
+    );
 }
 
 /// What `flightloop hz` measured of a topic, from the publishers' stamps.
@@ -561,6 +654,48 @@ fn top_table(run: &Path, rows: &[TopRow], lockstep: bool) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_field_an_element_or_a_header_field_is_selected_and_anything_else_named() {
+        let fields = [("position_ned", 3), ("speed", 1)];
+        let sel = |t: &str| Select::parse(t, "VehicleState", &fields);
+        assert_eq!(sel("speed").unwrap(), Select::Field("speed".into()));
+        assert_eq!(
+            sel("position_ned[2]").unwrap(),
+            Select::Element("position_ned".into(), 2)
+        );
+        assert_eq!(sel("header.seq").unwrap(), Select::Header("seq"));
+        let e = sel("position_ned[3]").unwrap_err().to_string();
+        assert!(e.contains("position_ned has 3 elements"), "{e}");
+        let e = sel("header.nope").unwrap_err().to_string();
+        assert!(
+            e.contains("the header has no field \"nope\"") && e.contains("header.seq"),
+            "{e}"
+        );
+        let e = sel("nope").unwrap_err().to_string();
+        assert!(
+            e.contains("VehicleState has no field \"nope\"; its fields: position_ned, speed"),
+            "{e}"
+        );
+        let d = Decoded {
+            seq: 7,
+            stamp_ns: 0,
+            origin_ns: 0,
+            tick: 0,
+            source: 0,
+            flags: 0,
+            instance: 0,
+            fields: vec![
+                ("position_ned".into(), vec![1.0, 2.0, -10.0]),
+                ("speed".into(), vec![3.0]),
+            ],
+        };
+        let one = sel("position_ned[2]").unwrap().apply(d);
+        assert_eq!(
+            one.fields,
+            vec![("position_ned[2]".to_string(), vec![-10.0])]
+        );
+    }
 
     #[test]
     fn the_rate_comes_from_the_stamps_and_gaps_are_counted_as_missed() {

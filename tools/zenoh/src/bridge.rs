@@ -352,9 +352,25 @@ impl Clock {
         self.samples += 1;
     }
 
-    /// The offset of the round trip with the least delay, and that delay.
+    /// The offset of the round trip with the least delay that another round trip agrees
+    /// with, and that delay. A round trip of delay d bounds the true offset to within d/2 of
+    /// its own, so two honest ones always overlap: one sample alone (a forged answer among
+    /// them) never sets the estimate.
     fn best(&self) -> Option<(i64, u64)> {
-        self.trips.iter().copied().min_by_key(|t| t.1)
+        let agrees = |a: &(i64, u64), b: &(i64, u64)| {
+            (a.0 as i128 - b.0 as i128).unsigned_abs() <= (a.1 as u128 + b.1 as u128) / 2
+        };
+        let mut by_delay: Vec<(usize, &(i64, u64))> = self.trips.iter().enumerate().collect();
+        by_delay.sort_by_key(|(_, t)| t.1);
+        by_delay
+            .into_iter()
+            .find(|(i, t)| {
+                self.trips
+                    .iter()
+                    .enumerate()
+                    .any(|(j, u)| j != *i && agrees(t, u))
+            })
+            .map(|(_, t)| *t)
     }
 }
 
@@ -663,7 +679,9 @@ pub fn bridge(run: &Path, host: &str) -> Result<()> {
             next_ping += PING_PERIOD;
             b.arm_faults()?;
             b.tell_epoch();
-            let _ = ping_pub.put(format!("{host} {}", now_ns())).wait();
+            let t1 = now_ns();
+            b.sent_ping(t1);
+            let _ = ping_pub.put(format!("{host} {t1}")).wait();
         }
         if let Some(l) = &mut link {
             l.barrier(&session);
@@ -754,7 +772,14 @@ struct Bridge<'a> {
     /// plant's), and its epoch [ns, its clock] once its bridge said it.
     reference: String,
     reference_epoch: Option<u64>,
+    /// The stamps of this bridge's last pings: a pong is a round trip only for one of them.
+    pings: std::collections::VecDeque<u64>,
 }
+
+/// Pings a pong may answer (the last 3 s of them at `PING_PERIOD`).
+const PINGS_KEPT: usize = 16;
+/// The longest round trip a pong may take [ns].
+const MAX_RTT_NS: u64 = 1_000_000_000;
 
 impl<'a> Bridge<'a> {
     /// Opens the exports and imports of `host`'s split of the run.
@@ -785,6 +810,7 @@ impl<'a> Bridge<'a> {
             cuts: vec![],
             reference: master_host(full).to_string(),
             reference_epoch: None,
+            pings: std::collections::VecDeque::with_capacity(PINGS_KEPT),
         };
         b.report.problems.extend(hosts::tls_link_warning(z, host));
         for t in &split.exports {
@@ -969,6 +995,14 @@ impl<'a> Bridge<'a> {
                 .any(|(h, a, b)| (h == peer || h == self.host) && (*a..*b).contains(&now))
     }
 
+    /// Notes a ping stamped `t1`, which a pong may answer.
+    fn sent_ping(&mut self, t1: u64) {
+        if self.pings.len() == PINGS_KEPT {
+            self.pings.pop_front();
+        }
+        self.pings.push_back(t1);
+    }
+
     /// One arrival from Zenoh: a clock message, a remote input, or something refused.
     fn arrive(&mut self, k: &str, data: &[u8], at: u64) {
         let prefix = key(&self.vehicle, "");
@@ -981,15 +1015,23 @@ impl<'a> Bridge<'a> {
             // A partition loses the clock's round trips too.
             let peer = clock_peer(rest, data);
             if !peer.is_some_and(|p| self.cut_off(&p, at)) {
-                clock_message(
-                    self.session,
-                    &self.vehicle,
-                    self.host,
-                    rest,
-                    data,
-                    at,
-                    &mut self.clocks,
-                );
+                let hosts: Vec<&str> = self
+                    .full
+                    .set
+                    .zenoh
+                    .iter()
+                    .flat_map(|z| z.hosts.keys().map(String::as_str))
+                    .collect();
+                let here = Here {
+                    session: self.session,
+                    vehicle: &self.vehicle,
+                    me: self.host,
+                    hosts: &hosts,
+                    pings: &self.pings,
+                };
+                if let Err(why) = here.clock_message(rest, data, at, &mut self.clocks) {
+                    *self.report.refused.entry(why.into()).or_default() += 1;
+                }
             }
             return;
         }
@@ -1121,49 +1163,115 @@ fn subscribe(
         .map_err(|e| anyhow!("zenoh subscriber: {e}"))
 }
 
-/// A clock message under `_clock/<host>/<ping|pong>`: a ping from another host is answered
-/// with this host's time; a pong to this host is a round trip.
-fn clock_message(
-    session: &zenoh::Session,
-    vehicle: &str,
-    me: &str,
-    rest: &str,
-    data: &[u8],
-    at: u64,
-    clocks: &mut BTreeMap<String, Clock>,
-) {
-    let text = String::from_utf8_lossy(data);
-    let f: Vec<&str> = text.split_whitespace().collect();
-    match rest.rsplit_once('/') {
-        // "<from> <t1>": answer "<me> <t1> <t2>" on <from>'s pong key.
-        Some((from, "ping")) if from != me && f.len() == 2 => {
-            let _ = session
-                .put(
-                    key(vehicle, &format!("_clock/{from}/pong")),
-                    format!("{me} {} {at}", f[1]),
-                )
-                .wait();
+/// What a clock message is judged against: this host, the set's hosts and its last pings.
+struct Here<'a> {
+    session: &'a zenoh::Session,
+    vehicle: &'a str,
+    me: &'a str,
+    hosts: &'a [&'a str],
+    pings: &'a std::collections::VecDeque<u64>,
+}
+
+impl Here<'_> {
+    /// A clock message under `_clock/<host>/<ping|pong>`: a ping from another host of the
+    /// set is answered with this host's time; a pong to this host is a round trip if it
+    /// answers one of this host's last pings, from another host of the set, in under
+    /// `MAX_RTT_NS` (else refused, with the reason counted).
+    fn clock_message(
+        &self,
+        rest: &str,
+        data: &[u8],
+        at: u64,
+        clocks: &mut BTreeMap<String, Clock>,
+    ) -> Result<(), &'static str> {
+        let text = String::from_utf8_lossy(data);
+        let f: Vec<&str> = text.split_whitespace().collect();
+        match rest.rsplit_once('/') {
+            // "<from> <t1>": answer "<me> <t1> <t2>" on <from>'s pong key.
+            Some((from, "ping")) if from != self.me && f.len() == 2 => {
+                if !self.hosts.contains(&from) {
+                    return Err("clock_ping_from_no_host");
+                }
+                let _ = self
+                    .session
+                    .put(
+                        key(self.vehicle, &format!("_clock/{from}/pong")),
+                        format!("{} {} {at}", self.me, f[1]),
+                    )
+                    .wait();
+                Ok(())
+            }
+            // "<peer> <t1> <t2>" for me: offset = t2 - (t1 + t4) / 2, delay = t4 - t1.
+            Some((to, "pong")) if to == self.me && f.len() == 3 => {
+                let (peer, offset, delay) = judge_pong(self.me, self.hosts, self.pings, &f, at)?;
+                clocks.entry(peer).or_default().add(offset, delay);
+                Ok(())
+            }
+            _ => Ok(()),
         }
-        // "<peer> <t1> <t2>" for me: offset = t2 - (t1 + t4) / 2, delay = t4 - t1.
-        Some((to, "pong")) if to == me && f.len() == 3 => {
-            let (Ok(t1), Ok(t2)) = (f[1].parse::<u64>(), f[2].parse::<u64>()) else {
-                return;
-            };
-            let delay = at.saturating_sub(t1);
-            let offset = t2 as i64 - (t1 / 2 + at / 2) as i64;
-            clocks
-                .entry(f[0].to_string())
-                .or_default()
-                .add(offset, delay);
-        }
-        _ => {}
     }
+}
+
+/// A pong's words `f` ("<peer> <t1> <t2>") arriving at `at` on host `me`: (peer, offset,
+/// delay) of the round trip, or why it is none: not from another host of the set (`hosts`),
+/// not an answer to one of this host's `pings`, or a round trip of 0 or over `MAX_RTT_NS`.
+fn judge_pong(
+    me: &str,
+    hosts: &[&str],
+    pings: &std::collections::VecDeque<u64>,
+    f: &[&str],
+    at: u64,
+) -> Result<(String, i64, u64), &'static str> {
+    let (Ok(t1), Ok(t2)) = (f[1].parse::<u64>(), f[2].parse::<u64>()) else {
+        return Err("clock_pong_malformed");
+    };
+    if f[0] == me || !hosts.contains(&f[0]) {
+        return Err("clock_pong_from_no_host");
+    }
+    if !pings.contains(&t1) {
+        return Err("clock_pong_for_no_ping");
+    }
+    let delay = at.saturating_sub(t1);
+    if delay == 0 || delay > MAX_RTT_NS {
+        return Err("clock_pong_implausible_rtt");
+    }
+    // offset = t2 - (t1 + t4) / 2, delay = t4 - t1.
+    let offset = t2 as i64 - (t1 / 2 + at / 2) as i64;
+    Ok((f[0].to_string(), offset, delay))
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
     use flightloop_runtime::bus::Qos;
+
+    #[test]
+    fn a_pong_is_a_round_trip_only_for_a_ping_of_ours_from_a_host_of_the_set() {
+        let pings: std::collections::VecDeque<u64> = [1_000_000, 201_000_000].into();
+        let hosts = ["main", "companion"];
+        let judge = |f: &[&str], at| judge_pong("main", &hosts, &pings, f, at);
+        // The forged pong of the issue: not an answer to any ping.
+        let max = u64::MAX.to_string();
+        assert_eq!(
+            judge(&["companion", &max, &max], 300_000_000),
+            Err("clock_pong_for_no_ping")
+        );
+        assert_eq!(
+            judge(&["ground", "201000000", "5"], 201_100_000),
+            Err("clock_pong_from_no_host")
+        );
+        assert_eq!(
+            judge(&["companion", "201000000", "5"], 201_000_000),
+            Err("clock_pong_implausible_rtt")
+        );
+        assert_eq!(
+            judge(&["companion", "1000000", "5"], 2_100_000_000),
+            Err("clock_pong_implausible_rtt")
+        );
+        let (peer, offset, delay) =
+            judge(&["companion", "201000000", "201050000"], 201_100_000).unwrap();
+        assert_eq!((peer.as_str(), offset, delay), ("companion", 0, 100_000));
+    }
 
     /// Lines of a bridge's `@/<zid>/peer/metrics` (a run of the TLS intruder test, shortened):
     /// only what came in and was denied by the access control counts, by certificate.
@@ -1377,5 +1485,18 @@ mod tests {
         // The old best has left the window.
         assert_eq!(c.best(), Some((10, 1_000)));
         assert_eq!(c.samples, 3 + CLOCK_WINDOW as u64);
+    }
+
+    #[test]
+    fn one_round_trip_alone_never_sets_the_estimate() {
+        let mut c = Clock::default();
+        // A forged answer: rtt 1 ns, an offset of centuries.
+        c.add(9_223_370_335_191_403_022, 1);
+        assert_eq!(c.best(), None);
+        c.add(-40, 300);
+        assert_eq!(c.best(), None, "the two disagree");
+        c.add(60, 400);
+        // -40 +- 150 and 60 +- 200 overlap: the honest pair sets it, the forged one does not.
+        assert_eq!(c.best(), Some((-40, 300)));
     }
 }

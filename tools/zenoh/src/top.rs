@@ -92,6 +92,20 @@ pub fn zenoh_table(path: &std::path::Path) -> Result<ZenohConfig> {
         .with_context(|| format!("{}: [zenoh]", path.display()))
 }
 
+/// The monitor's Zenoh session to `endpoint` (refused, with the form to give, when it is
+/// not one), as a peer or as `monitor` of `[zenoh.tls]`.
+fn session_config(endpoint: &str, monitor: Option<(&ZenohConfig, &str)>) -> Result<zenoh::Config> {
+    if let Err(e) = endpoint.parse::<zenoh::config::EndPoint>() {
+        anyhow::bail!(
+            "--zenoh {endpoint:?}: not a Zenoh endpoint ({e}); give PROTOCOL/ADDRESS, e.g. tcp/127.0.0.1:7447 or quic/10.0.0.2:7447"
+        );
+    }
+    match monitor {
+        Some((z, who)) => crate::bridge::monitor_config(z, who, endpoint),
+        None => crate::bridge::peer_config(&[], &[endpoint.to_string()]),
+    }
+}
+
 /// `flightloop top --zenoh ENDPOINT [--config FILE --as MONITOR] [--vehicle V]...`: a table (or JSON rows) of every
 /// vehicle seen, refreshed every `period` (or once, after the first refresh that has every
 /// vehicle of `vehicles`, or FIRST_WAIT).
@@ -103,15 +117,7 @@ pub fn top(
     once: bool,
     json: bool,
 ) -> Result<Vec<VehicleRow>> {
-    if let Err(e) = endpoint.parse::<zenoh::config::EndPoint>() {
-        anyhow::bail!(
-            "--zenoh {endpoint:?}: not a Zenoh endpoint ({e}); give PROTOCOL/ADDRESS, e.g. tcp/127.0.0.1:7447 or quic/10.0.0.2:7447"
-        );
-    }
-    let c = match monitor {
-        Some((z, who)) => crate::bridge::monitor_config(z, who, endpoint)?,
-        None => crate::bridge::peer_config(&[], &[endpoint.to_string()])?,
-    };
+    let c = session_config(endpoint, monitor)?;
     let session = zenoh::open(c)
         .wait()
         .map_err(|e| anyhow!("cannot open a Zenoh session to {endpoint}: {e}"))?;

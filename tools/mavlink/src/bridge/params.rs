@@ -19,6 +19,9 @@ pub struct LiveParam {
     /// Its index among the kind's live parameters (in `ParamState::values`).
     pub live_index: usize,
     pub spec: &'static ParamSpec,
+    /// Its value at the start: the loop's config, else the kind's default (what the bridge
+    /// answers until the loop has published its live values).
+    pub configured: f64,
 }
 
 /// The MAVLink id of parameter `name` of loop `loop_name`: `loop.name`, with the loop's name
@@ -57,12 +60,22 @@ pub fn table(
             match param_id(&lp.name, spec.name, &taken) {
                 Some(id) => {
                     taken.push(id.clone());
+                    let number = |v: &toml::Value| {
+                        v.as_float().or_else(|| v.as_integer().map(|i| i as f64))
+                    };
+                    let configured = lp
+                        .params
+                        .get(spec.name)
+                        .and_then(number)
+                        .or_else(|| spec.default_value().as_ref().and_then(number))
+                        .unwrap_or(f64::NAN);
                     out.push(LiveParam {
                         id,
                         loop_name: lp.name.clone(),
                         index,
                         live_index: k,
                         spec,
+                        configured,
                     });
                 }
                 None => problems.push(format!(
@@ -128,6 +141,10 @@ mod tests {
         for want in ["position.kp", "velocity.kp_xy", "attitude.wn"] {
             assert!(ids.contains(&want), "{want} not in {ids:?}");
         }
+        // Before a loop has published its live values, each is its configured or default
+        // one (velocity.kp_z: the kind's 3.0), not NaN.
+        let kp_z = t.iter().find(|p| p.id == "velocity.kp_z").unwrap();
+        assert_eq!(kp_z.configured, 3.0);
         assert_eq!(id_of(&id_bytes("attitude.wn")), "attitude.wn");
     }
 

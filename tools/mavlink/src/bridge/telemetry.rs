@@ -410,15 +410,33 @@ pub fn mission_current(seq: u16) -> MavMessage {
 }
 
 /// STATUSTEXT of `text` (cut at 50 bytes, the message's field).
-pub fn statustext(severity: MavSeverity, text: &str) -> MavMessage {
-    let mut t = text.as_bytes().to_vec();
-    t.truncate(50);
-    let mut arr = [0u8; 50];
-    arr[..t.len()].copy_from_slice(&t);
-    MavMessage::STATUSTEXT(STATUSTEXT_DATA {
-        severity,
-        text: arr.into(),
-    })
+/// STATUSTEXT messages of `text`: 50 bytes each (the field's size), split at characters and,
+/// where one is near, at a space, so that a long reason (a parameter's range, a refusal with
+/// its fix) arrives whole, in order, over several messages.
+pub fn statustexts(severity: MavSeverity, text: &str) -> Vec<MavMessage> {
+    let mut out = vec![];
+    let mut rest = text;
+    loop {
+        let mut cut = rest.len().min(50);
+        while !rest.is_char_boundary(cut) {
+            cut -= 1;
+        }
+        if cut < rest.len() {
+            if let Some(space) = rest[..cut].rfind(' ').filter(|&k| k >= 30) {
+                cut = space + 1;
+            }
+        }
+        let mut arr = [0u8; 50];
+        arr[..cut].copy_from_slice(&rest.as_bytes()[..cut]);
+        out.push(MavMessage::STATUSTEXT(STATUSTEXT_DATA {
+            severity,
+            text: arr.into(),
+        }));
+        rest = &rest[cut..];
+        if rest.is_empty() {
+            return out;
+        }
+    }
 }
 
 #[cfg(test)]
@@ -515,11 +533,32 @@ mod tests {
     }
 
     #[test]
-    fn statustext_is_cut_at_50_bytes() {
-        let MavMessage::STATUSTEXT(t) = statustext(MavSeverity::MAV_SEVERITY_INFO, &"x".repeat(80))
-        else {
+    fn a_long_statustext_arrives_whole_over_several_messages() {
+        let text = format!(
+            "velocity.kp_z: 400 is outside its range 0..100; {}",
+            "x".repeat(60)
+        );
+        let parts = statustexts(MavSeverity::MAV_SEVERITY_INFO, &text);
+        let mut joined = Vec::new();
+        for m in &parts {
+            let MavMessage::STATUSTEXT(t) = m else {
+                panic!()
+            };
+            let bytes: Vec<u8> = t.text.iter().copied().take_while(|&b| b != 0).collect();
+            assert!(bytes.len() <= 50);
+            joined.extend(bytes);
+        }
+        assert!(parts.len() >= 3, "{}", parts.len());
+        assert_eq!(String::from_utf8(joined).unwrap(), text);
+        // The range's upper bound is in the first message, split at a space.
+        let MavMessage::STATUSTEXT(t) = &parts[0] else {
             panic!()
         };
-        assert_eq!(t.text.iter().filter(|&&b| b == b'x').count(), 50);
+        let first: Vec<u8> = t.text.iter().copied().take_while(|&b| b != 0).collect();
+        assert!(String::from_utf8(first).unwrap().ends_with("0..100; "));
+        assert_eq!(
+            statustexts(MavSeverity::MAV_SEVERITY_INFO, "short").len(),
+            1
+        );
     }
 }
