@@ -405,10 +405,10 @@ fn a_bad_campaign_names_the_key_and_the_fix() {
             "{e}"
         );
     }
-    // A metric no run has: the runs did not fly for the campaign, and it fails naming it.
+    // A metric no run has: found on the first run, before any other flies, and named.
     std::fs::write(
         &file,
-        "[campaign]\nname = \"m\"\nduration_s = 1.0\npass = \"nosuch.metric < 1\"\n[grid]\n\"attitude.wn\" = [8.0]\n",
+        "[campaign]\nname = \"m\"\nduration_s = 1.0\npass = \"nosuch.metric < 1\"\n[grid]\n\"attitude.wn\" = [8.0, 9.0]\n",
     )
     .unwrap();
     let o = Command::new(exe())
@@ -418,8 +418,11 @@ fn a_bad_campaign_names_the_key_and_the_fix() {
         .unwrap();
     let e = String::from_utf8_lossy(&o.stderr);
     assert!(
-        !o.status.success() && e.contains("1 of 1 runs did not fly") && e.contains("nosuch.metric"),
+        !o.status.success()
+            && e.contains("campaign.pass: metric \"nosuch.metric\" is not in this run's report")
+            && e.contains("checked on run 0, before the others fly"),
         "{e}"
     );
+    assert!(!root.join("m/runs/00001").exists(), "run 1 flew");
     let _ = std::fs::remove_dir_all(&root);
 }

@@ -25,21 +25,7 @@ fn inject_switches_an_armed_fault_on_live_and_refuses_bad_requests() {
         .stderr(std::process::Stdio::null())
         .spawn()
         .unwrap();
-    // Wait for the run directory and its processes.
-    let t0 = Instant::now();
-    let run_dir = loop {
-        if let Some(d) = std::fs::read_dir(&runs_dir)
-            .ok()
-            .and_then(|mut r| r.next())
-            .and_then(|e| e.ok())
-            .map(|e| e.path())
-            .filter(|d| d.join("pids.json").exists())
-        {
-            break d;
-        }
-        assert!(t0.elapsed() < Duration::from_secs(20), "no run directory");
-        std::thread::sleep(Duration::from_millis(50));
-    };
+    let run_dir = started_run_dir(&runs_dir);
     std::thread::sleep(Duration::from_millis(1500));
     let inject = |args: &[&str]| {
         let mut a = vec!["inject", "--run", run_dir.to_str().unwrap()];

@@ -551,14 +551,8 @@ fn an_uploaded_mission_is_flown_in_lockstep() {
         .iter()
         .any(|x| x.starts_with("MISSION 2 waypoints")));
     // A report rebuilt from the run's files keeps the bridge's section.
-    let out = run(&["report", run_dir.to_str().unwrap(), "--rebuild", "--json"]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let rebuilt = report_of(&out);
-    assert!(rebuilt.recovered && rebuilt.mavlink.is_some());
+    let rebuilt = rebuilt_report(&run_dir);
+    assert!(rebuilt.mavlink.is_some());
     assert_eq!(rebuilt.mavlink, rep.mavlink);
     // Replayed, the position loop takes the upload where it took it in the run (from
     // run.mcap's mission channel): every output bit for bit.

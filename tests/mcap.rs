@@ -318,14 +318,7 @@ fn a_lockstep_recording_misses_nothing_and_decimates_by_sequence() {
         "record_every = 0 leaves the topic out"
     );
     // A report rebuilt from the run's files keeps its Recording section and run.mcap.
-    let out = run(&["report", run_dir.to_str().unwrap(), "--rebuild", "--json"]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let rebuilt = report_of(&out);
-    assert!(rebuilt.recovered);
+    let rebuilt = rebuilt_report(&run_dir);
     assert_eq!(rebuilt.recording, rep.recording);
     assert!(
         rebuilt.files.iter().any(|f| f == "run.mcap"),

@@ -108,6 +108,14 @@ fn a_run_without_a_recording_cannot_be_replayed() {
     assert!(err.contains("no read trace of loop \"velocity\""), "{err}");
     let (out, _) = replay(&run_dir, &["--loop", "pilot"]);
     assert!(String::from_utf8_lossy(&out.stderr).contains("no loop \"pilot\""));
+    // A directory that is no run is named, with the question to ask.
+    let nowhere = tmp("replay-nowhere");
+    let (out, _) = replay(&nowhere, &["--loop", "velocity"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("config.toml") && err.contains("a run directory?"),
+        "{err}"
+    );
 }
 
 #[test]
@@ -205,20 +213,7 @@ fn replay_applies_a_live_param_set_of_a_realtime_run() {
         .stderr(std::process::Stdio::null())
         .spawn()
         .unwrap();
-    let t0 = std::time::Instant::now();
-    let run_dir = loop {
-        if let Some(d) = std::fs::read_dir(&runs)
-            .ok()
-            .and_then(|mut r| r.next())
-            .and_then(|e| e.ok())
-            .map(|e| e.path())
-            .filter(|d| d.join("pids.json").exists())
-        {
-            break d;
-        }
-        assert!(t0.elapsed().as_secs() < 20, "no run directory");
-        std::thread::sleep(std::time::Duration::from_millis(50));
-    };
+    let run_dir = started_run_dir(&runs);
     std::thread::sleep(std::time::Duration::from_millis(2500));
     let set = run(&[
         "param",

@@ -311,6 +311,43 @@ impl MavlinkConfig {
         p
     }
 
+    /// Problems of `home`: a point on the globe at an altitude the standard atmosphere has.
+    fn home_problems(&self) -> Vec<String> {
+        let mut p = vec![];
+        let [lat, lon, alt] = self.home;
+        if !(lat.is_finite() && lat.abs() < 89.0) {
+            p.push(format!("mavlink.home: latitude {lat} deg; give -89..89"));
+        }
+        if !(lon.is_finite() && lon.abs() <= 180.0) {
+            p.push(format!("mavlink.home: longitude {lon} deg; give -180..180"));
+        }
+        if !(alt.is_finite() && (-500.0..10_000.0).contains(&alt)) {
+            p.push(format!(
+                "mavlink.home: altitude {alt} m above mean sea level; give -500..10000"
+            ));
+        }
+        p
+    }
+
+    /// Problems of `rates`: messages the bridge sends, at 0 (off) to 1000 Hz.
+    fn rate_problems(&self) -> Vec<String> {
+        let mut p = vec![];
+        for (name, r) in &self.rates {
+            if !DEFAULT_RATES.iter().any(|(n, _)| n == name) {
+                let names: Vec<&str> = DEFAULT_RATES.iter().map(|(n, _)| *n).collect();
+                p.push(format!(
+                    "mavlink.rates: no telemetry message {name:?}; the bridge sends {}",
+                    names.join(", ")
+                ));
+            } else if !(r.is_finite() && (0.0..=1000.0).contains(r)) {
+                p.push(format!(
+                    "mavlink.rates.{name}: {r} Hz; give 0 (off) to 1000"
+                ));
+            }
+        }
+        p
+    }
+
     /// Problems of `endpoints`: each an address a datagram reaches one ground station at.
     fn endpoint_problems(&self) -> Vec<String> {
         let mut p = vec![];
@@ -397,18 +434,7 @@ impl MavlinkConfig {
                 p.push(format!("mavlink.signing_key: {e}"));
             }
         }
-        let [lat, lon, alt] = self.home;
-        if !(lat.is_finite() && lat.abs() < 89.0) {
-            p.push(format!("mavlink.home: latitude {lat} deg; give -89..89"));
-        }
-        if !(lon.is_finite() && lon.abs() <= 180.0) {
-            p.push(format!("mavlink.home: longitude {lon} deg; give -180..180"));
-        }
-        if !(alt.is_finite() && (-500.0..10_000.0).contains(&alt)) {
-            p.push(format!(
-                "mavlink.home: altitude {alt} m above mean sea level; give -500..10000"
-            ));
-        }
+        p.extend(self.home_problems());
         if let Some(v) = &self.vehicle {
             if !VEHICLES.contains(&v.as_str()) {
                 p.push(format!(
@@ -435,19 +461,7 @@ impl MavlinkConfig {
                 self.failure_s
             ));
         }
-        for (name, r) in &self.rates {
-            if !DEFAULT_RATES.iter().any(|(n, _)| n == name) {
-                let names: Vec<&str> = DEFAULT_RATES.iter().map(|(n, _)| *n).collect();
-                p.push(format!(
-                    "mavlink.rates: no telemetry message {name:?}; the bridge sends {}",
-                    names.join(", ")
-                ));
-            } else if !(r.is_finite() && (0.0..=1000.0).contains(r)) {
-                p.push(format!(
-                    "mavlink.rates.{name}: {r} Hz; give 0 (off) to 1000"
-                ));
-            }
-        }
+        p.extend(self.rate_problems());
         p
     }
 }

@@ -119,6 +119,20 @@ pub fn started_run_dir(runs: &Path) -> PathBuf {
     }
 }
 
+/// The report `flightloop report RUN --rebuild` makes from the run's files (marked
+/// recovered).
+pub fn rebuilt_report(run_dir: &Path) -> Report {
+    let out = run(&["report", run_dir.to_str().unwrap(), "--rebuild", "--json"]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let rep = report_of(&out);
+    assert!(rep.recovered);
+    rep
+}
+
 /// Whether process `pid` has ended (gone, or a zombie nobody reaped yet).
 pub fn ended(pid: u32) -> bool {
     match std::fs::read_to_string(format!("/proc/{pid}/stat")) {

@@ -763,6 +763,31 @@ fn prepare(file: &Path, o: &RunOptions) -> Result<(Campaign, toml::Table)> {
     Ok((c, base))
 }
 
+/// The metrics a criterion names come from a run's report, so the first run to fly is
+/// flown alone and the criterion checked on it before any other flies: a metric it lacks
+/// stops the campaign there, naming the metrics that end alike.
+fn first_run_has_the_metrics(
+    c: &Campaign,
+    base: &toml::Table,
+    exe: &Path,
+    todo: &[usize],
+    o: &RunOptions,
+) -> Result<()> {
+    let (Some(pass), Some(&i)) = (&c.campaign.pass, todo.first()) else {
+        return Ok(());
+    };
+    let crit = Criterion::parse(pass).map_err(anyhow::Error::msg)?;
+    let dir = o.out.join("runs").join(format!("{i:05}"));
+    let first = run_one(exe, base, &c.spec(i), &dir, o.keep)?;
+    if !first.error.is_empty() {
+        return Ok(());
+    }
+    if let Err(e) = crit.eval(&first.metrics) {
+        bail!("campaign.pass: {e} (checked on run {i}, before the others fly)");
+    }
+    Ok(())
+}
+
 /// Runs the campaign `file` (its runs not yet done) and writes the report into `o.out`.
 pub fn run(file: &Path, o: &RunOptions) -> Result<CampaignReport> {
     let (c, base) = prepare(file, o)?;
@@ -784,6 +809,7 @@ pub fn run(file: &Path, o: &RunOptions) -> Result<CampaignReport> {
         );
     }
     let exe = std::env::current_exe()?;
+    first_run_has_the_metrics(&c, &base, &exe, &todo, o)?;
     let next = AtomicUsize::new(0);
     let done = Mutex::new((0usize, std::time::Instant::now()));
     let failures: Mutex<Vec<String>> = Mutex::new(vec![]);

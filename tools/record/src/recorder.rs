@@ -256,28 +256,22 @@ fn open_taps(
             ),
         }
     }
+    // The per-loop channels beside the topics: stats, live parameters and, with a
+    // `[mavlink]` table, the missions uploaded through the bridge (replay applies them).
+    enum Side {
+        Stats,
+        Params,
+        Mission,
+    }
     for lp in &resolved.set.loops {
-        for (topic, params) in [
-            (node::stats_topic(&lp.name), false),
-            (node::params_topic(&lp.name), true),
-        ] {
-            let open = Open {
-                bus,
-                out,
-                topic: &topic,
-                qos: Qos::latest(),
-                every: 1,
-                schemas: &mut schemas,
-            };
-            taps.push(match params {
-                false => open.call::<flightloop_runtime::msg::LoopStatsSnapshot>()?,
-                true => open.call::<flightloop_runtime::msg::ParamState>()?,
-            });
-        }
-        // The missions a ground station uploads through the MAVLink bridge: replay applies
-        // them again where the loop took them.
+        let mut sides = vec![
+            (node::stats_topic(&lp.name), Side::Stats),
+            (node::params_topic(&lp.name), Side::Params),
+        ];
         if resolved.set.mavlink.is_some() {
-            let topic = node::mission_topic(&lp.name);
+            sides.push((node::mission_topic(&lp.name), Side::Mission));
+        }
+        for (topic, side) in sides {
             let open = Open {
                 bus,
                 out,
@@ -286,7 +280,11 @@ fn open_taps(
                 every: 1,
                 schemas: &mut schemas,
             };
-            taps.push(open.call::<flightloop_runtime::msg::Mission>()?);
+            taps.push(match side {
+                Side::Stats => open.call::<flightloop_runtime::msg::LoopStatsSnapshot>()?,
+                Side::Params => open.call::<flightloop_runtime::msg::ParamState>()?,
+                Side::Mission => open.call::<flightloop_runtime::msg::Mission>()?,
+            });
         }
     }
     Ok(taps)
