@@ -161,13 +161,37 @@ pub enum PeerCmd {
 }
 
 /// Runs a benchmark.
+/// `--out` is checked before a benchmark that runs for minutes: a file name in a folder
+/// that exists.
+fn writable_out(out: &std::path::Path) -> anyhow::Result<()> {
+    let folder = match out.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p,
+        _ => std::path::Path::new("."),
+    };
+    if out.is_dir() {
+        anyhow::bail!(
+            "--out {}: a directory; give a file name, e.g. {}",
+            out.display(),
+            out.join("bench.json").display()
+        );
+    }
+    if !folder.is_dir() {
+        anyhow::bail!(
+            "--out {}: {} is not a directory; give a file in one that exists",
+            out.display(),
+            folder.display()
+        );
+    }
+    Ok(())
+}
+
 pub fn run(cmd: BenchCmd) -> anyhow::Result<()> {
     match cmd {
         BenchCmd::Ipc {
             samples,
             repeats,
             out,
-        } => ipc::run(samples, repeats, &out),
+        } => writable_out(&out).and_then(|()| ipc::run(samples, repeats, &out)),
         BenchCmd::Wakeup {
             loops,
             blocks,
@@ -175,29 +199,33 @@ pub fn run(cmd: BenchCmd) -> anyhow::Result<()> {
             core,
             priority,
             out,
-        } => wakeup::run(loops, blocks, core, priority, load, &out),
+        } => {
+            writable_out(&out).and_then(|()| wakeup::run(loops, blocks, core, priority, load, &out))
+        }
         BenchCmd::E2e {
             seconds,
             repeats,
             out,
-        } => e2e::run(seconds, repeats, &out),
+        } => writable_out(&out).and_then(|()| e2e::run(seconds, repeats, &out)),
         BenchCmd::Scale {
             seconds,
             work_us,
             out,
-        } => scale::run(seconds, work_us, &out),
+        } => writable_out(&out).and_then(|()| scale::run(seconds, work_us, &out)),
         BenchCmd::Lockstep {
             seconds,
             repeats,
             out,
-        } => lockstep::run(seconds, repeats, &out),
+        } => writable_out(&out).and_then(|()| lockstep::run(seconds, repeats, &out)),
         BenchCmd::Faults {
             repeats,
             kills,
             injections,
             out,
-        } => faults::run(repeats, kills, injections, &out),
-        BenchCmd::Laws { criterion_dir, out } => laws::run(&criterion_dir, &out),
+        } => writable_out(&out).and_then(|()| faults::run(repeats, kills, injections, &out)),
+        BenchCmd::Laws { criterion_dir, out } => {
+            writable_out(&out).and_then(|()| laws::run(&criterion_dir, &out))
+        }
         BenchCmd::All { dir } => {
             std::fs::create_dir_all(&dir)?;
             ipc::run(5_000, 20, &dir.join("bench-ipc.json"))?;
@@ -482,5 +510,25 @@ mod paired_tests {
         // A zero baseline is left out; none at all gives nothing.
         assert_eq!(PairedRatio::of(&[1.0, 2.0], &[0.0, 1.0]).unwrap().n, 1);
         assert!(PairedRatio::of(&[], &[]).is_none());
+    }
+}
+
+#[cfg(test)]
+mod out_tests {
+    #[test]
+    fn an_out_that_cannot_be_written_is_refused_before_the_benchmark() {
+        let dir = std::env::temp_dir().join(format!("fl-bench-out-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let file = dir.join("a-file");
+        std::fs::write(&file, "x").unwrap();
+        assert!(super::writable_out(&dir.join("bench.json")).is_ok());
+        assert!(super::writable_out(std::path::Path::new("bench.json")).is_ok());
+        let e = super::writable_out(&dir).unwrap_err().to_string();
+        assert!(e.contains("a directory; give a file name"), "{e}");
+        let e = super::writable_out(&file.join("bench.json"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("is not a directory"), "{e}");
+        std::fs::remove_dir_all(&dir).ok();
     }
 }
