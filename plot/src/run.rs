@@ -38,117 +38,132 @@ pub fn write_all(run_dir: &Path, resolved: &Resolved) -> Result<Vec<PathBuf>, St
 
 /// The plots of the run's log: top view, altitude (and airspeed), attitude, tracking error.
 fn log_plots(run_dir: &Path, resolved: &Resolved) -> Result<Vec<PathBuf>, String> {
-    let mut written = vec![];
     let mission = Mission::of(resolved);
-    if let Some(log) = Log::read(&run_dir.join(flightloop_runtime::run_dir::LOG)) {
-        let ne = |n: &str, e: &str| -> Vec<(f64, f64)> {
-            let (a, b) = (log.series(e), log.series(n));
-            a.iter().zip(&b).map(|(x, y)| (x.1, y.1)).collect()
-        };
-        // Top view: east right, north up.
-        let p = run_dir.join("plot_top.png");
-        let (path, circle) = mission.top_view();
-        let mut s = crate::plan_series(path, circle);
-        s.push(("flown", ne("pn", "pe"), FLOWN));
-        panel(
-            &png(&p, 800, 800),
-            "Top view",
-            "east [m]",
-            "north [m]",
-            &s,
-            true,
-        )?;
-        written.push(p.clone());
+    let Some(log) = Log::read(&run_dir.join(flightloop_runtime::run_dir::LOG)) else {
+        return Ok(vec![]);
+    };
+    let mut written = vec![
+        top_plot(run_dir, &log, &mission)?,
+        altitude_plot(run_dir, &log)?,
+        attitude_plot(run_dir, &log)?,
+    ];
+    written.extend(tracking_plot(run_dir, &log, &mission)?);
+    Ok(written)
+}
 
-        // Altitude and, for the fixed-wing, airspeed.
-        let p = run_dir.join("plot_altitude.png");
-        let h: Vec<(f64, f64)> = log.series("pd").iter().map(|&(t, d)| (t, -d)).collect();
-        let root = png(&p, 1000, 700);
-        let va = log.series("airspeed");
-        let areas = if va.is_empty() {
-            vec![root]
-        } else {
-            root.split_evenly((2, 1))
-        };
+/// Top view: east right, north up; the plan and the flown track.
+fn top_plot(run_dir: &Path, log: &Log, mission: &Mission) -> Result<PathBuf, String> {
+    let (e, n) = (log.series("pe"), log.series("pn"));
+    let flown: Vec<(f64, f64)> = e.iter().zip(&n).map(|(x, y)| (x.1, y.1)).collect();
+    let p = run_dir.join("plot_top.png");
+    let (path, circle) = mission.top_view();
+    let mut s = crate::plan_series(path, circle);
+    s.push(("flown", flown, FLOWN));
+    panel(
+        &png(&p, 800, 800),
+        "Top view",
+        "east [m]",
+        "north [m]",
+        &s,
+        true,
+    )?;
+    Ok(p)
+}
+
+/// Altitude and, for the fixed-wing, airspeed, with their setpoints.
+fn altitude_plot(run_dir: &Path, log: &Log) -> Result<PathBuf, String> {
+    let p = run_dir.join("plot_altitude.png");
+    let h: Vec<(f64, f64)> = log.series("pd").iter().map(|&(t, d)| (t, -d)).collect();
+    let root = png(&p, 1000, 700);
+    let va = log.series("airspeed");
+    let areas = if va.is_empty() {
+        vec![root]
+    } else {
+        root.split_evenly((2, 1))
+    };
+    panel(
+        &areas[0],
+        "Altitude",
+        "t [s]",
+        "h [m]",
+        &[
+            ("flown", h, FLOWN),
+            ("setpoint", log.series("sp_altitude_m"), SP),
+        ],
+        false,
+    )?;
+    if areas.len() > 1 {
         panel(
-            &areas[0],
-            "Altitude",
+            &areas[1],
+            "Airspeed",
             "t [s]",
-            "h [m]",
+            "Va [m/s]",
             &[
-                ("flown", h, FLOWN),
-                ("setpoint", log.series("sp_altitude_m"), SP),
+                ("measured", va, FLOWN),
+                ("setpoint", log.series("sp_airspeed"), SP),
             ],
             false,
         )?;
-        if areas.len() > 1 {
-            panel(
-                &areas[1],
-                "Airspeed",
-                "t [s]",
-                "Va [m/s]",
-                &[
-                    ("measured", va, FLOWN),
-                    ("setpoint", log.series("sp_airspeed"), SP),
-                ],
-                false,
-            )?;
-        }
-        written.push(p.clone());
-
-        // Attitude and its setpoint.
-        let p = run_dir.join("plot_attitude.png");
-        let root = png(&p, 1000, 900);
-        let areas = root.split_evenly((3, 1));
-        for (i, axis) in ["roll", "pitch", "yaw"].iter().enumerate() {
-            panel(
-                &areas[i],
-                axis,
-                "t [s]",
-                "deg",
-                &[
-                    ("flown", log.series(&format!("{axis}_deg")), FLOWN),
-                    ("setpoint", log.series(&format!("att_sp_{axis}_deg")), SP),
-                ],
-                false,
-            )?;
-        }
-        written.push(p.clone());
-
-        // Tracking error: distance to the planned path, altitude error.
-        let p = run_dir.join("plot_tracking.png");
-        let (pn, pe) = (log.series("pn"), log.series("pe"));
-        let mut s: Vec<Series> = vec![];
-        if !mission.path.is_empty() || mission.circle.is_some() {
-            let d = pn
-                .iter()
-                .zip(&pe)
-                .map(|(a, b)| (a.0, mission.distance(DVec2::new(a.1, b.1))))
-                .collect();
-            s.push(("horizontal distance to the planned path [m]", d, FLOWN));
-        }
-        let sp_h = log.series("sp_altitude_m");
-        if !sp_h.is_empty() {
-            let pd = log.series("pd");
-            let e = sp_h
-                .iter()
-                .filter_map(|&(t, r)| pd.iter().find(|x| x.0 == t).map(|&(_, d)| (t, r + d)))
-                .collect();
-            s.push(("altitude error [m]", e, SP));
-        }
-        if !s.is_empty() {
-            panel(
-                &png(&p, 1000, 500),
-                "Tracking error",
-                "t [s]",
-                "m",
-                &s,
-                false,
-            )?;
-            written.push(p.clone());
-        }
     }
-    Ok(written)
+    Ok(p.clone())
+}
+
+/// Roll, pitch and yaw with their setpoints.
+fn attitude_plot(run_dir: &Path, log: &Log) -> Result<PathBuf, String> {
+    let p = run_dir.join("plot_attitude.png");
+    let root = png(&p, 1000, 900);
+    let areas = root.split_evenly((3, 1));
+    for (i, axis) in ["roll", "pitch", "yaw"].iter().enumerate() {
+        panel(
+            &areas[i],
+            axis,
+            "t [s]",
+            "deg",
+            &[
+                ("flown", log.series(&format!("{axis}_deg")), FLOWN),
+                ("setpoint", log.series(&format!("att_sp_{axis}_deg")), SP),
+            ],
+            false,
+        )?;
+    }
+    Ok(p.clone())
+}
+
+/// Tracking error: distance to the planned path, altitude error (None when there is
+/// neither a plan nor an altitude setpoint).
+fn tracking_plot(run_dir: &Path, log: &Log, mission: &Mission) -> Result<Option<PathBuf>, String> {
+    let p = run_dir.join("plot_tracking.png");
+    let (pn, pe) = (log.series("pn"), log.series("pe"));
+    let mut s: Vec<Series> = vec![];
+    if !mission.path.is_empty() || mission.circle.is_some() {
+        let d = pn
+            .iter()
+            .zip(&pe)
+            .map(|(a, b)| (a.0, mission.distance(DVec2::new(a.1, b.1))))
+            .collect();
+        s.push(("horizontal distance to the planned path [m]", d, FLOWN));
+    }
+    let sp_h = log.series("sp_altitude_m");
+    if !sp_h.is_empty() {
+        let pd = log.series("pd");
+        let e = sp_h
+            .iter()
+            .filter_map(|&(t, r)| pd.iter().find(|x| x.0 == t).map(|&(_, d)| (t, r + d)))
+            .collect();
+        s.push(("altitude error [m]", e, SP));
+    }
+    if s.is_empty() {
+        return Ok(None);
+    }
+    panel(
+        &png(&p, 1000, 500),
+        "Tracking error",
+        "t [s]",
+        "m",
+        &s,
+        false,
+    )?;
+    Ok(Some(p))
 }
 
 /// One loop's seconds: (loop, [(t since the first interval [s], p50, p99, max [us])]).

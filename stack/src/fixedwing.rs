@@ -524,57 +524,57 @@ pub struct GuidanceNode {
     xt_circle: ErrorStat,
 }
 
-fn build_guidance(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
-    // Optional reference steps: [t_s, d_airspeed, d_altitude] each.
-    let steps: Vec<[f64; 3]> = ctx.param("steps")?;
-    let mut st = [[f64::INFINITY, 0.0, 0.0]; 4];
-    st[..steps.len()].copy_from_slice(&steps);
-    let wps: Vec<DVec2> = ctx
-        .param::<Vec<[f64; 2]>>("waypoints")?
-        .into_iter()
-        .map(DVec2::from_array)
-        .collect();
-    let radius: f64 = ctx.param("radius_m")?;
-    let airspeed: f64 = ctx.param("airspeed")?;
-    let bank_max = ctx.param::<f64>("bank_max_deg")?.to_radians();
-    // L1 from the response the user asks for (1.109), or given directly.
-    let l1 = if ctx.has_param("l1_period_s") {
-        {
-            if ctx.has_param("l1_m") {
-                return Err(perr(
-                    ctx,
-                    "l1_period_s",
-                    "give either l1_m or l1_period_s (with l1_damping), not both".into(),
-                ));
-            }
-            let period: f64 = ctx.param("l1_period_s")?;
-            let zeta: f64 = ctx.param("l1_damping")?;
-            L1::design(airspeed, period, zeta, bank_max).map_err(|e| perr(ctx, "l1_period_s", e))?
+/// L1 from the response the user asks for (1.109), or given directly (`l1_m`, with the
+/// chapter's damping 0.707).
+fn l1_of(ctx: &NodeContext, airspeed: f64, bank_max: f64) -> Result<L1, NodeError> {
+    if ctx.has_param("l1_period_s") {
+        if ctx.has_param("l1_m") {
+            return Err(perr(
+                ctx,
+                "l1_period_s",
+                "give either l1_m or l1_period_s (with l1_damping), not both".into(),
+            ));
         }
-    } else {
-        {
-            if ctx.has_param("l1_damping") {
-                return Err(perr(ctx, "l1_damping", "l1_damping goes with l1_period_s; with l1_m the chapter's law has damping 0.707".into()));
-            }
-            L1 {
-                l1: ctx.param("l1_m")?,
-                k: 2.0,
-                bank_max,
-                g: 9.81,
-            }
-        }
-    };
-    let l1_m = l1.l1;
-    // The tightest turn the bank limit allows at the fastest commanded airspeed (in still
-    // air; wind raises the ground speed and the radius needed with it).
-    let v_max = airspeed
-        + st.iter()
-            .filter(|x| x[0].is_finite())
-            .map(|x| x[1])
-            .sum::<f64>()
-            .max(0.0);
-    let r_min = l1.min_radius(v_max);
-    let fillet_m: f64 = ctx.param("fillet_m")?;
+        let period: f64 = ctx.param("l1_period_s")?;
+        let zeta: f64 = ctx.param("l1_damping")?;
+        return L1::design(airspeed, period, zeta, bank_max)
+            .map_err(|e| perr(ctx, "l1_period_s", e));
+    }
+    if ctx.has_param("l1_damping") {
+        return Err(perr(
+            ctx,
+            "l1_damping",
+            "l1_damping goes with l1_period_s; with l1_m the chapter's law has damping 0.707"
+                .into(),
+        ));
+    }
+    Ok(L1 {
+        l1: ctx.param("l1_m")?,
+        k: 2.0,
+        bank_max,
+        g: 9.81,
+    })
+}
+
+/// What the guidance's turns must fit: the fillets' and the circle's radii against the
+/// smallest radius the bank limit allows at the fastest commanded airspeed, and L1 against
+/// their diameters.
+struct Turns {
+    fillet_m: f64,
+    radius: f64,
+    r_min: f64,
+    v_max: f64,
+    l1_m: f64,
+}
+
+fn check_turns(ctx: &NodeContext, t: Turns) -> Result<(), NodeError> {
+    let Turns {
+        fillet_m,
+        radius,
+        r_min,
+        v_max,
+        l1_m,
+    } = t;
     if fillet_m > 0.0 && fillet_m < r_min {
         return Err(perr(ctx, "fillet_m", format!("{fillet_m} m: below the smallest radius the bank limit allows at {v_max} m/s, V^2 / (g tan(bank_max)) = {r_min:.1} m; use a radius of at least that or raise bank_max_deg")));
     }
@@ -598,6 +598,44 @@ fn build_guidance(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
             ),
         ));
     }
+    Ok(())
+}
+
+fn build_guidance(ctx: &mut NodeContext) -> Result<Box<dyn Loop>, NodeError> {
+    // Optional reference steps: [t_s, d_airspeed, d_altitude] each.
+    let steps: Vec<[f64; 3]> = ctx.param("steps")?;
+    let mut st = [[f64::INFINITY, 0.0, 0.0]; 4];
+    st[..steps.len()].copy_from_slice(&steps);
+    let wps: Vec<DVec2> = ctx
+        .param::<Vec<[f64; 2]>>("waypoints")?
+        .into_iter()
+        .map(DVec2::from_array)
+        .collect();
+    let radius: f64 = ctx.param("radius_m")?;
+    let airspeed: f64 = ctx.param("airspeed")?;
+    let bank_max = ctx.param::<f64>("bank_max_deg")?.to_radians();
+    let l1 = l1_of(ctx, airspeed, bank_max)?;
+    let l1_m = l1.l1;
+    // The tightest turn the bank limit allows at the fastest commanded airspeed (in still
+    // air; wind raises the ground speed and the radius needed with it).
+    let v_max = airspeed
+        + st.iter()
+            .filter(|x| x[0].is_finite())
+            .map(|x| x[1])
+            .sum::<f64>()
+            .max(0.0);
+    let r_min = l1.min_radius(v_max);
+    let fillet_m: f64 = ctx.param("fillet_m")?;
+    check_turns(
+        ctx,
+        Turns {
+            fillet_m,
+            radius,
+            r_min,
+            v_max,
+            l1_m,
+        },
+    )?;
     let clockwise: bool = ctx.param("clockwise")?;
     Ok(Box::new(GuidanceNode {
         l1,

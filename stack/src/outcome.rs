@@ -193,11 +193,24 @@ pub fn fault_outcomes(run_dir: &Path, resolved: &Resolved, rep: &mut Report) {
     let Some(traj) = Log::read(&run_dir.join(flightloop_runtime::run_dir::TRAJECTORY)) else {
         return;
     };
-    // t, path error, altitude, tilt [deg].
+    let rows = flight_rows(&traj, &mission);
+    let Some(&(t_end, ..)) = rows.last() else {
+        return;
+    };
+    for f in rep.faults.iter_mut() {
+        if f.start_s >= t_end {
+            continue; // after the end of the run
+        }
+        let (a, b) = (f.start_s, f.end_s.unwrap_or(t_end).min(t_end));
+        f.outcome = Some(outcome_of(&rows, a, b, t_end));
+    }
+}
+
+/// Per trajectory row: t, path error [m], altitude [m], tilt [deg].
+fn flight_rows(traj: &Log, mission: &Mission) -> Vec<(f64, f64, f64, f64)> {
     let (pn, pe, pd) = (traj.series("pn"), traj.series("pe"), traj.series("pd"));
     let (qx, qy) = (traj.series("qx"), traj.series("qy"));
-    let rows: Vec<(f64, f64, f64, f64)> = pn
-        .iter()
+    pn.iter()
         .zip(&pe)
         .zip(&pd)
         .zip(qx.iter().zip(&qy))
@@ -212,82 +225,77 @@ pub fn fault_outcomes(run_dir: &Path, resolved: &Resolved, rep: &mut Report) {
                 tilt.to_degrees(),
             )
         })
-        .collect();
-    if rows.is_empty() {
-        return;
-    }
-    let t_end = rows[rows.len() - 1].0;
-    for f in rep.faults.iter_mut() {
-        if f.start_s >= t_end {
-            continue; // after the end of the run
-        }
-        let (a, b) = (f.start_s, f.end_s.unwrap_or(t_end).min(t_end));
-        let span = |lo: f64, hi: f64| rows.iter().filter(move |r| r.0 >= lo && r.0 < hi);
-        let before: Vec<f64> = span(a - 5.0, a).map(|r| r.1).collect();
-        let base = if before.is_empty() {
-            0.0
-        } else {
-            before.iter().sum::<f64>() / before.len() as f64
-        };
-        let max = |lo, hi| span(lo, hi).map(|r| r.1).fold(0.0, f64::max);
-        let tol = (2.0 * base).max(base + 0.5);
-        // The first time after the end from which the error stays within tol for 1 s.
-        let mut recovery = None;
-        let mut since: Option<f64> = None;
-        for r in span(b, t_end + 1.0) {
-            if r.1 <= tol {
-                let s0 = *since.get_or_insert(r.0);
-                if r.0 - s0 >= 1.0 {
-                    recovery = Some(s0 - b);
-                    break;
-                }
-            } else {
-                since = None;
+        .collect()
+}
+
+/// The flight's outcome of a fault acting over [a, b) of a run ending at `t_end`, from its
+/// rows (`flight_rows`).
+fn outcome_of(rows: &[(f64, f64, f64, f64)], a: f64, b: f64, t_end: f64) -> FaultOutcome {
+    let span = |lo: f64, hi: f64| rows.iter().filter(move |r| r.0 >= lo && r.0 < hi);
+    let before: Vec<f64> = span(a - 5.0, a).map(|r| r.1).collect();
+    let base = if before.is_empty() {
+        0.0
+    } else {
+        before.iter().sum::<f64>() / before.len() as f64
+    };
+    let max = |lo, hi| span(lo, hi).map(|r| r.1).fold(0.0, f64::max);
+    let tol = (2.0 * base).max(base + 0.5);
+    // The first time after the end from which the error stays within tol for 1 s.
+    let mut recovery = None;
+    let mut since: Option<f64> = None;
+    for r in span(b, t_end + 1.0) {
+        if r.1 <= tol {
+            let s0 = *since.get_or_insert(r.0);
+            if r.0 - s0 >= 1.0 {
+                recovery = Some(s0 - b);
+                break;
             }
+        } else {
+            since = None;
         }
-        let m = |name: &str, key: &str, value: Option<f64>, unit: &str, decimals| {
-            Measure::new(name, key, value, unit, decimals, "not within the run")
-        };
-        f.outcome = Some(FaultOutcome {
-            measures: vec![
-                m(
-                    "path error before",
-                    "path_error_before_m",
-                    Some(base),
-                    "m",
-                    2,
-                ),
-                m(
-                    "max during",
-                    "path_error_during_max_m",
-                    Some(max(a, b)),
-                    "m",
-                    2,
-                ),
-                m(
-                    "max after",
-                    "path_error_after_max_m",
-                    Some(max(b, b + 10.0)),
-                    "m",
-                    2,
-                ),
-                m("recovery", "recovery_s", recovery, "s", 2),
-                m(
-                    "lowest",
-                    "min_altitude_m",
-                    Some(span(a, b + 10.0).map(|r| r.2).fold(f64::INFINITY, f64::min)),
-                    "m",
-                    1,
-                ),
-                m(
-                    "tilt",
-                    "max_tilt_deg",
-                    Some(span(a, b + 10.0).map(|r| r.3).fold(0.0, f64::max)),
-                    "deg",
-                    0,
-                ),
-            ],
-        });
+    }
+    let m = |name: &str, key: &str, value: Option<f64>, unit: &str, decimals| {
+        Measure::new(name, key, value, unit, decimals, "not within the run")
+    };
+    FaultOutcome {
+        measures: vec![
+            m(
+                "path error before",
+                "path_error_before_m",
+                Some(base),
+                "m",
+                2,
+            ),
+            m(
+                "max during",
+                "path_error_during_max_m",
+                Some(max(a, b)),
+                "m",
+                2,
+            ),
+            m(
+                "max after",
+                "path_error_after_max_m",
+                Some(max(b, b + 10.0)),
+                "m",
+                2,
+            ),
+            m("recovery", "recovery_s", recovery, "s", 2),
+            m(
+                "lowest",
+                "min_altitude_m",
+                Some(span(a, b + 10.0).map(|r| r.2).fold(f64::INFINITY, f64::min)),
+                "m",
+                1,
+            ),
+            m(
+                "tilt",
+                "max_tilt_deg",
+                Some(span(a, b + 10.0).map(|r| r.3).fold(0.0, f64::max)),
+                "deg",
+                0,
+            ),
+        ],
     }
 }
 
