@@ -176,6 +176,29 @@ fn interrupts(text: &str) -> (usize, BTreeMap<usize, Vec<Irq>>) {
     (cpus, out)
 }
 
+/// CPU -> the interrupts whose `smp_affinity_list` names it, under `root`.
+fn irq_affinity(root: &Path) -> BTreeMap<usize, Vec<u32>> {
+    let mut out: BTreeMap<usize, Vec<u32>> = BTreeMap::new();
+    let Ok(dir) = std::fs::read_dir(root.join("proc/irq")) else {
+        return out;
+    };
+    let mut numbers: Vec<u32> = dir
+        .flatten()
+        .filter_map(|e| e.file_name().to_str()?.parse().ok())
+        .collect();
+    numbers.sort_unstable();
+    for n in numbers {
+        if let Some(cpus) =
+            read(root, &format!("/proc/irq/{n}/smp_affinity_list")).and_then(|s| cpu_list(&s))
+        {
+            for c in cpus {
+                out.entry(c).or_default().push(n);
+            }
+        }
+    }
+    out
+}
+
 /// A hypervisor the machine names (DMI vendor or product), else the CPU's hypervisor flag.
 fn virtualization(root: &Path) -> Option<String> {
     let vendor = read(root, "/sys/class/dmi/id/sys_vendor").unwrap_or_default();
@@ -229,37 +252,9 @@ impl Machine {
             .map(|t| interrupts(&t))
             .unwrap_or_default();
         m.irqs = irqs;
-        if let Ok(dir) = std::fs::read_dir(root.join("proc/irq")) {
-            let mut numbers: Vec<u32> = dir
-                .flatten()
-                .filter_map(|e| e.file_name().to_str()?.parse().ok())
-                .collect();
-            numbers.sort_unstable();
-            for n in numbers {
-                if let Some(cpus) = read(root, &format!("/proc/irq/{n}/smp_affinity_list"))
-                    .and_then(|s| cpu_list(&s))
-                {
-                    for c in cpus {
-                        m.irq_affinity.entry(c).or_default().push(n);
-                    }
-                }
-            }
-        }
+        m.irq_affinity = irq_affinity(root);
         m.cpus = present.len().max(irq_cpus);
-        for cpu in 0..m.cpus {
-            let base = format!("/sys/devices/system/cpu/cpu{cpu}");
-            if let Some(g) = read(root, &format!("{base}/cpufreq/scaling_governor")) {
-                m.governors.insert(cpu, g);
-            }
-            if let Some(sib) = read(root, &format!("{base}/topology/thread_siblings_list"))
-                .and_then(|s| cpu_list(&s))
-            {
-                let others: Vec<usize> = sib.into_iter().filter(|&c| c != cpu).collect();
-                if !others.is_empty() {
-                    m.smt_siblings.insert(cpu, others);
-                }
-            }
-        }
+        m.read_cpus(root);
         for k in 0..16 {
             let base = format!("/sys/devices/system/cpu/cpu0/cpuidle/state{k}");
             let Some(name) = read(root, &format!("{base}/name")) else {
@@ -285,6 +280,24 @@ impl Machine {
             .unwrap_or_default();
         m.virtualization = virtualization(root);
         m
+    }
+
+    /// Each CPU's frequency governor and SMT siblings, under `root`.
+    fn read_cpus(&mut self, root: &Path) {
+        for cpu in 0..self.cpus {
+            let base = format!("/sys/devices/system/cpu/cpu{cpu}");
+            if let Some(g) = read(root, &format!("{base}/cpufreq/scaling_governor")) {
+                self.governors.insert(cpu, g);
+            }
+            if let Some(sib) = read(root, &format!("{base}/topology/thread_siblings_list"))
+                .and_then(|s| cpu_list(&s))
+            {
+                let others: Vec<usize> = sib.into_iter().filter(|&c| c != cpu).collect();
+                if !others.is_empty() {
+                    self.smt_siblings.insert(cpu, others);
+                }
+            }
+        }
     }
 
     /// This machine, and this process's limits and access.

@@ -63,6 +63,53 @@ pub(super) struct LockstepPorts {
     wait_for_recorder: bool,
 }
 
+/// The run's lockstep bells (`n` loops), mapped for loop `lp`.
+fn open_bells(run_dir: &std::path::Path, n: usize, lp: &LoopConfig) -> Result<Bells, NodeError> {
+    Bells::open(run_dir, n).map_err(|e| NodeError::Setup {
+        loop_name: lp.name.clone(),
+        what: format!(
+            "cannot map the lockstep bells in {}: {e}",
+            run_dir.display()
+        ),
+    })
+}
+
+/// The protocol's ports of one loop: tick publishers by divisor, its tick subscriber, its
+/// acknowledgement publisher, the master's acknowledgement subscriber.
+type ProtocolPorts = (
+    Vec<(u64, Publisher<Control>)>,
+    Option<Subscriber<Control>>,
+    Option<Publisher<Control>>,
+    Option<Subscriber<Control>>,
+);
+
+/// The master's: a tick publisher per divisor of the other loops (`divisors`, of `n`
+/// loops), and the acknowledgements' subscriber.
+fn master_ports(bus: &Bus, n: usize, divisors: &[u64]) -> Result<ProtocolPorts, NodeError> {
+    let tick_q = crate::lockstep::tick_qos(n);
+    let pubs = divisors
+        .iter()
+        .map(|&d| Ok((d, bus.publisher(&crate::lockstep::tick_topic(d), tick_q)?)))
+        .collect::<Result<_, NodeError>>()?;
+    let acks = bus.subscriber(
+        crate::lockstep::ACK_TOPIC,
+        crate::lockstep::ack_qos(n),
+        u64::MAX,
+    )?;
+    Ok((pubs, None, None, Some(acks.ungated())))
+}
+
+/// A follower's: the ticks of its divisor, and its acknowledgements' publisher.
+fn follower_ports(bus: &Bus, n: usize, divisor: u64) -> Result<ProtocolPorts, NodeError> {
+    let ticks = bus.subscriber(
+        &crate::lockstep::tick_topic(divisor),
+        crate::lockstep::tick_qos(n),
+        u64::MAX,
+    )?;
+    let acks = bus.publisher(crate::lockstep::ACK_TOPIC, crate::lockstep::ack_qos(n))?;
+    Ok((vec![], Some(ticks.ungated()), Some(acks), None))
+}
+
 impl LockstepPorts {
     pub(super) fn new(
         bus: &Bus,
@@ -74,8 +121,6 @@ impl LockstepPorts {
         let master = lp.name == master_name;
         let n = r.set.loops.len();
         let base = r.set.run.base_rate_hz as u64;
-        let tick_q = crate::lockstep::tick_qos(n);
-        let ack_q = crate::lockstep::ack_qos(n);
         let here = crate::split::host_of(lp);
         let local = |l: &LoopConfig| crate::split::host_of(l) == here;
         let split = r.set.loops.iter().any(|l| !local(l));
@@ -85,13 +130,7 @@ impl LockstepPorts {
             true => bells::of_loop(i),
             false => bells::bridge(n),
         };
-        let bells = Bells::open(run_dir, n).map_err(|e| NodeError::Setup {
-            loop_name: lp.name.clone(),
-            what: format!(
-                "cannot map the lockstep bells in {}: {e}",
-                run_dir.display()
-            ),
-        })?;
+        let bells = open_bells(run_dir, n, lp)?;
         crate::lockstep::enable(crate::msg::source_id(master_name), master);
         // (index in the set, config) of every loop but the master.
         let others: Vec<(usize, &LoopConfig)> = r
@@ -107,20 +146,8 @@ impl LockstepPorts {
         divisors.sort_unstable();
         divisors.dedup();
         let (tick_pubs, tick_sub, ack_pub, ack_sub) = match master {
-            true => {
-                let pubs = divisors
-                    .iter()
-                    .map(|&d| Ok((d, bus.publisher(&crate::lockstep::tick_topic(d), tick_q)?)))
-                    .collect::<Result<_, NodeError>>()?;
-                let acks = bus.subscriber(crate::lockstep::ACK_TOPIC, ack_q, u64::MAX)?;
-                (pubs, None, None, Some(acks.ungated()))
-            }
-            false => {
-                let ticks =
-                    bus.subscriber(&crate::lockstep::tick_topic(divisor), tick_q, u64::MAX)?;
-                let acks = bus.publisher(crate::lockstep::ACK_TOPIC, ack_q)?;
-                (vec![], Some(ticks.ungated()), Some(acks), None)
-            }
+            true => master_ports(bus, n, &divisors)?,
+            false => follower_ports(bus, n, divisor)?,
         };
         Ok(Self {
             master,

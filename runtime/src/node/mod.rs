@@ -208,44 +208,16 @@ pub fn run_node(
     ctx.run_dir = Some(spec.run_dir.clone());
     ctx.known_params()?;
     let mut law = build(&mut ctx)?;
-    let mut p = Process {
-        lp,
+    let mut p = Process::new(
+        &bus,
+        resolved,
+        (lp, kind),
         spec,
-        trigger: ctx.take_trigger().unwrap_or(Trigger::Time),
-        ports: ctx.take_ports(),
-        lockstep: match resolved.set.run.lockstep {
-            true => Some(lockstep::LockstepPorts::new(
-                &bus,
-                resolved,
-                lp,
-                &spec.run_dir,
-            )?),
-            false => None,
-        },
-        chores: chores::Chores::new(&bus, resolved, lp)?,
-        tuner: tune::Tuner::new(
-            &bus,
-            resolved,
-            lp,
-            kind,
-            files::time_base(resolved, spec),
-            law.flies_mission(),
-        )?,
-        trace: None,
-    };
+        &mut ctx,
+        law.flies_mission(),
+    )?;
     if resolved.set.run.mcap {
-        let path = spec
-            .run_dir
-            .join(crate::run_dir::reads_file(&lp.name, std::process::id()));
-        let rows = (resolved.set.run.duration_s * lp.rate_hz as f64).ceil() as usize + 64;
-        p.trace = Some(
-            trace::Trace::create(&path, p.ports.inputs.len(), rows).map_err(|e| {
-                NodeError::Setup {
-                    loop_name: lp.name.clone(),
-                    what: format!("cannot create the read trace {}: {e}", path.display()),
-                }
-            })?,
-        );
+        p.trace = Some(read_trace(resolved, lp, spec, p.ports.inputs.len())?);
     }
     // Before the real-time settings: the log's writer thread must not inherit them.
     let mut intervals = files::open_interval_log(spec, resolved, lp, &p.ports, &mut *law)?;
@@ -279,15 +251,33 @@ pub fn run_node(
     let (changes, dropped) = p.tuner.changes(files::time_base(resolved, spec));
     summary.param_changes = changes;
     if dropped > 0 {
+        let n = dropped as f64;
         summary
             .counters
-            .insert("param.changes_not_logged".into(), dropped as f64);
+            .insert("param.changes_not_logged".into(), n);
     }
     let log = (intervals, end_of_log);
     files::write_all(resolved, spec, &summary, &ex, &p.ports, law, log)?;
     law.finish(&spec.run_dir)?;
     result?;
     Ok(summary)
+}
+
+/// The read trace of this process (`<loop>.<pid>.reads`, for replay), sized for the run.
+fn read_trace(
+    resolved: &Resolved,
+    lp: &LoopConfig,
+    spec: &NodeSpec,
+    inputs: usize,
+) -> Result<trace::Trace, NodeError> {
+    let path = spec
+        .run_dir
+        .join(crate::run_dir::reads_file(&lp.name, std::process::id()));
+    let rows = (resolved.set.run.duration_s * lp.rate_hz as f64).ceil() as usize + 64;
+    trace::Trace::create(&path, inputs, rows).map_err(|e| NodeError::Setup {
+        loop_name: lp.name.clone(),
+        what: format!("cannot create the read trace {}: {e}", path.display()),
+    })
 }
 
 /// A loop process between its set-up and its files.
@@ -303,7 +293,44 @@ struct Process<'a> {
     trace: Option<trace::Trace>,
 }
 
-impl Process<'_> {
+impl<'a> Process<'a> {
+    /// The process of loop `lp` (of `kind`): the ports its law's builder declared in
+    /// `ctx`, the lockstep ports, the chores and the tuner.
+    fn new(
+        bus: &Bus,
+        resolved: &'a Resolved,
+        (lp, kind): (&'a LoopConfig, &KindInfo),
+        spec: &'a NodeSpec,
+        ctx: &mut NodeContext,
+        flies_mission: bool,
+    ) -> Result<Self, NodeError> {
+        Ok(Process {
+            lp,
+            spec,
+            trigger: ctx.take_trigger().unwrap_or(Trigger::Time),
+            ports: ctx.take_ports(),
+            lockstep: match resolved.set.run.lockstep {
+                true => Some(lockstep::LockstepPorts::new(
+                    bus,
+                    resolved,
+                    lp,
+                    &spec.run_dir,
+                )?),
+                false => None,
+            },
+            chores: chores::Chores::new(bus, resolved, lp)?,
+            tuner: tune::Tuner::new(
+                bus,
+                resolved,
+                lp,
+                kind,
+                files::time_base(resolved, spec),
+                flies_mission,
+            )?,
+            trace: None,
+        })
+    }
+
     /// The release phase: joins the grid, connects to the peers just before the first
     /// release, runs the law to the end (or a stop) and counts what the allocator saw.
     fn releases(

@@ -157,17 +157,7 @@ pub(super) fn run_once(
         false => (epoch_ns + duration_ns, epoch_ns + duration_ns),
     };
     if opts.verbose {
-        eprintln!(
-            "flightloop: run {} ({}), {} loops, {:.1} s, directory {}",
-            run_id,
-            set.run.name,
-            set.loops.len(),
-            set.run.duration_s,
-            run_dir.display()
-        );
-        if cleaned > 0 {
-            eprintln!("flightloop: removed the shared memory of {cleaned} dead iceoryx2 nodes");
-        }
+        say_start(resolved, &run_id, &run_dir, cleaned);
     }
     let mut s = Supervision {
         resolved,
@@ -183,16 +173,7 @@ pub(super) fn run_once(
         interrupted: false,
         term_sent_at: None,
         wall_limit_hit: false,
-        faults: set
-            .faults
-            .iter()
-            .filter(|f| f.kind.is_process() && f.kind != FaultKind::Slow)
-            .map(|f| ProcessFault {
-                f,
-                started: false,
-                finished: false,
-            })
-            .collect(),
+        faults: process_faults(set),
         hogs: vec![],
         killed_by_fault: vec![],
         restarts: BTreeMap::new(),
@@ -205,6 +186,36 @@ pub(super) fn run_once(
     s.start_children()?;
     s.watch();
     s.finish()
+}
+
+/// The line a verbose run starts with, and the dead nodes it cleaned.
+fn say_start(resolved: &Resolved, run_id: &str, run_dir: &Path, cleaned: u64) {
+    let set = &resolved.set;
+    eprintln!(
+        "flightloop: run {} ({}), {} loops, {:.1} s, directory {}",
+        run_id,
+        set.run.name,
+        set.loops.len(),
+        set.run.duration_s,
+        run_dir.display()
+    );
+    if cleaned > 0 {
+        eprintln!("flightloop: removed the shared memory of {cleaned} dead iceoryx2 nodes");
+    }
+}
+
+/// The process faults the supervisor applies itself (kills, hangs, hogs; a slow release is
+/// the loop's own).
+fn process_faults(set: &crate::config::LoopSet) -> Vec<ProcessFault<'_>> {
+    set.faults
+        .iter()
+        .filter(|f| f.kind.is_process() && f.kind != FaultKind::Slow)
+        .map(|f| ProcessFault {
+            f,
+            started: false,
+            finished: false,
+        })
+        .collect()
 }
 
 /// The resolved config as given and what the machine does to real-time loops (for the

@@ -551,12 +551,7 @@ fn fly(
     let mut sum = Summary::default();
     let (mut seq, mut out) = (0u8, Vec::with_capacity(300));
     let mut traj = match &a.out {
-        Some(d) => {
-            std::fs::create_dir_all(d)?;
-            let mut f = std::io::BufWriter::new(std::fs::File::create(d.join("trajectory.csv"))?);
-            writeln!(f, "t_s,pn,pe,pd,vn,ve,vd,q0,qx,qy,qz,p,q,r")?;
-            Some(f)
-        }
+        Some(d) => Some(trajectory_file(d)?),
         None => None,
     };
     let mut u = [0.0; N_IN];
@@ -593,26 +588,7 @@ fn fly(
         sum.steps += 1;
         sum.max_altitude_m = sum.max_altitude_m.max(-sim.x.p.z);
         if let Some(f) = &mut traj {
-            let x = &sim.x;
-            let v = x.velocity_ned();
-            writeln!(
-                f,
-                "{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
-                sim.t_s,
-                x.p.x,
-                x.p.y,
-                x.p.z,
-                v.x,
-                v.y,
-                v.z,
-                x.q[0],
-                x.q[1],
-                x.q[2],
-                x.q[3],
-                x.w.x,
-                x.w.y,
-                x.w.z
-            )?;
+            trajectory_row(f, sim)?;
         }
         if sim.t_s >= end_s - 1e-9 {
             sum.ended = format!("{:.3} simulated seconds flown", sim.t_s);
@@ -626,6 +602,39 @@ fn fly(
         }
     }
     finish(sum, sim, traj)
+}
+
+/// `trajectory.csv` in `dir`, its header written.
+fn trajectory_file(dir: &std::path::Path) -> Result<std::io::BufWriter<std::fs::File>> {
+    std::fs::create_dir_all(dir)?;
+    let mut f = std::io::BufWriter::new(std::fs::File::create(dir.join("trajectory.csv"))?);
+    writeln!(f, "t_s,pn,pe,pd,vn,ve,vd,q0,qx,qy,qz,p,q,r")?;
+    Ok(f)
+}
+
+/// One row of `trajectory.csv`: the simulator's time and state.
+fn trajectory_row(f: &mut impl Write, sim: &Sim) -> Result<()> {
+    let x = &sim.x;
+    let v = x.velocity_ned();
+    writeln!(
+        f,
+        "{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+        sim.t_s,
+        x.p.x,
+        x.p.y,
+        x.p.z,
+        v.x,
+        v.y,
+        v.z,
+        x.q[0],
+        x.q[1],
+        x.q[2],
+        x.q[3],
+        x.w.x,
+        x.w.y,
+        x.w.z
+    )?;
+    Ok(())
 }
 
 /// The controls that came (real time), or the ones answering the last sensors (lockstep:
