@@ -81,6 +81,24 @@ fn the_sample_after_a_swallowed_run_announces_it_with_a_good_checksum() {
 }
 
 #[test]
+fn an_announcement_on_a_corrupted_sample_leaves_its_checksum_broken() {
+    let mut drop = fault("drop");
+    drop.start_s = 0.0101;
+    drop.duration_s = Some(0.003);
+    let mut corrupt = fault("corrupt");
+    corrupt.start_s = 0.0135;
+    corrupt.duration_s = Some(0.001);
+    let (sent, _) = run(&[drop, corrupt], 20);
+    // 14 carries the announcement of 11..13 and a flipped bit: still refused by a reader.
+    let s14 = sent.iter().find(|s| s.header.seq == 14).unwrap();
+    assert_ne!(s14.header.checksum, checksum_of(s14));
+    assert!(sent
+        .iter()
+        .filter(|s| s.header.seq != 14)
+        .all(|s| s.header.checksum == checksum_of(s)));
+}
+
+#[test]
 fn the_window_bounds_the_fault() {
     let mut f = fault("drop");
     f.start_s = 0.1;

@@ -438,7 +438,7 @@ fn merge_log(
 }
 
 /// The tools' own summaries a run directory holds (recording.json, mavlink.json and one per
-/// further vehicle, zenoh.json), as the supervisor puts them into the report at the end: a
+/// further vehicle, zenoh.json), attached as the supervisor attaches them at the end: a
 /// rebuilt report keeps its Recording, MAVLink and Zenoh sections. A summary that does not
 /// parse is named in the warnings.
 fn attach_tool_summaries(run_dir: &Path, resolved: &Resolved, r: &mut Report) {
@@ -448,38 +448,79 @@ fn attach_tool_summaries(run_dir: &Path, resolved: &Resolved, r: &mut Report) {
         r: &mut Report,
     ) -> Option<T> {
         let text = std::fs::read_to_string(run_dir.join(file)).ok()?;
-        match serde_json::from_str(&text) {
-            Ok(v) => {
-                if !r.files.iter().any(|f| f == file) {
-                    r.files.push(file.to_string());
-                }
-                Some(v)
-            }
-            Err(e) => {
+        serde_json::from_str(&text)
+            .map_err(|e| {
                 r.warnings
-                    .push(format!("{file}: not a summary this flightloop reads ({e})"));
-                None
-            }
+                    .push(format!("{file}: not a summary this flightloop reads ({e})"))
+            })
+            .ok()
+    }
+    let mut mavlink = vec![];
+    if let Some(m) = read(run_dir, &crate::run_dir::mavlink_file(None), r) {
+        mavlink.push((None, m));
+    }
+    for v in resolved.set.mavlink.iter().flat_map(|m| m.vehicles.keys()) {
+        if let Some(m) = read(run_dir, &crate::run_dir::mavlink_file(Some(v)), r) {
+            mavlink.push((Some(v.clone()), m));
         }
     }
-    r.recording = read(run_dir, crate::run_dir::RECORDING, r);
-    let mcap = crate::run_dir::MCAP;
-    if r.recording.is_some() && run_dir.join(mcap).exists() && !r.files.iter().any(|f| f == mcap) {
-        r.files.push(mcap.to_string());
+    let zenoh = read(run_dir, crate::run_dir::ZENOH, r);
+    attach_bridges(r, run_dir, mavlink, zenoh);
+    if let Some(rec) = read(run_dir, crate::run_dir::RECORDING, r) {
+        attach_recording(r, run_dir, rec);
     }
-    r.mavlink = read(run_dir, &crate::run_dir::mavlink_file(None), r);
-    let vehicles: Vec<String> = resolved
-        .set
-        .mavlink
-        .as_ref()
-        .map(|m| m.vehicles.keys().cloned().collect())
-        .unwrap_or_default();
-    for v in vehicles {
-        if let Some(m) = read(run_dir, &crate::run_dir::mavlink_file(Some(&v)), r) {
-            r.mavlink_vehicles.insert(v, m);
+}
+
+/// The bridges' summaries into the report: their sections, their files, their problems
+/// as warnings.
+pub fn attach_bridges(
+    report: &mut Report,
+    run_dir: &Path,
+    mavlink: Vec<(Option<String>, crate::mavlink::BridgeReport)>,
+    zenoh: Option<crate::hosts::ZenohReport>,
+) {
+    for (v, m) in mavlink {
+        let from = v
+            .as_ref()
+            .map_or("mavlink".into(), |v| format!("mavlink (vehicle {v})"));
+        for p in &m.problems {
+            report.warnings.push(format!("{from}: {p}"));
+        }
+        let file = crate::run_dir::mavlink_file(v.as_deref());
+        if run_dir.join(&file).exists() {
+            report.files.push(file);
+        }
+        match v {
+            None => report.mavlink = Some(m),
+            Some(v) => _ = report.mavlink_vehicles.insert(v, m),
         }
     }
-    r.zenoh = read(run_dir, crate::run_dir::ZENOH, r);
+    if let Some(z) = zenoh {
+        for p in &z.problems {
+            report.warnings.push(format!("zenoh: {p}"));
+        }
+        if run_dir.join(crate::run_dir::ZENOH).exists() {
+            report.files.push(crate::run_dir::ZENOH.to_string());
+        }
+        report.zenoh = Some(z);
+    }
+}
+
+/// The recording's summary into the report: its section, run.mcap, what it missed.
+pub fn attach_recording(report: &mut Report, run_dir: &Path, rec: crate::report::Recording) {
+    if rec.missed > 0 {
+        report.warnings.push(format!(
+            "run.mcap: the recorder missed {} published samples (see Recording)",
+            rec.missed
+        ));
+    }
+    for p in &rec.problems {
+        report.warnings.push(format!("run.mcap: {p}"));
+    }
+    if run_dir.join(crate::run_dir::MCAP).exists() {
+        report.files.push(crate::run_dir::MCAP.to_string());
+    }
+    report.recording = Some(rec);
 }
 
 /// Rebuilds the report of a run whose supervisor died before writing it, from the run

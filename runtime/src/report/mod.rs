@@ -14,7 +14,7 @@ pub mod build;
 mod faults;
 pub mod render;
 
-pub use build::{build, recover};
+pub use build::{attach_bridges, attach_recording, build, recover};
 pub use faults::{run_faults, INJECTED_DIR};
 pub use render::{render_markdown, render_table};
 

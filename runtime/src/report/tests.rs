@@ -70,3 +70,20 @@ fn a_drop_is_harmless_only_on_a_latest_value_topic_where_nothing_was_lost() {
     o.first_detector = "stale";
     assert!(transport_verdict(&o).starts_with("not detected: the delay"));
 }
+
+#[test]
+fn a_bridge_that_never_bound_is_said_to_have_run_no_bridge() {
+    let r = Report {
+        mavlink: Some(crate::mavlink::BridgeReport {
+            problems: vec!["the MAVLink bridge failed before it was ready (exit status: 1)".into()],
+            ..Default::default()
+        }),
+        ..Default::default()
+    };
+    let md = super::render_markdown(&r);
+    assert!(
+        md.contains("No bridge ran: the MAVLink bridge failed before it was ready"),
+        "{md}"
+    );
+    assert!(!md.contains("System 0 on ,"), "{md}");
+}

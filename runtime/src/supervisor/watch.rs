@@ -655,7 +655,7 @@ impl Supervision<'_> {
                 (self.wall_end_ns - self.epoch_ns) as f64 / 1e9
             ));
         }
-        attach_bridges(&mut report, &self.run_dir, mavlink, zenoh);
+        report::attach_bridges(&mut report, &self.run_dir, mavlink, zenoh);
         report::write(&self.run_dir, &report)
             .map_err(|e| SupervisorError::Report(e.to_string()))?;
         // The recorder attaches the report as written above, then says what it recorded.
@@ -668,64 +668,12 @@ impl Supervision<'_> {
             }),
         };
         if let Some(rec) = recording {
-            attach_recording(&mut report, &self.run_dir, rec);
+            report::attach_recording(&mut report, &self.run_dir, rec);
             report::write(&self.run_dir, &report)
                 .map_err(|e| SupervisorError::Report(e.to_string()))?;
         }
         Ok((self.run_dir, report))
     }
-}
-
-/// The bridges' summaries into the report: their sections, their files, their problems
-/// as warnings.
-fn attach_bridges(
-    report: &mut Report,
-    run_dir: &Path,
-    mavlink: Vec<(Option<String>, crate::mavlink::BridgeReport)>,
-    zenoh: Option<crate::hosts::ZenohReport>,
-) {
-    for (v, m) in mavlink {
-        let from = v
-            .as_ref()
-            .map_or("mavlink".into(), |v| format!("mavlink (vehicle {v})"));
-        for p in &m.problems {
-            report.warnings.push(format!("{from}: {p}"));
-        }
-        let file = crate::run_dir::mavlink_file(v.as_deref());
-        if run_dir.join(&file).exists() {
-            report.files.push(file);
-        }
-        match v {
-            None => report.mavlink = Some(m),
-            Some(v) => _ = report.mavlink_vehicles.insert(v, m),
-        }
-    }
-    if let Some(z) = zenoh {
-        for p in &z.problems {
-            report.warnings.push(format!("zenoh: {p}"));
-        }
-        if run_dir.join(crate::run_dir::ZENOH).exists() {
-            report.files.push(crate::run_dir::ZENOH.to_string());
-        }
-        report.zenoh = Some(z);
-    }
-}
-
-/// The recording's summary into the report: its section, run.mcap, what it missed.
-fn attach_recording(report: &mut Report, run_dir: &Path, rec: crate::report::Recording) {
-    if rec.missed > 0 {
-        report.warnings.push(format!(
-            "run.mcap: the recorder missed {} published samples (see Recording)",
-            rec.missed
-        ));
-    }
-    for p in &rec.problems {
-        report.warnings.push(format!("run.mcap: {p}"));
-    }
-    if run_dir.join(crate::run_dir::MCAP).exists() {
-        report.files.push(crate::run_dir::MCAP.to_string());
-    }
-    report.recording = Some(rec);
 }
 
 fn signal_all(children: &[Watched], sig: libc::c_int) {
