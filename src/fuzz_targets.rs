@@ -87,7 +87,7 @@ fn compile<T: flightloop_runtime::msg::Message>(resolved: &Resolved, topic: &str
 /// A `--faults` file: parsed, then validated with the default mission as a run would.
 /// Every topic fault that passes compiles into the ports it names.
 pub fn fault_file(data: &[u8]) {
-    use flightloop_runtime::msg::{ActuatorCommand, AttitudeSetpoint, VehicleState};
+    use flightloop_stack::msg::{ActuatorCommand, AttitudeSetpoint, VehicleState};
     let Ok(text) = std::str::from_utf8(data) else {
         return;
     };

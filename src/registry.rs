@@ -26,10 +26,11 @@ impl Registry {
     /// The kinds that come with flightloop (synthetic, plant, the quadrotor and fixed-wing
     /// stacks) and the sample types their ports carry.
     pub fn builtin() -> Self {
-        use flightloop_runtime::msg::*;
+        use flightloop_runtime::msg::{ParamState, Synthetic};
+        use flightloop_stack::msg::*;
         let r = rt_registry::Registry::new()
             .with(flightloop_runtime::synthetic::kinds())
-            .with(flightloop_plant::node::kinds())
+            .with(flightloop_stack::plant::kinds())
             .with(flightloop_stack::kinds())
             .with_outcomes(Some(flightloop_stack::outcome::fault_outcomes));
         Self(r)
@@ -230,7 +231,7 @@ mod tests {
     #[test]
     #[should_panic(expected = "sample type \"VehicleState\" is registered twice")]
     fn a_sample_type_cannot_be_registered_twice() {
-        let _ = Registry::builtin().with_topic::<flightloop_runtime::msg::VehicleState>();
+        let _ = Registry::builtin().with_topic::<flightloop_stack::msg::VehicleState>();
     }
 
     #[test]

@@ -308,3 +308,60 @@ fn the_folder_reader_sees_a_circle_through_super() {
     assert!(path(&folder_graphs(&dir)["node"], "a", "a").is_none());
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// The flightloop crates crate `dir`'s manifest depends on (normal dependencies only).
+fn ours_of(dir: &Path) -> BTreeSet<String> {
+    let text = std::fs::read_to_string(dir.join("Cargo.toml")).unwrap();
+    let v: toml::Value = toml::from_str(&text).unwrap();
+    v.get("dependencies")
+        .and_then(|d| d.as_table())
+        .map(|t| {
+            t.keys()
+                .filter(|k| k.starts_with("flightloop-"))
+                .cloned()
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
+#[test]
+fn the_crates_depend_the_way_the_layout_says() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let set = |v: &[&str]| v.iter().map(|s| s.to_string()).collect::<BTreeSet<_>>();
+    // The generic machinery and the pure physics and laws depend on none of ours.
+    for k in ["runtime", "plant", "loops"] {
+        assert_eq!(ours_of(&root.join(k)), set(&[]), "{k}");
+    }
+    // The flight stack: the runtime, the physics and the laws; nothing of the tools.
+    assert_eq!(
+        ours_of(&root.join("stack")),
+        set(&["flightloop-runtime", "flightloop-plant", "flightloop-loops"])
+    );
+    // A tool stands on the runtime, and on the stack only where it must know flight; none
+    // on another tool or the binary.
+    for k in [
+        "plot",
+        "bench",
+        "tools/record",
+        "tools/mavlink",
+        "tools/watch",
+        "tools/zenoh",
+        "tools/campaign",
+    ] {
+        let deps = ours_of(&root.join(k));
+        assert!(deps.contains("flightloop-runtime"), "{k}: {deps:?}");
+        let stray: Vec<_> = deps
+            .iter()
+            .filter(|d| {
+                !matches!(
+                    d.as_str(),
+                    "flightloop-runtime"
+                        | "flightloop-stack"
+                        | "flightloop-plant"
+                        | "flightloop-plot"
+                )
+            })
+            .collect();
+        assert!(stray.is_empty(), "{k} depends on {stray:?}");
+    }
+}

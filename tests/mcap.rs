@@ -7,7 +7,7 @@ mod common;
 use common::*;
 
 use flightloop::recorder::from_cdr;
-use flightloop_runtime::msg::VehicleState;
+use flightloop::stack::msg::VehicleState;
 use flightloop_runtime::report::Recording;
 use std::collections::BTreeMap;
 

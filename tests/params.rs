@@ -7,7 +7,7 @@ mod common;
 use common::*;
 
 use flightloop::recorder::from_cdr;
-use flightloop_runtime::msg::{VehicleState, VelocitySetpoint};
+use flightloop::stack::msg::{VehicleState, VelocitySetpoint};
 use glam::DVec3;
 use std::collections::HashMap;
 

@@ -5,8 +5,9 @@
 mod common;
 use common::*;
 
+use flightloop::stack::msg::VelocitySetpoint;
 use flightloop_runtime::hosts::ZenohReport;
-use flightloop_runtime::msg::{self, VelocitySetpoint};
+use flightloop_runtime::msg;
 use std::process::{Child, Stdio};
 use zenoh::Wait;
 
@@ -718,7 +719,8 @@ fn faults_on_the_bridge_and_a_partition_are_ledgered_detected_and_flown_through(
     let mut outputs = vec![];
     for rec in mcap::MessageStream::new(&data).unwrap().map(|x| x.unwrap()) {
         if rec.channel.topic == "attitude_sp" {
-            let a: msg::AttitudeSetpoint = flightloop::recorder::from_cdr(&rec.data).unwrap();
+            let a: flightloop::stack::msg::AttitudeSetpoint =
+                flightloop::recorder::from_cdr(&rec.data).unwrap();
             let t = (a.header.stamp_ns - epoch) as f64 * 1e-9;
             outputs.push((t, a.header.flags & msg::FLAG_FAILSAFE != 0));
         }

@@ -8,11 +8,13 @@ use flightloop_runtime::bus::{Bus, Qos};
 use flightloop_runtime::clock::now_ns;
 use flightloop_runtime::config::Overrun;
 use flightloop_runtime::fault::{Side, TopicFaults, LIVE_SLOTS};
-use flightloop_runtime::msg::{checksum_of, Message, Synthetic, VehicleState};
+use flightloop_runtime::msg::{checksum_of, Message, Synthetic};
 use flightloop_runtime::periodic::{Executive, Schedule};
 use flightloop_runtime::stats::new_histogram;
+use flightloop_stack::msg::VehicleState;
 
-fn bench(c: &mut Criterion) {
+/// One hop over the bus and over raw iceoryx2, its parts, and an empty poll.
+fn transport(c: &mut Criterion) {
     flightloop_runtime::bus::quiet_iceoryx2();
     let run = format!("crit{}", std::process::id());
     let bus = Bus::new(&run, "bench").expect("bus");
@@ -84,6 +86,13 @@ fn bench(c: &mut Criterion) {
         b.iter(|| raw_rx.receive().expect("receive").map(|s| *s.payload()))
     });
     c.bench_function("clock read (now_ns)", |b| b.iter(now_ns));
+}
+
+/// The hop with every port ready for live injection.
+fn live_slots(c: &mut Criterion) {
+    flightloop_runtime::bus::quiet_iceoryx2();
+    let run = format!("crit{}", std::process::id());
+    let bus = Bus::new(&run, "bench-live").expect("bus");
     // The same with both ports ready for live injection (fault::LIVE_SLOTS idle slots on
     // the publishing and the receiving side, as every port of a real-time run has) and a
     // range check on all 13 floats: the cost of being injectable when nothing is injected.
@@ -108,6 +117,10 @@ fn bench(c: &mut Criterion) {
             })
         },
     );
+}
+
+/// The subscriber's per-sample checks, one by one.
+fn checks(c: &mut Criterion) {
     // The subscriber's per-sample checks on the state sample (184 bytes): CRC-32 and
     // finite floats.
     let state = VehicleState {
@@ -151,6 +164,13 @@ fn bench(c: &mut Criterion) {
             st.observe(seq, seq * 1_000_000, seq * 1_000_000)
         })
     });
+}
+
+/// The bookkeeping around the transport: the connection check, the histogram, the executive.
+fn bookkeeping(c: &mut Criterion) {
+    flightloop_runtime::bus::quiet_iceoryx2();
+    let run = format!("crit{}", std::process::id());
+    let bus = Bus::new(&run, "bench-book").expect("bus");
     // The two iceoryx2 calls the bus adds per operation besides the transport's own: the
     // explicit connection check before a receive (nothing new to connect).
     let mut tx3 = bus.publisher::<Synthetic>("z", Qos::latest()).expect("pub");
@@ -192,5 +212,5 @@ fn bench(c: &mut Criterion) {
     );
 }
 
-criterion_group!(benches, bench);
+criterion_group!(benches, transport, live_slots, checks, bookkeeping);
 criterion_main!(benches);

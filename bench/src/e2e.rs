@@ -128,6 +128,27 @@ fn rt_like(side: Side) -> flightloop_runtime::rt::RtGrant {
     g
 }
 
+/// A node of its own and the event service `name` (each thread of the baseline opens its
+/// own: iceoryx2 ports are not Send).
+fn open_event(
+    name: &str,
+) -> Result<(
+    Node<ipc::Service>,
+    iceoryx2::service::port_factory::event::PortFactory<ipc::Service>,
+)> {
+    let node = NodeBuilder::new()
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<ipc::Service>()
+        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    let sname: ServiceName = name.try_into().map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    let svc = node
+        .service_builder(&sname)
+        .event()
+        .open_or_create()
+        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    Ok((node, svc))
+}
+
 /// One-hop blocking wake-up through an iceoryx2 event: a waiter thread blocks on a
 /// listener, a notifier thread stamps and notifies; the waiter records wake time minus
 /// stamp. Each side runs with the core, FIFO priority, mlockall, timer slack and
@@ -139,19 +160,7 @@ pub fn event_wakeup(
     waiter: Side,
 ) -> Result<(Histogram<u64>, EventBaseline)> {
     let name = format!("flightloop-bench/e2e-{}/event", std::process::id());
-    let open = |name: &str| -> Result<(Node<ipc::Service>, _)> {
-        let node = NodeBuilder::new()
-            .signal_handling_mode(SignalHandlingMode::Disabled)
-            .create::<ipc::Service>()
-            .map_err(|e| anyhow::anyhow!("{e:?}"))?;
-        let sname: ServiceName = name.try_into().map_err(|e| anyhow::anyhow!("{e:?}"))?;
-        let svc = node
-            .service_builder(&sname)
-            .event()
-            .open_or_create()
-            .map_err(|e| anyhow::anyhow!("{e:?}"))?;
-        Ok((node, svc))
-    };
+    let open = open_event;
     let stamp = Arc::new(AtomicU64::new(0));
     let ready = Arc::new(AtomicU64::new(0));
     let (s2, r2, n2) = (stamp.clone(), ready.clone(), name.clone());
@@ -229,6 +238,35 @@ fn side_of(rep: &Report, name: &str, default_core: usize) -> Side {
     }
 }
 
+/// Each series' per-repeat percentiles and its merged histogram, by name, in the order
+/// first seen.
+#[derive(Default)]
+struct Merged(Vec<(String, Vec<Percentiles>, Histogram<u64>)>);
+
+impl Merged {
+    fn add(&mut self, name: String, h: &Histogram<u64>) -> Result<()> {
+        match self.0.iter_mut().find(|(n, _, _)| *n == name) {
+            Some((_, reps, all)) => {
+                reps.push(Percentiles::of(h));
+                all.add(h).map_err(|e| anyhow::anyhow!("{e:?}"))?;
+            }
+            None => self.0.push((name, vec![Percentiles::of(h)], h.clone())),
+        }
+        Ok(())
+    }
+
+    fn into_series(self) -> Vec<Series> {
+        self.0
+            .into_iter()
+            .map(|(name, repeats, all)| Series {
+                name,
+                repeats,
+                all: Percentiles::of(&all),
+            })
+            .collect()
+    }
+}
+
 /// Runs the benchmark with `configs/quadrotor.toml` and writes `out`.
 pub fn run(seconds: f64, repeats: usize, out: &Path) -> Result<()> {
     let cfg = PathBuf::from("configs/quadrotor.toml");
@@ -239,17 +277,8 @@ pub fn run(seconds: f64, repeats: usize, out: &Path) -> Result<()> {
     let exe = std::env::current_exe()?;
     let work = std::env::temp_dir().join(format!("flightloop-bench-e2e-{}", std::process::id()));
     std::fs::create_dir_all(&work)?;
-    let mut series: Vec<(String, Vec<Percentiles>, Histogram<u64>)> = vec![];
-    let mut add = |name: String, h: &Histogram<u64>| -> Result<()> {
-        match series.iter_mut().find(|(n, _, _)| *n == name) {
-            Some((_, reps, all)) => {
-                reps.push(Percentiles::of(h));
-                all.add(h).map_err(|e| anyhow::anyhow!("{e:?}"))?;
-            }
-            None => series.push((name, vec![Percentiles::of(h)], h.clone())),
-        }
-        Ok(())
-    };
+    let mut series = Merged::default();
+    let mut add = |name: String, h: &Histogram<u64>| series.add(name, h);
     let mut baselines: Vec<EventBaseline> = vec![];
     // The event baseline runs as the data-triggered chain's hop does: notifier with the
     // plant's core and priority, waiter with the attitude loop's (from that run's report).
@@ -291,14 +320,7 @@ pub fn run(seconds: f64, repeats: usize, out: &Path) -> Result<()> {
         add("iceoryx2 event wake-up".into(), &h)?;
     }
     let _ = std::fs::remove_dir_all(&work);
-    let series: Vec<Series> = series
-        .into_iter()
-        .map(|(name, repeats, all)| Series {
-            name,
-            repeats,
-            all: Percentiles::of(&all),
-        })
-        .collect();
+    let series = series.into_series();
     let p50 = |n: &str| series.iter().find(|s| s.name == n).map_or(0, |s| s.all.p50);
     let hops = 1;
     let result = E2eResult {

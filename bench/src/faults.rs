@@ -16,8 +16,9 @@
 //!   request that reached the loops in time acts at the first sample of its window.
 
 use anyhow::{Context, Result};
-use flightloop_runtime::msg::{checksum_of, Message, VehicleState};
+use flightloop_runtime::msg::{checksum_of, Message};
 use flightloop_runtime::report::Report;
+use flightloop_stack::msg::VehicleState;
 use serde::Serialize;
 use std::path::Path;
 use std::process::Command;

@@ -343,12 +343,29 @@ pub fn run(samples: usize, repeats: usize, out: &Path) -> Result<()> {
         goal: "bus / raw iceoryx2 p50 <= 1.1: the 95 % interval of the per-block ratio below it",
         series,
     };
-    println!("IPC round trip, {} B sample, {samples} round trips x {repeats} repeats (interleaved), cores 0 <-> 1, busy-poll", result.payload_bytes);
+    print_ipc(&result, repeats);
+    std::fs::write(out, serde_json::to_string_pretty(&result)?)?;
+    println!("wrote {}", out.display());
+    let png = out.with_extension("png");
+    let tagged: Vec<(&str, &hdrhistogram::Histogram<u64>)> =
+        TRANSPORTS.iter().copied().zip(merged.iter()).collect();
+    match flightloop_plot::percentile_png(&png, "IPC round trip", &tagged) {
+        Ok(()) => println!("wrote {}", png.display()),
+        Err(e) => println!("no plot: {e}"),
+    }
+    Ok(())
+}
+
+/// The IPC table: each transport's round trip, and the bus against raw iceoryx2.
+fn print_ipc(r: &IpcResult, repeats: usize) {
+    let samples = r.samples;
+    let raw = &r.series[1].all;
+    println!("IPC round trip, {} B sample, {samples} round trips x {repeats} repeats (interleaved), cores 0 <-> 1, busy-poll", r.payload_bytes);
     println!(
         "| transport | p50 us | p99 us | p99.9 us | max us | p50 / iceoryx2 | p50 per repeat us |"
     );
     println!("|---|---|---|---|---|---|---|");
-    for s in &result.series {
+    for s in &r.series {
         let per: Vec<String> = s.repeats.iter().map(|p| us(p.p50)).collect();
         println!(
             "| {} | {} | {} | {} | {} | {:.2} | {} |",
@@ -363,28 +380,18 @@ pub fn run(samples: usize, repeats: usize, out: &Path) -> Result<()> {
     }
     println!(
         "bus / iceoryx2 merged: p50 {:.2}, p99 {:.2}",
-        result.ratio_bus_p50, result.ratio_bus_p99
+        r.ratio_bus_p50, r.ratio_bus_p99
     );
-    for (q, r) in [("p50", paired_bus_p50), ("p99", paired_bus_p99)] {
-        if let Some(r) = r {
+    for (q, p) in [("p50", &r.paired_bus_p50), ("p99", &r.paired_bus_p99)] {
+        if let Some(p) = p {
             println!(
                 "bus / iceoryx2 per block pair {q}: median {:.3}, 95 % interval {:.3} .. {:.3} ({} pairs): goal <= 1.1 {}",
-                r.median,
-                r.lo,
-                r.hi,
-                r.n,
-                r.verdict(1.1)
+                p.median,
+                p.lo,
+                p.hi,
+                p.n,
+                p.verdict(1.1)
             );
         }
     }
-    std::fs::write(out, serde_json::to_string_pretty(&result)?)?;
-    println!("wrote {}", out.display());
-    let png = out.with_extension("png");
-    let tagged: Vec<(&str, &hdrhistogram::Histogram<u64>)> =
-        TRANSPORTS.iter().copied().zip(merged.iter()).collect();
-    match flightloop_plot::percentile_png(&png, "IPC round trip", &tagged) {
-        Ok(()) => println!("wrote {}", png.display()),
-        Err(e) => println!("no plot: {e}"),
-    }
-    Ok(())
 }

@@ -27,7 +27,7 @@ pub mod wakeup;
 use clap::Subcommand;
 use flightloop_runtime::stats::Percentiles;
 use serde::Serialize;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 /// `flightloop bench ...`
 #[derive(Subcommand, Debug, Clone)]
@@ -226,45 +226,51 @@ pub fn run(cmd: BenchCmd) -> anyhow::Result<()> {
         BenchCmd::Laws { criterion_dir, out } => {
             writable_out(&out).and_then(|()| laws::run(&criterion_dir, &out))
         }
-        BenchCmd::All { dir } => {
-            std::fs::create_dir_all(&dir)?;
-            ipc::run(5_000, 20, &dir.join("bench-ipc.json"))?;
-            wakeup::run(5_000, 20, 1, 80, false, &dir.join("bench-wakeup.json"))?;
-            e2e::run(10.0, 2, &dir.join("bench-e2e.json"))?;
-            scale::run(5.0, 10, &dir.join("bench-scale.json"))?;
-            lockstep::run(20.0, 3, &dir.join("bench-lockstep.json"))?;
-            faults::run(3, 20, 10, &dir.join("bench-faults.json"))?;
-            laws::run(
-                std::path::Path::new("target/criterion"),
-                &dir.join("bench-laws.json"),
-            )
-        }
+        BenchCmd::All { dir } => all(&dir),
         BenchCmd::Compare {
             old,
             new,
             percentile,
             threshold,
-        } => {
-            let read = |p: &PathBuf| -> anyhow::Result<serde_json::Value> {
-                let text = std::fs::read_to_string(p)
-                    .map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?;
-                serde_json::from_str(&text).map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))
-            };
-            let v = compare::compare(&read(&old)?, &read(&new)?, &percentile, threshold)
-                .map_err(anyhow::Error::msg)?;
-            print!("{}", compare::render(&v, &percentile));
-            if v.iter().any(|x| x.regressed) {
-                println!(
-                    "regression: {} of {} series",
-                    v.iter().filter(|x| x.regressed).count(),
-                    v.len()
-                );
-                std::process::exit(1);
-            }
-            println!("no regression ({} series)", v.len());
-            Ok(())
-        }
+        } => compare_files(&old, &new, &percentile, threshold),
     }
+}
+
+/// `bench all DIR`: every benchmark with its defaults, each JSON into `dir`.
+fn all(dir: &Path) -> anyhow::Result<()> {
+    std::fs::create_dir_all(dir)?;
+    ipc::run(5_000, 20, &dir.join("bench-ipc.json"))?;
+    wakeup::run(5_000, 20, 1, 80, false, &dir.join("bench-wakeup.json"))?;
+    e2e::run(10.0, 2, &dir.join("bench-e2e.json"))?;
+    scale::run(5.0, 10, &dir.join("bench-scale.json"))?;
+    lockstep::run(20.0, 3, &dir.join("bench-lockstep.json"))?;
+    faults::run(3, 20, 10, &dir.join("bench-faults.json"))?;
+    laws::run(
+        std::path::Path::new("target/criterion"),
+        &dir.join("bench-laws.json"),
+    )
+}
+
+/// `bench compare OLD NEW`: the series of NEW against OLD's; exits 1 on a regression.
+fn compare_files(old: &Path, new: &Path, percentile: &str, threshold: f64) -> anyhow::Result<()> {
+    let read = |p: &Path| -> anyhow::Result<serde_json::Value> {
+        let text =
+            std::fs::read_to_string(p).map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?;
+        serde_json::from_str(&text).map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))
+    };
+    let v = compare::compare(&read(old)?, &read(new)?, percentile, threshold)
+        .map_err(anyhow::Error::msg)?;
+    print!("{}", compare::render(&v, percentile));
+    if v.iter().any(|x| x.regressed) {
+        println!(
+            "regression: {} of {} series",
+            v.iter().filter(|x| x.regressed).count(),
+            v.len()
+        );
+        std::process::exit(1);
+    }
+    println!("no regression ({} series)", v.len());
+    Ok(())
 }
 
 /// Runs a benchmark's peer.
@@ -287,6 +293,17 @@ pub struct Series {
     pub repeats: Vec<Percentiles>,
     /// Percentiles over all repeats merged [ns].
     pub all: Percentiles,
+}
+
+impl Series {
+    /// A series named `name` with nothing measured yet.
+    pub fn named(name: &str) -> Self {
+        Self {
+            name: name.to_string(),
+            repeats: vec![],
+            all: Percentiles::default(),
+        }
+    }
 }
 
 /// Machine facts written into every benchmark JSON.

@@ -146,13 +146,36 @@ pub fn run(seconds: f64, work_us: u64, out: &Path) -> Result<()> {
         });
     }
     let _ = std::fs::remove_dir_all(&work);
+    let result = ScaleResult {
+        bench: "scale",
+        machine: machine(),
+        seconds,
+        work_us,
+        loops,
+        subscribers: subs,
+        series: vec![],
+        goal: "IPC p50 with 32 subscribers under 4x the one-subscriber figure",
+    };
+    print_scale(&result);
+    std::fs::write(out, serde_json::to_string_pretty(&result)?)?;
+    let png = out.with_extension("png");
+    match plot(&result, &png) {
+        Ok(()) => println!("wrote {} and {}", out.display(), png.display()),
+        Err(e) => println!("wrote {} (no plot: {e})", out.display()),
+    }
+    Ok(())
+}
+
+/// The scaling tables: the loop sets' timing by size, and the round trip by subscribers.
+fn print_scale(r: &ScaleResult) {
+    let (seconds, work_us, loops, subs) = (r.seconds, r.work_us, &r.loops, &r.subscribers);
     println!(
         "Scaling on {} cores, {seconds} s per set, {work_us} us of work per release",
         crate::machine().cpus
     );
     println!("| loops | wake-up p50 us (median loop) | worst loop p99 us | misses | skipped | CPU per loop % | CPU total % | input age p50 us |");
     println!("|---|---|---|---|---|---|---|---|");
-    for p in &loops {
+    for p in loops {
         println!(
             "| {} | {:.1} | {:.1} | {} | {} | {:.2} | {:.1} | {:.1} |",
             p.loops,
@@ -169,7 +192,7 @@ pub fn run(seconds: f64, work_us: u64, out: &Path) -> Result<()> {
         "\n| subscribers on the ping topic | round trip p50 us | p99 us | p50 / 1 subscriber |"
     );
     println!("|---|---|---|---|");
-    for s in &subs {
+    for s in subs {
         println!(
             "| {} | {:.2} | {:.2} | {:.2} |",
             s.subscribers,
@@ -178,23 +201,6 @@ pub fn run(seconds: f64, work_us: u64, out: &Path) -> Result<()> {
             s.ratio_p50
         );
     }
-    let result = ScaleResult {
-        bench: "scale",
-        machine: machine(),
-        seconds,
-        work_us,
-        loops,
-        subscribers: subs,
-        series: vec![],
-        goal: "IPC p50 with 32 subscribers under 4x the one-subscriber figure",
-    };
-    std::fs::write(out, serde_json::to_string_pretty(&result)?)?;
-    let png = out.with_extension("png");
-    match plot(&result, &png) {
-        Ok(()) => println!("wrote {} and {}", out.display(), png.display()),
-        Err(e) => println!("wrote {} (no plot: {e})", out.display()),
-    }
-    Ok(())
 }
 
 fn plot(r: &ScaleResult, path: &Path) -> Result<(), String> {

@@ -211,21 +211,9 @@ pub fn run(
     out: &Path,
 ) -> Result<()> {
     let ct = find_cyclictest();
-    let mut ours = Series {
-        name: "executive (executed releases)".into(),
-        repeats: vec![],
-        all: Percentiles::default(),
-    };
-    let mut theirs = Series {
-        name: "cyclictest".into(),
-        repeats: vec![],
-        all: Percentiles::default(),
-    };
-    let mut corrected = Series {
-        name: "executive, every release (corrected)".into(),
-        repeats: vec![],
-        all: Percentiles::default(),
-    };
+    let mut ours = Series::named("executive (executed releases)");
+    let mut theirs = Series::named("cyclictest");
+    let mut corrected = Series::named("executive, every release (corrected)");
     let mut ours_all = new_histogram();
     let mut corrected_all = new_histogram();
     let mut theirs_all = new_histogram();

@@ -10,7 +10,8 @@ use flightloop_loops::laws::velocity::{Velocity, VelocityGains};
 use glam::{DQuat, DVec2, DVec3};
 use std::hint::black_box;
 
-fn bench(c: &mut Criterion) {
+/// The quadrotor's cascade: attitude, velocity, position.
+fn cascade(c: &mut Criterion) {
     let att = Attitude {
         law: AttitudeLaw::Angle,
         kp: DVec3::splat(144.0),
@@ -62,6 +63,10 @@ fn bench(c: &mut Criterion) {
     c.bench_function("position law step", |b| {
         b.iter(|| pos.step(black_box(DVec3::new(1.0, 2.0, -10.0))))
     });
+}
+
+/// The fixed-wing's L1 guidance and the estimator's filters.
+fn guidance_and_estimation(c: &mut Criterion) {
     let l1 = L1 {
         l1: 60.0,
         k: 2.0,
@@ -96,5 +101,5 @@ fn bench(c: &mut Criterion) {
     });
 }
 
-criterion_group!(benches, bench);
+criterion_group!(benches, cascade, guidance_and_estimation);
 criterion_main!(benches);

@@ -5,13 +5,13 @@
 //! [`quadrotor`], [`vehicle`], 1.2.3), wind and Dryden gusts ([`wind`], 1.2.5), trim
 //! ([`trim`], 1.2.4.1), linearisation into the chapter's longitudinal and lateral models with
 //! mode analysis and transfer functions ([`linear`], 1.2.4), and the point-mass model
-//! ([`point_mass`], 1.53-1.59), sensors ([`sensors`]), and the plant node ([`node`]) that
-//! runs all of it as a loop process of the runtime.
+//! ([`point_mass`], 1.53-1.59) and sensors ([`sensors`]). Pure physics: no bus, clocks or
+//! processes; the plant node that runs it as a loop process is the stack's
+//! (`flightloop_stack::plant`), next to the sample types it publishes.
 
 pub mod fixedwing;
 pub mod linear;
 pub mod model;
-pub mod node;
 pub mod point_mass;
 pub mod quadrotor;
 pub mod rigid_body;

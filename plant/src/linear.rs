@@ -143,6 +143,30 @@ pub fn linearize(vehicle: &Vehicle, trim: &Trim) -> Linearization {
         t.p.x, t.p.y, t.p.z, t.v.x, t.v.y, t.v.z, phi, theta, psi, t.w.x, t.w.y, t.w.z,
     ];
     let u0: Vec<f64> = trim.input.to_vec();
+    let full = full_model(vehicle, &x0, &u0);
+    let at = Point {
+        vehicle,
+        trim,
+        x0: &x0,
+        u0: &u0,
+    };
+    let (longitudinal, a_lon) = at.longitudinal();
+    let (lateral, a_lat) = at.lateral();
+    Linearization {
+        full,
+        longitudinal,
+        lateral,
+        lon_modes: modes(&a_lon, ModeSet::Longitudinal).unwrap_or_default(),
+        lat_modes: modes(&a_lat, ModeSet::Lateral).unwrap_or_default(),
+    }
+}
+
+fn names(v: &[&str]) -> Vec<String> {
+    v.iter().map(|s| s.to_string()).collect()
+}
+
+/// The 12-state model (x0, u0: the trim in Euler-angle coordinates), with the six gusts.
+fn full_model(vehicle: &Vehicle, x0: &[f64], u0: &[f64]) -> Linear {
     let g0 = vec![0.0; 6];
     let xs: Vec<f64> = x0
         .iter()
@@ -158,117 +182,133 @@ pub fn linearize(vehicle: &Vehicle, trim: &Trim) -> Linearization {
     let us = vec![1e-6; N_IN];
     let gs = vec![1e-6; 6];
     let a = jacobian(
-        &|x| euler_derivative(vehicle, x, &u0, &Wind::default()),
-        &x0,
+        &|x| euler_derivative(vehicle, x, u0, &Wind::default()),
+        x0,
         &xs,
     );
     let b = jacobian(
-        &|u| euler_derivative(vehicle, &x0, u, &Wind::default()),
-        &u0,
+        &|u| euler_derivative(vehicle, x0, u, &Wind::default()),
+        u0,
         &us,
     );
     let bw = jacobian(
-        &|g| euler_derivative(vehicle, &x0, &u0, &gust_wind(g)),
+        &|g| euler_derivative(vehicle, x0, u0, &gust_wind(g)),
         &g0,
         &gs,
     );
-    let names = |v: &[&str]| v.iter().map(|s| s.to_string()).collect::<Vec<_>>();
-    let full = Linear {
+    Linear {
         states: names(&FULL_STATES),
         inputs: names(&vehicle.input_names()),
         gusts: names(&["u_g", "v_g", "w_g", "p_g", "q_g", "r_g"]),
         a: rows(&a),
         b: rows(&b),
         b_w: rows(&bw),
-    };
+    }
+}
 
-    // Longitudinal: (u, alpha, q, theta), inputs (delta_t, delta_e), gusts (u_g, alpha_g, q_g).
-    let va0 = trim.va.max(1e-6);
-    let lon = |xl: &[f64], ul: &[f64], gl: &[f64]| -> Vec<f64> {
-        let mut x = x0.clone();
-        x[3] = xl[0];
-        x[5] = xl[0] * xl[1].tan();
-        x[10] = xl[2];
-        x[7] = xl[3];
-        let mut u = u0.clone();
-        u[3] = ul[0];
-        u[0] = ul[1];
-        // The gust (u_g, alpha_g, q_g) in the state's own coordinates (1.50-1.52): the air
-        // moves so that the airspeed components relative to it are those of (u - u_g,
-        // alpha - alpha_g), i.e. the body gust is v - v_rel.
-        let (u_rel, a_rel) = (xl[0] - gl[0], xl[1] - gl[1]);
-        let wind = gust_wind(&[
-            x[3] - u_rel,
-            0.0,
-            x[5] - u_rel * a_rel.tan(),
-            0.0,
-            gl[2],
-            0.0,
-        ]);
-        let d = euler_derivative(vehicle, &x, &u, &wind);
-        let (uu, ww) = (x[3], x[5]);
-        let alpha_dot = (uu * d[5] - ww * d[3]) / (uu * uu + ww * ww);
-        vec![d[3], alpha_dot, d[10], d[7]]
-    };
-    let xl0 = [t.v.x, t.v.z.atan2(t.v.x), t.w.y, theta];
-    let ul0 = [u0[3], u0[0]];
-    let a_lon = jacobian(
-        &|x| lon(x, &ul0, &[0.0; 3]),
-        &xl0,
-        &[1e-6 * xl0[0].abs().max(1.0), 1e-7, 1e-7, 1e-7],
-    );
-    let b_lon = jacobian(&|u| lon(&xl0, u, &[0.0; 3]), &ul0, &[1e-6; 2]);
-    let bw_lon = jacobian(&|g| lon(&xl0, &ul0, g), &[0.0; 3], &[1e-6; 3]);
+/// The trim a reduced model is taken about: the vehicle, and the trim's state and input in
+/// Euler-angle coordinates.
+struct Point<'a> {
+    vehicle: &'a Vehicle,
+    trim: &'a Trim,
+    x0: &'a [f64],
+    u0: &'a [f64],
+}
 
-    // Lateral: (phi, beta, p, r), inputs (delta_a, delta_r), gusts (beta_g, p_g, r_g).
-    let alpha0 = t.v.z.atan2(t.v.x);
-    let lat = |xl: &[f64], ul: &[f64], gl: &[f64]| -> Vec<f64> {
-        let mut x = x0.clone();
-        x[6] = xl[0];
-        let (sb, cb) = xl[1].sin_cos();
-        x[3] = va0 * cb * alpha0.cos();
-        x[4] = va0 * sb;
-        x[5] = va0 * cb * alpha0.sin();
-        x[9] = xl[2];
-        x[11] = xl[3];
-        let mut u = u0.clone();
-        u[1] = ul[0];
-        u[2] = ul[1];
-        let wind = gust_wind(&[0.0, va0 * gl[0], 0.0, gl[1], 0.0, gl[2]]);
-        let d = euler_derivative(vehicle, &x, &u, &wind);
-        let va = (x[3] * x[3] + x[4] * x[4] + x[5] * x[5]).sqrt();
-        let va_dot = (x[3] * d[3] + x[4] * d[4] + x[5] * d[5]) / va;
-        let beta_dot = (d[4] * va - x[4] * va_dot) / (va * va * cb);
-        vec![d[6], beta_dot, d[9], d[11]]
-    };
-    let xt0 = [phi, (t.v.y / va0).clamp(-1.0, 1.0).asin(), t.w.x, t.w.z];
-    let ut0 = [u0[1], u0[2]];
-    let a_lat = jacobian(&|x| lat(x, &ut0, &[0.0; 3]), &xt0, &[1e-7; 4]);
-    let b_lat = jacobian(&|u| lat(&xt0, u, &[0.0; 3]), &ut0, &[1e-6; 2]);
-    let bw_lat = jacobian(&|g| lat(&xt0, &ut0, g), &[0.0; 3], &[1e-6; 3]);
-    let inames = vehicle.input_names();
-    let lon_modes = modes(&a_lon, ModeSet::Longitudinal).unwrap_or_default();
-    let lat_modes = modes(&a_lat, ModeSet::Lateral).unwrap_or_default();
-    Linearization {
-        full,
-        longitudinal: Linear {
+impl Point<'_> {
+    /// Longitudinal: (u, alpha, q, theta), inputs (delta_t, delta_e), gusts (u_g, alpha_g,
+    /// q_g); with its A for the modes.
+    fn longitudinal(&self) -> (Linear, DMatrix<f64>) {
+        let (vehicle, t, x0, u0) = (self.vehicle, &self.trim.state, self.x0, self.u0);
+        let theta = x0[7];
+        let lon = |xl: &[f64], ul: &[f64], gl: &[f64]| -> Vec<f64> {
+            let mut x = x0.to_vec();
+            x[3] = xl[0];
+            x[5] = xl[0] * xl[1].tan();
+            x[10] = xl[2];
+            x[7] = xl[3];
+            let mut u = u0.to_vec();
+            u[3] = ul[0];
+            u[0] = ul[1];
+            // The gust (u_g, alpha_g, q_g) in the state's own coordinates (1.50-1.52): the
+            // air moves so that the airspeed components relative to it are those of (u -
+            // u_g, alpha - alpha_g), i.e. the body gust is v - v_rel.
+            let (u_rel, a_rel) = (xl[0] - gl[0], xl[1] - gl[1]);
+            let wind = gust_wind(&[
+                x[3] - u_rel,
+                0.0,
+                x[5] - u_rel * a_rel.tan(),
+                0.0,
+                gl[2],
+                0.0,
+            ]);
+            let d = euler_derivative(vehicle, &x, &u, &wind);
+            let (uu, ww) = (x[3], x[5]);
+            let alpha_dot = (uu * d[5] - ww * d[3]) / (uu * uu + ww * ww);
+            vec![d[3], alpha_dot, d[10], d[7]]
+        };
+        let xl0 = [t.v.x, t.v.z.atan2(t.v.x), t.w.y, theta];
+        let ul0 = [u0[3], u0[0]];
+        let a_lon = jacobian(
+            &|x| lon(x, &ul0, &[0.0; 3]),
+            &xl0,
+            &[1e-6 * xl0[0].abs().max(1.0), 1e-7, 1e-7, 1e-7],
+        );
+        let b_lon = jacobian(&|u| lon(&xl0, u, &[0.0; 3]), &ul0, &[1e-6; 2]);
+        let bw_lon = jacobian(&|g| lon(&xl0, &ul0, g), &[0.0; 3], &[1e-6; 3]);
+        let inames = vehicle.input_names();
+        let m = Linear {
             states: names(&LON_STATES),
             inputs: vec![inames[3].to_string(), inames[0].to_string()],
             gusts: names(&["u_g", "alpha_g", "q_g"]),
             a: rows(&a_lon),
             b: rows(&b_lon),
             b_w: rows(&bw_lon),
-        },
-        lateral: Linear {
+        };
+        (m, a_lon)
+    }
+
+    /// Lateral: (phi, beta, p, r), inputs (delta_a, delta_r), gusts (beta_g, p_g, r_g); with
+    /// its A for the modes.
+    fn lateral(&self) -> (Linear, DMatrix<f64>) {
+        let (vehicle, t, x0, u0) = (self.vehicle, &self.trim.state, self.x0, self.u0);
+        let phi = x0[6];
+        let va0 = self.trim.va.max(1e-6);
+        let alpha0 = t.v.z.atan2(t.v.x);
+        let lat = |xl: &[f64], ul: &[f64], gl: &[f64]| -> Vec<f64> {
+            let mut x = x0.to_vec();
+            x[6] = xl[0];
+            let (sb, cb) = xl[1].sin_cos();
+            x[3] = va0 * cb * alpha0.cos();
+            x[4] = va0 * sb;
+            x[5] = va0 * cb * alpha0.sin();
+            x[9] = xl[2];
+            x[11] = xl[3];
+            let mut u = u0.to_vec();
+            u[1] = ul[0];
+            u[2] = ul[1];
+            let wind = gust_wind(&[0.0, va0 * gl[0], 0.0, gl[1], 0.0, gl[2]]);
+            let d = euler_derivative(vehicle, &x, &u, &wind);
+            let va = (x[3] * x[3] + x[4] * x[4] + x[5] * x[5]).sqrt();
+            let va_dot = (x[3] * d[3] + x[4] * d[4] + x[5] * d[5]) / va;
+            let beta_dot = (d[4] * va - x[4] * va_dot) / (va * va * cb);
+            vec![d[6], beta_dot, d[9], d[11]]
+        };
+        let xt0 = [phi, (t.v.y / va0).clamp(-1.0, 1.0).asin(), t.w.x, t.w.z];
+        let ut0 = [u0[1], u0[2]];
+        let a_lat = jacobian(&|x| lat(x, &ut0, &[0.0; 3]), &xt0, &[1e-7; 4]);
+        let b_lat = jacobian(&|u| lat(&xt0, u, &[0.0; 3]), &ut0, &[1e-6; 2]);
+        let bw_lat = jacobian(&|g| lat(&xt0, &ut0, g), &[0.0; 3], &[1e-6; 3]);
+        let inames = vehicle.input_names();
+        let m = Linear {
             states: names(&LAT_STATES),
             inputs: vec![inames[1].to_string(), inames[2].to_string()],
             gusts: names(&["beta_g", "p_g", "r_g"]),
             a: rows(&a_lat),
             b: rows(&b_lat),
             b_w: rows(&bw_lat),
-        },
-        lon_modes,
-        lat_modes,
+        };
+        (m, a_lat)
     }
 }
 

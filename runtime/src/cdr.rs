@@ -77,39 +77,41 @@ pub fn from_cdr<T: Message>(data: &[u8]) -> Option<T> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::msg::{PathSetpoint, Sensors, VehicleState};
+    use crate::msg::{Control, Synthetic};
+
+    // The flight types' schemas and encodings are tested where they are declared
+    // (flightloop_stack::msg); these use the runtime's own.
 
     #[test]
     fn the_schema_names_every_field_in_order() {
-        let s = ros2_schema::<Sensors>();
+        let s = ros2_schema::<Control>();
         let lines: Vec<&str> = s.lines().collect();
         assert_eq!(lines[0], "flightloop/Header header");
-        assert_eq!(lines[1], "float64[3] gyro");
-        assert!(lines.contains(&"uint64 gps_stamp_ns"));
-        assert!(lines.contains(&"uint32 airspeed_valid"));
+        assert_eq!(lines[1], "uint32 kind");
+        assert!(lines.contains(&"uint64 seed"));
+        assert!(lines.contains(&"float64 loss_good"));
         assert!(lines.contains(&"MSG: flightloop/Header"));
         assert_eq!(*lines.last().unwrap(), "uint32 instance");
         // `_pad` gets a name ROS 2 accepts.
-        assert!(ros2_schema::<crate::msg::VelocitySetpoint>().contains("float64 pad\n"));
+        assert!(s.contains("uint32 pad\n"), "{s}");
+        assert!(ros2_schema::<Synthetic>().contains("float64[13] values\n"));
     }
 
     #[test]
     fn cdr_is_the_encapsulation_then_the_bytes_and_decodes_back() {
-        let mut s = PathSetpoint::default();
+        let mut s = Synthetic::default();
         s.header.seq = 7;
-        s.position_ned = [1.0, -2.0, 3.5];
-        s.waypoint = 4;
-        s.kind = 2;
+        s.values[2] = 3.5;
         let mut buf = vec![];
         cdr(&s, &mut buf);
         assert_eq!(&buf[..4], &CDR_LE);
-        assert_eq!(buf.len(), 4 + core::mem::size_of::<PathSetpoint>());
+        assert_eq!(buf.len(), 4 + core::mem::size_of::<Synthetic>());
         // seq is the first uint64 after the encapsulation, little endian.
         assert_eq!(u64::from_le_bytes(buf[4..12].try_into().unwrap()), 7);
-        // position_ned[2] sits right after the 48-byte header and two doubles.
+        // values[2] sits right after the 48-byte header and two doubles.
         let at = 4 + 48 + 16;
         assert_eq!(f64::from_le_bytes(buf[at..at + 8].try_into().unwrap()), 3.5);
-        assert_eq!(from_cdr::<PathSetpoint>(&buf), Some(s));
-        assert_eq!(from_cdr::<VehicleState>(&buf), None);
+        assert_eq!(from_cdr::<Synthetic>(&buf), Some(s));
+        assert_eq!(from_cdr::<Control>(&buf), None);
     }
 }

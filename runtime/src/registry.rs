@@ -211,26 +211,26 @@ pub fn entry<E: Any>(name: &str) -> Option<&'static E> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::msg::{Sensors, Synthetic, VehicleState};
+    use crate::msg::{Control, Synthetic};
 
     struct A(u32);
     struct B;
 
     #[test]
     fn a_type_carries_the_entries_it_was_given_and_no_other() {
-        let t = TopicType::of::<Sensors>().with_entry(A(7));
-        assert_eq!(t.info.name, "Sensors");
-        assert_eq!(t.size, std::mem::size_of::<Sensors>());
+        let t = TopicType::of::<Control>().with_entry(A(7));
+        assert_eq!(t.info.name, "Control");
+        assert_eq!(t.size, std::mem::size_of::<Control>());
         assert_eq!(t.entry::<A>().map(|a| a.0), Some(7));
         assert!(t.entry::<B>().is_none());
     }
 
     #[test]
-    #[should_panic(expected = "sample type \"VehicleState\" is registered twice")]
+    #[should_panic(expected = "sample type \"Control\" is registered twice")]
     fn a_sample_type_cannot_be_registered_twice() {
         let _ = Registry::new()
-            .with_topic_type(TopicType::of::<VehicleState>())
-            .with_topic_type(TopicType::of::<VehicleState>());
+            .with_topic_type(TopicType::of::<Control>())
+            .with_topic_type(TopicType::of::<Control>());
     }
 
     #[test]

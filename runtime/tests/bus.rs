@@ -3,7 +3,56 @@
 
 use flightloop_runtime::bus::{Bus, BusError, OpenError, Qos};
 use flightloop_runtime::clock::now_ns;
-use flightloop_runtime::msg::{AttitudeSetpoint, Message, Synthetic, VehicleState};
+use flightloop_runtime::message;
+use flightloop_runtime::msg::{Header, Message, Synthetic, ZeroCopySend};
+
+// Samples of the flight types' shapes: the flight types themselves are the stack's
+// (flightloop_stack::msg), and the runtime knows nothing of flight.
+
+/// The plant's state, as far as the bus sees it: a header and 17 floats.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("flightloop.test.State.v3")]
+struct State {
+    header: Header,
+    position_ned: [f64; 3],
+    velocity_ned: [f64; 3],
+    attitude: [f64; 4],
+    rates_body: [f64; 3],
+    specific_force_body: [f64; 3],
+    sim_time_s: f64,
+}
+message!(
+    State,
+    "State",
+    48 + 17 * 8,
+    [
+        ("position_ned", 3),
+        ("velocity_ned", 3),
+        ("attitude", 4),
+        ("rates_body", 3),
+        ("specific_force_body", 3),
+        ("sim_time_s", 1)
+    ],
+    limits[("attitude", -1.0, 1.0)]
+);
+
+/// An attitude setpoint's shape: another type, for the refusals of a mismatched topic.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("flightloop.test.Setpoint.v3")]
+struct Setpoint {
+    header: Header,
+    attitude: [f64; 4],
+    rates_ff: [f64; 3],
+    thrust: f64,
+}
+message!(
+    Setpoint,
+    "Setpoint",
+    48 + 8 * 8,
+    [("attitude", 4), ("rates_ff", 3), ("thrust", 1)]
+);
 
 fn run_id(tag: &str) -> String {
     format!("t{}-{tag}", std::process::id())
@@ -14,16 +63,16 @@ fn publisher_fills_the_header_and_latest_counts_superseded_samples_exactly() {
     let id = run_id("latest");
     let a = Bus::new(&id, "producer").unwrap();
     let b = Bus::new(&id, "consumer").unwrap();
-    let mut tx = a.publisher::<VehicleState>("state", Qos::latest()).unwrap();
+    let mut tx = a.publisher::<State>("state", Qos::latest()).unwrap();
     let mut rx = b
-        .subscriber::<VehicleState>("state", Qos::latest(), 1_000_000_000)
+        .subscriber::<State>("state", Qos::latest(), 1_000_000_000)
         .unwrap();
     assert!(rx.latest(now_ns()).unwrap().is_none());
     // 10 reads, each after 7 new samples: the latest-value topic keeps only the newest, so
     // every read skips exactly 6 sequence numbers.
     for read in 0..10u64 {
         for _ in 0..7 {
-            let s = VehicleState {
+            let s = State {
                 sim_time_s: read as f64,
                 ..Default::default()
             };
@@ -99,8 +148,8 @@ fn a_second_publisher_on_a_command_topic_is_refused() {
     let a = Bus::new(&id, "attitude").unwrap();
     let stray = Bus::new(&id, "stray").unwrap();
     let qos = Qos::latest().command();
-    let _first = a.publisher::<AttitudeSetpoint>("actuators", qos).unwrap();
-    let err = match stray.publisher::<AttitudeSetpoint>("actuators", qos) {
+    let _first = a.publisher::<Setpoint>("actuators", qos).unwrap();
+    let err = match stray.publisher::<Setpoint>("actuators", qos) {
         Ok(_) => panic!("second publisher accepted"),
         Err(e) => e,
     };
@@ -114,12 +163,8 @@ fn a_second_publisher_on_a_command_topic_is_refused() {
         "{msg}"
     );
     // A non-command topic admits several.
-    let _p1 = a
-        .publisher::<AttitudeSetpoint>("free", Qos::latest())
-        .unwrap();
-    let _p2 = stray
-        .publisher::<AttitudeSetpoint>("free", Qos::latest())
-        .unwrap();
+    let _p1 = a.publisher::<Setpoint>("free", Qos::latest()).unwrap();
+    let _p2 = stray.publisher::<Setpoint>("free", Qos::latest()).unwrap();
 }
 
 #[test]
@@ -127,7 +172,7 @@ fn a_peer_with_another_sample_type_is_refused_readably() {
     let id = run_id("layout");
     let a = Bus::new(&id, "a").unwrap();
     let b = Bus::new(&id, "b").unwrap();
-    let _tx = a.publisher::<VehicleState>("state", Qos::latest()).unwrap();
+    let _tx = a.publisher::<State>("state", Qos::latest()).unwrap();
     let err = match b.subscriber::<Synthetic>("state", Qos::latest(), u64::MAX) {
         Ok(_) => panic!("mismatching type accepted"),
         Err(e) => e,
@@ -168,8 +213,8 @@ fn shared_memory_is_owner_only_and_runs_are_kept_apart() {
         .collect();
     let id = run_id("perm");
     let a = Bus::new(&id, "producer").unwrap();
-    let mut tx = a.publisher::<VehicleState>("state", Qos::latest()).unwrap();
-    tx.publish(VehicleState::default()).unwrap();
+    let mut tx = a.publisher::<State>("state", Qos::latest()).unwrap();
+    tx.publish(State::default()).unwrap();
     let created: Vec<_> = std::fs::read_dir("/dev/shm")
         .unwrap()
         .flatten()
@@ -190,9 +235,9 @@ fn shared_memory_is_owner_only_and_runs_are_kept_apart() {
     // Another run's process, same topic name: it sees nothing of this run.
     let other = Bus::new(&run_id("perm-other"), "reader").unwrap();
     let mut rx = other
-        .subscriber::<VehicleState>("state", Qos::latest(), u64::MAX)
+        .subscriber::<State>("state", Qos::latest(), u64::MAX)
         .unwrap();
-    tx.publish(VehicleState::default()).unwrap();
+    tx.publish(State::default()).unwrap();
     assert!(rx.latest(now_ns()).unwrap().is_none());
 }
 
@@ -202,13 +247,13 @@ fn a_sample_missing_at_a_read_that_should_have_had_it_is_lost() {
     let id = run_id("lost");
     let a = Bus::new(&id, "producer").unwrap();
     let b = Bus::new(&id, "consumer").unwrap();
-    let mut tx = a.publisher::<VehicleState>("state", Qos::latest()).unwrap();
+    let mut tx = a.publisher::<State>("state", Qos::latest()).unwrap();
     let mut rx = b
-        .subscriber::<VehicleState>("state", Qos::latest(), 1_000_000_000)
+        .subscriber::<State>("state", Qos::latest(), 1_000_000_000)
         .unwrap();
     // A 50 Hz producer: one sample per 20 ms at most, with a live fault slot.
     rx.set_producer_period(20_000_000);
-    let slots = TopicFaults::<VehicleState>::new("state", &[], Side::Publish, 1, 0, 50.0, 10.0)
+    let slots = TopicFaults::<State>::new("state", &[], Side::Publish, 1, 0, 50.0, 10.0)
         .unwrap()
         .unwrap();
     let faults = tx.set_faults(slots);
@@ -221,12 +266,12 @@ fn a_sample_missing_at_a_read_that_should_have_had_it_is_lost() {
         0,
     )
     .unwrap();
-    tx.publish(VehicleState::default()).unwrap();
+    tx.publish(State::default()).unwrap();
     assert_eq!(rx.latest(now_ns()).unwrap().unwrap().sample.header.seq, 1);
     // Seq 2 is dropped by the fault while the reader keeps reading: its reads find nothing
     // newer than 1 for 50 ms ...
     assert!(faults.borrow_mut().install(0, &drop, 0, u64::MAX));
-    tx.publish(VehicleState::default()).unwrap();
+    tx.publish(State::default()).unwrap();
     assert!(
         faults.borrow_mut().install(0, &drop, 0, 0),
         "the window closed"
@@ -236,7 +281,7 @@ fn a_sample_missing_at_a_read_that_should_have_had_it_is_lost() {
     // ... then seq 3 arrives, announcing that one sample was swallowed before it: 2 was
     // stamped at least one period (20 ms) before 3, so before the empty read, which should
     // have returned it: lost, not superseded.
-    tx.publish(VehicleState::default()).unwrap();
+    tx.publish(State::default()).unwrap();
     let got = rx.latest(now_ns()).unwrap().unwrap().sample;
     assert_eq!(got.header.seq, 3);
     assert_eq!(flightloop_runtime::msg::swallowed_before(&got.header), 1);
@@ -251,8 +296,8 @@ fn a_sample_missing_at_a_read_that_should_have_had_it_is_lost() {
     let stamp = now_ns();
     std::thread::sleep(std::time::Duration::from_millis(30));
     assert!(!rx.latest(now_ns()).unwrap().unwrap().fresh);
-    tx.publish_at(VehicleState::default(), stamp).unwrap();
-    tx.publish(VehicleState::default()).unwrap();
+    tx.publish_at(State::default(), stamp).unwrap();
+    tx.publish(State::default()).unwrap();
     assert_eq!(rx.latest(now_ns()).unwrap().unwrap().sample.header.seq, 5);
     {
         let st = rx.stats();
@@ -263,7 +308,7 @@ fn a_sample_missing_at_a_read_that_should_have_had_it_is_lost() {
     // and 40 ms before 8, after that read: superseded, never any read's latest.
     std::thread::sleep(std::time::Duration::from_millis(50));
     for _ in 0..3 {
-        tx.publish(VehicleState::default()).unwrap();
+        tx.publish(State::default()).unwrap();
     }
     assert_eq!(rx.latest(now_ns()).unwrap().unwrap().sample.header.seq, 8);
     let st = rx.stats();

@@ -5,6 +5,7 @@
 //! attitude loop runs the quaternion law (1.62-1.66) and maps the torque demand to the
 //! surfaces with the vehicle's control derivatives at the current dynamic pressure.
 
+use crate::msg::{ActuatorCommand, AttitudeSetpoint, Sensors, VehicleState, VelocitySetpoint};
 use crate::quad::{attitude_bandwidths, gain, perr, port, rad_s, vehicle_param, ZETA};
 use flightloop_loops::laws::airplane::coordinated_turn_rates;
 use flightloop_loops::laws::airplane::{level_turn_pitch, AirplaneGains, AirplaneVelocity};
@@ -20,10 +21,7 @@ use flightloop_plant::trim::{trim, TrimRequest};
 use flightloop_plant::Vehicle;
 use flightloop_runtime::config::{KindInfo, PortDecl};
 use flightloop_runtime::lockstep::time_ns;
-use flightloop_runtime::msg::{
-    failsafe_flag, ActuatorCommand, AttitudeSetpoint, Message, Sensors, VehicleState,
-    VelocitySetpoint,
-};
+use flightloop_runtime::msg::{failsafe_flag, Message};
 use flightloop_runtime::node::{Bandwidth, Builder, Loop, NodeContext, NodeError};
 use flightloop_runtime::param::{ParamSpec, ParamType, Range};
 use flightloop_runtime::periodic::Release;

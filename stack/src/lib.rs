@@ -5,14 +5,18 @@
 //! Modules: `quad` (the quadrotor: position, velocity, attitude, the estimator, the state
 //! probe), `fixedwing` (the fixed-wing: L1 guidance and path manager, autopilot, attitude,
 //! LQR-servo, LQG, H-infinity), `record` (the state / setpoint log and its plots' data),
-//! `outcome` (what a fault did to the flight, for the report).
+//! `outcome` (what a fault did to the flight, for the report), `msg` (the flight sample
+//! types: state, sensors, setpoints, actuators) and `plant` (the plant node: the vehicle of
+//! `flightloop-plant` as a loop process).
 
 /// The embedded default loop set (`flightloop run` without a config): the quadrotor mission
 /// of `configs/quadrotor.toml`, flown by this crate's kinds.
 pub const DEFAULT_CONFIG: &str = include_str!("../../configs/quadrotor.toml");
 
 pub mod fixedwing;
+pub mod msg;
 pub mod outcome;
+pub mod plant;
 pub mod quad;
 pub mod record;
 

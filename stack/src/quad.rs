@@ -6,6 +6,7 @@
 //! Every node propagates origin_ns from the state sample it answers, so the plant measures
 //! sensor-to-actuator latency through the whole chain.
 
+use crate::msg::{ActuatorCommand, AttitudeSetpoint, Sensors, VehicleState, VelocitySetpoint};
 use flightloop_loops::laws::attitude::{quat, second_order_bandwidth, Attitude, AttitudeLaw};
 use flightloop_loops::laws::estimator::{AttitudeFilter, NavFilter};
 use flightloop_loops::laws::position::Position;
@@ -14,9 +15,7 @@ use flightloop_plant::quadrotor::Quadrotor;
 use flightloop_plant::Vehicle;
 use flightloop_runtime::config::{KindInfo, PortDecl};
 use flightloop_runtime::lockstep::time_ns;
-use flightloop_runtime::msg::{
-    failsafe_flag, ActuatorCommand, AttitudeSetpoint, Sensors, VehicleState, VelocitySetpoint,
-};
+use flightloop_runtime::msg::failsafe_flag;
 use flightloop_runtime::node::{Bandwidth, Builder, Loop, NodeContext, NodeError};
 use flightloop_runtime::param::{ParamSpec, ParamType, Range};
 use flightloop_runtime::periodic::Release;
@@ -40,10 +39,10 @@ pub(crate) fn port(port: &'static str, topic: &'static str, command: bool) -> Po
 /// The sample type of the flight stack's port `port` (its ports are named by what they
 /// carry).
 pub(crate) fn msg_of(port: &str) -> Option<flightloop_runtime::msg::MsgInfo> {
-    use flightloop_runtime::msg::MsgInfo;
-    use flightloop_runtime::msg::{
+    use crate::msg::{
         ActuatorCommand, AttitudeSetpoint, PathSetpoint, Sensors, VehicleState, VelocitySetpoint,
     };
+    use flightloop_runtime::msg::MsgInfo;
     match port {
         "state" | "estimate" | "truth" => Some(MsgInfo::of::<VehicleState>()),
         "sensors" => Some(MsgInfo::of::<Sensors>()),

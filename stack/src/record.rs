@@ -6,12 +6,10 @@
 //! path: rows beyond the capacity are counted, not stored). The file is written after the last
 //! release. Missing inputs leave their columns empty.
 
+use crate::msg::{ActuatorCommand, AttitudeSetpoint, Sensors, VehicleState, VelocitySetpoint};
 use flightloop_plant::rotation::quat_to_euler;
 use flightloop_runtime::config::{KindInfo, PortDecl};
 use flightloop_runtime::lockstep::time_ns;
-use flightloop_runtime::msg::{
-    ActuatorCommand, AttitudeSetpoint, Sensors, VehicleState, VelocitySetpoint,
-};
 use flightloop_runtime::node::{Builder, Loop, NodeContext, NodeError};
 use flightloop_runtime::periodic::Release;
 use flightloop_runtime::port::Subscriber;

@@ -12,11 +12,12 @@ use flightloop::registry::Registry;
 use flightloop::runtime::config::{KindInfo, PortDecl};
 use flightloop::runtime::lockstep::time_ns;
 use flightloop::runtime::message;
-use flightloop::runtime::msg::{AttitudeSetpoint, Header, MsgInfo, VehicleState, ZeroCopySend};
+use flightloop::runtime::msg::{Header, MsgInfo, ZeroCopySend};
 use flightloop::runtime::node::{Builder, Loop, NodeContext, NodeError};
 use flightloop::runtime::param::{ParamSpec, ParamType, Range};
 use flightloop::runtime::periodic::Release;
 use flightloop::runtime::port::{Publisher, Subscriber};
+use flightloop::stack::msg::{AttitudeSetpoint, VehicleState};
 
 #[global_allocator]
 static ALLOC: flightloop::runtime::alloc::RtAllocator = flightloop::runtime::alloc::RtAllocator;

@@ -591,36 +591,13 @@ pub struct StepInfo {
 /// Most samples of one step response (the resolution is then stated in `dt`).
 pub const STEP_MAX_SAMPLES: usize = 2_000_000;
 
-/// Unit-step response of a stable SISO system, sampled exactly (ZOH of a step) at a period
-/// fitted to its time constants, over `t_final` [s] or, when None, ten of its slowest time
-/// constants (1 / min |Re pole|). A system with a pole on or right of the imaginary axis is
-/// refused: its response diverges or never settles, and its "metrics" would be the horizon's.
-pub fn step(g: &Tf, t_final: Option<f64>) -> Result<StepInfo> {
-    let poles = g.poles()?;
-    let scale = poles.iter().map(|p| p.norm()).fold(0.0f64, f64::max);
-    if let Some(p) = poles.iter().find(|p| p.re >= -1e-12 * scale.max(1.0)) {
-        return Err(DesignError::Unstable {
-            what: "the system".into(),
-            eig: format!("{:.6}{:+.6}j", p.re, p.im),
-            why: "its step response diverges or never settles; stabilise it first (e.g. close the loop: G / (1 + G))".into(),
-        });
-    }
-    let slow = poles.iter().map(|p| -p.re).fold(f64::INFINITY, f64::min);
-    let t_final = match t_final {
-        Some(t) if t.is_finite() && t > 0.0 => t,
-        Some(t) => {
-            return Err(DesignError::Invalid(format!(
-                "t_final: {t} s; give a positive, finite horizon or leave it out"
-            )))
-        }
-        None if slow.is_finite() => 10.0 / slow,
-        None => 1.0,
-    };
+/// The exact (ZOH) samples of `g`'s unit-step response over `t_final` at a period fitted to
+/// the fastest pole's `scale`: times, outputs and the period.
+fn sampled_step(g: &Tf, t_final: f64, scale: f64) -> Result<(Vec<f64>, Vec<f64>, f64)> {
     let dt_fit = if scale > 0.0 { 0.02 / scale } else { t_final };
     let n = ((t_final / dt_fit).ceil() as usize).clamp(1000, STEP_MAX_SAMPLES);
     let dt = t_final / n as f64;
     let sys = g.to_ss()?;
-    let final_value = g.eval(Complex::new(0.0, 0.0)).re;
     let (t, y) = if sys.a.nrows() == 0 {
         (
             (0..=n).map(|k| k as f64 * dt).collect::<Vec<_>>(),
@@ -639,7 +616,13 @@ pub fn step(g: &Tf, t_final: Option<f64>) -> Result<StepInfo> {
         }
         (t, y)
     };
-    let fv = final_value;
+    Ok((t, y, dt))
+}
+
+/// Rise time (10 to 90 %), settling time (2 % band) and whether the response `y` at `t`
+/// (period `dt`) settled on the final value `fv`.
+fn step_times(t: &[f64], y: &[f64], dt: f64, fv: f64) -> (f64, f64, bool) {
+    let n = y.len() - 1;
     // The time between samples k-1 and k where y crosses `level`, linearly interpolated.
     let cross = |k: usize, level: f64| {
         let (y0, y1) = (y[k - 1], y[k]);
@@ -673,6 +656,37 @@ pub fn step(g: &Tf, t_final: Option<f64>) -> Result<StepInfo> {
             }
         }
     };
+    (rise_time, settling_time, settled)
+}
+
+/// Unit-step response of a stable SISO system, sampled exactly (ZOH of a step) at a period
+/// fitted to its time constants, over `t_final` [s] or, when None, ten of its slowest time
+/// constants (1 / min |Re pole|). A system with a pole on or right of the imaginary axis is
+/// refused: its response diverges or never settles, and its "metrics" would be the horizon's.
+pub fn step(g: &Tf, t_final: Option<f64>) -> Result<StepInfo> {
+    let poles = g.poles()?;
+    let scale = poles.iter().map(|p| p.norm()).fold(0.0f64, f64::max);
+    if let Some(p) = poles.iter().find(|p| p.re >= -1e-12 * scale.max(1.0)) {
+        return Err(DesignError::Unstable {
+            what: "the system".into(),
+            eig: format!("{:.6}{:+.6}j", p.re, p.im),
+            why: "its step response diverges or never settles; stabilise it first (e.g. close the loop: G / (1 + G))".into(),
+        });
+    }
+    let slow = poles.iter().map(|p| -p.re).fold(f64::INFINITY, f64::min);
+    let t_final = match t_final {
+        Some(t) if t.is_finite() && t > 0.0 => t,
+        Some(t) => {
+            return Err(DesignError::Invalid(format!(
+                "t_final: {t} s; give a positive, finite horizon or leave it out"
+            )))
+        }
+        None if slow.is_finite() => 10.0 / slow,
+        None => 1.0,
+    };
+    let (t, y, dt) = sampled_step(g, t_final, scale)?;
+    let fv = g.eval(Complex::new(0.0, 0.0)).re;
+    let (rise_time, settling_time, settled) = step_times(&t, &y, dt, fv);
     let peak = y.iter().copied().fold(f64::NEG_INFINITY, |a, b| {
         if fv >= 0.0 {
             a.max(b)

@@ -54,6 +54,38 @@ fn hamiltonian(sys: &Ss, gamma: f64) -> Result<DMatrix<f64>> {
     Ok(h)
 }
 
+/// The starting level of the Boyd-Balakrishnan iteration and where it is: the largest
+/// sigma_max of D, at w = 0, near each lightly damped pole's peak, and on a grid spanning
+/// the poles.
+fn starting_level(sys: &Ss, poles: &[Complex<f64>], dnorm: f64) -> Result<(f64, f64)> {
+    let mut lb = dnorm;
+    let mut w_peak = f64::INFINITY;
+    let mut cands = vec![0.0];
+    for p in poles {
+        let wn = p.norm();
+        let zeta = -p.re / wn.max(f64::MIN_POSITIVE);
+        cands.push(if zeta < 1.0 / 2f64.sqrt() {
+            wn * (1.0 - 2.0 * zeta * zeta).max(0.0).sqrt()
+        } else {
+            wn
+        });
+        cands.push(p.im.abs());
+    }
+    cands.extend(
+        logspace(-3.0, 4.0, 60)
+            .iter()
+            .map(|w| w * poles.iter().map(|p| p.norm()).fold(1e-3, f64::max).max(1.0) / 10.0),
+    );
+    for w in cands {
+        let s = sigma_max(sys, w)?;
+        if s > lb {
+            lb = s;
+            w_peak = w;
+        }
+    }
+    Ok((lb, w_peak))
+}
+
 /// ||G||inf of a stable continuous system, to a relative `tol` (e.g. 1e-10).
 pub fn hinfnorm(sys: &Ss, tol: f64) -> Result<HinfNorm> {
     if sys.dt.is_some() {
@@ -87,32 +119,7 @@ pub fn hinfnorm(sys: &Ss, tol: f64) -> Result<HinfNorm> {
                 .into(),
         });
     }
-    // Starting level: D, w = 0, and the peaks near each lightly damped pole.
-    let mut lb = dnorm;
-    let mut w_peak = f64::INFINITY;
-    let mut cands = vec![0.0];
-    for p in &poles {
-        let wn = p.norm();
-        let zeta = -p.re / wn.max(f64::MIN_POSITIVE);
-        cands.push(if zeta < 1.0 / 2f64.sqrt() {
-            wn * (1.0 - 2.0 * zeta * zeta).max(0.0).sqrt()
-        } else {
-            wn
-        });
-        cands.push(p.im.abs());
-    }
-    cands.extend(
-        logspace(-3.0, 4.0, 60)
-            .iter()
-            .map(|w| w * poles.iter().map(|p| p.norm()).fold(1e-3, f64::max).max(1.0) / 10.0),
-    );
-    for w in cands {
-        let s = sigma_max(sys, w)?;
-        if s > lb {
-            lb = s;
-            w_peak = w;
-        }
-    }
+    let (mut lb, mut w_peak) = starting_level(sys, &poles, dnorm)?;
     let mut iterations = 0;
     loop {
         iterations += 1;

@@ -378,71 +378,10 @@ fn controller(p: &Plant, g: f64, lv: &Level) -> Result<Ss> {
 /// Central H-infinity controller for `p` by bisection on gamma (relative tolerance `tol`),
 /// built at gamma_opt (1 + `margin`) (e.g. 0.01: slightly suboptimal, well conditioned).
 pub fn hinfsyn(p: &Plant, tol: f64, margin: f64) -> Result<Hinfsyn> {
-    if p.a.nrows() == 0 {
-        return Err(DesignError::Invalid(
-            "hinfsyn: the generalised plant has no states (plant and weights all static): there is no dynamic controller to synthesise; give a plant or weight with dynamics".into(),
-        ));
-    }
-    check_stabilisable(&p.a, &p.b2, "B2", true).map_err(|e| DesignError::Assumption {
-        which: "A1 ((A, B2) stabilisable)".into(),
-        why: e.to_string(),
-    })?;
-    check_detectable(&p.a, &p.c2, "C2", true).map_err(|e| DesignError::Assumption {
-        which: "A1 ((A, C2) detectable)".into(),
-        why: e.to_string(),
-    })?;
-    let nz = normalise(p)?;
+    let nz = checked_and_scaled(p)?;
     let q = &nz.p;
-    let all = [
-        &q.a, &q.b1, &q.b2, &q.c1, &q.c2, &q.d11, &q.d12, &q.d21, &q.d22,
-    ];
-    if all.iter().any(|m| m.iter().any(|x| !x.is_finite())) {
-        return Err(DesignError::Invalid(
-            "hinfsyn: the plant (after scaling D12 and D21) has non-finite entries; rescale its weights"
-                .into(),
-        ));
-    }
-    let (m1, m2, p1, p2) = (q.b1.ncols(), q.b2.ncols(), q.c1.nrows(), q.c2.nrows());
-    let d1111 = q.d11.view((0, 0), (p1 - m2, m1 - p2)).into_owned();
-    let d1112 = q.d11.view((0, m1 - p2), (p1 - m2, p2)).into_owned();
-    let d1121 = q.d11.view((p1 - m2, 0), (m2, m1 - p2)).into_owned();
-    let lb = smax(&hstack(&d1111, &d1112))
-        .max(smax(&vstack(&d1111, &d1121)))
-        .max(1e-12);
-    if !lb.is_finite() || lb > 1e150 {
-        return Err(DesignError::Invalid(format!(
-            "hinfsyn: the lower bound on gamma from D11 is {lb:e}; the weights are far out of scale (rescale them)"
-        )));
-    }
-    // Find a feasible level by growing gamma. If even a very large one (where the problem
-    // approaches the H2 one) has no stabilising X or Y, P12 or P21 has a zero on the
-    // imaginary axis: assumption A3 or A4.
-    let big = 1e6 * lb.max(1.0);
-    let mut hi = (2.0 * lb).max(1e-6);
-    let mut steps = 0;
-    loop {
-        match level(q, hi) {
-            Ok(_) => break,
-            // 40 quadruplings span 24 decades: far past `big` from any finite start.
-            Err(why) if hi > big || !hi.is_finite() || steps > 40 => {
-                let which = if why.starts_with('X') {
-                    "A3 ([A - jwI, B2; C1, D12] has full column rank for all w: no zero of P12 on the imaginary axis)"
-                } else if why.starts_with('Y') {
-                    "A4 ([A - jwI, B1; C2, D21] has full row rank for all w: no zero of P21 on the imaginary axis)"
-                } else {
-                    "feasibility"
-                };
-                return Err(DesignError::Assumption {
-                    which: which.into(),
-                    why: format!("no gamma up to {big:.3e} is feasible: {why}"),
-                });
-            }
-            Err(_) => {
-                hi *= 4.0;
-                steps += 1;
-            }
-        }
-    }
+    let lb = gamma_lower_bound(q)?;
+    let (mut hi, mut steps) = feasible_level(q, lb)?;
     let mut lo = lb * (1.0 + 1e-9);
     while hi / lo - 1.0 > tol {
         steps += 1;
@@ -453,22 +392,7 @@ pub fn hinfsyn(p: &Plant, tol: f64, margin: f64) -> Result<Hinfsyn> {
             lo = mid;
         }
     }
-    // Close to the optimum the Riccati equations become ill conditioned; if the requested
-    // margin is not enough, back off further (up to twice gamma_opt).
-    let mut m = margin.max(1e-6);
-    let (gamma, lv) = loop {
-        let gamma = hi * (1.0 + m);
-        match level(q, gamma) {
-            Ok(lv) => break (gamma, lv),
-            Err(why) if m >= 1.0 => {
-                return Err(DesignError::NoConvergence {
-                    what: "hinfsyn".into(),
-                    why: format!("no level between gamma_opt and 2 gamma_opt = {gamma} gives an accurate solution: {why}"),
-                })
-            }
-            Err(_) => m *= 2.0,
-        }
-    };
+    let (gamma, lv) = backed_off(q, hi, margin)?;
     let kn = controller(q, gamma, &lv)?;
     // Back to the original coordinates: u = ru u~, y~ = ry y.
     let k = Ss::new(
@@ -495,6 +419,105 @@ pub fn hinfsyn(p: &Plant, tol: f64, margin: f64) -> Result<Hinfsyn> {
         closed_loop_poles,
         bisection_steps: steps,
     })
+}
+
+/// `p` checked against assumption A1 and scaled so that D12 and D21 are normalised
+/// (refused when the scaling leaves a non-finite entry).
+fn checked_and_scaled(p: &Plant) -> Result<Normalised> {
+    if p.a.nrows() == 0 {
+        return Err(DesignError::Invalid(
+            "hinfsyn: the generalised plant has no states (plant and weights all static): there is no dynamic controller to synthesise; give a plant or weight with dynamics".into(),
+        ));
+    }
+    check_stabilisable(&p.a, &p.b2, "B2", true).map_err(|e| DesignError::Assumption {
+        which: "A1 ((A, B2) stabilisable)".into(),
+        why: e.to_string(),
+    })?;
+    check_detectable(&p.a, &p.c2, "C2", true).map_err(|e| DesignError::Assumption {
+        which: "A1 ((A, C2) detectable)".into(),
+        why: e.to_string(),
+    })?;
+    let nz = normalise(p)?;
+    let q = &nz.p;
+    let all = [
+        &q.a, &q.b1, &q.b2, &q.c1, &q.c2, &q.d11, &q.d12, &q.d21, &q.d22,
+    ];
+    if all.iter().any(|m| m.iter().any(|x| !x.is_finite())) {
+        return Err(DesignError::Invalid(
+            "hinfsyn: the plant (after scaling D12 and D21) has non-finite entries; rescale its weights"
+                .into(),
+        ));
+    }
+    Ok(nz)
+}
+
+/// The lower bound on gamma that D11 sets, of the scaled plant `q`.
+fn gamma_lower_bound(q: &Plant) -> Result<f64> {
+    let (m1, m2, p1, p2) = (q.b1.ncols(), q.b2.ncols(), q.c1.nrows(), q.c2.nrows());
+    let d1111 = q.d11.view((0, 0), (p1 - m2, m1 - p2)).into_owned();
+    let d1112 = q.d11.view((0, m1 - p2), (p1 - m2, p2)).into_owned();
+    let d1121 = q.d11.view((p1 - m2, 0), (m2, m1 - p2)).into_owned();
+    let lb = smax(&hstack(&d1111, &d1112))
+        .max(smax(&vstack(&d1111, &d1121)))
+        .max(1e-12);
+    if !lb.is_finite() || lb > 1e150 {
+        return Err(DesignError::Invalid(format!(
+            "hinfsyn: the lower bound on gamma from D11 is {lb:e}; the weights are far out of scale (rescale them)"
+        )));
+    }
+    Ok(lb)
+}
+
+/// A feasible level above `lb`, found by growing gamma, and the steps it took. If even a
+/// very large one (where the problem approaches the H2 one) has no stabilising X or Y, P12
+/// or P21 has a zero on the imaginary axis: assumption A3 or A4.
+fn feasible_level(q: &Plant, lb: f64) -> Result<(f64, usize)> {
+    let big = 1e6 * lb.max(1.0);
+    let mut hi = (2.0 * lb).max(1e-6);
+    let mut steps = 0;
+    loop {
+        match level(q, hi) {
+            Ok(_) => return Ok((hi, steps)),
+            // 40 quadruplings span 24 decades: far past `big` from any finite start.
+            Err(why) if hi > big || !hi.is_finite() || steps > 40 => {
+                let which = if why.starts_with('X') {
+                    "A3 ([A - jwI, B2; C1, D12] has full column rank for all w: no zero of P12 on the imaginary axis)"
+                } else if why.starts_with('Y') {
+                    "A4 ([A - jwI, B1; C2, D21] has full row rank for all w: no zero of P21 on the imaginary axis)"
+                } else {
+                    "feasibility"
+                };
+                return Err(DesignError::Assumption {
+                    which: which.into(),
+                    why: format!("no gamma up to {big:.3e} is feasible: {why}"),
+                });
+            }
+            Err(_) => {
+                hi *= 4.0;
+                steps += 1;
+            }
+        }
+    }
+}
+
+/// The level the controller is built at: gamma_opt (1 + `margin`). Close to the optimum the
+/// Riccati equations become ill conditioned; if the requested margin is not enough, back
+/// off further (up to twice gamma_opt).
+fn backed_off(q: &Plant, gamma_opt: f64, margin: f64) -> Result<(f64, Level)> {
+    let mut m = margin.max(1e-6);
+    loop {
+        let gamma = gamma_opt * (1.0 + m);
+        match level(q, gamma) {
+            Ok(lv) => return Ok((gamma, lv)),
+            Err(why) if m >= 1.0 => {
+                return Err(DesignError::NoConvergence {
+                    what: "hinfsyn".into(),
+                    why: format!("no level between gamma_opt and 2 gamma_opt = {gamma} gives an accurate solution: {why}"),
+                })
+            }
+            Err(_) => m *= 2.0,
+        }
+    }
 }
 
 /// The mixed-sensitivity plant of Figure 1.14: z1 = Ws (r - G u), z2 = Wu u, y = r - G u

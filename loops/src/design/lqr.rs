@@ -325,7 +325,6 @@ pub fn lqg_checks(
     regulator_poles: &[Complex<f64>],
     estimator_poles: &[Complex<f64>],
 ) -> Result<LqgChecks> {
-    use super::analysis::freqresp_ss;
     use super::c2d::Ss;
     let m = b.ncols();
     let g = Ss::new(
@@ -346,12 +345,44 @@ pub fn lqg_checks(
     roots.extend(eig(ac)?);
     roots.extend(regulator_poles);
     roots.extend(estimator_poles);
-    let (lo, hi) = frequency_span(&roots);
+    let (peak, w_peak) = input_peak_sensitivity(&g, &k, &roots);
+    let slowest = |p: &[Complex<f64>]| p.iter().map(|z| -z.re).fold(f64::INFINITY, f64::min);
+    let ratio = slowest(estimator_poles) / slowest(regulator_poles);
+    let mut warnings = vec![];
+    if peak > FRAGILE_PEAK {
+        warnings.push(format!(
+            "LQG input peak sensitivity {peak:.1} at {w_peak:.3} rad/s is above {FRAGILE_PEAK}: a fragile design (chapter 1.3.4.3); a small gain or phase change at the plant input destabilises it"
+        ));
+    }
+    if ratio < 2.0 {
+        warnings.push(format!(
+            "the slowest estimator pole decays {ratio:.2}x as fast as the slowest regulator pole; the chapter places estimator poles about 2x faster (raise the process noise or lower the sensor noise)"
+        ));
+    }
+    Ok(LqgChecks {
+        input_peak_sensitivity: peak,
+        w_peak,
+        estimator_speed_ratio: ratio,
+        warnings,
+    })
+}
+
+/// The supremum over w of sigma_max of the input sensitivity (I + K G)^-1 of the loop `k`
+/// `g`, and where it is; `roots` (every pole of the plant, compensator, regulator and
+/// estimator) set the frequencies searched.
+fn input_peak_sensitivity(
+    g: &super::c2d::Ss,
+    k: &super::c2d::Ss,
+    roots: &[Complex<f64>],
+) -> (f64, f64) {
+    use super::analysis::freqresp_ss;
+    let m = g.b.ncols();
+    let (lo, hi) = frequency_span(roots);
     // sigma_max of the input sensitivity at w; poles on the axis (integrators) make the loop
     // gain infinite there, where S is 0.
     let s_at = |w: f64| -> f64 {
         let s = Complex::new(0.0, w);
-        match (freqresp_ss(&k, s), freqresp_ss(&g, s)) {
+        match (freqresp_ss(k, s), freqresp_ss(g, s)) {
             (Ok(kw), Ok(gw)) => {
                 let rd = DMatrix::<Complex<f64>>::identity(m, m) + kw * gw;
                 if rd.iter().any(|z| !(z.re.is_finite() && z.im.is_finite())) {
@@ -390,8 +421,8 @@ pub fn lqg_checks(
     } else {
         (s_at(0.0), 0.0)
     };
-    for &k in maxima.iter().take(5) {
-        let (mut x0, mut x1) = (ws[k.saturating_sub(1)].ln(), ws[(k + 1).min(n - 1)].ln());
+    for &i in maxima.iter().take(5) {
+        let (mut x0, mut x1) = (ws[i.saturating_sub(1)].ln(), ws[(i + 1).min(n - 1)].ln());
         for _ in 0..100 {
             let (p1, p2) = (x1 - gr * (x1 - x0), x0 + gr * (x1 - x0));
             if s_at(p1.exp()) > s_at(p2.exp()) {
@@ -401,32 +432,14 @@ pub fn lqg_checks(
             }
         }
         let w = (0.5 * (x0 + x1)).exp();
-        for (wv, v) in [(w, s_at(w)), (ws[k], vs[k])] {
+        for (wv, v) in [(w, s_at(w)), (ws[i], vs[i])] {
             if v > peak {
                 peak = v;
                 w_peak = wv;
             }
         }
     }
-    let slowest = |p: &[Complex<f64>]| p.iter().map(|z| -z.re).fold(f64::INFINITY, f64::min);
-    let ratio = slowest(estimator_poles) / slowest(regulator_poles);
-    let mut warnings = vec![];
-    if peak > FRAGILE_PEAK {
-        warnings.push(format!(
-            "LQG input peak sensitivity {peak:.1} at {w_peak:.3} rad/s is above {FRAGILE_PEAK}: a fragile design (chapter 1.3.4.3); a small gain or phase change at the plant input destabilises it"
-        ));
-    }
-    if ratio < 2.0 {
-        warnings.push(format!(
-            "the slowest estimator pole decays {ratio:.2}x as fast as the slowest regulator pole; the chapter places estimator poles about 2x faster (raise the process noise or lower the sensor noise)"
-        ));
-    }
-    Ok(LqgChecks {
-        input_peak_sensitivity: peak,
-        w_peak,
-        estimator_speed_ratio: ratio,
-        warnings,
-    })
+    (peak, w_peak)
 }
 
 /// The loop of a state feedback u = -K x broken at one input channel, the others closed:

@@ -208,7 +208,35 @@ pub fn care_g(
             cond: 1.0,
         });
     }
-    // Hamiltonian and its sign function with determinant scaling.
+    let (z, iters) = hamiltonian_sign(a, g, q)?;
+    let x = care_from_sign(&z, n)?;
+    let (x, res, polish) = care_polished(a, g, q, x)?;
+    let ac = a - g * &x;
+    let poles = eig(&ac)?;
+    if poles.iter().any(|l| l.re >= 0.0) {
+        return Err(DesignError::NoConvergence {
+            what: "the CARE".into(),
+            why: "the solution found does not stabilise A - G X".into(),
+        });
+    }
+    let _ = br;
+    Ok(Riccati {
+        cond: cond(&x),
+        x,
+        poles,
+        residual: res,
+        iterations: (iters, polish),
+    })
+}
+
+/// The sign of the Hamiltonian [A, -G; -Q, -A'] by the Newton iteration with determinant
+/// scaling, and the iterations it took.
+fn hamiltonian_sign(
+    a: &DMatrix<f64>,
+    g: &DMatrix<f64>,
+    q: &DMatrix<f64>,
+) -> Result<(DMatrix<f64>, usize)> {
+    let n = a.nrows();
     let mut z = DMatrix::<f64>::zeros(2 * n, 2 * n);
     z.view_mut((0, 0), (n, n)).copy_from(a);
     z.view_mut((0, n), (n, n)).copy_from(&(-g));
@@ -234,7 +262,7 @@ pub fn care_g(
         let delta = fro(&(&zn - &z));
         z = zn;
         if delta <= 1e-13 * fro(&z).max(1.0) || iters >= 100 {
-            break;
+            return Ok((z, iters));
         }
         if !delta.is_finite() || fro(&z) > 1e12 * scale * 1e6 {
             return Err(DesignError::NoConvergence {
@@ -245,7 +273,11 @@ pub fn care_g(
             });
         }
     }
-    // [W12; W22 + I] X = -[W11 + I; W21].
+}
+
+/// X from the sign W of the Hamiltonian: [W12; W22 + I] X = -[W11 + I; W21], by least
+/// squares, symmetrised.
+fn care_from_sign(z: &DMatrix<f64>, n: usize) -> Result<DMatrix<f64>> {
     let i = DMatrix::<f64>::identity(n, n);
     let mut lhs = DMatrix::<f64>::zeros(2 * n, n);
     lhs.view_mut((0, 0), (n, n))
@@ -262,14 +294,23 @@ pub fn care_g(
         "the Riccati solution's least-squares step",
     )?;
     let svd = lhs.svd(true, true);
-    let mut x = svd
+    let x = svd
         .solve(&rhs, 1e-14)
         .map_err(|e| DesignError::NoConvergence {
             what: "the CARE".into(),
             why: e.to_string(),
         })?;
-    x = (&x + x.transpose()) * 0.5;
-    // Newton-Kleinman polishing: (A - G X)' X+ + X+ (A - G X) + Q + X G X = 0.
+    Ok((&x + x.transpose()) * 0.5)
+}
+
+/// Newton-Kleinman polishing of the CARE's X: (A - G X)' X+ + X+ (A - G X) + Q + X G X = 0,
+/// while it lowers the residual; X, its residual and the steps taken.
+fn care_polished(
+    a: &DMatrix<f64>,
+    g: &DMatrix<f64>,
+    q: &DMatrix<f64>,
+    mut x: DMatrix<f64>,
+) -> Result<(DMatrix<f64>, f64, usize)> {
     let mut polish = 0;
     let mut res = care_residual(a, g, q, &x);
     for _ in 0..20 {
@@ -290,22 +331,7 @@ pub fn care_g(
         x = xn;
         res = rn;
     }
-    let ac = a - g * &x;
-    let poles = eig(&ac)?;
-    if poles.iter().any(|l| l.re >= 0.0) {
-        return Err(DesignError::NoConvergence {
-            what: "the CARE".into(),
-            why: "the solution found does not stabilise A - G X".into(),
-        });
-    }
-    let _ = br;
-    Ok(Riccati {
-        cond: cond(&x),
-        x,
-        poles,
-        residual: res,
-        iterations: (iters, polish),
-    })
+    Ok((x, res, polish))
 }
 
 fn dare_residual(
@@ -356,9 +382,38 @@ fn dare_solve(
             what: "R".into(),
             semi: false,
         })?;
+    let (x, iters) = dare_doubling(a, &(b * &r_inv * b.transpose()), q, n)?;
+    let (x, res, polish) = dare_polished(a, b, q, r, x)?;
+    let s = r + b.transpose() * &x * b;
+    let k = s
+        .lu()
+        .solve(&(b.transpose() * &x * a))
+        .ok_or_else(|| DesignError::Invalid("R + B' X B is singular".into()))?;
+    let poles = eig(&(a - b * &k))?;
+    if poles.iter().any(|l| l.norm() >= 1.0) {
+        return Err(DesignError::NoConvergence {
+            what: "the DARE".into(),
+            why: "the solution found does not stabilise A - B K".into(),
+        });
+    }
+    Ok(Riccati {
+        cond: cond(&x),
+        x,
+        poles,
+        residual: res,
+        iterations: (iters, polish),
+    })
+}
+
+/// The structured doubling for the DARE (G = B R^-1 B', H = Q), and the iterations it took.
+fn dare_doubling(
+    a: &DMatrix<f64>,
+    g: &DMatrix<f64>,
+    q: &DMatrix<f64>,
+    n: usize,
+) -> Result<(DMatrix<f64>, usize)> {
     let i = DMatrix::<f64>::identity(n, n);
-    // Structured doubling.
-    let (mut ak, mut gk, mut hk) = (a.clone(), b * &r_inv * b.transpose(), q.clone());
+    let (mut ak, mut gk, mut hk) = (a.clone(), g.clone(), q.clone());
     let mut iters = 0;
     loop {
         iters += 1;
@@ -376,7 +431,7 @@ fn dare_solve(
         gk = (&g1 + g1.transpose()) * 0.5;
         hk = (&h1 + h1.transpose()) * 0.5;
         if delta <= 1e-14 * fro(&hk).max(1.0) {
-            break;
+            return Ok((hk, iters));
         }
         if iters >= 100 || !delta.is_finite() {
             return Err(DesignError::NoConvergence {
@@ -386,8 +441,17 @@ fn dare_solve(
             });
         }
     }
-    let mut x = hk;
-    // Newton (Hewer) polishing.
+}
+
+/// Newton (Hewer) polishing of the DARE's X while it lowers the residual; X, its residual
+/// and the steps taken.
+fn dare_polished(
+    a: &DMatrix<f64>,
+    b: &DMatrix<f64>,
+    q: &DMatrix<f64>,
+    r: &DMatrix<f64>,
+    mut x: DMatrix<f64>,
+) -> Result<(DMatrix<f64>, f64, usize)> {
     let mut res = dare_residual(a, b, q, r, &x)?;
     let mut polish = 0;
     for _ in 0..20 {
@@ -412,23 +476,5 @@ fn dare_solve(
         x = xn;
         res = rn;
     }
-    let s = r + b.transpose() * &x * b;
-    let k = s
-        .lu()
-        .solve(&(b.transpose() * &x * a))
-        .ok_or_else(|| DesignError::Invalid("R + B' X B is singular".into()))?;
-    let poles = eig(&(a - b * &k))?;
-    if poles.iter().any(|l| l.norm() >= 1.0) {
-        return Err(DesignError::NoConvergence {
-            what: "the DARE".into(),
-            why: "the solution found does not stabilise A - B K".into(),
-        });
-    }
-    Ok(Riccati {
-        cond: cond(&x),
-        x,
-        poles,
-        residual: res,
-        iterations: (iters, polish),
-    })
+    Ok((x, res, polish))
 }

@@ -465,26 +465,8 @@ impl<T: Message> TopicFaults<T> {
             return Act::Pass;
         }
         let hit = a.probability >= 1.0 || a.rng.uniform() < a.probability;
-        // Gilbert-Elliott moves its state on every sample, hit or not.
-        if let Op::Burst {
-            bad,
-            p,
-            r,
-            loss_bad,
-            loss_good,
-        } = &mut a.op
-        {
-            *bad = if *bad {
-                a.rng.uniform() >= *r
-            } else {
-                a.rng.uniform() < *p
-            };
-            let loss = if *bad { *loss_bad } else { *loss_good };
-            if hit && a.rng.uniform() < loss {
-                Self::book(a, seq, now_ns);
-                return Act::Swallow;
-            }
-            return Act::Pass;
+        if let Some(act) = Self::burst(a, seq, now_ns, hit) {
+            return act;
         }
         if !hit {
             return Act::Pass;
@@ -538,6 +520,34 @@ impl<T: Message> TopicFaults<T> {
                 Act::Pass
             }
         }
+    }
+
+    /// A Gilbert-Elliott burst's act on sample `seq` (None when `a` is another fault): its
+    /// state moves on every sample, hit or not, and a hit sample is lost with the state's
+    /// loss probability.
+    #[inline]
+    fn burst(a: &mut Active, seq: u64, now_ns: u64, hit: bool) -> Option<Act> {
+        let Op::Burst {
+            bad,
+            p,
+            r,
+            loss_bad,
+            loss_good,
+        } = &mut a.op
+        else {
+            return None;
+        };
+        *bad = if *bad {
+            a.rng.uniform() >= *r
+        } else {
+            a.rng.uniform() < *p
+        };
+        let loss = if *bad { *loss_bad } else { *loss_good };
+        if hit && a.rng.uniform() < loss {
+            Self::book(a, seq, now_ns);
+            return Some(Act::Swallow);
+        }
+        Some(Act::Pass)
     }
 
     /// A field fault on float word `x`.

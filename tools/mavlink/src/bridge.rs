@@ -19,6 +19,7 @@ pub mod frame;
 pub mod mission;
 pub mod params;
 pub mod telemetry;
+mod wake;
 
 use anyhow::{Context, Result};
 use std::collections::BTreeMap;
@@ -36,11 +37,12 @@ use flightloop_runtime::bus::{Bus, BusError, Qos, Receiver};
 use flightloop_runtime::config::Resolved;
 use flightloop_runtime::mavlink::{parse_key, BridgeLatency, BridgeReport, MavlinkConfig};
 use flightloop_runtime::msg::{
-    param_refusal, source_id, ActuatorCommand, Control, ControlKind, LoopStatsSnapshot, Mission,
-    ParamState, Sensors, VehicleState, FLAG_FAILSAFE, MAVLINK_REQUEST, MAX_MISSION,
+    param_refusal, source_id, Control, ControlKind, LoopStatsSnapshot, Mission, ParamState,
+    FLAG_FAILSAFE, MAVLINK_REQUEST, MAX_MISSION,
 };
 use flightloop_runtime::port::Publisher;
 use flightloop_runtime::{clock, node, run_dir, supervisor};
+use flightloop_stack::msg::{ActuatorCommand, Sensors, VehicleState};
 
 use frame::Signing;
 use params::LiveParam;
@@ -51,7 +53,8 @@ const COMPONENT: u8 = 1;
 /// Nice value (behind every process of normal priority).
 const NICE: libc::c_int = 10;
 /// The longest wait of a pass for a datagram [ms]: the bridge wakes at least 100 times a
-/// second. At 1 ms (1000 wake-ups a second) the plant's wake-up lateness p99 rose from 101 to
+/// second. In real time it wakes sooner, when the sample the next message is due at should
+/// be there (`wake`): the pass bounds the heartbeat's and the answers' delay. At 1 ms (1000 wake-ups a second) the plant's wake-up lateness p99 rose from 101 to
 /// 141 us and its deadline misses from 61 to 232 in five 20 s runs (bench/mavlink_ab.sh);
 /// a ground station does not need the telemetry sooner than within 10 ms.
 const PASS_MS: libc::c_int = 10;
@@ -222,6 +225,9 @@ struct Bridge {
     t0: Instant,
     report: BridgeReport,
     latency: hdrhistogram::Histogram<u64>,
+    /// When the state samples arrive: in real time the bridge wakes when the one the next
+    /// message is due at should be there.
+    arrivals: wake::Arrivals,
 }
 
 /// `flightloop mavlink-bridge --run DIR`: bridges the run until its standard input closes
@@ -295,6 +301,30 @@ pub fn bridge(run: &Path, vehicle: Option<&str>) -> Result<()> {
     b.finish()
 }
 
+/// The bridge's socket (bound to `mavlink.bind`, non-blocking), the address it is bound to,
+/// the peers it sends to (`mavlink.endpoints`) and its signing, if `mavlink.signing_key`.
+fn link_of(
+    cfg: &MavlinkConfig,
+) -> Result<(UdpSocket, SocketAddr, Vec<SocketAddr>, Option<Signing>)> {
+    let socket = UdpSocket::bind(&cfg.bind)
+        .with_context(|| format!("mavlink.bind: cannot bind {}", cfg.bind))?;
+    socket.set_nonblocking(true)?;
+    let bound = socket.local_addr()?;
+    let peers = cfg
+        .endpoints
+        .iter()
+        .filter_map(|e| e.parse().ok())
+        .collect();
+    let signing = cfg
+        .signing_key
+        .as_deref()
+        .map(parse_key)
+        .transpose()
+        .map_err(anyhow::Error::msg)?
+        .map(Signing::new);
+    Ok((socket, bound, peers, signing))
+}
+
 impl Bridge {
     fn open(run: &Path, r: &Resolved, cfg: MavlinkConfig) -> Result<Bridge> {
         let bus = Bus::new(&supervisor::run_id_of(run), "mavlink")?;
@@ -312,23 +342,13 @@ impl Bridge {
         let (param_rx, stats_rx) = loop_receivers(&bus, r, &cfg, &params)?;
         let control = bus.publisher::<Control>(node::CONTROL_TOPIC, node::control_qos(r))?;
         let (mission_loop, mission_tx, flown) = mission_of(&bus, r, &cfg)?;
-        let socket = UdpSocket::bind(&cfg.bind)
-            .with_context(|| format!("mavlink.bind: cannot bind {}", cfg.bind))?;
-        socket.set_nonblocking(true)?;
-        let bound = socket.local_addr()?;
-        let peers = cfg
-            .endpoints
-            .iter()
-            .filter_map(|e| e.parse().ok())
-            .collect();
-        let signing = cfg
-            .signing_key
-            .as_deref()
-            .map(parse_key)
-            .transpose()
-            .map_err(anyhow::Error::msg)?
-            .map(Signing::new);
+        let (socket, bound, peers, signing) = link_of(&cfg)?;
         let streams = streams_of(&cfg);
+        let arrivals = wake::Arrivals::new(
+            r.topics
+                .get(&cfg.state_topic)
+                .map_or(0, |t| t.producer_period_ns),
+        );
         let (injected_tx, injected_rx) = mpsc::channel();
         problems.retain(|p| !p.is_empty());
         let report = BridgeReport {
@@ -384,6 +404,7 @@ impl Bridge {
             report,
             latency: hdrhistogram::Histogram::new_with_bounds(1, 60_000_000, 3)
                 .expect("valid bounds"),
+            arrivals,
         })
     }
 
@@ -426,6 +447,7 @@ impl Bridge {
         let mut states = vec![];
         while let Some(s) = self.state_rx.receive().map_err(BusError::from)? {
             tick = tick.max(s.header.tick);
+            self.arrivals.observe(s.header.stamp_ns);
             states.push(s);
         }
         while let Some(s) = self.sensors_rx.receive().map_err(BusError::from)? {
@@ -481,6 +503,17 @@ impl Bridge {
             }
             self.sensors = Some(s);
         }
+    }
+
+    /// The slot of the next message due (the first state sample stamped at or after it
+    /// sends it): None while no stream is on or none has a slot yet (before the first
+    /// state, or just after a rate change: then the next state sends it).
+    fn next_due(&self) -> Option<u64> {
+        self.streams
+            .iter()
+            .filter(|s| s.period_ns > 0 && s.next_ns > 0)
+            .map(|s| s.next_ns)
+            .min()
     }
 
     /// The messages due at state sample `s`.
@@ -585,20 +618,26 @@ impl Bridge {
     fn receive(&mut self) -> Result<()> {
         use std::os::fd::AsRawFd;
         let mut buf = [0u8; 2048];
-        // Up to PASS_MS for a datagram. poll's timeout is an hrtimer (SO_RCVTIMEO's is rounded
-        // up to the kernel's tick).
+        // Until a datagram comes or the next message's sample should be on the bus (in
+        // lockstep up to LOCKSTEP_PASS_MS), at most PASS_MS. ppoll's timeout is an hrtimer
+        // (SO_RCVTIMEO's is rounded up to the kernel's tick).
         let mut fd = libc::pollfd {
             fd: self.socket.as_raw_fd(),
             events: libc::POLLIN,
             revents: 0,
         };
-        let wait = if self.lockstep {
-            LOCKSTEP_PASS_MS
+        let wait_ns = if self.lockstep {
+            LOCKSTEP_PASS_MS as u64 * 1_000_000
         } else {
-            PASS_MS
+            self.arrivals
+                .wait_ns(self.next_due(), clock::now_ns(), PASS_MS as u64 * 1_000_000)
         };
-        // SAFETY: one valid pollfd for the duration of the call.
-        unsafe { libc::poll(&mut fd, 1, wait) };
+        let ts = libc::timespec {
+            tv_sec: (wait_ns / 1_000_000_000) as libc::time_t,
+            tv_nsec: (wait_ns % 1_000_000_000) as libc::c_long,
+        };
+        // SAFETY: one valid pollfd and timespec for the duration of the call.
+        unsafe { libc::ppoll(&mut fd, 1, &ts, std::ptr::null()) };
         loop {
             let (n, from) = match self.socket.recv_from(&mut buf) {
                 Ok(x) => x,

@@ -644,15 +644,9 @@ pub fn bridge(run: &Path, host: &str) -> Result<()> {
     // Everything under the vehicle's keys comes through the queue: remote inputs, the other
     // bridges' clock pings, and whatever else someone puts there (refused, counted). In
     // lockstep an arrival rings the bridge's bell, which it sleeps on.
-    let (tx, rx) = mpsc::sync_channel::<Arrival>(z.queue);
     let dropped = Arc::new(AtomicU64::new(0));
     let bell = link.as_ref().map(lockstep::Link::bells);
-    let _subs = z
-        .all_vehicles()
-        .into_iter()
-        .map(|v| subscribe(&session, v, tx.clone(), dropped.clone(), bell.clone()))
-        .collect::<Result<Vec<_>>>()?;
-    drop(tx);
+    let (rx, _subs) = subscribe_all(&session, &z, &dropped, bell)?;
     let ping_pub = session
         .declare_publisher(key(&z.vehicle, &format!("_clock/{host}/ping")))
         .express(true)
@@ -677,11 +671,7 @@ pub fn bridge(run: &Path, host: &str) -> Result<()> {
         }
         if Instant::now() >= next_ping {
             next_ping += PING_PERIOD;
-            b.arm_faults()?;
-            b.tell_epoch();
-            let t1 = now_ns();
-            b.sent_ping(t1);
-            let _ = ping_pub.put(format!("{host} {t1}")).wait();
+            b.every_ping(&ping_pub)?;
         }
         if let Some(l) = &mut link {
             l.barrier(&session);
@@ -712,6 +702,23 @@ pub fn bridge(run: &Path, host: &str) -> Result<()> {
     )?;
     let _ = session.close().wait();
     Ok(())
+}
+
+/// The subscriptions of every vehicle's keys, feeding one queue of `depth` arrivals (what
+/// does not fit is counted in `dropped`); in lockstep an arrival rings `bell`.
+fn subscribe_all(
+    session: &zenoh::Session,
+    z: &ZenohConfig,
+    dropped: &Arc<AtomicU64>,
+    bell: Option<(Arc<flightloop_runtime::lockstep::bells::Bells>, usize)>,
+) -> Result<(mpsc::Receiver<Arrival>, Vec<zenoh::pubsub::Subscriber<()>>)> {
+    let (tx, rx) = mpsc::sync_channel::<Arrival>(z.queue);
+    let subs = z
+        .all_vehicles()
+        .into_iter()
+        .map(|v| subscribe(session, v, tx.clone(), dropped.clone(), bell.clone()))
+        .collect::<Result<Vec<_>>>()?;
+    Ok((rx, subs))
 }
 
 /// Hands what came from Zenoh to the lockstep link or the bridge: waiting up to `POLL` for
@@ -814,64 +821,89 @@ impl<'a> Bridge<'a> {
         };
         b.report.problems.extend(hosts::tls_link_warning(z, host));
         for t in &split.exports {
-            let Some(m) = full.topics[t].msg else {
-                b.report
-                    .problems
-                    .push(format!("{t}: no sample type; not exported"));
-                continue;
-            };
-            let open = OpenExport {
-                bus,
-                session,
-                r: full,
-                topic: t,
-                key: z.key_of(t),
-            };
-            let entry = flightloop_runtime::registry::entry::<Entry>(m.name)
-                .ok_or_else(|| anyhow!("{t}: unknown type {}", m.name))?;
-            let e = (entry.export)(open)?;
-            b.exports.push((t.clone(), z.key_of(t), e));
-            b.report.exported.insert(t.clone(), 0);
+            b.add_export(bus, z, t)?;
         }
         for (t, from) in &split.imports {
-            let Some(m) = full.topics[t].msg else {
-                b.report
-                    .problems
-                    .push(format!("{t}: no sample type; not imported"));
-                continue;
-            };
-            let open = OpenImport {
-                bus,
-                r: full,
-                topic: t,
-                from_loop: from,
-            };
-            let entry = flightloop_runtime::registry::entry::<Entry>(m.name)
-                .ok_or_else(|| anyhow!("{t}: unknown type {}", m.name))?;
-            let imp = (entry.import)(open)?;
-            let from_host = full
-                .loop_named(from)
-                .map_or(hosts::MAIN_HOST, split::host_of)
-                .to_string();
-            b.imports.insert(
-                z.key_of(t),
-                Input {
-                    imp,
-                    latency: hdrhistogram::Histogram::new_with_bounds(1, 60_000_000_000, 3)?,
-                    topic: t.clone(),
-                    from_host: from_host.clone(),
-                },
-            );
-            b.report.imported.insert(
-                t.clone(),
-                ImportStats {
-                    from_loop: from.clone(),
-                    host: from_host,
-                    ..ImportStats::default()
-                },
-            );
+            b.add_import(bus, z, t, from)?;
         }
         Ok(b)
+    }
+
+    /// Exports topic `t` of this host's split (a topic without a sample type is named in
+    /// the report's problems, not exported).
+    fn add_export(&mut self, bus: &Bus, z: &ZenohConfig, t: &String) -> Result<()> {
+        let Some(m) = self.full.topics[t].msg else {
+            self.report
+                .problems
+                .push(format!("{t}: no sample type; not exported"));
+            return Ok(());
+        };
+        let open = OpenExport {
+            bus,
+            session: self.session,
+            r: self.full,
+            topic: t,
+            key: z.key_of(t),
+        };
+        let entry = flightloop_runtime::registry::entry::<Entry>(m.name)
+            .ok_or_else(|| anyhow!("{t}: unknown type {}", m.name))?;
+        let e = (entry.export)(open)?;
+        self.exports.push((t.clone(), z.key_of(t), e));
+        self.report.exported.insert(t.clone(), 0);
+        Ok(())
+    }
+
+    /// Imports topic `t`, published by loop `from` on another host.
+    fn add_import(&mut self, bus: &Bus, z: &ZenohConfig, t: &String, from: &String) -> Result<()> {
+        let Some(m) = self.full.topics[t].msg else {
+            self.report
+                .problems
+                .push(format!("{t}: no sample type; not imported"));
+            return Ok(());
+        };
+        let open = OpenImport {
+            bus,
+            r: self.full,
+            topic: t,
+            from_loop: from,
+        };
+        let entry = flightloop_runtime::registry::entry::<Entry>(m.name)
+            .ok_or_else(|| anyhow!("{t}: unknown type {}", m.name))?;
+        let imp = (entry.import)(open)?;
+        let from_host = self
+            .full
+            .loop_named(from)
+            .map_or(hosts::MAIN_HOST, split::host_of)
+            .to_string();
+        self.imports.insert(
+            z.key_of(t),
+            Input {
+                imp,
+                latency: hdrhistogram::Histogram::new_with_bounds(1, 60_000_000_000, 3)?,
+                topic: t.clone(),
+                from_host: from_host.clone(),
+            },
+        );
+        self.report.imported.insert(
+            t.clone(),
+            ImportStats {
+                from_loop: from.clone(),
+                host: from_host,
+                ..ImportStats::default()
+            },
+        );
+        Ok(())
+    }
+
+    /// What the bridge does every `PING_PERIOD`: arms the links' faults once the time base
+    /// is known, tells its epoch, and pings the other hosts' bridges for their clocks.
+    fn every_ping(&mut self, ping_pub: &zenoh::pubsub::Publisher<'_>) -> Result<()> {
+        self.arm_faults()?;
+        self.tell_epoch();
+        let t1 = now_ns();
+        self.sent_ping(t1);
+        let _ = ping_pub.put(format!("{} {t1}", self.host)).wait();
+        Ok(())
     }
 
     /// Puts every new sample of the exports on Zenoh.
@@ -1303,7 +1335,7 @@ mod tests {
             [("companion".to_string(), 65), ("d2f1".to_string(), 3)]
         );
     }
-    use flightloop_runtime::msg::VelocitySetpoint;
+    use flightloop_stack::msg::VelocitySetpoint;
 
     /// A setpoint of loop `from` as its publisher makes it: seq, stamps, checksum.
     fn sample(from: &str, seq: u64, stamp_ns: u64) -> Vec<u8> {

@@ -15,7 +15,8 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use flightloop_runtime::hosts::ZenohConfig;
-use flightloop_runtime::msg::{self, VehicleState, FLAG_FAILSAFE};
+use flightloop_runtime::msg::{self, FLAG_FAILSAFE};
+use flightloop_stack::msg::VehicleState;
 use zenoh::Wait;
 
 use flightloop_runtime::cdr::from_cdr;

@@ -1,9 +1,10 @@
 use flightloop::registry::Registry;
 use flightloop::runtime::config::{KindInfo, PortDecl};
-use flightloop::runtime::msg::{AttitudeSetpoint, MsgInfo, VehicleState};
+use flightloop::runtime::msg::MsgInfo;
 use flightloop::runtime::node::{Builder, Loop, NodeContext, NodeError};
 use flightloop::runtime::port::{Publisher, Subscriber};
 use flightloop::runtime::{lockstep::time_ns, periodic::Release};
+use flightloop::stack::msg::{AttitudeSetpoint, VehicleState};
 
 #[global_allocator] // counts heap allocations in releases (the report's heap_allocs_in_releases)
 static A: flightloop::runtime::alloc::RtAllocator = flightloop::runtime::alloc::RtAllocator;

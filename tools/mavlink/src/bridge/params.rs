@@ -113,7 +113,7 @@ mod tests {
         installed_or(|| {
             Registry::new()
                 .with(flightloop_runtime::synthetic::kinds())
-                .with(flightloop_plant::node::kinds())
+                .with(flightloop_stack::plant::kinds())
                 .with(flightloop_stack::kinds())
         });
         flightloop_runtime::registry::infos()

@@ -9,7 +9,7 @@
 use mavlink::dialects::common::*;
 
 use flightloop_plant::rotation::quat_to_euler;
-use flightloop_runtime::msg::{ActuatorCommand, Sensors, VehicleState};
+use flightloop_stack::msg::{ActuatorCommand, Sensors, VehicleState};
 
 /// Mean earth radius [m] (WGS-84's authalic radius), for the flat-earth conversion.
 const EARTH_RADIUS_M: f64 = 6_371_007.2;

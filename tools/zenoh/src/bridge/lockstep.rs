@@ -256,11 +256,19 @@ impl Link {
             },
             stats: LockstepLink::default(),
         };
+        link.open_ports(bus, n, &followers)?;
+        Ok(Some(link))
+    }
+
+    /// Opens the protocol's topics: on the master's host the ticks of remote followers and
+    /// the acknowledgements out; elsewhere the ticks of this host's followers out and the
+    /// acknowledgements in. `followers`: (index, host, divisor) of every loop but the master.
+    fn open_ports(&mut self, bus: &Bus, n: usize, followers: &[(usize, &str, u64)]) -> Result<()> {
         let opened = |e: flightloop_runtime::bus::OpenError| anyhow!(BusError::from(e));
-        if master_here {
+        if self.master_here {
             let mut remote: Vec<u64> = followers
                 .iter()
-                .filter(|f| f.1 != host)
+                .filter(|f| f.1 != self.host)
                 .map(|f| f.2)
                 .collect();
             remote.sort_unstable();
@@ -269,12 +277,12 @@ impl Link {
                 let rx = bus
                     .receiver::<Control>(&ls::tick_topic(d), ls::tick_qos(n))
                     .map_err(opened)?;
-                link.tick_rx.push((d, rx));
+                self.tick_rx.push((d, rx));
             }
-            link.ack_tx = Some(bus.sender(ACK_TOPIC, ls::ack_qos(n)).map_err(opened)?);
+            self.ack_tx = Some(bus.sender(ACK_TOPIC, ls::ack_qos(n)).map_err(opened)?);
         } else {
-            for (i, _, d) in followers.iter().filter(|f| f.1 == host) {
-                let e = match link.tick_tx.entry(*d) {
+            for (i, _, d) in followers.iter().filter(|f| f.1 == self.host) {
+                let e = match self.tick_tx.entry(*d) {
                     std::collections::btree_map::Entry::Occupied(e) => e.into_mut(),
                     std::collections::btree_map::Entry::Vacant(v) => v.insert((
                         bus.sender(&ls::tick_topic(*d), ls::tick_qos(n))
@@ -284,12 +292,12 @@ impl Link {
                 };
                 e.1.push(bells::of_loop(*i));
             }
-            link.ack_rx = Some(
+            self.ack_rx = Some(
                 bus.receiver::<Control>(ACK_TOPIC, ls::ack_qos(n))
                     .map_err(opened)?,
             );
         }
-        Ok(Some(link))
+        Ok(())
     }
 
     /// The bells, for the subscription's callback to ring the bridge's.

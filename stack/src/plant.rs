@@ -17,20 +17,20 @@ use std::collections::BTreeMap;
 
 use flightloop_runtime::config::{KindInfo, PortDecl};
 use flightloop_runtime::lockstep;
-use flightloop_runtime::msg::{
-    failsafe_flag, ActuatorCommand, MsgInfo, Sensors, VehicleState, FLAG_VALID,
-};
+use flightloop_runtime::msg::{failsafe_flag, MsgInfo, FLAG_VALID};
 use flightloop_runtime::node::{Builder, Loop, NodeContext, NodeError};
 use flightloop_runtime::param::{ParamSpec, ParamType, Range};
 use flightloop_runtime::periodic::Release;
 use flightloop_runtime::port::{Publisher, Subscriber};
 use flightloop_runtime::stats::new_histogram;
 
-use crate::rigid_body::{rk4, State};
-use crate::sensors::{SensorModel, SensorParams};
-use crate::trim::{trim, TrimRequest};
-use crate::vehicle::{ActuatorFaults, Vehicle, N_IN};
-use crate::wind::{Dryden, WindModel};
+use flightloop_plant::rigid_body::{rk4, State};
+use flightloop_plant::sensors::{SensorModel, SensorParams};
+use flightloop_plant::trim::{trim, TrimRequest};
+use flightloop_plant::vehicle::{ActuatorFaults, Vehicle, N_IN};
+use flightloop_plant::wind::{Dryden, WindModel};
+
+use crate::msg::{ActuatorCommand, Sensors, VehicleState};
 
 const VEHICLE: ParamSpec = ParamSpec::of(
     "vehicle",
@@ -394,13 +394,10 @@ pub fn valid_command(vehicle: &Vehicle, c: &ActuatorCommand) -> Option<[f64; N_I
     ok.then_some(u)
 }
 
-impl Loop for PlantNode {
-    fn step(&mut self, rel: &Release) -> Result<(), NodeError> {
-        // CLOCK_MONOTONIC, or simulated time in lockstep.
-        let now = lockstep::time_ns();
-        if let Some((_, t @ 0)) = &mut self.last_good {
-            *t = now;
-        }
+impl PlantNode {
+    /// Takes the newest actuator command if it is fresh: applied when valid (recording its
+    /// end-to-end and chain latency), counted as rejected otherwise.
+    fn take_command(&mut self, now: u64) -> Result<(), NodeError> {
         if let Some(r) = self.cmd_in.latest(now)? {
             if r.fresh {
                 match valid_command(&self.vehicle, &r.sample) {
@@ -426,20 +423,22 @@ impl Loop for PlantNode {
                 }
             }
         }
-        let (u, failsafe) = match self.last_good {
-            Some((u, t)) if now.saturating_sub(t) <= self.hold_ns => (u, false),
-            _ => {
-                self.failsafe_releases += 1;
-                (self.vehicle.failsafe(), true)
-            }
-        };
-        let u = self.faults.apply(&u);
+        Ok(())
+    }
+
+    /// Integrates the vehicle over one period under input `u` (RK4, `substeps` steps, wind
+    /// and gusts stepped with it); a non-finite state ends the run.
+    fn integrate(&mut self, u: &[f64; N_IN]) -> Result<(), NodeError> {
         let h = self.dt / self.substeps as f64;
         for _ in 0..self.substeps {
-            let va = crate::wind::dryden_airspeed(self.x.v, self.x.r_ib(), self.wind.steady_ned);
+            let va = flightloop_plant::wind::dryden_airspeed(
+                self.x.v,
+                self.x.r_ib(),
+                self.wind.steady_ned,
+            );
             let wind = self.wind.step(h, va);
             let v = &self.vehicle;
-            self.x = rk4(&self.x, h, |s| v.derivative(s, &u, &wind).0);
+            self.x = rk4(&self.x, h, |s| v.derivative(s, u, &wind).0);
         }
         if !self.x.is_finite() {
             return Err(NodeError::Law {
@@ -447,28 +446,18 @@ impl Loop for PlantNode {
                 what: "the vehicle state became non-finite".into(),
             });
         }
-        let q = self.x.q;
-        // Tilt: the angle between body z and down, cos = R33 = 1 - 2 (qx^2 + qy^2).
-        let tilt = (1.0 - 2.0 * (q[1] * q[1] + q[2] * q[2]))
-            .clamp(-1.0, 1.0)
-            .acos();
-        self.max_tilt_deg = self.max_tilt_deg.max(tilt.to_degrees());
-        self.min_altitude_m = self.min_altitude_m.min(-self.x.p.z);
-        let t_s = (rel.index + 1) as f64 * self.dt;
-        let wind = self.wind.wind();
-        let (_, b) = self.vehicle.derivative(&self.x, &u, &wind);
-        let f_spec = (b.force() - b.f_grav) / self.vehicle.mass().m;
-        let r = self.sensors.sample(t_s, self.dt, &self.x, f_spec, b.air.va);
-        if self.log.len() < self.log.capacity() {
-            let v = self.x.velocity_ned();
-            let q = self.x.q;
-            self.log.push([
-                t_s, self.x.p.x, self.x.p.y, self.x.p.z, v.x, v.y, v.z, q[0], q[1], q[2], q[3],
-                self.x.w.x, self.x.w.y, self.x.w.z,
-            ]);
-        } else {
-            self.log_dropped += 1;
-        }
+        Ok(())
+    }
+
+    /// Publishes the true state and the sensor readings `r` of release `rel` at `t_s`.
+    fn publish(
+        &mut self,
+        rel: &Release,
+        t_s: f64,
+        failsafe: bool,
+        f_spec: glam::DVec3,
+        r: &flightloop_plant::sensors::Reading,
+    ) -> Result<(), NodeError> {
         let stamp = lockstep::time_ns();
         let mut st = VehicleState::default();
         st.header.tick = rel.index + 1;
@@ -503,6 +492,49 @@ impl Loop for PlantNode {
         s.airspeed_valid = matches!(self.vehicle, Vehicle::FixedWing(_)) as u32;
         self.sensors_out.publish_at(s, stamp)?;
         Ok(())
+    }
+}
+
+impl Loop for PlantNode {
+    fn step(&mut self, rel: &Release) -> Result<(), NodeError> {
+        // CLOCK_MONOTONIC, or simulated time in lockstep.
+        let now = lockstep::time_ns();
+        if let Some((_, t @ 0)) = &mut self.last_good {
+            *t = now;
+        }
+        self.take_command(now)?;
+        let (u, failsafe) = match self.last_good {
+            Some((u, t)) if now.saturating_sub(t) <= self.hold_ns => (u, false),
+            _ => {
+                self.failsafe_releases += 1;
+                (self.vehicle.failsafe(), true)
+            }
+        };
+        let u = self.faults.apply(&u);
+        self.integrate(&u)?;
+        let q = self.x.q;
+        // Tilt: the angle between body z and down, cos = R33 = 1 - 2 (qx^2 + qy^2).
+        let tilt = (1.0 - 2.0 * (q[1] * q[1] + q[2] * q[2]))
+            .clamp(-1.0, 1.0)
+            .acos();
+        self.max_tilt_deg = self.max_tilt_deg.max(tilt.to_degrees());
+        self.min_altitude_m = self.min_altitude_m.min(-self.x.p.z);
+        let t_s = (rel.index + 1) as f64 * self.dt;
+        let wind = self.wind.wind();
+        let (_, b) = self.vehicle.derivative(&self.x, &u, &wind);
+        let f_spec = (b.force() - b.f_grav) / self.vehicle.mass().m;
+        let r = self.sensors.sample(t_s, self.dt, &self.x, f_spec, b.air.va);
+        if self.log.len() < self.log.capacity() {
+            let v = self.x.velocity_ned();
+            let q = self.x.q;
+            self.log.push([
+                t_s, self.x.p.x, self.x.p.y, self.x.p.z, v.x, v.y, v.z, q[0], q[1], q[2], q[3],
+                self.x.w.x, self.x.w.y, self.x.w.z,
+            ]);
+        } else {
+            self.log_dropped += 1;
+        }
+        self.publish(rel, t_s, failsafe, f_spec, &r)
     }
 
     fn counters(&self, out: &mut BTreeMap<String, f64>) {
