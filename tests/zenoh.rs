@@ -1328,3 +1328,44 @@ fn a_split_set_without_a_bridge_or_with_bad_endpoints_is_refused_naming_each_fie
         String::from_utf8_lossy(&out.stderr)
     );
 }
+
+/// `zenoh-pingpong` is Zenoh's own one way: every round trip it times is answered by the
+/// ponger it starts, the percentiles are ordered, and the payload is what was asked; a bad
+/// endpoint is refused with the form to give.
+#[test]
+fn zenoh_pingpong_times_every_round_trip_it_sends() {
+    let ep = format!("tcp/127.0.0.1:{}", free_tcp_port());
+    let out = run(&[
+        "zenoh-pingpong",
+        "--endpoint",
+        &ep,
+        "--samples",
+        "200",
+        "--payload",
+        "64",
+        "--json",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["samples"], 200, "{v}");
+    assert_eq!(v["lost"], 0, "{v}");
+    assert_eq!(v["payload_bytes"], 64, "{v}");
+    let w: Vec<f64> = v["one_way_us"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_f64().unwrap())
+        .collect();
+    assert!(w[0] > 0.0 && w[0] <= w[1] && w[1] <= w[2], "{v}");
+    let bad = run(&["zenoh-pingpong", "--endpoint", "127.0.0.1:7447"]);
+    assert!(!bad.status.success());
+    let e = String::from_utf8_lossy(&bad.stderr);
+    assert!(
+        e.contains("not a Zenoh endpoint") && e.contains("PROTOCOL/ADDRESS"),
+        "{e}"
+    );
+}

@@ -7,7 +7,8 @@
 //! - leaves: [`msg`] (fixed-layout samples, the header, the control message), [`clock`]
 //!   (monotonic time), [`alloc`] (the allocator that keeps releases off malloc), [`rt`]
 //!   (real-time setup), [`param`] (per-kind parameter tables), [`run_dir`] (every file name
-//!   of a run directory), [`shm`] (a file mapped shared);
+//!   of a run directory), [`shm`] (a file mapped shared), [`wake`] (when a tool that
+//!   forwards samples wakes: at their expected arrival, not on a poll);
 //! - [`bus`]: the transport over iceoryx2 (topics, QoS, senders, receivers, per-operation
 //!   errors), and [`lockstep`] (simulated time, and its doorbells);
 //! - [`fault`]: one `FaultKind` enum, the `[[fault]]` table and its validation, the engine
@@ -53,6 +54,7 @@ pub mod split;
 pub mod stats;
 pub mod supervisor;
 pub mod synthetic;
+pub mod wake;
 
 /// The fault ledger files, at their old path (they live in `fault`).
 pub use fault::ledger;

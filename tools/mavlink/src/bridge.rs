@@ -19,7 +19,6 @@ pub mod frame;
 pub mod mission;
 pub mod params;
 pub mod telemetry;
-mod wake;
 
 use anyhow::{Context, Result};
 use std::collections::BTreeMap;
@@ -53,16 +52,24 @@ const COMPONENT: u8 = 1;
 /// Nice value (behind every process of normal priority).
 const NICE: libc::c_int = 10;
 /// The longest wait of a pass for a datagram [ms]: the bridge wakes at least 100 times a
-/// second. In real time it wakes sooner, when the sample the next message is due at should
-/// be there (`wake`): the pass bounds the heartbeat's and the answers' delay. At 1 ms (1000 wake-ups a second) the plant's wake-up lateness p99 rose from 101 to
-/// 141 us and its deadline misses from 61 to 232 in five 20 s runs (bench/mavlink_ab.sh);
-/// a ground station does not need the telemetry sooner than within 10 ms.
+/// second. In real time it wakes sooner when a message is due (`flightloop_runtime::wake`):
+/// the pass bounds the heartbeat's and the answers' delay. A fixed 1 ms pass (1000 wake-ups
+/// a second) raised the plant's wake-up lateness p99 from 101 to 141 us and its deadline
+/// misses from 61 to 232 in five 20 s runs (bench/mavlink_ab.sh).
 const PASS_MS: libc::c_int = 10;
 /// The same in lockstep, where no loop's timing is at stake and simulated time runs 20 to 30
 /// times faster than the wall clock: a 10 ms pass let 200 to 300 state samples pile up, and a
 /// bridge descheduled for two passes lost what passed its 512-sample buffer
 /// (`bus::RECORD_BUFFER`; seen once in tests/mavlink.rs as 141 of 160 ATTITUDE messages).
 const LOCKSTEP_PASS_MS: libc::c_int = 1;
+/// In real time the bridge wakes this long after the state sample a message is due at
+/// should have come [ns] (`flightloop_runtime::wake::Arrivals`): the spread of the plant's
+/// stamps around their phase (its wake-up lateness and response, tens of microseconds here)
+/// and the bridge's own wake-up lateness (it runs at nice 10, with the default timer slack),
+/// with room; ground stations do not need it sooner.
+const WAKE_MARGIN_NS: u64 = 100_000;
+/// How soon it looks again when that sample is not there yet [ns].
+const WAKE_RETRY_NS: u64 = 100_000;
 /// How long a parameter change may wait for the loop's answer.
 const PARAM_TIMEOUT: Duration = Duration::from_secs(5);
 /// Sensors older than this (by the state's clock) make SYS_STATUS report them unhealthy.
@@ -227,7 +234,7 @@ struct Bridge {
     latency: hdrhistogram::Histogram<u64>,
     /// When the state samples arrive: in real time the bridge wakes when the one the next
     /// message is due at should be there.
-    arrivals: wake::Arrivals,
+    arrivals: flightloop_runtime::wake::Arrivals,
 }
 
 /// `flightloop mavlink-bridge --run DIR`: bridges the run until its standard input closes
@@ -344,10 +351,12 @@ impl Bridge {
         let (mission_loop, mission_tx, flown) = mission_of(&bus, r, &cfg)?;
         let (socket, bound, peers, signing) = link_of(&cfg)?;
         let streams = streams_of(&cfg);
-        let arrivals = wake::Arrivals::new(
+        let arrivals = flightloop_runtime::wake::Arrivals::new(
             r.topics
                 .get(&cfg.state_topic)
                 .map_or(0, |t| t.producer_period_ns),
+            WAKE_MARGIN_NS,
+            WAKE_RETRY_NS,
         );
         let (injected_tx, injected_rx) = mpsc::channel();
         problems.retain(|p| !p.is_empty());

@@ -18,13 +18,19 @@
 //!   end-to-end latency are measured across hosts. Anything else put under the vehicle's
 //!   keys is refused and counted, by reason.
 //! - The bridges estimate each other's clock (CLOCK_MONOTONIC) as NTP does: a ping every
-//!   200 ms, answered at once; the offset of the round trip with the least delay, within
-//!   half that delay.
+//!   200 ms, stamped where it leaves and where it comes; the pong says when the ping came
+//!   and when the pong left, so the time the answer waited is out of both the offset and
+//!   the delay (RFC 5905's four timestamps); the offset of the round trip with the least
+//!   delay, within half that delay.
 //!
-//! It is not a real-time process: SCHED_OTHER, never in a hard loop's way. It polls
-//! iceoryx2 every `POLL` (a sample waits at most that long before it is put on Zenoh). Its
-//! publications are reliable with blocking congestion control: a slow link blocks the
-//! bridge, never a loop, and loses nothing.
+//! It is not a real-time process: SCHED_OTHER, never in a hard loop's way. In real time it
+//! does not poll iceoryx2 on a fixed period: each exported topic comes from a loop of known
+//! period whose samples arrive at a steady phase of it, so the bridge sleeps until the next
+//! sample of any export should be there (`flightloop_runtime::wake`, `WAKE_MARGIN_NS` after
+//! its expected arrival), or until something comes from Zenoh, whichever is first; at most
+//! `IDLE` (`POLL` while a fault on the link holds samples to release). In lockstep it sleeps
+//! on its bell. Its publications are reliable with blocking congestion control: a slow link
+//! blocks the bridge, never a loop, and loses nothing.
 
 use anyhow::{anyhow, bail, Context, Result};
 use std::collections::{BTreeMap, VecDeque};
@@ -49,8 +55,18 @@ use flightloop_runtime::cdr::{cdr, from_cdr};
 
 mod lockstep;
 
-/// How often the bridge looks for new samples on iceoryx2.
+/// How often the bridge looks for work while a fault on a link holds samples (their release
+/// times are the fault's, not a producer's).
 const POLL: Duration = Duration::from_micros(500);
+/// The longest it sleeps otherwise, waiting for an export's next sample or Zenoh.
+const IDLE: Duration = Duration::from_millis(10);
+/// It looks for an export's sample this long after its expected arrival [ns]: the spread of
+/// a loop's stamps around their phase (tens of microseconds here) and the bridge's own
+/// wake-up lateness (its timer slack is 1 us), kept small: what it adds is the bridge's
+/// latency over Zenoh's own.
+const WAKE_MARGIN_NS: u64 = 20_000;
+/// How soon it looks again when that sample is not there yet [ns].
+const WAKE_RETRY_NS: u64 = 20_000;
 /// How often it pings the other hosts' bridges.
 const PING_PERIOD: Duration = Duration::from_millis(200);
 /// Round trips an estimate is chosen from (the last ones).
@@ -72,6 +88,9 @@ trait Export {
     /// The sequence number of the last sample put (0 before the first).
     fn last_seq(&self) -> u64;
 
+    /// How long to sleep at `now` for this topic's next sample, at most `cap` [ns].
+    fn wait_ns(&self, now: u64, cap: u64) -> u64;
+
     /// Puts again the kept samples after sequence number `after` (lockstep's repair of a
     /// link that closed and opened again); how many.
     fn resend(&mut self, after: u64) -> Result<u64>;
@@ -89,6 +108,9 @@ struct Exp<T: Message> {
     /// (seq, CDR) of the last `keep` samples put.
     kept: VecDeque<(u64, Vec<u8>)>,
     keep: usize,
+    /// When its samples arrive, and the stamp of the last one put.
+    arrivals: flightloop_runtime::wake::Arrivals,
+    last_stamp: u64,
 }
 
 impl<T: Message> Export for Exp<T> {
@@ -96,10 +118,17 @@ impl<T: Message> Export for Exp<T> {
         self.last_seq
     }
 
+    fn wait_ns(&self, now: u64, cap: u64) -> u64 {
+        let last = (self.last_stamp > 0).then_some(self.last_stamp);
+        self.arrivals.wait_after_ns(last, now, cap)
+    }
+
     fn pump(&mut self, buf: &mut Vec<u8>) -> Result<u64> {
         let mut n = 0;
         while let Some(s) = self.rx.receive().map_err(BusError::from)? {
             self.last_seq = s.header().seq;
+            self.last_stamp = s.header().stamp_ns;
+            self.arrivals.observe(self.last_stamp);
             cdr(&s, buf);
             self.zpub
                 .put(buf.clone())
@@ -174,6 +203,12 @@ impl OpenExport<'_> {
             last_seq: 0,
             kept: VecDeque::new(),
             keep: if self.r.set.run.lockstep { KEPT } else { 0 },
+            arrivals: flightloop_runtime::wake::Arrivals::new(
+                self.r.topics[self.topic].producer_period_ns,
+                WAKE_MARGIN_NS,
+                WAKE_RETRY_NS,
+            ),
+            last_stamp: 0,
         }))
     }
 }
@@ -197,6 +232,9 @@ trait Import {
 
     /// Publishes the samples a delay on the link held that are due at `now`.
     fn release_due(&mut self, now: u64) -> Result<()>;
+
+    /// Whether a fault on the link may hold samples to release later.
+    fn holds(&self) -> bool;
 
     /// The highest sequence number that came (delivered or refused; 0 before the first).
     fn seen(&self) -> u64;
@@ -267,6 +305,10 @@ impl<T: Message> Import for Imp<T> {
             self.faults = Some(f);
         }
         Ok(())
+    }
+
+    fn holds(&self) -> bool {
+        self.faults.as_ref().is_some_and(|f| f.holds())
     }
 
     fn release_due(&mut self, now: u64) -> Result<()> {
@@ -639,6 +681,12 @@ pub fn bridge(run: &Path, host: &str) -> Result<()> {
     let session = zenoh::open(session_config(&full, &z, host)?)
         .wait()
         .map_err(|e| anyhow!("cannot open the Zenoh session: {e}"))?;
+    // The bridge's own sleeps end within 1 us of their time, not the default 50 us: its
+    // wake-up is part of a sample's latency. Set after the session opened, so that Zenoh's
+    // own threads keep the default. Refused only by a kernel without it; the bridge works
+    // either way.
+    // SAFETY: PR_SET_TIMERSLACK takes the slack in ns as an unsigned long.
+    let _ = unsafe { libc::prctl(libc::PR_SET_TIMERSLACK, 1 as libc::c_ulong, 0, 0, 0) };
     let mut b = Bridge::open(run, host, &full, &z, &bus, &session)?;
     let mut link = lockstep::Link::open(&bus, &full, host, &z.vehicle, run)?;
     // Everything under the vehicle's keys comes through the queue: remote inputs, the other
@@ -721,9 +769,9 @@ fn subscribe_all(
     Ok((rx, subs))
 }
 
-/// Hands what came from Zenoh to the lockstep link or the bridge: waiting up to `POLL` for
-/// the first in real time (in lockstep the bridge sleeps on its bell instead). True when
-/// something came.
+/// Hands what came from Zenoh to the lockstep link or the bridge: in real time waiting for
+/// the first until an export's next sample is due (`Bridge::wait`; in lockstep the bridge
+/// sleeps on its bell instead). True when something came.
 fn drain(
     rx: &mpsc::Receiver<Arrival>,
     b: &mut Bridge,
@@ -731,10 +779,11 @@ fn drain(
 ) -> bool {
     let prefix = key(&b.vehicle, "");
     let mut first = link.is_none();
+    let wait = if first { b.wait() } else { Duration::ZERO };
     let mut any = false;
     loop {
         let a = match first {
-            true => rx.recv_timeout(POLL),
+            true => rx.recv_timeout(wait),
             false => rx.try_recv().map_err(|_| RecvTimeoutError::Timeout),
         };
         first = false;
@@ -904,6 +953,25 @@ impl<'a> Bridge<'a> {
         self.sent_ping(t1);
         let _ = ping_pub.put(format!("{} {t1}", self.host)).wait();
         Ok(())
+    }
+
+    /// How long the bridge may sleep: until the next sample of an export should be there,
+    /// at most `IDLE`, or `POLL` while a fault on a link holds samples.
+    fn wait(&self) -> Duration {
+        let cap = if self.imports.values().any(|i| i.imp.holds()) {
+            POLL
+        } else {
+            IDLE
+        };
+        let now = now_ns();
+        let cap_ns = cap.as_nanos() as u64;
+        let ns = self
+            .exports
+            .iter()
+            .map(|(_, _, e)| e.wait_ns(now, cap_ns))
+            .min()
+            .unwrap_or(cap_ns);
+        Duration::from_nanos(ns)
     }
 
     /// Puts every new sample of the exports on Zenoh.
@@ -1219,22 +1287,24 @@ impl Here<'_> {
         let text = String::from_utf8_lossy(data);
         let f: Vec<&str> = text.split_whitespace().collect();
         match rest.rsplit_once('/') {
-            // "<from> <t1>": answer "<me> <t1> <t2>" on <from>'s pong key.
+            // "<from> <t1>", come at t2: answer "<me> <t1> <t2> <t3>" on <from>'s pong key,
+            // t3 the time it leaves (the pong says how long it was held here).
             Some((from, "ping")) if from != self.me && f.len() == 2 => {
                 if !self.hosts.contains(&from) {
                     return Err("clock_ping_from_no_host");
                 }
+                let t3 = now_ns();
                 let _ = self
                     .session
                     .put(
                         key(self.vehicle, &format!("_clock/{from}/pong")),
-                        format!("{} {} {at}", self.me, f[1]),
+                        format!("{} {} {at} {t3}", self.me, f[1]),
                     )
                     .wait();
                 Ok(())
             }
-            // "<peer> <t1> <t2>" for me: offset = t2 - (t1 + t4) / 2, delay = t4 - t1.
-            Some((to, "pong")) if to == self.me && f.len() == 3 => {
+            // "<peer> <t1> <t2> <t3>" for me, come at t4.
+            Some((to, "pong")) if to == self.me && f.len() == 4 => {
                 let (peer, offset, delay) = judge_pong(self.me, self.hosts, self.pings, &f, at)?;
                 clocks.entry(peer).or_default().add(offset, delay);
                 Ok(())
@@ -1244,9 +1314,12 @@ impl Here<'_> {
     }
 }
 
-/// A pong's words `f` ("<peer> <t1> <t2>") arriving at `at` on host `me`: (peer, offset,
-/// delay) of the round trip, or why it is none: not from another host of the set (`hosts`),
-/// not an answer to one of this host's `pings`, or a round trip of 0 or over `MAX_RTT_NS`.
+/// A pong's words `f` ("<peer> <t1> <t2> <t3>": the ping left here at t1, came there at t2,
+/// the pong left there at t3) arriving at `at` (t4) on host `me`: (peer, offset, delay) of
+/// the round trip as NTP takes them (RFC 5905: offset = ((t2 - t1) + (t3 - t4)) / 2, delay
+/// = (t4 - t1) - (t3 - t2), the time the peer held the ping left out of both), or why it is
+/// none: not from another host of the set (`hosts`), not an answer to one of this host's
+/// `pings`, held for a negative time, or a round trip of 0 or over `MAX_RTT_NS`.
 fn judge_pong(
     me: &str,
     hosts: &[&str],
@@ -1254,22 +1327,29 @@ fn judge_pong(
     f: &[&str],
     at: u64,
 ) -> Result<(String, i64, u64), &'static str> {
-    let (Ok(t1), Ok(t2)) = (f[1].parse::<u64>(), f[2].parse::<u64>()) else {
+    let (Ok(t1), Ok(t2), Ok(t3)) = (
+        f[1].parse::<u64>(),
+        f[2].parse::<u64>(),
+        f[3].parse::<u64>(),
+    ) else {
         return Err("clock_pong_malformed");
     };
+    if t3 < t2 {
+        return Err("clock_pong_malformed");
+    }
     if f[0] == me || !hosts.contains(&f[0]) {
         return Err("clock_pong_from_no_host");
     }
     if !pings.contains(&t1) {
         return Err("clock_pong_for_no_ping");
     }
-    let delay = at.saturating_sub(t1);
-    if delay == 0 || delay > MAX_RTT_NS {
+    let rtt = at.saturating_sub(t1);
+    if rtt == 0 || rtt > MAX_RTT_NS {
         return Err("clock_pong_implausible_rtt");
     }
-    // offset = t2 - (t1 + t4) / 2, delay = t4 - t1.
-    let offset = t2 as i64 - (t1 / 2 + at / 2) as i64;
-    Ok((f[0].to_string(), offset, delay))
+    let delay = rtt.saturating_sub(t3 - t2).max(1);
+    let offset = ((t2 as i128 - t1 as i128) + (t3 as i128 - at as i128)) / 2;
+    Ok((f[0].to_string(), offset as i64, delay))
 }
 
 #[cfg(test)]
@@ -1285,24 +1365,37 @@ mod tests {
         // The forged pong of the issue: not an answer to any ping.
         let max = u64::MAX.to_string();
         assert_eq!(
-            judge(&["companion", &max, &max], 300_000_000),
+            judge(&["companion", &max, &max, &max], 300_000_000),
             Err("clock_pong_for_no_ping")
         );
         assert_eq!(
-            judge(&["ground", "201000000", "5"], 201_100_000),
+            judge(&["ground", "201000000", "5", "5"], 201_100_000),
             Err("clock_pong_from_no_host")
         );
         assert_eq!(
-            judge(&["companion", "201000000", "5"], 201_000_000),
+            judge(&["companion", "201000000", "5", "5"], 201_000_000),
             Err("clock_pong_implausible_rtt")
         );
         assert_eq!(
-            judge(&["companion", "1000000", "5"], 2_100_000_000),
+            judge(&["companion", "1000000", "5", "5"], 2_100_000_000),
             Err("clock_pong_implausible_rtt")
         );
-        let (peer, offset, delay) =
-            judge(&["companion", "201000000", "201050000"], 201_100_000).unwrap();
-        assert_eq!((peer.as_str(), offset, delay), ("companion", 0, 100_000));
+        // Left before it came.
+        assert_eq!(
+            judge(
+                &["companion", "201000000", "201050000", "201040000"],
+                201_100_000
+            ),
+            Err("clock_pong_malformed")
+        );
+        // Symmetric 20 us paths, held 60 us there, the other clock 7 us ahead: NTP's offset
+        // and delay see through the hold (t2 - (t1 + t4) / 2, the form without t3, says -23 us).
+        let (peer, offset, delay) = judge(
+            &["companion", "201000000", "201027000", "201087000"],
+            201_100_000,
+        )
+        .unwrap();
+        assert_eq!((peer.as_str(), offset, delay), ("companion", 7_000, 40_000));
     }
 
     /// Lines of a bridge's `@/<zid>/peer/metrics` (a run of the TLS intruder test, shortened):

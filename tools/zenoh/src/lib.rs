@@ -2,10 +2,13 @@
 //!
 //! - [`bridge`]: `flightloop zenoh-bridge`, one host's topics to and from the others over
 //!   Zenoh, started by the supervisor of a run with a `[zenoh]` table;
-//! - [`top`]: `flightloop top --zenoh`, every vehicle whose state a run puts on Zenoh.
+//! - [`top`]: `flightloop top --zenoh`, every vehicle whose state a run puts on Zenoh;
+//! - [`pingpong`]: `flightloop zenoh-pingpong`, Zenoh's own one-way latency on a link (the
+//!   bridge's baseline in `bench/zenoh_vs_own.sh`).
 //!
 //! The bridge opens a topic as its sample type through the runtime's registry: the binary
 //! registers each type with this crate's entry ([`bridge::Entry`]).
 
 pub mod bridge;
+pub mod pingpong;
 pub mod top;

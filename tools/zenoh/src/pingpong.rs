@@ -1,0 +1,147 @@
+//! `flightloop zenoh-pingpong`: Zenoh's own one-way latency on a link, the baseline the
+//! bridge is measured against (issue 36: bridged p50 within 2x of it). Two processes, each
+//! a Zenoh peer as the bridges are (TCP or QUIC, no scouting, express publishers, blocking
+//! congestion control): the pinger listens, the ponger connects and echoes every payload
+//! from Zenoh's own callback; the pinger times each round trip in its callback too (no
+//! hand-over to another thread on either side: the fastest Zenoh goes) and takes half of it
+//! as the one-way latency (both ends on one clock, so nothing is estimated). Nothing of
+//! flightloop's bus is involved.
+
+use anyhow::{anyhow, Context, Result};
+use std::time::{Duration, Instant};
+use zenoh::Wait;
+
+use crate::bridge::peer_config;
+
+/// What one ping-pong measured.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct PingPong {
+    pub endpoint: String,
+    pub payload_bytes: usize,
+    pub samples: usize,
+    /// Round trips that got no answer within a second.
+    pub lost: usize,
+    /// Half the round trip [us]: p50, p99, max.
+    pub one_way_us: [f64; 3],
+}
+
+const PING: &str = "flightloop-pingpong/ping";
+const PONG: &str = "flightloop-pingpong/pong";
+
+fn publisher(s: &zenoh::Session, key: &'static str) -> Result<zenoh::pubsub::Publisher<'static>> {
+    s.declare_publisher(key)
+        .congestion_control(zenoh::qos::CongestionControl::Block)
+        .express(true)
+        .wait()
+        .map_err(|e| anyhow!("zenoh publisher {key}: {e}"))
+}
+
+/// The ponger: connects to `endpoint` and echoes every ping from Zenoh's own callback (no
+/// hand-over to another thread) until an empty one (the pinger's end) or none for 10 s.
+pub fn pong(endpoint: &str) -> Result<()> {
+    let s = zenoh::open(peer_config(&[], &[endpoint.to_string()])?)
+        .wait()
+        .map_err(|e| anyhow!("zenoh session to {endpoint}: {e}"))?;
+    let tx = publisher(&s, PONG)?;
+    let (end_tx, end_rx) = std::sync::mpsc::channel::<()>();
+    let _rx = s
+        .declare_subscriber(PING)
+        .callback(move |p| {
+            if p.payload().is_empty() {
+                let _ = end_tx.send(());
+                return;
+            }
+            let _ = tx.put(p.payload().clone()).wait();
+        })
+        .wait()
+        .map_err(|e| anyhow!("zenoh subscriber: {e}"))?;
+    let _ = end_rx.recv_timeout(Duration::from_secs(600));
+    Ok(())
+}
+
+/// The pinger: listens on `endpoint`, starts `exe zenoh-pingpong --pong ENDPOINT`, and
+/// times `samples` round trips of `payload` bytes, one every `period`.
+pub fn ping(
+    exe: &std::path::Path,
+    endpoint: &str,
+    samples: usize,
+    payload: usize,
+    period: Duration,
+) -> Result<PingPong> {
+    if let Err(e) = endpoint.parse::<zenoh::config::EndPoint>() {
+        anyhow::bail!(
+            "--endpoint {endpoint:?}: not a Zenoh endpoint ({e}); give PROTOCOL/ADDRESS, e.g. tcp/127.0.0.1:17990"
+        );
+    }
+    let s = zenoh::open(peer_config(&[endpoint.to_string()], &[])?)
+        .wait()
+        .map_err(|e| anyhow!("zenoh session on {endpoint}: {e}"))?;
+    let tx = publisher(&s, PING)?;
+    // The answer is timed in Zenoh's callback, against the stamp of the ping it echoes:
+    // (number, sent at [ns since t0]) of the ping in flight; the round trip goes to `done`.
+    let t0 = Instant::now();
+    let flying = std::sync::Arc::new(std::sync::Mutex::new((u64::MAX, 0u64)));
+    let (done_tx, rx) = std::sync::mpsc::channel::<u64>();
+    let f2 = flying.clone();
+    let _sub = s
+        .declare_subscriber(PONG)
+        .callback(move |p| {
+            let now = t0.elapsed().as_nanos() as u64;
+            let b = p.payload().to_bytes();
+            let (k, at) = *f2.lock().unwrap_or_else(|e| e.into_inner());
+            if b.len() >= 8 && b[..8] == k.to_le_bytes() {
+                let _ = done_tx.send(now.saturating_sub(at));
+            }
+        })
+        .wait()
+        .map_err(|e| anyhow!("zenoh subscriber: {e}"))?;
+    let mut child = std::process::Command::new(exe)
+        .args(["zenoh-pingpong", "--pong", endpoint])
+        .spawn()
+        .context("cannot start the ponger")?;
+    let result = (|| -> Result<PingPong> {
+        let put = |k: u64| -> Result<()> {
+            let mut body = vec![0u8; payload.max(8)];
+            body[..8].copy_from_slice(&k.to_le_bytes());
+            *flying.lock().unwrap_or_else(|e| e.into_inner()) = (k, t0.elapsed().as_nanos() as u64);
+            tx.put(body).wait().map_err(|e| anyhow!("zenoh put: {e}"))
+        };
+        // Until the ponger is connected: a ping answered.
+        let up = Instant::now();
+        let mut k = 0u64;
+        loop {
+            put(k)?;
+            k += 1;
+            if rx.recv_timeout(Duration::from_millis(100)).is_ok() {
+                break;
+            }
+            if up.elapsed() > Duration::from_secs(10) {
+                anyhow::bail!("the ponger did not answer within 10 s on {endpoint}");
+            }
+        }
+        let mut h = hdrhistogram::Histogram::<u64>::new_with_bounds(1, 10_000_000_000, 3)?;
+        let mut lost = 0;
+        let mut next = Instant::now();
+        for _ in 0..samples {
+            next += period;
+            std::thread::sleep(next.saturating_duration_since(Instant::now()));
+            put(k)?;
+            k += 1;
+            match rx.recv_timeout(Duration::from_secs(1)) {
+                Ok(rtt) => h.saturating_record((rtt / 2).max(1)),
+                Err(_) => lost += 1,
+            }
+        }
+        let us = |q: f64| h.value_at_quantile(q) as f64 / 1e3;
+        Ok(PingPong {
+            endpoint: endpoint.to_string(),
+            payload_bytes: payload.max(8),
+            samples,
+            lost,
+            one_way_us: [us(0.5), us(0.99), h.max() as f64 / 1e3],
+        })
+    })();
+    let _ = tx.put(Vec::<u8>::new()).wait();
+    let _ = child.wait();
+    result
+}
