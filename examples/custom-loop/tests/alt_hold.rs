@@ -244,3 +244,50 @@ fn the_example_compiles_none_of_the_tools() {
         assert!(!has(tool), "{tool} is in the example's tree:\n{tree}");
     }
 }
+
+/// A binary built without a tool (this one: no `mavlink`, no `zenoh`) refuses what needs it
+/// by name, with the feature to enable, before any process starts: a loop set's [mavlink] or
+/// [zenoh] table, and the tool's own commands.
+#[test]
+fn a_binary_without_a_tool_refuses_its_table_and_commands_naming_the_feature() {
+    let dir = std::env::temp_dir().join(format!("custom-loop-nofeat-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let base =
+        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/alt-hold.toml")).unwrap();
+    let needs = |feature: &str| {
+        format!("needs flightloop's \"{feature}\" feature, which this executable was built without")
+    };
+    for (feature, table) in [
+        (
+            "mavlink",
+            "\n[mavlink]\nendpoints = [\"127.0.0.1:14550\"]\n",
+        ),
+        ("zenoh", "\n[zenoh]\nvehicle = \"quad\"\n"),
+    ] {
+        let cfg = dir.join(format!("{feature}.toml"));
+        std::fs::write(&cfg, format!("{base}{table}")).unwrap();
+        for cmd in ["check", "run"] {
+            let out = run_cmd(&[cmd, cfg.to_str().unwrap()]);
+            assert!(!out.status.success(), "{cmd} {feature}");
+            let err = String::from_utf8_lossy(&out.stderr);
+            assert!(
+                err.contains(&format!("its [{feature}] table")) && err.contains(&needs(feature)),
+                "{cmd} {feature}: {err}"
+            );
+        }
+    }
+    for (feature, args) in [
+        ("mavlink", &["mavlink-bridge", "--run", "/nonexistent"][..]),
+        (
+            "zenoh",
+            &["zenoh-bridge", "--run", "/nonexistent", "--host", "main"][..],
+        ),
+        ("zenoh", &["zenoh-pingpong"][..]),
+        ("zenoh", &["top", "--zenoh", "tcp/127.0.0.1:7447"][..]),
+    ] {
+        let out = run_cmd(args);
+        assert!(!out.status.success(), "{args:?}");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains(&needs(feature)), "{args:?}: {err}");
+    }
+}
