@@ -208,26 +208,26 @@ fn path(g: &BTreeMap<String, BTreeSet<String>>, from: &str, to: &str) -> Option<
     None
 }
 
+/// The workspace's crates below the tools, and the tools (every crate on the runtime that
+/// the binary enables), as folders.
+const CRATES: &[&str] = &["runtime", "plant", "loops", "stack"];
+const TOOLS: &[&str] = &[
+    "plot",
+    "bench",
+    "tools/record",
+    "tools/mavlink",
+    "tools/watch",
+    "tools/zenoh",
+    "tools/campaign",
+];
+
 #[test]
 fn no_module_of_any_crate_imports_one_that_imports_it_back() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-    for krate in [
-        "runtime",
-        "plant",
-        "loops",
-        "stack",
-        "plot",
-        "bench",
-        "tools/record",
-        "tools/mavlink",
-        "tools/watch",
-        "tools/zenoh",
-        "tools/campaign",
-        ".",
-    ] {
+    for krate in CRATES.iter().chain(TOOLS).chain(["."].iter()) {
         let g = graph(&root.join(krate).join("src"));
         // (campaign is one file: nothing to read.)
-        let one_file = krate == "tools/campaign";
+        let one_file = *krate == "tools/campaign";
         assert!(one_file || !g.is_empty(), "{krate}: the graph was read");
         for m in g.keys() {
             if let Some(cycle) = path(&g, m, m) {
@@ -236,19 +236,7 @@ fn no_module_of_any_crate_imports_one_that_imports_it_back() {
         }
     }
     // Inside folders too: the siblings of a folder import one way.
-    for krate in [
-        "runtime",
-        "plant",
-        "loops",
-        "stack",
-        "bench",
-        "tools/record",
-        "tools/mavlink",
-        "tools/watch",
-        "tools/zenoh",
-        "tools/campaign",
-        ".",
-    ] {
+    for krate in CRATES.iter().chain(TOOLS).chain(["."].iter()) {
         for (folder, g) in folder_graphs(&root.join(krate).join("src")) {
             for m in g.keys() {
                 if let Some(cycle) = path(&g, m, m) {
@@ -339,15 +327,7 @@ fn the_crates_depend_the_way_the_layout_says() {
     );
     // A tool stands on the runtime, and on the stack only where it must know flight; none
     // on another tool or the binary.
-    for k in [
-        "plot",
-        "bench",
-        "tools/record",
-        "tools/mavlink",
-        "tools/watch",
-        "tools/zenoh",
-        "tools/campaign",
-    ] {
+    for k in TOOLS {
         let deps = ours_of(&root.join(k));
         assert!(deps.contains("flightloop-runtime"), "{k}: {deps:?}");
         let stray: Vec<_> = deps

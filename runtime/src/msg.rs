@@ -687,13 +687,37 @@ pub const fn source_id(name: &str) -> u32 {
     hash
 }
 
+/// Asserts that field `f` (a path such as `header.instance`) of sample type `T` sits where
+/// `T::LAYOUT` says, the check a type's schema rests on: `assert_field_at!(MyType, thrust)`.
+/// For a crate's tests of its own sample types, as the runtime's and the stack's do.
+#[macro_export]
+macro_rules! assert_field_at {
+    ($t:ty, $($f:ident).+) => {
+        assert_eq!(
+            $crate::msg::field_offset(
+                <$t as $crate::msg::Message>::LAYOUT,
+                stringify!($($f).+).rsplit('.').next().unwrap()
+            ),
+            Some(core::mem::offset_of!($t, $($f).+)),
+            "{}::{}",
+            stringify!($t),
+            stringify!($($f).+)
+        )
+    };
+}
+
+/// Whether iceoryx2 type name `name` (of a `#[type_name("...")]`) is flightloop's and carries
+/// the current [`LAYOUT_VERSION`]: `flightloop.<Name>.v<LAYOUT_VERSION>`.
+pub fn carries_layout_version(name: &str) -> bool {
+    name.starts_with("flightloop.") && name.ends_with(&format!(".v{LAYOUT_VERSION}"))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
 
     #[test]
     fn type_names_carry_the_layout_version() {
-        let suffix = format!(".v{LAYOUT_VERSION}");
         // SAFETY: type_name only returns the attribute string.
         let names = unsafe {
             [
@@ -703,24 +727,13 @@ mod tests {
             ]
         };
         for n in names {
-            assert!(n.starts_with("flightloop.") && n.ends_with(&suffix), "{n}");
+            assert!(carries_layout_version(n), "{n}");
         }
     }
 
     #[test]
     fn every_layout_field_sits_where_the_struct_has_it() {
-        use core::mem::offset_of;
-        macro_rules! at {
-            ($t:ty, $($f:ident).+) => {
-                assert_eq!(
-                    field_offset(<$t as Message>::LAYOUT, stringify!($($f).+).rsplit('.').next().unwrap()),
-                    Some(offset_of!($t, $($f).+)),
-                    "{}::{}",
-                    stringify!($t),
-                    stringify!($($f).+)
-                )
-            };
-        }
+        use crate::assert_field_at as at;
         at!(LoopStatsSnapshot, releases);
         at!(LoopStatsSnapshot, response_ns);
         at!(LoopStatsSnapshot, input_faults);

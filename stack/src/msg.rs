@@ -210,11 +210,10 @@ message!(
 mod tests {
     use super::*;
     use flightloop_runtime::cdr::{cdr, from_cdr, ros2_schema};
-    use flightloop_runtime::msg::{field_offset, Message, LAYOUT_VERSION};
+    use flightloop_runtime::msg::{carries_layout_version, field_offset, Message};
 
     #[test]
     fn type_names_carry_the_layout_version() {
-        let suffix = format!(".v{LAYOUT_VERSION}");
         // SAFETY: type_name only returns the attribute string.
         let names = unsafe {
             [
@@ -227,24 +226,13 @@ mod tests {
             ]
         };
         for n in names {
-            assert!(n.starts_with("flightloop.") && n.ends_with(&suffix), "{n}");
+            assert!(carries_layout_version(n), "{n}");
         }
     }
 
     #[test]
     fn every_layout_field_sits_where_the_struct_has_it() {
-        use core::mem::offset_of;
-        macro_rules! at {
-            ($t:ty, $($f:ident).+) => {
-                assert_eq!(
-                    field_offset(<$t as Message>::LAYOUT, stringify!($($f).+).rsplit('.').next().unwrap()),
-                    Some(offset_of!($t, $($f).+)),
-                    "{}::{}",
-                    stringify!($t),
-                    stringify!($($f).+)
-                )
-            };
-        }
+        use flightloop_runtime::assert_field_at as at;
         at!(VehicleState, header.instance);
         at!(VehicleState, sim_time_s);
         at!(Sensors, airspeed);
