@@ -393,6 +393,25 @@ fn without(feature: &str, what: &str) -> anyhow::Error {
     )
 }
 
+/// Whether this executable was built with flightloop's tool feature `feature`.
+fn built_with(feature: &str) -> bool {
+    (feature == "mavlink" && cfg!(feature = "mavlink"))
+        || (feature == "zenoh" && cfg!(feature = "zenoh"))
+        || (feature == "mcap" && cfg!(feature = "mcap"))
+}
+
+/// Refuses a tool's table in loop set `name` when its tool is not `built` into this
+/// executable, naming the table and the feature to enable.
+fn tables_built(set: &config::LoopSet, name: &str, built: fn(&str) -> bool) -> Result<()> {
+    if set.mavlink.is_some() && !built("mavlink") {
+        return Err(without("mavlink", &format!("{name}: its [mavlink] table")));
+    }
+    if set.zenoh.is_some() && !built("zenoh") {
+        return Err(without("zenoh", &format!("{name}: its [zenoh] table")));
+    }
+    Ok(())
+}
+
 fn load(path: Option<&PathBuf>) -> Result<(Resolved, String)> {
     load_with_faults(path, &[])
 }
@@ -411,12 +430,7 @@ fn load_with_faults(path: Option<&PathBuf>, faults: &[PathBuf]) -> Result<(Resol
         ),
     };
     let mut set = config::parse(&text, Some(&name))?;
-    if set.mavlink.is_some() && !cfg!(feature = "mavlink") {
-        return Err(without("mavlink", &format!("{name}: its [mavlink] table")));
-    }
-    if set.zenoh.is_some() && !cfg!(feature = "zenoh") {
-        return Err(without("zenoh", &format!("{name}: its [zenoh] table")));
-    }
+    tables_built(&set, &name, built_with)?;
     for f in faults {
         let text = std::fs::read_to_string(f)
             .with_context(|| format!("cannot read the fault file {}", f.display()))?;
@@ -1179,4 +1193,37 @@ fn hog_cmd(a: HogArgs) -> Result<()> {
 #[cfg(feature = "mcap")]
 fn replay_cmd(a: ReplayArgs) -> Result<()> {
     crate::replay::main(&a.run, &a.loop_name, a.config.as_deref(), a.pid, a.json)
+}
+
+#[cfg(test)]
+mod tool_table_tests {
+    use super::*;
+
+    // The binary a test runs is built with every tool (cargo unifies the workspace's
+    // features), so the refusal is tested here, with the tools said to be absent.
+    #[test]
+    fn a_tool_s_table_is_refused_by_a_binary_without_it_naming_the_feature() {
+        let base = flightloop_stack::DEFAULT_CONFIG;
+        for (feature, table) in [
+            (
+                "mavlink",
+                "\n[mavlink]\nendpoints = [\"127.0.0.1:14550\"]\n",
+            ),
+            ("zenoh", "\n[zenoh]\nvehicle = \"quad\"\n"),
+        ] {
+            let set = config::parse(&format!("{base}{table}"), Some("x.toml")).unwrap();
+            let e = tables_built(&set, "x.toml", |_| false)
+                .unwrap_err()
+                .to_string();
+            assert!(
+                e.starts_with(&format!("x.toml: its [{feature}] table needs flightloop's \"{feature}\" feature, which this executable was built without"))
+                    && e.contains(&format!("features = [\"{feature}\"]")),
+                "{e}"
+            );
+            assert!(tables_built(&set, "x.toml", |_| true).is_ok());
+        }
+        let plain = config::parse(base, Some("x.toml")).unwrap();
+        assert!(tables_built(&plain, "x.toml", |_| false).is_ok());
+        assert!(!built_with("rocket"), "no such feature");
+    }
 }
