@@ -292,26 +292,7 @@ enum Cmd {
     /// Zenoh peers, TCP or QUIC, express publishers): the baseline of the bridge's latency
     /// (bench/zenoh_vs_own.sh).
     #[command(name = "zenoh-pingpong")]
-    ZenohPingpong {
-        /// The pinger listens here (the ponger connects).
-        #[arg(long, default_value = "tcp/127.0.0.1:17990")]
-        endpoint: String,
-        /// Round trips timed.
-        #[arg(long, default_value_t = 5000, value_parser = crate::args::count)]
-        samples: usize,
-        /// Payload [bytes] (at least 8: the ping's number).
-        #[arg(long, default_value_t = 200)]
-        payload: usize,
-        /// One ping every this long [us].
-        #[arg(long, default_value_t = 1000)]
-        period_us: u64,
-        /// The result as JSON.
-        #[arg(long)]
-        json: bool,
-        /// Be the ponger of a pinger listening on this endpoint (started by the pinger).
-        #[arg(long, hide = true)]
-        pong: Option<String>,
-    },
+    ZenohPingpong(PingpongArgs),
     /// flightloop's plant as PX4 SITL's simulator (TCP 4560, HIL_SENSOR / HIL_GPS out,
     /// HIL_ACTUATOR_CONTROLS in, PX4's lockstep or real time).
     #[command(name = "px4-sim")]
@@ -713,24 +694,40 @@ pub fn main(registry: Registry) -> ! {
     }
 }
 
+/// `flightloop zenoh-pingpong`.
+#[derive(clap::Args, Debug, Clone)]
+pub struct PingpongArgs {
+    /// The pinger listens here (the ponger connects).
+    #[arg(long, default_value = "tcp/127.0.0.1:17990")]
+    pub endpoint: String,
+    /// Round trips timed.
+    #[arg(long, default_value_t = 5000, value_parser = crate::args::count)]
+    pub samples: usize,
+    /// Payload [bytes] (at least 8: the ping's number).
+    #[arg(long, default_value_t = 200)]
+    pub payload: usize,
+    /// One ping every this long [us].
+    #[arg(long, default_value_t = 1000)]
+    pub period_us: u64,
+    /// The result as JSON.
+    #[arg(long)]
+    pub json: bool,
+    /// Be the ponger of a pinger listening on this endpoint (started by the pinger).
+    #[arg(long, hide = true)]
+    pub pong: Option<String>,
+}
+
 /// `flightloop zenoh-pingpong`: Zenoh's own one-way latency (or, with `--pong`, its ponger).
 #[cfg(feature = "zenoh")]
-fn zenoh_pingpong(
-    endpoint: &str,
-    samples: usize,
-    payload: usize,
-    period_us: u64,
-    json: bool,
-    pong: Option<&str>,
-) -> Result<()> {
+fn zenoh_pingpong(a: &PingpongArgs) -> Result<()> {
     use flightloop_zenoh::pingpong;
-    if let Some(e) = pong {
+    if let Some(e) = &a.pong {
         return pingpong::pong(e);
     }
     let exe = std::env::current_exe()?;
-    let period = std::time::Duration::from_micros(period_us.max(1));
-    let r = pingpong::ping(&exe, endpoint, samples, payload, period)?;
-    if json {
+    let period = std::time::Duration::from_micros(a.period_us.max(1));
+    let r = pingpong::ping(&exe, &a.endpoint, a.samples, a.payload, period)?;
+    if a.json {
         println!("{}", serde_json::to_string_pretty(&r)?);
     } else {
         println!(
@@ -745,7 +742,7 @@ fn real_main() -> Result<()> {
     bus::quiet_iceoryx2();
     let cli = Cli::parse();
     let networked = match &cli.cmd {
-        Cmd::MavlinkBridge { .. } | Cmd::ZenohBridge { .. } | Cmd::ZenohPingpong { .. } => true,
+        Cmd::MavlinkBridge { .. } | Cmd::ZenohBridge { .. } | Cmd::ZenohPingpong(_) => true,
         #[cfg(feature = "mavlink")]
         Cmd::Px4Sim(_) => true,
         Cmd::Top(a) => a.zenoh.is_some(),
@@ -783,23 +780,9 @@ fn real_main() -> Result<()> {
         #[cfg(not(feature = "zenoh"))]
         Cmd::ZenohBridge { .. } => return Err(without("zenoh", "the Zenoh bridge")),
         #[cfg(feature = "zenoh")]
-        Cmd::ZenohPingpong {
-            endpoint,
-            samples,
-            payload,
-            period_us,
-            json,
-            pong,
-        } => zenoh_pingpong(
-            &endpoint,
-            samples,
-            payload,
-            period_us,
-            json,
-            pong.as_deref(),
-        )?,
+        Cmd::ZenohPingpong(a) => zenoh_pingpong(&a)?,
         #[cfg(not(feature = "zenoh"))]
-        Cmd::ZenohPingpong { .. } => return Err(without("zenoh", "the Zenoh ping-pong")),
+        Cmd::ZenohPingpong(_) => return Err(without("zenoh", "the Zenoh ping-pong")),
         #[cfg(feature = "mavlink")]
         Cmd::Px4Sim(a) => crate::px4sim::main(&a)?,
         Cmd::Param { which } => crate::param_cli::main(which)?,

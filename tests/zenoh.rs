@@ -644,7 +644,7 @@ fn faults_on_the_bridge_and_a_partition_are_ledgered_detected_and_flown_through(
     );
     // The cut at one instant on both hosts: 10 to 12 s of main's run time, which is that
     // much earlier in the companion's (within 20 ms: the clock estimate's bound here is
-    // tenths of a millisecond, and the bridges read what came every 0.5 ms).
+    // tenths of a millisecond, and the bridges read a sample when it should be there).
     for (run, rate, topic, shift) in [
         (&run_main, 50.0, "velocity_sp", 0.0),
         (&run_comp, 1000.0, "state", behind_s),

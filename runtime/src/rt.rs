@@ -101,15 +101,11 @@ pub fn apply(req: &RtRequest) -> (RtGrant, RtGuard) {
     }
 
     if req.timer_slack_1ns {
-        // SAFETY: PR_SET_TIMERSLACK takes the slack in ns as an unsigned long.
-        let rc = unsafe { libc::prctl(libc::PR_SET_TIMERSLACK, 1 as libc::c_ulong, 0, 0, 0) };
-        if rc == 0 {
-            grant.timer_slack_1ns = true;
-        } else {
-            grant.warnings.push(format!(
-                "PR_SET_TIMERSLACK 1 refused ({}); sleeps may overshoot by the default 50 us",
-                std::io::Error::last_os_error()
-            ));
+        match timer_slack_1ns() {
+            Ok(()) => grant.timer_slack_1ns = true,
+            Err(e) => grant.warnings.push(format!(
+                "PR_SET_TIMERSLACK 1 refused ({e}); sleeps may overshoot by the default 50 us"
+            )),
         }
     }
 
@@ -182,6 +178,18 @@ fn prefault_stack(bytes: usize) {
     }
     if bytes > 0 {
         touch(bytes);
+    }
+}
+
+/// Makes the calling thread's sleeps end within 1 ns of their time instead of the default
+/// 50 us (PR_SET_TIMERSLACK; threads it starts afterwards inherit it).
+pub fn timer_slack_1ns() -> std::io::Result<()> {
+    // SAFETY: PR_SET_TIMERSLACK takes the slack in ns as an unsigned long.
+    let rc = unsafe { libc::prctl(libc::PR_SET_TIMERSLACK, 1 as libc::c_ulong, 0, 0, 0) };
+    if rc == 0 {
+        Ok(())
+    } else {
+        Err(std::io::Error::last_os_error())
     }
 }
 

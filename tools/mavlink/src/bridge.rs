@@ -51,17 +51,17 @@ use telemetry::{Home, VehicleType};
 const COMPONENT: u8 = 1;
 /// Nice value (behind every process of normal priority).
 const NICE: libc::c_int = 10;
-/// The longest wait of a pass for a datagram [ms]: the bridge wakes at least 100 times a
+/// The longest wait of a pass for a datagram [ns]: the bridge wakes at least 100 times a
 /// second. In real time it wakes sooner when a message is due (`flightloop_runtime::wake`):
 /// the pass bounds the heartbeat's and the answers' delay. A fixed 1 ms pass (1000 wake-ups
 /// a second) raised the plant's wake-up lateness p99 from 101 to 141 us and its deadline
 /// misses from 61 to 232 in five 20 s runs (bench/mavlink_ab.sh).
-const PASS_MS: libc::c_int = 10;
+const PASS_NS: u64 = 10_000_000;
 /// The same in lockstep, where no loop's timing is at stake and simulated time runs 20 to 30
 /// times faster than the wall clock: a 10 ms pass let 200 to 300 state samples pile up, and a
 /// bridge descheduled for two passes lost what passed its 512-sample buffer
 /// (`bus::RECORD_BUFFER`; seen once in tests/mavlink.rs as 141 of 160 ATTITUDE messages).
-const LOCKSTEP_PASS_MS: libc::c_int = 1;
+const LOCKSTEP_PASS_NS: u64 = 1_000_000;
 /// In real time the bridge wakes this long after the state sample a message is due at
 /// should have come [ns] (`flightloop_runtime::wake::Arrivals`): the spread of the plant's
 /// stamps around their phase (its wake-up lateness and response, tens of microseconds here)
@@ -332,6 +332,16 @@ fn link_of(
     Ok((socket, bound, peers, signing))
 }
 
+/// When the state samples arrive (their producer's period), looked for `WAKE_MARGIN_NS`
+/// after their expected arrival.
+fn state_arrivals(r: &Resolved, cfg: &MavlinkConfig) -> flightloop_runtime::wake::Arrivals {
+    let period = r
+        .topics
+        .get(&cfg.state_topic)
+        .map_or(0, |t| t.producer_period_ns);
+    flightloop_runtime::wake::Arrivals::new(period, WAKE_MARGIN_NS, WAKE_RETRY_NS)
+}
+
 impl Bridge {
     fn open(run: &Path, r: &Resolved, cfg: MavlinkConfig) -> Result<Bridge> {
         let bus = Bus::new(&supervisor::run_id_of(run), "mavlink")?;
@@ -351,13 +361,7 @@ impl Bridge {
         let (mission_loop, mission_tx, flown) = mission_of(&bus, r, &cfg)?;
         let (socket, bound, peers, signing) = link_of(&cfg)?;
         let streams = streams_of(&cfg);
-        let arrivals = flightloop_runtime::wake::Arrivals::new(
-            r.topics
-                .get(&cfg.state_topic)
-                .map_or(0, |t| t.producer_period_ns),
-            WAKE_MARGIN_NS,
-            WAKE_RETRY_NS,
-        );
+        let arrivals = state_arrivals(r, &cfg);
         let (injected_tx, injected_rx) = mpsc::channel();
         problems.retain(|p| !p.is_empty());
         let report = BridgeReport {
@@ -418,7 +422,7 @@ impl Bridge {
     }
 
     /// One pass: the topics, the telemetry due, what arrived on the socket (waiting up to
-    /// `PASS_MS` for it), the answers to commands.
+    /// `PASS_NS` for it), the answers to commands.
     fn pass(&mut self) -> Result<()> {
         self.read_topics()?;
         // 1 Hz, and at once when it would say something new: armed, or the failsafe on or
@@ -628,7 +632,7 @@ impl Bridge {
         use std::os::fd::AsRawFd;
         let mut buf = [0u8; 2048];
         // Until a datagram comes or the next message's sample should be on the bus (in
-        // lockstep up to LOCKSTEP_PASS_MS), at most PASS_MS. ppoll's timeout is an hrtimer
+        // lockstep up to LOCKSTEP_PASS_NS), at most PASS_NS. ppoll's timeout is an hrtimer
         // (SO_RCVTIMEO's is rounded up to the kernel's tick).
         let mut fd = libc::pollfd {
             fd: self.socket.as_raw_fd(),
@@ -636,10 +640,10 @@ impl Bridge {
             revents: 0,
         };
         let wait_ns = if self.lockstep {
-            LOCKSTEP_PASS_MS as u64 * 1_000_000
+            LOCKSTEP_PASS_NS
         } else {
             self.arrivals
-                .wait_ns(self.next_due(), clock::now_ns(), PASS_MS as u64 * 1_000_000)
+                .wait_ns(self.next_due(), clock::now_ns(), PASS_NS)
         };
         let ts = libc::timespec {
             tv_sec: (wait_ns / 1_000_000_000) as libc::time_t,

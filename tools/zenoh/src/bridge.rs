@@ -681,12 +681,10 @@ pub fn bridge(run: &Path, host: &str) -> Result<()> {
     let session = zenoh::open(session_config(&full, &z, host)?)
         .wait()
         .map_err(|e| anyhow!("cannot open the Zenoh session: {e}"))?;
-    // The bridge's own sleeps end within 1 us of their time, not the default 50 us: its
-    // wake-up is part of a sample's latency. Set after the session opened, so that Zenoh's
-    // own threads keep the default. Refused only by a kernel without it; the bridge works
-    // either way.
-    // SAFETY: PR_SET_TIMERSLACK takes the slack in ns as an unsigned long.
-    let _ = unsafe { libc::prctl(libc::PR_SET_TIMERSLACK, 1 as libc::c_ulong, 0, 0, 0) };
+    // The bridge's own sleeps end on time, not up to 50 us late: its wake-up is part of a
+    // sample's latency. Set after the session opened, so that Zenoh's own threads keep the
+    // default; refused only by a kernel without it, and the bridge works either way.
+    let _ = flightloop_runtime::rt::timer_slack_1ns();
     let mut b = Bridge::open(run, host, &full, &z, &bus, &session)?;
     let mut link = lockstep::Link::open(&bus, &full, host, &z.vehicle, run)?;
     // Everything under the vehicle's keys comes through the queue: remote inputs, the other
@@ -695,11 +693,7 @@ pub fn bridge(run: &Path, host: &str) -> Result<()> {
     let dropped = Arc::new(AtomicU64::new(0));
     let bell = link.as_ref().map(lockstep::Link::bells);
     let (rx, _subs) = subscribe_all(&session, &z, &dropped, bell)?;
-    let ping_pub = session
-        .declare_publisher(key(&z.vehicle, &format!("_clock/{host}/ping")))
-        .express(true)
-        .wait()
-        .map_err(|e| anyhow!("zenoh publisher: {e}"))?;
+    let ping_pub = ping_publisher(&session, &z.vehicle, host)?;
     let closed = flightloop_runtime::supervisor::child::ready()?;
     let mut buf = Vec::with_capacity(1024);
     let mut next_ping = Instant::now();
@@ -750,6 +744,19 @@ pub fn bridge(run: &Path, host: &str) -> Result<()> {
     )?;
     let _ = session.close().wait();
     Ok(())
+}
+
+/// The publisher of `host`'s clock pings.
+fn ping_publisher(
+    session: &zenoh::Session,
+    vehicle: &str,
+    host: &str,
+) -> Result<zenoh::pubsub::Publisher<'static>> {
+    session
+        .declare_publisher(key(vehicle, &format!("_clock/{host}/ping")))
+        .express(true)
+        .wait()
+        .map_err(|e| anyhow!("zenoh publisher: {e}"))
 }
 
 /// The subscriptions of every vehicle's keys, feeding one queue of `depth` arrivals (what

@@ -59,6 +59,38 @@ pub fn pong(endpoint: &str) -> Result<()> {
     Ok(())
 }
 
+/// The pinger's side of the link: its publisher, the ping in flight (number, sent at [ns
+/// since `t0`]) and the round trips its callback timed.
+struct Pinger {
+    tx: zenoh::pubsub::Publisher<'static>,
+    flying: std::sync::Arc<std::sync::Mutex<(u64, u64)>>,
+    t0: Instant,
+    done: std::sync::mpsc::Receiver<u64>,
+    payload: usize,
+    next: u64,
+}
+
+impl Pinger {
+    /// Puts the next ping (its number in its first 8 bytes) and marks it in flight.
+    fn put(&mut self) -> Result<()> {
+        let k = self.next;
+        self.next += 1;
+        let mut body = vec![0u8; self.payload];
+        body[..8].copy_from_slice(&k.to_le_bytes());
+        *self.flying.lock().unwrap_or_else(|e| e.into_inner()) =
+            (k, self.t0.elapsed().as_nanos() as u64);
+        self.tx
+            .put(body)
+            .wait()
+            .map_err(|e| anyhow!("zenoh put: {e}"))
+    }
+
+    /// The round trip of the ping in flight [ns], if its answer comes within `timeout`.
+    fn round_trip(&self, timeout: Duration) -> Option<u64> {
+        self.done.recv_timeout(timeout).ok()
+    }
+}
+
 /// The pinger: listens on `endpoint`, starts `exe zenoh-pingpong --pong ENDPOINT`, and
 /// times `samples` round trips of `payload` bytes, one every `period`.
 pub fn ping(
@@ -76,12 +108,10 @@ pub fn ping(
     let s = zenoh::open(peer_config(&[endpoint.to_string()], &[])?)
         .wait()
         .map_err(|e| anyhow!("zenoh session on {endpoint}: {e}"))?;
-    let tx = publisher(&s, PING)?;
-    // The answer is timed in Zenoh's callback, against the stamp of the ping it echoes:
-    // (number, sent at [ns since t0]) of the ping in flight; the round trip goes to `done`.
+    // The answer is timed in Zenoh's callback, against the stamp of the ping it echoes.
     let t0 = Instant::now();
     let flying = std::sync::Arc::new(std::sync::Mutex::new((u64::MAX, 0u64)));
-    let (done_tx, rx) = std::sync::mpsc::channel::<u64>();
+    let (done_tx, done) = std::sync::mpsc::channel::<u64>();
     let f2 = flying.clone();
     let _sub = s
         .declare_subscriber(PONG)
@@ -95,53 +125,61 @@ pub fn ping(
         })
         .wait()
         .map_err(|e| anyhow!("zenoh subscriber: {e}"))?;
+    let mut pinger = Pinger {
+        tx: publisher(&s, PING)?,
+        flying,
+        t0,
+        done,
+        payload: payload.max(8),
+        next: 0,
+    };
     let mut child = std::process::Command::new(exe)
         .args(["zenoh-pingpong", "--pong", endpoint])
         .spawn()
         .context("cannot start the ponger")?;
-    let result = (|| -> Result<PingPong> {
-        let put = |k: u64| -> Result<()> {
-            let mut body = vec![0u8; payload.max(8)];
-            body[..8].copy_from_slice(&k.to_le_bytes());
-            *flying.lock().unwrap_or_else(|e| e.into_inner()) = (k, t0.elapsed().as_nanos() as u64);
-            tx.put(body).wait().map_err(|e| anyhow!("zenoh put: {e}"))
-        };
-        // Until the ponger is connected: a ping answered.
-        let up = Instant::now();
-        let mut k = 0u64;
-        loop {
-            put(k)?;
-            k += 1;
-            if rx.recv_timeout(Duration::from_millis(100)).is_ok() {
-                break;
-            }
-            if up.elapsed() > Duration::from_secs(10) {
-                anyhow::bail!("the ponger did not answer within 10 s on {endpoint}");
-            }
-        }
-        let mut h = hdrhistogram::Histogram::<u64>::new_with_bounds(1, 10_000_000_000, 3)?;
-        let mut lost = 0;
-        let mut next = Instant::now();
-        for _ in 0..samples {
-            next += period;
-            std::thread::sleep(next.saturating_duration_since(Instant::now()));
-            put(k)?;
-            k += 1;
-            match rx.recv_timeout(Duration::from_secs(1)) {
-                Ok(rtt) => h.saturating_record((rtt / 2).max(1)),
-                Err(_) => lost += 1,
-            }
-        }
-        let us = |q: f64| h.value_at_quantile(q) as f64 / 1e3;
-        Ok(PingPong {
-            endpoint: endpoint.to_string(),
-            payload_bytes: payload.max(8),
-            samples,
-            lost,
-            one_way_us: [us(0.5), us(0.99), h.max() as f64 / 1e3],
-        })
-    })();
-    let _ = tx.put(Vec::<u8>::new()).wait();
+    let result = time_round_trips(&mut pinger, endpoint, samples, period);
+    let _ = pinger.tx.put(Vec::<u8>::new()).wait();
     let _ = child.wait();
+    let _ = s.close().wait();
     result
+}
+
+/// Waits for the ponger (a ping answered), then times `samples` round trips, one every
+/// `period`; one unanswered within a second is lost.
+fn time_round_trips(
+    p: &mut Pinger,
+    endpoint: &str,
+    samples: usize,
+    period: Duration,
+) -> Result<PingPong> {
+    let up = Instant::now();
+    loop {
+        p.put()?;
+        if p.round_trip(Duration::from_millis(100)).is_some() {
+            break;
+        }
+        if up.elapsed() > Duration::from_secs(10) {
+            anyhow::bail!("the ponger did not answer within 10 s on {endpoint}");
+        }
+    }
+    let mut h = hdrhistogram::Histogram::<u64>::new_with_bounds(1, 10_000_000_000, 3)?;
+    let mut lost = 0;
+    let mut next = Instant::now();
+    for _ in 0..samples {
+        next += period;
+        std::thread::sleep(next.saturating_duration_since(Instant::now()));
+        p.put()?;
+        match p.round_trip(Duration::from_secs(1)) {
+            Some(rtt) => h.saturating_record((rtt / 2).max(1)),
+            None => lost += 1,
+        }
+    }
+    let us = |q: f64| h.value_at_quantile(q) as f64 / 1e3;
+    Ok(PingPong {
+        endpoint: endpoint.to_string(),
+        payload_bytes: p.payload,
+        samples,
+        lost,
+        one_way_us: [us(0.5), us(0.99), h.max() as f64 / 1e3],
+    })
 }
