@@ -1167,6 +1167,9 @@ fn with_certificates_a_host_may_write_only_the_topics_the_others_read_from_it() 
     // did main's at the companion, nor anyone else: the companion opens no link but QUIC
     // or TLS (it once connected over plain TCP to these test sessions' default listener,
     // which Zenoh's gossip told it of, and denied one message of a session with no name).
+    // These are writes: Zenoh's own messages (declarations, queries) are apart, in
+    // `denied_other`, and not counted here (one CI run had the companion deny one message
+    // of main's when both were counted together, at 60 of main's writes as always).
     let denied = |z: &ZenohReport, who: &str| z.denied.get(who).copied().unwrap_or(0);
     assert_eq!(denied(&zm, "companion"), 60, "{:?}", zm.denied);
     assert_eq!(denied(&zm, "ground"), 0, "{:?}", zm.denied);
@@ -1174,7 +1177,7 @@ fn with_certificates_a_host_may_write_only_the_topics_the_others_read_from_it() 
     let md =
         std::fs::read_to_string(only_run_dir(&dir.join("runs-main")).join("report.md")).unwrap();
     assert!(
-        md.contains("- denied by Zenoh's access control, messages by the sender's certificate: companion 60\n"),
+        md.contains("- denied by Zenoh's access control, writes by the sender's certificate: companion 60\n"),
         "{md}"
     );
     // What the access control lets through from the companion's certificate, the bridge

@@ -349,11 +349,16 @@ pub struct ZenohReport {
     /// Samples refused, by reason (not_a_remote_input, wrong_size, bad_checksum,
     /// wrong_source, old_sequence).
     pub refused: BTreeMap<String, u64>,
-    /// With `[zenoh.tls]`: messages Zenoh's access control denied before they reached the
-    /// bridge, by the sender's certificate common name (a session of the CA whose name is
-    /// no host's, a monitor's put, a host's put on a key this host takes from no one).
+    /// With `[zenoh.tls]`: writes (puts, deletes) Zenoh's access control denied before they
+    /// reached the bridge, by the sender's certificate common name (a session of the CA
+    /// whose name is no host's, a monitor's put, a host's put on a key this host takes from
+    /// no one).
     #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
     pub denied: BTreeMap<String, u64>,
+    /// With `[zenoh.tls]`: the other messages it denied (declarations, interests, queries,
+    /// replies: Zenoh's own traffic, not samples), by "<certificate> <kind>".
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub denied_other: BTreeMap<String, u64>,
     /// The other hosts' clocks (CLOCK_MONOTONIC) against this one's.
     pub clocks: BTreeMap<String, ClockEstimate>,
     /// The bridge's own CPU time [s] (user + system).

@@ -226,13 +226,15 @@ fn zenoh_section(s: &mut String, r: &Report) {
         let list: Vec<String> = z.refused.iter().map(|(k, v)| format!("{k} {v}")).collect();
         let _ = writeln!(s, "- refused: {}", list.join(", "));
     }
-    if !z.denied.is_empty() {
-        let list: Vec<String> = z.denied.iter().map(|(k, v)| format!("{k} {v}")).collect();
-        let _ = writeln!(
-            s,
-            "- denied by Zenoh's access control, messages by the sender's certificate: {}",
-            list.join(", ")
-        );
+    for (what, denied) in [("writes", &z.denied), ("other messages", &z.denied_other)] {
+        if !denied.is_empty() {
+            let list: Vec<String> = denied.iter().map(|(k, v)| format!("{k} {v}")).collect();
+            let _ = writeln!(
+                s,
+                "- denied by Zenoh's access control, {what} by the sender's certificate: {}",
+                list.join(", ")
+            );
+        }
     }
     for p in &z.problems {
         let _ = writeln!(s, "- problem: {p}");

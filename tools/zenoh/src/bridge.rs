@@ -461,11 +461,11 @@ fn master_host(full: &Resolved) -> &str {
         .map_or(hosts::MAIN_HOST, split::host_of)
 }
 
-/// Messages Zenoh's access control denied on their way in, by the sender's certificate
-/// common name: from the session's own admin space, where Zenoh's `stats` feature counts
-/// every message an interceptor drops, labelled by the reason (OpenMetrics text at
-/// `@/<zid>/peer/metrics`, with the sessions that closed).
-fn access_control_denials(session: &zenoh::Session) -> Result<BTreeMap<String, u64>> {
+/// What Zenoh's access control denied on the way in, by the sender's certificate common
+/// name: from the session's own admin space, where Zenoh's `stats` feature counts every
+/// message an interceptor drops, labelled by the reason and the message's kind (OpenMetrics
+/// text at `@/<zid>/peer/metrics`, with the sessions that closed).
+fn access_control_denials(session: &zenoh::Session) -> Result<Denials> {
     let selector = format!(
         "@/{}/peer/metrics?compression=false;descriptors=false;disconnected=true;per_key=false;per_link=false",
         session.zid()
@@ -488,11 +488,22 @@ fn access_control_denials(session: &zenoh::Session) -> Result<BTreeMap<String, u
     Ok(denials_in(&text))
 }
 
+/// Messages the access control denied, by sender: `writes` (puts and deletes) by the
+/// sender's name, and every other kind (declarations, interests, queries, replies) by
+/// "<sender> <kind>". The two are apart because only a write is a sample: the other kinds
+/// are Zenoh's own traffic, which comes or not with the order in which two sessions open
+/// and close (a peer's query of its own metrics at the end was once denied here).
+#[derive(Debug, Default, PartialEq)]
+struct Denials {
+    writes: BTreeMap<String, u64>,
+    other: BTreeMap<String, u64>,
+}
+
 /// The ingress drops for `reason="access-control"` in Zenoh's OpenMetrics text (the count
 /// of the per-transport histogram of their payloads), summed by the sender's `remote_cn`
-/// (its `remote_zid` when it has none) over open and closed sessions.
-fn denials_in(metrics: &str) -> BTreeMap<String, u64> {
-    let mut by = BTreeMap::new();
+/// (its `remote_zid` when it has none) over open and closed sessions, writes apart.
+fn denials_in(metrics: &str) -> Denials {
+    let mut d = Denials::default();
     for line in metrics.lines() {
         let Some((name, rest)) = line.split_once('{') else {
             continue;
@@ -519,10 +530,14 @@ fn denials_in(metrics: &str) -> BTreeMap<String, u64> {
             .filter(|cn| !cn.is_empty())
             .or_else(|| label("remote_zid"))
             .unwrap_or_else(|| "?".into());
-        *by.entry(who).or_default() += n;
+        match label("message").unwrap_or_default().as_str() {
+            "put" | "delete" => *d.writes.entry(who).or_default() += n,
+            kind => *d.other.entry(format!("{who} {kind}")).or_default() += n,
+        }
     }
-    by.retain(|_, n| *n > 0);
-    by
+    d.writes.retain(|_, n| *n > 0);
+    d.other.retain(|_, n| *n > 0);
+    d
 }
 
 fn set_json(c: &mut zenoh::Config, k: &str, v: serde_json::Value) -> Result<()> {
@@ -1196,7 +1211,7 @@ impl<'a> Bridge<'a> {
             .is_some_and(|z| z.tls.is_some())
         {
             match access_control_denials(self.session) {
-                Ok(d) => self.report.denied = d,
+                Ok(d) => (self.report.denied, self.report.denied_other) = (d.writes, d.other),
                 Err(e) => self.report.problems.push(format!(
                     "what the access control denied is not known: {e:#}"
                 )),
@@ -1406,11 +1421,22 @@ mod tests {
     }
 
     /// Lines of a bridge's `@/<zid>/peer/metrics` (a run of the TLS intruder test, shortened):
-    /// only what came in and was denied by the access control counts, by certificate.
+    /// only what came in and was denied by the access control counts, by certificate, the
+    /// writes apart from Zenoh's own messages.
     #[test]
     fn the_access_controls_denials_are_read_by_sender_from_zenohs_metrics() {
+        let m = |dir: &str,
+                 name: &str,
+                 message: &str,
+                 reason: &str,
+                 zid: &str,
+                 cn: &str,
+                 closed: &str,
+                 n: u64| {
+            format!("zenoh_{dir}_network_message_dropped_payload_{name}{{local_id=\"4f95\",local_whatami=\"peer\",priority=\"data\",message=\"{message}\",protocol=\"\",reason=\"{reason}\",remote_zid=\"{zid}\",remote_whatami=\"peer\",remote_group=\"\",remote_cn=\"{cn}\",disconnected=\"{closed}\"}} {n}\n")
+        };
         let l = |dir: &str, name: &str, reason: &str, zid: &str, cn: &str, closed: &str, n: u64| {
-            format!("zenoh_{dir}_network_message_dropped_payload_{name}{{local_id=\"4f95\",local_whatami=\"peer\",priority=\"data\",message=\"put\",protocol=\"\",reason=\"{reason}\",remote_zid=\"{zid}\",remote_whatami=\"peer\",remote_group=\"\",remote_cn=\"{cn}\",disconnected=\"{closed}\"}} {n}\n")
+            m(dir, name, "put", reason, zid, cn, closed, n)
         };
         let pt = "per_transport_bytes_count";
         let text = [
@@ -1419,6 +1445,10 @@ mod tests {
             l("rx", pt, "access-control", "94b1", "companion", "false", 60),
             l("rx", pt, "access-control", "77aa", "companion", "true", 5),
             l("rx", pt, "access-control", "d2f1", "", "false", 3),
+            m("rx", pt, "delete", "access-control", "94b1", "companion", "false", 1),
+            // Apart: Zenoh's own messages (a peer's query of its metrics, a declaration).
+            m("rx", pt, "query", "access-control", "5bb1", "main", "true", 1),
+            m("rx", pt, "declare", "access-control", "94b1", "companion", "false", 2),
             // Not: the egress, another reason, the sum and the buckets, the total over
             // transports (no sender), a zero.
             l("tx", pt, "access-control", "d2f1", "ground", "false", 2),
@@ -1430,9 +1460,17 @@ mod tests {
         ]
         .concat();
         let d = denials_in(&text);
+        let list = |m: BTreeMap<String, u64>| m.into_iter().collect::<Vec<_>>();
         assert_eq!(
-            d.into_iter().collect::<Vec<_>>(),
-            [("companion".to_string(), 65), ("d2f1".to_string(), 3)]
+            list(d.writes),
+            [("companion".to_string(), 66), ("d2f1".to_string(), 3)]
+        );
+        assert_eq!(
+            list(d.other),
+            [
+                ("companion declare".to_string(), 2),
+                ("main query".to_string(), 1)
+            ]
         );
     }
     use flightloop_stack::msg::VelocitySetpoint;
