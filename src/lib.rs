@@ -35,7 +35,7 @@ pub mod inject;
 pub mod param_cli;
 pub mod plant_cli;
 #[cfg(feature = "mavlink")]
-pub use flightloop_mavlink::{bridge as mavbridge, px4sim};
+pub use flightloop_mavlink::{self as mavlink, bridge as mavbridge, px4sim};
 #[cfg(feature = "mcap")]
 pub use flightloop_record::recorder;
 pub mod registry;

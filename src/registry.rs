@@ -33,6 +33,9 @@ impl Registry {
             .with(flightloop_stack::plant::kinds())
             .with(flightloop_stack::kinds())
             .with_outcomes(Some(flightloop_stack::outcome::fault_outcomes));
+        // The tools that own a table of a loop set, as this executable was built.
+        #[cfg(feature = "mavlink")]
+        let r = r.with_tool_table(flightloop_mavlink::config::table());
         Self(r)
             .with_topic::<VehicleState>()
             .with_topic::<Sensors>()
@@ -67,6 +70,11 @@ impl Registry {
     /// taken would be ambiguous on the bus: a programming error, and panics naming it.
     pub fn with_topic<T: Message>(self) -> Self {
         Self(self.0.with_topic_type(topic_type::<T>()))
+    }
+
+    /// Adds the tool that owns loop sets' table `t.key` (see `flightloop_runtime::tool`).
+    pub fn with_tool_table(self, t: flightloop_runtime::tool::ToolTable) -> Self {
+        Self(self.0.with_tool_table(t))
     }
 
     /// Every kind, in registration order.

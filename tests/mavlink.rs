@@ -13,6 +13,7 @@
 mod common;
 use common::*;
 
+use flightloop::mavlink::config::bridge_in;
 use flightloop_plant::rotation::quat_to_euler;
 use serde_json::Value;
 use std::process::{Child, Stdio};
@@ -101,7 +102,7 @@ fn seen<'a>(g: &'a Value, name: &str) -> &'a Vec<Value> {
 }
 
 /// The bridge counted at least one refusal of each reason in `why`.
-fn refused_each(m: &flightloop_runtime::mavlink::BridgeReport, why: &[&str]) {
+fn refused_each(m: &flightloop::mavlink::config::BridgeReport, why: &[&str]) {
     for w in why {
         assert!(
             m.refused.get(*w).copied().unwrap_or(0) >= 1,
@@ -249,7 +250,7 @@ fn telemetry_equals_the_trajectory_at_the_same_time() {
             assert!((1000..=2000).contains(&us), "{k} = {us}");
         }
     }
-    let m = rep.mavlink.expect("the report's MAVLink section");
+    let m = bridge_in(&rep, None).expect("the report's MAVLink section");
     assert!(m.sent["ATTITUDE"] >= att.len() as u64);
     assert!(m.refused.is_empty(), "{:?}", m.refused);
     assert!(m.latency_us.is_none(), "no wall-clock latency in lockstep");
@@ -329,7 +330,7 @@ fn a_ground_station_sets_a_parameter_injects_a_failure_and_cannot_break_the_run(
     assert_eq!(live.at, "actuators");
     assert!(injected(&rep, "live-0") > 0);
     assert!(!ledger_rows(&run_dir, "live-0").is_empty());
-    let m = rep.mavlink.expect("the report's MAVLink section");
+    let m = bridge_in(&rep, None).expect("the report's MAVLink section");
     refused_each(
         &m,
         &[
@@ -455,7 +456,7 @@ fn with_a_key_only_signed_fresh_commands_are_accepted() {
     assert_eq!(f(&a["replay"]["first"]), 3.5);
     assert_eq!(f(&a["replay"]["back"]), 3.0);
     assert_eq!(f(&a["replay"]["after"]), 3.0, "the replayed copy is not");
-    let m = rep.mavlink.expect("the report's MAVLink section");
+    let m = bridge_in(&rep, None).expect("the report's MAVLink section");
     refused_each(
         &m,
         &[
@@ -543,17 +544,15 @@ fn an_uploaded_mission_is_flown_in_lockstep() {
         .map(|m| m["seq"].as_i64().unwrap())
         .collect();
     assert_eq!(seqs.last(), Some(&1), "{seqs:?}");
-    assert!(rep
-        .mavlink
-        .as_ref()
+    assert!(bridge_in(&rep, None)
         .unwrap()
         .accepted
         .iter()
         .any(|x| x.starts_with("MISSION 2 waypoints")));
     // A report rebuilt from the run's files keeps the bridge's section.
     let rebuilt = rebuilt_report(&run_dir);
-    assert!(rebuilt.mavlink.is_some());
-    assert_eq!(rebuilt.mavlink, rep.mavlink);
+    assert!(bridge_in(&rebuilt, None).is_some());
+    assert_eq!(bridge_in(&rebuilt, None), bridge_in(&rep, None));
     // Replayed, the position loop takes the upload where it took it in the run (from
     // run.mcap's mission channel): every output bit for bit.
     let out = run(&[
@@ -746,8 +745,8 @@ fn each_vehicle_of_a_run_is_a_system_of_its_own() {
     let g = findings(station, &out);
     let run_dir = only_run_dir(&dir.join("runs"));
     // Two bridges, each with its summary file and report section.
-    assert_eq!(rep.mavlink.as_ref().map(|m| m.system_id), Some(1));
-    let b = &rep.mavlink_vehicles["b"];
+    assert_eq!(bridge_in(&rep, None).map(|m| m.system_id), Some(1));
+    let b = &bridge_in(&rep, Some("b")).unwrap();
     assert_eq!(b.system_id, 2);
     assert!(rep.warnings.is_empty(), "{:?}", rep.warnings);
     assert!(run_dir.join("mavlink-b.json").exists());
@@ -994,7 +993,7 @@ fn mavsdk_finds_the_vehicle_and_its_telemetry_equals_the_trajectory() {
     assert!((f(&h["lon"]) - CANBERRA[1]).abs() < 1e-7, "{h}");
     assert!((f(&h["alt"]) - CANBERRA[2]).abs() < 1e-3, "{h}");
     // Nothing refused but messages MAVSDK asks for and the bridge does not send, by id.
-    let m = rep.mavlink.expect("the report's MAVLink section");
+    let m = bridge_in(&rep, None).expect("the report's MAVLink section");
     assert!(
         m.refused
             .keys()
@@ -1036,7 +1035,7 @@ fn mavsdk_sets_rates_and_parameters_flies_an_upload_and_hears_unsupported_at_onc
     let g = findings(station, &out);
     assert_eq!(g["found"], true, "MAVSDK found no autopilot: {g}");
     let a = &g["actions"];
-    let m = rep.mavlink.clone().expect("the report's MAVLink section");
+    let m = bridge_in(&rep, None).expect("the report's MAVLink section");
     // set_rate_position(10 Hz): GLOBAL_POSITION_INT every 100 ms from then on. Against the
     // default 5 Hz over 30 s (150 messages) that is over 200 if it took effect in the first
     // 15 s (MAVSDK found the vehicle in well under that).
@@ -1166,7 +1165,7 @@ fn messages_are_sent_on_request_and_their_rates_set_live() {
     // streamed.
     assert_eq!(a["bad_ack"].as_i64(), Some(DENIED), "{a}");
     assert_eq!(a["unsent_ack"].as_i64(), Some(UNSUPPORTED), "{a}");
-    let m = rep.mavlink.expect("the report's MAVLink section");
+    let m = bridge_in(&rep, None).expect("the report's MAVLink section");
     for line in [
         "SET_MESSAGE_INTERVAL ATTITUDE off",
         "SET_MESSAGE_INTERVAL ATTITUDE 10000 us",

@@ -27,9 +27,10 @@ pub struct LoopSet {
     /// Changes of live parameters at given times (`[[param]]`).
     #[serde(default, rename = "param", skip_serializing_if = "Vec::is_empty")]
     pub params: Vec<ParamChangeConfig>,
-    /// The MAVLink bridge (`[mavlink]`, see `mavlink`).
+    /// The MAVLink bridge's table (`[mavlink]`), as written: the MAVLink tool reads and
+    /// checks it (see `tool`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub mavlink: Option<crate::mavlink::MavlinkConfig>,
+    pub mavlink: Option<toml::Value>,
     /// The topics that cross hosts (`[zenoh]`, see `hosts`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub zenoh: Option<crate::hosts::ZenohConfig>,
@@ -520,14 +521,21 @@ fn trigger_rates(set: &LoopSet, topics: &BTreeMap<String, ResolvedTopic>) -> Vec
 /// sized from it.
 pub const MAX_DURATION_S: f64 = 1e6;
 
-/// Subscriber slots every topic keeps beyond its loops' own: the MCAP recorder, the MAVLink
-/// bridge, the Zenoh bridge and two watchers (`flightloop echo`, `hz`, `top`, `probe`).
-/// Each vehicle of `[mavlink.vehicles]` adds a bridge (`tool_subscribers`).
+/// Subscriber slots every topic keeps beyond its loops' own: the MCAP recorder, one process
+/// of a tool's table (the MAVLink bridge), the Zenoh bridge and two watchers (`flightloop
+/// echo`, `hz`, `top`, `probe`). Each further process of a tool's table (a bridge per
+/// vehicle of `[mavlink.vehicles]`) adds one (`tool_subscribers`).
 pub const TOOL_SUBSCRIBERS: usize = 5;
 
-/// The tool subscriber slots of `set`: `TOOL_SUBSCRIBERS` and one per further MAVLink bridge.
+/// The tool processes of `set` beyond the one `TOOL_SUBSCRIBERS` counts.
+pub fn extra_tool_processes(set: &LoopSet) -> usize {
+    crate::tool::processes_of(set).len().saturating_sub(1)
+}
+
+/// The tool subscriber slots of `set`: `TOOL_SUBSCRIBERS` and one per further process of a
+/// tool's table.
 pub fn tool_subscribers(set: &LoopSet) -> usize {
-    TOOL_SUBSCRIBERS + crate::mavlink::MavlinkConfig::extra_bridges(set.mavlink.as_ref())
+    TOOL_SUBSCRIBERS + extra_tool_processes(set)
 }
 
 /// The loops of the set's vehicle `name`: those with `<name>/` in a topic they read or write
@@ -569,7 +577,8 @@ pub const MAX_STARTUP_MS: u64 = 60_000;
 /// The highest base rate a loop set may run at [Hz].
 pub const MAX_RATE_HZ: u32 = 100_000;
 
-/// Validates `set` against the known loop kinds and this machine's `cores`.
+/// Validates `set` against the known loop kinds and this machine's `cores`, and its tools'
+/// tables against the installed registry's tools (`tool::problems`).
 pub fn validate(
     set: LoopSet,
     kinds: &[KindInfo],
@@ -595,15 +604,8 @@ pub fn validate(
     p.extend(topic_problems(&topics, &optional));
     p.extend(fault_problems(&set, &topics));
     p.extend(param_change_problems(&set, kinds));
-    if let Some(m) = &set.mavlink {
-        let names: Vec<&str> = topics.keys().map(String::as_str).collect();
-        let loops: Vec<(&str, &str)> = set
-            .loops
-            .iter()
-            .map(|l| (l.name.as_str(), l.kind.as_str()))
-            .collect();
-        p.extend(m.problems(&names, &loops, |v| loops_of_vehicle(&set, v)));
-    }
+    let names: Vec<&str> = topics.keys().map(String::as_str).collect();
+    p.extend(crate::tool::problems(&set, &names));
     p.extend(crate::hosts::problems(
         set.zenoh.as_ref(),
         &loop_hosts(&set),

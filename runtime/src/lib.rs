@@ -37,7 +37,6 @@ pub mod hosts;
 pub mod inject;
 pub mod lockstep;
 pub mod machine;
-pub mod mavlink;
 pub mod msg;
 pub mod node;
 pub mod param;
@@ -54,6 +53,7 @@ pub mod split;
 pub mod stats;
 pub mod supervisor;
 pub mod synthetic;
+pub mod tool;
 pub mod wake;
 
 /// The fault ledger files, at their old path (they live in `fault`).

@@ -64,6 +64,7 @@ pub struct Registry {
     kinds: Vec<(KindInfo, Builder)>,
     topics: Vec<TopicType>,
     outcomes: Option<Outcomes>,
+    tools: Vec<crate::tool::ToolTable>,
 }
 
 impl Registry {
@@ -108,6 +109,23 @@ impl Registry {
         );
         self.topics.push(t);
         self
+    }
+
+    /// Adds the tool that owns loop sets' table `t.key` (see `tool`). Two tools of one
+    /// table would be ambiguous: a programming error, and panics naming it.
+    pub fn with_tool_table(mut self, t: crate::tool::ToolTable) -> Self {
+        assert!(
+            !self.tools.iter().any(|x| x.key == t.key),
+            "a tool of table [{}] is registered twice",
+            t.key
+        );
+        self.tools.push(t);
+        self
+    }
+
+    /// The tools' tables, in registration order.
+    pub fn tool_tables(&self) -> &[crate::tool::ToolTable] {
+        &self.tools
     }
 
     /// Every kind, in registration order.
@@ -170,6 +188,12 @@ pub fn installed() -> &'static Registry {
     INSTALLED.get().expect(
         "no registry installed: a binary installs one at start-up (flightloop::cli::main does)",
     )
+}
+
+/// The tables of the installed registry's tools; none before a registry is installed (a
+/// runtime alone knows no tool).
+pub fn tool_tables() -> &'static [crate::tool::ToolTable] {
+    INSTALLED.get().map_or(&[], |r| r.tool_tables())
 }
 
 /// The port declarations of every installed kind (what config validation needs).

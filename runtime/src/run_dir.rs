@@ -33,17 +33,6 @@ pub const LOG: &str = "log.csv";
 pub const MCAP: &str = "run.mcap";
 /// What the recorder wrote and missed (`report::Recording`), read into the report.
 pub const RECORDING: &str = "recording.json";
-/// What the MAVLink bridge sent, received and refused (`[mavlink]`).
-pub const MAVLINK: &str = "mavlink.json";
-
-/// The summary file of the MAVLink bridge of `[mavlink.vehicles.<v>]` (`mavlink-<v>.json`),
-/// or of the table's own vehicle (`MAVLINK`).
-pub fn mavlink_file(vehicle: Option<&str>) -> String {
-    match vehicle {
-        Some(v) => format!("mavlink-{v}.json"),
-        None => MAVLINK.to_string(),
-    }
-}
 /// The Zenoh bridge's summary (`[zenoh]`).
 pub const ZENOH: &str = "zenoh.json";
 /// Lockstep's doorbells (futex words every loop process maps); removed when the run ends.

@@ -44,9 +44,7 @@ pub fn control_qos(resolved: &Resolved) -> Qos {
             2 * (resolved.set.loops.len() + resolved.remote_loops)
                 + crate::config::tool_subscribers(&resolved.set),
         )
-        .max_publishers(
-            6 + crate::mavlink::MavlinkConfig::extra_bridges(resolved.set.mavlink.as_ref()),
-        )
+        .max_publishers(6 + crate::config::extra_tool_processes(&resolved.set))
 }
 /// How often a loop publishes its stats snapshot [ns].
 pub const SNAPSHOT_PERIOD_NS: u64 = 100_000_000;

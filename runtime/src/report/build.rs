@@ -12,6 +12,8 @@ use crate::config::{LoopConfig, Resolved};
 use crate::fault::ledger::{leftovers as leftover_ledgers, Leftover};
 use crate::node::input_age_tag;
 use crate::stats::{self, InputSummary, LoopSummary, Percentiles};
+use crate::tool::{ToolProcess, ToolTable};
+use serde_json::json;
 
 /// The summaries of every instance of each loop, with their interval log.
 type Instances = Vec<(LoopSummary, PathBuf)>;
@@ -455,17 +457,14 @@ fn attach_tool_summaries(run_dir: &Path, resolved: &Resolved, r: &mut Report) {
             })
             .ok()
     }
-    let mut mavlink = vec![];
-    if let Some(m) = read(run_dir, &crate::run_dir::mavlink_file(None), r) {
-        mavlink.push((None, m));
-    }
-    for v in resolved.set.mavlink.iter().flat_map(|m| m.vehicles.keys()) {
-        if let Some(m) = read(run_dir, &crate::run_dir::mavlink_file(Some(v)), r) {
-            mavlink.push((Some(v.clone()), m));
+    let mut tools = vec![];
+    for (t, p) in crate::tool::processes_of(&resolved.set) {
+        if let Some(v) = read::<serde_json::Value>(run_dir, &p.summary_file, r) {
+            tools.push((t, p, v));
         }
     }
     let zenoh = read(run_dir, crate::run_dir::ZENOH, r);
-    attach_bridges(r, run_dir, mavlink, zenoh);
+    attach_bridges(r, run_dir, tools, zenoh);
     if let Some(rec) = read(run_dir, crate::run_dir::RECORDING, r) {
         attach_recording(r, run_dir, rec);
     }
@@ -476,23 +475,25 @@ fn attach_tool_summaries(run_dir: &Path, resolved: &Resolved, r: &mut Report) {
 pub fn attach_bridges(
     report: &mut Report,
     run_dir: &Path,
-    mavlink: Vec<(Option<String>, crate::mavlink::BridgeReport)>,
+    tools: Vec<(ToolTable, ToolProcess, serde_json::Value)>,
     zenoh: Option<crate::hosts::ZenohReport>,
 ) {
-    for (v, m) in mavlink {
-        let from = v
-            .as_ref()
-            .map_or("mavlink".into(), |v| format!("mavlink (vehicle {v})"));
-        for p in &m.problems {
-            report.warnings.push(format!("{from}: {p}"));
+    for (_, p, summary) in tools {
+        for w in crate::tool::problems_in(&summary) {
+            report.warnings.push(format!("{}: {w}", p.label));
         }
-        let file = crate::run_dir::mavlink_file(v.as_deref());
-        if run_dir.join(&file).exists() {
-            report.files.push(file);
+        if run_dir.join(&p.summary_file).exists() {
+            report.files.push(p.summary_file.clone());
         }
-        match v {
-            None => report.mavlink = Some(m),
-            Some(v) => _ = report.mavlink_vehicles.insert(v, m),
+        let key = p.report_key.to_string();
+        match p.part {
+            None => _ = report.tools.insert(key, summary),
+            Some(part) => {
+                let parts = report.tools.entry(key).or_insert_with(|| json!({}));
+                if let Some(m) = parts.as_object_mut() {
+                    m.insert(part, summary);
+                }
+            }
         }
     }
     if let Some(z) = zenoh {

@@ -252,12 +252,12 @@ pub struct Report {
     /// Every change of a live parameter, applied or refused, in time order.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub param_changes: Vec<LoopParamChange>,
-    /// What the MAVLink bridge sent, received and refused (None: no `[mavlink]`).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub mavlink: Option<crate::mavlink::BridgeReport>,
-    /// The same of each further vehicle's bridge (`[mavlink.vehicles.<name>]`), by name.
-    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
-    pub mavlink_vehicles: BTreeMap<String, crate::mavlink::BridgeReport>,
+    /// The summaries of the tools' tables' processes, by the key each tool gives them
+    /// (`tool::ToolProcess::report_key`): `mavlink`, what the MAVLink bridge sent,
+    /// received and refused, and `mavlink_vehicles`, the same of each further vehicle's
+    /// bridge by name. Kept as the tools wrote them: the runtime knows no tool's fields.
+    #[serde(flatten, default)]
+    pub tools: BTreeMap<String, serde_json::Value>,
     /// What this host's Zenoh bridge sent, delivered and refused (None: nothing crosses
     /// hosts).
     #[serde(default, skip_serializing_if = "Option::is_none")]

@@ -96,7 +96,7 @@ pub fn render_markdown(r: &Report) -> String {
     restarts_section(&mut s, r);
     faults_section(&mut s, r);
     recording_section(&mut s, r);
-    mavlink_section(&mut s, r);
+    tools_section(&mut s, r);
     zenoh_section(&mut s, r);
     params_section(&mut s, r);
     closing_sections(&mut s, r);
@@ -122,59 +122,10 @@ fn params_section(s: &mut String, r: &Report) {
     }
 }
 
-/// What the MAVLink bridges sent, received, refused and accepted: the table's vehicle's,
-/// then each further vehicle's.
-fn mavlink_section(s: &mut String, r: &Report) {
-    if let Some(m) = &r.mavlink {
-        mavlink_bridge_section(s, "MAVLink", m);
-    }
-    for (v, m) in &r.mavlink_vehicles {
-        mavlink_bridge_section(s, &format!("MAVLink: vehicle {v}"), m);
-    }
-}
-
-fn mavlink_bridge_section(s: &mut String, title: &str, m: &crate::mavlink::BridgeReport) {
-    let list = |x: &std::collections::BTreeMap<String, u64>| match x.is_empty() {
-        true => "none".to_string(),
-        false => x
-            .iter()
-            .map(|(k, v)| format!("{k} {v}"))
-            .collect::<Vec<_>>()
-            .join(", "),
-    };
-    if m.bound.is_empty() {
-        let _ = writeln!(
-            s,
-            "\n## {title}\n\nNo bridge ran: {}.",
-            match m.problems.is_empty() {
-                true => "it never bound its socket".to_string(),
-                false => m.problems.join("; "),
-            }
-        );
-        return;
-    }
-    let _ = writeln!(
-        s,
-        "\n## {title}\n\nSystem {} on {}, {:.2} s of the bridge's CPU time.\n\n- sent: {}\n- received: {}\n- refused: {}",
-        m.system_id,
-        m.bound,
-        m.cpu_s,
-        list(&m.sent),
-        list(&m.received),
-        list(&m.refused)
-    );
-    if let Some(l) = &m.latency_us {
-        let _ = writeln!(
-            s,
-            "- state sample to ATTITUDE datagram: p50 {:.0} us, p99 {:.0} us, max {:.0} us ({} datagrams)",
-            l.p50, l.p99, l.max, l.count
-        );
-    }
-    for a in &m.accepted {
-        let _ = writeln!(s, "- accepted: {a}");
-    }
-    for p in &m.problems {
-        let _ = writeln!(s, "- problem: {p}");
+/// The tools' tables' sections (the MAVLink bridges'), each as its tool renders it.
+fn tools_section(s: &mut String, r: &Report) {
+    for (key, v) in &r.tools {
+        s.push_str(&crate::tool::render(key, v));
     }
 }
 

@@ -72,18 +72,31 @@ fn a_drop_is_harmless_only_on_a_latest_value_topic_where_nothing_was_lost() {
 }
 
 #[test]
-fn a_bridge_that_never_bound_is_said_to_have_run_no_bridge() {
+fn a_tools_summary_without_its_tool_is_shown_as_written() {
+    // No registry is installed in this test binary: no tool renders `mavlink`.
     let r = Report {
-        mavlink: Some(crate::mavlink::BridgeReport {
-            problems: vec!["the MAVLink bridge failed before it was ready (exit status: 1)".into()],
-            ..Default::default()
-        }),
+        tools: [(
+            "mavlink".to_string(),
+            serde_json::json!({"problems": ["the MAVLink bridge failed before it was ready"]}),
+        )]
+        .into(),
         ..Default::default()
     };
     let md = super::render_markdown(&r);
     assert!(
-        md.contains("No bridge ran: the MAVLink bridge failed before it was ready"),
+        md.contains("## mavlink\n\nThis executable has no tool that reads it; as written:"),
         "{md}"
     );
-    assert!(!md.contains("System 0 on ,"), "{md}");
+    assert!(
+        md.contains("the MAVLink bridge failed before it was ready"),
+        "{md}"
+    );
+    // And the report's JSON keeps the tool's key where it was.
+    let j: serde_json::Value = serde_json::to_value(&r).unwrap();
+    assert_eq!(
+        j["mavlink"]["problems"][0],
+        "the MAVLink bridge failed before it was ready"
+    );
+    let back: Report = serde_json::from_value(j).unwrap();
+    assert_eq!(back, r);
 }

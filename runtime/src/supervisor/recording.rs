@@ -1,8 +1,9 @@
 //! The tool children of a run, started before the loops (each says `ready` once it subscribes
 //! to every topic it reads) and closed when the loops have ended (its standard input closes;
 //! it writes its summary file and exits): the recorder (`<exe> record --run DIR`, closed
-//! after the report, `recording.json`) and the MAVLink bridge (`<exe> mavlink-bridge --run
-//! DIR`, closed before the report, `mavlink.json`).
+//! after the report, `recording.json`), the processes of a tool's table (the MAVLink
+//! bridge, `<exe> mavlink-bridge --run DIR`, closed before the report, `mavlink.json`) and
+//! the Zenoh bridge.
 
 use std::io::{BufRead, BufReader, Write};
 use std::path::Path;
@@ -10,7 +11,6 @@ use std::process::{Child, ChildStdin, Command, Stdio};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
-use crate::mavlink::BridgeReport;
 use crate::report::Recording;
 
 /// How long a tool may take to subscribe to every topic.
@@ -60,32 +60,30 @@ impl Recorder {
     }
 }
 
-/// A running MAVLink bridge: of the `[mavlink]` table's vehicle, or of vehicle `.1` of its
-/// `vehicles`.
-pub(super) struct Bridge(Tool, Option<String>);
+/// A running process of a tool's table (a MAVLink bridge): `.1` says which.
+pub(super) struct TableTool(Tool, crate::tool::ToolProcess);
 
-impl Bridge {
-    /// Starts the bridge and waits until its socket is bound and it reads its topics.
+impl TableTool {
+    /// Starts the process and waits until it reads its topics (a bridge: its socket bound).
     pub(super) fn start(
         exe: &Path,
         run_dir: &Path,
-        vehicle: Option<&str>,
-    ) -> Result<Bridge, String> {
-        let args: Vec<&str> = vehicle.iter().flat_map(|v| ["--vehicle", v]).collect();
-        Tool::start_with(exe, "mavlink-bridge", &args, run_dir, "the MAVLink bridge")
-            .map(|t| Bridge(t, vehicle.map(str::to_string)))
+        p: crate::tool::ToolProcess,
+        what: &'static str,
+    ) -> Result<TableTool, String> {
+        let args: Vec<&str> = p.args.iter().map(String::as_str).collect();
+        Tool::start_with(exe, p.command, &args, run_dir, what).map(|t| TableTool(t, p))
     }
 
-    /// Closes the bridge (every loop has ended) and returns its summary, with any problem
+    /// Closes the process (every loop has ended) and returns its summary, with any problem
     /// of its end named.
-    pub(super) fn close(self, run_dir: &Path) -> BridgeReport {
+    pub(super) fn close(self, run_dir: &Path) -> serde_json::Value {
         let problems = self.0.close();
-        let file = crate::run_dir::mavlink_file(self.1.as_deref());
-        let mut rep = std::fs::read_to_string(run_dir.join(file))
+        let mut rep = std::fs::read_to_string(run_dir.join(&self.1.summary_file))
             .ok()
-            .and_then(|t| serde_json::from_str::<BridgeReport>(&t).ok())
+            .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
             .unwrap_or_default();
-        rep.problems.extend(problems);
+        crate::tool::add_problems(&mut rep, problems);
         rep
     }
 }

@@ -9,7 +9,7 @@ use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::Duration;
 
 use super::progress::Progress;
-use super::recording::{Bridge, Recorder, ZenohBridge};
+use super::recording::{Recorder, TableTool, ZenohBridge};
 use super::{
     create_run_dir, run_id_of, signal_name, ProcessEvent, RunOptions, SupervisorError, GRACE_NS,
 };
@@ -19,6 +19,7 @@ use crate::config::{Resolved, Restart};
 use crate::fault::{FaultConfig, FaultKind};
 use crate::periodic;
 use crate::report::{self, Report};
+use crate::tool::{ToolProcess, ToolTable};
 
 /// One child as the supervisor sees it.
 struct Watched {
@@ -63,9 +64,9 @@ struct Supervision<'a> {
     quick_failures: BTreeMap<String, u32>,
     /// The MCAP recorder (`run.mcap`), or why it is not running.
     recorder: Result<Option<Recorder>, String>,
-    /// The MAVLink bridges (`[mavlink]`): the table's vehicle's (None), then each of
-    /// `[mavlink.vehicles]`, or why it is not running.
-    bridges: Vec<(Option<String>, Result<Bridge, String>)>,
+    /// The processes of the tools' tables (`[mavlink]`: the table's vehicle's bridge, then
+    /// each of `[mavlink.vehicles]`'), each running or why it is not.
+    bridges: Vec<(ToolTable, ToolProcess, Result<TableTool, String>)>,
     /// The Zenoh bridge (`[zenoh]`, when topics cross hosts), or why it is not running.
     zenoh: Result<Option<ZenohBridge>, String>,
 }
@@ -97,27 +98,21 @@ fn start_zenoh(
     Ok(zenoh)
 }
 
-/// The MAVLink bridges of `[mavlink]`, before the loops: the table's vehicle's (None), then
-/// each of its `vehicles`, each running or why it is not.
-fn start_mavlink(
+/// The processes of the tools' tables (the MAVLink bridges of `[mavlink]`: the table's
+/// vehicle's, then each of its `vehicles`), before the loops, each running or why it is not.
+fn start_tools(
     resolved: &Resolved,
     opts: &RunOptions,
     run_dir: &Path,
-) -> Vec<(Option<String>, Result<Bridge, String>)> {
-    let Some(m) = &resolved.set.mavlink else {
-        return vec![];
-    };
-    let vehicles = std::iter::once(None).chain(m.vehicles.keys().map(|v| Some(v.clone())));
-    vehicles
-        .map(|v| {
-            let b = Bridge::start(&opts.exe, run_dir, v.as_deref());
+) -> Vec<(ToolTable, ToolProcess, Result<TableTool, String>)> {
+    crate::tool::processes_of(&resolved.set)
+        .into_iter()
+        .map(|(t, p)| {
+            let b = TableTool::start(&opts.exe, run_dir, p.clone(), t.what);
             if let (Err(e), true) = (&b, opts.verbose) {
-                let of = v
-                    .as_ref()
-                    .map_or(String::new(), |v| format!(" for vehicle {v}"));
-                eprintln!("flightloop: warning: no MAVLink bridge{of}: {e}");
+                eprintln!("flightloop: warning: no {} ({}): {e}", t.what, p.label);
             }
-            (v, b)
+            (t, p, b)
         })
         .collect()
 }
@@ -141,7 +136,7 @@ pub(super) fn run_once(
     if let (Err(e), true) = (&recorder, opts.verbose) {
         eprintln!("flightloop: warning: no run.mcap: {e}");
     }
-    let bridges = start_mavlink(resolved, opts, &run_dir);
+    let bridges = start_tools(resolved, opts, &run_dir);
     let zenoh = start_zenoh(resolved, opts, &run_dir)?;
     let startup_ns = set.run.startup_ms.saturating_mul(1_000_000);
     let duration_ns = (set.run.duration_s * 1e9) as u64;
@@ -616,18 +611,15 @@ impl Supervision<'_> {
         bus::cleanup_dead_nodes();
         let _ = std::fs::remove_file(self.run_dir.join(crate::run_dir::LOCKSTEP_BELLS));
         // The bridges end with the loops: their summaries go into the report.
-        let mavlink: Vec<(Option<String>, crate::mavlink::BridgeReport)> = self
+        let tools: Vec<(ToolTable, ToolProcess, serde_json::Value)> = self
             .bridges
             .into_iter()
-            .map(|(v, b)| {
+            .map(|(t, p, b)| {
                 let rep = b.map_or_else(
-                    |e| crate::mavlink::BridgeReport {
-                        problems: vec![e],
-                        ..Default::default()
-                    },
+                    |e| serde_json::json!({ "problems": [e] }),
                     |b| b.close(&self.run_dir),
                 );
-                (v, rep)
+                (t, p, rep)
             })
             .collect();
         let zenoh = match self.zenoh {
@@ -655,7 +647,7 @@ impl Supervision<'_> {
                 (self.wall_end_ns - self.epoch_ns) as f64 / 1e9
             ));
         }
-        report::attach_bridges(&mut report, &self.run_dir, mavlink, zenoh);
+        report::attach_bridges(&mut report, &self.run_dir, tools, zenoh);
         report::write(&self.run_dir, &report)
             .map_err(|e| SupervisorError::Report(e.to_string()))?;
         // The recorder attaches the report as written above, then says what it recorded.

@@ -32,15 +32,15 @@ use mavlink::dialects::common::*;
 use mavlink::Message as _;
 use mavlink::MessageData as _;
 
+use crate::config::{parse_key, BridgeLatency, BridgeReport, MavlinkConfig};
 use flightloop_runtime::bus::{Bus, BusError, Qos, Receiver};
 use flightloop_runtime::config::Resolved;
-use flightloop_runtime::mavlink::{parse_key, BridgeLatency, BridgeReport, MavlinkConfig};
 use flightloop_runtime::msg::{
     param_refusal, source_id, Control, ControlKind, LoopStatsSnapshot, Mission, ParamState,
     FLAG_FAILSAFE, MAVLINK_REQUEST, MAX_MISSION,
 };
 use flightloop_runtime::port::Publisher;
-use flightloop_runtime::{clock, node, run_dir, supervisor};
+use flightloop_runtime::{clock, node, supervisor};
 use flightloop_stack::msg::{ActuatorCommand, Sensors, VehicleState};
 
 use frame::Signing;
@@ -183,7 +183,7 @@ struct Bridge {
     run: PathBuf,
     /// Lockstep: this bridge's tap on the master (`bells::tap`), None in real time.
     tap: Option<Tap>,
-    /// Its summary file in the run directory (`run_dir::mavlink_file`).
+    /// Its summary file in the run directory (`config::summary_file`).
     file: String,
     cfg: MavlinkConfig,
     vehicle: VehicleType,
@@ -248,9 +248,9 @@ fn tap(run: &Path, r: &Resolved, vehicle: Option<&str>) -> Result<Option<Tap>> {
     let j = match vehicle {
         None => 0,
         Some(v) => {
-            let vehicles = &r.set.mavlink.as_ref().map(|m| &m.vehicles);
-            1 + vehicles
-                .and_then(|m| m.keys().position(|k| k == v))
+            let m = crate::config::of(&r.set).ok().flatten();
+            1 + m
+                .and_then(|m| m.vehicles.keys().position(|k| k == v))
                 .unwrap_or(bells::TAPS)
         }
     };
@@ -279,10 +279,8 @@ pub fn bridge(run: &Path, vehicle: Option<&str>) -> Result<()> {
         libc::setpriority(libc::PRIO_PROCESS, 0, NICE);
     }
     let resolved = flightloop_runtime::registry::run_config(run)?;
-    let cfg = resolved
-        .set
-        .mavlink
-        .clone()
+    let cfg = crate::config::of(&resolved.set)
+        .map_err(anyhow::Error::msg)?
         .context("the run's config has no [mavlink] table")?;
     let owned = |v: &str| flightloop_runtime::config::loops_of_vehicle(&resolved.set, v);
     let cfg = match vehicle {
@@ -295,7 +293,7 @@ pub fn bridge(run: &Path, vehicle: Option<&str>) -> Result<()> {
         }
     };
     let mut b = Bridge::open(run, &resolved, cfg)?;
-    b.file = run_dir::mavlink_file(vehicle);
+    b.file = crate::config::summary_file(vehicle);
     if resolved.set.run.lockstep {
         b.tap = tap(run, &resolved, vehicle)?;
     }
@@ -373,7 +371,7 @@ impl Bridge {
         Ok(Bridge {
             tap: None,
             run: run.to_path_buf(),
-            file: run_dir::MAVLINK.to_string(),
+            file: crate::config::SUMMARY.to_string(),
             vehicle: vehicle_type(r, &cfg),
             home: Home {
                 lat_deg: cfg.home[0],
@@ -1556,7 +1554,7 @@ fn mission_of(
 /// Every message the bridge can stream, those turned off too: a ground station may turn
 /// them on.
 fn streams_of(cfg: &MavlinkConfig) -> Vec<Stream> {
-    flightloop_runtime::mavlink::DEFAULT_RATES
+    crate::config::DEFAULT_RATES
         .iter()
         .filter(|(n, _)| *n != "HEARTBEAT")
         .map(|(n, _)| Stream {

@@ -6,8 +6,10 @@
 //! - [`px4sim`]: `flightloop px4-sim`, flightloop's plant as PX4 SITL's simulator over PX4's
 //!   simulator MAVLink interface.
 //!
-//! The `[mavlink]` table's schema is the runtime's (`flightloop_runtime::mavlink`): the
-//! supervisor sizes the run's topics and control publishers by its vehicles.
+//! - [`config`]: the `[mavlink]` table, which the runtime keeps raw: this crate's tool table
+//!   ([`config::table`], registered by the binary) checks it with the rest of the loop set,
+//!   names the bridges a run starts, and renders their summaries in the report.
 
 pub mod bridge;
+pub mod config;
 pub mod px4sim;

@@ -42,10 +42,7 @@ pub fn param_id(loop_name: &str, name: &str, taken: &[String]) -> Option<String>
 
 /// Every live parameter of the run's loops, in the loops' order, and the ones that could
 /// not get an id (a problem for the report).
-pub fn table(
-    r: &Resolved,
-    cfg: &flightloop_runtime::mavlink::MavlinkConfig,
-) -> (Vec<LiveParam>, Vec<String>) {
+pub fn table(r: &Resolved, cfg: &crate::config::MavlinkConfig) -> (Vec<LiveParam>, Vec<String>) {
     let (mut out, mut problems) = (vec![], vec![]);
     let mut taken: Vec<String> = vec![];
     for lp in r.set.loops.iter().filter(|l| cfg.has_loop(&l.name)) {
@@ -115,6 +112,7 @@ mod tests {
                 .with(flightloop_runtime::synthetic::kinds())
                 .with(flightloop_stack::plant::kinds())
                 .with(flightloop_stack::kinds())
+                .with_tool_table(crate::config::table())
         });
         flightloop_runtime::registry::infos()
     }
@@ -134,7 +132,7 @@ mod tests {
         let set =
             flightloop_runtime::config::parse(flightloop_stack::DEFAULT_CONFIG, None).unwrap();
         let r = flightloop_runtime::config::validate(set, &infos(), 64, None).unwrap();
-        let every_loop: flightloop_runtime::mavlink::MavlinkConfig = toml::from_str("").unwrap();
+        let every_loop: crate::config::MavlinkConfig = toml::from_str("").unwrap();
         let (t, problems) = table(&r, &every_loop);
         assert!(problems.is_empty(), "{problems:?}");
         let ids: Vec<&str> = t.iter().map(|p| p.id.as_str()).collect();

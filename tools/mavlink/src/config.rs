@@ -1,11 +1,175 @@
 //! `[mavlink]`: the run's MAVLink bridge (a ground station such as QGroundControl sees the
 //! vehicle, sets its live parameters and injects failures). The bridge itself is a process
 //! of the `flightloop` binary; this is its configuration, checked with the rest of the loop
-//! set, and what it reports at the end.
+//! set through the tool table this crate registers ([`table`]: the runtime keeps the table
+//! raw and knows none of its fields), and what it reports at the end.
 
+use flightloop_runtime::config::{loops_of_vehicle, LoopSet};
+use flightloop_runtime::tool::{ToolProcess, ToolTable};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
+use std::fmt::Write as _;
 use std::net::SocketAddr;
+
+/// The summary file of the table's own vehicle's bridge.
+pub const SUMMARY: &str = "mavlink.json";
+
+/// The summary file of the bridge of `[mavlink.vehicles.<v>]` (`mavlink-<v>.json`), or of
+/// the table's own vehicle (`SUMMARY`).
+pub fn summary_file(vehicle: Option<&str>) -> String {
+    match vehicle {
+        Some(v) => format!("mavlink-{v}.json"),
+        None => SUMMARY.to_string(),
+    }
+}
+
+/// The tool of `[mavlink]`: the runtime checks the table with it, starts one
+/// `mavlink-bridge` per vehicle before the loops, and renders the bridges' summaries
+/// (`mavlink`, and `mavlink_vehicles` by name, in report.json).
+pub fn table() -> ToolTable {
+    ToolTable {
+        key: "mavlink",
+        title: "MAVLink",
+        what: "the MAVLink bridge",
+        check,
+        processes,
+        report_keys: &["mavlink", "mavlink_vehicles"],
+        render,
+    }
+}
+
+/// The `[mavlink]` table of `set`, read: None without one, or why it does not read (a
+/// field it does not have, a value of the wrong type), naming the field.
+pub fn of(set: &LoopSet) -> Result<Option<MavlinkConfig>, String> {
+    set.mavlink.as_ref().map(read).transpose()
+}
+
+/// The summary of the bridge of `vehicle` (None: the table's own) in a run's report, read.
+pub fn bridge_in(
+    report: &flightloop_runtime::report::Report,
+    vehicle: Option<&str>,
+) -> Option<BridgeReport> {
+    let v = match vehicle {
+        None => report.tools.get("mavlink")?,
+        Some(v) => report.tools.get("mavlink_vehicles")?.get(v)?,
+    };
+    BridgeReport::deserialize(v).ok()
+}
+
+fn read(table: &toml::Value) -> Result<MavlinkConfig, String> {
+    MavlinkConfig::deserialize(table.clone()).map_err(|e| {
+        format!(
+            "mavlink: {}; docs/mavlink.md lists the table's fields",
+            e.to_string().trim_end()
+        )
+    })
+}
+
+fn check(table: &toml::Value, set: &LoopSet, topics: &[&str]) -> Vec<String> {
+    let m = match read(table) {
+        Ok(m) => m,
+        Err(e) => return vec![e],
+    };
+    let loops: Vec<(&str, &str)> = set
+        .loops
+        .iter()
+        .map(|l| (l.name.as_str(), l.kind.as_str()))
+        .collect();
+    m.problems(topics, &loops, |v| loops_of_vehicle(set, v))
+}
+
+/// A bridge for the table's own vehicle, then one per `[mavlink.vehicles.<name>]`.
+fn processes(table: &toml::Value, _: &LoopSet) -> Vec<ToolProcess> {
+    let Ok(m) = read(table) else {
+        return vec![];
+    };
+    let vehicles = std::iter::once(None).chain(m.vehicles.keys().map(|v| Some(v.clone())));
+    vehicles
+        .map(|v| ToolProcess {
+            command: "mavlink-bridge",
+            args: v
+                .iter()
+                .flat_map(|v| ["--vehicle".into(), v.clone()])
+                .collect(),
+            summary_file: summary_file(v.as_deref()),
+            label: v
+                .as_ref()
+                .map_or("mavlink".into(), |v| format!("mavlink (vehicle {v})")),
+            report_key: if v.is_some() {
+                "mavlink_vehicles"
+            } else {
+                "mavlink"
+            },
+            part: v,
+        })
+        .collect()
+}
+
+/// The report's sections of the bridges: `mavlink` holds the table's own vehicle's
+/// summary, `mavlink_vehicles` the others' by name.
+fn render(report_key: &str, value: &serde_json::Value) -> String {
+    let mut s = String::new();
+    let one =
+        |s: &mut String, title: &str, v: &serde_json::Value| match BridgeReport::deserialize(v) {
+            Ok(m) => bridge_section(s, title, &m),
+            Err(e) => _ = writeln!(s, "\n## {title}\n\nIts summary does not read: {e}."),
+        };
+    match report_key {
+        "mavlink_vehicles" => {
+            for (v, m) in value.as_object().into_iter().flatten() {
+                one(&mut s, &format!("MAVLink: vehicle {v}"), m);
+            }
+        }
+        _ => one(&mut s, "MAVLink", value),
+    }
+    s
+}
+
+/// What one bridge sent, received, refused and accepted.
+fn bridge_section(s: &mut String, title: &str, m: &BridgeReport) {
+    let list = |x: &BTreeMap<String, u64>| match x.is_empty() {
+        true => "none".to_string(),
+        false => x
+            .iter()
+            .map(|(k, v)| format!("{k} {v}"))
+            .collect::<Vec<_>>()
+            .join(", "),
+    };
+    if m.bound.is_empty() {
+        let _ = writeln!(
+            s,
+            "\n## {title}\n\nNo bridge ran: {}.",
+            match m.problems.is_empty() {
+                true => "it never bound its socket".to_string(),
+                false => m.problems.join("; "),
+            }
+        );
+        return;
+    }
+    let _ = writeln!(
+        s,
+        "\n## {title}\n\nSystem {} on {}, {:.2} s of the bridge's CPU time.\n\n- sent: {}\n- received: {}\n- refused: {}",
+        m.system_id,
+        m.bound,
+        m.cpu_s,
+        list(&m.sent),
+        list(&m.received),
+        list(&m.refused)
+    );
+    if let Some(l) = &m.latency_us {
+        let _ = writeln!(
+            s,
+            "- state sample to ATTITUDE datagram: p50 {:.0} us, p99 {:.0} us, max {:.0} us ({} datagrams)",
+            l.p50, l.p99, l.max, l.count
+        );
+    }
+    for a in &m.accepted {
+        let _ = writeln!(s, "- accepted: {a}");
+    }
+    for p in &m.problems {
+        let _ = writeln!(s, "- problem: {p}");
+    }
+}
 
 /// `[mavlink]` of a loop set.
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
@@ -466,8 +630,10 @@ impl MavlinkConfig {
     }
 }
 
-/// What the bridge reports at the end (`mavlink.json`, the report's MAVLink section).
+/// What the bridge reports at the end (`mavlink.json`, the report's MAVLink section). Every
+/// field has a default: a bridge that never started has only its problems.
 #[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+#[serde(default)]
 pub struct BridgeReport {
     /// The address it was bound to.
     pub bound: String,
@@ -637,6 +803,62 @@ loops = ["pilot"]"#,
         assert!(
             !p.lines().any(|l| l.starts_with("mavlink.vehicles.b.")),
             "{p}"
+        );
+    }
+
+    #[test]
+    fn a_bridge_that_never_bound_is_said_to_have_run_no_bridge() {
+        let summary = serde_json::json!({
+            "problems": ["the MAVLink bridge failed before it was ready (exit status: 1)"]
+        });
+        let md = render("mavlink", &summary);
+        assert!(
+            md.contains(
+                "## MAVLink\n\nNo bridge ran: the MAVLink bridge failed before it was ready"
+            ),
+            "{md}"
+        );
+        assert!(!md.contains("System 0 on ,"), "{md}");
+        let vehicles = serde_json::json!({"b": {"bound": "127.0.0.1:14581", "system_id": 2}});
+        let md = render("mavlink_vehicles", &vehicles);
+        assert!(
+            md.contains("## MAVLink: vehicle b\n\nSystem 2 on 127.0.0.1:14581"),
+            "{md}"
+        );
+    }
+
+    #[test]
+    fn a_field_the_table_does_not_have_is_named_with_where_the_fields_are() {
+        let set: LoopSet = flightloop_runtime::config::parse(
+            "[run]\nname = \"t\"\nduration_s = 1.0\n[[loop]]\nname = \"a\"\nkind = \"synthetic\"\nrate_hz = 10\n[mavlink]\nrate = { ATTITUDE = 5.0 }\n[mavlink.vehicles.b]\nsystem_id = 2\n",
+            None,
+        )
+        .unwrap();
+        let p = check(set.mavlink.as_ref().unwrap(), &set, &[]).join("\n");
+        assert!(
+            p.starts_with("mavlink: unknown field `rate`, expected one of"),
+            "{p}"
+        );
+        assert!(
+            p.ends_with("docs/mavlink.md lists the table's fields"),
+            "{p}"
+        );
+        // A table that does not read starts no bridge; one that does, one per vehicle.
+        assert!(processes(set.mavlink.as_ref().unwrap(), &set).is_empty());
+        let good: toml::Value = toml::from_str("[vehicles.b]\nsystem_id = 2\n").unwrap();
+        let p = processes(&good, &set);
+        assert_eq!(
+            p.iter()
+                .map(|p| (p.args.join(" "), p.summary_file.as_str(), p.report_key))
+                .collect::<Vec<_>>(),
+            [
+                (String::new(), "mavlink.json", "mavlink"),
+                (
+                    "--vehicle b".to_string(),
+                    "mavlink-b.json",
+                    "mavlink_vehicles"
+                )
+            ]
         );
     }
 
