@@ -42,4 +42,4 @@ pub mod registry;
 #[cfg(feature = "mcap")]
 pub use flightloop_record::replay;
 #[cfg(feature = "zenoh")]
-pub use flightloop_zenoh::{bridge as zenohbridge, top as zenohtop};
+pub use flightloop_zenoh::{self as zenoh, bridge as zenohbridge, top as zenohtop};

@@ -36,6 +36,8 @@ impl Registry {
         // The tools that own a table of a loop set, as this executable was built.
         #[cfg(feature = "mavlink")]
         let r = r.with_tool_table(flightloop_mavlink::config::table());
+        #[cfg(feature = "zenoh")]
+        let r = r.with_tool_table(flightloop_zenoh::config::table());
         Self(r)
             .with_topic::<VehicleState>()
             .with_topic::<Sensors>()

@@ -6,7 +6,7 @@ mod common;
 use common::*;
 
 use flightloop::stack::msg::VelocitySetpoint;
-use flightloop_runtime::hosts::ZenohReport;
+use flightloop::zenoh::config::{bridge_in, ZenohReport};
 use flightloop_runtime::msg;
 use std::process::{Child, Stdio};
 use zenoh::Wait;
@@ -95,7 +95,7 @@ fn the_mission_flies_with_its_position_loop_on_another_host() {
     let names = |r: &Report| r.loops.iter().map(|l| l.name.clone()).collect::<Vec<_>>();
     assert_eq!(names(&m), ["plant", "attitude", "velocity", "record"]);
     assert_eq!(names(&c), ["position"]);
-    let (zm, zc) = (m.zenoh.clone().unwrap(), c.zenoh.clone().unwrap());
+    let (zm, zc) = (bridge_in(&m).unwrap(), bridge_in(&c).unwrap());
     // What crosses: the state out of main, the velocity setpoints back, each admitted only
     // from the loop that publishes it.
     assert_eq!(zm.exported.keys().collect::<Vec<_>>(), ["state"]);
@@ -201,7 +201,7 @@ fn in_real_time_over_quic_from_another_network_namespace_the_mission_flies_with_
     let names = |r: &Report| r.loops.iter().map(|l| l.name.clone()).collect::<Vec<_>>();
     assert_eq!(names(&m), ["plant", "attitude", "velocity", "record"]);
     assert_eq!(names(&c), ["position"]);
-    let (zm, zc) = (m.zenoh.clone().unwrap(), c.zenoh.clone().unwrap());
+    let (zm, zc) = (bridge_in(&m).unwrap(), bridge_in(&c).unwrap());
     for z in [&zm, &zc] {
         assert_eq!(z.dropped, 0, "{z:?}");
         assert!(z.refused.is_empty(), "{z:?}");
@@ -271,8 +271,8 @@ fn in_lockstep_the_split_mission_flies_the_trajectory_of_the_whole_set_bit_for_b
     let (m, c) = (ended(main), ended(companion));
     assert!(m.lockstep && c.lockstep);
     let (lm, lc) = (
-        m.zenoh.as_ref().unwrap().lockstep.clone().unwrap(),
-        c.zenoh.as_ref().unwrap().lockstep.clone().unwrap(),
+        bridge_in(&m).unwrap().lockstep.clone().unwrap(),
+        bridge_in(&c).unwrap().lockstep.clone().unwrap(),
     );
     eprintln!(
         "repairs asked {} + {}, samples put again {} + {}",
@@ -528,7 +528,7 @@ fn a_lockstep_host_whose_other_host_never_comes_up_says_so_in_its_report() {
 /// host adds some, each carried and acknowledged again; one sent again just before the end
 /// may find the other side's bridge closed.)
 fn ticks_carried(m: &Report, c: &Report, releases: u64) {
-    let (zm, zc) = (m.zenoh.clone().unwrap(), c.zenoh.clone().unwrap());
+    let (zm, zc) = (bridge_in(m).unwrap(), bridge_in(c).unwrap());
     for z in [&zm, &zc] {
         assert!(z.refused.is_empty() && z.dropped == 0, "{zm:?} {zc:?}");
     }
@@ -841,7 +841,7 @@ fn a_ground_station_sees_two_vehicles_of_one_run_apart_over_zenoh() {
     assert!(east(&rows[0]) < 11.0, "{:?}", rows[0]);
     assert!(east(&rows[1]) > east(&rows[0]) + 5.0, "{rows:?}");
     // The bridge put both states on Zenoh, each under its vehicle's key.
-    let z = rep.zenoh.clone().expect("a Zenoh section");
+    let z = bridge_in(&rep).expect("a Zenoh section");
     assert_eq!(z.exported.keys().collect::<Vec<_>>(), ["b/state", "state"]);
     assert!(z.exported.values().all(|n| *n > 5_000), "{z:?}");
     assert_eq!(rep.loops.len(), 8);
@@ -885,7 +885,7 @@ fn a_write_from_a_session_that_may_not_is_refused_and_counted() {
         std::thread::sleep(Duration::from_millis(100));
     }
     let m = ended(main);
-    let z = m.zenoh.clone().expect("main's Zenoh section");
+    let z = bridge_in(&m).expect("main's Zenoh section");
     for why in ["wrong_source", "wrong_size", "not_a_remote_input"] {
         assert!(
             z.refused.get(why).copied().unwrap_or(0) >= 1,
@@ -1053,7 +1053,7 @@ fn over_quic_a_monitor_sees_the_vehicle_with_its_certificate_and_a_station_witho
     std::thread::sleep(Duration::from_millis(500));
     drop(ground);
     let (m, c) = (ended(main), ended(companion));
-    let (zm, zc) = (m.zenoh.unwrap(), c.zenoh.unwrap());
+    let (zm, zc) = (bridge_in(&m).unwrap(), bridge_in(&c).unwrap());
     for z in [&zm, &zc] {
         assert!(z.refused.is_empty() && z.problems.is_empty(), "{z:?}");
     }
@@ -1066,7 +1066,7 @@ fn over_quic_a_monitor_sees_the_vehicle_with_its_certificate_and_a_station_witho
 
 /// Over QUIC, like the other certificate tests. Over Zenoh's TLS link a bridge died of
 /// SIGILL in 2 of 3 runs of `bench/zenoh_links.sh` (eclipse-zenoh/zenoh#2557), so no test
-/// flies a run over `tls/`; its acceptance and its warning have unit tests in hosts.rs.
+/// flies a run over `tls/`; its acceptance and its warning have unit tests in tools/zenoh/src/config.rs.
 #[test]
 fn with_certificates_a_host_may_write_only_the_topics_the_others_read_from_it() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
@@ -1133,7 +1133,7 @@ fn with_certificates_a_host_may_write_only_the_topics_the_others_read_from_it() 
     }
     assert!(peers(&stolen) >= 1);
     let (m, c) = (ended(main), ended(companion));
-    let (zm, zc) = (m.zenoh.clone().unwrap(), c.zenoh.clone().unwrap());
+    let (zm, zc) = (bridge_in(&m).unwrap(), bridge_in(&c).unwrap());
     for z in [&zm, &zc] {
         assert!(z.problems.is_empty(), "{z:?}");
     }

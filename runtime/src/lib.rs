@@ -53,8 +53,10 @@ pub mod split;
 pub mod stats;
 pub mod supervisor;
 pub mod synthetic;
-pub mod tool;
 pub mod wake;
+
+/// The tools' tables of a loop set (they live in `config`).
+pub use config::tool;
 
 /// The fault ledger files, at their old path (they live in `fault`).
 pub use fault::ledger;

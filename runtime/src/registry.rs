@@ -64,7 +64,7 @@ pub struct Registry {
     kinds: Vec<(KindInfo, Builder)>,
     topics: Vec<TopicType>,
     outcomes: Option<Outcomes>,
-    tools: Vec<crate::tool::ToolTable>,
+    tools: Vec<crate::config::tool::ToolTable>,
 }
 
 impl Registry {
@@ -113,7 +113,7 @@ impl Registry {
 
     /// Adds the tool that owns loop sets' table `t.key` (see `tool`). Two tools of one
     /// table would be ambiguous: a programming error, and panics naming it.
-    pub fn with_tool_table(mut self, t: crate::tool::ToolTable) -> Self {
+    pub fn with_tool_table(mut self, t: crate::config::tool::ToolTable) -> Self {
         assert!(
             !self.tools.iter().any(|x| x.key == t.key),
             "a tool of table [{}] is registered twice",
@@ -124,7 +124,7 @@ impl Registry {
     }
 
     /// The tools' tables, in registration order.
-    pub fn tool_tables(&self) -> &[crate::tool::ToolTable] {
+    pub fn tool_tables(&self) -> &[crate::config::tool::ToolTable] {
         &self.tools
     }
 
@@ -168,10 +168,12 @@ impl Registry {
         if let Some(e) = self.unregistered() {
             panic!("{e}");
         }
+        let tools = self.tools.clone();
         assert!(
             INSTALLED.set(self).is_ok(),
             "the registry is installed once, before anything reads it"
         );
+        crate::config::tool::install(&tools);
     }
 }
 
@@ -179,7 +181,9 @@ static INSTALLED: OnceLock<Registry> = OnceLock::new();
 
 /// The registry of this process, installing `default()` if none is yet.
 pub fn installed_or(default: fn() -> Registry) -> &'static Registry {
-    INSTALLED.get_or_init(default)
+    let r = INSTALLED.get_or_init(default);
+    crate::config::tool::install(r.tool_tables());
+    r
 }
 
 /// The installed registry. A binary installs one at start-up (`flightloop::cli::main`
@@ -188,12 +192,6 @@ pub fn installed() -> &'static Registry {
     INSTALLED.get().expect(
         "no registry installed: a binary installs one at start-up (flightloop::cli::main does)",
     )
-}
-
-/// The tables of the installed registry's tools; none before a registry is installed (a
-/// runtime alone knows no tool).
-pub fn tool_tables() -> &'static [crate::tool::ToolTable] {
-    INSTALLED.get().map_or(&[], |r| r.tool_tables())
 }
 
 /// The port declarations of every installed kind (what config validation needs).

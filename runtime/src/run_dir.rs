@@ -33,8 +33,6 @@ pub const LOG: &str = "log.csv";
 pub const MCAP: &str = "run.mcap";
 /// What the recorder wrote and missed (`report::Recording`), read into the report.
 pub const RECORDING: &str = "recording.json";
-/// The Zenoh bridge's summary (`[zenoh]`).
-pub const ZENOH: &str = "zenoh.json";
 /// Lockstep's doorbells (futex words every loop process maps); removed when the run ends.
 pub const LOCKSTEP_BELLS: &str = "lockstep.bells";
 

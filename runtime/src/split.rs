@@ -1,5 +1,5 @@
 //! A resolved loop set split into hosts (`[[loop]] host`): what each host runs and what
-//! crosses its border through its Zenoh bridge (see `hosts`).
+//! crosses its border through its Zenoh bridge (see `hosts`; the bridge is the Zenoh tool's).
 
 use crate::config::{LoopConfig, LoopSet, Resolved};
 use crate::hosts::MAIN_HOST;
@@ -28,14 +28,14 @@ pub struct Split {
 }
 
 impl Split {
-    /// The split of `r` for `host`.
-    pub fn of(r: &Resolved, host: &str) -> Split {
+    /// The split of `r` for `host`, which also sends its topics named in `exported` (the
+    /// Zenoh table's `export`) though no other host reads them.
+    pub fn of(r: &Resolved, host: &str, exported: &[String]) -> Split {
         let here = |loop_name: &str| r.loop_named(loop_name).is_some_and(|l| host_of(l) == host);
         let mut s = Split {
             host: host.to_string(),
             ..Split::default()
         };
-        let exported = r.set.zenoh.as_ref().map_or(&[][..], |z| &z.export[..]);
         for t in r.topics.values() {
             let pub_here = t.publishers.iter().any(|(l, _)| here(l));
             let pub_away = t.publishers.iter().find(|(l, _)| !here(l));

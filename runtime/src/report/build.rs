@@ -8,11 +8,11 @@ use std::path::{Path, PathBuf};
 use super::faults::{fault_reports, run_faults};
 use super::ProcessEvent;
 use super::{LoopReport, Report, ReportError};
+use crate::config::tool::{ToolProcess, ToolTable};
 use crate::config::{LoopConfig, Resolved};
 use crate::fault::ledger::{leftovers as leftover_ledgers, Leftover};
 use crate::node::input_age_tag;
 use crate::stats::{self, InputSummary, LoopSummary, Percentiles};
-use crate::tool::{ToolProcess, ToolTable};
 use serde_json::json;
 
 /// The summaries of every instance of each loop, with their interval log.
@@ -458,13 +458,12 @@ fn attach_tool_summaries(run_dir: &Path, resolved: &Resolved, r: &mut Report) {
             .ok()
     }
     let mut tools = vec![];
-    for (t, p) in crate::tool::processes_of(&resolved.set) {
+    for (t, p) in crate::config::tool::processes_of(resolved) {
         if let Some(v) = read::<serde_json::Value>(run_dir, &p.summary_file, r) {
             tools.push((t, p, v));
         }
     }
-    let zenoh = read(run_dir, crate::run_dir::ZENOH, r);
-    attach_bridges(r, run_dir, tools, zenoh);
+    attach_bridges(r, run_dir, tools);
     if let Some(rec) = read(run_dir, crate::run_dir::RECORDING, r) {
         attach_recording(r, run_dir, rec);
     }
@@ -476,10 +475,9 @@ pub fn attach_bridges(
     report: &mut Report,
     run_dir: &Path,
     tools: Vec<(ToolTable, ToolProcess, serde_json::Value)>,
-    zenoh: Option<crate::hosts::ZenohReport>,
 ) {
     for (_, p, summary) in tools {
-        for w in crate::tool::problems_in(&summary) {
+        for w in crate::config::tool::problems_in(&summary) {
             report.warnings.push(format!("{}: {w}", p.label));
         }
         if run_dir.join(&p.summary_file).exists() {
@@ -495,15 +493,6 @@ pub fn attach_bridges(
                 }
             }
         }
-    }
-    if let Some(z) = zenoh {
-        for p in &z.problems {
-            report.warnings.push(format!("zenoh: {p}"));
-        }
-        if run_dir.join(crate::run_dir::ZENOH).exists() {
-            report.files.push(crate::run_dir::ZENOH.to_string());
-        }
-        report.zenoh = Some(z);
     }
 }
 

@@ -254,14 +254,11 @@ pub struct Report {
     pub param_changes: Vec<LoopParamChange>,
     /// The summaries of the tools' tables' processes, by the key each tool gives them
     /// (`tool::ToolProcess::report_key`): `mavlink`, what the MAVLink bridge sent,
-    /// received and refused, and `mavlink_vehicles`, the same of each further vehicle's
-    /// bridge by name. Kept as the tools wrote them: the runtime knows no tool's fields.
+    /// received and refused, `mavlink_vehicles`, the same of each further vehicle's bridge
+    /// by name, and `zenoh`, what this host's Zenoh bridge sent, delivered and refused.
+    /// Kept as the tools wrote them: the runtime knows no tool's fields.
     #[serde(flatten, default)]
     pub tools: BTreeMap<String, serde_json::Value>,
-    /// What this host's Zenoh bridge sent, delivered and refused (None: nothing crosses
-    /// hosts).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub zenoh: Option<crate::hosts::ZenohReport>,
 }
 
 /// A live parameter change of one loop.

@@ -97,7 +97,6 @@ pub fn render_markdown(r: &Report) -> String {
     faults_section(&mut s, r);
     recording_section(&mut s, r);
     tools_section(&mut s, r);
-    zenoh_section(&mut s, r);
     params_section(&mut s, r);
     closing_sections(&mut s, r);
     s
@@ -122,73 +121,11 @@ fn params_section(s: &mut String, r: &Report) {
     }
 }
 
-/// The tools' tables' sections (the MAVLink bridges'), each as its tool renders it.
+/// The tools' tables' sections (the MAVLink bridges', the Zenoh bridge's), each as its tool
+/// renders it.
 fn tools_section(s: &mut String, r: &Report) {
     for (key, v) in &r.tools {
-        s.push_str(&crate::tool::render(key, v));
-    }
-}
-
-/// What this host's Zenoh bridge sent, delivered and refused, and the other hosts' clocks.
-fn zenoh_section(s: &mut String, r: &Report) {
-    let Some(z) = &r.zenoh else {
-        return;
-    };
-    let _ = writeln!(
-        s,
-        "\n## Zenoh\n\nHost {} (session {}), {:.2} s of the bridge's CPU time; queue drops {}.\n",
-        z.host, z.zid, z.cpu_s, z.dropped
-    );
-    for (t, n) in &z.exported {
-        let _ = writeln!(s, "- sent {t}: {n} samples");
-    }
-    for (t, i) in &z.imported {
-        let lat = match i.latency_us {
-            Some([p50, p99, max]) => {
-                format!(
-                    "; publication to delivery p50 {p50:.0} us, p99 {p99:.0} us, max {max:.0} us"
-                )
-            }
-            None => String::new(),
-        };
-        let _ = writeln!(
-            s,
-            "- received {t} from {} on {}: {} samples{lat}",
-            i.from_loop, i.host, i.delivered
-        );
-    }
-    for (h, c) in &z.clocks {
-        let _ = writeln!(
-            s,
-            "- clock of {h}: {:+.1} us against this host's, within {:.1} us ({} round trips)",
-            c.offset_ns as f64 / 1e3,
-            c.rtt_ns as f64 / 2e3,
-            c.samples
-        );
-    }
-    if let Some(l) = &z.lockstep {
-        let _ = writeln!(
-            s,
-            "- lockstep: ticks sent {} / delivered {}, acknowledgements sent {} / delivered {}; held for their samples {}, let go without them {}; lost samples asked again {}, put again {}; {:.2} s until every host was at its start barrier",
-            l.ticks_sent, l.ticks_delivered, l.acks_sent, l.acks_delivered, l.held, l.unmatched, l.repairs_asked, l.samples_resent, l.barrier_wait_s
-        );
-    }
-    if !z.refused.is_empty() {
-        let list: Vec<String> = z.refused.iter().map(|(k, v)| format!("{k} {v}")).collect();
-        let _ = writeln!(s, "- refused: {}", list.join(", "));
-    }
-    for (what, denied) in [("writes", &z.denied), ("other messages", &z.denied_other)] {
-        if !denied.is_empty() {
-            let list: Vec<String> = denied.iter().map(|(k, v)| format!("{k} {v}")).collect();
-            let _ = writeln!(
-                s,
-                "- denied by Zenoh's access control, {what} by the sender's certificate: {}",
-                list.join(", ")
-            );
-        }
-    }
-    for p in &z.problems {
-        let _ = writeln!(s, "- problem: {p}");
+        s.push_str(&crate::config::tool::render(key, v));
     }
 }
 

@@ -59,8 +59,10 @@ pub enum SupervisorError {
     },
     #[error("report: {0}")]
     Report(String),
-    #[error("lockstep across hosts needs this host's Zenoh bridge, and {0}: no loop was started (RUST_LOG=zenoh=debug puts Zenoh's log on standard error)")]
-    NoLockstepBridge(String),
+    /// A process of a tool's table that lockstep cannot go on without did not start
+    /// (`ToolProcess::lockstep_needs_it`: this host's Zenoh bridge).
+    #[error("lockstep across hosts needs this host's {what}, and {why}: no loop was started (its standard error says why; RUST_LOG=zenoh=debug adds Zenoh's log)")]
+    NoLockstepBridge { what: &'static str, why: String },
 }
 
 pub use crate::report::{LostInstance, ProcessEvent};

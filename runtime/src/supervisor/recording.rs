@@ -61,14 +61,14 @@ impl Recorder {
 }
 
 /// A running process of a tool's table (a MAVLink bridge): `.1` says which.
-pub(super) struct TableTool(Tool, crate::tool::ToolProcess);
+pub(super) struct TableTool(Tool, crate::config::tool::ToolProcess);
 
 impl TableTool {
     /// Starts the process and waits until it reads its topics (a bridge: its socket bound).
     pub(super) fn start(
         exe: &Path,
         run_dir: &Path,
-        p: crate::tool::ToolProcess,
+        p: crate::config::tool::ToolProcess,
         what: &'static str,
     ) -> Result<TableTool, String> {
         let args: Vec<&str> = p.args.iter().map(String::as_str).collect();
@@ -83,36 +83,7 @@ impl TableTool {
             .ok()
             .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
             .unwrap_or_default();
-        crate::tool::add_problems(&mut rep, problems);
-        rep
-    }
-}
-
-/// A running Zenoh bridge (`[zenoh]`): this host's topics to and from the other hosts.
-pub(super) struct ZenohBridge(Tool);
-
-impl ZenohBridge {
-    /// Starts host `host`'s bridge and waits until its session is open and it reads its
-    /// topics.
-    pub(super) fn start(exe: &Path, run_dir: &Path, host: &str) -> Result<ZenohBridge, String> {
-        Tool::start_with(
-            exe,
-            "zenoh-bridge",
-            &["--host", host],
-            run_dir,
-            "the Zenoh bridge",
-        )
-        .map(ZenohBridge)
-    }
-
-    /// Closes the bridge (every loop of this host has ended) and returns its summary.
-    pub(super) fn close(self, run_dir: &Path) -> crate::hosts::ZenohReport {
-        let problems = self.0.close();
-        let mut rep = std::fs::read_to_string(run_dir.join(crate::run_dir::ZENOH))
-            .ok()
-            .and_then(|t| serde_json::from_str::<crate::hosts::ZenohReport>(&t).ok())
-            .unwrap_or_default();
-        rep.problems.extend(problems);
+        crate::config::tool::add_problems(&mut rep, problems);
         rep
     }
 }

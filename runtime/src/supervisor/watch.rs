@@ -9,17 +9,17 @@ use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::Duration;
 
 use super::progress::Progress;
-use super::recording::{Recorder, TableTool, ZenohBridge};
+use super::recording::{Recorder, TableTool};
 use super::{
     create_run_dir, run_id_of, signal_name, ProcessEvent, RunOptions, SupervisorError, GRACE_NS,
 };
 use crate::bus;
 use crate::clock::{now_ns, NS_PER_S};
+use crate::config::tool::{ToolProcess, ToolTable};
 use crate::config::{Resolved, Restart};
 use crate::fault::{FaultConfig, FaultKind};
 use crate::periodic;
 use crate::report::{self, Report};
-use crate::tool::{ToolProcess, ToolTable};
 
 /// One child as the supervisor sees it.
 struct Watched {
@@ -65,56 +65,43 @@ struct Supervision<'a> {
     /// The MCAP recorder (`run.mcap`), or why it is not running.
     recorder: Result<Option<Recorder>, String>,
     /// The processes of the tools' tables (`[mavlink]`: the table's vehicle's bridge, then
-    /// each of `[mavlink.vehicles]`'), each running or why it is not.
-    bridges: Vec<(ToolTable, ToolProcess, Result<TableTool, String>)>,
-    /// The Zenoh bridge (`[zenoh]`, when topics cross hosts), or why it is not running.
-    zenoh: Result<Option<ZenohBridge>, String>,
+    /// each of `[mavlink.vehicles]`'; `[zenoh]`: this host's bridge when topics cross
+    /// hosts), each running or why it is not.
+    bridges: Vec<Started>,
 }
 
-/// This host's Zenoh bridge when topics cross to other hosts, or why it is not running. A
-/// host's loops are its set's (`split::on_host`); what crosses to the others goes through
-/// its bridge, which is open before the loops start. In lockstep a bridge that cannot start
-/// is an error: simulated time needs it at the start barrier, and without it the loops would
-/// wait there until the wall-clock bound.
-fn start_zenoh(
-    resolved: &Resolved,
-    opts: &RunOptions,
-    run_dir: &std::path::Path,
-) -> Result<Result<Option<ZenohBridge>, String>, SupervisorError> {
-    let set = &resolved.set;
-    let host = set
-        .loops
-        .first()
-        .map_or(crate::hosts::MAIN_HOST, crate::split::host_of);
-    let zenoh = match set.zenoh.is_some() && !crate::split::Split::of(resolved, host).is_empty() {
-        true => ZenohBridge::start(&opts.exe, run_dir, host).map(Some),
-        false => Ok(None),
-    };
-    match &zenoh {
-        Err(e) if set.run.lockstep => return Err(SupervisorError::NoLockstepBridge(e.clone())),
-        Err(e) => eprintln!("flightloop: warning: no Zenoh bridge: {e}"),
-        Ok(_) => {}
-    }
-    Ok(zenoh)
-}
+/// A process of a tool's table: its tool, what it is, and it running or why it is not.
+type Started = (ToolTable, ToolProcess, Result<TableTool, String>);
 
-/// The processes of the tools' tables (the MAVLink bridges of `[mavlink]`: the table's
-/// vehicle's, then each of its `vehicles`), before the loops, each running or why it is not.
+/// The processes of the tools' tables, before the loops (the MAVLink bridges of
+/// `[mavlink]`: the table's vehicle's, then each of its `vehicles`; this host's Zenoh bridge
+/// when topics cross hosts), each running or why it is not. In lockstep one the run cannot
+/// go on without (`lockstep_needs_it`: simulated time needs the Zenoh bridge at the start
+/// barrier, and without it the loops would wait there until the wall-clock bound) is an
+/// error.
 fn start_tools(
     resolved: &Resolved,
     opts: &RunOptions,
     run_dir: &Path,
-) -> Vec<(ToolTable, ToolProcess, Result<TableTool, String>)> {
-    crate::tool::processes_of(&resolved.set)
-        .into_iter()
-        .map(|(t, p)| {
-            let b = TableTool::start(&opts.exe, run_dir, p.clone(), t.what);
-            if let (Err(e), true) = (&b, opts.verbose) {
-                eprintln!("flightloop: warning: no {} ({}): {e}", t.what, p.label);
+) -> Result<Vec<Started>, SupervisorError> {
+    let mut out = vec![];
+    for (t, p) in crate::config::tool::processes_of(resolved) {
+        let b = TableTool::start(&opts.exe, run_dir, p.clone(), t.what);
+        match &b {
+            Err(e) if p.lockstep_needs_it && resolved.set.run.lockstep => {
+                return Err(SupervisorError::NoLockstepBridge {
+                    what: t.what.trim_start_matches("the "),
+                    why: e.clone(),
+                })
             }
-            (t, p, b)
-        })
-        .collect()
+            Err(e) if opts.verbose || p.lockstep_needs_it => {
+                eprintln!("flightloop: warning: no {} ({}): {e}", t.what, p.label)
+            }
+            _ => {}
+        }
+        out.push((t, p, b));
+    }
+    Ok(out)
 }
 
 /// Runs `resolved` once, as it is (no warm-up): see `supervisor::run`.
@@ -136,8 +123,7 @@ pub(super) fn run_once(
     if let (Err(e), true) = (&recorder, opts.verbose) {
         eprintln!("flightloop: warning: no run.mcap: {e}");
     }
-    let bridges = start_tools(resolved, opts, &run_dir);
-    let zenoh = start_zenoh(resolved, opts, &run_dir)?;
+    let bridges = start_tools(resolved, opts, &run_dir)?;
     let startup_ns = set.run.startup_ms.saturating_mul(1_000_000);
     let duration_ns = (set.run.duration_s * 1e9) as u64;
     let epoch_ns = now_ns() + startup_ns;
@@ -176,7 +162,6 @@ pub(super) fn run_once(
         quick_failures: BTreeMap::new(),
         recorder,
         bridges,
-        zenoh,
     };
     s.start_children()?;
     s.watch();
@@ -622,14 +607,6 @@ impl Supervision<'_> {
                 (t, p, rep)
             })
             .collect();
-        let zenoh = match self.zenoh {
-            Ok(Some(b)) => Some(b.close(&self.run_dir)),
-            Ok(None) => None,
-            Err(e) => Some(crate::hosts::ZenohReport {
-                problems: vec![e],
-                ..Default::default()
-            }),
-        };
         let mut report = report::build(
             &self.run_dir,
             self.resolved,
@@ -647,7 +624,7 @@ impl Supervision<'_> {
                 (self.wall_end_ns - self.epoch_ns) as f64 / 1e9
             ));
         }
-        report::attach_bridges(&mut report, &self.run_dir, tools, zenoh);
+        report::attach_bridges(&mut report, &self.run_dir, tools);
         report::write(&self.run_dir, &report)
             .map_err(|e| SupervisorError::Report(e.to_string()))?;
         // The recorder attaches the report as written above, then says what it recorded.

@@ -4,7 +4,7 @@
 //! set through the tool table this crate registers ([`table`]: the runtime keeps the table
 //! raw and knows none of its fields), and what it reports at the end.
 
-use flightloop_runtime::config::{loops_of_vehicle, LoopSet};
+use flightloop_runtime::config::{loops_of_vehicle, LoopSet, Resolved};
 use flightloop_runtime::tool::{ToolProcess, ToolTable};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -32,6 +32,7 @@ pub fn table() -> ToolTable {
         title: "MAVLink",
         what: "the MAVLink bridge",
         check,
+        extra_subscribers: |t| read(t).map_or(0, |m| m.vehicles.len()),
         processes,
         report_keys: &["mavlink", "mavlink_vehicles"],
         render,
@@ -79,7 +80,7 @@ fn check(table: &toml::Value, set: &LoopSet, topics: &[&str]) -> Vec<String> {
 }
 
 /// A bridge for the table's own vehicle, then one per `[mavlink.vehicles.<name>]`.
-fn processes(table: &toml::Value, _: &LoopSet) -> Vec<ToolProcess> {
+fn processes(table: &toml::Value, _: &Resolved) -> Vec<ToolProcess> {
     let Ok(m) = read(table) else {
         return vec![];
     };
@@ -101,6 +102,7 @@ fn processes(table: &toml::Value, _: &LoopSet) -> Vec<ToolProcess> {
                 "mavlink"
             },
             part: v,
+            lockstep_needs_it: false,
         })
         .collect()
 }
@@ -844,9 +846,19 @@ loops = ["pilot"]"#,
             "{p}"
         );
         // A table that does not read starts no bridge; one that does, one per vehicle.
-        assert!(processes(set.mavlink.as_ref().unwrap(), &set).is_empty());
+        let r = Resolved {
+            set: set.clone(),
+            topics: BTreeMap::new(),
+            remote_loops: 0,
+        };
+        assert!(processes(set.mavlink.as_ref().unwrap(), &r).is_empty());
+        assert_eq!(
+            (table().extra_subscribers)(set.mavlink.as_ref().unwrap()),
+            0
+        );
         let good: toml::Value = toml::from_str("[vehicles.b]\nsystem_id = 2\n").unwrap();
-        let p = processes(&good, &set);
+        assert_eq!((table().extra_subscribers)(&good), 1);
+        let p = processes(&good, &r);
         assert_eq!(
             p.iter()
                 .map(|p| (p.args.join(" "), p.summary_file.as_str(), p.report_key))

@@ -40,11 +40,12 @@ use std::sync::mpsc::{self, RecvTimeoutError, SyncSender, TrySendError};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
+use crate::config::{ClockEstimate, ImportStats, ZenohConfig, ZenohReport};
 use flightloop_runtime::bus::{Bus, BusError, Receiver};
 use flightloop_runtime::clock::now_ns;
 use flightloop_runtime::config::Resolved;
 use flightloop_runtime::fault::{FaultConfig, FaultKind, Side, TopicFaults};
-use flightloop_runtime::hosts::{self, ClockEstimate, ImportStats, ZenohConfig, ZenohReport};
+use flightloop_runtime::hosts;
 use flightloop_runtime::msg::{self, Message};
 use flightloop_runtime::port::Publisher;
 use flightloop_runtime::split::{self, Split};
@@ -442,7 +443,7 @@ fn session_config(full: &Resolved, z: &ZenohConfig, host: &str) -> Result<zenoh:
 
 /// This host's remote inputs: (topic, the host of the loop that publishes it).
 fn remote_inputs(full: &Resolved, host: &str) -> Vec<(String, String)> {
-    Split::of(full, host)
+    Split::of(full, host, &[])
         .imports
         .iter()
         .map(|(t, from)| {
@@ -687,10 +688,8 @@ pub fn bridge(run: &Path, host: &str) -> Result<()> {
     }
     zenoh_log_on_stderr();
     let full = flightloop_runtime::registry::run_config(run)?;
-    let z = full
-        .set
-        .zenoh
-        .clone()
+    let z = crate::config::of(&full.set)
+        .map_err(anyhow::Error::msg)?
         .context("the run's config has no [zenoh] table")?;
     let bus = Bus::new(&supervisor::run_id_of(run), "zenoh")?;
     let session = zenoh::open(session_config(&full, &z, host)?)
@@ -754,7 +753,7 @@ pub fn bridge(run: &Path, host: &str) -> Result<()> {
         l.finish(&mut report);
     }
     std::fs::write(
-        run.join(flightloop_runtime::run_dir::ZENOH),
+        run.join(crate::config::SUMMARY),
         serde_json::to_string_pretty(&report)?,
     )?;
     let _ = session.close().wait();
@@ -842,6 +841,8 @@ struct Bridge<'a> {
     imports: BTreeMap<String, Input>,
     clocks: BTreeMap<String, Clock>,
     report: ZenohReport,
+    /// The run's `[zenoh]`, read.
+    cfg: ZenohConfig,
     /// The faults on the links are installed once the run's time base is known (the
     /// supervisor writes it after the bridge is up).
     armed: bool,
@@ -869,11 +870,12 @@ impl<'a> Bridge<'a> {
         bus: &Bus,
         session: &'a zenoh::Session,
     ) -> Result<Bridge<'a>> {
-        let split = Split::of(full, host);
+        let split = crate::config::split_of(full, z, host);
         let mut b = Bridge {
             run,
             host,
             full,
+            cfg: z.clone(),
             session,
             vehicle: z.vehicle.clone(),
             exports: vec![],
@@ -890,7 +892,9 @@ impl<'a> Bridge<'a> {
             reference_epoch: None,
             pings: std::collections::VecDeque::with_capacity(PINGS_KEPT),
         };
-        b.report.problems.extend(hosts::tls_link_warning(z, host));
+        b.report
+            .problems
+            .extend(crate::config::tls_link_warning(z, host));
         for t in &split.exports {
             b.add_export(bus, z, t)?;
         }
@@ -1137,13 +1141,7 @@ impl<'a> Bridge<'a> {
             // A partition loses the clock's round trips too.
             let peer = clock_peer(rest, data);
             if !peer.is_some_and(|p| self.cut_off(&p, at)) {
-                let hosts: Vec<&str> = self
-                    .full
-                    .set
-                    .zenoh
-                    .iter()
-                    .flat_map(|z| z.hosts.keys().map(String::as_str))
-                    .collect();
+                let hosts: Vec<&str> = self.cfg.hosts.keys().map(String::as_str).collect();
                 let here = Here {
                     session: self.session,
                     vehicle: &self.vehicle,
@@ -1203,13 +1201,7 @@ impl<'a> Bridge<'a> {
     /// The bridge's summary: counts, latencies, clocks, CPU time.
     fn finish(mut self, dropped: u64) -> ZenohReport {
         self.report.dropped = dropped;
-        if self
-            .full
-            .set
-            .zenoh
-            .as_ref()
-            .is_some_and(|z| z.tls.is_some())
-        {
+        if self.cfg.tls.is_some() {
             match access_control_denials(self.session) {
                 Ok(d) => (self.report.denied, self.report.denied_other) = (d.writes, d.other),
                 Err(e) => self.report.problems.push(format!(

@@ -14,7 +14,7 @@ use std::sync::mpsc::{self, TrySendError};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use flightloop_runtime::hosts::ZenohConfig;
+use crate::config::ZenohConfig;
 use flightloop_runtime::msg::{self, FLAG_FAILSAFE};
 use flightloop_stack::msg::VehicleState;
 use zenoh::Wait;

@@ -23,10 +23,10 @@ use std::collections::{BTreeMap, BTreeSet, VecDeque};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
+use crate::config::LockstepLink;
 use anyhow::{anyhow, Result};
 use flightloop_runtime::bus::{Bus, BusError, Receiver, Sender};
 use flightloop_runtime::config::Resolved;
-use flightloop_runtime::hosts::LockstepLink;
 use flightloop_runtime::lockstep::bells::{self, Bells};
 use flightloop_runtime::lockstep::{self as ls, ACK_TOPIC};
 use flightloop_runtime::msg::Control;
@@ -508,7 +508,7 @@ impl Link {
 
     /// Into the bridge's report: what it carried, and a problem when simulated time never
     /// started for want of another host's loops.
-    pub(super) fn finish(self, report: &mut flightloop_runtime::hosts::ZenohReport) {
+    pub(super) fn finish(self, report: &mut crate::config::ZenohReport) {
         let waiting = self.waiting_for();
         if !waiting.is_empty() {
             report.problems.push(format!(

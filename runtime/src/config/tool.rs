@@ -4,8 +4,12 @@
 //! starts), says which processes of its own a run starts for it, and renders its summaries
 //! in the report. The runtime knows a table's key and nothing of its fields; a binary built
 //! without the tool refuses the table, naming the feature to enable.
+//!
+//! The registry hands its tools' tables here when it is installed (`install`): the config
+//! that validates a set does not reach back to the registry.
 
-use crate::config::LoopSet;
+use super::{LoopSet, Resolved};
+use std::sync::OnceLock;
 /// A tool that owns a table of a loop set.
 #[derive(Clone, Copy, Debug)]
 pub struct ToolTable {
@@ -18,10 +22,14 @@ pub struct ToolTable {
     /// Every problem of the table, each naming its field (`mavlink.bind: ...`) and the fix:
     /// the table as written, the set, the run's topics.
     pub check: fn(table: &toml::Value, set: &LoopSet, topics: &[&str]) -> Vec<String>,
-    /// The processes a run of the set starts for the table, before the loops (each a
-    /// subscriber of the topics it reads and a publisher of the control topic). A table
-    /// that does not parse has none (`check` says why).
-    pub processes: fn(table: &toml::Value, set: &LoopSet) -> Vec<ToolProcess>,
+    /// Subscriber slots on every topic (and control publishers) its processes take beyond
+    /// the one `config::TOOL_SUBSCRIBERS` keeps for each tool (a MAVLink bridge per further
+    /// vehicle).
+    pub extra_subscribers: fn(table: &toml::Value) -> usize,
+    /// The processes a run of the resolved set (this host's) starts for the table, before
+    /// the loops (each a subscriber of the topics it reads and a publisher of the control
+    /// topic). A table that does not parse has none (`check` says why).
+    pub processes: fn(table: &toml::Value, resolved: &Resolved) -> Vec<ToolProcess>,
     /// The keys its processes' summaries take in the report (see `ToolProcess`).
     pub report_keys: &'static [&'static str],
     /// The report's sections (markdown, each from its `## ` title) of what the report holds
@@ -43,29 +51,54 @@ pub struct ToolProcess {
     pub label: String,
     pub report_key: &'static str,
     pub part: Option<String>,
+    /// In lockstep the run cannot go on without it (simulated time waits for it at the
+    /// start barrier): one that does not start stops the run before any loop starts.
+    pub lockstep_needs_it: bool,
+}
+
+static INSTALLED: OnceLock<Vec<ToolTable>> = OnceLock::new();
+
+/// Makes `tables` the tools of this process (the registry's install does, once; a later
+/// call changes nothing).
+pub fn install(tables: &[ToolTable]) {
+    INSTALLED.get_or_init(|| tables.to_vec());
+}
+
+/// The installed tools' tables; none before a registry is installed (a runtime alone
+/// knows no tool).
+pub fn installed() -> &'static [ToolTable] {
+    INSTALLED.get().map_or(&[], Vec::as_slice)
 }
 
 /// The installed tool table of `key`, if this executable has its tool.
 pub fn table(key: &str) -> Option<ToolTable> {
-    crate::registry::tool_tables()
-        .iter()
-        .find(|t| t.key == key)
-        .copied()
+    installed().iter().find(|t| t.key == key).copied()
 }
 
 /// The tables of `set` that a tool owns, with their raw values.
 pub fn tables_of(set: &LoopSet) -> Vec<(&'static str, &toml::Value)> {
-    set.mavlink.iter().map(|m| ("mavlink", m)).collect()
+    let mavlink = set.mavlink.iter().map(|m| ("mavlink", m));
+    mavlink
+        .chain(set.zenoh.iter().map(|z| ("zenoh", z)))
+        .collect()
 }
 
-/// The processes the tables of `set` start, with their table's key, in the order of the
-/// tables; none for a table whose tool this executable does not have.
-pub fn processes_of(set: &LoopSet) -> Vec<(ToolTable, ToolProcess)> {
-    tables_of(set)
+/// The processes the tables of `r` start, with their tool, in the order of the tables;
+/// none for a table whose tool this executable does not have.
+pub fn processes_of(r: &Resolved) -> Vec<(ToolTable, ToolProcess)> {
+    tables_of(&r.set)
         .into_iter()
         .filter_map(|(key, v)| Some((table(key)?, v)))
-        .flat_map(|(t, v)| (t.processes)(v, set).into_iter().map(move |p| (t, p)))
+        .flat_map(|(t, v)| (t.processes)(v, r).into_iter().map(move |p| (t, p)))
         .collect()
+}
+
+/// The subscriber slots the tools' processes of `set` take beyond `TOOL_SUBSCRIBERS`.
+pub fn extra_subscribers(set: &LoopSet) -> usize {
+    tables_of(set)
+        .into_iter()
+        .filter_map(|(key, v)| Some((table(key)?.extra_subscribers)(v)))
+        .sum()
 }
 
 /// The problems of the tables of `set`: each tool's own check, or the table refused when
@@ -87,7 +120,7 @@ pub fn problems(set: &LoopSet, topics: &[&str]) -> Vec<String> {
 /// whose key it is, or (an executable without that tool rebuilding a report) the JSON as
 /// it is.
 pub fn render(report_key: &str, value: &serde_json::Value) -> String {
-    let tool = crate::registry::tool_tables()
+    let tool = installed()
         .iter()
         .find(|t| t.report_keys.contains(&report_key));
     match tool {
@@ -145,7 +178,7 @@ mod tests {
     #[test]
     fn a_table_without_its_tool_is_refused_naming_the_feature() {
         // No registry is installed in this test binary: no tool is known.
-        let set: LoopSet = crate::config::parse(
+        let set: LoopSet = super::super::parse(
             "[run]\nname = \"t\"\nduration_s = 1.0\n[[loop]]\nname = \"a\"\nkind = \"synthetic\"\nrate_hz = 10\n[mavlink]\nbind = \"x\"\n",
             None,
         )
@@ -155,6 +188,6 @@ mod tests {
             p.contains("mavlink: this executable has no tool that reads [mavlink]; build it with flightloop's \"mavlink\" feature"),
             "{p}"
         );
-        assert!(processes_of(&set).is_empty());
+        assert_eq!(extra_subscribers(&set), 0);
     }
 }

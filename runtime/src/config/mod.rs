@@ -8,6 +8,8 @@
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
+pub mod tool;
+
 use crate::bus::Qos;
 use crate::clock::NS_PER_S;
 
@@ -31,9 +33,10 @@ pub struct LoopSet {
     /// checks it (see `tool`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub mavlink: Option<toml::Value>,
-    /// The topics that cross hosts (`[zenoh]`, see `hosts`).
+    /// The Zenoh bridges' table (`[zenoh]`: the topics that cross hosts), as written: the
+    /// Zenoh tool reads and checks it (see `tool`, `hosts`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub zenoh: Option<crate::hosts::ZenohConfig>,
+    pub zenoh: Option<toml::Value>,
 }
 
 /// `[[param]]`: set live parameter `name` of loop `loop` to `value` at `at_s` seconds of the
@@ -527,9 +530,9 @@ pub const MAX_DURATION_S: f64 = 1e6;
 /// vehicle of `[mavlink.vehicles]`) adds one (`tool_subscribers`).
 pub const TOOL_SUBSCRIBERS: usize = 5;
 
-/// The tool processes of `set` beyond the one `TOOL_SUBSCRIBERS` counts.
+/// The tool processes of `set` beyond those `TOOL_SUBSCRIBERS` counts.
 pub fn extra_tool_processes(set: &LoopSet) -> usize {
-    crate::tool::processes_of(set).len().saturating_sub(1)
+    tool::extra_subscribers(set)
 }
 
 /// The tool subscriber slots of `set`: `TOOL_SUBSCRIBERS` and one per further process of a
@@ -605,21 +608,11 @@ pub fn validate(
     p.extend(fault_problems(&set, &topics));
     p.extend(param_change_problems(&set, kinds));
     let names: Vec<&str> = topics.keys().map(String::as_str).collect();
-    p.extend(crate::tool::problems(&set, &names));
+    p.extend(tool::problems(&set, &names));
     p.extend(crate::hosts::problems(
-        set.zenoh.as_ref(),
+        set.zenoh.is_some(),
         &loop_hosts(&set),
     ));
-    for (i, t) in set.zenoh.iter().flat_map(|z| z.export.iter().enumerate()) {
-        if !topics.contains_key(t) {
-            let mut known: Vec<&str> = topics.keys().map(String::as_str).collect();
-            known.sort();
-            p.push(format!(
-                "zenoh.export[{i}]: {t:?}: no loop publishes or reads it; its topics: {}",
-                known.join(", ")
-            ));
-        }
-    }
     p.extend(trigger_cycles(&set, &topics));
     p.extend(trigger_rates(&set, &topics));
     // An optional input without a producer is not connected at all.
