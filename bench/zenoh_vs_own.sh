@@ -6,8 +6,10 @@
 # loop on "companion", as bench/zenoh_links.sh) over the same kind of link for 20 s, with
 # the bridges' publication-to-delivery latency of `state` (1 kHz, main -> companion) and
 # `velocity_sp` (50 Hz back), their CPU, and each bridge's estimate of the other's clock
-# (one machine: the true offset is 0). 3 rounds.
-#   bench/zenoh_vs_own.sh [BIN] [OUT] [PINGPONG_BIN]
+# (one machine: the true offset is 0). 3 rounds. With ZLINK=quic in the environment, both over
+# QUIC with the test certificates of tests/fixtures/zenoh-tls (the split with [zenoh.tls] and
+# its access control, the ping-pong with the same CA and main's certificate).
+#   [ZLINK=quic] bench/zenoh_vs_own.sh [BIN] [OUT] [PINGPONG_BIN]
 #     (default target/release/flightloop, /tmp/zenoh_vs_own, BIN: the ping-pong can come
 #     from another binary, so that an older bridge is measured against the same baseline)
 set -euo pipefail
@@ -17,10 +19,16 @@ O=${2:-/tmp/zenoh_vs_own}
 P=${3:-$B}
 rm -rf "$O"; mkdir -p "$O"
 PORT=17961
+LINK=${ZLINK:-tcp}
+TLS=()
+if [ "$LINK" != tcp ]; then
+  F=tests/fixtures/zenoh-tls
+  TLS=(--ca "$F/ca.pem" --cert "$F/main.pem" --key "$F/main.key")
+fi
 for i in 1 2 3; do
-  "$P" zenoh-pingpong --endpoint "tcp/127.0.0.1:$PORT" --samples 5000 --payload 200 --json > "$O/own$i.json"
+  "$P" zenoh-pingpong --endpoint "$LINK/127.0.0.1:$PORT" "${TLS[@]}" --samples 5000 --payload 200 --json > "$O/own$i.json"
   PORT=$((PORT + 1))
-  python3 bench/zenoh_split_config.py "$O/split$i.toml" "$PORT"
+  ZLINK=$LINK python3 bench/zenoh_split_config.py "$O/split$i.toml" "$PORT"
   "$B" run "$O/split$i.toml" --duration 20 --no-mcap --json --runs-dir "$O/main" > "$O/main$i.json" 2>/dev/null &
   M=$!
   "$B" run "$O/split$i.toml" --host companion --duration 20 --no-mcap --json --runs-dir "$O/comp" > "$O/comp$i.json" 2>/dev/null

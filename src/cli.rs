@@ -715,18 +715,43 @@ pub struct PingpongArgs {
     /// Be the ponger of a pinger listening on this endpoint (started by the pinger).
     #[arg(long, hide = true)]
     pub pong: Option<String>,
+    /// A QUIC or TLS link (`--endpoint quic/IP:PORT`) with mutual certificates: the CA's
+    /// PEM file, as `[zenoh.tls] ca` (tests/fixtures/zenoh-tls has a test CA).
+    #[arg(long, requires_all = ["cert", "key"])]
+    pub ca: Option<String>,
+    /// The certificate both ends present (PEM), signed by `--ca`.
+    #[arg(long, requires = "ca")]
+    pub cert: Option<String>,
+    /// Its private key (PEM).
+    #[arg(long, requires = "ca")]
+    pub key: Option<String>,
 }
 
 /// `flightloop zenoh-pingpong`: Zenoh's own one-way latency (or, with `--pong`, its ponger).
 #[cfg(feature = "zenoh")]
 fn zenoh_pingpong(a: &PingpongArgs) -> Result<()> {
     use flightloop_zenoh::pingpong;
+    let tls = match (&a.ca, &a.cert, &a.key) {
+        (Some(ca), Some(cert), Some(key)) => Some(pingpong::Tls {
+            ca: ca.clone(),
+            cert: cert.clone(),
+            key: key.clone(),
+        }),
+        _ => None,
+    };
     if let Some(e) = &a.pong {
-        return pingpong::pong(e);
+        return pingpong::pong(e, tls.as_ref());
     }
     let exe = std::env::current_exe()?;
     let period = std::time::Duration::from_micros(a.period_us.max(1));
-    let r = pingpong::ping(&exe, &a.endpoint, a.samples, a.payload, period)?;
+    let r = pingpong::ping(
+        &exe,
+        &a.endpoint,
+        tls.as_ref(),
+        a.samples,
+        a.payload,
+        period,
+    )?;
     if a.json {
         println!("{}", serde_json::to_string_pretty(&r)?);
     } else {

@@ -1364,6 +1364,47 @@ fn zenoh_pingpong_times_every_round_trip_it_sends() {
         .map(|x| x.as_f64().unwrap())
         .collect();
     assert!(w[0] > 0.0 && w[0] <= w[1] && w[1] <= w[2], "{v}");
+    // Over QUIC with mutual certificates (the test CA's, as the bridges' [zenoh.tls]): the
+    // baseline of a bridged QUIC link, every round trip answered.
+    let quic = format!("quic/127.0.0.1:{}", free_tcp_port());
+    let (ca, cert, key) = (
+        tls_file("ca.pem"),
+        tls_file("main.pem"),
+        tls_file("main.key"),
+    );
+    let out = run(&[
+        "zenoh-pingpong",
+        "--endpoint",
+        &quic,
+        "--samples",
+        "100",
+        "--ca",
+        &ca,
+        "--cert",
+        &cert,
+        "--key",
+        &key,
+        "--json",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(
+        (
+            v["endpoint"].as_str(),
+            v["samples"].as_u64(),
+            v["lost"].as_u64()
+        ),
+        (Some(quic.as_str()), Some(100), Some(0)),
+        "{v}"
+    );
+    let half = run(&["zenoh-pingpong", "--endpoint", &quic, "--ca", &ca]);
+    assert!(!half.status.success());
+    let e = String::from_utf8_lossy(&half.stderr);
+    assert!(e.contains("--cert") && e.contains("--key"), "{e}");
     let bad = run(&["zenoh-pingpong", "--endpoint", "127.0.0.1:7447"]);
     assert!(!bad.status.success());
     let e = String::from_utf8_lossy(&bad.stderr);

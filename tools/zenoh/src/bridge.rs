@@ -69,9 +69,9 @@ const WAKE_MARGIN_NS: u64 = 20_000;
 /// How soon it looks again when that sample is not there yet [ns].
 const WAKE_RETRY_NS: u64 = 20_000;
 /// How often it pings the other hosts' bridges.
-const PING_PERIOD: Duration = Duration::from_millis(200);
-/// Round trips an estimate is chosen from (the last ones).
-const CLOCK_WINDOW: usize = 32;
+const PING_PERIOD: Duration = Duration::from_millis(50);
+/// Round trips an estimate is chosen from (the last ones, 6.4 s of them).
+const CLOCK_WINDOW: usize = 128;
 
 /// The key of `topic` of `vehicle`.
 pub fn key(vehicle: &str, topic: &str) -> String {
@@ -548,7 +548,7 @@ fn set_json(c: &mut zenoh::Config, k: &str, v: serde_json::Value) -> Result<()> 
 
 /// QUIC or TLS with mutual certificates, and no other link: the CA `ca`, this side's
 /// certificate `cert` and key `key` (PEM files).
-fn with_tls(c: &mut zenoh::Config, ca: &str, cert: &str, key: &str) -> Result<()> {
+pub(crate) fn with_tls(c: &mut zenoh::Config, ca: &str, cert: &str, key: &str) -> Result<()> {
     let link = "transport/link/tls";
     set_json(c, &format!("{link}/root_ca_certificate"), ca.into())?;
     for side in ["listen", "connect"] {
@@ -855,8 +855,8 @@ struct Bridge<'a> {
     pings: std::collections::VecDeque<u64>,
 }
 
-/// Pings a pong may answer (the last 3 s of them at `PING_PERIOD`).
-const PINGS_KEPT: usize = 16;
+/// Pings a pong may answer (the last 3.2 s of them at `PING_PERIOD`).
+const PINGS_KEPT: usize = 64;
 /// The longest round trip a pong may take [ns].
 const MAX_RTT_NS: u64 = 1_000_000_000;
 

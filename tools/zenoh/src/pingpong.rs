@@ -5,13 +5,15 @@
 //! from Zenoh's own callback; the pinger times each round trip in its callback too (no
 //! hand-over to another thread on either side: the fastest Zenoh goes) and takes half of it
 //! as the one-way latency (both ends on one clock, so nothing is estimated). Nothing of
-//! flightloop's bus is involved.
+//! flightloop's bus is involved. With [`Tls`] (a CA, and one certificate and key both ends
+//! present) the link is QUIC or TLS with mutual certificates, as the bridges' with
+//! `[zenoh.tls]` (without their access control, which sits in the bridges' sessions too).
 
 use anyhow::{anyhow, Context, Result};
 use std::time::{Duration, Instant};
 use zenoh::Wait;
 
-use crate::bridge::peer_config;
+use crate::bridge::{peer_config, with_tls};
 
 /// What one ping-pong measured.
 #[derive(Debug, Clone, serde::Serialize)]
@@ -23,6 +25,33 @@ pub struct PingPong {
     pub lost: usize,
     /// Half the round trip [us]: p50, p99, max.
     pub one_way_us: [f64; 3],
+}
+
+/// PEM files of a QUIC or TLS link with mutual certificates: the CA, and the certificate and
+/// key both ends present.
+#[derive(Debug, Clone)]
+pub struct Tls {
+    pub ca: String,
+    pub cert: String,
+    pub key: String,
+}
+
+impl Tls {
+    /// The arguments that hand it to the ponger.
+    fn args(&self) -> [&str; 6] {
+        ["--ca", &self.ca, "--cert", &self.cert, "--key", &self.key]
+    }
+}
+
+/// A peer's session listening on `listen` or connecting to `connect`, with `tls`.
+fn session(listen: &[String], connect: &[String], tls: Option<&Tls>) -> Result<zenoh::Session> {
+    let mut c = peer_config(listen, connect)?;
+    if let Some(t) = tls {
+        with_tls(&mut c, &t.ca, &t.cert, &t.key)?;
+    }
+    zenoh::open(c)
+        .wait()
+        .map_err(|e| anyhow!("zenoh session on {listen:?} {connect:?}: {e}"))
 }
 
 const PING: &str = "flightloop-pingpong/ping";
@@ -38,10 +67,8 @@ fn publisher(s: &zenoh::Session, key: &'static str) -> Result<zenoh::pubsub::Pub
 
 /// The ponger: connects to `endpoint` and echoes every ping from Zenoh's own callback (no
 /// hand-over to another thread) until an empty one (the pinger's end) or none for 10 s.
-pub fn pong(endpoint: &str) -> Result<()> {
-    let s = zenoh::open(peer_config(&[], &[endpoint.to_string()])?)
-        .wait()
-        .map_err(|e| anyhow!("zenoh session to {endpoint}: {e}"))?;
+pub fn pong(endpoint: &str, tls: Option<&Tls>) -> Result<()> {
+    let s = session(&[], &[endpoint.to_string()], tls)?;
     let tx = publisher(&s, PONG)?;
     let (end_tx, end_rx) = std::sync::mpsc::channel::<()>();
     let _rx = s
@@ -91,11 +118,12 @@ impl Pinger {
     }
 }
 
-/// The pinger: listens on `endpoint`, starts `exe zenoh-pingpong --pong ENDPOINT`, and
-/// times `samples` round trips of `payload` bytes, one every `period`.
+/// The pinger: listens on `endpoint` (with `tls`), starts `exe zenoh-pingpong --pong
+/// ENDPOINT`, and times `samples` round trips of `payload` bytes, one every `period`.
 pub fn ping(
     exe: &std::path::Path,
     endpoint: &str,
+    tls: Option<&Tls>,
     samples: usize,
     payload: usize,
     period: Duration,
@@ -105,9 +133,7 @@ pub fn ping(
             "--endpoint {endpoint:?}: not a Zenoh endpoint ({e}); give PROTOCOL/ADDRESS, e.g. tcp/127.0.0.1:17990"
         );
     }
-    let s = zenoh::open(peer_config(&[endpoint.to_string()], &[])?)
-        .wait()
-        .map_err(|e| anyhow!("zenoh session on {endpoint}: {e}"))?;
+    let s = session(&[endpoint.to_string()], &[], tls)?;
     // The answer is timed in Zenoh's callback, against the stamp of the ping it echoes.
     let t0 = Instant::now();
     let flying = std::sync::Arc::new(std::sync::Mutex::new((u64::MAX, 0u64)));
@@ -135,6 +161,7 @@ pub fn ping(
     };
     let mut child = std::process::Command::new(exe)
         .args(["zenoh-pingpong", "--pong", endpoint])
+        .args(tls.map(Tls::args).into_iter().flatten())
         .spawn()
         .context("cannot start the ponger")?;
     let result = time_round_trips(&mut pinger, endpoint, samples, period);
