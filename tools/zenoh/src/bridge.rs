@@ -61,6 +61,15 @@ mod lockstep;
 const POLL: Duration = Duration::from_micros(500);
 /// The longest it sleeps otherwise, waiting for an export's next sample or Zenoh.
 const IDLE: Duration = Duration::from_millis(10);
+
+/// The bridge's sleep: until the first export's next sample is due (`first_due(cap)`, each
+/// export's wait computed under the cap [ns]; None without exports), at most `IDLE`, and at
+/// most `POLL` while a fault on a link is `holding` samples whose release times are the
+/// fault's.
+fn sleep_within(holding: bool, first_due: impl FnOnce(u64) -> Option<u64>) -> Duration {
+    let cap = if holding { POLL } else { IDLE }.as_nanos() as u64;
+    Duration::from_nanos(first_due(cap).unwrap_or(cap).min(cap))
+}
 /// It looks for an export's sample this long after its expected arrival [ns]: the spread of
 /// a loop's stamps around their phase (tens of microseconds here) and the bridge's own
 /// wake-up lateness (its timer slack is 1 us), kept small: what it adds is the bridge's
@@ -984,20 +993,14 @@ impl<'a> Bridge<'a> {
     /// How long the bridge may sleep: until the next sample of an export should be there,
     /// at most `IDLE`, or `POLL` while a fault on a link holds samples.
     fn wait(&self) -> Duration {
-        let cap = if self.imports.values().any(|i| i.imp.holds()) {
-            POLL
-        } else {
-            IDLE
-        };
+        let holding = self.imports.values().any(|i| i.imp.holds());
         let now = now_ns();
-        let cap_ns = cap.as_nanos() as u64;
-        let ns = self
-            .exports
-            .iter()
-            .map(|(_, _, e)| e.wait_ns(now, cap_ns))
-            .min()
-            .unwrap_or(cap_ns);
-        Duration::from_nanos(ns)
+        sleep_within(holding, |cap| {
+            self.exports
+                .iter()
+                .map(|(_, _, e)| e.wait_ns(now, cap))
+                .min()
+        })
     }
 
     /// Puts every new sample of the exports on Zenoh.
@@ -1369,6 +1372,29 @@ fn judge_pong(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A fault holding samples caps the sleep at POLL whatever the exports say; without one
+    /// the bridge sleeps until an export's next sample, at most IDLE.
+    #[test]
+    fn a_link_fault_holding_samples_keeps_the_bridge_looking_every_poll() {
+        // An export of a 50 Hz producer whose last sample came now: its next is due in
+        // about 20 ms, past both caps.
+        let mut a = flightloop_runtime::wake::Arrivals::new(20_000_000, 20_000, 20_000);
+        for k in 1..=10u64 {
+            a.observe(k * 20_000_000);
+        }
+        let now = 10 * 20_000_000 + 100_000;
+        let due = |cap| Some(a.wait_after_ns(Some(10 * 20_000_000), now, cap));
+        assert_eq!(sleep_within(true, due), POLL);
+        assert_eq!(sleep_within(false, due), IDLE);
+        // Nothing exported: the caps alone.
+        assert_eq!(sleep_within(true, |_| None), POLL);
+        assert_eq!(sleep_within(false, |_| None), IDLE);
+        // A sample due sooner than either cap is waited for, holding or not.
+        let soon = |_| Some(200_000);
+        assert_eq!(sleep_within(true, soon), Duration::from_micros(200));
+        assert_eq!(sleep_within(false, soon), Duration::from_micros(200));
+    }
     use flightloop_runtime::bus::Qos;
 
     #[test]
