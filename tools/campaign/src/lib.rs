@@ -36,6 +36,8 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Mutex;
 
+pub mod slurm;
+
 use flightloop_runtime::fault::Rng;
 use flightloop_runtime::report::Report;
 
@@ -1715,6 +1717,19 @@ pub struct RunArgs {
     /// Print the report as JSON.
     #[arg(long)]
     pub json: bool,
+    /// Run it on a Slurm cluster: a job array of one shard per task, and `campaign merge` as
+    /// a job after it, which writes the report into OUT/merged (the scripts in OUT/slurm).
+    #[arg(long, conflicts_with = "shard")]
+    pub slurm: bool,
+    /// With --slurm: the array's tasks (default: the runs, at most 16).
+    #[arg(long, requires = "slurm")]
+    pub array_size: Option<usize>,
+    /// With --slurm: the partition the jobs go to (default: the cluster's).
+    #[arg(long, requires = "slurm")]
+    pub partition: Option<String>,
+    /// With --slurm: write and print the scripts, submit nothing.
+    #[arg(long, requires = "slurm")]
+    pub dry_run: bool,
 }
 
 #[derive(clap::Subcommand, Debug, Clone)]
@@ -1749,6 +1764,37 @@ fn print(r: &CampaignReport, json: bool) -> Result<()> {
     Ok(())
 }
 
+/// `campaign FILE --slurm`: submits the array and the merge (or, `--dry-run`, prints
+/// their scripts), and says where the report will be.
+fn on_slurm(file: &Path, c: &Campaign, out: &Path, r: &RunArgs) -> Result<()> {
+    let o = slurm::SlurmOptions {
+        tasks: r.array_size.unwrap_or(c.len().min(16)),
+        partition: r.partition.clone(),
+        jobs: r.jobs,
+        dry_run: r.dry_run,
+    };
+    let s = slurm::submit(file, &c.campaign.name, c.len(), out, &o)?;
+    if r.json {
+        println!("{}", serde_json::to_string_pretty(&s)?);
+        return Ok(());
+    }
+    match (&s.array_job, &s.merge_job) {
+        (Some(a), Some(m)) => println!(
+            "campaign {}: job array {a} ({} tasks, shards in {}), then merge job {m} into {} (squeue -j {a},{m})",
+            c.campaign.name,
+            o.tasks,
+            s.shards.display(),
+            s.merged.display()
+        ),
+        _ => {
+            for p in [&s.array_script, &s.merge_script] {
+                println!("# {}\n{}", p.display(), std::fs::read_to_string(p)?);
+            }
+        }
+    }
+    Ok(())
+}
+
 /// Runs `flightloop campaign`.
 pub fn main(a: &CampaignArgs) -> Result<()> {
     match &a.cmd {
@@ -1777,6 +1823,9 @@ pub fn main(a: &CampaignArgs) -> Result<()> {
                 .out
                 .clone()
                 .unwrap_or_else(|| Path::new("campaigns").join(&c.campaign.name));
+            if r.slurm {
+                return on_slurm(file, &c, &out, r);
+            }
             let rep = run(
                 file,
                 &RunOptions {
