@@ -426,3 +426,78 @@ fn a_bad_campaign_names_the_key_and_the_fix() {
     assert!(!root.join("m/runs/00001").exists(), "run 1 flew");
     let _ = std::fs::remove_dir_all(&root);
 }
+
+/// docs/k8s/campaign-job.yaml, the campaign as a Kubernetes indexed Job: parsed as
+/// Kubernetes would take it (an Indexed Job whose completions are the shards its command
+/// names), and its container's command run here for two completion indices, with the
+/// image's /opt/flightloop as this repository and the shared volume as a folder. No cluster
+/// ran it: this checks what the pod would run, not Kubernetes.
+#[test]
+fn the_kubernetes_indexed_job_runs_one_shard_per_completion_index() {
+    let root = env!("CARGO_MANIFEST_DIR");
+    let text = std::fs::read_to_string(format!("{root}/docs/k8s/campaign-job.yaml")).unwrap();
+    let job: serde_yaml::Value = serde_yaml::from_str(&text).unwrap();
+    assert_eq!(job["apiVersion"].as_str(), Some("batch/v1"));
+    assert_eq!(job["kind"].as_str(), Some("Job"));
+    let spec = &job["spec"];
+    assert_eq!(spec["completionMode"].as_str(), Some("Indexed"));
+    let n = spec["completions"].as_u64().unwrap();
+    let pod = &spec["template"]["spec"];
+    assert_eq!(pod["restartPolicy"].as_str(), Some("Never"));
+    let c = &pod["containers"][0];
+    assert_eq!(
+        c["command"],
+        serde_yaml::from_str::<serde_yaml::Value>("[sh, -c]").unwrap()
+    );
+    let script = c["args"][0].as_str().unwrap().to_string();
+    // The shard count it runs is the Job's completions, and its shard the pod's index.
+    assert!(
+        script.contains(&format!("--shard \"$JOB_COMPLETION_INDEX/{n}\"")),
+        "{script}"
+    );
+    let mount = c["volumeMounts"][0]["mountPath"].as_str().unwrap();
+    assert_eq!(
+        pod["volumes"][0]["name"].as_str(),
+        c["volumeMounts"][0]["name"].as_str()
+    );
+    let shared = tmp("k8s");
+    let local = script
+        .replace("/opt/flightloop", root)
+        .replace(mount, &shared.display().to_string());
+    let bin = Path::new(exe()).parent().unwrap();
+    for index in [0u64, 1] {
+        let o = Command::new("sh")
+            .args(["-c", &local])
+            .env("JOB_COMPLETION_INDEX", index.to_string())
+            .env(
+                "PATH",
+                format!(
+                    "{}:{}",
+                    bin.display(),
+                    std::env::var("PATH").unwrap_or_default()
+                ),
+            )
+            .output()
+            .unwrap();
+        assert!(
+            o.status.success(),
+            "index {index}: {local}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+        // The shard's runs are the indices i, i + n, ... of the campaign's 8, each flown.
+        let r = report(&shared.join(format!("shards/{index}")));
+        let mut runs: Vec<u64> = r["runs"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|x| {
+                assert!(x["error"].as_str().unwrap().is_empty(), "{x}");
+                assert!(!x["digest"].as_str().unwrap().is_empty(), "{x}");
+                x["spec"]["index"].as_u64().unwrap()
+            })
+            .collect();
+        runs.sort();
+        let want: Vec<u64> = (0..8).filter(|i| i % n == index).collect();
+        assert_eq!(runs, want, "index {index}");
+    }
+}
