@@ -1057,11 +1057,41 @@ fn over_quic_a_monitor_sees_the_vehicle_with_its_certificate_and_a_station_witho
     for z in [&zm, &zc] {
         assert!(z.refused.is_empty() && z.problems.is_empty(), "{z:?}");
     }
-    assert_eq!(
-        zm.denied,
-        std::collections::BTreeMap::from([("ground".to_string(), 30)])
+    // The monitor's 30, and of the hosts at most the puts Zenoh could not resolve yet.
+    assert_eq!(denied(&zm, "ground"), 30, "{:?}", zm.denied);
+    only_unresolved(&zm, "companion", &["ground"]);
+    only_unresolved(&zc, "main", &[]);
+}
+
+/// Zenoh 1.10 drops a put whose key it cannot resolve yet and counts it as denied by its
+/// access control, with the sender's certificate (its ingress filter returns "deny" when
+/// `ctx.full_keyexpr` is None: zenoh/src/net/routing/interceptor/access_control.rs, and it
+/// logs nothing then). Such a put came before its key's declaration; it is one of the first
+/// a bridge puts on a key, and a bridge puts on four keys to the other host (its topic's
+/// samples, its clock pings, its epoch, its pongs). The certificate test counted one of
+/// main's at the companion in a CI run of 66336c3 and in a run here the session after.
+const UNRESOLVED_AT_MOST: u64 = 4;
+
+/// Writes of `who` denied at the bridge of report `z`.
+fn denied(z: &ZenohReport, who: &str) -> u64 {
+    z.denied.get(who).copied().unwrap_or(0)
+}
+
+/// `z` denied nothing of anyone but `also` and, of the host `host`, at most the puts Zenoh
+/// could not resolve yet.
+fn only_unresolved(z: &ZenohReport, host: &str, also: &[&str]) {
+    assert!(
+        denied(z, host) <= UNRESOLVED_AT_MOST,
+        "{host}: {:?}",
+        z.denied
     );
-    assert!(zc.denied.is_empty(), "{:?}", zc.denied);
+    assert!(
+        z.denied
+            .keys()
+            .all(|k| k == host || also.contains(&k.as_str())),
+        "{:?}",
+        z.denied
+    );
 }
 
 /// Over QUIC, like the other certificate tests. Over Zenoh's TLS link a bridge died of
@@ -1164,20 +1194,32 @@ fn with_certificates_a_host_may_write_only_the_topics_the_others_read_from_it() 
     // none of the set's, nothing came to count: main's access control denies it main's
     // subscriptions, so Zenoh routes its puts nowhere (the monitor test counts a session
     // that may subscribe but not put). The true companion's bridge put nothing denied, nor
-    // did main's at the companion, nor anyone else: the companion opens no link but QUIC
+    // did main's at the companion (but the puts Zenoh could not resolve yet), nor anyone
+    // else: the companion opens no link but QUIC
     // or TLS (it once connected over plain TCP to these test sessions' default listener,
     // which Zenoh's gossip told it of, and denied one message of a session with no name).
-    // These are writes: Zenoh's own messages (declarations, queries) are apart, in
-    // `denied_other`, and not counted here (one CI run had the companion deny one message
-    // of main's when both were counted together, at 60 of main's writes as always).
-    let denied = |z: &ZenohReport, who: &str| z.denied.get(who).copied().unwrap_or(0);
-    assert_eq!(denied(&zm, "companion"), 60, "{:?}", zm.denied);
-    assert_eq!(denied(&zm, "ground"), 0, "{:?}", zm.denied);
-    assert!(zc.denied.is_empty(), "{:?}", zc.denied);
+    // These are writes (Zenoh's own messages, declarations and queries, are apart, in
+    // `denied_other`). The companion's certificate's count holds the true companion's puts
+    // Zenoh could not resolve yet too (`UNRESOLVED_AT_MOST`), and main's at the companion
+    // are only those.
+    let n = denied(&zm, "companion");
+    assert!(
+        (60..=60 + UNRESOLVED_AT_MOST).contains(&n),
+        "{:?}",
+        zm.denied
+    );
+    assert!(
+        zm.denied.keys().all(|k| k == "companion"),
+        "{:?}",
+        zm.denied
+    );
+    only_unresolved(&zc, "main", &[]);
     let md =
         std::fs::read_to_string(only_run_dir(&dir.join("runs-main")).join("report.md")).unwrap();
     assert!(
-        md.contains("- denied by Zenoh's access control, writes by the sender's certificate: companion 60\n"),
+        md.contains(&format!(
+            "- denied by Zenoh's access control, writes by the sender's certificate: companion {n}\n"
+        )),
         "{md}"
     );
     // What the access control lets through from the companion's certificate, the bridge
