@@ -186,6 +186,16 @@ impl Slurm {
         c
     }
 
+    /// `flightloop campaign FILE --slurm --array-size 4 --out OUT ARGS` against this Slurm.
+    fn campaign(&self, file: &str, out: &Path, args: &[&str]) -> std::process::Output {
+        self.cmd(exe())
+            .args(["campaign", file, "--slurm", "--array-size", "4", "--out"])
+            .arg(out)
+            .args(args)
+            .output()
+            .unwrap()
+    }
+
     /// Waits until none of `jobs` is queued or running (at most `limit`).
     fn wait_done(&self, jobs: &[&str], limit: Duration) {
         let t0 = Instant::now();
@@ -264,20 +274,7 @@ fn a_campaign_as_a_slurm_job_array_merges_into_the_one_machine_report() {
     let alone = json_of(&alone, "the campaign on this machine");
     let slurm = Slurm::start(&dir.join("slurm"));
     // The scripts only: nothing is submitted.
-    let dry = slurm
-        .cmd(exe())
-        .args([
-            "campaign",
-            file,
-            "--slurm",
-            "--array-size",
-            "4",
-            "--dry-run",
-        ])
-        .arg("--out")
-        .arg(dir.join("dry"))
-        .output()
-        .unwrap();
+    let dry = slurm.campaign(file, &dir.join("dry"), &["--dry-run"]);
     assert!(
         dry.status.success(),
         "{}",
@@ -290,22 +287,7 @@ fn a_campaign_as_a_slurm_job_array_merges_into_the_one_machine_report() {
     );
     assert!(!dir.join("dry/shards").exists(), "a dry run ran a shard");
     // The array of 4 shards and the merge after it.
-    let sub = slurm
-        .cmd(exe())
-        .args([
-            "campaign",
-            file,
-            "--slurm",
-            "--array-size",
-            "4",
-            "--jobs",
-            "1",
-            "--json",
-        ])
-        .arg("--out")
-        .arg(dir.join("cluster"))
-        .output()
-        .unwrap();
+    let sub = slurm.campaign(file, &dir.join("cluster"), &["--jobs", "1", "--json"]);
     let sub = json_of(&sub, "campaign --slurm");
     let (a, m) = (
         sub["array_job"].as_str().unwrap().to_string(),

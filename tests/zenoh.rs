@@ -1377,25 +1377,21 @@ fn a_split_set_without_a_bridge_or_with_bad_endpoints_is_refused_naming_each_fie
 /// `zenoh-pingpong` is Zenoh's own one way: every round trip it times is answered by the
 /// ponger it starts, the percentiles are ordered, and the payload is what was asked; a bad
 /// endpoint is refused with the form to give.
-#[test]
-fn zenoh_pingpong_times_every_round_trip_it_sends() {
-    let ep = format!("tcp/127.0.0.1:{}", free_tcp_port());
-    let out = run(&[
-        "zenoh-pingpong",
-        "--endpoint",
-        &ep,
-        "--samples",
-        "200",
-        "--payload",
-        "64",
-        "--json",
-    ]);
+/// `flightloop zenoh-pingpong ARGS --json`, which must succeed: its result.
+fn pingpong(args: &[&str]) -> serde_json::Value {
+    let out = run(&[&["zenoh-pingpong", "--json"][..], args].concat());
     assert!(
         out.status.success(),
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    serde_json::from_slice(&out.stdout).unwrap()
+}
+
+#[test]
+fn zenoh_pingpong_times_every_round_trip_it_sends() {
+    let ep = format!("tcp/127.0.0.1:{}", free_tcp_port());
+    let v = pingpong(&["--endpoint", &ep, "--samples", "200", "--payload", "64"]);
     assert_eq!(v["samples"], 200, "{v}");
     assert_eq!(v["lost"], 0, "{v}");
     assert_eq!(v["payload_bytes"], 64, "{v}");
@@ -1414,8 +1410,7 @@ fn zenoh_pingpong_times_every_round_trip_it_sends() {
         tls_file("main.pem"),
         tls_file("main.key"),
     );
-    let out = run(&[
-        "zenoh-pingpong",
+    let v = pingpong(&[
         "--endpoint",
         &quic,
         "--samples",
@@ -1426,14 +1421,7 @@ fn zenoh_pingpong_times_every_round_trip_it_sends() {
         &cert,
         "--key",
         &key,
-        "--json",
     ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(
         (
             v["endpoint"].as_str(),
