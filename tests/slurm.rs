@@ -134,7 +134,7 @@ impl Slurm {
         std::fs::write(
             &conf,
             format!(
-                "ClusterName=fltest\nSlurmctldHost={h}\nSlurmUser=root\nSlurmdUser=root\n\
+                "ClusterName=fltest\nSlurmctldHost={h}(127.0.0.1)\nSlurmUser=root\nSlurmdUser=root\n\
                  SlurmctldPort={}\nSlurmdPort={}\nAuthType=auth/munge\n\
                  ProctrackType=proctrack/linuxproc\nTaskPlugin=task/none\n\
                  SelectType=select/cons_tres\nSelectTypeParameters=CR_Core\n\
@@ -143,7 +143,7 @@ impl Slurm {
                  SlurmctldPidFile={d}/slurmctld.pid\nSlurmdPidFile={d}/slurmd.pid\n\
                  SlurmctldLogFile={d}/slurmctld.log\nSlurmdLogFile={d}/slurmd.log\n\
                  JobCompType=jobcomp/none\n\
-                 NodeName={h} CPUs={cpus} State=UNKNOWN\n\
+                 NodeName={h} NodeAddr=127.0.0.1 CPUs={cpus} State=UNKNOWN\n\
                  PartitionName=flightloop Nodes=ALL Default=YES MaxTime=INFINITE State=UP\n",
                 free_tcp_port(),
                 free_tcp_port(),
