@@ -530,15 +530,10 @@ pub const MAX_DURATION_S: f64 = 1e6;
 /// vehicle of `[mavlink.vehicles]`) adds one (`tool_subscribers`).
 pub const TOOL_SUBSCRIBERS: usize = 5;
 
-/// The tool processes of `set` beyond those `TOOL_SUBSCRIBERS` counts.
-pub fn extra_tool_processes(set: &LoopSet) -> usize {
-    tool::extra_subscribers(set)
-}
-
 /// The tool subscriber slots of `set`: `TOOL_SUBSCRIBERS` and one per further process of a
 /// tool's table.
 pub fn tool_subscribers(set: &LoopSet) -> usize {
-    TOOL_SUBSCRIBERS + extra_tool_processes(set)
+    TOOL_SUBSCRIBERS + tool::extra_subscribers(set)
 }
 
 /// The loops of the set's vehicle `name`: those with `<name>/` in a topic they read or write

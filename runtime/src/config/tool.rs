@@ -10,13 +10,12 @@
 
 use super::{LoopSet, Resolved};
 use std::sync::OnceLock;
+
 /// A tool that owns a table of a loop set.
 #[derive(Clone, Copy, Debug)]
 pub struct ToolTable {
     /// The table's key in a loop set ("mavlink").
     pub key: &'static str,
-    /// What the tool is, for the report's section titles ("MAVLink").
-    pub title: &'static str,
     /// What one of its processes is, for messages ("the MAVLink bridge").
     pub what: &'static str,
     /// Every problem of the table, each naming its field (`mavlink.bind: ...`) and the fix:
@@ -62,6 +61,21 @@ static INSTALLED: OnceLock<Vec<ToolTable>> = OnceLock::new();
 /// call changes nothing).
 pub fn install(tables: &[ToolTable]) {
     INSTALLED.get_or_init(|| tables.to_vec());
+}
+
+/// Table `key` as its tool's type `T`, or why it does not read (a field the table does not
+/// have, a value of the wrong type), naming the table and where its fields are documented
+/// (`docs/<key>.md`).
+pub fn read_table<T: serde::de::DeserializeOwned>(
+    key: &str,
+    table: &toml::Value,
+) -> Result<T, String> {
+    T::deserialize(table.clone()).map_err(|e| {
+        format!(
+            "{key}: {}; docs/{key}.md lists the table's fields",
+            e.to_string().trim_end()
+        )
+    })
 }
 
 /// The installed tools' tables; none before a registry is installed (a runtime alone

@@ -44,7 +44,7 @@ pub fn control_qos(resolved: &Resolved) -> Qos {
             2 * (resolved.set.loops.len() + resolved.remote_loops)
                 + crate::config::tool_subscribers(&resolved.set),
         )
-        .max_publishers(6 + crate::config::extra_tool_processes(&resolved.set))
+        .max_publishers(6 + crate::config::tool::extra_subscribers(&resolved.set))
 }
 /// How often a loop publishes its stats snapshot [ns].
 pub const SNAPSHOT_PERIOD_NS: u64 = 100_000_000;

@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 use super::faults::{fault_reports, run_faults};
 use super::ProcessEvent;
 use super::{LoopReport, Report, ReportError};
-use crate::config::tool::{ToolProcess, ToolTable};
+use crate::config::tool::ToolProcess;
 use crate::config::{LoopConfig, Resolved};
 use crate::fault::ledger::{leftovers as leftover_ledgers, Leftover};
 use crate::node::input_age_tag;
@@ -458,9 +458,9 @@ fn attach_tool_summaries(run_dir: &Path, resolved: &Resolved, r: &mut Report) {
             .ok()
     }
     let mut tools = vec![];
-    for (t, p) in crate::config::tool::processes_of(resolved) {
+    for (_, p) in crate::config::tool::processes_of(resolved) {
         if let Some(v) = read::<serde_json::Value>(run_dir, &p.summary_file, r) {
-            tools.push((t, p, v));
+            tools.push((p, v));
         }
     }
     attach_bridges(r, run_dir, tools);
@@ -474,9 +474,9 @@ fn attach_tool_summaries(run_dir: &Path, resolved: &Resolved, r: &mut Report) {
 pub fn attach_bridges(
     report: &mut Report,
     run_dir: &Path,
-    tools: Vec<(ToolTable, ToolProcess, serde_json::Value)>,
+    tools: Vec<(ToolProcess, serde_json::Value)>,
 ) {
-    for (_, p, summary) in tools {
+    for (p, summary) in tools {
         for w in crate::config::tool::problems_in(&summary) {
             report.warnings.push(format!("{}: {w}", p.label));
         }

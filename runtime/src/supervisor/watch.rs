@@ -15,7 +15,7 @@ use super::{
 };
 use crate::bus;
 use crate::clock::{now_ns, NS_PER_S};
-use crate::config::tool::{ToolProcess, ToolTable};
+use crate::config::tool::ToolProcess;
 use crate::config::{Resolved, Restart};
 use crate::fault::{FaultConfig, FaultKind};
 use crate::periodic;
@@ -70,8 +70,8 @@ struct Supervision<'a> {
     bridges: Vec<Started>,
 }
 
-/// A process of a tool's table: its tool, what it is, and it running or why it is not.
-type Started = (ToolTable, ToolProcess, Result<TableTool, String>);
+/// A process of a tool's table, and it running or why it is not.
+type Started = (ToolProcess, Result<TableTool, String>);
 
 /// The processes of the tools' tables, before the loops (the MAVLink bridges of
 /// `[mavlink]`: the table's vehicle's, then each of its `vehicles`; this host's Zenoh bridge
@@ -99,7 +99,7 @@ fn start_tools(
             }
             _ => {}
         }
-        out.push((t, p, b));
+        out.push((p, b));
     }
     Ok(out)
 }
@@ -596,15 +596,15 @@ impl Supervision<'_> {
         bus::cleanup_dead_nodes();
         let _ = std::fs::remove_file(self.run_dir.join(crate::run_dir::LOCKSTEP_BELLS));
         // The bridges end with the loops: their summaries go into the report.
-        let tools: Vec<(ToolTable, ToolProcess, serde_json::Value)> = self
+        let tools: Vec<(ToolProcess, serde_json::Value)> = self
             .bridges
             .into_iter()
-            .map(|(t, p, b)| {
+            .map(|(p, b)| {
                 let rep = b.map_or_else(
                     |e| serde_json::json!({ "problems": [e] }),
                     |b| b.close(&self.run_dir),
                 );
-                (t, p, rep)
+                (p, rep)
             })
             .collect();
         let mut report = report::build(

@@ -1768,7 +1768,9 @@ fn print(r: &CampaignReport, json: bool) -> Result<()> {
 /// their scripts), and says where the report will be.
 fn on_slurm(file: &Path, c: &Campaign, out: &Path, r: &RunArgs) -> Result<()> {
     let o = slurm::SlurmOptions {
-        tasks: r.array_size.unwrap_or(c.len().min(16)),
+        tasks: r
+            .array_size
+            .unwrap_or_else(|| slurm::default_tasks(c.len())),
         partition: r.partition.clone(),
         jobs: r.jobs,
         dry_run: r.dry_run,

@@ -39,6 +39,11 @@ pub struct Submitted {
     pub merge_job: Option<String>,
 }
 
+/// The array's tasks without `--array-size`: one per run, at most 16.
+pub fn default_tasks(runs: usize) -> usize {
+    runs.min(16)
+}
+
 /// `s` quoted for a POSIX shell.
 fn quote(s: &str) -> String {
     format!("'{}'", s.replace('\'', "'\\''"))
@@ -207,6 +212,13 @@ mod tests {
             "{m}"
         );
         assert!(m.starts_with("#!/bin/sh\n") && a.starts_with("#!/bin/sh\n"));
+    }
+
+    #[test]
+    fn by_default_a_task_takes_a_run_up_to_sixteen_tasks() {
+        assert_eq!(default_tasks(8), 8);
+        assert_eq!(default_tasks(16), 16);
+        assert_eq!(default_tasks(500), 16);
     }
 
     #[test]

@@ -29,7 +29,6 @@ pub fn summary_file(vehicle: Option<&str>) -> String {
 pub fn table() -> ToolTable {
     ToolTable {
         key: "mavlink",
-        title: "MAVLink",
         what: "the MAVLink bridge",
         check,
         extra_subscribers: |t| read(t).map_or(0, |m| m.vehicles.len()),
@@ -58,12 +57,7 @@ pub fn bridge_in(
 }
 
 fn read(table: &toml::Value) -> Result<MavlinkConfig, String> {
-    MavlinkConfig::deserialize(table.clone()).map_err(|e| {
-        format!(
-            "mavlink: {}; docs/mavlink.md lists the table's fields",
-            e.to_string().trim_end()
-        )
-    })
+    flightloop_runtime::tool::read_table("mavlink", table)
 }
 
 fn check(table: &toml::Value, set: &LoopSet, topics: &[&str]) -> Vec<String> {

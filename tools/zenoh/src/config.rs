@@ -22,7 +22,6 @@ pub const SUMMARY: &str = "zenoh.json";
 pub fn table() -> ToolTable {
     ToolTable {
         key: "zenoh",
-        title: "Zenoh",
         what: "the Zenoh bridge",
         check,
         extra_subscribers: |_| 0,
@@ -39,12 +38,7 @@ pub fn of(set: &LoopSet) -> Result<Option<ZenohConfig>, String> {
 }
 
 fn read(table: &toml::Value) -> Result<ZenohConfig, String> {
-    ZenohConfig::deserialize(table.clone()).map_err(|e| {
-        format!(
-            "zenoh: {}; docs/zenoh.md lists the table's fields",
-            e.to_string().trim_end()
-        )
-    })
+    flightloop_runtime::tool::read_table("zenoh", table)
 }
 
 /// The bridge's summary in a run's report, read.
