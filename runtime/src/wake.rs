@@ -1,8 +1,11 @@
 //! When a tool that forwards samples wakes (a bridge, in real time). Not on a fixed poll
 //! (DESIGN.md, "Time"): the samples come from a loop of known period and arrive at a steady
 //! phase of that period, so the tool sleeps until the sample it waits for should be on the
-//! bus, gives it a margin, and looks; the loops pay nothing for it (no notify on the
-//! publisher's side, no topic of theirs read more often).
+//! bus, gives it a margin, and looks; the loops make no call for it (no notify on the
+//! publisher's side, no topic of theirs read more often). Its wake-ups still come in phase
+//! with the loops the same samples release, which on a 2-vCPU host raised the loops'
+//! response p99 in a split run (bench/README.md, "The loops' timing with the waking
+//! bridges").
 
 /// The phase of a topic's stamps on its producer's period, followed as the samples come, and
 /// how long a tool gives a sample after its expected arrival.
