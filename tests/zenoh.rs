@@ -972,13 +972,17 @@ fn tls_session(link: &str, port: u16, who: Option<&str>) -> Option<zenoh::Sessio
 /// test (eclipse-zenoh/zenoh#2557).
 /// Waits until `s` gets the vehicle's states (10 s at most): the bridges' subscriptions
 /// have reached it, so what it puts is routed to them.
-fn states_come_to(s: &zenoh::Session) {
+fn states_come_to(s: &zenoh::Session, started: Instant) {
     let sub = s
         .declare_subscriber("flightloop/quad/state")
         .wait()
         .unwrap();
     let got = sub.recv_timeout(Duration::from_secs(10));
-    assert!(matches!(got, Ok(Some(_))), "no state came: {got:?}");
+    assert!(
+        matches!(got, Ok(Some(_))),
+        "no state came: {got:?}, {:?} after the runs started",
+        started.elapsed()
+    );
 }
 
 #[test]
@@ -995,8 +999,13 @@ fn over_quic_a_monitor_sees_the_vehicle_with_its_certificate_and_a_station_witho
             tls_file("ground.key")
         );
     std::fs::write(&cfg, text).unwrap();
-    let main = start(&cfg, None, "10", &dir);
-    let companion = start(&cfg, Some("companion"), "10", &dir);
+    // 18 s: here the monitor's top ended about 4 s in and its writes about 5 s in; the top
+    // without a certificate waits about 5 s for a link that never comes, and must do so
+    // while the run is up for its "nothing" to mean anything. (With 10 s, and the top
+    // without a certificate first, the monitor came after the run's end in a CI run.)
+    let started = Instant::now();
+    let mut main = start(&cfg, None, "18", &dir);
+    let companion = start(&cfg, Some("companion"), "18", &dir);
     std::thread::sleep(Duration::from_secs(3));
     let top = |extra: &[&str]| {
         Command::new(exe())
@@ -1022,21 +1031,10 @@ fn over_quic_a_monitor_sees_the_vehicle_with_its_certificate_and_a_station_witho
     assert_eq!(seen[0]["vehicle"], "quad");
     assert!(seen[0]["samples"].as_u64().unwrap() > 100, "{seen:?}");
     assert_eq!(seen[0]["refused"], 0);
-    // Without a certificate the link never comes up: nothing.
-    assert!(rows(&top(&[])).is_empty());
-    // A host is not a monitor: the error names the config's monitors.
-    let o = top(&["--config", cfg_s, "--as", "companion"]);
-    assert!(!o.status.success());
-    assert!(
-        String::from_utf8_lossy(&o.stderr)
-            .contains("--as companion: no [zenoh.tls.monitors.companion] (its certificate and key); the config's monitors: ground"),
-        "{}",
-        String::from_utf8_lossy(&o.stderr)
-    );
     // A monitor writes nothing: its certificate's 30 setpoints are denied at main and
     // counted under its name (the states came to it first, so Zenoh routes its puts).
     let ground = tls_session("quic", port, Some("ground")).expect("the monitor connects");
-    states_come_to(&ground);
+    states_come_to(&ground, started);
     let mut sp = VelocitySetpoint::default();
     sp.header.source = msg::source_id("position");
     sp.header.seq = 1 << 40;
@@ -1052,6 +1050,23 @@ fn over_quic_a_monitor_sees_the_vehicle_with_its_certificate_and_a_station_witho
     }
     std::thread::sleep(Duration::from_millis(500));
     drop(ground);
+    // Without a certificate the link never comes up: nothing.
+    assert!(rows(&top(&[])).is_empty());
+    assert!(
+        matches!(main.try_wait(), Ok(None)),
+        "main's run ended before the top without a certificate did ({:?} in): its empty \
+         view proves nothing",
+        started.elapsed()
+    );
+    // A host is not a monitor: the error names the config's monitors.
+    let o = top(&["--config", cfg_s, "--as", "companion"]);
+    assert!(!o.status.success());
+    assert!(
+        String::from_utf8_lossy(&o.stderr)
+            .contains("--as companion: no [zenoh.tls.monitors.companion] (its certificate and key); the config's monitors: ground"),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
     let (m, c) = (ended(main), ended(companion));
     let (zm, zc) = (bridge_in(&m).unwrap(), bridge_in(&c).unwrap());
     for z in [&zm, &zc] {
@@ -1103,6 +1118,7 @@ fn with_certificates_a_host_may_write_only_the_topics_the_others_read_from_it() 
     let dir = tmp("zenoh-tls");
     let port = free_tcp_port();
     let cfg = tls_split_config(&dir, "quic", "127.0.0.1", port);
+    let started = Instant::now();
     let main = start(&cfg, None, "12", &dir);
     let companion = start(&cfg, Some("companion"), "12", &dir);
     std::thread::sleep(Duration::from_secs(3));
@@ -1127,7 +1143,7 @@ fn with_certificates_a_host_may_write_only_the_topics_the_others_read_from_it() 
     let stolen =
         tls_session("quic", port, Some("companion")).expect("the companion's certificate connects");
     // Main's subscriptions have reached the companion's certificate: its puts are routed.
-    states_come_to(&stolen);
+    states_come_to(&stolen, started);
     let mut foreign = VelocitySetpoint::default();
     foreign.header.source = msg::source_id("intruder");
     foreign.header.seq = 1;
