@@ -58,6 +58,10 @@ struct RunArgs {
     /// that cross hosts go through this host's Zenoh bridge.
     #[arg(long)]
     host: Option<String>,
+    /// Serve the run live to Foxglove on ADDR (default 127.0.0.1:8765; sets `[foxglove]
+    /// listen`, adding the table): open ws://ADDR in Foxglove's app.
+    #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = "127.0.0.1:8765")]
+    foxglove: Option<String>,
 }
 
 #[derive(clap::Args)]
@@ -288,6 +292,13 @@ enum Cmd {
         #[arg(long)]
         host: String,
     },
+    /// Serve a run live to Foxglove (spawned by `run` for `[foxglove]` or `--foxglove`; not
+    /// for direct use).
+    #[command(hide = true, name = "foxglove-serve")]
+    FoxgloveServe {
+        #[arg(long)]
+        run: PathBuf,
+    },
     /// Zenoh's own one-way latency on a link (half the round trip of a ping-pong between two
     /// Zenoh peers, TCP or QUIC, express publishers): the baseline of the bridge's latency
     /// (bench/zenoh_vs_own.sh).
@@ -374,21 +385,34 @@ fn without(feature: &str, what: &str) -> anyhow::Error {
     )
 }
 
+/// `run --foxglove ADDR`: the set's `[foxglove]` table serving at ADDR.
+#[cfg(feature = "foxglove")]
+fn serve_foxglove(set: &mut config::LoopSet, addr: &str, _: &str) -> Result<()> {
+    crate::foxglove::config::served_at(set, addr);
+    Ok(())
+}
+
+#[cfg(not(feature = "foxglove"))]
+fn serve_foxglove(_: &mut config::LoopSet, _: &str, _: &str) -> Result<()> {
+    Err(without("foxglove", "--foxglove"))
+}
+
 /// Whether this executable was built with flightloop's tool feature `feature`.
 fn built_with(feature: &str) -> bool {
     (feature == "mavlink" && cfg!(feature = "mavlink"))
         || (feature == "zenoh" && cfg!(feature = "zenoh"))
         || (feature == "mcap" && cfg!(feature = "mcap"))
+        || (feature == "foxglove" && cfg!(feature = "foxglove"))
 }
 
 /// Refuses a tool's table in loop set `name` when its tool is not `built` into this
 /// executable, naming the table and the feature to enable.
 fn tables_built(set: &config::LoopSet, name: &str, built: fn(&str) -> bool) -> Result<()> {
-    if set.mavlink.is_some() && !built("mavlink") {
-        return Err(without("mavlink", &format!("{name}: its [mavlink] table")));
-    }
-    if set.zenoh.is_some() && !built("zenoh") {
-        return Err(without("zenoh", &format!("{name}: its [zenoh] table")));
+    for key in set.tools.keys() {
+        let key = key.as_str();
+        if flightloop_runtime::tool::FLIGHTLOOP_TOOLS.contains(&key) && !built(key) {
+            return Err(without(key, &format!("{name}: its [{key}] table")));
+        }
     }
     Ok(())
 }
@@ -477,13 +501,18 @@ fn run_cmd(args: RunArgs) -> Result<()> {
         faults,
         no_mcap,
         host,
+        foxglove,
     } = args;
     let (mut resolved, name) = load_with_faults(config.as_ref(), &faults)?;
     resolved.set.run.mcap &= !no_mcap;
-    if lockstep && !resolved.set.run.lockstep {
-        // Re-validate: lockstep changes topic depths and needs a master at the base rate.
+    if (lockstep && !resolved.set.run.lockstep) || foxglove.is_some() {
+        // Re-validate: lockstep changes topic depths and needs a master at the base rate;
+        // `--foxglove` adds a table its tool checks (and, built without it, refuses).
         let mut set = resolved.set.clone();
-        set.run.lockstep = true;
+        set.run.lockstep |= lockstep;
+        if let Some(addr) = &foxglove {
+            serve_foxglove(&mut set, addr, &name)?;
+        }
         resolved = config::validate(set, &registry::infos(), rt::cpu_count(), Some(&name))?;
     }
     if let Some(d) = duration {
@@ -767,7 +796,10 @@ fn real_main() -> Result<()> {
     bus::quiet_iceoryx2();
     let cli = Cli::parse();
     let networked = match &cli.cmd {
-        Cmd::MavlinkBridge { .. } | Cmd::ZenohBridge { .. } | Cmd::ZenohPingpong(_) => true,
+        Cmd::MavlinkBridge { .. }
+        | Cmd::ZenohBridge { .. }
+        | Cmd::ZenohPingpong(_)
+        | Cmd::FoxgloveServe { .. } => true,
         #[cfg(feature = "mavlink")]
         Cmd::Px4Sim(_) => true,
         Cmd::Top(a) => a.zenoh.is_some(),
@@ -800,6 +832,10 @@ fn real_main() -> Result<()> {
         Cmd::MavlinkBridge { run, vehicle } => crate::mavbridge::bridge(&run, vehicle.as_deref())?,
         #[cfg(not(feature = "mavlink"))]
         Cmd::MavlinkBridge { .. } => return Err(without("mavlink", "the MAVLink bridge")),
+        #[cfg(feature = "foxglove")]
+        Cmd::FoxgloveServe { run } => crate::foxglove::serve::serve(&run)?,
+        #[cfg(not(feature = "foxglove"))]
+        Cmd::FoxgloveServe { .. } => return Err(without("foxglove", "the Foxglove server")),
         #[cfg(feature = "zenoh")]
         Cmd::ZenohBridge { run, host } => crate::zenohbridge::bridge(&run, &host)?,
         #[cfg(not(feature = "zenoh"))]

@@ -39,6 +39,8 @@ pub use flightloop_mavlink::{self as mavlink, bridge as mavbridge, px4sim};
 #[cfg(feature = "mcap")]
 pub use flightloop_record::recorder;
 pub mod registry;
+#[cfg(feature = "foxglove")]
+pub use flightloop_foxglove as foxglove;
 #[cfg(feature = "mcap")]
 pub use flightloop_record::replay;
 #[cfg(feature = "zenoh")]

@@ -38,6 +38,8 @@ impl Registry {
         let r = r.with_tool_table(flightloop_mavlink::config::table());
         #[cfg(feature = "zenoh")]
         let r = r.with_tool_table(flightloop_zenoh::config::table());
+        #[cfg(feature = "foxglove")]
+        let r = r.with_tool_table(flightloop_foxglove::config::table());
         Self(r)
             .with_topic::<VehicleState>()
             .with_topic::<Sensors>()
@@ -114,6 +116,8 @@ pub fn topic_type<T: Message>() -> TopicType {
         .with_entry(crate::replay::Entry::of::<T>());
     #[cfg(feature = "zenoh")]
     let t = t.with_entry(crate::zenohbridge::Entry::of::<T>());
+    #[cfg(feature = "foxglove")]
+    let t = t.with_entry(crate::foxglove::serve::Entry::of::<T>());
     t
 }
 

@@ -207,7 +207,7 @@ fn a_binary_without_the_rt_allocator_is_told_that_release_allocations_are_not_co
 
 #[test]
 fn the_example_compiles_none_of_the_tools() {
-    // flightloop without its default features: no Zenoh, MAVLink or MCAP in the example's
+    // flightloop without its default features: no Zenoh, MAVLink, MCAP or Foxglove in the example's
     // own build (its tests add the recorder, a dev-dependency), as `cargo tree` resolves it.
     let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
     let out = Command::new(cargo)
@@ -240,6 +240,9 @@ fn the_example_compiles_none_of_the_tools() {
         "flightloop-zenoh",
         "flightloop-mavlink",
         "flightloop-record",
+        "flightloop-foxglove",
+        "foxglove",
+        "tokio-tungstenite",
     ] {
         assert!(!has(tool), "{tool} is in the example's tree:\n{tree}");
     }

@@ -13,9 +13,12 @@ pub mod tool;
 use crate::bus::Qos;
 use crate::clock::NS_PER_S;
 
-/// A loop set, as written in TOML.
+/// A loop set, as written in TOML. Its own tables are `[run]`, `[topic.*]`, `[[loop]]`,
+/// `[[fault]]` and `[[param]]`; every other key is a tool's table (`tools`), which the
+/// tool registered for that key reads and checks, and which is refused when no tool of this
+/// executable has that key (a misspelt table too: the message names the set's own tables
+/// and the tools').
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
-#[serde(deny_unknown_fields)]
 pub struct LoopSet {
     pub run: RunConfig,
     /// Topic settings by topic name (optional; defaults are derived from the loops).
@@ -29,14 +32,17 @@ pub struct LoopSet {
     /// Changes of live parameters at given times (`[[param]]`).
     #[serde(default, rename = "param", skip_serializing_if = "Vec::is_empty")]
     pub params: Vec<ParamChangeConfig>,
-    /// The MAVLink bridge's table (`[mavlink]`), as written: the MAVLink tool reads and
-    /// checks it (see `tool`).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub mavlink: Option<toml::Value>,
-    /// The Zenoh bridges' table (`[zenoh]`: the topics that cross hosts), as written: the
-    /// Zenoh tool reads and checks it (see `tool`, `hosts`).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub zenoh: Option<toml::Value>,
+    /// The tools' tables by key, as written (`[mavlink]`, `[zenoh]`, `[foxglove]`, a
+    /// user's own): each tool reads and checks its own (see `tool`).
+    #[serde(flatten)]
+    pub tools: BTreeMap<String, toml::Value>,
+}
+
+impl LoopSet {
+    /// The table of the tool `key`, as written, if the set has one.
+    pub fn tool(&self, key: &str) -> Option<&toml::Value> {
+        self.tools.get(key)
+    }
 }
 
 /// `[[param]]`: set live parameter `name` of loop `loop` to `value` at `at_s` seconds of the
@@ -605,7 +611,7 @@ pub fn validate(
     let names: Vec<&str> = topics.keys().map(String::as_str).collect();
     p.extend(tool::problems(&set, &names));
     p.extend(crate::hosts::problems(
-        set.zenoh.is_some(),
+        set.tool("zenoh").is_some(),
         &loop_hosts(&set),
     ));
     p.extend(trigger_cycles(&set, &topics));
@@ -1089,7 +1095,7 @@ fn bridge_fault_problems(
     } else {
         "a bridge-side fault".to_string()
     };
-    if set.zenoh.is_none() || hosts.len() < 2 {
+    if set.tool("zenoh").is_none() || hosts.len() < 2 {
         return vec![format!(
             "{at}.kind: {what} acts at the Zenoh bridges between hosts; this set runs on one host (give loops a host and add a [zenoh] table, or use side = \"publish\" / \"receive\")"
         )];

@@ -89,13 +89,15 @@ pub fn table(key: &str) -> Option<ToolTable> {
     installed().iter().find(|t| t.key == key).copied()
 }
 
-/// The tables of `set` that a tool owns, with their raw values.
-pub fn tables_of(set: &LoopSet) -> Vec<(&'static str, &toml::Value)> {
-    let mavlink = set.mavlink.iter().map(|m| ("mavlink", m));
-    mavlink
-        .chain(set.zenoh.iter().map(|z| ("zenoh", z)))
-        .collect()
+/// The tables of `set` that a tool owns (every key beyond the set's own tables), with
+/// their raw values.
+pub fn tables_of(set: &LoopSet) -> Vec<(&str, &toml::Value)> {
+    set.tools.iter().map(|(k, v)| (k.as_str(), v)).collect()
 }
+
+/// The keys of the tools that come with flightloop, each behind the cargo feature of its
+/// name: a binary built without one refuses its table naming the feature.
+pub const FLIGHTLOOP_TOOLS: &[&str] = &["foxglove", "mavlink", "zenoh"];
 
 /// The processes the tables of `r` start, with their tool, in the order of the tables;
 /// none for a table whose tool this executable does not have.
@@ -122,8 +124,19 @@ pub fn problems(set: &LoopSet, topics: &[&str]) -> Vec<String> {
     for (key, v) in tables_of(set) {
         match table(key) {
             Some(t) => p.extend((t.check)(v, set, topics)),
-            None => p.push(format!(
+            None if FLIGHTLOOP_TOOLS.contains(&key) => p.push(format!(
                 "{key}: this executable has no tool that reads [{key}]; build it with flightloop's {key:?} feature, or remove the table"
+            )),
+            None => p.push(format!(
+                "{key}: not a table of a loop set: its own are [run], [topic.<name>], [[loop]], [[fault]] and [[param]], and this executable's tools read {}; check the spelling, or register the tool that reads [{key}] (Registry::with_tool_table)",
+                match installed().is_empty() {
+                    true => "none".to_string(),
+                    false => installed()
+                        .iter()
+                        .map(|t| format!("[{}]", t.key))
+                        .collect::<Vec<_>>()
+                        .join(", "),
+                }
             )),
         }
     }
@@ -203,5 +216,31 @@ mod tests {
             "{p}"
         );
         assert_eq!(extra_subscribers(&set), 0);
+    }
+
+    #[test]
+    fn a_key_no_tool_has_is_refused_as_not_a_table_of_a_loop_set() {
+        // A misspelt `[run]`, and a user's tool this executable was not given: both are
+        // kept as written, and refused naming the set's own tables.
+        let set: LoopSet = super::super::parse(
+            "[run]\nname = \"t\"\nduration_s = 1.0\n[[loop]]\nname = \"a\"\nkind = \"synthetic\"\nrate_hz = 10\n[rnu]\nx = 1\n[my-logger]\npath = \"x\"\n",
+            None,
+        )
+        .unwrap();
+        assert_eq!(
+            tables_of(&set).iter().map(|(k, _)| *k).collect::<Vec<_>>(),
+            ["my-logger", "rnu"]
+        );
+        // The run directory's config.toml is the set written again: the tables survive.
+        let again = super::super::parse(&toml::to_string(&set).unwrap(), None).unwrap();
+        assert_eq!(again, set);
+        let p = problems(&set, &[]);
+        assert_eq!(p.len(), 2, "{p:?}");
+        for (m, key) in p.iter().zip(["my-logger", "rnu"]) {
+            assert!(
+                m.starts_with(&format!("{key}: not a table of a loop set: its own are [run], [topic.<name>], [[loop]], [[fault]] and [[param]], and this executable's tools read none;")),
+                "{m}"
+            );
+        }
     }
 }

@@ -41,7 +41,7 @@ pub fn table() -> ToolTable {
 /// The `[mavlink]` table of `set`, read: None without one, or why it does not read (a
 /// field it does not have, a value of the wrong type), naming the field.
 pub fn of(set: &LoopSet) -> Result<Option<MavlinkConfig>, String> {
-    set.mavlink.as_ref().map(read).transpose()
+    set.tool("mavlink").map(read).transpose()
 }
 
 /// The summary of the bridge of `vehicle` (None: the table's own) in a run's report, read.
@@ -830,7 +830,7 @@ loops = ["pilot"]"#,
             None,
         )
         .unwrap();
-        let p = check(set.mavlink.as_ref().unwrap(), &set, &[]).join("\n");
+        let p = check(set.tool("mavlink").unwrap(), &set, &[]).join("\n");
         assert!(
             p.starts_with("mavlink: unknown field `rate`, expected one of"),
             "{p}"
@@ -845,11 +845,8 @@ loops = ["pilot"]"#,
             topics: BTreeMap::new(),
             remote_loops: 0,
         };
-        assert!(processes(set.mavlink.as_ref().unwrap(), &r).is_empty());
-        assert_eq!(
-            (table().extra_subscribers)(set.mavlink.as_ref().unwrap()),
-            0
-        );
+        assert!(processes(set.tool("mavlink").unwrap(), &r).is_empty());
+        assert_eq!((table().extra_subscribers)(set.tool("mavlink").unwrap()), 0);
         let good: toml::Value = toml::from_str("[vehicles.b]\nsystem_id = 2\n").unwrap();
         assert_eq!((table().extra_subscribers)(&good), 1);
         let p = processes(&good, &r);

@@ -268,7 +268,7 @@ fn open_taps(
             (node::stats_topic(&lp.name), Side::Stats),
             (node::params_topic(&lp.name), Side::Params),
         ];
-        if resolved.set.mavlink.is_some() {
+        if resolved.set.tool("mavlink").is_some() {
             sides.push((node::mission_topic(&lp.name), Side::Mission));
         }
         for (topic, side) in sides {

@@ -34,7 +34,7 @@ pub fn table() -> ToolTable {
 /// The `[zenoh]` table of `set`, read: None without one, or why it does not read, naming
 /// the field.
 pub fn of(set: &LoopSet) -> Result<Option<ZenohConfig>, String> {
-    set.zenoh.as_ref().map(read).transpose()
+    set.tool("zenoh").map(read).transpose()
 }
 
 fn read(table: &toml::Value) -> Result<ZenohConfig, String> {

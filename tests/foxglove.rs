@@ -1,0 +1,221 @@
+//! The live view in Foxglove (`run --foxglove`, `[foxglove]`): a real run served by
+//! Foxglove's own WebSocket server, read by a client of the tests' own written from
+//! Foxglove's protocol specification in Python (tests/foxglove/client.py, `websockets`, with
+//! mcap_ros2 decoding each message by the schema the server advertised).
+mod common;
+use common::*;
+
+use flightloop::foxglove::config::server_in;
+use std::collections::BTreeMap;
+use std::process::Stdio;
+
+/// run.mcap's CDR channels: topic -> (schema name, schema encoding, schema text).
+fn mcap_channels(run: &Path) -> BTreeMap<String, (String, String, String)> {
+    let data = std::fs::read(run.join("run.mcap")).expect("run.mcap");
+    let summary = mcap::Summary::read(&data)
+        .expect("readable summary")
+        .expect("a summary section");
+    summary
+        .channels
+        .values()
+        .filter(|c| c.message_encoding == "cdr")
+        .map(|c| {
+            let s = c.schema.as_ref().expect("a schema");
+            (
+                c.topic.clone(),
+                (
+                    s.name.clone(),
+                    s.encoding.clone(),
+                    String::from_utf8(s.data.to_vec()).unwrap(),
+                ),
+            )
+        })
+        .collect()
+}
+
+/// Every state sample the client got equals trajectory.csv's row of its step, bit for bit,
+/// and its message time is its stamp; the samples come in order.
+fn states_match_trajectory(run: &Path, samples: &[serde_json::Value]) {
+    let rows = trajectory_rows(run);
+    let mut last = 0;
+    for s in samples {
+        let seq = s["seq"].as_u64().unwrap();
+        assert!(seq > last, "state seq {seq} after {last}");
+        last = seq;
+        assert_eq!(
+            s["log_time"], s["stamp_ns"],
+            "a message's time is its stamp"
+        );
+        let row = &rows[seq as usize - 1];
+        let got: Vec<f64> = s["state"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|b| f64::from_bits(b.as_u64().unwrap()))
+            .collect();
+        assert_eq!(&row[1..14], &got[..], "state seq {seq}");
+        assert_eq!(
+            row[0],
+            f64::from_bits(s["sim_time_s"].as_u64().unwrap()),
+            "state seq {seq}"
+        );
+    }
+}
+
+#[test]
+fn a_foxglove_client_is_served_every_recorded_topic_live_and_its_states_are_the_trajectory() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tmp("foxglove-live");
+    let runs = dir.join("runs");
+    let port = free_tcp_port();
+    let addr = format!("127.0.0.1:{port}");
+    // The client's environment first: made on a fresh machine, it takes longer than the run.
+    let py = python();
+    let run = Command::new(exe())
+        .args(["run", "--foxglove", &addr, "--duration", "8", "--json"])
+        .arg("--runs-dir")
+        .arg(&runs)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    const COUNT: usize = 500;
+    let client = Command::new(py)
+        .arg(format!(
+            "{}/tests/foxglove/client.py",
+            env!("CARGO_MANIFEST_DIR")
+        ))
+        .args([&format!("ws://{addr}"), "state", &COUNT.to_string(), "20"])
+        .output()
+        .expect("the tests' python");
+    let rep = report_of(&run.wait_with_output().unwrap());
+    assert!(
+        client.status.success(),
+        "the Foxglove client failed:\n{}",
+        String::from_utf8_lossy(&client.stderr)
+    );
+    let got: serde_json::Value = serde_json::from_slice(&client.stdout).unwrap();
+    let run_dir = only_run_dir(&runs);
+    assert_eq!(got["subprotocol"], "foxglove.sdk.v1");
+    assert!(
+        got["server_name"]
+            .as_str()
+            .unwrap()
+            .starts_with("flightloop "),
+        "{}",
+        got["server_name"]
+    );
+    // Every topic run.mcap records, advertised live under its name with the same schema
+    // (name, encoding and text) and encoding: a layout made for run.mcap finds them.
+    let live: BTreeMap<String, (String, String, String)> = got["channels"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|c| {
+            assert_eq!(c["encoding"], "cdr", "{c}");
+            let s = |k: &str| c[k].as_str().unwrap().to_string();
+            (
+                s("topic"),
+                (s("schemaName"), s("schemaEncoding"), s("schema")),
+            )
+        })
+        .collect();
+    let recorded = mcap_channels(&run_dir);
+    assert!(recorded.contains_key("state") && recorded.contains_key("stats/attitude"));
+    assert_eq!(live, recorded);
+    // The states it got are the plant's, at their stamps.
+    let samples = got["samples"].as_array().unwrap();
+    assert_eq!(samples.len(), COUNT, "the client got too few states");
+    states_match_trajectory(&run_dir, samples);
+    // The server's own account: one client, which subscribed to the state; it read every
+    // state sample but those its buffer lost (each counted).
+    let f = server_in(&rep).expect("a foxglove section");
+    assert!(f.problems.is_empty(), "{:?}", f.problems);
+    assert_eq!(f.bound, addr);
+    assert_eq!(f.connections, 1);
+    assert_eq!(f.subscribed, BTreeMap::from([("state".to_string(), 1)]));
+    let st = &f.topics["state"];
+    assert_eq!(
+        st.received + st.missed,
+        trajectory_rows(&run_dir).len() as u64,
+        "{st:?}"
+    );
+    assert!(f.delay_us.is_some());
+    let md = std::fs::read_to_string(run_dir.join("report.md")).unwrap();
+    assert!(md.contains(&format!("Served at ws://{addr}")), "{md}");
+}
+
+#[test]
+fn in_lockstep_the_live_view_changes_nothing_of_the_flight() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let (plain, plain_dir) = default_lockstep("foxglove-ls-plain", "10", &["--no-mcap"]);
+    let (served, served_dir) = default_lockstep(
+        "foxglove-ls",
+        "10",
+        &["--no-mcap", "--foxglove", "127.0.0.1:0"],
+    );
+    // Simulated time never waits for the view: the flight is the same, bit for bit.
+    assert_eq!(trajectory(&served_dir), trajectory(&plain_dir));
+    assert_eq!(lockstep_signature(&served), lockstep_signature(&plain));
+    assert!(server_in(&plain).is_none());
+    let f = server_in(&served).expect("a foxglove section");
+    assert!(f.problems.is_empty(), "{:?}", f.problems);
+    assert_eq!(f.connections, 0);
+    // It read the states as fast as it could; what its buffer lost is counted.
+    let st = &f.topics["state"];
+    assert_eq!(
+        st.received + st.missed,
+        trajectory_rows(&served_dir).len() as u64,
+        "{st:?}"
+    );
+    assert!(
+        f.delay_us.is_none(),
+        "no wall-clock delay in simulated time"
+    );
+}
+
+#[test]
+fn a_bad_address_is_refused_and_a_taken_port_is_reported_while_the_run_flies() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let o = run(&["run", "--foxglove", "localhost", "--duration", "1"]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("foxglove.listen: \"localhost\" is not an address and port; give one such as \"127.0.0.1:8765\""),
+        "{err}"
+    );
+    // The port is someone else's: no view, said in the report; the flight goes on.
+    let taken = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let addr = taken.local_addr().unwrap().to_string();
+    let runs = tmp("foxglove-taken");
+    let rep = run_report(&[
+        "run",
+        "--foxglove",
+        &addr,
+        "--duration",
+        "2",
+        "--no-mcap",
+        "--json",
+        "--runs-dir",
+        runs.to_str().unwrap(),
+    ]);
+    let f = server_in(&rep).expect("a foxglove section");
+    assert!(f.bound.is_empty());
+    assert!(
+        f.problems
+            .iter()
+            .any(|p| p.contains(&format!("foxglove.listen: cannot serve on {addr}"))),
+        "{:?}",
+        f.problems
+    );
+    assert!(rep
+        .loops
+        .iter()
+        .any(|l| l.name == "plant" && l.releases > 1000));
+    let md = std::fs::read_to_string(only_run_dir(&runs).join("report.md")).unwrap();
+    assert!(md.contains("No server ran: "), "{md}");
+    assert!(
+        md.contains(&format!("foxglove.listen: cannot serve on {addr}")),
+        "{md}"
+    );
+}
