@@ -62,6 +62,40 @@ fn states_match_trajectory(run: &Path, samples: &[serde_json::Value]) {
     }
 }
 
+/// docs/foxglove/layout.json plots only fields of topics served live (and so recorded in
+/// run.mcap, whose channels are the same), and its pose script reads a served topic.
+fn layout_names_only_what_is_served(live: &BTreeMap<String, (String, String, String)>) {
+    let path = format!("{}/docs/foxglove/layout.json", env!("CARGO_MANIFEST_DIR"));
+    let layout: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
+    let mut plotted = 0;
+    for (id, panel) in layout["configById"].as_object().unwrap() {
+        for p in panel["paths"].as_array().into_iter().flatten() {
+            let value = p["value"].as_str().unwrap();
+            let (topic, field) = value.split_once('.').expect("topic.field");
+            let field = field.split(['[', '.']).next().unwrap();
+            let (_, _, schema) = live
+                .get(topic)
+                .unwrap_or_else(|| panic!("{id}: {value}: topic {topic} is not served"));
+            assert!(
+                schema
+                    .lines()
+                    .any(|l| l.split_whitespace().nth(1) == Some(field)),
+                "{id}: {value}: no field {field} in {topic}'s schema:\n{schema}"
+            );
+            plotted += 1;
+        }
+    }
+    assert!(plotted >= 10, "{plotted} paths");
+    let script = layout["userNodes"]["flightloop-pose"]["sourceCode"]
+        .as_str()
+        .unwrap();
+    assert!(script.contains("export const inputs = [\"state\"];"));
+    for field in ["position_ned", "attitude"] {
+        assert!(live["state"].2.lines().any(|l| l.ends_with(&format!(" {field}"))));
+    }
+}
+
 #[test]
 fn a_foxglove_client_is_served_every_recorded_topic_live_and_its_states_are_the_trajectory() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
@@ -123,6 +157,7 @@ fn a_foxglove_client_is_served_every_recorded_topic_live_and_its_states_are_the_
     let recorded = mcap_channels(&run_dir);
     assert!(recorded.contains_key("state") && recorded.contains_key("stats/attitude"));
     assert_eq!(live, recorded);
+    layout_names_only_what_is_served(&live);
     // The states it got are the plant's, at their stamps.
     let samples = got["samples"].as_array().unwrap();
     assert_eq!(samples.len(), COUNT, "the client got too few states");
