@@ -92,7 +92,10 @@ fn layout_names_only_what_is_served(live: &BTreeMap<String, (String, String, Str
         .unwrap();
     assert!(script.contains("export const inputs = [\"state\"];"));
     for field in ["position_ned", "attitude"] {
-        assert!(live["state"].2.lines().any(|l| l.ends_with(&format!(" {field}"))));
+        assert!(live["state"]
+            .2
+            .lines()
+            .any(|l| l.ends_with(&format!(" {field}"))));
     }
 }
 
@@ -178,6 +181,78 @@ fn a_foxglove_client_is_served_every_recorded_topic_live_and_its_states_are_the_
     assert!(f.delay_us.is_some());
     let md = std::fs::read_to_string(run_dir.join("report.md")).unwrap();
     assert!(md.contains(&format!("Served at ws://{addr}")), "{md}");
+}
+
+#[test]
+fn in_lockstep_a_client_that_came_before_the_loops_gets_the_trajectory_at_its_stamps() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tmp("foxglove-ls-client");
+    let port = free_tcp_port();
+    let addr = format!("127.0.0.1:{port}");
+    // The loops wait for the client (a lockstep mission takes less wall time than a
+    // connection may).
+    let cfg = dir.join("quad.toml");
+    std::fs::write(
+        &cfg,
+        format!(
+            "{}\n[foxglove]\nlisten = {addr:?}\nwait_for_client_s = 15\n",
+            default_config_text()
+        ),
+    )
+    .unwrap();
+    let py = python();
+    let runs = dir.join("runs");
+    let run = Command::new(exe())
+        .arg("run")
+        .arg(&cfg)
+        .args(["--lockstep", "--duration", "20", "--no-mcap", "--json"])
+        .arg("--runs-dir")
+        .arg(&runs)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    const COUNT: usize = 300;
+    let client = Command::new(py)
+        .arg(format!(
+            "{}/tests/foxglove/client.py",
+            env!("CARGO_MANIFEST_DIR")
+        ))
+        .args([&format!("ws://{addr}"), "state", &COUNT.to_string(), "30"])
+        .output()
+        .expect("the tests' python");
+    let rep = report_of(&run.wait_with_output().unwrap());
+    assert!(
+        client.status.success(),
+        "the Foxglove client failed:\n{}",
+        String::from_utf8_lossy(&client.stderr)
+    );
+    let got: serde_json::Value = serde_json::from_slice(&client.stdout).unwrap();
+    let run_dir = only_run_dir(&runs);
+    // Simulated time outruns the client: Foxglove's server drops a slow client's oldest
+    // messages, so it gets some of the states, each the plant's at its step and stamp,
+    // from the first (it subscribed before any loop started).
+    let samples = got["samples"].as_array().unwrap();
+    assert_eq!(samples.len(), COUNT, "the client got too few states");
+    assert_eq!(
+        samples[0]["seq"], 1,
+        "the first state is the first of the run"
+    );
+    states_match_trajectory(&run_dir, samples);
+    let rows = trajectory_rows(&run_dir);
+    for s in samples {
+        // Lockstep stamps are simulated time: the step's own.
+        let seq = s["seq"].as_u64().unwrap() as usize;
+        let t = s["stamp_ns"].as_u64().unwrap() as f64 * 1e-9;
+        assert!(
+            (t - rows[seq - 1][0]).abs() < 1e-6,
+            "seq {seq}: stamp {t} s"
+        );
+    }
+    let f = server_in(&rep).expect("a foxglove section");
+    assert!(f.problems.is_empty(), "{:?}", f.problems);
+    assert!(f.waited_s > 0.0 && f.waited_s < 15.0, "{}", f.waited_s);
+    assert_eq!(f.subscribed, BTreeMap::from([("state".to_string(), 1)]));
 }
 
 #[test]

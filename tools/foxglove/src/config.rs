@@ -21,6 +21,9 @@ pub const DEFAULT_LISTEN: &str = "127.0.0.1:8765";
 /// The longest `max_delay_ms` may be [ms]: a view a second behind is not live.
 pub const MAX_DELAY_LIMIT_MS: f64 = 1000.0;
 
+/// The longest `wait_for_client_s` may be [s]: the supervisor gives a tool 20 s to be ready.
+pub const MAX_WAIT_FOR_CLIENT_S: f64 = 15.0;
+
 /// The tool of `[foxglove]`: the runtime checks the table with it, starts the server before
 /// the loops on the table's host, and renders its summary (`foxglove` in report.json).
 pub fn table() -> ToolTable {
@@ -56,6 +59,11 @@ pub struct FoxgloveConfig {
     /// sample of its fastest topic.
     #[serde(default = "default_max_delay_ms")]
     pub max_delay_ms: f64,
+    /// Before the loops start, how long the server waits for a client to subscribe [s] (0:
+    /// it does not wait): a view from the first sample, in lockstep above all, where a
+    /// whole mission may take less time than opening the connection.
+    #[serde(default)]
+    pub wait_for_client_s: f64,
 }
 
 fn default_listen() -> String {
@@ -107,6 +115,14 @@ impl FoxgloveConfig {
             p.push(format!(
                 "foxglove.max_delay_ms: {} is not a delay from 0 to {MAX_DELAY_LIMIT_MS} ms; give one such as 10 (0: a wake-up for every sample of the fastest topic)",
                 self.max_delay_ms
+            ));
+        }
+        if !(self.wait_for_client_s.is_finite()
+            && (0.0..=MAX_WAIT_FOR_CLIENT_S).contains(&self.wait_for_client_s))
+        {
+            p.push(format!(
+                "foxglove.wait_for_client_s: {} is not a wait from 0 to {MAX_WAIT_FOR_CLIENT_S} s (the supervisor gives a tool 20 s to be ready); give one such as 10, or 0 not to wait",
+                self.wait_for_client_s
             ));
         }
         p
@@ -199,6 +215,8 @@ pub struct FoxgloveReport {
     /// Real time: how long after its stamp a sample was handed to the server's clients
     /// [us] (p50, p99, max), over the samples of the fastest topic.
     pub delay_us: Option<[f64; 3]>,
+    /// How long it waited for a client before the loops started [s] (`wait_for_client_s`).
+    pub waited_s: f64,
     /// How often it woke.
     pub wakeups: u64,
     pub cpu_s: f64,
@@ -247,6 +265,13 @@ fn render(_: &str, value: &serde_json::Value) -> String {
         f.wakeups,
         f.cpu_s
     );
+    if f.waited_s > 0.0 {
+        let _ = writeln!(
+            s,
+            "\nIt waited {:.1} s for a client before the loops started.",
+            f.waited_s
+        );
+    }
     if !f.subscribed.is_empty() {
         let subs: Vec<String> = f
             .subscribed
@@ -280,7 +305,7 @@ mod tests {
         let f = cfg("");
         assert_eq!(f.listen, "127.0.0.1:8765");
         assert_eq!(f.host, "main");
-        assert_eq!(f.max_delay_ms, 10.0);
+        assert_eq!((f.max_delay_ms, f.wait_for_client_s), (10.0, 0.0));
         assert!(f.serves("state") && f.serves("stats/attitude"));
         assert!(f.problems(&["state"], &["plant"], &["main"]).is_empty());
     }
@@ -288,10 +313,10 @@ mod tests {
     #[test]
     fn each_bad_field_is_named_with_its_fix() {
         let f = cfg(
-            "listen = \"localhost\"\nhost = \"ground\"\ntopics = [\"state\", \"stats/plant\", \"stat\"]\nmax_delay_ms = 5000",
+            "listen = \"localhost\"\nhost = \"ground\"\ntopics = [\"state\", \"stats/plant\", \"stat\"]\nmax_delay_ms = 5000\nwait_for_client_s = 20",
         );
         let p = f.problems(&["state", "sensors"], &["plant"], &["main", "companion"]);
-        assert_eq!(p.len(), 4, "{p:?}");
+        assert_eq!(p.len(), 5, "{p:?}");
         assert!(p[0].starts_with("foxglove.listen: \"localhost\" is not an address and port; give one such as \"127.0.0.1:8765\""), "{}", p[0]);
         assert!(
             p[1].starts_with(
@@ -311,6 +336,11 @@ mod tests {
             p[3].starts_with("foxglove.max_delay_ms: 5000 is not a delay from 0 to 1000 ms"),
             "{}",
             p[3]
+        );
+        assert!(
+            p[4].starts_with("foxglove.wait_for_client_s: 20 is not a wait from 0 to 15 s"),
+            "{}",
+            p[4]
         );
         assert!(f.serves("stats/plant") && !f.serves("sensors"));
         let typo = read(&toml::from_str::<toml::Value>("lisen = \"x\"").unwrap()).unwrap_err();

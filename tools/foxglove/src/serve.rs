@@ -172,6 +172,27 @@ struct Clients {
     subscribed: Mutex<BTreeMap<String, u64>>,
 }
 
+impl Clients {
+    /// Per topic, how many times a client subscribed to it so far.
+    fn subscribed(&self) -> BTreeMap<String, u64> {
+        self.subscribed
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .clone()
+    }
+}
+
+/// Waits up to `seconds` for a client to subscribe to anything (before the loops start: the
+/// server is not ready yet); how long it waited [s].
+fn wait_for_client(clients: &Clients, seconds: f64) -> f64 {
+    let start = std::time::Instant::now();
+    let limit = Duration::from_secs_f64(seconds);
+    while clients.subscribed().is_empty() && start.elapsed() < limit {
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    start.elapsed().as_secs_f64()
+}
+
 impl foxglove::websocket::ServerListener for Clients {
     fn on_client_connect(&self) {
         self.connections.fetch_add(1, Ordering::Relaxed);
@@ -322,6 +343,15 @@ pub fn serve(run: &Path) -> Result<()> {
     };
     rep.bound = bound.to_string();
     eprintln!("flightloop: Foxglove: open ws://{bound} in Foxglove's app (Open connection, Foxglove WebSocket)");
+    if f.wait_for_client_s > 0.0 {
+        rep.waited_s = wait_for_client(&clients, f.wait_for_client_s);
+        if clients.subscribed().is_empty() {
+            rep.problems.push(format!(
+                "no client subscribed within foxglove.wait_for_client_s = {} s: the loops started without one",
+                f.wait_for_client_s
+            ));
+        }
+    }
     // Every subscriber exists: the supervisor may start the loops.
     let closed = supervisor::child::ready()?;
     let lockstep = r.set.run.lockstep;
@@ -364,11 +394,7 @@ pub fn serve(run: &Path) -> Result<()> {
     }
     rep.clients_at_once = clients.most.load(Ordering::Relaxed);
     rep.connections = clients.connections.load(Ordering::Relaxed);
-    rep.subscribed = clients
-        .subscribed
-        .lock()
-        .unwrap_or_else(|e| e.into_inner())
-        .clone();
+    rep.subscribed = clients.subscribed();
     rep.topics = taps
         .iter()
         .map(|t| (t.topic().to_string(), t.row()))
