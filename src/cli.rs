@@ -238,8 +238,9 @@ struct ReplayArgs {
 enum Cmd {
     /// Run a loop set (default: the embedded quadrotor mission) and report its timing.
     Run(RunArgs),
-    /// Run a loop set in one process (each loop a thread), in simulated time: the in-process
-    /// reference of `run --lockstep` (same laws, same protocol, same trajectory).
+    /// Run a loop set in one thread, in simulated time, as fast as it goes: every loop
+    /// stepped in the order of its ticks (same laws, ports, checks, faults and files as
+    /// `run --lockstep`, the same trajectory, bit for bit), with no handshakes.
     Sim(SimArgs),
     /// Validate a loop set without running it.
     /// Validate a loop set and check that it can be scheduled: per-core utilisation and a
@@ -488,7 +489,6 @@ fn preflight(resolved: &Resolved) -> Result<Vec<String>> {
     Ok(checks::design_checks(resolved, &built))
 }
 
-/// Runs every loop of `resolved` (lockstep) as a thread of this process.
 /// `flightloop run`: the loop set checked, run by the supervisor, its report printed.
 fn run_cmd(args: RunArgs) -> Result<()> {
     let RunArgs {
@@ -583,6 +583,8 @@ fn warn_if_unschedulable(resolved: &Resolved, runs_root: &std::path::Path) {
     }
 }
 
+/// `flightloop sim`: every loop of the lockstep set `resolved` in this thread
+/// (`node::executor`), its files in a new run directory under `runs_dir`, and its report.
 fn sim(
     resolved: &Resolved,
     runs_dir: &std::path::Path,
@@ -595,53 +597,31 @@ fn sim(
     )?;
     let run_id = supervisor::run_id_of(&run_dir);
     let epoch_ns = flightloop_runtime::clock::now_ns() + resolved.set.run.startup_ms * 1_000_000;
-    let mut threads = vec![];
+    let mut loops = vec![];
+    let mut specs = vec![];
     for lp in &resolved.set.loops {
-        let (kind, build) =
-            registry::find(&lp.kind).with_context(|| format!("unknown kind {:?}", lp.kind))?;
-        let spec = NodeSpec {
+        loops
+            .push(registry::find(&lp.kind).with_context(|| format!("unknown kind {:?}", lp.kind))?);
+        specs.push(NodeSpec {
             run_dir: run_dir.clone(),
             run_id: run_id.clone(),
             loop_name: lp.name.clone(),
             epoch_ns,
             end_ns: u64::MAX / 4,
-        };
-        let r = resolved.clone();
-        let name = lp.name.clone();
-        threads.push((
-            name.clone(),
-            std::thread::Builder::new().name(name).spawn(move || {
-                node::run_node(&r, &kind, build, &spec)
-                    .map(|_| ())
-                    .map_err(|e| e.to_string())
-            })?,
-        ));
+        });
     }
+    // Every loop in this thread, stepped in the order of simulated time (node::executor).
     let mut events = vec![];
-    let mut pending = threads;
-    while !pending.is_empty() {
-        let (done, rest): (Vec<_>, Vec<_>) =
-            pending.into_iter().partition(|(_, t)| t.is_finished());
-        pending = rest;
-        for (name, t) in done {
-            let outcome = t
-                .join()
-                .map_err(|_| anyhow::anyhow!("loop {name:?} panicked"))?;
-            if let Err(e) = outcome {
-                // The others wait for this one's ticks or acknowledgements: stop them.
-                flightloop_runtime::periodic::request_stop();
-                eprintln!("flightloop: {e}");
-                events.push(supervisor::ProcessEvent {
-                    loop_name: name,
-                    pid: std::process::id(),
-                    t_s: 0.0,
-                    what: e,
-                    failure: true,
-                    lost: None,
-                });
-            }
-        }
-        std::thread::sleep(std::time::Duration::from_millis(5));
+    if let Err(e) = node::executor::run_set(resolved, &loops, &specs) {
+        eprintln!("flightloop: {e}");
+        events.push(supervisor::ProcessEvent {
+            loop_name: e.loop_name.clone(),
+            pid: std::process::id(),
+            t_s: 0.0,
+            what: e.to_string(),
+            failure: true,
+            lost: None,
+        });
     }
     bus::cleanup_dead_nodes();
     let _ = std::fs::remove_file(run_dir.join(flightloop_runtime::run_dir::LOCKSTEP_BELLS));

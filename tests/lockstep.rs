@@ -153,6 +153,38 @@ fn a_loop_that_fails_in_lockstep_ends_the_run() {
         err.contains("loop \"boom\": fail_at_release = 300"),
         "{err}"
     );
+    // The one-thread executor ends the set there too: the failed loop's summary names its
+    // error, the others stopped after its tick, and the report has every loop.
+    let out = run(&[
+        "sim",
+        path.to_str().unwrap(),
+        "--runs-dir",
+        dir.join("sim").to_str().unwrap(),
+        "--json",
+    ]);
+    assert_eq!(out.status.code(), Some(1));
+    let rep = report_of(&out);
+    let exits: Vec<(&str, &str, u64)> = rep
+        .loops
+        .iter()
+        .map(|l| (l.name.as_str(), l.exit.as_str(), l.releases))
+        .collect();
+    assert_eq!(
+        exits,
+        [
+            ("plant", "signal", 1200),
+            ("hold", "signal", 301),
+            (
+                "boom",
+                "error: loop \"boom\": fail_at_release = 300: failing as asked",
+                300
+            )
+        ]
+    );
+    assert!(rep
+        .process_events
+        .iter()
+        .any(|e| e.loop_name == "boom" && e.failure));
 }
 
 #[test]
@@ -221,8 +253,15 @@ fn lockstep_stays_bit_identical_under_every_topic_fault_scenario() {
                 &format!("det-{scenario}-{i}"),
                 &["--duration", duration, "--faults", &faults],
             );
-            seen.push((trajectory(&dir), lockstep_signature(&rep)));
+            seen.push((trajectory(&dir), lockstep_signature(&rep), ledger(&dir)));
         }
+        // And the one-thread executor: the same flight, detections and ledger.
+        let (rep, dir) = sim_run(
+            "quadrotor.toml",
+            &format!("det-{scenario}-sim"),
+            &["--duration", duration, "--faults", &faults],
+        );
+        seen.push((trajectory(&dir), lockstep_signature(&rep), ledger(&dir)));
         assert!(
             seen[0].0 == seen[1].0,
             "{scenario}: two lockstep runs flew different trajectories"
@@ -230,6 +269,78 @@ fn lockstep_stays_bit_identical_under_every_topic_fault_scenario() {
         assert_eq!(
             seen[0].1, seen[1].1,
             "{scenario}: two lockstep runs detected differently"
+        );
+        assert!(
+            seen[0].0 == seen[2].0,
+            "{scenario}: sim flew another trajectory than run --lockstep"
+        );
+        assert_eq!(
+            seen[0].1, seen[2].1,
+            "{scenario}: sim detected differently from run --lockstep"
+        );
+        assert_eq!(
+            seen[0].2, seen[2].2,
+            "{scenario}: sim's fault ledger is not run --lockstep's"
+        );
+    }
+}
+
+/// The run's fault ledger (empty without one).
+fn ledger(run_dir: &Path) -> String {
+    std::fs::read_to_string(run_dir.join("ledger.csv")).unwrap_or_default()
+}
+
+/// Runs `configs/<name>` with `sim` into a runs directory of its own (`tag`).
+fn sim_run(name: &str, tag: &str, extra: &[&str]) -> (Report, PathBuf) {
+    let runs = tmp(tag);
+    let cfg = format!("{}/configs/{name}", env!("CARGO_MANIFEST_DIR"));
+    let mut args = vec![
+        "sim",
+        cfg.as_str(),
+        "--runs-dir",
+        runs.to_str().unwrap(),
+        "--json",
+    ];
+    args.extend_from_slice(extra);
+    let rep = run_report(&args);
+    (rep, only_run_dir(&runs))
+}
+
+#[test]
+fn sim_in_one_thread_flies_every_shipped_config_as_run_lockstep_does() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/configs");
+    let mut names: Vec<String> = std::fs::read_dir(dir)
+        .unwrap()
+        .flatten()
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| n.ends_with(".toml"))
+        .collect();
+    names.sort();
+    // two-quads.toml is split over two hosts: `run --lockstep` of it needs both hosts'
+    // supervisors and the Zenoh bridges (tests/zenoh.rs flies it).
+    names.retain(|n| n != "two-quads.toml");
+    assert!(names.len() >= 13, "{names:?}");
+    for name in &names {
+        let extra = ["--duration", "10"];
+        let (a, da) = lockstep_run_tagged(name, &format!("every-{name}-ls"), &extra);
+        let (b, db) = sim_run(name, &format!("every-{name}-sim"), &extra);
+        assert!(
+            b.loops.iter().all(|l| l.exit == "end"),
+            "{name}: {:?}",
+            b.loops.iter().map(|l| &l.exit).collect::<Vec<_>>()
+        );
+        // A set without a plant (synthetic.toml) flies no trajectory: its loops' figures
+        // below are what is compared.
+        let traj = |d: &Path| std::fs::read_to_string(d.join("trajectory.csv")).ok();
+        let ta = traj(&da);
+        let has_plant = a.loops.iter().any(|l| l.kind == "plant");
+        assert_eq!(ta.is_some(), has_plant, "{name}: trajectory.csv");
+        assert!(ta == traj(&db), "{name}: sim flew another trajectory");
+        assert_eq!(
+            lockstep_signature(&a),
+            lockstep_signature(&b),
+            "{name}: sim's loops saw otherwise"
         );
     }
 }

@@ -103,6 +103,18 @@ impl ReleaseCounts {
             reconnects: reconnects - self.reconnects,
         }
     }
+
+    /// One loop's share of the counts of a release phase that several loops ran in one
+    /// thread (`executor`): its own steps' allocations (`heap`, `pool`), and the phase's
+    /// reconnections, which no one loop made alone.
+    pub(super) fn share(&self, (heap, pool): (u64, u64)) -> Self {
+        Self {
+            heap,
+            pool,
+            reconnect_heap: self.reconnect_heap,
+            reconnects: self.reconnects,
+        }
+    }
 }
 
 /// How the release phase ended.

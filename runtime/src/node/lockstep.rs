@@ -221,6 +221,11 @@ impl LockstepPorts {
         }
     }
 
+    /// Base rate / this loop's rate: it is due on every `divisor`-th tick.
+    pub(super) fn divisor(&self) -> u64 {
+        self.divisor
+    }
+
     pub(super) fn due_releases(&self) -> u64 {
         self.total_ticks.div_ceil(self.divisor)
     }
@@ -329,7 +334,7 @@ fn follow(
 
 /// Release `index` of the law at simulated time `t_ns`, its execution time recorded
 /// (lateness is 0 in simulated time).
-fn step(
+pub(super) fn step(
     ex: &mut Executive,
     law: &mut dyn Loop,
     index: u64,

@@ -12,6 +12,7 @@
 
 mod chores;
 pub mod context;
+pub mod executor;
 pub mod files;
 mod lockstep;
 pub mod replay;
@@ -220,15 +221,12 @@ pub fn run_node(
     // Before the real-time settings: the log's writer thread must not inherit them.
     let mut intervals = files::open_interval_log(spec, resolved, lp, &p.ports, &mut *law)?;
     let (grant, _rt_guard) = apply_rt(resolved, lp)?;
-    let mut slowed;
-    let law: &mut dyn Loop =
+    let mut law: Box<dyn Loop> =
         match slowed::Slowed::windows(resolved, lp, files::time_base(resolved, spec)) {
-            None => &mut *law,
-            Some(w) => {
-                slowed = slowed::Slowed::new(&mut *law, w);
-                &mut slowed
-            }
+            None => law,
+            Some(w) => Box::new(slowed::Slowed::new(law, w)),
         };
+    let law: &mut dyn Loop = &mut *law;
     let (mut ex, run, result) = p.releases(law, &mut intervals, grant);
     let end_of_log = match p.lockstep.is_some() {
         true => crate::lockstep::time_ns(),

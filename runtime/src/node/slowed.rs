@@ -10,8 +10,8 @@ use crate::fault::FaultKind;
 use crate::periodic::Release;
 
 /// A law slowed by `slow` faults: it spins the extra time per release inside the windows.
-pub(super) struct Slowed<'a> {
-    inner: &'a mut dyn Loop,
+pub(super) struct Slowed {
+    inner: Box<dyn Loop>,
     w: SlowWindows,
     releases_slowed: u64,
 }
@@ -26,7 +26,7 @@ pub(super) struct SlowWindows {
     base_ns: u64,
 }
 
-impl<'a> Slowed<'a> {
+impl Slowed {
     /// The slow faults of the run aimed at `lp`, timed from `base_ns` (the run's time
     /// zero); None when there are none.
     pub(super) fn windows(
@@ -60,7 +60,7 @@ impl<'a> Slowed<'a> {
         })
     }
 
-    pub(super) fn new(inner: &'a mut dyn Loop, w: SlowWindows) -> Self {
+    pub(super) fn new(inner: Box<dyn Loop>, w: SlowWindows) -> Self {
         Slowed {
             inner,
             w,
@@ -69,7 +69,7 @@ impl<'a> Slowed<'a> {
     }
 }
 
-impl Loop for Slowed<'_> {
+impl Loop for Slowed {
     fn step(&mut self, rel: &Release) -> Result<(), NodeError> {
         let t = crate::lockstep::time_ns();
         for (&(a, b, extra), book) in self.w.windows.iter().zip(self.w.booked.iter_mut()) {

@@ -539,7 +539,7 @@ fn run_one(
     base: &toml::Table,
     spec: &RunSpec,
     dir: &Path,
-    keep: bool,
+    (keep, processes): (bool, bool),
 ) -> Result<RunSummary> {
     let summary_path = dir.join("summary.json");
     if let Some(s) = recorded(dir, spec) {
@@ -559,10 +559,16 @@ fn run_one(
             let cfg = dir.join("config.toml");
             std::fs::write(&cfg, text)?;
             let runs = dir.join("run");
+            // `sim`: every loop in one thread; `run --lockstep`: a process per loop. The
+            // same trajectory either way (tests/lockstep.rs).
+            let how: &[&str] = match processes {
+                true => &["run", "--lockstep"],
+                false => &["sim"],
+            };
             let o = std::process::Command::new(exe)
-                .arg("run")
+                .arg(how[0])
                 .arg(&cfg)
-                .arg("--lockstep")
+                .args(&how[1..])
                 .arg("--json")
                 .arg("--runs-dir")
                 .arg(&runs)
@@ -608,6 +614,8 @@ pub struct RunOptions {
     /// (i, n): run the indices with index % n == i.
     pub shard: Option<(usize, usize)>,
     pub keep: bool,
+    /// A process per loop (`run --lockstep`) rather than `sim`'s one thread.
+    pub processes: bool,
 }
 
 /// Parses `i/n`.
@@ -780,7 +788,7 @@ fn first_run_has_the_metrics(
     };
     let crit = Criterion::parse(pass).map_err(anyhow::Error::msg)?;
     let dir = o.out.join("runs").join(format!("{i:05}"));
-    let first = run_one(exe, base, &c.spec(i), &dir, o.keep)?;
+    let first = run_one(exe, base, &c.spec(i), &dir, (o.keep, o.processes))?;
     if !first.error.is_empty() {
         return Ok(());
     }
@@ -825,7 +833,7 @@ pub fn run(file: &Path, o: &RunOptions) -> Result<CampaignReport> {
                 let Some(&i) = todo.get(k) else { break };
                 let spec = c.spec(i);
                 let dir = o.out.join("runs").join(format!("{i:05}"));
-                let outcome = run_one(&exe, &base, &spec, &dir, o.keep);
+                let outcome = run_one(&exe, &base, &spec, &dir, (o.keep, o.processes));
                 let did_not_fly = match &outcome {
                     Err(e) => {
                         failures.lock().unwrap().push(format!("run {i}: {e:#}"));
@@ -895,7 +903,13 @@ pub fn rerun(dir: &Path, index: usize) -> Result<(RunSummary, String)> {
     .and_then(|t| serde_json::from_str(&t).ok());
     let out = dir.join(format!("rerun-{index:05}"));
     let _ = std::fs::remove_dir_all(&out);
-    let s = run_one(&std::env::current_exe()?, &base, &c.spec(index), &out, true)?;
+    let s = run_one(
+        &std::env::current_exe()?,
+        &base,
+        &c.spec(index),
+        &out,
+        (true, false),
+    )?;
     let verdict = match recorded {
         None => "no record of this index in the campaign (not run yet, or another shard's)".into(),
         // A run that did not fly has no trajectory: nothing to compare (said, and an error).
@@ -1714,6 +1728,11 @@ pub struct RunArgs {
     /// Keep each run's directory (default: its summary alone).
     #[arg(long)]
     pub keep: bool,
+    /// Fly each run as `run --lockstep` does, a process per loop (default: `sim`, every
+    /// loop in one thread, the same trajectory bit for bit, many times faster): for what
+    /// must be shown across processes.
+    #[arg(long)]
+    pub processes: bool,
     /// Print the report as JSON.
     #[arg(long)]
     pub json: bool,
@@ -1773,6 +1792,7 @@ fn on_slurm(file: &Path, c: &Campaign, out: &Path, r: &RunArgs) -> Result<()> {
             .unwrap_or_else(|| slurm::default_tasks(c.len())),
         partition: r.partition.clone(),
         jobs: r.jobs,
+        processes: r.processes,
         dry_run: r.dry_run,
     };
     let s = slurm::submit(file, &c.campaign.name, c.len(), out, &o)?;
@@ -1835,6 +1855,7 @@ pub fn main(a: &CampaignArgs) -> Result<()> {
                     jobs: r.jobs.unwrap_or_else(flightloop_runtime::rt::cpu_count),
                     shard: r.shard,
                     keep: r.keep,
+                    processes: r.processes,
                 },
             )?;
             print(&rep, r.json)?;

@@ -21,6 +21,8 @@ pub struct SlurmOptions {
     pub partition: Option<String>,
     /// Runs at a time within a task (`--jobs` of each shard).
     pub jobs: Option<usize>,
+    /// Each run a process per loop (`--processes` of each shard).
+    pub processes: bool,
     /// Write and print the scripts without submitting them.
     pub dry_run: bool,
 }
@@ -69,7 +71,10 @@ pub fn scripts(
         .partition
         .as_ref()
         .map_or(String::new(), |p| format!("#SBATCH --partition={p}\n"));
-    let jobs = o.jobs.map_or(String::new(), |j| format!(" --jobs {j}"));
+    let mut jobs = o.jobs.map_or(String::new(), |j| format!(" --jobs {j}"));
+    if o.processes {
+        jobs.push_str(" --processes");
+    }
     let array = format!(
         "#!/bin/sh\n\
          # flightloop campaign {name}: shard $SLURM_ARRAY_TASK_ID of {n} (written by `flightloop campaign --slurm`).\n\
@@ -190,6 +195,7 @@ mod tests {
             tasks: 4,
             partition: Some("debug".into()),
             jobs: Some(1),
+            processes: false,
             dry_run: true,
         };
         let (a, m) = scripts(
@@ -228,6 +234,7 @@ mod tests {
             tasks,
             partition: partition.map(str::to_string),
             jobs: None,
+            processes: false,
             dry_run: true,
         };
         let f = Path::new("/nonexistent.toml");
