@@ -612,16 +612,20 @@ fn sim(
     }
     // Every loop in this thread, stepped in the order of simulated time (node::executor).
     let mut events = vec![];
-    if let Err(e) = node::executor::run_set(resolved, &loops, &specs) {
-        eprintln!("flightloop: {e}");
-        events.push(supervisor::ProcessEvent {
-            loop_name: e.loop_name.clone(),
-            pid: std::process::id(),
-            t_s: 0.0,
-            what: e.to_string(),
-            failure: true,
-            lost: None,
-        });
+    let mut pace = None;
+    match node::executor::run_set(resolved, &loops, &specs) {
+        Ok(r) => pace = Some((r.ticks, r.ticks_s)),
+        Err(e) => {
+            eprintln!("flightloop: {e}");
+            events.push(supervisor::ProcessEvent {
+                loop_name: e.loop_name.clone(),
+                pid: std::process::id(),
+                t_s: 0.0,
+                what: e.to_string(),
+                failure: true,
+                lost: None,
+            });
+        }
     }
     bus::cleanup_dead_nodes();
     let _ = std::fs::remove_file(run_dir.join(flightloop_runtime::run_dir::LOCKSTEP_BELLS));
@@ -630,6 +634,14 @@ fn sim(
         measure(&run_dir, resolved, &mut rep);
     }
     rep.design_checks = design_checks;
+    if let Some((ticks, secs)) = pace {
+        rep.notes.push(format!(
+            "sim: {ticks} ticks of {} Hz in {secs:.3} s of wall time in one thread ({:.0} ticks/s, {:.0}x real time), set-up and files aside",
+            resolved.set.run.base_rate_hz,
+            ticks as f64 / secs.max(1e-9),
+            ticks as f64 / resolved.set.run.base_rate_hz as f64 / secs.max(1e-9)
+        ));
+    }
     add_plots(&run_dir, resolved, &mut rep)?;
     Ok(rep)
 }

@@ -61,7 +61,16 @@ fn a_campaign_is_reproducible_resumable_shardable_and_names_its_failures() {
     let f = file.to_str().unwrap();
     let (a, b) = (root.join("a"), root.join("b"));
     campaign(&[f, "--out", a.to_str().unwrap(), "--jobs", "2"]);
-    campaign(&[f, "--out", b.to_str().unwrap(), "--jobs", "2"]);
+    // The second with a process per loop (`run --lockstep`), the first in `sim`'s one
+    // thread (the default).
+    campaign(&[
+        f,
+        "--out",
+        b.to_str().unwrap(),
+        "--jobs",
+        "2",
+        "--processes",
+    ]);
     let ra = report(&a);
     assert_eq!(ra["planned"], 6);
     assert_eq!(ra["done"], 6);
@@ -71,7 +80,8 @@ fn a_campaign_is_reproducible_resumable_shardable_and_names_its_failures() {
         "{:#}",
         ra["errors"]
     );
-    // Lockstep and per-index seeds: the same report, byte for byte, from a second campaign.
+    // Lockstep and per-index seeds: the same report, byte for byte, from a second campaign,
+    // whichever executor flew it.
     assert_eq!(
         std::fs::read_to_string(a.join("campaign.json")).unwrap(),
         std::fs::read_to_string(b.join("campaign.json")).unwrap()

@@ -40,6 +40,17 @@ struct Stepped<'a> {
     allocs: (u64, u64),
 }
 
+/// A set stepped to its end: each loop's summary (in the set's order) and the pace of its
+/// ticks.
+#[derive(Debug)]
+pub struct SetRun {
+    pub summaries: Vec<LoopSummary>,
+    /// Ticks of the base rate stepped.
+    pub ticks: u64,
+    /// Wall time of the ticks alone (not the set-up, not the files) [s].
+    pub ticks_s: f64,
+}
+
 /// A loop of the set that failed, and why: the set's end.
 #[derive(Debug)]
 pub struct Failed {
@@ -62,7 +73,7 @@ pub fn run_set(
     resolved: &Resolved,
     loops: &[(KindInfo, Builder)],
     specs: &[NodeSpec],
-) -> Result<Vec<LoopSummary>, Failed> {
+) -> Result<SetRun, Failed> {
     let failed = |loop_name: &str| {
         let loop_name = loop_name.to_string();
         move |error| Failed { loop_name, error }
@@ -98,6 +109,8 @@ pub fn run_set(
     let dt = crate::clock::NS_PER_S / resolved.set.run.base_rate_hz as u64;
     let ticks = (resolved.set.run.duration_s * resolved.set.run.base_rate_hz as f64).round() as u64;
     let counts = files::ReleaseCounts::enter();
+    let t0 = now_ns();
+    let mut stepped = 0;
     // How the set ended, and the loop that failed, if one did.
     let mut exit = Exit::End;
     let mut failure: Option<(usize, NodeError)> = None;
@@ -121,11 +134,13 @@ pub fn run_set(
                 }
             }
         }
+        stepped = k + 1;
         if periodic::stop_requested() {
             exit = Exit::Stopped;
             break;
         }
     }
+    let ticks_s = (now_ns() - t0) as f64 * 1e-9;
     let counts = counts.leave();
     // Every loop's files, the failed one's with its error; the first error of all is the
     // set's (a failed step, else a loop that could not write its files).
@@ -145,7 +160,11 @@ pub fn run_set(
     }
     match first_err {
         Some(e) => Err(e),
-        None => Ok(summaries),
+        None => Ok(SetRun {
+            summaries,
+            ticks: stepped,
+            ticks_s,
+        }),
     }
 }
 
