@@ -71,12 +71,18 @@ struct SimArgs {
     /// Override run.duration_s: seconds, or with a unit (90, 90s, 500ms).
     #[arg(long, value_parser = crate::args::seconds)]
     duration: Option<f64>,
+    /// Where run directories are created.
     #[arg(long, default_value = "runs")]
     runs_dir: PathBuf,
+    /// Print the report as JSON instead of the table.
     #[arg(long)]
     json: bool,
+    /// Add the [[fault]] tables of these files (e.g. configs/faults/loss.toml).
     #[arg(long)]
     faults: Vec<PathBuf>,
+    /// Draw no PNG plots (campaigns' runs, which keep only their summaries, pass it).
+    #[arg(long)]
+    no_plots: bool,
 }
 
 #[derive(clap::Args)]
@@ -589,6 +595,7 @@ fn sim(
     resolved: &Resolved,
     runs_dir: &std::path::Path,
     design_checks: Vec<String>,
+    plots: bool,
 ) -> Result<report::Report> {
     let run_dir = supervisor::create_run_dir(runs_dir)?;
     std::fs::write(
@@ -642,7 +649,13 @@ fn sim(
             ticks as f64 / resolved.set.run.base_rate_hz as f64 / secs.max(1e-9)
         ));
     }
-    add_plots(&run_dir, resolved, &mut rep)?;
+    match plots {
+        true => add_plots(&run_dir, resolved, &mut rep)?,
+        false => {
+            rep.notes.push("plots not drawn (--no-plots)".into());
+            report::write(&run_dir, &rep)?;
+        }
+    }
     Ok(rep)
 }
 
@@ -868,6 +881,7 @@ fn sim_cmd(a: SimArgs) -> Result<()> {
         runs_dir,
         json,
         faults,
+        no_plots,
     } = a;
     let (resolved, name) = load_with_faults(config.as_ref(), &faults)?;
     let mut set = resolved.set.clone();
@@ -886,7 +900,7 @@ fn sim_cmd(a: SimArgs) -> Result<()> {
     }
     let resolved = config::validate(set, &registry::infos(), rt::cpu_count(), Some(&name))?;
     let design_checks = preflight(&resolved)?;
-    let rep = sim(&resolved, &runs_dir, design_checks)?;
+    let rep = sim(&resolved, &runs_dir, design_checks, !no_plots)?;
     if json {
         println!("{}", serde_json::to_string_pretty(&rep)?);
     } else {

@@ -90,7 +90,7 @@ pub enum BenchCmd {
         out: PathBuf,
     },
     /// Simulated time per wall second in lockstep against the number of loops, and the
-    /// reference missions' wall time.
+    /// reference missions' wall time, by each executor (`run --lockstep`, `sim`).
     Lockstep {
         /// Simulated seconds per synthetic set.
         #[arg(long, default_value_t = 20.0)]

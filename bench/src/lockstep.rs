@@ -1,4 +1,6 @@
-//! `bench lockstep`: how fast simulated time runs, against the number of loops.
+//! `bench lockstep`: how fast simulated time runs, against the number of loops, by each of
+//! the two executors: `run --lockstep` (a process per loop, the tick protocol between them)
+//! and `sim` (every loop in one thread, node::executor).
 //!
 //! For n = 1, 2, 4, 8 loops (the `bench scale` synthetic set: a 1 kHz producer, consumers at
 //! 1000 / 500 / 250 / 100 Hz in turn, no busy work) and for the two reference missions (60 s
@@ -23,6 +25,8 @@ const SIZES: [usize; 4] = [1, 2, 4, 8];
 struct Point {
     set: String,
     loops: usize,
+    /// "processes" (`run --lockstep`, a process per loop) or "sim" (one thread).
+    executor: &'static str,
     /// Ticks of simulated time per wall second of the lockstep phase (median).
     ticks_per_s: f64,
     /// Simulated seconds per wall second of the lockstep phase (median).
@@ -49,14 +53,17 @@ fn median(mut v: Vec<f64>) -> f64 {
     v.get(v.len() / 2).copied().unwrap_or(0.0)
 }
 
-/// One lockstep run of `cfg`: (ticks per second of the phase, simulated s per wall s of the
-/// phase, wall s, simulated s).
-fn one(exe: &Path, cfg: &Path, runs: &Path) -> Result<(f64, f64, f64, f64)> {
+/// The two executors of a lockstep set: the command and its first arguments.
+const EXECUTORS: [(&str, &[&str]); 2] = [("processes", &["run", "--lockstep"]), ("sim", &["sim"])];
+
+/// One lockstep run of `cfg` by `executor` (its command): (ticks per second of the phase,
+/// simulated s per wall s of the phase, wall s, simulated s).
+fn one(exe: &Path, executor: &[&str], cfg: &Path, runs: &Path) -> Result<(f64, f64, f64, f64)> {
     let t0 = std::time::Instant::now();
     let o = Command::new(exe)
-        .arg("run")
+        .arg(executor[0])
         .arg(cfg)
-        .arg("--lockstep")
+        .args(&executor[1..])
         .arg("--json")
         .arg("--runs-dir")
         .arg(runs)
@@ -106,27 +113,35 @@ pub fn run(seconds: f64, repeats: usize, out: &Path) -> Result<()> {
             root.join("configs").join(format!("{name}.toml")),
         ));
     }
-    let mut got: Vec<Vec<(f64, f64, f64, f64)>> = vec![vec![]; sets.len()];
+    // Each set by each executor, interleaved.
+    let cases: Vec<(usize, usize)> = (0..sets.len())
+        .flat_map(|i| (0..EXECUTORS.len()).map(move |e| (i, e)))
+        .collect();
+    let mut got: Vec<Vec<(f64, f64, f64, f64)>> = vec![vec![]; cases.len()];
     for r in 0..repeats {
-        for (i, (name, _, cfg)) in sets.iter().enumerate() {
-            let x = one(&exe, cfg, &work.join("runs"))?;
+        for (c, &(i, e)) in cases.iter().enumerate() {
+            let (name, _, cfg) = &sets[i];
+            let x = one(&exe, EXECUTORS[e].1, cfg, &work.join("runs"))?;
             eprintln!(
-                "bench lockstep: repeat {}: {name}: {:.0} ticks/s, wall {:.2} s",
+                "bench lockstep: repeat {}: {name} ({}): {:.0} ticks/s, wall {:.2} s",
                 r + 1,
+                EXECUTORS[e].0,
                 x.0,
                 x.2
             );
-            got[i].push(x);
+            got[c].push(x);
         }
         let _ = std::fs::remove_dir_all(work.join("runs"));
     }
     let _ = std::fs::remove_dir_all(&work);
-    let points: Vec<Point> = sets
+    let points: Vec<Point> = cases
         .iter()
         .zip(&got)
-        .map(|((name, n, _), g)| Point {
+        .map(|(&(i, e), g)| (&sets[i], EXECUTORS[e].0, g))
+        .map(|((name, n, _), executor, g)| Point {
             set: name.clone(),
             loops: *n,
+            executor,
             ticks_per_s: median(g.iter().map(|x| x.0).collect()),
             realtime_factor: median(g.iter().map(|x| x.1).collect()),
             wall_s: median(g.iter().map(|x| x.2).collect()),
@@ -139,13 +154,19 @@ pub fn run(seconds: f64, repeats: usize, out: &Path) -> Result<()> {
         machine().cpus
     );
     println!(
-        "| set | loops | ticks / s (lockstep phase) | x real time (phase) | wall s (whole run) | x real time (whole run) |"
+        "| set | loops | executor | ticks / s (lockstep phase) | x real time (phase) | wall s (whole run) | x real time (whole run) |"
     );
-    println!("|---|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|---|");
     for p in &points {
         println!(
-            "| {} | {} | {:.0} | {:.1} | {:.2} | {:.1} |",
-            p.set, p.loops, p.ticks_per_s, p.realtime_factor, p.wall_s, p.wall_realtime_factor
+            "| {} | {} | {} | {:.0} | {:.1} | {:.2} | {:.1} |",
+            p.set,
+            p.loops,
+            p.executor,
+            p.ticks_per_s,
+            p.realtime_factor,
+            p.wall_s,
+            p.wall_realtime_factor
         );
     }
     let result = LockstepResult {
@@ -153,7 +174,7 @@ pub fn run(seconds: f64, repeats: usize, out: &Path) -> Result<()> {
         machine: machine(),
         seconds,
         points,
-        goal: "the 60 s default mission at >= 50x real time in lockstep",
+        goal: "the 60 s default mission: run --lockstep >= 50x real time (whole command); sim <= 0.12 s of compute (500x)",
     };
     std::fs::write(out, serde_json::to_string_pretty(&result)?)?;
     println!("wrote {}", out.display());

@@ -140,7 +140,8 @@ pub fn run_set(
             break;
         }
     }
-    let ticks_s = (now_ns() - t0) as f64 * 1e-9;
+    let t_end = now_ns();
+    let ticks_s = (t_end - t0) as f64 * 1e-9;
     let counts = counts.leave();
     // Every loop's files, the failed one's with its error; the first error of all is the
     // set's (a failed step, else a loop that could not write its files).
@@ -152,7 +153,7 @@ pub fn run_set(
             Some((_, e)) => Err(e),
             None => Ok(exit.clone()),
         };
-        let (summary, error) = s.finish(resolved, result, &counts);
+        let (summary, error) = s.finish(resolved, result, (&counts, t_end));
         if let Some(e) = error {
             first_err.get_or_insert_with(|| failed(&name)(e));
         }
@@ -250,15 +251,16 @@ impl Stepped<'_> {
     }
 
     /// The loop's summary and files, as its process leaves them (its exit named by
-    /// `result`), and its error: `result`'s, else one writing its files.
+    /// `result`, its active time ending with the set's ticks at `end.1`), and its error:
+    /// `result`'s, else one writing its files.
     fn finish(
         self,
         resolved: &Resolved,
         result: Result<Exit, NodeError>,
-        counts: &files::ReleaseCounts,
+        end: (&files::ReleaseCounts, u64),
     ) -> (Option<LoopSummary>, Option<NodeError>) {
         let exit = super::exit_name(&result, self.p.chores.stop_cmd);
-        match (self.files(resolved, exit, counts), result) {
+        match (self.files(resolved, exit, end), result) {
             (Ok(s), Ok(_)) => (Some(s), None),
             (Ok(s), Err(e)) => (Some(s), Some(e)),
             (Err(e), Ok(_)) => (None, Some(e)),
@@ -270,14 +272,15 @@ impl Stepped<'_> {
         mut self,
         resolved: &Resolved,
         exit: String,
-        counts: &files::ReleaseCounts,
+        (counts, end_ns): (&files::ReleaseCounts, u64),
     ) -> Result<LoopSummary, NodeError> {
         let run = files::RunEnd {
             exit,
             trigger: super::trigger_name(&self.p.trigger, true),
             late_start: self.late_start,
             first_release: self.first_release,
-            end_ns: now_ns(),
+            // The end of the set's ticks, not of the files of the loops before this one.
+            end_ns,
             counts: counts.share(self.allocs),
             grant: self.grant,
         };

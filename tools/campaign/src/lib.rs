@@ -561,9 +561,10 @@ fn run_one(
             let runs = dir.join("run");
             // `sim`: every loop in one thread; `run --lockstep`: a process per loop. The
             // same trajectory either way (tests/lockstep.rs).
+            // No PNG plots: a campaign keeps each run's summary and track, not its plots.
             let how: &[&str] = match processes {
                 true => &["run", "--lockstep"],
-                false => &["sim"],
+                false => &["sim", "--no-plots"],
             };
             let o = std::process::Command::new(exe)
                 .arg(how[0])
