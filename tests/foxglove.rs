@@ -99,30 +99,38 @@ fn layout_names_only_what_is_served(live: &BTreeMap<String, (String, String, Str
     }
 }
 
-#[test]
-fn a_foxglove_client_is_served_every_recorded_topic_live_and_its_states_are_the_trajectory() {
-    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
-    let dir = tmp("foxglove-live");
-    let runs = dir.join("runs");
-    let port = free_tcp_port();
-    let addr = format!("127.0.0.1:{port}");
-    // The client's environment first: made on a fresh machine, it takes longer than the run.
+/// Runs `flightloop ARGS --json --runs-dir RUNS` and, beside it, the Python client on
+/// `ws://ADDR` for `count` states within `timeout_s`: the run's report and run directory,
+/// and what the client printed.
+fn run_with_client(
+    args: &[&str],
+    runs: &Path,
+    addr: &str,
+    count: usize,
+    timeout_s: u32,
+) -> (Report, PathBuf, serde_json::Value) {
+    // The client's environment first: made on a fresh machine, it takes longer than a run.
     let py = python();
     let run = Command::new(exe())
-        .args(["run", "--foxglove", &addr, "--duration", "8", "--json"])
+        .args(args)
+        .arg("--json")
         .arg("--runs-dir")
-        .arg(&runs)
+        .arg(runs)
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
-    const COUNT: usize = 500;
     let client = Command::new(py)
         .arg(format!(
             "{}/tests/foxglove/client.py",
             env!("CARGO_MANIFEST_DIR")
         ))
-        .args([&format!("ws://{addr}"), "state", &COUNT.to_string(), "20"])
+        .args([
+            &format!("ws://{addr}"),
+            "state",
+            &count.to_string(),
+            &timeout_s.to_string(),
+        ])
         .output()
         .expect("the tests' python");
     let rep = report_of(&run.wait_with_output().unwrap());
@@ -131,8 +139,25 @@ fn a_foxglove_client_is_served_every_recorded_topic_live_and_its_states_are_the_
         "the Foxglove client failed:\n{}",
         String::from_utf8_lossy(&client.stderr)
     );
-    let got: serde_json::Value = serde_json::from_slice(&client.stdout).unwrap();
-    let run_dir = only_run_dir(&runs);
+    let got = serde_json::from_slice(&client.stdout).unwrap();
+    (rep, only_run_dir(runs), got)
+}
+
+#[test]
+fn a_foxglove_client_is_served_every_recorded_topic_live_and_its_states_are_the_trajectory() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tmp("foxglove-live");
+    let runs = dir.join("runs");
+    let port = free_tcp_port();
+    let addr = format!("127.0.0.1:{port}");
+    const COUNT: usize = 500;
+    let (rep, run_dir, got) = run_with_client(
+        &["run", "--foxglove", &addr, "--duration", "8"],
+        &runs,
+        &addr,
+        COUNT,
+        20,
+    );
     assert_eq!(got["subprotocol"], "foxglove.sdk.v1");
     assert!(
         got["server_name"]
@@ -200,35 +225,15 @@ fn in_lockstep_a_client_that_came_before_the_loops_gets_the_trajectory_at_its_st
         ),
     )
     .unwrap();
-    let py = python();
-    let runs = dir.join("runs");
-    let run = Command::new(exe())
-        .arg("run")
-        .arg(&cfg)
-        .args(["--lockstep", "--duration", "20", "--no-mcap", "--json"])
-        .arg("--runs-dir")
-        .arg(&runs)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
     const COUNT: usize = 300;
-    let client = Command::new(py)
-        .arg(format!(
-            "{}/tests/foxglove/client.py",
-            env!("CARGO_MANIFEST_DIR")
-        ))
-        .args([&format!("ws://{addr}"), "state", &COUNT.to_string(), "30"])
-        .output()
-        .expect("the tests' python");
-    let rep = report_of(&run.wait_with_output().unwrap());
-    assert!(
-        client.status.success(),
-        "the Foxglove client failed:\n{}",
-        String::from_utf8_lossy(&client.stderr)
+    let cfg = cfg.to_str().unwrap();
+    let (rep, run_dir, got) = run_with_client(
+        &["run", cfg, "--lockstep", "--duration", "20", "--no-mcap"],
+        &dir.join("runs"),
+        &addr,
+        COUNT,
+        30,
     );
-    let got: serde_json::Value = serde_json::from_slice(&client.stdout).unwrap();
-    let run_dir = only_run_dir(&runs);
     // Simulated time outruns the client: Foxglove's server drops a slow client's oldest
     // messages, so it gets some of the states, each the plant's at its step and stamp,
     // from the first (it subscribed before any loop started).

@@ -256,7 +256,7 @@ fn lockstep_stays_bit_identical_under_every_topic_fault_scenario() {
             seen.push((trajectory(&dir), lockstep_signature(&rep), ledger(&dir)));
         }
         // And the one-thread executor: the same flight, detections and ledger.
-        let (rep, dir) = sim_run(
+        let (rep, dir) = sim_run_tagged(
             "quadrotor.toml",
             &format!("det-{scenario}-sim"),
             &["--duration", duration, "--faults", &faults],
@@ -290,22 +290,6 @@ fn ledger(run_dir: &Path) -> String {
     std::fs::read_to_string(run_dir.join("ledger.csv")).unwrap_or_default()
 }
 
-/// Runs `configs/<name>` with `sim` into a runs directory of its own (`tag`).
-fn sim_run(name: &str, tag: &str, extra: &[&str]) -> (Report, PathBuf) {
-    let runs = tmp(tag);
-    let cfg = format!("{}/configs/{name}", env!("CARGO_MANIFEST_DIR"));
-    let mut args = vec![
-        "sim",
-        cfg.as_str(),
-        "--runs-dir",
-        runs.to_str().unwrap(),
-        "--json",
-    ];
-    args.extend_from_slice(extra);
-    let rep = run_report(&args);
-    (rep, only_run_dir(&runs))
-}
-
 #[test]
 fn sim_in_one_thread_flies_every_shipped_config_as_run_lockstep_does() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
@@ -324,7 +308,7 @@ fn sim_in_one_thread_flies_every_shipped_config_as_run_lockstep_does() {
     for name in &names {
         let extra = ["--duration", "10"];
         let (a, da) = lockstep_run_tagged(name, &format!("every-{name}-ls"), &extra);
-        let (b, db) = sim_run(name, &format!("every-{name}-sim"), &extra);
+        let (b, db) = sim_run_tagged(name, &format!("every-{name}-sim"), &extra);
         assert!(
             b.loops.iter().all(|l| l.exit == "end"),
             "{name}: {:?}",

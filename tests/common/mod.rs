@@ -242,16 +242,27 @@ pub fn circle_errors(run_dir: &Path) -> (f64, f64, usize) {
 
 /// Runs `configs/<name>` in lockstep into a runs directory of its own (`tag`).
 pub fn lockstep_run_tagged(name: &str, tag: &str, extra: &[&str]) -> (Report, PathBuf) {
+    config_run(("run", &["--lockstep"]), name, tag, extra)
+}
+
+/// Runs `configs/<name>` with `sim` (the one-thread executor) into a runs directory of its
+/// own (`tag`).
+pub fn sim_run_tagged(name: &str, tag: &str, extra: &[&str]) -> (Report, PathBuf) {
+    config_run(("sim", &[]), name, tag, extra)
+}
+
+/// `flightloop <command> configs/<name> <options> --runs-dir <tag's> --json <extra>`.
+fn config_run(
+    (command, options): (&str, &[&str]),
+    name: &str,
+    tag: &str,
+    extra: &[&str],
+) -> (Report, PathBuf) {
     let runs = tmp(tag);
     let cfg = format!("{}/configs/{name}", env!("CARGO_MANIFEST_DIR"));
-    let mut args = vec![
-        "run",
-        cfg.as_str(),
-        "--lockstep",
-        "--runs-dir",
-        runs.to_str().unwrap(),
-        "--json",
-    ];
+    let mut args = vec![command, cfg.as_str()];
+    args.extend_from_slice(options);
+    args.extend_from_slice(&["--runs-dir", runs.to_str().unwrap(), "--json"]);
     args.extend_from_slice(extra);
     let rep = run_report(&args);
     (rep, only_run_dir(&runs))

@@ -16,7 +16,7 @@
 //! thread's lockstep time base to that loop's (its tick, its simulated time, whether it is
 //! the master), which in a process of its own each loop sets once.
 
-use super::{files, lockstep, slowed, tune, Builder, Loop, NodeError, NodeSpec, Process};
+use super::{files, lockstep, tune, Builder, Loop, NodeError, NodeSpec, Process};
 use crate::bus::Bus;
 use crate::clock::now_ns;
 use crate::config::{KindInfo, Resolved};
@@ -177,35 +177,14 @@ fn open<'a>(
     spec: &'a NodeSpec,
     bus: &Bus,
 ) -> Result<Stepped<'a>, NodeError> {
-    let lp = resolved
-        .loop_named(&spec.loop_name)
-        .ok_or_else(|| NodeError::Setup {
-            loop_name: spec.loop_name.clone(),
-            what: "no such loop in the run's config".into(),
-        })?;
-    let mut ctx = super::NodeContext::new(bus, resolved, lp, kind);
-    ctx.fault_base_ns = files::time_base(resolved, spec);
-    ctx.run_dir = Some(spec.run_dir.clone());
-    ctx.known_params()?;
-    let mut law = build(&mut ctx)?;
-    let mut p = Process::new(
-        bus,
-        resolved,
-        (lp, kind),
-        spec,
-        &mut ctx,
-        law.flies_mission(),
-    )?;
-    if resolved.set.run.mcap {
-        p.trace = Some(super::read_trace(resolved, lp, spec, p.ports.inputs.len())?);
-    }
-    let intervals = files::open_interval_log(spec, resolved, lp, &p.ports, &mut *law)?;
-    let (grant, _guard) = super::apply_rt(resolved, lp)?;
-    let law: Box<dyn Loop> =
-        match slowed::Slowed::windows(resolved, lp, files::time_base(resolved, spec)) {
-            None => law,
-            Some(w) => Box::new(slowed::Slowed::new(law, w)),
-        };
+    let super::Opened {
+        p,
+        law,
+        intervals,
+        grant,
+        rt_guard: _,
+    } = super::open_loop(resolved, kind, build, spec, bus)?;
+    let lp = p.lp;
     let mut ex = Executive::new(super::schedule_of(lp, spec));
     let start = now_ns();
     ex.join_grid_at(start);

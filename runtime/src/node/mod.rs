@@ -195,37 +195,15 @@ pub fn run_node(
 ) -> Result<LoopSummary, NodeError> {
     periodic::install_stop_handler();
     die_with_supervisor();
-    let lp = resolved
-        .loop_named(&spec.loop_name)
-        .ok_or_else(|| NodeError::Setup {
-            loop_name: spec.loop_name.clone(),
-            what: "no such loop in the run's config".into(),
-        })?;
-    let bus = Bus::new(&spec.run_id, &lp.name)?;
-    let mut ctx = NodeContext::new(&bus, resolved, lp, kind);
-    ctx.fault_base_ns = files::time_base(resolved, spec);
-    ctx.run_dir = Some(spec.run_dir.clone());
-    ctx.known_params()?;
-    let mut law = build(&mut ctx)?;
-    let mut p = Process::new(
-        &bus,
-        resolved,
-        (lp, kind),
-        spec,
-        &mut ctx,
-        law.flies_mission(),
-    )?;
-    if resolved.set.run.mcap {
-        p.trace = Some(read_trace(resolved, lp, spec, p.ports.inputs.len())?);
-    }
-    // Before the real-time settings: the log's writer thread must not inherit them.
-    let mut intervals = files::open_interval_log(spec, resolved, lp, &p.ports, &mut *law)?;
-    let (grant, _rt_guard) = apply_rt(resolved, lp)?;
-    let mut law: Box<dyn Loop> =
-        match slowed::Slowed::windows(resolved, lp, files::time_base(resolved, spec)) {
-            None => law,
-            Some(w) => Box::new(slowed::Slowed::new(law, w)),
-        };
+    let bus = Bus::new(&spec.run_id, &spec.loop_name)?;
+    let Opened {
+        mut p,
+        mut law,
+        mut intervals,
+        grant,
+        rt_guard: _rt_guard,
+    } = open_loop(resolved, kind, build, spec, &bus)?;
+    let lp = p.lp;
     let law: &mut dyn Loop = &mut *law;
     let (mut ex, run, result) = p.releases(law, &mut intervals, grant);
     let end_of_log = match p.lockstep.is_some() {
@@ -257,6 +235,66 @@ pub fn run_node(
     law.finish(&spec.run_dir)?;
     result?;
     Ok(summary)
+}
+
+/// A loop set up as its process has it before its releases.
+struct Opened<'a> {
+    /// Its ports, chores, tuner and read trace.
+    p: Process<'a>,
+    /// Its law, slowed where a slow fault aims at it.
+    law: Box<dyn Loop>,
+    intervals: crate::stats::intervals::IntervalLog,
+    /// What the real-time settings granted, and the settings held for the run.
+    grant: RtGrant,
+    rt_guard: rt::RtGuard,
+}
+
+/// Sets up loop `spec.loop_name` of `resolved` on `bus`: its law from `build`, its ports,
+/// chores, tuner, trace and interval log, then its real-time settings.
+fn open_loop<'a>(
+    resolved: &'a Resolved,
+    kind: &KindInfo,
+    build: Builder,
+    spec: &'a NodeSpec,
+    bus: &Bus,
+) -> Result<Opened<'a>, NodeError> {
+    let lp = resolved
+        .loop_named(&spec.loop_name)
+        .ok_or_else(|| NodeError::Setup {
+            loop_name: spec.loop_name.clone(),
+            what: "no such loop in the run's config".into(),
+        })?;
+    let mut ctx = NodeContext::new(bus, resolved, lp, kind);
+    ctx.fault_base_ns = files::time_base(resolved, spec);
+    ctx.run_dir = Some(spec.run_dir.clone());
+    ctx.known_params()?;
+    let mut law = build(&mut ctx)?;
+    let mut p = Process::new(
+        bus,
+        resolved,
+        (lp, kind),
+        spec,
+        &mut ctx,
+        law.flies_mission(),
+    )?;
+    if resolved.set.run.mcap {
+        p.trace = Some(read_trace(resolved, lp, spec, p.ports.inputs.len())?);
+    }
+    // Before the real-time settings: the log's writer thread must not inherit them.
+    let intervals = files::open_interval_log(spec, resolved, lp, &p.ports, &mut *law)?;
+    let (grant, rt_guard) = apply_rt(resolved, lp)?;
+    let law: Box<dyn Loop> =
+        match slowed::Slowed::windows(resolved, lp, files::time_base(resolved, spec)) {
+            None => law,
+            Some(w) => Box::new(slowed::Slowed::new(law, w)),
+        };
+    Ok(Opened {
+        p,
+        law,
+        intervals,
+        grant,
+        rt_guard,
+    })
 }
 
 /// The read trace of this process (`<loop>.<pid>.reads`, for replay), sized for the run.
