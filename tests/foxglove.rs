@@ -220,7 +220,7 @@ fn in_lockstep_a_client_that_came_before_the_loops_gets_the_trajectory_at_its_st
     std::fs::write(
         &cfg,
         format!(
-            "{}\n[foxglove]\nlisten = {addr:?}\nwait_for_client_s = 15\n",
+            "{}\n[foxglove]\nlisten = {addr:?}\nwait_for_client_s = 15\nbacklog = 100000\n",
             default_config_text()
         ),
     )
@@ -234,15 +234,13 @@ fn in_lockstep_a_client_that_came_before_the_loops_gets_the_trajectory_at_its_st
         COUNT,
         30,
     );
-    // Simulated time outruns the client: Foxglove's server drops a slow client's oldest
-    // messages, so it gets some of the states, each the plant's at its step and stamp,
-    // from the first (it subscribed before any loop started).
+    // Simulated time outruns the client, and the backlog holds every state of the run: it
+    // gets them all from the first (it subscribed before any loop started), each the
+    // plant's at its step and stamp.
     let samples = got["samples"].as_array().unwrap();
     assert_eq!(samples.len(), COUNT, "the client got too few states");
-    assert_eq!(
-        samples[0]["seq"], 1,
-        "the first state is the first of the run"
-    );
+    let seqs: Vec<u64> = samples.iter().map(|s| s["seq"].as_u64().unwrap()).collect();
+    assert_eq!(seqs, (1..=COUNT as u64).collect::<Vec<_>>());
     states_match_trajectory(&run_dir, samples);
     let rows = trajectory_rows(&run_dir);
     for s in samples {

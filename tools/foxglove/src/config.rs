@@ -64,7 +64,22 @@ pub struct FoxgloveConfig {
     /// whole mission may take less time than opening the connection.
     #[serde(default)]
     pub wait_for_client_s: f64,
+    /// Messages queued per client before the oldest are dropped (Foxglove's SDK's policy):
+    /// the most a slow client may lag. 4,096 is about a second of the default mission's
+    /// topics; a lockstep run watched whole wants its whole subscribed topics.
+    #[serde(default = "default_backlog")]
+    pub backlog: usize,
 }
+
+fn default_backlog() -> usize {
+    DEFAULT_BACKLOG
+}
+
+/// `backlog` unless told.
+pub const DEFAULT_BACKLOG: usize = 4096;
+
+/// The most `backlog` may be: a million messages of a few hundred bytes, per client.
+pub const MAX_BACKLOG: usize = 1_000_000;
 
 fn default_listen() -> String {
     DEFAULT_LISTEN.into()
@@ -123,6 +138,12 @@ impl FoxgloveConfig {
             p.push(format!(
                 "foxglove.wait_for_client_s: {} is not a wait from 0 to {MAX_WAIT_FOR_CLIENT_S} s (the supervisor gives a tool 20 s to be ready); give one such as 10, or 0 not to wait",
                 self.wait_for_client_s
+            ));
+        }
+        if !(1..=MAX_BACKLOG).contains(&self.backlog) {
+            p.push(format!(
+                "foxglove.backlog: {} is not a queue of 1 to {MAX_BACKLOG} messages; give one such as {DEFAULT_BACKLOG}",
+                self.backlog
             ));
         }
         p
@@ -306,6 +327,7 @@ mod tests {
         assert_eq!(f.listen, "127.0.0.1:8765");
         assert_eq!(f.host, "main");
         assert_eq!((f.max_delay_ms, f.wait_for_client_s), (10.0, 0.0));
+        assert_eq!(f.backlog, 4096);
         assert!(f.serves("state") && f.serves("stats/attitude"));
         assert!(f.problems(&["state"], &["plant"], &["main"]).is_empty());
     }
@@ -313,10 +335,10 @@ mod tests {
     #[test]
     fn each_bad_field_is_named_with_its_fix() {
         let f = cfg(
-            "listen = \"localhost\"\nhost = \"ground\"\ntopics = [\"state\", \"stats/plant\", \"stat\"]\nmax_delay_ms = 5000\nwait_for_client_s = 20",
+            "listen = \"localhost\"\nhost = \"ground\"\ntopics = [\"state\", \"stats/plant\", \"stat\"]\nmax_delay_ms = 5000\nwait_for_client_s = 20\nbacklog = 0",
         );
         let p = f.problems(&["state", "sensors"], &["plant"], &["main", "companion"]);
-        assert_eq!(p.len(), 5, "{p:?}");
+        assert_eq!(p.len(), 6, "{p:?}");
         assert!(p[0].starts_with("foxglove.listen: \"localhost\" is not an address and port; give one such as \"127.0.0.1:8765\""), "{}", p[0]);
         assert!(
             p[1].starts_with(
@@ -341,6 +363,11 @@ mod tests {
             p[4].starts_with("foxglove.wait_for_client_s: 20 is not a wait from 0 to 15 s"),
             "{}",
             p[4]
+        );
+        assert!(
+            p[5].starts_with("foxglove.backlog: 0 is not a queue of 1 to 1000000 messages"),
+            "{}",
+            p[5]
         );
         assert!(f.serves("stats/plant") && !f.serves("sensors"));
         let typo = read(&toml::from_str::<toml::Value>("lisen = \"x\"").unwrap()).unwrap_err();

@@ -48,9 +48,6 @@ const WAKE_RETRY_NS: u64 = 100_000;
 const WAKE_CAP_NS: u64 = 50_000_000;
 /// Lockstep: its rest when nothing came.
 const LOCKSTEP_REST: Duration = Duration::from_millis(1);
-/// Messages queued per client before the oldest are dropped (Foxglove's SDK's own policy):
-/// a second of the default mission's topics.
-const BACKLOG: usize = 4096;
 
 /// What the server does with a sample type: its entry in the registry.
 pub struct Entry {
@@ -300,7 +297,7 @@ fn start_server(
         .bind(addr.ip().to_string(), addr.port())
         .context(ctx)
         .listener(clients.clone())
-        .message_backlog_size(BACKLOG)
+        .message_backlog_size(f.backlog)
         .start_blocking()
         .map_err(|e| format!("foxglove.listen: cannot serve on {addr}: {e}"))?;
     let bound = SocketAddr::new(addr.ip(), handle.port());
