@@ -195,7 +195,7 @@ fn a_foxglove_client_is_served_every_recorded_topic_live_and_its_states_are_the_
     let f = server_in(&rep).expect("a foxglove section");
     assert!(f.problems.is_empty(), "{:?}", f.problems);
     assert_eq!(f.bound, addr);
-    assert_eq!(f.connections, 1);
+    assert_eq!((f.connections, f.clients_at_once), (1, 1));
     assert_eq!(f.subscribed, BTreeMap::from([("state".to_string(), 1)]));
     let st = &f.topics["state"];
     assert_eq!(
@@ -220,7 +220,7 @@ fn in_lockstep_a_client_that_came_before_the_loops_gets_the_trajectory_at_its_st
     std::fs::write(
         &cfg,
         format!(
-            "{}\n[foxglove]\nlisten = {addr:?}\nwait_for_client_s = 15\nbacklog = 100000\n",
+            "{}\n[foxglove]\nlisten = {addr:?}\nwait_for_client_s = 15\nbacklog = 100000\ntopics = [\"state\", \"stats/plant\"]\n",
             default_config_text()
         ),
     )
@@ -252,9 +252,23 @@ fn in_lockstep_a_client_that_came_before_the_loops_gets_the_trajectory_at_its_st
             "seq {seq}: stamp {t} s"
         );
     }
+    // `topics` names what is served: those two are advertised, and read, and nothing else.
+    let mut advertised: Vec<&str> = got["channels"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|c| c["topic"].as_str().unwrap())
+        .collect();
+    advertised.sort();
+    assert_eq!(advertised, ["state", "stats/plant"]);
     let f = server_in(&rep).expect("a foxglove section");
     assert!(f.problems.is_empty(), "{:?}", f.problems);
-    assert!(f.waited_s > 0.0 && f.waited_s < 15.0, "{}", f.waited_s);
+    assert_eq!(
+        f.topics.keys().collect::<Vec<_>>(),
+        ["state", "stats/plant"]
+    );
+    // It waited, and a client came (no problem says none did).
+    assert!(f.waited_s > 0.0, "{}", f.waited_s);
     assert_eq!(f.subscribed, BTreeMap::from([("state".to_string(), 1)]));
 }
 
@@ -331,4 +345,22 @@ fn a_bad_address_is_refused_and_a_taken_port_is_reported_while_the_run_flies() {
         md.contains(&format!("foxglove.listen: cannot serve on {addr}")),
         "{md}"
     );
+    // A wait for a client that never comes: the loops start without one, and say so.
+    let cfg = runs.join("wait.toml");
+    std::fs::write(
+        &cfg,
+        format!(
+            "{}\n[foxglove]\nlisten = \"127.0.0.1:0\"\nwait_for_client_s = 0.3\n",
+            default_config_text()
+        ),
+    )
+    .unwrap();
+    let (rep, _) = lockstep_file(&cfg, "2", &runs.join("wait"));
+    let f = server_in(&rep).expect("a foxglove section");
+    assert_eq!(
+        f.problems,
+        ["no client subscribed within foxglove.wait_for_client_s = 0.3 s: the loops started without one"]
+    );
+    assert_eq!(f.connections, 0);
+    assert!(rep.loops.iter().all(|l| l.exit == "end"));
 }

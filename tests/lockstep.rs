@@ -291,6 +291,27 @@ fn ledger(run_dir: &Path) -> String {
 }
 
 #[test]
+fn a_slow_fault_slows_the_same_releases_in_sim_as_in_run_lockstep() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    // 0.2 ms more per release of the position loop (50 Hz) for 1 s from 2 s: 50 releases,
+    // in simulated time, by either executor (the law wrapped the same way in both).
+    let dir = tmp("slow-sim");
+    let faults = dir.join("slow.toml");
+    std::fs::write(
+        &faults,
+        "[[fault]]\nname = \"position-slow\"\nkind = \"slow\"\ntarget = \"position\"\nstart_s = 2.0\nduration_s = 1.0\nextra_us = 200\n",
+    )
+    .unwrap();
+    let extra = ["--duration", "4", "--faults", faults.to_str().unwrap()];
+    let (a, _) = lockstep_run_tagged("quadrotor.toml", "slow-ls", &extra);
+    let (b, _) = sim_run_tagged("quadrotor.toml", "slow-sim-run", &extra);
+    let slowed = |r: &Report| loop_of(r, "position").counters["fault.releases_slowed"];
+    assert_eq!(slowed(&a), 50.0);
+    assert_eq!(slowed(&b), 50.0);
+    assert_eq!(lockstep_signature(&a), lockstep_signature(&b));
+}
+
+#[test]
 fn sim_in_one_thread_flies_every_shipped_config_as_run_lockstep_does() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/configs");

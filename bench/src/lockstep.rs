@@ -92,6 +92,30 @@ fn one(exe: &Path, executor: &[&str], cfg: &Path, runs: &Path) -> Result<(f64, f
     Ok((ticks, rep.duration_s / phase_s, wall, rep.duration_s))
 }
 
+/// The points as a markdown table.
+fn print_table(points: &[Point], repeats: usize, seconds: f64) {
+    println!(
+        "Lockstep speed on {} cores, {repeats} interleaved repeats (synthetic sets {seconds} s of simulated time)",
+        machine().cpus
+    );
+    println!(
+        "| set | loops | executor | ticks / s (lockstep phase) | x real time (phase) | wall s (whole run) | x real time (whole run) |"
+    );
+    println!("|---|---|---|---|---|---|---|");
+    for p in points {
+        println!(
+            "| {} | {} | {} | {:.0} | {:.1} | {:.2} | {:.1} |",
+            p.set,
+            p.loops,
+            p.executor,
+            p.ticks_per_s,
+            p.realtime_factor,
+            p.wall_s,
+            p.wall_realtime_factor
+        );
+    }
+}
+
 /// Runs the benchmark and writes `out`.
 pub fn run(seconds: f64, repeats: usize, out: &Path) -> Result<()> {
     let exe = std::env::current_exe()?;
@@ -149,26 +173,7 @@ pub fn run(seconds: f64, repeats: usize, out: &Path) -> Result<()> {
             repeats: g.iter().map(|x| (x.0, x.2)).collect(),
         })
         .collect();
-    println!(
-        "Lockstep speed on {} cores, {repeats} interleaved repeats (synthetic sets {seconds} s of simulated time)",
-        machine().cpus
-    );
-    println!(
-        "| set | loops | executor | ticks / s (lockstep phase) | x real time (phase) | wall s (whole run) | x real time (whole run) |"
-    );
-    println!("|---|---|---|---|---|---|---|");
-    for p in &points {
-        println!(
-            "| {} | {} | {} | {:.0} | {:.1} | {:.2} | {:.1} |",
-            p.set,
-            p.loops,
-            p.executor,
-            p.ticks_per_s,
-            p.realtime_factor,
-            p.wall_s,
-            p.wall_realtime_factor
-        );
-    }
+    print_table(&points, repeats, seconds);
     let result = LockstepResult {
         bench: "lockstep",
         machine: machine(),

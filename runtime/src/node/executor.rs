@@ -67,34 +67,67 @@ impl std::fmt::Display for Failed {
 /// Runs every loop of the lockstep set `resolved` in this thread to the end of simulated
 /// time (or a stop request) and leaves each loop's files in the run directory, as its
 /// process would. `loops` gives each loop's kind and builder, `specs` its run, in the set's
-/// order. Returns the summaries, in that order. A loop that fails (to set up, or in a
-/// step) ends the set: its summary names its error, the others' say they were stopped.
+/// order. Returns the summaries, in that order. A loop that cannot be set up ends the set
+/// before any step; one that fails in a step ends it there: its summary names its error,
+/// the others' say they were stopped.
 pub fn run_set(
     resolved: &Resolved,
     loops: &[(KindInfo, Builder)],
     specs: &[NodeSpec],
 ) -> Result<SetRun, Failed> {
-    let failed = |loop_name: &str| {
-        let loop_name = loop_name.to_string();
-        move |error| Failed { loop_name, error }
-    };
     periodic::install_stop_handler();
-    let master_name = resolved.lockstep_master().to_string();
-    let master_source = crate::msg::source_id(&master_name);
     let buses = specs
         .iter()
-        .map(|s| Bus::new(&s.run_id, &s.loop_name).map_err(|e| failed(&s.loop_name)(e.into())))
+        .map(|s| Bus::new(&s.run_id, &s.loop_name).map_err(|e| failed(&s.loop_name, e.into())))
         .collect::<Result<Vec<_>, _>>()?;
     let mut set = vec![];
     for ((spec, bus), (kind, build)) in specs.iter().zip(&buses).zip(loops) {
-        set.push(open(resolved, kind, *build, spec, bus).map_err(failed(&spec.loop_name))?);
+        set.push(open(resolved, kind, *build, spec, bus).map_err(|e| failed(&spec.loop_name, e))?);
     }
-    for s in set.iter_mut() {
-        s.master = s.p.lp.name == master_name;
+    begin(&mut set);
+    let counts = files::ReleaseCounts::enter();
+    let t0 = now_ns();
+    let ticked = tick(&mut set, resolved);
+    let t_end = now_ns();
+    let counts = counts.leave();
+    // Every loop's files, the failed one's with its error; the first error of all is the
+    // set's (a failed step, else a loop that could not write its files).
+    let mut failure = ticked.failure;
+    let mut summaries = vec![];
+    let mut first_err: Option<Failed> = None;
+    for (i, s) in set.into_iter().enumerate() {
+        let name = s.p.lp.name.clone();
+        let result = match failure.take_if(|(f, _)| *f == i) {
+            Some((_, e)) => Err(e),
+            None => Ok(ticked.exit.clone()),
+        };
+        let (summary, error) = s.finish(resolved, result, (&counts, t_end));
+        if let Some(e) = error {
+            first_err.get_or_insert_with(|| failed(&name, e));
+        }
+        summaries.extend(summary);
     }
-    // Every loop's ports exist: connect them all, then begin the releases together at
-    // simulated time 0 (the processes' start barrier does this across processes).
-    for s in &set {
+    match first_err {
+        Some(e) => Err(e),
+        None => Ok(SetRun {
+            summaries,
+            ticks: ticked.ticks,
+            ticks_s: (t_end - t0) as f64 * 1e-9,
+        }),
+    }
+}
+
+fn failed(loop_name: &str, error: NodeError) -> Failed {
+    Failed {
+        loop_name: loop_name.to_string(),
+        error,
+    }
+}
+
+/// Every loop's ports exist: connects them all, then begins the releases together at
+/// simulated time 0 (the processes' start barrier does this across processes).
+fn begin(set: &mut [Stepped<'_>]) {
+    for s in set.iter() {
         s.p.ports.connect();
         s.p.chores.connect();
         s.p.tuner.connect();
@@ -106,16 +139,25 @@ pub fn run_set(
         s.intervals.wait_for_writer();
         s.intervals.start(0);
     }
-    let dt = crate::clock::NS_PER_S / resolved.set.run.base_rate_hz as u64;
-    let ticks = (resolved.set.run.duration_s * resolved.set.run.base_rate_hz as f64).round() as u64;
-    let counts = files::ReleaseCounts::enter();
-    let t0 = now_ns();
-    let mut stepped = 0;
-    // How the set ended, and the loop that failed, if one did.
-    let mut exit = Exit::End;
-    let mut failure: Option<(usize, NodeError)> = None;
-    'ticks: for k in 0..ticks {
-        // The followers due on tick k, then the master over [k, k+1).
+}
+
+/// How the ticks ended.
+struct Ticked {
+    /// Ticks stepped whole.
+    ticks: u64,
+    exit: Exit,
+    /// The loop (its index in the set) whose step failed, and why.
+    failure: Option<(usize, NodeError)>,
+}
+
+/// Steps the set over simulated time: on each tick k the followers due on it, then the
+/// master over [k, k+1), each with the thread's lockstep time base set to its own.
+fn tick(set: &mut [Stepped<'_>], resolved: &Resolved) -> Ticked {
+    let master_source = crate::msg::source_id(resolved.lockstep_master());
+    let base = resolved.set.run.base_rate_hz;
+    let dt = crate::clock::NS_PER_S / base as u64;
+    let ticks = (resolved.set.run.duration_s * base as f64).round() as u64;
+    for k in 0..ticks {
         for pass in [false, true] {
             for (i, s) in set.iter_mut().enumerate().filter(|(_, s)| s.master == pass) {
                 if !s.master && !k.is_multiple_of(s.divisor) {
@@ -128,44 +170,26 @@ pub fn run_set(
                 crate::lockstep::enable(master_source, s.master);
                 crate::lockstep::set_time(tick, t_ns);
                 if let Err(e) = s.step(index, t_ns) {
-                    failure = Some((i, e));
-                    exit = Exit::Stopped;
-                    break 'ticks;
+                    return Ticked {
+                        ticks: k,
+                        exit: Exit::Stopped,
+                        failure: Some((i, e)),
+                    };
                 }
             }
         }
-        stepped = k + 1;
         if periodic::stop_requested() {
-            exit = Exit::Stopped;
-            break;
+            return Ticked {
+                ticks: k + 1,
+                exit: Exit::Stopped,
+                failure: None,
+            };
         }
     }
-    let t_end = now_ns();
-    let ticks_s = (t_end - t0) as f64 * 1e-9;
-    let counts = counts.leave();
-    // Every loop's files, the failed one's with its error; the first error of all is the
-    // set's (a failed step, else a loop that could not write its files).
-    let mut summaries = vec![];
-    let mut first_err: Option<Failed> = None;
-    for (i, s) in set.into_iter().enumerate() {
-        let name = s.p.lp.name.clone();
-        let result = match failure.take_if(|(f, _)| *f == i) {
-            Some((_, e)) => Err(e),
-            None => Ok(exit.clone()),
-        };
-        let (summary, error) = s.finish(resolved, result, (&counts, t_end));
-        if let Some(e) = error {
-            first_err.get_or_insert_with(|| failed(&name)(e));
-        }
-        summaries.extend(summary);
-    }
-    match first_err {
-        Some(e) => Err(e),
-        None => Ok(SetRun {
-            summaries,
-            ticks: stepped,
-            ticks_s,
-        }),
+    Ticked {
+        ticks,
+        exit: Exit::End,
+        failure: None,
     }
 }
 
@@ -199,7 +223,7 @@ fn open<'a>(
         late_start,
         first_release: start,
         last_ns: 0,
-        master: false,
+        master: lp.name == resolved.lockstep_master(),
         divisor,
         allocs: (0, 0),
     };

@@ -399,6 +399,43 @@ mod tests {
     }
 
     #[test]
+    fn the_server_runs_on_the_tables_host_only() {
+        // This host's set (a split run's loops are its own host's): its first loop's host.
+        let on = |host: Option<&str>| {
+            let h = host.map_or(String::new(), |h| format!("host = \"{h}\"\n"));
+            let set: LoopSet = toml::from_str(&format!(
+                "[run]\nname = \"t\"\nduration_s = 1.0\n[[loop]]\nname = \"a\"\nkind = \"synthetic\"\nrate_hz = 10\n{h}"
+            ))
+            .unwrap();
+            Resolved {
+                set,
+                topics: BTreeMap::new(),
+                remote_loops: 0,
+            }
+        };
+        let main: toml::Value = toml::from_str("").unwrap();
+        let companion: toml::Value = toml::from_str("host = \"companion\"").unwrap();
+        let p = processes(&main, &on(None));
+        assert_eq!(p.len(), 1);
+        assert_eq!(
+            (
+                p[0].command,
+                p[0].summary_file.as_str(),
+                p[0].lockstep_needs_it
+            ),
+            ("foxglove-serve", "foxglove.json", false)
+        );
+        assert!(processes(&main, &on(Some("companion"))).is_empty());
+        assert_eq!(processes(&companion, &on(Some("companion"))).len(), 1);
+        assert!(processes(&companion, &on(None)).is_empty());
+        let bad: toml::Value = toml::from_str("lisen = 1").unwrap();
+        assert!(
+            processes(&bad, &on(None)).is_empty(),
+            "a table that does not read"
+        );
+    }
+
+    #[test]
     fn the_report_says_where_it_served_or_why_it_did_not() {
         let mut f = FoxgloveReport {
             listen: "127.0.0.1:0".into(),

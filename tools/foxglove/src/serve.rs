@@ -25,7 +25,7 @@ use anyhow::{Context as _, Result};
 use std::collections::{BTreeMap, HashMap};
 use std::net::SocketAddr;
 use std::path::Path;
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
@@ -109,8 +109,8 @@ impl Open<'_> {
 
 /// A served topic whatever its type.
 trait Served {
-    /// Sends what arrived since the last call; how many samples that was and the newest
-    /// stamp among them. `sent(stamp)` is called with each sample's stamp as it is sent.
+    /// Sends what arrived since the last call (encoded only for a subscribed client); how
+    /// many samples that was. `sent(stamp)` is called with each sample's stamp.
     fn drain(&mut self, buf: &mut Vec<u8>, sent: &mut dyn FnMut(u64)) -> Result<usize>;
     fn topic(&self) -> &str;
     fn row(&self) -> ServedTopic;
@@ -309,6 +309,56 @@ fn write_summary(run: &Path, rep: &FoxgloveReport) -> Result<()> {
     Ok(())
 }
 
+/// Sends what comes on `taps` to the server's clients until `closed` and nothing more came,
+/// waking as the module's docs say; the delays from the fastest topic's stamps to their
+/// hand-off [ns] (real time only).
+fn forward(
+    taps: &mut [Box<dyn Served>],
+    r: &flightloop_runtime::config::Resolved,
+    f: &FoxgloveConfig,
+    closed: &AtomicBool,
+    rep: &mut FoxgloveReport,
+) -> Result<hdrhistogram::Histogram<u64>> {
+    let lockstep = r.set.run.lockstep;
+    let (fast, period_ns) = fastest(taps, r);
+    let mut arrivals = Arrivals::new(period_ns, WAKE_MARGIN_NS, WAKE_RETRY_NS);
+    let hold_ns = ((f.max_delay_ms * 1e6) as u64).max(period_ns / 2).max(1);
+    let mut delays = hdrhistogram::Histogram::<u64>::new_with_bounds(1, 60_000_000_000, 3)?;
+    let mut buf = Vec::with_capacity(1024);
+    let mut newest: Option<u64> = None;
+    loop {
+        // A close seen before the pass: every loop had ended, so what it finds is the last.
+        let last = closed.load(Ordering::Acquire);
+        rep.wakeups += 1;
+        let mut n = 0;
+        for (i, t) in taps.iter_mut().enumerate() {
+            let now = now_ns();
+            n += match i == fast {
+                true => t.drain(&mut buf, &mut |stamp| {
+                    arrivals.observe(stamp);
+                    newest = Some(newest.map_or(stamp, |x| x.max(stamp)));
+                    if !lockstep {
+                        let _ = delays.record(now.saturating_sub(stamp).max(1));
+                    }
+                })?,
+                false => t.drain(&mut buf, &mut |_| {})?,
+            };
+        }
+        if last && n == 0 {
+            return Ok(delays);
+        }
+        match lockstep {
+            true if n == 0 => std::thread::sleep(LOCKSTEP_REST),
+            true => {}
+            false => {
+                let due = newest.map(|t| t + hold_ns);
+                let wait = arrivals.wait_ns(due, now_ns(), WAKE_CAP_NS);
+                std::thread::sleep(Duration::from_nanos(wait));
+            }
+        }
+    }
+}
+
 /// `flightloop foxglove-serve --run DIR`: serves the run until its standard input closes
 /// (the supervisor closes it after the loops), then writes `foxglove.json`.
 pub fn serve(run: &Path) -> Result<()> {
@@ -351,44 +401,7 @@ pub fn serve(run: &Path) -> Result<()> {
     }
     // Every subscriber exists: the supervisor may start the loops.
     let closed = supervisor::child::ready()?;
-    let lockstep = r.set.run.lockstep;
-    let (fast, period_ns) = fastest(&taps, &r);
-    let mut arrivals = Arrivals::new(period_ns, WAKE_MARGIN_NS, WAKE_RETRY_NS);
-    let hold_ns = ((f.max_delay_ms * 1e6) as u64).max(period_ns / 2).max(1);
-    let mut delays = hdrhistogram::Histogram::<u64>::new_with_bounds(1, 60_000_000_000, 3)?;
-    let mut buf = Vec::with_capacity(1024);
-    let mut newest: Option<u64> = None;
-    loop {
-        // A close seen before the pass: every loop had ended, so what it finds is the last.
-        let last = closed.load(Ordering::Acquire);
-        rep.wakeups += 1;
-        let mut n = 0;
-        for (i, t) in taps.iter_mut().enumerate() {
-            let now = now_ns();
-            n += match i == fast {
-                true => t.drain(&mut buf, &mut |stamp| {
-                    arrivals.observe(stamp);
-                    newest = Some(newest.map_or(stamp, |x| x.max(stamp)));
-                    if !lockstep {
-                        let _ = delays.record(now.saturating_sub(stamp).max(1));
-                    }
-                })?,
-                false => t.drain(&mut buf, &mut |_| {})?,
-            };
-        }
-        if last && n == 0 {
-            break;
-        }
-        match lockstep {
-            true if n == 0 => std::thread::sleep(LOCKSTEP_REST),
-            true => {}
-            false => {
-                let due = newest.map(|t| t + hold_ns);
-                let wait = arrivals.wait_ns(due, now_ns(), WAKE_CAP_NS);
-                std::thread::sleep(Duration::from_nanos(wait));
-            }
-        }
-    }
+    let delays = forward(&mut taps, &r, &f, &closed, &mut rep)?;
     rep.clients_at_once = clients.most.load(Ordering::Relaxed);
     rep.connections = clients.connections.load(Ordering::Relaxed);
     rep.subscribed = clients.subscribed();
