@@ -16,8 +16,8 @@
 //! When it wakes (DESIGN.md, "Time"): in real time, for the sample of its fastest topic due
 //! `max_delay_ms` after the newest it sent (the phase of that topic's stamps on its
 //! producer's period, `wake::Arrivals`), then it sends everything that came since, on every
-//! topic. The default 10 ms is 100 wake-ups a second rather than 1,000, and a display at 60
-//! frames a second sees no difference. In lockstep simulated time runs many times faster
+//! topic. The default 10 ms is 100 wake-ups a second rather than 1,000, and shorter than a
+//! 60 Hz display's frame (16.7 ms). In lockstep simulated time runs many times faster
 //! than the wall clock, and the server is not part of it (simulated time never waits for a
 //! view): it drains as it can, resting 1 ms when nothing came.
 
