@@ -351,6 +351,10 @@ enum Cmd {
     Campaign(Box<crate::campaign::CampaignArgs>),
     /// Benchmarks: ipc, wakeup.
     Bench {
+        /// What the benchmark's clock reads, in its own process and its peers: `auto` (the
+        /// calibrated CPU counter where this machine qualifies, as a run's), `monotonic`.
+        #[arg(long, default_value = "auto", value_parser = ["auto", "monotonic"])]
+        time_base: String,
         #[command(subcommand)]
         which: crate::bench::BenchCmd,
     },
@@ -714,6 +718,10 @@ fn add_plots(
 /// warning says so.
 pub fn main(registry: Registry) -> ! {
     registry.install();
+    // The time base this process's supervisor calibrated, before anything reads the clock.
+    if let Err(e) = flightloop_runtime::clock::adopt_env() {
+        eprintln!("flightloop: warning: {e}");
+    }
     if !flightloop_runtime::alloc::is_global_allocator() {
         eprintln!(
             "flightloop: warning: this binary does not run on flightloop_runtime::alloc::RtAllocator, so heap allocations in releases are not counted (heap_allocs_in_releases reads 0); add `#[global_allocator] static A: flightloop_runtime::alloc::RtAllocator = flightloop_runtime::alloc::RtAllocator;` to its main.rs"
@@ -862,7 +870,10 @@ fn real_main() -> Result<()> {
         Cmd::Modes { a, json } => plant_cli::modes_cmd(&a, json)?,
         Cmd::Design { which, input, json } => design_cli::run(which, &input, json)?,
         Cmd::Campaign(a) => crate::campaign::main(&a)?,
-        Cmd::Bench { which } => crate::bench::run(which)?,
+        Cmd::Bench { which, time_base } => {
+            crate::bench::take_time_base(&time_base);
+            crate::bench::run(which)?
+        }
         Cmd::BenchPeer { which } => crate::bench::peer(which)?,
         Cmd::Inject(args) => inject::inject(&args)?,
         Cmd::Probe { run } => probe::probe(&run)?,

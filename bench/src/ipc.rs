@@ -361,6 +361,7 @@ fn print_ipc(r: &IpcResult, repeats: usize) {
     let samples = r.samples;
     let raw = &r.series[1].all;
     println!("IPC round trip, {} B sample, {samples} round trips x {repeats} repeats (interleaved), cores 0 <-> 1, busy-poll", r.payload_bytes);
+    println!("{}", r.machine.time_base);
     println!(
         "| transport | p50 us | p99 us | p99.9 us | max us | p50 / iceoryx2 | p50 per repeat us |"
     );

@@ -312,7 +312,26 @@ pub struct Machine {
     pub kernel: String,
     pub cpus: usize,
     pub model: String,
+    /// What the benchmark's clock read (`flightloop bench --time-base`).
+    pub time_base: String,
 }
+
+/// Takes `choice` (`auto` or `monotonic`) as this process's time base, as a run's supervisor
+/// does, and hands it to the peers it starts (they inherit `clock::ENV`).
+pub fn take_time_base(choice: &str) {
+    use flightloop_runtime::clock;
+    let m = flightloop_runtime::machine::Machine::probe();
+    let choice = match choice {
+        "monotonic" => clock::TimeBaseChoice::Monotonic,
+        _ => clock::TimeBaseChoice::Auto,
+    };
+    let tb = clock::for_run(choice, false, &m.counter_flags, m.clocksource.as_deref());
+    // Before any thread or peer: the peers read it at their start.
+    std::env::set_var(clock::ENV, clock::env_value());
+    let _ = TIME_BASE.set(tb.describe());
+}
+
+static TIME_BASE: std::sync::OnceLock<String> = std::sync::OnceLock::new();
 
 /// This machine.
 pub fn machine() -> Machine {
@@ -332,6 +351,10 @@ pub fn machine() -> Machine {
         kernel,
         cpus: flightloop_runtime::rt::cpu_count(),
         model,
+        time_base: TIME_BASE
+            .get()
+            .cloned()
+            .unwrap_or_else(|| "CLOCK_MONOTONIC (the bench's default)".into()),
     }
 }
 

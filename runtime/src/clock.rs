@@ -1,15 +1,64 @@
-//! Monotonic time in nanoseconds and absolute sleeps.
+//! Time in nanoseconds on CLOCK_MONOTONIC's scale, and absolute sleeps.
 //!
-//! All release times of a run are CLOCK_MONOTONIC nanoseconds, shared by every process of the
-//! run (the supervisor hands the epoch to each child). Sleeping to an absolute time with
-//! `clock_nanosleep(TIMER_ABSTIME)` does not accumulate drift the way relative sleeps do.
+//! All release times and stamps of a run are nanoseconds on CLOCK_MONOTONIC's scale, shared
+//! by every process of the run (the supervisor hands the epoch to each child). Sleeping to an
+//! absolute time with `clock_nanosleep(TIMER_ABSTIME)` does not accumulate drift the way
+//! relative sleeps do.
+//!
+//! The time base (DESIGN.md, "Time"): where the CPU's counter is trustworthy (x86_64 with an
+//! invariant TSC, `constant_tsc` and `nonstop_tsc`, and the kernel's clocksource `tsc`, which
+//! the kernel keeps only while the TSCs of all CPUs agree; aarch64's CNTVCT_EL0 with the
+//! clocksource `arch_sys_counter`), the supervisor calibrates the counter once against
+//! CLOCK_MONOTONIC ([`calibrate`]: paired reads over at least 100 ms, a least-squares line) and
+//! hands the line to every process of its run in [`ENV`]. [`now_ns`] then reads the counter
+//! and converts it with one 64 x 64 -> 128-bit multiply and a shift (no division, no vDSO
+//! sequence lock). Everywhere else, in lockstep (whose stamps are simulated time), and with
+//! `[run] time_base = "monotonic"`, [`now_ns`] is `clock_gettime(CLOCK_MONOTONIC)`.
+//!
+//! The x86_64 read is `lfence; rdtsc`: the fence keeps the read from executing before the
+//! instructions ahead of it, as the kernel's own ordered read does, so an execution time is
+//! not shortened and a receiver's clock is not read before the sample it ages.
+
+use serde::{Deserialize, Serialize};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering::Relaxed};
 
 /// Nanoseconds per second.
 pub const NS_PER_S: u64 = 1_000_000_000;
 
-/// CLOCK_MONOTONIC now [ns].
+/// The environment variable through which a supervisor hands its run's time base to the
+/// processes it starts: `counter BASE_COUNT BASE_NS MULT` or `monotonic`.
+pub const ENV: &str = "FLIGHTLOOP_TIME_BASE";
+
+/// The fixed-point shift of the counter's scale: ns = count * MULT >> SHIFT. 2^-40 keeps the
+/// scale's rounding (half a unit of MULT) under 20 ns an hour for counters up to 10 GHz.
+const SHIFT: u32 = 40;
+/// The shortest calibration window the supervisor uses [ns].
+pub const CALIBRATION_NS: u64 = 100_000_000;
+
+static COUNTER: AtomicBool = AtomicBool::new(false);
+static BASE_COUNT: AtomicU64 = AtomicU64::new(0);
+static BASE_NS: AtomicU64 = AtomicU64::new(0);
+static MULT: AtomicU64 = AtomicU64::new(0);
+
+/// Now [ns, CLOCK_MONOTONIC's scale]: the calibrated CPU counter when this process was given
+/// one ([`install`], [`adopt_env`]), else CLOCK_MONOTONIC.
 #[inline]
 pub fn now_ns() -> u64 {
+    if COUNTER.load(Relaxed) {
+        convert(
+            counter::read(),
+            BASE_COUNT.load(Relaxed),
+            BASE_NS.load(Relaxed),
+            MULT.load(Relaxed),
+        )
+    } else {
+        monotonic_ns()
+    }
+}
+
+/// CLOCK_MONOTONIC now [ns], whatever the time base.
+#[inline]
+pub fn monotonic_ns() -> u64 {
     let mut ts = libc::timespec {
         tv_sec: 0,
         tv_nsec: 0,
@@ -18,6 +67,363 @@ pub fn now_ns() -> u64 {
     // is served by the vDSO, so this is not a system call.
     unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
     ts.tv_sec as u64 * NS_PER_S + ts.tv_nsec as u64
+}
+
+/// A counter reading as nanoseconds: `base_ns + (count - base_count) * mult >> SHIFT`, signed,
+/// so a reading from before the base converts too.
+#[inline]
+fn convert(count: u64, base_count: u64, base_ns: u64, mult: u64) -> u64 {
+    let d = count.wrapping_sub(base_count) as i64 as i128;
+    (base_ns as i128 + ((d * mult as i128) >> SHIFT)) as u64
+}
+
+/// The CPU counter of this architecture.
+mod counter {
+    /// Its name in reports.
+    #[cfg(target_arch = "x86_64")]
+    pub const NAME: &str = "TSC";
+    #[cfg(target_arch = "aarch64")]
+    pub const NAME: &str = "CNTVCT_EL0";
+    #[cfg(not(any(target_arch = "x86_64", target_arch = "aarch64")))]
+    pub const NAME: &str = "none";
+
+    /// `lfence; rdtsc`: ordered after the instructions before it.
+    #[cfg(target_arch = "x86_64")]
+    #[inline(always)]
+    pub fn read() -> u64 {
+        // SAFETY: lfence and rdtsc exist on every x86_64 CPU.
+        unsafe {
+            core::arch::x86_64::_mm_lfence();
+            core::arch::x86_64::_rdtsc()
+        }
+    }
+
+    /// `isb; mrs cntvct_el0`: the barrier keeps the read from being speculated early.
+    #[cfg(target_arch = "aarch64")]
+    #[inline(always)]
+    pub fn read() -> u64 {
+        let v: u64;
+        // SAFETY: CNTVCT_EL0 is readable at EL0 on Linux (the kernel enables it for the vDSO).
+        unsafe { core::arch::asm!("isb", "mrs {v}, cntvct_el0", v = out(reg) v, options(nostack)) };
+        v
+    }
+
+    /// No counter: never installed (the time base qualifies only on the two above).
+    #[cfg(not(any(target_arch = "x86_64", target_arch = "aarch64")))]
+    #[inline(always)]
+    pub fn read() -> u64 {
+        0
+    }
+}
+
+/// `[run] time_base`: what a run's stamps and release times read.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum TimeBaseChoice {
+    /// The calibrated CPU counter where this machine qualifies ([`qualifies`]), else
+    /// CLOCK_MONOTONIC.
+    #[default]
+    Auto,
+    /// CLOCK_MONOTONIC (`clock_gettime`) in every process.
+    Monotonic,
+}
+
+/// A counter's line against CLOCK_MONOTONIC: ns = base_ns + (count - base_count) * mult >> 40.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Calibration {
+    /// The counter (`TSC`, `CNTVCT_EL0`).
+    pub counter: String,
+    /// Its frequency, from the fit [Hz].
+    pub hz: f64,
+    pub base_count: u64,
+    pub base_ns: u64,
+    pub mult: u64,
+    /// How long the paired reads spanned [ms], and how many anchors the line was fitted to.
+    pub window_ms: f64,
+    pub anchors: usize,
+    /// The largest distance of an anchor from the line plus half its read's bracket [ns]: how
+    /// far the converted counter may lie from CLOCK_MONOTONIC within the window.
+    pub error_ns: f64,
+}
+
+/// The time base of a run, as machine.json and the report name it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TimeBase {
+    /// `counter` or `monotonic`.
+    pub base: String,
+    /// Why this base (the counter's qualification, or why CLOCK_MONOTONIC).
+    pub why: String,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub calibration: Option<Calibration>,
+}
+
+impl TimeBase {
+    fn monotonic(why: impl Into<String>) -> TimeBase {
+        TimeBase {
+            base: "monotonic".into(),
+            why: why.into(),
+            calibration: None,
+        }
+    }
+
+    /// One line for reports and the doctor.
+    pub fn describe(&self) -> String {
+        match &self.calibration {
+            Some(c) => format!(
+                "time base: the CPU counter ({}, {:.3} MHz), calibrated against CLOCK_MONOTONIC over {:.0} ms ({} anchors, within {:.0} ns); {}",
+                c.counter,
+                c.hz * 1e-6,
+                c.window_ms,
+                c.anchors,
+                c.error_ns,
+                self.why
+            ),
+            None => format!("time base: CLOCK_MONOTONIC (clock_gettime): {}", self.why),
+        }
+    }
+}
+
+/// Whether this architecture's counter may be the time base, given the CPU's flags
+/// (`/proc/cpuinfo`) and the kernel's current clocksource: Ok with why, or Err with why not
+/// and the fix.
+pub fn qualifies(
+    arch: &str,
+    flags: &[String],
+    clocksource: Option<&str>,
+) -> Result<String, String> {
+    let has = |f: &str| flags.iter().any(|x| x == f);
+    match arch {
+        "x86_64" => {
+            let missing: Vec<&str> = ["constant_tsc", "nonstop_tsc"]
+                .into_iter()
+                .filter(|f| !has(f))
+                .collect();
+            if !missing.is_empty() {
+                return Err(format!(
+                    "the CPU lacks {} (its TSC may change rate or stop in idle states), so stamps read CLOCK_MONOTONIC",
+                    missing.join(" and ")
+                ));
+            }
+            match clocksource {
+                Some("tsc") => Ok("invariant TSC (constant_tsc, nonstop_tsc) and the kernel's clocksource is tsc".into()),
+                other => Err(format!(
+                    "the kernel's clocksource is {} rather than tsc (the kernel keeps tsc only while the CPUs' TSCs agree), so stamps read CLOCK_MONOTONIC; if the kernel marked the TSC unstable, boot with tsc=reliable only on hardware known to keep it in step",
+                    other.unwrap_or("unknown")
+                )),
+            }
+        }
+        "aarch64" => match clocksource {
+            Some("arch_sys_counter") => Ok("the architected counter CNTVCT_EL0 is the kernel's clocksource".into()),
+            other => Err(format!(
+                "the kernel's clocksource is {} rather than arch_sys_counter, so stamps read CLOCK_MONOTONIC",
+                other.unwrap_or("unknown")
+            )),
+        },
+        a => Err(format!("no CPU counter is used on {a}: stamps read CLOCK_MONOTONIC")),
+    }
+}
+
+/// Reads the counter and CLOCK_MONOTONIC `tries` times and keeps the pair whose counter
+/// reads bracket the clock's read most narrowly: (counter at the bracket's middle, the
+/// clock, the bracket in counts).
+fn anchor(tries: usize) -> (f64, u64, u64) {
+    let mut best = (0.0, 0, u64::MAX);
+    for _ in 0..tries {
+        let a = counter::read();
+        let m = monotonic_ns();
+        let b = counter::read();
+        let w = b.wrapping_sub(a);
+        if w < best.2 {
+            best = ((a as f64 + b as f64) / 2.0, m, w);
+        }
+    }
+    best
+}
+
+/// Fits the counter against CLOCK_MONOTONIC over `window_ns` (11 anchors, each the narrowest
+/// of 64 paired reads, a least-squares line). None on an architecture without a counter or
+/// when the counter does not advance with the clock.
+pub fn calibrate(window_ns: u64) -> Option<Calibration> {
+    if counter::NAME == "none" {
+        return None;
+    }
+    const ANCHORS: usize = 11;
+    let step = std::time::Duration::from_nanos(window_ns / (ANCHORS as u64 - 1));
+    let mut pts = Vec::with_capacity(ANCHORS);
+    for k in 0..ANCHORS {
+        if k > 0 {
+            std::thread::sleep(step);
+        }
+        pts.push(anchor(64));
+    }
+    fit(&pts)
+}
+
+/// The least-squares line ns(count) through `pts` (counter, ns, bracket in counts).
+fn fit(pts: &[(f64, u64, u64)]) -> Option<Calibration> {
+    let n = pts.len() as f64;
+    let (c0, t0) = (pts[0].0, pts[0].1);
+    // Centred on the first anchor: f64 keeps the differences exact to well under a count.
+    let xs: Vec<f64> = pts.iter().map(|p| p.0 - c0).collect();
+    let ys: Vec<f64> = pts.iter().map(|p| p.1 as f64 - t0 as f64).collect();
+    let (mx, my) = (xs.iter().sum::<f64>() / n, ys.iter().sum::<f64>() / n);
+    let sxx: f64 = xs.iter().map(|x| (x - mx) * (x - mx)).sum();
+    let sxy: f64 = xs.iter().zip(&ys).map(|(x, y)| (x - mx) * (y - my)).sum();
+    if sxx <= 0.0 {
+        return None;
+    }
+    let slope = sxy / sxx;
+    if !(slope.is_finite() && slope > 0.0) {
+        return None;
+    }
+    let at0 = my - slope * mx;
+    let error_ns = pts
+        .iter()
+        .zip(xs.iter().zip(&ys))
+        .map(|(p, (x, y))| (at0 + slope * x - y).abs() + p.2 as f64 * slope / 2.0)
+        .fold(0.0, f64::max);
+    Some(Calibration {
+        counter: counter::NAME.into(),
+        hz: 1e9 / slope,
+        base_count: c0.round() as u64,
+        base_ns: (t0 as f64 + at0).round() as u64,
+        mult: (slope * (1u64 << SHIFT) as f64).round() as u64,
+        window_ms: (pts[pts.len() - 1].1 - t0) as f64 * 1e-6,
+        anchors: pts.len(),
+        error_ns,
+    })
+}
+
+/// Makes [`now_ns`] read the counter through `c` in this process.
+pub fn install(c: &Calibration) {
+    BASE_COUNT.store(c.base_count, Relaxed);
+    BASE_NS.store(c.base_ns, Relaxed);
+    MULT.store(c.mult, Relaxed);
+    COUNTER.store(true, Relaxed);
+}
+
+/// Makes [`now_ns`] read CLOCK_MONOTONIC in this process.
+pub fn install_monotonic() {
+    COUNTER.store(false, Relaxed);
+}
+
+/// Whether [`now_ns`] reads the counter in this process.
+pub fn uses_counter() -> bool {
+    COUNTER.load(Relaxed)
+}
+
+/// [`ENV`]'s value for this process's time base, for the processes it starts.
+pub fn env_value() -> String {
+    match uses_counter() {
+        true => format!(
+            "counter {} {} {}",
+            BASE_COUNT.load(Relaxed),
+            BASE_NS.load(Relaxed),
+            MULT.load(Relaxed)
+        ),
+        false => "monotonic".into(),
+    }
+}
+
+/// Takes the time base the supervisor handed this process in [`ENV`] (none: CLOCK_MONOTONIC).
+/// Err names a value that is not one, and the process stays on CLOCK_MONOTONIC.
+pub fn adopt_env() -> Result<(), String> {
+    let Ok(v) = std::env::var(ENV) else {
+        return Ok(());
+    };
+    match parse_env(&v)? {
+        Some((base_count, base_ns, mult)) => {
+            BASE_COUNT.store(base_count, Relaxed);
+            BASE_NS.store(base_ns, Relaxed);
+            MULT.store(mult, Relaxed);
+            COUNTER.store(true, Relaxed);
+        }
+        None => install_monotonic(),
+    }
+    Ok(())
+}
+
+/// [`ENV`]'s value as (base count, base ns, mult), or None for `monotonic`.
+fn parse_env(v: &str) -> Result<Option<(u64, u64, u64)>, String> {
+    let w: Vec<&str> = v.split_whitespace().collect();
+    match w.as_slice() {
+        ["monotonic"] => Ok(None),
+        ["counter", a, b, m] if counter::NAME != "none" => match (a.parse(), b.parse(), m.parse()) {
+            (Ok(a), Ok(b), Ok(m)) if m > 0 => Ok(Some((a, b, m))),
+            _ => Err(format!("{ENV}={v:?}: the counter's base and scale are not three unsigned integers with a non-zero scale; this process reads CLOCK_MONOTONIC")),
+        },
+        _ => Err(format!("{ENV}={v:?} is not `counter BASE_COUNT BASE_NS MULT` or `monotonic` (a supervisor sets it); this process reads CLOCK_MONOTONIC")),
+    }
+}
+
+/// The time base a run takes: CLOCK_MONOTONIC in lockstep or when chosen or when the counter
+/// does not qualify, else the counter (calibrated now, or the line this process already
+/// has), installed in this process either way.
+pub fn for_run(
+    choice: TimeBaseChoice,
+    lockstep: bool,
+    flags: &[String],
+    clocksource: Option<&str>,
+) -> TimeBase {
+    if lockstep {
+        install_monotonic();
+        return TimeBase::monotonic(
+            "lockstep: stamps are simulated time, and the wall clock only times the releases",
+        );
+    }
+    if choice == TimeBaseChoice::Monotonic {
+        install_monotonic();
+        return TimeBase::monotonic("[run] time_base = \"monotonic\"");
+    }
+    let why = match qualifies(std::env::consts::ARCH, flags, clocksource) {
+        Ok(why) => why,
+        Err(why_not) => {
+            install_monotonic();
+            return TimeBase::monotonic(why_not);
+        }
+    };
+    let c = match INSTALLED.get() {
+        Some(c) => c.clone(),
+        None => match calibrate(CALIBRATION_NS) {
+            Some(c) => c,
+            None => {
+                install_monotonic();
+                return TimeBase::monotonic(
+                    "the counter did not advance with CLOCK_MONOTONIC while it was calibrated",
+                );
+            }
+        },
+    };
+    install(&c);
+    let _ = INSTALLED.set(c.clone());
+    TimeBase {
+        base: "counter".into(),
+        why,
+        calibration: Some(c),
+    }
+}
+
+/// The calibration this process made first (a supervisor's later runs reuse it).
+static INSTALLED: std::sync::OnceLock<Calibration> = std::sync::OnceLock::new();
+
+/// How far [`now_ns`] lies from CLOCK_MONOTONIC now: (now_ns - CLOCK_MONOTONIC [ns], the
+/// bracket of the clock reads around it [ns]), the narrowest of `tries`; (0, 0) when
+/// [`now_ns`] is CLOCK_MONOTONIC itself.
+pub fn offset_now(tries: usize) -> (i64, u64) {
+    if !uses_counter() {
+        return (0, 0);
+    }
+    let mut best = (0i64, u64::MAX);
+    for _ in 0..tries.max(1) {
+        let a = monotonic_ns();
+        let t = now_ns();
+        let b = monotonic_ns();
+        let w = b.saturating_sub(a);
+        if w < best.1 {
+            best = (t as i64 - (a + w / 2) as i64, w);
+        }
+    }
+    best
 }
 
 /// Sleeps until CLOCK_MONOTONIC reaches `deadline_ns` (returns at once if it has passed).
@@ -66,8 +472,141 @@ mod tests {
         let deadline = t0 + 2_000_000;
         assert!(sleep_until(deadline, || false));
         // The contract of an absolute sleep: never return before the deadline.
-        assert!(now_ns() >= deadline);
+        assert!(monotonic_ns() >= deadline);
         // A deadline in the past returns at once (no assertion on how fast: machine is noisy).
         assert!(sleep_until(t0, || false));
+    }
+
+    #[test]
+    fn the_conversion_is_the_line_it_was_given_on_both_sides_of_its_base() {
+        // 2.5 GHz: 0.4 ns per count, mult = 0.4 * 2^40.
+        let mult = (0.4 * (1u64 << SHIFT) as f64).round() as u64;
+        let base = 1u64 << 40;
+        assert_eq!(convert(base, base, 5_000, mult), 5_000);
+        // 2.5e9 counts after the base: one second, within the scale's rounding (2^-40).
+        let one_s = convert(base + 2_500_000_000, base, 5_000, mult);
+        assert!(
+            (one_s as i64 - (5_000 + NS_PER_S) as i64).abs() <= 1,
+            "{one_s}"
+        );
+        // Before the base (a reading taken before the calibration): converted backwards.
+        assert_eq!(convert(base - 2_500, base, 5_000, mult), 4_000);
+        // An hour of counts does not overflow (9e12 counts * 4.4e11 fits in 128 bits), and the
+        // scale's rounding (half a unit in 4.4e11: 1.1e-12) is under 4 ns over it.
+        let hour = convert(base + 9_000_000_000_000, base, 0, mult);
+        assert!((hour as i64 - 3_600 * NS_PER_S as i64).abs() <= 4, "{hour}");
+    }
+
+    #[test]
+    fn the_fit_recovers_a_known_line_and_its_error_bound() {
+        // Anchors on ns = 100 + 0.4 * (count - 1e12), one off the line by 30 ns, brackets
+        // of 50 counts (20 ns each side).
+        let pts: Vec<(f64, u64, u64)> = (0..11)
+            .map(|k| {
+                let c = 1e12 + k as f64 * 25_000_000.0;
+                let off = if k == 5 { 30 } else { 0 };
+                (c, 100 + (0.4 * (c - 1e12)) as u64 + off, 50)
+            })
+            .collect();
+        let f = fit(&pts).unwrap();
+        assert!((f.hz - 2.5e9).abs() < 1.0, "{}", f.hz);
+        assert_eq!(f.base_count, 1_000_000_000_000);
+        // The line least squares puts through one 30 ns outlier of 11 lies within 3 ns of
+        // the true one at the base; the bound is that outlier's distance plus its bracket.
+        assert!((f.base_ns as i64 - 100).abs() <= 3, "{}", f.base_ns);
+        assert!(
+            f.error_ns > 30.0 - 3.0 + 10.0 && f.error_ns < 30.0 + 10.0 + 1.0,
+            "{}",
+            f.error_ns
+        );
+        assert_eq!(f.window_ms, 100.0);
+        // A counter that does not advance gives no line.
+        assert!(fit(&[(5.0, 1, 1), (5.0, 2, 1)]).is_none());
+    }
+
+    #[test]
+    fn the_counter_qualifies_only_invariant_and_as_the_kernels_clocksource() {
+        let f = |s: &str| s.split_whitespace().map(str::to_string).collect::<Vec<_>>();
+        assert!(qualifies(
+            "x86_64",
+            &f("fpu constant_tsc nonstop_tsc rdtscp"),
+            Some("tsc")
+        )
+        .is_ok());
+        let e = qualifies("x86_64", &f("fpu constant_tsc"), Some("tsc")).unwrap_err();
+        assert!(
+            e.contains("nonstop_tsc") && !e.contains("constant_tsc and"),
+            "{e}"
+        );
+        let e = qualifies("x86_64", &f("constant_tsc nonstop_tsc"), Some("kvm-clock")).unwrap_err();
+        assert!(e.contains("kvm-clock") && e.contains("tsc=reliable"), "{e}");
+        assert!(qualifies("aarch64", &[], Some("arch_sys_counter")).is_ok());
+        assert!(qualifies("aarch64", &[], None)
+            .unwrap_err()
+            .contains("unknown"));
+        assert!(qualifies("riscv64", &[], Some("riscv_clocksource")).is_err());
+    }
+
+    #[test]
+    fn the_environment_hands_over_a_line_or_monotonic_and_refuses_anything_else() {
+        // parse_env, not adopt_env: this process's time base is shared by the tests' threads.
+        assert_eq!(parse_env("counter 7 11 13"), Ok(Some((7, 11, 13))));
+        assert_eq!(parse_env(" monotonic "), Ok(None));
+        for bad in ["counter 1 2", "counter 1 2 0", "counter a 2 3", "tsc", ""] {
+            let e = parse_env(bad).unwrap_err();
+            assert!(
+                e.contains(ENV) && e.contains("CLOCK_MONOTONIC"),
+                "{bad}: {e}"
+            );
+        }
+    }
+
+    #[test]
+    fn a_calibrated_counter_reads_clock_monotonic_within_its_error() {
+        let q = qualifies(
+            std::env::consts::ARCH,
+            &qualifying_flags(),
+            Some(&clocksource()),
+        );
+        if q.is_err() {
+            // Not this machine: the run tests exercise the fallback (time_base = "monotonic").
+            return;
+        }
+        let c = calibrate(CALIBRATION_NS).expect("a qualifying counter advances");
+        assert!(c.window_ms >= 100.0 && c.anchors == 11, "{c:?}");
+        assert!(c.mult > 0 && c.hz > 1e6, "{c:?}");
+        // The line, read now (not installed: the tests' threads share this process's base),
+        // within the calibration's error, this check's bracket, and 200 ns of drift.
+        let mut best = (i64::MAX, u64::MAX);
+        for _ in 0..64 {
+            let a = monotonic_ns();
+            let t = convert(counter::read(), c.base_count, c.base_ns, c.mult);
+            let b = monotonic_ns();
+            if b - a < best.1 {
+                best = (t as i64 - ((a + b) / 2) as i64, b - a);
+            }
+        }
+        assert!(
+            best.0.unsigned_abs() as f64 <= c.error_ns + best.1 as f64 + 200.0,
+            "offset {} ns, bracket {} ns, calibration {c:?}",
+            best.0,
+            best.1
+        );
+    }
+
+    fn qualifying_flags() -> Vec<String> {
+        std::fs::read_to_string("/proc/cpuinfo")
+            .unwrap_or_default()
+            .lines()
+            .find(|l| l.starts_with("flags"))
+            .map(|l| l.split_whitespace().map(str::to_string).collect())
+            .unwrap_or_default()
+    }
+
+    fn clocksource() -> String {
+        std::fs::read_to_string("/sys/devices/system/clocksource/clocksource0/current_clocksource")
+            .unwrap_or_default()
+            .trim()
+            .to_string()
     }
 }

@@ -64,7 +64,26 @@ pub struct Machine {
     pub root: bool,
     /// Whether `/dev/cpu_dma_latency` could be opened for writing.
     pub cpu_dma_latency: Option<bool>,
+    /// The CPU flags that decide whether its counter may be the time base (`constant_tsc`,
+    /// `nonstop_tsc`, `rdtscp`, `tsc_known_freq`, `tsc_reliable`, as CPU 0 has them).
+    #[serde(default)]
+    pub counter_flags: Vec<String>,
+    /// The kernel's current clocksource.
+    #[serde(default)]
+    pub clocksource: Option<String>,
+    /// The time base a run took (a run's machine.json; the doctor leaves it unset).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub time_base: Option<crate::clock::TimeBase>,
 }
+
+/// The CPU flags [`Machine::counter_flags`] keeps.
+const COUNTER_FLAGS: [&str; 5] = [
+    "constant_tsc",
+    "nonstop_tsc",
+    "rdtscp",
+    "tsc_known_freq",
+    "tsc_reliable",
+];
 
 /// One finding: what, why it matters, what to do.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -279,7 +298,32 @@ impl Machine {
             })
             .unwrap_or_default();
         m.virtualization = virtualization(root);
+        m.counter_flags = read(root, "/proc/cpuinfo")
+            .and_then(|t| {
+                let l = t.lines().find(|l| l.starts_with("flags"))?;
+                let (_, fl) = l.split_once(':')?;
+                Some(
+                    fl.split_whitespace()
+                        .filter(|f| COUNTER_FLAGS.contains(f))
+                        .map(str::to_string)
+                        .collect(),
+                )
+            })
+            .unwrap_or_default();
+        m.clocksource = read(
+            root,
+            "/sys/devices/system/clocksource/clocksource0/current_clocksource",
+        );
         m
+    }
+
+    /// Whether the CPU counter may be the time base here: Ok(why) or Err(why not).
+    pub fn counter_qualifies(&self) -> Result<String, String> {
+        crate::clock::qualifies(
+            std::env::consts::ARCH,
+            &self.counter_flags,
+            self.clocksource.as_deref(),
+        )
     }
 
     /// Each CPU's frequency governor and SMT siblings, under `root`.
@@ -331,7 +375,28 @@ impl Machine {
         self.kernel_findings(&mut add);
         self.cpu_findings(&mut add);
         self.memory_and_access_findings(&mut add);
+        self.time_base_findings(&mut add);
         f
+    }
+
+    /// The time base a run took, or (the doctor) whether the counter qualifies.
+    fn time_base_findings(&self, add: &mut dyn FnMut(bool, String, &str)) {
+        if let Some(tb) = &self.time_base {
+            let ok = tb.calibration.is_some() || self.counter_qualifies().is_ok();
+            return add(ok, tb.describe(), "stamps and release times cost a clock_gettime each (a few tens of ns); everything still works");
+        }
+        match self.counter_qualifies() {
+            Ok(why) => add(
+                true,
+                format!("time base: runs read the calibrated CPU counter: {why}"),
+                "",
+            ),
+            Err(why_not) => add(
+                false,
+                format!("time base: {why_not}"),
+                "stamps and release times then cost a clock_gettime each (a few tens of ns); everything still works",
+            ),
+        }
     }
 
     /// Preemption model, isolated cores, RT throttling.

@@ -162,3 +162,41 @@ fn a_dynamic_kernel_reports_its_current_mode() {
     );
     assert!(!finding(&none, "preemption").0);
 }
+
+#[test]
+fn the_time_base_finding_says_whether_the_cpu_counter_qualifies_and_why_not() {
+    // This development machine's kind: an invariant TSC that is the kernel's clocksource.
+    let vm = fixture("vm");
+    for f in ["constant_tsc", "nonstop_tsc", "rdtscp", "tsc_known_freq"] {
+        assert!(
+            vm.counter_flags.iter().any(|x| x == f),
+            "{f}: {:?}",
+            vm.counter_flags
+        );
+    }
+    assert_eq!(vm.clocksource.as_deref(), Some("tsc"));
+    // The arch of the fixture is x86_64; on another host the finding is about that host's arch.
+    if std::env::consts::ARCH == "x86_64" {
+        let (ok, what, _) = finding(&vm, "time base");
+        assert!(ok && what.contains("calibrated CPU counter"), "{what}");
+        // The tuned box was left on hpet: a note naming the clocksource and the way back.
+        let (ok, what, advice) = finding(&fixture("rt"), "time base");
+        assert!(
+            !ok && what.contains("hpet") && what.contains("CLOCK_MONOTONIC"),
+            "{what}"
+        );
+        assert!(advice.contains("clock_gettime"), "{advice}");
+    }
+    // A run's machine.json carries the base it took, and the finding names that instead.
+    let mut run = vm.clone();
+    run.time_base = Some(flightloop_runtime::clock::TimeBase {
+        base: "monotonic".into(),
+        why: "[run] time_base = \"monotonic\"".into(),
+        calibration: None,
+    });
+    let (_, what, _) = finding(&run, "time base");
+    assert!(
+        what.contains("CLOCK_MONOTONIC") && what.contains("time_base"),
+        "{what}"
+    );
+}

@@ -114,6 +114,11 @@ pub struct RunConfig {
     /// priority; `[topic.NAME] record_every` decimates or leaves a topic out).
     #[serde(default = "yes")]
     pub mcap: bool,
+    /// What stamps and release times read: `auto` (the CPU counter, calibrated against
+    /// CLOCK_MONOTONIC, where the machine qualifies: `flightloop doctor` says) or
+    /// `monotonic` (`clock_gettime` everywhere). Lockstep reads simulated time either way.
+    #[serde(default)]
+    pub time_base: crate::clock::TimeBaseChoice,
 }
 
 fn default_base_rate() -> u32 {

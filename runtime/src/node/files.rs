@@ -207,6 +207,7 @@ pub(super) fn summarize(
         param_changes: vec![],
         rt: run.grant,
         exit: run.exit,
+        clock_check: lockstep.is_none().then(crate::stats::ClockCheck::now),
     }
 }
 

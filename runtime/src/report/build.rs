@@ -65,6 +65,13 @@ pub fn build(
         };
         parts.sort_by_key(|(s, _)| s.pid);
         for (s, _) in &parts {
+            if let Some(c) = s.clock_check {
+                report.clock_checks.push(super::ClockCheckOf {
+                    loop_name: lp.name.clone(),
+                    pid: s.pid,
+                    check: c,
+                });
+            }
             report
                 .param_changes
                 .extend(s.param_changes.iter().map(|c| super::LoopParamChange {
@@ -95,8 +102,37 @@ pub fn build(
     report
         .param_changes
         .sort_by(|a, b| a.change.t_s.total_cmp(&b.change.t_s));
+    clock_drift_warning(&mut report);
     verdict(run_dir, resolved, events, &ledgers, &mut report);
     Ok(report)
+}
+
+/// How far apart the time base may lie from CLOCK_MONOTONIC before the run says so [ns]: a
+/// wake-up lateness or an input age is then off by as much.
+pub const CLOCK_DRIFT_WARN_NS: u64 = 2_000;
+
+/// A warning when a process's clock lay more than [`CLOCK_DRIFT_WARN_NS`] (beyond its
+/// check's bracket) from CLOCK_MONOTONIC at its end.
+fn clock_drift_warning(report: &mut Report) {
+    let worst = report.clock_checks.iter().max_by_key(|c| {
+        c.check
+            .offset_ns
+            .unsigned_abs()
+            .saturating_sub(c.check.bracket_ns)
+    });
+    if let Some(c) = worst {
+        let beyond = c
+            .check
+            .offset_ns
+            .unsigned_abs()
+            .saturating_sub(c.check.bracket_ns);
+        if beyond > CLOCK_DRIFT_WARN_NS {
+            report.warnings.push(format!(
+                "the time base lay {} ns from CLOCK_MONOTONIC in loop {:?} (pid {}) at its end (over {} us): its lateness and ages are off by as much; time_base = \"monotonic\" in [run] reads clock_gettime instead",
+                c.check.offset_ns, c.loop_name, c.pid, CLOCK_DRIFT_WARN_NS / 1000
+            ));
+        }
+    }
 }
 
 /// The summaries (`<loop>.<pid>.json`) in `run_dir` of the loops of `resolved`, by loop.

@@ -196,6 +196,16 @@ pub fn measured(loops: &[LoopReport]) -> Vec<crate::sched::Measured<'_>> {
     loops.iter().map(LoopReport::measured).collect()
 }
 
+/// A loop process's clock check (`stats::ClockCheck`).
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+pub struct ClockCheckOf {
+    #[serde(rename = "loop")]
+    pub loop_name: String,
+    pub pid: u32,
+    #[serde(flatten)]
+    pub check: crate::stats::ClockCheck,
+}
+
 /// The report of a run.
 #[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
 pub struct Report {
@@ -246,6 +256,9 @@ pub struct Report {
     pub machine: Option<crate::machine::Machine>,
     #[serde(default)]
     pub machine_warnings: Vec<String>,
+    /// Each loop process's clock against CLOCK_MONOTONIC at its end (real time only).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub clock_checks: Vec<ClockCheckOf>,
     /// What the MCAP recorder wrote (None: `run.mcap = false`, or a run without a recorder).
     #[serde(default)]
     pub recording: Option<Recording>,

@@ -444,6 +444,20 @@ fn closing_sections(s: &mut String, r: &Report) {
         for f in m.findings() {
             let _ = writeln!(s, "- {}{}", if f.ok { "" } else { "**note** " }, f.what);
         }
+        if let Some(c) = r
+            .clock_checks
+            .iter()
+            .max_by_key(|c| c.check.offset_ns.unsigned_abs())
+        {
+            let _ = writeln!(
+                s,
+                "- at their ends, the {} loop processes' clocks lay within {} ns of CLOCK_MONOTONIC (largest: {}, its reads {} ns apart)",
+                r.clock_checks.len(),
+                c.check.offset_ns.unsigned_abs(),
+                c.loop_name,
+                c.check.bracket_ns
+            );
+        }
         for w in &r.machine_warnings {
             let _ = writeln!(s, "- **note** {w}");
         }

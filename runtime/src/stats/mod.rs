@@ -615,6 +615,33 @@ pub struct LoopSummary {
     /// Changes of its live parameters, in order (`[[param]]`, `flightloop param set`).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub param_changes: Vec<ParamChange>,
+    /// This process's clock against CLOCK_MONOTONIC at its end (real time only): how far the
+    /// run's time base had drifted in it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub clock_check: Option<ClockCheck>,
+}
+
+/// A process's `now_ns` against CLOCK_MONOTONIC, read at its end.
+#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize, PartialEq)]
+pub struct ClockCheck {
+    /// now_ns - CLOCK_MONOTONIC [ns] (0 on CLOCK_MONOTONIC itself).
+    pub offset_ns: i64,
+    /// The bracket of the clock reads around it [ns].
+    pub bracket_ns: u64,
+    /// Whether now_ns read the CPU counter.
+    pub counter: bool,
+}
+
+impl ClockCheck {
+    /// Measured now, in this process.
+    pub fn now() -> ClockCheck {
+        let (offset_ns, bracket_ns) = crate::clock::offset_now(64);
+        ClockCheck {
+            offset_ns,
+            bracket_ns,
+            counter: crate::clock::uses_counter(),
+        }
+    }
 }
 
 /// Error writing or reading stats files.

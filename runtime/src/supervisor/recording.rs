@@ -107,6 +107,7 @@ impl Tool {
             .args(args)
             .arg("--run")
             .arg(run_dir)
+            .env(crate::clock::ENV, crate::clock::env_value())
             .stdin(Stdio::piped())
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())

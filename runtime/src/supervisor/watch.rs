@@ -211,7 +211,15 @@ fn write_first_files(
         source,
     };
     std::fs::write(run_dir.join(crate::run_dir::CONFIG), &opts.config_text).map_err(io)?;
-    let machine = crate::machine::Machine::probe();
+    let mut machine = crate::machine::Machine::probe();
+    // Before any process of the run starts: each is handed this base (clock::ENV).
+    let run = &resolved.set.run;
+    machine.time_base = Some(crate::clock::for_run(
+        run.time_base,
+        run.lockstep,
+        &machine.counter_flags,
+        machine.clocksource.as_deref(),
+    ));
     if let Ok(json) = serde_json::to_string_pretty(&machine) {
         std::fs::write(run_dir.join(crate::machine::FILE), json).map_err(io)?;
     }
@@ -246,6 +254,7 @@ impl Supervision<'_> {
             .arg(self.epoch_ns.to_string())
             .arg("--end-ns")
             .arg(self.end_ns.to_string())
+            .env(crate::clock::ENV, crate::clock::env_value())
             .stdin(Stdio::null())
             .spawn()
             .map_err(|source| SupervisorError::Spawn {
