@@ -24,13 +24,24 @@ fn time_base(rep: &Report) -> flightloop_runtime::clock::TimeBase {
 fn every_process_of_a_60_s_run_reads_the_handed_counter_within_2_us_of_clock_monotonic() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let runs = tmp("time-base-60");
+    // A short run first: the machine's first anchor (clock::with_long_baseline) is then at
+    // least a second older than the long run's window, whichever test ran first.
+    run_report(&[
+        "run",
+        "--duration",
+        "1",
+        "--no-mcap",
+        "--runs-dir",
+        runs.join("first").to_str().unwrap(),
+        "--json",
+    ]);
     let rep = run_report(&[
         "run",
         "--duration",
         "60",
         "--no-mcap",
         "--runs-dir",
-        runs.to_str().unwrap(),
+        runs.join("long").to_str().unwrap(),
         "--json",
     ]);
     let tb = time_base(&rep);
@@ -47,6 +58,8 @@ fn every_process_of_a_60_s_run_reads_the_handed_counter_within_2_us_of_clock_mon
         .expect("a qualifying machine calibrates");
     assert_eq!(tb.base, "counter");
     assert!(cal.window_ms >= 100.0, "{cal:?}");
+    // Its rate over the span back to that anchor, not the 100 ms window alone.
+    assert!(cal.scale_baseline_s >= 1.0, "{cal:?}");
     for c in &rep.clock_checks {
         // Each process took the supervisor's line (clock::ENV), not its own clock.
         assert!(c.check.counter, "{c:?}");

@@ -51,6 +51,7 @@ struct E2eResult {
 fn variant_config(base: &toml::Value, variant: &str, seconds: f64) -> Result<String> {
     let mut v = base.clone();
     v["run"]["duration_s"] = toml::Value::Float(seconds);
+    v["run"]["time_base"] = toml::Value::String(crate::time_base_choice().into());
     let loops = v
         .get_mut("loop")
         .and_then(|l| l.as_array_mut())

@@ -329,9 +329,20 @@ pub fn take_time_base(choice: &str) {
     // Before any thread or peer: the peers read it at their start.
     std::env::set_var(clock::ENV, clock::env_value());
     let _ = TIME_BASE.set(tb.describe());
+    let _ = TIME_BASE_CHOICE.set(match choice {
+        clock::TimeBaseChoice::Monotonic => "monotonic",
+        clock::TimeBaseChoice::Auto => "auto",
+    });
 }
 
 static TIME_BASE: std::sync::OnceLock<String> = std::sync::OnceLock::new();
+static TIME_BASE_CHOICE: std::sync::OnceLock<&'static str> = std::sync::OnceLock::new();
+
+/// `bench --time-base` (`auto` unless given): the runs a benchmark starts take it as their
+/// `[run] time_base`.
+pub fn time_base_choice() -> &'static str {
+    TIME_BASE_CHOICE.get().copied().unwrap_or("auto")
+}
 
 /// This machine.
 pub fn machine() -> Machine {

@@ -141,6 +141,10 @@ pub struct Calibration {
     /// How long the paired reads spanned [ms], and how many anchors the line was fitted to.
     pub window_ms: f64,
     pub anchors: usize,
+    /// How long a span the scale was measured over [s]: the window, or back to the first
+    /// anchor any run took on this machine since its boot (see [`with_long_baseline`]).
+    #[serde(default)]
+    pub scale_baseline_s: f64,
     /// The largest distance of an anchor from the line plus half its read's bracket [ns]: how
     /// far the converted counter may lie from CLOCK_MONOTONIC within the window.
     pub error_ns: f64,
@@ -170,12 +174,13 @@ impl TimeBase {
     pub fn describe(&self) -> String {
         match &self.calibration {
             Some(c) => format!(
-                "time base: the CPU counter ({}, {:.3} MHz), calibrated against CLOCK_MONOTONIC over {:.0} ms ({} anchors, within {:.0} ns); {}",
+                "time base: the CPU counter ({}, {:.6} MHz), calibrated against CLOCK_MONOTONIC over {:.0} ms ({} anchors, within {:.0} ns; its rate over {:.1} s); {}",
                 c.counter,
                 c.hz * 1e-6,
                 c.window_ms,
                 c.anchors,
                 c.error_ns,
+                c.scale_baseline_s,
                 self.why
             ),
             None => format!("time base: CLOCK_MONOTONIC (clock_gettime): {}", self.why),
@@ -244,6 +249,11 @@ fn anchor(tries: usize) -> (f64, u64, u64) {
 /// of 64 paired reads, a least-squares line). None on an architecture without a counter or
 /// when the counter does not advance with the clock.
 pub fn calibrate(window_ns: u64) -> Option<Calibration> {
+    calibrate_anchors(window_ns).map(|(c, _)| c)
+}
+
+/// [`calibrate`], with the anchors.
+fn calibrate_anchors(window_ns: u64) -> Option<(Calibration, Vec<Anchor>)> {
     if counter::NAME == "none" {
         return None;
     }
@@ -256,11 +266,105 @@ pub fn calibrate(window_ns: u64) -> Option<Calibration> {
         }
         pts.push(anchor(64));
     }
-    fit(&pts)
+    fit(&pts).map(|c| (c, pts))
+}
+
+/// A paired read: (counter at the bracket's middle, CLOCK_MONOTONIC [ns], bracket [counts]).
+type Anchor = (f64, u64, u64);
+
+/// The shortest span back to a machine's first anchor worth taking its rate over [ns].
+const LONG_BASELINE_NS: u64 = 1_000_000_000;
+
+/// The short fit `short` of `pts`, with its rate taken instead from `first` (an anchor an
+/// earlier run took on this machine since its boot) to the anchors' centroid, when that
+/// line passes through every anchor of the window as closely as the short fit (within its
+/// error + 50 ns) and the span is at least a second.
+///
+/// Why: 11 anchors a few ns off over 100 ms fix the rate only to some 30-50 ppb, which is
+/// 2-3 us over a 60 s run (measured: 2.3 us). The same reads a minute apart fix it to
+/// well under 1 ppb, while the kernel keeps CLOCK_MONOTONIC a fixed line of the TSC (no NTP
+/// slewing it). A slewing clock would bend the long line away from the window's anchors, and
+/// the check then keeps the short fit (and the caller starts a new first anchor).
+/// Returns the calibration and whether `first` may stay the machine's first anchor.
+pub fn with_long_baseline(
+    short: Calibration,
+    pts: &[Anchor],
+    first: Option<Anchor>,
+) -> (Calibration, bool) {
+    let Some(first) = first else {
+        return (short, false);
+    };
+    let n = pts.len() as f64;
+    let cx = pts.iter().map(|p| p.0 - first.0).sum::<f64>() / n;
+    let ty = pts.iter().map(|p| p.1 as f64 - first.1 as f64).sum::<f64>() / n;
+    if pts[0].1 < first.1 + LONG_BASELINE_NS || cx <= 0.0 {
+        // Too recent to help (or from before a counter reset): keep it for later runs.
+        return (short, pts[0].1 >= first.1);
+    }
+    let slope = ty / cx;
+    let off = |p: &Anchor| {
+        let x = p.0 - first.0;
+        (ty + slope * (x - cx) - (p.1 as f64 - first.1 as f64)).abs() + p.2 as f64 * slope / 2.0
+    };
+    let worst = pts.iter().map(off).fold(0.0, f64::max);
+    if !(slope > 0.0 && worst <= short.error_ns + 50.0) {
+        return (short, false);
+    }
+    let base = pts[0];
+    let base_ns = first.1 as f64 + ty + slope * (base.0 - first.0 - cx);
+    let c = Calibration {
+        hz: 1e9 / slope,
+        base_count: base.0.round() as u64,
+        base_ns: base_ns.round() as u64,
+        mult: (slope * (1u64 << SHIFT) as f64).round() as u64,
+        error_ns: worst,
+        scale_baseline_s: (pts[pts.len() - 1].1 - first.1) as f64 * 1e-9,
+        ..short
+    };
+    (c, true)
+}
+
+/// Where a machine's first anchor since its boot is kept: (boot id, anchor).
+fn first_anchor_file() -> std::path::PathBuf {
+    // SAFETY: getuid has no preconditions.
+    let uid = unsafe { libc::getuid() };
+    let dir = match std::path::Path::new("/dev/shm").is_dir() {
+        true => std::path::PathBuf::from("/dev/shm"),
+        false => std::env::temp_dir(),
+    };
+    dir.join(format!("flightloop-time-anchor-{uid}"))
+}
+
+fn boot_id() -> String {
+    std::fs::read_to_string("/proc/sys/kernel/random/boot_id")
+        .unwrap_or_default()
+        .trim()
+        .to_string()
+}
+
+fn read_first_anchor() -> Option<Anchor> {
+    let t = std::fs::read_to_string(first_anchor_file()).ok()?;
+    let w: Vec<&str> = t.split_whitespace().collect();
+    match w.as_slice() {
+        [boot, c, ns, br] if *boot == boot_id() && !boot.is_empty() => {
+            Some((c.parse().ok()?, ns.parse().ok()?, br.parse().ok()?))
+        }
+        _ => None,
+    }
+}
+
+fn write_first_anchor(a: Anchor) {
+    let text = format!("{} {} {} {}\n", boot_id(), a.0, a.1, a.2);
+    // Best effort: without it each run takes its rate from its own window.
+    let path = first_anchor_file();
+    let tmp = path.with_extension(format!("{}", std::process::id()));
+    if std::fs::write(&tmp, text).is_ok() {
+        let _ = std::fs::rename(&tmp, &path);
+    }
 }
 
 /// The least-squares line ns(count) through `pts` (counter, ns, bracket in counts).
-fn fit(pts: &[(f64, u64, u64)]) -> Option<Calibration> {
+fn fit(pts: &[Anchor]) -> Option<Calibration> {
     let n = pts.len() as f64;
     let (c0, t0) = (pts[0].0, pts[0].1);
     // Centred on the first anchor: f64 keeps the differences exact to well under a count.
@@ -291,6 +395,7 @@ fn fit(pts: &[(f64, u64, u64)]) -> Option<Calibration> {
         window_ms: (pts[pts.len() - 1].1 - t0) as f64 * 1e-6,
         anchors: pts.len(),
         error_ns,
+        scale_baseline_s: (pts[pts.len() - 1].1 - t0) as f64 * 1e-9,
     })
 }
 
@@ -384,8 +489,14 @@ pub fn for_run(
     };
     let c = match INSTALLED.get() {
         Some(c) => c.clone(),
-        None => match calibrate(CALIBRATION_NS) {
-            Some(c) => c,
+        None => match calibrate_anchors(CALIBRATION_NS) {
+            Some((short, pts)) => {
+                let (c, keep) = with_long_baseline(short, &pts, read_first_anchor());
+                if !keep {
+                    write_first_anchor(pts[0]);
+                }
+                c
+            }
             None => {
                 install_monotonic();
                 return TimeBase::monotonic(
@@ -522,6 +633,55 @@ mod tests {
         assert_eq!(f.window_ms, 100.0);
         // A counter that does not advance gives no line.
         assert!(fit(&[(5.0, 1, 1), (5.0, 2, 1)]).is_none());
+    }
+
+    #[test]
+    fn a_first_anchor_a_minute_back_fixes_the_rate_unless_the_clock_bent_away_from_it() {
+        // The true line: ns = 0.4 * count. The window's 11 anchors over 100 ms, 60 s after the
+        // first, each a few ns off in a pattern that tilts the short fit.
+        let line = |c: f64| (0.4 * c).round() as u64;
+        let c0 = 1e12;
+        let first = (c0, line(c0), 50);
+        let w0 = c0 + 60.0 * 2.5e9;
+        let pts: Vec<Anchor> = (0..11)
+            .map(|k| {
+                let c = w0 + k as f64 * 25_000_000.0;
+                let tilt = (k as i64 - 5) * 2; // +-10 ns across the window
+                (c, (line(c) as i64 + tilt) as u64, 50)
+            })
+            .collect();
+        let short = fit(&pts).unwrap();
+        // 20 ns over 100 ms: the short fit's rate is 200 ppb off.
+        assert!((short.hz / 2.5e9 - 1.0).abs() > 1e-7, "{}", short.hz);
+        let (long, keep) = with_long_baseline(short.clone(), &pts, Some(first));
+        assert!(keep);
+        // Over the minute, 10 ns of tilt is 0.2 ppb at most.
+        assert!((long.hz / 2.5e9 - 1.0).abs() < 1e-9, "{}", long.hz);
+        assert!((long.scale_baseline_s - 60.1).abs() < 1e-6, "{long:?}");
+        // An hour on, the two lines part by the rate's error.
+        let hour = w0 + 3_600.0 * 2.5e9;
+        let at = |c: &Calibration| convert(hour as u64, c.base_count, c.base_ns, c.mult) as f64;
+        assert!(
+            (at(&long) - 0.4 * hour).abs() < 5_000.0,
+            "{}",
+            at(&long) - 0.4 * hour
+        );
+        assert!((at(&short) - 0.4 * hour).abs() > 500_000.0);
+        // A first anchor on another line (the clock slewed 2 ppm since): the window's
+        // anchors do not lie on the long line, so the short fit stays and the anchor goes.
+        let slewed = (c0, (0.4 * c0 + 0.4 * 60.0 * 2.5e9 * 2e-6) as u64, 50);
+        let (c, keep) = with_long_baseline(short.clone(), &pts, Some(slewed));
+        assert_eq!((c, keep), (short.clone(), false));
+        // Half a second back is too recent to help, but is kept for later runs.
+        let recent = (w0 - 1.25e9, line(w0 - 1.25e9), 50);
+        assert_eq!(
+            with_long_baseline(short.clone(), &pts, Some(recent)),
+            (short.clone(), true)
+        );
+        assert_eq!(
+            with_long_baseline(short.clone(), &pts, None),
+            (short, false)
+        );
     }
 
     #[test]

@@ -417,15 +417,15 @@ impl<T: Message> Subscriber<T> {
     }
 
     /// The next unread sample in arrival order (queue topics), booked in the stats with its
-    /// age now.
+    /// age now. The clock is read only when a sample came, after its checks: an empty poll
+    /// costs no clock read, and the age is the sample's at its use.
     #[inline]
     pub fn recv(&mut self) -> Result<Option<T>, BusError> {
-        let now = crate::lockstep::time_ns();
-        self.stats.borrow_mut().reading(now);
         let v = self.receive_one()?;
         if let Some(v) = &v {
-            let age_ns = now.saturating_sub(v.header().stamp_ns);
-            self.book_age(age_ns);
+            let now = crate::lockstep::time_ns();
+            self.stats.borrow_mut().reading(now);
+            self.book_age(now.saturating_sub(v.header().stamp_ns));
         }
         Ok(v)
     }
