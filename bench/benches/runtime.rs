@@ -88,6 +88,48 @@ fn transport(c: &mut Criterion) {
     c.bench_function("clock read (now_ns)", |b| b.iter(now_ns));
 }
 
+/// The two time bases of a run (runtime/src/clock.rs): `now_ns` on CLOCK_MONOTONIC, and on
+/// the calibrated CPU counter where this machine qualifies; with the executive's per-release
+/// bookkeeping (three clock reads and the records) on each.
+fn time_bases(c: &mut Criterion) {
+    use flightloop_runtime::clock;
+    let m = flightloop_runtime::machine::Machine::probe();
+    let mut ex = Executive::new(Schedule {
+        epoch_ns: now_ns(),
+        phase_ns: 0,
+        period_ns: 1_000_000,
+        deadline_ns: 1_000_000,
+        end_ns: u64::MAX,
+        overrun: Overrun::Skip,
+    });
+    let mut cycle = |c: &mut Criterion, name: &str| {
+        c.bench_function(name, |b| {
+            b.iter(|| {
+                let r = now_ns();
+                let w = now_ns();
+                let d = now_ns();
+                ex.record(r.saturating_sub(20_000), w, d);
+            })
+        });
+    };
+    clock::install_monotonic();
+    c.bench_function("time base: now_ns on CLOCK_MONOTONIC", |b| b.iter(now_ns));
+    cycle(c, "time base: executive cycle on CLOCK_MONOTONIC");
+    let tb = clock::for_run(
+        clock::TimeBaseChoice::Auto,
+        false,
+        &m.counter_flags,
+        m.clocksource.as_deref(),
+    );
+    if tb.calibration.is_some() {
+        c.bench_function("time base: now_ns on the calibrated counter", |b| {
+            b.iter(now_ns)
+        });
+        cycle(c, "time base: executive cycle on the calibrated counter");
+    }
+    clock::install_monotonic();
+}
+
 /// The hop with every port ready for live injection.
 fn live_slots(c: &mut Criterion) {
     flightloop_runtime::bus::quiet_iceoryx2();
@@ -212,5 +254,12 @@ fn bookkeeping(c: &mut Criterion) {
     );
 }
 
-criterion_group!(benches, transport, live_slots, checks, bookkeeping);
+criterion_group!(
+    benches,
+    transport,
+    live_slots,
+    checks,
+    bookkeeping,
+    time_bases
+);
 criterion_main!(benches);

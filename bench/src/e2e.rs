@@ -51,7 +51,13 @@ struct E2eResult {
 fn variant_config(base: &toml::Value, variant: &str, seconds: f64) -> Result<String> {
     let mut v = base.clone();
     v["run"]["duration_s"] = toml::Value::Float(seconds);
-    v["run"]["time_base"] = toml::Value::String(crate::time_base_choice().into());
+    v["run"]
+        .as_table_mut()
+        .context("the config has no [run]")?
+        .insert(
+            "time_base".into(),
+            toml::Value::String(crate::time_base_choice().into()),
+        );
     let loops = v
         .get_mut("loop")
         .and_then(|l| l.as_array_mut())
@@ -175,14 +181,16 @@ pub fn event_wakeup(
             .map_err(|e| anyhow::anyhow!("{e:?}"))?;
         r2.store(1, Ordering::Release);
         let mut h = new_histogram();
-        // Until the notifier says it is done (ready = 2).
+        // Until the notifier says it is done (ready = 2). The waiter waits as a data-triggered
+        // loop does (periodic::poll_readable, the event drained after the stamp), so the
+        // baseline is the same wake-up mechanism as the chain it is compared with.
         while r2.load(Ordering::Acquire) != 2 {
-            let mut woke = false;
-            let _ = listener.timed_wait(|_| woke = true, std::time::Duration::from_secs(1));
+            let woke = flightloop_runtime::periodic::poll_readable(&listener, 1_000_000_000);
             let t = flightloop_runtime::clock::now_ns();
             if woke && r2.load(Ordering::Acquire) != 2 {
                 h.saturating_record(t.saturating_sub(s2.load(Ordering::Acquire)));
             }
+            let _ = listener.try_wait(|_| {});
         }
         Ok((h, g.warnings))
     });

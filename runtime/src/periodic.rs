@@ -15,9 +15,15 @@
 //! time of a cycle is the publish stamp of the newest trigger sample the step consumed, so
 //! wake-up lateness is the hand-over cost (event wake-up included) and the deadline counts from
 //! the sample.
+//!
+//! The loop blocks in `ppoll` on the listener's socket, not in iceoryx2's `timed_wait`: that
+//! sets the socket blocking and its receive timeout before every wait and non-blocking again
+//! to drain it after (two `fcntl`, a `setsockopt` and a second `recvfrom`), and the three
+//! after the wake-up lay between the sample and the law. Here the event is drained after the
+//! release, before the next wait; the poll is level-triggered, so an event that comes
+//! meanwhile makes it return at once.
 
 use core::sync::atomic::{AtomicBool, Ordering};
-use core::time::Duration;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::prelude::ipc;
 use std::cell::RefCell;
@@ -335,16 +341,49 @@ impl Executive {
                 self.skip(due.saturating_sub(self.next), now);
                 return None;
             }
-            let timeout = (self.schedule.end_ns - now).min(50_000_000);
+            // The events since the last look: the one that released the previous slot, and
+            // any that came during its release (which may open the next slot at once).
             let mut got = false;
-            let _ = listener.timed_wait(|_| got = true, Duration::from_nanos(timeout));
+            let _ = listener.try_wait(|_| got = true);
             if got {
+                if let Some(rel) = self.take_slot(now_ns(), lead) {
+                    return Some(rel);
+                }
+            }
+            let timeout = (self.schedule.end_ns - now).min(50_000_000);
+            if poll_readable(listener, timeout) {
+                // Drained at the next look, after this release: nothing but the clock read
+                // between the wake-up and the law.
                 if let Some(rel) = self.take_slot(now_ns(), lead) {
                     return Some(rel);
                 }
             }
         }
     }
+}
+
+/// Blocks until the listener's socket has an event or `timeout_ns` passes (or a signal
+/// comes); true when an event is waiting. The event stays there: drain it with the
+/// listener's `try_wait` when the work it woke for is done (the data-triggered wait above;
+/// `bench e2e`'s event baseline waits the same way).
+#[inline]
+pub fn poll_readable(listener: &Listener<ipc::Service>, timeout_ns: u64) -> bool {
+    use iceoryx2::prelude::FileDescriptorBased;
+    // SAFETY: the descriptor belongs to the listener, which outlives this call; it is only
+    // polled, never read or closed here.
+    let fd = unsafe { listener.file_descriptor().native_handle() };
+    let mut p = libc::pollfd {
+        fd,
+        events: libc::POLLIN,
+        revents: 0,
+    };
+    let ts = libc::timespec {
+        tv_sec: (timeout_ns / crate::clock::NS_PER_S) as libc::time_t,
+        tv_nsec: (timeout_ns % crate::clock::NS_PER_S) as libc::c_long,
+    };
+    // SAFETY: one valid pollfd, a valid timespec, no signal mask change.
+    let n = unsafe { libc::ppoll(&mut p, 1, &ts, core::ptr::null()) };
+    n > 0 && p.revents & libc::POLLIN != 0
 }
 
 #[cfg(test)]
