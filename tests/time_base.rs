@@ -48,7 +48,7 @@ fn every_process_of_a_60_s_run_reads_the_handed_counter_within_2_us_of_clock_mon
     // Every loop process left its check; the mission has five.
     assert_eq!(rep.clock_checks.len(), 5, "{:?}", rep.clock_checks);
     if !counter_qualifies() {
-        assert_eq!(tb.base, "monotonic", "{tb:?}");
+        assert!(!tb.is_counter(), "{tb:?}");
         assert!(rep.clock_checks.iter().all(|c| !c.check.counter));
         return;
     }
@@ -56,7 +56,6 @@ fn every_process_of_a_60_s_run_reads_the_handed_counter_within_2_us_of_clock_mon
         .calibration
         .as_ref()
         .expect("a qualifying machine calibrates");
-    assert_eq!(tb.base, "counter");
     assert!(cal.window_ms >= 100.0, "{cal:?}");
     // Its rate over the span back to that anchor, not the 100 ms window alone.
     assert!(cal.scale_baseline_s >= 1.0, "{cal:?}");
@@ -107,10 +106,7 @@ fn monotonic_when_asked_and_in_lockstep_and_the_report_says_which() {
         "--json",
     ]);
     let tb = time_base(&rep);
-    assert_eq!(
-        (tb.base.as_str(), tb.calibration.is_none()),
-        ("monotonic", true)
-    );
+    assert!(!tb.is_counter(), "{tb:?}");
     assert!(tb.why.contains("time_base"), "{tb:?}");
     // The fallback path is the one taken: no process read the counter, and each process's
     // clock is CLOCK_MONOTONIC itself.
@@ -127,7 +123,7 @@ fn monotonic_when_asked_and_in_lockstep_and_the_report_says_which() {
     // releases), and no process checks a clock it did not stamp with.
     let (rep, _) = default_lockstep("time-base-lockstep", "1", &["--no-mcap"]);
     let tb = time_base(&rep);
-    assert_eq!(tb.base, "monotonic");
+    assert!(!tb.is_counter(), "{tb:?}");
     assert!(tb.why.contains("lockstep"), "{tb:?}");
     assert!(rep.clock_checks.is_empty(), "{:?}", rep.clock_checks);
 }

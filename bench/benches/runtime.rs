@@ -85,12 +85,13 @@ fn transport(c: &mut Criterion) {
     c.bench_function("empty poll: raw iceoryx2 receive", |b| {
         b.iter(|| raw_rx.receive().expect("receive").map(|s| *s.payload()))
     });
-    c.bench_function("clock read (now_ns)", |b| b.iter(now_ns));
 }
 
 /// The two time bases of a run (runtime/src/clock.rs): `now_ns` on CLOCK_MONOTONIC, and on
 /// the calibrated CPU counter where this machine qualifies; with the executive's per-release
-/// bookkeeping (three clock reads and the records) on each.
+/// bookkeeping without the sleep (three clock reads and the records) on each. (Before
+/// 2026-12-24 the CLOCK_MONOTONIC pair was "clock read (now_ns)" and "executive cycle
+/// without sleep".)
 fn time_bases(c: &mut Criterion) {
     use flightloop_runtime::clock;
     let m = flightloop_runtime::machine::Machine::probe();
@@ -233,25 +234,6 @@ fn bookkeeping(c: &mut Criterion) {
             h.saturating_record(v >> 44);
         })
     });
-    let mut ex = Executive::new(Schedule {
-        epoch_ns: 0,
-        phase_ns: 0,
-        period_ns: 1_000_000,
-        deadline_ns: 1_000_000,
-        end_ns: u64::MAX,
-        overrun: Overrun::Skip,
-    });
-    c.bench_function(
-        "executive cycle without sleep (clock reads + record)",
-        |b| {
-            b.iter(|| {
-                let r = now_ns();
-                let w = now_ns();
-                let d = now_ns();
-                ex.record(r.saturating_sub(20_000), w, d);
-            })
-        },
-    );
 }
 
 criterion_group!(

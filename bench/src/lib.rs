@@ -321,18 +321,15 @@ pub struct Machine {
 pub fn take_time_base(choice: &str) {
     use flightloop_runtime::clock;
     let m = flightloop_runtime::machine::Machine::probe();
-    let choice = match choice {
-        "monotonic" => clock::TimeBaseChoice::Monotonic,
-        _ => clock::TimeBaseChoice::Auto,
+    let (choice, name) = match choice {
+        "monotonic" => (clock::TimeBaseChoice::Monotonic, "monotonic"),
+        _ => (clock::TimeBaseChoice::Auto, "auto"),
     };
     let tb = clock::for_run(choice, false, &m.counter_flags, m.clocksource.as_deref());
     // Before any thread or peer: the peers read it at their start.
     std::env::set_var(clock::ENV, clock::env_value());
     let _ = TIME_BASE.set(tb.describe());
-    let _ = TIME_BASE_CHOICE.set(match choice {
-        clock::TimeBaseChoice::Monotonic => "monotonic",
-        clock::TimeBaseChoice::Auto => "auto",
-    });
+    let _ = TIME_BASE_CHOICE.set(name);
 }
 
 static TIME_BASE: std::sync::OnceLock<String> = std::sync::OnceLock::new();

@@ -150,11 +150,10 @@ pub struct Calibration {
     pub error_ns: f64,
 }
 
-/// The time base of a run, as machine.json and the report name it.
+/// The time base of a run, as machine.json and the report name it: the counter's line, or
+/// CLOCK_MONOTONIC when there is none.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TimeBase {
-    /// `counter` or `monotonic`.
-    pub base: String,
     /// Why this base (the counter's qualification, or why CLOCK_MONOTONIC).
     pub why: String,
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -162,12 +161,17 @@ pub struct TimeBase {
 }
 
 impl TimeBase {
-    fn monotonic(why: impl Into<String>) -> TimeBase {
+    /// CLOCK_MONOTONIC, for `why`.
+    pub fn monotonic(why: impl Into<String>) -> TimeBase {
         TimeBase {
-            base: "monotonic".into(),
             why: why.into(),
             calibration: None,
         }
+    }
+
+    /// Whether stamps read the calibrated counter.
+    pub fn is_counter(&self) -> bool {
+        self.calibration.is_some()
     }
 
     /// One line for reports and the doctor.
@@ -246,14 +250,9 @@ fn anchor(tries: usize) -> (f64, u64, u64) {
 }
 
 /// Fits the counter against CLOCK_MONOTONIC over `window_ns` (11 anchors, each the narrowest
-/// of 64 paired reads, a least-squares line). None on an architecture without a counter or
-/// when the counter does not advance with the clock.
-pub fn calibrate(window_ns: u64) -> Option<Calibration> {
-    calibrate_anchors(window_ns).map(|(c, _)| c)
-}
-
-/// [`calibrate`], with the anchors.
-fn calibrate_anchors(window_ns: u64) -> Option<(Calibration, Vec<Anchor>)> {
+/// of 64 paired reads, a least-squares line), with the anchors. None on an architecture
+/// without a counter or when the counter does not advance with the clock.
+fn calibrate(window_ns: u64) -> Option<(Calibration, Vec<Anchor>)> {
     if counter::NAME == "none" {
         return None;
     }
@@ -381,6 +380,7 @@ fn fit(pts: &[Anchor]) -> Option<Calibration> {
         return None;
     }
     let at0 = my - slope * mx;
+    let span_ns = (pts[pts.len() - 1].1 - t0) as f64;
     let error_ns = pts
         .iter()
         .zip(xs.iter().zip(&ys))
@@ -392,18 +392,22 @@ fn fit(pts: &[Anchor]) -> Option<Calibration> {
         base_count: c0.round() as u64,
         base_ns: (t0 as f64 + at0).round() as u64,
         mult: (slope * (1u64 << SHIFT) as f64).round() as u64,
-        window_ms: (pts[pts.len() - 1].1 - t0) as f64 * 1e-6,
+        window_ms: span_ns * 1e-6,
         anchors: pts.len(),
         error_ns,
-        scale_baseline_s: (pts[pts.len() - 1].1 - t0) as f64 * 1e-9,
+        scale_baseline_s: span_ns * 1e-9,
     })
 }
 
 /// Makes [`now_ns`] read the counter through `c` in this process.
 pub fn install(c: &Calibration) {
-    BASE_COUNT.store(c.base_count, Relaxed);
-    BASE_NS.store(c.base_ns, Relaxed);
-    MULT.store(c.mult, Relaxed);
+    set_line(c.base_count, c.base_ns, c.mult);
+}
+
+fn set_line(base_count: u64, base_ns: u64, mult: u64) {
+    BASE_COUNT.store(base_count, Relaxed);
+    BASE_NS.store(base_ns, Relaxed);
+    MULT.store(mult, Relaxed);
     COUNTER.store(true, Relaxed);
 }
 
@@ -437,12 +441,7 @@ pub fn adopt_env() -> Result<(), String> {
         return Ok(());
     };
     match parse_env(&v)? {
-        Some((base_count, base_ns, mult)) => {
-            BASE_COUNT.store(base_count, Relaxed);
-            BASE_NS.store(base_ns, Relaxed);
-            MULT.store(mult, Relaxed);
-            COUNTER.store(true, Relaxed);
-        }
+        Some((base_count, base_ns, mult)) => set_line(base_count, base_ns, mult),
         None => install_monotonic(),
     }
     Ok(())
@@ -470,45 +469,49 @@ pub fn for_run(
     flags: &[String],
     clocksource: Option<&str>,
 ) -> TimeBase {
+    let tb = choose(choice, lockstep, flags, clocksource);
+    match &tb.calibration {
+        Some(c) => install(c),
+        None => install_monotonic(),
+    }
+    tb
+}
+
+/// [`for_run`]'s choice, calibrating the counter (once per process) when it is taken.
+fn choose(
+    choice: TimeBaseChoice,
+    lockstep: bool,
+    flags: &[String],
+    clocksource: Option<&str>,
+) -> TimeBase {
     if lockstep {
-        install_monotonic();
         return TimeBase::monotonic(
             "lockstep: stamps are simulated time, and the wall clock only times the releases",
         );
     }
     if choice == TimeBaseChoice::Monotonic {
-        install_monotonic();
         return TimeBase::monotonic("[run] time_base = \"monotonic\"");
     }
     let why = match qualifies(std::env::consts::ARCH, flags, clocksource) {
         Ok(why) => why,
-        Err(why_not) => {
-            install_monotonic();
-            return TimeBase::monotonic(why_not);
-        }
+        Err(why_not) => return TimeBase::monotonic(why_not),
     };
     let c = match INSTALLED.get() {
         Some(c) => c.clone(),
-        None => match calibrate_anchors(CALIBRATION_NS) {
-            Some((short, pts)) => {
-                let (c, keep) = with_long_baseline(short, &pts, read_first_anchor());
-                if !keep {
-                    write_first_anchor(pts[0]);
-                }
-                c
-            }
-            None => {
-                install_monotonic();
+        None => {
+            let Some((short, pts)) = calibrate(CALIBRATION_NS) else {
                 return TimeBase::monotonic(
                     "the counter did not advance with CLOCK_MONOTONIC while it was calibrated",
                 );
+            };
+            let (c, keep) = with_long_baseline(short, &pts, read_first_anchor());
+            if !keep {
+                write_first_anchor(pts[0]);
             }
-        },
+            INSTALLED.get_or_init(|| c).clone()
+        }
     };
-    install(&c);
-    let _ = INSTALLED.set(c.clone());
     TimeBase {
-        base: "counter".into(),
         why,
         calibration: Some(c),
     }
@@ -521,13 +524,19 @@ static INSTALLED: std::sync::OnceLock<Calibration> = std::sync::OnceLock::new();
 /// bracket of the clock reads around it [ns]), the narrowest of `tries`; (0, 0) when
 /// [`now_ns`] is CLOCK_MONOTONIC itself.
 pub fn offset_now(tries: usize) -> (i64, u64) {
-    if !uses_counter() {
-        return (0, 0);
+    match uses_counter() {
+        true => offset_of(now_ns, tries),
+        false => (0, 0),
     }
+}
+
+/// `read` against CLOCK_MONOTONIC: (read - the middle of the two clock reads around it, their
+/// bracket), the narrowest of `tries`.
+fn offset_of(read: impl Fn() -> u64, tries: usize) -> (i64, u64) {
     let mut best = (0i64, u64::MAX);
     for _ in 0..tries.max(1) {
         let a = monotonic_ns();
-        let t = now_ns();
+        let t = read();
         let b = monotonic_ns();
         let w = b.saturating_sub(a);
         if w < best.1 {
@@ -732,25 +741,18 @@ mod tests {
             // Not this machine: the run tests exercise the fallback (time_base = "monotonic").
             return;
         }
-        let c = calibrate(CALIBRATION_NS).expect("a qualifying counter advances");
+        let (c, _) = calibrate(CALIBRATION_NS).expect("a qualifying counter advances");
         assert!(c.window_ms >= 100.0 && c.anchors == 11, "{c:?}");
         assert!(c.mult > 0 && c.hz > 1e6, "{c:?}");
         // The line, read now (not installed: the tests' threads share this process's base),
         // within the calibration's error, this check's bracket, and 200 ns of drift.
-        let mut best = (i64::MAX, u64::MAX);
-        for _ in 0..64 {
-            let a = monotonic_ns();
-            let t = convert(counter::read(), c.base_count, c.base_ns, c.mult);
-            let b = monotonic_ns();
-            if b - a < best.1 {
-                best = (t as i64 - ((a + b) / 2) as i64, b - a);
-            }
-        }
+        let (off, bracket) = offset_of(
+            || convert(counter::read(), c.base_count, c.base_ns, c.mult),
+            64,
+        );
         assert!(
-            best.0.unsigned_abs() as f64 <= c.error_ns + best.1 as f64 + 200.0,
-            "offset {} ns, bracket {} ns, calibration {c:?}",
-            best.0,
-            best.1
+            off.unsigned_abs() as f64 <= c.error_ns + bracket as f64 + 200.0,
+            "offset {off} ns, bracket {bracket} ns, calibration {c:?}"
         );
     }
 

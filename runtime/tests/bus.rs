@@ -315,3 +315,34 @@ fn a_sample_missing_at_a_read_that_should_have_had_it_is_lost() {
     let st = st.borrow();
     assert_eq!((st.gaps, st.lost, st.superseded), (4, 1, 3));
 }
+
+/// The data-triggered wait (periodic.rs) blocks in `ppoll` on the listener's socket and drains
+/// the event only after the release it woke for. That is only safe if the poll is
+/// level-triggered and a drain reports every event that came before it: then an event that
+/// comes during a release is either still pending (the next poll returns at once) or reported
+/// by the drain, and no wake-up is lost.
+#[test]
+fn the_event_poll_is_level_triggered_and_a_drain_reports_what_came_before_it() {
+    use flightloop_runtime::periodic::poll_readable;
+    let bus = Bus::new(&format!("pollev{}", std::process::id()), "t").unwrap();
+    let mut tx = bus
+        .publisher::<Synthetic>("trigger", Qos::latest().notify())
+        .unwrap();
+    let listener = bus.listener("trigger").unwrap();
+    // Nothing sent: the poll ends at its timeout without an event.
+    assert!(!poll_readable(&listener, 2_000_000));
+    tx.publish(Synthetic::default()).unwrap();
+    assert!(poll_readable(&listener, 1_000_000_000));
+    // Not drained: the same event is still there for a second poll.
+    assert!(poll_readable(&listener, 1_000_000_000));
+    // A second sample during the "release", then the drain: it reports what came.
+    tx.publish(Synthetic::default()).unwrap();
+    let mut got = 0;
+    listener.try_wait(|_| got += 1).unwrap();
+    assert!(got >= 1);
+    // Drained: the poll waits again (until its timeout here).
+    assert!(!poll_readable(&listener, 2_000_000));
+    // An event after the drain wakes the poll.
+    tx.publish(Synthetic::default()).unwrap();
+    assert!(poll_readable(&listener, 1_000_000_000));
+}

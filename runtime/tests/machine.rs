@@ -189,11 +189,9 @@ fn the_time_base_finding_says_whether_the_cpu_counter_qualifies_and_why_not() {
     }
     // A run's machine.json carries the base it took, and the finding names that instead.
     let mut run = vm.clone();
-    run.time_base = Some(flightloop_runtime::clock::TimeBase {
-        base: "monotonic".into(),
-        why: "[run] time_base = \"monotonic\"".into(),
-        calibration: None,
-    });
+    run.time_base = Some(flightloop_runtime::clock::TimeBase::monotonic(
+        "[run] time_base = \"monotonic\"",
+    ));
     let (_, what, _) = finding(&run, "time base");
     assert!(
         what.contains("CLOCK_MONOTONIC") && what.contains("time_base"),

@@ -64,21 +64,7 @@ pub fn build(
             continue;
         };
         parts.sort_by_key(|(s, _)| s.pid);
-        for (s, _) in &parts {
-            if let Some(c) = s.clock_check {
-                report.clock_checks.push(super::ClockCheckOf {
-                    loop_name: lp.name.clone(),
-                    pid: s.pid,
-                    check: c,
-                });
-            }
-            report
-                .param_changes
-                .extend(s.param_changes.iter().map(|c| super::LoopParamChange {
-                    loop_name: lp.name.clone(),
-                    change: c.clone(),
-                }));
-        }
+        per_instance(&lp.name, &parts, &mut report);
         let base_ns = if report.lockstep { 0 } else { epoch_ns };
         let ctx = LoopFiles {
             run_dir,
@@ -105,6 +91,26 @@ pub fn build(
     clock_drift_warning(&mut report);
     verdict(run_dir, resolved, events, &ledgers, &mut report);
     Ok(report)
+}
+
+/// What each process of loop `name` reports of its own: its live parameter changes and its
+/// clock check.
+fn per_instance(name: &str, parts: &Instances, report: &mut Report) {
+    for (s, _) in parts {
+        if let Some(c) = s.clock_check {
+            report.clock_checks.push(super::ClockCheckOf {
+                loop_name: name.to_string(),
+                pid: s.pid,
+                check: c,
+            });
+        }
+        report
+            .param_changes
+            .extend(s.param_changes.iter().map(|c| super::LoopParamChange {
+                loop_name: name.to_string(),
+                change: c.clone(),
+            }));
+    }
 }
 
 /// How far apart the time base may lie from CLOCK_MONOTONIC before the run says so [ns]: a
@@ -594,4 +600,46 @@ pub fn recover(
             .into(),
     );
     Ok((r, resolved))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn checked(offsets: &[(i64, u64)]) -> Report {
+        let mut r = Report {
+            clock_checks: offsets
+                .iter()
+                .enumerate()
+                .map(|(k, &(offset_ns, bracket_ns))| super::super::ClockCheckOf {
+                    loop_name: format!("l{k}"),
+                    pid: k as u32,
+                    check: crate::stats::ClockCheck {
+                        offset_ns,
+                        bracket_ns,
+                        counter: true,
+                    },
+                })
+                .collect(),
+            ..Default::default()
+        };
+        clock_drift_warning(&mut r);
+        r
+    }
+
+    #[test]
+    fn a_process_more_than_2_us_off_beyond_its_bracket_is_a_warning_naming_it() {
+        // Within 2 us, or beyond it only by the check's own bracket: no warning.
+        assert!(checked(&[(36, 50), (-1_990, 50), (2_040, 50)])
+            .warnings
+            .is_empty());
+        // 2.3 us off (the drift a 100 ms fit alone gave in a 60 s run): named, with the fix.
+        let r = checked(&[(36, 50), (-2_295, 50), (2_100, 50)]);
+        assert_eq!(r.warnings.len(), 1, "{:?}", r.warnings);
+        let w = &r.warnings[0];
+        assert!(w.contains("-2295 ns") && w.contains("\"l1\""), "{w}");
+        assert!(w.contains("time_base = \"monotonic\""), "{w}");
+        // No checks (lockstep): nothing to say.
+        assert!(checked(&[]).warnings.is_empty());
+    }
 }
